@@ -1,0 +1,200 @@
+"""Formation constraints ``f_ij(q_i, q_j) = 0`` (eqs. 2-7) and their Jacobians.
+
+A constraint is a stateless description of one edge's residual. The residual
+``Δf_ij = f_ij(q_i, q_j)`` is the paper's *virtual force* (eq. 4); the desired
+formation is ``Δf_ij = 0``. Every constraint gives
+
+* :meth:`Constraint.residual`: ``f_ij``, shape (m,);
+* :meth:`Constraint.jacobians`: ``J_ij = ∂f/∂q_i`` (m, n_i) and ``J_ji = ∂f/∂q_j`` (m, n_j),
+  eqs. 6-7, so that ``ḟ_ij = J_ij q̇_i + J_ji q̇_j`` (eq. 5);
+* :meth:`Constraint.jacobian_rates`: ``J̇_ij`` and ``J̇_ji`` along (q̇_i, q̇_j), which the
+  tracking controller needs to differentiate its references exactly.
+
+Robot ``i`` is the edge's first robot, ``j`` its second. Task-space residuals
+are in the world frame, with each robot's base placement applied.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .errors import ConstraintDimensionError, list_choices
+from .robot import Robot
+
+JacobianPair = tuple[np.ndarray, np.ndarray]
+
+
+class Constraint(ABC):
+    """One edge's formation constraint ``f(q_i, q_j) ∈ R^m``."""
+
+    #: Short name used in scenario files and error messages.
+    kind: str = ""
+
+    @abstractmethod
+    def dimension(self, robot_i: Robot, robot_j: Robot) -> int:
+        """Number of residual rows m for this pair of robots."""
+
+    def check(self, robot_i: Robot, robot_j: Robot) -> None:
+        """Raise :class:`ConstraintDimensionError` if the constraint cannot join these robots."""
+
+    @abstractmethod
+    def residual(self, robot_i: Robot, q_i: np.ndarray, robot_j: Robot, q_j: np.ndarray) -> np.ndarray:
+        """``f_ij(q_i, q_j)``, shape (m,)."""
+
+    @abstractmethod
+    def jacobians(
+        self, robot_i: Robot, q_i: np.ndarray, robot_j: Robot, q_j: np.ndarray
+    ) -> JacobianPair:
+        """``(J_ij, J_ji) = (∂f/∂q_i, ∂f/∂q_j)``, shapes (m, n_i) and (m, n_j) (eqs. 6-7)."""
+
+    @abstractmethod
+    def jacobian_rates(
+        self,
+        robot_i: Robot,
+        q_i: np.ndarray,
+        v_i: np.ndarray,
+        robot_j: Robot,
+        q_j: np.ndarray,
+        v_j: np.ndarray,
+    ) -> JacobianPair:
+        """``(J̇_ij, J̇_ji)``: time derivatives of :meth:`jacobians` along ``q̇_i = v_i, q̇_j = v_j``."""
+
+    #: True when both Jacobians are constant, so their rates are zero.
+    constant_jacobians: bool = False
+
+
+class JointSynchronization(Constraint):
+    """Joint synchronisation ``f = q_i − q_j − c`` (the paper's eq. 47, with an optional offset).
+
+    Both robots need the same number of joints. ``J_ij = I``, ``J_ji = −I``.
+
+    Args:
+        offset: ``c``, rad (or m for prismatic joints); a scalar or one value
+            per joint. Zero gives the paper's ``q_i − q_j = 0``.
+    """
+
+    kind = "joint_sync"
+    constant_jacobians = True
+
+    def __init__(self, offset: ArrayLike = 0.0) -> None:
+        self.offset = np.asarray(offset, dtype=float)
+        if self.offset.ndim > 1:
+            raise ConstraintDimensionError(
+                f"joint_sync offset must be a scalar or a vector, got shape {self.offset.shape}"
+            )
+
+    def dimension(self, robot_i: Robot, robot_j: Robot) -> int:
+        return robot_i.n
+
+    def check(self, robot_i: Robot, robot_j: Robot) -> None:
+        if robot_i.n != robot_j.n:
+            raise ConstraintDimensionError(
+                f"joint_sync between {robot_i.name!r} ({robot_i.n} joints) and "
+                f"{robot_j.name!r} ({robot_j.n} joints) needs equal joint counts"
+            )
+        if self.offset.ndim == 1 and self.offset.shape[0] != robot_i.n:
+            raise ConstraintDimensionError(
+                f"joint_sync between {robot_i.name!r} and {robot_j.name!r}: offset has "
+                f"{self.offset.shape[0]} entries, the robots have {robot_i.n} joints"
+            )
+
+    def residual(self, robot_i, q_i, robot_j, q_j):
+        return q_i - q_j - self.offset
+
+    def jacobians(self, robot_i, q_i, robot_j, q_j):
+        identity = np.eye(robot_i.n)
+        return identity, -identity
+
+    def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        zero = np.zeros((robot_i.n, robot_i.n))
+        return zero, zero.copy()
+
+    def __repr__(self) -> str:
+        return f"JointSynchronization(offset={self.offset.tolist()})"
+
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+class FramePositionOffset(Constraint):
+    """Frame position offset ``f = S (p_i(q_i) − p_j(q_j) − d)``, world frame.
+
+    ``p_i`` is the origin of ``frame_i`` on robot i in the world frame (base
+    placement applied), likewise ``p_j``; ``d`` is the desired offset
+    ``p_i − p_j`` in metres. ``S`` selects the world axes that are constrained
+    (all three by default; ``axes="xz"`` gives a planar formation in the
+    world's x-z plane).
+
+    Jacobians: ``J_ij = S J_p,i``, ``J_ji = −S J_p,j`` with ``J_p`` the
+    world-frame linear rows of the frame Jacobian; their rates come from
+    Pinocchio's ``getFrameJacobianTimeVariation``.
+    """
+
+    kind = "frame_offset"
+
+    def __init__(
+        self,
+        frame_i: str,
+        frame_j: str,
+        offset: ArrayLike = (0.0, 0.0, 0.0),
+        axes: str | Sequence[str] = "xyz",
+    ) -> None:
+        self.frame_i = frame_i
+        self.frame_j = frame_j
+        axes_list = list(axes)
+        unknown = [a for a in axes_list if a not in _AXES]
+        if unknown or not axes_list or len(set(axes_list)) != len(axes_list):
+            raise ConstraintDimensionError(
+                f"frame_offset axes must be distinct letters among {list_choices(_AXES)}, got {axes!r}"
+            )
+        self.axes = "".join(axes_list)
+        self._rows = [_AXES[a] for a in axes_list]
+        offset_array = np.asarray(offset, dtype=float)
+        if offset_array.shape == (3,):
+            self.offset = offset_array[self._rows]
+        elif offset_array.shape == (len(self._rows),):
+            self.offset = offset_array
+        else:
+            raise ConstraintDimensionError(
+                f"frame_offset offset must have 3 entries (x, y, z) or one per constrained "
+                f"axis ({len(self._rows)}), got shape {offset_array.shape}"
+            )
+
+    def dimension(self, robot_i, robot_j):
+        return len(self._rows)
+
+    def check(self, robot_i, robot_j):
+        robot_i.frame_id(self.frame_i)
+        robot_j.frame_id(self.frame_j)
+
+    def residual(self, robot_i, q_i, robot_j, q_j):
+        p_i = robot_i.frame_position(q_i, self.frame_i)
+        p_j = robot_j.frame_position(q_j, self.frame_j)
+        return (p_i - p_j)[self._rows] - self.offset
+
+    def jacobians(self, robot_i, q_i, robot_j, q_j):
+        j_i = robot_i.frame_jacobian(q_i, self.frame_i)[self._rows]
+        j_j = robot_j.frame_jacobian(q_j, self.frame_j)[self._rows]
+        return j_i, -j_j
+
+    def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        r_i = robot_i.frame_jacobian_time_variation(q_i, v_i, self.frame_i)[self._rows]
+        r_j = robot_j.frame_jacobian_time_variation(q_j, v_j, self.frame_j)[self._rows]
+        return r_i, -r_j
+
+    def __repr__(self) -> str:
+        return (
+            f"FramePositionOffset({self.frame_i!r}, {self.frame_j!r}, "
+            f"offset={self.offset.tolist()}, axes={self.axes!r})"
+        )
+
+
+#: Constraint kinds by their scenario-file name.
+CONSTRAINT_KINDS: dict[str, type[Constraint]] = {
+    JointSynchronization.kind: JointSynchronization,
+    FramePositionOffset.kind: FramePositionOffset,
+}

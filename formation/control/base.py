@@ -1,0 +1,236 @@
+"""What a robot sees when it computes its torque: its *local view*.
+
+The paper's controllers are distributed: robot ``i`` computes ``u_i`` from its
+own state, the states of its neighbours ``Neig(i)`` (one hop) and, in the
+tracking problems, one reference message from its parent ``l(i)``. A
+:class:`LocalView` holds exactly that and nothing else, so a law that reaches
+for a non-neighbour cannot be written; :func:`local_view` builds it from the
+graph, and the simulator decides which message goes in (this sample's for
+instant propagation, the previous sample's for delayed propagation).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..constraints import Constraint
+from ..errors import GainError, LeaderReferenceError, list_choices
+from ..gains import gain_matrix, positive_scalar
+from ..graph import FormationGraph
+from ..reference import LeaderReference, ReferenceSample
+from ..robot import Robot
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Joint positions ``q`` (rad) and velocities ``q̇`` (rad/s), each shape (n,)."""
+
+    q: np.ndarray
+    v: np.ndarray
+
+
+@dataclass(frozen=True)
+class ReferenceMessage:
+    """What a robot sends its children: its propagated velocity and acceleration.
+
+    Attributes:
+        propagated_velocity: ``q̇_ip`` (eqs. 28, 32, 46), shape (n_i,), rad/s.
+        propagated_acceleration: ``q̈_ip = d/dt q̇_ip``, shape (n_i,), rad/s².
+    """
+
+    propagated_velocity: np.ndarray
+    propagated_acceleration: np.ndarray
+
+
+@dataclass(frozen=True)
+class NeighbourLink:
+    """One edge at robot i, with the neighbour's measured state (one hop).
+
+    Attributes:
+        neighbour: the neighbour's name.
+        robot: the neighbour's model (to evaluate ``J_ji`` from its state).
+        state: the neighbour's measured state.
+        constraint: the edge's constraint.
+        gain: ``K_ij``, shape (m, m).
+        side: 0 if robot i is the edge's first robot, 1 if it is the second.
+    """
+
+    neighbour: str
+    robot: Robot
+    state: RobotState
+    constraint: Constraint
+    gain: np.ndarray
+    side: int
+
+
+@dataclass(frozen=True)
+class EdgeTerms:
+    """One edge evaluated from robot i's side.
+
+    ``residual`` is ``Δf_e`` (m,), ``own_jacobian`` is ``∂f_e/∂q_i`` (m, n_i),
+    ``other_jacobian`` is ``∂f_e/∂q_j`` (m, n_j), ``rate`` is ``ḟ_e`` (m,), and
+    the ``*_jacobian_rate`` fields are their time derivatives.
+    """
+
+    residual: np.ndarray
+    own_jacobian: np.ndarray
+    other_jacobian: np.ndarray
+    rate: np.ndarray
+    own_jacobian_rate: np.ndarray
+    other_jacobian_rate: np.ndarray
+
+
+@dataclass(frozen=True)
+class LocalView:
+    """Everything robot i may use at one sample.
+
+    Attributes:
+        time: s.
+        name: robot i's name.
+        robot: robot i's model.
+        state: robot i's measured state.
+        links: its edges with the neighbours' states (``Neig(i)``).
+        parent: the link to ``l(i)`` among ``links`` (tracking only, ``None`` at the leader).
+        message: the parent's reference message (tracking only).
+        reference: the leader's desired motion (the leader only).
+    """
+
+    time: float
+    name: str
+    robot: Robot
+    state: RobotState
+    links: tuple[NeighbourLink, ...]
+    parent: NeighbourLink | None = None
+    message: ReferenceMessage | None = None
+    reference: ReferenceSample | None = None
+
+    def edge_residual(self, link: NeighbourLink) -> tuple[np.ndarray, np.ndarray]:
+        """``(Δf_e, ∂f_e/∂q_i)`` for one link (what regulation needs)."""
+        first, second = self._ordered(link)
+        residual = link.constraint.residual(*first, *second)
+        jacobians = link.constraint.jacobians(*first, *second)
+        return residual, jacobians[link.side]
+
+    def edge_terms(self, link: NeighbourLink) -> EdgeTerms:
+        """Residual, both Jacobians, ``ḟ_e`` and the Jacobians' rates for one link."""
+        first, second = self._ordered(link)
+        residual = link.constraint.residual(*first, *second)
+        jacobians = link.constraint.jacobians(*first, *second)
+        if link.constraint.constant_jacobians:
+            rates = (np.zeros_like(jacobians[0]), np.zeros_like(jacobians[1]))
+        else:
+            (ri, qi, vi), (rj, qj, vj) = self._ordered(link, with_velocity=True)
+            rates = link.constraint.jacobian_rates(ri, qi, vi, rj, qj, vj)
+        own, other = link.side, 1 - link.side
+        v_own, v_other = self.state.v, link.state.v
+        rate = jacobians[own] @ v_own + jacobians[other] @ v_other  # eq. 5
+        return EdgeTerms(residual, jacobians[own], jacobians[other], rate, rates[own], rates[other])
+
+    def _ordered(self, link: NeighbourLink, with_velocity: bool = False):
+        own = (self.robot, self.state.q) + ((self.state.v,) if with_velocity else ())
+        other = (link.robot, link.state.q) + ((link.state.v,) if with_velocity else ())
+        return (own, other) if link.side == 0 else (other, own)
+
+
+def local_view(
+    graph: FormationGraph,
+    name: str,
+    states: Mapping[str, RobotState],
+    time: float,
+    *,
+    parent: str | None = None,
+    message: ReferenceMessage | None = None,
+    reference: ReferenceSample | None = None,
+) -> LocalView:
+    """Build robot ``name``'s view: its state and its neighbours' states only."""
+    links = tuple(
+        NeighbourLink(
+            neighbour=inc.other,
+            robot=graph.robots[inc.other],
+            state=states[inc.other],
+            constraint=graph.edges[inc.edge].constraint,
+            gain=graph.edge_gain(inc.edge),
+            side=inc.side,
+        )
+        for inc in graph.incident(name)
+    )
+    parent_link = next((link for link in links if link.neighbour == parent), None) if parent else None
+    return LocalView(
+        time=time,
+        name=name,
+        robot=graph.robots[name],
+        state=states[name],
+        links=links,
+        parent=parent_link,
+        message=message,
+        reference=reference,
+    )
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """A robot's torque ``u_i`` (n_i,), N·m, and the message for its children (tracking)."""
+
+    torque: np.ndarray
+    message: ReferenceMessage | None = None
+
+
+class FormationController(ABC):
+    """A distributed formation control law.
+
+    Attributes:
+        graph: the formation.
+        reference: the leader's desired motion.
+        propagates_reference: True for the tracking laws (messages go down the tree).
+        message_delay: samples between a parent computing a message and its
+            children using it: 0 for instant propagation, 1 for delayed (eq. 46).
+    """
+
+    propagates_reference: bool = False
+    message_delay: int = 0
+
+    def __init__(self, graph: FormationGraph, reference: LeaderReference) -> None:
+        self.graph = graph
+        self.reference = reference
+        leader = graph.robots[graph.leader]
+        if reference.size != leader.n:
+            raise LeaderReferenceError(
+                f"the leader {graph.leader!r} has {leader.n} joints, its reference has "
+                f"{reference.size}"
+            )
+
+    @abstractmethod
+    def control(self, view: LocalView) -> ControlOutput:
+        """Robot ``view.name``'s torque (and message) from its local view alone."""
+
+    def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float | None:
+        """The Lyapunov function of the law's theorem, if the law has one to record."""
+        return None
+
+
+def _per_robot(graph: FormationGraph, value, name: str, convert) -> dict:
+    """Apply ``convert(value, robot, label)`` for every robot; ``value`` may be a mapping by name."""
+    if isinstance(value, Mapping):
+        missing = [r for r in graph.robot_names if r not in value]
+        unknown = [r for r in value if r not in graph.robots]
+        if unknown or missing:
+            raise GainError(
+                f"{name}: per-robot values must name every robot exactly once; unknown: "
+                f"{list_choices(unknown) or 'none'}; missing: {list_choices(missing) or 'none'}"
+            )
+        return {r: convert(value[r], graph.robots[r], f"{name} of robot {r!r}") for r in graph.robot_names}
+    return {r: convert(value, graph.robots[r], f"{name} of robot {r!r}") for r in graph.robot_names}
+
+
+def per_robot_gains(graph: FormationGraph, value, name: str) -> dict[str, np.ndarray]:
+    """A gain for all robots, or a mapping by robot name, as (n_i, n_i) SPD matrices."""
+    return _per_robot(graph, value, name, lambda v, robot, label: gain_matrix(v, robot.n, label))
+
+
+def per_robot_scalars(graph: FormationGraph, value, name: str) -> dict[str, float]:
+    """A positive scalar for all robots, or a mapping by robot name."""
+    return _per_robot(graph, value, name, lambda v, robot, label: positive_scalar(v, label))

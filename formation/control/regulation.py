@@ -1,0 +1,83 @@
+"""Formation regulation with virtual-force feedback (Section III, eqs. 11, 13, 16).
+
+Leader (eq. 11):    u_L = G_L − B_L q̇_L − A_L Δq_L − K_L J_Lᵀ Δf_L,   Δq_L = q_L − q_Ld
+Follower (eq. 13):  u_i = G_i − B_i q̇_i − K_i J_iᵀ Δf_i
+
+``K_i J_iᵀ Δf_i`` is read as ``Σ_{j ∈ Neig(i)} J_ijᵀ K_ij Δf_ij`` (EQUATIONS.md).
+Theorem 1: on any connected graph, Δq_L → 0, q̇_i → 0 and Δf → 0, with the
+Lyapunov function (eq. 16, each edge counted once)
+
+    V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ_i q̇_iᵀ H_i q̇_i + ½ Σ_e Δf_eᵀ K_e Δf_e,   V̇ = −Σ_i q̇_iᵀ B_i q̇_i.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..gains import gain_matrix
+from ..graph import FormationGraph
+from ..reference import ConstantReference, LeaderReference
+from .base import ControlOutput, FormationController, LocalView, RobotState, per_robot_gains
+
+
+def virtual_force_feedback(view: LocalView) -> np.ndarray:
+    """``K_i J_iᵀ Δf_i = Σ_j J_ijᵀ K_ij Δf_ij`` (eqs. 8-9), shape (n_i,), N·m."""
+    feedback = np.zeros(view.robot.n)
+    for link in view.links:
+        residual, jacobian = view.edge_residual(link)
+        feedback += jacobian.T @ (link.gain @ residual)
+    return feedback
+
+
+class FormationRegulation(FormationController):
+    """PD plus virtual-force feedback towards a constant leader goal (eqs. 11, 13).
+
+    Args:
+        graph: any connected formation graph.
+        goal: the leader's desired position ``q_Ld`` (rad), or a :class:`ConstantReference`.
+        damping: ``B_i`` (N·m·s/rad): a scalar, per-joint values or a matrix, for
+            every robot or as a mapping by robot name.
+        leader_stiffness: ``A_L`` (N·m/rad) of the leader.
+    """
+
+    def __init__(
+        self,
+        graph: FormationGraph,
+        goal: ArrayLike | LeaderReference,
+        *,
+        damping: ArrayLike | Mapping[str, ArrayLike],
+        leader_stiffness: ArrayLike,
+    ) -> None:
+        reference = goal if isinstance(goal, LeaderReference) else ConstantReference(goal)
+        super().__init__(graph, reference)
+        self.damping = per_robot_gains(graph, damping, "damping B")
+        leader = graph.robots[graph.leader]
+        self.leader_stiffness = gain_matrix(leader_stiffness, leader.n, "leader stiffness A_L")
+
+    def control(self, view: LocalView) -> ControlOutput:
+        q, v = view.state.q, view.state.v
+        torque = (
+            view.robot.gravity_torque(q)
+            - self.damping[view.name] @ v
+            - virtual_force_feedback(view)
+        )
+        if view.reference is not None:  # the leader, eq. 11
+            torque -= self.leader_stiffness @ (q - view.reference.position)
+        return ControlOutput(torque)
+
+    def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float:
+        """V of eq. 16 (J), each edge counted once."""
+        graph = self.graph
+        leader_error = states[graph.leader].q - self.reference.sample(time).position
+        value = 0.5 * leader_error @ self.leader_stiffness @ leader_error
+        for name, robot in graph.robots.items():
+            v = states[name].v
+            value += 0.5 * v @ robot.mass_matrix(states[name].q) @ v
+        for index, edge in enumerate(graph.edges):
+            robot_i, robot_j = graph.edge_robots(index)
+            residual = edge.constraint.residual(robot_i, states[edge.i].q, robot_j, states[edge.j].q)
+            value += 0.5 * residual @ graph.edge_gain(index) @ residual
+        return float(value)

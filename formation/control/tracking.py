@@ -1,0 +1,158 @@
+"""Formation tracking with reference propagation down a tree (Section IV, eqs. 28-35).
+
+Leader:
+    q̇_Lp = q̇_Ld − λ Δq_L                                         (28)
+    q̇_Lr = q̇_Lp − β_L J_Lᵀ Δf_L                                  (29)
+    s_L  = q̇_L − q̇_Lr                                            (30)
+    u_L  = G_L + H_L q̈_Lr + C_L q̇_Lr − B_L s_L − K_L J_Lᵀ Δf_L     (30, second)
+
+Follower i with parent l = l(i):
+    q̇_ip = −J_il⁺ J_li (q̇_lp + ε_i J_liᵀ Δf_il)                  (32, bracketed as 46)
+    q̇_ir = q̇_ip − β_i J_iᵀ Δf_i                                  (33)
+    s_i  = q̇_i − q̇_ir                                            (34)
+    u_i  = G_i + H_i q̈_ir + C_i q̇_ir − B_i s_i − K_i J_iᵀ Δf_i     (35)
+
+``J_iᵀ Δf_i = Σ_j J_ijᵀ Δf_ij`` and ``K_i J_iᵀ Δf_i = Σ_j J_ijᵀ K_ij Δf_ij``.
+
+The nominal acceleration q̈_r is the exact time derivative of q̇_r along the
+measured motion (no finite difference): with ``ḟ = J_ij q̇_i + J_ji q̇_j``,
+
+    d/dt (J_iᵀ Δf_i) = Σ_j (J̇_ijᵀ Δf_ij + J_ijᵀ ḟ_ij)
+    q̈_Lp = q̈_Ld − λ (q̇_L − q̇_Ld)
+    q̈_ip = −Ṗ w − P ẇ,   P = J_il⁺ J_li,   w = q̇_lp + ε_i J_liᵀ Δf_il,
+           Ṗ = (d/dt J_il⁺) J_li + J_il⁺ J̇_li,   ẇ = q̈_lp + ε_i (J̇_liᵀ Δf_il + J_liᵀ ḟ_il)
+
+where ``q̈_lp`` is the parent's propagated acceleration, sent with ``q̇_lp`` in
+its :class:`ReferenceMessage`. The follower evaluates its parent's Jacobian
+``J_li`` and its rate from the parent's model and measured state, which it has
+as a neighbour: everything stays one hop.
+
+Theorem 2 (asymptotic tracking) holds for this law with instant propagation;
+its proof needs J_il of full row rank and, for the β and ε terms to be
+dissipative, scalar edge gains (matrix gains are accepted but outside the proof).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..errors import GainError
+from ..gains import gain_matrix
+from ..graph import FormationGraph
+from ..linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
+from ..reference import LeaderReference
+from .base import (
+    ControlOutput,
+    FormationController,
+    LocalView,
+    ReferenceMessage,
+    per_robot_gains,
+    per_robot_scalars,
+)
+
+
+class FormationTracking(FormationController):
+    """Tracking with instant reference propagation (eqs. 28-35) on a tree.
+
+    Args:
+        graph: a tree rooted at the leader.
+        reference: the leader's desired trajectory.
+        damping: ``B_i`` (N·m·s/rad), for all robots or a mapping by name.
+        lam: ``λ_L`` (1/s), the leader's position-error rate in eq. 28.
+        beta: ``β_i`` (rad/s per unit of ``J_iᵀ Δf_i``) of eqs. 29/33, for all or per robot.
+        epsilon: ``ε_i`` of eq. 32/46, for all or per follower.
+        pinv_damping: μ of the damped pseudo-inverse ``J_il⁺`` (0: exact inverse,
+            which needs J_il of full row rank).
+
+    Raises:
+        NotATreeError: the graph has a cycle.
+        GainError: a gain is not positive (definite), or per-robot gains miss a robot.
+    """
+
+    propagates_reference = True
+    message_delay = 0
+
+    def __init__(
+        self,
+        graph: FormationGraph,
+        reference: LeaderReference,
+        *,
+        damping: ArrayLike | Mapping[str, ArrayLike],
+        lam: float,
+        beta: float | Mapping[str, float],
+        epsilon: float | Mapping[str, float],
+        pinv_damping: float = 0.0,
+    ) -> None:
+        graph.require_tree("formation tracking with reference propagation")
+        super().__init__(graph, reference)
+        self.damping = per_robot_gains(graph, damping, "damping B")
+        leader = graph.robots[graph.leader]
+        self.lam = gain_matrix(lam, leader.n, "lambda (leader convergence rate)")
+        self.beta = per_robot_scalars(graph, beta, "beta")
+        if isinstance(epsilon, Mapping):
+            epsilon = {graph.leader: 1.0, **epsilon}  # the leader has no ε
+        self.epsilon = per_robot_scalars(graph, epsilon, "epsilon")
+        if pinv_damping < 0.0 or not np.isfinite(pinv_damping):
+            raise GainError(f"pinv_damping must be >= 0, got {pinv_damping!r}")
+        self.pinv_damping = float(pinv_damping)
+
+    def control(self, view: LocalView) -> ControlOutput:
+        robot, q, v = view.robot, view.state.q, view.state.v
+
+        # Virtual-force terms over all neighbours, and their time derivative.
+        direction = np.zeros(robot.n)  # J_iᵀ Δf_i
+        direction_rate = np.zeros(robot.n)  # d/dt J_iᵀ Δf_i
+        feedback = np.zeros(robot.n)  # K_i J_iᵀ Δf_i
+        parent_terms = None
+        for link in view.links:
+            terms = view.edge_terms(link)
+            direction += terms.own_jacobian.T @ terms.residual
+            direction_rate += terms.own_jacobian_rate.T @ terms.residual + terms.own_jacobian.T @ terms.rate
+            feedback += terms.own_jacobian.T @ (link.gain @ terms.residual)
+            if link is view.parent:
+                parent_terms = terms
+
+        if view.reference is not None:  # the leader, eq. 28
+            ref = view.reference
+            velocity_p = ref.velocity - self.lam @ (q - ref.position)
+            acceleration_p = ref.acceleration - self.lam @ (v - ref.velocity)
+        else:  # a follower, eq. 32 bracketed as eq. 46
+            velocity_p, acceleration_p = self._propagate(view, parent_terms)
+
+        beta = self.beta[view.name]
+        velocity_r = velocity_p - beta * direction  # eqs. 29, 33
+        acceleration_r = acceleration_p - beta * direction_rate
+        s = v - velocity_r  # eqs. 30, 34
+        torque = (
+            robot.gravity_torque(q)
+            + robot.mass_matrix(q) @ acceleration_r
+            + robot.coriolis_matrix(q, v) @ velocity_r
+            - self.damping[view.name] @ s
+            - feedback
+        )  # eqs. 30, 35
+        return ControlOutput(torque, ReferenceMessage(velocity_p, acceleration_p))
+
+    def _propagate(self, view: LocalView, terms) -> tuple[np.ndarray, np.ndarray]:
+        """The propagated velocity ``q̇_ip`` (eq. 32/46) and acceleration ``q̈_ip``."""
+        if view.message is None or terms is None:
+            raise RuntimeError(
+                f"robot {view.name!r} needs its parent's reference message; the simulator must "
+                "evaluate robots in the graph's top-down order"
+            )
+        epsilon = self.epsilon[view.name]
+        mu = self.pinv_damping
+        j_own, j_parent = terms.own_jacobian, terms.other_jacobian
+        pinv = damped_pseudo_inverse(j_own, mu)
+        pinv_rate = damped_pseudo_inverse_rate(j_own, terms.own_jacobian_rate, mu)
+        w = view.message.propagated_velocity + epsilon * j_parent.T @ terms.residual
+        w_rate = view.message.propagated_acceleration + epsilon * (
+            terms.other_jacobian_rate.T @ terms.residual + j_parent.T @ terms.rate
+        )
+        projector = pinv @ j_parent
+        projector_rate = pinv_rate @ j_parent + pinv @ terms.other_jacobian_rate
+        velocity_p = -projector @ w
+        acceleration_p = -projector_rate @ w - projector @ w_rate
+        return velocity_p, acceleration_p

@@ -1,0 +1,61 @@
+"""Exceptions of the toolkit: one base class, one subclass per kind of mistake.
+
+Every message names the offending item and, where there is a finite set of
+valid choices, lists them, so that a user can fix the input without reading
+the source.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class FormationError(Exception):
+    """Base class of every error raised by :mod:`formation` for bad input."""
+
+
+class RobotModelError(FormationError):
+    """A URDF cannot be loaded or describes a robot the toolkit cannot use."""
+
+
+class UnknownFrameError(FormationError):
+    """A frame name that the robot's model does not have."""
+
+
+class UnknownRobotError(FormationError):
+    """A robot name that is not part of the formation."""
+
+
+class DuplicateEdgeError(FormationError):
+    """Two edges join the same pair of robots (or an edge joins a robot to itself)."""
+
+
+class DisconnectedGraphError(FormationError):
+    """Some robots cannot be reached from the leader through the edges."""
+
+
+class NotATreeError(FormationError):
+    """A controller that needs a tree (reference propagation) was given a graph with a cycle."""
+
+
+class ConstraintDimensionError(FormationError):
+    """A constraint does not fit the robots it joins (joint counts, frame sizes, axes)."""
+
+
+class GainError(FormationError):
+    """A gain is not of the expected shape, or is not symmetric positive definite."""
+
+
+class LeaderReferenceError(FormationError):
+    """A leader reference is malformed (wrong length, non-increasing waypoint times, ...)."""
+
+
+class SimulationSettingsError(FormationError):
+    """Non-positive durations or periods, an unknown integrator, ..."""
+
+
+def list_choices(choices: Iterable[object]) -> str:
+    """Format valid choices for an error message: ``'a', 'b', 'c'``."""
+    return ", ".join(repr(c) for c in choices)
+
+

@@ -1,0 +1,57 @@
+"""The paper's Section VI setup, built in code: five 2-DOF planar arms in the tree of Fig. 1.
+
+Robot 1 leads, with children 2 and 3; robot 2 has children 4 and 5. Every edge
+is the synchronisation ``q_i − q_j = 0`` (eq. 47); the leader follows eq. 48.
+The arms stand in a row along the world's y axis, 0.5 m apart, each moving in
+its own vertical x-z plane.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from .constraints import JointSynchronization
+from .graph import Edge, FormationGraph
+from .robot import ROBOTS_DIR, Robot, placement
+
+PLANAR_2DOF_URDF = ROBOTS_DIR / "planar_2dof.urdf"
+
+#: The tree of Fig. 1 as (parent, child) pairs.
+SECTION6_TREE = (("1", "2"), ("1", "3"), ("2", "4"), ("2", "5"))
+
+#: Gains used for Section VI (see :func:`section6_gains`).
+SECTION6_GAINS: Mapping[str, float] = {
+    "damping": 2.0,  # B_i, N·m·s/rad
+    "lam": 10.0,  # λ_L, 1/s
+    "beta": 5.0,  # β_i, 1/s
+    "epsilon": 10.0,  # ε_i, 1/s
+    "edge_gain": 20.0,  # K_ij, N·m/rad
+}
+
+
+def planar_arms(count: int = 5, spacing: float = 0.5, *, load_visuals: bool = False) -> list[Robot]:
+    """``count`` copies of ``robots/planar_2dof.urdf`` named "1".."count", ``spacing`` m apart along y."""
+    return [
+        Robot.from_urdf(
+            str(k + 1),
+            PLANAR_2DOF_URDF,
+            placement(xyz=(0.0, spacing * k, 0.0)),
+            load_visuals=load_visuals,
+        )
+        for k in range(count)
+    ]
+
+
+def section6_graph(edge_gain: float = SECTION6_GAINS["edge_gain"], *, load_visuals: bool = False) -> FormationGraph:
+    """The five arms of Section VI joined by synchronisation constraints in the tree of Fig. 1."""
+    edges = [Edge(parent, child, JointSynchronization(), edge_gain) for parent, child in SECTION6_TREE]
+    return FormationGraph(planar_arms(5, load_visuals=load_visuals), edges, leader="1")
+
+
+def at_rest(graph: FormationGraph, q: Mapping[str, np.ndarray] | None = None):
+    """Initial states: the given positions (default 0), all velocities 0."""
+    from .simulation import initial_states
+
+    return initial_states(graph, q)

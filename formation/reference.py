@@ -1,0 +1,165 @@
+"""Leader references ``(q_Ld(t), q̇_Ld(t), q̈_Ld(t))``: only the leader knows them.
+
+* :class:`ConstantReference`: the regulation goal ``q_Ld`` (Section III).
+* :class:`SinusoidReference`: ``q_Ld = offset + amplitude sin(2π f t + phase)``
+  per joint; the paper's eq. 48 is offset π/4, amplitude π/3,
+  f = 0.5 Hz (``sin(π t)``).
+* :class:`WaypointReference`: a smooth path through joint waypoints, one
+  minimum-jerk quintic per segment (zero velocity and acceleration at every
+  waypoint, so position, velocity and acceleration are continuous).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .errors import LeaderReferenceError
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """The leader's desired motion at one instant; each shape (n_L,)."""
+
+    position: np.ndarray  #: q_Ld, rad
+    velocity: np.ndarray  #: q̇_Ld, rad/s
+    acceleration: np.ndarray  #: q̈_Ld, rad/s²
+
+
+class LeaderReference(ABC):
+    """A desired joint trajectory of the leader."""
+
+    @property
+    @abstractmethod
+    def size(self) -> int:
+        """Number of joints n_L the reference is for."""
+
+    @abstractmethod
+    def sample(self, t: float) -> ReferenceSample:
+        """The desired position, velocity and acceleration at time ``t`` (s)."""
+
+
+def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    if array.ndim != 1 or not np.all(np.isfinite(array)):
+        raise LeaderReferenceError(f"{name}: expected a finite vector, got {value!r}")
+    if size is not None and array.shape[0] not in (1, size):
+        raise LeaderReferenceError(f"{name}: expected 1 or {size} entries, got {array.shape[0]}")
+    if size is not None and array.shape[0] == 1:
+        array = np.full(size, array[0])
+    return array
+
+
+class ConstantReference(LeaderReference):
+    """A constant goal ``q_Ld`` (rad), for formation regulation."""
+
+    def __init__(self, position: ArrayLike) -> None:
+        self._position = _vector(position, "constant reference position")
+        zero = np.zeros_like(self._position)
+        self._sample = ReferenceSample(self._position, zero, zero)
+
+    @property
+    def size(self) -> int:
+        return self._position.shape[0]
+
+    def sample(self, t: float) -> ReferenceSample:
+        return self._sample
+
+
+class SinusoidReference(LeaderReference):
+    """``q_Ld(t) = offset + amplitude · sin(2π · frequency · t + phase)``, per joint.
+
+    Args:
+        offset: rad, one per joint (or one for all joints with ``size``).
+        amplitude: rad.
+        frequency: Hz (the paper's ``sin(π t)`` is 0.5 Hz).
+        phase: rad.
+        size: number of joints, when every argument is a scalar.
+    """
+
+    def __init__(
+        self,
+        offset: ArrayLike,
+        amplitude: ArrayLike,
+        frequency: ArrayLike,
+        phase: ArrayLike = 0.0,
+        size: int | None = None,
+    ) -> None:
+        lengths = [np.size(v) for v in (offset, amplitude, frequency, phase)]
+        n = size if size is not None else max(lengths)
+        self.offset = _vector(offset, "sinusoid offset", n)
+        self.amplitude = _vector(amplitude, "sinusoid amplitude", n)
+        self.frequency = _vector(frequency, "sinusoid frequency", n)
+        self.phase = _vector(phase, "sinusoid phase", n)
+        if np.any(self.frequency < 0.0):
+            raise LeaderReferenceError(f"sinusoid frequency must be >= 0 Hz, got {frequency!r}")
+        self._omega = 2.0 * np.pi * self.frequency
+
+    @classmethod
+    def paper(cls, size: int = 2) -> "SinusoidReference":
+        """Eq. 48: ``θ(t) = π/4 + (π/3) sin(π t)`` on every joint."""
+        return cls(offset=np.pi / 4, amplitude=np.pi / 3, frequency=0.5, size=size)
+
+    @property
+    def size(self) -> int:
+        return self.offset.shape[0]
+
+    def sample(self, t: float) -> ReferenceSample:
+        angle = self._omega * t + self.phase
+        s, c = np.sin(angle), np.cos(angle)
+        return ReferenceSample(
+            self.offset + self.amplitude * s,
+            self.amplitude * self._omega * c,
+            -self.amplitude * self._omega**2 * s,
+        )
+
+
+class WaypointReference(LeaderReference):
+    """A smooth joint path through waypoints ``positions[k]`` reached at ``times[k]``.
+
+    Between waypoints the path is the minimum-jerk quintic
+    ``p = p_k + (p_{k+1} − p_k)(10τ³ − 15τ⁴ + 6τ⁵)``, τ = (t − t_k)/(t_{k+1} − t_k),
+    which starts and ends at rest; before the first time it holds the first
+    waypoint, after the last time the last one.
+
+    Args:
+        times: strictly increasing, s, shape (K,).
+        positions: rad, shape (K, n).
+    """
+
+    def __init__(self, times: ArrayLike, positions: ArrayLike) -> None:
+        self.times = np.asarray(times, dtype=float)
+        self.positions = np.asarray(positions, dtype=float)
+        if self.times.ndim != 1 or self.times.shape[0] < 1:
+            raise LeaderReferenceError(f"waypoint times must be a non-empty list, got {times!r}")
+        if self.positions.ndim != 2 or self.positions.shape[0] != self.times.shape[0]:
+            raise LeaderReferenceError(
+                f"waypoints need one position vector per time: {self.times.shape[0]} times, "
+                f"positions of shape {self.positions.shape}"
+            )
+        if np.any(np.diff(self.times) <= 0.0):
+            raise LeaderReferenceError(f"waypoint times must be strictly increasing, got {times!r}")
+        if not (np.all(np.isfinite(self.times)) and np.all(np.isfinite(self.positions))):
+            raise LeaderReferenceError("waypoint times and positions must be finite")
+
+    @property
+    def size(self) -> int:
+        return self.positions.shape[1]
+
+    def sample(self, t: float) -> ReferenceSample:
+        zero = np.zeros(self.size)
+        if t <= self.times[0]:
+            return ReferenceSample(self.positions[0].copy(), zero, zero.copy())
+        if t >= self.times[-1]:
+            return ReferenceSample(self.positions[-1].copy(), zero, zero.copy())
+        k = int(np.searchsorted(self.times, t, side="right")) - 1
+        duration = self.times[k + 1] - self.times[k]
+        tau = (t - self.times[k]) / duration
+        step = self.positions[k + 1] - self.positions[k]
+        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        d_shape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
+        dd_shape = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
+        return ReferenceSample(self.positions[k] + step * shape, step * d_shape, step * dd_shape)

@@ -1,0 +1,160 @@
+"""`SimulationResult`: every time series of one run, time on axis 0.
+
+Axis order (as in python-control's time responses, but time first):
+``q[name]`` is (K, n_i); ``residual[edge]`` is (K, m_e); ``time`` is (K,).
+Robots may have different n_i, so per-robot arrays live in dictionaries keyed
+by robot name, per-edge arrays in dictionaries keyed by edge name ``"i-j"``.
+Sample k holds the state at ``time[k]`` and the torque applied on
+``[time[k], time[k] + Δt)`` (zero-order hold).
+
+Saved as ``.npz`` with these array names:
+
+====================================  ===============  ==========
+name                                  shape            unit
+====================================  ===============  ==========
+``time``                              (K,)             s
+``q/<robot>``                         (K, n_i)         rad
+``v/<robot>``                         (K, n_i)         rad/s
+``u/<robot>``                         (K, n_i)         N·m
+``residual/<edge>``                   (K, m_e)         constraint unit (rad, m)
+``leader_reference``                  (K, n_L)         rad (q_Ld)
+``leader_velocity_reference``         (K, n_L)         rad/s (q̇_Ld)
+``leader_error``                      (K, n_L)         rad (q_L − q_Ld)
+``leader_velocity_error``             (K, n_L)         rad/s (q̇_L − q̇_Ld)
+``lyapunov``                          (K,)             J (regulation only)
+====================================  ===============  ==========
+
+plus ``meta``, a JSON string with the robot, edge and leader names, the
+settings and the run's status.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class SimulationResult:
+    """The recorded run.
+
+    Attributes:
+        time: sample times, (K,), s.
+        q, v, u: per robot, (K, n_i): positions (rad), velocities (rad/s), torques (N·m).
+        residual: per edge ``"i-j"``, (K, m_e): the virtual force ``Δf_e``.
+        leader: the leader's name.
+        leader_reference, leader_velocity_reference: ``q_Ld``, ``q̇_Ld``, (K, n_L).
+        leader_error, leader_velocity_error: ``q_L − q_Ld``, ``q̇_L − q̇_Ld``, (K, n_L).
+        lyapunov: V(t) of eq. 16 for regulation, (K,), J; ``None`` otherwise.
+        status: ``"completed"``, ``"diverged"`` or ``"interrupted"``.
+        stop_reason: why the run stopped early (empty when completed).
+        settings: the simulation settings and controller, as plain values.
+    """
+
+    time: np.ndarray
+    q: dict[str, np.ndarray]
+    v: dict[str, np.ndarray]
+    u: dict[str, np.ndarray]
+    residual: dict[str, np.ndarray]
+    leader: str
+    leader_reference: np.ndarray
+    leader_velocity_reference: np.ndarray
+    leader_error: np.ndarray
+    leader_velocity_error: np.ndarray
+    lyapunov: np.ndarray | None = None
+    status: str = "completed"
+    stop_reason: str = ""
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        return tuple(self.q)
+
+    @property
+    def edge_names(self) -> tuple[str, ...]:
+        return tuple(self.residual)
+
+    @property
+    def completed(self) -> bool:
+        return self.status == "completed"
+
+    def window(self, last_seconds: float) -> slice:
+        """The samples of the final ``last_seconds`` of the run."""
+        if len(self.time) == 0:
+            return slice(0, 0)
+        start = int(np.searchsorted(self.time, self.time[-1] - last_seconds, side="left"))
+        return slice(start, len(self.time))
+
+    def max_leader_error(self, last_seconds: float | None = None) -> float:
+        """max over the window of the leader's largest joint error |q_L − q_Ld|, rad."""
+        window = slice(None) if last_seconds is None else self.window(last_seconds)
+        return float(np.max(np.abs(self.leader_error[window]), initial=0.0))
+
+    def max_formation_error(self, edge: str | None = None, last_seconds: float | None = None) -> float:
+        """max over the window of |Δf_e| (largest row), of one edge or of all edges."""
+        window = slice(None) if last_seconds is None else self.window(last_seconds)
+        edges = self.edge_names if edge is None else (edge,)
+        return max((float(np.max(np.abs(self.residual[e][window]), initial=0.0)) for e in edges), default=0.0)
+
+    def lyapunov_max_increase(self) -> float | None:
+        """Largest ``V(t_{k+1}) − V(t_k)`` over the run (J); ≤ 0 when V never increases."""
+        if self.lyapunov is None or len(self.lyapunov) < 2:
+            return None
+        return float(np.max(np.diff(self.lyapunov)))
+
+    # -- files --------------------------------------------------------------------------
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every time series under its documented ``.npz`` name."""
+        out: dict[str, np.ndarray] = {"time": self.time}
+        for prefix, table in (("q", self.q), ("v", self.v), ("u", self.u), ("residual", self.residual)):
+            for key, array in table.items():
+                out[f"{prefix}/{key}"] = array
+        out["leader_reference"] = self.leader_reference
+        out["leader_velocity_reference"] = self.leader_velocity_reference
+        out["leader_error"] = self.leader_error
+        out["leader_velocity_error"] = self.leader_velocity_error
+        if self.lyapunov is not None:
+            out["lyapunov"] = self.lyapunov
+        return out
+
+    def meta(self) -> dict:
+        return {
+            "robots": list(self.robot_names),
+            "edges": list(self.edge_names),
+            "leader": self.leader,
+            "status": self.status,
+            "stop_reason": self.stop_reason,
+            "settings": self.settings,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result as a ``.npz`` file (uncompressed, so partial runs save fast)."""
+        path = Path(path)
+        np.savez(path, meta=np.array(json.dumps(self.meta())), **self.arrays())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "SimulationResult":
+        with np.load(Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            table = lambda prefix, keys: {k: data[f"{prefix}/{k}"] for k in keys}  # noqa: E731
+            return cls(
+                time=data["time"],
+                q=table("q", meta["robots"]),
+                v=table("v", meta["robots"]),
+                u=table("u", meta["robots"]),
+                residual=table("residual", meta["edges"]),
+                leader=meta["leader"],
+                leader_reference=data["leader_reference"],
+                leader_velocity_reference=data["leader_velocity_reference"],
+                leader_error=data["leader_error"],
+                leader_velocity_error=data["leader_velocity_error"],
+                lyapunov=data["lyapunov"] if "lyapunov" in data.files else None,
+                status=meta["status"],
+                stop_reason=meta["stop_reason"],
+                settings=meta["settings"],
+            )

@@ -1,0 +1,233 @@
+"""`Robot`: one fixed-base manipulator, its dynamics and its kinematics in the world frame.
+
+A robot is a named Pinocchio model with its own ``pin.Data`` and a base
+placement ``world_T_base``. Pinocchio works in the base frame; this class
+applies the base placement so that everything it returns about frames is in
+the world frame, and it turns gravity into the base frame so that a tilted or
+upside-down base has the right gravity torque.
+
+Dynamics are the paper's eq. 1, ``H(q) q̈ + C(q, q̇) q̇ + G(q) = u``:
+``H`` from CRBA (symmetrised: Pinocchio fills the upper triangle only),
+``C`` from ``computeCoriolisMatrix`` (Ḣ − 2C is skew-symmetric, i.e. the
+paper's ``½Ḣ + S``), ``G`` from ``computeGeneralizedGravity`` and forward
+dynamics from ABA.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+
+from .errors import RobotModelError, UnknownFrameError, list_choices
+
+#: Gravity in the world frame, m/s².
+WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)) -> pin.SE3:
+    """Rigid placement from a translation (m) and roll-pitch-yaw angles (rad), URDF convention."""
+    rotation = pin.rpy.rpyToMatrix(*np.asarray(rpy, dtype=float))
+    return pin.SE3(rotation, np.asarray(xyz, dtype=float))
+
+
+class Robot:
+    """A named fixed-base manipulator.
+
+    Attributes:
+        name: the robot's name in the formation.
+        model: its ``pin.Model`` (a private copy: gravity is set per robot).
+        data: its ``pin.Data``, scratch space for every call below.
+        base_placement: ``world_T_base``, the base frame in the world frame.
+        visual_model: the URDF's visual geometry, if it was loaded.
+        urdf_path: where the model came from, if from a file.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        model: pin.Model,
+        base_placement: pin.SE3 | None = None,
+        *,
+        visual_model: pin.GeometryModel | None = None,
+        urdf_path: Path | None = None,
+        package_dirs: Sequence[str] = (),
+    ) -> None:
+        if not isinstance(name, str) or not name:
+            raise RobotModelError(f"a robot needs a non-empty name, got {name!r}")
+        self.name = name
+        self.model = pin.Model(model)
+        self.base_placement = pin.SE3.Identity() if base_placement is None else pin.SE3(base_placement)
+        self.visual_model = visual_model
+        self.urdf_path = urdf_path
+        self.package_dirs = tuple(package_dirs)
+        self._check_model()
+        # Pinocchio expresses gravity in the model's (base) frame.
+        self.model.gravity.linear = self.base_placement.rotation.T @ WORLD_GRAVITY
+        self.data = self.model.createData()
+        self._rotation = self.base_placement.rotation.copy()
+        self._translation = self.base_placement.translation.copy()
+
+    @classmethod
+    def from_urdf(
+        cls,
+        name: str,
+        urdf_path: str | Path,
+        base_placement: pin.SE3 | None = None,
+        *,
+        package_dirs: Sequence[str | Path] = (),
+        load_visuals: bool = False,
+    ) -> "Robot":
+        """Load a fixed-base robot from a URDF file.
+
+        Args:
+            name: the robot's name in the formation.
+            urdf_path: the URDF file.
+            base_placement: ``world_T_base``; identity if omitted.
+            package_dirs: where ``package://`` mesh URIs are looked up (visuals only).
+            load_visuals: also load the visual geometry (for the browser view).
+
+        Raises:
+            RobotModelError: the file is missing or cannot be parsed, or the
+                robot has joints the toolkit does not support.
+        """
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise RobotModelError(f"robot {name!r}: URDF file not found: {path}")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as error:
+            raise RobotModelError(f"robot {name!r}: cannot parse URDF {path}: {error}") from None
+        visual_model = None
+        dirs = [str(d) for d in package_dirs]
+        if load_visuals:
+            try:
+                visual_model = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, dirs)
+            except (RuntimeError, ValueError) as error:
+                raise RobotModelError(
+                    f"robot {name!r}: cannot load the visual geometry of {path}: {error}"
+                ) from None
+        return cls(name, model, base_placement, visual_model=visual_model, urdf_path=path, package_dirs=dirs)
+
+    def _check_model(self) -> None:
+        if self.model.nv == 0:
+            raise RobotModelError(f"robot {self.name!r}: the model has no moving joint")
+        unsupported = [
+            self.model.names[j]
+            for j in range(1, self.model.njoints)
+            if self.model.joints[j].nq != self.model.joints[j].nv
+        ]
+        if unsupported:
+            raise RobotModelError(
+                f"robot {self.name!r}: joints {list_choices(unsupported)} have nq != nv "
+                "(continuous, spherical or floating joints); only revolute and prismatic "
+                "joints are supported"
+            )
+
+    # -- sizes and limits -------------------------------------------------------------
+
+    @property
+    def n(self) -> int:
+        """Number of joints (degrees of freedom)."""
+        return self.model.nv
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(self.model.names[1:])
+
+    @property
+    def effort_limit(self) -> np.ndarray:
+        """Joint torque limits from the URDF, N·m (or N), shape (n,)."""
+        return np.asarray(self.model.effortLimit, dtype=float).copy()
+
+    @property
+    def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper joint limits from the URDF, rad (or m), each shape (n,)."""
+        return (
+            np.asarray(self.model.lowerPositionLimit, dtype=float).copy(),
+            np.asarray(self.model.upperPositionLimit, dtype=float).copy(),
+        )
+
+    @property
+    def frame_names(self) -> tuple[str, ...]:
+        return tuple(frame.name for frame in self.model.frames)
+
+    def frame_id(self, frame: str) -> int:
+        """Index of a named frame; the error lists the valid names."""
+        if not self.model.existFrame(frame):
+            raise UnknownFrameError(
+                f"robot {self.name!r} has no frame {frame!r}; valid frames: "
+                f"{list_choices(self.frame_names)}"
+            )
+        return self.model.getFrameId(frame)
+
+    # -- dynamics (eq. 1) -------------------------------------------------------------
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia ``H(q)``, shape (n, n), kg·m² (CRBA, symmetrised)."""
+        upper = pin.crba(self.model, self.data, q)
+        return np.triu(upper) + np.triu(upper, 1).T
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""
+        return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """Generalised gravity ``G(q)``, shape (n,), N·m, for gravity in the world's −z."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Joint accelerations ``q̈ = H⁻¹ (u − C q̇ − G)``, shape (n,), by ABA."""
+        return pin.aba(self.model, self.data, q, v, u).copy()
+
+    # -- kinematics in the world frame ------------------------------------------------
+
+    def frame_placement(self, q: np.ndarray, frame: str | int) -> pin.SE3:
+        """``world_T_frame`` at configuration ``q``."""
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.base_placement * self.data.oMf[fid]
+
+    def frame_position(self, q: np.ndarray, frame: str | int) -> np.ndarray:
+        """Position of a frame's origin in the world frame, shape (3,), m."""
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self._rotation @ self.data.oMf[fid].translation + self._translation
+
+    def frame_jacobian(self, q: np.ndarray, frame: str | int) -> np.ndarray:
+        """World-aligned Jacobian of a frame, shape (6, n): rows 0-2 ``∂p/∂q`` (world), 3-5 angular."""
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        jacobian = pin.computeFrameJacobian(
+            self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        return self._rotate_rows(jacobian)
+
+    def frame_jacobian_time_variation(
+        self, q: np.ndarray, v: np.ndarray, frame: str | int
+    ) -> np.ndarray:
+        """Time derivative of :meth:`frame_jacobian` along ``q̇ = v``, shape (6, n)."""
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        pin.computeJointJacobiansTimeVariation(self.model, self.data, q, v)
+        pin.updateFramePlacements(self.model, self.data)
+        rate = pin.getFrameJacobianTimeVariation(
+            self.model, self.data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        return self._rotate_rows(rate)
+
+    def _rotate_rows(self, jacobian: np.ndarray) -> np.ndarray:
+        # The base is fixed, so rotating base-aligned rows into the world frame
+        # commutes with differentiation in time.
+        out = np.empty_like(jacobian)
+        out[:3] = self._rotation @ jacobian[:3]
+        out[3:] = self._rotation @ jacobian[3:]
+        return out
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, n={self.n}, model={self.model.name!r})"
+
+
+#: The project's own URDFs (``robots/`` beside the package in a checkout or editable install).
+ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"

@@ -1,0 +1,336 @@
+"""The sampled-data simulation: controllers at a fixed period, the plant by ABA in between.
+
+At each control sample ``t_k = k Δt`` every robot computes its torque from its
+local view; the torques are held (zero-order hold) while each robot's plant
+``q̈ = ABA(q, q̇, u)`` is integrated with a fixed step ``h ≤ Δt`` (``Δt`` a
+whole multiple of ``h``). The plants are independent: robots interact only
+through their controllers, as in the paper.
+
+:func:`control_step` is where the local views are wired together: in the
+graph's top-down order within the sample for instant propagation, with the
+parent's message from the previous sample for delayed propagation (eq. 46).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .control.base import FormationController, ReferenceMessage, RobotState, local_view
+from .errors import SimulationSettingsError, list_choices
+from .graph import FormationGraph
+from .results import SimulationResult
+from .robot import Robot
+
+INTEGRATORS = ("rk4", "semi_implicit_euler")
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """How a run is sampled and integrated.
+
+    Attributes:
+        duration: s, > 0.
+        control_period: Δt, s, > 0: the controllers' sampling period.
+        integration_step: h, s, ``0 < h ≤ Δt`` with Δt/h a whole number;
+            ``None`` means h = Δt.
+        integrator: ``"rk4"`` (classical 4th order) or ``"semi_implicit_euler"``.
+        saturate_torques: clip torques to the URDF's effort limits.
+        state_limit: stop as diverged when any |q| (rad) or |q̇| (rad/s)
+            exceeds this; ``None``: only non-finite states stop a run.
+        record_every: keep every k-th control sample (1 keeps all).
+    """
+
+    duration: float
+    control_period: float
+    integration_step: float | None = None
+    integrator: str = "rk4"
+    saturate_torques: bool = False
+    state_limit: float | None = 1e3
+    record_every: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("duration", "control_period"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise SimulationSettingsError(f"{name} must be a positive number of seconds, got {value!r}")
+        step = self.step
+        if not (np.isfinite(step) and 0 < step <= self.control_period * (1 + 1e-12)):
+            raise SimulationSettingsError(
+                f"integration_step must be in (0, control_period = {self.control_period}], got {step!r}"
+            )
+        ratio = self.control_period / step
+        if abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise SimulationSettingsError(
+                f"control_period ({self.control_period} s) must be a whole multiple of "
+                f"integration_step ({step} s)"
+            )
+        if self.integrator not in INTEGRATORS:
+            raise SimulationSettingsError(
+                f"unknown integrator {self.integrator!r}; valid: {list_choices(INTEGRATORS)}"
+            )
+        if not (isinstance(self.record_every, int) and self.record_every >= 1):
+            raise SimulationSettingsError(f"record_every must be a positive integer, got {self.record_every!r}")
+        if self.state_limit is not None and not (self.state_limit > 0):
+            raise SimulationSettingsError(f"state_limit must be positive or None, got {self.state_limit!r}")
+
+    @property
+    def step(self) -> float:
+        """The integration step h, s."""
+        return self.control_period if self.integration_step is None else float(self.integration_step)
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period / self.step))
+
+    @property
+    def samples(self) -> int:
+        """Number of control periods in the run."""
+        return int(round(self.duration / self.control_period))
+
+
+#: ``observer(k, t, states, torques)`` is called after each control sample.
+Observer = Callable[[int, float, Mapping[str, RobotState], Mapping[str, np.ndarray]], None]
+
+
+def control_step(
+    controller: FormationController,
+    states: Mapping[str, RobotState],
+    time: float,
+    previous_messages: Mapping[str, ReferenceMessage] | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, ReferenceMessage]]:
+    """Every robot's torque at one sample, each from its own local view.
+
+    Args:
+        controller: the formation controller.
+        states: every robot's measured state at ``time``.
+        time: s.
+        previous_messages: the messages sent at the previous sample (delayed
+            propagation); ``None`` at the first sample, where each child uses
+            its parent's first message (the buffer's seed).
+
+    Returns:
+        ``(torques, messages)``: per robot, the torque (n_i,) and, for tracking,
+        the message it sends to its children at this sample.
+    """
+    graph = controller.graph
+    reference = controller.reference.sample(time)
+    torques: dict[str, np.ndarray] = {}
+    messages: dict[str, ReferenceMessage] = {}
+    if not controller.propagates_reference:
+        for name in graph.robot_names:
+            view = local_view(
+                graph, name, states, time, reference=reference if name == graph.leader else None
+            )
+            torques[name] = controller.control(view).torque
+        return torques, messages
+
+    delayed = controller.message_delay > 0 and previous_messages is not None
+    for name in graph.order:  # parents before children
+        parent = graph.parent(name)
+        incoming = None
+        if parent is not None:
+            incoming = previous_messages[parent] if delayed else messages[parent]
+        view = local_view(
+            graph,
+            name,
+            states,
+            time,
+            parent=parent,
+            message=incoming,
+            reference=reference if parent is None else None,
+        )
+        output = controller.control(view)
+        torques[name] = output.torque
+        messages[name] = output.message
+    return torques, messages
+
+
+def _integrate(robot: Robot, q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float, steps: int, method: str):
+    """Integrate one robot's plant over ``steps`` steps of ``h`` with the torque ``u`` held."""
+    for _ in range(steps):
+        if method == "rk4":
+            a1 = robot.forward_dynamics(q, v, u)
+            q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
+            a2 = robot.forward_dynamics(q2, v2, u)
+            q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
+            a3 = robot.forward_dynamics(q3, v3, u)
+            q4, v4 = q + h * v3, v + h * a3
+            a4 = robot.forward_dynamics(q4, v4, u)
+            q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        else:  # semi-implicit (symplectic) Euler
+            v = v + h * robot.forward_dynamics(q, v, u)
+            q = q + h * v
+    return q, v
+
+
+class _Recorder:
+    """Preallocated arrays for every recorded sample; truncated when a run stops early."""
+
+    def __init__(self, graph: FormationGraph, controller: FormationController, capacity: int) -> None:
+        self.graph = graph
+        self.controller = controller
+        self.count = 0
+        n_leader = graph.robots[graph.leader].n
+        self.time = np.empty(capacity)
+        self.q = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
+        self.v = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
+        self.u = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
+        self.residual = {
+            edge.name: np.empty((capacity, edge.constraint.dimension(*graph.edge_robots(k))))
+            for k, edge in enumerate(graph.edges)
+        }
+        self.reference = np.empty((capacity, n_leader))
+        self.velocity_reference = np.empty((capacity, n_leader))
+        record_v = controller.lyapunov(_zero_states(graph), 0.0) is not None
+        self.lyapunov = np.empty(capacity) if record_v else None
+
+    def record(self, t: float, states: Mapping[str, RobotState], torques: Mapping[str, np.ndarray]) -> None:
+        k = self.count
+        self.time[k] = t
+        for name in self.graph.robot_names:
+            self.q[name][k] = states[name].q
+            self.v[name][k] = states[name].v
+            self.u[name][k] = torques[name]
+        for index, edge in enumerate(self.graph.edges):
+            robot_i, robot_j = self.graph.edge_robots(index)
+            self.residual[edge.name][k] = edge.constraint.residual(
+                robot_i, states[edge.i].q, robot_j, states[edge.j].q
+            )
+        sample = self.controller.reference.sample(t)
+        self.reference[k] = sample.position
+        self.velocity_reference[k] = sample.velocity
+        if self.lyapunov is not None:
+            self.lyapunov[k] = self.controller.lyapunov(states, t)
+        self.count += 1
+
+    def result(self, status: str, reason: str, settings: dict) -> SimulationResult:
+        n = self.count
+        cut = lambda table: {key: array[:n].copy() for key, array in table.items()}  # noqa: E731
+        leader = self.graph.leader
+        q_leader, v_leader = self.q[leader][:n], self.v[leader][:n]
+        return SimulationResult(
+            time=self.time[:n].copy(),
+            q=cut(self.q),
+            v=cut(self.v),
+            u=cut(self.u),
+            residual=cut(self.residual),
+            leader=leader,
+            leader_reference=self.reference[:n].copy(),
+            leader_velocity_reference=self.velocity_reference[:n].copy(),
+            leader_error=q_leader - self.reference[:n],
+            leader_velocity_error=v_leader - self.velocity_reference[:n],
+            lyapunov=None if self.lyapunov is None else self.lyapunov[:n].copy(),
+            status=status,
+            stop_reason=reason,
+            settings=settings,
+        )
+
+
+def _zero_states(graph: FormationGraph) -> dict[str, RobotState]:
+    return {name: RobotState(np.zeros(r.n), np.zeros(r.n)) for name, r in graph.robots.items()}
+
+
+def initial_states(
+    graph: FormationGraph,
+    q0: Mapping[str, ArrayLike] | None = None,
+    v0: Mapping[str, ArrayLike] | None = None,
+) -> dict[str, RobotState]:
+    """Initial states by robot name; robots not named start at rest at q = 0."""
+    states = {}
+    for name, robot in graph.robots.items():
+        q = np.zeros(robot.n) if not q0 or name not in q0 else np.asarray(q0[name], dtype=float)
+        v = np.zeros(robot.n) if not v0 or name not in v0 else np.asarray(v0[name], dtype=float)
+        for label, vector in (("q", q), ("v", v)):
+            if vector.shape != (robot.n,):
+                raise SimulationSettingsError(
+                    f"initial {label} of robot {name!r} must have {robot.n} entries, got shape {vector.shape}"
+                )
+        states[name] = RobotState(q.copy(), v.copy())
+    return states
+
+
+def simulate(
+    controller: FormationController,
+    settings: SimulationSettings,
+    initial: Mapping[str, RobotState] | None = None,
+    *,
+    observers: Sequence[Observer] = (),
+) -> SimulationResult:
+    """Run the sampled-data closed loop and record it.
+
+    Args:
+        controller: the formation controller (it holds the graph and the reference).
+        settings: duration, sampling, integrator, saturation, divergence limit.
+        initial: initial state per robot; ``None``: everyone at rest at q = 0.
+        observers: called after each control sample (e.g. a live view).
+
+    Returns:
+        The result. A run that diverges (non-finite state or beyond
+        ``settings.state_limit``) or is interrupted (Ctrl-C) stops early and
+        returns what it computed, with ``status`` and ``stop_reason`` set.
+    """
+    graph = controller.graph
+    states = dict(initial) if initial is not None else _zero_states(graph)
+    missing = [name for name in graph.robot_names if name not in states]
+    if missing:
+        raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+    samples = settings.samples
+    recorder = _Recorder(graph, controller, samples // settings.record_every + 1)
+    limits = {name: robot.effort_limit for name, robot in graph.robots.items()}
+    h, substeps = settings.step, settings.substeps
+    status, reason = "completed", ""
+    messages = None
+    try:
+        for k in range(samples + 1):
+            t = k * settings.control_period
+            torques, messages = control_step(controller, states, t, messages)
+            if settings.saturate_torques:
+                torques = {name: np.clip(u, -limits[name], limits[name]) for name, u in torques.items()}
+            bad = _first_bad_torque(torques)
+            if bad:
+                status, reason = "diverged", f"non-finite torque of robot {bad!r} at t = {t:.6g} s"
+                break
+            if k % settings.record_every == 0:
+                recorder.record(t, states, torques)
+            for observer in observers:
+                observer(k, t, states, torques)
+            if k == samples:
+                break
+            states = {
+                name: RobotState(*_integrate(robot, states[name].q, states[name].v, torques[name], h, substeps, settings.integrator))
+                for name, robot in graph.robots.items()
+            }
+            problem = _divergence(states, settings.state_limit)
+            if problem:
+                status = "diverged"
+                reason = f"{problem} at t = {t + settings.control_period:.6g} s"
+                break
+    except KeyboardInterrupt:
+        status, reason = "interrupted", "interrupted by the user (SIGINT)"
+    run_settings = {
+        **asdict(settings),
+        "controller": type(controller).__name__,
+        "message_delay": controller.message_delay,
+    }
+    return recorder.result(status, reason, run_settings)
+
+
+def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:
+    for name, torque in torques.items():
+        if not np.all(np.isfinite(torque)):
+            return name
+    return None
+
+
+def _divergence(states: Mapping[str, RobotState], limit: float | None) -> str:
+    for name, state in states.items():
+        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.v))):
+            return f"non-finite state of robot {name!r}"
+        if limit is not None and max(np.max(np.abs(state.q)), np.max(np.abs(state.v))) > limit:
+            return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
+    return ""
