@@ -21,12 +21,15 @@ PLANAR_2DOF_URDF = ROBOTS_DIR / "planar_2dof.urdf"
 #: The tree of Fig. 1 as (parent, child) pairs.
 SECTION6_TREE = (("1", "2"), ("1", "3"), ("2", "4"), ("2", "5"))
 
-#: Gains used for Section VI (see :func:`section6_gains`).
+#: Gains used for Section VI, chosen by measurement (see the README's figures).
 SECTION6_GAINS: Mapping[str, float] = {
-    "damping": 2.0,  # B_i, N·m·s/rad
-    "lam": 10.0,  # λ_L, 1/s
-    "beta": 5.0,  # β_i, 1/s
-    "epsilon": 10.0,  # ε_i, 1/s
+    # B_i, N·m·s/rad. Sampling with a zero-order hold is stable while roughly
+    # B·Δt < 2 λ_min(H); λ_min(H) = 0.011 kg·m² (arm stretched), so B = 4 keeps
+    # a margin of 1.4 even at Δt = 4 ms, the largest period the tests use.
+    "damping": 4.0,
+    "lam": 20.0,  # λ_L, 1/s: the leader's position error decays as e^(−λ t) once s = 0
+    "beta": 5.0,  # β_i, 1/s per unit of J_iᵀ Δf_i, eqs. 29/33
+    "epsilon": 10.0,  # ε_i, 1/s, eq. 32/46
     "edge_gain": 20.0,  # K_ij, N·m/rad
 }
 
