@@ -35,6 +35,7 @@ dissipative, scalar edge gains (matrix gains are accepted but outside the proof)
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -52,6 +53,23 @@ from .base import (
     per_robot_gains,
     per_robot_scalars,
 )
+
+
+@dataclass(frozen=True)
+class NominalReference:
+    """Robot i's nominal reference at one sample.
+
+    Attributes:
+        velocity: ``q̇_ir`` (n_i,), rad/s.
+        acceleration: ``q̈_ir = d/dt q̇_ir`` (n_i,), rad/s².
+        virtual_force_feedback: ``K_i J_iᵀ Δf_i`` (n_i,), N·m.
+        message: ``(q̇_ip, q̈_ip)`` for the children.
+    """
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    virtual_force_feedback: np.ndarray
+    message: ReferenceMessage
 
 
 class FormationTracking(FormationController):
@@ -99,7 +117,8 @@ class FormationTracking(FormationController):
             raise GainError(f"pinv_damping must be >= 0, got {pinv_damping!r}")
         self.pinv_damping = float(pinv_damping)
 
-    def control(self, view: LocalView) -> ControlOutput:
+    def nominal_reference(self, view: LocalView) -> NominalReference:
+        """``q̇_ir`` (eqs. 29, 33), its exact derivative ``q̈_ir`` and the message for the children."""
         robot, q, v = view.robot, view.state.q, view.state.v
 
         # Virtual-force terms over all neighbours, and their time derivative.
@@ -123,17 +142,25 @@ class FormationTracking(FormationController):
             velocity_p, acceleration_p = self._propagate(view, parent_terms)
 
         beta = self.beta[view.name]
-        velocity_r = velocity_p - beta * direction  # eqs. 29, 33
-        acceleration_r = acceleration_p - beta * direction_rate
-        s = v - velocity_r  # eqs. 30, 34
+        return NominalReference(
+            velocity=velocity_p - beta * direction,  # eqs. 29, 33
+            acceleration=acceleration_p - beta * direction_rate,
+            virtual_force_feedback=feedback,
+            message=ReferenceMessage(velocity_p, acceleration_p),
+        )
+
+    def control(self, view: LocalView) -> ControlOutput:
+        robot, q, v = view.robot, view.state.q, view.state.v
+        nominal = self.nominal_reference(view)
+        s = v - nominal.velocity  # eqs. 30, 34
         torque = (
             robot.gravity_torque(q)
-            + robot.mass_matrix(q) @ acceleration_r
-            + robot.coriolis_matrix(q, v) @ velocity_r
+            + robot.mass_matrix(q) @ nominal.acceleration
+            + robot.coriolis_matrix(q, v) @ nominal.velocity
             - self.damping[view.name] @ s
-            - feedback
+            - nominal.virtual_force_feedback
         )  # eqs. 30, 35
-        return ControlOutput(torque, ReferenceMessage(velocity_p, acceleration_p))
+        return ControlOutput(torque, nominal.message)
 
     def _propagate(self, view: LocalView, terms) -> tuple[np.ndarray, np.ndarray]:
         """The propagated velocity ``q̇_ip`` (eq. 32/46) and acceleration ``q̈_ip``."""
