@@ -41,7 +41,7 @@ class Robot:
         name: the robot's name in the formation.
         model: its ``pin.Model`` (a private copy: gravity is set per robot).
         data: its ``pin.Data``, scratch space for every call below.
-        base_placement: ``world_T_base``, the base frame in the world frame.
+        base_placement: ``world_T_base``, the base frame in the world frame (read-only).
         visual_model: the URDF's visual geometry, if it was loaded.
         urdf_path: where the model came from, if from a file.
     """
@@ -60,16 +60,21 @@ class Robot:
             raise RobotModelError(f"a robot needs a non-empty name, got {name!r}")
         self.name = name
         self.model = pin.Model(model)
-        self.base_placement = pin.SE3.Identity() if base_placement is None else pin.SE3(base_placement)
+        self._base_placement = pin.SE3.Identity() if base_placement is None else pin.SE3(base_placement)
         self.visual_model = visual_model
         self.urdf_path = urdf_path
         self.package_dirs = tuple(package_dirs)
         self._check_model()
         # Pinocchio expresses gravity in the model's (base) frame.
-        self.model.gravity.linear = self.base_placement.rotation.T @ WORLD_GRAVITY
+        self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
-        self._rotation = self.base_placement.rotation.copy()
-        self._translation = self.base_placement.translation.copy()
+        self._rotation = self._base_placement.rotation.copy()
+        self._translation = self._base_placement.translation.copy()
+
+    @property
+    def base_placement(self) -> pin.SE3:
+        """``world_T_base`` (a copy): fixed at construction, since gravity depends on it."""
+        return pin.SE3(self._base_placement)
 
     @classmethod
     def from_urdf(
@@ -167,7 +172,11 @@ class Robot:
     # -- dynamics (eq. 1) -------------------------------------------------------------
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Joint-space inertia ``H(q)``, shape (n, n), kg·m² (CRBA, symmetrised)."""
+        """Joint-space inertia ``H(q)``, shape (n, n), kg·m².
+
+        CRBA's C++ core fills the upper triangle only; some Python bindings
+        return it symmetrised, others not, so symmetrise here.
+        """
         upper = pin.crba(self.model, self.data, q)
         return np.triu(upper) + np.triu(upper, 1).T
 
@@ -189,7 +198,7 @@ class Robot:
         """``world_T_frame`` at configuration ``q``."""
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
         pin.framesForwardKinematics(self.model, self.data, q)
-        return self.base_placement * self.data.oMf[fid]
+        return self._base_placement * self.data.oMf[fid]
 
     def frame_position(self, q: np.ndarray, frame: str | int) -> np.ndarray:
         """Position of a frame's origin in the world frame, shape (3,), m."""

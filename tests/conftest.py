@@ -1,0 +1,33 @@
+"""Shared fixtures: the paper's formation and states that start out of formation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation.paper import SECTION6_GAINS, section6_graph
+from formation.simulation import initial_states
+
+#: Joint positions (rad) and velocities (rad/s) far from the synchronised formation.
+OUT_OF_FORMATION_Q = {"1": [0.0, 0.0], "2": [0.3, -0.2], "3": [-0.4, 0.5], "4": [0.6, 0.1], "5": [-0.2, -0.6]}
+OUT_OF_FORMATION_V = {"2": [0.5, -0.3], "3": [-0.4, 0.2], "5": [0.3, 0.6]}
+
+
+@pytest.fixture(scope="session")
+def paper_graph():
+    return section6_graph()
+
+
+@pytest.fixture
+def tracking_gains():
+    return {key: SECTION6_GAINS[key] for key in ("damping", "lam", "beta", "epsilon")}
+
+
+@pytest.fixture
+def out_of_formation(paper_graph):
+    return initial_states(paper_graph, OUT_OF_FORMATION_Q, OUT_OF_FORMATION_V)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

@@ -1,0 +1,376 @@
+"""Mathematical checks of `formation.constraints` and `formation.linalg`.
+
+* ``jacobians()`` against central finite differences of ``residual()``;
+* ``jacobian_rates()`` against central finite differences of ``jacobians()``
+  along (q̇_i, q̇_j): J̇ = Σ_k ∂J/∂q_k q̇_k = d/dδ J(q + δ q̇) at δ = 0;
+* the damped pseudo-inverse rate against finite differences of the damped
+  pseudo-inverse;
+* construction errors.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import site
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from formation.constraints import CONSTRAINT_KINDS, Constraint, FramePositionOffset, JointSynchronization
+from formation.errors import ConstraintDimensionError, UnknownFrameError
+from formation.linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
+from formation.paper import PLANAR_2DOF_URDF
+from formation.robot import Robot, placement
+
+FD_STEP = 1e-6
+TOLERANCE = 1e-6
+N_CONFIGS = 8
+
+
+# -- helpers ----------------------------------------------------------------------------
+
+
+def example_robot_data_dir() -> Path:
+    """``<site-packages>/cmeel.prefix/share/example-robot-data``; fails the test if absent."""
+    candidates: list[Path] = []
+    for dist_name in ("example-robot-data", "cmeel-example-robot-data"):
+        try:
+            dist = importlib.metadata.distribution(dist_name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        candidates.append(Path(dist.locate_file("cmeel.prefix/share/example-robot-data")))
+    roots = [Path(p) for p in sys.path if p] + [Path(p) for p in site.getsitepackages()]
+    candidates += [root / "cmeel.prefix" / "share" / "example-robot-data" for root in roots]
+    for candidate in candidates:
+        if (candidate / "robots").is_dir():
+            return candidate
+    pytest.fail("example-robot-data (cmeel.prefix/share/example-robot-data) not found")
+
+
+def erd_urdf(relative: str) -> Path:
+    path = example_robot_data_dir() / "robots" / relative
+    if not path.is_file():
+        pytest.fail(f"URDF missing: {path}")
+    return path
+
+
+URDFS = {
+    "planar": lambda: PLANAR_2DOF_URDF,
+    "ur5": lambda: erd_urdf("ur_description/urdf/ur5_robot.urdf"),
+    "panda": lambda: erd_urdf("panda_description/urdf/panda.urdf"),
+}
+
+
+def make_robot(kind: str, name: str, xyz, rpy) -> Robot:
+    return Robot.from_urdf(name, URDFS[kind](), placement(xyz, rpy))
+
+
+def relative_error(approx: np.ndarray, exact: np.ndarray) -> float:
+    return float(np.linalg.norm(approx - exact) / max(1.0, np.linalg.norm(exact)))
+
+
+def fd_jacobians(constraint: Constraint, ri: Robot, qi, rj: Robot, qj, step=FD_STEP):
+    """Central differences of residual() in q_i and in q_j."""
+    m = constraint.dimension(ri, rj)
+    out = []
+    for which, (robot, q) in enumerate(((ri, qi), (rj, qj))):
+        J = np.empty((m, robot.n))
+        for k in range(robot.n):
+            e = np.zeros(robot.n)
+            e[k] = step
+            if which == 0:
+                plus = constraint.residual(ri, qi + e, rj, qj)
+                minus = constraint.residual(ri, qi - e, rj, qj)
+            else:
+                plus = constraint.residual(ri, qi, rj, qj + e)
+                minus = constraint.residual(ri, qi, rj, qj - e)
+            J[:, k] = (plus - minus) / (2 * step)
+        out.append(J)
+    return tuple(out)
+
+
+def fd_jacobian_rates(constraint: Constraint, ri: Robot, qi, vi, rj: Robot, qj, vj, step=FD_STEP):
+    """Central difference of jacobians() along the motion (q_i + δ v_i, q_j + δ v_j)."""
+    plus = constraint.jacobians(ri, qi + step * vi, rj, qj + step * vj)
+    minus = constraint.jacobians(ri, qi - step * vi, rj, qj - step * vj)
+    return tuple((p - m) / (2 * step) for p, m in zip(plus, minus))
+
+
+def random_configuration(robot: Robot, rng: np.random.Generator) -> np.ndarray:
+    lower, upper = robot.position_limits
+    lower = np.maximum(lower, -np.pi)
+    upper = np.minimum(upper, np.pi)
+    return rng.uniform(lower, upper)
+
+
+# -- the cases ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Case:
+    id: str
+    constraint_factory: object  # () -> Constraint
+    robot_i: tuple  # (kind, xyz, rpy)
+    robot_j: tuple
+
+
+BASE_A = ((0.3, -0.5, 0.2), (0.2, -0.4, 1.1))
+BASE_B = ((-0.7, 1.2, 0.9), (np.pi, 0.3, -0.6))
+BASE_C = ((1.5, 0.4, -0.3), (np.pi / 2, 0.0, 0.3))
+BASE_D = ((0.0, -1.0, 0.5), (-0.9, 1.2, 2.5))
+
+CASES = [
+    Case("sync-zero-planar", lambda: JointSynchronization(), ("planar", *BASE_A), ("planar", *BASE_B)),
+    Case(
+        "sync-vector-offset-planar",
+        lambda: JointSynchronization([0.3, -1.1]),
+        ("planar", *BASE_C),
+        ("planar", *BASE_A),
+    ),
+    Case("sync-scalar-offset-ur5", lambda: JointSynchronization(0.25), ("ur5", *BASE_B), ("ur5", *BASE_D)),
+    Case(
+        "sync-vector-offset-ur5",
+        lambda: JointSynchronization([0.1, -0.2, 0.3, -0.4, 0.5, -0.6]),
+        ("ur5", *BASE_A),
+        ("ur5", *BASE_C),
+    ),
+    Case(
+        "offset-xyz-planar-planar",
+        lambda: FramePositionOffset("tool", "tool", (0.1, -0.3, 0.2), "xyz"),
+        ("planar", *BASE_A),
+        ("planar", *BASE_B),
+    ),
+    Case(
+        "offset-xz-planar-planar",
+        lambda: FramePositionOffset("tool", "tool", (0.4, 0.0, -0.1), "xz"),
+        ("planar", *BASE_C),
+        ("planar", *BASE_D),
+    ),
+    Case(
+        "offset-xyz-planar-ur5",
+        lambda: FramePositionOffset("tool", "tool0", (0.0, 0.5, 0.0), "xyz"),
+        ("planar", *BASE_B),
+        ("ur5", *BASE_A),
+    ),
+    Case(
+        "offset-xz-ur5-planar",
+        lambda: FramePositionOffset("tool0", "tool", (0.2, 0.0, 0.3), "xz"),
+        ("ur5", *BASE_D),
+        ("planar", *BASE_C),
+    ),
+    Case(
+        "offset-zx-ur5-panda",
+        lambda: FramePositionOffset("tool0", "panda_hand_tcp", (0.2, 0.3), "zx"),
+        ("ur5", *BASE_C),
+        ("panda", *BASE_B),
+    ),
+    Case(
+        "offset-xyz-panda-ur5-mid-chain",
+        lambda: FramePositionOffset("panda_link4", "wrist_1_link", (0.1, 0.1, 0.1), "xyz"),
+        ("panda", *BASE_D),
+        ("ur5", *BASE_B),
+    ),
+]
+
+
+def build(case: Case):
+    ri = make_robot(case.robot_i[0], "i", case.robot_i[1], case.robot_i[2])
+    rj = make_robot(case.robot_j[0], "j", case.robot_j[1], case.robot_j[2])
+    constraint = case.constraint_factory()
+    constraint.check(ri, rj)
+    return constraint, ri, rj
+
+
+def test_every_constraint_kind_is_covered():
+    covered = {type(case.constraint_factory()) for case in CASES}
+    assert covered == set(CONSTRAINT_KINDS.values())
+    for kind, cls in CONSTRAINT_KINDS.items():
+        assert cls.kind == kind
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_jacobians_match_finite_differences(case):
+    constraint, ri, rj = build(case)
+    rng = np.random.default_rng(100 + CASES.index(case))
+    m = constraint.dimension(ri, rj)
+    worst = 0.0
+    for _ in range(N_CONFIGS):
+        qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+        assert constraint.residual(ri, qi, rj, qj).shape == (m,)
+        J_i, J_j = constraint.jacobians(ri, qi, rj, qj)
+        assert J_i.shape == (m, ri.n) and J_j.shape == (m, rj.n)
+        fd_i, fd_j = fd_jacobians(constraint, ri, qi, rj, qj)
+        worst = max(worst, relative_error(J_i, fd_i), relative_error(J_j, fd_j))
+    assert worst < TOLERANCE, worst
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_jacobian_rates_match_finite_differences(case):
+    constraint, ri, rj = build(case)
+    rng = np.random.default_rng(200 + CASES.index(case))
+    worst = 0.0
+    for _ in range(N_CONFIGS):
+        qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+        vi, vj = rng.uniform(-2.0, 2.0, ri.n), rng.uniform(-2.0, 2.0, rj.n)
+        R_i, R_j = constraint.jacobian_rates(ri, qi, vi, rj, qj, vj)
+        fd_i, fd_j = fd_jacobian_rates(constraint, ri, qi, vi, rj, qj, vj)
+        assert R_i.shape == fd_i.shape and R_j.shape == fd_j.shape
+        worst = max(worst, relative_error(R_i, fd_i), relative_error(R_j, fd_j))
+    assert worst < TOLERANCE, worst
+
+
+@pytest.mark.parametrize(
+    "case", [c for c in CASES if c.id.startswith("offset")], ids=lambda c: c.id
+)
+def test_frame_offset_residual_is_world_frame_difference(case):
+    """f = S (p_i − p_j − d) with p from the base-frame placement and world_T_base applied by hand."""
+    constraint, ri, rj = build(case)
+    rng = np.random.default_rng(300 + CASES.index(case))
+    rows = ["xyz".index(a) for a in constraint.axes]
+    for _ in range(3):
+        qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+        p = []
+        for robot, q, frame in ((ri, qi, constraint.frame_i), (rj, qj, constraint.frame_j)):
+            model = pin.buildModelFromUrdf(str(robot.urdf_path))
+            data = model.createData()
+            pin.framesForwardKinematics(model, data, q)
+            p_base = data.oMf[model.getFrameId(frame)].translation
+            p.append(robot.base_placement.rotation @ p_base + robot.base_placement.translation)
+        expected = (p[0] - p[1])[rows] - constraint.offset
+        np.testing.assert_allclose(constraint.residual(ri, qi, rj, qj), expected, rtol=0, atol=1e-12)
+
+
+def test_joint_sync_residual_and_constant_jacobians():
+    ri = make_robot("planar", "a", *BASE_A)
+    rj = make_robot("planar", "b", *BASE_B)
+    c = JointSynchronization([0.3, -1.1])
+    qi, qj = np.array([0.5, 0.2]), np.array([-0.4, 1.0])
+    np.testing.assert_allclose(c.residual(ri, qi, rj, qj), qi - qj - np.array([0.3, -1.1]))
+    J_i, J_j = c.jacobians(ri, qi, rj, qj)
+    np.testing.assert_array_equal(J_i, np.eye(2))
+    np.testing.assert_array_equal(J_j, -np.eye(2))
+    assert c.constant_jacobians
+    assert not FramePositionOffset.constant_jacobians
+
+
+def test_finite_difference_check_detects_a_wrong_rate():
+    """Guard: the rate check is sensitive; J̇ with the sign of v flipped fails it."""
+    constraint, ri, rj = build(CASES[6])
+    rng = np.random.default_rng(7)
+    qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+    vi, vj = rng.uniform(-2, 2, ri.n), rng.uniform(-2, 2, rj.n)
+    R_i, R_j = constraint.jacobian_rates(ri, qi, -vi, rj, qj, -vj)
+    fd_i, fd_j = fd_jacobian_rates(constraint, ri, qi, vi, rj, qj, vj)
+    assert max(relative_error(R_i, fd_i), relative_error(R_j, fd_j)) > 1e-2
+
+
+# -- damped pseudo-inverse rate -------------------------------------------------------
+
+
+def _well_conditioned(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
+    U, _ = np.linalg.qr(rng.standard_normal((m, m)))
+    V, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    S = np.zeros((m, n))
+    k = min(m, n)
+    S[np.arange(k), np.arange(k)] = rng.uniform(0.5, 2.0, k)
+    return U @ S @ V.T
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (4, 4), (6, 3), (1, 4), (5, 1)], ids=str)
+@pytest.mark.parametrize("damping", [0.0, 0.1])
+def test_damped_pseudo_inverse_rate_matches_finite_differences(shape, damping):
+    rng = np.random.default_rng(400 + shape[0] * 10 + shape[1])
+    worst = 0.0
+    for _ in range(5):
+        J = _well_conditioned(rng, *shape)
+        J_dot = rng.standard_normal(shape)
+        rate = damped_pseudo_inverse_rate(J, J_dot, damping)
+        assert rate.shape == (shape[1], shape[0])
+        fd = (
+            damped_pseudo_inverse(J + FD_STEP * J_dot, damping)
+            - damped_pseudo_inverse(J - FD_STEP * J_dot, damping)
+        ) / (2 * FD_STEP)
+        worst = max(worst, relative_error(rate, fd))
+    assert worst < TOLERANCE, worst
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (4, 4), (6, 3)], ids=str)
+def test_undamped_pseudo_inverse_is_moore_penrose(shape):
+    rng = np.random.default_rng(500 + shape[0])
+    J = _well_conditioned(rng, *shape)
+    np.testing.assert_allclose(damped_pseudo_inverse(J, 0.0), np.linalg.pinv(J), atol=1e-12)
+
+
+def test_damped_pseudo_inverse_formula():
+    rng = np.random.default_rng(501)
+    for shape in ((3, 5), (6, 3)):
+        J = _well_conditioned(rng, *shape)
+        mu = 0.1
+        m, n = shape
+        expected = (
+            J.T @ np.linalg.inv(J @ J.T + mu**2 * np.eye(m))
+            if m <= n
+            else np.linalg.inv(J.T @ J + mu**2 * np.eye(n)) @ J.T
+        )
+        np.testing.assert_allclose(damped_pseudo_inverse(J, mu), expected, atol=1e-12)
+        # Both forms are the same matrix: (JᵀJ + μ²I)⁻¹Jᵀ = Jᵀ(JJᵀ + μ²I)⁻¹.
+        other = np.linalg.inv(J.T @ J + mu**2 * np.eye(n)) @ J.T
+        np.testing.assert_allclose(expected, other, atol=1e-12)
+
+
+# -- bad construction -----------------------------------------------------------------
+
+
+def test_joint_sync_between_different_joint_counts_raises():
+    planar = make_robot("planar", "planar", *BASE_A)
+    ur5 = make_robot("ur5", "ur5", *BASE_B)
+    with pytest.raises(ConstraintDimensionError) as info:
+        JointSynchronization().check(planar, ur5)
+    assert "'planar'" in str(info.value) and "'ur5'" in str(info.value)
+    with pytest.raises(ConstraintDimensionError):
+        JointSynchronization().check(ur5, planar)
+
+
+def test_joint_sync_offset_of_wrong_length_raises():
+    a, b = make_robot("planar", "a", *BASE_A), make_robot("planar", "b", *BASE_B)
+    with pytest.raises(ConstraintDimensionError):
+        JointSynchronization([0.1, 0.2, 0.3]).check(a, b)
+    with pytest.raises(ConstraintDimensionError):
+        JointSynchronization(np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("side", ["i", "j"])
+def test_unknown_frame_raises_and_lists_valid_frames(side):
+    planar = make_robot("planar", "planar", *BASE_A)
+    ur5 = make_robot("ur5", "ur5", *BASE_B)
+    if side == "i":
+        constraint, culprit = FramePositionOffset("no_such_frame", "tool0"), planar
+    else:
+        constraint, culprit = FramePositionOffset("tool", "no_such_frame"), ur5
+    with pytest.raises(UnknownFrameError) as info:
+        constraint.check(planar, ur5)
+    message = str(info.value)
+    assert "no_such_frame" in message
+    for frame in culprit.frame_names:
+        assert repr(frame) in message
+
+
+@pytest.mark.parametrize("axes", ["xw", "", "xx", "xyzx", "XY", ["x", "q"]])
+def test_bad_axes_raise(axes):
+    with pytest.raises(ConstraintDimensionError):
+        FramePositionOffset("tool", "tool", axes=axes)
+
+
+def test_bad_offset_shape_raises():
+    with pytest.raises(ConstraintDimensionError):
+        FramePositionOffset("tool", "tool", offset=(0.1, 0.2), axes="xyz")
+    with pytest.raises(ConstraintDimensionError):
+        FramePositionOffset("tool", "tool", offset=(0.1, 0.2, 0.3, 0.4), axes="xz")
+    # Three entries with two axes are read as (x, y, z) and the constrained ones picked.
+    np.testing.assert_array_equal(
+        FramePositionOffset("tool", "tool", offset=(0.1, 0.2, 0.3), axes="zx").offset, [0.3, 0.1]
+    )
