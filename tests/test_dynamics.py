@@ -8,9 +8,9 @@
 
 from __future__ import annotations
 
-import importlib.metadata
-import site
-import sys
+import formation.example_robots
+from formation.errors import RobotModelError
+
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -29,20 +29,11 @@ N_STATES = 25
 
 
 def example_robot_data_dir() -> Path:
-    """``<site-packages>/cmeel.prefix/share/example-robot-data``; fails the test if absent."""
-    candidates: list[Path] = []
-    for dist_name in ("example-robot-data", "cmeel-example-robot-data"):
-        try:
-            dist = importlib.metadata.distribution(dist_name)
-        except importlib.metadata.PackageNotFoundError:
-            continue
-        candidates.append(Path(dist.locate_file("cmeel.prefix/share/example-robot-data")))
-    roots = [Path(p) for p in sys.path if p] + [Path(p) for p in site.getsitepackages()]
-    candidates += [root / "cmeel.prefix" / "share" / "example-robot-data" for root in roots]
-    for candidate in candidates:
-        if (candidate / "robots").is_dir():
-            return candidate
-    pytest.fail("example-robot-data (cmeel.prefix/share/example-robot-data) not found")
+    """The example-robot-data share folder; the test fails (never skips) if it is absent."""
+    try:
+        return formation.example_robots.example_robot_data_dir()
+    except RobotModelError as error:
+        pytest.fail(str(error))
 
 
 def ur5_urdf() -> Path:
