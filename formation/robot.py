@@ -15,7 +15,7 @@ dynamics from ABA.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .errors import RobotModelError, UnknownFrameError, list_choices
+from .example_robots import example_robot_package_dirs
 
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -85,6 +86,7 @@ class Robot:
         *,
         package_dirs: Sequence[str | Path] = (),
         load_visuals: bool = False,
+        locked_joints: Mapping[str, float] | None = None,
     ) -> "Robot":
         """Load a fixed-base robot from a URDF file.
 
@@ -94,6 +96,10 @@ class Robot:
             base_placement: ``world_T_base``; identity if omitted.
             package_dirs: where ``package://`` mesh URIs are looked up (visuals only).
             load_visuals: also load the visual geometry (for the browser view).
+            locked_joints: joints the formation must not move (a gripper's
+                fingers, say), by name, with the value (rad or m) they are locked
+                at; the robot keeps the remaining joints only (Pinocchio's
+                ``buildReducedModel``).
 
         Raises:
             RobotModelError: the file is missing or cannot be parsed, or the
@@ -107,14 +113,18 @@ class Robot:
         except (RuntimeError, ValueError) as error:
             raise RobotModelError(f"robot {name!r}: cannot parse URDF {path}: {error}") from None
         visual_model = None
-        dirs = [str(d) for d in package_dirs]
+        dirs = [str(d) for d in package_dirs] + _default_package_dirs()
         if load_visuals:
             try:
-                visual_model = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, dirs)
+                visual_model = pin.buildGeomFromUrdf(
+                    model, str(path), pin.GeometryType.VISUAL, package_dirs=dirs
+                )
             except (RuntimeError, ValueError) as error:
                 raise RobotModelError(
                     f"robot {name!r}: cannot load the visual geometry of {path}: {error}"
                 ) from None
+        if locked_joints:
+            model, visual_model = _lock_joints(name, model, visual_model, locked_joints)
         return cls(name, model, base_placement, visual_model=visual_model, urdf_path=path, package_dirs=dirs)
 
     def _check_model(self) -> None:
@@ -236,6 +246,36 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n}, model={self.model.name!r})"
+
+
+def _default_package_dirs() -> list[str]:
+    """example-robot-data's share folder, so its ``package://`` mesh URIs resolve."""
+    try:
+        return [str(d) for d in example_robot_package_dirs()]
+    except RobotModelError:
+        return []
+
+
+def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
+    """Reduce ``model`` by locking the named joints at the given values."""
+    unknown = [j for j in locked if not model.existJointName(j)]
+    if unknown:
+        raise RobotModelError(
+            f"robot {name!r}: cannot lock unknown joints {list_choices(unknown)}; joints: "
+            f"{list_choices(model.names[1:])}"
+        )
+    reference = pin.neutral(model)
+    ids = []
+    for joint, value in locked.items():
+        jid = model.getJointId(joint)
+        if model.joints[jid].nq != 1:
+            raise RobotModelError(f"robot {name!r}: only 1-DOF joints can be locked, {joint!r} is not")
+        reference[model.joints[jid].idx_q] = float(value)
+        ids.append(jid)
+    if visual_model is None:
+        return pin.buildReducedModel(model, ids, reference), None
+    reduced, (reduced_visual,) = pin.buildReducedModel(model, [visual_model], ids, reference)
+    return reduced, reduced_visual
 
 
 #: The project's own URDFs (``robots/`` beside the package in a checkout or editable install).
