@@ -10,8 +10,7 @@
 
 from __future__ import annotations
 
-import formation.example_robots
-from formation.errors import RobotModelError
+from formation.example_robots import example_robot_urdf
 
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,19 +33,9 @@ N_CONFIGS = 8
 # -- helpers ----------------------------------------------------------------------------
 
 
-def example_robot_data_dir() -> Path:
-    """The example-robot-data share folder; the test fails (never skips) if it is absent."""
-    try:
-        return formation.example_robots.example_robot_data_dir()
-    except RobotModelError as error:
-        pytest.fail(str(error))
-
-
 def erd_urdf(relative: str) -> Path:
-    path = example_robot_data_dir() / "robots" / relative
-    if not path.is_file():
-        pytest.fail(f"URDF missing: {path}")
-    return path
+    """An example-robot-data URDF; a missing package fails the test (RobotModelError), never skips."""
+    return example_robot_urdf(relative)
 
 
 URDFS = {

@@ -8,8 +8,7 @@
 
 from __future__ import annotations
 
-import formation.example_robots
-from formation.errors import RobotModelError
+from formation.example_robots import example_robot_urdf
 
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -28,19 +27,9 @@ N_STATES = 25
 # -- helpers ----------------------------------------------------------------------------
 
 
-def example_robot_data_dir() -> Path:
-    """The example-robot-data share folder; the test fails (never skips) if it is absent."""
-    try:
-        return formation.example_robots.example_robot_data_dir()
-    except RobotModelError as error:
-        pytest.fail(str(error))
-
-
 def ur5_urdf() -> Path:
-    path = example_robot_data_dir() / "robots" / "ur_description" / "urdf" / "ur5_robot.urdf"
-    if not path.is_file():
-        pytest.fail(f"UR5 URDF missing: {path}")
-    return path
+    """A missing example-robot-data fails the test (RobotModelError), never skips."""
+    return example_robot_urdf("ur_description/urdf/ur5_robot.urdf")
 
 
 def _floats(text: str) -> np.ndarray:
