@@ -1,0 +1,255 @@
+"""``formation-run``: run a scenario file and write its results.
+
+    formation-run SCENARIO [--out DIR] [--duration S] [--no-viz] [--quiet] ...
+
+The work is one call of :func:`formation.runner.run_scenario`; this module only
+parses arguments, draws progress and maps outcomes to exit codes:
+
+====  ==========================================================================
+code  meaning
+====  ==========================================================================
+0     the run completed (``summary.json`` says whether it converged)
+1     the run diverged (non-finite state, or beyond ``simulation.state_limit``);
+      everything computed up to then is written
+2     bad input: invalid scenario, bad option, output directory not empty
+      (one message on stderr, nothing simulated)
+3     with ``--strict`` only: the run completed but did not converge
+130   interrupted (SIGINT / Ctrl-C); the partial results are written
+====  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import TextIO
+
+from . import __version__
+from .errors import FormationError
+
+EXIT_OK = 0
+EXIT_DIVERGED = 1
+EXIT_BAD_INPUT = 2
+EXIT_NOT_CONVERGED = 3
+EXIT_INTERRUPTED = 130
+
+PROG = "formation-run"
+
+
+class ProgressBar:
+    """A simulate observer that draws progress on ``stream``.
+
+    On a terminal it redraws one line (at most ``rate`` times a second); on a
+    pipe or file (``--progress always``) it prints one line every ``interval``
+    seconds of wall time, so that logs stay readable.
+    """
+
+    def __init__(
+        self,
+        stream: TextIO,
+        *,
+        terminal: bool,
+        width: int = 30,
+        rate: float = 10.0,
+        interval: float = 1.0,
+    ) -> None:
+        self.stream = stream
+        self.terminal = terminal
+        self.width = width
+        self.period = 1.0 / rate if terminal else interval
+        self.samples = 0
+        self.duration = 0.0
+        self.start_time = time.monotonic()
+        self.last = -float("inf")
+        self.drawn = False
+
+    def start(self, samples: int, duration: float) -> None:
+        """Called once the run is built: ``samples`` control periods over ``duration`` s."""
+        self.samples = max(1, samples)
+        self.duration = duration
+        self.start_time = time.monotonic()
+        # A terminal shows the bar at once; a log gets its first line after one interval.
+        self.last = -float("inf") if self.terminal else self.start_time
+
+    def __call__(self, k: int, t: float, states, torques) -> None:
+        if not self.samples or k == 0 or (k % 20 and k != self.samples):
+            return
+        now = time.monotonic()
+        if now - self.last < self.period and k != self.samples:
+            return
+        self.last = now
+        self._draw(k, t, now - self.start_time)
+
+    def _draw(self, k: int, t: float, elapsed: float) -> None:
+        fraction = min(1.0, k / self.samples)
+        eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")
+        filled = int(round(self.width * fraction))
+        bar = "#" * filled + "." * (self.width - filled)
+        text = (
+            f"[{bar}] {100 * fraction:5.1f}%  t = {t:.2f}/{self.duration:.2f} s  "
+            f"elapsed {elapsed:.1f} s  eta {eta:.1f} s"
+        )
+        try:
+            if self.terminal:
+                self.stream.write("\r" + text + "\x1b[K")
+            else:
+                self.stream.write("progress " + text + "\n")
+            self.stream.flush()
+            self.drawn = True
+        except (OSError, ValueError):  # a closed or broken stream must not stop the run
+            pass
+
+    def close(self) -> None:
+        if self.terminal and self.drawn:
+            try:
+                self.stream.write("\r\x1b[K")
+                self.stream.flush()
+            except (OSError, ValueError):
+                pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Run a formation-control scenario (YAML) and write result.npz, summary.json and figures.",
+        epilog=(
+            "exit codes: 0 completed (converged or not, see summary.json), 1 diverged, "
+            "2 bad input, 3 not converged (--strict only), 130 interrupted. "
+            "The scenario format is documented in docs/scenarios.md."
+        ),
+    )
+    parser.add_argument("scenario", help="the scenario file (YAML)")
+    parser.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output directory; must not exist or be empty (default: RUNS_DIR/<name>-<timestamp>)",
+    )
+    parser.add_argument(
+        "--runs-dir", metavar="DIR", default="runs", help="parent of default output directories (default: runs)"
+    )
+    parser.add_argument("--duration", metavar="S", help="override simulation.duration, in seconds")
+    parser.add_argument(
+        "--no-viz",
+        action="store_true",
+        help="no live viewer (the default and, for now, the only mode)",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    parser.add_argument(
+        "--progress",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="progress on stderr: auto (when stdout and stderr are terminals), always, never",
+    )
+    parser.add_argument(
+        "-q", "--quiet", action="store_true", help="print nothing but errors (no progress, no summary table)"
+    )
+    parser.add_argument(
+        "--strict", action="store_true", help="exit with 3 when the run completes without converging"
+    )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="only validate the scenario and build its robots and controller; run nothing",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    return parser
+
+
+def _isatty(stream: TextIO) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``formation-run``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
+        return int(exit_.code or 0)
+
+    stdout, stderr = sys.stdout, sys.stderr
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C (or kill -INT) must stop the run and keep its partial results even when
+        # started from a shell that ignores SIGINT in background jobs.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
+        print(f"{PROG}: error: {message}", file=stderr)
+        return code
+
+    try:
+        from .runner import run_scenario
+        from .scenario import build, load_scenario
+
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            scenario = scenario.with_duration(args.duration)
+        if args.check:
+            built = build(scenario)
+            if not args.quiet:
+                print(
+                    f"{args.scenario}: valid; {len(built.robots)} robots, {len(built.graph.edges)} edges, "
+                    f"{type(built.controller).__name__}, {built.settings.samples} samples",
+                    file=stdout,
+                )
+            return EXIT_OK
+
+        show_progress = not args.quiet and (
+            args.progress == "always"
+            or (args.progress == "auto" and _isatty(stdout) and _isatty(stderr))
+        )
+        bar = ProgressBar(stderr, terminal=_isatty(stderr)) if show_progress else None
+
+        def on_start(built, out_dir) -> None:
+            if not args.quiet:
+                print(
+                    f"{PROG}: {scenario.name}: {built.settings.duration:g} s at "
+                    f"{1e3 * built.settings.control_period:g} ms, {type(built.controller).__name__} -> {out_dir}",
+                    file=stdout,
+                    flush=True,
+                )
+            if bar is not None:
+                bar.start(built.settings.samples, built.settings.duration)
+
+        try:
+            outcome = run_scenario(
+                scenario,
+                args.out,
+                figures=False if args.no_figures else None,
+                observers=[bar] if bar is not None else [],
+                runs_dir=args.runs_dir,
+                on_start=on_start,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+    except FormationError as error:
+        return fail(str(error))
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=stderr)
+        return EXIT_INTERRUPTED
+
+    from .runner import format_summary
+
+    summary = outcome.summary
+    if not args.quiet:
+        print(format_summary(summary, outcome.out_dir), file=stdout)
+    if outcome.status == "diverged":
+        return fail(f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}", EXIT_DIVERGED)
+    if outcome.status == "interrupted":
+        print(f"{PROG}: interrupted at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}", file=stderr)
+        return EXIT_INTERRUPTED
+    if args.strict and not outcome.converged:
+        return fail("the run completed but did not converge (--strict)", EXIT_NOT_CONVERGED)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,327 @@
+"""One run of a scenario, as a library call: load → build → simulate → write the output folder.
+
+:func:`run_scenario` is everything ``formation-run`` does except parsing
+arguments, drawing progress and choosing the exit code. It writes, into one
+output directory:
+
+* ``result.npz``: :meth:`SimulationResult.save` (partial when the run diverged or was interrupted);
+* ``summary.json``: see :func:`summarize`;
+* ``scenario.yaml``: a copy of the scenario file as run;
+* figures (PNG): ``leader_error.png`` (cf. the paper's Fig. 3),
+  ``formation_errors.png`` (Fig. 4), ``joints.png`` and, for regulation,
+  ``lyapunov.png`` (V(t) of eq. 16).
+
+An existing output directory is never overwritten: it must not exist or be
+empty (:class:`OutputDirectoryError` otherwise).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FormationError
+from .results import SimulationResult
+from .scenario import BuiltScenario, Scenario, build, load_scenario
+
+__all__ = [
+    "OutputDirectoryError",
+    "RunOutcome",
+    "default_output_dir",
+    "format_summary",
+    "prepare_output_dir",
+    "run_scenario",
+    "summarize",
+]
+
+SUMMARY_VERSION = 1
+
+
+class OutputDirectoryError(FormationError):
+    """The output directory exists and is not empty, or cannot be created."""
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_scenario` produced.
+
+    Attributes:
+        scenario: the scenario as run (with any duration override).
+        result: the recorded run (partial unless ``result.status == "completed"``).
+        summary: the contents of ``summary.json``.
+        out_dir: the output directory.
+        paths: every file written, by role (``"result"``, ``"summary"``, ``"scenario"``, figure names).
+        wall_time: seconds spent simulating.
+    """
+
+    scenario: Scenario
+    result: SimulationResult
+    summary: dict
+    out_dir: Path
+    paths: dict[str, Path] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+    @property
+    def status(self) -> str:
+        return self.result.status
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.summary["converged"])
+
+
+def default_output_dir(scenario: Scenario, runs_dir: str | Path = "runs", now: datetime | None = None) -> Path:
+    """``runs/<scenario-name>-<YYYYmmdd-HHMMSS>``, with ``-2``, ``-3``, ... if that exists."""
+    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+    base = Path(runs_dir) / f"{scenario.name}-{stamp}"
+    candidate, k = base, 1
+    while candidate.exists():
+        k += 1
+        candidate = base.with_name(f"{base.name}-{k}")
+    return candidate
+
+
+def prepare_output_dir(path: str | Path) -> Path:
+    """Create ``path`` (and its parents); an existing directory must be empty.
+
+    Raises:
+        OutputDirectoryError: ``path`` is a file, a non-empty directory, or cannot be created.
+    """
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise OutputDirectoryError(f"output path {path} exists and is not a directory")
+        if any(path.iterdir()):
+            raise OutputDirectoryError(
+                f"output directory {path} exists and is not empty; nothing is overwritten: "
+                "choose another --out or remove it"
+            )
+        return path
+    try:
+        path.mkdir(parents=True)
+    except OSError as error:
+        raise OutputDirectoryError(f"cannot create the output directory {path}: {error}") from None
+    return path
+
+
+def run_scenario(
+    scenario: Scenario | str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    duration: float | str | None = None,
+    figures: bool | None = None,
+    observers: Sequence = (),
+    runs_dir: str | Path = "runs",
+    on_start=None,
+) -> RunOutcome:
+    """Run one scenario and write its output directory.
+
+    Args:
+        scenario: a validated :class:`Scenario` or the path of a scenario file.
+        out_dir: the output directory (must not exist or be empty); ``None``:
+            :func:`default_output_dir` under ``runs_dir``.
+        duration: overrides ``simulation.duration`` (s).
+        figures: overrides ``outputs.figures``.
+        observers: passed to :func:`formation.simulation.simulate` (e.g. a progress bar).
+        runs_dir: where default output directories go.
+        on_start: called as ``on_start(built, out_dir)`` just before simulating.
+
+    Returns:
+        The outcome; ``outcome.result.status`` says whether the run completed,
+        diverged or was interrupted (all three write their files).
+
+    Raises:
+        ScenarioError: the scenario is invalid (nothing is simulated or written).
+        OutputDirectoryError: the output directory exists and is not empty.
+    """
+    from .simulation import simulate
+
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if duration is not None:
+        scenario = scenario.with_duration(duration)
+    built = build(scenario)
+    target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
+    if on_start is not None:
+        on_start(built, target)
+
+    start = time.perf_counter()
+    result = simulate(built.controller, built.settings, built.initial, observers=list(observers))
+    wall_time = time.perf_counter() - start
+
+    paths: dict[str, Path] = {}
+    paths["result"] = result.save(target / "result.npz")
+    if scenario.file is not None and scenario.file.is_file():
+        paths["scenario"] = target / "scenario.yaml"
+        paths["scenario"].write_bytes(scenario.file.read_bytes())
+    summary = summarize(built, result, wall_time)
+    draw = scenario.outputs.figures if figures is None else figures
+    if draw and len(result.time) > 0:
+        from .viz.plots import write_figures
+
+        figure_paths = write_figures(
+            result,
+            target,
+            units=built.edge_units(),
+            row_labels=built.edge_row_labels(),
+            dpi=scenario.outputs.dpi, title=scenario.name
+        )
+        paths.update(figure_paths)
+    paths["summary"] = target / "summary.json"
+    summary["files"] = {role: p.name for role, p in paths.items()}
+    paths["summary"].write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return RunOutcome(scenario, result, summary, target, paths, wall_time)
+
+
+def _finite(value: Any) -> Any:
+    """Non-finite floats become ``null`` so that ``summary.json`` is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _largest(array: np.ndarray) -> float:
+    """max |x| over an array; non-finite entries make it infinite."""
+    if array.size == 0:
+        return 0.0
+    with np.errstate(invalid="ignore"):
+        values = np.abs(np.asarray(array, dtype=float))
+    if not np.all(np.isfinite(values)):
+        return math.inf
+    return float(values.max())
+
+
+def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
+    """The contents of ``summary.json``.
+
+    Errors are ``max |x|`` over the rows of the leader error ``q_L − q_Ld``
+    (rad) or an edge's residual ``Δf_e`` (its constraint's unit), taken over
+    the final ``outputs.final_window`` seconds of what was simulated
+    (``final_window_max``) and at the last sample (``final``).
+    ``converged``: the run completed and every ``final_window_max`` is below
+    ``outputs.convergence_tolerance``.
+    """
+    scenario = built.scenario
+    outputs = scenario.outputs
+    window = result.window(outputs.final_window)
+    last = slice(len(result.time) - 1, len(result.time)) if len(result.time) else slice(0, 0)
+    units = built.edge_units()
+    leader = {
+        "robot": result.leader,
+        "unit": "rad",
+        "final_window_max": _largest(result.leader_error[window]),
+        "final": _largest(result.leader_error[last]),
+        "velocity_final_window_max": _largest(result.leader_velocity_error[window]),
+    }
+    edges = {
+        name: {
+            "unit": units.get(name, ""),
+            "final_window_max": _largest(result.residual[name][window]),
+            "final": _largest(result.residual[name][last]),
+        }
+        for name in result.edge_names
+    }
+    tolerance = outputs.convergence_tolerance
+    converged = (
+        result.status == "completed"
+        and leader["final_window_max"] < tolerance
+        and all(e["final_window_max"] < tolerance for e in edges.values())
+    )
+    lyapunov = None
+    if result.lyapunov is not None and len(result.lyapunov):
+        increase = result.lyapunov_max_increase()
+        lyapunov = {
+            "unit": "J",
+            "initial": float(result.lyapunov[0]),
+            "final": float(result.lyapunov[-1]),
+            "max_increase": increase,
+        }
+    stop_time = float(result.time[-1]) if len(result.time) else 0.0
+    return {
+        "summary_version": SUMMARY_VERSION,
+        "scenario": {
+            "name": scenario.name,
+            "file": str(scenario.file) if scenario.file else None,
+            "description": scenario.description,
+        },
+        "settings": {
+            "simulation": scenario.to_dict()["simulation"],
+            "controller": {k: v for k, v in scenario.to_dict()["controller"].items() if v is not None},
+            "controller_class": type(built.controller).__name__,
+            "robots": list(result.robot_names),
+            "leader": result.leader,
+            "edges": list(result.edge_names),
+        },
+        "status": result.status,
+        "stop_time": stop_time,
+        "stop_reason": result.stop_reason,
+        "samples": int(len(result.time)),
+        "wall_time": wall_time,
+        "converged": bool(converged),
+        "convergence_tolerance": tolerance,
+        "final_window": outputs.final_window,
+        "leader_error": leader,
+        "formation_errors": edges,
+        "lyapunov": lyapunov,
+    }
+
+
+def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
+    """The short table ``formation-run`` prints at the end of a run."""
+    window = summary["final_window"]
+    status = summary["status"]
+    line = f"{status} at t = {summary['stop_time']:.3f} s"
+    if summary["stop_reason"]:
+        line += f" ({summary['stop_reason']})"
+    rows = [
+        f"scenario   {summary['scenario']['name']}  ({summary['settings']['controller_class']})",
+        f"status     {line}",
+        f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples",
+        f"converged  {'yes' if summary['converged'] else 'no'} "
+        f"(criterion: completed, every error < {summary['convergence_tolerance']:g} over the final {window:g} s)",
+        "",
+    ]
+    label_width = max(
+        [len(f"leader {summary['leader_error']['robot']}")]
+        + [len(f"edge {name}") for name in summary["formation_errors"]]
+    )
+    header = f"{'':{label_width}}  {'unit':4}  {f'max, final {window:g} s':>16}  {'final':>10}"
+    rows.append(header)
+
+    def number(value) -> str:
+        return "nan" if value is None else f"{value:.3e}"
+
+    leader = summary["leader_error"]
+    rows.append(
+        f"{'leader ' + leader['robot']:{label_width}}  {leader['unit']:4}  "
+        f"{number(leader['final_window_max']):>16}  {number(leader['final']):>10}"
+    )
+    for name, edge in summary["formation_errors"].items():
+        rows.append(
+            f"{'edge ' + name:{label_width}}  {edge['unit']:4}  "
+            f"{number(edge['final_window_max']):>16}  {number(edge['final']):>10}"
+        )
+    if summary.get("lyapunov"):
+        v = summary["lyapunov"]
+        increase = v["max_increase"]
+        rows.append("")
+        rows.append(
+            f"V(t)       {number(v['initial'])} J -> {number(v['final'])} J, "
+            f"largest one-sample increase {number(increase) if increase is not None else 'n/a'} J"
+        )
+    if out_dir is not None:
+        rows.append("")
+        rows.append(f"output     {out_dir}")
+    return "\n".join(rows)
