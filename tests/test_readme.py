@@ -1,0 +1,21 @@
+"""The README's Python example runs as written."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def test_readme_python_example_runs(capsys):
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has no Python example"
+    namespace: dict = {}
+    exec(compile(blocks[0], str(README), "exec"), namespace)  # noqa: S102 (our own README)
+    result = namespace["result"]
+    assert result.completed
+    assert result.max_leader_error(last_seconds=5.0) < 1e-2
+    assert result.max_formation_error(last_seconds=5.0) < 1e-2
+    leader, formation = (float(x) for x in capsys.readouterr().out.split())
+    assert leader == result.max_leader_error(last_seconds=5.0)
