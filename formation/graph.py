@@ -166,9 +166,10 @@ class FormationGraph:
                     order.append(incidence.other)
                     queue.append(incidence.other)
         tree.order = tuple(order)
-        tree.children = {
-            name: tuple(c for c in order if tree.parent.get(c) == name) for name in self.robot_names
-        }
+        children: dict[str, list[str]] = {name: [] for name in self.robot_names}
+        for name in order[1:]:  # breadth-first, so each list is in top-down order
+            children[tree.parent[name]].append(name)
+        tree.children = {name: tuple(kids) for name, kids in children.items()}
         return tree
 
     # -- any graph --------------------------------------------------------------------
