@@ -1,0 +1,206 @@
+"""Benchmark of the fast simulation path against the batched-Pinocchio floor, in one run.
+
+Prints, for the full formation controllers (regulation, instant and delayed
+tracking):
+
+* the paper scenario (Section VI: 5 arms, 10 s at 1 kHz, RK4 with h = Δt,
+  torques saturated), and trees of 50, 500 and 5000 synchronised 2-DOF planar
+  arms (fewer simulated seconds for the big ones);
+* wall time, µs per robot-step and real-time factor of ``simulate_fast``
+  (the loop, buffers and result; the controller and the graph are built beforehand);
+* the *floor*: the batched Pinocchio calls one step of the fast path makes,
+  with nothing else, timed in the same run with the same thread count
+  (tracking: one ``rneaInParallel`` over 2N columns for H q̈_r + C q̇_r + G,
+  four ``abaInParallel`` over N for RK4; regulation: one RNEA over N for G
+  and the four ABA), and each figure as a ratio to it;
+* the reference (per-robot) path on the paper scenario (1 s of it, delayed);
+* the machine load (``os.getloadavg()``) before and after: the figures are
+  only comparable on an idle machine.
+
+Run:  python benchmarks/bench_formation.py [--threads 1] [--sizes 50 500 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from formation.constraints import JointSynchronization
+from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
+from formation.fast import FastFormation
+from formation.graph import Edge, FormationGraph
+from formation.paper import PLANAR_2DOF_URDF, SECTION6_GAINS, section6_graph
+from formation.reference import SinusoidReference
+from formation.robot import Robot, placement
+from formation.simulation import SimulationSettings, initial_states, simulate
+
+TRACKING_GAINS = {key: SECTION6_GAINS[key] for key in ("damping", "lam", "beta", "epsilon")}
+CONTROLLERS = ("regulation", "tracking", "delayed")
+#: simulated seconds per tree size (1 kHz)
+DURATIONS = {50: 1.0, 500: 0.5, 5000: 0.2}
+
+
+def tree_graph(count: int, seed: int = 7) -> FormationGraph:
+    """``count`` planar arms in a random recursive tree (each robot's parent drawn among the earlier ones)."""
+    rng = np.random.default_rng(seed)
+    base = Robot.from_urdf("0", PLANAR_2DOF_URDF)
+    robots = [Robot(str(k), base.model, placement(xyz=(0.0, 0.5 * k, 0.0))) for k in range(count)]
+    edges = [
+        Edge(str(int(rng.integers(0, k))), str(k), JointSynchronization(), SECTION6_GAINS["edge_gain"])
+        for k in range(1, count)
+    ]
+    return FormationGraph(robots, edges, leader="0")
+
+
+def make_controller(kind: str, graph: FormationGraph):
+    if kind == "regulation":
+        return FormationRegulation(
+            graph, [np.pi / 4, np.pi / 4], damping=SECTION6_GAINS["damping"], leader_stiffness=30.0
+        )
+    cls = FormationTracking if kind == "tracking" else DelayedFormationTracking
+    return cls(graph, SinusoidReference.paper(), **TRACKING_GAINS)
+
+
+def floor_seconds(model: pin.Model, count: int, steps: int, kind: str, threads: int) -> float:
+    """Wall time of the batched Pinocchio calls of ``steps`` fast-path steps, nothing else."""
+    pool = pin.ModelPool(model, max(1, threads))
+    rng = np.random.default_rng(0)
+    columns = 2 * count if kind != "regulation" else count
+    q2 = np.ascontiguousarray(rng.uniform(-1, 1, (columns, model.nq)))
+    v2 = np.ascontiguousarray(rng.uniform(-1, 1, (columns, model.nv)))
+    a2 = np.zeros((columns, model.nv))
+    t2 = np.empty((columns, model.nv))
+    q, v, u = q2[:count], v2[:count], rng.uniform(-1, 1, (count, model.nv))
+    acc = np.empty((count, model.nv))
+    q2T, v2T, a2T, t2T = q2.T, v2.T, a2.T, t2.T
+    qT, vT, uT, accT = q.T, v.T, u.T, acc.T
+    rnea, aba = pin.rneaInParallel, pin.abaInParallel
+    start = time.perf_counter()
+    for _ in range(steps):
+        rnea(threads, pool, q2T, v2T, a2T, t2T)
+        aba(threads, pool, qT, vT, uT, accT)
+        aba(threads, pool, qT, vT, uT, accT)
+        aba(threads, pool, qT, vT, uT, accT)
+        aba(threads, pool, qT, vT, uT, accT)
+    return time.perf_counter() - start
+
+
+def run_fast(controller, settings, initial, threads: int):
+    start = time.perf_counter()
+    fast = FastFormation(controller, num_threads=threads)
+    setup = time.perf_counter() - start
+    start = time.perf_counter()
+    result = fast.run(settings, initial)
+    return time.perf_counter() - start, setup, result
+
+
+def row(label, kind, count, settings, wall, floor, status, extra=""):
+    steps = settings.samples  # integration steps (the sample at t = T is controlled, not integrated)
+    per = wall / (count * steps) * 1e6
+    floor_per = floor / (count * steps) * 1e6
+    rtf = settings.duration / wall
+    print(
+        f"{label:<10} {kind:<11} {count:>5} {steps:>6} {wall:>9.4f} {per:>9.3f} {rtf:>9.2f} "
+        f"{floor_per:>9.3f} {per / floor_per:>6.2f}  {status}{extra}",
+        flush=True,
+    )
+    return per, per / floor_per
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=1, help="threads of the batched Pinocchio calls")
+    parser.add_argument("--sizes", type=int, nargs="*", default=[50, 500, 5000])
+    parser.add_argument("--repeat", type=int, default=3, help="paper scenario: best of this many runs")
+    parser.add_argument("--repeat-trees", type=int, default=2, help="trees: best of this many runs")
+    args = parser.parse_args(argv)
+    threads = args.threads
+
+    print(f"formation benchmark: pinocchio {pin.__version__}, numpy {np.__version__}, "
+          f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, {threads} thread(s) per batched call")
+    print("load average (1, 5, 15 min) at start: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    print()
+    header = (f"{'scenario':<10} {'controller':<11} {'N':>5} {'steps':>6} {'wall s':>9} {'us/r-step':>9} "
+              f"{'RT factor':>9} {'floor us':>9} {'ratio':>6}  status")
+    print(header)
+    print("-" * len(header))
+
+    figures = {}
+    # -- the paper scenario ---------------------------------------------------------------
+    graph = section6_graph()
+    paper_settings = SimulationSettings(duration=10.0, control_period=1e-3, saturate_torques=True)
+    model = graph.robots[graph.leader].model
+    for kind in CONTROLLERS:
+        controller = make_controller(kind, graph)
+        walls = []
+        for _ in range(args.repeat):
+            wall, setup, result = run_fast(controller, paper_settings, None, threads)
+            walls.append(wall)
+        floor = min(floor_seconds(model, 5, paper_settings.samples, kind, threads) for _ in range(args.repeat))
+        figures[("paper", kind)] = row("paper", kind, 5, paper_settings, min(walls), floor, result.status,
+                                       f" (best of {args.repeat})")
+    # the reference path, 1 s of the same scenario (delayed)
+    short = SimulationSettings(duration=1.0, control_period=1e-3, saturate_torques=True)
+    controller = make_controller("delayed", graph)
+    start = time.perf_counter()
+    reference = simulate(controller, short)
+    wall_ref = time.perf_counter() - start
+    floor = floor_seconds(model, 5, short.samples, "delayed", threads)
+    per_ref, _ = row("paper-ref", "delayed", 5, short, wall_ref, floor, reference.status, "  <- reference per-robot path")
+
+    # -- trees of N arms -------------------------------------------------------------------------
+    for count in args.sizes:
+        start = time.perf_counter()
+        graph = tree_graph(count)
+        build = time.perf_counter() - start
+        depth = max(len(graph.ancestors(name)) for name in graph.robot_names)
+        model = graph.robots[graph.leader].model
+        rng = np.random.default_rng(count)
+        initial = initial_states(graph, {name: rng.uniform(-0.5, 0.5, 2) for name in graph.robot_names})
+        duration = DURATIONS.get(count, 200.0 / count if count > 1000 else 1.0)
+        settings = SimulationSettings(duration=duration, control_period=1e-3, saturate_torques=True,
+                                      record_every=10)
+        for kind in CONTROLLERS:
+            controller = make_controller(kind, graph)
+            walls, floors = [], []
+            for _ in range(args.repeat_trees):  # interleaved, best of each: the load varies
+                wall, setup, result = run_fast(controller, settings, initial, threads)
+                walls.append(wall)
+                floors.append(floor_seconds(model, count, settings.samples, kind, threads))
+            wall, floor = min(walls), min(floors)
+            figures[(count, kind)] = row("tree", kind, count, settings, wall, floor, result.status,
+                                         f" (best of {args.repeat_trees}; depth {depth}, graph built in {build:.2f} s, "
+                                         f"fast setup {setup:.3f} s)")
+    print()
+    print("load average (1, 5, 15 min) at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+
+    # -- the targets -----------------------------------------------------------------------------
+    print()
+    paper_per, paper_ratio = figures[("paper", "delayed")]
+    paper_floor_per = paper_per / paper_ratio
+    paper_wall = paper_per * 5 * paper_settings.samples * 1e-6
+    print(f"reference path, paper scenario (delayed): {per_ref:.2f} us per robot-step; "
+          f"fast path {paper_per:.2f} us ({per_ref / paper_per:.1f}x faster)")
+    print(f"target: paper scenario 10 s delayed under 0.1 s wall (<= 2 us/robot-step): "
+          f"{paper_wall:.3f} s, {paper_per:.2f} us -> {'met' if paper_wall < 0.1 else 'NOT met'} "
+          f"(the floor alone is {paper_floor_per:.2f} us/robot-step at N = 5)")
+    for count in (500, 5000):
+        if (count, "delayed") in figures:
+            ratios = ", ".join(f"{kind} {figures[(count, kind)][1]:.2f}x" for kind in CONTROLLERS)
+            worst = max(figures[(count, kind)][1] for kind in CONTROLLERS)
+            print(f"target: N = {count} within 1.5x of the floor: {ratios} -> {'met' if worst <= 1.5 else 'NOT met'}")
+    if (50, "delayed") in figures and (5000, "delayed") in figures:
+        ratios = {kind: figures[(5000, kind)][0] / figures[(50, kind)][0] for kind in CONTROLLERS}
+        text = ", ".join(f"{kind} {r:.2f}x" for kind, r in ratios.items())
+        print(f"target: cost per robot-step at 5000 within 1.5x of 50: {text} -> "
+              f"{'met' if max(ratios.values()) <= 1.5 else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
