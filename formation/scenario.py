@@ -37,7 +37,7 @@ from typing import Any, Union
 import yaml
 
 from .errors import FormationError, list_choices
-from .simulation import INTEGRATORS
+from .simulation import INTEGRATORS, SimulationSettings
 
 __all__ = [
     "BuiltScenario",
@@ -49,7 +49,6 @@ __all__ = [
     "RobotSpec",
     "Scenario",
     "ScenarioError",
-    "SimulationSpec",
     "SinusoidReferenceSpec",
     "WaypointReferenceSpec",
     "build",
@@ -368,19 +367,6 @@ ReferenceSpec = Union[ConstantReferenceSpec, SinusoidReferenceSpec, WaypointRefe
 
 
 @dataclass(frozen=True)
-class SimulationSpec:
-    """``simulation:``, the fields of :class:`formation.simulation.SimulationSettings`."""
-
-    duration: float
-    control_period: float
-    integration_step: float | None = None
-    integrator: str = "rk4"
-    saturate_torques: bool = False
-    state_limit: float | None = 1e3
-    record_every: int = 1
-
-
-@dataclass(frozen=True)
 class OutputSpec:
     """``outputs:``.
 
@@ -410,7 +396,7 @@ class Scenario:
     edges: tuple[EdgeSpec, ...]
     controller: ControllerSpec
     reference: ReferenceSpec
-    simulation: SimulationSpec
+    simulation: SimulationSettings  #: validated here first, so errors carry key paths
     outputs: OutputSpec = OutputSpec()
     description: str = ""
     #: The line of each key path (``"edges[3].gain"`` → 41), for errors found later.
@@ -969,7 +955,7 @@ def _reference(check: _Checker, value: Any) -> ReferenceSpec:
     return WaypointReferenceSpec(times, positions)
 
 
-def _simulation(check: _Checker, value: Any) -> SimulationSpec:
+def _simulation(check: _Checker, value: Any) -> SimulationSettings:
     path: KeyPath = ("simulation",)
     entry = check.mapping(value, path, required=("duration", "control_period"), optional=_SIMULATION_KEYS[2:], what="simulation settings")
     duration = check.number(entry["duration"], path + ("duration",), positive=True, what="a duration in s")
@@ -993,7 +979,15 @@ def _simulation(check: _Checker, value: Any) -> SimulationSpec:
             entry["state_limit"], path + ("state_limit",), positive=True, what="a state limit in rad and rad/s (or null for none)"
         )
     record_every = check.integer(entry.get("record_every", 1), path + ("record_every",), minimum=1, what="record_every")
-    return SimulationSpec(duration, period, step, integrator, saturate, limit, record_every)
+    return SimulationSettings(
+        duration=duration,
+        control_period=period,
+        integration_step=step,
+        integrator=integrator,
+        saturate_torques=saturate,
+        state_limit=limit,
+        record_every=record_every,
+    )
 
 
 def _outputs(check: _Checker, value: Any) -> OutputSpec:
@@ -1026,7 +1020,7 @@ class BuiltScenario:
     controller: Any  # FormationController
     reference: Any  # LeaderReference
     initial: dict  # name -> RobotState
-    settings: Any  # SimulationSettings
+    settings: SimulationSettings
 
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"``."""
@@ -1066,7 +1060,6 @@ def build(scenario: Scenario) -> BuiltScenario:
     from .graph import Edge, FormationGraph
     from .reference import ConstantReference, SinusoidReference, WaypointReference
     from .robot import Robot, placement
-    from .simulation import SimulationSettings
 
     def guarded(path: str, action: Callable[[], Any]) -> Any:
         try:
@@ -1191,17 +1184,5 @@ def build(scenario: Scenario) -> BuiltScenario:
             ),
         )
 
-    sim = scenario.simulation
-    settings = guarded(
-        "simulation",
-        lambda: SimulationSettings(
-            duration=sim.duration,
-            control_period=sim.control_period,
-            integration_step=sim.integration_step,
-            integrator=sim.integrator,
-            saturate_torques=sim.saturate_torques,
-            state_limit=sim.state_limit,
-            record_every=sim.record_every,
-        ),
-    )
+    settings = scenario.simulation
     return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings)
