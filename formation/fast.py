@@ -427,12 +427,11 @@ class FastFormation:
         GT = G.T
         HvG = np.empty((N, n))
         e1 = np.empty(n)
-        saturate, lim = settings.saturate_torques, self.effort_limit
-        neg_lim = -lim
         limit2 = None if settings.state_limit is None else settings.state_limit ** 2
         X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
         small = 2 * N * n <= _BLAS_MAX
+        hold = self._torque_hold(settings, small)
         count = 0
         try:
             for k in range(samples + 1):
@@ -457,13 +456,9 @@ class FastFormation:
                 sub(U, feedback, U)
                 sub(Q[0], ref_p[k], e1)
                 sub(U[0], dot(A_L, e1), U[0])  # the leader, eq. 11
-                if saturate:
-                    np.minimum(U, lim, out=U)
-                    np.maximum(U, neg_lim, out=U)
-                if not math.isfinite(dot(U_flat, U_flat) if small else U_flat.sum()):
-                    bad = self._first_bad_torque(U)
-                    if bad:
-                        return "diverged", f"non-finite torque of robot {bad!r} at t = {k * dt:.6g} s"
+                problem = hold(U, U_flat, k * dt)
+                if problem:
+                    return "diverged", problem
                 if k % every == 0:
                     c = count
                     rec.k[c] = k
@@ -525,6 +520,7 @@ class FastFormation:
         Tb_flat = Tb.reshape(2, N * n)
         Tb0, Tb1 = Tb[0], Tb[1]
         small = 2 * N * n <= _BLAS_MAX
+        hold = self._torque_hold(settings, small)
         c12 = np.array([c1, c2])
         inv_c1 = 1.0 / c1
         Bs = np.empty((N, n))
@@ -533,8 +529,6 @@ class FastFormation:
         ref_pv = np.ascontiguousarray(np.stack([ref_p, ref_v], axis=1))  # (K, 2, n)
         ref_va = np.ascontiguousarray(np.stack([ref_v, ref_a], axis=1))
         lamT = np.ascontiguousarray(self.lam.T)
-        saturate, lim = settings.saturate_torques, self.effort_limit
-        neg_lim = -lim
         limit2 = None if settings.state_limit is None else settings.state_limit ** 2
         X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
@@ -597,13 +591,9 @@ class FastFormation:
                 sub(U, Bs, U)
                 sub(U, sums[2], U)
                 P, P_prev = P_prev, P
-                if saturate:
-                    np.minimum(U, lim, out=U)
-                    np.maximum(U, neg_lim, out=U)
-                if not math.isfinite(dot(U_flat, U_flat) if small else U_flat.sum()):
-                    bad = self._first_bad_torque(U)
-                    if bad:
-                        return "diverged", f"non-finite torque of robot {bad!r} at t = {k * dt:.6g} s"
+                problem = hold(U, U_flat, k * dt)
+                if problem:
+                    return "diverged", problem
                 if k % every == 0:
                     c = count
                     rec.k[c] = k
@@ -620,6 +610,24 @@ class FastFormation:
         except KeyboardInterrupt:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
+
+    def _torque_hold(self, settings: SimulationSettings, small: bool):
+        """``hold(U, U_flat, t) -> problem``: saturate the held torques, then check they are finite."""
+        saturate, lim = settings.saturate_torques, self.effort_limit
+        neg_lim = -lim
+        dot = np.dot
+
+        def hold(U: np.ndarray, U_flat: np.ndarray, t: float) -> str:
+            if saturate:
+                np.minimum(U, lim, out=U)
+                np.maximum(U, neg_lim, out=U)
+            if not math.isfinite(dot(U_flat, U_flat) if small else U_flat.sum()):
+                bad = self._first_bad_torque(U)
+                if bad:
+                    return f"non-finite torque of robot {bad!r} at t = {t:.6g} s"
+            return ""
+
+        return hold
 
     def _check_state(self, X, X_flat, limit2, limit) -> str:
         if X_flat.size <= _BLAS_MAX:
