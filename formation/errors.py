@@ -18,6 +18,10 @@ class RobotModelError(FormationError):
     """A URDF cannot be loaded or describes a robot the toolkit cannot use."""
 
 
+class LockedJointError(RobotModelError):
+    """A joint to lock is unknown or cannot be locked."""
+
+
 class UnknownFrameError(FormationError):
     """A frame name that the robot's model does not have."""
 
@@ -52,6 +56,10 @@ class LeaderReferenceError(FormationError):
 
 class SimulationSettingsError(FormationError):
     """Non-positive durations or periods, an unknown integrator, ..."""
+
+
+class SingularityWarning(UserWarning):
+    """A follower's constraint Jacobian is near a singularity (torques rely on pinv damping)."""
 
 
 def list_choices(choices: Iterable[object]) -> str:

@@ -1,4 +1,4 @@
-"""Where the ``example-robot-data`` package keeps its URDFs.
+"""Where the ``example-robot-data`` package keeps its URDFs, and short names for them.
 
 Its 6.x wheel ships files only, under
 ``<site-packages>/cmeel.prefix/share/example-robot-data/robots/<name>_description/``;
@@ -14,7 +14,7 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
-from .errors import RobotModelError
+from .errors import RobotModelError, list_choices
 
 _SHARE = Path("cmeel.prefix") / "share" / "example-robot-data"
 
@@ -53,3 +53,47 @@ def example_robot_urdf(relative: str) -> Path:
 def example_robot_package_dirs() -> list[Path]:
     """``package_dirs`` that resolve ``package://example-robot-data/...`` mesh URIs."""
     return [example_robot_data_dir().parent]
+
+
+#: Short names of example-robot-data's fixed-base arms (scenario key ``example-robot-data``).
+#: Every other URDF of the package is available under its file name without
+#: ``.urdf`` (``ur5_gripper``, ``double_pendulum_simple``, ...).
+ARM_ALIASES = {
+    "ur3": "ur_description/urdf/ur3_robot.urdf",
+    "ur5": "ur_description/urdf/ur5_robot.urdf",
+    "ur10": "ur_description/urdf/ur10_robot.urdf",
+    "panda": "panda_description/urdf/panda.urdf",
+    "z1": "z1_description/urdf/z1.urdf",
+    "xarm7": "xarm_description/urdf/xarm7.urdf",
+    "so100": "so_arm_description/urdf/so100.urdf",
+    "so101": "so_arm_description/urdf/so101.urdf",
+    "double_pendulum": "double_pendulum_description/urdf/double_pendulum.urdf",
+}
+
+
+@lru_cache(maxsize=1)
+def example_robot_names() -> dict[str, str]:
+    """Every name :func:`example_robot_by_name` accepts, mapped to its path under ``robots/``."""
+    robots = example_robot_data_dir() / "robots"
+    names = {path.stem: str(path.relative_to(robots)) for path in sorted(robots.glob("*/urdf/*.urdf"))}
+    names.update({alias: rel for alias, rel in ARM_ALIASES.items() if (robots / rel).is_file()})
+    return dict(sorted(names.items()))
+
+
+def example_robot_by_name(name: str) -> Path:
+    """The URDF of an example-robot-data robot by short name (``"ur5"``, ``"panda"``, ...).
+
+    Raises:
+        RobotModelError: unknown name (the message lists the valid ones).
+    """
+    names = example_robot_names()
+    if name not in names:
+        import difflib
+
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise RobotModelError(
+            f"example-robot-data has no robot {name!r}{hint}; arms: {list_choices(ARM_ALIASES)}; "
+            f"all names: {list_choices(names)}"
+        )
+    return example_robot_urdf(names[name])

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from .errors import RobotModelError, UnknownFrameError, list_choices
+from .errors import LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
 
 #: Gravity in the world frame, m/s².
@@ -130,6 +130,17 @@ class Robot:
     def _check_model(self) -> None:
         if self.model.nv == 0:
             raise RobotModelError(f"robot {self.name!r}: the model has no moving joint")
+        floating = [
+            self.model.names[j]
+            for j in range(1, self.model.njoints)
+            if self.model.joints[j].shortname() in ("JointModelFreeFlyer", "JointModelPlanar")
+        ]
+        if floating:
+            raise RobotModelError(
+                f"robot {self.name!r}: joints {list_choices(floating)} are floating or planar "
+                "(a mobile root); formation supports fixed-base manipulators only: remove the "
+                "floating joint from the URDF (the base placement puts the robot in the world)"
+            )
         unsupported = [
             self.model.names[j]
             for j in range(1, self.model.njoints)
@@ -260,7 +271,7 @@ def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
     """Reduce ``model`` by locking the named joints at the given values."""
     unknown = [j for j in locked if not model.existJointName(j)]
     if unknown:
-        raise RobotModelError(
+        raise LockedJointError(
             f"robot {name!r}: cannot lock unknown joints {list_choices(unknown)}; joints: "
             f"{list_choices(model.names[1:])}"
         )
@@ -269,7 +280,7 @@ def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
     for joint, value in locked.items():
         jid = model.getJointId(joint)
         if model.joints[jid].nq != 1:
-            raise RobotModelError(f"robot {name!r}: only 1-DOF joints can be locked, {joint!r} is not")
+            raise LockedJointError(f"robot {name!r}: only 1-DOF joints can be locked, {joint!r} is not")
         reference[model.joints[jid].idx_q] = float(value)
         ids.append(jid)
     if visual_model is None:

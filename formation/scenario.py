@@ -36,7 +36,8 @@ from typing import Any, Union
 
 import yaml
 
-from .errors import FormationError, list_choices
+from .errors import FormationError, LockedJointError, list_choices
+from .example_robots import example_robot_by_name
 from .simulation import INTEGRATORS, SimulationSettings
 
 __all__ = [
@@ -274,11 +275,15 @@ class RobotSpec:
 
     Attributes:
         name: its name in the formation.
-        urdf: the URDF file (absolute; written relative to the scenario file).
+        urdf: the URDF file (absolute; written relative to the scenario file, or
+            resolved from an ``example-robot-data`` name).
         xyz: base position in the world, m.
         rpy: base orientation, roll-pitch-yaw, rad.
         q0, v0: initial joint positions (rad) and velocities (rad/s); ``None`` = zeros.
         damping, beta, epsilon: per-robot overrides of the controller's gains.
+        locked_joints: (joint, value) pairs the formation does not move.
+        posture: the null-space posture of a redundant follower, rad; ``None``
+            = its initial q (used only when the controller's ``posture_gain`` is set).
     """
 
     name: str
@@ -290,6 +295,9 @@ class RobotSpec:
     damping: GainValue | None = None
     beta: float | None = None
     epsilon: float | None = None
+    locked_joints: tuple[tuple[str, float], ...] = ()
+    posture: tuple[float, ...] | None = None
+    source: str = "urdf"  #: the key the URDF came from: "urdf" or "example-robot-data"
 
 
 @dataclass(frozen=True)
@@ -469,14 +477,15 @@ class _Checker:
         path: KeyPath,
         *,
         required: Sequence[str] = (),
-        optional: Sequence[str] = (),
+        optional: Sequence[str] | None = (),
         what: str = "a mapping",
         extensions: bool = False,
     ) -> dict[str, Any]:
+        """A mapping with the given keys; ``optional=None`` accepts any other key (names the user chooses)."""
         if not isinstance(value, dict):
             raise self.error(path, f"expected {what} (key: value lines), got {_describe(value)}")
-        valid = list(required) + list(optional)
-        for key in value:
+        valid = list(required) + list(optional or ())
+        for key in value if optional is not None else ():
             if extensions and key.startswith("x-"):
                 continue  # extension keys: free space for YAML anchors
             if key not in valid:
@@ -656,7 +665,7 @@ def _unknown(word: str, valid: Sequence[str], what: str) -> str:
 
 # The keys of each section, in documentation order.
 _TOP_KEYS = ("name", "description", "robots", "leader", "edges", "controller", "reference", "simulation", "outputs")
-_ROBOT_KEYS = ("name", "urdf", "base", "initial", "gains")
+_ROBOT_KEYS = ("name", "urdf", "example-robot-data", "base", "initial", "gains", "locked_joints", "posture")
 _EDGE_KEYS = ("i", "j", "constraint", "gain")
 _CONTROLLER_KEYS = {
     "regulation": ("type", "damping", "leader_stiffness"),
@@ -758,16 +767,40 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
     seen: dict[str, int] = {}
     for k, item in enumerate(items):
         path: KeyPath = ("robots", k)
-        entry = check.mapping(item, path, required=("name", "urdf"), optional=_ROBOT_KEYS[2:], what="a robot")
+        entry = check.mapping(item, path, required=("name",), optional=_ROBOT_KEYS[1:], what="a robot")
         name = check.name(entry["name"], path + ("name",), "a robot name")
         if name in seen:
             raise check.error(path + ("name",), f"robot name {name!r} is already used by robots[{seen[name]}]")
         seen[name] = k
-        urdf_text = check.text(entry["urdf"], path + ("urdf",), "a URDF file path")
-        urdf = Path(urdf_text).expanduser()
-        urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
-        if not urdf.is_file():
-            raise check.error(path + ("urdf",), f"URDF file not found: {urdf}")
+        sources = [key for key in ("urdf", "example-robot-data") if key in entry]
+        if len(sources) != 1:
+            raise check.error(
+                path,
+                "expected exactly one of 'urdf' (a file path) or 'example-robot-data' (a robot name such "
+                f"as 'ur5'), got {'both' if sources else 'neither'}",
+            )
+        if "urdf" in entry:
+            urdf_text = check.text(entry["urdf"], path + ("urdf",), "a URDF file path")
+            urdf = Path(urdf_text).expanduser()
+            urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
+            if not urdf.is_file():
+                raise check.error(path + ("urdf",), f"URDF file not found: {urdf}")
+        else:
+            robot_name = check.text(entry["example-robot-data"], path + ("example-robot-data",), "a robot name")
+            try:
+                urdf = example_robot_by_name(robot_name)
+            except FormationError as error:
+                raise check.error(path + ("example-robot-data",), str(error)) from None
+        locked: tuple[tuple[str, float], ...] = ()
+        if "locked_joints" in entry:
+            table = check.mapping(entry["locked_joints"], path + ("locked_joints",), optional=None, what="joint names with the values (rad or m) they are locked at")
+            locked = tuple(
+                (str(joint), check.number(value, path + ("locked_joints", str(joint)), what="a joint value in rad or m"))
+                for joint, value in table.items()
+            )
+        posture = None
+        if "posture" in entry:
+            posture = check.vector(entry["posture"], path + ("posture",), what="joint positions in rad")
         xyz: tuple[float, ...] = (0.0, 0.0, 0.0)
         rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
         if "base" in entry:
@@ -793,7 +826,7 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
                 beta = check.number(gains["beta"], path + ("gains", "beta"), positive=True, what="beta_i")
             if "epsilon" in gains:
                 epsilon = check.number(gains["epsilon"], path + ("gains", "epsilon"), positive=True, what="epsilon_i (1/s)")
-        robots.append(RobotSpec(name, urdf, tuple(xyz), tuple(rpy), q0, v0, damping, beta, epsilon))  # type: ignore[arg-type]
+        robots.append(RobotSpec(name, urdf, tuple(xyz), tuple(rpy), q0, v0, damping, beta, epsilon, locked, posture, sources[0]))  # type: ignore[arg-type]
     return robots
 
 
@@ -1073,10 +1106,14 @@ def build(scenario: Scenario) -> BuiltScenario:
     robots = []
     initial = {}
     for k, spec in enumerate(scenario.robots):
-        robot = guarded(
-            f"robots[{k}].urdf",
-            lambda spec=spec: Robot.from_urdf(spec.name, spec.urdf, placement(spec.xyz, spec.rpy)),
-        )
+        try:
+            robot = Robot.from_urdf(
+                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=dict(spec.locked_joints)
+            )
+        except LockedJointError as error:
+            raise scenario.error(f"robots[{k}].locked_joints", str(error)) from None
+        except FormationError as error:
+            raise scenario.error(f"robots[{k}].{spec.source}", str(error)) from None
         robots.append(robot)
         vectors = {}
         for label, vector in (("q", spec.q0), ("v", spec.v0)):

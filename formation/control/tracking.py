@@ -27,6 +27,10 @@ its :class:`ReferenceMessage`. The follower evaluates its parent's Jacobian
 ``J_li`` and its rate from the parent's model and measured state, which it has
 as a neighbour: everything stays one hop.
 
+Redundant followers (more joints than their parent constraint has rows) may add
+a damped posture task in the null space of J_il (``posture_gain``), an addition
+to the paper documented in :meth:`FormationTracking._posture`.
+
 Theorem 2 (asymptotic tracking) holds for this law with instant propagation;
 its proof needs J_il of full row rank and, for the β and ε terms to be
 dissipative, scalar edge gains (matrix gains are accepted but outside the proof).
@@ -34,13 +38,14 @@ dissipative, scalar edge gains (matrix gains are accepted but outside the proof)
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..errors import GainError
+from ..errors import GainError, SingularityWarning, list_choices
 from ..gains import gain_matrix
 from ..graph import FormationGraph
 from ..linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
@@ -84,6 +89,11 @@ class FormationTracking(FormationController):
         epsilon: ``ε_i`` of eq. 32/46, for all or per follower.
         pinv_damping: μ of the damped pseudo-inverse ``J_il⁺`` (0: exact inverse,
             which needs J_il of full row rank).
+        posture_gain: ``k_n`` (1/s) of the null-space posture task of redundant
+            followers (an addition to the paper, see :meth:`_posture`); 0 turns it off.
+        postures: per-robot posture (rad) for that task; default q = 0.
+        singularity_threshold: warn (:class:`SingularityWarning`) once per robot when the
+            smallest singular value of J_il falls below this.
 
     Raises:
         NotATreeError: the graph has a cycle.
@@ -103,6 +113,9 @@ class FormationTracking(FormationController):
         beta: float | Mapping[str, float],
         epsilon: float | Mapping[str, float],
         pinv_damping: float = 0.0,
+        posture_gain: float = 0.0,
+        postures: Mapping[str, ArrayLike] | None = None,
+        singularity_threshold: float = 1e-2,
     ) -> None:
         graph.require_tree("formation tracking with reference propagation")
         super().__init__(graph, reference)
@@ -116,6 +129,21 @@ class FormationTracking(FormationController):
         if pinv_damping < 0.0 or not np.isfinite(pinv_damping):
             raise GainError(f"pinv_damping must be >= 0, got {pinv_damping!r}")
         self.pinv_damping = float(pinv_damping)
+        if posture_gain < 0.0 or not np.isfinite(posture_gain):
+            raise GainError(f"posture_gain must be >= 0 (1/s), got {posture_gain!r}")
+        self.posture_gain = float(posture_gain)
+        self.postures = {}
+        for name, robot in graph.robots.items():
+            value = (postures or {}).get(name)
+            posture = np.zeros(robot.n) if value is None else np.asarray(value, dtype=float)
+            if posture.shape != (robot.n,):
+                raise GainError(f"posture of robot {name!r} must have {robot.n} entries, got shape {posture.shape}")
+            self.postures[name] = posture
+        unknown = [name for name in (postures or {}) if name not in graph.robots]
+        if unknown:
+            raise GainError(f"postures name unknown robots {list_choices(unknown)}; robots: {list_choices(graph.robot_names)}")
+        self.singularity_threshold = float(singularity_threshold)
+        self._warned_singular: set[str] = set()
 
     def nominal_reference(self, view: LocalView) -> NominalReference:
         """``q̇_ir`` (eqs. 29, 33), its exact derivative ``q̈_ir`` and the message for the children."""
@@ -139,12 +167,27 @@ class FormationTracking(FormationController):
             velocity_p = ref.velocity - self.lam @ (q - ref.position)
             acceleration_p = ref.acceleration - self.lam @ (v - ref.velocity)
         else:  # a follower, eq. 32 bracketed as eq. 46
-            velocity_p, acceleration_p = self._propagate(view, parent_terms)
+            if view.message is None or parent_terms is None:
+                raise RuntimeError(
+                    f"robot {view.name!r} needs its parent's reference message; the simulator must "
+                    "evaluate robots in the graph's top-down order"
+                )
+            pinv = damped_pseudo_inverse(parent_terms.own_jacobian, self.pinv_damping)
+            pinv_rate = damped_pseudo_inverse_rate(
+                parent_terms.own_jacobian, parent_terms.own_jacobian_rate, self.pinv_damping
+            )
+            velocity_p, acceleration_p = self._propagate(view, parent_terms, pinv, pinv_rate)
 
         beta = self.beta[view.name]
+        velocity_r = velocity_p - beta * direction  # eqs. 29, 33
+        acceleration_r = acceleration_p - beta * direction_rate
+        if self.posture_gain and parent_terms is not None and robot.n > parent_terms.residual.shape[0]:
+            posture_velocity, posture_acceleration = self._posture(view, parent_terms, pinv, pinv_rate)
+            velocity_r = velocity_r + posture_velocity
+            acceleration_r = acceleration_r + posture_acceleration
         return NominalReference(
-            velocity=velocity_p - beta * direction,  # eqs. 29, 33
-            acceleration=acceleration_p - beta * direction_rate,
+            velocity=velocity_r,
+            acceleration=acceleration_r,
             virtual_force_feedback=feedback,
             message=ReferenceMessage(velocity_p, acceleration_p),
         )
@@ -162,18 +205,13 @@ class FormationTracking(FormationController):
         )  # eqs. 30, 35
         return ControlOutput(torque, nominal.message)
 
-    def _propagate(self, view: LocalView, terms) -> tuple[np.ndarray, np.ndarray]:
-        """The propagated velocity ``q̇_ip`` (eq. 32/46) and acceleration ``q̈_ip``."""
-        if view.message is None or terms is None:
-            raise RuntimeError(
-                f"robot {view.name!r} needs its parent's reference message; the simulator must "
-                "evaluate robots in the graph's top-down order"
-            )
+    def _propagate(self, view: LocalView, terms, pinv, pinv_rate) -> tuple[np.ndarray, np.ndarray]:
+        """The propagated velocity ``q̇_ip`` (eq. 32/46) and acceleration ``q̈_ip``.
+
+        ``pinv`` is ``J_il⁺`` and ``pinv_rate`` its time derivative.
+        """
         epsilon = self.epsilon[view.name]
-        mu = self.pinv_damping
-        j_own, j_parent = terms.own_jacobian, terms.other_jacobian
-        pinv = damped_pseudo_inverse(j_own, mu)
-        pinv_rate = damped_pseudo_inverse_rate(j_own, terms.own_jacobian_rate, mu)
+        j_parent = terms.other_jacobian
         w = view.message.propagated_velocity + epsilon * j_parent.T @ terms.residual
         w_rate = view.message.propagated_acceleration + epsilon * (
             terms.other_jacobian_rate.T @ terms.residual + j_parent.T @ terms.rate
@@ -182,4 +220,41 @@ class FormationTracking(FormationController):
         projector_rate = pinv_rate @ j_parent + pinv @ terms.other_jacobian_rate
         velocity_p = -projector @ w
         acceleration_p = -projector_rate @ w - projector @ w_rate
+        if not view.parent.constraint.constant_jacobians:
+            self._check_singularity(view.name, terms.own_jacobian)
         return velocity_p, acceleration_p
+
+    def _posture(self, view: LocalView, terms, pinv, pinv_rate) -> tuple[np.ndarray, np.ndarray]:
+        """An addition to the paper for redundant followers: a damped posture task in the null space.
+
+        ``q̇_ir += N z``, ``z = −k_n (q_i − q_posture)``, ``N = I − J_il⁺ J_il``; without it a
+        follower with more joints than its parent constraint has rows drifts in its null
+        space. ``d/dt (N z) = Ṅ z + N ż`` with ``Ṅ = −(d/dt J_il⁺) J_il − J_il⁺ J̇_il``.
+        """
+        j_own = terms.own_jacobian
+        null = np.eye(j_own.shape[1]) - pinv @ j_own
+        null_rate = -(pinv_rate @ j_own + pinv @ terms.own_jacobian_rate)
+        z = -self.posture_gain * (view.state.q - self.postures[view.name])
+        z_rate = -self.posture_gain * view.state.v
+        return null @ z, null_rate @ z + null @ z_rate
+
+    def _check_singularity(self, name: str, jacobian: np.ndarray) -> None:
+        """Warn once per robot when its parent-edge Jacobian J_il nears a singularity."""
+        if name in self._warned_singular:
+            return
+        m, n = jacobian.shape
+        gram = jacobian @ jacobian.T if m <= n else jacobian.T @ jacobian
+        sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0)))
+        if sigma_min < self.singularity_threshold:
+            self._warned_singular.add(name)
+            bounded = (
+                f"the damped pseudo-inverse (pinv_damping = {self.pinv_damping:g}) keeps its torques bounded"
+                if self.pinv_damping
+                else "set pinv_damping > 0 to keep its torques bounded"
+            )
+            warnings.warn(
+                f"robot {name!r}: its parent-edge Jacobian J_il is near a singularity "
+                f"(smallest singular value {sigma_min:.2e} < {self.singularity_threshold:g}); {bounded}",
+                SingularityWarning,
+                stacklevel=2,
+            )
