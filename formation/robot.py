@@ -69,6 +69,7 @@ class Robot:
         # Pinocchio expresses gravity in the model's (base) frame.
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
+        self._frame_ids: dict[str, int] | None = None
         self._rotation = self._base_placement.rotation.copy()
         self._translation = self._base_placement.translation.copy()
 
@@ -179,16 +180,27 @@ class Robot:
 
     @property
     def frame_names(self) -> tuple[str, ...]:
-        return tuple(frame.name for frame in self.model.frames)
+        """Distinct frame names, in model order."""
+        return tuple(dict.fromkeys(frame.name for frame in self.model.frames))
 
     def frame_id(self, frame: str) -> int:
-        """Index of a named frame; the error lists the valid names."""
-        if not self.model.existFrame(frame):
+        """Index of a named frame; the error lists the valid names.
+
+        URDFs may give a link and the fixed joint to it the same name (Unitree's
+        Z1 does); the link (Pinocchio's BODY frame) wins, as it carries the geometry.
+        """
+        if self._frame_ids is None:
+            ids: dict[str, int] = {}
+            for index, item in enumerate(self.model.frames):
+                if item.name not in ids or item.type == pin.FrameType.BODY:
+                    ids[item.name] = index
+            self._frame_ids = ids
+        if frame not in self._frame_ids:
             raise UnknownFrameError(
                 f"robot {self.name!r} has no frame {frame!r}; valid frames: "
-                f"{list_choices(self.frame_names)}"
+                f"{list_choices(self._frame_ids)}"
             )
-        return self.model.getFrameId(frame)
+        return self._frame_ids[frame]
 
     # -- dynamics (eq. 1) -------------------------------------------------------------
 

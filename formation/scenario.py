@@ -331,6 +331,8 @@ class ControllerSpec:
         beta: β_i (tracking).
         epsilon: ε_i, 1/s (tracking).
         pinv_damping: μ of the damped pseudo-inverse J_il⁺ (tracking).
+        posture_gain: k_n, 1/s, of the null-space posture task of redundant
+            followers (tracking; an addition to the paper; 0 = off).
     """
 
     type: str
@@ -341,6 +343,7 @@ class ControllerSpec:
     beta: float | None = None
     epsilon: float | None = None
     pinv_damping: float | None = None
+    posture_gain: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -669,9 +672,9 @@ _ROBOT_KEYS = ("name", "urdf", "example-robot-data", "base", "initial", "gains",
 _EDGE_KEYS = ("i", "j", "constraint", "gain")
 _CONTROLLER_KEYS = {
     "regulation": ("type", "damping", "leader_stiffness"),
-    "tracking": ("type", "propagation", "damping", "lam", "beta", "epsilon", "pinv_damping"),
+    "tracking": ("type", "propagation", "damping", "lam", "beta", "epsilon", "pinv_damping", "posture_gain"),
 }
-_ALL_CONTROLLER_KEYS = ("type", "propagation", "damping", "leader_stiffness", "lam", "beta", "epsilon", "pinv_damping")
+_ALL_CONTROLLER_KEYS = ("type", "propagation", "damping", "leader_stiffness", "lam", "beta", "epsilon", "pinv_damping", "posture_gain")
 _SIMULATION_KEYS = (
     "duration",
     "control_period",
@@ -953,6 +956,7 @@ def _controller(check: _Checker, value: Any, kind: str) -> ControllerSpec:
         beta=check.number(entry["beta"], path + ("beta",), positive=True, what="beta_i"),
         epsilon=check.number(entry["epsilon"], path + ("epsilon",), positive=True, what="epsilon_i (1/s)"),
         pinv_damping=check.number(entry.get("pinv_damping", 0.0), path + ("pinv_damping",), nonnegative=True, what="pinv_damping mu"),
+        posture_gain=check.number(entry.get("posture_gain", 0.0), path + ("posture_gain",), nonnegative=True, what="posture_gain k_n (1/s)"),
     )
 
 
@@ -1208,6 +1212,13 @@ def build(scenario: Scenario) -> BuiltScenario:
         beta = {s.name: ctrl.beta if s.beta is None else s.beta for s in scenario.robots}
         epsilon = {s.name: ctrl.epsilon if s.epsilon is None else s.epsilon for s in scenario.robots}
         law = DelayedFormationTracking if ctrl.propagation == "delayed" else FormationTracking
+        postures = {}
+        for k, spec in enumerate(scenario.robots):
+            if spec.posture is not None and len(spec.posture) != by_name[spec.name].n:
+                raise scenario.error(
+                    f"robots[{k}].posture", f"expected {by_name[spec.name].n} joint positions, got {len(spec.posture)}"
+                )
+            postures[spec.name] = initial[spec.name].q if spec.posture is None else np.asarray(spec.posture, dtype=float)
         controller = guarded(
             "controller",
             lambda: law(
@@ -1218,6 +1229,8 @@ def build(scenario: Scenario) -> BuiltScenario:
                 beta=beta,
                 epsilon=epsilon,
                 pinv_damping=ctrl.pinv_damping or 0.0,
+                posture_gain=ctrl.posture_gain,
+                postures=postures,
             ),
         )
 

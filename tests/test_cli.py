@@ -119,6 +119,14 @@ def test_there_are_shipped_scenarios():
     assert len(names) >= 4
 
 
+def _built_robots(path: Path):
+    """The scenario's robot specs and built robots (for their joint counts)."""
+    from formation.scenario import build, load_scenario
+
+    built = build(load_scenario(path))
+    return built.scenario.robots, built.robots
+
+
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
     run = runs[scenario.stem]
@@ -129,6 +137,7 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
     edges = [f"{e['i']}-{e['j']}" for e in doc["edges"]]
     regulation = doc["controller"]["type"] == "regulation"
     samples = int(round(SHORT / doc["simulation"]["control_period"])) + 1
+    joints = {spec.name: robot.n for spec, robot in zip(*_built_robots(scenario))}
 
     # result.npz: names and shapes
     with np.load(run.out / "result.npz") as data:
@@ -142,11 +151,11 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         assert data["time"].shape == (samples,)
         assert data["time"][0] == 0.0 and data["time"][-1] == pytest.approx(SHORT)
         for r in robots:
-            assert data[f"q/{r}"].shape == (samples, 2)
+            assert data[f"q/{r}"].shape == (samples, joints[r])
             assert np.all(np.isfinite(data[f"u/{r}"]))
         for e in edges:
             assert data[f"residual/{e}"].shape[0] == samples
-        assert data["leader_error"].shape == (samples, 2)
+        assert data["leader_error"].shape == (samples, joints[str(doc["leader"])])
         first = next(r for r in doc["robots"] if str(r["name"]) == str(doc["leader"]))
         q0 = first.get("initial", {}).get("q")
         if q0 is not None:
