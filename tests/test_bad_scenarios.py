@@ -121,6 +121,43 @@ def _frame_offset(doc, tmp):
     doc["edges"][0]["constraint"] = {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tol", "axes": "xz"}
 
 
+FLOATING_URDF = """<?xml version="1.0"?>
+<robot name="floating">
+  <link name="world"/>
+  <link name="body"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+  <joint name="root" type="floating"><parent link="world"/><child link="body"/></joint>
+  <link name="l1"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="body"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+def _floating(doc, tmp):
+    (tmp / "floating.urdf").write_text(FLOATING_URDF)
+    doc["robots"][2]["urdf"] = str(tmp / "floating.urdf")
+    doc["robots"][2].pop("initial", None)
+
+
+def _erd(name, *, locked=None, also_urdf=False):
+    def edit(doc, tmp):
+        robot = doc["robots"][2]
+        robot.pop("urdf")
+        robot.pop("initial", None)
+        robot["example-robot-data"] = name
+        if locked is not None:
+            robot["locked_joints"] = locked
+        if also_urdf:
+            robot["urdf"] = ARM
+        doc["edges"][1]["constraint"] = {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool0"}
+
+    return mutate(edit)
+
+
+def _offset_dimension(doc, tmp):
+    doc["edges"][0]["constraint"] = {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "axes": "xz", "offset": [0.1, 0.2, 0.3, 0.4]}
+
+
 SYNTAX_ERROR = """\
 name: syntax
 robots:
@@ -157,6 +194,13 @@ CASES = [
     ("disconnected", mutate(_disconnected), "robots[2]", "not connected to the leader"),
     ("duplicate-edge", mutate(_duplicate_edge), "edges[2]", "already joined by edges[0]"),
     ("duplicate-robot-name", setting(("robots", 2, "name"), "2"), "robots[2].name", "already used by robots[1]"),
+    ("erd-unknown-name", _erd("ur6"), "robots[2].example-robot-data", "did you mean 'ur5'"),
+    ("erd-lists-arms", _erd("robot_arm"), "robots[2].example-robot-data", "arms: 'ur3', 'ur5'"),
+    ("erd-and-urdf", _erd("ur5", also_urdf=True), "robots[2]", "exactly one of 'urdf'"),
+    ("erd-frame-unknown", _erd("panda"), "edges[1].constraint.frame_j", "has no frame 'tool0'"),
+    ("locked-joint-unknown", _erd("ur5", locked={"finger": 0.0}), "robots[2].locked_joints", "cannot lock unknown joints 'finger'"),
+    ("floating-root", mutate(_floating), "robots[2].urdf", "fixed-base manipulators only"),
+    ("offset-dimension", mutate(_offset_dimension), "edges[0].constraint.offset", "expected 3 entries (x, y, z)"),
     ("duration-zero", setting(("simulation", "duration"), 0), "simulation.duration", "> 0"),
     ("period-negative", setting(("simulation", "control_period"), -0.001), "simulation.control_period", "> 0"),
     ("step-not-dividing", setting(("simulation", "integration_step"), 0.0003), "simulation.integration_step", "whole number of times"),

@@ -40,6 +40,8 @@ def erd_urdf(relative: str) -> Path:
 
 URDFS = {
     "planar": lambda: PLANAR_2DOF_URDF,
+    "z1": lambda: erd_urdf("z1_description/urdf/z1.urdf"),
+    "xarm7": lambda: erd_urdf("xarm_description/urdf/xarm7.urdf"),
     "ur5": lambda: erd_urdf("ur_description/urdf/ur5_robot.urdf"),
     "panda": lambda: erd_urdf("panda_description/urdf/panda.urdf"),
 }
@@ -149,6 +151,18 @@ CASES = [
         ("panda", *BASE_B),
     ),
     Case(
+        "offset-xyz-z1-xarm7",
+        lambda: FramePositionOffset("gripperStator", "link_eef", (0.05, -0.2, 0.1), "xyz"),
+        ("z1", *BASE_A),
+        ("xarm7", *BASE_D),
+    ),
+    Case(
+        "offset-y-xarm7-z1",
+        lambda: FramePositionOffset("link_eef", "gripperMover", (0.3,), "y"),
+        ("xarm7", *BASE_C),
+        ("z1", *BASE_B),
+    ),
+    Case(
         "offset-xyz-panda-ur5-mid-chain",
         lambda: FramePositionOffset("panda_link4", "wrist_1_link", (0.1, 0.1, 0.1), "xyz"),
         ("panda", *BASE_D),
@@ -218,7 +232,11 @@ def test_frame_offset_residual_is_world_frame_difference(case):
             model = pin.buildModelFromUrdf(str(robot.urdf_path))
             data = model.createData()
             pin.framesForwardKinematics(model, data, q)
-            p_base = data.oMf[model.getFrameId(frame)].translation
+            try:
+                fid = model.getFrameId(frame)
+            except ValueError:  # a link and its fixed joint share the name (Z1): the link
+                fid = model.getFrameId(frame, pin.FrameType.BODY)
+            p_base = data.oMf[fid].translation
             p.append(robot.base_placement.rotation @ p_base + robot.base_placement.translation)
         expected = (p[0] - p[1])[rows] - constraint.offset
         np.testing.assert_allclose(constraint.residual(ri, qi, rj, qj), expected, rtol=0, atol=1e-12)
