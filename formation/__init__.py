@@ -4,7 +4,7 @@ The core (robots, constraints, graph, controllers, simulation, results)
 imports neither YAML, matplotlib nor meshcat; those live at the edges.
 """
 
-from .constraints import CONSTRAINT_KINDS, Constraint, FramePositionOffset, JointSynchronization
+from .constraints import CONSTRAINT_KINDS, Constraint, FramePoseOffset, FramePositionOffset, JointSynchronization
 from .control import (
     DelayedFormationTracking,
     FormationController,
@@ -34,6 +34,7 @@ __all__ = [
     "FormationGraph",
     "FormationRegulation",
     "FormationTracking",
+    "FramePoseOffset",
     "FramePositionOffset",
     "JointSynchronization",
     "LeaderReference",

@@ -20,6 +20,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .errors import ConstraintDimensionError, list_choices
@@ -33,6 +34,8 @@ class Constraint(ABC):
 
     #: Short name used in scenario files and error messages.
     kind: str = ""
+    #: Unit of the residual rows, for tables and figures.
+    unit: str = ""
 
     @abstractmethod
     def dimension(self, robot_i: Robot, robot_j: Robot) -> int:
@@ -78,6 +81,7 @@ class JointSynchronization(Constraint):
     """
 
     kind = "joint_sync"
+    unit = "rad"
     constant_jacobians = True
 
     def __init__(self, offset: ArrayLike = 0.0) -> None:
@@ -135,6 +139,7 @@ class FramePositionOffset(Constraint):
     """
 
     kind = "frame_offset"
+    unit = "m"
 
     def __init__(
         self,
@@ -193,8 +198,87 @@ class FramePositionOffset(Constraint):
         )
 
 
+class FramePoseOffset(Constraint):
+    """Relative pose ``f = log6(T_d⁻¹ · T_j⁻¹ T_i) ∈ R⁶`` of two frames (SE(3)).
+
+    ``T_i``, ``T_j`` are the world placements of ``frame_i`` and ``frame_j``;
+    ``T_d`` is the desired pose of frame_i seen from frame_j (``offset_xyz`` in m,
+    ``offset_rpy`` in rad, URDF convention). The residual is Pinocchio's
+    ``log6`` of the pose error, expressed in the desired frame: rows 0-2 linear
+    (m), rows 3-5 angular (rad); it is zero exactly when ``T_j⁻¹ T_i = T_d``.
+
+    Jacobians, with ``E = T_d⁻¹ T_j⁻¹ T_i`` and ``J^L`` the frames' LOCAL Jacobians:
+    ``J_ij = Jlog6(E) J_i^L`` and ``J_ji = −Jlog6(E) Ad(T_i⁻¹ T_j) J_j^L``.
+
+    Their rates are **not** analytic: ``d/dt Jlog6`` has no closed form in
+    Pinocchio, so :meth:`jacobian_rates` is a central difference of
+    :meth:`jacobians` along (q̇_i, q̇_j) with a step of ``rate_step`` seconds
+    (error O(step²), about 1e-10 relative at the default).
+    """
+
+    kind = "frame_pose"
+    unit = "m, rad"
+
+    def __init__(
+        self,
+        frame_i: str,
+        frame_j: str,
+        offset_xyz: ArrayLike = (0.0, 0.0, 0.0),
+        offset_rpy: ArrayLike = (0.0, 0.0, 0.0),
+        rate_step: float = 1e-6,
+    ) -> None:
+        xyz = np.asarray(offset_xyz, dtype=float)
+        rpy = np.asarray(offset_rpy, dtype=float)
+        if xyz.shape != (3,) or rpy.shape != (3,):
+            raise ConstraintDimensionError(
+                f"frame_pose offset_xyz and offset_rpy need 3 entries each, got shapes {xyz.shape} and {rpy.shape}"
+            )
+        self.frame_i, self.frame_j = frame_i, frame_j
+        self.desired = pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
+        self._desired_inverse = self.desired.inverse()
+        self.rate_step = float(rate_step)
+
+    def dimension(self, robot_i, robot_j):
+        return 6
+
+    def check(self, robot_i, robot_j):
+        robot_i.frame_id(self.frame_i)
+        robot_j.frame_id(self.frame_j)
+
+    def _error(self, robot_i, q_i, robot_j, q_j):
+        placement_i = robot_i.frame_placement(q_i, self.frame_i)
+        placement_j = robot_j.frame_placement(q_j, self.frame_j)
+        j_T_i = placement_j.inverse() * placement_i
+        return self._desired_inverse * j_T_i, j_T_i
+
+    def residual(self, robot_i, q_i, robot_j, q_j):
+        error, _ = self._error(robot_i, q_i, robot_j, q_j)
+        return pin.log6(error).vector
+
+    def jacobians(self, robot_i, q_i, robot_j, q_j):
+        error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
+        jlog = pin.Jlog6(error)
+        local_i = robot_i.frame_jacobian_local(q_i, self.frame_i)
+        local_j = robot_j.frame_jacobian_local(q_j, self.frame_j)
+        return jlog @ local_i, -jlog @ j_T_i.inverse().action @ local_j
+
+    def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        h = self.rate_step
+        ahead = self.jacobians(robot_i, q_i + h * v_i, robot_j, q_j + h * v_j)
+        behind = self.jacobians(robot_i, q_i - h * v_i, robot_j, q_j - h * v_j)
+        return (ahead[0] - behind[0]) / (2 * h), (ahead[1] - behind[1]) / (2 * h)
+
+    def __repr__(self) -> str:
+        rpy = pin.rpy.matrixToRpy(self.desired.rotation)
+        return (
+            f"FramePoseOffset({self.frame_i!r}, {self.frame_j!r}, offset_xyz={self.desired.translation.tolist()}, "
+            f"offset_rpy={rpy.tolist()})"
+        )
+
+
 #: Constraint kinds by their scenario-file name.
 CONSTRAINT_KINDS: dict[str, type[Constraint]] = {
     JointSynchronization.kind: JointSynchronization,
     FramePositionOffset.kind: FramePositionOffset,
+    FramePoseOffset.kind: FramePoseOffset,
 }

@@ -247,6 +247,14 @@ class Robot:
         )
         return self._rotate_rows(jacobian)
 
+    def frame_jacobian_local(self, q: np.ndarray, frame: str | int) -> np.ndarray:
+        """The frame's Jacobian in its own (LOCAL) frame, shape (6, n): the body twist ``[v; ω]``.
+
+        The base placement does not enter: a body twist is the same in any world.
+        """
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        return pin.computeFrameJacobian(self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL).copy()
+
     def frame_jacobian_time_variation(
         self, q: np.ndarray, v: np.ndarray, frame: str | int
     ) -> np.ndarray:

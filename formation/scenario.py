@@ -37,6 +37,7 @@ from typing import Any, Union
 import yaml
 
 from .errors import FormationError, LockedJointError, list_choices
+from .constraints import CONSTRAINT_KINDS
 from .example_robots import example_robot_by_name
 from .simulation import INTEGRATORS, SimulationSettings
 
@@ -68,8 +69,10 @@ CONTROLLER_TYPES = ("regulation", "tracking")
 PROPAGATIONS = ("instant", "delayed")
 REFERENCE_KINDS = ("constant", "sinusoid", "waypoints")
 
-#: Unit of each constraint kind's residual, for summaries and figure labels.
-CONSTRAINT_UNITS = {"joint_sync": "rad", "frame_offset": "m"}
+def _constraint_units() -> dict[str, str]:
+    """Unit of each constraint kind's residual, for summaries and figure labels."""
+    return {kind: cls.unit for kind, cls in CONSTRAINT_KINDS.items()}
+
 
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.]+$")
 
@@ -833,12 +836,6 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
     return robots
 
 
-def _constraint_kinds() -> dict:
-    from .constraints import CONSTRAINT_KINDS
-
-    return CONSTRAINT_KINDS
-
-
 def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
     items = check.sequence(value, ("edges",), what="a list of edges")
     if len(names) > 1 and not items:
@@ -868,10 +865,12 @@ def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
 
 
 def _constraint(check: _Checker, value: Any, path: KeyPath) -> ConstraintSpec:
-    kinds = sorted(_constraint_kinds())
+    kinds = sorted(CONSTRAINT_KINDS)
     if isinstance(value, str):  # shorthand: constraint: joint_sync
         value = {"kind": value}
-    entry = check.mapping(value, path, required=("kind",), optional=("offset", "frame_i", "frame_j", "axes"), what="a constraint")
+    entry = check.mapping(
+        value, path, required=("kind",), optional=("offset", "frame_i", "frame_j", "axes", "offset_xyz", "offset_rpy"), what="a constraint"
+    )
     kind = check.choice(entry["kind"], path + ("kind",), kinds, "constraint kind")
     if kind == "joint_sync":
         entry = check.mapping(entry, path, required=("kind",), optional=("offset",), what="a joint_sync constraint")
@@ -898,6 +897,19 @@ def _constraint(check: _Checker, value: Any, path: KeyPath) -> ConstraintSpec:
                 )
             parameters["offset"] = offset
         return ConstraintSpec(kind, parameters)
+    if kind == "frame_pose":
+        entry = check.mapping(
+            entry, path, required=("kind", "frame_i", "frame_j"), optional=("offset_xyz", "offset_rpy"), what="a frame_pose constraint"
+        )
+        return ConstraintSpec(
+            kind,
+            {
+                "frame_i": check.text(entry["frame_i"], path + ("frame_i",), "a frame name of robot i"),
+                "frame_j": check.text(entry["frame_j"], path + ("frame_j",), "a frame name of robot j"),
+                "offset_xyz": check.vector(entry.get("offset_xyz", [0, 0, 0]), path + ("offset_xyz",), length=3, what="the desired position of frame_i in frame_j, m"),
+                "offset_rpy": check.vector(entry.get("offset_rpy", [0, 0, 0]), path + ("offset_rpy",), length=3, what="the desired orientation of frame_i in frame_j, roll-pitch-yaw rad"),
+            },
+        )
     # A kind the core added later: pass its parameters through, the core validates them.
     return ConstraintSpec(kind, {k: v for k, v in entry.items() if k != "kind"})  # pragma: no cover
 
@@ -1062,7 +1074,7 @@ class BuiltScenario:
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"``."""
         return {
-            f"{e.i}-{e.j}": CONSTRAINT_UNITS.get(e.constraint.kind, "")
+            f"{e.i}-{e.j}": _constraint_units().get(e.constraint.kind, "")
             for e in self.scenario.edges
         }
 
@@ -1075,6 +1087,8 @@ class BuiltScenario:
                 labels[edge.name] = list(self.graph.robots[edge.i].joint_names)
             elif spec.constraint.kind == "frame_offset":
                 labels[edge.name] = list(spec.constraint.parameters.get("axes", "xyz"))
+            elif spec.constraint.kind == "frame_pose":
+                labels[edge.name] = ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
         return labels
 
 
@@ -1132,7 +1146,7 @@ def build(scenario: Scenario) -> BuiltScenario:
     by_name = {r.name: r for r in robots}
 
     # edges
-    kinds = _constraint_kinds()
+    kinds = CONSTRAINT_KINDS
     edges = []
     for k, spec in enumerate(scenario.edges):
         where = f"edges[{k}].constraint"

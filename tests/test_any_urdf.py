@@ -8,7 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import pinocchio as pin
+
 from formation import (
+    DelayedFormationTracking,
     Edge,
     FormationGraph,
     FormationRegulation,
@@ -23,6 +26,7 @@ from formation import (
     placement,
     simulate,
 )
+from formation.constraints import FramePoseOffset
 from formation.control.base import local_view
 from formation.errors import SingularityWarning
 from formation.example_robots import example_robot_by_name
@@ -157,3 +161,25 @@ def test_singularity_warns_and_damping_bounds_the_torque():
     assert len(warned_damped) == 1 and "keeps its torques bounded" in str(warned_damped[0].message)
     assert np.max(np.abs(undamped)) > 1e3  # near the singularity the exact inverse blows up ...
     assert np.max(np.abs(damped)) < 1e2  # ... the damped one does not
+
+
+def test_relative_pose_tracking_converges():
+    """Two UR5s: the follower's tool0 keeps a full SE(3) pose relative to the leader's tool0."""
+    leader = Robot.from_urdf("a", example_robot_by_name("ur5"), placement((0, 0, 0)))
+    follower = Robot.from_urdf("b", example_robot_by_name("ur5"), placement((0.0, 0.5, 0)))
+    q_a = np.array([0, -1.2, 1.5, -1.9, -1.57, 0])
+    q_b = q_a + np.array([0.1, -0.1, 0.1, 0.1, -0.1, 0.2])
+    relative = leader.frame_placement(q_a, "tool0").inverse() * follower.frame_placement(q_a, "tool0")
+    constraint = FramePoseOffset("tool0", "tool0", relative.translation, pin.rpy.matrixToRpy(relative.rotation))
+    graph = FormationGraph([leader, follower], [Edge("b", "a", constraint, 200.0)], "a")
+    damping = 10 * np.diag(leader.mass_matrix(q_a))
+    reference = SinusoidReference(offset=q_a, amplitude=[0.3, 0.15, 0.2, 0, 0, 0], frequency=0.25, size=6)
+    controller = DelayedFormationTracking(
+        graph, reference, damping=damping, lam=5.0, beta=1.0, epsilon=5.0, pinv_damping=1e-3
+    )
+    settings = SimulationSettings(duration=8.0, control_period=1e-3, saturate_torques=True)
+    result = simulate(controller, settings, initial_states(graph, {"a": q_a, "b": q_b}))
+    assert result.max_formation_error() > 0.1  # m and rad: starts out of formation
+    # measured: 4.7e-5 over the last 3 s
+    assert result.max_formation_error(last_seconds=3.0) < 5e-4
+    assert result.max_leader_error(last_seconds=3.0) < 1e-3

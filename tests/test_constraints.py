@@ -19,7 +19,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from formation.constraints import CONSTRAINT_KINDS, Constraint, FramePositionOffset, JointSynchronization
+from formation.constraints import (
+    CONSTRAINT_KINDS,
+    Constraint,
+    FramePoseOffset,
+    FramePositionOffset,
+    JointSynchronization,
+)
 from formation.errors import ConstraintDimensionError, UnknownFrameError
 from formation.linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from formation.paper import PLANAR_2DOF_URDF
@@ -161,6 +167,18 @@ CASES = [
         lambda: FramePositionOffset("link_eef", "gripperMover", (0.3,), "y"),
         ("xarm7", *BASE_C),
         ("z1", *BASE_B),
+    ),
+    Case(
+        "pose-ur5-panda",
+        lambda: FramePoseOffset("tool0", "panda_hand_tcp", (0.1, -0.2, 0.3), (0.3, -0.5, 1.2)),
+        ("ur5", *BASE_A),
+        ("panda", *BASE_C),
+    ),
+    Case(
+        "pose-z1-xarm7",
+        lambda: FramePoseOffset("gripperStator", "link_eef", (0.0, 0.0, 0.05), (np.pi, 0.0, 0.0)),
+        ("z1", *BASE_B),
+        ("xarm7", *BASE_D),
     ),
     Case(
         "offset-xyz-panda-ur5-mid-chain",
@@ -372,3 +390,17 @@ def test_bad_offset_shape_raises():
     np.testing.assert_array_equal(
         FramePositionOffset("tool", "tool", offset=(0.1, 0.2, 0.3), axes="zx").offset, [0.3, 0.1]
     )
+
+
+def test_frame_pose_residual_vanishes_at_the_desired_pose():
+    rng = np.random.default_rng(7)
+    ri = make_robot("ur5", "i", *BASE_A)
+    rj = make_robot("panda", "j", *BASE_C)
+    qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+    # Ask for exactly the relative pose the robots are in: the residual is zero.
+    j_T_i = rj.frame_placement(qj, "panda_hand_tcp").inverse() * ri.frame_placement(qi, "tool0")
+    constraint = FramePoseOffset("tool0", "panda_hand_tcp", j_T_i.translation, pin.rpy.matrixToRpy(j_T_i.rotation))
+    np.testing.assert_allclose(constraint.residual(ri, qi, rj, qj), 0.0, atol=1e-9)
+    # A 0.1 m shift of the desired position along frame_j's x shows up as 0.1 m in the residual.
+    shifted = FramePoseOffset("tool0", "panda_hand_tcp", j_T_i.translation + np.array([0.1, 0.0, 0.0]), pin.rpy.matrixToRpy(j_T_i.rotation))
+    assert np.linalg.norm(shifted.residual(ri, qi, rj, qj)[:3]) == pytest.approx(0.1, rel=1e-9)
