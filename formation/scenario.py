@@ -40,9 +40,11 @@ from .errors import FormationError, LockedJointError, list_choices
 from .constraints import CONSTRAINT_KINDS
 from .example_robots import example_robot_by_name
 from .simulation import INTEGRATORS, SimulationSettings
+from .task_reference import CirclePath, TaskSpaceReference
 
 __all__ = [
     "BuiltScenario",
+    "CircleReferenceSpec",
     "ConstantReferenceSpec",
     "ConstraintSpec",
     "ControllerSpec",
@@ -67,7 +69,7 @@ GainValue = Union[float, tuple[float, ...], tuple[tuple[float, ...], ...]]
 
 CONTROLLER_TYPES = ("regulation", "tracking")
 PROPAGATIONS = ("instant", "delayed")
-REFERENCE_KINDS = ("constant", "sinusoid", "waypoints")
+REFERENCE_KINDS = ("constant", "sinusoid", "waypoints", "circle")
 
 def _constraint_units() -> dict[str, str]:
     """Unit of each constraint kind's residual, for summaries and figure labels."""
@@ -377,7 +379,21 @@ class WaypointReferenceSpec:
     kind: str = "waypoints"
 
 
-ReferenceSpec = Union[ConstantReferenceSpec, SinusoidReferenceSpec, WaypointReferenceSpec]
+@dataclass(frozen=True)
+class CircleReferenceSpec:
+    """The leader's ``frame`` draws a circle (world frame), resolved to joints by the leader."""
+
+    frame: str
+    center: tuple[float, float, float]
+    radius: float
+    frequency: float
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    phase: float = 0.0
+    ik_gain: float = 10.0
+    kind: str = "circle"
+
+
+ReferenceSpec = Union[ConstantReferenceSpec, SinusoidReferenceSpec, WaypointReferenceSpec, CircleReferenceSpec]
 
 
 @dataclass(frozen=True)
@@ -974,7 +990,13 @@ def _controller(check: _Checker, value: Any, kind: str) -> ControllerSpec:
 
 def _reference(check: _Checker, value: Any) -> ReferenceSpec:
     path: KeyPath = ("reference",)
-    entry = check.mapping(value, path, required=("kind",), optional=("position", "offset", "amplitude", "frequency", "phase", "times", "positions"), what="a leader reference")
+    entry = check.mapping(
+        value,
+        path,
+        required=("kind",),
+        optional=("position", "offset", "amplitude", "frequency", "phase", "times", "positions", "frame", "center", "radius", "normal", "ik_gain"),
+        what="a leader reference",
+    )
     kind = check.choice(entry["kind"], path + ("kind",), REFERENCE_KINDS, "reference kind")
     if kind == "constant":
         entry = check.mapping(entry, path, required=("kind", "position"), what="a constant reference")
@@ -988,6 +1010,19 @@ def _reference(check: _Checker, value: Any) -> ReferenceSpec:
             amplitude=check.scalar_or_vector(entry["amplitude"], path + ("amplitude",), what="an amplitude in rad"),
             frequency=check.scalar_or_vector(entry["frequency"], path + ("frequency",), nonnegative=True, what="a frequency in Hz"),
             phase=check.scalar_or_vector(entry.get("phase", 0.0), path + ("phase",), what="a phase in rad"),
+        )
+    if kind == "circle":
+        entry = check.mapping(
+            entry, path, required=("kind", "frame", "center", "radius", "frequency"), optional=("normal", "phase", "ik_gain"), what="a circle reference"
+        )
+        return CircleReferenceSpec(
+            frame=check.text(entry["frame"], path + ("frame",), "a frame of the leader"),
+            center=check.vector(entry["center"], path + ("center",), length=3, what="the circle's center [x, y, z] in m (world)"),
+            radius=check.number(entry["radius"], path + ("radius",), positive=True, what="a radius in m"),
+            frequency=check.number(entry["frequency"], path + ("frequency",), nonnegative=True, what="a frequency in Hz"),
+            normal=check.vector(entry.get("normal", [0, 0, 1]), path + ("normal",), length=3, what="the circle plane's normal"),
+            phase=check.number(entry.get("phase", 0.0), path + ("phase",), what="a phase in rad"),
+            ik_gain=check.number(entry.get("ik_gain", 10.0), path + ("ik_gain",), positive=True, what="ik_gain in 1/s"),
         )
     entry = check.mapping(entry, path, required=("kind", "times", "positions"), what="a waypoints reference")
     times = check.vector(entry["times"], path + ("times",), nonnegative=True, what="waypoint times in s")
@@ -1199,6 +1234,19 @@ def build(scenario: Scenario) -> BuiltScenario:
         reference = guarded(
             "reference",
             lambda: SinusoidReference(ref.offset, ref.amplitude, ref.frequency, ref.phase, size=n_leader),
+        )
+    elif isinstance(ref, CircleReferenceSpec):
+        guarded("reference.frame", lambda: leader.frame_id(ref.frame))
+        reference = guarded(
+            "reference",
+            lambda: TaskSpaceReference(
+                leader,
+                ref.frame,
+                CirclePath(ref.center, ref.radius, ref.frequency, ref.normal, ref.phase),
+                initial[leader.name].q,
+                scenario.simulation.duration + 0.01,  # past the last sample: no hold inside the run
+                ik_gain=ref.ik_gain,
+            ),
         )
     else:
         for k, row in enumerate(ref.positions):

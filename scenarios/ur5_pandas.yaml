@@ -4,9 +4,11 @@
 # example-robot-data, the Pandas' fingers locked (reduced models), and
 # task-space constraints on named frames in the world frame. Each Panda holds
 # its hand (panda_hand_tcp) at a fixed offset from the UR5's tool0, so the
-# three end effectors form a triangle that moves with the leader. The leader
-# follows a joint-space sinusoid around its start posture; the Pandas do not
-# know it. Delayed reference propagation (eq. 46), with the bracketing of
+# three end effectors form a triangle that moves with the leader. The leader's
+# tool0 draws a horizontal circle (radius 0.1 m, 0.25 Hz): a task-space
+# reference the leader alone resolves into its joint reference before the run
+# (closed-loop differential IK, formation/task_reference.py), so the
+# controllers keep the paper's structure. The Pandas know nothing of it. Delayed reference propagation (eq. 46), with the bracketing of
 # eq. 46 (defined for robots of different joint counts).
 #
 # Additions to the paper, both documented in formation/control/tracking.py:
@@ -16,8 +18,7 @@
 #   - pinv_damping mu = 1e-3 m keeps J_il^+ bounded near singularities.
 # Gains: B_i = 10 diag H_i(q0), per robot (light wrist joints need small
 # damping for the sampled loop to stay stable at 1 ms).
-# Measured (12 s at 1 ms): formation errors in the last 4 s about 2e-5 and
-# 4e-5 m from an initial 0.36 m, leader error 1e-4 rad.
+# Measured: see the closing note of the any-URDF issue and tests/test_any_urdf.py.
 name: ur5_pandas
 description: "UR5 leader, two Pandas (fingers locked) holding a triangle of end-effector positions"
 
@@ -58,11 +59,12 @@ controller:
   posture_gain: 2       # 1/s
 
 reference:
-  kind: sinusoid
-  offset: [0, -1.2, 1.5, -1.9, -1.57, 0]
-  amplitude: [0.3, 0.15, 0.2, 0, 0, 0]
+  kind: circle
+  frame: tool0
+  center: [0.5257455, 0.1092155, 0.2898567]   # m, world: tool0 starts on the circle
+  radius: 0.1           # m
   frequency: 0.25       # Hz
-  phase: 0
+  normal: [0, 0, 1]     # a horizontal circle
 
 simulation:
   duration: 12

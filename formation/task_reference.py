@@ -1,0 +1,180 @@
+"""A leader reference given in task space, resolved to joint space by the leader alone.
+
+The paper's leader tracks a joint trajectory ``(q_Ld, q̇_Ld, q̈_Ld)``. To let it
+follow a task-space path instead (its end frame drawing a circle, say) without
+changing the structure of the controllers, the leader resolves the path into
+a joint trajectory *before* the run, with its own model only, by closed-loop
+differential inverse kinematics:
+
+    q̇_d = J⁺(q_d) (ṗ(t) + k (p(t) − p(q_d))) + N(q_d) (−k_n (q_d − q_start))
+    q̈_d = d/dt of the above (analytic: J̇ from Pinocchio, d/dt J⁺ from formation.linalg)
+
+integrated with RK4 on a grid of ``step`` seconds. Between grid points the
+reference is the quintic Hermite interpolant of (q_d, q̇_d, q̈_d), so position,
+velocity and acceleration are continuous and each is the derivative of the
+previous. ``J`` is the world-frame position Jacobian of the frame (3 rows),
+``N = I − J⁺J``; no follower ever sees this: they only receive propagated
+velocities, as in the paper.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .errors import LeaderReferenceError
+from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
+from .reference import LeaderReference, ReferenceSample
+from .robot import Robot
+
+
+class TaskPath(ABC):
+    """A world-frame point path ``p(t)`` with its first two derivatives (m, m/s, m/s²)."""
+
+    @abstractmethod
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, ṗ, p̈)`` at time ``t``, each shape (3,)."""
+
+
+class CirclePath(TaskPath):
+    """``p(t) = c + r (cos(2π f t + φ) u + sin(2π f t + φ) w)``: a circle of radius r about ``normal``.
+
+    ``u`` and ``w`` are unit vectors spanning the plane normal to ``normal``
+    (``u`` is the world axis least aligned with the normal, orthogonalised).
+    """
+
+    def __init__(self, center: ArrayLike, radius: float, frequency: float, normal: ArrayLike = (0, 0, 1), phase: float = 0.0):
+        self.center = np.asarray(center, dtype=float)
+        normal_vector = np.asarray(normal, dtype=float)
+        if self.center.shape != (3,) or normal_vector.shape != (3,) or np.linalg.norm(normal_vector) == 0:
+            raise LeaderReferenceError("circle center and normal need 3 entries, the normal non-zero")
+        if not (radius > 0 and frequency >= 0):
+            raise LeaderReferenceError(f"circle radius must be > 0 m and frequency >= 0 Hz, got {radius!r}, {frequency!r}")
+        n = normal_vector / np.linalg.norm(normal_vector)
+        axis = np.eye(3)[int(np.argmin(np.abs(n)))]
+        self.u = axis - (axis @ n) * n
+        self.u /= np.linalg.norm(self.u)
+        self.w = np.cross(n, self.u)
+        self.radius, self.omega, self.phase = float(radius), 2 * np.pi * float(frequency), float(phase)
+
+    def sample(self, t):
+        angle = self.omega * t + self.phase
+        c, s = np.cos(angle), np.sin(angle)
+        r, w = self.radius, self.omega
+        return (
+            self.center + r * (c * self.u + s * self.w),
+            r * w * (-s * self.u + c * self.w),
+            -r * w * w * (c * self.u + s * self.w),
+        )
+
+
+class TaskSpaceReference(LeaderReference):
+    """The leader's joint reference that makes its ``frame`` follow ``path``.
+
+    Args:
+        robot: the leader (its model and base placement only).
+        frame: the frame that follows the path (e.g. ``"tool0"``).
+        path: the world-frame path.
+        q_start: the leader's joint configuration at t = 0, rad.
+        duration: how long to resolve, s (after it the reference holds still).
+        step: grid step of the resolution, s.
+        ik_gain: k, 1/s: how fast the resolved motion converges onto the path.
+        posture_gain: k_n, 1/s: null-space pull towards ``q_start`` (redundant leaders).
+        pinv_damping: μ of the damped pseudo-inverse, m.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        frame: str,
+        path: TaskPath,
+        q_start: ArrayLike,
+        duration: float,
+        *,
+        step: float = 2e-3,
+        ik_gain: float = 10.0,
+        posture_gain: float = 1.0,
+        pinv_damping: float = 1e-3,
+    ) -> None:
+        self.robot, self.frame, self.path = robot, frame, path
+        self._fid = robot.frame_id(frame)
+        q0 = np.asarray(q_start, dtype=float)
+        if q0.shape != (robot.n,):
+            raise LeaderReferenceError(f"q_start of {robot.name!r} needs {robot.n} entries, got shape {q0.shape}")
+        if not (duration > 0 and step > 0):
+            raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        self.k, self.k_n, self.mu, self.q_start = float(ik_gain), float(posture_gain), float(pinv_damping), q0
+        self.step = float(step)
+        count = int(np.ceil(duration / step)) + 1
+        self.q = np.empty((count, robot.n))
+        self.v = np.empty((count, robot.n))
+        self.a = np.empty((count, robot.n))
+        q = q0.copy()
+        for k in range(count):
+            t = k * step
+            self.q[k] = q
+            self.v[k], self.a[k] = self._rates(t, q)
+            if k + 1 < count:  # RK4 on q̇_d = g(t, q_d)
+                k1 = self.v[k]
+                k2 = self._rates(t + step / 2, q + step / 2 * k1)[0]
+                k3 = self._rates(t + step / 2, q + step / 2 * k2)[0]
+                k4 = self._rates(t + step, q + step * k3)[0]
+                q = q + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if not np.all(np.isfinite(self.q)):
+            raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
+
+    def _rates(self, t: float, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q̇_d, q̈_d)`` of the resolved motion at ``(t, q_d)``."""
+        robot = self.robot
+        p_d, v_d, a_d = self.path.sample(t)
+        jacobian = robot.frame_jacobian(q, self._fid)[:3]
+        error = p_d - robot.frame_position(q, self._fid)
+        pinv = damped_pseudo_inverse(jacobian, self.mu)
+        null = np.eye(robot.n) - pinv @ jacobian
+        z = -self.k_n * (q - self.q_start)
+        velocity = pinv @ (v_d + self.k * error) + null @ z
+        jacobian_rate = robot.frame_jacobian_time_variation(q, velocity, self._fid)[:3]
+        pinv_rate = damped_pseudo_inverse_rate(jacobian, jacobian_rate, self.mu)
+        null_rate = -(pinv_rate @ jacobian + pinv @ jacobian_rate)
+        error_rate = v_d - jacobian @ velocity
+        acceleration = (
+            pinv_rate @ (v_d + self.k * error)
+            + pinv @ (a_d + self.k * error_rate)
+            + null_rate @ z
+            + null @ (-self.k_n * velocity)
+        )
+        return velocity, acceleration
+
+    @property
+    def size(self) -> int:
+        return self.robot.n
+
+    def sample(self, t: float) -> ReferenceSample:
+        last = len(self.q) - 1
+        if t <= 0.0:
+            return ReferenceSample(self.q[0].copy(), self.v[0].copy(), self.a[0].copy())
+        if t >= last * self.step:
+            zero = np.zeros(self.robot.n)
+            return ReferenceSample(self.q[last].copy(), zero, zero.copy())
+        k = min(int(t / self.step), last - 1)
+        h = self.step
+        s = (t - k * h) / h
+        # Quintic Hermite basis on [0, 1] for value, first and second derivative at both ends.
+        s2, s3, s4, s5 = s * s, s**3, s**4, s**5
+        basis = np.array([
+            [1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * (s2 - 3 * s3 + 3 * s4 - s5),
+             10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * (s3 - 2 * s4 + s5)],
+            [-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, 0.5 * (2 * s - 9 * s2 + 12 * s3 - 5 * s4),
+             30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 0.5 * (3 * s2 - 8 * s3 + 5 * s4)],
+            [-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 0.5 * (2 - 18 * s + 36 * s2 - 20 * s3),
+             60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 0.5 * (6 * s - 24 * s2 + 20 * s3)],
+        ])
+        nodes = np.stack([self.q[k], h * self.v[k], h * h * self.a[k], self.q[k + 1], h * self.v[k + 1], h * h * self.a[k + 1]])
+        values = basis @ nodes
+        return ReferenceSample(values[0], values[1] / h, values[2] / (h * h))
+
+    def frame_position(self, t: float) -> np.ndarray:
+        """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
+        return self.robot.frame_position(self.sample(t).position, self._fid)
