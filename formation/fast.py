@@ -98,7 +98,6 @@ from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
 from .errors import FormationError, SimulationSettingsError, list_choices
-from .reference import ConstantReference, SinusoidReference
 from .results import SimulationResult
 from .simulation import SimulationSettings
 
@@ -265,19 +264,7 @@ class FastFormation:
     # -- the leader's reference, sampled once for the whole run -----------------------------
 
     def _reference_table(self, times: np.ndarray):
-        reference = self.controller.reference
-        if type(reference) in (SinusoidReference, ConstantReference):
-            sample = reference.sample(times[:, None])  # both are elementwise in t
-            table = [np.broadcast_to(np.asarray(x, dtype=float), (times.size, self.n)) for x in
-                     (sample.position, sample.velocity, sample.acceleration)]
-            return [np.ascontiguousarray(x) for x in table]
-        position = np.empty((times.size, self.n))
-        velocity = np.empty_like(position)
-        acceleration = np.empty_like(position)
-        for k, t in enumerate(times):
-            sample = reference.sample(float(t))
-            position[k], velocity[k], acceleration[k] = sample.position, sample.velocity, sample.acceleration
-        return position, velocity, acceleration
+        return self.controller.reference.sample_many(times)
 
     # -- the run ---------------------------------------------------------------------------
 

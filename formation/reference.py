@@ -41,6 +41,15 @@ class LeaderReference(ABC):
     def sample(self, t: float) -> ReferenceSample:
         """The desired position, velocity and acceleration at time ``t`` (s)."""
 
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and accelerations at many times, each shape (K, n)."""
+        times = np.asarray(times, dtype=float)
+        out = tuple(np.empty((times.size, self.size)) for _ in range(3))
+        for k, t in enumerate(times):
+            sample = self.sample(float(t))
+            out[0][k], out[1][k], out[2][k] = sample.position, sample.velocity, sample.acceleration
+        return out
+
 
 def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
     array = np.atleast_1d(np.asarray(value, dtype=float))
@@ -67,6 +76,10 @@ class ConstantReference(LeaderReference):
 
     def sample(self, t: float) -> ReferenceSample:
         return self._sample
+
+    def sample_many(self, times):
+        count = np.size(times)
+        return tuple(np.tile(x, (count, 1)) for x in (self._sample.position, self._sample.velocity, self._sample.acceleration))
 
 
 class SinusoidReference(LeaderReference):
@@ -115,6 +128,10 @@ class SinusoidReference(LeaderReference):
             self.amplitude * self._omega * c,
             -self.amplitude * self._omega**2 * s,
         )
+
+    def sample_many(self, times):
+        sample = self.sample(np.asarray(times, dtype=float)[:, None])  # elementwise in t
+        return tuple(np.ascontiguousarray(x) for x in (sample.position, sample.velocity, sample.acceleration))
 
 
 class WaypointReference(LeaderReference):

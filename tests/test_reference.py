@@ -59,3 +59,14 @@ def test_constant_reference():
 def test_bad_references(build, words):
     with pytest.raises(LeaderReferenceError, match=words):
         build()
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCES) + ["constant"])
+def test_sample_many_equals_sample(name):
+    reference = REFERENCES.get(name) or ConstantReference([0.5, -0.5])
+    times = np.linspace(-0.5, 3.5, 37)
+    many = reference.sample_many(times)
+    for k, t in enumerate(times):
+        one = reference.sample(float(t))
+        for table, value in zip(many, (one.position, one.velocity, one.acceleration)):
+            np.testing.assert_allclose(table[k], value, rtol=0, atol=1e-15)
