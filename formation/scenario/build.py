@@ -1,0 +1,229 @@
+"""Scenario → robots, graph, controller, reference, initial states and settings."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constraints import CONSTRAINT_KINDS
+from ..control import DelayedFormationTracking, FormationRegulation, FormationTracking
+from ..control.base import RobotState
+from ..errors import FormationError, LockedJointError, list_choices
+from ..gains import gain_matrix
+from ..graph import Edge, FormationGraph
+from ..reference import ConstantReference, SinusoidReference, WaypointReference
+from ..robot import Robot, placement
+from ..simulation import SimulationSettings
+from ..task_reference import CirclePath, TaskSpaceReference
+from .errors import ScenarioError
+from .spec import (
+    CircleReferenceSpec,
+    ConstantReferenceSpec,
+    Scenario,
+    SinusoidReferenceSpec,
+    _constraint_units,
+)
+
+# -- building the core objects -------------------------------------------------------------
+
+
+@dataclass
+class BuiltScenario:
+    """The core objects of a scenario, ready for :func:`formation.simulation.simulate`."""
+
+    scenario: Scenario
+    robots: list
+    graph: Any  # FormationGraph
+    controller: Any  # FormationController
+    reference: Any  # LeaderReference
+    initial: dict  # name -> RobotState
+    settings: SimulationSettings
+
+    def edge_units(self) -> dict[str, str]:
+        """The residual's unit of every edge ``"i-j"``."""
+        return {
+            f"{e.i}-{e.j}": _constraint_units().get(e.constraint.kind, "")
+            for e in self.scenario.edges
+        }
+
+    def edge_row_labels(self) -> dict[str, list[str]]:
+        """A label for each residual row of every edge: joint names, or world axes for frame offsets."""
+        labels = {}
+        for k, edge in enumerate(self.graph.edges):
+            spec = self.scenario.edges[k]
+            if spec.constraint.kind == "joint_sync":
+                labels[edge.name] = list(self.graph.robots[edge.i].joint_names)
+            elif spec.constraint.kind == "frame_offset":
+                labels[edge.name] = list(spec.constraint.parameters.get("axes", "xyz"))
+            elif spec.constraint.kind == "frame_pose":
+                labels[edge.name] = ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
+        return labels
+
+
+_EDGE_INDEX = re.compile(r"\bedge (\d+) \(")
+
+
+def build(scenario: Scenario) -> BuiltScenario:
+    """Load the robots and build the graph, controller, reference, initial states and settings.
+
+    Raises:
+        ScenarioError: anything the core rejects, at the key path of the item
+            that caused it (e.g. ``robots[2].urdf`` for a URDF that does not
+            parse, ``edges[1].gain`` for a gain of the wrong size).
+    """
+
+    def guarded(path: str, action: Callable[[], Any]) -> Any:
+        try:
+            return action()
+        except ScenarioError:
+            raise
+        except FormationError as error:
+            raise scenario.error(path, str(error)) from None
+
+    # robots
+    robots = []
+    initial = {}
+    for k, spec in enumerate(scenario.robots):
+        try:
+            robot = Robot.from_urdf(
+                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=dict(spec.locked_joints)
+            )
+        except LockedJointError as error:
+            raise scenario.error(f"robots[{k}].locked_joints", str(error)) from None
+        except FormationError as error:
+            raise scenario.error(f"robots[{k}].{spec.source}", str(error)) from None
+        robots.append(robot)
+        vectors = {}
+        for label, vector in (("q", spec.q0), ("v", spec.v0)):
+            if vector is not None and len(vector) != robot.n:
+                raise scenario.error(
+                    f"robots[{k}].initial.{label}",
+                    f"expected {robot.n} entries (robot {spec.name!r} has {robot.n} joints: "
+                    f"{list_choices(robot.joint_names)}), got {len(vector)}",
+                )
+            vectors[label] = np.zeros(robot.n) if vector is None else np.asarray(vector, dtype=float)
+        initial[spec.name] = RobotState(vectors["q"], vectors["v"])
+    by_name = {r.name: r for r in robots}
+
+    # edges
+    kinds = CONSTRAINT_KINDS
+    edges = []
+    for k, spec in enumerate(scenario.edges):
+        where = f"edges[{k}].constraint"
+        robot_i, robot_j = by_name[spec.i], by_name[spec.j]
+        constraint = guarded(where, lambda spec=spec: kinds[spec.constraint.kind](**spec.constraint.parameters))
+        for frame_key, robot in (("frame_i", robot_i), ("frame_j", robot_j)):
+            frame = spec.constraint.parameters.get(frame_key)
+            if frame is not None:
+                guarded(f"{where}.{frame_key}", lambda robot=robot, frame=frame: robot.frame_id(frame))
+        if spec.constraint.kind == "joint_sync":
+            offset = spec.constraint.parameters.get("offset")
+            if isinstance(offset, tuple) and robot_i.n == robot_j.n and len(offset) != robot_i.n:
+                raise scenario.error(
+                    f"{where}.offset", f"expected a number or {robot_i.n} entries (one per joint), got {len(offset)}"
+                )
+        guarded(where, lambda c=constraint, a=robot_i, b=robot_j: c.check(a, b))
+        m = constraint.dimension(robot_i, robot_j)
+        guarded(f"edges[{k}].gain", lambda spec=spec, m=m: gain_matrix(spec.gain, m, f"edge {spec.i}-{spec.j} gain K_ij (size {m})"))
+        edges.append(Edge(spec.i, spec.j, constraint, spec.gain))
+
+    def graph_error_path(error: FormationError) -> str:
+        match = _EDGE_INDEX.search(str(error))
+        return f"edges[{match.group(1)}]" if match else "edges"
+
+    try:
+        graph = FormationGraph(robots, edges, scenario.leader)
+    except FormationError as error:
+        raise scenario.error(graph_error_path(error), str(error)) from None
+
+    # leader reference
+    leader = by_name[scenario.leader]
+    n_leader = leader.n
+    ref = scenario.reference
+
+    def per_joint(value: Any, key: str) -> Any:
+        if isinstance(value, tuple) and len(value) != n_leader:
+            raise scenario.error(
+                f"reference.{key}",
+                f"expected a number or {n_leader} entries (the leader {leader.name!r} has {n_leader} joints), got {len(value)}",
+            )
+        return value
+
+    if isinstance(ref, ConstantReferenceSpec):
+        position = per_joint(ref.position, "position")
+        vector = np.full(n_leader, position) if not isinstance(position, tuple) else np.asarray(position)
+        reference = guarded("reference", lambda: ConstantReference(vector))
+    elif isinstance(ref, SinusoidReferenceSpec):
+        for key in ("offset", "amplitude", "frequency", "phase"):
+            per_joint(getattr(ref, key), key)
+        reference = guarded(
+            "reference",
+            lambda: SinusoidReference(ref.offset, ref.amplitude, ref.frequency, ref.phase, size=n_leader),
+        )
+    elif isinstance(ref, CircleReferenceSpec):
+        guarded("reference.frame", lambda: leader.frame_id(ref.frame))
+        reference = guarded(
+            "reference",
+            lambda: TaskSpaceReference(
+                leader,
+                ref.frame,
+                CirclePath(ref.center, ref.radius, ref.frequency, ref.normal, ref.phase),
+                initial[leader.name].q,
+                scenario.simulation.duration + 0.01,  # past the last sample: no hold inside the run
+                ik_gain=ref.ik_gain,
+            ),
+        )
+    else:
+        for k, row in enumerate(ref.positions):
+            if len(row) != n_leader:
+                raise scenario.error(
+                    f"reference.positions[{k}]",
+                    f"expected {n_leader} entries (the leader {leader.name!r} has {n_leader} joints), got {len(row)}",
+                )
+        reference = guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
+
+    # controller gains, per robot, checked here so that errors name the right key
+    ctrl = scenario.controller
+    damping = {}
+    for k, spec in enumerate(scenario.robots):
+        value, path = (ctrl.damping, "controller.damping") if spec.damping is None else (spec.damping, f"robots[{k}].gains.damping")
+        damping[spec.name] = guarded(path, lambda value=value, spec=spec: gain_matrix(value, by_name[spec.name].n, f"damping B of robot {spec.name!r}"))
+    if ctrl.type == "regulation":
+        guarded("controller.leader_stiffness", lambda: gain_matrix(ctrl.leader_stiffness, n_leader, "leader stiffness A_L"))
+        controller = guarded(
+            "controller",
+            lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=ctrl.leader_stiffness),
+        )
+    else:
+        guarded("controller.lam", lambda: gain_matrix(ctrl.lam, n_leader, "lambda_L"))
+        beta = {s.name: ctrl.beta if s.beta is None else s.beta for s in scenario.robots}
+        epsilon = {s.name: ctrl.epsilon if s.epsilon is None else s.epsilon for s in scenario.robots}
+        law = DelayedFormationTracking if ctrl.propagation == "delayed" else FormationTracking
+        postures = {}
+        for k, spec in enumerate(scenario.robots):
+            if spec.posture is not None and len(spec.posture) != by_name[spec.name].n:
+                raise scenario.error(
+                    f"robots[{k}].posture", f"expected {by_name[spec.name].n} joint positions, got {len(spec.posture)}"
+                )
+            postures[spec.name] = initial[spec.name].q if spec.posture is None else np.asarray(spec.posture, dtype=float)
+        controller = guarded(
+            "controller",
+            lambda: law(
+                graph,
+                reference,
+                damping=damping,
+                lam=ctrl.lam,
+                beta=beta,
+                epsilon=epsilon,
+                pinv_damping=ctrl.pinv_damping or 0.0,
+                posture_gain=ctrl.posture_gain,
+                postures=postures,
+            ),
+        )
+
+    settings = scenario.simulation
+    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings)

@@ -1,0 +1,72 @@
+"""Numbers written as simple expressions (``pi/4``, ``30*deg``), evaluated safely."""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Callable
+
+from ..errors import list_choices
+
+# -- numbers as expressions ----------------------------------------------------------------
+
+_CONSTANTS = {"pi": math.pi, "tau": math.tau, "e": math.e, "deg": math.pi / 180.0}
+_FUNCTIONS: dict[str, Callable[[float], float]] = {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos}
+_BINARY = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+
+
+def evaluate_expression(text: str) -> float:
+    """Evaluate a small arithmetic expression such as ``"pi/4"`` or ``"30*deg"``.
+
+    Raises:
+        ValueError: anything but numbers, ``pi tau e deg``, ``sqrt sin cos``,
+            ``+ - * / **`` and parentheses, or a result that is not a finite number.
+    """
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError:
+        raise ValueError(f"{text!r} is not a number or an arithmetic expression") from None
+
+    def value(node: ast.AST) -> float:
+        if isinstance(node, ast.Constant) and type(node.value) in (int, float):
+            return float(node.value)
+        if isinstance(node, ast.Name) and node.id in _CONSTANTS:
+            return _CONSTANTS[node.id]
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            operand = value(node.operand)
+            return -operand if isinstance(node.op, ast.USub) else operand
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
+            left, right = value(node.left), value(node.right)
+            if isinstance(node.op, ast.Pow) and (abs(right) > 64 or abs(left) > 1e6):
+                raise ValueError(f"{text!r}: power out of range")
+            return _BINARY[type(node.op)](left, right)
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in _FUNCTIONS
+            and len(node.args) == 1
+            and not node.keywords
+        ):
+            return _FUNCTIONS[node.func.id](value(node.args[0]))
+        if isinstance(node, ast.Name):
+            raise ValueError(
+                f"unknown name {node.id!r} in {text!r}; known names: {list_choices(_CONSTANTS)}, "
+                f"functions: {list_choices(_FUNCTIONS)}"
+            )
+        raise ValueError(f"{text!r} is not a number or an arithmetic expression")
+
+    try:
+        result = value(tree.body)
+    except (ZeroDivisionError, OverflowError, TypeError) as error:
+        raise ValueError(f"{text!r} cannot be evaluated: {error}") from None
+    if isinstance(result, complex) or not math.isfinite(result):
+        raise ValueError(f"{text!r} does not evaluate to a finite real number")
+    return result
+
+

@@ -1,0 +1,234 @@
+"""The validated scenario: plain frozen dataclasses, no robot model loaded yet."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Union
+
+from ..constraints import CONSTRAINT_KINDS
+from ..simulation import SimulationSettings
+from .errors import GainValue, ScenarioError
+from .source import _Source
+
+CONTROLLER_TYPES = ("regulation", "tracking")
+PROPAGATIONS = ("instant", "delayed")
+REFERENCE_KINDS = ("constant", "sinusoid", "waypoints", "circle")
+
+def _constraint_units() -> dict[str, str]:
+    """Unit of each constraint kind's residual, for summaries and figure labels."""
+    return {kind: cls.unit for kind, cls in CONSTRAINT_KINDS.items()}
+
+
+
+# -- the validated scenario ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot of ``robots:``.
+
+    Attributes:
+        name: its name in the formation.
+        urdf: the URDF file (absolute; written relative to the scenario file, or
+            resolved from an ``example-robot-data`` name).
+        xyz: base position in the world, m.
+        rpy: base orientation, roll-pitch-yaw, rad.
+        q0, v0: initial joint positions (rad) and velocities (rad/s); ``None`` = zeros.
+        damping, beta, epsilon: per-robot overrides of the controller's gains.
+        locked_joints: (joint, value) pairs the formation does not move.
+        posture: the null-space posture of a redundant follower, rad; ``None``
+            = its initial q (used only when the controller's ``posture_gain`` is set).
+    """
+
+    name: str
+    urdf: Path
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    q0: tuple[float, ...] | None = None
+    v0: tuple[float, ...] | None = None
+    damping: GainValue | None = None
+    beta: float | None = None
+    epsilon: float | None = None
+    locked_joints: tuple[tuple[str, float], ...] = ()
+    posture: tuple[float, ...] | None = None
+    source: str = "urdf"  #: the key the URDF came from: "urdf" or "example-robot-data"
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """An edge's constraint: its kind (a key of ``CONSTRAINT_KINDS``) and its parameters."""
+
+    kind: str
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EdgeSpec:
+    """One edge of ``edges:``: robots ``i`` and ``j``, the constraint ``f(q_i, q_j)`` and ``K_ij``."""
+
+    i: str
+    j: str
+    constraint: ConstraintSpec
+    gain: GainValue
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """``controller:``. Gains not used by ``type`` are ``None``.
+
+    Attributes:
+        type: ``"regulation"`` (eqs. 11, 13) or ``"tracking"`` (eqs. 28-35).
+        propagation: ``"instant"`` or ``"delayed"`` (eq. 46); tracking only.
+        damping: B_i, N·m·s/rad.
+        leader_stiffness: A_L, N·m/rad (regulation).
+        lam: λ_L, 1/s (tracking).
+        beta: β_i (tracking).
+        epsilon: ε_i, 1/s (tracking).
+        pinv_damping: μ of the damped pseudo-inverse J_il⁺ (tracking).
+        posture_gain: k_n, 1/s, of the null-space posture task of redundant
+            followers (tracking; an addition to the paper; 0 = off).
+    """
+
+    type: str
+    propagation: str | None
+    damping: GainValue
+    leader_stiffness: GainValue | None = None
+    lam: GainValue | None = None
+    beta: float | None = None
+    epsilon: float | None = None
+    pinv_damping: float | None = None
+    posture_gain: float = 0.0
+
+
+@dataclass(frozen=True)
+class ConstantReferenceSpec:
+    """A constant leader goal ``q_Ld`` (rad): a scalar for every joint or one per joint."""
+
+    position: float | tuple[float, ...]
+    kind: str = "constant"
+
+
+@dataclass(frozen=True)
+class SinusoidReferenceSpec:
+    """``q_Ld = offset + amplitude sin(2π frequency t + phase)``; each a scalar or per joint."""
+
+    offset: float | tuple[float, ...]
+    amplitude: float | tuple[float, ...]
+    frequency: float | tuple[float, ...]
+    phase: float | tuple[float, ...] = 0.0
+    kind: str = "sinusoid"
+
+
+@dataclass(frozen=True)
+class WaypointReferenceSpec:
+    """Minimum-jerk segments through ``positions[k]`` (rad) reached at ``times[k]`` (s)."""
+
+    times: tuple[float, ...]
+    positions: tuple[tuple[float, ...], ...]
+    kind: str = "waypoints"
+
+
+@dataclass(frozen=True)
+class CircleReferenceSpec:
+    """The leader's ``frame`` draws a circle (world frame), resolved to joints by the leader."""
+
+    frame: str
+    center: tuple[float, float, float]
+    radius: float
+    frequency: float
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    phase: float = 0.0
+    ik_gain: float = 10.0
+    kind: str = "circle"
+
+
+ReferenceSpec = Union[ConstantReferenceSpec, SinusoidReferenceSpec, WaypointReferenceSpec, CircleReferenceSpec]
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """``outputs:``.
+
+    Attributes:
+        convergence_tolerance: a run has converged when it completed and the
+            leader error (rad) and every formation error (the constraint's
+            unit) stayed below this over the final window.
+        final_window: s, the window at the end of the run the errors are measured on.
+        figures: write the PNG figures.
+        dpi: resolution of the figures.
+    """
+
+    convergence_tolerance: float = 1e-2
+    final_window: float = 1.0
+    figures: bool = True
+    dpi: int = 120
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file. Plain values only: nothing is loaded or built yet."""
+
+    name: str
+    file: Path | None
+    robots: tuple[RobotSpec, ...]
+    leader: str
+    edges: tuple[EdgeSpec, ...]
+    controller: ControllerSpec
+    reference: ReferenceSpec
+    simulation: SimulationSettings  #: validated here first, so errors carry key paths
+    outputs: OutputSpec = OutputSpec()
+    description: str = ""
+    #: The line of each key path (``"edges[3].gain"`` → 41), for errors found later.
+    lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def robot(self, name: str) -> RobotSpec:
+        return next(r for r in self.robots if r.name == name)
+
+    def robot_index(self, name: str) -> int:
+        return next(k for k, r in enumerate(self.robots) if r.name == name)
+
+    def error(self, path: str, detail: str) -> ScenarioError:
+        """A :class:`ScenarioError` at ``path`` (e.g. ``"edges[3].gain"``), with its line if known."""
+        probe = path
+        line = None
+        while probe:
+            if probe in self.lines:
+                line = self.lines[probe]
+                break
+            cut = max(probe.rfind("."), probe.rfind("["))
+            probe = probe[:cut] if cut > 0 else ""
+        return ScenarioError(str(self.file) if self.file else "<string>", path, detail, line)
+
+    def with_duration(self, duration: Any, *, key: str = "--duration") -> "Scenario":
+        """A copy with another ``simulation.duration`` (validated like the file's)."""
+        from .validate import _Checker  # validation needs the specs: import it late
+
+        source = _Source(str(self.file) if self.file else "<string>")
+        seconds = _Checker(source).number(duration, (key,), positive=True, what="a duration in seconds")
+        if seconds < self.simulation.control_period:
+            raise ScenarioError(
+                source.file,
+                key,
+                f"must be at least the control period ({self.simulation.control_period:g} s), got {seconds:g}",
+            )
+        return replace(self, simulation=replace(self.simulation, duration=seconds))
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able values (paths as strings), e.g. for ``summary.json``."""
+
+        def plain(value):
+            if isinstance(value, Path):
+                return str(value)
+            if isinstance(value, Mapping):
+                return {str(k): plain(v) for k, v in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [plain(v) for v in value]
+            return value
+
+        data = asdict(self)
+        data.pop("lines")
+        return plain(data)
+
+
