@@ -23,6 +23,7 @@ Run:  python benchmarks/bench_formation.py [--threads 1] [--sizes 50 500 5000]
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import os
 import sys
 import time
@@ -152,6 +153,19 @@ def main(argv=None) -> int:
     wall_ref = time.perf_counter() - start
     floor = floor_seconds(model, 5, short.samples, "delayed", threads)
     per_ref, _ = row("paper-ref", "delayed", 5, short, wall_ref, floor, reference.status, "  <- reference per-robot path")
+
+    # -- a heterogeneous team: only the general per-robot path covers it ------------------------
+    from formation.scenario import build as build_scenario, load_scenario
+
+    built = build_scenario(load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "ur5_pandas.yaml"))
+    hetero = SimulationSettings(duration=1.0, control_period=1e-3, saturate_torques=True)
+    start = time.perf_counter()
+    result = simulate(built.controller, hetero, built.initial)
+    wall_het = time.perf_counter() - start
+    per_het = wall_het / (len(built.robots) * hetero.samples) * 1e6
+    print(f"{'ur5_pandas':<10} {'delayed':<11} {len(built.robots):>5} {hetero.samples:>6} {wall_het:>9.4f} "
+          f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f} {'-':>9} {'-':>6}  {result.status}"
+          "  <- general path (UR5 + 2 Pandas, task-space edges; no batched floor)")
 
     # -- trees of N arms -------------------------------------------------------------------------
     for count in args.sizes:
