@@ -1,0 +1,905 @@
+"""The formation as a meshcat scene: robots' URDF visuals, formation-graph edges, camera.
+
+One scene is drawn the same way live (commands sent to a meshcat server as
+the simulation runs) and offline (commands recorded into ``replay.html``):
+
+* every robot's visual geometry goes through Pinocchio's
+  :class:`pinocchio.visualize.MeshcatVisualizer` under its own node
+  ``/meshcat/formation/robots/<name>``, whose transform is the robot's base
+  placement; ``.../visuals/<geometry>`` are placed from the robot's own
+  kinematics, as ``MeshcatVisualizer.display`` does;
+* every edge of the formation graph is a thin cylinder
+  ``/meshcat/formation/edges/<i-j>/c<k>`` between the two robots' end frames
+  (the constrained frames for task-space constraints, the last frame of the
+  model otherwise), coloured by the size of its residual ``|Δf_ij|``:
+  green at or below the convergence tolerance, through yellow, to red at 100
+  times the tolerance (log scale).
+
+Meshes with ``package://`` URIs resolve through the robot's package
+directories (example-robot-data's are always among them). When a URDF's mesh
+cannot be found, or a URDF has no visual geometry, the robot is drawn with
+primitive shapes (a sphere per joint, a cylinder per link) and
+:attr:`RobotVisual.note` says why, in words; loading never fails mid-run.
+
+Nothing here is thread-safe: a :class:`SceneView` (which owns Pinocchio
+``Data`` and a zmq socket) belongs to one thread at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from .server import BATCH_COMMAND, CLIENTS_COMMAND, ViewerError, pack_batch
+
+__all__ = [
+    "EdgeVisual",
+    "FormationScene",
+    "RecordingWindow",
+    "RobotVisual",
+    "SceneView",
+    "ZmqWindow",
+    "load_robot_visual",
+    "residual_colour",
+]
+
+ROOT = "formation"
+SCENE_VERSION = 1
+
+#: Primitive shapes of the fallback drawing, RGBA.
+FALLBACK_COLOUR = np.array([0.80, 0.35, 0.75, 1.0])
+#: The edge colour scale: green (|Δf| ≤ tolerance), yellow (10×), red (≥ 100×).
+_GREEN, _YELLOW, _RED = np.array([0.10, 0.75, 0.25]), np.array([0.95, 0.80, 0.10]), np.array([0.90, 0.10, 0.10])
+COLOUR_BINS = 6
+EDGE_RADIUS = 0.008  # m
+
+
+def node_name(name: str) -> str:
+    """A robot or edge name as one meshcat path element."""
+    return str(name).replace("/", "_") or "_"
+
+
+def residual_colour(norm: float, tolerance: float) -> tuple[float, float, float]:
+    """RGB in [0, 1] for a residual of size ``norm``: green ≤ tolerance, yellow at 10×, red ≥ 100×."""
+    return tuple(float(c) for c in _colour_of(_colour_level(norm, tolerance)))
+
+
+def _colour_level(norm: float, tolerance: float) -> float:
+    if not math.isfinite(norm):
+        return 1.0
+    if norm <= tolerance or tolerance <= 0:
+        return 0.0 if tolerance > 0 else 1.0
+    return min(1.0, math.log10(norm / tolerance) / 2.0)
+
+
+def _colour_of(level: float) -> np.ndarray:
+    if level <= 0.5:
+        return _GREEN + (_YELLOW - _GREEN) * (level / 0.5)
+    return _YELLOW + (_RED - _YELLOW) * ((level - 0.5) / 0.5)
+
+
+def _colour_bin(norm: float, tolerance: float) -> int:
+    return int(round(_colour_level(norm, tolerance) * (COLOUR_BINS - 1)))
+
+
+def _bin_colour(index: int) -> np.ndarray:
+    return _colour_of(index / (COLOUR_BINS - 1))
+
+
+def _hex(rgb: Iterable[float]) -> int:
+    r, g, b = (int(round(255 * min(1.0, max(0.0, c)))) for c in rgb)
+    return (r << 16) + (g << 8) + b
+
+
+# -- where commands go -----------------------------------------------------------------
+
+
+def _frames(command) -> list[bytes]:
+    """A meshcat command as the three zmq frames meshcat's ``ViewerWindow.send`` sends."""
+    import umsgpack
+
+    data = command.lower()
+    return [data["type"].encode("utf-8"), data["path"].encode("utf-8"), umsgpack.packb(data)]
+
+
+class ZmqWindow:
+    """A meshcat ``ViewerWindow`` for our server (:mod:`formation.viz.server`): batched, with timeouts.
+
+    meshcat's own window sends one command and waits for its "ok": a frame
+    of N node transforms costs N round trips and, for a thread sharing the
+    interpreter with the simulation, N hand-overs of the GIL. This one
+    collects commands and sends them as one ``formation:batch`` request when
+    :meth:`flush` is called (by :class:`SceneView` once per frame) or the
+    batch grows large. It raises :class:`ViewerError` when the server does
+    not answer within ``timeout`` seconds, and stays broken after that.
+    ``meshcat.Visualizer(window=ZmqWindow(...))`` draws through it.
+    """
+
+    MAX_BATCH_COMMANDS = 512
+    MAX_BATCH_BYTES = 8 * 2**20
+
+    def __init__(self, zmq_url: str, web_url: str, *, timeout: float = 5.0) -> None:
+        import zmq
+
+        self._zmq = zmq
+        self.zmq_url = zmq_url
+        self.web_url = web_url
+        self.timeout_ms = int(1000 * timeout)
+        self.socket = zmq.Context.instance().socket(zmq.REQ)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        if "[" in zmq_url:
+            self.socket.setsockopt(zmq.IPV6, 1)
+        self.socket.connect(zmq_url)
+        self.broken: str = ""
+        self._batch: list[bytes] = []
+        self._batch_bytes = 0
+
+    def _request(self, frames: Sequence[bytes]) -> bytes:
+        if self.broken:
+            raise ViewerError(self.broken)
+        self.socket.send_multipart(list(frames))
+        if not self.socket.poll(self.timeout_ms, self._zmq.POLLIN):
+            self.broken = f"the meshcat server at {self.zmq_url} did not answer within {self.timeout_ms / 1000:g} s"
+            raise ViewerError(self.broken)
+        return self.socket.recv()
+
+    def send_frames(self, frames: Sequence[bytes]) -> None:
+        """Queue one meshcat command given as its (type, path, data) zmq frames."""
+        self._batch.extend(frames)
+        self._batch_bytes += sum(len(f) for f in frames)
+        if len(self._batch) >= 3 * self.MAX_BATCH_COMMANDS or self._batch_bytes >= self.MAX_BATCH_BYTES:
+            self.flush()
+
+    def send(self, command) -> None:
+        self.send_frames(_frames(command))
+
+    def flush(self) -> None:
+        """Send the queued commands (one request) and wait for the server's "ok"."""
+        if not self._batch:
+            return
+        batch, self._batch, self._batch_bytes = self._batch, [], 0
+        reply = self._request([BATCH_COMMAND, pack_batch(batch)])
+        if reply != b"ok":
+            raise ViewerError(f"meshcat rejected a command: {reply.decode('utf-8', 'replace')}")
+
+    def get_scene(self) -> str:
+        """meshcat's static export of the scene the server holds (``Visualizer.static_html``)."""
+        self.flush()
+        return self._request([b"get_scene"]).decode("utf-8")
+
+    def clients(self) -> int:
+        """How many browsers are connected."""
+        self.flush()
+        return int(self._request([CLIENTS_COMMAND]))
+
+    def close(self) -> None:
+        self.socket.close(0)
+
+
+_TRANSFORM_HEAD = b"\x83\xa4type\xadset_transform\xa4path"
+_FLOATS = np.dtype([("tag", "u1"), ("value", ">f8")])
+
+
+def _pack_str(text: str) -> bytes:
+    data = text.encode("utf-8")
+    n = len(data)
+    if n < 32:
+        return bytes([0xA0 | n]) + data
+    if n < 256:
+        return b"\xd9" + bytes([n]) + data
+    return b"\xda" + n.to_bytes(2, "big") + data
+
+
+def pack_set_transform(path: str, matrix: np.ndarray) -> bytes:
+    """``umsgpack.packb(SetTransform(matrix, path).lower())``, byte for byte, without umsgpack's Python loop."""
+    values = np.empty(16, dtype=_FLOATS)
+    values["tag"] = 0xCB
+    values["value"] = np.asarray(matrix, dtype=float).T.reshape(16)
+    return _TRANSFORM_HEAD + _pack_str(path) + b"\xa6matrix\xdc\x00\x10" + values.tobytes()
+
+
+class _Reply:
+    def __init__(self) -> None:
+        self.last = b""
+
+    def send(self, data: bytes) -> None:
+        self.last = data
+
+
+class RecordingWindow:
+    """A meshcat ``ViewerWindow`` with no server: commands go into a scene tree kept here.
+
+    It runs meshcat's own server code (``ZMQWebSocketBridge.handle_zmq``) on
+    its own tree, so :meth:`get_scene` is exactly what a live server's
+    ``Visualizer.static_html()`` would return for the same commands.
+    """
+
+    web_url = ""
+
+    def __init__(self) -> None:
+        import_meshcat()
+        from meshcat.servers.tree import SceneTree
+
+        self.tree = SceneTree()
+        self.websocket_pool: set = set()
+        self.zmq_socket = _Reply()
+        self.commands = 0
+
+    def forward_to_websockets(self, frames) -> None:  # no browsers here
+        pass
+
+    def _handle(self, frames: Sequence[bytes]) -> bytes:
+        from meshcat.servers.zmqserver import ZMQWebSocketBridge
+
+        ZMQWebSocketBridge.handle_zmq(self, list(frames))
+        return self.zmq_socket.last
+
+    def send(self, command) -> None:
+        reply = self._handle(_frames(command))
+        if reply != b"ok":
+            raise ViewerError(f"meshcat rejected a command: {reply.decode('utf-8', 'replace')}")
+        self.commands += 1
+
+    def get_scene(self) -> str:
+        return self._handle([b"get_scene"]).decode("utf-8")
+
+    def flush(self) -> bytes:
+        return b"ok"
+
+    def close(self) -> None:
+        pass
+
+
+def import_meshcat():
+    """``import meshcat``, without the DeprecationWarning pyzmq raises for meshcat's own server module."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
+        import meshcat.servers.zmqserver
+    return meshcat
+
+
+def visualizer(window):
+    """A ``meshcat.Visualizer`` drawing through ``window``."""
+    return import_meshcat().Visualizer(window=window)
+
+
+# -- what is drawn ---------------------------------------------------------------------
+
+
+@dataclass
+class RobotVisual:
+    """One robot as the viewer sees it.
+
+    Attributes:
+        name: the robot's name.
+        model: its Pinocchio model (the one the simulation integrates).
+        base: ``world_T_base``.
+        geometry: the visual geometry (the URDF's, or the primitive fallback).
+        end_frame: the frame edges are drawn to by default (the model's last frame).
+        note: empty when the URDF's visuals are drawn; otherwise what went
+            wrong and that primitive shapes are drawn instead.
+        urdf: the URDF file, if known; ``package_dirs``: where its meshes were looked up.
+        locked_joints: joints locked in the model, with their values (for scene.json).
+    """
+
+    name: str
+    model: pin.Model
+    base: pin.SE3
+    geometry: pin.GeometryModel
+    end_frame: int
+    note: str = ""
+    urdf: Path | None = None
+    package_dirs: tuple[str, ...] = ()
+    locked_joints: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fallback(self) -> bool:
+        return bool(self.note)
+
+
+def _end_frame(model: pin.Model) -> int:
+    """The last frame attached to the deepest joint (a tool or tip frame, usually)."""
+    deepest = max(range(model.njoints), key=lambda j: (len(model.supports[j]), j))
+    candidates = [f for f in range(len(model.frames)) if model.frames[f].parentJoint == deepest]
+    return candidates[-1] if candidates else len(model.frames) - 1
+
+
+def _skeleton(model: pin.Model, colour: np.ndarray = FALLBACK_COLOUR) -> pin.GeometryModel:
+    """Primitive shapes for a model: a sphere at every joint, a cylinder along every link."""
+    import coal
+
+    geometry = pin.GeometryModel()
+    segments: list[tuple[int, np.ndarray]] = []  # (joint, end point in that joint's frame)
+    for j in range(1, model.njoints):
+        parent = model.parents[j]
+        segments.append((parent, np.asarray(model.jointPlacements[j].translation)))
+    for f, frame in enumerate(model.frames):
+        j = frame.parentJoint
+        if j > 0 and not any(model.parents[c] == j for c in range(1, model.njoints)):
+            offset = np.asarray(frame.placement.translation)
+            if np.linalg.norm(offset) > 1e-6:
+                segments.append((j, offset))
+    lengths = [np.linalg.norm(p) for _, p in segments if np.linalg.norm(p) > 1e-6]
+    radius = max(0.01, 0.06 * (max(lengths) if lengths else 0.2))
+
+    def add(name: str, joint: int, placement: pin.SE3, shape) -> None:
+        obj = pin.GeometryObject(name, joint, placement, shape)
+        obj.meshColor = np.asarray(colour, dtype=float)
+        geometry.addGeometryObject(obj)
+
+    add("fallback_base", 0, pin.SE3(np.eye(3), np.array([0.0, 0.0, -radius])), coal.Box(4 * radius, 4 * radius, 2 * radius))
+    for j in range(1, model.njoints):
+        add(f"fallback_joint_{j}", j, pin.SE3.Identity(), coal.Sphere(1.5 * radius))
+    seen: set[tuple[int, tuple[float, ...]]] = set()
+    for k, (joint, end) in enumerate(segments):
+        length = float(np.linalg.norm(end))
+        key = (joint, tuple(np.round(end, 9)))
+        if length < 1e-6 or key in seen:
+            continue
+        seen.add(key)
+        rotation = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), end / length).toRotationMatrix()
+        add(f"fallback_link_{k}", joint, pin.SE3(rotation, end / 2), coal.Cylinder(radius, length))
+    return geometry
+
+
+def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None) -> RobotVisual:
+    """The visual geometry of a :class:`formation.robot.Robot`, never raising for missing meshes.
+
+    Uses ``robot.visual_model`` when the robot was loaded with its visuals;
+    otherwise reads them from ``robot.urdf_path`` with ``robot.package_dirs``.
+    A mesh that cannot be found, or a URDF without visuals, gives the
+    primitive fallback with a :attr:`RobotVisual.note` saying so.
+    """
+    model = robot.model
+    urdf = getattr(robot, "urdf_path", None)
+    dirs = tuple(str(d) for d in getattr(robot, "package_dirs", ()) or ())
+    geometry = getattr(robot, "visual_model", None)
+    note = ""
+    if geometry is None:
+        if urdf is None:
+            note = f"robot {robot.name!r}: no URDF file to read visuals from; drawing primitive shapes instead"
+        else:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    geometry = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL, package_dirs=list(dirs))
+            except (RuntimeError, ValueError) as error:
+                looked = ", ".join(dirs) if dirs else "no package directories"
+                note = (
+                    f"robot {robot.name!r}: cannot load the visual geometry of {urdf}: {error} "
+                    f"(package:// URIs were looked up in: {looked}); drawing primitive shapes "
+                    f"(a sphere per joint, a cylinder per link) instead"
+                )
+                geometry = None
+    if geometry is not None and geometry.ngeoms == 0:
+        note = f"robot {robot.name!r}: its URDF {urdf} has no visual geometry; drawing primitive shapes instead"
+        geometry = None
+    if geometry is None:
+        geometry = _skeleton(model)
+    return RobotVisual(
+        name=robot.name,
+        model=model,
+        base=robot.base_placement,
+        geometry=geometry,
+        end_frame=_end_frame(model),
+        note=note,
+        urdf=Path(urdf) if urdf is not None else None,
+        package_dirs=dirs,
+        locked_joints=dict(locked_joints or {}),
+    )
+
+
+@dataclass
+class EdgeVisual:
+    """One edge ``i-j`` drawn between a frame of robot i and a frame of robot j.
+
+    ``constraint`` and ``robots`` (private copies of the two robots, so that
+    the viewer's thread never touches the simulation's ``pin.Data``) let the
+    live view compute the residual; a replay reads it from the result instead.
+    """
+
+    name: str
+    i: str
+    j: str
+    frame_i: int
+    frame_j: int
+    constraint: Any = None
+    robots: tuple[Any, Any] | None = None
+
+    def residual_norm(self, q_i: np.ndarray, q_j: np.ndarray) -> float:
+        if self.constraint is None or self.robots is None:
+            return float("nan")
+        value = self.constraint.residual(self.robots[0], q_i, self.robots[1], q_j)
+        return float(np.linalg.norm(value))
+
+
+def _frame(robot, name: str | None, default: int) -> int:
+    """The frame an edge is drawn to: ``name`` as the robot resolves it, else ``default``."""
+    from ..errors import FormationError
+
+    if name is None:
+        return default
+    try:
+        return robot.frame_id(name)
+    except FormationError:
+        return default
+
+
+class FormationScene:
+    """What the viewer draws: robots (:class:`RobotVisual`), edges (:class:`EdgeVisual`), a colour scale.
+
+    Build it with :meth:`from_graph` or :meth:`from_built`; :meth:`to_json` /
+    :meth:`from_json` save it beside a run (``scene.json``) so that
+    ``formation-replay`` can redraw the run later.
+    """
+
+    def __init__(self, robots: Sequence[RobotVisual], edges: Sequence[EdgeVisual], tolerance: float = 1e-2) -> None:
+        self.robots = list(robots)
+        self.edges = list(edges)
+        self.tolerance = float(tolerance)
+        self.by_name = {r.name: r for r in self.robots}
+
+    @property
+    def notes(self) -> list[str]:
+        """One line per robot drawn with primitive shapes, saying why."""
+        return [r.note for r in self.robots if r.note]
+
+    @property
+    def node_count(self) -> int:
+        """Number of moving nodes (geometries and edges)."""
+        return sum(r.geometry.ngeoms for r in self.robots) + len(self.edges)
+
+    @classmethod
+    def from_graph(
+        cls,
+        graph,
+        tolerance: float = 1e-2,
+        *,
+        locked_joints: Mapping[str, Mapping[str, float]] | None = None,
+        visuals: Mapping[str, RobotVisual] | None = None,
+    ) -> FormationScene:
+        """The scene of a :class:`formation.graph.FormationGraph`."""
+        from ..robot import Robot
+
+        visuals = dict(visuals or {})
+        robots = []
+        for name in graph.robot_names:
+            robot = graph.robots[name]
+            robots.append(visuals.get(name) or load_robot_visual(robot, locked_joints=(locked_joints or {}).get(name)))
+        by_name = {r.name: r for r in robots}
+        copies = {name: Robot(name, graph.robots[name].model, graph.robots[name].base_placement) for name in graph.robot_names}
+        edges = []
+        for edge in graph.edges:
+            frame_i = _frame(graph.robots[edge.i], getattr(edge.constraint, "frame_i", None), by_name[edge.i].end_frame)
+            frame_j = _frame(graph.robots[edge.j], getattr(edge.constraint, "frame_j", None), by_name[edge.j].end_frame)
+            edges.append(EdgeVisual(edge.name, edge.i, edge.j, frame_i, frame_j, edge.constraint, (copies[edge.i], copies[edge.j])))
+        return cls(robots, edges, tolerance)
+
+    @classmethod
+    def from_built(cls, built) -> FormationScene:
+        """The scene of a :class:`formation.scenario.BuiltScenario`."""
+        locked = {spec.name: dict(getattr(spec, "locked_joints", ()) or ()) for spec in built.scenario.robots}
+        return cls.from_graph(built.graph, built.scenario.outputs.convergence_tolerance, locked_joints=locked)
+
+    def to_json(self) -> dict:
+        """Plain values that :meth:`from_json` rebuilds the scene from (URDFs are re-read)."""
+        return {
+            "scene_version": SCENE_VERSION,
+            "tolerance": self.tolerance,
+            "robots": [
+                {
+                    "name": r.name,
+                    "urdf": str(r.urdf) if r.urdf is not None else None,
+                    "package_dirs": list(r.package_dirs),
+                    "base": r.base.homogeneous.tolist(),
+                    "locked_joints": r.locked_joints,
+                    "joints": list(r.model.names[1:]),
+                }
+                for r in self.robots
+            ],
+            "edges": [
+                {
+                    "name": e.name,
+                    "i": e.i,
+                    "j": e.j,
+                    "frame_i": self.by_name[e.i].model.frames[e.frame_i].name,
+                    "frame_j": self.by_name[e.j].model.frames[e.frame_j].name,
+                }
+                for e in self.edges
+            ],
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> FormationScene:
+        """Rebuild a scene saved by :meth:`to_json` (robots re-read from their URDFs).
+
+        Raises:
+            ViewerError: a URDF is gone or the file is not a scene.
+        """
+        from ..errors import FormationError
+        from ..robot import Robot
+
+        try:
+            robots = []
+            built = {}
+            for entry in data["robots"]:
+                base = np.asarray(entry["base"], dtype=float)
+                if entry.get("urdf") is None:
+                    raise ViewerError(f"robot {entry['name']!r} has no URDF in the saved scene")
+                robot = Robot.from_urdf(
+                    entry["name"],
+                    entry["urdf"],
+                    pin.SE3(base[:3, :3], base[:3, 3]),
+                    package_dirs=entry.get("package_dirs", ()),
+                    locked_joints=entry.get("locked_joints") or None,
+                )
+                robots.append(load_robot_visual(robot, locked_joints=entry.get("locked_joints")))
+                built[robot.name] = robot
+            by_name = {r.name: r for r in robots}
+            edges = []
+            for entry in data["edges"]:
+                fi = _frame(built[entry["i"]], entry.get("frame_i"), by_name[entry["i"]].end_frame)
+                fj = _frame(built[entry["j"]], entry.get("frame_j"), by_name[entry["j"]].end_frame)
+                edges.append(EdgeVisual(entry["name"], entry["i"], entry["j"], fi, fj))
+            return cls(robots, edges, float(data.get("tolerance", 1e-2)))
+        except (KeyError, TypeError, ValueError) as error:
+            raise ViewerError(f"not a saved scene (scene.json): {type(error).__name__}: {error}") from None
+        except FormationError as error:
+            if isinstance(error, ViewerError):
+                raise
+            raise ViewerError(f"cannot rebuild the saved scene: {error}") from None
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_json(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> FormationScene:
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as error:
+            raise ViewerError(f"cannot read {path}: {error}") from None
+        return cls.from_json(data)
+
+
+# -- drawing ---------------------------------------------------------------------------
+
+
+@dataclass
+class Pose:
+    """Every moving node's placement at one instant.
+
+    ``nodes``: (path, 4×4 matrix with the mesh scale, 3×3 rotation) of each
+    robot geometry; ``edges``: (path, 4×4 matrix, midpoint, 3×3 rotation,
+    length, residual norm) of each edge cylinder. Paths are relative to the
+    visualizer's root (``formation/...``).
+    """
+
+    nodes: list[tuple[str, np.ndarray, np.ndarray]]
+    edges: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float, float]]
+
+
+def _quaternion(rotation: np.ndarray) -> list[float]:
+    """three.js order: x, y, z, w."""
+    return [float(c) for c in pin.Quaternion(np.asarray(rotation)).coeffs()]
+
+
+_Y = np.array([0.0, 1.0, 0.0])
+
+
+def _segment(a: np.ndarray, b: np.ndarray):
+    """A unit cylinder along y (meshcat's) stretched from a to b: matrix, midpoint, rotation, length."""
+    d = b - a
+    length = float(np.linalg.norm(d))
+    rotation = pin.Quaternion.FromTwoVectors(_Y, d / length).toRotationMatrix() if length > 1e-9 else np.eye(3)
+    shown = max(length, 1e-6)
+    matrix = np.eye(4)
+    matrix[:3, :3] = rotation * np.array([1.0, shown, 1.0])[None, :]
+    middle = (a + b) / 2
+    matrix[:3, 3] = middle
+    return matrix, middle, rotation, shown
+
+
+class Poser:
+    """The placement of every moving node of a scene from the robots' joint positions.
+
+    Kinematics only (Pinocchio models and the geometries' parent joints and
+    placements, no meshes, no meshcat): it pickles, so that the stream's
+    sender process (:mod:`formation.viz.stream`) poses the scene without
+    sharing an interpreter with the simulation.
+    """
+
+    def __init__(self, scene: FormationScene) -> None:
+        self.tolerance = scene.tolerance
+        self.names = [r.name for r in scene.robots]
+        self.models = [r.model for r in scene.robots]
+        self.bases = [r.base.homogeneous for r in scene.robots]
+        self.geometries = []  # per robot: (path, parent joint, placement, mesh scale)
+        for r in scene.robots:
+            root = f"{ROOT}/robots/{node_name(r.name)}/visuals"
+            self.geometries.append(
+                [
+                    (f"{root}/{g.name}", int(g.parentJoint), pin.SE3(g.placement), np.asarray(g.meshScale, dtype=float))
+                    for g in r.geometry.geometryObjects
+                ]
+            )
+        index = {name: k for k, name in enumerate(self.names)}
+        self.edges = [
+            (f"{ROOT}/edges/{node_name(e.name)}", index[e.i], index[e.j], e.frame_i, e.frame_j) for e in scene.edges
+        ]
+        self.end_frames = [r.end_frame for r in scene.robots]
+        self._datas = None
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_datas"] = None
+        return state
+
+    @property
+    def paths(self) -> list[str]:
+        return [path for geometries in self.geometries for path, _, _, _ in geometries] + [e[0] for e in self.edges]
+
+    def _kinematics(self, qs) -> list:
+        if self._datas is None:
+            self._datas = [m.createData() for m in self.models]
+        for k, model in enumerate(self.models):
+            pin.forwardKinematics(model, self._datas[k], np.asarray(qs[k], dtype=float))
+        return self._datas
+
+    def frame_world(self, k: int, frame: int) -> np.ndarray:
+        """World position of a frame of robot ``k`` (after :meth:`pose` or :meth:`_kinematics`)."""
+        local = pin.updateFramePlacement(self.models[k], self._datas[k], frame).translation
+        base = self.bases[k]
+        return base[:3, :3] @ local + base[:3, 3]
+
+    def pose(self, qs: Sequence[np.ndarray], norms: Sequence[float] | None = None) -> Pose:
+        """Placements for joint positions ``qs`` (one vector per robot, scene order); ``norms``: |Δf| per edge."""
+        datas = self._kinematics(qs)
+        nodes = []
+        for k, geometries in enumerate(self.geometries):
+            oMi = datas[k].oMi
+            for path, joint, placement, scale in geometries:
+                oMg = oMi[joint] * placement
+                matrix = oMg.homogeneous
+                matrix[:3, :3] *= scale[None, :]
+                nodes.append((path, matrix, oMg.rotation))
+        edges = []
+        for m, (path, i, j, frame_i, frame_j) in enumerate(self.edges):
+            matrix, middle, rotation, length = _segment(self.frame_world(i, frame_i), self.frame_world(j, frame_j))
+            edges.append((path, matrix, middle, rotation, length, float(norms[m]) if norms is not None else math.nan))
+        return Pose(nodes, edges)
+
+    def colour_bin(self, norm: float) -> int:
+        return 0 if math.isnan(norm) else _colour_bin(norm, self.tolerance)
+
+
+class LiveDrawing:
+    """Sends poses to a meshcat window: one ``set_transform`` per node, edge colours when they change.
+
+    With a :class:`ZmqWindow` it packs the commands itself (no meshcat
+    import: the stream's sender process uses it) and sends a frame as one
+    batch; with any other window it goes through the ``meshcat.Visualizer``.
+    """
+
+    def __init__(self, poser: Poser, vis) -> None:
+        self.poser = poser
+        self.vis = vis
+        self.window = vis.window
+        self.raw = hasattr(self.window, "send_frames")
+        self._bins: list[int | None] = [None] * len(poser.edges)
+
+    def _set_transform(self, path: str, matrix: np.ndarray) -> None:
+        if self.raw:
+            full = f"/meshcat/{path}"
+            self.window.send_frames([b"set_transform", full.encode("utf-8"), pack_set_transform(full, matrix)])
+        else:
+            self.vis[path].set_transform(matrix)
+
+    def _set_visible(self, path: str, visible: bool) -> None:
+        if self.raw:
+            import umsgpack
+
+            full = f"/meshcat/{path}"
+            data = {"type": "set_property", "path": full, "property": "visible", "value": visible}
+            self.window.send_frames([b"set_property", full.encode("utf-8"), umsgpack.packb(data)])
+        else:
+            self.vis[path].set_property("visible", visible)
+
+    def show(self, pose: Pose) -> None:
+        for path, matrix, _ in pose.nodes:
+            self._set_transform(path, matrix)
+        for k, (path, matrix, _, _, _, norm) in enumerate(pose.edges):
+            colour = self.poser.colour_bin(norm)
+            previous = self._bins[k]
+            if colour != previous:
+                for b in range(COLOUR_BINS) if previous is None else (previous, colour):
+                    self._set_visible(f"{path}/c{b}", b == colour)
+                self._bins[k] = colour
+            self._set_transform(path, matrix)
+        flush = getattr(self.window, "flush", None)
+        if flush is not None:
+            flush()
+
+
+class SceneView:
+    """A :class:`FormationScene` drawn in one meshcat ``Visualizer`` (live or recording).
+
+    Every robot's visual geometry is loaded through Pinocchio's
+    ``MeshcatVisualizer`` under ``formation/robots/<name>`` (whose transform
+    is the base placement). The whole formation hangs under
+    ``/meshcat/formation``, shifted so that its centre sits at meshcat's
+    origin: meshcat 0.3's orbit camera always looks at the origin. Each edge
+    node holds one cylinder per colour of the scale (``c0`` green ... ``c5``
+    red), one visible at a time: animating the visibility of persistent
+    nodes survives meshcat's static export, which replays the animation
+    before the objects it moves.
+
+    Owns Pinocchio ``Data``: use it from one thread at a time.
+    """
+
+    def __init__(self, scene: FormationScene, vis) -> None:
+        self.scene = scene
+        self.vis = vis
+        self.poser = Poser(scene)
+        self.drawing = LiveDrawing(self.poser, vis)
+        self.edge_paths = [e[0] for e in self.poser.edges]
+        self.messages: list[str] = []
+        self.centre = np.zeros(3)
+
+    # loading
+
+    def _load_robot(self, visual: RobotVisual) -> list[str]:
+        from pinocchio.visualize import MeshcatVisualizer
+
+        root = f"{ROOT}/robots/{node_name(visual.name)}"
+        viz = MeshcatVisualizer(visual.model, None, visual.geometry)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            viz.initViewer(viewer=self.vis)
+            viz.loadViewerModel(rootNodeName=root)
+        self.vis[root].set_transform(visual.base.homogeneous)
+        return [f"robot {visual.name!r}: {w.message}" for w in caught if issubclass(w.category, UserWarning)]
+
+    def load(self, q0: Mapping[str, np.ndarray] | None = None, *, camera: bool = True) -> list[str]:
+        """Send every object; returns the notes and warnings worth telling the user."""
+        import meshcat.geometry as mg
+
+        messages = list(self.scene.notes)
+        for visual in self.scene.robots:
+            messages += self._load_robot(visual)
+        for path in self.edge_paths:
+            for b in range(COLOUR_BINS):
+                material = mg.MeshLambertMaterial(color=_hex(_bin_colour(b)))
+                self.vis[f"{path}/c{b}"].set_object(mg.Cylinder(1.0, EDGE_RADIUS), material)
+        qs = self._q0(q0)
+        pose = self.pose(qs)
+        if camera:
+            self._camera(pose)
+        self.show(pose)
+        self.messages = messages
+        return messages
+
+    def _q0(self, q0) -> dict[str, np.ndarray]:
+        q0 = q0 or {}
+        return {r.name: np.asarray(q0.get(r.name, pin.neutral(r.model)), dtype=float) for r in self.scene.robots}
+
+    def _camera(self, pose: Pose) -> None:
+        points = [m[:3, 3] for _, m, _ in pose.nodes] + [np.asarray(e[2]) for e in pose.edges]
+        points += [r.base.translation for r in self.scene.robots]
+        for k in range(len(self.poser.names)):  # reach: the end frames
+            points.append(self.poser.frame_world(k, self.poser.end_frames[k]))
+        cloud = np.array(points) if points else np.zeros((1, 3))
+        low, high = cloud.min(axis=0), cloud.max(axis=0)
+        self.centre = (low + high) / 2
+        size = max(float(np.max(high - low)), 0.5)
+        shift = np.eye(4)
+        shift[:3, 3] = -self.centre
+        self.vis[ROOT].set_transform(shift)
+        floor = np.eye(4)
+        floor[:3, 3] = [0.0, 0.0, -self.centre[2]]
+        self.vis["/Grid"].set_transform(floor)
+        self.vis["/Axes"].set_transform(shift)
+        # A sphere around the scene (node origins, plus a margin for the parts' extent) fits the 75° view.
+        radius = size / 2 + 0.35
+        direction = np.array([1.0, -1.25, 0.8])
+        offset = 1.7 * radius * direction / np.linalg.norm(direction)
+        # "rotated" is meshcat's y-up camera frame: z-up (x, y, z) is (x, z, -y) there.
+        self.vis["/Cameras/default/rotated/<object>"].set_property(
+            "position", [float(offset[0]), float(offset[2]), float(-offset[1])]
+        )
+
+    # posing
+
+    def norms(self, qs: Mapping[str, np.ndarray]) -> list[float]:
+        """|Δf| of every edge (NaN where the scene has no constraint, as in a replayed scene)."""
+        return [e.residual_norm(qs[e.i], qs[e.j]) for e in self.scene.edges]
+
+    def pose(self, qs: Mapping[str, np.ndarray], norms: Sequence[float] | None = None) -> Pose:
+        """Placements of every node for joint positions ``qs``; edge residual norms computed if not given."""
+        if norms is None:
+            norms = self.norms(qs)
+        return self.poser.pose([qs[name] for name in self.poser.names], norms)
+
+    def colour_bin(self, norm: float) -> int:
+        return self.poser.colour_bin(norm)
+
+    def show(self, pose: Pose) -> None:
+        """Send a pose (live)."""
+        self.drawing.show(pose)
+
+    def show_q(self, qs: Mapping[str, np.ndarray], norms: Sequence[float] | None = None) -> None:
+        self.show(self.pose(qs, norms))
+
+    # replay
+
+    def animation(
+        self,
+        times: np.ndarray,
+        q: Mapping[str, np.ndarray],
+        residual: Mapping[str, np.ndarray] | None,
+        *,
+        fps: float,
+        speed: float = 1.0,
+    ):
+        """A ``meshcat.animation.Animation`` of recorded motion and the number of its frames.
+
+        Sampled at ``fps`` frames per simulated second and played at ``speed``
+        times real time; ``q[name]`` is (T, n) at ``times`` (T,);
+        ``residual[edge]`` is (T, m), its row norms colour the edges. A
+        diverged run ends at its last finite sample.
+        """
+        from meshcat.animation import Animation
+
+        times = np.asarray(times, dtype=float)
+        animation = Animation(default_framerate=fps * speed)
+        samples = _sample_indices(times, fps)
+        norms = {}
+        for edge in self.scene.edges:
+            if residual is not None and edge.name in residual:
+                values = np.asarray(residual[edge.name], dtype=float).reshape(len(times), -1)
+                with np.errstate(invalid="ignore", over="ignore"):
+                    norms[edge.name] = np.linalg.norm(values, axis=1)
+        bins: list[int | None] = [None] * len(self.scene.edges)
+        frames = 0
+        for frame, index in enumerate(samples):
+            qs = {name: np.asarray(q[name][index], dtype=float) for name in self.poser.names}
+            if not all(np.all(np.isfinite(v)) for v in qs.values()):
+                break
+            edge_norms = [float(norms[e.name][index]) if e.name in norms else math.nan for e in self.scene.edges]
+            pose = self.pose(qs, edge_norms)
+            with animation.at_frame(self.vis, frame) as at:
+                for path, matrix, rotation in pose.nodes:
+                    at[path].set_property("position", "vector3", [float(x) for x in matrix[:3, 3]])
+                    at[path].set_property("quaternion", "quaternion", _quaternion(rotation))
+                for k, (path, _, middle, rotation, length, norm) in enumerate(pose.edges):
+                    at[path].set_property("position", "vector3", [float(x) for x in middle])
+                    at[path].set_property("quaternion", "quaternion", _quaternion(rotation))
+                    at[path].set_property("scale", "vector3", [1.0, length, 1.0])
+                    colour = self.colour_bin(norm)
+                    if colour != bins[k]:  # discrete keys, only where the colour changes
+                        for b in range(COLOUR_BINS) if bins[k] is None else (bins[k], colour):
+                            at[f"{path}/c{b}"].set_property("visible", "boolean", b == colour)
+                        bins[k] = colour
+            frames += 1
+        return animation, frames
+
+
+def _sample_indices(times: np.ndarray, fps: float) -> list[int]:
+    """Indices of ``times`` nearest to 0, 1/fps, 2/fps, ... up to the last time."""
+    if len(times) == 0:
+        return []
+    start, end = float(times[0]), float(times[-1])
+    count = int(math.floor((end - start) * fps + 1e-9)) + 1
+    targets = start + np.arange(count) / fps
+    indices = np.clip(np.searchsorted(times, targets - 1e-12), 0, len(times) - 1)
+    return [int(i) for i in indices]
