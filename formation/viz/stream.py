@@ -1,0 +1,535 @@
+"""``MeshcatStream``: a simulate observer that streams the run to the browser without slowing it.
+
+The observer runs in the simulation loop and does almost nothing: at most
+``fps`` times per simulated second it takes the joint positions and the
+edges' residual norms, packs them as one row of floats and hands the row on
+without waiting; when the hand-over is full the row is dropped (and
+counted), never the simulation.
+
+Rows go to a *sender* that poses the scene (:class:`formation.viz.scene.Poser`)
+and sends it to meshcat, paced so that simulated time plays at ``speed``
+times real time; when the browser or the server cannot keep up, the sender
+skips to the newest row that is due.
+
+With a live server the sender is a separate process (``python -m
+formation.viz.stream``) fed through a non-blocking pipe: posing and sending
+then never compete with the simulation for the interpreter's GIL. With any
+other view (a test double, say) it is a thread of this process.
+"""
+
+from __future__ import annotations
+
+import collections
+import fcntl
+import json
+import math
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DEFAULT_FPS", "MeshcatStream", "StreamStats", "frame_count"]
+
+#: Frames per simulated second.
+DEFAULT_FPS = 30.0
+#: At most this many frames are sent per second of wall time (matters when speed > 1).
+DEFAULT_MAX_RATE = 60.0
+#: Memory the sender's queue may hold, bytes.
+DEFAULT_QUEUE_BYTES = 64 * 2**20
+_PIPE_BYTES = 2**20  # requested size of the pipe to the sender process (Linux)
+_CLOSE, _ABORT = math.inf, -math.inf  # control rows: play what is queued, or stop now
+
+
+@dataclass
+class StreamStats:
+    """What happened to the frames of one run.
+
+    Attributes:
+        queued: frames the observer handed to the sender.
+        dropped: frames dropped because the hand-over was full (the sender was behind).
+        skipped: frames the sender skipped because a newer one was due.
+        discarded: frames left unplayed when the stream was finished without waiting.
+        sent: frames sent to meshcat.
+        send_time: wall time the sender spent posing and sending, s.
+        error: why streaming stopped early (the server stopped answering), or "".
+    """
+
+    queued: int = 0
+    dropped: int = 0
+    skipped: int = 0
+    discarded: int = 0
+    sent: int = 0
+    send_time: float = 0.0
+    error: str = ""
+
+
+def frame_count(duration: float, fps: float = DEFAULT_FPS) -> int:
+    """Frames a run of ``duration`` s gives at ``fps`` (t = 0 included)."""
+    return int(math.floor(duration * fps + 1e-9)) + 1
+
+
+class _Pacer:
+    """The sender's loop: a queue of rows, shown at ``speed`` times real time, stale rows skipped."""
+
+    def __init__(self, show: Callable[[np.ndarray], None], *, speed: float, max_rate: float, capacity: int) -> None:
+        self.show = show
+        self.speed = speed
+        self.min_interval = 1.0 / max_rate if max_rate and max_rate > 0 else 0.0
+        self.capacity = capacity
+        self.queue: collections.deque = collections.deque()
+        self.wake = threading.Event()
+        self.closing = False
+        self.abort = False
+        self.anchor: float | None = None
+        self.last_sent_t = -math.inf
+        self.stats = StreamStats()
+
+    def put(self, row: np.ndarray) -> None:
+        if len(self.queue) >= self.capacity or self.stats.error:
+            self.stats.dropped += 1
+            return
+        self.queue.append(row)
+        self.stats.queued += 1
+        self.wake.set()
+
+    def close(self, *, wait: bool) -> None:
+        self.closing = True
+        if not wait:
+            self.abort = True
+        self.wake.set()
+
+    def _due(self, t: float) -> float:
+        assert self.anchor is not None
+        return self.anchor if not math.isfinite(self.speed) else self.anchor + t / self.speed
+
+    def run(self) -> StreamStats:
+        last_send = -math.inf
+        while True:
+            if not self.queue:
+                if self.closing:
+                    return self.stats
+                self.wake.wait(0.1)
+                self.wake.clear()
+                continue
+            now = time.monotonic()
+            if self.anchor is None:
+                t0 = float(self.queue[0][0])
+                self.anchor = now - (t0 / self.speed if math.isfinite(self.speed) else 0.0)
+            if self.abort:
+                while len(self.queue) > 1:
+                    self.queue.popleft()
+                    self.stats.discarded += 1
+            else:
+                while len(self.queue) > 1 and self._due(float(self.queue[1][0])) <= now:
+                    self.queue.popleft()
+                    self.stats.skipped += 1
+                wait = max(self._due(float(self.queue[0][0])) - now, last_send + self.min_interval - now)
+                if wait > 0:
+                    self.wake.wait(min(wait, 0.1))
+                    self.wake.clear()
+                    continue
+            row = self.queue.popleft()
+            began = time.monotonic()
+            try:
+                self.show(row)
+            except Exception as error:  # noqa: BLE001 (the viewer must never stop the run)
+                self.stats.error = f"{type(error).__name__}: {error}"
+                self.queue.clear()
+                return self.stats
+            last_send = time.monotonic()
+            self.stats.send_time += last_send - began
+            self.stats.sent += 1
+            self.last_sent_t = float(row[0])
+            if self.abort and not self.queue:
+                return self.stats
+
+
+def _split(row: np.ndarray, sizes: list[int], edges: int) -> tuple[list[np.ndarray], np.ndarray]:
+    qs, k = [], 1
+    for n in sizes:
+        qs.append(row[k : k + n])
+        k += n
+    return qs, row[k : k + edges]
+
+
+def _capacity(row_size: int, capacity: int | None) -> int:
+    if capacity is not None:
+        return int(capacity)
+    return max(16, min(1_000_000, DEFAULT_QUEUE_BYTES // (8 * row_size + 64)))
+
+
+class MeshcatStream:
+    """Stream a simulation to a :class:`~formation.viz.scene.SceneView`.
+
+    Use it as an observer of :func:`formation.simulation.simulate`, then call
+    :meth:`finish`. The first frame starts the sender.
+
+    Args:
+        view: the live scene, already loaded (``SceneView.load``).
+        fps: frames per simulated second (at most).
+        speed: simulated seconds per wall second; ``math.inf``: the newest frame as soon as possible.
+        max_rate: at most this many frames per wall second.
+        capacity: frames the sender may hold; default: what fits in 64 MiB.
+        process: send from a separate process (default: when the view draws
+            into a live server through a :class:`~formation.viz.scene.ZmqWindow`).
+    """
+
+    def __init__(
+        self,
+        view,
+        *,
+        fps: float = DEFAULT_FPS,
+        speed: float = 1.0,
+        max_rate: float = DEFAULT_MAX_RATE,
+        capacity: int | None = None,
+        process: bool | None = None,
+    ) -> None:
+        if not (fps > 0 and math.isfinite(fps)):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        if not speed > 0:
+            raise ValueError(f"speed must be positive (math.inf: as fast as possible), got {speed!r}")
+        self.view = view
+        self.fps = float(fps)
+        self.speed = float(speed)
+        self.max_rate = float(max_rate)
+        self.names = [r.name for r in view.scene.robots]
+        self.sizes = [r.model.nq for r in view.scene.robots]
+        self.edges = len(view.scene.edges)
+        self.row_size = 1 + sum(self.sizes) + self.edges
+        self.capacity = _capacity(self.row_size, capacity)
+        window = getattr(getattr(view, "vis", None), "window", None)
+        self.process = hasattr(window, "zmq_url") if process is None else bool(process)
+        self.stats = StreamStats()
+        self._next = -math.inf
+        self._first_wall: float | None = None
+        self._last_t = -math.inf
+        self._started = False
+        self._finished = False
+        # thread sender
+        self._pacer: _Pacer | None = None
+        self._thread: threading.Thread | None = None
+        # process sender
+        self._proc: subprocess.Popen | None = None
+        self._fd: int | None = None
+        self._pending = b""
+        self._log = None
+
+    # -- the simulation side (never blocks) ---------------------------------------------
+
+    def __call__(self, k: int, t: float, states, torques) -> None:
+        if t < self._next or self._finished:
+            return
+        self._next = (math.floor(t * self.fps + 1e-9) + 1) / self.fps
+        if not self._started:
+            self.start()
+        qs = {name: states[name].q for name in self.names}
+        norms = self.view.norms(qs) if self.edges else []
+        row = np.empty(self.row_size)
+        row[0] = t
+        row[1 : 1 + sum(self.sizes)] = np.concatenate([np.asarray(qs[n], dtype=float) for n in self.names])
+        row[1 + sum(self.sizes) :] = norms
+        if self._first_wall is None:
+            self._first_wall = time.monotonic()
+        self._last_t = t
+        if self.process:
+            self._write(row.tobytes())
+        else:
+            assert self._pacer is not None
+            self._pacer.put(row)
+
+    def _write(self, data: bytes) -> None:
+        """Hand a row to the sender process without ever waiting; drop it if the pipe is full."""
+        if self._fd is None or self.stats.error:
+            self.stats.dropped += 1
+            return
+        try:
+            if self._pending:
+                written = os.write(self._fd, self._pending)
+                self._pending = self._pending[written:]
+                if self._pending:
+                    self.stats.dropped += 1
+                    return
+            written = os.write(self._fd, data)
+            self._pending = data[written:]
+            self.stats.queued += 1
+        except BlockingIOError:
+            self.stats.dropped += 1
+        except (BrokenPipeError, OSError) as error:
+            self.stats.error = f"the stream's sender process stopped ({error}); {self._log_tail()}"
+            self.stats.dropped += 1
+
+    # -- control ----------------------------------------------------------------------
+
+    def start(self) -> MeshcatStream:
+        if self._started:
+            return self
+        self._started = True
+        if self.process:
+            self._start_process()
+        else:
+            view = self.view
+            poser = view.poser
+
+            def show(row: np.ndarray) -> None:
+                qs, norms = _split(row, self.sizes, self.edges)
+                view.show(poser.pose(qs, norms))
+
+            self._pacer = _Pacer(show, speed=self.speed, max_rate=self.max_rate, capacity=self.capacity)
+            self._thread = threading.Thread(target=self._pacer.run, name="meshcat-stream", daemon=True)
+            self._thread.start()
+        return self
+
+    def _start_process(self) -> None:
+        window = self.view.vis.window
+        window.flush()
+        spec = {
+            "poser": self.view.poser,
+            "zmq_url": window.zmq_url,
+            "web_url": window.web_url,
+            "timeout": window.timeout_ms / 1000,
+            "speed": self.speed,
+            "max_rate": self.max_rate,
+            "capacity": self.capacity,
+            "sizes": self.sizes,
+            "edges": self.edges,
+        }
+        payload = pickle.dumps(spec)
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self._log = tempfile.TemporaryFile()
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "formation.viz.stream"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            env=env,
+            start_new_session=True,  # Ctrl-C goes to the run, which then finishes the stream
+        )
+        assert self._proc.stdin is not None
+        fd = self._proc.stdin.fileno()
+        try:
+            fcntl.fcntl(fd, 1031, _PIPE_BYTES)  # F_SETPIPE_SZ
+        except OSError:
+            pass
+        self._proc.stdin.write(len(payload).to_bytes(8, "big") + payload)
+        self._proc.stdin.flush()
+        os.set_blocking(fd, False)
+        self._fd = fd
+
+    def _log_tail(self) -> str:
+        if self._log is None:
+            return ""
+        try:
+            self._log.seek(0)
+            return self._log.read().decode("utf-8", "replace").strip()[-1000:]
+        except (OSError, ValueError):
+            return ""
+
+    @property
+    def running(self) -> bool:
+        if self._proc is not None:
+            return self._proc.poll() is None
+        return self._thread is not None and self._thread.is_alive()
+
+    def remaining(self) -> float:
+        """Wall seconds of playback still queued, estimated (0 when caught up)."""
+        if self._first_wall is None or not math.isfinite(self.speed) or self.stats.error:
+            return 0.0
+        return max(0.0, self._last_t / self.speed - (time.monotonic() - self._first_wall))
+
+    def finish(self, *, wait: bool = True, timeout: float | None = None) -> StreamStats:
+        """No more frames: play what is queued (``wait``), or show the newest frame and stop.
+
+        ``wait`` blocks for at most ``timeout`` seconds (``None``: until
+        played); a ``KeyboardInterrupt`` while waiting stops the playback and
+        is re-raised.
+        """
+        if self._finished:
+            return self.stats
+        self._finished = True
+        if not self._started:
+            return self.stats
+        try:
+            if self.process:
+                self._finish_process(wait, timeout)
+            else:
+                self._finish_thread(wait, timeout)
+        except KeyboardInterrupt:
+            self.stop()
+            raise
+        return self.stats
+
+    def _join(self, alive: Callable[[], bool], join: Callable[[float], None], timeout: float | None) -> bool:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while alive():
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return False
+            join(0.2 if left is None else min(0.2, left))
+        return True
+
+    def _finish_thread(self, wait: bool, timeout: float | None) -> None:
+        assert self._pacer is not None and self._thread is not None
+        self._pacer.close(wait=wait)
+        if not self._join(self._thread.is_alive, self._thread.join, timeout):
+            self._pacer.close(wait=False)
+            self._thread.join(5.0)
+        self._merge(self._pacer.stats)
+
+    def _finish_process(self, wait: bool, timeout: float | None) -> None:
+        proc = self._proc
+        assert proc is not None and proc.stdin is not None
+        control = np.full(self.row_size, _CLOSE if wait else _ABORT).tobytes()
+        try:
+            os.set_blocking(self._fd, True)
+            os.write(self._fd, self._pending + control)
+            self._pending = b""
+            proc.stdin.close()
+        except (BrokenPipeError, OSError, ValueError):
+            pass
+
+        def join(seconds: float) -> None:
+            try:
+                proc.wait(seconds)
+            except subprocess.TimeoutExpired:
+                pass
+
+        if not self._join(lambda: proc.poll() is None, join, timeout):
+            self._kill()
+        self._collect()
+
+    def _collect(self) -> None:
+        proc = self._proc
+        if proc is None or proc.stdout is None:
+            return
+        try:
+            text = proc.stdout.read().decode("utf-8", "replace").strip()
+            proc.stdout.close()
+        except (OSError, ValueError):
+            text = ""
+        child = StreamStats()
+        if text:
+            try:
+                child = StreamStats(**json.loads(text.splitlines()[-1]))
+            except (ValueError, TypeError):
+                child.error = f"the stream's sender process said: {text[-300:]}"
+        elif proc.returncode not in (0, None):
+            child.error = f"the stream's sender process exited with {proc.returncode}: {self._log_tail()}"
+        self._merge(child)
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def _merge(self, child: StreamStats) -> None:
+        ours = self.stats
+        self.stats = StreamStats(
+            queued=ours.queued if self.process else child.queued,
+            dropped=ours.dropped + child.dropped,
+            skipped=child.skipped,
+            discarded=child.discarded,
+            sent=child.sent,
+            send_time=child.send_time,
+            error=ours.error or child.error,
+        )
+
+    def _kill(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+
+    def stop(self) -> None:
+        """Stop streaming now."""
+        self._finished = True
+        if self._pacer is not None:
+            self._pacer.close(wait=False)
+            if self._thread is not None:
+                self._thread.join(5.0)
+        if self._proc is not None and self._proc.poll() is None:
+            try:
+                os.set_blocking(self._fd, True)
+                os.write(self._fd, np.full(self.row_size, _ABORT).tobytes())
+                self._proc.stdin.close()
+                self._proc.wait(5.0)
+            except (OSError, ValueError, subprocess.TimeoutExpired):
+                self._kill()
+            self._collect()
+
+    def __del__(self) -> None:
+        try:
+            self._kill()
+        except Exception:  # noqa: BLE001 (interpreter shutdown)
+            pass
+
+
+# -- the sender process -------------------------------------------------------------------
+
+
+class _RawVisualizer:
+    """Enough of ``meshcat.Visualizer`` for :class:`~formation.viz.scene.LiveDrawing` (no meshcat import)."""
+
+    def __init__(self, window) -> None:
+        self.window = window
+
+
+def _read_exactly(stream, size: int) -> bytes:
+    chunks, left = [], size
+    while left:
+        chunk = stream.read(left)
+        if not chunk:
+            return b""
+        chunks.append(chunk)
+        left -= len(chunk)
+    return b"".join(chunks)
+
+
+def main() -> int:
+    """``python -m formation.viz.stream``: the sender process (its parent writes the spec, then rows, on stdin)."""
+    from .scene import LiveDrawing, ZmqWindow
+
+    stdin = sys.stdin.buffer
+    header = _read_exactly(stdin, 8)
+    if not header:
+        return 0
+    spec = pickle.loads(_read_exactly(stdin, int.from_bytes(header, "big")))
+    poser = spec["poser"]
+    sizes, edges = spec["sizes"], spec["edges"]
+    row_bytes = 8 * (1 + sum(sizes) + edges)
+    window = ZmqWindow(spec["zmq_url"], spec["web_url"], timeout=spec["timeout"])
+    drawing = LiveDrawing(poser, _RawVisualizer(window))
+
+    def show(row: np.ndarray) -> None:
+        qs, norms = _split(row, sizes, edges)
+        drawing.show(poser.pose(qs, norms))
+
+    pacer = _Pacer(show, speed=spec["speed"], max_rate=spec["max_rate"], capacity=spec["capacity"])
+
+    def read() -> None:
+        while True:
+            data = _read_exactly(stdin, row_bytes)
+            if not data:  # the parent closed the pipe or died
+                pacer.close(wait=False)
+                return
+            row = np.frombuffer(data, dtype=float)
+            if row[0] == _CLOSE or row[0] == _ABORT:
+                pacer.close(wait=row[0] == _CLOSE)
+                return
+            pacer.put(row)
+
+    threading.Thread(target=read, daemon=True).start()
+    stats = pacer.run()
+    window.close()
+    print(json.dumps(asdict(stats)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
