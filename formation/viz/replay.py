@@ -1,0 +1,202 @@
+"""Replays: ``replay.html`` (offline, self-contained) and ``formation-replay DIR`` (live).
+
+``replay.html`` is meshcat's static export (``Visualizer.static_html()``: the
+viewer's JavaScript, three.js included, inlined, and every scene command
+embedded as base64 msgpack) of the run's scene with a
+``meshcat.animation.Animation`` of the recorded motion. It opens from disk
+with no server and no network, and plays (looping) at real time; meshcat's
+"Animations" controls pause, scrub and change its speed.
+
+``formation-replay DIR`` re-opens a saved run (``DIR/result.npz`` and
+``DIR/scene.json``, both written by every ``formation-run``) in the live
+viewer, on 127.0.0.1 unless ``--host`` says otherwise, until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .server import DEFAULT_HOST, ViewerError
+
+__all__ = ["REPLAY_NODE_LIMIT", "animation_fps", "main", "replay_html", "write_replay"]
+
+#: Frames per simulated second of a replay, at most.
+REPLAY_FPS = 30.0
+#: Keyframe values a replay may hold (about 10 bytes each in the file).
+REPLAY_VALUE_BUDGET = 2_000_000
+#: Teams with more moving parts than this get no replay.html.
+REPLAY_NODE_LIMIT = 2000
+
+PROG = "formation-replay"
+
+
+def animation_fps(scene, duration: float) -> float:
+    """Frames per simulated second for a replay of ``duration`` s: 30, fewer for long runs of large teams."""
+    values_per_frame = 7 * max(1, scene.node_count) + 3 * len(scene.edges)
+    if duration <= 0:
+        return REPLAY_FPS
+    return max(0.5, min(REPLAY_FPS, REPLAY_VALUE_BUDGET / (values_per_frame * duration)))
+
+
+def replay_html(scene, result, *, speed: float = 1.0, title: str = "") -> str:
+    """The self-contained HTML replay of ``result`` (a :class:`~formation.results.SimulationResult`).
+
+    Raises:
+        ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
+    """
+    from .scene import RecordingWindow, SceneView, visualizer
+
+    if scene.node_count > REPLAY_NODE_LIMIT:
+        raise ViewerError(
+            f"{scene.node_count} moving parts exceed the replay's limit of {REPLAY_NODE_LIMIT}"
+        )
+    window = RecordingWindow()
+    vis = visualizer(window)
+    view = SceneView(scene, vis)
+    q0 = {name: series[0] for name, series in result.q.items()} if len(result.time) else None
+    view.load(q0)
+    duration = float(result.time[-1] - result.time[0]) if len(result.time) else 0.0
+    animation, frames = view.animation(
+        result.time, result.q, result.residual, fps=animation_fps(scene, duration), speed=speed
+    )
+    if frames:
+        vis.set_animation(animation, play=True, repetitions=math.inf)
+    html = window.get_scene()
+    if title:
+        from html import escape
+
+        html = html.replace("<title>MeshCat</title>", f"<title>{escape(title)}</title>", 1)
+    return html
+
+
+def write_replay(scene, result, path: str | Path, *, title: str = "") -> Path:
+    """Write :func:`replay_html` to ``path``."""
+    path = Path(path)
+    path.write_text(replay_html(scene, result, title=title), encoding="utf-8")
+    return path
+
+
+def load_run_scene(directory: Path):
+    """The scene of a saved run: ``scene.json``, or else the scenario file named in ``summary.json``."""
+    from .scene import FormationScene
+
+    saved = directory / "scene.json"
+    if saved.is_file():
+        return FormationScene.load(saved)
+    summary = directory / "summary.json"
+    candidates = []
+    if summary.is_file():
+        try:
+            file = json.loads(summary.read_text(encoding="utf-8"))["scenario"]["file"]
+            if file:
+                candidates.append(Path(file))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    candidates.append(directory / "scenario.yaml")
+    from ..errors import FormationError
+    from ..scenario import build, load_scenario
+
+    problems = []
+    for candidate in candidates:
+        if not candidate.is_file():
+            continue
+        try:
+            return FormationScene.from_built(build(load_scenario(candidate)))
+        except FormationError as error:
+            problems.append(str(error))
+    detail = "; ".join(problems) if problems else "no scene.json and no scenario file"
+    raise ViewerError(f"cannot rebuild the robots of the run in {directory}: {detail}")
+
+
+def _speed(text: str) -> float:
+    if text.strip().lower() in ("inf", "max", "fastest"):
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=(
+            "Re-open a saved formation-run output directory (result.npz, scene.json) in the live "
+            "meshcat viewer; the run plays in a loop until Ctrl-C."
+        ),
+        epilog="exit codes: 0 stopped with Ctrl-C, 2 the directory is not a saved run or the viewer did not start.",
+    )
+    parser.add_argument("directory", metavar="DIR", help="a formation-run output directory")
+    parser.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
+    )
+    parser.add_argument(
+        "--speed", type=_speed, default=1.0, metavar="F", help="playback speed, simulated s per s (default 1)"
+    )
+    parser.add_argument("--once", action="store_true", help="play once instead of looping")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``formation-replay``."""
+    import signal
+    import threading
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def fail(message: str) -> int:
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return 2
+
+    from ..errors import FormationError
+    from ..results import SimulationResult
+    from .live import LiveView
+
+    directory = Path(args.directory)
+    if not (directory / "result.npz").is_file():
+        return fail(f"{directory} is not a saved run (no result.npz)")
+    live = None
+    try:
+        result = SimulationResult.load(directory / "result.npz")
+        scene = load_run_scene(directory)
+        live = LiveView(host=args.host, speed=args.speed, log=lambda m: print(f"{PROG}: {m}", file=sys.stderr))
+        url = live.start()
+        live.attach(scene, {name: series[0] for name, series in result.q.items()} if len(result.time) else None)
+        frames = live.show_replay(result, loop=not args.once)
+        print(f"viewer: {url}", flush=True)
+        print(
+            f"{PROG}: {directory}: {frames} frames of {result.status} run "
+            f"(t = {result.time[0] if len(result.time) else 0:.2f} to {result.time[-1] if len(result.time) else 0:.2f} s) "
+            "playing; Ctrl-C to stop",
+            file=sys.stderr,
+            flush=True,
+        )
+        live.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    except (FormationError, OSError, ValueError, KeyError) as error:
+        return fail(str(error))
+    finally:
+        if live is not None:
+            live.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
