@@ -1,9 +1,10 @@
 """``formation-run``: run a scenario file and write its results.
 
-    formation-run SCENARIO [--out DIR] [--duration S] [--no-viz] [--quiet] ...
+    formation-run SCENARIO [--out DIR] [--duration S] [--no-viz] [--speed F] [--keep-open] [--quiet] ...
 
 The work is one call of :func:`formation.runner.run_scenario`; this module only
-parses arguments, draws progress and maps outcomes to exit codes:
+parses arguments, draws progress, drives the live viewer
+(:class:`formation.viz.live.LiveView`) and maps outcomes to exit codes:
 
 ====  ==========================================================================
 code  meaning
@@ -21,6 +22,7 @@ code  meaning
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -113,6 +115,9 @@ class ProgressBar:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # No meshcat import here: the viewer is loaded only when it is used.
+    from .viz.server import DEFAULT_HOST
+
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Run a formation-control scenario (YAML) and write result.npz, summary.json and figures.",
@@ -132,10 +137,33 @@ def build_parser() -> argparse.ArgumentParser:
         "--runs-dir", metavar="DIR", default="runs", help="parent of default output directories (default: runs)"
     )
     parser.add_argument("--duration", metavar="S", help="override simulation.duration, in seconds")
-    parser.add_argument(
+    viz = parser.add_argument_group(
+        "browser view",
+        "By default the run streams to a meshcat page served on 127.0.0.1 (its URL is printed; "
+        "nothing waits for a browser). Every run also writes replay.html, which plays offline.",
+    )
+    viz.add_argument(
         "--no-viz",
         action="store_true",
-        help="no live viewer (the default and, for now, the only mode)",
+        help="no live viewer (replay.html is still written); --quiet implies it unless --keep-open",
+    )
+    viz.add_argument(
+        "--speed",
+        type=_speed,
+        default=1.0,
+        metavar="F",
+        help="playback speed of the live view, simulated s per s (default 1: real time; 'max': as fast as possible)",
+    )
+    viz.add_argument(
+        "--keep-open",
+        action="store_true",
+        help="after the run, keep the viewer up with a replay of the run until Ctrl-C",
+    )
+    viz.add_argument(
+        "--viz-host",
+        metavar="ADDR",
+        default=DEFAULT_HOST,
+        help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
     )
     parser.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     parser.add_argument(
@@ -157,6 +185,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     return parser
+
+
+def _speed(text: str) -> float:
+    if text.strip().lower() in ("inf", "max", "fastest"):
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
+    return value
 
 
 def _isatty(stream: TextIO) -> bool:
@@ -184,6 +224,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {message}", file=stderr)
         return code
 
+    def note(message: str) -> None:
+        if not args.quiet:
+            print(f"{PROG}: note: {message}", file=stderr, flush=True)
+
+    live = None
     try:
         from .runner import run_scenario
         from .scenario import build, load_scenario
@@ -207,6 +252,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         bar = ProgressBar(stderr, terminal=_isatty(stderr)) if show_progress else None
 
+        if not args.no_viz and (not args.quiet or args.keep_open):
+            from .viz.live import LiveView
+
+            # Started by run_scenario once the scenario is built (bad input starts no server).
+            live = LiveView(
+                host=args.viz_host,
+                speed=args.speed,
+                log=note,
+                on_url=lambda url: print(f"viewer: {url}", file=stdout, flush=True),
+            )
+
         def on_start(built, out_dir) -> None:
             if not args.quiet:
                 print(
@@ -226,29 +282,67 @@ def main(argv: Sequence[str] | None = None) -> int:
                 observers=[bar] if bar is not None else [],
                 runs_dir=args.runs_dir,
                 on_start=on_start,
+                viewer=live,
+                replay=True,
+                on_note=note,
             )
         finally:
             if bar is not None:
                 bar.close()
+        code = _report(outcome, args, stdout, fail)
+        if live is not None and live.started:
+            _after_run(live, outcome, args, stdout, note)
+        return code
     except FormationError as error:
         return fail(str(error))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=stderr)
         return EXIT_INTERRUPTED
+    finally:
+        if live is not None:
+            live.close()
 
+
+def _report(outcome, args, stdout: TextIO, fail) -> int:
+    """Print the summary table; the exit code of the run."""
     from .runner import format_summary
 
     summary = outcome.summary
     if not args.quiet:
-        print(format_summary(summary, outcome.out_dir), file=stdout)
+        print(format_summary(summary, outcome.out_dir), file=stdout, flush=True)
     if outcome.status == "diverged":
         return fail(f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}", EXIT_DIVERGED)
     if outcome.status == "interrupted":
-        print(f"{PROG}: interrupted at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}", file=stderr)
+        print(
+            f"{PROG}: interrupted at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     if args.strict and not outcome.converged:
         return fail("the run completed but did not converge (--strict)", EXIT_NOT_CONVERGED)
     return EXIT_OK
+
+
+def _after_run(live, outcome, args, stdout: TextIO, note) -> None:
+    """Finish the stream (playing it out if a browser watches); with --keep-open, replay until Ctrl-C."""
+    try:
+        stats = live.finish(wait=None if outcome.status != "interrupted" else False)
+        late = 0 if stats is None else stats.dropped + (stats.skipped if math.isfinite(args.speed) else 0)
+        if late:
+            note(
+                f"viewer: {stats.sent} frames shown, {late} dropped "
+                "(the viewer could not keep up; the simulation was not slowed)"
+            )
+        if args.keep_open and outcome.status != "interrupted":
+            frames = live.show_replay(outcome.result)
+            print(
+                f"viewer: {live.url} replays the finished run ({frames} frames, looping); Ctrl-C to stop",
+                file=stdout,
+                flush=True,
+            )
+            live.serve_forever()
+    except KeyboardInterrupt:
+        pass
 
 
 if __name__ == "__main__":

@@ -9,7 +9,13 @@ output directory:
 * ``scenario.yaml``: a copy of the scenario file as run;
 * figures (PNG): ``leader_error.png`` (cf. the paper's Fig. 3),
   ``formation_errors.png`` (Fig. 4), ``joints.png`` and, for regulation,
-  ``lyapunov.png`` (V(t) of eq. 16).
+  ``lyapunov.png`` (V(t) of eq. 16);
+* with ``replay=True`` (``formation-run`` always): ``replay.html``, the run
+  in the browser, offline (:mod:`formation.viz.replay`), and ``scene.json``,
+  what ``formation-replay DIR`` needs to redraw it.
+
+With a ``viewer`` (:class:`formation.viz.live.LiveView`) the run also streams
+to the browser as it is simulated.
 
 An existing output directory is never overwritten: it must not exist or be
 empty (:class:`OutputDirectoryError` otherwise).
@@ -60,6 +66,7 @@ class RunOutcome:
         out_dir: the output directory.
         paths: every file written, by role (``"result"``, ``"summary"``, ``"scenario"``, figure names).
         wall_time: seconds spent simulating.
+        notes: what the views had to say (missing meshes drawn as primitives, a replay not written).
     """
 
     scenario: Scenario
@@ -68,6 +75,7 @@ class RunOutcome:
     out_dir: Path
     paths: dict[str, Path] = field(default_factory=dict)
     wall_time: float = 0.0
+    notes: list[str] = field(default_factory=list)
 
     @property
     def status(self) -> str:
@@ -121,6 +129,9 @@ def run_scenario(
     observers: Sequence = (),
     runs_dir: str | Path = "runs",
     on_start=None,
+    viewer=None,
+    replay: bool = False,
+    on_note=None,
 ) -> RunOutcome:
     """Run one scenario and write its output directory.
 
@@ -133,6 +144,15 @@ def run_scenario(
         observers: passed to :func:`formation.simulation.simulate` (e.g. a progress bar).
         runs_dir: where default output directories go.
         on_start: called as ``on_start(built, out_dir)`` just before simulating.
+        viewer: a :class:`formation.viz.live.LiveView`, started once the
+            scenario is built: the scene is loaded into it and its stream
+            observes the run (the caller then calls ``viewer.finish()``; see
+            :mod:`formation.viz.live`).
+        replay: also write ``replay.html`` and ``scene.json`` (what
+            ``formation-replay`` needs to redraw the run); ``formation-run``
+            always does.
+        on_note: called with each note about the views (a robot drawn with
+            primitive shapes because a mesh is missing, a replay not written, ...).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -150,15 +170,30 @@ def run_scenario(
         scenario = scenario.with_duration(duration)
     built = build(scenario)
     target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
+    notes: list[str] = []
+
+    def note(message: str) -> None:
+        notes.append(message)
+        if on_note is not None:
+            on_note(message)
+
+    observers = list(observers)
+    scene = _scene(built, note) if (viewer is not None or replay) else None
+    if viewer is not None and scene is not None:
+        stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
+        if stream is not None:
+            observers.append(stream)
     if on_start is not None:
         on_start(built, target)
 
     start = time.perf_counter()
-    result = simulate(built.controller, built.settings, built.initial, observers=list(observers))
+    result = simulate(built.controller, built.settings, built.initial, observers=observers)
     wall_time = time.perf_counter() - start
 
     paths: dict[str, Path] = {}
     paths["result"] = result.save(target / "result.npz")
+    if replay and scene is not None:
+        paths.update(_write_replay(scene, result, target, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = target / "scenario.yaml"
         paths["scenario"].write_bytes(scenario.file.read_bytes())
@@ -178,7 +213,34 @@ def run_scenario(
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return RunOutcome(scenario, result, summary, target, paths, wall_time)
+    return RunOutcome(scenario, result, summary, target, paths, wall_time, notes)
+
+
+def _scene(built: BuiltScenario, note):
+    """The viewer's scene of a built scenario; ``None`` (with a note) if it cannot be drawn."""
+    try:
+        from .viz.scene import FormationScene
+
+        scene = FormationScene.from_built(built)
+    except (ImportError, FormationError, RuntimeError, ValueError) as error:
+        note(f"no browser view of this run: {error}")
+        return None
+    for message in scene.notes:
+        note(message)
+    return scene
+
+
+def _write_replay(scene, result: SimulationResult, target: Path, title: str, note) -> dict[str, Path]:
+    """``replay.html`` and ``scene.json``; a note instead if they cannot be written."""
+    try:
+        from .viz.replay import write_replay
+
+        paths = {"scene": scene.save(target / "scene.json")}
+        paths["replay"] = write_replay(scene, result, target / "replay.html", title=f"formation replay: {title}")
+        return paths
+    except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
+        note(f"replay.html not written: {error}")
+        return {}
 
 
 def _finite(value: Any) -> Any:
@@ -267,7 +329,7 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
         "status": result.status,
         "stop_time": stop_time,
         "stop_reason": result.stop_reason,
-        "samples": int(len(result.time)),
+        "samples": len(result.time),
         "wall_time": wall_time,
         "converged": bool(converged),
         "convergence_tolerance": tolerance,

@@ -89,18 +89,18 @@ def runs(tmp_path_factory):
             out.mkdir()  # an existing but empty directory is accepted
         pending[path.stem] = (start([path, "--duration", SHORT, "--out", out, "--no-viz"]), out)
     # paper.yaml as shipped (full 10 s): converges
-    pending["paper-full"] = (start([ROOT / "scenarios" / "paper.yaml", "--out", tmp / "full"]), tmp / "full")
+    pending["paper-full"] = (start([ROOT / "scenarios" / "paper.yaml", "--out", tmp / "full", "--no-viz"]), tmp / "full")
     # determinism: the same scenario again
-    pending["paper-again"] = (start([ROOT / "scenarios" / "paper.yaml", "--duration", SHORT, "--out", tmp / "again", "--quiet"]), tmp / "again")
+    pending["paper-again"] = (start([ROOT / "scenarios" / "paper.yaml", "--duration", SHORT, "--out", tmp / "again", "--quiet", "--no-viz"]), tmp / "again")
     # default output directory under the current directory, quiet
     default_cwd = tmp / "cwd"
     default_cwd.mkdir()
     pending["default-dir"] = (
-        start([ROOT / "scenarios" / "regulation.yaml", "--duration", 0.1, "--quiet"], cwd=default_cwd),
+        start([ROOT / "scenarios" / "regulation.yaml", "--duration", 0.1, "--quiet", "--no-viz"], cwd=default_cwd),
         default_cwd,
     )
     # divergence: by instability (non-finite or beyond 1000), and by a small state limit
-    pending["diverged"] = (start([diverging_scenario(tmp), "--out", tmp / "diverged"]), tmp / "diverged")
+    pending["diverged"] = (start([diverging_scenario(tmp), "--out", tmp / "diverged", "--no-viz"]), tmp / "diverged")
     limit_dir = tmp / "limit"
     limit_dir.mkdir()
     limit_scenario = ROOT / "scenarios" / "paper.yaml"
@@ -109,7 +109,7 @@ def runs(tmp_path_factory):
         robot["urdf"] = str(ROOT / "robots" / "planar_2dof.urdf")
     doc["simulation"]["state_limit"] = 0.9  # the leader's reference reaches pi/4 + pi/3 = 1.83 rad
     (limit_dir / "limit.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
-    pending["state-limit"] = (start([limit_dir / "limit.yaml", "--out", limit_dir / "out", "--no-figures"]), limit_dir / "out")
+    pending["state-limit"] = (start([limit_dir / "limit.yaml", "--out", limit_dir / "out", "--no-figures", "--no-viz"]), limit_dir / "out")
     return {name: Run(proc, out) for name, (proc, out) in pending.items()}
 
 
@@ -191,7 +191,7 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         assert_png(run.out / name)
     assert (run.out / "lyapunov.png").exists() == regulation
     assert (run.out / "scenario.yaml").read_text() == scenario.read_text()
-    assert set(summary["files"].values()) == figures | {"result.npz", "scenario.yaml", "summary.json"}
+    assert set(summary["files"].values()) == figures | {"result.npz", "scenario.yaml", "summary.json", "replay.html", "scene.json"}
 
     # the summary table
     assert "converged" in run.stdout
@@ -270,7 +270,7 @@ def test_existing_output_directory_is_not_overwritten(tmp_path):
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     proc = subprocess.run(
-        COMMAND + [str(ROOT / "scenarios" / "paper.yaml"), "--duration", "0.01", "--out", str(out)],
+        COMMAND + [str(ROOT / "scenarios" / "paper.yaml"), "--duration", "0.01", "--out", str(out), "--no-viz"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -283,7 +283,7 @@ def test_existing_output_directory_is_not_overwritten(tmp_path):
 
 def test_sigint_exits_130_with_partial_results(tmp_path):
     out = tmp_path / "out"
-    proc = start([ROOT / "scenarios" / "paper.yaml", "--out", out, "--progress", "always", "--no-figures"])
+    proc = start([ROOT / "scenarios" / "paper.yaml", "--out", out, "--progress", "always", "--no-figures", "--no-viz"])
     try:
         deadline = time.monotonic() + 60
         line = ""
