@@ -58,7 +58,7 @@ def paper_scene(paper_built):
 
 def test_server_listens_on_127_0_0_1_only():
     """meshcat's own server listens on every interface; ours binds its web and zmq sockets to 127.0.0.1."""
-    from formation.viz.scene import ZmqWindow
+    from formation.viz.window import ZmqWindow
     from formation.viz.server import MeshcatServer
 
     with MeshcatServer() as server:
@@ -98,7 +98,8 @@ def test_server_stops_when_its_parent_dies(tmp_path):
 
 def test_offline_export_is_meshcat_static_html(paper_scene, paper_built):
     """The same commands give the same replay whether recorded here or asked of a live server (static_html)."""
-    from formation.viz.scene import RecordingWindow, SceneView, ZmqWindow, visualizer
+    from formation.viz.scene import SceneView
+    from formation.viz.window import RecordingWindow, ZmqWindow, visualizer
     from formation.viz.server import MeshcatServer
 
     q0 = {name: state.q for name, state in paper_built.initial.items()}
@@ -141,7 +142,8 @@ def normalised(html: str) -> tuple[str, list[str]]:
 
 
 def test_scene_has_every_robot_under_its_own_node(paper_scene, paper_built):
-    from formation.viz.scene import RecordingWindow, SceneView, visualizer
+    from formation.viz.scene import SceneView
+    from formation.viz.window import RecordingWindow, visualizer
 
     window = RecordingWindow()
     view = SceneView(paper_scene, visualizer(window))
@@ -170,13 +172,8 @@ def test_edge_colour_follows_the_residual():
 
 def test_package_meshes_of_example_robot_data_resolve():
     """double_pendulum.urdf's meshes are package://example-robot-data/... URIs."""
-    from formation.viz.scene import (
-        FormationScene,
-        RecordingWindow,
-        SceneView,
-        load_robot_visual,
-        visualizer,
-    )
+    from formation.viz.scene import FormationScene, SceneView, load_robot_visual
+    from formation.viz.window import RecordingWindow, visualizer
 
     urdf = example_robot_urdf("double_pendulum_description/urdf/double_pendulum.urdf")
     assert "package://" in urdf.read_text()
@@ -209,13 +206,8 @@ def broken_mesh_urdf(tmp_path: Path) -> Path:
 
 
 def test_missing_mesh_gives_a_worded_fallback(tmp_path):
-    from formation.viz.scene import (
-        FormationScene,
-        RecordingWindow,
-        SceneView,
-        load_robot_visual,
-        visualizer,
-    )
+    from formation.viz.scene import FormationScene, SceneView, load_robot_visual
+    from formation.viz.window import RecordingWindow, visualizer
 
     robot = Robot.from_urdf("arm", broken_mesh_urdf(tmp_path))
     visual = load_robot_visual(robot)
@@ -405,7 +397,8 @@ def test_replay_animates_every_geometry_and_edge(paper_scene, paper_built):
     html = replay_html(paper_scene, result, title="paper")
     assert "<title>paper</title>" in html
     assert "http://" not in html.split("<script>")[0] and "src=" not in html.split("</script>")[-1]
-    from formation.viz.scene import RecordingWindow, SceneView, visualizer
+    from formation.viz.scene import SceneView
+    from formation.viz.window import RecordingWindow, visualizer
 
     window = RecordingWindow()
     view = SceneView(paper_scene, visualizer(window))

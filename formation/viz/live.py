@@ -79,7 +79,7 @@ class LiveView:
         """
         if self.server is not None:
             return self.url
-        from .scene import ZmqWindow, import_meshcat, visualizer
+        from .window import ZmqWindow, import_meshcat, visualizer
 
         try:
             import_meshcat()
@@ -138,7 +138,7 @@ class LiveView:
         """Browsers connected now (0 if the server is gone)."""
         if self.window is None:
             return 0
-        from .scene import ZmqWindow
+        from .window import ZmqWindow
 
         busy = self.stream is not None and self.stream.running  # the sender thread owns self.window
         window = ZmqWindow(self.window.zmq_url, self.window.web_url, timeout=self.timeout) if busy else self.window

@@ -49,7 +49,8 @@ def replay_html(scene, result, *, speed: float = 1.0, title: str = "") -> str:
     Raises:
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
-    from .scene import RecordingWindow, SceneView, visualizer
+    from .scene import SceneView
+    from .window import RecordingWindow, visualizer
 
     if scene.node_count > REPLAY_NODE_LIMIT:
         raise ViewerError(

@@ -149,7 +149,7 @@ class MeshcatServer:
 
     Attributes:
         host: the address both sockets are bound to.
-        zmq_url: where :class:`formation.viz.scene.ZmqWindow` sends commands.
+        zmq_url: where :class:`formation.viz.window.ZmqWindow` sends commands.
         web_url: the page to open in a browser.
         process: the ``subprocess.Popen`` of the server.
 

@@ -179,7 +179,7 @@ class MeshcatStream:
         max_rate: at most this many frames per wall second.
         capacity: frames the sender may hold; default: what fits in 64 MiB.
         process: send from a separate process (default: when the view draws
-            into a live server through a :class:`~formation.viz.scene.ZmqWindow`).
+            into a live server through a :class:`~formation.viz.window.ZmqWindow`).
     """
 
     def __init__(
@@ -493,7 +493,8 @@ def _read_exactly(stream, size: int) -> bytes:
 
 def main() -> int:
     """``python -m formation.viz.stream``: the sender process (its parent writes the spec, then rows, on stdin)."""
-    from .scene import LiveDrawing, ZmqWindow
+    from .scene import LiveDrawing
+    from .window import ZmqWindow
 
     stdin = sys.stdin.buffer
     header = _read_exactly(stdin, 8)
