@@ -110,12 +110,12 @@ class JointSynchronization(Constraint):
         return q_i - q_j - self.offset
 
     def jacobians(self, robot_i, q_i, robot_j, q_j):
-        identity = np.eye(robot_i.n)
-        return identity, -identity
+        n = robot_i.n
+        return np.eye(n), -np.eye(n)
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
-        zero = np.zeros((robot_i.n, robot_i.n))
-        return zero, zero.copy()
+        n = robot_i.n
+        return np.zeros((n, n)), np.zeros((n, n))
 
     def __repr__(self) -> str:
         return f"JointSynchronization(offset={self.offset.tolist()})"

@@ -70,6 +70,7 @@ class Robot:
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
         self._frame_ids: dict[str, int] | None = None
+        self._lower = np.tril_indices(self.model.nv, -1)
         self._rotation = self._base_placement.rotation.copy()
         self._translation = self._base_placement.translation.copy()
 
@@ -210,8 +211,9 @@ class Robot:
         CRBA's C++ core fills the upper triangle only; some Python bindings
         return it symmetrised, others not, so symmetrise here.
         """
-        upper = pin.crba(self.model, self.data, q)
-        return np.triu(upper) + np.triu(upper, 1).T
+        matrix = pin.crba(self.model, self.data, q).copy()
+        matrix[self._lower] = matrix.T[self._lower]  # copy the upper triangle down
+        return matrix
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""

@@ -328,9 +328,12 @@ def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:
 
 
 def _divergence(states: Mapping[str, RobotState], limit: float | None) -> str:
+    bound = np.finfo(float).max if limit is None else limit  # inf and NaN fail either way
     for name, state in states.items():
+        largest = max(np.abs(state.q).max(), np.abs(state.v).max())
+        if largest <= bound:  # False for NaN: one comparison covers both checks
+            continue
         if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.v))):
             return f"non-finite state of robot {name!r}"
-        if limit is not None and max(np.max(np.abs(state.q)), np.max(np.abs(state.v))) > limit:
-            return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
+        return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
     return ""

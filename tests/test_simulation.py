@@ -85,3 +85,12 @@ def test_save_load_round_trip(tmp_path, paper_graph, tracking_gains):
     for key, array in result.arrays().items():
         np.testing.assert_array_equal(loaded.arrays()[key], array, err_msg=key)
     assert "q/1" in result.arrays() and "residual/1-2" in result.arrays()
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy on inf input
+def test_non_finite_state_stops_without_a_state_limit():
+    graph = FormationGraph(planar_arms(2), [Edge("1", "2", JointSynchronization(), 20.0)], leader="1")
+    controller = FormationRegulation(graph, [0.5, 0.5], damping=3.0, leader_stiffness=20.0)
+    settings = SimulationSettings(duration=1.0, control_period=1e-3, state_limit=None)
+    result = simulate(controller, settings, initial_states(graph, {"2": [np.inf, 0.0]}))
+    assert result.status == "diverged" and "non-finite" in result.stop_reason

@@ -4,6 +4,11 @@ Theorem 1 (regulation, any connected graph): V of eq. 16 never increases and
 Δq_L, q̇_i, Δf all converge to zero. Theorem 2 (instant propagation): the
 leader tracks and every formation error converges. Theorem 3 (delayed
 propagation): steady errors are bounded by c·Δt.
+
+Theorem 1 runs on the readable per-robot path. Theorems 2 and 3 need long
+runs at several sampling periods, so they run on ``formation.fast`` (the same
+laws, batched), which tests/test_fast_path.py holds equal to the per-robot
+path to 1e-9 for every controller.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from formation import (
     initial_states,
     simulate,
 )
+from formation.fast import simulate_fast
 from formation.paper import planar_arms
 
 # Four arms on a square with one diagonal: two cycles, not a tree.
@@ -74,7 +80,7 @@ def test_theorem1_convergence(regulation_runs):
 
 def test_theorem2_instant_propagation(paper_graph, tracking_gains, out_of_formation):
     controller = FormationTracking(paper_graph, SinusoidReference.paper(), **tracking_gains)
-    result = simulate(controller, SimulationSettings(duration=10.0, control_period=1e-3), out_of_formation)
+    result = simulate_fast(controller, SimulationSettings(duration=10.0, control_period=1e-3), out_of_formation)
     assert result.completed
     # the run starts out of formation, so convergence is not trivial
     assert result.max_formation_error() >= 0.5
@@ -103,7 +109,7 @@ def delayed_runs(paper_graph):
             epsilon=g["epsilon"],
         )
         # The paper's initial state: every arm at rest at q = 0.
-        runs[period] = simulate(controller, SimulationSettings(duration=8.0, control_period=period))
+        runs[period] = simulate_fast(controller, SimulationSettings(duration=8.0, control_period=period))
     return runs
 
 
