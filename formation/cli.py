@@ -167,6 +167,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     parser.add_argument(
+        "--engine",
+        choices=("auto", "fast", "reference"),
+        default="auto",
+        help="auto: the batched fast path when the team qualifies (identical robots, joint "
+        "synchronisation), else the per-robot path; reference: always the per-robot path",
+    )
+    parser.add_argument(
         "--progress",
         choices=("auto", "always", "never"),
         default="auto",
@@ -285,6 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 viewer=live,
                 replay=True,
                 on_note=note,
+                engine=args.engine,
             )
         finally:
             if bar is not None:

@@ -86,7 +86,7 @@ E = N − 1; instant propagation adds one small operation per tree level).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -99,7 +99,7 @@ from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
 from .errors import FormationError, SimulationSettingsError, list_choices
 from .results import SimulationResult
-from .simulation import SimulationSettings
+from .simulation import Observer, SimulationSettings
 
 __all__ = ["FastPathUnsupportedError", "FastFormation", "simulate_fast", "rnea_polarised", "POLARISATION"]
 
@@ -268,8 +268,17 @@ class FastFormation:
 
     # -- the run ---------------------------------------------------------------------------
 
-    def run(self, settings: SimulationSettings, initial: Mapping[str, RobotState] | None = None) -> SimulationResult:
-        """Simulate like :func:`formation.simulation.simulate` (without observers)."""
+    def run(
+        self,
+        settings: SimulationSettings,
+        initial: Mapping[str, RobotState] | None = None,
+        observers: Sequence[Observer] = (),
+    ) -> SimulationResult:
+        """Simulate like :func:`formation.simulation.simulate`.
+
+        Observers are called after each sample as there; each call builds the
+        per-robot state and torque mappings, so they cost a few µs per robot.
+        """
         graph, N, n, E = self.graph, self.N, self.n, self.E
         states = dict(initial) if initial is not None else None
         if states is not None:
@@ -296,6 +305,7 @@ class FastFormation:
             V=None if self.tracking else np.empty(capacity),
         )
         loop = self._loop_tracking if self.tracking else self._loop_regulation
+        self._observers = tuple(observers)
         status, reason = loop(settings, X, ref_p, ref_v, ref_a, rec)
         return self._result(settings, status, reason, times, ref_p, ref_v, rec)
 
@@ -419,6 +429,7 @@ class FastFormation:
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
+        observers = bool(self._observers)
         count = 0
         try:
             for k in range(samples + 1):
@@ -459,6 +470,8 @@ class FastFormation:
                     value += 0.5 * float(np.einsum("ij,ij->", R, KR))
                     rec.V[c] = value
                     count = rec.count = c + 1
+                if observers:
+                    self._notify(k, k * dt, X, U)
                 if k == samples:
                     break
                 plant()
@@ -508,6 +521,7 @@ class FastFormation:
         Tb0, Tb1 = Tb[0], Tb[1]
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
+        observers = bool(self._observers)
         c12 = np.array([c1, c2])
         inv_c1 = 1.0 / c1
         Bs = np.empty((N, n))
@@ -588,6 +602,8 @@ class FastFormation:
                     rec.U[c] = U
                     rec.R[c] = R
                     count = rec.count = c + 1
+                if observers:
+                    self._notify(k, k * dt, X, U)
                 if k == samples:
                     break
                 plant()
@@ -597,6 +613,15 @@ class FastFormation:
         except KeyboardInterrupt:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
+
+    def _notify(self, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
+        """Call the observers with per-robot mappings, as the per-robot path does."""
+        index = self.index
+        names = self.graph.robot_names
+        states = {name: RobotState(X[0, index[name]].copy(), X[1, index[name]].copy()) for name in names}
+        torques = {name: U[index[name]].copy() for name in names}
+        for observer in self._observers:
+            observer(k, t, states, torques)
 
     def _torque_hold(self, settings: SimulationSettings, small: bool):
         """``hold(U, U_flat, t) -> problem``: saturate the held torques, then check they are finite."""
@@ -666,6 +691,7 @@ class FastFormation:
             **asdict(settings),
             "controller": type(self.controller).__name__,
             "message_delay": self.controller.message_delay,
+            "engine": "fast",
         }
         return SimulationResult(
             time=times[ks].copy(),
@@ -702,11 +728,12 @@ def simulate_fast(
     settings: SimulationSettings,
     initial: Mapping[str, RobotState] | None = None,
     *,
+    observers: Sequence[Observer] = (),
     num_threads: int = 1,
 ) -> SimulationResult:
     """:func:`formation.simulation.simulate` for teams of identical robots, all robots batched.
 
-    Same arguments (no observers), same :class:`SimulationResult` (array names,
+    Same arguments, same :class:`SimulationResult` (array names,
     shapes, status and stop reason on divergence or Ctrl-C). Only for formations
     whose robots share one ``pin.Model`` and whose edges are joint
     synchronisations, under :class:`FormationRegulation`, :class:`FormationTracking`
@@ -717,4 +744,4 @@ def simulate_fast(
         FastPathUnsupportedError: the formation or controller is outside the fast path.
         SimulationSettingsError: an initial state is missing.
     """
-    return FastFormation(controller, num_threads=num_threads).run(settings, initial)
+    return FastFormation(controller, num_threads=num_threads).run(settings, initial, observers)

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import FormationError
+from .errors import FormationError, list_choices
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
 
@@ -132,6 +132,7 @@ def run_scenario(
     viewer=None,
     replay: bool = False,
     on_note=None,
+    engine: str = "auto",
 ) -> RunOutcome:
     """Run one scenario and write its output directory.
 
@@ -153,6 +154,11 @@ def run_scenario(
             always does.
         on_note: called with each note about the views (a robot drawn with
             primitive shapes because a mesh is missing, a replay not written, ...).
+        engine: ``"auto"`` (the batched :mod:`formation.fast` path when the
+            formation qualifies: identical robots, joint synchronisation; the
+            per-robot path otherwise), ``"fast"`` (or a FormationError) or
+            ``"reference"`` (always the per-robot path). Both give the same
+            trajectories to 1e-9 (tests/test_fast_path.py).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -162,8 +168,6 @@ def run_scenario(
         ScenarioError: the scenario is invalid (nothing is simulated or written).
         OutputDirectoryError: the output directory exists and is not empty.
     """
-    from .simulation import simulate
-
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if duration is not None:
@@ -187,7 +191,7 @@ def run_scenario(
         on_start(built, target)
 
     start = time.perf_counter()
-    result = simulate(built.controller, built.settings, built.initial, observers=observers)
+    result = _simulate(built, observers, engine)
     wall_time = time.perf_counter() - start
 
     paths: dict[str, Path] = {}
@@ -265,6 +269,27 @@ def _largest(array: np.ndarray) -> float:
     return float(values.max())
 
 
+ENGINES = ("auto", "fast", "reference")
+
+
+def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> SimulationResult:
+    """Run ``built`` on the engine asked for (see :func:`run_scenario`)."""
+    from .fast import FastFormation, FastPathUnsupportedError
+    from .simulation import simulate
+
+    if engine not in ENGINES:
+        raise FormationError(f"unknown engine {engine!r}; valid: {list_choices(ENGINES)}")
+    if engine != "reference":
+        try:
+            fast = FastFormation(built.controller)
+        except FastPathUnsupportedError:
+            if engine == "fast":
+                raise
+        else:
+            return fast.run(built.settings, built.initial, observers)
+    return simulate(built.controller, built.settings, built.initial, observers=observers)
+
+
 def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
     """The contents of ``summary.json``.
 
@@ -322,6 +347,7 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "simulation": scenario.to_dict()["simulation"],
             "controller": {k: v for k, v in scenario.to_dict()["controller"].items() if v is not None},
             "controller_class": type(built.controller).__name__,
+            "engine": result.settings.get("engine", "reference"),
             "robots": list(result.robot_names),
             "leader": result.leader,
             "edges": list(result.edge_names),
@@ -350,7 +376,8 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
     rows = [
         f"scenario   {summary['scenario']['name']}  ({summary['settings']['controller_class']})",
         f"status     {line}",
-        f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples",
+        f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples "
+        f"({summary['settings'].get('engine', 'reference')} path)",
         f"converged  {'yes' if summary['converged'] else 'no'} "
         f"(criterion: completed, every error < {summary['convergence_tolerance']:g} over the final {window:g} s)",
         "",

@@ -316,6 +316,7 @@ def simulate(
         **asdict(settings),
         "controller": type(controller).__name__,
         "message_delay": controller.message_delay,
+        "engine": "reference",
     }
     return recorder.result(status, reason, run_settings)
 

@@ -283,7 +283,8 @@ def test_existing_output_directory_is_not_overwritten(tmp_path):
 
 def test_sigint_exits_130_with_partial_results(tmp_path):
     out = tmp_path / "out"
-    proc = start([ROOT / "scenarios" / "paper.yaml", "--out", out, "--progress", "always", "--no-figures", "--no-viz"])
+    # Long enough to be interrupted on the fast path too (600 s simulated).
+    proc = start([ROOT / "scenarios" / "paper.yaml", "--out", out, "--progress", "always", "--no-figures", "--no-viz", "--duration", "600"])
     try:
         deadline = time.monotonic() + 60
         line = ""
@@ -304,7 +305,7 @@ def test_sigint_exits_130_with_partial_results(tmp_path):
     assert summary["status"] == "interrupted" and summary["converged"] is False
     result = SimulationResult.load(out / "result.npz")
     assert result.status == "interrupted"
-    assert 100 < len(result.time) < 10001
+    assert 100 < len(result.time) < 600001
     assert summary["samples"] == len(result.time)
     assert "interrupted" in stdout  # the summary table still printed
 

@@ -22,7 +22,7 @@ TOL = 1e-9
 def assert_same(reference, fast, tol=TOL):
     assert fast.status == reference.status
     assert fast.stop_reason == reference.stop_reason
-    assert fast.settings == reference.settings
+    assert fast.settings == {**reference.settings, "engine": "fast"}
     assert fast.leader == reference.leader
     np.testing.assert_array_equal(fast.time, reference.time)
     for table in ("q", "v", "u", "residual"):
@@ -222,3 +222,27 @@ def test_elementwise_path_of_large_formations(monkeypatch, rng):
     settings = SimulationSettings(duration=0.3, control_period=1e-3, state_limit=0.9)
     initial = out_of_formation(graph, rng)
     assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+
+
+def test_observers_see_the_same_samples_as_on_the_per_robot_path():
+    from formation.fast import simulate_fast
+    from formation.paper import SECTION6_GAINS as g, section6_graph
+    from formation import DelayedFormationTracking, SinusoidReference
+
+    graph = section6_graph()
+    controller = DelayedFormationTracking(
+        graph, SinusoidReference.paper(), damping=g["damping"], lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"]
+    )
+    settings = SimulationSettings(duration=0.05, control_period=1e-3)
+
+    def recorder(log):
+        return lambda k, t, states, torques: log.append((k, t, list(states), states["4"].q.copy(), torques["4"].copy()))
+
+    fast_log, reference_log = [], []
+    simulate_fast(controller, settings, observers=[recorder(fast_log)])
+    simulate(controller, settings, observers=[recorder(reference_log)])
+    assert len(fast_log) == len(reference_log) == settings.samples + 1
+    for (kf, tf, nf, qf, uf), (kr, tr, nr, qr, ur) in zip(fast_log, reference_log):
+        assert (kf, tf, nf) == (kr, tr, nr)
+        np.testing.assert_allclose(qf, qr, atol=1e-12)
+        np.testing.assert_allclose(uf, ur, atol=1e-9)

@@ -483,7 +483,7 @@ def test_bad_speed_is_bad_input(tmp_path):
 def test_sigint_with_the_viewer_on_keeps_partial_results(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        COMMAND + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures"],
+        COMMAND + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--duration", "600"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
     )
     try:
