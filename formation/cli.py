@@ -32,6 +32,7 @@ from typing import TextIO
 
 from . import __version__
 from .errors import FormationError
+from .viz import playback_speed
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
@@ -149,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     viz.add_argument(
         "--speed",
-        type=_speed,
+        type=playback_speed,
         default=1.0,
         metavar="F",
         help="playback speed of the live view, simulated s per s (default 1: real time; 'max': as fast as possible)",
@@ -192,18 +193,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     return parser
-
-
-def _speed(text: str) -> float:
-    if text.strip().lower() in ("inf", "max", "fastest"):
-        return math.inf
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
-    return value
 
 
 def _isatty(stream: TextIO) -> bool:

@@ -23,3 +23,19 @@ __all__ = [
     "plot_lyapunov",
     "write_figures",
 ]
+
+
+def playback_speed(text: str) -> float:
+    """``--speed`` of the viewers: a positive factor, or ``max`` (also ``inf``, ``fastest``) for no pacing."""
+    import argparse
+    import math
+
+    if text.strip().lower() in ("inf", "max", "fastest"):
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
+    return value

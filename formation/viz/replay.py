@@ -21,6 +21,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from . import playback_speed
 from .server import DEFAULT_HOST, ViewerError
 
 __all__ = ["REPLAY_NODE_LIMIT", "animation_fps", "main", "replay_html", "write_replay"]
@@ -114,18 +115,6 @@ def load_run_scene(directory: Path):
     raise ViewerError(f"cannot rebuild the robots of the run in {directory}: {detail}")
 
 
-def _speed(text: str) -> float:
-    if text.strip().lower() in ("inf", "max", "fastest"):
-        return math.inf
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
@@ -142,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
     )
     parser.add_argument(
-        "--speed", type=_speed, default=1.0, metavar="F", help="playback speed, simulated s per s (default 1)"
+        "--speed", type=playback_speed, default=1.0, metavar="F", help="playback speed, simulated s per s (default 1)"
     )
     parser.add_argument("--once", action="store_true", help="play once instead of looping")
     return parser
