@@ -67,3 +67,10 @@ def list_choices(choices: Iterable[object]) -> str:
     return ", ".join(repr(c) for c in choices)
 
 
+
+
+class FastPathUnsupportedError(FormationError):
+    """The formation or controller is outside what the fast path computes exactly.
+
+    Use :func:`formation.simulation.simulate` (the per-robot reference path) instead.
+    """

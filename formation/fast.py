@@ -93,11 +93,12 @@ import numpy as np
 import pinocchio as pin
 
 from .constraints import JointSynchronization
+from . import native
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
-from .errors import FormationError, SimulationSettingsError, list_choices
+from .errors import FastPathUnsupportedError, SimulationSettingsError, list_choices
 from .results import SimulationResult
 from .simulation import Observer, SimulationSettings
 
@@ -111,14 +112,10 @@ POLARISATION = (1.25, 1.0 / math.sqrt(5.0), -0.25, 1.0)
 #: waking its threads between two batched Pinocchio calls costs milliseconds on a busy machine.
 _BLAS_MAX = 1024
 
+#: Fast-path backends (:class:`FastFormation`'s ``backend``).
+BACKENDS = ("auto", "native", "numpy")
+
 _SUPPORTED_CONTROLLERS = (FormationRegulation, FormationTracking, DelayedFormationTracking)
-
-
-class FastPathUnsupportedError(FormationError):
-    """The formation or controller is outside what the fast path computes exactly.
-
-    Use :func:`formation.simulation.simulate` (the per-robot reference path) instead.
-    """
 
 
 def rnea_polarised(model: pin.Model, data: pin.Data, q, v, w, a) -> np.ndarray:
@@ -149,14 +146,18 @@ class FastFormation:
         controller: a :class:`FormationRegulation`, :class:`FormationTracking`
             or :class:`DelayedFormationTracking` whose robots share one model and
             whose edges are all joint synchronisations.
-        num_threads: threads of the batched Pinocchio calls (1 is usually best
-            below a few hundred robots or on a loaded machine).
+        num_threads: threads of the batched Pinocchio calls of the NumPy backend
+            (1 is usually best below a few hundred robots or on a loaded machine).
+        backend: ``"native"`` (the compiled loop, :mod:`formation.native`),
+            ``"numpy"`` (batched Pinocchio calls from NumPy) or ``"auto"``: native
+            when it is built and covers the robots, else numpy. :attr:`backend`
+            says which one runs.
 
     Raises:
         FastPathUnsupportedError: anything the fast path does not compute exactly.
     """
 
-    def __init__(self, controller: FormationController, num_threads: int = 1) -> None:
+    def __init__(self, controller: FormationController, num_threads: int = 1, backend: str = "auto") -> None:
         if type(controller) not in _SUPPORTED_CONTROLLERS:
             raise FastPathUnsupportedError(
                 f"the fast path supports the controllers "
@@ -172,20 +173,34 @@ class FastFormation:
         self.tracking = controller.propagates_reference
         self.delayed = controller.message_delay > 0
 
-        # -- one shared model --------------------------------------------------------
+        # -- the backend: the compiled loop, or batched NumPy over one shared model ----------
+        if backend not in BACKENDS:
+            raise FastPathUnsupportedError(f"unknown fast-path backend {backend!r}; valid: {list_choices(BACKENDS)}")
         names = graph.robot_names
         first = graph.robots[names[0]]
-        for name in names[1:]:
-            if not (graph.robots[name].model == first.model):
-                raise FastPathUnsupportedError(
-                    f"robot {name!r} does not share robot {names[0]!r}'s model (different "
-                    "structure, inertias, limits or gravity in the base frame, e.g. a rotated "
-                    "base); the fast path needs identical robots: use formation.simulation.simulate "
-                    "for heterogeneous teams"
-                )
-        self.model = pin.Model(first.model)
-        n = self.model.nv
+        n = first.model.nv
         self.n = n
+        self.backend = "numpy"
+        self._dynamics = None
+        if backend != "numpy" and (backend == "native" or native.native_available()):
+            try:
+                self._dynamics = self._native_dynamics(graph)
+                self.backend = "native"
+            except FastPathUnsupportedError:
+                if backend == "native":
+                    raise
+        if self.backend == "numpy":
+            for name in names[1:]:
+                if not (graph.robots[name].model == first.model):
+                    raise FastPathUnsupportedError(
+                        f"robot {name!r} does not share robot {names[0]!r}'s model (different "
+                        "structure, inertias, limits or gravity in the base frame, e.g. a rotated "
+                        "base); the NumPy fast path needs identical robots ("
+                        + ("the compiled one takes any arms with equal joint counts"
+                           if native.native_available() else native.native_unavailable_reason())
+                        + "): use formation.simulation.simulate for heterogeneous teams"
+                    )
+            self.model = pin.Model(first.model)
 
         # -- robots in breadth-first order (leader first, tree levels contiguous) ------
         order = graph.order
@@ -258,8 +273,32 @@ class FastFormation:
                 self.levels.append((a, b))
         else:
             self.leader_stiffness = np.asarray(controller.leader_stiffness, dtype=float)
-        self.effort_limit = np.asarray(self.model.effortLimit, dtype=float).copy()
-        self.pool = pin.ModelPool(self.model, max(1, num_threads))
+        #: (N, n) N·m or N, robots in breadth-first order
+        self.effort_limit = np.array([graph.robots[name].model.effortLimit for name in order], dtype=float)
+        if self.backend == "numpy":
+            self.pool = pin.ModelPool(self.model, max(1, num_threads))
+
+    def _native_dynamics(self, graph) -> list:
+        """One compiled model per robot, breadth-first order (robots with equal models share one)."""
+        native.require_native()
+        unique: list[tuple[pin.Model, object]] = []
+        dynamics = []
+        for name in graph.order:
+            model = graph.robots[name].model
+            if model.nv != self.n:
+                raise FastPathUnsupportedError(
+                    f"robot {name!r} has {model.nv} joints and robot {graph.order[0]!r} {self.n}; "
+                    "joint synchronisation needs equal joint counts"
+                )
+            for known, compiled in unique:
+                if model == known:
+                    dynamics.append(compiled)
+                    break
+            else:
+                compiled = native.dynamics_from_model(model, name)
+                unique.append((model, compiled))
+                dynamics.append(compiled)
+        return dynamics
 
     # -- the leader's reference, sampled once for the whole run -----------------------------
 
@@ -298,16 +337,86 @@ class FastFormation:
         every = settings.record_every
         capacity = samples // every + 1
         rec = _Records(
-            k=np.empty(capacity, dtype=np.intp),
+            k=np.empty(capacity, dtype=np.int64),
             X=np.empty((capacity, 2, N, n)),
             U=np.empty((capacity, N, n)),
             R=np.empty((capacity, E, n)),
             V=None if self.tracking else np.empty(capacity),
         )
-        loop = self._loop_tracking if self.tracking else self._loop_regulation
+        if self.backend == "native":
+            loop = self._loop_native
+        else:
+            loop = self._loop_tracking if self.tracking else self._loop_regulation
         self._observers = tuple(observers)
         status, reason = loop(settings, X, ref_p, ref_v, ref_a, rec)
         return self._result(settings, status, reason, times, ref_p, ref_v, rec)
+
+    def _native_kernel(self, settings: SimulationSettings):
+        """The compiled loop for this formation and these settings (``_native.cpp``'s ``Kernel``)."""
+        N, n, E = self.N, self.n, self.E
+        followers = max(N - 1, 0)
+        tracking = self.tracking
+        return native.kernel(
+            robots=self._dynamics,
+            n=n,
+            edge_i=self.ei.astype(np.int64),
+            edge_j=self.ej.astype(np.int64),
+            offsets=self.offsets if self.offsets is not None else np.zeros((E, n)),
+            edge_gains=self.edge_gains,
+            damping=self.damping,
+            tracking=tracking,
+            delayed=self.delayed,
+            leader_stiffness=np.zeros((n, n)) if tracking else self.leader_stiffness,
+            lam=self.lam if tracking else np.zeros((n, n)),
+            beta=self.beta[:, 0] if tracking else np.zeros(N),
+            parent=self.parent.astype(np.int64) if tracking else np.zeros(followers, dtype=np.int64),
+            parent_edge=self.parent_edge.astype(np.int64) if tracking else np.zeros(followers, dtype=np.int64),
+            eps_parent=self.eps_parent[:, 0] if tracking else np.zeros(followers),
+            mu_scale=1.0 / (1.0 + self.mu * self.mu) if tracking and self.mu > 0.0 else 1.0,
+            control_period=settings.control_period,
+            step=settings.step,
+            substeps=settings.substeps,
+            rk4=settings.integrator == "rk4",
+            saturate=settings.saturate_torques,
+            effort_limit=self.effort_limit,
+            state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
+        )
+
+    def _loop_native(self, settings, X, ref_p, ref_v, ref_a, rec) -> tuple[str, str]:
+        """The sample loop in C++: whole, or one sample per call when observers must be told."""
+        N, n, E = self.N, self.n, self.E
+        kernel = self._native_kernel(settings)
+        U, R = np.zeros((N, n)), np.zeros((E, n))
+        kernel.start(
+            X=X, U=U, R=R,
+            ref_p=np.ascontiguousarray(ref_p, dtype=float),
+            ref_v=np.ascontiguousarray(ref_v, dtype=float),
+            ref_a=np.ascontiguousarray(ref_a, dtype=float),
+            rec_k=rec.k, rec_X=rec.X, rec_U=rec.U, rec_R=rec.R,
+            rec_V=rec.V if rec.V is not None else np.empty(0),
+            record_every=settings.record_every,
+        )
+        samples, dt = settings.samples, settings.control_period
+        chunk = 1 if self._observers else samples + 1
+        k = 0
+        try:
+            while True:
+                end = min(k + chunk, samples + 1)
+                status, last = kernel.run(k, end, k > 0)
+                rec.count = kernel.count
+                if status == native.STATUS_BAD_STATE:
+                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {last * dt:.6g} s"
+                if status == native.STATUS_BAD_TORQUE:
+                    robot = self._first_bad_torque(U)
+                    return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
+                if self._observers:
+                    self._notify(last, last * dt, X, U)
+                if end == samples + 1:
+                    return "completed", ""
+                k = end
+        except KeyboardInterrupt:
+            rec.count = kernel.count
+            return "interrupted", "interrupted by the user (SIGINT)"
 
     def _plant(self, settings: SimulationSettings, U: np.ndarray):
         """``(step, X)``: a closure integrating all plants over one control period with ``U``
@@ -692,6 +801,7 @@ class FastFormation:
             "controller": type(self.controller).__name__,
             "message_delay": self.controller.message_delay,
             "engine": "fast",
+            "backend": self.backend,
         }
         return SimulationResult(
             time=times[ks].copy(),
@@ -730,6 +840,7 @@ def simulate_fast(
     *,
     observers: Sequence[Observer] = (),
     num_threads: int = 1,
+    backend: str = "auto",
 ) -> SimulationResult:
     """:func:`formation.simulation.simulate` for teams of identical robots, all robots batched.
 
@@ -744,4 +855,4 @@ def simulate_fast(
         FastPathUnsupportedError: the formation or controller is outside the fast path.
         SimulationSettingsError: an initial state is missing.
     """
-    return FastFormation(controller, num_threads=num_threads).run(settings, initial, observers)
+    return FastFormation(controller, num_threads=num_threads, backend=backend).run(settings, initial, observers)

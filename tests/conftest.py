@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -31,3 +33,24 @@ def out_of_formation(paper_graph):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+IN_CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def require_native_backend() -> None:
+    """Skip (outside CI) or fail (in CI) when the compiled fast path was not built."""
+    from formation.native import native_available, native_unavailable_reason
+
+    if not native_available():
+        if IN_CI:
+            pytest.fail(native_unavailable_reason() + " (CI=true: the compiled path must be tested)")
+        pytest.skip(native_unavailable_reason())
+
+
+@pytest.fixture(params=["native", "numpy"])
+def fast_backend(request):
+    """Each fast-path test runs on both backends: the compiled loop and batched NumPy."""
+    if request.param == "native":
+        require_native_backend()
+    return request.param

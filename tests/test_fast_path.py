@@ -22,7 +22,7 @@ TOL = 1e-9
 def assert_same(reference, fast, tol=TOL):
     assert fast.status == reference.status
     assert fast.stop_reason == reference.stop_reason
-    assert fast.settings == {**reference.settings, "engine": "fast"}
+    assert fast.settings == {**reference.settings, "engine": "fast", "backend": fast.settings["backend"]}
     assert fast.leader == reference.leader
     np.testing.assert_array_equal(fast.time, reference.time)
     for table in ("q", "v", "u", "residual"):
@@ -121,20 +121,20 @@ def tracking_gains(graph, rng, per_robot):
 
 
 @pytest.mark.parametrize("saturate", [False, True])
-def test_regulation_on_a_graph_with_cycles(saturate, rng):
+def test_regulation_on_a_graph_with_cycles(saturate, rng, fast_backend):
     graph = cyclic_graph()
     controller = FormationRegulation(graph, [0.5, -0.3], damping=4.0, leader_stiffness=[30.0, 20.0])
     settings = SimulationSettings(duration=0.8, control_period=1e-3, saturate_torques=saturate)
     initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend=fast_backend))
 
 
 @pytest.mark.parametrize("controller_class", [FormationTracking, DelayedFormationTracking])
-def test_tracking_on_the_paper_tree(controller_class, paper_graph, out_of_formation):
+def test_tracking_on_the_paper_tree(controller_class, paper_graph, out_of_formation, fast_backend):
     controller = controller_class(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=0.8, control_period=1e-3, saturate_torques=True)
     reference = simulate(controller, settings, out_of_formation)
-    fast = simulate_fast(controller, settings, out_of_formation)
+    fast = simulate_fast(controller, settings, out_of_formation, backend=fast_backend)
     assert_same(reference, fast)
 
 
@@ -142,53 +142,54 @@ def test_two_threads_give_the_same_run(paper_graph, out_of_formation):
     # (short: on a loaded machine, OpenMP with 2 threads on 5 robots can be very slow)
     controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=0.05, control_period=1e-3)
-    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation, num_threads=2))
+    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation, num_threads=2, backend="numpy"))
 
 
 @pytest.mark.parametrize("controller_class", [FormationTracking, DelayedFormationTracking])
 @pytest.mark.parametrize("per_robot", [False, True])
-def test_tracking_on_a_random_tree(controller_class, per_robot, rng):
+def test_tracking_on_a_random_tree(controller_class, per_robot, rng, fast_backend):
     graph = random_tree(rng)
     reference_motion = SinusoidReference(offset=[0.3, -0.2], amplitude=[0.5, 0.4], frequency=[0.5, 0.8], phase=[0.0, 1.0])
     controller = controller_class(graph, reference_motion, **tracking_gains(graph, rng, per_robot))
     settings = SimulationSettings(duration=0.5, control_period=2e-3, integration_step=1e-3)
     initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend=fast_backend))
 
 
-def test_waypoints_semi_implicit_euler_and_decimation(paper_graph, out_of_formation):
+def test_waypoints_semi_implicit_euler_and_decimation(paper_graph, out_of_formation, fast_backend):
     waypoints = WaypointReference([0.0, 0.3, 0.6], [[0.0, 0.0], [0.5, -0.4], [0.2, 0.3]])
     controller = DelayedFormationTracking(paper_graph, waypoints, damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=0.6, control_period=1e-3, integrator="semi_implicit_euler", record_every=7)
-    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation))
+    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation, backend=fast_backend))
 
 
-def test_divergence_stops_like_the_reference(paper_graph, out_of_formation):
+def test_divergence_stops_like_the_reference(paper_graph, out_of_formation, fast_backend):
     controller = FormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=1.0, control_period=1e-3, state_limit=0.75)
     reference = simulate(controller, settings, out_of_formation)
     assert reference.status == "diverged"
-    assert_same(reference, simulate_fast(controller, settings, out_of_formation))
+    assert_same(reference, simulate_fast(controller, settings, out_of_formation, backend=fast_backend))
 
 
-def test_default_initial_state(paper_graph):
+def test_default_initial_state(paper_graph, fast_backend):
     controller = FormationRegulation(paper_graph, [0.4, 0.2], damping=4.0, leader_stiffness=25.0)
     settings = SimulationSettings(duration=0.3, control_period=1e-3)
-    assert_same(simulate(controller, settings), simulate_fast(controller, settings))
+    assert_same(simulate(controller, settings), simulate_fast(controller, settings, backend=fast_backend))
 
 
 # -- refused ----------------------------------------------------------------------------------
 
 
-def test_refuses_task_space_edges():
+def test_refuses_task_space_edges(fast_backend):
     robots = planar_arms(2)
     graph = FormationGraph(robots, [Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, -0.5, 0.0)))], "1")
     controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="frame_offset"):
-        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3))
+        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
 
 
-def test_refuses_heterogeneous_models():
+def test_numpy_backend_refuses_heterogeneous_models():
+    # (the compiled backend runs them: tests/test_native.py)
     robots = [
         Robot.from_urdf("1", PLANAR_2DOF_URDF),
         Robot.from_urdf("2", PLANAR_2DOF_URDF, placement(rpy=(0.3, 0.0, 0.0))),  # other gravity
@@ -196,17 +197,17 @@ def test_refuses_heterogeneous_models():
     graph = FormationGraph(robots, [Edge("1", "2", JointSynchronization())], "1")
     controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="share") as error:
-        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3))
+        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend="numpy")
     assert isinstance(error.value, FormationError)
 
 
-def test_refuses_controller_subclasses(paper_graph):
+def test_refuses_controller_subclasses(paper_graph, fast_backend):
     class Custom(FormationRegulation):
         pass
 
     controller = Custom(paper_graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="Custom"):
-        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3))
+        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
 
 
 def test_elementwise_path_of_large_formations(monkeypatch, rng):
@@ -216,15 +217,15 @@ def test_elementwise_path_of_large_formations(monkeypatch, rng):
     controller = FormationRegulation(graph, [0.5, -0.3], damping=4.0, leader_stiffness=[30.0, 20.0])
     settings = SimulationSettings(duration=0.3, control_period=1e-3, saturate_torques=True)
     initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend="numpy"))
     graph = random_tree(rng)
     controller = DelayedFormationTracking(graph, SinusoidReference.paper(), **tracking_gains(graph, rng, True))
     settings = SimulationSettings(duration=0.3, control_period=1e-3, state_limit=0.9)
     initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend="numpy"))
 
 
-def test_observers_see_the_same_samples_as_on_the_per_robot_path():
+def test_observers_see_the_same_samples_as_on_the_per_robot_path(fast_backend):
     from formation.fast import simulate_fast
     from formation.paper import SECTION6_GAINS as g, section6_graph
     from formation import DelayedFormationTracking, SinusoidReference
@@ -239,7 +240,7 @@ def test_observers_see_the_same_samples_as_on_the_per_robot_path():
         return lambda k, t, states, torques: log.append((k, t, list(states), states["4"].q.copy(), torques["4"].copy()))
 
     fast_log, reference_log = [], []
-    simulate_fast(controller, settings, observers=[recorder(fast_log)])
+    simulate_fast(controller, settings, observers=[recorder(fast_log)], backend=fast_backend)
     simulate(controller, settings, observers=[recorder(reference_log)])
     assert len(fast_log) == len(reference_log) == settings.samples + 1
     for (kf, tf, nf, qf, uf), (kr, tr, nr, qr, ur) in zip(fast_log, reference_log):

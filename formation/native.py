@@ -1,0 +1,146 @@
+"""The compiled sample loop behind the fast path (``formation._native``, C++ on Pinocchio).
+
+:class:`formation.fast.FastFormation` runs its closed loop either in batched
+NumPy (``backend="numpy"``) or, when the extension was built at install, in
+``formation/_native.cpp`` (``backend="native"``): the same laws, the same
+polarised RNEA, the same hold and integrator, with Pinocchio's templated RNEA
+and ABA compiled into the loop. At five 2-DOF arms a single batched Pinocchio
+call from Python costs more than a whole robot-step of the compiled loop
+(``benchmarks/README.md``), which is why the loop itself is compiled.
+
+The extension is compiled header-only: it rebuilds each robot's
+``pinocchio::Model`` joint by joint from the Python ``pin.Model``
+(:func:`dynamics_from_model`), so it does not depend on the binary of the
+Pinocchio it runs next to. ``tests/test_native.py`` holds its RNEA, ABA and mass
+matrix equal to Pinocchio's for every example arm, and its trajectories equal
+to the per-robot reference path.
+
+It covers what the fast path covers (joint-synchronisation edges, the three
+paper controllers), for robots whose joints are all revolute or prismatic
+(any axis) with ``nq = nv``, and, unlike the NumPy backend, robots need not share
+one model: different arms with the same number of joints, or the same arm on
+bases with different rotations, run in one loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import FastPathUnsupportedError
+
+try:  # built at install when a C++ compiler was available (setup.py)
+    from . import _native
+except ImportError as _error:  # pragma: no cover - depends on the install
+    _native = None
+    _IMPORT_ERROR: str = f"{type(_error).__name__}: {_error}"
+else:
+    _IMPORT_ERROR = ""
+
+__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model"]
+
+#: Pinocchio joint types the compiled loop rebuilds, and their codes in ``_native.cpp``.
+JOINT_KINDS = {
+    "JointModelRX": 0,
+    "JointModelRY": 1,
+    "JointModelRZ": 2,
+    "JointModelRevoluteUnaligned": 3,
+    "JointModelPX": 4,
+    "JointModelPY": 5,
+    "JointModelPZ": 6,
+    "JointModelPrismaticUnaligned": 7,
+}
+_UNALIGNED = {"JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"}
+#: the code of the X-aligned joint of the same type (Y and Z follow)
+_ALIGNED = {"JointModelRevoluteUnaligned": JOINT_KINDS["JointModelRX"], "JointModelPrismaticUnaligned": JOINT_KINDS["JointModelPX"]}
+
+#: Status codes of ``Kernel.run`` (``_native.cpp``, ``Kernel::Status``).
+STATUS_OK, STATUS_BAD_TORQUE, STATUS_BAD_STATE = 0, 1, 2
+
+
+def native_available() -> bool:
+    """Whether the compiled loop was built and imports."""
+    return _native is not None
+
+
+def native_unavailable_reason() -> str:
+    """Why it is not available ('' when it is): the import error, and how to get it."""
+    if _native is not None:
+        return ""
+    return (
+        f"formation._native is not built ({_IMPORT_ERROR}); reinstall with a C++17 compiler "
+        "(pip install -e . with g++ on the PATH) to get the compiled fast path"
+    )
+
+
+def require_native() -> None:
+    """Raise :class:`FastPathUnsupportedError` when the compiled loop is unavailable."""
+    if _native is None:
+        raise FastPathUnsupportedError(native_unavailable_reason())
+
+
+def dynamics_from_model(model: pin.Model, name: str = "robot"):
+    """The compiled loop's copy of ``model``: same joints, placements, inertias, armature, gravity.
+
+    Args:
+        model: a fixed-base model whose joints are all in :data:`JOINT_KINDS`.
+        name: the robot's name, for the error message.
+
+    Returns:
+        a ``formation._native.Dynamics`` with ``rnea``, ``aba`` and ``mass_matrix``.
+
+    Raises:
+        FastPathUnsupportedError: a joint type the compiled loop does not rebuild
+            (mimic, spherical, free-flyer, …), or the extension is not built.
+    """
+    require_native()
+    J = model.njoints - 1
+    kinds, parents = [], []
+    placements = np.empty((J, 4, 4))
+    axes = np.zeros((J, 3))
+    masses = np.empty(J)
+    levers = np.empty((J, 3))
+    rotational = np.empty((J, 3, 3))
+    signs = np.ones(model.nv)
+    for j in range(1, model.njoints):
+        shortname = model.joints[j].shortname()
+        if shortname not in JOINT_KINDS:
+            raise FastPathUnsupportedError(
+                f"robot {name!r}: joint {model.names[j]!r} is a {shortname}; the compiled fast path "
+                f"rebuilds only {', '.join(sorted(JOINT_KINDS))}"
+            )
+        kind = JOINT_KINDS[shortname]
+        parents.append(int(model.parents[j]))
+        placements[j - 1] = model.jointPlacements[j].homogeneous
+        if shortname in _UNALIGNED:
+            axis = np.asarray(model.joints[j].extract().axis, dtype=float)
+            aligned = np.flatnonzero(axis)
+            if aligned.size == 1 and abs(axis[aligned[0]]) == 1.0:
+                # ±e_k: an aligned joint on the coordinate times ±1 (exact, and cheaper than a generic axis)
+                kind = _ALIGNED[shortname] + int(aligned[0])
+                signs[model.joints[j].idx_v] = axis[aligned[0]]
+            else:
+                axes[j - 1] = axis
+        kinds.append(kind)
+        inertia = model.inertias[j]
+        masses[j - 1] = inertia.mass
+        levers[j - 1] = inertia.lever
+        rotational[j - 1] = inertia.inertia
+    return _native.Dynamics(
+        kinds=kinds,
+        parents=parents,
+        placements=placements,
+        axes=axes,
+        masses=masses,
+        levers=levers,
+        rotational_inertias=rotational,
+        armature=np.asarray(model.armature, dtype=float),
+        gravity=np.asarray(model.gravity.linear, dtype=float),
+        signs=signs,
+    )
+
+
+def kernel(**arrays):
+    """A ``formation._native.Kernel`` (keyword arguments as in ``_native.cpp``)."""
+    require_native()
+    return _native.Kernel(**arrays)

@@ -1,0 +1,62 @@
+"""Build of the optional compiled sample loop, ``formation._native`` (everything else is in pyproject.toml).
+
+The extension is compiled header-only against Pinocchio's and Eigen's headers,
+which come as build requirements (``libpinocchio``, ``cmeel-eigen``: pyproject.toml
+[build-system]); it does not link libpinocchio, so it works with whichever
+Pinocchio the package runs with. It is optional: without a C++ compiler the
+install still succeeds, and the fast path falls back to batched NumPy
+(``formation.native.native_available()`` says which one you have).
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import PackageNotFoundError, distribution
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+
+def _cmeel_include(dist: str, sub: str = "") -> str:
+    """The include folder a cmeel wheel (libpinocchio, cmeel-eigen, cmeel-boost) installed."""
+    return str(distribution(dist).locate_file(os.path.join("cmeel.prefix", "include", sub)))
+
+
+def _include_dirs() -> list[str]:
+    import pybind11
+
+    return [
+        pybind11.get_include(),
+        _cmeel_include("cmeel-eigen", "eigen3"),
+        _cmeel_include("libpinocchio"),
+        _cmeel_include("cmeel-boost"),
+    ]
+
+
+class OptionalBuildExt(build_ext):
+    """Build the extension if possible; say why not, loudly, and go on without it."""
+
+    def run(self) -> None:
+        try:
+            for ext in self.extensions:
+                ext.include_dirs = _include_dirs() + list(ext.include_dirs)
+            super().run()
+        except (PackageNotFoundError, ImportError, OSError, Exception) as error:  # noqa: BLE001
+            if os.environ.get("FORMATION_REQUIRE_NATIVE"):
+                raise
+            self.warn(
+                f"formation: the compiled fast path (formation._native) was not built ({error}); "
+                "formation will use its NumPy fast path instead"
+            )
+
+
+native = Extension(
+    "formation._native",
+    sources=["formation/_native.cpp"],
+    language="c++",
+    # -g0: no debug info (Pinocchio's templates make it large and slow to write)
+    extra_compile_args=["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"],
+    optional=True,
+)
+
+setup(ext_modules=[native], cmdclass={"build_ext": OptionalBuildExt})

@@ -1,0 +1,226 @@
+"""The compiled fast path (formation._native): its dynamics are Pinocchio's, its runs the reference's.
+
+The trajectories of the paper's controllers are compared on both fast-path
+backends in ``test_fast_path.py``; this file covers what only the compiled one
+does: rebuilding each arm's model (checked against Pinocchio's own RNEA, ABA and
+CRBA for every example arm), teams of different arms in one loop, and Ctrl-C
+inside the compiled loop.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from conftest import require_native_backend
+from formation import native
+from formation.constraints import JointSynchronization
+from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
+from formation.errors import FastPathUnsupportedError, FormationError
+from formation.example_robots import ARM_ALIASES, example_robot_by_name
+from formation.fast import FastFormation, simulate_fast
+from formation.graph import Edge, FormationGraph
+from formation.paper import PLANAR_2DOF_URDF, section6_graph
+from formation.reference import SinusoidReference
+from formation.robot import Robot, placement
+from formation.simulation import SimulationSettings, initial_states, simulate
+from test_fast_path import assert_same
+
+pytestmark = pytest.mark.usefixtures("native_required")
+
+
+@pytest.fixture
+def native_required():
+    require_native_backend()
+
+
+ARMS = sorted(ARM_ALIASES) + ["planar_2dof"]
+
+
+def arm_model(name: str) -> pin.Model:
+    path = PLANAR_2DOF_URDF if name == "planar_2dof" else example_robot_by_name(name)
+    return pin.buildModelFromUrdf(str(path))
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_rebuilt_dynamics_equal_pinocchio(arm, rng):
+    model = arm_model(arm)
+    # a tilted gravity and some armature, so that every term of the rebuild is exercised
+    model.gravity.linear = np.array([1.2, -0.7, -9.7])
+    model.armature = rng.uniform(0.0, 0.05, model.nv)
+    data = model.createData()
+    compiled = native.dynamics_from_model(model, arm)
+    assert compiled.nv == model.nv
+    for _ in range(10):
+        q = rng.uniform(-2.0, 2.0, model.nq)
+        v, a, tau = (rng.normal(size=model.nv) for _ in range(3))
+        tau_pin = pin.rnea(model, data, q, v, a).copy()
+        ddq_pin = pin.aba(model, data, q, v, tau).copy()
+        mass_pin = pin.crba(model, data, q).copy()
+        mass_pin = np.triu(mass_pin) + np.triu(mass_pin, 1).T
+        # relative to the size of each quantity: the rebuild only reorders floating-point work
+        np.testing.assert_allclose(compiled.rnea(q, v, a), tau_pin, rtol=0, atol=1e-12 * (1 + np.abs(tau_pin).max()))
+        np.testing.assert_allclose(compiled.aba(q, v, tau), ddq_pin, rtol=0, atol=1e-11 * (1 + np.abs(ddq_pin).max()))
+        np.testing.assert_allclose(compiled.mass_matrix(q), mass_pin, rtol=0, atol=1e-13 * (1 + np.abs(mass_pin).max()))
+
+
+def test_negative_axes_are_rebuilt_as_aligned_joints_with_a_sign():
+    # The planar arm's joints turn about (0, -1, 0): Pinocchio's parser makes them generic
+    # RevoluteUnaligned joints, the rebuild an RY joint on −q. Its dynamics are checked above;
+    # here the reparametrisation itself, on a model with one joint of each negative axis.
+    model = pin.Model()
+    parent = 0
+    for k, axis in enumerate(np.eye(3)):
+        joint = pin.JointModelRevoluteUnaligned(-axis)
+        parent = model.addJoint(parent, joint, pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.2 * k])), f"r{k}")
+        model.appendBodyToJoint(parent, pin.Inertia.Random(), pin.SE3.Identity())
+    prismatic = model.addJoint(parent, pin.JointModelPrismaticUnaligned(np.array([0.0, 0.0, -1.0])), pin.SE3.Identity(), "p")
+    model.appendBodyToJoint(prismatic, pin.Inertia.Random(), pin.SE3.Identity())
+    data = model.createData()
+    compiled = native.dynamics_from_model(model)
+    rng = np.random.default_rng(3)
+    q, v, tau = (rng.normal(size=model.nv) for _ in range(3))
+    np.testing.assert_allclose(compiled.aba(q, v, tau), pin.aba(model, data, q, v, tau), rtol=1e-11, atol=1e-11)
+
+
+def test_joints_it_cannot_rebuild_are_named():
+    model = pin.Model()
+    joint = model.addJoint(0, pin.JointModelHelicalUnaligned(np.array([0.0, 0.0, 1.0]), 0.01), pin.SE3.Identity(), "screw")
+    model.appendBodyToJoint(joint, pin.Inertia.Random(), pin.SE3.Identity())
+    with pytest.raises(FastPathUnsupportedError, match="screw.*HelicalUnaligned.*JointModelRX") as error:
+        native.dynamics_from_model(model, "r1")
+    assert isinstance(error.value, FormationError)
+
+
+# -- teams of different arms: one compiled loop ------------------------------------------------------------
+
+
+def synchronised_team(robots, leader):
+    names = [robot.name for robot in robots]
+    edges = [Edge(names[0], name, JointSynchronization(), 20.0) for name in names[1:]]
+    return FormationGraph(robots, edges, leader=leader)
+
+
+def test_rotated_bases_run_natively_and_match_the_reference(rng):
+    robots = [
+        Robot.from_urdf("1", PLANAR_2DOF_URDF),
+        Robot.from_urdf("2", PLANAR_2DOF_URDF, placement(xyz=(0.0, 0.6, 0.0), rpy=(0.3, 0.0, 0.0))),
+        Robot.from_urdf("3", PLANAR_2DOF_URDF, placement(xyz=(0.0, 1.2, 0.0), rpy=(0.0, 0.0, 1.0))),
+    ]
+    graph = synchronised_team(robots, "1")
+    controller = DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+    fast = FastFormation(controller)
+    assert fast.backend == "native"  # the NumPy backend refuses these (different gravity in the base frame)
+    settings = SimulationSettings(duration=0.5, control_period=1e-3, saturate_torques=True)
+    initial = initial_states(graph, {name: rng.uniform(-0.5, 0.5, 2) for name in graph.robot_names})
+    assert_same(simulate(controller, settings, initial), fast.run(settings, initial))
+
+
+@pytest.mark.parametrize("controller_class", [FormationRegulation, FormationTracking])
+def test_different_six_joint_arms_match_the_reference(controller_class, rng):
+    robots = [
+        Robot.from_urdf("ur5", example_robot_by_name("ur5")),
+        Robot.from_urdf("ur3", example_robot_by_name("ur3"), placement(xyz=(0.8, 0.0, 0.0))),
+        Robot.from_urdf("ur10", example_robot_by_name("ur10"), placement(xyz=(0.0, 1.2, 0.0), rpy=(0.0, 0.0, 0.5))),
+    ]
+    graph = synchronised_team(robots, "ur5")
+    if controller_class is FormationRegulation:
+        controller = FormationRegulation(graph, np.full(6, 0.2), damping=1.0, leader_stiffness=20.0)
+    else:
+        reference = SinusoidReference(offset=np.zeros(6), amplitude=np.full(6, 0.2), frequency=np.full(6, 0.5))
+        controller = FormationTracking(graph, reference, damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)
+    settings = SimulationSettings(duration=0.2, control_period=1e-3)
+    initial = initial_states(graph, {name: rng.uniform(-0.3, 0.3, 6) for name in graph.robot_names})
+    reference_run = simulate(controller, settings, initial)
+    assert reference_run.status == "completed"
+    assert_same(reference_run, simulate_fast(controller, settings, initial, backend="native"))
+
+
+# -- Ctrl-C inside the compiled loop ----------------------------------------------------------------------
+
+
+def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
+    # A real SIGINT from another process, sent once the compiled loop has started.
+    graph = section6_graph()
+    controller = DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+    settings = SimulationSettings(duration=600.0, control_period=1e-3, record_every=10)  # seconds of work
+    killers = []
+    make_kernel = native.kernel
+
+    def kernel_then_sigint(**arrays):
+        compiled = make_kernel(**arrays)
+        killers.append(subprocess.Popen(["sh", "-c", f"sleep 0.3; kill -INT {os.getpid()}"]))
+        return compiled
+
+    monkeypatch.setattr(native, "kernel", kernel_then_sigint)
+    result = simulate_fast(controller, settings, backend="native")
+    killers[0].wait(timeout=10)
+    assert result.status == "interrupted", result.stop_reason
+    assert 0 < result.time.size < settings.samples // 10 + 1  # it stopped before the end of the run
+    # what was kept is the run itself: the same samples as an uninterrupted run of that length
+    monkeypatch.setattr(native, "kernel", make_kernel)
+    stop = float(result.time[-1])
+    again = simulate_fast(controller, SimulationSettings(duration=stop, control_period=1e-3, record_every=10), backend="native")
+    for name in graph.robot_names:
+        np.testing.assert_array_equal(result.q[name], again.q[name])
+
+
+def test_the_compiled_loop_lets_other_threads_run(paper_graph):
+    # The GIL is released inside the loop: two runs on two threads give each its own result.
+    controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+    settings = SimulationSettings(duration=0.5, control_period=1e-3)
+    alone = simulate_fast(controller, settings, backend="native")
+    results = [None, None]
+
+    def work(slot):
+        results[slot] = simulate_fast(controller, settings, backend="native")
+
+    threads = [threading.Thread(target=work, args=(slot,)) for slot in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for result in results:
+        for name in paper_graph.robot_names:
+            np.testing.assert_array_equal(result.q[name], alone.q[name])
+
+
+# -- the Python side of the backends ----------------------------------------------------------------------
+
+
+def test_auto_prefers_native_and_the_numpy_backend_stays_available(paper_graph):
+    controller = FormationRegulation(paper_graph, [0.1, 0.2], damping=4.0, leader_stiffness=10.0)
+    assert FastFormation(controller).backend == "native"
+    assert FastFormation(controller, backend="numpy").backend == "numpy"
+    with pytest.raises(FastPathUnsupportedError, match="auto.*native.*numpy"):
+        FastFormation(controller, backend="fortran")
+
+
+def test_native_requested_without_the_extension_says_how_to_get_it(paper_graph, monkeypatch):
+    monkeypatch.setattr(native, "_native", None)
+    monkeypatch.setattr(native, "_IMPORT_ERROR", "ImportError: no module")
+    controller = FormationRegulation(paper_graph, [0.1, 0.2], damping=4.0, leader_stiffness=10.0)
+    with pytest.raises(FastPathUnsupportedError, match="not built.*compiler"):
+        FastFormation(controller, backend="native")
+    assert FastFormation(controller).backend == "numpy"  # auto falls back
+
+
+def test_kernel_checks_array_sizes():
+    compiled = native.dynamics_from_model(arm_model("planar_2dof"))
+    arguments = dict(
+        robots=[compiled, compiled], n=2, edge_i=np.array([0]), edge_j=np.array([1]), offsets=np.zeros((1, 2)),
+        edge_gains=np.zeros((1, 2, 2)), damping=np.zeros((2, 2, 2)), tracking=False, delayed=False,
+        leader_stiffness=np.eye(2), lam=np.zeros((2, 2)), beta=np.zeros(2), parent=np.zeros(1, dtype=np.int64),
+        parent_edge=np.zeros(1, dtype=np.int64), eps_parent=np.zeros(1), mu_scale=1.0, control_period=1e-3,
+        step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones((2, 2)), state_limit=-1.0,
+    )
+    native.kernel(**arguments)
+    with pytest.raises(ValueError, match="damping"):
+        native.kernel(**{**arguments, "damping": np.zeros((1, 2, 2))})
+    with pytest.raises(ValueError, match="endpoint"):
+        native.kernel(**{**arguments, "edge_j": np.array([2])})
