@@ -69,18 +69,23 @@ class ProgressBar:
         self.start_time = time.monotonic()
         self.last = -float("inf")
         self.drawn = False
+        #: s of simulated time between calls that suffice (see formation.simulation.Observer)
+        self.observe_every: float | None = None
+        self._next_sample = 0
 
     def start(self, samples: int, duration: float) -> None:
         """Called once the run is built: ``samples`` control periods over ``duration`` s."""
         self.samples = max(1, samples)
         self.duration = duration
+        self.observe_every = 20 * duration / self.samples  # it draws at most every 20th sample
         self.start_time = time.monotonic()
         # A terminal shows the bar at once; a log gets its first line after one interval.
         self.last = -float("inf") if self.terminal else self.start_time
 
     def __call__(self, k: int, t: float, states, torques) -> None:
-        if not self.samples or k == 0 or (k % 20 and k != self.samples):
+        if not self.samples or k == 0 or (k < self._next_sample and k != self.samples):
             return
+        self._next_sample = k + 20
         now = time.monotonic()
         if now - self.last < self.period and k != self.samples:
             return
@@ -171,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=("auto", "fast", "reference"),
         default="auto",
-        help="auto: the batched fast path when the team qualifies (identical robots, joint "
-        "synchronisation), else the per-robot path; reference: always the per-robot path",
+        help="auto: the fast path when the team qualifies (joint synchronisation edges; compiled "
+        "when formation._native was built, else batched NumPy for identical robots), else the "
+        "per-robot path; reference: always the per-robot path",
     )
     parser.add_argument(
         "--progress",

@@ -100,7 +100,7 @@ from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
 from .errors import FastPathUnsupportedError, SimulationSettingsError, list_choices
 from .results import SimulationResult
-from .simulation import Observer, SimulationSettings
+from .simulation import Observer, SimulationSettings, observer_stride
 
 __all__ = ["FastPathUnsupportedError", "FastFormation", "simulate_fast", "rnea_polarised", "POLARISATION"]
 
@@ -315,8 +315,9 @@ class FastFormation:
     ) -> SimulationResult:
         """Simulate like :func:`formation.simulation.simulate`.
 
-        Observers are called after each sample as there; each call builds the
-        per-robot state and torque mappings, so they cost a few µs per robot.
+        Observers are called after each sample as there, or every few samples
+        when they declare ``observe_every`` (:data:`formation.simulation.Observer`);
+        each call builds the per-robot state and torque mappings, a few µs per robot.
         """
         graph, N, n, E = self.graph, self.N, self.n, self.E
         states = dict(initial) if initial is not None else None
@@ -397,11 +398,11 @@ class FastFormation:
             record_every=settings.record_every,
         )
         samples, dt = settings.samples, settings.control_period
-        chunk = 1 if self._observers else samples + 1
-        k = 0
+        # Observers are told at samples 0, stride, 2 stride, … and the last one (see observer_stride).
+        stride = observer_stride(self._observers, dt) if self._observers else samples + 1
+        k, end = 0, 1
         try:
             while True:
-                end = min(k + chunk, samples + 1)
                 status, last = kernel.run(k, end, k > 0)
                 rec.count = kernel.count
                 if status == native.STATUS_BAD_STATE:
@@ -413,7 +414,7 @@ class FastFormation:
                     self._notify(last, last * dt, X, U)
                 if end == samples + 1:
                     return "completed", ""
-                k = end
+                k, end = end, min(end + stride, samples + 1)
         except KeyboardInterrupt:
             rec.count = kernel.count
             return "interrupted", "interrupted by the user (SIGINT)"
@@ -539,6 +540,7 @@ class FastFormation:
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
         observers = bool(self._observers)
+        stride = observer_stride(self._observers, dt)
         count = 0
         try:
             for k in range(samples + 1):
@@ -579,7 +581,7 @@ class FastFormation:
                     value += 0.5 * float(np.einsum("ij,ij->", R, KR))
                     rec.V[c] = value
                     count = rec.count = c + 1
-                if observers:
+                if observers and (k % stride == 0 or k == samples):
                     self._notify(k, k * dt, X, U)
                 if k == samples:
                     break
@@ -642,6 +644,7 @@ class FastFormation:
         limit2 = None if settings.state_limit is None else settings.state_limit ** 2
         X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
+        stride = observer_stride(self._observers, dt)
         delayed = self.delayed
         followers = N > 1
         count = 0
@@ -711,7 +714,7 @@ class FastFormation:
                     rec.U[c] = U
                     rec.R[c] = R
                     count = rec.count = c + 1
-                if observers:
+                if observers and (k % stride == 0 or k == samples):
                     self._notify(k, k * dt, X, U)
                 if k == samples:
                     break

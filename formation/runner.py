@@ -154,11 +154,13 @@ def run_scenario(
             always does.
         on_note: called with each note about the views (a robot drawn with
             primitive shapes because a mesh is missing, a replay not written, ...).
-        engine: ``"auto"`` (the batched :mod:`formation.fast` path when the
-            formation qualifies: identical robots, joint synchronisation; the
-            per-robot path otherwise), ``"fast"`` (or a FormationError) or
-            ``"reference"`` (always the per-robot path). Both give the same
-            trajectories to 1e-9 (tests/test_fast_path.py).
+        engine: ``"auto"`` (the :mod:`formation.fast` path when the formation
+            qualifies: joint synchronisation edges, the paper's controllers; it
+            runs the compiled loop of :mod:`formation.native` when that was
+            built, batched NumPy otherwise; the per-robot path for anything
+            else), ``"fast"`` (or a FormationError) or ``"reference"`` (always
+            the per-robot path). They give the same trajectories to 1e-9
+            (tests/test_fast_path.py, tests/test_native.py).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -348,6 +350,7 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "controller": {k: v for k, v in scenario.to_dict()["controller"].items() if v is not None},
             "controller_class": type(built.controller).__name__,
             "engine": result.settings.get("engine", "reference"),
+            "backend": result.settings.get("backend"),
             "robots": list(result.robot_names),
             "leader": result.leader,
             "edges": list(result.edge_names),
@@ -366,6 +369,13 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
     }
 
 
+def _engine_label(settings: dict) -> str:
+    engine = settings.get("engine", "reference")
+    if engine == "fast":
+        return {"native": "fast path, compiled", "numpy": "fast path, NumPy"}.get(settings.get("backend"), "fast path")
+    return f"{engine} path"
+
+
 def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
     """The short table ``formation-run`` prints at the end of a run."""
     window = summary["final_window"]
@@ -377,7 +387,7 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
         f"scenario   {summary['scenario']['name']}  ({summary['settings']['controller_class']})",
         f"status     {line}",
         f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples "
-        f"({summary['settings'].get('engine', 'reference')} path)",
+        f"({_engine_label(summary['settings'])})",
         f"converged  {'yes' if summary['converged'] else 'no'} "
         f"(criterion: completed, every error < {summary['convergence_tolerance']:g} over the final {window:g} s)",
         "",

@@ -93,7 +93,21 @@ class SimulationSettings:
 
 
 #: ``observer(k, t, states, torques)`` is called after each control sample.
+#:
+#: An observer may declare ``observe_every`` (seconds of simulated time): being called at
+#: least that often is enough for it (a view drawing 30 frames a second, a progress bar).
+#: :mod:`formation.fast` then calls it only every ``floor(observe_every / Δt)`` samples and at
+#: the last one, instead of building per-robot mappings at every sample; this per-robot path
+#: calls every observer at every sample.
 Observer = Callable[[int, float, Mapping[str, RobotState], Mapping[str, np.ndarray]], None]
+
+
+def observer_stride(observers: Sequence[Observer], control_period: float) -> int:
+    """Samples between observer calls that every observer accepts (1 if one wants them all)."""
+    periods = [getattr(observer, "observe_every", None) for observer in observers]
+    if not periods or any(p is None for p in periods):
+        return 1
+    return max(1, int(min(periods) / control_period + 1e-9))
 
 
 def control_step(

@@ -247,3 +247,27 @@ def test_observers_see_the_same_samples_as_on_the_per_robot_path(fast_backend):
         assert (kf, tf, nf) == (kr, tr, nr)
         np.testing.assert_allclose(qf, qr, atol=1e-12)
         np.testing.assert_allclose(uf, ur, atol=1e-9)
+
+
+def test_observers_that_declare_a_period_are_called_at_that_stride(fast_backend, paper_graph, out_of_formation):
+    controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+    settings = SimulationSettings(duration=0.105, control_period=1e-3)
+
+    class Sparse:
+        observe_every = 0.01  # s: every 10th sample is enough
+
+        def __init__(self):
+            self.calls = []
+
+        def __call__(self, k, t, states, torques):
+            self.calls.append((k, states["5"].q.copy(), torques["5"].copy()))
+
+    sparse, every = Sparse(), []
+    result = simulate_fast(controller, settings, out_of_formation, observers=[sparse], backend=fast_backend)
+    simulate_fast(controller, settings, out_of_formation, backend=fast_backend,
+                  observers=[lambda k, t, states, torques: every.append(k)])
+    assert [k for k, _, _ in sparse.calls] == list(range(0, 101, 10)) + [105]  # and the last sample
+    assert every == list(range(106))  # an observer without a period sees every sample
+    for k, q, u in sparse.calls:
+        np.testing.assert_array_equal(q, result.q["5"][k])
+        np.testing.assert_array_equal(u, result.u["5"][k])

@@ -198,6 +198,9 @@ class MeshcatStream:
             raise ValueError(f"speed must be positive (math.inf: as fast as possible), got {speed!r}")
         self.view = view
         self.fps = float(fps)
+        #: being called 4 times per frame is enough: a frame is then at most 1/(4 fps) late
+        #: (see formation.simulation.Observer)
+        self.observe_every = 0.25 / self.fps
         self.speed = float(speed)
         self.max_rate = float(max_rate)
         self.names = [r.name for r in view.scene.robots]
