@@ -33,21 +33,24 @@ def _include_dirs() -> list[str]:
     ]
 
 
-class OptionalBuildExt(build_ext):
-    """Build the extension if possible; say why not, loudly, and go on without it."""
+REQUIRED = bool(os.environ.get("FORMATION_REQUIRE_NATIVE"))  # CI: a failed build is an error
+
+
+class NativeBuildExt(build_ext):
+    """Find the headers in the build environment; without them, say so and build nothing."""
 
     def run(self) -> None:
         try:
-            for ext in self.extensions:
-                ext.include_dirs = _include_dirs() + list(ext.include_dirs)
-            super().run()
-        except (PackageNotFoundError, ImportError, OSError, Exception) as error:  # noqa: BLE001
-            if os.environ.get("FORMATION_REQUIRE_NATIVE"):
+            include_dirs = _include_dirs()
+        except (PackageNotFoundError, ImportError) as error:
+            if REQUIRED:
                 raise
-            self.warn(
-                f"formation: the compiled fast path (formation._native) was not built ({error}); "
-                "formation will use its NumPy fast path instead"
-            )
+            self.warn(f"formation: not building the compiled fast path (missing build requirement: {error})")
+            self.extensions = []
+            return
+        for ext in self.extensions:
+            ext.include_dirs = include_dirs + list(ext.include_dirs)
+        super().run()
 
 
 native = Extension(
@@ -56,7 +59,8 @@ native = Extension(
     language="c++",
     # -g0: no debug info (Pinocchio's templates make it large and slow to write)
     extra_compile_args=["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"],
-    optional=True,
+    # optional: a failed compile is reported and the install goes on (the NumPy fast path remains)
+    optional=not REQUIRED,
 )
 
-setup(ext_modules=[native], cmdclass={"build_ext": OptionalBuildExt})
+setup(ext_modules=[native], cmdclass={"build_ext": NativeBuildExt})

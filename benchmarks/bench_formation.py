@@ -6,13 +6,18 @@ tracking):
 * the paper scenario (Section VI: 5 arms, 10 s at 1 kHz, RK4 with h = Δt,
   torques saturated), and trees of 50, 500 and 5000 synchronised 2-DOF planar
   arms (fewer simulated seconds for the big ones);
-* wall time, µs per robot-step and real-time factor of ``simulate_fast``
-  (the loop, buffers and result; the controller and the graph are built beforehand);
-* the *floor*: the batched Pinocchio calls one step of the fast path makes,
-  with nothing else, timed in the same run with the same thread count
-  (tracking: one ``rneaInParallel`` over 2N columns for H q̈_r + C q̇_r + G,
-  four ``abaInParallel`` over N for RK4; regulation: one RNEA over N for G
-  and the four ABA), and each figure as a ratio to it;
+* wall time, µs per robot-step and real-time factor of ``simulate_fast`` on
+  both backends: ``native`` (the compiled loop, formation/_native.cpp) and
+  ``numpy`` (batched Pinocchio calls from NumPy); the loop, buffers and result
+  are timed, the controller and the graph are built beforehand;
+* the *floor* of the issue: the batched Pinocchio calls one step of the fast
+  path makes, with nothing else, timed in the same run with the same thread
+  count (tracking: one ``rneaInParallel`` over 2N columns for H q̈_r + C q̇_r + G,
+  four ``abaInParallel`` over N for RK4; regulation: one RNEA over N for G and
+  the four ABA), and each figure as a ratio to it;
+* the *compiled floor*: the same RNEA and ABA calls made from C++ on the
+  compiled loop's models (``_native.dynamics_floor``), i.e. what Pinocchio's
+  algorithms cost with no Python at all, and the ratio to it;
 * the reference (per-robot) path on the paper scenario (1 s of it, delayed);
 * the machine load (``os.getloadavg()``) before and after: the figures are
   only comparable on an idle machine.
@@ -31,8 +36,14 @@ import time
 import numpy as np
 import pinocchio as pin
 
+try:
+    from formation import _native
+except ImportError:  # the NumPy backend alone is then measured
+    _native = None
+
 from formation.constraints import JointSynchronization
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
+from formation import native
 from formation.fast import FastFormation
 from formation.graph import Edge, FormationGraph
 from formation.paper import PLANAR_2DOF_URDF, SECTION6_GAINS, section6_graph
@@ -91,23 +102,35 @@ def floor_seconds(model: pin.Model, count: int, steps: int, kind: str, threads: 
     return time.perf_counter() - start
 
 
-def run_fast(controller, settings, initial, threads: int):
+def compiled_floor_seconds(model: pin.Model, count: int, steps: int, kind: str) -> float:
+    """Wall time of the same RNEA and ABA calls made from C++ (no Python), or NaN without the extension."""
+    if not native.native_available():
+        return float("nan")
+    compiled = native.dynamics_from_model(model)
+    rng = np.random.default_rng(0)
+    q, v, tau = (rng.uniform(-1, 1, (count, model.nv)) for _ in range(3))
+    return _native.dynamics_floor(robots=[compiled] * count, q=q, v=v, tau=tau, steps=steps,
+                                  rnea_calls=1 if kind == "regulation" else 2, aba_calls=4)
+
+
+def run_fast(controller, settings, initial, threads: int, backend: str):
     start = time.perf_counter()
-    fast = FastFormation(controller, num_threads=threads)
+    fast = FastFormation(controller, num_threads=threads, backend=backend)
     setup = time.perf_counter() - start
     start = time.perf_counter()
     result = fast.run(settings, initial)
     return time.perf_counter() - start, setup, result
 
 
-def row(label, kind, count, settings, wall, floor, status, extra=""):
+def row(label, kind, backend, count, settings, wall, floor, compiled_floor, status, extra=""):
     steps = settings.samples  # integration steps (the sample at t = T is controlled, not integrated)
     per = wall / (count * steps) * 1e6
     floor_per = floor / (count * steps) * 1e6
+    compiled_per = compiled_floor / (count * steps) * 1e6
     rtf = settings.duration / wall
     print(
-        f"{label:<10} {kind:<11} {count:>5} {steps:>6} {wall:>9.4f} {per:>9.3f} {rtf:>9.2f} "
-        f"{floor_per:>9.3f} {per / floor_per:>6.2f}  {status}{extra}",
+        f"{label:<10} {kind:<11} {backend:<7} {count:>5} {steps:>6} {wall:>9.4f} {per:>9.3f} {rtf:>9.2f} "
+        f"{floor_per:>9.3f} {per / floor_per:>6.2f} {compiled_per:>9.3f} {per / compiled_per:>6.2f}  {status}{extra}",
         flush=True,
     )
     return per, per / floor_per
@@ -121,13 +144,16 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat-trees", type=int, default=2, help="trees: best of this many runs")
     args = parser.parse_args(argv)
     threads = args.threads
+    backends = ("native", "numpy") if native.native_available() else ("numpy",)
 
     print(f"formation benchmark: pinocchio {pin.__version__}, numpy {np.__version__}, "
           f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, {threads} thread(s) per batched call")
+    if not native.native_available():
+        print("compiled backend: not available (" + native.native_unavailable_reason() + ")")
     print("load average (1, 5, 15 min) at start: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     print()
-    header = (f"{'scenario':<10} {'controller':<11} {'N':>5} {'steps':>6} {'wall s':>9} {'us/r-step':>9} "
-              f"{'RT factor':>9} {'floor us':>9} {'ratio':>6}  status")
+    header = (f"{'scenario':<10} {'controller':<11} {'backend':<7} {'N':>5} {'steps':>6} {'wall s':>9} "
+              f"{'us/r-step':>9} {'RT factor':>9} {'floor us':>9} {'ratio':>6} {'C++ floor':>9} {'ratio':>6}  status")
     print(header)
     print("-" * len(header))
 
@@ -138,13 +164,15 @@ def main(argv=None) -> int:
     model = graph.robots[graph.leader].model
     for kind in CONTROLLERS:
         controller = make_controller(kind, graph)
-        walls = []
-        for _ in range(args.repeat):
-            wall, setup, result = run_fast(controller, paper_settings, None, threads)
-            walls.append(wall)
         floor = min(floor_seconds(model, 5, paper_settings.samples, kind, threads) for _ in range(args.repeat))
-        figures[("paper", kind)] = row("paper", kind, 5, paper_settings, min(walls), floor, result.status,
-                                       f" (best of {args.repeat})")
+        compiled = min(compiled_floor_seconds(model, 5, paper_settings.samples, kind) for _ in range(args.repeat))
+        for backend in backends:
+            walls = []
+            for _ in range(args.repeat):
+                wall, setup, result = run_fast(controller, paper_settings, None, threads, backend)
+                walls.append(wall)
+            figures[("paper", kind, backend)] = row("paper", kind, backend, 5, paper_settings, min(walls), floor,
+                                                    compiled, result.status, f" (best of {args.repeat})")
     # the reference path, 1 s of the same scenario (delayed)
     short = SimulationSettings(duration=1.0, control_period=1e-3, saturate_torques=True)
     controller = make_controller("delayed", graph)
@@ -152,9 +180,11 @@ def main(argv=None) -> int:
     reference = simulate(controller, short)
     wall_ref = time.perf_counter() - start
     floor = floor_seconds(model, 5, short.samples, "delayed", threads)
-    per_ref, _ = row("paper-ref", "delayed", 5, short, wall_ref, floor, reference.status, "  <- reference per-robot path")
+    compiled = compiled_floor_seconds(model, 5, short.samples, "delayed")
+    per_ref, _ = row("paper-ref", "delayed", "-", 5, short, wall_ref, floor, compiled, reference.status,
+                     "  <- reference per-robot path")
 
-    # -- a heterogeneous team: only the general per-robot path covers it ------------------------
+    # -- heterogeneous teams -----------------------------------------------------------------------
     from formation.scenario import build as build_scenario, load_scenario
 
     built = build_scenario(load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "ur5_pandas.yaml"))
@@ -163,9 +193,21 @@ def main(argv=None) -> int:
     result = simulate(built.controller, hetero, built.initial)
     wall_het = time.perf_counter() - start
     per_het = wall_het / (len(built.robots) * hetero.samples) * 1e6
-    print(f"{'ur5_pandas':<10} {'delayed':<11} {len(built.robots):>5} {hetero.samples:>6} {wall_het:>9.4f} "
-          f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f} {'-':>9} {'-':>6}  {result.status}"
-          "  <- general path (UR5 + 2 Pandas, task-space edges; no batched floor)")
+    print(f"{'ur5_pandas':<10} {'delayed':<11} {'-':<7} {len(built.robots):>5} {hetero.samples:>6} {wall_het:>9.4f} "
+          f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f}  <- general path only (UR5 + 2 Pandas, task-space edges)")
+    ur_team = ur_synchronised_team()
+    controller = DelayedFormationTracking(ur_team, SinusoidReference(offset=np.zeros(6), amplitude=np.full(6, 0.2),
+                                          frequency=np.full(6, 0.5)), damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)
+    for backend in ("ref",) + (("native",) if "native" in backends else ()):
+        start = time.perf_counter()
+        if backend == "ref":
+            result = simulate(controller, hetero)
+        else:
+            result = FastFormation(controller, backend=backend).run(hetero)
+        wall = time.perf_counter() - start
+        per = wall / (len(ur_team.robots) * hetero.samples) * 1e6
+        print(f"{'ur3-5-10':<10} {'delayed':<11} {backend:<7} {len(ur_team.robots):>5} {hetero.samples:>6} {wall:>9.4f} "
+              f"{per:>9.3f} {hetero.duration / wall:>9.2f}  <- UR3 + UR5 + UR10, joint synchronisation, {result.status}")
 
     # -- trees of N arms -------------------------------------------------------------------------
     for count in args.sizes:
@@ -181,39 +223,58 @@ def main(argv=None) -> int:
                                       record_every=10)
         for kind in CONTROLLERS:
             controller = make_controller(kind, graph)
-            walls, floors = [], []
+            walls = {backend: [] for backend in backends}
+            floors, compiled = [], []
             for _ in range(args.repeat_trees):  # interleaved, best of each: the load varies
-                wall, setup, result = run_fast(controller, settings, initial, threads)
-                walls.append(wall)
+                for backend in backends:
+                    wall, setup, result = run_fast(controller, settings, initial, threads, backend)
+                    walls[backend].append(wall)
                 floors.append(floor_seconds(model, count, settings.samples, kind, threads))
-            wall, floor = min(walls), min(floors)
-            figures[(count, kind)] = row("tree", kind, count, settings, wall, floor, result.status,
-                                         f" (best of {args.repeat_trees}; depth {depth}, graph built in {build:.2f} s, "
-                                         f"fast setup {setup:.3f} s)")
+                compiled.append(compiled_floor_seconds(model, count, settings.samples, kind))
+            for backend in backends:
+                figures[(count, kind, backend)] = row(
+                    "tree", kind, backend, count, settings, min(walls[backend]), min(floors), min(compiled),
+                    result.status, f" (best of {args.repeat_trees}; depth {depth}, graph built in {build:.2f} s)")
     print()
     print("load average (1, 5, 15 min) at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
 
     # -- the targets -----------------------------------------------------------------------------
     print()
-    paper_per, paper_ratio = figures[("paper", "delayed")]
+    best = backends[0]
+    paper_per, paper_ratio = figures[("paper", "delayed", best)]
     paper_floor_per = paper_per / paper_ratio
     paper_wall = paper_per * 5 * paper_settings.samples * 1e-6
     print(f"reference path, paper scenario (delayed): {per_ref:.2f} us per robot-step; "
-          f"fast path {paper_per:.2f} us ({per_ref / paper_per:.1f}x faster)")
+          f"fast path ({best}) {paper_per:.2f} us ({per_ref / paper_per:.0f}x faster)")
     print(f"target: paper scenario 10 s delayed under 0.1 s wall (<= 2 us/robot-step): "
-          f"{paper_wall:.3f} s, {paper_per:.2f} us -> {'met' if paper_wall < 0.1 else 'NOT met'} "
-          f"(the floor alone is {paper_floor_per:.2f} us/robot-step at N = 5)")
-    for count in (500, 5000):
-        if (count, "delayed") in figures:
-            ratios = ", ".join(f"{kind} {figures[(count, kind)][1]:.2f}x" for kind in CONTROLLERS)
-            worst = max(figures[(count, kind)][1] for kind in CONTROLLERS)
-            print(f"target: N = {count} within 1.5x of the floor: {ratios} -> {'met' if worst <= 1.5 else 'NOT met'}")
-    if (50, "delayed") in figures and (5000, "delayed") in figures:
-        ratios = {kind: figures[(5000, kind)][0] / figures[(50, kind)][0] for kind in CONTROLLERS}
-        text = ", ".join(f"{kind} {r:.2f}x" for kind, r in ratios.items())
-        print(f"target: cost per robot-step at 5000 within 1.5x of 50: {text} -> "
-              f"{'met' if max(ratios.values()) <= 1.5 else 'NOT met'}")
+          f"{paper_wall:.3f} s, {paper_per:.2f} us ({best}) -> {'met' if paper_wall < 0.1 else 'NOT met'} "
+          f"(the batched floor alone is {paper_floor_per:.2f} us/robot-step at N = 5)")
+    for backend in backends:
+        for count in (500, 5000):
+            if (count, "delayed", backend) in figures:
+                ratios = ", ".join(f"{kind} {figures[(count, kind, backend)][1]:.2f}x" for kind in CONTROLLERS)
+                worst = max(figures[(count, kind, backend)][1] for kind in CONTROLLERS)
+                print(f"target: N = {count} within 1.5x of the batched floor ({backend}): {ratios} -> "
+                      f"{'met' if worst <= 1.5 else 'NOT met'}")
+        if (50, "delayed", backend) in figures and (5000, "delayed", backend) in figures:
+            ratios = {kind: figures[(5000, kind, backend)][0] / figures[(50, kind, backend)][0] for kind in CONTROLLERS}
+            text = ", ".join(f"{kind} {r:.2f}x" for kind, r in ratios.items())
+            print(f"target: cost per robot-step at 5000 within 1.5x of 50 ({backend}): {text} -> "
+                  f"{'met' if max(ratios.values()) <= 1.5 else 'NOT met'}")
     return 0
+
+
+def ur_synchronised_team() -> FormationGraph:
+    """A UR5 leader and a UR3 and a UR10 follower (different models, 6 joints each)."""
+    from formation.example_robots import example_robot_by_name
+
+    robots = [
+        Robot.from_urdf("ur5", example_robot_by_name("ur5")),
+        Robot.from_urdf("ur3", example_robot_by_name("ur3"), placement(xyz=(0.8, 0.0, 0.0))),
+        Robot.from_urdf("ur10", example_robot_by_name("ur10"), placement(xyz=(0.0, 1.2, 0.0))),
+    ]
+    edges = [Edge("ur5", name, JointSynchronization(), 20.0) for name in ("ur3", "ur10")]
+    return FormationGraph(robots, edges, leader="ur5")
 
 
 if __name__ == "__main__":
