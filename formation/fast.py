@@ -1,4 +1,4 @@
-"""A fast simulation path for formations of identical robots: all robots at once, in arrays.
+"""A fast simulation path for joint-synchronised formations: all robots at once, compiled or in arrays.
 
 :func:`simulate_fast` runs the same sampled-data closed loop as
 :func:`formation.simulation.simulate` (same control laws, same zero-order hold,
@@ -12,12 +12,6 @@ What it covers, and why only that
 ---------------------------------
 The fast path is exact only where it can batch without approximation:
 
-* every robot shares one ``pin.Model`` (equal models, including gravity, i.e.
-  identical arms whose bases differ at most by a translation): the dynamics of
-  all robots are one ``pin.rneaInParallel`` / ``pin.abaInParallel`` call over a
-  :class:`pin.ModelPool`. **Heterogeneous teams use the general path**
-  (:func:`formation.simulation.simulate`); so do teams with different base
-  rotations (different gravity in the base frame).
 * every edge is a :class:`~formation.constraints.JointSynchronization`
   (``q_i − q_j − c``, any offset ``c``), so ``J_ij = I``, ``J_ji = −I`` and
   all Jacobian rates vanish. Task-space edges
@@ -27,11 +21,27 @@ The fast path is exact only where it can batch without approximation:
   :class:`~formation.control.DelayedFormationTracking` (a subclass may change
   the law, so it is refused).
 
-Anything else raises :class:`FastPathUnsupportedError` (a
-:class:`~formation.errors.FormationError`) naming what is not supported.
+Two backends run it (``backend=``; :attr:`FastFormation.backend` says which):
 
-How one control sample is computed
-----------------------------------
+* ``"native"``: the whole sample loop compiled (:mod:`formation.native`,
+  ``formation/_native.cpp``), Pinocchio's RNEA and ABA called from C++ on each
+  robot's rebuilt model. Robots need only equal joint counts (joints revolute or
+  prismatic), so **heterogeneous teams** (different arms, rotated bases) run
+  here too. Available when the extension was built at install.
+* ``"numpy"``: batched Pinocchio calls from NumPy, described below. Every robot
+  must share one ``pin.Model`` (equal models, including gravity, i.e.
+  identical arms whose bases differ at most by a translation): the dynamics of
+  all robots are one ``pin.rneaInParallel`` / ``pin.abaInParallel`` call over a
+  :class:`pin.ModelPool`.
+
+``"auto"`` (the default) takes the native backend when it is built and covers
+the robots, else NumPy. Anything neither covers raises
+:class:`FastPathUnsupportedError` (a :class:`~formation.errors.FormationError`)
+naming what is not supported; the general path
+(:func:`formation.simulation.simulate`) covers everything.
+
+How one control sample is computed (both backends; the NumPy one in arrays)
+--------------------------------------------------------------------------
 Robots are stored in the graph's breadth-first order (the leader first, each
 depth level of the tree a contiguous block). Edge terms use arrays of edge
 endpoints: ``Δf = Q[i_e] − Q[j_e] − c_e`` is two gathers, and the sums
@@ -845,14 +855,15 @@ def simulate_fast(
     num_threads: int = 1,
     backend: str = "auto",
 ) -> SimulationResult:
-    """:func:`formation.simulation.simulate` for teams of identical robots, all robots batched.
+    """:func:`formation.simulation.simulate` for joint-synchronised formations, all robots at once.
 
     Same arguments, same :class:`SimulationResult` (array names,
     shapes, status and stop reason on divergence or Ctrl-C). Only for formations
-    whose robots share one ``pin.Model`` and whose edges are joint
-    synchronisations, under :class:`FormationRegulation`, :class:`FormationTracking`
-    or :class:`DelayedFormationTracking`; heterogeneous teams and task-space
-    constraints stay on the general path.
+    whose edges are joint synchronisations, under :class:`FormationRegulation`,
+    :class:`FormationTracking` or :class:`DelayedFormationTracking`; the compiled
+    backend takes any arms with equal joint counts, the NumPy one robots that
+    share one ``pin.Model`` (see ``backend`` in :class:`FastFormation`).
+    Task-space constraints stay on the general path.
 
     Raises:
         FastPathUnsupportedError: the formation or controller is outside the fast path.

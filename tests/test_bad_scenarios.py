@@ -270,7 +270,7 @@ def test_line_numbers_point_at_the_offending_key(tmp_path, capsys):
     path.write_text("\n".join(lines) + "\n")
     assert main([str(path), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert f"edges[1].gain: expected" in err
+    assert "edges[1].gain: expected" in err
     assert f"(line {gain_lines[1]})" in err
 
 

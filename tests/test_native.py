@@ -121,19 +121,25 @@ def test_rotated_bases_run_natively_and_match_the_reference(rng):
     assert_same(simulate(controller, settings, initial), fast.run(settings, initial))
 
 
-@pytest.mark.parametrize("controller_class", [FormationRegulation, FormationTracking])
+@pytest.mark.parametrize("controller_class", [FormationRegulation, FormationTracking, DelayedFormationTracking])
 def test_different_six_joint_arms_match_the_reference(controller_class, rng):
     robots = [
         Robot.from_urdf("ur5", example_robot_by_name("ur5")),
         Robot.from_urdf("ur3", example_robot_by_name("ur3"), placement(xyz=(0.8, 0.0, 0.0))),
         Robot.from_urdf("ur10", example_robot_by_name("ur10"), placement(xyz=(0.0, 1.2, 0.0), rpy=(0.0, 0.0, 0.5))),
     ]
-    graph = synchronised_team(robots, "ur5")
-    if controller_class is FormationRegulation:
+    if controller_class is FormationRegulation:  # a cycle, with an offset on one edge
+        edges = [
+            Edge("ur5", "ur3", JointSynchronization(), 20.0),
+            Edge("ur3", "ur10", JointSynchronization(0.1), 15.0),
+            Edge("ur10", "ur5", JointSynchronization(), 10.0),
+        ]
+        graph = FormationGraph(robots, edges, leader="ur5")
         controller = FormationRegulation(graph, np.full(6, 0.2), damping=1.0, leader_stiffness=20.0)
     else:
+        graph = synchronised_team(robots, "ur5")
         reference = SinusoidReference(offset=np.zeros(6), amplitude=np.full(6, 0.2), frequency=np.full(6, 0.5))
-        controller = FormationTracking(graph, reference, damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)
+        controller = controller_class(graph, reference, damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)
     settings = SimulationSettings(duration=0.2, control_period=1e-3)
     initial = initial_states(graph, {name: rng.uniform(-0.3, 0.3, 6) for name in graph.robot_names})
     reference_run = simulate(controller, settings, initial)
