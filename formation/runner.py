@@ -372,7 +372,13 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
 def _engine_label(settings: dict) -> str:
     engine = settings.get("engine", "reference")
     if engine == "fast":
-        return {"native": "fast path, compiled", "numpy": "fast path, NumPy"}.get(settings.get("backend"), "fast path")
+        backend = settings.get("backend")
+        if backend == "numpy":
+            from .native import native_available
+
+            if not native_available():  # say why, once per run: pip hides the build's warning
+                return "fast path, NumPy: the compiled loop was not built, see the README's Speed section"
+        return {"native": "fast path, compiled", "numpy": "fast path, NumPy"}.get(backend, "fast path")
     return f"{engine} path"
 
 
