@@ -158,6 +158,13 @@ class Dynamics {
     data_ = std::make_unique<ArmData>(model_);
   }
 
+  // A copy with its own Data: each Kernel clones the models it uses, so that kernels may
+  // run at the same time on different threads (the GIL is released while they run).
+  Dynamics(const Dynamics &other)
+      : model_(other.model_), data_(std::make_unique<ArmData>(other.model_)), sign_(other.sign_), qs_(other.qs_),
+        vs_(other.vs_), as_(other.as_), out_(other.out_), flipped_(other.flipped_) {}
+  Dynamics &operator=(const Dynamics &) = delete;
+
   int nv() const { return model_.nv; }
   int nq() const { return model_.nq; }
 
@@ -204,7 +211,7 @@ class Kernel {
          const Array &leader_stiffness, const Array &lam, const Array &beta, const IndexArray &parent,
          const IndexArray &parent_edge, const Array &eps_parent, double mu_scale, double control_period, double step,
          int substeps, bool rk4, bool saturate, const Array &effort_limit, double state_limit)
-      : robots_(std::move(robots)), N_(static_cast<int>(robots_.size())), n_(n), E_(static_cast<int>(edge_i.size())),
+      : robots_(clone(robots)), N_(static_cast<int>(robots_.size())), n_(n), E_(static_cast<int>(edge_i.size())),
         tracking_(tracking), delayed_(delayed), mu_scale_(mu_scale), dt_(control_period), h_(step),
         substeps_(substeps), rk4_(rk4), saturate_(saturate), state_limit_(state_limit) {
     for (const auto &robot : robots_)
@@ -308,6 +315,24 @@ class Kernel {
   long count() const { return count_; }
 
  private:
+  // This kernel's own copies of the models (robots that shared one still share one copy).
+  static std::vector<std::shared_ptr<Dynamics>> clone(const std::vector<std::shared_ptr<Dynamics>> &robots) {
+    std::vector<std::shared_ptr<Dynamics>> copies;
+    std::vector<std::pair<const Dynamics *, std::shared_ptr<Dynamics>>> made;
+    for (const auto &robot : robots) {
+      if (!robot) throw std::invalid_argument("robots: None is not a model");
+      std::shared_ptr<Dynamics> copy;
+      for (const auto &[original, existing] : made)
+        if (original == robot.get()) copy = existing;
+      if (!copy) {
+        copy = std::make_shared<Dynamics>(*robot);
+        made.emplace_back(robot.get(), copy);
+      }
+      copies.push_back(copy);
+    }
+    return copies;
+  }
+
   MapV q(int i) { return MapV(X_ + i * n_, n_); }
   MapV v(int i) { return MapV(X_ + N_ * n_ + i * n_, n_); }
   MapV u(int i) { return MapV(U_ + i * n_, n_); }

@@ -177,14 +177,16 @@ def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
 
 
 def test_the_compiled_loop_lets_other_threads_run(paper_graph):
-    # The GIL is released inside the loop: two runs on two threads give each its own result.
+    # The GIL is released inside the loop: two runs of one FastFormation on two threads give
+    # each the result of a run alone (each run's kernel has its own copies of the models).
     controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
-    settings = SimulationSettings(duration=0.5, control_period=1e-3)
-    alone = simulate_fast(controller, settings, backend="native")
+    settings = SimulationSettings(duration=2.0, control_period=1e-3)
+    fast = FastFormation(controller, backend="native")
+    alone = fast.run(settings)
     results = [None, None]
 
     def work(slot):
-        results[slot] = simulate_fast(controller, settings, backend="native")
+        results[slot] = fast.run(settings)
 
     threads = [threading.Thread(target=work, args=(slot,)) for slot in (0, 1)]
     for thread in threads:
