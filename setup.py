@@ -33,7 +33,8 @@ def _include_dirs() -> list[str]:
     ]
 
 
-REQUIRED = bool(os.environ.get("FORMATION_REQUIRE_NATIVE"))  # CI: a failed build is an error
+# CI sets FORMATION_REQUIRE_NATIVE=1: a failed build is then an error
+REQUIRED = os.environ.get("FORMATION_REQUIRE_NATIVE", "").strip().lower() in ("1", "true", "yes", "on")
 
 
 class NativeBuildExt(build_ext):

@@ -407,8 +407,10 @@ class Kernel {
     previous_.swap(message_);
   }
 
-  // Saturate at the effort limits (if asked), then check every torque is finite.
+  // Saturate every robot's torques at the effort limits (if asked), then check they are
+  // all finite: Python then names the robot from the saturated torques, as the other paths.
   bool hold() {
+    bool finite = true;
     for (int i = 0; i < N_; ++i) {
       auto ui = u(i);
       if (saturate_)  // comparisons keep NaN (as NumPy's minimum/maximum), so it is caught below
@@ -416,9 +418,9 @@ class Kernel {
           const double lim = limit_[i][c];
           if (ui[c] > lim) ui[c] = lim; else if (ui[c] < -lim) ui[c] = -lim;
         }
-      if (!ui.allFinite()) return false;
+      finite = finite && ui.allFinite();
     }
-    return true;
+    return finite;
   }
 
   bool state_ok() {

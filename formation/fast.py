@@ -358,8 +358,8 @@ class FastFormation:
             loop = self._loop_native
         else:
             loop = self._loop_tracking if self.tracking else self._loop_regulation
-        self._observers = tuple(observers)
-        status, reason = loop(settings, X, ref_p, ref_v, ref_a, rec)
+        # (the observers travel as an argument: one FastFormation may run on several threads)
+        status, reason = loop(settings, X, ref_p, ref_v, ref_a, rec, tuple(observers))
         return self._result(settings, status, reason, times, ref_p, ref_v, rec)
 
     def _native_kernel(self, settings: SimulationSettings):
@@ -393,7 +393,7 @@ class FastFormation:
             state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
         )
 
-    def _loop_native(self, settings, X, ref_p, ref_v, ref_a, rec) -> tuple[str, str]:
+    def _loop_native(self, settings, X, ref_p, ref_v, ref_a, rec, observers) -> tuple[str, str]:
         """The sample loop in C++: whole, or one sample per call when observers must be told."""
         N, n, E = self.N, self.n, self.E
         kernel = self._native_kernel(settings)
@@ -409,19 +409,20 @@ class FastFormation:
         )
         samples, dt = settings.samples, settings.control_period
         # Observers are told at samples 0, stride, 2 stride, … and the last one (see observer_stride).
-        stride = observer_stride(self._observers, dt) if self._observers else samples + 1
+        stride = observer_stride(observers, dt) if observers else samples + 1
         k, end = 0, 1
         try:
             while True:
                 status, last = kernel.run(k, end, k > 0)
                 rec.count = kernel.count
-                if status == native.STATUS_BAD_STATE:
-                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {last * dt:.6g} s"
+                if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
+                    t = (last - 1) * dt + dt
+                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {t:.6g} s"
                 if status == native.STATUS_BAD_TORQUE:
                     robot = self._first_bad_torque(U)
                     return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
-                if self._observers:
-                    self._notify(last, last * dt, X, U)
+                if observers:
+                    self._notify(observers, last, last * dt, X, U)
                 if end == samples + 1:
                     return "completed", ""
                 k, end = end, min(end + stride, samples + 1)
@@ -520,7 +521,7 @@ class FastFormation:
         W = np.empty((quantities, E, 2, n))
         return scatter, W, W.reshape(-1), quantities * N * n
 
-    def _loop_regulation(self, settings, X_init, ref_p, ref_v, ref_a, rec) -> tuple[str, str]:
+    def _loop_regulation(self, settings, X_init, ref_p, ref_v, ref_a, rec, observer_list) -> tuple[str, str]:
         N, n, E = self.N, self.n, self.E
         nt, pool, rnea = self.num_threads, self.pool, pin.rneaInParallel
         sub, mul, neg, dot, bincount = np.subtract, np.multiply, np.negative, np.dot, np.bincount
@@ -549,8 +550,8 @@ class FastFormation:
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
-        observers = bool(self._observers)
-        stride = observer_stride(self._observers, dt)
+        observers = bool(observer_list)
+        stride = observer_stride(observer_list, dt)
         count = 0
         try:
             for k in range(samples + 1):
@@ -592,7 +593,7 @@ class FastFormation:
                     rec.V[c] = value
                     count = rec.count = c + 1
                 if observers and (k % stride == 0 or k == samples):
-                    self._notify(k, k * dt, X, U)
+                    self._notify(observer_list, k, k * dt, X, U)
                 if k == samples:
                     break
                 plant()
@@ -603,7 +604,7 @@ class FastFormation:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
 
-    def _loop_tracking(self, settings, X_init, ref_p, ref_v, ref_a, rec) -> tuple[str, str]:
+    def _loop_tracking(self, settings, X_init, ref_p, ref_v, ref_a, rec, observer_list) -> tuple[str, str]:
         N, n, E = self.N, self.n, self.E
         nt, pool, rnea = self.num_threads, self.pool, pin.rneaInParallel
         add, sub, mul, neg, dot, bincount = np.add, np.subtract, np.multiply, np.negative, np.dot, np.bincount
@@ -642,7 +643,7 @@ class FastFormation:
         Tb0, Tb1 = Tb[0], Tb[1]
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
-        observers = bool(self._observers)
+        observers = bool(observer_list)
         c12 = np.array([c1, c2])
         inv_c1 = 1.0 / c1
         Bs = np.empty((N, n))
@@ -654,7 +655,7 @@ class FastFormation:
         limit2 = None if settings.state_limit is None else settings.state_limit ** 2
         X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
-        stride = observer_stride(self._observers, dt)
+        stride = observer_stride(observer_list, dt)
         delayed = self.delayed
         followers = N > 1
         count = 0
@@ -725,7 +726,7 @@ class FastFormation:
                     rec.R[c] = R
                     count = rec.count = c + 1
                 if observers and (k % stride == 0 or k == samples):
-                    self._notify(k, k * dt, X, U)
+                    self._notify(observer_list, k, k * dt, X, U)
                 if k == samples:
                     break
                 plant()
@@ -736,13 +737,13 @@ class FastFormation:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
 
-    def _notify(self, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
+    def _notify(self, observers, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
         """Call the observers with per-robot mappings, as the per-robot path does."""
         index = self.index
         names = self.graph.robot_names
         states = {name: RobotState(X[0, index[name]].copy(), X[1, index[name]].copy()) for name in names}
         torques = {name: U[index[name]].copy() for name in names}
-        for observer in self._observers:
+        for observer in observers:
             observer(k, t, states, torques)
 
     def _torque_hold(self, settings: SimulationSettings, small: bool):

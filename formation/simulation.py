@@ -105,9 +105,9 @@ Observer = Callable[[int, float, Mapping[str, RobotState], Mapping[str, np.ndarr
 def observer_stride(observers: Sequence[Observer], control_period: float) -> int:
     """Samples between observer calls that every observer accepts (1 if one wants them all)."""
     periods = [getattr(observer, "observe_every", None) for observer in observers]
-    if not periods or any(p is None for p in periods):
+    if not periods or any(p is None or not p > 0 for p in periods):  # None, NaN, ≤ 0: every sample
         return 1
-    return max(1, int(min(periods) / control_period + 1e-9))
+    return max(1, int(min(min(periods), 1e12 * control_period) / control_period + 1e-9))  # inf: the last only
 
 
 def control_step(

@@ -14,7 +14,7 @@ from formation.graph import Edge, FormationGraph
 from formation.paper import PLANAR_2DOF_URDF, planar_arms
 from formation.reference import SinusoidReference, WaypointReference
 from formation.robot import Robot, placement
-from formation.simulation import SimulationSettings, initial_states, simulate
+from formation.simulation import RobotState, SimulationSettings, initial_states, simulate
 
 TOL = 1e-9
 
@@ -271,3 +271,26 @@ def test_observers_that_declare_a_period_are_called_at_that_stride(fast_backend,
     for k, q, u in sparse.calls:
         np.testing.assert_array_equal(q, result.q["5"][k])
         np.testing.assert_array_equal(u, result.u["5"][k])
+
+
+@pytest.mark.parametrize("saturate", [False, True])
+def test_a_non_finite_torque_stops_like_the_reference(saturate, fast_backend):
+    # Robot 2 starts at q = inf: its torque is NaN, its neighbours' are ±inf (finite once
+    # saturated). Every path must stop at once and name the same robot.
+    robots = [Robot.from_urdf(str(k), PLANAR_2DOF_URDF, placement(xyz=(0.0, 0.5 * k, 0.0))) for k in range(1, 4)]
+    graph = FormationGraph(robots, [Edge("1", "2", JointSynchronization(), 20.0), Edge("3", "2", JointSynchronization(), 20.0)], "3")
+    controller = FormationRegulation(graph, [0.5, 0.0], damping=4.0, leader_stiffness=30.0)
+    initial = dict(initial_states(graph))
+    initial["2"] = RobotState(np.array([np.inf, 0.0]), np.zeros(2))
+    settings = SimulationSettings(duration=0.01, control_period=1e-3, saturate_torques=saturate)
+    reference = simulate(controller, settings, initial)
+    assert reference.status == "diverged" and "non-finite torque" in reference.stop_reason
+    fast = simulate_fast(controller, settings, initial, backend=fast_backend)
+    if fast_backend == "numpy" and saturate:
+        # Known difference: the NumPy backend multiplies diagonal gains elementwise (K Δf = 20·inf = inf,
+        # saturated to a finite torque) where the others' matrix product gives 0·inf = NaN in the other
+        # row, so it may name another robot. It stops at the same sample.
+        assert fast.status == reference.status and fast.time.size == reference.time.size
+        assert fast.stop_reason.split(" at ")[1] == reference.stop_reason.split(" at ")[1]
+    else:
+        assert (fast.status, fast.stop_reason) == (reference.status, reference.stop_reason)

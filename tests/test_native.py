@@ -10,6 +10,7 @@ inside the compiled loop.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import threading
 
@@ -176,17 +177,59 @@ def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
         np.testing.assert_array_equal(result.q[name], again.q[name])
 
 
-def test_the_compiled_loop_lets_other_threads_run(paper_graph):
-    # The GIL is released inside the loop: two runs of one FastFormation on two threads give
-    # each the result of a run alone (each run's kernel has its own copies of the models).
+def test_the_compiled_loop_releases_the_gil(monkeypatch):
+    # A thread that needs the interpreter sends SIGINT once the compiled loop has begun. If the
+    # loop held the GIL, the thread could only do so after the loop ended: the run would have
+    # computed every sample. With the GIL released it stops early.
+    graph = section6_graph()
+    controller = DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+    settings = SimulationSettings(duration=600.0, control_period=1e-3, record_every=100)  # seconds of work
+    entered = threading.Event()
+    make_kernel = native.kernel
+
+    class Watched:  # the kernel, telling the thread when run() is called
+        def __init__(self, compiled):
+            self.compiled = compiled
+
+        def start(self, **arrays):
+            return self.compiled.start(**arrays)
+
+        def run(self, *args):
+            entered.set()
+            return self.compiled.run(*args)
+
+        @property
+        def count(self):
+            return self.compiled.count
+
+    monkeypatch.setattr(native, "kernel", lambda **arrays: Watched(make_kernel(**arrays)))
+    thread = threading.Thread(target=lambda: entered.wait(30) and os.kill(os.getpid(), signal.SIGINT))
+    thread.start()
+    result = simulate_fast(controller, settings, backend="native")
+    thread.join()
+    assert result.status == "interrupted"
+    assert result.time.size < settings.samples // 100 + 1
+
+
+def test_one_fast_formation_runs_on_two_threads_at_once(paper_graph):
+    # Each run's kernel has its own copies of the models, and each run its own observers.
     controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=2.0, control_period=1e-3)
     fast = FastFormation(controller, backend="native")
     alone = fast.run(settings)
-    results = [None, None]
+    results, seen = [None, None], [[], []]
+
+    class Seen:
+        observe_every = 0.5
+
+        def __init__(self, log):
+            self.log = log
+
+        def __call__(self, k, t, states, torques):
+            self.log.append((k, states["4"].q.copy()))
 
     def work(slot):
-        results[slot] = fast.run(settings)
+        results[slot] = fast.run(settings, observers=[Seen(seen[slot])] if slot == 0 else [])
 
     threads = [threading.Thread(target=work, args=(slot,)) for slot in (0, 1)]
     for thread in threads:
@@ -196,6 +239,9 @@ def test_the_compiled_loop_lets_other_threads_run(paper_graph):
     for result in results:
         for name in paper_graph.robot_names:
             np.testing.assert_array_equal(result.q[name], alone.q[name])
+    assert [k for k, _ in seen[0]] == [0, 500, 1000, 1500, 2000] and seen[1] == []
+    for k, q in seen[0]:
+        np.testing.assert_array_equal(q, alone.q["4"][k])
 
 
 # -- the Python side of the backends ----------------------------------------------------------------------
