@@ -294,3 +294,21 @@ def test_a_non_finite_torque_stops_like_the_reference(saturate, fast_backend):
         assert fast.stop_reason.split(" at ")[1] == reference.stop_reason.split(" at ")[1]
     else:
         assert (fast.status, fast.stop_reason) == (reference.status, reference.stop_reason)
+
+
+def test_observer_stride_reads_observe_every():
+    from formation.simulation import observer_stride
+
+    def with_period(period):
+        observer = lambda k, t, states, torques: None  # noqa: E731
+        observer.observe_every = period
+        return observer
+
+    plain = lambda k, t, states, torques: None  # noqa: E731
+    assert observer_stride([with_period(0.02)], 1e-3) == 20
+    assert observer_stride([with_period(0.02), with_period(0.005)], 1e-3) == 5  # the most demanding wins
+    assert observer_stride([with_period(0.02), plain], 1e-3) == 1  # one that wants every sample
+    assert observer_stride([with_period(float("nan"))], 1e-3) == 1
+    assert observer_stride([with_period(0.0)], 1e-3) == 1
+    assert observer_stride([with_period(1e-4)], 1e-3) == 1
+    assert observer_stride([with_period(float("inf"))], 1e-3) >= 10**12  # only the last sample
