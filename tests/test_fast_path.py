@@ -273,6 +273,7 @@ def test_observers_that_declare_a_period_are_called_at_that_stride(fast_backend,
         np.testing.assert_array_equal(u, result.u["5"][k])
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf − inf, on purpose
 @pytest.mark.parametrize("saturate", [False, True])
 def test_a_non_finite_torque_stops_like_the_reference(saturate, fast_backend):
     # Robot 2 starts at q = inf: its torque is NaN, its neighbours' are ±inf (finite once
