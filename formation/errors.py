@@ -11,7 +11,16 @@ from collections.abc import Iterable
 
 
 class FormationError(Exception):
-    """Base class of every error raised by :mod:`formation` for bad input."""
+    """Base class of every error raised by :mod:`formation` for bad input.
+
+    Attributes:
+        edge_index: for an error about one edge of a :class:`~formation.graph.FormationGraph`,
+            that edge's index in the list it was given (``None`` otherwise), so that callers
+            such as the scenario loader can point at the item (``edges[2]``) without reading
+            the message.
+    """
+
+    edge_index: int | None = None
 
 
 class RobotModelError(FormationError):

@@ -107,26 +107,11 @@ class FormationGraph:
         normalised: list[Edge] = []
         seen: dict[frozenset[str], str] = {}
         for index, edge in enumerate(edges):
-            where = f"edge {index} ({edge.i!r}, {edge.j!r})"
-            robot_i = self.robots[self._known(edge.i, where)]
-            robot_j = self.robots[self._known(edge.j, where)]
-            if edge.i == edge.j:
-                raise DuplicateEdgeError(f"{where} joins robot {edge.i!r} to itself")
-            pair = frozenset((edge.i, edge.j))
-            if pair in seen:
-                raise DuplicateEdgeError(
-                    f"{where} joins the same robots as edge {seen[pair]}; one edge per pair"
-                )
-            seen[pair] = f"{len(normalised)} ({edge.i!r}, {edge.j!r})"
-            if not isinstance(edge.constraint, Constraint):
-                raise ConstraintDimensionError(
-                    f"{where}: constraint must be a formation.constraints.Constraint, "
-                    f"got {type(edge.constraint).__name__}"
-                )
-            edge.constraint.check(robot_i, robot_j)
-            m = edge.constraint.dimension(robot_i, robot_j)
-            gain = gain_matrix(edge.gain, m, f"{where} gain")
-            normalised.append(replace(edge, gain=gain))
+            try:
+                normalised.append(self._checked_edge(index, edge, normalised, seen))
+            except FormationError as error:
+                error.edge_index = index  # the item at fault, for callers that map it (scenario files)
+                raise
         self.edges: tuple[Edge, ...] = tuple(normalised)
 
         incident: dict[str, list[Incidence]] = {name: [] for name in self.robot_names}
@@ -143,6 +128,26 @@ class FormationGraph:
                 f"{self.leader!r} by any chain of edges"
             )
         self.is_tree = len(self.edges) == len(self.robot_names) - 1
+
+    def _checked_edge(self, index: int, edge: Edge, normalised: list[Edge], seen: dict[frozenset[str], str]) -> Edge:
+        """``edge`` with its gain normalised, after the checks of one edge (``seen``: pairs so far)."""
+        where = f"edge {index} ({edge.i!r}, {edge.j!r})"
+        robot_i = self.robots[self._known(edge.i, where)]
+        robot_j = self.robots[self._known(edge.j, where)]
+        if edge.i == edge.j:
+            raise DuplicateEdgeError(f"{where} joins robot {edge.i!r} to itself")
+        pair = frozenset((edge.i, edge.j))
+        if pair in seen:
+            raise DuplicateEdgeError(f"{where} joins the same robots as edge {seen[pair]}; one edge per pair")
+        seen[pair] = f"{len(normalised)} ({edge.i!r}, {edge.j!r})"
+        if not isinstance(edge.constraint, Constraint):
+            raise ConstraintDimensionError(
+                f"{where}: constraint must be a formation.constraints.Constraint, "
+                f"got {type(edge.constraint).__name__}"
+            )
+        edge.constraint.check(robot_i, robot_j)
+        m = edge.constraint.dimension(robot_i, robot_j)
+        return replace(edge, gain=gain_matrix(edge.gain, m, f"{where} gain"))
 
     def _known(self, name: str, where: str) -> str:
         if name not in self.robots:

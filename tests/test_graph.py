@@ -93,6 +93,28 @@ def test_bad_graph(arms, build, error, words):
         assert word in str(caught.value)
 
 
+@pytest.mark.parametrize(
+    "edges, index",
+    [
+        ([Edge("1", "2", SYNC), Edge("2", "1", SYNC)], 1),  # duplicate
+        ([Edge("1", "2", SYNC), Edge("2", "3", SYNC), Edge("3", "3", SYNC)], 2),  # self-loop
+        ([Edge("1", "9", SYNC)], 0),  # unknown robot
+        ([Edge("1", "2", SYNC), Edge("2", "3", JointSynchronization([0.1, 0.2, 0.3]))], 1),  # constraint size
+        ([Edge("1", "2", SYNC), Edge("2", "3", SYNC), Edge("3", "4", SYNC, -5.0)], 2),  # gain
+    ],
+)
+def test_an_edge_error_carries_the_edge_index(arms, edges, index):
+    with pytest.raises(FormationError) as caught:
+        FormationGraph(arms, edges, "1")
+    assert caught.value.edge_index == index
+
+
+def test_errors_not_about_one_edge_have_no_edge_index(arms):
+    with pytest.raises(DisconnectedGraphError) as caught:
+        FormationGraph(arms, [Edge("1", "2", SYNC), Edge("3", "4", SYNC)], "1")
+    assert caught.value.edge_index is None
+
+
 def test_wrong_constraint_dimension_between_different_robots():
     ur5 = Robot.from_urdf("ur5", example_robot_urdf("ur_description/urdf/ur5_robot.urdf"))
     arm = planar_arms(1)[0]

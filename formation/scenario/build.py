@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -62,9 +61,6 @@ class BuiltScenario:
             elif spec.constraint.kind == "frame_pose":
                 labels[edge.name] = ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
         return labels
-
-
-_EDGE_INDEX = re.compile(r"\bedge (\d+) \(")
 
 
 def build(scenario: Scenario) -> BuiltScenario:
@@ -132,8 +128,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         edges.append(Edge(spec.i, spec.j, constraint, spec.gain))
 
     def graph_error_path(error: FormationError) -> str:
-        match = _EDGE_INDEX.search(str(error))
-        return f"edges[{match.group(1)}]" if match else "edges"
+        return "edges" if error.edge_index is None else f"edges[{error.edge_index}]"
 
     try:
         graph = FormationGraph(robots, edges, scenario.leader)
