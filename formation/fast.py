@@ -545,14 +545,10 @@ class FastFormation:
         GT = G.T
         HvG = np.empty((N, n))
         e1 = np.empty(n)
-        limit2 = None if settings.state_limit is None else settings.state_limit ** 2
-        X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
-        observers = bool(observer_list)
-        stride = observer_stride(observer_list, dt)
-        count = 0
+        after_sample = self._after_sample(settings, plant, X, U, observer_list)
         try:
             for k in range(samples + 1):
                 Q_take(ei, 0, QA, "wrap")
@@ -580,26 +576,17 @@ class FastFormation:
                 if problem:
                     return "diverged", problem
                 if k % every == 0:
-                    c = count
-                    rec.k[c] = k
-                    rec.X[c] = X
-                    rec.U[c] = U
-                    rec.R[c] = R
                     rnea(nt, pool, QT, zT, VT, HvG.T)  # H q̇ + G
                     sub(HvG, G, HvG)
                     error = Q[0] - ref_p[k]
                     value = 0.5 * float(error @ A_L @ error) + 0.5 * float(np.einsum("ij,ij->", V, HvG))
                     value += 0.5 * float(np.einsum("ij,ij->", R, KR))
-                    rec.V[c] = value
-                    count = rec.count = c + 1
-                if observers and (k % stride == 0 or k == samples):
-                    self._notify(observer_list, k, k * dt, X, U)
-                if k == samples:
+                    rec.append(k, X, U, R, value)
+                problem = after_sample(k)
+                if problem is not None:
+                    if problem:
+                        return "diverged", problem
                     break
-                plant()
-                problem = self._check_state(X, X_flat, limit2, settings.state_limit)
-                if problem:
-                    return "diverged", f"{problem} at t = {k * dt + dt:.6g} s"
         except KeyboardInterrupt:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
@@ -643,7 +630,6 @@ class FastFormation:
         Tb0, Tb1 = Tb[0], Tb[1]
         small = 2 * N * n <= _BLAS_MAX
         hold = self._torque_hold(settings, small)
-        observers = bool(observer_list)
         c12 = np.array([c1, c2])
         inv_c1 = 1.0 / c1
         Bs = np.empty((N, n))
@@ -652,13 +638,10 @@ class FastFormation:
         ref_pv = np.ascontiguousarray(np.stack([ref_p, ref_v], axis=1))  # (K, 2, n)
         ref_va = np.ascontiguousarray(np.stack([ref_v, ref_a], axis=1))
         lamT = np.ascontiguousarray(self.lam.T)
-        limit2 = None if settings.state_limit is None else settings.state_limit ** 2
-        X_flat = X.reshape(-1)
         samples, every, dt = settings.samples, settings.record_every, settings.control_period
-        stride = observer_stride(observer_list, dt)
+        after_sample = self._after_sample(settings, plant, X, U, observer_list)
         delayed = self.delayed
         followers = N > 1
-        count = 0
         try:
             for k in range(samples + 1):
                 # Edge terms Δf_e, ḟ_e, K_e Δf_e and their oriented sums at every robot.
@@ -719,23 +702,36 @@ class FastFormation:
                 if problem:
                     return "diverged", problem
                 if k % every == 0:
-                    c = count
-                    rec.k[c] = k
-                    rec.X[c] = X
-                    rec.U[c] = U
-                    rec.R[c] = R
-                    count = rec.count = c + 1
-                if observers and (k % stride == 0 or k == samples):
-                    self._notify(observer_list, k, k * dt, X, U)
-                if k == samples:
+                    rec.append(k, X, U, R)
+                problem = after_sample(k)
+                if problem is not None:
+                    if problem:
+                        return "diverged", problem
                     break
-                plant()
-                problem = self._check_state(X, X_flat, limit2, settings.state_limit)
-                if problem:
-                    return "diverged", f"{problem} at t = {k * dt + dt:.6g} s"
         except KeyboardInterrupt:
             return "interrupted", "interrupted by the user (SIGINT)"
         return "completed", ""
+
+    def _after_sample(self, settings: SimulationSettings, plant, X: np.ndarray, U: np.ndarray, observers):
+        """``after(k)``, what the NumPy loops do once sample k is held and recorded: tell the
+        observers, then integrate to k + 1. Returns None to go on, "" after the last sample,
+        or why the run diverged."""
+        samples, dt = settings.samples, settings.control_period
+        stride = observer_stride(observers, dt)
+        X_flat = X.reshape(-1)
+        limit = settings.state_limit
+        limit2 = None if limit is None else limit ** 2
+
+        def after(k: int) -> str | None:
+            if observers and (k % stride == 0 or k == samples):
+                self._notify(observers, k, k * dt, X, U)
+            if k == samples:
+                return ""
+            plant()
+            problem = self._check_state(X, X_flat, limit2, limit)
+            return f"{problem} at t = {k * dt + dt:.6g} s" if problem else None
+
+        return after
 
     def _notify(self, observers, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
         """Call the observers with per-robot mappings, as the per-robot path does."""
@@ -845,6 +841,16 @@ class _Records:
     R: np.ndarray
     V: np.ndarray | None
     count: int = 0
+
+    def append(self, k: int, X: np.ndarray, U: np.ndarray, R: np.ndarray, lyapunov: float | None = None) -> None:
+        c = self.count
+        self.k[c] = k
+        self.X[c] = X
+        self.U[c] = U
+        self.R[c] = R
+        if self.V is not None:
+            self.V[c] = lyapunov
+        self.count = c + 1
 
 
 def simulate_fast(
