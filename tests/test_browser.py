@@ -37,6 +37,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from sockets import listening_sockets, port_is_listening
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -157,18 +159,6 @@ class Process:
 
 def url_port(url: str) -> int:
     return int(url.rsplit(":", 1)[1].split("/")[0])
-
-
-def listening_sockets(pid: int) -> list[tuple[str, int]]:
-    return [
-        (c.laddr.ip, c.laddr.port)
-        for c in psutil.Process(pid).net_connections(kind="inet")
-        if c.status == psutil.CONN_LISTEN
-    ]
-
-
-def port_is_listening(port: int) -> bool:
-    return any(c.laddr.port == port and c.status == psutil.CONN_LISTEN for c in psutil.net_connections(kind="inet"))
 
 
 # The scene as the browser holds it, in the simulation's world frame (meshcat's z-up).

@@ -22,23 +22,12 @@ from formation.example_robots import example_robot_package_dirs, example_robot_u
 from formation.robot import Robot
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
+from sockets import listening_sockets, port_is_listening
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
 COMMAND = [sys.executable, "-m", "formation.cli"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
-
-
-def listening(pid: int) -> list[tuple[str, int]]:
-    return [
-        (c.laddr.ip, c.laddr.port)
-        for c in psutil.Process(pid).net_connections(kind="inet")
-        if c.status == psutil.CONN_LISTEN
-    ]
-
-
-def port_is_listening(port: int) -> bool:
-    return any(c.laddr.port == port and c.status == psutil.CONN_LISTEN for c in psutil.net_connections(kind="inet"))
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +51,7 @@ def test_server_listens_on_127_0_0_1_only():
     from formation.viz.server import MeshcatServer
 
     with MeshcatServer() as server:
-        sockets = listening(server.pid)
+        sockets = listening_sockets(server.pid)
         web_port = int(server.web_url.rsplit(":", 1)[1].split("/")[0])
         zmq_port = int(server.zmq_url.rsplit(":", 1)[1])
         assert sorted(port for _, port in sockets) == sorted([web_port, zmq_port])
