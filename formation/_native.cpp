@@ -24,6 +24,11 @@
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+
+#include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 
 #include <pybind11/eigen.h>
 #include <pybind11/numpy.h>
@@ -34,6 +39,9 @@
 #include <cmath>
 #include <memory>
 #include <stdexcept>
+#include <algorithm>
+#include <array>
+#include <tuple>
 #include <utility>
 #include <string>
 #include <vector>
@@ -155,6 +163,8 @@ class Dynamics {
     sign_ = CMapV(data_of(signs, model_.nv, "signs (nv,)"), model_.nv);
     flipped_ = (sign_.array() != 1.0).any();
     for (Vec *w : {&qs_, &vs_, &as_, &out_}) w->setZero(model_.nv);
+    J6_.setZero(6, model_.nv);
+    dJ6_.setZero(6, model_.nv);
     data_ = std::make_unique<ArmData>(model_);
   }
 
@@ -162,11 +172,44 @@ class Dynamics {
   // run at the same time on different threads (the GIL is released while they run).
   Dynamics(const Dynamics &other)
       : model_(other.model_), data_(std::make_unique<ArmData>(other.model_)), sign_(other.sign_), qs_(other.qs_),
-        vs_(other.vs_), as_(other.as_), out_(other.out_), flipped_(other.flipped_) {}
+        vs_(other.vs_), as_(other.as_), out_(other.out_), J6_(other.J6_), dJ6_(other.dJ6_), flipped_(other.flipped_) {}
   Dynamics &operator=(const Dynamics &) = delete;
 
   int nv() const { return model_.nv; }
   int nq() const { return model_.nq; }
+
+  // A frame fixed to joint `parent_joint` at `placement` (4 × 4, in the joint's frame).
+  // Returns its index for frame(); call before any kernel copies this model.
+  int add_frame(int parent_joint, const Array &placement) {
+    if (parent_joint < 0 || parent_joint >= model_.njoints) throw std::invalid_argument("add_frame: no such joint");
+    const CMapM T(data_of(placement, 16, "placement (4, 4)"), 4, 4);
+    const pin::SE3 M(Eigen::Matrix3d(T.topLeftCorner<3, 3>()), Eigen::Vector3d(T.topRightCorner<3, 1>()));
+    const auto id = model_.addFrame(
+        pin::Frame("frame_" + std::to_string(model_.nframes), static_cast<pin::JointIndex>(parent_joint), M, pin::OP_FRAME));
+    data_ = std::make_unique<ArmData>(model_);
+    return static_cast<int>(id);
+  }
+
+  // Joint Jacobians and their time variation at (q, v): once per sample, before frame().
+  void kinematics(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v) {
+    qs_ = sign_.cwiseProduct(q);
+    vs_ = sign_.cwiseProduct(v);
+    pin::computeJointJacobiansTimeVariation(model_, *data_, qs_, vs_);
+  }
+
+  // A frame's origin p (3,), its Jacobian J = ∂p/∂q (3, nv) and J̇ (3, nv), in the base frame
+  // (as Robot.frame_jacobian / frame_jacobian_time_variation before their base rotation).
+  void frame(int id, Eigen::Ref<Eigen::Vector3d> p, Eigen::Ref<Mat> J, Eigen::Ref<Mat> Jdot) {
+    const auto fid = static_cast<pin::FrameIndex>(id);
+    pin::updateFramePlacement(model_, *data_, fid);
+    J6_.setZero();
+    dJ6_.setZero();
+    pin::getFrameJacobian(model_, *data_, fid, pin::LOCAL_WORLD_ALIGNED, J6_);
+    pin::getFrameJacobianTimeVariation(model_, *data_, fid, pin::LOCAL_WORLD_ALIGNED, dJ6_);
+    p = data_->oMf[fid].translation();
+    J = J6_.topRows<3>() * sign_.asDiagonal();  // ∂/∂q = ∂/∂q_internal · S
+    Jdot = dJ6_.topRows<3>() * sign_.asDiagonal();
+  }
 
   // τ = H a + C(q, v) v + G  (with the signs: S rnea(S q, S v, S a))
   const Vec &rnea(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v, const Eigen::Ref<const Vec> &a) {
@@ -198,89 +241,162 @@ class Dynamics {
   ArmModel model_;
   std::unique_ptr<ArmData> data_;
   Vec sign_, qs_, vs_, as_, out_;
+  Eigen::Matrix<double, 6, Eigen::Dynamic> J6_, dJ6_;
   bool flipped_ = false;
 };
 
 // The whole closed loop of one formation; see formation/native.py for the Python side.
+//
+// Robots are in the graph's breadth-first order, robot i's joints at offset o_i of the flat
+// state X = [q_1 … q_N, q̇_1 … q̇_N] (2M) and torques U (M). Edges are joint
+// synchronisations (q_i − q_j − c, J = ±I) or frame position offsets
+// (S (p_i − p_j) − d in the world frame, S the constrained axes); their residuals are at
+// offset r_e of R (Σ m_e). Each law follows formation/control/*.py line for line.
 class Kernel {
  public:
   enum Status { OK = 0, BAD_TORQUE = 1, BAD_STATE = 2 };
+  enum EdgeKind { SYNC = 0, FRAME = 1 };
 
-  Kernel(std::vector<std::shared_ptr<Dynamics>> robots, int n, const IndexArray &edge_i, const IndexArray &edge_j,
-         const Array &offsets, const Array &edge_gains, const Array &damping, bool tracking, bool delayed,
-         const Array &leader_stiffness, const Array &lam, const Array &beta, const IndexArray &parent,
-         const IndexArray &parent_edge, const Array &eps_parent, double mu_scale, double control_period, double step,
-         int substeps, bool rk4, bool saturate, const Array &effort_limit, double state_limit)
-      : robots_(clone(robots)), N_(static_cast<int>(robots_.size())), n_(n), E_(static_cast<int>(edge_i.size())),
-        tracking_(tracking), delayed_(delayed), mu_scale_(mu_scale), dt_(control_period), h_(step),
-        substeps_(substeps), rk4_(rk4), saturate_(saturate), state_limit_(state_limit) {
-    for (const auto &robot : robots_)
-      if (robot->nv() != n_ || robot->nq() != n_) throw std::invalid_argument("every robot needs nq = nv = n");
-    if (static_cast<int>(edge_j.size()) != E_) throw std::invalid_argument("edge_j: one per edge");
-    ei_.assign(edge_i.data(), edge_i.data() + E_);
-    ej_.assign(edge_j.data(), edge_j.data() + E_);
-    for (int e = 0; e < E_; ++e)
-      if (ei_[e] < 0 || ei_[e] >= N_ || ej_[e] < 0 || ej_[e] >= N_) throw std::invalid_argument("edge endpoint out of range");
-    offsets_ = CMapM(data_of(offsets, E_ * n_, "offsets (E, n)"), E_, n_);
-    const double *K = data_of(edge_gains, E_ * n_ * n_, "edge_gains (E, n, n)");
-    const double *B = data_of(damping, N_ * n_ * n_, "damping (N, n, n)");
-    const double *lim = data_of(effort_limit, N_ * n_, "effort_limit (N, n)");
-    for (int e = 0; e < E_; ++e) K_.emplace_back(CMapM(K + e * n_ * n_, n_, n_));
-    for (int i = 0; i < N_; ++i) {
-      B_.emplace_back(CMapM(B + i * n_ * n_, n_, n_));
-      limit_.emplace_back(CMapV(lim + i * n_, n_));
+  Kernel(std::vector<std::shared_ptr<Dynamics>> robots, const Array &base_rotation, const Array &base_translation,
+         const IndexArray &edge_i, const IndexArray &edge_j, const IndexArray &edge_kind, const IndexArray &edge_dim,
+         const Array &edge_offset, const IndexArray &edge_rows, const IndexArray &frame_i, const IndexArray &frame_j,
+         const Array &edge_gains, const Array &damping, bool tracking, bool delayed, const Array &leader_stiffness,
+         const Array &lam, const Array &beta, const Array &epsilon, const IndexArray &parent,
+         const IndexArray &parent_edge, double pinv_damping, double posture_gain, const Array &postures,
+         double singularity_threshold, double control_period, double step, int substeps, bool rk4, bool saturate,
+         const Array &effort_limit, double state_limit)
+      : robots_(clone(robots)), N_(static_cast<int>(robots_.size())), E_(static_cast<int>(edge_i.size())),
+        tracking_(tracking), delayed_(delayed), mu_(pinv_damping), posture_gain_(posture_gain),
+        singularity_threshold_(singularity_threshold), dt_(control_period), h_(step), substeps_(substeps), rk4_(rk4),
+        saturate_(saturate), state_limit_(state_limit) {
+    if (N_ == 0) throw std::invalid_argument("robots: at least one");
+    // robots: sizes and offsets, base placements
+    M_ = 0;
+    for (const auto &robot : robots_) {
+      if (robot->nq() != robot->nv()) throw std::invalid_argument("every robot needs nq = nv");
+      n_.push_back(robot->nv());
+      o_.push_back(M_);
+      M_ += robot->nv();
     }
-    // Each robot's edges in edge order (the reference sums them in that order): (edge, ±1).
+    const double *Rb = data_of(base_rotation, 9 * N_, "base_rotation (N, 3, 3)");
+    const double *tb = data_of(base_translation, 3 * N_, "base_translation (N, 3)");
+    for (int i = 0; i < N_; ++i) {
+      Rb_.emplace_back(CMapM(Rb + 9 * i, 3, 3));
+      tb_.emplace_back(Eigen::Vector3d(tb[3 * i], tb[3 * i + 1], tb[3 * i + 2]));
+    }
+    int squares = 0;
+    for (int i = 0; i < N_; ++i) squares += n_[i] * n_[i];
+    const double *B = data_of(damping, squares, "damping (Σ n_i²)");
+    const double *lim = data_of(effort_limit, M_, "effort_limit (M,)");
+    for (int i = 0, at = 0; i < N_; at += n_[i] * n_[i], ++i) {
+      B_.emplace_back(CMapM(B + at, n_[i], n_[i]));
+      limit_.emplace_back(CMapV(lim + o_[i], n_[i]));
+    }
+    // edges
+    if (edge_j.size() != E_ || edge_kind.size() != E_ || edge_dim.size() != E_ || frame_i.size() != E_ ||
+        frame_j.size() != E_)
+      throw std::invalid_argument("edge_j, edge_kind, edge_dim, frame_i, frame_j: one per edge");
+    int rows_total = 0, gains_total = 0;
+    for (int e = 0; e < E_; ++e) {
+      rows_total += static_cast<int>(edge_dim.data()[e]);
+      gains_total += static_cast<int>(edge_dim.data()[e] * edge_dim.data()[e]);
+    }
+    R_size_ = rows_total;
+    const double *c = data_of(edge_offset, rows_total, "edge_offset (Σ m_e)");
+    const double *K = data_of(edge_gains, gains_total, "edge_gains (Σ m_e²)");
+    if (edge_rows.size() != rows_total) throw std::invalid_argument("edge_rows: Σ m_e entries");
+    edges_.resize(E_);
+    for (int e = 0, r = 0, g = 0; e < E_; ++e) {
+      Edge &edge = edges_[e];
+      edge.i = static_cast<int>(edge_i.data()[e]);
+      edge.j = static_cast<int>(edge_j.data()[e]);
+      edge.kind = static_cast<int>(edge_kind.data()[e]);
+      edge.m = static_cast<int>(edge_dim.data()[e]);
+      if (edge.i < 0 || edge.i >= N_ || edge.j < 0 || edge.j >= N_) throw std::invalid_argument("edge endpoint out of range");
+      if (edge.kind == SYNC && (edge.m != n_[edge.i] || edge.m != n_[edge.j]))
+        throw std::invalid_argument("a joint synchronisation joins robots with m = n_i = n_j joints");
+      if (edge.kind != SYNC && edge.kind != FRAME) throw std::invalid_argument("edge_kind: 0 (sync) or 1 (frame)");
+      edge.r = r;
+      edge.offset = CMapV(c + r, edge.m);
+      for (int row = 0; row < edge.m; ++row) edge.rows.push_back(static_cast<int>(edge_rows.data()[r + row]));
+      edge.K = CMapM(K + g, edge.m, edge.m);
+      edge.frame[0] = static_cast<int>(frame_i.data()[e]);
+      edge.frame[1] = static_cast<int>(frame_j.data()[e]);
+      for (int side = 0; side < 2; ++side) {
+        const int robot = side == 0 ? edge.i : edge.j;
+        edge.J[side].setZero(edge.m, n_[robot]);
+        edge.Jdot[side].setZero(edge.m, n_[robot]);
+        if (edge.kind == FRAME) {
+          for (int row : edge.rows)
+            if (row < 0 || row > 2) throw std::invalid_argument("edge_rows: axes 0, 1, 2");
+          frame_ends_.push_back({robot, e, side});
+        }
+      }
+      edge.df.setZero(edge.m);
+      edge.dfdot.setZero(edge.m);
+      edge.kdf.setZero(edge.m);
+      r += edge.m;
+      g += edge.m * edge.m;
+    }
+    // each robot's edges in edge order (the reference sums them in that order): (edge, side)
     incidence_.resize(N_);
     for (int e = 0; e < E_; ++e) {
-      incidence_[ei_[e]].push_back({e, 1.0});
-      incidence_[ej_[e]].push_back({e, -1.0});
+      incidence_[edges_[e].i].push_back({e, 0});
+      incidence_[edges_[e].j].push_back({e, 1});
     }
+    frame_world_.resize(E_);
+    std::stable_sort(frame_ends_.begin(), frame_ends_.end(),
+                     [](const FrameEnd &a, const FrameEnd &b) { return a.robot < b.robot; });
+    const int nL = n_[0];
     if (tracking_) {
-      lam_ = CMapM(data_of(lam, n_ * n_, "lam (n, n)"), n_, n_);
+      lam_ = CMapM(data_of(lam, nL * nL, "lam (n_L, n_L)"), nL, nL);
       beta_ = CMapV(data_of(beta, N_, "beta (N,)"), N_);
+      epsilon_ = CMapV(data_of(epsilon, N_, "epsilon (N,)"), N_);
       if (parent.size() != N_ - 1 || parent_edge.size() != N_ - 1) throw std::invalid_argument("parent: one per follower");
       parent_.assign(parent.data(), parent.data() + N_ - 1);
       parent_edge_.assign(parent_edge.data(), parent_edge.data() + N_ - 1);
-      for (int f = 0; f < N_ - 1; ++f)  // breadth-first order: a parent comes before its child
+      for (int f = 0; f < N_ - 1; ++f) {  // breadth-first order: a parent comes before its child
+        const int i = f + 1;
         if (parent_[f] < 0 || parent_[f] > f || parent_edge_[f] < 0 || parent_edge_[f] >= E_)
           throw std::invalid_argument("parent: robots must be in breadth-first order");
-      eps_parent_ = CMapV(data_of(eps_parent, N_ - 1, "eps_parent (N-1,)"), N_ - 1);
+        const Edge &edge = edges_[parent_edge_[f]];
+        if (!((edge.i == i && edge.j == parent_[f]) || (edge.j == i && edge.i == parent_[f])))
+          throw std::invalid_argument("parent_edge: must join the robot and its parent");
+      }
+      posture_ = CMapV(data_of(postures, M_, "postures (M,)"), M_);
     } else {
-      stiffness_ = CMapM(data_of(leader_stiffness, n_ * n_, "leader_stiffness (n, n)"), n_, n_);
+      stiffness_ = CMapM(data_of(leader_stiffness, nL * nL, "leader_stiffness (n_L, n_L)"), nL, nL);
     }
-    const int M = N_ * n_;
-    df_ = Mat::Zero(n_, E_);
-    dfdot_ = Mat::Zero(n_, E_);
-    kdf_ = Mat::Zero(n_, E_);
-    sums_ = Mat::Zero(n_, 3 * N_);
-    message_ = Mat::Zero(n_, 2 * N_);
-    previous_ = Mat::Zero(n_, 2 * N_);
-    (void)M;
-    for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_,
-                   &vel_, &acc_, &gravity_})
-      w->setZero(n_);
+    int largest = 0;
+    for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
+    sums_.setZero(M_, 3);
+    msg_v_.setZero(M_);
+    msg_a_.setZero(M_);
+    prev_v_.setZero(M_);
+    prev_a_.setZero(M_);
+    warned_.assign(N_, false);
+    for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_, &vel_,
+                   &acc_, &gravity_, &w_, &wdot_})
+      w->setZero(largest);
   }
 
-  // Bind the run's arrays (owned by Python, kept alive here): state, torques, residuals,
-  // the leader's sampled reference (samples + 1, n) and the recording arrays.
   void start(Array X, Array U, Array R, Array ref_p, Array ref_v, Array ref_a, IndexArray rec_k, Array rec_X,
              Array rec_U, Array rec_R, Array rec_V, int record_every) {
-    const int M = N_ * n_;
-    X_ = mutable_data_of(X, 2 * M, "X (2, N, n)");
-    U_ = mutable_data_of(U, M, "U (N, n)");
-    R_ = mutable_data_of(R, E_ * n_, "R (E, n)");
-    if (ref_p.size() % n_ != 0 || ref_v.size() != ref_p.size() || ref_a.size() != ref_p.size())
-      throw std::invalid_argument("references: (samples + 1, n) each");
-    ref_rows_ = ref_p.size() / n_;
+    X_ = mutable_data_of(X, 2 * M_, "X (2 M)");
+    U_ = mutable_data_of(U, M_, "U (M)");
+    R_ = mutable_data_of(R, R_size_, "R (Σ m_e)");
+    const int nL = n_[0];
+    if (ref_p.size() % nL != 0 || ref_v.size() != ref_p.size() || ref_a.size() != ref_p.size())
+      throw std::invalid_argument("references: (samples + 1, n_L) each");
+    ref_rows_ = ref_p.size() / nL;
     capacity_ = rec_k.size();
     ref_p_ = ref_p.data();
     ref_v_ = ref_v.data();
     ref_a_ = ref_a.data();
     rec_k_ = rec_k.mutable_data();
-    rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M, "rec_X (capacity, 2, N, n)");
-    rec_U_ = mutable_data_of(rec_U, capacity_ * M, "rec_U (capacity, N, n)");
-    rec_R_ = mutable_data_of(rec_R, capacity_ * E_ * n_, "rec_R (capacity, E, n)");
+    rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M_, "rec_X (capacity, 2 M)");
+    rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity, M)");
+    rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity, Σ m_e)");
     rec_V_ = tracking_ ? nullptr : mutable_data_of(rec_V, capacity_, "rec_V (capacity,)");
     every_ = record_every;
     count_ = 0;
@@ -314,9 +430,28 @@ class Kernel {
 
   long count() const { return count_; }
 
+  // (robot, sample, σ_min) for each follower whose parent-edge Jacobian first fell below the
+  // singularity threshold since the last call (Python warns as the per-robot path does).
+  std::vector<std::tuple<int, long, double>> take_singularities() {
+    std::vector<std::tuple<int, long, double>> out;
+    out.swap(singular_);
+    return out;
+  }
+
  private:
-  // This kernel's own copies of the models (robots that shared one still share one copy).
+  struct Edge {
+    int i = 0, j = 0, kind = SYNC, m = 0, r = 0;
+    int frame[2] = {-1, -1};
+    std::vector<int> rows;
+    Vec offset, df, dfdot, kdf;
+    Mat K, J[2], Jdot[2];  // ∂f/∂q_i, ∂f/∂q_j (frame edges) and their rates
+  };
+  struct FrameEnd {
+    int robot, edge, side;
+  };
+
   static std::vector<std::shared_ptr<Dynamics>> clone(const std::vector<std::shared_ptr<Dynamics>> &robots) {
+    // This kernel's own copies of the models (robots that shared one still share one copy).
     std::vector<std::shared_ptr<Dynamics>> copies;
     std::vector<std::pair<const Dynamics *, std::shared_ptr<Dynamics>>> made;
     for (const auto &robot : robots) {
@@ -333,117 +468,241 @@ class Kernel {
     return copies;
   }
 
-  MapV q(int i) { return MapV(X_ + i * n_, n_); }
-  MapV v(int i) { return MapV(X_ + N_ * n_ + i * n_, n_); }
-  MapV u(int i) { return MapV(U_ + i * n_, n_); }
+  MapV q(int i) { return MapV(X_ + o_[i], n_[i]); }
+  MapV v(int i) { return MapV(X_ + M_ + o_[i], n_[i]); }
+  MapV u(int i) { return MapV(U_ + o_[i], n_[i]); }
 
-  // Δf_e = q_i − q_j − c_e (and ḟ_e = q̇_i − q̇_j, K_e Δf_e): joint synchronisation, J_ij = I, J_ji = −I.
-  void edge_terms(bool rates) {
+  // Δf_e, ḟ_e, K_e Δf_e and (frame edges) the Jacobians of both ends and their rates.
+  void edge_terms() {
+    Eigen::Vector3d p;
+    int current = -1;
+    for (const FrameEnd &end : frame_ends_) {  // sorted by robot: one kinematics pass per robot
+      if (end.robot != current) {
+        robots_[end.robot]->kinematics(q(end.robot), v(end.robot));
+        current = end.robot;
+      }
+      Edge &edge = edges_[end.edge];
+      const int n = n_[end.robot];
+      frame_J_.resize(3, n);
+      frame_Jdot_.resize(3, n);
+      robots_[end.robot]->frame(edge.frame[end.side], p, frame_J_, frame_Jdot_);
+      const Eigen::Vector3d world = Rb_[end.robot] * p + tb_[end.robot];
+      const double sign = end.side == 0 ? 1.0 : -1.0;  // f = S (p_i − p_j) − d
+      for (int row = 0; row < edge.m; ++row) {
+        const int axis = edge.rows[row];
+        edge.J[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * frame_J_);
+        edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * frame_Jdot_);
+      }
+      frame_world_[end.edge][end.side] = world;
+    }
     for (int e = 0; e < E_; ++e) {
-      df_.col(e) = q(ei_[e]) - q(ej_[e]) - offsets_.row(e).transpose();
-      if (rates) dfdot_.col(e) = v(ei_[e]) - v(ej_[e]);
-      kdf_.col(e).noalias() = K_[e] * df_.col(e);
-      MapV(R_ + e * n_, n_) = df_.col(e);
+      Edge &edge = edges_[e];
+      if (edge.kind == SYNC) {
+        edge.df = q(edge.i) - q(edge.j) - edge.offset;
+        edge.dfdot = v(edge.i) - v(edge.j);
+      } else {
+        const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
+        for (int row = 0; row < edge.m; ++row) edge.df(row) = pi(edge.rows[row]) - pj(edge.rows[row]) - edge.offset(row);
+        edge.dfdot.noalias() = edge.J[0] * v(edge.i);
+        edge.dfdot.noalias() += edge.J[1] * v(edge.j);
+      }
+      edge.kdf.noalias() = edge.K * edge.df;
+      MapV(R_ + edge.r, edge.m) = edge.df;
+    }
+  }
+
+  // Σ over robot i's edges of J_ownᵀ Δf, d/dt (J_ownᵀ Δf), J_ownᵀ K Δf: the columns of sums_.
+  void robot_sums(int i) {
+    auto S = sums_.middleRows(o_[i], n_[i]);
+    S.setZero();
+    for (const auto &[e, side] : incidence_[i]) {
+      const Edge &edge = edges_[e];
+      if (edge.kind == SYNC) {
+        const double sign = side == 0 ? 1.0 : -1.0;
+        S.col(0) += sign * edge.df;
+        S.col(1) += sign * edge.dfdot;
+        S.col(2) += sign * edge.kdf;
+      } else {
+        S.col(0).noalias() += edge.J[side].transpose() * edge.df;
+        S.col(1).noalias() += edge.Jdot[side].transpose() * edge.df;
+        S.col(1).noalias() += edge.J[side].transpose() * edge.dfdot;
+        S.col(2).noalias() += edge.J[side].transpose() * edge.kdf;
+      }
     }
   }
 
   // Eq. 11: u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij (− A_L Δq_L at the leader).
   void control_regulation(long k) {
-    edge_terms(false);
+    edge_terms();
     for (int i = 0; i < N_; ++i) {
-      tmp_.setZero();
-      for (const auto &[e, sign] : incidence_[i]) tmp_ += sign * kdf_.col(e);
-      tau_ = robots_[i]->rnea(q(i), zero_, zero_);  // G(q)
-      u(i).noalias() = tau_ - B_[i] * v(i);
-      u(i) -= tmp_;
+      robot_sums(i);
+      const int n = n_[i];
+      tau_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), zero_.head(n));  // G(q)
+      u(i).noalias() = tau_.head(n) - B_[i] * v(i);
+      u(i) -= sums_.col(2).segment(o_[i], n);
     }
-    tmp2_ = q(0) - CMapV(ref_p_ + k * n_, n_);
-    u(0).noalias() -= stiffness_ * tmp2_;
+    const int nL = n_[0];
+    leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+    u(0).noalias() -= stiffness_ * leader_error_;
   }
 
-  // Eqs. 28-35 (instant) and 46 (delayed), reduced for synchronisation edges as in fast.py.
+  // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
   void control_tracking(long k) {
-    edge_terms(true);
-    for (int i = 0; i < N_; ++i) {
-      auto S0 = sums_.col(3 * i), S1 = sums_.col(3 * i + 1), S2 = sums_.col(3 * i + 2);
-      S0.setZero();
-      S1.setZero();
-      S2.setZero();
-      for (const auto &[e, sign] : incidence_[i]) {
-        S0 += sign * df_.col(e);
-        S1 += sign * dfdot_.col(e);
-        S2 += sign * kdf_.col(e);
-      }
-    }
+    edge_terms();
+    for (int i = 0; i < N_; ++i) robot_sums(i);
+    const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
-    tmp_ = q(0) - CMapV(ref_p_ + k * n_, n_);
-    tmp2_ = v(0) - CMapV(ref_v_ + k * n_, n_);
-    message_.col(0) = CMapV(ref_v_ + k * n_, n_);
-    message_.col(0).noalias() -= lam_ * tmp_;
-    message_.col(1) = CMapV(ref_a_ + k * n_, n_);
-    message_.col(1).noalias() -= lam_ * tmp2_;
-    // Followers (eq. 32/46): q̇_ip = (q̇_lp + ε_i J_liᵀ Δf_il) / (1 + μ²), and its derivative.
-    const Mat &source = (delayed_ && k > 0) ? previous_ : message_;
-    for (int f = 0; f < N_ - 1; ++f) {
-      const int i = f + 1, l = static_cast<int>(parent_[f]), e = static_cast<int>(parent_edge_[f]);
-      message_.col(2 * i) = (source.col(2 * l) + eps_parent_[f] * df_.col(e)) * mu_scale_;
-      message_.col(2 * i + 1) = (source.col(2 * l + 1) + eps_parent_[f] * dfdot_.col(e)) * mu_scale_;
-    }
+    leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+    leader_rate_error_ = v(0) - CMapV(ref_v_ + k * nL, nL);
+    msg_v_.head(nL) = CMapV(ref_v_ + k * nL, nL);
+    msg_v_.head(nL).noalias() -= lam_ * leader_error_;
+    msg_a_.head(nL) = CMapV(ref_a_ + k * nL, nL);
+    msg_a_.head(nL).noalias() -= lam_ * leader_rate_error_;
+    const bool from_previous = delayed_ && k > 0;
+    const Vec &src_v = from_previous ? prev_v_ : msg_v_, &src_a = from_previous ? prev_a_ : msg_a_;
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
     for (int i = 0; i < N_; ++i) {
+      const int n = n_[i];
+      auto vel = vel_.head(n), acc = acc_.head(n);
+      bool posture = false;
+      if (i > 0) propagate(i, k, src_v, src_a, posture);
       // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
-      vel_ = message_.col(2 * i) - beta_[i] * sums_.col(3 * i);
-      acc_ = (message_.col(2 * i + 1) - beta_[i] * sums_.col(3 * i + 1)) / c1;  // q̈_r / c₁
+      vel = msg_v_.segment(o_[i], n) - beta_[i] * sums_.col(0).segment(o_[i], n);
+      acc = msg_a_.segment(o_[i], n) - beta_[i] * sums_.col(1).segment(o_[i], n);
+      if (posture) {
+        vel += posture_v_;
+        acc += posture_a_;
+      }
       // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i (eqs. 30, 35); the first three
       // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0).
-      tmp_ = v(i) - vel_;  // s
-      tmp2_ = alpha * (v(i) + vel_);
-      tau_ = c1 * robots_[i]->rnea(q(i), tmp2_, acc_);
-      tau_ += c2 * robots_[i]->rnea(q(i), tmp_, zero_);
-      u(i).noalias() = tau_ - B_[i] * tmp_;
-      u(i) -= sums_.col(3 * i + 2);
+      auto s = tmp_.head(n), x1 = tmp2_.head(n);
+      s = v(i) - vel;
+      x1 = alpha * (v(i) + vel);
+      acc /= c1;
+      tau_.head(n) = c1 * robots_[i]->rnea(q(i), x1, acc);
+      tau_.head(n) += c2 * robots_[i]->rnea(q(i), s, zero_.head(n));
+      u(i).noalias() = tau_.head(n) - B_[i] * s;
+      u(i) -= sums_.col(2).segment(o_[i], n);
     }
-    previous_.swap(message_);
+    prev_v_.swap(msg_v_);
+    prev_a_.swap(msg_a_);
+  }
+
+  // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
+  void propagate(int i, long k, const Vec &src_v, const Vec &src_a, bool &posture) {
+    const int f = i - 1, l = static_cast<int>(parent_[f]);
+    const Edge &edge = edges_[parent_edge_[f]];
+    const int own = edge.i == i ? 0 : 1, other = 1 - own;
+    const int n = n_[i], nl = n_[l];
+    const double eps = epsilon_[i];
+    auto out_v = msg_v_.segment(o_[i], n), out_a = msg_a_.segment(o_[i], n);
+    if (edge.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
+      const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_);
+      out_v = (src_v.segment(o_[l], nl) - sigma * eps * edge.df) * scale;
+      out_a = (src_a.segment(o_[l], nl) - sigma * eps * edge.dfdot) * scale;
+      return;
+    }
+    const Mat &J = edge.J[own], &Jd = edge.Jdot[own], &Jl = edge.J[other], &Jld = edge.Jdot[other];
+    damped_pseudo_inverse(J, Jd);
+    auto w = w_.head(nl), wdot = wdot_.head(nl);
+    w = src_v.segment(o_[l], nl);
+    w.noalias() += eps * (Jl.transpose() * edge.df);
+    wdot = src_a.segment(o_[l], nl);
+    wdot.noalias() += eps * (Jld.transpose() * edge.df);
+    wdot.noalias() += eps * (Jl.transpose() * edge.dfdot);
+    projector_.noalias() = pinv_ * Jl;
+    projector_rate_.noalias() = pinv_rate_ * Jl;
+    projector_rate_.noalias() += pinv_ * Jld;
+    out_v.noalias() = -(projector_ * w);
+    out_a.noalias() = -(projector_rate_ * w);
+    out_a.noalias() -= projector_ * wdot;
+    check_singularity(i, k, J);
+    if (posture_gain_ > 0.0 && n > edge.m) {  // q̇_ir += N z, N = I − J⁺J, z = −k_n (q − q_posture)
+      null_ = -(pinv_ * J);
+      null_.diagonal().array() += 1.0;
+      null_rate_.noalias() = -(pinv_rate_ * J);
+      null_rate_.noalias() -= pinv_ * Jd;
+      const Vec z = -posture_gain_ * (q(i) - posture_.segment(o_[i], n));
+      const Vec zdot = -posture_gain_ * v(i);
+      posture_v_.noalias() = null_ * z;
+      posture_a_.noalias() = null_rate_ * z;
+      posture_a_.noalias() += null_ * zdot;
+      posture = true;
+    }
+  }
+
+  // J⁺ and d/dt J⁺ into pinv_, pinv_rate_ (formation/linalg.py: the damped forms, exact rates).
+  void damped_pseudo_inverse(const Mat &J, const Mat &Jd) {
+    const int m = static_cast<int>(J.rows()), n = static_cast<int>(J.cols());
+    const double mu2 = mu_ * mu_;
+    if (m <= n) {
+      gram_.noalias() = J * J.transpose();
+      gram_.diagonal().array() += mu2;
+      inverse_ = gram_.inverse();
+      pinv_.noalias() = J.transpose() * inverse_;
+      gram_rate_.noalias() = Jd * J.transpose();
+      gram_rate_.noalias() += J * Jd.transpose();
+      pinv_rate_.noalias() = Jd.transpose() * inverse_;
+      pinv_rate_.noalias() -= pinv_ * gram_rate_ * inverse_;
+    } else {
+      gram_.noalias() = J.transpose() * J;
+      gram_.diagonal().array() += mu2;
+      inverse_ = gram_.inverse();
+      pinv_.noalias() = inverse_ * J.transpose();
+      gram_rate_.noalias() = Jd.transpose() * J;
+      gram_rate_.noalias() += J.transpose() * Jd;
+      pinv_rate_.noalias() = inverse_ * Jd.transpose();
+      pinv_rate_.noalias() -= inverse_ * gram_rate_ * pinv_;
+    }
+  }
+
+  void check_singularity(int i, long k, const Mat &J) {
+    if (warned_[i]) return;
+    const Mat gram = J.rows() <= J.cols() ? Mat(J * J.transpose()) : Mat(J.transpose() * J);
+    const double smallest = Eigen::SelfAdjointEigenSolver<Mat>(gram, Eigen::EigenvaluesOnly).eigenvalues()(0);
+    const double sigma = std::sqrt(std::max(smallest, 0.0));
+    if (sigma < singularity_threshold_) {
+      warned_[i] = true;
+      singular_.emplace_back(i, k, sigma);
+    }
   }
 
   // Saturate every robot's torques at the effort limits (if asked), then check they are
   // all finite: Python then names the robot from the saturated torques, as the other paths.
   bool hold() {
-    bool finite = true;
-    for (int i = 0; i < N_; ++i) {
-      auto ui = u(i);
-      if (saturate_)  // comparisons keep NaN (as NumPy's minimum/maximum), so it is caught below
-        for (int c = 0; c < n_; ++c) {
+    if (saturate_)  // comparisons keep NaN (as NumPy's minimum/maximum), so it is caught below
+      for (int i = 0; i < N_; ++i) {
+        auto ui = u(i);
+        for (int c = 0; c < n_[i]; ++c) {
           const double lim = limit_[i][c];
           if (ui[c] > lim) ui[c] = lim; else if (ui[c] < -lim) ui[c] = -lim;
         }
-      finite = finite && ui.allFinite();
-    }
-    return finite;
+      }
+    return MapV(U_, M_).allFinite();
   }
 
   bool state_ok() {
-    const MapV x(X_, 2 * N_ * n_);
+    const MapV x(X_, 2 * M_);
     if (!x.allFinite()) return false;
     return state_limit_ < 0.0 || x.cwiseAbs().maxCoeff() <= state_limit_;
   }
 
   void record(long k) {
-    const int M = N_ * n_;
     if (count_ >= capacity_) throw std::logic_error("recording arrays are full");
     rec_k_[count_] = k;
-    MapV(rec_X_ + count_ * 2 * M, 2 * M) = MapV(X_, 2 * M);
-    MapV(rec_U_ + count_ * M, M) = MapV(U_, M);
-    MapV(rec_R_ + count_ * E_ * n_, E_ * n_) = MapV(R_, E_ * n_);
+    MapV(rec_X_ + count_ * 2 * M_, 2 * M_) = MapV(X_, 2 * M_);
+    MapV(rec_U_ + count_ * M_, M_) = MapV(U_, M_);
+    MapV(rec_R_ + count_ * R_size_, R_size_) = MapV(R_, R_size_);
     if (!tracking_) {  // V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ q̇ᵀ H q̇ + ½ Σ Δfᵀ K Δf (each edge once)
-      double value = 0.5 * tmp2_.dot(stiffness_ * tmp2_);
+      double value = 0.5 * leader_error_.dot(stiffness_ * leader_error_);
       for (int i = 0; i < N_; ++i) {
-        gravity_ = robots_[i]->rnea(q(i), zero_, zero_);
-        tau_ = robots_[i]->rnea(q(i), zero_, v(i)) - gravity_;  // H q̇
-        value += 0.5 * v(i).dot(tau_);
+        const int n = n_[i];
+        gravity_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), zero_.head(n));
+        tau_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), v(i)) - gravity_.head(n);  // H q̇
+        value += 0.5 * v(i).dot(tau_.head(n));
       }
-      for (int e = 0; e < E_; ++e) value += 0.5 * df_.col(e).dot(kdf_.col(e));
+      for (const Edge &edge : edges_) value += 0.5 * edge.df.dot(edge.kdf);
       rec_V_[count_] = value;
     }
     ++count_;
@@ -454,8 +713,11 @@ class Kernel {
     const double h = h_, half = 0.5 * h_, sixth = h_ / 6.0, third = h_ / 3.0;
     for (int i = 0; i < N_; ++i) {
       Dynamics &robot = *robots_[i];
+      const int n = n_[i];
       auto qi = q(i), vi = v(i);
       const MapV ui = u(i);
+      auto q0 = q0_.head(n), v0 = v0_.head(n), qs = qs_.head(n), v2 = v2_.head(n), v3 = v3_.head(n),
+           v4 = v4_.head(n), a1 = a1_.head(n), a2 = a2_.head(n), a3 = a3_.head(n), a4 = a4_.head(n);
       for (int s = 0; s < substeps_; ++s) {
         if (!rk4_) {
           vi += h * robot.aba(qi, vi, ui);
@@ -463,40 +725,52 @@ class Kernel {
           continue;
         }
         // Stage velocities are the q-derivatives: k1 = (v0, a1), k2 = (v2, a2), k3 = (v3, a3), k4 = (v4, a4).
-        q0_ = qi;
-        v0_ = vi;
-        a1_ = robot.aba(q0_, v0_, ui);
-        qs_ = q0_ + half * v0_;
-        v2_ = v0_ + half * a1_;
-        a2_ = robot.aba(qs_, v2_, ui);
-        qs_ = q0_ + half * v2_;
-        v3_ = v0_ + half * a2_;
-        a3_ = robot.aba(qs_, v3_, ui);
-        qs_ = q0_ + h * v3_;
-        v4_ = v0_ + h * a3_;
-        a4_ = robot.aba(qs_, v4_, ui);
-        qi = q0_ + sixth * v0_ + third * v2_ + third * v3_ + sixth * v4_;
-        vi = v0_ + sixth * a1_ + third * a2_ + third * a3_ + sixth * a4_;
+        q0 = qi;
+        v0 = vi;
+        a1 = robot.aba(q0, v0, ui);
+        qs = q0 + half * v0;
+        v2 = v0 + half * a1;
+        a2 = robot.aba(qs, v2, ui);
+        qs = q0 + half * v2;
+        v3 = v0 + half * a2;
+        a3 = robot.aba(qs, v3, ui);
+        qs = q0 + h * v3;
+        v4 = v0 + h * a3;
+        a4 = robot.aba(qs, v4, ui);
+        qi = q0 + sixth * v0 + third * v2 + third * v3 + sixth * v4;
+        vi = v0 + sixth * a1 + third * a2 + third * a3 + sixth * a4;
       }
     }
   }
 
   std::vector<std::shared_ptr<Dynamics>> robots_;
-  int N_, n_, E_;
+  int N_, E_, M_ = 0, R_size_ = 0;
   bool tracking_, delayed_;
-  double mu_scale_, dt_, h_;
+  double mu_, posture_gain_, singularity_threshold_, dt_, h_;
   int substeps_;
   bool rk4_, saturate_;
   double state_limit_;
-  std::vector<std::int64_t> ei_, ej_, parent_, parent_edge_;
-  Mat offsets_, lam_, stiffness_;
-  std::vector<Mat> K_, B_;
+  std::vector<int> n_, o_;
+  std::vector<Eigen::Matrix3d> Rb_;
+  std::vector<Eigen::Vector3d> tb_;
+  std::vector<Edge> edges_;
+  std::vector<FrameEnd> frame_ends_;
+  std::vector<std::vector<std::pair<int, int>>> incidence_;
+  std::vector<std::int64_t> parent_, parent_edge_;
+  std::vector<Mat> B_;
   std::vector<Vec> limit_;
-  Vec beta_, eps_parent_;
-  std::vector<std::vector<std::pair<int, double>>> incidence_;
-  Mat df_, dfdot_, kdf_, sums_, message_, previous_;
+  Mat lam_, stiffness_;
+  Vec beta_, epsilon_, posture_;
+  Mat sums_;
+  Vec msg_v_, msg_a_, prev_v_, prev_a_;
+  Vec leader_error_, leader_rate_error_;
+  std::vector<bool> warned_;
+  std::vector<std::tuple<int, long, double>> singular_;
+  std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
+  Mat frame_J_, frame_Jdot_, pinv_, pinv_rate_, gram_, gram_rate_, inverse_, projector_, projector_rate_, null_, null_rate_;
+  Vec posture_v_, posture_a_;
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
-  Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;     // per-robot scratch, allocated once
+  Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_, w_, wdot_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;
   const double *ref_p_ = nullptr, *ref_v_ = nullptr, *ref_a_ = nullptr;
   std::int64_t *rec_k_ = nullptr;
@@ -544,23 +818,40 @@ PYBIND11_MODULE(_native, m) {
            py::arg("q"), py::arg("v"), py::arg("a"))
       .def("aba", [](Dynamics &d, const Vec &q, const Vec &v, const Vec &tau) { return Vec(d.aba(q, v, tau)); },
            py::arg("q"), py::arg("v"), py::arg("tau"))
-      .def("mass_matrix", &Dynamics::mass_matrix, py::arg("q"));
+      .def("mass_matrix", &Dynamics::mass_matrix, py::arg("q"))
+      .def("add_frame", &Dynamics::add_frame, py::arg("parent_joint"), py::arg("placement"))
+      .def(
+          "frame_terms",
+          [](Dynamics &d, const Vec &q, const Vec &v, int frame) {
+            Eigen::Vector3d p;
+            Mat J(3, d.nv()), Jdot(3, d.nv());
+            d.kinematics(q, v);
+            d.frame(frame, p, J, Jdot);
+            return py::make_tuple(Vec(p), J, Jdot);
+          },
+          py::arg("q"), py::arg("v"), py::arg("frame"),
+          "(p, ∂p/∂q, d/dt ∂p/∂q) of a frame added by add_frame, in the base frame");
   py::class_<Kernel>(m, "Kernel")
-      .def(py::init<std::vector<std::shared_ptr<Dynamics>>, int, const IndexArray &, const IndexArray &,
-                    const Array &, const Array &, const Array &, bool, bool, const Array &, const Array &,
-                    const Array &, const IndexArray &, const IndexArray &, const Array &, double, double, double, int,
-                    bool, bool, const Array &, double>(),
-           py::kw_only(), py::arg("robots"), py::arg("n"), py::arg("edge_i"), py::arg("edge_j"), py::arg("offsets"),
-           py::arg("edge_gains"), py::arg("damping"), py::arg("tracking"), py::arg("delayed"),
-           py::arg("leader_stiffness"), py::arg("lam"), py::arg("beta"), py::arg("parent"), py::arg("parent_edge"),
-           py::arg("eps_parent"), py::arg("mu_scale"), py::arg("control_period"), py::arg("step"),
-           py::arg("substeps"), py::arg("rk4"), py::arg("saturate"), py::arg("effort_limit"), py::arg("state_limit"))
+      .def(py::init<std::vector<std::shared_ptr<Dynamics>>, const Array &, const Array &, const IndexArray &,
+                    const IndexArray &, const IndexArray &, const IndexArray &, const Array &, const IndexArray &,
+                    const IndexArray &, const IndexArray &, const Array &, const Array &, bool, bool, const Array &,
+                    const Array &, const Array &, const Array &, const IndexArray &, const IndexArray &, double,
+                    double, const Array &, double, double, double, int, bool, bool, const Array &, double>(),
+           py::kw_only(), py::arg("robots"), py::arg("base_rotation"), py::arg("base_translation"),
+           py::arg("edge_i"), py::arg("edge_j"), py::arg("edge_kind"), py::arg("edge_dim"), py::arg("edge_offset"),
+           py::arg("edge_rows"), py::arg("frame_i"), py::arg("frame_j"), py::arg("edge_gains"), py::arg("damping"),
+           py::arg("tracking"), py::arg("delayed"), py::arg("leader_stiffness"), py::arg("lam"), py::arg("beta"),
+           py::arg("epsilon"), py::arg("parent"), py::arg("parent_edge"), py::arg("pinv_damping"),
+           py::arg("posture_gain"), py::arg("postures"), py::arg("singularity_threshold"),
+           py::arg("control_period"), py::arg("step"), py::arg("substeps"), py::arg("rk4"), py::arg("saturate"),
+           py::arg("effort_limit"), py::arg("state_limit"))
       // The arrays written in place must not be converted (a converted copy would be written instead).
       .def("start", &Kernel::start, py::kw_only(), py::arg("X").noconvert(), py::arg("U").noconvert(),
            py::arg("R").noconvert(), py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),
            py::arg("rec_k").noconvert(), py::arg("rec_X").noconvert(), py::arg("rec_U").noconvert(),
            py::arg("rec_R").noconvert(), py::arg("rec_V").noconvert(), py::arg("record_every"))
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
+      .def("take_singularities", &Kernel::take_singularities)
       .def_property_readonly("count", &Kernel::count);
   m.def("dynamics_floor", &dynamics_floor, py::kw_only(), py::arg("robots"), py::arg("q"), py::arg("v"),
         py::arg("tau"), py::arg("steps"), py::arg("rnea_calls"), py::arg("aba_calls"));
