@@ -28,6 +28,7 @@ Run:  python benchmarks/bench_formation.py [--threads 1] [--sizes 50 500 5000]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 import os
 import sys
@@ -78,8 +79,11 @@ def make_controller(kind: str, graph: FormationGraph):
     return cls(graph, SinusoidReference.paper(), **TRACKING_GAINS)
 
 
-def floor_seconds(model: pin.Model, count: int, steps: int, kind: str, threads: int) -> float:
-    """Wall time of the batched Pinocchio calls of ``steps`` fast-path steps, nothing else."""
+def floor_seconds(model: pin.Model, count: int, steps: int, kind: str, threads: int, aba_calls: int = 4) -> float:
+    """Wall time of the batched Pinocchio calls of ``steps`` fast-path steps, nothing else.
+
+    ``aba_calls``: 4 for RK4, 1 for semi-implicit Euler.
+    """
     pool = pin.ModelPool(model, max(1, threads))
     rng = np.random.default_rng(0)
     columns = 2 * count if kind != "regulation" else count
@@ -95,14 +99,12 @@ def floor_seconds(model: pin.Model, count: int, steps: int, kind: str, threads: 
     start = time.perf_counter()
     for _ in range(steps):
         rnea(threads, pool, q2T, v2T, a2T, t2T)
-        aba(threads, pool, qT, vT, uT, accT)
-        aba(threads, pool, qT, vT, uT, accT)
-        aba(threads, pool, qT, vT, uT, accT)
-        aba(threads, pool, qT, vT, uT, accT)
+        for _ in range(aba_calls):
+            aba(threads, pool, qT, vT, uT, accT)
     return time.perf_counter() - start
 
 
-def compiled_floor_seconds(model: pin.Model, count: int, steps: int, kind: str) -> float:
+def compiled_floor_seconds(model: pin.Model, count: int, steps: int, kind: str, aba_calls: int = 4) -> float:
     """Wall time of the same RNEA and ABA calls made from C++ (no Python), or NaN without the extension."""
     if not native.native_available():
         return float("nan")
@@ -110,7 +112,7 @@ def compiled_floor_seconds(model: pin.Model, count: int, steps: int, kind: str) 
     rng = np.random.default_rng(0)
     q, v, tau = (rng.uniform(-1, 1, (count, model.nv)) for _ in range(3))
     return _native.dynamics_floor(robots=[compiled] * count, q=q, v=v, tau=tau, steps=steps,
-                                  rnea_calls=1 if kind == "regulation" else 2, aba_calls=4)
+                                  rnea_calls=1 if kind == "regulation" else 2, aba_calls=aba_calls)
 
 
 def run_fast(controller, settings, initial, threads: int, backend: str):
@@ -173,6 +175,21 @@ def main(argv=None) -> int:
                 walls.append(wall)
             figures[("paper", kind, backend)] = row("paper", kind, backend, 5, paper_settings, min(walls), floor,
                                                     compiled, result.status, f" (best of {args.repeat})")
+    # The same, delayed, with semi-implicit Euler (one ABA per step): MuJoCo's default integrator,
+    # the one behind the issue's MuJoCo figure. Its accuracy: the largest joint-angle gap to RK4.
+    euler_settings = dataclasses.replace(paper_settings, integrator="semi_implicit_euler")
+    controller = make_controller("delayed", graph)
+    floor = min(floor_seconds(model, 5, euler_settings.samples, "delayed", threads, 1) for _ in range(args.repeat))
+    compiled = min(compiled_floor_seconds(model, 5, euler_settings.samples, "delayed", 1) for _ in range(args.repeat))
+    rk4_result = FastFormation(controller, backend=backends[0]).run(paper_settings)
+    walls = []
+    for _ in range(args.repeat):
+        wall, setup, euler_result = run_fast(controller, euler_settings, None, threads, backends[0])
+        walls.append(wall)
+    euler_gap = max(float(np.max(np.abs(euler_result.q[name] - rk4_result.q[name]))) for name in rk4_result.q)
+    figures["paper-euler"] = row("paper", "delayed", backends[0], 5, euler_settings, min(walls), floor, compiled,
+                                 euler_result.status, f" (best of {args.repeat}) <- semi-implicit Euler; "
+                                 f"max |q - q_RK4| = {euler_gap:.1e} rad")
     # the reference path, 1 s of the same scenario (delayed)
     short = SimulationSettings(duration=1.0, control_period=1e-3, saturate_torques=True)
     controller = make_controller("delayed", graph)
@@ -249,6 +266,10 @@ def main(argv=None) -> int:
     print(f"target: paper scenario 10 s delayed under 0.1 s wall (<= 2 us/robot-step): "
           f"{paper_wall:.3f} s, {paper_per:.2f} us ({best}) -> {'met' if paper_wall < 0.1 else 'NOT met'} "
           f"(the batched floor alone is {paper_floor_per:.2f} us/robot-step at N = 5)")
+    euler_per = figures["paper-euler"][0]
+    print(f"  with semi-implicit Euler (MuJoCo's default integrator, 1 ABA per step): "
+          f"{euler_per * 5 * euler_settings.samples * 1e-6:.3f} s, {euler_per:.2f} us ({backends[0]}), "
+          f"max joint-angle gap to RK4 {euler_gap:.1e} rad")
     for backend in backends:
         for count in (500, 5000):
             if (count, "delayed", backend) in figures:
