@@ -104,6 +104,7 @@ import pinocchio as pin
 
 from .constraints import JointSynchronization
 from . import native
+from .compiled import EDGE_KINDS, CompiledFormation
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
@@ -183,34 +184,35 @@ class FastFormation:
         self.tracking = controller.propagates_reference
         self.delayed = controller.message_delay > 0
 
-        # -- the backend: the compiled loop, or batched NumPy over one shared model ----------
+        # -- the backend: the compiled loop (formation.compiled), or batched NumPy over one model --
         if backend not in BACKENDS:
             raise FastPathUnsupportedError(f"unknown fast-path backend {backend!r}; valid: {list_choices(BACKENDS)}")
+        self._compiled = None
+        if backend != "numpy" and (backend == "native" or native.native_available()):
+            try:
+                self._compiled = CompiledFormation(controller)
+            except FastPathUnsupportedError:
+                if backend == "native":
+                    raise
+        if self._compiled is not None:
+            self.backend = "native"
+            return
+        self.backend = "numpy"
         names = graph.robot_names
         first = graph.robots[names[0]]
         n = first.model.nv
         self.n = n
-        self.backend = "numpy"
-        self._dynamics = None
-        if backend != "numpy" and (backend == "native" or native.native_available()):
-            try:
-                self._dynamics = self._native_dynamics(graph)
-                self.backend = "native"
-            except FastPathUnsupportedError:
-                if backend == "native":
-                    raise
-        if self.backend == "numpy":
-            for name in names[1:]:
-                if not (graph.robots[name].model == first.model):
-                    raise FastPathUnsupportedError(
-                        f"robot {name!r} does not share robot {names[0]!r}'s model (different "
-                        "structure, inertias, limits or gravity in the base frame, e.g. a rotated "
-                        "base); the NumPy fast path needs identical robots ("
-                        + ("the compiled one takes any arms with equal joint counts"
-                           if native.native_available() else native.native_unavailable_reason())
-                        + "): use formation.simulation.simulate for heterogeneous teams"
-                    )
-            self.model = pin.Model(first.model)
+        for name in names[1:]:
+            if not (graph.robots[name].model == first.model):
+                raise FastPathUnsupportedError(
+                    f"robot {name!r} does not share robot {names[0]!r}'s model (different "
+                    "structure, inertias, limits or gravity in the base frame, e.g. a rotated "
+                    "base); the NumPy fast path needs identical robots ("
+                    + ("the compiled one takes any arms"
+                       if native.native_available() else native.native_unavailable_reason())
+                    + "): use formation.simulation.simulate for heterogeneous teams"
+                )
+        self.model = pin.Model(first.model)
 
         # -- robots in breadth-first order (leader first, tree levels contiguous) ------
         order = graph.order
@@ -232,8 +234,9 @@ class FastFormation:
             if type(edge.constraint) is not JointSynchronization:
                 raise FastPathUnsupportedError(
                     f"edge {k} ({edge.name!r}) is a {type(edge.constraint).__name__} "
-                    f"({edge.constraint.kind!r}); the fast path supports only "
-                    f"{JointSynchronization.kind!r} edges: use formation.simulation.simulate"
+                    f"({edge.constraint.kind!r}); the NumPy fast path supports only "
+                    f"{JointSynchronization.kind!r} edges (the compiled one "
+                    f"{list_choices(c.kind for c in EDGE_KINDS)}): use formation.simulation.simulate"
                 )
             ei[k], ej[k] = self.index[edge.i], self.index[edge.j]
             offsets[k] = np.broadcast_to(edge.constraint.offset, (n,))
@@ -288,28 +291,6 @@ class FastFormation:
         if self.backend == "numpy":
             self.pool = pin.ModelPool(self.model, max(1, num_threads))
 
-    def _native_dynamics(self, graph) -> list:
-        """One compiled model per robot, breadth-first order (robots with equal models share one)."""
-        native.require_native()
-        unique: list[tuple[pin.Model, object]] = []
-        dynamics = []
-        for name in graph.order:
-            model = graph.robots[name].model
-            if model.nv != self.n:
-                raise FastPathUnsupportedError(
-                    f"robot {name!r} has {model.nv} joints and robot {graph.order[0]!r} {self.n}; "
-                    "joint synchronisation needs equal joint counts"
-                )
-            for known, compiled in unique:
-                if model == known:
-                    dynamics.append(compiled)
-                    break
-            else:
-                compiled = native.dynamics_from_model(model, name)
-                unique.append((model, compiled))
-                dynamics.append(compiled)
-        return dynamics
-
     # -- the leader's reference, sampled once for the whole run -----------------------------
 
     def _reference_table(self, times: np.ndarray):
@@ -329,6 +310,8 @@ class FastFormation:
         when they declare ``observe_every`` (:data:`formation.simulation.Observer`);
         each call builds the per-robot state and torque mappings, a few µs per robot.
         """
+        if self._compiled is not None:
+            return self._compiled.run(settings, initial, observers)
         graph, N, n, E = self.graph, self.N, self.n, self.E
         states = dict(initial) if initial is not None else None
         if states is not None:
@@ -354,81 +337,10 @@ class FastFormation:
             R=np.empty((capacity, E, n)),
             V=None if self.tracking else np.empty(capacity),
         )
-        if self.backend == "native":
-            loop = self._loop_native
-        else:
-            loop = self._loop_tracking if self.tracking else self._loop_regulation
+        loop = self._loop_tracking if self.tracking else self._loop_regulation
         # (the observers travel as an argument: one FastFormation may run on several threads)
         status, reason = loop(settings, X, ref_p, ref_v, ref_a, rec, tuple(observers))
         return self._result(settings, status, reason, times, ref_p, ref_v, rec)
-
-    def _native_kernel(self, settings: SimulationSettings):
-        """The compiled loop for this formation and these settings (``_native.cpp``'s ``Kernel``)."""
-        N, n, E = self.N, self.n, self.E
-        followers = max(N - 1, 0)
-        tracking = self.tracking
-        return native.kernel(
-            robots=self._dynamics,
-            n=n,
-            edge_i=self.ei.astype(np.int64),
-            edge_j=self.ej.astype(np.int64),
-            offsets=self.offsets if self.offsets is not None else np.zeros((E, n)),
-            edge_gains=self.edge_gains,
-            damping=self.damping,
-            tracking=tracking,
-            delayed=self.delayed,
-            leader_stiffness=np.zeros((n, n)) if tracking else self.leader_stiffness,
-            lam=self.lam if tracking else np.zeros((n, n)),
-            beta=self.beta[:, 0] if tracking else np.zeros(N),
-            parent=self.parent.astype(np.int64) if tracking else np.zeros(followers, dtype=np.int64),
-            parent_edge=self.parent_edge.astype(np.int64) if tracking else np.zeros(followers, dtype=np.int64),
-            eps_parent=self.eps_parent[:, 0] if tracking else np.zeros(followers),
-            mu_scale=1.0 / (1.0 + self.mu * self.mu) if tracking and self.mu > 0.0 else 1.0,
-            control_period=settings.control_period,
-            step=settings.step,
-            substeps=settings.substeps,
-            rk4=settings.integrator == "rk4",
-            saturate=settings.saturate_torques,
-            effort_limit=self.effort_limit,
-            state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
-        )
-
-    def _loop_native(self, settings, X, ref_p, ref_v, ref_a, rec, observers) -> tuple[str, str]:
-        """The sample loop in C++: whole, or one sample per call when observers must be told."""
-        N, n, E = self.N, self.n, self.E
-        kernel = self._native_kernel(settings)
-        U, R = np.zeros((N, n)), np.zeros((E, n))
-        kernel.start(
-            X=X, U=U, R=R,
-            ref_p=np.ascontiguousarray(ref_p, dtype=float),
-            ref_v=np.ascontiguousarray(ref_v, dtype=float),
-            ref_a=np.ascontiguousarray(ref_a, dtype=float),
-            rec_k=rec.k, rec_X=rec.X, rec_U=rec.U, rec_R=rec.R,
-            rec_V=rec.V if rec.V is not None else np.empty(0),
-            record_every=settings.record_every,
-        )
-        samples, dt = settings.samples, settings.control_period
-        # Observers are told at samples 0, stride, 2 stride, … and the last one (see observer_stride).
-        stride = observer_stride(observers, dt) if observers else samples + 1
-        k, end = 0, 1
-        try:
-            while True:
-                status, last = kernel.run(k, end, k > 0)
-                rec.count = kernel.count
-                if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
-                    t = (last - 1) * dt + dt
-                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {t:.6g} s"
-                if status == native.STATUS_BAD_TORQUE:
-                    robot = self._first_bad_torque(U)
-                    return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
-                if observers:
-                    self._notify(observers, last, last * dt, X, U)
-                if end == samples + 1:
-                    return "completed", ""
-                k, end = end, min(end + stride, samples + 1)
-        except KeyboardInterrupt:
-            rec.count = kernel.count
-            return "interrupted", "interrupted by the user (SIGINT)"
 
     def _plant(self, settings: SimulationSettings, U: np.ndarray):
         """``(step, X)``: a closure integrating all plants over one control period with ``U``

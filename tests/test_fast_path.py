@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from formation.constraints import FramePositionOffset, JointSynchronization
+from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from formation.errors import FormationError
 from formation.fast import FastPathUnsupportedError, rnea_polarised, simulate_fast
@@ -180,11 +180,21 @@ def test_default_initial_state(paper_graph, fast_backend):
 # -- refused ----------------------------------------------------------------------------------
 
 
-def test_refuses_task_space_edges(fast_backend):
+def test_numpy_backend_refuses_task_space_edges():
+    # (the compiled backend runs them: tests/test_compiled.py)
     robots = planar_arms(2)
     graph = FormationGraph(robots, [Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, -0.5, 0.0)))], "1")
     controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="frame_offset"):
+        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend="numpy")
+
+
+def test_refuses_pose_edges(fast_backend):
+    # Their Jacobian rates are a finite difference of the Jacobians: general path only.
+    robots = planar_arms(2)
+    graph = FormationGraph(robots, [Edge("1", "2", FramePoseOffset("tool", "tool"))], "1")
+    controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
+    with pytest.raises(FastPathUnsupportedError, match="frame_pose"):
         simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
 
 

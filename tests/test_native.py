@@ -267,14 +267,26 @@ def test_native_requested_without_the_extension_says_how_to_get_it(paper_graph, 
 def test_kernel_checks_array_sizes():
     compiled = native.dynamics_from_model(arm_model("planar_2dof"))
     arguments = dict(
-        robots=[compiled, compiled], n=2, edge_i=np.array([0]), edge_j=np.array([1]), offsets=np.zeros((1, 2)),
-        edge_gains=np.zeros((1, 2, 2)), damping=np.zeros((2, 2, 2)), tracking=False, delayed=False,
-        leader_stiffness=np.eye(2), lam=np.zeros((2, 2)), beta=np.zeros(2), parent=np.zeros(1, dtype=np.int64),
-        parent_edge=np.zeros(1, dtype=np.int64), eps_parent=np.zeros(1), mu_scale=1.0, control_period=1e-3,
-        step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones((2, 2)), state_limit=-1.0,
+        robots=[compiled, compiled], base_rotation=np.tile(np.eye(3), (2, 1, 1)), base_translation=np.zeros((2, 3)),
+        edge_i=np.array([0]), edge_j=np.array([1]), edge_kind=np.array([0]), edge_dim=np.array([2]),
+        edge_offset=np.zeros(2), edge_rows=np.zeros(2, dtype=np.int64), frame_i=np.array([-1]), frame_j=np.array([-1]),
+        edge_gains=np.zeros(4), damping=np.zeros(8), tracking=False, delayed=False,
+        leader_stiffness=np.eye(2), lam=np.zeros((2, 2)), beta=np.zeros(2), epsilon=np.zeros(2),
+        parent=np.zeros(1, dtype=np.int64), parent_edge=np.zeros(1, dtype=np.int64), pinv_damping=0.0,
+        posture_gain=0.0, postures=np.zeros(4), singularity_threshold=0.0, control_period=1e-3,
+        step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones(4), state_limit=-1.0,
     )
     native.kernel(**arguments)
     with pytest.raises(ValueError, match="damping"):
         native.kernel(**{**arguments, "damping": np.zeros((1, 2, 2))})
     with pytest.raises(ValueError, match="endpoint"):
         native.kernel(**{**arguments, "edge_j": np.array([2])})
+    with pytest.raises(ValueError, match="edge_offset"):
+        native.kernel(**{**arguments, "edge_dim": np.array([3])})
+    with pytest.raises(ValueError, match="synchronisation joins robots"):
+        native.kernel(**{**arguments, "edge_dim": np.array([1]), "edge_offset": np.zeros(1),
+                         "edge_rows": np.zeros(1, dtype=np.int64), "edge_gains": np.zeros(1)})
+    with pytest.raises(ValueError, match="edge_kind"):
+        native.kernel(**{**arguments, "edge_kind": np.array([2])})
+    with pytest.raises(ValueError, match="breadth-first"):
+        native.kernel(**{**arguments, "tracking": True, "parent": np.array([1])})

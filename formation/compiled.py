@@ -1,0 +1,390 @@
+"""The compiled closed loop: any team of fixed-base arms, joint and task-space edges.
+
+:class:`CompiledFormation` runs :func:`formation.simulation.simulate`'s
+sampled-data loop (same laws, zero-order hold, RK4 or semi-implicit Euler
+plant, saturation, divergence and Ctrl-C handling, same
+:class:`~formation.results.SimulationResult`) in ``formation/_native.cpp``'s
+``Kernel``, with Pinocchio's RNEA, ABA and frame kinematics compiled into the
+loop. :class:`formation.fast.FastFormation` uses it as its ``"native"``
+backend; ``tests/test_compiled.py`` and ``tests/test_native.py`` hold its
+trajectories equal to the per-robot reference path.
+
+What it covers:
+
+* robots whose joints are all revolute or prismatic (any axis, ``nq = nv``,
+  :data:`formation.native.JOINT_KINDS`), each with its own model and joint
+  count (a UR5 and two 7-joint Pandas in one loop);
+* :class:`~formation.constraints.JointSynchronization` edges (equal joint
+  counts) and :class:`~formation.constraints.FramePositionOffset` edges
+  (``S (p_i − p_j) − d`` in the world frame, on any frames of the models);
+* exactly :class:`~formation.control.FormationRegulation`,
+  :class:`~formation.control.FormationTracking` and
+  :class:`~formation.control.DelayedFormationTracking`, with the tracking
+  options (damped pseudo-inverse ``pinv_damping``, the null-space posture task
+  of redundant followers, singularity warnings).
+
+:class:`~formation.constraints.FramePoseOffset` (whose Jacobian rates are a
+finite difference) and other constraints stay on the general path.
+
+Layout (what the kernel sees): robots in the graph's breadth-first order, robot
+i's joints at offset ``o_i`` of the flat state ``X = [q_1 … q_N, q̇_1 … q̇_N]``
+(2M, ``M = Σ n_i``), torques ``U`` (M), residuals ``R`` (``Σ m_e``, edge e's rows
+at offset ``r_e``). The recording arrays are these, one row per kept sample.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+
+import numpy as np
+import pinocchio as pin
+
+from . import native
+from .constraints import FramePositionOffset, JointSynchronization
+from .control.base import FormationController, RobotState
+from .control.delayed import DelayedFormationTracking
+from .control.regulation import FormationRegulation
+from .control.tracking import FormationTracking
+from .errors import FastPathUnsupportedError, SimulationSettingsError, SingularityWarning, list_choices
+from .results import SimulationResult
+from .simulation import Observer, SimulationSettings, observer_stride
+
+__all__ = ["EDGE_KINDS", "CompiledFormation"]
+
+#: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
+EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1}
+
+_SUPPORTED_CONTROLLERS = (FormationRegulation, FormationTracking, DelayedFormationTracking)
+_AXIS_ROW = {"x": 0, "y": 1, "z": 2}
+
+
+class CompiledFormation:
+    """The arrays of one formation for the compiled loop; :meth:`run` simulates.
+
+    Args:
+        controller: a :class:`FormationRegulation`, :class:`FormationTracking`
+            or :class:`DelayedFormationTracking` (exactly; no subclasses).
+
+    Raises:
+        FastPathUnsupportedError: the extension is not built, or the formation has a
+            controller, constraint or joint type the compiled loop does not compute.
+    """
+
+    backend = "native"
+
+    def __init__(self, controller: FormationController) -> None:
+        native.require_native()
+        if type(controller) not in _SUPPORTED_CONTROLLERS:
+            raise FastPathUnsupportedError(
+                f"the compiled loop supports the controllers "
+                f"{list_choices(c.__name__ for c in _SUPPORTED_CONTROLLERS)} exactly (no subclasses); "
+                f"got {type(controller).__name__}: use formation.simulation.simulate"
+            )
+        self.controller = controller
+        graph = controller.graph
+        self.graph = graph
+        self.tracking = controller.propagates_reference
+        self.delayed = controller.message_delay > 0
+        order = graph.order
+        self.order = order
+        self.index = {name: k for k, name in enumerate(order)}
+        N = len(order)
+
+        # -- robots: joint counts, offsets into the flat state, compiled models ----------
+        robots = [graph.robots[name] for name in order]
+        self.sizes = np.array([robot.n for robot in robots], dtype=np.intp)
+        self.offsets = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.intp)
+        self.M = int(self.sizes.sum())
+        for robot in robots:
+            if robot.model.nq != robot.model.nv:
+                raise FastPathUnsupportedError(
+                    f"robot {robot.name!r} has nq = {robot.model.nq} and nv = {robot.model.nv}; the compiled "
+                    "loop needs nq = nv (revolute and prismatic joints)"
+                )
+        self._dynamics = self._compiled_models(robots)
+        self._frames: dict[tuple[int, str], int] = {}
+
+        # -- edges ---------------------------------------------------------------------
+        E = len(graph.edges)
+        kinds = np.empty(E, dtype=np.int64)
+        dims = np.empty(E, dtype=np.int64)
+        frame_ids = np.full((2, E), -1, dtype=np.int64)
+        offsets, rows, gains = [], [], []
+        for k, edge in enumerate(graph.edges):
+            constraint = edge.constraint
+            kind = EDGE_KINDS.get(type(constraint))
+            if kind is None:
+                raise FastPathUnsupportedError(
+                    f"edge {k} ({edge.name!r}) is a {type(constraint).__name__} ({constraint.kind!r}); the "
+                    f"compiled loop supports {list_choices(c.kind for c in EDGE_KINDS)} edges: use "
+                    "formation.simulation.simulate"
+                )
+            i, j = self.index[edge.i], self.index[edge.j]
+            if kind == EDGE_KINDS[JointSynchronization]:
+                if self.sizes[i] != self.sizes[j]:  # the graph refuses these too; the kernel needs it
+                    raise FastPathUnsupportedError(f"edge {k} ({edge.name!r}) synchronises robots of different joint counts")
+                m = int(self.sizes[i])
+                offsets.append(np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)))
+                rows.append(np.zeros(m, dtype=np.int64))
+            else:
+                m = len(constraint.axes)
+                offsets.append(np.asarray(constraint.offset, dtype=float))
+                rows.append(np.array([_AXIS_ROW[a] for a in constraint.axes], dtype=np.int64))
+                frame_ids[0, k] = self._frame(i, constraint.frame_i)
+                frame_ids[1, k] = self._frame(j, constraint.frame_j)
+            kinds[k], dims[k] = kind, m
+            gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
+        self.edge_i = np.array([self.index[edge.i] for edge in graph.edges], dtype=np.int64)
+        self.edge_j = np.array([self.index[edge.j] for edge in graph.edges], dtype=np.int64)
+        self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
+        self.edge_rows_at = np.concatenate(([0], np.cumsum(dims)[:-1])).astype(np.intp)
+        self.R_size = int(dims.sum())
+        self.edge_offset = np.concatenate(offsets) if E else np.zeros(0)
+        self.edge_rows = np.concatenate(rows) if E else np.zeros(0, dtype=np.int64)
+        self.edge_gains = np.concatenate([g.ravel() for g in gains]) if E else np.zeros(0)
+
+        # -- gains and limits ------------------------------------------------------------
+        self.damping = np.concatenate([np.asarray(controller.damping[name], dtype=float).ravel() for name in order])
+        self.effort_limit = np.concatenate([np.asarray(robot.model.effortLimit, dtype=float) for robot in robots])
+        self.base_rotation = np.array([robot.base_placement.rotation for robot in robots]).reshape(N, 3, 3)
+        self.base_translation = np.array([robot.base_placement.translation for robot in robots]).reshape(N, 3)
+        n_leader = int(self.sizes[0])
+        followers = max(N - 1, 0)
+        if self.tracking:
+            self.parent = np.empty(followers, dtype=np.int64)
+            self.parent_edge = np.empty(followers, dtype=np.int64)
+            for k, name in enumerate(order[1:]):
+                incidence = graph.parent_incidence(name)
+                self.parent[k] = self.index[incidence.other]
+                self.parent_edge[k] = incidence.edge
+        else:
+            self.parent = np.zeros(followers, dtype=np.int64)
+            self.parent_edge = np.zeros(followers, dtype=np.int64)
+        self._kernel_arguments = dict(
+            robots=self._dynamics,
+            base_rotation=self.base_rotation,
+            base_translation=self.base_translation,
+            edge_i=self.edge_i,
+            edge_j=self.edge_j,
+            edge_kind=self.edge_kind,
+            edge_dim=self.edge_dim,
+            edge_offset=self.edge_offset,
+            edge_rows=self.edge_rows,
+            frame_i=self.frame_ids[0].copy(),
+            frame_j=self.frame_ids[1].copy(),
+            edge_gains=self.edge_gains,
+            damping=self.damping,
+            tracking=self.tracking,
+            delayed=self.delayed,
+            leader_stiffness=(np.zeros((n_leader, n_leader)) if self.tracking
+                              else np.asarray(controller.leader_stiffness, dtype=float)),
+            lam=np.asarray(controller.lam, dtype=float) if self.tracking else np.zeros((n_leader, n_leader)),
+            beta=np.array([controller.beta[name] for name in order]) if self.tracking else np.zeros(N),
+            epsilon=np.array([controller.epsilon[name] for name in order]) if self.tracking else np.zeros(N),
+            parent=self.parent,
+            parent_edge=self.parent_edge,
+            pinv_damping=controller.pinv_damping if self.tracking else 0.0,
+            posture_gain=controller.posture_gain if self.tracking else 0.0,
+            postures=(np.concatenate([controller.postures[name] for name in order]) if self.tracking
+                      else np.zeros(self.M)),
+            singularity_threshold=controller.singularity_threshold if self.tracking else 0.0,
+        )
+
+    def _compiled_models(self, robots) -> list:
+        """One compiled model per robot, in breadth-first order (robots with equal models share one)."""
+        unique: list[tuple[pin.Model, object]] = []
+        dynamics = []
+        for robot in robots:
+            for known, compiled in unique:
+                if robot.model == known:
+                    dynamics.append(compiled)
+                    break
+            else:
+                compiled = native.dynamics_from_model(robot.model, robot.name)
+                unique.append((robot.model, compiled))
+                dynamics.append(compiled)
+        return dynamics
+
+    def _frame(self, i: int, name: str) -> int:
+        """The compiled model's index of robot i's frame ``name`` (added once per model and name)."""
+        robot = self.graph.robots[self.order[i]]
+        compiled = self._dynamics[i]
+        key = (id(compiled), name)
+        if key not in self._frames:
+            frame = robot.model.frames[robot.frame_id(name)]
+            self._frames[key] = compiled.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
+        return self._frames[key]
+
+    # -- the run ---------------------------------------------------------------------------
+
+    def run(
+        self,
+        settings: SimulationSettings,
+        initial: Mapping[str, RobotState] | None = None,
+        observers: Sequence[Observer] = (),
+    ) -> SimulationResult:
+        """Simulate like :func:`formation.simulation.simulate` (observers as in :class:`~formation.fast.FastFormation`)."""
+        graph, M = self.graph, self.M
+        if initial is not None:
+            missing = [name for name in graph.robot_names if name not in initial]
+            if missing:
+                raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+        samples = settings.samples
+        times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
+        ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
+        X = np.zeros(2 * M)
+        if initial is not None:
+            for name in graph.robot_names:
+                q, v = self._slices(name)
+                X[q] = np.asarray(initial[name].q, dtype=float)
+                X[v] = np.asarray(initial[name].v, dtype=float)
+        capacity = samples // settings.record_every + 1
+        records = {
+            "k": np.empty(capacity, dtype=np.int64),
+            "X": np.empty((capacity, 2 * M)),
+            "U": np.empty((capacity, M)),
+            "R": np.empty((capacity, self.R_size)),
+            "V": None if self.tracking else np.empty(capacity),
+        }
+        kernel = native.kernel(
+            **self._kernel_arguments,
+            control_period=settings.control_period,
+            step=settings.step,
+            substeps=settings.substeps,
+            rk4=settings.integrator == "rk4",
+            saturate=settings.saturate_torques,
+            effort_limit=self.effort_limit,
+            state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
+        )
+        U, R = np.zeros(M), np.zeros(self.R_size)
+        kernel.start(
+            X=X, U=U, R=R,
+            ref_p=np.ascontiguousarray(ref_p, dtype=float),
+            ref_v=np.ascontiguousarray(ref_v, dtype=float),
+            ref_a=np.ascontiguousarray(ref_a, dtype=float),
+            rec_k=records["k"], rec_X=records["X"], rec_U=records["U"], rec_R=records["R"],
+            rec_V=records["V"] if records["V"] is not None else np.empty(0),
+            record_every=settings.record_every,
+        )
+        status, reason = self._loop(kernel, settings, X, U, tuple(observers))
+        return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count)
+
+    def _loop(self, kernel, settings, X, U, observers) -> tuple[str, str]:
+        """The sample loop in C++: whole, or a stride of samples per call when observers must be told."""
+        samples, dt = settings.samples, settings.control_period
+        # Observers are told at samples 0, stride, 2 stride, … and the last one (see observer_stride).
+        stride = observer_stride(observers, dt) if observers else samples + 1
+        k, end = 0, 1
+        try:
+            while True:
+                status, last = kernel.run(k, end, k > 0)
+                self._warn_singularities(kernel)
+                if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
+                    t = (last - 1) * dt + dt
+                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {t:.6g} s"
+                if status == native.STATUS_BAD_TORQUE:
+                    robot = self._first_bad_torque(U)
+                    return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
+                if observers:
+                    self._notify(observers, last, last * dt, X, U)
+                if end == samples + 1:
+                    return "completed", ""
+                k, end = end, min(end + stride, samples + 1)
+        except KeyboardInterrupt:
+            return "interrupted", "interrupted by the user (SIGINT)"
+
+    def _warn_singularities(self, kernel) -> None:
+        """The reference's :class:`SingularityWarning`, once per robot and controller."""
+        take = getattr(kernel, "take_singularities", None)
+        if take is None:  # a wrapped kernel (tests)
+            return
+        controller = self.controller
+        for i, _k, sigma in take():
+            name = self.order[i]
+            if name in controller._warned_singular:
+                continue
+            controller._warned_singular.add(name)
+            bounded = (
+                f"the damped pseudo-inverse (pinv_damping = {controller.pinv_damping:g}) keeps its torques bounded"
+                if controller.pinv_damping
+                else "set pinv_damping > 0 to keep its torques bounded"
+            )
+            warnings.warn(
+                f"robot {name!r}: its parent-edge Jacobian J_il is near a singularity "
+                f"(smallest singular value {sigma:.2e} < {controller.singularity_threshold:g}); {bounded}",
+                SingularityWarning,
+                stacklevel=4,
+            )
+
+    def _slices(self, name: str) -> tuple[slice, slice]:
+        """Robot ``name``'s positions and velocities in the flat state."""
+        i = self.index[name]
+        o, n = int(self.offsets[i]), int(self.sizes[i])
+        return slice(o, o + n), slice(self.M + o, self.M + o + n)
+
+    def _notify(self, observers, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
+        states, torques = {}, {}
+        for name in self.graph.robot_names:
+            q, v = self._slices(name)
+            states[name] = RobotState(X[q].copy(), X[v].copy())
+            torques[name] = U[q].copy()
+        for observer in observers:
+            observer(k, t, states, torques)
+
+    # -- divergence (the reference's messages and robot order) ------------------------------
+
+    def _first_bad_torque(self, U: np.ndarray) -> str | None:
+        # The reference checks torques in the order it computed them.
+        for name in self.order if self.tracking else self.graph.robot_names:
+            if not np.isfinite(U[self._slices(name)[0]]).all():
+                return name
+        return None
+
+    def _divergence(self, X: np.ndarray, limit: float | None) -> str:
+        # After the reference's integration step the states are in graph.robot_names order.
+        for name in self.graph.robot_names:
+            q, v = self._slices(name)
+            if not (np.isfinite(X[q]).all() and np.isfinite(X[v]).all()):
+                return f"non-finite state of robot {name!r}"
+            if limit is not None and max(np.max(np.abs(X[q])), np.max(np.abs(X[v]))) > limit:
+                return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
+        return ""
+
+    def _result(self, settings, status, reason, times, ref_p, ref_v, records, count) -> SimulationResult:
+        graph = self.graph
+        ks = records["k"][:count]
+        X, U, R = records["X"][:count], records["U"][:count], records["R"][:count]
+        q, v, u = {}, {}, {}
+        for name in graph.robot_names:
+            qs, vs = self._slices(name)
+            q[name], v[name], u[name] = X[:, qs].copy(), X[:, vs].copy(), U[:, qs].copy()
+        residual = {
+            edge.name: R[:, self.edge_rows_at[e]:self.edge_rows_at[e] + self.edge_dim[e]].copy()
+            for e, edge in enumerate(graph.edges)
+        }
+        leader = graph.leader
+        reference, velocity_reference = ref_p[ks].copy(), ref_v[ks].copy()
+        return SimulationResult(
+            time=times[ks].copy(),
+            q=q,
+            v=v,
+            u=u,
+            residual=residual,
+            leader=leader,
+            leader_reference=reference,
+            leader_velocity_reference=velocity_reference,
+            leader_error=q[leader] - reference,
+            leader_velocity_error=v[leader] - velocity_reference,
+            lyapunov=None if records["V"] is None else records["V"][:count].copy(),
+            status=status,
+            stop_reason=reason,
+            settings={
+                **asdict(settings),
+                "controller": type(self.controller).__name__,
+                "message_delay": self.controller.message_delay,
+                "engine": "fast",
+                "backend": self.backend,
+            },
+        )
