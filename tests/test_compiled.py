@@ -1,0 +1,217 @@
+"""The compiled loop on task-space formations (formation/compiled.py): the reference's runs, to 1e-9.
+
+Joint-synchronised teams are compared on both fast-path backends in
+``test_fast_path.py`` and ``test_native.py``; this file covers what the compiled
+loop adds: frame kinematics rebuilt in C++ (against the robots' own, and
+against finite differences), robots of different joint counts in one loop,
+frame-position edges (wide, square and tall edge Jacobians, some axes only),
+the damped pseudo-inverse, the null-space posture task and the singularity
+warnings of the tracking laws.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import require_native_backend
+from formation import native
+from formation.compiled import CompiledFormation
+from formation.constraints import FramePositionOffset, JointSynchronization
+from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
+from formation.errors import SingularityWarning
+from formation.example_robots import ARM_ALIASES, example_robot_by_name
+from formation.fast import FastFormation, simulate_fast
+from formation.graph import Edge, FormationGraph
+from formation.paper import PLANAR_2DOF_URDF
+from formation.reference import SinusoidReference
+from formation.robot import Robot, placement
+from formation.scenario import build, load_scenario
+from formation.simulation import SimulationSettings, initial_states, simulate
+from test_fast_path import assert_same
+
+pytestmark = pytest.mark.usefixtures("native_required")
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ARMS = sorted(ARM_ALIASES) + ["planar_2dof"]
+
+
+@pytest.fixture
+def native_required():
+    require_native_backend()
+
+
+def arm(name: str, base=None) -> Robot:
+    path = PLANAR_2DOF_URDF if name == "planar_2dof" else example_robot_by_name(name)
+    return Robot.from_urdf(name, path, base)
+
+
+# -- frame kinematics in C++ ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_frame_terms_equal_the_robots_and_finite_differences(name, rng):
+    robot = arm(name)  # base at the origin: the compiled frame terms are in the base frame
+    compiled = native.dynamics_from_model(robot.model, name)
+    frames = [f.name for f in robot.model.frames if f.parentJoint > 0]
+    for frame_name in (frames[len(frames) // 2], frames[-1]):
+        frame = robot.model.frames[robot.frame_id(frame_name)]
+        fid = compiled.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
+        for _ in range(3):
+            q = rng.uniform(-1.5, 1.5, robot.n)
+            v = rng.normal(size=robot.n)
+            p, J, Jdot = compiled.frame_terms(q, v, fid)
+            np.testing.assert_allclose(p, robot.frame_position(q, frame_name), rtol=0, atol=1e-12)
+            np.testing.assert_allclose(J, robot.frame_jacobian(q, frame_name)[:3], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(Jdot, robot.frame_jacobian_time_variation(q, v, frame_name)[:3],
+                                       rtol=0, atol=1e-11 * (1 + np.abs(Jdot).max()))
+            # J = ∂p/∂q and J̇ = d/dt J along v, by central differences (error O(h²))
+            h = 1e-6
+            columns = [(compiled.frame_terms(q + h * e, v, fid)[0] - compiled.frame_terms(q - h * e, v, fid)[0]) / (2 * h)
+                       for e in np.eye(robot.n)]
+            np.testing.assert_allclose(np.array(columns).T, J, rtol=0, atol=1e-8)
+            rate = (compiled.frame_terms(q + h * v, v, fid)[1] - compiled.frame_terms(q - h * v, v, fid)[1]) / (2 * h)
+            np.testing.assert_allclose(rate, Jdot, rtol=0, atol=1e-7 * (1 + np.abs(Jdot).max()))
+
+
+# -- the UR5 and two Pandas of scenarios/ur5_pandas.yaml ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ur5_pandas():
+    return build(load_scenario(SCENARIOS / "ur5_pandas.yaml"))
+
+
+SHORT = SimulationSettings(duration=0.3, control_period=1e-3, saturate_torques=True)
+
+
+def test_heterogeneous_task_space_team_runs_compiled(ur5_pandas):
+    # 6 and 7 joints, locked fingers, rotated bases, frame-position edges, posture task, μ > 0
+    assert FastFormation(ur5_pandas.controller).backend == "native"
+    reference = simulate(ur5_pandas.controller, SHORT, ur5_pandas.initial)
+    assert reference.completed
+    assert_same(reference, simulate_fast(ur5_pandas.controller, SHORT, ur5_pandas.initial))
+
+
+def test_heterogeneous_task_space_team_instant_tracking(ur5_pandas):
+    delayed = ur5_pandas.controller
+    controller = FormationTracking(
+        delayed.graph, delayed.reference, damping=delayed.damping, lam=delayed.lam, beta=delayed.beta,
+        epsilon=delayed.epsilon, pinv_damping=delayed.pinv_damping, posture_gain=delayed.posture_gain,
+        postures={name: q for name, q in delayed.postures.items()},
+    )
+    assert_same(simulate(controller, SHORT, ur5_pandas.initial), simulate_fast(controller, SHORT, ur5_pandas.initial))
+
+
+def test_heterogeneous_task_space_regulation_on_a_cycle(ur5_pandas):
+    graph = ur5_pandas.controller.graph
+    edges = list(graph.edges) + [
+        Edge("panda_a", "panda_b", FramePositionOffset("panda_hand_tcp", "panda_hand_tcp", (0.0, 0.5, 0.0)), 100.0)
+    ]
+    cycle = FormationGraph(list(graph.robots.values()), edges, leader="ur5")
+    controller = FormationRegulation(cycle, ur5_pandas.initial["ur5"].q + 0.1,
+                                     damping=ur5_pandas.controller.damping, leader_stiffness=50.0)
+    reference = simulate(controller, SHORT, ur5_pandas.initial)
+    assert reference.completed and reference.lyapunov is not None
+    assert_same(reference, simulate_fast(controller, SHORT, ur5_pandas.initial))
+
+
+def test_observers_get_each_robots_own_joints(ur5_pandas):
+    seen = []
+
+    def observer(k, t, states, torques):
+        seen.append((k, {name: (state.q.copy(), torques[name].copy()) for name, state in states.items()}))
+
+    result = CompiledFormation(ur5_pandas.controller).run(SHORT, ur5_pandas.initial, [observer])
+    assert [k for k, _ in seen] == list(range(SHORT.samples + 1))
+    for k, states in seen[::50]:
+        for name, (q, u) in states.items():
+            np.testing.assert_array_equal(q, result.q[name][k])
+            np.testing.assert_array_equal(u, result.u[name][k])
+
+
+# -- planar arms: every shape of edge Jacobian, mixed edges, the integrators -----------------------------
+
+
+def planar_team(edges_of, bases=None):
+    bases = bases or [placement(xyz=(0.0, 0.5 * k, 0.0)) for k in range(3)]
+    robots = [Robot.from_urdf(str(k + 1), PLANAR_2DOF_URDF, base) for k, base in enumerate(bases)]
+    return FormationGraph(robots, edges_of, leader="1")
+
+
+def tracking(cls, graph, **options):
+    return cls(graph, SinusoidReference.paper(), damping=2.0, lam=10.0, beta=2.0, epsilon=5.0, **options)
+
+
+@pytest.mark.parametrize("cls", [FormationTracking, DelayedFormationTracking])
+@pytest.mark.parametrize(
+    "axes, options",
+    [
+        ("xz", {}),  # square J_il (2 × 2)
+        ("z", {"posture_gain": 2.0, "postures": {"2": [0.2, 1.0], "3": [-0.3, 1.4]}}),  # wide: 1 row, 2 joints
+        ("xyz", {"pinv_damping": 1e-2}),  # tall: 3 rows (one always zero), 2 joints
+    ],
+)
+def test_frame_edges_of_every_shape_match_the_reference(cls, axes, options, rng):
+    offsets = {"xz": (0.0, 0.0), "z": (0.05,), "xyz": (0.0, -0.5, 0.0)}[axes]
+    graph = planar_team([
+        Edge("1", "2", FramePositionOffset("tool", "tool", offsets, axes=axes), 20.0),
+        Edge("2", "3", FramePositionOffset("tool", "tool", offsets, axes=axes), 15.0),
+    ])
+    controller = tracking(cls, graph, **options)
+    initial = initial_states(graph, {name: rng.uniform(0.3, 1.2, 2) for name in graph.robot_names})
+    settings = SimulationSettings(duration=0.4, control_period=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SingularityWarning)  # the tall J is rank 2 of 3 rows: compared below
+        reference = simulate(controller, settings, initial)
+        fast = simulate_fast(controller, settings, initial, backend="native")
+    assert reference.completed
+    assert_same(reference, fast)
+
+
+def test_mixed_edges_rotated_bases_euler_substeps(rng):
+    bases = [placement(), placement(xyz=(0.0, 0.6, 0.0), rpy=(0.0, 0.0, 0.4)), placement(xyz=(0.5, 0.0, 0.1))]
+    graph = planar_team([
+        Edge("1", "2", JointSynchronization((0.1, -0.1)), 20.0),
+        Edge("1", "3", FramePositionOffset("tool", "tool", (-0.5, -0.1), axes="xz"), np.diag([30.0, 10.0])),
+    ], bases)
+    controller = tracking(DelayedFormationTracking, graph, pinv_damping=1e-3)
+    initial = initial_states(graph, {name: rng.uniform(0.3, 1.2, 2) for name in graph.robot_names})
+    settings = SimulationSettings(duration=0.4, control_period=2e-3, integration_step=5e-4,
+                                  integrator="semi_implicit_euler", saturate_torques=True, record_every=3)
+    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial))
+
+
+def test_divergence_on_a_task_space_team_stops_like_the_reference(rng):
+    graph = planar_team([
+        Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+        Edge("1", "3", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+    ])
+    controller = tracking(FormationTracking, graph)
+    initial = initial_states(graph, {name: rng.uniform(0.3, 1.2, 2) for name in graph.robot_names})
+    settings = SimulationSettings(duration=0.5, control_period=1e-3, state_limit=2.0)
+    reference = simulate(controller, settings, initial)
+    assert reference.status == "diverged"
+    assert_same(reference, simulate_fast(controller, settings, initial))
+
+
+def test_singularity_warnings_are_the_references(rng):
+    # A threshold above every singular value: each follower warns once, on both paths, with the same text.
+    def run(path):
+        graph = planar_team([
+            Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+            Edge("2", "3", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+        ])
+        controller = tracking(DelayedFormationTracking, graph, singularity_threshold=10.0, pinv_damping=1e-2)
+        initial = initial_states(graph, {name: np.array([0.5, 1.0]) for name in graph.robot_names})
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            path(controller, SimulationSettings(duration=0.05, control_period=1e-3), initial)
+        return [str(w.message) for w in caught if issubclass(w.category, SingularityWarning)]
+
+    expected = run(simulate)
+    assert len(expected) == 2 and "robot '2'" in expected[0] and "robot '3'" in expected[1]
+    assert run(lambda c, s, i: CompiledFormation(c).run(s, i)) == expected
