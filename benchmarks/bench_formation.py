@@ -211,7 +211,17 @@ def main(argv=None) -> int:
     wall_het = time.perf_counter() - start
     per_het = wall_het / (len(built.robots) * hetero.samples) * 1e6
     print(f"{'ur5_pandas':<10} {'delayed':<11} {'-':<7} {len(built.robots):>5} {hetero.samples:>6} {wall_het:>9.4f} "
-          f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f}  <- general path only (UR5 + 2 Pandas, task-space edges)")
+          f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f}  <- reference path (UR5 + 2 Pandas, task-space edges), "
+          f"{result.status}")
+    if "native" in backends:
+        start = time.perf_counter()
+        compiled_result = FastFormation(built.controller, backend="native").run(hetero, built.initial)
+        wall = time.perf_counter() - start
+        gap = max(float(np.max(np.abs(compiled_result.q[name] - result.q[name]))) for name in result.q)
+        per = wall / (len(built.robots) * hetero.samples) * 1e6
+        print(f"{'ur5_pandas':<10} {'delayed':<11} {'native':<7} {len(built.robots):>5} {hetero.samples:>6} "
+              f"{wall:>9.4f} {per:>9.3f} {hetero.duration / wall:>9.2f}  <- the same, compiled, "
+              f"{compiled_result.status}; max |q - q_ref| = {gap:.1e} rad")
     ur_team = ur_synchronised_team()
     controller = DelayedFormationTracking(ur_team, SinusoidReference(offset=np.zeros(6), amplitude=np.full(6, 0.2),
                                           frequency=np.full(6, 0.5)), damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)

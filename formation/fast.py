@@ -1,47 +1,48 @@
-"""A fast simulation path for joint-synchronised formations: all robots at once, compiled or in arrays.
+"""The fast simulation path: all robots at once, in a compiled loop or in batched arrays.
 
 :func:`simulate_fast` runs the same sampled-data closed loop as
 :func:`formation.simulation.simulate` (same control laws, same zero-order hold,
 same RK4 or semi-implicit Euler plant, same saturation, divergence handling and
 recorded :class:`~formation.results.SimulationResult`), but evaluates every
 robot in one batch instead of one local view at a time. The per-robot code in
-:mod:`formation.control` stays the readable reference; ``tests/test_fast_path.py``
-checks that both paths give the same trajectories.
+:mod:`formation.control` stays the readable reference; ``tests/test_fast_path.py``,
+``tests/test_native.py`` and ``tests/test_compiled.py`` check that the paths
+give the same trajectories (to 1e-9).
 
 What it covers, and why only that
 ---------------------------------
-The fast path is exact only where it can batch without approximation:
+The fast path is exact only where it can batch without approximation. The
+controller must be exactly :class:`~formation.control.FormationRegulation`,
+:class:`~formation.control.FormationTracking` or
+:class:`~formation.control.DelayedFormationTracking` (a subclass may change
+the law, so it is refused). Two backends run it (``backend=``;
+:attr:`FastFormation.backend` says which):
 
-* every edge is a :class:`~formation.constraints.JointSynchronization`
-  (``q_i − q_j − c``, any offset ``c``), so ``J_ij = I``, ``J_ji = −I`` and
-  all Jacobian rates vanish. Task-space edges
-  (:class:`~formation.constraints.FramePositionOffset`) are refused.
-* the controller is exactly :class:`~formation.control.FormationRegulation`,
-  :class:`~formation.control.FormationTracking` or
-  :class:`~formation.control.DelayedFormationTracking` (a subclass may change
-  the law, so it is refused).
-
-Two backends run it (``backend=``; :attr:`FastFormation.backend` says which):
-
-* ``"native"``: the whole sample loop compiled (:mod:`formation.native`,
-  ``formation/_native.cpp``), Pinocchio's RNEA and ABA called from C++ on each
-  robot's rebuilt model. Robots need only equal joint counts (joints revolute or
-  prismatic), so **heterogeneous teams** (different arms, rotated bases) run
-  here too. Available when the extension was built at install.
-* ``"numpy"``: batched Pinocchio calls from NumPy, described below. Every robot
-  must share one ``pin.Model`` (equal models, including gravity, i.e.
-  identical arms whose bases differ at most by a translation): the dynamics of
-  all robots are one ``pin.rneaInParallel`` / ``pin.abaInParallel`` call over a
-  :class:`pin.ModelPool`.
+* ``"native"``: the whole sample loop compiled (:mod:`formation.compiled`,
+  ``formation/_native.cpp``): Pinocchio's RNEA, ABA and frame kinematics
+  called from C++ on each robot's rebuilt model. It takes **any team** of arms
+  whose joints are revolute or prismatic (different arms and joint counts,
+  rotated bases, locked joints) with
+  :class:`~formation.constraints.JointSynchronization` and
+  :class:`~formation.constraints.FramePositionOffset` edges, and the tracking
+  options (damped pseudo-inverse, posture task, singularity warnings).
+  Available when the extension was built at install.
+* ``"numpy"``: batched Pinocchio calls from NumPy, described below, for
+  joint-synchronised formations only (``J_ij = I``, ``J_ji = −I``, all
+  Jacobian rates vanish). Every robot must share one ``pin.Model`` (equal
+  models, including gravity, i.e. identical arms whose bases differ at most by a
+  translation): the dynamics of all robots are one ``pin.rneaInParallel`` /
+  ``pin.abaInParallel`` call over a :class:`pin.ModelPool`.
 
 ``"auto"`` (the default) takes the native backend when it is built and covers
-the robots, else NumPy. Anything neither covers raises
-:class:`FastPathUnsupportedError` (a :class:`~formation.errors.FormationError`)
-naming what is not supported; the general path
-(:func:`formation.simulation.simulate`) covers everything.
+the formation, else NumPy. Anything neither covers (e.g.
+:class:`~formation.constraints.FramePoseOffset` edges, whose Jacobian rates are
+a finite difference) raises :class:`FastPathUnsupportedError` (a
+:class:`~formation.errors.FormationError`) naming what is not supported; the
+general path (:func:`formation.simulation.simulate`) covers everything.
 
-How one control sample is computed (both backends; the NumPy one in arrays)
---------------------------------------------------------------------------
+How one control sample is computed (both backends on synchronisation edges; the NumPy one in arrays)
+----------------------------------------------------------------------------------------------------
 Robots are stored in the graph's breadth-first order (the leader first, each
 depth level of the tree a contiguous block). Edge terms use arrays of edge
 endpoints: ``Δf = Q[i_e] − Q[j_e] − c_e`` is two gathers, and the sums
@@ -155,11 +156,11 @@ class FastFormation:
 
     Args:
         controller: a :class:`FormationRegulation`, :class:`FormationTracking`
-            or :class:`DelayedFormationTracking` whose robots share one model and
-            whose edges are all joint synchronisations.
+            or :class:`DelayedFormationTracking` (what each backend covers: the
+            module docstring).
         num_threads: threads of the batched Pinocchio calls of the NumPy backend
             (1 is usually best below a few hundred robots or on a loaded machine).
-        backend: ``"native"`` (the compiled loop, :mod:`formation.native`),
+        backend: ``"native"`` (the compiled loop, :mod:`formation.compiled`),
             ``"numpy"`` (batched Pinocchio calls from NumPy) or ``"auto"``: native
             when it is built and covers the robots, else numpy. :attr:`backend`
             says which one runs.
@@ -774,15 +775,15 @@ def simulate_fast(
     num_threads: int = 1,
     backend: str = "auto",
 ) -> SimulationResult:
-    """:func:`formation.simulation.simulate` for joint-synchronised formations, all robots at once.
+    """:func:`formation.simulation.simulate` with all robots at once (see the module docstring).
 
     Same arguments, same :class:`SimulationResult` (array names,
-    shapes, status and stop reason on divergence or Ctrl-C). Only for formations
-    whose edges are joint synchronisations, under :class:`FormationRegulation`,
-    :class:`FormationTracking` or :class:`DelayedFormationTracking`; the compiled
-    backend takes any arms with equal joint counts, the NumPy one robots that
-    share one ``pin.Model`` (see ``backend`` in :class:`FastFormation`).
-    Task-space constraints stay on the general path.
+    shapes, status and stop reason on divergence or Ctrl-C). Under
+    :class:`FormationRegulation`, :class:`FormationTracking` or
+    :class:`DelayedFormationTracking`; the compiled backend takes any arms with
+    joint-synchronisation and frame-position edges, the NumPy one robots that
+    share one ``pin.Model`` with joint-synchronisation edges (see ``backend`` in
+    :class:`FastFormation`). Other constraints stay on the general path.
 
     Raises:
         FastPathUnsupportedError: the formation or controller is outside the fast path.

@@ -15,11 +15,11 @@ Pinocchio it runs next to. ``tests/test_native.py`` holds its RNEA, ABA and mass
 matrix equal to Pinocchio's for every example arm, and its trajectories equal
 to the per-robot reference path.
 
-It covers what the fast path covers (joint-synchronisation edges, the three
-paper controllers), for robots whose joints are all revolute or prismatic
-(any axis) with ``nq = nv``, and, unlike the NumPy backend, robots need not share
-one model: different arms with the same number of joints, or the same arm on
-bases with different rotations, run in one loop.
+:mod:`formation.compiled` builds and runs the loop (``Kernel``): robots whose
+joints are all revolute or prismatic (any axis) with ``nq = nv``, each with its
+own model and joint count, joint-synchronisation and frame-position edges (the
+frames are added to the rebuilt models with ``Dynamics.add_frame``), the three
+paper controllers.
 """
 
 from __future__ import annotations
