@@ -176,6 +176,7 @@ class Dynamics {
   Dynamics &operator=(const Dynamics &) = delete;
 
   int nv() const { return model_.nv; }
+  int nframes() const { return static_cast<int>(model_.nframes); }
   int nq() const { return model_.nq; }
 
   // A frame fixed to joint `parent_joint` at `placement` (4 × 4, in the joint's frame).
@@ -305,6 +306,13 @@ class Kernel {
     const double *c = data_of(edge_offset, rows_total, "edge_offset (Σ m_e)");
     const double *K = data_of(edge_gains, gains_total, "edge_gains (Σ m_e²)");
     if (edge_rows.size() != rows_total) throw std::invalid_argument("edge_rows: Σ m_e entries");
+    // Each edge's residual, rate, K Δf, offset and gain live in flat buffers (contiguous
+    // across edges, as R is); the Edge structs map their segments.
+    offset_all_ = CMapV(c, rows_total);
+    gains_all_ = CMapV(K, gains_total);
+    df_all_.setZero(rows_total);
+    dfdot_all_.setZero(rows_total);
+    kdf_all_.setZero(rows_total);
     edges_.resize(E_);
     for (int e = 0, r = 0, g = 0; e < E_; ++e) {
       Edge &edge = edges_[e];
@@ -317,24 +325,25 @@ class Kernel {
         throw std::invalid_argument("a joint synchronisation joins robots with m = n_i = n_j joints");
       if (edge.kind != SYNC && edge.kind != FRAME) throw std::invalid_argument("edge_kind: 0 (sync) or 1 (frame)");
       edge.r = r;
-      edge.offset = CMapV(c + r, edge.m);
+      new (&edge.offset) CMapV(offset_all_.data() + r, edge.m);  // (placement new re-points a Map)
+      new (&edge.K) CMapM(gains_all_.data() + g, edge.m, edge.m);
+      new (&edge.df) MapV(df_all_.data() + r, edge.m);
+      new (&edge.dfdot) MapV(dfdot_all_.data() + r, edge.m);
+      new (&edge.kdf) MapV(kdf_all_.data() + r, edge.m);
       for (int row = 0; row < edge.m; ++row) edge.rows.push_back(static_cast<int>(edge_rows.data()[r + row]));
-      edge.K = CMapM(K + g, edge.m, edge.m);
       edge.frame[0] = static_cast<int>(frame_i.data()[e]);
       edge.frame[1] = static_cast<int>(frame_j.data()[e]);
-      for (int side = 0; side < 2; ++side) {
-        const int robot = side == 0 ? edge.i : edge.j;
-        edge.J[side].setZero(edge.m, n_[robot]);
-        edge.Jdot[side].setZero(edge.m, n_[robot]);
-        if (edge.kind == FRAME) {
+      if (edge.kind == FRAME)
+        for (int side = 0; side < 2; ++side) {
+          const int robot = side == 0 ? edge.i : edge.j;
+          if (edge.frame[side] < 0 || edge.frame[side] >= robots_[robot]->nframes())
+            throw std::invalid_argument("frame_i, frame_j: frames of the robots' models (Dynamics.add_frame)");
           for (int row : edge.rows)
             if (row < 0 || row > 2) throw std::invalid_argument("edge_rows: axes 0, 1, 2");
+          edge.J[side].setZero(edge.m, n_[robot]);
+          edge.Jdot[side].setZero(edge.m, n_[robot]);
           frame_ends_.push_back({robot, e, side});
         }
-      }
-      edge.df.setZero(edge.m);
-      edge.dfdot.setZero(edge.m);
-      edge.kdf.setZero(edge.m);
       r += edge.m;
       g += edge.m * edge.m;
     }
@@ -369,16 +378,17 @@ class Kernel {
     }
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
-    sums_.setZero(M_, 3);
-    msg_v_.setZero(M_);
-    msg_a_.setZero(M_);
-    prev_v_.setZero(M_);
-    prev_a_.setZero(M_);
+    sums_.setZero(3 * M_);
+    msg_.setZero(2 * M_);
+    prev_.setZero(2 * M_);
     warned_.assign(N_, false);
     for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_, &vel_,
                    &acc_, &gravity_, &w_, &wdot_})
       w->setZero(largest);
   }
+
+  Kernel(const Kernel &) = delete;  // the edges map this kernel's own buffers
+  Kernel &operator=(const Kernel &) = delete;
 
   void start(Array X, Array U, Array R, Array ref_p, Array ref_v, Array ref_a, IndexArray rec_k, Array rec_X,
              Array rec_U, Array rec_R, Array rec_V, int record_every) {
@@ -443,8 +453,10 @@ class Kernel {
     int i = 0, j = 0, kind = SYNC, m = 0, r = 0;
     int frame[2] = {-1, -1};
     std::vector<int> rows;
-    Vec offset, df, dfdot, kdf;
-    Mat K, J[2], Jdot[2];  // ∂f/∂q_i, ∂f/∂q_j (frame edges) and their rates
+    CMapV offset{nullptr, 0};
+    CMapM K{nullptr, 0, 0};
+    MapV df{nullptr, 0}, dfdot{nullptr, 0}, kdf{nullptr, 0};  // Δf, ḟ, K Δf
+    Mat J[2], Jdot[2];  // ∂f/∂q_i, ∂f/∂q_j (frame edges) and their rates
   };
   struct FrameEnd {
     int robot, edge, side;
@@ -473,7 +485,7 @@ class Kernel {
   MapV u(int i) { return MapV(U_ + o_[i], n_[i]); }
 
   // Δf_e, ḟ_e, K_e Δf_e and (frame edges) the Jacobians of both ends and their rates.
-  void edge_terms() {
+  void edge_terms(bool rates) {
     Eigen::Vector3d p;
     int current = -1;
     for (const FrameEnd &end : frame_ends_) {  // sorted by robot: one kinematics pass per robot
@@ -499,47 +511,65 @@ class Kernel {
       Edge &edge = edges_[e];
       if (edge.kind == SYNC) {
         edge.df = q(edge.i) - q(edge.j) - edge.offset;
-        edge.dfdot = v(edge.i) - v(edge.j);
+        if (rates) edge.dfdot = v(edge.i) - v(edge.j);
       } else {
         const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
         for (int row = 0; row < edge.m; ++row) edge.df(row) = pi(edge.rows[row]) - pj(edge.rows[row]) - edge.offset(row);
-        edge.dfdot.noalias() = edge.J[0] * v(edge.i);
-        edge.dfdot.noalias() += edge.J[1] * v(edge.j);
+        if (rates) {
+          edge.dfdot.noalias() = edge.J[0] * v(edge.i);
+          edge.dfdot.noalias() += edge.J[1] * v(edge.j);
+        }
       }
       edge.kdf.noalias() = edge.K * edge.df;
       MapV(R_ + edge.r, edge.m) = edge.df;
     }
   }
 
-  // Σ over robot i's edges of J_ownᵀ Δf, d/dt (J_ownᵀ Δf), J_ownᵀ K Δf: the columns of sums_.
-  void robot_sums(int i) {
-    auto S = sums_.middleRows(o_[i], n_[i]);
-    S.setZero();
+  // Robot i's Σ_j J_ijᵀ Δf_ij, d/dt Σ_j J_ijᵀ Δf_ij and Σ_j J_ijᵀ K_ij Δf_ij: three n_i-blocks of
+  // sums_, side by side at 3 o_i (one robot's sums contiguous).
+  MapV direction(int i) { return MapV(sums_.data() + 3 * o_[i], n_[i]); }
+  MapV direction_rate(int i) { return MapV(sums_.data() + 3 * o_[i] + n_[i], n_[i]); }
+  MapV feedback(int i) { return MapV(sums_.data() + 3 * o_[i] + 2 * n_[i], n_[i]); }
+
+  // Robot i's message (q̇_ip, q̈_ip) in a message buffer: side by side at 2 o_i.
+  MapV message_velocity(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i], n_[i]); }
+  MapV message_acceleration(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i] + n_[i], n_[i]); }
+
+  // The sums above over robot i's edges (only the feedback one without `rates`).
+  void robot_sums(int i, bool rates) {
+    auto S0 = direction(i), S1 = direction_rate(i), S2 = feedback(i);
+    S2.setZero();
+    if (rates) {
+      S0.setZero();
+      S1.setZero();
+    }
     for (const auto &[e, side] : incidence_[i]) {
       const Edge &edge = edges_[e];
       if (edge.kind == SYNC) {
         const double sign = side == 0 ? 1.0 : -1.0;
-        S.col(0) += sign * edge.df;
-        S.col(1) += sign * edge.dfdot;
-        S.col(2) += sign * edge.kdf;
+        S2 += sign * edge.kdf;
+        if (!rates) continue;
+        S0 += sign * edge.df;
+        S1 += sign * edge.dfdot;
       } else {
-        S.col(0).noalias() += edge.J[side].transpose() * edge.df;
-        S.col(1).noalias() += edge.Jdot[side].transpose() * edge.df;
-        S.col(1).noalias() += edge.J[side].transpose() * edge.dfdot;
-        S.col(2).noalias() += edge.J[side].transpose() * edge.kdf;
+        S2.noalias() += edge.J[side].transpose() * edge.kdf;
+        if (!rates) continue;
+        S0.noalias() += edge.J[side].transpose() * edge.df;
+        S1.noalias() += edge.Jdot[side].transpose() * edge.df;
+        S1.noalias() += edge.J[side].transpose() * edge.dfdot;
       }
     }
   }
 
   // Eq. 11: u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij (− A_L Δq_L at the leader).
   void control_regulation(long k) {
-    edge_terms();
+    edge_terms(false);
     for (int i = 0; i < N_; ++i) {
-      robot_sums(i);
+      robot_sums(i, false);
       const int n = n_[i];
       tau_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), zero_.head(n));  // G(q)
       u(i).noalias() = tau_.head(n) - B_[i] * v(i);
-      u(i) -= sums_.col(2).segment(o_[i], n);
+      u(i) -= feedback(i);
     }
     const int nL = n_[0];
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
@@ -548,28 +578,28 @@ class Kernel {
 
   // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
   void control_tracking(long k) {
-    edge_terms();
-    for (int i = 0; i < N_; ++i) robot_sums(i);
+    edge_terms(true);
+    for (int i = 0; i < N_; ++i) robot_sums(i, true);
     const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
     leader_rate_error_ = v(0) - CMapV(ref_v_ + k * nL, nL);
-    msg_v_.head(nL) = CMapV(ref_v_ + k * nL, nL);
-    msg_v_.head(nL).noalias() -= lam_ * leader_error_;
-    msg_a_.head(nL) = CMapV(ref_a_ + k * nL, nL);
-    msg_a_.head(nL).noalias() -= lam_ * leader_rate_error_;
+    message_velocity(msg_, 0) = CMapV(ref_v_ + k * nL, nL);
+    message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
+    message_acceleration(msg_, 0) = CMapV(ref_a_ + k * nL, nL);
+    message_acceleration(msg_, 0).noalias() -= lam_ * leader_rate_error_;
     const bool from_previous = delayed_ && k > 0;
-    const Vec &src_v = from_previous ? prev_v_ : msg_v_, &src_a = from_previous ? prev_a_ : msg_a_;
+    Vec &source = from_previous ? prev_ : msg_;
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
     for (int i = 0; i < N_; ++i) {
       const int n = n_[i];
       auto vel = vel_.head(n), acc = acc_.head(n);
       bool posture = false;
-      if (i > 0) propagate(i, k, src_v, src_a, posture);
+      if (i > 0) propagate(i, k, source, posture);
       // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
-      vel = msg_v_.segment(o_[i], n) - beta_[i] * sums_.col(0).segment(o_[i], n);
-      acc = msg_a_.segment(o_[i], n) - beta_[i] * sums_.col(1).segment(o_[i], n);
+      vel = message_velocity(msg_, i) - beta_[i] * direction(i);
+      acc = message_acceleration(msg_, i) - beta_[i] * direction_rate(i);
       if (posture) {
         vel += posture_v_;
         acc += posture_a_;
@@ -583,32 +613,32 @@ class Kernel {
       tau_.head(n) = c1 * robots_[i]->rnea(q(i), x1, acc);
       tau_.head(n) += c2 * robots_[i]->rnea(q(i), s, zero_.head(n));
       u(i).noalias() = tau_.head(n) - B_[i] * s;
-      u(i) -= sums_.col(2).segment(o_[i], n);
+      u(i) -= feedback(i);
     }
-    prev_v_.swap(msg_v_);
-    prev_a_.swap(msg_a_);
+    prev_.swap(msg_);
   }
 
   // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
-  void propagate(int i, long k, const Vec &src_v, const Vec &src_a, bool &posture) {
+  void propagate(int i, long k, Vec &source, bool &posture) {
     const int f = i - 1, l = static_cast<int>(parent_[f]);
     const Edge &edge = edges_[parent_edge_[f]];
     const int own = edge.i == i ? 0 : 1, other = 1 - own;
     const int n = n_[i], nl = n_[l];
     const double eps = epsilon_[i];
-    auto out_v = msg_v_.segment(o_[i], n), out_a = msg_a_.segment(o_[i], n);
+    auto out_v = message_velocity(msg_, i), out_a = message_acceleration(msg_, i);
+    const auto src_v = message_velocity(source, l), src_a = message_acceleration(source, l);
     if (edge.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
       const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_);
-      out_v = (src_v.segment(o_[l], nl) - sigma * eps * edge.df) * scale;
-      out_a = (src_a.segment(o_[l], nl) - sigma * eps * edge.dfdot) * scale;
+      out_v = (src_v - sigma * eps * edge.df) * scale;
+      out_a = (src_a - sigma * eps * edge.dfdot) * scale;
       return;
     }
     const Mat &J = edge.J[own], &Jd = edge.Jdot[own], &Jl = edge.J[other], &Jld = edge.Jdot[other];
     damped_pseudo_inverse(J, Jd);
     auto w = w_.head(nl), wdot = wdot_.head(nl);
-    w = src_v.segment(o_[l], nl);
+    w = src_v;
     w.noalias() += eps * (Jl.transpose() * edge.df);
-    wdot = src_a.segment(o_[l], nl);
+    wdot = src_a;
     wdot.noalias() += eps * (Jld.transpose() * edge.df);
     wdot.noalias() += eps * (Jl.transpose() * edge.dfdot);
     projector_.noalias() = pinv_ * Jl;
@@ -753,6 +783,7 @@ class Kernel {
   std::vector<int> n_, o_;
   std::vector<Eigen::Matrix3d> Rb_;
   std::vector<Eigen::Vector3d> tb_;
+  Vec offset_all_, gains_all_, df_all_, dfdot_all_, kdf_all_;  // what the edges map (see the constructor)
   std::vector<Edge> edges_;
   std::vector<FrameEnd> frame_ends_;
   std::vector<std::vector<std::pair<int, int>>> incidence_;
@@ -761,8 +792,8 @@ class Kernel {
   std::vector<Vec> limit_;
   Mat lam_, stiffness_;
   Vec beta_, epsilon_, posture_;
-  Mat sums_;
-  Vec msg_v_, msg_a_, prev_v_, prev_a_;
+  Vec sums_;
+  Vec msg_, prev_;  // messages [q̇_ip, q̈_ip] of this and the previous sample, robot i's at 2 o_i
   Vec leader_error_, leader_rate_error_;
   std::vector<bool> warned_;
   std::vector<std::tuple<int, long, double>> singular_;
