@@ -37,6 +37,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <initializer_list>
 #include <memory>
 #include <stdexcept>
 #include <algorithm>
@@ -177,6 +178,12 @@ class Dynamics {
 
   int nv() const { return model_.nv; }
   int nframes() const { return static_cast<int>(model_.nframes); }
+
+  // Vectors from Python must have nv entries (the loop's own calls always do).
+  void check(std::initializer_list<const Vec *> vectors) const {
+    for (const Vec *x : vectors)
+      if (x->size() != model_.nv) throw std::invalid_argument("expected vectors of nv = " + std::to_string(model_.nv) + " entries");
+  }
   int nq() const { return model_.nq; }
 
   // A frame fixed to joint `parent_joint` at `placement` (4 × 4, in the joint's frame).
@@ -275,6 +282,7 @@ class Kernel {
     M_ = 0;
     for (const auto &robot : robots_) {
       if (robot->nq() != robot->nv()) throw std::invalid_argument("every robot needs nq = nv");
+      if (robot->nv() < 1) throw std::invalid_argument("every robot needs at least one joint");
       n_.push_back(robot->nv());
       o_.push_back(M_);
       M_ += robot->nv();
@@ -299,7 +307,10 @@ class Kernel {
       throw std::invalid_argument("edge_j, edge_kind, edge_dim, frame_i, frame_j: one per edge");
     int rows_total = 0, gains_total = 0;
     for (int e = 0; e < E_; ++e) {
-      rows_total += static_cast<int>(edge_dim.data()[e]);
+      const auto m = edge_dim.data()[e];
+      if (m < 1 || (edge_kind.data()[e] == FRAME && m > 3))
+        throw std::invalid_argument("edge_dim: 1 to n rows (joint synchronisation), 1 to 3 (frame position)");
+      rows_total += static_cast<int>(m);
       gains_total += static_cast<int>(edge_dim.data()[e] * edge_dim.data()[e]);
     }
     R_size_ = rows_total;
@@ -408,8 +419,14 @@ class Kernel {
     rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity, M)");
     rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity, Σ m_e)");
     rec_V_ = tracking_ ? nullptr : mutable_data_of(rec_V, capacity_, "rec_V (capacity,)");
+    if (record_every < 1) throw std::invalid_argument("record_every: at least 1");
     every_ = record_every;
     count_ = 0;
+    // a new run: no message from a previous sample, no robot warned yet
+    msg_.setZero();
+    prev_.setZero();
+    warned_.assign(N_, false);
+    singular_.clear();
     keep_ = py::make_tuple(X, U, R, ref_p, ref_v, ref_a, rec_k, rec_X, rec_U, rec_R, rec_V);
   }
 
@@ -845,17 +862,18 @@ PYBIND11_MODULE(_native, m) {
            py::arg("masses"), py::arg("levers"), py::arg("rotational_inertias"), py::arg("armature"),
            py::arg("gravity"), py::arg("signs"))
       .def_property_readonly("nv", &Dynamics::nv)
-      .def("rnea", [](Dynamics &d, const Vec &q, const Vec &v, const Vec &a) { return Vec(d.rnea(q, v, a)); },
+      .def("rnea", [](Dynamics &d, const Vec &q, const Vec &v, const Vec &a) { d.check({&q, &v, &a}); return Vec(d.rnea(q, v, a)); },
            py::arg("q"), py::arg("v"), py::arg("a"))
-      .def("aba", [](Dynamics &d, const Vec &q, const Vec &v, const Vec &tau) { return Vec(d.aba(q, v, tau)); },
+      .def("aba", [](Dynamics &d, const Vec &q, const Vec &v, const Vec &tau) { d.check({&q, &v, &tau}); return Vec(d.aba(q, v, tau)); },
            py::arg("q"), py::arg("v"), py::arg("tau"))
-      .def("mass_matrix", &Dynamics::mass_matrix, py::arg("q"))
+      .def("mass_matrix", [](Dynamics &d, const Vec &q) { d.check({&q}); return d.mass_matrix(q); }, py::arg("q"))
       .def("add_frame", &Dynamics::add_frame, py::arg("parent_joint"), py::arg("placement"))
       .def(
           "frame_terms",
           [](Dynamics &d, const Vec &q, const Vec &v, int frame) {
             Eigen::Vector3d p;
             Mat J(3, d.nv()), Jdot(3, d.nv());
+            d.check({&q, &v});
             d.kinematics(q, v);
             d.frame(frame, p, J, Jdot);
             return py::make_tuple(Vec(p), J, Jdot);

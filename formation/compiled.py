@@ -34,7 +34,6 @@ at offset ``r_e``). The recording arrays are these, one row per kept sample.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 
@@ -46,10 +45,10 @@ from .constraints import FramePositionOffset, JointSynchronization
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
-from .control.tracking import FormationTracking
-from .errors import FastPathUnsupportedError, SimulationSettingsError, SingularityWarning, list_choices
+from .control.tracking import FormationTracking, warn_singularity
+from .errors import FastPathUnsupportedError, list_choices
 from .results import SimulationResult
-from .simulation import Observer, SimulationSettings, observer_stride
+from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride
 
 __all__ = ["EDGE_KINDS", "CompiledFormation"]
 
@@ -228,9 +227,7 @@ class CompiledFormation:
         """Simulate like :func:`formation.simulation.simulate` (observers as in :class:`~formation.fast.FastFormation`)."""
         graph, M = self.graph, self.M
         if initial is not None:
-            missing = [name for name in graph.robot_names if name not in initial]
-            if missing:
-                raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+            initial = check_initial_states(graph, initial)
         samples = settings.samples
         times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
         ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
@@ -293,30 +290,16 @@ class CompiledFormation:
                     return "completed", ""
                 k, end = end, min(end + stride, samples + 1)
         except KeyboardInterrupt:
+            self._warn_singularities(kernel)
             return "interrupted", "interrupted by the user (SIGINT)"
 
     def _warn_singularities(self, kernel) -> None:
-        """The reference's :class:`SingularityWarning`, once per robot and controller."""
+        """The reference's :class:`~formation.errors.SingularityWarning`, once per robot and controller."""
         take = getattr(kernel, "take_singularities", None)
         if take is None:  # a wrapped kernel (tests)
             return
-        controller = self.controller
         for i, _k, sigma in take():
-            name = self.order[i]
-            if name in controller._warned_singular:
-                continue
-            controller._warned_singular.add(name)
-            bounded = (
-                f"the damped pseudo-inverse (pinv_damping = {controller.pinv_damping:g}) keeps its torques bounded"
-                if controller.pinv_damping
-                else "set pinv_damping > 0 to keep its torques bounded"
-            )
-            warnings.warn(
-                f"robot {name!r}: its parent-edge Jacobian J_il is near a singularity "
-                f"(smallest singular value {sigma:.2e} < {controller.singularity_threshold:g}); {bounded}",
-                SingularityWarning,
-                stacklevel=4,
-            )
+            warn_singularity(self.controller, self.order[i], sigma)
 
     def _slices(self, name: str) -> tuple[slice, slice]:
         """Robot ``name``'s positions and velocities in the flat state."""

@@ -110,9 +110,9 @@ from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
-from .errors import FastPathUnsupportedError, SimulationSettingsError, list_choices
+from .errors import FastPathUnsupportedError, list_choices
 from .results import SimulationResult
-from .simulation import Observer, SimulationSettings, observer_stride
+from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride
 
 __all__ = ["FastPathUnsupportedError", "FastFormation", "simulate_fast", "rnea_polarised", "POLARISATION"]
 
@@ -314,11 +314,7 @@ class FastFormation:
         if self._compiled is not None:
             return self._compiled.run(settings, initial, observers)
         graph, N, n, E = self.graph, self.N, self.n, self.E
-        states = dict(initial) if initial is not None else None
-        if states is not None:
-            missing = [name for name in graph.robot_names if name not in states]
-            if missing:
-                raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+        states = check_initial_states(graph, initial) if initial is not None else None
         samples = settings.samples
         times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
         ref_p, ref_v, ref_a = self._reference_table(times)
@@ -633,7 +629,7 @@ class FastFormation:
         stride = observer_stride(observers, dt)
         X_flat = X.reshape(-1)
         limit = settings.state_limit
-        limit2 = None if limit is None else limit ** 2
+        limit2 = None if limit is None else limit ** 2  # inf for a huge or infinite limit: see _check_state
 
         def after(k: int) -> str | None:
             if observers and (k % stride == 0 or k == samples):
@@ -677,12 +673,11 @@ class FastFormation:
         if X_flat.size <= _BLAS_MAX:
             # Σ x² ≤ limit² implies every |x| ≤ limit (and catches inf and NaN): one dot.
             total = float(np.dot(X_flat, X_flat))
-            if (total <= limit2) if limit2 is not None else math.isfinite(total):
+            if math.isfinite(total) and (limit2 is None or total <= limit2):
                 return ""
         else:
             low, high = float(X_flat.min()), float(X_flat.max())  # NaN propagates
-            if (-limit <= low and high <= limit) if limit is not None else (
-                    math.isfinite(low) and math.isfinite(high)):
+            if math.isfinite(low) and math.isfinite(high) and (limit is None or (-limit <= low and high <= limit)):
                 return ""
         return self._divergence(X, limit)
 

@@ -268,6 +268,28 @@ def initial_states(
     return states
 
 
+def check_initial_states(graph, initial: Mapping[str, RobotState]) -> dict[str, RobotState]:
+    """Every robot's initial state, as float arrays of its joint count.
+
+    Raises:
+        SimulationSettingsError: a robot has no initial state, or a ``q`` or ``v`` of the wrong shape.
+    """
+    missing = [name for name in graph.robot_names if name not in initial]
+    if missing:
+        raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+    states = {}
+    for name in graph.robot_names:
+        n = graph.robots[name].n
+        q, v = (np.asarray(x, dtype=float) for x in (initial[name].q, initial[name].v))
+        for label, x in (("q", q), ("v", v)):
+            if x.shape != (n,):
+                raise SimulationSettingsError(
+                    f"initial state of robot {name!r}: {label} must have shape ({n},), got shape {x.shape}"
+                )
+        states[name] = RobotState(q, v)
+    return states
+
+
 def simulate(
     controller: FormationController,
     settings: SimulationSettings,
@@ -289,10 +311,7 @@ def simulate(
         returns what it computed, with ``status`` and ``stop_reason`` set.
     """
     graph = controller.graph
-    states = dict(initial) if initial is not None else _zero_states(graph)
-    missing = [name for name in graph.robot_names if name not in states]
-    if missing:
-        raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
+    states = check_initial_states(graph, initial) if initial is not None else _zero_states(graph)
     samples = settings.samples
     recorder = _Recorder(graph, controller, samples // settings.record_every + 1)
     limits = {name: robot.effort_limit for name, robot in graph.robots.items()}
@@ -343,9 +362,10 @@ def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:
 
 
 def _divergence(states: Mapping[str, RobotState], limit: float | None) -> str:
-    bound = np.finfo(float).max if limit is None else limit  # inf and NaN fail either way
+    # inf and NaN fail either way (also with state_limit = inf); np.maximum keeps a NaN
+    bound = np.finfo(float).max if limit is None else min(limit, np.finfo(float).max)
     for name, state in states.items():
-        largest = max(np.abs(state.q).max(), np.abs(state.v).max())
+        largest = np.maximum(np.abs(state.q).max(), np.abs(state.v).max())
         if largest <= bound:  # False for NaN: one comparison covers both checks
             continue
         if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.v))):

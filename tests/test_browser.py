@@ -378,10 +378,13 @@ def test_formation_replay_reopens_the_saved_run(live, chromium, tmp_path):
         assert sorted(first["robots"]) == ROBOTS
         page.wait_for_function("() => viewer.animator.actions.length > 0 && viewer.animator.playing", timeout=10000)
         assert abs(page.evaluate("() => viewer.animator.duration") - LIVE_DURATION / 2) < 0.1  # --speed 2
-        a = page.evaluate(SCENE_JS)["robots"]["2"]["links"]["link2_0"]
-        page.wait_for_timeout(400)
-        b = page.evaluate(SCENE_JS)["robots"]["2"]["links"]["link2_0"]
-        assert distance(a, b) > 0.01
+        # Three samples 400 ms apart (0.8 s of motion each at --speed 2): one pair alone can
+        # straddle a peak of the sinusoid symmetrically and see almost no motion, two cannot.
+        tips = []
+        for _ in range(3):
+            tips.append(page.evaluate(SCENE_JS)["robots"]["2"]["links"]["link2_0"])
+            page.wait_for_timeout(400)
+        assert max(distance(a, b) for a, b in itertools.pairwise(tips)) > 0.01, tips
         assert replay.interrupt() == 0, replay.stderr
         assert not port_is_listening(url_port(url))
     finally:

@@ -215,3 +215,80 @@ def test_singularity_warnings_are_the_references(rng):
     expected = run(simulate)
     assert len(expected) == 2 and "robot '2'" in expected[0] and "robot '3'" in expected[1]
     assert run(lambda c, s, i: CompiledFormation(c).run(s, i)) == expected
+
+
+def test_ctrl_c_keeps_the_singularity_warnings(monkeypatch):
+    # The compiled loop raises KeyboardInterrupt out of run(); what it found until then is still warned.
+    def team():
+        graph = planar_team([
+            Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+            Edge("2", "3", FramePositionOffset("tool", "tool", (0.0, 0.0), axes="xz"), 20.0),
+        ])
+        return graph, tracking(DelayedFormationTracking, graph, singularity_threshold=10.0, pinv_damping=1e-2)
+
+    make_kernel = native.kernel
+
+    class Interrupted:  # runs the samples, then is interrupted
+        def __init__(self, compiled):
+            self.compiled = compiled
+
+        def start(self, **arrays):
+            return self.compiled.start(**arrays)
+
+        def run(self, *args):
+            self.compiled.run(*args)
+            raise KeyboardInterrupt
+
+        def take_singularities(self):
+            return self.compiled.take_singularities()
+
+        @property
+        def count(self):
+            return self.compiled.count
+
+    monkeypatch.setattr(native, "kernel", lambda **arrays: Interrupted(make_kernel(**arrays)))
+    graph, controller = team()
+    initial = initial_states(graph, {name: np.array([0.5, 1.0]) for name in graph.robot_names})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = CompiledFormation(controller).run(SimulationSettings(duration=0.05, control_period=1e-3), initial)
+    assert result.status == "interrupted"
+    assert sorted(str(w.message).split("'")[1] for w in caught if issubclass(w.category, SingularityWarning)) == ["2", "3"]
+    assert controller._warned_singular == {"2", "3"}
+
+
+def test_an_exactly_singular_edge_without_damping_diverges_like_the_reference():
+    # The planar arms move in x-z: a "y" edge has J_il = 0, and with μ = 0 its Gram matrix is
+    # singular. Both paths then stop on a non-finite torque (NaN pseudo-inverse), keeping the samples.
+    def run(path):
+        graph = planar_team([Edge("1", "2", FramePositionOffset("tool", "tool", (0.5,), axes="y"), 20.0),
+                             Edge("2", "3", FramePositionOffset("tool", "tool", (0.5,), axes="y"), 20.0)])
+        controller = tracking(FormationTracking, graph)
+        initial = initial_states(graph, {name: np.array([0.5, 1.0]) for name in graph.robot_names})
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = path(controller, SimulationSettings(duration=0.05, control_period=1e-3), initial)
+        return result, [str(w.message) for w in caught if issubclass(w.category, SingularityWarning)]
+
+    reference, expected = run(simulate)
+    assert reference.status == "diverged" and "non-finite torque of robot '2'" in reference.stop_reason
+    assert "robot '2'" in expected[0]
+    fast, seen = run(lambda c, s, i: CompiledFormation(c).run(s, i))
+    assert seen == expected
+    assert_same(reference, fast)
+
+
+@pytest.mark.parametrize("path", ["reference", "native", "numpy"])
+def test_initial_states_of_the_wrong_shape_are_refused(path):
+    from formation.errors import SimulationSettingsError
+
+    graph = planar_team([Edge("1", "2", JointSynchronization(), 20.0), Edge("2", "3", JointSynchronization(), 20.0)])
+    controller = tracking(FormationTracking, graph)
+    initial = initial_states(graph, {name: np.zeros(2) for name in graph.robot_names})
+    initial["3"] = type(initial["3"])(np.zeros(1), np.zeros(2))
+    settings = SimulationSettings(duration=0.01, control_period=1e-3)
+    with pytest.raises(SimulationSettingsError, match=r"robot '3': q must have shape \(2,\), got shape \(1,\)"):
+        if path == "reference":
+            simulate(controller, settings, initial)
+        else:
+            simulate_fast(controller, settings, initial, backend=path)

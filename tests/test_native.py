@@ -290,3 +290,21 @@ def test_kernel_checks_array_sizes():
         native.kernel(**{**arguments, "edge_kind": np.array([2])})
     with pytest.raises(ValueError, match="breadth-first"):
         native.kernel(**{**arguments, "tracking": True, "parent": np.array([1])})
+    with pytest.raises(ValueError, match="edge_dim"):
+        native.kernel(**{**arguments, "edge_dim": np.array([-1])})
+    kernel = native.kernel(**arguments)
+    with pytest.raises(ValueError, match="record_every"):
+        kernel.start(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((2, 2)), ref_v=np.zeros((2, 2)),
+                     ref_a=np.zeros((2, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
+                     rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=0)
+    with pytest.raises(ValueError, match="at least one joint"):
+        native.kernel(**{**arguments, "robots": [native.dynamics_from_model(pin.Model())] * 2})
+
+
+def test_dynamics_check_vector_sizes():
+    compiled = native.dynamics_from_model(arm_model("planar_2dof"))
+    for call in (lambda: compiled.rnea(np.zeros(3), np.zeros(2), np.zeros(2)),
+                 lambda: compiled.aba(np.zeros(2), np.zeros(1), np.zeros(2)),
+                 lambda: compiled.mass_matrix(np.zeros(5))):
+        with pytest.raises(ValueError, match="nv = 2"):
+            call()

@@ -94,3 +94,25 @@ def test_non_finite_state_stops_without_a_state_limit():
     settings = SimulationSettings(duration=1.0, control_period=1e-3, state_limit=None)
     result = simulate(controller, settings, initial_states(graph, {"2": [np.inf, 0.0]}))
     assert result.status == "diverged" and "non-finite" in result.stop_reason
+
+
+@pytest.mark.parametrize("limit", [None, np.inf, 10.0])
+def test_non_finite_states_diverge_whatever_the_state_limit(limit):
+    from formation.control import RobotState
+    from formation.simulation import _divergence
+
+    for q, v in ((np.array([np.inf, 0.0]), np.zeros(2)), (np.zeros(2), np.array([0.0, np.nan]))):
+        assert _divergence({"a": RobotState(np.zeros(2), np.zeros(2)), "b": RobotState(q, v)}, limit) == (
+            "non-finite state of robot 'b'"
+        )
+    # and the NumPy fast path's check says the same
+    from formation.fast import FastFormation
+    from formation.paper import section6_graph
+
+    controller = FormationRegulation(section6_graph(), [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
+    fast = FastFormation(controller, backend="numpy")
+    X = np.zeros((2, 5, 2))
+    X[1, 3, 1] = np.inf
+    assert fast._check_state(X, X.reshape(-1), None if limit is None else limit ** 2, limit) == (
+        f"non-finite state of robot {fast.order[3]!r}"
+    )

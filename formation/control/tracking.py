@@ -246,15 +246,29 @@ class FormationTracking(FormationController):
         gram = jacobian @ jacobian.T if m <= n else jacobian.T @ jacobian
         sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0)))
         if sigma_min < self.singularity_threshold:
-            self._warned_singular.add(name)
-            bounded = (
-                f"the damped pseudo-inverse (pinv_damping = {self.pinv_damping:g}) keeps its torques bounded"
-                if self.pinv_damping
-                else "set pinv_damping > 0 to keep its torques bounded"
-            )
-            warnings.warn(
-                f"robot {name!r}: its parent-edge Jacobian J_il is near a singularity "
-                f"(smallest singular value {sigma_min:.2e} < {self.singularity_threshold:g}); {bounded}",
-                SingularityWarning,
-                stacklevel=2,
-            )
+            warn_singularity(self, name, sigma_min)
+
+
+def warn_singularity(controller: FormationTracking, name: str, sigma_min: float) -> None:
+    """The :class:`SingularityWarning` of robot ``name``, once per robot and controller.
+
+    Both simulation paths (this module's and :mod:`formation.compiled`) warn through
+    here, attributed to this module (``warnings.filterwarnings(module=
+    "formation.control.tracking")`` catches it whichever path runs).
+    """
+    if name in controller._warned_singular:
+        return
+    controller._warned_singular.add(name)
+    bounded = (
+        f"the damped pseudo-inverse (pinv_damping = {controller.pinv_damping:g}) keeps its torques bounded"
+        if controller.pinv_damping
+        else "set pinv_damping > 0 to keep its torques bounded"
+    )
+    warnings.warn_explicit(
+        f"robot {name!r}: its parent-edge Jacobian J_il is near a singularity "
+        f"(smallest singular value {sigma_min:.2e} < {controller.singularity_threshold:g}); {bounded}",
+        SingularityWarning,
+        filename=__file__,
+        lineno=warn_singularity.__code__.co_firstlineno,
+        module=__name__,
+    )
