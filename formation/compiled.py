@@ -35,7 +35,6 @@ at offset ``r_e``). The recording arrays are these, one row per kept sample.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
 
 import numpy as np
 import pinocchio as pin
@@ -48,7 +47,7 @@ from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking, warn_singularity
 from .errors import FastPathUnsupportedError, list_choices
 from .results import SimulationResult
-from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride
+from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
 __all__ = ["EDGE_KINDS", "CompiledFormation"]
 
@@ -347,27 +346,17 @@ class CompiledFormation:
             edge.name: R[:, self.edge_rows_at[e]:self.edge_rows_at[e] + self.edge_dim[e]].copy()
             for e, edge in enumerate(graph.edges)
         }
-        leader = graph.leader
-        reference, velocity_reference = ref_p[ks].copy(), ref_v[ks].copy()
-        return SimulationResult(
+        return SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,
             v=v,
             u=u,
             residual=residual,
-            leader=leader,
-            leader_reference=reference,
-            leader_velocity_reference=velocity_reference,
-            leader_error=q[leader] - reference,
-            leader_velocity_error=v[leader] - velocity_reference,
+            leader=graph.leader,
+            leader_reference=ref_p[ks].copy(),
+            leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
             status=status,
             stop_reason=reason,
-            settings={
-                **asdict(settings),
-                "controller": type(self.controller).__name__,
-                "message_delay": self.controller.message_delay,
-                "engine": "fast",
-                "backend": self.backend,
-            },
+            settings=run_settings(settings, self.controller, "fast", backend=self.backend),
         )

@@ -98,7 +98,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -112,7 +112,7 @@ from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking
 from .errors import FastPathUnsupportedError, list_choices
 from .results import SimulationResult
-from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride
+from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
 __all__ = ["FastPathUnsupportedError", "FastFormation", "simulate_fast", "rnea_polarised", "POLARISATION"]
 
@@ -711,31 +711,19 @@ class FastFormation:
         v = {name: rec.X[:count, 1, i].copy() for name, i in idx.items()}
         u = {name: rec.U[:count, i].copy() for name, i in idx.items()}
         residual = {edge.name: rec.R[:count, e].copy() for e, edge in enumerate(graph.edges)}
-        leader = graph.leader
-        reference = ref_p[ks].copy()
-        velocity_reference = ref_v[ks].copy()
-        run_settings = {
-            **asdict(settings),
-            "controller": type(self.controller).__name__,
-            "message_delay": self.controller.message_delay,
-            "engine": "fast",
-            "backend": self.backend,
-        }
-        return SimulationResult(
+        return SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,
             v=v,
             u=u,
             residual=residual,
-            leader=leader,
-            leader_reference=reference,
-            leader_velocity_reference=velocity_reference,
-            leader_error=q[leader] - reference,
-            leader_velocity_error=v[leader] - velocity_reference,
+            leader=graph.leader,
+            leader_reference=ref_p[ks].copy(),
+            leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if rec.V is None else rec.V[:count].copy(),
             status=status,
             stop_reason=reason,
-            settings=run_settings,
+            settings=run_settings(settings, self.controller, "fast", backend=self.backend),
         )
 
 

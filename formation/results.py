@@ -69,6 +69,41 @@ class SimulationResult:
     stop_reason: str = ""
     settings: dict = field(default_factory=dict)
 
+    @classmethod
+    def from_recording(
+        cls,
+        *,
+        time: np.ndarray,
+        q: dict[str, np.ndarray],
+        v: dict[str, np.ndarray],
+        u: dict[str, np.ndarray],
+        residual: dict[str, np.ndarray],
+        leader: str,
+        leader_reference: np.ndarray,
+        leader_velocity_reference: np.ndarray,
+        lyapunov: np.ndarray | None,
+        status: str,
+        stop_reason: str,
+        settings: dict,
+    ) -> SimulationResult:
+        """What a simulator recorded, with the leader's errors ``q_L − q_Ld``, ``q̇_L − q̇_Ld`` derived here."""
+        return cls(
+            time=time,
+            q=q,
+            v=v,
+            u=u,
+            residual=residual,
+            leader=leader,
+            leader_reference=leader_reference,
+            leader_velocity_reference=leader_velocity_reference,
+            leader_error=q[leader] - leader_reference,
+            leader_velocity_error=v[leader] - leader_velocity_reference,
+            lyapunov=lyapunov,
+            status=status,
+            stop_reason=stop_reason,
+            settings=settings,
+        )
+
     @property
     def robot_names(self) -> tuple[str, ...]:
         return tuple(self.q)

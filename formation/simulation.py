@@ -225,19 +225,15 @@ class _Recorder:
     def result(self, status: str, reason: str, settings: dict) -> SimulationResult:
         n = self.count
         cut = lambda table: {key: array[:n].copy() for key, array in table.items()}  # noqa: E731
-        leader = self.graph.leader
-        q_leader, v_leader = self.q[leader][:n], self.v[leader][:n]
-        return SimulationResult(
+        return SimulationResult.from_recording(
             time=self.time[:n].copy(),
             q=cut(self.q),
             v=cut(self.v),
             u=cut(self.u),
             residual=cut(self.residual),
-            leader=leader,
+            leader=self.graph.leader,
             leader_reference=self.reference[:n].copy(),
             leader_velocity_reference=self.velocity_reference[:n].copy(),
-            leader_error=q_leader - self.reference[:n],
-            leader_velocity_error=v_leader - self.velocity_reference[:n],
             lyapunov=None if self.lyapunov is None else self.lyapunov[:n].copy(),
             status=status,
             stop_reason=reason,
@@ -345,13 +341,18 @@ def simulate(
                 break
     except KeyboardInterrupt:
         status, reason = "interrupted", "interrupted by the user (SIGINT)"
-    run_settings = {
+    return recorder.result(status, reason, run_settings(settings, controller, "reference"))
+
+
+def run_settings(settings: SimulationSettings, controller: FormationController, engine: str, **extra) -> dict:
+    """``SimulationResult.settings``: the settings, the controller and the engine that ran them."""
+    return {
         **asdict(settings),
         "controller": type(controller).__name__,
         "message_delay": controller.message_delay,
-        "engine": "reference",
+        "engine": engine,
+        **extra,
     }
-    return recorder.result(status, reason, run_settings)
 
 
 def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:
