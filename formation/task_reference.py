@@ -116,17 +116,17 @@ class TaskSpaceReference(LeaderReference):
             t = k * step
             self.q[k] = q
             self.v[k], self.a[k] = self._rates(t, q)
-            if k + 1 < count:  # RK4 on q̇_d = g(t, q_d)
+            if k + 1 < count:  # RK4 on q̇_d = g(t, q_d); the inner stages need no q̈_d
                 k1 = self.v[k]
-                k2 = self._rates(t + step / 2, q + step / 2 * k1)[0]
-                k3 = self._rates(t + step / 2, q + step / 2 * k2)[0]
-                k4 = self._rates(t + step, q + step * k3)[0]
+                k2 = self._velocity(t + step / 2, q + step / 2 * k1)[0]
+                k3 = self._velocity(t + step / 2, q + step / 2 * k2)[0]
+                k4 = self._velocity(t + step, q + step * k3)[0]
                 q = q + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if not np.all(np.isfinite(self.q)):
             raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
 
-    def _rates(self, t: float, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(q̇_d, q̈_d)`` of the resolved motion at ``(t, q_d)``."""
+    def _velocity(self, t: float, q: np.ndarray):
+        """``q̇_d`` at ``(t, q_d)``, and what :meth:`_rates` reuses to differentiate it."""
         robot = self.robot
         p_d, v_d, a_d = self.path.sample(t)
         jacobian = robot.frame_jacobian(q, self._fid)[:3]
@@ -135,6 +135,12 @@ class TaskSpaceReference(LeaderReference):
         null = np.eye(robot.n) - pinv @ jacobian
         z = -self.k_n * (q - self.q_start)
         velocity = pinv @ (v_d + self.k * error) + null @ z
+        return velocity, (v_d, a_d, jacobian, error, pinv, null, z)
+
+    def _rates(self, t: float, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q̇_d, q̈_d)`` of the resolved motion at ``(t, q_d)``."""
+        robot = self.robot
+        velocity, (v_d, a_d, jacobian, error, pinv, null, z) = self._velocity(t, q)
         jacobian_rate = robot.frame_jacobian_time_variation(q, velocity, self._fid)[:3]
         pinv_rate = damped_pseudo_inverse_rate(jacobian, jacobian_rate, self.mu)
         null_rate = -(pinv_rate @ jacobian + pinv @ jacobian_rate)
