@@ -389,12 +389,20 @@ class Kernel {
     }
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
+    frame_J_.setZero(3, largest);
+    frame_Jdot_.setZero(3, largest);
+    scratch_.resize(N_);
+    if (tracking_)
+      for (int i = 1; i < N_; ++i) {
+        const Edge &edge = edges_[parent_edge_[i - 1]];
+        if (edge.kind == FRAME) scratch_[i].size(edge.m, n_[i], n_[parent_[i - 1]]);
+      }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
     prev_.setZero(2 * M_);
     warned_.assign(N_, false);
     for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_, &vel_,
-                   &acc_, &gravity_, &w_, &wdot_})
+                   &acc_, &gravity_})
       w->setZero(largest);
   }
 
@@ -475,6 +483,25 @@ class Kernel {
     MapV df{nullptr, 0}, dfdot{nullptr, 0}, kdf{nullptr, 0};  // Δf, ḟ, K Δf
     Mat J[2], Jdot[2];  // ∂f/∂q_i, ∂f/∂q_j (frame edges) and their rates
   };
+  // What a follower's task-space propagation (eq. 32/46, posture task) works in, sized once
+  // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per sample.
+  struct Scratch {
+    Mat pinv, pinv_rate, gram, gram_rate, gram_plain, inverse, projector, projector_rate, null, null_rate;
+    Vec w, wdot, z, zdot, posture_v, posture_a;
+    Eigen::PartialPivLU<Mat> lu;
+    Eigen::SelfAdjointEigenSolver<Mat> eigen;
+    void size(int m, int n, int nl) {
+      const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
+      for (Mat *x : {&pinv, &pinv_rate}) x->setZero(n, m);
+      for (Mat *x : {&gram, &gram_rate, &gram_plain, &inverse}) x->setZero(g, g);
+      for (Mat *x : {&projector, &projector_rate}) x->setZero(n, nl);
+      for (Mat *x : {&null, &null_rate}) x->setZero(n, n);
+      for (Vec *x : {&w, &wdot}) x->setZero(nl);
+      for (Vec *x : {&z, &zdot, &posture_v, &posture_a}) x->setZero(n);
+      lu = Eigen::PartialPivLU<Mat>(g);
+      eigen = Eigen::SelfAdjointEigenSolver<Mat>(g);
+    }
+  };
   struct FrameEnd {
     int robot, edge, side;
   };
@@ -512,15 +539,14 @@ class Kernel {
       }
       Edge &edge = edges_[end.edge];
       const int n = n_[end.robot];
-      frame_J_.resize(3, n);
-      frame_Jdot_.resize(3, n);
-      robots_[end.robot]->frame(edge.frame[end.side], p, frame_J_, frame_Jdot_);
+      auto Jp = frame_J_.leftCols(n), Jpdot = frame_Jdot_.leftCols(n);  // (no reallocation per robot)
+      robots_[end.robot]->frame(edge.frame[end.side], p, Jp, Jpdot);
       const Eigen::Vector3d world = Rb_[end.robot] * p + tb_[end.robot];
       const double sign = end.side == 0 ? 1.0 : -1.0;  // f = S (p_i − p_j) − d
       for (int row = 0; row < edge.m; ++row) {
         const int axis = edge.rows[row];
-        edge.J[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * frame_J_);
-        edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * frame_Jdot_);
+        edge.J[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * Jp);
+        edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * Jpdot);
       }
       frame_world_[end.edge][end.side] = world;
     }
@@ -618,8 +644,8 @@ class Kernel {
       vel = message_velocity(msg_, i) - beta_[i] * direction(i);
       acc = message_acceleration(msg_, i) - beta_[i] * direction_rate(i);
       if (posture) {
-        vel += posture_v_;
-        acc += posture_a_;
+        vel += scratch_[i].posture_v;
+        acc += scratch_[i].posture_a;
       }
       // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i (eqs. 30, 35); the first three
       // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0).
@@ -651,63 +677,64 @@ class Kernel {
       return;
     }
     const Mat &J = edge.J[own], &Jd = edge.Jdot[own], &Jl = edge.J[other], &Jld = edge.Jdot[other];
-    damped_pseudo_inverse(J, Jd);
-    auto w = w_.head(nl), wdot = wdot_.head(nl);
-    w = src_v;
-    w.noalias() += eps * (Jl.transpose() * edge.df);
-    wdot = src_a;
-    wdot.noalias() += eps * (Jld.transpose() * edge.df);
-    wdot.noalias() += eps * (Jl.transpose() * edge.dfdot);
-    projector_.noalias() = pinv_ * Jl;
-    projector_rate_.noalias() = pinv_rate_ * Jl;
-    projector_rate_.noalias() += pinv_ * Jld;
-    out_v.noalias() = -(projector_ * w);
-    out_a.noalias() = -(projector_rate_ * w);
-    out_a.noalias() -= projector_ * wdot;
-    check_singularity(i, k, J);
+    Scratch &w = scratch_[i];
+    damped_pseudo_inverse(J, Jd, w);
+    w.w = src_v;
+    w.w.noalias() += eps * (Jl.transpose() * edge.df);
+    w.wdot = src_a;
+    w.wdot.noalias() += eps * (Jld.transpose() * edge.df);
+    w.wdot.noalias() += eps * (Jl.transpose() * edge.dfdot);
+    w.projector.noalias() = w.pinv * Jl;
+    w.projector_rate.noalias() = w.pinv_rate * Jl;
+    w.projector_rate.noalias() += w.pinv * Jld;
+    out_v.noalias() = -(w.projector * w.w);
+    out_a.noalias() = -(w.projector_rate * w.w);
+    out_a.noalias() -= w.projector * w.wdot;
+    check_singularity(i, k, J, w);
     if (posture_gain_ > 0.0 && n > edge.m) {  // q̇_ir += N z, N = I − J⁺J, z = −k_n (q − q_posture)
-      null_ = -(pinv_ * J);
-      null_.diagonal().array() += 1.0;
-      null_rate_.noalias() = -(pinv_rate_ * J);
-      null_rate_.noalias() -= pinv_ * Jd;
-      const Vec z = -posture_gain_ * (q(i) - posture_.segment(o_[i], n));
-      const Vec zdot = -posture_gain_ * v(i);
-      posture_v_.noalias() = null_ * z;
-      posture_a_.noalias() = null_rate_ * z;
-      posture_a_.noalias() += null_ * zdot;
+      w.null.noalias() = -(w.pinv * J);
+      w.null.diagonal().array() += 1.0;
+      w.null_rate.noalias() = -(w.pinv_rate * J);
+      w.null_rate.noalias() -= w.pinv * Jd;
+      w.z = -posture_gain_ * (q(i) - posture_.segment(o_[i], n));
+      w.zdot = -posture_gain_ * v(i);
+      w.posture_v.noalias() = w.null * w.z;
+      w.posture_a.noalias() = w.null_rate * w.z;
+      w.posture_a.noalias() += w.null * w.zdot;
       posture = true;
     }
   }
 
-  // J⁺ and d/dt J⁺ into pinv_, pinv_rate_ (formation/linalg.py: the damped forms, exact rates).
-  void damped_pseudo_inverse(const Mat &J, const Mat &Jd) {
-    const int m = static_cast<int>(J.rows()), n = static_cast<int>(J.cols());
+  // J⁺ and d/dt J⁺ into w.pinv, w.pinv_rate (formation/linalg.py: the damped forms, exact rates).
+  void damped_pseudo_inverse(const Mat &J, const Mat &Jd, Scratch &w) {
     const double mu2 = mu_ * mu_;
-    if (m <= n) {
-      gram_.noalias() = J * J.transpose();
-      gram_.diagonal().array() += mu2;
-      inverse_ = gram_.inverse();
-      pinv_.noalias() = J.transpose() * inverse_;
-      gram_rate_.noalias() = Jd * J.transpose();
-      gram_rate_.noalias() += J * Jd.transpose();
-      pinv_rate_.noalias() = Jd.transpose() * inverse_;
-      pinv_rate_.noalias() -= pinv_ * gram_rate_ * inverse_;
+    if (J.rows() <= J.cols()) {
+      w.gram.noalias() = J * J.transpose();
+      w.gram.diagonal().array() += mu2;
+      w.lu.compute(w.gram);
+      w.inverse = w.lu.inverse();
+      w.pinv.noalias() = J.transpose() * w.inverse;
+      w.gram_rate.noalias() = Jd * J.transpose();
+      w.gram_rate.noalias() += J * Jd.transpose();
+      w.pinv_rate.noalias() = Jd.transpose() * w.inverse;
+      w.pinv_rate.noalias() -= w.pinv * w.gram_rate * w.inverse;
     } else {
-      gram_.noalias() = J.transpose() * J;
-      gram_.diagonal().array() += mu2;
-      inverse_ = gram_.inverse();
-      pinv_.noalias() = inverse_ * J.transpose();
-      gram_rate_.noalias() = Jd.transpose() * J;
-      gram_rate_.noalias() += J.transpose() * Jd;
-      pinv_rate_.noalias() = inverse_ * Jd.transpose();
-      pinv_rate_.noalias() -= inverse_ * gram_rate_ * pinv_;
+      w.gram.noalias() = J.transpose() * J;
+      w.gram.diagonal().array() += mu2;
+      w.lu.compute(w.gram);
+      w.inverse = w.lu.inverse();
+      w.pinv.noalias() = w.inverse * J.transpose();
+      w.gram_rate.noalias() = Jd.transpose() * J;
+      w.gram_rate.noalias() += J.transpose() * Jd;
+      w.pinv_rate.noalias() = w.inverse * Jd.transpose();
+      w.pinv_rate.noalias() -= w.inverse * w.gram_rate * w.pinv;
     }
   }
 
-  void check_singularity(int i, long k, const Mat &J) {
+  void check_singularity(int i, long k, const Mat &J, Scratch &w) {
     if (warned_[i]) return;
-    const Mat gram = J.rows() <= J.cols() ? Mat(J * J.transpose()) : Mat(J.transpose() * J);
-    const double smallest = Eigen::SelfAdjointEigenSolver<Mat>(gram, Eigen::EigenvaluesOnly).eigenvalues()(0);
+    if (J.rows() <= J.cols()) w.gram_plain.noalias() = J * J.transpose(); else w.gram_plain.noalias() = J.transpose() * J;
+    const double smallest = w.eigen.compute(w.gram_plain, Eigen::EigenvaluesOnly).eigenvalues()(0);
     const double sigma = std::sqrt(std::max(smallest, 0.0));
     if (sigma < singularity_threshold_) {
       warned_[i] = true;
@@ -815,10 +842,10 @@ class Kernel {
   std::vector<bool> warned_;
   std::vector<std::tuple<int, long, double>> singular_;
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
-  Mat frame_J_, frame_Jdot_, pinv_, pinv_rate_, gram_, gram_rate_, inverse_, projector_, projector_rate_, null_, null_rate_;
-  Vec posture_v_, posture_a_;
+  Mat frame_J_, frame_Jdot_;  // 3 × (largest n): a frame's Jacobian and its rate
+  std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
-  Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_, w_, wdot_;  // per-robot scratch, allocated once
+  Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;
   const double *ref_p_ = nullptr, *ref_v_ = nullptr, *ref_a_ = nullptr;
   std::int64_t *rec_k_ = nullptr;
