@@ -109,6 +109,8 @@ class CompiledFormation:
         kinds = np.empty(E, dtype=np.int64)
         dims = np.empty(E, dtype=np.int64)
         frame_ids = np.full((2, E), -1, dtype=np.int64)
+        self.edge_i = np.empty(E, dtype=np.int64)
+        self.edge_j = np.empty(E, dtype=np.int64)
         offsets, rows, gains = [], [], []
         for k, edge in enumerate(graph.edges):
             constraint = edge.constraint
@@ -120,6 +122,7 @@ class CompiledFormation:
                     "formation.simulation.simulate"
                 )
             i, j = self.index[edge.i], self.index[edge.j]
+            self.edge_i[k], self.edge_j[k] = i, j
             if kind == EDGE_KINDS[JointSynchronization]:
                 if self.sizes[i] != self.sizes[j]:  # the graph refuses these too; the kernel needs it
                     raise FastPathUnsupportedError(f"edge {k} ({edge.name!r}) synchronises robots of different joint counts")
@@ -134,8 +137,6 @@ class CompiledFormation:
                 frame_ids[1, k] = self._frame(j, constraint.frame_j)
             kinds[k], dims[k] = kind, m
             gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
-        self.edge_i = np.array([self.index[edge.i] for edge in graph.edges], dtype=np.int64)
-        self.edge_j = np.array([self.index[edge.j] for edge in graph.edges], dtype=np.int64)
         self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
         self.edge_rows_at = np.concatenate(([0], np.cumsum(dims)[:-1])).astype(np.intp)
         self.R_size = int(dims.sum())
@@ -294,10 +295,7 @@ class CompiledFormation:
 
     def _warn_singularities(self, kernel) -> None:
         """The reference's :class:`~formation.errors.SingularityWarning`, once per robot and controller."""
-        take = getattr(kernel, "take_singularities", None)
-        if take is None:  # a wrapped kernel (tests)
-            return
-        for i, _k, sigma in take():
+        for i, _k, sigma in kernel.take_singularities():
             warn_singularity(self.controller, self.order[i], sigma)
 
     def _slices(self, name: str) -> tuple[slice, slice]:

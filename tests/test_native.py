@@ -198,6 +198,9 @@ def test_the_compiled_loop_releases_the_gil(monkeypatch):
             entered.set()
             return self.compiled.run(*args)
 
+        def take_singularities(self):
+            return self.compiled.take_singularities()
+
         @property
         def count(self):
             return self.compiled.count
