@@ -44,11 +44,12 @@ PROG = "formation-run"
 
 
 class ProgressBar:
-    """A simulate observer that draws progress on ``stream``.
+    """A simulate observer that shows the run's progress on ``stream``, drawn by tqdm.
 
-    On a terminal it redraws one line (at most ``rate`` times a second); on a
-    pipe or file (``--progress always``) it prints one line every ``interval``
-    seconds of wall time, so that logs stay readable.
+    On a terminal it is tqdm's one-line bar (redrawn at most ``rate`` times a
+    second, removed at the end); on a pipe or file (``--progress always``) it
+    prints one plain line (tqdm's meter in ASCII) every ``interval`` seconds of
+    wall time, so that logs stay readable.
     """
 
     def __init__(
@@ -56,19 +57,18 @@ class ProgressBar:
         stream: TextIO,
         *,
         terminal: bool,
-        width: int = 30,
         rate: float = 10.0,
         interval: float = 1.0,
     ) -> None:
         self.stream = stream
         self.terminal = terminal
-        self.width = width
         self.period = 1.0 / rate if terminal else interval
         self.samples = 0
         self.duration = 0.0
         self.start_time = time.monotonic()
         self.last = -float("inf")
         self.drawn = False
+        self._bar = None
         #: s of simulated time between calls that suffice (see formation.simulation.Observer)
         self.observe_every: float | None = None
         self._next_sample = 0
@@ -79,8 +79,21 @@ class ProgressBar:
         self.duration = duration
         self.observe_every = 20 * duration / self.samples  # it draws at most every 20th sample
         self.start_time = time.monotonic()
-        # A terminal shows the bar at once; a log gets its first line after one interval.
+        # A log gets its first line after one interval.
         self.last = -float("inf") if self.terminal else self.start_time
+        if self.terminal:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=self.samples,
+                unit=" samples",
+                unit_scale=True,
+                file=self.stream,
+                mininterval=self.period,
+                leave=False,
+                dynamic_ncols=True,
+                bar_format="{desc} {percentage:3.0f}%|{bar}| {elapsed}<{remaining}, {rate_fmt}",
+            )
 
     def __call__(self, k: int, t: float, states, torques) -> None:
         if not self.samples or k == 0 or (k < self._next_sample and k != self.samples):
@@ -92,32 +105,33 @@ class ProgressBar:
         self.last = now
         self._draw(k, t, now - self.start_time)
 
+    def _describe(self, t: float) -> str:
+        return f"t = {t:.2f}/{self.duration:.2f} s"
+
     def _draw(self, k: int, t: float, elapsed: float) -> None:
-        fraction = min(1.0, k / self.samples)
-        eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")
-        filled = int(round(self.width * fraction))
-        bar = "#" * filled + "." * (self.width - filled)
-        text = (
-            f"[{bar}] {100 * fraction:5.1f}%  t = {t:.2f}/{self.duration:.2f} s  "
-            f"elapsed {elapsed:.1f} s  eta {eta:.1f} s"
-        )
         try:
-            if self.terminal:
-                self.stream.write("\r" + text + "\x1b[K")
+            if self._bar is not None:
+                self._bar.set_description_str(self._describe(t), refresh=False)
+                self._bar.update(min(k, self.samples) - self._bar.n)
             else:
-                self.stream.write("progress " + text + "\n")
-            self.stream.flush()
+                from tqdm import tqdm
+
+                meter = tqdm.format_meter(
+                    min(k, self.samples), self.samples, elapsed, prefix=self._describe(t), ascii=True, ncols=100
+                )
+                self.stream.write("progress " + meter + "\n")
+                self.stream.flush()
             self.drawn = True
         except (OSError, ValueError):  # a closed or broken stream must not stop the run
             pass
 
     def close(self) -> None:
-        if self.terminal and self.drawn:
+        if self._bar is not None:
             try:
-                self.stream.write("\r\x1b[K")
-                self.stream.flush()
+                self._bar.close()  # leave=False: the line is cleared
             except (OSError, ValueError):
                 pass
+            self._bar = None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -357,6 +357,24 @@ def test_progress_bar_lines_on_a_pipe():
         bar(k, k * 1e-3, None, None)
     bar.close()
     lines = stream.getvalue().splitlines()
-    assert lines and all(line.startswith("progress [") for line in lines)
-    assert "100.0%" in lines[-1] and "t = 0.10/0.10 s" in lines[-1]
+    assert lines and all(line.startswith("progress t = ") for line in lines)
+    assert "100%" in lines[-1] and "100/100" in lines[-1] and "t = 0.10/0.10 s" in lines[-1]
     assert "\r" not in stream.getvalue()
+
+
+def test_progress_bar_on_a_terminal_redraws_one_line_and_clears_it():
+    import io
+
+    from formation.cli import ProgressBar
+
+    stream = io.StringIO()
+    bar = ProgressBar(stream, terminal=True, rate=1e9)  # draw at every call that may draw
+    bar.start(100, 0.1)
+    for k in range(101):
+        bar(k, k * 1e-3, None, None)
+    drawn = stream.getvalue()
+    assert "\n" not in drawn and "\r" in drawn, repr(drawn)  # one line, redrawn in place
+    assert "t = 0.10/0.10 s" in drawn and "100%" in drawn, repr(drawn)
+    bar.close()
+    cleared = stream.getvalue()[len(drawn):]
+    assert cleared.startswith("\r") and cleared.endswith("\r") and cleared.strip() == "", repr(cleared)  # the line is blanked
