@@ -14,7 +14,8 @@ import numpy as np
 
 from .constraints import JointSynchronization
 from .graph import Edge, FormationGraph
-from .robot import ROBOTS_DIR, Robot, placement
+from .robot import Robot, placement
+from .shipped import ROBOTS_DIR
 
 PLANAR_2DOF_URDF = ROBOTS_DIR / "planar_2dof.urdf"
 

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 
 from .errors import LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
+from .shipped import ROBOTS_DIR  # noqa: F401 (re-exported: the project's URDFs, defined in formation.shipped)
 
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -309,7 +310,3 @@ def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
         return pin.buildReducedModel(model, ids, reference), None
     reduced, (reduced_visual,) = pin.buildReducedModel(model, [visual_model], ids, reference)
     return reduced, reduced_visual
-
-
-#: The project's own URDFs (``robots/`` beside the package in a checkout or editable install).
-ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
