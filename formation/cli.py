@@ -1,6 +1,15 @@
 """``formation-run``: run a scenario file and write its results.
 
-    formation-run SCENARIO [--out DIR] [--duration S] [--no-viz] [--speed F] [--keep-open] [--quiet] ...
+    formation-run SCENARIO [--out DIR] [--duration S] [--no-viz] [--speed F] [--no-browser]
+                  [--wait-for-browser S] [--keep-open | --no-keep-open] [--quiet] ...
+
+On a terminal (stdin and stdout are terminals, no ``--quiet``) the live view
+is for a person: the page is opened in their browser where a graphical one
+can run, the run waits up to ``--wait-for-browser`` s (default
+:data:`INTERACTIVE_WAIT`) for the page to connect, streams at real time from
+the first frame, and keeps the finished run playing until Ctrl-C. Anywhere
+else (a pipe, CI, ``--quiet``) nothing waits: the URL is printed and the run
+exits when it is done, unless those flags ask otherwise.
 
 The work is one call of :func:`formation.runner.run_scenario`; this module only
 parses arguments, draws progress, drives the live viewer
@@ -41,6 +50,20 @@ EXIT_NOT_CONVERGED = 3
 EXIT_INTERRUPTED = 130
 
 PROG = "formation-run"
+
+#: s a run on a terminal waits for its page before simulating (it starts as soon as the page connects).
+INTERACTIVE_WAIT = 10.0
+
+
+def _seconds(text: str) -> float:
+    """A wait in seconds: a number >= 0, or ``inf``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (or 'inf'), got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (or 'inf'), got {text!r}")
+    return value
 
 
 class ProgressBar:
@@ -159,8 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", metavar="S", help="override simulation.duration, in seconds")
     viz = parser.add_argument_group(
         "browser view",
-        "By default the run streams to a meshcat page served on 127.0.0.1 (its URL is printed; "
-        "nothing waits for a browser). Every run also writes replay.html, which plays offline.",
+        "By default the run streams to a meshcat page served on 127.0.0.1 and prints its URL. On a "
+        "terminal it also opens your browser (where a graphical one can run), waits for the page "
+        f"(up to {INTERACTIVE_WAIT:g} s), streams at real time and keeps the finished run playing until "
+        "Ctrl-C; on a pipe or with --quiet nothing waits. Every run also writes replay.html, which plays offline.",
     )
     viz.add_argument(
         "--no-viz",
@@ -175,9 +200,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="playback speed of the live view, simulated s per s (default 1: real time; 'max': as fast as possible)",
     )
     viz.add_argument(
+        "--no-browser", action="store_true", help="do not open a browser (the URL is still printed)"
+    )
+    viz.add_argument(
+        "--wait-for-browser",
+        type=_seconds,
+        metavar="S",
+        help=f"before simulating, wait up to S s for a page to connect (it starts as soon as one does; "
+        f"'inf': until one does); default {INTERACTIVE_WAIT:g} on a terminal, 0 elsewhere",
+    )
+    viz.add_argument(
         "--keep-open",
-        action="store_true",
-        help="after the run, keep the viewer up with a replay of the run until Ctrl-C",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="after the run, keep the viewer up with a replay of the run until Ctrl-C "
+        "(default: on a terminal; --no-keep-open: exit when the run is done)",
     )
     viz.add_argument(
         "--viz-host",
@@ -244,6 +281,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.quiet:
             print(f"{PROG}: note: {message}", file=stderr, flush=True)
 
+    # A person at a terminal watches; a pipe, CI or --quiet never waits.
+    interactive = not args.quiet and _isatty(sys.stdin) and _isatty(stdout)
+    keep_open = interactive if args.keep_open is None else args.keep_open
+    wait_for_browser = (
+        args.wait_for_browser if args.wait_for_browser is not None else (INTERACTIVE_WAIT if interactive else 0.0)
+    )
+    open_page = interactive and not args.no_browser
+
     live = None
     try:
         from .runner import run_scenario
@@ -268,18 +313,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         bar = ProgressBar(stderr, terminal=_isatty(stderr)) if show_progress else None
 
-        if not args.no_viz and (not args.quiet or args.keep_open):
+        if not args.no_viz and (not args.quiet or keep_open or args.wait_for_browser):
             from .viz.live import LiveView
 
+            def on_url(url: str) -> None:
+                print(f"viewer: {url}", file=stdout, flush=True)
+                if open_page:
+                    from .viz.browser import open_browser
+
+                    if not open_browser(url):
+                        note("viewer: no graphical browser here; open the URL above yourself")
+
             # Started by run_scenario once the scenario is built (bad input starts no server).
-            live = LiveView(
-                host=args.viz_host,
-                speed=args.speed,
-                log=note,
-                on_url=lambda url: print(f"viewer: {url}", file=stdout, flush=True),
-            )
+            live = LiveView(host=args.viz_host, speed=args.speed, log=note, on_url=on_url)
 
         def on_start(built, out_dir) -> None:
+            if live is not None and live.stream is not None and wait_for_browser > 0:
+                # Hold the run (not a race against the page load): it starts when the page connects.
+                shown = "until a page connects" if math.isinf(wait_for_browser) else f"up to {wait_for_browser:g} s"
+                note(f"viewer: waiting {shown} for the page (--wait-for-browser 0: start at once)")
+                if live.wait_for_browser(wait_for_browser):
+                    print("viewer: page connected; streaming at real time", file=stdout, flush=True)
+                else:
+                    note("viewer: no page connected; running anyway")
             if not args.quiet:
                 print(
                     f"{PROG}: {scenario.name}: {built.settings.duration:g} s at "
@@ -308,7 +364,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bar.close()
         code = _report(outcome, args, stdout, fail)
         if live is not None and live.started:
-            _after_run(live, outcome, args, stdout, note)
+            _after_run(live, outcome, args, stdout, note, keep_open=keep_open)
         return code
     except FormationError as error:
         return fail(str(error))
@@ -340,8 +396,8 @@ def _report(outcome, args, stdout: TextIO, fail) -> int:
     return EXIT_OK
 
 
-def _after_run(live, outcome, args, stdout: TextIO, note) -> None:
-    """Finish the stream (playing it out if a browser watches); with --keep-open, replay until Ctrl-C."""
+def _after_run(live, outcome, args, stdout: TextIO, note, *, keep_open: bool) -> None:
+    """Finish the stream (playing it out if a browser watches); with ``keep_open``, replay until Ctrl-C."""
     try:
         stats = live.finish(wait=None if outcome.status != "interrupted" else False)
         late = 0 if stats is None else stats.dropped + (stats.skipped if math.isfinite(args.speed) else 0)
@@ -350,7 +406,7 @@ def _after_run(live, outcome, args, stdout: TextIO, note) -> None:
                 f"viewer: {stats.sent} frames shown, {late} dropped "
                 "(the viewer could not keep up; the simulation was not slowed)"
             )
-        if args.keep_open and outcome.status != "interrupted":
+        if keep_open and outcome.status != "interrupted":
             frames = live.show_replay(outcome.result)
             print(
                 f"viewer: {live.url} replays the finished run ({frames} frames, looping); Ctrl-C to stop",

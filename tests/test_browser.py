@@ -1,10 +1,17 @@
 """The viewer in a real browser: headless Chromium driven by Playwright.
 
-One ``formation-run scenarios/paper.yaml --keep-open`` is watched from start
-to finish (the tests below run in file order against it):
+One ``formation-run scenarios/paper.yaml --keep-open --wait-for-browser inf``
+is watched from start to finish (the tests below run in file order against it).
+The run holds until the page is connected (the server's websocket count, an
+event, not a guess at how long Chromium takes), and the page records every
+command it handles as it handles it (an init script wraps
+``viewer.handle_command`` before the page connects). So what the tests check
+of the stream is read from that ordered record, however slowly the browser
+ran, never from snapshots that race the stream's end:
 
-1. while it simulates, the page's three.js scene has one node per robot with
-   its visual geometry, and the poses change (the stream, not a replay);
+1. the page's three.js scene has one node per robot with its visual
+   geometry, and the poses change while no animation is loaded (the stream,
+   not a replay);
 2. its sockets listen on 127.0.0.1 only;
 3. a screenshot shows every robot (orange forearms found where each robot
    projects on screen), and the same check fails when one robot is hidden;
@@ -25,7 +32,6 @@ import io
 import itertools
 import json
 import os
-import queue
 import shutil
 import signal
 import subprocess
@@ -112,27 +118,37 @@ class Process:
         self.proc = subprocess.Popen(
             [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
         )
-        self.lines: queue.Queue[str] = queue.Queue()
         self.stdout: list[str] = []
         self.stderr = ""
+        self._changed = threading.Condition()
+        self._closed = False
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         for line in self.proc.stdout:
-            self.stdout.append(line)
-            self.lines.put(line)
+            with self._changed:
+                self.stdout.append(line)
+                self._changed.notify_all()
+        with self._changed:
+            self._closed = True
+            self._changed.notify_all()
 
     def wait_line(self, prefix: str, timeout: float = 60.0) -> str:
+        """The first stdout line (printed so far or to come) that starts with ``prefix``.
+
+        It returns as soon as the line is printed; ``timeout`` only bounds a line that never comes
+        (the process ended without it, or hangs).
+        """
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.2)
-            except queue.Empty:
-                if self.proc.poll() is not None:
+        with self._changed:
+            while True:
+                for line in self.stdout:
+                    if line.startswith(prefix):
+                        return line.strip()
+                left = deadline - time.monotonic()
+                if self._closed or left <= 0:
                     break
-                continue
-            if line.startswith(prefix):
-                return line.strip()
+                self._changed.wait(left)
         raise AssertionError(f"no line starting with {prefix!r}; stdout so far: {''.join(self.stdout)!r}; stderr: {self.finish_stderr()}")
 
     def finish_stderr(self) -> str:
@@ -202,6 +218,42 @@ PROJECT_JS = """() => {
 }"""
 
 
+# Installed before the page's own scripts: wraps viewer.handle_command as soon as index.html creates
+# the viewer (before viewer.connect()), and records, after each set_transform the page handles, the
+# leader's forearm position, whether an animation (the replay) is loaded, and how far the five arms
+# are from the formation q_i = q_j (each forearm's offset from its base, against the leader's).
+RECORD_JS = """(() => {
+  const history = [];
+  window.__formation_history = history;
+  function world(frame, o) { const p = o.getWorldPosition(new o.position.constructor()); return frame.worldToLocal(p).toArray(); }
+  function record(viewer, cmd) {
+    if (cmd.type !== "set_transform" || !cmd.path.includes("/formation/robots/")) return;
+    const m = viewer.scene_tree.children["meshcat"]; const f = m && m.children["formation"];
+    const robots = f && f.children["robots"] && f.children["robots"].children;
+    if (!robots || !robots["1"] || !robots["1"].children["visuals"]) return;
+    f.object.updateWorldMatrix(true, true);
+    const offsets = {};
+    for (const [name, node] of Object.entries(robots)) {
+      const link = node.children["visuals"] && node.children["visuals"].children["link2_0"];
+      if (!link) return;
+      const tip = world(f.object, link.object), base = world(f.object, node.object);
+      offsets[name] = [tip[0] - base[0], tip[1] - base[1], tip[2] - base[2], ...tip];
+    }
+    const lead = offsets["1"];
+    let spread = 0;
+    for (const o of Object.values(offsets)) spread = Math.max(spread, Math.hypot(o[0] - lead[0], o[1] - lead[1], o[2] - lead[2]));
+    history.push({actions: viewer.animator.actions.length, connected: viewer.connection !== undefined,
+                  tip: lead.slice(3), spread});
+  }
+  let held;
+  Object.defineProperty(window, "viewer", {configurable: true, get() { return held; }, set(v) {
+    held = v;
+    const handle = v.handle_command.bind(v);
+    v.handle_command = (cmd) => { handle(cmd); try { record(v, cmd); } catch (e) { history.push({error: String(e)}); } };
+  }});
+})()"""
+
+
 def wait_for_robots(page, timeout: float = 30.0) -> dict:
     page.wait_for_function(
         """() => { const m = viewer.scene_tree.children["meshcat"]; const f = m && m.children["formation"];
@@ -237,15 +289,20 @@ def distance(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def live(chromium, tmp_path_factory):
-    """A browser page watching ``formation-run paper.yaml --keep-open`` from its first frame."""
+    """A browser page watching ``formation-run paper.yaml --keep-open`` from its first frame.
+
+    ``--wait-for-browser inf`` holds the run until the page is connected: the stream cannot
+    end before the page is there, however loaded the machine.
+    """
     tmp = tmp_path_factory.mktemp("live")
     context = launch(chromium, tmp / "profile")
     out = tmp / "out"
     run = Process(["-m", "formation.cli", str(PAPER), "--duration", str(LIVE_DURATION), "--out", str(out),
-                   "--keep-open", "--no-figures", "--progress", "never"])
+                   "--keep-open", "--wait-for-browser", "inf", "--no-figures", "--progress", "never"])
     try:
         url = run.wait_line("viewer: ").split(" ", 1)[1]
         page = context.new_page()
+        page.add_init_script(RECORD_JS)
         page.goto(url)
         yield {"run": run, "url": url, "page": page, "out": out, "context": context}
     finally:
@@ -254,9 +311,9 @@ def live(chromium, tmp_path_factory):
 
 
 def test_live_page_has_every_robot_and_its_poses_change(live):
-    page = live["page"]
+    page, run = live["page"], live["run"]
     first = wait_for_robots(page)
-    assert first["connected"] and first["actions"] == 0, "the live stream, not a replay"
+    assert first["connected"]
     assert sorted(first["robots"]) == ROBOTS
     for k, name in enumerate(ROBOTS):
         robot = first["robots"][name]
@@ -265,23 +322,28 @@ def test_live_page_has_every_robot_and_its_poses_change(live):
     assert sorted(first["edges"]) == ["1-2", "1-3", "2-4", "2-5"]
     assert all(len(visible) == 1 for visible in first["edges"].values()), first["edges"]
 
-    samples = [first]
-    for _ in range(3):
-        page.wait_for_timeout(400)
-        samples.append(page.evaluate(SCENE_JS))
-    assert all(s["actions"] == 0 for s in samples), "still streaming"
-    tips = [s["robots"]["1"]["links"]["link2_0"] for s in samples]
-    moves = [distance(a, b) for a, b in itertools.pairwise(tips)]
-    assert max(moves) > 0.01, f"the leader's forearm does not move in the browser: {tips}"
-    # The five arms keep the formation q_i = q_j: each forearm sits at the same place relative to its
-    # base. (A frame arrives as one message per node: a snapshot may fall between two of them.)
-    spreads = []
-    for _ in range(10):
-        robots = page.evaluate(SCENE_JS)["robots"]
-        offsets = [[a - b for a, b in zip(robots[n]["links"]["link2_0"], robots[n]["base"])] for n in ROBOTS]
-        spreads.append(max(distance(offsets[0], o) for o in offsets))
-        page.wait_for_timeout(37)
-    assert min(spreads) < 0.01, spreads
+    # The run says when it has been seen through: its replay starts only after the stream is played
+    # out to the connected page. Until then the page's record holds the stream alone.
+    run.wait_line("viewer: page connected", timeout=120)
+    run.wait_line("viewer: " + live["url"] + " replays", timeout=120)
+    page.wait_for_function("() => viewer.animator.actions.length > 0", timeout=60000)
+    history = page.evaluate("() => window.__formation_history")
+    assert not [h for h in history if "error" in h], [h for h in history if "error" in h][:3]
+    streamed = [h for h in history if h["actions"] == 0]
+    assert streamed and streamed[0] is history[0], "the first poses the page shows are streamed, not replayed"
+    assert all(h["connected"] for h in streamed)
+    tips = [h["tip"] for h in streamed]
+    travel = max(distance(tips[0], tip) for tip in tips)
+    assert travel > 0.05, f"the leader's forearm does not move in the streamed poses: {tips[:3]} ... {tips[-3:]}"
+    # A frame arrives as one message per node, so poses are shown as they stream; count distinct ones.
+    distinct = {tuple(round(x, 4) for x in tip) for tip in tips}
+    assert len(distinct) >= 5, f"only {len(distinct)} distinct leader poses were streamed"
+    # The five arms keep the formation q_i = q_j once it has converged: each forearm sits at the same
+    # place relative to its base. (A record may fall between two nodes of one frame; the minimum over
+    # the second half of the stream is a moment when a whole frame was shown.)
+    print(f"streamed: {len(streamed)} records, {len(distinct)} distinct leader poses, travel {travel:.3f} m")
+    late = [h["spread"] for h in streamed[len(streamed) // 2 :]]
+    assert min(late) < 0.01, (min(late), max(late))
 
 
 def test_live_sockets_listen_on_127_0_0_1_only(live):

@@ -5,6 +5,7 @@ The life of a live view, as ``formation-run`` uses it::
     with LiveView(host="127.0.0.1", speed=1.0, log=print, on_url=print) as live:
         observer = live.attach(scene, q0)       # server on free ports of host only; robots and
                                                 # edges loaded; a MeshcatStream
+        live.wait_for_browser(10.0)             # hold the run until a page is connected
         result = simulate(..., observers=[observer])
         live.finish()                           # play the rest if a browser watches
         live.show_replay(result)                # --keep-open: the finished run, looping
@@ -149,6 +150,27 @@ class LiveView:
         finally:
             if busy:
                 window.close()
+
+    def wait_for_browser(self, timeout: float, *, poll: float = 0.05) -> bool:
+        """Hold until a browser page is connected or ``timeout`` s have passed; ``True`` if one is.
+
+        Call it after :meth:`attach` and before the run: the stream then plays
+        at real time from the run's first frame on a page that is already
+        there, instead of racing the page's load. The condition is the
+        server's own count of connected websockets (one zmq round trip per
+        ``poll`` s), so the hold ends as soon as the page connects, however
+        long the browser took. ``timeout`` only bounds the hold when no page
+        ever comes; ``math.inf`` waits until one does (or the server dies).
+        """
+        if self.window is None or self.server is None:
+            return False
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.clients() > 0:
+                return True
+            if not self.server.alive() or time.monotonic() >= deadline:
+                return False
+            time.sleep(poll)
 
     def finish(self, *, wait: bool | None = None) -> StreamStats | None:
         """End the stream: play what is queued if ``wait`` (default: if a browser is connected).
