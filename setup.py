@@ -6,6 +6,9 @@ which come as build requirements (``libpinocchio``, ``cmeel-eigen``: pyproject.t
 Pinocchio the package runs with. It is optional: without a C++ compiler the
 install still succeeds, and the fast path falls back to batched NumPy
 (``formation.native.native_available()`` says which one you have).
+
+Environment: ``FORMATION_REQUIRE_NATIVE=1`` makes a failed build an error (CI);
+``FORMATION_BUILD_NATIVE=0`` skips the extension (a quick pure-Python wheel).
 """
 
 from __future__ import annotations
@@ -33,8 +36,25 @@ def _include_dirs() -> list[str]:
     ]
 
 
+def _flag(name: str, default: bool) -> bool:
+    """A boolean environment variable: 1/true/yes/on or 0/false/no/off (unset or empty: ``default``)."""
+    value = os.environ.get(name, "").strip().lower()
+    if not value:
+        return default
+    if value in ("1", "true", "yes", "on"):
+        return True
+    if value in ("0", "false", "no", "off"):
+        return False
+    raise SystemExit(f"setup.py: {name}={os.environ[name]!r}: expected 1/true/yes/on or 0/false/no/off")
+
+
 # CI sets FORMATION_REQUIRE_NATIVE=1: a failed build is then an error
 REQUIRED = os.environ.get("FORMATION_REQUIRE_NATIVE", "").strip().lower() in ("1", "true", "yes", "on")
+# FORMATION_BUILD_NATIVE=0 leaves the extension out altogether: a pure-Python build in
+# seconds, without the build requirements (tests/test_wheel.py builds its wheel so)
+BUILD = _flag("FORMATION_BUILD_NATIVE", True)
+if REQUIRED and not BUILD:
+    raise SystemExit("setup.py: FORMATION_REQUIRE_NATIVE=1 and FORMATION_BUILD_NATIVE=0 contradict each other")
 
 
 class NativeBuildExt(build_ext):
@@ -64,4 +84,4 @@ native = Extension(
     optional=not REQUIRED,
 )
 
-setup(ext_modules=[native], cmdclass={"build_ext": NativeBuildExt})
+setup(ext_modules=[native] if BUILD else [], cmdclass={"build_ext": NativeBuildExt})
