@@ -3,7 +3,7 @@
 Leader (eq. 11):    u_L = G_L − B_L q̇_L − A_L Δq_L − K_L J_Lᵀ Δf_L,   Δq_L = q_L − q_Ld
 Follower (eq. 13):  u_i = G_i − B_i q̇_i − K_i J_iᵀ Δf_i
 
-``K_i J_iᵀ Δf_i`` is read as ``Σ_{j ∈ Neig(i)} J_ijᵀ K_ij Δf_ij`` (EQUATIONS.md).
+``K_i J_iᵀ Δf_i`` is read as ``Σ_{j ∈ Neig(i)} J_ijᵀ K_ij Δf_ij`` (docs/equations.md).
 Theorem 1: on any connected graph, Δq_L → 0, q̇_i → 0 and Δf → 0, with the
 Lyapunov function (eq. 16, each edge counted once)
 
