@@ -1,4 +1,11 @@
-"""Hand-written validation of a scenario document into :class:`Scenario` (key paths in every error)."""
+"""Validation of a scenario document into :class:`Scenario` (key paths in every error).
+
+The sections, their keys, each key's type, default and the words of its
+messages come from :mod:`.format` (the same table the JSON Schema and the docs'
+key tables are made from); what stays here is what a table cannot say: how
+sections become :mod:`.spec` dataclasses and the checks across keys (robot
+names, edges joining known robots, a tree for tracking, waypoint times, ...).
+"""
 
 from __future__ import annotations
 
@@ -9,17 +16,44 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..constraints import CONSTRAINT_KINDS
 from ..errors import FormationError, list_choices
 from ..example_robots import example_robot_by_name
-from ..simulation import INTEGRATORS, SimulationSettings
+from ..simulation import SimulationSettings
 from .errors import GainValue, KeyPath, ScenarioError, format_path
 from .expressions import evaluate_expression
 from .source import _compose, _Source
+from .format import (
+    BASE,
+    CONSTRAINT,
+    CONTROLLER,
+    EDGE,
+    GAINS,
+    INITIAL,
+    NO_DEFAULT,
+    OUTPUTS,
+    REFERENCE,
+    ROBOT,
+    SCENARIO,
+    SIMULATION,
+    Axes,
+    Boolean,
+    Choice,
+    Gain,
+    Integer,
+    Key,
+    ListOf,
+    Name,
+    Number,
+    NumberTable,
+    Rows,
+    ScalarOrVector,
+    Section,
+    Text,
+    ValueType,
+    Variants,
+    Vector,
+)
 from .spec import (
-    CONTROLLER_TYPES,
-    PROPAGATIONS,
-    REFERENCE_KINDS,
     CircleReferenceSpec,
     ConstantReferenceSpec,
     ConstraintSpec,
@@ -40,7 +74,7 @@ _NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.]+$")
 
 
 class _Checker:
-    """Hand-written validators that raise :class:`ScenarioError` at a key path."""
+    """Validators that raise :class:`ScenarioError` at a key path; sections and key types come from :mod:`.format`."""
 
     def __init__(self, source: _Source) -> None:
         self.source = source
@@ -59,8 +93,12 @@ class _Checker:
         optional: Sequence[str] | None = (),
         what: str = "a mapping",
         extensions: bool = False,
+        missing: dict[str, str] | None = None,
     ) -> dict[str, Any]:
-        """A mapping with the given keys; ``optional=None`` accepts any other key (names the user chooses)."""
+        """A mapping with the given keys; ``optional=None`` accepts any other key (names the user chooses).
+
+        ``missing`` completes "required key missing; expected ..." per required key.
+        """
         if not isinstance(value, dict):
             raise self.error(path, f"expected {what} (key: value lines), got {_describe(value)}")
         valid = list(required) + list(optional or ())
@@ -71,8 +109,81 @@ class _Checker:
                 raise self.error(path + (key,), _unknown(key, valid, "key"))
         for key in required:
             if key not in value:
-                raise self.error(path + (key,), f"required key missing; expected {_EXPECTED.get(key, 'a value')}")
+                expected = (missing or {}).get(key, "a value")
+                raise self.error(path + (key,), f"required key missing; expected {expected}")
         return value
+
+    def section(self, value: Any, path: KeyPath, section: Section | Variants, keys: Sequence[Key] | None = None) -> dict[str, Any]:
+        """A mapping with the keys of ``section`` (or only ``keys`` of it): no other key, every required one.
+
+        For :class:`Variants`, the keys of every variant and only the tag required:
+        the variant's own section is checked once the tag is known.
+        """
+        keys = tuple(section.keys if keys is None else keys)
+        if isinstance(section, Variants):
+            required = [section.tag]
+            missing = {section.tag: keys[0].missing}
+        else:
+            required = [key.name for key in keys if key.required]
+            missing = {key.name: key.missing for key in keys if key.required}
+        optional = [key.name for key in keys if key.name not in required]
+        extensions = isinstance(section, Section) and section.extensions
+        return self.mapping(value, path, required=required, optional=optional, what=section.what, extensions=extensions, missing=missing)
+
+    def variant(self, value: Any, path: KeyPath, variants: Variants) -> tuple[str, dict[str, Any]]:
+        """The tag of a :class:`Variants` mapping, after checking its keys against all variants'."""
+        entry = self.section(value, path, variants)
+        tag_key = variants.keys[0]
+        return self.typed(entry[variants.tag], path + (variants.tag,), tag_key.type), entry
+
+    def value(self, entry: dict[str, Any], path: KeyPath, key: Key) -> Any:
+        """``entry[key.name]`` checked against the key's type; its default when omitted (``None`` if it has none)."""
+        if key.name in entry:
+            raw = entry[key.name]
+        elif key.default is NO_DEFAULT:
+            return None
+        else:
+            raw = key.default
+        return self.typed(raw, path + (key.name,), key.type)
+
+    def fields(self, entry: dict[str, Any], path: KeyPath, section: Section, skip: Sequence[str] = ()) -> dict[str, Any]:
+        """Every key of ``section`` but ``skip``, checked in table order: ``{name: value}``."""
+        return {key.name: self.value(entry, path, key) for key in section.keys if key.name not in skip}
+
+    def typed(self, value: Any, path: KeyPath, kind: ValueType) -> Any:
+        """``value`` checked against a value type of :mod:`.format` (not nested sections)."""
+        if isinstance(kind, Number):
+            if kind.nullable and value is None:
+                return None
+            return self.number(value, path, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
+        if isinstance(kind, Integer):
+            return self.integer(value, path, minimum=kind.minimum, what=kind.what)
+        if isinstance(kind, Boolean):
+            return self.boolean(value, path)
+        if isinstance(kind, Text):
+            return self.text(value, path, kind.what)
+        if isinstance(kind, Name):
+            return self.name(value, path, kind.what)
+        if isinstance(kind, Choice):
+            return self.choice(value, path, kind.choices, kind.what)
+        if isinstance(kind, Axes):
+            axes = self.text(value, path, kind.what)
+            if not axes or any(a not in "xyz" for a in axes) or len(set(axes)) != len(axes):
+                raise self.error(path, f"expected distinct letters among 'x', 'y', 'z' (e.g. 'xz'), got {axes!r}")
+            return axes
+        if isinstance(kind, Vector):
+            return self.vector(value, path, length=kind.length, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
+        if isinstance(kind, ScalarOrVector):
+            return self.scalar_or_vector(value, path, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
+        if isinstance(kind, Gain):
+            return self.gain(value, path, kind.what)
+        if isinstance(kind, Rows):
+            rows = self.sequence(value, path, what=kind.what)
+            return tuple(self.vector(row, path + (k,), what=kind.row_what) for k, row in enumerate(rows))
+        if isinstance(kind, NumberTable):
+            table = self.mapping(value, path, optional=None, what=kind.what)
+            return tuple((str(name), self.number(item, path + (str(name),), what=kind.item_what)) for name, item in table.items())
+        raise TypeError(f"{format_path(path)}: a nested section is read by its own function, not by typed()")  # pragma: no cover
 
     def sequence(self, value: Any, path: KeyPath, *, what: str, min_length: int = 0) -> list:
         if not isinstance(value, list):
@@ -186,38 +297,6 @@ class _Checker:
         return self.number(value, path, positive=True, what=expected)
 
 
-_EXPECTED = {
-    "robots": "a list of robots (name, urdf, ...)",
-    "leader": "the name of the leader robot",
-    "edges": "a list of edges (i, j, constraint, gain)",
-    "controller": "a mapping with type, damping and the type's gains",
-    "reference": "a mapping with the leader reference's kind and parameters",
-    "simulation": "a mapping with duration and control_period",
-    "name": "a name",
-    "urdf": "a URDF file path, relative to the scenario file",
-    "i": "the name of the edge's first robot",
-    "j": "the name of the edge's second robot",
-    "gain": "the edge gain K_ij (N·m/rad or N/m): a positive number, per-row list or matrix",
-    "kind": "a kind",
-    "type": "'regulation' or 'tracking'",
-    "damping": "B_i (N·m·s/rad): a positive number, per-joint list or matrix",
-    "leader_stiffness": "A_L (N·m/rad): a positive number, per-joint list or matrix",
-    "lam": "lambda_L (1/s): a positive number or per-joint list",
-    "beta": "beta_i: a positive number",
-    "epsilon": "epsilon_i (1/s): a positive number",
-    "duration": "a duration in seconds",
-    "control_period": "the control period in seconds",
-    "position": "the goal q_Ld (rad): a number or one per joint",
-    "offset": "an offset",
-    "amplitude": "the amplitude (rad): a number or one per joint",
-    "frequency": "the frequency (Hz): a number or one per joint",
-    "times": "a list of waypoint times (s)",
-    "positions": "a list of waypoint positions (rad), one list per time",
-    "frame_i": "the name of a frame of robot i",
-    "frame_j": "the name of a frame of robot j",
-}
-
-
 def _describe(value: Any) -> str:
     if value is None:
         return "nothing (null)"
@@ -240,27 +319,6 @@ def _unknown(word: str, valid: Sequence[str], what: str) -> str:
     close = difflib.get_close_matches(word, list(valid), n=1, cutoff=0.6)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     return f"unknown {what} {word!r}{hint} (valid: {list_choices(valid)})"
-
-
-# The keys of each section, in documentation order.
-_TOP_KEYS = ("name", "description", "robots", "leader", "edges", "controller", "reference", "simulation", "outputs")
-_ROBOT_KEYS = ("name", "urdf", "example-robot-data", "base", "initial", "gains", "locked_joints", "posture")
-_EDGE_KEYS = ("i", "j", "constraint", "gain")
-_CONTROLLER_KEYS = {
-    "regulation": ("type", "damping", "leader_stiffness"),
-    "tracking": ("type", "propagation", "damping", "lam", "beta", "epsilon", "pinv_damping", "posture_gain"),
-}
-_ALL_CONTROLLER_KEYS = ("type", "propagation", "damping", "leader_stiffness", "lam", "beta", "epsilon", "pinv_damping", "posture_gain")
-_SIMULATION_KEYS = (
-    "duration",
-    "control_period",
-    "integration_step",
-    "integrator",
-    "saturate_torques",
-    "state_limit",
-    "record_every",
-)
-_OUTPUT_KEYS = ("convergence_tolerance", "final_window", "figures", "dpi")
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -290,27 +348,20 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
     source = _Source(str(file_path) if file_path is not None else "<string>")
     document = _compose(text, source)
     check = _Checker(source)
-    top = check.mapping(
-        document,
-        (),
-        required=("robots", "leader", "edges", "controller", "reference", "simulation"),
-        optional=("name", "description", "outputs"),
-        what="a mapping of scenario keys",
-        extensions=True,
-    )
+    top = check.section(document, (), SCENARIO)
     base_dir = file_path.resolve().parent if file_path is not None else Path.cwd()
 
     if "name" in top:
-        name = check.name(top["name"], ("name",), "a scenario name")
+        name = check.value(top, (), SCENARIO["name"])
     else:
         stem = file_path.stem if file_path is not None else "scenario"
         name = re.sub(r"[^A-Za-z0-9_.]+", "_", stem) or "scenario"
-    description = check.text(top["description"], ("description",)) if "description" in top else ""
+    description = check.value(top, (), SCENARIO["description"])
 
     controller_type = _controller_type(check, top["controller"])
     robots = _robots(check, top["robots"], base_dir, controller_type)
     names = [r.name for r in robots]
-    leader = check.name(top["leader"], ("leader",), "the leader's name")
+    leader = check.value(top, (), SCENARIO["leader"])
     if leader not in names:
         raise check.error(("leader",), _unknown(leader, names, "robot"))
     leader_index = names.index(leader)
@@ -324,7 +375,7 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
     controller = _controller(check, top["controller"], controller_type)
     reference = _reference(check, top["reference"])
     simulation = _simulation(check, top["simulation"])
-    outputs = _outputs(check, top.get("outputs", {}))
+    outputs = _outputs(check, top.get("outputs", SCENARIO["outputs"].default))
     return Scenario(
         name=name,
         file=file_path,
@@ -340,18 +391,26 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
     )
 
 
+def _items(check: _Checker, value: Any, path: KeyPath, key: Key) -> list:
+    """The entries of a list-of-sections key (``robots``, ``edges``)."""
+    kind = key.type
+    assert isinstance(kind, ListOf)
+    return check.sequence(value, path, what=kind.what, min_length=kind.min_length)
+
+
 def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -> list[RobotSpec]:
-    items = check.sequence(value, ("robots",), what="a list of robots", min_length=1)
+    items = _items(check, value, ("robots",), SCENARIO["robots"])
     robots: list[RobotSpec] = []
     seen: dict[str, int] = {}
     for k, item in enumerate(items):
         path: KeyPath = ("robots", k)
-        entry = check.mapping(item, path, required=("name",), optional=_ROBOT_KEYS[1:], what="a robot")
-        name = check.name(entry["name"], path + ("name",), "a robot name")
+        entry = check.section(item, path, ROBOT)
+        name = check.value(entry, path, ROBOT["name"])
         if name in seen:
             raise check.error(path + ("name",), f"robot name {name!r} is already used by robots[{seen[name]}]")
         seen[name] = k
-        sources = [key for key in ("urdf", "example-robot-data") if key in entry]
+        (source_keys,) = ROBOT.exactly_one
+        sources = [key for key in source_keys if key in entry]
         if len(sources) != 1:
             raise check.error(
                 path,
@@ -359,68 +418,54 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
                 f"as 'ur5'), got {'both' if sources else 'neither'}",
             )
         if "urdf" in entry:
-            urdf_text = check.text(entry["urdf"], path + ("urdf",), "a URDF file path")
-            urdf = Path(urdf_text).expanduser()
+            urdf = Path(check.value(entry, path, ROBOT["urdf"])).expanduser()
             urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
             if not urdf.is_file():
                 raise check.error(path + ("urdf",), f"URDF file not found: {urdf}")
         else:
-            robot_name = check.text(entry["example-robot-data"], path + ("example-robot-data",), "a robot name")
+            robot_name = check.value(entry, path, ROBOT["example-robot-data"])
             try:
                 urdf = example_robot_by_name(robot_name)
             except FormationError as error:
                 raise check.error(path + ("example-robot-data",), str(error)) from None
-        locked: tuple[tuple[str, float], ...] = ()
-        if "locked_joints" in entry:
-            table = check.mapping(entry["locked_joints"], path + ("locked_joints",), optional=None, what="joint names with the values (rad or m) they are locked at")
-            locked = tuple(
-                (str(joint), check.number(value, path + ("locked_joints", str(joint)), what="a joint value in rad or m"))
-                for joint, value in table.items()
+        locked = check.value(entry, path, ROBOT["locked_joints"]) or ()
+        posture = check.value(entry, path, ROBOT["posture"])
+        base = check.fields(check.section(entry.get("base", {}), path + ("base",), BASE), path + ("base",), BASE)
+        initial = check.fields(check.section(entry.get("initial", {}), path + ("initial",), INITIAL), path + ("initial",), INITIAL)
+        keys = [key for key in GAINS.keys if key.applies_to(controller_type)]
+        gains_entry = check.section(entry.get("gains", {}), path + ("gains",), GAINS, keys)
+        gains = {key.name: check.value(gains_entry, path + ("gains",), key) for key in keys}
+        robots.append(
+            RobotSpec(
+                name,
+                urdf,
+                base["xyz"],
+                base["rpy"],
+                initial["q"],
+                initial["v"],
+                gains.get("damping"),
+                gains.get("beta"),
+                gains.get("epsilon"),
+                locked,
+                posture,
+                sources[0],
             )
-        posture = None
-        if "posture" in entry:
-            posture = check.vector(entry["posture"], path + ("posture",), what="joint positions in rad")
-        xyz: tuple[float, ...] = (0.0, 0.0, 0.0)
-        rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
-        if "base" in entry:
-            base = check.mapping(entry["base"], path + ("base",), optional=("xyz", "rpy"), what="a base placement")
-            if "xyz" in base:
-                xyz = check.vector(base["xyz"], path + ("base", "xyz"), length=3, what="a position [x, y, z] in m")
-            if "rpy" in base:
-                rpy = check.vector(base["rpy"], path + ("base", "rpy"), length=3, what="angles [roll, pitch, yaw] in rad")
-        q0 = v0 = None
-        if "initial" in entry:
-            initial = check.mapping(entry["initial"], path + ("initial",), optional=("q", "v"), what="an initial state")
-            if "q" in initial:
-                q0 = check.vector(initial["q"], path + ("initial", "q"), what="joint positions in rad")
-            if "v" in initial:
-                v0 = check.vector(initial["v"], path + ("initial", "v"), what="joint velocities in rad/s")
-        damping = beta = epsilon = None
-        if "gains" in entry:
-            allowed = ("damping",) if controller_type == "regulation" else ("damping", "beta", "epsilon")
-            gains = check.mapping(entry["gains"], path + ("gains",), optional=allowed, what="per-robot gains")
-            if "damping" in gains:
-                damping = check.gain(gains["damping"], path + ("gains", "damping"), "damping B_i (N·m·s/rad)")
-            if "beta" in gains:
-                beta = check.number(gains["beta"], path + ("gains", "beta"), positive=True, what="beta_i")
-            if "epsilon" in gains:
-                epsilon = check.number(gains["epsilon"], path + ("gains", "epsilon"), positive=True, what="epsilon_i (1/s)")
-        robots.append(RobotSpec(name, urdf, tuple(xyz), tuple(rpy), q0, v0, damping, beta, epsilon, locked, posture, sources[0]))  # type: ignore[arg-type]
+        )
     return robots
 
 
 def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
-    items = check.sequence(value, ("edges",), what="a list of edges")
+    items = _items(check, value, ("edges",), SCENARIO["edges"])
     if len(names) > 1 and not items:
         raise check.error(("edges",), f"expected at least one edge to join {len(names)} robots, got none")
     edges: list[EdgeSpec] = []
     pairs: dict[frozenset[str], int] = {}
     for k, item in enumerate(items):
         path: KeyPath = ("edges", k)
-        entry = check.mapping(item, path, required=("i", "j", "gain"), optional=("constraint",), what="an edge")
+        entry = check.section(item, path, EDGE)
         ends = []
         for side in ("i", "j"):
-            robot = check.name(entry[side], path + (side,), "a robot name")
+            robot = check.value(entry, path, EDGE[side])
             if robot not in names:
                 raise check.error(path + (side,), _unknown(robot, names, "robot"))
             ends.append(robot)
@@ -431,60 +476,27 @@ def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
         if pair in pairs:
             raise check.error(path, f"robots {i!r} and {j!r} are already joined by edges[{pairs[pair]}]; one edge per pair")
         pairs[pair] = k
-        constraint = _constraint(check, entry.get("constraint", "joint_sync"), path + ("constraint",))
-        gain = check.gain(entry["gain"], path + ("gain",), "the edge gain K_ij")
+        constraint = _constraint(check, entry.get("constraint", EDGE["constraint"].default), path + ("constraint",))
+        gain = check.value(entry, path, EDGE["gain"])
         edges.append(EdgeSpec(i, j, constraint, gain))
     return edges
 
 
 def _constraint(check: _Checker, value: Any, path: KeyPath) -> ConstraintSpec:
-    kinds = sorted(CONSTRAINT_KINDS)
     if isinstance(value, str):  # shorthand: constraint: joint_sync
-        value = {"kind": value}
-    entry = check.mapping(
-        value, path, required=("kind",), optional=("offset", "frame_i", "frame_j", "axes", "offset_xyz", "offset_rpy"), what="a constraint"
-    )
-    kind = check.choice(entry["kind"], path + ("kind",), kinds, "constraint kind")
-    if kind == "joint_sync":
-        entry = check.mapping(entry, path, required=("kind",), optional=("offset",), what="a joint_sync constraint")
-        offset = check.scalar_or_vector(entry.get("offset", 0.0), path + ("offset",), what="an offset in rad (number or one per joint)")
-        return ConstraintSpec(kind, {"offset": offset})
-    if kind == "frame_offset":
-        entry = check.mapping(
-            entry, path, required=("kind", "frame_i", "frame_j"), optional=("offset", "axes"), what="a frame_offset constraint"
-        )
-        parameters: dict[str, Any] = {
-            "frame_i": check.text(entry["frame_i"], path + ("frame_i",), "a frame name of robot i"),
-            "frame_j": check.text(entry["frame_j"], path + ("frame_j",), "a frame name of robot j"),
-        }
-        axes = check.text(entry.get("axes", "xyz"), path + ("axes",), "constrained world axes such as 'xyz' or 'xz'")
-        if not axes or any(a not in "xyz" for a in axes) or len(set(axes)) != len(axes):
-            raise check.error(path + ("axes",), f"expected distinct letters among 'x', 'y', 'z' (e.g. 'xz'), got {axes!r}")
-        parameters["axes"] = axes
-        if "offset" in entry:
-            offset = check.vector(entry["offset"], path + ("offset",), what="an offset p_i - p_j in m")
-            if len(offset) not in (3, len(axes)):
-                raise check.error(
-                    path + ("offset",),
-                    f"expected 3 entries (x, y, z) or one per constrained axis ({len(axes)}), got {len(offset)}",
-                )
-            parameters["offset"] = offset
-        return ConstraintSpec(kind, parameters)
-    if kind == "frame_pose":
-        entry = check.mapping(
-            entry, path, required=("kind", "frame_i", "frame_j"), optional=("offset_xyz", "offset_rpy"), what="a frame_pose constraint"
-        )
-        return ConstraintSpec(
-            kind,
-            {
-                "frame_i": check.text(entry["frame_i"], path + ("frame_i",), "a frame name of robot i"),
-                "frame_j": check.text(entry["frame_j"], path + ("frame_j",), "a frame name of robot j"),
-                "offset_xyz": check.vector(entry.get("offset_xyz", [0, 0, 0]), path + ("offset_xyz",), length=3, what="the desired position of frame_i in frame_j, m"),
-                "offset_rpy": check.vector(entry.get("offset_rpy", [0, 0, 0]), path + ("offset_rpy",), length=3, what="the desired orientation of frame_i in frame_j, roll-pitch-yaw rad"),
-            },
-        )
-    # A kind the core added later: pass its parameters through, the core validates them.
-    return ConstraintSpec(kind, {k: v for k, v in entry.items() if k != "kind"})  # pragma: no cover
+        value = {CONSTRAINT.tag: value}
+    kind, entry = check.variant(value, path, CONSTRAINT)
+    section = CONSTRAINT.variants[kind]
+    entry = check.section(entry, path, section)
+    parameters = {k: v for k, v in check.fields(entry, path, section, skip=(CONSTRAINT.tag,)).items() if v is not None}
+    if kind == "frame_offset" and "offset" in parameters:
+        offset, axes = parameters["offset"], parameters["axes"]
+        if len(offset) not in (3, len(axes)):
+            raise check.error(
+                path + ("offset",),
+                f"expected 3 entries (x, y, z) or one per constrained axis ({len(axes)}), got {len(offset)}",
+            )
+    return ConstraintSpec(kind, parameters)
 
 
 def _check_topology(check: _Checker, edges: list[EdgeSpec], names: list[str], leader: str, needs_tree: bool) -> None:
@@ -515,136 +527,68 @@ def _check_topology(check: _Checker, edges: list[EdgeSpec], names: list[str], le
 
 
 def _controller_type(check: _Checker, value: Any) -> str:
-    entry = check.mapping(value, ("controller",), required=("type",), optional=_ALL_CONTROLLER_KEYS[1:], what="a controller")
-    return check.choice(entry["type"], ("controller", "type"), CONTROLLER_TYPES, "controller type")
+    kind, _ = check.variant(value, ("controller",), CONTROLLER)
+    return kind
 
 
 def _controller(check: _Checker, value: Any, kind: str) -> ControllerSpec:
     path: KeyPath = ("controller",)
-    valid = _CONTROLLER_KEYS[kind]
+    section = CONTROLLER.variants[kind]
     for key in value:
-        if key not in valid and key in _ALL_CONTROLLER_KEYS:
-            other = next(t for t in CONTROLLER_TYPES if key in _CONTROLLER_KEYS[t])
+        if key not in section.names and key in CONTROLLER.names:
+            other = CONTROLLER.users(key)[0]
             raise check.error(path + (key,), f"only used by controller.type {other!r}, not {kind!r}")
-    required = ("type", "damping", "leader_stiffness") if kind == "regulation" else ("type", "damping", "lam", "beta", "epsilon")
-    entry = check.mapping(value, path, required=required, optional=[k for k in valid if k not in required], what="a controller")
-    damping = check.gain(entry["damping"], path + ("damping",), "damping B_i (N·m·s/rad)")
-    if kind == "regulation":
-        stiffness = check.gain(entry["leader_stiffness"], path + ("leader_stiffness",), "leader stiffness A_L (N·m/rad)")
-        return ControllerSpec(kind, None, damping, leader_stiffness=stiffness)
-    propagation = check.choice(entry.get("propagation", "delayed"), path + ("propagation",), PROPAGATIONS, "propagation")
-    return ControllerSpec(
-        kind,
-        propagation,
-        damping,
-        lam=check.gain(entry["lam"], path + ("lam",), "lambda_L (1/s)"),
-        beta=check.number(entry["beta"], path + ("beta",), positive=True, what="beta_i"),
-        epsilon=check.number(entry["epsilon"], path + ("epsilon",), positive=True, what="epsilon_i (1/s)"),
-        pinv_damping=check.number(entry.get("pinv_damping", 0.0), path + ("pinv_damping",), nonnegative=True, what="pinv_damping mu"),
-        posture_gain=check.number(entry.get("posture_gain", 0.0), path + ("posture_gain",), nonnegative=True, what="posture_gain k_n (1/s)"),
-    )
+    entry = check.section(value, path, section)
+    values = check.fields(entry, path, section, skip=(CONTROLLER.tag,))
+    values.setdefault("propagation", None)
+    return ControllerSpec(kind, **values)
 
 
 def _reference(check: _Checker, value: Any) -> ReferenceSpec:
     path: KeyPath = ("reference",)
-    entry = check.mapping(
-        value,
-        path,
-        required=("kind",),
-        optional=("position", "offset", "amplitude", "frequency", "phase", "times", "positions", "frame", "center", "radius", "normal", "ik_gain"),
-        what="a leader reference",
-    )
-    kind = check.choice(entry["kind"], path + ("kind",), REFERENCE_KINDS, "reference kind")
-    if kind == "constant":
-        entry = check.mapping(entry, path, required=("kind", "position"), what="a constant reference")
-        return ConstantReferenceSpec(check.scalar_or_vector(entry["position"], path + ("position",), what="a goal in rad"))
-    if kind == "sinusoid":
-        entry = check.mapping(
-            entry, path, required=("kind", "offset", "amplitude", "frequency"), optional=("phase",), what="a sinusoid reference"
-        )
-        return SinusoidReferenceSpec(
-            offset=check.scalar_or_vector(entry["offset"], path + ("offset",), what="an offset in rad"),
-            amplitude=check.scalar_or_vector(entry["amplitude"], path + ("amplitude",), what="an amplitude in rad"),
-            frequency=check.scalar_or_vector(entry["frequency"], path + ("frequency",), nonnegative=True, what="a frequency in Hz"),
-            phase=check.scalar_or_vector(entry.get("phase", 0.0), path + ("phase",), what="a phase in rad"),
-        )
-    if kind == "circle":
-        entry = check.mapping(
-            entry, path, required=("kind", "frame", "center", "radius", "frequency"), optional=("normal", "phase", "ik_gain"), what="a circle reference"
-        )
-        return CircleReferenceSpec(
-            frame=check.text(entry["frame"], path + ("frame",), "a frame of the leader"),
-            center=check.vector(entry["center"], path + ("center",), length=3, what="the circle's center [x, y, z] in m (world)"),
-            radius=check.number(entry["radius"], path + ("radius",), positive=True, what="a radius in m"),
-            frequency=check.number(entry["frequency"], path + ("frequency",), nonnegative=True, what="a frequency in Hz"),
-            normal=check.vector(entry.get("normal", [0, 0, 1]), path + ("normal",), length=3, what="the circle plane's normal"),
-            phase=check.number(entry.get("phase", 0.0), path + ("phase",), what="a phase in rad"),
-            ik_gain=check.number(entry.get("ik_gain", 10.0), path + ("ik_gain",), positive=True, what="ik_gain in 1/s"),
-        )
-    entry = check.mapping(entry, path, required=("kind", "times", "positions"), what="a waypoints reference")
-    times = check.vector(entry["times"], path + ("times",), nonnegative=True, what="waypoint times in s")
-    for k in range(1, len(times)):
-        if times[k] <= times[k - 1]:
-            raise check.error(path + ("times", k), f"waypoint times must increase strictly: {times[k]:g} s after {times[k - 1]:g} s")
-    rows = check.sequence(entry["positions"], path + ("positions",), what="a list of joint positions, one per time")
-    if len(rows) != len(times):
-        raise check.error(path + ("positions",), f"expected one position list per time ({len(times)}), got {len(rows)}")
-    positions = tuple(check.vector(row, path + ("positions", k), what="joint positions in rad") for k, row in enumerate(rows))
-    for k, row in enumerate(positions):
-        if len(row) != len(positions[0]):
-            raise check.error(path + ("positions", k), f"expected {len(positions[0])} entries like positions[0], got {len(row)}")
-    return WaypointReferenceSpec(times, positions)
+    kind, entry = check.variant(value, path, REFERENCE)
+    section = REFERENCE.variants[kind]
+    entry = check.section(entry, path, section)
+    values = check.fields(entry, path, section, skip=(REFERENCE.tag,))
+    if kind == "waypoints":
+        times, positions = values["times"], values["positions"]
+        for k in range(1, len(times)):
+            if times[k] <= times[k - 1]:
+                raise check.error(path + ("times", k), f"waypoint times must increase strictly: {times[k]:g} s after {times[k - 1]:g} s")
+        if len(positions) != len(times):
+            raise check.error(path + ("positions",), f"expected one position list per time ({len(times)}), got {len(positions)}")
+        for k, row in enumerate(positions):
+            if len(row) != len(positions[0]):
+                raise check.error(path + ("positions", k), f"expected {len(positions[0])} entries like positions[0], got {len(row)}")
+    return _REFERENCE_SPECS[kind](**values)
+
+
+_REFERENCE_SPECS = {
+    "constant": ConstantReferenceSpec,
+    "sinusoid": SinusoidReferenceSpec,
+    "waypoints": WaypointReferenceSpec,
+    "circle": CircleReferenceSpec,
+}
 
 
 def _simulation(check: _Checker, value: Any) -> SimulationSettings:
     path: KeyPath = ("simulation",)
-    entry = check.mapping(value, path, required=("duration", "control_period"), optional=_SIMULATION_KEYS[2:], what="simulation settings")
-    duration = check.number(entry["duration"], path + ("duration",), positive=True, what="a duration in s")
-    period = check.number(entry["control_period"], path + ("control_period",), positive=True, what="a control period in s")
+    entry = check.section(value, path, SIMULATION)
+    values = check.fields(entry, path, SIMULATION)
+    duration, period, step = values["duration"], values["control_period"], values["integration_step"]
     if duration < period:
         raise check.error(path + ("duration",), f"must be at least the control period ({period:g} s), got {duration:g}")
-    step = None
-    if entry.get("integration_step") is not None:
-        step = check.number(entry["integration_step"], path + ("integration_step",), positive=True, what="an integration step in s")
+    if step is not None:
         ratio = period / step
         if step > period * (1 + 1e-12) or abs(ratio - round(ratio)) > 1e-9 * ratio:
             raise check.error(
                 path + ("integration_step",),
                 f"must divide the control period ({period:g} s) a whole number of times, got {step:g} s",
             )
-    integrator = check.choice(entry.get("integrator", "rk4"), path + ("integrator",), INTEGRATORS, "integrator")
-    saturate = check.boolean(entry.get("saturate_torques", False), path + ("saturate_torques",))
-    limit: float | None = 1e3
-    if "state_limit" in entry:
-        limit = None if entry["state_limit"] is None else check.number(
-            entry["state_limit"], path + ("state_limit",), positive=True, what="a state limit in rad and rad/s (or null for none)"
-        )
-    record_every = check.integer(entry.get("record_every", 1), path + ("record_every",), minimum=1, what="record_every")
-    return SimulationSettings(
-        duration=duration,
-        control_period=period,
-        integration_step=step,
-        integrator=integrator,
-        saturate_torques=saturate,
-        state_limit=limit,
-        record_every=record_every,
-    )
+    return SimulationSettings(**values)
 
 
 def _outputs(check: _Checker, value: Any) -> OutputSpec:
     path: KeyPath = ("outputs",)
-    entry = check.mapping(value, path, optional=_OUTPUT_KEYS, what="output settings")
-    default = OutputSpec()
-    return OutputSpec(
-        convergence_tolerance=check.number(
-            entry.get("convergence_tolerance", default.convergence_tolerance),
-            path + ("convergence_tolerance",),
-            positive=True,
-            what="a tolerance (rad, or the constraint's unit)",
-        ),
-        final_window=check.number(entry.get("final_window", default.final_window), path + ("final_window",), positive=True, what="a window in s"),
-        figures=check.boolean(entry.get("figures", default.figures), path + ("figures",)),
-        dpi=check.integer(entry.get("dpi", default.dpi), path + ("dpi",), minimum=10, what="dpi"),
-    )
-
-
+    entry = check.section(value, path, OUTPUTS)
+    return OutputSpec(**check.fields(entry, path, OUTPUTS))
