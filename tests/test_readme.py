@@ -8,11 +8,17 @@ from pathlib import Path
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
+def library_example() -> str:
+    """The Python block under the README's "The library in a few lines" (tests/test_wheel.py runs it too)."""
+    section = README.read_text().partition("## The library in a few lines")[2]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert blocks, "the README has no Python example under 'The library in a few lines'"
+    return blocks[0]
+
+
 def test_readme_python_example_runs(capsys):
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert blocks, "the README has no Python example"
     namespace: dict = {}
-    exec(compile(blocks[0], str(README), "exec"), namespace)  # noqa: S102 (our own README)
+    exec(compile(library_example(), str(README), "exec"), namespace)  # noqa: S102 (our own README)
     result = namespace["result"]
     assert result.completed
     assert result.max_leader_error(last_seconds=5.0) < 1e-2
