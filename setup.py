@@ -61,6 +61,11 @@ class NativeBuildExt(build_ext):
     """Find the headers in the build environment; without them, say so and build nothing."""
 
     def run(self) -> None:
+        if not BUILD:
+            # skipped here rather than left out of ext_modules, so that an sdist still carries the source
+            self.warn("formation: not building the compiled fast path (FORMATION_BUILD_NATIVE=0)")
+            self.extensions = []
+            return
         try:
             include_dirs = _include_dirs()
         except (PackageNotFoundError, ImportError) as error:
@@ -84,4 +89,4 @@ native = Extension(
     optional=not REQUIRED,
 )
 
-setup(ext_modules=[native] if BUILD else [], cmdclass={"build_ext": NativeBuildExt})
+setup(ext_modules=[native], cmdclass={"build_ext": NativeBuildExt})
