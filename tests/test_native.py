@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import threading
+import time
 
 import numpy as np
 import pinocchio as pin
@@ -152,20 +153,30 @@ def test_different_six_joint_arms_match_the_reference(controller_class, rng):
 
 
 def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
-    # A real SIGINT from another process, sent once the compiled loop has started.
+    # A real SIGINT from another process, sent once the compiled loop is demonstrably inside its long
+    # C++ call: a thread watches the kernel's live count of recorded samples (the loop releases the
+    # GIL) and launches the kill when it has passed 200. An event, not a delay racing the set-up.
     graph = section6_graph()
     controller = DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=600.0, control_period=1e-3, record_every=10)  # seconds of work
-    killers = []
+    killers, kernels = [], []
     make_kernel = native.kernel
 
-    def kernel_then_sigint(**arrays):
-        compiled = make_kernel(**arrays)
-        killers.append(subprocess.Popen(["sh", "-c", f"sleep 0.3; kill -INT {os.getpid()}"]))
-        return compiled
+    def kernel_watched(**arrays):
+        kernels.append(make_kernel(**arrays))
+        return kernels[-1]
 
-    monkeypatch.setattr(native, "kernel", kernel_then_sigint)
+    def kill_when_running() -> None:
+        deadline = time.monotonic() + 120  # bounds a loop that never starts
+        while time.monotonic() < deadline and not (kernels and kernels[0].count > 200):
+            time.sleep(0.001)
+        killers.append(subprocess.Popen(["kill", "-INT", str(os.getpid())]))
+
+    monkeypatch.setattr(native, "kernel", kernel_watched)
+    watcher = threading.Thread(target=kill_when_running)
+    watcher.start()
     result = simulate_fast(controller, settings, backend="native")
+    watcher.join()
     killers[0].wait(timeout=10)
     assert result.status == "interrupted", result.stop_reason
     assert 0 < result.time.size < settings.samples // 10 + 1  # it stopped before the end of the run

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -117,7 +118,10 @@ def normalised(html: str) -> tuple[str, list[str]]:
     pattern = r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)'
     blobs = re.findall(pattern, html)
     template = re.sub(pattern, "fetch()", html)
-    text = json.dumps([umsgpack.unpackb(base64.b64decode(b)) for b in blobs], default=repr)
+    def plain(value):  # typed arrays (the floor's vertices) are msgpack extensions: compare their bytes
+        return [value.type, value.data.hex()] if isinstance(value, umsgpack.Ext) else repr(value)
+
+    text = json.dumps([umsgpack.unpackb(base64.b64decode(b)) for b in blobs], default=plain)
     numbers: dict[str, str] = {}
     text = re.sub(
         r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}",
@@ -248,45 +252,109 @@ class SlowView:
         self.shown.append((time.monotonic(), pose))
 
 
+class BlockedView(SlowView):
+    """A viewer whose first frame never finishes showing until the test releases it."""
+
+    def __init__(self, scene) -> None:
+        super().__init__(scene)
+        self.release = threading.Event()
+        self.entered = threading.Event()
+
+    def show(self, pose) -> None:
+        self.entered.set()
+        self.release.wait()
+        super().show(pose)
+
+
 def test_stream_never_blocks_the_simulation(paper_scene, paper_built):
-    """A viewer that takes 0.3 s per frame: the observer still returns at once, frames are dropped."""
+    """A viewer stuck in its first frame: the run still completes, and the frames it cannot take are dropped.
+
+    Were the observer ever to wait for the viewer, the run could not complete while the viewer
+    is stuck: completing at all is the proof, with no clock involved.
+    """
     from formation.viz.stream import MeshcatStream
 
-    view = SlowView(paper_scene, delay=0.3)
+    view = BlockedView(paper_scene)
     stream = MeshcatStream(view, speed=math.inf, capacity=8)
     assert not stream.process
-    calls: list[float] = []
-
-    def timed(k, t, states, torques):
-        began = time.perf_counter()
-        stream(k, t, states, torques)
-        calls.append(time.perf_counter() - began)
-
-    began = time.perf_counter()
-    result = simulate(paper_built.controller, paper_built.settings, paper_built.initial, observers=[timed])
-    wall = time.perf_counter() - began
+    try:
+        result = simulate(paper_built.controller, paper_built.settings, paper_built.initial, observers=[stream])
+        assert result.completed
+        assert view.shown == []  # the viewer is still stuck in its first frame
+        stats = stream._pacer.stats  # the sender thread's live counts
+        assert stats.queued + stats.dropped == 31  # 1 s at 30 frames per simulated second
+        assert stats.dropped >= 31 - 8 - 1  # beyond the hand-over's 8 rows (and the one being shown): dropped
+    finally:
+        view.release.set()
     stats = stream.finish(wait=False)
-    assert result.completed
-    assert max(calls) < 0.02, max(calls)  # never waits for the 0.3 s sends
-    assert stats.queued + stats.dropped == 31  # 1 s at 30 frames per simulated second
-    assert stats.sent < 31 and stats.sent <= wall / 0.3 + 2
-    assert stats.dropped + stats.skipped + stats.discarded > 0
+    assert stats.sent <= 2 and stats.dropped + stats.skipped + stats.discarded > 0
 
 
-def test_stream_is_paced_to_speed_times_real_time(paper_scene, paper_built):
+class VirtualPacer:
+    """The stream's pacer on a virtual clock: its sleeps advance the clock, a show may cost time."""
+
+    def __init__(self, *, speed: float, cost: float = 0.0, max_rate: float = 60.0) -> None:
+        from formation.viz.stream import _Pacer
+
+        self.now = 0.0
+        self.cost = cost
+        self.shown: list[tuple[float, float]] = []  # (clock when shown, simulated t)
+        pacer = _Pacer(self._show, speed=speed, max_rate=max_rate, capacity=1000, clock=lambda: self.now)
+        pacer._sleep = self._sleep
+        self.pacer = pacer
+
+    def _sleep(self, seconds: float) -> None:
+        self.now += seconds
+
+    def _show(self, row) -> None:
+        self.shown.append((self.now, float(row[0])))
+        self.now += self.cost
+
+    def play(self, times) -> None:
+        for t in times:
+            self.pacer.put(np.array([t, 0.0]))
+        self.pacer.close(wait=True)
+        self.pacer.run()
+
+
+def test_stream_is_paced_to_speed_times_real_time():
+    # 1 s of motion at 30 frames per simulated second, played at 1.5x on a virtual clock: each frame
+    # is shown exactly when due (t / 1.5 after the first), none is skipped.
+    times = np.arange(31) / 30.0
+    player = VirtualPacer(speed=1.5)
+    player.play(times)
+    shown = np.array(player.shown)
+    np.testing.assert_array_equal(shown[:, 1], times)
+    np.testing.assert_allclose(shown[:, 0], times / 1.5, rtol=0, atol=1e-12)
+    assert player.pacer.stats.sent == 31 and player.pacer.stats.skipped == 0
+
+
+def test_a_slow_viewer_skips_to_the_newest_due_frame_and_is_never_early():
+    # Each show costs 0.1 s while frames fall due every 1/30 s: the pacer skips stale frames, never
+    # shows one before it is due, never falls more than one show behind, and ends on the last frame.
+    times = np.arange(31) / 30.0
+    player = VirtualPacer(speed=1.0, cost=0.1)
+    player.play(times)
+    shown = np.array(player.shown)
+    stats = player.pacer.stats
+    assert stats.sent + stats.skipped == 31 and stats.skipped > 0
+    assert np.all(shown[:, 0] >= shown[:, 1] - 1e-12)  # never early
+    assert np.all(shown[:, 0] - shown[:, 1] <= 0.1 + 1 / 30 + 1e-12)  # at most one show behind its frame
+    assert shown[-1, 1] == times[-1]
+
+
+def test_stream_plays_at_speed_in_real_time_never_faster(paper_scene, paper_built):
+    """The same through MeshcatStream's thread on the wall clock: what load can change, it may only delay."""
     from formation.viz.stream import MeshcatStream
 
     view = SlowView(paper_scene)
-    stream = MeshcatStream(view, speed=1.5)  # 45 frames per wall second, below max_rate = 60
+    stream = MeshcatStream(view, speed=1.5)
     states = dict(paper_built.initial)
-    began = time.monotonic()
     for k in range(1001):  # 1 s simulated at 1 ms, offered as fast as possible
         stream(k, k * 1e-3, states, {})
-    stats = stream.finish(wait=True, timeout=10)
-    assert stats.queued == 31 and stats.sent == 31 and stats.skipped == 0
-    elapsed = view.shown[-1][0] - view.shown[0][0]
-    assert 0.6 < elapsed < 0.8, elapsed  # 1 s of motion at 1.5x: 0.667 s
-    assert view.shown[0][0] - began < 0.2
+    stats = stream.finish(wait=True)
+    assert stats.queued == 31 and stats.sent + stats.skipped == 31
+    assert view.shown[-1][0] - view.shown[0][0] >= 1.0 / 1.5 - 1e-3  # the last frame is never early
 
 
 def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_built):
@@ -297,20 +365,25 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
     live = LiveView(speed=math.inf)
     stream = live.attach(paper_scene, {name: state.q for name, state in paper_built.initial.items()})
     assert stream.process
-    calls: list[float] = []
+    stopped = []
 
-    def timed(k, t, states, torques):
-        began = time.perf_counter()
+    def stop_the_sender_after_its_first_row(k, t, states, torques):
         stream(k, t, states, torques)
-        calls.append(time.perf_counter() - began)
+        if not stopped and stream._proc is not None:
+            # The sender process is frozen (SIGSTOP) for the rest of the run: were the observer to
+            # wait for it, the run could not complete. Completing is the proof, with no clock.
+            os.kill(stream._proc.pid, signal.SIGSTOP)
+            stopped.append(stream._proc.pid)
 
     try:
-        result = simulate(paper_built.controller, paper_built.settings, paper_built.initial, observers=[timed])
+        result = simulate(paper_built.controller, paper_built.settings, paper_built.initial,
+                          observers=[stop_the_sender_after_its_first_row])
+        assert result.completed and stopped
         sender = psutil.Process(stream._proc.pid)
         assert "formation.viz.stream" in " ".join(sender.cmdline())
+        os.kill(stream._proc.pid, signal.SIGCONT)
         stats = live.finish(wait=True)
         assert stats.error == "" and stats.sent >= 1 and stats.queued == 31, stats
-        assert max(calls) < 0.01, max(calls)
         # The server holds the final pose: robot 1's forearm where the last recorded q puts it.
         html = live.window.get_scene()
         _, commands = normalised(html)
@@ -322,6 +395,11 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
         matrix = {p: m for p, m, _ in expected}["formation/robots/1/visuals/link2_0"]
         np.testing.assert_allclose(np.array(moved[-1]["matrix"]).reshape(4, 4).T, matrix, atol=1e-12)
     finally:
+        for pid in stopped:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
         live.close()
     assert stream._proc.poll() is not None
 
@@ -434,7 +512,6 @@ def test_default_run_serves_the_viewer_headless_and_exits(tmp_path):
     """No browser, no display: the default (live view on) prints the URL, does not wait, exits 0."""
     out = tmp_path / "out"
     env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "BROWSER")}
-    began = time.monotonic()
     proc = subprocess.run(
         COMMAND + [str(PAPER), "--duration", "0.5", "--out", str(out), "--no-figures"],
         capture_output=True, text=True, timeout=120, env=env,
@@ -444,7 +521,7 @@ def test_default_run_serves_the_viewer_headless_and_exits(tmp_path):
     assert first.startswith("viewer: http://127.0.0.1:") and first.endswith("/static/")
     port = int(first.rsplit(":", 1)[1].split("/")[0])
     assert not port_is_listening(port)  # the server went with the run
-    assert time.monotonic() - began < 60
+    assert "waiting" not in proc.stderr  # a pipe never waits for a browser (tests/test_terminal.py)
     assert {"replay.html", "scene.json", "result.npz", "summary.json"} <= {p.name for p in out.iterdir()}
     summary = json.loads((out / "summary.json").read_text())
     assert summary["files"]["replay"] == "replay.html"

@@ -77,10 +77,23 @@ def frame_count(duration: float, fps: float = DEFAULT_FPS) -> int:
 
 
 class _Pacer:
-    """The sender's loop: a queue of rows, shown at ``speed`` times real time, stale rows skipped."""
+    """The sender's loop: a queue of rows, shown at ``speed`` times real time, stale rows skipped.
 
-    def __init__(self, show: Callable[[np.ndarray], None], *, speed: float, max_rate: float, capacity: int) -> None:
+    ``clock`` (s) and :meth:`_sleep` are the only places it meets wall time, so that a test can
+    run it on a virtual clock and check the schedule exactly, whatever the machine's load.
+    """
+
+    def __init__(
+        self,
+        show: Callable[[np.ndarray], None],
+        *,
+        speed: float,
+        max_rate: float,
+        capacity: int,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.show = show
+        self.clock = clock
         self.speed = speed
         self.min_interval = 1.0 / max_rate if max_rate and max_rate > 0 else 0.0
         self.capacity = capacity
@@ -106,6 +119,11 @@ class _Pacer:
             self.abort = True
         self.wake.set()
 
+    def _sleep(self, seconds: float) -> None:
+        """Wait ``seconds`` or until a row or a close arrives."""
+        self.wake.wait(seconds)
+        self.wake.clear()
+
     def _due(self, t: float) -> float:
         assert self.anchor is not None
         return self.anchor if not math.isfinite(self.speed) else self.anchor + t / self.speed
@@ -116,10 +134,9 @@ class _Pacer:
             if not self.queue:
                 if self.closing:
                     return self.stats
-                self.wake.wait(0.1)
-                self.wake.clear()
+                self._sleep(0.1)
                 continue
-            now = time.monotonic()
+            now = self.clock()
             if self.anchor is None:
                 t0 = float(self.queue[0][0])
                 self.anchor = now - (t0 / self.speed if math.isfinite(self.speed) else 0.0)
@@ -133,18 +150,17 @@ class _Pacer:
                     self.stats.skipped += 1
                 wait = max(self._due(float(self.queue[0][0])) - now, last_send + self.min_interval - now)
                 if wait > 0:
-                    self.wake.wait(min(wait, 0.1))
-                    self.wake.clear()
+                    self._sleep(min(wait, 0.1))
                     continue
             row = self.queue.popleft()
-            began = time.monotonic()
+            began = self.clock()
             try:
                 self.show(row)
             except Exception as error:  # noqa: BLE001 (the viewer must never stop the run)
                 self.stats.error = f"{type(error).__name__}: {error}"
                 self.queue.clear()
                 return self.stats
-            last_send = time.monotonic()
+            last_send = self.clock()
             self.stats.send_time += last_send - began
             self.stats.sent += 1
             self.last_sent_t = float(row[0])
