@@ -59,6 +59,8 @@ FALLBACK_COLOUR = np.array([0.80, 0.35, 0.75, 1.0])
 _GREEN, _YELLOW, _RED = np.array([0.10, 0.75, 0.25]), np.array([0.95, 0.80, 0.10]), np.array([0.90, 0.10, 0.10])
 COLOUR_BINS = 6
 EDGE_RADIUS = 0.008  # m
+#: The floor's lines (meshcat's own grid is 0x888888), RGB.
+GRID_COLOUR = 0x8C8C8C
 
 
 def node_name(name: str) -> str:
@@ -418,6 +420,23 @@ class Pose:
     edges: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float, float]]
 
 
+def _local_corners(geometry_object) -> np.ndarray:
+    """The eight corners (8, 3) of a geometry's bounding box in its own frame, m; its origin if it has none.
+
+    Mesh vertices are loaded already scaled by ``meshScale``; primitives have
+    their extent. A shape coal cannot bound counts as its origin.
+    """
+    try:
+        shape = geometry_object.geometry
+        shape.computeLocalAABB()
+        low, high = np.asarray(shape.aabb_local.min_, dtype=float), np.asarray(shape.aabb_local.max_, dtype=float)
+    except (AttributeError, RuntimeError, TypeError, ValueError):
+        return np.zeros((1, 3))
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high >= low)):
+        return np.zeros((1, 3))
+    return np.array([[(low, high)[i][0], (low, high)[j][1], (low, high)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
 def _quaternion(rotation: np.ndarray) -> list[float]:
     """three.js order: x, y, z, w."""
     return [float(c) for c in pin.Quaternion(np.asarray(rotation)).coeffs()]
@@ -611,10 +630,9 @@ class SceneView:
                 material = mg.MeshLambertMaterial(color=_hex(_bin_colour(b)))
                 self.vis[f"{path}/c{b}"].set_object(mg.Cylinder(1.0, EDGE_RADIUS), material)
         qs = self._q0(q0)
-        pose = self.pose(qs)
         if camera:
-            self._camera(pose)
-        self.show(pose)
+            self._frame(qs)
+        self.show(self.pose(qs))
         self.messages = messages
         return messages
 
@@ -622,30 +640,76 @@ class SceneView:
         q0 = q0 or {}
         return {r.name: np.asarray(q0.get(r.name, pin.neutral(r.model)), dtype=float) for r in self.scene.robots}
 
-    def _camera(self, pose: Pose) -> None:
-        points = [m[:3, 3] for _, m, _ in pose.nodes] + [np.asarray(e[2]) for e in pose.edges]
-        points += [r.base.translation for r in self.scene.robots]
-        for k in range(len(self.poser.names)):  # reach: the end frames
+    def bounds(self, qs: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The world-frame box (low, high; (3,) each, m) around the whole formation at joint positions ``qs``.
+
+        The corners of every visual geometry's own bounding box (the mesh's
+        vertices, or the primitive's extent) placed by the robot's
+        kinematics and base, the edges' end frames and the bases: what the
+        camera must show, arms' reach included.
+        """
+        datas = self.poser._kinematics([qs[name] for name in self.poser.names])
+        points = [np.asarray(r.base.translation, dtype=float) for r in self.scene.robots]
+        for k, visual in enumerate(self.scene.robots):
+            for g in visual.geometry.geometryObjects:
+                oMg = visual.base * datas[k].oMi[g.parentJoint] * g.placement
+                local = _local_corners(g)
+                points.extend((oMg.rotation @ local.T).T + oMg.translation)
+        for k in range(len(self.poser.names)):  # the end frames, where the edges are drawn
             points.append(self.poser.frame_world(k, self.poser.end_frames[k]))
-        cloud = np.array(points) if points else np.zeros((1, 3))
-        low, high = cloud.min(axis=0), cloud.max(axis=0)
-        self.centre = (low + high) / 2
-        size = max(float(np.max(high - low)), 0.5)
+        cloud = np.array(points)
+        return cloud.min(axis=0), cloud.max(axis=0)
+
+    def floor_height(self) -> float:
+        """Where the robots stand, m (world z): the bottom of the lowest base.
+
+        A robot's base is the geometry fixed to its base link (parent joint
+        0); its bottom is that geometry's lowest point, or the base frame's
+        height when the base link has none. (The base frame itself is not
+        always at the bottom: the paper's planar arms have it at the top of
+        their 10 cm pedestal, level with the stretched links.)
+        """
+        heights = []
+        for visual in self.scene.robots:
+            corners = [
+                (oMg.rotation @ _local_corners(g).T).T + oMg.translation
+                for g in visual.geometry.geometryObjects
+                if g.parentJoint == 0
+                for oMg in (visual.base * g.placement,)
+            ]
+            lowest = min((float(c[:, 2].min()) for c in corners), default=float(visual.base.translation[2]))
+            heights.append(min(lowest, float(visual.base.translation[2])))
+        return min(heights)
+
+    def _frame(self, qs: Mapping[str, np.ndarray]) -> None:
+        """Floor under the bases, camera framing the formation (:mod:`formation.viz.framing`).
+
+        meshcat 0.3's orbit camera always looks at the origin, so the whole
+        formation (``/meshcat/formation``), the floor (``/Grid``) and the
+        axes (``/Axes``) are shifted by the framed box's centre. The floor
+        replaces meshcat's own 20 m grid (``/Grid/<object>``, see
+        :mod:`~formation.viz.framing` for why), at :meth:`floor_height`. The camera's position is a property of
+        ``/Cameras/default/rotated/<object>``, in three.js's y-up frame.
+        """
+        import meshcat.geometry as mg
+
+        from .framing import floor_grid, place_camera, to_threejs
+
+        low, high = self.bounds(qs)
+        floor_z = self.floor_height() if self.scene.robots else float(low[2])
+        ends, corners, _ = floor_grid(low, high, floor_z)
+        # Frame the floor's corners too: every grid segment then starts in front of the camera.
+        placement = place_camera(np.minimum(low, corners.min(axis=0)), np.maximum(high, corners.max(axis=0)), floor_z=floor_z)
+        self.centre, self.placement, self.floor_z = placement.target, placement, floor_z
         shift = np.eye(4)
         shift[:3, 3] = -self.centre
         self.vis[ROOT].set_transform(shift)
-        floor = np.eye(4)
-        floor[:3, 3] = [0.0, 0.0, -self.centre[2]]
-        self.vis["/Grid"].set_transform(floor)
         self.vis["/Axes"].set_transform(shift)
-        # A sphere around the scene (node origins, plus a margin for the parts' extent) fits the 75° view.
-        radius = size / 2 + 0.35
-        direction = np.array([1.0, -1.25, 0.8])
-        offset = 1.7 * radius * direction / np.linalg.norm(direction)
-        # "rotated" is meshcat's y-up camera frame: z-up (x, y, z) is (x, z, -y) there.
-        self.vis["/Cameras/default/rotated/<object>"].set_property(
-            "position", [float(offset[0]), float(offset[2]), float(-offset[1])]
+        self.vis["/Grid"].set_transform(shift)
+        self.vis["/Grid"].set_object(
+            mg.LineSegments(mg.PointsGeometry(ends.T.astype(np.float32)), mg.LineBasicMaterial(color=GRID_COLOUR))
         )
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", to_threejs(placement.offset))
 
     # posing
 
