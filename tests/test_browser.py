@@ -29,7 +29,6 @@ Screenshots go to ``$FORMATION_TEST_ARTIFACTS`` (default: pytest's tmp dir).
 from __future__ import annotations
 
 import io
-import itertools
 import json
 import os
 import shutil
@@ -254,6 +253,31 @@ RECORD_JS = """(() => {
 })()"""
 
 
+# Resolves after the page has rendered a new frame (two animation frames: the viewer's own render
+# callback, registered in the previous frame, runs before the second one).
+NEXT_FRAME_JS = "() => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(() => done(true))))"
+
+# The leader's (or any robot's) forearm once it is farther than `min` m from where it was.
+MOVED_JS = """([name, from, min]) => {
+  const f = viewer.scene_tree.children["meshcat"].children["formation"];
+  const o = f.children["robots"].children[name].children["visuals"].children["link2_0"].object;
+  f.object.updateWorldMatrix(true, true);
+  const p = f.object.worldToLocal(o.getWorldPosition(new o.position.constructor())).toArray();
+  return Math.hypot(p[0] - from[0], p[1] - from[1], p[2] - from[2]) > min;
+}"""
+
+
+def rendered(page) -> None:
+    """Wait for the page to render what was just changed (an event of the page, not a delay)."""
+    page.evaluate(NEXT_FRAME_JS)
+
+
+def wait_until_moved(page, name: str, timeout: float = 60.0) -> None:
+    """Wait until robot ``name``'s forearm has moved more than 1 cm from where it is now."""
+    start = page.evaluate(SCENE_JS)["robots"][name]["links"]["link2_0"]
+    page.wait_for_function(MOVED_JS, arg=[name, start, 0.01], timeout=timeout * 1000)
+
+
 def wait_for_robots(page, timeout: float = 30.0) -> dict:
     page.wait_for_function(
         """() => { const m = viewer.scene_tree.children["meshcat"]; const f = m && m.children["formation"];
@@ -363,7 +387,7 @@ def test_screenshot_shows_every_robot(live, artifacts):
     run.wait_line("viewer: " + live["url"] + " replays", timeout=60)
     page.wait_for_function("() => viewer.animator.actions.length > 0", timeout=10000)
     page.evaluate("() => { viewer.animator.pause(); viewer.animator.seek(0.8); viewer.set_dirty(); }")
-    page.wait_for_timeout(300)
+    rendered(page)
     projected = page.evaluate(PROJECT_JS)
     shot = artifacts / "live_all_robots.png"
     png = page.screenshot(path=str(shot))
@@ -373,7 +397,7 @@ def test_screenshot_shows_every_robot(live, artifacts):
 
     # The same check fails when a robot is missing: hide robot 3.
     page.evaluate("() => { viewer.scene_tree.children['meshcat'].children['formation'].children['robots'].children['3'].object.visible = false; viewer.set_dirty(); }")
-    page.wait_for_timeout(300)
+    rendered(page)
     hidden_shot = artifacts / "live_robot_3_hidden.png"
     hidden = robots_seen(page.screenshot(path=str(hidden_shot)), projected)
     print(f"screenshot: {hidden_shot} orange pixels per robot: {hidden}")
@@ -409,11 +433,7 @@ def test_replay_html_plays_from_disk_without_network(live, chromium, tmp_path, a
         assert not first["connected"], "the static page opens no websocket"
         assert sorted(first["robots"]) == ROBOTS and all(r["meshes"] == 3 for r in first["robots"].values())
         page.wait_for_function("() => viewer.animator.actions.length > 0 && viewer.animator.playing", timeout=10000)
-        tips = []
-        for _ in range(3):
-            tips.append(page.evaluate(SCENE_JS)["robots"]["1"]["links"]["link2_0"])
-            page.wait_for_timeout(400)
-        assert max(distance(a, b) for a, b in itertools.pairwise(tips)) > 0.01, tips
+        wait_until_moved(page, "1")  # it plays: the leader's forearm moves
         page.screenshot(path=str(artifacts / "replay.png"))
         duration = page.evaluate("() => viewer.animator.duration")
         assert abs(duration - LIVE_DURATION) < 0.1, duration  # the whole run, at real time
@@ -440,13 +460,7 @@ def test_formation_replay_reopens_the_saved_run(live, chromium, tmp_path):
         assert sorted(first["robots"]) == ROBOTS
         page.wait_for_function("() => viewer.animator.actions.length > 0 && viewer.animator.playing", timeout=10000)
         assert abs(page.evaluate("() => viewer.animator.duration") - LIVE_DURATION / 2) < 0.1  # --speed 2
-        # Three samples 400 ms apart (0.8 s of motion each at --speed 2): one pair alone can
-        # straddle a peak of the sinusoid symmetrically and see almost no motion, two cannot.
-        tips = []
-        for _ in range(3):
-            tips.append(page.evaluate(SCENE_JS)["robots"]["2"]["links"]["link2_0"])
-            page.wait_for_timeout(400)
-        assert max(distance(a, b) for a, b in itertools.pairwise(tips)) > 0.01, tips
+        wait_until_moved(page, "2")  # it plays: a follower's forearm moves
         assert replay.interrupt() == 0, replay.stderr
         assert not port_is_listening(url_port(url))
     finally:
