@@ -7,6 +7,7 @@ import math
 from collections.abc import Callable
 
 from ..errors import list_choices
+from .limits import MAX_EXPRESSION_LENGTH, MAX_POWER_BASE, MAX_POWER_EXPONENT, limit_name, quote
 
 # -- numbers as expressions ----------------------------------------------------------------
 
@@ -24,14 +25,27 @@ _BINARY = {
 def evaluate_expression(text: str) -> float:
     """Evaluate a small arithmetic expression such as ``"pi/4"`` or ``"30*deg"``.
 
+    Every constant is read as a float, so no step can build a huge integer;
+    the text's length (Python's parser recurses once per operator) and the
+    operands of ``**`` are bounded (:mod:`.limits`), so nothing here can take
+    long or exhaust the stack or the memory.
+
     Raises:
         ValueError: anything but numbers, ``pi tau e deg``, ``sqrt sin cos``,
-            ``+ - * / **`` and parentheses, or a result that is not a finite number.
+            ``+ - * / **`` and parentheses, a text longer than
+            ``MAX_EXPRESSION_LENGTH``, or a result that is not a finite number.
     """
+    text = text.strip()
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ValueError(
+            f"{quote(text)} is longer than the limit of {MAX_EXPRESSION_LENGTH} characters for an expression "
+            f"({limit_name('MAX_EXPRESSION_LENGTH')})"
+        )
+    shown = quote(text)
     try:
-        tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError:
-        raise ValueError(f"{text!r} is not a number or an arithmetic expression") from None
+        tree = ast.parse(text, mode="eval")
+    except (SyntaxError, ValueError, RecursionError, MemoryError):  # ValueError: e.g. a null character
+        raise ValueError(f"{shown} is not a number or an arithmetic expression") from None
 
     def value(node: ast.AST) -> float:
         if isinstance(node, ast.Constant) and type(node.value) in (int, float):
@@ -43,8 +57,11 @@ def evaluate_expression(text: str) -> float:
             return -operand if isinstance(node.op, ast.USub) else operand
         if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
             left, right = value(node.left), value(node.right)
-            if isinstance(node.op, ast.Pow) and (abs(right) > 64 or abs(left) > 1e6):
-                raise ValueError(f"{text!r}: power out of range")
+            if isinstance(node.op, ast.Pow) and (abs(right) > MAX_POWER_EXPONENT or abs(left) > MAX_POWER_BASE):
+                raise ValueError(
+                    f"{shown}: power out of range (|base| <= {MAX_POWER_BASE:g}, |exponent| <= {MAX_POWER_EXPONENT:g}; "
+                    f"{limit_name('MAX_POWER_BASE')}, {limit_name('MAX_POWER_EXPONENT')})"
+                )
             return _BINARY[type(node.op)](left, right)
         if (
             isinstance(node, ast.Call)
@@ -56,17 +73,17 @@ def evaluate_expression(text: str) -> float:
             return _FUNCTIONS[node.func.id](value(node.args[0]))
         if isinstance(node, ast.Name):
             raise ValueError(
-                f"unknown name {node.id!r} in {text!r}; known names: {list_choices(_CONSTANTS)}, "
+                f"unknown name {node.id!r} in {shown}; known names: {list_choices(_CONSTANTS)}, "
                 f"functions: {list_choices(_FUNCTIONS)}"
             )
-        raise ValueError(f"{text!r} is not a number or an arithmetic expression")
+        raise ValueError(f"{shown} is not a number or an arithmetic expression")
 
     try:
         result = value(tree.body)
     except (ZeroDivisionError, OverflowError, TypeError) as error:
-        raise ValueError(f"{text!r} cannot be evaluated: {error}") from None
+        raise ValueError(f"{shown} cannot be evaluated: {error}") from None
     if isinstance(result, complex) or not math.isfinite(result):
-        raise ValueError(f"{text!r} does not evaluate to a finite real number")
+        raise ValueError(f"{shown} does not evaluate to a finite real number")
     return result
 
 
