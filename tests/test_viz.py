@@ -591,3 +591,171 @@ def test_import_of_the_viewer_modules_is_lazy():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+# -- framing: the camera and the floor (formation/viz/framing.py) -----------------------------
+
+
+def threejs_ndc(camera_position, target, points, *, fov_deg=75.0, aspect=1.0, near=0.01, far=100.0):
+    """Normalised device coordinates (N, 3) of world points (N, 3), as three.js computes them.
+
+    An independent re-derivation of what the browser does: ``Object3D.lookAt`` with ``up = +z``
+    (the camera's y-up frame seen in meshcat's z-up world) and ``Matrix4.makePerspective``.
+    """
+    forward = np.asarray(target, float) - np.asarray(camera_position, float)
+    z_axis = -forward / np.linalg.norm(forward)  # three.js cameras look down their -z
+    x_axis = np.cross([0.0, 0.0, 1.0], z_axis)
+    x_axis /= np.linalg.norm(x_axis)
+    y_axis = np.cross(z_axis, x_axis)
+    world = np.eye(4)
+    world[:3, 0], world[:3, 1], world[:3, 2], world[:3, 3] = x_axis, y_axis, z_axis, camera_position
+    f = 1 / math.tan(math.radians(fov_deg) / 2)
+    projection = np.array(
+        [[f / aspect, 0, 0, 0], [0, f, 0, 0], [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]]
+    )
+    homogeneous = np.c_[np.asarray(points, float), np.ones(len(points))]
+    clip = (projection @ np.linalg.inv(world) @ homogeneous.T).T
+    assert np.all(clip[:, 3] > near), "a point behind the camera"
+    return clip[:, :3] / clip[:, 3:]
+
+
+BOXES = [
+    ([-0.06, -0.06, -0.1], [0.7, 2.06, 0.3]),  # the paper's five arms in a row along y
+    ([-0.07, -0.63, -0.05], [1.05, 0.63, 1.11]),  # the UR5 and the two Pandas
+    ([0.0, 0.0, 0.0], [3.0, 0.3, 0.25]),  # a long row along x
+    ([-0.5, -0.5, -1.5], [0.5, 0.5, 0.0]),  # arms hanging under their bases
+]
+
+
+@pytest.mark.parametrize("low, high", BOXES)
+@pytest.mark.parametrize("aspect", [1.0, 1.6])
+def test_camera_frames_every_corner_of_the_box_at_the_smallest_distance(low, high, aspect):
+    from formation.viz.framing import _corners, place_camera
+
+    fill = 0.9
+    placement = place_camera(low, high, aspect=aspect, fill=fill)
+    np.testing.assert_allclose(placement.target, (np.array(low) + np.array(high)) / 2, atol=1e-12)
+    ndc = threejs_ndc(placement.position, placement.target, _corners(np.array(low), np.array(high)), aspect=aspect)
+    # Every corner inside the image, within the fill margin; one touches it: no closer camera would do.
+    assert np.max(np.abs(ndc[:, :2])) == pytest.approx(fill, abs=1e-9)
+    assert np.all(np.abs(ndc[:, 2]) < 1)  # between the near and far planes
+    nearer = placement.target + 0.98 * placement.offset
+    assert np.max(np.abs(threejs_ndc(nearer, placement.target, _corners(np.array(low), np.array(high)), aspect=aspect)[:, :2])) > fill
+
+
+def test_a_flat_box_is_framed_as_at_least_20_cm_thick():
+    from formation.viz.framing import MIN_EXTENT, place_camera
+
+    flat = place_camera([0, 0, 0], [1, 2, 0])
+    assert flat.distance == pytest.approx(place_camera([0, 0, -MIN_EXTENT / 2], [1, 2, MIN_EXTENT / 2]).distance)
+
+
+@pytest.mark.parametrize("low, high", BOXES[:3])
+def test_camera_looks_down_square_to_the_long_side_from_the_front_right(low, high):
+    from formation.viz.framing import place_camera
+
+    placement = place_camera(low, high)
+    offset = placement.offset
+    elevation = math.degrees(math.asin(offset[2] / placement.distance))
+    assert elevation == pytest.approx(30.0, abs=1e-9)
+    assert offset[0] > 0 and offset[1] < 0  # front right: +x, -y
+    extent = np.array(high) - np.array(low)
+    azimuth = math.degrees(math.atan2(offset[1], offset[0]))
+    # 30 degrees off the normal of the longer horizontal side: -60 (long in x) or -30 (long in y).
+    assert azimuth == pytest.approx(-60.0 if extent[0] >= extent[1] else -30.0, abs=1e-9)
+
+
+def test_camera_rises_above_a_floor_the_box_hangs_under():
+    from formation.viz.framing import place_camera
+
+    low, high = BOXES[3]
+    placement = place_camera(low, high, floor_z=0.0)
+    assert placement.position[2] >= 0.2 * placement.distance
+    assert place_camera(low, high).position[2] < 0.2 * placement.distance  # 30 degrees would not have been enough
+
+
+def test_camera_refuses_a_non_box():
+    from formation.viz.framing import place_camera
+
+    with pytest.raises(ValueError, match="not a box"):
+        place_camera([0, 0, 1], [1, 1, 0])
+    with pytest.raises(ValueError, match="not a box"):
+        place_camera([0, 0, 0], [1, math.nan, 1])
+
+
+def test_threejs_frame_is_meshcat_s_scene_rotation():
+    """meshcat rotates its scene by -90 degrees about x (z up); the camera's parent undoes it."""
+    from formation.viz.framing import to_threejs
+
+    rx = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], dtype=float)  # rotation by -pi/2 about x
+    for v in ([1.0, 2.0, 3.0], [0.0, -1.0, 0.5]):
+        np.testing.assert_allclose(to_threejs(v), rx @ np.array(v))
+    assert to_threejs([0, 0, 1]) == [0, 1, 0]  # z up is three.js's y up
+
+
+def test_grid_spacing_is_round():
+    from formation.viz.framing import grid_spacing
+
+    assert [grid_spacing(e) for e in (2.12, 1.2, 0.3, 12.0, 5.0)] == pytest.approx([0.2, 0.1, 0.025, 1.0, 0.5])
+
+
+@pytest.mark.parametrize("low, high", BOXES)
+def test_floor_is_flat_covers_the_footprint_in_one_cell_segments(low, high):
+    from formation.viz.framing import floor_grid
+
+    ends, corners, step = floor_grid(low, high, -0.25)
+    assert np.all(ends[:, 2] == -0.25) and np.all(corners[:, 2] == -0.25)
+    a, b = ends[0::2], ends[1::2]
+    np.testing.assert_allclose(np.linalg.norm(b - a, axis=1), step, rtol=1e-12)
+    # Lines on round multiples of the cell, reaching half a cell to a cell and a half past the footprint.
+    np.testing.assert_allclose(np.round(ends[:, :2] / step), ends[:, :2] / step, atol=1e-9)
+    below, above = np.array(low[:2]) - corners[0, :2], corners[2, :2] - np.array(high[:2])
+    assert np.all(below >= 0.5 * step - 1e-12) and np.all(below <= 1.5 * step + 1e-12), below
+    assert np.all(above >= 0.5 * step - 1e-12) and np.all(above <= 1.5 * step + 1e-12), above
+
+
+@pytest.fixture(scope="module")
+def ur5_pandas_view():
+    from formation.viz.scene import FormationScene, SceneView
+    from formation.viz.window import RecordingWindow, visualizer
+
+    built = build(load_scenario(ROOT / "scenarios" / "ur5_pandas.yaml"))
+    window = RecordingWindow()
+    view = SceneView(FormationScene.from_built(built), visualizer(window))
+    q0 = {name: state.q for name, state in built.initial.items()}
+    view.load(q0)
+    return view, window, q0
+
+
+def test_scene_frames_the_whole_team_and_lays_the_floor_under_the_bases(ur5_pandas_view):
+    """ur5_pandas: the box holds all three robots' geometry at q0; floor, camera and shift as sent to meshcat."""
+    import pinocchio as pin
+    import umsgpack
+
+    from formation.viz.framing import to_threejs
+    from formation.viz.scene import _local_corners
+
+    view, window, q0 = ur5_pandas_view
+    low, high = view.bounds(q0)
+    for visual in view.scene.robots:  # every vertex bound of every link, placed by Pinocchio's own geometry placements
+        data, gdata = visual.model.createData(), pin.GeometryData(visual.geometry)
+        pin.updateGeometryPlacements(visual.model, data, visual.geometry, gdata, q0[visual.name])
+        for g, placement in zip(visual.geometry.geometryObjects, gdata.oMg):
+            world = visual.base * placement
+            corners = (world.rotation @ _local_corners(g).T).T + world.translation
+            assert np.all(corners >= low - 1e-9) and np.all(corners <= high + 1e-9), (visual.name, g.name)
+    assert low[0] < 0 < 0.9 < high[0] and low[1] < -0.5 and high[1] > 0.5  # the UR5 at 0, the Pandas at x 0.9, y ±0.5
+    # The floor: the bottom of the lowest base (the UR5's base mesh reaches 3 mm under its base frame).
+    assert view.floor_z == pytest.approx(-0.003, abs=5e-4)
+    assert view.floor_z <= min(r.base.translation[2] for r in view.scene.robots)
+    tree = window.tree
+    floor = tree["Grid"].object
+    assert floor is not None and b"LineSegments" in floor
+    shift = np.array(umsgpack.unpackb(tree["Grid"].transform)["matrix"]).reshape(4, 4).T
+    np.testing.assert_allclose(shift[:3, 3], -view.centre)
+    formation = np.array(umsgpack.unpackb(tree["meshcat"]["formation"].transform)["matrix"]).reshape(4, 4).T
+    np.testing.assert_allclose(formation, shift)
+    camera = [umsgpack.unpackb(p) for p in tree["Cameras"]["default"]["rotated"]["<object>"].properties]
+    assert [c["property"] for c in camera] == ["position"]
+    np.testing.assert_allclose(camera[0]["value"], to_threejs(view.placement.offset))
+    assert view.placement.position[2] > view.floor_z + 0.5  # well above the floor, looking down on it
