@@ -25,6 +25,7 @@ code  meaning
       (one message on stderr, nothing simulated)
 3     with ``--strict`` only: the run completed but did not converge
 130   interrupted (SIGINT / Ctrl-C); the partial results are written
+141   the reader of stdout went away (``formation-run ... | head``); files are kept
 ====  ==========================================================================
 """
 
@@ -48,6 +49,7 @@ EXIT_DIVERGED = 1
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CONVERGED = 3
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141
 
 PROG = "formation-run"
 
@@ -170,7 +172,11 @@ def build_parser() -> argparse.ArgumentParser:
             "The scenario format is documented in docs/scenarios.md."
         ),
     )
-    parser.add_argument("scenario", help="the scenario file (YAML)")
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        help="the scenario file (YAML), or the name of a shipped scenario (e.g. 'paper'; --list shows them)",
+    )
     parser.add_argument(
         "--out",
         metavar="DIR",
@@ -248,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="only validate the scenario and build its robots and controller; run nothing",
     )
+    parser.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    parser.add_argument(
+        "--schema", action="store_true", help="print the JSON Schema of scenario files and exit (docs/scenarios.md)"
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     return parser
 
@@ -261,11 +271,36 @@ def _isatty(stream: TextIO) -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-run``; returns the exit code."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # The reader of our output went away (`formation-run ... | head`): what the run wrote to its
+        # output directory is kept; stop printing quietly, as Python's docs advise, with the status
+        # a shell gives a process killed by SIGPIPE.
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
         return int(exit_.code or 0)
+    if args.list:
+        return _list_scenarios(sys.stdout)
+    if args.schema:
+        from .scenario.schema import schema_json
+
+        print(schema_json(), file=sys.stdout)
+        return EXIT_OK
+    if args.scenario is None:
+        parser.print_usage(sys.stderr)
+        print(f"{PROG}: error: a scenario is required (a YAML file or a shipped name; --list shows them)", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
     stdout, stderr = sys.stdout, sys.stderr
     if threading.current_thread() is threading.main_thread():
@@ -293,8 +328,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         from .runner import run_scenario
         from .scenario import build, load_scenario
+        from .shipped import resolve_scenario
 
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(resolve_scenario(args.scenario))
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
         if args.check:
@@ -374,6 +410,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if live is not None:
             live.close()
+
+
+def _list_scenarios(stdout: TextIO) -> int:
+    """``--list``: each shipped scenario's name, its file and the first line of its header comment."""
+    from .shipped import shipped_scenarios
+
+    scenarios = shipped_scenarios()
+    width = max((len(name) for name in scenarios), default=0)
+    for name, path in scenarios.items():
+        print(f"{name:<{width}}  {_headline(path)}", file=stdout)
+    print(f"\n{len(scenarios)} shipped scenarios; run one with `{PROG} NAME`, copy one from {next(iter(scenarios.values())).parent if scenarios else '?'}", file=stdout)
+    return EXIT_OK
+
+
+def _headline(path) -> str:
+    """The first comment line of a scenario file, without its ``#``."""
+    try:
+        with open(path, encoding="utf-8") as handle:
+            for line in handle:
+                text = line.strip()
+                if text.startswith("#") and text.strip("# ") and not text.startswith("# yaml-language-server"):
+                    return text.lstrip("# ").strip()
+                if text and not text.startswith("#"):
+                    break
+    except OSError:
+        pass
+    return ""
 
 
 def _report(outcome, args, stdout: TextIO, fail) -> int:

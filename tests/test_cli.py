@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+from formation.cli import main
 from formation.results import SimulationResult
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -378,3 +379,32 @@ def test_progress_bar_on_a_terminal_redraws_one_line_and_clears_it():
     bar.close()
     cleared = stream.getvalue()[len(drawn):]
     assert cleared.startswith("\r") and cleared.endswith("\r") and cleared.strip() == "", repr(cleared)  # the line is blanked
+
+
+def test_list_names_every_shipped_scenario_with_its_headline(capsys):
+    from formation.shipped import shipped_scenarios
+
+    assert main(["--list"]) == 0
+    out = capsys.readouterr().out
+    for name in shipped_scenarios():
+        assert any(line.split()[0] == name for line in out.splitlines() if line.strip()), (name, out)
+    assert "The paper's Section VI" in out
+
+
+def test_a_shipped_scenario_runs_by_name_from_any_directory(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # no scenarios/ folder here
+    assert main(["paper", "--duration", "0.05", "--out", str(tmp_path / "out"), "--no-viz", "--no-figures", "--quiet"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    from formation.shipped import shipped_scenarios
+
+    assert summary["scenario"]["name"] == "paper" and summary["status"] == "completed"
+    assert summary["scenario"]["file"] == str(shipped_scenarios()["paper"])
+    assert (tmp_path / "out" / "scenario.yaml").read_text().startswith("#")  # the shipped file, copied
+
+
+@pytest.mark.parametrize("argv", [["papr"], []])
+def test_an_unknown_name_or_no_scenario_is_bad_input(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "--list" in err or "shipped scenarios: " in err, err
