@@ -33,7 +33,8 @@ to the paper documented in :meth:`FormationTracking._posture`.
 
 Theorem 2 (asymptotic tracking) holds for this law with instant propagation;
 its proof needs J_il of full row rank and, for the β and ε terms to be
-dissipative, scalar edge gains (matrix gains are accepted but outside the proof).
+dissipative, one scalar gain shared by every edge (K_ij = k I; per-edge or matrix
+gains are accepted but outside the proof: docs/equations.md, eq. 42).
 The derivation and the choices made where the paper is open: docs/equations.md.
 """
 
