@@ -8,11 +8,19 @@ before anything is simulated: the output directory is never created.
 
 Most cases call :func:`formation.cli.main` in-process (fast); a few run the
 real console entry point as a subprocess.
+
+The last section feeds the loader hostile files (alias bombs, deep nesting,
+huge files, numbers and expressions; limits in ``formation/scenario/limits.py``)
+through the real command and measures the child process's own peak memory and
+CPU time (``os.wait4``): under 200 MB, and within 0.5 s of CPU of the same
+command on a trivially invalid small file. ``pytest -s`` prints the numbers.
 """
 
 from __future__ import annotations
 
 import copy
+import os
+import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +30,9 @@ import yaml
 
 from formation.cli import main
 from formation.robot import ROBOTS_DIR
-from formation.scenario import ScenarioError, load_scenario
+from formation.scenario import ScenarioError, evaluate_expression, load_scenario, parse_scenario
+from formation.scenario import limits
+from formation.scenario.source import _compose, _Loader, _Source
 
 ARM = str(ROBOTS_DIR / "planar_2dof.urdf")
 
@@ -300,7 +310,9 @@ def test_bad_duration_option(capsys):
 
 def test_missing_scenario_file(tmp_path, capsys):
     assert main([str(tmp_path / "nope.yaml")]) == 2
-    assert "scenario file not found" in capsys.readouterr().err
+    assert "no such scenario file" in capsys.readouterr().err  # formation-run resolves the argument first
+    with pytest.raises(ScenarioError, match="nope.yaml: scenario file not found$"):
+        load_scenario(tmp_path / "nope.yaml")
 
 
 def test_unknown_option_exits_2(capsys):
@@ -324,3 +336,225 @@ def test_bad_scenario_through_the_real_command(case_id, tmp_path):
     assert f"{path}: {key_path}" in proc.stderr and fragment in proc.stderr
     assert proc.stdout == ""
     assert not (tmp_path / "out").exists()
+
+
+# -- hostile files: the limits of formation/scenario/limits.py ------------------------------
+
+#: The child may use at most this much memory (peak resident set), MB.
+MEMORY_LIMIT_MB = 200
+#: The child may use at most this much more CPU than on a trivially invalid file, s.
+CPU_MARGIN_S = 0.5
+
+#: Ten lines that expand to 9**9 = 387 million strings ("billion laughs").
+ALIAS_BOMB = "\n".join(
+    ['x-a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    + [f"x-{b}: &{b} [{', '.join([f'*{a}'] * 9)}]" for a, b in zip("abcdefgh", "bcdefghi")]
+    + ["robots: *i", ""]
+)
+
+
+def _write(tmp: Path, name: str, text: str) -> Path:
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+def _with_amplitude(text: str) -> str:
+    """BASE with ``reference.amplitude`` written as ``text``: everything else is valid."""
+    return yaml.safe_dump(dict(BASE, reference=dict(BASE["reference"], amplitude=text)), sort_keys=False, width=1 << 20)
+
+
+def _sparse_gigabyte(tmp: Path) -> Path:
+    """A 1 GiB file that takes no disk space: reading it whole would need 1 GiB of memory."""
+    path = tmp / "huge.yaml"
+    with path.open("wb") as stream:
+        stream.truncate(1 << 30)
+    return path
+
+
+#: (id, file builder, limit the message must name, fragment of the message)
+BOMBS = [
+    ("alias-bomb", lambda t: _write(t, "bomb.yaml", ALIAS_BOMB), "MAX_VALUES", "expanded document has more than 50000 values"),
+    ("deep-nesting", lambda t: _write(t, "deep.yaml", "robots: " + "[" * 100_000 + "]" * 100_000 + "\n"), "MAX_DEPTH", "nests deeper than 64 levels"),
+    ("huge-file", _sparse_gigabyte, "MAX_FILE_BYTES", f"larger than 1048576 bytes; limit 1048576 bytes ({limits.__name__}.MAX_FILE_BYTES); this one has {1 << 30} bytes"),
+    ("long-digit-string", lambda t: _write(t, "digits.yaml", "simulation: {duration: " + "9" * 50_000 + "}\n"), "MAX_NUMBER_LENGTH", "a number of 50000 characters"),
+    ("expression-bomb", lambda t: _write(t, "expr.yaml", _with_amplitude("1+" * 4000 + "1")), "MAX_EXPRESSION_LENGTH", "longer than the limit of 200 characters for an expression"),
+]
+
+
+def _safety_net() -> None:  # pragma: no cover - runs in the child
+    """A runaway child (a regression) fails the test instead of eating the shared machine."""
+    resource.setrlimit(resource.RLIMIT_CPU, (60, 60))
+    resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+
+
+def _measured_run(path: Path, tmp: Path) -> tuple[int, str, float, float]:
+    """Run ``formation-run path``; return its exit code, stderr, peak RSS (MB) and CPU time (s).
+
+    ``os.wait4`` reaps the child and returns its own resource usage, so the
+    numbers are this child's alone (not the test process's, not other children's).
+    """
+    out, err = tmp / f"{path.name}.out", tmp / f"{path.name}.err"
+    with out.open("wb") as stdout, err.open("wb") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "formation.cli", str(path), "--out", str(tmp / "out"), "--quiet"],
+            stdout=stdout,
+            stderr=stderr,
+            preexec_fn=_safety_net,
+        )
+        _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)  # reaped: Popen must not wait for it again
+    return proc.returncode, err.read_text(), usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
+
+
+@pytest.mark.parametrize("case_id, builder, limit, fragment", BOMBS, ids=[b[0] for b in BOMBS])
+def test_hostile_file_fails_fast_through_the_real_command(case_id, builder, limit, fragment, tmp_path):
+    trivial = _write(tmp_path, "trivial.yaml", "name: [1\n")
+    base_code, base_err, base_mb, base_cpu = _measured_run(trivial, tmp_path)
+    assert base_code == 2 and "YAML syntax error" in base_err, base_err
+    path = builder(tmp_path)
+    code, err, peak_mb, cpu = _measured_run(path, tmp_path)
+    print(f"\n{case_id}: {cpu:.2f} s CPU, {peak_mb:.0f} MB peak; trivially invalid file: {base_cpu:.2f} s, {base_mb:.0f} MB")
+    assert code == 2, err
+    assert "Traceback" not in err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"formation-run: error: {path}: "), err
+    assert f"{limits.__name__}.{limit}" in err and fragment in err, err
+    assert peak_mb < MEMORY_LIMIT_MB
+    assert cpu < base_cpu + CPU_MARGIN_S
+    assert not (tmp_path / "out").exists()
+
+
+def _exactly(values: int) -> str:
+    """A YAML list that expands to exactly ``values`` values (itself, anchored lists of 100, scalars)."""
+    copies, padding = divmod(values - 1, 100)
+    inner = "[" + ", ".join(["1"] * 99) + "]"
+    items = [f"&a {inner}"] + ["*a"] * (copies - 1) + ["2"] * padding
+    return "[" + ", ".join(items) + "]"
+
+
+def test_expanded_values_are_counted_exactly():
+    """The bottom-up count is the size of what is built: the limit itself passes, one more fails."""
+    document = _compose(_exactly(limits.MAX_VALUES), _Source("ok.yaml"))
+    assert 1 + sum(1 + len(item) if isinstance(item, list) else 1 for item in document) == limits.MAX_VALUES
+    with pytest.raises(ScenarioError, match=r"expanded document has more than 50000 values .* \(line 1\)$") as info:
+        _compose(_exactly(limits.MAX_VALUES + 1), _Source("bad.yaml"))
+    assert info.value.file == "bad.yaml"
+
+
+def test_merge_keys_are_applied_before_counting():
+    """Merging the same anchor nine times over nine levels builds 9 keys, not 9**9: accepted."""
+    text = "x0: &x0 {a: 1, b: 2, c: 3, d: 4, e: 5, f: 6, g: 7, h: 8, i: 9}\n" + "".join(
+        f"x{k}: &x{k} {{<<: [{', '.join([f'*x{k - 1}'] * 9)}]}}\n" for k in range(1, 10)
+    )
+    document = _compose(text, _Source("merges.yaml"))
+    assert document["x9"] == document["x0"] == dict(zip("abcdefghi", range(1, 10)))
+
+
+def test_merge_copies_are_bounded():
+    keys = ", ".join(f"k{k}: {k}" for k in range(100))
+    text = f"x0: &x0 {{{keys}}}\nx1: {{<<: [{', '.join(['*x0'] * 600)}]}}\n"
+    with pytest.raises(ScenarioError, match=rf"YAML merge keys \(<<\) copy more than 50000 entries; limit 50000 \({limits.__name__}.MAX_VALUES\)"):
+        _compose(text, _Source("merges.yaml"))
+
+
+def test_nesting_depth_is_exact_and_counted_through_aliases():
+    deepest = "[" * (limits.MAX_DEPTH - 1) + "1" + "]" * (limits.MAX_DEPTH - 1)  # the scalar is level 64
+    assert _compose(deepest, _Source("ok.yaml")) is not None
+    with pytest.raises(ScenarioError, match="nests deeper than 64 levels; limit 64"):
+        _compose("[" + deepest + "]", _Source("bad.yaml"))
+    # Each anchor wraps the previous one: two levels in the text, 100 once expanded.
+    chain = "a0: &a0 [1]\n" + "".join(f"a{k}: &a{k} [*a{k - 1}]\n" for k in range(1, 100))
+    with pytest.raises(ScenarioError, match="nests deeper than 64 levels once its YAML aliases are expanded") as info:
+        _compose(chain, _Source("chain.yaml"))
+    assert info.value.line == 64  # a63 is the first list 65 levels deep (with the top mapping)
+
+
+def test_deep_block_nesting(tmp_path, capsys):
+    text = "".join("  " * k + f"k{k}:\n" for k in range(200)) + "  " * 200 + "1\n"
+    path = _write(tmp_path, "deep.yaml", text)
+    assert main([str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"nests deeper than 64 levels; limit 64 ({limits.__name__}.MAX_DEPTH) (line 64)" in err
+
+
+def test_too_many_aliases():
+    text = "a: &a 1\nb: [" + ", ".join(["*a"] * (limits.MAX_ALIASES + 1)) + "]\n"
+    with pytest.raises(ScenarioError, match=rf"more than 1000 YAML aliases \(\*name\); limit 1000 \({limits.__name__}.MAX_ALIASES\) \(line 2\)"):
+        _compose(text, _Source("aliases.yaml"))
+    assert len(_compose(text.replace(", *a]", "]"), _Source("ok.yaml"))["b"]) == limits.MAX_ALIASES
+
+
+def test_string_length():
+    assert _compose(f"name: {'a' * limits.MAX_STRING_LENGTH}\n", _Source("ok.yaml")) == {"name": "a" * 10_000}
+    with pytest.raises(ScenarioError, match=rf"a string of 10001 characters is longer than the limit of 10000 \({limits.__name__}.MAX_STRING_LENGTH\)"):
+        _compose(f"name: {'a' * 10_001}\n", _Source("bad.yaml"))
+    with pytest.raises(ScenarioError, match="string of 10001 characters"):  # keys too
+        _compose(f"{'a' * 10_001}: 1\n", _Source("bad.yaml"))
+
+
+def test_numbers_long_and_overflowing():
+    """A 100-digit integer is read (Python refuses more than 4300 digits; float() overflows past 309)."""
+    assert _compose(f"n: {'9' * 100}\n", _Source("ok.yaml")) == {"n": int("9" * 100)}
+    with pytest.raises(ScenarioError, match=r"a number of 101 characters \('9999.*'\.\.\. \(101 characters\)\) is longer than the limit of 100"):
+        _compose(f"n: {'9' * 101}\n", _Source("bad.yaml"))
+    with pytest.raises(ScenarioError, match=r"^bad.yaml: simulation.duration: the number '1.0e\+999' is too large: it overflows to infinity"):
+        _compose("simulation:\n  duration: 1.0e+999\n", _Source("bad.yaml"))
+    assert _compose("x: -.inf\n", _Source("ok.yaml")) == {"x": float("-inf")}  # written as infinity: the validator decides
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("10**10**10", "power out of range (|base| <= 1e+06, |exponent| <= 64"),
+        ("9**999999", "power out of range"),
+        ("1e6**64", "cannot be evaluated"),  # overflows the float range: caught, not inf
+        ("2**0.5*" * 40 + "1", "longer than the limit of 200 characters"),
+        ("(" * 100 + "1" + ")" * 100, "longer than the limit"),
+        ("1e200*1e200", "does not evaluate to a finite real number"),
+    ],
+)
+def test_expression_bombs_are_refused(text, fragment):
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(_with_amplitude(text), "expr.yaml")
+    assert info.value.path == "reference.amplitude"
+    assert fragment in info.value.detail
+    assert len(str(info.value)) < 400  # the message quotes at most 60 characters of the expression
+
+
+def test_longest_expressions_still_evaluate():
+    """At the length limit the evaluator's recursion (one level per operator) stays far inside the stack."""
+    assert evaluate_expression("-" * (limits.MAX_EXPRESSION_LENGTH - 1) + "1") == -1.0
+    assert evaluate_expression("+".join(["1"] * 100)) == 100.0
+    assert evaluate_expression("9" * limits.MAX_EXPRESSION_LENGTH) == float("9" * 200)  # read as a float
+
+
+def test_file_size_limit_reads_no_more_than_it_allows(tmp_path):
+    just = _write(tmp_path, "just.yaml", "#" * (limits.MAX_FILE_BYTES - 1) + "\n")
+    with pytest.raises(ScenarioError, match="the file is empty"):  # read and parsed: only a comment
+        load_scenario(just)
+    over = _write(tmp_path, "over.yaml", "#" * limits.MAX_FILE_BYTES + "\n")
+    with pytest.raises(ScenarioError, match=r"scenario file is larger than 1048576 bytes.*this one has 1048577 bytes"):
+        load_scenario(over)
+    with pytest.raises(ScenarioError, match="document is larger than 1048576 bytes"):
+        parse_scenario("#" * limits.MAX_FILE_BYTES + "é\n")  # text given directly: counted in UTF-8 bytes
+
+
+@pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
+def test_endless_stream_is_read_up_to_the_limit_only():
+    with pytest.raises(ScenarioError, match=r"^/dev/zero: the scenario file is larger than 1048576 bytes; limit"):
+        load_scenario("/dev/zero")
+
+
+def test_shipped_scenarios_are_far_inside_the_limits():
+    """Every limit is at least 100 times what the shipped scenarios use (6 levels of nesting: 10 times)."""
+    shipped = sorted((Path(__file__).resolve().parent.parent / "scenarios").glob("*.yaml"))
+    assert len(shipped) >= 5
+    for path in shipped:
+        text = path.read_text()
+        assert len(text.encode()) * 100 < limits.MAX_FILE_BYTES
+        loader = _Loader(text, _Source(str(path)))
+        values, levels = loader.measure(loader.get_single_node())
+        assert values * 100 < limits.MAX_VALUES and levels * 10 < limits.MAX_DEPTH, path
+        assert loader.aliases * 100 < limits.MAX_ALIASES, path
+        load_scenario(path)  # and they load

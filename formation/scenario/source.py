@@ -127,6 +127,7 @@ class _LimitedComposer(Composer):
         self.aliases = 0
         self.depth = 0
         self.merge_copies = 0
+        self.merge_list_next = False  # the next sequence is the value of a merge key (<<: [*a, *b])
         self.measures: dict[int, tuple[int, int]] = {}  # id(container) -> (values, levels)
         self.flat: dict[int, list[tuple[str, Node, Node]]] = {}
         # id(mapping) -> (the node at fault, or None for the mapping's own line; what is wrong)
@@ -153,6 +154,7 @@ class _LimitedComposer(Composer):
                     f"limit {MAX_ALIASES} ({limit_name('MAX_ALIASES')})",
                 )
             return super().compose_node(parent, index)
+        self.merge_list_next = isinstance(index, ScalarNode) and index.tag == _MERGE
         self.depth += 1
         if self.depth > MAX_DEPTH:
             self.refuse(
@@ -181,13 +183,14 @@ class _LimitedComposer(Composer):
         return node
 
     def compose_sequence_node(self, anchor: str | None) -> SequenceNode:
+        merge_list = self.merge_list_next  # its mappings are merged (bounded by merge_copies), not built
         node = super().compose_sequence_node(anchor)
         values, levels = 1, 0
         for item in node.value:
             item_values, item_levels = self.measure(item)
             values += item_values
             levels = max(levels, item_levels)
-        self._record(node, values, levels + 1)
+        self._record(node, values, levels + 1, check=not merge_list)
         return node
 
     def compose_mapping_node(self, anchor: str | None) -> MappingNode:
@@ -267,7 +270,12 @@ class _LimitedComposer(Composer):
                 merged.pop(key, None)
                 merged[key] = (key_node, item)
 
-    def _record(self, node: Node, values: int, levels: int) -> None:
+    def _record(self, node: Node, values: int, levels: int, *, check: bool = True) -> None:
+        """Keep ``node``'s measure; refuse it (unless it is only a merge list) if it is over a limit.
+        A merge list aliased elsewhere as a value is refused there, by the node that contains it."""
+        self.measures[id(node)] = (values, levels)
+        if not check:
+            return
         if values > MAX_VALUES:
             self.refuse(
                 node,
@@ -279,7 +287,6 @@ class _LimitedComposer(Composer):
                 node,
                 _deeper_than(" once its YAML aliases are expanded"),
             )
-        self.measures[id(node)] = (values, levels)
 
 
 def _deeper_than(after: str = "") -> str:
