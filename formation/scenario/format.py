@@ -291,7 +291,7 @@ GAINS = Section(
         Key(
             "epsilon",
             Number("epsilon_i (1/s)", positive=True),
-            "this robot's `ε_i` (not on the leader, which has no parent)",
+            "this robot's `ε_i`; not on the leader, which has no parent",
             "1/s",
             default_doc="the controller's",
             only_for=("tracking",),
