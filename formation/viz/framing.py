@@ -28,12 +28,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FOV_DEG", "CameraPlacement", "floor_grid", "grid_spacing", "place_camera", "to_threejs"]
+__all__ = ["ASPECT", "FOV_DEG", "CameraPlacement", "floor_grid", "grid_spacing", "place_camera", "to_threejs"]
 
 #: meshcat 0.3's default camera: ``new THREE.PerspectiveCamera(75, aspect, 0.01, 100)`` (vertical fov, degrees).
 FOV_DEG = 75.0
 #: Its near and far planes, m.
 NEAR, FAR = 0.01, 100.0
+#: The narrowest window framed for, width / height: meshcat's view fills the browser window, which is
+#: usually landscape; a narrower one crops the sides (scroll to zoom out).
+ASPECT = 4 / 3
 #: The smallest box edge framed, m (a single point would otherwise put the camera on it).
 MIN_EXTENT = 0.2
 
@@ -91,7 +94,7 @@ def place_camera(
     high,
     *,
     fov_deg: float = FOV_DEG,
-    aspect: float = 1.0,
+    aspect: float = ASPECT,
     elevation_deg: float = 30.0,
     oblique_deg: float = 30.0,
     fill: float = 0.9,
@@ -102,8 +105,8 @@ def place_camera(
     The distance is the smallest at which every corner of the box projects
     within ``fill`` of the half-width and half-height of the image, for a
     perspective camera of vertical field of view ``fov_deg`` and width /
-    height ``aspect`` (1 by default: a landscape window only widens the
-    view). For a corner at ``d`` from the centre, with ``u`` the unit vector
+    height ``aspect`` (:data:`ASPECT` by default: a wider window only widens
+    the view). For a corner at ``d`` from the centre, with ``u`` the unit vector
     to the camera and ``r``, ``v`` the image's right and up directions, its
     depth is ``D - d·u``, so it fits when ``D ≥ d·u + |d·r| / (fill tan(fov_h/2))``
     and ``D ≥ d·u + |d·v| / (fill tan(fov/2))``: the distance is the largest
