@@ -558,3 +558,25 @@ def test_shipped_scenarios_are_far_inside_the_limits():
         assert values * 100 < limits.MAX_VALUES and levels * 10 < limits.MAX_DEPTH, path
         assert loader.aliases * 100 < limits.MAX_ALIASES, path
         load_scenario(path)  # and they load
+
+
+def test_without_libyaml_the_loader_reads_the_same(monkeypatch):
+    """PyYAML built without libyaml uses the pure-Python parser: same values, lines, limits and words."""
+    from formation.scenario import source
+
+    shipped = sorted((Path(__file__).resolve().parent.parent / "scenarios").glob("*.yaml"))
+    texts = [path.read_text() for path in shipped] + [ALIAS_BOMB, "[" * 1000 + "]" * 1000, SYNTAX_ERROR, "a:\n\t- 1\n"]
+
+    def outcome(text):
+        where = _Source("x.yaml")
+        try:
+            return _compose(text, where), where.lines
+        except ScenarioError as error:
+            return str(error)
+
+    fast = [outcome(text) for text in texts]
+    monkeypatch.setattr(source, "_Loader", source._PythonLoader)
+    assert [outcome(text) for text in texts] == fast
+    assert "MAX_VALUES" in fast[-4] and "MAX_DEPTH" in fast[-3]
+    assert "expected <block end>, but found '<block mapping start>' (line 5, column 4)" in fast[-2]
+    assert "found character '\\t' that cannot start any token (line 2, column 1)" in fast[-1]

@@ -57,8 +57,8 @@ _VALUE = "tag:yaml.org,2002:value"
 _INFINITY = re.compile(r"[-+]?\.(?:inf|Inf|INF)")
 
 #: A syntax error that libyaml finds in a text of at most this many characters
-#: is re-parsed by PyYAML's pure-Python parser for its wording (under 0.1 s).
-_PYTHON_WORDING_CHARACTERS = 64 * 1024
+#: is re-parsed by PyYAML's pure-Python parser for its wording (at most 0.06 s).
+_PYTHON_WORDING_CHARACTERS = 16 * 1024
 
 # -- YAML with line numbers ----------------------------------------------------------------
 
