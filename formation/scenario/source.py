@@ -139,7 +139,7 @@ class _LimitedComposer(Composer):
 
     def measure(self, node: Node) -> tuple[int, int]:
         """(values, levels) of ``node`` expanded; a container still being composed
-        (a recursive alias, refused by :func:`_convert`) counts as one value."""
+        (a recursive alias, refused by :class:`_Converter`) counts as one value."""
         if isinstance(node, ScalarNode):
             return 1, 1
         return self.measures.get(id(node), (1, 1))
@@ -157,10 +157,7 @@ class _LimitedComposer(Composer):
         self.merge_list_next = isinstance(index, ScalarNode) and index.tag == _MERGE
         self.depth += 1
         if self.depth > MAX_DEPTH:
-            self.refuse(
-                self.peek_event().start_mark,
-                _deeper_than(),
-            )
+            self.refuse(self.peek_event().start_mark, _deeper_than())
         node = super().compose_node(parent, index)
         self.depth -= 1
         return node
