@@ -20,13 +20,16 @@ Numbers may be written as simple expressions in strings or plain scalars:
 ``pi/4``, ``-pi/3``, ``30*deg``, ``2*pi*0.5``, ``sqrt(2)/2``, ``1e-3``
 (the names are ``pi``, ``tau``, ``e``, ``deg`` = π/180; the functions
 ``sqrt``, ``sin``, ``cos``; the operators ``+ - * / **`` and parentheses).
-The format is documented key by key in ``docs/scenarios.md``.
+The format is defined once, key by key, in :mod:`.format`: the validator, the
+JSON Schema (:func:`scenario_schema`, ``formation-run --schema``) and the key
+tables of ``docs/scenarios.md`` all come from it.
 """
 
 
 from .build import BuiltScenario, build
 from .errors import ScenarioError, format_path
 from .expressions import evaluate_expression
+from .schema import scenario_schema, schema_json
 from .spec import (
     CONTROLLER_TYPES,
     PROPAGATIONS,
@@ -65,5 +68,7 @@ __all__ = [
     "format_path",
     "load_scenario",
     "parse_scenario",
+    "scenario_schema",
+    "schema_json",
 ]
 

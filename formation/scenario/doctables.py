@@ -17,26 +17,10 @@ import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
-from .format import DOCUMENTED, NO_DEFAULT, Key, Mapping, Section, Variants
+from .format import DOCUMENTED, NO_DEFAULT, Key, Mapping, Section, Variants, yaml_literal
 
 _BLOCK = re.compile(r"(<!-- begin keys: (?P<id>[^>]*?) -->\n)(?P<body>.*?)(<!-- end keys -->)", re.DOTALL)
-
-
-def _literal(value: Any) -> str:
-    """A default as YAML would write it."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if value is None:
-        return "null"
-    if isinstance(value, float):
-        return f"{value:g}"
-    if isinstance(value, str):
-        return value if value else '""'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_literal(v) for v in value) + "]"
-    return str(value)
 
 
 def _default(key: Key, section: Section | None = None) -> str:
@@ -49,7 +33,7 @@ def _default(key: Key, section: Section | None = None) -> str:
         return key.default_doc
     if key.default is NO_DEFAULT:
         return ""
-    return f"`{_literal(key.default)}`"
+    return f"`{yaml_literal(key.default)}`"
 
 
 def _meaning(key: Key) -> str:

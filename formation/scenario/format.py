@@ -258,6 +258,21 @@ class Variants:
         return tuple(tag for tag, section in self.variants.items() if name in section.names)
 
 
+def yaml_literal(value: Any) -> str:
+    """A default as YAML would write it (``true``, ``null``, ``[0, 0, 1]``), for the docs and the schema."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str):
+        return value if value else '""'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(yaml_literal(v) for v in value) + "]"
+    return str(value)
+
+
 # -- the format ----------------------------------------------------------------------------
 
 _GAIN_FORMS = "a positive number, per-joint list or matrix"

@@ -11,7 +11,11 @@ descriptions and checked when the scenario is read.
 
 ``formation-run --schema > scenario.schema.json`` writes it; a YAML file that
 starts with ``# yaml-language-server: $schema=./scenario.schema.json`` is then
-checked and completed by editors that use the YAML language server.
+checked and completed by editors that use the YAML language server. That server
+implements draft-07, so the schema uses only keywords draft-07 reads the same
+way (``$defs`` is reached by plain JSON pointers; no ``$ref`` has siblings;
+``if``/``then``, ``const``, ``not``, numeric ``exclusiveMinimum``);
+``tests/test_schema.py`` checks it gives the same verdicts under both drafts.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from .format import (
     ValueType,
     Variants,
     Vector,
+    yaml_literal,
 )
 
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -145,11 +150,15 @@ def _description(key: Key) -> str:
         text += f" (controller.type {' or '.join(key.only_for)} only)"
     if key.default_doc is not None:
         text += f"; default: {key.default_doc.replace('`', '')}"
+    elif key.default is not NO_DEFAULT:
+        text += f"; default: {yaml_literal(key.default)}"
     return text
 
 
 def _property(key: Key) -> dict[str, Any]:
-    schema = dict(_value(key.type))
+    schema = _value(key.type)
+    if "$ref" in schema:  # draft-07 readers ignore the siblings of a $ref: keep it alone in an allOf
+        schema = {"allOf": [schema]}
     schema["description"] = _description(key)
     if key.default is not NO_DEFAULT and key.default is not None and not isinstance(key.type, Mapping):
         schema["default"] = key.default
@@ -177,8 +186,13 @@ def _section(section: Section) -> dict[str, Any]:
     return schema
 
 
+def _banned(where: str) -> dict[str, Any]:
+    """A key that is valid elsewhere but not here: ``not {}`` (like ``false``, but errors name the key)."""
+    return {"not": {}, "description": f"not used with {where}"}
+
+
 def _variants(variants: Variants) -> dict[str, Any]:
-    """Every variant's keys are known; the tag's value makes the others' keys invalid (``false``)."""
+    """Every variant's keys are known; the tag's value makes the others' keys invalid."""
     union = variants.keys
     properties: dict[str, Any] = {}
     for key in union:
@@ -192,7 +206,7 @@ def _variants(variants: Variants) -> dict[str, Any]:
         then: dict[str, Any] = {
             "properties": {
                 **{key.name: _property(key) for key in section.keys if key.name != variants.tag},
-                **{key.name: False for key in union if key.name not in section.names},
+                **{key.name: _banned(f"{variants.tag} {tag}") for key in union if key.name not in section.names},
             },
             "required": list(section.required),
         }
@@ -229,7 +243,7 @@ def _per_controller_type() -> list[dict[str, Any]]:
     """``robots[k].gains`` keys that only some ``controller.type`` takes (beta, epsilon: tracking)."""
     branches = []
     for tag in CONTROLLER.variants:
-        banned = {key.name: False for key in GAINS.keys if not key.applies_to(tag)}
+        banned = {key.name: _banned(f"controller.type {tag}") for key in GAINS.keys if not key.applies_to(tag)}
         if banned:
             gains = {"properties": {"gains": {"properties": banned}}}
             branches.append(
@@ -263,5 +277,5 @@ def scenario_schema() -> dict[str, Any]:
 
 
 def schema_json() -> str:
-    """:func:`scenario_schema` as indented JSON text, ending with a newline."""
-    return json.dumps(scenario_schema(), indent=2, ensure_ascii=False) + "\n"
+    """:func:`scenario_schema` as indented JSON text (no final newline: ``print`` adds it)."""
+    return json.dumps(scenario_schema(), indent=2, ensure_ascii=False)
