@@ -94,7 +94,10 @@ def _paths(error: jsonschema.ValidationError) -> set[str]:
 
 
 def test_schema_is_valid_draft_2020_12(validator):
-    assert scenario_schema()["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    schema = scenario_schema()
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    assert schema["description"].startswith("A formation-run scenario file")
+    assert schema["additionalProperties"] is False and schema["patternProperties"] == {"^x-": {"description": "ignored: a place for YAML anchors"}}
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.name for p in SCENARIOS])

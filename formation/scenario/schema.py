@@ -261,18 +261,14 @@ def scenario_schema() -> dict[str, Any]:
     for section in _sections():
         defs[_def_name(section)] = _variants(section) if isinstance(section, Variants) else _section(section)
     top = _section(SCENARIO)
-    schema: dict[str, Any] = {
-        "$schema": DIALECT,
-        "title": "formation scenario",
-        "description": (
-            "A formation-run scenario file (docs/scenarios.md). Units are SI, angles in rad. Numbers may be "
-            "arithmetic expressions in strings (pi/4); their values, and what crosses keys (robot names, a tree "
-            "for tracking, gain and vector sizes per robot), are checked when formation-run reads the file."
-        ),
-        **top,
-        "allOf": top.get("allOf", []) + _per_controller_type(),
-        "$defs": defs,
-    }
+    schema: dict[str, Any] = {"$schema": DIALECT, "title": "formation scenario", **top}
+    schema["description"] = (
+        "A formation-run scenario file (docs/scenarios.md). Units are SI, angles in rad. Numbers may be "
+        "arithmetic expressions in strings (pi/4); their values, and what crosses keys (robot names, a tree "
+        "for tracking, gain and vector sizes per robot), are checked when formation-run reads the file."
+    )
+    schema["allOf"] = top.get("allOf", []) + _per_controller_type()
+    schema["$defs"] = defs
     return json.loads(json.dumps(schema))  # a deep copy, JSON values only
 
 
