@@ -21,7 +21,7 @@ from ..example_robots import example_robot_by_name
 from ..simulation import SimulationSettings
 from .errors import GainValue, KeyPath, ScenarioError, format_path
 from .expressions import evaluate_expression
-from .source import _compose, _Source
+from .source import _compose, _Source, read_document
 from .format import (
     BASE,
     CONSTRAINT,
@@ -329,13 +329,7 @@ def load_scenario(path: str | Path) -> Scenario:
             is unknown, missing or of the wrong type or range.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(str(path), "", "scenario file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ScenarioError(str(path), "", f"cannot read the scenario file: {error}") from None
-    return parse_scenario(text, path)
+    return parse_scenario(read_document(path, "scenario file"), path)  # size-limited (scenario/limits.py)
 
 
 def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
