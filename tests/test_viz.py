@@ -283,7 +283,8 @@ def test_stream_never_blocks_the_simulation(paper_scene, paper_built):
         assert view.shown == []  # the viewer is still stuck in its first frame
         stats = stream._pacer.stats  # the sender thread's live counts
         assert stats.queued + stats.dropped == 31  # 1 s at 30 frames per simulated second
-        assert stats.dropped >= 31 - 8 - 1  # beyond the hand-over's 8 rows (and the one being shown): dropped
+        # Beyond the hand-over's 8 rows and the one being shown, every frame was dropped or skipped as stale.
+        assert stats.dropped + stats.skipped >= 31 - 8 - 1 and stats.dropped > 0, stats
     finally:
         view.release.set()
     stats = stream.finish(wait=False)
