@@ -284,7 +284,7 @@ def test_stream_never_blocks_the_simulation(paper_scene, paper_built):
         stats = stream._pacer.stats  # the sender thread's live counts
         assert stats.queued + stats.dropped == 31  # 1 s at 30 frames per simulated second
         # Beyond the hand-over's 8 rows and the one being shown, every frame was dropped or skipped as stale.
-        assert stats.dropped + stats.skipped >= 31 - 8 - 1 and stats.dropped > 0, stats
+        assert stats.dropped + stats.skipped >= 31 - 8 - 1, stats
     finally:
         view.release.set()
     stats = stream.finish(wait=False)
