@@ -32,11 +32,13 @@ code  meaning
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Sequence
 from typing import TextIO
 
@@ -272,7 +274,8 @@ def _isatty(stream: TextIO) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-run``; returns the exit code."""
     try:
-        return _main(argv)
+        with _one_line_warnings(sys.stderr):
+            return _main(argv)
     except BrokenPipeError:
         # The reader of our output went away (`formation-run ... | head`): what the run wrote to its
         # output directory is kept; stop printing quietly, as Python's docs advise, with the status
@@ -282,6 +285,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
+
+
+@contextlib.contextmanager
+def _one_line_warnings(stream: TextIO):
+    """Warnings as one line each, ``formation-run: warning: <message>`` (no source line after it).
+
+    Python's default format names the file and line that warned and prints that
+    line of source: noise for a user of the command, who needs the message only.
+    """
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        text = " ".join(str(message).split())  # one line, whatever the message holds
+        name = "" if category in (UserWarning, Warning) else f" ({category.__name__})"
+        try:
+            print(f"{PROG}: warning{name}: {text}", file=file or stream, flush=True)
+        except (OSError, ValueError):
+            pass
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = previous
 
 
 def _main(argv: Sequence[str] | None) -> int:

@@ -408,3 +408,25 @@ def test_an_unknown_name_or_no_scenario_is_bad_input(argv, capsys):
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert "--list" in err or "shipped scenarios: " in err, err
+
+
+def test_a_warning_is_one_clean_line_on_stderr(monkeypatch, capsys, tmp_path):
+    import warnings
+
+    import formation.runner
+    from formation.errors import SingularityWarning
+    from formation.scenario import ScenarioError
+
+    def warn_then_fail(*args, **kwargs):
+        warnings.warn("robot '2' is near a singularity:\n  sigma_min = 1e-9", SingularityWarning, stacklevel=2)
+        raise ScenarioError("x.yaml", "robots[1]", "stop here")
+
+    monkeypatch.setattr(formation.runner, "run_scenario", warn_then_fail)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        code = main([str(ROOT / "scenarios" / "paper.yaml"), "--no-viz", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "warning" in line]
+    assert lines == ["formation-run: warning (SingularityWarning): robot '2' is near a singularity: sigma_min = 1e-9"], err
+    assert "warnings.warn" not in err and "Traceback" not in err  # no source line, no traceback
+    assert code == 2
