@@ -56,8 +56,9 @@ def example_robot_package_dirs() -> list[Path]:
 
 
 #: Short names of example-robot-data's fixed-base arms (scenario key ``example-robot-data``).
-#: Every other URDF of the package is available under its file name without
-#: ``.urdf`` (``ur5_gripper``, ``double_pendulum_simple``, ...).
+#: Every other URDF of the package, wherever it keeps it (``urdf/`` or ``robots/``),
+#: is available under its file name without ``.urdf`` (``ur5_gripper``, ``kinova``,
+#: ``tiago``, ...).
 ARM_ALIASES = {
     "ur3": "ur_description/urdf/ur3_robot.urdf",
     "ur5": "ur_description/urdf/ur5_robot.urdf",
@@ -75,8 +76,20 @@ ARM_ALIASES = {
 def example_robot_names() -> dict[str, str]:
     """Every name :func:`example_robot_by_name` accepts, mapped to its path under ``robots/``."""
     robots = example_robot_data_dir() / "robots"
-    names = {path.stem: str(path.relative_to(robots)) for path in sorted(robots.glob("*/urdf/*.urdf"))}
+    # Packages keep their URDFs under <pkg>/urdf/ or <pkg>/robots/ (kinova, tiago, talos, ...):
+    # every one is named by its file's stem. A stem that two packages share (anymal) names the
+    # one under urdf/, and each is also named "<pkg>/<stem>".
+    paths = sorted(robots.glob("*/**/*.urdf"), key=lambda p: (p.parent.name != "urdf", str(p)))
+    names: dict[str, str] = {}
+    for path in paths:
+        names.setdefault(path.stem, str(path.relative_to(robots)))
     names.update({alias: rel for alias, rel in ARM_ALIASES.items() if (robots / rel).is_file()})
+    # A file whose stem names another file (two packages' anymal.urdf; ur3.urdf beside the
+    # alias ur3 -> ur3_robot.urdf) is named "<package>/<stem>" too.
+    for path in paths:
+        relative = str(path.relative_to(robots))
+        if names[path.stem] != relative or sum(p.stem == path.stem for p in paths) > 1:
+            names[f"{path.relative_to(robots).parts[0]}/{path.stem}"] = relative
     return dict(sorted(names.items()))
 
 

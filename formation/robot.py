@@ -306,7 +306,41 @@ def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
             raise LockedJointError(f"robot {name!r}: only 1-DOF joints can be locked, {joint!r} is not")
         reference[model.joints[jid].idx_q] = float(value)
         ids.append(jid)
+    model = model.copy()
+    renamed = _unshare_joint_names(model)
     if visual_model is None:
-        return pin.buildReducedModel(model, ids, reference), None
-    reduced, (reduced_visual,) = pin.buildReducedModel(model, [visual_model], ids, reference)
+        reduced, reduced_visual = pin.buildReducedModel(model, ids, reference), None
+    else:
+        reduced, (reduced_visual,) = pin.buildReducedModel(model, [visual_model], ids, reference)
+    # Every joint and frame gets its own name back (the held joints' frames are now fixed frames).
+    for frame in reduced.frames:
+        frame.name = renamed.get(frame.name, frame.name)
+    for k, joint in enumerate(reduced.names):
+        reduced.names[k] = renamed.get(joint, joint)
     return reduced, reduced_visual
+
+
+def _unshare_joint_names(model: pin.Model) -> dict[str, str]:
+    """Give each joint frame whose name a link shares (and its joint) a unique name; returns new -> old.
+
+    ``buildReducedModel`` looks the frames of joints (moving or fixed) up by
+    name and refuses when a link has the same name, whichever joint is being
+    locked: the SO-100's ``gripper`` is both a link and a joint, the Z1's
+    ``gripperStator`` both a link and a fixed joint.
+    """
+    renamed: dict[str, str] = {}
+    taken = {frame.name for frame in model.frames}
+    joint_types = (pin.FrameType.JOINT, pin.FrameType.FIXED_JOINT)
+    for frame in model.frames:
+        old = frame.name
+        if frame.type not in joint_types or sum(1 for f in model.frames if f.name == old) <= 1:
+            continue
+        new = f"{old}__joint"
+        while new in taken:
+            new += "_"
+        taken.add(new)
+        frame.name = new
+        if frame.type == pin.FrameType.JOINT and model.names[frame.parentJoint] == old:
+            model.names[frame.parentJoint] = new
+        renamed[new] = old
+    return renamed
