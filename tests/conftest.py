@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,15 @@ from formation.simulation import initial_states
 #: Joint positions (rad) and velocities (rad/s) far from the synchronised formation.
 OUT_OF_FORMATION_Q = {"1": [0.0, 0.0], "2": [0.3, -0.2], "3": [-0.4, 0.5], "4": [0.6, 0.1], "5": [-0.2, -0.6]}
 OUT_OF_FORMATION_V = {"2": [0.5, -0.3], "3": [-0.4, 0.2], "5": [0.3, 0.6]}
+
+
+@pytest.fixture(scope="session")
+def artifacts(tmp_path_factory) -> Path:
+    """Where tests save screenshots and transcripts: ``$FORMATION_TEST_ARTIFACTS``, else pytest's tmp dir."""
+    where = os.environ.get("FORMATION_TEST_ARTIFACTS")
+    path = Path(where) if where else tmp_path_factory.mktemp("artifacts")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 @pytest.fixture(scope="session")

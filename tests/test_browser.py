@@ -95,14 +95,6 @@ def chromium():
         yield playwright, path
 
 
-@pytest.fixture(scope="module")
-def artifacts(tmp_path_factory) -> Path:
-    where = os.environ.get("FORMATION_TEST_ARTIFACTS")
-    path = Path(where) if where else tmp_path_factory.mktemp("browser")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
 def launch(chromium, user_data_dir: Path):
     playwright, path = chromium
     return playwright.chromium.launch_persistent_context(

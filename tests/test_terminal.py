@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from sockets import port_is_listening
-from test_browser import RECORD_JS, ROBOTS, artifacts, chromium, launch, url_port, wait_for_robots  # noqa: F401 (fixtures)
+from test_browser import RECORD_JS, ROBOTS, chromium, launch, url_port, wait_for_robots  # noqa: F401 (fixture)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -97,7 +97,7 @@ class Terminal:
         os.close(self.master)
 
 
-def test_on_a_terminal_the_run_waits_for_its_page_and_stays_up_until_ctrl_c(chromium, artifacts, tmp_path):  # noqa: F811
+def test_on_a_terminal_the_run_waits_for_its_page_and_stays_up_until_ctrl_c(chromium, artifacts, tmp_path):  # noqa: F811 (chromium)
     out = tmp_path / "out"
     # The README's first command, on a shorter run; no flag asks for any of what is checked here.
     term = Terminal([sys.executable, "-m", "formation.cli", str(PAPER), "--duration", "3", "--out", str(out)], tmp_path)

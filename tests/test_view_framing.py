@@ -21,7 +21,6 @@ Screenshots go to ``$FORMATION_TEST_ARTIFACTS`` (default: pytest's tmp dir).
 from __future__ import annotations
 
 import io
-import os
 from pathlib import Path
 
 import pytest
@@ -35,14 +34,6 @@ SCENARIOS = {
     "ur5_pandas": {"ur5": "base_link_0", "panda_a": "panda_link0_0", "panda_b": "panda_link0_0"},
 }
 NEAR = 0.01  # m, meshcat's default camera
-
-
-@pytest.fixture(scope="module")
-def artifacts(tmp_path_factory) -> Path:
-    where = os.environ.get("FORMATION_TEST_ARTIFACTS")
-    path = Path(where) if where else tmp_path_factory.mktemp("framing")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 @pytest.fixture(scope="module")
