@@ -301,7 +301,9 @@ def derive_gains(
     beta_values, epsilon_values = {}, {}
     for name in graph.robot_names:
         given, why = _explicit_scalar(_pick(beta, name, graph, "beta"), f"beta of robot {name!r}")
-        if given is None:
+        if given is None and not graph.incident(name):
+            given, why = 0.5 * w_o, f"ω_o/2 = {0.5 * w_o:.4g} 1/s (no edges: β multiplies nothing)"
+        elif given is None:
             spread = _largest_eig(_stacked_gram(graph, jac, name))
             given, why = 0.5 * w_o / spread, f"(ω_o/2)/λ_max(J_iᵀJ_i) = {0.5 * w_o:.4g}/{spread:.4g}"
         beta_values[name], reasons[f"beta/{name}"] = given, why
@@ -423,7 +425,7 @@ def derived_leader_stiffness(graph, jac, damping, outer_rate, inner_rate) -> tup
             j_parent = jac[incidence.edge][incidence.side]
             j_child = jac[incidence.edge][1 - incidence.side]
             weighted = (j_child / damping[child]).T  # B_c⁻¹ J_cpᵀ
-            maps[child] = -weighted @ np.linalg.solve(j_child @ weighted, j_parent @ maps[parent])
+            maps[child] = -weighted @ (np.linalg.pinv(j_child @ weighted) @ (j_parent @ maps[parent]))
             team += maps[child].T @ (damping[child][:, None] * maps[child])
             queue.append(child)
     team = 0.5 * (team + team.T)
@@ -585,7 +587,7 @@ def _outer_rates(graph: FormationGraph, gains: DerivedGains, jac) -> dict[str, f
     """``r_i``: the rate the tracking laws' reference terms add to robot i's damping loop (1/s)."""
     rates = {}
     for name in graph.robot_names:
-        rate = gains.beta[name] * _largest_eig(_stacked_gram(graph, jac, name))
+        rate = gains.beta[name] * _largest_eig(_stacked_gram(graph, jac, name)) if graph.incident(name) else 0.0
         if name == graph.leader:
             rate += gains.lam
         else:
