@@ -18,9 +18,12 @@ zero-order hold (ZOH) imposes. The rule and its reasoning are in
   stiffness ``A_L = α B_team`` (eq. 11; ``B_team`` the damping of the whole
   formation dragged along, ``α = ω_o`` or less, see
   :func:`derived_leader_stiffness`);
-* edge gain ``K_e = ω_o / λ_max(M_e)``, ``M_e = J_ij B_i⁻¹ J_ijᵀ + J_ji B_j⁻¹ J_jiᵀ``
-  (the edge's damping mobility), so that the fastest overdamped mode of the
-  edge's virtual spring relaxes at ``ω_o``.
+* edge gains from the edge's damping mobility ``M_e = M_i + M_j``,
+  ``M_i = J_ij B_i⁻¹ J_ijᵀ`` (how fast the residual moves through the dampers
+  per unit of ``K Δf``): under tracking one scalar ``k = min_e ω_o / λ_max(M_e)``
+  shared by every edge (what Theorem 2's proof needs, eq. 42), or per edge
+  when the edges mix units; under regulation ``K_e = α (M_i⁻¹ + M_j⁻¹)``, so
+  that both ends' springs relax at ``ω_o`` (:func:`derived_matrix_edge_gain`).
 
 The bounds, each exact for the 1-DOF loop it comes from (``docs/gains.md``
 derives them):
@@ -162,7 +165,7 @@ class DerivedGains:
     outer_rate: float
     reasons: Mapping[str, str] = field(default_factory=dict)
 
-    def with_gains(self, *, damping=None, lam=None, beta=None, epsilon=None, edge_gains=None) -> "DerivedGains":
+    def with_gains(self, *, damping=None, lam=None, beta=None, epsilon=None, edge_gains=None) -> DerivedGains:
         """A copy with some gains replaced (``damping``/``beta``/``epsilon``/``edge_gains``: partial mappings).
 
         Nothing is re-derived: this is how to write down *given* gains for
@@ -274,8 +277,8 @@ def derive_gains(
         edge_gain_form: ``"shared"``: one scalar ``K_e = k I`` on every edge, the
             smallest derived one (what Theorem 2's proof needs, eq. 42; all edges
             must have rows of one unit); ``"per_edge"``: each edge its own scalar
-            ``ω_o/λ_max(M_e)``; ``"matrix"``: ``K_e = ω_o M_e⁻¹``, every mode of the
-            edge at ω_o (SPD, covered by Theorem 1). ``"auto"``: ``"matrix"`` for
+            ``ω_o/λ_max(M_e)``; ``"matrix"``: ``K_e = α (M_i⁻¹ + M_j⁻¹)``, both ends'
+            springs at ω_o or faster (SPD, covered by Theorem 1). ``"auto"``: ``"matrix"`` for
             regulation; for tracking ``"shared"`` when all edges have one unit,
             else ``"per_edge"``.
 

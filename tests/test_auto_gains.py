@@ -17,8 +17,8 @@ import warnings
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from conftest import require_native_backend
+
 from formation import (
     ConstantReference,
     DelayedFormationTracking,
@@ -253,7 +253,7 @@ def test_precheck_flags_a_damping_ten_times_its_bound_and_that_damping_diverges(
 
 
 def test_precheck_flags_an_edge_gain_over_its_stiffness_bound():
-    graph, q0, start = _team("ur5", task=True)
+    graph, _, start = _team("ur5", task=True)
     gains = derive_gains(graph, DT, controller="regulation", initial_states=start, edge_gain_form="per_edge")
     too_stiff = 10.0 * float(gains.edge_gains["b-a"]) / (gains.outer_rate * DT / 2.0)  # 10x the bound
     flagged = stability_margins(graph, gains.with_gains(edge_gains={"b-a": too_stiff}), initial_states=start)
