@@ -11,6 +11,15 @@
 //
 // Array layouts are those of formation/fast.py: robots in the graph's breadth-first
 // order, X = [q; q̇] of shape (2, N, n), U (N, n), residuals R (E, n).
+//
+// Continuous joints (revolute without limits; Pinocchio's RUBX/RUBY/RUBZ and
+// RevoluteUnboundedUnaligned, configured by (cos θ, sin θ)) arrive here as the plain
+// revolute joint on the same axis (formation/native.py): in formation's angle
+// coordinates (one lifted angle θ per joint, formation/robot.py) their kinematics and
+// dynamics are exactly a revolute joint's, whose calc forms (cos θ, sin θ) itself. What
+// differs is where angles are compared: the joint-synchronisation rows, the leader's error
+// and the posture error of continuous joints are wrapped to (−π, π] (wrap_angle, as
+// formation.robot.wrap_angles), and their lifted angles are not held to the state limit.
 
 // Pinocchio's joint variant needs these (its CMake targets set them). The relaxed get
 // lets Pinocchio look for mimic joints in a variant that has none (it finds none).
@@ -96,6 +105,18 @@ namespace {
 
 // Joint kinds, as formation/native.py encodes pin.Model.joints[j].shortname().
 enum JointKind { RX = 0, RY, RZ, REVOLUTE_UNALIGNED, PX, PY, PZ, PRISMATIC_UNALIGNED };
+
+// x wrapped to (−π, π]: π − mod(π − x, 2π) with NumPy's floating mod (formation.robot.wrap_angles).
+double wrap_angle(double x) {
+  constexpr double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
+  double m = std::fmod(pi - x, two_pi);
+  if (m != 0.0) {
+    if (m < 0.0) m += two_pi;
+  } else {
+    m = 0.0;
+  }
+  return pi - m;
+}
 
 const double *data_of(const Array &a, py::ssize_t size, const char *name) {
   if (a.size() != size)
@@ -272,7 +293,7 @@ class Kernel {
          const Array &lam, const Array &beta, const Array &epsilon, const IndexArray &parent,
          const IndexArray &parent_edge, double pinv_damping, double posture_gain, const Array &postures,
          double singularity_threshold, double control_period, double step, int substeps, bool rk4, bool saturate,
-         const Array &effort_limit, double state_limit)
+         const Array &effort_limit, double state_limit, const IndexArray &continuous, const IndexArray &edge_wrap)
       : robots_(clone(robots)), N_(static_cast<int>(robots_.size())), E_(static_cast<int>(edge_i.size())),
         tracking_(tracking), delayed_(delayed), mu_(pinv_damping), posture_gain_(posture_gain),
         singularity_threshold_(singularity_threshold), dt_(control_period), h_(step), substeps_(substeps), rk4_(rk4),
@@ -286,6 +307,13 @@ class Kernel {
       n_.push_back(robot->nv());
       o_.push_back(M_);
       M_ += robot->nv();
+    }
+    if (continuous.size() != M_) throw std::invalid_argument("continuous: one flag per joint (M,)");
+    continuous_.assign(continuous.data(), continuous.data() + M_);
+    for (int i = 0; i < N_; ++i) {
+      wrap_joints_.emplace_back();
+      for (int c = 0; c < n_[i]; ++c)
+        if (continuous_[o_[i] + c]) wrap_joints_[i].push_back(c);
     }
     const double *Rb = data_of(base_rotation, 9 * N_, "base_rotation (N, 3, 3)");
     const double *tb = data_of(base_translation, 3 * N_, "base_translation (N, 3)");
@@ -317,6 +345,7 @@ class Kernel {
     const double *c = data_of(edge_offset, rows_total, "edge_offset (Σ m_e)");
     const double *K = data_of(edge_gains, gains_total, "edge_gains (Σ m_e²)");
     if (edge_rows.size() != rows_total) throw std::invalid_argument("edge_rows: Σ m_e entries");
+    if (edge_wrap.size() != rows_total) throw std::invalid_argument("edge_wrap: Σ m_e entries");
     // Each edge's residual, rate, K Δf, offset and gain live in flat buffers (contiguous
     // across edges, as R is); the Edge structs map their segments.
     offset_all_ = CMapV(c, rows_total);
@@ -342,6 +371,11 @@ class Kernel {
       new (&edge.dfdot) MapV(dfdot_all_.data() + r, edge.m);
       new (&edge.kdf) MapV(kdf_all_.data() + r, edge.m);
       for (int row = 0; row < edge.m; ++row) edge.rows.push_back(static_cast<int>(edge_rows.data()[r + row]));
+      for (int row = 0; row < edge.m; ++row)
+        if (edge_wrap.data()[r + row]) {
+          if (edge.kind != SYNC) throw std::invalid_argument("edge_wrap: only joint-synchronisation rows wrap");
+          edge.wrap.push_back(row);
+        }
       edge.frame[0] = static_cast<int>(frame_i.data()[e]);
       edge.frame[1] = static_cast<int>(frame_j.data()[e]);
       if (edge.kind == FRAME)
@@ -478,6 +512,7 @@ class Kernel {
     int i = 0, j = 0, kind = SYNC, m = 0, r = 0;
     int frame[2] = {-1, -1};
     std::vector<int> rows;
+    std::vector<int> wrap;  // rows that are angles of continuous joints (wrapped to (−π, π])
     CMapV offset{nullptr, 0};
     CMapM K{nullptr, 0, 0};
     MapV df{nullptr, 0}, dfdot{nullptr, 0}, kdf{nullptr, 0};  // Δf, ḟ, K Δf
@@ -554,6 +589,7 @@ class Kernel {
       Edge &edge = edges_[e];
       if (edge.kind == SYNC) {
         edge.df = q(edge.i) - q(edge.j) - edge.offset;
+        for (int row : edge.wrap) edge.df(row) = wrap_angle(edge.df(row));
         if (rates) edge.dfdot = v(edge.i) - v(edge.j);
       } else {
         const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
@@ -616,6 +652,7 @@ class Kernel {
     }
     const int nL = n_[0];
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+    for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
     u(0).noalias() -= stiffness_ * leader_error_;
   }
 
@@ -626,6 +663,7 @@ class Kernel {
     const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+    for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
     leader_rate_error_ = v(0) - CMapV(ref_v_ + k * nL, nL);
     message_velocity(msg_, 0) = CMapV(ref_v_ + k * nL, nL);
     message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
@@ -696,7 +734,9 @@ class Kernel {
       w.null.diagonal().array() += 1.0;
       w.null_rate.noalias() = -(w.pinv_rate * J);
       w.null_rate.noalias() -= w.pinv * Jd;
-      w.z = -posture_gain_ * (q(i) - posture_.segment(o_[i], n));
+      w.z = q(i) - posture_.segment(o_[i], n);
+      for (int c : wrap_joints_[i]) w.z(c) = wrap_angle(w.z(c));
+      w.z *= -posture_gain_;
       w.zdot = -posture_gain_ * v(i);
       w.posture_v.noalias() = w.null * w.z;
       w.posture_a.noalias() = w.null_rate * w.z;
@@ -756,10 +796,15 @@ class Kernel {
     return MapV(U_, M_).allFinite();
   }
 
+  // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
   bool state_ok() {
     const MapV x(X_, 2 * M_);
     if (!x.allFinite()) return false;
-    return state_limit_ < 0.0 || x.cwiseAbs().maxCoeff() <= state_limit_;
+    if (state_limit_ < 0.0) return true;
+    if (x.tail(M_).cwiseAbs().maxCoeff() > state_limit_) return false;
+    for (int c = 0; c < M_; ++c)
+      if (!continuous_[c] && std::abs(X_[c]) > state_limit_) return false;
+    return true;
   }
 
   void record(long k) {
@@ -824,6 +869,8 @@ class Kernel {
   int substeps_;
   bool rk4_, saturate_;
   double state_limit_;
+  std::vector<std::int64_t> continuous_;  // per joint of X's q half (M): 1 for a continuous joint
+  std::vector<std::vector<int>> wrap_joints_;  // per robot: its continuous joints (local indices)
   std::vector<int> n_, o_;
   std::vector<Eigen::Matrix3d> Rb_;
   std::vector<Eigen::Vector3d> tb_;
@@ -912,7 +959,8 @@ PYBIND11_MODULE(_native, m) {
                     const IndexArray &, const IndexArray &, const IndexArray &, const Array &, const IndexArray &,
                     const IndexArray &, const IndexArray &, const Array &, const Array &, bool, bool, const Array &,
                     const Array &, const Array &, const Array &, const IndexArray &, const IndexArray &, double,
-                    double, const Array &, double, double, double, int, bool, bool, const Array &, double>(),
+                    double, const Array &, double, double, double, int, bool, bool, const Array &, double,
+                    const IndexArray &, const IndexArray &>(),
            py::kw_only(), py::arg("robots"), py::arg("base_rotation"), py::arg("base_translation"),
            py::arg("edge_i"), py::arg("edge_j"), py::arg("edge_kind"), py::arg("edge_dim"), py::arg("edge_offset"),
            py::arg("edge_rows"), py::arg("frame_i"), py::arg("frame_j"), py::arg("edge_gains"), py::arg("damping"),
@@ -920,7 +968,7 @@ PYBIND11_MODULE(_native, m) {
            py::arg("epsilon"), py::arg("parent"), py::arg("parent_edge"), py::arg("pinv_damping"),
            py::arg("posture_gain"), py::arg("postures"), py::arg("singularity_threshold"),
            py::arg("control_period"), py::arg("step"), py::arg("substeps"), py::arg("rk4"), py::arg("saturate"),
-           py::arg("effort_limit"), py::arg("state_limit"))
+           py::arg("effort_limit"), py::arg("state_limit"), py::arg("continuous"), py::arg("edge_wrap"))
       // The arrays written in place must not be converted (a converted copy would be written instead).
       .def("start", &Kernel::start, py::kw_only(), py::arg("X").noconvert(), py::arg("U").noconvert(),
            py::arg("R").noconvert(), py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),

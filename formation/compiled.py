@@ -11,8 +11,10 @@ trajectories equal to the per-robot reference path.
 
 What it covers:
 
-* robots whose joints are all revolute or prismatic (any axis, ``nq = nv``,
-  :data:`formation.native.JOINT_KINDS`), each with its own model and joint
+* robots whose joints are all revolute, prismatic (any axis,
+  :data:`formation.native.JOINT_KINDS`) or continuous
+  (:data:`formation.native.CONTINUOUS_AS_REVOLUTE`: angles in rad, their errors
+  wrapped to (−π, π] as on the reference path), each with its own model and joint
   count (a UR5 and two 7-joint Pandas in one loop);
 * :class:`~formation.constraints.JointSynchronization` edges (equal joint
   counts) and :class:`~formation.constraints.FramePositionOffset` edges
@@ -95,12 +97,8 @@ class CompiledFormation:
         self.sizes = np.array([robot.n for robot in robots], dtype=np.intp)
         self.offsets = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.intp)
         self.M = int(self.sizes.sum())
-        for robot in robots:
-            if robot.model.nq != robot.model.nv:
-                raise FastPathUnsupportedError(
-                    f"robot {robot.name!r} has nq = {robot.model.nq} and nv = {robot.model.nv}; the compiled "
-                    "loop needs nq = nv (revolute and prismatic joints)"
-                )
+        #: per joint of the flat state's q half (M): 1 for a continuous joint (angle errors wrapped)
+        self.continuous = np.concatenate([robot.coordinates.continuous for robot in robots]).astype(np.int64)
         self._dynamics = self._compiled_models(robots)
         self._frames: dict[tuple[int, str], int] = {}
 
@@ -111,7 +109,7 @@ class CompiledFormation:
         frame_ids = np.full((2, E), -1, dtype=np.int64)
         self.edge_i = np.empty(E, dtype=np.int64)
         self.edge_j = np.empty(E, dtype=np.int64)
-        offsets, rows, gains = [], [], []
+        offsets, rows, gains, wraps = [], [], [], []
         for k, edge in enumerate(graph.edges):
             constraint = edge.constraint
             kind = EDGE_KINDS.get(type(constraint))
@@ -129,10 +127,12 @@ class CompiledFormation:
                 m = int(self.sizes[i])
                 offsets.append(np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)))
                 rows.append(np.zeros(m, dtype=np.int64))
+                wraps.append(constraint.wrapped_rows(graph.robots[edge.i], graph.robots[edge.j]).astype(np.int64))
             else:
                 m = len(constraint.axes)
                 offsets.append(np.asarray(constraint.offset, dtype=float))
                 rows.append(np.array([_AXIS_ROW[a] for a in constraint.axes], dtype=np.int64))
+                wraps.append(np.zeros(m, dtype=np.int64))
                 frame_ids[0, k] = self._frame(i, constraint.frame_i)
                 frame_ids[1, k] = self._frame(j, constraint.frame_j)
             kinds[k], dims[k] = kind, m
@@ -143,6 +143,7 @@ class CompiledFormation:
         self.edge_offset = np.concatenate(offsets) if E else np.zeros(0)
         self.edge_rows = np.concatenate(rows) if E else np.zeros(0, dtype=np.int64)
         self.edge_gains = np.concatenate([g.ravel() for g in gains]) if E else np.zeros(0)
+        self.edge_wrap = np.concatenate(wraps) if E else np.zeros(0, dtype=np.int64)
 
         # -- gains and limits ------------------------------------------------------------
         self.damping = np.concatenate([np.asarray(controller.damping[name], dtype=float).ravel() for name in order])
@@ -189,6 +190,8 @@ class CompiledFormation:
             postures=(np.concatenate([controller.postures[name] for name in order]) if self.tracking
                       else np.zeros(self.M)),
             singularity_threshold=controller.singularity_threshold if self.tracking else 0.0,
+            continuous=self.continuous,
+            edge_wrap=self.edge_wrap,
         )
 
     def _compiled_models(self, robots) -> list:
@@ -328,7 +331,8 @@ class CompiledFormation:
             q, v = self._slices(name)
             if not (np.isfinite(X[q]).all() and np.isfinite(X[v]).all()):
                 return f"non-finite state of robot {name!r}"
-            if limit is not None and max(np.max(np.abs(X[q])), np.max(np.abs(X[v]))) > limit:
+            limited = X[q][self.continuous[q] == 0]  # lifted angles of continuous joints are not limited
+            if limit is not None and max(np.max(np.abs(limited), initial=0.0), np.max(np.abs(X[v]))) > limit:
                 return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
         return ""
 
@@ -354,6 +358,7 @@ class CompiledFormation:
             leader_reference=ref_p[ks].copy(),
             leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
+            continuous={name: graph.robots[name].continuous for name in graph.robot_names},
             status=status,
             stop_reason=reason,
             settings=run_settings(settings, self.controller, "fast", backend=self.backend),

@@ -24,7 +24,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .errors import ConstraintDimensionError, list_choices
-from .robot import Robot
+from .robot import Robot, wrap_angles
 
 JacobianPair = tuple[np.ndarray, np.ndarray]
 
@@ -75,6 +75,13 @@ class JointSynchronization(Constraint):
 
     Both robots need the same number of joints. ``J_ij = I``, ``J_ji = −I``.
 
+    Continuous joints (either robot's, :attr:`Robot.continuous`): their rows
+    are the shortest angle, ``q_i − q_j − c`` wrapped to (−π, π], which is
+    ``pin.difference(q_j + c, q_i)`` on SO(2): 3.0 and −3.0 rad differ by
+    6 − 2π ≈ −0.283 rad, not 6. The wrap is locally the identity, so the
+    Jacobians stay ±I (the residual jumps by 2π only where the two angles are
+    exactly opposite, where the short way is not unique).
+
     Args:
         offset: ``c``, rad (or m for prismatic joints); a scalar or one value
             per joint. Zero gives the paper's ``q_i − q_j = 0``.
@@ -106,8 +113,16 @@ class JointSynchronization(Constraint):
                 f"{self.offset.shape[0]} entries, the robots have {robot_i.n} joints"
             )
 
+    @staticmethod
+    def wrapped_rows(robot_i: Robot, robot_j: Robot) -> np.ndarray:
+        """The rows that are wrapped: a continuous joint on either robot, shape (n,), bool."""
+        return robot_i.coordinates.continuous | robot_j.coordinates.continuous
+
     def residual(self, robot_i, q_i, robot_j, q_j):
-        return q_i - q_j - self.offset
+        residual = q_i - q_j - self.offset
+        if robot_i.coordinates.identity and robot_j.coordinates.identity:
+            return residual
+        return wrap_angles(residual, self.wrapped_rows(robot_i, robot_j))
 
     def jacobians(self, robot_i, q_i, robot_j, q_j):
         n = robot_i.n

@@ -32,7 +32,9 @@ the law, so it is refused). Two backends run it (``backend=``;
   Jacobian rates vanish). Every robot must share one ``pin.Model`` (equal
   models, including gravity, i.e. identical arms whose bases differ at most by a
   translation): the dynamics of all robots are one ``pin.rneaInParallel`` /
-  ``pin.abaInParallel`` call over a :class:`pin.ModelPool`.
+  ``pin.abaInParallel`` call over a :class:`pin.ModelPool`. No continuous
+  joints (their angle errors are wrapped; the compiled backend and the general
+  path do it).
 
 ``"auto"`` (the default) takes the native backend when it is built and covers
 the formation, else NumPy. Anything neither covers (e.g.
@@ -200,6 +202,14 @@ class FastFormation:
             return
         self.backend = "numpy"
         names = graph.robot_names
+        continuous = [name for name in names if graph.robots[name].coordinates.continuous.any()]
+        if continuous:
+            raise FastPathUnsupportedError(
+                f"robots {list_choices(continuous)} have continuous joints; the NumPy fast path does not "
+                "wrap their angles ("
+                + ("the compiled one does" if native.native_available() else native.native_unavailable_reason())
+                + "): use formation.simulation.simulate"
+            )
         first = graph.robots[names[0]]
         n = first.model.nv
         self.n = n

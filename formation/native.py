@@ -16,10 +16,17 @@ matrix equal to Pinocchio's for every example arm, and its trajectories equal
 to the per-robot reference path.
 
 :mod:`formation.compiled` builds and runs the loop (``Kernel``): robots whose
-joints are all revolute or prismatic (any axis) with ``nq = nv``, each with its
+joints are all revolute, prismatic or continuous (any axis), each with its
 own model and joint count, joint-synchronisation and frame-position edges (the
 frames are added to the rebuilt models with ``Dynamics.add_frame``), the three
 paper controllers.
+
+A continuous joint (Pinocchio's ``RUBX``/``RUBY``/``RUBZ``/``RevoluteUnboundedUnaligned``,
+configured by ``(cos θ, sin θ)``) is rebuilt as the revolute joint on the same
+axis: formation's coordinates give it one lifted angle θ (:mod:`formation.robot`),
+and in θ a continuous joint's kinematics and dynamics are a revolute joint's,
+whose calc forms ``(cos θ, sin θ)`` itself. The kernel wraps the angle errors of
+those joints (the ``continuous`` flags that :mod:`formation.compiled` passes).
 """
 
 from __future__ import annotations
@@ -49,6 +56,13 @@ JOINT_KINDS = {
     "JointModelPY": 5,
     "JointModelPZ": 6,
     "JointModelPrismaticUnaligned": 7,
+}
+#: Continuous joints and the revolute joint each is rebuilt as (same axis; the angle θ is the coordinate).
+CONTINUOUS_AS_REVOLUTE = {
+    "JointModelRUBX": "JointModelRX",
+    "JointModelRUBY": "JointModelRY",
+    "JointModelRUBZ": "JointModelRZ",
+    "JointModelRevoluteUnboundedUnaligned": "JointModelRevoluteUnaligned",
 }
 _UNALIGNED = {"JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"}
 #: the code of the X-aligned joint of the same type (Y and Z follow)
@@ -83,7 +97,8 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
     """The compiled loop's copy of ``model``: same joints, placements, inertias, armature, gravity.
 
     Args:
-        model: a fixed-base model whose joints are all in :data:`JOINT_KINDS`.
+        model: a fixed-base model whose joints are all in :data:`JOINT_KINDS` or
+            :data:`CONTINUOUS_AS_REVOLUTE` (its continuous joints take angles, rad).
         name: the robot's name, for the error message.
 
     Returns:
@@ -102,18 +117,28 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
     levers = np.empty((J, 3))
     rotational = np.empty((J, 3, 3))
     signs = np.ones(model.nv)
+    neutral = None
     for j in range(1, model.njoints):
         shortname = model.joints[j].shortname()
+        continuous = shortname in CONTINUOUS_AS_REVOLUTE
+        shortname = CONTINUOUS_AS_REVOLUTE.get(shortname, shortname)
         if shortname not in JOINT_KINDS:
             raise FastPathUnsupportedError(
                 f"robot {name!r}: joint {model.names[j]!r} is a {shortname}; the compiled fast path "
-                f"rebuilds only {', '.join(sorted(JOINT_KINDS))}"
+                f"rebuilds only {', '.join(sorted(JOINT_KINDS))} and the continuous "
+                f"{', '.join(sorted(CONTINUOUS_AS_REVOLUTE))}"
             )
         kind = JOINT_KINDS[shortname]
         parents.append(int(model.parents[j]))
         placements[j - 1] = model.jointPlacements[j].homogeneous
         if shortname in _UNALIGNED:
-            axis = np.asarray(model.joints[j].extract().axis, dtype=float)
+            if continuous:  # no axis in the bindings: the angular part of the motion subspace S
+                neutral = pin.neutral(model) if neutral is None else neutral
+                joint_data = model.joints[j].createData()
+                model.joints[j].calc(joint_data, neutral)
+                axis = np.asarray(joint_data.S, dtype=float).reshape(6)[3:].copy()
+            else:
+                axis = np.asarray(model.joints[j].extract().axis, dtype=float)
             aligned = np.flatnonzero(axis)
             if aligned.size == 1 and abs(axis[aligned[0]]) == 1.0:
                 # ±e_k: an aligned joint on the coordinate times ±1 (exact, and cheaper than a generic axis)

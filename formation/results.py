@@ -25,7 +25,13 @@ name                                  shape            unit
 ====================================  ===============  ==========
 
 plus ``meta``, a JSON string with the robot, edge and leader names, the
-settings and the run's status.
+settings, the run's status and ``continuous`` (per robot, the indices of its
+continuous joints).
+
+Angles: ``q`` of a continuous joint is its angle lifted to ℝ (not wrapped: it
+may leave (−π, π] after a turn); the residuals of joint-synchronisation rows on
+continuous joints and the leader's ``leader_error`` on them are the shortest
+angle, wrapped to (−π, π]. The layout and the convention in full: docs/results.md.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .robot import wrap_angles
 
 
 @dataclass
@@ -47,11 +55,13 @@ class SimulationResult:
         residual: per edge ``"i-j"``, (K, m_e): the virtual force ``Δf_e``.
         leader: the leader's name.
         leader_reference, leader_velocity_reference: ``q_Ld``, ``q̇_Ld``, (K, n_L).
-        leader_error, leader_velocity_error: ``q_L − q_Ld``, ``q̇_L − q̇_Ld``, (K, n_L).
+        leader_error, leader_velocity_error: ``q_L − q_Ld``, ``q̇_L − q̇_Ld``, (K, n_L)
+            (continuous joints' rows of ``leader_error`` wrapped to (−π, π]).
         lyapunov: V(t) of eq. 16 for regulation, (K,), J; ``None`` otherwise.
         status: ``"completed"``, ``"diverged"`` or ``"interrupted"``.
         stop_reason: why the run stopped early (empty when completed).
         settings: the simulation settings and controller, as plain values.
+        continuous: per robot, True for its continuous joints, (n_i,) bool (all False if not given).
     """
 
     time: np.ndarray
@@ -68,6 +78,13 @@ class SimulationResult:
     status: str = "completed"
     stop_reason: str = ""
     settings: dict = field(default_factory=dict)
+    continuous: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.continuous = {
+            name: np.asarray(self.continuous.get(name, np.zeros(series.shape[-1], dtype=bool)), dtype=bool)
+            for name, series in self.q.items()
+        }
 
     @classmethod
     def from_recording(
@@ -85,8 +102,17 @@ class SimulationResult:
         status: str,
         stop_reason: str,
         settings: dict,
+        continuous: dict[str, np.ndarray] | None = None,
     ) -> SimulationResult:
-        """What a simulator recorded, with the leader's errors ``q_L − q_Ld``, ``q̇_L − q̇_Ld`` derived here."""
+        """What a simulator recorded, with the leader's errors ``q_L − q_Ld``, ``q̇_L − q̇_Ld`` derived here.
+
+        ``continuous`` (per robot, (n_i,) bool) marks continuous joints: the leader's
+        error on them is the shortest angle, wrapped to (−π, π].
+        """
+        continuous = continuous or {}
+        leader_error = q[leader] - leader_reference
+        if leader in continuous and np.any(continuous[leader]):
+            leader_error = wrap_angles(leader_error, np.asarray(continuous[leader], dtype=bool))
         return cls(
             time=time,
             q=q,
@@ -96,12 +122,13 @@ class SimulationResult:
             leader=leader,
             leader_reference=leader_reference,
             leader_velocity_reference=leader_velocity_reference,
-            leader_error=q[leader] - leader_reference,
+            leader_error=leader_error,
             leader_velocity_error=v[leader] - leader_velocity_reference,
             lyapunov=lyapunov,
             status=status,
             stop_reason=stop_reason,
             settings=settings,
+            continuous=continuous,
         )
 
     @property
@@ -164,6 +191,7 @@ class SimulationResult:
             "status": self.status,
             "stop_reason": self.stop_reason,
             "settings": self.settings,
+            "continuous": {name: np.flatnonzero(mask).tolist() for name, mask in self.continuous.items()},
         }
 
     def save(self, path: str | Path) -> Path:
@@ -192,4 +220,8 @@ class SimulationResult:
                 status=meta["status"],
                 stop_reason=meta["stop_reason"],
                 settings=meta["settings"],
+                continuous={
+                    name: np.isin(np.arange(data[f"q/{name}"].shape[-1]), indices)
+                    for name, indices in meta.get("continuous", {}).items()
+                },
             )

@@ -29,6 +29,84 @@ from .shipped import ROBOTS_DIR  # noqa: F401 (re-exported: the project's URDFs,
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
 
+#: Pinocchio's continuous joints (revolute without limits: nq = 2 for (cos θ, sin θ), nv = 1).
+CONTINUOUS_JOINTS = frozenset(
+    {"JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned"}
+)
+
+
+def wrap_angles(x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """``x`` with the entries where ``mask`` is True wrapped to (−π, π], rad (a new array).
+
+    This is the shortest angle, as ``pin.difference`` gives it for a continuous
+    joint: 3.0 − (−3.0) wraps to 6 − 2π ≈ −0.283. ``mask=None`` wraps every entry.
+    ``x`` may have any shape whose last axis matches ``mask``.
+    """
+    x = np.asarray(x, dtype=float)
+    wrapped = np.pi - np.mod(np.pi - x, 2.0 * np.pi)
+    if mask is None:
+        return wrapped
+    return np.where(mask, wrapped, x)
+
+
+class JointCoordinates:
+    """The map between formation's joint vector ``q`` (nv,) and Pinocchio's configuration (nq,).
+
+    Every joint with ``nq = nv`` keeps its coordinates; a continuous joint's
+    angle θ becomes ``(cos θ, sin θ)``. Built once per model: the conversion
+    is two index gathers (and nothing at all for a model without continuous joints).
+
+    Attributes:
+        continuous: True for the degrees of freedom of continuous joints, shape (nv,).
+        identity: the model has no continuous joint (``q`` is Pinocchio's configuration).
+    """
+
+    def __init__(self, model: pin.Model) -> None:
+        self.nq, self.nv = model.nq, model.nv
+        self.continuous = np.zeros(model.nv, dtype=bool)
+        plain_q, plain_v, angle_q, angle_v = [], [], [], []
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            if joint.shortname() in CONTINUOUS_JOINTS:
+                angle_q.append(joint.idx_q)
+                angle_v.append(joint.idx_v)
+                self.continuous[joint.idx_v] = True
+            else:
+                plain_q.extend(range(joint.idx_q, joint.idx_q + joint.nq))
+                plain_v.extend(range(joint.idx_v, joint.idx_v + joint.nv))
+        self.identity = not angle_q
+        self._plain_q, self._plain_v = np.array(plain_q, dtype=np.intp), np.array(plain_v, dtype=np.intp)
+        self._cos_q = np.array(angle_q, dtype=np.intp)
+        self._sin_q = self._cos_q + 1
+        self._angle_v = np.array(angle_v, dtype=np.intp)
+
+    def configuration(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (nq,) of joint coordinates ``q`` (nv,); ``q`` itself without continuous joints."""
+        if self.identity:
+            return q
+        q = np.asarray(q, dtype=float)
+        out = np.empty(self.nq)
+        out[self._plain_q] = q[self._plain_v]
+        angles = q[self._angle_v]
+        out[self._cos_q] = np.cos(angles)
+        out[self._sin_q] = np.sin(angles)
+        return out
+
+    def coordinates(self, configuration: np.ndarray) -> np.ndarray:
+        """Joint coordinates (nv,) of a Pinocchio configuration (nq,): continuous angles in (−π, π]."""
+        configuration = np.asarray(configuration, dtype=float)
+        if self.identity:
+            return configuration.copy()
+        out = np.empty(self.nv)
+        out[self._plain_v] = configuration[self._plain_q]
+        out[self._angle_v] = np.arctan2(configuration[self._sin_q], configuration[self._cos_q])
+        return out
+
+
+def joint_configuration(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """Pinocchio's configuration (nq,) of joint coordinates ``q`` (nv,) of ``model`` (see :class:`JointCoordinates`)."""
+    return JointCoordinates(model).configuration(q)
+
 
 def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)) -> pin.SE3:
     """Rigid placement from a translation (m) and roll-pitch-yaw angles (rad), URDF convention."""
@@ -67,6 +145,7 @@ class Robot:
         self.urdf_path = urdf_path
         self.package_dirs = tuple(package_dirs)
         self._check_model()
+        self.coordinates = JointCoordinates(self.model)
         # Pinocchio expresses gravity in the model's (base) frame.
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
@@ -145,15 +224,19 @@ class Robot:
                 "floating joint from the URDF (the base placement puts the robot in the world)"
             )
         unsupported = [
-            self.model.names[j]
+            f"{self.model.names[j]} ({self.model.joints[j].shortname()})"
             for j in range(1, self.model.njoints)
             if self.model.joints[j].nq != self.model.joints[j].nv
+            and not (
+                self.model.joints[j].shortname() in CONTINUOUS_JOINTS
+                and (self.model.joints[j].nq, self.model.joints[j].nv) == (2, 1)
+            )
         ]
         if unsupported:
             raise RobotModelError(
                 f"robot {self.name!r}: joints {list_choices(unsupported)} have nq != nv "
-                "(continuous, spherical or floating joints); only revolute and prismatic "
-                "joints are supported"
+                "(spherical or floating joints); formation supports revolute, prismatic and "
+                "continuous joints"
             )
 
     # -- sizes and limits -------------------------------------------------------------
@@ -168,17 +251,39 @@ class Robot:
         return tuple(self.model.names[1:])
 
     @property
+    def continuous(self) -> np.ndarray:
+        """True for the joints that are continuous (angles lifted to ℝ, errors wrapped), shape (n,)."""
+        return self.coordinates.continuous.copy()
+
+    def configuration(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (nq,) of the joint coordinates ``q`` (n,): ``(cos θ, sin θ)`` per continuous joint."""
+        return self.coordinates.configuration(q)
+
+    def joint_coordinates(self, configuration: np.ndarray) -> np.ndarray:
+        """The joint coordinates (n,) of a Pinocchio configuration (nq,): continuous angles in (−π, π]."""
+        return self.coordinates.coordinates(configuration)
+
+    def joint_difference(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """``q_to − q_from`` (n,), continuous joints the short way (as ``pin.difference``), rad or m."""
+        delta = np.asarray(q_to, dtype=float) - np.asarray(q_from, dtype=float)
+        return delta if self.coordinates.identity else wrap_angles(delta, self.coordinates.continuous)
+
+    @property
     def effort_limit(self) -> np.ndarray:
         """Joint torque limits from the URDF, N·m (or N), shape (n,)."""
         return np.asarray(self.model.effortLimit, dtype=float).copy()
 
     @property
     def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper joint limits from the URDF, rad (or m), each shape (n,)."""
-        return (
-            np.asarray(self.model.lowerPositionLimit, dtype=float).copy(),
-            np.asarray(self.model.upperPositionLimit, dtype=float).copy(),
-        )
+        """Lower and upper joint limits from the URDF, rad (or m), each shape (n,); ∓inf for continuous joints."""
+        lower = np.asarray(self.model.lowerPositionLimit, dtype=float)
+        upper = np.asarray(self.model.upperPositionLimit, dtype=float)
+        if self.coordinates.identity:
+            return lower.copy(), upper.copy()
+        c = self.coordinates
+        low, high = np.full(self.n, -np.inf), np.full(self.n, np.inf)
+        low[c._plain_v], high[c._plain_v] = lower[c._plain_q], upper[c._plain_q]
+        return low, high
 
     @property
     def frame_names(self) -> tuple[str, ...]:
@@ -212,41 +317,41 @@ class Robot:
         CRBA's C++ core fills the upper triangle only; some Python bindings
         return it symmetrised, others not, so symmetrise here.
         """
-        matrix = pin.crba(self.model, self.data, q).copy()
+        matrix = pin.crba(self.model, self.data, self.configuration(q)).copy()
         matrix[self._lower] = matrix.T[self._lower]  # copy the upper triangle down
         return matrix
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""
-        return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+        return pin.computeCoriolisMatrix(self.model, self.data, self.configuration(q), v).copy()
 
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """Generalised gravity ``G(q)``, shape (n,), N·m, for gravity in the world's −z."""
-        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+        return pin.computeGeneralizedGravity(self.model, self.data, self.configuration(q)).copy()
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Joint accelerations ``q̈ = H⁻¹ (u − C q̇ − G)``, shape (n,), by ABA."""
-        return pin.aba(self.model, self.data, q, v, u).copy()
+        return pin.aba(self.model, self.data, self.configuration(q), v, u).copy()
 
     # -- kinematics in the world frame ------------------------------------------------
 
     def frame_placement(self, q: np.ndarray, frame: str | int) -> pin.SE3:
         """``world_T_frame`` at configuration ``q``."""
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
-        pin.framesForwardKinematics(self.model, self.data, q)
+        pin.framesForwardKinematics(self.model, self.data, self.configuration(q))
         return self._base_placement * self.data.oMf[fid]
 
     def frame_position(self, q: np.ndarray, frame: str | int) -> np.ndarray:
         """Position of a frame's origin in the world frame, shape (3,), m."""
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
-        pin.framesForwardKinematics(self.model, self.data, q)
+        pin.framesForwardKinematics(self.model, self.data, self.configuration(q))
         return self._rotation @ self.data.oMf[fid].translation + self._translation
 
     def frame_jacobian(self, q: np.ndarray, frame: str | int) -> np.ndarray:
         """World-aligned Jacobian of a frame, shape (6, n): rows 0-2 ``∂p/∂q`` (world), 3-5 angular."""
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
         jacobian = pin.computeFrameJacobian(
-            self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            self.model, self.data, self.configuration(q), fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         return self._rotate_rows(jacobian)
 
@@ -256,14 +361,16 @@ class Robot:
         The base placement does not enter: a body twist is the same in any world.
         """
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
-        return pin.computeFrameJacobian(self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL).copy()
+        return pin.computeFrameJacobian(
+            self.model, self.data, self.configuration(q), fid, pin.ReferenceFrame.LOCAL
+        ).copy()
 
     def frame_jacobian_time_variation(
         self, q: np.ndarray, v: np.ndarray, frame: str | int
     ) -> np.ndarray:
         """Time derivative of :meth:`frame_jacobian` along ``q̇ = v``, shape (6, n)."""
         fid = self.frame_id(frame) if isinstance(frame, str) else frame
-        pin.computeJointJacobiansTimeVariation(self.model, self.data, q, v)
+        pin.computeJointJacobiansTimeVariation(self.model, self.data, self.configuration(q), v)
         pin.updateFramePlacements(self.model, self.data)
         rate = pin.getFrameJacobianTimeVariation(
             self.model, self.data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -302,9 +409,13 @@ def _lock_joints(name, model, visual_model, locked: Mapping[str, float]):
     ids = []
     for joint, value in locked.items():
         jid = model.getJointId(joint)
-        if model.joints[jid].nq != 1:
+        at = model.joints[jid].idx_q
+        if model.joints[jid].shortname() in CONTINUOUS_JOINTS:  # the angle as (cos, sin)
+            reference[at], reference[at + 1] = np.cos(float(value)), np.sin(float(value))
+        elif model.joints[jid].nq != 1:
             raise LockedJointError(f"robot {name!r}: only 1-DOF joints can be locked, {joint!r} is not")
-        reference[model.joints[jid].idx_q] = float(value)
+        else:
+            reference[at] = float(value)
         ids.append(jid)
     model = model.copy()
     renamed = _unshare_joint_names(model)

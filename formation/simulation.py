@@ -9,6 +9,12 @@ through their controllers, as in the paper.
 :func:`control_step` is where the local views are wired together: in the
 graph's top-down order within the sample for instant propagation, with the
 parent's message from the previous sample for delayed propagation (eq. 46).
+
+Continuous joints: the state holds their angles lifted to ℝ, so the plant's
+``q ← q + h q̇`` (each stage of RK4 alike) is ``pin.integrate`` on SO(2)
+exactly: ``Robot.configuration(q + h v) = pin.integrate(model, configuration(q), h v)``
+(tests/test_continuous.py). Their lifted angles are not held to ``state_limit``
+(a joint may turn for ever); their velocities are.
 """
 
 from __future__ import annotations
@@ -40,7 +46,8 @@ class SimulationSettings:
         integrator: ``"rk4"`` (classical 4th order) or ``"semi_implicit_euler"``.
         saturate_torques: clip torques to the URDF's effort limits.
         state_limit: stop as diverged when any |q| (rad) or |q̇| (rad/s)
-            exceeds this; ``None``: only non-finite states stop a run.
+            exceeds this (not the lifted angles of continuous joints);
+            ``None``: only non-finite states stop a run.
         record_every: keep every k-th control sample (1 keeps all).
     """
 
@@ -238,6 +245,7 @@ class _Recorder:
             status=status,
             stop_reason=reason,
             settings=settings,
+            continuous={name: robot.continuous for name, robot in self.graph.robots.items()},
         )
 
 
@@ -311,6 +319,7 @@ def simulate(
     samples = settings.samples
     recorder = _Recorder(graph, controller, samples // settings.record_every + 1)
     limits = {name: robot.effort_limit for name, robot in graph.robots.items()}
+    bounded = {name: ~robot.continuous for name, robot in graph.robots.items()}  # q entries under state_limit
     h, substeps = settings.step, settings.substeps
     status, reason = "completed", ""
     messages = None
@@ -334,7 +343,7 @@ def simulate(
                 name: RobotState(*_integrate(robot, states[name].q, states[name].v, torques[name], h, substeps, settings.integrator))
                 for name, robot in graph.robots.items()
             }
-            problem = _divergence(states, settings.state_limit)
+            problem = _divergence(states, settings.state_limit, bounded)
             if problem:
                 status = "diverged"
                 reason = f"{problem} at t = {t + settings.control_period:.6g} s"
@@ -362,11 +371,17 @@ def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:
     return None
 
 
-def _divergence(states: Mapping[str, RobotState], limit: float | None) -> str:
-    # inf and NaN fail either way (also with state_limit = inf); np.maximum keeps a NaN
+def _divergence(
+    states: Mapping[str, RobotState], limit: float | None, bounded: Mapping[str, np.ndarray] | None = None
+) -> str:
+    # inf and NaN fail either way (also with state_limit = inf); np.maximum keeps a NaN.
+    # bounded[name]: the q entries the limit applies to (not continuous joints' lifted angles; all if None).
     bound = np.finfo(float).max if limit is None else min(limit, np.finfo(float).max)
     for name, state in states.items():
-        largest = np.maximum(np.abs(state.q).max(), np.abs(state.v).max())
+        position = np.abs(state.q)
+        if bounded is not None and not bounded[name].all():
+            position = np.where(bounded[name] | ~np.isfinite(position), position, 0.0)
+        largest = np.maximum(position.max(), np.abs(state.v).max())
         if largest <= bound:  # False for NaN: one comparison covers both checks
             continue
         if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.v))):

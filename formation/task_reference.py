@@ -133,7 +133,7 @@ class TaskSpaceReference(LeaderReference):
         error = p_d - robot.frame_position(q, self._fid)
         pinv = damped_pseudo_inverse(jacobian, self.mu)
         null = np.eye(robot.n) - pinv @ jacobian
-        z = -self.k_n * (q - self.q_start)
+        z = -self.k_n * robot.joint_difference(self.q_start, q)  # continuous joints: the short way
         velocity = pinv @ (v_d + self.k * error) + null @ z
         return velocity, (v_d, a_d, jacobian, error, pinv, null, z)
 

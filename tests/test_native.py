@@ -289,8 +289,13 @@ def test_kernel_checks_array_sizes():
         parent=np.zeros(1, dtype=np.int64), parent_edge=np.zeros(1, dtype=np.int64), pinv_damping=0.0,
         posture_gain=0.0, postures=np.zeros(4), singularity_threshold=0.0, control_period=1e-3,
         step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones(4), state_limit=-1.0,
+        continuous=np.zeros(4, dtype=np.int64), edge_wrap=np.zeros(2, dtype=np.int64),
     )
     native.kernel(**arguments)
+    with pytest.raises(ValueError, match="continuous"):
+        native.kernel(**{**arguments, "continuous": np.zeros(3, dtype=np.int64)})
+    with pytest.raises(ValueError, match="edge_wrap"):
+        native.kernel(**{**arguments, "edge_wrap": np.zeros(1, dtype=np.int64)})
     with pytest.raises(ValueError, match="damping"):
         native.kernel(**{**arguments, "damping": np.zeros((1, 2, 2))})
     with pytest.raises(ValueError, match="endpoint"):
@@ -299,7 +304,8 @@ def test_kernel_checks_array_sizes():
         native.kernel(**{**arguments, "edge_dim": np.array([3])})
     with pytest.raises(ValueError, match="synchronisation joins robots"):
         native.kernel(**{**arguments, "edge_dim": np.array([1]), "edge_offset": np.zeros(1),
-                         "edge_rows": np.zeros(1, dtype=np.int64), "edge_gains": np.zeros(1)})
+                         "edge_rows": np.zeros(1, dtype=np.int64), "edge_gains": np.zeros(1),
+                         "edge_wrap": np.zeros(1, dtype=np.int64)})
     with pytest.raises(ValueError, match="edge_kind"):
         native.kernel(**{**arguments, "edge_kind": np.array([2])})
     with pytest.raises(ValueError, match="breadth-first"):

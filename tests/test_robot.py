@@ -37,7 +37,8 @@ def test_meshed_visuals_resolve_package_uris():
     assert robot.visual_model is not None and robot.visual_model.ngeoms > 0
 
 
-def test_continuous_joints_are_rejected_clearly(tmp_path):
+def test_continuous_joints_are_accepted_as_one_angle(tmp_path):
+    # (continuous joints in full: tests/test_continuous.py)
     urdf = tmp_path / "wheel.urdf"
     urdf.write_text(
         "<robot name='w'><link name='a'/><link name='b'><inertial><mass value='1'/>"
@@ -45,8 +46,10 @@ def test_continuous_joints_are_rejected_clearly(tmp_path):
         "<joint name='spin' type='continuous'><parent link='a'/><child link='b'/>"
         "<axis xyz='0 0 1'/></joint></robot>"
     )
-    with pytest.raises(RobotModelError, match="'spin'.*nq != nv"):
-        Robot.from_urdf("w", urdf)
+    robot = Robot.from_urdf("w", urdf)
+    assert (robot.n, robot.model.nq) == (1, 2)
+    assert robot.continuous.tolist() == [True]
+    np.testing.assert_allclose(robot.configuration(np.array([0.5])), [np.cos(0.5), np.sin(0.5)], rtol=0, atol=0)
 
 
 def test_unknown_frame_lists_valid_frames():

@@ -4,6 +4,9 @@ Leader (eq. 11):    u_L = G_L − B_L q̇_L − A_L Δq_L − K_L J_Lᵀ Δf_L, 
 Follower (eq. 13):  u_i = G_i − B_i q̇_i − K_i J_iᵀ Δf_i
 
 ``K_i J_iᵀ Δf_i`` is read as ``Σ_{j ∈ Neig(i)} J_ijᵀ K_ij Δf_ij`` (docs/equations.md).
+Continuous joints: ``Δq_L`` is the shortest angle on them (wrapped to (−π, π],
+``Robot.joint_difference``), like their joint-synchronisation residuals.
+
 Theorem 1: on any connected graph, Δq_L → 0, q̇_i → 0 and Δf → 0, with the
 Lyapunov function (eq. 16, each edge counted once)
 
@@ -65,13 +68,14 @@ class FormationRegulation(FormationController):
             - virtual_force_feedback(view)
         )
         if view.reference is not None:  # the leader, eq. 11
-            torque -= self.leader_stiffness @ (q - view.reference.position)
+            torque -= self.leader_stiffness @ view.robot.joint_difference(view.reference.position, q)
         return ControlOutput(torque)
 
     def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float:
         """V of eq. 16 (J), each edge counted once."""
         graph = self.graph
-        leader_error = states[graph.leader].q - self.reference.sample(time).position
+        leader = graph.robots[graph.leader]
+        leader_error = leader.joint_difference(self.reference.sample(time).position, states[graph.leader].q)
         value = 0.5 * leader_error @ self.leader_stiffness @ leader_error
         for name, robot in graph.robots.items():
             v = states[name].v

@@ -36,6 +36,11 @@ its proof needs J_il of full row rank and, for the β and ε terms to be
 dissipative, one scalar gain shared by every edge (K_ij = k I; per-edge or matrix
 gains are accepted but outside the proof: docs/equations.md, eq. 42).
 The derivation and the choices made where the paper is open: docs/equations.md.
+
+Continuous joints: the leader's ``Δq_L`` and the posture error are the shortest
+angle on them (wrapped to (−π, π], ``Robot.joint_difference``), like their
+joint-synchronisation residuals; their derivatives are unchanged (the wrap is
+locally the identity).
 """
 
 from __future__ import annotations
@@ -166,7 +171,7 @@ class FormationTracking(FormationController):
 
         if view.reference is not None:  # the leader, eq. 28
             ref = view.reference
-            velocity_p = ref.velocity - self.lam @ (q - ref.position)
+            velocity_p = ref.velocity - self.lam @ robot.joint_difference(ref.position, q)
             acceleration_p = ref.acceleration - self.lam @ (v - ref.velocity)
         else:  # a follower, eq. 32 bracketed as eq. 46
             if view.message is None or parent_terms is None:
@@ -236,7 +241,7 @@ class FormationTracking(FormationController):
         j_own = terms.own_jacobian
         null = np.eye(j_own.shape[1]) - pinv @ j_own
         null_rate = -(pinv_rate @ j_own + pinv @ terms.own_jacobian_rate)
-        z = -self.posture_gain * (view.state.q - self.postures[view.name])
+        z = -self.posture_gain * view.robot.joint_difference(self.postures[view.name], view.state.q)
         z_rate = -self.posture_gain * view.state.v
         return null @ z, null_rate @ z + null @ z_rate
 

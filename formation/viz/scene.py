@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from ..robot import JointCoordinates
 from .server import ViewerError
 from .window import pack_set_transform
 
@@ -318,7 +319,10 @@ class FormationScene:
     @classmethod
     def from_built(cls, built) -> FormationScene:
         """The scene of a :class:`formation.scenario.BuiltScenario`."""
-        locked = {spec.name: dict(getattr(spec, "locked_joints", ()) or ()) for spec in built.scenario.robots}
+        # every joint held, those a `joints:` selection leaves out too (scene.json rebuilds the same robots)
+        locked = getattr(built, "locked_joints", None) or {
+            spec.name: dict(getattr(spec, "locked_joints", ()) or ()) for spec in built.scenario.robots
+        }
         return cls.from_graph(built.graph, built.scenario.outputs.convergence_tolerance, locked_joints=locked)
 
     def to_json(self) -> dict:
@@ -471,6 +475,8 @@ class Poser:
         self.tolerance = scene.tolerance
         self.names = [r.name for r in scene.robots]
         self.models = [r.model for r in scene.robots]
+        # formation's joint coordinates (continuous joints as angles) to Pinocchio's configurations
+        self.coordinates = [JointCoordinates(m) for m in self.models]
         self.bases = [r.base.homogeneous for r in scene.robots]
         self.geometries = []  # per robot: (path, parent joint, placement, mesh scale)
         for r in scene.robots:
@@ -501,7 +507,8 @@ class Poser:
         if self._datas is None:
             self._datas = [m.createData() for m in self.models]
         for k, model in enumerate(self.models):
-            pin.forwardKinematics(model, self._datas[k], np.asarray(qs[k], dtype=float))
+            configuration = self.coordinates[k].configuration(np.asarray(qs[k], dtype=float))
+            pin.forwardKinematics(model, self._datas[k], configuration)
         return self._datas
 
     def frame_world(self, k: int, frame: int) -> np.ndarray:
@@ -638,7 +645,7 @@ class SceneView:
 
     def _q0(self, q0) -> dict[str, np.ndarray]:
         q0 = q0 or {}
-        return {r.name: np.asarray(q0.get(r.name, pin.neutral(r.model)), dtype=float) for r in self.scene.robots}
+        return {r.name: np.asarray(q0.get(r.name, np.zeros(r.model.nv)), dtype=float) for r in self.scene.robots}
 
     def bounds(self, qs: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """The world-frame box (low, high; (3,) each, m) around the whole formation at joint positions ``qs``.
