@@ -164,6 +164,24 @@ def _erd(name, *, locked=None, also_urdf=False):
     return mutate(edit)
 
 
+def _select(joints, *, locked=None):
+    """Robot 3 becomes two joints of a UR5 (``joints:``), the rest locked: joint_sync with the planar arms still fits."""
+
+    def edit(doc, tmp):
+        robot = doc["robots"][2]
+        robot.pop("urdf")
+        robot.pop("initial", None)
+        robot["example-robot-data"] = "ur5"
+        robot["joints"] = joints
+        if locked is not None:
+            robot["locked_joints"] = locked
+
+    return mutate(edit)
+
+
+_POSE = {"kind": "frame_pose", "frame_i": "tool", "frame_j": "tool"}
+
+
 def _offset_dimension(doc, tmp):
     doc["edges"][0]["constraint"] = {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "axes": "xz", "offset": [0.1, 0.2, 0.3, 0.4]}
 
@@ -211,6 +229,18 @@ CASES = [
     ("locked-joint-unknown", _erd("ur5", locked={"finger": 0.0}), "robots[2].locked_joints", "cannot lock unknown joints 'finger'"),
     ("floating-root", mutate(_floating), "robots[2].urdf", "fixed-base manipulators only"),
     ("offset-dimension", mutate(_offset_dimension), "edges[0].constraint.offset", "expected 3 entries (x, y, z)"),
+    ("joints-unknown", _select(["shoulder_pan_joint", "shoulder_lif_joint"]), "robots[2].joints[1]", "no joint 'shoulder_lif_joint'; did you mean 'shoulder_lift_joint'?"),
+    ("joints-empty", _select([]), "robots[2].joints", "expected at least 1 entries (a list of joint names), got 0"),
+    ("joints-not-a-list", _select("shoulder_pan_joint"), "robots[2].joints", "expected a list of joint names, got the string"),
+    ("joints-twice", _select(["shoulder_pan_joint", "shoulder_pan_joint"]), "robots[2].joints[1]", "listed twice (first at robots[2].joints[0])"),
+    ("joints-order", _select(["shoulder_lift_joint", "shoulder_pan_joint"]), "robots[2].joints", "in the URDF's order, 'shoulder_pan_joint', 'shoulder_lift_joint'"),
+    ("joints-and-locked", _select(["shoulder_pan_joint", "shoulder_lift_joint"], locked={"shoulder_pan_joint": 0}), "robots[2].locked_joints.shoulder_pan_joint", "also selected in joints[0]"),
+    ("joints-locked-unknown", _select(["shoulder_pan_joint", "shoulder_lift_joint"], locked={"wrist_9_joint": 0}), "robots[2].locked_joints", "cannot lock unknown joints 'wrist_9_joint'"),
+    ("offset-initial-misspelt", setting(("edges", 1, "constraint"), {"kind": "joint_sync", "offset": "inital"}), "edges[1].constraint.offset", "or 'initial' (the offset at the robots' initial state), got the string 'inital'; did you mean 'initial'?"),
+    ("frame-offset-initial-misspelt", setting(("edges", 0, "constraint"), {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "offset": "initail"}), "edges[0].constraint.offset", "did you mean 'initial'?"),
+    ("frame-pose-offset-and-xyz", setting(("edges", 0, "constraint"), {**_POSE, "offset": "initial", "offset_xyz": [0, 0, 0.1]}), "edges[0].constraint", "at most one of 'offset', 'offset_xyz', got both"),
+    ("frame-pose-offset-and-rpy", setting(("edges", 0, "constraint"), {**_POSE, "offset": "initial", "offset_rpy": [0, 0, 0.1]}), "edges[0].constraint", "at most one of 'offset', 'offset_rpy', got both"),
+    ("frame-pose-offset-not-initial", setting(("edges", 0, "constraint"), {**_POSE, "offset": [0, 0, 0.1]}), "edges[0].constraint.offset", "expected the word 'initial' (a pose is written as offset_xyz and offset_rpy)"),
     ("duration-zero", setting(("simulation", "duration"), 0), "simulation.duration", "> 0"),
     ("period-negative", setting(("simulation", "control_period"), -0.001), "simulation.control_period", "> 0"),
     ("step-not-dividing", setting(("simulation", "integration_step"), 0.0003), "simulation.integration_step", "whole number of times"),

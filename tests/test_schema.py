@@ -118,6 +118,23 @@ def test_base_document_is_valid_for_both(validator, draft7):
     assert _validator_error(BASE) is None
 
 
+@pytest.mark.parametrize(
+    "constraint",
+    [
+        {"kind": "joint_sync", "offset": "initial"},
+        {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "axes": "xz", "offset": "initial"},
+        {"kind": "frame_pose", "frame_i": "tool", "frame_j": "tool", "offset": "initial"},
+    ],
+    ids=lambda c: c["kind"],
+)
+def test_offset_initial_and_joints_are_valid_for_both(constraint, validator, draft7):
+    doc = copy.deepcopy(BASE)
+    doc["edges"][0]["constraint"] = constraint
+    doc["robots"][1]["joints"] = ["shoulder", "elbow"]
+    assert validator.is_valid(doc) and draft7.is_valid(doc)
+    assert _validator_error(doc) is None
+
+
 # -- invalid documents: rejected by both, at the same key path ----------------------------
 
 
@@ -158,6 +175,10 @@ INVALID = [
     ("axes-repeated", _edit(("edges", 0, "constraint"), {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "axes": "xx"}), "edges[0].constraint.axes", "distinct letters"),
     ("bad-robot-name", _edit(("robots", 1, "name"), "arm 2"), "robots[1].name", "letters, digits"),
     ("both-urdf-and-erd", _edit(("robots", 1, "example-robot-data"), "ur5"), "robots[1]", "exactly one of 'urdf'"),
+    ("joints-empty", _edit(("robots", 1, "joints"), []), "robots[1].joints", "at least 1 entries"),
+    ("joints-not-names", _edit(("robots", 1, "joints"), [1, 2]), "robots[1].joints[0]", "expected a joint name"),
+    ("offset-word-misspelt", _edit(("edges", 0, "constraint", "offset"), "inital"), "edges[0].constraint.offset", "did you mean 'initial'"),
+    ("frame-pose-offset-and-xyz", _edit(("edges", 0, "constraint"), {"kind": "frame_pose", "frame_i": "tool", "frame_j": "tool", "offset": "initial", "offset_xyz": [0, 0, 0]}), "edges[0].constraint", "at most one of"),
     # missing required keys
     ("missing-duration", _edit(("simulation", "duration"), delete=True), "simulation.duration", "required key missing"),
     ("missing-leader", _edit(("leader",), delete=True), "leader", "required key missing"),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -19,6 +19,9 @@ from ..robot import Robot, placement
 from ..simulation import SimulationSettings
 from ..task_reference import CirclePath, TaskSpaceReference
 from .errors import ScenarioError
+from .format import INITIAL_WORD
+from .initial_offsets import initial_offset
+from .selection import selection_locks
 from .spec import (
     CircleReferenceSpec,
     ConstantReferenceSpec,
@@ -41,6 +44,10 @@ class BuiltScenario:
     reference: Any  # LeaderReference
     initial: dict  # name -> RobotState
     settings: SimulationSettings
+    #: Every locked joint of each robot with its value (rad or m): ``locked_joints`` and the joints ``joints:`` leaves out.
+    locked_joints: dict = field(default_factory=dict)
+    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :func:`.selection.initial_offset`).
+    initial_offsets: dict = field(default_factory=dict)
 
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"``."""
@@ -83,10 +90,12 @@ def build(scenario: Scenario) -> BuiltScenario:
     # robots
     robots = []
     initial = {}
+    locks = {}
     for k, spec in enumerate(scenario.robots):
+        locks[spec.name] = selection_locks(scenario, k, spec)
         try:
             robot = Robot.from_urdf(
-                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=dict(spec.locked_joints)
+                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=locks[spec.name]
             )
         except LockedJointError as error:
             raise scenario.error(f"robots[{k}].locked_joints", str(error)) from None
@@ -108,10 +117,14 @@ def build(scenario: Scenario) -> BuiltScenario:
     # edges
     kinds = CONSTRAINT_KINDS
     edges = []
+    offsets = {}
     for k, spec in enumerate(scenario.edges):
         where = f"edges[{k}].constraint"
         robot_i, robot_j = by_name[spec.i], by_name[spec.j]
-        constraint = guarded(where, lambda spec=spec: kinds[spec.constraint.kind](**spec.constraint.parameters))
+        # offset: initial is computed once the constraint is known to fit the robots (below)
+        from_initial = spec.constraint.parameters.get("offset") == INITIAL_WORD
+        parameters = {key: v for key, v in spec.constraint.parameters.items() if not (from_initial and key == "offset")}
+        constraint = guarded(where, lambda p=parameters, spec=spec: kinds[spec.constraint.kind](**p))
         for frame_key, robot in (("frame_i", robot_i), ("frame_j", robot_j)):
             frame = spec.constraint.parameters.get(frame_key)
             if frame is not None:
@@ -123,6 +136,12 @@ def build(scenario: Scenario) -> BuiltScenario:
                     f"{where}.offset", f"expected a number or {robot_i.n} entries (one per joint), got {len(offset)}"
                 )
         guarded(where, lambda c=constraint, a=robot_i, b=robot_j: c.check(a, b))
+        if from_initial:
+            computed = initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
+            offsets[f"{spec.i}-{spec.j}"] = computed
+            constraint = guarded(
+                f"{where}.offset", lambda p={**parameters, **computed}, spec=spec: kinds[spec.constraint.kind](**p)
+            )
         m = constraint.dimension(robot_i, robot_j)
         guarded(f"edges[{k}].gain", lambda spec=spec, m=m: gain_matrix(spec.gain, m, f"edge {spec.i}-{spec.j} gain K_ij (size {m})"))
         edges.append(Edge(spec.i, spec.j, constraint, spec.gain))
@@ -221,4 +240,4 @@ def build(scenario: Scenario) -> BuiltScenario:
         )
 
     settings = scenario.simulation
-    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings)
+    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings, locks, offsets)

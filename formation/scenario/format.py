@@ -130,6 +130,29 @@ class NumberTable:
 
 
 @dataclass(frozen=True)
+class NameList:
+    """A non-empty list of distinct names chosen from a model (joint names): checked against the URDF when built."""
+
+    what: str
+    item_what: str
+
+
+@dataclass(frozen=True)
+class OrWord:
+    """``base``, or one fixed word in its place (``offset: initial``, ``damping: auto``).
+
+    Why a wrapper: the word means "computed when the scenario is built" (from
+    the initial states, from the models), which the table cannot say with a
+    default alone: the word may be written explicitly, and the docs and the
+    schema show it as one of the key's forms.
+    """
+
+    base: "ValueType"
+    word: str
+    word_doc: str  #: what the word means, for the validator's messages ("the offset at the initial state")
+
+
+@dataclass(frozen=True)
 class Mapping:
     """A nested section (``base:``, ``simulation:``, ...)."""
 
@@ -146,7 +169,9 @@ class ListOf:
     min_length: int = 0
 
 
-ValueType = Union[Number, Integer, Boolean, Text, Name, Choice, Axes, Vector, ScalarOrVector, Gain, Rows, NumberTable, Mapping, ListOf]
+ValueType = Union[
+    Number, Integer, Boolean, Text, Name, Choice, Axes, Vector, ScalarOrVector, Gain, Rows, NumberTable, NameList, OrWord, Mapping, ListOf
+]
 
 # -- keys and sections ---------------------------------------------------------------------
 
@@ -193,6 +218,7 @@ class Section:
         keys: its keys, in documentation order.
         extensions: keys starting with ``x-`` are accepted and ignored (anchors).
         exactly_one: groups of keys of which exactly one must be written.
+        at_most_one: groups of keys of which at most one may be written.
         documented: the section has its own table in the docs (else its keys are
             listed in the parent's table as ``parent.key``).
     """
@@ -202,6 +228,7 @@ class Section:
     keys: tuple[Key, ...]
     extensions: bool = False
     exactly_one: tuple[tuple[str, ...], ...] = ()
+    at_most_one: tuple[tuple[str, ...], ...] = ()
     documented: bool = True
 
     def __getitem__(self, name: str) -> Key:
@@ -336,10 +363,18 @@ ROBOT = Section(
         Key("initial", Mapping(INITIAL), "initial state"),
         Key("gains", Mapping(GAINS), "per-robot overrides of the controller's gains"),
         Key(
+            "joints",
+            NameList("a list of joint names", "a joint name"),
+            "the joints this robot controls, in the URDF's order (which `initial.q`, `posture` and per-joint gains "
+            "follow); every other joint is locked at its `locked_joints` value or 0. One arm of a multi-arm URDF: "
+            "two entries may load the same URDF (Baxter's `left_s0` ... `left_w2` and `right_s0` ... `right_w2`)",
+            default_doc="all joints",
+        ),
+        Key(
             "locked_joints",
             NumberTable("joint names with the values (rad or m) they are locked at", "a joint value in rad or m"),
             "joints the formation does not move, `{joint: value}` (e.g. a Panda's fingers); the robot keeps the "
-            "other joints (Pinocchio's reduced model)",
+            "other joints (Pinocchio's reduced model). With `joints`, the value of a joint left out of it",
             "rad (m)",
             default_doc="none",
         ),
@@ -362,6 +397,10 @@ def _tag(name: str, choices: tuple[str, ...], what: str, doc: str, missing: str)
     return Key(name, Choice(choices, what), doc, required=True, missing=missing)
 
 
+#: ``offset: initial``: the formation to keep is the one the robots start in (computed when built).
+INITIAL_WORD = "initial"
+_INITIAL_DOC = "the offset at the robots' initial state"
+
 _CONSTRAINT_KINDS = ("joint_sync", "frame_offset", "frame_pose")  # documentation order; messages list them sorted
 _CONSTRAINT_KIND = _tag("kind", tuple(sorted(_CONSTRAINT_KINDS)), "constraint kind", "the constraint's kind", "a kind")
 
@@ -375,7 +414,14 @@ CONSTRAINT = Variants(
             "a joint_sync constraint",
             (
                 _CONSTRAINT_KIND,
-                Key("offset", ScalarOrVector("an offset in rad (number or one per joint)"), "the desired `q_i − q_j`, scalar or per joint", "rad", default=0.0, missing="an offset"),
+                Key(
+                    "offset",
+                    OrWord(ScalarOrVector("an offset in rad (number or one per joint)"), INITIAL_WORD, _INITIAL_DOC),
+                    "the desired `q_i − q_j`, scalar or per joint; `initial`: `q_i(0) − q_j(0)`, the robots' initial offset",
+                    "rad",
+                    default=0.0,
+                    missing="an offset",
+                ),
             ),
         ),
         "frame_offset": Section(
@@ -385,7 +431,15 @@ CONSTRAINT = Variants(
                 _CONSTRAINT_KIND,
                 _FRAME_I,
                 _FRAME_J,
-                Key("offset", Vector("an offset p_i - p_j in m"), "`d = p_i − p_j`: `[x, y, z]`, or one value per constrained axis", "m", default_doc="`[0, 0, 0]`", missing="an offset"),
+                Key(
+                    "offset",
+                    OrWord(Vector("an offset p_i - p_j in m"), INITIAL_WORD, _INITIAL_DOC),
+                    "`d = p_i − p_j`: `[x, y, z]`, or one value per constrained axis; `initial`: the frames' offset at "
+                    "the initial state",
+                    "m",
+                    default_doc="`[0, 0, 0]`",
+                    missing="an offset",
+                ),
                 Key("axes", Axes("constrained world axes such as 'xyz' or 'xz'"), "the constrained world axes, distinct letters of `xyz`, e.g. `xz`", default="xyz"),
             ),
         ),
@@ -398,7 +452,15 @@ CONSTRAINT = Variants(
                 Key("frame_j", _FRAME_J.type, "a frame of robot `j`", required=True, missing=_FRAME_J.missing),
                 Key("offset_xyz", Vector("the desired position of frame_i in frame_j, m", length=3), "desired position of frame_i in frame_j", "m", default=[0, 0, 0]),
                 Key("offset_rpy", Vector("the desired orientation of frame_i in frame_j, roll-pitch-yaw rad", length=3), "desired orientation of frame_i in frame_j (roll-pitch-yaw)", "rad", default=[0, 0, 0]),
+                Key(
+                    "offset",
+                    Choice((INITIAL_WORD,), "the word 'initial' (a pose is written as offset_xyz and offset_rpy)"),
+                    "`initial`: the pose of frame_i in frame_j at the initial state, position and orientation "
+                    "(instead of `offset_xyz` and `offset_rpy`)",
+                    default_doc="none",
+                ),
             ),
+            at_most_one=(("offset", "offset_xyz"), ("offset", "offset_rpy")),
         ),
     },
 )

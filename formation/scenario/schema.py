@@ -38,8 +38,10 @@ from .format import (
     ListOf,
     Mapping,
     Name,
+    NameList,
     Number,
     NumberTable,
+    OrWord,
     Rows,
     ScalarOrVector,
     Section,
@@ -131,6 +133,10 @@ def _value(kind: ValueType) -> dict[str, Any]:
         return {"type": "array", "items": {"type": "array", "items": {"$ref": "#/$defs/number"}, "minItems": 1}, "minItems": 1}
     if isinstance(kind, NumberTable):
         return {"type": "object", "additionalProperties": {"$ref": "#/$defs/number"}}
+    if isinstance(kind, NameList):
+        return {"type": "array", "items": {"type": "string"}, "minItems": 1, "uniqueItems": True}
+    if isinstance(kind, OrWord):
+        return {"anyOf": [_value(kind.base), {"const": kind.word, "description": kind.word_doc}]}
     if isinstance(kind, Mapping):
         ref = {"$ref": f"#/$defs/{_def_name(kind.section)}"}
         if kind.shorthand:
@@ -170,6 +176,13 @@ def _def_name(section: Section | Variants) -> str:
     return section.id.replace("[k]", "").replace(".", "_").replace(" ", "_")
 
 
+def _at_most_one(section: Section) -> list[dict[str, Any]]:
+    """``not {required: [a, b]}`` for every pair of a group of which at most one key may be written."""
+    return [
+        {"not": {"required": [a, b]}} for group in section.at_most_one for n, a in enumerate(group) for b in group[n + 1 :]
+    ]
+
+
 def _section(section: Section) -> dict[str, Any]:
     schema: dict[str, Any] = {
         "type": "object",
@@ -181,8 +194,9 @@ def _section(section: Section) -> dict[str, Any]:
         schema["required"] = list(section.required)
     if section.extensions:
         schema["patternProperties"] = {"^x-": {"description": "ignored: a place for YAML anchors"}}
-    if section.exactly_one:
-        schema["allOf"] = [{"oneOf": [{"required": [name]} for name in group]} for group in section.exactly_one]
+    rules = [{"oneOf": [{"required": [name]} for name in group]} for group in section.exactly_one] + _at_most_one(section)
+    if rules:
+        schema["allOf"] = rules
     return schema
 
 
@@ -210,6 +224,8 @@ def _variants(variants: Variants) -> dict[str, Any]:
             },
             "required": list(section.required),
         }
+        if section.at_most_one:
+            then["allOf"] = _at_most_one(section)
         branches.append({"if": {"properties": {variants.tag: {"const": tag}}, "required": [variants.tag]}, "then": then})
     return {
         "type": "object",

@@ -38,6 +38,8 @@ class RobotSpec:
         q0, v0: initial joint positions (rad) and velocities (rad/s); ``None`` = zeros.
         damping, beta, epsilon: per-robot overrides of the controller's gains.
         locked_joints: (joint, value) pairs the formation does not move.
+        joints: the joints this robot controls (URDF order), every other one
+            locked (at its ``locked_joints`` value or 0); ``None`` = all joints.
         posture: the null-space posture of a redundant follower, rad; ``None``
             = its initial q (used only when the controller's ``posture_gain`` is set).
     """
@@ -54,6 +56,7 @@ class RobotSpec:
     locked_joints: tuple[tuple[str, float], ...] = ()
     posture: tuple[float, ...] | None = None
     source: str = "urdf"  #: the key the URDF came from: "urdf" or "example-robot-data"
+    joints: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)

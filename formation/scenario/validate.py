@@ -43,8 +43,10 @@ from .format import (
     Key,
     ListOf,
     Name,
+    NameList,
     Number,
     NumberTable,
+    OrWord,
     Rows,
     ScalarOrVector,
     Section,
@@ -128,7 +130,12 @@ class _Checker:
             missing = {key.name: key.missing for key in keys if key.required}
         optional = [key.name for key in keys if key.name not in required]
         extensions = isinstance(section, Section) and section.extensions
-        return self.mapping(value, path, required=required, optional=optional, what=section.what, extensions=extensions, missing=missing)
+        entry = self.mapping(value, path, required=required, optional=optional, what=section.what, extensions=extensions, missing=missing)
+        for group in section.at_most_one if isinstance(section, Section) else ():
+            written = [name for name in group if name in entry]
+            if len(written) > 1:
+                raise self.error(path, f"expected at most one of {list_choices(group)}, got both")
+        return entry
 
     def variant(self, value: Any, path: KeyPath, variants: Variants) -> tuple[str, dict[str, Any]]:
         """The tag of a :class:`Variants` mapping, after checking its keys against all variants'."""
@@ -180,6 +187,28 @@ class _Checker:
         if isinstance(kind, Rows):
             rows = self.sequence(value, path, what=kind.what)
             return tuple(self.vector(row, path + (k,), what=kind.row_what) for k, row in enumerate(rows))
+        if isinstance(kind, NameList):
+            items = self.sequence(value, path, what=kind.what, min_length=1)
+            names: list[str] = []
+            for k, item in enumerate(items):
+                name = self.text(item, path + (k,), kind.item_what)
+                if name in names:
+                    raise self.error(path + (k,), f"{name!r} is listed twice (first at {format_path(path + (names.index(name),))})")
+                names.append(name)
+            return tuple(names)
+        if isinstance(kind, OrWord):
+            if value == kind.word:
+                return kind.word
+            try:
+                return self.typed(value, path, kind.base)
+            except ScenarioError:
+                if not (isinstance(value, str) and value.strip().isidentifier()):
+                    raise
+                close = difflib.get_close_matches(value.strip(), [kind.word], n=1, cutoff=0.6)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise self.error(
+                    path, f"expected {kind.base.what} or {kind.word!r} ({kind.word_doc}), got the string {value!r}{hint}"
+                ) from None
         if isinstance(kind, NumberTable):
             table = self.mapping(value, path, optional=None, what=kind.what)
             return tuple((str(name), self.number(item, path + (str(name),), what=kind.item_what)) for name, item in table.items())
@@ -423,6 +452,14 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
             except FormationError as error:
                 raise check.error(path + ("example-robot-data",), str(error)) from None
         locked = check.value(entry, path, ROBOT["locked_joints"]) or ()
+        joints = check.value(entry, path, ROBOT["joints"])
+        for joint, _ in locked:
+            if joints is not None and joint in joints:
+                raise check.error(
+                    path + ("locked_joints", joint),
+                    f"joint {joint!r} is also selected in joints[{joints.index(joint)}]: a joint is either "
+                    "controlled (joints) or locked (locked_joints), not both",
+                )
         posture = check.value(entry, path, ROBOT["posture"])
         base = check.fields(check.section(entry.get("base", {}), path + ("base",), BASE), path + ("base",), BASE)
         initial = check.fields(check.section(entry.get("initial", {}), path + ("initial",), INITIAL), path + ("initial",), INITIAL)
@@ -443,6 +480,7 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
                 locked,
                 posture,
                 sources[0],
+                joints,
             )
         )
     return robots
@@ -483,7 +521,7 @@ def _constraint(check: _Checker, value: Any, path: KeyPath) -> ConstraintSpec:
     section = CONSTRAINT.variants[kind]
     entry = check.section(entry, path, section)
     parameters = {k: v for k, v in check.fields(entry, path, section, skip=(CONSTRAINT.tag,)).items() if v is not None}
-    if kind == "frame_offset" and "offset" in parameters:
+    if kind == "frame_offset" and isinstance(parameters.get("offset"), tuple):
         offset, axes = parameters["offset"], parameters["axes"]
         if len(offset) not in (3, len(axes)):
             raise check.error(
