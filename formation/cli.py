@@ -368,6 +368,10 @@ def _main(argv: Sequence[str] | None) -> int:
                     f"{type(built.controller).__name__}, {built.settings.samples} samples",
                     file=stdout,
                 )
+                from .scenario.check import check_lines
+
+                for line in check_lines(built):
+                    print(line, file=stdout)
             return EXIT_OK
 
         show_progress = not args.quiet and (
