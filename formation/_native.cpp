@@ -68,7 +68,8 @@ using CMapM = Eigen::Map<const RowMat>;
 using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using IndexArray = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
 
-// Only the joints a fixed-base arm with nq = nv has: a variant of 8 types instead of
+// Only the joints a fixed-base arm with nq = nv has (continuous joints come as revolute ones, see the
+// top of this file): a variant of 8 types instead of
 // Pinocchio's 25 compiles several times faster and dispatches a little faster.
 template<typename _Scalar, int _Options>
 struct JointCollectionArmTpl {

@@ -133,9 +133,9 @@ def test_sync_with_one_continuous_side_wraps_that_row(tmp_path):
 
 def _manifold_jacobians(constraint, robot_i, q_i, robot_j, q_j, h=1e-6):
     """Central differences of the residual on the manifold: perturb the lifted angle, wrap the residual's change."""
-    wrap = lambda x: wrap_angles(x, JointSynchronization.wrapped_rows(robot_i, robot_j))  # noqa: E731
+    wrap = lambda x: wrap_angles(x, JointSynchronization.wrapped_rows(robot_i, robot_j))
     if not isinstance(constraint, JointSynchronization):
-        wrap = lambda x: x  # noqa: E731 (task-space rows are not angles)
+        wrap = lambda x: x  # task-space rows are not angles
     columns = []
     for robot, q, side in ((robot_i, q_i, 0), (robot_j, q_j, 1)):
         block = []
@@ -233,6 +233,23 @@ def test_the_compiled_model_of_a_continuous_arm(rng, tmp_path):
             np.testing.assert_allclose(compiled.mass_matrix(q), robot.mass_matrix(q), rtol=0, atol=1e-12)
             np.testing.assert_allclose(compiled.aba(q, v, a), robot.forward_dynamics(q, v, a), rtol=0,
                                        atol=1e-9 * (1 + np.abs(robot.forward_dynamics(q, v, a)).max()))
+
+
+@pytest.mark.parametrize("joint", ["j2s6s200_joint_1", "j2s6s200_joint_6"])
+def test_a_continuous_joint_can_be_locked_at_an_angle(joint, rng):
+    full = kinova("full")
+    value = 2.5  # rad: held at (cos 2.5, sin 2.5)
+    robot = Robot.from_urdf("r", KINOVA, locked_joints={joint: value})
+    assert robot.n == 5 and joint not in robot.joint_names
+    locked = full.model.joints[full.model.getJointId(joint)].idx_v
+    free = [k for k in range(6) if k != locked]
+    assert robot.continuous.tolist() == [CONTINUOUS[k] for k in free]
+    for _ in range(3):
+        q = rng.uniform(-10, 10, 6)
+        q[locked] = value
+        np.testing.assert_allclose(robot.mass_matrix(q[free]), full.mass_matrix(q)[np.ix_(free, free)], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(robot.frame_position(q[free], "j2s6s200_end_effector"),
+                                   full.frame_position(q, "j2s6s200_end_effector"), rtol=0, atol=1e-12)
 
 
 # -- what stays refused ------------------------------------------------------------------------------------
