@@ -453,3 +453,17 @@ def test_the_viewer_poses_a_kinova_at_its_angles(rng):
         poser.pose(qs, [0.0])
         world = poser.frame_world(1, frame)
         np.testing.assert_allclose(world, robot.frame_position(qs[1], frame), rtol=0, atol=1e-12)
+
+
+def test_the_live_stream_carries_one_angle_per_joint():
+    from types import SimpleNamespace
+
+    from formation.viz.scene import FormationScene
+    from formation.viz.stream import MeshcatStream, _split
+
+    scene = FormationScene.from_graph(kinova_team())
+    stream = MeshcatStream(SimpleNamespace(scene=scene, vis=None), process=False)
+    assert stream.sizes == [6, 6] and stream.row_size == 1 + 12 + 1  # nv per robot, not nq = 9
+    qs, norms = _split(np.arange(1.0, 15.0), stream.sizes, stream.edges)
+    np.testing.assert_array_equal(qs[1], np.arange(8.0, 14.0))
+    np.testing.assert_array_equal(norms, [14.0])
