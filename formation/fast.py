@@ -21,7 +21,7 @@ the law, so it is refused). Two backends run it (``backend=``;
 * ``"native"``: the whole sample loop compiled (:mod:`formation.compiled`,
   ``formation/_native.cpp``): Pinocchio's RNEA, ABA and frame kinematics
   called from C++ on each robot's rebuilt model. It takes **any team** of arms
-  whose joints are revolute or prismatic (different arms and joint counts,
+  whose joints are revolute, prismatic or continuous (different arms and joint counts,
   rotated bases, locked joints) with
   :class:`~formation.constraints.JointSynchronization` and
   :class:`~formation.constraints.FramePositionOffset` edges, and the tracking
