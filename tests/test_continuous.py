@@ -467,3 +467,17 @@ def test_the_live_stream_carries_one_angle_per_joint():
     qs, norms = _split(np.arange(1.0, 15.0), stream.sizes, stream.edges)
     np.testing.assert_array_equal(qs[1], np.arange(8.0, 14.0))
     np.testing.assert_array_equal(norms, [14.0])
+
+
+def test_a_task_space_reference_resolves_across_pi():
+    from formation.task_reference import CirclePath, TaskSpaceReference
+
+    robot = kinova()
+    q0 = np.array([np.pi, 2.5, 2.0, 0.3, 2.0, 0.3])
+    frame = "j2s6s200_end_effector"
+    path = CirclePath(robot.frame_position(q0, frame) - np.array([0.05, 0.0, 0.0]), 0.05, 0.5)
+    reference = TaskSpaceReference(robot, frame, path, q0, 2.0)
+    assert reference.q[:, 0].min() < np.pi < reference.q[:, 0].max()  # joint 0 (continuous) crosses π
+    # the frame stays on the circle (it starts on it; measured: 3.5e-7 m at most)
+    error = max(np.linalg.norm(reference.frame_position(t) - path.sample(t)[0]) for t in np.linspace(0.5, 2.0, 31))
+    assert error < 1e-5
