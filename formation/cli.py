@@ -254,7 +254,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--check",
         action="store_true",
-        help="only validate the scenario and build its robots and controller; run nothing",
+        help="only validate the scenario and build its robots and controller; print the gains "
+        "(derived or given), the computed offsets and the stability pre-check; run nothing",
+    )
+    parser.add_argument(
+        "--refuse-unstable",
+        action="store_true",
+        help="exit with 2 before simulating when the stability pre-check flags a gain beyond its "
+        "sampled-data bound at the initial state (default: a warning, and the run goes ahead)",
     )
     parser.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     parser.add_argument(
@@ -372,6 +379,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
                 for line in check_lines(built):
                     print(line, file=stdout)
+            _refuse_unstable(built, args)
             return EXIT_OK
 
         show_progress = not args.quiet and (
@@ -413,6 +421,14 @@ def _main(argv: Sequence[str] | None) -> int:
             if bar is not None:
                 bar.start(built.settings.samples, built.settings.duration)
 
+        def on_built(built) -> None:
+            # before the output directory, the viewer and the simulation: say what the pre-check found
+            for violation in built.gains.violations if built.gains is not None else ():
+                print(f"{PROG}: warning: stability pre-check: {violation.message}", file=stderr, flush=True)
+            if built.gains is not None and built.gains.precheck != "done":
+                print(f"{PROG}: warning: {built.gains.precheck}", file=stderr, flush=True)
+            _refuse_unstable(built, args)
+
         try:
             outcome = run_scenario(
                 scenario,
@@ -425,6 +441,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 replay=True,
                 on_note=note,
                 engine=args.engine,
+                on_built=on_built,
             )
         finally:
             if bar is not None:
@@ -441,6 +458,33 @@ def _main(argv: Sequence[str] | None) -> int:
     finally:
         if live is not None:
             live.close()
+
+
+def _refuse_unstable(built, args) -> None:
+    """``--refuse-unstable``: a FormationError (exit 2, nothing run or written) when the pre-check flagged margins."""
+    violations = built.gains.violations if built.gains is not None else []
+    if args.refuse_unstable and violations:
+        from .scenario.resolve_gains import UnstableGainsError
+
+        raise UnstableGainsError(
+            f"the stability pre-check flagged {len(violations)} gain{'s' if len(violations) != 1 else ''} beyond "
+            "their sampled-data bounds at the initial state (see the warnings above, or --check); "
+            "--refuse-unstable: nothing was run"
+        )
+
+
+def _precheck_pointer(summary: dict) -> str:
+    """What a divergence message adds about the pre-check: the margins it flagged, or that it found none."""
+    check = summary.get("stability_check") or {}
+    flagged = len(check.get("violations") or [])
+    if not check.get("checked", False):
+        return " (the stability pre-check could not run: see summary.json stability_check)"
+    if flagged:
+        return (
+            f" (the stability pre-check flagged {flagged} margin{'s' if flagged != 1 else ''} before the run: "
+            "see above / summary.json stability_check)"
+        )
+    return " (the stability pre-check found no margin violated at the initial state: look at the motion away from it)"
 
 
 def _list_scenarios(stdout: TextIO) -> int:
@@ -478,7 +522,10 @@ def _report(outcome, args, stdout: TextIO, fail) -> int:
     if not args.quiet:
         print(format_summary(summary, outcome.out_dir), file=stdout, flush=True)
     if outcome.status == "diverged":
-        return fail(f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}", EXIT_DIVERGED)
+        return fail(
+            f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}{_precheck_pointer(summary)}",
+            EXIT_DIVERGED,
+        )
     if outcome.status == "interrupted":
         print(
             f"{PROG}: interrupted at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}",

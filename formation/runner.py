@@ -133,6 +133,7 @@ def run_scenario(
     replay: bool = False,
     on_note=None,
     engine: str = "auto",
+    on_built=None,
 ) -> RunOutcome:
     """Run one scenario and write its output directory.
 
@@ -145,6 +146,10 @@ def run_scenario(
         observers: passed to :func:`formation.simulation.simulate` (e.g. a progress bar).
         runs_dir: where default output directories go.
         on_start: called as ``on_start(built, out_dir)`` just before simulating.
+        on_built: called as ``on_built(built)`` once the scenario is built, before
+            the output directory is made or a viewer started (``formation-run``
+            prints the stability pre-check here; an exception raised by it
+            stops the run with nothing written).
         viewer: a :class:`formation.viz.live.LiveView`, started once the
             scenario is built: the scene is loaded into it and its stream
             observes the run (the caller then calls ``viewer.finish()``; see
@@ -175,6 +180,8 @@ def run_scenario(
     if duration is not None:
         scenario = scenario.with_duration(duration)
     built = build(scenario)
+    if on_built is not None:
+        on_built(built)
     target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
     notes: list[str] = []
 
@@ -300,7 +307,12 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
     the final ``outputs.final_window`` seconds of what was simulated
     (``final_window_max``) and at the last sample (``final``).
     ``converged``: the run completed and every ``final_window_max`` is below
-    ``outputs.convergence_tolerance``.
+    ``outputs.convergence_tolerance``. ``gains``: every gain the run used, per
+    robot (per joint for the damping) and per edge, with ``derived`` (left to
+    ``auto``) or given and the rule it came from (``docs/gains.md``);
+    ``stability_check``: the sampled-data margins violated at the initial
+    state (``violations``, one ``message`` each); ``initial_offsets``: the
+    offsets ``offset: initial`` computed, by edge.
     """
     scenario = built.scenario
     outputs = scenario.outputs
@@ -366,6 +378,10 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
         "leader_error": leader,
         "formation_errors": edges,
         "lyapunov": lyapunov,
+        # every gain used, given or derived (auto), and the sampled-data pre-check at the initial state
+        "gains": built.gains.table if built.gains is not None else None,
+        "stability_check": built.gains.stability_record() if built.gains is not None else None,
+        "initial_offsets": dict(built.initial_offsets),
     }
 
 

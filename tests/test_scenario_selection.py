@@ -246,7 +246,7 @@ def test_check_prints_the_selection_and_the_computed_offsets(tmp_path, capsys):
     assert main([str(path), "--check"]) == 0
     out = capsys.readouterr().out
     assert "offset: initial" in out
-    lines = {line.split()[1]: line for line in out.splitlines() if line.strip().startswith("edge ")}
+    lines = {line.split()[1]: line for line in out.splitlines() if line.strip().startswith("edge ") and "offset" in line}
     assert "offset = [-0.2, -0.2] rad" in lines["b-a"]
     d = b.initial_offsets["c-b"]["offset"]
     assert f"offset = [{d[0]:.9g}, {d[1]:.9g}, {d[2]:.9g}] m" in lines["c-b"] and "axes xz" in lines["c-b"]

@@ -165,7 +165,7 @@ INVALID = [
     ("key-of-another-controller", _edit(("controller", "leader_stiffness"), 20), "controller.leader_stiffness", "only used by controller.type 'regulation'"),
     ("gain-beta-under-regulation", lambda d: d.update(controller={"type": "regulation", "damping": 4, "leader_stiffness": 20}), "robots[1].gains.beta", "unknown key 'beta'"),
     # wrong types
-    ("gain-not-a-number", _edit(("edges", 0, "gain"), "strong"), "edges[0].gain", "unknown name 'strong'"),
+    ("gain-not-a-number", _edit(("edges", 0, "gain"), "strong"), "edges[0].gain", "or 'auto' (derived from the robots' models"),
     ("negative-gain", _edit(("edges", 0, "gain"), -20), "edges[0].gain", "> 0"),
     ("saturate-not-bool", _edit(("simulation", "saturate_torques"), "maybe"), "simulation.saturate_torques", "expected true or false"),
     ("robots-not-a-list", _edit(("robots",), {"name": "1"}), "robots", "expected a list of robots"),
@@ -182,8 +182,9 @@ INVALID = [
     # missing required keys
     ("missing-duration", _edit(("simulation", "duration"), delete=True), "simulation.duration", "required key missing"),
     ("missing-leader", _edit(("leader",), delete=True), "leader", "required key missing"),
-    ("missing-edge-gain", _edit(("edges", 0, "gain"), delete=True), "edges[0].gain", "required key missing"),
-    ("missing-tracking-lam", _edit(("controller", "lam"), delete=True), "controller.lam", "required key missing"),
+    ("gain-auto-misspelt", _edit(("edges", 0, "gain"), "atuo"), "edges[0].gain", "did you mean 'auto'"),
+    ("lam-auto-misspelt", _edit(("controller", "lam"), "automatic"), "controller.lam", "did you mean 'auto'"),
+    ("damping-joint-auto-misspelt", _edit(("robots", 1, "gains"), {"damping": [4, "aut"]}), "robots[1].gains.damping[1]", "did you mean 'auto'"),
     ("missing-frame", _edit(("edges", 0, "constraint"), {"kind": "frame_offset", "frame_i": "tool"}), "edges[0].constraint.frame_j", "required key missing"),
     ("missing-robot-source", _edit(("robots", 1, "urdf"), delete=True), "robots[1]", "exactly one of 'urdf'"),
 ]

@@ -19,8 +19,9 @@ from ..robot import Robot, placement
 from ..simulation import SimulationSettings
 from ..task_reference import CirclePath, TaskSpaceReference
 from .errors import ScenarioError
-from .format import INITIAL_WORD
+from .format import AUTO_WORD, INITIAL_WORD
 from .initial_offsets import initial_offset
+from .resolve_gains import resolve_gains
 from .selection import selection_locks
 from .spec import (
     CircleReferenceSpec,
@@ -46,8 +47,10 @@ class BuiltScenario:
     settings: SimulationSettings
     #: Every locked joint of each robot with its value (rad or m): ``locked_joints`` and the joints ``joints:`` leaves out.
     locked_joints: dict = field(default_factory=dict)
-    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :func:`.selection.initial_offset`).
+    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :func:`.initial_offsets.initial_offset`).
     initial_offsets: dict = field(default_factory=dict)
+    #: Every gain used, given or derived, and the stability pre-check (:class:`.resolve_gains.ResolvedGains`).
+    gains: Any = None
 
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"``."""
@@ -143,6 +146,9 @@ def build(scenario: Scenario) -> BuiltScenario:
                 f"{where}.offset", lambda p={**parameters, **computed}, spec=spec: kinds[spec.constraint.kind](**p)
             )
         m = constraint.dimension(robot_i, robot_j)
+        if spec.gain == AUTO_WORD:  # derived below, once the graph is known; a placeholder until then
+            edges.append(Edge(spec.i, spec.j, constraint, 1.0))
+            continue
         guarded(f"edges[{k}].gain", lambda spec=spec, m=m: gain_matrix(spec.gain, m, f"edge {spec.i}-{spec.j} gain K_ij (size {m})"))
         edges.append(Edge(spec.i, spec.j, constraint, spec.gain))
 
@@ -200,22 +206,20 @@ def build(scenario: Scenario) -> BuiltScenario:
                 )
         reference = guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
 
-    # controller gains, per robot, checked here so that errors name the right key
+    # controller gains, per robot, checked here so that errors name the right key; auto ones derived
     ctrl = scenario.controller
-    damping = {}
-    for k, spec in enumerate(scenario.robots):
-        value, path = (ctrl.damping, "controller.damping") if spec.damping is None else (spec.damping, f"robots[{k}].gains.damping")
-        damping[spec.name] = guarded(path, lambda value=value, spec=spec: gain_matrix(value, by_name[spec.name].n, f"damping B of robot {spec.name!r}"))
+    gains = resolve_gains(scenario, graph, initial, guarded)
+    if any(spec.gain == AUTO_WORD for spec in scenario.edges):
+        edges = [Edge(e.i, e.j, e.constraint, gains.edge_gains[e.name]) for e in graph.edges]
+        graph = FormationGraph(robots, edges, scenario.leader)
+    damping = gains.damping
     if ctrl.type == "regulation":
-        guarded("controller.leader_stiffness", lambda: gain_matrix(ctrl.leader_stiffness, n_leader, "leader stiffness A_L"))
         controller = guarded(
             "controller",
-            lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=ctrl.leader_stiffness),
+            lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=gains.leader_stiffness),
         )
     else:
-        guarded("controller.lam", lambda: gain_matrix(ctrl.lam, n_leader, "lambda_L"))
-        beta = {s.name: ctrl.beta if s.beta is None else s.beta for s in scenario.robots}
-        epsilon = {s.name: ctrl.epsilon if s.epsilon is None else s.epsilon for s in scenario.robots}
+        beta, epsilon = gains.beta, gains.epsilon
         law = DelayedFormationTracking if ctrl.propagation == "delayed" else FormationTracking
         postures = {}
         for k, spec in enumerate(scenario.robots):
@@ -230,7 +234,7 @@ def build(scenario: Scenario) -> BuiltScenario:
                 graph,
                 reference,
                 damping=damping,
-                lam=ctrl.lam,
+                lam=gains.lam,
                 beta=beta,
                 epsilon=epsilon,
                 pinv_damping=ctrl.pinv_damping or 0.0,
@@ -240,4 +244,4 @@ def build(scenario: Scenario) -> BuiltScenario:
         )
 
     settings = scenario.simulation
-    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings, locks, offsets)
+    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings, locks, offsets, gains)

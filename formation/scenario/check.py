@@ -1,9 +1,11 @@
 """What ``formation-run --check`` prints about a built scenario beyond "valid".
 
 Why: what the toolkit computed rather than read (the joints a selection
-locks, the offsets of ``offset: initial``) is invisible in the file; ``--check``
-shows it before anything runs, so that a user can see the formation that will
-be kept, or copy the numbers into the file. Lines only: the caller prints them.
+locks, the offsets of ``offset: initial``, the gains left to ``auto``) is
+invisible in the file; ``--check`` shows it before anything runs, with every
+gain marked derived or given and the stability pre-check's verdict, so that a
+user can see the formation and the gains the run will use, or copy the
+numbers into the file. Lines only: the caller prints them.
 """
 
 from __future__ import annotations
@@ -51,6 +53,62 @@ def offset_lines(built: BuiltScenario) -> list[str]:
     return lines
 
 
+def _value(value) -> str:
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        return "[" + ", ".join(_numbers(row) for row in value) + "]"
+    return _numbers(value) if isinstance(value, list) else f"{float(value):.6g}"
+
+
+def _mark(derived: bool) -> str:
+    return "derived" if derived else "given"
+
+
+def gain_lines(built: BuiltScenario) -> list[str]:
+    """The gains the run will use, per robot (per joint) and per edge, each marked ``derived`` or ``given``."""
+    gains = built.gains
+    if gains is None:
+        return []
+    table = gains.table
+    rates = ""
+    if table.get("inner_rate") is not None:
+        rates = f"; the rule's rates: ω_B = {table['inner_rate']:.4g} 1/s, ω_o = {table['outer_rate']:.4g} 1/s"
+    lines = [f"gains (derived: from each robot's model at its initial state and Δt = {table['control_period']:g} s, docs/gains.md{rates}):"]
+    if "lam" in table:
+        lines.append(f"  controller  λ = {_value(table['lam']['value'])} 1/s ({_mark(table['lam']['derived'])})")
+    if "leader_stiffness" in table:
+        item = table["leader_stiffness"]
+        lines.append(f"  controller  A_L = {_value(item['value'])} N·m/rad ({_mark(item['derived'])})")
+    width = max((len(j) for r in table["robots"].values() for j in r["joints"]), default=0)
+    for name, robot in table["robots"].items():
+        scalars = [f"{key[0].replace('b', 'β').replace('e', 'ε')} = {robot[key]['value']:.6g} ({_mark(robot[key]['derived'])})" for key in ("beta", "epsilon") if key in robot]
+        lines.append(f"  robot {name}" + (":  " + ", ".join(scalars) if scalars else ""))
+        damping = robot["damping"]
+        value, flags = damping["value"], damping["derived"]
+        if isinstance(value, list) and value and isinstance(value[0], list):
+            lines.append(f"    B = {_value(value)} N·m·s/rad (given, a matrix)")
+            continue
+        per_joint = value if isinstance(value, list) else [value] * len(robot["joints"])
+        for joint, b, derived in zip(robot["joints"], per_joint, flags):
+            lines.append(f"    joint {joint:<{width}}  B = {b:.6g} N·m·s/rad ({_mark(derived)})")
+    for name, edge in table["edges"].items():
+        lines.append(f"  edge {name}  K = {_value(edge['value'])} {edge['unit']} ({_mark(edge['derived'])})")
+    return lines
+
+
+def stability_lines(built: BuiltScenario) -> list[str]:
+    """The pre-check's verdict: how many margins are violated at the initial state, one line each."""
+    gains = built.gains
+    if gains is None:
+        return []
+    if gains.precheck != "done":
+        return [f"stability pre-check: {gains.precheck}"]
+    if not gains.violations:
+        return ["stability pre-check: every sampled-data margin holds at the initial state"]
+    return [f"stability pre-check: {len(gains.violations)} margins violated at the initial state:"] + [
+        f"  {violation.message}" for violation in gains.violations
+    ]
+
+
 def check_lines(built: BuiltScenario) -> list[str]:
     """Every line ``--check`` prints after its "valid" line."""
-    return selection_lines(built) + offset_lines(built)
+    return selection_lines(built) + offset_lines(built) + gain_lines(built) + stability_lines(built)

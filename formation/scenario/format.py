@@ -111,6 +111,7 @@ class Gain:
     """A positive scalar (``k I``), a list of positive values (diagonal) or a square matrix (list of rows)."""
 
     what: str
+    auto_entries: bool = False  #: entries of the list form may be ``auto`` (that joint's value derived, the others given)
 
 
 @dataclass(frozen=True)
@@ -302,7 +303,13 @@ def yaml_literal(value: Any) -> str:
 
 # -- the format ----------------------------------------------------------------------------
 
-_GAIN_FORMS = "a positive number, per-joint list or matrix"
+#: ``damping: auto`` (or the key left out): the gain is derived from the models (formation/auto_gains.py, docs/gains.md).
+AUTO_WORD = "auto"
+_AUTO_DOC = "derived from the robots' models at their initial state and the control period"
+
+
+def _auto(base: "ValueType") -> OrWord:
+    return OrWord(base, AUTO_WORD, _AUTO_DOC)
 
 BASE = Section(
     "robots[k].base",
@@ -328,11 +335,17 @@ GAINS = Section(
     "robots[k].gains",
     "per-robot gains",
     (
-        Key("damping", Gain("damping B_i (N·m·s/rad)"), "*gain*: this robot's `B_i`, overrides `controller.damping`", "N·m·s/rad", default_doc="the controller's"),
-        Key("beta", Number("beta_i", positive=True), "this robot's `β_i`", default_doc="the controller's", only_for=("tracking",)),
+        Key(
+            "damping",
+            _auto(Gain("damping B_i (N·m·s/rad)", auto_entries=True)),
+            "*gain*: this robot's `B_i`, overrides `controller.damping`; per joint, `auto` entries derived: `[17, auto, 8.5]`",
+            "N·m·s/rad",
+            default_doc="the controller's",
+        ),
+        Key("beta", _auto(Number("beta_i", positive=True)), "this robot's `β_i`", default_doc="the controller's", only_for=("tracking",)),
         Key(
             "epsilon",
-            Number("epsilon_i (1/s)", positive=True),
+            _auto(Number("epsilon_i (1/s)", positive=True)),
             "this robot's `ε_i`; not on the leader, which has no parent",
             "1/s",
             default_doc="the controller's",
@@ -474,11 +487,10 @@ EDGE = Section(
         Key("constraint", Mapping(CONSTRAINT, shorthand=True), "a mapping with `kind` and its parameters, or just the kind as a string", default="joint_sync"),
         Key(
             "gain",
-            Gain("the edge gain K_ij"),
+            _auto(Gain("the edge gain K_ij")),
             "*gain* `K_ij`, one value per residual row",
             "N·m/rad (joint_sync), N/m (frame_offset)",
-            required=True,
-            missing="the edge gain K_ij (N·m/rad or N/m): a positive number, per-row list or matrix",
+            default=AUTO_WORD,
         ),
     ),
 )
@@ -492,11 +504,10 @@ _CONTROLLER_TYPE = _tag(
 )
 _DAMPING = Key(
     "damping",
-    Gain("damping B_i (N·m·s/rad)"),
+    _auto(Gain("damping B_i (N·m·s/rad)", auto_entries=True)),
     "*gain* `B_i` of every robot (see `robots[k].gains`)",
     "N·m·s/rad",
-    required=True,
-    missing=f"B_i (N·m·s/rad): {_GAIN_FORMS}",
+    default=AUTO_WORD,
 )
 
 CONTROLLER = Variants(
@@ -512,11 +523,10 @@ CONTROLLER = Variants(
                 _DAMPING,
                 Key(
                     "leader_stiffness",
-                    Gain("leader stiffness A_L (N·m/rad)"),
+                    _auto(Gain("leader stiffness A_L (N·m/rad)")),
                     "*gain* `A_L` pulling the leader to its goal",
                     "N·m/rad",
-                    required=True,
-                    missing=f"A_L (N·m/rad): {_GAIN_FORMS}",
+                    default=AUTO_WORD,
                 ),
             ),
         ),
@@ -533,9 +543,9 @@ CONTROLLER = Variants(
                     default="delayed",
                 ),
                 _DAMPING,
-                Key("lam", Gain("lambda_L (1/s)"), "*gain* `λ_L` of eq. 28 (scalar or per joint of the leader)", "1/s", required=True, missing="lambda_L (1/s): a positive number or per-joint list"),
-                Key("beta", Number("beta_i", positive=True), "positive scalar `β_i` of eqs. 29, 33", "rad/s per unit of `J_iᵀΔf_i`", required=True, missing="beta_i: a positive number"),
-                Key("epsilon", Number("epsilon_i (1/s)", positive=True), "positive scalar `ε_i` of eq. 32/46", "1/s", required=True, missing="epsilon_i (1/s): a positive number"),
+                Key("lam", _auto(Gain("lambda_L (1/s)")), "*gain* `λ_L` of eq. 28 (scalar or per joint of the leader)", "1/s", default=AUTO_WORD),
+                Key("beta", _auto(Number("beta_i", positive=True)), "positive scalar `β_i` of eqs. 29, 33", "rad/s per unit of `J_iᵀΔf_i`", default=AUTO_WORD),
+                Key("epsilon", _auto(Number("epsilon_i (1/s)", positive=True)), "positive scalar `ε_i` of eq. 32/46", "1/s", default=AUTO_WORD),
                 Key(
                     "pinv_damping",
                     Number("pinv_damping mu", nonnegative=True),

@@ -24,6 +24,7 @@ import json
 from typing import Any
 
 from .format import (
+    AUTO_WORD,
     AXES_VALUES,
     CONTROLLER,
     GAINS,
@@ -117,10 +118,13 @@ def _value(kind: ValueType) -> dict[str, Any]:
     if isinstance(kind, ScalarOrVector):
         return {"anyOf": [_number_ref(kind.positive, kind.nonnegative), _vector(kind)]}
     if isinstance(kind, Gain):
+        entry = {"$ref": "#/$defs/positive"}
+        if kind.auto_entries:
+            entry = {"anyOf": [entry, {"const": AUTO_WORD, "description": "this joint's value derived"}]}
         return {
             "anyOf": [
                 {"$ref": "#/$defs/positive"},
-                {"type": "array", "items": {"$ref": "#/$defs/positive"}, "minItems": 1},
+                {"type": "array", "items": entry, "minItems": 1},
                 {
                     "type": "array",
                     "items": {"type": "array", "items": {"$ref": "#/$defs/number"}, "minItems": 1},

@@ -23,6 +23,7 @@ from .errors import GainValue, KeyPath, ScenarioError, format_path
 from .expressions import evaluate_expression
 from .source import _compose, _Source, read_document
 from .format import (
+    AUTO_WORD,
     BASE,
     CONSTRAINT,
     CONTROLLER,
@@ -183,7 +184,7 @@ class _Checker:
         if isinstance(kind, ScalarOrVector):
             return self.scalar_or_vector(value, path, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
         if isinstance(kind, Gain):
-            return self.gain(value, path, kind.what)
+            return self.gain(value, path, kind.what, auto_entries=kind.auto_entries)
         if isinstance(kind, Rows):
             rows = self.sequence(value, path, what=kind.what)
             return tuple(self.vector(row, path + (k,), what=kind.row_what) for k, row in enumerate(rows))
@@ -310,8 +311,11 @@ class _Checker:
             return self.vector(value, path, positive=positive, nonnegative=nonnegative, what=what)
         return self.number(value, path, positive=positive, nonnegative=nonnegative, what=what)
 
-    def gain(self, value: Any, path: KeyPath, what: str) -> GainValue:
-        """A positive scalar, a list of positive values (diagonal), or a square matrix (list of rows)."""
+    def gain(self, value: Any, path: KeyPath, what: str, *, auto_entries: bool = False) -> GainValue:
+        """A positive scalar, a list of positive values (diagonal), or a square matrix (list of rows).
+
+        ``auto_entries``: an entry of the list form may be ``auto`` (kept as the string: derived when built).
+        """
         expected = f"{what} (a positive number, a list of positive numbers or a square matrix)"
         if isinstance(value, list) and value and all(isinstance(row, list) for row in value):
             size = len(value)
@@ -321,6 +325,23 @@ class _Checker:
                     raise self.error(path + (k,), f"expected a square matrix ({what}): row {k} has {len(row)} entries, expected {size}")
                 rows.append(tuple(self.number(x, path + (k, m)) for m, x in enumerate(row)))
             return tuple(rows)
+        if isinstance(value, list) and auto_entries:  # per joint: a positive number or auto (that joint derived)
+            items = self.sequence(value, path, what=expected, min_length=1)
+            entry = f"a positive number or {AUTO_WORD!r} (this joint's {what} derived)"
+            out = []
+            for k, item in enumerate(items):
+                if item == AUTO_WORD:
+                    out.append(AUTO_WORD)
+                    continue
+                try:
+                    out.append(self.number(item, path + (k,), positive=True, what=entry))
+                except ScenarioError:
+                    if isinstance(item, str) and item.strip().isidentifier():
+                        close = difflib.get_close_matches(item.strip(), [AUTO_WORD], n=1, cutoff=0.6)
+                        hint = f"; did you mean {close[0]!r}?" if close else ""
+                        raise self.error(path + (k,), f"expected {entry}, got the string {item!r}{hint}") from None
+                    raise
+            return tuple(out)
         if isinstance(value, list):
             return self.vector(value, path, positive=True, what=expected)
         return self.number(value, path, positive=True, what=expected)
