@@ -467,8 +467,8 @@ def _refuse_unstable(built, args) -> None:
         from .scenario.resolve_gains import UnstableGainsError
 
         raise UnstableGainsError(
-            f"the stability pre-check flagged {len(violations)} gain{'s' if len(violations) != 1 else ''} beyond "
-            "their sampled-data bounds at the initial state (see the warnings above, or --check); "
+            f"the stability pre-check flagged {len(violations)} gain{'s' if len(violations) != 1 else ''} outside "
+            "the sampled-data bounds at the initial state (see the warnings above, or --check); "
             "--refuse-unstable: nothing was run"
         )
 

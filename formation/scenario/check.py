@@ -104,7 +104,8 @@ def stability_lines(built: BuiltScenario) -> list[str]:
         return [f"stability pre-check: {gains.precheck}"]
     if not gains.violations:
         return ["stability pre-check: every sampled-data margin holds at the initial state"]
-    return [f"stability pre-check: {len(gains.violations)} margins violated at the initial state:"] + [
+    count = len(gains.violations)
+    return [f"stability pre-check: {count} margin{'s' if count != 1 else ''} violated at the initial state:"] + [
         f"  {violation.message}" for violation in gains.violations
     ]
 
