@@ -160,6 +160,9 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         first = next(r for r in doc["robots"] if str(r["name"]) == str(doc["leader"]))
         q0 = first.get("initial", {}).get("q")
         if q0 is not None:
+            from formation.scenario.expressions import evaluate_expression
+
+            q0 = [evaluate_expression(v) if isinstance(v, str) else v for v in q0]  # 'pi', 'pi/4', ...
             assert np.allclose(data[f"q/{doc['leader']}"][0], q0)
     result = SimulationResult.load(run.out / "result.npz")
     assert result.status == "completed" and result.leader == str(doc["leader"])

@@ -120,7 +120,13 @@ def test_explicit_numbers_win_per_robot_and_per_joint(tmp_path):
     assert not table["edges"]["1-2"]["derived"] and table["edges"]["2-3"]["derived"]
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.yaml")), ids=lambda p: p.stem)
+#: Shipped teams that write no gain at all (tests/test_shipped_teams.py checks them).
+AUTO_TEAMS = {"own_arms", "kinova_pair", "baxter_arms"}
+
+
+@pytest.mark.parametrize(
+    "path", sorted(p for p in (ROOT / "scenarios").glob("*.yaml") if p.stem not in AUTO_TEAMS), ids=lambda p: p.stem
+)
 def test_shipped_scenarios_write_every_gain_and_pass_the_precheck(path):
     b = build(load_scenario(path))
     assert b.gains.table["derived"] == []  # nothing derived: they build the controllers they always built

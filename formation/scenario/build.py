@@ -238,7 +238,7 @@ def build(scenario: Scenario) -> BuiltScenario:
                 beta=beta,
                 epsilon=epsilon,
                 pinv_damping=ctrl.pinv_damping or 0.0,
-                posture_gain=ctrl.posture_gain,
+                posture_gain=gains.posture_gain,
                 postures=postures,
             ),
         )

@@ -75,6 +75,9 @@ def gain_lines(built: BuiltScenario) -> list[str]:
     lines = [f"gains (derived: from each robot's model at its initial state and Δt = {table['control_period']:g} s, docs/gains.md{rates}):"]
     if "lam" in table:
         lines.append(f"  controller  λ = {_value(table['lam']['value'])} 1/s ({_mark(table['lam']['derived'])})")
+    if "posture_gain" in table and (table["posture_gain"]["value"] or table["posture_gain"]["derived"]):
+        item = table["posture_gain"]
+        lines.append(f"  controller  posture k_n = {_value(item['value'])} 1/s ({_mark(item['derived'])})")
     if "leader_stiffness" in table:
         item = table["leader_stiffness"]
         lines.append(f"  controller  A_L = {_value(item['value'])} N·m/rad ({_mark(item['derived'])})")

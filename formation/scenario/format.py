@@ -557,10 +557,11 @@ CONTROLLER = Variants(
                 ),
                 Key(
                     "posture_gain",
-                    Number("posture_gain k_n (1/s)", nonnegative=True),
+                    _auto(Number("posture_gain k_n (1/s)", nonnegative=True)),
                     "`k_n ≥ 0` of a damped posture task in the null space of `J_il` for followers with more joints "
                     "than constraint rows: `q̇_ir += (I − J_il⁺J_il)(−k_n (q_i − posture))`. An addition to the "
-                    "paper: without it redundant followers drift in their null space. 0 turns it off",
+                    "paper: without it redundant followers drift in their null space. 0 turns it off (the "
+                    "default: the paper has no such task); `auto`: half the outer rate of docs/gains.md",
                     "1/s",
                     default=0.0,
                 ),

@@ -46,6 +46,7 @@ class ResolvedGains:
             leader's as written when given).
         leader_stiffness: ``A_L`` (regulation), N·m/rad; ``None`` for tracking.
         edge_gains: ``K_e`` by edge name ``"i-j"`` (as written, or derived).
+        posture_gain: ``k_n`` (tracking), 1/s: as written, or the rule's for ``auto``.
         table: the JSON-able record for ``summary.json`` and ``--check``: per robot
             and per edge each gain's ``value``, ``derived`` (per joint for damping)
             and ``rule`` (why that value).
@@ -59,6 +60,7 @@ class ResolvedGains:
     epsilon: dict[str, float]
     leader_stiffness: Any
     edge_gains: dict[str, Any]
+    posture_gain: float = 0.0
     table: dict = field(default_factory=dict)
     violations: list[MarginViolation] = field(default_factory=list)
     precheck: str = "done"
@@ -227,7 +229,18 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
         else:
             edge_gains[edge_name] = written
 
-    resolved = ResolvedGains(damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, precheck=precheck)
+    posture_gain = 0.0
+    if tracking:
+        if _is_auto(ctrl.posture_gain):
+            derived_paths.append("controller.posture_gain")
+            if rule is None:
+                raise scenario.error("controller.posture_gain", "cannot derive posture_gain: auto; write it in the file")
+            posture_gain = float(rule.posture_gain)
+        else:
+            posture_gain = float(ctrl.posture_gain or 0.0)
+    resolved = ResolvedGains(
+        damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, posture_gain=posture_gain, precheck=precheck
+    )
     resolved.table = _table(scenario, graph, resolved, rule, damping_flags, given_value, derived_paths)
 
     # the pre-check, on exactly these values
@@ -282,6 +295,7 @@ def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_
     }
     if tracking:
         table["lam"] = entry(resolved.lam, _is_auto(scenario.controller.lam), "lam")
+        table["posture_gain"] = entry(resolved.posture_gain, _is_auto(scenario.controller.posture_gain), "posture_gain")
     else:
         table["leader_stiffness"] = entry(resolved.leader_stiffness, _is_auto(scenario.controller.leader_stiffness), "leader_stiffness")
     units = {"rad": "N·m/rad", "m": "N/m"}
