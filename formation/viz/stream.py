@@ -457,7 +457,7 @@ class MeshcatStream:
             discarded=child.discarded,
             sent=child.sent,
             send_time=child.send_time,
-            error=ours.error or child.error,
+            error=child.error or ours.error,  # the sender's own account is the cause; a broken pipe follows from it
         )
 
     def _kill(self) -> None:
@@ -544,9 +544,14 @@ def main() -> int:
                 return
             pacer.put(row)
 
-    threading.Thread(target=read, daemon=True).start()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     stats = pacer.run()
     window.close()
+    # Read on until the parent closes the pipe (or sends its close row), even after an error:
+    # the parent never meets a broken pipe, and no thread is left blocked in stdin's buffer when
+    # the interpreter finalises (CPython aborts with "_enter_buffered_busy" in that case).
+    reader.join()
     print(json.dumps(asdict(stats)), flush=True)
     return 0
 
