@@ -363,7 +363,7 @@ ROBOT = Section(
         Key(
             "urdf",
             Text("a URDF file path"),
-            "URDF file, **relative to the scenario file** (or absolute); fixed base, only revolute and prismatic joints",
+            "URDF file, **relative to the scenario file** (or absolute); fixed base; revolute, prismatic and continuous joints (a continuous joint is one angle in rad); spherical and floating joints are refused",
         ),
         Key(
             "example-robot-data",
