@@ -292,6 +292,8 @@ def derive_gains(
     tracking = controller != "regulation"
     states = _states(graph, initial_states)
     inertia = {name: robot.mass_matrix(states[name].q) for name, robot in graph.robots.items()}
+    for name, matrix in inertia.items():
+        _require_positive_definite(matrix, name)
     jac = _edge_jacobians(graph, states)
     w_b, w_o = rule.inner_rate(dt), rule.outer_rate(dt)
     reasons: dict[str, str] = {}
@@ -480,6 +482,20 @@ def derived_damping(inertia: np.ndarray, rate: float) -> np.ndarray:
     correlation = scale[:, None] * inverse * scale[None, :]
     rho = float(np.linalg.eigvalsh(correlation)[-1])
     return rate / rho / np.diag(inverse)
+
+
+def _require_positive_definite(inertia: np.ndarray, name: str) -> None:
+    """Every bound here divides by H; a link without mass (no ``<inertial>``) makes it singular."""
+    try:
+        np.linalg.cholesky(0.5 * (inertia + inertia.T))
+        finite = bool(np.all(np.isfinite(np.linalg.inv(inertia))))
+    except np.linalg.LinAlgError:
+        finite = False
+    if not finite:
+        raise GainError(
+            f"the joint-space inertia H of robot {name!r} is not positive definite at the initial state "
+            "(a moving link without mass or inertia in its URDF?): no sampled-data bound can be computed"
+        )
 
 
 # -- the pre-check ----------------------------------------------------------------------

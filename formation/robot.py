@@ -103,11 +103,6 @@ class JointCoordinates:
         return out
 
 
-def joint_configuration(model: pin.Model, q: np.ndarray) -> np.ndarray:
-    """Pinocchio's configuration (nq,) of joint coordinates ``q`` (nv,) of ``model`` (see :class:`JointCoordinates`)."""
-    return JointCoordinates(model).configuration(q)
-
-
 def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)) -> pin.SE3:
     """Rigid placement from a translation (m) and roll-pitch-yaw angles (rad), URDF convention."""
     rotation = pin.rpy.rpyToMatrix(*np.asarray(rpy, dtype=float))

@@ -209,3 +209,41 @@ def test_compiled_equals_reference_with_derived_gains(tmp_path):
     reference = simulate(b.controller, b.settings, b.initial)
     assert reference.completed
     assert_same(reference, simulate_fast(b.controller, b.settings, b.initial), tol=1e-9)
+
+
+def _massless_link_scenario(tmp_path, controller: dict) -> Path:
+    """Two planar arms whose forearm has no mass or inertia: H is singular at every state."""
+    import re
+
+    text = (ROOT / "robots" / "planar_2dof.urdf").read_text()
+    start = text.index('<link name="link2"')
+    end = text.index("</link>", start)
+    link = re.sub(r'<mass value="[^"]*"\s*/>', '<mass value="0"/>', text[start:end])
+    link = re.sub(r'i(xx|yy|zz)="[^"]*"', lambda m: f'i{m.group(1)}="0"', link)
+    (tmp_path / "massless.urdf").write_text(text[:start] + link + text[end:])
+    doc = {
+        "name": "massless",
+        "robots": [{"name": "1", "urdf": "massless.urdf"}, {"name": "2", "urdf": "massless.urdf", "base": {"xyz": [0, 0.5, 0]}}],
+        "leader": "1",
+        "edges": [{"i": "1", "j": "2", "constraint": "joint_sync", **({"gain": 20} if controller.get("damping") else {})}],
+        "controller": controller,
+        "reference": {"kind": "sinusoid", "offset": 0, "amplitude": 0.3, "frequency": 0.5},
+        "simulation": {"duration": 0.01, "control_period": 1e-3},
+    }
+    path = tmp_path / "massless.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_a_singular_inertia_is_a_clear_message_not_a_traceback(tmp_path, capsys):
+    # Every gain given: the file is valid, the pre-check says it could not run (and why).
+    given = _massless_link_scenario(tmp_path, {"type": "tracking", "damping": 4, "lam": 20, "beta": 5, "epsilon": 10})
+    assert main([str(given), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "the stability pre-check could not run: the joint-space inertia H of robot '1' is not positive definite" in out
+    # Gains left to auto: exit 2 at the key path, saying what cannot be derived and why.
+    auto = _massless_link_scenario(tmp_path, {"type": "tracking"})
+    assert main([str(auto), "--check"]) == 2
+    err = capsys.readouterr().err
+    assert "controller.damping: cannot derive the gains left to auto" in err and "not positive definite" in err
+    assert "Traceback" not in err

@@ -104,7 +104,7 @@ def stability_lines(built: BuiltScenario) -> list[str]:
     if gains is None:
         return []
     if gains.precheck != "done":
-        return [f"stability pre-check: {gains.precheck}"]
+        return [gains.precheck]  # "the stability pre-check could not run: ..."
     if not gains.violations:
         return ["stability pre-check: every sampled-data margin holds at the initial state"]
     count = len(gains.violations)

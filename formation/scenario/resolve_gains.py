@@ -65,10 +65,6 @@ class ResolvedGains:
     violations: list[MarginViolation] = field(default_factory=list)
     precheck: str = "done"
 
-    @property
-    def derived_any(self) -> bool:
-        return bool(self.table.get("derived"))
-
     def stability_record(self) -> dict:
         """``summary.json``'s ``stability_check``: every violation with its numbers and its one-line message."""
         return {
@@ -199,7 +195,7 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
             epsilon={r: v for r, v in epsilon_written.items() if r != leader} if tracking else None,
             edge_gains=edge_input,
         )
-    except GainError as error:
+    except (GainError, np.linalg.LinAlgError) as error:  # LinAlgError: a degenerate model, as a backstop
         if derived_paths:
             raise scenario.error(
                 derived_paths[0].split(" (")[0],
@@ -254,7 +250,7 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
             checked = replace(checked, leader_stiffness=gain_matrix(ctrl.leader_stiffness, robots[leader].n, "leader stiffness A_L"))
         try:
             resolved.violations = stability_margins(graph, checked, dt, states)
-        except GainError as error:
+        except (GainError, np.linalg.LinAlgError) as error:
             resolved.precheck = f"the stability pre-check could not run: {error}"
     return resolved
 
