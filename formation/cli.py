@@ -24,7 +24,8 @@ code  meaning
 2     bad input: invalid scenario, bad option, output directory not empty
       (one message on stderr, nothing simulated)
 3     with ``--strict`` only: the run completed but did not converge
-130   interrupted (SIGINT / Ctrl-C); the partial results are written
+130   interrupted (SIGINT / Ctrl-C); the partial results are written (nothing, and no
+      output directory, when it came while the run waited for its page)
 141   the reader of stdout went away (``formation-run ... | head``); files are kept
 ====  ==========================================================================
 """
@@ -407,7 +408,12 @@ def _main(argv: Sequence[str] | None) -> int:
                 # Hold the run (not a race against the page load): it starts when the page connects.
                 shown = "until a page connects" if math.isinf(wait_for_browser) else f"up to {wait_for_browser:g} s"
                 note(f"viewer: waiting {shown} for the page (--wait-for-browser 0: start at once)")
-                if live.wait_for_browser(wait_for_browser):
+                try:
+                    connected = live.wait_for_browser(wait_for_browser)
+                except KeyboardInterrupt:
+                    _remove_if_empty(out_dir)  # nothing was computed: leave no empty folder behind
+                    raise _InterruptedBeforeRun from None
+                if connected:
                     print("viewer: page connected; streaming at real time", file=stdout, flush=True)
                 else:
                     note("viewer: no page connected; running anyway")
@@ -452,6 +458,9 @@ def _main(argv: Sequence[str] | None) -> int:
         return code
     except FormationError as error:
         return fail(str(error))
+    except _InterruptedBeforeRun:
+        print(f"{PROG}: interrupted while waiting for the page; nothing was simulated or written", file=stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=stderr)
         return EXIT_INTERRUPTED
@@ -485,6 +494,17 @@ def _precheck_pointer(summary: dict) -> str:
             "see above / summary.json stability_check)"
         )
     return " (the stability pre-check found no margin violated at the initial state: look at the motion away from it)"
+
+
+class _InterruptedBeforeRun(Exception):
+    """Ctrl-C while the run waited for its page: nothing had been simulated."""
+
+
+def _remove_if_empty(path) -> None:
+    try:
+        path.rmdir()  # only an empty directory goes
+    except OSError:
+        pass
 
 
 def _list_scenarios(stdout: TextIO) -> int:

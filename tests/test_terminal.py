@@ -99,14 +99,19 @@ class Terminal:
 
 def test_on_a_terminal_the_run_waits_for_its_page_and_stays_up_until_ctrl_c(chromium, artifacts, tmp_path):  # noqa: F811 (chromium)
     out = tmp_path / "out"
-    # The README's first command, on a shorter run; no flag asks for any of what is checked here.
-    term = Terminal([sys.executable, "-m", "formation.cli", str(PAPER), "--duration", "3", "--out", str(out)], tmp_path)
+    # The README's first command, on a shorter run. Only the wait's bound is set (`inf`): the default
+    # 10 s could run out before a loaded machine's Chromium connects, and the run would then (rightly)
+    # start without it. The default bound is tested on its own below.
+    term = Terminal(
+        [sys.executable, "-m", "formation.cli", str(PAPER), "--duration", "3", "--out", str(out), "--wait-for-browser", "inf"],
+        tmp_path,
+    )
     context = launch(chromium, tmp_path / "profile")
     try:
         url = term.wait_for("viewer: http").split(" ", 1)[1]
         assert url.startswith("http://127.0.0.1:")
         term.wait_for("no graphical browser here")  # no DISPLAY: it says so instead of opening a text browser
-        term.wait_for("waiting up to 10 s for the page")
+        term.wait_for("waiting until a page connects")
         assert "-> " not in term.output, "the run must not start before the page is there"
         page = context.new_page()
         page.add_init_script(RECORD_JS)
@@ -133,6 +138,38 @@ def test_on_a_terminal_the_run_waits_for_its_page_and_stays_up_until_ctrl_c(chro
     finally:
         term.close()
         context.close()
+
+
+def test_on_a_terminal_with_no_page_the_run_waits_its_default_bound_then_runs(tmp_path):
+    term = Terminal(
+        [sys.executable, "-m", "formation.cli", str(PAPER), "--duration", "0.5", "--out", str(tmp_path / "out"), "--no-keep-open"],
+        tmp_path,
+    )
+    try:
+        term.wait_for("waiting up to 10 s for the page")
+        term.wait_for("viewer: no page connected; running anyway", timeout=300)
+        assert term.proc.wait(300) == 0, term.output
+        term.drain()
+        assert "status     completed" in term.output and "replays the finished run" not in term.output, term.output
+    finally:
+        term.close()
+
+
+def test_ctrl_c_while_waiting_for_the_page_exits_130_leaving_nothing(tmp_path):
+    out = tmp_path / "out"
+    term = Terminal([sys.executable, "-m", "formation.cli", str(PAPER), "--out", str(out), "--wait-for-browser", "inf"], tmp_path)
+    try:
+        url = term.wait_for("viewer: http").split(" ", 1)[1]
+        term.wait_for("waiting until a page connects")
+        term.ctrl_c()
+        assert term.proc.wait(60) == 130, term.output
+        term.drain()
+        assert "interrupted while waiting for the page; nothing was simulated or written" in term.output, term.output
+        assert "Traceback" not in term.output
+        assert not out.exists()  # no empty output folder left behind
+        assert not port_is_listening(url_port(url))  # the server went with the run
+    finally:
+        term.close()
 
 
 def test_on_a_pipe_the_run_never_waits(tmp_path):
