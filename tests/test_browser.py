@@ -36,12 +36,12 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import psutil
 import pytest
 
+from output import CollectedOutput
 from sockets import listening_sockets, port_is_listening
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -109,20 +109,18 @@ class Process:
         self.proc = subprocess.Popen(
             [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
         )
-        self.stdout: list[str] = []
+        self.output = CollectedOutput()
         self.stderr = ""
-        self._changed = threading.Condition()
-        self._closed = False
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         for line in self.proc.stdout:
-            with self._changed:
-                self.stdout.append(line)
-                self._changed.notify_all()
-        with self._changed:
-            self._closed = True
-            self._changed.notify_all()
+            self.output.add(line)
+        self.output.close()
+
+    @property
+    def stdout(self) -> list[str]:
+        return self.output.lines
 
     def wait_line(self, prefix: str, timeout: float = 60.0) -> str:
         """The first stdout line (printed so far or to come) that starts with ``prefix``.
@@ -130,17 +128,10 @@ class Process:
         It returns as soon as the line is printed; ``timeout`` only bounds a line that never comes
         (the process ended without it, or hangs).
         """
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while True:
-                for line in self.stdout:
-                    if line.startswith(prefix):
-                        return line.strip()
-                left = deadline - time.monotonic()
-                if self._closed or left <= 0:
-                    break
-                self._changed.wait(left)
-        raise AssertionError(f"no line starting with {prefix!r}; stdout so far: {''.join(self.stdout)!r}; stderr: {self.finish_stderr()}")
+        line = self.output.first_line(lambda text: text.startswith(prefix), timeout)
+        if line is None:
+            raise AssertionError(f"no line starting with {prefix!r}; stdout so far: {self.output.text!r}; stderr: {self.finish_stderr()}")
+        return line
 
     def finish_stderr(self) -> str:
         if self.proc.poll() is not None and not self.stderr:

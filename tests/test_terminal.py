@@ -18,11 +18,11 @@ import subprocess
 import sys
 import termios
 import threading
-import time
 from pathlib import Path
 
 import pytest
 
+from output import CollectedOutput
 from sockets import port_is_listening
 from test_browser import RECORD_JS, ROBOTS, chromium, launch, url_port, wait_for_robots  # noqa: F401 (fixture)
 
@@ -50,10 +50,12 @@ class Terminal:
             preexec_fn=lambda: fcntl.ioctl(0, termios.TIOCSCTTY, 0),
         )
         os.close(slave)
-        self.output = ""
-        self._changed = threading.Condition()
-        self._closed = False
+        self.collected = CollectedOutput()
         threading.Thread(target=self._read, daemon=True).start()
+
+    @property
+    def output(self) -> str:
+        return self.collected.text
 
     def _read(self) -> None:
         while True:
@@ -61,31 +63,21 @@ class Terminal:
                 data = os.read(self.master, 4096)
             except OSError:  # EIO: the last holder of the slave side is gone
                 data = b""
-            with self._changed:
-                if not data:
-                    self._closed = True
-                    self._changed.notify_all()
-                    return
-                self.output += data.decode("utf-8", "replace")
-                self._changed.notify_all()
+            if not data:
+                self.collected.close()
+                return
+            self.collected.add(data.decode("utf-8", "replace"))
 
     def wait_for(self, text: str, timeout: float = 120.0) -> str:
         """The first output line holding ``text``, as soon as it is printed."""
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while True:
-                for line in self.output.splitlines():
-                    if text in line:
-                        return line.strip()
-                left = deadline - time.monotonic()
-                if self._closed or left <= 0:
-                    raise AssertionError(f"no line with {text!r} in the terminal: {self.output!r}")
-                self._changed.wait(left)
+        line = self.collected.first_line(lambda candidate: text in candidate, timeout)
+        if line is None:
+            raise AssertionError(f"no line with {text!r} in the terminal: {self.output!r}")
+        return line
 
     def drain(self, timeout: float = 60.0) -> None:
         """Wait until everything the command printed has been read."""
-        with self._changed:
-            self._changed.wait_for(lambda: self._closed, timeout)
+        self.collected.wait_closed(timeout)
 
     def ctrl_c(self) -> None:
         os.write(self.master, b"\x03")  # the terminal sends SIGINT to its foreground process group
