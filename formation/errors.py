@@ -83,3 +83,6 @@ class FastPathUnsupportedError(FormationError):
 
     Use :func:`formation.simulation.simulate` (the per-robot reference path) instead.
     """
+
+class ImperfectionError(FormationError):
+    """A network, sensing or model-error setting is out of range or names something unknown."""

@@ -22,6 +22,8 @@ name                                  shape            unit
 ``leader_error``                      (K, n_L)         rad (q_L − q_Ld)
 ``leader_velocity_error``             (K, n_L)         rad/s (q̇_L − q̇_Ld)
 ``lyapunov``                          (K,)             J (regulation only)
+``measured_q/<robot>``                (K, n_i)         rad (sensing only: what the controller saw)
+``measured_v/<robot>``                (K, n_i)         rad/s (sensing only)
 ====================================  ===============  ==========
 
 plus ``meta``, a JSON string with the robot, edge and leader names, the
@@ -62,7 +64,14 @@ class SimulationResult:
         stop_reason: why the run stopped early (empty when completed).
         settings: the simulation settings and controller, as plain values.
         continuous: per robot, True for its continuous joints, (n_i,) bool (all False if not given).
+        measured_q, measured_v: per robot, (K, n_i): what its sensors measured (rad, rad/s),
+            the state its controller used; ``None`` when the sensors are exact (then ``q``, ``v``).
     """
+
+    @property
+    def perturbed(self) -> dict:
+        """What was perturbed (network, sensing, model error), from ``settings``; empty in the ideal world."""
+        return dict(self.settings.get("imperfections") or {})
 
     time: np.ndarray
     q: dict[str, np.ndarray]
@@ -79,6 +88,8 @@ class SimulationResult:
     stop_reason: str = ""
     settings: dict = field(default_factory=dict)
     continuous: dict[str, np.ndarray] = field(default_factory=dict)
+    measured_q: dict[str, np.ndarray] | None = None
+    measured_v: dict[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         self.continuous = {
@@ -103,6 +114,8 @@ class SimulationResult:
         stop_reason: str,
         settings: dict,
         continuous: dict[str, np.ndarray] | None = None,
+        measured_q: dict[str, np.ndarray] | None = None,
+        measured_v: dict[str, np.ndarray] | None = None,
     ) -> SimulationResult:
         """What a simulator recorded, with the leader's errors ``q_L − q_Ld``, ``q̇_L − q̇_Ld`` derived here.
 
@@ -129,6 +142,8 @@ class SimulationResult:
             stop_reason=stop_reason,
             settings=settings,
             continuous=continuous,
+            measured_q=measured_q,
+            measured_v=measured_v,
         )
 
     @property
@@ -177,6 +192,9 @@ class SimulationResult:
                 out[f"{prefix}/{key}"] = array
         out["leader_reference"] = self.leader_reference
         out["leader_velocity_reference"] = self.leader_velocity_reference
+        for prefix, table in (("measured_q", self.measured_q), ("measured_v", self.measured_v)):
+            for key, array in (table or {}).items():
+                out[f"{prefix}/{key}"] = array
         out["leader_error"] = self.leader_error
         out["leader_velocity_error"] = self.leader_velocity_error
         if self.lyapunov is not None:
@@ -224,4 +242,6 @@ class SimulationResult:
                     name: np.isin(np.arange(data[f"q/{name}"].shape[-1]), indices)
                     for name, indices in meta.get("continuous", {}).items()
                 },
+                measured_q=table("measured_q", meta["robots"]) if f"measured_q/{meta['robots'][0]}" in data.files else None,
+                measured_v=table("measured_v", meta["robots"]) if f"measured_v/{meta['robots'][0]}" in data.files else None,
             )

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 from .control.base import FormationController, ReferenceMessage, RobotState, local_view
 from .errors import SimulationSettingsError, list_choices
 from .graph import FormationGraph
+from .imperfections import Delivery, Imperfections, friction_torque
 from .results import SimulationResult
 from .robot import Robot
 
@@ -122,6 +123,8 @@ def control_step(
     states: Mapping[str, RobotState],
     time: float,
     previous_messages: Mapping[str, ReferenceMessage] | None = None,
+    *,
+    delivery: Delivery | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, ReferenceMessage]]:
     """Every robot's torque at one sample, each from its own local view.
 
@@ -132,6 +135,10 @@ def control_step(
         previous_messages: the messages sent at the previous sample (delayed
             propagation); ``None`` at the first sample, where each child uses
             its parent's first message (the buffer's seed).
+        delivery: a network with per-edge delays and losses
+            (:class:`formation.imperfections.Delivery`, already at this sample):
+            it then decides which neighbour states and which parent message each
+            robot has, and ``previous_messages`` is not used.
 
     Returns:
         ``(torques, messages)``: per robot, the torque (n_i,) and, for tracking,
@@ -141,10 +148,12 @@ def control_step(
     reference = controller.reference.sample(time)
     torques: dict[str, np.ndarray] = {}
     messages: dict[str, ReferenceMessage] = {}
+    delivered = (lambda name: None) if delivery is None else delivery.neighbour_states
     if not controller.propagates_reference:
         for name in graph.robot_names:
             view = local_view(
-                graph, name, states, time, reference=reference if name == graph.leader else None
+                graph, name, states, time, reference=reference if name == graph.leader else None,
+                delivered=delivered(name),
             )
             torques[name] = controller.control(view).torque
         return torques, messages
@@ -154,7 +163,10 @@ def control_step(
         parent = graph.parent(name)
         incoming = None
         if parent is not None:
-            incoming = previous_messages[parent] if delayed else messages[parent]
+            if delivery is not None:
+                incoming = delivery.message(name, parent, graph.parent_incidence(name).edge)
+            else:
+                incoming = previous_messages[parent] if delayed else messages[parent]
         view = local_view(
             graph,
             name,
@@ -163,28 +175,41 @@ def control_step(
             parent=parent,
             message=incoming,
             reference=reference if parent is None else None,
+            delivered=delivered(name),
         )
         output = controller.control(view)
         torques[name] = output.torque
         messages[name] = output.message
+        if delivery is not None:
+            delivery.sent(name, output.message)
     return torques, messages
 
 
-def _integrate(robot: Robot, q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float, steps: int, method: str):
-    """Integrate one robot's plant over ``steps`` steps of ``h`` with the torque ``u`` held."""
+def _integrate(
+    robot: Robot, q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float, steps: int, method: str, friction=None
+):
+    """Integrate one robot's plant over ``steps`` steps of ``h`` with the torque ``u`` held.
+
+    ``friction``: ``(F_v, F_c)`` of the plant's joints (model error), or ``None``:
+    the plant then feels ``u − F_v q̇ − F_c sign(q̇)`` at every stage.
+    """
+    if friction is None:
+        dynamics = robot.forward_dynamics
+    else:
+        dynamics = lambda q, v, u: robot.forward_dynamics(q, v, u - friction_torque(*friction, v))  # noqa: E731
     for _ in range(steps):
         if method == "rk4":
-            a1 = robot.forward_dynamics(q, v, u)
+            a1 = dynamics(q, v, u)
             q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
-            a2 = robot.forward_dynamics(q2, v2, u)
+            a2 = dynamics(q2, v2, u)
             q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
-            a3 = robot.forward_dynamics(q3, v3, u)
+            a3 = dynamics(q3, v3, u)
             q4, v4 = q + h * v3, v + h * a3
-            a4 = robot.forward_dynamics(q4, v4, u)
+            a4 = dynamics(q4, v4, u)
             q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
             v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         else:  # semi-implicit (symplectic) Euler
-            v = v + h * robot.forward_dynamics(q, v, u)
+            v = v + h * dynamics(q, v, u)
             q = q + h * v
     return q, v
 
@@ -192,7 +217,7 @@ def _integrate(robot: Robot, q: np.ndarray, v: np.ndarray, u: np.ndarray, h: flo
 class _Recorder:
     """Preallocated arrays for every recorded sample; truncated when a run stops early."""
 
-    def __init__(self, graph: FormationGraph, controller: FormationController, capacity: int) -> None:
+    def __init__(self, graph: FormationGraph, controller: FormationController, capacity: int, measured: bool = False) -> None:
         self.graph = graph
         self.controller = controller
         self.count = 0
@@ -201,6 +226,9 @@ class _Recorder:
         self.q = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
         self.v = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
         self.u = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
+        # what the sensors measured (sensing on): the controllers' q and q̇
+        self.measured_q = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()} if measured else None
+        self.measured_v = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()} if measured else None
         self.residual = {
             edge.name: np.empty((capacity, edge.constraint.dimension(*graph.edge_robots(k))))
             for k, edge in enumerate(graph.edges)
@@ -210,13 +238,23 @@ class _Recorder:
         record_v = controller.lyapunov(_zero_states(graph), 0.0) is not None
         self.lyapunov = np.empty(capacity) if record_v else None
 
-    def record(self, t: float, states: Mapping[str, RobotState], torques: Mapping[str, np.ndarray]) -> None:
+    def record(
+        self,
+        t: float,
+        states: Mapping[str, RobotState],
+        torques: Mapping[str, np.ndarray],
+        measured: Mapping[str, RobotState] | None = None,
+    ) -> None:
+        """Sample ``t``: the true ``states`` (residuals, V from them too) and, with sensing, the ``measured`` ones."""
         k = self.count
         self.time[k] = t
         for name in self.graph.robot_names:
             self.q[name][k] = states[name].q
             self.v[name][k] = states[name].v
             self.u[name][k] = torques[name]
+            if self.measured_q is not None:
+                self.measured_q[name][k] = measured[name].q
+                self.measured_v[name][k] = measured[name].v
         for index, edge in enumerate(self.graph.edges):
             robot_i, robot_j = self.graph.edge_robots(index)
             self.residual[edge.name][k] = edge.constraint.residual(
@@ -233,6 +271,8 @@ class _Recorder:
         n = self.count
         cut = lambda table: {key: array[:n].copy() for key, array in table.items()}  # noqa: E731
         return SimulationResult.from_recording(
+            measured_q=None if self.measured_q is None else cut(self.measured_q),
+            measured_v=None if self.measured_v is None else cut(self.measured_v),
             time=self.time[:n].copy(),
             q=cut(self.q),
             v=cut(self.v),
@@ -300,6 +340,7 @@ def simulate(
     initial: Mapping[str, RobotState] | None = None,
     *,
     observers: Sequence[Observer] = (),
+    imperfections: Imperfections | None = None,
 ) -> SimulationResult:
     """Run the sampled-data closed loop and record it.
 
@@ -307,7 +348,10 @@ def simulate(
         controller: the formation controller (it holds the graph and the reference).
         settings: duration, sampling, integrator, saturation, divergence limit.
         initial: initial state per robot; ``None``: everyone at rest at q = 0.
-        observers: called after each control sample (e.g. a live view).
+        observers: called after each control sample (e.g. a live view), with the true states.
+        imperfections: network delays and losses, sensor noise, model error
+            (:mod:`formation.imperfections`); ``None`` or ideal settings: the
+            paper's perfect world, the very same computation.
 
     Returns:
         The result. A run that diverges (non-finite state or beyond
@@ -317,16 +361,37 @@ def simulate(
     graph = controller.graph
     states = check_initial_states(graph, initial) if initial is not None else _zero_states(graph)
     samples = settings.samples
-    recorder = _Recorder(graph, controller, samples // settings.record_every + 1)
+    world = imperfections.effective(controller) if imperfections is not None else None
+    sensing = world.sensing if world is not None else None
+    recorder = _Recorder(graph, controller, samples // settings.record_every + 1, measured=sensing is not None)
     limits = {name: robot.effort_limit for name, robot in graph.robots.items()}
     bounded = {name: ~robot.continuous for name, robot in graph.robots.items()}  # q entries under state_limit
     h, substeps = settings.step, settings.substeps
+    plants = {name: (robot, None) for name, robot in graph.robots.items()}
+    delivery = noise = None
+    if world is not None:
+        for name, error in world.model_errors.items():
+            friction = error.friction(graph.robots[name].n)
+            plants[name] = (error.plant(graph.robots[name]), friction if any(f.any() for f in friction) else None)
+        if world.network is not None:
+            delivery = Delivery(graph, world.network, world.network.draw(samples + 1))
+        if sensing is not None:
+            sizes = {name: robot.n for name, robot in graph.robots.items()}
+            noise = sensing.draw(graph.robot_names, sizes, samples + 1)
     status, reason = "completed", ""
     messages = None
     try:
         for k in range(samples + 1):
             t = k * settings.control_period
-            torques, messages = control_step(controller, states, t, messages)
+            measured = states
+            if sensing is not None:
+                measured = {
+                    name: RobotState(*sensing.measure(name, state.q, state.v, noise[name], k))
+                    for name, state in states.items()
+                }
+            if delivery is not None:
+                delivery.begin(k, measured)
+            torques, messages = control_step(controller, measured, t, messages, delivery=delivery)
             if settings.saturate_torques:
                 torques = {name: np.clip(u, -limits[name], limits[name]) for name, u in torques.items()}
             bad = _first_bad_torque(torques)
@@ -334,14 +399,16 @@ def simulate(
                 status, reason = "diverged", f"non-finite torque of robot {bad!r} at t = {t:.6g} s"
                 break
             if k % settings.record_every == 0:
-                recorder.record(t, states, torques)
+                recorder.record(t, states, torques, measured)
             for observer in observers:
                 observer(k, t, states, torques)
             if k == samples:
                 break
             states = {
-                name: RobotState(*_integrate(robot, states[name].q, states[name].v, torques[name], h, substeps, settings.integrator))
-                for name, robot in graph.robots.items()
+                name: RobotState(
+                    *_integrate(plant, states[name].q, states[name].v, torques[name], h, substeps, settings.integrator, friction)
+                )
+                for name, (plant, friction) in plants.items()
             }
             problem = _divergence(states, settings.state_limit, bounded)
             if problem:
@@ -350,18 +417,26 @@ def simulate(
                 break
     except KeyboardInterrupt:
         status, reason = "interrupted", "interrupted by the user (SIGINT)"
-    return recorder.result(status, reason, run_settings(settings, controller, "reference"))
+    return recorder.result(status, reason, run_settings(settings, controller, "reference", world=world))
 
 
-def run_settings(settings: SimulationSettings, controller: FormationController, engine: str, **extra) -> dict:
-    """``SimulationResult.settings``: the settings, the controller and the engine that ran them."""
-    return {
+def run_settings(
+    settings: SimulationSettings, controller: FormationController, engine: str, *, world: Imperfections | None = None, **extra
+) -> dict:
+    """``SimulationResult.settings``: the settings, the controller, the engine and what was perturbed.
+
+    ``imperfections`` is present only when something was (:meth:`Imperfections.describe`).
+    """
+    out = {
         **asdict(settings),
         "controller": type(controller).__name__,
         "message_delay": controller.message_delay,
         "engine": engine,
         **extra,
     }
+    if world is not None:
+        out["imperfections"] = world.describe(controller.graph, controller.message_delay)
+    return out
 
 
 def _first_bad_torque(torques: Mapping[str, np.ndarray]) -> str | None:

@@ -145,13 +145,19 @@ def local_view(
     parent: str | None = None,
     message: ReferenceMessage | None = None,
     reference: ReferenceSample | None = None,
+    delivered: Mapping[int, RobotState] | None = None,
 ) -> LocalView:
-    """Build robot ``name``'s view: its state and its neighbours' states only."""
+    """Build robot ``name``'s view: its state and its neighbours' states only.
+
+    ``delivered``: the neighbour state received on each of its edges, by edge index
+    (a network with delays or losses, :class:`formation.imperfections.Delivery`);
+    ``None``: the neighbours' states in ``states``.
+    """
     links = tuple(
         NeighbourLink(
             neighbour=inc.other,
             robot=graph.robots[inc.other],
-            state=states[inc.other],
+            state=states[inc.other] if delivered is None else delivered[inc.edge],
             constraint=graph.edges[inc.edge].constraint,
             gain=graph.edge_gain(inc.edge),
             side=inc.side,
