@@ -434,7 +434,18 @@ class Kernel {
       }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
-    prev_.setZero(2 * M_);
+    // The ideal world: the plants are the models, reference messages delayed by the law's own
+    // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
+    plants_ = robots_;
+    message_delay_.assign(E_, delayed_ ? 1 : 0);
+    state_delay_.assign(E_, 0);
+    message_ring_ = delayed_ ? 2 : 1;
+    state_ring_ = 1;
+    received_.resize(N_);
+    for (int i = 1; i < N_ && tracking_; ++i) received_[i].setZero(2 * n_[parent_[i - 1]]);
+    msg_hist_.setZero(message_ring_ * 2 * M_);
+    Y_.setZero(2 * M_);
+    uf_.setZero(largest);
     warned_.assign(N_, false);
     for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_, &vel_,
                    &acc_, &gravity_})
@@ -445,7 +456,8 @@ class Kernel {
   Kernel &operator=(const Kernel &) = delete;
 
   void start(Array X, Array U, Array R, Array ref_p, Array ref_v, Array ref_a, IndexArray rec_k, Array rec_X,
-             Array rec_U, Array rec_R, Array rec_V, int record_every) {
+             Array rec_U, Array rec_R, Array rec_V, int record_every, IndexArray message_lost, IndexArray state_lost,
+             Array noise_q, Array noise_v, Array rec_Y) {
     X_ = mutable_data_of(X, 2 * M_, "X (2 M)");
     U_ = mutable_data_of(U, M_, "U (M)");
     R_ = mutable_data_of(R, R_size_, "R (Σ m_e)");
@@ -467,10 +479,100 @@ class Kernel {
     count_ = 0;
     // a new run: no message from a previous sample, no robot warned yet
     msg_.setZero();
-    prev_.setZero();
     warned_.assign(N_, false);
     singular_.clear();
-    keep_ = py::make_tuple(X, U, R, ref_p, ref_v, ref_a, rec_k, rec_X, rec_U, rec_R, rec_V);
+    // the network's and the sensors' draws of this run (empty: none)
+    const py::ssize_t S = ref_rows_;
+    if (message_lost.size() != 0 && message_lost.size() != S * E_) throw std::invalid_argument("message_lost: (samples + 1, E) or empty");
+    if (state_lost.size() != 0 && state_lost.size() != S * E_ * 2) throw std::invalid_argument("state_lost: (samples + 1, E, 2) or empty");
+    message_lost_ = message_lost.size() ? message_lost.data() : nullptr;
+    state_lost_ = state_lost.size() ? state_lost.data() : nullptr;
+    if (sensing_) {
+      noise_q_ = data_of(noise_q, S * M_, "noise_q (samples + 1, M)");
+      noise_v_ = data_of(noise_v, S * M_, "noise_v (samples + 1, M)");
+      rec_Y_ = mutable_data_of(rec_Y, capacity_ * 2 * M_, "rec_Y (capacity, 2 M)");
+    } else {
+      noise_q_ = noise_v_ = nullptr;
+      rec_Y_ = nullptr;
+    }
+    msg_hist_.setZero();
+    for (Vec &r : received_) r.setZero();
+    for (Vec &d : delivered_) d.setZero();
+    state_hist_.setZero();
+    view_ = X_;
+    keep_ = py::make_tuple(X, U, R, ref_p, ref_v, ref_a, rec_k, rec_X, rec_U, rec_R, rec_V,
+                           py::make_tuple(message_lost, state_lost, noise_q, noise_v, rec_Y));
+  }
+
+  // The imperfect world (formation/imperfections/, set once before start): the plants'
+  // models (empty: the controllers' own), viscous and Coulomb friction per joint (M, or
+  // empty), the per-edge message and state delays (E each, samples), the encoders'
+  // resolution (M; sensing on) and whether neighbour states travel over the network.
+  void set_world(std::vector<std::shared_ptr<Dynamics>> plants, const Array &viscous, const Array &coulomb,
+                 const IndexArray &message_delay, const IndexArray &state_delay, const Array &q_resolution,
+                 bool sensing, bool networked) {
+    if (!plants.empty()) {
+      if (static_cast<int>(plants.size()) != N_) throw std::invalid_argument("plants: one per robot, or none");
+      plants_ = clone(plants);
+      for (int i = 0; i < N_; ++i)
+        if (plants_[i]->nv() != n_[i]) throw std::invalid_argument("plants: each with its robot's nv");
+    }
+    friction_ = viscous.size() != 0;
+    if (friction_) {
+      Fv_ = CMapV(data_of(viscous, M_, "viscous (M,)"), M_);
+      Fc_ = CMapV(data_of(coulomb, M_, "coulomb (M,)"), M_);
+    }
+    if (message_delay.size() != E_ || state_delay.size() != E_) throw std::invalid_argument("message_delay, state_delay: one per edge");
+    message_delay_.assign(message_delay.data(), message_delay.data() + E_);
+    state_delay_.assign(state_delay.data(), state_delay.data() + E_);
+    long dm = 0, ds = 0;
+    for (int e = 0; e < E_; ++e) {
+      if (message_delay_[e] < 0 || state_delay_[e] < 0) throw std::invalid_argument("delays: >= 0 samples");
+      dm = std::max(dm, static_cast<long>(message_delay_[e]));
+      ds = std::max(ds, static_cast<long>(state_delay_[e]));
+    }
+    message_ring_ = dm + 1;
+    state_ring_ = ds + 1;
+    msg_hist_.setZero(message_ring_ * 2 * M_);
+    sensing_ = sensing;
+    if (sensing_) q_resolution_ = CMapV(data_of(q_resolution, M_, "q_resolution (M,)"), M_);
+    networked_ = networked;
+    if (networked_) {
+      state_hist_.setZero(state_ring_ * 2 * M_);
+      delivered_.assign(2 * E_, Vec());
+      side_edges_.clear();
+      side_edges_.resize(2 * E_);
+      const int rows = R_size_;
+      side_df_.setZero(2 * rows);
+      side_dfdot_.setZero(2 * rows);
+      side_kdf_.setZero(2 * rows);
+      for (int e = 0; e < E_; ++e) {
+        const Edge &spec = edges_[e];
+        for (int side = 0; side < 2; ++side) {
+          delivered_[2 * e + side].setZero(2 * n_[side == 0 ? spec.j : spec.i]);
+          Edge &t = side_edges_[2 * e + side];
+          t.i = spec.i;
+          t.j = spec.j;
+          t.kind = spec.kind;
+          t.m = spec.m;
+          t.r = spec.r;
+          t.frame[0] = spec.frame[0];
+          t.frame[1] = spec.frame[1];
+          t.rows = spec.rows;
+          t.wrap = spec.wrap;
+          const int at = side * rows + spec.r;
+          new (&t.offset) CMapV(spec.offset.data(), spec.m);
+          new (&t.K) CMapM(spec.K.data(), spec.m, spec.m);
+          new (&t.df) MapV(side_df_.data() + at, spec.m);
+          new (&t.dfdot) MapV(side_dfdot_.data() + at, spec.m);
+          new (&t.kdf) MapV(side_kdf_.data() + at, spec.m);
+          for (int end = 0; end < 2; ++end) {
+            t.J[end] = spec.J[end];
+            t.Jdot[end] = spec.Jdot[end];
+          }
+        }
+      }
+    }
   }
 
   // Samples k_begin .. k_end-1: integrate into each sample (the first one only if
@@ -487,6 +589,8 @@ class Kernel {
         integrate();
         if (!state_ok()) return {BAD_STATE, k};
       }
+      measure(k);
+      if (networked_) deliver_states(k);
       if (tracking_) control_tracking(k); else control_regulation(k);
       if (!hold()) return {BAD_TORQUE, k};
       if (k % every_ == 0) record(k);
@@ -560,9 +664,99 @@ class Kernel {
     return copies;
   }
 
-  MapV q(int i) { return MapV(X_ + o_[i], n_[i]); }
-  MapV v(int i) { return MapV(X_ + M_ + o_[i], n_[i]); }
+  // What the laws see (the measured state, view_ = Y_, with sensing; else the true X_) ...
+  MapV q(int i) { return MapV(view_ + o_[i], n_[i]); }
+  MapV v(int i) { return MapV(view_ + M_ + o_[i], n_[i]); }
+  // ... and what the plant is (integration, the state limit, the records).
+  MapV xq(int i) { return MapV(X_ + o_[i], n_[i]); }
+  MapV xv(int i) { return MapV(X_ + M_ + o_[i], n_[i]); }
   MapV u(int i) { return MapV(U_ + o_[i], n_[i]); }
+
+  // Edge e as the robot at its end `side` sees it: the shared terms, or (neighbour states over
+  // the network) that end's own (side_terms).
+  const Edge &terms(int e, int side) const { return networked_ ? side_edges_[2 * e + side] : edges_[e]; }
+
+  // The sensors (formation/imperfections/sensing.py): Y = [Q(q + n_q); q̇ + n_v] at sample k, which
+  // the laws then see (view_); without sensing they see X itself.
+  void measure(long k) {
+    if (!sensing_) {
+      view_ = X_;
+      return;
+    }
+    const double *nq = noise_q_ + k * M_, *nv = noise_v_ + k * M_;
+    for (int c = 0; c < M_; ++c) {
+      double y = X_[c] + nq[c];
+      const double d = q_resolution_[c];
+      if (d > 0.0) y = std::nearbyint(y / d) * d;  // round half to even, as NumPy's round
+      Y_[c] = y;
+      Y_[M_ + c] = X_[M_ + c] + nv[c];
+    }
+    view_ = Y_.data();
+  }
+
+  // The state messages of sample k (network.py's Delivery): the robot at edge e's end `side`
+  // receives the other end's measured state of k − d_e (the first before that), or keeps the
+  // last one received when this one is lost.
+  void deliver_states(long k) {
+    state_hist_.segment((k % state_ring_) * 2 * M_, 2 * M_) = CMapV(view_, 2 * M_);
+    for (int e = 0; e < E_; ++e)
+      for (int side = 0; side < 2; ++side) {
+        if (k != 0 && state_lost_ != nullptr && state_lost_[(k * E_ + e) * 2 + side] != 0) continue;
+        const int other = side == 0 ? edges_[e].j : edges_[e].i, n = n_[other];
+        const long src = std::max(k - static_cast<long>(state_delay_[e]), 0L);
+        const double *from = state_hist_.data() + (src % state_ring_) * 2 * M_;
+        Vec &d = delivered_[2 * e + side];
+        d.head(n) = CMapV(from + o_[other], n);
+        d.tail(n) = CMapV(from + M_ + o_[other], n);
+      }
+  }
+
+  // Every edge from each end's side: its own measured state and the neighbour state it received.
+  void side_terms(bool rates) {
+    Eigen::Vector3d p, world[2];
+    for (int e = 0; e < E_; ++e) {
+      const Edge &spec = edges_[e];
+      for (int side = 0; side < 2; ++side) {
+        Edge &t = side_edges_[2 * e + side];
+        const Vec &d = delivered_[2 * e + side];
+        const int other = side == 0 ? spec.j : spec.i, no = n_[other];
+        const CMapV dq(d.data(), no), dv(d.data() + no, no);
+        const int own = side == 0 ? spec.i : spec.j;
+        const MapV oq = q(own), ov = v(own);
+        const Eigen::Ref<const Vec> qi = side == 0 ? Eigen::Ref<const Vec>(oq) : Eigen::Ref<const Vec>(dq);
+        const Eigen::Ref<const Vec> vi = side == 0 ? Eigen::Ref<const Vec>(ov) : Eigen::Ref<const Vec>(dv);
+        const Eigen::Ref<const Vec> qj = side == 0 ? Eigen::Ref<const Vec>(dq) : Eigen::Ref<const Vec>(oq);
+        const Eigen::Ref<const Vec> vj = side == 0 ? Eigen::Ref<const Vec>(dv) : Eigen::Ref<const Vec>(ov);
+        if (spec.kind == SYNC) {
+          t.df = qi - qj - spec.offset;
+          for (int row : spec.wrap) t.df(row) = wrap_angle(t.df(row));
+          if (rates) t.dfdot = vi - vj;
+        } else {
+          for (int end = 0; end < 2; ++end) {
+            const int robot = end == 0 ? spec.i : spec.j;
+            const int n = n_[robot];
+            robots_[robot]->kinematics(end == 0 ? qi : qj, end == 0 ? vi : vj);
+            auto Jp = frame_J_.leftCols(n), Jpdot = frame_Jdot_.leftCols(n);
+            robots_[robot]->frame(spec.frame[end], p, Jp, Jpdot);
+            world[end] = Rb_[robot] * p + tb_[robot];
+            const double sign = end == 0 ? 1.0 : -1.0;
+            for (int row = 0; row < spec.m; ++row) {
+              const int axis = spec.rows[row];
+              t.J[end].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jp);
+              t.Jdot[end].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jpdot);
+            }
+          }
+          for (int row = 0; row < spec.m; ++row)
+            t.df(row) = world[0](spec.rows[row]) - world[1](spec.rows[row]) - spec.offset(row);
+          if (rates) {
+            t.dfdot.noalias() = t.J[0] * vi;
+            t.dfdot.noalias() += t.J[1] * vj;
+          }
+        }
+        t.kdf.noalias() = spec.K * t.df;
+      }
+    }
+  }
 
   // Δf_e, ḟ_e, K_e Δf_e and (frame edges) the Jacobians of both ends and their rates.
   void edge_terms(bool rates) {
@@ -624,7 +818,7 @@ class Kernel {
       S1.setZero();
     }
     for (const auto &[e, side] : incidence_[i]) {
-      const Edge &edge = edges_[e];
+      const Edge &edge = terms(e, side);
       if (edge.kind == SYNC) {
         const double sign = side == 0 ? 1.0 : -1.0;
         S2 += sign * edge.kdf;
@@ -643,7 +837,7 @@ class Kernel {
 
   // Eq. 11: u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij (− A_L Δq_L at the leader).
   void control_regulation(long k) {
-    edge_terms(false);
+    if (networked_) side_terms(false); else edge_terms(false);
     for (int i = 0; i < N_; ++i) {
       robot_sums(i, false);
       const int n = n_[i];
@@ -659,7 +853,7 @@ class Kernel {
 
   // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
   void control_tracking(long k) {
-    edge_terms(true);
+    if (networked_) side_terms(true); else edge_terms(true);
     for (int i = 0; i < N_; ++i) robot_sums(i, true);
     const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
@@ -670,15 +864,13 @@ class Kernel {
     message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
     message_acceleration(msg_, 0) = CMapV(ref_a_ + k * nL, nL);
     message_acceleration(msg_, 0).noalias() -= lam_ * leader_rate_error_;
-    const bool from_previous = delayed_ && k > 0;
-    Vec &source = from_previous ? prev_ : msg_;
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
     for (int i = 0; i < N_; ++i) {
       const int n = n_[i];
       auto vel = vel_.head(n), acc = acc_.head(n);
       bool posture = false;
-      if (i > 0) propagate(i, k, source, posture);
+      if (i > 0) propagate(i, k, receive_message(i, k), posture);
       // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
       vel = message_velocity(msg_, i) - beta_[i] * direction(i);
       acc = message_acceleration(msg_, i) - beta_[i] * direction_rate(i);
@@ -697,18 +889,31 @@ class Kernel {
       u(i).noalias() = tau_.head(n) - B_[i] * s;
       u(i) -= feedback(i);
     }
-    prev_.swap(msg_);
+    if (message_ring_ > 1) msg_hist_.segment((k % message_ring_) * 2 * M_, 2 * M_) = msg_;
+  }
+
+  // The parent's message child i uses at sample k: sent d_e samples ago (the first one
+  // before that), or the last one received if this one is lost (network.py's Delivery).
+  const Vec &receive_message(int i, long k) {
+    const int e = static_cast<int>(parent_edge_[i - 1]), l = static_cast<int>(parent_[i - 1]);
+    const int nl = n_[l];
+    if (k == 0 || message_lost_ == nullptr || message_lost_[k * E_ + e] == 0) {
+      const long src = std::max(k - message_delay_[e], 0L);
+      const double *from = src == k ? msg_.data() : msg_hist_.data() + (src % message_ring_) * 2 * M_;
+      received_[i] = CMapV(from + 2 * o_[l], 2 * nl);
+    }
+    return received_[i];
   }
 
   // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
-  void propagate(int i, long k, Vec &source, bool &posture) {
+  void propagate(int i, long k, const Vec &incoming, bool &posture) {
     const int f = i - 1, l = static_cast<int>(parent_[f]);
-    const Edge &edge = edges_[parent_edge_[f]];
-    const int own = edge.i == i ? 0 : 1, other = 1 - own;
+    const int own = edges_[parent_edge_[f]].i == i ? 0 : 1, other = 1 - own;
+    const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
     const int n = n_[i], nl = n_[l];
     const double eps = epsilon_[i];
     auto out_v = message_velocity(msg_, i), out_a = message_acceleration(msg_, i);
-    const auto src_v = message_velocity(source, l), src_a = message_acceleration(source, l);
+    const auto src_v = incoming.head(nl), src_a = incoming.tail(nl);
     if (edge.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
       const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_);
       out_v = (src_v - sigma * eps * edge.df) * scale;
@@ -810,6 +1015,16 @@ class Kernel {
 
   void record(long k) {
     if (count_ >= capacity_) throw std::logic_error("recording arrays are full");
+    if (sensing_ || networked_) {  // the records are of the true state: its residuals, its V
+      view_ = X_;
+      edge_terms(false);
+      if (!tracking_) {
+        const int nL = n_[0];
+        leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+        for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
+      }
+    }
+    if (sensing_) MapV(rec_Y_ + count_ * 2 * M_, 2 * M_) = Y_;
     rec_k_[count_] = k;
     MapV(rec_X_ + count_ * 2 * M_, 2 * M_) = MapV(X_, 2 * M_);
     MapV(rec_U_ + count_ * M_, M_) = MapV(U_, M_);
@@ -832,31 +1047,38 @@ class Kernel {
   void integrate() {
     const double h = h_, half = 0.5 * h_, sixth = h_ / 6.0, third = h_ / 3.0;
     for (int i = 0; i < N_; ++i) {
-      Dynamics &robot = *robots_[i];
+      Dynamics &robot = *plants_[i];
       const int n = n_[i];
-      auto qi = q(i), vi = v(i);
-      const MapV ui = u(i);
+      auto qi = xq(i), vi = xv(i);
+      const MapV u_held = u(i);
+      // With friction (model error, the plant only): τ = u − F_v q̇ − F_c sign(q̇) at each stage's q̇.
+      auto ui = [&](const auto &velocity) -> const Eigen::Ref<const Vec> {
+        if (!friction_) return u_held;
+        auto t = uf_.head(n);
+        t = u_held - (Fv_.segment(o_[i], n).cwiseProduct(velocity) + Fc_.segment(o_[i], n).cwiseProduct(velocity.cwiseSign()));
+        return t;
+      };
       auto q0 = q0_.head(n), v0 = v0_.head(n), qs = qs_.head(n), v2 = v2_.head(n), v3 = v3_.head(n),
            v4 = v4_.head(n), a1 = a1_.head(n), a2 = a2_.head(n), a3 = a3_.head(n), a4 = a4_.head(n);
       for (int s = 0; s < substeps_; ++s) {
         if (!rk4_) {
-          vi += h * robot.aba(qi, vi, ui);
+          vi += h * robot.aba(qi, vi, ui(vi));
           qi += h * vi;
           continue;
         }
         // Stage velocities are the q-derivatives: k1 = (v0, a1), k2 = (v2, a2), k3 = (v3, a3), k4 = (v4, a4).
         q0 = qi;
         v0 = vi;
-        a1 = robot.aba(q0, v0, ui);
+        a1 = robot.aba(q0, v0, ui(v0));
         qs = q0 + half * v0;
         v2 = v0 + half * a1;
-        a2 = robot.aba(qs, v2, ui);
+        a2 = robot.aba(qs, v2, ui(v2));
         qs = q0 + half * v2;
         v3 = v0 + half * a2;
-        a3 = robot.aba(qs, v3, ui);
+        a3 = robot.aba(qs, v3, ui(v3));
         qs = q0 + h * v3;
         v4 = v0 + h * a3;
-        a4 = robot.aba(qs, v4, ui);
+        a4 = robot.aba(qs, v4, ui(v4));
         qi = q0 + sixth * v0 + third * v2 + third * v3 + sixth * v4;
         vi = v0 + sixth * a1 + third * a2 + third * a3 + sixth * a4;
       }
@@ -885,7 +1107,23 @@ class Kernel {
   Mat lam_, stiffness_;
   Vec beta_, epsilon_, posture_;
   Vec sums_;
-  Vec msg_, prev_;  // messages [q̇_ip, q̈_ip] of this and the previous sample, robot i's at 2 o_i
+  Vec msg_;  // messages [q̇_ip, q̈_ip] of this sample, robot i's at 2 o_i
+  // -- the imperfect world (set_world, start) --
+  std::vector<std::shared_ptr<Dynamics>> plants_;  // what is integrated (the models themselves without model error)
+  bool friction_ = false, sensing_ = false, networked_ = false;
+  Vec Fv_, Fc_, uf_;  // viscous and Coulomb friction (M), the plant's torque of one robot
+  std::vector<std::int64_t> message_delay_, state_delay_;  // per edge, samples
+  long message_ring_ = 1, state_ring_ = 1;  // samples kept: the largest delay + 1
+  Vec msg_hist_, state_hist_;  // the last messages sent and measured states, ring buffers of 2 M each
+  std::vector<Vec> received_;  // per follower: the parent message it has [q̇_lp; q̈_lp]
+  std::vector<Vec> delivered_;  // per (edge, side): the neighbour state received [q; q̇]
+  std::vector<Edge> side_edges_;  // per (edge, side): the edge as that end sees it
+  Vec side_df_, side_dfdot_, side_kdf_;
+  Vec q_resolution_, Y_;  // encoders' δ (M), the measured state [q; q̇] (2 M)
+  double *view_ = nullptr;  // the state the laws see: Y_ with sensing, else X_
+  const std::int64_t *message_lost_ = nullptr, *state_lost_ = nullptr;
+  const double *noise_q_ = nullptr, *noise_v_ = nullptr;
+  double *rec_Y_ = nullptr;
   Vec leader_error_, leader_rate_error_;
   std::vector<bool> warned_;
   std::vector<std::tuple<int, long, double>> singular_;
@@ -974,7 +1212,12 @@ PYBIND11_MODULE(_native, m) {
       .def("start", &Kernel::start, py::kw_only(), py::arg("X").noconvert(), py::arg("U").noconvert(),
            py::arg("R").noconvert(), py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),
            py::arg("rec_k").noconvert(), py::arg("rec_X").noconvert(), py::arg("rec_U").noconvert(),
-           py::arg("rec_R").noconvert(), py::arg("rec_V").noconvert(), py::arg("record_every"))
+           py::arg("rec_R").noconvert(), py::arg("rec_V").noconvert(), py::arg("record_every"),
+           py::arg("message_lost"), py::arg("state_lost"), py::arg("noise_q"), py::arg("noise_v"),
+           py::arg("rec_Y").noconvert())
+      .def("set_world", &Kernel::set_world, py::kw_only(), py::arg("plants"), py::arg("viscous"), py::arg("coulomb"),
+           py::arg("message_delay"), py::arg("state_delay"), py::arg("q_resolution"), py::arg("sensing"),
+           py::arg("networked"))
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
       .def("take_singularities", &Kernel::take_singularities)
       .def_property_readonly("count", &Kernel::count);

@@ -48,6 +48,7 @@ from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking, warn_singularity
 from .errors import FastPathUnsupportedError, list_choices
+from .imperfections import Imperfections
 from .results import SimulationResult
 from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
@@ -226,11 +227,16 @@ class CompiledFormation:
         settings: SimulationSettings,
         initial: Mapping[str, RobotState] | None = None,
         observers: Sequence[Observer] = (),
+        imperfections: Imperfections | None = None,
     ) -> SimulationResult:
-        """Simulate like :func:`formation.simulation.simulate` (observers as in :class:`~formation.fast.FastFormation`)."""
+        """Simulate like :func:`formation.simulation.simulate` (observers as in :class:`~formation.fast.FastFormation`).
+
+        ``imperfections`` as there: the same draws, the same plants, the same deliveries.
+        """
         graph, M = self.graph, self.M
         if initial is not None:
             initial = check_initial_states(graph, initial)
+        world = imperfections.effective(self.controller) if imperfections is not None else None
         samples = settings.samples
         times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
         ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
@@ -247,6 +253,7 @@ class CompiledFormation:
             "U": np.empty((capacity, M)),
             "R": np.empty((capacity, self.R_size)),
             "V": None if self.tracking else np.empty(capacity),
+            "Y": np.empty((capacity, 2 * M)) if world is not None and world.sensing is not None else None,
         }
         kernel = native.kernel(
             **self._kernel_arguments,
@@ -258,6 +265,7 @@ class CompiledFormation:
             effort_limit=self.effort_limit,
             state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
         )
+        draws = self._world(kernel, world, samples + 1)
         U, R = np.zeros(M), np.zeros(self.R_size)
         kernel.start(
             X=X, U=U, R=R,
@@ -267,9 +275,64 @@ class CompiledFormation:
             rec_k=records["k"], rec_X=records["X"], rec_U=records["U"], rec_R=records["R"],
             rec_V=records["V"] if records["V"] is not None else np.empty(0),
             record_every=settings.record_every,
+            rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
+            **draws,
         )
         status, reason = self._loop(kernel, settings, X, U, tuple(observers))
-        return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count)
+        return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count, world)
+
+    def _world(self, kernel, world: Imperfections | None, rows: int) -> dict:
+        """Give the kernel the plants, delays and sensors of ``world``; the draws of this run for ``start``."""
+        none = dict(message_lost=np.empty(0, dtype=np.int64), state_lost=np.empty(0, dtype=np.int64),
+                    noise_q=np.empty(0), noise_v=np.empty(0))
+        if world is None:
+            return none
+        graph, order = self.graph, self.order
+        plants, viscous, coulomb = [], np.zeros(self.M), np.zeros(self.M)
+        for i, name in enumerate(order):
+            error = world.model_errors.get(name)
+            if error is None:
+                plants.append(self._dynamics[i])
+                continue
+            robot = graph.robots[name]
+            plants.append(native.dynamics_from_model(error.plant(robot).model, name))
+            at = slice(int(self.offsets[i]), int(self.offsets[i] + self.sizes[i]))
+            viscous[at], coulomb[at] = error.friction(robot.n)
+        friction = bool(viscous.any() or coulomb.any())
+        network, sensing = world.network, world.sensing
+        E = len(graph.edges)
+        if network is not None:
+            message_delay, state_delay = network.message_delays, network.state_delays
+        else:
+            message_delay = np.full(E, self.controller.message_delay if self.tracking else 0, dtype=np.int64)
+            state_delay = np.zeros(E, dtype=np.int64)
+        resolution = np.zeros(self.M)
+        if sensing is not None:
+            for i, name in enumerate(order):
+                sensor = sensing.sensors.get(name)
+                if sensor is not None:
+                    resolution[int(self.offsets[i]):int(self.offsets[i] + self.sizes[i])] = sensor.q_resolution
+        kernel.set_world(
+            plants=plants if world.model_errors else [],
+            viscous=viscous if friction else np.empty(0),
+            coulomb=coulomb if friction else np.empty(0),
+            message_delay=np.asarray(message_delay, dtype=np.int64),
+            state_delay=np.asarray(state_delay, dtype=np.int64),
+            q_resolution=resolution,
+            sensing=sensing is not None,
+            networked=network is not None and network.networked_states,
+        )
+        draws = dict(none)
+        if network is not None:
+            lost = network.draw(rows)
+            draws["message_lost"] = np.ascontiguousarray(lost.message_lost, dtype=np.int64)
+            draws["state_lost"] = np.ascontiguousarray(lost.state_lost, dtype=np.int64)
+        if sensing is not None:
+            sizes = {name: robot.n for name, robot in graph.robots.items()}
+            noise = sensing.draw(graph.robot_names, sizes, rows)
+            draws["noise_q"] = np.ascontiguousarray(np.concatenate([noise[name].q for name in order], axis=1))
+            draws["noise_v"] = np.ascontiguousarray(np.concatenate([noise[name].v for name in order], axis=1))
+        return draws
 
     def _loop(self, kernel, settings, X, U, observers) -> tuple[str, str]:
         """The sample loop in C++: whole, or a stride of samples per call when observers must be told."""
@@ -336,7 +399,7 @@ class CompiledFormation:
                 return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
         return ""
 
-    def _result(self, settings, status, reason, times, ref_p, ref_v, records, count) -> SimulationResult:
+    def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None) -> SimulationResult:
         graph = self.graph
         ks = records["k"][:count]
         X, U, R = records["X"][:count], records["U"][:count], records["R"][:count]
@@ -344,6 +407,11 @@ class CompiledFormation:
         for name in graph.robot_names:
             qs, vs = self._slices(name)
             q[name], v[name], u[name] = X[:, qs].copy(), X[:, vs].copy(), U[:, qs].copy()
+        measured_q = measured_v = None
+        if records["Y"] is not None:
+            Y = records["Y"][:count]
+            measured_q = {name: Y[:, self._slices(name)[0]].copy() for name in graph.robot_names}
+            measured_v = {name: Y[:, self._slices(name)[1]].copy() for name in graph.robot_names}
         residual = {
             edge.name: R[:, self.edge_rows_at[e]:self.edge_rows_at[e] + self.edge_dim[e]].copy()
             for e, edge in enumerate(graph.edges)
@@ -361,5 +429,7 @@ class CompiledFormation:
             continuous={name: graph.robots[name].continuous for name in graph.robot_names},
             status=status,
             stop_reason=reason,
-            settings=run_settings(settings, self.controller, "fast", backend=self.backend),
+            settings=run_settings(settings, self.controller, "fast", world=world, backend=self.backend),
+            measured_q=measured_q,
+            measured_v=measured_v,
         )

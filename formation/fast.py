@@ -314,6 +314,7 @@ class FastFormation:
         settings: SimulationSettings,
         initial: Mapping[str, RobotState] | None = None,
         observers: Sequence[Observer] = (),
+        imperfections=None,
     ) -> SimulationResult:
         """Simulate like :func:`formation.simulation.simulate`.
 
@@ -322,7 +323,12 @@ class FastFormation:
         each call builds the per-robot state and torque mappings, a few µs per robot.
         """
         if self._compiled is not None:
-            return self._compiled.run(settings, initial, observers)
+            return self._compiled.run(settings, initial, observers, imperfections)
+        if imperfections is not None and imperfections.effective(self.controller) is not None:
+            raise FastPathUnsupportedError(
+                "network delays and losses, sensing and model error run on the compiled loop and the "
+                "per-robot path, not on the NumPy backend: use formation.simulation.simulate"
+            )
         graph, N, n, E = self.graph, self.N, self.n, self.E
         states = check_initial_states(graph, initial) if initial is not None else None
         samples = settings.samples
