@@ -1213,8 +1213,9 @@ PYBIND11_MODULE(_native, m) {
            py::arg("R").noconvert(), py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),
            py::arg("rec_k").noconvert(), py::arg("rec_X").noconvert(), py::arg("rec_U").noconvert(),
            py::arg("rec_R").noconvert(), py::arg("rec_V").noconvert(), py::arg("record_every"),
-           py::arg("message_lost"), py::arg("state_lost"), py::arg("noise_q"), py::arg("noise_v"),
-           py::arg("rec_Y").noconvert())
+           // the imperfect world's draws (formation/compiled.py); empty: none
+           py::arg("message_lost") = IndexArray(), py::arg("state_lost") = IndexArray(), py::arg("noise_q") = Array(),
+           py::arg("noise_v") = Array(), py::arg("rec_Y").noconvert() = Array())
       .def("set_world", &Kernel::set_world, py::kw_only(), py::arg("plants"), py::arg("viscous"), py::arg("coulomb"),
            py::arg("message_delay"), py::arg("state_delay"), py::arg("q_resolution"), py::arg("sensing"),
            py::arg("networked"))

@@ -220,13 +220,21 @@ def run_scenario(
             target,
             units=built.edge_units(),
             row_labels=built.edge_row_labels(),
-            dpi=scenario.outputs.dpi, title=scenario.name
+            dpi=scenario.outputs.dpi, title=_figure_title(scenario.name, result)
         )
         paths.update(figure_paths)
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return RunOutcome(scenario, result, summary, target, paths, wall_time, notes)
+
+
+def _figure_title(name: str, result: SimulationResult) -> str:
+    """The figures' title: the scenario's name, and what was perturbed (an imperfect world is marked)."""
+    from .imperfections import perturbation_label
+
+    label = perturbation_label(result.perturbed)
+    return f"{name} [perturbed: {label}]" if label else name
 
 
 def _scene(built: BuiltScenario, note):
@@ -288,15 +296,21 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> Simulat
 
     if engine not in ENGINES:
         raise FormationError(f"unknown engine {engine!r}; valid: {list_choices(ENGINES)}")
+    world = built.imperfections
     if engine != "reference":
         try:
             fast = FastFormation(built.controller)
+            if fast.backend == "numpy" and world is not None and world.effective(built.controller) is not None:
+                raise FastPathUnsupportedError(
+                    "the NumPy fast path does not simulate network, sensing or model error (the compiled "
+                    "loop and the per-robot path do)"
+                )
         except FastPathUnsupportedError:
             if engine == "fast":
                 raise
         else:
-            return fast.run(built.settings, built.initial, observers)
-    return simulate(built.controller, built.settings, built.initial, observers=observers)
+            return fast.run(built.settings, built.initial, observers, world)
+    return simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
 
 
 def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
@@ -379,6 +393,9 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
         "formation_errors": edges,
         "lyapunov": lyapunov,
         # every gain used, given or derived (auto), and the sampled-data pre-check at the initial state
+        # what was perturbed (network, sensing, model error; docs/imperfections.md): {} in the paper's ideal world
+        "perturbed": bool(result.perturbed),
+        "imperfections": result.perturbed,
         "gains": built.gains.table if built.gains is not None else None,
         "stability_check": built.gains.stability_record() if built.gains is not None else None,
         "initial_offsets": dict(built.initial_offsets),
@@ -434,6 +451,10 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
             f"{'edge ' + name:{label_width}}  {edge['unit']:4}  "
             f"{number(edge['final_window_max']):>16}  {number(edge['final']):>10}"
         )
+    if summary.get("imperfections"):
+        from .imperfections import perturbation_label
+
+        rows.insert(2, f"perturbed  {perturbation_label(summary['imperfections'])}")
     if summary.get("lyapunov"):
         v = summary["lyapunov"]
         increase = v["max_increase"]

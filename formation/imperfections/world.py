@@ -78,3 +78,25 @@ class Imperfections:
                 name: error.describe(graph.robots[name].n) for name, error in self.model_errors.items()
             }
         return out
+
+
+def perturbation_label(described: dict) -> str:
+    """A short line for titles and the printed summary: ``""`` when nothing is perturbed.
+
+    ``described`` is :meth:`Imperfections.describe`'s (``summary.json``'s ``imperfections``).
+    """
+    parts = []
+    network = described.get("network")
+    if network:
+        words = [f"message delay {network['message_delay']}", f"state delay {network['state_delay']}"]
+        words.append(f"loss {network['loss']:g}")
+        if network.get("edges"):
+            words.append(f"{len(network['edges'])} edge(s) differ")
+        parts.append("network: " + ", ".join(words))
+    sensing = described.get("sensing")
+    if sensing:
+        parts.append(f"sensing on {len(sensing['robots'])} robot(s)")
+    model = described.get("model_error")
+    if model:
+        parts.append("model error on " + ", ".join(model))
+    return "; ".join(parts)

@@ -19,6 +19,7 @@ from ..robot import Robot, placement
 from ..simulation import SimulationSettings
 from ..task_reference import CirclePath, TaskSpaceReference
 from .errors import ScenarioError
+from .build_imperfections import build_imperfections
 from .format import AUTO_WORD, INITIAL_WORD
 from .initial_offsets import initial_offset
 from .resolve_gains import resolve_gains
@@ -51,6 +52,8 @@ class BuiltScenario:
     initial_offsets: dict = field(default_factory=dict)
     #: Every gain used, given or derived, and the stability pre-check (:class:`.resolve_gains.ResolvedGains`).
     gains: Any = None
+    #: The network, sensing and model error of the run (:class:`formation.imperfections.Imperfections`); ``None``: ideal.
+    imperfections: Any = None
 
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"``."""
@@ -244,4 +247,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         )
 
     settings = scenario.simulation
-    return BuiltScenario(scenario, robots, graph, controller, reference, initial, settings, locks, offsets, gains)
+    imperfections = build_imperfections(scenario, graph, guarded)
+    return BuiltScenario(
+        scenario, robots, graph, controller, reference, initial, settings, locks, offsets, gains, imperfections
+    )

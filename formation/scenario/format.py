@@ -43,6 +43,7 @@ class Number:
     positive: bool = False
     nonnegative: bool = False
     nullable: bool = False  #: ``null`` is accepted (and means "none")
+    below: float | None = None  #: the value must be < this (a probability < 1)
 
 
 @dataclass(frozen=True)
@@ -355,6 +356,96 @@ GAINS = Section(
     documented=False,
 )
 
+# -- the imperfect world: network, sensing, model error (formation/imperfections/) ------------
+
+_MESSAGE_DELAY_DOC = (
+    "samples between a parent sending its reference message `(q̇_lp, q̈_lp)` and its child using it; "
+    "`propagation: delayed` is 1 (eq. 46) and then needs ≥ 1, `instant` is 0; tracking only"
+)
+_STATE_DELAY_DOC = "samples between a robot measuring its state and its neighbour using it in the edge's constraint terms"
+_LOSS_DOC = (
+    "probability that one message (reference or state) on a link is lost; the receiver keeps the last one it "
+    "received; drawn with `network.seed`"
+)
+
+
+def _link_keys(defaults: bool) -> tuple[Key, ...]:
+    """The keys of one link: the global ``network`` (with defaults) or an edge's override (the global's)."""
+    global_doc = None if defaults else "`network`'s"
+    return (
+        Key(
+            "message_delay",
+            Integer("message_delay (samples)", 0),
+            _MESSAGE_DELAY_DOC,
+            "samples",
+            default_doc="the propagation's: 1 (delayed), 0 (instant)" if defaults else global_doc,
+        ),
+        Key("state_delay", Integer("state_delay (samples)", 0), _STATE_DELAY_DOC, "samples",
+            **({"default": 0} if defaults else {"default_doc": global_doc})),
+        Key("loss", Number("a loss probability in [0, 1)", nonnegative=True, below=1.0), _LOSS_DOC, "probability",
+            **({"default": 0.0} if defaults else {"default_doc": global_doc})),
+    )
+
+
+NETWORK = Section(
+    "network",
+    "network settings",
+    _link_keys(True) + (Key("seed", Integer("a seed", 0), "seeds the loss draws (`numpy.random.default_rng`)", default=0),),
+)
+
+EDGE_NETWORK = Section("edges[k].network", "an edge's network settings", _link_keys(False), documented=False)
+
+_SENSOR_KEYS = (
+    Key("q_noise", ScalarOrVector("a standard deviation in rad (number or one per joint)", nonnegative=True),
+        "standard deviation `σ_q` of the Gaussian noise on each measured joint position", "rad"),
+    Key("v_noise", ScalarOrVector("a standard deviation in rad/s (number or one per joint)", nonnegative=True),
+        "standard deviation `σ_v` of the Gaussian noise on each measured joint velocity", "rad/s"),
+    Key("q_resolution", ScalarOrVector("an encoder resolution in rad (number or one per joint)", nonnegative=True),
+        "encoder step `δ`: the measured position is `δ·round((q + noise)/δ)`; 0: no quantisation", "rad"),
+)
+
+SENSING = Section(
+    "sensing",
+    "sensing settings",
+    tuple(Key(k.name, k.type, k.doc, k.unit, default=0.0) for k in _SENSOR_KEYS)
+    + (Key("seed", Integer("a seed", 0), "seeds the noise (`numpy.random.default_rng`)", default=0),),
+)
+
+ROBOT_SENSING = Section(
+    "robots[k].sensing",
+    "a robot's sensing settings",
+    tuple(Key(k.name, k.type, k.doc, k.unit, default_doc="`sensing`'s") for k in _SENSOR_KEYS),
+    documented=False,
+)
+
+PAYLOAD = Section(
+    "robots[k].model_error.payload",
+    "a payload",
+    (
+        Key("frame", Text("a frame name of the robot"), "the frame it is attached to (link or joint name)", required=True, missing="the name of a frame of the robot"),
+        Key("mass", Number("a mass in kg", positive=True), "its mass", "kg", required=True, missing="a mass in kg"),
+        Key("com", Vector("a position [x, y, z] in m", length=3), "its centre of mass in the frame", "m", default=[0, 0, 0]),
+        Key("inertia", Vector("principal moments [ixx, iyy, izz] in kg·m²", length=3, nonnegative=True),
+            "its rotational inertia about its centre of mass, in the frame's axes (diagonal)", "kg·m²", default=[0, 0, 0]),
+    ),
+    documented=False,
+)
+
+MODEL_ERROR = Section(
+    "robots[k].model_error",
+    "a model error",
+    (
+        Key("mass_scale", Number("a mass scale", positive=True),
+            "the plant's masses and rotational inertias are the model's times this (centres of mass unchanged)", default=1.0),
+        Key("payload", Mapping(PAYLOAD), "an unknown payload on the plant: `frame`, `mass` (kg), `com` (m), `inertia` (kg·m²)", default_doc="none"),
+        Key("viscous_friction", ScalarOrVector("a viscous friction in N·m·s/rad (number or one per joint)", nonnegative=True),
+            "`F_v` of the plant's joint friction `F_v q̇ + F_c sign(q̇)`", "N·m·s/rad", default=0.0),
+        Key("coulomb_friction", ScalarOrVector("a Coulomb friction in N·m (number or one per joint)", nonnegative=True),
+            "`F_c` of the plant's joint friction", "N·m", default=0.0),
+    ),
+    documented=False,
+)
+
 ROBOT = Section(
     "robots[k]",
     "a robot",
@@ -397,6 +488,14 @@ ROBOT = Section(
             "the posture of the null-space task of a redundant follower (see `controller.posture_gain`)",
             "rad",
             default_doc="`initial.q`",
+        ),
+        Key("sensing", Mapping(ROBOT_SENSING), "this robot's `q_noise`, `v_noise`, `q_resolution` (override `sensing`)", default_doc="`sensing`"),
+        Key(
+            "model_error",
+            Mapping(MODEL_ERROR),
+            "how the simulated plant differs from the model its controller uses: `mass_scale`, `payload` "
+            "(`frame`, `mass`, `com`, `inertia`), `viscous_friction`, `coulomb_friction`",
+            default_doc="none",
         ),
     ),
     exactly_one=(("urdf", "example-robot-data"),),
@@ -492,6 +591,7 @@ EDGE = Section(
             "N·m/rad (joint_sync), N/m (frame_offset)",
             default=AUTO_WORD,
         ),
+        Key("network", Mapping(EDGE_NETWORK), "this edge's `message_delay`, `state_delay`, `loss` (override `network`)", default_doc="`network`"),
     ),
 )
 
@@ -701,12 +801,16 @@ SCENARIO = Section(
         Key("reference", Mapping(REFERENCE), "the leader's desired trajectory `q_Ld(t)`", required=True, missing="a mapping with the leader reference's kind and parameters"),
         Key("simulation", Mapping(SIMULATION), "duration, sampling, integrator, limits", required=True, missing="a mapping with duration and control_period"),
         Key("outputs", Mapping(OUTPUTS), "convergence criterion and figures", default={}, default_doc="see below"),
+        Key("network", Mapping(NETWORK), "communication delays and losses between the robots (docs/imperfections.md)", default_doc="ideal"),
+        Key("sensing", Mapping(SENSING), "noise and quantisation of every robot's joint sensors", default_doc="exact"),
     ),
     extensions=True,
 )
 
 #: Every section with a table of its own in ``docs/scenarios.md``, in the docs' order.
-DOCUMENTED: tuple[Section | Variants, ...] = (SCENARIO, ROBOT, EDGE, CONSTRAINT, CONTROLLER, REFERENCE, SIMULATION, OUTPUTS)
+DOCUMENTED: tuple[Section | Variants, ...] = (
+    SCENARIO, ROBOT, EDGE, CONSTRAINT, CONTROLLER, REFERENCE, SIMULATION, OUTPUTS, NETWORK, SENSING
+)
 
 #: The values :class:`Axes` accepts, for the schema's enumeration.
 AXES_VALUES = tuple("".join(p) for n in (1, 2, 3) for p in permutations("xyz", n))

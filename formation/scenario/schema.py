@@ -100,6 +100,8 @@ def _value(kind: ValueType) -> dict[str, Any]:
     """The schema of one value type (nested sections by ``$ref``)."""
     if isinstance(kind, Number):
         number = _number_ref(kind.positive, kind.nonnegative)
+        if kind.below is not None:
+            number = {"anyOf": [{"type": "number", "minimum": 0, "exclusiveMaximum": kind.below}, {"$ref": "#/$defs/expression"}]}
         return {"anyOf": [number, {"type": "null"}]} if kind.nullable else number
     if isinstance(kind, Integer):
         return {"type": "integer", "minimum": kind.minimum}

@@ -26,6 +26,67 @@ def _constraint_units() -> dict[str, str]:
 
 
 @dataclass(frozen=True)
+class LinkSpec:
+    """``edges[k].network``: this edge's overrides of ``network`` (``None``: the global value)."""
+
+    message_delay: int | None = None
+    state_delay: int | None = None
+    loss: float | None = None
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """``network:``: delays in samples, a loss probability, the seed of the loss draws.
+
+    ``message_delay`` ``None``: the propagation's (1 delayed, 0 instant).
+    """
+
+    message_delay: int | None = None
+    state_delay: int = 0
+    loss: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """``robots[k].sensing``: this robot's overrides of ``sensing`` (``None``: the global value); rad, rad/s."""
+
+    q_noise: float | tuple[float, ...] | None = None
+    v_noise: float | tuple[float, ...] | None = None
+    q_resolution: float | tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    """``sensing:``: noise standard deviations (rad, rad/s), encoder resolution (rad), seed."""
+
+    q_noise: float | tuple[float, ...] = 0.0
+    v_noise: float | tuple[float, ...] = 0.0
+    q_resolution: float | tuple[float, ...] = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PayloadSpec:
+    """``robots[k].model_error.payload``: kg, m (in the frame), kg·m² (principal moments about the com)."""
+
+    frame: str
+    mass: float
+    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ModelErrorSpec:
+    """``robots[k].model_error``: how the plant differs from the controller's model."""
+
+    mass_scale: float = 1.0
+    payload: PayloadSpec | None = None
+    viscous_friction: float | tuple[float, ...] = 0.0
+    coulomb_friction: float | tuple[float, ...] = 0.0
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """One robot of ``robots:``.
 
@@ -57,6 +118,8 @@ class RobotSpec:
     posture: tuple[float, ...] | None = None
     source: str = "urdf"  #: the key the URDF came from: "urdf" or "example-robot-data"
     joints: tuple[str, ...] | None = None
+    sensing: SensorSpec | None = None  #: overrides of ``sensing`` for this robot
+    model_error: ModelErrorSpec | None = None  #: its plant's difference from its model
 
 
 @dataclass(frozen=True)
@@ -75,6 +138,7 @@ class EdgeSpec:
     j: str
     constraint: ConstraintSpec
     gain: GainValue
+    network: LinkSpec | None = None  #: overrides of ``network`` for this edge
 
 
 @dataclass(frozen=True)
@@ -183,6 +247,8 @@ class Scenario:
     simulation: SimulationSettings  #: validated here first, so errors carry key paths
     outputs: OutputSpec = OutputSpec()
     description: str = ""
+    network: NetworkSpec | None = None  #: ``None``: every message on time
+    sensing: SensingSpec | None = None  #: ``None``: exact sensors (unless a robot has its own)
     #: The line of each key path (``"edges[3].gain"`` → 41), for errors found later.
     lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
 

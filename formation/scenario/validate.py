@@ -28,13 +28,19 @@ from .format import (
     CONSTRAINT,
     CONTROLLER,
     EDGE,
+    EDGE_NETWORK,
     GAINS,
     INITIAL,
+    MODEL_ERROR,
+    NETWORK,
     NO_DEFAULT,
     OUTPUTS,
+    PAYLOAD,
     REFERENCE,
     ROBOT,
+    ROBOT_SENSING,
     SCENARIO,
+    SENSING,
     SIMULATION,
     Axes,
     Boolean,
@@ -62,10 +68,16 @@ from .spec import (
     ConstraintSpec,
     ControllerSpec,
     EdgeSpec,
+    LinkSpec,
+    ModelErrorSpec,
+    NetworkSpec,
     OutputSpec,
+    PayloadSpec,
     ReferenceSpec,
     RobotSpec,
     Scenario,
+    SensingSpec,
+    SensorSpec,
     SinusoidReferenceSpec,
     WaypointReferenceSpec,
 )
@@ -163,7 +175,10 @@ class _Checker:
         if isinstance(kind, Number):
             if kind.nullable and value is None:
                 return None
-            return self.number(value, path, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
+            number = self.number(value, path, positive=kind.positive, nonnegative=kind.nonnegative, what=kind.what)
+            if kind.below is not None and not number < kind.below:
+                raise self.error(path, f"expected {kind.what}; it must be < {kind.below:g}, got {_show(value, number)}")
+            return number
         if isinstance(kind, Integer):
             return self.integer(value, path, minimum=kind.minimum, what=kind.what)
         if isinstance(kind, Boolean):
@@ -420,6 +435,11 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
     reference = _reference(check, top["reference"])
     simulation = _simulation(check, top["simulation"])
     outputs = _outputs(check, top.get("outputs", SCENARIO["outputs"].default))
+    network = _network(check, top, edges, controller)
+    sensing = None
+    if "sensing" in top:
+        entry = check.section(top["sensing"], ("sensing",), SENSING)
+        sensing = SensingSpec(**check.fields(entry, ("sensing",), SENSING))
     return Scenario(
         name=name,
         file=file_path,
@@ -431,6 +451,8 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
         simulation=simulation,
         outputs=outputs,
         description=description,
+        network=network,
+        sensing=sensing,
         lines={format_path(p): line for p, line in source.lines.items() if p},
     )
 
@@ -482,6 +504,13 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
                     "controlled (joints) or locked (locked_joints), not both",
                 )
         posture = check.value(entry, path, ROBOT["posture"])
+        sensor = None
+        if "sensing" in entry:
+            where = path + ("sensing",)
+            sensor = SensorSpec(**check.fields(check.section(entry["sensing"], where, ROBOT_SENSING), where, ROBOT_SENSING))
+        model_error = None
+        if "model_error" in entry:
+            model_error = _model_error(check, entry["model_error"], path + ("model_error",))
         base = check.fields(check.section(entry.get("base", {}), path + ("base",), BASE), path + ("base",), BASE)
         initial = check.fields(check.section(entry.get("initial", {}), path + ("initial",), INITIAL), path + ("initial",), INITIAL)
         keys = [key for key in GAINS.keys if key.applies_to(controller_type)]
@@ -502,9 +531,47 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
                 posture,
                 sources[0],
                 joints,
+                sensor,
+                model_error,
             )
         )
     return robots
+
+
+def _model_error(check: _Checker, value: Any, path: KeyPath) -> ModelErrorSpec:
+    entry = check.section(value, path, MODEL_ERROR)
+    values = check.fields(entry, path, MODEL_ERROR, skip=("payload",))
+    payload = None
+    if "payload" in entry:
+        where = path + ("payload",)
+        payload = PayloadSpec(**check.fields(check.section(entry["payload"], where, PAYLOAD), where, PAYLOAD))
+    return ModelErrorSpec(payload=payload, **values)
+
+
+def _network(check: _Checker, top: dict, edges: list[EdgeSpec], controller: ControllerSpec) -> NetworkSpec | None:
+    """``network:`` (and the edges' overrides, already read): ``message_delay`` only where messages go."""
+    network = None
+    if "network" in top:
+        entry = check.section(top["network"], ("network",), NETWORK)
+        network = NetworkSpec(**check.fields(entry, ("network",), NETWORK))
+    places = [(("network", "message_delay"), network.message_delay if network else None)]
+    places += [(("edges", k, "network", "message_delay"), edge.network.message_delay) for k, edge in enumerate(edges) if edge.network]
+    for where, delay in places:
+        if delay is None:
+            continue
+        if controller.type != "tracking":
+            raise check.error(
+                where,
+                "only controller.type 'tracking' sends reference messages (q̇_p, q̈_p); regulation has none to "
+                "delay (state_delay delays the neighbour states)",
+            )
+        if controller.propagation == "delayed" and delay < 1:
+            raise check.error(
+                where,
+                "controller.propagation 'delayed' uses a message from an earlier sample (message_delay >= 1, "
+                f"eq. 46 is 1), got {delay}; for messages within the sample write controller.propagation: instant",
+            )
+    return network
 
 
 def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
@@ -531,7 +598,11 @@ def _edges(check: _Checker, value: Any, names: list[str]) -> list[EdgeSpec]:
         pairs[pair] = k
         constraint = _constraint(check, entry.get("constraint", EDGE["constraint"].default), path + ("constraint",))
         gain = check.value(entry, path, EDGE["gain"])
-        edges.append(EdgeSpec(i, j, constraint, gain))
+        link = None
+        if "network" in entry:
+            where = path + ("network",)
+            link = LinkSpec(**check.fields(check.section(entry["network"], where, EDGE_NETWORK), where, EDGE_NETWORK))
+        edges.append(EdgeSpec(i, j, constraint, gain, link))
     return edges
 
 
