@@ -148,6 +148,8 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         expected |= {f"residual/{e}" for e in edges}
         if regulation:
             expected.add("lyapunov")
+        if "sensing" in doc or any("sensing" in r for r in doc["robots"]):  # what the controllers measured
+            expected |= {f"measured_{x}/{r}" for x in ("q", "v") for r in robots}
         assert names == expected
         assert data["time"].shape == (samples,)
         assert data["time"][0] == 0.0 and data["time"][-1] == pytest.approx(SHORT)

@@ -443,7 +443,6 @@ MODEL_ERROR = Section(
         Key("coulomb_friction", ScalarOrVector("a Coulomb friction in N·m (number or one per joint)", nonnegative=True),
             "`F_c` of the plant's joint friction", "N·m", default=0.0),
     ),
-    documented=False,
 )
 
 ROBOT = Section(
@@ -809,7 +808,7 @@ SCENARIO = Section(
 
 #: Every section with a table of its own in ``docs/scenarios.md``, in the docs' order.
 DOCUMENTED: tuple[Section | Variants, ...] = (
-    SCENARIO, ROBOT, EDGE, CONSTRAINT, CONTROLLER, REFERENCE, SIMULATION, OUTPUTS, NETWORK, SENSING
+    SCENARIO, ROBOT, EDGE, CONSTRAINT, CONTROLLER, REFERENCE, SIMULATION, OUTPUTS, NETWORK, SENSING, MODEL_ERROR
 )
 
 #: The values :class:`Axes` accepts, for the schema's enumeration.
