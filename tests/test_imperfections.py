@@ -374,5 +374,5 @@ def test_unknown_payload_is_a_steady_offset_the_nominal_run_does_not_have(tmp_pa
     loaded = payload.summary["formation_errors"]["panda_a-ur5"]["final_window_max"]
     unloaded = nominal.summary["formation_errors"]["panda_a-ur5"]["final_window_max"]
     assert loaded > 3 * unloaded
-    # panda_b carries nothing: its edge barely notices (the leader sees panda_a through its virtual force only)
+    # panda_b carries nothing: it feels the payload only through the leader, which panda_a's virtual force pulls
     assert payload.summary["formation_errors"]["panda_b-ur5"]["final_window_max"] < loaded
