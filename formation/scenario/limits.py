@@ -23,8 +23,8 @@ from __future__ import annotations
 MAX_FILE_BYTES = 1 << 20
 
 #: Levels of nesting (mappings, lists and the scalars in them), counted after
-#: alias expansion. Real scenarios use 6 (the number at ``edges[0].gain[0][0]``
-#: is on the 6th). Checked while composing, before the parser recurses further, so that deep nesting
+#: alias expansion. Real scenarios use up to 7 (the number at
+#: ``robots[0].model_error.payload.com[0]`` is on the 7th; at ``edges[0].gain[0][0]`` on the 6th). Checked while composing, before the parser recurses further, so that deep nesting
 #: never reaches Python's recursion limit.
 MAX_DEPTH = 64
 
