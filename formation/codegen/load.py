@@ -1,0 +1,122 @@
+"""A compiled library of generated dynamics, loaded with ctypes and called on NumPy arrays.
+
+The C kernel will call the same symbols through ``dlopen``/``dlsym``; this class
+is the Python side of that ABI (documented in :mod:`formation.codegen`), used by
+the tests and the benchmark.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from .build import ABI_VERSION
+from .errors import CodegenUnavailable
+
+__all__ = ["GeneratedDynamics"]
+
+_P = ctypes.POINTER(ctypes.c_double)
+
+
+def _in(x: np.ndarray, n: int, label: str) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=float)
+    if x.shape != (n,):
+        raise ValueError(f"{label}: expected shape ({n},), got {x.shape}")
+    return x
+
+
+def _ptr(x: np.ndarray):
+    return x.ctypes.data_as(_P)
+
+
+class GeneratedDynamics:
+    """One model's generated RNEA, ABA and frame kinematics.
+
+    Attributes:
+        path: the shared library.
+        key: the model key it was compiled for (its file name).
+        nv: joint coordinates (formation's ``q``: a continuous joint's angle).
+        nframes: frames whose kinematics it has, indexed as they were given.
+    """
+
+    def __init__(self, path: Path, key: str | None = None) -> None:
+        self.path = Path(path)
+        try:
+            self._lib = ctypes.CDLL(str(self.path))
+        except OSError as error:
+            raise CodegenUnavailable(f"cannot load generated dynamics {self.path}: {error}") from None
+        lib = self._lib
+        lib.formation_abi_version.restype = ctypes.c_int
+        lib.formation_model_key.restype = ctypes.c_char_p
+        lib.formation_nv.restype = ctypes.c_int
+        lib.formation_nframes.restype = ctypes.c_int
+        if lib.formation_abi_version() != ABI_VERSION:
+            raise CodegenUnavailable(
+                f"{self.path}: ABI version {lib.formation_abi_version()}, this formation expects {ABI_VERSION}"
+            )
+        self.key = lib.formation_model_key().decode()
+        if key is not None and self.key != key:
+            raise CodegenUnavailable(f"{self.path} was compiled for model {self.key}, not {key}")
+        self.nv, self.nframes = lib.formation_nv(), lib.formation_nframes()
+        for name in ("formation_rnea", "formation_aba"):
+            getattr(lib, name).argtypes = [_P, _P, _P, _P]
+            getattr(lib, name).restype = None
+        lib.formation_rnea_polarised.argtypes = [_P] * 5
+        lib.formation_rnea_polarised.restype = None
+        lib.formation_frame.argtypes = [ctypes.c_int, _P, _P, _P, _P, _P]
+        lib.formation_frame.restype = ctypes.c_int
+        lib.formation_frame_pose.argtypes = [ctypes.c_int, _P, _P, _P, _P, _P, _P]
+        lib.formation_frame_pose.restype = ctypes.c_int
+
+    def rnea(self, q, v, a) -> np.ndarray:
+        """``τ = H(q) a + C(q, v) v + G(q)`` (nv,), eq. 1, armature included."""
+        n = self.nv
+        q, v, a = _in(q, n, "q"), _in(v, n, "v"), _in(a, n, "a")
+        out = np.empty(n)
+        self._lib.formation_rnea(_ptr(q), _ptr(v), _ptr(a), _ptr(out))
+        return out
+
+    def aba(self, q, v, tau) -> np.ndarray:
+        """``q̈ = H(q)⁻¹ (τ − C(q, v) v − G(q))`` (nv,)."""
+        n = self.nv
+        q, v, tau = _in(q, n, "q"), _in(v, n, "v"), _in(tau, n, "tau")
+        out = np.empty(n)
+        self._lib.formation_aba(_ptr(q), _ptr(v), _ptr(tau), _ptr(out))
+        return out
+
+    def rnea_polarised(self, q, v, w, a) -> np.ndarray:
+        """``H(q) a + C(q, v) w + G(q)`` (nv,) in one call (formation.fast's polarisation identity)."""
+        n = self.nv
+        q, v, w, a = _in(q, n, "q"), _in(v, n, "v"), _in(w, n, "w"), _in(a, n, "a")
+        out = np.empty(n)
+        self._lib.formation_rnea_polarised(_ptr(q), _ptr(v), _ptr(w), _ptr(a), _ptr(out))
+        return out
+
+    def _frame_index(self, k: int) -> int:
+        if not 0 <= k < self.nframes:
+            raise IndexError(f"frame {k}: this library has frames 0..{self.nframes - 1}")
+        return k
+
+    def frame_terms(self, k: int, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frame k's origin ``p`` (3,), ``J = ∂p/∂q`` (3, nv) and ``J̇`` (3, nv), base frame, m and m/rad."""
+        n = self.nv
+        q, v = _in(q, n, "q"), _in(v, n, "v")
+        p, J, Jdot = np.empty(3), np.empty((3, n), order="F"), np.empty((3, n), order="F")
+        self._lib.formation_frame(self._frame_index(k), _ptr(q), _ptr(v), _ptr(p), _ptr(J), _ptr(Jdot))
+        return p, J, Jdot
+
+    def frame_pose(self, k: int, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Frame k's rotation ``R`` (3, 3) and origin ``p`` (3,) in the base frame, its LOCAL Jacobian (6, nv) and its rate."""
+        n = self.nv
+        q, v = _in(q, n, "q"), _in(v, n, "v")
+        R, p = np.empty((3, 3), order="F"), np.empty(3)
+        J, Jdot = np.empty((6, n), order="F"), np.empty((6, n), order="F")
+        self._lib.formation_frame_pose(
+            self._frame_index(k), _ptr(q), _ptr(v), _ptr(R), _ptr(p), _ptr(J), _ptr(Jdot)
+        )
+        return R, p, J, Jdot
+
+    def __repr__(self) -> str:
+        return f"GeneratedDynamics(nv={self.nv}, nframes={self.nframes}, path={str(self.path)!r})"
