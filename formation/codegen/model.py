@@ -33,6 +33,11 @@ __all__ = ["MAX_JOINTS", "JointDescription", "FrameDescription", "ModelDescripti
 #: keeps a first run's compile time to tens of seconds at most.
 MAX_JOINTS = 16
 
+#: Rotation entries (and translations, m) this close to 0 or ±1 are taken as 0 or ±1: they are the
+#: rounding residue of cos(π/2) in a URDF's rpy (6e-17), and as exact numbers they fold away.
+#: The change is far below the algorithms' own rounding (tests hold the results to Pinocchio's to 1e-12).
+SNAP = 1e-14
+
 _REVOLUTE = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2, "JointModelRevoluteUnaligned": None}
 _PRISMATIC = {"JointModelPX": 0, "JointModelPY": 1, "JointModelPZ": 2, "JointModelPrismaticUnaligned": None}
 _CONTINUOUS = {"JointModelRUBX": 0, "JointModelRUBY": 1, "JointModelRUBZ": 2, "JointModelRevoluteUnboundedUnaligned": None}
@@ -125,6 +130,13 @@ class ModelDescription:
         return h.hexdigest()
 
 
+def _snapped(x) -> np.ndarray:
+    x = np.array(x, dtype=float)
+    for target in (0.0, 1.0, -1.0):
+        x[np.abs(x - target) < SNAP] = target
+    return x
+
+
 def _axis(model: pin.Model, j: int, shortname: str, table: dict) -> np.ndarray:
     k = table[shortname]
     if k is not None:
@@ -182,10 +194,10 @@ def describe(
         joints.append(
             JointDescription(
                 revolute=revolute,
-                axis=tuple(float(x) for x in axis),
+                axis=tuple(float(x) for x in _snapped(axis)),
                 parent=int(model.parents[j]),
-                rotation=np.array(placement.rotation, dtype=float),
-                translation=np.array(placement.translation, dtype=float),
+                rotation=_snapped(placement.rotation),
+                translation=_snapped(placement.translation),
                 mass=float(inertia.mass),
                 lever=np.array(inertia.lever, dtype=float),
                 inertia=np.array(inertia.inertia, dtype=float),
@@ -197,7 +209,7 @@ def describe(
         if not 0 <= int(parent) <= J:
             raise CodegenUnavailable(f"robot {name!r}: frame {k} is on joint {parent}, the model has joints 0..{J}")
         T = where.homogeneous if isinstance(where, pin.SE3) else np.asarray(where, dtype=float)
-        described_frames.append(FrameDescription(int(parent), np.array(T[:3, :3]), np.array(T[:3, 3])))
+        described_frames.append(FrameDescription(int(parent), _snapped(T[:3, :3]), _snapped(T[:3, 3])))
     return ModelDescription(
         name=name,
         joints=tuple(joints),

@@ -1,0 +1,382 @@
+"""Generated dynamics (formation.codegen) equal Pinocchio's generic algorithms; the cache compiles once.
+
+Every arm the shipped scenarios use is loaded as ``formation.scenario.build``
+loads it (locked joints, ``joints:`` selection, base placement and so gravity),
+given some armature, and its generated RNEA, ABA, polarised RNEA and frame
+kinematics are held to Pinocchio's to 1e-12 relative to each quantity's size
+at seeded random states. The exact Jacobian rates are checked against
+Pinocchio's and against a central difference of the Jacobian along q̇. A
+synthetic tree with every joint type (both axis signs, unaligned axes,
+prismatic, continuous, a branch) covers what the arms do not.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from formation.codegen import (
+    CodegenUnavailable,
+    GeneratedDynamics,
+    cache_dir,
+    describe,
+    generated_dynamics,
+    library_path,
+)
+from formation.codegen.build import library_for
+from formation.errors import FormationError
+from formation.robot import JointCoordinates, Robot, placement
+from formation.scenario import load_scenario
+from formation.scenario.selection import selection_locks
+from formation.shipped import shipped_scenarios
+
+#: (scenario, robot) of every distinct arm of the shipped scenarios
+ARMS = (
+    ("paper", "1"),
+    ("ur5_pandas", "ur5"),
+    ("ur5_pandas", "panda_a"),
+    ("z1_row", "left"),
+    ("kinova_pair", "leader"),
+    ("baxter_arms", "left"),
+    ("baxter_arms", "right"),
+    ("own_arms", "xarm"),
+    ("own_arms", "so"),
+    ("own_arms", "ur10"),
+)
+ARM_IDS = [f"{s}/{r}" for s, r in ARMS]
+STATES = 10
+
+
+def scenario_robot(scenario_name: str, robot_name: str) -> tuple[Robot, list[str]]:
+    """The robot as formation.scenario.build loads it, and the frames its scenario's edges name."""
+    scenario = load_scenario(shipped_scenarios()[scenario_name])
+    k, spec = next((k, s) for k, s in enumerate(scenario.robots) if s.name == robot_name)
+    robot = Robot.from_urdf(
+        spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec)
+    )
+    frames = [
+        edge.constraint.parameters[key]
+        for edge in scenario.edges
+        for side, key in ((edge.i, "frame_i"), (edge.j, "frame_j"))
+        if side == robot_name and edge.constraint.parameters.get(key)
+    ]
+    return robot, frames
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("codegen-cache")
+
+
+class Arm:
+    """One arm with armature, its frames (the scenario's task-space frames, the last frame, a mid-chain joint's frame)."""
+
+    def __init__(self, scenario_name: str, robot_name: str, cache: Path) -> None:
+        robot, frame_names = scenario_robot(scenario_name, robot_name)
+        self.robot, self.model = robot, robot.model
+        rng = np.random.default_rng(zlib.crc32(f"{scenario_name}/{robot_name}".encode()))
+        self.model.armature = rng.uniform(0.0, 0.05, self.model.nv)  # every term of the rebuild exercised
+        self.data = self.model.createData()
+        names = list(dict.fromkeys(frame_names + [self.model.frames[self.model.nframes - 1].name]))
+        self.frame_ids = [robot.frame_id(name) for name in names]
+        self.frame_ids.append(self.model.getFrameId(self.model.names[max(1, self.model.njoints // 2)]))
+        frames = [(self.model.frames[f].parentJoint, self.model.frames[f].placement) for f in self.frame_ids]
+        self.generated = generated_dynamics(self.model, frames, f"{scenario_name}/{robot_name}", directory=cache)
+
+    def states(self, seed: int = 20261217):
+        rng = np.random.default_rng(seed)
+        for _ in range(STATES):
+            q = rng.uniform(-2.0, 2.0, self.model.nv)  # formation's coordinates (a continuous joint's angle)
+            yield q, self.robot.configuration(q), *(rng.normal(size=self.model.nv) for _ in range(3))
+
+
+_ARMS: dict[str, Arm] = {}
+
+
+@pytest.fixture(params=ARMS, ids=ARM_IDS)
+def arm(request, cache) -> Arm:
+    key = "/".join(request.param)
+    if key not in _ARMS:
+        _ARMS[key] = Arm(*request.param, cache)
+    return _ARMS[key]
+
+
+def assert_close(actual, expected, tolerance=1e-12):
+    """Equal to ``tolerance`` relative to the size of ``expected`` (absolute near zero)."""
+    expected = np.asarray(expected)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=tolerance * (1.0 + np.abs(expected).max()))
+
+
+# -- dynamics ------------------------------------------------------------------------------------------------
+
+
+def test_generated_rnea_and_aba_equal_pinocchio(arm):
+    model, data, gen = arm.model, arm.data, arm.generated
+    assert gen.nv == model.nv
+    for q, configuration, v, a, tau in arm.states():
+        assert_close(gen.rnea(q, v, a), pin.rnea(model, data, configuration, v, a))
+        assert_close(gen.aba(q, v, tau), pin.aba(model, data, configuration, v, tau))
+
+
+def test_generated_polarised_rnea_is_h_a_plus_c_w_plus_g(arm):
+    # H a + C(q, v) w + G with Pinocchio's C (Ḣ − 2C skew): the kernel's tracking term, in one call
+    model, data, gen = arm.model, arm.data, arm.generated
+    for q, configuration, v, w, a in arm.states():
+        H = pin.crba(model, data, configuration).copy()
+        H = np.triu(H) + np.triu(H, 1).T
+        C = pin.computeCoriolisMatrix(model, data, configuration, v).copy()
+        G = pin.computeGeneralizedGravity(model, data, configuration).copy()
+        assert_close(gen.rnea_polarised(q, v, w, a), H @ a + C @ w + G)
+
+
+def test_generated_dynamics_take_continuous_joints_as_angles(cache):
+    # kinova's joints 1, 4, 6 are continuous: q holds their angles, and θ and θ + 2π are the same arm
+    robot, _ = scenario_robot("kinova_pair", "leader")
+    assert robot.continuous.any()
+    gen = generated_dynamics(robot.model, name="kinova", directory=cache)
+    rng = np.random.default_rng(5)
+    q, v, a = (rng.normal(size=robot.n) for _ in range(3))
+    turned = q + 2 * np.pi * robot.continuous
+    assert_close(gen.rnea(turned, v, a), gen.rnea(q, v, a))
+
+
+# -- frames --------------------------------------------------------------------------------------------------
+
+
+def test_generated_frame_terms_equal_pinocchio(arm):
+    model, data, gen = arm.model, arm.data, arm.generated
+    for q, configuration, v, _, _ in arm.states():
+        pin.computeJointJacobiansTimeVariation(model, data, configuration, v)
+        pin.updateFramePlacements(model, data)
+        for k, fid in enumerate(arm.frame_ids):
+            p, J, Jdot = gen.frame_terms(k, q, v)
+            assert_close(p, data.oMf[fid].translation)
+            assert_close(J, pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3])
+            assert_close(Jdot, pin.getFrameJacobianTimeVariation(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3])
+            R, p_pose, JL, JLdot = gen.frame_pose(k, q, v)
+            assert_close(R, data.oMf[fid].rotation)
+            assert_close(p_pose, data.oMf[fid].translation)
+            assert_close(JL, pin.getFrameJacobian(model, data, fid, pin.LOCAL))
+            assert_close(JLdot, pin.getFrameJacobianTimeVariation(model, data, fid, pin.LOCAL))
+
+
+def test_frame_rates_are_the_time_derivative_of_the_jacobians(arm):
+    # J̇ = d/dt J(q + t v) at t = 0, checked by a central difference with step h: its error is
+    # O(h²) ≈ 1e-12 from truncation plus about ε |J| / h ≈ 1e-10 from rounding, hence 1e-8 relative
+    gen, h = arm.generated, 1e-6
+    for q, _, v, _, _ in arm.states(seed=7):
+        for k in range(gen.nframes):
+            _, _, Jdot = gen.frame_terms(k, q, v)
+            ahead, behind = gen.frame_terms(k, q + h * v, v)[1], gen.frame_terms(k, q - h * v, v)[1]
+            assert_close(Jdot, (ahead - behind) / (2 * h), tolerance=1e-8)
+            _, _, _, JLdot = gen.frame_pose(k, q, v)
+            ahead, behind = gen.frame_pose(k, q + h * v, v)[2], gen.frame_pose(k, q - h * v, v)[2]
+            assert_close(JLdot, (ahead - behind) / (2 * h), tolerance=1e-8)
+            # and the position Jacobian is ∂p/∂q: p moves by J v to first order
+            p_ahead, p_behind = gen.frame_terms(k, q + h * v, v)[0], gen.frame_terms(k, q - h * v, v)[0]
+            assert_close(gen.frame_terms(k, q, v)[1] @ v, (p_ahead - p_behind) / (2 * h), tolerance=1e-8)
+
+
+def test_a_frame_index_out_of_range_is_refused(cache):
+    robot, _ = scenario_robot("paper", "1")
+    gen = generated_dynamics(robot.model, directory=cache)
+    assert gen.nframes == 0
+    assert gen._lib.formation_frame(0, None, None, None, None, None) == -1  # the C function says so too
+    with pytest.raises(IndexError, match="frame 0"):
+        gen.frame_terms(0, np.zeros(2), np.zeros(2))
+
+
+# -- every joint type --------------------------------------------------------------------------------------
+
+
+def _continuous_unaligned_joint(axis: str):
+    urdf = f"""<robot name="r"><link name="a"/><link name="b"><inertial><mass value="1"/>
+      <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+      <joint name="c" type="continuous"><parent link="a"/><child link="b"/><axis xyz="{axis}"/></joint></robot>"""
+    joint = pin.buildModelFromXML(urdf).joints[1]
+    assert joint.shortname() == "JointModelRevoluteUnboundedUnaligned"
+    return joint
+
+
+def every_joint_tree() -> pin.Model:
+    """A branching tree with each joint type the generator writes, both axis signs, random inertias."""
+    rng = np.random.default_rng(11)
+    model = pin.Model()
+    unit = lambda x: np.asarray(x, float) / np.linalg.norm(x)  # noqa: E731
+    joints = [
+        pin.JointModelRX(), pin.JointModelRY(), pin.JointModelRZ(),
+        pin.JointModelRevoluteUnaligned(unit([0.3, -0.5, 0.8])),
+        pin.JointModelRevoluteUnaligned(np.array([0.0, -1.0, 0.0])),  # a negative axis (formation.native's sign)
+        pin.JointModelPX(), pin.JointModelPY(), pin.JointModelPZ(),
+        pin.JointModelPrismaticUnaligned(unit([-0.2, 0.4, 0.9])),
+        pin.JointModelPrismaticUnaligned(np.array([0.0, 0.0, -1.0])),
+        pin.JointModelRUBZ(),
+        _continuous_unaligned_joint("0.6 0 -0.8"),  # the bindings take no axis: from a URDF
+    ]
+    parents = [0, 1, 2, 3, 4, 5, 3, 7, 8, 2, 10, 11]  # joint 7 branches off joint 3, joint 10 off joint 2
+    for k, (joint, parent) in enumerate(zip(joints, parents)):
+        where = pin.SE3(pin.rpy.rpyToMatrix(*rng.uniform(-np.pi, np.pi, 3)), rng.uniform(-0.3, 0.3, 3))
+        index = model.addJoint(parent, joint, where, f"j{k + 1}")
+        A = rng.normal(size=(3, 3))
+        inertia = pin.Inertia(rng.uniform(0.2, 2.0), rng.uniform(-0.1, 0.1, 3), A @ A.T * 0.01 + 1e-3 * np.eye(3))
+        model.appendBodyToJoint(index, inertia, pin.SE3.Identity())
+    model.gravity.linear = np.array([1.2, -0.7, -9.7])
+    model.armature = rng.uniform(0.0, 0.05, model.nv)
+    return model
+
+
+def test_every_joint_type_equals_pinocchio(cache):
+    model = every_joint_tree()
+    data, coordinates = model.createData(), JointCoordinates(model)
+    tip = pin.SE3(pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), np.array([0.05, -0.02, 0.1]))
+    frames = [(6, tip), (9, pin.SE3.Identity()), (12, tip), (0, tip)]  # ends of the three branches, the base
+    gen = generated_dynamics(model, frames, "tree", directory=cache)
+    rng = np.random.default_rng(12)
+    for _ in range(STATES):
+        q = rng.uniform(-2.0, 2.0, model.nv)
+        configuration = coordinates.configuration(q)
+        v, a, tau = (rng.normal(size=model.nv) for _ in range(3))
+        assert_close(gen.rnea(q, v, a), pin.rnea(model, data, configuration, v, a))
+        assert_close(gen.aba(q, v, tau), pin.aba(model, data, configuration, v, tau))
+        pin.computeJointJacobiansTimeVariation(model, data, configuration, v)
+        for k, (joint, where) in enumerate(frames):
+            placement_ = data.oMi[joint] * where
+            p, J, Jdot = gen.frame_terms(k, q, v)
+            assert_close(p, placement_.translation)
+            R, _, JL, JLdot = gen.frame_pose(k, q, v)
+            assert_close(R, placement_.rotation)
+            expected = _frame_jacobians(model, joint, where, configuration, v)
+            assert_close(J, expected[0][:3])
+            assert_close(Jdot, expected[1][:3])
+            assert_close(JL, expected[2])
+            assert_close(JLdot, expected[3])
+
+
+def _frame_jacobians(model, joint, where, configuration, v):
+    """(LWA J, LWA J̇, LOCAL J, LOCAL J̇) of a frame at ``where`` on ``joint``, from Pinocchio."""
+    model = model.copy()
+    fid = model.addFrame(pin.Frame("probe", joint, where, pin.FrameType.OP_FRAME))
+    data = model.createData()
+    pin.computeJointJacobiansTimeVariation(model, data, configuration, v)
+    pin.updateFramePlacements(model, data)
+    return tuple(
+        get(model, data, fid, frame).copy()
+        for frame in (pin.LOCAL_WORLD_ALIGNED, pin.LOCAL)
+        for get in (pin.getFrameJacobian, pin.getFrameJacobianTimeVariation)
+    )
+
+
+# -- what it refuses ---------------------------------------------------------------------------------------
+
+
+def test_joints_it_does_not_write_are_named():
+    model = pin.Model()
+    joint = model.addJoint(0, pin.JointModelHelicalUnaligned(np.array([0.0, 0.0, 1.0]), 0.01), pin.SE3.Identity(), "screw")
+    model.appendBodyToJoint(joint, pin.Inertia(1.0, np.zeros(3), np.eye(3)), pin.SE3.Identity())
+    with pytest.raises(CodegenUnavailable, match="'r1'.*'screw'.*HelicalUnaligned.*JointModelRX") as error:
+        describe(model, name="r1")
+    assert isinstance(error.value, FormationError)
+
+
+def test_models_over_the_size_limit_fall_back_with_the_reason():
+    model = every_joint_tree()
+    with pytest.raises(CodegenUnavailable, match="12 joints, more than the 4"):
+        describe(model, name="tree", max_joints=4)
+
+
+def test_no_compiler_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    robot, _ = scenario_robot("paper", "1")
+    with pytest.raises(CodegenUnavailable, match="cannot run the C compiler"):
+        library_path(robot.model, directory=tmp_path)
+    assert not list(tmp_path.glob("*.so"))
+
+
+# -- the cache -----------------------------------------------------------------------------------------------
+
+
+def test_the_key_is_every_folded_number_and_only_those():
+    robot, _ = scenario_robot("paper", "1")
+    key = describe(robot.model, name="a").digest()
+    assert describe(robot.model, name="another name").digest() == key
+    tilted = robot.model.copy()
+    tilted.gravity.linear = tilted.gravity.linear + np.array([0.0, 1e-12, 0.0])
+    heavier = robot.model.copy()
+    heavier.armature = heavier.armature + 1e-9
+    with_frame = describe(robot.model, [(2, pin.SE3.Identity())]).digest()
+    assert len({key, describe(tilted).digest(), describe(heavier).digest(), with_frame}) == 4
+
+
+def test_the_cache_dir_follows_the_environment(tmp_path, monkeypatch):
+    monkeypatch.delenv("FORMATION_CODEGEN_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "formation" / "codegen"
+    monkeypatch.setenv("FORMATION_CODEGEN_CACHE", str(tmp_path / "mine"))
+    assert cache_dir() == tmp_path / "mine"
+
+
+def test_a_second_build_uses_the_cache_and_says_nothing(tmp_path):
+    robot, _ = scenario_robot("paper", "1")
+    said = []
+    first = library_path(robot.model, name="paper arm", directory=tmp_path, on_compile=said.append)
+    assert said == ["compiling generated dynamics for paper arm (once)"]
+    before = first.stat()
+    second = library_path(robot.model, name="paper arm", directory=tmp_path, on_compile=said.append)
+    after = second.stat()
+    assert second == first and len(said) == 1  # no second compile announced
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)  # the same file, not rewritten
+    assert (tmp_path / f"{first.stem}.c").is_file()  # the source is kept beside it
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "record missing"])
+def test_a_corrupted_cache_entry_is_rebuilt(tmp_path, damage):
+    robot, _ = scenario_robot("paper", "1")
+    said = []
+    library = library_path(robot.model, directory=tmp_path, on_compile=said.append)
+    if damage == "garbage":
+        library.write_bytes(b"\x7fELF this is not a library")
+    elif damage == "truncated":
+        library.write_bytes(library.read_bytes()[:1000])
+    else:
+        (tmp_path / f"{library.stem}.sha256").unlink()
+    rebuilt = library_path(robot.model, directory=tmp_path, on_compile=said.append)
+    assert rebuilt == library and len(said) == 2
+    gen = GeneratedDynamics(rebuilt, key=rebuilt.stem)
+    q, v, a = np.array([0.3, -0.4]), np.array([0.1, 0.2]), np.array([-0.5, 0.7])
+    assert_close(gen.rnea(q, v, a), pin.rnea(robot.model, robot.model.createData(), q, v, a))
+
+
+def test_two_processes_building_the_same_model_compile_it_once(tmp_path):
+    # Both start at once; the lock makes the second wait and then find the first one's library.
+    script = textwrap.dedent(
+        f"""
+        import sys
+        from formation.codegen import generated_dynamics
+        from formation.paper import PLANAR_2DOF_URDF
+        from formation.robot import Robot
+        robot = Robot.from_urdf("1", PLANAR_2DOF_URDF)
+        gen = generated_dynamics(robot.model, name="arm", directory={str(tmp_path)!r},
+                                 on_compile=lambda m: print("COMPILE", m, flush=True))
+        print("RNEA", *gen.rnea([0.1, 0.2], [0.3, 0.4], [0.5, 0.6]))
+        """
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    processes = [
+        subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        for _ in range(2)
+    ]
+    outputs = [process.communicate(timeout=600) for process in processes]
+    assert [process.returncode for process in processes] == [0, 0], [err for _, err in outputs]
+    lines = [line for out, _ in outputs for line in out.splitlines()]
+    assert sum(line.startswith("COMPILE") for line in lines) == 1
+    results = [line for line in lines if line.startswith("RNEA")]
+    assert len(results) == 2 and results[0] == results[1]
+    assert len(list(tmp_path.glob("*.so"))) == 1 and not list(tmp_path.glob("*.tmp"))
