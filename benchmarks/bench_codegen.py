@@ -16,7 +16,9 @@ before and after. Also the generated polarised RNEA (``H a + C(q, v) w + G``,
 one call) against the two generic RNEA calls the kernel makes for it, and the
 generated frame terms (p, J, J̇) of the arm's task-space frame.
 
-Run:  python benchmarks/bench_codegen.py [--calls 200000]
+Each figure is the best of ``--repeat`` timings (3).
+
+Run:  python benchmarks/bench_codegen.py [--calls 200000] [--cflags "-O3 -fPIC -shared ..."]
 """
 
 from __future__ import annotations
@@ -118,7 +120,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=200_000, help="calls per figure (default 200000)")
     parser.add_argument("--states", type=int, default=50, help="distinct random states cycled through (default 50)")
+    parser.add_argument("--repeat", type=int, default=3, help="best of this many timings per figure (default 3)")
+    parser.add_argument("--cflags", help="compile the generated code with these flags instead (another cache key)")
     args = parser.parse_args(argv)
+    if args.cflags:
+        codegen_build.CFLAGS = tuple(args.cflags.split())
     if not native.native_available():
         print(native.native_unavailable_reason())
         return 1
@@ -155,15 +161,20 @@ def main(argv=None) -> int:
             V, T = (np.ascontiguousarray(rng.uniform(-1.0, 1.0, (N, n))) for _ in range(2))
             compiled = native.dynamics_from_model(robot.model, robot.name)
             per_call = 1e6 / (steps * N)
-            pin_rnea = _native.dynamics_floor(robots=[compiled] * N, q=Q, v=V, tau=T, steps=steps, rnea_calls=1, aba_calls=0)
-            pin_aba = _native.dynamics_floor(robots=[compiled] * N, q=Q, v=V, tau=T, steps=steps, rnea_calls=0, aba_calls=1)
             pointers = [x.ctypes.data_as(ctypes.c_void_p) for x in (Q, V, T)]
             lib = generated._lib
             fn = lambda name: ctypes.cast(getattr(lib, name), ctypes.c_void_p)  # noqa: E731
-            gen_rnea = harness.time_dyn(fn("formation_rnea"), n, N, *pointers, ctypes.c_long(steps))
-            gen_aba = harness.time_dyn(fn("formation_aba"), n, N, *pointers, ctypes.c_long(steps))
-            gen_pol = harness.time_pol(fn("formation_rnea_polarised"), n, N, *pointers, ctypes.c_long(steps))
-            gen_frame = harness.time_frame(fn("formation_frame"), n, N, *pointers[:2], ctypes.c_long(steps))
+            best = lambda timing: min(timing() for _ in range(args.repeat))  # noqa: E731
+            floor = lambda r, a: _native.dynamics_floor(  # noqa: E731
+                robots=[compiled] * N, q=Q, v=V, tau=T, steps=steps, rnea_calls=r, aba_calls=a
+            )
+            # interleaved, generic then generated, so that a change of load hits both alike
+            pin_rnea = best(lambda: floor(1, 0))
+            gen_rnea = best(lambda: harness.time_dyn(fn("formation_rnea"), n, N, *pointers, ctypes.c_long(steps)))
+            pin_aba = best(lambda: floor(0, 1))
+            gen_aba = best(lambda: harness.time_dyn(fn("formation_aba"), n, N, *pointers, ctypes.c_long(steps)))
+            gen_pol = best(lambda: harness.time_pol(fn("formation_rnea_polarised"), n, N, *pointers, ctypes.c_long(steps)))
+            gen_frame = best(lambda: harness.time_frame(fn("formation_frame"), n, N, *pointers[:2], ctypes.c_long(steps)))
             print(
                 f"{label:<20} {n:>2}  {pin_rnea * per_call:8.3f} {gen_rnea * per_call:8.3f} {gen_rnea / pin_rnea:6.2f}"
                 f"  {pin_aba * per_call:8.3f} {gen_aba * per_call:8.3f} {gen_aba / pin_aba:6.2f}"

@@ -380,3 +380,72 @@ def test_two_processes_building_the_same_model_compile_it_once(tmp_path):
     results = [line for line in lines if line.startswith("RNEA")]
     assert len(results) == 2 and results[0] == results[1]
     assert len(list(tmp_path.glob("*.so"))) == 1 and not list(tmp_path.glob("*.tmp"))
+
+
+# -- the C ABI, as the kernel will call it ---------------------------------------------------------------------
+
+
+def test_null_inputs_read_as_zeros_and_null_outputs_are_skipped(cache):
+    import ctypes
+
+    robot, _ = scenario_robot("ur5_pandas", "ur5")
+    frame = robot.model.frames[robot.frame_id("tool0")]
+    gen = generated_dynamics(robot.model, [(frame.parentJoint, frame.placement)], directory=cache)
+    q = np.random.default_rng(3).uniform(-2, 2, robot.n)
+    pointer = lambda x: x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+    gravity = np.empty(robot.n)
+    gen._lib.formation_rnea(pointer(q), None, None, pointer(gravity))  # v = a = 0: G(q)
+    assert_close(gravity, robot.gravity_torque(q))
+    p = np.full(3, np.nan)
+    assert gen._lib.formation_frame(0, pointer(q), None, pointer(p), None, None) == 0
+    assert_close(p, gen.frame_terms(0, q, np.zeros(robot.n))[0])
+
+
+def test_the_library_is_called_from_c_through_dlopen(cache, tmp_path):
+    # What the kernel will do: dlopen the cached library, dlsym the documented names, call them.
+    robot, _ = scenario_robot("paper", "1")
+    frame = robot.model.frames[robot.frame_id("tool")]
+    library = library_path(robot.model, [(frame.parentJoint, frame.placement)], directory=cache)
+    program = tmp_path / "call.c"
+    program.write_text(textwrap.dedent(r"""
+        #include <dlfcn.h>
+        #include <stdio.h>
+        int main(int argc, char **argv) {
+          void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+          if (!lib) { printf("dlopen: %s\n", dlerror()); return 1; }
+          int (*abi)(void) = (int (*)(void))dlsym(lib, "formation_abi_version");
+          int (*nv)(void) = (int (*)(void))dlsym(lib, "formation_nv");
+          void (*rnea)(const double *, const double *, const double *, double *) =
+              (void (*)(const double *, const double *, const double *, double *))dlsym(lib, "formation_rnea");
+          void (*aba)(const double *, const double *, const double *, double *) =
+              (void (*)(const double *, const double *, const double *, double *))dlsym(lib, "formation_aba");
+          int (*frame)(int, const double *, const double *, double *, double *, double *) =
+              (int (*)(int, const double *, const double *, double *, double *, double *))dlsym(lib, "formation_frame");
+          if (!abi || !nv || !rnea || !aba || !frame) { printf("missing symbol\n"); return 1; }
+          printf("hidden %d\n", dlsym(lib, "formation_impl_rnea") == NULL);
+          double q[2] = {0.3, -0.4}, v[2] = {0.1, 0.2}, a[2] = {-0.5, 0.7}, out[2], p[3], J[6], Jd[6];
+          printf("abi %d nv %d\n", abi(), nv());
+          rnea(q, v, a, out);
+          printf("rnea %.17g %.17g\n", out[0], out[1]);
+          aba(q, v, a, out);
+          printf("aba %.17g %.17g\n", out[0], out[1]);
+          printf("frame %d %d\n", frame(0, q, v, p, J, Jd), frame(1, q, v, p, J, Jd));
+          printf("J %.17g %.17g %.17g %.17g %.17g %.17g\n", J[0], J[1], J[2], J[3], J[4], J[5]);
+          return 0;
+        }
+        """))
+    executable = tmp_path / "call"
+    from formation.codegen.build import compiler
+
+    subprocess.run([*compiler(), "-o", str(executable), str(program), "-ldl"], check=True)
+    lines = dict(
+        line.split(" ", 1) for line in subprocess.run([str(executable), str(library)], capture_output=True, text=True, check=True).stdout.splitlines()
+    )
+    assert lines["hidden"] == "1" and lines["abi"] == "1 nv 2" and lines["frame"] == "0 -1"
+    model, data = robot.model, robot.model.createData()
+    q, v, a = np.array([0.3, -0.4]), np.array([0.1, 0.2]), np.array([-0.5, 0.7])
+    assert_close([float(x) for x in lines["rnea"].split()], pin.rnea(model, data, q, v, a))
+    assert_close([float(x) for x in lines["aba"].split()], pin.aba(model, data, q, v, a))
+    fid = robot.frame_id("tool")
+    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+    assert_close([float(x) for x in lines["J"].split()], J.ravel(order="F"))  # column-major, 3 × nv

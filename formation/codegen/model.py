@@ -137,6 +137,14 @@ def _snapped(x) -> np.ndarray:
     return x
 
 
+def _snapped_gravity(g) -> np.ndarray:
+    """Gravity with components below SNAP of its size zeroed: a base turned about the vertical by π
+    leaves rounding residues (1e-15 m/s²) that would give it a cache entry of its own."""
+    g = np.array(g, dtype=float)
+    g[np.abs(g) < SNAP * np.linalg.norm(g)] = 0.0
+    return g
+
+
 def _axis(model: pin.Model, j: int, shortname: str, table: dict) -> np.ndarray:
     k = table[shortname]
     if k is not None:
@@ -213,6 +221,6 @@ def describe(
     return ModelDescription(
         name=name,
         joints=tuple(joints),
-        gravity=np.array(model.gravity.linear, dtype=float),
+        gravity=_snapped_gravity(model.gravity.linear),
         frames=tuple(described_frames),
     )
