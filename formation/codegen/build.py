@@ -52,7 +52,7 @@ logger = logging.getLogger("formation.codegen")
 #: Version of the exported C functions (``formation_abi_version()``); bumped when a signature changes.
 ABI_VERSION = 1
 #: Version of the generated code; bumped when the algorithms change, so old cache entries are not reused.
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 #: Seconds the symbolic tracing and C emission may take before the model falls back.
 GENERATION_BUDGET = 120.0
 #: Seconds the compiler may take.

@@ -48,8 +48,14 @@ def _const(x) -> ca.SX:
 def _joint_transform(joint: JointDescription, qi: ca.SX) -> tuple[ca.SX, ca.SX]:
     """``liMi(q) = placement · X_J(q)``: rotation (3, 3) and translation (3, 1), parent frame ← joint frame."""
     R0, p0 = _const(joint.rotation), _const(joint.translation.reshape(3, 1))
+    Rj, pj = _joint_motion(joint, qi)
+    return ca.mtimes(R0, Rj), p0 + ca.mtimes(R0, pj)
+
+
+def _joint_motion(joint: JointDescription, qi: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``X_J(q)``, the joint's own motion: a rotation about its axis, or a translation along it."""
     if not joint.revolute:
-        return R0, p0 + ca.mtimes(R0, _const(np.reshape(joint.axis, (3, 1)))) * qi
+        return ca.SX.eye(3), _const(np.reshape(joint.axis, (3, 1))) * qi
     c = ca.cos(qi)
     aligned = joint.aligned
     if aligned is not None:
@@ -64,7 +70,7 @@ def _joint_transform(joint: JointDescription, qi: ca.SX) -> tuple[ca.SX, ca.SX]:
         s = ca.sin(qi)
         a = np.asarray(joint.axis, dtype=float)
         Rj = c * ca.SX.eye(3) + s * _const(_skew_numeric(a)) + (1 - c) * _const(np.outer(a, a))
-    return ca.mtimes(R0, Rj), p0
+    return Rj, ca.SX.zeros(3, 1)
 
 
 def _skew_numeric(a: np.ndarray) -> np.ndarray:
@@ -191,7 +197,9 @@ class Symbols:
         return ca.vertcat(*tau)
 
     # q̈ = H⁻¹ (τ − C q̇ − G): articulated-body algorithm
-    def aba(self, v: ca.SX, tau: ca.SX) -> ca.SX:
+    def aba(self, v: ca.SX, tau: ca.SX, split: bool = False) -> ca.SX:
+        """``split``: articulated inertias go to the parent through X_J(q) then the constant
+        placement (cheaper when placements are mostly 0/±1), else through liMi(q) itself."""
         model = self.model
         J = model.nv
         zero = ca.SX.zeros(3, 1)
@@ -229,10 +237,18 @@ class Symbols:
                         outer[c, r] = outer[r, c]
                 Ia = IA[i] - outer
                 pa = pA[i] + ca.mtimes(Ia, bias[i]) + Ui * (u[i] / D[i])
-                R, p = self.local[i]
-                X = _force_action_matrix(R, p)
-                IA[joint.parent] = IA[joint.parent] + _symmetric_congruence(X, Ia)
-                pA[joint.parent] = pA[joint.parent] + ca.mtimes(X, pa)
+                if split:
+                    # in two steps, the joint's own motion (sparse) then its placement (numbers:
+                    # CasADi folds their zeros and ones), rather than through the product of the two
+                    Rj, pj = _joint_motion(joint, self.q[i - 1])
+                    XJ = _force_action_matrix(Rj, pj)
+                    X0 = _force_action_matrix(_const(joint.rotation), _const(joint.translation.reshape(3, 1)))
+                    IA[joint.parent] = IA[joint.parent] + _symmetric_congruence(X0, _symmetric_congruence(XJ, Ia))
+                    pA[joint.parent] = pA[joint.parent] + ca.mtimes(X0, ca.mtimes(XJ, pa))
+                else:
+                    X = _force_action_matrix(*self.local[i])
+                    IA[joint.parent] = IA[joint.parent] + _symmetric_congruence(X, Ia)
+                    pA[joint.parent] = pA[joint.parent] + ca.mtimes(X, pa)
         acc = [ca.vertcat(_const(-model.gravity.reshape(3, 1)), zero)]
         qdd = [None] * J
         for i, joint in enumerate(model.joints, start=1):
@@ -287,6 +303,10 @@ class Symbols:
         return Rf, pf, JL, ca.jtimes(JL, self.q, self.v)
 
 
+def _length(function: ca.Function) -> int:
+    return function.n_instructions()
+
+
 def build_functions(model: ModelDescription, prefix: str = "") -> dict[str, ca.Function]:
     """The CasADi functions the C library exports (see :mod:`formation.codegen` for their C signatures).
 
@@ -302,7 +322,8 @@ def build_functions(model: ModelDescription, prefix: str = "") -> dict[str, ca.F
     c1, alpha, c2, gamma = POLARISATION
     functions = [
         ca.Function(prefix + "rnea", [q, v, a], [sym.rnea(v, a)]),
-        ca.Function(prefix + "aba", [q, v, tau], [sym.aba(v, tau)]),
+        # the two ways of moving articulated inertias to the parent: whichever is shorter for this model
+        min((ca.Function(prefix + "aba", [q, v, tau], [sym.aba(v, tau, split)]) for split in (False, True)), key=_length),
         ca.Function(
             prefix + "rnea_polarised",
             [q, v, w, a],
@@ -312,4 +333,10 @@ def build_functions(model: ModelDescription, prefix: str = "") -> dict[str, ca.F
     for k in range(len(model.frames)):
         functions.append(ca.Function(f"{prefix}frame_{k}", [q, v], list(sym.frame_position_terms(k))))
         functions.append(ca.Function(f"{prefix}pose_{k}", [q, v], list(sym.frame_pose_terms(k))))
+    # common subexpressions built twice (the same product reached along two paths) computed once,
+    # where that is shorter (for the AD'd rates it can be longer: then as traced)
+    functions = [
+        min((f, ca.Function(f.name(), f.sx_in(), [ca.cse(out) for out in f.call(f.sx_in())])), key=_length)
+        for f in functions
+    ]
     return {function.name()[len(prefix):]: function for function in functions}
