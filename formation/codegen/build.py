@@ -34,11 +34,12 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
-import casadi as ca
+from importlib import metadata
 
 from .errors import CodegenUnavailable
 from .model import ModelDescription
-from .symbolic import build_functions
+
+# casadi (and .symbolic) are imported only to generate: a cache hit costs no casadi import (0.15-0.3 s)
 
 try:  # POSIX; elsewhere two processes may both compile (each result is complete: os.replace)
     import fcntl
@@ -92,7 +93,14 @@ def compile_command(source: Path, output: Path) -> list[str]:
 
 def _key(model: ModelDescription) -> str:
     flags = " ".join(CFLAGS)
-    return model.digest(f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {ca.__version__} {flags}")
+    return model.digest(f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {_casadi_version()} {flags}")
+
+
+def _casadi_version() -> str:
+    try:
+        return metadata.version("casadi")
+    except metadata.PackageNotFoundError:  # pragma: no cover - casadi is a dependency
+        raise CodegenUnavailable("casadi is not installed (pip install casadi): dynamics cannot be generated") from None
 
 
 # -- C emission -----------------------------------------------------------------------------------------------
@@ -100,7 +108,7 @@ def _key(model: ModelDescription) -> str:
 _PREFIX = "formation_impl_"
 
 
-def _call(function: ca.Function, inputs: list[str], outputs: list[str]) -> str:
+def _call(function, inputs: list[str], outputs: list[str]) -> str:
     """The body that calls CasADi's generated ``function`` with stack work arrays (re-entrant: no static state)."""
     n_arg, n_res = max(function.sz_arg(), 1), max(function.sz_res(), 1)
     n_iw, n_w = max(function.sz_iw(), 1), max(function.sz_w(), 1)
@@ -121,6 +129,10 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
     Raises:
         CodegenUnavailable: tracing and emission took longer than ``budget`` seconds.
     """
+    import casadi as ca
+
+    from .symbolic import build_functions
+
     start = time.monotonic()
     by_name = build_functions(model, _PREFIX)
     generator = ca.CodeGenerator("formation_generated.c", {"with_header": False, "with_export": False, "casadi_real": "double"})
