@@ -28,9 +28,9 @@ from .errors import CodegenUnavailable
 __all__ = ["MAX_JOINTS", "JointDescription", "FrameDescription", "ModelDescription", "describe"]
 
 #: Largest number of joints generated; bigger models keep Pinocchio's generic algorithms.
-#: A 7-joint arm generates in about a second; the code grows about quadratically
-#: with the chain length (each frame's Jacobian spans its ancestors), so the limit
-#: keeps a first run's compile time to tens of seconds at most.
+#: A 7-joint arm generates and compiles in 2-5 s; a 16-joint chain with generic
+#: placements and one frame took 20 s (2-core machine under load), which the limit
+#: keeps as the worst first run.
 MAX_JOINTS = 16
 
 #: Rotation entries (and translations, m) this close to 0 or ±1 are taken as 0 or ±1: they are the
