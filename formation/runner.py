@@ -446,3 +446,16 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
         rows.append("")
         rows.append(f"output     {out_dir}")
     return "\n".join(rows)
+
+
+def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Sequence = ()) -> tuple[BuiltScenario, SimulationResult, dict]:
+    """Build and simulate ``scenario`` without writing anything: ``(built, result, summary)``.
+
+    What :func:`run_scenario` does before it writes its output directory
+    (``formation-study`` with ``keep: none`` needs the summary only); the
+    summary is :func:`summarize`'s, with ``wall_time`` the seconds spent simulating.
+    """
+    built = build(scenario)
+    start = time.perf_counter()
+    result = _simulate(built, observers, engine)
+    return built, result, summarize(built, result, time.perf_counter() - start)

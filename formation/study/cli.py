@@ -1,0 +1,130 @@
+"""``formation-study``: run a study file on Dask and write its table.
+
+    formation-study STUDY.yaml [--out DIR] [--scheduler ADDRESS] [--workers N] [--quiet]
+
+Exit codes, as ``formation-run``'s:
+
+====  ==========================================================================
+code  meaning
+====  ==========================================================================
+0     every point has its row (diverged and failed runs are rows too)
+2     bad input: the study, one of its points or the base scenario is invalid
+      (one message naming the file, the key path and what was expected;
+      nothing runs), the scheduler cannot be reached, a bad option
+130   interrupted (Ctrl-C): the finished rows are kept (rows.jsonl,
+      results.parquet); running the same command again runs only the rest
+====  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+
+from ..errors import FormationError
+
+PROG = "formation-study"
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Run a study (sweep, Monte Carlo or gain tuning of a scenario) on Dask; see docs/studies.md.",
+        epilog="exit codes: 0 done, 2 bad input (nothing run), 130 interrupted (finished rows kept; rerun to resume).",
+    )
+    parser.add_argument("study", help="the study file (YAML)")
+    parser.add_argument("--out", metavar="DIR", help="the study folder (default runs/study-<name>); rerunning into it runs only the missing points")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786 (default: a local cluster)")
+    parser.add_argument("--workers", metavar="N", type=_positive_int, help="worker processes of the local cluster (default one per core); with --scheduler, wait for N workers")
+    parser.add_argument("--quiet", action="store_true", help="no progress, only the final report")
+    return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``formation-study``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    stdout, stderr = sys.stdout, sys.stderr
+
+    def fail(message: str) -> int:
+        print(f"{PROG}: error: {message}", file=stderr)
+        return EXIT_BAD_INPUT
+
+    try:
+        from . import StudyReport, load_study, run_study
+    except ImportError as error:  # pragma: no cover - the extra is not installed
+        return fail(f"{error}; install the study extra: pip install 'formation[study]'")
+    report = StudyReport()
+    try:
+        spec = load_study(args.study)
+        table = run_study(
+            spec,
+            out=args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=not args.quiet,
+            report=report,
+            on_note=lambda message: print(f"{PROG}: {message}", file=stderr, flush=True),
+        )
+    except FormationError as error:
+        return fail(str(error))
+    except KeyboardInterrupt:
+        done = report.record.get("points", 0) - report.record.get("statuses", {}).get("missing", 0) if report.record else 0
+        print(
+            f"{PROG}: interrupted; {done} rows kept in {report.out_dir} (run the same command again to run only the rest)",
+            file=stderr,
+        )
+        return EXIT_INTERRUPTED
+    print(format_report(table, spec, report), file=stdout)
+    return EXIT_OK
+
+
+def format_report(table, spec, report) -> str:
+    """The short report printed at the end: counts, the converged share, metric quantiles, fitted slopes, best trials."""
+    lines = [f"study      {spec.name}  ({spec.scenario_file})"]
+    statuses = ", ".join(f"{count} {status}" for status, count in report.record.get("statuses", {}).items())
+    lines.append(f"runs       {len(table)} points: {statuses}; {report.ran} run now, {report.reused} already in the folder")
+    if len(table):
+        share = table["converged"].mean()
+        lines.append(f"converged  {int(table['converged'].sum())} of {len(table)} ({100 * share:.1f} %)")
+    completed = table[table["status"] == "completed"]
+    for metric in spec.metrics:
+        try:
+            values = completed[metric].astype(float)
+        except (TypeError, ValueError):
+            continue
+        values = values[values.map(math.isfinite)]
+        if len(values):
+            q = values.quantile([0.0, 0.5, 0.9, 1.0]).tolist()
+            lines.append(f"{metric}: min {q[0]:.3e}, median {q[1]:.3e}, 90 % {q[2]:.3e}, max {q[3]:.3e}")
+    for fit in report.fits:
+        group = f" ({fit['by']} = {fit['group']})" if fit["by"] else ""
+        lines.append(f"slope      {fit['y']} vs {fit['x']}{group}: {fit['slope']:.3f} (log-log fit over {fit['points']} points)")
+    for best in report.best:
+        values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
+        params = ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items())
+        lines.append(f"best       trial {best['trial']}: {values}; {params} -> {best['file']}")
+    lines.append(f"output     {report.out_dir}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

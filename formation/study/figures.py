@@ -1,0 +1,101 @@
+"""Figures drawn from a study's table: a metric against a varied key (log-log with its fitted slope), or a histogram.
+
+A fit is the least-squares line through ``(log10 x, log10 y)`` of the
+completed runs with finite, positive values, one per value of ``by``:
+its slope is the exponent ``p`` of ``y ≈ c x^p`` (Theorem 3: ``p ≈ 1`` for
+the errors against the sampling period Δt).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+
+def fit_slope(x, y) -> tuple[float, float, int]:
+    """``(slope, intercept, n)`` of ``log10 y = slope · log10 x + intercept`` over the finite positive pairs."""
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    keep = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    if keep.sum() < 2:
+        return math.nan, math.nan, int(keep.sum())
+    slope, intercept = np.polyfit(np.log10(x[keep]), np.log10(y[keep]), 1)
+    return float(slope), float(intercept), int(keep.sum())
+
+
+def _file_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_")
+
+
+def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[dict]]:
+    """Draw each :class:`~formation.study.spec.FigureSpec` into ``out_dir``; returns ``(paths, fits)``.
+
+    ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a figure with ``fit: true``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    paths: list[Path] = []
+    fits: list[dict] = []
+    completed = frame[frame["status"] == "completed"]
+    for figure in figures:
+        fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+        if figure.histogram is not None:
+            values = np.asarray(completed[figure.histogram], dtype=float)
+            values = values[np.isfinite(values)]
+            if len(values) and np.all(values > 0) and values.max() / values.min() > 100:
+                bins = np.logspace(np.log10(values.min()), np.log10(values.max()), 30)
+                ax.set_xscale("log")
+            else:
+                bins = 30
+            ax.hist(values, bins=bins, color="#3b7dd8", edgecolor="white")
+            ax.set_xlabel(figure.histogram)
+            ax.set_ylabel("runs")
+            ax.set_title(f"{figure.histogram}: {len(values)} completed runs of {len(frame)}")
+            name = f"hist_{_file_name(figure.histogram)}.png"
+        else:
+            groups = [(None, completed)] if figure.by is None else [
+                (value, completed[completed[figure.by].map(lambda v, value=value: v == value)])
+                for value in _unique(completed[figure.by])
+            ]
+            for value, group in groups:
+                group = group.sort_values(figure.x)
+                x = np.asarray(group[figure.x], dtype=float)
+                y = np.asarray(group[figure.y], dtype=float)
+                label = f"{figure.by} = {value}" if figure.by is not None else figure.y
+                if figure.fit:
+                    slope, intercept, n = fit_slope(x, y)
+                    fits.append({"x": figure.x, "y": figure.y, "by": figure.by, "group": value, "slope": slope, "intercept": intercept, "points": n})
+                    if math.isfinite(slope):
+                        label += f" (slope {slope:.2f})"
+                        xs = np.array([x[x > 0].min(), x.max()])
+                        ax.plot(xs, 10 ** intercept * xs ** slope, "--", color="gray", linewidth=0.8)
+                ax.plot(x, y, "o-", label=label)
+            if figure.loglog:
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+            ax.set_xlabel(figure.x)
+            ax.set_ylabel(figure.y)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
+            name = f"{_file_name(figure.y)}_vs_{_file_name(figure.x)}.png"
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths, fits
+
+
+def _unique(series) -> list:
+    seen: list = []
+    for value in series:
+        if not any(value == s for s in seen):
+            seen.append(value)
+    return seen

@@ -1,0 +1,257 @@
+"""A study's points: the grid (product or zip) times the seeded Monte Carlo samples, each resolved and validated.
+
+A point is a set of ``key path → value`` assignments. :func:`study_points`
+makes them in a fixed order (grid in row-major order of the ``vary:`` keys,
+then the samples of each grid point); :func:`resolve_point` applies a point to
+the base scenario's document and validates the result with the scenario
+validator (:func:`formation.scenario.parse_scenario`), so that a bad value gets
+the message a bad scenario file gets, prefixed by the study key it came from
+and the point.
+
+Random draws: sample ``s`` of a study with seed ``seed`` draws its keys, in
+the order written, from ``numpy.random.default_rng([seed, s])``. A sample's
+values therefore depend on the seed and its own index only: raising
+``samples`` keeps every earlier sample (and its hash, so a rerun into the same
+folder runs only the new ones).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..scenario import Scenario, ScenarioError, parse_scenario
+from ..scenario.source import _compose, _Source, read_document
+from .errors import StudyError
+from .overrides import KeyPathError, get_at, with_overrides
+from .spec import StudySpec, study_path
+
+try:  # libyaml's emitter: about ten times faster than PyYAML's for the thousands of points of a study
+    _Dumper: type = yaml.CSafeDumper
+except AttributeError:  # pragma: no cover - depends on how PyYAML was built
+    _Dumper = yaml.SafeDumper
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of a study.
+
+    Attributes:
+        index: its position in the study (0-based; the table's ``index``).
+        values: ``{dotted key: value}`` of the varied keys (grid, random, tuned).
+        sample: the Monte Carlo sample it belongs to (``None`` without ``random:``).
+        origins: ``{dotted key: study key path}`` where each value was written, for errors.
+    """
+
+    index: int
+    values: dict
+    sample: int | None = None
+    origins: dict | None = None
+
+    def label(self) -> str:
+        """``point 3 (simulation.control_period = 0.002, controller.propagation = 'delayed')``."""
+        shown = ", ".join(f"{key} = {_short(value)}" for key, value in self.values.items())
+        sample = f", sample {self.sample}" if self.sample is not None else ""
+        return f"point {self.index}{sample} ({shown})" if shown else f"point {self.index}{sample}"
+
+
+@dataclass(frozen=True)
+class ResolvedPoint:
+    """A point with its validated scenario and the key the table stores its row under."""
+
+    point: Point
+    scenario: Scenario
+    document: dict  #: the scenario document with the point applied (what ``best.yaml`` is written from)
+    key: str  #: :func:`scenario_hash` of ``scenario`` and the engine
+
+
+class BaseScenario:
+    """The study's base scenario: its document (plain values, merge keys applied) and its validation."""
+
+    def __init__(self, file: Path) -> None:
+        self.file = Path(file)
+        text = read_document(self.file, "scenario file")
+        self.scenario = parse_scenario(text, self.file)  # its own errors first, as formation-run reports them
+        self.document = _compose(text, _Source(str(self.file)))
+
+
+def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
+    """Every point of a grid / Monte Carlo study, in table order (not for ``tune:`` studies)."""
+    if spec.axes:
+        if spec.combine == "zip":
+            combos = [tuple(zip([a.key for a in spec.axes], values, range(len(spec.axes)))) for values in zip(*(a.values for a in spec.axes))]
+            grid = [{key: (value, spec.axes[k], n) for key, value, k in combo} for n, combo in enumerate(combos)]
+        else:
+            grid = []
+            for indices in itertools.product(*(range(len(a.values)) for a in spec.axes)):
+                grid.append({a.key: (a.values[i], a, i) for a, i in zip(spec.axes, indices)})
+    else:
+        grid = [{}]
+    points: list[Point] = []
+    for cell in grid:
+        values = {key: value for key, (value, _, _) in cell.items()}
+        origins = {}
+        for key, (_, axis, i) in cell.items():
+            origins[key] = axis.items[i] if axis.items else axis.origin
+        if not spec.random:
+            points.append(Point(len(points), values, None, origins))
+            continue
+        for sample in range(spec.samples):
+            drawn = draw_sample(spec, base, sample)
+            points.append(
+                Point(len(points), {**values, **drawn}, sample, {**origins, **{r.key: r.origin for r in spec.random}})
+            )
+    return points
+
+
+def draw_sample(spec: StudySpec, base: BaseScenario, sample: int) -> dict:
+    """The random keys of Monte Carlo sample ``sample``: ``{key: float or list}`` from ``default_rng([seed, sample])``.
+
+    A key whose bounds are numbers draws one value per entry of the base
+    scenario's value at that path (a list: ``robots[1].initial.q``), or one
+    number; lists as bounds give the entry count themselves.
+    """
+    rng = np.random.default_rng([spec.seed, sample])
+    out: dict[str, Any] = {}
+    for key in spec.random:
+        size = _entries(key, base, spec)
+        a = np.asarray(key.a, dtype=float)
+        b = np.asarray(key.b, dtype=float)
+        shape = size if size is not None else None
+        if a.ndim or b.ndim:
+            shape = max(a.size, b.size)
+        if key.distribution == "uniform":
+            draw = rng.uniform(a, b, size=shape)
+        else:
+            draw = rng.normal(a, b, size=shape)
+        out[key.key] = [float(x) for x in np.atleast_1d(draw)] if shape is not None else float(draw)
+    return out
+
+
+def _entries(key, base: BaseScenario, spec: StudySpec) -> int | None:
+    """How many numbers the base scenario holds at ``key.path`` (``None``: a number or nothing)."""
+    try:
+        value = get_at(base.document, key.path)
+    except KeyPathError:
+        value = None
+    if isinstance(value, list):
+        return len(value)
+    if isinstance(key.a, tuple) or isinstance(key.b, tuple):
+        return max(len(key.a) if isinstance(key.a, tuple) else 1, len(key.b) if isinstance(key.b, tuple) else 1)
+    return None
+
+
+def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tuple = ()) -> ResolvedPoint:
+    """The point's scenario: ``set:``, then the point's values, applied to the base document and validated.
+
+    Args:
+        extra: more ``(path, value)`` overrides applied last (the tuner's values).
+
+    Raises:
+        StudyError: at the study key the offending value came from (or the
+            study's ``vary``/``set`` when the scenario's error is elsewhere),
+            naming the point and quoting the scenario validator's message.
+    """
+    paths = {key: path for key, path, _ in spec.fixed}
+    overrides = [(path, value) for _, path, value in spec.fixed]
+    for key, value in point.values.items():
+        path = _path_of(spec, key)
+        paths[key] = path
+        overrides.append((path, value))
+    overrides.extend(extra)
+    try:
+        document = with_overrides(base.document, overrides)
+    except KeyPathError as error:
+        raise _point_error(spec, point, None, f"{point.label()} cannot be applied to {base.file}: {error}") from None
+    text = yaml.dump(document, Dumper=_Dumper, sort_keys=False, allow_unicode=True)
+    try:
+        scenario = parse_scenario(text, base.file)
+    except ScenarioError as error:
+        origin = _origin(spec, point, paths, error.path)
+        raise _point_error(
+            spec, point, origin, f"{point.label()} is not a valid scenario: {base.file}: {error.path}: {error.detail}"
+        ) from None
+    return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine))
+
+
+def _path_of(spec: StudySpec, key: str) -> tuple:
+    for axis in spec.axes:
+        if axis.key == key:
+            return axis.path
+    for random in spec.random:
+        if random.key == key:
+            return random.path
+    if spec.tune is not None:
+        for param in spec.tune.params:
+            if param.key == key:
+                return param.path
+    from .overrides import parse_key_path
+
+    return parse_key_path(key)
+
+
+def _origin(spec: StudySpec, point: Point, paths: dict, scenario_path: str) -> tuple | None:
+    """The study key whose value the scenario's error is about: the longest key path that prefixes it."""
+    from ..scenario.errors import format_path
+
+    best, best_length = None, -1
+    for key, path in paths.items():
+        text = format_path(path)
+        if scenario_path == text or scenario_path.startswith(text + ".") or scenario_path.startswith(text + "["):
+            if len(text) > best_length:
+                best_length = len(text)
+                best = (point.origins or {}).get(key) or ("set", key)
+    return best
+
+
+def _point_error(spec: StudySpec, point: Point, origin: tuple | None, detail: str) -> StudyError:
+    if origin is None:
+        origin = ("tune",) if spec.tune is not None else (("vary",) if spec.axes else (("random",) if spec.random else ("set",)))
+    return spec.error(origin, detail)
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest(path: str, size: int, mtime: float) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def scenario_hash(scenario: Scenario, engine: str) -> str:
+    """The key of a point's row: SHA-256 (24 hex digits) of the resolved scenario and the engine.
+
+    The scenario's plain values (:meth:`Scenario.to_dict`) without its file
+    name, each URDF replaced by the digest of its content: the same point run
+    from another checkout, or from a ``best.yaml`` written elsewhere, has the
+    same key.
+    """
+    data = scenario.to_dict()
+    data.pop("file", None)
+    for robot in data.get("robots", []):
+        urdf = robot.get("urdf")
+        if urdf:
+            path = Path(urdf)
+            try:
+                info = path.stat()
+                robot["urdf"] = "sha256:" + _file_digest(str(path), info.st_size, info.st_mtime)
+            except OSError:
+                pass  # a missing URDF is the build's error to report; keep the path in the key
+    text = json.dumps({"scenario": data, "engine": engine}, sort_keys=True, default=repr, allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    return repr(value)
+
+
+__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "resolve_point", "scenario_hash", "study_path", "study_points"]

@@ -1,0 +1,170 @@
+"""A study's folder: ``rows.jsonl`` (each row as it arrives), ``results.parquet`` and ``study.json``.
+
+``rows.jsonl`` is the record that nothing is lost by: one JSON line per
+finished run, appended and flushed the moment its result reaches the client,
+keyed by the point's scenario hash. A rerun into the same folder reads it and
+runs only the points without a row; Ctrl-C or a killed client leaves it
+complete up to the last finished run (a line cut short by a kill is skipped).
+``results.parquet`` is the table made from it for the current study, one row
+per point, written at the end and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+ROWS = "rows.jsonl"
+RESULTS = "results.parquet"
+STUDY_JSON = "study.json"
+
+#: Row statuses a rerun does not repeat (a lost run, whose worker died too often, is run again).
+FINAL_STATUSES = ("completed", "diverged", "interrupted", "error")
+
+
+class RowStore:
+    """The rows of a study folder, by key; :meth:`add` appends one to ``rows.jsonl`` at once."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / ROWS
+        self.rows: dict[str, dict] = {}
+        if self.path.exists():
+            with self.path.open("r", encoding="utf-8") as stream:
+                for line in stream:
+                    try:
+                        row = json.loads(line)
+                    except json.JSONDecodeError:
+                        continue  # the last line of a killed client, cut short
+                    if isinstance(row, dict) and "key" in row and row.get("status") in FINAL_STATUSES:
+                        self.rows[row["key"]] = row
+        self._stream = None
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.rows
+
+    def add(self, row: dict) -> None:
+        """Keep ``row`` and append it to ``rows.jsonl`` (flushed and synced: it survives a kill of this process)."""
+        if row.get("status") not in FINAL_STATUSES:
+            return  # a lost run stays missing, so that a rerun runs it
+        self.rows[row["key"]] = row
+        if self._stream is None:
+            self._stream = self.path.open("a", encoding="utf-8")
+        self._stream.write(json.dumps(_plain(row), allow_nan=True) + "\n")
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+
+    def close(self) -> None:
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+
+
+def make_table(entries: Iterable[tuple[dict, dict | None]], varied: Iterable[str], metrics: Iterable[str], extra: Iterable[str] = ()):
+    """The results table: one row per ``(point columns, row or None)``; missing rows have status ``missing``.
+
+    Columns: ``index``, ``sample`` or ``trial`` when present, the varied keys
+    (by their dotted paths), ``extra``, the metrics, ``status``, ``converged``,
+    ``wall_time``, ``reason``, ``key`` (the point's scenario hash), ``worker``.
+    """
+    import pandas as pd
+
+    varied, metrics, extra = list(varied), list(metrics), list(extra)
+    records = []
+    for columns, row in entries:
+        record = dict(columns)
+        if row is None:
+            record.update(status="missing", converged=False, wall_time=math.nan, reason="not run (interrupted)")
+            record.update({m: math.nan for m in metrics})
+        else:
+            record.update({k: v for k, v in row.items() if k != "key"})
+            record["key"] = row["key"]
+        records.append(record)
+    leading = [c for c in ("index", "sample", "trial") if any(c in r for r in records)]
+    order = leading + varied + extra + metrics + ["status", "converged", "wall_time", "reason", "key", "worker"]
+    frame = pd.DataFrame.from_records(records, columns=order) if records else pd.DataFrame(columns=order)
+    for metric in metrics:
+        if frame[metric].map(lambda v: isinstance(v, (bool, str))).any():
+            continue
+        frame[metric] = pd.to_numeric(frame[metric], errors="coerce")
+    frame["converged"] = frame["converged"].astype(bool)
+    frame["wall_time"] = pd.to_numeric(frame["wall_time"], errors="coerce")
+    frame["reason"] = frame["reason"].fillna("").astype(str)
+    return frame
+
+
+def write_table(frame, folder: str | Path) -> Path:
+    """``results.parquet`` (written whole, then renamed: never a half-written table)."""
+    path = Path(folder) / RESULTS
+    partial = path.with_suffix(".parquet.partial")
+    frame.to_parquet(partial, index=False)
+    partial.replace(path)
+    return path
+
+
+def read_table(folder: str | Path):
+    """``results.parquet`` of a study folder as a DataFrame."""
+    import pandas as pd
+
+    return pd.read_parquet(Path(folder) / RESULTS)
+
+
+def versions() -> dict[str, str]:
+    """The versions a study ran with: Python, the platform and each library that shapes its numbers."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("formation", "pin", "numpy", "dask", "distributed", "pandas", "pyarrow", "optuna"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        from ..native import native_available
+
+        out["compiled_fast_path"] = "yes" if native_available() else "no (NumPy fast path)"
+    except ImportError:  # pragma: no cover
+        pass
+    return out
+
+
+def write_study_json(folder: str | Path, record: dict) -> Path:
+    """``study.json``: the study as read, its seed, versions, timings and counts (strict JSON)."""
+    path = Path(folder) / STUDY_JSON
+    partial = path.with_suffix(".json.partial")
+    partial.write_text(json.dumps(_plain(record), indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
+    partial.replace(path)
+    return path
+
+
+def _plain(value: Any) -> Any:
+    """JSON-able values; non-finite floats become ``null`` in study.json, NaN stays NaN in rows.jsonl."""
+    if isinstance(value, float):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def finite(value: Any) -> Any:
+    """Non-finite floats → ``None`` (for study.json)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    return value

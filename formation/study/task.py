@@ -1,0 +1,123 @@
+"""One run of a study, as it executes on a Dask worker: build, simulate (compiled path), return its row.
+
+The task never raises for something the run did: a diverged run is a row
+with ``status = "diverged"`` and the simulator's reason; an exception while
+building or simulating is a row with ``status = "error"`` and the exception's
+message (a scenario error that only the build finds, such as a gain of the
+wrong size for the URDF, reads as formation-run prints it). Only the loss of
+the worker itself is left to Dask, which runs the task again elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..scenario import Scenario
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """What a worker needs for one run (pickled to it).
+
+    Attributes:
+        key: the point's row key (:func:`formation.study.points.scenario_hash`).
+        scenario: the validated scenario of the point.
+        metrics: dotted paths into ``summary.json`` to put in the row.
+        engine: ``auto`` / ``fast`` / ``reference``.
+        keep: ``none`` (nothing written), ``summary`` (``runs/<key>/summary.json``)
+            or ``all`` (formation-run's whole output folder in ``runs/<key>/``).
+        runs_dir: the study's ``runs/`` folder (used unless ``keep == "none"``).
+    """
+
+    key: str
+    scenario: Scenario
+    metrics: tuple[str, ...]
+    engine: str = "auto"
+    keep: str = "none"
+    runs_dir: str | None = None
+
+
+def run_task(task: RunTask) -> dict:
+    """Run ``task`` and return its row: ``key``, the metrics, ``status``, ``converged``, ``wall_time``, ``reason``, ``worker``."""
+    row: dict[str, Any] = {"key": task.key, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        summary = _run(task)
+    except Exception as error:  # noqa: BLE001 - whatever a run raises is its row's reason, never a lost row
+        row.update(status="error", converged=False, wall_time=math.nan, reason=f"{type(error).__name__}: {error}")
+        for metric in task.metrics:
+            row[metric] = math.nan
+        return row
+    row.update(
+        status=summary["status"],
+        converged=bool(summary["converged"]),
+        wall_time=float(summary["wall_time"]),
+        reason=summary.get("stop_reason") or "",
+    )
+    for metric in task.metrics:
+        row[metric] = metric_value(summary, metric)
+    return row
+
+
+def _run(task: RunTask) -> dict:
+    if task.keep == "all":
+        from ..runner import run_scenario
+
+        target = _fresh_dir(task)
+        return run_scenario(task.scenario, target, engine=task.engine).summary
+    from ..runner import simulate_scenario
+
+    _, _, summary = simulate_scenario(task.scenario, engine=task.engine)
+    if task.keep == "summary":
+        from ..runner import _finite
+
+        target = _fresh_dir(task)
+        target.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n"
+        partial = target / "summary.json.partial"
+        partial.write_text(text, encoding="utf-8")
+        partial.replace(target / "summary.json")  # whole or absent, also if the worker dies here
+    return summary
+
+
+def _fresh_dir(task: RunTask) -> Path:
+    """``runs/<key>``, emptied: a folder left there is from an attempt whose worker died (its row was never written)."""
+    target = Path(task.runs_dir or "runs") / task.key
+    if target.exists():
+        shutil.rmtree(target)
+    return target
+
+
+def metric_value(summary: dict, metric: str) -> Any:
+    """The value at dotted path ``metric`` of a summary; ``*`` is the largest over a section's entries.
+
+    Missing sections (``lyapunov`` of a tracking run) and non-finite values
+    give NaN; booleans and strings are returned as they are.
+    """
+    values = [summary]
+    for part in metric.split("."):
+        nxt = []
+        for value in values:
+            if not isinstance(value, dict):
+                continue
+            if part == "*":
+                nxt.extend(value.values())
+            elif part in value:
+                nxt.append(value[part])
+        values = nxt
+    if not values:
+        return math.nan
+    if len(values) == 1 and isinstance(values[0], (bool, str)):
+        return values[0]
+    numbers = [float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan for v in values]
+    numbers = [math.nan if v is None else v for v in numbers]
+    if any(math.isnan(v) for v in numbers):
+        return math.nan
+    return max(numbers)
+
