@@ -17,6 +17,7 @@ folder runs only the new ones).
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import itertools
@@ -31,7 +32,7 @@ import yaml
 from ..scenario import Scenario, ScenarioError, parse_scenario
 from ..scenario.source import _compose, _Source, read_document
 from .errors import StudyError
-from .overrides import KeyPathError, get_at, with_overrides
+from .overrides import KeyPathError, get_at, set_at, with_overrides
 from .spec import StudySpec, study_path
 
 try:  # libyaml's emitter: about ten times faster than PyYAML's for the thousands of points of a study
@@ -161,16 +162,18 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
             naming the point and quoting the scenario validator's message.
     """
     paths = {key: path for key, path, _ in spec.fixed}
-    overrides = [(path, value) for _, path, value in spec.fixed]
+    overrides = [(key, path, value) for key, path, value in spec.fixed]
     for key, value in point.values.items():
         path = _path_of(spec, key)
         paths[key] = path
-        overrides.append((path, value))
-    overrides.extend(extra)
-    try:
-        document = with_overrides(base.document, overrides)
-    except KeyPathError as error:
-        raise _point_error(spec, point, None, f"{point.label()} cannot be applied to {base.file}: {error}") from None
+        overrides.append((key, path, value))
+    document = with_overrides(base.document, ())
+    for key, path, value in overrides + [(None, path, value) for path, value in extra]:
+        try:
+            set_at(document, path, copy.deepcopy(value))
+        except KeyPathError as error:
+            origin = (point.origins or {}).get(key) or (("set", key) if key is not None else None)
+            raise _point_error(spec, point, origin, f"{point.label()} cannot be applied to {base.file}: {error}") from None
     text = yaml.dump(document, Dumper=_Dumper, sort_keys=False, allow_unicode=True)
     try:
         scenario = parse_scenario(text, base.file)
@@ -180,6 +183,27 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
             spec, point, origin, f"{point.label()} is not a valid scenario: {base.file}: {error.path}: {error.detail}"
         ) from None
     return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine))
+
+
+def check_build(spec: StudySpec, item: ResolvedPoint) -> None:
+    """Build ``item``'s scenario here (URDFs loaded, gains sized): what only the build finds, such as a
+    gain with one entry per joint too many, is then a :class:`StudyError` naming the point before anything runs.
+
+    One point is built (the first): building every point would cost as much as
+    the runs' own builds; a point whose build fails on a worker is a row of
+    status ``error`` with the same message.
+    """
+    from ..scenario import build
+
+    try:
+        build(item.scenario)
+    except ScenarioError as error:
+        paths = {key: _path_of(spec, key) for key in item.point.values}
+        paths.update({key: path for key, path, _ in spec.fixed})
+        origin = _origin(spec, item.point, paths, error.path)
+        raise _point_error(
+            spec, item.point, origin, f"{item.point.label()} is not a valid scenario: {item.scenario.file}: {error.path}: {error.detail}"
+        ) from None
 
 
 def _path_of(spec: StudySpec, key: str) -> tuple:

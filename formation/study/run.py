@@ -15,7 +15,7 @@ from typing import Any
 
 from .engine import Engine, collect, dask_client
 from .errors import StudyError
-from .points import BaseScenario, ResolvedPoint, resolve_point, study_points
+from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, study_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finite, make_table, versions, write_study_json, write_table
@@ -101,6 +101,8 @@ def run_study(
 
     points = study_points(spec, base)
     resolved = [resolve_point(spec, base, point) for point in points]  # every point validated before anything runs
+    if resolved:
+        check_build(spec, resolved[0])
     store = _open_store(out_dir)
     unique: dict[str, ResolvedPoint] = {}
     for item in resolved:

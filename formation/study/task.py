@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..scenario import Scenario
+from ..scenario import Scenario, ScenarioError
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,11 @@ def run_task(task: RunTask) -> dict:
     row: dict[str, Any] = {"key": task.key, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         summary = _run(task)
+    except ScenarioError as error:  # found by the build: the scenario's message without a line (of the point's text, not the file's)
+        row.update(status="error", converged=False, wall_time=math.nan, reason=f"{error.file}: {error.path}: {error.detail}")
+        for metric in task.metrics:
+            row[metric] = math.nan
+        return row
     except Exception as error:  # noqa: BLE001 - whatever a run raises is its row's reason, never a lost row
         row.update(status="error", converged=False, wall_time=math.nan, reason=f"{type(error).__name__}: {error}")
         for metric in task.metrics:
