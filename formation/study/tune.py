@@ -105,7 +105,7 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
     finally:
         store.close()
         frame = make_table(
-            [({"index": k, "trial": row["trial"], **{p: row.get(p) for p in distributions}, "feasible": row["status"] == "completed"}, row) for k, row in enumerate(trials)],
+            [({"index": k, "trial": row["trial"], **{p: row.get(p) for p in distributions}, "feasible": row["status"] == "completed"}, row) for k, row in enumerate(sorted(trials, key=lambda r: r["trial"]))],
             list(distributions),
             spec.metrics,
             extra=["feasible"],

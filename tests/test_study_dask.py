@@ -1,0 +1,230 @@
+"""Studies on a real LocalCluster of two worker processes: rows, failures, determinism, resume, a killed worker, tuning."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+pd = pytest.importorskip("pandas")
+
+from formation.runner import simulate_scenario
+from formation.scenario import load_scenario
+from formation.study import StudyReport, parse_study, run_study
+from formation.study.engine import TASK_PREFIX
+from formation.study.figures import fit_slope
+from formation.study.points import BaseScenario, resolve_point, study_points
+from formation.study.table import ROWS, read_table
+from formation.study.task import metric_value
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper.yaml"
+METRICS = ("leader_error.final_window_max", "formation_errors.*.final_window_max")
+#: columns that depend on the machine, not on the point
+TIMING = ["wall_time", "worker"]
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
+    ) as cluster, distributed.Client(cluster, set_as_default=False) as made:
+        made.wait_for_workers(2, timeout=120)
+        yield made
+
+
+def write(tmp_path: Path, text: str, name: str = "study.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(f"scenario: {PAPER}\n" + text, encoding="utf-8")
+    return path
+
+
+def spec_of(path: Path):
+    return parse_study(path.read_text(encoding="utf-8"), path)
+
+
+def test_grid_rows_diverged_runs_and_kept_summaries(tmp_path, client):
+    # Δt = 50 ms breaks B·Δt < 2 λ_min(H) (docs/gains.md) by a factor of ten: that point diverges
+    file = write(
+        tmp_path,
+        "keep: summary\nset: {simulation.duration: 0.6, simulation.integration_step: null, outputs.final_window: 0.2}\n"
+        "vary:\n  simulation.control_period: [0.001, 0.002, 0.05]\n"
+        f"metrics: [{METRICS[0]}, {METRICS[1]}, formation_errors.1-2.final, stop_time]\n",
+    )
+    report = StudyReport()
+    table = run_study(spec_of(file), client, out=tmp_path / "out", report=report)
+    assert list(table["simulation.control_period"]) == [0.001, 0.002, 0.05]
+    assert list(table["status"]) == ["completed", "completed", "diverged"]
+    diverged = table.iloc[2]
+    assert diverged["reason"] and not diverged["converged"] and diverged["stop_time"] < 0.6
+    assert report.ran == 3 and report.reused == 0
+    # the table on disk is the one returned; one line per run in rows.jsonl
+    pd.testing.assert_frame_equal(read_table(tmp_path / "out"), table)
+    assert len((tmp_path / "out" / ROWS).read_text().splitlines()) == 3
+    # keep: summary: each run's summary.json, whose values are the row's
+    for _, row in table.iterrows():
+        summary = json.loads((tmp_path / "out" / "runs" / row["key"] / "summary.json").read_text())
+        assert summary["status"] == row["status"]
+        if row["status"] == "completed":
+            assert summary["formation_errors"]["1-2"]["final"] == row["formation_errors.1-2.final"]
+            assert row[METRICS[1]] == max(e["final_window_max"] for e in summary["formation_errors"].values())
+    record = json.loads((tmp_path / "out" / "study.json").read_text())
+    assert record["seed"] == 0 and record["statuses"] == {"completed": 2, "diverged": 1}
+    assert record["versions"]["distributed"] == distributed.__version__
+    assert record["timings"]["run_time_sum"] > 0
+
+
+def test_same_seed_same_table_and_the_numbers_of_a_bare_run(tmp_path, client):
+    text = (
+        "seed: 11\nset: {simulation.duration: 0.5, outputs.final_window: 0.2}\n"
+        "random:\n  samples: 6\n  keys:\n    robots[1].initial.q: {uniform: [-0.5, 0.5]}\n    robots[3].initial.v: {normal: [0, 0.2]}\n"
+        f"metrics: [{METRICS[0]}, {METRICS[1]}]\n"
+    )
+    file = write(tmp_path, text)
+    first = run_study(spec_of(file), client, out=tmp_path / "a")
+    second = run_study(spec_of(file), client, out=tmp_path / "b")
+    pd.testing.assert_frame_equal(first.drop(columns=TIMING), second.drop(columns=TIMING))
+    other = run_study(spec_of(write(tmp_path, text.replace("seed: 11", "seed: 12"), "other.yaml")), client, out=tmp_path / "c")
+    assert not np.allclose(np.vstack(first["robots[1].initial.q"]), np.vstack(other["robots[1].initial.q"]))
+    # a row holds what the same point gives when run by itself
+    spec = spec_of(file)
+    point = study_points(spec, BaseScenario(PAPER))[4]
+    _, _, summary = simulate_scenario(resolve_point(spec, BaseScenario(PAPER), point).scenario)
+    row = first.iloc[4]
+    assert list(row["robots[1].initial.q"]) == point.values["robots[1].initial.q"]
+    for metric in METRICS:
+        assert row[metric] == metric_value(summary, metric)
+
+
+def test_rerun_into_the_same_folder_runs_only_the_new_points(tmp_path, client):
+    text = "seed: 3\nset: {simulation.duration: 0.3}\nrandom:\n  samples: 3\n  keys:\n    robots[2].initial.q: {uniform: [-0.3, 0.3]}\n"
+    first = run_study(spec_of(write(tmp_path, text)), client, out=tmp_path / "out")
+    report = StudyReport()
+    more = run_study(spec_of(write(tmp_path, text.replace("samples: 3", "samples: 5"))), client, out=tmp_path / "out", report=report)
+    assert (report.reused, report.ran) == (3, 2)
+    # the first three rows are the first run's, untouched (same wall times)
+    pd.testing.assert_frame_equal(more.iloc[:3], first)
+    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
+    assert len(lines) == 5 and len({json.loads(line)["key"] for line in lines}) == 5
+
+
+class BlockFirstRun(distributed.WorkerPlugin):
+    """On every worker: the first run of the whole cluster writes its worker's pid to ``marker`` and never returns."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def setup(self, worker) -> None:
+        import formation.study.task as task_module
+
+        original = getattr(task_module, "_unblocked_run_task", task_module.run_task)
+        task_module._unblocked_run_task = original
+        marker = self.marker
+
+        def run_task(task):
+            try:  # the claim stays: exactly one run of the cluster blocks
+                os.close(os.open(marker + ".claim", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            except FileExistsError:
+                return original(task)
+            with open(marker + ".partial", "w") as stream:
+                stream.write(f"{os.getpid()} {task.key}")
+            os.replace(marker + ".partial", marker)  # whole or absent
+            threading.Event().wait()  # until this worker is killed
+
+        task_module.run_task = run_task  # the task is pickled by reference: workers look it up here
+
+
+def test_killed_worker_loses_no_row_and_doubles_none(tmp_path):
+    marker = tmp_path / "started"
+    file = write(tmp_path, "set: {simulation.duration: 0.3}\nvary:\n  controller.epsilon: [4, 5, 6, 7, 8, 9, 10, 11]\n")
+    spec = spec_of(file)
+    outcome: dict = {}
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
+    ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=120)
+        client.register_plugin(BlockFirstRun(str(marker)))
+
+        def study() -> None:
+            try:
+                outcome["table"] = run_study(spec, client, out=tmp_path / "out")
+            except BaseException as error:  # noqa: BLE001 - reported by the assertion below
+                outcome["error"] = error
+
+        thread = threading.Thread(target=study)
+        thread.start()
+        deadline = time.monotonic() + 120  # a safety net only: the marker is written as the run starts
+        while not marker.exists() and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.02)
+        assert marker.exists(), outcome
+        pid, key = marker.read_text().split()
+        os.kill(int(pid), signal.SIGKILL)  # mid-run: that run never returns by itself
+        thread.join(timeout=300)
+        assert not thread.is_alive()
+    assert "error" not in outcome, outcome.get("error")
+    table = outcome["table"]
+    assert len(table) == 8 and set(table["status"]) == {"completed"}
+    assert table["key"].is_unique and key in set(table["key"])
+    assert table.set_index("key").loc[key, "worker"].split(":")[1] != pid  # it ran again elsewhere
+    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
+    assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
+
+
+def test_tune_runs_trials_on_the_client_writes_a_best_scenario_that_reproduces(tmp_path, client):
+    file = write(
+        tmp_path,
+        "seed: 5\nset: {simulation.duration: 0.6, simulation.integration_step: null, outputs.final_window: 0.2}\n"
+        "tune:\n  trials: 8\n  parallel: 2\n  minimize: formation_errors.*.final_window_max\n  params:\n"
+        "    simulation.control_period: {low: 0.0005, high: 0.06, log: true}\n"
+        "    edges[0].gain: {low: 5, high: 80, log: true}\n"
+        "    edges[1].gain: {same_as: 'edges[0].gain'}\n",
+    )
+    report = StudyReport()
+    table = run_study(spec_of(file), client, out=tmp_path / "out", report=report)
+    assert list(table["trial"]) == sorted(table["trial"]) == list(range(8))
+    first = table.iloc[0]  # the hand-set values of paper.yaml are trial 0
+    assert (first["simulation.control_period"], first["edges[0].gain"]) == (0.001, 20.0)
+    assert (table["feasible"] == (table["status"] == "completed")).all()
+    feasible = table[table["feasible"]]
+    best = feasible.loc[feasible["formation_errors.*.final_window_max"].idxmin()]
+    assert report.best[0]["trial"] == best["trial"]
+    # best.yaml runs as it is, with the best trial's values and its number
+    scenario = load_scenario(tmp_path / "out" / "best.yaml")
+    assert scenario.simulation.control_period == best["simulation.control_period"]
+    assert scenario.edges[0].gain == scenario.edges[1].gain == best["edges[0].gain"]
+    _, _, summary = simulate_scenario(scenario)
+    assert metric_value(summary, "formation_errors.*.final_window_max") == best["formation_errors.*.final_window_max"]
+    # a rerun into the folder adds its trials to the search and runs none again
+    again = StudyReport()
+    run_study(spec_of(file), client, out=tmp_path / "out", report=again)
+    assert (again.reused, again.ran) == (8, 0)
+
+
+def test_figure_fits_are_the_log_log_least_squares_slope(tmp_path, client):
+    file = write(
+        tmp_path,
+        "set: {simulation.duration: 2, simulation.integration_step: null}\n"
+        "vary:\n  simulation.control_period: {logspace: [-3.3, -2.7, 3]}\n"
+        f"metrics: [{METRICS[1]}]\n"
+        f"figures:\n  - {{x: simulation.control_period, y: '{METRICS[1]}', loglog: true, fit: true}}\n  - {{histogram: '{METRICS[1]}'}}\n",
+    )
+    report = StudyReport()
+    table = run_study(spec_of(file), client, out=tmp_path / "out", report=report)
+    x, y = table["simulation.control_period"].to_numpy(), table[METRICS[1]].to_numpy()
+    slope = np.polyfit(np.log(x), np.log(y), 1)[0]
+    assert report.fits[0]["slope"] == pytest.approx(slope, rel=1e-12) == fit_slope(x, y)[0]
+    assert 0.5 <= slope <= 1.5  # Theorem 3: the formation errors of delayed propagation scale with Δt
+    assert math.isnan(fit_slope([1.0], [1.0])[0])
+    assert sorted(p.name for p in (tmp_path / "out").glob("*.png")) == [
+        "formation_errors._.final_window_max_vs_simulation.control_period.png",
+        "hist_formation_errors._.final_window_max.png",
+    ]
+    assert all(key.startswith(TASK_PREFIX) is False for key in table["key"])  # rows keyed by the scenario hash, not the task
