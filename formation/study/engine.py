@@ -42,25 +42,30 @@ def default_workers() -> int:
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None, timeout: float = 30.0) -> Iterator:
+def dask_client(scheduler: str | None = None, workers: int | None = None, timeout: float | None = None) -> Iterator:
     """A ``distributed.Client``: connected to ``scheduler``, or to a new ``LocalCluster`` of ``workers`` processes.
 
     The local cluster binds to 127.0.0.1, has no dashboard and one thread
     per worker process; it is closed on exit.
 
     Raises:
-        SchedulerError: the scheduler cannot be reached within ``timeout`` s.
+        SchedulerError: the scheduler cannot be reached within ``timeout`` s
+            (default: Dask's ``distributed.comm.timeouts.connect``, 30 s).
     """
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=timeout, set_as_default=False)
+            options = {} if timeout is None else {"timeout": timeout}
+            client = Client(scheduler, set_as_default=False, **options)
         except (OSError, TimeoutError, ValueError) as error:
             raise SchedulerError(f"cannot reach the Dask scheduler at {scheduler!r}: {error}") from None
         try:
             if workers is not None:
-                client.wait_for_workers(workers, timeout=timeout)
+                try:
+                    client.wait_for_workers(workers, timeout=timeout if timeout is not None else 120)
+                except TimeoutError:
+                    raise SchedulerError(f"the Dask scheduler at {scheduler!r} has fewer than {workers} workers") from None
             yield client
         finally:
             client.close()
