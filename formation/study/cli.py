@@ -117,7 +117,10 @@ def format_report(table, spec, report) -> str:
             lines.append(f"{metric}: min {q[0]:.3e}, median {q[1]:.3e}, 90 % {q[2]:.3e}, max {q[3]:.3e}")
     for fit in report.fits:
         group = f" ({fit['by']} = {fit['group']})" if fit["by"] else ""
-        lines.append(f"slope      {fit['y']} vs {fit['x']}{group}: {fit['slope']:.3f} (log-log fit over {fit['points']} points)")
+        if math.isfinite(fit["slope"]):
+            lines.append(f"slope      {fit['y']} vs {fit['x']}{group}: {fit['slope']:.3f} (log-log fit over {fit['points']} points)")
+        else:
+            lines.append(f"slope      {fit['y']} vs {fit['x']}{group}: not fitted ({fit['points']} completed runs with a positive value; 2 needed)")
     for best in report.best:
         values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
         params = ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items())

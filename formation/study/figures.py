@@ -78,8 +78,11 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
                         ax.plot(xs, 10 ** intercept * xs ** slope, "--", color="gray", linewidth=0.8)
                 ax.plot(x, y, "o-", label=label)
             if figure.loglog:
+                from matplotlib.ticker import NullFormatter
+
                 ax.set_xscale("log")
                 ax.set_yscale("log")
+                ax.xaxis.set_minor_formatter(NullFormatter())  # labels on decades only: the minor ones overlap
             ax.set_xlabel(figure.x)
             ax.set_ylabel(figure.y)
             ax.grid(True, which="both", alpha=0.3)

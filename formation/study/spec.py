@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -146,6 +147,7 @@ class TuneSpec:
     trials: int
     parallel: int | None
     sampler: str
+    require: str = "completed"  #: what a feasible trial is: "completed" (did not diverge) or "converged"
 
 
 @dataclass(frozen=True)
@@ -309,7 +311,7 @@ def spec_point_count(spec: StudySpec) -> int:
 def _scenario_file(check: "_StudyChecker", value: Any, base_dir: Path) -> Path:
     if not isinstance(value, str) or not value:
         raise check.error(("scenario",), f"expected the base scenario's file (relative to the study file) or a shipped name, got {_describe(value)}")
-    candidate = Path(value) if Path(value).is_absolute() else base_dir / value
+    candidate = Path(os.path.normpath(Path(value) if Path(value).is_absolute() else base_dir / value))
     if candidate.is_file():
         return candidate
     from ..shipped import shipped_scenarios
@@ -443,11 +445,14 @@ def _figures(check: "_StudyChecker", value: Any, spec: StudySpec) -> tuple[Figur
 
 
 SAMPLERS = ("tpe", "random", "nsga2")
+#: what makes a trial feasible: it completed (did not diverge or fail), or it also converged
+REQUIRE = ("completed", "converged")
 
 
 def _tune(check: "_StudyChecker", value: Any) -> TuneSpec:
     path = ("tune",)
-    entry = check.mapping(value, path, ("params", "minimize", "trials", "parallel", "sampler"), required=("params", "minimize", "trials"))
+    entry = check.mapping(value, path, ("params", "minimize", "trials", "parallel", "sampler", "require"), required=("params", "minimize", "trials"))
+    require = check.choice(entry.get("require", "completed"), path + ("require",), REQUIRE)
     trials = entry["trials"]
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise check.error(path + ("trials",), f"expected a positive integer, got {_describe(trials)}")
@@ -494,7 +499,7 @@ def _tune(check: "_StudyChecker", value: Any) -> TuneSpec:
     for param in params:
         if param.same_as is not None and param.same_as not in searched:
             raise check.error(param.origin + ("same_as",), _unknown_word(str(param.same_as), searched, "searched key"))
-    return TuneSpec(tuple(params), tuple(items), trials, parallel, sampler)
+    return TuneSpec(tuple(params), tuple(items), trials, parallel, sampler, require)
 
 
 # -- checks ------------------------------------------------------------------------------

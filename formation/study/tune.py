@@ -7,6 +7,7 @@
       parallel: 2                # trials in flight at once (default: the cluster's worker threads)
       sampler: tpe               # tpe (default) | nsga2 | random; seeded with the study's seed
       minimize: formation_errors.*.final_window_max      # or a list: multi-objective
+      require: converged         # feasible = completed (default) or also converged
       params:
         edges[0].gain: {low: 50, high: 800, log: true}
         edges[1].gain: {same_as: edges[0].gain}          # one shared K_ij (what Theorem 2 needs)
@@ -16,7 +17,8 @@
 How it runs: trials are asked from Optuna (ask-and-tell), each one's point is
 validated like a scenario, submitted to Dask, and told back as it finishes;
 ``parallel`` of them are in flight at once. A run that diverged or raised is
-*infeasible* (Optuna's constraint ``diverged = 1``): the samplers rank it
+*infeasible* (Optuna's constraint ``infeasible = 1``; with ``require: converged``
+also a run that did not converge): the samplers rank it
 behind every feasible trial and it is never the best. The base scenario's
 own values are the first trial when they lie within the bounds (factor 1
 for ``scale``), so the table compares the tuned gains with the hand-set ones.
@@ -73,7 +75,7 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
                 values=_values(row, tune),
                 params={k: row[k] for k in distributions},
                 distributions=distributions,
-                constraints={"diverged": 0.0 if row["status"] == "completed" else 1.0},
+                constraints={"infeasible": 0.0 if _feasible(row, tune) else 1.0},
             )
         )
         trials.append(row)
@@ -105,7 +107,7 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
     finally:
         store.close()
         frame = make_table(
-            [({"index": k, "trial": row["trial"], **{p: row.get(p) for p in distributions}, "feasible": row["status"] == "completed"}, row) for k, row in enumerate(sorted(trials, key=lambda r: r["trial"]))],
+            [({"index": k, "trial": row["trial"], **{p: row.get(p) for p in distributions}, "feasible": _feasible(row, tune)}, row) for k, row in enumerate(sorted(trials, key=lambda r: r["trial"]))],
             list(distributions),
             spec.metrics,
             extra=["feasible"],
@@ -152,14 +154,20 @@ def _search(spec, base, study, engine, store, trials, remaining, parallel, bar, 
 
 
 def _tell(study, trial, spec, row, store, trials, bar, report, keep: bool = True) -> None:
-    feasible = row["status"] == "completed"
-    trial.set_constraint("diverged", 0.0 if feasible else 1.0)
+    trial.set_constraint("infeasible", 0.0 if _feasible(row, spec.tune) else 1.0)
     study.tell(trial, _values(row, spec.tune))
     if keep:
         store.add(row)
     trials.append(row)
     report.ran += 1
     bar.update(row)
+
+
+def _feasible(row: dict, tune) -> bool:
+    """A trial counts if its run completed (``require: completed``) or also converged (``require: converged``)."""
+    if row.get("status") != "completed":
+        return False
+    return bool(row.get("converged")) if tune.require == "converged" else True
 
 
 def _values(row: dict, tune) -> list[float]:
@@ -287,7 +295,7 @@ def _pareto(points: list[tuple[int, list[float]]]) -> list[int]:
 
 def _write_best(spec, base, study, trials, out_dir: Path, distributions, note) -> list[dict]:
     """``best.yaml`` (and ``pareto/trial-<n>.yaml`` for several objectives); the best trials as records."""
-    feasible = [(row, _values(row, spec.tune)) for row in trials if row["status"] == "completed"]
+    feasible = [(row, _values(row, spec.tune)) for row in trials if _feasible(row, spec.tune)]
     feasible = [(row, values) for row, values in feasible if all(math.isfinite(v) for v in values)]
     if not feasible:
         note("no feasible trial: every run diverged or failed; no best.yaml written")
