@@ -1,6 +1,6 @@
 """Study throughput on 1 and 2 workers, and the study machinery's per-run overhead against a bare run.
 
-    python benchmarks/bench_study.py [--points 24] [--duration 4]
+    python benchmarks/bench_study.py [--points 24] [--duration 10]
 
 Prints, measured in this one run (a ratio of two timings taken minutes apart
 on a shared machine means little, so both sides of each ratio are timed here):
@@ -23,7 +23,6 @@ on a shared machine means little, so both sides of each ratio are timed here):
 from __future__ import annotations
 
 import argparse
-import logging
 import shutil
 import tempfile
 import time
@@ -64,9 +63,9 @@ def timed_study(client, folder: Path, text: str) -> tuple[float, int]:
 def on_cluster(workers: int, folder: Path, points: int, duration: float) -> float:
     import distributed
 
-    with distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=logging.CRITICAL
-    ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
+    from formation.study.engine import local_cluster  # the cluster formation-study starts by itself
+
+    with local_cluster(workers) as cluster, distributed.Client(cluster, set_as_default=False) as client:
         client.wait_for_workers(workers)
         timed_study(client, folder, study_text(2, 0.2, 1.0, 2.0))  # warm-up: imports, first builds
         elapsed, n = timed_study(client, folder, study_text(points, duration))
@@ -94,7 +93,7 @@ def bare(points: int, duration: float, folder: Path) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=24)
-    parser.add_argument("--duration", type=float, default=4.0, help="simulated seconds per run")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (paper.yaml: 10)")
     args = parser.parse_args()
     print(f"loadavg before: {loadavg()}")
     with tempfile.TemporaryDirectory() as tmp:

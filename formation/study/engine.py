@@ -52,7 +52,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         SchedulerError: the scheduler cannot be reached within ``timeout`` s
             (default: Dask's ``distributed.comm.timeouts.connect``, 30 s).
     """
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -70,16 +70,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         finally:
             client.close()
         return
-    cluster = LocalCluster(
-        n_workers=workers or default_workers(),
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        silence_logs=logging.CRITICAL,  # a worker's shutdown chatter is no news to a user
-        # one thread of BLAS / OpenMP per worker: the workers already fill the cores
-        env={"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
-    )
+    cluster = local_cluster(workers or default_workers())
     try:
         client = Client(cluster, set_as_default=False)
         try:
@@ -88,6 +79,30 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
             client.close()
     finally:
         cluster.close()
+
+
+def local_cluster(workers: int):
+    """A ``LocalCluster`` of ``workers`` single-threaded processes on 127.0.0.1, no dashboard.
+
+    Its scheduler hands every task to a worker at once (``worker-saturation:
+    inf``) rather than one at a time: a study's tasks are independent, and on
+    a busy machine the round trip between one run and the next cost more
+    than the study's own machinery (benchmarks/bench_study.py).
+    """
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,  # a worker's shutdown chatter is no news to a user
+            # one thread of BLAS / OpenMP per worker: the workers already fill the cores
+            env={"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
+        )
 
 
 class Engine:

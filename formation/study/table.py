@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import platform
 import sys
 from collections.abc import Iterable
@@ -51,7 +50,8 @@ class RowStore:
         return key in self.rows
 
     def add(self, row: dict) -> None:
-        """Keep ``row`` and append it to ``rows.jsonl`` (flushed and synced: it survives a kill of this process)."""
+        """Keep ``row`` and append it to ``rows.jsonl``, flushed: in the kernel's hands, it survives a kill
+        of this process (not a power cut: an fsync per row cost more than the run's own overhead)."""
         if row.get("status") not in FINAL_STATUSES:
             return  # a lost run stays missing, so that a rerun runs it
         self.rows[row["key"]] = row
@@ -59,7 +59,6 @@ class RowStore:
             self._stream = self.path.open("a", encoding="utf-8")
         self._stream.write(json.dumps(_plain(row), allow_nan=True) + "\n")
         self._stream.flush()
-        os.fsync(self._stream.fileno())
 
     def close(self) -> None:
         if self._stream is not None:
