@@ -1,11 +1,13 @@
 """Replays: ``replay.html`` (offline, self-contained) and ``formation-replay DIR`` (live).
 
-``replay.html`` is meshcat's static export (``Visualizer.static_html()``: the
-viewer's JavaScript, three.js included, inlined, and every scene command
-embedded as base64 msgpack) of the run's scene with a
-``meshcat.animation.Animation`` of the recorded motion. It opens from disk
-with no server and no network, and plays (looping) at real time; meshcat's
-"Animations" controls pause, scrub and change its speed.
+``replay.html`` is the page meshcat's static export makes (``Visualizer.static_html()``:
+the viewer's JavaScript, three.js included, inlined, then every scene
+command), written by :mod:`formation.viz.page`: each distinct mesh embedded
+once (:mod:`formation.viz.meshes`: quantised, decimated to a budget) and
+the motion as float32 arrays from which the page builds meshcat's
+``set_animation`` command. It opens from disk with no server and no
+network, and plays (looping) at real time; meshcat's "Animations" controls
+pause, scrub and change its speed.
 
 ``formation-replay DIR`` re-opens a saved run (``DIR/result.npz`` and
 ``DIR/scene.json``, both written by every ``formation-run``) in the live
@@ -44,36 +46,36 @@ def animation_fps(scene, duration: float) -> float:
     return max(0.5, min(REPLAY_FPS, REPLAY_VALUE_BUDGET / (values_per_frame * duration)))
 
 
-def replay_html(scene, result, *, speed: float = 1.0, title: str = "") -> str:
+def replay_html(scene, result, *, speed: float = 1.0, title: str = "", meshes=None) -> str:
     """The self-contained HTML replay of ``result`` (a :class:`~formation.results.SimulationResult`).
+
+    The page is built by :func:`formation.viz.page.page_html`: the scene's
+    commands as meshcat sends them, each distinct mesh once
+    (``meshes``: a :class:`~formation.viz.meshes.MeshTable`, a new one by
+    default), the motion as float32 arrays.
 
     Raises:
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
+    from .meshes import MeshTable
+    from .page import PageRecorder, page_html
     from .scene import SceneView
-    from .window import RecordingWindow, visualizer
+    from .window import visualizer
 
     if scene.node_count > REPLAY_NODE_LIMIT:
         raise ViewerError(
             f"{scene.node_count} moving parts exceed the replay's limit of {REPLAY_NODE_LIMIT}"
         )
-    window = RecordingWindow()
-    vis = visualizer(window)
-    view = SceneView(scene, vis)
+    window = PageRecorder()
+    table = MeshTable() if meshes is None else meshes
+    view = SceneView(scene, visualizer(window), meshes=table)
     q0 = {name: series[0] for name, series in result.q.items()} if len(result.time) else None
     view.load(q0)
     duration = float(result.time[-1] - result.time[0]) if len(result.time) else 0.0
-    animation, frames = view.animation(
+    motion, frames = view.motion(
         result.time, result.q, result.residual, fps=animation_fps(scene, duration), speed=speed
     )
-    if frames:
-        vis.set_animation(animation, play=True, repetitions=math.inf)
-    html = window.get_scene()
-    if title:
-        from html import escape
-
-        html = html.replace("<title>MeshCat</title>", f"<title>{escape(title)}</title>", 1)
-    return html
+    return page_html(window.commands, table.encoded(), motion if frames else None, title=title or "MeshCat")
 
 
 def write_replay(scene, result, path: str | Path, *, title: str = "") -> Path:

@@ -183,6 +183,19 @@ def _skeleton(model: pin.Model, colour: np.ndarray = FALLBACK_COLOUR) -> pin.Geo
     return geometry
 
 
+_MESH_LOADER = None
+
+
+def _mesh_loader():
+    """One coal mesh loader for the process: a mesh file that several robots use is read once (three Z1s: once)."""
+    global _MESH_LOADER
+    if _MESH_LOADER is None:
+        import coal
+
+        _MESH_LOADER = coal.CachedMeshLoader()
+    return _MESH_LOADER
+
+
 def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None) -> RobotVisual:
     """The visual geometry of a :class:`formation.robot.Robot`, never raising for missing meshes.
 
@@ -203,7 +216,9 @@ def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    geometry = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL, package_dirs=list(dirs))
+                    geometry = pin.buildGeomFromUrdf(
+                        model, str(urdf), pin.GeometryType.VISUAL, package_dirs=list(dirs), mesh_loader=_mesh_loader()
+                    )
             except (RuntimeError, ValueError) as error:
                 looked = ", ".join(dirs) if dirs else "no package directories"
                 note = (
@@ -602,9 +617,14 @@ class SceneView:
     Owns Pinocchio ``Data``: use it from one thread at a time.
     """
 
-    def __init__(self, scene: FormationScene, vis) -> None:
+    def __init__(self, scene: FormationScene, vis, *, meshes=None) -> None:
+        """``meshes``: a :class:`~formation.viz.meshes.MeshTable`; robot meshes then go into it (``replay.html``)
+        and the window gets a :class:`~formation.viz.page.MeshObject` per geometry using one."""
         self.scene = scene
         self.vis = vis
+        self.meshes = meshes
+        if meshes is not None:
+            meshes.plan(g for r in scene.robots for g in r.geometry.geometryObjects)
         self.poser = Poser(scene)
         self.drawing = LiveDrawing(self.poser, vis)
         self.edge_paths = [e[0] for e in self.poser.edges]
@@ -617,7 +637,7 @@ class SceneView:
         from pinocchio.visualize import MeshcatVisualizer
 
         root = f"{ROOT}/robots/{node_name(visual.name)}"
-        viz = MeshcatVisualizer(visual.model, None, visual.geometry)
+        viz = (MeshcatVisualizer if self.meshes is None else _table_visualizer(self.meshes))(visual.model, None, visual.geometry)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             viz.initViewer(viewer=self.vis)
@@ -792,6 +812,126 @@ class SceneView:
                         bins[k] = colour
             frames += 1
         return animation, frames
+
+
+    def motion(
+        self,
+        times: np.ndarray,
+        q: Mapping[str, np.ndarray],
+        residual: Mapping[str, np.ndarray] | None,
+        *,
+        fps: float,
+        speed: float = 1.0,
+        repetitions: float = math.inf,
+    ) -> tuple[dict, int]:
+        """The recorded motion for :func:`formation.viz.page.page_html`, and its number of frames.
+
+        The same keys as :meth:`animation` (frames at ``fps`` per simulated
+        second, played at ``fps * speed``; positions and quaternions of every
+        geometry, position, quaternion and length of every edge, the edges'
+        colour steps where they change), as float32 columns instead of
+        meshcat ``Animation`` objects.
+        """
+        from .page import pack_motion, repetitions as _repetitions
+
+        times = np.asarray(times, dtype=float)
+        samples = _sample_indices(times, fps)
+        norms = {}
+        for edge in self.scene.edges:
+            if residual is not None and edge.name in residual:
+                values = np.asarray(residual[edge.name], dtype=float).reshape(len(times), -1)
+                with np.errstate(invalid="ignore", over="ignore"):
+                    norms[edge.name] = np.linalg.norm(values, axis=1)
+        node_rows, edge_rows = [], []
+        visibility: dict[str, list] = {}
+        bins: list[int | None] = [None] * len(self.scene.edges)
+        for frame, index in enumerate(samples):
+            qs = {name: np.asarray(q[name][index], dtype=float) for name in self.poser.names}
+            if not all(np.all(np.isfinite(v)) for v in qs.values()):
+                break
+            edge_norms = [float(norms[e.name][index]) if e.name in norms else math.nan for e in self.scene.edges]
+            pose = self.pose(qs, edge_norms)
+            node_rows.append([np.concatenate([m[:3, 3], _quaternion(r)]) for _, m, r in pose.nodes])
+            edge_rows.append([np.concatenate([middle, _quaternion(r), [1.0, length, 1.0]]) for _, _, middle, r, length, _ in pose.edges])
+            for k, (path, *_, norm) in enumerate(pose.edges):
+                colour = self.colour_bin(norm)
+                if colour != bins[k]:  # discrete keys, only where the colour changes
+                    for b in range(COLOUR_BINS) if bins[k] is None else (bins[k], colour):
+                        visibility.setdefault(f"{path}/c{b}", []).append([frame, b == colour])
+                    bins[k] = colour
+        frames = len(node_rows)
+        tracks, columns, column = [], [], 0
+        if frames:
+            nodes = np.array(node_rows, dtype=float).reshape(frames, len(self.poser.paths) - len(self.edge_paths), 7)
+            edges = np.array(edge_rows, dtype=float).reshape(frames, len(self.edge_paths), 10)
+            for k, path in enumerate(p for p, _, _, _ in (g for gs in self.poser.geometries for g in gs)):
+                for name, kind, lo, hi in (("position", "vector3", 0, 3), ("quaternion", "quaternion", 3, 7)):
+                    tracks.append({"path": f"/meshcat/{path}", "name": f".{name}", "type": kind, "column": column, "size": hi - lo})
+                    columns.append(nodes[:, k, lo:hi])
+                    column += hi - lo
+            for k, path in enumerate(self.edge_paths):
+                for name, kind, lo, hi in (("position", "vector3", 0, 3), ("quaternion", "quaternion", 3, 7), ("scale", "vector3", 7, 10)):
+                    tracks.append({"path": f"/meshcat/{path}", "name": f".{name}", "type": kind, "column": column, "size": hi - lo})
+                    columns.append(edges[:, k, lo:hi])
+                    column += hi - lo
+            for path, keys in visibility.items():
+                tracks.append({"path": f"/meshcat/{path}", "name": ".visible", "type": "boolean", "keys": keys})
+        values, width = pack_motion(columns)
+        return {
+            "fps": fps * speed, "frames": frames, "width": width, "values": values, "tracks": tracks,
+            "repetitions": _repetitions(repetitions),
+        }, frames
+
+
+def _table_visualizer(table):
+    """A ``MeshcatVisualizer`` that puts mesh files into ``table`` (a MeshTable) instead of sending them whole."""
+    from pinocchio.visualize import MeshcatVisualizer
+
+    from .page import MeshObject
+
+    class TableVisualizer(MeshcatVisualizer):
+        def loadViewerGeometryObject(self, geometry_object, geometry_type, color=None):
+            key = table.key(geometry_object) if geometry_type == pin.GeometryType.VISUAL else None
+            if key is None:
+                return super().loadViewerGeometryObject(geometry_object, geometry_type, color)
+            node = self.viewer[self.getViewerNodeName(geometry_object, geometry_type)]
+            node.window.send(MeshObject(node.path.lower(), key, _materials(geometry_object, table.meshes[key], color)))
+
+    return TableVisualizer
+
+
+def _materials(geometry_object, mesh, color=None) -> list[dict]:
+    """The materials meshcat gives a mesh (``MeshcatVisualizer.loadViewerGeometryObject``'s rules), lowered.
+
+    A Collada file's own colours, one per group, unless the URDF overrides
+    them (``overrideMaterial``) or a colour is forced; otherwise the URDF's
+    colour with its transparency and Phong terms.
+    """
+    import meshcat.geometry as mg
+
+    def integer(rgba) -> int:
+        return int(rgba[0] * 255) * 256**2 + int(rgba[1] * 255) * 256 + int(rgba[2] * 255)
+
+    def material(rgba, phong=None) -> dict:
+        m = mg.MeshPhongMaterial()
+        m.color = integer(rgba)
+        if float(rgba[3]) != 1.0:
+            m.transparent = True
+            m.opacity = float(rgba[3])
+        if phong is not None:
+            m.emissive = integer(phong.meshEmissionColor)
+            m.specular = integer(phong.meshSpecularColor)
+            m.shininess = phong.meshShininess * 100.0
+        return m.lower(None)
+
+    if mesh.colours and color is None and not geometry_object.overrideMaterial:
+        # three.js's Collada loader: a Phong material of each effect's diffuse colour
+        return [material(rgba) for rgba in mesh.colours]
+    rgba = geometry_object.meshColor if color is None else color
+    phong = geometry_object.meshMaterial
+    phong = phong if geometry_object.overrideMaterial and isinstance(phong, pin.GeometryPhongMaterial) else None
+    count = max(1, len(mesh.colours))
+    return [material(rgba, phong)] * count
 
 
 def _sample_indices(times: np.ndarray, fps: float) -> list[int]:
