@@ -555,8 +555,9 @@ class MeshTable:
         shape = geometry_object.geometry
         try:
             vertices = np.asarray(shape.vertices(), dtype=float)
-            triangles = np.array([list(shape.tri_indices(k)) for k in range(shape.num_tris)], dtype=np.int64)
-        except (AttributeError, RuntimeError, TypeError, ValueError):
+            corners = [shape.tri_indices(k) for k in range(shape.num_tris)]  # coal.Triangle: indexable, not iterable
+            triangles = np.array([[t[0], t[1], t[2]] for t in corners], dtype=np.int64).reshape(-1, 3)
+        except (AttributeError, IndexError, RuntimeError, SystemError, TypeError, ValueError):
             return None
         if len(triangles) == 0:
             return None
