@@ -78,6 +78,19 @@ class NativeBuildExt(build_ext):
             ext.include_dirs = include_dirs + list(ext.include_dirs)
         super().run()
 
+    def build_extension(self, ext) -> None:
+        # OpenMP lets the compiled loop use several threads (bit-identical results); a compiler
+        # without it (Apple clang) builds the single-threaded loop instead.
+        flags = (list(ext.extra_compile_args), list(ext.extra_link_args or []))
+        ext.extra_compile_args = flags[0] + ["-fopenmp"]
+        ext.extra_link_args = flags[1] + ["-fopenmp"]
+        try:
+            super().build_extension(ext)
+        except Exception as error:  # noqa: BLE001 - any compiler failure: retry without OpenMP
+            self.warn(f"formation: building the compiled loop without OpenMP ({error})")
+            ext.extra_compile_args, ext.extra_link_args = flags
+            super().build_extension(ext)
+
 
 native = Extension(
     "formation._native",

@@ -44,8 +44,13 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <dlfcn.h>
+
 #include <chrono>
 #include <cmath>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 #include <initializer_list>
 #include <memory>
 #include <stdexcept>
@@ -135,6 +140,33 @@ double *mutable_data_of(Array &a, py::ssize_t size, const char *name) {
 
 }  // namespace
 
+// A library of generated straight-line dynamics for one model (formation/codegen: its C ABI),
+// shared by every copy of the model; closed with the last one.
+struct Generated {
+  using Rnea = void (*)(const double *, const double *, const double *, double *);
+  using Polarised = void (*)(const double *, const double *, const double *, const double *, double *);
+  using Frame = int (*)(int, const double *, const double *, double *, double *, double *);
+  void *handle = nullptr;
+  Rnea rnea = nullptr, aba = nullptr;
+  Polarised polarised = nullptr;
+  Frame frame = nullptr;
+  explicit Generated(const std::string &path) {
+    handle = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
+    if (handle == nullptr) throw std::invalid_argument(std::string("generated dynamics: ") + dlerror());
+  }
+  ~Generated() {
+    if (handle != nullptr) dlclose(handle);
+  }
+  Generated(const Generated &) = delete;
+  Generated &operator=(const Generated &) = delete;
+  template <typename F>
+  F symbol(const char *name) {
+    void *address = dlsym(handle, name);
+    if (address == nullptr) throw std::invalid_argument(std::string("generated dynamics: no symbol ") + name);
+    return reinterpret_cast<F>(address);
+  }
+};
+
 // One robot's rigid-body model (a pinocchio::Model rebuilt joint by joint) and its Data.
 //
 // ``signs`` (±1 per joint) reparametrises joints exactly: Pinocchio's URDF parser makes
@@ -195,7 +227,8 @@ class Dynamics {
   // run at the same time on different threads (the GIL is released while they run).
   Dynamics(const Dynamics &other)
       : model_(other.model_), data_(std::make_unique<ArmData>(other.model_)), sign_(other.sign_), qs_(other.qs_),
-        vs_(other.vs_), as_(other.as_), out_(other.out_), J6_(other.J6_), dJ6_(other.dJ6_), flipped_(other.flipped_) {}
+        vs_(other.vs_), as_(other.as_), out_(other.out_), J6_(other.J6_), dJ6_(other.dJ6_), flipped_(other.flipped_),
+        generated_(other.generated_), first_frame_(other.first_frame_), added_frames_(other.added_frames_) {}
   Dynamics &operator=(const Dynamics &) = delete;
 
   int nv() const { return model_.nv; }
@@ -214,14 +247,47 @@ class Dynamics {
     if (parent_joint < 0 || parent_joint >= model_.njoints) throw std::invalid_argument("add_frame: no such joint");
     const CMapM T(data_of(placement, 16, "placement (4, 4)"), 4, 4);
     const pin::SE3 M(Eigen::Matrix3d(T.topLeftCorner<3, 3>()), Eigen::Vector3d(T.topRightCorner<3, 1>()));
+    if (generated_) throw std::logic_error("add_frame after use_generated: the generated code has no such frame");
     const auto id = model_.addFrame(
         pin::Frame("frame_" + std::to_string(model_.nframes), static_cast<pin::JointIndex>(parent_joint), M, pin::OP_FRAME));
     data_ = std::make_unique<ArmData>(model_);
+    if (first_frame_ < 0) first_frame_ = static_cast<int>(id);
+    ++added_frames_;
     return static_cast<int>(id);
+  }
+
+  // Use the generated code at `path` (formation.codegen.library_path, compiled for this model with
+  // the frames added here, in the order added) instead of Pinocchio's generic algorithms.
+  void use_generated(const std::string &path) {
+    auto library = std::make_shared<Generated>(path);
+    const auto version = library->symbol<int (*)()>("formation_abi_version")();
+    if (version != 1) throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected 1");
+    if (library->symbol<int (*)()>("formation_nv")() != model_.nv)
+      throw std::invalid_argument("generated dynamics: compiled for another joint count");
+    if (library->symbol<int (*)()>("formation_nframes")() != added_frames_)
+      throw std::invalid_argument("generated dynamics: compiled for another number of frames");
+    library->rnea = library->symbol<Generated::Rnea>("formation_rnea");
+    library->aba = library->symbol<Generated::Rnea>("formation_aba");
+    library->polarised = library->symbol<Generated::Polarised>("formation_rnea_polarised");
+    library->frame = library->symbol<Generated::Frame>("formation_frame");
+    generated_ = std::move(library);
+  }
+  bool generated() const { return static_cast<bool>(generated_); }
+
+  // H a + C(q, v) w + G (generated code only: one call instead of the two polarised RNEA).
+  const Vec &polarised(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v, const Eigen::Ref<const Vec> &w,
+                       const Eigen::Ref<const Vec> &a) {
+    generated_->polarised(q.data(), v.data(), w.data(), a.data(), out_.data());
+    return out_;
   }
 
   // Joint Jacobians and their time variation at (q, v): once per sample, before frame().
   void kinematics(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v) {
+    if (generated_) {  // the generated frame functions take the state itself
+      qs_ = q;
+      vs_ = v;
+      return;
+    }
     qs_ = sign_.cwiseProduct(q);
     vs_ = sign_.cwiseProduct(v);
     pin::computeJointJacobiansTimeVariation(model_, *data_, qs_, vs_);
@@ -230,6 +296,13 @@ class Dynamics {
   // A frame's origin p (3,), its Jacobian J = ∂p/∂q (3, nv) and J̇ (3, nv), in the base frame
   // (as Robot.frame_jacobian / frame_jacobian_time_variation before their base rotation).
   void frame(int id, Eigen::Ref<Eigen::Vector3d> p, Eigen::Ref<Mat> J, Eigen::Ref<Mat> Jdot) {
+    if (generated_) {
+      generated_->frame(id - first_frame_, qs_.data(), vs_.data(), p.data(), J6_.data(), dJ6_.data());
+      // J6_, dJ6_ hold 3 × nv column-major here (their first 3 nv entries)
+      J = Eigen::Map<const Mat>(J6_.data(), 3, model_.nv);
+      Jdot = Eigen::Map<const Mat>(dJ6_.data(), 3, model_.nv);
+      return;
+    }
     const auto fid = static_cast<pin::FrameIndex>(id);
     pin::updateFramePlacement(model_, *data_, fid);
     J6_.setZero();
@@ -243,6 +316,10 @@ class Dynamics {
 
   // τ = H a + C(q, v) v + G  (with the signs: S rnea(S q, S v, S a))
   const Vec &rnea(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v, const Eigen::Ref<const Vec> &a) {
+    if (generated_) {
+      generated_->rnea(q.data(), v.data(), a.data(), out_.data());
+      return out_;
+    }
     if (!flipped_) return pin::rnea(model_, *data_, q, v, a);
     qs_ = sign_.cwiseProduct(q);
     vs_ = sign_.cwiseProduct(v);
@@ -252,6 +329,10 @@ class Dynamics {
   }
   // q̈ = H⁻¹ (τ − C q̇ − G), WORLD convention as pin.abaInParallel (faster than LOCAL)
   const Vec &aba(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v, const Eigen::Ref<const Vec> &tau) {
+    if (generated_) {
+      generated_->aba(q.data(), v.data(), tau.data(), out_.data());
+      return out_;
+    }
     if (!flipped_) return pin::aba(model_, *data_, q, v, tau, pin::Convention::WORLD);
     qs_ = sign_.cwiseProduct(q);
     vs_ = sign_.cwiseProduct(v);
@@ -273,6 +354,8 @@ class Dynamics {
   Vec sign_, qs_, vs_, as_, out_;
   Eigen::Matrix<double, 6, Eigen::Dynamic> J6_, dJ6_;
   bool flipped_ = false;
+  std::shared_ptr<Generated> generated_;  // generated code for this model, or none (Pinocchio's generic algorithms)
+  int first_frame_ = -1, added_frames_ = 0;  // add_frame's first id, and how many: the generated frames are 0 .. n-1
 };
 
 // The whole closed loop of one formation; see formation/native.py for the Python side.
@@ -446,7 +529,22 @@ class Kernel {
     msg_hist_.setZero(message_ring_ * 2 * M_);
     Y_.setZero(2 * M_);
     uf_.setZero(largest);
-    warned_.assign(N_, false);
+    largest_ = largest;
+    // tree levels (breadth-first order keeps each one contiguous): robots of one level are
+    // independent within a sample, whatever the propagation
+    if (tracking_) {
+      std::vector<int> depth(N_, 0);
+      for (int i = 1; i < N_; ++i) depth[i] = depth[parent_[i - 1]] + 1;
+      for (int i = 1, begin = 1; i <= N_; ++i)
+        if (i == N_ || depth[i] != depth[begin]) {
+          if (i < N_ && depth[i] < depth[begin]) throw std::invalid_argument("parent: robots must be in breadth-first order");
+          levels_.emplace_back(begin, i);
+          begin = i;
+        }
+    }
+    all_delayed_ = delayed_;
+    build_workspaces();
+    warned_.assign(N_, 0);
     for (Vec *w : {&q0_, &v0_, &qs_, &v2_, &v3_, &v4_, &a1_, &a2_, &a3_, &a4_, &tmp_, &tmp2_, &tau_, &zero_, &vel_,
                    &acc_, &gravity_})
       w->setZero(largest);
@@ -479,7 +577,7 @@ class Kernel {
     count_ = 0;
     // a new run: no message from a previous sample, no robot warned yet
     msg_.setZero();
-    warned_.assign(N_, false);
+    warned_.assign(N_, 0);
     singular_.clear();
     // the network's and the sensors' draws of this run (empty: none)
     const py::ssize_t S = ref_rows_;
@@ -533,10 +631,13 @@ class Kernel {
     }
     message_ring_ = dm + 1;
     state_ring_ = ds + 1;
+    all_delayed_ = E_ > 0;
+    for (int e = 0; e < E_; ++e) all_delayed_ = all_delayed_ && message_delay_[e] >= 1;
     msg_hist_.setZero(message_ring_ * 2 * M_);
     sensing_ = sensing;
     if (sensing_) q_resolution_ = CMapV(data_of(q_resolution, M_, "q_resolution (M,)"), M_);
     networked_ = networked;
+    build_workspaces();
     if (networked_) {
       state_hist_.setZero(state_ring_ * 2 * M_);
       delivered_.assign(2 * E_, Vec());
@@ -575,6 +676,19 @@ class Kernel {
     }
   }
 
+  // Threads for the per-robot work of each sample (integration, the laws): 1 (the default) or
+  // more; the results are the same bit for bit (each robot's arithmetic does not depend on
+  // which thread does it). Needs a build with OpenMP for more than 1.
+  void set_threads(int threads) {
+    if (threads < 1) throw std::invalid_argument("threads: at least 1");
+#ifndef _OPENMP
+    if (threads > 1) throw std::invalid_argument("threads: this build of formation._native has no OpenMP; only 1");
+#endif
+    threads_ = threads;
+    build_workspaces();
+  }
+  int threads() const { return threads_; }
+
   // Samples k_begin .. k_end-1: integrate into each sample (the first one only if
   // integrate_first), then compute and hold its torques and record it. Returns
   // (status, k): k is the last sample computed, or the one where the run diverged.
@@ -609,6 +723,10 @@ class Kernel {
   std::vector<std::tuple<int, long, double>> take_singularities() {
     std::vector<std::tuple<int, long, double>> out;
     out.swap(singular_);
+    // by sample, then robot: the order of the single-threaded loop, whatever the threads did
+    std::sort(out.begin(), out.end(), [](const auto &a, const auto &b) {
+      return std::make_pair(std::get<1>(a), std::get<0>(a)) < std::make_pair(std::get<1>(b), std::get<0>(b));
+    });
     return out;
   }
 
@@ -644,6 +762,11 @@ class Kernel {
   };
   struct FrameEnd {
     int robot, edge, side;
+  };
+  // One thread's scratch: its own copies of the models (their Data are scratch) and vectors.
+  struct Workspace {
+    std::vector<std::shared_ptr<Dynamics>> robots, plants;
+    Vec q0, v0, qs, v2, v3, v4, a1, a2, a3, a4, tmp, tmp2, tau, zero, vel, acc, uf;
   };
 
   static std::vector<std::shared_ptr<Dynamics>> clone(const std::vector<std::shared_ptr<Dynamics>> &robots) {
@@ -838,13 +961,13 @@ class Kernel {
   // Eq. 11: u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij (− A_L Δq_L at the leader).
   void control_regulation(long k) {
     if (networked_) side_terms(false); else edge_terms(false);
-    for (int i = 0; i < N_; ++i) {
+    for_robots(0, N_, [&](int i, Workspace &w) {
       robot_sums(i, false);
       const int n = n_[i];
-      tau_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), zero_.head(n));  // G(q)
-      u(i).noalias() = tau_.head(n) - B_[i] * v(i);
+      w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), w.zero.head(n));  // G(q)
+      u(i).noalias() = w.tau.head(n) - B_[i] * v(i);
       u(i) -= feedback(i);
-    }
+    });
     const int nL = n_[0];
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
     for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
@@ -854,7 +977,7 @@ class Kernel {
   // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
   void control_tracking(long k) {
     if (networked_) side_terms(true); else edge_terms(true);
-    for (int i = 0; i < N_; ++i) robot_sums(i, true);
+    for_robots(0, N_, [&](int i, Workspace &) { robot_sums(i, true); });
     const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
@@ -864,11 +987,23 @@ class Kernel {
     message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
     message_acceleration(msg_, 0) = CMapV(ref_a_ + k * nL, nL);
     message_acceleration(msg_, 0).noalias() -= lam_ * leader_rate_error_;
+    tracking_robot(0, k, work_[0]);
+    auto body = [&](int i, Workspace &w) { tracking_robot(i, k, w); };
+    if (all_delayed_ && k > 0) {
+      for_robots(1, N_, body);  // every message is from an earlier sample: all followers at once
+    } else {
+      for (const auto &[begin, end] : levels_) for_robots(begin, end, body);  // parents' messages first
+    }
+    if (message_ring_ > 1) msg_hist_.segment((k % message_ring_) * 2 * M_, 2 * M_) = msg_;
+  }
+
+  // Robot i's torque (and, for a follower, its message) at sample k: eqs. 29-35 / 46.
+  void tracking_robot(int i, long k, Workspace &w) {
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
-    for (int i = 0; i < N_; ++i) {
+    {
       const int n = n_[i];
-      auto vel = vel_.head(n), acc = acc_.head(n);
+      auto vel = w.vel.head(n), acc = w.acc.head(n);
       bool posture = false;
       if (i > 0) propagate(i, k, receive_message(i, k), posture);
       // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
@@ -880,16 +1015,20 @@ class Kernel {
       }
       // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i (eqs. 30, 35); the first three
       // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0).
-      auto s = tmp_.head(n), x1 = tmp2_.head(n);
+      auto s = w.tmp.head(n), x1 = w.tmp2.head(n);
       s = v(i) - vel;
-      x1 = alpha * (v(i) + vel);
-      acc /= c1;
-      tau_.head(n) = c1 * robots_[i]->rnea(q(i), x1, acc);
-      tau_.head(n) += c2 * robots_[i]->rnea(q(i), s, zero_.head(n));
-      u(i).noalias() = tau_.head(n) - B_[i] * s;
+      Dynamics &robot = *w.robots[i];
+      if (robot.generated()) {
+        w.tau.head(n) = robot.polarised(q(i), v(i), vel, acc);
+      } else {
+        x1 = alpha * (v(i) + vel);
+        acc /= c1;
+        w.tau.head(n) = c1 * robot.rnea(q(i), x1, acc);
+        w.tau.head(n) += c2 * robot.rnea(q(i), s, w.zero.head(n));
+      }
+      u(i).noalias() = w.tau.head(n) - B_[i] * s;
       u(i) -= feedback(i);
     }
-    if (message_ring_ > 1) msg_hist_.segment((k % message_ring_) * 2 * M_, 2 * M_) = msg_;
   }
 
   // The parent's message child i uses at sample k: sent d_e samples ago (the first one
@@ -983,7 +1122,10 @@ class Kernel {
     const double smallest = w.eigen.compute(w.gram_plain, Eigen::EigenvaluesOnly).eigenvalues()(0);
     const double sigma = std::sqrt(std::max(smallest, 0.0));
     if (sigma < singularity_threshold_) {
-      warned_[i] = true;
+      warned_[i] = 1;
+#ifdef _OPENMP
+#pragma omp critical(formation_singular)
+#endif
       singular_.emplace_back(i, k, sigma);
     }
   }
@@ -1045,21 +1187,25 @@ class Kernel {
 
   // One control period with the torques held: RK4 or semi-implicit Euler, each robot on its own.
   void integrate() {
+    for_robots(0, N_, [&](int i, Workspace &w) { integrate_robot(i, w); });
+  }
+
+  void integrate_robot(int i, Workspace &w) {
     const double h = h_, half = 0.5 * h_, sixth = h_ / 6.0, third = h_ / 3.0;
-    for (int i = 0; i < N_; ++i) {
-      Dynamics &robot = *plants_[i];
+    {
+      Dynamics &robot = *w.plants[i];
       const int n = n_[i];
       auto qi = xq(i), vi = xv(i);
       const MapV u_held = u(i);
       // With friction (model error, the plant only): τ = u − F_v q̇ − F_c sign(q̇) at each stage's q̇.
       auto ui = [&](const auto &velocity) -> const Eigen::Ref<const Vec> {
         if (!friction_) return u_held;
-        auto t = uf_.head(n);
+        auto t = w.uf.head(n);
         t = u_held - (Fv_.segment(o_[i], n).cwiseProduct(velocity) + Fc_.segment(o_[i], n).cwiseProduct(velocity.cwiseSign()));
         return t;
       };
-      auto q0 = q0_.head(n), v0 = v0_.head(n), qs = qs_.head(n), v2 = v2_.head(n), v3 = v3_.head(n),
-           v4 = v4_.head(n), a1 = a1_.head(n), a2 = a2_.head(n), a3 = a3_.head(n), a4 = a4_.head(n);
+      auto q0 = w.q0.head(n), v0 = w.v0.head(n), qs = w.qs.head(n), v2 = w.v2.head(n), v3 = w.v3.head(n),
+           v4 = w.v4.head(n), a1 = w.a1.head(n), a2 = w.a2.head(n), a3 = w.a3.head(n), a4 = w.a4.head(n);
       for (int s = 0; s < substeps_; ++s) {
         if (!rk4_) {
           vi += h * robot.aba(qi, vi, ui(vi));
@@ -1125,8 +1271,37 @@ class Kernel {
   const double *noise_q_ = nullptr, *noise_v_ = nullptr;
   double *rec_Y_ = nullptr;
   Vec leader_error_, leader_rate_error_;
-  std::vector<bool> warned_;
+  std::vector<char> warned_;  // (char, not bool: threads write different robots' flags)
   std::vector<std::tuple<int, long, double>> singular_;
+  // -- threads: one workspace each (its own copies of the models, whose Data are scratch) --
+  std::vector<Workspace> work_;
+  int threads_ = 1, largest_ = 0;
+  bool all_delayed_ = false;  // every reference message is from an earlier sample
+  std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
+  void build_workspaces() {
+    work_.clear();
+    work_.resize(threads_);
+    for (int t = 0; t < threads_; ++t) {
+      Workspace &w = work_[t];
+      w.robots = t == 0 ? robots_ : clone(robots_);
+      w.plants = plants_ == robots_ ? w.robots : (t == 0 ? plants_ : clone(plants_));
+      for (Vec *x : {&w.q0, &w.v0, &w.qs, &w.v2, &w.v3, &w.v4, &w.a1, &w.a2, &w.a3, &w.a4, &w.tmp, &w.tmp2, &w.tau,
+                     &w.zero, &w.vel, &w.acc, &w.uf})
+        x->setZero(largest_);
+    }
+  }
+  // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread)
+  template <typename Body>
+  void for_robots(int begin, int end, Body &&body) {
+#ifdef _OPENMP
+    if (threads_ > 1 && end - begin > 1) {
+#pragma omp parallel for schedule(static) num_threads(threads_)
+      for (int i = begin; i < end; ++i) body(i, work_[omp_get_thread_num()]);
+      return;
+    }
+#endif
+    for (int i = begin; i < end; ++i) body(i, work_[0]);
+  }
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
   Mat frame_J_, frame_Jdot_;  // 3 × (largest n): a frame's Jacobian and its rate
   std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once
@@ -1168,6 +1343,11 @@ double dynamics_floor(const std::vector<std::shared_ptr<Dynamics>> &robots, cons
 PYBIND11_MODULE(_native, m) {
   m.doc() = "formation's compiled sample loop (see formation/native.py)";
   m.attr("PINOCCHIO_VERSION") = PINOCCHIO_VERSION;
+#ifdef _OPENMP
+  m.attr("OPENMP") = true;
+#else
+  m.attr("OPENMP") = false;
+#endif
   py::class_<Dynamics, std::shared_ptr<Dynamics>>(m, "Dynamics")
       .def(py::init<const std::vector<int> &, const std::vector<int> &, const Array &, const Array &, const Array &,
                     const Array &, const Array &, const Array &, const Array &, const Array &>(),
@@ -1181,6 +1361,8 @@ PYBIND11_MODULE(_native, m) {
            py::arg("q"), py::arg("v"), py::arg("tau"))
       .def("mass_matrix", [](Dynamics &d, const Vec &q) { d.check({&q}); return d.mass_matrix(q); }, py::arg("q"))
       .def("add_frame", &Dynamics::add_frame, py::arg("parent_joint"), py::arg("placement"))
+      .def("use_generated", &Dynamics::use_generated, py::arg("path"))
+      .def_property_readonly("generated", &Dynamics::generated)
       .def(
           "frame_terms",
           [](Dynamics &d, const Vec &q, const Vec &v, int frame) {
@@ -1221,6 +1403,8 @@ PYBIND11_MODULE(_native, m) {
            py::arg("networked"))
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
       .def("take_singularities", &Kernel::take_singularities)
+      .def("set_threads", &Kernel::set_threads, py::arg("threads"))
+      .def_property_readonly("threads", &Kernel::threads)
       .def_property_readonly("count", &Kernel::count);
   m.def("dynamics_floor", &dynamics_floor, py::kw_only(), py::arg("robots"), py::arg("q"), py::arg("v"),
         py::arg("tau"), py::arg("steps"), py::arg("rnea_calls"), py::arg("aba_calls"));

@@ -361,9 +361,12 @@ def _main(argv: Sequence[str] | None) -> int:
 
     live = None
     try:
+        from . import compiled
         from .runner import run_scenario
         from .scenario import build, load_scenario
         from .shipped import resolve_scenario
+
+        compiled.compile_notice = note  # "compiling generated dynamics for <robot> (once)": a note, silent with --quiet
 
         scenario = load_scenario(resolve_scenario(args.scenario))
         if args.duration is not None:

@@ -38,6 +38,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import os
+import sys
+
 import numpy as np
 import pinocchio as pin
 
@@ -52,7 +55,44 @@ from .imperfections import Imperfections
 from .results import SimulationResult
 from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
-__all__ = ["EDGE_KINDS", "CompiledFormation"]
+__all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
+
+#: ``num_threads="auto"`` uses every core from this many joints in the team (below it one
+#: thread: a sample's work is then shorter than waking the threads; benchmarks/bench_threads.py).
+AUTO_THREADS_MIN_JOINTS = 400
+
+
+def _to_stderr(message: str) -> None:
+    print(f"formation: {message}", file=sys.stderr, flush=True)
+
+
+#: Told ``"compiling generated dynamics for <robot> (once)"`` before a model's first compile
+#: (a second to a few; cached afterwards): stderr by default; ``formation-run`` routes it to
+#: its notes (silent with ``--quiet``); ``None`` says nothing.
+compile_notice = _to_stderr
+
+
+def _announce(message: str) -> None:
+    if compile_notice is not None:
+        compile_notice(message)
+
+
+def _threads(requested: int | str, joints: int) -> int:
+    """The thread count for ``requested`` (an int or ``"auto"``) and a team of ``joints`` joints."""
+    if requested != "auto":
+        if requested > 1 and not native.openmp_available():
+            raise FastPathUnsupportedError(
+                f"num_threads={requested}: this build of the compiled loop has no OpenMP (one thread only)"
+            )
+        return int(requested)
+    forced = os.environ.get("FORMATION_THREADS", "").strip()
+    if forced:  # e.g. 1 in each worker of a study that already runs one process per core
+        if not forced.isdigit() or int(forced) < 1:
+            raise FastPathUnsupportedError(f"FORMATION_THREADS must be a positive integer, got {forced!r}")
+        return _threads(int(forced), joints)
+    if joints < AUTO_THREADS_MIN_JOINTS or not native.openmp_available():
+        return 1
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 #: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
 EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1}
@@ -67,6 +107,12 @@ class CompiledFormation:
     Args:
         controller: a :class:`FormationRegulation`, :class:`FormationTracking`
             or :class:`DelayedFormationTracking` (exactly; no subclasses).
+        num_threads: threads for each sample's per-robot work (integration and
+            the laws: robots are independent within a sample under delayed
+            propagation, level by level under instant propagation); ``"auto"``:
+            every core once the team has :data:`AUTO_THREADS_MIN_JOINTS` joints,
+            else 1 (the environment variable ``FORMATION_THREADS`` overrides it).
+            The results are the same bit for bit whatever the count.
 
     Raises:
         FastPathUnsupportedError: the extension is not built, or the formation has a
@@ -75,8 +121,10 @@ class CompiledFormation:
 
     backend = "native"
 
-    def __init__(self, controller: FormationController) -> None:
+    def __init__(self, controller: FormationController, num_threads: int | str = 1) -> None:
         native.require_native()
+        if not (num_threads == "auto" or (isinstance(num_threads, int) and not isinstance(num_threads, bool) and num_threads >= 1)):
+            raise FastPathUnsupportedError(f"num_threads must be a positive integer or 'auto', got {num_threads!r}")
         if type(controller) not in _SUPPORTED_CONTROLLERS:
             raise FastPathUnsupportedError(
                 f"the compiled loop supports the controllers "
@@ -98,10 +146,12 @@ class CompiledFormation:
         self.sizes = np.array([robot.n for robot in robots], dtype=np.intp)
         self.offsets = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.intp)
         self.M = int(self.sizes.sum())
+        self.num_threads = _threads(num_threads, self.M)
         #: per joint of the flat state's q half (M): 1 for a continuous joint (angle errors wrapped)
         self.continuous = np.concatenate([robot.coordinates.continuous for robot in robots]).astype(np.int64)
         self._dynamics = self._compiled_models(robots)
         self._frames: dict[tuple[int, str], int] = {}
+        self._frame_list: dict[int, list] = {}  # per compiled model: (parent joint, placement) of its frames, in order
 
         # -- edges ---------------------------------------------------------------------
         E = len(graph.edges)
@@ -139,6 +189,9 @@ class CompiledFormation:
             kinds[k], dims[k] = kind, m
             gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
         self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
+        #: per robot (breadth-first order): whether its dynamics and frames run generated code
+        #: (formation.codegen) or Pinocchio's generic algorithms, and why not
+        self.generated, self.codegen_notes = self._generate(robots)
         self.edge_rows_at = np.concatenate(([0], np.cumsum(dims)[:-1])).astype(np.intp)
         self.R_size = int(dims.sum())
         self.edge_offset = np.concatenate(offsets) if E else np.zeros(0)
@@ -210,6 +263,42 @@ class CompiledFormation:
                 dynamics.append(compiled)
         return dynamics
 
+    @property
+    def dynamics_label(self) -> str:
+        """``"generated"``, ``"generic"`` (Pinocchio's algorithms) or ``"mixed"``, for the run's settings."""
+        if all(self.generated):
+            return "generated"
+        return "generic" if not any(self.generated) else "mixed"
+
+    def _generate(self, robots) -> tuple[list[bool], list[str]]:
+        """Use generated straight-line code for every distinct model that formation.codegen writes.
+
+        The first run of a new model compiles it (a second to a few, said once on stderr); later
+        runs find it in the cache. Models it does not write keep Pinocchio's generic algorithms
+        (the reason is in :attr:`codegen_notes`); ``FORMATION_CODEGEN=0`` turns it off.
+        """
+        if os.environ.get("FORMATION_CODEGEN", "").strip().lower() in ("0", "false", "no", "off"):
+            return [False] * len(robots), ["generated dynamics off (FORMATION_CODEGEN=0)"]
+        try:
+            from . import codegen
+        except ImportError as error:  # casadi is a dependency; a broken install keeps the generic path
+            return [False] * len(robots), [f"no generated dynamics: {error}"]
+        notes: list[str] = []
+        done: dict[int, bool] = {}
+        for i, robot in enumerate(robots):
+            compiled = self._dynamics[i]
+            if id(compiled) not in done:
+                try:
+                    path = codegen.library_path(
+                        robot.model, frames=self._frame_list.get(id(compiled), []), name=robot.name, on_compile=_announce
+                    )
+                    compiled.use_generated(str(path))
+                    done[id(compiled)] = True
+                except codegen.CodegenUnavailable as error:
+                    notes.append(f"robot {robot.name!r}: Pinocchio's generic algorithms ({error})")
+                    done[id(compiled)] = False
+        return [done[id(self._dynamics[i])] for i in range(len(robots))], notes
+
     def _frame(self, i: int, name: str) -> int:
         """The compiled model's index of robot i's frame ``name`` (added once per model and name)."""
         robot = self.graph.robots[self.order[i]]
@@ -218,6 +307,7 @@ class CompiledFormation:
         if key not in self._frames:
             frame = robot.model.frames[robot.frame_id(name)]
             self._frames[key] = compiled.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
+            self._frame_list.setdefault(id(compiled), []).append((int(frame.parentJoint), pin.SE3(frame.placement)))
         return self._frames[key]
 
     # -- the run ---------------------------------------------------------------------------
@@ -266,6 +356,8 @@ class CompiledFormation:
             state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
         )
         draws = self._world(kernel, world, samples + 1)
+        if self.num_threads > 1:
+            kernel.set_threads(self.num_threads)
         U, R = np.zeros(M), np.zeros(self.R_size)
         kernel.start(
             X=X, U=U, R=R,
@@ -429,7 +521,10 @@ class CompiledFormation:
             continuous={name: graph.robots[name].continuous for name in graph.robot_names},
             status=status,
             stop_reason=reason,
-            settings=run_settings(settings, self.controller, "fast", world=world, backend=self.backend),
+            settings=run_settings(
+                settings, self.controller, "fast", world=world, backend=self.backend, dynamics=self.dynamics_label,
+                threads=self.num_threads,
+            ),
             measured_q=measured_q,
             measured_v=measured_v,
         )

@@ -160,7 +160,8 @@ class FastFormation:
         controller: a :class:`FormationRegulation`, :class:`FormationTracking`
             or :class:`DelayedFormationTracking` (what each backend covers: the
             module docstring).
-        num_threads: threads of the batched Pinocchio calls of the NumPy backend
+        num_threads: threads of the compiled loop (``"auto"``: see
+            :class:`~formation.compiled.CompiledFormation`), or of the batched Pinocchio calls of the NumPy backend
             (1 is usually best below a few hundred robots or on a loaded machine).
         backend: ``"native"`` (the compiled loop, :mod:`formation.compiled`),
             ``"numpy"`` (batched Pinocchio calls from NumPy) or ``"auto"``: native
@@ -171,15 +172,15 @@ class FastFormation:
         FastPathUnsupportedError: anything the fast path does not compute exactly.
     """
 
-    def __init__(self, controller: FormationController, num_threads: int = 1, backend: str = "auto") -> None:
+    def __init__(self, controller: FormationController, num_threads: int | str = 1, backend: str = "auto") -> None:
         if type(controller) not in _SUPPORTED_CONTROLLERS:
             raise FastPathUnsupportedError(
                 f"the fast path supports the controllers "
                 f"{list_choices(c.__name__ for c in _SUPPORTED_CONTROLLERS)} exactly (no subclasses); "
                 f"got {type(controller).__name__}: use formation.simulation.simulate"
             )
-        if not (isinstance(num_threads, int) and num_threads >= 1):
-            raise FastPathUnsupportedError(f"num_threads must be a positive integer, got {num_threads!r}")
+        if not (num_threads == "auto" or (isinstance(num_threads, int) and num_threads >= 1)):
+            raise FastPathUnsupportedError(f"num_threads must be a positive integer or 'auto', got {num_threads!r}")
         self.controller = controller
         self.num_threads = num_threads
         graph = controller.graph
@@ -193,7 +194,7 @@ class FastFormation:
         self._compiled = None
         if backend != "numpy" and (backend == "native" or native.native_available()):
             try:
-                self._compiled = CompiledFormation(controller)
+                self._compiled = CompiledFormation(controller, num_threads=num_threads)
             except FastPathUnsupportedError:
                 if backend == "native":
                     raise
@@ -201,6 +202,7 @@ class FastFormation:
             self.backend = "native"
             return
         self.backend = "numpy"
+        self.num_threads = num_threads if isinstance(num_threads, int) else 1
         names = graph.robot_names
         continuous = [name for name in names if graph.robots[name].coordinates.continuous.any()]
         if continuous:
@@ -300,7 +302,7 @@ class FastFormation:
         #: (N, n) N·m or N, robots in breadth-first order
         self.effort_limit = np.array([graph.robots[name].model.effortLimit for name in order], dtype=float)
         if self.backend == "numpy":
-            self.pool = pin.ModelPool(self.model, max(1, num_threads))
+            self.pool = pin.ModelPool(self.model, num_threads if isinstance(num_threads, int) else 1)
 
     # -- the leader's reference, sampled once for the whole run -----------------------------
 

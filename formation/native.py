@@ -87,6 +87,11 @@ def native_unavailable_reason() -> str:
     )
 
 
+def openmp_available() -> bool:
+    """Whether the compiled loop was built with OpenMP (then it can use several threads)."""
+    return native_available() and bool(getattr(_native, "OPENMP", False))
+
+
 def require_native() -> None:
     """Raise :class:`FastPathUnsupportedError` when the compiled loop is unavailable."""
     if _native is None:

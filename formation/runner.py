@@ -299,7 +299,7 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> Simulat
     world = built.imperfections
     if engine != "reference":
         try:
-            fast = FastFormation(built.controller)
+            fast = FastFormation(built.controller, num_threads="auto")
             if fast.backend == "numpy" and world is not None and world.effective(built.controller) is not None:
                 raise FastPathUnsupportedError(
                     "the NumPy fast path does not simulate network, sensing or model error (the compiled "
@@ -377,6 +377,9 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "controller_class": type(built.controller).__name__,
             "engine": result.settings.get("engine", "reference"),
             "backend": result.settings.get("backend"),
+            # compiled loop: "generated" (formation.codegen's straight-line code) or "generic" (Pinocchio's), threads
+            "dynamics": result.settings.get("dynamics"),
+            "threads": result.settings.get("threads"),
             "robots": list(result.robot_names),
             "leader": result.leader,
             "edges": list(result.edge_names),

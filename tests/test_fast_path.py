@@ -22,7 +22,8 @@ TOL = 1e-9
 def assert_same(reference, fast, tol=TOL):
     assert fast.status == reference.status
     assert fast.stop_reason == reference.stop_reason
-    assert fast.settings == {**reference.settings, "engine": "fast", "backend": fast.settings["backend"]}
+    compiled_only = {key: fast.settings[key] for key in ("dynamics", "threads") if key in fast.settings}
+    assert fast.settings == {**reference.settings, "engine": "fast", "backend": fast.settings["backend"], **compiled_only}
     assert fast.leader == reference.leader
     np.testing.assert_array_equal(fast.time, reference.time)
     for table in ("q", "v", "u", "residual"):

@@ -1,0 +1,103 @@
+"""The compiled loop's speed paths change no result: threads (bit for bit) and generated dynamics (to 1e-12).
+
+* Threads: within one sample the robots are independent (all followers at once
+  under delayed propagation, level by level under instant propagation), and each
+  robot's arithmetic is the same whichever thread does it, so 1, 2 and 3 threads
+  give identical arrays, bit for bit, for every controller, with frame edges, and
+  in an imperfect world (per-edge delays and losses, sensing, model error).
+* Generated dynamics (formation.codegen): the kernel with generated RNEA, ABA and
+  frame terms against the same kernel on Pinocchio's generic algorithms
+  (``FORMATION_CODEGEN=0``), and both against the per-robot reference path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import require_native_backend
+
+from formation import native
+from formation.compiled import CompiledFormation, _threads
+from formation.errors import FastPathUnsupportedError
+from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
+from formation.scenario import build, load_scenario
+from formation.shipped import SCENARIOS_DIR
+from formation.simulation import simulate
+
+TEAMS = {
+    "paper": ("paper.yaml", 0.5),
+    "paper_instant": ("paper_instant.yaml", 0.5),
+    "regulation": ("regulation.yaml", 0.5),
+    "ur5_pandas": ("ur5_pandas.yaml", 0.1),
+    "kinova_pair": ("kinova_pair.yaml", 0.1),
+}
+
+
+@pytest.fixture(scope="module", params=list(TEAMS))
+def team(request):
+    require_native_backend()
+    path, duration = TEAMS[request.param]
+    return build(load_scenario(SCENARIOS_DIR / path).with_duration(duration))
+
+
+def _identical(a, b) -> bool:
+    tables = ((a.q, b.q), (a.v, b.v), (a.u, b.u), (a.residual, b.residual))
+    same = all(np.array_equal(x[k], y[k]) for x, y in tables for k in x)
+    if a.lyapunov is not None:
+        same = same and np.array_equal(a.lyapunov, b.lyapunov)
+    return same and a.status == b.status
+
+
+def _world(built) -> Imperfections:
+    graph = built.graph
+    tracking = built.controller.propagates_reference
+    E = len(graph.edges)
+    last = graph.robot_names[-1]
+    return Imperfections(
+        Network.uniform(E, message_delay=2 if tracking else 0, state_delay=1, loss=0.2, seed=3),
+        Sensing({last: SensorModel.make(graph.robots[last].n, q_noise=1e-4, v_noise=1e-3)}, seed=4),
+        {last: ModelError(mass_scale=1.1, viscous_friction=0.1)},
+    )
+
+
+@pytest.mark.parametrize("world", [False, True], ids=["ideal", "imperfect"])
+def test_threads_give_the_same_run_bit_for_bit(team, world):
+    if not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    imperfections = _world(team) if world else None
+    runs = [
+        CompiledFormation(team.controller, num_threads=threads).run(team.settings, team.initial, imperfections=imperfections)
+        for threads in (1, 2, 3)
+    ]
+    assert runs[0].settings["threads"] == 1 and runs[2].settings["threads"] == 3
+    assert _identical(runs[0], runs[1]) and _identical(runs[0], runs[2])
+
+
+def test_thread_counts_are_checked(team, monkeypatch):
+    with pytest.raises(FastPathUnsupportedError, match="positive integer or 'auto'"):
+        CompiledFormation(team.controller, num_threads=0)
+    assert _threads("auto", 10) == 1  # a small team: one thread
+    monkeypatch.setenv("FORMATION_THREADS", "2")
+    assert _threads("auto", 10) == (2 if native.openmp_available() else 1) or not native.openmp_available()
+    monkeypatch.setenv("FORMATION_THREADS", "two")
+    with pytest.raises(FastPathUnsupportedError, match="FORMATION_THREADS must be a positive integer"):
+        _threads("auto", 10)
+
+
+def test_generated_dynamics_equal_the_generic_ones_in_the_loop(team, monkeypatch):
+    generated = CompiledFormation(team.controller)
+    assert generated.dynamics_label == "generated", generated.codegen_notes
+    fast = generated.run(team.settings, team.initial)
+    monkeypatch.setenv("FORMATION_CODEGEN", "0")
+    generic = CompiledFormation(team.controller)
+    assert generic.dynamics_label == "generic"
+    slow = generic.run(team.settings, team.initial)
+    # to 1e-12 of each series' own scale (velocities reach 5 rad/s, torques 50 N·m)
+    for table_a, table_b in ((fast.q, slow.q), (fast.v, slow.v), (fast.u, slow.u), (fast.residual, slow.residual)):
+        for key in table_a:
+            scale = max(1.0, float(np.max(np.abs(table_b[key]))))
+            assert float(np.max(np.abs(table_a[key] - table_b[key]))) <= 1e-12 * scale, key
+    reference = simulate(team.controller, team.settings, team.initial)
+    for key in fast.q:
+        np.testing.assert_allclose(fast.q[key], reference.q[key], rtol=0, atol=1e-9)
