@@ -485,6 +485,12 @@ class Kernel {
     frame_world_.resize(E_);
     std::stable_sort(frame_ends_.begin(), frame_ends_.end(),
                      [](const FrameEnd &a, const FrameEnd &b) { return a.robot < b.robot; });
+    for (int at = 0, begin = 0; at <= static_cast<int>(frame_ends_.size()); ++at)
+      if (at == static_cast<int>(frame_ends_.size()) || frame_ends_[at].robot != frame_ends_[begin].robot) {
+        if (at > begin) frame_groups_.emplace_back(begin, at);
+        begin = at;
+      }
+    kinetic_.assign(N_, 0.0);
     const int nL = n_[0];
     if (tracking_) {
       lam_ = CMapM(data_of(lam, nL * nL, "lam (n_L, n_L)"), nL, nL);
@@ -507,8 +513,6 @@ class Kernel {
     }
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
-    frame_J_.setZero(3, largest);
-    frame_Jdot_.setZero(3, largest);
     scratch_.resize(N_);
     if (tracking_)
       for (int i = 1; i < N_; ++i) {
@@ -767,6 +771,7 @@ class Kernel {
   struct Workspace {
     std::vector<std::shared_ptr<Dynamics>> robots, plants;
     Vec q0, v0, qs, v2, v3, v4, a1, a2, a3, a4, tmp, tmp2, tau, zero, vel, acc, uf;
+    Mat fJ, fJdot;  // 3 × (largest n): a frame's Jacobian and its rate
   };
 
   static std::vector<std::shared_ptr<Dynamics>> clone(const std::vector<std::shared_ptr<Dynamics>> &robots) {
@@ -836,8 +841,8 @@ class Kernel {
 
   // Every edge from each end's side: its own measured state and the neighbour state it received.
   void side_terms(bool rates) {
-    Eigen::Vector3d p, world[2];
-    for (int e = 0; e < E_; ++e) {
+    for_each(0, E_, [&](int e, Workspace &w) {
+      Eigen::Vector3d p, world[2];
       const Edge &spec = edges_[e];
       for (int side = 0; side < 2; ++side) {
         Edge &t = side_edges_[2 * e + side];
@@ -858,9 +863,9 @@ class Kernel {
           for (int end = 0; end < 2; ++end) {
             const int robot = end == 0 ? spec.i : spec.j;
             const int n = n_[robot];
-            robots_[robot]->kinematics(end == 0 ? qi : qj, end == 0 ? vi : vj);
-            auto Jp = frame_J_.leftCols(n), Jpdot = frame_Jdot_.leftCols(n);
-            robots_[robot]->frame(spec.frame[end], p, Jp, Jpdot);
+            w.robots[robot]->kinematics(end == 0 ? qi : qj, end == 0 ? vi : vj);
+            auto Jp = w.fJ.leftCols(n), Jpdot = w.fJdot.leftCols(n);
+            w.robots[robot]->frame(spec.frame[end], p, Jp, Jpdot);
             world[end] = Rb_[robot] * p + tb_[robot];
             const double sign = end == 0 ? 1.0 : -1.0;
             for (int row = 0; row < spec.m; ++row) {
@@ -878,32 +883,34 @@ class Kernel {
         }
         t.kdf.noalias() = spec.K * t.df;
       }
-    }
+    });
   }
 
   // Δf_e, ḟ_e, K_e Δf_e and (frame edges) the Jacobians of both ends and their rates.
   void edge_terms(bool rates) {
-    Eigen::Vector3d p;
-    int current = -1;
-    for (const FrameEnd &end : frame_ends_) {  // sorted by robot: one kinematics pass per robot
-      if (end.robot != current) {
-        robots_[end.robot]->kinematics(q(end.robot), v(end.robot));
-        current = end.robot;
+    // frame ends grouped by robot (one kinematics pass per robot; robots in parallel)
+    for_each(0, static_cast<int>(frame_groups_.size()), [&](int g, Workspace &w) {
+      Eigen::Vector3d p;
+      const auto [begin, end_] = frame_groups_[g];
+      const int robot = frame_ends_[begin].robot, n = n_[robot];
+      Dynamics &model = *w.robots[robot];
+      model.kinematics(q(robot), v(robot));
+      for (int at = begin; at < end_; ++at) {
+        const FrameEnd &end = frame_ends_[at];
+        Edge &edge = edges_[end.edge];
+        auto Jp = w.fJ.leftCols(n), Jpdot = w.fJdot.leftCols(n);  // (no reallocation per robot)
+        model.frame(edge.frame[end.side], p, Jp, Jpdot);
+        const Eigen::Vector3d world = Rb_[robot] * p + tb_[robot];
+        const double sign = end.side == 0 ? 1.0 : -1.0;  // f = S (p_i − p_j) − d
+        for (int row = 0; row < edge.m; ++row) {
+          const int axis = edge.rows[row];
+          edge.J[end.side].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jp);
+          edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jpdot);
+        }
+        frame_world_[end.edge][end.side] = world;
       }
-      Edge &edge = edges_[end.edge];
-      const int n = n_[end.robot];
-      auto Jp = frame_J_.leftCols(n), Jpdot = frame_Jdot_.leftCols(n);  // (no reallocation per robot)
-      robots_[end.robot]->frame(edge.frame[end.side], p, Jp, Jpdot);
-      const Eigen::Vector3d world = Rb_[end.robot] * p + tb_[end.robot];
-      const double sign = end.side == 0 ? 1.0 : -1.0;  // f = S (p_i − p_j) − d
-      for (int row = 0; row < edge.m; ++row) {
-        const int axis = edge.rows[row];
-        edge.J[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * Jp);
-        edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[end.robot].row(axis) * Jpdot);
-      }
-      frame_world_[end.edge][end.side] = world;
-    }
-    for (int e = 0; e < E_; ++e) {
+    });
+    for_each(0, E_, [&](int e, Workspace &) {
       Edge &edge = edges_[e];
       if (edge.kind == SYNC) {
         edge.df = q(edge.i) - q(edge.j) - edge.offset;
@@ -919,7 +926,7 @@ class Kernel {
       }
       edge.kdf.noalias() = edge.K * edge.df;
       MapV(R_ + edge.r, edge.m) = edge.df;
-    }
+    });
   }
 
   // Robot i's Σ_j J_ijᵀ Δf_ij, d/dt Σ_j J_ijᵀ Δf_ij and Σ_j J_ijᵀ K_ij Δf_ij: three n_i-blocks of
@@ -977,7 +984,6 @@ class Kernel {
   // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
   void control_tracking(long k) {
     if (networked_) side_terms(true); else edge_terms(true);
-    for_robots(0, N_, [&](int i, Workspace &) { robot_sums(i, true); });
     const int nL = n_[0];
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
@@ -1001,6 +1007,7 @@ class Kernel {
   void tracking_robot(int i, long k, Workspace &w) {
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
+    robot_sums(i, true);
     {
       const int n = n_[i];
       auto vel = w.vel.head(n), acc = w.acc.head(n);
@@ -1173,12 +1180,13 @@ class Kernel {
     MapV(rec_R_ + count_ * R_size_, R_size_) = MapV(R_, R_size_);
     if (!tracking_) {  // V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ q̇ᵀ H q̇ + ½ Σ Δfᵀ K Δf (each edge once)
       double value = 0.5 * leader_error_.dot(stiffness_ * leader_error_);
-      for (int i = 0; i < N_; ++i) {
+      for_robots(0, N_, [&](int i, Workspace &w) {
         const int n = n_[i];
-        gravity_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), zero_.head(n));
-        tau_.head(n) = robots_[i]->rnea(q(i), zero_.head(n), v(i)) - gravity_.head(n);  // H q̇
-        value += 0.5 * v(i).dot(tau_.head(n));
-      }
+        w.tmp.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), w.zero.head(n));
+        w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), v(i)) - w.tmp.head(n);  // H q̇
+        kinetic_[i] = 0.5 * v(i).dot(w.tau.head(n));
+      });
+      for (int i = 0; i < N_; ++i) value += kinetic_[i];  // in robot order, whatever the threads
       for (const Edge &edge : edges_) value += 0.5 * edge.df.dot(edge.kdf);
       rec_V_[count_] = value;
     }
@@ -1278,6 +1286,8 @@ class Kernel {
   int threads_ = 1, largest_ = 0;
   bool all_delayed_ = false;  // every reference message is from an earlier sample
   std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
+  std::vector<std::pair<int, int>> frame_groups_;  // frame_ends_ [begin, end) of one robot each
+  std::vector<double> kinetic_;  // per robot: ½ q̇ᵀ H q̇ (regulation's V)
   void build_workspaces() {
     work_.clear();
     work_.resize(threads_);
@@ -1288,7 +1298,14 @@ class Kernel {
       for (Vec *x : {&w.q0, &w.v0, &w.qs, &w.v2, &w.v3, &w.v4, &w.a1, &w.a2, &w.a3, &w.a4, &w.tmp, &w.tmp2, &w.tau,
                      &w.zero, &w.vel, &w.acc, &w.uf})
         x->setZero(largest_);
+      w.fJ.setZero(3, largest_);
+      w.fJdot.setZero(3, largest_);
     }
+  }
+  // body(i, workspace) for items begin .. end-1 (robots, edges, ...), on threads_ threads
+  template <typename Body>
+  void for_each(int begin, int end, Body &&body) {
+    for_robots(begin, end, std::forward<Body>(body));
   }
   // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread)
   template <typename Body>
@@ -1303,7 +1320,6 @@ class Kernel {
     for (int i = begin; i < end; ++i) body(i, work_[0]);
   }
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
-  Mat frame_J_, frame_Jdot_;  // 3 × (largest n): a frame's Jacobian and its rate
   std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
   Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once

@@ -40,6 +40,7 @@ from collections.abc import Mapping, Sequence
 
 import os
 import sys
+import time
 
 import numpy as np
 import pinocchio as pin
@@ -59,7 +60,7 @@ __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
 
 #: ``num_threads="auto"`` uses every core from this many joints in the team (below it one
 #: thread: a sample's work is then shorter than waking the threads; benchmarks/bench_threads.py).
-AUTO_THREADS_MIN_JOINTS = 400
+AUTO_THREADS_MIN_JOINTS = 200
 
 
 def _to_stderr(message: str) -> None:
@@ -370,7 +371,11 @@ class CompiledFormation:
             rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
             **draws,
         )
+        start = time.perf_counter()
         status, reason = self._loop(kernel, settings, X, U, tuple(observers))
+        #: seconds of the last run spent in the sample loop itself (the C++ kernel, and the
+        #: observers' calls): what threads and generated code speed up (benchmarks/)
+        self.loop_seconds = time.perf_counter() - start
         return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count, world)
 
     def _world(self, kernel, world: Imperfections | None, rows: int) -> dict:
