@@ -24,6 +24,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .errors import ConstraintDimensionError, list_choices
+from .log6 import jlog6, jlog6_rate
 from .robot import Robot, wrap_angles
 
 JacobianPair = tuple[np.ndarray, np.ndarray]
@@ -222,13 +223,19 @@ class FramePoseOffset(Constraint):
     ``log6`` of the pose error, expressed in the desired frame: rows 0-2 linear
     (m), rows 3-5 angular (rad); it is zero exactly when ``T_j⁻¹ T_i = T_d``.
 
-    Jacobians, with ``E = T_d⁻¹ T_j⁻¹ T_i`` and ``J^L`` the frames' LOCAL Jacobians:
-    ``J_ij = Jlog6(E) J_i^L`` and ``J_ji = −Jlog6(E) Ad(T_i⁻¹ T_j) J_j^L``.
+    Jacobians, with ``E = T_d⁻¹ T_j⁻¹ T_i`` and ``J^L`` the frames' LOCAL Jacobians
+    (``ν = J^L q̇`` the frame's body twist ``[v; ω]``):
+    ``J_ij = Jlog6(E) J_i^L`` and ``J_ji = −Jlog6(E) Ad(T_i⁻¹ T_j) J_j^L``, since E's
+    body twist is ``ξ = ν_i − Ad(T_i⁻¹ T_j) ν_j`` and ``ḟ = Jlog6(E) ξ``. ``Jlog6`` is
+    :func:`formation.log6.jlog6` (Pinocchio's formula, evaluated without the
+    cancellation ``pin.Jlog6`` has between 1e-4 and 1e-2 rad).
 
-    Their rates are **not** analytic: ``d/dt Jlog6`` has no closed form in
-    Pinocchio, so :meth:`jacobian_rates` is a central difference of
-    :meth:`jacobians` along (q̇_i, q̇_j) with a step of ``rate_step`` seconds
-    (error O(step²), about 1e-10 relative at the default).
+    Their rates are exact (:meth:`jacobian_rates`): with ``X = T_i⁻¹ T_j``,
+    ``d/dt Ad(X) = Ad(X) ad(ν_j) − ad(ν_i) Ad(X)`` and ``d/dt Jlog6(E)`` in closed
+    form along ξ (:func:`formation.log6.jlog6_rate`),
+    ``J̇_ij = J̇log6 J_i^L + Jlog6 J̇_i^L`` and
+    ``J̇_ji = −(J̇log6 Ad(X) J_j^L + Jlog6 (d/dt Ad(X)) J_j^L + Jlog6 Ad(X) J̇_j^L)``,
+    with ``J̇^L`` Pinocchio's LOCAL ``getFrameJacobianTimeVariation``.
     """
 
     kind = "frame_pose"
@@ -240,7 +247,6 @@ class FramePoseOffset(Constraint):
         frame_j: str,
         offset_xyz: ArrayLike = (0.0, 0.0, 0.0),
         offset_rpy: ArrayLike = (0.0, 0.0, 0.0),
-        rate_step: float = 1e-6,
     ) -> None:
         xyz = np.asarray(offset_xyz, dtype=float)
         rpy = np.asarray(offset_rpy, dtype=float)
@@ -251,7 +257,6 @@ class FramePoseOffset(Constraint):
         self.frame_i, self.frame_j = frame_i, frame_j
         self.desired = pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
         self._desired_inverse = self.desired.inverse()
-        self.rate_step = float(rate_step)
 
     def dimension(self, robot_i, robot_j):
         return 6
@@ -272,16 +277,24 @@ class FramePoseOffset(Constraint):
 
     def jacobians(self, robot_i, q_i, robot_j, q_j):
         error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
-        jlog = pin.Jlog6(error)
+        jlog = jlog6(error)
         local_i = robot_i.frame_jacobian_local(q_i, self.frame_i)
         local_j = robot_j.frame_jacobian_local(q_j, self.frame_j)
         return jlog @ local_i, -jlog @ j_T_i.inverse().action @ local_j
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
-        h = self.rate_step
-        ahead = self.jacobians(robot_i, q_i + h * v_i, robot_j, q_j + h * v_j)
-        behind = self.jacobians(robot_i, q_i - h * v_i, robot_j, q_j - h * v_j)
-        return (ahead[0] - behind[0]) / (2 * h), (ahead[1] - behind[1]) / (2 * h)
+        error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
+        jlog = jlog6(error)
+        local_i, rate_i = _local_jacobian_and_rate(robot_i, q_i, v_i, self.frame_i)
+        local_j, rate_j = _local_jacobian_and_rate(robot_j, q_j, v_j, self.frame_j)
+        adjoint = j_T_i.inverse().action  # Ad(T_i⁻¹ T_j), frame_j's twists in frame_i
+        twist_i, twist_j = local_i @ v_i, local_j @ v_j
+        jlog_rate = jlog6_rate(error, twist_i - adjoint @ twist_j)  # along E's body twist ξ
+        adjoint_rate = adjoint @ pin.Motion(twist_j).action - pin.Motion(twist_i).action @ adjoint
+        moved_j = adjoint @ local_j
+        rate_ij = jlog_rate @ local_i + jlog @ rate_i
+        rate_ji = -(jlog_rate @ moved_j + jlog @ (adjoint_rate @ local_j + adjoint @ rate_j))
+        return rate_ij, rate_ji
 
     def __repr__(self) -> str:
         rpy = pin.rpy.matrixToRpy(self.desired.rotation)
@@ -289,6 +302,17 @@ class FramePoseOffset(Constraint):
             f"FramePoseOffset({self.frame_i!r}, {self.frame_j!r}, offset_xyz={self.desired.translation.tolist()}, "
             f"offset_rpy={rpy.tolist()})"
         )
+
+
+def _local_jacobian_and_rate(robot: Robot, q: np.ndarray, v: np.ndarray, frame: str) -> JacobianPair:
+    """A frame's LOCAL Jacobian (6, n) and its time derivative along ``q̇ = v`` (Pinocchio's LOCAL
+    ``getFrameJacobianTimeVariation``, which is ``d/dt J^L``; the base placement does not enter)."""
+    fid = robot.frame_id(frame)
+    pin.computeJointJacobiansTimeVariation(robot.model, robot.data, robot.configuration(q), v)
+    pin.updateFramePlacements(robot.model, robot.data)
+    local = pin.getFrameJacobian(robot.model, robot.data, fid, pin.ReferenceFrame.LOCAL)
+    rate = pin.getFrameJacobianTimeVariation(robot.model, robot.data, fid, pin.ReferenceFrame.LOCAL)
+    return local, rate
 
 
 #: Constraint kinds by their scenario-file name.

@@ -404,3 +404,54 @@ def test_frame_pose_residual_vanishes_at_the_desired_pose():
     # A 0.1 m shift of the desired position along frame_j's x shows up as 0.1 m in the residual.
     shifted = FramePoseOffset("tool0", "panda_hand_tcp", j_T_i.translation + np.array([0.1, 0.0, 0.0]), pin.rpy.matrixToRpy(j_T_i.rotation))
     assert np.linalg.norm(shifted.residual(ri, qi, rj, qj)[:3]) == pytest.approx(0.1, rel=1e-9)
+
+
+def sixth_order_jacobian_rates(constraint, ri, qi, vi, rj, qj, vj, step=1e-3):
+    """d/dδ jacobians(q_i + δ v_i, q_j + δ v_j) at δ = 0, sixth-order central difference (truncation O(step⁶))."""
+    at = {k: constraint.jacobians(ri, qi + k * step * vi, rj, qj + k * step * vj) for k in (-3, -2, -1, 1, 2, 3)}
+    weights = {-3: -1, -2: 9, -1: -45, 1: 45, 2: -9, 3: 1}
+    return tuple(sum(w * at[k][side] for k, w in weights.items()) / (60 * step) for side in (0, 1))
+
+
+def near_desired_pose(constraint_case, rng, angle):
+    """A pose constraint whose desired pose is the current one turned by ``angle`` rad: E is that close to I."""
+    constraint, ri, rj = build(constraint_case)
+    qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+    j_T_i = rj.frame_placement(qj, constraint.frame_j).inverse() * ri.frame_placement(qi, constraint.frame_i)
+    axis = rng.normal(size=3)
+    desired = j_T_i * pin.SE3(pin.exp3(angle * axis / np.linalg.norm(axis)), 1e-3 * rng.normal(size=3))
+    near = FramePoseOffset(constraint.frame_i, constraint.frame_j, desired.translation, pin.rpy.matrixToRpy(desired.rotation))
+    return near, ri, qi, rj, qj
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c.id.startswith("pose")], ids=lambda c: c.id)
+@pytest.mark.parametrize("angle", [None, 0.0, 3e-4, 3e-3, 0.05])
+def test_frame_pose_rates_are_exact(case, angle):
+    """J̇ in closed form: 1e-7 from the central difference (its O(h²) + ε/h error), 1e-9 from a
+    sixth-order one; also near convergence (E close to I, ``angle`` rad), where the formation runs."""
+    rng = np.random.default_rng(400 + CASES.index(case) + int(1e5 * (angle or 0)))
+    for _ in range(4):
+        if angle is None:
+            constraint, ri, rj = build(case)
+            qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+        else:
+            constraint, ri, qi, rj, qj = near_desired_pose(case, rng, angle)
+        vi, vj = rng.uniform(-2.0, 2.0, ri.n), rng.uniform(-2.0, 2.0, rj.n)
+        exact = constraint.jacobian_rates(ri, qi, vi, rj, qj, vj)
+        central = fd_jacobian_rates(constraint, ri, qi, vi, rj, qj, vj)
+        sixth = sixth_order_jacobian_rates(constraint, ri, qi, vi, rj, qj, vj)
+        for side in (0, 1):
+            assert relative_error(exact[side], central[side]) < 1e-7
+            assert relative_error(exact[side], sixth[side]) < 1e-9
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c.id.startswith("pose")], ids=lambda c: c.id)
+@pytest.mark.parametrize("angle", [0.0, 2e-4, 1e-3, 5e-3])
+def test_frame_pose_jacobians_near_convergence(case, angle):
+    """∂f/∂q to 1e-8 where E is near I: the band where ``pin.Jlog6`` (4.1) cancels."""
+    rng = np.random.default_rng(500 + CASES.index(case) + int(1e5 * angle))
+    for _ in range(4):
+        constraint, ri, qi, rj, qj = near_desired_pose(case, rng, angle)
+        J_i, J_j = constraint.jacobians(ri, qi, rj, qj)
+        fd_i, fd_j = fd_jacobians(constraint, ri, qi, rj, qj)
+        assert relative_error(J_i, fd_i) < 1e-8 and relative_error(J_j, fd_j) < 1e-8
