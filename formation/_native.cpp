@@ -138,6 +138,101 @@ double *mutable_data_of(Array &a, py::ssize_t size, const char *name) {
   return a.mutable_data();
 }
 
+// -- Jlog6 and its exact rate (formation/log6.py, the same formulas; docs/equations.md 2.5) --------------
+
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+using Vector6 = Eigen::Matrix<double, 6, 1>;
+
+// b_n = |B_2n| / (2n)!, n = 1..14: β(θ) = Σ b_n θ^(2n−2) (formation.log6.BERNOULLI_SERIES)
+constexpr double kBernoulliSeries[14] = {
+    0.08333333333333333,    0.001388888888888889,   3.306878306878307e-05,  8.267195767195768e-07,
+    2.08767569878681e-08,   5.284190138687493e-10,  1.3382536530684679e-11, 3.3896802963225827e-13,
+    8.586062056277845e-15,  2.174868698558062e-16,  5.5090028283602295e-18, 1.3954464685812522e-19,
+    3.534707039629467e-21,  8.953517427037546e-23};
+constexpr double kSeriesBelow = 1.0;  // rad (formation.log6.SERIES_BELOW)
+
+// β(θ) = 1/θ² − cot(θ/2)/(2θ), γ = β'/θ, δ = γ'/θ: series below 1 rad (the closed forms cancel), else closed.
+void log6_coefficients(double theta, double &beta, double &gamma, double &delta) {
+  if (theta < kSeriesBelow) {
+    const double x = theta * theta;
+    beta = gamma = delta = 0.0;
+    for (int n = 14; n >= 1; --n) {
+      const double b = kBernoulliSeries[n - 1];
+      beta = beta * x + b;
+      if (n >= 2) gamma = gamma * x + (2 * n - 2) * b;
+      if (n >= 3) delta = delta * x + (2 * n - 2) * (2 * n - 4) * b;
+    }
+    return;
+  }
+  const double t = theta, c = 1.0 / std::tan(0.5 * t), c2 = 1.0 + c * c, t2 = t * t;
+  beta = 1.0 / t2 - c / (2.0 * t);
+  gamma = -2.0 / (t2 * t2) + c / (2.0 * t2 * t) + c2 / (4.0 * t2);
+  delta = 8.0 / (t2 * t2 * t2) - 1.5 * c / (t2 * t2 * t) - 0.75 * c2 / (t2 * t2) - 0.25 * c * c2 / (t2 * t);
+}
+
+// What Jlog6(E) = [[A, C A], [0, A]] is made of: w = log3(R_E), θ², β, γ, δ, wᵀp, A, v₃, C.
+struct Log6Blocks {
+  Eigen::Vector3d w, v3;
+  double t2 = 0, beta = 0, gamma = 0, delta = 0, s = 0;
+  Eigen::Matrix3d A, C;
+  explicit Log6Blocks(const pin::SE3 &E) {
+    const Eigen::Vector3d &p = E.translation();
+    w = pin::log3(E.rotation());
+    t2 = w.squaredNorm();
+    log6_coefficients(std::sqrt(t2), beta, gamma, delta);
+    A.noalias() = beta * w * w.transpose();
+    A.diagonal().array() += 1.0 - t2 * beta;
+    pin::addSkew(0.5 * w, A);
+    s = w.dot(p);
+    v3 = (gamma * s) * w - (t2 * gamma + 2.0 * beta) * p;
+    C.noalias() = v3 * w.transpose();
+    C.noalias() += beta * w * p.transpose();
+    C.diagonal().array() += s * beta;
+    pin::addSkew(0.5 * p, C);
+  }
+  void jlog6(Matrix6 &out) const {
+    out.setZero();
+    out.topLeftCorner<3, 3>() = A;
+    out.bottomRightCorner<3, 3>() = A;
+    out.topRightCorner<3, 3>().noalias() = C * A;
+  }
+  // d/dt Jlog6(E(t)) along Ė = E [ξ] (ξ = [v; ω], E's body twist)
+  void rate(const pin::SE3 &E, const Vector6 &xi, Matrix6 &out) const {
+    const Eigen::Vector3d &p = E.translation();
+    const Eigen::Vector3d wd = A * xi.tail<3>();             // ẇ = Jlog3 ω_ξ
+    const Eigen::Vector3d pd = E.rotation() * xi.head<3>();  // ṗ = R v_ξ
+    const double r = w.dot(wd), sd = wd.dot(p) + w.dot(pd);  // θ θ̇, d/dt wᵀp
+    Eigen::Matrix3d Ad, Cd;
+    Ad.noalias() = (gamma * r) * w * w.transpose();
+    Ad.noalias() += beta * (wd * w.transpose() + w * wd.transpose());
+    Ad.diagonal().array() -= (2.0 * beta + t2 * gamma) * r;
+    pin::addSkew(0.5 * wd, Ad);
+    const double k = t2 * gamma + 2.0 * beta;
+    const Eigen::Vector3d v3d =
+        (delta * r * s + gamma * sd) * w + (gamma * s) * wd - ((4.0 * gamma + t2 * delta) * r) * p - k * pd;
+    Cd.noalias() = v3d * w.transpose();
+    Cd.noalias() += v3 * wd.transpose();
+    Cd.noalias() += (gamma * r) * w * p.transpose();
+    Cd.noalias() += beta * (wd * p.transpose() + w * pd.transpose());
+    Cd.diagonal().array() += sd * beta + s * gamma * r;
+    pin::addSkew(0.5 * pd, Cd);
+    out.setZero();
+    out.topLeftCorner<3, 3>() = Ad;
+    out.bottomRightCorner<3, 3>() = Ad;
+    out.topRightCorner<3, 3>().noalias() = Cd * A;
+    out.topRightCorner<3, 3>().noalias() += C * Ad;
+  }
+};
+
+// ad(ν) (6 × 6): the motion cross product ν × · for ν = [v; ω] (pin.Motion(ν).action)
+Matrix6 motion_cross(const Vector6 &nu) {
+  Matrix6 out = Matrix6::Zero();
+  pin::addSkew(nu.tail<3>(), out.topLeftCorner<3, 3>());
+  pin::addSkew(nu.head<3>(), out.topRightCorner<3, 3>());
+  pin::addSkew(nu.tail<3>(), out.bottomRightCorner<3, 3>());
+  return out;
+}
+
 }  // namespace
 
 // A library of generated straight-line dynamics for one model (formation/codegen: its C ABI),
@@ -146,10 +241,12 @@ struct Generated {
   using Rnea = void (*)(const double *, const double *, const double *, double *);
   using Polarised = void (*)(const double *, const double *, const double *, const double *, double *);
   using Frame = int (*)(int, const double *, const double *, double *, double *, double *);
+  using FramePose = int (*)(int, const double *, const double *, double *, double *, double *, double *);
   void *handle = nullptr;
   Rnea rnea = nullptr, aba = nullptr;
   Polarised polarised = nullptr;
   Frame frame = nullptr;
+  FramePose frame_pose = nullptr;
   explicit Generated(const std::string &path) {
     handle = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
     if (handle == nullptr) throw std::invalid_argument(std::string("generated dynamics: ") + dlerror());
@@ -270,6 +367,7 @@ class Dynamics {
     library->aba = library->symbol<Generated::Rnea>("formation_aba");
     library->polarised = library->symbol<Generated::Polarised>("formation_rnea_polarised");
     library->frame = library->symbol<Generated::Frame>("formation_frame");
+    library->frame_pose = library->symbol<Generated::FramePose>("formation_frame_pose");
     generated_ = std::move(library);
   }
   bool generated() const { return static_cast<bool>(generated_); }
@@ -312,6 +410,28 @@ class Dynamics {
     p = data_->oMf[fid].translation();
     J = J6_.topRows<3>() * sign_.asDiagonal();  // ∂/∂q = ∂/∂q_internal · S
     Jdot = dJ6_.topRows<3>() * sign_.asDiagonal();
+  }
+
+  // A frame's placement (R, p) in the base frame, its LOCAL Jacobian J^L (6, nv: the body twist
+  // [v; ω] = J^L q̇ in the frame) and J̇^L (as Pinocchio's LOCAL getFrameJacobianTimeVariation);
+  // after kinematics(q, v), like frame().
+  void frame_pose(int id, Eigen::Matrix3d &R, Eigen::Vector3d &p, Eigen::Ref<Mat> J, Eigen::Ref<Mat> Jdot) {
+    if (generated_) {
+      generated_->frame_pose(id - first_frame_, qs_.data(), vs_.data(), R.data(), p.data(), J6_.data(), dJ6_.data());
+      J = J6_;
+      Jdot = dJ6_;
+      return;
+    }
+    const auto fid = static_cast<pin::FrameIndex>(id);
+    pin::updateFramePlacement(model_, *data_, fid);
+    J6_.setZero();
+    dJ6_.setZero();
+    pin::getFrameJacobian(model_, *data_, fid, pin::LOCAL, J6_);
+    pin::getFrameJacobianTimeVariation(model_, *data_, fid, pin::LOCAL, dJ6_);
+    R = data_->oMf[fid].rotation();
+    p = data_->oMf[fid].translation();
+    J = J6_ * sign_.asDiagonal();
+    Jdot = dJ6_ * sign_.asDiagonal();
   }
 
   // τ = H a + C(q, v) v + G  (with the signs: S rnea(S q, S v, S a))
@@ -362,13 +482,14 @@ class Dynamics {
 //
 // Robots are in the graph's breadth-first order, robot i's joints at offset o_i of the flat
 // state X = [q_1 … q_N, q̇_1 … q̇_N] (2M) and torques U (M). Edges are joint
-// synchronisations (q_i − q_j − c, J = ±I) or frame position offsets
-// (S (p_i − p_j) − d in the world frame, S the constrained axes); their residuals are at
+// synchronisations (q_i − q_j − c, J = ±I), frame position offsets
+// (S (p_i − p_j) − d in the world frame, S the constrained axes) or frame poses
+// (log6(T_d⁻¹ T_j⁻¹ T_i), 6 rows, formation.constraints.FramePoseOffset); their residuals are at
 // offset r_e of R (Σ m_e). Each law follows formation/control/*.py line for line.
 class Kernel {
  public:
   enum Status { OK = 0, BAD_TORQUE = 1, BAD_STATE = 2 };
-  enum EdgeKind { SYNC = 0, FRAME = 1 };
+  enum EdgeKind { SYNC = 0, FRAME = 1, FRAME_POSE = 2 };
 
   Kernel(std::vector<std::shared_ptr<Dynamics>> robots, const Array &base_rotation, const Array &base_translation,
          const IndexArray &edge_i, const IndexArray &edge_j, const IndexArray &edge_kind, const IndexArray &edge_dim,
@@ -377,7 +498,8 @@ class Kernel {
          const Array &lam, const Array &beta, const Array &epsilon, const IndexArray &parent,
          const IndexArray &parent_edge, double pinv_damping, double posture_gain, const Array &postures,
          double singularity_threshold, double control_period, double step, int substeps, bool rk4, bool saturate,
-         const Array &effort_limit, double state_limit, const IndexArray &continuous, const IndexArray &edge_wrap)
+         const Array &effort_limit, double state_limit, const IndexArray &continuous, const IndexArray &edge_wrap,
+         const Array &edge_desired)
       : robots_(clone(robots)), N_(static_cast<int>(robots_.size())), E_(static_cast<int>(edge_i.size())),
         tracking_(tracking), delayed_(delayed), mu_(pinv_damping), posture_gain_(posture_gain),
         singularity_threshold_(singularity_threshold), dt_(control_period), h_(step), substeps_(substeps), rk4_(rk4),
@@ -420,8 +542,8 @@ class Kernel {
     int rows_total = 0, gains_total = 0;
     for (int e = 0; e < E_; ++e) {
       const auto m = edge_dim.data()[e];
-      if (m < 1 || (edge_kind.data()[e] == FRAME && m > 3))
-        throw std::invalid_argument("edge_dim: 1 to n rows (joint synchronisation), 1 to 3 (frame position)");
+      if (m < 1 || (edge_kind.data()[e] == FRAME && m > 3) || (edge_kind.data()[e] == FRAME_POSE && m != 6))
+        throw std::invalid_argument("edge_dim: 1 to n rows (joint synchronisation), 1 to 3 (frame position), 6 (frame pose)");
       rows_total += static_cast<int>(m);
       gains_total += static_cast<int>(edge_dim.data()[e] * edge_dim.data()[e]);
     }
@@ -430,6 +552,7 @@ class Kernel {
     const double *K = data_of(edge_gains, gains_total, "edge_gains (Σ m_e²)");
     if (edge_rows.size() != rows_total) throw std::invalid_argument("edge_rows: Σ m_e entries");
     if (edge_wrap.size() != rows_total) throw std::invalid_argument("edge_wrap: Σ m_e entries");
+    const double *desired = edge_desired.size() ? data_of(edge_desired, 16 * E_, "edge_desired (E, 4, 4)") : nullptr;
     // Each edge's residual, rate, K Δf, offset and gain live in flat buffers (contiguous
     // across edges, as R is); the Edge structs map their segments.
     offset_all_ = CMapV(c, rows_total);
@@ -447,7 +570,13 @@ class Kernel {
       if (edge.i < 0 || edge.i >= N_ || edge.j < 0 || edge.j >= N_) throw std::invalid_argument("edge endpoint out of range");
       if (edge.kind == SYNC && (edge.m != n_[edge.i] || edge.m != n_[edge.j]))
         throw std::invalid_argument("a joint synchronisation joins robots with m = n_i = n_j joints");
-      if (edge.kind != SYNC && edge.kind != FRAME) throw std::invalid_argument("edge_kind: 0 (sync) or 1 (frame)");
+      if (edge.kind != SYNC && edge.kind != FRAME && edge.kind != FRAME_POSE)
+        throw std::invalid_argument("edge_kind: 0 (sync), 1 (frame position) or 2 (frame pose)");
+      if (edge.kind == FRAME_POSE) {
+        if (desired == nullptr) throw std::invalid_argument("edge_desired: T_d⁻¹ (4, 4) of every edge, for frame-pose edges");
+        const CMapM T(desired + 16 * e, 4, 4);
+        edge.desired_inverse = pin::SE3(Eigen::Matrix3d(T.topLeftCorner<3, 3>()), Eigen::Vector3d(T.topRightCorner<3, 1>()));
+      }
       edge.r = r;
       new (&edge.offset) CMapV(offset_all_.data() + r, edge.m);  // (placement new re-points a Map)
       new (&edge.K) CMapM(gains_all_.data() + g, edge.m, edge.m);
@@ -462,17 +591,26 @@ class Kernel {
         }
       edge.frame[0] = static_cast<int>(frame_i.data()[e]);
       edge.frame[1] = static_cast<int>(frame_j.data()[e]);
-      if (edge.kind == FRAME)
+      if (edge.kind != SYNC)
         for (int side = 0; side < 2; ++side) {
           const int robot = side == 0 ? edge.i : edge.j;
           if (edge.frame[side] < 0 || edge.frame[side] >= robots_[robot]->nframes())
             throw std::invalid_argument("frame_i, frame_j: frames of the robots' models (Dynamics.add_frame)");
-          for (int row : edge.rows)
-            if (row < 0 || row > 2) throw std::invalid_argument("edge_rows: axes 0, 1, 2");
+          if (edge.kind == FRAME)
+            for (int row : edge.rows)
+              if (row < 0 || row > 2) throw std::invalid_argument("edge_rows: axes 0, 1, 2");
           edge.J[side].setZero(edge.m, n_[robot]);
           edge.Jdot[side].setZero(edge.m, n_[robot]);
+          if (edge.kind == FRAME_POSE) {
+            edge.JL[side].setZero(6, n_[robot]);
+            edge.JLdot[side].setZero(6, n_[robot]);
+          }
           frame_ends_.push_back({robot, e, side});
         }
+      if (edge.kind == FRAME_POSE) {
+        edge.moved.setZero(6, n_[edge.j]);
+        edge.moved_rate.setZero(6, n_[edge.j]);
+      }
       r += edge.m;
       g += edge.m * edge.m;
     }
@@ -517,7 +655,7 @@ class Kernel {
     if (tracking_)
       for (int i = 1; i < N_; ++i) {
         const Edge &edge = edges_[parent_edge_[i - 1]];
-        if (edge.kind == FRAME) scratch_[i].size(edge.m, n_[i], n_[parent_[i - 1]]);
+        if (edge.kind != SYNC) scratch_[i].size(edge.m, n_[i], n_[parent_[i - 1]]);
       }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
@@ -674,7 +812,12 @@ class Kernel {
           for (int end = 0; end < 2; ++end) {
             t.J[end] = spec.J[end];
             t.Jdot[end] = spec.Jdot[end];
+            t.JL[end] = spec.JL[end];
+            t.JLdot[end] = spec.JLdot[end];
           }
+          t.desired_inverse = spec.desired_inverse;
+          t.moved = spec.moved;
+          t.moved_rate = spec.moved_rate;
         }
       }
     }
@@ -744,6 +887,10 @@ class Kernel {
     CMapM K{nullptr, 0, 0};
     MapV df{nullptr, 0}, dfdot{nullptr, 0}, kdf{nullptr, 0};  // Δf, ḟ, K Δf
     Mat J[2], Jdot[2];  // ∂f/∂q_i, ∂f/∂q_j (frame edges) and their rates
+    // frame-pose edges: T_d⁻¹, both frames' world placements, LOCAL Jacobians and their rates,
+    // and Ad(T_i⁻¹ T_j) J_j^L with its rate (scratch of this edge's own)
+    pin::SE3 desired_inverse = pin::SE3::Identity(), T[2] = {pin::SE3::Identity(), pin::SE3::Identity()};
+    Mat JL[2], JLdot[2], moved, moved_rate;
   };
   // What a follower's task-space propagation (eq. 32/46, posture task) works in, sized once
   // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per sample.
@@ -859,6 +1006,17 @@ class Kernel {
           t.df = qi - qj - spec.offset;
           for (int row : spec.wrap) t.df(row) = wrap_angle(t.df(row));
           if (rates) t.dfdot = vi - vj;
+        } else if (spec.kind == FRAME_POSE) {
+          for (int end = 0; end < 2; ++end) {
+            const int robot = end == 0 ? spec.i : spec.j;
+            w.robots[robot]->kinematics(end == 0 ? qi : qj, end == 0 ? vi : vj);
+            pose_end(*w.robots[robot], robot, t, end);
+          }
+          pose_terms(t, vi, vj, rates);
+          if (rates) {
+            t.dfdot.noalias() = t.J[0] * vi;
+            t.dfdot.noalias() += t.J[1] * vj;
+          }
         } else {
           for (int end = 0; end < 2; ++end) {
             const int robot = end == 0 ? spec.i : spec.j;
@@ -898,6 +1056,10 @@ class Kernel {
       for (int at = begin; at < end_; ++at) {
         const FrameEnd &end = frame_ends_[at];
         Edge &edge = edges_[end.edge];
+        if (edge.kind == FRAME_POSE) {
+          pose_end(model, robot, edge, end.side);
+          continue;
+        }
         auto Jp = w.fJ.leftCols(n), Jpdot = w.fJdot.leftCols(n);  // (no reallocation per robot)
         model.frame(edge.frame[end.side], p, Jp, Jpdot);
         const Eigen::Vector3d world = Rb_[robot] * p + tb_[robot];
@@ -917,8 +1079,12 @@ class Kernel {
         for (int row : edge.wrap) edge.df(row) = wrap_angle(edge.df(row));
         if (rates) edge.dfdot = v(edge.i) - v(edge.j);
       } else {
-        const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
-        for (int row = 0; row < edge.m; ++row) edge.df(row) = pi(edge.rows[row]) - pj(edge.rows[row]) - edge.offset(row);
+        if (edge.kind == FRAME_POSE) {
+          pose_terms(edge, v(edge.i), v(edge.j), rates);
+        } else {
+          const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
+          for (int row = 0; row < edge.m; ++row) edge.df(row) = pi(edge.rows[row]) - pj(edge.rows[row]) - edge.offset(row);
+        }
         if (rates) {
           edge.dfdot.noalias() = edge.J[0] * v(edge.i);
           edge.dfdot.noalias() += edge.J[1] * v(edge.j);
@@ -927,6 +1093,44 @@ class Kernel {
       edge.kdf.noalias() = edge.K * edge.df;
       MapV(R_ + edge.r, edge.m) = edge.df;
     });
+  }
+
+  // End `side` of frame-pose edge `edge` from `robot`'s model after its kinematics(q, v): the
+  // frame's world placement (base placement applied, as Robot.frame_placement), J^L and J̇^L.
+  void pose_end(Dynamics &model, int robot, Edge &edge, int side) {
+    Eigen::Matrix3d R;
+    Eigen::Vector3d p;
+    model.frame_pose(edge.frame[side], R, p, edge.JL[side], edge.JLdot[side]);
+    edge.T[side] = pin::SE3(Rb_[robot] * R, Rb_[robot] * p + tb_[robot]);
+  }
+
+  // Frame-pose edge t from its ends (pose_end), as formation.constraints.FramePoseOffset:
+  // Δf = log6(E), E = T_d⁻¹ T_j⁻¹ T_i; J_ij = Jlog6(E) J_i^L, J_ji = −Jlog6(E) Ad(X) J_j^L with
+  // X = T_i⁻¹ T_j; with `rates` their exact derivatives along (q̇_i, q̇_j) = (vi, vj):
+  // J̇_ij = J̇log6 J_i^L + Jlog6 J̇_i^L, J̇_ji = −(J̇log6 Ad(X) J_j^L + Jlog6 (Ȧd(X) J_j^L + Ad(X) J̇_j^L)),
+  // J̇log6 along E's body twist ξ = ν_i − Ad(X) ν_j, Ȧd(X) = Ad(X) ad(ν_j) − ad(ν_i) Ad(X).
+  static void pose_terms(Edge &t, const Eigen::Ref<const Vec> &vi, const Eigen::Ref<const Vec> &vj, bool rates) {
+    const pin::SE3 j_T_i = t.T[1].actInv(t.T[0]);
+    const pin::SE3 E = t.desired_inverse * j_T_i;
+    t.df = pin::log6(E).toVector();
+    const Log6Blocks blocks(E);
+    Matrix6 jlog;
+    blocks.jlog6(jlog);
+    const Matrix6 adjoint = j_T_i.inverse().toActionMatrix();
+    t.moved.noalias() = adjoint * t.JL[1];
+    t.J[0].noalias() = jlog * t.JL[0];
+    t.J[1].noalias() = -(jlog * t.moved);
+    if (!rates) return;
+    const Vector6 twist_i = t.JL[0] * vi, twist_j = t.JL[1] * vj;
+    Matrix6 jlog_rate;
+    blocks.rate(E, twist_i - adjoint * twist_j, jlog_rate);
+    const Matrix6 adjoint_rate = adjoint * motion_cross(twist_j) - motion_cross(twist_i) * adjoint;
+    t.Jdot[0].noalias() = jlog_rate * t.JL[0];
+    t.Jdot[0].noalias() += jlog * t.JLdot[0];
+    t.moved_rate.noalias() = adjoint_rate * t.JL[1];
+    t.moved_rate.noalias() += adjoint * t.JLdot[1];
+    t.Jdot[1].noalias() = -(jlog_rate * t.moved);
+    t.Jdot[1].noalias() -= jlog * t.moved_rate;
   }
 
   // Robot i's Σ_j J_ijᵀ Δf_ij, d/dt Σ_j J_ijᵀ Δf_ij and Σ_j J_ijᵀ K_ij Δf_ij: three n_i-blocks of
@@ -1390,14 +1594,41 @@ PYBIND11_MODULE(_native, m) {
             return py::make_tuple(Vec(p), J, Jdot);
           },
           py::arg("q"), py::arg("v"), py::arg("frame"),
-          "(p, ∂p/∂q, d/dt ∂p/∂q) of a frame added by add_frame, in the base frame");
+          "(p, ∂p/∂q, d/dt ∂p/∂q) of a frame added by add_frame, in the base frame")
+      .def(
+          "frame_pose_terms",
+          [](Dynamics &d, const Vec &q, const Vec &v, int frame) {
+            Eigen::Matrix3d R;
+            Eigen::Vector3d p;
+            Mat J(6, d.nv()), Jdot(6, d.nv());
+            d.check({&q, &v});
+            d.kinematics(q, v);
+            d.frame_pose(frame, R, p, J, Jdot);
+            return py::make_tuple(Eigen::Matrix3d(R), Vec(p), J, Jdot);
+          },
+          py::arg("q"), py::arg("v"), py::arg("frame"),
+          "(R, p, J^L, J̇^L) of a frame added by add_frame: placement in the base frame, LOCAL Jacobian and its rate");
+  m.def(
+      "jlog6_terms",
+      [](const Array &placement, const Array &twist) {
+        const CMapM T(data_of(placement, 16, "placement (4, 4)"), 4, 4);
+        const pin::SE3 E(Eigen::Matrix3d(T.topLeftCorner<3, 3>()), Eigen::Vector3d(T.topRightCorner<3, 1>()));
+        const Vector6 xi = CMapV(data_of(twist, 6, "twist (6,)"), 6);
+        const Log6Blocks blocks(E);
+        Matrix6 jlog, rate;
+        blocks.jlog6(jlog);
+        blocks.rate(E, xi, rate);
+        return py::make_tuple(Mat(jlog), Mat(rate));
+      },
+      py::arg("placement"), py::arg("twist"),
+      "(Jlog6(E), d/dt Jlog6(E) along the body twist ξ) as the kernel computes them (formation.log6)");
   py::class_<Kernel>(m, "Kernel")
       .def(py::init<std::vector<std::shared_ptr<Dynamics>>, const Array &, const Array &, const IndexArray &,
                     const IndexArray &, const IndexArray &, const IndexArray &, const Array &, const IndexArray &,
                     const IndexArray &, const IndexArray &, const Array &, const Array &, bool, bool, const Array &,
                     const Array &, const Array &, const Array &, const IndexArray &, const IndexArray &, double,
                     double, const Array &, double, double, double, int, bool, bool, const Array &, double,
-                    const IndexArray &, const IndexArray &>(),
+                    const IndexArray &, const IndexArray &, const Array &>(),
            py::kw_only(), py::arg("robots"), py::arg("base_rotation"), py::arg("base_translation"),
            py::arg("edge_i"), py::arg("edge_j"), py::arg("edge_kind"), py::arg("edge_dim"), py::arg("edge_offset"),
            py::arg("edge_rows"), py::arg("frame_i"), py::arg("frame_j"), py::arg("edge_gains"), py::arg("damping"),
@@ -1405,7 +1636,8 @@ PYBIND11_MODULE(_native, m) {
            py::arg("epsilon"), py::arg("parent"), py::arg("parent_edge"), py::arg("pinv_damping"),
            py::arg("posture_gain"), py::arg("postures"), py::arg("singularity_threshold"),
            py::arg("control_period"), py::arg("step"), py::arg("substeps"), py::arg("rk4"), py::arg("saturate"),
-           py::arg("effort_limit"), py::arg("state_limit"), py::arg("continuous"), py::arg("edge_wrap"))
+           py::arg("effort_limit"), py::arg("state_limit"), py::arg("continuous"), py::arg("edge_wrap"),
+           py::arg("edge_desired") = Array())
       // The arrays written in place must not be converted (a converted copy would be written instead).
       .def("start", &Kernel::start, py::kw_only(), py::arg("X").noconvert(), py::arg("U").noconvert(),
            py::arg("R").noconvert(), py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),

@@ -17,16 +17,17 @@ What it covers:
   wrapped to (−π, π] as on the reference path), each with its own model and joint
   count (a UR5 and two 7-joint Pandas in one loop);
 * :class:`~formation.constraints.JointSynchronization` edges (equal joint
-  counts) and :class:`~formation.constraints.FramePositionOffset` edges
-  (``S (p_i − p_j) − d`` in the world frame, on any frames of the models);
+  counts), :class:`~formation.constraints.FramePositionOffset` edges
+  (``S (p_i − p_j) − d`` in the world frame, on any frames of the models) and
+  :class:`~formation.constraints.FramePoseOffset` edges (``log6(T_d⁻¹ T_j⁻¹ T_i)``,
+  six rows, with the exact Jacobian rates of :mod:`formation.log6`);
 * exactly :class:`~formation.control.FormationRegulation`,
   :class:`~formation.control.FormationTracking` and
   :class:`~formation.control.DelayedFormationTracking`, with the tracking
   options (damped pseudo-inverse ``pinv_damping``, the null-space posture task
   of redundant followers, singularity warnings).
 
-:class:`~formation.constraints.FramePoseOffset` (whose Jacobian rates are a
-finite difference) and other constraints stay on the general path.
+Other constraints stay on the general path.
 
 Layout (what the kernel sees): robots in the graph's breadth-first order, robot
 i's joints at offset ``o_i`` of the flat state ``X = [q_1 … q_N, q̇_1 … q̇_N]``
@@ -46,7 +47,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import native
-from .constraints import FramePositionOffset, JointSynchronization
+from .constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
@@ -96,7 +97,7 @@ def _threads(requested: int | str, joints: int) -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 #: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
-EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1}
+EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1, FramePoseOffset: 2}
 
 _SUPPORTED_CONTROLLERS = (FormationRegulation, FormationTracking, DelayedFormationTracking)
 _AXIS_ROW = {"x": 0, "y": 1, "z": 2}
@@ -159,6 +160,7 @@ class CompiledFormation:
         kinds = np.empty(E, dtype=np.int64)
         dims = np.empty(E, dtype=np.int64)
         frame_ids = np.full((2, E), -1, dtype=np.int64)
+        desired = np.tile(np.eye(4), (E, 1, 1))  # T_d⁻¹ of the frame-pose edges (identity elsewhere)
         self.edge_i = np.empty(E, dtype=np.int64)
         self.edge_j = np.empty(E, dtype=np.int64)
         offsets, rows, gains, wraps = [], [], [], []
@@ -181,15 +183,22 @@ class CompiledFormation:
                 rows.append(np.zeros(m, dtype=np.int64))
                 wraps.append(constraint.wrapped_rows(graph.robots[edge.i], graph.robots[edge.j]).astype(np.int64))
             else:
-                m = len(constraint.axes)
-                offsets.append(np.asarray(constraint.offset, dtype=float))
-                rows.append(np.array([_AXIS_ROW[a] for a in constraint.axes], dtype=np.int64))
+                if kind == EDGE_KINDS[FramePoseOffset]:
+                    m = 6
+                    offsets.append(np.zeros(m))
+                    rows.append(np.zeros(m, dtype=np.int64))
+                    desired[k] = constraint.desired_inverse.homogeneous
+                else:
+                    m = len(constraint.axes)
+                    offsets.append(np.asarray(constraint.offset, dtype=float))
+                    rows.append(np.array([_AXIS_ROW[a] for a in constraint.axes], dtype=np.int64))
                 wraps.append(np.zeros(m, dtype=np.int64))
                 frame_ids[0, k] = self._frame(i, constraint.frame_i)
                 frame_ids[1, k] = self._frame(j, constraint.frame_j)
             kinds[k], dims[k] = kind, m
             gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
         self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
+        self.edge_desired = desired
         #: per robot (breadth-first order): whether its dynamics and frames run generated code
         #: (formation.codegen) or Pinocchio's generic algorithms, and why not
         self.generated, self.codegen_notes = self._generate(robots)
@@ -247,6 +256,7 @@ class CompiledFormation:
             singularity_threshold=controller.singularity_threshold if self.tracking else 0.0,
             continuous=self.continuous,
             edge_wrap=self.edge_wrap,
+            edge_desired=np.ascontiguousarray(self.edge_desired),
         )
 
     def _compiled_models(self, robots) -> list:

@@ -24,7 +24,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .errors import ConstraintDimensionError, list_choices
-from .log6 import jlog6, jlog6_rate
+from .log6 import jlog6, jlog6_and_rate
 from .robot import Robot, wrap_angles
 
 JacobianPair = tuple[np.ndarray, np.ndarray]
@@ -258,6 +258,11 @@ class FramePoseOffset(Constraint):
         self.desired = pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
         self._desired_inverse = self.desired.inverse()
 
+    @property
+    def desired_inverse(self) -> pin.SE3:
+        """``T_d⁻¹``, as the residual uses it (the compiled loop takes it as is)."""
+        return self._desired_inverse
+
     def dimension(self, robot_i, robot_j):
         return 6
 
@@ -284,12 +289,11 @@ class FramePoseOffset(Constraint):
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
         error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
-        jlog = jlog6(error)
         local_i, rate_i = _local_jacobian_and_rate(robot_i, q_i, v_i, self.frame_i)
         local_j, rate_j = _local_jacobian_and_rate(robot_j, q_j, v_j, self.frame_j)
         adjoint = j_T_i.inverse().action  # Ad(T_i⁻¹ T_j), frame_j's twists in frame_i
         twist_i, twist_j = local_i @ v_i, local_j @ v_j
-        jlog_rate = jlog6_rate(error, twist_i - adjoint @ twist_j)  # along E's body twist ξ
+        jlog, jlog_rate = jlog6_and_rate(error, twist_i - adjoint @ twist_j)  # along E's body twist ξ
         adjoint_rate = adjoint @ pin.Motion(twist_j).action - pin.Motion(twist_i).action @ adjoint
         moved_j = adjoint @ local_j
         rate_ij = jlog_rate @ local_i + jlog @ rate_i

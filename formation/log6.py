@@ -26,10 +26,12 @@ ratio about (θ/2π)² per term).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["SERIES_BELOW", "jlog6", "jlog6_rate", "log6_coefficients"]
+__all__ = ["SERIES_BELOW", "jlog6", "jlog6_and_rate", "jlog6_rate", "log6_coefficients"]
 
 #: ``b_n = |B_2n| / (2n)!``, n = 1..14: ``β(θ) = Σ b_n θ^(2n−2)``. At θ = 1 the first term left
 #: out (n = 15) is 2e-24 of β and, with its factors (2n−2)(2n−4), about 1e-18 of δ.
@@ -56,6 +58,20 @@ BERNOULLI_SERIES = (
 SERIES_BELOW = 1.0
 
 
+# the series of β, γ = β'/θ and δ = γ'/θ in x = θ², highest power first (for Horner's rule)
+_BETA = tuple(reversed(BERNOULLI_SERIES))
+_GAMMA = tuple(reversed([(2 * n - 2) * b for n, b in enumerate(BERNOULLI_SERIES, start=1)][1:]))
+_DELTA = tuple(reversed([(2 * n - 2) * (2 * n - 4) * b for n, b in enumerate(BERNOULLI_SERIES, start=1)][2:]))
+_EYE = np.eye(3)
+
+
+def _horner(coefficients: tuple[float, ...], x: float) -> float:
+    value = 0.0
+    for c in coefficients:
+        value = value * x + c
+    return value
+
+
 def log6_coefficients(theta: float) -> tuple[float, float, float]:
     """``(β, γ, δ)`` at rotation angle ``theta`` (rad, 0 ≤ θ ≤ π): β of Jlog6, γ = β'/θ, δ = γ'/θ.
 
@@ -63,18 +79,9 @@ def log6_coefficients(theta: float) -> tuple[float, float, float]:
     """
     if theta < SERIES_BELOW:
         x = theta * theta
-        beta = gamma = delta = 0.0
-        # Horner in x = θ²: β = Σ b_n x^(n−1), γ = Σ (2n−2) b_n x^(n−2), δ = Σ (2n−2)(2n−4) b_n x^(n−3)
-        for n in range(len(BERNOULLI_SERIES), 0, -1):
-            b = BERNOULLI_SERIES[n - 1]
-            beta = beta * x + b
-            if n >= 2:
-                gamma = gamma * x + (2 * n - 2) * b
-            if n >= 3:
-                delta = delta * x + (2 * n - 2) * (2 * n - 4) * b
-        return beta, gamma, delta
+        return _horner(_BETA, x), _horner(_GAMMA, x), _horner(_DELTA, x)
     t = theta
-    c = 1.0 / np.tan(0.5 * t)  # cot(θ/2); d/dθ cot(θ/2) = −(1 + cot²(θ/2)) / 2
+    c = 1.0 / math.tan(0.5 * t)  # cot(θ/2); d/dθ cot(θ/2) = −(1 + cot²(θ/2)) / 2
     c2 = 1.0 + c * c
     t2 = t * t
     beta = 1.0 / t2 - c / (2.0 * t)
@@ -84,20 +91,50 @@ def log6_coefficients(theta: float) -> tuple[float, float, float]:
 
 
 def _skew(x: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+    """``[x]×`` (3, 3): ``[x]× y = x × y``."""
+    a, b, c = x
+    return np.array(((0.0, -c, b), (c, 0.0, -a), (-b, a, 0.0)))
 
 
-def _blocks(error: pin.SE3):
-    """w, θ², (β, γ, δ), A, v₃, C of ``Jlog6(error)`` (the module docstring's notation)."""
-    p = error.translation
-    w = pin.log3(error.rotation)
-    t2 = float(w @ w)
-    beta, gamma, delta = log6_coefficients(np.sqrt(t2))
-    A = beta * np.outer(w, w) + (1.0 - t2 * beta) * np.eye(3) + 0.5 * _skew(w)
-    s = float(w @ p)
-    v3 = (gamma * s) * w - (t2 * gamma + 2.0 * beta) * p
-    C = np.outer(v3, w) + beta * np.outer(w, p) + (s * beta) * np.eye(3) + 0.5 * _skew(p)
-    return w, t2, (beta, gamma, delta), A, v3, C
+class _Blocks:
+    """w, θ², (β, γ, δ), wᵀp, A, v₃, C of ``Jlog6(E)`` (the module docstring's notation)."""
+
+    __slots__ = ("R", "p", "w", "t2", "beta", "gamma", "delta", "s", "A", "v3", "C")
+
+    def __init__(self, error: pin.SE3) -> None:
+        self.R, self.p = R, p = error.rotation, error.translation
+        self.w = w = pin.log3(R)
+        self.t2 = t2 = float(w @ w)
+        self.beta, self.gamma, self.delta = beta, gamma, _ = log6_coefficients(math.sqrt(t2))
+        self.A = beta * (w[:, None] * w) + (1.0 - t2 * beta) * _EYE + 0.5 * _skew(w)
+        self.s = s = float(w @ p)
+        self.v3 = v3 = (gamma * s) * w - (t2 * gamma + 2.0 * beta) * p
+        self.C = v3[:, None] * w + beta * (w[:, None] * p) + (s * beta) * _EYE + 0.5 * _skew(p)
+
+    def jlog6(self) -> np.ndarray:
+        out = np.zeros((6, 6))
+        out[:3, :3] = out[3:, 3:] = self.A
+        out[:3, 3:] = self.C @ self.A
+        return out
+
+    def rate(self, twist: np.ndarray) -> np.ndarray:
+        w, p, A, C, v3 = self.w, self.p, self.A, self.C, self.v3
+        beta, gamma, delta, t2, s = self.beta, self.gamma, self.delta, self.t2, self.s
+        wd = A @ twist[3:]  # ẇ: the rotation's log moves by Jlog3 ω_ξ
+        pd = self.R @ twist[:3]  # ṗ: E's translation moves by R v_ξ
+        r = float(w @ wd)  # θ θ̇
+        sd = float(wd @ p + w @ pd)
+        w_wd = wd[:, None] * w  # ẇ wᵀ
+        A_dot = (gamma * r) * (w[:, None] * w) + beta * (w_wd + w_wd.T) - ((2.0 * beta + t2 * gamma) * r) * _EYE
+        A_dot += 0.5 * _skew(wd)
+        k = t2 * gamma + 2.0 * beta
+        v3_dot = (delta * r * s + gamma * sd) * w + (gamma * s) * wd - ((4.0 * gamma + t2 * delta) * r) * p - k * pd
+        C_dot = v3_dot[:, None] * w + v3[:, None] * wd + (gamma * r) * (w[:, None] * p)
+        C_dot += beta * (wd[:, None] * p + w[:, None] * pd) + (sd * beta + s * gamma * r) * _EYE + 0.5 * _skew(pd)
+        out = np.zeros((6, 6))
+        out[:3, :3] = out[3:, 3:] = A_dot
+        out[:3, 3:] = C_dot @ A + C @ A_dot
+        return out
 
 
 def jlog6(error: pin.SE3) -> np.ndarray:
@@ -109,11 +146,7 @@ def jlog6(error: pin.SE3) -> np.ndarray:
     θ ≈ 2e-4 and 2e-7 |p| at 1e-3 (measured; equal to 1e-13 from 1e-2 rad up), the
     angles a pose formation passes through as it converges.
     """
-    _, _, _, A, _, C = _blocks(error)
-    out = np.zeros((6, 6))
-    out[:3, :3] = out[3:, 3:] = A
-    out[:3, 3:] = C @ A
-    return out
+    return _Blocks(error).jlog6()
 
 
 def jlog6_rate(error: pin.SE3, twist: np.ndarray) -> np.ndarray:
@@ -123,22 +156,10 @@ def jlog6_rate(error: pin.SE3, twist: np.ndarray) -> np.ndarray:
         error: E.
         twist: ξ (6,), E's body velocity ``(E⁻¹ Ė)^∨``, linear part first (m/s, rad/s).
     """
-    w, t2, (beta, gamma, delta), A, v3, C = _blocks(error)
-    R, p = error.rotation, error.translation
-    twist = np.asarray(twist, dtype=float)
-    wd = A @ twist[3:]  # ẇ: the rotation's log moves by Jlog3 ω_ξ
-    pd = R @ twist[:3]  # ṗ: E's translation moves by R v_ξ
-    r = float(w @ wd)  # θ θ̇
-    s, sd = float(w @ p), float(wd @ p + w @ pd)
-    eye = np.eye(3)
-    A_dot = (gamma * r) * np.outer(w, w) + beta * (np.outer(wd, w) + np.outer(w, wd))
-    A_dot -= ((2.0 * beta + t2 * gamma) * r) * eye
-    A_dot += 0.5 * _skew(wd)
-    k = t2 * gamma + 2.0 * beta
-    v3_dot = (delta * r * s + gamma * sd) * w + (gamma * s) * wd - ((4.0 * gamma + t2 * delta) * r) * p - k * pd
-    C_dot = np.outer(v3_dot, w) + np.outer(v3, wd) + (gamma * r) * np.outer(w, p)
-    C_dot += beta * (np.outer(wd, p) + np.outer(w, pd)) + (sd * beta + s * gamma * r) * eye + 0.5 * _skew(pd)
-    out = np.zeros((6, 6))
-    out[:3, :3] = out[3:, 3:] = A_dot
-    out[:3, 3:] = C_dot @ A + C @ A_dot
-    return out
+    return _Blocks(error).rate(np.asarray(twist, dtype=float))
+
+
+def jlog6_and_rate(error: pin.SE3, twist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(jlog6(error), jlog6_rate(error, twist))`` from one evaluation of their common terms."""
+    blocks = _Blocks(error)
+    return blocks.jlog6(), blocks.rate(np.asarray(twist, dtype=float))

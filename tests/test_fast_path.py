@@ -190,13 +190,20 @@ def test_numpy_backend_refuses_task_space_edges():
         simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend="numpy")
 
 
-def test_refuses_pose_edges(fast_backend):
-    # Their Jacobian rates are a finite difference of the Jacobians: general path only.
+def test_pose_edges_run_compiled_and_are_refused_by_numpy(fast_backend):
+    # The compiled loop computes frame_pose edges (their exact Jacobian rates too: tests/test_compiled.py);
+    # batched NumPy computes joint synchronisation only.
     robots = planar_arms(2)
-    graph = FormationGraph(robots, [Edge("1", "2", FramePoseOffset("tool", "tool"))], "1")
-    controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
-    with pytest.raises(FastPathUnsupportedError, match="frame_pose"):
-        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
+    graph = FormationGraph(robots, [Edge("1", "2", FramePoseOffset("tool", "tool", (0.0, 0.5, 0.0)))], "1")
+    controller = FormationRegulation(graph, [0.3, 0.4], damping=4.0, leader_stiffness=10.0)
+    settings = SimulationSettings(duration=0.2, control_period=1e-3)
+    if fast_backend == "numpy":
+        with pytest.raises(FastPathUnsupportedError, match="frame_pose"):
+            simulate_fast(controller, settings, backend="numpy")
+        return
+    reference = simulate(controller, settings)
+    assert np.abs(reference.residual[graph.edges[0].name]).max() > 0.1  # the edge pulls
+    assert_same(reference, simulate_fast(controller, settings, backend=fast_backend))
 
 
 def test_numpy_backend_refuses_heterogeneous_models():

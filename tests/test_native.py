@@ -307,7 +307,17 @@ def test_kernel_checks_array_sizes():
                          "edge_rows": np.zeros(1, dtype=np.int64), "edge_gains": np.zeros(1),
                          "edge_wrap": np.zeros(1, dtype=np.int64)})
     with pytest.raises(ValueError, match="edge_kind"):
+        native.kernel(**{**arguments, "edge_kind": np.array([3])})
+    with pytest.raises(ValueError, match="6 .frame pose"):  # a frame-pose edge has 6 rows
         native.kernel(**{**arguments, "edge_kind": np.array([2])})
+    pose = {**arguments, "edge_kind": np.array([2]), "edge_dim": np.array([6]), "edge_offset": np.zeros(6),
+            "edge_rows": np.zeros(6, dtype=np.int64), "edge_gains": np.zeros(36), "edge_wrap": np.zeros(6, dtype=np.int64)}
+    with pytest.raises(ValueError, match="edge_desired"):
+        native.kernel(**pose)
+    with pytest.raises(ValueError, match="edge_desired"):
+        native.kernel(**pose, edge_desired=np.zeros((2, 4, 4)))
+    with pytest.raises(ValueError, match="frame_i, frame_j"):
+        native.kernel(**pose, edge_desired=np.eye(4)[None])
     with pytest.raises(ValueError, match="breadth-first"):
         native.kernel(**{**arguments, "tracking": True, "parent": np.array([1])})
     with pytest.raises(ValueError, match="edge_dim"):
