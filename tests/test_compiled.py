@@ -6,7 +6,10 @@ loop adds: frame kinematics rebuilt in C++ (against the robots' own, and
 against finite differences), robots of different joint counts in one loop,
 frame-position edges (wide, square and tall edge Jacobians, some axes only),
 the damped pseudo-inverse, the null-space posture task and the singularity
-warnings of the tracking laws.
+warnings of the tracking laws; frame_pose (SE(3)) edges: the kernel's Jlog6 and
+its exact rate against formation.log6, its frames' placements, LOCAL Jacobians
+and their rates against the robots' own (generic and generated code), and whole
+runs against the reference (a Panda leading an xArm7, planar chains).
 """
 
 from __future__ import annotations
@@ -15,12 +18,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from conftest import require_native_backend
 from formation import native
 from formation.compiled import CompiledFormation
-from formation.constraints import FramePositionOffset, JointSynchronization
+from formation import codegen, log6
+from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization, _local_jacobian_and_rate
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from formation.errors import SingularityWarning
 from formation.example_robots import ARM_ALIASES, example_robot_by_name
@@ -31,6 +36,7 @@ from formation.reference import SinusoidReference
 from formation.robot import Robot, placement
 from formation.scenario import build, load_scenario
 from formation.simulation import SimulationSettings, initial_states, simulate
+from pose_teams import panda_xarm7
 from test_fast_path import assert_same
 
 pytestmark = pytest.mark.usefixtures("native_required")
@@ -292,3 +298,108 @@ def test_initial_states_of_the_wrong_shape_are_refused(path):
             simulate(controller, settings, initial)
         else:
             simulate_fast(controller, settings, initial, backend=path)
+
+
+# -- frame_pose (SE(3)) edges --------------------------------------------------------------------------------
+
+
+def test_the_kernels_jlog6_and_rate_are_formation_log6s(rng):
+    from formation import _native
+
+    for theta in (0.0, 1e-7, 2e-4, 1e-3, 0.3, log6.SERIES_BELOW * (1 - 1e-12), log6.SERIES_BELOW, 2.0, 3.0):
+        for _ in range(4):
+            axis = rng.normal(size=3)
+            E = pin.SE3(pin.exp3(theta * axis / np.linalg.norm(axis)), rng.normal(size=3))
+            xi = rng.normal(size=6)
+            jlog, rate = _native.jlog6_terms(placement=E.homogeneous, twist=xi)
+            np.testing.assert_allclose(jlog, log6.jlog6(E), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(rate, log6.jlog6_rate(E, xi), rtol=0, atol=1e-13)
+
+
+def _pose_frame(robot: Robot) -> tuple[str, int, pin.SE3]:
+    """The robot's last frame on a moving joint: its name, parent joint and placement there."""
+    frames = [f.name for f in robot.model.frames if f.parentJoint > 0]
+    frame = robot.model.frames[robot.frame_id(frames[-1])]
+    return frames[-1], int(frame.parentJoint), pin.SE3(frame.placement)
+
+
+@pytest.mark.parametrize(
+    "name, generated", [(name, False) for name in ARMS] + [("xarm7", True), ("planar_2dof", True), ("kinova", True)]
+)
+def test_frame_pose_terms_equal_the_robots(name, generated, rng):
+    robot = arm(name)  # base at the origin: the compiled terms are in the base frame
+    compiled = native.dynamics_from_model(robot.model, name)
+    frame_name, parent, where = _pose_frame(robot)
+    fid = compiled.add_frame(parent, where.homogeneous)
+    if generated:
+        compiled.use_generated(str(codegen.library_path(robot.model, frames=[(parent, where)], name=name)))
+    assert compiled.generated == generated
+    for _ in range(3):
+        q = rng.uniform(-1.5, 1.5, robot.n)
+        v = rng.normal(size=robot.n)
+        R, p, J, Jdot = compiled.frame_pose_terms(q, v, fid)
+        placement = robot.frame_placement(q, frame_name)
+        np.testing.assert_allclose(R, placement.rotation, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p, placement.translation, rtol=0, atol=1e-12)
+        local, rate = _local_jacobian_and_rate(robot, q, v, frame_name)
+        np.testing.assert_allclose(J, local, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Jdot, rate, rtol=0, atol=1e-11 * (1 + np.abs(rate).max()))
+
+
+@pytest.fixture(scope="module")
+def pose_team():
+    return panda_xarm7(0.3)
+
+
+def _pulls(result, graph) -> float:
+    return float(np.abs(result.residual[graph.edges[0].name][0]).max())
+
+
+@pytest.mark.parametrize("dynamics", ["generated", "generic"])
+def test_a_pose_edge_runs_compiled_equal_to_the_reference(pose_team, dynamics, monkeypatch):
+    # a Panda leading an xArm7 (7 + 7 joints): a wide 6 × 7 edge Jacobian, its damped pseudo-inverse, the posture task
+    if dynamics == "generic":
+        monkeypatch.setenv("FORMATION_CODEGEN", "0")
+    assert FastFormation(pose_team.controller).backend == "native"
+    reference = simulate(pose_team.controller, pose_team.settings, pose_team.initial)
+    assert reference.completed and _pulls(reference, pose_team.graph) > 0.02
+    fast = simulate_fast(pose_team.controller, pose_team.settings, pose_team.initial)
+    assert fast.settings["dynamics"] == dynamics
+    assert_same(reference, fast)
+
+
+def test_a_pose_edge_under_instant_tracking_and_regulation(pose_team):
+    delayed = pose_team.controller
+    instant = FormationTracking(
+        delayed.graph, delayed.reference, damping=delayed.damping, lam=delayed.lam, beta=delayed.beta,
+        epsilon=delayed.epsilon, pinv_damping=delayed.pinv_damping, posture_gain=delayed.posture_gain,
+        postures={name: q for name, q in delayed.postures.items()},
+    )
+    settings = SimulationSettings(duration=0.2, control_period=1e-3, saturate_torques=True)
+    assert_same(simulate(instant, settings, pose_team.initial), simulate_fast(instant, settings, pose_team.initial))
+    regulation = FormationRegulation(delayed.graph, pose_team.initial["panda"].q + 0.1, damping=delayed.damping,
+                                     leader_stiffness=50.0)
+    reference = simulate(regulation, settings, pose_team.initial)
+    assert reference.completed and reference.lyapunov is not None
+    assert_same(reference, simulate_fast(regulation, settings, pose_team.initial))
+
+
+@pytest.mark.parametrize("cls", [FormationTracking, DelayedFormationTracking])
+def test_pose_edges_on_a_planar_chain(cls, rng):
+    # frame_offset.yaml's three planar arms with full poses instead of x-z positions: tall 6 × 2 edge
+    # Jacobians (rank 2), a rotated base, and the desired poses the arms reach with equal joint angles
+    bases = [placement(xyz=(0.0, 0.5 * k, 0.0)) for k in range(3)]
+    bases[2] = placement(xyz=(0.1, 1.0, 0.0), rpy=(0.0, 0.0, 0.3))
+    graph = planar_team([
+        Edge("1", "2", FramePoseOffset("tool", "tool", (0.0, -0.5, 0.0)), 20.0),
+        Edge("2", "3", FramePoseOffset("tool", "tool", (0.02, -0.5, 0.01), (0.0, 0.05, -0.3)), np.diag([20.0, 20, 20, 5, 5, 5])),
+    ], bases)
+    controller = tracking(cls, graph, pinv_damping=1e-2)
+    initial = initial_states(graph, {name: rng.uniform(0.3, 1.2, 2) for name in graph.robot_names})
+    settings = SimulationSettings(duration=0.4, control_period=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SingularityWarning)
+        reference = simulate(controller, settings, initial)
+        fast = simulate_fast(controller, settings, initial, backend="native")
+    assert reference.completed
+    assert_same(reference, fast)

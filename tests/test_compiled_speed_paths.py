@@ -3,8 +3,8 @@
 * Threads: within one sample the robots are independent (all followers at once
   under delayed propagation, level by level under instant propagation), and each
   robot's arithmetic is the same whichever thread does it, so 1, 2 and 3 threads
-  give identical arrays, bit for bit, for every controller, with frame edges, and
-  in an imperfect world (per-edge delays and losses, sensing, model error).
+  give identical arrays, bit for bit, for every controller, with frame edges (position
+  and pose), and in an imperfect world (per-edge delays and losses, sensing, model error).
 * Generated dynamics (formation.codegen): the kernel with generated RNEA, ABA and
   frame terms against the same kernel on Pinocchio's generic algorithms
   (``FORMATION_CODEGEN=0``), and both against the per-robot reference path.
@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import require_native_backend
+from pose_teams import panda_xarm7
 
 from formation import native
 from formation.compiled import CompiledFormation, _threads
@@ -34,9 +35,15 @@ TEAMS = {
 }
 
 
-@pytest.fixture(scope="module", params=list(TEAMS))
+#: teams that are not shipped scenarios: a Panda leading an xArm7 over one frame_pose edge (tests/pose_teams.py)
+BUILT_TEAMS = {"panda_xarm7_pose": lambda: panda_xarm7(0.1)}
+
+
+@pytest.fixture(scope="module", params=list(TEAMS) + list(BUILT_TEAMS))
 def team(request):
     require_native_backend()
+    if request.param in BUILT_TEAMS:
+        return BUILT_TEAMS[request.param]()
     path, duration = TEAMS[request.param]
     return build(load_scenario(SCENARIOS_DIR / path).with_duration(duration))
 

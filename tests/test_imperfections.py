@@ -6,7 +6,8 @@ What is checked:
   (to 1e-12, both engines), and ideal settings written out are bit-identical to
   no settings at all;
 * the per-robot reference path and the compiled loop agree to 1e-9 with each
-  imperfection on its own and all together, on joint-space and task-space teams;
+  imperfection on its own and all together, on joint-space and task-space teams
+  (frame positions, and a frame pose);
 * the definitions: a delivered message or state is the one sent ``d`` samples
   earlier, or the last one received when lost (against a direct evaluation of
   the definition on the same draws); measurements are ``Q(q + n)`` with the
@@ -56,6 +57,7 @@ from formation.scenario.build import build
 from formation.shipped import SCENARIOS_DIR
 
 from conftest import require_native_backend
+from pose_teams import panda_xarm7
 
 PAPER = SCENARIOS_DIR / "paper.yaml"
 UR5_PANDAS = SCENARIOS_DIR / "ur5_pandas.yaml"
@@ -183,9 +185,16 @@ def _cases(built) -> dict[str, Imperfections]:
     }
 
 
-@pytest.fixture(scope="module", params=[("paper", PAPER, 0.3), ("ur5_pandas", UR5_PANDAS, 0.06), ("regulation", REGULATION, 0.3)], ids=lambda p: p[0])
+@pytest.fixture(
+    scope="module",
+    params=[("paper", PAPER, 0.3), ("ur5_pandas", UR5_PANDAS, 0.06), ("regulation", REGULATION, 0.3),
+            ("panda_xarm7_pose", None, 0.1)],
+    ids=lambda p: p[0],
+)
 def team(request):
     _, path, duration = request.param
+    if path is None:  # one frame_pose edge (tests/pose_teams.py)
+        return panda_xarm7(duration)
     return build(load_scenario(path).with_duration(duration))
 
 
