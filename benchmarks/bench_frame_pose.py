@@ -146,7 +146,7 @@ def main(argv=None) -> int:
           f"{settings.duration:g} s at {1 / settings.control_period:g} Hz ({robots} robots, {os.cpu_count()} CPUs)")
     print(f"load average (1, 5, 15 min) at start: {load()}")
     print()
-    header = f"{'path':<34} {'sim s':>6} {'wall s':>8} {'us/r-step':>10} {'ratio':>7} {'loop us':>8} {'setup s':>8}  max |q - q_ref|"
+    header = f"{'path':<42} {'sim s':>6} {'wall s':>8} {'us/r-step':>10} {'ratio':>7} {'loop us':>8} {'setup s':>8}  max |q - q_ref|"
     print(header)
     print("-" * len(header))
 
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
         loop_text = f"{loop / (robots * settings.samples) * 1e6:8.2f}" if loop is not None else f"{'-':>8}"
         setup_text = f"{setup:8.3f}" if setup is not None else f"{'-':>8}"
         gap = "-" if q is None else f"{_gap(q, exact.q):.1e} rad"
-        print(f"{label:<34} {duration:6.1f} {wall:8.3f} {per:10.2f} {lines[0] / per:6.1f}x {loop_text} {setup_text}  {gap}",
+        print(f"{label:<42} {duration:6.1f} {wall:8.3f} {per:10.2f} {lines[0] / per:6.1f}x {loop_text} {setup_text}  {gap}",
               flush=True)
 
     with central_difference_rates():

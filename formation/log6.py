@@ -62,7 +62,6 @@ SERIES_BELOW = 1.0
 _BETA = tuple(reversed(BERNOULLI_SERIES))
 _GAMMA = tuple(reversed([(2 * n - 2) * b for n, b in enumerate(BERNOULLI_SERIES, start=1)][1:]))
 _DELTA = tuple(reversed([(2 * n - 2) * (2 * n - 4) * b for n, b in enumerate(BERNOULLI_SERIES, start=1)][2:]))
-_EYE = np.eye(3)
 
 
 def _horner(coefficients: tuple[float, ...], x: float) -> float:
@@ -90,10 +89,42 @@ def log6_coefficients(theta: float) -> tuple[float, float, float]:
     return beta, gamma, delta
 
 
-def _skew(x: np.ndarray) -> np.ndarray:
-    """``[x]×`` (3, 3): ``[x]× y = x × y``."""
-    a, b, c = x
-    return np.array(((0.0, -c, b), (c, 0.0, -a), (-b, a, 0.0)))
+# 3-vectors and 3 × 3 matrices (row-major) as tuples of floats: at this size plain Python does
+# the algebra several times faster than one NumPy call per operation
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _matvec(M, x):
+    return tuple(_dot(row, x) for row in M)
+
+
+def _matmul(A, B):
+    columns = tuple(zip(*B))
+    return tuple(tuple(_dot(row, column) for column in columns) for row in A)
+
+
+def _combine(terms, diagonal: float, skew):
+    """``Σ c a bᵀ + diagonal I + [skew]×`` from ``terms`` = ((c, a, b), ...): a 3 × 3 matrix."""
+    rows = [[0.0, -skew[2], skew[1]], [skew[2], 0.0, -skew[0]], [-skew[1], skew[0], 0.0]]
+    for c, a, b in terms:
+        for i in range(3):
+            ca = c * a[i]
+            row = rows[i]
+            row[0] += ca * b[0]
+            row[1] += ca * b[1]
+            row[2] += ca * b[2]
+    for i in range(3):
+        rows[i][i] += diagonal
+    return tuple(tuple(row) for row in rows)
+
+
+def _assemble(A, B) -> np.ndarray:
+    """``[[A, B], [0, A]]`` (6, 6)."""
+    zero = (0.0, 0.0, 0.0)
+    return np.array((A[0] + B[0], A[1] + B[1], A[2] + B[2], zero + A[0], zero + A[1], zero + A[2]))
 
 
 class _Blocks:
@@ -102,39 +133,39 @@ class _Blocks:
     __slots__ = ("R", "p", "w", "t2", "beta", "gamma", "delta", "s", "A", "v3", "C")
 
     def __init__(self, error: pin.SE3) -> None:
-        self.R, self.p = R, p = error.rotation, error.translation
-        self.w = w = pin.log3(R)
-        self.t2 = t2 = float(w @ w)
+        self.R = tuple(map(tuple, error.rotation.tolist()))
+        self.p = p = tuple(error.translation.tolist())
+        self.w = w = tuple(pin.log3(error.rotation).tolist())
+        self.t2 = t2 = _dot(w, w)
         self.beta, self.gamma, self.delta = beta, gamma, _ = log6_coefficients(math.sqrt(t2))
-        self.A = beta * (w[:, None] * w) + (1.0 - t2 * beta) * _EYE + 0.5 * _skew(w)
-        self.s = s = float(w @ p)
-        self.v3 = v3 = (gamma * s) * w - (t2 * gamma + 2.0 * beta) * p
-        self.C = v3[:, None] * w + beta * (w[:, None] * p) + (s * beta) * _EYE + 0.5 * _skew(p)
+        half_w = (0.5 * w[0], 0.5 * w[1], 0.5 * w[2])
+        self.A = _combine(((beta, w, w),), 1.0 - t2 * beta, half_w)
+        self.s = s = _dot(w, p)
+        k = t2 * gamma + 2.0 * beta
+        self.v3 = v3 = tuple(gamma * s * w[i] - k * p[i] for i in range(3))
+        self.C = _combine(((1.0, v3, w), (beta, w, p)), s * beta, (0.5 * p[0], 0.5 * p[1], 0.5 * p[2]))
 
     def jlog6(self) -> np.ndarray:
-        out = np.zeros((6, 6))
-        out[:3, :3] = out[3:, 3:] = self.A
-        out[:3, 3:] = self.C @ self.A
-        return out
+        return _assemble(self.A, _matmul(self.C, self.A))
 
-    def rate(self, twist: np.ndarray) -> np.ndarray:
+    def rate(self, twist) -> np.ndarray:
         w, p, A, C, v3 = self.w, self.p, self.A, self.C, self.v3
         beta, gamma, delta, t2, s = self.beta, self.gamma, self.delta, self.t2, self.s
-        wd = A @ twist[3:]  # ẇ: the rotation's log moves by Jlog3 ω_ξ
-        pd = self.R @ twist[:3]  # ṗ: E's translation moves by R v_ξ
-        r = float(w @ wd)  # θ θ̇
-        sd = float(wd @ p + w @ pd)
-        w_wd = wd[:, None] * w  # ẇ wᵀ
-        A_dot = (gamma * r) * (w[:, None] * w) + beta * (w_wd + w_wd.T) - ((2.0 * beta + t2 * gamma) * r) * _EYE
-        A_dot += 0.5 * _skew(wd)
+        v_xi, omega_xi = tuple(twist[:3]), tuple(twist[3:])
+        wd = _matvec(A, omega_xi)  # ẇ: the rotation's log moves by Jlog3 ω_ξ
+        pd = _matvec(self.R, v_xi)  # ṗ: E's translation moves by R v_ξ
+        r = _dot(w, wd)  # θ θ̇
+        sd = _dot(wd, p) + _dot(w, pd)
+        A_dot = _combine(((gamma * r, w, w), (beta, wd, w), (beta, w, wd)), -(2.0 * beta + t2 * gamma) * r,
+                         (0.5 * wd[0], 0.5 * wd[1], 0.5 * wd[2]))
         k = t2 * gamma + 2.0 * beta
-        v3_dot = (delta * r * s + gamma * sd) * w + (gamma * s) * wd - ((4.0 * gamma + t2 * delta) * r) * p - k * pd
-        C_dot = v3_dot[:, None] * w + v3[:, None] * wd + (gamma * r) * (w[:, None] * p)
-        C_dot += beta * (wd[:, None] * p + w[:, None] * pd) + (sd * beta + s * gamma * r) * _EYE + 0.5 * _skew(pd)
-        out = np.zeros((6, 6))
-        out[:3, :3] = out[3:, 3:] = A_dot
-        out[:3, 3:] = C_dot @ A + C @ A_dot
-        return out
+        a, b, c = delta * r * s + gamma * sd, gamma * s, (4.0 * gamma + t2 * delta) * r
+        v3_dot = tuple(a * w[i] + b * wd[i] - c * p[i] - k * pd[i] for i in range(3))
+        C_dot = _combine(((1.0, v3_dot, w), (1.0, v3, wd), (gamma * r, w, p), (beta, wd, p), (beta, w, pd)),
+                         sd * beta + s * gamma * r, (0.5 * pd[0], 0.5 * pd[1], 0.5 * pd[2]))
+        first, second = _matmul(C_dot, A), _matmul(C, A_dot)
+        B_dot = tuple(tuple(x + y for x, y in zip(u, v)) for u, v in zip(first, second))
+        return _assemble(A_dot, B_dot)
 
 
 def jlog6(error: pin.SE3) -> np.ndarray:
@@ -156,10 +187,10 @@ def jlog6_rate(error: pin.SE3, twist: np.ndarray) -> np.ndarray:
         error: E.
         twist: ξ (6,), E's body velocity ``(E⁻¹ Ė)^∨``, linear part first (m/s, rad/s).
     """
-    return _Blocks(error).rate(np.asarray(twist, dtype=float))
+    return _Blocks(error).rate(np.asarray(twist, dtype=float).tolist())
 
 
 def jlog6_and_rate(error: pin.SE3, twist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(jlog6(error), jlog6_rate(error, twist))`` from one evaluation of their common terms."""
     blocks = _Blocks(error)
-    return blocks.jlog6(), blocks.rate(np.asarray(twist, dtype=float))
+    return blocks.jlog6(), blocks.rate(np.asarray(twist, dtype=float).tolist())
