@@ -17,9 +17,9 @@ to the per-robot reference path.
 
 :mod:`formation.compiled` builds and runs the loop (``Kernel``): robots whose
 joints are all revolute, prismatic or continuous (any axis), each with its
-own model and joint count, joint-synchronisation and frame-position edges (the
-frames are added to the rebuilt models with ``Dynamics.add_frame``), the three
-paper controllers.
+own model and joint count, joint-synchronisation, frame-position and frame-pose
+edges (the frames are added to the rebuilt models with ``Dynamics.add_frame``), the
+three paper controllers.
 
 A continuous joint (Pinocchio's ``RUBX``/``RUBY``/``RUBZ``/``RevoluteUnboundedUnaligned``,
 configured by ``(cos θ, sin θ)``) is rebuilt as the revolute joint on the same
