@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import require_native_backend
-from pose_teams import panda_xarm7
+from pose_teams import panda_xarm7, planar_pose_chain
 
 from formation import native
 from formation.compiled import CompiledFormation, _threads
@@ -35,8 +35,9 @@ TEAMS = {
 }
 
 
-#: teams that are not shipped scenarios: a Panda leading an xArm7 over one frame_pose edge (tests/pose_teams.py)
-BUILT_TEAMS = {"panda_xarm7_pose": lambda: panda_xarm7(0.1)}
+#: teams that are not shipped scenarios (tests/pose_teams.py): a Panda leading an xArm7 over one frame_pose
+#: edge, and a chain of six planar arms over five (edges and their per-side terms spread over threads)
+BUILT_TEAMS = {"panda_xarm7_pose": lambda: panda_xarm7(0.1), "planar_pose_chain": lambda: planar_pose_chain(6, 0.2)}
 
 
 @pytest.fixture(scope="module", params=list(TEAMS) + list(BUILT_TEAMS))
