@@ -10,19 +10,21 @@ steps)) and as ratios to the first line, all measured here:
 * ``reference, central difference``: the per-robot path as it was before exact
   rates (``J̇`` a central difference of the Jacobians with ``pin.Jlog6``; the
   code of main at 2ee835b, restored for this line only): what issue 14 measured
-  at 179 µs per robot-step;
+  at 179 µs per robot-step; best of ``--reference-repeat``, interleaved with:
 * ``reference, exact rates``: the per-robot path now (formation/log6.py);
 * ``compiled, generated`` / ``compiled, generic``: the compiled loop with the
   generated straight-line code of formation.codegen, and with Pinocchio's
   generic algorithms (``FORMATION_CODEGEN=0``); best of ``--repeat``; ``loop``
   is the sample loop alone (``CompiledFormation.loop_seconds``), ``setup`` the
   construction (cached generated code: no compile);
+* ``cpu us``: the same per robot-step in this process's CPU time (``time.process_time``),
+  less sensitive than the wall time to other jobs taking the cores;
 * the largest joint-angle gap of each line to the exact reference run.
 
 The load average is printed before and after: on a loaded machine the figures
 are noisy (the reference lines more than the compiled ones, being longer).
 
-Run:  python benchmarks/bench_frame_pose.py [--reference-duration 10] [--repeat 5]
+Run:  python benchmarks/bench_frame_pose.py [--reference-duration 10] [--reference-repeat 2] [--repeat 5]   (about 1.5 min)
 """
 
 from __future__ import annotations
@@ -135,6 +137,7 @@ def load() -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reference-duration", type=float, default=10.0, help="simulated seconds of the reference lines")
+    parser.add_argument("--reference-repeat", type=int, default=2, help="reference lines: best of this many (interleaved)")
     parser.add_argument("--repeat", type=int, default=5, help="compiled lines: best of this many runs")
     args = parser.parse_args(argv)
 
@@ -146,30 +149,39 @@ def main(argv=None) -> int:
           f"{settings.duration:g} s at {1 / settings.control_period:g} Hz ({robots} robots, {os.cpu_count()} CPUs)")
     print(f"load average (1, 5, 15 min) at start: {load()}")
     print()
-    header = f"{'path':<42} {'sim s':>6} {'wall s':>8} {'us/r-step':>10} {'ratio':>7} {'loop us':>8} {'setup s':>8}  max |q - q_ref|"
+    header = (f"{'path':<42} {'sim s':>6} {'wall s':>8} {'us/r-step':>10} {'ratio':>7} {'cpu us':>8} {'loop us':>8} "
+              f"{'setup s':>8}  max |q - q_ref|")
     print(header)
     print("-" * len(header))
 
     lines = []
 
-    def line(label, duration, wall, q, loop=None, setup=None):
-        per = wall / (robots * round(duration / settings.control_period)) * 1e6
+    def line(label, duration, wall, cpu, q, loop=None, setup=None):
+        steps = robots * round(duration / settings.control_period)
+        per = wall / steps * 1e6
         lines.append(per)
         loop_text = f"{loop / (robots * settings.samples) * 1e6:8.2f}" if loop is not None else f"{'-':>8}"
         setup_text = f"{setup:8.3f}" if setup is not None else f"{'-':>8}"
         gap = "-" if q is None else f"{_gap(q, exact.q):.1e} rad"
-        print(f"{label:<42} {duration:6.1f} {wall:8.3f} {per:10.2f} {lines[0] / per:6.1f}x {loop_text} {setup_text}  {gap}",
-              flush=True)
+        print(f"{label:<42} {duration:6.1f} {wall:8.3f} {per:10.2f} {lines[0] / per:6.1f}x {cpu / steps * 1e6:8.2f} "
+              f"{loop_text} {setup_text}  {gap}", flush=True)
 
-    with central_difference_rates():
-        start = time.perf_counter()
-        before = simulate(built.controller, short, built.initial)
-        wall_before = time.perf_counter() - start
-    start = time.perf_counter()
-    exact = simulate(built.controller, short, built.initial)
-    wall_exact = time.perf_counter() - start
-    line("reference, central difference", short.duration, wall_before, before.q)
-    line("reference, exact rates", short.duration, wall_exact, None)
+    def timed(run):
+        start, cpu = time.perf_counter(), time.process_time()
+        result = run()
+        return time.perf_counter() - start, time.process_time() - cpu, result
+
+    best_before = best_exact = None
+    for _ in range(args.reference_repeat):  # interleaved, best of each: the load varies
+        with central_difference_rates():
+            run = timed(lambda: simulate(built.controller, short, built.initial))
+        best_before = run if best_before is None or run[0] < best_before[0] else best_before
+        run = timed(lambda: simulate(built.controller, short, built.initial))
+        best_exact = run if best_exact is None or run[0] < best_exact[0] else best_exact
+    exact = best_exact[2]
+    suffix = f", best of {args.reference_repeat}" if args.reference_repeat > 1 else ""
+    line("reference, central difference" + suffix, short.duration, best_before[0], best_before[1], best_before[2].q)
+    line("reference, exact rates" + suffix, short.duration, best_exact[0], best_exact[1], None)
 
     for label, codegen in (("compiled, generated", None), ("compiled, generic (CODEGEN=0)", "0")):
         with environment("FORMATION_CODEGEN", codegen):
@@ -178,14 +190,14 @@ def main(argv=None) -> int:
                 start = time.perf_counter()
                 compiled = CompiledFormation(built.controller)
                 setup = time.perf_counter() - start
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 result = compiled.run(settings, built.initial)
-                wall = time.perf_counter() - start
+                wall, cpu = time.perf_counter() - start, time.process_time() - cpu
                 if best is None or wall < best[0]:
-                    best = (wall, compiled.loop_seconds, setup, result)
-            wall, loop, setup, result = best
+                    best = (wall, cpu, compiled.loop_seconds, setup, result)
+            wall, cpu, loop, setup, result = best
             assert compiled.dynamics_label == ("generic" if codegen else "generated"), compiled.codegen_notes
-            line(f"{label}, best of {args.repeat}", settings.duration, wall, result.q, loop, setup)
+            line(f"{label}, best of {args.repeat}", settings.duration, wall, cpu, result.q, loop, setup)
     print()
     print(f"load average (1, 5, 15 min) at end: {load()}")
     print()
