@@ -6,10 +6,10 @@ tracking):
 * the paper scenario (Section VI: 5 arms, 10 s at 1 kHz, RK4 with h = Δt,
   torques saturated), and trees of 50, 500 and 5000 synchronised 2-DOF planar
   arms (fewer simulated seconds for the big ones);
-* wall time, µs per robot-step and real-time factor of ``simulate_fast`` on
-  both backends: ``native`` (the compiled loop, formation/_native.cpp) and
-  ``numpy`` (batched Pinocchio calls from NumPy); the loop, buffers and result
-  are timed, the controller and the graph are built beforehand;
+* wall time, µs per robot-step and real-time factor of ``simulate_fast`` (the
+  compiled loop, formation/_native.cpp, with generated dynamics where
+  formation.codegen writes them); the loop, buffers and result are timed, the
+  controller and the graph are built beforehand;
 * the *floor* of the issue: the batched Pinocchio calls one step of the fast
   path makes, with nothing else, timed in the same run with the same thread
   count (tracking: one ``rneaInParallel`` over 2N columns for H q̈_r + C q̇_r + G,
@@ -146,7 +146,10 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat-trees", type=int, default=2, help="trees: best of this many runs")
     args = parser.parse_args(argv)
     threads = args.threads
-    backends = ("native", "numpy") if native.native_available() else ("numpy",)
+    if not native.native_available():  # the fast path is the compiled loop (the NumPy backend is retired)
+        print("the compiled loop is not available (" + native.native_unavailable_reason() + "): nothing to measure")
+        return 1
+    backends = ("native",)
 
     print(f"formation benchmark: pinocchio {pin.__version__}, numpy {np.__version__}, "
           f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, {threads} thread(s) per batched call")

@@ -1,12 +1,13 @@
 """The compiled sample loop behind the fast path (``formation._native``, C++ on Pinocchio).
 
-:class:`formation.fast.FastFormation` runs its closed loop either in batched
-NumPy (``backend="numpy"``) or, when the extension was built at install, in
-``formation/_native.cpp`` (``backend="native"``): the same laws, the same
-polarised RNEA, the same hold and integrator, with Pinocchio's templated RNEA
-and ABA compiled into the loop. At five 2-DOF arms a single batched Pinocchio
-call from Python costs more than a whole robot-step of the compiled loop
-(``benchmarks/README.md``), which is why the loop itself is compiled.
+:class:`formation.fast.FastFormation` runs its closed loop, when the extension
+was built at install, in ``formation/_native.cpp``: the same laws as the
+per-robot path, the same polarised RNEA, the same hold and integrator, with
+either straight-line code generated per model (:mod:`formation.codegen`, loaded
+with ``Dynamics.use_generated``) or Pinocchio's templated RNEA, ABA and frame
+kinematics compiled into the loop. At five 2-DOF arms a single Pinocchio call
+from Python costs more than a whole robot-step of the compiled loop, which is why
+the loop itself is compiled.
 
 The extension is compiled header-only: it rebuilds each robot's
 ``pinocchio::Model`` joint by joint from the Python ``pin.Model``

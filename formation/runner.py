@@ -159,13 +159,13 @@ def run_scenario(
             always does.
         on_note: called with each note about the views (a robot drawn with
             primitive shapes because a mesh is missing, a replay not written, ...).
-        engine: ``"auto"`` (the :mod:`formation.fast` path when the formation
-            qualifies: joint synchronisation edges, the paper's controllers; it
-            runs the compiled loop of :mod:`formation.native` when that was
-            built, batched NumPy otherwise; the per-robot path for anything
-            else), ``"fast"`` (or a FormationError) or ``"reference"`` (always
-            the per-robot path). They give the same trajectories to 1e-9
-            (tests/test_fast_path.py, tests/test_native.py).
+        engine: ``"auto"`` (the compiled loop of :mod:`formation.fast` when it
+            was built and computes the formation: the paper's controllers,
+            revolute/prismatic/continuous joints, ``joint_sync`` and
+            ``frame_offset`` edges; the per-robot path for anything else),
+            ``"fast"`` (or a FormationError saying why not) or ``"reference"``
+            (always the per-robot path). They give the same trajectories to 1e-9
+            (tests/test_fast_path.py, tests/test_native.py, tests/test_imperfections.py).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -300,11 +300,6 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> Simulat
     if engine != "reference":
         try:
             fast = FastFormation(built.controller, num_threads="auto")
-            if fast.backend == "numpy" and world is not None and world.effective(built.controller) is not None:
-                raise FastPathUnsupportedError(
-                    "the NumPy fast path does not simulate network, sensing or model error (the compiled "
-                    "loop and the per-robot path do)"
-                )
         except FastPathUnsupportedError:
             if engine == "fast":
                 raise
@@ -408,13 +403,16 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
 def _engine_label(settings: dict) -> str:
     engine = settings.get("engine", "reference")
     if engine == "fast":
-        backend = settings.get("backend")
-        if backend == "numpy":
-            from .native import native_available
+        label = "fast path, compiled"
+        if settings.get("dynamics"):
+            label += f", {settings['dynamics']} dynamics"
+        if (settings.get("threads") or 1) > 1:
+            label += f", {settings['threads']} threads"
+        return label
+    from .native import native_available
 
-            if not native_available():  # say why, once per run: pip hides the build's warning
-                return "fast path, NumPy: the compiled loop was not built, see the README's Speed section"
-        return {"native": "fast path, compiled", "numpy": "fast path, NumPy"}.get(backend, "fast path")
+    if not native_available():  # say why, once per run: pip hides the build's warning
+        return f"{engine} path: the compiled loop was not built, see the README's Speed section"
     return f"{engine} path"
 
 

@@ -58,9 +58,8 @@ def require_native_backend() -> None:
         pytest.skip(native_unavailable_reason())
 
 
-@pytest.fixture(params=["native", "numpy"])
+@pytest.fixture(params=["native"])
 def fast_backend(request):
-    """Each fast-path test runs on both backends: the compiled loop and batched NumPy."""
-    if request.param == "native":
-        require_native_backend()
+    """The fast path's backend: the compiled loop (the NumPy backend is retired, formation/fast.py)."""
+    require_native_backend()
     return request.param

@@ -194,7 +194,7 @@ def _simulate(controller, start, duration, backend="auto"):
 @pytest.mark.parametrize("alias", sorted(ARM_ALIASES))
 def test_derived_gains_converge_on_every_arm_under_every_controller(alias, task):
     if task:
-        require_native_backend()  # the NumPy fast path takes synchronisation edges only
+        require_native_backend()  # the fast path is the compiled loop
     graph, q0, start = _team(alias, task)
     for kind in CONTROLLERS:
         gains = derive_gains(graph, DT, controller=kind, initial_states=start)

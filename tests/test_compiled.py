@@ -278,7 +278,7 @@ def test_an_exactly_singular_edge_without_damping_diverges_like_the_reference():
     assert_same(reference, fast)
 
 
-@pytest.mark.parametrize("path", ["reference", "native", "numpy"])
+@pytest.mark.parametrize("path", ["reference", "native"])
 def test_initial_states_of_the_wrong_shape_are_refused(path):
     from formation.errors import SimulationSettingsError
 

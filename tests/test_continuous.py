@@ -7,7 +7,7 @@ Jacobians against finite differences on the manifold; Kinova's H, C, G; two
 Kinovas whose leader's continuous joint sweeps across ±π under the three
 controllers (the follower goes the short way, the errors converge); the
 compiled loop equal to the reference path to 1e-9; spherical and floating
-joints still refused by name; the NumPy fast path refusing, the viewer posing.
+joints still refused by name; the viewer posing.
 """
 
 from __future__ import annotations
@@ -413,15 +413,7 @@ def test_compiled_equals_reference_with_a_turning_joint_beyond_the_state_limit()
     assert reference.status == "diverged" and "state limit" in reference.stop_reason
 
 
-# -- the NumPy fast path, results and the viewer -----------------------------------------------------------
-
-
-def test_numpy_fast_path_refuses_continuous_joints():
-    from formation.fast import FastFormation
-
-    controller = tracking_controller(FormationTracking, kinova_team())
-    with pytest.raises(FastPathUnsupportedError, match="'a', 'b'.*continuous joints"):
-        FastFormation(controller, backend="numpy")
+# -- results and the viewer ----------------------------------------------------------------------------
 
 
 def test_results_keep_lifted_angles_and_wrapped_errors(tmp_path):

@@ -143,7 +143,7 @@ def test_two_threads_give_the_same_run(paper_graph, out_of_formation):
     # (short: on a loaded machine, OpenMP with 2 threads on 5 robots can be very slow)
     controller = DelayedFormationTracking(paper_graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     settings = SimulationSettings(duration=0.05, control_period=1e-3)
-    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation, num_threads=2, backend="numpy"))
+    assert_same(simulate(controller, settings, out_of_formation), simulate_fast(controller, settings, out_of_formation, num_threads=2))
 
 
 @pytest.mark.parametrize("controller_class", [FormationTracking, DelayedFormationTracking])
@@ -181,12 +181,9 @@ def test_default_initial_state(paper_graph, fast_backend):
 # -- refused ----------------------------------------------------------------------------------
 
 
-def test_numpy_backend_refuses_task_space_edges():
-    # (the compiled backend runs them: tests/test_compiled.py)
-    robots = planar_arms(2)
-    graph = FormationGraph(robots, [Edge("1", "2", FramePositionOffset("tool", "tool", (0.0, -0.5, 0.0)))], "1")
-    controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
-    with pytest.raises(FastPathUnsupportedError, match="frame_offset"):
+def test_the_numpy_backend_is_retired(paper_graph):
+    controller = FormationRegulation(paper_graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
+    with pytest.raises(FastPathUnsupportedError, match="valid: 'auto', 'native' .*NumPy backend is retired"):
         simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend="numpy")
 
 
@@ -199,19 +196,6 @@ def test_refuses_pose_edges(fast_backend):
         simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
 
 
-def test_numpy_backend_refuses_heterogeneous_models():
-    # (the compiled backend runs them: tests/test_native.py)
-    robots = [
-        Robot.from_urdf("1", PLANAR_2DOF_URDF),
-        Robot.from_urdf("2", PLANAR_2DOF_URDF, placement(rpy=(0.3, 0.0, 0.0))),  # other gravity
-    ]
-    graph = FormationGraph(robots, [Edge("1", "2", JointSynchronization())], "1")
-    controller = FormationRegulation(graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
-    with pytest.raises(FastPathUnsupportedError, match="share") as error:
-        simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend="numpy")
-    assert isinstance(error.value, FormationError)
-
-
 def test_refuses_controller_subclasses(paper_graph, fast_backend):
     class Custom(FormationRegulation):
         pass
@@ -219,21 +203,6 @@ def test_refuses_controller_subclasses(paper_graph, fast_backend):
     controller = Custom(paper_graph, [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="Custom"):
         simulate_fast(controller, SimulationSettings(duration=0.01, control_period=1e-3), backend=fast_backend)
-
-
-def test_elementwise_path_of_large_formations(monkeypatch, rng):
-    # Formations above formation.fast._BLAS_MAX state entries avoid BLAS; force that path here.
-    monkeypatch.setattr("formation.fast._BLAS_MAX", 0)
-    graph = cyclic_graph()
-    controller = FormationRegulation(graph, [0.5, -0.3], damping=4.0, leader_stiffness=[30.0, 20.0])
-    settings = SimulationSettings(duration=0.3, control_period=1e-3, saturate_torques=True)
-    initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend="numpy"))
-    graph = random_tree(rng)
-    controller = DelayedFormationTracking(graph, SinusoidReference.paper(), **tracking_gains(graph, rng, True))
-    settings = SimulationSettings(duration=0.3, control_period=1e-3, state_limit=0.9)
-    initial = out_of_formation(graph, rng)
-    assert_same(simulate(controller, settings, initial), simulate_fast(controller, settings, initial, backend="numpy"))
 
 
 def test_observers_see_the_same_samples_as_on_the_per_robot_path(fast_backend):
@@ -298,14 +267,7 @@ def test_a_non_finite_torque_stops_like_the_reference(saturate, fast_backend):
     reference = simulate(controller, settings, initial)
     assert reference.status == "diverged" and "non-finite torque" in reference.stop_reason
     fast = simulate_fast(controller, settings, initial, backend=fast_backend)
-    if fast_backend == "numpy" and saturate:
-        # Known difference: the NumPy backend multiplies diagonal gains elementwise (K Δf = 20·inf = inf,
-        # saturated to a finite torque) where the others' matrix product gives 0·inf = NaN in the other
-        # row, so it may name another robot. It stops at the same sample.
-        assert fast.status == reference.status and fast.time.size == reference.time.size
-        assert fast.stop_reason.split(" at ")[1] == reference.stop_reason.split(" at ")[1]
-    else:
-        assert (fast.status, fast.stop_reason) == (reference.status, reference.stop_reason)
+    assert (fast.status, fast.stop_reason) == (reference.status, reference.stop_reason)
 
 
 def test_observer_stride_reads_observe_every():

@@ -117,7 +117,7 @@ def test_rotated_bases_run_natively_and_match_the_reference(rng):
     graph = synchronised_team(robots, "1")
     controller = DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
     fast = FastFormation(controller)
-    assert fast.backend == "native"  # the NumPy backend refuses these (different gravity in the base frame)
+    assert fast.backend == "native"
     settings = SimulationSettings(duration=0.5, control_period=1e-3, saturate_torques=True)
     initial = initial_states(graph, {name: rng.uniform(-0.5, 0.5, 2) for name in graph.robot_names})
     assert_same(simulate(controller, settings, initial), fast.run(settings, initial))
@@ -261,11 +261,10 @@ def test_one_fast_formation_runs_on_two_threads_at_once(paper_graph):
 # -- the Python side of the backends ----------------------------------------------------------------------
 
 
-def test_auto_prefers_native_and_the_numpy_backend_stays_available(paper_graph):
+def test_the_fast_path_is_the_compiled_loop(paper_graph):
     controller = FormationRegulation(paper_graph, [0.1, 0.2], damping=4.0, leader_stiffness=10.0)
     assert FastFormation(controller).backend == "native"
-    assert FastFormation(controller, backend="numpy").backend == "numpy"
-    with pytest.raises(FastPathUnsupportedError, match="auto.*native.*numpy"):
+    with pytest.raises(FastPathUnsupportedError, match="valid: 'auto', 'native'"):
         FastFormation(controller, backend="fortran")
 
 
@@ -275,7 +274,8 @@ def test_native_requested_without_the_extension_says_how_to_get_it(paper_graph, 
     controller = FormationRegulation(paper_graph, [0.1, 0.2], damping=4.0, leader_stiffness=10.0)
     with pytest.raises(FastPathUnsupportedError, match="not built.*compiler"):
         FastFormation(controller, backend="native")
-    assert FastFormation(controller).backend == "numpy"  # auto falls back
+    with pytest.raises(FastPathUnsupportedError, match="not built.*compiler"):
+        FastFormation(controller)  # and formation-run takes the per-robot path (tests/test_scenario_selection.py)
 
 
 def test_kernel_checks_array_sizes():

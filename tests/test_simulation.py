@@ -105,14 +105,3 @@ def test_non_finite_states_diverge_whatever_the_state_limit(limit):
         assert _divergence({"a": RobotState(np.zeros(2), np.zeros(2)), "b": RobotState(q, v)}, limit) == (
             "non-finite state of robot 'b'"
         )
-    # and the NumPy fast path's check says the same
-    from formation.fast import FastFormation
-    from formation.paper import section6_graph
-
-    controller = FormationRegulation(section6_graph(), [0.0, 0.0], damping=4.0, leader_stiffness=10.0)
-    fast = FastFormation(controller, backend="numpy")
-    X = np.zeros((2, 5, 2))
-    X[1, 3, 1] = np.inf
-    assert fast._check_state(X, X.reshape(-1), None if limit is None else limit ** 2, limit) == (
-        f"non-finite state of robot {fast.order[3]!r}"
-    )

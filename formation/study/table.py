@@ -128,7 +128,7 @@ def versions() -> dict[str, str]:
     try:
         from ..native import native_available
 
-        out["compiled_fast_path"] = "yes" if native_available() else "no (NumPy fast path)"
+        out["compiled_fast_path"] = "yes" if native_available() else "no (the per-robot path)"
     except ImportError:  # pragma: no cover
         pass
     return out
