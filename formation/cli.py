@@ -410,8 +410,8 @@ def _main(argv: Sequence[str] | None) -> int:
             if live is not None and live.stream is not None and wait_for_browser > 0:
                 # Hold the run (not a race against the page load): it starts when the page connects.
                 shown = "until a page connects" if math.isinf(wait_for_browser) else f"up to {wait_for_browser:g} s"
-                note(f"viewer: waiting {shown} for the page (--wait-for-browser 0: start at once)")
-                try:
+                try:  # (the note inside: a Ctrl-C right after it is still one "while waiting")
+                    note(f"viewer: waiting {shown} for the page (--wait-for-browser 0: start at once)")
                     connected = live.wait_for_browser(wait_for_browser)
                 except KeyboardInterrupt:
                     _remove_if_empty(out_dir)  # nothing was computed: leave no empty folder behind

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from .json_values import strict_json
 from .errors import FormationError, list_choices
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
@@ -225,7 +226,7 @@ def run_scenario(
         paths.update(figure_paths)
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
-    paths["summary"].write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    paths["summary"].write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return RunOutcome(scenario, result, summary, target, paths, wall_time, notes)
 
 
@@ -262,17 +263,6 @@ def _write_replay(scene, result: SimulationResult, target: Path, title: str, not
     except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
         note(f"replay.html not written: {error}")
         return {}
-
-
-def _finite(value: Any) -> Any:
-    """Non-finite floats become ``null`` so that ``summary.json`` is strict JSON."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _largest(array: np.ndarray) -> float:

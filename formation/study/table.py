@@ -19,6 +19,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from ..json_values import strict_json
+
 ROWS = "rows.jsonl"
 RESULTS = "results.parquet"
 STUDY_JSON = "study.json"
@@ -158,12 +160,4 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def finite(value: Any) -> Any:
-    """Non-finite floats → ``None`` (for study.json)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite(v) for v in value]
-    return value
+finite = strict_json  # non-finite floats → None (study.json), as in summary.json

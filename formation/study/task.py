@@ -80,11 +80,11 @@ def _run(task: RunTask) -> dict:
 
     _, _, summary = simulate_scenario(task.scenario, engine=task.engine)
     if task.keep == "summary":
-        from ..runner import _finite
+        from ..json_values import strict_json
 
         target = _fresh_dir(task)
         target.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n"
+        text = json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n"
         partial = target / "summary.json.partial"
         partial.write_text(text, encoding="utf-8")
         partial.replace(target / "summary.json")  # whole or absent, also if the worker dies here
