@@ -276,13 +276,13 @@ def make_floor():
 # -- formation ------------------------------------------------------------------------------
 
 
-def run_formation(graph, settings: SimulationSettings, repeat: int):
+def run_formation(graph, settings: SimulationSettings, repeat: int, threads: int = 1):
     controller = DelayedFormationTracking(graph, SinusoidReference.paper(), **{
         k: SECTION6_GAINS[k] for k in ("damping", "lam", "beta", "epsilon")
     })
     best, result = np.inf, None
     for _ in range(repeat):
-        compiled = CompiledFormation(controller)
+        compiled = CompiledFormation(controller, num_threads=threads)
         start = time.perf_counter()
         result = compiled.run(settings)
         best = min(best, time.perf_counter() - start)
@@ -293,13 +293,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 500, 5000])
     parser.add_argument("--repeat", type=int, default=3, help="best of this many runs per figure (default 3)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="threads of formation's compiled loop (default 1, as MuJoCo's single-threaded loop here)")
     args = parser.parse_args(argv)
     try:
         import mujoco
     except ImportError:
         print("MuJoCo is not installed: pip install -e '.[bench]'", file=sys.stderr)
         return 2
-    print(f"formation vs MuJoCo {mujoco.__version__}: delayed tracking (eq. 46), 2-DOF arms, 1 kHz, torques saturated")
+    print(f"formation vs MuJoCo {mujoco.__version__}: delayed tracking (eq. 46), 2-DOF arms, 1 kHz, torques saturated; "
+          f"formation on {args.threads} thread(s), MuJoCo + NumPy on one")
     print(f"load average (1, 5, 15 min) at start: {loadavg()}")
     gap_m, gap_b = mujoco_vs_pinocchio()
     print(f"MuJoCo's model against Pinocchio's URDF at a random state: max |dM| = {gap_m:.1e}, max |d bias| = {gap_b:.1e}")
@@ -318,8 +321,8 @@ def main(argv=None) -> int:
         rk4 = SimulationSettings(duration=duration, control_period=DT, saturate_torques=True)
         euler = dataclasses.replace(rk4, integrator="semi_implicit_euler")
         steps = rk4.samples
-        wall_rk4, _ = run_formation(graph, rk4, args.repeat)
-        wall_euler, result = run_formation(graph, euler, args.repeat)
+        wall_rk4, _ = run_formation(graph, rk4, args.repeat, args.threads)
+        wall_euler, result = run_formation(graph, euler, args.repeat, args.threads)
         times = np.arange(steps + 1) * DT
         ref_p, ref_v, ref_a = (np.asarray(x, dtype=float) for x in SinusoidReference.paper().sample_many(times))
         q0 = np.zeros((count, 2))

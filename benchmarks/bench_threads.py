@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     print(f"load after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"num_threads='auto' uses every core from {AUTO_THREADS_MIN_JOINTS} joints ({AUTO_THREADS_MIN_JOINTS // 2} "
-        "of these arms); delayed speed-ups measured above at "
+        "of these arms) on a machine with an idle core; delayed speed-ups measured above at "
         + ", ".join(f"N = {n}: {speedups[('delayed', n)]:.2f}x" for n in (50, 100, 200, 500, 5000) if ("delayed", n) in speedups)
     )
     return 0

@@ -58,9 +58,13 @@ from .simulation import Observer, SimulationSettings, check_initial_states, obse
 
 __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
 
-#: ``num_threads="auto"`` uses every core from this many joints in the team (below it one
-#: thread: a sample's work is then shorter than waking the threads; benchmarks/bench_threads.py).
-AUTO_THREADS_MIN_JOINTS = 200
+#: ``num_threads="auto"`` uses every core from this many joints in the team, and only while the
+#: machine has an idle core (1-minute load average ≤ cores − 1). Below it, or on a busy machine,
+#: one thread: each sample has 2-3 parallel sections, and every one waits for the slowest thread;
+#: a thread the OS has descheduled for another process costs a time slice each time (measured:
+#: 500 arms at load 3 on 2 cores, 2 threads 18x slower than 1; idle, 1.8x faster at 5000 arms;
+#: benchmarks/bench_threads.py).
+AUTO_THREADS_MIN_JOINTS = 2000
 
 
 def _to_stderr(message: str) -> None:
@@ -93,7 +97,9 @@ def _threads(requested: int | str, joints: int) -> int:
         return _threads(int(forced), joints)
     if joints < AUTO_THREADS_MIN_JOINTS or not native.openmp_available():
         return 1
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    idle = cores - os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return cores if cores > 1 and idle >= 1.0 else 1
 
 #: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
 EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1}
@@ -111,8 +117,9 @@ class CompiledFormation:
         num_threads: threads for each sample's per-robot work (integration and
             the laws: robots are independent within a sample under delayed
             propagation, level by level under instant propagation); ``"auto"``:
-            every core once the team has :data:`AUTO_THREADS_MIN_JOINTS` joints,
-            else 1 (the environment variable ``FORMATION_THREADS`` overrides it).
+            every core once the team has :data:`AUTO_THREADS_MIN_JOINTS` joints and
+            the machine has an idle core, else 1 (the environment variable
+            ``FORMATION_THREADS`` overrides it).
             The results are the same bit for bit whatever the count.
 
     Raises:
