@@ -36,6 +36,7 @@
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 
@@ -899,6 +900,7 @@ class Kernel {
     Vec w, wdot, z, zdot, posture_v, posture_a;
     Eigen::PartialPivLU<Mat> lu;
     Eigen::SelfAdjointEigenSolver<Mat> eigen;
+    Eigen::LLT<Mat> llt;
     void size(int m, int n, int nl) {
       const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
       for (Mat *x : {&pinv, &pinv_rate}) x->setZero(n, m);
@@ -909,6 +911,7 @@ class Kernel {
       for (Vec *x : {&z, &zdot, &posture_v, &posture_a}) x->setZero(n);
       lu = Eigen::PartialPivLU<Mat>(g);
       eigen = Eigen::SelfAdjointEigenSolver<Mat>(g);
+      llt = Eigen::LLT<Mat>(g);
     }
   };
   struct FrameEnd {
@@ -1330,6 +1333,13 @@ class Kernel {
   void check_singularity(int i, long k, const Mat &J, Scratch &w) {
     if (warned_[i]) return;
     if (J.rows() <= J.cols()) w.gram_plain.noalias() = J * J.transpose(); else w.gram_plain.noalias() = J.transpose() * J;
+    // σ_min ≥ threshold ⇔ Gram − threshold² I is positive definite: one small Cholesky per sample,
+    // the eigenvalue (to report σ_min) only when that fails (near a singularity, once per robot).
+    const double t2 = singularity_threshold_ * singularity_threshold_;
+    w.gram_plain.diagonal().array() -= t2;
+    w.llt.compute(w.gram_plain);
+    if (w.llt.info() == Eigen::Success) return;
+    w.gram_plain.diagonal().array() += t2;
     const double smallest = w.eigen.compute(w.gram_plain, Eigen::EigenvaluesOnly).eigenvalues()(0);
     const double sigma = std::sqrt(std::max(smallest, 0.0));
     if (sigma < singularity_threshold_) {
