@@ -15,19 +15,31 @@ velocity and acceleration are continuous and each is the derivative of the
 previous. ``J`` is the world-frame position Jacobian of the frame (3 rows),
 ``N = I − J⁺J``; no follower ever sees this: they only receive propagated
 velocities, as in the paper.
+
+The loop runs in C (:mod:`formation.task_kernel`) on the frame kinematics that
+:mod:`formation.codegen` generates for the leader's model, equal to this
+module's Python loop on Pinocchio to rounding; the Python loop is the
+readable specification and the fallback (a model codegen does not write, no C
+compiler, ``FORMATION_CODEGEN=0``). :attr:`TaskSpaceReference.method` says which ran.
 """
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .codegen.errors import CodegenUnavailable
 from .errors import LeaderReferenceError
 from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from .reference import LeaderReference, ReferenceSample
 from .robot import Robot
+
+
+#: How :class:`TaskSpaceReference` resolves the path (see its ``method`` argument).
+METHODS = ("auto", "generated", "pinocchio")
 
 
 class TaskPath(ABC):
@@ -36,6 +48,11 @@ class TaskPath(ABC):
     @abstractmethod
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p, ṗ, p̈)`` at time ``t``, each shape (3,)."""
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, ṗ, p̈)`` at each of ``times`` (K,), each shape (K, 3); :meth:`sample` at every time."""
+        rows = [self.sample(float(t)) for t in np.asarray(times, dtype=float)]
+        return tuple(np.array([row[k] for row in rows], dtype=float).reshape(-1, 3) for k in range(3))
 
 
 class CirclePath(TaskPath):
@@ -69,6 +86,17 @@ class CirclePath(TaskPath):
             -r * w * w * (c * self.u + s * self.w),
         )
 
+    def sample_many(self, times):
+        # :meth:`sample`'s expressions, element by element (a column of times against the axes' row)
+        angle = (self.omega * np.asarray(times, dtype=float) + self.phase)[:, None]
+        c, s = np.cos(angle), np.sin(angle)
+        r, w = self.radius, self.omega
+        return (
+            self.center + r * (c * self.u + s * self.w),
+            r * w * (-s * self.u + c * self.w),
+            -r * w * w * (c * self.u + s * self.w),
+        )
+
 
 class TaskSpaceReference(LeaderReference):
     """The leader's joint reference that makes its ``frame`` follow ``path``.
@@ -83,6 +111,13 @@ class TaskSpaceReference(LeaderReference):
         ik_gain: k, 1/s: how fast the resolved motion converges onto the path.
         posture_gain: k_n, 1/s: null-space pull towards ``q_start`` (redundant leaders).
         pinv_damping: μ of the damped pseudo-inverse, m.
+        method: ``"auto"`` (the C loop on generated kinematics when it can be had, else
+            the Python loop), ``"generated"`` (the C loop, or :class:`CodegenUnavailable`),
+            ``"pinocchio"`` (the Python loop on Pinocchio).
+
+    Attributes:
+        method: the loop that resolved it, ``"generated"`` or ``"pinocchio"``.
+        fallback_reason: why ``"auto"`` fell back to the Python loop (empty otherwise).
     """
 
     def __init__(
@@ -97,6 +132,7 @@ class TaskSpaceReference(LeaderReference):
         ik_gain: float = 10.0,
         posture_gain: float = 1.0,
         pinv_damping: float = 1e-3,
+        method: str = "auto",
     ) -> None:
         self.robot, self.frame, self.path = robot, frame, path
         self._fid = robot.frame_id(frame)
@@ -105,13 +141,57 @@ class TaskSpaceReference(LeaderReference):
             raise LeaderReferenceError(f"q_start of {robot.name!r} needs {robot.n} entries, got shape {q0.shape}")
         if not (duration > 0 and step > 0):
             raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        if method not in METHODS:
+            raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {', '.join(METHODS)}")
         self.k, self.k_n, self.mu, self.q_start = float(ik_gain), float(posture_gain), float(pinv_damping), q0
         self.step = float(step)
         count = int(np.ceil(duration / step)) + 1
+        self.method, self.fallback_reason = "pinocchio", ""
+        if method != "pinocchio":
+            try:
+                self.q, self.v, self.a = self._resolve_generated(count)
+                self.method = "generated"
+            except CodegenUnavailable as error:
+                if method == "generated":
+                    raise
+                self.fallback_reason = str(error)
+        if self.method == "pinocchio":
+            self._resolve_python(count)
+        if not np.all(np.isfinite(self.q)):
+            raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
+
+    def _resolve_generated(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grid by :mod:`formation.task_kernel` (C, on the model's generated frame function)."""
+        if os.environ.get("FORMATION_CODEGEN", "").strip().lower() in ("0", "false", "no", "off"):
+            raise CodegenUnavailable("generated code off (FORMATION_CODEGEN=0)")
+        from . import codegen, compiled, task_kernel
+
+        robot = self.robot
+        frame = robot.model.frames[self._fid]
+        # the leader's frames as the compiled loop asks for them when its edges use only this frame: one cache entry
+        dynamics = codegen.generated_dynamics(
+            robot.model, frames=[(int(frame.parentJoint), frame.placement)], name=robot.name,
+            on_compile=compiled._announce,
+        )
+        h = self.step
+        t = np.arange(count) * h  # t_k = k h, as the Python loop computes it, and its stage times
+        p0, v0, a0 = self.path.sample_many(t)
+        pm, vm, _ = self.path.sample_many(t + h / 2)
+        pe, ve, _ = self.path.sample_many(t + h)
+        base = robot.base_placement
+        return task_kernel.resolve(
+            dynamics, 0, base.rotation, base.translation, self.q_start, robot.continuous, h,
+            np.hstack([p0, v0, a0]), np.hstack([pm, vm]), np.hstack([pe, ve]),
+            ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
+        )
+
+    def _resolve_python(self, count: int) -> None:
+        """The grid by the Python loop on Pinocchio (the specification; the fallback)."""
+        robot, step = self.robot, self.step
         self.q = np.empty((count, robot.n))
         self.v = np.empty((count, robot.n))
         self.a = np.empty((count, robot.n))
-        q = q0.copy()
+        q = self.q_start.copy()
         for k in range(count):
             t = k * step
             self.q[k] = q
@@ -122,8 +202,6 @@ class TaskSpaceReference(LeaderReference):
                 k3 = self._velocity(t + step / 2, q + step / 2 * k2)[0]
                 k4 = self._velocity(t + step, q + step * k3)[0]
                 q = q + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if not np.all(np.isfinite(self.q)):
-            raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
 
     def _velocity(self, t: float, q: np.ndarray):
         """``q̇_d`` at ``(t, q_d)``, and what :meth:`_rates` reuses to differentiate it."""

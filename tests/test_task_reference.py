@@ -43,3 +43,86 @@ def test_bad_task_reference():
         CirclePath((0, 0, 0), radius=-1.0, frequency=1.0)
     with pytest.raises(LeaderReferenceError, match="6 entries"):
         TaskSpaceReference(ur5, "tool0", CirclePath((0.5, 0, 0.3), 0.1, 0.2), [0.0, 0.0], duration=1.0)
+
+
+# -- the C loop on generated kinematics (formation.task_kernel) against the Python loop on Pinocchio ----------
+
+
+def _resolved_both_ways(robot, frame, path, q0, duration, **gains):
+    fast = TaskSpaceReference(robot, frame, path, q0, duration=duration, method="generated", **gains)
+    slow = TaskSpaceReference(robot, frame, path, q0, duration=duration, method="pinocchio", **gains)
+    assert (fast.method, slow.method) == ("generated", "pinocchio")
+    return fast, slow
+
+
+def _assert_same_grid(fast, slow):
+    assert fast.q.shape == slow.q.shape
+    # both integrate the same ODE; they differ by rounding only (kinematics by generated code vs Pinocchio,
+    # 3 x 3 solves by hand vs LAPACK), and the closed loop does not let it grow
+    np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.v, slow.v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.a, slow.a, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name, duration", [("ur5_pandas", None), ("ur5_pandas_payload", 3.0), ("own_arms", 3.0)])
+def test_generated_loop_equals_pinocchio_loop_on_shipped_circles(name, duration):
+    from formation.scenario import build, load_scenario
+    from formation.shipped import resolve_scenario
+
+    scenario = load_scenario(resolve_scenario(name))
+    reference = build(scenario).reference
+    assert reference.method == "generated", reference.fallback_reason  # what formation-run uses
+    duration = duration or scenario.simulation.duration + 0.01  # ur5_pandas: the whole run, as build() resolves it
+    fast, slow = _resolved_both_ways(
+        reference.robot, reference.frame, reference.path, reference.q_start, duration,
+        step=reference.step, ik_gain=reference.k, posture_gain=reference.k_n, pinv_damping=reference.mu,
+    )
+    _assert_same_grid(fast, slow)
+    if duration == scenario.simulation.duration + 0.01:
+        np.testing.assert_array_equal(fast.q, reference.q)
+
+
+def test_generated_loop_on_a_tilted_base_and_continuous_joints():
+    """World placement applied to p, J, J̇; continuous joints' lifted angles (Kinova's joint 1 at π)."""
+    from formation.robot import placement
+
+    kinova = Robot.from_urdf("kinova", example_robot_by_name("kinova"), placement((0.2, -0.1, 0.3), (0.3, -0.2, 1.0)))
+    assert kinova.continuous.any()
+    q0 = np.array([np.pi, 3.0, 1.5, 0.0, 3.0, 0.0])
+    frame = kinova.frame_names[-1]
+    start = kinova.frame_position(q0, frame)
+    path = CirclePath(start + [0.0, 0.05, 0.01], radius=0.05, frequency=0.3, normal=(0.2, 0.1, 1.0))
+    _assert_same_grid(*_resolved_both_ways(kinova, frame, path, q0, 2.0, posture_gain=2.0))
+
+
+def test_generated_loop_with_fewer_joints_than_rows():
+    """A 2-DOF planar arm: J is 3 x 2, the tall branch of the damped pseudo-inverse."""
+    from pathlib import Path
+
+    arm = Robot.from_urdf("arm", Path(__file__).resolve().parents[1] / "robots" / "planar_2dof.urdf")
+    q0 = np.array([0.3, 0.8])
+    frame = arm.frame_names[-1]
+    start = arm.frame_position(q0, frame)
+    path = CirclePath(start - [0.05, 0.0, 0.0], radius=0.05, frequency=0.5, normal=(0, 1, 0))  # in the arm's plane
+    fast, slow = _resolved_both_ways(arm, frame, path, q0, 2.0, pinv_damping=1e-2)
+    _assert_same_grid(fast, slow)
+    assert np.max(np.abs(fast.v)) > 0.1  # it moved
+
+
+def test_generated_loop_falls_back_without_codegen(monkeypatch):
+    monkeypatch.setenv("FORMATION_CODEGEN", "0")
+    ur5 = Robot.from_urdf("ur5", example_robot_by_name("ur5"))
+    path = CirclePath(ur5.frame_position(Q0, "tool0") - [0.1, 0, 0], radius=0.1, frequency=0.25)
+    reference = TaskSpaceReference(ur5, "tool0", path, Q0, duration=0.1)
+    assert reference.method == "pinocchio" and "FORMATION_CODEGEN" in reference.fallback_reason
+    with pytest.raises(LeaderReferenceError, match="valid: auto, generated, pinocchio"):
+        TaskSpaceReference(ur5, "tool0", path, Q0, duration=0.1, method="fast")
+
+
+def test_circle_samples_many_times_as_one_at_a_time():
+    path = CirclePath((0.4, 0.1, 0.3), radius=0.1, frequency=0.25, normal=(0.1, 0.2, 1.0), phase=0.3)
+    times = np.linspace(0.0, 4.0, 37)
+    many = path.sample_many(times)
+    for k, t in enumerate(times):
+        for got, expected in zip(many, path.sample(t)):
+            np.testing.assert_allclose(got[k], expected, rtol=0, atol=1e-15)
