@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -179,6 +181,22 @@ def run_scenario(
         scenario = load_scenario(scenario)
     if duration is not None:
         scenario = scenario.with_duration(duration)
+    draw = scenario.outputs.figures if figures is None else figures
+    # the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
+    worker = _figure_worker() if draw else None
+    try:
+        return _run(
+            scenario, out_dir, draw, worker, observers=observers, runs_dir=runs_dir, on_start=on_start,
+            viewer=viewer, replay=replay, on_note=on_note, engine=engine, on_built=on_built,
+        )
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir, on_start, viewer, replay,
+         on_note, engine, on_built) -> RunOutcome:
+    """:func:`run_scenario` once the scenario is loaded and the figure process (or ``None``) started."""
     built = build(scenario)
     if on_built is not None:
         on_built(built)
@@ -205,24 +223,23 @@ def run_scenario(
 
     paths: dict[str, Path] = {}
     paths["result"] = result.save(target / "result.npz")
+    draw = draw and len(result.time) > 0
+    figure_options = {
+        "units": built.edge_units(), "row_labels": built.edge_row_labels(),
+        "dpi": scenario.outputs.dpi, "title": _figure_title(scenario.name, result),
+    }
+    if draw and worker is not None:  # it draws while the replay is written
+        from .viz.figure_worker import job
+
+        worker.submit(job(result, target, **figure_options))
     if replay and scene is not None:
         paths.update(_write_replay(scene, result, target, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = target / "scenario.yaml"
         paths["scenario"].write_bytes(scenario.file.read_bytes())
     summary = summarize(built, result, wall_time)
-    draw = scenario.outputs.figures if figures is None else figures
-    if draw and len(result.time) > 0:
-        from .viz.plots import write_figures
-
-        figure_paths = write_figures(
-            result,
-            target,
-            units=built.edge_units(),
-            row_labels=built.edge_row_labels(),
-            dpi=scenario.outputs.dpi, title=_figure_title(scenario.name, result)
-        )
-        paths.update(figure_paths)
+    if draw:
+        paths.update(_figures(worker, result, target, figure_options, note))
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
@@ -235,6 +252,39 @@ def _figure_title(name: str, result: SimulationResult) -> str:
 
     label = perturbation_label(result.perturbed)
     return f"{name} [perturbed: {label}]" if label else name
+
+
+def _figure_worker():
+    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` to draw in this process.
+
+    In this process when matplotlib is already imported here (a study's worker,
+    a notebook: the next figures cost no import), when ``FORMATION_FIGURE_PROCESS=0``,
+    or when no process can be started.
+    """
+    if "matplotlib" in sys.modules or os.environ.get("FORMATION_FIGURE_PROCESS", "").strip().lower() in (
+        "0", "false", "no", "off",
+    ):
+        return None
+    from .viz.figure_worker import FigureWorker, FigureWorkerError
+
+    try:
+        return FigureWorker.start()
+    except FigureWorkerError:
+        return None
+
+
+def _figures(worker, result: SimulationResult, target: Path, options: dict, note) -> dict[str, Path]:
+    """The figures' paths: the figure process's, or drawn here (also when that process failed, with a note)."""
+    if worker is not None:
+        from .viz.figure_worker import FigureWorkerError
+
+        try:
+            return worker.wait()
+        except FigureWorkerError as error:
+            note(f"figures drawn in this process instead: {error}")
+    from .viz.plots import write_figures
+
+    return write_figures(result, target, **options)
 
 
 def _scene(built: BuiltScenario, note):

@@ -1,0 +1,145 @@
+"""The PNG figures: drawn without constrained layout or mathtext, in a second process as in this one."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation.scenario import build, load_scenario
+from formation.simulation import simulate
+from formation.viz import plots
+from formation.viz.figure_worker import FigureWorker, FigureWorkerError, job
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml").with_duration(1.0)
+    built = build(scenario)
+    result = simulate(built.controller, built.settings, built.initial)
+    options = {"units": built.edge_units(), "row_labels": built.edge_row_labels(), "dpi": 80, "title": "paper"}
+    return result, options
+
+
+def test_the_figure_process_draws_the_same_bytes_as_this_process(paper_run, tmp_path):
+    result, options = paper_run
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    with FigureWorker.start() as worker:
+        worker.submit(job(result, there, **options))
+        remote = worker.wait()
+    local = plots.write_figures(result, here, **options)
+    assert set(remote) == set(local) == {"leader_error", "formation_errors", "joints"}
+    for name, path in local.items():
+        assert remote[name] == there / path.name
+        assert remote[name].read_bytes() == path.read_bytes(), name
+
+
+def test_the_figure_process_reports_its_error(paper_run, tmp_path):
+    result, options = paper_run
+    with FigureWorker.start() as worker:
+        worker.submit(job(result, tmp_path / "missing" / "folder", **options))
+        with pytest.raises(FigureWorkerError, match=r"figure process failed: FileNotFoundError: .*missing/folder"):
+            worker.wait()
+
+
+def test_an_unused_figure_process_is_stopped():
+    worker = FigureWorker.start()
+    worker.close()
+    assert worker._process.poll() is not None
+    worker.close()  # idempotent
+
+
+def test_the_plots_module_loads_without_formation():
+    """The figure process loads plots.py from its file: no Pinocchio, no formation package."""
+    code = (
+        "import importlib.util, sys; spec = importlib.util.spec_from_file_location('p', sys.argv[1]); "
+        "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); m.warm_up(); "
+        "print(sorted(x for x in ('pinocchio', 'formation', 'matplotlib') if x in sys.modules))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code, plots.__file__], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "['matplotlib']"
+
+
+def test_a_failed_figure_process_falls_back_to_this_process(paper_run, tmp_path):
+    from formation.runner import _figures
+
+    result, options = paper_run
+
+    class Broken:
+        def wait(self):
+            raise FigureWorkerError("the figure process is gone")
+
+    notes = []
+    paths = _figures(Broken(), result, tmp_path, options, notes.append)
+    assert set(paths) == {"leader_error", "formation_errors", "joints"}
+    assert notes == ["figures drawn in this process instead: the figure process is gone"]
+
+
+@pytest.mark.parametrize(
+    "label, plain",
+    [
+        (r"$\mathdefault{10^{-3}}$", "10⁻³"),
+        (r"$\mathdefault{10^{0}}$", "10⁰"),
+        (r"$\mathdefault{2\times10^{-5}}$", "2×10⁻⁵"),
+        (r"$\mathdefault{-10^{12}}$", "−10¹²"),
+        (r"$\mathdefault{0.5}$", "0.5"),
+        ("", ""),
+        (r"$x^2$", r"$x^2$"),  # anything else is left to matplotlib
+    ],
+)
+def test_log_tick_labels_become_plain_text(label, plain):
+    assert plots._plain_power(label) == plain
+
+
+def _drawn(figure_path_function, result, tmp_path, **options):
+    """Draw one figure and keep the Figure (savefig is where the tick labels are made)."""
+    from matplotlib.figure import Figure
+
+    kept = []
+    original = Figure.savefig
+
+    def keep(self, *args, **kwargs):
+        kept.append(self)
+        return original(self, *args, **kwargs)
+
+    Figure.savefig = keep
+    try:
+        figure_path_function(result, tmp_path / "f.png", **options)
+    finally:
+        Figure.savefig = original
+    return kept[0]
+
+
+def test_log_axes_are_labelled_every_decade_without_mathtext(paper_run, tmp_path):
+    result, _ = paper_run
+    figure = _drawn(plots.plot_leader_error, result, tmp_path, title="a $ in a name")
+    logarithmic = figure.axes[1]
+    assert logarithmic.get_yscale() == "log"
+    labels = [t.get_text() for t in logarithmic.yaxis.get_ticklabels() if t.get_text()]
+    assert labels and all("$" not in label for label in labels)
+    low, high = logarithmic.get_ylim()
+    decades = [label for label in labels if label.startswith("10")]
+    assert len(decades) >= int(np.floor(np.log10(high)) - np.ceil(np.log10(low)))  # one label per decade or so
+    assert figure.axes[0].get_title().startswith("a $ in a name")  # plain text, no math
+
+
+def test_fitted_margins_keep_every_label_inside_the_figure(paper_run, tmp_path):
+    result, options = paper_run
+    for draw in (plots.plot_leader_error, plots.plot_joints):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        figure = _drawn(draw, result, tmp_path, title="paper")
+        renderer = FigureCanvasAgg(figure).get_renderer()
+        width, height = figure.bbox.width, figure.bbox.height
+        for axis in figure.axes:
+            box = axis.get_tightbbox(renderer)
+            assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= width + 1 and box.y1 <= height + 1
+            # and not much room wasted on the left: the label sits within 0.1 in of the edge
+            assert box.x0 < 0.1 * figure.dpi
