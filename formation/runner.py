@@ -209,7 +209,8 @@ def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir
             on_note(message)
 
     observers = list(observers)
-    scene = _scene(built, note) if (viewer is not None or replay) else None
+    # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
+    scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
     if viewer is not None and scene is not None:
         stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
         if stream is not None:
@@ -287,12 +288,12 @@ def _figures(worker, result: SimulationResult, target: Path, options: dict, note
     return write_figures(result, target, **options)
 
 
-def _scene(built: BuiltScenario, note):
+def _scene(built: BuiltScenario, note, stand_ins: bool = False):
     """The viewer's scene of a built scenario; ``None`` (with a note) if it cannot be drawn."""
     try:
         from .viz.scene import FormationScene
 
-        scene = FormationScene.from_built(built)
+        scene = FormationScene.from_built(built, stand_ins=stand_ins)
     except (ImportError, FormationError, RuntimeError, ValueError) as error:
         note(f"no browser view of this run: {error}")
         return None

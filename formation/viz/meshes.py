@@ -30,15 +30,31 @@ of it, so compact meshes are cached on disk
 (``$FORMATION_CACHE_DIR`` or ``~/.cache/formation``, ``meshes/``), keyed by
 the file's path, size and modification time and this module's
 :data:`FORMAT`; a cache that cannot be written is simply not used.
+
+**Stand-ins.** A replay needs of Pinocchio's loaded meshes only each file's
+triangle count (to share the budget) and its bounding box (to frame the
+camera); loading them (assimp) took 1.4 s of a UR5 and two Pandas. So once a
+URDF's visuals have been loaded, those facts (:class:`MeshFacts`) are cached
+beside the compact meshes (``meshes/visuals-<key>.json``, keyed by the URDF's
+path, size, modification time and package directories; each mesh file's size
+and modification time checked when read). Later runs that only write a replay
+build the visual model from the URDF with every ``<mesh>`` replaced by a
+sphere (:func:`urdf_without_meshes`: Pinocchio then gives the same geometry
+objects, names, frames, placements and materials, without reading a mesh), put
+each mesh's file and scale back, and take the count and box from the facts
+(:func:`formation.viz.scene.load_robot_visual` with ``stand_ins=True``). A
+stand-in is replaced by the real mesh wherever one is needed (:func:`load_mesh`).
 """
 
 from __future__ import annotations
 
 import base64
 import hashlib
+import json
 import math
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,10 +64,16 @@ __all__ = [
     "CREASE_ANGLE",
     "TRIANGLE_BUDGET",
     "CompactMesh",
+    "MeshFacts",
     "MeshTable",
     "decimate",
+    "load_facts",
+    "load_mesh",
+    "mesh_facts",
     "mesh_from_triangles",
     "read_collada",
+    "save_facts",
+    "urdf_without_meshes",
 ]
 
 #: Triangles a replay's distinct meshes may hold together (each mesh gets a share
@@ -453,6 +475,156 @@ def _source_count(geometry_object) -> int:
     return int(getattr(shape, "num_tris", 0) or 0)
 
 
+# -- stand-ins: what a replay needs of a loaded mesh, without loading it ---------------------------
+
+
+@dataclass(frozen=True)
+class MeshFacts:
+    """One loaded mesh as a replay sees it.
+
+    Attributes:
+        path: the mesh file, as Pinocchio resolved it (``GeometryObject.meshPath``).
+        scale: the URDF's mesh scale (3,).
+        triangles: how many triangles Pinocchio (assimp) loaded.
+        low, high: the loaded (scaled) mesh's bounding box in its own frame (3,) each, m (coal's ``aabb_local``).
+    """
+
+    path: str
+    scale: tuple[float, float, float]
+    triangles: int
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
+
+    def corners(self) -> np.ndarray:
+        """The box's eight corners (8, 3), as :func:`formation.viz.scene._local_corners` gives them for the mesh."""
+        low, high = self.low, self.high
+        return np.array([[(low, high)[i][0], (low, high)[j][1], (low, high)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
+def mesh_facts(geometry_model) -> dict[str, MeshFacts] | None:
+    """The facts of every mesh of a loaded visual model, by geometry name; ``None`` if one has none.
+
+    Every geometry Pinocchio loaded as a mesh (a coal BVH) must be a file a replay
+    embeds (:meth:`MeshTable.identity`) with a finite box; otherwise stand-ins
+    would not stand for it, and the URDF is always loaded in full.
+    """
+    import coal
+
+    facts: dict[str, MeshFacts] = {}
+    for g in geometry_model.geometryObjects:
+        shape = g.geometry
+        if not isinstance(shape, coal.BVHModelBase):
+            continue  # a primitive (box, cylinder, sphere): built without reading a file
+        if MeshTable.identity(g) is None:
+            return None
+        try:
+            shape.computeLocalAABB()
+            low, high = np.asarray(shape.aabb_local.min_, dtype=float), np.asarray(shape.aabb_local.max_, dtype=float)
+        except (AttributeError, RuntimeError, TypeError, ValueError):
+            return None
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high >= low)):
+            return None
+        facts[g.name] = MeshFacts(
+            str(g.meshPath), tuple(float(x) for x in np.asarray(g.meshScale, dtype=float)), int(shape.num_tris),
+            tuple(float(x) for x in low), tuple(float(x) for x in high),
+        )
+    return facts
+
+
+def _facts_file(urdf: Path, package_dirs: Sequence[str]) -> Path | None:
+    try:
+        stat = os.stat(urdf)
+    except OSError:
+        return None
+    text = repr((FORMAT, "visuals", str(Path(urdf).resolve()), stat.st_size, stat.st_mtime_ns, tuple(package_dirs)))
+    return cache_dir() / f"visuals-{hashlib.sha256(text.encode()).hexdigest()[:32]}.json"
+
+
+def _stat(path: str) -> list[int] | None:
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return None
+    return [stat.st_size, stat.st_mtime_ns]
+
+
+def save_facts(urdf: str | Path, package_dirs: Sequence[str], facts: Mapping[str, MeshFacts]) -> None:
+    """Cache the facts of ``urdf``'s meshes (each with its file's size and time); silently not if it cannot."""
+    target = _facts_file(Path(urdf), package_dirs)
+    if target is None:
+        return
+    record = {}
+    for name, fact in facts.items():
+        stat = _stat(fact.path)
+        if stat is None:
+            return
+        record[name] = {"path": fact.path, "scale": list(fact.scale), "triangles": fact.triangles,
+                        "low": list(fact.low), "high": list(fact.high), "stat": stat}
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_suffix(f".{os.getpid()}.tmp")
+        partial.write_text(json.dumps({"format": FORMAT, "meshes": record}), encoding="utf-8")
+        os.replace(partial, target)
+    except OSError:
+        pass
+
+
+def load_facts(urdf: str | Path, package_dirs: Sequence[str]) -> dict[str, MeshFacts] | None:
+    """The cached facts of ``urdf``'s meshes, or ``None`` (never cached, or a mesh file changed since)."""
+    source = _facts_file(Path(urdf), package_dirs)
+    if source is None or not source.is_file():
+        return None
+    try:
+        data = json.loads(source.read_text(encoding="utf-8"))
+        if data.get("format") != FORMAT:
+            return None
+        facts = {}
+        for name, entry in data["meshes"].items():
+            if _stat(entry["path"]) != list(entry["stat"]):
+                return None
+            facts[name] = MeshFacts(
+                str(entry["path"]), tuple(float(x) for x in entry["scale"]), int(entry["triangles"]),
+                tuple(float(x) for x in entry["low"]), tuple(float(x) for x in entry["high"]),
+            )
+        return facts
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def urdf_without_meshes(urdf: str | Path) -> tuple[str, int]:
+    """The URDF's text with every visual ``<mesh>`` replaced by a sphere, and how many were replaced.
+
+    Raises:
+        ValueError: the file cannot be read as XML.
+    """
+    try:
+        root = ET.parse(str(urdf)).getroot()
+    except (ET.ParseError, OSError) as error:
+        raise ValueError(f"cannot read {urdf}: {error}") from None
+    count = 0
+    for visual in root.findall("link/visual"):  # the visuals urdfdom reads (not a <gazebo> block's)
+        geometry = visual.find("geometry")
+        mesh = geometry.find("mesh") if geometry is not None else None
+        if mesh is not None:
+            geometry.remove(mesh)
+            ET.SubElement(geometry, "sphere", radius="1")
+            count += 1
+    return ET.tostring(root, encoding="unicode"), count
+
+
+def load_mesh(geometry_object):
+    """Pinocchio's loaded mesh (a coal BVH) of a stand-in: the file read now, scaled, as buildGeomFromUrdf does."""
+    import coal
+
+    return coal.MeshLoader().load(str(geometry_object.meshPath), np.asarray(geometry_object.meshScale, dtype=float))
+
+
+def _is_stand_in(geometry_object) -> bool:
+    import coal
+
+    return not isinstance(geometry_object.geometry, coal.BVHModelBase) and MeshTable.identity(geometry_object) is not None
+
+
 class MeshTable:
     """The distinct meshes of one replay: each file once, whatever number of robots use it.
 
@@ -481,11 +653,16 @@ class MeshTable:
         # a non-Collada mesh comes from the loaded (scaled) triangles: its scale is part of it
         return (str(Path(path).resolve()), scale if Path(path).suffix.lower() != ".dae" else None)
 
-    def plan(self, geometry_objects) -> None:
+    def plan(self, geometry_objects, facts: Iterable[MeshFacts] = ()) -> None:
+        """Count every distinct file's triangles; ``facts``: those of stand-ins (their shape is not the mesh)."""
+        known = {(str(Path(f.path).resolve()), f.scale): f.triangles for f in facts}
         for g in geometry_objects:
             identity = self.identity(g)
             if identity is not None:
-                self._counts[identity] = max(self._counts.get(identity, 0), _source_count(g))
+                scale = tuple(float(x) for x in np.asarray(g.meshScale, dtype=float))
+                count = known.get((identity[0], scale))
+                count = _source_count(g) if count is None else count
+                self._counts[identity] = max(self._counts.get(identity, 0), count)
 
     def _target(self, identity) -> int:
         total = sum(self._counts.values()) or 1
@@ -552,8 +729,8 @@ class MeshTable:
                 return mesh_from_triangles(corners, colour, colours, target)
             except (ValueError, IndexError) as error:
                 self.notes.append(f"{path}: {error}; using the triangles Pinocchio loaded, in one colour")
-        shape = geometry_object.geometry
         try:
+            shape = load_mesh(geometry_object) if _is_stand_in(geometry_object) else geometry_object.geometry
             vertices = np.asarray(shape.vertices(), dtype=float)
             corners = [shape.tri_indices(k) for k in range(shape.num_tris)]  # coal.Triangle: indexable, not iterable
             triangles = np.array([[t[0], t[1], t[2]] for t in corners], dtype=np.int64).reshape(-1, 3)

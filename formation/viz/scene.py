@@ -121,6 +121,9 @@ class RobotVisual:
             wrong and that primitive shapes are drawn instead.
         urdf: the URDF file, if known; ``package_dirs``: where its meshes were looked up.
         locked_joints: joints locked in the model, with their values (for scene.json).
+        stand_ins: geometries whose shape stands in for a mesh not loaded, by name, with
+            the facts a replay needs of it (:mod:`formation.viz.meshes`); empty when every
+            mesh is loaded. :func:`materialise` loads them.
     """
 
     name: str
@@ -132,10 +135,60 @@ class RobotVisual:
     urdf: Path | None = None
     package_dirs: tuple[str, ...] = ()
     locked_joints: dict[str, float] = field(default_factory=dict)
+    stand_ins: dict[str, Any] = field(default_factory=dict)
 
     @property
     def fallback(self) -> bool:
         return bool(self.note)
+
+    def corners(self, geometry_object) -> np.ndarray:
+        """:func:`_local_corners` of one of its geometries (a stand-in's from its mesh's facts)."""
+        fact = self.stand_ins.get(geometry_object.name)
+        return fact.corners() if fact is not None else _local_corners(geometry_object)
+
+
+def materialise(visual: RobotVisual, names=None) -> None:
+    """Load the meshes of ``visual``'s stand-ins (``names``, default all) into its geometry model."""
+    from .meshes import load_mesh
+
+    for name in list(visual.stand_ins if names is None else names):
+        g = visual.geometry.geometryObjects[visual.geometry.getGeometryId(name)]
+        g.geometry = load_mesh(g)
+        del visual.stand_ins[name]
+
+
+def _stand_in_geometry(model: pin.Model, urdf: Path, dirs: Sequence[str]):
+    """The visual model with a sphere for every mesh, their files, scales and facts from the cache; or ``(None, {})``.
+
+    ``None`` when the URDF's meshes were never loaded (or changed since), or when the
+    stand-ins do not match the cached meshes one for one.
+    """
+    import coal
+
+    from .meshes import load_facts, urdf_without_meshes
+
+    facts = load_facts(urdf, dirs)
+    if facts is None:
+        return None, {}
+    try:
+        text, count = urdf_without_meshes(urdf)
+        if count != len(facts):
+            return None, {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            geometry = pin.buildGeomFromUrdfString(model, text, pin.GeometryType.VISUAL, package_dirs=list(dirs))
+    except (RuntimeError, ValueError):
+        return None, {}
+    patched = 0
+    for g in geometry.geometryObjects:
+        fact = facts.get(g.name)
+        if fact is not None and isinstance(g.geometry, coal.Sphere):
+            g.meshPath = fact.path
+            g.meshScale = np.asarray(fact.scale, dtype=float)
+            patched += 1
+    if patched != count:
+        return None, {}
+    return geometry, facts
 
 
 def _end_frame(model: pin.Model) -> int:
@@ -196,19 +249,27 @@ def _mesh_loader():
     return _MESH_LOADER
 
 
-def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None) -> RobotVisual:
+def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None, stand_ins: bool = False) -> RobotVisual:
     """The visual geometry of a :class:`formation.robot.Robot`, never raising for missing meshes.
 
     Uses ``robot.visual_model`` when the robot was loaded with its visuals;
     otherwise reads them from ``robot.urdf_path`` with ``robot.package_dirs``.
     A mesh that cannot be found, or a URDF without visuals, gives the
     primitive fallback with a :attr:`RobotVisual.note` saying so.
+
+    ``stand_ins=True`` (a scene for ``replay.html`` only): when the URDF's meshes
+    were loaded before, they are not loaded again: spheres stand in for them with
+    the cached facts a replay needs (:mod:`formation.viz.meshes`, *Stand-ins*).
+    Loading them in full caches those facts.
     """
     model = robot.model
     urdf = getattr(robot, "urdf_path", None)
     dirs = tuple(str(d) for d in getattr(robot, "package_dirs", ()) or ())
     geometry = getattr(robot, "visual_model", None)
     note = ""
+    facts: dict = {}
+    if geometry is None and urdf is not None and stand_ins:
+        geometry, facts = _stand_in_geometry(model, Path(urdf), dirs)
     if geometry is None:
         if urdf is None:
             note = f"robot {robot.name!r}: no URDF file to read visuals from; drawing primitive shapes instead"
@@ -219,6 +280,7 @@ def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None
                     geometry = pin.buildGeomFromUrdf(
                         model, str(urdf), pin.GeometryType.VISUAL, package_dirs=list(dirs), mesh_loader=_mesh_loader()
                     )
+                _remember_meshes(geometry, Path(urdf), dirs)
             except (RuntimeError, ValueError) as error:
                 looked = ", ".join(dirs) if dirs else "no package directories"
                 note = (
@@ -242,7 +304,17 @@ def load_robot_visual(robot, *, locked_joints: Mapping[str, float] | None = None
         urdf=Path(urdf) if urdf is not None else None,
         package_dirs=dirs,
         locked_joints=dict(locked_joints or {}),
+        stand_ins=dict(facts),
     )
+
+
+def _remember_meshes(geometry: pin.GeometryModel, urdf: Path, dirs: Sequence[str]) -> None:
+    """Cache the facts of a fully loaded visual model, for later stand-ins."""
+    from .meshes import load_facts, mesh_facts, save_facts
+
+    facts = mesh_facts(geometry)
+    if facts and load_facts(urdf, dirs) != facts:
+        save_facts(urdf, dirs, facts)
 
 
 @dataclass
@@ -313,15 +385,19 @@ class FormationScene:
         *,
         locked_joints: Mapping[str, Mapping[str, float]] | None = None,
         visuals: Mapping[str, RobotVisual] | None = None,
+        stand_ins: bool = False,
     ) -> FormationScene:
-        """The scene of a :class:`formation.graph.FormationGraph`."""
+        """The scene of a :class:`formation.graph.FormationGraph` (``stand_ins``: see :func:`load_robot_visual`)."""
         from ..robot import Robot
 
         visuals = dict(visuals or {})
         robots = []
         for name in graph.robot_names:
             robot = graph.robots[name]
-            robots.append(visuals.get(name) or load_robot_visual(robot, locked_joints=(locked_joints or {}).get(name)))
+            robots.append(
+                visuals.get(name)
+                or load_robot_visual(robot, locked_joints=(locked_joints or {}).get(name), stand_ins=stand_ins)
+            )
         by_name = {r.name: r for r in robots}
         copies = {name: Robot(name, graph.robots[name].model, graph.robots[name].base_placement) for name in graph.robot_names}
         edges = []
@@ -332,13 +408,15 @@ class FormationScene:
         return cls(robots, edges, tolerance)
 
     @classmethod
-    def from_built(cls, built) -> FormationScene:
-        """The scene of a :class:`formation.scenario.BuiltScenario`."""
+    def from_built(cls, built, *, stand_ins: bool = False) -> FormationScene:
+        """The scene of a :class:`formation.scenario.BuiltScenario` (``stand_ins``: see :func:`load_robot_visual`)."""
         # every joint held, those a `joints:` selection leaves out too (scene.json rebuilds the same robots)
         locked = getattr(built, "locked_joints", None) or {
             spec.name: dict(getattr(spec, "locked_joints", ()) or ()) for spec in built.scenario.robots
         }
-        return cls.from_graph(built.graph, built.scenario.outputs.convergence_tolerance, locked_joints=locked)
+        return cls.from_graph(
+            built.graph, built.scenario.outputs.convergence_tolerance, locked_joints=locked, stand_ins=stand_ins
+        )
 
     def to_json(self) -> dict:
         """Plain values that :meth:`from_json` rebuilds the scene from (URDFs are re-read)."""
@@ -624,7 +702,13 @@ class SceneView:
         self.vis = vis
         self.meshes = meshes
         if meshes is not None:
-            meshes.plan(g for r in scene.robots for g in r.geometry.geometryObjects)
+            meshes.plan(
+                (g for r in scene.robots for g in r.geometry.geometryObjects),
+                facts=[fact for r in scene.robots for fact in r.stand_ins.values()],
+            )
+        else:  # meshcat loads every mesh itself: stand-ins will not do
+            for visual in scene.robots:
+                materialise(visual)
         self.poser = Poser(scene)
         self.drawing = LiveDrawing(self.poser, vis)
         self.edge_paths = [e[0] for e in self.poser.edges]
@@ -637,7 +721,9 @@ class SceneView:
         from pinocchio.visualize import MeshcatVisualizer
 
         root = f"{ROOT}/robots/{node_name(visual.name)}"
-        viz = (MeshcatVisualizer if self.meshes is None else _table_visualizer(self.meshes))(visual.model, None, visual.geometry)
+        viz = (MeshcatVisualizer if self.meshes is None else _table_visualizer(self.meshes, visual))(
+            visual.model, None, visual.geometry
+        )
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             viz.initViewer(viewer=self.vis)
@@ -680,7 +766,7 @@ class SceneView:
         for k, visual in enumerate(self.scene.robots):
             for g in visual.geometry.geometryObjects:
                 oMg = visual.base * datas[k].oMi[g.parentJoint] * g.placement
-                local = _local_corners(g)
+                local = visual.corners(g)
                 points.extend((oMg.rotation @ local.T).T + oMg.translation)
         for k in range(len(self.poser.names)):  # the end frames, where the edges are drawn
             points.append(self.poser.frame_world(k, self.poser.end_frames[k]))
@@ -699,7 +785,7 @@ class SceneView:
         heights = []
         for visual in self.scene.robots:
             corners = [
-                (oMg.rotation @ _local_corners(g).T).T + oMg.translation
+                (oMg.rotation @ visual.corners(g).T).T + oMg.translation
                 for g in visual.geometry.geometryObjects
                 if g.parentJoint == 0
                 for oMg in (visual.base * g.placement,)
@@ -883,8 +969,9 @@ class SceneView:
         }, frames
 
 
-def _table_visualizer(table):
-    """A ``MeshcatVisualizer`` that puts mesh files into ``table`` (a MeshTable) instead of sending them whole."""
+def _table_visualizer(table, visual: RobotVisual | None = None):
+    """A ``MeshcatVisualizer`` that puts mesh files into ``table`` (a MeshTable) instead of sending them whole
+    (``visual``: the robot drawn, whose stand-ins it loads where meshcat must draw the mesh itself)."""
     from pinocchio.visualize import MeshcatVisualizer
 
     from .page import MeshObject
@@ -893,6 +980,9 @@ def _table_visualizer(table):
         def loadViewerGeometryObject(self, geometry_object, geometry_type, color=None):
             key = table.key(geometry_object) if geometry_type == pin.GeometryType.VISUAL else None
             if key is None:
+                if visual is not None and geometry_object.name in visual.stand_ins:  # meshcat draws it: the real mesh
+                    materialise(visual, [geometry_object.name])
+                    geometry_object = visual.geometry.geometryObjects[visual.geometry.getGeometryId(geometry_object.name)]
                 return super().loadViewerGeometryObject(geometry_object, geometry_type, color)
             node = self.viewer[self.getViewerNodeName(geometry_object, geometry_type)]
             node.window.send(MeshObject(node.path.lower(), key, _materials(geometry_object, table.meshes[key], color)))
