@@ -586,10 +586,11 @@ class Poser:
         ]
         self.end_frames = [r.end_frame for r in scene.robots]
         self._datas = None
+        self._placements = None
 
     def __getstate__(self):
         state = dict(self.__dict__)
-        state["_datas"] = None
+        state["_datas"] = state["_placements"] = None
         return state
 
     @property
@@ -629,6 +630,74 @@ class Poser:
 
     def colour_bin(self, norm: float) -> int:
         return 0 if math.isnan(norm) else _colour_bin(norm, self.tolerance)
+
+    def _geometry_placements(self):
+        """Per robot: a geometry model of its nodes (parent joint and placement; a sphere for a shape) and its data.
+
+        ``pin.updateGeometryPlacements`` then computes every node's ``oMi[joint] * placement`` in one
+        call, the product :meth:`pose` takes node by node.
+        """
+        if self._placements is None:
+            import coal
+
+            self._placements = []
+            for geometries in self.geometries:
+                model = pin.GeometryModel()
+                for path, joint, placement, _ in geometries:
+                    model.addGeometryObject(pin.GeometryObject(path, joint, placement, coal.Sphere(1.0)))
+                self._placements.append((model, model.createData()))
+        return self._placements
+
+    def node_placements(self, qs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Every geometry node's position (G, 3) and rotation (G, 3, 3) in its robot's base frame, as :meth:`pose`
+        gives them (the same products), for joint positions ``qs``; leaves the kinematics at ``qs``."""
+        datas = self._kinematics(qs)
+        count = sum(len(g) for g in self.geometries)
+        positions, rotations = np.empty((count, 3)), np.empty((count, 3, 3))
+        n = 0
+        for k, (model, data) in enumerate(self._geometry_placements()):
+            pin.updateGeometryPlacements(self.models[k], datas[k], model, data)
+            for placement in data.oMg:
+                positions[n], rotations[n] = placement.translation, placement.rotation
+                n += 1
+        return positions, rotations
+
+
+def _quaternions(rotations: np.ndarray) -> np.ndarray:
+    """``pin.Quaternion(R).coeffs()`` (x, y, z, w) of many rotations (..., 3, 3) at once, bit for bit.
+
+    Eigen's conversion, operation for operation: the trace as Eigen sums three
+    terms (``m00 + (m11 + m22)``); for a positive trace ``w`` from it, else the
+    largest diagonal entry's component first.
+    """
+    R = np.asarray(rotations, dtype=float)
+    M = R.reshape(-1, 3, 3)
+    out = np.empty((len(M), 4))
+    trace = M[:, 0, 0] + (M[:, 1, 1] + M[:, 2, 2])
+    positive = trace > 0
+    P = M[positive]
+    t = np.sqrt(trace[positive] + 1.0)
+    half = 0.5 / t
+    out[positive, 3] = 0.5 * t
+    out[positive, 0] = (P[:, 2, 1] - P[:, 1, 2]) * half
+    out[positive, 1] = (P[:, 0, 2] - P[:, 2, 0]) * half
+    out[positive, 2] = (P[:, 1, 0] - P[:, 0, 1]) * half
+    rest = np.flatnonzero(~positive)
+    if rest.size:
+        N, r = M[rest], np.arange(rest.size)
+        i = np.where(N[:, 1, 1] > N[:, 0, 0], 1, 0)
+        i = np.where(N[:, 2, 2] > N[r, i, i], 2, i)
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        t = np.sqrt(N[r, i, i] - N[r, j, j] - N[r, k, k] + 1.0)
+        q = np.empty((rest.size, 4))
+        q[r, i] = 0.5 * t
+        t = 0.5 / t
+        q[:, 3] = (N[r, k, j] - N[r, j, k]) * t
+        q[r, j] = (N[r, j, i] + N[r, i, j]) * t
+        q[r, k] = (N[r, k, i] + N[r, i, k]) * t
+        out[rest] = q
+    return out.reshape(R.shape[:-2] + (4,))
 
 
 class LiveDrawing:
@@ -928,27 +997,37 @@ class SceneView:
                 values = np.asarray(residual[edge.name], dtype=float).reshape(len(times), -1)
                 with np.errstate(invalid="ignore", over="ignore"):
                     norms[edge.name] = np.linalg.norm(values, axis=1)
-        node_rows, edge_rows = [], []
+        # the nodes' placements frame by frame (Pinocchio's products, as pose() takes them), their quaternions
+        # at once (_quaternions: pin.Quaternion's, bit for bit); the few edges as pose() draws them
+        poser = self.poser
+        node_count = len(poser.paths) - len(self.edge_paths)
+        positions, rotations, edge_rows = [], [], []
         visibility: dict[str, list] = {}
         bins: list[int | None] = [None] * len(self.scene.edges)
         for frame, index in enumerate(samples):
-            qs = {name: np.asarray(q[name][index], dtype=float) for name in self.poser.names}
-            if not all(np.all(np.isfinite(v)) for v in qs.values()):
+            qs = [np.asarray(q[name][index], dtype=float) for name in poser.names]
+            if not all(np.all(np.isfinite(v)) for v in qs):
                 break
             edge_norms = [float(norms[e.name][index]) if e.name in norms else math.nan for e in self.scene.edges]
-            pose = self.pose(qs, edge_norms)
-            node_rows.append([np.concatenate([m[:3, 3], _quaternion(r)]) for _, m, r in pose.nodes])
-            edge_rows.append([np.concatenate([middle, _quaternion(r), [1.0, length, 1.0]]) for _, _, middle, r, length, _ in pose.edges])
-            for k, (path, *_, norm) in enumerate(pose.edges):
-                colour = self.colour_bin(norm)
+            position, rotation = poser.node_placements(qs)
+            positions.append(position)
+            rotations.append(rotation)
+            row = []
+            for k, (path, i, j, frame_i, frame_j) in enumerate(poser.edges):
+                _, middle, r, length = _segment(poser.frame_world(i, frame_i), poser.frame_world(j, frame_j))
+                row.append(np.concatenate([middle, _quaternion(r), [1.0, length, 1.0]]))
+                colour = self.colour_bin(edge_norms[k])
                 if colour != bins[k]:  # discrete keys, only where the colour changes
                     for b in range(COLOUR_BINS) if bins[k] is None else (bins[k], colour):
                         visibility.setdefault(f"{path}/c{b}", []).append([frame, b == colour])
                     bins[k] = colour
-        frames = len(node_rows)
+            edge_rows.append(row)
+        frames = len(positions)
         tracks, columns, column = [], [], 0
         if frames:
-            nodes = np.array(node_rows, dtype=float).reshape(frames, len(self.poser.paths) - len(self.edge_paths), 7)
+            nodes = np.empty((frames, node_count, 7))
+            nodes[:, :, :3] = np.array(positions).reshape(frames, node_count, 3)
+            nodes[:, :, 3:] = _quaternions(np.array(rotations).reshape(frames, node_count, 3, 3))
             edges = np.array(edge_rows, dtype=float).reshape(frames, len(self.edge_paths), 10)
             for k, path in enumerate(p for p, _, _, _ in (g for gs in self.poser.geometries for g in gs)):
                 for name, kind, lo, hi in (("position", "vector3", 0, 3), ("quaternion", "quaternion", 3, 7)):
