@@ -4,11 +4,18 @@ For each scenario: one first run with an empty mesh cache (``FORMATION_CACHE_DIR
 set to a fresh folder: what a new install pays once), then ``--runs`` more
 (default 5), like hyperfine: wall time of the whole process (interpreter
 start, imports, build, simulation, every file written), their median and
-minimum; the simulation's own share (``summary.json``'s ``wall_time``); and
+minimum; the CPU time the command used (user + system, its figure process
+included: on a loaded machine the wall time waits for a core, the CPU time
+does not); the simulation's own share (``summary.json``'s ``wall_time``); and
 the size of ``replay.html``, each against the issue's targets (paper ≤ 1.0 s,
 ur5_pandas ≤ 2.0 s, replay.html ≤ 5 MB for the meshed teams). The load
 average (``/proc/loadavg``) is printed before and after: on a shared machine
 the times move with it.
+
+The commands run as a user's do after their first: Python writes its bytecode
+caches (``PYTHONDONTWRITEBYTECODE`` is dropped for them), and the generated
+dynamics of each model are compiled already (their cache is the user's; the
+first run after a change of model compiles, see README's *Speed*).
 
 Run:  python benchmarks/bench_cli.py [--runs 5] [--scenarios paper ur5_pandas z1_row]
 """
@@ -18,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -41,17 +49,26 @@ def loadavg() -> str:
         return "n/a"
 
 
-def one_run(scenario: str, out: Path, cache: Path) -> tuple[float, dict, int]:
-    env = {**os.environ, "FORMATION_CACHE_DIR": str(cache)}
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def one_run(scenario: str, out: Path, cache: Path) -> tuple[float, float, dict, int]:
+    """Wall time, CPU time (the command and its children), summary.json and replay.html's size of one command."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["FORMATION_CACHE_DIR"] = str(cache)
     command = [sys.executable, "-m", "formation.cli", str(ROOT / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet", "--out", str(out)]
+    cpu = _children_cpu()
     start = time.perf_counter()
     proc = subprocess.run(command, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - start
+    cpu = _children_cpu() - cpu
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr}")
     summary = json.loads((out / "summary.json").read_text())
     replay = out / "replay.html"
-    return wall, summary, replay.stat().st_size if replay.is_file() else 0
+    return wall, cpu, summary, replay.stat().st_size if replay.is_file() else 0
 
 
 def main(argv=None) -> int:
@@ -62,7 +79,10 @@ def main(argv=None) -> int:
     print(f"formation-run SCENARIO --no-viz --quiet, whole commands; python {sys.version.split()[0]}, {os.cpu_count()} CPUs")
     print(f"load average (1, 5, 15 min) at start: {loadavg()}")
     print()
-    header = f"{'scenario':<11} {'first s':>8} {'median s':>9} {'min s':>7} {'of which sim s':>15} {'replay.html MB':>15}"
+    header = (
+        f"{'scenario':<11} {'first s':>8} {'median s':>9} {'min s':>7} {'median cpu s':>13} "
+        f"{'of which sim s':>15} {'replay.html MB':>15}"
+    )
     print(header)
     print("-" * len(header))
     rows = []
@@ -70,16 +90,18 @@ def main(argv=None) -> int:
     try:
         for scenario in args.scenarios:
             cache = work / f"cache-{scenario}"
-            first, _, _ = one_run(scenario, work / f"{scenario}-0", cache)
-            walls, sims, size = [], [], 0
+            first, _, _, _ = one_run(scenario, work / f"{scenario}-0", cache)
+            walls, cpus, sims, size = [], [], [], 0
             for k in range(1, args.runs + 1):
-                wall, summary, size = one_run(scenario, work / f"{scenario}-{k}", cache)
+                wall, cpu, summary, size = one_run(scenario, work / f"{scenario}-{k}", cache)
                 walls.append(wall)
+                cpus.append(cpu)
                 sims.append(summary["wall_time"])
             median = statistics.median(walls)
             rows.append((scenario, median, size))
             print(
-                f"{scenario:<11} {first:>8.2f} {median:>9.2f} {min(walls):>7.2f} {statistics.median(sims):>15.2f} {size / 1e6:>15.2f}"
+                f"{scenario:<11} {first:>8.2f} {median:>9.2f} {min(walls):>7.2f} {statistics.median(cpus):>13.2f} "
+                f"{statistics.median(sims):>15.2f} {size / 1e6:>15.2f}"
             )
     finally:
         shutil.rmtree(work, ignore_errors=True)

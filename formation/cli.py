@@ -162,10 +162,13 @@ class ProgressBar:
             self._bar = None
 
 
+#: formation.viz.server.DEFAULT_HOST, written out: that module imports asyncio, which a --no-viz run never needs
+#: (tests/test_cli.py holds the two equal).
+DEFAULT_HOST = "127.0.0.1"
+
+
 def build_parser() -> argparse.ArgumentParser:
     # No meshcat import here: the viewer is loaded only when it is used.
-    from .viz.server import DEFAULT_HOST
-
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Run a formation-control scenario (YAML) and write result.npz, summary.json and figures.",
@@ -360,6 +363,9 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
+    # The figures' process starts now, before this one imports the rest of formation: it imports matplotlib
+    # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
+    figure_worker = None if (args.check or args.no_figures) else _start_figure_worker()
     try:
         from . import compiled
         from .runner import run_scenario
@@ -451,6 +457,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 on_note=note,
                 engine=args.engine,
                 on_built=on_built,
+                figure_worker=figure_worker,
             )
         finally:
             if bar is not None:
@@ -470,6 +477,22 @@ def _main(argv: Sequence[str] | None) -> int:
     finally:
         if live is not None:
             live.close()
+        if figure_worker is not None:
+            figure_worker.close()
+
+
+def _start_figure_worker():
+    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` (as ``run_scenario`` would decide)."""
+    import os
+
+    if os.environ.get("FORMATION_FIGURE_PROCESS", "").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    from .viz.figure_worker import FigureWorker, FigureWorkerError
+
+    try:
+        return FigureWorker.start()
+    except FigureWorkerError:
+        return None
 
 
 def _refuse_unstable(built, args) -> None:

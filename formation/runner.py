@@ -136,6 +136,7 @@ def run_scenario(
     on_note=None,
     engine: str = "auto",
     on_built=None,
+    figure_worker=None,
 ) -> RunOutcome:
     """Run one scenario and write its output directory.
 
@@ -168,6 +169,10 @@ def run_scenario(
             else), ``"fast"`` (or a FormationError) or ``"reference"`` (always
             the per-robot path). They give the same trajectories to 1e-9
             (tests/test_fast_path.py, tests/test_native.py).
+        figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker`
+            to draw the figures (``formation-run`` starts one before its imports);
+            this call closes it. ``None``: one is started here when figures are
+            drawn and matplotlib is not loaded in this process (see :func:`_figure_worker`).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -183,7 +188,12 @@ def run_scenario(
         scenario = scenario.with_duration(duration)
     draw = scenario.outputs.figures if figures is None else figures
     # the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
-    worker = _figure_worker() if draw else None
+    worker = figure_worker
+    if worker is not None and not draw:
+        worker.close()
+        worker = None
+    elif worker is None and draw:
+        worker = _figure_worker()
     try:
         return _run(
             scenario, out_dir, draw, worker, observers=observers, runs_dir=runs_dir, on_start=on_start,

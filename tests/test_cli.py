@@ -435,3 +435,11 @@ def test_a_warning_is_one_clean_line_on_stderr(monkeypatch, capsys, tmp_path):
     assert lines == ["formation-run: warning (SingularityWarning): robot '2' is near a singularity: sigma_min = 1e-9"], err
     assert "warnings.warn" not in err and "Traceback" not in err  # no source line, no traceback
     assert code == 2
+
+
+def test_the_default_viewer_host_is_the_server_s():
+    """formation-run writes the viewer's default address out (its module imports asyncio); they agree."""
+    from formation.cli import DEFAULT_HOST
+    from formation.viz.server import DEFAULT_HOST as SERVER_HOST
+
+    assert DEFAULT_HOST == SERVER_HOST == "127.0.0.1"

@@ -143,3 +143,24 @@ def test_fitted_margins_keep_every_label_inside_the_figure(paper_run, tmp_path):
             assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= width + 1 and box.y1 <= height + 1
             # and not much room wasted on the left: the label sits within 0.1 in of the edge
             assert box.x0 < 0.1 * figure.dpi
+
+
+def _children():
+    import psutil
+
+    return [p for p in psutil.Process().children(recursive=True) if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+@pytest.mark.parametrize("figures", [True, False])
+def test_formation_run_leaves_no_figure_process_behind(tmp_path, figures):
+    """formation-run starts the figure process before it reads the scenario; it ends with the run either way."""
+    from formation.cli import main
+
+    text = (ROOT / "scenarios" / "paper.yaml").read_text().replace("figures: true", f"figures: {str(figures).lower()}")
+    text = text.replace("../robots/", str(ROOT / "robots") + "/")
+    (tmp_path / "s.yaml").write_text(text)
+    before = {p.pid for p in _children()}
+    code = main([str(tmp_path / "s.yaml"), "--no-viz", "--quiet", "--duration", "0.2", "--out", str(tmp_path / "run")])
+    assert code == 0
+    assert (tmp_path / "run" / "joints.png").is_file() == figures
+    assert {p.pid for p in _children()} <= before
