@@ -139,7 +139,9 @@ def _log_y(axis) -> None:
 
 
 def _title(axis, text: str) -> None:
-    axis.set_title(text, parse_math=False)
+    # y=1.0 is where matplotlib puts it when no tick labels are on top (none are here); given, it skips
+    # measuring the top axis' ticks to place it (the pixels are the same)
+    axis.set_title(text, parse_math=False, y=1.0)
 
 
 def _clean(array: np.ndarray) -> np.ndarray:
