@@ -17,7 +17,13 @@ caches (``PYTHONDONTWRITEBYTECODE`` is dropped for them), and the generated
 dynamics of each model are compiled already (their cache is the user's; the
 first run after a change of model compiles, see README's *Speed*).
 
+``--baseline DIR`` runs an earlier source tree alternately with this one (the
+ratio of their medians, measured in one run, is what a shared machine lets
+one compare); ``--figures-in-process`` does the same for figures drawn in the
+command's own process instead of formation.viz.figure_worker's.
+
 Run:  python benchmarks/bench_cli.py [--runs 5] [--scenarios paper ur5_pandas z1_row]
+          [--baseline DIR] [--figures-in-process]
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,11 +61,15 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def one_run(scenario: str, out: Path, cache: Path) -> tuple[float, float, dict, int]:
+def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[float, float, dict, int]:
     """Wall time, CPU time (the command and its children), summary.json and replay.html's size of one command."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["FORMATION_CACHE_DIR"] = str(cache)
-    command = [sys.executable, "-m", "formation.cli", str(ROOT / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet", "--out", str(out)]
+    env.update(variant.env)
+    if variant.tree is not None:  # an earlier source tree first on the path
+        env["PYTHONPATH"] = os.pathsep.join([str(variant.tree), *filter(None, [env.get("PYTHONPATH")])])
+    root = variant.tree or ROOT
+    command = [sys.executable, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet", "--out", str(out)]
     cpu = _children_cpu()
     start = time.perf_counter()
     proc = subprocess.run(command, capture_output=True, text=True, env=env)
@@ -71,16 +82,41 @@ def one_run(scenario: str, out: Path, cache: Path) -> tuple[float, float, dict, 
     return wall, cpu, summary, replay.stat().st_size if replay.is_file() else 0
 
 
+@dataclass
+class Variant:
+    """One way of running the commands: this tree, with ``env`` set, or an earlier source ``tree``."""
+
+    label: str
+    env: dict = field(default_factory=dict)
+    tree: Path | None = None
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--runs", type=int, default=5, help="runs after the first (default 5)")
     parser.add_argument("--scenarios", nargs="+", default=["paper", "ur5_pandas", "z1_row"])
+    parser.add_argument(
+        "--baseline", type=Path, metavar="DIR",
+        help="also run an earlier source tree (e.g. `git archive <commit> | tar -x -C DIR`, its compiled "
+        "formation/_native*.so copied in), alternating with this one, and print the ratio",
+    )
+    parser.add_argument(
+        "--figures-in-process", action="store_true",
+        help="also run with FORMATION_FIGURE_PROCESS=0 (figures drawn in the command's own process), alternating",
+    )
     args = parser.parse_args(argv)
+    variants = [Variant("this tree")]
+    if args.figures_in_process:
+        variants.append(Variant("figures in-process", {"FORMATION_FIGURE_PROCESS": "0"}))
+    if args.baseline is not None:
+        variants.append(Variant(f"baseline {args.baseline}", tree=args.baseline.resolve()))
     print(f"formation-run SCENARIO --no-viz --quiet, whole commands; python {sys.version.split()[0]}, {os.cpu_count()} CPUs")
     print(f"load average (1, 5, 15 min) at start: {loadavg()}")
+    if len(variants) > 1:
+        print("variants, run alternately (run k of each back to back): " + "; ".join(v.label for v in variants))
     print()
     header = (
-        f"{'scenario':<11} {'first s':>8} {'median s':>9} {'min s':>7} {'median cpu s':>13} "
+        f"{'scenario':<11} {'variant':<20} {'first s':>8} {'median s':>9} {'min s':>7} {'median cpu s':>13} "
         f"{'of which sim s':>15} {'replay.html MB':>15}"
     )
     print(header)
@@ -89,26 +125,37 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_cli_"))
     try:
         for scenario in args.scenarios:
-            cache = work / f"cache-{scenario}"
-            first, _, _, _ = one_run(scenario, work / f"{scenario}-0", cache)
-            walls, cpus, sims, size = [], [], [], 0
-            for k in range(1, args.runs + 1):
-                wall, cpu, summary, size = one_run(scenario, work / f"{scenario}-{k}", cache)
-                walls.append(wall)
-                cpus.append(cpu)
-                sims.append(summary["wall_time"])
-            median = statistics.median(walls)
-            rows.append((scenario, median, size))
-            print(
-                f"{scenario:<11} {first:>8.2f} {median:>9.2f} {min(walls):>7.2f} {statistics.median(cpus):>13.2f} "
-                f"{statistics.median(sims):>15.2f} {size / 1e6:>15.2f}"
-            )
+            caches = {v.label: work / f"cache-{scenario}-{k}" for k, v in enumerate(variants)}
+            first = {v.label: one_run(scenario, work / f"{scenario}-{k}-0", caches[v.label], v)[0] for k, v in enumerate(variants)}
+            measured = {v.label: ([], [], [], 0) for v in variants}
+            for run in range(1, args.runs + 1):
+                for k, v in enumerate(variants):
+                    wall, cpu, summary, size = one_run(scenario, work / f"{scenario}-{k}-{run}", caches[v.label], v)
+                    walls, cpus, sims, _ = measured[v.label]
+                    walls.append(wall)
+                    cpus.append(cpu)
+                    sims.append(summary["wall_time"])
+                    measured[v.label] = (walls, cpus, sims, size)
+            medians = {}
+            for v in variants:
+                walls, cpus, sims, size = measured[v.label]
+                medians[v.label] = (statistics.median(walls), statistics.median(cpus))
+                print(
+                    f"{scenario:<11} {v.label[:20]:<20} {first[v.label]:>8.2f} {medians[v.label][0]:>9.2f} {min(walls):>7.2f} "
+                    f"{medians[v.label][1]:>13.2f} {statistics.median(sims):>15.2f} {size / 1e6:>15.2f}"
+                )
+            rows.append((scenario, medians, measured[variants[0].label][3]))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print()
     print(f"load average (1, 5, 15 min) at end: {loadavg()}")
     print()
-    for scenario, median, size in rows:
+    this = variants[0].label
+    for scenario, medians, size in rows:
+        median = medians[this][0]
+        for v in variants[1:]:
+            wall, cpu = medians[v.label]
+            print(f"ratio: {scenario} this tree / {v.label}: wall {median / wall:.2f}x, cpu {medians[this][1] / cpu:.2f}x")
         if scenario in TIME_TARGETS:
             target = TIME_TARGETS[scenario]
             print(f"target: {scenario} whole command <= {target:g} s: median {median:.2f} s ({median / target:.2f}x the target) -> {'met' if median <= target else 'NOT met'}")
