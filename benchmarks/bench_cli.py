@@ -19,11 +19,13 @@ first run after a change of model compiles, see README's *Speed*).
 
 ``--baseline DIR`` runs an earlier source tree alternately with this one (the
 ratio of their medians, measured in one run, is what a shared machine lets
-one compare); ``--figures-in-process`` does the same for figures drawn in the
-command's own process instead of formation.viz.figure_worker's.
+one compare); ``--figures-in-process`` and ``--figure-process`` do the same
+for the figures always drawn in the command's own process, or always by
+formation.viz.figure_worker's second process (by default the command
+chooses, from the machine's load).
 
 Run:  python benchmarks/bench_cli.py [--runs 5] [--scenarios paper ur5_pandas z1_row]
-          [--baseline DIR] [--figures-in-process]
+          [--baseline DIR] [--figures-in-process] [--figure-process]
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[
     command = [sys.executable, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet", "--out", str(out)]
     cpu = _children_cpu()
     start = time.perf_counter()
-    proc = subprocess.run(command, capture_output=True, text=True, env=env)
+    # cwd: `python -m` puts the working directory first on sys.path, before PYTHONPATH
+    proc = subprocess.run(command, capture_output=True, text=True, env=env, cwd=root)
     wall = time.perf_counter() - start
     cpu = _children_cpu() - cpu
     if proc.returncode != 0:
@@ -104,10 +107,16 @@ def main(argv=None) -> int:
         "--figures-in-process", action="store_true",
         help="also run with FORMATION_FIGURE_PROCESS=0 (figures drawn in the command's own process), alternating",
     )
+    parser.add_argument(
+        "--figure-process", action="store_true",
+        help="also run with FORMATION_FIGURE_PROCESS=1 (figures always drawn by formation.viz.figure_worker)",
+    )
     args = parser.parse_args(argv)
     variants = [Variant("this tree")]
     if args.figures_in_process:
         variants.append(Variant("figures in-process", {"FORMATION_FIGURE_PROCESS": "0"}))
+    if args.figure_process:
+        variants.append(Variant("figure process", {"FORMATION_FIGURE_PROCESS": "1"}))
     if args.baseline is not None:
         variants.append(Variant(f"baseline {args.baseline}", tree=args.baseline.resolve()))
     print(f"formation-run SCENARIO --no-viz --quiet, whole commands; python {sys.version.split()[0]}, {os.cpu_count()} CPUs")

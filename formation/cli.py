@@ -482,13 +482,11 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _start_figure_worker():
-    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` (as ``run_scenario`` would decide)."""
-    import os
+    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` (:func:`~formation.viz.figure_worker.wanted`)."""
+    from .viz.figure_worker import FigureWorker, FigureWorkerError, wanted
 
-    if os.environ.get("FORMATION_FIGURE_PROCESS", "").strip().lower() in ("0", "false", "no", "off"):
+    if not wanted():
         return None
-    from .viz.figure_worker import FigureWorker, FigureWorkerError
-
     try:
         return FigureWorker.start()
     except FigureWorkerError:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -269,15 +268,16 @@ def _figure_worker():
     """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` to draw in this process.
 
     In this process when matplotlib is already imported here (a study's worker,
-    a notebook: the next figures cost no import), when ``FORMATION_FIGURE_PROCESS=0``,
+    a notebook: the next figures cost no import), when no core is spare or
+    ``FORMATION_FIGURE_PROCESS=0`` (:func:`formation.viz.figure_worker.wanted`),
     or when no process can be started.
     """
-    if "matplotlib" in sys.modules or os.environ.get("FORMATION_FIGURE_PROCESS", "").strip().lower() in (
-        "0", "false", "no", "off",
-    ):
+    if "matplotlib" in sys.modules:
         return None
-    from .viz.figure_worker import FigureWorker, FigureWorkerError
+    from .viz.figure_worker import FigureWorker, FigureWorkerError, wanted
 
+    if not wanted():
+        return None
     try:
         return FigureWorker.start()
     except FigureWorkerError:

@@ -152,10 +152,11 @@ def _children():
 
 
 @pytest.mark.parametrize("figures", [True, False])
-def test_formation_run_leaves_no_figure_process_behind(tmp_path, figures):
+def test_formation_run_leaves_no_figure_process_behind(tmp_path, monkeypatch, figures):
     """formation-run starts the figure process before it reads the scenario; it ends with the run either way."""
     from formation.cli import main
 
+    monkeypatch.setenv("FORMATION_FIGURE_PROCESS", "1")
     text = (ROOT / "scenarios" / "paper.yaml").read_text().replace("figures: true", f"figures: {str(figures).lower()}")
     text = text.replace("../robots/", str(ROOT / "robots") + "/")
     (tmp_path / "s.yaml").write_text(text)
@@ -164,3 +165,13 @@ def test_formation_run_leaves_no_figure_process_behind(tmp_path, figures):
     assert code == 0
     assert (tmp_path / "run" / "joints.png").is_file() == figures
     assert {p.pid for p in _children()} <= before
+
+
+def test_the_figure_process_is_used_with_a_spare_core_or_when_asked():
+    from formation.viz.figure_worker import wanted
+
+    assert wanted({}, load=0.3, cores=2) and not wanted({}, load=0.8, cores=2)
+    assert wanted({}, load=2.0, cores=4) and not wanted({}, load=3.0, cores=4)
+    assert not wanted({}, load=0.0, cores=1)
+    assert wanted({"FORMATION_FIGURE_PROCESS": "1"}, load=9.0, cores=1)
+    assert not wanted({"FORMATION_FIGURE_PROCESS": "off"}, load=0.0, cores=8)

@@ -23,6 +23,7 @@ on its stdout, ``{"paths": {name: path}}`` or ``{"error": "..."}``.
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import subprocess
 import sys
@@ -30,10 +31,36 @@ import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-__all__ = ["FigureWorker", "FigureWorkerError", "job"]
+__all__ = ["FigureWorker", "FigureWorkerError", "job", "wanted"]
 
 #: Seconds :meth:`FigureWorker.wait` waits for the figures at most (a safety net, not a schedule).
 WAIT_LIMIT = 600.0
+#: The second process pays off only with a core to itself: it is used while the 1-minute load average is
+#: at most the cores less this many (on two cores: 0.5, a machine all but idle).
+SPARE_CORES = 1.5
+
+
+def wanted(environ=None, load: float | None = None, cores: int | None = None) -> bool:
+    """Whether to draw the figures in a second process: ``FORMATION_FIGURE_PROCESS`` (``1`` always,
+    ``0`` never), else while a core is spare (:data:`SPARE_CORES`).
+
+    Measured (benchmarks/bench_cli.py) on two cores that another job kept half busy, the second process
+    cost ur5_pandas 1.2x the in-process time: it then shares a core with the simulation, and pays its own
+    NumPy import and the arrays' copy (0.5-0.9 s of CPU).
+    """
+    value = (os.environ if environ is None else environ).get("FORMATION_FIGURE_PROCESS", "").strip().lower()
+    if value in ("0", "false", "no", "off"):
+        return False
+    if value in ("1", "true", "yes", "on"):
+        return True
+    if cores is None:
+        cores = os.cpu_count() or 1
+    if load is None:
+        try:
+            load = os.getloadavg()[0]
+        except OSError:  # pragma: no cover - no load average on this platform
+            return False
+    return cores >= 2 and load <= cores - SPARE_CORES
 
 # What the worker process runs (``python -c``): plots.py loaded from its file, warmed up, then one job.
 _SERVE = r"""
