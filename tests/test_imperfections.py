@@ -385,3 +385,14 @@ def test_unknown_payload_is_a_steady_offset_the_nominal_run_does_not_have(tmp_pa
     assert loaded > 3 * unloaded
     # panda_b carries nothing: it feels the payload only through the leader, which panda_a's virtual force pulls
     assert payload.summary["formation_errors"]["panda_b-ur5"]["final_window_max"] < loaded
+
+
+def test_check_says_what_is_perturbed_and_that_the_precheck_does_not_see_it(capsys):
+    from formation.cli import main
+
+    assert main([str(SCENARIOS_DIR / "paper_lossy.yaml"), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "perturbed: network: message delay 5, state delay 0, loss 0.2; sensing on 5 robot(s)" in out
+    assert "the stability pre-check above assumes exact messages, states and models" in out
+    assert main([str(PAPER), "--check"]) == 0
+    assert "perturbed" not in capsys.readouterr().out

@@ -113,6 +113,21 @@ def stability_lines(built: BuiltScenario) -> list[str]:
     ]
 
 
+def imperfection_lines(built: BuiltScenario) -> list[str]:
+    """What the run perturbs (network, sensing, model error), and that the pre-check does not see it."""
+    world = built.imperfections.effective(built.controller) if built.imperfections is not None else None
+    if world is None:
+        return []
+    from ..imperfections import perturbation_label
+
+    label = perturbation_label(world.describe(built.graph, built.controller.message_delay))
+    return [
+        f"perturbed: {label}",
+        "  (outside the paper's theorems; the stability pre-check above assumes exact messages, states and models: "
+        "docs/imperfections.md)",
+    ]
+
+
 def check_lines(built: BuiltScenario) -> list[str]:
     """Every line ``--check`` prints after its "valid" line."""
-    return selection_lines(built) + offset_lines(built) + gain_lines(built) + stability_lines(built)
+    return selection_lines(built) + offset_lines(built) + gain_lines(built) + stability_lines(built) + imperfection_lines(built)
