@@ -201,3 +201,14 @@ def test_bad_base_scenario_is_the_scenarios_own_error(tmp_path, capsys):
     assert main([str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"{scenario}: controller.lam: " in err
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_study_is_valid_point_by_point(path):
+    """Each shipped study parses and every one of its points validates as a scenario (nothing is run)."""
+    spec = parse_study(path.read_text(encoding="utf-8"), path)
+    base = BaseScenario(spec.scenario_file)
+    points = list(study_points(spec, base))
+    assert points
+    keys = {resolve_point(spec, base, point).key for point in points}
+    assert len(keys) == len(points)  # distinct points, distinct rows
