@@ -258,11 +258,11 @@ def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir
 
 
 def _figure_title(name: str, result: SimulationResult) -> str:
-    """The figures' title: the scenario's name, and what was perturbed (an imperfect world is marked)."""
-    from .imperfections import perturbation_label
+    """The figures' title: the scenario's name, and the kinds perturbed (the details: summary.json)."""
+    from .imperfections import perturbation_kinds
 
-    label = perturbation_label(result.perturbed)
-    return f"{name} [perturbed: {label}]" if label else name
+    kinds = perturbation_kinds(result.perturbed)
+    return f"{name} [perturbed: {kinds}]" if kinds else name
 
 
 def _figure_worker():

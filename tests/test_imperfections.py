@@ -364,7 +364,7 @@ def test_summary_and_figures_say_what_was_perturbed(tmp_path):
     assert "message delay 5" in label and "loss 0.2" in label and "sensing on 5 robot(s)" in label
     from formation.runner import _figure_title, format_summary
 
-    assert _figure_title("paper_lossy", outcome.result) == f"paper_lossy [perturbed: {label}]"
+    assert _figure_title("paper_lossy", outcome.result) == "paper_lossy [perturbed: network, sensing]"
     assert f"perturbed  {label}" in format_summary(summary)
     # the result file keeps the measurements beside the true states
     from formation.results import SimulationResult

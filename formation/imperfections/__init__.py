@@ -7,7 +7,7 @@ docs/imperfections.md (what the paper's theorems cover and what they do not).
 from .model_error import ModelError, Payload, friction_torque
 from .network import Delivery, LinkSettings, Network, NetworkDraws
 from .sensing import SensorModel, SensorNoise, Sensing
-from .world import Imperfections, perturbation_label
+from .world import Imperfections, perturbation_kinds, perturbation_label
 
 __all__ = [
     "Delivery",
@@ -21,5 +21,6 @@ __all__ = [
     "SensorNoise",
     "Sensing",
     "friction_torque",
+    "perturbation_kinds",
     "perturbation_label",
 ]

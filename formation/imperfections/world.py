@@ -100,3 +100,9 @@ def perturbation_label(described: dict) -> str:
     if model:
         parts.append("model error on " + ", ".join(model))
     return "; ".join(parts)
+
+
+def perturbation_kinds(described: dict) -> str:
+    """The kinds perturbed, ``"network, sensing, model error"``, short enough for a figure's title."""
+    names = {"network": "network", "sensing": "sensing", "model_error": "model error"}
+    return ", ".join(names[key] for key in names if described.get(key))
