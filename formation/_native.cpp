@@ -243,11 +243,13 @@ struct Generated {
   using Polarised = void (*)(const double *, const double *, const double *, const double *, double *);
   using Frame = int (*)(int, const double *, const double *, double *, double *, double *);
   using FramePose = int (*)(int, const double *, const double *, double *, double *, double *, double *);
+  using Integrate = void (*)(int, int, double, const double *, const double *, const double *, double *, double *);
   void *handle = nullptr;
   Rnea rnea = nullptr, aba = nullptr;
   Polarised polarised = nullptr;
   Frame frame = nullptr;
   FramePose frame_pose = nullptr;
+  Integrate integrate = nullptr;
   explicit Generated(const std::string &path) {
     handle = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
     if (handle == nullptr) throw std::invalid_argument(std::string("generated dynamics: ") + dlerror());
@@ -359,7 +361,7 @@ class Dynamics {
   void use_generated(const std::string &path) {
     auto library = std::make_shared<Generated>(path);
     const auto version = library->symbol<int (*)()>("formation_abi_version")();
-    if (version != 1) throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected 1");
+    if (version != 2) throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected 2");
     if (library->symbol<int (*)()>("formation_nv")() != model_.nv)
       throw std::invalid_argument("generated dynamics: compiled for another joint count");
     if (library->symbol<int (*)()>("formation_nframes")() != added_frames_)
@@ -369,6 +371,7 @@ class Dynamics {
     library->polarised = library->symbol<Generated::Polarised>("formation_rnea_polarised");
     library->frame = library->symbol<Generated::Frame>("formation_frame");
     library->frame_pose = library->symbol<Generated::FramePose>("formation_frame_pose");
+    library->integrate = library->symbol<Generated::Integrate>("formation_integrate");
     generated_ = std::move(library);
   }
   bool generated() const { return static_cast<bool>(generated_); }
@@ -378,6 +381,14 @@ class Dynamics {
                        const Eigen::Ref<const Vec> &a) {
     generated_->polarised(q.data(), v.data(), w.data(), a.data(), out_.data());
     return out_;
+  }
+
+  // One control period of this model as a plant with the torque u held (generated code only):
+  // `substeps` RK4 (rk4) or semi-implicit Euler steps of h, in place on q and v (contiguous, nv
+  // each); with friction (fv, fc: nv each, or null) τ = u − F_v q̇ − F_c sign(q̇) at each stage.
+  void integrate(bool rk4, int substeps, double h, const double *u, const double *fv, const double *fc, double *q,
+                 double *v) const {
+    generated_->integrate(rk4 ? 1 : 0, substeps, h, u, fv, fc, q, v);
   }
 
   // Joint Jacobians and their time variation at (q, v): once per sample, before frame().
@@ -711,9 +722,10 @@ class Kernel {
     ref_v_ = ref_v.data();
     ref_a_ = ref_a.data();
     rec_k_ = rec_k.mutable_data();
-    rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M_, "rec_X (capacity, 2 M)");
-    rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity, M)");
-    rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity, Σ m_e)");
+    // (robot-major blocks, see record())
+    rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M_, "rec_X (capacity · 2 M)");
+    rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity · M)");
+    rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity · Σ m_e)");
     rec_V_ = tracking_ ? nullptr : mutable_data_of(rec_V, capacity_, "rec_V (capacity,)");
     if (record_every < 1) throw std::invalid_argument("record_every: at least 1");
     every_ = record_every;
@@ -731,7 +743,7 @@ class Kernel {
     if (sensing_) {
       noise_q_ = data_of(noise_q, S * M_, "noise_q (samples + 1, M)");
       noise_v_ = data_of(noise_v, S * M_, "noise_v (samples + 1, M)");
-      rec_Y_ = mutable_data_of(rec_Y, capacity_ * 2 * M_, "rec_Y (capacity, 2 M)");
+      rec_Y_ = mutable_data_of(rec_Y, capacity_ * 2 * M_, "rec_Y (capacity · 2 M)");
     } else {
       noise_q_ = noise_v_ = nullptr;
       rec_Y_ = nullptr;
@@ -1387,11 +1399,23 @@ class Kernel {
         for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
       }
     }
-    if (sensing_) MapV(rec_Y_ + count_ * 2 * M_, 2 * M_) = Y_;
+    // Robot-major blocks (what Python hands out as per-robot arrays, without a copy): robot i's q
+    // is (capacity, n_i) row-major at capacity · o_i, its q̇ at capacity · (M + o_i), its torque at
+    // capacity · o_i of rec_U; edge e's residual (capacity, m_e) at capacity · r_e of rec_R.
+    const auto cap = capacity_;
+    for (int i = 0; i < N_; ++i) {
+      const int o = o_[i], n = n_[i];
+      const auto row = count_ * n;
+      std::copy_n(X_ + o, n, rec_X_ + cap * o + row);
+      std::copy_n(X_ + M_ + o, n, rec_X_ + cap * (M_ + o) + row);
+      std::copy_n(U_ + o, n, rec_U_ + cap * o + row);
+      if (sensing_) {
+        std::copy_n(Y_.data() + o, n, rec_Y_ + cap * o + row);
+        std::copy_n(Y_.data() + M_ + o, n, rec_Y_ + cap * (M_ + o) + row);
+      }
+    }
+    for (const Edge &edge : edges_) std::copy_n(R_ + edge.r, edge.m, rec_R_ + cap * edge.r + count_ * edge.m);
     rec_k_[count_] = k;
-    MapV(rec_X_ + count_ * 2 * M_, 2 * M_) = MapV(X_, 2 * M_);
-    MapV(rec_U_ + count_ * M_, M_) = MapV(U_, M_);
-    MapV(rec_R_ + count_ * R_size_, R_size_) = MapV(R_, R_size_);
     if (!tracking_) {  // V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ q̇ᵀ H q̇ + ½ Σ Δfᵀ K Δf (each edge once)
       double value = 0.5 * leader_error_.dot(stiffness_ * leader_error_);
       for_robots(0, N_, [&](int i, Workspace &w) {
@@ -1419,6 +1443,11 @@ class Kernel {
       const int n = n_[i];
       auto qi = xq(i), vi = xv(i);
       const MapV u_held = u(i);
+      if (robot.generated()) {  // the same steps in the generated code, the ABA inlined (formation/codegen/build.py)
+        robot.integrate(rk4_, substeps_, h, u_held.data(), friction_ ? Fv_.data() + o_[i] : nullptr,
+                        friction_ ? Fc_.data() + o_[i] : nullptr, qi.data(), vi.data());
+        return;
+      }
       // With friction (model error, the plant only): τ = u − F_v q̇ − F_c sign(q̇) at each stage's q̇.
       auto ui = [&](const auto &velocity) -> const Eigen::Ref<const Vec> {
         if (!friction_) return u_held;

@@ -366,13 +366,15 @@ def _main(argv: Sequence[str] | None) -> int:
     # The figures' process starts now, before this one imports the rest of formation: it imports matplotlib
     # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
     figure_worker = None if (args.check or args.no_figures) else _start_figure_worker()
+    from . import compiled
+
+    # "compiling generated dynamics for <robot> (once)": a note, silent with --quiet; put back when this call
+    # returns (main() may be called in a process that goes on, whose stderr this note may no longer reach)
+    previous_notice, compiled.compile_notice = compiled.compile_notice, note
     try:
-        from . import compiled
         from .runner import run_scenario
         from .scenario import build, load_scenario
         from .shipped import resolve_scenario
-
-        compiled.compile_notice = note  # "compiling generated dynamics for <robot> (once)": a note, silent with --quiet
 
         scenario = load_scenario(resolve_scenario(args.scenario))
         if args.duration is not None:
@@ -475,6 +477,7 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"{PROG}: interrupted", file=stderr)
         return EXIT_INTERRUPTED
     finally:
+        compiled.compile_notice = previous_notice
         if live is not None:
             live.close()
         if figure_worker is not None:

@@ -357,11 +357,12 @@ class CompiledFormation:
         capacity = samples // settings.record_every + 1
         records = {
             "k": np.empty(capacity, dtype=np.int64),
-            "X": np.empty((capacity, 2 * M)),
-            "U": np.empty((capacity, M)),
-            "R": np.empty((capacity, self.R_size)),
+            # robot-major blocks (the kernel's record()): the result's per-robot arrays are views of them
+            "X": np.empty(capacity * 2 * M),
+            "U": np.empty(capacity * M),
+            "R": np.empty(capacity * self.R_size),
             "V": None if self.tracking else np.empty(capacity),
-            "Y": np.empty((capacity, 2 * M)) if world is not None and world.sensing is not None else None,
+            "Y": np.empty(capacity * 2 * M) if world is not None and world.sensing is not None else None,
         }
         kernel = native.kernel(
             **self._kernel_arguments,
@@ -516,18 +517,22 @@ class CompiledFormation:
     def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None) -> SimulationResult:
         graph = self.graph
         ks = records["k"][:count]
-        X, U, R = records["X"][:count], records["U"][:count], records["R"][:count]
-        q, v, u = {}, {}, {}
-        for name in graph.robot_names:
-            qs, vs = self._slices(name)
-            q[name], v[name], u[name] = X[:, qs].copy(), X[:, vs].copy(), U[:, qs].copy()
+        capacity, M = len(records["k"]), self.M
+
+        def block(flat: np.ndarray, at: int, n: int) -> np.ndarray:
+            # the first `count` rows of the (capacity, n) block at capacity · at: a view, no copy
+            return flat[capacity * at:capacity * (at + n)].reshape(capacity, n)[:count]
+
+        def by_robot(flat: np.ndarray, half: int = 0) -> dict[str, np.ndarray]:
+            return {name: block(flat, half + int(self.offsets[self.index[name]]), int(self.sizes[self.index[name]]))
+                    for name in graph.robot_names}
+
+        q, v, u = by_robot(records["X"]), by_robot(records["X"], M), by_robot(records["U"])
         measured_q = measured_v = None
         if records["Y"] is not None:
-            Y = records["Y"][:count]
-            measured_q = {name: Y[:, self._slices(name)[0]].copy() for name in graph.robot_names}
-            measured_v = {name: Y[:, self._slices(name)[1]].copy() for name in graph.robot_names}
+            measured_q, measured_v = by_robot(records["Y"]), by_robot(records["Y"], M)
         residual = {
-            edge.name: R[:, self.edge_rows_at[e]:self.edge_rows_at[e] + self.edge_dim[e]].copy()
+            edge.name: block(records["R"], int(self.edge_rows_at[e]), int(self.edge_dim[e]))
             for e, edge in enumerate(graph.edges)
         }
         return SimulationResult.from_recording(

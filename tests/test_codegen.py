@@ -441,7 +441,7 @@ def test_the_library_is_called_from_c_through_dlopen(cache, tmp_path):
     lines = dict(
         line.split(" ", 1) for line in subprocess.run([str(executable), str(library)], capture_output=True, text=True, check=True).stdout.splitlines()
     )
-    assert lines["hidden"] == "1" and lines["abi"] == "1 nv 2" and lines["frame"] == "0 -1"
+    assert lines["hidden"] == "1" and lines["abi"] == "2 nv 2" and lines["frame"] == "0 -1"
     model, data = robot.model, robot.model.createData()
     q, v, a = np.array([0.3, -0.4]), np.array([0.1, 0.2]), np.array([-0.5, 0.7])
     assert_close([float(x) for x in lines["rnea"].split()], pin.rnea(model, data, q, v, a))
@@ -449,3 +449,58 @@ def test_the_library_is_called_from_c_through_dlopen(cache, tmp_path):
     fid = robot.frame_id("tool")
     J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
     assert_close([float(x) for x in lines["J"].split()], J.ravel(order="F"))  # column-major, 3 × nv
+
+
+# -- the plant's integration step (formation_integrate) ------------------------------------------------------
+
+
+def _reference_step(arm: Arm, q, v, u, *, h, substeps, rk4, viscous=None, coulomb=None):
+    """One control period by Pinocchio's ABA in formation's coordinates: the kernel's RK4 / semi-implicit Euler."""
+    model, data = arm.model, arm.data
+
+    def acceleration(q, v):
+        tau = u if viscous is None else u - (viscous * v + coulomb * np.sign(v))
+        return pin.aba(model, data, arm.robot.configuration(q), v, tau)
+
+    q, v = q.copy(), v.copy()
+    for _ in range(substeps):
+        if not rk4:
+            v = v + h * acceleration(q, v)
+            q = q + h * v
+            continue
+        a1 = acceleration(q, v)
+        v2 = v + 0.5 * h * a1
+        a2 = acceleration(q + 0.5 * h * v, v2)
+        v3 = v + 0.5 * h * a2
+        a3 = acceleration(q + 0.5 * h * v2, v3)
+        v4 = v + h * a3
+        a4 = acceleration(q + h * v3, v4)
+        q, v = q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    return q, v
+
+
+@pytest.mark.parametrize("rk4", [True, False], ids=["rk4", "euler"])
+def test_generated_integration_step_equals_pinocchio(arm, rk4):
+    # formation_integrate (the kernel's plant step, ABA inlined) against the same step on pin.aba, with and
+    # without friction, two substeps of 1 ms: equal to rounding (1e-12 of the state's size)
+    rng = np.random.default_rng(7)
+    n = arm.model.nv
+    for q, _, v, u, _ in arm.states():
+        u = 5.0 * u
+        for friction in (None, (rng.uniform(0.0, 2.0, n), rng.uniform(0.0, 1.0, n))):
+            viscous, coulomb = friction if friction else (None, None)
+            got = arm.generated.integrate(q, v, u, h=1e-3, substeps=2, rk4=rk4, viscous=viscous, coulomb=coulomb)
+            want = _reference_step(arm, q, v, u, h=1e-3, substeps=2, rk4=rk4, viscous=viscous, coulomb=coulomb)
+            assert_close(got[0], want[0])
+            assert_close(got[1], want[1])
+            assert not np.allclose(got[1], v)  # the step moved the state
+
+
+def test_generated_integration_step_leaves_inputs_and_checks_friction_pairs(arm):
+    q, _, v, u, _ = next(arm.states())
+    before = (q.copy(), v.copy(), u.copy())
+    arm.generated.integrate(q, v, u, h=1e-3)
+    for x, y in zip((q, v, u), before):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="both or neither"):
+        arm.generated.integrate(q, v, u, h=1e-3, viscous=np.zeros(arm.model.nv))

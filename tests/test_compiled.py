@@ -403,3 +403,20 @@ def test_pose_edges_on_a_planar_chain(cls, rng):
         fast = simulate_fast(controller, settings, initial, backend="native")
     assert reference.completed
     assert_same(reference, fast)
+
+
+def test_formation_run_in_process_puts_the_compile_notice_back(tmp_path, capsys):
+    # formation-run routes "compiling generated dynamics ..." to its notes while it runs; called in a process
+    # that goes on (a test, a notebook), it must put the hook back: the note would later write to a stream
+    # that may be closed by then (seen: a ValueError in a later test that compiled a new model)
+    from formation import compiled
+    from formation.cli import main
+
+    before = compiled.compile_notice
+    for arguments in ([], ["--check"]):
+        code = main(["paper", "--duration", "0.05", "--out", str(tmp_path / f"run{len(arguments)}"),
+                     "--no-viz", "--no-figures", "--quiet", *arguments])
+        assert code == 0
+        assert compiled.compile_notice is before
+    assert main(["no-such-scenario", "--quiet"]) == 2  # an error path as well
+    assert compiled.compile_notice is before

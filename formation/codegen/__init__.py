@@ -19,12 +19,12 @@ continuous; more than :data:`.model.MAX_JOINTS` joints; over the generation
 budget; no C compiler) raise :class:`CodegenUnavailable`, and callers keep
 Pinocchio's generic algorithms.
 
-C ABI (``formation_abi_version() == 1``)
+C ABI (``formation_abi_version() == 2``)
 ----------------------------------------
 
 Every library exports these plain C functions (all other symbols are hidden)::
 
-    int         formation_abi_version(void);   /* 1 */
+    int         formation_abi_version(void);   /* 2 */
     const char *formation_model_key(void);     /* the cache key (hex SHA-256) it was compiled for */
     int         formation_nv(void);            /* n: joint coordinates */
     int         formation_nframes(void);       /* frames compiled in, indexed 0..nframes-1 */
@@ -40,6 +40,10 @@ Every library exports these plain C functions (all other symbols are hidden)::
     /* frame k: rotation R (3 × 3) and origin p (3) in the base frame, LOCAL Jacobian J (6 × n, rows
        [v; ω] in the frame, as pin.LOCAL) and its rate J̇ (6 × n); 0, or −1 for a bad k */
     int  formation_frame_pose(int k, const double *q, const double *v, double *R, double *p, double *J, double *Jdot);
+    /* one control period of the plant with u held, in place on q and v: `substeps` steps of h, RK4 (rk4 = 1)
+       or semi-implicit Euler (0); fv, fc (n each, or NULL): τ = u − F_v v − F_c sign(v) at each stage */
+    void formation_integrate(int rk4, int substeps, double h, const double *u, const double *fv, const double *fc,
+                             double *q, double *v);
 
 Conventions:
 
@@ -56,7 +60,7 @@ Conventions:
 
 From C or C++: ``dlopen(path, RTLD_NOW | RTLD_LOCAL)`` with the path
 :func:`library_path` returns, ``dlsym`` each name, and check
-``formation_abi_version() == 1`` and ``formation_nv() == model.nv``.
+``formation_abi_version() == 2`` and ``formation_nv() == model.nv``.
 """
 
 from __future__ import annotations

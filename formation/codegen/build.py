@@ -50,10 +50,11 @@ __all__ = ["ABI_VERSION", "GENERATOR_VERSION", "cache_dir", "c_source", "library
 
 logger = logging.getLogger("formation.codegen")
 
-#: Version of the exported C functions (``formation_abi_version()``); bumped when a signature changes.
-ABI_VERSION = 1
+#: Version of the exported C functions (``formation_abi_version()``); bumped when a signature changes
+#: (2: ``formation_integrate``).
+ABI_VERSION = 2
 #: Version of the generated code; bumped when the algorithms change, so old cache entries are not reused.
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 #: Seconds the symbolic tracing and C emission may take before the model falls back.
 GENERATION_BUDGET = 120.0
 #: Seconds the compiler may take.
@@ -157,12 +158,16 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
         f"FORMATION_EXPORT int formation_nframes(void) {{ return {nframes}; }}",
         "FORMATION_EXPORT void formation_rnea(const double *q, const double *v, const double *a, double *tau) {",
         _call(by_name["rnea"], ["q", "v", "a"], ["tau"]) + "}",
-        "FORMATION_EXPORT void formation_aba(const double *q, const double *v, const double *tau, double *qdd) {",
+        # static, so that formation_integrate may inline it (an exported symbol could be interposed)
+        "static void formation_aba_(const double *q, const double *v, const double *tau, double *qdd) {",
         _call(by_name["aba"], ["q", "v", "tau"], ["qdd"]) + "}",
+        "FORMATION_EXPORT void formation_aba(const double *q, const double *v, const double *tau, double *qdd) {",
+        "  formation_aba_(q, v, tau, qdd);\n}",
         "FORMATION_EXPORT void formation_rnea_polarised(const double *q, const double *v, const double *w,"
         " const double *a, double *out) {",
         _call(by_name["rnea_polarised"], ["q", "v", "w", "a"], ["out"]) + "}",
     ]
+    out.append(_integrator(nv))
     for kind, outputs, signature in (
         ("frame", ["p", "J", "Jdot"], "double *p, double *J, double *Jdot"),
         ("pose", ["R", "p", "J", "Jdot"], "double *R, double *p, double *J, double *Jdot"),
@@ -176,6 +181,52 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
             f"  switch (k) {{\n{cases}  default: return -1;\n  }}\n}}"
         )
     return "\n".join(out) + "\n"
+
+
+def _integrator(nv: int) -> str:
+    """``formation_integrate``: one control period of the plant with the torque held, in C.
+
+    The kernel's RK4 and semi-implicit Euler (``Kernel::integrate_robot``), term for term and in
+    the same order of operations, so that the results are the same to the last bit; written here
+    so that the compiler sees the generated ABA, the fixed joint count and the stage arithmetic
+    in one translation unit (no call per stage, loops of ``nv`` unrolled).
+    """
+    return f"""
+#define FORMATION_NV {nv}
+/* τ at a stage: u − (F_v q̇ + F_c sign(q̇)) with friction (fv, fc not NULL), else u itself. */
+static inline const double *formation_stage_torque_(const double *u, const double *fv, const double *fc,
+                                                     const double *v, double *tau) {{
+  if (fv == 0) return u;
+  for (int c = 0; c < FORMATION_NV; ++c)
+    tau[c] = u[c] - (fv[c] * v[c] + fc[c] * (double)((v[c] > 0.0) - (v[c] < 0.0)));
+  return tau;
+}}
+FORMATION_EXPORT void formation_integrate(int rk4, int substeps, double h, const double *u, const double *fv,
+                                          const double *fc, double *q, double *v) {{
+  const double half = 0.5 * h, sixth = h / 6.0, third = h / 3.0;
+  double tau[FORMATION_NV], q0[FORMATION_NV], v0[FORMATION_NV], qs[FORMATION_NV], v2[FORMATION_NV],
+      v3[FORMATION_NV], v4[FORMATION_NV], a1[FORMATION_NV], a2[FORMATION_NV], a3[FORMATION_NV], a4[FORMATION_NV];
+  for (int s = 0; s < substeps; ++s) {{
+    if (!rk4) {{
+      formation_aba_(q, v, formation_stage_torque_(u, fv, fc, v, tau), a1);
+      for (int c = 0; c < FORMATION_NV; ++c) v[c] += h * a1[c];
+      for (int c = 0; c < FORMATION_NV; ++c) q[c] += h * v[c];
+      continue;
+    }}
+    for (int c = 0; c < FORMATION_NV; ++c) {{ q0[c] = q[c]; v0[c] = v[c]; }}
+    formation_aba_(q0, v0, formation_stage_torque_(u, fv, fc, v0, tau), a1);
+    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + half * v0[c]; v2[c] = v0[c] + half * a1[c]; }}
+    formation_aba_(qs, v2, formation_stage_torque_(u, fv, fc, v2, tau), a2);
+    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + half * v2[c]; v3[c] = v0[c] + half * a2[c]; }}
+    formation_aba_(qs, v3, formation_stage_torque_(u, fv, fc, v3, tau), a3);
+    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + h * v3[c]; v4[c] = v0[c] + h * a3[c]; }}
+    formation_aba_(qs, v4, formation_stage_torque_(u, fv, fc, v4, tau), a4);
+    for (int c = 0; c < FORMATION_NV; ++c) {{
+      q[c] = q0[c] + sixth * v0[c] + third * v2[c] + third * v3[c] + sixth * v4[c];
+      v[c] = v0[c] + sixth * a1[c] + third * a2[c] + third * a3[c] + sixth * a4[c];
+    }}
+  }}
+}}"""
 
 
 # -- the cache ------------------------------------------------------------------------------------------------

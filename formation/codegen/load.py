@@ -69,6 +69,8 @@ class GeneratedDynamics:
         lib.formation_frame.restype = ctypes.c_int
         lib.formation_frame_pose.argtypes = [ctypes.c_int, _P, _P, _P, _P, _P, _P]
         lib.formation_frame_pose.restype = ctypes.c_int
+        lib.formation_integrate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _P, _P, _P, _P, _P]
+        lib.formation_integrate.restype = None
 
     def rnea(self, q, v, a) -> np.ndarray:
         """``τ = H(q) a + C(q, v) v + G(q)`` (nv,), eq. 1, armature included."""
@@ -93,6 +95,25 @@ class GeneratedDynamics:
         out = np.empty(n)
         self._lib.formation_rnea_polarised(_ptr(q), _ptr(v), _ptr(w), _ptr(a), _ptr(out))
         return out
+
+    def integrate(self, q, v, u, *, h: float, substeps: int = 1, rk4: bool = True, viscous=None, coulomb=None):
+        """One control period with the torque ``u`` (nv,) held: ``substeps`` RK4 or semi-implicit Euler steps of ``h`` s.
+
+        With ``viscous``/``coulomb`` (nv,), the torque at each stage is ``u − F_v q̇ − F_c sign(q̇)``.
+        Returns the new ``(q, v)``, rad and rad/s (nv,) each; the inputs are not changed.
+        """
+        n = self.nv
+        q, v = _in(q, n, "q").copy(), _in(v, n, "v").copy()
+        u = _in(u, n, "u")
+        if (viscous is None) != (coulomb is None):
+            raise ValueError("viscous and coulomb: both or neither")
+        fv = None if viscous is None else _in(viscous, n, "viscous")
+        fc = None if coulomb is None else _in(coulomb, n, "coulomb")
+        self._lib.formation_integrate(
+            1 if rk4 else 0, int(substeps), float(h), _ptr(u),
+            None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
+        )
+        return q, v
 
     def _frame_index(self, k: int) -> int:
         if not 0 <= k < self.nframes:
