@@ -216,25 +216,36 @@ def main(argv=None) -> int:
     print(f"{'ur5_pandas':<10} {'delayed':<11} {'-':<7} {len(built.robots):>5} {hetero.samples:>6} {wall_het:>9.4f} "
           f"{per_het:>9.3f} {hetero.duration / wall_het:>9.2f}  <- reference path (UR5 + 2 Pandas, task-space edges), "
           f"{result.status}")
+    hetero_per = None
     if "native" in backends:
-        start = time.perf_counter()
-        compiled_result = FastFormation(built.controller, backend="native").run(hetero, built.initial)
-        wall = time.perf_counter() - start
+        # built once (its models compiled or loaded from the cache), then the run alone, best of --repeat:
+        # what the "µs per robot-step" counts
+        fast = FastFormation(built.controller, backend="native")
+        wall = np.inf
+        for _ in range(args.repeat):
+            start = time.perf_counter()
+            compiled_result = fast.run(hetero, built.initial)
+            wall = min(wall, time.perf_counter() - start)
         gap = max(float(np.max(np.abs(compiled_result.q[name] - result.q[name]))) for name in result.q)
-        per = wall / (len(built.robots) * hetero.samples) * 1e6
+        hetero_per = wall / (len(built.robots) * hetero.samples) * 1e6
         print(f"{'ur5_pandas':<10} {'delayed':<11} {'native':<7} {len(built.robots):>5} {hetero.samples:>6} "
-              f"{wall:>9.4f} {per:>9.3f} {hetero.duration / wall:>9.2f}  <- the same, compiled, "
-              f"{compiled_result.status}; max |q - q_ref| = {gap:.1e} rad")
+              f"{wall:>9.4f} {hetero_per:>9.3f} {hetero.duration / wall:>9.2f}  <- the same, compiled (best of "
+              f"{args.repeat}), {compiled_result.status}; max |q - q_ref| = {gap:.1e} rad")
     ur_team = ur_synchronised_team()
     controller = DelayedFormationTracking(ur_team, SinusoidReference(offset=np.zeros(6), amplitude=np.full(6, 0.2),
                                           frequency=np.full(6, 0.5)), damping=1.0, lam=10.0, beta=2.0, epsilon=5.0)
     for backend in ("ref",) + (("native",) if "native" in backends else ()):
-        start = time.perf_counter()
         if backend == "ref":
+            start = time.perf_counter()
             result = simulate(controller, hetero)
+            wall = time.perf_counter() - start
         else:
-            result = FastFormation(controller, backend=backend).run(hetero)
-        wall = time.perf_counter() - start
+            fast = FastFormation(controller, backend=backend)
+            wall = np.inf
+            for _ in range(args.repeat):
+                start = time.perf_counter()
+                result = fast.run(hetero)
+                wall = min(wall, time.perf_counter() - start)
         per = wall / (len(ur_team.robots) * hetero.samples) * 1e6
         print(f"{'ur3-5-10':<10} {'delayed':<11} {backend:<7} {len(ur_team.robots):>5} {hetero.samples:>6} {wall:>9.4f} "
               f"{per:>9.3f} {hetero.duration / wall:>9.2f}  <- UR3 + UR5 + UR10, joint synchronisation, {result.status}")
@@ -283,6 +294,9 @@ def main(argv=None) -> int:
     print(f"  with semi-implicit Euler (MuJoCo's default integrator, 1 ABA per step): "
           f"{euler_per * 5 * euler_settings.samples * 1e-6:.3f} s, {euler_per:.2f} us ({backends[0]}), "
           f"max joint-angle gap to RK4 {euler_gap:.1e} rad")
+    if hetero_per is not None:
+        print(f"target: UR5 + 2 Pandas (task-space edges) <= 5 us per robot-step, compiled: {hetero_per:.2f} us "
+              f"-> {'met' if hetero_per <= 5.0 else 'NOT met'}")
     for backend in backends:
         for count in (500, 5000):
             if (count, "delayed", backend) in figures:

@@ -543,10 +543,9 @@ class Kernel {
     for (int i = 0; i < N_; ++i) squares += n_[i] * n_[i];
     const double *B = data_of(damping, squares, "damping (Σ n_i²)");
     const double *lim = data_of(effort_limit, M_, "effort_limit (M,)");
-    for (int i = 0, at = 0; i < N_; at += n_[i] * n_[i], ++i) {
-      B_.emplace_back(CMapM(B + at, n_[i], n_[i]));
-      limit_.emplace_back(CMapV(lim + o_[i], n_[i]));
-    }
+    damping_all_ = CMapV(B, squares);
+    limit_all_ = CMapV(lim, M_);
+    for (int i = 0, at = 0; i < N_; at += n_[i] * n_[i], ++i) damping_at_.push_back(at);
     // edges
     if (edge_j.size() != E_ || edge_kind.size() != E_ || edge_dim.size() != E_ || frame_i.size() != E_ ||
         frame_j.size() != E_)
@@ -632,6 +631,15 @@ class Kernel {
       incidence_[edges_[e].i].push_back({e, 0});
       incidence_[edges_[e].j].push_back({e, 1});
     }
+    for (int e = 0, g = 0; e < E_; g += edges_[e].m * edges_[e].m, ++e) {
+      const Edge &edge = edges_[e];
+      hot_.push_back({edge.i, edge.j, edge.kind, edge.m, edge.r, g, !edge.wrap.empty()});
+    }
+    for (int i = 0; i < N_; ++i) {
+      incidence_at_.push_back(static_cast<int>(incidence_flat_.size()));
+      for (const auto &[e, side] : incidence_[i]) incidence_flat_.push_back({e, edges_[e].r, side, edges_[e].kind});
+    }
+    incidence_at_.push_back(static_cast<int>(incidence_flat_.size()));
     frame_world_.resize(E_);
     std::stable_sort(frame_ends_.begin(), frame_ends_.end(),
                      [](const FrameEnd &a, const FrameEnd &b) { return a.robot < b.robot; });
@@ -1088,12 +1096,19 @@ class Kernel {
       }
     });
     for_each(0, E_, [&](int e, Workspace &) {
+      const EdgeHot &h = hot_[e];
+      if (h.kind == SYNC) {  // the flat buffers the Edge struct maps, without touching the struct
+        MapV df(df_all_.data() + h.r, h.m), kdf(kdf_all_.data() + h.r, h.m);
+        df = q(h.i) - q(h.j) - CMapV(offset_all_.data() + h.r, h.m);
+        if (h.wraps)
+          for (int row : edges_[e].wrap) df(row) = wrap_angle(df(row));
+        if (rates) MapV(dfdot_all_.data() + h.r, h.m) = v(h.i) - v(h.j);
+        kdf.noalias() = CMapM(gains_all_.data() + h.g, h.m, h.m) * df;
+        std::copy_n(df.data(), h.m, R_ + h.r);
+        return;
+      }
       Edge &edge = edges_[e];
-      if (edge.kind == SYNC) {
-        edge.df = q(edge.i) - q(edge.j) - edge.offset;
-        for (int row : edge.wrap) edge.df(row) = wrap_angle(edge.df(row));
-        if (rates) edge.dfdot = v(edge.i) - v(edge.j);
-      } else {
+      {
         if (edge.kind == FRAME_POSE) {
           pose_terms(edge, v(edge.i), v(edge.j), rates);
         } else {
@@ -1158,29 +1173,45 @@ class Kernel {
   MapV message_velocity(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i], n_[i]); }
   MapV message_acceleration(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i] + n_[i], n_[i]); }
 
-  // The sums above over robot i's edges (only the feedback one without `rates`).
+  // The sums above over robot i's edges (only the feedback one without `rates`). Joint
+  // synchronisations (J = ±I) read the flat Δf, ḟ, K Δf buffers directly: S ± x, as Eigen's
+  // S += (±1) x, the same to the bit.
   void robot_sums(int i, bool rates) {
-    auto S0 = direction(i), S1 = direction_rate(i), S2 = feedback(i);
-    S2.setZero();
-    if (rates) {
-      S0.setZero();
-      S1.setZero();
-    }
-    for (const auto &[e, side] : incidence_[i]) {
-      const Edge &edge = terms(e, side);
-      if (edge.kind == SYNC) {
-        const double sign = side == 0 ? 1.0 : -1.0;
-        S2 += sign * edge.kdf;
-        if (!rates) continue;
-        S0 += sign * edge.df;
-        S1 += sign * edge.dfdot;
-      } else {
-        S2.noalias() += edge.J[side].transpose() * edge.kdf;
-        if (!rates) continue;
-        S0.noalias() += edge.J[side].transpose() * edge.df;
-        S1.noalias() += edge.Jdot[side].transpose() * edge.df;
-        S1.noalias() += edge.J[side].transpose() * edge.dfdot;
+    const int n = n_[i];
+    double *s0 = sums_.data() + 3 * o_[i], *s1 = s0 + n, *s2 = s1 + n;
+    std::fill_n(s2, n, 0.0);
+    if (rates) std::fill_n(s0, 2 * n, 0.0);
+    for (int at = incidence_at_[i]; at < incidence_at_[i + 1]; ++at) {
+      const Incidence &c = incidence_flat_[at];
+      if (c.kind == SYNC) {
+        const int shift = networked_ ? c.side * R_size_ : 0;  // side_terms' per-end copies, or the shared terms
+        const double *df = (networked_ ? side_df_ : df_all_).data() + shift + c.r;
+        const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + c.r;
+        const double *kdf = (networked_ ? side_kdf_ : kdf_all_).data() + shift + c.r;
+        if (c.side == 0) {
+          for (int k = 0; k < n; ++k) s2[k] += kdf[k];
+          if (rates)
+            for (int k = 0; k < n; ++k) {
+              s0[k] += df[k];
+              s1[k] += dfdot[k];
+            }
+        } else {
+          for (int k = 0; k < n; ++k) s2[k] -= kdf[k];
+          if (rates)
+            for (int k = 0; k < n; ++k) {
+              s0[k] -= df[k];
+              s1[k] -= dfdot[k];
+            }
+        }
+        continue;
       }
+      const Edge &edge = terms(c.e, c.side);
+      auto S0 = direction(i), S1 = direction_rate(i), S2 = feedback(i);
+      S2.noalias() += edge.J[c.side].transpose() * edge.kdf;
+      if (!rates) continue;
+      S0.noalias() += edge.J[c.side].transpose() * edge.df;
+      S1.noalias() += edge.Jdot[c.side].transpose() * edge.df;
+      S1.noalias() += edge.J[c.side].transpose() * edge.dfdot;
     }
   }
 
@@ -1191,7 +1222,7 @@ class Kernel {
       robot_sums(i, false);
       const int n = n_[i];
       w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), w.zero.head(n));  // G(q)
-      u(i).noalias() = w.tau.head(n) - B_[i] * v(i);
+      u(i).noalias() = w.tau.head(n) - damping(i) * v(i);
       u(i) -= feedback(i);
     });
     const int nL = n_[0];
@@ -1252,7 +1283,7 @@ class Kernel {
         w.tau.head(n) = c1 * robot.rnea(q(i), x1, acc);
         w.tau.head(n) += c2 * robot.rnea(q(i), s, w.zero.head(n));
       }
-      u(i).noalias() = w.tau.head(n) - B_[i] * s;
+      u(i).noalias() = w.tau.head(n) - damping(i) * s;
       u(i) -= feedback(i);
     }
   }
@@ -1370,7 +1401,7 @@ class Kernel {
       for (int i = 0; i < N_; ++i) {
         auto ui = u(i);
         for (int c = 0; c < n_[i]; ++c) {
-          const double lim = limit_[i][c];
+          const double lim = limit_all_[o_[i] + c];
           if (ui[c] > lim) ui[c] = lim; else if (ui[c] < -lim) ui[c] = -lim;
         }
       }
@@ -1499,8 +1530,22 @@ class Kernel {
   std::vector<FrameEnd> frame_ends_;
   std::vector<std::vector<std::pair<int, int>>> incidence_;
   std::vector<std::int64_t> parent_, parent_edge_;
-  std::vector<Mat> B_;
-  std::vector<Vec> limit_;
+  Vec damping_all_, limit_all_;  // B_i (n_i × n_i, column-major) side by side at damping_at_[i]; effort limits (M)
+  std::vector<int> damping_at_;
+  CMapM damping(int i) const { return CMapM(damping_all_.data() + damping_at_[i], n_[i], n_[i]); }
+  // What robot_sums and edge_terms read of an edge, compact (the Edge structs are large: a sample
+  // walks these, not them, for joint-synchronisation edges)
+  struct EdgeHot {
+    int i, j, kind, m, r, g;
+    bool wraps;
+  };
+  std::vector<EdgeHot> hot_;
+  // each robot's (edge, side) incidences, flat: robot i's at incidence_at_[i] .. incidence_at_[i + 1]
+  struct Incidence {
+    int e, r, side, kind;
+  };
+  std::vector<Incidence> incidence_flat_;
+  std::vector<int> incidence_at_;
   Mat lam_, stiffness_;
   Vec beta_, epsilon_, posture_;
   Vec sums_;
