@@ -1103,7 +1103,7 @@ class Kernel {
         if (h.wraps)
           for (int row : edges_[e].wrap) df(row) = wrap_angle(df(row));
         if (rates) MapV(dfdot_all_.data() + h.r, h.m) = v(h.i) - v(h.j);
-        kdf.noalias() = CMapM(gains_all_.data() + h.g, h.m, h.m) * df;
+        product(kdf.data(), gains_all_.data() + h.g, df.data(), h.m);
         std::copy_n(df.data(), h.m, R_ + h.r);
         return;
       }
@@ -1222,7 +1222,7 @@ class Kernel {
       robot_sums(i, false);
       const int n = n_[i];
       w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), w.zero.head(n));  // G(q)
-      u(i).noalias() = w.tau.head(n) - damping(i) * v(i);
+      subtract_product(U_ + o_[i], w.tau.data(), damping_all_.data() + damping_at_[i], v(i).data(), n);  // G − B q̇
       u(i) -= feedback(i);
     });
     const int nL = n_[0];
@@ -1264,8 +1264,14 @@ class Kernel {
       bool posture = false;
       if (i > 0) propagate(i, k, receive_message(i, k), posture);
       // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
-      vel = message_velocity(msg_, i) - beta_[i] * direction(i);
-      acc = message_acceleration(msg_, i) - beta_[i] * direction_rate(i);
+      {  // (loops: at a few joints Eigen's dynamic-size expressions cost more than their arithmetic)
+        const double beta = beta_[i], *pv = msg_.data() + 2 * o_[i], *pa = pv + n;
+        const double *d0 = sums_.data() + 3 * o_[i], *d1 = d0 + n;
+        for (int c = 0; c < n; ++c) {
+          vel[c] = pv[c] - beta * d0[c];
+          acc[c] = pa[c] - beta * d1[c];
+        }
+      }
       if (posture) {
         vel += scratch_[i].posture_v;
         acc += scratch_[i].posture_a;
@@ -1273,7 +1279,10 @@ class Kernel {
       // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i (eqs. 30, 35); the first three
       // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0).
       auto s = w.tmp.head(n), x1 = w.tmp2.head(n);
-      s = v(i) - vel;
+      {
+        const double *vi = view_ + M_ + o_[i];
+        for (int c = 0; c < n; ++c) s[c] = vi[c] - vel[c];
+      }
       Dynamics &robot = *w.robots[i];
       if (robot.generated()) {
         w.tau.head(n) = robot.polarised(q(i), v(i), vel, acc);
@@ -1283,8 +1292,28 @@ class Kernel {
         w.tau.head(n) = c1 * robot.rnea(q(i), x1, acc);
         w.tau.head(n) += c2 * robot.rnea(q(i), s, w.zero.head(n));
       }
-      u(i).noalias() = w.tau.head(n) - damping(i) * s;
-      u(i) -= feedback(i);
+      subtract_product(U_ + o_[i], w.tau.data(), damping_all_.data() + damping_at_[i], s.data(), n);  // τ − B s
+      const double *fb = sums_.data() + 3 * o_[i] + 2 * n;
+      for (int c = 0; c < n; ++c) U_[o_[i] + c] -= fb[c];
+    }
+  }
+
+  // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
+  static void product(double *out, const double *K, const double *x, int m) {
+    for (int r = 0; r < m; ++r) out[r] = 0.0;
+    for (int c = 0; c < m; ++c) {
+      const double xc = x[c], *column = K + static_cast<std::ptrdiff_t>(m) * c;
+      for (int r = 0; r < m; ++r) out[r] += column[r] * xc;
+    }
+  }
+
+  // out = a − B x, B square (n × n, column-major): a loop, column by column (an Eigen GEMV call
+  // costs more than its arithmetic at a few joints); out must not overlap a or x.
+  static void subtract_product(double *out, const double *a, const double *B, const double *x, int n) {
+    for (int r = 0; r < n; ++r) out[r] = a[r];
+    for (int c = 0; c < n; ++c) {
+      const double xc = x[c], *column = B + static_cast<std::ptrdiff_t>(n) * c;
+      for (int r = 0; r < n; ++r) out[r] -= column[r] * xc;
     }
   }
 
