@@ -405,7 +405,23 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
     """
     file_path = Path(file) if file is not None else None
     source = _Source(str(file_path) if file_path is not None else "<string>")
-    document = _compose(text, source)
+    return scenario_from_document(_compose(text, source), file_path, source)
+
+
+def scenario_from_document(document: Any, file: str | Path | None = None, source: _Source | None = None) -> Scenario:
+    """Validate a scenario document of plain values (dicts, lists, numbers, strings), as YAML reads into.
+
+    What :func:`parse_scenario` does after reading the YAML; without a
+    ``source`` (from the YAML, with each key's line) errors name no line.
+    ``formation-study`` validates its points' documents this way, with no
+    YAML text in between. The document is not modified.
+
+    Raises:
+        ScenarioError: as :func:`load_scenario`.
+    """
+    file_path = Path(file) if file is not None else None
+    if source is None:
+        source = _Source(str(file_path) if file_path is not None else "<string>")
     check = _Checker(source)
     top = check.section(document, (), SCENARIO)
     base_dir = file_path.resolve().parent if file_path is not None else Path.cwd()

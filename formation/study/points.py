@@ -4,7 +4,8 @@ A point is a set of ``key path → value`` assignments. :func:`study_points`
 makes them in a fixed order (grid in row-major order of the ``vary:`` keys,
 then the samples of each grid point); :func:`resolve_point` applies a point to
 the base scenario's document and validates the result with the scenario
-validator (:func:`formation.scenario.parse_scenario`), so that a bad value gets
+validator (:func:`formation.scenario.validate.scenario_from_document`, what
+:func:`~formation.scenario.parse_scenario` does after reading YAML), so that a bad value gets
 the message a bad scenario file gets, prefixed by the study key it came from
 and the point.
 
@@ -27,18 +28,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..scenario import Scenario, ScenarioError, parse_scenario
+from ..scenario.validate import scenario_from_document
 from ..scenario.source import _compose, _Source, read_document
 from .errors import StudyError
 from .overrides import KeyPathError, get_at, set_at, with_overrides
 from .spec import StudySpec, study_path
-
-try:  # libyaml's emitter: about ten times faster than PyYAML's for the thousands of points of a study
-    _Dumper: type = yaml.CSafeDumper
-except AttributeError:  # pragma: no cover - depends on how PyYAML was built
-    _Dumper = yaml.SafeDumper
 
 
 @dataclass(frozen=True)
@@ -174,9 +170,8 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
         except KeyPathError as error:
             origin = (point.origins or {}).get(key) or (("set", key) if key is not None else None)
             raise _point_error(spec, point, origin, f"{point.label()} cannot be applied to {base.file}: {error}") from None
-    text = yaml.dump(document, Dumper=_Dumper, sort_keys=False, allow_unicode=True)
-    try:
-        scenario = parse_scenario(text, base.file)
+    try:  # the document as it is, no YAML text in between (a dump and a re-read cost half the validation)
+        scenario = scenario_from_document(document, base.file)
     except ScenarioError as error:
         origin = _origin(spec, point, paths, error.path)
         raise _point_error(
