@@ -46,7 +46,8 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_runs_only_the_rest(tmp_path)
     points = 30
     file = tmp_path / "study.yaml"
     file.write_text(
-        f"scenario: {PAPER}\nset: {{simulation.duration: 1.0, outputs.final_window: 0.5}}\n"
+        # 2 s each: the runs left when the third row is written take half a second or more, Ctrl-C a few ms to arrive
+        f"scenario: {PAPER}\nset: {{simulation.duration: 2.0, outputs.final_window: 0.5}}\n"
         f"vary:\n  controller.epsilon: {{linspace: [2, 20, {points}]}}\n",
         encoding="utf-8",
     )
@@ -58,7 +59,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_runs_only_the_rest(tmp_path)
     try:
         deadline = time.monotonic() + SAFETY
         while rows_on_disk(out) < 3 and child.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)  # rows.jsonl is written (and synced) as each run finishes
+            time.sleep(0.02)  # rows.jsonl is written (and flushed) as each batch of runs returns
         assert rows_on_disk(out) >= 3, stderr.text
         child.send_signal(signal.SIGINT)
         assert child.wait(timeout=SAFETY) == 130, stderr.text

@@ -1,4 +1,4 @@
-"""Studies on a real LocalCluster of two worker processes: rows, failures, determinism, resume, a killed worker, tuning."""
+"""Studies on a real LocalCluster of two worker processes: rows, failures, determinism, resume, batches, a killed worker, tuning."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ pd = pytest.importorskip("pandas")
 from formation.runner import simulate_scenario
 from formation.scenario import load_scenario
 from formation.study import StudyReport, parse_study, run_study
+from formation.study import engine as engine_module
 from formation.study.engine import TASK_PREFIX
 from formation.study.figures import fit_slope
 from formation.study.points import BaseScenario, resolve_point, study_points
@@ -176,6 +177,152 @@ def test_killed_worker_loses_no_row_and_doubles_none(tmp_path):
     assert table.set_index("key").loc[key, "worker"].split(":")[1] != pid  # it ran again elsewhere
     lines = (tmp_path / "out" / ROWS).read_text().splitlines()
     assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
+
+
+@pytest.fixture
+def batches(monkeypatch):
+    """The batches each study of the test submits, as lists of point keys (spied on in the client)."""
+    seen: list[list[str]] = []
+    submit = engine_module.Engine.submit
+
+    def spy(self, batch):
+        seen.append([task.key for task in batch])
+        return submit(self, batch)
+
+    monkeypatch.setattr(engine_module.Engine, "submit", spy)
+    return seen
+
+
+def test_batched_runs_give_the_rows_of_one_run_per_task(tmp_path, client, batches):
+    text = (
+        "seed: 2\nset: {simulation.duration: 0.4, outputs.final_window: 0.2}\n"
+        "vary:\n  controller.epsilon: [4, 8, 12]\n"
+        "random:\n  samples: 6\n  keys:\n    robots[2].initial.q: {uniform: [-0.4, 0.4]}\n"
+        f"metrics: [{METRICS[0]}, {METRICS[1]}]\n"
+    )
+    spec = spec_of(write(tmp_path, text))
+    alone = run_study(spec, client, out=tmp_path / "alone", batch_seconds=0)
+    assert [len(b) for b in batches] == [1] * 18
+    batches.clear()
+    together = run_study(spec, client, out=tmp_path / "together", batch_seconds=30)
+    assert max(len(b) for b in batches) > 1 and len(batches) < 18
+    assert sorted(key for b in batches for key in b) == sorted(together["key"])  # each point in one task
+    pd.testing.assert_frame_equal(alone.drop(columns=TIMING), together.drop(columns=TIMING))
+    assert list(together["index"]) == list(range(18)) and together["key"].is_unique
+    lines = [json.loads(line) for line in (tmp_path / "together" / ROWS).read_text().splitlines()]
+    assert sorted(row["key"] for row in lines) == sorted(together["key"])  # one line per point
+
+
+class BlockMidBatch(distributed.WorkerPlugin):
+    """On every worker: the first batch of several points runs its first point, writes its worker's pid and the
+    batch's keys to ``marker``, and never returns (its finished point's row is on that worker only)."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def setup(self, worker) -> None:
+        import formation.study.task as task_module
+
+        original = getattr(task_module, "_unblocked_run_batch", task_module.run_batch)
+        task_module._unblocked_run_batch = original
+        marker = self.marker
+
+        def run_batch(tasks):
+            if len(tasks) < 2:
+                return original(tasks)
+            try:  # the claim stays: exactly one batch of the cluster blocks
+                os.close(os.open(marker + ".claim", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            except FileExistsError:
+                return original(tasks)
+            original(tasks[:1])  # finished, never returned
+            with open(marker + ".partial", "w") as stream:
+                stream.write(" ".join([str(os.getpid())] + [task.key for task in tasks]))
+            os.replace(marker + ".partial", marker)
+            threading.Event().wait()  # until this worker is killed
+
+        task_module.run_batch = run_batch  # the task is pickled by reference: workers look it up here
+
+
+def test_worker_killed_in_the_middle_of_a_batch_loses_no_row_and_doubles_none(tmp_path):
+    marker = tmp_path / "started"
+    file = write(tmp_path, "set: {simulation.duration: 0.3}\nvary:\n  controller.epsilon: {linspace: [4, 15, 12]}\n")
+    spec = spec_of(file)
+    outcome: dict = {}
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
+    ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=120)
+        client.register_plugin(BlockMidBatch(str(marker)))
+
+        def study() -> None:
+            try:  # a budget no batch reaches: sizes set by the points left (12 points, 2 threads: 4 alone, then 2 and more)
+                outcome["table"] = run_study(spec, client, out=tmp_path / "out", batch_seconds=60)
+            except BaseException as error:  # noqa: BLE001 - reported by the assertion below
+                outcome["error"] = error
+
+        thread = threading.Thread(target=study)
+        thread.start()
+        deadline = time.monotonic() + 120  # a safety net only: the marker is written once the batch's first point is done
+        while not marker.exists() and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.02)
+        assert marker.exists(), outcome
+        pid, *keys = marker.read_text().split()
+        assert len(keys) >= 2
+        rows_before = (tmp_path / "out" / ROWS).read_text().splitlines()
+        assert not {json.loads(line)["key"] for line in rows_before} & set(keys)  # the finished point's row is not home yet
+        os.kill(int(pid), signal.SIGKILL)
+        thread.join(timeout=300)
+        assert not thread.is_alive()
+    assert "error" not in outcome, outcome.get("error")
+    table = outcome["table"]
+    assert len(table) == 12 and set(table["status"]) == {"completed"} and table["key"].is_unique
+    by_key = table.set_index("key")
+    assert all(by_key.loc[key, "worker"].split(":")[1] != pid for key in keys)  # the whole batch ran again elsewhere
+    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
+    assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
+
+
+class FailPoint(distributed.WorkerPlugin):
+    """On every worker: the run of point ``key`` raises out of its task (as a task that cannot be unpickled does)."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+
+    def setup(self, worker) -> None:
+        import formation.study.task as task_module
+
+        original = getattr(task_module, "_unfailing_run_task", task_module.run_task)
+        task_module._unfailing_run_task = original
+        key = self.key
+
+        def run_task(task):
+            if task.key == key:
+                raise RuntimeError("this point takes its task down")
+            return original(task)
+
+        task_module.run_task = run_task
+
+
+def test_a_batch_that_cannot_finish_is_run_again_point_by_point(tmp_path, batches):
+    file = write(tmp_path, "set: {simulation.duration: 0.2}\nvary:\n  controller.epsilon: {linspace: [4, 15, 12]}\n")
+    spec = spec_of(file)
+    base = BaseScenario(PAPER)
+    poison = resolve_point(spec, base, study_points(spec, base)[6]).key
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
+    ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=120)
+        client.register_plugin(FailPoint(poison))
+        report = StudyReport()
+        table = run_study(spec, client, out=tmp_path / "out", batch_seconds=60, report=report)
+    with_poison = [b for b in batches if poison in b]
+    assert len(with_poison[0]) > 1 and with_poison[-1] == [poison]  # its batch, then itself alone
+    mates = set(with_poison[0]) - {poison}
+    assert all([key] in batches for key in mates)  # the others of its batch, each alone
+    assert table.loc[6, "status"] == "missing" and (table.drop(index=6)["status"] == "completed").all()  # lost rows are not kept
+    assert report.ran == 12
+    lines = [json.loads(line) for line in (tmp_path / "out" / ROWS).read_text().splitlines()]
+    assert sorted(row["key"] for row in lines) == sorted(table.drop(index=6)["key"])
 
 
 def test_tune_runs_trials_on_the_client_writes_a_best_scenario_that_reproduces(tmp_path, client):

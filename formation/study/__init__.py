@@ -5,13 +5,15 @@ A study file names a base scenario and what to vary in it by dotted key path
 a grid (lists, ``linspace``, ``logspace``; product or zip), seeded random
 samples (uniform or normal per key, one study seed) or an Optuna search
 (``tune:``). Every point is validated as a scenario before anything runs;
-each run is one Dask task that simulates on the compiled path and returns
-its row; rows are keyed by a hash of the point's resolved scenario, so that
-a rerun into the same folder runs only what is missing.
+the runs go to Dask in tasks of about half a second of runs each, which
+simulate on the compiled path and return their rows; rows are keyed by a
+hash of the point's resolved scenario, so that a rerun into the same folder
+runs only what is missing.
 
 * :mod:`.spec` the study file, :mod:`.overrides` key paths, :mod:`.points`
-  the grid and the samples, :mod:`.task` one run on a worker,
-  :mod:`.engine` Dask, :mod:`.table` the folder (rows.jsonl,
+  the grid and the samples, :mod:`.task` the runs on a worker,
+  :mod:`.batches` how many runs a task gets, :mod:`.engine` Dask,
+  :mod:`.table` the folder (rows.jsonl,
   results.parquet, study.json), :mod:`.figures`, :mod:`.tune`,
   :mod:`.progress`, :mod:`.cli` (``formation-study``).
 

@@ -1,17 +1,21 @@
 """Dask as the engine: an embedded ``LocalCluster`` by default, any scheduler with ``--scheduler``.
 
-Each run is one task (:func:`formation.study.task.run_task`) that returns
-its row. What keeps rows from being lost or doubled:
+Each task is a batch of runs (:func:`formation.study.task.run_batch`, about
+half a second of them: :mod:`formation.study.batches`) that returns their
+rows. What keeps rows from being lost or doubled:
 
 * a worker that dies (killed, out of memory, its machine gone) loses its
   tasks to the scheduler, which runs them again on another worker (Dask's
-  ``distributed.scheduler.allowed-failures``, 3 by default); only a task that
-  killed that many workers comes back as :class:`distributed.KilledWorker`,
-  and is then a row of status ``lost`` that is not kept, so that a rerun runs it;
-* each future's result is read once, as it completes, and written to
-  ``rows.jsonl`` under the point's key before the next one is read
-  (:class:`formation.study.table.RowStore`): a point is one row however many
-  times its task ran;
+  ``distributed.scheduler.allowed-failures``, 3 by default); the rows of a
+  batch come back with the batch, so a batch cut short returns none of its
+  rows, and all of them when it runs again. Only a task that killed that many
+  workers comes back as :class:`distributed.KilledWorker`; a batch of several
+  points is then run again point by point, and a point that did it alone is
+  a row of status ``lost`` that is not kept, so that a rerun runs it;
+* each future's result is read once, as it completes, and its rows written
+  to ``rows.jsonl`` under their points' keys before the next one is read
+  (:class:`formation.study.table.RowStore`, which keeps one row per key):
+  a point is one row however many times its task ran;
 * task keys carry a token of this call, so that two studies on one cluster
   (or the same study twice) never share a task.
 """
@@ -22,11 +26,12 @@ import contextlib
 import logging
 import math
 import os
+import time
 import uuid
 from collections.abc import Iterator
 
 from ..errors import FormationError
-from .task import RunTask, run_task
+from .task import RunTask, run_batch
 
 #: Every task key of a study run starts with this (tests and dashboards can pick them out).
 TASK_PREFIX = "formation-run-"
@@ -87,12 +92,16 @@ def local_cluster(workers: int):
     Its scheduler hands every task to a worker at once (``worker-saturation:
     inf``) rather than one at a time: a study's tasks are independent, and on
     a busy machine the round trip between one run and the next cost more
-    than the study's own machinery (benchmarks/bench_study.py).
+    than the study's own machinery (benchmarks/bench_study.py). Its workers
+    do not profile themselves (``distributed.worker.profile.enabled``: the
+    profile is the dashboard's, which is off): sampling the running thread's
+    stack every 10 ms took a few per cent of each run.
     """
     import dask
     from distributed import LocalCluster
 
-    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+    settings = {"distributed.scheduler.worker-saturation": float("inf"), "distributed.worker.profile.enabled": False}
+    with dask.config.set(settings):  # the nannies hand the configuration to their worker processes
         return LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
@@ -106,39 +115,46 @@ def local_cluster(workers: int):
 
 
 class Engine:
-    """Runs :class:`RunTask` s on a client; one token per engine keeps its task keys apart."""
+    """Runs batches of :class:`RunTask` s on a client; one token per engine keeps its task keys apart."""
+
+    #: Seconds between two looks at the cluster's size (workers may come and go: dask-jobqueue, adaptive clusters).
+    THREADS_EVERY = 2.0
 
     def __init__(self, client) -> None:
         self.client = client
         self.token = uuid.uuid4().hex[:10]
+        self._submitted = 0
+        self._threads: dict | None = None
+        self._threads_at = -math.inf
 
-    def submit(self, task: RunTask):
-        """A future of the task's row."""
-        return self.client.submit(run_task, task, key=f"{TASK_PREFIX}{task.key}-{self.token}", pure=False)
+    def submit(self, batch: tuple[RunTask, ...] | list[RunTask]):
+        """A future of the batch's ``[(row, seconds), ...]`` (:func:`formation.study.task.run_batch`)."""
+        self._submitted += 1
+        key = f"{TASK_PREFIX}{batch[0].key}-{self._submitted}-{self.token}"
+        return self.client.submit(run_batch, tuple(batch), key=key, pure=False)
 
     def threads(self) -> int:
-        """How many runs the cluster can do at once (its worker threads)."""
-        try:
-            return max(sum(self.client.nthreads().values()), 1)
-        except Exception:  # noqa: BLE001 - a progress figure only
-            return 1
+        """How many runs the cluster can do at once (its worker threads; looked up at most every :attr:`THREADS_EVERY` s)."""
+        return max(sum(self._nthreads().values()), 1)
 
     def running(self) -> int:
-        """How many of this engine's tasks a worker is executing now (for the progress line)."""
+        """How many of this engine's tasks a worker is executing now (for the progress line; a batch runs one point at a time)."""
         try:
             processing = self.client.processing()
         except Exception:  # noqa: BLE001 - a progress figure only
             return 0
+        threads = self._nthreads()
         # a worker's "processing" set also holds the tasks queued behind the one it executes
-        return sum(
-            min(sum(1 for key in keys if str(key).endswith(self.token)), threads.get(worker, 1))
-            for worker, keys in processing.items()
-            for threads in [self._nthreads()]
-        )
+        return sum(min(sum(1 for key in keys if str(key).endswith(self.token)), threads.get(worker, 1)) for worker, keys in processing.items())
 
     def _nthreads(self) -> dict:
-        if not hasattr(self, "_threads"):
-            self._threads = self.client.nthreads()
+        now = time.monotonic()
+        if self._threads is None or now - self._threads_at >= self.THREADS_EVERY:
+            try:
+                self._threads = dict(self.client.nthreads())
+            except Exception:  # noqa: BLE001 - a figure for sizing only: keep the last one
+                self._threads = self._threads or {}
+            self._threads_at = now
         return self._threads
 
     def as_completed(self, futures):
@@ -151,8 +167,9 @@ class Engine:
             self.client.cancel(list(futures), force=True)
 
 
-def collect(future, task: RunTask) -> dict:
-    """The row of a finished future; a task that killed its workers (or could not run) is a ``lost`` row."""
+def collect(future, batch: tuple[RunTask, ...] | list[RunTask]) -> list[tuple[dict, float]]:
+    """The ``(row, seconds)`` of each point of a finished batch; a batch that killed its workers
+    (or could not run) gives a ``lost`` row per point, with NaN seconds."""
     from distributed import KilledWorker
 
     try:
@@ -161,6 +178,11 @@ def collect(future, task: RunTask) -> dict:
         reason = f"lost: the workers running it died ({error})"
     except Exception as error:  # noqa: BLE001 - e.g. the task could not be unpickled on the worker
         reason = f"lost: {type(error).__name__}: {error}"
+    return [(lost_row(task, reason), math.nan) for task in batch]
+
+
+def lost_row(task: RunTask, reason: str) -> dict:
+    """The row of a point that did not run to its end: status ``lost`` (not kept, so that a rerun runs it)."""
     row = {"key": task.key, "status": "lost", "converged": False, "wall_time": math.nan, "reason": reason, "worker": ""}
     row.update({metric: math.nan for metric in task.metrics})
     return row

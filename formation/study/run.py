@@ -13,6 +13,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from .batches import BATCH_SECONDS, BatchPlanner
 from .engine import Engine, collect, dask_client
 from .errors import StudyError
 from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, study_points
@@ -62,6 +63,7 @@ def run_study(
     progress: bool = False,
     report: StudyReport | None = None,
     on_note: Callable[[str], None] | None = None,
+    batch_seconds: float = BATCH_SECONDS,
 ):
     """Run a study and return its table (a ``pandas.DataFrame``, one row per point).
 
@@ -75,6 +77,10 @@ def run_study(
         progress: draw progress on stderr (:class:`StudyProgress`).
         report: filled with counts, fits and the best trials.
         on_note: called with one-line notes (points reused, figures written, ...).
+        batch_seconds: the runs a Dask task is given, in seconds of measured
+            work (:mod:`formation.study.batches`; 0: one point per task).
+            ``tune:`` trials are one per task whatever this is: each is asked
+            from Optuna only once a slot is free.
 
     Returns:
         The table also written to ``out/results.parquet``.
@@ -116,7 +122,7 @@ def run_study(
     timings: dict[str, Any] = {}
     try:
         if tasks:
-            _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings)
+            _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings, batch_seconds)
     except KeyboardInterrupt:
         report.interrupted = True
         raise
@@ -159,25 +165,44 @@ def _task(spec: StudySpec, item: ResolvedPoint, out_dir: Path) -> RunTask:
     return RunTask(item.key, item.scenario, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
 
 
-def _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings) -> None:
+def _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings, batch_seconds) -> None:
+    """Run ``tasks`` in batches, two batches per worker thread in flight; each batch's rows stored as it returns."""
     t0 = time.perf_counter()
     with _client(client, scheduler, workers) as active:
         timings["cluster_start"] = time.perf_counter() - t0
         engine = Engine(active)
+        planner = BatchPlanner(tasks, batch_seconds)
         bar = StudyProgress(len(tasks), enabled=progress, running=engine.running)
         t1 = time.perf_counter()
-        futures = {}
+        in_flight: dict = {}  # future -> its batch
+        completed = engine.as_completed([])
+
+        def fill() -> None:
+            # two per thread: a worker finishing a batch has the next one already
+            threads = engine.threads()
+            while len(planner) and len(in_flight) < 2 * threads:
+                batch = planner.next_batch(threads)
+                future = engine.submit(batch)
+                in_flight[future] = batch
+                completed.add(future)
+
         try:
-            for task in tasks:
-                futures[engine.submit(task)] = task
-            for future in engine.as_completed(list(futures)):
-                row = collect(future, futures.pop(future))
-                store.add(row)
-                report.ran += 1
-                bar.update(row)
+            fill()
+            for future in completed:
+                batch = in_flight.pop(future)
+                results = collect(future, batch)
                 future.release()
+                if len(batch) > 1 and any(row["status"] == "lost" for row, _ in results):
+                    planner.retry_alone(batch)  # which point killed the workers: each runs by itself now
+                else:
+                    for task, (row, seconds) in zip(batch, results):
+                        store.add(row)
+                        planner.record(task, seconds)
+                        report.ran += 1
+                        bar.update(row)
+                fill()
         except BaseException:
-            engine.cancel(futures)
+            engine.cancel(in_flight)
             raise
         finally:
             bar.close()

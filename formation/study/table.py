@@ -1,16 +1,18 @@
 """A study's folder: ``rows.jsonl`` (each row as it arrives), ``results.parquet`` and ``study.json``.
 
 ``rows.jsonl`` is the record that nothing is lost by: one JSON line per
-finished run, appended and flushed the moment its result reaches the client,
-keyed by the point's scenario hash. A rerun into the same folder reads it and
-runs only the points without a row; Ctrl-C or a killed client leaves it
-complete up to the last finished run (a line cut short by a kill is skipped).
+finished run, appended and flushed the moment its result reaches the client
+(with the other runs of its batch), keyed by the point's scenario hash. A
+rerun into the same folder reads it and runs only the points without a row;
+Ctrl-C or a killed client leaves it complete up to the last batch that
+returned (a line cut short by a kill is skipped).
 ``results.parquet`` is the table made from it for the current study, one row
 per point, written at the end and on Ctrl-C.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import platform
@@ -51,16 +53,21 @@ class RowStore:
     def __contains__(self, key: str) -> bool:
         return key in self.rows
 
-    def add(self, row: dict) -> None:
+    def add(self, row: dict) -> bool:
         """Keep ``row`` and append it to ``rows.jsonl``, flushed: in the kernel's hands, it survives a kill
-        of this process (not a power cut: an fsync per row cost more than the run's own overhead)."""
-        if row.get("status") not in FINAL_STATUSES:
-            return  # a lost run stays missing, so that a rerun runs it
+        of this process (not a power cut: an fsync per row cost more than the run's own overhead).
+
+        Returns whether it was kept: a lost run is not (it stays missing, so that
+        a rerun runs it), nor a second row of a key that has one (one line per point).
+        """
+        if row.get("status") not in FINAL_STATUSES or row["key"] in self.rows:
+            return False
         self.rows[row["key"]] = row
         if self._stream is None:
             self._stream = self.path.open("a", encoding="utf-8")
         self._stream.write(json.dumps(_plain(row), allow_nan=True) + "\n")
         self._stream.flush()
+        return True
 
     def close(self) -> None:
         if self._stream is not None:
@@ -117,8 +124,20 @@ def read_table(folder: str | Path):
     return pd.read_parquet(Path(folder) / RESULTS)
 
 
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple[tuple[str, str], ...]:
+    return tuple(_read_versions().items())
+
+
 def versions() -> dict[str, str]:
-    """The versions a study ran with: Python, the platform and each library that shapes its numbers."""
+    """The versions a study ran with: Python, the platform and each library that shapes its numbers.
+
+    Read once per process (about 20 ms of package metadata: a study's fixed cost, paid again by every study of a session otherwise).
+    """
+    return dict(_versions())
+
+
+def _read_versions() -> dict[str, str]:
     from importlib import metadata
 
     out = {"python": sys.version.split()[0], "platform": platform.platform()}

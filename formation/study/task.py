@@ -1,4 +1,7 @@
-"""One run of a study, as it executes on a Dask worker: build, simulate (compiled path), return its row.
+"""The runs of a study, as they execute on a Dask worker: build, simulate (compiled path), return each row.
+
+A Dask task is a batch of runs (:func:`run_batch`, sized by
+:mod:`formation.study.batches`), each run one :func:`run_task`.
 
 The task never raises for something the run did: a diverged run is a row
 with ``status = "diverged"`` and the simulator's reason; an exception while
@@ -15,6 +18,7 @@ import math
 import os
 import shutil
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +46,20 @@ class RunTask:
     engine: str = "auto"
     keep: str = "none"
     runs_dir: str | None = None
+
+
+def run_batch(tasks: tuple[RunTask, ...]) -> list[tuple[dict, float]]:
+    """Run ``tasks`` one after the other: ``(row, seconds)`` each, ``seconds`` the whole :func:`run_task` (build and all).
+
+    The rows come back together, with the task: a worker that dies mid-batch
+    returns none of them, and the scheduler runs the whole batch again.
+    """
+    out = []
+    for task in tasks:
+        start = time.perf_counter()
+        row = run_task(task)  # looked up at each call: tests replace it on the workers
+        out.append((row, time.perf_counter() - start))
+    return out
 
 
 def run_task(task: RunTask) -> dict:

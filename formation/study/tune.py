@@ -15,8 +15,10 @@
         robots[1].gains.damping: {low: 0.5, high: 2, scale: true}   # a factor on the base's vector
 
 How it runs: trials are asked from Optuna (ask-and-tell), each one's point is
-validated like a scenario, submitted to Dask, and told back as it finishes;
-``parallel`` of them are in flight at once. A run that diverged or raised is
+validated like a scenario, submitted to Dask as a task of its own (not
+batched: a batch would be several trials asked before the ones before them
+are told, which is ``parallel`` by another name), and told back as it
+finishes; ``parallel`` of them are in flight at once. A run that diverged or raised is
 *infeasible* (Optuna's constraint ``infeasible = 1``; with ``require: converged``
 also a run that did not converge): the samplers rank it
 behind every feasible trial and it is never the best. The base scenario's
@@ -136,7 +138,7 @@ def _search(spec, base, study, engine, store, trials, remaining, parallel, bar, 
                 _tell(study, trial, spec, {**cached, "trial": trial.number, **params}, store, trials, bar, report, keep=False)
                 continue
             task = make_task(spec, resolved, out_dir)
-            future = engine.submit(task)
+            future = engine.submit((task,))  # one trial per task: a batch would ask trials before it could tell the ones before
             in_flight[future] = (trial, params, task)
             completed.add(future)
 
@@ -144,7 +146,7 @@ def _search(spec, base, study, engine, store, trials, remaining, parallel, bar, 
         fill()
         for future in completed:
             trial, params, task = in_flight.pop(future)
-            row = collect(future, task)
+            ((row, _),) = collect(future, (task,))
             _tell(study, trial, spec, {**row, "trial": trial.number, **params}, store, trials, bar, report)
             future.release()
             fill()
