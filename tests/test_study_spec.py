@@ -212,3 +212,28 @@ def test_every_shipped_study_is_valid_point_by_point(path):
     assert points
     keys = {resolve_point(spec, base, point).key for point in points}
     assert len(keys) == len(points)  # distinct points, distinct rows
+
+
+def _grid_studies() -> list[Path]:
+    return [p for p in sorted((ROOT / "studies").glob("*.yaml")) if parse_study(p.read_text(encoding="utf-8"), p).tune is None]
+
+
+@pytest.mark.parametrize("path", _grid_studies(), ids=lambda p: p.stem)
+def test_a_point_validated_as_a_document_is_the_scenario_its_yaml_reads_as(path):
+    """resolve_point validates the point's document as it is: written to YAML and read back, it is the same
+    scenario with the same row key; and validating a document leaves it as it was."""
+    import copy
+
+    import yaml
+
+    from formation.scenario import parse_scenario
+    from formation.scenario.validate import scenario_from_document
+
+    spec = parse_study(path.read_text(encoding="utf-8"), path)
+    base = BaseScenario(spec.scenario_file)
+    for point in list(study_points(spec, base))[:12]:
+        item = resolve_point(spec, base, point)
+        read = parse_scenario(yaml.safe_dump(item.document, sort_keys=False), base.file)
+        assert read == item.scenario and scenario_hash(read, spec.engine) == item.key
+        document = copy.deepcopy(item.document)
+        assert scenario_from_document(document, base.file) == item.scenario and document == item.document
