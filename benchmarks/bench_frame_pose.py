@@ -2,8 +2,8 @@
 
 The team of issue 14: a Panda (fingers locked) leads along a joint-space sinusoid
 and an xArm7 keeps its ``link_eef`` at a fixed pose in the Panda's
-``panda_hand_tcp`` (one ``frame_pose`` edge, gains derived; the team of
-``tests/pose_teams.py``), delayed tracking (eq. 46), 10 s at 1 kHz, RK4,
+``panda_hand_tcp`` (one ``frame_pose`` edge, gains derived;
+``scenarios/panda_xarm7_pose.yaml``), delayed tracking (eq. 46), 10 s at 1 kHz, RK4,
 torques saturated. Printed, as µs per robot-step (wall time / (2 robots × 10 000
 steps)) and as ratios to the first line, all measured here:
 
@@ -40,45 +40,12 @@ import pinocchio as pin
 
 from formation.compiled import CompiledFormation
 from formation.constraints import FramePoseOffset
-from formation.scenario import build, parse_scenario
+from formation.scenario import build, load_scenario
+from formation.shipped import shipped_scenarios
 from formation.simulation import simulate
 
-#: the team of tests/pose_teams.py (kept identical)
-PANDA_XARM7 = """
-name: panda_xarm7_pose
-description: "A Panda leads; an xArm7 holds its hand at a fixed pose (SE(3)) in the Panda's hand frame"
-robots:
-  - name: panda
-    example-robot-data: panda
-    locked_joints: {panda_finger_joint1: 0.02, panda_finger_joint2: 0.02}
-    base: {xyz: [0, 0, 0]}
-    initial: {q: [0, -0.3, 0, -2.2, 0, 1.9, 0.8]}
-  - name: xarm
-    example-robot-data: xarm7
-    base: {xyz: [0.9, 0, 0], rpy: [0, 0, pi]}
-    initial: {q: [0, 0.4, 0, 1.2, 0, 0.8, 0]}
-leader: panda
-edges:
-  - i: xarm
-    j: panda
-    constraint: {kind: frame_pose, frame_i: link_eef, frame_j: panda_hand_tcp,
-                 offset_xyz: [-0.08, 0.02, 0.15], offset_rpy: [0.05, -0.05, 3.1]}
-controller:
-  type: tracking
-  propagation: delayed
-  pinv_damping: 1.0e-3
-  posture_gain: auto
-reference:
-  kind: sinusoid
-  offset: [0, -0.3, 0, -2.2, 0, 1.9, 0.8]
-  amplitude: [0.2, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2]
-  frequency: 0.25
-simulation:
-  duration: 10
-  control_period: 1.0e-3
-  integrator: rk4
-  saturate_torques: true
-"""
+#: the team (scenarios/panda_xarm7_pose.yaml; the compiled-loop tests run it too, through tests/pose_teams.py)
+SCENARIO = shipped_scenarios()["panda_xarm7_pose"]
 
 
 def _jacobians_before(self, robot_i, q_i, robot_j, q_j):
@@ -141,7 +108,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=5, help="compiled lines: best of this many runs")
     args = parser.parse_args(argv)
 
-    built = build(parse_scenario(PANDA_XARM7))
+    built = build(load_scenario(SCENARIO))
     robots = len(built.robots)
     settings = built.settings
     short = dataclasses.replace(settings, duration=args.reference_duration)

@@ -202,7 +202,7 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
     # the summary table
     assert "converged" in run.stdout
     for e in edges:
-        assert re.search(rf"edge {re.escape(e)}\s+(rad|m)\s+\S+e[-+]\d\d", run.stdout), run.stdout
+        assert re.search(rf"edge {re.escape(e)}\s+(rad|m|m, rad)\s+\S+e[-+]\d\d", run.stdout), run.stdout  # m, rad: frame_pose
 
 
 def test_paper_as_shipped_converges(runs):

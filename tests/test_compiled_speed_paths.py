@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import require_native_backend
-from pose_teams import panda_xarm7, planar_pose_chain
+from pose_teams import planar_pose_chain
 
 from formation import native
 from formation.compiled import CompiledFormation, _threads
@@ -32,12 +32,13 @@ TEAMS = {
     "regulation": ("regulation.yaml", 0.5),
     "ur5_pandas": ("ur5_pandas.yaml", 0.1),
     "kinova_pair": ("kinova_pair.yaml", 0.1),
+    "panda_xarm7_pose": ("panda_xarm7_pose.yaml", 0.1),  # a Panda leading an xArm7 over one frame_pose edge
 }
 
 
-#: teams that are not shipped scenarios (tests/pose_teams.py): a Panda leading an xArm7 over one frame_pose
-#: edge, and a chain of six planar arms over five (edges and their per-side terms spread over threads)
-BUILT_TEAMS = {"panda_xarm7_pose": lambda: panda_xarm7(0.1), "planar_pose_chain": lambda: planar_pose_chain(6, 0.2)}
+#: a team that is not a shipped scenario (tests/pose_teams.py): a chain of six planar arms over five
+#: frame_pose edges (edges and their per-side terms spread over threads)
+BUILT_TEAMS = {"planar_pose_chain": lambda: planar_pose_chain(6, 0.2)}
 
 
 @pytest.fixture(scope="module", params=list(TEAMS) + list(BUILT_TEAMS))

@@ -57,11 +57,11 @@ from formation.scenario.build import build
 from formation.shipped import SCENARIOS_DIR
 
 from conftest import require_native_backend
-from pose_teams import panda_xarm7
 
 PAPER = SCENARIOS_DIR / "paper.yaml"
 UR5_PANDAS = SCENARIOS_DIR / "ur5_pandas.yaml"
 REGULATION = SCENARIOS_DIR / "regulation.yaml"
+PANDA_XARM7 = SCENARIOS_DIR / "panda_xarm7_pose.yaml"  # one frame_pose edge
 
 
 def _scenario(path: Path, duration: float, **sections):
@@ -188,13 +188,11 @@ def _cases(built) -> dict[str, Imperfections]:
 @pytest.fixture(
     scope="module",
     params=[("paper", PAPER, 0.3), ("ur5_pandas", UR5_PANDAS, 0.06), ("regulation", REGULATION, 0.3),
-            ("panda_xarm7_pose", None, 0.1)],
+            ("panda_xarm7_pose", PANDA_XARM7, 0.1)],
     ids=lambda p: p[0],
 )
 def team(request):
     _, path, duration = request.param
-    if path is None:  # one frame_pose edge (tests/pose_teams.py)
-        return panda_xarm7(duration)
     return build(load_scenario(path).with_duration(duration))
 
 
