@@ -38,23 +38,8 @@ import casadi
 from formation import _native, native
 from formation.codegen import build as codegen_build
 from formation.codegen import generated_dynamics
-from formation.robot import Robot, placement
-from formation.scenario import load_scenario
-from formation.scenario.selection import selection_locks
-from formation.shipped import shipped_scenarios
-
-#: (scenario, robot) of every distinct arm the shipped scenarios use
-ARMS = (
-    ("paper", "1"),
-    ("ur5_pandas", "ur5"),
-    ("ur5_pandas", "panda_a"),
-    ("z1_row", "left"),
-    ("kinova_pair", "leader"),
-    ("baxter_arms", "left"),
-    ("own_arms", "xarm"),
-    ("own_arms", "so"),
-    ("own_arms", "ur10"),
-)
+from formation.robot import Robot
+from formation.shipped import SHIPPED_ARMS, shipped_arm
 
 # The same loop as _native.dynamics_floor: `steps` times, every state, one call, a sink.
 HARNESS = r"""
@@ -85,25 +70,10 @@ double time_frame(frame_fn f, int n, int N, const double *Q, const double *V, lo
 """
 
 
-def scenario_robot(scenario_name: str, robot_name: str) -> tuple[Robot, list[str]]:
-    """The robot as formation.scenario.build loads it, and the frames its edges name."""
-    scenario = load_scenario(shipped_scenarios()[scenario_name])
-    for k, spec in enumerate(scenario.robots):
-        if spec.name == robot_name:
-            robot = Robot.from_urdf(
-                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec)
-            )
-            break
-    else:
-        raise KeyError(robot_name)
-    frames = []
-    for edge in scenario.edges:
-        for side, key in ((edge.i, "frame_i"), (edge.j, "frame_j")):
-            if side == robot_name and edge.constraint.parameters.get(key):
-                frames.append(edge.constraint.parameters[key])
-    if not frames:  # no task-space edge: its last frame (the tool)
-        frames = [robot.model.frames[robot.model.nframes - 1].name]
-    return robot, frames
+def arm_and_frames(scenario_name: str, robot_name: str) -> tuple[Robot, list[str]]:
+    """The arm as a run loads it, and the frames its edges name (else its last frame, the tool)."""
+    robot, frames = shipped_arm(scenario_name, robot_name)
+    return robot, frames or [robot.model.frames[robot.model.nframes - 1].name]
 
 
 def compile_harness(directory: Path) -> ctypes.CDLL:
@@ -136,8 +106,8 @@ def main(argv=None) -> int:
         harness = compile_harness(Path(tmp))
         # build (or find in the cache) every library before the first timing
         arms = []
-        for scenario_name, robot_name in ARMS:
-            robot, frame_names = scenario_robot(scenario_name, robot_name)
+        for scenario_name, robot_name in SHIPPED_ARMS:
+            robot, frame_names = arm_and_frames(scenario_name, robot_name)
             frame = robot.model.frames[robot.frame_id(frame_names[0])]
             start = time.perf_counter()
             generated = generated_dynamics(

@@ -33,42 +33,12 @@ from formation.codegen import (
 )
 from formation.codegen.build import library_for
 from formation.errors import FormationError
-from formation.robot import JointCoordinates, Robot, placement
-from formation.scenario import load_scenario
-from formation.scenario.selection import selection_locks
-from formation.shipped import shipped_scenarios
+from formation.robot import JointCoordinates
+from formation.shipped import SHIPPED_ARMS, shipped_arm
 
-#: (scenario, robot) of every distinct arm of the shipped scenarios
-ARMS = (
-    ("paper", "1"),
-    ("ur5_pandas", "ur5"),
-    ("ur5_pandas", "panda_a"),
-    ("z1_row", "left"),
-    ("kinova_pair", "leader"),
-    ("baxter_arms", "left"),
-    ("baxter_arms", "right"),
-    ("own_arms", "xarm"),
-    ("own_arms", "so"),
-    ("own_arms", "ur10"),
-)
+ARMS = SHIPPED_ARMS
 ARM_IDS = [f"{s}/{r}" for s, r in ARMS]
 STATES = 10
-
-
-def scenario_robot(scenario_name: str, robot_name: str) -> tuple[Robot, list[str]]:
-    """The robot as formation.scenario.build loads it, and the frames its scenario's edges name."""
-    scenario = load_scenario(shipped_scenarios()[scenario_name])
-    k, spec = next((k, s) for k, s in enumerate(scenario.robots) if s.name == robot_name)
-    robot = Robot.from_urdf(
-        spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec)
-    )
-    frames = [
-        edge.constraint.parameters[key]
-        for edge in scenario.edges
-        for side, key in ((edge.i, "frame_i"), (edge.j, "frame_j"))
-        if side == robot_name and edge.constraint.parameters.get(key)
-    ]
-    return robot, frames
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +50,7 @@ class Arm:
     """One arm with armature, its frames (the scenario's task-space frames, the last frame, a mid-chain joint's frame)."""
 
     def __init__(self, scenario_name: str, robot_name: str, cache: Path) -> None:
-        robot, frame_names = scenario_robot(scenario_name, robot_name)
+        robot, frame_names = shipped_arm(scenario_name, robot_name)
         self.robot, self.model = robot, robot.model
         rng = np.random.default_rng(zlib.crc32(f"{scenario_name}/{robot_name}".encode()))
         self.model.armature = rng.uniform(0.0, 0.05, self.model.nv)  # every term of the rebuild exercised
@@ -139,7 +109,7 @@ def test_generated_polarised_rnea_is_h_a_plus_c_w_plus_g(arm):
 
 def test_generated_dynamics_take_continuous_joints_as_angles(cache):
     # kinova's joints 1, 4, 6 are continuous: q holds their angles, and θ and θ + 2π are the same arm
-    robot, _ = scenario_robot("kinova_pair", "leader")
+    robot, _ = shipped_arm("kinova_pair", "leader")
     assert robot.continuous.any()
     gen = generated_dynamics(robot.model, name="kinova", directory=cache)
     rng = np.random.default_rng(5)
@@ -186,7 +156,7 @@ def test_frame_rates_are_the_time_derivative_of_the_jacobians(arm):
 
 
 def test_a_frame_index_out_of_range_is_refused(cache):
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     gen = generated_dynamics(robot.model, directory=cache)
     assert gen.nframes == 0
     assert gen._lib.formation_frame(0, None, None, None, None, None) == -1  # the C function says so too
@@ -294,7 +264,7 @@ def test_models_over_the_size_limit_fall_back_with_the_reason():
 
 def test_no_compiler_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     with pytest.raises(CodegenUnavailable, match="cannot run the C compiler"):
         library_path(robot.model, directory=tmp_path)
     assert not list(tmp_path.glob("*.so"))
@@ -304,7 +274,7 @@ def test_no_compiler_is_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_the_key_is_every_folded_number_and_only_those():
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     key = describe(robot.model, name="a").digest()
     assert describe(robot.model, name="another name").digest() == key
     tilted = robot.model.copy()
@@ -324,7 +294,7 @@ def test_the_cache_dir_follows_the_environment(tmp_path, monkeypatch):
 
 
 def test_a_second_build_uses_the_cache_and_says_nothing(tmp_path):
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     said = []
     first = library_path(robot.model, name="paper arm", directory=tmp_path, on_compile=said.append)
     assert said == ["compiling generated dynamics for paper arm (once)"]
@@ -338,7 +308,7 @@ def test_a_second_build_uses_the_cache_and_says_nothing(tmp_path):
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "record missing"])
 def test_a_corrupted_cache_entry_is_rebuilt(tmp_path, damage):
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     said = []
     library = library_path(robot.model, directory=tmp_path, on_compile=said.append)
     if damage == "garbage":
@@ -388,7 +358,7 @@ def test_two_processes_building_the_same_model_compile_it_once(tmp_path):
 def test_null_inputs_read_as_zeros_and_null_outputs_are_skipped(cache):
     import ctypes
 
-    robot, _ = scenario_robot("ur5_pandas", "ur5")
+    robot, _ = shipped_arm("ur5_pandas", "ur5")
     frame = robot.model.frames[robot.frame_id("tool0")]
     gen = generated_dynamics(robot.model, [(frame.parentJoint, frame.placement)], directory=cache)
     q = np.random.default_rng(3).uniform(-2, 2, robot.n)
@@ -403,7 +373,7 @@ def test_null_inputs_read_as_zeros_and_null_outputs_are_skipped(cache):
 
 def test_the_library_is_called_from_c_through_dlopen(cache, tmp_path):
     # What the kernel will do: dlopen the cached library, dlsym the documented names, call them.
-    robot, _ = scenario_robot("paper", "1")
+    robot, _ = shipped_arm("paper", "1")
     frame = robot.model.frames[robot.frame_id("tool")]
     library = library_path(robot.model, [(frame.parentJoint, frame.placement)], directory=cache)
     program = tmp_path / "call.c"
