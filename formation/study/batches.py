@@ -1,15 +1,17 @@
 """Batches: the points still to run, grouped into Dask tasks of about :data:`BATCH_SECONDS` of work each.
 
 A Dask task has a fixed cost (the scheduler's round trip, the row's trip
-back, the client's bookkeeping) of a few to tens of milliseconds, more on a
-busy machine; a 10 s run of ``paper.yaml`` takes about 90 ms. One task per
-point made that cost a large share of a study (benchmarks/bench_study.py);
-a task of about half a second of runs makes it a small one, and still loses
-at most half a second of work per worker to Ctrl-C or a killed worker.
+back, the client's bookkeeping) of a few milliseconds, more on a busy
+machine; a 10 s run of ``paper.yaml`` takes about 90 ms. One task per point
+made that cost a large share of a study (benchmarks/bench_study.py); a task
+of about half a second of runs makes it a small one, and still loses at most
+half a second of work per worker (or one longer run) to Ctrl-C or a killed
+worker.
 
-How long a point takes is *measured*, not guessed: the first task of each
-worker thread holds one point, and from their times on, a point is expected
-to take ``rate × weight`` seconds, ``weight`` its robot-steps (robots ×
+How long a point takes is *measured*, not guessed: tasks hold one point each
+until the first point's time is known (the first two per worker thread, as
+many as are in flight), and from then on a point is expected to take
+``rate × weight`` seconds, ``weight`` its robot-steps (robots ×
 duration / integration step, :func:`robot_steps`) and ``rate`` the median
 seconds per robot-step of the last :data:`WINDOW` finished points (build,
 simulation and summary, as timed on the worker). A formula of the scenario

@@ -93,9 +93,10 @@ def local_cluster(workers: int):
     inf``) rather than one at a time: a study's tasks are independent, and on
     a busy machine the round trip between one run and the next cost more
     than the study's own machinery (benchmarks/bench_study.py). Its workers
-    do not profile themselves (``distributed.worker.profile.enabled``: the
-    profile is the dashboard's, which is off): sampling the running thread's
-    stack every 10 ms took a few per cent of each run.
+    do not profile themselves (``distributed.worker.profile.enabled``): the
+    profile, a sample of the running thread's stack every 10 ms, is for the
+    dashboard, which is off (its cost to a run was within this machine's
+    noise: -6 % and +4 % in two A/B comparisons).
     """
     import dask
     from distributed import LocalCluster

@@ -18,8 +18,8 @@ How it runs: trials are asked from Optuna (ask-and-tell), each one's point is
 validated like a scenario, submitted to Dask as a task of its own (not
 batched: a batch would be several trials asked before the ones before them
 are told, which is ``parallel`` by another name), and told back as it
-finishes; ``parallel`` of them are in flight at once. A run that diverged or raised is
-*infeasible* (Optuna's constraint ``infeasible = 1``; with ``require: converged``
+finishes; ``parallel`` of them are in flight at once. A run that diverged or
+raised is *infeasible* (Optuna's constraint ``infeasible = 1``; with ``require: converged``
 also a run that did not converge): the samplers rank it
 behind every feasible trial and it is never the best. The base scenario's
 own values are the first trial when they lie within the bounds (factor 1
