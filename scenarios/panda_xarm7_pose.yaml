@@ -13,7 +13,8 @@
 # away from joint2 = 0, where its joints 1 and 3 line up: there the derived
 # per-joint damping is too large for the light mode that turns them against
 # each other, and the sampled loop chatters (a property of the gains, seen on
-# both engines).
+# both engines). Tracking only: as a regulation to a constant goal (0.1 rad
+# from the Panda's start, gains derived for it), the xArm7 diverges in 0.5 s.
 # Measured (10 s, 1 ms, RK4, compiled path): over the final second the
 # leader's error stays below 5.1e-6 rad and the edge's residual below 6.4e-5
 # (m and rad). The compiled-loop tests run this team (tests/pose_teams.py),

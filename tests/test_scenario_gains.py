@@ -122,14 +122,27 @@ def test_explicit_numbers_win_per_robot_and_per_joint(tmp_path):
 
 #: Shipped teams that write no gain at all (tests/test_shipped_teams.py checks them).
 AUTO_TEAMS = {"own_arms", "kinova_pair", "baxter_arms"}
+#: Shipped teams that derive every gain too but show one controller only (tracking): the
+#: compiled-loop tests run them (tests/pose_teams.py).
+DERIVED_TEAMS = {"panda_xarm7_pose"}
 
 
 @pytest.mark.parametrize(
-    "path", sorted(p for p in (ROOT / "scenarios").glob("*.yaml") if p.stem not in AUTO_TEAMS), ids=lambda p: p.stem
+    "path",
+    sorted(p for p in (ROOT / "scenarios").glob("*.yaml") if p.stem not in AUTO_TEAMS | DERIVED_TEAMS),
+    ids=lambda p: p.stem,
 )
 def test_shipped_scenarios_write_every_gain_and_pass_the_precheck(path):
     b = build(load_scenario(path))
     assert b.gains.table["derived"] == []  # nothing derived: they build the controllers they always built
+    assert b.gains.precheck == "done" and b.gains.violations == []
+
+
+@pytest.mark.parametrize("name", sorted(DERIVED_TEAMS))
+def test_shipped_teams_with_derived_gains_derive_them_all_and_pass_the_precheck(name):
+    b = build(load_scenario(ROOT / "scenarios" / f"{name}.yaml"))
+    table = b.gains.table
+    assert table["derived"] and all(entry["derived"] for entry in table["edges"].values())
     assert b.gains.precheck == "done" and b.gains.violations == []
 
 
