@@ -80,10 +80,11 @@ class LiveView:
         """
         if self.server is not None:
             return self.url
-        from .window import ZmqWindow, import_meshcat, visualizer
+        from .meshcat_light import package
+        from .window import ZmqWindow, visualizer
 
         try:
-            import_meshcat()
+            package()  # the scene's modules; meshcat's server runs in MeshcatServer's process
             import zmq  # noqa: F401
         except ImportError as error:
             raise ViewerError(f"the live view needs meshcat: {error}; pip install meshcat") from None

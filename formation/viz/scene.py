@@ -787,10 +787,10 @@ class SceneView:
     # loading
 
     def _load_robot(self, visual: RobotVisual) -> list[str]:
-        from pinocchio.visualize import MeshcatVisualizer
+        from .meshcat_light import pinocchio_visualizer
 
         root = f"{ROOT}/robots/{node_name(visual.name)}"
-        viz = (MeshcatVisualizer if self.meshes is None else _table_visualizer(self.meshes, visual))(
+        viz = (pinocchio_visualizer() if self.meshes is None else _table_visualizer(self.meshes, visual))(
             visual.model, None, visual.geometry
         )
         with warnings.catch_warnings(record=True) as caught:
@@ -802,7 +802,9 @@ class SceneView:
 
     def load(self, q0: Mapping[str, np.ndarray] | None = None, *, camera: bool = True) -> list[str]:
         """Send every object; returns the notes and warnings worth telling the user."""
-        import meshcat.geometry as mg
+        from .meshcat_light import geometry
+
+        mg = geometry()
 
         messages = list(self.scene.notes)
         for visual in self.scene.robots:
@@ -873,7 +875,9 @@ class SceneView:
         :mod:`~formation.viz.framing` for why), at :meth:`floor_height`. The camera's position is a property of
         ``/Cameras/default/rotated/<object>``, in three.js's y-up frame.
         """
-        import meshcat.geometry as mg
+        from .meshcat_light import geometry
+
+        mg = geometry()
 
         from .framing import floor_grid, place_camera, to_threejs
 
@@ -933,6 +937,9 @@ class SceneView:
         ``residual[edge]`` is (T, m), its row norms colour the edges. A
         diverged run ends at its last finite sample.
         """
+        from .meshcat_light import package
+
+        package()
         from meshcat.animation import Animation
 
         times = np.asarray(times, dtype=float)
@@ -1051,11 +1058,10 @@ class SceneView:
 def _table_visualizer(table, visual: RobotVisual | None = None):
     """A ``MeshcatVisualizer`` that puts mesh files into ``table`` (a MeshTable) instead of sending them whole
     (``visual``: the robot drawn, whose stand-ins it loads where meshcat must draw the mesh itself)."""
-    from pinocchio.visualize import MeshcatVisualizer
-
+    from .meshcat_light import pinocchio_visualizer
     from .page import MeshObject
 
-    class TableVisualizer(MeshcatVisualizer):
+    class TableVisualizer(pinocchio_visualizer()):
         def loadViewerGeometryObject(self, geometry_object, geometry_type, color=None):
             key = table.key(geometry_object) if geometry_type == pin.GeometryType.VISUAL else None
             if key is None:
@@ -1076,7 +1082,9 @@ def _materials(geometry_object, mesh, color=None) -> list[dict]:
     them (``overrideMaterial``) or a colour is forced; otherwise the URDF's
     colour with its transparency and Phong terms.
     """
-    import meshcat.geometry as mg
+    from .meshcat_light import geometry
+
+    mg = geometry()
 
     def integer(rgba) -> int:
         return int(rgba[0] * 255) * 256**2 + int(rgba[1] * 255) * 256 + int(rgba[2] * 255)

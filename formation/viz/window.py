@@ -167,14 +167,23 @@ class RecordingWindow:
 
 
 def import_meshcat():
-    """``import meshcat``, without the DeprecationWarning pyzmq raises for meshcat's own server module."""
+    """``import meshcat`` in full (its server modules too), without the DeprecationWarning pyzmq raises for them.
+
+    Only :class:`RecordingWindow` runs meshcat's server code in this process; drawing needs
+    :mod:`formation.viz.meshcat_light` alone.
+    """
+    from .meshcat_light import complete
+
+    meshcat = complete()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        import meshcat
-        import meshcat.servers.zmqserver
+        import meshcat.servers.zmqserver  # noqa: F401
     return meshcat
 
 
 def visualizer(window):
-    """A ``meshcat.Visualizer`` drawing through ``window``."""
-    return import_meshcat().Visualizer(window=window)
+    """A visualizer drawing through ``window``: meshcat's ``Visualizer`` without its top-level import
+    (:class:`formation.viz.meshcat_light.Visualizer`)."""
+    from .meshcat_light import Visualizer
+
+    return Visualizer(window)
