@@ -46,6 +46,7 @@ from typing import TextIO
 from . import __version__
 from .errors import FormationError
 from .viz import playback_speed
+from .viz.chart import FORMATS as FIGURE_FORMATS
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
@@ -171,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     # No meshcat import here: the viewer is loaded only when it is used.
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Run a formation-control scenario (YAML) and write result.npz, summary.json and figures.",
+        description="Run a formation-control scenario (YAML) and write result.npz, summary.json, figures and replay.html.",
         epilog=(
             "exit codes: 0 completed (converged or not, see summary.json), 1 diverged, "
             "2 bad input, 3 not converged (--strict only), 130 interrupted. "
@@ -234,7 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_HOST,
         help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
     )
-    parser.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    parser.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    parser.add_argument(
+        "--figure-format",
+        choices=FIGURE_FORMATS,
+        help="override outputs.figure_format: svg (default; drawn by formation itself, milliseconds) or "
+        "png (matplotlib, about a second more)",
+    )
     parser.add_argument(
         "--engine",
         choices=("auto", "fast", "reference"),
@@ -363,9 +370,14 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
-    # The figures' process starts now, before this one imports the rest of formation: it imports matplotlib
-    # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
-    figure_worker = None if (args.check or args.no_figures) else _start_figure_worker()
+    # PNG figures asked for here: their process starts now, before this one imports the rest of formation,
+    # and imports matplotlib meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario
+    # draws no figures, and starts one itself when the scenario asks for PNG.
+    figure_worker = None
+    if not (args.check or args.no_figures) and args.figure_format == "png":
+        from .viz.figure_worker import FigureWorker
+
+        figure_worker = FigureWorker.start_if_wanted()
     try:
         from . import compiled
         from .runner import run_scenario
@@ -449,6 +461,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 scenario,
                 args.out,
                 figures=False if args.no_figures else None,
+                figure_format=args.figure_format,
                 observers=[bar] if bar is not None else [],
                 runs_dir=args.runs_dir,
                 on_start=on_start,
@@ -479,18 +492,6 @@ def _main(argv: Sequence[str] | None) -> int:
             live.close()
         if figure_worker is not None:
             figure_worker.close()
-
-
-def _start_figure_worker():
-    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` (:func:`~formation.viz.figure_worker.wanted`)."""
-    from .viz.figure_worker import FigureWorker, FigureWorkerError, wanted
-
-    if not wanted():
-        return None
-    try:
-        return FigureWorker.start()
-    except FigureWorkerError:
-        return None
 
 
 def _refuse_unstable(built, args) -> None:

@@ -7,9 +7,10 @@ output directory:
 * ``result.npz``: :meth:`SimulationResult.save` (partial when the run diverged or was interrupted);
 * ``summary.json``: see :func:`summarize`;
 * ``scenario.yaml``: a copy of the scenario file as run;
-* figures (PNG): ``leader_error.png`` (cf. the paper's Fig. 3),
-  ``formation_errors.png`` (Fig. 4), ``joints.png`` and, for regulation,
-  ``lyapunov.png`` (V(t) of eq. 16);
+* figures, SVG by default (``outputs.figure_format``: ``svg`` or ``png``):
+  ``leader_error.svg`` (cf. the paper's Fig. 3), ``formation_errors.svg``
+  (Fig. 4), ``joints.svg`` and, for regulation, ``lyapunov.svg`` (V(t) of
+  eq. 16); see :mod:`formation.viz.plots`;
 * with ``replay=True`` (``formation-run`` always): ``replay.html``, the run
   in the browser, offline (:mod:`formation.viz.replay`), and ``scene.json``,
   what ``formation-replay DIR`` needs to redraw it.
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,6 +39,7 @@ from .json_values import strict_json
 from .errors import FormationError, list_choices
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
+from .viz.chart import FORMATS as FIGURE_FORMATS
 
 __all__ = [
     "OutputDirectoryError",
@@ -128,6 +129,7 @@ def run_scenario(
     *,
     duration: float | str | None = None,
     figures: bool | None = None,
+    figure_format: str | None = None,
     observers: Sequence = (),
     runs_dir: str | Path = "runs",
     on_start=None,
@@ -146,6 +148,7 @@ def run_scenario(
             :func:`default_output_dir` under ``runs_dir``.
         duration: overrides ``simulation.duration`` (s).
         figures: overrides ``outputs.figures``.
+        figure_format: overrides ``outputs.figure_format`` (``"svg"`` or ``"png"``).
         observers: passed to :func:`formation.simulation.simulate` (e.g. a progress bar).
         runs_dir: where default output directories go.
         on_start: called as ``on_start(built, out_dir)`` just before simulating.
@@ -170,9 +173,10 @@ def run_scenario(
             (always the per-robot path). They give the same trajectories to 1e-9
             (tests/test_fast_path.py, tests/test_native.py, tests/test_imperfections.py).
         figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker`
-            to draw the figures (``formation-run`` starts one before its imports);
-            this call closes it. ``None``: one is started here when figures are
-            drawn and matplotlib is not loaded in this process (see :func:`_figure_worker`).
+            to draw PNG figures (``formation-run --figure-format png`` starts one
+            before its imports); this call closes it. ``None``: one is started here
+            for PNG figures when it pays (:meth:`~formation.viz.figure_worker.FigureWorker.start_if_wanted`);
+            SVG figures are drawn in this process (milliseconds).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -187,25 +191,30 @@ def run_scenario(
     if duration is not None:
         scenario = scenario.with_duration(duration)
     draw = scenario.outputs.figures if figures is None else figures
-    # the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
+    figure_format = scenario.outputs.figure_format if figure_format is None else figure_format
+    if figure_format not in FIGURE_FORMATS:
+        raise FormationError(f"unknown figure format {figure_format!r}; valid: {list_choices(FIGURE_FORMATS)}")
+    # PNG: the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
     worker = figure_worker
-    if worker is not None and not draw:
+    if worker is not None and not (draw and figure_format == "png"):
         worker.close()
         worker = None
-    elif worker is None and draw:
-        worker = _figure_worker()
+    elif worker is None and draw and figure_format == "png":
+        from .viz.figure_worker import FigureWorker
+
+        worker = FigureWorker.start_if_wanted()
     try:
         return _run(
-            scenario, out_dir, draw, worker, observers=observers, runs_dir=runs_dir, on_start=on_start,
-            viewer=viewer, replay=replay, on_note=on_note, engine=engine, on_built=on_built,
+            scenario, out_dir, draw, figure_format, worker, observers=observers, runs_dir=runs_dir,
+            on_start=on_start, viewer=viewer, replay=replay, on_note=on_note, engine=engine, on_built=on_built,
         )
     finally:
         if worker is not None:
             worker.close()
 
 
-def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir, on_start, viewer, replay,
-         on_note, engine, on_built) -> RunOutcome:
+def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *, observers, runs_dir, on_start,
+         viewer, replay, on_note, engine, on_built) -> RunOutcome:
     """:func:`run_scenario` once the scenario is loaded and the figure process (or ``None``) started."""
     built = build(scenario)
     if on_built is not None:
@@ -235,14 +244,19 @@ def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir
     paths: dict[str, Path] = {}
     paths["result"] = result.save(target / "result.npz")
     draw = draw and len(result.time) > 0
-    figure_options = {
-        "units": built.edge_units(), "row_labels": built.edge_row_labels(),
-        "dpi": scenario.outputs.dpi, "title": _figure_title(scenario.name, result),
-    }
+    figures: dict = {}
+    if draw:
+        from .viz.plots import charts, figure_paths
+
+        figures = charts(
+            result, units=built.edge_units(), row_labels=built.edge_row_labels(),
+            title=_figure_title(scenario.name, result),
+        )
+        files = figure_paths(figures, target, figure_format)
     if draw and worker is not None:  # it draws while the replay is written
         from .viz.figure_worker import job
 
-        worker.submit(job(result, target, **figure_options))
+        worker.submit(job(figures, files, dpi=scenario.outputs.dpi))
     if replay and scene is not None:
         paths.update(_write_replay(scene, result, target, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
@@ -250,7 +264,7 @@ def _run(scenario: Scenario, out_dir, draw: bool, worker, *, observers, runs_dir
         paths["scenario"].write_bytes(scenario.file.read_bytes())
     summary = summarize(built, result, wall_time)
     if draw:
-        paths.update(_figures(worker, result, target, figure_options, note))
+        paths.update(_figures(worker, figures, files, scenario.outputs.dpi, note))
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
@@ -265,27 +279,7 @@ def _figure_title(name: str, result: SimulationResult) -> str:
     return f"{name} [perturbed: {kinds}]" if kinds else name
 
 
-def _figure_worker():
-    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` to draw in this process.
-
-    In this process when matplotlib is already imported here (a study's worker,
-    a notebook: the next figures cost no import), when no core is spare or
-    ``FORMATION_FIGURE_PROCESS=0`` (:func:`formation.viz.figure_worker.wanted`),
-    or when no process can be started.
-    """
-    if "matplotlib" in sys.modules:
-        return None
-    from .viz.figure_worker import FigureWorker, FigureWorkerError, wanted
-
-    if not wanted():
-        return None
-    try:
-        return FigureWorker.start()
-    except FigureWorkerError:
-        return None
-
-
-def _figures(worker, result: SimulationResult, target: Path, options: dict, note) -> dict[str, Path]:
+def _figures(worker, figures: dict, files: dict[str, Path], dpi: int, note) -> dict[str, Path]:
     """The figures' paths: the figure process's, or drawn here (also when that process failed, with a note)."""
     if worker is not None:
         from .viz.figure_worker import FigureWorkerError
@@ -294,9 +288,9 @@ def _figures(worker, result: SimulationResult, target: Path, options: dict, note
             return worker.wait()
         except FigureWorkerError as error:
             note(f"figures drawn in this process instead: {error}")
-    from .viz.plots import write_figures
+    from .viz.plots import draw_all
 
-    return write_figures(result, target, **options)
+    return draw_all(figures, files, dpi=dpi)
 
 
 def _scene(built: BuiltScenario, note, stand_ins: bool = False):

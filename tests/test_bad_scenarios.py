@@ -213,6 +213,7 @@ CASES = [
     ("damping-joint-negative", setting(("controller", "damping"), [4, -1]), "controller.damping[1]", "> 0"),
     ("gain-wrong-type", setting(("edges", 1, "gain"), "strong"), "edges[1].gain", "or 'auto' (derived from the robots' models at their initial state and the control period), got the string 'strong'"),
     ("robots-not-a-list", setting(("robots",), {"name": "1"}), "robots", "expected a list of robots"),
+    ("figure-format-unknown", mutate(lambda d, t: d.update(outputs={"figure_format": "pdf"})), "outputs.figure_format", "unknown figure format 'pdf' (valid: 'svg', 'png')"),
     ("saturate-not-bool", setting(("simulation", "saturate_torques"), "maybe"), "simulation.saturate_torques", "expected true or false"),
     ("unknown-robot-in-edge", setting(("edges", 1, "j"), "4"), "edges[1].j", "unknown robot '4'"),
     ("unknown-leader", setting(("leader",), "0"), "leader", "unknown robot '0'"),

@@ -66,6 +66,16 @@ def assert_png(path: Path) -> None:
     assert data[-8:-4] == b"IEND", f"{path.name} is truncated"
 
 
+def assert_svg(path: Path) -> None:
+    """A whole SVG document (parsed), of a figure's size, with its panels' lines drawn."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(path.read_bytes())
+    assert root.tag == "{http://www.w3.org/2000/svg}svg", f"{path.name} is not an SVG"
+    assert float(root.get("width")) > 100 and float(root.get("height")) > 100
+    assert root.findall(".//{http://www.w3.org/2000/svg}polyline"), f"{path.name} draws no line"
+
+
 def diverging_scenario(tmp: Path, **simulation) -> Path:
     """paper.yaml with a damping far beyond the sampled-data stability limit, no saturation."""
     doc = plain_yaml(ROOT / "scenarios" / "paper.yaml")
@@ -110,6 +120,10 @@ def runs(tmp_path_factory):
         robot["urdf"] = str(ROOT / "robots" / "planar_2dof.urdf")
     doc["simulation"]["state_limit"] = 0.9  # the leader's reference reaches pi/4 + pi/3 = 1.83 rad
     (limit_dir / "limit.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    pending["png"] = (
+        start([ROOT / "scenarios" / "regulation.yaml", "--duration", 0.1, "--quiet", "--no-viz", "--figure-format", "png", "--out", tmp / "png"]),
+        tmp / "png",
+    )
     pending["state-limit"] = (start([limit_dir / "limit.yaml", "--out", limit_dir / "out", "--no-figures", "--no-viz"]), limit_dir / "out")
     return {name: Run(proc, out) for name, (proc, out) in pending.items()}
 
@@ -192,10 +206,11 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         assert summary["lyapunov"] is None
 
     # figures and the scenario copy
-    figures = {"leader_error.png", "formation_errors.png", "joints.png"} | ({"lyapunov.png"} if regulation else set())
+    figures = {"leader_error.svg", "formation_errors.svg", "joints.svg"} | ({"lyapunov.svg"} if regulation else set())
     for name in figures:
-        assert_png(run.out / name)
-    assert (run.out / "lyapunov.png").exists() == regulation
+        assert_svg(run.out / name)
+    assert (run.out / "lyapunov.svg").exists() == regulation
+    assert not list(run.out.glob("*.png"))
     assert (run.out / "scenario.yaml").read_text() == scenario.read_text()
     assert set(summary["files"].values()) == figures | {"result.npz", "scenario.yaml", "summary.json", "replay.html", "scene.json"}
 
@@ -257,7 +272,18 @@ def test_divergence_exits_1_and_keeps_partial_results(runs):
     assert 1 < len(result.time) < 10001
     assert summary["samples"] == len(result.time)
     assert summary["stop_time"] == pytest.approx(result.time[-1])
-    assert_png(run.out / "leader_error.png")
+    assert_svg(run.out / "leader_error.svg")
+
+
+def test_png_figures_on_request(runs):
+    """--figure-format png: the same figures, as PNG (matplotlib), and nothing else changes."""
+    run = runs["png"]
+    assert run.code == 0, run.stderr
+    figures = {"leader_error.png", "formation_errors.png", "joints.png", "lyapunov.png"}
+    for name in figures:
+        assert_png(run.out / name)
+    assert not list(run.out.glob("*.svg"))
+    assert set(run.summary()["files"].values()) == figures | {"result.npz", "scenario.yaml", "summary.json", "replay.html", "scene.json"}
 
 
 def test_state_limit_stops_the_run(runs):
@@ -268,7 +294,7 @@ def test_state_limit_stops_the_run(runs):
     assert "state limit 0.9" in summary["stop_reason"]
     result = SimulationResult.load(run.out / "result.npz")
     assert len(result.time) < 10001
-    assert not (run.out / "leader_error.png").exists()  # --no-figures
+    assert not list(run.out.glob("leader_error.*"))  # --no-figures
 
 
 def test_existing_output_directory_is_not_overwritten(tmp_path):

@@ -1,4 +1,4 @@
-"""The PNG figures: drawn without constrained layout or mathtext, in a second process as in this one."""
+"""The PNG figures (outputs.figure_format: png): drawn without constrained layout or mathtext, in a second process as in this one."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
-from formation.viz import plots
+from formation.viz import plots, png
 from formation.viz.figure_worker import FigureWorker, FigureWorkerError, job
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +22,7 @@ def paper_run():
     scenario = load_scenario(ROOT / "scenarios" / "paper.yaml").with_duration(1.0)
     built = build(scenario)
     result = simulate(built.controller, built.settings, built.initial)
-    options = {"units": built.edge_units(), "row_labels": built.edge_row_labels(), "dpi": 80, "title": "paper"}
+    options = {"units": built.edge_units(), "row_labels": built.edge_row_labels(), "title": "paper"}
     return result, options
 
 
@@ -30,20 +30,22 @@ def test_the_figure_process_draws_the_same_bytes_as_this_process(paper_run, tmp_
     result, options = paper_run
     here, there = tmp_path / "here", tmp_path / "there"
     here.mkdir(), there.mkdir()
+    charts = plots.charts(result, **options)
     with FigureWorker.start() as worker:
-        worker.submit(job(result, there, **options))
+        worker.submit(job(charts, plots.figure_paths(charts, there, "png"), dpi=80))
         remote = worker.wait()
-    local = plots.write_figures(result, here, **options)
+    local = plots.write_figures(result, here, figure_format="png", dpi=80, **options)
     assert set(remote) == set(local) == {"leader_error", "formation_errors", "joints"}
     for name, path in local.items():
-        assert remote[name] == there / path.name
+        assert path.name == f"{name}.png" and remote[name] == there / path.name
         assert remote[name].read_bytes() == path.read_bytes(), name
 
 
 def test_the_figure_process_reports_its_error(paper_run, tmp_path):
     result, options = paper_run
+    charts = plots.charts(result, **options)
     with FigureWorker.start() as worker:
-        worker.submit(job(result, tmp_path / "missing" / "folder", **options))
+        worker.submit(job(charts, plots.figure_paths(charts, tmp_path / "missing" / "folder", "png")))
         with pytest.raises(FigureWorkerError, match=r"figure process failed: FileNotFoundError: .*missing/folder"):
             worker.wait()
 
@@ -55,16 +57,37 @@ def test_an_unused_figure_process_is_stopped():
     worker.close()  # idempotent
 
 
-def test_the_plots_module_loads_without_formation():
-    """The figure process loads plots.py from its file: no Pinocchio, no formation package."""
+def test_the_png_renderer_loads_without_pinocchio():
+    """The figure process imports formation.viz.png: matplotlib and the charts' modules, not Pinocchio nor the core."""
     code = (
-        "import importlib.util, sys; spec = importlib.util.spec_from_file_location('p', sys.argv[1]); "
-        "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); m.warm_up(); "
-        "print(sorted(x for x in ('pinocchio', 'formation', 'matplotlib') if x in sys.modules))"
+        "import sys; from formation.viz import png; png.warm_up(); "
+        "print(sorted(x for x in ('pinocchio', 'formation.robot', 'formation.simulation', 'yaml', 'matplotlib', 'meshcat') "
+        "if x in sys.modules))"
     )
-    proc = subprocess.run([sys.executable, "-c", code, plots.__file__], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "['matplotlib']"
+
+
+def test_start_if_wanted_draws_here_when_matplotlib_is_loaded_or_asked(monkeypatch):
+    """One rule for formation-run and run_scenario: no second process when this one has matplotlib, or when told."""
+    import formation.viz.figure_worker as figure_worker
+
+    monkeypatch.setenv("FORMATION_FIGURE_PROCESS", "0")
+    assert FigureWorker.start_if_wanted() is None
+    monkeypatch.setenv("FORMATION_FIGURE_PROCESS", "1")
+    monkeypatch.setitem(sys.modules, "matplotlib", sys.modules.get("matplotlib") or object())
+    assert FigureWorker.start_if_wanted() is None
+    monkeypatch.delitem(sys.modules, "matplotlib")
+    started = []
+    monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(lambda cls: started.append(cls) or "worker"))
+    assert FigureWorker.start_if_wanted() == "worker" and started == [FigureWorker]
+
+    def fail(cls):
+        raise FigureWorkerError("no process")
+
+    monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(fail))
+    assert FigureWorker.start_if_wanted() is None
 
 
 def test_a_failed_figure_process_falls_back_to_this_process(paper_run, tmp_path):
@@ -77,8 +100,10 @@ def test_a_failed_figure_process_falls_back_to_this_process(paper_run, tmp_path)
             raise FigureWorkerError("the figure process is gone")
 
     notes = []
-    paths = _figures(Broken(), result, tmp_path, options, notes.append)
+    charts = plots.charts(result, **options)
+    paths = _figures(Broken(), charts, plots.figure_paths(charts, tmp_path, "png"), 80, notes.append)
     assert set(paths) == {"leader_error", "formation_errors", "joints"}
+    assert all(path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for path in paths.values())
     assert notes == ["figures drawn in this process instead: the figure process is gone"]
 
 
@@ -95,7 +120,7 @@ def test_a_failed_figure_process_falls_back_to_this_process(paper_run, tmp_path)
     ],
 )
 def test_log_tick_labels_become_plain_text(label, plain):
-    assert plots._plain_power(label) == plain
+    assert png._plain_power(label) == plain
 
 
 def _drawn(figure_path_function, result, tmp_path, **options):
@@ -153,7 +178,8 @@ def _children():
 
 @pytest.mark.parametrize("figures", [True, False])
 def test_formation_run_leaves_no_figure_process_behind(tmp_path, monkeypatch, figures):
-    """formation-run starts the figure process before it reads the scenario; it ends with the run either way."""
+    """formation-run --figure-format png starts the figure process before it reads the scenario; it ends with the run
+    either way."""
     from formation.cli import main
 
     monkeypatch.setenv("FORMATION_FIGURE_PROCESS", "1")
@@ -161,7 +187,8 @@ def test_formation_run_leaves_no_figure_process_behind(tmp_path, monkeypatch, fi
     text = text.replace("../robots/", str(ROOT / "robots") + "/")
     (tmp_path / "s.yaml").write_text(text)
     before = {p.pid for p in _children()}
-    code = main([str(tmp_path / "s.yaml"), "--no-viz", "--quiet", "--duration", "0.2", "--out", str(tmp_path / "run")])
+    arguments = [str(tmp_path / "s.yaml"), "--no-viz", "--quiet", "--duration", "0.2", "--out", str(tmp_path / "run")]
+    code = main(arguments + ["--figure-format", "png"])
     assert code == 0
     assert (tmp_path / "run" / "joints.png").is_file() == figures
     assert {p.pid for p in _children()} <= before

@@ -318,10 +318,11 @@ def test_figures_survive_a_diverged_result(tmp_path):
     result.q["b"][-3:] = np.nan
     result.residual["a-b"][-2:] = np.inf
     result.status = "diverged"
-    paths = write_figures(result, tmp_path, units=built.edge_units(), row_labels=built.edge_row_labels())
-    assert set(paths) == {"leader_error", "formation_errors", "joints"}
-    for path in paths.values():
-        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for figure_format, magic in (("svg", b"<?xml"), ("png", b"\x89PNG\r\n\x1a\n")):
+        paths = write_figures(result, tmp_path, figure_format=figure_format, units=built.edge_units(), row_labels=built.edge_row_labels())
+        assert set(paths) == {"leader_error", "formation_errors", "joints"}
+        for path in paths.values():
+            assert path.suffix == f".{figure_format}" and path.read_bytes().startswith(magic)
 
 
 def test_import_boundaries():

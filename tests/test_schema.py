@@ -171,6 +171,7 @@ INVALID = [
     ("robots-not-a-list", _edit(("robots",), {"name": "1"}), "robots", "expected a list of robots"),
     ("xyz-length", _edit(("robots", 1, "base", "xyz"), [0, 0]), "robots[1].base.xyz", "with 3 entries"),
     ("integrator-unknown", _edit(("simulation", "integrator"), "euler"), "simulation.integrator", "valid: 'rk4', 'semi_implicit_euler'"),
+    ("figure-format-unknown", _edit(("outputs", "figure_format"), "jpeg"), "outputs.figure_format", "unknown figure format 'jpeg' (valid: 'svg', 'png')"),
     ("record-every-fraction", _edit(("simulation", "record_every"), 1.5), "simulation.record_every", "a whole number"),
     ("axes-repeated", _edit(("edges", 0, "constraint"), {"kind": "frame_offset", "frame_i": "tool", "frame_j": "tool", "axes": "xx"}), "edges[0].constraint.axes", "distinct letters"),
     ("bad-robot-name", _edit(("robots", 1, "name"), "arm 2"), "robots[1].name", "letters, digits"),

@@ -19,6 +19,7 @@ from itertools import permutations
 from typing import Any, Union
 
 from ..simulation import INTEGRATORS
+from ..viz.chart import FORMATS as FIGURE_FORMATS
 from .spec import CONTROLLER_TYPES, PROPAGATIONS, REFERENCE_KINDS
 
 
@@ -782,8 +783,15 @@ OUTPUTS = Section(
             default=1e-2,
         ),
         Key("final_window", Number("a window in s", positive=True), "the window at the end of the run used for the errors in the summary", "s", default=1.0),
-        Key("figures", Boolean(), "write the PNG figures (`--no-figures` overrides)", default=True),
-        Key("dpi", Integer("dpi", 10), "figure resolution (≥ 10)", default=120),
+        Key("figures", Boolean(), "write the figures (`--no-figures` overrides)", default=True),
+        Key(
+            "figure_format",
+            Choice(FIGURE_FORMATS, "figure format"),
+            "`svg`: vector figures drawn by formation itself in milliseconds; `png`: drawn by matplotlib, "
+            "about a second more (`--figure-format` overrides)",
+            default="svg",
+        ),
+        Key("dpi", Integer("dpi", 10), "resolution of PNG figures (≥ 10)", "dots per inch", default=120),
     ),
 )
 

@@ -223,13 +223,16 @@ class OutputSpec:
             leader error (rad) and every formation error (the constraint's
             unit) stayed below this over the final window.
         final_window: s, the window at the end of the run the errors are measured on.
-        figures: write the PNG figures.
-        dpi: resolution of the figures.
+        figures: write the figures.
+        figure_format: ``"svg"`` (drawn by formation.viz.svg, milliseconds) or
+            ``"png"`` (matplotlib, about a second more).
+        dpi: resolution of PNG figures, dots per inch.
     """
 
     convergence_tolerance: float = 1e-2
     final_window: float = 1.0
     figures: bool = True
+    figure_format: str = "svg"
     dpi: int = 120
 
 

@@ -1,11 +1,14 @@
-"""Visualisation at the edge of the toolkit: matplotlib figures (PNG) and the meshcat browser view.
+"""Visualisation at the edge of the toolkit: the run's figures (SVG, or PNG) and the meshcat browser view.
 
-Nothing here is imported by the core. matplotlib is imported only when a
-figure is drawn (:mod:`formation.viz.plots`), meshcat only when a scene is
-drawn: :mod:`formation.viz.live` (the live view: :mod:`~formation.viz.server`,
-:mod:`~formation.viz.scene`, :mod:`~formation.viz.stream`) and
-:mod:`formation.viz.replay` (``replay.html``, ``formation-replay``); see
-``docs/viewer.md``.
+Nothing here is imported by the core. A figure's content is described once
+(:mod:`formation.viz.plots`, :mod:`formation.viz.chart`) and drawn as SVG by
+:mod:`formation.viz.svg` (the default: NumPy only) or as PNG by
+:mod:`formation.viz.png`, the only module that imports matplotlib. meshcat is
+imported only when a scene is drawn, and then only its scene-description
+modules (:mod:`formation.viz.meshcat_light`): :mod:`formation.viz.live` (the
+live view: :mod:`~formation.viz.server`, :mod:`~formation.viz.scene`,
+:mod:`~formation.viz.stream`) and :mod:`formation.viz.replay`
+(``replay.html``, ``formation-replay``); see ``docs/viewer.md``.
 """
 
 from .plots import (

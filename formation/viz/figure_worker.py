@@ -1,20 +1,23 @@
-"""The run's figures drawn in a second process, while the first simulates and writes the replay.
+"""The run's PNG figures drawn in a second process, while the first simulates and writes the replay.
 
-``formation-run`` spends longer on its PNG figures than on most simulations:
-importing matplotlib alone is 0.3-0.5 s. :class:`FigureWorker` starts a Python
-process as soon as the scenario is loaded; it imports matplotlib and loads
-its fonts while the run is built and simulated, receives the arrays the
-figures show once the result exists (:meth:`FigureWorker.submit`), and draws
-them with :func:`formation.viz.plots.write_figures` while the run writes its
-replay; :meth:`FigureWorker.wait` returns their paths. The figures are the
-ones :func:`~formation.viz.plots.write_figures` draws in-process, byte for byte
-(the same module, the same matplotlib).
+Only ``outputs.figure_format: png`` needs it: the default SVG figures
+(:mod:`formation.viz.svg`) cost milliseconds. A PNG figure costs matplotlib's
+import (1.3 s on a two-core machine) and about 0.4 s of drawing each:
+:class:`FigureWorker` starts a Python process as soon as the format is
+known; it imports matplotlib and loads its fonts while the run is built and
+simulated, receives the figures' :class:`~formation.viz.chart.Chart`
+descriptions once the result exists (:meth:`FigureWorker.submit`), and draws
+them with :func:`formation.viz.png.write` while the run writes its replay;
+:meth:`FigureWorker.wait` returns their paths. The files are the ones
+:func:`~formation.viz.plots.write_figures` draws in-process, byte for byte
+(the same charts, the same module, the same matplotlib).
 
-The worker runs :mod:`formation.viz.plots` on its own, loaded from its file:
-it imports neither Pinocchio nor the rest of formation (the result travels as
-plain arrays). It ignores Ctrl-C (the run decides: an interrupted run still
-draws its partial result), and it exits when its input closes without a job,
-so a run that stops early, or dies, leaves nothing behind.
+The worker imports ``formation.viz.png`` and what the charts' classes need
+(:mod:`formation.viz.chart`, NumPy): not Pinocchio nor the rest of formation
+(``formation/__init__.py`` imports its modules on first use). It ignores
+Ctrl-C (the run decides: an interrupted run still draws its partial result),
+and it exits when its input closes without a job, so a run that stops early,
+or dies, leaves nothing behind.
 
 Protocol: one pickled :func:`job` on the worker's stdin, then one JSON line
 on its stdout, ``{"paths": {name: path}}`` or ``{"error": "..."}``.
@@ -28,8 +31,12 @@ import pickle
 import subprocess
 import sys
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .chart import Chart
 
 __all__ = ["FigureWorker", "FigureWorkerError", "job", "wanted"]
 
@@ -62,20 +69,18 @@ def wanted(environ=None, load: float | None = None, cores: int | None = None) ->
             return False
     return cores >= 2 and load <= cores - SPARE_CORES
 
-# What the worker process runs (``python -c``): plots.py loaded from its file, warmed up, then one job.
+# What the worker process runs (``python -c``): formation.viz.png, warmed up, then one job.
 _SERVE = r"""
-import importlib.util, json, pickle, signal, sys, traceback
+import json, pickle, signal, sys, traceback
 signal.signal(signal.SIGINT, signal.SIG_IGN)
-spec = importlib.util.spec_from_file_location("formation_plots_worker", sys.argv[1])
-plots = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(plots)
-plots.warm_up()
+from formation.viz import png
+png.warm_up()
 try:
     job = pickle.load(sys.stdin.buffer)
 except EOFError:  # the run needs no figures after all
     sys.exit(0)
 try:
-    paths = plots.write_job(job)
+    paths = png.write_job(job)
     reply = {"paths": {name: str(path) for name, path in paths.items()}}
 except Exception as error:
     reply = {"error": "".join(traceback.format_exception_only(type(error), error)).strip()}
@@ -88,28 +93,9 @@ class FigureWorkerError(RuntimeError):
     """The worker could not draw (the message has its error); the caller draws in-process instead."""
 
 
-def job(result, directory: str | Path, *, units: Mapping[str, str] | None = None,
-        row_labels: Mapping[str, Sequence[str]] | None = None, dpi: int = 120, title: str = "") -> dict:
-    """What :func:`formation.viz.plots.write_job` needs: :func:`~formation.viz.plots.write_figures`'s
-    arguments, the result as the plain arrays the figures read."""
-    return {
-        "result": {
-            "time": result.time,
-            "q": dict(result.q),
-            "residual": dict(result.residual),
-            "edge_names": list(result.edge_names),
-            "leader": result.leader,
-            "leader_error": result.leader_error,
-            "leader_reference": result.leader_reference,
-            "lyapunov": result.lyapunov,
-            "status": result.status,
-        },
-        "directory": str(directory),
-        "units": dict(units or {}),
-        "row_labels": {k: list(v) for k, v in (row_labels or {}).items()},
-        "dpi": int(dpi),
-        "title": title,
-    }
+def job(charts: Mapping[str, Chart], paths: Mapping[str, str | Path], *, dpi: int = 120) -> dict:
+    """What :func:`formation.viz.png.write_job` needs: each figure's chart and its path, by name, and the resolution."""
+    return {"charts": dict(charts), "paths": {name: str(paths[name]) for name in charts}, "dpi": int(dpi)}
 
 
 class FigureWorker:
@@ -127,15 +113,33 @@ class FigureWorker:
         Raises:
             FigureWorkerError: it cannot be started.
         """
-        plots = Path(__file__).with_name("plots.py")
+        # the package this module belongs to first on the worker's path (it may not be installed)
+        root = str(Path(__file__).resolve().parents[2])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
         try:
             process = subprocess.Popen(
-                [sys.executable, "-c", _SERVE, str(plots)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                [sys.executable, "-c", _SERVE],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
             )
         except OSError as error:
             raise FigureWorkerError(f"cannot start the figure process: {error}") from None
         return cls(process)
+
+    @classmethod
+    def start_if_wanted(cls) -> FigureWorker | None:
+        """A started worker, or ``None`` to draw the PNG figures in this process.
+
+        In this process when matplotlib is already imported here (a study's
+        worker, a notebook: the next figures cost no import), when no core is
+        spare or ``FORMATION_FIGURE_PROCESS=0`` (:func:`wanted`), or when no
+        process can be started.
+        """
+        if "matplotlib" in sys.modules or not wanted():
+            return None
+        try:
+            return cls.start()
+        except FigureWorkerError:
+            return None
 
     def submit(self, payload: dict) -> None:
         """Hand over one :func:`job` and return at once; the worker draws when it has matplotlib loaded.
