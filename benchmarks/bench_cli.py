@@ -17,15 +17,16 @@ caches (``PYTHONDONTWRITEBYTECODE`` is dropped for them), and the generated
 dynamics of each model are compiled already (their cache is the user's; the
 first run after a change of model compiles, see README's *Speed*).
 
-``--baseline DIR`` runs an earlier source tree alternately with this one (the
-ratio of their medians, measured in one run, is what a shared machine lets
-one compare); ``--figures-in-process`` and ``--figure-process`` do the same
-for the figures always drawn in the command's own process, or always by
-formation.viz.figure_worker's second process (by default the command
-chooses, from the machine's load).
+The figures are the default SVG (formation.viz.svg). ``--baseline DIR`` runs
+an earlier source tree alternately with this one (the ratio of their medians,
+measured in one run, is what a shared machine lets one compare); ``--png``
+does the same for ``--figure-format png`` (matplotlib), and
+``--figures-in-process`` and ``--figure-process`` for PNG figures always drawn
+in the command's own process, or always by formation.viz.figure_worker's
+second process (by default the command chooses, from the machine's load).
 
 Run:  python benchmarks/bench_cli.py [--runs 5] [--scenarios paper ur5_pandas z1_row]
-          [--baseline DIR] [--figures-in-process] [--figure-process]
+          [--baseline DIR] [--png] [--figures-in-process] [--figure-process]
 """
 
 from __future__ import annotations
@@ -71,7 +72,10 @@ def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[
     if variant.tree is not None:  # an earlier source tree first on the path
         env["PYTHONPATH"] = os.pathsep.join([str(variant.tree), *filter(None, [env.get("PYTHONPATH")])])
     root = variant.tree or ROOT
-    command = [sys.executable, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet", "--out", str(out)]
+    command = [
+        sys.executable, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet",
+        "--out", str(out), *variant.args,
+    ]
     cpu = _children_cpu()
     start = time.perf_counter()
     # cwd: `python -m` puts the working directory first on sys.path, before PYTHONPATH
@@ -87,11 +91,12 @@ def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[
 
 @dataclass
 class Variant:
-    """One way of running the commands: this tree, with ``env`` set, or an earlier source ``tree``."""
+    """One way of running the commands: this tree, with ``env`` set and ``args`` added, or an earlier source ``tree``."""
 
     label: str
     env: dict = field(default_factory=dict)
     tree: Path | None = None
+    args: tuple[str, ...] = ()
 
 
 def main(argv=None) -> int:
@@ -103,20 +108,24 @@ def main(argv=None) -> int:
         help="also run an earlier source tree (e.g. `git archive <commit> | tar -x -C DIR`, its compiled "
         "formation/_native*.so copied in), alternating with this one, and print the ratio",
     )
+    parser.add_argument("--png", action="store_true", help="also run with --figure-format png (matplotlib), alternating")
     parser.add_argument(
         "--figures-in-process", action="store_true",
-        help="also run with FORMATION_FIGURE_PROCESS=0 (figures drawn in the command's own process), alternating",
+        help="also run with --figure-format png and FORMATION_FIGURE_PROCESS=0 (drawn in the command's own process)",
     )
     parser.add_argument(
         "--figure-process", action="store_true",
-        help="also run with FORMATION_FIGURE_PROCESS=1 (figures always drawn by formation.viz.figure_worker)",
+        help="also run with --figure-format png and FORMATION_FIGURE_PROCESS=1 (drawn by formation.viz.figure_worker)",
     )
     args = parser.parse_args(argv)
     variants = [Variant("this tree")]
+    png = ("--figure-format", "png")
+    if args.png:
+        variants.append(Variant("png", args=png))
     if args.figures_in_process:
-        variants.append(Variant("figures in-process", {"FORMATION_FIGURE_PROCESS": "0"}))
+        variants.append(Variant("png in-process", {"FORMATION_FIGURE_PROCESS": "0"}, args=png))
     if args.figure_process:
-        variants.append(Variant("figure process", {"FORMATION_FIGURE_PROCESS": "1"}))
+        variants.append(Variant("png figure process", {"FORMATION_FIGURE_PROCESS": "1"}, args=png))
     if args.baseline is not None:
         variants.append(Variant(f"baseline {args.baseline}", tree=args.baseline.resolve()))
     print(f"formation-run SCENARIO --no-viz --quiet, whole commands; python {sys.version.split()[0]}, {os.cpu_count()} CPUs")

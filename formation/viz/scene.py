@@ -542,16 +542,53 @@ def _quaternion(rotation: np.ndarray) -> list[float]:
 _Y = np.array([0.0, 1.0, 0.0])
 
 
-def _segment(a: np.ndarray, b: np.ndarray):
-    """A unit cylinder along y (meshcat's) stretched from a to b: matrix, midpoint, rotation, length."""
+def _segments(a: np.ndarray, b: np.ndarray):
+    """Unit cylinders along y (meshcat's) stretched from ``a`` to ``b`` (both (N, 3), m): matrices (N, 4, 4),
+    midpoints (N, 3), rotations (N, 3, 3) and shown lengths (N,).
+
+    The rotation is the shortest arc from y to ``u = (b - a) / |b - a|``: Pinocchio's
+    ``Quaternion.FromTwoVectors(y, u).toRotationMatrix()`` (Eigen), computed here for all rows at
+    once with Eigen's operations in Eigen's order, so bit for bit the same (tests/test_replay_motion.py):
+    ``v = u / |u|``, ``s = sqrt((1 + v·y) 2)``, quaternion ``((y × v) (1 / s), s 0.5)``, then its
+    matrix. Only a segment pointing (within 1e-12) straight down, where Eigen picks the axis by an
+    SVD, is left to Pinocchio; one shorter than 1e-9 m is not turned. Element-wise operations only:
+    a row gives the same bits alone as in a batch (the replay's frames all at once, :meth:`Poser.pose`
+    one at a time).
+    """
+    a, b = np.asarray(a, dtype=float).reshape(-1, 3), np.asarray(b, dtype=float).reshape(-1, 3)
     d = b - a
-    length = float(np.linalg.norm(d))
-    rotation = pin.Quaternion.FromTwoVectors(_Y, d / length).toRotationMatrix() if length > 1e-9 else np.eye(3)
-    shown = max(length, 1e-6)
-    matrix = np.eye(4)
-    matrix[:3, :3] = rotation * np.array([1.0, shown, 1.0])[None, :]
+    length = np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2])  # np.linalg.norm's sum, in its order
+    moving = length > 1e-9
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = d / np.where(moving, length, 1.0)[:, None]
+        v = u / np.sqrt((u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1]) + u[:, 2] * u[:, 2])[:, None]  # u.normalized()
+    c = (v[:, 0] * 0.0 + v[:, 1] * 1.0) + v[:, 2] * 0.0  # v·y
+    down = moving & (c < -1.0 + 1e-12)
+    arc = moving & ~down
+    s = np.sqrt(np.where(arc, (1.0 + c) * 2.0, 4.0))
+    inverse = 1.0 / s
+    axis = (1.0 * v[:, 2] - 0.0 * v[:, 1], 0.0 * v[:, 0] - 0.0 * v[:, 2], 0.0 * v[:, 1] - 1.0 * v[:, 0])  # y × v
+    x = np.where(arc, axis[0] * inverse, 0.0)  # the quaternion (x, y, z, w); the identity where not turned
+    y = np.where(arc, axis[1] * inverse, 0.0)
+    z = np.where(arc, axis[2] * inverse, 0.0)
+    w = np.where(arc, s * 0.5, 1.0)
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    rotation = np.empty((len(d), 3, 3))
+    rotation[:, 0, 0], rotation[:, 0, 1], rotation[:, 0, 2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
+    rotation[:, 1, 0], rotation[:, 1, 1], rotation[:, 1, 2] = txy + twz, 1.0 - (txx + tzz), tyz - twx
+    rotation[:, 2, 0], rotation[:, 2, 1], rotation[:, 2, 2] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+    for k in np.flatnonzero(down):
+        rotation[k] = pin.Quaternion.FromTwoVectors(_Y, u[k]).toRotationMatrix()
+    shown = np.maximum(length, 1e-6)
+    matrix = np.zeros((len(d), 4, 4))
+    matrix[:, :3, :3] = rotation
+    matrix[:, :3, 1] *= shown[:, None]  # the cylinder's axis (y) stretched to the segment
     middle = (a + b) / 2
-    matrix[:3, 3] = middle
+    matrix[:, :3, 3] = middle
+    matrix[:, 3, 3] = 1.0
     return matrix, middle, rotation, shown
 
 
@@ -622,10 +659,12 @@ class Poser:
                 matrix = oMg.homogeneous
                 matrix[:3, :3] *= scale[None, :]
                 nodes.append((path, matrix, oMg.rotation))
-        edges = []
-        for m, (path, i, j, frame_i, frame_j) in enumerate(self.edges):
-            matrix, middle, rotation, length = _segment(self.frame_world(i, frame_i), self.frame_world(j, frame_j))
-            edges.append((path, matrix, middle, rotation, length, float(norms[m]) if norms is not None else math.nan))
+        ends = [(self.frame_world(i, frame_i), self.frame_world(j, frame_j)) for _, i, j, frame_i, frame_j in self.edges]
+        matrices, middles, rotations, lengths = _segments(*(np.array(e).reshape(-1, 3) for e in zip(*ends))) if ends else ((),) * 4
+        edges = [
+            (path, matrices[m], middles[m], rotations[m], float(lengths[m]), float(norms[m]) if norms is not None else math.nan)
+            for m, (path, *_) in enumerate(self.edges)
+        ]
         return Pose(nodes, edges)
 
     def colour_bin(self, norm: float) -> int:
@@ -1005,37 +1044,45 @@ class SceneView:
                 with np.errstate(invalid="ignore", over="ignore"):
                     norms[edge.name] = np.linalg.norm(values, axis=1)
         # the nodes' placements frame by frame (Pinocchio's products, as pose() takes them), their quaternions
-        # at once (_quaternions: pin.Quaternion's, bit for bit); the few edges as pose() draws them
+        # at once (_quaternions: pin.Quaternion's, bit for bit); the edges' end points frame by frame, their
+        # cylinders at once
         poser = self.poser
         node_count = len(poser.paths) - len(self.edge_paths)
-        positions, rotations, edge_rows = [], [], []
+        positions, rotations, ends = [], [], []
         visibility: dict[str, list] = {}
         bins: list[int | None] = [None] * len(self.scene.edges)
+        # a diverged run's replay ends at its last sample whose every joint position is finite
+        finite = np.ones(len(samples), dtype=bool)
+        for name in poser.names:
+            finite &= np.all(np.isfinite(np.asarray(q[name], dtype=float)[samples]), axis=1) if samples else finite
+        if not finite.all():
+            samples = samples[: int(np.argmin(finite))]
+        frame_ends = sorted({(i, frame_i) for _, i, _, frame_i, _ in poser.edges} | {(j, frame_j) for _, _, j, _, frame_j in poser.edges})
         for frame, index in enumerate(samples):
             qs = [np.asarray(q[name][index], dtype=float) for name in poser.names]
-            if not all(np.all(np.isfinite(v)) for v in qs):
-                break
-            edge_norms = [float(norms[e.name][index]) if e.name in norms else math.nan for e in self.scene.edges]
             position, rotation = poser.node_placements(qs)
             positions.append(position)
             rotations.append(rotation)
-            row = []
-            for k, (path, i, j, frame_i, frame_j) in enumerate(poser.edges):
-                _, middle, r, length = _segment(poser.frame_world(i, frame_i), poser.frame_world(j, frame_j))
-                row.append(np.concatenate([middle, _quaternion(r), [1.0, length, 1.0]]))
-                colour = self.colour_bin(edge_norms[k])
+            world = {end: poser.frame_world(*end) for end in frame_ends}  # each robot's end frame once
+            ends.append([(world[i, frame_i], world[j, frame_j]) for _, i, j, frame_i, frame_j in poser.edges])
+            for k, edge in enumerate(self.scene.edges):
+                colour = self.colour_bin(float(norms[edge.name][index]) if edge.name in norms else math.nan)
                 if colour != bins[k]:  # discrete keys, only where the colour changes
                     for b in range(COLOUR_BINS) if bins[k] is None else (bins[k], colour):
-                        visibility.setdefault(f"{path}/c{b}", []).append([frame, b == colour])
+                        visibility.setdefault(f"{self.edge_paths[k]}/c{b}", []).append([frame, b == colour])
                     bins[k] = colour
-            edge_rows.append(row)
         frames = len(positions)
         tracks, columns, column = [], [], 0
         if frames:
             nodes = np.empty((frames, node_count, 7))
             nodes[:, :, :3] = np.array(positions).reshape(frames, node_count, 3)
             nodes[:, :, 3:] = _quaternions(np.array(rotations).reshape(frames, node_count, 3, 3))
-            edges = np.array(edge_rows, dtype=float).reshape(frames, len(self.edge_paths), 10)
+            # the edges of every frame at once (_segments: pose()'s bits, row by row)
+            ends_array = np.array(ends, dtype=float).reshape(frames * len(self.edge_paths), 2, 3)
+            _, middle, rotation, length = _segments(ends_array[:, 0], ends_array[:, 1])
+            edges = np.empty((frames * len(self.edge_paths), 10))
+            edges[:, :3], edges[:, 3:7], edges[:, 7], edges[:, 8], edges[:, 9] = middle, _quaternions(rotation), 1.0, length, 1.0
+            edges = edges.reshape(frames, len(self.edge_paths), 10)
             for k, path in enumerate(p for p, _, _, _ in (g for gs in self.poser.geometries for g in gs)):
                 for name, kind, lo, hi in (("position", "vector3", 0, 3), ("quaternion", "quaternion", 3, 7)):
                     tracks.append({"path": f"/meshcat/{path}", "name": f".{name}", "type": kind, "column": column, "size": hi - lo})
