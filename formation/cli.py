@@ -47,6 +47,7 @@ from . import __version__
 from .errors import FormationError
 from .viz import playback_speed
 from .viz.chart import FORMATS as FIGURE_FORMATS
+from .viz.server import DEFAULT_HOST  # (the server's own imports, tornado and asyncio, wait for its process)
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
@@ -163,9 +164,6 @@ class ProgressBar:
             self._bar = None
 
 
-#: formation.viz.server.DEFAULT_HOST, written out: that module imports asyncio, which a --no-viz run never needs
-#: (tests/test_cli.py holds the two equal).
-DEFAULT_HOST = "127.0.0.1"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -463,9 +463,16 @@ def test_a_warning_is_one_clean_line_on_stderr(monkeypatch, capsys, tmp_path):
     assert code == 2
 
 
-def test_the_default_viewer_host_is_the_server_s():
-    """formation-run writes the viewer's default address out (its module imports asyncio); they agree."""
-    from formation.cli import DEFAULT_HOST
-    from formation.viz.server import DEFAULT_HOST as SERVER_HOST
-
-    assert DEFAULT_HOST == SERVER_HOST == "127.0.0.1"
+def test_a_run_without_viewer_imports_no_server_machinery(tmp_path):
+    """The viewer's default address comes from its server module, which imports asyncio, tornado and zmq only in
+    the server's own process: a --no-viz run (replay.html included) loads none of them, nor IPython or matplotlib."""
+    code = (
+        "import sys; from formation.cli import DEFAULT_HOST, main; "
+        f"code = main([{str(ROOT / 'scenarios' / 'paper.yaml')!r}, '--no-viz', '--quiet', '--duration', '0.2', "
+        f"'--out', {str(tmp_path / 'run')!r}]); "
+        "print(code, DEFAULT_HOST, sorted(m for m in ('asyncio', 'tornado', 'zmq', 'IPython', 'matplotlib') if m in sys.modules))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().split(maxsplit=2) == ["0", "127.0.0.1", "[]"]
+    assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()

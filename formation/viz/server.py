@@ -16,7 +16,6 @@ its stdin, which also happens when the parent dies.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import os
 import subprocess
 import sys
@@ -263,6 +262,7 @@ def main(argv=None) -> int:
     parser.add_argument("--zmq-port", type=int, default=0, help="zmq port (0: a free one)")
     parser.add_argument("--no-stdin-watch", action="store_true", help="keep serving when stdin closes")
     args = parser.parse_args(argv)
+    import asyncio  # here: the modules that import this one for ViewerError and its constants need no event loop
 
     async def serve() -> None:
         bridge = LocalBridge(args.host, args.port, args.zmq_port)
