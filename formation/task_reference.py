@@ -259,6 +259,39 @@ class TaskSpaceReference(LeaderReference):
         values = basis @ nodes
         return ReferenceSample(values[0], values[1] / h, values[2] / (h * h))
 
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`sample` at many times (K,): positions, velocities, accelerations, each (K, n); bit for bit.
+
+        The same operations as :meth:`sample` on whole columns (the basis' polynomials element-wise,
+        in its order; the powers of ``s`` by Python's ``**`` as there; each time's ``basis @ nodes``
+        one matrix product, NumPy's stacked ``matmul`` of the same two matrices): the compiled loop
+        samples a run's every control period (ur5_pandas: 12 001 times, 0.4 s one by one).
+        """
+        times = np.asarray(times, dtype=float).reshape(-1)
+        n, last, h = self.robot.n, len(self.q) - 1, self.step
+        position, velocity, acceleration = (np.empty((times.size, n)) for _ in range(3))
+        before, after = times <= 0.0, times >= last * h
+        position[before], velocity[before], acceleration[before] = self.q[0], self.v[0], self.a[0]
+        position[after], velocity[after], acceleration[after] = self.q[last], 0.0, 0.0
+        inside = np.flatnonzero(~(before | after))
+        if inside.size:
+            t = times[inside]
+            k = np.minimum((t / h).astype(np.int64), last - 1)  # int() of a positive number: truncation
+            s = (t - k * h) / h
+            s2 = s * s
+            s3, s4, s5 = (np.array([x**p for x in s.tolist()]) for p in (3, 4, 5))  # Python's pow, as sample()
+            basis = np.empty((inside.size, 3, 6))
+            basis[:, 0] = np.stack([1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * (s2 - 3 * s3 + 3 * s4 - s5),
+                                    10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * (s3 - 2 * s4 + s5)], axis=1)
+            basis[:, 1] = np.stack([-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, 0.5 * (2 * s - 9 * s2 + 12 * s3 - 5 * s4),
+                                    30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 0.5 * (3 * s2 - 8 * s3 + 5 * s4)], axis=1)
+            basis[:, 2] = np.stack([-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 0.5 * (2 - 18 * s + 36 * s2 - 20 * s3),
+                                    60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 0.5 * (6 * s - 24 * s2 + 20 * s3)], axis=1)
+            nodes = np.stack([self.q[k], h * self.v[k], h * h * self.a[k], self.q[k + 1], h * self.v[k + 1], h * h * self.a[k + 1]], axis=1)
+            values = np.matmul(basis, nodes)  # (K, 3, n): each time's 3×6 by 6×n, as sample()'s basis @ nodes
+            position[inside], velocity[inside], acceleration[inside] = values[:, 0], values[:, 1] / h, values[:, 2] / (h * h)
+        return position, velocity, acceleration
+
     def frame_position(self, t: float) -> np.ndarray:
         """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
         return self.robot.frame_position(self.sample(t).position, self._fid)

@@ -126,3 +126,16 @@ def test_circle_samples_many_times_as_one_at_a_time():
     for k, t in enumerate(times):
         for got, expected in zip(many, path.sample(t)):
             np.testing.assert_allclose(got[k], expected, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("spacing", [2e-3, 1e-3])  # on the grid's nodes (2 ms) and between them
+def test_resolved_reference_samples_many_times_as_one_at_a_time_bit_for_bit(circle_reference, spacing):
+    """The compiled loop samples every control period at once: the same bits as sample() one time at a time,
+    at the grid's nodes, between them, before t = 0 and after the resolved duration."""
+    ref = circle_reference
+    times = np.concatenate([[-0.5, 0.0], np.arange(1, 4001) * spacing / 2, [3.9999999, 4.0, 4.5], np.linspace(0.0, 4.0, 997)])
+    many = ref.sample_many(times)
+    for k, t in enumerate(times):
+        one = ref.sample(float(t))
+        for got, expected in zip(many, (one.position, one.velocity, one.acceleration)):
+            assert np.array_equal(got[k].view(np.int64), np.asarray(expected).view(np.int64)), (t, got[k], expected)
