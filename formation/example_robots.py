@@ -8,9 +8,9 @@ Its 6.x wheel ships files only, under
 
 from __future__ import annotations
 
-import importlib.metadata
 import site
 import sys
+from collections import Counter
 from functools import lru_cache
 from pathlib import Path
 
@@ -26,6 +26,8 @@ def example_robot_data_dir() -> Path:
     Raises:
         RobotModelError: the package is not installed.
     """
+    import importlib.metadata  # here: 30 ms that a team of the project's own URDFs does not need
+
     candidates: list[Path] = []
     try:
         candidates.append(Path(importlib.metadata.distribution("example-robot-data").locate_file(_SHARE)))
@@ -86,9 +88,10 @@ def example_robot_names() -> dict[str, str]:
     names.update({alias: rel for alias, rel in ARM_ALIASES.items() if (robots / rel).is_file()})
     # A file whose stem names another file (two packages' anymal.urdf; ur3.urdf beside the
     # alias ur3 -> ur3_robot.urdf) is named "<package>/<stem>" too.
+    stems = Counter(p.stem for p in paths)
     for path in paths:
         relative = str(path.relative_to(robots))
-        if names[path.stem] != relative or sum(p.stem == path.stem for p in paths) > 1:
+        if names[path.stem] != relative or stems[path.stem] > 1:
             names[f"{path.relative_to(robots).parts[0]}/{path.stem}"] = relative
     return dict(sorted(names.items()))
 
@@ -99,6 +102,8 @@ def example_robot_by_name(name: str) -> Path:
     Raises:
         RobotModelError: unknown name (the message lists the valid ones).
     """
+    if name in ARM_ALIASES and (example_robot_data_dir() / "robots" / ARM_ALIASES[name]).is_file():
+        return example_robot_urdf(ARM_ALIASES[name])  # what the names give an alias, without listing the package
     names = example_robot_names()
     if name not in names:
         import difflib

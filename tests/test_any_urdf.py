@@ -182,3 +182,14 @@ def test_relative_pose_tracking_converges():
     # measured: 4.7e-5 over the last 3 s
     assert result.max_formation_error(last_seconds=3.0) < 5e-4
     assert result.max_leader_error(last_seconds=3.0) < 1e-3
+
+
+def test_an_arm_alias_is_the_file_the_name_table_gives_it():
+    """example_robot_by_name takes an alias without listing the package; the list agrees with it."""
+    from formation.example_robots import ARM_ALIASES, example_robot_names, example_robot_urdf
+
+    names = example_robot_names()
+    for alias in ARM_ALIASES:
+        if alias in names:
+            assert example_robot_by_name(alias) == example_robot_urdf(names[alias]) == example_robot_urdf(ARM_ALIASES[alias])
+    assert "ur5" in names and "panda" in names
