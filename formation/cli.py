@@ -164,8 +164,6 @@ class ProgressBar:
             self._bar = None
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     # No meshcat import here: the viewer is loaded only when it is used.
     parser = argparse.ArgumentParser(

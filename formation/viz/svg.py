@@ -109,13 +109,6 @@ class Axis:
             lo, hi = math.log10(lo), math.log10(hi)
         return self.start + (v - lo) / (hi - lo) * (self.end - self.start)
 
-    def from_px(self, px) -> np.ndarray:
-        """The inverse of :meth:`to_px`."""
-        p = np.asarray(px, dtype=float)
-        lo, hi = (math.log10(self.lo), math.log10(self.hi)) if self.log else (self.lo, self.hi)
-        v = lo + (p - self.start) / (self.end - self.start) * (hi - lo)
-        return 10.0**v if self.log else v
-
 
 def _drawn(y: np.ndarray, log: bool) -> np.ndarray:
     """Which values can be drawn: finite, and positive on a log axis."""
@@ -318,16 +311,6 @@ def _points(px: np.ndarray, py: np.ndarray) -> str:
 
 
 # -- the figure ----------------------------------------------------------------------------------
-
-
-@dataclass
-class _Layout:
-    width: float
-    height: float
-    left: float
-    right: float
-    tops: list[float]
-    bottoms: list[float]
 
 
 def _panel_axes(panel: Panel, top: float, bottom: float) -> tuple[Axis, np.ndarray, list[str], np.ndarray, str]:
