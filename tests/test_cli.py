@@ -476,3 +476,16 @@ def test_a_run_without_viewer_imports_no_server_machinery(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().split(maxsplit=2) == ["0", "127.0.0.1", "[]"]
     assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()
+
+
+@pytest.mark.parametrize("as_command", [True, False])
+def test_only_the_command_freezes_the_garbage_collector_before_it_ends(tmp_path, as_command):
+    """main() as the command (argv from the process) freezes the GC's objects for the interpreter's exit;
+    main(argv) from Python code leaves its caller's collector alone."""
+    argv = [str(ROOT / "scenarios" / "paper.yaml"), "--no-viz", "--quiet", "--duration", "0.1", "--out", str(tmp_path / "run")]
+    call = "main()" if as_command else f"main({argv!r})"
+    code = f"import gc, sys; sys.argv = ['formation-run'] + {argv!r}; from formation.cli import main; c = {call}; print(c, gc.get_freeze_count() > 0)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["0", str(as_command)]
+    assert (tmp_path / "run" / "summary.json").is_file()
