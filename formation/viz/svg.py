@@ -251,13 +251,17 @@ def decimate(px: np.ndarray, py: np.ndarray, *, flat: float = 0.5) -> np.ndarray
     if n <= 2 or np.any(np.diff(px) < 0):
         return np.arange(n)
     column = np.floor(px).astype(np.int64)
-    starts = np.flatnonzero(np.concatenate([[True], column[1:] != column[:-1]]))
+    new = np.concatenate([[True], column[1:] != column[:-1]])
+    starts = np.flatnonzero(new)
     stops = np.concatenate([starts[1:], [n]])
     if len(starts) * 4 >= n:
         return np.arange(n)  # no more than four points per column already
-    order = np.lexsort((py, column))  # by column, then by height: each column's points stay where they were
-    smallest, largest = order[starts], order[stops - 1]
-    tall = (py[largest] - py[smallest]) > flat
+    group = np.cumsum(new) - 1  # each point's column, counted from 0
+    low, high = np.minimum.reduceat(py, starts), np.maximum.reduceat(py, starts)
+    at_low, at_high = np.flatnonzero(py == low[group]), np.flatnonzero(py == high[group])
+    smallest = at_low[np.concatenate([[True], group[at_low][1:] != group[at_low][:-1]])]  # each column's first
+    largest = at_high[np.concatenate([group[at_high][1:] != group[at_high][:-1], [True]])]  # and last at its extreme
+    tall = (high - low) > flat
     kept = np.zeros(n, dtype=bool)
     kept[starts] = kept[(stops - 1)[tall]] = kept[smallest[tall]] = kept[largest[tall]] = True
     return np.flatnonzero(kept)
