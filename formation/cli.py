@@ -46,6 +46,8 @@ from typing import TextIO
 from . import __version__
 from .errors import FormationError
 from .viz import playback_speed
+from .viz.chart import FORMATS as FIGURE_FORMATS
+from .viz.server import DEFAULT_HOST  # (the server's own imports, tornado and asyncio, wait for its process)
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
@@ -162,16 +164,11 @@ class ProgressBar:
             self._bar = None
 
 
-#: formation.viz.server.DEFAULT_HOST, written out: that module imports asyncio, which a --no-viz run never needs
-#: (tests/test_cli.py holds the two equal).
-DEFAULT_HOST = "127.0.0.1"
-
-
 def build_parser() -> argparse.ArgumentParser:
     # No meshcat import here: the viewer is loaded only when it is used.
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Run a formation-control scenario (YAML) and write result.npz, summary.json and figures.",
+        description="Run a formation-control scenario (YAML) and write result.npz, summary.json, figures and replay.html.",
         epilog=(
             "exit codes: 0 completed (converged or not, see summary.json), 1 diverged, "
             "2 bad input, 3 not converged (--strict only), 130 interrupted. "
@@ -234,7 +231,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_HOST,
         help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
     )
-    parser.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    parser.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    parser.add_argument(
+        "--figure-format",
+        choices=FIGURE_FORMATS,
+        help="override outputs.figure_format: svg (default; drawn by formation itself, milliseconds) or "
+        "png (matplotlib, about a second more)",
+    )
     parser.add_argument(
         "--engine",
         choices=("auto", "fast", "reference"),
@@ -283,7 +286,14 @@ def _isatty(stream: TextIO) -> bool:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``formation-run``; returns the exit code."""
+    """Entry point of ``formation-run``; returns the exit code.
+
+    Called as the command (``argv`` None: the arguments are the process's), the process ends
+    when this returns: every object still tracked by the garbage collector is then frozen
+    (``gc.freeze``), so that the interpreter's final collections do not trace what is freed
+    anyway (80-90 ms of the paper's 1 s command on two cores, measured alternating with and without).
+    Called with ``argv`` (tests, other Python code), nothing is frozen.
+    """
     try:
         with _one_line_warnings(sys.stderr):
             return _main(argv)
@@ -296,6 +306,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
+    finally:
+        if argv is None:
+            import gc
+
+            gc.freeze()
 
 
 @contextlib.contextmanager
@@ -363,9 +378,14 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
-    # The figures' process starts now, before this one imports the rest of formation: it imports matplotlib
-    # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
-    figure_worker = None if (args.check or args.no_figures) else _start_figure_worker()
+    # PNG figures asked for here: their process starts now, before this one imports the rest of formation,
+    # and imports matplotlib meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario
+    # draws no figures, and starts one itself when the scenario asks for PNG.
+    figure_worker = None
+    if not (args.check or args.no_figures) and args.figure_format == "png":
+        from .viz.figure_worker import FigureWorker
+
+        figure_worker = FigureWorker.start_if_wanted()
     from . import compiled
 
     # "compiling generated dynamics for <robot> (once)": a note, silent with --quiet; put back when this call
@@ -451,6 +471,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 scenario,
                 args.out,
                 figures=False if args.no_figures else None,
+                figure_format=args.figure_format,
                 observers=[bar] if bar is not None else [],
                 runs_dir=args.runs_dir,
                 on_start=on_start,
@@ -482,18 +503,6 @@ def _main(argv: Sequence[str] | None) -> int:
             live.close()
         if figure_worker is not None:
             figure_worker.close()
-
-
-def _start_figure_worker():
-    """A :class:`~formation.viz.figure_worker.FigureWorker`, or ``None`` (:func:`~formation.viz.figure_worker.wanted`)."""
-    from .viz.figure_worker import FigureWorker, FigureWorkerError, wanted
-
-    if not wanted():
-        return None
-    try:
-        return FigureWorker.start()
-    except FigureWorkerError:
-        return None
 
 
 def _refuse_unstable(built, args) -> None:
