@@ -143,40 +143,55 @@ class BlockFirstRun(distributed.WorkerPlugin):
         task_module.run_task = run_task  # the task is pickled by reference: workers look it up here
 
 
-def test_killed_worker_loses_no_row_and_doubles_none(tmp_path):
+def study_killing_a_blocked_worker(tmp_path, plugin, vary: str, *, before_kill=None, **options):
+    """The study of ``vary`` on 2 local workers, ``plugin`` (given the marker's path) blocking one worker's run;
+    that worker SIGKILLed once the plugin has written the marker (``pid`` and what it blocked).
+
+    ``before_kill(fields)`` is called with the marker's fields after the pid, before the kill.
+    Checks the study ended without an error and ``rows.jsonl`` holds the table's rows, one per key;
+    returns ``(table, pid, fields)``.
+    """
     marker = tmp_path / "started"
-    file = write(tmp_path, "set: {simulation.duration: 0.3}\nvary:\n  controller.epsilon: [4, 5, 6, 7, 8, 9, 10, 11]\n")
-    spec = spec_of(file)
+    spec = spec_of(write(tmp_path, "set: {simulation.duration: 0.3}\nvary:\n" + vary))
     outcome: dict = {}
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
     ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
         client.wait_for_workers(2, timeout=120)
-        client.register_plugin(BlockFirstRun(str(marker)))
+        client.register_plugin(plugin(str(marker)))
 
         def study() -> None:
             try:
-                outcome["table"] = run_study(spec, client, out=tmp_path / "out")
+                outcome["table"] = run_study(spec, client, out=tmp_path / "out", **options)
             except BaseException as error:  # noqa: BLE001 - reported by the assertion below
                 outcome["error"] = error
 
         thread = threading.Thread(target=study)
         thread.start()
-        deadline = time.monotonic() + 120  # a safety net only: the marker is written as the run starts
+        deadline = time.monotonic() + 120  # a safety net only: the plugin writes the marker when it blocks
         while not marker.exists() and time.monotonic() < deadline and thread.is_alive():
             time.sleep(0.02)
         assert marker.exists(), outcome
-        pid, key = marker.read_text().split()
-        os.kill(int(pid), signal.SIGKILL)  # mid-run: that run never returns by itself
+        pid, *fields = marker.read_text().split()
+        if before_kill is not None:
+            before_kill(fields)
+        os.kill(int(pid), signal.SIGKILL)  # what it blocked never returns by itself
         thread.join(timeout=300)
         assert not thread.is_alive()
     assert "error" not in outcome, outcome.get("error")
     table = outcome["table"]
+    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
+    assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
+    return table, pid, fields
+
+
+def test_killed_worker_loses_no_row_and_doubles_none(tmp_path):
+    table, pid, (key,) = study_killing_a_blocked_worker(
+        tmp_path, BlockFirstRun, "  controller.epsilon: [4, 5, 6, 7, 8, 9, 10, 11]\n"
+    )
     assert len(table) == 8 and set(table["status"]) == {"completed"}
     assert table["key"].is_unique and key in set(table["key"])
     assert table.set_index("key").loc[key, "worker"].split(":")[1] != pid  # it ran again elsewhere
-    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
-    assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
 
 
 @pytest.fixture
@@ -244,42 +259,20 @@ class BlockMidBatch(distributed.WorkerPlugin):
 
 
 def test_worker_killed_in_the_middle_of_a_batch_loses_no_row_and_doubles_none(tmp_path):
-    marker = tmp_path / "started"
-    file = write(tmp_path, "set: {simulation.duration: 0.3}\nvary:\n  controller.epsilon: {linspace: [4, 15, 12]}\n")
-    spec = spec_of(file)
-    outcome: dict = {}
-    with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
-    ) as cluster, distributed.Client(cluster, set_as_default=False) as client:
-        client.wait_for_workers(2, timeout=120)
-        client.register_plugin(BlockMidBatch(str(marker)))
+    rows = tmp_path / "out" / ROWS
 
-        def study() -> None:
-            try:  # a budget no batch reaches: sizes set by the points left (12 points, 2 threads: 4 alone, then 2 and more)
-                outcome["table"] = run_study(spec, client, out=tmp_path / "out", batch_seconds=60)
-            except BaseException as error:  # noqa: BLE001 - reported by the assertion below
-                outcome["error"] = error
-
-        thread = threading.Thread(target=study)
-        thread.start()
-        deadline = time.monotonic() + 120  # a safety net only: the marker is written once the batch's first point is done
-        while not marker.exists() and time.monotonic() < deadline and thread.is_alive():
-            time.sleep(0.02)
-        assert marker.exists(), outcome
-        pid, *keys = marker.read_text().split()
+    def the_finished_points_row_is_not_home_yet(keys) -> None:
         assert len(keys) >= 2
-        rows_before = (tmp_path / "out" / ROWS).read_text().splitlines()
-        assert not {json.loads(line)["key"] for line in rows_before} & set(keys)  # the finished point's row is not home yet
-        os.kill(int(pid), signal.SIGKILL)
-        thread.join(timeout=300)
-        assert not thread.is_alive()
-    assert "error" not in outcome, outcome.get("error")
-    table = outcome["table"]
+        assert not {json.loads(line)["key"] for line in rows.read_text().splitlines()} & set(keys)
+
+    # a budget no batch reaches: sizes set by the points left (12 points, 2 threads: 4 alone, then 2 and more)
+    table, pid, keys = study_killing_a_blocked_worker(
+        tmp_path, BlockMidBatch, "  controller.epsilon: {linspace: [4, 15, 12]}\n",
+        before_kill=the_finished_points_row_is_not_home_yet, batch_seconds=60,
+    )
     assert len(table) == 12 and set(table["status"]) == {"completed"} and table["key"].is_unique
     by_key = table.set_index("key")
     assert all(by_key.loc[key, "worker"].split(":")[1] != pid for key in keys)  # the whole batch ran again elsewhere
-    lines = (tmp_path / "out" / ROWS).read_text().splitlines()
-    assert sorted(json.loads(line)["key"] for line in lines) == sorted(table["key"])
 
 
 class FailPoint(distributed.WorkerPlugin):
