@@ -77,18 +77,14 @@ class CirclePath(TaskPath):
         self.radius, self.omega, self.phase = float(radius), 2 * np.pi * float(frequency), float(phase)
 
     def sample(self, t):
-        angle = self.omega * t + self.phase
-        c, s = np.cos(angle), np.sin(angle)
-        r, w = self.radius, self.omega
-        return (
-            self.center + r * (c * self.u + s * self.w),
-            r * w * (-s * self.u + c * self.w),
-            -r * w * w * (c * self.u + s * self.w),
-        )
+        return self._at(self.omega * t + self.phase)
 
     def sample_many(self, times):
-        # :meth:`sample`'s expressions, element by element (a column of times against the axes' row)
-        angle = (self.omega * np.asarray(times, dtype=float) + self.phase)[:, None]
+        # the same expressions, element by element (a column of angles against the axes' row)
+        return self._at((self.omega * np.asarray(times, dtype=float) + self.phase)[:, None])
+
+    def _at(self, angle):
+        """Position, velocity and acceleration at ``angle`` (rad): a number, or a column (T, 1) of them."""
         c, s = np.cos(angle), np.sin(angle)
         r, w = self.radius, self.omega
         return (

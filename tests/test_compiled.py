@@ -102,13 +102,18 @@ def test_heterogeneous_task_space_team_runs_compiled(ur5_pandas):
     assert_same(reference, simulate_fast(ur5_pandas.controller, SHORT, ur5_pandas.initial))
 
 
-def test_heterogeneous_task_space_team_instant_tracking(ur5_pandas):
-    delayed = ur5_pandas.controller
-    controller = FormationTracking(
+def instant_twin(delayed: DelayedFormationTracking) -> FormationTracking:
+    """Instant propagation (eqs. 28-35) with every gain of the delayed controller ``delayed``."""
+    return FormationTracking(
         delayed.graph, delayed.reference, damping=delayed.damping, lam=delayed.lam, beta=delayed.beta,
         epsilon=delayed.epsilon, pinv_damping=delayed.pinv_damping, posture_gain=delayed.posture_gain,
-        postures={name: q for name, q in delayed.postures.items()},
+        postures=dict(delayed.postures),
     )
+
+
+def test_heterogeneous_task_space_team_instant_tracking(ur5_pandas):
+    delayed = ur5_pandas.controller
+    controller = instant_twin(delayed)
     assert_same(simulate(controller, SHORT, ur5_pandas.initial), simulate_fast(controller, SHORT, ur5_pandas.initial))
 
 
@@ -370,11 +375,7 @@ def test_a_pose_edge_runs_compiled_equal_to_the_reference(pose_team, dynamics, m
 
 def test_a_pose_edge_under_instant_tracking_and_regulation(pose_team):
     delayed = pose_team.controller
-    instant = FormationTracking(
-        delayed.graph, delayed.reference, damping=delayed.damping, lam=delayed.lam, beta=delayed.beta,
-        epsilon=delayed.epsilon, pinv_damping=delayed.pinv_damping, posture_gain=delayed.posture_gain,
-        postures={name: q for name, q in delayed.postures.items()},
-    )
+    instant = instant_twin(delayed)
     settings = SimulationSettings(duration=0.2, control_period=1e-3, saturate_torques=True)
     assert_same(simulate(instant, settings, pose_team.initial), simulate_fast(instant, settings, pose_team.initial))
     regulation = FormationRegulation(delayed.graph, pose_team.initial["panda"].q + 0.1, damping=delayed.damping,
