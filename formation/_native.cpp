@@ -250,6 +250,10 @@ struct Generated {
   Frame frame = nullptr;
   FramePose frame_pose = nullptr;
   Integrate integrate = nullptr;
+  // four robots per call, lane-minor arrays (formation/codegen/lanes.py); lanes = 4 when this CPU runs them, else 0
+  Polarised polarised4 = nullptr;
+  Integrate integrate4 = nullptr;
+  int lanes = 0;
   explicit Generated(const std::string &path) {
     handle = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
     if (handle == nullptr) throw std::invalid_argument(std::string("generated dynamics: ") + dlerror());
@@ -361,7 +365,7 @@ class Dynamics {
   void use_generated(const std::string &path) {
     auto library = std::make_shared<Generated>(path);
     const auto version = library->symbol<int (*)()>("formation_abi_version")();
-    if (version != 2) throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected 2");
+    if (version != 3) throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected 3");
     if (library->symbol<int (*)()>("formation_nv")() != model_.nv)
       throw std::invalid_argument("generated dynamics: compiled for another joint count");
     if (library->symbol<int (*)()>("formation_nframes")() != added_frames_)
@@ -372,9 +376,25 @@ class Dynamics {
     library->frame = library->symbol<Generated::Frame>("formation_frame");
     library->frame_pose = library->symbol<Generated::FramePose>("formation_frame_pose");
     library->integrate = library->symbol<Generated::Integrate>("formation_integrate");
+    library->polarised4 = library->symbol<Generated::Polarised>("formation_rnea_polarised_4");
+    library->integrate4 = library->symbol<Generated::Integrate>("formation_integrate_4");
+    library->lanes = library->symbol<int (*)()>("formation_lanes")();
     generated_ = std::move(library);
   }
   bool generated() const { return static_cast<bool>(generated_); }
+  // 4 when four robots of this model can share a generated call (SIMD lanes), else 0.
+  int lanes() const { return generated_ ? generated_->lanes : 0; }
+  // What the robots of one lane call must share: the generated library (null without one).
+  const void *library() const { return generated_.get(); }
+
+  // polarised() and integrate() for the four robots of the lanes: lane-minor arrays, x[4 c + l].
+  void polarised4(const double *q, const double *v, const double *w, const double *a, double *out) const {
+    generated_->polarised4(q, v, w, a, out);
+  }
+  void integrate4(bool rk4, int substeps, double h, const double *u, const double *fv, const double *fc, double *q,
+                  double *v) const {
+    generated_->integrate4(rk4 ? 1 : 0, substeps, h, u, fv, fc, q, v);
+  }
 
   // H a + C(q, v) w + G (generated code only: one call instead of the two polarised RNEA).
   const Vec &polarised(const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v, const Eigen::Ref<const Vec> &w,
@@ -631,13 +651,34 @@ class Kernel {
       incidence_[edges_[e].i].push_back({e, 0});
       incidence_[edges_[e].j].push_back({e, 1});
     }
-    for (int e = 0, g = 0; e < E_; g += edges_[e].m * edges_[e].m, ++e) {
-      const Edge &edge = edges_[e];
-      hot_.push_back({edge.i, edge.j, edge.kind, edge.m, edge.r, g, !edge.wrap.empty()});
+    // The kernel's own order of the edges' Δf, ḟ, K Δf, offsets and gains: by the later robot
+    // of each edge (robots are in breadth-first order, so a tree's edges by child). A sample then
+    // walks these buffers, the robots' states and their sums in step, and at thousands of robots
+    // reads whole cache lines in order instead of one line per edge end (the graph's edge order
+    // is any order). R, the network's per-edge arrays and the sums' order stay the graph's.
+    std::vector<int> slots(E_);
+    for (int e = 0; e < E_; ++e) slots[e] = e;
+    std::stable_sort(slots.begin(), slots.end(), [&](int a, int b) {
+      const Edge &x = edges_[a], &y = edges_[b];
+      return std::make_pair(std::max(x.i, x.j), std::min(x.i, x.j)) < std::make_pair(std::max(y.i, y.j), std::min(y.i, y.j));
+    });
+    offset_slot_.setZero(rows_total);
+    gains_slot_.setZero(gains_total);
+    for (int t = 0, at = 0, g = 0; t < E_; ++t) {
+      Edge &edge = edges_[slots[t]];
+      edge.s = at;
+      new (&edge.df) MapV(df_all_.data() + at, edge.m);
+      new (&edge.dfdot) MapV(dfdot_all_.data() + at, edge.m);
+      new (&edge.kdf) MapV(kdf_all_.data() + at, edge.m);
+      offset_slot_.segment(at, edge.m) = edge.offset;
+      gains_slot_.segment(g, edge.m * edge.m) = CMapV(edge.K.data(), edge.m * edge.m);
+      hot_.push_back({edge.i, edge.j, edge.kind, edge.m, edge.r, at, g, slots[t], !edge.wrap.empty()});
+      at += edge.m;
+      g += edge.m * edge.m;
     }
     for (int i = 0; i < N_; ++i) {
       incidence_at_.push_back(static_cast<int>(incidence_flat_.size()));
-      for (const auto &[e, side] : incidence_[i]) incidence_flat_.push_back({e, edges_[e].r, side, edges_[e].kind});
+      for (const auto &[e, side] : incidence_[i]) incidence_flat_.push_back({e, edges_[e].s, side, edges_[e].kind});
     }
     incidence_at_.push_back(static_cast<int>(incidence_flat_.size()));
     frame_world_.resize(E_);
@@ -664,6 +705,7 @@ class Kernel {
         const Edge &edge = edges_[parent_edge_[f]];
         if (!((edge.i == i && edge.j == parent_[f]) || (edge.j == i && edge.i == parent_[f])))
           throw std::invalid_argument("parent_edge: must join the robot and its parent");
+        parent_hot_.push_back({edge.i == i ? 0 : 1, edge.s, edge.kind});
       }
       posture_ = CMapV(data_of(postures, M_, "postures (M,)"), M_);
     } else {
@@ -679,6 +721,8 @@ class Kernel {
       }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
+    ref_vel_.setZero(M_);
+    ref_acc_.setZero(M_);
     // The ideal world: the plants are the models, reference messages delayed by the law's own
     // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
     plants_ = robots_;
@@ -820,11 +864,12 @@ class Kernel {
           t.kind = spec.kind;
           t.m = spec.m;
           t.r = spec.r;
+          t.s = spec.s;
           t.frame[0] = spec.frame[0];
           t.frame[1] = spec.frame[1];
           t.rows = spec.rows;
           t.wrap = spec.wrap;
-          const int at = side * rows + spec.r;
+          const int at = side * rows + spec.s;
           new (&t.offset) CMapV(spec.offset.data(), spec.m);
           new (&t.K) CMapM(spec.K.data(), spec.m, spec.m);
           new (&t.df) MapV(side_df_.data() + at, spec.m);
@@ -856,6 +901,15 @@ class Kernel {
     build_workspaces();
   }
   int threads() const { return threads_; }
+  // Four robots of one model per generated call where the library has lanes (the default), or each alone.
+  void set_lanes(bool on) {
+    use_lanes_ = on;
+    build_workspaces();
+  }
+  // (chunks, robots alone) of the plant's step, for tests and benchmarks.
+  std::pair<int, int> plant_lane_plan() const {
+    return {static_cast<int>(plant_lanes_.chunks.size()), static_cast<int>(plant_lanes_.single.size())};
+  }
 
   // Samples k_begin .. k_end-1: integrate into each sample (the first one only if
   // integrate_first), then compute and hold its torques and record it. Returns
@@ -900,7 +954,8 @@ class Kernel {
 
  private:
   struct Edge {
-    int i = 0, j = 0, kind = SYNC, m = 0, r = 0;
+    int i = 0, j = 0, kind = SYNC, m = 0, r = 0;  // r: the rows' offset in R (the graph's edge order)
+    int s = 0;  // the rows' offset in the kernel's own Δf, ḟ, K Δf buffers (child-robot order: see slots)
     int frame[2] = {-1, -1};
     std::vector<int> rows;
     std::vector<int> wrap;  // rows that are angles of continuous joints (wrapped to (−π, π])
@@ -937,10 +992,20 @@ class Kernel {
   struct FrameEnd {
     int robot, edge, side;
   };
+  // A lane call's robots (see plan_lanes).
+  struct Chunk {
+    int robot[4];
+    int count;  // robots of the chunk's own (the first count lanes)
+  };
+  struct LanePlan {
+    std::vector<Chunk> chunks;
+    std::vector<int> single;
+  };
   // One thread's scratch: its own copies of the models (their Data are scratch) and vectors.
   struct Workspace {
     std::vector<std::shared_ptr<Dynamics>> robots, plants;
     Vec q0, v0, qs, v2, v3, v4, a1, a2, a3, a4, tmp, tmp2, tau, zero, vel, acc, uf;
+    Vec lane;  // a lane call's gathered arrays: 5 of 4 × (largest n)
     Mat fJ, fJdot;  // 3 × (largest n): a frame's Jacobian and its rate
   };
 
@@ -1095,18 +1160,19 @@ class Kernel {
         frame_world_[end.edge][end.side] = world;
       }
     });
-    for_each(0, E_, [&](int e, Workspace &) {
-      const EdgeHot &h = hot_[e];
+    for_each(0, E_, [&](int t, Workspace &) {  // in slot order
+      const EdgeHot &h = hot_[t];
       if (h.kind == SYNC) {  // the flat buffers the Edge struct maps, without touching the struct
-        MapV df(df_all_.data() + h.r, h.m), kdf(kdf_all_.data() + h.r, h.m);
-        df = q(h.i) - q(h.j) - CMapV(offset_all_.data() + h.r, h.m);
+        MapV df(df_all_.data() + h.s, h.m), kdf(kdf_all_.data() + h.s, h.m);
+        df = q(h.i) - q(h.j) - CMapV(offset_slot_.data() + h.s, h.m);
         if (h.wraps)
-          for (int row : edges_[e].wrap) df(row) = wrap_angle(df(row));
-        if (rates) MapV(dfdot_all_.data() + h.r, h.m) = v(h.i) - v(h.j);
-        product(kdf.data(), gains_all_.data() + h.g, df.data(), h.m);
+          for (int row : edges_[h.e].wrap) df(row) = wrap_angle(df(row));
+        if (rates) MapV(dfdot_all_.data() + h.s, h.m) = v(h.i) - v(h.j);
+        product(kdf.data(), gains_slot_.data() + h.g, df.data(), h.m);
         std::copy_n(df.data(), h.m, R_ + h.r);
         return;
       }
+      const int e = h.e;
       Edge &edge = edges_[e];
       {
         if (edge.kind == FRAME_POSE) {
@@ -1185,9 +1251,9 @@ class Kernel {
       const Incidence &c = incidence_flat_[at];
       if (c.kind == SYNC) {
         const int shift = networked_ ? c.side * R_size_ : 0;  // side_terms' per-end copies, or the shared terms
-        const double *df = (networked_ ? side_df_ : df_all_).data() + shift + c.r;
-        const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + c.r;
-        const double *kdf = (networked_ ? side_kdf_ : kdf_all_).data() + shift + c.r;
+        const double *df = (networked_ ? side_df_ : df_all_).data() + shift + c.s;
+        const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + c.s;
+        const double *kdf = (networked_ ? side_kdf_ : kdf_all_).data() + shift + c.s;
         if (c.side == 0) {
           for (int k = 0; k < n; ++k) s2[k] += kdf[k];
           if (rates)
@@ -1243,59 +1309,102 @@ class Kernel {
     message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
     message_acceleration(msg_, 0) = CMapV(ref_a_ + k * nL, nL);
     message_acceleration(msg_, 0).noalias() -= lam_ * leader_rate_error_;
-    tracking_robot(0, k, work_[0]);
-    auto body = [&](int i, Workspace &w) { tracking_robot(i, k, w); };
+    tracking_reference(0, k, work_[0]);
+    auto body = [&](int i, Workspace &w) { tracking_reference(i, k, w); };
     if (all_delayed_ && k > 0) {
       for_robots(1, N_, body);  // every message is from an earlier sample: all followers at once
     } else {
       for (const auto &[begin, end] : levels_) for_robots(begin, end, body);  // parents' messages first
     }
     if (message_ring_ > 1) msg_hist_.segment((k % message_ring_) * 2 * M_, 2 * M_) = msg_;
+    // the torques need no message: four robots of one model per generated call (law_lanes_)
+    for_each(0, static_cast<int>(law_lanes_.chunks.size()), [&](int c, Workspace &w) {
+      tracking_torque_chunk(law_lanes_.chunks[c], w);
+    });
+    for_each(0, static_cast<int>(law_lanes_.single.size()), [&](int at, Workspace &w) {
+      tracking_torque(law_lanes_.single[at], w);
+    });
   }
 
-  // Robot i's torque (and, for a follower, its message) at sample k: eqs. 29-35 / 46.
-  void tracking_robot(int i, long k, Workspace &w) {
+  // Robot i's nominal reference q̇_r, q̈_r into ref_vel_, ref_acc_ (and, for a follower, its
+  // message) at sample k: eqs. 29, 33 (propagation: 31-32, or 46).
+  void tracking_reference(int i, long k, Workspace &) {
+    robot_sums(i, true);
+    const int n = n_[i];
+    bool posture = false;
+    if (i > 0) propagate(i, k, receive_message(i, k), posture);
+    // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
+    // dynamic-size expressions cost more than their arithmetic)
+    const double beta = beta_[i], *pv = msg_.data() + 2 * o_[i], *pa = pv + n;
+    const double *d0 = sums_.data() + 3 * o_[i], *d1 = d0 + n;
+    double *vel = ref_vel_.data() + o_[i], *acc = ref_acc_.data() + o_[i];
+    for (int c = 0; c < n; ++c) {
+      vel[c] = pv[c] - beta * d0[c];
+      acc[c] = pa[c] - beta * d1[c];
+    }
+    if (posture)
+      for (int c = 0; c < n; ++c) {
+        vel[c] += scratch_[i].posture_v[c];
+        acc[c] += scratch_[i].posture_a[c];
+      }
+  }
+
+  // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i, s = q̇ − q̇_r (eqs. 30, 35); the first three
+  // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0) (one
+  // generated call).
+  void tracking_torque(int i, Workspace &w) {
     constexpr double c1 = 1.25, c2 = -0.25;
     const double alpha = 1.0 / std::sqrt(5.0);
-    robot_sums(i, true);
+    const int n = n_[i];
+    const CMapV vel(ref_vel_.data() + o_[i], n), acc(ref_acc_.data() + o_[i], n);
+    auto s = w.tmp.head(n), x1 = w.tmp2.head(n), scaled = w.acc.head(n);
     {
-      const int n = n_[i];
-      auto vel = w.vel.head(n), acc = w.acc.head(n);
-      bool posture = false;
-      if (i > 0) propagate(i, k, receive_message(i, k), posture);
-      // Nominal reference (eqs. 29, 33): [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i].
-      {  // (loops: at a few joints Eigen's dynamic-size expressions cost more than their arithmetic)
-        const double beta = beta_[i], *pv = msg_.data() + 2 * o_[i], *pa = pv + n;
-        const double *d0 = sums_.data() + 3 * o_[i], *d1 = d0 + n;
-        for (int c = 0; c < n; ++c) {
-          vel[c] = pv[c] - beta * d0[c];
-          acc[c] = pa[c] - beta * d1[c];
-        }
-      }
-      if (posture) {
-        vel += scratch_[i].posture_v;
-        acc += scratch_[i].posture_a;
-      }
-      // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i (eqs. 30, 35); the first three
-      // terms by polarisation: 5/4 rnea(q, (q̇ + q̇_r)/√5, 4 q̈_r/5) − 1/4 rnea(q, s, 0).
-      auto s = w.tmp.head(n), x1 = w.tmp2.head(n);
-      {
-        const double *vi = view_ + M_ + o_[i];
-        for (int c = 0; c < n; ++c) s[c] = vi[c] - vel[c];
-      }
-      Dynamics &robot = *w.robots[i];
-      if (robot.generated()) {
-        w.tau.head(n) = robot.polarised(q(i), v(i), vel, acc);
-      } else {
-        x1 = alpha * (v(i) + vel);
-        acc /= c1;
-        w.tau.head(n) = c1 * robot.rnea(q(i), x1, acc);
-        w.tau.head(n) += c2 * robot.rnea(q(i), s, w.zero.head(n));
-      }
-      subtract_product(U_ + o_[i], w.tau.data(), damping_all_.data() + damping_at_[i], s.data(), n);  // τ − B s
-      const double *fb = sums_.data() + 3 * o_[i] + 2 * n;
-      for (int c = 0; c < n; ++c) U_[o_[i] + c] -= fb[c];
+      const double *vi = view_ + M_ + o_[i];
+      for (int c = 0; c < n; ++c) s[c] = vi[c] - vel[c];
     }
+    Dynamics &robot = *w.robots[i];
+    if (robot.generated()) {
+      w.tau.head(n) = robot.polarised(q(i), v(i), vel, acc);
+    } else {
+      x1 = alpha * (v(i) + vel);
+      scaled = acc / c1;
+      w.tau.head(n) = c1 * robot.rnea(q(i), x1, scaled);
+      w.tau.head(n) += c2 * robot.rnea(q(i), s, w.zero.head(n));
+    }
+    finish_torque(i, w.tau.data(), s.data());
+  }
+
+  // tracking_torque for the four robots of chunk c: one formation_rnea_polarised_4 call.
+  void tracking_torque_chunk(const Chunk &c, Workspace &w) {
+    const int n = n_[c.robot[0]];
+    double *Q = w.lane.data(), *V = Q + 4 * n, *W = V + 4 * n, *A = W + 4 * n, *out = A + 4 * n;
+    for (int l = 0; l < 4; ++l) {
+      const int o = o_[c.robot[l]];
+      for (int k = 0; k < n; ++k) {
+        Q[4 * k + l] = view_[o + k];
+        V[4 * k + l] = view_[M_ + o + k];
+        W[4 * k + l] = ref_vel_[o + k];
+        A[4 * k + l] = ref_acc_[o + k];
+      }
+    }
+    w.robots[c.robot[0]]->polarised4(Q, V, W, A, out);
+    double *tau = w.tau.data(), *s = w.tmp.data();
+    for (int l = 0; l < c.count; ++l) {
+      const int i = c.robot[l], o = o_[i];
+      for (int k = 0; k < n; ++k) {
+        tau[k] = out[4 * k + l];
+        s[k] = view_[M_ + o + k] - ref_vel_[o + k];
+      }
+      finish_torque(i, tau, s);
+    }
+  }
+
+  // u_i = τ − B_i s − Σ_j J_ijᵀ K_ij Δf_ij, from the dynamics' τ and the sliding vector s.
+  void finish_torque(int i, const double *tau, const double *s) {
+    const int n = n_[i];
+    subtract_product(U_ + o_[i], tau, damping_all_.data() + damping_at_[i], s, n);  // τ − B s
+    const double *fb = sums_.data() + 3 * o_[i] + 2 * n;
+    for (int c = 0; c < n; ++c) U_[o_[i] + c] -= fb[c];
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
@@ -1333,18 +1442,27 @@ class Kernel {
   // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
   void propagate(int i, long k, const Vec &incoming, bool &posture) {
     const int f = i - 1, l = static_cast<int>(parent_[f]);
-    const int own = edges_[parent_edge_[f]].i == i ? 0 : 1, other = 1 - own;
-    const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
+    const ParentHot &ph = parent_hot_[f];
+    const int own = ph.own, other = 1 - own;
     const int n = n_[i], nl = n_[l];
     const double eps = epsilon_[i];
-    auto out_v = message_velocity(msg_, i), out_a = message_acceleration(msg_, i);
-    const auto src_v = incoming.head(nl), src_a = incoming.tail(nl);
-    if (edge.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
-      const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_);
-      out_v = (src_v - sigma * eps * edge.df) * scale;
-      out_a = (src_a - sigma * eps * edge.dfdot) * scale;
+    if (ph.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
+      // (from the slot buffers, as robot_sums: not the Edge struct)
+      const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_), se = sigma * eps;
+      const int shift = networked_ ? own * R_size_ : 0;
+      const double *df = (networked_ ? side_df_ : df_all_).data() + shift + ph.s;
+      const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + ph.s;
+      const double *src_v = incoming.data(), *src_a = src_v + nl;
+      double *out_v = msg_.data() + 2 * o_[i], *out_a = out_v + n;
+      for (int c = 0; c < n; ++c) {
+        out_v[c] = (src_v[c] - se * df[c]) * scale;
+        out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
+      }
       return;
     }
+    const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
+    auto out_v = message_velocity(msg_, i), out_a = message_acceleration(msg_, i);
+    const auto src_v = incoming.head(nl), src_a = incoming.tail(nl);
     const Mat &J = edge.J[own], &Jd = edge.Jdot[own], &Jl = edge.J[other], &Jld = edge.Jdot[other];
     Scratch &w = scratch_[i];
     damped_pseudo_inverse(J, Jd, w);
@@ -1491,9 +1609,42 @@ class Kernel {
     ++count_;
   }
 
-  // One control period with the torques held: RK4 or semi-implicit Euler, each robot on its own.
+  // One control period with the torques held: RK4 or semi-implicit Euler, four robots of one
+  // model per generated call (plant_lanes_), the others each on its own.
   void integrate() {
-    for_robots(0, N_, [&](int i, Workspace &w) { integrate_robot(i, w); });
+    for_each(0, static_cast<int>(plant_lanes_.chunks.size()), [&](int c, Workspace &w) {
+      integrate_chunk(plant_lanes_.chunks[c], w);
+    });
+    for_each(0, static_cast<int>(plant_lanes_.single.size()), [&](int s, Workspace &w) {
+      integrate_robot(plant_lanes_.single[s], w);
+    });
+  }
+
+  // The four robots of chunk c through formation_integrate_4: their q, q̇, u (and friction)
+  // gathered lane-minor, stepped, and the chunk's own robots scattered back.
+  void integrate_chunk(const Chunk &c, Workspace &w) {
+    const int n = n_[c.robot[0]];
+    double *q = w.lane.data(), *v = q + 4 * n, *u = v + 4 * n, *fv = u + 4 * n, *fc = fv + 4 * n;
+    for (int l = 0; l < 4; ++l) {
+      const int o = o_[c.robot[l]];
+      for (int k = 0; k < n; ++k) {
+        q[4 * k + l] = X_[o + k];
+        v[4 * k + l] = X_[M_ + o + k];
+        u[4 * k + l] = U_[o + k];
+        if (friction_) {
+          fv[4 * k + l] = Fv_[o + k];
+          fc[4 * k + l] = Fc_[o + k];
+        }
+      }
+    }
+    w.plants[c.robot[0]]->integrate4(rk4_, substeps_, h_, u, friction_ ? fv : nullptr, friction_ ? fc : nullptr, q, v);
+    for (int l = 0; l < c.count; ++l) {
+      const int o = o_[c.robot[l]];
+      for (int k = 0; k < n; ++k) {
+        X_[o + k] = q[4 * k + l];
+        X_[M_ + o + k] = v[4 * k + l];
+      }
+    }
   }
 
   void integrate_robot(int i, Workspace &w) {
@@ -1555,23 +1706,29 @@ class Kernel {
   std::vector<Eigen::Matrix3d> Rb_;
   std::vector<Eigen::Vector3d> tb_;
   Vec offset_all_, gains_all_, df_all_, dfdot_all_, kdf_all_;  // what the edges map (see the constructor)
+  Vec offset_slot_, gains_slot_;  // the edges' offsets and gains in slot order (hot_)
   std::vector<Edge> edges_;
   std::vector<FrameEnd> frame_ends_;
   std::vector<std::vector<std::pair<int, int>>> incidence_;
   std::vector<std::int64_t> parent_, parent_edge_;
+  struct ParentHot {
+    int own, s, kind;  // the follower's side of its parent edge, the edge's slot and kind
+  };
+  std::vector<ParentHot> parent_hot_;  // per follower: what propagate reads of a sync parent edge
   Vec damping_all_, limit_all_;  // B_i (n_i × n_i, column-major) side by side at damping_at_[i]; effort limits (M)
   std::vector<int> damping_at_;
   CMapM damping(int i) const { return CMapM(damping_all_.data() + damping_at_[i], n_[i], n_[i]); }
   // What robot_sums and edge_terms read of an edge, compact (the Edge structs are large: a sample
   // walks these, not them, for joint-synchronisation edges)
   struct EdgeHot {
-    int i, j, kind, m, r, g;
+    int i, j, kind, m, r, s, g;  // r: offset in R; s, g: of its rows and gains in the slot buffers
+    int e;  // the edge (graph order)
     bool wraps;
   };
   std::vector<EdgeHot> hot_;
   // each robot's (edge, side) incidences, flat: robot i's at incidence_at_[i] .. incidence_at_[i + 1]
   struct Incidence {
-    int e, r, side, kind;
+    int e, s, side, kind;  // s: the edge's slot (Edge::s)
   };
   std::vector<Incidence> incidence_flat_;
   std::vector<int> incidence_at_;
@@ -1598,6 +1755,34 @@ class Kernel {
   Vec leader_error_, leader_rate_error_;
   std::vector<char> warned_;  // (char, not bool: threads write different robots' flags)
   std::vector<std::tuple<int, long, double>> singular_;
+  // Robots whose models share one generated library with lanes, four per chunk in robot order
+  // (a group's last chunk padded with its last robot, whose extra results are dropped), and the
+  // robots called one at a time. The chunks do not depend on the threads, and a lane's result
+  // not on the other lanes: threads and padding change no result.
+  LanePlan plant_lanes_, law_lanes_;
+  Vec ref_vel_, ref_acc_;  // every robot's nominal reference q̇_r, q̈_r of this sample (M each)
+  bool use_lanes_ = true;
+  LanePlan plan_lanes(const std::vector<std::shared_ptr<Dynamics>> &models, int begin) const {
+    LanePlan plan;
+    std::vector<std::pair<const void *, std::vector<int>>> groups;
+    for (int i = begin; i < N_; ++i) {
+      const Dynamics &model = *models[i];
+      if (!use_lanes_ || model.lanes() != 4) {
+        plan.single.push_back(i);
+        continue;
+      }
+      auto group = std::find_if(groups.begin(), groups.end(), [&](const auto &g) { return g.first == model.library(); });
+      if (group == groups.end()) groups.emplace_back(model.library(), std::vector<int>{i}); else group->second.push_back(i);
+    }
+    for (const auto &[library, robots] : groups)
+      for (std::size_t at = 0; at < robots.size(); at += 4) {
+        Chunk chunk{};
+        chunk.count = static_cast<int>(std::min<std::size_t>(4, robots.size() - at));
+        for (int l = 0; l < 4; ++l) chunk.robot[l] = robots[at + std::min(l, chunk.count - 1)];
+        plan.chunks.push_back(chunk);
+      }
+    return plan;
+  }
   // -- threads: one workspace each (its own copies of the models, whose Data are scratch) --
   std::vector<Workspace> work_;
   int threads_ = 1, largest_ = 0;
@@ -1617,7 +1802,10 @@ class Kernel {
         x->setZero(largest_);
       w.fJ.setZero(3, largest_);
       w.fJdot.setZero(3, largest_);
+      w.lane.setZero(5 * 4 * largest_);
     }
+    plant_lanes_ = plan_lanes(plants_, 0);
+    law_lanes_ = plan_lanes(robots_, 0);
   }
   // body(i, workspace) for items begin .. end-1 (robots, edges, ...), on threads_ threads
   template <typename Body>
@@ -1676,6 +1864,8 @@ double dynamics_floor(const std::vector<std::shared_ptr<Dynamics>> &robots, cons
 PYBIND11_MODULE(_native, m) {
   m.doc() = "formation's compiled sample loop (see formation/native.py)";
   m.attr("PINOCCHIO_VERSION") = PINOCCHIO_VERSION;
+  // the generated lane code needs AVX2 (formation/codegen/lanes.py; each library checks it too)
+  m.def("cpu_lanes", [] { return __builtin_cpu_supports("avx2") ? 4 : 0; });
 #ifdef _OPENMP
   m.attr("OPENMP") = true;
 #else
@@ -1765,6 +1955,8 @@ PYBIND11_MODULE(_native, m) {
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
       .def("take_singularities", &Kernel::take_singularities)
       .def("set_threads", &Kernel::set_threads, py::arg("threads"))
+      .def("set_lanes", &Kernel::set_lanes, py::arg("on"))
+      .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)
       .def_property_readonly("count", &Kernel::count);
   m.def("dynamics_floor", &dynamics_floor, py::kw_only(), py::arg("robots"), py::arg("q"), py::arg("v"),

@@ -122,6 +122,10 @@ class CompiledFormation:
             the machine has an idle core, else 1 (the environment variable
             ``FORMATION_THREADS`` overrides it).
             The results are the same bit for bit whatever the count.
+        lanes: four robots of one model per generated call (SIMD lanes, where
+            the CPU has AVX2: :mod:`formation.codegen.lanes`) for the plant's
+            step and the law's dynamics; False calls them one robot at a time.
+            The two differ by the vector ``sin``/``cos`` only (a few ulp).
 
     Raises:
         FastPathUnsupportedError: the extension is not built, or the formation has a
@@ -130,7 +134,7 @@ class CompiledFormation:
 
     backend = "native"
 
-    def __init__(self, controller: FormationController, num_threads: int | str = 1) -> None:
+    def __init__(self, controller: FormationController, num_threads: int | str = 1, *, lanes: bool = True) -> None:
         native.require_native()
         if not (num_threads == "auto" or (isinstance(num_threads, int) and not isinstance(num_threads, bool) and num_threads >= 1)):
             raise FastPathUnsupportedError(f"num_threads must be a positive integer or 'auto', got {num_threads!r}")
@@ -141,6 +145,7 @@ class CompiledFormation:
                 f"got {type(controller).__name__}: use formation.simulation.simulate"
             )
         self.controller = controller
+        self.lanes = bool(lanes)
         graph = controller.graph
         self.graph = graph
         self.tracking = controller.propagates_reference
@@ -377,6 +382,10 @@ class CompiledFormation:
         draws = self._world(kernel, world, samples + 1)
         if self.num_threads > 1:
             kernel.set_threads(self.num_threads)
+        if not self.lanes:
+            kernel.set_lanes(False)
+        #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample
+        self.plant_lane_plan = tuple(kernel.plant_lane_plan())
         U, R = np.zeros(M), np.zeros(self.R_size)
         kernel.start(
             X=X, U=U, R=R,

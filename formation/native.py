@@ -93,6 +93,11 @@ def openmp_available() -> bool:
     return native_available() and bool(getattr(_native, "OPENMP", False))
 
 
+def lanes_available() -> bool:
+    """Whether this CPU runs generated dynamics four robots per call (AVX2 SIMD lanes)."""
+    return native_available() and bool(getattr(_native, "cpu_lanes", lambda: 0)())
+
+
 def require_native() -> None:
     """Raise :class:`FastPathUnsupportedError` when the compiled loop is unavailable."""
     if _native is None:

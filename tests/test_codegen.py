@@ -31,7 +31,7 @@ from formation.codegen import (
     generated_dynamics,
     library_path,
 )
-from formation.codegen.build import library_for
+from formation.codegen.build import ABI_VERSION, library_for
 from formation.errors import FormationError
 from formation.robot import JointCoordinates
 from formation.shipped import SHIPPED_ARMS, shipped_arm
@@ -411,7 +411,7 @@ def test_the_library_is_called_from_c_through_dlopen(cache, tmp_path):
     lines = dict(
         line.split(" ", 1) for line in subprocess.run([str(executable), str(library)], capture_output=True, text=True, check=True).stdout.splitlines()
     )
-    assert lines["hidden"] == "1" and lines["abi"] == "2 nv 2" and lines["frame"] == "0 -1"
+    assert lines["hidden"] == "1" and lines["abi"] == f"{ABI_VERSION} nv 2" and lines["frame"] == "0 -1"
     model, data = robot.model, robot.model.createData()
     q, v, a = np.array([0.3, -0.4]), np.array([0.1, 0.2]), np.array([-0.5, 0.7])
     assert_close([float(x) for x in lines["rnea"].split()], pin.rnea(model, data, q, v, a))
@@ -474,3 +474,64 @@ def test_generated_integration_step_leaves_inputs_and_checks_friction_pairs(arm)
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="both or neither"):
         arm.generated.integrate(q, v, u, h=1e-3, viscous=np.zeros(arm.model.nv))
+
+
+# -- four robots per call (formation.codegen.lanes) ------------------------------------------------------------
+
+
+def _lane_rows(arm, seed):
+    """Four robots' states as rows (4, nv) each: q, v, and two more vectors."""
+    rng = np.random.default_rng(seed)
+    n = arm.model.nv
+    return rng.uniform(-2.0, 2.0, (4, n)), *(rng.normal(size=(4, n)) for _ in range(3))
+
+
+def test_lane_functions_equal_the_scalar_ones_lane_by_lane(arm):
+    # each lane is the scalar code's arithmetic; only the vector sin/cos differ (a few ulp)
+    gen = arm.generated
+    if gen.lanes == 0:
+        pytest.skip("no AVX2 on this CPU: the kernel uses the scalar functions")
+    assert gen.lanes == 4
+    for seed in range(5):
+        Q, V, W, A = _lane_rows(arm, seed)
+        qdd, polarised = gen.aba_lanes(Q, V, W), gen.rnea_polarised_lanes(Q, V, W, A)
+        for lane in range(4):
+            assert_close(qdd[lane], gen.aba(Q[lane], V[lane], W[lane]))
+            assert_close(polarised[lane], gen.rnea_polarised(Q[lane], V[lane], W[lane], A[lane]))
+
+
+@pytest.mark.parametrize("rk4", [True, False], ids=["rk4", "euler"])
+def test_lane_integration_step_equals_the_scalar_step(arm, rk4):
+    gen = arm.generated
+    if gen.lanes == 0:
+        pytest.skip("no AVX2 on this CPU: the kernel uses the scalar functions")
+    rng = np.random.default_rng(11)
+    n = arm.model.nv
+    Q, V, U, _ = _lane_rows(arm, 3)
+    U = 5.0 * U
+    for friction in (None, (rng.uniform(0.0, 2.0, (4, n)), rng.uniform(0.0, 1.0, (4, n)))):
+        viscous, coulomb = friction if friction else (None, None)
+        q, v = gen.integrate_lanes(Q, V, U, h=1e-3, substeps=2, rk4=rk4, viscous=viscous, coulomb=coulomb)
+        for lane in range(4):
+            want = gen.integrate(Q[lane], V[lane], U[lane], h=1e-3, substeps=2, rk4=rk4,
+                                 viscous=None if friction is None else viscous[lane],
+                                 coulomb=None if friction is None else coulomb[lane])
+            assert_close(q[lane], want[0])
+            assert_close(v[lane], want[1])
+
+
+def test_a_lane_does_not_see_the_others(cache):
+    # the same robot in lane 0 beside different neighbours: bit for bit the same result
+    arm = Arm("paper", "1", cache)
+    gen = arm.generated
+    if gen.lanes == 0:
+        pytest.skip("no AVX2 on this CPU")
+    Q, V, U, _ = _lane_rows(arm, 5)
+    first = gen.integrate_lanes(Q, V, U, h=1e-3)
+    Q2, V2, U2, _ = _lane_rows(arm, 6)
+    Q2[0], V2[0], U2[0] = Q[0], V[0], U[0]
+    second = gen.integrate_lanes(Q2, V2, U2, h=1e-3)
+    np.testing.assert_array_equal(first[0][0], second[0][0])
+    np.testing.assert_array_equal(first[1][0], second[1][0])
+    with pytest.raises(ValueError, match=r"expected shape \(4, 2\)"):
+        gen.aba_lanes(Q[:3], V[:3], U[:3])

@@ -243,6 +243,9 @@ def test_ctrl_c_keeps_the_singularity_warnings(monkeypatch):
         def __init__(self, compiled):
             self.compiled = compiled
 
+        def __getattr__(self, name):  # what it does not change: the kernel's own
+            return getattr(self.compiled, name)
+
         def start(self, **arrays):
             return self.compiled.start(**arrays)
 

@@ -110,3 +110,30 @@ def test_generated_dynamics_equal_the_generic_ones_in_the_loop(team, monkeypatch
     reference = simulate(team.controller, team.settings, team.initial)
     for key in fast.q:
         np.testing.assert_allclose(fast.q[key], reference.q[key], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("world", [False, True], ids=["ideal", "imperfect"])
+def test_lanes_equal_one_robot_per_call(team, world):
+    # four robots of one model per generated call (formation.codegen.lanes) against one per call: the
+    # same arithmetic lane by lane but for the vector sin/cos (a few ulp), so equal to 1e-12 of each
+    # series' scale; padded last chunks (teams of 2, 3, 5, 6 robots) included
+    imperfections = _world(team) if world else None
+    laned = CompiledFormation(team.controller)
+    fast = laned.run(team.settings, team.initial, imperfections=imperfections)
+    single = CompiledFormation(team.controller, lanes=False)
+    slow = single.run(team.settings, team.initial, imperfections=imperfections)
+    robots = len(team.graph.robot_names)
+    assert single.plant_lane_plan == (0, robots)
+    if laned.dynamics_label == "generated" and native.lanes_available():
+        # robots of one model in chunks of four; the model-error plant (imperfect world) is generic: alone
+        erring = laned.index[team.graph.robot_names[-1]] if world else None  # _world's model error
+        groups: dict[int, int] = {}
+        for i, model in enumerate(laned._dynamics):
+            if i != erring:
+                groups[id(model)] = groups.get(id(model), 0) + 1
+        assert laned.plant_lane_plan == (sum(-(-count // 4) for count in groups.values()), 1 if world else 0)
+    assert fast.status == slow.status
+    for table_a, table_b in ((fast.q, slow.q), (fast.v, slow.v), (fast.u, slow.u), (fast.residual, slow.residual)):
+        for key in table_a:
+            scale = max(1.0, float(np.max(np.abs(table_b[key]))))
+            assert float(np.max(np.abs(table_a[key] - table_b[key]))) <= 1e-12 * scale, key

@@ -202,6 +202,9 @@ def test_the_compiled_loop_releases_the_gil(monkeypatch):
         def __init__(self, compiled):
             self.compiled = compiled
 
+        def __getattr__(self, name):  # what it does not change: the kernel's own
+            return getattr(self.compiled, name)
+
         def start(self, **arrays):
             return self.compiled.start(**arrays)
 

@@ -19,12 +19,12 @@ continuous; more than :data:`.model.MAX_JOINTS` joints; over the generation
 budget; no C compiler) raise :class:`CodegenUnavailable`, and callers keep
 Pinocchio's generic algorithms.
 
-C ABI (``formation_abi_version() == 2``)
+C ABI (``formation_abi_version() == 3``)
 ----------------------------------------
 
 Every library exports these plain C functions (all other symbols are hidden)::
 
-    int         formation_abi_version(void);   /* 2 */
+    int         formation_abi_version(void);   /* 3 */
     const char *formation_model_key(void);     /* the cache key (hex SHA-256) it was compiled for */
     int         formation_nv(void);            /* n: joint coordinates */
     int         formation_nframes(void);       /* frames compiled in, indexed 0..nframes-1 */
@@ -45,6 +45,15 @@ Every library exports these plain C functions (all other symbols are hidden)::
     void formation_integrate(int rk4, int substeps, double h, const double *u, const double *fv, const double *fc,
                              double *q, double *v);
 
+    /* four robots of this model per call (formation.codegen.lanes): 4 if this CPU runs them (AVX2), else 0 */
+    int  formation_lanes(void);
+    /* the functions above for four robots; every array lane-minor, x[4 c + l] (n × 4 doubles), none NULL
+       but fv, fc (both or neither) */
+    void formation_aba_4(const double *q, const double *v, const double *tau, double *qdd);
+    void formation_rnea_polarised_4(const double *q, const double *v, const double *w, const double *a, double *out);
+    void formation_integrate_4(int rk4, int substeps, double h, const double *u, const double *fv, const double *fc,
+                               double *q, double *v);
+
 Conventions:
 
 * ``q``, ``v``, ``a``, ``tau``, ``w`` have ``n`` doubles: formation's joint
@@ -60,7 +69,7 @@ Conventions:
 
 From C or C++: ``dlopen(path, RTLD_NOW | RTLD_LOCAL)`` with the path
 :func:`library_path` returns, ``dlsym`` each name, and check
-``formation_abi_version() == 2`` and ``formation_nv() == model.nv``.
+``formation_abi_version() == 3`` and ``formation_nv() == model.nv``.
 """
 
 from __future__ import annotations

@@ -51,16 +51,19 @@ __all__ = ["ABI_VERSION", "GENERATOR_VERSION", "cache_dir", "c_source", "library
 logger = logging.getLogger("formation.codegen")
 
 #: Version of the exported C functions (``formation_abi_version()``); bumped when a signature changes
-#: (2: ``formation_integrate``).
-ABI_VERSION = 2
+#: (2: ``formation_integrate``; 3: the four-lane functions of :mod:`.lanes`).
+ABI_VERSION = 3
 #: Version of the generated code; bumped when the algorithms change, so old cache entries are not reused.
-GENERATOR_VERSION = "3"
+GENERATOR_VERSION = "4"
 #: Seconds the symbolic tracing and C emission may take before the model falls back.
 GENERATION_BUDGET = 120.0
 #: Seconds the compiler may take.
 COMPILE_BUDGET = 600.0
-#: Optimisation and linking flags (no -ffast-math: results must equal Pinocchio's to rounding).
-CFLAGS = ("-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-fno-math-errno")
+#: Optimisation and linking flags (no -ffast-math and no fused multiply-add: results must equal
+#: Pinocchio's to rounding, and the lanes of .lanes the scalar code's).
+CFLAGS = ("-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-fno-math-errno", "-ffp-contract=off", "-Wno-psabi")
+#: With glibc's vector math library the lanes' sin/cos are one call per four angles (.lanes).
+MVEC = ("-DFORMATION_MVEC", "-lmvec")
 
 
 def cache_dir() -> Path:
@@ -88,8 +91,9 @@ def compiler() -> list[str]:
     raise CodegenUnavailable("no C compiler (cc, gcc or clang on the PATH, or $CC) to compile generated dynamics")
 
 
-def compile_command(source: Path, output: Path) -> list[str]:
-    return [*compiler(), *CFLAGS, "-o", str(output), str(source), "-lm"]
+def compile_command(source: Path, output: Path, mvec: bool = True) -> list[str]:
+    """The compile of one generated file; ``mvec``: with libmvec's vector sin/cos for the lanes."""
+    return [*compiler(), *CFLAGS, "-o", str(output), str(source), *(MVEC if mvec else ()), "-lm"]
 
 
 def _key(model: ModelDescription) -> str:
@@ -132,6 +136,7 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
     """
     import casadi as ca
 
+    from .lanes import lane_source
     from .symbolic import build_functions
 
     start = time.monotonic()
@@ -168,6 +173,7 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
         _call(by_name["rnea_polarised"], ["q", "v", "w", "a"], ["out"]) + "}",
     ]
     out.append(_integrator(nv))
+    out.append(lane_source(by_name["aba"], by_name["rnea_polarised"]))
     for kind, outputs, signature in (
         ("frame", ["p", "J", "Jdot"], "double *p, double *J, double *Jdot"),
         ("pose", ["R", "p", "J", "Jdot"], "double *R, double *p, double *J, double *Jdot"),
@@ -305,9 +311,12 @@ def library_for(
         with tempfile.TemporaryDirectory(dir=directory, prefix=f"{key}.build.") as build:
             c_file, so_file = Path(build) / f"{key}.c", Path(build) / f"{key}.so"
             c_file.write_text(source)
-            command = compile_command(c_file, so_file)
             try:
-                result = subprocess.run(command, capture_output=True, text=True, timeout=COMPILE_BUDGET)
+                for mvec in (True, False):  # without libmvec (not glibc): the lanes call libm lane by lane
+                    command = compile_command(c_file, so_file, mvec)
+                    result = subprocess.run(command, capture_output=True, text=True, timeout=COMPILE_BUDGET)
+                    if result.returncode == 0:
+                        break
             except subprocess.TimeoutExpired:
                 raise CodegenUnavailable(
                     f"robot {model.name!r}: compiling its generated dynamics took over {COMPILE_BUDGET:.0f} s"

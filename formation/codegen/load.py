@@ -71,6 +71,15 @@ class GeneratedDynamics:
         lib.formation_frame_pose.restype = ctypes.c_int
         lib.formation_integrate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _P, _P, _P, _P, _P]
         lib.formation_integrate.restype = None
+        lib.formation_lanes.restype = ctypes.c_int
+        for name in ("formation_aba_4",):
+            getattr(lib, name).argtypes = [_P] * 4
+        lib.formation_rnea_polarised_4.argtypes = [_P] * 5
+        lib.formation_integrate_4.argtypes = lib.formation_integrate.argtypes
+        for name in ("formation_aba_4", "formation_rnea_polarised_4", "formation_integrate_4"):
+            getattr(lib, name).restype = None
+        #: robots per lane call (4), or 0 when this CPU or this model has no lane code (formation.codegen.lanes)
+        self.lanes = lib.formation_lanes()
 
     def rnea(self, q, v, a) -> np.ndarray:
         """``τ = H(q) a + C(q, v) v + G(q)`` (nv,), eq. 1, armature included."""
@@ -114,6 +123,44 @@ class GeneratedDynamics:
             None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
         )
         return q, v
+
+    # -- four robots per call (formation.codegen.lanes): arrays (4, nv), one robot per row -------------
+
+    def _lanes_in(self, x, label: str) -> np.ndarray:
+        """(4, nv) robot rows as the lane-minor (nv, 4) block the C functions take."""
+        if self.lanes == 0:
+            raise CodegenUnavailable(f"{self.path}: no lane code on this CPU or for this model")
+        x = np.asarray(x, dtype=float)
+        if x.shape != (4, self.nv):
+            raise ValueError(f"{label}: expected shape (4, {self.nv}), got {x.shape}")
+        return np.ascontiguousarray(x.T)
+
+    def aba_lanes(self, q, v, tau) -> np.ndarray:
+        """:meth:`aba` of four robots at once: rows of ``q``, ``v``, ``tau`` (4, nv); returns q̈ (4, nv)."""
+        q, v, tau = self._lanes_in(q, "q"), self._lanes_in(v, "v"), self._lanes_in(tau, "tau")
+        out = np.empty_like(q)
+        self._lib.formation_aba_4(_ptr(q), _ptr(v), _ptr(tau), _ptr(out))
+        return out.T.copy()
+
+    def rnea_polarised_lanes(self, q, v, w, a) -> np.ndarray:
+        """:meth:`rnea_polarised` of four robots at once (rows, (4, nv) each)."""
+        q, v, w, a = (self._lanes_in(x, label) for x, label in ((q, "q"), (v, "v"), (w, "w"), (a, "a")))
+        out = np.empty_like(q)
+        self._lib.formation_rnea_polarised_4(_ptr(q), _ptr(v), _ptr(w), _ptr(a), _ptr(out))
+        return out.T.copy()
+
+    def integrate_lanes(self, q, v, u, *, h: float, substeps: int = 1, rk4: bool = True, viscous=None, coulomb=None):
+        """:meth:`integrate` of four robots at once (rows, (4, nv) each); returns the new ``(q, v)``, (4, nv) each."""
+        q, v, u = self._lanes_in(q, "q"), self._lanes_in(v, "v"), self._lanes_in(u, "u")
+        if (viscous is None) != (coulomb is None):
+            raise ValueError("viscous and coulomb: both or neither")
+        fv = None if viscous is None else self._lanes_in(viscous, "viscous")
+        fc = None if coulomb is None else self._lanes_in(coulomb, "coulomb")
+        self._lib.formation_integrate_4(
+            1 if rk4 else 0, int(substeps), float(h), _ptr(u),
+            None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
+        )
+        return q.T.copy(), v.T.copy()
 
     def _frame_index(self, k: int) -> int:
         if not 0 <= k < self.nframes:
