@@ -113,6 +113,23 @@ namespace {
 // Joint kinds, as formation/native.py encodes pin.Model.joints[j].shortname().
 enum JointKind { RX = 0, RY, RZ, REVOLUTE_UNALIGNED, PX, PY, PZ, PRISMATIC_UNALIGNED };
 
+// body(n) with n a compile-time constant for the joint counts of arms (1 to 7), else the int
+// itself: the sample's per-robot loops over a few joints are then unrolled straight-line code
+// (at two joints the loop overhead of a runtime count cost more than its arithmetic).
+template <typename Body>
+inline void with_joints(int n, Body &&body) {
+  switch (n) {
+    case 1: body(std::integral_constant<int, 1>{}); return;
+    case 2: body(std::integral_constant<int, 2>{}); return;
+    case 3: body(std::integral_constant<int, 3>{}); return;
+    case 4: body(std::integral_constant<int, 4>{}); return;
+    case 5: body(std::integral_constant<int, 5>{}); return;
+    case 6: body(std::integral_constant<int, 6>{}); return;
+    case 7: body(std::integral_constant<int, 7>{}); return;
+    default: body(n);
+  }
+}
+
 // x wrapped to (−π, π]: π − mod(π − x, 2π) with NumPy's floating mod (formation.robot.wrap_angles).
 double wrap_angle(double x) {
   constexpr double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
@@ -1163,13 +1180,20 @@ class Kernel {
     for_each(0, E_, [&](int t, Workspace &) {  // in slot order
       const EdgeHot &h = hot_[t];
       if (h.kind == SYNC) {  // the flat buffers the Edge struct maps, without touching the struct
-        MapV df(df_all_.data() + h.s, h.m), kdf(kdf_all_.data() + h.s, h.m);
-        df = q(h.i) - q(h.j) - CMapV(offset_slot_.data() + h.s, h.m);
-        if (h.wraps)
-          for (int row : edges_[h.e].wrap) df(row) = wrap_angle(df(row));
-        if (rates) MapV(dfdot_all_.data() + h.s, h.m) = v(h.i) - v(h.j);
-        product(kdf.data(), gains_slot_.data() + h.g, df.data(), h.m);
-        std::copy_n(df.data(), h.m, R_ + h.r);
+        with_joints(h.m, [&](auto N) {
+          double *df = df_all_.data() + h.s, *kdf = kdf_all_.data() + h.s;
+          const double *qi = view_ + o_[h.i], *qj = view_ + o_[h.j], *offset = offset_slot_.data() + h.s;
+          for (int c = 0; c < N; ++c) df[c] = qi[c] - qj[c] - offset[c];
+          if (h.wraps)
+            for (int row : edges_[h.e].wrap) df[row] = wrap_angle(df[row]);
+          if (rates) {
+            double *dfdot = dfdot_all_.data() + h.s;
+            const double *vi = view_ + M_ + o_[h.i], *vj = view_ + M_ + o_[h.j];
+            for (int c = 0; c < N; ++c) dfdot[c] = vi[c] - vj[c];
+          }
+          product_n(kdf, gains_slot_.data() + h.g, df, N);
+          for (int c = 0; c < N; ++c) R_[h.r + c] = df[c];
+        });
         return;
       }
       const int e = h.e;
@@ -1243,28 +1267,34 @@ class Kernel {
   // synchronisations (J = ±I) read the flat Δf, ḟ, K Δf buffers directly: S ± x, as Eigen's
   // S += (±1) x, the same to the bit.
   void robot_sums(int i, bool rates) {
-    const int n = n_[i];
+    with_joints(n_[i], [&](auto N) { robot_sums_n(i, rates, N); });
+  }
+  template <typename Joints>
+  void robot_sums_n(int i, bool rates, Joints N) {
+    const int n = N;
     double *s0 = sums_.data() + 3 * o_[i], *s1 = s0 + n, *s2 = s1 + n;
-    std::fill_n(s2, n, 0.0);
-    if (rates) std::fill_n(s0, 2 * n, 0.0);
+    for (int k = 0; k < N; ++k) s2[k] = 0.0;
+    if (rates)
+      for (int k = 0; k < N; ++k) s0[k] = s1[k] = 0.0;
+    const double *df_base = (networked_ ? side_df_ : df_all_).data();
+    const double *dfdot_base = (networked_ ? side_dfdot_ : dfdot_all_).data();
+    const double *kdf_base = (networked_ ? side_kdf_ : kdf_all_).data();
     for (int at = incidence_at_[i]; at < incidence_at_[i + 1]; ++at) {
       const Incidence &c = incidence_flat_[at];
       if (c.kind == SYNC) {
-        const int shift = networked_ ? c.side * R_size_ : 0;  // side_terms' per-end copies, or the shared terms
-        const double *df = (networked_ ? side_df_ : df_all_).data() + shift + c.s;
-        const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + c.s;
-        const double *kdf = (networked_ ? side_kdf_ : kdf_all_).data() + shift + c.s;
+        const int shift = (networked_ ? c.side * R_size_ : 0) + c.s;  // side_terms' per-end copies, or the shared terms
+        const double *df = df_base + shift, *dfdot = dfdot_base + shift, *kdf = kdf_base + shift;
         if (c.side == 0) {
-          for (int k = 0; k < n; ++k) s2[k] += kdf[k];
+          for (int k = 0; k < N; ++k) s2[k] += kdf[k];
           if (rates)
-            for (int k = 0; k < n; ++k) {
+            for (int k = 0; k < N; ++k) {
               s0[k] += df[k];
               s1[k] += dfdot[k];
             }
         } else {
-          for (int k = 0; k < n; ++k) s2[k] -= kdf[k];
+          for (int k = 0; k < N; ++k) s2[k] -= kdf[k];
           if (rates)
-            for (int k = 0; k < n; ++k) {
+            for (int k = 0; k < N; ++k) {
               s0[k] -= df[k];
               s1[k] -= dfdot[k];
             }
@@ -1338,10 +1368,12 @@ class Kernel {
     const double beta = beta_[i], *pv = msg_.data() + 2 * o_[i], *pa = pv + n;
     const double *d0 = sums_.data() + 3 * o_[i], *d1 = d0 + n;
     double *vel = ref_vel_.data() + o_[i], *acc = ref_acc_.data() + o_[i];
-    for (int c = 0; c < n; ++c) {
-      vel[c] = pv[c] - beta * d0[c];
-      acc[c] = pa[c] - beta * d1[c];
-    }
+    with_joints(n, [&](auto N) {
+      for (int c = 0; c < N; ++c) {
+        vel[c] = pv[c] - beta * d0[c];
+        acc[c] = pa[c] - beta * d1[c];
+      }
+    });
     if (posture)
       for (int c = 0; c < n; ++c) {
         vel[c] += scratch_[i].posture_v[c];
@@ -1376,38 +1408,61 @@ class Kernel {
 
   // tracking_torque for the four robots of chunk c: one formation_rnea_polarised_4 call.
   void tracking_torque_chunk(const Chunk &c, Workspace &w) {
-    const int n = n_[c.robot[0]];
-    double *Q = w.lane.data(), *V = Q + 4 * n, *W = V + 4 * n, *A = W + 4 * n, *out = A + 4 * n;
-    for (int l = 0; l < 4; ++l) {
-      const int o = o_[c.robot[l]];
-      for (int k = 0; k < n; ++k) {
-        Q[4 * k + l] = view_[o + k];
-        V[4 * k + l] = view_[M_ + o + k];
-        W[4 * k + l] = ref_vel_[o + k];
-        A[4 * k + l] = ref_acc_[o + k];
+    with_joints(n_[c.robot[0]], [&](auto N) {
+      const int n = N;
+      double *Q = w.lane.data(), *V = Q + 4 * n, *W = V + 4 * n, *A = W + 4 * n, *out = A + 4 * n;
+      for (int l = 0; l < 4; ++l) {
+        const int o = o_[c.robot[l]];
+        for (int k = 0; k < N; ++k) {
+          Q[4 * k + l] = view_[o + k];
+          V[4 * k + l] = view_[M_ + o + k];
+          W[4 * k + l] = ref_vel_[o + k];
+          A[4 * k + l] = ref_acc_[o + k];
+        }
       }
-    }
-    w.robots[c.robot[0]]->polarised4(Q, V, W, A, out);
-    double *tau = w.tau.data(), *s = w.tmp.data();
-    for (int l = 0; l < c.count; ++l) {
-      const int i = c.robot[l], o = o_[i];
-      for (int k = 0; k < n; ++k) {
-        tau[k] = out[4 * k + l];
-        s[k] = view_[M_ + o + k] - ref_vel_[o + k];
+      w.robots[c.robot[0]]->polarised4(Q, V, W, A, out);
+      double *tau = w.tau.data(), *s = w.tmp.data();
+      for (int l = 0; l < c.count; ++l) {
+        const int i = c.robot[l], o = o_[i];
+        for (int k = 0; k < N; ++k) {
+          tau[k] = out[4 * k + l];
+          s[k] = view_[M_ + o + k] - ref_vel_[o + k];
+        }
+        double *u = U_ + o;
+        subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
+        const double *fb = sums_.data() + 3 * o + 2 * n;
+        for (int k = 0; k < N; ++k) u[k] -= fb[k];
       }
-      finish_torque(i, tau, s);
-    }
+    });
   }
 
   // u_i = τ − B_i s − Σ_j J_ijᵀ K_ij Δf_ij, from the dynamics' τ and the sliding vector s.
   void finish_torque(int i, const double *tau, const double *s) {
-    const int n = n_[i];
-    subtract_product(U_ + o_[i], tau, damping_all_.data() + damping_at_[i], s, n);  // τ − B s
-    const double *fb = sums_.data() + 3 * o_[i] + 2 * n;
-    for (int c = 0; c < n; ++c) U_[o_[i] + c] -= fb[c];
+    with_joints(n_[i], [&](auto N) {
+      double *u = U_ + o_[i];
+      subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
+      const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
+      for (int c = 0; c < N; ++c) u[c] -= fb[c];
+    });
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
+  template <typename Joints>
+  static void product_n(double *out, const double *K, const double *x, Joints m) {
+    for (int r = 0; r < m; ++r) out[r] = 0.0;
+    for (int c = 0; c < m; ++c) {
+      const double xc = x[c], *column = K + static_cast<std::ptrdiff_t>(int(m)) * c;
+      for (int r = 0; r < m; ++r) out[r] += column[r] * xc;
+    }
+  }
+  template <typename Joints>
+  static void subtract_product_n(double *out, const double *a, const double *B, const double *x, Joints n) {
+    for (int r = 0; r < n; ++r) out[r] = a[r];
+    for (int c = 0; c < n; ++c) {
+      const double xc = x[c], *column = B + static_cast<std::ptrdiff_t>(int(n)) * c;
+      for (int r = 0; r < n; ++r) out[r] -= column[r] * xc;
+    }
+  }
   static void product(double *out, const double *K, const double *x, int m) {
     for (int r = 0; r < m; ++r) out[r] = 0.0;
     for (int c = 0; c < m; ++c) {
@@ -1434,7 +1489,11 @@ class Kernel {
     if (k == 0 || message_lost_ == nullptr || message_lost_[k * E_ + e] == 0) {
       const long src = std::max(k - message_delay_[e], 0L);
       const double *from = src == k ? msg_.data() : msg_hist_.data() + (src % message_ring_) * 2 * M_;
-      received_[i] = CMapV(from + 2 * o_[l], 2 * nl);
+      const double *message = from + 2 * o_[l];
+      double *to = received_[i].data();
+      with_joints(nl, [&](auto N) {
+        for (int c = 0; c < 2 * N; ++c) to[c] = message[c];
+      });
     }
     return received_[i];
   }
@@ -1454,10 +1513,12 @@ class Kernel {
       const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + ph.s;
       const double *src_v = incoming.data(), *src_a = src_v + nl;
       double *out_v = msg_.data() + 2 * o_[i], *out_a = out_v + n;
-      for (int c = 0; c < n; ++c) {
-        out_v[c] = (src_v[c] - se * df[c]) * scale;
-        out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
-      }
+      with_joints(n, [&](auto N) {
+        for (int c = 0; c < N; ++c) {
+          out_v[c] = (src_v[c] - se * df[c]) * scale;
+          out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
+        }
+      });
       return;
     }
     const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
@@ -1581,18 +1642,24 @@ class Kernel {
     // is (capacity, n_i) row-major at capacity · o_i, its q̇ at capacity · (M + o_i), its torque at
     // capacity · o_i of rec_U; edge e's residual (capacity, m_e) at capacity · r_e of rec_R.
     const auto cap = capacity_;
-    for (int i = 0; i < N_; ++i) {
-      const int o = o_[i], n = n_[i];
-      const auto row = count_ * n;
-      std::copy_n(X_ + o, n, rec_X_ + cap * o + row);
-      std::copy_n(X_ + M_ + o, n, rec_X_ + cap * (M_ + o) + row);
-      std::copy_n(U_ + o, n, rec_U_ + cap * o + row);
-      if (sensing_) {
-        std::copy_n(Y_.data() + o, n, rec_Y_ + cap * o + row);
-        std::copy_n(Y_.data() + M_ + o, n, rec_Y_ + cap * (M_ + o) + row);
-      }
-    }
-    for (const Edge &edge : edges_) std::copy_n(R_ + edge.r, edge.m, rec_R_ + cap * edge.r + count_ * edge.m);
+    // (copies of a few doubles as unrolled loops, not memcpy calls)
+    const auto copy = [](const double *from, double *to, auto N) {
+      for (int c = 0; c < N; ++c) to[c] = from[c];
+    };
+    for (int i = 0; i < N_; ++i)
+      with_joints(n_[i], [&](auto N) {
+        const int o = o_[i];
+        const auto row = count_ * int(N);
+        copy(X_ + o, rec_X_ + cap * o + row, N);
+        copy(X_ + M_ + o, rec_X_ + cap * (M_ + o) + row, N);
+        copy(U_ + o, rec_U_ + cap * o + row, N);
+        if (sensing_) {
+          copy(Y_.data() + o, rec_Y_ + cap * o + row, N);
+          copy(Y_.data() + M_ + o, rec_Y_ + cap * (M_ + o) + row, N);
+        }
+      });
+    for (const EdgeHot &h : hot_)  // (the compact headers, not the Edge structs)
+      with_joints(h.m, [&](auto N) { copy(R_ + h.r, rec_R_ + cap * h.r + count_ * h.m, N); });
     rec_k_[count_] = k;
     if (!tracking_) {  // V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ q̇ᵀ H q̇ + ½ Σ Δfᵀ K Δf (each edge once)
       double value = 0.5 * leader_error_.dot(stiffness_ * leader_error_);
@@ -1623,28 +1690,31 @@ class Kernel {
   // The four robots of chunk c through formation_integrate_4: their q, q̇, u (and friction)
   // gathered lane-minor, stepped, and the chunk's own robots scattered back.
   void integrate_chunk(const Chunk &c, Workspace &w) {
-    const int n = n_[c.robot[0]];
-    double *q = w.lane.data(), *v = q + 4 * n, *u = v + 4 * n, *fv = u + 4 * n, *fc = fv + 4 * n;
-    for (int l = 0; l < 4; ++l) {
-      const int o = o_[c.robot[l]];
-      for (int k = 0; k < n; ++k) {
-        q[4 * k + l] = X_[o + k];
-        v[4 * k + l] = X_[M_ + o + k];
-        u[4 * k + l] = U_[o + k];
-        if (friction_) {
-          fv[4 * k + l] = Fv_[o + k];
-          fc[4 * k + l] = Fc_[o + k];
+    with_joints(n_[c.robot[0]], [&](auto N) {
+      const int n = N;
+      double *q = w.lane.data(), *v = q + 4 * n, *u = v + 4 * n, *fv = u + 4 * n, *fc = fv + 4 * n;
+      for (int l = 0; l < 4; ++l) {
+        const int o = o_[c.robot[l]];
+        for (int k = 0; k < N; ++k) {
+          q[4 * k + l] = X_[o + k];
+          v[4 * k + l] = X_[M_ + o + k];
+          u[4 * k + l] = U_[o + k];
+        }
+        if (friction_)
+          for (int k = 0; k < N; ++k) {
+            fv[4 * k + l] = Fv_[o + k];
+            fc[4 * k + l] = Fc_[o + k];
+          }
+      }
+      w.plants[c.robot[0]]->integrate4(rk4_, substeps_, h_, u, friction_ ? fv : nullptr, friction_ ? fc : nullptr, q, v);
+      for (int l = 0; l < c.count; ++l) {
+        const int o = o_[c.robot[l]];
+        for (int k = 0; k < N; ++k) {
+          X_[o + k] = q[4 * k + l];
+          X_[M_ + o + k] = v[4 * k + l];
         }
       }
-    }
-    w.plants[c.robot[0]]->integrate4(rk4_, substeps_, h_, u, friction_ ? fv : nullptr, friction_ ? fc : nullptr, q, v);
-    for (int l = 0; l < c.count; ++l) {
-      const int o = o_[c.robot[l]];
-      for (int k = 0; k < n; ++k) {
-        X_[o + k] = q[4 * k + l];
-        X_[M_ + o + k] = v[4 * k + l];
-      }
-    }
+    });
   }
 
   void integrate_robot(int i, Workspace &w) {
