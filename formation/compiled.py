@@ -163,6 +163,7 @@ class CompiledFormation:
         self.num_threads = _threads(num_threads, self.M)
         #: per joint of the flat state's q half (M): 1 for a continuous joint (angle errors wrapped)
         self.continuous = np.concatenate([robot.coordinates.continuous for robot in robots]).astype(np.int64)
+        self._continuous_by_name = {name: graph.robots[name].continuous for name in graph.robot_names}  # for results
         self._dynamics = self._compiled_models(robots)
         self._frames: dict[tuple[int, str], int] = {}
         self._frame_list: dict[int, list] = {}  # per compiled model: (parent joint, placement) of its frames, in order
@@ -528,22 +529,27 @@ class CompiledFormation:
         ks = records["k"][:count]
         capacity, M = len(records["k"]), self.M
 
-        def block(flat: np.ndarray, at: int, n: int) -> np.ndarray:
-            # the first `count` rows of the (capacity, n) block at capacity · at: a view, no copy
-            return flat[capacity * at:capacity * (at + n)].reshape(capacity, n)[:count]
+        def blocks(flat: np.ndarray, names, starts, sizes) -> dict[str, np.ndarray]:
+            # the first `count` rows of each (capacity, n) block at capacity · start: views, no copy
+            # (blocks of one size side by side: one reshape for all, as at thousands of robots a
+            # reshape per block cost more than the recording)
+            sizes = np.asarray(sizes)
+            if len(sizes) and (sizes == sizes[0]).all() and (np.diff(starts) == sizes[0]).all():
+                n, at = int(sizes[0]), int(starts[0])
+                stacked = flat[capacity * at:capacity * (at + n * len(sizes))].reshape(len(sizes), capacity, n)[:, :count]
+                return dict(zip(names, stacked))
+            return {name: flat[capacity * int(at):capacity * (int(at) + int(n))].reshape(capacity, int(n))[:count]
+                    for name, at, n in zip(names, starts, sizes)}
 
         def by_robot(flat: np.ndarray, half: int = 0) -> dict[str, np.ndarray]:
-            return {name: block(flat, half + int(self.offsets[self.index[name]]), int(self.sizes[self.index[name]]))
-                    for name in graph.robot_names}
+            in_order = blocks(flat, self.order, half + self.offsets, self.sizes)  # (breadth-first: the kernel's)
+            return {name: in_order[name] for name in graph.robot_names}
 
         q, v, u = by_robot(records["X"]), by_robot(records["X"], M), by_robot(records["U"])
         measured_q = measured_v = None
         if records["Y"] is not None:
             measured_q, measured_v = by_robot(records["Y"]), by_robot(records["Y"], M)
-        residual = {
-            edge.name: block(records["R"], int(self.edge_rows_at[e]), int(self.edge_dim[e]))
-            for e, edge in enumerate(graph.edges)
-        }
+        residual = blocks(records["R"], [edge.name for edge in graph.edges], self.edge_rows_at, self.edge_dim)
         return SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,
@@ -554,7 +560,7 @@ class CompiledFormation:
             leader_reference=ref_p[ks].copy(),
             leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
-            continuous={name: graph.robots[name].continuous for name in graph.robot_names},
+            continuous=self._continuous_by_name,
             status=status,
             stop_reason=reason,
             settings=run_settings(

@@ -92,8 +92,9 @@ class SimulationResult:
     measured_v: dict[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
+        given = self.continuous
         self.continuous = {
-            name: np.asarray(self.continuous.get(name, np.zeros(series.shape[-1], dtype=bool)), dtype=bool)
+            name: np.asarray(given[name], dtype=bool) if name in given else np.zeros(series.shape[-1], dtype=bool)
             for name, series in self.q.items()
         }
 
