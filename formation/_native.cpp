@@ -988,7 +988,7 @@ class Kernel {
   // What a follower's task-space propagation (eq. 32/46, posture task) works in, sized once
   // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per sample.
   struct Scratch {
-    Mat pinv, pinv_rate, gram, gram_rate, gram_plain, inverse, projector, projector_rate, null, null_rate;
+    Mat pinv, pinv_rate, gram, gram_rate, gram_plain, inverse, product, projector, projector_rate, null, null_rate;
     Vec w, wdot, z, zdot, posture_v, posture_a;
     Eigen::PartialPivLU<Mat> lu;
     Eigen::SelfAdjointEigenSolver<Mat> eigen;
@@ -996,7 +996,7 @@ class Kernel {
     void size(int m, int n, int nl) {
       const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
       for (Mat *x : {&pinv, &pinv_rate}) x->setZero(n, m);
-      for (Mat *x : {&gram, &gram_rate, &gram_plain, &inverse}) x->setZero(g, g);
+      for (Mat *x : {&gram, &gram_rate, &gram_plain, &inverse, &product}) x->setZero(g, g);
       for (Mat *x : {&projector, &projector_rate}) x->setZero(n, nl);
       for (Mat *x : {&null, &null_rate}) x->setZero(n, n);
       for (Vec *x : {&w, &wdot}) x->setZero(nl);
@@ -1561,23 +1561,37 @@ class Kernel {
     if (J.rows() <= J.cols()) {
       w.gram.noalias() = J * J.transpose();
       w.gram.diagonal().array() += mu2;
-      w.lu.compute(w.gram);
-      w.inverse = w.lu.inverse();
+      invert(w);
       w.pinv.noalias() = J.transpose() * w.inverse;
       w.gram_rate.noalias() = Jd * J.transpose();
       w.gram_rate.noalias() += J * Jd.transpose();
       w.pinv_rate.noalias() = Jd.transpose() * w.inverse;
-      w.pinv_rate.noalias() -= w.pinv * w.gram_rate * w.inverse;
+      w.product.noalias() = w.gram_rate * w.inverse;  // (a named temporary: no allocation per sample)
+      w.pinv_rate.noalias() -= w.pinv * w.product;
     } else {
       w.gram.noalias() = J.transpose() * J;
       w.gram.diagonal().array() += mu2;
-      w.lu.compute(w.gram);
-      w.inverse = w.lu.inverse();
+      invert(w);
       w.pinv.noalias() = w.inverse * J.transpose();
       w.gram_rate.noalias() = Jd.transpose() * J;
       w.gram_rate.noalias() += J.transpose() * Jd;
       w.pinv_rate.noalias() = w.inverse * Jd.transpose();
-      w.pinv_rate.noalias() -= w.inverse * w.gram_rate * w.pinv;
+      w.product.noalias() = w.inverse * w.gram_rate;
+      w.pinv_rate.noalias() -= w.product * w.pinv;
+    }
+  }
+
+  // w.inverse = w.gram⁻¹ (symmetric positive definite: damped): closed form up to 4 × 4 (Eigen's
+  // fixed-size inverse, no allocation or blocked LU at these sizes), else the LU.
+  static void invert(Scratch &w) {
+    switch (w.gram.rows()) {
+      case 1: w.inverse(0, 0) = 1.0 / w.gram(0, 0); return;
+      case 2: w.inverse = Eigen::Matrix2d(w.gram).inverse(); return;
+      case 3: w.inverse = Eigen::Matrix3d(w.gram).inverse(); return;
+      case 4: w.inverse = Eigen::Matrix4d(w.gram).inverse(); return;
+      default:
+        w.lu.compute(w.gram);
+        w.inverse = w.lu.inverse();
     }
   }
 
