@@ -1359,23 +1359,29 @@ class Kernel {
   // Robot i's nominal reference q̇_r, q̈_r into ref_vel_, ref_acc_ (and, for a follower, its
   // message) at sample k: eqs. 29, 33 (propagation: 31-32, or 46).
   void tracking_reference(int i, long k, Workspace &) {
-    robot_sums(i, true);
-    const int n = n_[i];
+    with_joints(n_[i], [&](auto N) { tracking_reference_n(i, k, N); });  // one dispatch on n for the whole robot
+  }
+  template <typename Joints>
+  void tracking_reference_n(int i, long k, Joints N) {
+    const int n = N;
+    robot_sums_n(i, true, N);
     bool posture = false;
-    if (i > 0) propagate(i, k, receive_message(i, k), posture);
+    if (i > 0) {
+      const Vec &incoming = receive_message(i, k);
+      if (parent_hot_[i - 1].kind == SYNC) propagate_sync_n(i, incoming, N); else propagate(i, k, incoming, posture);
+    }
     // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
     // dynamic-size expressions cost more than their arithmetic)
-    const double beta = beta_[i], *pv = msg_.data() + 2 * o_[i], *pa = pv + n;
-    const double *d0 = sums_.data() + 3 * o_[i], *d1 = d0 + n;
-    double *vel = ref_vel_.data() + o_[i], *acc = ref_acc_.data() + o_[i];
-    with_joints(n, [&](auto N) {
-      for (int c = 0; c < N; ++c) {
-        vel[c] = pv[c] - beta * d0[c];
-        acc[c] = pa[c] - beta * d1[c];
-      }
-    });
+    const double beta = beta_[i];
+    const double *__restrict pv = msg_.data() + 2 * o_[i], *__restrict pa = pv + n;
+    const double *__restrict d0 = sums_.data() + 3 * o_[i], *__restrict d1 = d0 + n;
+    double *__restrict vel = ref_vel_.data() + o_[i], *__restrict acc = ref_acc_.data() + o_[i];
+    for (int c = 0; c < N; ++c) {
+      vel[c] = pv[c] - beta * d0[c];
+      acc[c] = pa[c] - beta * d1[c];
+    }
     if (posture)
-      for (int c = 0; c < n; ++c) {
+      for (int c = 0; c < N; ++c) {
         vel[c] += scratch_[i].posture_v[c];
         acc[c] += scratch_[i].posture_a[c];
       }
@@ -1505,20 +1511,8 @@ class Kernel {
     const int own = ph.own, other = 1 - own;
     const int n = n_[i], nl = n_[l];
     const double eps = epsilon_[i];
-    if (ph.kind == SYNC) {  // J_il = σ I, J_li = −σ I: q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²)
-      // (from the slot buffers, as robot_sums: not the Edge struct)
-      const double sigma = own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_), se = sigma * eps;
-      const int shift = networked_ ? own * R_size_ : 0;
-      const double *df = (networked_ ? side_df_ : df_all_).data() + shift + ph.s;
-      const double *dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift + ph.s;
-      const double *src_v = incoming.data(), *src_a = src_v + nl;
-      double *out_v = msg_.data() + 2 * o_[i], *out_a = out_v + n;
-      with_joints(n, [&](auto N) {
-        for (int c = 0; c < N; ++c) {
-          out_v[c] = (src_v[c] - se * df[c]) * scale;
-          out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
-        }
-      });
+    if (ph.kind == SYNC) {
+      with_joints(n, [&](auto N) { propagate_sync_n(i, incoming, N); });
       return;
     }
     const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
@@ -1552,6 +1546,23 @@ class Kernel {
       w.posture_a.noalias() = w.null_rate * w.z;
       w.posture_a.noalias() += w.null * w.zdot;
       posture = true;
+    }
+  }
+
+  // propagate for a joint-synchronisation parent edge (n = n_l), from the slot buffers as
+  // robot_sums (not the Edge struct): J_il = σ I, J_li = −σ I, so q̇_ip = (q̇_lp − σ ε Δf) / (1 + μ²).
+  template <typename Joints>
+  void propagate_sync_n(int i, const Vec &incoming, Joints N) {
+    const ParentHot &ph = parent_hot_[i - 1];
+    const double sigma = ph.own == 0 ? 1.0 : -1.0, scale = 1.0 / (1.0 + mu_ * mu_), se = sigma * epsilon_[i];
+    const int shift = (networked_ ? ph.own * R_size_ : 0) + ph.s;
+    const double *__restrict df = (networked_ ? side_df_ : df_all_).data() + shift;
+    const double *__restrict dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift;
+    const double *__restrict src_v = incoming.data(), *__restrict src_a = src_v + int(N);
+    double *__restrict out_v = msg_.data() + 2 * o_[i], *__restrict out_a = out_v + int(N);
+    for (int c = 0; c < N; ++c) {
+      out_v[c] = (src_v[c] - se * df[c]) * scale;
+      out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
     }
   }
 
@@ -1632,13 +1643,19 @@ class Kernel {
 
   // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
   bool state_ok() {
-    const MapV x(X_, 2 * M_);
-    if (!x.allFinite()) return false;
-    if (state_limit_ < 0.0) return true;
-    if (x.tail(M_).cwiseAbs().maxCoeff() > state_limit_) return false;
+    // one pass (x − x is 0 exactly when x is finite; NaN compares false, so it is caught by the first test)
+    const double *q = X_, *v = X_ + M_;
+    if (state_limit_ < 0.0) {
+      double zero = 0.0;
+      for (int c = 0; c < 2 * M_; ++c) zero += X_[c] - X_[c];
+      return zero == 0.0;
+    }
+    const double limit = state_limit_;
+    bool ok = true;
     for (int c = 0; c < M_; ++c)
-      if (!continuous_[c] && std::abs(X_[c]) > state_limit_) return false;
-    return true;
+      ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0) & (std::abs(v[c]) <= limit) &
+            (continuous_[c] != 0 || std::abs(q[c]) <= limit);
+    return ok;
   }
 
   void record(long k) {
