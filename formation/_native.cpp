@@ -740,6 +740,7 @@ class Kernel {
     msg_.setZero(2 * M_);
     ref_vel_.setZero(M_);
     ref_acc_.setZero(M_);
+    state_fine_.assign(N_, 1);
     // The ideal world: the plants are the models, reference messages delayed by the law's own
     // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
     plants_ = robots_;
@@ -1438,6 +1439,7 @@ class Kernel {
         subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
         const double *fb = sums_.data() + 3 * o + 2 * n;
         for (int k = 0; k < N; ++k) u[k] -= fb[k];
+        if (saturate_) saturate_robot(i);
       }
     });
   }
@@ -1450,6 +1452,7 @@ class Kernel {
       const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
       for (int c = 0; c < N; ++c) u[c] -= fb[c];
     });
+    if (saturate_ && tracking_) saturate_robot(i);
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
@@ -1629,33 +1632,43 @@ class Kernel {
 
   // Saturate every robot's torques at the effort limits (if asked), then check they are
   // all finite: Python then names the robot from the saturated torques, as the other paths.
+  // (Tracking saturates each robot where its torque is computed, in the threads: saturate_robot.)
   bool hold() {
-    if (saturate_)  // comparisons keep NaN (as NumPy's minimum/maximum), so it is caught below
-      for (int i = 0; i < N_; ++i) {
-        auto ui = u(i);
-        for (int c = 0; c < n_[i]; ++c) {
-          const double lim = limit_all_[o_[i] + c];
-          if (ui[c] > lim) ui[c] = lim; else if (ui[c] < -lim) ui[c] = -lim;
-        }
-      }
+    if (saturate_ && !tracking_)
+      for (int i = 0; i < N_; ++i) saturate_robot(i);
     return MapV(U_, M_).allFinite();
+  }
+  // comparisons keep NaN (as NumPy's minimum/maximum), so hold() catches it
+  void saturate_robot(int i) {
+    double *ui = U_ + o_[i];
+    const double *limit = limit_all_.data() + o_[i];
+    for (int c = 0; c < n_[i]; ++c) {
+      const double lim = limit[c];
+      if (ui[c] > lim) ui[c] = lim; else if (ui[c] < -lim) ui[c] = -lim;
+    }
   }
 
   // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
-  bool state_ok() {
-    // one pass (x − x is 0 exactly when x is finite; NaN compares false, so it is caught by the first test)
-    const double *q = X_, *v = X_ + M_;
-    if (state_limit_ < 0.0) {
-      double zero = 0.0;
-      for (int c = 0; c < 2 * M_; ++c) zero += X_[c] - X_[c];
-      return zero == 0.0;
-    }
-    const double limit = state_limit_;
+  // (each robot checked by the thread that integrated it: check_state; here their flags)
+  bool state_ok() const {
+    for (int i = 0; i < N_; ++i)
+      if (!state_fine_[i]) return false;
+    return true;
+  }
+  // Robot i's state after its integration, into state_fine_[i] (x − x is 0 exactly when x is
+  // finite; NaN compares false, so the limit tests catch it too).
+  void check_state(int i) {
+    const double *q = X_ + o_[i], *v = X_ + M_ + o_[i];
+    const std::int64_t *continuous = continuous_.data() + o_[i];
     bool ok = true;
-    for (int c = 0; c < M_; ++c)
-      ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0) & (std::abs(v[c]) <= limit) &
-            (continuous_[c] != 0 || std::abs(q[c]) <= limit);
-    return ok;
+    if (state_limit_ < 0.0) {
+      for (int c = 0; c < n_[i]; ++c) ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
+    } else {
+      const double limit = state_limit_;
+      for (int c = 0; c < n_[i]; ++c)
+        ok &= (q[c] - q[c] == 0.0) & (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
+    }
+    state_fine_[i] = ok;
   }
 
   void record(long k) {
@@ -1677,7 +1690,7 @@ class Kernel {
     const auto copy = [](const double *from, double *to, auto N) {
       for (int c = 0; c < N; ++c) to[c] = from[c];
     };
-    for (int i = 0; i < N_; ++i)
+    for_robots(0, N_, [&](int i, Workspace &) {  // (threads: each robot's blocks are its own)
       with_joints(n_[i], [&](auto N) {
         const int o = o_[i];
         const auto row = count_ * int(N);
@@ -1689,6 +1702,7 @@ class Kernel {
           copy(Y_.data() + M_ + o, rec_Y_ + cap * (M_ + o) + row, N);
         }
       });
+    });
     for (const EdgeHot &h : hot_)  // (the compact headers, not the Edge structs)
       with_joints(h.m, [&](auto N) { copy(R_ + h.r, rec_R_ + cap * h.r + count_ * h.m, N); });
     rec_k_[count_] = k;
@@ -1715,6 +1729,7 @@ class Kernel {
     });
     for_each(0, static_cast<int>(plant_lanes_.single.size()), [&](int s, Workspace &w) {
       integrate_robot(plant_lanes_.single[s], w);
+      check_state(plant_lanes_.single[s]);
     });
   }
 
@@ -1744,6 +1759,7 @@ class Kernel {
           X_[o + k] = q[4 * k + l];
           X_[M_ + o + k] = v[4 * k + l];
         }
+        check_state(c.robot[l]);
       }
     });
   }
@@ -1862,6 +1878,7 @@ class Kernel {
   // not on the other lanes: threads and padding change no result.
   LanePlan plant_lanes_, law_lanes_;
   Vec ref_vel_, ref_acc_;  // every robot's nominal reference q̇_r, q̈_r of this sample (M each)
+  std::vector<char> state_fine_;  // per robot: finite and within the state limit after the last integration
   bool use_lanes_ = true;
   LanePlan plan_lanes(const std::vector<std::shared_ptr<Dynamics>> &models, int begin) const {
     LanePlan plan;
