@@ -1658,14 +1658,18 @@ class Kernel {
   // Robot i's state after its integration, into state_fine_[i] (x − x is 0 exactly when x is
   // finite; NaN compares false, so the limit tests catch it too).
   void check_state(int i) {
+    with_joints(n_[i], [&](auto N) { check_state_n(i, N); });
+  }
+  template <typename Joints>
+  void check_state_n(int i, Joints N) {
     const double *q = X_ + o_[i], *v = X_ + M_ + o_[i];
     const std::int64_t *continuous = continuous_.data() + o_[i];
     bool ok = true;
     if (state_limit_ < 0.0) {
-      for (int c = 0; c < n_[i]; ++c) ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
+      for (int c = 0; c < N; ++c) ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
     } else {
       const double limit = state_limit_;
-      for (int c = 0; c < n_[i]; ++c)
+      for (int c = 0; c < N; ++c)
         ok &= (q[c] - q[c] == 0.0) & (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
     }
     state_fine_[i] = ok;
@@ -1759,7 +1763,7 @@ class Kernel {
           X_[o + k] = q[4 * k + l];
           X_[M_ + o + k] = v[4 * k + l];
         }
-        check_state(c.robot[l]);
+        check_state_n(c.robot[l], N);
       }
     });
   }
