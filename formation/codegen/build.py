@@ -54,7 +54,7 @@ logger = logging.getLogger("formation.codegen")
 #: (2: ``formation_integrate``; 3: the four-lane functions of :mod:`.lanes`).
 ABI_VERSION = 3
 #: Version of the generated code; bumped when the algorithms change, so old cache entries are not reused.
-GENERATOR_VERSION = "4"
+GENERATOR_VERSION = "5"
 #: Seconds the symbolic tracing and C emission may take before the model falls back.
 GENERATION_BUDGET = 120.0
 #: Seconds the compiler may take.

@@ -32,6 +32,8 @@ import casadi as ca
 __all__ = ["LANES", "LaneUnsupported", "lane_source"]
 
 LANES = 4
+#: Lane functions of at most this many instructions are inlined where they are called.
+INLINE_INSTRUCTIONS = 800
 
 
 class LaneUnsupported(Exception):
@@ -83,7 +85,10 @@ def lane_function(function: ca.Function, name: str, inputs: list[str], outputs: 
             raise LaneUnsupported(f"{function.name()}: CasADi operation {op}")
     signature = ", ".join([f"const fl_v4 *restrict {x}" for x in inputs] + [f"fl_v4 *restrict {x}" for x in outputs])
     declarations = "".join(f"  fl_v4 {', '.join(f'w{i}' for i in range(s, min(s + 16, work)))};\n" for s in range(0, work, 16))
-    return f"static inline __attribute__((always_inline)) void {name}({signature}) {{\n{declarations}" + "\n".join(lines) + "\n}"
+    # small models inlined into the integrator's stages; large ones called (six inlined copies of a
+    # 7-joint ABA quadrupled the compile, for a call's cost that is nothing beside the ABA)
+    qualifier = "static inline __attribute__((always_inline))" if len(lines) <= INLINE_INSTRUCTIONS else "static __attribute__((noinline))"
+    return f"{qualifier} void {name}({signature}) {{\n{declarations}" + "\n".join(lines) + "\n}"
 
 
 _PRELUDE = r"""
