@@ -1435,24 +1435,23 @@ class Kernel {
           tau[k] = out[4 * k + l];
           s[k] = view_[M_ + o + k] - ref_vel_[o + k];
         }
-        double *u = U_ + o;
-        subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
-        const double *fb = sums_.data() + 3 * o + 2 * n;
-        for (int k = 0; k < N; ++k) u[k] -= fb[k];
-        if (saturate_) saturate_robot(i);
+        finish_torque_n(i, tau, s, N);
       }
     });
   }
 
   // u_i = τ − B_i s − Σ_j J_ijᵀ K_ij Δf_ij, from the dynamics' τ and the sliding vector s.
+  // (saturated here: the torque pass runs in the threads)
   void finish_torque(int i, const double *tau, const double *s) {
-    with_joints(n_[i], [&](auto N) {
-      double *u = U_ + o_[i];
-      subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
-      const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
-      for (int c = 0; c < N; ++c) u[c] -= fb[c];
-    });
-    if (saturate_ && tracking_) saturate_robot(i);
+    with_joints(n_[i], [&](auto N) { finish_torque_n(i, tau, s, N); });
+  }
+  template <typename Joints>
+  void finish_torque_n(int i, const double *tau, const double *s, Joints N) {
+    double *u = U_ + o_[i];
+    subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
+    const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
+    for (int c = 0; c < N; ++c) u[c] -= fb[c];
+    if (saturate_) saturate_robot(i);
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
