@@ -1192,7 +1192,7 @@ class Kernel {
             const double *vi = view_ + M_ + o_[h.i], *vj = view_ + M_ + o_[h.j];
             for (int c = 0; c < N; ++c) dfdot[c] = vi[c] - vj[c];
           }
-          product_n(kdf, gains_slot_.data() + h.g, df, N);
+          product(kdf, gains_slot_.data() + h.g, df, N);
           for (int c = 0; c < N; ++c) R_[h.r + c] = df[c];
         });
         return;
@@ -1448,47 +1448,31 @@ class Kernel {
   template <typename Joints>
   void finish_torque_n(int i, const double *tau, const double *s, Joints N) {
     double *u = U_ + o_[i];
-    subtract_product_n(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
+    subtract_product(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
     const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
     for (int c = 0; c < N; ++c) u[c] -= fb[c];
     if (saturate_) saturate_robot(i);
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
+  // (m: an int, or with_joints' compile-time count; at a few joints a loop costs less than Eigen's GEMV)
   template <typename Joints>
-  static void product_n(double *out, const double *K, const double *x, Joints m) {
+  static void product(double *out, const double *K, const double *x, Joints m) {
     for (int r = 0; r < m; ++r) out[r] = 0.0;
     for (int c = 0; c < m; ++c) {
       const double xc = x[c], *column = K + static_cast<std::ptrdiff_t>(int(m)) * c;
       for (int r = 0; r < m; ++r) out[r] += column[r] * xc;
     }
   }
+  // out = a − B x, B square (n × n, column-major), column by column; out must not overlap a or x.
   template <typename Joints>
-  static void subtract_product_n(double *out, const double *a, const double *B, const double *x, Joints n) {
+  static void subtract_product(double *out, const double *a, const double *B, const double *x, Joints n) {
     for (int r = 0; r < n; ++r) out[r] = a[r];
     for (int c = 0; c < n; ++c) {
       const double xc = x[c], *column = B + static_cast<std::ptrdiff_t>(int(n)) * c;
       for (int r = 0; r < n; ++r) out[r] -= column[r] * xc;
     }
   }
-  static void product(double *out, const double *K, const double *x, int m) {
-    for (int r = 0; r < m; ++r) out[r] = 0.0;
-    for (int c = 0; c < m; ++c) {
-      const double xc = x[c], *column = K + static_cast<std::ptrdiff_t>(m) * c;
-      for (int r = 0; r < m; ++r) out[r] += column[r] * xc;
-    }
-  }
-
-  // out = a − B x, B square (n × n, column-major): a loop, column by column (an Eigen GEMV call
-  // costs more than its arithmetic at a few joints); out must not overlap a or x.
-  static void subtract_product(double *out, const double *a, const double *B, const double *x, int n) {
-    for (int r = 0; r < n; ++r) out[r] = a[r];
-    for (int c = 0; c < n; ++c) {
-      const double xc = x[c], *column = B + static_cast<std::ptrdiff_t>(n) * c;
-      for (int r = 0; r < n; ++r) out[r] -= column[r] * xc;
-    }
-  }
-
   // The parent's message child i uses at sample k: sent d_e samples ago (the first one
   // before that), or the last one received if this one is lost (network.py's Delivery).
   const Vec &receive_message(int i, long k) {
