@@ -560,7 +560,7 @@ class CompiledFormation:
             leader_reference=ref_p[ks].copy(),
             leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
-            continuous=self._continuous_by_name,
+            continuous={name: flags.copy() for name, flags in self._continuous_by_name.items()},  # each result its own
             status=status,
             stop_reason=reason,
             settings=run_settings(
