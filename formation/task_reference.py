@@ -94,6 +94,20 @@ class CirclePath(TaskPath):
         )
 
 
+def _combine(basis: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """``basis @ nodes`` at each of K times, as a sum in node order: basis (3, 6, K), nodes (6, n, K) → (3, n, K).
+
+    Element-wise products and additions, not a BLAS product: the same operations in the same
+    order for one time (:meth:`TaskSpaceReference.sample`, K = 1) and for many at once
+    (``sample_many``), so the two agree bit for bit; with the times on the last axis, many cost a
+    few array operations instead of one small matrix product each.
+    """
+    values = basis[:, 0, None, :] * nodes[None, 0]
+    for m in range(1, 6):
+        values = values + basis[:, m, None, :] * nodes[None, m]
+    return values
+
+
 class TaskSpaceReference(LeaderReference):
     """The leader's joint reference that makes its ``frame`` follow ``path``.
 
@@ -252,7 +266,7 @@ class TaskSpaceReference(LeaderReference):
              60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 0.5 * (6 * s - 24 * s2 + 20 * s3)],
         ])
         nodes = np.stack([self.q[k], h * self.v[k], h * h * self.a[k], self.q[k + 1], h * self.v[k + 1], h * h * self.a[k + 1]])
-        values = basis @ nodes
+        values = _combine(basis[:, :, None], nodes[:, :, None])[:, :, 0]
         return ReferenceSample(values[0], values[1] / h, values[2] / (h * h))
 
     def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -274,19 +288,31 @@ class TaskSpaceReference(LeaderReference):
             t = times[inside]
             k = np.minimum((t / h).astype(np.int64), last - 1)  # int() of a positive number: truncation
             s = (t - k * h) / h
-            s2 = s * s
-            s3, s4, s5 = (np.array([x**p for x in s.tolist()]) for p in (3, 4, 5))  # Python's pow, as sample()
-            basis = np.empty((inside.size, 3, 6))
-            basis[:, 0] = np.stack([1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * (s2 - 3 * s3 + 3 * s4 - s5),
-                                    10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * (s3 - 2 * s4 + s5)], axis=1)
-            basis[:, 1] = np.stack([-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, 0.5 * (2 * s - 9 * s2 + 12 * s3 - 5 * s4),
-                                    30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 0.5 * (3 * s2 - 8 * s3 + 5 * s4)], axis=1)
-            basis[:, 2] = np.stack([-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 0.5 * (2 - 18 * s + 36 * s2 - 20 * s3),
-                                    60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 0.5 * (6 * s - 24 * s2 + 20 * s3)], axis=1)
-            nodes = np.stack([self.q[k], h * self.v[k], h * h * self.a[k], self.q[k + 1], h * self.v[k + 1], h * h * self.a[k + 1]], axis=1)
-            values = np.matmul(basis, nodes)  # (K, 3, n): each time's 3×6 by 6×n, as sample()'s basis @ nodes
+            # A run samples a few distinct s (its period against the resolution step): the basis once
+            # for each distinct value, then gathered; the same numbers as per time.
+            distinct, which = np.unique(s, return_inverse=True)
+            u = distinct
+            u2 = u * u
+            u3, u4, u5 = (np.array([x**p for x in u.tolist()]) for p in (3, 4, 5))  # Python's pow, as sample()
+            basis = np.empty((u.size, 3, 6))
+            basis[:, 0] = np.stack([1 - 10 * u3 + 15 * u4 - 6 * u5, u - 6 * u3 + 8 * u4 - 3 * u5, 0.5 * (u2 - 3 * u3 + 3 * u4 - u5),
+                                    10 * u3 - 15 * u4 + 6 * u5, -4 * u3 + 7 * u4 - 3 * u5, 0.5 * (u3 - 2 * u4 + u5)], axis=1)
+            basis[:, 1] = np.stack([-30 * u2 + 60 * u3 - 30 * u4, 1 - 18 * u2 + 32 * u3 - 15 * u4, 0.5 * (2 * u - 9 * u2 + 12 * u3 - 5 * u4),
+                                    30 * u2 - 60 * u3 + 30 * u4, -12 * u2 + 28 * u3 - 15 * u4, 0.5 * (3 * u2 - 8 * u3 + 5 * u4)], axis=1)
+            basis[:, 2] = np.stack([-60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3, 0.5 * (2 - 18 * u + 36 * u2 - 20 * u3),
+                                    60 * u - 180 * u2 + 120 * u3, -24 * u + 84 * u2 - 60 * u3, 0.5 * (6 * u - 24 * u2 + 20 * u3)], axis=1)
+            values = _combine(np.take(basis.transpose(1, 2, 0), which.reshape(-1), axis=2),
+                              np.take(self._hermite_nodes(), k, axis=2)).transpose(2, 0, 1)  # (K, 3, n), as sample()'s
             position[inside], velocity[inside], acceleration[inside] = values[:, 0], values[:, 1] / h, values[:, 2] / (h * h)
         return position, velocity, acceleration
+
+    def _hermite_nodes(self) -> np.ndarray:
+        """Each interval's ``[q_k, h q̇_k, h² q̈_k, q_k+1, h q̇_k+1, h² q̈_k+1]`` as :meth:`sample` stacks them, intervals last: (6, n, K − 1); built once."""
+        if getattr(self, "_nodes", None) is None:
+            h = self.step
+            nodes = np.stack([self.q[:-1], h * self.v[:-1], h * h * self.a[:-1], self.q[1:], h * self.v[1:], h * h * self.a[1:]])
+            self._nodes = np.ascontiguousarray(nodes.transpose(0, 2, 1))
+        return self._nodes
 
     def frame_position(self, t: float) -> np.ndarray:
         """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""

@@ -424,3 +424,48 @@ def test_formation_run_in_process_puts_the_compile_notice_back(tmp_path, capsys)
         assert compiled.compile_notice is before
     assert main(["no-such-scenario", "--quiet"]) == 2  # an error path as well
     assert compiled.compile_notice is before
+
+
+# -- followers beyond the kernel's inline 7 × 7 scratch ---------------------------------------------------
+
+
+def chain_urdf(directory: Path, joints: int) -> Path:
+    """A serial arm of ``joints`` revolute joints (axes z, y, x in turn), 0.15 m links, a ``tip`` link at its end."""
+    links = ['<link name="base"/>']
+    parts = []
+    for k in range(joints):
+        links.append(f'<link name="l{k}"><inertial><origin xyz="0 0 0.075"/><mass value="{1.0 - 0.05 * k:.2f}"/>'
+                     '<inertia ixx="0.004" ixy="0" ixz="0" iyy="0.004" iyz="0" izz="0.001"/></inertial></link>')
+        parent = "base" if k == 0 else f"l{k - 1}"
+        axis = ("0 0 1", "0 1 0", "1 0 0")[k % 3]
+        parts.append(f'<joint name="j{k}" type="revolute"><parent link="{parent}"/><child link="l{k}"/>'
+                     f'<origin xyz="0 0 {0.0 if k == 0 else 0.15}"/><axis xyz="{axis}"/>'
+                     '<limit lower="-3" upper="3" effort="50" velocity="5"/></joint>')
+    links.append('<link name="tip"/>')
+    parts.append(f'<joint name="tip_joint" type="fixed"><parent link="l{joints - 1}"/><child link="tip"/>'
+                 '<origin xyz="0 0 0.15"/></joint>')
+    path = directory / f"chain{joints}.urdf"
+    path.write_text(f'<robot name="chain{joints}">' + "".join(links + parts) + "</robot>")
+    return path
+
+
+@pytest.mark.parametrize("cls", [FormationTracking, DelayedFormationTracking])
+def test_followers_beyond_seven_joints_match_the_reference(cls, tmp_path, rng, monkeypatch):
+    # a 6-joint leader, a 9-joint follower (n > 7: the kernel's dynamic-size scratch) and a 7-joint one
+    # (the inline one), on frame-position edges with the posture task: both propagation paths in one run
+    monkeypatch.setenv("FORMATION_CODEGEN", "0")  # (generic dynamics: no compile of three new models)
+    robots = [Robot.from_urdf(name, chain_urdf(tmp_path, n), placement(xyz=(0.0, 0.4 * k, 0.0)))
+              for k, (name, n) in enumerate([("lead", 6), ("nine", 9), ("seven", 7)])]
+    graph = FormationGraph(robots, [
+        Edge("nine", "lead", FramePositionOffset("tip", "tip", (0.0, 0.4, 0.0)), 30.0),
+        Edge("seven", "nine", FramePositionOffset("tip", "tip", (0.0, 0.4, 0.0)), 30.0),
+    ], leader="lead")
+    controller = cls(graph, SinusoidReference(offset=np.full(6, 0.3), amplitude=np.full(6, 0.1), frequency=np.full(6, 0.5)),
+                     damping=1.0, lam=5.0, beta=1.0, epsilon=5.0, pinv_damping=1e-3, posture_gain=2.0)
+    initial = initial_states(graph, {name: 0.3 + rng.uniform(-0.05, 0.05, graph.robots[name].n) for name in graph.robot_names})
+    settings = SimulationSettings(duration=0.3, control_period=1e-3)
+    reference = simulate(controller, settings, initial)
+    assert reference.completed and float(np.abs(reference.residual[graph.edges[0].name][0]).max()) > 0.01
+    fast = simulate_fast(controller, settings, initial, backend="native")
+    assert fast.settings["dynamics"] == "generic"
+    assert_same(reference, fast)
