@@ -10,6 +10,14 @@ of ``--repeat`` runs, taken alternately, so that a load spike hits both
 counts alike. The machine load (``os.getloadavg()``) is printed before and
 after: on a loaded machine the speed-up shrinks.
 
+Beside them, what the machine itself gives work of that shape, measured in the same run
+(``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
+update of 40 doubles per robot (about what one sample touches of a 2-DOF arm: state, torque,
+sums, messages, reference, record) in 3 parallel regions per sample (delayed tracking's:
+integration, edges, torques), and on pure arithmetic. On a shared virtual machine the first can
+fall far below 2× while the second stays near it: the cores are there, the memory they share is
+not theirs alone.
+
 Also prints the team size from which ``num_threads="auto"`` uses every core
 (``formation.compiled.AUTO_THREADS_MIN_JOINTS``) against the ratio measured
 at N = 50, 100 and 200: below it, one thread.
@@ -86,6 +94,16 @@ def main(argv=None) -> int:
                 f"{kind:11} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
                 f"{'yes' if same(results[1], results[args.threads]) else 'NO'}"
             )
+    for count in args.sizes:
+        samples = round(DURATIONS.get(count, 0.2) / 1e-3)
+        for label, compute in (("data-parallel update", False), ("pure arithmetic", True)):
+            best = {1: np.inf, args.threads: np.inf}
+            for _ in range(args.repeat):
+                for threads in (1, args.threads):
+                    seconds = native.threads_probe(doubles=40 * count, regions=3 * samples, threads=threads, compute=compute)
+                    best[threads] = min(best[threads], seconds)
+            print(f"machine, N = {count:5d}: {label:21} 1 thread {1e3 * best[1]:8.2f} ms, {args.threads} threads "
+                  f"{1e3 * best[args.threads]:8.2f} ms: {best[1] / best[args.threads]:.2f}x")
     print(f"load after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"num_threads='auto' uses every core from {AUTO_THREADS_MIN_JOINTS} joints ({AUTO_THREADS_MIN_JOINTS // 2} "

@@ -693,6 +693,10 @@ class Kernel {
       at += edge.m;
       g += edge.m * edge.m;
     }
+    // robot r's edges as the later robot: hot_[later_at_[r] .. later_at_[r + 1]) (hot_ is sorted so)
+    later_at_.assign(N_ + 1, 0);
+    for (const EdgeHot &h : hot_) ++later_at_[std::max(h.i, h.j) + 1];
+    for (int r = 0; r < N_; ++r) later_at_[r + 1] += later_at_[r];
     for (int i = 0; i < N_; ++i) {
       incidence_at_.push_back(static_cast<int>(incidence_flat_.size()));
       for (const auto &[e, side] : incidence_[i]) incidence_flat_.push_back({e, edges_[e].s, side, edges_[e].kind});
@@ -731,10 +735,15 @@ class Kernel {
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
     scratch_.resize(N_);
+    small_.resize(N_);
+    small_fits_.assign(N_, 0);
     if (tracking_)
       for (int i = 1; i < N_; ++i) {
         const Edge &edge = edges_[parent_edge_[i - 1]];
-        if (edge.kind != SYNC) scratch_[i].size(edge.m, n_[i], n_[parent_[i - 1]]);
+        if (edge.kind == SYNC) continue;
+        const int nl = n_[parent_[i - 1]];
+        small_fits_[i] = edge.m <= SMALL && n_[i] <= SMALL && nl <= SMALL;
+        if (small_fits_[i]) small_[i].size(edge.m, n_[i], nl); else scratch_[i].size(edge.m, n_[i], nl);
       }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
@@ -792,7 +801,7 @@ class Kernel {
     ref_v_ = ref_v.data();
     ref_a_ = ref_a.data();
     rec_k_ = rec_k.mutable_data();
-    // (robot-major blocks, see record())
+    // (sample-major rows, see record())
     rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M_, "rec_X (capacity · 2 M)");
     rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity · M)");
     rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity · Σ m_e)");
@@ -800,6 +809,7 @@ class Kernel {
     if (record_every < 1) throw std::invalid_argument("record_every: at least 1");
     every_ = record_every;
     count_ = 0;
+    rows_now_ = false;
     // a new run: no message from a previous sample, no robot warned yet
     msg_.setZero();
     warned_.assign(N_, 0);
@@ -947,7 +957,9 @@ class Kernel {
       if (networked_) deliver_states(k);
       if (tracking_) control_tracking(k); else control_regulation(k);
       if (!hold()) return {BAD_TORQUE, k};
-      if (k % every_ == 0) record(k);
+      if (k % every_ == 0) {
+        if (rows_now_) finish_record(k); else record(k);  // (tracking wrote the rows with the torques)
+      }
       if ((k & 1023) == 1023) {
         py::gil_scoped_acquire acquire;
         if (PyErr_CheckSignals() != 0) throw py::error_already_set();
@@ -987,26 +999,39 @@ class Kernel {
     Mat JL[2], JLdot[2], moved, moved_rate;
   };
   // What a follower's task-space propagation (eq. 32/46, posture task) works in, sized once
-  // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per sample.
-  struct Scratch {
-    Mat pinv, pinv_rate, gram, gram_rate, gram_plain, inverse, product, projector, projector_rate, null, null_rate;
-    Vec w, wdot, z, zdot, posture_v, posture_a;
-    Eigen::PartialPivLU<Mat> lu;
-    Eigen::SelfAdjointEigenSolver<Mat> eigen;
-    Eigen::LLT<Mat> llt;
+  // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per
+  // sample. M, V: Mat and Vec, or SmallMat and SmallVec where m, n, n_l ≤ 7 (see there).
+  template <typename M, typename V>
+  struct ScratchOf {
+    M J, Jd, Jl, Jld;  // the parent edge's Jacobians: of this robot's joints and of its parent's, and their rates
+    M gram, gram_rate, gram_plain, inverse;  // G (damped), Ġ, G undamped, G⁻¹: m × m (wide J) or n × n (tall)
+    V df, dfdot, w, wdot, z, zdot, posture_v, posture_a;
+    V y, yd, p1, p2, g1, g2, g3;  // m, m, n, n and three of G's size: the products' intermediates
+    Eigen::PartialPivLU<M> lu;
+    Eigen::SelfAdjointEigenSolver<M> eigen;
+    Eigen::LLT<M> llt;
     void size(int m, int n, int nl) {
       const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
-      for (Mat *x : {&pinv, &pinv_rate}) x->setZero(n, m);
-      for (Mat *x : {&gram, &gram_rate, &gram_plain, &inverse, &product}) x->setZero(g, g);
-      for (Mat *x : {&projector, &projector_rate}) x->setZero(n, nl);
-      for (Mat *x : {&null, &null_rate}) x->setZero(n, n);
-      for (Vec *x : {&w, &wdot}) x->setZero(nl);
-      for (Vec *x : {&z, &zdot, &posture_v, &posture_a}) x->setZero(n);
-      lu = Eigen::PartialPivLU<Mat>(g);
-      eigen = Eigen::SelfAdjointEigenSolver<Mat>(g);
-      llt = Eigen::LLT<Mat>(g);
+      for (M *x : {&J, &Jd}) x->setZero(m, n);
+      for (M *x : {&Jl, &Jld}) x->setZero(m, nl);
+      for (M *x : {&gram, &gram_rate, &gram_plain, &inverse}) x->setZero(g, g);
+      for (V *x : {&df, &dfdot, &y, &yd}) x->setZero(m);
+      for (V *x : {&w, &wdot}) x->setZero(nl);
+      for (V *x : {&z, &zdot, &posture_v, &posture_a, &p1, &p2}) x->setZero(n);
+      for (V *x : {&g1, &g2, &g3}) x->setZero(g);
+      lu = Eigen::PartialPivLU<M>(g);
+      eigen = Eigen::SelfAdjointEigenSolver<M>(g);
+      llt = Eigen::LLT<M>(g);
     }
   };
+  // At most 7 × 7, stored inline: Eigen then multiplies them with coefficient loops (its small-
+  // product mode, below 8) instead of its blocked GEMM/GEMV kernels, whose dispatch cost more than
+  // the arithmetic at 3 × 7 (a task-space follower's propagation was 44 % of UR5 + 2 Pandas' loop).
+  static constexpr int SMALL = 7;
+  using SmallMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor, SMALL, SMALL>;
+  using SmallVec = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, SMALL, 1>;
+  using Scratch = ScratchOf<Mat, Vec>;
+  using SmallScratch = ScratchOf<SmallMat, SmallVec>;
   struct FrameEnd {
     int robot, edge, side;
   };
@@ -1261,8 +1286,8 @@ class Kernel {
   MapV feedback(int i) { return MapV(sums_.data() + 3 * o_[i] + 2 * n_[i], n_[i]); }
 
   // Robot i's message (q̇_ip, q̈_ip) in a message buffer: side by side at 2 o_i.
-  MapV message_velocity(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i], n_[i]); }
-  MapV message_acceleration(Vec &buffer, int i) { return MapV(buffer.data() + 2 * o_[i] + n_[i], n_[i]); }
+  MapV message_velocity(double *buffer, int i) { return MapV(buffer + 2 * o_[i], n_[i]); }
+  MapV message_acceleration(double *buffer, int i) { return MapV(buffer + 2 * o_[i] + n_[i], n_[i]); }
 
   // The sums above over robot i's edges (only the feedback one without `rates`). Joint
   // synchronisations (J = ±I) read the flat Δf, ḟ, K Δf buffers directly: S ± x, as Eigen's
@@ -1332,28 +1357,45 @@ class Kernel {
   void control_tracking(long k) {
     if (networked_) side_terms(true); else edge_terms(true);
     const int nL = n_[0];
+    // This sample's messages go straight into their slot of the ring that later samples read
+    // (a copy of all 2 M of them afterwards, on one thread, cost more than their computation at
+    // thousands of robots: every line crossed between the cores twice).
+    msg_now_ = message_ring_ > 1 ? msg_hist_.data() + (k % message_ring_) * 2 * M_ : msg_.data();
     // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
     leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
     for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
     leader_rate_error_ = v(0) - CMapV(ref_v_ + k * nL, nL);
-    message_velocity(msg_, 0) = CMapV(ref_v_ + k * nL, nL);
-    message_velocity(msg_, 0).noalias() -= lam_ * leader_error_;
-    message_acceleration(msg_, 0) = CMapV(ref_a_ + k * nL, nL);
-    message_acceleration(msg_, 0).noalias() -= lam_ * leader_rate_error_;
+    message_velocity(msg_now_, 0) = CMapV(ref_v_ + k * nL, nL);
+    message_velocity(msg_now_, 0).noalias() -= lam_ * leader_error_;
+    message_acceleration(msg_now_, 0) = CMapV(ref_a_ + k * nL, nL);
+    message_acceleration(msg_now_, 0).noalias() -= lam_ * leader_rate_error_;
     tracking_reference(0, k, work_[0]);
-    auto body = [&](int i, Workspace &w) { tracking_reference(i, k, w); };
-    if (all_delayed_ && k > 0) {
-      for_robots(1, N_, body);  // every message is from an earlier sample: all followers at once
-    } else {
-      for (const auto &[begin, end] : levels_) for_robots(begin, end, body);  // parents' messages first
-    }
-    if (message_ring_ > 1) msg_hist_.segment((k % message_ring_) * 2 * M_, 2 * M_) = msg_;
-    // the torques need no message: four robots of one model per generated call (law_lanes_)
+    // Every message from an earlier sample: the followers' references have no order among them.
+    // Else the tree's levels, parents' messages first.
+    const bool at_once = all_delayed_ && k > 0;
+    if (!at_once)
+      for (const auto &[begin, end] : levels_)
+        for_robots(begin, end, [&](int i, Workspace &w) { tracking_reference(i, k, w); });
+    // This sample's record rows go with the torques where the records are of what the laws saw
+    // (no sensors, no network: else record() recomputes the true residuals).
+    rows_now_ = k % every_ == 0 && !sensing_ && !networked_;
+    if (rows_now_ && count_ >= capacity_) throw std::logic_error("recording arrays are full");
+    // The torques need no message: four robots of one model per generated call (law_lanes_). Each
+    // robot's reference (when at_once), torque and record in one pass over its data, not three.
     for_each(0, static_cast<int>(law_lanes_.chunks.size()), [&](int c, Workspace &w) {
-      tracking_torque_chunk(law_lanes_.chunks[c], w);
+      const Chunk &chunk = law_lanes_.chunks[c];
+      if (at_once)
+        for (int l = 0; l < chunk.count; ++l)
+          if (chunk.robot[l] > 0) tracking_reference(chunk.robot[l], k, w);
+      tracking_torque_chunk(chunk, w);
+      if (rows_now_)
+        for (int l = 0; l < chunk.count; ++l) record_robot(chunk.robot[l]);
     });
     for_each(0, static_cast<int>(law_lanes_.single.size()), [&](int at, Workspace &w) {
-      tracking_torque(law_lanes_.single[at], w);
+      const int i = law_lanes_.single[at];
+      if (at_once && i > 0) tracking_reference(i, k, w);
+      tracking_torque(i, w);
+      if (rows_now_) record_robot(i);
     });
   }
 
@@ -1374,18 +1416,21 @@ class Kernel {
     // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
     // dynamic-size expressions cost more than their arithmetic)
     const double beta = beta_[i];
-    const double *__restrict pv = msg_.data() + 2 * o_[i], *__restrict pa = pv + n;
+    const double *__restrict pv = msg_now_ + 2 * o_[i], *__restrict pa = pv + n;
     const double *__restrict d0 = sums_.data() + 3 * o_[i], *__restrict d1 = d0 + n;
     double *__restrict vel = ref_vel_.data() + o_[i], *__restrict acc = ref_acc_.data() + o_[i];
     for (int c = 0; c < N; ++c) {
       vel[c] = pv[c] - beta * d0[c];
       acc[c] = pa[c] - beta * d1[c];
     }
-    if (posture)
+    if (posture) {
+      const double *posture_v = small_fits_[i] ? small_[i].posture_v.data() : scratch_[i].posture_v.data();
+      const double *posture_a = small_fits_[i] ? small_[i].posture_a.data() : scratch_[i].posture_a.data();
       for (int c = 0; c < N; ++c) {
-        vel[c] += scratch_[i].posture_v[c];
-        acc[c] += scratch_[i].posture_a[c];
+        vel[c] += posture_v[c];
+        acc[c] += posture_a[c];
       }
+    }
   }
 
   // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i, s = q̇ − q̇_r (eqs. 30, 35); the first three
@@ -1480,7 +1525,7 @@ class Kernel {
     const int nl = n_[l];
     if (k == 0 || message_lost_ == nullptr || message_lost_[k * E_ + e] == 0) {
       const long src = std::max(k - message_delay_[e], 0L);
-      const double *from = src == k ? msg_.data() : msg_hist_.data() + (src % message_ring_) * 2 * M_;
+      const double *from = src == k ? msg_now_ : msg_hist_.data() + (src % message_ring_) * 2 * M_;
       const double *message = from + 2 * o_[l];
       double *to = received_[i].data();
       with_joints(nl, [&](auto N) {
@@ -1492,45 +1537,62 @@ class Kernel {
 
   // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
   void propagate(int i, long k, const Vec &incoming, bool &posture) {
-    const int f = i - 1, l = static_cast<int>(parent_[f]);
-    const ParentHot &ph = parent_hot_[f];
-    const int own = ph.own, other = 1 - own;
-    const int n = n_[i], nl = n_[l];
-    const double eps = epsilon_[i];
-    if (ph.kind == SYNC) {
-      with_joints(n, [&](auto N) { propagate_sync_n(i, incoming, N); });
+    if (parent_hot_[i - 1].kind == SYNC) {
+      with_joints(n_[i], [&](auto N) { propagate_sync_n(i, incoming, N); });
       return;
     }
+    if (small_fits_[i]) propagate_task(i, k, incoming, posture, small_[i]); else propagate_task(i, k, incoming, posture, scratch_[i]);
+  }
+  // propagate for a task-space parent edge, in w (a Scratch or a SmallScratch).
+  template <typename S>
+  void propagate_task(int i, long k, const Vec &incoming, bool &posture, S &w) {
+    const int f = i - 1, l = static_cast<int>(parent_[f]);
+    const int own = parent_hot_[f].own, other = 1 - own;
+    const int n = n_[i], nl = n_[l];
+    const double eps = epsilon_[i];
     const Edge &edge = terms(static_cast<int>(parent_edge_[f]), own);
-    auto out_v = message_velocity(msg_, i), out_a = message_acceleration(msg_, i);
+    auto out_v = message_velocity(msg_now_, i), out_a = message_acceleration(msg_now_, i);
     const auto src_v = incoming.head(nl), src_a = incoming.tail(nl);
-    const Mat &J = edge.J[own], &Jd = edge.Jdot[own], &Jl = edge.J[other], &Jld = edge.Jdot[other];
-    Scratch &w = scratch_[i];
-    damped_pseudo_inverse(J, Jd, w);
+    w.J = edge.J[own];  // (copies: a few dozen doubles, into the scratch's own type)
+    w.Jd = edge.Jdot[own];
+    w.Jl = edge.J[other];
+    w.Jld = edge.Jdot[other];
+    w.df = edge.df;
+    w.dfdot = edge.dfdot;
+    // J⁺ and its rate enter only multiplied by vectors, so they are applied, never formed:
+    // J⁺ (J_l w), d/dt J⁺ (J_l w), ... (matrix-vector products of m × n, where forming the n × n_l
+    // projector and the n × n null-space matrix and their rates took most of the arithmetic).
+    const bool wide = edge.m <= n;
+    damped_gram(w, wide);
     w.w = src_v;
-    w.w.noalias() += eps * (Jl.transpose() * edge.df);
+    w.w.noalias() += eps * (w.Jl.transpose() * w.df);
     w.wdot = src_a;
-    w.wdot.noalias() += eps * (Jld.transpose() * edge.df);
-    w.wdot.noalias() += eps * (Jl.transpose() * edge.dfdot);
-    w.projector.noalias() = w.pinv * Jl;
-    w.projector_rate.noalias() = w.pinv_rate * Jl;
-    w.projector_rate.noalias() += w.pinv * Jld;
-    out_v.noalias() = -(w.projector * w.w);
-    out_a.noalias() = -(w.projector_rate * w.w);
-    out_a.noalias() -= w.projector * w.wdot;
-    check_singularity(i, k, J, w);
+    w.wdot.noalias() += eps * (w.Jld.transpose() * w.df);
+    w.wdot.noalias() += eps * (w.Jl.transpose() * w.dfdot);
+    // q̇_ip = −J⁺ J_l w, q̈_ip = −(d/dt J⁺) J_l w − J⁺ (J̇_l w + J_l ẇ)
+    w.y.noalias() = w.Jl * w.w;
+    w.yd.noalias() = w.Jld * w.w;
+    w.yd.noalias() += w.Jl * w.wdot;
+    apply_pinv(w, w.y, w.p1, wide);
+    out_v = -w.p1;
+    apply_pinv_rate(w, w.y, w.p1, wide);
+    apply_pinv(w, w.yd, w.p2, wide);
+    out_a = -w.p1 - w.p2;
+    check_singularity(i, k, w);
     if (posture_gain_ > 0.0 && n > edge.m) {  // q̇_ir += N z, N = I − J⁺J, z = −k_n (q − q_posture)
-      w.null.noalias() = -(w.pinv * J);
-      w.null.diagonal().array() += 1.0;
-      w.null_rate.noalias() = -(w.pinv_rate * J);
-      w.null_rate.noalias() -= w.pinv * Jd;
       w.z = q(i) - posture_.segment(o_[i], n);
       for (int c : wrap_joints_[i]) w.z(c) = wrap_angle(w.z(c));
       w.z *= -posture_gain_;
       w.zdot = -posture_gain_ * v(i);
-      w.posture_v.noalias() = w.null * w.z;
-      w.posture_a.noalias() = w.null_rate * w.z;
-      w.posture_a.noalias() += w.null * w.zdot;
+      // N z = z − J⁺ (J z); d/dt (N z) = ż − (d/dt J⁺)(J z) − J⁺ (J̇ z + J ż)
+      w.y.noalias() = w.J * w.z;
+      w.yd.noalias() = w.Jd * w.z;
+      w.yd.noalias() += w.J * w.zdot;
+      apply_pinv(w, w.y, w.p1, wide);
+      w.posture_v = w.z - w.p1;
+      apply_pinv_rate(w, w.y, w.p1, wide);
+      apply_pinv(w, w.yd, w.p2, wide);
+      w.posture_a = w.zdot - w.p1 - w.p2;
       posture = true;
     }
   }
@@ -1545,42 +1607,65 @@ class Kernel {
     const double *__restrict df = (networked_ ? side_df_ : df_all_).data() + shift;
     const double *__restrict dfdot = (networked_ ? side_dfdot_ : dfdot_all_).data() + shift;
     const double *__restrict src_v = incoming.data(), *__restrict src_a = src_v + int(N);
-    double *__restrict out_v = msg_.data() + 2 * o_[i], *__restrict out_a = out_v + int(N);
+    double *__restrict out_v = msg_now_ + 2 * o_[i], *__restrict out_a = out_v + int(N);
     for (int c = 0; c < N; ++c) {
       out_v[c] = (src_v[c] - se * df[c]) * scale;
       out_a[c] = (src_a[c] - se * dfdot[c]) * scale;
     }
   }
 
-  // J⁺ and d/dt J⁺ into w.pinv, w.pinv_rate (formation/linalg.py: the damped forms, exact rates).
-  void damped_pseudo_inverse(const Mat &J, const Mat &Jd, Scratch &w) {
-    const double mu2 = mu_ * mu_;
-    if (J.rows() <= J.cols()) {
+  // The damped Gram matrix of J = w.J, its inverse and its rate (formation/linalg.py's damped
+  // pseudo-inverse): wide or square J (m ≤ n): G = J Jᵀ + μ² I, J⁺ = Jᵀ G⁻¹; tall: G = Jᵀ J + μ² I,
+  // J⁺ = G⁻¹ Jᵀ; Ġ along J̇ = w.Jd.
+  template <typename S>
+  void damped_gram(S &w, bool wide) {
+    const auto &J = w.J, &Jd = w.Jd;
+    if (wide) {
       w.gram.noalias() = J * J.transpose();
-      w.gram.diagonal().array() += mu2;
-      invert(w);
-      w.pinv.noalias() = J.transpose() * w.inverse;
       w.gram_rate.noalias() = Jd * J.transpose();
       w.gram_rate.noalias() += J * Jd.transpose();
-      w.pinv_rate.noalias() = Jd.transpose() * w.inverse;
-      w.product.noalias() = w.gram_rate * w.inverse;  // (a named temporary: no allocation per sample)
-      w.pinv_rate.noalias() -= w.pinv * w.product;
     } else {
       w.gram.noalias() = J.transpose() * J;
-      w.gram.diagonal().array() += mu2;
-      invert(w);
-      w.pinv.noalias() = w.inverse * J.transpose();
       w.gram_rate.noalias() = Jd.transpose() * J;
       w.gram_rate.noalias() += J.transpose() * Jd;
-      w.pinv_rate.noalias() = w.inverse * Jd.transpose();
-      w.product.noalias() = w.inverse * w.gram_rate;
-      w.pinv_rate.noalias() -= w.product * w.pinv;
+    }
+    w.gram.diagonal().array() += mu_ * mu_;
+    invert(w);
+  }
+  // out = J⁺ x (x: m, out: n): Jᵀ (G⁻¹ x) for a wide J, G⁻¹ (Jᵀ x) for a tall one.
+  template <typename S, typename X, typename O>
+  static void apply_pinv(S &w, const X &x, O &out, bool wide) {
+    if (wide) {
+      w.g1.noalias() = w.inverse * x;
+      out.noalias() = w.J.transpose() * w.g1;
+    } else {
+      w.g1.noalias() = w.J.transpose() * x;
+      out.noalias() = w.inverse * w.g1;
+    }
+  }
+  // out = (d/dt J⁺) x: J̇ᵀ G⁻¹ x − Jᵀ G⁻¹ Ġ G⁻¹ x (wide), G⁻¹ J̇ᵀ x − G⁻¹ Ġ G⁻¹ Jᵀ x (tall).
+  template <typename S, typename X, typename O>
+  static void apply_pinv_rate(S &w, const X &x, O &out, bool wide) {
+    if (wide) {
+      w.g1.noalias() = w.inverse * x;
+      w.g2.noalias() = w.gram_rate * w.g1;
+      w.g3.noalias() = w.inverse * w.g2;
+      out.noalias() = w.Jd.transpose() * w.g1;
+      out.noalias() -= w.J.transpose() * w.g3;
+    } else {
+      w.g1.noalias() = w.J.transpose() * x;
+      w.g2.noalias() = w.inverse * w.g1;
+      w.g3.noalias() = w.gram_rate * w.g2;
+      w.g1.noalias() = w.Jd.transpose() * x;
+      w.g1 -= w.g3;
+      out.noalias() = w.inverse * w.g1;
     }
   }
 
   // w.inverse = w.gram⁻¹ (symmetric positive definite: damped): closed form up to 4 × 4 (Eigen's
   // fixed-size inverse, no allocation or blocked LU at these sizes), else the LU.
-  static void invert(Scratch &w) {
+  template <typename S>
+  static void invert(S &w) {
     switch (w.gram.rows()) {
       case 1: w.inverse(0, 0) = 1.0 / w.gram(0, 0); return;
       case 2: w.inverse = Eigen::Matrix2d(w.gram).inverse(); return;
@@ -1592,8 +1677,10 @@ class Kernel {
     }
   }
 
-  void check_singularity(int i, long k, const Mat &J, Scratch &w) {
+  template <typename S>
+  void check_singularity(int i, long k, S &w) {
     if (warned_[i]) return;
+    const auto &J = w.J;
     if (J.rows() <= J.cols()) w.gram_plain.noalias() = J * J.transpose(); else w.gram_plain.noalias() = J.transpose() * J;
     // σ_min ≥ threshold ⇔ Gram − threshold² I is positive definite: one small Cholesky per sample,
     // the eigenvalue (to report σ_min) only when that fails (near a singularity, once per robot).
@@ -1658,6 +1745,7 @@ class Kernel {
     state_fine_[i] = ok;
   }
 
+  // The record of sample k: the rows of every robot and edge (record_robot), then finish_record.
   void record(long k) {
     if (count_ >= capacity_) throw std::logic_error("recording arrays are full");
     if (sensing_ || networked_) {  // the records are of the true state: its residuals, its V
@@ -1669,29 +1757,38 @@ class Kernel {
         for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
       }
     }
-    // Robot-major blocks (what Python hands out as per-robot arrays, without a copy): robot i's q
-    // is (capacity, n_i) row-major at capacity · o_i, its q̇ at capacity · (M + o_i), its torque at
-    // capacity · o_i of rec_U; edge e's residual (capacity, m_e) at capacity · r_e of rec_R.
-    const auto cap = capacity_;
+    for_robots(0, N_, [&](int i, Workspace &) { record_robot(i); });  // (threads: each robot's columns are its own)
+    finish_record(k);
+  }
+  // Robot i's entries of record row count_, and those of its edges as the later robot (each edge
+  // once). Sample-major rows, as the state itself: row count_ of rec_X is X (2 M), of rec_U is U
+  // (M), of rec_R is R (Σ m_e), of rec_Y is Y; Python hands out each robot's columns as views.
+  // (Robot-major blocks wrote a few doubles into a different cache line per robot, array and
+  // sample: at thousands of robots a fifth of the loop went to those scattered partial-line stores.)
+  void record_robot(int i) {
+    double *to_x = rec_X_ + count_ * 2 * M_, *to_u = rec_U_ + count_ * M_, *to_r = rec_R_ + count_ * R_size_;
     // (copies of a few doubles as unrolled loops, not memcpy calls)
     const auto copy = [](const double *from, double *to, auto N) {
       for (int c = 0; c < N; ++c) to[c] = from[c];
     };
-    for_robots(0, N_, [&](int i, Workspace &) {  // (threads: each robot's blocks are its own)
-      with_joints(n_[i], [&](auto N) {
-        const int o = o_[i];
-        const auto row = count_ * int(N);
-        copy(X_ + o, rec_X_ + cap * o + row, N);
-        copy(X_ + M_ + o, rec_X_ + cap * (M_ + o) + row, N);
-        copy(U_ + o, rec_U_ + cap * o + row, N);
-        if (sensing_) {
-          copy(Y_.data() + o, rec_Y_ + cap * o + row, N);
-          copy(Y_.data() + M_ + o, rec_Y_ + cap * (M_ + o) + row, N);
-        }
-      });
+    with_joints(n_[i], [&](auto N) {
+      const int o = o_[i];
+      copy(X_ + o, to_x + o, N);
+      copy(X_ + M_ + o, to_x + M_ + o, N);
+      copy(U_ + o, to_u + o, N);
+      if (sensing_) {
+        double *to_y = rec_Y_ + count_ * 2 * M_;
+        copy(Y_.data() + o, to_y + o, N);
+        copy(Y_.data() + M_ + o, to_y + M_ + o, N);
+      }
     });
-    for (const EdgeHot &h : hot_)  // (the compact headers, not the Edge structs)
-      with_joints(h.m, [&](auto N) { copy(R_ + h.r, rec_R_ + cap * h.r + count_ * h.m, N); });
+    for (int t = later_at_[i]; t < later_at_[i + 1]; ++t) {
+      const EdgeHot &h = hot_[t];  // (the compact headers, not the Edge structs)
+      with_joints(h.m, [&](auto N) { copy(R_ + h.r, to_r + h.r, N); });
+    }
+  }
+  // Row count_'s sample index (and V for regulation); the row is then kept.
+  void finish_record(long k) {
     rec_k_[count_] = k;
     if (!tracking_) {  // V = ½ Δq_Lᵀ A_L Δq_L + ½ Σ q̇ᵀ H q̇ + ½ Σ Δfᵀ K Δf (each edge once)
       double value = 0.5 * leader_error_.dot(stiffness_ * leader_error_);
@@ -1830,6 +1927,7 @@ class Kernel {
     bool wraps;
   };
   std::vector<EdgeHot> hot_;
+  std::vector<int> later_at_;  // per robot, its range of hot_ (the edges of which it is the later robot)
   // each robot's (edge, side) incidences, flat: robot i's at incidence_at_[i] .. incidence_at_[i + 1]
   struct Incidence {
     int e, s, side, kind;  // s: the edge's slot (Edge::s)
@@ -1839,7 +1937,8 @@ class Kernel {
   Mat lam_, stiffness_;
   Vec beta_, epsilon_, posture_;
   Vec sums_;
-  Vec msg_;  // messages [q̇_ip, q̈_ip] of this sample, robot i's at 2 o_i
+  Vec msg_;  // messages [q̇_ip, q̈_ip] of this sample, robot i's at 2 o_i, without a ring (no delay)
+  double *msg_now_ = nullptr;  // where this sample's messages are written: msg_, or their ring slot
   // -- the imperfect world (set_world, start) --
   std::vector<std::shared_ptr<Dynamics>> plants_;  // what is integrated (the models themselves without model error)
   bool friction_ = false, sensing_ = false, networked_ = false;
@@ -1930,7 +2029,9 @@ class Kernel {
     for (int i = begin; i < end; ++i) body(i, work_[0]);
   }
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
-  std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once
+  std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once ...
+  std::vector<SmallScratch> small_;  // ... or, where its m, n, n_l ≤ SMALL, this one
+  std::vector<char> small_fits_;
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
   Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;
@@ -1940,6 +2041,7 @@ class Kernel {
   py::ssize_t ref_rows_ = 0, capacity_ = 0;
   long count_ = 0;
   int every_ = 1;
+  bool rows_now_ = false;  // this sample's record rows already written (with the torques)
   py::tuple keep_;
 };
 
@@ -1963,6 +2065,34 @@ double dynamics_floor(const std::vector<std::shared_ptr<Dynamics>> &robots, cons
     }
   const std::chrono::duration<double> elapsed = std::chrono::steady_clock::now() - start;
   if (sink == 0.123456789) py::print("");  // keeps the calls from being optimised away
+  return elapsed.count();
+}
+
+// What this machine's cores give a data-parallel loop, for benchmarks/bench_threads.py: `regions`
+// times, a[i] = 0.999 a[i] + b[i] over `doubles` entries split statically over `threads` threads
+// (one OpenMP parallel region each), or with `compute` a long dependent chain of arithmetic per entry
+// instead (no memory traffic). Returns seconds (steady clock). Against threads = 1 it is the
+// speed-up the machine itself allows work of this shape, measured beside the loop's.
+double threads_probe(long doubles, long regions, int threads, bool compute) {
+  if (doubles < 1 || regions < 1 || threads < 1) throw std::invalid_argument("threads_probe: doubles, regions, threads >= 1");
+  std::vector<double> a(doubles, 1.0), b(doubles, 0.5);
+  const auto start = std::chrono::steady_clock::now();
+  for (long r = 0; r < regions; ++r) {
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) num_threads(threads)
+#endif
+    for (long i = 0; i < doubles; ++i) {
+      if (compute) {
+        double x = a[i];
+        for (int c = 0; c < 64; ++c) x = x * 0.999 + b[i];
+        a[i] = x;
+      } else {
+        a[i] = 0.999 * a[i] + b[i];
+      }
+    }
+  }
+  const std::chrono::duration<double> elapsed = std::chrono::steady_clock::now() - start;
+  if (a[0] == 0.123456789) py::print("");  // keeps the loop from being optimised away
   return elapsed.count();
 }
 
@@ -2064,6 +2194,9 @@ PYBIND11_MODULE(_native, m) {
       .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)
       .def_property_readonly("count", &Kernel::count);
+  m.def("threads_probe", &threads_probe, py::kw_only(), py::arg("doubles"), py::arg("regions"), py::arg("threads"),
+        py::arg("compute") = false, py::call_guard<py::gil_scoped_release>(),
+        "seconds of `regions` parallel updates of `doubles` entries on `threads` threads (benchmarks/bench_threads.py)");
   m.def("dynamics_floor", &dynamics_floor, py::kw_only(), py::arg("robots"), py::arg("q"), py::arg("v"),
         py::arg("tau"), py::arg("steps"), py::arg("rnea_calls"), py::arg("aba_calls"));
 }

@@ -363,7 +363,7 @@ class CompiledFormation:
         capacity = samples // settings.record_every + 1
         records = {
             "k": np.empty(capacity, dtype=np.int64),
-            # robot-major blocks (the kernel's record()): the result's per-robot arrays are views of them
+            # sample-major rows (the kernel's record()): the result's per-robot arrays are views of their columns
             "X": np.empty(capacity * 2 * M),
             "U": np.empty(capacity * M),
             "R": np.empty(capacity * self.R_size),
@@ -529,27 +529,29 @@ class CompiledFormation:
         ks = records["k"][:count]
         capacity, M = len(records["k"]), self.M
 
-        def blocks(flat: np.ndarray, names, starts, sizes) -> dict[str, np.ndarray]:
-            # the first `count` rows of each (capacity, n) block at capacity · start: views, no copy
-            # (blocks of one size side by side: one reshape for all, as at thousands of robots a
-            # reshape per block cost more than the recording)
+        def columns(flat: np.ndarray, width: int, names, starts, sizes) -> dict[str, np.ndarray]:
+            # the first `count` rows of columns start .. start + n of the sample-major (capacity, width)
+            # recording (the kernel writes each sample's X, U, R as one row): views, no copy
+            # (columns of one size side by side: one reshape for all, as at thousands of robots a
+            # slice per robot cost more than the recording)
+            table = flat.reshape(capacity, width)[:count]
             sizes = np.asarray(sizes)
             if len(sizes) and (sizes == sizes[0]).all() and (np.diff(starts) == sizes[0]).all():
                 n, at = int(sizes[0]), int(starts[0])
-                stacked = flat[capacity * at:capacity * (at + n * len(sizes))].reshape(len(sizes), capacity, n)[:, :count]
+                stacked = table[:, at:at + n * len(sizes)].reshape(count, len(sizes), n).transpose(1, 0, 2)
                 return dict(zip(names, stacked))
-            return {name: flat[capacity * int(at):capacity * (int(at) + int(n))].reshape(capacity, int(n))[:count]
-                    for name, at, n in zip(names, starts, sizes)}
+            return {name: table[:, int(at):int(at) + int(n)] for name, at, n in zip(names, starts, sizes)}
 
-        def by_robot(flat: np.ndarray, half: int = 0) -> dict[str, np.ndarray]:
-            in_order = blocks(flat, self.order, half + self.offsets, self.sizes)  # (breadth-first: the kernel's)
+        def by_robot(flat: np.ndarray, width: int, half: int = 0) -> dict[str, np.ndarray]:
+            in_order = columns(flat, width, self.order, half + self.offsets, self.sizes)  # (breadth-first: the kernel's)
             return {name: in_order[name] for name in graph.robot_names}
 
-        q, v, u = by_robot(records["X"]), by_robot(records["X"], M), by_robot(records["U"])
+        q, v, u = by_robot(records["X"], 2 * M), by_robot(records["X"], 2 * M, M), by_robot(records["U"], M)
         measured_q = measured_v = None
         if records["Y"] is not None:
-            measured_q, measured_v = by_robot(records["Y"]), by_robot(records["Y"], M)
-        residual = blocks(records["R"], [edge.name for edge in graph.edges], self.edge_rows_at, self.edge_dim)
+            measured_q, measured_v = by_robot(records["Y"], 2 * M), by_robot(records["Y"], 2 * M, M)
+        residual = columns(records["R"], self.R_size, [edge.name for edge in graph.edges], self.edge_rows_at,
+                           self.edge_dim)
         return SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,
