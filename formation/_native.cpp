@@ -736,14 +736,23 @@ class Kernel {
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
     scratch_.resize(N_);
     small_.resize(N_);
-    small_fits_.assign(N_, 0);
+    rows3_.resize(N_);
+    scratch_kind_.assign(N_, DYNAMIC_SCRATCH);
     if (tracking_)
       for (int i = 1; i < N_; ++i) {
         const Edge &edge = edges_[parent_edge_[i - 1]];
         if (edge.kind == SYNC) continue;
         const int nl = n_[parent_[i - 1]];
-        small_fits_[i] = edge.m <= SMALL && n_[i] <= SMALL && nl <= SMALL;
-        if (small_fits_[i]) small_[i].size(edge.m, n_[i], nl); else scratch_[i].size(edge.m, n_[i], nl);
+        const bool small = edge.m <= SMALL && n_[i] <= SMALL && nl <= SMALL;
+        if (small && edge.m == 3 && n_[i] >= 3 && nl >= 3) {
+          scratch_kind_[i] = ROWS3_SCRATCH;
+          rows3_[i].size(3, n_[i], nl);
+        } else if (small) {
+          scratch_kind_[i] = SMALL_SCRATCH;
+          small_[i].size(edge.m, n_[i], nl);
+        } else {
+          scratch_[i].size(edge.m, n_[i], nl);
+        }
       }
     sums_.setZero(3 * M_);
     msg_.setZero(2 * M_);
@@ -1000,28 +1009,30 @@ class Kernel {
   };
   // What a follower's task-space propagation (eq. 32/46, posture task) works in, sized once
   // for its parent edge (m rows), its own n and its parent's n_l joints: nothing is allocated per
-  // sample. M, V: Mat and Vec, or SmallMat and SmallVec where m, n, n_l ≤ 7 (see there).
-  template <typename M, typename V>
+  // sample. MJ: the Jacobians' type (m × n), MG: the Gram matrix's, VM, VN, VG: vectors of m, n
+  // (or n_l) and G's size; dynamic (Scratch), at most 7 (SmallScratch) or 3 rows (Rows3Scratch).
+  template <typename MJ, typename MG, typename VM, typename VN, typename VG>
   struct ScratchOf {
-    M J, Jd, Jl, Jld;  // the parent edge's Jacobians: of this robot's joints and of its parent's, and their rates
-    M gram, gram_rate, gram_plain, inverse;  // G (damped), Ġ, G undamped, G⁻¹: m × m (wide J) or n × n (tall)
-    V df, dfdot, w, wdot, z, zdot, posture_v, posture_a;
-    V y, yd, p1, p2, g1, g2, g3;  // m, m, n, n and three of G's size: the products' intermediates
-    Eigen::PartialPivLU<M> lu;
-    Eigen::SelfAdjointEigenSolver<M> eigen;
-    Eigen::LLT<M> llt;
+    MJ J, Jd, Jl, Jld;  // the parent edge's Jacobians: of this robot's joints and of its parent's, and their rates
+    MG gram, gram_rate, gram_plain, inverse;  // G (damped), Ġ, G undamped, G⁻¹: m × m (wide J) or n × n (tall)
+    VM df, dfdot, y, yd;
+    VN w, wdot, z, zdot, posture_v, posture_a, p1, p2;
+    VG g1, g2, g3;  // the products' intermediates of G's size
+    Eigen::PartialPivLU<MG> lu;
+    Eigen::SelfAdjointEigenSolver<MG> eigen;
+    Eigen::LLT<MG> llt;
     void size(int m, int n, int nl) {
       const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
-      for (M *x : {&J, &Jd}) x->setZero(m, n);
-      for (M *x : {&Jl, &Jld}) x->setZero(m, nl);
-      for (M *x : {&gram, &gram_rate, &gram_plain, &inverse}) x->setZero(g, g);
-      for (V *x : {&df, &dfdot, &y, &yd}) x->setZero(m);
-      for (V *x : {&w, &wdot}) x->setZero(nl);
-      for (V *x : {&z, &zdot, &posture_v, &posture_a, &p1, &p2}) x->setZero(n);
-      for (V *x : {&g1, &g2, &g3}) x->setZero(g);
-      lu = Eigen::PartialPivLU<M>(g);
-      eigen = Eigen::SelfAdjointEigenSolver<M>(g);
-      llt = Eigen::LLT<M>(g);
+      for (MJ *x : {&J, &Jd}) x->setZero(m, n);
+      for (MJ *x : {&Jl, &Jld}) x->setZero(m, nl);
+      for (MG *x : {&gram, &gram_rate, &gram_plain, &inverse}) x->setZero(g, g);
+      for (VM *x : {&df, &dfdot, &y, &yd}) x->setZero(m);
+      for (VN *x : {&w, &wdot}) x->setZero(nl);
+      for (VN *x : {&z, &zdot, &posture_v, &posture_a, &p1, &p2}) x->setZero(n);
+      for (VG *x : {&g1, &g2, &g3}) x->setZero(g);
+      lu = Eigen::PartialPivLU<MG>(g);
+      eigen = Eigen::SelfAdjointEigenSolver<MG>(g);
+      llt = Eigen::LLT<MG>(g);
     }
   };
   // At most 7 × 7, stored inline: Eigen then multiplies them with coefficient loops (its small-
@@ -1030,8 +1041,13 @@ class Kernel {
   static constexpr int SMALL = 7;
   using SmallMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor, SMALL, SMALL>;
   using SmallVec = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, SMALL, 1>;
-  using Scratch = ScratchOf<Mat, Vec>;
-  using SmallScratch = ScratchOf<SmallMat, SmallVec>;
+  using Scratch = ScratchOf<Mat, Mat, Vec, Vec, Vec>;
+  using SmallScratch = ScratchOf<SmallMat, SmallMat, SmallVec, SmallVec, SmallVec>;
+  // The usual task-space edge: a frame's position (3 rows) on an arm of 3 to 7 joints. With the rows
+  // fixed, Eigen unrolls every product's inner loop over them and G, G⁻¹ are 3 × 3 (no loops).
+  using Rows3Mat = Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::ColMajor, 3, SMALL>;
+  using Rows3Scratch = ScratchOf<Rows3Mat, Eigen::Matrix3d, Eigen::Vector3d, SmallVec, Eigen::Vector3d>;
+  enum ScratchKind : char { DYNAMIC_SCRATCH, SMALL_SCRATCH, ROWS3_SCRATCH };
   struct FrameEnd {
     int robot, edge, side;
   };
@@ -1424,8 +1440,11 @@ class Kernel {
       acc[c] = pa[c] - beta * d1[c];
     }
     if (posture) {
-      const double *posture_v = small_fits_[i] ? small_[i].posture_v.data() : scratch_[i].posture_v.data();
-      const double *posture_a = small_fits_[i] ? small_[i].posture_a.data() : scratch_[i].posture_a.data();
+      const int kind = scratch_kind_[i];
+      const double *posture_v = kind == ROWS3_SCRATCH ? rows3_[i].posture_v.data()
+                                : kind == SMALL_SCRATCH ? small_[i].posture_v.data() : scratch_[i].posture_v.data();
+      const double *posture_a = kind == ROWS3_SCRATCH ? rows3_[i].posture_a.data()
+                                : kind == SMALL_SCRATCH ? small_[i].posture_a.data() : scratch_[i].posture_a.data();
       for (int c = 0; c < N; ++c) {
         vel[c] += posture_v[c];
         acc[c] += posture_a[c];
@@ -1541,7 +1560,11 @@ class Kernel {
       with_joints(n_[i], [&](auto N) { propagate_sync_n(i, incoming, N); });
       return;
     }
-    if (small_fits_[i]) propagate_task(i, k, incoming, posture, small_[i]); else propagate_task(i, k, incoming, posture, scratch_[i]);
+    switch (scratch_kind_[i]) {
+      case ROWS3_SCRATCH: propagate_task(i, k, incoming, posture, rows3_[i]); return;
+      case SMALL_SCRATCH: propagate_task(i, k, incoming, posture, small_[i]); return;
+      default: propagate_task(i, k, incoming, posture, scratch_[i]);
+    }
   }
   // propagate for a task-space parent edge, in w (a Scratch or a SmallScratch).
   template <typename S>
@@ -1666,14 +1689,18 @@ class Kernel {
   // fixed-size inverse, no allocation or blocked LU at these sizes), else the LU.
   template <typename S>
   static void invert(S &w) {
-    switch (w.gram.rows()) {
-      case 1: w.inverse(0, 0) = 1.0 / w.gram(0, 0); return;
-      case 2: w.inverse = Eigen::Matrix2d(w.gram).inverse(); return;
-      case 3: w.inverse = Eigen::Matrix3d(w.gram).inverse(); return;
-      case 4: w.inverse = Eigen::Matrix4d(w.gram).inverse(); return;
-      default:
-        w.lu.compute(w.gram);
-        w.inverse = w.lu.inverse();
+    if constexpr (std::decay_t<decltype(w.gram)>::RowsAtCompileTime == 3) {  // (Rows3Scratch)
+      w.inverse = w.gram.inverse();
+    } else {
+      switch (w.gram.rows()) {
+        case 1: w.inverse(0, 0) = 1.0 / w.gram(0, 0); return;
+        case 2: w.inverse = Eigen::Matrix2d(w.gram).inverse(); return;
+        case 3: w.inverse = Eigen::Matrix3d(w.gram).inverse(); return;
+        case 4: w.inverse = Eigen::Matrix4d(w.gram).inverse(); return;
+        default:
+          w.lu.compute(w.gram);
+          w.inverse = w.lu.inverse();
+      }
     }
   }
 
@@ -2031,7 +2058,8 @@ class Kernel {
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
   std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once ...
   std::vector<SmallScratch> small_;  // ... or, where its m, n, n_l ≤ SMALL, this one
-  std::vector<char> small_fits_;
+  std::vector<Rows3Scratch> rows3_;  // ... or, with m = 3 and 3 ≤ n, n_l ≤ SMALL, this one
+  std::vector<char> scratch_kind_;  // which (ScratchKind)
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
   Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;
