@@ -734,10 +734,9 @@ class Kernel {
     }
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
-    scratch_.resize(N_);
-    small_.resize(N_);
-    rows3_.resize(N_);
+    // (only the followers with a task-space parent edge have one: scratch_at_[i] in its kind's vector)
     scratch_kind_.assign(N_, DYNAMIC_SCRATCH);
+    scratch_at_.assign(N_, -1);
     if (tracking_)
       for (int i = 1; i < N_; ++i) {
         const Edge &edge = edges_[parent_edge_[i - 1]];
@@ -746,12 +745,15 @@ class Kernel {
         const bool small = edge.m <= SMALL && n_[i] <= SMALL && nl <= SMALL;
         if (small && edge.m == 3 && n_[i] >= 3 && nl >= 3) {
           scratch_kind_[i] = ROWS3_SCRATCH;
-          rows3_[i].size(3, n_[i], nl);
+          scratch_at_[i] = static_cast<int>(rows3_.size());
+          rows3_.emplace_back().size(3, n_[i], nl);
         } else if (small) {
           scratch_kind_[i] = SMALL_SCRATCH;
-          small_[i].size(edge.m, n_[i], nl);
+          scratch_at_[i] = static_cast<int>(small_.size());
+          small_.emplace_back().size(edge.m, n_[i], nl);
         } else {
-          scratch_[i].size(edge.m, n_[i], nl);
+          scratch_at_[i] = static_cast<int>(scratch_.size());
+          scratch_.emplace_back().size(edge.m, n_[i], nl);
         }
       }
     sums_.setZero(3 * M_);
@@ -1441,10 +1443,11 @@ class Kernel {
     }
     if (posture) {
       const int kind = scratch_kind_[i];
-      const double *posture_v = kind == ROWS3_SCRATCH ? rows3_[i].posture_v.data()
-                                : kind == SMALL_SCRATCH ? small_[i].posture_v.data() : scratch_[i].posture_v.data();
-      const double *posture_a = kind == ROWS3_SCRATCH ? rows3_[i].posture_a.data()
-                                : kind == SMALL_SCRATCH ? small_[i].posture_a.data() : scratch_[i].posture_a.data();
+      const int at = scratch_at_[i];
+      const double *posture_v = kind == ROWS3_SCRATCH ? rows3_[at].posture_v.data()
+                                : kind == SMALL_SCRATCH ? small_[at].posture_v.data() : scratch_[at].posture_v.data();
+      const double *posture_a = kind == ROWS3_SCRATCH ? rows3_[at].posture_a.data()
+                                : kind == SMALL_SCRATCH ? small_[at].posture_a.data() : scratch_[at].posture_a.data();
       for (int c = 0; c < N; ++c) {
         vel[c] += posture_v[c];
         acc[c] += posture_a[c];
@@ -1561,9 +1564,9 @@ class Kernel {
       return;
     }
     switch (scratch_kind_[i]) {
-      case ROWS3_SCRATCH: propagate_task(i, k, incoming, posture, rows3_[i]); return;
-      case SMALL_SCRATCH: propagate_task(i, k, incoming, posture, small_[i]); return;
-      default: propagate_task(i, k, incoming, posture, scratch_[i]);
+      case ROWS3_SCRATCH: propagate_task(i, k, incoming, posture, rows3_[scratch_at_[i]]); return;
+      case SMALL_SCRATCH: propagate_task(i, k, incoming, posture, small_[scratch_at_[i]]); return;
+      default: propagate_task(i, k, incoming, posture, scratch_[scratch_at_[i]]);
     }
   }
   // propagate for a task-space parent edge, in w (a Scratch or a SmallScratch).
@@ -2059,7 +2062,8 @@ class Kernel {
   std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once ...
   std::vector<SmallScratch> small_;  // ... or, where its m, n, n_l ≤ SMALL, this one
   std::vector<Rows3Scratch> rows3_;  // ... or, with m = 3 and 3 ≤ n, n_l ≤ SMALL, this one
-  std::vector<char> scratch_kind_;  // which (ScratchKind)
+  std::vector<char> scratch_kind_;  // which (ScratchKind) ...
+  std::vector<int> scratch_at_;  // ... and where in its vector (−1: none, a joint-synchronisation parent edge)
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
   Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;

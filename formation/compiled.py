@@ -163,7 +163,11 @@ class CompiledFormation:
         self.num_threads = _threads(num_threads, self.M)
         #: per joint of the flat state's q half (M): 1 for a continuous joint (angle errors wrapped)
         self.continuous = np.concatenate([robot.coordinates.continuous for robot in robots]).astype(np.int64)
-        self._continuous_by_name = {name: graph.robots[name].continuous for name in graph.robot_names}  # for results
+        # for results: the flags side by side in graph.robot_names order, and each robot's slice of them
+        flags = [graph.robots[name].continuous for name in graph.robot_names]
+        self._continuous_flat = np.concatenate(flags).astype(bool) if flags else np.zeros(0, dtype=bool)
+        ends = np.cumsum([len(f) for f in flags], dtype=np.intp)
+        self._continuous_slices = [(name, int(end - len(f)), int(end)) for name, f, end in zip(graph.robot_names, flags, ends)]
         self._dynamics = self._compiled_models(robots)
         self._frames: dict[tuple[int, str], int] = {}
         self._frame_list: dict[int, list] = {}  # per compiled model: (parent joint, placement) of its frames, in order
@@ -524,6 +528,11 @@ class CompiledFormation:
                 return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
         return ""
 
+    def _continuous_copy(self) -> dict[str, np.ndarray]:
+        # each result its own flags (as Robot.continuous hands out copies): one copy, then views of it
+        flat = self._continuous_flat.copy()
+        return {name: flat[begin:end] for name, begin, end in self._continuous_slices}
+
     def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None) -> SimulationResult:
         graph = self.graph
         ks = records["k"][:count]
@@ -562,7 +571,7 @@ class CompiledFormation:
             leader_reference=ref_p[ks].copy(),
             leader_velocity_reference=ref_v[ks].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
-            continuous={name: flags.copy() for name, flags in self._continuous_by_name.items()},  # each result its own
+            continuous=self._continuous_copy(),
             status=status,
             stop_reason=reason,
             settings=run_settings(
