@@ -13,8 +13,9 @@ after: on a loaded machine the speed-up shrinks.
 Beside them, what the machine itself gives work of that shape, measured in the same run
 (``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
 update of 40 doubles per robot (about what one sample touches of a 2-DOF arm: state, torque,
-sums, messages, reference, record) in 3 parallel regions per sample (delayed tracking's:
-integration, edges, torques), and on pure arithmetic. On a shared virtual machine the first can
+sums, messages, reference, record), and on a chain of 64 multiply-adds per robot (pure
+arithmetic), each in 3 parallel regions per sample (delayed tracking's: integration, edges,
+torques). On a shared virtual machine the first can
 fall far below 2× while the second stays near it: the cores are there, the memory they share is
 not theirs alone.
 
@@ -100,7 +101,8 @@ def main(argv=None) -> int:
             best = {1: np.inf, args.threads: np.inf}
             for _ in range(args.repeat):
                 for threads in (1, args.threads):
-                    seconds = native.threads_probe(doubles=40 * count, regions=3 * samples, threads=threads, compute=compute)
+                    seconds = native.threads_probe(doubles=count if compute else 40 * count, regions=3 * samples,
+                                                   threads=threads, compute=compute)
                     best[threads] = min(best[threads], seconds)
             print(f"machine, N = {count:5d}: {label:21} 1 thread {1e3 * best[1]:8.2f} ms, {args.threads} threads "
                   f"{1e3 * best[args.threads]:8.2f} ms: {best[1] / best[args.threads]:.2f}x")

@@ -2102,7 +2102,7 @@ double dynamics_floor(const std::vector<std::shared_ptr<Dynamics>> &robots, cons
 
 // What this machine's cores give a data-parallel loop, for benchmarks/bench_threads.py: `regions`
 // times, a[i] = 0.999 a[i] + b[i] over `doubles` entries split statically over `threads` threads
-// (one OpenMP parallel region each), or with `compute` a long dependent chain of arithmetic per entry
+// (one OpenMP parallel region each), or with `compute` a chain of 64 multiply-adds per entry
 // instead (no memory traffic). Returns seconds (steady clock). Against threads = 1 it is the
 // speed-up the machine itself allows work of this shape, measured beside the loop's.
 double threads_probe(long doubles, long regions, int threads, bool compute) {

@@ -180,3 +180,14 @@ def kernel(**arrays):
     """A ``formation._native.Kernel`` (keyword arguments as in ``_native.cpp``)."""
     require_native()
     return _native.Kernel(**arrays)
+
+
+def threads_probe(*, doubles: int, regions: int, threads: int, compute: bool = False) -> float:
+    """Seconds of ``regions`` OpenMP regions updating ``doubles`` entries on ``threads`` threads.
+
+    ``compute``: a long chain of arithmetic per entry instead of one update (no memory traffic).
+    Against ``threads=1`` it is the speed-up the machine itself gives work of this shape
+    (``benchmarks/bench_threads.py`` prints it beside the loop's).
+    """
+    require_native()
+    return _native.threads_probe(doubles=doubles, regions=regions, threads=threads, compute=compute)
