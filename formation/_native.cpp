@@ -812,7 +812,7 @@ class Kernel {
     ref_v_ = ref_v.data();
     ref_a_ = ref_a.data();
     rec_k_ = rec_k.mutable_data();
-    // (sample-major rows, see record())
+    // (sample-major rows, see record_robot())
     rec_X_ = mutable_data_of(rec_X, capacity_ * 2 * M_, "rec_X (capacity · 2 M)");
     rec_U_ = mutable_data_of(rec_U, capacity_ * M_, "rec_U (capacity · M)");
     rec_R_ = mutable_data_of(rec_R, capacity_ * R_size_, "rec_R (capacity · Σ m_e)");
