@@ -48,6 +48,10 @@
 #include <dlfcn.h>
 
 #include <chrono>
+#include <cstring>
+#if defined(__x86_64__)
+#include <immintrin.h>  // _mm_stream_si64, _mm_sfence (the records' non-temporal stores)
+#endif
 #include <cmath>
 #ifdef _OPENMP
 #include <omp.h>
@@ -959,6 +963,10 @@ class Kernel {
     if (X_ == nullptr) throw std::logic_error("Kernel.run before Kernel.start");
     if (k_begin < 0 || k_end > ref_rows_ || k_begin >= k_end) throw std::invalid_argument("run: bad sample range");
     py::gil_scoped_release release;
+    struct Fence {
+      const Kernel &kernel;
+      ~Fence() { kernel.fence_records(); }
+    } fence{*this};
     for (long k = k_begin; k < k_end; ++k) {
       if (k > k_begin || integrate_first) {
         integrate();
@@ -977,6 +985,19 @@ class Kernel {
       }
     }
     return {OK, k_end - 1};
+  }
+  // The records' non-temporal stores (record_robot) made visible before Python reads them, on every
+  // way out of run(): each thread drains its own write-combining buffers.
+  void fence_records() const {
+#if defined(__x86_64__)
+    _mm_sfence();
+#ifdef _OPENMP
+    if (threads_ > 1) {
+#pragma omp parallel num_threads(threads_)
+      _mm_sfence();
+    }
+#endif
+#endif
   }
 
   long count() const { return count_; }
@@ -1797,9 +1818,19 @@ class Kernel {
   // sample: at thousands of robots a fifth of the loop went to those scattered partial-line stores.)
   void record_robot(int i) {
     double *to_x = rec_X_ + count_ * 2 * M_, *to_u = rec_U_ + count_ * M_, *to_r = rec_R_ + count_ * R_size_;
-    // (copies of a few doubles as unrolled loops, not memcpy calls)
+    // Non-temporal stores (x86-64): the recording is written once per run and read only by Python
+    // afterwards, so its lines go to memory without being read into the cache first (each ordinary
+    // store to a fresh line waited for that read). Unrolled: a few doubles each.
     const auto copy = [](const double *from, double *to, auto N) {
+#if defined(__x86_64__)
+      for (int c = 0; c < N; ++c) {
+        long long bits;
+        std::memcpy(&bits, from + c, sizeof bits);
+        _mm_stream_si64(reinterpret_cast<long long *>(to + c), bits);
+      }
+#else
       for (int c = 0; c < N; ++c) to[c] = from[c];
+#endif
     };
     with_joints(n_[i], [&](auto N) {
       const int o = o_[i];
