@@ -10,6 +10,9 @@ of ``--repeat`` runs, taken alternately, so that a load spike hits both
 counts alike. The machine load (``os.getloadavg()``) is printed before and
 after: on a loaded machine the speed-up shrinks.
 
+At each of ``--sizes`` also delayed tracking recording every 1000th sample
+(``delayed/1000``): the recording's writes are what scales worst.
+
 Beside them, what the machine itself gives work of that shape, measured in the same run
 (``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
 update of 40 doubles per robot (about what one sample touches of a 2-DOF arm: state, torque,
@@ -29,6 +32,7 @@ Run:  python benchmarks/bench_threads.py [--threads 2] [--sizes 500 5000] [--rep
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -71,7 +75,7 @@ def main(argv=None) -> int:
         print("this build of formation._native has no OpenMP: one thread only")
         return 1
     print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}   cores: {cores}   threads: 1 vs {args.threads}")
-    print(f"{'controller':11} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  identical")
+    print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  identical")
     speedups = {}
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
         graph = tree_graph(count)
@@ -80,7 +84,13 @@ def main(argv=None) -> int:
         initial = initial_states(graph, q0)
         settings = SimulationSettings(duration=DURATIONS.get(count, 0.2), control_period=1e-3, saturate_torques=True)
         kinds = ("regulation", "tracking", "delayed") if count in args.sizes else ("delayed",)
-        for kind in kinds:
+        # and delayed tracking recording every 1000th sample: the recording's writes (every sample: 8
+        # doubles per arm into fresh pages) are what scales worst between the cores
+        runs = [(kind, settings) for kind in kinds]
+        if count in args.sizes:
+            runs.append(("delayed", dataclasses.replace(settings, record_every=1000)))
+        for kind, settings in runs:
+            label = kind if settings.record_every == 1 else f"{kind}/1000"
             controller = make_controller(kind, graph)
             best = {1: np.inf, args.threads: np.inf}
             results = {}
@@ -90,9 +100,9 @@ def main(argv=None) -> int:
                     best[threads] = min(best[threads], wall)
             steps = count * settings.samples
             one, many = (1e6 * best[t] / steps for t in (1, args.threads))
-            speedups[(kind, count)] = one / many
+            speedups[(label, count)] = one / many
             print(
-                f"{kind:11} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
+                f"{label:13} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
                 f"{'yes' if same(results[1], results[args.threads]) else 'NO'}"
             )
     for count in args.sizes:
