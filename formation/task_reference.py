@@ -290,8 +290,7 @@ class TaskSpaceReference(LeaderReference):
             s = (t - k * h) / h
             # A run samples a few distinct s (its period against the resolution step): the basis once
             # for each distinct value, then gathered; the same numbers as per time.
-            distinct, which = np.unique(s, return_inverse=True)
-            u = distinct
+            u, which = np.unique(s, return_inverse=True)  # (the distinct s, and which one each time has)
             u2 = u * u
             u3, u4, u5 = (np.array([x**p for x in u.tolist()]) for p in (3, 4, 5))  # Python's pow, as sample()
             basis = np.empty((u.size, 3, 6))
