@@ -1447,10 +1447,10 @@ class Kernel {
   void tracking_reference_n(int i, long k, Joints N) {
     const int n = N;
     robot_sums_n(i, true, N);
-    bool posture = false;
+    Posture posture;
     if (i > 0) {
       const Vec &incoming = receive_message(i, k);
-      if (parent_hot_[i - 1].kind == SYNC) propagate_sync_n(i, incoming, N); else propagate(i, k, incoming, posture);
+      if (parent_hot_[i - 1].kind == SYNC) propagate_sync_n(i, incoming, N); else posture = propagate_task(i, k, incoming);
     }
     // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
     // dynamic-size expressions cost more than their arithmetic)
@@ -1462,18 +1462,11 @@ class Kernel {
       vel[c] = pv[c] - beta * d0[c];
       acc[c] = pa[c] - beta * d1[c];
     }
-    if (posture) {
-      const int kind = scratch_kind_[i];
-      const int at = scratch_at_[i];
-      const double *posture_v = kind == ROWS3_SCRATCH ? rows3_[at].posture_v.data()
-                                : kind == SMALL_SCRATCH ? small_[at].posture_v.data() : scratch_[at].posture_v.data();
-      const double *posture_a = kind == ROWS3_SCRATCH ? rows3_[at].posture_a.data()
-                                : kind == SMALL_SCRATCH ? small_[at].posture_a.data() : scratch_[at].posture_a.data();
+    if (posture.v != nullptr)
       for (int c = 0; c < N; ++c) {
-        vel[c] += posture_v[c];
-        acc[c] += posture_a[c];
+        vel[c] += posture.v[c];
+        acc[c] += posture.a[c];
       }
-    }
   }
 
   // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i, s = q̇ − q̇_r (eqs. 30, 35); the first three
@@ -1578,21 +1571,22 @@ class Kernel {
     return received_[i];
   }
 
-  // Follower i's message (eq. 32 bracketed as 46) from its parent's, and its posture task.
-  void propagate(int i, long k, const Vec &incoming, bool &posture) {
-    if (parent_hot_[i - 1].kind == SYNC) {
-      with_joints(n_[i], [&](auto N) { propagate_sync_n(i, incoming, N); });
-      return;
-    }
+  // A follower's posture terms N z and d/dt (N z) (n each, in its scratch), or none (null).
+  struct Posture {
+    const double *v = nullptr, *a = nullptr;
+  };
+  // Follower i's message (eq. 32 bracketed as 46) from its parent's over a task-space parent edge
+  // (propagate_sync_n for a joint-synchronisation one), and its posture task, in its scratch.
+  Posture propagate_task(int i, long k, const Vec &incoming) {
     switch (scratch_kind_[i]) {
-      case ROWS3_SCRATCH: propagate_task(i, k, incoming, posture, rows3_[scratch_at_[i]]); return;
-      case SMALL_SCRATCH: propagate_task(i, k, incoming, posture, small_[scratch_at_[i]]); return;
-      default: propagate_task(i, k, incoming, posture, scratch_[scratch_at_[i]]);
+      case ROWS3_SCRATCH: return propagate_task(i, k, incoming, rows3_[scratch_at_[i]]);
+      case SMALL_SCRATCH: return propagate_task(i, k, incoming, small_[scratch_at_[i]]);
+      default: return propagate_task(i, k, incoming, scratch_[scratch_at_[i]]);
     }
   }
-  // propagate for a task-space parent edge, in w (a Scratch or a SmallScratch).
+  // ... in w: a Scratch, SmallScratch or Rows3Scratch.
   template <typename S>
-  void propagate_task(int i, long k, const Vec &incoming, bool &posture, S &w) {
+  Posture propagate_task(int i, long k, const Vec &incoming, S &w) {
     const int f = i - 1, l = static_cast<int>(parent_[f]);
     const int own = parent_hot_[f].own, other = 1 - own;
     const int n = n_[i], nl = n_[l];
@@ -1625,7 +1619,7 @@ class Kernel {
     apply_pinv_rate(w, w.y, w.p1, wide);
     apply_pinv(w, w.yd, w.p2, wide);
     out_a = -w.p1 - w.p2;
-    check_singularity(i, k, w);
+    check_singularity(i, k, w, wide);
     if (posture_gain_ > 0.0 && n > edge.m) {  // q̇_ir += N z, N = I − J⁺J, z = −k_n (q − q_posture)
       w.z = q(i) - posture_.segment(o_[i], n);
       for (int c : wrap_joints_[i]) w.z(c) = wrap_angle(w.z(c));
@@ -1640,8 +1634,9 @@ class Kernel {
       apply_pinv_rate(w, w.y, w.p1, wide);
       apply_pinv(w, w.yd, w.p2, wide);
       w.posture_a = w.zdot - w.p1 - w.p2;
-      posture = true;
+      return {w.posture_v.data(), w.posture_a.data()};
     }
+    return {};
   }
 
   // propagate for a joint-synchronisation parent edge (n = n_l), from the slot buffers as
@@ -1728,11 +1723,12 @@ class Kernel {
     }
   }
 
+  // (wide: m ≤ n, as damped_gram)
   template <typename S>
-  void check_singularity(int i, long k, S &w) {
+  void check_singularity(int i, long k, S &w, bool wide) {
     if (warned_[i]) return;
     const auto &J = w.J;
-    if (J.rows() <= J.cols()) w.gram_plain.noalias() = J * J.transpose(); else w.gram_plain.noalias() = J.transpose() * J;
+    if (wide) w.gram_plain.noalias() = J * J.transpose(); else w.gram_plain.noalias() = J.transpose() * J;
     // σ_min ≥ threshold ⇔ Gram − threshold² I is positive definite: one small Cholesky per sample,
     // the eigenvalue (to report σ_min) only when that fails (near a singularity, once per robot).
     const double t2 = singularity_threshold_ * singularity_threshold_;
