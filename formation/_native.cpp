@@ -47,7 +47,10 @@
 
 #include <dlfcn.h>
 
+#include "_record_pool.hpp"
+
 #include <chrono>
+#include <cstdint>
 #include <cstring>
 #if defined(__x86_64__)
 #include <immintrin.h>  // _mm_stream_si64, _mm_sfence (the records' non-temporal stores)
@@ -2253,6 +2256,28 @@ PYBIND11_MODULE(_native, m) {
       .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)
       .def_property_readonly("count", &Kernel::count);
+  // the recording's memory, kept between runs (_record_pool.hpp; formation/native.py: record_block)
+  py::class_<record_pool::Block>(m, "RecordBlock", py::buffer_protocol())
+      .def(py::init<std::size_t, int>(), py::kw_only(), py::arg("bytes"), py::arg("threads"),
+           py::call_guard<py::gil_scoped_release>())
+      .def_property_readonly("bytes", &record_pool::Block::bytes)
+      .def_buffer([](record_pool::Block &block) {
+        return py::buffer_info(block.data(), 1, py::format_descriptor<std::uint8_t>::format(), 1,
+                               {static_cast<py::ssize_t>(block.bytes())}, {static_cast<py::ssize_t>(1)});
+      });
+  m.def(
+      "record_pool",
+      [](py::object limit) {
+        if (!limit.is_none()) record_pool::pool().set_limit(limit.cast<std::size_t>());
+        const record_pool::Stats s = record_pool::pool().stats();
+        py::dict out;
+        out["limit"] = s.limit;
+        out["kept_bytes"] = s.kept_bytes;
+        out["reused"] = s.reused;
+        out["allocated"] = s.allocated;
+        return out;
+      },
+      py::kw_only(), py::arg("limit") = py::none());
   m.def("threads_probe", &threads_probe, py::kw_only(), py::arg("doubles"), py::arg("regions"), py::arg("threads"),
         py::arg("compute") = false, py::call_guard<py::gil_scoped_release>(),
         "seconds of `regions` parallel updates of `doubles` entries on `threads` threads (benchmarks/bench_threads.py)");

@@ -54,7 +54,7 @@ from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking, warn_singularity
 from .errors import FastPathUnsupportedError, list_choices
 from .imperfections import Imperfections
-from .results import SimulationResult
+from .results import SimulationResult, ViewsByName
 from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
 __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
@@ -153,11 +153,13 @@ class CompiledFormation:
         order = graph.order
         self.order = order
         self.index = {name: k for k, name in enumerate(order)}
+        self._in_graph_order = {name: self.index[name] for name in graph.robot_names}  # (the results' key order)
         N = len(order)
 
         # -- robots: joint counts, offsets into the flat state, compiled models ----------
         robots = [graph.robots[name] for name in order]
         self.sizes = np.array([robot.n for robot in robots], dtype=np.intp)
+        self._sizes_list = self.sizes.tolist()
         self.offsets = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.intp)
         self.M = int(self.sizes.sum())
         self.num_threads = _threads(num_threads, self.M)
@@ -168,6 +170,10 @@ class CompiledFormation:
         self._continuous_flat = np.concatenate(flags).astype(bool) if flags else np.zeros(0, dtype=bool)
         ends = np.cumsum([len(f) for f in flags], dtype=np.intp)
         self._continuous_slices = [(name, int(end - len(f)), int(end)) for name, f, end in zip(graph.robot_names, flags, ends)]
+        self._graph_positions = {name: k for k, name in enumerate(graph.robot_names)}
+        self._edge_names = [edge.name for edge in graph.edges]
+        widths = {len(f) for f in flags}
+        self._continuous_width = widths.pop() if len(widths) == 1 else None  # (one joint count: one table)
         self._dynamics = self._compiled_models(robots)
         self._frames: dict[tuple[int, str], int] = {}
         self._frame_list: dict[int, list] = {}  # per compiled model: (parent joint, placement) of its frames, in order
@@ -352,28 +358,22 @@ class CompiledFormation:
         ``imperfections`` as there: the same draws, the same plants, the same deliveries.
         """
         graph, M = self.graph, self.M
-        if initial is not None:
-            initial = check_initial_states(graph, initial)
+        X = np.zeros(2 * M) if initial is None else self._initial_state(initial)
         world = imperfections.effective(self.controller) if imperfections is not None else None
         samples = settings.samples
         times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
         ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
-        X = np.zeros(2 * M)
-        if initial is not None:
-            for name in graph.robot_names:
-                q, v = self._slices(name)
-                X[q] = np.asarray(initial[name].q, dtype=float)
-                X[v] = np.asarray(initial[name].v, dtype=float)
         capacity = samples // settings.record_every + 1
-        records = {
-            "k": np.empty(capacity, dtype=np.int64),
-            # sample-major rows (the kernel's record()): the result's per-robot arrays are views of their columns
-            "X": np.empty(capacity * 2 * M),
-            "U": np.empty(capacity * M),
-            "R": np.empty(capacity * self.R_size),
-            "V": None if self.tracking else np.empty(capacity),
-            "Y": np.empty(capacity * 2 * M) if world is not None and world.sensing is not None else None,
-        }
+        # sample-major rows (the kernel's record()): the result's per-robot arrays are views of their
+        # columns. One block from the pool, which keeps a finished run's block for the next one
+        # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
+        shapes = {"k": ((capacity,), np.int64), "X": ((capacity * 2 * M,), float), "U": ((capacity * M,), float),
+                  "R": ((capacity * self.R_size,), float)}
+        if not self.tracking:
+            shapes["V"] = ((capacity,), float)
+        if world is not None and world.sensing is not None:
+            shapes["Y"] = ((capacity * 2 * M,), float)
+        records = {"V": None, "Y": None} | native.record_arrays(shapes, threads=self.num_threads)
         kernel = native.kernel(
             **self._kernel_arguments,
             control_period=settings.control_period,
@@ -493,6 +493,23 @@ class CompiledFormation:
         for i, _k, sigma in kernel.take_singularities():
             warn_singularity(self.controller, self.order[i], sigma)
 
+    def _initial_state(self, initial: Mapping[str, RobotState]) -> np.ndarray:
+        """The flat state X = (q, q̇) of the kernel's robot order, from the states by name."""
+        def pack(states):
+            q = [np.asarray(states[name].q, dtype=float) for name in self.order]
+            v = [np.asarray(states[name].v, dtype=float) for name in self.order]
+            n = self._sizes_list
+            if any(x.shape != (k,) for x, k in zip(q, n)) or any(x.shape != (k,) for x, k in zip(v, n)):
+                return None
+            return np.concatenate(q + v) if self.M else np.zeros(0)
+
+        try:  # (at thousands of robots the checks of check_initial_states cost more than the loop)
+            X = pack(initial)
+        except (KeyError, TypeError, ValueError, AttributeError):
+            X = None
+        # else the error that names the robot (check_initial_states raises it)
+        return X if X is not None else pack(check_initial_states(self.graph, initial))
+
     def _slices(self, name: str) -> tuple[slice, slice]:
         """Robot ``name``'s positions and velocities in the flat state."""
         i = self.index[name]
@@ -528,9 +545,11 @@ class CompiledFormation:
                 return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
         return ""
 
-    def _continuous_copy(self) -> dict[str, np.ndarray]:
+    def _continuous_copy(self) -> Mapping[str, np.ndarray]:
         # each result its own flags (as Robot.continuous hands out copies): one copy, then views of it
         flat = self._continuous_flat.copy()
+        if self._continuous_width is not None:  # robots of one joint count: (robots, n), in graph order
+            return ViewsByName(flat.reshape(len(self._continuous_slices), self._continuous_width), self._graph_positions)
         return {name: flat[begin:end] for name, begin, end in self._continuous_slices}
 
     def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None) -> SimulationResult:
@@ -538,29 +557,30 @@ class CompiledFormation:
         ks = records["k"][:count]
         capacity, M = len(records["k"]), self.M
 
-        def columns(flat: np.ndarray, width: int, names, starts, sizes) -> dict[str, np.ndarray]:
+        def columns(flat: np.ndarray, width: int, names, starts, sizes, keys=None) -> Mapping[str, np.ndarray]:
             # the first `count` rows of columns start .. start + n of the sample-major (capacity, width)
             # recording (the kernel writes each sample's X, U, R as one row): views, no copy
-            # (columns of one size side by side: one reshape for all, as at thousands of robots a
-            # slice per robot cost more than the recording)
+            # (columns of one size side by side: one reshape for all, and the views made on access,
+            # as at thousands of robots making them cost more than the recording); `keys`: the
+            # mapping's names in their order, each to its place in `names`
             table = flat.reshape(capacity, width)[:count]
             sizes = np.asarray(sizes)
             if len(sizes) and (sizes == sizes[0]).all() and (np.diff(starts) == sizes[0]).all():
                 n, at = int(sizes[0]), int(starts[0])
                 stacked = table[:, at:at + n * len(sizes)].reshape(count, len(sizes), n).transpose(1, 0, 2)
-                return dict(zip(names, stacked))
-            return {name: table[:, int(at):int(at) + int(n)] for name, at, n in zip(names, starts, sizes)}
+                return ViewsByName(stacked, keys if keys is not None else dict(zip(names, range(len(names)))))
+            views = {name: table[:, int(at):int(at) + int(n)] for name, at, n in zip(names, starts, sizes)}
+            return views if keys is None else {name: views[name] for name in keys}
 
-        def by_robot(flat: np.ndarray, width: int, half: int = 0) -> dict[str, np.ndarray]:
-            in_order = columns(flat, width, self.order, half + self.offsets, self.sizes)  # (breadth-first: the kernel's)
-            return {name: in_order[name] for name in graph.robot_names}
+        def by_robot(flat: np.ndarray, width: int, half: int = 0) -> Mapping[str, np.ndarray]:
+            # the kernel's robots in breadth-first order; the result's in graph.robot_names order
+            return columns(flat, width, self.order, half + self.offsets, self.sizes, keys=self._in_graph_order)
 
         q, v, u = by_robot(records["X"], 2 * M), by_robot(records["X"], 2 * M, M), by_robot(records["U"], M)
         measured_q = measured_v = None
         if records["Y"] is not None:
             measured_q, measured_v = by_robot(records["Y"], 2 * M), by_robot(records["Y"], 2 * M, M)
-        residual = columns(records["R"], self.R_size, [edge.name for edge in graph.edges], self.edge_rows_at,
-                           self.edge_dim)
+        residual = columns(records["R"], self.R_size, self._edge_names, self.edge_rows_at, self.edge_dim)
         return SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .errors import FastPathUnsupportedError
+from .errors import FastPathUnsupportedError, SimulationSettingsError
 
 try:  # built at install when a C++ compiler was available (setup.py)
     from . import _native
@@ -45,7 +45,7 @@ except ImportError as _error:  # pragma: no cover - depends on the install
 else:
     _IMPORT_ERROR = ""
 
-__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model"]
+__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "record_pool"]
 
 #: Pinocchio joint types the compiled loop rebuilds, and their codes in ``_native.cpp``.
 JOINT_KINDS = {
@@ -191,3 +191,43 @@ def threads_probe(*, doubles: int, regions: int, threads: int, compute: bool = F
     """
     require_native()
     return _native.threads_probe(doubles=doubles, regions=regions, threads=threads, compute=compute)
+
+
+def record_arrays(shapes: dict[str, tuple[tuple[int, ...], type]], *, threads: int = 1) -> dict[str, np.ndarray]:
+    """Uninitialised arrays (as ``np.empty``) of ``shapes`` (name: (shape, dtype)), all in one block of the pool.
+
+    The block is one a finished run no longer uses, if there is one of about the size (no page
+    of it faults in the sample loop), else fresh memory touched by ``threads`` threads before the
+    loop. It goes back to the pool when the last array viewing it is gone; see
+    :func:`record_pool`. Each array starts on a 64-byte boundary (a cache line).
+    """
+    require_native()
+    sizes = {name: int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize for name, (shape, dtype) in shapes.items()}
+    starts, total = {}, 0
+    for name, size in sizes.items():
+        starts[name] = total
+        total += -(-size // 64) * 64
+    raw = np.frombuffer(_native.RecordBlock(bytes=max(total, 64), threads=max(1, int(threads))), dtype=np.uint8)
+    return {
+        name: raw[starts[name]:starts[name] + sizes[name]].view(dtype).reshape(shape)
+        for name, (shape, dtype) in shapes.items()
+    }
+
+
+def record_pool(*, limit: int | None = None) -> dict[str, int]:
+    """The pool that keeps the recordings' memory between compiled runs: its figures, and its ``limit``.
+
+    At thousands of robots a run's recording is the only memory it touches for the first time,
+    and fresh pages fault inside the sample loop, one at a time (with 2 threads on 5000 arms
+    the loop ran no faster than on one). So a recording's block, once no result views it any
+    more, is kept for the next run of about its size, while the pool holds at most ``limit``
+    bytes (default 256 MiB; the oldest blocks are released first). ``limit=0`` releases every
+    kept block and keeps none from then on.
+
+    Returns ``{"limit", "kept_bytes", "reused", "allocated"}``: the limit and the bytes kept now
+    (bytes), and how many blocks were handed out again and how many allocated fresh (counts).
+    """
+    require_native()
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 0):
+        raise SimulationSettingsError(f"record_pool: limit must be a whole number of bytes >= 0, got {limit!r}")
+    return dict(_native.record_pool(limit=None if limit is None else int(limit)))

@@ -39,12 +39,50 @@ angle, wrapped to (−π, π]. The layout and the convention in full: docs/resul
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .robot import wrap_angles
+
+
+class ViewsByName(Mapping):
+    """Per-name arrays that are slices of one table, each made when it is asked for.
+
+    ``table`` stacks the names' arrays on axis 0 (``table[index[name]]`` is ``name``'s,
+    e.g. (K, n) for a recording's positions); iteration follows ``index``'s order. A compiled
+    run of thousands of robots records one table, and making its thousands of views up
+    front cost more than the sample loop of a short run. Read it as a dict; a pickled or
+    copied one carries only the table.
+    """
+
+    __slots__ = ("_table", "_index")
+
+    def __init__(self, table: np.ndarray, index: Mapping[str, int]):
+        self._table = table
+        self._index = dict(index)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._table[self._index[name]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def __contains__(self, name) -> bool:
+        return name in self._index
+
+    def __repr__(self) -> str:
+        return f"ViewsByName({len(self)} names, each {self._table.shape[1:]} {self._table.dtype})"
+
+    def __reduce__(self):
+        # (only the rows the names use, contiguous: a pickle carries the data, not the recording)
+        order = np.fromiter(self._index.values(), dtype=np.int64, count=len(self._index))
+        return (ViewsByName, (self._table[order], {name: k for k, name in enumerate(self._index)}))
 
 
 @dataclass
@@ -66,6 +104,10 @@ class SimulationResult:
         continuous: per robot, True for its continuous joints, (n_i,) bool (all False if not given).
         measured_q, measured_v: per robot, (K, n_i): what its sensors measured (rad, rad/s),
             the state its controller used; ``None`` when the sensors are exact (then ``q``, ``v``).
+
+    The per-robot and per-edge tables are read-only mappings from name to array: dicts, or
+    for a compiled run of robots of one joint count a :class:`ViewsByName` (views of the
+    recording, made on access).
     """
 
     @property
@@ -74,10 +116,10 @@ class SimulationResult:
         return dict(self.settings.get("imperfections") or {})
 
     time: np.ndarray
-    q: dict[str, np.ndarray]
-    v: dict[str, np.ndarray]
-    u: dict[str, np.ndarray]
-    residual: dict[str, np.ndarray]
+    q: Mapping[str, np.ndarray]
+    v: Mapping[str, np.ndarray]
+    u: Mapping[str, np.ndarray]
+    residual: Mapping[str, np.ndarray]
     leader: str
     leader_reference: np.ndarray
     leader_velocity_reference: np.ndarray
@@ -87,15 +129,17 @@ class SimulationResult:
     status: str = "completed"
     stop_reason: str = ""
     settings: dict = field(default_factory=dict)
-    continuous: dict[str, np.ndarray] = field(default_factory=dict)
-    measured_q: dict[str, np.ndarray] | None = None
-    measured_v: dict[str, np.ndarray] | None = None
+    continuous: Mapping[str, np.ndarray] = field(default_factory=dict)
+    measured_q: Mapping[str, np.ndarray] | None = None
+    measured_v: Mapping[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         given = self.continuous
+        if isinstance(given, ViewsByName) and list(given) == list(self.q):
+            return  # (a compiled run's own flags, one per robot)
         self.continuous = {
-            name: np.asarray(given[name], dtype=bool) if name in given else np.zeros(series.shape[-1], dtype=bool)
-            for name, series in self.q.items()
+            name: np.asarray(given[name], dtype=bool) if name in given else np.zeros(self.q[name].shape[-1], dtype=bool)
+            for name in self.q
         }
 
     @classmethod
@@ -103,10 +147,10 @@ class SimulationResult:
         cls,
         *,
         time: np.ndarray,
-        q: dict[str, np.ndarray],
-        v: dict[str, np.ndarray],
-        u: dict[str, np.ndarray],
-        residual: dict[str, np.ndarray],
+        q: Mapping[str, np.ndarray],
+        v: Mapping[str, np.ndarray],
+        u: Mapping[str, np.ndarray],
+        residual: Mapping[str, np.ndarray],
         leader: str,
         leader_reference: np.ndarray,
         leader_velocity_reference: np.ndarray,
@@ -114,9 +158,9 @@ class SimulationResult:
         status: str,
         stop_reason: str,
         settings: dict,
-        continuous: dict[str, np.ndarray] | None = None,
-        measured_q: dict[str, np.ndarray] | None = None,
-        measured_v: dict[str, np.ndarray] | None = None,
+        continuous: Mapping[str, np.ndarray] | None = None,
+        measured_q: Mapping[str, np.ndarray] | None = None,
+        measured_v: Mapping[str, np.ndarray] | None = None,
     ) -> SimulationResult:
         """What a simulator recorded, with the leader's errors ``q_L − q_Ld``, ``q̇_L − q̇_Ld`` derived here.
 
