@@ -11,7 +11,11 @@ counts alike. The machine load (``os.getloadavg()``) is printed before and
 after: on a loaded machine the speed-up shrinks.
 
 At each of ``--sizes`` also delayed tracking recording every 1000th sample
-(``delayed/1000``): the recording's writes are what scales worst.
+(``delayed/1000``). ``whole run`` is the same ratio for the whole ``run``
+(the kernel's construction, the arrays around the loop, the result). From the
+second run of a size on, the recording is written into memory an earlier run
+released (``formation.native.record_pool``); the first run's fresh memory is
+touched before the loop, by the run's threads.
 
 Beside them, what the machine itself gives work of that shape, measured in the same run
 (``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
@@ -35,6 +39,7 @@ import argparse
 import dataclasses
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -51,10 +56,11 @@ DURATIONS = {50: 4.0, 100: 2.0, 200: 1.0, 500: 1.0, 5000: 0.4}
 
 
 def timed(controller, settings, initial, threads: int):
-    """Seconds in the sample loop (``CompiledFormation.loop_seconds``: the kernel, not the arrays around it)."""
+    """Seconds in the sample loop (``CompiledFormation.loop_seconds``: the kernel), seconds of the whole run, result."""
     compiled = CompiledFormation(controller, num_threads=threads)
+    start = time.perf_counter()
     result = compiled.run(settings, initial)
-    return compiled.loop_seconds, result
+    return compiled.loop_seconds, time.perf_counter() - start, result
 
 
 def same(a, b) -> bool:
@@ -75,7 +81,8 @@ def main(argv=None) -> int:
         print("this build of formation._native has no OpenMP: one thread only")
         return 1
     print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}   cores: {cores}   threads: 1 vs {args.threads}")
-    print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  identical")
+    print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  "
+          f"{'whole run':>9}  identical")
     speedups = {}
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
         graph = tree_graph(count)
@@ -84,8 +91,8 @@ def main(argv=None) -> int:
         initial = initial_states(graph, q0)
         settings = SimulationSettings(duration=DURATIONS.get(count, 0.2), control_period=1e-3, saturate_torques=True)
         kinds = ("regulation", "tracking", "delayed") if count in args.sizes else ("delayed",)
-        # and delayed tracking recording every 1000th sample: the recording's writes (every sample: 8
-        # doubles per arm into fresh pages) are what scales worst between the cores
+        # and delayed tracking recording every 1000th sample: what the recording's writes (every
+        # sample: 8 doubles per arm) cost each thread count
         runs = [(kind, settings) for kind in kinds]
         if count in args.sizes:
             runs.append(("delayed", dataclasses.replace(settings, record_every=1000)))
@@ -93,17 +100,19 @@ def main(argv=None) -> int:
             label = kind if settings.record_every == 1 else f"{kind}/1000"
             controller = make_controller(kind, graph)
             best = {1: np.inf, args.threads: np.inf}
+            whole = dict(best)
             results = {}
             for _ in range(args.repeat):
                 for threads in (1, args.threads):
-                    wall, results[threads] = timed(controller, settings, initial, threads)
-                    best[threads] = min(best[threads], wall)
+                    loop, wall, results[threads] = timed(controller, settings, initial, threads)
+                    best[threads] = min(best[threads], loop)
+                    whole[threads] = min(whole[threads], wall)
             steps = count * settings.samples
             one, many = (1e6 * best[t] / steps for t in (1, args.threads))
             speedups[(label, count)] = one / many
             print(
                 f"{label:13} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
-                f"{'yes' if same(results[1], results[args.threads]) else 'NO'}"
+                f"{whole[1] / whole[args.threads]:8.2f}x  {'yes' if same(results[1], results[args.threads]) else 'NO'}"
             )
     for count in args.sizes:
         samples = round(DURATIONS.get(count, 0.2) / 1e-3)
