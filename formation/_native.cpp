@@ -64,6 +64,7 @@
 #include <stdexcept>
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <tuple>
 #include <utility>
 #include <string>
@@ -718,6 +719,7 @@ class Kernel {
         begin = at;
       }
     kinetic_.assign(N_, 0.0);
+    edge_energy_.assign(E_, 0.0);
     const int nL = n_[0];
     if (tracking_) {
       lam_ = CMapM(data_of(lam, nL * nL, "lam (n_L, n_L)"), nL, nL);
@@ -1858,8 +1860,11 @@ class Kernel {
         w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), v(i)) - w.tmp.head(n);  // H q̇
         kinetic_[i] = 0.5 * v(i).dot(w.tau.head(n));
       });
-      for (int i = 0; i < N_; ++i) value += kinetic_[i];  // in robot order, whatever the threads
-      for (const Edge &edge : edges_) value += 0.5 * edge.df.dot(edge.kdf);
+      // (the edges' terms on the threads too: with them summed on one thread, reading every Edge,
+      // 32-34 ms of a 5000-arm run of 513-517 ms on two threads were outside its parallel loops)
+      for_each(0, E_, [&](int e, Workspace &) { edge_energy_[e] = 0.5 * edges_[e].df.dot(edges_[e].kdf); });
+      for (int i = 0; i < N_; ++i) value += kinetic_[i];  // in robot order, then edge order, whatever the threads
+      for (int e = 0; e < E_; ++e) value += edge_energy_[e];
       rec_V_[count_] = value;
     }
     ++count_;
@@ -2054,6 +2059,7 @@ class Kernel {
   std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
   std::vector<std::pair<int, int>> frame_groups_;  // frame_ends_ [begin, end) of one robot each
   std::vector<double> kinetic_;  // per robot: ½ q̇ᵀ H q̇ (regulation's V)
+  std::vector<double> edge_energy_;  // per edge: ½ Δfᵀ K Δf (regulation's V)
   void build_workspaces() {
     work_.clear();
     work_.resize(threads_);
@@ -2076,13 +2082,30 @@ class Kernel {
   void for_each(int begin, int end, Body &&body) {
     for_robots(begin, end, std::forward<Body>(body));
   }
-  // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread)
+  // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread).
+  // Three quarters of the items in fixed shares, the same every call (a robot's data stays in
+  // its core's caches); the last quarter in small chunks to whichever thread is free. On a shared
+  // machine one core often ran the same share 1.4-1.6x slower than the other for a whole run
+  // (timers per thread, 5000 arms): with fixed shares only, the other then waited at every phase.
+  // The partition changes no result: each item is computed alone, whichever thread takes it.
   template <typename Body>
   void for_robots(int begin, int end, Body &&body) {
 #ifdef _OPENMP
     if (threads_ > 1 && end - begin > 1) {
-#pragma omp parallel for schedule(static) num_threads(threads_)
-      for (int i = begin; i < end; ++i) body(i, work_[omp_get_thread_num()]);
+      const int items = end - begin, shared_from = begin + items - items / 4;
+      const int chunk = std::max(1, items / (16 * threads_));
+      std::atomic<int> next{shared_from};
+#pragma omp parallel num_threads(threads_)
+      {
+        const int t = omp_get_thread_num(), T = omp_get_num_threads();
+        Workspace &w = work_[t];
+        const long fixed = shared_from - begin;
+        for (int i = begin + static_cast<int>(fixed * t / T), stop = begin + static_cast<int>(fixed * (t + 1) / T); i < stop; ++i)
+          body(i, w);
+        for (int at = next.fetch_add(chunk, std::memory_order_relaxed); at < end;
+             at = next.fetch_add(chunk, std::memory_order_relaxed))
+          for (int i = at, stop = std::min(end, at + chunk); i < stop; ++i) body(i, w);
+      }
       return;
     }
 #endif
