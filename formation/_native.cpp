@@ -770,6 +770,7 @@ class Kernel {
     ref_vel_.setZero(M_);
     ref_acc_.setZero(M_);
     state_fine_.assign(N_, 1);
+    torque_fine_.assign(N_, 1);
     // The ideal world: the plants are the models, reference messages delayed by the law's own
     // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
     plants_ = robots_;
@@ -1384,17 +1385,18 @@ class Kernel {
   // Eq. 11: u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij (− A_L Δq_L at the leader).
   void control_regulation(long k) {
     if (networked_) side_terms(false); else edge_terms(false);
+    const int nL = n_[0];
+    leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
+    for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
     for_robots(0, N_, [&](int i, Workspace &w) {
       robot_sums(i, false);
       const int n = n_[i];
       w.tau.head(n) = w.robots[i]->rnea(q(i), w.zero.head(n), w.zero.head(n));  // G(q)
       subtract_product(U_ + o_[i], w.tau.data(), damping_all_.data() + damping_at_[i], v(i).data(), n);  // G − B q̇
       u(i) -= feedback(i);
+      if (i == 0) u(0).noalias() -= stiffness_ * leader_error_;  // the leader's A_L Δq_L
+      hold_robot(i);
     });
-    const int nL = n_[0];
-    leader_error_ = q(0) - CMapV(ref_p_ + k * nL, nL);
-    for (int c : wrap_joints_[0]) leader_error_(c) = wrap_angle(leader_error_(c));
-    u(0).noalias() -= stiffness_ * leader_error_;
   }
 
   // Eqs. 28-35 (instant) and 46 (delayed), as formation/control/tracking.py.
@@ -1537,7 +1539,7 @@ class Kernel {
     subtract_product(u, tau, damping_all_.data() + damping_at_[i], s, N);  // τ − B s
     const double *fb = sums_.data() + 3 * o_[i] + 2 * int(N);
     for (int c = 0; c < N; ++c) u[c] -= fb[c];
-    if (saturate_) saturate_robot(i);
+    hold_robot(i);
   }
 
   // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
@@ -1752,13 +1754,18 @@ class Kernel {
     }
   }
 
-  // Saturate every robot's torques at the effort limits (if asked), then check they are
-  // all finite: Python then names the robot from the saturated torques, as the other paths.
-  // (Tracking saturates each robot where its torque is computed, in the threads: saturate_robot.)
-  bool hold() {
-    if (saturate_ && !tracking_)
-      for (int i = 0; i < N_; ++i) saturate_robot(i);
-    return MapV(U_, M_).allFinite();
+  // Every robot's torques saturated at the effort limits (if asked) and finite: Python then names
+  // the robot from the saturated torques, as the other paths. Each robot was saturated and checked
+  // where its torque was computed, in the threads (hold_robot), not by one thread over all of U
+  // after each sample (regulation's saturation was such a pass too).
+  bool hold() const {
+    for (int i = 0; i < N_; ++i)
+      if (!torque_fine_[i]) return false;
+    return true;
+  }
+  void hold_robot(int i) {
+    if (saturate_) saturate_robot(i);
+    torque_fine_[i] = u(i).allFinite();
   }
   // comparisons keep NaN (as NumPy's minimum/maximum), so hold() catches it
   void saturate_robot(int i) {
@@ -2030,6 +2037,7 @@ class Kernel {
   LanePlan plant_lanes_, law_lanes_;
   Vec ref_vel_, ref_acc_;  // every robot's nominal reference q̇_r, q̈_r of this sample (M each)
   std::vector<char> state_fine_;  // per robot: finite and within the state limit after the last integration
+  std::vector<char> torque_fine_;  // per robot: its torques (saturated) finite after the last control pass
   bool use_lanes_ = true;
   LanePlan plan_lanes(const std::vector<std::shared_ptr<Dynamics>> &models, int begin) const {
     LanePlan plan;
