@@ -1758,11 +1758,7 @@ class Kernel {
   // the robot from the saturated torques, as the other paths. Each robot was saturated and checked
   // where its torque was computed, in the threads (hold_robot), not by one thread over all of U
   // after each sample (regulation's saturation was such a pass too).
-  bool hold() const {
-    for (int i = 0; i < N_; ++i)
-      if (!torque_fine_[i]) return false;
-    return true;
-  }
+  bool hold() const { return all_fine(torque_fine_); }
   void hold_robot(int i) {
     if (saturate_) saturate_robot(i);
     torque_fine_[i] = u(i).allFinite();
@@ -1779,10 +1775,10 @@ class Kernel {
 
   // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
   // (each robot checked by the thread that integrated it: check_state; here their flags)
-  bool state_ok() const {
-    for (int i = 0; i < N_; ++i)
-      if (!state_fine_[i]) return false;
-    return true;
+  bool state_ok() const { return all_fine(state_fine_); }
+  // Every robot's flag set (state_fine_, torque_fine_: one char per robot, set in the threads).
+  static bool all_fine(const std::vector<char> &flags) {
+    return std::all_of(flags.begin(), flags.end(), [](char fine) { return fine != 0; });
   }
   // Robot i's state after its integration, into state_fine_[i] (x − x is 0 exactly when x is
   // finite; NaN compares false, so the limit tests catch it too).
