@@ -793,6 +793,11 @@ class Kernel {
         if (i == N_ || depth[i] != depth[begin]) {
           if (i < N_ && depth[i] < depth[begin]) throw std::invalid_argument("parent: robots must be in breadth-first order");
           levels_.emplace_back(begin, i);
+          // a task-space follower's joints count 8 times (its robot-step cost 11 times a joint-
+          // synchronised one's: 5000 2-DOF arms in a tree, one thread)
+          int joints = 0;
+          for (int r = begin; r < i; ++r) joints += parent_hot_[r - 1].kind == SYNC ? n_[r] : 8 * n_[r];
+          level_joints_.push_back(joints);
           begin = i;
         }
     }
@@ -950,6 +955,12 @@ class Kernel {
     build_workspaces();
   }
   int threads() const { return threads_; }
+  // Instant propagation's tree levels of fewer than `joints` joints (a task-space follower's
+  // counted 8 times) run on one thread (the results are the same either way).
+  void set_level_min_joints(int joints) {
+    if (joints < 0) throw std::invalid_argument("level_min_joints: at least 0");
+    level_min_joints_ = joints;
+  }
   // Four robots of one model per generated call where the library has lanes (the default), or each alone.
   void set_lanes(bool on) {
     use_lanes_ = on;
@@ -1420,8 +1431,15 @@ class Kernel {
     // Else the tree's levels, parents' messages first.
     const bool at_once = all_delayed_ && k > 0;
     if (!at_once)
-      for (const auto &[begin, end] : levels_)
-        for_robots(begin, end, [&](int i, Workspace &w) { tracking_reference(i, k, w); });
+      for (std::size_t l = 0; l < levels_.size(); ++l) {
+        const auto [begin, end] = levels_[l];
+        // a small level on this thread alone: its few robots cost less than a parallel region's
+        // fork and join (the levels near the root and the leaves of a large tree)
+        if (threads_ > 1 && level_joints_[l] < level_min_joints_)
+          for (int i = begin; i < end; ++i) tracking_reference(i, k, work_[0]);
+        else
+          for_robots(begin, end, [&](int i, Workspace &w) { tracking_reference(i, k, w); });
+      }
     // This sample's record rows go with the torques where the records are of what the laws saw
     // (no sensors, no network: else record() recomputes the true residuals).
     rows_now_ = k % every_ == 0 && !sensing_ && !networked_;
@@ -2061,6 +2079,8 @@ class Kernel {
   int threads_ = 1, largest_ = 0;
   bool all_delayed_ = false;  // every reference message is from an earlier sample
   std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
+  std::vector<int> level_joints_;  // ... and their joints (a task-space follower's 8 times)
+  int level_min_joints_ = 0;  // on more than one thread, levels of fewer joints run on one
   std::vector<std::pair<int, int>> frame_groups_;  // frame_ends_ [begin, end) of one robot each
   std::vector<double> kinetic_;  // per robot: ½ q̇ᵀ H q̇ (regulation's V)
   std::vector<double> edge_energy_;  // per edge: ½ Δfᵀ K Δf (regulation's V)
@@ -2279,6 +2299,7 @@ PYBIND11_MODULE(_native, m) {
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
       .def("take_singularities", &Kernel::take_singularities)
       .def("set_threads", &Kernel::set_threads, py::arg("threads"))
+      .def("set_level_min_joints", &Kernel::set_level_min_joints, py::arg("joints"))
       .def("set_lanes", &Kernel::set_lanes, py::arg("on"))
       .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)

@@ -67,6 +67,13 @@ __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
 #: benchmarks/bench_threads.py).
 AUTO_THREADS_MIN_JOINTS = 2000
 
+#: On more than one thread, instant propagation's tree levels (eqs. 31-32, a parallel section
+#: each) of fewer joints than this (a task-space follower's counted 8 times) run on one thread:
+#: their few robots cost less than the section's fork and join. Measured on 2 cores, instant
+#: tracking of 1000-5000 2-DOF arms in random trees: 128-512 gave 3-9 % less loop time than 0
+#: (every level on every thread); benchmarks/bench_threads.py. The results are the same either way.
+PARALLEL_LEVEL_MIN_JOINTS = 256
+
 
 def _to_stderr(message: str) -> None:
     print(f"formation: {message}", file=sys.stderr, flush=True)
@@ -387,6 +394,7 @@ class CompiledFormation:
         draws = self._world(kernel, world, samples + 1)
         if self.num_threads > 1:
             kernel.set_threads(self.num_threads)
+            kernel.set_level_min_joints(PARALLEL_LEVEL_MIN_JOINTS)
         if not self.lanes:
             kernel.set_lanes(False)
         #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample

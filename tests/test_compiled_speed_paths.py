@@ -19,6 +19,7 @@ from conftest import require_native_backend
 from pose_teams import planar_pose_chain
 
 from formation import native
+from formation import compiled
 from formation.compiled import CompiledFormation, _threads
 from formation.errors import FastPathUnsupportedError
 from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
@@ -70,10 +71,15 @@ def _world(built) -> Imperfections:
     )
 
 
+@pytest.mark.parametrize("level_min_joints", [0, None, 10**9], ids=["levels-parallel", "levels-default", "levels-alone"])
 @pytest.mark.parametrize("world", [False, True], ids=["ideal", "imperfect"])
-def test_threads_give_the_same_run_bit_for_bit(team, world):
+def test_threads_give_the_same_run_bit_for_bit(team, world, level_min_joints, monkeypatch):
+    # instant propagation's tree levels on every thread (0: what these small teams need to exercise
+    # the levels' threads), the default (small levels on one thread) and every level on one thread
     if not native.openmp_available():
         pytest.skip("this build has no OpenMP")
+    if level_min_joints is not None:
+        monkeypatch.setattr(compiled, "PARALLEL_LEVEL_MIN_JOINTS", level_min_joints)
     imperfections = _world(team) if world else None
     runs = [
         CompiledFormation(team.controller, num_threads=threads).run(team.settings, team.initial, imperfections=imperfections)
