@@ -69,9 +69,10 @@ AUTO_THREADS_MIN_JOINTS = 2000
 
 #: On more than one thread, instant propagation's tree levels (eqs. 31-32, a parallel section
 #: each) of fewer joints than this (a task-space follower's counted 8 times) run on one thread:
-#: their few robots cost less than the section's fork and join. Measured on 2 cores, instant
-#: tracking of 1000-5000 2-DOF arms in random trees: 128-512 gave 3-9 % less loop time than 0
-#: (every level on every thread); benchmarks/bench_threads.py. The results are the same either way.
+#: their few robots cost less than the section's fork and join. Measured on 2 shared cores,
+#: instant tracking of 2-DOF arms in random trees, 21 alternated pairs of runs against 0 (every
+#: level on every thread): median loop time 14 % lower at 1000 arms, 0-3 % at 5000 (whose small
+#: levels are a smaller part). The results are the same either way.
 PARALLEL_LEVEL_MIN_JOINTS = 256
 
 
