@@ -743,7 +743,7 @@ class Kernel {
     }
     int largest = 0;
     for (int i = 0; i < N_; ++i) largest = std::max(largest, n_[i]);
-    // (only the followers with a task-space parent edge have one: scratch_at_[i] in its kind's vector)
+    // (of the followers with a task-space parent edge: a dynamic one of its own, scratch_at_[i] in scratch_)
     scratch_kind_.assign(N_, DYNAMIC_SCRATCH);
     scratch_at_.assign(N_, -1);
     if (tracking_)
@@ -753,13 +753,9 @@ class Kernel {
         const int nl = n_[parent_[i - 1]];
         const bool small = edge.m <= SMALL && n_[i] <= SMALL && nl <= SMALL;
         if (small && edge.m == 3 && n_[i] >= 3 && nl >= 3) {
-          scratch_kind_[i] = ROWS3_SCRATCH;
-          scratch_at_[i] = static_cast<int>(rows3_.size());
-          rows3_.emplace_back().size(3, n_[i], nl);
+          scratch_kind_[i] = ROWS3_SCRATCH;  // (the thread's: Workspace::rows3)
         } else if (small) {
-          scratch_kind_[i] = SMALL_SCRATCH;
-          scratch_at_[i] = static_cast<int>(small_.size());
-          small_.emplace_back().size(edge.m, n_[i], nl);
+          scratch_kind_[i] = SMALL_SCRATCH;  // (the thread's: Workspace::small)
         } else {
           scratch_at_[i] = static_cast<int>(scratch_.size());
           scratch_.emplace_back().size(edge.m, n_[i], nl);
@@ -1061,7 +1057,12 @@ class Kernel {
     Eigen::PartialPivLU<MG> lu;
     Eigen::SelfAdjointEigenSolver<MG> eigen;
     Eigen::LLT<MG> llt;
+    int sized[3] = {-1, -1, -1};  // (m, n, n_l) of the last size()
+    void fit(int m, int n, int nl) {  // size(m, n, nl) unless already so
+      if (m != sized[0] || n != sized[1] || nl != sized[2]) size(m, n, nl);
+    }
     void size(int m, int n, int nl) {
+      sized[0] = m, sized[1] = n, sized[2] = nl;
       const int g = m <= n ? m : n;  // J Jᵀ (m × m) for a wide or square J, Jᵀ J (n × n) for a tall one
       for (MJ *x : {&J, &Jd}) x->setZero(m, n);
       for (MJ *x : {&Jl, &Jld}) x->setZero(m, nl);
@@ -1106,6 +1107,8 @@ class Kernel {
     Vec q0, v0, qs, v2, v3, v4, a1, a2, a3, a4, tmp, tmp2, tau, zero, vel, acc, uf;
     Vec lane;  // a lane call's gathered arrays: 5 of 4 × (largest n)
     Mat fJ, fJdot;  // 3 × (largest n): a frame's Jacobian and its rate
+    SmallScratch small;  // a task-space follower's propagation (propagate_task), m, n, n_l ≤ SMALL ...
+    Rows3Scratch rows3;  // ... and with m = 3 and 3 ≤ n, n_l ≤ SMALL
   };
 
   static std::vector<std::shared_ptr<Dynamics>> clone(const std::vector<std::shared_ptr<Dynamics>> &robots) {
@@ -1465,17 +1468,17 @@ class Kernel {
 
   // Robot i's nominal reference q̇_r, q̈_r into ref_vel_, ref_acc_ (and, for a follower, its
   // message) at sample k: eqs. 29, 33 (propagation: 31-32, or 46).
-  void tracking_reference(int i, long k, Workspace &) {
-    with_joints(n_[i], [&](auto N) { tracking_reference_n(i, k, N); });  // one dispatch on n for the whole robot
+  void tracking_reference(int i, long k, Workspace &w) {
+    with_joints(n_[i], [&](auto N) { tracking_reference_n(i, k, w, N); });  // one dispatch on n for the whole robot
   }
   template <typename Joints>
-  void tracking_reference_n(int i, long k, Joints N) {
+  void tracking_reference_n(int i, long k, Workspace &w, Joints N) {
     const int n = N;
     robot_sums_n(i, true, N);
     Posture posture;
     if (i > 0) {
       const Vec &incoming = receive_message(i, k);
-      if (parent_hot_[i - 1].kind == SYNC) propagate_sync_n(i, incoming, N); else posture = propagate_task(i, k, incoming);
+      if (parent_hot_[i - 1].kind == SYNC) propagate_sync_n(i, incoming, N); else posture = propagate_task(i, k, incoming, w);
     }
     // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
     // dynamic-size expressions cost more than their arithmetic)
@@ -1601,17 +1604,25 @@ class Kernel {
     const double *v = nullptr, *a = nullptr;
   };
   // Follower i's message (eq. 32 bracketed as 46) from its parent's over a task-space parent edge
-  // (propagate_sync_n for a joint-synchronisation one), and its posture task, in its scratch.
-  Posture propagate_task(int i, long k, const Vec &incoming) {
+  // (propagate_sync_n for a joint-synchronisation one), and its posture task, in a scratch: the
+  // thread's own where the sizes are at most SMALL (sized anew only when they change), else
+  // the follower's. (Every entry is written before it is read, so whose scratch it is changes
+  // no result. One scratch per follower was 5.8 KB (3 rows: 2 KB), at 5000 arms 29 MB; the loop
+  // waited on memory: 2.0 µs per robot-step against 0.76 at 50 arms, 2-DOF arms, 2-row edges.)
+  Posture propagate_task(int i, long k, const Vec &incoming, Workspace &ws) {
     switch (scratch_kind_[i]) {
-      case ROWS3_SCRATCH: return propagate_task(i, k, incoming, rows3_[scratch_at_[i]]);
-      case SMALL_SCRATCH: return propagate_task(i, k, incoming, small_[scratch_at_[i]]);
-      default: return propagate_task(i, k, incoming, scratch_[scratch_at_[i]]);
+      case ROWS3_SCRATCH:
+        ws.rows3.fit(3, n_[i], n_[parent_[i - 1]]);
+        return propagate_task_in(i, k, incoming, ws.rows3);
+      case SMALL_SCRATCH:
+        ws.small.fit(edges_[parent_edge_[i - 1]].m, n_[i], n_[parent_[i - 1]]);
+        return propagate_task_in(i, k, incoming, ws.small);
+      default: return propagate_task_in(i, k, incoming, scratch_[scratch_at_[i]]);
     }
   }
   // ... in w: a Scratch, SmallScratch or Rows3Scratch.
   template <typename S>
-  Posture propagate_task(int i, long k, const Vec &incoming, S &w) {
+  Posture propagate_task_in(int i, long k, const Vec &incoming, S &w) {
     const int f = i - 1, l = static_cast<int>(parent_[f]);
     const int own = parent_hot_[f].own, other = 1 - own;
     const int n = n_[i], nl = n_[l];
@@ -2136,11 +2147,9 @@ class Kernel {
     for (int i = begin; i < end; ++i) body(i, work_[0]);
   }
   std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
-  std::vector<Scratch> scratch_;  // per follower with a frame parent edge, sized once ...
-  std::vector<SmallScratch> small_;  // ... or, where its m, n, n_l ≤ SMALL, this one
-  std::vector<Rows3Scratch> rows3_;  // ... or, with m = 3 and 3 ≤ n, n_l ≤ SMALL, this one
-  std::vector<char> scratch_kind_;  // which (ScratchKind) ...
-  std::vector<int> scratch_at_;  // ... and where in its vector (−1: none, a joint-synchronisation parent edge)
+  std::vector<Scratch> scratch_;  // per follower with a frame parent edge of more than SMALL rows or joints, sized once
+  std::vector<char> scratch_kind_;  // which scratch (ScratchKind: the thread's SMALL or ROWS3, or the follower's) ...
+  std::vector<int> scratch_at_;  // ... and a follower's place in scratch_ (−1: none)
   Vec q0_, v0_, qs_, v2_, v3_, v4_, a1_, a2_, a3_, a4_;  // RK4 stages of one robot
   Vec tmp_, tmp2_, tau_, zero_, vel_, acc_, gravity_;  // per-robot scratch, allocated once
   double *X_ = nullptr, *U_ = nullptr, *R_ = nullptr;
