@@ -17,6 +17,13 @@ second run of a size on, the recording is written into memory an earlier run
 released (``formation.native.record_pool``); the first run's fresh memory is
 touched before the loop, by the run's threads.
 
+The ceiling (``--sizes``, each controller): the same 1-thread run in two processes at once,
+each pinned to its own core, for ``--window`` seconds from one start signal. They share no
+memory, no lock and no barrier: only the machine. ``side by side`` prints each core's best loop
+time against the 1-thread best measured just before, and ``ceiling`` the sum of the two cores'
+rates over one core's alone: what any 2-thread split of this loop could reach at most, if it
+balanced the work perfectly between cores that run at those speeds.
+
 Beside them, what the machine itself gives work of that shape, measured in the same run
 (``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
 update of 40 doubles per robot (about what one sample touches of a 2-DOF arm: state, torque,
@@ -37,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import os
 import sys
 import time
@@ -63,6 +71,51 @@ def timed(controller, settings, initial, threads: int):
     return compiled.loop_seconds, time.perf_counter() - start, result
 
 
+def _team(kind: str, count: int):
+    graph = tree_graph(count)
+    rng = np.random.default_rng(count)
+    q0 = {name: rng.uniform(-0.3, 0.3, 2) for name in graph.robot_names}
+    settings = SimulationSettings(duration=DURATIONS.get(count, 0.2), control_period=1e-3, saturate_torques=True)
+    return make_controller(kind, graph), settings, initial_states(graph, q0)
+
+
+def _pinned_runs(kind: str, count: int, core: int, ready, seconds: float, out) -> None:
+    """(In a process of its own.) 1-thread runs on ``core`` for ``seconds`` once both processes are ready.
+
+    Sends (loop seconds, CLOCK_MONOTONIC at its end) of each run: the clock is the machine's, so the
+    parent can keep the runs that the other process overlapped from start to end.
+    """
+    os.sched_setaffinity(0, {core})
+    controller, settings, initial = _team(kind, count)
+    CompiledFormation(controller, num_threads=1).run(settings, initial)  # (compiled models cached, pool warm)
+    ready.wait()  # both built and warm: the window starts in both at once
+    runs, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        loop, _, _ = timed(controller, settings, initial, 1)
+        runs.append((loop, time.monotonic()))
+    out.send(runs)
+
+
+def side_by_side(kind: str, count: int, seconds: float) -> list[list[float]]:
+    """Loop times (s) of 1-thread runs on cores 0 and 1 at once, one list per core.
+
+    Only runs that ended before the other core's last run ended: each was overlapped by the other
+    process throughout (it runs back to back from the common start until then).
+    """
+    context = multiprocessing.get_context("spawn")  # (no fork of a process with OpenMP threads)
+    ready = context.Barrier(2)
+    pipes = [context.Pipe(duplex=False) for _ in range(2)]
+    workers = [context.Process(target=_pinned_runs, args=(kind, count, core, ready, seconds, pipes[core][1]))
+               for core in range(2)]
+    for worker in workers:
+        worker.start()
+    runs = [pipes[core][0].recv() for core in range(2)]
+    for worker in workers:
+        worker.join()
+    cutoff = min(core_runs[-1][1] for core_runs in runs)
+    return [[loop for loop, ended in core_runs if ended <= cutoff] for core_runs in runs]
+
+
 def same(a, b) -> bool:
     return all(np.array_equal(a.q[k], b.q[k]) and np.array_equal(a.u[k], b.u[k]) for k in a.q) and all(
         np.array_equal(a.residual[e], b.residual[e]) for e in a.residual
@@ -75,6 +128,7 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=max(2, cores))
     parser.add_argument("--sizes", type=int, nargs="+", default=[500, 5000])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--window", type=float, default=6.0, help="seconds of the side-by-side runs (the ceiling)")
     args = parser.parse_args(argv)
     native.require_native()
     if not native.openmp_available():
@@ -83,7 +137,7 @@ def main(argv=None) -> int:
     print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}   cores: {cores}   threads: 1 vs {args.threads}")
     print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  "
           f"{'whole run':>9}  identical")
-    speedups = {}
+    speedups, alone = {}, {}
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
         graph = tree_graph(count)
         rng = np.random.default_rng(count)
@@ -110,10 +164,27 @@ def main(argv=None) -> int:
             steps = count * settings.samples
             one, many = (1e6 * best[t] / steps for t in (1, args.threads))
             speedups[(label, count)] = one / many
+            alone[(label, count)] = best[1]
             print(
                 f"{label:13} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
                 f"{whole[1] / whole[args.threads]:8.2f}x  {'yes' if same(results[1], results[args.threads]) else 'NO'}"
             )
+    if cores >= 2 and args.threads == 2:
+        count = max(args.sizes)
+        print(f"ceiling, N = {count}: the 1-thread run in two processes at once, one per core, {args.window:g} s "
+              "(best loop of each core's overlapped runs)")
+        print(f"{'controller':13} {'alone ms':>8} {'core 0 ms':>9} {'core 1 ms':>9}  {'runs':>5}  {'ceiling':>7}  "
+              f"{'speed-up':>8}  of the ceiling")
+        for kind in ("regulation", "tracking", "delayed"):
+            pair = side_by_side(kind, count, args.window)
+            if not all(pair):
+                print(f"{kind:13} (a core had no overlapped run: lengthen --window)")
+                continue
+            t1 = alone[(kind, count)]
+            best0, best1 = (min(times) for times in pair)
+            ceiling = t1 / best0 + t1 / best1
+            print(f"{kind:13} {1e3 * t1:8.1f} {1e3 * best0:9.1f} {1e3 * best1:9.1f}  {len(pair[0]):2d}/{len(pair[1]):<2d}  "
+                  f"{ceiling:6.2f}x  {speedups[(kind, count)]:7.2f}x  {speedups[(kind, count)] / ceiling:6.0%}")
     for count in args.sizes:
         samples = round(DURATIONS.get(count, 0.2) / 1e-3)
         for label, compute in (("data-parallel update", False), ("pure arithmetic", True)):
