@@ -95,7 +95,7 @@ class NativeBuildExt(build_ext):
 native = Extension(
     "formation._native",
     sources=["formation/_native.cpp"],
-    depends=["formation/_record_pool.hpp"],
+    depends=["formation/_record_pool.hpp", "formation/_spin_team.hpp"],
     language="c++",
     # -g0: no debug info (Pinocchio's templates make it large and slow to write)
     extra_compile_args=["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"],

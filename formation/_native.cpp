@@ -48,6 +48,7 @@
 #include <dlfcn.h>
 
 #include "_record_pool.hpp"
+#include "_spin_team.hpp"
 
 #include <chrono>
 #include <cstdint>
@@ -980,6 +981,25 @@ class Kernel {
       const Kernel &kernel;
       ~Fence() { kernel.fence_records(); }
     } fence{*this};
+    // In blocks that end after each sample k with k % 1024 = 1023, where Python's signals are
+    // looked at; on more than one thread each block is one OpenMP region (_spin_team.hpp).
+    for (long k = k_begin; k < k_end;) {
+      const long stop = std::min(k_end, (k | 1023) + 1);
+      const bool integrate_at_k = k > k_begin || integrate_first;
+      std::pair<int, long> status;
+      if (threads_ > 1) team_.serve(threads_, [&] { status = samples(k, stop, integrate_at_k); });
+      else status = samples(k, stop, integrate_at_k);
+      if (status.first != OK) return status;
+      if (((stop - 1) & 1023) == 1023) {
+        py::gil_scoped_acquire acquire;
+        if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+      }
+      k = stop;
+    }
+    return {OK, k_end - 1};
+  }
+  // Samples k_begin .. k_end-1 of run (integrating into the first only if integrate_first).
+  std::pair<int, long> samples(long k_begin, long k_end, bool integrate_first) {
     for (long k = k_begin; k < k_end; ++k) {
       if (k > k_begin || integrate_first) {
         integrate();
@@ -991,10 +1011,6 @@ class Kernel {
       if (!hold()) return {BAD_TORQUE, k};
       if (k % every_ == 0) {
         if (rows_now_) finish_record(k); else record(k);  // (tracking wrote the rows with the torques)
-      }
-      if ((k & 1023) == 1023) {
-        py::gil_scoped_acquire acquire;
-        if (PyErr_CheckSignals() != 0) throw py::error_already_set();
       }
     }
     return {OK, k_end - 1};
@@ -2089,6 +2105,7 @@ class Kernel {
   std::vector<Workspace> work_;
   int threads_ = 1, largest_ = 0;
   bool all_delayed_ = false;  // every reference message is from an earlier sample
+  spin_team::Team team_;  // run()'s threads, kept for all the phases of up to 1024 samples
   std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
   std::vector<int> level_joints_;  // ... and their joints (a task-space follower's 8 times)
   int level_min_joints_ = 0;  // on more than one thread, levels of fewer joints run on one
@@ -2130,9 +2147,7 @@ class Kernel {
       const int items = end - begin, shared_from = begin + items - items / 4;
       const int chunk = std::max(1, items / (16 * threads_));
       std::atomic<int> next{shared_from};
-#pragma omp parallel num_threads(threads_)
-      {
-        const int t = omp_get_thread_num(), T = omp_get_num_threads();
+      auto share = [&](int t, int T) {
         Workspace &w = work_[t];
         const long fixed = shared_from - begin;
         for (int i = begin + static_cast<int>(fixed * t / T), stop = begin + static_cast<int>(fixed * (t + 1) / T); i < stop; ++i)
@@ -2140,7 +2155,13 @@ class Kernel {
         for (int at = next.fetch_add(chunk, std::memory_order_relaxed); at < end;
              at = next.fetch_add(chunk, std::memory_order_relaxed))
           for (int i = at, stop = std::min(end, at + chunk); i < stop; ++i) body(i, w);
+      };
+      if (team_.active()) {  // inside run(): the team that waits for this phase
+        team_.run(share);
+        return;
       }
+#pragma omp parallel num_threads(threads_)
+      share(omp_get_thread_num(), omp_get_num_threads());
       return;
     }
 #endif

@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -87,6 +89,19 @@ def test_threads_give_the_same_run_bit_for_bit(team, world, level_min_joints, mo
     ]
     assert runs[0].settings["threads"] == 1 and runs[2].settings["threads"] == 3
     assert _identical(runs[0], runs[1]) and _identical(runs[0], runs[2])
+
+
+@pytest.mark.parametrize("state_limit", [None, 0.75], ids=["completes", "diverges"])
+def test_threads_over_several_blocks_and_a_divergence(state_limit):
+    # 2.5 s: three blocks of up to 1024 samples, each one OpenMP region on 2 threads (the signal
+    # check between them); with a state limit the run diverges inside a block and stops there
+    if not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    built = build(load_scenario(SCENARIOS_DIR / "paper_instant.yaml").with_duration(2.5))
+    settings = built.settings if state_limit is None else dataclasses.replace(built.settings, state_limit=state_limit)
+    runs = [CompiledFormation(built.controller, num_threads=threads).run(settings, built.initial) for threads in (1, 2)]
+    assert runs[0].status == ("completed" if state_limit is None else "diverged")
+    assert _identical(runs[0], runs[1]) and runs[0].stop_reason == runs[1].stop_reason
 
 
 def test_thread_counts_are_checked(team, monkeypatch):

@@ -281,9 +281,10 @@ def test_native_requested_without_the_extension_says_how_to_get_it(paper_graph, 
         FastFormation(controller)  # and formation-run takes the per-robot path (tests/test_scenario_selection.py)
 
 
-def test_kernel_checks_array_sizes():
+def _two_arm_kernel_arguments() -> dict:
+    """The kernel arguments of two planar arms on one joint-synchronisation edge, regulation."""
     compiled = native.dynamics_from_model(arm_model("planar_2dof"))
-    arguments = dict(
+    return dict(
         robots=[compiled, compiled], base_rotation=np.tile(np.eye(3), (2, 1, 1)), base_translation=np.zeros((2, 3)),
         edge_i=np.array([0]), edge_j=np.array([1]), edge_kind=np.array([0]), edge_dim=np.array([2]),
         edge_offset=np.zeros(2), edge_rows=np.zeros(2, dtype=np.int64), frame_i=np.array([-1]), frame_j=np.array([-1]),
@@ -294,6 +295,10 @@ def test_kernel_checks_array_sizes():
         step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones(4), state_limit=-1.0,
         continuous=np.zeros(4, dtype=np.int64), edge_wrap=np.zeros(2, dtype=np.int64),
     )
+
+
+def test_kernel_checks_array_sizes():
+    arguments = _two_arm_kernel_arguments()
     native.kernel(**arguments)
     with pytest.raises(ValueError, match="continuous"):
         native.kernel(**{**arguments, "continuous": np.zeros(3, dtype=np.int64)})
@@ -334,6 +339,23 @@ def test_kernel_checks_array_sizes():
         kernel.set_level_min_joints(-1)
     with pytest.raises(ValueError, match="at least one joint"):
         native.kernel(**{**arguments, "robots": [native.dynamics_from_model(pin.Model())] * 2})
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_full_recording_stops_the_run_on_any_thread_count(threads):
+    # on 2 threads the samples run inside one OpenMP region (formation/_spin_team.hpp): what the
+    # loop throws there still reaches Python, and the samples recorded so far stay counted
+    if threads > 1 and not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    kernel = native.kernel(**_two_arm_kernel_arguments())
+    if threads > 1:
+        kernel.set_threads(threads)
+    kernel.start(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((10, 2)), ref_v=np.zeros((10, 2)),
+                 ref_a=np.zeros((10, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
+                 rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=1)
+    with pytest.raises(RuntimeError, match="recording arrays are full"):
+        kernel.run(0, 5, False)
+    assert kernel.count == 2
 
 
 def test_dynamics_check_vector_sizes():
