@@ -1452,8 +1452,8 @@ class Kernel {
     if (!at_once)
       for (std::size_t l = 0; l < levels_.size(); ++l) {
         const auto [begin, end] = levels_[l];
-        // a small level on this thread alone: its few robots cost less than a parallel region's
-        // fork and join (the levels near the root and the leaves of a large tree)
+        // a small level on this thread alone: its few robots cost less than handing them out
+        // and waiting for the other threads (the levels near the root and the leaves of a large tree)
         if (threads_ > 1 && level_joints_[l] < level_min_joints_)
           for (int i = begin; i < end; ++i) tracking_reference(i, k, work_[0]);
         else
@@ -2140,12 +2140,13 @@ class Kernel {
   // machine one core often ran the same share 1.4-1.6x slower than the other for a whole run
   // (timers per thread, 5000 arms): with fixed shares only, the other then waited at every phase.
   // The partition changes no result: each item is computed alone, whichever thread takes it.
+  // Inside run() the phase goes to run()'s kept team (team_); elsewhere it opens an OpenMP region.
   template <typename Body>
   void for_robots(int begin, int end, Body &&body) {
 #ifdef _OPENMP
     if (threads_ > 1 && end - begin > 1) {
       const int items = end - begin, shared_from = begin + items - items / 4;
-      const int chunk = std::max(1, items / (16 * threads_));
+      const int chunk = std::max(8, items / (16 * threads_));  // (at least 8: robots one cache line of q apart)
       std::atomic<int> next{shared_from};
       auto share = [&](int t, int T) {
         Workspace &w = work_[t];

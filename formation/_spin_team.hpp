@@ -7,8 +7,9 @@
 // whenever it calls Team::run the others, spinning meanwhile, run their part of that job.
 //
 // A job's body(t, T) runs once on every thread t of the T in the team; run returns when all are
-// done. Bodies must not throw (as inside any OpenMP region). An exception of the serial code
-// ends the region and is rethrown by serve on the calling thread.
+// done. Bodies must not throw on threads other than 0 (as inside any OpenMP region); what
+// thread 0's part or the serial code throws ends the region, once the others are done with
+// the job, and serve rethrows it on the calling thread.
 #pragma once
 
 #include <atomic>
@@ -97,9 +98,15 @@ class Team {
     context_ = const_cast<void *>(static_cast<const void *>(&body));
     done_.store(0, std::memory_order_relaxed);
     epoch_.fetch_add(1, std::memory_order_release);  // (publishes job_, context_, size_)
-    body(0, size_);
+    std::exception_ptr error;
+    try {  // (the others use the body until they are done: wait for them whatever happens here)
+      body(0, size_);
+    } catch (...) {
+      error = std::current_exception();
+    }
     unsigned spins = 0;
     while (done_.load(std::memory_order_acquire) != size_ - 1) wait_a_little(spins);
+    if (error) std::rethrow_exception(error);
   }
 
  private:

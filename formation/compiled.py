@@ -67,13 +67,14 @@ __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
 #: benchmarks/bench_threads.py).
 AUTO_THREADS_MIN_JOINTS = 2000
 
-#: On more than one thread, instant propagation's tree levels (eqs. 31-32, a parallel section
+#: On more than one thread, instant propagation's tree levels (eqs. 31-32, a parallel phase
 #: each) of fewer joints than this (a task-space follower's counted 8 times) run on one thread:
-#: their few robots cost less than the section's fork and join. Measured on 2 shared cores,
-#: instant tracking of 2-DOF arms in random trees, 21 alternated pairs of runs against 0 (every
-#: level on every thread): median loop time 14 % lower at 1000 arms, 0-3 % at 5000 (whose small
-#: levels are a smaller part). The results are the same either way.
-PARALLEL_LEVEL_MIN_JOINTS = 256
+#: their few robots cost less than the phase's handing out and waiting. Measured on 2 shared
+#: cores, instant tracking of 2-DOF arms in random trees, alternated pairs of runs: with an
+#: OpenMP region per phase, 256 against 0 gave a median loop time 14 % lower at 1000 arms and
+#: 0-3 % at 5000; with the kept team of threads (formation/_spin_team.hpp), 64 against 256 gave
+#: 2.4 % lower at 1000 arms and the same at 5000. The results are the same either way.
+PARALLEL_LEVEL_MIN_JOINTS = 64
 
 
 def _to_stderr(message: str) -> None:
