@@ -50,14 +50,7 @@ class Team {
 #pragma omp parallel num_threads(threads)
     {
       if (omp_get_thread_num() == 0) {
-        size_ = omp_get_num_threads();
-        active_ = true;
-        try {
-          serial();
-        } catch (...) {
-          error = std::current_exception();
-        }
-        active_ = false;
+        run_serial(omp_get_num_threads(), serial, error);
         quit_.store(true, std::memory_order_relaxed);
         epoch_.fetch_add(1, std::memory_order_release);
       } else {
@@ -69,14 +62,7 @@ class Team {
     }
 #else
     (void)threads;
-    size_ = 1;
-    active_ = true;
-    try {
-      serial();
-    } catch (...) {
-      error = std::current_exception();
-    }
-    active_ = false;
+    run_serial(1, serial, error);
 #endif
     if (error) std::rethrow_exception(error);
   }
@@ -110,6 +96,19 @@ class Team {
   }
 
  private:
+  // (thread 0) serial() in a team of `size`, with what it throws kept in error
+  template <typename Serial>
+  void run_serial(int size, Serial &serial, std::exception_ptr &error) {
+    size_ = size;
+    active_ = true;
+    try {
+      serial();
+    } catch (...) {
+      error = std::current_exception();
+    }
+    active_ = false;
+  }
+
   void serve_jobs(int t) {
     long seen = 0;
     for (;;) {
