@@ -952,6 +952,8 @@ class Kernel {
     build_workspaces();
   }
   int threads() const { return threads_; }
+  // On more than one thread, each on a core of its own during run() (the default; _spin_team.hpp).
+  void set_pin_threads(bool on) { team_.set_pinning(on); }
   // Instant propagation's tree levels of fewer than `joints` joints (a task-space follower's
   // counted 8 times) run on one thread (the results are the same either way).
   void set_level_min_joints(int joints) {
@@ -2331,6 +2333,7 @@ PYBIND11_MODULE(_native, m) {
       .def("take_singularities", &Kernel::take_singularities)
       .def("set_threads", &Kernel::set_threads, py::arg("threads"))
       .def("set_level_min_joints", &Kernel::set_level_min_joints, py::arg("joints"))
+      .def("set_pin_threads", &Kernel::set_pin_threads, py::arg("on"))
       .def("set_lanes", &Kernel::set_lanes, py::arg("on"))
       .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)

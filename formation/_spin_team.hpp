@@ -16,6 +16,12 @@
 #include <exception>
 #include <thread>
 #include <type_traits>
+#include <vector>
+
+#if defined(__linux__)
+#include <pthread.h>
+#include <sched.h>
+#endif
 
 #ifdef _OPENMP
 #include <omp.h>
@@ -35,8 +41,67 @@ inline void wait_a_little(unsigned &spins) {
   if (++spins > (1u << 14)) std::this_thread::yield();
 }
 
+// Each thread of a team on a core of its own, for the team's region. Here (2 vCPUs, both idle)
+// the OS kept both threads of a 2-thread run on one vCPU for much of a run, in some runs and
+// not in others: 2-thread loops then took up to 2.5 times as long as 1 thread, and a thread
+// sampling every 5 ms saw them on one vCPU in 125-599 of 341-683 samples. Thread 0 keeps the
+// core it is on; thread t takes the t-th other core the process may use. Each thread's own
+// affinity comes back when the region ends. Nothing is pinned when the team has more threads
+// than the process has cores, or when off.
+class Pinning {
+ public:
+  struct Saved {  // a thread's own affinity while it is pinned
+#if defined(__linux__)
+    cpu_set_t mask;
+#endif
+    bool kept = false;
+  };
+  // (on the thread that opens the region)
+  Pinning(int threads, bool on) {
+#if defined(__linux__)
+    cpu_set_t allowed;
+    CPU_ZERO(&allowed);
+    if (!on || threads < 2 || pthread_getaffinity_np(pthread_self(), sizeof allowed, &allowed) != 0) return;
+    const int here = sched_getcpu();
+    if (here < 0 || !CPU_ISSET(here, &allowed)) return;
+    cores_.push_back(here);
+    for (int c = 0; c < CPU_SETSIZE && static_cast<int>(cores_.size()) < threads; ++c)
+      if (c != here && CPU_ISSET(c, &allowed)) cores_.push_back(c);
+    if (static_cast<int>(cores_.size()) < threads) cores_.clear();
+#else
+    (void)threads, (void)on;
+#endif
+  }
+  // (on thread t of the region) pins it, keeping its own affinity in `saved`
+  void pin(int t, Saved &saved) const {
+#if defined(__linux__)
+    saved.kept = false;
+    if (t >= static_cast<int>(cores_.size())) return;
+    if (pthread_getaffinity_np(pthread_self(), sizeof saved.mask, &saved.mask) != 0) return;
+    cpu_set_t one;
+    CPU_ZERO(&one);
+    CPU_SET(cores_[t], &one);
+    saved.kept = pthread_setaffinity_np(pthread_self(), sizeof one, &one) == 0;
+#else
+    (void)t, (void)saved;
+#endif
+  }
+  static void restore(const Saved &saved) {
+#if defined(__linux__)
+    if (saved.kept) pthread_setaffinity_np(pthread_self(), sizeof saved.mask, &saved.mask);
+#else
+    (void)saved;
+#endif
+  }
+ private:
+  std::vector<int> cores_;  // per thread of the team (empty: no pinning)
+};
+
 class Team {
  public:
+  // Pin each thread to a core of its own while serving (Pinning; the default).
+  void set_pinning(bool on) { pinning_ = on; }
+
   // serial() on thread 0 of a new region of `threads` threads while the others serve its
   // jobs; returns when serial returns (rethrowing what it threw). Each thread drains its
   // write-combining buffers (sfence) before the region ends: the loop's records are written
@@ -47,8 +112,11 @@ class Team {
     quit_.store(false, std::memory_order_relaxed);
     std::exception_ptr error;
 #ifdef _OPENMP
+    const Pinning pinning(threads, pinning_);
 #pragma omp parallel num_threads(threads)
     {
+      Pinning::Saved saved;
+      pinning.pin(omp_get_thread_num(), saved);
       if (omp_get_thread_num() == 0) {
         run_serial(omp_get_num_threads(), serial, error);
         quit_.store(true, std::memory_order_relaxed);
@@ -59,6 +127,7 @@ class Team {
 #if defined(__x86_64__)
       _mm_sfence();
 #endif
+      Pinning::restore(saved);
     }
 #else
     (void)threads;
@@ -126,6 +195,7 @@ class Team {
   void *context_ = nullptr;
   int size_ = 1;
   bool active_ = false;
+  bool pinning_ = true;
   std::atomic<long> epoch_{0};  // jobs posted (and the quit) in this region
   std::atomic<int> done_{0};  // threads other than 0 done with the current job
   std::atomic<bool> quit_{false};

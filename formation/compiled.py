@@ -111,6 +111,17 @@ def _threads(requested: int | str, joints: int) -> int:
     idle = cores - os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
     return cores if cores > 1 and idle >= 1.0 else 1
 
+def _pin_threads() -> bool:
+    """Whether each thread of a run holds a core of its own (``FORMATION_PIN_THREADS``, default 1).
+
+    Without it the OS here kept both threads of a 2-thread run on one of two idle cores for much
+    of some runs (the loop up to 2.5x slower than on 1 thread); see formation/_spin_team.hpp.
+    """
+    value = os.environ.get("FORMATION_PIN_THREADS", "1").strip()
+    if value not in ("0", "1"):
+        raise FastPathUnsupportedError(f"FORMATION_PIN_THREADS must be 0 or 1, got {value!r}")
+    return value == "1"
+
 #: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
 EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1, FramePoseOffset: 2}
 
@@ -397,6 +408,7 @@ class CompiledFormation:
         if self.num_threads > 1:
             kernel.set_threads(self.num_threads)
             kernel.set_level_min_joints(PARALLEL_LEVEL_MIN_JOINTS)
+            kernel.set_pin_threads(_pin_threads())
         if not self.lanes:
             kernel.set_lanes(False)
         #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -102,6 +103,24 @@ def test_threads_over_several_blocks_and_a_divergence(state_limit):
     runs = [CompiledFormation(built.controller, num_threads=threads).run(settings, built.initial) for threads in (1, 2)]
     assert runs[0].status == ("completed" if state_limit is None else "diverged")
     assert _identical(runs[0], runs[1]) and runs[0].stop_reason == runs[1].stop_reason
+
+
+def test_thread_pinning_is_checked_restored_and_changes_no_result(monkeypatch):
+    # each thread on a core of its own during the run (formation/_spin_team.hpp), the caller's
+    # affinity as it was afterwards; FORMATION_PIN_THREADS=0 turns it off
+    if not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    built = build(load_scenario(SCENARIOS_DIR / "paper_instant.yaml").with_duration(0.3))
+    before = os.sched_getaffinity(0)
+    runs = []
+    for pin in ("1", "0"):
+        monkeypatch.setenv("FORMATION_PIN_THREADS", pin)
+        runs.append(CompiledFormation(built.controller, num_threads=2).run(built.settings, built.initial))
+        assert os.sched_getaffinity(0) == before
+    assert _identical(runs[0], runs[1])
+    monkeypatch.setenv("FORMATION_PIN_THREADS", "yes")
+    with pytest.raises(FastPathUnsupportedError, match="FORMATION_PIN_THREADS must be 0 or 1, got 'yes'"):
+        CompiledFormation(built.controller, num_threads=2).run(built.settings, built.initial)
 
 
 def test_thread_counts_are_checked(team, monkeypatch):
