@@ -43,7 +43,7 @@ inline void wait_a_little(unsigned &spins) {
 
 // Each thread of a team on a core of its own, for the team's region. Here (2 vCPUs, both idle)
 // the OS kept both threads of a 2-thread run on one vCPU for much of a run, in some runs and
-// not in others: 2-thread loops then took up to 2.5 times as long as 1 thread, and a thread
+// not in others: 2-thread loops then took up to 3.5 times as long as 1 thread, and a thread
 // sampling every 5 ms saw them on one vCPU in 125-599 of 341-683 samples. Thread 0 keeps the
 // core it is on; thread t takes the t-th other core the process may use. Each thread's own
 // affinity comes back when the region ends. Nothing is pinned when the team has more threads

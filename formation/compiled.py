@@ -115,7 +115,7 @@ def _pin_threads() -> bool:
     """Whether each thread of a run holds a core of its own (``FORMATION_PIN_THREADS``, default 1).
 
     Without it the OS here kept both threads of a 2-thread run on one of two idle cores for much
-    of some runs (the loop up to 2.5x slower than on 1 thread); see formation/_spin_team.hpp.
+    of some runs (the loop up to 3.5x slower than on 1 thread); see formation/_spin_team.hpp.
     """
     value = os.environ.get("FORMATION_PIN_THREADS", "1").strip()
     if value not in ("0", "1"):
