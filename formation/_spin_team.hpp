@@ -45,9 +45,9 @@ inline void wait_a_little(unsigned &spins) {
 // the OS kept both threads of a 2-thread run on one vCPU for much of a run, in some runs and
 // not in others: 2-thread loops then took up to 3.5 times as long as 1 thread, and a thread
 // sampling every 5 ms saw them on one vCPU in 125-599 of 341-683 samples. Thread 0 keeps the
-// core it is on; thread t takes the t-th other core the process may use. Each thread's own
-// affinity comes back when the region ends. Nothing is pinned when the team has more threads
-// than the process has cores, or when off.
+// core it is on; thread t takes the t-th core after it among those the process may use. Each
+// thread's own affinity comes back when the region ends. Nothing is pinned when the team has
+// more threads than the process has cores, or when off.
 class Pinning {
  public:
   struct Saved {  // a thread's own affinity while it is pinned
@@ -64,10 +64,17 @@ class Pinning {
     if (!on || threads < 2 || pthread_getaffinity_np(pthread_self(), sizeof allowed, &allowed) != 0) return;
     const int here = sched_getcpu();
     if (here < 0 || !CPU_ISSET(here, &allowed)) return;
-    cores_.push_back(here);
-    for (int c = 0; c < CPU_SETSIZE && static_cast<int>(cores_.size()) < threads; ++c)
-      if (c != here && CPU_ISSET(c, &allowed)) cores_.push_back(c);
-    if (static_cast<int>(cores_.size()) < threads) cores_.clear();
+    std::vector<int> usable;
+    int at = 0;
+    for (int c = 0; c < CPU_SETSIZE; ++c)
+      if (CPU_ISSET(c, &allowed)) {
+        if (c == here) at = static_cast<int>(usable.size());
+        usable.push_back(c);
+      }
+    if (static_cast<int>(usable.size()) < threads) return;
+    // the cores after thread 0's, in the allowed order: processes whose threads 0 the OS spread
+    // over different cores then pin their other threads to different cores too
+    for (int t = 0; t < threads; ++t) cores_.push_back(usable[(at + t) % usable.size()]);
 #else
     (void)threads, (void)on;
 #endif
