@@ -2138,9 +2138,10 @@ class Kernel {
   }
   // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread).
   // Three quarters of the items in fixed shares, the same every call (a robot's data stays in
-  // its core's caches); the last quarter in small chunks to whichever thread is free. On a shared
-  // machine one core often ran the same share 1.4-1.6x slower than the other for a whole run
-  // (timers per thread, 5000 arms): with fixed shares only, the other then waited at every phase.
+  // its core's caches); the last quarter in small chunks to whichever thread is free. Timers per
+  // thread once showed one thread 1.4-1.6x slower than the other on the same share for a whole
+  // run (5000 arms); with fixed shares only, the other then waited at every phase. (The OS had
+  // kept both threads on one core for parts of such runs: run()'s team now pins them.)
   // The partition changes no result: each item is computed alone, whichever thread takes it.
   // Inside run() the phase goes to run()'s kept team (team_); elsewhere it opens an OpenMP region.
   template <typename Body>

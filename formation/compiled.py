@@ -111,6 +111,7 @@ def _threads(requested: int | str, joints: int) -> int:
     idle = cores - os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
     return cores if cores > 1 and idle >= 1.0 else 1
 
+
 def _pin_threads() -> bool:
     """Whether each thread of a run holds a core of its own (``FORMATION_PIN_THREADS``, default 1).
 
@@ -121,6 +122,7 @@ def _pin_threads() -> bool:
     if value not in ("0", "1"):
         raise FastPathUnsupportedError(f"FORMATION_PIN_THREADS must be 0 or 1, got {value!r}")
     return value == "1"
+
 
 #: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
 EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1, FramePoseOffset: 2}
