@@ -1018,16 +1018,12 @@ class Kernel {
     return {OK, k_end - 1};
   }
   // The records' non-temporal stores (record_robot) made visible before Python reads them, on every
-  // way out of run(): each thread drains its own write-combining buffers.
+  // way out of run(): this thread drains its write-combining buffers. (On more than one thread the
+  // records are written only inside the team's regions, and every thread of a team fences its
+  // own stores before its region ends: spin_team::Team::serve.)
   void fence_records() const {
 #if defined(__x86_64__)
     _mm_sfence();
-#ifdef _OPENMP
-    if (threads_ > 1) {
-#pragma omp parallel num_threads(threads_)
-      _mm_sfence();
-    }
-#endif
 #endif
   }
 
