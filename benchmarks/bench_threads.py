@@ -71,12 +71,13 @@ def timed(controller, settings, initial, threads: int):
     return compiled.loop_seconds, time.perf_counter() - start, result
 
 
-def _team(kind: str, count: int):
+def _team(count: int):
+    """The tree of ``count`` arms, its settings and its initial states (seeded by ``count``)."""
     graph = tree_graph(count)
     rng = np.random.default_rng(count)
     q0 = {name: rng.uniform(-0.3, 0.3, 2) for name in graph.robot_names}
     settings = SimulationSettings(duration=DURATIONS.get(count, 0.2), control_period=1e-3, saturate_torques=True)
-    return make_controller(kind, graph), settings, initial_states(graph, q0)
+    return graph, settings, initial_states(graph, q0)
 
 
 def _pinned_runs(kind: str, count: int, core: int, ready, seconds: float, out) -> None:
@@ -86,7 +87,8 @@ def _pinned_runs(kind: str, count: int, core: int, ready, seconds: float, out) -
     parent can keep the runs that the other process overlapped from start to end.
     """
     os.sched_setaffinity(0, {core})
-    controller, settings, initial = _team(kind, count)
+    graph, settings, initial = _team(count)
+    controller = make_controller(kind, graph)
     CompiledFormation(controller, num_threads=1).run(settings, initial)  # (compiled models cached, pool warm)
     ready.wait()  # both built and warm: the window starts in both at once
     runs, end = [], time.monotonic() + seconds
@@ -139,11 +141,7 @@ def main(argv=None) -> int:
           f"{'whole run':>9}  identical")
     speedups, alone = {}, {}
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
-        graph = tree_graph(count)
-        rng = np.random.default_rng(count)
-        q0 = {name: rng.uniform(-0.3, 0.3, 2) for name in graph.robot_names}
-        initial = initial_states(graph, q0)
-        settings = SimulationSettings(duration=DURATIONS.get(count, 0.2), control_period=1e-3, saturate_torques=True)
+        graph, settings, initial = _team(count)
         kinds = ("regulation", "tracking", "delayed") if count in args.sizes else ("delayed",)
         # and delayed tracking recording every 1000th sample: what the recording's writes (every
         # sample: 8 doubles per arm) cost each thread count
