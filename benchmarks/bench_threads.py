@@ -17,8 +17,9 @@ second run of a size on, the recording is written into memory an earlier run
 released (``formation.native.record_pool``); the first run's fresh memory is
 touched before the loop, by the run's threads.
 
-The ceiling (``--sizes``, each controller): the same 1-thread run in two processes at once,
-each pinned to its own core, for ``--window`` seconds from one start signal. They share no
+The ceiling (the largest of ``--sizes``, each controller, measured right after that controller's
+speed-up row: the machine's speed moves from minute to minute): the same 1-thread run in two
+processes at once, each pinned to its own core, for ``--window`` seconds from one start signal. They share no
 memory, no lock and no barrier: only the machine. ``side by side`` prints each core's best loop
 time against the 1-thread best measured just before, and ``ceiling`` the sum of the two cores'
 rates over one core's alone: what any 2-thread split of this loop could reach at most, if it
@@ -139,7 +140,8 @@ def main(argv=None) -> int:
     print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}   cores: {cores}   threads: 1 vs {args.threads}")
     print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  "
           f"{'whole run':>9}  identical")
-    speedups, alone = {}, {}
+    speedups, alone, ceilings = {}, {}, {}
+    with_ceiling = cores >= 2 and args.threads == 2
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
         graph, settings, initial = _team(count)
         kinds = ("regulation", "tracking", "delayed") if count in args.sizes else ("delayed",)
@@ -167,14 +169,16 @@ def main(argv=None) -> int:
                 f"{label:13} {count:5d} {settings.samples:7d}  {one:14.3f}  {many:15.3f}  {one / many:7.2f}x  "
                 f"{whole[1] / whole[args.threads]:8.2f}x  {'yes' if same(results[1], results[args.threads]) else 'NO'}"
             )
-    if cores >= 2 and args.threads == 2:
+            if with_ceiling and count == max(args.sizes) and label == kind:  # (the same minutes of the machine)
+                ceilings[kind] = side_by_side(kind, count, args.window)
+    if with_ceiling:
         count = max(args.sizes)
         print(f"ceiling, N = {count}: the 1-thread run in two processes at once, one per core, {args.window:g} s "
-              "(best loop of each core's overlapped runs)")
+              "right after that controller's row (best loop of each core's overlapped runs)")
         print(f"{'controller':13} {'alone ms':>8} {'core 0 ms':>9} {'core 1 ms':>9}  {'runs':>5}  {'ceiling':>7}  "
               f"{'speed-up':>8}  of the ceiling")
         for kind in ("regulation", "tracking", "delayed"):
-            pair = side_by_side(kind, count, args.window)
+            pair = ceilings[kind]
             if not all(pair):
                 print(f"{kind:13} (a core had no overlapped run: lengthen --window)")
                 continue

@@ -2132,29 +2132,21 @@ class Kernel {
   void for_each(int begin, int end, Body &&body) {
     for_robots(begin, end, std::forward<Body>(body));
   }
-  // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread).
-  // Three quarters of the items in fixed shares, the same every call (a robot's data stays in
-  // its core's caches); the last quarter in small chunks to whichever thread is free. Timers per
+  // body(i, workspace) for robots begin .. end-1, on threads_ threads (each robot on one thread):
+  // each thread its own segment first, then the ends of the others' (spin_team::Shares). Timers per
   // thread once showed one thread 1.4-1.6x slower than the other on the same share for a whole
-  // run (5000 arms); with fixed shares only, the other then waited at every phase. (The OS had
-  // kept both threads on one core for parts of such runs: run()'s team now pins them.)
+  // run (5000 arms): the OS had kept both threads on one core (run()'s team now pins them).
   // The partition changes no result: each item is computed alone, whichever thread takes it.
   // Inside run() the phase goes to run()'s kept team (team_); elsewhere it opens an OpenMP region.
   template <typename Body>
   void for_robots(int begin, int end, Body &&body) {
 #ifdef _OPENMP
     if (threads_ > 1 && end - begin > 1) {
-      const int items = end - begin, shared_from = begin + items - items / 4;
-      const int chunk = std::max(8, items / (16 * threads_));  // (at least 8: robots one cache line of q apart)
-      std::atomic<int> next{shared_from};
-      auto share = [&](int t, int T) {
+      // grains of at least 8 items: robots one cache line of q apart stay on one thread
+      spin_team::Shares shares(begin, end, threads_, std::max(8, (end - begin) / (16 * threads_)));
+      auto share = [&](int t, int) {
         Workspace &w = work_[t];
-        const long fixed = shared_from - begin;
-        for (int i = begin + static_cast<int>(fixed * t / T), stop = begin + static_cast<int>(fixed * (t + 1) / T); i < stop; ++i)
-          body(i, w);
-        for (int at = next.fetch_add(chunk, std::memory_order_relaxed); at < end;
-             at = next.fetch_add(chunk, std::memory_order_relaxed))
-          for (int i = at, stop = std::min(end, at + chunk); i < stop; ++i) body(i, w);
+        shares.work(t, [&](int i) { body(i, w); });
       };
       if (team_.active()) {  // inside run(): the team that waits for this phase
         team_.run(share);
@@ -2233,6 +2225,43 @@ double threads_probe(long doubles, long regions, int threads, bool compute) {
   const std::chrono::duration<double> elapsed = std::chrono::steady_clock::now() - start;
   if (a[0] == 0.123456789) py::print("");  // keeps the loop from being optimised away
   return elapsed.count();
+}
+
+// For tests of spin_team::Shares: items begin .. end-1 shared among `threads` threads in grains of
+// `grain`. Returns (the thread that took each item, the items in the order they were taken). With
+// `first` a thread's number, the other threads start only once that one's work is done: it then
+// takes every item, its own segment from the front and the others' from their backs.
+std::pair<std::vector<int>, std::vector<int>> shares_probe(int begin, int end, int threads, int grain, int first) {
+  if (begin > end || threads < 1 || grain < 1 || first >= threads)
+    throw std::invalid_argument("shares_probe: begin <= end, threads >= 1, grain >= 1, first < threads");
+  const int items = end - begin;
+  std::vector<int> taker(items, -1), order(items, -1);
+  std::atomic<int> taken{0}, twice{0};
+  std::atomic<bool> first_done{false};
+  spin_team::Shares shares(begin, end, threads, grain);
+  auto work = [&](int t) {
+    shares.work(t, [&](int i) {
+      if (taker[i - begin] != -1) twice.fetch_add(1);
+      taker[i - begin] = t;
+      order[taken.fetch_add(1)] = i;
+    });
+  };
+#ifdef _OPENMP
+#pragma omp parallel num_threads(threads)
+  {
+    const int t = omp_get_thread_num();
+    if (first >= 0 && t != first) {
+      unsigned spins = 0;
+      while (!first_done.load(std::memory_order_acquire)) spin_team::wait_a_little(spins);
+    }
+    work(t);
+    if (t == first) first_done.store(true, std::memory_order_release);
+  }
+#else
+  for (int t = 0; t < threads; ++t) work(t);  // (one after the other: the first takes them all)
+#endif
+  if (twice.load() != 0) throw std::logic_error("shares_probe: an item was taken twice");
+  return {taker, order};
 }
 
 PYBIND11_MODULE(_native, m) {
@@ -2360,6 +2389,9 @@ PYBIND11_MODULE(_native, m) {
   m.def("threads_probe", &threads_probe, py::kw_only(), py::arg("doubles"), py::arg("regions"), py::arg("threads"),
         py::arg("compute") = false, py::call_guard<py::gil_scoped_release>(),
         "seconds of `regions` parallel updates of `doubles` entries on `threads` threads (benchmarks/bench_threads.py)");
+  m.def("shares_probe", &shares_probe, py::kw_only(), py::arg("begin"), py::arg("end"), py::arg("threads"),
+        py::arg("grain"), py::arg("first") = -1, py::call_guard<py::gil_scoped_release>(),
+        "(thread per item, items in the order taken) of spin_team::Shares (tests/test_native.py)");
   m.def("dynamics_floor", &dynamics_floor, py::kw_only(), py::arg("robots"), py::arg("q"), py::arg("v"),
         py::arg("tau"), py::arg("steps"), py::arg("rnea_calls"), py::arg("aba_calls"));
 }

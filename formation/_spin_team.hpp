@@ -12,8 +12,10 @@
 // the job, and serve rethrows it on the calling thread.
 #pragma once
 
+#include <algorithm>
 #include <atomic>
 #include <exception>
+#include <memory>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -104,7 +106,69 @@ class Pinning {
   std::vector<int> cores_;  // per thread of the team (empty: no pinning)
 };
 
-class Team {
+// Items begin .. end-1 of one phase shared among a team of T: thread t owns the t-th of T equal
+// segments, the same every phase of that size, and takes its items from its segment's front in
+// grains; a thread done with its own takes grains from the backs of the others'. With the threads
+// equally fast each takes only its own, so an item's data (a robot's state, its messages, its
+// edges) stays in one core's caches from phase to phase and from sample to sample; with one
+// slower, the other takes over the end of its segment. (The split this replaces, three quarters
+// fixed and the last quarter to whichever thread was free, moved that quarter between the cores
+// at random every phase. Alternated in one process at 5000 arms, 2 threads: 180.6 against
+// 187.6 ms (instant tracking) and 336.5 against 348.4 ms (regulation), medians of 6; in a slow
+// window of the machine, 249-265 against 281-297 ms (delayed).) Each phase makes its own, on
+// the posting thread's stack: kept as a member of the kernel, next to its team, the same split
+// ran 5-10 % slower (delayed 192-199 against 181-183 ms, alternated processes).
+class Shares {
+ public:
+  // items begin .. end-1 among `threads`, taken in grains of `grain` (a local of the thread that
+  // posts the phase: what the team reads of it is published by the post)
+  Shares(int begin, int end, int threads, int grain)
+      : threads_(std::max(1, threads)), grain_(std::max(1, grain)) {
+    if (threads_ > INLINE) heap_.reset(new Segment[threads_]);
+    const long items = end - begin;
+    for (int t = 0; t < threads_; ++t)
+      segment(t).range.store(pack(begin + static_cast<int>(items * t / threads_),
+                                  begin + static_cast<int>(items * (t + 1) / threads_)),
+                             std::memory_order_relaxed);
+  }
+  // (thread t of the `threads`) body(i) for every item it takes
+  template <typename Body>
+  void work(int t, Body &&body) {
+    int lo, hi;
+    while (take(segment(t), true, lo, hi))
+      for (int i = lo; i < hi; ++i) body(i);
+    for (int d = 1; d < threads_; ++d)
+      while (take(segment((t + d) % threads_), false, lo, hi))
+        for (int i = lo; i < hi; ++i) body(i);
+  }
+
+ private:
+  struct alignas(64) Segment {  // (a cache line each: an owner's takes do not disturb the others)
+    std::atomic<unsigned long long> range{0};  // the items not yet taken: [front, back) packed
+  };
+  static constexpr int INLINE = 8;
+  Segment &segment(int t) { return heap_ ? heap_[t] : inline_[t]; }
+  static unsigned long long pack(int front, int back) {
+    return static_cast<unsigned long long>(static_cast<unsigned>(front)) << 32 | static_cast<unsigned>(back);
+  }
+  // A grain from the segment's front (its owner) or back (another thread): [lo, hi); false once empty.
+  bool take(Segment &segment, bool front, int &lo, int &hi) const {
+    unsigned long long range = segment.range.load(std::memory_order_relaxed);
+    for (;;) {
+      const int f = static_cast<int>(range >> 32), b = static_cast<int>(range & 0xffffffffu);
+      if (f >= b) return false;
+      if (front) lo = f, hi = std::min(b, f + grain_);
+      else lo = std::max(f, b - grain_), hi = b;
+      if (segment.range.compare_exchange_weak(range, front ? pack(hi, b) : pack(f, lo), std::memory_order_relaxed))
+        return true;
+    }
+  }
+  Segment inline_[INLINE];
+  std::unique_ptr<Segment[]> heap_;  // (more threads than INLINE)
+  const int threads_, grain_;
+};
+
+class alignas(64) Team {
  public:
   // Pin each thread to a core of its own while serving (Pinning; the default).
   void set_pinning(bool on) { pinning_ = on; }
@@ -203,7 +267,9 @@ class Team {
   int size_ = 1;
   bool active_ = false;
   bool pinning_ = true;
-  std::atomic<long> epoch_{0};  // jobs posted (and the quit) in this region
+  // (a cache line of their own, as the class: the members a kernel adds after its team do not
+  // share it with these, which every phase writes on both threads)
+  alignas(64) std::atomic<long> epoch_{0};  // jobs posted (and the quit) in this region
   std::atomic<int> done_{0};  // threads other than 0 done with the current job
   std::atomic<bool> quit_{false};
 };

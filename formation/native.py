@@ -193,6 +193,19 @@ def threads_probe(*, doubles: int, regions: int, threads: int, compute: bool = F
     return _native.threads_probe(doubles=doubles, regions=regions, threads=threads, compute=compute)
 
 
+def shares_probe(*, begin: int, end: int, threads: int, grain: int, first: int = -1) -> tuple[list[int], list[int]]:
+    """How every parallel phase of the compiled loop hands out items ``begin .. end-1`` (robots, edges).
+
+    Thread t owns the t-th of ``threads`` equal segments, takes its items from the front in
+    ``grain``-sized grains, then takes grains from the backs of the others' (``_spin_team.hpp``).
+    Returns (the thread that took each item, the items in the order they were taken). With
+    ``first`` a thread's number, the others start only once that thread is done: it then takes
+    every item. For tests.
+    """
+    require_native()
+    return _native.shares_probe(begin=begin, end=end, threads=threads, grain=grain, first=first)
+
+
 def record_arrays(shapes: dict[str, tuple[tuple[int, ...], type]], *, threads: int = 1) -> dict[str, np.ndarray]:
     """Uninitialised arrays (as ``np.empty``) of ``shapes`` (name: (shape, dtype)), all in one block of the pool.
 

@@ -358,6 +358,36 @@ def test_a_full_recording_stops_the_run_on_any_thread_count(threads):
     assert kernel.count == 2
 
 
+def _segments(begin: int, end: int, threads: int) -> list[range]:
+    """The threads' own segments of items begin .. end-1 (spin_team::Shares: equal shares in order)."""
+    items = end - begin
+    return [range(begin + items * t // threads, begin + items * (t + 1) // threads) for t in range(threads)]
+
+
+@pytest.mark.parametrize(("begin", "end", "threads", "grain"), [(0, 100, 2, 8), (5, 1005, 3, 7), (0, 3, 2, 8), (4, 4, 2, 8)])
+def test_shares_give_every_item_to_one_thread_its_owner_first(begin, end, threads, grain):
+    # how every parallel phase of the compiled loop hands out its robots (formation/_spin_team.hpp)
+    if not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    items = list(range(begin, end))
+    # free-running: every item exactly once (the probe also counts items taken twice, and raises)
+    taker, order = native.shares_probe(begin=begin, end=end, threads=threads, grain=grain)
+    assert sorted(order) == items and all(0 <= t < threads for t in taker)
+    # one thread alone before the others start: it takes its own segment from the front, then each
+    # other's from its back, in grains, the next thread's first; the others find nothing left
+    segments = _segments(begin, end, threads)
+    for first in range(threads):
+        taker, order = native.shares_probe(begin=begin, end=end, threads=threads, grain=grain, first=first)
+        expected = list(segments[first])
+        for d in range(1, threads):
+            other = segments[(first + d) % threads]
+            for hi in range(other.stop, other.start, -grain):
+                expected += range(max(other.start, hi - grain), hi)
+        assert order == expected and taker == [first] * len(items)
+    with pytest.raises(ValueError, match="grain >= 1"):
+        native.shares_probe(begin=0, end=10, threads=2, grain=0)
+
+
 def test_dynamics_check_vector_sizes():
     compiled = native.dynamics_from_model(arm_model("planar_2dof"))
     for call in (lambda: compiled.rnea(np.zeros(3), np.zeros(2), np.zeros(2)),
