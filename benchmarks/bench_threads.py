@@ -23,7 +23,11 @@ processes at once, each pinned to its own core, for ``--window`` seconds from on
 memory, no lock and no barrier: only the machine. ``side by side`` prints each core's best loop
 time against the 1-thread best measured just before, and ``ceiling`` the sum of the two cores'
 rates over one core's alone: what any 2-thread split of this loop could reach at most, if it
-balanced the work perfectly between cores that run at those speeds.
+balanced the work perfectly between cores that run at those speeds. Two processes share no
+data, so the ceiling misses one cost that threads of one process pay: each cache line one
+thread writes and the other then reads (a message, a robot at the end of a share) crosses
+between the cores. ``line ns`` is that crossing's price at the same moment: the round trip of
+one cache line between two threads pinned as the loop's are (``formation.native.line_round_trip``).
 
 Beside them, what the machine itself gives work of that shape, measured in the same run
 (``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
@@ -119,6 +123,11 @@ def side_by_side(kind: str, count: int, seconds: float) -> list[list[float]]:
     return [[loop for loop, ended in core_runs if ended <= cutoff] for core_runs in runs]
 
 
+def line_round_trip() -> float:
+    """ns per round trip of a cache line between the two pinned threads: median of 5 probes of 20 000."""
+    return float(np.median([native.line_round_trip(rounds=20_000) for _ in range(5)]))
+
+
 def same(a, b) -> bool:
     return all(np.array_equal(a.q[k], b.q[k]) and np.array_equal(a.u[k], b.u[k]) for k in a.q) and all(
         np.array_equal(a.residual[e], b.residual[e]) for e in a.residual
@@ -140,7 +149,7 @@ def main(argv=None) -> int:
     print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}   cores: {cores}   threads: 1 vs {args.threads}")
     print(f"{'controller':13} {'N':>5} {'samples':>7}  {'1 thread µs/rs':>14}  {f'{args.threads} threads µs/rs':>15}  {'speed-up':>8}  "
           f"{'whole run':>9}  identical")
-    speedups, alone, ceilings = {}, {}, {}
+    speedups, alone, ceilings, round_trips = {}, {}, {}, {}
     with_ceiling = cores >= 2 and args.threads == 2
     for count in list(args.sizes) + [n for n in (50, 100, 200) if n not in args.sizes]:
         graph, settings, initial = _team(count)
@@ -171,12 +180,13 @@ def main(argv=None) -> int:
             )
             if with_ceiling and count == max(args.sizes) and label == kind:  # (the same minutes of the machine)
                 ceilings[kind] = side_by_side(kind, count, args.window)
+                round_trips[kind] = line_round_trip()
     if with_ceiling:
         count = max(args.sizes)
         print(f"ceiling, N = {count}: the 1-thread run in two processes at once, one per core, {args.window:g} s "
               "right after that controller's row (best loop of each core's overlapped runs)")
         print(f"{'controller':13} {'alone ms':>8} {'core 0 ms':>9} {'core 1 ms':>9}  {'runs':>5}  {'ceiling':>7}  "
-              f"{'speed-up':>8}  of the ceiling")
+              f"{'speed-up':>8}  of the ceiling  line ns")
         for kind in ("regulation", "tracking", "delayed"):
             pair = ceilings[kind]
             if not all(pair):
@@ -186,7 +196,8 @@ def main(argv=None) -> int:
             best0, best1 = (min(times) for times in pair)
             ceiling = t1 / best0 + t1 / best1
             print(f"{kind:13} {1e3 * t1:8.1f} {1e3 * best0:9.1f} {1e3 * best1:9.1f}  {len(pair[0]):2d}/{len(pair[1]):<2d}  "
-                  f"{ceiling:6.2f}x  {speedups[(kind, count)]:7.2f}x  {speedups[(kind, count)] / ceiling:6.0%}")
+                  f"{ceiling:6.2f}x  {speedups[(kind, count)]:7.2f}x  {speedups[(kind, count)] / ceiling:6.0%}"
+                  f"  {round_trips[kind]:14.0f}")
     for count in args.sizes:
         samples = round(DURATIONS.get(count, 0.2) / 1e-3)
         for label, compute in (("data-parallel update", False), ("pure arithmetic", True)):

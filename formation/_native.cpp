@@ -690,8 +690,10 @@ class Kernel {
     });
     offset_slot_.setZero(rows_total);
     gains_slot_.setZero(gains_total);
+    slot_of_edge_.assign(E_, 0);
     for (int t = 0, at = 0, g = 0; t < E_; ++t) {
       Edge &edge = edges_[slots[t]];
+      slot_of_edge_[slots[t]] = t;
       edge.s = at;
       new (&edge.df) MapV(df_all_.data() + at, edge.m);
       new (&edge.dfdot) MapV(dfdot_all_.data() + at, edge.m);
@@ -1908,9 +1910,13 @@ class Kernel {
       });
       // (the edges' terms on the threads too: with them summed on one thread, reading every Edge,
       // 32-34 ms of a 5000-arm run of 513-517 ms on two threads were outside its parallel loops)
-      for_each(0, E_, [&](int e, Workspace &) { edge_energy_[e] = 0.5 * edges_[e].df.dot(edges_[e].kdf); });
+      // (in slot order, as edge_terms computed them: each edge on the thread that wrote its terms)
+      for_each(0, E_, [&](int t, Workspace &) {
+        const Edge &edge = edges_[hot_[t].e];
+        edge_energy_[t] = 0.5 * edge.df.dot(edge.kdf);
+      });
       for (int i = 0; i < N_; ++i) value += kinetic_[i];  // in robot order, then edge order, whatever the threads
-      for (int e = 0; e < E_; ++e) value += edge_energy_[e];
+      for (int e = 0; e < E_; ++e) value += edge_energy_[slot_of_edge_[e]];
       rec_V_[count_] = value;
     }
     ++count_;
@@ -2109,7 +2115,8 @@ class Kernel {
   int level_min_joints_ = 0;  // on more than one thread, levels of fewer joints run on one
   std::vector<std::pair<int, int>> frame_groups_;  // frame_ends_ [begin, end) of one robot each
   std::vector<double> kinetic_;  // per robot: ½ q̇ᵀ H q̇ (regulation's V)
-  std::vector<double> edge_energy_;  // per edge: ½ Δfᵀ K Δf (regulation's V)
+  std::vector<double> edge_energy_;  // per edge slot (hot_'s order): ½ Δfᵀ K Δf (regulation's V)
+  std::vector<int> slot_of_edge_;  // per edge (graph order): its slot
   void build_workspaces() {
     work_.clear();
     work_.resize(threads_);
@@ -2225,6 +2232,47 @@ double threads_probe(long doubles, long regions, int threads, bool compute) {
   const std::chrono::duration<double> elapsed = std::chrono::steady_clock::now() - start;
   if (a[0] == 0.123456789) py::print("");  // keeps the loop from being optimised away
   return elapsed.count();
+}
+
+// Nanoseconds per round trip of one cache line between two threads, each on a core of its own
+// as the loop's team is (spin_team::Pinning): one thread writes it, the other answers, `rounds`
+// times. What each hand-over of data between the loop's threads costs on this machine at this
+// moment (benchmarks/bench_threads.py). NaN without OpenMP or a second thread.
+double line_round_trip(long rounds) {
+  if (rounds < 1) throw std::invalid_argument("line_round_trip: rounds >= 1");
+  double seconds = std::nan("");
+#ifdef _OPENMP
+  struct alignas(64) Line {
+    std::atomic<long> ball{0};
+  } line;
+  const spin_team::Pinning pinning(2, true);
+#pragma omp parallel num_threads(2)
+  {
+    const int t = omp_get_thread_num();
+    spin_team::Pinning::Saved saved;
+    pinning.pin(t, saved);
+    if (omp_get_num_threads() == 2) {
+#pragma omp barrier
+      if (t == 0) {
+        const auto start = std::chrono::steady_clock::now();
+        for (long r = 0; r < rounds; ++r) {
+          line.ball.store(2 * r + 1, std::memory_order_release);
+          unsigned spins = 0;
+          while (line.ball.load(std::memory_order_acquire) != 2 * r + 2) spin_team::wait_a_little(spins);
+        }
+        seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+      } else {
+        for (long r = 0; r < rounds; ++r) {
+          unsigned spins = 0;
+          while (line.ball.load(std::memory_order_acquire) != 2 * r + 1) spin_team::wait_a_little(spins);
+          line.ball.store(2 * r + 2, std::memory_order_release);
+        }
+      }
+    }
+    spin_team::Pinning::restore(saved);
+  }
+#endif
+  return 1e9 * seconds / static_cast<double>(rounds);
 }
 
 // For tests of spin_team::Shares: items begin .. end-1 shared among `threads` threads in grains of
@@ -2389,6 +2437,8 @@ PYBIND11_MODULE(_native, m) {
   m.def("threads_probe", &threads_probe, py::kw_only(), py::arg("doubles"), py::arg("regions"), py::arg("threads"),
         py::arg("compute") = false, py::call_guard<py::gil_scoped_release>(),
         "seconds of `regions` parallel updates of `doubles` entries on `threads` threads (benchmarks/bench_threads.py)");
+  m.def("line_round_trip", &line_round_trip, py::kw_only(), py::arg("rounds"), py::call_guard<py::gil_scoped_release>(),
+        "ns per round trip of a cache line between two pinned threads (benchmarks/bench_threads.py)");
   m.def("shares_probe", &shares_probe, py::kw_only(), py::arg("begin"), py::arg("end"), py::arg("threads"),
         py::arg("grain"), py::arg("first") = -1, py::call_guard<py::gil_scoped_release>(),
         "(thread per item, items in the order taken) of spin_team::Shares (tests/test_native.py)");

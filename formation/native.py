@@ -193,6 +193,17 @@ def threads_probe(*, doubles: int, regions: int, threads: int, compute: bool = F
     return _native.threads_probe(doubles=doubles, regions=regions, threads=threads, compute=compute)
 
 
+def line_round_trip(*, rounds: int) -> float:
+    """Nanoseconds per round trip of one cache line between two threads pinned as the loop's team is.
+
+    One thread writes the line, the other answers, ``rounds`` times: what each hand-over of data
+    between the loop's threads costs on this machine at this moment. NaN without OpenMP.
+    (``benchmarks/bench_threads.py`` prints it beside the ceiling.)
+    """
+    require_native()
+    return _native.line_round_trip(rounds=rounds)
+
+
 def shares_probe(*, begin: int, end: int, threads: int, grain: int, first: int = -1) -> tuple[list[int], list[int]]:
     """How every parallel phase of the compiled loop hands out items ``begin .. end-1`` (robots, edges).
 
