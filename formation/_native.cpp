@@ -2286,6 +2286,7 @@ std::pair<std::vector<int>, std::vector<int>> shares_probe(int begin, int end, i
   std::vector<int> taker(items, -1), order(items, -1);
   std::atomic<int> taken{0}, twice{0};
   std::atomic<bool> first_done{false};
+  int team = threads;
   spin_team::Shares shares(begin, end, threads, grain);
   auto work = [&](int t) {
     shares.work(t, [&](int i) {
@@ -2298,7 +2299,10 @@ std::pair<std::vector<int>, std::vector<int>> shares_probe(int begin, int end, i
 #pragma omp parallel num_threads(threads)
   {
     const int t = omp_get_thread_num();
-    if (first >= 0 && t != first) {
+    // (held back only in a full team: in a short one the first might not be there)
+    const bool full = omp_get_num_threads() == threads;
+    if (t == 0) team = omp_get_num_threads();
+    if (first >= 0 && full && t != first) {
       unsigned spins = 0;
       while (!first_done.load(std::memory_order_acquire)) spin_team::wait_a_little(spins);
     }
@@ -2306,9 +2310,11 @@ std::pair<std::vector<int>, std::vector<int>> shares_probe(int begin, int end, i
     if (t == first) first_done.store(true, std::memory_order_release);
   }
 #else
-  for (int t = 0; t < threads; ++t) work(t);  // (one after the other: the first takes them all)
+  for (int d = 0; d < threads; ++d) work((std::max(first, 0) + d) % threads);  // (one after the other: the first takes them all)
 #endif
   if (twice.load() != 0) throw std::logic_error("shares_probe: an item was taken twice");
+  if (team != threads)
+    throw std::runtime_error("shares_probe: OpenMP gave " + std::to_string(team) + " of " + std::to_string(threads) + " threads");
   return {taker, order};
 }
 
