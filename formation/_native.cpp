@@ -731,10 +731,10 @@ class Kernel {
       if (parent.size() != N_ - 1 || parent_edge.size() != N_ - 1) throw std::invalid_argument("parent: one per follower");
       parent_.assign(parent.data(), parent.data() + N_ - 1);
       parent_edge_.assign(parent_edge.data(), parent_edge.data() + N_ - 1);
-      for (int f = 0; f < N_ - 1; ++f) {  // breadth-first order: a parent comes before its child
+      for (int f = 0; f < N_ - 1; ++f) {  // a parent comes before its child (compiled.py: depth-first)
         const int i = f + 1;
         if (parent_[f] < 0 || parent_[f] > f || parent_edge_[f] < 0 || parent_edge_[f] >= E_)
-          throw std::invalid_argument("parent: robots must be in breadth-first order");
+          throw std::invalid_argument("parent: each robot must come after its parent");
         const Edge &edge = edges_[parent_edge_[f]];
         if (!((edge.i == i && edge.j == parent_[f]) || (edge.j == i && edge.i == parent_[f])))
           throw std::invalid_argument("parent_edge: must join the robot and its parent");
@@ -768,8 +768,8 @@ class Kernel {
     msg_.setZero(2 * M_);
     ref_vel_.setZero(M_);
     ref_acc_.setZero(M_);
-    state_fine_.assign(N_, 1);
-    torque_fine_.assign(N_, 1);
+    faults_.state.store(false);
+    faults_.torque.store(false);
     // The ideal world: the plants are the models, reference messages delayed by the law's own
     // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
     plants_ = robots_;
@@ -783,23 +783,6 @@ class Kernel {
     Y_.setZero(2 * M_);
     uf_.setZero(largest);
     largest_ = largest;
-    // tree levels (breadth-first order keeps each one contiguous): robots of one level are
-    // independent within a sample, whatever the propagation
-    if (tracking_) {
-      std::vector<int> depth(N_, 0);
-      for (int i = 1; i < N_; ++i) depth[i] = depth[parent_[i - 1]] + 1;
-      for (int i = 1, begin = 1; i <= N_; ++i)
-        if (i == N_ || depth[i] != depth[begin]) {
-          if (i < N_ && depth[i] < depth[begin]) throw std::invalid_argument("parent: robots must be in breadth-first order");
-          levels_.emplace_back(begin, i);
-          // a task-space follower's joints count 8 times (its robot-step cost 11 times a joint-
-          // synchronised one's: 5000 2-DOF arms in a tree, one thread)
-          int joints = 0;
-          for (int r = begin; r < i; ++r) joints += parent_hot_[r - 1].kind == SYNC ? n_[r] : 8 * n_[r];
-          level_joints_.push_back(joints);
-          begin = i;
-        }
-    }
     all_delayed_ = delayed_;
     build_workspaces();
     warned_.assign(N_, 0);
@@ -814,6 +797,8 @@ class Kernel {
   void start(Array X, Array U, Array R, Array ref_p, Array ref_v, Array ref_a, IndexArray rec_k, Array rec_X,
              Array rec_U, Array rec_R, Array rec_V, int record_every, IndexArray message_lost, IndexArray state_lost,
              Array noise_q, Array noise_v, Array rec_Y) {
+    faults_.state.store(false);
+    faults_.torque.store(false);
     X_ = mutable_data_of(X, 2 * M_, "X (2 M)");
     U_ = mutable_data_of(U, M_, "U (M)");
     R_ = mutable_data_of(R, R_size_, "R (Σ m_e)");
@@ -956,12 +941,6 @@ class Kernel {
   int threads() const { return threads_; }
   // On more than one thread, each on a core of its own during run() (the default; _spin_team.hpp).
   void set_pin_threads(bool on) { team_.set_pinning(on); }
-  // Instant propagation's tree levels of fewer than `joints` joints (a task-space follower's
-  // counted 8 times) run on one thread (the results are the same either way).
-  void set_level_min_joints(int joints) {
-    if (joints < 0) throw std::invalid_argument("level_min_joints: at least 0");
-    level_min_joints_ = joints;
-  }
   // Four robots of one model per generated call where the library has lanes (the default), or each alone.
   void set_lanes(bool on) {
     use_lanes_ = on;
@@ -1449,16 +1428,10 @@ class Kernel {
     // Every message from an earlier sample: the followers' references have no order among them.
     // Else the tree's levels, parents' messages first.
     const bool at_once = all_delayed_ && k > 0;
-    if (!at_once)
-      for (std::size_t l = 0; l < levels_.size(); ++l) {
-        const auto [begin, end] = levels_[l];
-        // a small level on this thread alone: its few robots cost less than handing them out
-        // and waiting for the other threads (the levels near the root and the leaves of a large tree)
-        if (threads_ > 1 && level_joints_[l] < level_min_joints_)
-          for (int i = begin; i < end; ++i) tracking_reference(i, k, work_[0]);
-        else
-          for_robots(begin, end, [&](int i, Workspace &w) { tracking_reference(i, k, w); });
-      }
+    if (!at_once) {
+      if (threads_ > 1 && team_.active()) references_on_threads(k);
+      else for (int i = 1; i < N_; ++i) tracking_reference(i, k, work_[0]);  // (parents first)
+    }
     // This sample's record rows go with the torques where the records are of what the laws saw
     // (no sensors, no network: else record() recomputes the true residuals).
     rows_now_ = k % every_ == 0 && !sensing_ && !networked_;
@@ -1803,10 +1776,10 @@ class Kernel {
   // the robot from the saturated torques, as the other paths. Each robot was saturated and checked
   // where its torque was computed, in the threads (hold_robot), not by one thread over all of U
   // after each sample (regulation's saturation was such a pass too).
-  bool hold() const { return all_fine(torque_fine_); }
+  bool hold() const { return !faults_.torque.load(std::memory_order_relaxed); }
   void hold_robot(int i) {
     if (saturate_) saturate_robot(i);
-    torque_fine_[i] = u(i).allFinite();
+    if (!u(i).allFinite()) faults_.torque.store(true, std::memory_order_relaxed);
   }
   // comparisons keep NaN (as NumPy's minimum/maximum), so hold() catches it
   void saturate_robot(int i) {
@@ -1820,13 +1793,9 @@ class Kernel {
 
   // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
   // (each robot checked by the thread that integrated it: check_state; here their flags)
-  bool state_ok() const { return all_fine(state_fine_); }
-  // Every robot's flag set (state_fine_, torque_fine_: one char per robot, set in the threads).
-  static bool all_fine(const std::vector<char> &flags) {
-    return std::all_of(flags.begin(), flags.end(), [](char fine) { return fine != 0; });
-  }
-  // Robot i's state after its integration, into state_fine_[i] (x − x is 0 exactly when x is
-  // finite; NaN compares false, so the limit tests catch it too).
+  bool state_ok() const { return !faults_.state.load(std::memory_order_relaxed); }
+  // Robot i's state after its integration: a fault (faults_) unless finite and within the limit
+  // (x − x is 0 exactly when x is finite; NaN compares false, so the limit tests catch it too).
   void check_state(int i) {
     with_joints(n_[i], [&](auto N) { check_state_n(i, N); });
   }
@@ -1842,7 +1811,7 @@ class Kernel {
       for (int c = 0; c < N; ++c)
         ok &= (q[c] - q[c] == 0.0) & (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
     }
-    state_fine_[i] = ok;
+    if (!ok) faults_.state.store(true, std::memory_order_relaxed);
   }
 
   // The record of sample k: the rows of every robot and edge (record_robot), then finish_record.
@@ -2081,8 +2050,13 @@ class Kernel {
   // not on the other lanes: threads and padding change no result.
   LanePlan plant_lanes_, law_lanes_;
   Vec ref_vel_, ref_acc_;  // every robot's nominal reference q̇_r, q̈_r of this sample (M each)
-  std::vector<char> state_fine_;  // per robot: finite and within the state limit after the last integration
-  std::vector<char> torque_fine_;  // per robot: its torques (saturated) finite after the last control pass
+  // Set by any thread when a robot's state (after an integration: not finite, or beyond the limit)
+  // or its torques (not finite) are at fault; read after the phase by thread 0 (the phase's end
+  // orders it). Written only then: one flag per robot, scanned on thread 0 every sample, had half
+  // of its lines cross between the cores each sample. A cache line of their own.
+  struct alignas(64) Faults {
+    std::atomic<bool> state{false}, torque{false};
+  } faults_;
   bool use_lanes_ = true;
   LanePlan plan_lanes(const std::vector<std::shared_ptr<Dynamics>> &models, int begin) const {
     LanePlan plan;
@@ -2110,9 +2084,12 @@ class Kernel {
   int threads_ = 1, largest_ = 0;
   bool all_delayed_ = false;  // every reference message is from an earlier sample
   spin_team::Team team_;  // run()'s threads, kept for all the phases of up to 1024 samples
-  std::vector<std::pair<int, int>> levels_;  // followers' tree levels [begin, end)
-  std::vector<int> level_joints_;  // ... and their joints (a task-space follower's 8 times)
-  int level_min_joints_ = 0;  // on more than one thread, levels of fewer joints run on one
+  // Instant propagation on more than one thread (references_on_threads): each thread's followers,
+  // in the order it computes them, its_refs_[ref_at_[t] .. ref_at_[t + 1]); each follower's thread
+  // (ref_thread_); and per robot the last reference phase whose message it has (ready_, release/acquire).
+  std::vector<int> its_refs_, ref_at_, ref_thread_;
+  std::unique_ptr<std::atomic<long>[]> ready_;
+  long reference_phase_ = 0;
   std::vector<std::pair<int, int>> frame_groups_;  // frame_ends_ [begin, end) of one robot each
   std::vector<double> kinetic_;  // per robot: ½ q̇ᵀ H q̇ (regulation's V)
   std::vector<double> edge_energy_;  // per edge slot (hot_'s order): ½ Δfᵀ K Δf (regulation's V)
@@ -2133,6 +2110,69 @@ class Kernel {
     }
     plant_lanes_ = plan_lanes(plants_, 0);
     law_lanes_ = plan_lanes(robots_, 0);
+    plan_references();
+  }
+  // Instant propagation's references on threads_ threads: thread t takes the t-th of threads_
+  // consecutive runs of the followers, of about equal cost (a task-space follower's counted 8
+  // times: its propagation costs about that many joint-synchronised ones'). In the kernel's depth-
+  // first order (compiled.py) a run is whole subtrees but for the robots on the paths to its
+  // first ones, so few parents are in another run. Each thread computes first those of its
+  // followers that a later run's robots hang from (and their ancestors in its run), then the
+  // rest, each after its parent: a later run waits for those few only.
+  void plan_references() {
+    its_refs_.clear();
+    ref_at_.assign(1, 0);
+    ref_thread_.assign(N_, 0);
+    ready_.reset();
+    if (!tracking_ || threads_ < 2 || N_ < 2) return;
+    std::vector<double> cost(N_, 0.0);
+    double total = 0.0;
+    for (int i = 1; i < N_; ++i) total += cost[i] = (parent_hot_[i - 1].kind == SYNC ? 1.0 : 8.0) * n_[i];
+    double before = 0.0;
+    for (int i = 1; i < N_; ++i) {  // the run whose share of the cost holds the follower's middle
+      ref_thread_[i] = std::min(threads_ - 1, static_cast<int>((before + 0.5 * cost[i]) * threads_ / total));
+      before += cost[i];
+    }
+    std::vector<char> early(N_, 0);  // a parent of a later run's robot, or an ancestor of one in its run
+    for (int i = N_ - 1; i >= 1; --i) {  // (children after their parents: each early[i] is final here)
+      const int p = static_cast<int>(parent_[i - 1]);
+      if (p > 0 && (ref_thread_[p] != ref_thread_[i] || early[i])) early[p] = 1;
+    }
+    for (int t = 0; t < threads_; ++t) {
+      for (int pass = 1; pass >= 0; --pass)
+        for (int i = 1; i < N_; ++i)
+          if (ref_thread_[i] == t && early[i] == pass) its_refs_.push_back(i);
+      ref_at_.push_back(static_cast<int>(its_refs_.size()));
+    }
+    ready_ = std::make_unique<std::atomic<long>[]>(N_);
+    for (int i = 0; i < N_; ++i) ready_[i].store(0, std::memory_order_relaxed);
+    reference_phase_ = 0;
+  }
+  // Eqs. 30-35 for every follower on the team, with this sample's messages (instant propagation):
+  // each thread its run (plan_references), each robot after its parent's message; a parent in
+  // another thread's run is waited for (ready_). A team short of threads computes them all on
+  // thread 0, parents first (a run nobody takes would keep its children's threads waiting).
+  void references_on_threads(long k) {
+    const long phase = ++reference_phase_;
+    ready_[0].store(phase, std::memory_order_release);  // the leader's message: computed above, on this thread
+    auto share = [&](int t, int T) {
+      Workspace &w = work_[t];
+      if (T != threads_) {
+        if (t == 0)
+          for (int i = 1; i < N_; ++i) tracking_reference(i, k, w);
+        return;
+      }
+      for (int at = ref_at_[t]; at < ref_at_[t + 1]; ++at) {
+        const int i = its_refs_[at], p = static_cast<int>(parent_[i - 1]);
+        if (p == 0 || ref_thread_[p] != t) {
+          unsigned spins = 0;
+          while (ready_[p].load(std::memory_order_acquire) != phase) spin_team::wait_a_little(spins);
+        }
+        tracking_reference(i, k, w);
+        ready_[i].store(phase, std::memory_order_release);
+      }
+    };
+    team_.run(share);
   }
   // body(i, workspace) for items begin .. end-1 (robots, edges, ...), on threads_ threads
   template <typename Body>
@@ -2412,7 +2452,6 @@ PYBIND11_MODULE(_native, m) {
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
       .def("take_singularities", &Kernel::take_singularities)
       .def("set_threads", &Kernel::set_threads, py::arg("threads"))
-      .def("set_level_min_joints", &Kernel::set_level_min_joints, py::arg("joints"))
       .def("set_pin_threads", &Kernel::set_pin_threads, py::arg("on"))
       .def("set_lanes", &Kernel::set_lanes, py::arg("on"))
       .def("plant_lane_plan", &Kernel::plant_lane_plan)

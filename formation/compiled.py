@@ -29,7 +29,7 @@ What it covers:
 
 Other constraints stay on the general path.
 
-Layout (what the kernel sees): robots in the graph's breadth-first order, robot
+Layout (what the kernel sees): robots in the graph's depth-first order, robot
 i's joints at offset ``o_i`` of the flat state ``X = [q_1 … q_N, q̇_1 … q̇_N]``
 (2M, ``M = Σ n_i``), torques ``U`` (M), residuals ``R`` (``Σ m_e``, edge e's rows
 at offset ``r_e``). The recording arrays are these, one row per kept sample.
@@ -66,15 +66,6 @@ __all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
 #: 500 arms at load 3 on 2 cores, 2 threads 18x slower than 1; idle, 1.8x faster at 5000 arms;
 #: benchmarks/bench_threads.py).
 AUTO_THREADS_MIN_JOINTS = 2000
-
-#: On more than one thread, instant propagation's tree levels (eqs. 31-32, a parallel phase
-#: each) of fewer joints than this (a task-space follower's counted 8 times) run on one thread:
-#: their few robots cost less than the phase's handing out and waiting. Measured on 2 shared
-#: cores, instant tracking of 2-DOF arms in random trees, alternated pairs of runs: with an
-#: OpenMP region per phase, 256 against 0 gave a median loop time 14 % lower at 1000 arms and
-#: 0-3 % at 5000; with the kept team of threads (formation/_spin_team.hpp), 64 against 256 gave
-#: 2.4 % lower at 1000 arms and the same at 5000. The results are the same either way.
-PARALLEL_LEVEL_MIN_JOINTS = 64
 
 
 def _to_stderr(message: str) -> None:
@@ -172,7 +163,10 @@ class CompiledFormation:
         self.graph = graph
         self.tracking = controller.propagates_reference
         self.delayed = controller.message_delay > 0
-        order = graph.order
+        # depth-first (parents first, each subtree contiguous): each thread's consecutive share of
+        # the robots is whole subtrees but for a few, so little of a sample's data crosses between
+        # the cores (breadth-first, an equal split cut 828 of a 5000-arm tree's 4999 edges)
+        order = graph.depth_first_order
         self.order = order
         self.index = {name: k for k, name in enumerate(order)}
         self._in_graph_order = {name: self.index[name] for name in graph.robot_names}  # (the results' key order)
@@ -244,7 +238,7 @@ class CompiledFormation:
             gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
         self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
         self.edge_desired = desired
-        #: per robot (breadth-first order): whether its dynamics and frames run generated code
+        #: per robot (the kernel's depth-first order): whether its dynamics and frames run generated code
         #: (formation.codegen) or Pinocchio's generic algorithms, and why not
         self.generated, self.codegen_notes = self._generate(robots)
         self.edge_rows_at = np.concatenate(([0], np.cumsum(dims)[:-1])).astype(np.intp)
@@ -305,7 +299,7 @@ class CompiledFormation:
         )
 
     def _compiled_models(self, robots) -> list:
-        """One compiled model per robot, in breadth-first order (robots with equal models share one)."""
+        """One compiled model per robot, in the kernel's depth-first order (robots with equal models share one)."""
         unique: list[tuple[pin.Model, object]] = []
         dynamics = []
         for robot in robots:
@@ -409,7 +403,6 @@ class CompiledFormation:
         draws = self._world(kernel, world, samples + 1)
         if self.num_threads > 1:
             kernel.set_threads(self.num_threads)
-            kernel.set_level_min_joints(PARALLEL_LEVEL_MIN_JOINTS)
             kernel.set_pin_threads(_pin_threads())
         if not self.lanes:
             kernel.set_lanes(False)
@@ -552,8 +545,8 @@ class CompiledFormation:
     # -- divergence (the reference's messages and robot order) ------------------------------
 
     def _first_bad_torque(self, U: np.ndarray) -> str | None:
-        # The reference checks torques in the order it computed them.
-        for name in self.order if self.tracking else self.graph.robot_names:
+        # The reference checks torques in the order it computed them (tracking: breadth-first).
+        for name in self.graph.order if self.tracking else self.graph.robot_names:
             if not np.isfinite(U[self._slices(name)[0]]).all():
                 return name
         return None
@@ -597,7 +590,7 @@ class CompiledFormation:
             return views if keys is None else {name: views[name] for name in keys}
 
         def by_robot(flat: np.ndarray, width: int, half: int = 0) -> Mapping[str, np.ndarray]:
-            # the kernel's robots in breadth-first order; the result's in graph.robot_names order
+            # the kernel's robots in depth-first order; the result's in graph.robot_names order
             return columns(flat, width, self.order, half + self.offsets, self.sizes, keys=self._in_graph_order)
 
         q, v, u = by_robot(records["X"], 2 * M), by_robot(records["X"], 2 * M, M), by_robot(records["U"], M)

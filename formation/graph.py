@@ -226,6 +226,21 @@ class FormationGraph:
         """Robots in top-down (breadth-first) order from the leader: parents before children."""
         return self._tree.order
 
+    @property
+    def depth_first_order(self) -> tuple[str, ...]:
+        """Robots in depth-first preorder from the leader: parents before children, each subtree contiguous.
+
+        Over the breadth-first spanning tree (the tree itself when the graph is one), children in
+        ``order``. The compiled loop lays its robots out so: a thread's consecutive share of them
+        is then whole subtrees but for a few robots, and few edges join two threads' shares.
+        """
+        out, stack = [], [self.leader]
+        while stack:
+            name = stack.pop()
+            out.append(name)
+            stack.extend(reversed(self._tree.children[name]))
+        return tuple(out)
+
     def ancestors(self, name: str) -> tuple[str, ...]:
         """The robot's ancestors, its parent first and the leader last."""
         chain = []

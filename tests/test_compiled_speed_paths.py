@@ -22,7 +22,6 @@ from conftest import require_native_backend
 from pose_teams import planar_pose_chain
 
 from formation import native
-from formation import compiled
 from formation.compiled import CompiledFormation, _threads
 from formation.errors import FastPathUnsupportedError
 from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
@@ -38,6 +37,39 @@ TEAMS = {
     "kinova_pair": ("kinova_pair.yaml", 0.1),
     "panda_xarm7_pose": ("panda_xarm7_pose.yaml", 0.1),  # a Panda leading an xArm7 over one frame_pose edge
 }
+
+
+def random_tree(count: int, seed: int, duration: float = 0.1):
+    """``count`` planar 2-DOF arms in a random recursive tree, instant tracking (FormationTracking).
+
+    Each arm's parent is drawn from the arms before it; every third edge holds the tools
+    together in the arms' x-z plane (``frame_offset``: a task-space follower), the others synchronise
+    the joints. On 2 and 3 threads the followers' runs (the compiled loop's depth-first shares)
+    then hang from robots of other runs at many places.
+    """
+    from types import SimpleNamespace
+
+    from formation.constraints import FramePositionOffset, JointSynchronization
+    from formation.control import FormationTracking
+    from formation.graph import Edge, FormationGraph
+    from formation.paper import PLANAR_2DOF_URDF
+    from formation.reference import SinusoidReference
+    from formation.robot import Robot, placement
+    from formation.simulation import SimulationSettings, initial_states
+
+    rng = np.random.default_rng(seed)
+    robots = [Robot.from_urdf(str(k), PLANAR_2DOF_URDF, placement(xyz=(0.0, 0.5 * k, 0.0))) for k in range(count)]
+    edges = []
+    for k in range(1, count):
+        parent = int(rng.integers(0, k))
+        constraint = FramePositionOffset("tool", "tool", (0.0, 0.0, 0.0), axes="xz") if k % 3 == 0 else JointSynchronization()
+        edges.append(Edge(str(parent), str(k), constraint, 20.0))
+    graph = FormationGraph(robots, edges, leader="0")
+    controller = FormationTracking(graph, SinusoidReference.paper(), damping=2.0, lam=10.0, beta=2.0, epsilon=5.0,
+                                   pinv_damping=1e-2)
+    initial = initial_states(graph, {name: rng.uniform(0.3, 1.2, 2) for name in graph.robot_names})
+    return SimpleNamespace(graph=graph, controller=controller, settings=SimulationSettings(duration=duration, control_period=1e-3),
+                           initial=initial)
 
 
 #: a team that is not a shipped scenario (tests/pose_teams.py): a chain of six planar arms over five
@@ -74,21 +106,30 @@ def _world(built) -> Imperfections:
     )
 
 
-@pytest.mark.parametrize("level_min_joints", [0, None, 10**9], ids=["levels-parallel", "levels-default", "levels-alone"])
 @pytest.mark.parametrize("world", [False, True], ids=["ideal", "imperfect"])
-def test_threads_give_the_same_run_bit_for_bit(team, world, level_min_joints, monkeypatch):
-    # instant propagation's tree levels on every thread (0: what these small teams need to exercise
-    # the levels' threads), the default (small levels on one thread) and every level on one thread
+def test_threads_give_the_same_run_bit_for_bit(team, world):
+    # instant propagation's references: each thread its run of the followers, a parent in another
+    # run waited for (formation/_native.cpp, references_on_threads)
     if not native.openmp_available():
         pytest.skip("this build has no OpenMP")
-    if level_min_joints is not None:
-        monkeypatch.setattr(compiled, "PARALLEL_LEVEL_MIN_JOINTS", level_min_joints)
     imperfections = _world(team) if world else None
     runs = [
         CompiledFormation(team.controller, num_threads=threads).run(team.settings, team.initial, imperfections=imperfections)
         for threads in (1, 2, 3)
     ]
     assert runs[0].settings["threads"] == 1 and runs[2].settings["threads"] == 3
+    assert _identical(runs[0], runs[1]) and _identical(runs[0], runs[2])
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_threads_on_a_random_tree_give_the_same_run_bit_for_bit(seed):
+    # 40 arms: on 2 and 3 threads many followers hang from a robot of another thread's run
+    if not native.openmp_available():
+        pytest.skip("this build has no OpenMP")
+    built = random_tree(40, seed)
+    runs = [CompiledFormation(built.controller, num_threads=threads).run(built.settings, built.initial)
+            for threads in (1, 2, 3)]
+    assert runs[0].status == "completed"
     assert _identical(runs[0], runs[1]) and _identical(runs[0], runs[2])
 
 

@@ -49,6 +49,36 @@ def test_tree_structure(paper_graph):
         assert position[parent] < position[child]
 
 
+def _check_depth_first(graph):
+    order = graph.depth_first_order
+    assert sorted(order) == sorted(graph.robot_names) and order[0] == graph.leader
+    position = {name: k for k, name in enumerate(order)}
+    parent = graph._tree.parent  # (the breadth-first spanning tree: the tree itself for a tree)
+    for name in order[1:]:
+        assert position[parent[name]] < position[name]
+    # each subtree contiguous: a robot's descendants are the robots right after it
+    size = {name: 1 for name in order}
+    for name in reversed(order[1:]):
+        size[parent[name]] += size[name]
+    for name in order:
+        inside = set(order[position[name]:position[name] + size[name]])
+        assert all(other == name or parent[other] in inside for other in inside)
+
+
+def test_depth_first_order_keeps_parents_first_and_subtrees_together(paper_graph):
+    _check_depth_first(paper_graph)
+    assert paper_graph.depth_first_order == ("1", "2", "4", "5", "3")  # (children in breadth-first order)
+    # a random recursive tree, and a graph with cycles (over its breadth-first spanning tree)
+    rng = np.random.default_rng(3)
+    arms = planar_arms(30)  # ("1" .. "30")
+    tree_edges = [Edge(str(int(rng.integers(1, k))), str(k), SYNC) for k in range(2, 31)]
+    _check_depth_first(FormationGraph(arms, tree_edges, leader="1"))
+    pairs = {frozenset((e.i, e.j)) for e in tree_edges}
+    extra = [Edge(a, b, SYNC) for a, b in (("5", "9"), ("2", "27"), ("30", "3")) if frozenset((a, b)) not in pairs]
+    assert extra
+    _check_depth_first(FormationGraph(arms, tree_edges + extra, leader="1"))
+
+
 def test_edge_gain_is_shared_by_both_ends(paper_graph):
     for index, edge in enumerate(paper_graph.edges):
         np.testing.assert_array_equal(paper_graph.edge_gain(index), 20.0 * np.eye(2))

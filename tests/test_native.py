@@ -326,7 +326,7 @@ def test_kernel_checks_array_sizes():
         native.kernel(**pose, edge_desired=np.zeros((2, 4, 4)))
     with pytest.raises(ValueError, match="frame_i, frame_j"):
         native.kernel(**pose, edge_desired=np.eye(4)[None])
-    with pytest.raises(ValueError, match="breadth-first"):
+    with pytest.raises(ValueError, match="each robot must come after its parent"):
         native.kernel(**{**arguments, "tracking": True, "parent": np.array([1])})
     with pytest.raises(ValueError, match="edge_dim"):
         native.kernel(**{**arguments, "edge_dim": np.array([-1])})
@@ -335,8 +335,6 @@ def test_kernel_checks_array_sizes():
         kernel.start(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((2, 2)), ref_v=np.zeros((2, 2)),
                      ref_a=np.zeros((2, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
                      rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=0)
-    with pytest.raises(ValueError, match="level_min_joints: at least 0"):
-        kernel.set_level_min_joints(-1)
     with pytest.raises(ValueError, match="at least one joint"):
         native.kernel(**{**arguments, "robots": [native.dynamics_from_model(pin.Model())] * 2})
 
