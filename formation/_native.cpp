@@ -961,8 +961,11 @@ class Kernel {
     if (k_begin < 0 || k_end > ref_rows_ || k_begin >= k_end) throw std::invalid_argument("run: bad sample range");
     py::gil_scoped_release release;
     struct Fence {
-      const Kernel &kernel;
-      ~Fence() { kernel.fence_records(); }
+      Kernel &kernel;
+      ~Fence() {
+        kernel.fence_records();
+        kernel.publish_residuals();
+      }
     } fence{*this};
     // In blocks that end after each sample k with k % 1024 = 1023, where Python's signals are
     // looked at; on more than one thread each block is one OpenMP region (_spin_team.hpp).
@@ -1002,6 +1005,14 @@ class Kernel {
   // way out of run(): this thread drains its write-combining buffers. (On more than one thread the
   // records are written only inside the team's regions, and every thread of a team fences its
   // own stores before its region ends: spin_team::Team::serve.)
+  // R (graph order) from the edges' Δf (slot order), on every way out of run(). The loop itself
+  // works in slot order only: R's graph order put edges of both threads into most of its cache
+  // lines, written by both every sample (5000 arms, 2 threads, a window where a cache line took
+  // 430 ns between the cores: edge_terms 39-43 ms per thread of a 240 ms loop).
+  void publish_residuals() {
+    for (const EdgeHot &h : hot_)
+      for (int c = 0; c < h.m; ++c) R_[h.r + c] = df_all_[h.s + c];
+  }
   void fence_records() const {
 #if defined(__x86_64__)
     _mm_sfence();
@@ -1254,7 +1265,7 @@ class Kernel {
           edge.J[end.side].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jp);
           edge.Jdot[end.side].row(row).noalias() = sign * (Rb_[robot].row(axis) * Jpdot);
         }
-        frame_world_[end.edge][end.side] = world;
+        frame_world_[slot_of_edge_[end.edge]][end.side] = world;
       }
     });
     for_each(0, E_, [&](int t, Workspace &) {  // in slot order
@@ -1272,7 +1283,6 @@ class Kernel {
             for (int c = 0; c < N; ++c) dfdot[c] = vi[c] - vj[c];
           }
           product(kdf, gains_slot_.data() + h.g, df, N);
-          for (int c = 0; c < N; ++c) R_[h.r + c] = df[c];
         });
         return;
       }
@@ -1282,7 +1292,7 @@ class Kernel {
         if (edge.kind == FRAME_POSE) {
           pose_terms(edge, v(edge.i), v(edge.j), rates);
         } else {
-          const Eigen::Vector3d &pi = frame_world_[e][0], &pj = frame_world_[e][1];
+          const Eigen::Vector3d &pi = frame_world_[t][0], &pj = frame_world_[t][1];
           for (int row = 0; row < edge.m; ++row) edge.df(row) = pi(edge.rows[row]) - pj(edge.rows[row]) - edge.offset(row);
         }
         if (rates) {
@@ -1291,7 +1301,6 @@ class Kernel {
         }
       }
       edge.kdf.noalias() = edge.K * edge.df;
-      MapV(R_ + edge.r, edge.m) = edge.df;
     });
   }
 
@@ -1863,7 +1872,7 @@ class Kernel {
     });
     for (int t = later_at_[i]; t < later_at_[i + 1]; ++t) {
       const EdgeHot &h = hot_[t];  // (the compact headers, not the Edge structs)
-      with_joints(h.m, [&](auto N) { copy(R_ + h.r, to_r + h.r, N); });
+      with_joints(h.m, [&](auto N) { copy(df_all_.data() + h.s, to_r + h.r, N); });  // (Δf: the residual)
     }
   }
   // Row count_'s sample index (and V for regulation); the row is then kept.
@@ -2206,7 +2215,7 @@ class Kernel {
 #endif
     for (int i = begin; i < end; ++i) body(i, work_[0]);
   }
-  std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge
+  std::vector<std::array<Eigen::Vector3d, 2>> frame_world_;  // world positions of both ends, per edge slot
   std::vector<Scratch> scratch_;  // per follower with a frame parent edge of more than SMALL rows or joints, sized once
   std::vector<char> scratch_kind_;  // which scratch (ScratchKind: the thread's SMALL or ROWS3, or the follower's) ...
   std::vector<int> scratch_at_;  // ... and a follower's place in scratch_ (−1: none)
