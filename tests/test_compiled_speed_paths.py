@@ -121,6 +121,7 @@ def test_threads_give_the_same_run_bit_for_bit(team, world):
     assert _identical(runs[0], runs[1]) and _identical(runs[0], runs[2])
 
 
+@pytest.mark.filterwarnings("ignore::formation.errors.SingularityWarning")  # (2-DOF arms' task-space followers pass near σ < 0.01)
 @pytest.mark.parametrize("seed", [7, 8])
 def test_threads_on_a_random_tree_give_the_same_run_bit_for_bit(seed):
     # 40 arms: on 2 and 3 threads many followers hang from a robot of another thread's run
