@@ -768,8 +768,6 @@ class Kernel {
     msg_.setZero(2 * M_);
     ref_vel_.setZero(M_);
     ref_acc_.setZero(M_);
-    faults_.state.store(false);
-    faults_.torque.store(false);
     // The ideal world: the plants are the models, reference messages delayed by the law's own
     // delay (0, or 1 for eq. 46) on every edge, neighbour states current, exact sensors.
     plants_ = robots_;
@@ -797,8 +795,7 @@ class Kernel {
   void start(Array X, Array U, Array R, Array ref_p, Array ref_v, Array ref_a, IndexArray rec_k, Array rec_X,
              Array rec_U, Array rec_R, Array rec_V, int record_every, IndexArray message_lost, IndexArray state_lost,
              Array noise_q, Array noise_v, Array rec_Y) {
-    faults_.state.store(false);
-    faults_.torque.store(false);
+    faults_.clear();
     X_ = mutable_data_of(X, 2 * M_, "X (2 M)");
     U_ = mutable_data_of(U, M_, "U (M)");
     R_ = mutable_data_of(R, R_size_, "R (Σ m_e)");
@@ -1001,10 +998,6 @@ class Kernel {
     }
     return {OK, k_end - 1};
   }
-  // The records' non-temporal stores (record_robot) made visible before Python reads them, on every
-  // way out of run(): this thread drains its write-combining buffers. (On more than one thread the
-  // records are written only inside the team's regions, and every thread of a team fences its
-  // own stores before its region ends: spin_team::Team::serve.)
   // R (graph order) from the edges' Δf (slot order), on every way out of run(). The loop itself
   // works in slot order only: R's graph order put edges of both threads into most of its cache
   // lines, written by both every sample (5000 arms, 2 threads, a window where a cache line took
@@ -1013,6 +1006,10 @@ class Kernel {
     for (const EdgeHot &h : hot_)
       for (int c = 0; c < h.m; ++c) R_[h.r + c] = df_all_[h.s + c];
   }
+  // The records' non-temporal stores (record_robot) made visible before Python reads them, on every
+  // way out of run(): this thread drains its write-combining buffers. (On more than one thread the
+  // records are written only inside the team's regions, and every thread of a team fences its
+  // own stores before its region ends: spin_team::Team::serve.)
   void fence_records() const {
 #if defined(__x86_64__)
     _mm_sfence();
@@ -1434,8 +1431,9 @@ class Kernel {
     message_acceleration(msg_now_, 0) = CMapV(ref_a_ + k * nL, nL);
     message_acceleration(msg_now_, 0).noalias() -= lam_ * leader_rate_error_;
     tracking_reference(0, k, work_[0]);
-    // Every message from an earlier sample: the followers' references have no order among them.
-    // Else the tree's levels, parents' messages first.
+    // Every message from an earlier sample: the followers' references have no order among them
+    // (they go with the torques below). Else parents' messages first: robot order, or each
+    // thread its run of the followers (references_on_threads).
     const bool at_once = all_delayed_ && k > 0;
     if (!at_once) {
       if (threads_ > 1 && team_.active()) references_on_threads(k);
@@ -1801,7 +1799,7 @@ class Kernel {
   }
 
   // Finite, and within the state limit: every |q̇| and every |q| but the lifted angles of continuous joints.
-  // (each robot checked by the thread that integrated it: check_state; here their flags)
+  // (each robot checked by the thread that integrated it: check_state; here its fault flag)
   bool state_ok() const { return !faults_.state.load(std::memory_order_relaxed); }
   // Robot i's state after its integration: a fault (faults_) unless finite and within the limit
   // (x − x is 0 exactly when x is finite; NaN compares false, so the limit tests catch it too).
@@ -2065,6 +2063,10 @@ class Kernel {
   // of its lines cross between the cores each sample. A cache line of their own.
   struct alignas(64) Faults {
     std::atomic<bool> state{false}, torque{false};
+    void clear() {
+      state.store(false);
+      torque.store(false);
+    }
   } faults_;
   bool use_lanes_ = true;
   LanePlan plan_lanes(const std::vector<std::shared_ptr<Dynamics>> &models, int begin) const {
@@ -2173,7 +2175,7 @@ class Kernel {
       }
       for (int at = ref_at_[t]; at < ref_at_[t + 1]; ++at) {
         const int i = its_refs_[at], p = static_cast<int>(parent_[i - 1]);
-        if (p == 0 || ref_thread_[p] != t) {
+        if (ref_thread_[p] != t) {  // (the leader's is thread 0's)
           unsigned spins = 0;
           while (ready_[p].load(std::memory_order_acquire) != phase) spin_team::wait_a_little(spins);
         }
