@@ -67,6 +67,11 @@ class SimulationSettingsError(FormationError):
     """Non-positive durations or periods, an unknown integrator, ..."""
 
 
+class SimulationSizeError(FormationError):
+    """A run's sizes cannot be held: samples, delays or record strides past the loop's integer types,
+    or memory past the limit. Raised before anything is allocated; ``formation-run`` exits with 2."""
+
+
 class SingularityWarning(UserWarning):
     """A follower's constraint Jacobian is near a singularity (torques rely on pinv damping)."""
 
@@ -76,13 +81,12 @@ def list_choices(choices: Iterable[object]) -> str:
     return ", ".join(repr(c) for c in choices)
 
 
-
-
 class FastPathUnsupportedError(FormationError):
     """The formation or controller is outside what the fast path computes exactly.
 
     Use :func:`formation.simulation.simulate` (the per-robot reference path) instead.
     """
+
 
 class ImperfectionError(FormationError):
     """A network, sensing or model-error setting is out of range or names something unknown."""
