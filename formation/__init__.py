@@ -7,7 +7,7 @@ public names below are imported from their modules on first use.
 
 from typing import TYPE_CHECKING
 
-# The public names, imported from their modules on first use (PEP 562): `import formation.viz.png` (the
+# The public names, imported from their modules on first use (PEP 562): `import formation.viz.figures` (the
 # figure process) or `formation.cli --help` need none of them, and formation.constraints alone imports
 # Pinocchio (0.2-0.4 s).
 _EXPORTS = {

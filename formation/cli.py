@@ -45,8 +45,7 @@ from typing import TextIO
 
 from . import __version__
 from .errors import FormationError
-from .viz import playback_speed
-from .viz.chart import FORMATS as FIGURE_FORMATS
+from .viz import FIGURE_FORMATS, playback_speed
 from .viz.server import DEFAULT_HOST  # (the server's own imports, tornado and asyncio, wait for its process)
 
 EXIT_OK = 0
@@ -235,8 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--figure-format",
         choices=FIGURE_FORMATS,
-        help="override outputs.figure_format: svg (default; drawn by formation itself, milliseconds) or "
-        "png (matplotlib, about a second more)",
+        help="override outputs.figure_format: svg (default) or png, both drawn by matplotlib in a second "
+        "process while the run goes on",
     )
     parser.add_argument(
         "--engine",
@@ -378,11 +377,10 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
-    # PNG figures asked for here: their process starts now, before this one imports the rest of formation,
-    # and imports matplotlib meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario
-    # draws no figures, and starts one itself when the scenario asks for PNG.
+    # The figures' process starts now, before this one imports the rest of formation, and imports matplotlib
+    # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
     figure_worker = None
-    if not (args.check or args.no_figures) and args.figure_format == "png":
+    if not (args.check or args.no_figures):
         from .viz.figure_worker import FigureWorker
 
         figure_worker = FigureWorker.start_if_wanted()

@@ -10,7 +10,7 @@ output directory:
 * figures, SVG by default (``outputs.figure_format``: ``svg`` or ``png``):
   ``leader_error.svg`` (cf. the paper's Fig. 3), ``formation_errors.svg``
   (Fig. 4), ``joints.svg`` and, for regulation, ``lyapunov.svg`` (V(t) of
-  eq. 16); see :mod:`formation.viz.plots`;
+  eq. 16); see :mod:`formation.viz.figures`;
 * with ``replay=True`` (``formation-run`` always): ``replay.html``, the run
   in the browser, offline (:mod:`formation.viz.replay`), and ``scene.json``,
   what ``formation-replay DIR`` needs to redraw it.
@@ -39,7 +39,7 @@ from .json_values import strict_json
 from .errors import FormationError, list_choices
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
-from .viz.chart import FORMATS as FIGURE_FORMATS
+from .viz import FIGURE_FORMATS
 
 __all__ = [
     "OutputDirectoryError",
@@ -173,10 +173,9 @@ def run_scenario(
             (always the per-robot path). They give the same trajectories to 1e-9
             (tests/test_fast_path.py, tests/test_native.py, tests/test_imperfections.py).
         figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker`
-            to draw PNG figures (``formation-run --figure-format png`` starts one
-            before its imports); this call closes it. ``None``: one is started here
-            for PNG figures when it pays (:meth:`~formation.viz.figure_worker.FigureWorker.start_if_wanted`);
-            SVG figures are drawn in this process (milliseconds).
+            to draw the figures (``formation-run`` starts one before its imports);
+            this call closes it. ``None``: one is started here
+            (:meth:`~formation.viz.figure_worker.FigureWorker.start_if_wanted`).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -194,12 +193,12 @@ def run_scenario(
     figure_format = scenario.outputs.figure_format if figure_format is None else figure_format
     if figure_format not in FIGURE_FORMATS:
         raise FormationError(f"unknown figure format {figure_format!r}; valid: {list_choices(FIGURE_FORMATS)}")
-    # PNG: the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
+    # the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
     worker = figure_worker
-    if worker is not None and not (draw and figure_format == "png"):
+    if worker is not None and not draw:
         worker.close()
         worker = None
-    elif worker is None and draw and figure_format == "png":
+    elif worker is None and draw:
         from .viz.figure_worker import FigureWorker
 
         worker = FigureWorker.start_if_wanted()
@@ -244,19 +243,15 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
     paths: dict[str, Path] = {}
     paths["result"] = result.save(target / "result.npz")
     draw = draw and len(result.time) > 0
-    figures: dict = {}
     if draw:
-        from .viz.plots import charts, figure_paths
+        from .viz.figures import FigureJob
 
-        figures = charts(
-            result, units=built.edge_units(), row_labels=built.edge_row_labels(),
-            title=_figure_title(scenario.name, result),
+        figures = FigureJob.of(
+            result, target, figure_format, units=built.edge_units(), row_labels=built.edge_row_labels(),
+            title=_figure_title(scenario.name, result), dpi=scenario.outputs.dpi,
         )
-        files = figure_paths(figures, target, figure_format)
     if draw and worker is not None:  # it draws while the replay is written
-        from .viz.figure_worker import job
-
-        worker.submit(job(figures, files, dpi=scenario.outputs.dpi))
+        worker.submit(figures)
     if replay and scene is not None:
         paths.update(_write_replay(scene, result, target, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
@@ -264,7 +259,7 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
         paths["scenario"].write_bytes(scenario.file.read_bytes())
     summary = summarize(built, result, wall_time)
     if draw:
-        paths.update(_figures(worker, figures, files, scenario.outputs.dpi, note))
+        paths.update(_figures(worker, figures, note))
     paths["summary"] = target / "summary.json"
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
@@ -279,7 +274,7 @@ def _figure_title(name: str, result: SimulationResult) -> str:
     return f"{name} [perturbed: {kinds}]" if kinds else name
 
 
-def _figures(worker, figures: dict, files: dict[str, Path], dpi: int, note) -> dict[str, Path]:
+def _figures(worker, figures, note) -> dict[str, Path]:
     """The figures' paths: the figure process's, or drawn here (also when that process failed, with a note)."""
     if worker is not None:
         from .viz.figure_worker import FigureWorkerError
@@ -288,9 +283,7 @@ def _figures(worker, figures: dict, files: dict[str, Path], dpi: int, note) -> d
             return worker.wait()
         except FigureWorkerError as error:
             note(f"figures drawn in this process instead: {error}")
-    from .viz.plots import draw_all
-
-    return draw_all(figures, files, dpi=dpi)
+    return figures.run()
 
 
 def _scene(built: BuiltScenario, note, stand_ins: bool = False):

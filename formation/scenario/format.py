@@ -19,7 +19,7 @@ from itertools import permutations
 from typing import Any, Union
 
 from ..simulation import INTEGRATORS
-from ..viz.chart import FORMATS as FIGURE_FORMATS
+from ..viz import FIGURE_FORMATS
 from .spec import CONTROLLER_TYPES, PROPAGATIONS, REFERENCE_KINDS
 
 

@@ -35,17 +35,14 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
 
     ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a figure with ``fit: true``.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..viz.figures import new_figure, save
 
     out_dir = Path(out_dir)
     paths: list[Path] = []
     fits: list[dict] = []
     completed = frame[frame["status"] == "completed"]
     for figure in figures:
-        fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+        fig, (ax,) = new_figure(width=6.4, height=4.4, fixed_margins=False)
         if figure.histogram is not None:
             values = np.asarray(completed[figure.histogram], dtype=float)
             values = values[np.isfinite(values)]
@@ -88,11 +85,7 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=8)
             name = f"{_file_name(figure.y)}_vs_{_file_name(figure.x)}.png"
-        fig.tight_layout()
-        path = out_dir / name
-        fig.savefig(path)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save(fig, out_dir / name, dpi=110, tight=True))
     return paths, fits
 
 

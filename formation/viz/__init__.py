@@ -1,31 +1,39 @@
-"""Visualisation at the edge of the toolkit: the run's figures (SVG, or PNG) and the meshcat browser view.
+"""Visualisation at the edge of the toolkit: the run's figures (matplotlib) and the meshcat browser view.
 
-Nothing here is imported by the core. A figure's content is described once
-(:mod:`formation.viz.plots`, :mod:`formation.viz.chart`) and drawn as SVG by
-:mod:`formation.viz.svg` (the default: NumPy only) or as PNG by
-:mod:`formation.viz.png`, the only module that imports matplotlib. meshcat is
-imported only when a scene is drawn, and then only its scene-description
-modules (:mod:`formation.viz.meshcat_light`): :mod:`formation.viz.live` (the
-live view: :mod:`~formation.viz.server`, :mod:`~formation.viz.scene`,
-:mod:`~formation.viz.stream`) and :mod:`formation.viz.replay`
-(``replay.html``, ``formation-replay``); see ``docs/viewer.md``.
+Nothing here is imported by the core, and importing this package imports
+nothing else: matplotlib comes with the first figure
+(:mod:`formation.viz.figures`; ``formation-run`` draws them in a second
+process, :mod:`formation.viz.figure_worker`), meshcat with the first scene
+drawn (:mod:`formation.viz.live`: the live view, with
+:mod:`~formation.viz.server`, :mod:`~formation.viz.view`,
+:mod:`~formation.viz.stream`; :mod:`formation.viz.replay`: ``replay.html``
+and ``formation-replay``); see ``docs/viewer.md``.
 """
 
-from .plots import (
-    plot_formation_errors,
-    plot_joints,
-    plot_leader_error,
-    plot_lyapunov,
-    write_figures,
-)
+from __future__ import annotations
 
 __all__ = [
+    "FIGURE_FORMATS",
+    "playback_speed",
     "plot_formation_errors",
     "plot_joints",
     "plot_leader_error",
     "plot_lyapunov",
     "write_figures",
 ]
+
+#: Figure formats a run can write (``outputs.figure_format``), both drawn by matplotlib.
+FIGURE_FORMATS = ("svg", "png")
+
+_FIGURES = ("plot_formation_errors", "plot_joints", "plot_leader_error", "plot_lyapunov", "write_figures")
+
+
+def __getattr__(name: str):  # PEP 562: the figures' functions, imported on first use
+    if name in _FIGURES:
+        from . import figures
+
+        return getattr(figures, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def playback_speed(text: str) -> float:

@@ -1,0 +1,503 @@
+"""The paper's figures of a run, drawn by matplotlib, as SVG (the default) or PNG.
+
+* :func:`leader_error_figure`: the leader's tracking error ``q_L − q_Ld`` per
+  joint (cf. the paper's Fig. 3), linear and, below, ``|error|`` on a log
+  scale so that the steady level (Theorem 3's ``c·Δt``) is visible;
+* :func:`formation_errors_figure`: every edge's residual ``Δf_e`` (Fig. 4),
+  one panel per edge;
+* :func:`lyapunov_figure`: ``V(t)`` of eq. 16 (regulation);
+* :func:`joints_figure`: every robot's joint angles with the leader's reference.
+
+:func:`write_figures` writes every figure that applies, :func:`save` one
+figure in the format its file's extension names (:data:`FORMATS`).
+``formation-run`` draws them in a second process while it simulates
+(:mod:`formation.viz.figure_worker`): a :class:`FigureJob` holds what they
+need, :class:`FigureData` the arrays of the result they read.
+
+A result is read through its attributes only (``time``, ``q``,
+``residual``, ``edge_names``, ``leader``, ``leader_error``,
+``leader_reference``, ``lyapunov``, ``status``), so a
+:class:`FigureData` does as well as a
+:class:`~formation.results.SimulationResult`.
+
+matplotlib is imported inside the functions (importing this module costs
+NumPy only) and only its object-oriented API is used: ``Figure`` and its
+canvases, no pyplot, no global backend, nothing opens a window. For speed
+(a figure costs a tenth of a second, not half a second) the margins are
+fixed in inches, the left one fitted to the y labels (:func:`_fit_left`),
+instead of constrained layout, which draws every text twice to measure it;
+log-axis tick labels are plain text (``10⁻³``) instead of mathtext, whose
+parser costs a third of a second to build; the title is plain text (a ``$``
+in a scenario's name is a ``$``). The SVG files are deterministic (no date,
+fixed ids) and keep their text as text.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import FIGURE_FORMATS as FORMATS
+
+if TYPE_CHECKING:  # read through its attributes only (see the module docstring)
+    from matplotlib.figure import Figure
+
+    from ..results import SimulationResult
+
+__all__ = [
+    "FORMATS",
+    "FigureData",
+    "FigureJob",
+    "figure_paths",
+    "figures",
+    "formation_errors_figure",
+    "joints_figure",
+    "leader_error_figure",
+    "lyapunov_figure",
+    "new_figure",
+    "plot_formation_errors",
+    "plot_joints",
+    "plot_leader_error",
+    "plot_lyapunov",
+    "save",
+    "warm_up",
+    "write_figures",
+]
+
+#: Width of a run's figures, in.
+WIDTH = 7.5
+#: Margins, inches: the x tick labels and the x label (bottom), the title (top), the right edge,
+#: ``gap`` between panels sharing the x axis; the left margin is fitted by :func:`_fit_left`.
+MARGINS = {"right": 0.042, "bottom": 0.475, "top": 0.252, "gap": 0.132}
+#: Outer padding, inches (constrained layout's ``w_pad``).
+PAD = 0.04167
+#: zlib level of the PNG files: 1 compresses a figure in a third of the time of the default 6,
+#: for files about 10 % larger (the pixels are the same).
+PNG_COMPRESSION = 1
+#: matplotlib settings of every saved figure: SVG text kept as text, SVG ids from a fixed salt.
+RC = {"svg.fonttype": "none", "svg.hashsalt": "formation"}
+
+
+# -- the figures' data -----------------------------------------------------------------------
+
+
+@dataclass
+class FigureData:
+    """The arrays of a run that the figures read (time axis first; see :class:`~formation.results.SimulationResult`).
+
+    It pickles without Pinocchio (the figure process imports NumPy and matplotlib only).
+    """
+
+    time: np.ndarray
+    q: dict[str, np.ndarray]
+    residual: dict[str, np.ndarray]
+    edge_names: list[str]
+    leader: str
+    leader_error: np.ndarray
+    leader_reference: np.ndarray
+    lyapunov: np.ndarray | None
+    status: str
+
+    @classmethod
+    def of(cls, result) -> FigureData:
+        """The figures' arrays of ``result`` (a :class:`~formation.results.SimulationResult`), not copied."""
+        return cls(
+            result.time, dict(result.q), dict(result.residual), list(result.edge_names), result.leader,
+            result.leader_error, result.leader_reference, result.lyapunov, result.status,
+        )
+
+
+@dataclass
+class FigureJob:
+    """Every figure of one run, to be written into ``directory`` as ``<name>.<figure_format>``.
+
+    ``units``: each edge's residual unit; ``row_labels``: each edge's row names;
+    ``title``: before each figure's own title; ``dpi``: PNG resolution.
+    """
+
+    data: FigureData
+    directory: Path
+    figure_format: str = "svg"
+    units: dict[str, str] = field(default_factory=dict)
+    row_labels: dict[str, list[str]] = field(default_factory=dict)
+    title: str = ""
+    dpi: int = 120
+
+    @classmethod
+    def of(cls, result, directory, figure_format: str = "svg", **options) -> FigureJob:
+        """The job of ``result`` (a :class:`~formation.results.SimulationResult` or :class:`FigureData`).
+
+        Raises:
+            ValueError: an unknown figure format.
+        """
+        _check_format(figure_format)
+        data = result if isinstance(result, FigureData) else FigureData.of(result)
+        units = dict(options.pop("units", None) or {})
+        rows = {edge: list(labels) for edge, labels in (options.pop("row_labels", None) or {}).items()}
+        return cls(data, Path(directory), figure_format, units, rows, **options)
+
+    @property
+    def names(self) -> list[str]:
+        """The figures this run gets (``lyapunov`` for regulation only)."""
+        return _names(self.data)
+
+    def run(self) -> dict[str, Path]:
+        """Draw and write every figure; their paths by name."""
+        return write_figures(
+            self.data, self.directory, figure_format=self.figure_format, units=self.units,
+            row_labels=self.row_labels, dpi=self.dpi, title=self.title,
+        )
+
+
+# -- what each figure shows --------------------------------------------------------------------
+
+
+def _clean(array) -> np.ndarray:
+    """Non-finite samples (a diverged run's last ones) become gaps."""
+    out = np.array(array, dtype=float, copy=True)
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+def _title(title: str, what: str, result) -> str:
+    note = ""
+    if result.status != "completed":
+        note = f" [{result.status} at t = {result.time[-1]:.3f} s]" if len(result.time) else f" [{result.status}]"
+    return f"{title}: {what}{note}".lstrip(": ")
+
+
+def _joint_label(k: int, n: int) -> str:
+    return f"joint {k + 1}" if n > 1 else "joint"
+
+
+def leader_error_figure(result: SimulationResult, *, title: str = "") -> Figure:
+    """The leader's tracking error per joint, rad, against time, s (cf. Fig. 3); ``|error|`` on a log scale below."""
+    error = _clean(result.leader_error)
+    n = error.shape[1]
+    with np.errstate(invalid="ignore"):
+        magnitude = np.where(np.abs(error) > 0, np.abs(error), np.nan)
+    figure, (linear, logarithmic) = new_figure(2)
+    for k in range(n):
+        linear.plot(result.time, error[:, k], label=_joint_label(k, n), linewidth=1.5)
+        logarithmic.plot(result.time, magnitude[:, k], label=_joint_label(k, n), linewidth=1.5)
+    _panel(linear, "q_L − q_Ld (rad)", zero_line=True, legend_columns=1, legend_size="small")
+    _panel(logarithmic, "|q_L − q_Ld| (rad)", log=True)
+    return _finish(figure, _title(title, f"leader {result.leader} tracking error", result))
+
+
+def formation_errors_figure(
+    result: SimulationResult,
+    *,
+    units: Mapping[str, str] | None = None,
+    row_labels: Mapping[str, Sequence[str]] | None = None,
+    title: str = "",
+) -> Figure:
+    """Each edge's residual ``Δf_e`` per row against time (cf. Fig. 4); one panel per edge (unit: the constraint's)."""
+    units, row_labels = units or {}, row_labels or {}
+    edges = list(result.edge_names)
+    figure, axes = new_figure(max(1, len(edges)), panel_height=1.8)
+    for axis, edge in zip(axes, edges):
+        residual = _clean(result.residual[edge])
+        m = residual.shape[1]
+        labels = list(row_labels.get(edge, ()))
+        if len(labels) != m:
+            labels = [f"row {k + 1}" for k in range(m)]
+        for k in range(m):
+            axis.plot(result.time, residual[:, k], label=labels[k], linewidth=1.5)
+        unit = units.get(edge, "")
+        legend = m > 1 or labels[0] != "row 1"
+        _panel(axis, f"Δf {edge}" + (f" ({unit})" if unit else ""), zero_line=True,
+               legend_columns=min(m, 3) if legend else 0, legend_size="x-small")
+    if not edges:
+        axes[0].text(0.5, 0.5, "no edges", ha="center", va="center", transform=axes[0].transAxes)
+        _panel(axes[0], "")
+    return _finish(figure, _title(title, "formation errors", result))
+
+
+def lyapunov_figure(result: SimulationResult, *, title: str = "") -> Figure:
+    """``V(t)`` of eq. 16, J, against time, s (regulation; Theorem 1 says it never increases).
+
+    On a log scale when V stays positive and spans more than two decades.
+
+    Raises:
+        ValueError: the result has no V(t) (only regulation records it).
+    """
+    if result.lyapunov is None:
+        raise ValueError("this result has no Lyapunov function (only regulation records V(t))")
+    values = _clean(result.lyapunov)
+    positive = values[np.isfinite(values)]
+    log = bool(positive.size and positive.min() > 0 and positive.max() / positive.min() > 100)
+    figure, (axis,) = new_figure(1, panel_height=3.0)
+    axis.plot(result.time, values, linewidth=1.5)
+    _panel(axis, "V (J)", log=log)
+    return _finish(figure, _title(title, "Lyapunov function V(t), eq. 16", result))
+
+
+def joints_figure(result: SimulationResult, *, title: str = "") -> Figure:
+    """Every robot's joint angles, rad, with the leader's reference dashed; one panel per joint index."""
+    n_max = max(q.shape[1] for q in result.q.values())
+    figure, axes = new_figure(n_max, panel_height=2.0)
+    for k, axis in enumerate(axes):
+        for name, q in result.q.items():
+            if q.shape[1] > k:
+                axis.plot(result.time, _clean(q[:, k]), label=f"robot {name}", linewidth=1.0)
+        if result.leader_reference.shape[1] > k:
+            axis.plot(result.time, result.leader_reference[:, k], "--", label="q_Ld", color="#000000", linewidth=0.8)
+        _panel(axis, f"q, joint {k + 1} (rad)", legend_columns=3 if k == 0 else 0, legend_size="x-small")
+    return _finish(figure, _title(title, "joint positions", result))
+
+
+def _names(result) -> list[str]:
+    return ["leader_error", "formation_errors", "joints"] + (["lyapunov"] if result.lyapunov is not None else [])
+
+
+def figures(
+    result: SimulationResult,
+    *,
+    units: Mapping[str, str] | None = None,
+    row_labels: Mapping[str, Sequence[str]] | None = None,
+    title: str = "",
+) -> dict[str, Figure]:
+    """Every figure that applies to ``result``, by name (``lyapunov`` for regulation only)."""
+    draw = {
+        "leader_error": lambda: leader_error_figure(result, title=title),
+        "formation_errors": lambda: formation_errors_figure(result, units=units, row_labels=row_labels, title=title),
+        "joints": lambda: joints_figure(result, title=title),
+        "lyapunov": lambda: lyapunov_figure(result, title=title),
+    }
+    return {name: draw[name]() for name in _names(result)}
+
+
+# -- drawing -----------------------------------------------------------------------------------
+
+
+def new_figure(
+    rows: int = 1, *, width: float = WIDTH, panel_height: float = 2.4, height: float | None = None,
+    fixed_margins: bool = True,
+):
+    """A matplotlib ``Figure`` (no pyplot) of ``rows`` panels stacked, sharing their x axis; ``(figure, axes)``.
+
+    ``width``, ``panel_height`` and ``height`` (default: the panels' and the
+    margins') in inches; with ``fixed_margins`` the panels sit in the
+    margins of :data:`MARGINS` (a run's figures), else where matplotlib puts
+    them (``save(..., tight=True)`` then lays them out).
+    """
+    from matplotlib.figure import Figure
+
+    rows = max(1, int(rows))
+    height = max(2.8, panel_height * rows + 0.6) if height is None else float(height)
+    figure = Figure(figsize=(width, height))
+    if fixed_margins:
+        m = MARGINS
+        panel = (height - m["top"] - m["bottom"] - (rows - 1) * m["gap"]) / rows
+        figure.subplots_adjust(
+            left=0.1, right=1 - m["right"] / width, bottom=m["bottom"] / height, top=1 - m["top"] / height,
+            hspace=m["gap"] / panel,
+        )
+    axes = figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    return figure, list(axes)
+
+
+def _panel(axis, ylabel: str, *, log: bool = False, zero_line: bool = False, legend_columns: int = 0,
+           legend_size: str = "small") -> None:
+    """A panel's scale, zero line, grid, y label and legend (upper right, ``legend_columns`` columns; 0: none)."""
+    if log:
+        log_y(axis)
+    if zero_line:
+        axis.axhline(0.0, color="0.6", linewidth=0.6)
+    if ylabel:
+        axis.set_ylabel(ylabel)
+    axis.grid(True, which="both" if log else "major", alpha=0.3)
+    if legend_columns and any(not line.get_label().startswith("_") for line in axis.get_lines()):
+        axis.legend(loc="upper right", fontsize=legend_size, ncol=legend_columns)
+
+
+def _finish(figure, title: str, xlabel: str = "time (s)"):
+    axes = figure.axes
+    if title:
+        # y=1.0 is where matplotlib puts it when no tick labels are on top (none are here); given, it skips
+        # measuring the top axis' ticks to place it (the pixels are the same)
+        axes[0].set_title(title, parse_math=False, y=1.0)
+    axes[-1].set_xlabel(xlabel)
+    _fit_left(figure, axes)
+    return figure
+
+
+def _fit_left(figure, axes) -> None:
+    """Set the left margin to the widest y tick label plus the ticks, the pads and the y label.
+
+    What constrained layout finds by drawing the figure twice, measured on the
+    labels alone (the tick labels the axis will draw, formatted now; the y
+    labels' heights), with a renderer of one pixel.
+    """
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.font_manager import FontProperties
+
+    dpi = figure.dpi
+    renderer = RendererAgg(1, 1, dpi)
+    tick_font = FontProperties(size=mpl.rcParams["ytick.labelsize"])
+    label_font = FontProperties(size=mpl.rcParams["axes.labelsize"])
+
+    def width(text: str, font) -> float:
+        return renderer.get_text_width_height_descent(text, font, ismath=False)[0] / dpi if text else 0.0
+
+    left = 0.0
+    for axis in axes:
+        low, high = sorted(axis.get_ylim())
+        labels = []
+        for locations, formatter in (
+            (axis.yaxis.get_majorticklocs(), axis.yaxis.get_major_formatter()),
+            (axis.yaxis.get_minorticklocs(), axis.yaxis.get_minor_formatter()),
+        ):
+            inside = [x for x in locations if low <= x <= high]
+            labels += formatter.format_ticks(inside) if inside else []
+        ticks = max((width(label, tick_font) for label in labels), default=0.0)
+        ticks += (mpl.rcParams["ytick.major.size"] + mpl.rcParams["ytick.major.pad"]) / 72
+        if axis.get_ylabel():  # a rotated line of text: its height, as matplotlib lays a line out
+            ascent = renderer.get_text_width_height_descent("lp", label_font, ismath=False)[1] / dpi
+            ticks += mpl.rcParams["axes.labelpad"] / 72 + ascent
+        left = max(left, ticks)
+    figure.subplots_adjust(left=(left + PAD) / figure.get_figwidth())
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+_MATHTEXT_POWER = re.compile(r"^\$\\mathdefault\{(-?)(?:([0-9.]+)\\times)?([0-9.]+)(?:\^\{(-?[0-9]+)\})?\}\$$")
+
+
+def _plain_power(label: str) -> str:
+    """``$\\mathdefault{2\\times10^{-3}}$`` (matplotlib's log tick label) as ``2×10⁻³``; others unchanged."""
+    match = _MATHTEXT_POWER.match(label)
+    if match is None:
+        return label
+    sign, coefficient, base, exponent = match.groups()
+    text = ("−" if sign else "") + (f"{coefficient}×" if coefficient else "") + base
+    return text + exponent.translate(_SUPERSCRIPT) if exponent is not None else text
+
+
+#: A log axis spanning more decades than this gets no minor ticks (each tick is a few matplotlib
+#: artists: 70 of them cost a figure half its drawing time, for lines a decade's grid already gives).
+MINOR_DECADES = 3.0
+
+
+def log_y(axis) -> None:
+    """A log y axis whose tick labels are matplotlib's own, as plain text (no mathtext parse).
+
+    Call it once the panel's lines are drawn: whether it gets minor ticks
+    depends on the decades their data spans (:data:`MINOR_DECADES`). A panel
+    with no positive value to show stays linear (a log scale has nothing to
+    place).
+    """
+    from matplotlib.ticker import LogFormatterSciNotation, NullLocator
+
+    values = np.concatenate([np.asarray(line.get_ydata(), dtype=float) for line in axis.get_lines()] or [np.zeros(0)])
+    if not np.any(np.isfinite(values) & (values > 0)):
+        return
+
+    class PlainLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return _plain_power(super().__call__(x, pos))
+
+    axis.set_yscale("log")
+    # the formatters log scale installs (matplotlib.scale.LogScale), labels made plain
+    axis.yaxis.set_major_formatter(PlainLogFormatter(10))
+    axis.yaxis.set_minor_formatter(PlainLogFormatter(10, labelOnlyBase=False))
+    low, high = axis.get_ylim()
+    if low > 0 and np.log10(high / low) > MINOR_DECADES:
+        axis.yaxis.set_minor_locator(NullLocator())
+
+
+def _check_format(figure_format: str) -> None:
+    if figure_format not in FORMATS:
+        raise ValueError(f"unknown figure format {figure_format!r}; valid: {', '.join(FORMATS)}")
+
+
+def save(figure, path: str | Path, *, dpi: int = 120, tight: bool = False) -> Path:
+    """Write ``figure`` to ``path`` in the format its extension names (:data:`FORMATS`; PNG at ``dpi``).
+
+    ``tight``: lay it out first (matplotlib's ``tight_layout``), for figures
+    not made by :func:`new_figure` with fixed margins.
+
+    Raises:
+        ValueError: another extension.
+    """
+    import matplotlib as mpl
+
+    path = Path(path)
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in FORMATS:
+        raise ValueError(f"a figure is written as {' or '.join('.' + f for f in FORMATS)}, not {path.name!r}")
+    if tight:
+        figure.tight_layout()
+    options: dict[str, Any] = (
+        {"metadata": {"Date": None}} if suffix == "svg" else {"dpi": dpi, "pil_kwargs": {"compress_level": PNG_COMPRESSION}}
+    )
+    with mpl.rc_context(RC):
+        figure.savefig(path, format=suffix, **options)
+    return path
+
+
+def figure_paths(names, directory: str | Path, figure_format: str = "svg") -> dict[str, Path]:
+    """``directory/<name>.<figure_format>`` for each name."""
+    _check_format(figure_format)
+    return {name: Path(directory) / f"{name}.{figure_format}" for name in names}
+
+
+def write_figures(
+    result: SimulationResult,
+    directory: str | Path,
+    *,
+    figure_format: str = "svg",
+    units: Mapping[str, str] | None = None,
+    row_labels: Mapping[str, Sequence[str]] | None = None,
+    dpi: int = 120,
+    title: str = "",
+) -> dict[str, Path]:
+    """Write every figure that applies into ``directory`` as ``<name>.svg`` (or ``.png``); returns their paths by name."""
+    paths = figure_paths(_names(result), directory, figure_format)
+    drawn = figures(result, units=units, row_labels=row_labels, title=title)
+    return {name: save(figure, paths[name], dpi=dpi) for name, figure in drawn.items()}
+
+
+def plot_leader_error(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+    """:func:`leader_error_figure` written to ``path`` (``.svg`` or ``.png``)."""
+    return save(leader_error_figure(result, title=title), path, dpi=dpi)
+
+
+def plot_formation_errors(
+    result: SimulationResult,
+    path: str | Path,
+    *,
+    units: Mapping[str, str] | None = None,
+    row_labels: Mapping[str, Sequence[str]] | None = None,
+    dpi: int = 120,
+    title: str = "",
+) -> Path:
+    """:func:`formation_errors_figure` written to ``path`` (``.svg`` or ``.png``)."""
+    return save(formation_errors_figure(result, units=units, row_labels=row_labels, title=title), path, dpi=dpi)
+
+
+def plot_lyapunov(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+    """:func:`lyapunov_figure` written to ``path`` (``.svg`` or ``.png``)."""
+    return save(lyapunov_figure(result, title=title), path, dpi=dpi)
+
+
+def plot_joints(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+    """:func:`joints_figure` written to ``path`` (``.svg`` or ``.png``)."""
+    return save(joints_figure(result, title=title), path, dpi=dpi)
+
+
+def warm_up() -> None:
+    """Import matplotlib and what saving needs, and load its font: what the first figure would otherwise wait for."""
+    import matplotlib.backends.backend_agg  # noqa: F401 - imported to be ready
+    import matplotlib.backends.backend_svg  # noqa: F401
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.figure import Figure  # noqa: F401
+    from matplotlib.font_manager import FontProperties
+
+    RendererAgg(1, 1, 100).get_text_width_height_descent("0", FontProperties(), ismath=False)
