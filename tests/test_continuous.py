@@ -433,7 +433,8 @@ def test_results_keep_lifted_angles_and_wrapped_errors(tmp_path):
 
 
 def test_the_viewer_poses_a_kinova_at_its_angles(rng):
-    from formation.viz.scene import FormationScene, Poser
+    from formation.viz.posing import Poser
+    from formation.viz.scene import FormationScene
 
     graph = kinova_team()
     scene = FormationScene.from_graph(graph)

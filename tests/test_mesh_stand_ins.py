@@ -16,7 +16,9 @@ from formation.scenario import build, load_scenario
 from formation.simulation import simulate
 from formation.viz import meshes
 from formation.viz.replay import replay_html
-from formation.viz.scene import FormationScene, SceneView, load_robot_visual
+from formation.viz.scene import FormationScene
+from formation.viz.view import SceneView
+from formation.viz.visuals import load_robot_visual
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -30,25 +30,30 @@ def visuals(name: str) -> pin.GeometryModel:
     return pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL, package_dirs=[str(d) for d in example_robot_package_dirs()])
 
 
-@pytest.mark.parametrize("robot", ["ur5", "panda", "z1"])
-def test_collada_reader_gives_the_triangles_pinocchio_loaded(robot):
-    """Every Collada visual of the arm: the reader's corners span the box of the vertices Pinocchio (assimp) loaded."""
-    from formation.viz.meshes import read_collada
+@pytest.mark.parametrize("robot", ["ur5", "panda", "z1", "xarm7"])
+def test_the_mesh_reader_gives_the_triangles_pinocchio_loaded(robot):
+    """Every visual mesh of the arm (Collada, or STL for the xArm): trimesh's corners span the box of the vertices
+    Pinocchio (assimp) loaded, in the file's units; Collada files keep their colours, STL files have none."""
+    from formation.viz.meshes import read_mesh
 
     for g in visuals(robot).geometryObjects:
-        corners, normals, colour, colours = read_collada(g.meshPath)
+        corners, colour, colours = read_mesh(g.meshPath)
         loaded = np.asarray(g.geometry.vertices()) / np.asarray(g.meshScale)
         np.testing.assert_allclose(corners.min(axis=0), loaded.min(axis=0), atol=1e-7, err_msg=g.meshPath)
         np.testing.assert_allclose(corners.max(axis=0), loaded.max(axis=0), atol=1e-7, err_msg=g.meshPath)
-        assert len(corners) == 3 * len(colour) and colour.max() < len(colours)
+        assert len(corners) == 3 * len(colour)
+        if g.meshPath.lower().endswith(".dae"):
+            assert colour.max() < len(colours) and all(0 <= c <= 1 for rgba in colours for c in rgba)
+        else:
+            assert colours == [] and not colour.any()
         assert len(corners) // 3 >= g.geometry.num_tris  # assimp may drop degenerate triangles, never add
 
 
 def test_decimation_keeps_the_shape_within_its_grid_and_the_budget():
-    from formation.viz.meshes import mesh_from_triangles, read_collada
+    from formation.viz.meshes import mesh_from_triangles, read_mesh
 
     g = next(g for g in visuals("z1").geometryObjects if g.name.startswith("link01"))
-    corners, _, colour, colours = read_collada(g.meshPath)
+    corners, colour, colours = read_mesh(g.meshPath)
     target = len(corners) // 3 // 4
     mesh = mesh_from_triangles(corners, colour, colours, target)
     assert mesh.source_triangles == len(corners) // 3

@@ -13,7 +13,13 @@ import pytest
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
 from formation.viz.page import PageRecorder, pack_motion
-from formation.viz.scene import COLOUR_BINS, FormationScene, SceneView, _quaternion, _quaternions, _sample_indices, _segments
+from formation.viz.motion import sample_indices as _sample_indices
+from formation.viz.posing import COLOUR_BINS
+from formation.viz.posing import quaternion as _quaternion
+from formation.viz.posing import quaternions as _quaternions
+from formation.viz.posing import segments as _segments
+from formation.viz.scene import FormationScene
+from formation.viz.view import SceneView
 from formation.viz.window import visualizer
 
 ROOT = Path(__file__).resolve().parent.parent

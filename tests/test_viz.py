@@ -88,7 +88,7 @@ def test_server_stops_when_its_parent_dies(tmp_path):
 
 def test_offline_export_is_meshcat_static_html(paper_scene, paper_built):
     """The same commands give the same replay whether recorded here or asked of a live server (static_html)."""
-    from formation.viz.scene import SceneView
+    from formation.viz.view import SceneView
     from formation.viz.window import RecordingWindow, ZmqWindow, visualizer
     from formation.viz.server import MeshcatServer
 
@@ -135,7 +135,7 @@ def normalised(html: str) -> tuple[str, list[str]]:
 
 
 def test_scene_has_every_robot_under_its_own_node(paper_scene, paper_built):
-    from formation.viz.scene import SceneView
+    from formation.viz.view import SceneView
     from formation.viz.window import RecordingWindow, visualizer
 
     window = RecordingWindow()
@@ -156,7 +156,7 @@ def test_scene_has_every_robot_under_its_own_node(paper_scene, paper_built):
 
 
 def test_edge_colour_follows_the_residual():
-    from formation.viz.scene import residual_colour
+    from formation.viz.posing import residual_colour
 
     green, yellow, red = residual_colour(1e-4, 1e-2), residual_colour(1e-1, 1e-2), residual_colour(10.0, 1e-2)
     assert green[1] > green[0] and red[0] > red[1] and yellow[0] > 0.8 and yellow[1] > 0.7
@@ -165,7 +165,9 @@ def test_edge_colour_follows_the_residual():
 
 def test_package_meshes_of_example_robot_data_resolve():
     """double_pendulum.urdf's meshes are package://example-robot-data/... URIs."""
-    from formation.viz.scene import FormationScene, SceneView, load_robot_visual
+    from formation.viz.scene import FormationScene
+    from formation.viz.view import SceneView
+    from formation.viz.visuals import load_robot_visual
     from formation.viz.window import RecordingWindow, visualizer
 
     urdf = example_robot_urdf("double_pendulum_description/urdf/double_pendulum.urdf")
@@ -199,7 +201,9 @@ def broken_mesh_urdf(tmp_path: Path) -> Path:
 
 
 def test_missing_mesh_gives_a_worded_fallback(tmp_path):
-    from formation.viz.scene import FormationScene, SceneView, load_robot_visual
+    from formation.viz.scene import FormationScene
+    from formation.viz.view import SceneView
+    from formation.viz.visuals import load_robot_visual
     from formation.viz.window import RecordingWindow, visualizer
 
     robot = Robot.from_urdf("arm", broken_mesh_urdf(tmp_path))
@@ -236,7 +240,7 @@ class SlowView:
     """Stands in for SceneView (thread sender): records what is shown, optionally slowly."""
 
     def __init__(self, scene, delay: float = 0.0) -> None:
-        from formation.viz.scene import Poser
+        from formation.viz.posing import Poser
 
         self.scene = scene
         self.poser = Poser(scene)
@@ -370,19 +374,19 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
 
     def stop_the_sender_after_its_first_row(k, t, states, torques):
         stream(k, t, states, torques)
-        if not stopped and stream._proc is not None:
+        if not stopped and stream.sender_pid is not None:
             # The sender process is frozen (SIGSTOP) for the rest of the run: were the observer to
             # wait for it, the run could not complete. Completing is the proof, with no clock.
-            os.kill(stream._proc.pid, signal.SIGSTOP)
-            stopped.append(stream._proc.pid)
+            os.kill(stream.sender_pid, signal.SIGSTOP)
+            stopped.append(stream.sender_pid)
 
     try:
         result = simulate(paper_built.controller, paper_built.settings, paper_built.initial,
                           observers=[stop_the_sender_after_its_first_row])
         assert result.completed and stopped
-        sender = psutil.Process(stream._proc.pid)
-        assert "formation.viz.stream" in " ".join(sender.cmdline())
-        os.kill(stream._proc.pid, signal.SIGCONT)
+        sender = psutil.Process(stream.sender_pid)
+        assert sender.pid != os.getpid() and sender.ppid() == os.getpid()  # a process of its own, this one's child
+        os.kill(stream.sender_pid, signal.SIGCONT)
         stats = live.finish(wait=True)
         assert stats.error == "" and stats.sent >= 1 and stats.queued == 31, stats
         # The server holds the final pose: robot 1's forearm where the last recorded q puts it.
@@ -390,7 +394,7 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
         _, commands = normalised(html)
         moved = [c for c in commands if c.get("type") == "set_transform" and c["path"].endswith("/robots/1/visuals/link2_0")]
         assert moved
-        from formation.viz.scene import Poser
+        from formation.viz.posing import Poser
 
         expected = Poser(paper_scene).pose([result.q[n][-1] for n in Poser(paper_scene).names]).nodes
         matrix = {p: m for p, m, _ in expected}["formation/robots/1/visuals/link2_0"]
@@ -402,13 +406,13 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
             except ProcessLookupError:
                 pass
         live.close()
-    assert stream._proc.poll() is not None
+    assert not stream.running
 
 
 def test_poser_matches_pinocchio_geometry_placements(paper_scene):
     import pinocchio as pin
 
-    from formation.viz.scene import Poser
+    from formation.viz.posing import Poser
 
     poser = Poser(paper_scene)
     rng = np.random.default_rng(3)
@@ -429,7 +433,7 @@ def test_packed_commands_are_meshcat_s_bytes():
     from meshcat.commands import SetTransform
     from meshcat.path import Path as MeshcatPath
 
-    from formation.viz.scene import pack_set_transform
+    from formation.viz.window import pack_set_transform
 
     rng = np.random.default_rng(0)
     for path in ("/meshcat/formation/robots/1/visuals/link1_0", "/meshcat/" + "x" * 40, "/meshcat/" + "y" * 300):
@@ -465,7 +469,7 @@ def test_replay_animates_every_geometry_and_edge(paper_scene, paper_built):
     html = replay_html(paper_scene, result, title="paper")
     assert "<title>paper</title>" in html
     assert "http://" not in html.split("<script>")[0] and "src=" not in html.split("</script>")[-1]
-    from formation.viz.scene import SceneView
+    from formation.viz.view import SceneView
     from formation.viz.window import RecordingWindow, visualizer
 
     window = RecordingWindow()
@@ -717,7 +721,8 @@ def test_floor_is_flat_covers_the_footprint_in_one_cell_segments(low, high):
 
 @pytest.fixture(scope="module")
 def ur5_pandas_view():
-    from formation.viz.scene import FormationScene, SceneView
+    from formation.viz.scene import FormationScene
+    from formation.viz.view import SceneView
     from formation.viz.window import RecordingWindow, visualizer
 
     built = build(load_scenario(ROOT / "scenarios" / "ur5_pandas.yaml"))
@@ -734,7 +739,7 @@ def test_scene_frames_the_whole_team_and_lays_the_floor_under_the_bases(ur5_pand
     import umsgpack
 
     from formation.viz.framing import to_threejs
-    from formation.viz.scene import _local_corners
+    from formation.viz.visuals import local_corners as _local_corners
 
     view, window, q0 = ur5_pandas_view
     low, high = view.bounds(q0)

@@ -2,8 +2,7 @@
 
 matplotlib's import costs more than the paper's whole simulation. So
 ``formation-run`` starts :class:`FigureWorker` first: a
-:mod:`multiprocessing` process (``spawn``: a fresh interpreter, never a fork
-of a process that may hold threads) that imports matplotlib and loads its
+:mod:`multiprocessing` process (:mod:`formation.viz.processes`) that imports matplotlib and loads its
 font while the run is built and simulated, receives the run's
 :class:`~formation.viz.figures.FigureJob` once the result exists
 (:meth:`FigureWorker.submit`: one pickled object over a
@@ -15,19 +14,20 @@ in-process, byte for byte (the same code, the same matplotlib).
 The process imports :mod:`formation.viz.figures` (NumPy and matplotlib):
 not Pinocchio nor the rest of formation. It ignores Ctrl-C (the run
 decides: an interrupted run still draws its partial result), and it ends
-when its parent does, however the parent ended (its end of the pipe closes,
-or :func:`multiprocessing.parent_process` says it is gone), so a run that
-stops early, or dies, leaves nothing behind.
+when its parent does, however the parent ended
+(:func:`formation.viz.processes.exit_with_parent`), so a run that stops
+early, or dies, leaves nothing behind.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import sys
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from .processes import exit_with_parent, spawn_context
 
 if TYPE_CHECKING:
     from .figures import FigureJob
@@ -52,16 +52,12 @@ def _serve(connection) -> None:
     """The figure process: matplotlib warmed up, then one job, its paths (or its error) sent back."""
     import signal
     import traceback
-    from multiprocessing.connection import wait
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     from .figures import warm_up
 
     warm_up()
-    parent = multiprocessing.parent_process()
-    ready = wait([connection, parent.sentinel] if parent is not None else [connection])
-    if connection not in ready:  # the parent is gone
-        return
     try:
         job = connection.recv()
     except EOFError:  # the run needs no figures after all
@@ -92,7 +88,7 @@ class FigureWorker:
         Raises:
             FigureWorkerError: it cannot be started.
         """
-        context = multiprocessing.get_context("spawn")
+        context = spawn_context()
         ours, theirs = context.Pipe()
         process = context.Process(target=_serve, args=(theirs,), name="formation-figures", daemon=True)
         try:

@@ -16,9 +16,9 @@ need, :class:`FigureData` the arrays of the result they read.
 
 A result is read through its attributes only (``time``, ``q``,
 ``residual``, ``edge_names``, ``leader``, ``leader_error``,
-``leader_reference``, ``lyapunov``, ``status``), so a
-:class:`FigureData` does as well as a
-:class:`~formation.results.SimulationResult`.
+``leader_reference``, ``lyapunov``, ``status``): the functions typed as
+taking a :class:`FigureData` take a
+:class:`~formation.results.SimulationResult` as well.
 
 matplotlib is imported inside the functions (importing this module costs
 NumPy only) and only its object-oriented API is used: ``Figure`` and its
@@ -44,10 +44,8 @@ import numpy as np
 
 from . import FIGURE_FORMATS as FORMATS
 
-if TYPE_CHECKING:  # read through its attributes only (see the module docstring)
+if TYPE_CHECKING:
     from matplotlib.figure import Figure
-
-    from ..results import SimulationResult
 
 __all__ = [
     "FORMATS",
@@ -175,7 +173,7 @@ def _joint_label(k: int, n: int) -> str:
     return f"joint {k + 1}" if n > 1 else "joint"
 
 
-def leader_error_figure(result: SimulationResult, *, title: str = "") -> Figure:
+def leader_error_figure(result: FigureData, *, title: str = "") -> Figure:
     """The leader's tracking error per joint, rad, against time, s (cf. Fig. 3); ``|error|`` on a log scale below."""
     error = _clean(result.leader_error)
     n = error.shape[1]
@@ -191,7 +189,7 @@ def leader_error_figure(result: SimulationResult, *, title: str = "") -> Figure:
 
 
 def formation_errors_figure(
-    result: SimulationResult,
+    result: FigureData,
     *,
     units: Mapping[str, str] | None = None,
     row_labels: Mapping[str, Sequence[str]] | None = None,
@@ -219,7 +217,7 @@ def formation_errors_figure(
     return _finish(figure, _title(title, "formation errors", result))
 
 
-def lyapunov_figure(result: SimulationResult, *, title: str = "") -> Figure:
+def lyapunov_figure(result: FigureData, *, title: str = "") -> Figure:
     """``V(t)`` of eq. 16, J, against time, s (regulation; Theorem 1 says it never increases).
 
     On a log scale when V stays positive and spans more than two decades.
@@ -238,7 +236,7 @@ def lyapunov_figure(result: SimulationResult, *, title: str = "") -> Figure:
     return _finish(figure, _title(title, "Lyapunov function V(t), eq. 16", result))
 
 
-def joints_figure(result: SimulationResult, *, title: str = "") -> Figure:
+def joints_figure(result: FigureData, *, title: str = "") -> Figure:
     """Every robot's joint angles, rad, with the leader's reference dashed; one panel per joint index."""
     n_max = max(q.shape[1] for q in result.q.values())
     figure, axes = new_figure(n_max, panel_height=2.0)
@@ -257,7 +255,7 @@ def _names(result) -> list[str]:
 
 
 def figures(
-    result: SimulationResult,
+    result: FigureData,
     *,
     units: Mapping[str, str] | None = None,
     row_labels: Mapping[str, Sequence[str]] | None = None,
@@ -449,7 +447,7 @@ def figure_paths(names, directory: str | Path, figure_format: str = "svg") -> di
 
 
 def write_figures(
-    result: SimulationResult,
+    result: FigureData,
     directory: str | Path,
     *,
     figure_format: str = "svg",
@@ -464,13 +462,13 @@ def write_figures(
     return {name: save(figure, paths[name], dpi=dpi) for name, figure in drawn.items()}
 
 
-def plot_leader_error(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+def plot_leader_error(result: FigureData, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
     """:func:`leader_error_figure` written to ``path`` (``.svg`` or ``.png``)."""
     return save(leader_error_figure(result, title=title), path, dpi=dpi)
 
 
 def plot_formation_errors(
-    result: SimulationResult,
+    result: FigureData,
     path: str | Path,
     *,
     units: Mapping[str, str] | None = None,
@@ -482,12 +480,12 @@ def plot_formation_errors(
     return save(formation_errors_figure(result, units=units, row_labels=row_labels, title=title), path, dpi=dpi)
 
 
-def plot_lyapunov(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+def plot_lyapunov(result: FigureData, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
     """:func:`lyapunov_figure` written to ``path`` (``.svg`` or ``.png``)."""
     return save(lyapunov_figure(result, title=title), path, dpi=dpi)
 
 
-def plot_joints(result: SimulationResult, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
+def plot_joints(result: FigureData, path: str | Path, *, dpi: int = 120, title: str = "") -> Path:
     """:func:`joints_figure` written to ``path`` (``.svg`` or ``.png``)."""
     return save(joints_figure(result, title=title), path, dpi=dpi)
 

@@ -2,7 +2,10 @@
 
 Why this is its own module: the placement is mathematics on a box, testable
 without meshcat or a browser, and both the live view and ``replay.html``
-(:class:`formation.viz.scene.SceneView`) use it.
+(:class:`formation.viz.view.SceneView`) use it, whatever the team: the box
+is the scene's (:func:`scene_bounds`: every geometry of every robot at its
+configuration), the floor under the lowest base (:func:`floor_height`),
+:func:`frame_scene` both.
 
 * :func:`place_camera`: an elevated, oblique view of an axis-aligned box,
   at the smallest distance that keeps all eight corners inside meshcat's
@@ -18,7 +21,7 @@ without meshcat or a browser, and both the live view and ``replay.html``
   cell long and, by :func:`place_camera`'s framing of the floor's corners,
   every one of them starts in front of the default camera.
 
-Frames: world (z up), metres.
+Frames: world (z up), metres. Nothing here imports meshcat or Pinocchio.
 """
 
 from __future__ import annotations
@@ -28,7 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ASPECT", "FOV_DEG", "CameraPlacement", "floor_grid", "grid_spacing", "place_camera", "to_threejs"]
+__all__ = [
+    "ASPECT", "FOV_DEG", "CameraPlacement", "Framing", "floor_grid", "floor_height", "frame_scene", "grid_spacing",
+    "place_camera", "scene_bounds", "to_threejs",
+]
 
 #: meshcat 0.3's default camera: ``new THREE.PerspectiveCamera(75, aspect, 0.01, 100)`` (vertical fov, degrees).
 FOV_DEG = 75.0
@@ -185,3 +191,84 @@ def floor_grid(low, high, floor_z: float, *, cells: int = 12) -> tuple[np.ndarra
             ends += [(a0, b, floor_z), (a1, b, floor_z)]
     corners = np.array([(x[0], y[0], floor_z), (x[-1], y[0], floor_z), (x[-1], y[-1], floor_z), (x[0], y[-1], floor_z)])
     return np.array(ends, dtype=float), corners, step
+
+
+# -- a scene's box and floor ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Where the view of a scene looks from and what it stands on (world frame, m).
+
+    ``placement``: the camera; its target, the box's centre, is where the
+    view puts meshcat's origin (:attr:`centre`). ``floor_z``: the floor's
+    height; ``floor``: its segments' end points (2N, 3), rows ``2k`` and
+    ``2k + 1`` the ends of segment ``k`` (:func:`floor_grid`).
+    """
+
+    placement: CameraPlacement
+    floor_z: float
+    floor: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.placement.target
+
+
+def scene_bounds(scene, poser, qs) -> tuple[np.ndarray, np.ndarray]:
+    """The world-frame box (low, high; (3,) each, m) around a whole formation at joint positions ``qs``.
+
+    ``scene``: a :class:`~formation.viz.scene.FormationScene`; ``poser``: its
+    :class:`~formation.viz.posing.Poser`; ``qs``: joint positions by robot
+    name. The corners of every visual geometry's own bounding box (the mesh's
+    vertices, or the primitive's extent) placed by the robot's kinematics and
+    base, the edges' end frames and the bases: what the camera must show,
+    arms' reach included.
+    """
+    datas = poser.kinematics([qs[name] for name in poser.names])
+    points = [np.asarray(r.base.translation, dtype=float) for r in scene.robots]
+    for k, visual in enumerate(scene.robots):
+        for g in visual.geometry.geometryObjects:
+            oMg = visual.base * datas[k].oMi[g.parentJoint] * g.placement
+            local = visual.corners(g)
+            points.extend((oMg.rotation @ local.T).T + oMg.translation)
+    for k in range(len(poser.names)):  # the end frames, where the edges are drawn by default
+        points.append(poser.frame_world(k, poser.end_frames[k]))
+    cloud = np.array(points)
+    return cloud.min(axis=0), cloud.max(axis=0)
+
+
+def floor_height(scene) -> float:
+    """Where the robots of ``scene`` stand, m (world z): the bottom of the lowest base.
+
+    A robot's base is the geometry fixed to its base link (parent joint
+    0); its bottom is that geometry's lowest point, or the base frame's
+    height when the base link has none. (The base frame itself is not
+    always at the bottom: the paper's planar arms have it at the top of
+    their 10 cm pedestal, level with the stretched links.)
+    """
+    heights = []
+    for visual in scene.robots:
+        corners = [
+            (oMg.rotation @ visual.corners(g).T).T + oMg.translation
+            for g in visual.geometry.geometryObjects
+            if g.parentJoint == 0
+            for oMg in (visual.base * g.placement,)
+        ]
+        lowest = min((float(c[:, 2].min()) for c in corners), default=float(visual.base.translation[2]))
+        heights.append(min(lowest, float(visual.base.translation[2])))
+    return min(heights)
+
+
+def frame_scene(scene, poser, qs) -> Framing:
+    """The camera and floor of ``scene`` at joint positions ``qs`` (see :func:`scene_bounds`).
+
+    The floor lies at :func:`floor_height` under the box's footprint
+    (:func:`floor_grid`); the camera frames the box and the floor's corners
+    (:func:`place_camera`): every floor segment then starts in front of it.
+    """
+    low, high = scene_bounds(scene, poser, qs)
+    floor_z = floor_height(scene) if scene.robots else float(low[2])
+    ends, corners, _ = floor_grid(low, high, floor_z)
+    placement = place_camera(np.minimum(low, corners.min(axis=0)), np.maximum(high, corners.max(axis=0)), floor_z=floor_z)
+    return Framing(placement, floor_z, ends)

@@ -80,12 +80,10 @@ class LiveView:
         """
         if self.server is not None:
             return self.url
-        from .meshcat_light import package
-        from .window import ZmqWindow, visualizer
+        from .window import ZmqWindow, import_meshcat, visualizer
 
         try:
-            package()  # the scene's modules; meshcat's server runs in MeshcatServer's process
-            import zmq  # noqa: F401
+            import_meshcat()  # this process draws; meshcat's server runs in MeshcatServer's process
         except ImportError as error:
             raise ViewerError(f"the live view needs meshcat: {error}; pip install meshcat") from None
 
@@ -112,7 +110,8 @@ class LiveView:
         server cannot start, the team is too large to stream or the scene
         could not be sent: the run then goes on without a live view.
         """
-        from .scene import SceneView
+        from .meshes import MeshTable
+        from .view import SceneView
 
         if scene.node_count > LIVE_NODE_LIMIT:
             self.log(
@@ -126,7 +125,8 @@ class LiveView:
             self.close()
             self.log(f"no live viewer: {error}; the run goes on without it (--no-viz silences this)")
             return None
-        self.view = SceneView(scene, self.vis)
+        # the replay's compact meshes: a page loads them in a fraction of the time of the mesh files
+        self.view = SceneView(scene, self.vis, meshes=MeshTable())
         try:
             for message in self.view.load(q0):
                 self.log(message)
@@ -203,7 +203,7 @@ class LiveView:
             return 0
         if self.stream is not None:
             self.stream.stop()
-        from .replay import animation_fps
+        from .motion import animation_fps
 
         fps = animation_fps(self.view.scene, float(result.time[-1] - result.time[0]) if len(result.time) else 0.0)
         speed = self.speed if math.isfinite(self.speed) else 10.0

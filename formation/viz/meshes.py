@@ -1,4 +1,4 @@
-"""Compact copies of robot meshes for ``replay.html``: read once, decimated, quantised, cached.
+"""Compact copies of robot meshes for ``replay.html`` and the live view: read once, decimated, quantised, cached.
 
 meshcat's static export embeds every mesh file as it is (Collada text, STL
 bytes) once per robot that uses it: a UR5 and two Pandas made a 38 MB
@@ -16,14 +16,18 @@ bytes) once per robot that uses it: a UR5 and two Pandas made a 38 MB
 decimated by vertex clustering (:func:`decimate`) when the file has more
 triangles than its share of :data:`TRIANGLE_BUDGET`.
 
-Geometry comes from the file itself, in the file's own frame and units, as
-meshcat draws it: Collada's node transforms applied, its ``<unit>`` and
+Geometry comes from the file itself, read by trimesh (:func:`read_mesh`;
+Collada through pycollada), in the file's own frame and units, as meshcat
+draws it: Collada's node transforms applied, its ``<unit>`` and
 ``<up_axis>`` not (meshcat merges the node geometries before three.js
-applies those); the URDF's mesh scale stays on the scene node. Collada
-files are read by :func:`read_collada` (colours from their materials);
-other formats (STL, OBJ, ...) and any Collada file it cannot read take the
-triangles Pinocchio already loaded (``GeometryObject.geometry``, a coal BVH,
-already scaled, so divided by the scale here) and the URDF's colour.
+applies those); the URDF's mesh scale stays on the scene node. A Collada
+file keeps its materials' colours; other formats (STL, OBJ, PLY) take the
+URDF's colour. A file trimesh cannot read is left to meshcat, which sends it
+whole.
+
+The live view sends the same compact meshes (:class:`MeshObject`), as
+meshcat's typed arrays: a page builds them in a fraction of the time it
+takes to parse the files.
 
 Reading a large Collada file costs about as much as Pinocchio's own loading
 of it, so compact meshes are cached on disk
@@ -65,13 +69,14 @@ __all__ = [
     "TRIANGLE_BUDGET",
     "CompactMesh",
     "MeshFacts",
+    "MeshObject",
     "MeshTable",
     "decimate",
     "load_facts",
     "load_mesh",
     "mesh_facts",
     "mesh_from_triangles",
-    "read_collada",
+    "read_mesh",
     "save_facts",
     "urdf_without_meshes",
 ]
@@ -83,9 +88,8 @@ MIN_TRIANGLES = 1_500
 #: rad: a corner whose face normal and averaged vertex normal differ by more keeps the face normal.
 CREASE_ANGLE = math.radians(40.0)
 #: Bumped whenever what is cached changes.
-FORMAT = 1
+FORMAT = 2
 
-_COLLADA = "{http://www.collada.org/2005/11/COLLADASchema}"
 
 
 @dataclass
@@ -143,14 +147,6 @@ class CompactMesh:
 # -- reading ---------------------------------------------------------------------------
 
 
-def _floats(text: str | None) -> np.ndarray:
-    return np.array(text.split(), dtype=float) if text else np.zeros(0)
-
-
-def _ints(text: str | None) -> np.ndarray:
-    return np.fromstring(text, dtype=np.int64, sep=" ") if text else np.zeros(0, dtype=np.int64)
-
-
 def _row_keys(rows: np.ndarray) -> np.ndarray:
     """One int64 per row of a non-negative int array (n, k), equal exactly for equal rows."""
     rows = np.asarray(rows, dtype=np.int64)
@@ -167,195 +163,47 @@ def _row_keys(rows: np.ndarray) -> np.ndarray:
     return key
 
 
-def _node_matrix(node) -> np.ndarray:
-    """A Collada ``<node>``'s transform (its ``matrix``, ``translate``, ``rotate``, ``scale`` in order)."""
-    matrix = np.eye(4)
-    for child in node:
-        tag = child.tag[len(_COLLADA):]
-        values = _floats(child.text)
-        step = np.eye(4)
-        if tag == "matrix" and values.size == 16:
-            step = values.reshape(4, 4)
-        elif tag == "translate" and values.size == 3:
-            step[:3, 3] = values
-        elif tag == "scale" and values.size == 3:
-            step[:3, :3] = np.diag(values)
-        elif tag == "rotate" and values.size == 4:
-            axis, angle = values[:3], math.radians(values[3])
-            norm = np.linalg.norm(axis)
-            if norm > 0:
-                x, y, z = axis / norm
-                c, s, t = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
-                step[:3, :3] = [
-                    [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
-                    [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
-                    [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
-                ]
-        else:
-            continue
-        matrix = matrix @ step
-    return matrix
+def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float, float, float]]]:
+    """A mesh file's triangles as meshcat shows them, read by trimesh (Collada through pycollada).
 
-
-def _colour_of_effect(effect) -> tuple[float, float, float, float]:
-    for shading in ("phong", "lambert", "blinn", "constant"):
-        technique = effect.find(f".//{_COLLADA}{shading}")
-        if technique is None:
-            continue
-        colour = technique.find(f"{_COLLADA}diffuse/{_COLLADA}color")
-        if colour is None:
-            colour = technique.find(f"{_COLLADA}emission/{_COLLADA}color")
-        if colour is not None:
-            values = _floats(colour.text)
-            if values.size >= 3:
-                alpha = float(values[3]) if values.size >= 4 else 1.0
-                return (float(values[0]), float(values[1]), float(values[2]), alpha)
-    return (1.0, 1.0, 1.0, 1.0)  # a texture or nothing: three.js's default white
-
-
-def read_collada(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float, float, float]]]:
-    """A Collada file's triangles as meshcat shows them.
-
-    Returns ``(corners, normals, colour_index, colours)``: ``corners`` (3m, 3)
-    the triangles' corner positions with every node transform applied,
-    ``normals`` (3m, 3) the file's corner normals (NaN where it has none),
-    ``colour_index`` (m,) into ``colours`` (RGBA of each material's diffuse
-    colour).
+    Returns ``(corners, colour_index, colours)``: ``corners`` (3m, 3) the
+    triangles' corner positions in the file's frame and units (a Collada
+    file's node transforms applied, its ``<unit>`` and ``<up_axis>`` not:
+    meshcat merges the node geometries before three.js applies those),
+    ``colour_index`` (m,) into ``colours``. A Collada file keeps its own
+    colours (RGBA of each material's diffuse colour, white without one: what
+    three.js's Collada loader shows); other formats (STL, OBJ, PLY) have
+    none, ``colours`` is empty and the URDF's colour applies.
 
     Raises:
-        ValueError: the file is not Collada this reader understands.
+        ValueError: trimesh cannot read the file, or it has no triangles.
     """
+    import trimesh
+
     try:
-        root = ET.parse(str(path)).getroot()
-    except (ET.ParseError, OSError) as error:
-        raise ValueError(f"cannot read {path}: {error}") from None
-    if not root.tag.startswith(_COLLADA):
-        raise ValueError(f"{path} is not Collada 1.4")
-    by_id = {}
-    for library in ("library_geometries", "library_materials", "library_effects", "library_nodes"):
-        for element in root.iterfind(f"{_COLLADA}{library}/*"):
-            if element.get("id"):
-                by_id[element.get("id")] = element
-    colours: list[tuple[float, float, float, float]] = []
-    colour_of_material: dict[str, int] = {}
-
-    def material_colour(material_id: str | None) -> int:
-        if material_id not in colour_of_material:
-            colour = (1.0, 1.0, 1.0, 1.0)
-            material = by_id.get(material_id or "")
-            if material is not None:
-                instance = material.find(f"{_COLLADA}instance_effect")
-                effect = by_id.get((instance.get("url") or "").lstrip("#")) if instance is not None else None
-                if effect is not None:
-                    colour = _colour_of_effect(effect)
-            colour_of_material[material_id] = len(colours)
-            colours.append(colour)
-        return colour_of_material[material_id]
-
-    corners, normals, indices = [], [], []
-
-    def add_geometry(geometry, transform: np.ndarray, bindings: dict[str, str]) -> None:
-        mesh = geometry.find(f"{_COLLADA}mesh")
-        if mesh is None:
-            return
-        sources = {}
-        for source in mesh.iterfind(f"{_COLLADA}source"):
-            array = source.find(f"{_COLLADA}float_array")
-            accessor = source.find(f"{_COLLADA}technique_common/{_COLLADA}accessor")
-            if array is None:
-                continue
-            stride = int(accessor.get("stride", "3")) if accessor is not None else 3
-            values = _floats(array.text)
-            sources[source.get("id")] = values[: values.size - values.size % stride].reshape(-1, stride)[:, :3]
-        vertices = {}
-        for element in mesh.iterfind(f"{_COLLADA}vertices"):
-            for inp in element.iterfind(f"{_COLLADA}input"):
-                if inp.get("semantic") == "POSITION":
-                    vertices[element.get("id")] = sources.get((inp.get("source") or "").lstrip("#"))
-        rotation, translation = transform[:3, :3], transform[:3, 3]
-        normal_matrix = np.linalg.inv(rotation).T if abs(np.linalg.det(rotation)) > 1e-12 else rotation
-        for kind in ("triangles", "polylist", "polygons"):
-            for primitive in mesh.iterfind(f"{_COLLADA}{kind}"):
-                inputs = primitive.findall(f"{_COLLADA}input")
-                if not inputs:
-                    continue
-                stride = 1 + max(int(i.get("offset", "0")) for i in inputs)
-                position_offset = normal_offset = None
-                positions = normal_source = None
-                for inp in inputs:
-                    semantic, source = inp.get("semantic"), (inp.get("source") or "").lstrip("#")
-                    if semantic == "VERTEX":
-                        position_offset, positions = int(inp.get("offset", "0")), vertices.get(source)
-                    elif semantic == "NORMAL" and normal_offset is None:
-                        normal_offset, normal_source = int(inp.get("offset", "0")), sources.get(source)
-                if positions is None:
-                    continue
-                if kind == "polygons":
-                    lists = [_ints(p.text) for p in primitive.iterfind(f"{_COLLADA}p")]
-                    counts = np.array([len(p) // stride for p in lists], dtype=np.int64)
-                    p = np.concatenate(lists) if lists else np.zeros(0, dtype=np.int64)
-                else:
-                    p = _ints(primitive.findtext(f"{_COLLADA}p"))
-                    counts = _ints(primitive.findtext(f"{_COLLADA}vcount")) if kind == "polylist" else None
-                p = p[: p.size - p.size % stride].reshape(-1, stride)
-                if counts is None:
-                    counts = np.full(len(p) // 3, 3, dtype=np.int64)
-                corner_rows = _fan(counts, len(p))
-                if corner_rows.size == 0:
-                    continue
-                rows = p[corner_rows]
-                points = positions[rows[:, position_offset]] @ rotation.T + translation
-                if normal_source is not None:
-                    directions = normal_source[rows[:, normal_offset]] @ normal_matrix.T
-                    lengths = np.linalg.norm(directions, axis=1, keepdims=True)
-                    directions = np.where(lengths > 0, directions / np.where(lengths > 0, lengths, 1), np.nan)
-                else:
-                    directions = np.full_like(points, np.nan)
-                corners.append(points)
-                normals.append(directions)
-                indices.append(np.full(len(points) // 3, material_colour(bindings.get(primitive.get("material"))), dtype=np.int64))
-
-    def walk(node, parent: np.ndarray) -> None:
-        transform = parent @ _node_matrix(node)
-        for instance in node.iterfind(f"{_COLLADA}instance_geometry"):
-            geometry = by_id.get((instance.get("url") or "").lstrip("#"))
-            bindings = {
-                m.get("symbol"): (m.get("target") or "").lstrip("#")
-                for m in instance.iterfind(f".//{_COLLADA}instance_material")
-            }
-            if geometry is not None:
-                add_geometry(geometry, transform, bindings)
-        for instance in node.iterfind(f"{_COLLADA}instance_node"):
-            target = by_id.get((instance.get("url") or "").lstrip("#"))
-            if target is not None:
-                walk(target, transform)
-        for child in node.iterfind(f"{_COLLADA}node"):
-            walk(child, transform)
-
-    scene = root.find(f"{_COLLADA}scene/{_COLLADA}instance_visual_scene")
-    visual_scenes = root.findall(f"{_COLLADA}library_visual_scenes/{_COLLADA}visual_scene")
-    chosen = [v for v in visual_scenes if scene is not None and v.get("id") == (scene.get("url") or "").lstrip("#")]
-    for visual_scene in chosen or visual_scenes[:1]:
-        for node in visual_scene.iterfind(f"{_COLLADA}node"):
-            walk(node, np.eye(4))
+        # process=False: the file's triangles as they are (no merging, no repair)
+        scene = trimesh.load(str(path), force="scene", process=False)
+    except Exception as error:  # noqa: BLE001 - trimesh's loaders raise whatever their parsers raise
+        raise ValueError(f"cannot read {path}: {type(error).__name__}: {error}") from None
+    own_colours = Path(path).suffix.lower() == ".dae"
+    corners, indices, colours = [], [], []
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        mesh = scene.geometry[name]
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            continue
+        corners.append(trimesh.transform_points(mesh.vertices, transform)[mesh.faces].reshape(-1, 3))
+        index = 0
+        if own_colours:
+            material = getattr(mesh.visual, "material", None)
+            rgba = (1.0, 1.0, 1.0, 1.0) if material is None else tuple(float(c) / 255 for c in material.main_color)
+            if rgba not in colours:
+                colours.append(rgba)
+            index = colours.index(rgba)
+        indices.append(np.full(len(mesh.faces), index, dtype=np.int64))
     if not corners:
         raise ValueError(f"{path} has no triangles")
-    return np.concatenate(corners), np.concatenate(normals), np.concatenate(indices), colours
-
-
-def _fan(counts: np.ndarray, rows: int) -> np.ndarray:
-    """Row indices of the triangles of polygons with ``counts`` corners, fanned from each first corner."""
-    counts = counts[counts >= 3]
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]) if counts.size else np.zeros(0, dtype=np.int64)
-    if counts.size and starts[-1] + counts[-1] > rows:
-        keep = starts + counts <= rows
-        counts, starts = counts[keep], starts[keep]
-    if np.all(counts == 3):
-        return (starts[:, None] + np.arange(3)).ravel()
-    fans = counts - 2
-    first = np.repeat(starts, fans)
-    k = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans)
-    return np.stack([first, first + 1 + k, first + 2 + k], axis=1).ravel()
+    return np.concatenate(corners), np.concatenate(indices), colours
 
 
 # -- making a compact mesh ---------------------------------------------------------------
@@ -619,10 +467,46 @@ def load_mesh(geometry_object):
     return coal.MeshLoader().load(str(geometry_object.meshPath), np.asarray(geometry_object.meshScale, dtype=float))
 
 
-def _is_stand_in(geometry_object) -> bool:
-    import coal
+class MeshObject:
+    """meshcat's ``set_object`` of a compact mesh: ``mesh`` (index ``key`` of its table) at ``path``, with its materials.
 
-    return not isinstance(geometry_object.geometry, coal.BVHModelBase) and MeshTable.identity(geometry_object) is not None
+    ``materials``: lowered meshcat materials, one per colour group of the
+    mesh. :class:`~formation.viz.page.PageRecorder` keeps the table index (the
+    page builds the object from its table, once per distinct mesh); any other
+    window sends :meth:`lower`, the same three.js object with its arrays as
+    typed arrays (float32 positions and normals, uint32 indices), the way
+    meshcat's own geometries send theirs.
+    """
+
+    def __init__(self, path: str, key: int, mesh: CompactMesh, materials: list[dict]) -> None:
+        self.path = path
+        self.mesh = key
+        self.compact = mesh
+        self.materials = materials
+
+    def lower(self) -> dict:
+        import uuid
+
+        from meshcat.geometry import pack_numpy_array
+
+        mesh, name = self.compact, str(uuid.uuid1())
+        materials = [{**m, "uuid": f"{name}-material-{k}"} for k, m in enumerate(self.materials)]
+        geometry = {
+            "uuid": f"{name}-geometry", "type": "BufferGeometry",
+            "data": {
+                "attributes": {
+                    "position": pack_numpy_array(np.asarray(mesh.positions, dtype=np.float32).T),
+                    "normal": pack_numpy_array(np.asarray(mesh.normals, dtype=np.float32).T),
+                },
+                "index": pack_numpy_array(np.asarray(mesh.triangles, dtype=np.uint32).T),
+                "groups": [{"start": 3 * first, "count": 3 * count, "materialIndex": colour} for first, count, colour in mesh.groups],
+            },
+        }
+        material = materials[0]["uuid"] if len(materials) == 1 else [m["uuid"] for m in materials]
+        return {"type": "set_object", "path": self.path, "object": {
+            "metadata": {"version": 4.5, "type": "Object"}, "geometries": [geometry], "materials": materials,
+            "object": {"uuid": name, "type": "Mesh", "geometry": geometry["uuid"], "material": material},
+        }}
 
 
 class MeshTable:
@@ -649,18 +533,15 @@ class MeshTable:
         path = getattr(geometry_object, "meshPath", "") or ""
         if not path or Path(path).suffix.lower() not in cls.SUFFIXES or not Path(path).is_file():
             return None
-        scale = tuple(float(s) for s in np.asarray(geometry_object.meshScale, dtype=float))
-        # a non-Collada mesh comes from the loaded (scaled) triangles: its scale is part of it
-        return (str(Path(path).resolve()), scale if Path(path).suffix.lower() != ".dae" else None)
+        return (str(Path(path).resolve()),)  # the file's own triangles: the URDF's scale is on the scene node
 
     def plan(self, geometry_objects, facts: Iterable[MeshFacts] = ()) -> None:
         """Count every distinct file's triangles; ``facts``: those of stand-ins (their shape is not the mesh)."""
-        known = {(str(Path(f.path).resolve()), f.scale): f.triangles for f in facts}
+        known = {(str(Path(f.path).resolve()),): f.triangles for f in facts}
         for g in geometry_objects:
             identity = self.identity(g)
             if identity is not None:
-                scale = tuple(float(x) for x in np.asarray(g.meshScale, dtype=float))
-                count = known.get((identity[0], scale))
+                count = known.get(identity)
                 count = _source_count(g) if count is None else count
                 self._counts[identity] = max(self._counts.get(identity, 0), count)
 
@@ -705,7 +586,7 @@ class MeshTable:
                     )
             except (OSError, ValueError, KeyError):
                 pass
-        mesh = self._build(identity, geometry_object, target)
+        mesh = self._build(identity, target)
         if mesh is not None and cached is not None:
             try:
                 cached.parent.mkdir(parents=True, exist_ok=True)
@@ -721,27 +602,13 @@ class MeshTable:
                 pass
         return mesh
 
-    def _build(self, identity, geometry_object, target: int) -> CompactMesh | None:
-        path = identity[0]
-        if path.lower().endswith(".dae"):
-            try:
-                corners, _, colour, colours = read_collada(path)
-                return mesh_from_triangles(corners, colour, colours, target)
-            except (ValueError, IndexError) as error:
-                self.notes.append(f"{path}: {error}; using the triangles Pinocchio loaded, in one colour")
+    def _build(self, identity, target: int) -> CompactMesh | None:
         try:
-            shape = load_mesh(geometry_object) if _is_stand_in(geometry_object) else geometry_object.geometry
-            vertices = np.asarray(shape.vertices(), dtype=float)
-            corners = [shape.tri_indices(k) for k in range(shape.num_tris)]  # coal.Triangle: indexable, not iterable
-            triangles = np.array([[t[0], t[1], t[2]] for t in corners], dtype=np.int64).reshape(-1, 3)
-        except (AttributeError, IndexError, RuntimeError, SystemError, TypeError, ValueError):
+            corners, colour, colours = read_mesh(identity[0])
+        except ValueError as error:
+            self.notes.append(f"{error}; meshcat draws the file itself")
             return None
-        if len(triangles) == 0:
-            return None
-        scale = np.asarray(geometry_object.meshScale, dtype=float)
-        vertices = vertices / np.where(scale != 0, scale, 1.0)
-        mesh = mesh_from_triangles(vertices[triangles].reshape(-1, 3), np.zeros(len(triangles)), [], target)
-        return mesh
+        return mesh_from_triangles(corners, colour, colours, target)
 
     def encoded(self) -> list[dict]:
         return [mesh.encode() for mesh in self.meshes]

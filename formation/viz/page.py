@@ -31,16 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MeshObject", "PageRecorder", "page_html"]
-
-
-class MeshObject:
-    """A ``set_object`` of a mesh of the page's table (``mesh``: its index) with its materials (lowered)."""
-
-    def __init__(self, path: str, mesh: int, materials: list[dict]) -> None:
-        self.path = path
-        self.mesh = mesh
-        self.materials = materials
+__all__ = ["PageRecorder", "page_html"]
 
 
 class PageRecorder:
@@ -56,6 +47,8 @@ class PageRecorder:
         self.commands: list[dict] = []
 
     def send(self, command) -> None:
+        from .meshes import MeshObject
+
         if isinstance(command, MeshObject):
             self.commands.append({"mesh": command.mesh, "path": command.path, "materials": command.materials})
             return
@@ -72,13 +65,9 @@ class PageRecorder:
 
 def _viewer_js() -> str:
     """meshcat's viewer bundle (three.js included), as its static export inlines it."""
-    import importlib.util
+    from .window import import_meshcat
 
-    spec = importlib.util.find_spec("meshcat")
-    if spec is None or not spec.submodule_search_locations:
-        raise ImportError("meshcat is not installed")
-    root = Path(next(iter(spec.submodule_search_locations)))
-    return (root / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
+    return (Path(import_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text(encoding="utf-8")
 
 
 # The page's own script: decodes the table and the motion, then runs the commands in order.

@@ -26,24 +26,12 @@ from pathlib import Path
 from . import playback_speed
 from .server import DEFAULT_HOST, ViewerError
 
-__all__ = ["REPLAY_NODE_LIMIT", "animation_fps", "main", "replay_html", "write_replay"]
+__all__ = ["REPLAY_NODE_LIMIT", "load_run_scene", "main", "replay_html", "write_replay"]
 
-#: Frames per simulated second of a replay, at most.
-REPLAY_FPS = 30.0
-#: Keyframe values a replay may hold (about 10 bytes each in the file).
-REPLAY_VALUE_BUDGET = 2_000_000
 #: Teams with more moving parts than this get no replay.html.
 REPLAY_NODE_LIMIT = 2000
 
 PROG = "formation-replay"
-
-
-def animation_fps(scene, duration: float) -> float:
-    """Frames per simulated second for a replay of ``duration`` s: 30, fewer for long runs of large teams."""
-    values_per_frame = 7 * max(1, scene.node_count) + 3 * len(scene.edges)
-    if duration <= 0:
-        return REPLAY_FPS
-    return max(0.5, min(REPLAY_FPS, REPLAY_VALUE_BUDGET / (values_per_frame * duration)))
 
 
 def replay_html(scene, result, *, speed: float = 1.0, title: str = "", meshes=None) -> str:
@@ -58,8 +46,9 @@ def replay_html(scene, result, *, speed: float = 1.0, title: str = "", meshes=No
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
     from .meshes import MeshTable
+    from .motion import animation_fps
     from .page import PageRecorder, page_html
-    from .scene import SceneView
+    from .view import SceneView
     from .window import visualizer
 
     if scene.node_count > REPLAY_NODE_LIMIT:

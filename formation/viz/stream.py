@@ -11,30 +11,27 @@ and sends it to meshcat, paced so that simulated time plays at ``speed``
 times real time; when the browser or the server cannot keep up, the sender
 skips to the newest row that is due.
 
-With a live server the sender is a separate process (``python -m
-formation.viz.stream``) fed through a non-blocking pipe: posing and sending
-then never compete with the simulation for the interpreter's GIL. With any
-other view (a test double, say) it is a thread of this process.
+With a live server the sender is a separate :mod:`multiprocessing` process
+(:mod:`formation.viz.processes`) fed through a :class:`multiprocessing.Queue`
+whose ``put_nowait`` never waits (a full queue drops the row): posing and
+sending then never compete with the simulation for the interpreter's GIL.
+It ends with its parent, however the parent ends. With any other view (a
+test double, say) the sender is a thread of this process.
 """
 
 from __future__ import annotations
 
 import collections
-import fcntl
-import json
 import math
-import os
-import pickle
-import subprocess
-import sys
-import tempfile
+import queue
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
+
+from .processes import exit_with_parent, spawn_context
 
 __all__ = ["DEFAULT_FPS", "MeshcatStream", "StreamStats", "frame_count"]
 
@@ -44,8 +41,10 @@ DEFAULT_FPS = 30.0
 DEFAULT_MAX_RATE = 60.0
 #: Memory the sender's queue may hold, bytes.
 DEFAULT_QUEUE_BYTES = 64 * 2**20
-_PIPE_BYTES = 2**20  # requested size of the pipe to the sender process (Linux)
-_CLOSE, _ABORT = math.inf, -math.inf  # control rows: play what is queued, or stop now
+#: Rows the hand-over to the sender process holds while the sender is busy (it moves them to its
+#: own queue as they come): past this the observer drops rows instead of waiting.
+HANDOVER_ROWS = 256
+_CLOSE, _ABORT = "close", "abort"  # control messages to the sender process: play what is queued, or stop now
 
 
 @dataclass
@@ -183,7 +182,7 @@ def _capacity(row_size: int, capacity: int | None) -> int:
 
 
 class MeshcatStream:
-    """Stream a simulation to a :class:`~formation.viz.scene.SceneView`.
+    """Stream a simulation to a :class:`~formation.viz.view.SceneView`.
 
     Use it as an observer of :func:`formation.simulation.simulate`, then call
     :meth:`finish`. The first frame starts the sender.
@@ -236,10 +235,9 @@ class MeshcatStream:
         self._pacer: _Pacer | None = None
         self._thread: threading.Thread | None = None
         # process sender
-        self._proc: subprocess.Popen | None = None
-        self._fd: int | None = None
-        self._pending = b""
-        self._log = None
+        self._sender = None
+        self._rows = None
+        self._reply = None
 
     # -- the simulation side (never blocks) ---------------------------------------------
 
@@ -259,30 +257,24 @@ class MeshcatStream:
             self._first_wall = time.monotonic()
         self._last_t = t
         if self.process:
-            self._write(row.tobytes())
+            self._hand_over(row.tobytes())
         else:
             assert self._pacer is not None
             self._pacer.put(row)
 
-    def _write(self, data: bytes) -> None:
-        """Hand a row to the sender process without ever waiting; drop it if the pipe is full."""
-        if self._fd is None or self.stats.error:
+    def _hand_over(self, data: bytes) -> None:
+        """Hand a row to the sender process without ever waiting; drop it if the hand-over is full."""
+        if self._rows is None or self.stats.error:
+            self.stats.dropped += 1
+            return
+        if not self._sender.is_alive():
+            self.stats.error = f"the stream's sender process stopped (exit code {self._sender.exitcode})"
             self.stats.dropped += 1
             return
         try:
-            if self._pending:
-                written = os.write(self._fd, self._pending)
-                self._pending = self._pending[written:]
-                if self._pending:
-                    self.stats.dropped += 1
-                    return
-            written = os.write(self._fd, data)
-            self._pending = data[written:]
+            self._rows.put_nowait(data)
             self.stats.queued += 1
-        except BlockingIOError:
-            self.stats.dropped += 1
-        except (BrokenPipeError, OSError) as error:
-            self.stats.error = f"the stream's sender process stopped ({error}); {self._log_tail()}"
+        except queue.Full:
             self.stats.dropped += 1
 
     # -- control ----------------------------------------------------------------------
@@ -320,43 +312,25 @@ class MeshcatStream:
             "sizes": self.sizes,
             "edges": self.edges,
         }
-        payload = pickle.dumps(spec)
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self._log = tempfile.TemporaryFile()
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "formation.viz.stream"],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=self._log,
-            env=env,
-            start_new_session=True,  # Ctrl-C goes to the run, which then finishes the stream
+        context = spawn_context()
+        self._rows = context.Queue(HANDOVER_ROWS)
+        self._rows.cancel_join_thread()  # exiting never waits for rows a dead sender cannot take
+        self._reply, theirs = context.Pipe(duplex=False)
+        self._sender = context.Process(
+            target=_send, args=(spec, self._rows, theirs), name="formation-stream", daemon=True
         )
-        assert self._proc.stdin is not None
-        fd = self._proc.stdin.fileno()
-        try:
-            fcntl.fcntl(fd, 1031, _PIPE_BYTES)  # F_SETPIPE_SZ
-        except OSError:
-            pass
-        self._proc.stdin.write(len(payload).to_bytes(8, "big") + payload)
-        self._proc.stdin.flush()
-        os.set_blocking(fd, False)
-        self._fd = fd
+        self._sender.start()
+        theirs.close()
 
-    def _log_tail(self) -> str:
-        if self._log is None:
-            return ""
-        try:
-            self._log.seek(0)
-            return self._log.read().decode("utf-8", "replace").strip()[-1000:]
-        except (OSError, ValueError):
-            return ""
+    @property
+    def sender_pid(self) -> int | None:
+        """The sender process's id (``None``: no process, or not started)."""
+        return self._sender.pid if self._sender is not None else None
 
     @property
     def running(self) -> bool:
-        if self._proc is not None:
-            return self._proc.poll() is None
+        if self._sender is not None:
+            return self._sender.is_alive()
         return self._thread is not None and self._thread.is_alive()
 
     def remaining(self) -> float:
@@ -405,48 +379,36 @@ class MeshcatStream:
         self._merge(self._pacer.stats)
 
     def _finish_process(self, wait: bool, timeout: float | None) -> None:
-        proc = self._proc
-        assert proc is not None and proc.stdin is not None
-        control = np.full(self.row_size, _CLOSE if wait else _ABORT).tobytes()
-        try:
-            os.set_blocking(self._fd, True)
-            os.write(self._fd, self._pending + control)
-            self._pending = b""
-            proc.stdin.close()
-        except (BrokenPipeError, OSError, ValueError):
-            pass
-
-        def join(seconds: float) -> None:
-            try:
-                proc.wait(seconds)
-            except subprocess.TimeoutExpired:
-                pass
-
-        if not self._join(lambda: proc.poll() is None, join, timeout):
+        self._control(_CLOSE if wait else _ABORT, timeout)
+        if not self._join(self._sender.is_alive, self._sender.join, timeout):
             self._kill()
         self._collect()
 
-    def _collect(self) -> None:
-        proc = self._proc
-        if proc is None or proc.stdout is None:
+    def _control(self, message: str, timeout: float | None) -> None:
+        """Tell the sender process to close or abort (waiting for room in the hand-over, at most ``timeout`` s)."""
+        if not self._sender.is_alive():
             return
         try:
-            text = proc.stdout.read().decode("utf-8", "replace").strip()
-            proc.stdout.close()
-        except (OSError, ValueError):
-            text = ""
+            self._rows.put(message, timeout=timeout)
+        except (queue.Full, ValueError, OSError):
+            self._kill()
+
+    def _collect(self) -> None:
+        """The sender's own account of the frames, merged into :attr:`stats`."""
+        if self._reply is None:
+            return
         child = StreamStats()
-        if text:
-            try:
-                child = StreamStats(**json.loads(text.splitlines()[-1]))
-            except (ValueError, TypeError):
-                child.error = f"the stream's sender process said: {text[-300:]}"
-        elif proc.returncode not in (0, None):
-            child.error = f"the stream's sender process exited with {proc.returncode}: {self._log_tail()}"
+        try:
+            if self._reply.poll():
+                child = StreamStats(**self._reply.recv())
+            elif self._sender.exitcode not in (0, None):
+                child.error = f"the stream's sender process exited with {self._sender.exitcode}"
+        except (EOFError, OSError, TypeError) as error:
+            child.error = f"the stream's sender process said nothing: {error}"
+        self._reply.close()
+        self._reply = None
+        self._rows.close()
         self._merge(child)
-        if self._log is not None:
-            self._log.close()
-            self._log = None
 
     def _merge(self, child: StreamStats) -> None:
         ours = self.stats
@@ -457,13 +419,13 @@ class MeshcatStream:
             discarded=child.discarded,
             sent=child.sent,
             send_time=child.send_time,
-            error=child.error or ours.error,  # the sender's own account is the cause; a broken pipe follows from it
+            error=child.error or ours.error,  # the sender's own account is the cause; a dead process follows from it
         )
 
     def _kill(self) -> None:
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.kill()
-            self._proc.wait()
+        if self._sender is not None and self._sender.is_alive():
+            self._sender.kill()
+            self._sender.join()
 
     def stop(self) -> None:
         """Stop streaming now."""
@@ -472,57 +434,35 @@ class MeshcatStream:
             self._pacer.close(wait=False)
             if self._thread is not None:
                 self._thread.join(5.0)
-        if self._proc is not None and self._proc.poll() is None:
-            try:
-                os.set_blocking(self._fd, True)
-                os.write(self._fd, np.full(self.row_size, _ABORT).tobytes())
-                self._proc.stdin.close()
-                self._proc.wait(5.0)
-            except (OSError, ValueError, subprocess.TimeoutExpired):
+        if self._sender is not None and self._reply is not None:
+            if self._sender.is_alive():
+                self._control(_ABORT, 5.0)
+                self._sender.join(5.0)
                 self._kill()
             self._collect()
-
-    def __del__(self) -> None:
-        try:
-            self._kill()
-        except Exception:  # noqa: BLE001 (interpreter shutdown)
-            pass
 
 
 # -- the sender process -------------------------------------------------------------------
 
 
 class _RawVisualizer:
-    """Enough of ``meshcat.Visualizer`` for :class:`~formation.viz.scene.LiveDrawing` (no meshcat import)."""
+    """Enough of ``meshcat.Visualizer`` for :class:`~formation.viz.view.LiveDrawing` (which packs its own commands)."""
 
     def __init__(self, window) -> None:
         self.window = window
 
 
-def _read_exactly(stream, size: int) -> bytes:
-    chunks, left = [], size
-    while left:
-        chunk = stream.read(left)
-        if not chunk:
-            return b""
-        chunks.append(chunk)
-        left -= len(chunk)
-    return b"".join(chunks)
+def _send(spec: dict, rows, reply) -> None:
+    """The sender process: poses each row (:class:`~formation.viz.posing.Poser`) and sends it to the server, paced."""
+    import signal
 
-
-def main() -> int:
-    """``python -m formation.viz.stream``: the sender process (its parent writes the spec, then rows, on stdin)."""
-    from .scene import LiveDrawing
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the run, which then finishes the stream
+    exit_with_parent()
+    from .view import LiveDrawing
     from .window import ZmqWindow
 
-    stdin = sys.stdin.buffer
-    header = _read_exactly(stdin, 8)
-    if not header:
-        return 0
-    spec = pickle.loads(_read_exactly(stdin, int.from_bytes(header, "big")))
     poser = spec["poser"]
     sizes, edges = spec["sizes"], spec["edges"]
-    row_bytes = 8 * (1 + sum(sizes) + edges)
     window = ZmqWindow(spec["zmq_url"], spec["web_url"], timeout=spec["timeout"])
     drawing = LiveDrawing(poser, _RawVisualizer(window))
 
@@ -534,27 +474,17 @@ def main() -> int:
 
     def read() -> None:
         while True:
-            data = _read_exactly(stdin, row_bytes)
-            if not data:  # the parent closed the pipe or died
-                pacer.close(wait=False)
+            message = rows.get()
+            if message in (_CLOSE, _ABORT):
+                pacer.close(wait=message == _CLOSE)
                 return
-            row = np.frombuffer(data, dtype=float)
-            if row[0] == _CLOSE or row[0] == _ABORT:
-                pacer.close(wait=row[0] == _CLOSE)
-                return
-            pacer.put(row)
+            pacer.put(np.frombuffer(message, dtype=float))
 
+    # Read on until the parent's close or abort, even after an error: the rows it hands over are
+    # taken (and counted as dropped) rather than left in the hand-over.
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     stats = pacer.run()
     window.close()
-    # Read on until the parent closes the pipe (or sends its close row), even after an error:
-    # the parent never meets a broken pipe, and no thread is left blocked in stdin's buffer when
-    # the interpreter finalises (CPython aborts with "_enter_buffered_busy" in that case).
     reader.join()
-    print(json.dumps(asdict(stats)), flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    reply.send(asdict(stats))

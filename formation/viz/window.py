@@ -167,23 +167,14 @@ class RecordingWindow:
 
 
 def import_meshcat():
-    """``import meshcat`` in full (its server modules too), without the DeprecationWarning pyzmq raises for them.
-
-    Only :class:`RecordingWindow` runs meshcat's server code in this process; drawing needs
-    :mod:`formation.viz.meshcat_light` alone.
-    """
-    from .meshcat_light import complete
-
-    meshcat = complete()
+    """``import meshcat`` (its server modules too), without the DeprecationWarning pyzmq raises for them."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
         import meshcat.servers.zmqserver  # noqa: F401
     return meshcat
 
 
 def visualizer(window):
-    """A visualizer drawing through ``window``: meshcat's ``Visualizer`` without its top-level import
-    (:class:`formation.viz.meshcat_light.Visualizer`)."""
-    from .meshcat_light import Visualizer
-
-    return Visualizer(window)
+    """``meshcat.Visualizer`` drawing through ``window`` (anything with meshcat's ``send(command)``)."""
+    return import_meshcat().Visualizer(window=window)
