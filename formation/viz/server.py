@@ -4,8 +4,9 @@ meshcat's own ``meshcat-server`` (``meshcat.servers.zmqserver``) serves its web
 page with tornado's ``app.listen(port)``, i.e. on every interface (0.0.0.0 and
 ::), from port 7000 upwards. :class:`LocalBridge` keeps meshcat's bridge (the
 scene tree it replays to each new browser, its zmq command handling and its
-static export) and changes only where it listens: the web server and the zmq
-REP socket are both bound to ``host`` on ports the operating system picks.
+static export) and changes where it listens (the web server and the zmq REP
+socket are both bound to ``host`` on ports the operating system picks) and
+the order of its replay to a new page (the animation last).
 
 :class:`MeshcatServer` runs it as a subprocess (``python -m
 formation.viz.server``), so that tornado's loop never competes with the
@@ -54,7 +55,7 @@ def _bridge_class():
     import tornado.ioloop
     import tornado.netutil
     import zmq
-    from meshcat.servers.tree import SceneTree
+    from meshcat.servers.tree import SceneTree, walk
     from zmq.eventloop.zmqstream import ZMQStream
 
     with warnings.catch_warnings():  # pyzmq's deprecation of zmq.eventloop.ioloop, imported by meshcat
@@ -89,6 +90,22 @@ def _bridge_class():
             self.fileserver_port = sockets[0].getsockname()[1]
             self.web_url = f"http://{url_host(host)}:{self.fileserver_port}/static/"
             self.tree = SceneTree()
+
+        def send_scene(self, websocket):
+            """meshcat's replay of the scene to a new page, with the animation last, after the objects it moves.
+
+            meshcat keeps the animation on the tree's root, which its walk visits first: a page
+            connecting after a run got the replay before the floor, the camera and the robots.
+            """
+            animations = []
+            for node in walk(self.tree):
+                for message in (node.object, *node.properties, node.transform):
+                    if message is not None:
+                        websocket.write_message(message, binary=True)
+                if node.animation is not None:
+                    animations.append(node.animation)
+            for message in animations:
+                websocket.write_message(message, binary=True)
 
         def handle_zmq(self, frames):
             if frames and frames[0] == CLIENTS_COMMAND:
