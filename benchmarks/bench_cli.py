@@ -7,7 +7,7 @@ start, imports, build, simulation, every file written), their median and
 minimum; the CPU time the command used (user + system, its figure process
 included: on a loaded machine the wall time waits for a core, the CPU time
 does not); the simulation's own share (``summary.json``'s ``wall_time``); and
-the size of ``replay.html``, each against the issue's targets (paper ≤ 1.0 s,
+the size of ``replay.html``, each against its target (paper ≤ 1.0 s,
 ur5_pandas ≤ 2.0 s, replay.html ≤ 5 MB for the meshed teams). The load
 average (``/proc/loadavg``) is printed before and after: on a shared machine
 the times move with it.
@@ -17,16 +17,18 @@ caches (``PYTHONDONTWRITEBYTECODE`` is dropped for them), and the generated
 dynamics of each model are compiled already (their cache is the user's; the
 first run after a change of model compiles, see README's *Speed*).
 
-The figures are the default SVG (formation.viz.svg). ``--baseline DIR`` runs
-an earlier source tree alternately with this one (the ratio of their medians,
-measured in one run, is what a shared machine lets one compare); ``--png``
-does the same for ``--figure-format png`` (matplotlib), and
-``--figures-in-process`` and ``--figure-process`` for PNG figures always drawn
-in the command's own process, or always by formation.viz.figure_worker's
-second process (by default the command chooses, from the machine's load).
+The figures are the default SVG, drawn by matplotlib in formation-run's
+figure process (formation.viz.figure_worker). ``--baseline DIR`` runs another
+source tree alternately with this one, each command of the other tree with
+that tree's own interpreter (``DIR/.venv/bin/python`` when it has one, so
+that both trees keep their own installed packages and compiled extension):
+the ratio of their medians, measured in one run, is what a shared machine
+lets one compare. ``--png`` does the same for ``--figure-format png``, and
+``--figures-in-process`` for the figures drawn in the command's own process
+(``FORMATION_FIGURE_PROCESS=0``).
 
 Run:  python benchmarks/bench_cli.py [--runs 5] [--scenarios paper ur5_pandas z1_row]
-          [--baseline DIR] [--png] [--figures-in-process] [--figure-process]
+          [--baseline DIR] [--png] [--figures-in-process]
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-#: whole-command targets, s (issue 14)
+#: whole-command targets, s
 TIME_TARGETS = {"paper": 1.0, "ur5_pandas": 2.0}
 #: replay.html target for the meshed teams, bytes
 REPLAY_TARGET = 5e6
@@ -73,7 +75,7 @@ def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[
         env["PYTHONPATH"] = os.pathsep.join([str(variant.tree), *filter(None, [env.get("PYTHONPATH")])])
     root = variant.tree or ROOT
     command = [
-        sys.executable, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet",
+        variant.python, "-m", "formation.cli", str(root / "scenarios" / f"{scenario}.yaml"), "--no-viz", "--quiet",
         "--out", str(out), *variant.args,
     ]
     cpu = _children_cpu()
@@ -91,12 +93,18 @@ def one_run(scenario: str, out: Path, cache: Path, variant: "Variant") -> tuple[
 
 @dataclass
 class Variant:
-    """One way of running the commands: this tree, with ``env`` set and ``args`` added, or an earlier source ``tree``."""
+    """One way of running the commands: this tree, with ``env`` set and ``args`` added, or another source ``tree``."""
 
     label: str
     env: dict = field(default_factory=dict)
     tree: Path | None = None
     args: tuple[str, ...] = ()
+
+    @property
+    def python(self) -> str:
+        """The interpreter: the other tree's own venv when it has one, else this one."""
+        own = self.tree / ".venv" / "bin" / "python" if self.tree is not None else None
+        return str(own) if own is not None and own.is_file() else sys.executable
 
 
 def main(argv=None) -> int:
@@ -105,17 +113,13 @@ def main(argv=None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=["paper", "ur5_pandas", "z1_row"])
     parser.add_argument(
         "--baseline", type=Path, metavar="DIR",
-        help="also run an earlier source tree (e.g. `git archive <commit> | tar -x -C DIR`, its compiled "
-        "formation/_native*.so copied in), alternating with this one, and print the ratio",
+        help="also run another source tree (e.g. `git archive <commit> | tar -x -C DIR`, with its own venv in "
+        "DIR/.venv or its compiled formation/_native*.so copied in), alternating with this one, and print the ratio",
     )
     parser.add_argument("--png", action="store_true", help="also run with --figure-format png (matplotlib), alternating")
     parser.add_argument(
         "--figures-in-process", action="store_true",
-        help="also run with --figure-format png and FORMATION_FIGURE_PROCESS=0 (drawn in the command's own process)",
-    )
-    parser.add_argument(
-        "--figure-process", action="store_true",
-        help="also run with --figure-format png and FORMATION_FIGURE_PROCESS=1 (drawn by formation.viz.figure_worker)",
+        help="also run with FORMATION_FIGURE_PROCESS=0 (the figures drawn in the command's own process)",
     )
     args = parser.parse_args(argv)
     variants = [Variant("this tree")]
@@ -123,9 +127,7 @@ def main(argv=None) -> int:
     if args.png:
         variants.append(Variant("png", args=png))
     if args.figures_in_process:
-        variants.append(Variant("png in-process", {"FORMATION_FIGURE_PROCESS": "0"}, args=png))
-    if args.figure_process:
-        variants.append(Variant("png figure process", {"FORMATION_FIGURE_PROCESS": "1"}, args=png))
+        variants.append(Variant("figures in-process", {"FORMATION_FIGURE_PROCESS": "0"}))
     if args.baseline is not None:
         variants.append(Variant(f"baseline {args.baseline}", tree=args.baseline.resolve()))
     print(f"formation-run SCENARIO --no-viz --quiet, whole commands; python {sys.version.split()[0]}, {os.cpu_count()} CPUs")
