@@ -344,6 +344,24 @@ def test_start_if_wanted_draws_here_when_matplotlib_is_loaded_or_asked(monkeypat
     assert FigureWorker.start_if_wanted() is None
 
 
+def test_a_daemon_process_draws_its_figures_itself(tmp_path):
+    """A pool's or a cluster's worker (a study's) is a daemon: no figure process of its own, the figures drawn there."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(1) as pool:  # pool workers are daemons
+        started, drawn = pool.apply(_daemon_draws, (str(tmp_path),))
+    assert started is None and drawn == sorted(f"{name}.svg" for name in PAPER_FIGURES)
+
+
+def _daemon_draws(folder: str):
+    built = build(load_scenario(ROOT / "scenarios" / "paper.yaml").with_duration(0.1))
+    result = simulate(built.controller, built.settings, built.initial)
+    started = FigureWorker.start_if_wanted()
+    paths = FigureJob.of(result, folder).run()
+    return started, sorted(p.name for p in paths.values())
+
+
 def test_the_figure_process_is_used_unless_told_not_to():
     assert wanted({}) and wanted({"FORMATION_FIGURE_PROCESS": "1"})
     assert not any(wanted({"FORMATION_FIGURE_PROCESS": v}) for v in ("0", "off", "False", " no "))

@@ -93,7 +93,7 @@ class FigureWorker:
         process = context.Process(target=_serve, args=(theirs,), name="formation-figures", daemon=True)
         try:
             process.start()
-        except (OSError, RuntimeError) as error:
+        except (AssertionError, OSError, RuntimeError) as error:  # AssertionError: a daemon may not have children
             ours.close()
             raise FigureWorkerError(f"cannot start the figure process: {error}") from None
         finally:
@@ -104,12 +104,16 @@ class FigureWorker:
     def start_if_wanted(cls) -> FigureWorker | None:
         """A started worker, or ``None`` to draw the figures in this process.
 
-        In this process when matplotlib is already imported here (a study's
-        worker, a notebook: the next figures cost no import), when
-        ``FORMATION_FIGURE_PROCESS=0`` (:func:`wanted`), or when no process can
-        be started.
+        In this process when matplotlib is already imported here (a
+        notebook, a study's worker after its first run: the next figures cost
+        no import), when this process is a daemon (a pool's or a cluster's
+        worker, such as a study's: it may not start children, and its
+        siblings have the other cores), when ``FORMATION_FIGURE_PROCESS=0``
+        (:func:`wanted`), or when no process can be started.
         """
-        if "matplotlib" in sys.modules or not wanted():
+        import multiprocessing
+
+        if "matplotlib" in sys.modules or multiprocessing.current_process().daemon or not wanted():
             return None
         try:
             return cls.start()
