@@ -150,7 +150,7 @@ def wait_for(page, key: str) -> dict:
 
 def shot(page, artifacts: Path, name: str) -> Path:
     path = artifacts / f"live_{name}.png"
-    page.screenshot(path=str(path))
+    page.screenshot(path=str(path), timeout=PAGE_TIMEOUT)
     return path
 
 
