@@ -199,8 +199,10 @@ def test_replay_frames_the_formation_over_its_floor(scenario, chromium, runs, ar
     context = launch(chromium, tmp_path / "profile")
     try:
         page = context.new_page()
-        page.goto(runs[scenario].resolve().as_uri())
-        page.wait_for_function("() => viewer.animator.actions.length > 0", timeout=120_000)
+        # committed, not loaded: the page's own event below is what the test waits for (a 4 MB page on a
+        # loaded machine can take longer than goto's default bound to fire "load")
+        page.goto(runs[scenario].resolve().as_uri(), wait_until="commit")
+        page.wait_for_function("() => window.viewer && viewer.animator.actions.length > 0", timeout=120_000)
         seen = framing(page, scenario)
         shot, _, floor_shot, floor_png = screenshots(page, artifacts, f"replay_{scenario}")
     finally:
