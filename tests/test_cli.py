@@ -72,8 +72,10 @@ def assert_svg(path: Path) -> None:
 
     root = ET.fromstring(path.read_bytes())
     assert root.tag == "{http://www.w3.org/2000/svg}svg", f"{path.name} is not an SVG"
-    assert float(root.get("width")) > 100 and float(root.get("height")) > 100
-    assert root.findall(".//{http://www.w3.org/2000/svg}polyline"), f"{path.name} draws no line"
+    size = [float(root.get(side).removesuffix("pt")) for side in ("width", "height")]  # matplotlib's are in points
+    assert size[0] > 100 and size[1] > 100
+    lines = root.findall(".//{http://www.w3.org/2000/svg}g[@id]")
+    assert [g for g in lines if g.get("id").startswith("line2d")], f"{path.name} draws no line"
 
 
 def diverging_scenario(tmp: Path, **simulation) -> Path:
@@ -465,16 +467,19 @@ def test_a_warning_is_one_clean_line_on_stderr(monkeypatch, capsys, tmp_path):
 
 def test_a_run_without_viewer_imports_no_server_machinery(tmp_path):
     """The viewer's default address comes from its server module, which imports asyncio, tornado and zmq only in
-    the server's own process: a --no-viz run (replay.html included) loads none of them, nor IPython or matplotlib."""
+    the server's own process: importing the command loads none of them, nor IPython or matplotlib; a --no-viz run
+    draws its figures in their own process (no matplotlib here) and imports meshcat only to write replay.html,
+    after the simulation."""
+    heavy = "sorted(m for m in ('asyncio', 'tornado', 'zmq', 'IPython', 'matplotlib', 'meshcat') if m in sys.modules)"
     code = (
-        "import sys; from formation.cli import DEFAULT_HOST, main; "
+        f"import sys; from formation.cli import DEFAULT_HOST, main; before = {heavy}; "
         f"code = main([{str(ROOT / 'scenarios' / 'paper.yaml')!r}, '--no-viz', '--quiet', '--duration', '0.2', "
         f"'--out', {str(tmp_path / 'run')!r}]); "
-        "print(code, DEFAULT_HOST, sorted(m for m in ('asyncio', 'tornado', 'zmq', 'IPython', 'matplotlib') if m in sys.modules))"
+        "print(code, DEFAULT_HOST, before, 'matplotlib' in sys.modules)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=ENV)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip().split(maxsplit=2) == ["0", "127.0.0.1", "[]"]
+    assert proc.stdout.strip().split() == ["0", "127.0.0.1", "[]", "False"]
     assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()
 
 
