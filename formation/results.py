@@ -227,6 +227,60 @@ class SimulationResult:
             return None
         return float(np.max(np.diff(self.lyapunov)))
 
+    def to_frame(self):
+        """Every time series as one ``pandas.DataFrame``, indexed by time.
+
+        The columns are a two-level index: the first level is the array's name in
+        ``result.npz`` (:meth:`arrays`: ``q/<robot>``, ``residual/<edge>``,
+        ``leader_error``, ``lyapunov``, ...), the second the column of that array
+        (joint or residual row ``0, 1, ...``; ``""`` for a series of one value per
+        sample, so that ``frame["lyapunov"]`` is a ``Series``). ``frame[name]``
+        then holds the same numbers as ``result.npz[name]``.
+
+        Returns
+        -------
+        pandas.DataFrame
+            (K, total columns), index ``time`` (s), column levels ``array`` and
+            ``column``; units as in :meth:`arrays` (rad, rad/s, N·m, m, J).
+
+        Raises
+        ------
+        ImportError
+            pandas is not installed (``pip install pandas``; the ``study`` and
+            ``docs`` extras include it).
+
+        Examples
+        --------
+        >>> from formation import DelayedFormationTracking, SimulationSettings, SinusoidReference, simulate
+        >>> from formation.paper import SECTION6_GAINS as g, section6_graph
+        >>> controller = DelayedFormationTracking(
+        ...     section6_graph(), SinusoidReference.paper(),
+        ...     damping=g["damping"], lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
+        >>> result = simulate(controller, SimulationSettings(duration=0.01, control_period=1e-3))
+        >>> frame = result.to_frame()
+        >>> frame.index.name, len(frame) == len(result.time)
+        ('time', True)
+        >>> frame["q/2"].shape  # robot 2's two joint angles, rad
+        (11, 2)
+        >>> bool((frame["residual/1-2"].to_numpy() == result.residual["1-2"]).all())
+        True
+        """
+        import pandas as pd  # lazily: the core does not need pandas
+
+        blocks, names = [], []
+        for name, array in self.arrays().items():
+            if name == "time":
+                continue
+            values = np.asarray(array)
+            blocks.append(values.reshape(len(values), -1))
+            names.extend([(name, "")] if values.ndim == 1 else [(name, k) for k in range(values.shape[1])])
+        data = np.concatenate(blocks, axis=1) if blocks else np.empty((len(self.time), 0))
+        return pd.DataFrame(
+            data,
+            index=pd.Index(np.asarray(self.time), name="time"),
+            columns=pd.MultiIndex.from_tuples(names, names=["array", "column"]),
+        )
+
     # -- files --------------------------------------------------------------------------
 
     def arrays(self) -> dict[str, np.ndarray]:
