@@ -200,9 +200,10 @@ def show_replay(run: RunOutcome | str | Path, *, height: int = 420):
     if not page.is_file():
         raise FileNotFoundError(f"{page}: no replay in this run's folder (notebook.run(..., replay=True) writes it)")
     document = html.escape(page.read_text(encoding="utf-8"), quote=True)
+    # (inside a div: IPython.display.IFrame takes a URL, and a bare <iframe> makes HTML warn that it should)
     return HTML(
-        f'<iframe srcdoc="{document}" style="width: 100%; height: {int(height)}px; border: 0" '
-        'title="formation replay" sandbox="allow-scripts"></iframe>'
+        f'<div><iframe srcdoc="{document}" style="width: 100%; height: {int(height)}px; border: 0" '
+        'title="formation replay" sandbox="allow-scripts"></iframe></div>'
     )
 
 
