@@ -18,6 +18,17 @@ class FormationError(Exception):
             that edge's index in the list it was given (``None`` otherwise), so that callers
             such as the scenario loader can point at the item (``edges[2]``) without reading
             the message.
+
+    Examples:
+        Every error of the toolkit for bad input is one, so one ``except`` catches them:
+
+        >>> from formation import FormationError
+        >>> from formation.paper import section6_graph
+        >>> try:
+        ...     section6_graph(edge_gain=-20.0)
+        ... except FormationError as error:
+        ...     print(type(error).__name__, "on edge", error.edge_index)
+        GainError on edge 0
     """
 
     edge_index: int | None = None
@@ -77,7 +88,13 @@ class SingularityWarning(UserWarning):
 
 
 def list_choices(choices: Iterable[object]) -> str:
-    """Format valid choices for an error message: ``'a', 'b', 'c'``."""
+    """Format valid choices for an error message: ``'a', 'b', 'c'``.
+
+    Examples:
+        >>> from formation.errors import list_choices
+        >>> print(f"unknown integrator 'rk5'; valid: {list_choices(['rk4', 'euler'])}")
+        unknown integrator 'rk5'; valid: 'rk4', 'euler'
+    """
     return ", ".join(repr(c) for c in choices)
 
 

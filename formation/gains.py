@@ -25,6 +25,16 @@ def gain_matrix(value: ArrayLike, size: int, name: str) -> np.ndarray:
 
     Raises:
         GainError: wrong shape, non-finite, not symmetric, or not positive definite.
+
+    Examples:
+        >>> from formation.gains import gain_matrix
+        >>> gain_matrix([5.0, 3.0], 2, "damping")  # one value per joint: a diagonal matrix
+        array([[5., 0.],
+               [0., 3.]])
+        >>> gain_matrix(-1.0, 2, "edge ('1', '2') gain")
+        Traceback (most recent call last):
+        ...
+        formation.errors.GainError: edge ('1', '2') gain: must be positive definite, got smallest eigenvalue -1
     """
     array = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(array)):
@@ -57,7 +67,17 @@ def gain_matrix(value: ArrayLike, size: int, name: str) -> np.ndarray:
 
 
 def positive_scalar(value: float, name: str) -> float:
-    """Return ``value`` as a positive finite float (the paper's λ, β, ε)."""
+    """Return ``value`` as a positive finite float (the paper's λ, β, ε).
+
+    Examples:
+        >>> from formation.gains import positive_scalar
+        >>> positive_scalar("20", "lam")
+        20.0
+        >>> positive_scalar(0, "beta")
+        Traceback (most recent call last):
+        ...
+        formation.errors.GainError: beta: expected a positive number, got 0
+    """
     try:
         number = float(value)
     except (TypeError, ValueError):

@@ -22,7 +22,7 @@ PLANAR_2DOF_URDF = ROBOTS_DIR / "planar_2dof.urdf"
 #: The tree of Fig. 1 as (parent, child) pairs.
 SECTION6_TREE = (("1", "2"), ("1", "3"), ("2", "4"), ("2", "5"))
 
-#: Gains used for Section VI, chosen by measurement (see the README's figures).
+#: Gains used for Section VI (the paper gives none): B, λ, β, ε, K.
 SECTION6_GAINS: Mapping[str, float] = {
     # B_i, N·m·s/rad. Sampling with a zero-order hold is stable while roughly
     # B·Δt < 2 λ_min(H); λ_min(H) = 0.011 kg·m² (arm stretched), so B = 4 keeps
@@ -36,7 +36,15 @@ SECTION6_GAINS: Mapping[str, float] = {
 
 
 def planar_arms(count: int = 5, spacing: float = 0.5, *, load_visuals: bool = False) -> list[Robot]:
-    """``count`` copies of ``robots/planar_2dof.urdf`` named "1".."count", ``spacing`` m apart along y."""
+    """``count`` copies of ``robots/planar_2dof.urdf`` named "1".."count", ``spacing`` m apart along y.
+
+    Examples
+    --------
+    >>> from formation.paper import planar_arms
+    >>> arms = planar_arms(3)
+    >>> [arm.name for arm in arms], arms[0].n  # names, joints per arm
+    (['1', '2', '3'], 2)
+    """
     return [
         Robot.from_urdf(
             str(k + 1),
@@ -49,13 +57,39 @@ def planar_arms(count: int = 5, spacing: float = 0.5, *, load_visuals: bool = Fa
 
 
 def section6_graph(edge_gain: float = SECTION6_GAINS["edge_gain"], *, load_visuals: bool = False) -> FormationGraph:
-    """The five arms of Section VI joined by synchronisation constraints in the tree of Fig. 1."""
+    """The five arms of Section VI joined by synchronisation constraints in the tree of Fig. 1.
+
+    Parameters
+    ----------
+    edge_gain : float
+        ``K_ij`` of every edge, N·m/rad.
+    load_visuals : bool
+        Also load the URDF's visual geometry (for a viewer).
+
+    Examples
+    --------
+    >>> from formation.paper import section6_graph
+    >>> graph = section6_graph()
+    >>> graph.leader, graph.robot_names
+    ('1', ('1', '2', '3', '4', '5'))
+    >>> [(edge.i, edge.j) for edge in graph.edges]  # the tree of Fig. 1
+    [('1', '2'), ('1', '3'), ('2', '4'), ('2', '5')]
+    """
     edges = [Edge(parent, child, JointSynchronization(), edge_gain) for parent, child in SECTION6_TREE]
     return FormationGraph(planar_arms(5, load_visuals=load_visuals), edges, leader="1")
 
 
 def at_rest(graph: FormationGraph, q: Mapping[str, np.ndarray] | None = None):
-    """Initial states: the given positions (default 0), all velocities 0."""
+    """Initial states: the given positions (default 0), all velocities 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from formation.paper import at_rest, section6_graph
+    >>> start = at_rest(section6_graph(), {"2": np.array([0.1, -0.2])})
+    >>> start["2"].q, start["2"].v, start["1"].q
+    (array([ 0.1, -0.2]), array([0., 0.]), array([0., 0.]))
+    """
     from .simulation import initial_states
 
     return initial_states(graph, q)

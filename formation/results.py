@@ -108,6 +108,25 @@ class SimulationResult:
     The per-robot and per-edge tables are read-only mappings from name to array: dicts, or
     for a compiled run of robots of one joint count a :class:`ViewsByName` (views of the
     recording, made on access).
+
+    Examples:
+        Two seconds of the paper's Section VI (delayed propagation, eq. 46):
+
+        >>> from formation import DelayedFormationTracking, SimulationSettings, SinusoidReference, simulate
+        >>> from formation.paper import SECTION6_GAINS as g, section6_graph
+        >>> controller = DelayedFormationTracking(
+        ...     section6_graph(), SinusoidReference.paper(),
+        ...     damping=g["damping"], lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
+        >>> result = simulate(controller, SimulationSettings(duration=2.0, control_period=1e-3))
+        >>> result.completed, result.time.shape, result.q["4"].shape  # K = 2001 samples
+        (True, (2001,), (2001, 2))
+        >>> result.edge_names
+        ('1-2', '1-3', '2-4', '2-5')
+        >>> late = result.window(last_seconds=1.0)  # the samples of the final second
+        >>> bool(result.max_formation_error(last_seconds=1.0) == abs(result.residual["1-2"][late]).max())
+        True
+        >>> result.max_leader_error(last_seconds=1.0) < 1e-3  # rad
+        True
     """
 
     @property

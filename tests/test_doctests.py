@@ -1,0 +1,33 @@
+"""The ``>>>`` examples of the public docstrings run as written (the API reference shows them).
+
+The modules are listed: each one's examples are checked here once written, and a
+module joins the list when its public names have theirs.
+"""
+
+from __future__ import annotations
+
+import doctest
+import importlib
+
+import pytest
+
+MODULES = [
+    "formation.errors",
+    "formation.gains",
+    "formation.notebook",
+    "formation.paper",
+    "formation.results",
+]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_docstring_examples_run(name):
+    module = importlib.import_module(name)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    tests = [test for test in finder.find(module, name) if test.examples]
+    assert tests, f"{name} has no >>> example"
+    for test in tests:
+        runner.run(test)
+    outcome = runner.summarize(verbose=False)
+    assert outcome.failed == 0, f"{outcome.failed} of {outcome.attempted} examples of {name} failed (see above)"
