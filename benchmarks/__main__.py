@@ -174,7 +174,7 @@ def page(entries: list[dict], rows: list[tuple[str, str]], quick: bool, started:
         "",
         f"Written by {mode} on {started:%Y-%m-%d} from {started:%H:%M} (local time). Run it again to",
         "replace this page; what each benchmark measures and how to read it is in",
-        "[README.md](README.md). Wall times move with the machine's load (below, before and after",
+        "`benchmarks/README.md`. Wall times move with the machine's load (below, before and after",
         "each benchmark); the ratios each script prints are measured within its own run.",
         "",
         "## The machine",
@@ -188,7 +188,7 @@ def page(entries: list[dict], rows: list[tuple[str, str]], quick: bool, started:
     ]
     for entry in entries:
         lines.append(
-            f"| [`{entry['benchmark'].script}`](#{entry['benchmark'].script.replace('.', '')}) | {entry['status']} "
+            f"| `{entry['benchmark'].script}` | {entry['status']} "
             f"| {entry['seconds']:.0f} s | {entry['load_before']} | {entry['load_after']} |"
         )
     for entry in entries:

@@ -11,8 +11,9 @@
 # each robot's selected and locked joints and the computed offset.
 # The viewer draws the whole Baxter once per robot (each robot's model holds the
 # other arm locked at 0), so the two drawings overlap at the torso.
-# Measured (1 ms, RK4, compiled path): see the closing note of the
-# "bring your own arms" issue; the test suite runs it (tests/test_shipped_teams.py).
+# How to measure it: `formation-run baxter_arms` prints the leader's and each edge's
+# error over the final second against the tolerance; tests/test_shipped_teams.py
+# checks that it converges with every gain derived.
 name: baxter_arms
 description: "Baxter's left arm leads, its right gripper keeps the initial offset from the left one"
 

@@ -11,8 +11,9 @@
 # lifted angles (docs/results.md). Every gain is derived from the Kinova's
 # model at its initial state and the 1 ms period (docs/gains.md);
 # `formation-run kinova_pair --check` prints them.
-# Measured (1 ms, RK4, compiled path): see the closing note of the
-# "bring your own arms" issue; the test suite runs it (tests/test_shipped_teams.py).
+# How to measure it: `formation-run kinova_pair` prints the leader's and each edge's
+# error over the final second against the tolerance; tests/test_shipped_teams.py
+# checks that it converges with every gain derived.
 name: kinova_pair
 description: "two Kinova arms in joint synchronisation while the leader's continuous joint 1 sweeps across ±π"
 

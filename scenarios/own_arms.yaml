@@ -10,15 +10,17 @@
 # (Theorem 2), λ, β, ε and the posture gain from the sampling rate and the
 # effective task-space inertia. `formation-run own_arms --check` prints them
 # and the stability pre-check; with one scalar `damping: 1.0` instead, the
-# pre-check flags three joints and the run diverges within 5 ms.
+# pre-check flags three joints, and the run diverges within a few samples with
+# the torques unsaturated (examples/own_arms.ipynb runs both).
 #
 # The formation is the one the arms start in (`offset: initial`): the SO-101's
 # and the UR10's tool frames keep their initial offsets from the xArm7's end
 # frame while it draws a horizontal circle (radius 3 cm, 0.2 Hz). The two
 # followers are redundant (5 and 6 joints for 3 rows), so the null-space
 # posture task holds them near their start posture.
-# Measured (1 ms, RK4, compiled path): see the closing note of the
-# "bring your own arms" issue; the test suite runs it (tests/test_shipped_teams.py).
+# How to measure it: `formation-run own_arms` prints the leader's and each edge's
+# error over the final second against the tolerance; tests/test_shipped_teams.py
+# checks that it converges with every gain derived.
 name: own_arms
 description: "xArm7 leader, SO-101 and UR10 followers holding their initial tool offsets; every gain derived"
 

@@ -15,10 +15,10 @@
 # each other, and the sampled loop chatters (a property of the gains, seen on
 # both engines). Tracking only: as a regulation to a constant goal (0.1 rad
 # from the Panda's start, gains derived for it), the xArm7 diverges in 0.5 s.
-# Measured (10 s, 1 ms, RK4, compiled path): over the final second the
-# leader's error stays below 5.1e-6 rad and the edge's residual below 6.4e-5
-# (m and rad). The compiled-loop tests run this team (tests/pose_teams.py),
-# and benchmarks/bench_frame_pose.py times it on both engines.
+# How to measure it: `formation-run panda_xarm7_pose` prints the leader's and
+# the edge's error over the final second (m and rad); the compiled-loop tests
+# run this team (tests/pose_teams.py), and benchmarks/bench_frame_pose.py times
+# it on both engines.
 name: panda_xarm7_pose
 description: "A Panda leads; an xArm7 holds its hand at a fixed pose (SE(3)) in the Panda's hand frame"
 robots:

@@ -9,10 +9,12 @@
 # 1e-3 rad/s) before a 1e-4 rad quantiser. Theorem 3 covers only the
 # one-sample delay with exact states; this run is outside every proof.
 #
-# Measured (10 s, 1 ms, compiled path, 2026-12-17; the table in
-# docs/imperfections.md): max over the final second, leader error 2.2e-3 rad,
-# worst formation error 3.1e-3 rad (edge 1-2): converged under 1e-2 rad, about
-# 5x the ideal paper.yaml (4.1e-4, 5.7e-4) -- what c * 5 dt predicts (0.86x).
+# What to look for: the run still converges under the 1e-2 rad tolerance, with
+# errors about 5 times those of the ideal paper.yaml, close to what Theorem 3's
+# c * dt predicts when read with the 5-sample delay as the period.
+# How to measure it: `formation-run paper_lossy` prints the errors over the
+# final second; examples/imperfect_world.ipynb sets them beside paper.yaml's
+# and beside c * 5 dt (docs/imperfections.md).
 name: paper_lossy
 description: "Section VI over a lossy network: 5-sample message delay, 20 % loss, encoder noise and quantisation"
 

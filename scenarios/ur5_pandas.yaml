@@ -18,7 +18,8 @@
 #   - pinv_damping mu = 1e-3 m keeps J_il^+ bounded near singularities.
 # Gains: B_i = 10 diag H_i(q0), per robot (light wrist joints need small
 # damping for the sampled loop to stay stable at 1 ms).
-# Measured: see the closing note of the any-URDF issue and tests/test_any_urdf.py.
+# How to measure it: `formation-run ur5_pandas` prints the errors over the
+# final second; tests/test_any_urdf.py checks them against Theorem 3's c * dt.
 name: ur5_pandas
 description: "UR5 leader, two Pandas (fingers locked) holding a triangle of end-effector positions"
 

@@ -8,11 +8,13 @@
 # offset instead of converging. The paper's theorems assume the exact model;
 # this is outside them (docs/imperfections.md).
 #
-# Measured (12 s, 1 ms, compiled path, 2026-12-17), max over the final
-# second: edge panda_a-ur5 2.1e-2 m (1.0e-5 m without the payload), the
-# leader 1.5e-2 rad (4.2e-5 rad) -- panda_a's virtual force pulls the UR5
-# off its circle -- and panda_b, which carries nothing, 8.9e-3 m through the
-# leader. Completed, not converged under the 1e-3 tolerance.
+# What to look for: the run completes but does not converge under the 1e-3
+# tolerance. panda_a's edge keeps an offset of about 2 cm (against about 1e-5 m
+# in ur5_pandas.yaml), panda_a's virtual force pulls the UR5 off its circle, and
+# panda_b, which carries nothing, is pulled off through the leader.
+# How to measure it: `formation-run ur5_pandas_payload` and
+# `formation-run ur5_pandas`, side by side: each prints its errors over the
+# final second.
 name: ur5_pandas_payload
 description: "ur5_pandas with an unknown 1 kg payload in panda_a's hand: the controller keeps the nominal model"
 

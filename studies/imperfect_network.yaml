@@ -7,11 +7,9 @@
 # last one received kept) adds an error of the order of c * dt times the
 # oldest message used. Outside the paper's proofs for d > 1 or any loss.
 #
-# Measured (formation-study studies/imperfect_network.yaml, 10 runs, 2 workers,
-# 2026-12-17), leader error over the final second, rad:
-#   loss 0:   d = 1: 4.06e-4, 2: 7.29e-4, 5: 1.77e-3, 10: 3.53e-3, 20: 7.10e-3
-#   loss 0.3: d = 1: 1.99e-3, 2: 2.17e-3, 5: 2.95e-3, 10: 4.25e-3, 20: 7.63e-3
-#   converged (every error < 1e-2): 8 of 10 (not d = 20, formation 1.2e-2)
+# How to measure it: `formation-study studies/imperfect_network.yaml` writes
+# one row per run to results.parquet: the delay d, the loss, and the leader's
+# and the worst formation error over the final second.
 name: imperfect_network
 scenario: ../scenarios/paper.yaml
 vary:

@@ -12,10 +12,9 @@
 # Draws: sample s uses numpy.random.default_rng([seed, s]); raising samples
 # keeps the earlier samples, so a rerun into the same folder runs only the new ones.
 #
-# Measured (formation-study studies/random_starts.yaml, 240 runs, 2 workers,
-# 24 s): converged 240 of 240 (100 %); largest formation error over the window
-# min 1.1e-11, median 3.2e-10, 90 % 1.1e-9, max 2.7e-9 rad; the leader's error
-# 2.95e-4 rad in every run.
+# How to measure it: `formation-study studies/random_starts.yaml` prints the
+# converged share; results.parquet has every run's errors and the histograms
+# their distribution (examples/study.ipynb runs a smaller one).
 name: random_starts
 scenario: ../scenarios/paper_instant.yaml
 seed: 2026

@@ -11,9 +11,9 @@
 # The integration step follows the control period (null = one RK4 step per
 # sample); the errors are taken over the final 4 s of 8 (two periods of eq. 48).
 #
-# Measured (formation-study studies/theorem3.yaml, 18 runs, 2 workers, 20 s):
-#   delayed: formation error slope 1.000, leader error slope 0.996
-#   instant: formation error exactly 0 at every dt, leader error slope 0.994
+# How to measure it: `formation-study studies/theorem3.yaml` prints the fitted
+# slopes (also in study.json, "fits", and the figures' legends);
+# examples/study.ipynb runs it and plots the table.
 name: theorem3
 scenario: ../scenarios/paper.yaml
 seed: 0

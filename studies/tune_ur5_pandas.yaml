@@ -12,14 +12,11 @@
 #
 # Shortened: 4 simulated seconds instead of 12 (the circle's first second
 # and a bit), since each run also resolves the task-space reference at build
-# time; the tuned gains are for this horizon. 
+# time; the tuned gains are for this horizon.
 #
-# Measured (formation-study studies/tune_ur5_pandas.yaml, 40 trials, 2 workers,
-# about 60 s; 32 trials converged):
-#   hand-set (trial 0): K 200, lam 5, beta 1, eps 5, posture 2:
-#     formation error 1.6e-5 m, leader error 4.2e-5 rad
-#   tuned (trial 32):   K 991, lam 3.96, beta 1.60, eps 16.9, posture 2.46:
-#     formation error 3.0e-6 m (5.3x smaller), leader error 5.1e-5 rad
+# How to measure it: `formation-study studies/tune_ur5_pandas.yaml` writes
+# every trial to results.parquet (trial 0, the hand-set gains, beside the
+# others) and the best one as best.yaml; `formation-run best.yaml` runs it.
 name: tune_ur5_pandas
 scenario: ../scenarios/ur5_pandas.yaml
 seed: 13
