@@ -93,3 +93,49 @@ def at_rest(graph: FormationGraph, q: Mapping[str, np.ndarray] | None = None):
     from .simulation import initial_states
 
     return initial_states(graph, q)
+
+
+def section6_controller(propagation: str = "delayed", *, load_visuals: bool = False):
+    """The Section VI controller with :data:`SECTION6_GAINS` on :func:`section6_graph`, tracking eq. 48.
+
+    Parameters
+    ----------
+    propagation : {"delayed", "instant"}
+        ``"delayed"``: eq. 46 (:class:`~formation.control.DelayedFormationTracking`,
+        the paper's Section VI); ``"instant"``: eqs. 28-35
+        (:class:`~formation.control.FormationTracking`).
+    load_visuals : bool
+        Also load the arms' visual geometry (for a viewer).
+
+    Raises
+    ------
+    FormationError
+        ``propagation`` is neither; the message lists both.
+
+    Examples
+    --------
+    >>> from formation import SimulationSettings, simulate
+    >>> from formation.paper import section6_controller
+    >>> controller = section6_controller()
+    >>> type(controller).__name__, controller.graph.leader
+    ('DelayedFormationTracking', '1')
+    >>> result = simulate(controller, SimulationSettings(duration=2.0, control_period=1e-3))
+    >>> result.completed, result.max_formation_error(last_seconds=1.0) < 1e-2  # rad
+    (True, True)
+    """
+    from .control import DelayedFormationTracking, FormationTracking
+    from .errors import FormationError, list_choices
+    from .reference import SinusoidReference
+
+    laws = {"delayed": DelayedFormationTracking, "instant": FormationTracking}
+    if propagation not in laws:
+        raise FormationError(f"unknown propagation {propagation!r}; valid: {list_choices(laws)}")
+    gains = SECTION6_GAINS
+    return laws[propagation](
+        section6_graph(gains["edge_gain"], load_visuals=load_visuals),
+        SinusoidReference.paper(),
+        damping=gains["damping"],
+        lam=gains["lam"],
+        beta=gains["beta"],
+        epsilon=gains["epsilon"],
+    )

@@ -112,12 +112,9 @@ class SimulationResult:
     Examples:
         Two seconds of the paper's Section VI (delayed propagation, eq. 46):
 
-        >>> from formation import DelayedFormationTracking, SimulationSettings, SinusoidReference, simulate
-        >>> from formation.paper import SECTION6_GAINS as g, section6_graph
-        >>> controller = DelayedFormationTracking(
-        ...     section6_graph(), SinusoidReference.paper(),
-        ...     damping=g["damping"], lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
-        >>> result = simulate(controller, SimulationSettings(duration=2.0, control_period=1e-3))
+        >>> from formation import SimulationSettings, simulate
+        >>> from formation.paper import section6_controller
+        >>> result = simulate(section6_controller(), SimulationSettings(duration=2.0, control_period=1e-3))
         >>> result.completed, result.time.shape, result.q["4"].shape  # K = 2001 samples
         (True, (2001,), (2001, 2))
         >>> result.edge_names
@@ -270,12 +267,9 @@ class SimulationResult:
 
         Examples
         --------
-        >>> from formation import DelayedFormationTracking, SimulationSettings, SinusoidReference, simulate
-        >>> from formation.paper import SECTION6_GAINS as g, section6_graph
-        >>> controller = DelayedFormationTracking(
-        ...     section6_graph(), SinusoidReference.paper(),
-        ...     damping=g["damping"], lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
-        >>> result = simulate(controller, SimulationSettings(duration=0.01, control_period=1e-3))
+        >>> from formation import SimulationSettings, simulate
+        >>> from formation.paper import section6_controller
+        >>> result = simulate(section6_controller(), SimulationSettings(duration=0.01, control_period=1e-3))
         >>> frame = result.to_frame()
         >>> frame.index.name, len(frame) == len(result.time)
         ('time', True)
