@@ -103,7 +103,7 @@ def test_paper_notebook_errors_follow_theorem3(tmp_path):
     for name, values in report["errors"].items():
         ratios = [error / dt for error, dt in zip(values, report["dt"])]
         assert max(ratios) < 1.2 * min(ratios), (name, ratios)  # one constant c bounds every period
-        assert values[report["dt"].index(1e-3)] < 1e-2  # the README's claim at 1 ms
+        assert values[report["dt"].index(1e-3)] < 1e-2  # at 1 ms: the bound tests/test_readme.py holds the paper to
 
 
 def test_own_arms_notebook_derives_every_gain_and_converges(tmp_path):
