@@ -105,7 +105,15 @@ def load(scenario: str | Path | Mapping | Scenario, *, relative_to: str | Path |
 
 
 def yaml_text(document: Mapping) -> str:
-    """``document`` as scenario YAML (without the ``_file`` that :func:`document` adds)."""
+    """``document`` as scenario YAML (without the ``_file`` that :func:`document` adds).
+
+    Examples
+    --------
+    >>> from formation import notebook
+    >>> print(notebook.yaml_text({"name": "mine", "leader": "1"}), end="")
+    name: mine
+    leader: '1'
+    """
     import yaml
 
     return yaml.safe_dump({k: v for k, v in document.items() if k != "_file"}, sort_keys=False)
@@ -193,6 +201,15 @@ def show_replay(run: RunOutcome | str | Path, *, height: int = 420):
     ------
     FileNotFoundError
         The run wrote no ``replay.html`` (run with ``replay=True``; its notes say why not).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from formation import notebook
+    >>> outcome = notebook.run("paper", tempfile.mkdtemp(), duration=0.5, figures=False)
+    >>> frame = notebook.show_replay(outcome, height=300)  # a cell's last value: the replay, inline
+    >>> frame.data.startswith('<div><iframe srcdoc="')
+    True
     """
     from IPython.display import HTML
 
@@ -226,7 +243,19 @@ def figure_files(run: RunOutcome | str | Path) -> list[Path]:
 
 
 def show_figures(run: RunOutcome | str | Path) -> list[Path]:
-    """Display the run's figures inline, one after the other; return their files."""
+    """Display the run's figures inline, one after the other; return their files.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from formation import notebook
+    >>> outcome = notebook.run("regulation", tempfile.mkdtemp(), duration=0.5, replay=False)
+    >>> shown = notebook.show_figures(outcome)  # in a notebook: the images (here: their reprs)
+    <IPython.core.display.Image object>
+    ...
+    >>> [path.stem for path in shown]
+    ['leader_error', 'formation_errors', 'joints', 'lyapunov']
+    """
     from IPython.display import SVG, Image, display
 
     paths = figure_files(run)
@@ -247,6 +276,21 @@ def study_client(threads: int | None = None):
     ----------
     threads : int, optional
         Worker threads (default: one per core this process may use).
+
+    Examples
+    --------
+    >>> from formation import notebook
+    >>> from formation.study import parse_study, run_study
+    >>> study = parse_study('''
+    ... scenario: paper
+    ... set: {simulation.duration: 1, outputs.figures: false}
+    ... vary: {controller.epsilon: [5, 10]}
+    ... ''')
+    >>> import tempfile
+    >>> with notebook.study_client(threads=1) as client:
+    ...     table = run_study(study, client=client, out=tempfile.mkdtemp())
+    >>> table["controller.epsilon"].tolist(), table["status"].tolist()
+    ([5, 10], ['completed', 'completed'])
     """
     import distributed
 
