@@ -234,12 +234,19 @@ def figure_files(run: RunOutcome | str | Path) -> list[Path]:
     >>> outcome = notebook.run("paper", tempfile.mkdtemp(), duration=0.5, replay=False)
     >>> [path.name for path in notebook.figure_files(outcome)][:2]
     ['leader_error.png', 'formation_errors.png']
+    >>> notebook.figure_files(outcome.out_dir) == notebook.figure_files(outcome)  # a run's folder: the same
+    True
     """
     if isinstance(run, RunOutcome):
-        paths = [p for p in run.paths.values() if p.suffix in _IMAGE_SUFFIXES]
-    else:
-        paths = sorted(p for p in Path(run).iterdir() if p.suffix in _IMAGE_SUFFIXES)
-    return paths
+        return [p for p in run.paths.values() if p.suffix in _IMAGE_SUFFIXES]
+    folder = Path(run)
+    summary = folder / "summary.json"
+    if summary.is_file():  # the order the run wrote them in
+        import json
+
+        names = json.loads(summary.read_text(encoding="utf-8")).get("files", {}).values()
+        return [folder / name for name in names if Path(name).suffix in _IMAGE_SUFFIXES]
+    return sorted(p for p in folder.iterdir() if p.suffix in _IMAGE_SUFFIXES)
 
 
 def show_figures(run: RunOutcome | str | Path) -> list[Path]:
