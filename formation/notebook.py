@@ -299,13 +299,24 @@ def study_client(threads: int | None = None):
     >>> table["controller.epsilon"].tolist(), table["status"].tolist()
     ([5, 10], ['completed', 'completed'])
     """
+    import logging
+
     import distributed
 
     if threads is None:
         threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    # processes=False: the scheduler and its worker are in this process, over in-process queues (no port)
+    # processes=False: the scheduler and its worker talk over in-process queues. Each still serves HTTP
+    # (health, metrics) even without a dashboard, on every interface unless told: 127.0.0.1, a free port.
+    # The client made this cluster, so closing the client closes it.
     return distributed.Client(
-        processes=False, n_workers=1, threads_per_worker=threads, dashboard_address=None, set_as_default=False
+        processes=False,
+        n_workers=1,
+        threads_per_worker=threads,
+        dashboard_address="127.0.0.1:0",
+        worker_dashboard_address="127.0.0.1:0",
+        scheduler_kwargs={"dashboard": False},
+        silence_logs=logging.CRITICAL,
+        set_as_default=False,
     )
 
 

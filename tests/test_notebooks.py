@@ -133,3 +133,22 @@ def test_study_notebook_fits_theorem3_and_converges_from_random_starts(tmp_path)
     assert 0.9 <= report["slopes"]["delayed leader_error.final_window_max"] <= 1.1
     assert report["instant_formation"] == [0.0] * 9  # identical arms that start in formation stay in it
     assert report["starts"] == 40 and report["starts_converged"] == 40
+
+
+def test_study_client_listens_on_loopback_only_and_closes_with_its_client():
+    psutil = pytest.importorskip("psutil")
+    pytest.importorskip("distributed")
+    import os
+
+    from formation import notebook
+
+    def listening() -> set:
+        return {(c.laddr.ip, c.laddr.port) for c in psutil.Process(os.getpid()).net_connections() if c.status == "LISTEN"}
+
+    before = listening()
+    with notebook.study_client(threads=1) as client:
+        assert client.submit(sum, [20, 22]).result() == 42
+        opened = listening() - before
+        assert opened, "the scheduler's and the worker's HTTP servers were expected"
+        assert {ip for ip, _ in opened} == {"127.0.0.1"}, opened
+    assert listening() - before == set()
