@@ -13,7 +13,7 @@ libraries that the figures depend on, the compiler): the figures mean
 something only beside it. A benchmark whose requirement is missing (MuJoCo
 for ``bench_mujoco.py``, valgrind for ``bench_instructions.py``) is listed as
 skipped, with the reason. A script found here that this file does not know
-runs with its defaults, in both modes.
+runs with its defaults, in both modes; ``--quick`` skips ``bench_instructions.py``.
 """
 
 from __future__ import annotations
@@ -43,8 +43,11 @@ class Benchmark:
     quick: tuple[str, ...] = ()
     module: str | None = None  #: a Python module it needs (``pip install -e '.[bench]'``)
     program: str | None = None  #: a program it needs on the PATH
+    not_quick: str | None = None  #: why quick mode skips it (it has no smaller run)
 
-    def missing(self) -> str | None:
+    def missing(self, quick: bool = False) -> str | None:
+        if quick and self.not_quick:
+            return self.not_quick
         if self.module and importlib.util.find_spec(self.module) is None:
             return f"needs the Python module {self.module} (pip install -e '.[bench]')"
         if self.program and shutil.which(self.program) is None:
@@ -61,7 +64,11 @@ KNOWN = (
     Benchmark("bench_threads.py", ("--sizes", "500", "--repeat", "1", "--window", "1")),
     Benchmark("bench_mujoco.py", ("--sizes", "5", "500", "--repeat", "1"), module="mujoco"),
     Benchmark("bench_study.py", ("--points", "6", "--duration", "2", "--rounds", "1")),
-    Benchmark("bench_instructions.py", ("--arms", "200", "--samples", "5"), program="valgrind"),
+    Benchmark(
+        "bench_instructions.py", program="valgrind",
+        not_quick="not in quick mode: with fewer samples than its defaults callgrind's report names no "
+        "Kernel::run to count, and its defaults take minutes under valgrind",
+    ),
 )
 
 
@@ -141,7 +148,7 @@ def run(benchmark: Benchmark, quick: bool, timeout: float) -> dict:
     """Run one benchmark script and collect what the page shows of it."""
     command = [sys.executable, f"benchmarks/{benchmark.script}", *(benchmark.quick if quick else ())]
     entry = {"benchmark": benchmark, "command": " ".join(["python", *command[1:]]), "load_before": _load()}
-    reason = benchmark.missing()
+    reason = benchmark.missing(quick)
     if reason is not None:
         entry.update(status="skipped", reason=reason, output="", seconds=0.0, load_after=entry["load_before"])
         return entry
