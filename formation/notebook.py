@@ -8,11 +8,10 @@ IPython, PyYAML and Dask are imported when a helper needs them, never by
 
 Examples
 --------
->>> import tempfile
 >>> from formation import notebook
 >>> doc = notebook.document("paper")  # the shipped scenario, as plain values to edit
 >>> doc["network"] = {"message_delay": 5}
->>> outcome = notebook.run(doc, tempfile.mkdtemp(), duration=2.0)
+>>> outcome = notebook.run(doc, duration=2.0)  # writes runs/paper-<timestamp>/
 >>> late = outcome.result.to_frame().loc[1.0:]  # the final second
 >>> bool(late["leader_error"].abs().to_numpy().max() < 1e-2)  # rad
 True
@@ -160,9 +159,8 @@ def run(
 
     Examples
     --------
-    >>> import tempfile
     >>> from formation import notebook
-    >>> outcome = notebook.run("paper", tempfile.mkdtemp(), duration=1.0, figures=False, replay=False)
+    >>> outcome = notebook.run("paper", duration=1.0, figures=False, replay=False)
     >>> outcome.status, float(outcome.result.time[-1])
     ('completed', 1.0)
     """
@@ -204,9 +202,8 @@ def show_replay(run: RunOutcome | str | Path, *, height: int = 420):
 
     Examples
     --------
-    >>> import tempfile
     >>> from formation import notebook
-    >>> outcome = notebook.run("paper", tempfile.mkdtemp(), duration=0.5, figures=False)
+    >>> outcome = notebook.run("paper", duration=0.5, figures=False)
     >>> frame = notebook.show_replay(outcome, height=300)  # a cell's last value: the replay, inline
     >>> frame.data.startswith('<div><iframe srcdoc="')
     True
@@ -229,9 +226,8 @@ def figure_files(run: RunOutcome | str | Path) -> list[Path]:
 
     Examples
     --------
-    >>> import tempfile
     >>> from formation import notebook
-    >>> outcome = notebook.run("paper", tempfile.mkdtemp(), duration=0.5, replay=False)
+    >>> outcome = notebook.run("paper", duration=0.5, replay=False)
     >>> [path.name for path in notebook.figure_files(outcome)][:2]
     ['leader_error.png', 'formation_errors.png']
     >>> notebook.figure_files(outcome.out_dir) == notebook.figure_files(outcome)  # a run's folder: the same
@@ -254,9 +250,8 @@ def show_figures(run: RunOutcome | str | Path) -> list[Path]:
 
     Examples
     --------
-    >>> import tempfile
     >>> from formation import notebook
-    >>> outcome = notebook.run("regulation", tempfile.mkdtemp(), duration=0.5, replay=False)
+    >>> outcome = notebook.run("regulation", duration=0.5, replay=False)
     >>> shown = notebook.show_figures(outcome)  # in a notebook: the images (here: their reprs)
     <IPython.core.display.Image object>
     ...
@@ -293,9 +288,8 @@ def study_client(threads: int | None = None):
     ... set: {simulation.duration: 1, outputs.figures: false}
     ... vary: {controller.epsilon: [5, 10]}
     ... ''')
-    >>> import tempfile
     >>> with notebook.study_client(threads=1) as client:
-    ...     table = run_study(study, client=client, out=tempfile.mkdtemp())
+    ...     table = run_study(study, client=client)  # into runs/study-<name>/
     >>> table["controller.epsilon"].tolist(), table["status"].tolist()
     ([5, 10], ['completed', 'completed'])
     """

@@ -1,7 +1,8 @@
 """The ``>>>`` examples of the public docstrings run as written (the API reference shows them).
 
 The modules are listed: each one's examples are checked here once written, and a
-module joins the list when its public names have theirs.
+module joins the list when its public names have theirs. They run in a temporary
+folder, where the examples that run scenarios write their ``runs/``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ MODULES = [
 
 
 @pytest.mark.parametrize("name", MODULES)
-def test_docstring_examples_run(name):
+def test_docstring_examples_run(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the examples' runs write runs/<name>-<timestamp>/ here, as formation-run would
     module = importlib.import_module(name)
     finder = doctest.DocTestFinder(exclude_empty=True)
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
