@@ -1,0 +1,498 @@
+"""One robot's agent: its plant, its law, its local view wired to a transport.
+
+An :class:`Agent` runs, for its robot only, the sample loop of
+:func:`formation.simulation.simulate`: measure (the sensors), publish the
+measured state, take its neighbours' states and its parent's message (the
+:mod:`~formation.agents.clock` decides which), build the *local view*
+(:func:`formation.control.base.local_view`), call the law's ``control(view)``,
+publish its reference message to its children, saturate, record, integrate
+its own plant. The law functions and the robot are the in-process ones; the
+robots are coupled only through their messages.
+
+It subscribes to its neighbours' state and status keys and, under tracking,
+to its parent's reference key, and to the launcher's status: nothing else
+reaches it (:attr:`Agent.subscribed`). Every ``heartbeat`` s it publishes its
+status (phase, sample, who it has heard): the heartbeat.
+
+Faults (docs/agents.md): a neighbour silent for ``timeout`` s (no heartbeat,
+no message), or whose newest state is older than that in real time, is
+*lost*. The agent drops its edge; a follower whose parent is lost holds:
+``u = G(q) − B q̇`` (gravity compensated, damped to rest) and sends its
+children a reference at rest (``q̇_p = q̈_p = 0``), which they go on tracking.
+Everyone else goes on to the end of the run, which then ends with exit 1.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from ..control.base import ReferenceMessage, RobotState, local_view
+from ..errors import UnknownRobotError, list_choices
+from .clock import Clock
+from .core import bounded_joints, divergence, integrate_plant, plant_of, saturate, torque_is_finite
+from .errors import StartupError
+from .inbox import Channel, Inbox
+from .records import RecordLayout
+from .transport import Transport
+from .wire import Wire, launcher_key, robot_key, scenario_hash
+
+DEFAULT_PREFIX = "formation"
+HEARTBEAT = 0.05  #: s between two status messages
+TIMEOUT = 1.0  #: s of silence after which a neighbour is lost
+FLUSH = 0.02  #: s between two batches of records
+STARTUP_TIMEOUT = 60.0  #: s for every agent to come up and link
+END_TIMEOUT = 10.0  #: s for the agents to send their last records and exit once the run ends
+
+
+def effective_world(built):
+    """The run's imperfections that change it (``None`` in the paper's ideal world)."""
+    return built.imperfections.effective(built.controller) if built.imperfections is not None else None
+
+
+def incoming_channels(built, name: str) -> list[Channel]:
+    """Robot ``name``'s incoming channels: each neighbour's states (incidence order), then its parent's messages.
+
+    Delays and losses are the scenario's ``network:`` (as the in-process world draws them);
+    without one, states are used at once and a parent's message after the controller's own
+    ``message_delay`` (0 instant, 1 delayed propagation).
+    """
+    graph, controller = built.graph, built.controller
+    world = effective_world(built)
+    network = world.network if world is not None else None
+    draws = network.draw(built.settings.samples + 1) if network is not None else None
+    channels = []
+    for inc in graph.incident(name):
+        link = network.links[inc.edge] if network is not None else None
+        channels.append(
+            Channel(
+                "state", inc.other, inc.edge,
+                delay=link.state_delay if link is not None else 0,
+                lost=draws.state_lost[:, inc.edge, inc.side] if link is not None and link.loss > 0 else None,
+            )
+        )
+    if controller.propagates_reference and name != graph.leader:
+        inc = graph.parent_incidence(name)
+        link = network.links[inc.edge] if network is not None else None
+        channels.append(
+            Channel(
+                "reference", graph.parent(name), inc.edge,
+                delay=link.message_delay if link is not None else controller.message_delay,
+                lost=draws.message_lost[:, inc.edge] if link is not None and link.loss > 0 else None,
+            )
+        )
+    return channels
+
+
+def die_with_parent() -> None:
+    """Die (SIGTERM) when the parent process does (Linux), so that a killed launcher leaves no agent running."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def record_layout(built, name: str) -> RecordLayout:
+    """Robot ``name``'s record columns: its sizes (from its initial state) and its incoming channels."""
+    initial = built.initial[name]
+    return RecordLayout(len(initial.q), len(initial.v), tuple(c.label for c in incoming_channels(built, name)))
+
+
+class _Stop(Exception):
+    """The launcher (or a signal) asked this agent to stop."""
+
+
+class _Lost(Exception):
+    def __init__(self, neighbour: str, silence: float) -> None:
+        super().__init__(neighbour)
+        self.neighbour, self.silence = neighbour, silence
+
+
+class Agent:
+    """One robot of a built scenario, run by itself over a transport.
+
+    Args:
+        built: the scenario, built (every agent builds the whole team: it needs its
+            neighbours' models for their Jacobians, and the hash of the whole scenario).
+        name: the robot.
+        transport: opened by :meth:`open`.
+        prefix: the keys' prefix.
+        timeout: s of silence after which a neighbour (or the launcher) is lost.
+        heartbeat: s between status messages.
+
+    Raises:
+        UnknownRobotError: ``name`` is not a robot of the scenario (the message lists them).
+    """
+
+    def __init__(
+        self, built, name: str, transport: Transport, *, prefix: str = DEFAULT_PREFIX,
+        timeout: float = TIMEOUT, heartbeat: float = HEARTBEAT,
+    ) -> None:
+        graph = built.graph
+        if name not in graph.robots:
+            raise UnknownRobotError(f"unknown robot {name!r}; robots: {list_choices(graph.robot_names)}")
+        self.built, self.name, self.transport = built, name, transport
+        self.prefix, self.timeout, self.heartbeat = prefix, float(timeout), float(heartbeat)
+        self.graph, self.controller, self.settings = graph, built.controller, built.settings
+        self.robot = graph.robots[name]
+        self.wire = Wire(scenario_hash(built.scenario), graph.robot_names)
+        self.index = self.wire.sender_index(name)
+        self.inbox = Inbox(self.wire)
+        self.neighbours = graph.neighbours(name)
+        tracking = self.controller.propagates_reference
+        self.parent = graph.parent(name) if tracking else None
+        self.children = graph.children(name) if tracking else ()
+        self.channels = incoming_channels(built, name)
+        self.layout = record_layout(built, name)
+        self.lost: dict[str, dict] = {}
+        self.endpoints: list[str] = []
+        self._values: dict = {"phase": "starting", "host": socket.gethostname(), "pid": os.getpid()}
+        self._values_lock = threading.Lock()
+        self._sample = -1
+        self._signal: int | None = None
+        self._closed = threading.Event()
+        self._publish: dict[str, Callable[[bytes], None]] = {}
+
+    # -- links -------------------------------------------------------------------------
+
+    def open(self, listen: Sequence[str], connect: Sequence[str]) -> list[str]:
+        """Open the transport (listen, connect); the endpoints it listens on."""
+        self.endpoints = self.transport.open(listen, connect)
+        self.update(endpoints=self.endpoints)
+        return self.endpoints
+
+    def subscribe(self) -> None:
+        """Subscribe to the neighbours' states and statuses, the parent's messages and the launcher's status."""
+        receive = self.inbox.receive
+        for neighbour in self.neighbours:
+            self.transport.subscribe(robot_key(self.prefix, neighbour, "state"), receive)
+            self.transport.subscribe(robot_key(self.prefix, neighbour, "status"), receive)
+        if self.parent is not None:
+            self.transport.subscribe(robot_key(self.prefix, self.parent, "reference"), receive)
+        self.transport.subscribe(launcher_key(self.prefix), receive)
+
+    @property
+    def subscribed(self) -> tuple[str, ...]:
+        return self.transport.subscriptions
+
+    def start_heartbeat(self) -> None:
+        """Publish this agent's status every ``heartbeat`` s, on a thread of its own, until :meth:`close`."""
+        publish = self.transport.publisher(robot_key(self.prefix, self.name, "status"), reliable=False)
+        self._publish["status"] = publish
+
+        def beat() -> None:
+            while not self._closed.wait(self.heartbeat):
+                self.beat()
+
+        self.beat()
+        threading.Thread(target=beat, name=f"heartbeat-{self.name}", daemon=True).start()
+
+    def beat(self) -> None:
+        publish = self._publish.get("status")
+        if publish is None:
+            return
+        with self._values_lock:
+            values = dict(self._values, heard=sorted(n for n in self.inbox.heard if n != "launcher"))
+        try:
+            publish(self.wire.status(self.index, self._sample, values))
+        except Exception:  # noqa: BLE001 - a transport closing under the heartbeat thread
+            pass
+
+    def update(self, now: bool = True, **values) -> None:
+        """Change this agent's status (sent with the next heartbeat, and at once if ``now``)."""
+        with self._values_lock:
+            self._values.update(values)
+        if now:
+            self.beat()
+
+    def interrupt(self, signum: int) -> None:
+        """A signal: stop before the next sample (the records so far are kept)."""
+        self._signal = signum
+
+    # -- start ---------------------------------------------------------------------------
+
+    def wait_until_linked(self, timeout: float) -> None:
+        """Until every neighbour is heard and hears this agent, and the launcher is heard.
+
+        Raises:
+            StartupError: not within ``timeout`` s (the message names who is missing).
+        """
+        deadline = time.monotonic() + timeout
+
+        def linked():
+            missing = self._unlinked()
+            return True if not missing else None
+
+        def check() -> None:
+            self._check_signal()
+            if time.monotonic() > deadline:
+                missing = self._unlinked()
+                raise StartupError(
+                    f"robot {self.name!r}: no link with {list_choices(missing)} within {timeout:g} s "
+                    "(is each one started, and does one of each pair --connect to the other's --listen?)"
+                )
+
+        self.inbox.wait(linked, check, poll=0.05)
+        self.update(phase="ready")
+
+    def _unlinked(self) -> list[str]:
+        status = self.inbox.status
+        missing = [n for n in self.neighbours if self.name not in (status.get(n) or {}).get("heard", ())]
+        if "launcher" not in self.inbox.heard:
+            missing.append("launcher")
+        return missing
+
+    def wait_for_start(self, timeout: float) -> tuple[str, int | None]:
+        """Until the launcher says the run starts: ``(clock, start_at_ns)``.
+
+        Raises:
+            StartupError: not within ``timeout`` s, or the launcher ended the run first.
+        """
+        deadline = time.monotonic() + timeout
+
+        def started():
+            status = self.inbox.status.get("launcher") or {}
+            return status if status.get("phase") in ("running", "end") else None
+
+        def check() -> None:
+            self._check_signal()
+            if time.monotonic() > deadline:
+                raise StartupError(f"robot {self.name!r}: the launcher did not start the run within {timeout:g} s")
+
+        status = self.inbox.wait(started, check, poll=0.05)
+        if status["phase"] == "end":
+            raise StartupError(f"robot {self.name!r}: the launcher ended the run before it started")
+        return status["clock"], status.get("start_at_ns")
+
+    def _check_signal(self) -> None:
+        if self._signal is not None:
+            raise _Stop()
+
+    # -- the run ------------------------------------------------------------------------
+
+    def run(self, clock: Clock, start_at_ns: int | None = None) -> dict:
+        """The sample loop; its outcome (also this agent's final status)."""
+        built, graph, controller, settings = self.built, self.graph, self.controller, self.settings
+        name, robot = self.name, self.robot
+        reliable = clock.reliable
+        publish_state = self.transport.publisher(robot_key(self.prefix, name, "state"), reliable=reliable)
+        publish_reference = (
+            self.transport.publisher(robot_key(self.prefix, name, "reference"), reliable=reliable) if self.children else None
+        )
+        publish_records = self.transport.publisher(robot_key(self.prefix, name, "records"), reliable=True)
+        world = effective_world(built)
+        sensing = world.sensing if world is not None else None
+        noise = None
+        if sensing is not None:
+            sizes = {n: len(built.initial[n].v) for n in graph.robot_names}
+            noise = sensing.draw(graph.robot_names, sizes, settings.samples + 1)[name]
+        plant, friction = plant_of(world, name, robot)
+        limit, bounded = robot.effort_limit, bounded_joints(robot)
+        samples, dt, every = settings.samples, settings.control_period, settings.record_every
+        rows = np.full((samples // every + 1, self.layout.width), np.nan)
+        recorded = flushed = 0
+        last_flush = time.monotonic()
+        state = built.initial[name]
+        leader = name == graph.leader
+        damping = getattr(controller, "damping", {}).get(name)
+        status, reason, stop_sample = "completed", "", None
+        stopped_by = None
+
+        def flush(force: bool = False) -> None:
+            nonlocal flushed, last_flush
+            if recorded > flushed and (force or time.monotonic() - last_flush >= FLUSH):
+                publish_records(self.wire.records(self.index, flushed * every, rows[flushed:recorded]))
+                flushed, last_flush = recorded, time.monotonic()
+                self.update(now=False, recorded=recorded)
+
+        self.update(phase="running", clock=clock.name)
+        cpu_start, wall_start = time.process_time(), time.monotonic()
+        self._started = wall_start
+        clock.start(start_at_ns)
+        for k in range(samples + 1):
+            self._sample = k
+            try:
+                self._check_stop(k)
+            except _Stop:
+                stopped_by = self._stop_reason()
+                break
+            lateness = clock.begin(k)
+            began = time.monotonic()
+            t = k * dt
+            measured = state if noise is None else RobotState(*sensing.measure(name, state.q, state.v, noise, k))
+            publish_state(self.wire.state(self.index, k, measured.q, measured.v))
+            if clock.name == "realtime":
+                self._notice_silent(k)
+            try:
+                used = self._take(clock, k)
+            except _Stop:
+                stopped_by = self._stop_reason()
+                break
+            delivered, message = {}, None
+            for channel in self.channels:
+                got = used.get(channel.label)
+                if channel.kind == "state":
+                    delivered[channel.edge] = RobotState(got.q, got.v) if got is not None else measured
+                elif got is not None:
+                    message = ReferenceMessage(got.q, got.v)
+            view = local_view(
+                graph, name, {name: measured}, t, parent=self.parent, message=message,
+                reference=controller.reference.sample(t) if leader else None, delivered=delivered,
+            )
+            holding = self.parent is not None and self.parent in self.lost
+            if self.lost:
+                kept = tuple(link for link in view.links if link.neighbour not in self.lost)
+                view = dataclasses.replace(view, links=kept, parent=None if holding else view.parent)
+            if holding:  # the parent is lost: gravity compensated, damped to rest; the children see a reference at rest
+                torque = robot.gravity_torque(measured.q) - damping @ measured.v
+                out_message = ReferenceMessage(np.zeros_like(measured.v), np.zeros_like(measured.v))
+            else:
+                output = controller.control(view)
+                torque, out_message = output.torque, output.message
+            if publish_reference is not None:
+                publish_reference(
+                    self.wire.reference(self.index, k, out_message.propagated_velocity, out_message.propagated_acceleration)
+                )
+            if settings.saturate_torques:
+                torque = saturate(torque, limit)
+            if not torque_is_finite(torque):
+                status, reason, stop_sample = "diverged", f"non-finite torque of robot {name!r} at t = {t:.6g} s", k
+                break
+            ages = []
+            now_ns = time.time_ns()
+            for channel in self.channels:
+                got = used.get(channel.label)
+                ages += [k - got.sample, (now_ns - got.sent_ns) / 1e3] if got is not None else [np.nan, np.nan]
+            row = None
+            if k % every == 0:
+                row = recorded
+                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, 0.0), ages)
+                recorded += 1
+            if k == samples:
+                busy, missed = clock.finish(k, began)
+                if row is not None:
+                    rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, 0.0
+                break
+            state = integrate_plant(plant, state, torque, settings, friction)
+            problem = divergence(name, state, settings.state_limit, bounded)
+            busy, missed = clock.finish(k, began)
+            if row is not None:
+                rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, float(missed)
+            if problem:
+                status, reason, stop_sample = "diverged", f"{problem} at t = {t + dt:.6g} s", k + 1
+                break
+            flush()
+        flush(force=True)
+        if stopped_by is not None:
+            status, reason = stopped_by
+        misses = int(np.nansum(rows[:recorded, self._timing(2)]))
+        outcome = {
+            "phase": "done", "status": status, "reason": reason, "stop_sample": stop_sample,
+            "recorded": recorded, "cpu_s": time.process_time() - cpu_start, "wall_s": time.monotonic() - wall_start,
+            "deadline_misses": misses, "lost": self.lost,
+        }
+        self.update(**outcome)
+        return outcome
+
+    def _timing(self, k: int) -> int:
+        return 2 * self.layout.nq + 3 * self.layout.nv + k
+
+    def _take(self, clock: Clock, k: int) -> dict:
+        """The message each channel gives at sample k (lost neighbours' channels: none)."""
+        used = {}
+        for channel in self.channels:
+            if channel.sender in self.lost:
+                continue
+            check = self._waiting_check(k, channel.sender)
+            try:
+                used[channel.label] = clock.take(channel, k, self.inbox, check)
+            except _Lost as lost:
+                self._mark_lost(lost.neighbour, k, lost.silence)
+        return used
+
+    def _waiting_check(self, k: int, sender: str):
+        since = time.monotonic()
+
+        def check() -> None:
+            self._check_stop(k)
+            silence = self.inbox.silence(sender, since)
+            if silence > self.timeout:
+                raise _Lost(sender, silence)
+
+        return check
+
+    def _notice_silent(self, k: int) -> None:
+        """Real time: a neighbour silent, or whose newest state is older than ``timeout``, is lost."""
+        limit = self.timeout / self.settings.control_period  # samples (the senders' clocks may differ from ours)
+        for neighbour in self.neighbours:
+            if neighbour in self.lost:
+                continue
+            silence = self.inbox.silence(neighbour, self._started)
+            newest = self.inbox.newest("state", neighbour)
+            if silence > self.timeout or (newest is not None and k - newest.sample > limit):
+                self._mark_lost(neighbour, k, silence)
+
+    def _mark_lost(self, neighbour: str, k: int, silence: float) -> None:
+        self.lost[neighbour] = {"sample": k, "silence_s": float(silence)}
+        self.update(lost=self.lost)
+
+    _launcher_lost = False
+    _started = 0.0
+
+    @property
+    def launcher_timeout(self) -> float:
+        """s of silence after which the launcher is gone (longer than a neighbour's: it gathers every record)."""
+        return max(5.0 * self.timeout, 5.0)
+
+    def _check_stop(self, k: int) -> None:
+        self._check_signal()
+        if self.inbox.silence("launcher", self._started) > self.launcher_timeout:
+            self._launcher_lost = True
+            raise _Stop()
+        launcher = self.inbox.status.get("launcher") or {}
+        stop = launcher.get("stop_sample")
+        if stop is not None and (stop < 0 or k >= stop):
+            raise _Stop()
+        if launcher.get("phase") == "end":
+            raise _Stop()
+
+    def _stop_reason(self) -> tuple[str, str]:
+        if self._signal is not None:
+            return "interrupted", f"interrupted ({signal.Signals(self._signal).name})"
+        if self._launcher_lost:
+            return "interrupted", f"the launcher went silent for more than {self.launcher_timeout:g} s"
+        launcher = self.inbox.status.get("launcher") or {}
+        return launcher.get("stop_status", "interrupted"), launcher.get("stop_reason", "stopped by the launcher")
+
+    # -- end -----------------------------------------------------------------------------
+
+    def wait_for_end(self, timeout: float) -> None:
+        """Keep the heartbeat until the launcher ends the run (or goes silent, or ``timeout`` s)."""
+        deadline = time.monotonic() + timeout
+        since = time.monotonic()
+
+        def ended():
+            status = self.inbox.status.get("launcher") or {}
+            return True if status.get("phase") == "end" else None
+
+        def check() -> None:
+            silent = self.inbox.silence("launcher", since) > self.launcher_timeout
+            if self._signal is not None or time.monotonic() > deadline or silent:
+                raise _Stop()
+
+        try:
+            self.inbox.wait(ended, check, poll=0.05)
+        except _Stop:
+            pass
+
+    def close(self) -> None:
+        self._closed.set()
+        self.transport.close()

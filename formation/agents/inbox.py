@@ -1,0 +1,144 @@
+"""What one agent has received: its neighbours' states, its parent's messages, everyone's status.
+
+The transport's threads call :meth:`Inbox.receive`; the agent's loop asks for
+the message of one sample (lockstep) or the newest one (real time). Every
+message refreshes its sender's *last heard* time: a neighbour silent for longer
+than the timeout is lost (docs/agents.md, "Faults").
+
+:class:`Channel` is one incoming link of the agent's law (a neighbour's states
+on one edge, or the parent's reference messages) with the network's rule of
+the in-process world (:class:`formation.imperfections.Delivery`): the message
+used at sample k is the one sent at ``max(k − d, 0)``, unless the draw says it
+was lost, when the last one received is kept; at k = 0 nothing is lost.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import AgentError
+from .wire import Message, Wire
+
+
+@dataclass
+class Channel:
+    """One incoming link of an agent's law.
+
+    Attributes:
+        kind: ``"state"`` (a neighbour's measured state) or ``"reference"`` (the parent's message).
+        sender: the neighbour.
+        edge: the edge's index in the graph.
+        delay: samples between sending and use (the network's ``state_delay``/``message_delay``).
+        lost: (S,) bool, the loss draws of this link (``None``: nothing is lost).
+        current: the message in use (kept when one is lost).
+    """
+
+    kind: str
+    sender: str
+    edge: int
+    delay: int = 0
+    lost: np.ndarray | None = None
+    current: Message | None = field(default=None, repr=False)
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind} {self.sender}"
+
+    def source_sample(self, k: int) -> int | None:
+        """The sample whose message is used at sample k; ``None``: it was lost, keep :attr:`current`."""
+        if k == 0 or self.lost is None or not self.lost[k] or self.current is None:
+            return max(k - self.delay, 0)
+        return None
+
+
+class Inbox:
+    """Messages by sender and sample, statuses, and when each sender was last heard.
+
+    Args:
+        wire: decodes (and refuses another scenario's or version's messages).
+        now: the monotonic clock (s).
+    """
+
+    def __init__(self, wire: Wire, now: Callable[[], float] = time.monotonic) -> None:
+        self.wire = wire
+        self.now = now
+        self._changed = threading.Condition()
+        self._messages: dict[tuple[str, str], dict[int, Message]] = {}
+        self._newest: dict[tuple[str, str], Message] = {}
+        self.status: dict[str, dict] = {}
+        self.heard: dict[str, float] = {}
+        self.counts: Counter = Counter()  #: messages received, by (kind, sender)
+        self.error: AgentError | None = None  #: the first message refused (another scenario, another version)
+
+    def receive(self, payload: bytes) -> None:
+        """Store one payload (called on a transport thread)."""
+        try:
+            message = self.wire.decode(payload)
+        except AgentError as error:
+            with self._changed:
+                if self.error is None:
+                    self.error = error
+                self._changed.notify_all()
+            return
+        self.put(message)
+
+    def put(self, message: Message) -> None:
+        with self._changed:
+            key = (message.kind, message.sender)
+            self.counts[key] += 1
+            self.heard[message.sender] = self.now()
+            if message.kind == "status":
+                self.status[message.sender] = message.status
+            else:
+                self._messages.setdefault(key, {})[message.sample] = message
+                newest = self._newest.get(key)
+                if newest is None or message.sample > newest.sample:  # newest wins
+                    self._newest[key] = message
+            self._changed.notify_all()
+
+    def get(self, kind: str, sender: str, sample: int) -> Message | None:
+        with self._changed:
+            return self._messages.get((kind, sender), {}).get(sample)
+
+    def newest(self, kind: str, sender: str) -> Message | None:
+        with self._changed:
+            return self._newest.get((kind, sender))
+
+    def discard_before(self, kind: str, sender: str, sample: int) -> None:
+        """Forget ``sender``'s messages of samples before ``sample`` (no longer needed)."""
+        with self._changed:
+            table = self._messages.get((kind, sender))
+            if table:
+                for old in [s for s in table if s < sample]:
+                    del table[old]
+
+    def silence(self, sender: str, since: float) -> float:
+        """Seconds since ``sender`` was last heard (since ``since`` if never)."""
+        return self.now() - self.heard.get(sender, since)
+
+    def wait(self, ready: Callable[[], object], check: Callable[[], None], poll: float = 0.02):
+        """Block until ``ready()`` returns something not None, and return it.
+
+        ``check()`` is called at least every ``poll`` s and raises to abort the wait
+        (a stop asked for, a neighbour lost); a refused message raises its error.
+        """
+        with self._changed:
+            while True:
+                if self.error is not None:
+                    raise self.error
+                value = ready()
+                if value is not None:
+                    return value
+                self._changed.release()
+                try:
+                    check()
+                finally:
+                    self._changed.acquire()
+                if self.error is None and ready() is None:
+                    self._changed.wait(poll)
