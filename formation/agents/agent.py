@@ -12,7 +12,9 @@ robots are coupled only through their messages.
 It subscribes to its neighbours' state and status keys and, under tracking,
 to its parent's reference key, and to the launcher's status: nothing else
 reaches it (:attr:`Agent.subscribed`). Every ``heartbeat`` s it publishes its
-status (phase, sample, who it has heard): the heartbeat.
+status (phase, sample, who it has heard): the heartbeat. Everything runs on the
+agent's one thread: it reads the transport's queues itself (no callback, so the
+loop never waits for the GIL).
 
 Faults (docs/agents.md): a neighbour silent for ``timeout`` s (no heartbeat,
 no message), or whose newest state is older than that in real time, is
@@ -29,7 +31,6 @@ import dataclasses
 import os
 import signal
 import socket
-import threading
 import time
 from collections.abc import Callable, Sequence
 
@@ -145,7 +146,7 @@ class Agent:
         self.robot = graph.robots[name]
         self.wire = Wire(scenario_hash(built.scenario), graph.robot_names)
         self.index = self.wire.sender_index(name)
-        self.inbox = Inbox(self.wire)
+        self.inbox = Inbox(self.wire, transport, idle=self.maybe_beat)
         self.neighbours = graph.neighbours(name)
         tracking = self.controller.propagates_reference
         self.parent = graph.parent(name) if tracking else None
@@ -155,11 +156,10 @@ class Agent:
         self.lost: dict[str, dict] = {}
         self.endpoints: list[str] = []
         self._values: dict = {"phase": "starting", "host": socket.gethostname(), "pid": os.getpid()}
-        self._values_lock = threading.Lock()
         self._sample = -1
         self._signal: int | None = None
-        self._closed = threading.Event()
-        self._publish: dict[str, Callable[[bytes], None]] = {}
+        self._publish_status: Callable[[bytes], None] | None = None
+        self._last_beat = -float("inf")
 
     # -- links -------------------------------------------------------------------------
 
@@ -171,45 +171,37 @@ class Agent:
 
     def subscribe(self) -> None:
         """Subscribe to the neighbours' states and statuses, the parent's messages and the launcher's status."""
-        receive = self.inbox.receive
         for neighbour in self.neighbours:
-            self.transport.subscribe(robot_key(self.prefix, neighbour, "state"), receive)
-            self.transport.subscribe(robot_key(self.prefix, neighbour, "status"), receive)
+            self.transport.subscribe(robot_key(self.prefix, neighbour, "state"))
+            self.transport.subscribe(robot_key(self.prefix, neighbour, "status"))
         if self.parent is not None:
-            self.transport.subscribe(robot_key(self.prefix, self.parent, "reference"), receive)
-        self.transport.subscribe(launcher_key(self.prefix), receive)
+            self.transport.subscribe(robot_key(self.prefix, self.parent, "reference"))
+        self.transport.subscribe(launcher_key(self.prefix))
 
     @property
     def subscribed(self) -> tuple[str, ...]:
         return self.transport.subscriptions
 
     def start_heartbeat(self) -> None:
-        """Publish this agent's status every ``heartbeat`` s, on a thread of its own, until :meth:`close`."""
-        publish = self.transport.publisher(robot_key(self.prefix, self.name, "status"), reliable=False)
-        self._publish["status"] = publish
-
-        def beat() -> None:
-            while not self._closed.wait(self.heartbeat):
-                self.beat()
-
+        """Publish this agent's status now, then every ``heartbeat`` s (:meth:`maybe_beat`, called by its loop)."""
+        self._publish_status = self.transport.publisher(robot_key(self.prefix, self.name, "status"), reliable=False)
         self.beat()
-        threading.Thread(target=beat, name=f"heartbeat-{self.name}", daemon=True).start()
+
+    def maybe_beat(self) -> None:
+        """The heartbeat, if one is due: the loop calls it every sample and while it waits (no thread of its own)."""
+        if time.monotonic() - self._last_beat >= self.heartbeat:
+            self.beat()
 
     def beat(self) -> None:
-        publish = self._publish.get("status")
-        if publish is None:
+        if self._publish_status is None:
             return
-        with self._values_lock:
-            values = dict(self._values, heard=sorted(n for n in self.inbox.heard if n != "launcher"))
-        try:
-            publish(self.wire.status(self.index, self._sample, values))
-        except Exception:  # noqa: BLE001 - a transport closing under the heartbeat thread
-            pass
+        self._last_beat = time.monotonic()
+        values = dict(self._values, sample=self._sample, heard=sorted(n for n in self.inbox.heard if n != "launcher"))
+        self._publish_status(self.wire.status(self.index, self._sample, values))
 
     def update(self, now: bool = True, **values) -> None:
         """Change this agent's status (sent with the next heartbeat, and at once if ``now``)."""
-        with self._values_lock:
-            self._values.update(values)
+        self._values.update(values)
         if now:
             self.beat()
 
@@ -240,7 +232,7 @@ class Agent:
                     "(is each one started, and does one of each pair --connect to the other's --listen?)"
                 )
 
-        self.inbox.wait(linked, check, poll=0.05)
+        self.inbox.wait(linked, check)
         self.update(phase="ready")
 
     def _unlinked(self) -> list[str]:
@@ -267,7 +259,7 @@ class Agent:
             if time.monotonic() > deadline:
                 raise StartupError(f"robot {self.name!r}: the launcher did not start the run within {timeout:g} s")
 
-        status = self.inbox.wait(started, check, poll=0.05)
+        status = self.inbox.wait(started, check)
         if status["phase"] == "end":
             raise StartupError(f"robot {self.name!r}: the launcher ended the run before it started")
         return status["clock"], status.get("start_at_ns")
@@ -301,8 +293,6 @@ class Agent:
         recorded = flushed = 0
         last_flush = time.monotonic()
         state = built.initial[name]
-        leader = name == graph.leader
-        damping = getattr(controller, "damping", {}).get(name)
         status, reason, stop_sample = "completed", "", None
         stopped_by = None
 
@@ -317,75 +307,57 @@ class Agent:
         cpu_start, wall_start = time.process_time(), time.monotonic()
         self._started = wall_start
         clock.start(start_at_ns)
+        torque = None
         for k in range(samples + 1):
             self._sample = k
+            self.inbox.pump()
+            self.maybe_beat()
             try:
                 self._check_stop(k)
             except _Stop:
                 stopped_by = self._stop_reason()
                 break
-            lateness = clock.begin(k)
+            lateness, skip = clock.begin(k)
+            skip = skip and torque is not None
+            self.inbox.pump()
             began = time.monotonic()
             t = k * dt
             measured = state if noise is None else RobotState(*sensing.measure(name, state.q, state.v, noise, k))
-            publish_state(self.wire.state(self.index, k, measured.q, measured.v))
-            if clock.name == "realtime":
-                self._notice_silent(k)
-            try:
-                used = self._take(clock, k)
-            except _Stop:
-                stopped_by = self._stop_reason()
-                break
-            delivered, message = {}, None
-            for channel in self.channels:
-                got = used.get(channel.label)
-                if channel.kind == "state":
-                    delivered[channel.edge] = RobotState(got.q, got.v) if got is not None else measured
-                elif got is not None:
-                    message = ReferenceMessage(got.q, got.v)
-            view = local_view(
-                graph, name, {name: measured}, t, parent=self.parent, message=message,
-                reference=controller.reference.sample(t) if leader else None, delivered=delivered,
-            )
-            holding = self.parent is not None and self.parent in self.lost
-            if self.lost:
-                kept = tuple(link for link in view.links if link.neighbour not in self.lost)
-                view = dataclasses.replace(view, links=kept, parent=None if holding else view.parent)
-            if holding:  # the parent is lost: gravity compensated, damped to rest; the children see a reference at rest
-                torque = robot.gravity_torque(measured.q) - damping @ measured.v
-                out_message = ReferenceMessage(np.zeros_like(measured.v), np.zeros_like(measured.v))
+            if skip:  # its period is over: the torque stays the last one (zero-order hold), the plant goes on
+                ages = [np.nan] * (2 * len(self.channels))
             else:
-                output = controller.control(view)
-                torque, out_message = output.torque, output.message
-            if publish_reference is not None:
-                publish_reference(
-                    self.wire.reference(self.index, k, out_message.propagated_velocity, out_message.propagated_acceleration)
-                )
-            if settings.saturate_torques:
-                torque = saturate(torque, limit)
-            if not torque_is_finite(torque):
-                status, reason, stop_sample = "diverged", f"non-finite torque of robot {name!r} at t = {t:.6g} s", k
-                break
-            ages = []
-            now_ns = time.time_ns()
-            for channel in self.channels:
-                got = used.get(channel.label)
-                ages += [k - got.sample, (now_ns - got.sent_ns) / 1e3] if got is not None else [np.nan, np.nan]
+                publish_state(self.wire.state(self.index, k, measured.q, measured.v))
+                if clock.name == "realtime":
+                    self._notice_silent(k)
+                try:
+                    used = self._take(clock, k)
+                except _Stop:
+                    stopped_by = self._stop_reason()
+                    break
+                torque, message = self._law(t, measured, used)
+                if publish_reference is not None:
+                    publish_reference(
+                        self.wire.reference(self.index, k, message.propagated_velocity, message.propagated_acceleration)
+                    )
+                if settings.saturate_torques:
+                    torque = saturate(torque, limit)
+                if not torque_is_finite(torque):
+                    status, reason, stop_sample = "diverged", f"non-finite torque of robot {name!r} at t = {t:.6g} s", k
+                    break
+                ages = self._ages(k, used)
             row = None
             if k % every == 0:
                 row = recorded
-                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, 0.0), ages)
+                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, float(skip)), ages)
                 recorded += 1
-            if k == samples:
-                busy, missed = clock.finish(k, began)
-                if row is not None:
-                    rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, 0.0
-                break
-            state = integrate_plant(plant, state, torque, settings, friction)
-            problem = divergence(name, state, settings.state_limit, bounded)
+            if k < samples:
+                state = integrate_plant(plant, state, torque, settings, friction)
             busy, missed = clock.finish(k, began)
             if row is not None:
-                rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, float(missed)
+                rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, float(missed or skip)
+            if k == samples:
+                break
+            problem = divergence(name, state, settings.state_limit, bounded)
             if problem:
                 status, reason, stop_sample = "diverged", f"{problem} at t = {t + dt:.6g} s", k + 1
                 break
@@ -401,6 +373,39 @@ class Agent:
         }
         self.update(**outcome)
         return outcome
+
+    def _law(self, t: float, measured: RobotState, used: dict) -> tuple[np.ndarray, ReferenceMessage | None]:
+        """The law's torque and message from the local view (or, with the parent lost, the hold)."""
+        graph, controller, name = self.graph, self.controller, self.name
+        delivered, message = {}, None
+        for channel in self.channels:
+            got = used.get(channel.label)
+            if channel.kind == "state":  # (a lost neighbour's edge is dropped below)
+                delivered[channel.edge] = RobotState(got.q, got.v) if got is not None else measured
+            elif got is not None:
+                message = ReferenceMessage(got.q, got.v)
+        view = local_view(
+            graph, name, {name: measured}, t, parent=self.parent, message=message,
+            reference=controller.reference.sample(t) if name == graph.leader else None, delivered=delivered,
+        )
+        holding = self.parent is not None and self.parent in self.lost
+        if self.lost:
+            kept = tuple(link for link in view.links if link.neighbour not in self.lost)
+            view = dataclasses.replace(view, links=kept, parent=None if holding else view.parent)
+        if holding:  # gravity compensated, damped to rest; the children are sent a reference at rest
+            rest = np.zeros_like(measured.v)
+            return self.robot.gravity_torque(measured.q) - controller.damping[name] @ measured.v, ReferenceMessage(rest, rest)
+        output = controller.control(view)
+        return output.torque, output.message
+
+    def _ages(self, k: int, used: dict) -> list[float]:
+        """Each channel's message age at sample k: samples and µs since it was sent."""
+        now_ns = time.time_ns()
+        ages = []
+        for channel in self.channels:
+            got = used.get(channel.label)
+            ages += [k - got.sample, (now_ns - got.sent_ns) / 1e3] if got is not None else [np.nan, np.nan]
+        return ages
 
     def _timing(self, k: int) -> int:
         return 2 * self.layout.nq + 3 * self.layout.nv + k
@@ -489,10 +494,10 @@ class Agent:
                 raise _Stop()
 
         try:
-            self.inbox.wait(ended, check, poll=0.05)
+            self.inbox.wait(ended, check)
         except _Stop:
             pass
 
     def close(self) -> None:
-        self._closed.set()
+        self._publish_status = None
         self.transport.close()

@@ -10,8 +10,10 @@
   the law uses the newest message of each channel, whatever its age; the
   first sample waits for each first message (the seed, as eq. 46 seeds its
   buffer). A sample whose work ends after the next one's scheduled start is a
-  deadline miss; the agent then goes straight on (it never skips a sample:
-  the plant's time is k Δt).
+  deadline miss; a sample that would start after its own period is over is
+  skipped, a miss too: its torque is the last one, held (the zero-order hold
+  of a real controller that missed its deadline), and the plant is integrated
+  over it all the same, so that every agent's sample k stays at ``t0 + k Δt``.
 
 Both give each use of a message its age (samples and µs), recorded.
 """
@@ -48,8 +50,8 @@ class Clock(ABC):
         self.origin = time.monotonic()
 
     @abstractmethod
-    def begin(self, k: int) -> float:
-        """Wait for sample k's start; how late it started, µs."""
+    def begin(self, k: int) -> tuple[float, bool]:
+        """Wait for sample k's start: ``(lateness_us, skip)``, skip if its period is already over."""
 
     def finish(self, k: int, began: float) -> tuple[float, bool]:
         """``(busy_us, missed)`` of sample k, begun at monotonic ``began``."""
@@ -65,8 +67,8 @@ class Lockstep(Clock):
     name = "lockstep"
     reliable = True
 
-    def begin(self, k: int) -> float:
-        return 0.0
+    def begin(self, k: int) -> tuple[float, bool]:
+        return 0.0, False
 
     def take(self, channel: Channel, k: int, inbox: Inbox, check: Callable[[], None]) -> Message:
         sample = channel.source_sample(k)
@@ -88,12 +90,13 @@ class Realtime(Clock):
     def scheduled(self, k: int) -> float:
         return self.origin + k * self.period
 
-    def begin(self, k: int) -> float:
+    def begin(self, k: int) -> tuple[float, bool]:
         target = self.scheduled(k)
         delay = target - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        return max(time.monotonic() - target, 0.0) * 1e6
+        now = time.monotonic()
+        return max(now - target, 0.0) * 1e6, now > self.scheduled(k + 1)
 
     def finish(self, k: int, began: float) -> tuple[float, bool]:
         now = time.monotonic()

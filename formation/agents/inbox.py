@@ -1,7 +1,7 @@
 """What one agent has received: its neighbours' states, its parent's messages, everyone's status.
 
-The transport's threads call :meth:`Inbox.receive`; the agent's loop asks for
-the message of one sample (lockstep) or the newest one (real time). Every
+The agent's loop pumps the transport's queues into the inbox and asks for the
+message of one sample (lockstep) or the newest one (real time). Every
 message refreshes its sender's *last heard* time: a neighbour silent for longer
 than the timeout is lost (docs/agents.md, "Faults").
 
@@ -14,7 +14,6 @@ was lost, when the last one received is kept; at k = 0 nothing is lost.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -60,15 +59,28 @@ class Channel:
 class Inbox:
     """Messages by sender and sample, statuses, and when each sender was last heard.
 
+    Everything happens on the caller's thread: :meth:`pump` moves what the transport
+    holds into the inbox, :meth:`wait` pumps until a message is there.
+
     Args:
         wire: decodes (and refuses another scenario's or version's messages).
+        transport: where the payloads come from (``None``: only :meth:`receive` fills it).
+        on_records: called as ``on_records(message)`` for a batch of records (the launcher).
+        idle: called while waiting (an agent's heartbeat).
         now: the monotonic clock (s).
     """
 
-    def __init__(self, wire: Wire, now: Callable[[], float] = time.monotonic) -> None:
+    #: s between two looks while waiting: from the first to the last, doubling (a neighbour's
+    #: message takes a few hundred µs; the longer sleeps cost no CPU while it computes)
+    POLL = (50e-6, 2e-3)
+
+    def __init__(self, wire: Wire, transport=None, *, on_records: Callable[[Message], None] | None = None,
+                 idle: Callable[[], None] = lambda: None, now: Callable[[], float] = time.monotonic) -> None:
         self.wire = wire
+        self.transport = transport
+        self.on_records = on_records
+        self.idle = idle
         self.now = now
-        self._changed = threading.Condition()
         self._messages: dict[tuple[str, str], dict[int, Message]] = {}
         self._newest: dict[tuple[str, str], Message] = {}
         self.status: dict[str, dict] = {}
@@ -76,69 +88,71 @@ class Inbox:
         self.counts: Counter = Counter()  #: messages received, by (kind, sender)
         self.error: AgentError | None = None  #: the first message refused (another scenario, another version)
 
+    def pump(self) -> None:
+        """Take in every payload the transport holds."""
+        if self.transport is not None:
+            for payload in self.transport.receive():
+                self.receive(payload)
+
     def receive(self, payload: bytes) -> None:
-        """Store one payload (called on a transport thread)."""
         try:
             message = self.wire.decode(payload)
         except AgentError as error:
-            with self._changed:
-                if self.error is None:
-                    self.error = error
-                self._changed.notify_all()
+            if self.error is None:
+                self.error = error
             return
         self.put(message)
 
     def put(self, message: Message) -> None:
-        with self._changed:
-            key = (message.kind, message.sender)
-            self.counts[key] += 1
-            self.heard[message.sender] = self.now()
-            if message.kind == "status":
-                self.status[message.sender] = message.status
-            else:
-                self._messages.setdefault(key, {})[message.sample] = message
-                newest = self._newest.get(key)
-                if newest is None or message.sample > newest.sample:  # newest wins
-                    self._newest[key] = message
-            self._changed.notify_all()
+        key = (message.kind, message.sender)
+        self.counts[key] += 1
+        self.heard[message.sender] = self.now()
+        if message.kind == "status":
+            self.status[message.sender] = message.status
+        elif message.kind == "records":
+            if self.on_records is not None:
+                self.on_records(message)
+        else:
+            self._messages.setdefault(key, {})[message.sample] = message
+            newest = self._newest.get(key)
+            if newest is None or message.sample > newest.sample:  # newest wins
+                self._newest[key] = message
 
     def get(self, kind: str, sender: str, sample: int) -> Message | None:
-        with self._changed:
-            return self._messages.get((kind, sender), {}).get(sample)
+        return self._messages.get((kind, sender), {}).get(sample)
 
     def newest(self, kind: str, sender: str) -> Message | None:
-        with self._changed:
-            return self._newest.get((kind, sender))
+        return self._newest.get((kind, sender))
 
     def discard_before(self, kind: str, sender: str, sample: int) -> None:
         """Forget ``sender``'s messages of samples before ``sample`` (no longer needed)."""
-        with self._changed:
-            table = self._messages.get((kind, sender))
-            if table:
-                for old in [s for s in table if s < sample]:
-                    del table[old]
+        table = self._messages.get((kind, sender))
+        if table:
+            for old in [s for s in table if s < sample]:
+                del table[old]
 
     def silence(self, sender: str, since: float) -> float:
         """Seconds since ``sender`` was last heard (since ``since`` if never)."""
         return self.now() - self.heard.get(sender, since)
 
-    def wait(self, ready: Callable[[], object], check: Callable[[], None], poll: float = 0.02):
-        """Block until ``ready()`` returns something not None, and return it.
+    def wait(self, ready: Callable[[], object], check: Callable[[], None]):
+        """Pump until ``ready()`` returns something not None, and return it.
 
-        ``check()`` is called at least every ``poll`` s and raises to abort the wait
-        (a stop asked for, a neighbour lost); a refused message raises its error.
+        ``check()`` is called between looks and raises to abort the wait (a stop asked
+        for, a neighbour lost); a refused message raises its error.
         """
-        with self._changed:
-            while True:
-                if self.error is not None:
-                    raise self.error
-                value = ready()
-                if value is not None:
-                    return value
-                self._changed.release()
-                try:
-                    check()
-                finally:
-                    self._changed.acquire()
-                if self.error is None and ready() is None:
-                    self._changed.wait(poll)
+        delay, longest = self.POLL
+        while True:
+            self.pump()
+            if self.error is not None:
+                raise self.error
+            value = ready()
+            if value is not None:
+                return value
+            check()
+            self.idle()
+            if self.transport is not None:
+                self.transport.wait(delay)
+            else:
+                time.sleep(delay)
+            delay = min(2 * delay, longest)

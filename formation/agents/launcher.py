@@ -167,44 +167,42 @@ class Launcher:
         graph = built.graph
         self.names = graph.robot_names
         self.wire = Wire(scenario_hash(built.scenario), self.names)
-        self.inbox = Inbox(self.wire)
         self.layouts = {name: record_layout(built, name) for name in self.names}
         self.gatherer = Gatherer(built, self.layouts)
         self.local: dict[str, _LocalAgent] = {}
         self.lost: dict[str, dict] = {}
         self.values: dict = {"phase": "waiting"}
-        self._values_lock = threading.Lock()
-        self._closed = threading.Event()
         self.interrupts = interrupts if interrupts is not None else Interrupts()
         self.transport = make_transport(options.transport, tls=options.tls, insecure=options.insecure)
+        self.inbox = Inbox(
+            self.wire, self.transport, idle=self.maybe_beat,
+            on_records=lambda message: self.gatherer.put(message.sender, message.sample, message.table),
+        )
         self.endpoints: list[str] = []
+        self._publish = None
+        self._last_beat = -float("inf")
 
     # -- messages ------------------------------------------------------------------------
 
-    def _receive(self, payload: bytes) -> None:
-        try:
-            message = self.wire.decode(payload)
-        except AgentError as error:
-            if self.inbox.error is None:
-                self.inbox.error = error
-            return
-        if message.kind == "records":
-            self.gatherer.put(message.sender, message.sample, message.table)
-            self.inbox.heard[message.sender] = time.monotonic()
-        else:
-            self.inbox.put(message)
-
     def _beat(self) -> None:
-        with self._values_lock:
-            payload = self.wire.status(0xFFFF, -1, dict(self.values))
-        try:
-            self._publish(payload)
-        except Exception:  # noqa: BLE001 - the transport closing under the heartbeat thread
-            pass
+        if self._publish is not None:
+            self._last_beat = time.monotonic()
+            self._publish(self.wire.status(0xFFFF, -1, dict(self.values)))
+
+    def maybe_beat(self) -> None:
+        """The launcher's heartbeat (its status), if one is due; its loops call it."""
+        if time.monotonic() - self._last_beat >= HEARTBEAT:
+            self._beat()
+
+    def tick(self, seconds: float = 0.02) -> None:
+        """Take in what arrived, beat if due, and sleep a little (the launcher's loops)."""
+        self.inbox.pump()
+        self.maybe_beat()
+        self.transport.wait(seconds)
+        self.inbox.pump()
 
     def set(self, **values) -> None:
-        with self._values_lock:
-            self.values.update(values)
+        self.values.update(values)
         self._beat()
 
     # -- processes -----------------------------------------------------------------------
@@ -271,14 +269,9 @@ class Launcher:
         self.endpoints = self.transport.open([listen], [])
         for name in self.names:
             for kind in ("status", "records"):
-                self.transport.subscribe(robot_key(self.options.prefix, name, kind), self._receive)
+                self.transport.subscribe(robot_key(self.options.prefix, name, kind))
         self._publish = self.transport.publisher(launcher_key(self.options.prefix), reliable=True)
-
-        def beat() -> None:
-            while not self._closed.wait(HEARTBEAT):
-                self._beat()
-
-        threading.Thread(target=beat, name="launcher-heartbeat", daemon=True).start()
+        self._beat()
 
     def start_agents(self) -> None:
         """Start the local agents, link everyone, until every agent is ready.
@@ -328,7 +321,7 @@ class Launcher:
                     if never else f"robots {list_choices(missing)} did not link with their neighbours"
                 )
                 raise StartupError(f"{what} within {options.startup_timeout:g} s (--startup-timeout)")
-            time.sleep(0.02)
+            self.tick()
 
     def _check_signal(self) -> None:
         if self._signal is not None:
@@ -366,7 +359,7 @@ class Launcher:
             if len(done) == len(self.names):
                 break
             try:
-                time.sleep(0.02)
+                self.tick()
             except KeyboardInterrupt:  # (a library caller's Ctrl-C: stop the agents, keep their records)
                 self.interrupt(signal.SIGINT)
         if self.lost and status == "completed":
@@ -399,18 +392,15 @@ class Launcher:
             ]
             if not waiting:
                 break
-            time.sleep(0.02)
+            self.tick()
         self.set(phase="end")
         end = time.monotonic() + timeout
-        for agent in self.local.values():
-            try:
-                agent.process.wait(timeout=max(end - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                pass
+        while time.monotonic() < end and any(agent.process.poll() is None for agent in self.local.values()):
+            self.tick()
         self.close()
 
     def close(self) -> None:
-        self._closed.set()
+        self._publish = None
         self._kill_all()
         self.transport.close()
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 
@@ -33,8 +34,7 @@ from .errors import InsecureListenError, TransportError
 
 TRANSPORTS = ("zenoh", "zmq")
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  #: a free port on loopback: where an agent listens unless told otherwise
-
-Callback = Callable[[bytes], None]
+QUEUE = 100_000  #: messages a subscription holds until the loop reads them (a full queue holds the sender back)
 
 
 def parse_endpoint(endpoint: str) -> tuple[str, str, int]:
@@ -118,8 +118,21 @@ class Transport(ABC):
         """
 
     @abstractmethod
-    def subscribe(self, key: str, callback: Callback) -> None:
-        """Call ``callback(payload)`` (on a transport thread) for every message on ``key``."""
+    def subscribe(self, key: str) -> None:
+        """Receive the messages published on ``key`` (see :meth:`receive`)."""
+
+    @abstractmethod
+    def receive(self) -> list[bytes]:
+        """Every payload received since the last call, on every subscribed key, in order of arrival per key.
+
+        Messages wait in the transport's own queues (Rust's for Zenoh, ZeroMQ's): no Python
+        code runs on the transport's threads, so the agent's loop never waits for the GIL
+        to let a callback run.
+        """
+
+    @abstractmethod
+    def wait(self, timeout: float) -> None:
+        """Sleep up to ``timeout`` s, less if a message may have arrived."""
 
     @abstractmethod
     def close(self) -> None:
@@ -225,9 +238,21 @@ class ZenohTransport(Transport):
         )
         return lambda payload: publisher.put(payload)
 
-    def subscribe(self, key: str, callback: Callback) -> None:
-        self._subscribers.append(self.session.declare_subscriber(key, lambda sample: callback(sample.payload.to_bytes())))
+    def subscribe(self, key: str) -> None:
+        import zenoh
+
+        self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE)))
         self._keys.append(key)
+
+    def receive(self) -> list[bytes]:
+        out = []
+        for subscriber in self._subscribers:
+            while (sample := subscriber.try_recv()) is not None:
+                out.append(sample.payload.to_bytes())
+        return out
+
+    def wait(self, timeout: float) -> None:
+        time.sleep(timeout)  # (a Zenoh channel cannot be waited on together with others)
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
@@ -256,7 +281,8 @@ class ZmqTransport(Transport):
     """ZeroMQ PUB/SUB with the same keys, for the benchmark's comparison (loopback, no TLS).
 
     One PUB socket bound on a free port, one SUB socket connected to the peers it must
-    hear; a message is the key, a zero byte and the payload.
+    hear; a message is the key, a zero byte and the payload (a SUB socket filters by
+    prefix, so the zero byte keeps ``a/1`` from matching ``a/10``).
     """
 
     name = "zmq"
@@ -267,11 +293,9 @@ class ZmqTransport(Transport):
         self._context = None
         self._pub = None
         self._sub = None
-        self._callbacks: dict[bytes, Callback] = {}
+        self._poller = None
         self._keys: list[str] = []
         self._send_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._closing = threading.Event()
 
     def open(self, listen: Sequence[str], connect: Sequence[str]) -> list[str]:
         import zmq
@@ -284,6 +308,8 @@ class ZmqTransport(Transport):
         self._sub = self._context.socket(zmq.SUB)
         self._sub.setsockopt(zmq.RCVHWM, 0)
         self._sub.setsockopt(zmq.LINGER, 0)
+        self._poller = zmq.Poller()
+        self._poller.register(self._sub, zmq.POLLIN)
         bound = []
         for endpoint in listen:
             _, host, port = parse_endpoint(endpoint)
@@ -296,8 +322,6 @@ class ZmqTransport(Transport):
             except zmq.ZMQError as error:
                 raise TransportError(f"cannot listen on {endpoint}: {error}") from None
         self.connect(connect)
-        self._thread = threading.Thread(target=self._receive, name="zmq-receive", daemon=True)
-        self._thread.start()
         return bound
 
     def connect(self, endpoints: Sequence[str]) -> None:
@@ -316,43 +340,34 @@ class ZmqTransport(Transport):
 
         return send
 
-    def subscribe(self, key: str, callback: Callback) -> None:
+    def subscribe(self, key: str) -> None:
         import zmq
 
-        prefix = key.encode() + b"\0"
-        self._callbacks[prefix] = callback
-        self._sub.setsockopt(zmq.SUBSCRIBE, prefix)
+        self._sub.setsockopt(zmq.SUBSCRIBE, key.encode() + b"\0")
         self._keys.append(key)
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
         return tuple(self._keys)
 
-    def _receive(self) -> None:
+    def receive(self) -> list[bytes]:
         import zmq
 
-        poller = zmq.Poller()
-        poller.register(self._sub, zmq.POLLIN)
-        while not self._closing.is_set():
+        out = []
+        while True:
             try:
-                if not poller.poll(50):
-                    continue
                 frame = self._sub.recv(zmq.NOBLOCK)
-            except zmq.ZMQError:
-                if self._closing.is_set():
-                    return
-                continue
-            cut = frame.index(b"\0") + 1
-            callback = self._callbacks.get(frame[:cut])
-            if callback is not None:
-                callback(frame[cut:])
+            except zmq.Again:
+                return out
+            out.append(frame[frame.index(b"\0") + 1 :])
+
+    def wait(self, timeout: float) -> None:
+        self._poller.poll(timeout * 1e3)
 
     def close(self) -> None:
-        if self._context is None or self._closing.is_set():
+        if self._context is None:
             return
-        self._closing.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        context, self._context = self._context, None
         self._pub.close(0)
         self._sub.close(0)
-        self._context.term()
+        context.term()
