@@ -348,7 +348,7 @@ class Agent:
             row = None
             if k % every == 0:
                 row = recorded
-                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, float(skip)), ages)
+                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, float(skip), float(skip)), ages)
                 recorded += 1
             if k < samples:
                 state = integrate_plant(plant, state, torque, settings, friction)

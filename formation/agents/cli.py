@@ -31,6 +31,7 @@ import sys
 from collections.abc import Sequence
 
 from ..errors import FormationError
+from .errors import ScenarioMismatchError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -170,6 +171,8 @@ def agent_main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
     except FormationError as error:
         print(f"{prog}: error: {error}", file=sys.stderr, flush=True)
+        if agent is not None and isinstance(error, ScenarioMismatchError):
+            agent.beat()  # one last status: the other side refuses it in turn, and says why
         return EXIT_BAD_INPUT
     except Exception as error:  # noqa: BLE001 - the _Stop of a signal while starting
         if received:
@@ -271,10 +274,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{options.transport}; launcher on {' '.join(launcher.endpoints)}"
             )
 
+        def on_progress(k: int, samples: int) -> None:
+            say(f"{prog}: progress {100 * k // max(samples, 1)} % (sample {k} of {samples})")
+
         outcome = launch(
             path, options, args.out, duration=args.duration, runs_dir=args.runs_dir,
             figures=False if args.no_figures else None, figure_format=args.figure_format,
             log=lambda line: print(f"{prog}: {line}", file=sys.stderr, flush=True), on_start=on_start,
+            on_progress=on_progress,
             interrupts=interrupts,
         )
     except KeyboardInterrupt:
@@ -326,3 +333,7 @@ def _make_certificates(args, fail, say) -> int:
     say(f"formation-agents: CA and certificates for {', '.join(hosts)} in {folder} (copy ca.pem and each host's "
         "NAME.pem, NAME.key to that host; keep ca.key where you sign)")
     return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

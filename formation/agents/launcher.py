@@ -314,22 +314,30 @@ class Launcher:
             if len(ready) == len(self.names):
                 return
             if time.monotonic() > deadline:
-                missing = [name for name in self.names if name not in ready]
-                never = [name for name in missing if name not in self.inbox.heard]
-                what = (
-                    f"robot{'s' if len(never) > 1 else ''} {list_choices(never)} never came up"
-                    if never else f"robots {list_choices(missing)} did not link with their neighbours"
-                )
-                raise StartupError(f"{what} within {options.startup_timeout:g} s (--startup-timeout)")
+                raise StartupError(f"{self._not_ready(ready)} within {options.startup_timeout:g} s (--startup-timeout)")
             self.tick()
+
+    def _not_ready(self, ready: list[str]) -> str:
+        """Who kept the run from starting: remote agents never heard, local ones not built, or agents not linked."""
+        missing = [name for name in self.names if name not in ready]
+        remote = [name for name in missing if name in self.options.remote and name not in self.inbox.heard]
+        unbuilt = [name for name in missing if name in self.local and not self.local[name].built]
+        for names, what in ((remote, "never came up"), (unbuilt, "did not start")):
+            if names:
+                return f"robot{'s' if len(names) > 1 else ''} {list_choices(names)} {what}"
+        return f"robot{'s' if len(missing) > 1 else ''} {list_choices(missing)} did not link with their neighbours"
 
     def _check_signal(self) -> None:
         if self._signal is not None:
             raise KeyboardInterrupt
 
-    def watch(self) -> tuple[str, str, int | None]:
-        """Start the run and watch it to its end: ``(status, reason, stop_sample)``."""
+    def watch(self, on_progress: Callable[[int, int], None] | None = None) -> tuple[str, str, int | None]:
+        """Start the run and watch it to its end: ``(status, reason, stop_sample)``.
+
+        ``on_progress(k, samples)`` is called each time the slowest agent passes another tenth of the run.
+        """
         options = self.options
+        samples, tenth = self.built.settings.samples, 0
         start_at = time.time_ns() + int(START_LEAD * 1e9) if options.clock == "realtime" else None
         self.set(phase="running", clock=options.clock, start_at_ns=start_at)
         stop_sample, status, reason = None, "completed", ""
@@ -358,6 +366,11 @@ class Launcher:
             done = [n for n in self.names if n in self.lost or (statuses.get(n) or {}).get("phase") == "done"]
             if len(done) == len(self.names):
                 break
+            running = [(statuses.get(n) or {}).get("sample", -1) for n in self.names if n not in done]
+            slowest = min(running, default=samples)
+            if on_progress is not None and slowest * 10 >= (tenth + 1) * samples and tenth < 9:
+                tenth = min(slowest * 10 // samples, 9)
+                on_progress(slowest, samples)
             try:
                 self.tick()
             except KeyboardInterrupt:  # (a library caller's Ctrl-C: stop the agents, keep their records)
@@ -419,7 +432,8 @@ class Launcher:
 
 def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, duration=None, runs_dir="runs",
            figures: bool | None = None, figure_format: str | None = None, log: Callable[[str], None] = lambda m: None,
-           on_start: Callable | None = None, interrupts: Interrupts | None = None) -> LaunchOutcome:
+           on_start: Callable | None = None, on_progress: Callable[[int, int], None] | None = None,
+           interrupts: Interrupts | None = None) -> LaunchOutcome:
     """Run a scenario with one agent per robot and write its output folder.
 
     Args:
@@ -430,6 +444,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         figures, figure_format: override ``outputs.figures`` and ``outputs.figure_format``.
         log: called with each line worth telling (an agent lost, ...).
         on_start: called as ``on_start(launcher)`` once every agent is ready, just before the run starts.
+        on_progress: called as ``on_progress(k, samples)`` each tenth of the run (the slowest agent's sample).
 
     Returns:
         The outcome; ``exit_code`` is ``formation-run``'s: 0 completed, 1 diverged or an
@@ -455,7 +470,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         launcher.start_agents()
         if on_start is not None:
             on_start(launcher)
-        status, reason, stop_sample = launcher.watch()
+        status, reason, stop_sample = launcher.watch(on_progress)
     except KeyboardInterrupt:
         launcher.close()
         _remove_if_empty(target)
@@ -495,7 +510,10 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     }
     draw = built.scenario.outputs.figures if figures is None else figures
     fmt = built.scenario.outputs.figure_format if figure_format is None else figure_format
-    summary, paths = write_output(built, result, target, wall_time=wall_time, extra=extra, figures=draw, figure_format=fmt, note=log)
+    files = {"agents": launcher.gatherer.save(target / "agents.npz", rows)}
+    summary, paths = write_output(
+        built, result, target, wall_time=wall_time, extra=extra, files=files, figures=draw, figure_format=fmt, note=log
+    )
     if launcher._signal is not None:
         code = SIGNAL_STATUS.get(launcher._signal, 130)
     elif status in ("diverged", "agent_lost"):

@@ -20,11 +20,15 @@ default_output_dir = _runner.default_output_dir
 format_summary = _runner.format_summary
 
 
-def write_output(built, result, target: Path, *, wall_time: float, extra: dict, figures: bool = True,
-                 figure_format: str = "svg", replay: bool = True, note=lambda message: None) -> tuple[dict, dict]:
-    """Write the run into ``target`` (already prepared); ``(summary, paths)``."""
+def write_output(built, result, target: Path, *, wall_time: float, extra: dict, files: dict | None = None,
+                 figures: bool = True, figure_format: str = "svg", replay: bool = True,
+                 note=lambda message: None) -> tuple[dict, dict]:
+    """Write the run into ``target`` (already prepared); ``(summary, paths)``.
+
+    ``files``: files already written there, by role (listed in the summary with the others).
+    """
     scenario = built.scenario
-    paths: dict[str, Path] = {"result": result.save(target / "result.npz")}
+    paths: dict[str, Path] = {"result": result.save(target / "result.npz"), **(files or {})}
     if figures and len(result.time) > 0:
         from ..viz.plots import charts, figure_paths
 

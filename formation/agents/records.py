@@ -4,14 +4,17 @@ An agent records one row per recorded sample (every ``simulation.record_every``-
 float64, in the columns of its :class:`RecordLayout`::
 
     q (nq)  v (nv)  u (nv)  measured_q (nq)  measured_v (nv)
-    lateness_us  busy_us  missed
+    lateness_us  busy_us  missed  skipped
     age_samples, age_us   for each incoming channel (its neighbours' states, then its parent's messages)
 
 ``lateness_us``: how late the sample started after its scheduled time (real
 time; 0 in lockstep); ``busy_us``: the sample's work, from its start to the
-plant integrated; ``missed``: 1 if that work ended after the next sample's
-scheduled start (a deadline miss, real time only). An age is the sample's
-index minus the used message's, and the time from its sending to its use.
+plant integrated; ``missed``: 1 for a deadline miss (real time only): the
+work ended after the next sample's scheduled start, or the sample was
+``skipped`` (1: it started after its own period was over, so the law did not
+run and the last torque was held, :mod:`.clock`). An age is the sample's index
+minus the used message's, and the time from its sending to its use (NaN on a
+skipped sample: no message was used).
 
 :class:`Gatherer` puts the batches that arrive at the launcher in place;
 :meth:`Gatherer.result` replays them through the simulator's recorder, so
@@ -21,15 +24,17 @@ an agent did not record (it was lost, or stopped a sample earlier) is NaN.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from ..control.base import RobotState
 from .core import Recorder
 
-TIMING = ("lateness_us", "busy_us", "missed")
+TIMING = ("lateness_us", "busy_us", "missed", "skipped")
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,20 @@ class Gatherer:
         return recorder.result(status, reason, settings)
 
 
+    def save(self, path, rows: int) -> Path:
+        """``agents.npz``: per robot, ``timing/<robot>`` (rows, 4) and ``ages/<robot>`` (rows, channels, 2),
+        with ``meta`` naming the columns and each robot's channels (docs/agents.md)."""
+        arrays, channels = {}, {}
+        for name, layout in self.layouts.items():
+            table = self.rows[name][:rows]
+            arrays[f"timing/{name}"] = layout.column(table, "timing")
+            arrays[f"ages/{name}"] = layout.column(table, "ages")
+            channels[name] = list(layout.channels)
+        meta = {"timing": list(TIMING), "ages": ["samples", "us"], "channels": channels, "record_every": self.every}
+        np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+        return Path(path)
+
+
 def distribution(values: np.ndarray) -> dict:
     """``{"median", "p99", "max", "count"}`` of the finite values (None when there are none)."""
     values = np.asarray(values, dtype=float)
@@ -152,6 +171,7 @@ def transport_figures(gatherer: Gatherer, rows: int, statuses: dict[str, dict], 
             "samples": int(len(recorded)),
             "deadline_misses": int(np.nansum(timing[:, 2])) if len(timing) else 0,
             "miss_fraction": float(np.nanmean(timing[:, 2])) if len(timing) else 0.0,
+            "skipped": int(np.nansum(timing[:, 3])) if len(timing) else 0,
             "lateness_us": distribution(timing[:, 0]),
             "busy_us": distribution(timing[:, 1]),
             "cpu_s": status.get("cpu_s"),
