@@ -44,7 +44,7 @@ from .errors import AgentError, StartupError
 from .inbox import Inbox
 from .output import default_output_dir, prepare_output_dir, write_output
 from .records import Gatherer, transport_figures
-from .transport import LOOPBACK_LISTEN, is_loopback, make_transport, parse_endpoint
+from .transport import LOOPBACK_LISTEN, check_endpoints, make_transport, parse_endpoint
 from .wire import Wire, launcher_key, robot_key, scenario_hash
 
 START_LEAD = 0.25  #: s between the start message and a real-time run's first sample
@@ -173,6 +173,7 @@ class Launcher:
         self.lost: dict[str, dict] = {}
         self.values: dict = {"phase": "waiting"}
         self.interrupts = interrupts if interrupts is not None else Interrupts()
+        check_endpoints([options.listen or LOOPBACK_LISTEN, self._agent_listen()], [], options.tls, options.insecure)
         self.transport = make_transport(options.transport, tls=options.tls, insecure=options.insecure)
         self.inbox = Inbox(
             self.wire, self.transport, idle=self.maybe_beat,
