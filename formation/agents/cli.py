@@ -210,6 +210,10 @@ def parser() -> argparse.ArgumentParser:
         "--remote", metavar="NAME,...", default="",
         help="robots whose agents run elsewhere (formation-agent ... --connect <this launcher>), not here",
     )
+    parser.add_argument(
+        "--viz", action="store_true",
+        help="stream the run to a meshcat page on 127.0.0.1 as the agents' records arrive (its URL is printed)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="do not write the figures")
     parser.add_argument("--figure-format", choices=("svg", "png"), help="override outputs.figure_format")
     parser.add_argument(
@@ -239,12 +243,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exit_.code or 0)
 
     def fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
-        print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
+        _print(f"{prog}: error: {message}", sys.stderr)
         return code
 
     def say(message: str) -> None:
         if not args.quiet:
-            print(message, flush=True)
+            _print(message, sys.stdout)
 
     if args.make_certificates:
         return _make_certificates(args, fail, say)
@@ -253,6 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .launcher import SIGNAL_STATUS, Interrupts
 
     interrupts = Interrupts().install()
+    viewer = None
     try:
         from ..shipped import resolve_scenario
         from .agent import STARTUP_TIMEOUT, TIMEOUT
@@ -277,12 +282,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         def on_progress(k: int, samples: int) -> None:
             say(f"{prog}: progress {100 * k // max(samples, 1)} % (sample {k} of {samples})")
 
+        if args.viz:
+            from ..viz.live import LiveView
+
+            viewer = LiveView(log=lambda line: say(f"{prog}: {line}"), on_url=lambda url: say(f"viewer: {url}"))
         outcome = launch(
             path, options, args.out, duration=args.duration, runs_dir=args.runs_dir,
             figures=False if args.no_figures else None, figure_format=args.figure_format,
-            log=lambda line: print(f"{prog}: {line}", file=sys.stderr, flush=True), on_start=on_start,
-            on_progress=on_progress,
-            interrupts=interrupts,
+            log=lambda line: _print(f"{prog}: {line}", sys.stderr), on_start=on_start,
+            on_progress=on_progress, interrupts=interrupts, viewer=viewer,
         )
     except KeyboardInterrupt:
         signum = interrupts.signum or signal.SIGINT
@@ -293,26 +301,38 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{prog}: interrupted ({signal.Signals(interrupts.signum).name}) before the run started", file=sys.stderr)
             return SIGNAL_STATUS.get(interrupts.signum, 130)
         return fail(str(error))
+    finally:
+        if viewer is not None:
+            viewer.finish(wait=False)
+            viewer.close()
     summary = outcome.summary
     if not args.quiet:
-        print(format_summary(summary, outcome.out_dir), flush=True)
-        print("", flush=True)
         from .report import transport_table
 
-        print(transport_table(summary), flush=True)
+        say(format_summary(summary, outcome.out_dir) + "\n\n" + transport_table(summary))
     if args.compare:
         from .report import comparison_table
 
-        print("", flush=True)
-        print(comparison_table(path, outcome, duration=args.duration), flush=True)
+        _print("\n" + comparison_table(path, outcome, duration=args.duration), sys.stdout)
     status = summary["status"]
     if status == "diverged":
         return fail(f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}", EXIT_FAILED)
     if status == "agent_lost":
         return fail(f"{summary['stop_reason']}; every record kept in {outcome.out_dir}", EXIT_FAILED)
     if status == "interrupted":
-        print(f"{prog}: {summary['stop_reason']}; every record kept in {outcome.out_dir}", file=sys.stderr)
+        _print(f"{prog}: {summary['stop_reason']}; every record kept in {outcome.out_dir}", sys.stderr)
     return outcome.exit_code
+
+
+def _print(text: str, stream) -> None:
+    """Print, unless the reader went away (``formation-agents ... | head``): the run goes on and keeps its files."""
+    try:
+        print(text, file=stream, flush=True)
+    except (BrokenPipeError, OSError, ValueError):
+        try:
+            stream.close()
+        except (OSError, ValueError):
+            pass
 
 
 def _make_certificates(args, fail, say) -> int:

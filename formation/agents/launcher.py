@@ -42,7 +42,7 @@ from .clock import CLOCKS
 from .core import run_settings
 from .errors import AgentError, StartupError
 from .inbox import Inbox
-from .output import default_output_dir, prepare_output_dir, write_output
+from .output import default_output_dir, prepare_output_dir, scene_of, write_output
 from .records import Gatherer, transport_figures
 from .transport import LOOPBACK_LISTEN, check_endpoints, make_transport, parse_endpoint
 from .wire import Wire, launcher_key, robot_key, scenario_hash
@@ -332,11 +332,13 @@ class Launcher:
         if self._signal is not None:
             raise KeyboardInterrupt
 
-    def watch(self, on_progress: Callable[[int, int], None] | None = None) -> tuple[str, str, int | None]:
+    def watch(self, on_progress: Callable[[int, int], None] | None = None, observers: Sequence = ()) -> tuple[str, str, int | None]:
         """Start the run and watch it to its end: ``(status, reason, stop_sample)``.
 
-        ``on_progress(k, samples)`` is called each time the slowest agent passes another tenth of the run.
+        ``on_progress(k, samples)`` is called each time the slowest agent passes another tenth of the run;
+        ``observers`` (``observer(k, t, states, torques)``, a live view) with each sample every agent has sent.
         """
+        fed = 0
         options = self.options
         samples, tenth = self.built.settings.samples, 0
         start_at = time.time_ns() + int(START_LEAD * 1e9) if options.clock == "realtime" else None
@@ -367,6 +369,13 @@ class Launcher:
             done = [n for n in self.names if n in self.lost or (statuses.get(n) or {}).get("phase") == "done"]
             if len(done) == len(self.names):
                 break
+            if observers:
+                ready = self.gatherer.complete_rows()
+                for r in range(fed, ready):
+                    t, states, torques, _ = self.gatherer.sample(r)
+                    for observer in observers:
+                        observer(r * self.gatherer.every, t, states, torques)
+                fed = max(fed, ready)
             running = [(statuses.get(n) or {}).get("sample", -1) for n in self.names if n not in done]
             slowest = min(running, default=samples)
             if on_progress is not None and slowest * 10 >= (tenth + 1) * samples and tenth < 9:
@@ -434,7 +443,7 @@ class Launcher:
 def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, duration=None, runs_dir="runs",
            figures: bool | None = None, figure_format: str | None = None, log: Callable[[str], None] = lambda m: None,
            on_start: Callable | None = None, on_progress: Callable[[int, int], None] | None = None,
-           interrupts: Interrupts | None = None) -> LaunchOutcome:
+           interrupts: Interrupts | None = None, viewer=None) -> LaunchOutcome:
     """Run a scenario with one agent per robot and write its output folder.
 
     Args:
@@ -446,6 +455,8 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         log: called with each line worth telling (an agent lost, ...).
         on_start: called as ``on_start(launcher)`` once every agent is ready, just before the run starts.
         on_progress: called as ``on_progress(k, samples)`` each tenth of the run (the slowest agent's sample).
+        viewer: a :class:`formation.viz.live.LiveView`: the run is streamed to it as the agents' records
+            arrive (the caller finishes and closes it).
 
     Returns:
         The outcome; ``exit_code`` is ``formation-run``'s: 0 completed, 1 diverged or an
@@ -465,13 +476,19 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         built, options, log=log, scenario_file=Path(scenario_path), duration=duration, interrupts=interrupts
     )
     target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
+    observers = []
+    if viewer is not None:
+        scene = scene_of(built, log)
+        stream = None if scene is None else viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
+        if stream is not None:
+            observers.append(stream)
     wall_start = time.perf_counter()
     try:
         launcher.open()
         launcher.start_agents()
         if on_start is not None:
             on_start(launcher)
-        status, reason, stop_sample = launcher.watch(on_progress)
+        status, reason, stop_sample = launcher.watch(on_progress, observers)
     except KeyboardInterrupt:
         launcher.close()
         _remove_if_empty(target)

@@ -20,6 +20,11 @@ default_output_dir = _runner.default_output_dir
 format_summary = _runner.format_summary
 
 
+def scene_of(built, note, stand_ins: bool = False):
+    """The viewer's scene of the run (``None``, with a note, if it cannot be drawn)."""
+    return _runner._scene(built, note, stand_ins=stand_ins)
+
+
 def write_output(built, result, target: Path, *, wall_time: float, extra: dict, files: dict | None = None,
                  figures: bool = True, figure_format: str = "svg", replay: bool = True,
                  note=lambda message: None) -> tuple[dict, dict]:
@@ -38,7 +43,7 @@ def write_output(built, result, target: Path, *, wall_time: float, extra: dict, 
         )
         paths.update(_runner._figures(None, drawn, figure_paths(drawn, target, figure_format), scenario.outputs.dpi, note))
     if replay:
-        scene = _runner._scene(built, note, stand_ins=True)
+        scene = scene_of(built, note, stand_ins=True)
         if scene is not None:
             paths.update(_runner._write_replay(scene, result, target, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
@@ -50,3 +55,8 @@ def write_output(built, result, target: Path, *, wall_time: float, extra: dict, 
     summary["files"] = {role: p.name for role, p in paths.items()}
     paths["summary"].write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary, paths
+
+
+def simulate_built(built):
+    """Simulate a built scenario in-process on the fastest engine that computes it (``formation-run``'s choice)."""
+    return _runner._simulate(built, (), "auto")

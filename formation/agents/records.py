@@ -103,20 +103,23 @@ class Gatherer:
     def result(self, rows: int, status: str, reason: str, settings: dict):
         """The :class:`~formation.results.SimulationResult` of the first ``rows`` rows."""
         built = self.built
-        graph = built.graph
         world = built.imperfections.effective(built.controller) if built.imperfections is not None else None
         sensing = world is not None and world.sensing is not None
-        recorder = Recorder(graph, built.controller, max(rows, 0), measured=sensing)
-        dt = built.settings.control_period
+        recorder = Recorder(built.graph, built.controller, max(rows, 0), measured=sensing)
         for r in range(rows):
-            states, torques, measured = {}, {}, {}
-            for name in graph.robot_names:
-                layout, row = self.layouts[name], self.rows[name][r : r + 1]
-                states[name] = RobotState(layout.column(row, "q")[0], layout.column(row, "v")[0])
-                torques[name] = layout.column(row, "u")[0]
-                measured[name] = RobotState(layout.column(row, "measured_q")[0], layout.column(row, "measured_v")[0])
-            recorder.record(r * self.every * dt, states, torques, measured if sensing else None)
+            t, states, torques, measured = self.sample(r)
+            recorder.record(t, states, torques, measured if sensing else None)
         return recorder.result(status, reason, settings)
+
+    def sample(self, r: int):
+        """Row ``r`` of every agent: ``(t, states, torques, measured)``, by robot."""
+        states, torques, measured = {}, {}, {}
+        for name, layout in self.layouts.items():
+            row = self.rows[name][r : r + 1]
+            states[name] = RobotState(layout.column(row, "q")[0], layout.column(row, "v")[0])
+            torques[name] = layout.column(row, "u")[0]
+            measured[name] = RobotState(layout.column(row, "measured_q")[0], layout.column(row, "measured_v")[0])
+        return r * self.every * self.built.settings.control_period, states, torques, measured
 
 
     def save(self, path, rows: int) -> Path:

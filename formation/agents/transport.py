@@ -23,6 +23,7 @@ Endpoints are written as Zenoh locators, ``tcp/127.0.0.1:7447``,
 from __future__ import annotations
 
 import ipaddress
+import math
 import json
 import threading
 import time
@@ -362,7 +363,8 @@ class ZmqTransport(Transport):
             out.append(frame[frame.index(b"\0") + 1 :])
 
     def wait(self, timeout: float) -> None:
-        self._poller.poll(timeout * 1e3)
+        # returns as soon as a message is there; ZeroMQ counts whole ms (0 would not wait at all, and spin)
+        self._poller.poll(max(1, math.ceil(timeout * 1e3)))
 
     def close(self) -> None:
         if self._context is None:
