@@ -362,10 +362,12 @@ class Launcher:
                 if name in self.lost or values.get("phase") == "done":
                     continue
                 agent = self.local.get(name)
-                gone = agent is not None and agent.process.poll() is not None
-                silent = self.inbox.silence(name, since) > options.timeout
-                if gone or silent:
-                    self._lose(name, agent, silent and not gone)
+                if agent is not None:  # a local agent is lost when its process ends (a loaded machine may hold it up)
+                    lost = agent.process.poll() is not None
+                else:  # a remote one when it falls silent
+                    lost = self.inbox.silence(name, since) > options.timeout
+                if lost:
+                    self._lose(name, agent)
             done = [n for n in self.names if n in self.lost or (statuses.get(n) or {}).get("phase") == "done"]
             if len(done) == len(self.names):
                 break
@@ -393,7 +395,7 @@ class Launcher:
             )
         return status, reason, None if stop_sample is None else stop_sample[0]
 
-    def _lose(self, name: str, agent: _LocalAgent | None, silent: bool) -> None:
+    def _lose(self, name: str, agent: _LocalAgent | None) -> None:
         values = self.inbox.status.get(name) or {}
         if agent is not None and agent.process.returncode is not None and agent.process.returncode < 0:
             how = f"killed by {signal.Signals(-agent.process.returncode).name}"
