@@ -1,6 +1,6 @@
 """The agents' transport: Zenoh against ZeroMQ, measured in one run.
 
-    python benchmarks/bench_agents.py [--round-trips 2000] [--seconds 2] [--periods 4,2,1,0.5]
+    python benchmarks/bench_agents.py [--round-trips 2000] [--seconds 2] [--periods 50,20,10,4,2,1,0.5]
     pip install -e '.[bench]'   # pyzmq, for the comparison
 
 Prints, for each transport (``zenoh``, the product, and ``zmq``, PUB/SUB with
@@ -14,8 +14,9 @@ machine's load falls on both:
   misses (every agent), from ``--periods`` (ms, tried from the longest down until
   one fails), for the paper's 5 arms (delayed propagation) and for a tree of 20
   planar arms (the paper's arm and gains, a binary tree, 19 joint-synchronisation
-  edges); each try runs ``--seconds`` of simulated time with ``formation-agents``
-  (a try counts if it ran at least a second: misses held long enough diverge);
+  edges; past 4 ms every gain scaled down so that the loop stays stable); each
+  try runs ``--seconds`` of simulated time with ``formation-agents`` (a try
+  counts if it ran at least a second: misses held long enough diverge);
 * CPU per agent at that period (the median agent's CPU time over its run's wall time);
 
 and the ratios zenoh / zmq. /proc/loadavg is printed before and after: on a
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import statistics
 import subprocess
@@ -119,11 +121,24 @@ def latency(transport_name: str, round_trips: int) -> tuple[float, float]:
 # -- sustained periods ---------------------------------------------------------------------------
 
 
+#: the paper's gains hold its sampled-data loop stable up to about this period (s); past it they are scaled down
+STABLE_PERIOD = 0.004
+
+
 def scenario_text(robots: int, period: float) -> str:
-    """The paper's arms and gains, ``robots`` of them in a binary tree, at ``period`` s."""
+    """The paper's arms and gains, ``robots`` of them in a binary tree, at ``period`` s.
+
+    Past :data:`STABLE_PERIOD` every gain is scaled by ``STABLE_PERIOD / period``, so that the
+    loop stays stable at every period tried (this benchmark measures time, not tracking).
+    """
     text = PAPER.read_text().replace("../robots/planar_2dof.urdf", str(ARM))
     text = text.replace("control_period: 0.001   # s (1 ms)", f"control_period: {period!r}")
     text = text.replace("integration_step: 0.001 # s", f"integration_step: {period!r}")
+    scale = min(1.0, STABLE_PERIOD / period)
+    if scale < 1.0:
+        for key, value in (("damping", 4), ("lam", 20), ("beta", 5), ("epsilon", 10)):
+            text = re.sub(rf"(\n  {key}: +){value}\b", rf"\g<1>{value * scale!r}", text, count=1)
+        text = text.replace("gain: 20}", f"gain: {20 * scale!r}}}")
     if robots == 5:
         return text
     head, _, rest = text.partition("robots:\n")
@@ -173,8 +188,8 @@ def main(argv=None) -> int:
     parser.add_argument("--round-trips", type=int, default=2000)
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds of each real-time try")
     parser.add_argument(
-        "--periods", default="4,2,1,0.5",
-        help="control periods to try, ms (the paper's gains hold the sampled-data loop stable up to about 4 ms)",
+        "--periods", default="50,20,10,4,2,1,0.5",
+        help="control periods to try, ms (past 4 ms the paper's gains are scaled down to keep the loop stable)",
     )
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

@@ -39,7 +39,7 @@ import numpy as np
 from ..control.base import ReferenceMessage, RobotState, local_view
 from ..errors import UnknownRobotError, list_choices
 from .clock import Clock
-from .core import bounded_joints, divergence, integrate_plant, plant_of, saturate, torque_is_finite
+from .core import bounded_joints, divergence, integrate_plant, plant_of, saturate, sensor_noise, torque_is_finite
 from .errors import StartupError
 from .inbox import Channel, Inbox
 from .records import RecordLayout
@@ -282,10 +282,7 @@ class Agent:
         publish_records = self.transport.publisher(robot_key(self.prefix, name, "records"), reliable=True)
         world = effective_world(built)
         sensing = world.sensing if world is not None else None
-        noise = None
-        if sensing is not None:
-            sizes = {n: len(built.initial[n].v) for n in graph.robot_names}
-            noise = sensing.draw(graph.robot_names, sizes, settings.samples + 1)[name]
+        noise = sensor_noise(world, graph, settings.samples, name)
         plant, friction = plant_of(world, name, robot)
         limit, bounded = robot.effort_limit, bounded_joints(robot)
         samples, dt, every = settings.samples, settings.control_period, settings.record_every

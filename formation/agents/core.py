@@ -16,7 +16,7 @@ from .. import simulation as _simulation
 from ..control.base import RobotState
 from ..simulation import SimulationSettings, run_settings
 
-__all__ = ["Recorder", "bounded_joints", "divergence", "integrate_plant", "plant_of", "run_settings", "saturate", "torque_is_finite"]
+__all__ = ["Recorder", "bounded_joints", "divergence", "integrate_plant", "plant_of", "run_settings", "saturate", "sensor_noise", "torque_is_finite"]
 
 #: ``Recorder(graph, controller, capacity, measured)``, ``.record(t, states, torques, measured)``, ``.result(status, reason, settings)``
 Recorder = _simulation._Recorder
@@ -48,6 +48,14 @@ def saturate(torque: np.ndarray, limit: np.ndarray) -> np.ndarray:
 def bounded_joints(robot) -> np.ndarray:
     """The entries of ``q`` that ``state_limit`` applies to (not continuous joints' lifted angles)."""
     return ~robot.continuous
+
+
+def sensor_noise(world, graph, samples: int, name: str):
+    """Robot ``name``'s sensor noise over the run, drawn as the simulator draws everyone's (``None``: exact sensors)."""
+    if world is None or world.sensing is None:
+        return None
+    sizes = {robot_name: robot.n for robot_name, robot in graph.robots.items()}
+    return world.sensing.draw(graph.robot_names, sizes, samples + 1)[name]
 
 
 def plant_of(world, name: str, robot) -> tuple[object, object]:
