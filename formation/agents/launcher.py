@@ -390,9 +390,13 @@ class Launcher:
         if self.lost and status == "completed":
             names = list_choices(self.lost)
             status = "agent_lost"
-            reason = f"agent{'s' if len(self.lost) > 1 else ''} {names} lost: " + "; ".join(
-                f"{name} {info['how']} after sample {info['last_sample']}" for name, info in self.lost.items()
-            )
+            if len(self.lost) == 1:
+                (info,) = self.lost.values()
+                reason = f"agent {names} lost ({info['how']} after sample {info['last_sample']})"
+            else:
+                reason = f"agents {names} lost (" + "; ".join(
+                    f"{name}: {info['how']} after sample {info['last_sample']}" for name, info in self.lost.items()
+                ) + ")"
         return status, reason, None if stop_sample is None else stop_sample[0]
 
     def _lose(self, name: str, agent: _LocalAgent | None) -> None:
