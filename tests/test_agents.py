@@ -310,6 +310,33 @@ def test_a_killed_agent_is_noticed_its_records_kept_and_the_run_ends_with_1(tmp_
     assert_nothing_left(run.process.pid)
 
 
+def test_followers_of_a_killed_parent_hold_and_damp_to_rest(tmp_path):
+    """Robot 2 (children 4 and 5) killed: from the sample they notice, u = G(q) − B q̇ exactly, and they come to rest."""
+    out = tmp_path / "run"
+    run = Lines(LAUNCHER + ["paper", "--duration", "1.5", "--out", str(out), "--no-figures", "--timeout", "0.5"])
+    run.wait_for("progress 10 %")
+    victim = next(p for p in agents_of(run.process.pid) if p.info["cmdline"][p.info["cmdline"].index("--robot") + 1] == "2")
+    victim.send_signal(signal.SIGKILL)
+    assert run.finish() == 1, run.err
+    summary = json.loads((out / "summary.json").read_text())
+    lost = summary["agents"]["lost"]["2"]
+    assert set(lost["noticed_by"]) == {"1", "4", "5"}  # every neighbour noticed
+    result = SimulationResult.load(out / "result.npz")
+    built = build(load_scenario(resolve_scenario("paper")))
+    damping = built.controller.damping
+    for child in ("4", "5"):
+        start = lost["noticed_by"][child]["sample"]
+        robot = built.graph.robots[child]
+        q, v, u = result.q[child][start:], result.v[child][start:], result.u[child][start:]
+        assert len(q) > 100
+        held = np.array([robot.gravity_torque(qk) - damping[child] @ vk for qk, vk in zip(q, v)])
+        assert np.max(np.abs(u - held)) <= 1e-12  # the documented hold, and nothing else
+        energy = np.array([0.5 * vk @ robot.mass_matrix(qk) @ vk for qk, vk in zip(q, v)])
+        assert energy[-1] <= 1e-3 * max(energy[0], 1e-12) + 1e-12  # damped to rest (dE/dt = −q̇ᵀBq̇)
+        assert np.all(np.diff(energy) <= 1e-9)
+    assert_nothing_left(run.process.pid)
+
+
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_signal_stops_every_agent_and_keeps_every_record(signum, code, tmp_path):
     out = tmp_path / "run"
