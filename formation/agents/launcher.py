@@ -33,10 +33,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from ..errors import FormationError, list_choices
-from .agent import DEFAULT_PREFIX, record_layout, END_TIMEOUT, HEARTBEAT, STARTUP_TIMEOUT, TIMEOUT, effective_world
+from ..errors import list_choices
+from .agent import DEFAULT_PREFIX, END_TIMEOUT, HEARTBEAT, STARTUP_TIMEOUT, TIMEOUT, effective_world, record_layout
 from .certificates import HostCertificate
 from .clock import CLOCKS
 from .core import run_settings
@@ -118,7 +116,6 @@ class _LocalAgent:
         self.opened = False
         self.errors: list[str] = []
         self.exit_seen = False
-        self._changed = threading.Event()
         threading.Thread(target=self._read_stdout, daemon=True).start()
         threading.Thread(target=self._read_stderr, daemon=True).start()
 
@@ -129,7 +126,6 @@ class _LocalAgent:
                 self.built = True
             elif words[:1] == ["listening"]:
                 self.endpoints = words[1:]
-            self._changed.set()
 
     def _read_stderr(self) -> None:
         for line in self.process.stderr:
@@ -495,11 +491,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         if on_start is not None:
             on_start(launcher)
         status, reason, stop_sample = launcher.watch(on_progress, observers)
-    except KeyboardInterrupt:
-        launcher.close()
-        _remove_if_empty(target)
-        raise
-    except BaseException:
+    except BaseException:  # a failed start, or a signal before the run: nothing is left running, nothing written
         launcher.close()
         _remove_if_empty(target)
         raise
