@@ -279,12 +279,18 @@ def test_realtime_records_every_age_and_every_deadline_miss(tmp_path):
 # -- faults: a killed agent, signals --------------------------------------------------------------
 
 
+def kill_mid_run(out, robot: str, duration: str, timeout: str) -> Lines:
+    """A lockstep run of the paper, robot ``robot``'s agent SIGKILLed once a tenth of it is done."""
+    run = Lines(LAUNCHER + ["paper", "--duration", duration, "--out", str(out), "--no-figures", "--timeout", timeout])
+    run.wait_for("progress 10 %")
+    victim = next(p for p in agents_of(run.process.pid) if p.info["cmdline"][p.info["cmdline"].index("--robot") + 1] == robot)
+    victim.send_signal(signal.SIGKILL)
+    return run
+
+
 def test_a_killed_agent_is_noticed_its_records_kept_and_the_run_ends_with_1(tmp_path):
     out = tmp_path / "run"
-    run = Lines(LAUNCHER + ["paper", "--duration", "1", "--out", str(out), "--no-figures", "--timeout", "1"])
-    run.wait_for("progress 10 %")
-    victim = next(p for p in agents_of(run.process.pid) if p.info["cmdline"][p.info["cmdline"].index("--robot") + 1] == "4")
-    victim.send_signal(signal.SIGKILL)
+    run = kill_mid_run(out, "4", "1", "1")
     code = run.finish()
     assert code == 1, run.err
     assert any("robot '4' lost: killed by SIGKILL" in line for line in run.err), run.err
@@ -311,10 +317,7 @@ def test_a_killed_agent_is_noticed_its_records_kept_and_the_run_ends_with_1(tmp_
 def test_followers_of_a_killed_parent_hold_and_damp_to_rest(tmp_path):
     """Robot 2 (children 4 and 5) killed: from the sample they notice, u = G(q) − B q̇ exactly, and they come to rest."""
     out = tmp_path / "run"
-    run = Lines(LAUNCHER + ["paper", "--duration", "1.5", "--out", str(out), "--no-figures", "--timeout", "0.5"])
-    run.wait_for("progress 10 %")
-    victim = next(p for p in agents_of(run.process.pid) if p.info["cmdline"][p.info["cmdline"].index("--robot") + 1] == "2")
-    victim.send_signal(signal.SIGKILL)
+    run = kill_mid_run(out, "2", "1.5", "0.5")
     assert run.finish() == 1, run.err
     summary = json.loads((out / "summary.json").read_text())
     lost = summary["agents"]["lost"]["2"]
