@@ -30,10 +30,8 @@ from .build import BuiltScenario, build
 from .errors import ScenarioError, format_path
 from .expressions import evaluate_expression
 from .schema import scenario_schema, schema_json
+from .format import CONTROLLER_TYPES, PROPAGATIONS, REFERENCE_KINDS
 from .spec import (
-    CONTROLLER_TYPES,
-    PROPAGATIONS,
-    REFERENCE_KINDS,
     CircleReferenceSpec,
     ConstantReferenceSpec,
     ConstraintSpec,

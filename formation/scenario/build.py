@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from ..constraints import CONSTRAINT_KINDS
 from ..control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from ..control.base import RobotState
 from ..errors import FormationError, LockedJointError, list_choices
@@ -20,9 +19,9 @@ from ..simulation import SimulationSettings
 from ..task_reference import CirclePath, TaskSpaceReference
 from .errors import ScenarioError
 from .build_imperfections import build_imperfections
-from .format import AUTO_WORD, INITIAL_WORD
-from .initial_offsets import initial_offset
+from .edges import INITIAL_WORD, KINDS
 from .resolve_gains import resolve_gains
+from .values import AUTO
 from .selection import selection_locks
 from .spec import (
     CircleReferenceSpec,
@@ -64,16 +63,15 @@ class BuiltScenario:
 
     def edge_row_labels(self) -> dict[str, list[str]]:
         """A label for each residual row of every edge: joint names, or world axes for frame offsets."""
-        labels = {}
-        for k, edge in enumerate(self.graph.edges):
-            spec = self.scenario.edges[k]
-            if spec.constraint.kind == "joint_sync":
-                labels[edge.name] = list(self.graph.robots[edge.i].joint_names)
-            elif spec.constraint.kind == "frame_offset":
-                labels[edge.name] = list(spec.constraint.parameters.get("axes", "xyz"))
-            elif spec.constraint.kind == "frame_pose":
-                labels[edge.name] = ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
-        return labels
+        return {
+            edge.name: kind_of(spec).row_labels(self.graph.robots[edge.i], self.graph.robots[edge.j])
+            for edge, spec in zip(self.graph.edges, self.scenario.edges)
+        }
+
+
+def kind_of(spec) -> Any:
+    """The :mod:`.edges` model of an edge's constraint (its kind's class, with the parameters as written)."""
+    return KINDS[spec.constraint.kind].model_construct(kind=spec.constraint.kind, **spec.constraint.parameters)
 
 
 def build(scenario: Scenario) -> BuiltScenario:
@@ -121,7 +119,6 @@ def build(scenario: Scenario) -> BuiltScenario:
     by_name = {r.name: r for r in robots}
 
     # edges
-    kinds = CONSTRAINT_KINDS
     edges = []
     offsets = {}
     for k, spec in enumerate(scenario.edges):
@@ -130,7 +127,8 @@ def build(scenario: Scenario) -> BuiltScenario:
         # offset: initial is computed once the constraint is known to fit the robots (below)
         from_initial = spec.constraint.parameters.get("offset") == INITIAL_WORD
         parameters = {key: v for key, v in spec.constraint.parameters.items() if not (from_initial and key == "offset")}
-        constraint = guarded(where, lambda p=parameters, spec=spec: kinds[spec.constraint.kind](**p))
+        kind = kind_of(spec)
+        constraint = guarded(where, lambda p=parameters, kind=kind: kind.constraint(p))
         for frame_key, robot in (("frame_i", robot_i), ("frame_j", robot_j)):
             frame = spec.constraint.parameters.get(frame_key)
             if frame is not None:
@@ -143,13 +141,11 @@ def build(scenario: Scenario) -> BuiltScenario:
                 )
         guarded(where, lambda c=constraint, a=robot_i, b=robot_j: c.check(a, b))
         if from_initial:
-            computed = initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
+            computed = kind.initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
             offsets[f"{spec.i}-{spec.j}"] = computed
-            constraint = guarded(
-                f"{where}.offset", lambda p={**parameters, **computed}, spec=spec: kinds[spec.constraint.kind](**p)
-            )
+            constraint = guarded(f"{where}.offset", lambda p={**parameters, **computed}, kind=kind: kind.constraint(p))
         m = constraint.dimension(robot_i, robot_j)
-        if spec.gain == AUTO_WORD:  # derived below, once the graph is known; a placeholder until then
+        if spec.gain == AUTO:  # derived below, once the graph is known; a placeholder until then
             edges.append(Edge(spec.i, spec.j, constraint, 1.0))
             continue
         guarded(f"edges[{k}].gain", lambda spec=spec, m=m: gain_matrix(spec.gain, m, f"edge {spec.i}-{spec.j} gain K_ij (size {m})"))
@@ -212,7 +208,7 @@ def build(scenario: Scenario) -> BuiltScenario:
     # controller gains, per robot, checked here so that errors name the right key; auto ones derived
     ctrl = scenario.controller
     gains = resolve_gains(scenario, graph, initial, guarded)
-    if any(spec.gain == AUTO_WORD for spec in scenario.edges):
+    if any(spec.gain == AUTO for spec in scenario.edges):
         edges = [Edge(e.i, e.j, e.constraint, gains.edge_gains[e.name]) for e in graph.edges]
         graph = FormationGraph(robots, edges, scenario.leader)
     damping = gains.damping

@@ -13,12 +13,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from ..errors import list_choices
-from .build import BuiltScenario
-
-
-def _numbers(values: Sequence[float]) -> str:
-    """``[0.1, -1.80783738, 0]``: nine significant digits, enough to copy back into a scenario."""
-    return "[" + ", ".join(f"{float(v):.9g}" for v in values) + "]"
+from .build import BuiltScenario, kind_of
+from .edges import _numbers
 
 
 def selection_lines(built: BuiltScenario) -> list[str]:
@@ -38,18 +34,11 @@ def offset_lines(built: BuiltScenario) -> list[str]:
     """The offsets ``offset: initial`` computed, one line per edge, with units (rad or m; m and rad for a pose)."""
     if not built.initial_offsets:
         return []
-    kinds = {f"{e.i}-{e.j}": e.constraint for e in built.scenario.edges}
+    kinds = {f"{e.i}-{e.j}": kind_of(e) for e in built.scenario.edges}
     width = max(len(name) for name in built.initial_offsets)
     lines = ["offset: initial (the formation the robots start in):"]
     for name, offset in built.initial_offsets.items():
-        spec = kinds[name]
-        if spec.kind == "joint_sync":
-            text = f"offset = {_numbers(offset['offset'])} rad"
-        elif spec.kind == "frame_offset":
-            text = f"offset = {_numbers(offset['offset'])} m (world frame, p_i - p_j; axes {spec.parameters.get('axes', 'xyz')})"
-        else:
-            text = f"offset_xyz = {_numbers(offset['offset_xyz'])} m, offset_rpy = {_numbers(offset['offset_rpy'])} rad (frame_i in frame_j)"
-        lines.append(f"  edge {name:<{width}}  {spec.kind:<12}  {text}")
+        lines.append(f"  edge {name:<{width}}  {kinds[name].kind:<12}  {kinds[name].offset_text(offset)}")
     return lines
 
 

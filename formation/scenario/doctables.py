@@ -1,4 +1,4 @@
-"""The key tables of ``docs/scenarios.md``, rendered from :mod:`.format`.
+"""The key tables of ``docs/scenarios.md`` and ``docs/studies.md``, rendered from the formats' models.
 
 Why: the docs' tables are the format's reference for people, so they come from
 the same table as the validator and the JSON Schema. In the Markdown each table
@@ -18,7 +18,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .format import DOCUMENTED, NO_DEFAULT, Key, Mapping, Section, Variants, yaml_literal
+from .keys import Key, Mapping, Section, Variants
+from .values import yaml_literal
 
 _BLOCK = re.compile(r"(<!-- begin keys: (?P<id>[^>]*?) -->\n)(?P<body>.*?)(<!-- end keys -->)", re.DOTALL)
 
@@ -31,7 +32,7 @@ def _default(key: Key, section: Section | None = None) -> str:
             return "required: exactly one of " + ", ".join(f"`{name}`" for name in group)
     if key.default_doc is not None:
         return key.default_doc
-    if key.default is NO_DEFAULT:
+    if not key.has_default:
         return ""
     return f"`{yaml_literal(key.default)}`"
 
@@ -101,13 +102,15 @@ def render(section: Section | Variants) -> str:
     return _section_table(section)
 
 
-def update(text: str) -> str:
-    """``text`` (the docs' Markdown) with every key-table block re-rendered.
+def update(text: str, documented: Sequence[Section | Variants] | None = None) -> str:
+    """``text`` (the docs' Markdown) with every key-table block of ``documented`` re-rendered (default: the scenario's).
 
     Raises:
         ValueError: a block names an unknown section, or a documented section has no block.
     """
-    sections = {section.id: section for section in DOCUMENTED}
+    if documented is None:
+        from .format import DOCUMENTED as documented
+    sections = {section.id: section for section in documented}
     seen = set()
 
     def replace(match: re.Match) -> str:

@@ -27,7 +27,7 @@ import numpy as np
 from ..auto_gains import DerivedGains, MarginViolation, derive_gains, stability_margins
 from ..errors import FormationError, GainError
 from ..gains import gain_matrix
-from .format import AUTO_WORD
+from .values import AUTO as AUTO_WORD
 from .spec import Scenario
 
 

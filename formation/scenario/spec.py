@@ -10,16 +10,11 @@ from typing import Any, Union
 from ..constraints import CONSTRAINT_KINDS
 from ..simulation import SimulationSettings
 from .errors import GainValue, ScenarioError
-from .source import _Source
 
-CONTROLLER_TYPES = ("regulation", "tracking")
-PROPAGATIONS = ("instant", "delayed")
-REFERENCE_KINDS = ("constant", "sinusoid", "waypoints", "circle")
 
 def _constraint_units() -> dict[str, str]:
     """Unit of each constraint kind's residual, for summaries and figure labels."""
     return {kind: cls.unit for kind, cls in CONSTRAINT_KINDS.items()}
-
 
 
 # -- the validated scenario ----------------------------------------------------------------
@@ -274,18 +269,20 @@ class Scenario:
         return ScenarioError(str(self.file) if self.file else "<string>", path, detail, line)
 
     def with_duration(self, duration: Any, *, key: str = "--duration") -> "Scenario":
-        """A copy with another ``simulation.duration`` (validated like the file's)."""
-        from .validate import _Checker  # validation needs the specs: import it late
+        """A copy with another ``simulation.duration``, validated like the file's (its sizes too, :mod:`.sizes`)."""
+        from .sizes import check_sizes
+        from .values import Refusal, read_number
 
-        source = _Source(str(self.file) if self.file else "<string>")
-        seconds = _Checker(source).number(duration, (key,), positive=True, what="a duration in seconds")
+        file = str(self.file) if self.file else "<string>"
+        try:
+            seconds = read_number(duration, "a duration in seconds", positive=True)
+        except Refusal as refusal:
+            raise ScenarioError(file, key, refusal.detail) from None
         if seconds < self.simulation.control_period:
-            raise ScenarioError(
-                source.file,
-                key,
-                f"must be at least the control period ({self.simulation.control_period:g} s), got {seconds:g}",
-            )
-        return replace(self, simulation=replace(self.simulation, duration=seconds))
+            raise ScenarioError(file, key, f"must be at least the control period ({self.simulation.control_period:g} s), got {seconds:g}")
+        shorter = replace(self, simulation=replace(self.simulation, duration=seconds))
+        check_sizes(shorter, duration_key=key)
+        return shorter
 
     def to_dict(self) -> dict:
         """Plain JSON-able values (paths as strings), e.g. for ``summary.json``."""

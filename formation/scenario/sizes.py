@@ -1,0 +1,3 @@
+"""placeholder"""
+def check_sizes(scenario, duration_key=None):
+    return None
