@@ -23,6 +23,7 @@ from .edges import INITIAL_WORD, KINDS
 from .resolve_gains import resolve_gains
 from .values import AUTO
 from .selection import selection_locks
+from .sizes import check_built
 from .spec import (
     CircleReferenceSpec,
     ConstantReferenceSpec,
@@ -158,6 +159,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         graph = FormationGraph(robots, edges, scenario.leader)
     except FormationError as error:
         raise scenario.error(graph_error_path(error), str(error)) from None
+    check_built(scenario, by_name, edges)  # the exact sizes, before the reference and the records are made
 
     # leader reference
     leader = by_name[scenario.leader]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Union
 
-from ..errors import FormationError
+from ..errors import FormationError, SimulationSizeError
 
 #: Key paths are tuples of mapping keys (str) and list indices (int).
 KeyPath = tuple[Union[str, int], ...]
@@ -45,3 +45,7 @@ class ScenarioError(FormationError):
         super().__init__(f"{where}{detail}{suffix}")
 
 
+
+
+class ScenarioSizeError(ScenarioError, SimulationSizeError):
+    """A scenario whose run cannot be held (:mod:`.sizes`): the message names the key at fault, as any scenario error."""

@@ -80,7 +80,7 @@ def evaluate_expression(text: str) -> float:
 
     try:
         result = value(tree.body)
-    except (ZeroDivisionError, OverflowError, TypeError) as error:
+    except (ZeroDivisionError, OverflowError, TypeError, ValueError) as error:  # ValueError: sqrt(-1)
         raise ValueError(f"{shown} cannot be evaluated: {error}") from None
     if isinstance(result, complex) or not math.isfinite(result):
         raise ValueError(f"{shown} does not evaluate to a finite real number")

@@ -272,7 +272,7 @@ class Tracking(Model):
         "`μ ≥ 0` of the damped pseudo-inverse `J_il⁺ = J_ilᵀ(J_il J_ilᵀ + μ²I)⁻¹`; 0 is the exact inverse (needs `J_il` of "
         "full row rank). A `SingularityWarning` is printed once per robot when the smallest singular value of `J_il` drops "
         "below 0.01", "unit of `J` (m for frame_offset, 1 for joint_sync)", default=0.0)
-    posture_gain: auto(number("posture_gain k_n (1/s)", nonnegative=True, dimension="rate")) = key(
+    posture_gain: auto(number("posture_gain k_n (1/s)", nonnegative=True, dimension="gain")) = key(
         "`k_n ≥ 0` of a damped posture task in the null space of `J_il` for followers with more joints than constraint rows: "
         "`q̇_ir += (I − J_il⁺J_il)(−k_n (q_i − posture))`. An addition to the paper: without it redundant followers drift in "
         "their null space. 0 turns it off (the default: the paper has no such task); `auto`: half the outer rate of "

@@ -19,6 +19,7 @@ from ..errors import FormationError
 from ..example_robots import example_robot_by_name
 from ..simulation import SimulationSettings
 from . import format as fmt
+from .bounds import check_bounds
 from .errors import KeyPath, ScenarioError, format_path
 from .sizes import check_sizes
 from .source import _compose, _Source, read_document
@@ -97,6 +98,7 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
     if source is None:
         source = _Source(str(file_path) if file_path is not None else "<string>")
     top = validated(fmt.ScenarioFile, document, source.error)
+    check_bounds(top, top.simulation.control_period, source.error)
     base_dir = file_path.resolve().parent if file_path is not None else Path.cwd()
     if top.name is not None:
         name = top.name

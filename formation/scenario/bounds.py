@@ -1,0 +1,87 @@
+"""How large a number a scenario may write, by what it measures: each bound with its physical reason.
+
+Why: a finite number can still be one no run can mean (``damping: 1e308``);
+past its bound it only overflows the arithmetic that follows (the gains'
+derivation, the pre-check, the first torques). Each value type of
+:mod:`.format` names its ``dimension``; :func:`check_bounds` holds every
+number of the validated file to that dimension's bound, at the number's own
+key path. The bounds are far from what a real scenario writes (the shipped
+ones stay under 10³ in every dimension) and never below a value that merely
+makes a run unstable: those still run, warned by the pre-check, and diverge.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from .values import Model
+
+#: The heaviest joint or payload a bound allows for, kg·m² or kg: heavier than any robot's (a UR10 shoulder is 11 kg·m²).
+MAX_INERTIA = 1e6
+#: Positions, angles and lengths, rad or m: beyond any joint's range or workspace (1000 km, 160 000 turns).
+MAX_POSITION = 1e6
+#: Times, s: thirty years.
+MAX_TIME = 1e9
+#: PNG resolution: print quality (a figure of 10 in is then 12 000 pixels wide, within matplotlib's 2¹⁶).
+MAX_DPI = 1200
+#: RK4's stability limit ``k h < 2.785`` on the grid a circle reference is resolved on (formation/task_reference.py).
+RK4_LIMIT, TASK_GRID = 2.785, 2e-3
+
+#: dimension → (the bound, given the control period Δt, s; why, for the message)
+BOUNDS: dict[str, Callable[[float], tuple[float, str]]] = {
+    "gain": lambda dt: (
+        4 * MAX_INERTIA / dt**2,
+        f"4 I/Δt², I = {MAX_INERTIA:g} kg·m², Δt = {dt:g} s: past it a gain of any kind breaks its sampled-data bound "
+        "on every joint up to that inertia, docs/gains.md",
+    ),
+    "frequency": lambda dt: (0.5 / dt, f"the Nyquist frequency 1/(2Δt) of Δt = {dt:g} s: a faster reference is aliased by the sampling"),
+    "ik_rate": lambda dt: (RK4_LIMIT / TASK_GRID, f"RK4's stability limit k·h < {RK4_LIMIT} on the {TASK_GRID * 1e3:g} ms grid the circle is resolved on"),
+    "joint": lambda dt: (MAX_POSITION, "beyond any joint's range (160 000 turns, 1000 km)"),
+    "length": lambda dt: (MAX_POSITION, "beyond any workspace (1000 km)"),
+    "angle": lambda dt: (MAX_POSITION, "160 000 turns"),
+    "mass": lambda dt: (MAX_INERTIA, "heavier than any robot or payload"),
+    "scale": lambda dt: (1e3, "a plant a thousand times heavier than its model"),
+    "time": lambda dt: (MAX_TIME, "thirty years"),
+    "dpi": lambda dt: (MAX_DPI, "print quality; matplotlib refuses images past 2¹⁶ pixels a side"),
+}
+
+
+def _numbers(value: Any, path: tuple) -> Iterator[tuple[tuple, float]]:
+    """Every number in a value (scalars, lists, matrices, tables), with its key path; words (``auto``) skipped."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return
+    if isinstance(value, (int, float)):
+        yield path, float(value)
+    elif isinstance(value, tuple) and value and all(isinstance(i, tuple) and i and isinstance(i[0], str) for i in value):
+        for joint, number in value:  # a table: (joint, value) pairs
+            yield from _numbers(number, path + (joint,))
+    elif isinstance(value, tuple):
+        for k, item in enumerate(value):
+            yield from _numbers(item, path + (k,))
+
+
+def _bounded(model: Model, path: tuple) -> Iterator[tuple[tuple, float, str]]:
+    """``(key path, number, dimension)`` of every bounded number in ``model`` and its nested sections."""
+    for name, info in type(model).__pydantic_fields__.items():
+        written, item = info.alias or name, getattr(model, name)
+        if isinstance(item, Model):
+            yield from _bounded(item, path + (written,))
+        elif isinstance(item, list):
+            for k, entry in enumerate(item):
+                if isinstance(entry, Model):
+                    yield from _bounded(entry, path + (written, k))
+        else:
+            found = [m for m in info.metadata if hasattr(m, "dimension")]
+            dimension = found[0].dimension if found else None
+            if dimension is not None:
+                yield from ((where, number, dimension) for where, number in _numbers(item, path + (written,)))
+
+
+def check_bounds(top: Model, control_period: float, refuse: Callable[[tuple, str], Exception]) -> None:
+    """Refuse the first number past its dimension's bound: ``refuse(path, detail)`` makes the error."""
+    for path, number, dimension in _bounded(top, ()):
+        bound, why = BOUNDS[dimension](control_period)
+        if abs(number) > bound:
+            raise refuse(path, f"expected at most {bound:.4g} in magnitude ({why}), got {number:.4g}")
+
