@@ -96,7 +96,7 @@ def resolve_scenario(argument: str | Path) -> Path:
     if not text:
         raise ScenarioNotFound(text, list(shipped_scenarios()), "expected a scenario name or file, got an empty string")
     path = Path(text)
-    if path.is_file():
+    if path.exists() and not path.is_dir():  # a file, or a pipe or device (/dev/stdin): read as docs/scenarios.md says
         return path
     shipped = shipped_scenarios()
     bare = path.name == text  # a name without a folder part

@@ -134,12 +134,9 @@ def build(scenario: Scenario) -> BuiltScenario:
             frame = spec.constraint.parameters.get(frame_key)
             if frame is not None:
                 guarded(f"{where}.{frame_key}", lambda robot=robot, frame=frame: robot.frame_id(frame))
-        if spec.constraint.kind == "joint_sync":
-            offset = spec.constraint.parameters.get("offset")
-            if isinstance(offset, tuple) and robot_i.n == robot_j.n and len(offset) != robot_i.n:
-                raise scenario.error(
-                    f"{where}.offset", f"expected a number or {robot_i.n} entries (one per joint), got {len(offset)}"
-                )
+        problem = kind.misfit(robot_i, robot_j)
+        if problem is not None:
+            raise scenario.error(f"{where}.{problem[0]}", problem[1])
         guarded(where, lambda c=constraint, a=robot_i, b=robot_j: c.check(a, b))
         if from_initial:
             computed = kind.initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)

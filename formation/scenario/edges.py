@@ -56,6 +56,10 @@ class Kind(Model):
         """A label for each residual row (figures)."""
         raise NotImplementedError
 
+    def misfit(self, robot_i, robot_j) -> tuple[str, str] | None:
+        """``(key, what is wrong)`` when a parameter does not fit the robots (before the constraint's own check)."""
+        return None
+
 
 _FRAME_I = dict(missing="the name of a frame of robot i")
 _FRAME_J = dict(missing="the name of a frame of robot j")
@@ -78,6 +82,12 @@ class JointSync(Kind):
 
     def row_labels(self, robot_i, robot_j):
         return list(robot_i.joint_names)
+
+    def misfit(self, robot_i, robot_j):
+        n = robot_i.n
+        if isinstance(self.offset, tuple) and n == robot_j.n and len(self.offset) != n:
+            return "offset", f"expected a number or {n} entries (one per joint), got {len(self.offset)}"
+        return None
 
 
 class FrameOffset(Kind):

@@ -213,9 +213,6 @@ class Robot(Model):
                 "expected exactly one of 'urdf' (a file path) or 'example-robot-data' (a robot name such as 'ur5'), got "
                 + ("both" if self.urdf is not None else "neither")
             )
-        for k, joint in enumerate(self.joints or ()):
-            if joint in self.joints[:k]:
-                raise Refusal(f"{joint!r} is listed twice (first at {{path}}.joints[{self.joints.index(joint)}])", ("joints", k))
         for joint, _ in self.locked_joints or ():
             if self.joints is not None and joint in self.joints:
                 raise Refusal(

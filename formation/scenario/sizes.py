@@ -164,8 +164,10 @@ def check_sizes(scenario, sizes: RunSizes | None = None, *, duration_key: str | 
     if not substeps <= INT_MAX:
         refuse("simulation.integration_step", f"{substeps:.4g} integration steps per control period; expected at most {INT_MAX} (the compiled loop's int)")
     if not samples <= LONG_MAX:
+        count = f"{samples:.4g} samples" if math.isfinite(samples) else "too many samples to count"
         refuse(_culprit(scenario, ("duration", "control_period"), duration_key),
-               f"{samples:.4g} samples (duration {sim.duration:g} s / control period {sim.control_period:g} s); expected at most {LONG_MAX} (the compiled loop's long)")
+               f"a duration of {sim.duration:g} s at a control period of {sim.control_period:g} s is {count}, more than the compiled "
+               f"loop's long holds ({LONG_MAX})")
     run = int(round(samples))
     for where, delay in _delay_places(scenario):
         if delay > min(run, INT_MAX):

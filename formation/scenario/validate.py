@@ -41,7 +41,7 @@ from .spec import (
     SinusoidReferenceSpec,
     WaypointReferenceSpec,
 )
-from .values import Refusal, unknown
+from .values import first_refusal, unknown
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -75,12 +75,8 @@ def validated(model: type, document: Any, error: Any) -> Any:
     try:
         return model.model_validate(document)
     except ValidationError as failure:
-        first = failure.errors()[0]
-        loc = tuple(first["loc"])
-        refusal = (first.get("ctx") or {}).get("error")
-        if not isinstance(refusal, Refusal):  # pragma: no cover - every value and section refuses with a Refusal
-            raise error(loc, first["msg"]) from None
-        raise error(loc + refusal.at, refusal.detail.replace("{path}", format_path(loc))) from None
+        refusal = first_refusal(failure)
+        raise error(refusal.at, refusal.detail) from None
 
 
 def scenario_from_document(document: Any, file: str | Path | None = None, source: _Source | None = None) -> Scenario:
@@ -157,6 +153,10 @@ _REFERENCES = {
 
 def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller_type: str) -> RobotSpec:
     path: KeyPath = ("robots", k)
+    for n, joint in enumerate(robot.joints or ()):
+        if joint in robot.joints[:n]:
+            first = format_path(path + ("joints", robot.joints.index(joint)))
+            raise source.error(path + ("joints", n), f"{joint!r} is listed twice (first at {first})")
     if controller_type != "tracking":  # beta, epsilon: tracking only (a key of another law is no key here)
         for written in ("beta", "epsilon"):
             if getattr(robot.gains, written) is not None:

@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import core_schema
 
 from ..errors import list_choices
@@ -225,11 +225,23 @@ def read_list(raw: Any, what: str, min_length: int = 0) -> list:
     return raw
 
 
+def first_refusal(error: ValidationError) -> Refusal:
+    """The first of pydantic's errors as one :class:`Refusal`, its key path in full."""
+    first = error.errors()[0]
+    found = (first.get("ctx") or {}).get("error")
+    if not isinstance(found, Refusal):  # pragma: no cover - every value and section refuses with a Refusal
+        found = Refusal(first["msg"])
+    return Refusal(found.detail, (*first["loc"], *found.at))
+
+
 def _at(k: int | str, check: Callable[[], Any]) -> Any:
     """``check()``, its refusal moved one key down (list entry ``k``)."""
     try:
         return check()
     except Refusal as refusal:
+        raise Refusal(refusal.detail, (k, *refusal.at)) from None
+    except ValidationError as error:  # a section inside a value (tune.params' entries)
+        refusal = first_refusal(error)
         raise Refusal(refusal.detail, (k, *refusal.at)) from None
 
 

@@ -35,17 +35,38 @@ Every error is a :class:`~.errors.StudyError` reading
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import model_validator
 
 from ..errors import list_choices
+from ..scenario.schema import format_schema
 from ..scenario.source import _compose, _Source, read_document
+from ..scenario.validate import validated
+from ..scenario.values import (
+    BOOLEAN,
+    Model,
+    Refusal,
+    _at,
+    choice,
+    describe,
+    integer,
+    key,
+    list_of,
+    read_list,
+    read_number,
+    read_text,
+    text,
+    unknown,
+    value,
+)
 from .errors import StudyError
 from .overrides import KeyPathError, parse_key_path
 
@@ -57,6 +78,9 @@ TOP_KEYS = (
     "name", "description", "scenario", "seed", "keep", "engine", "set", "vary", "combine",
     "random", "metrics", "figures", "tune",
 )
+SAMPLERS = ("tpe", "random", "nsga2")
+#: what makes a trial feasible: it completed (did not diverge or fail), or it also converged
+REQUIRE = ("completed", "converged")
 #: Largest number of points a study may have (each is validated before anything runs).
 MAX_POINTS = 100_000
 
@@ -202,6 +226,231 @@ def _error(source: _Source, path: tuple, detail: str) -> StudyError:
     return StudyError(source.file, study_path(path), detail, source.line(path))
 
 
+# -- the study file, key by key ----------------------------------------------------------
+
+_ANY = {}  # a value of the scenario: checked by the scenario's own validation, point by point
+_VARY_SCHEMA = {"anyOf": [
+    {"type": "array", "minItems": 1},
+    {"type": "object", "properties": {"linspace": {"type": "array", "minItems": 3, "maxItems": 3}}, "required": ["linspace"], "additionalProperties": False},
+    {"type": "object", "properties": {"logspace": {"type": "array", "minItems": 3, "maxItems": 3}}, "required": ["logspace"], "additionalProperties": False},
+]}
+_DRAW_SCHEMA = {"type": "object", "minProperties": 1, "maxProperties": 1, "properties": {
+    "uniform": {"type": "array", "minItems": 2, "maxItems": 2}, "normal": {"type": "array", "minItems": 2, "maxItems": 2}},
+    "additionalProperties": False}
+
+
+def _by_key_path(item: Any, what: str, schema: dict) -> Any:
+    """A mapping of dotted key paths into the scenario (``simulation.control_period``) to values checked by ``item``."""
+
+    def check(raw: Any) -> tuple:
+        if not isinstance(raw, dict):
+            raise Refusal(f"expected {what} (key: value lines), got {describe(raw)}")
+        out = []
+        for written, entry in raw.items():
+            try:
+                path = parse_key_path(written)
+            except KeyPathError as error:
+                raise Refusal(str(error), (written,)) from None
+            out.append((written, path, _at(written, lambda entry=entry: item(entry))))
+        return tuple(out)
+
+    return value(check, {"type": "object", "additionalProperties": schema}, what)
+
+
+def _spacing(raw: Any, kind: str) -> tuple[float, ...]:
+    """``linspace: [a, b, n]`` (n values from a to b) or ``logspace: [a, b, n]`` (10**a to 10**b), sized first."""
+    if not isinstance(raw, list) or len(raw) != 3:
+        raise Refusal(f"expected [start, stop, count], got {describe(raw)}")
+    start, stop = (_at(k, lambda x=raw[k]: read_number(x)) for k in (0, 1))
+    count = _at(2, lambda: _count(raw[2], "a positive integer count", "values"))
+    if kind == "logspace":
+        for k, exponent in enumerate((start, stop)):
+            if not abs(exponent) < 308:
+                raise Refusal(f"10**{exponent:g} is not a finite number; expected an exponent within ±308", (k,))
+    return tuple(float(v) for v in (np.linspace if kind == "linspace" else np.logspace)(start, stop, count))
+
+
+def _count(raw: Any, what: str, things: str) -> int:
+    """A positive count of at most :data:`MAX_POINTS` (checked before anything that many is made)."""
+    if isinstance(raw, bool) or not isinstance(raw, int) or raw < 1:
+        raise Refusal(f"expected {what}, got {describe(raw)}")
+    if raw > MAX_POINTS:
+        raise Refusal(f"expected at most {MAX_POINTS} {things} (a study has at most {MAX_POINTS} points), got {raw}")
+    return raw
+
+
+def _grid(raw: Any) -> tuple[tuple, bool]:
+    """One ``vary:`` entry: its values, and whether they were written as a list (each with its own key path)."""
+    expected = "expected a list of values, {linspace: [a, b, n]} or {logspace: [a, b, n]}"
+    if isinstance(raw, list):
+        if not raw:
+            raise Refusal("expected at least one value, got an empty list")
+        return tuple(raw), True
+    if isinstance(raw, dict) and len(raw) == 1 and next(iter(raw)) in ("linspace", "logspace"):
+        kind = next(iter(raw))
+        return _at(kind, lambda: _spacing(raw[kind], kind)), False
+    if isinstance(raw, dict):
+        raise Refusal(unknown(next(iter(raw)), ("linspace", "logspace"), "spacing") if raw else f"{expected}, got an empty mapping")
+    raise Refusal(f"{expected}, got {describe(raw)}")
+
+
+def _numbers(raw: Any) -> float | tuple[float, ...]:
+    if isinstance(raw, list):
+        if not raw:
+            raise Refusal("expected a number or a non-empty list of numbers, got an empty list")
+        return tuple(_at(k, lambda x=x: read_number(x)) for k, x in enumerate(raw))
+    return read_number(raw)
+
+
+def _draw(raw: Any) -> tuple[str, Any, Any]:
+    """One ``random.keys`` entry: ``{uniform: [low, high]}`` or ``{normal: [mean, std]}``, numbers or lists per entry."""
+    if not isinstance(raw, dict) or len(raw) != 1:
+        raise Refusal(f"expected {{uniform: [low, high]}} or {{normal: [mean, std]}}, got {describe(raw)}")
+    kind = next(iter(raw))
+    if kind not in DISTRIBUTIONS:
+        raise Refusal(unknown(kind, DISTRIBUTIONS, "distribution"), (kind,))
+    return (kind, *_at(kind, lambda: _pair(raw[kind], kind)))
+
+
+def _pair(pair: Any, kind: str) -> tuple[Any, Any]:
+    if not isinstance(pair, list) or len(pair) != 2:
+        what = "[low, high]" if kind == "uniform" else "[mean, standard deviation]"
+        raise Refusal(f"expected {what} (numbers, or lists of one number per entry), got {describe(pair)}")
+    a, b = (_at(k, lambda p=p: _numbers(p)) for k, p in enumerate(pair))
+    if isinstance(a, tuple) and isinstance(b, tuple) and len(a) != len(b):
+        raise Refusal(f"expected two lists of the same length, got {len(a)} and {len(b)}")
+    lows, highs = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    for lo, hi in zip(np.atleast_1d(lows).tolist(), np.atleast_1d(highs).tolist()):  # Python floats: no overflow warning
+        if kind == "uniform" and not lo < hi:
+            raise Refusal(f"expected low < high, got low {lo:g} and high {hi:g}")
+        if kind == "uniform" and not math.isfinite(hi - lo):
+            raise Refusal(f"expected high - low to be a finite number (a draw is low + (high - low)·u), got low {lo:g} and high {hi:g}")
+        if kind == "normal" and not hi > 0:
+            raise Refusal(f"expected a positive standard deviation, got {hi:g}", (1,))
+    return a, b
+
+
+def _name(raw: Any) -> str:
+    if not isinstance(raw, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", raw):
+        raise Refusal(f"expected a name of letters, digits, '_', '.', '-', got {raw!r}")
+    return raw
+
+
+def _minimize(raw: Any) -> tuple[tuple[str, tuple], ...]:
+    """A metric or a list of them: ``((metric, its key path below tune.minimize), ...)``."""
+    if isinstance(raw, str):
+        return ((raw, ()),)
+    items = read_list(raw, "a metric or a list of metrics (dotted paths into summary.json)")
+    if not items:
+        raise Refusal("expected at least one metric to minimise")
+    return tuple((item, (k,)) for k, item in enumerate(items))
+
+
+class Random(Model):
+    where: ClassVar[str] = "random"
+    what: ClassVar[str] = "a mapping"
+
+    samples: value(lambda raw: _count(raw, "a positive integer (samples per grid point)", "samples"), {"type": "integer", "minimum": 1, "maximum": 100_000}) = key(
+        "Monte Carlo samples per grid point", missing="a positive integer (samples per grid point)")
+    keys: _by_key_path(_draw, "a mapping of key path: {uniform: [low, high]} or {normal: [mean, std]}", _DRAW_SCHEMA) = key(
+        "`key path: {uniform: [low, high]}` or `{normal: [mean, std]}`; numbers apply to every entry of the base's list at "
+        "that path, lists give one bound per entry", missing="a mapping of key path: distribution")
+
+    @model_validator(mode="after")
+    def _some(self) -> "Random":
+        if not self.keys:
+            raise Refusal("expected at least one key to draw", ("keys",))
+        return self
+
+
+class Param(Model):
+    where: ClassVar[str] = "tune.params"
+    what: ClassVar[str] = "a mapping"
+
+    low: value(read_number, {"type": "number"}) = key("the search's low bound", default=None)
+    high: value(read_number, {"type": "number"}) = key("its high bound", default=None)
+    log: BOOLEAN = key("search on a log scale (needs low > 0)", default=False)
+    scale: BOOLEAN = key("the value multiplies the base scenario's value at that path", default=False)
+    same_as: text() = key("take the value of another searched key (one shared K_ij, Theorem 2)", default=None)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> "Param":
+        if self.same_as is not None:
+            if len(self.model_fields_set) != 1:
+                raise Refusal("same_as takes no other key")
+            return self
+        for bound in ("low", "high"):
+            if getattr(self, bound) is None:
+                raise Refusal("required key missing; expected a number", (bound,))
+        if not self.low < self.high:
+            raise Refusal(f"expected low < high, got low {self.low:g} and high {self.high:g}")
+        if self.log and self.low <= 0:
+            raise Refusal(f"log: true needs low > 0, got {self.low:g}", ("low",))
+        return self
+
+
+class Tune(Model):
+    where: ClassVar[str] = "tune"
+    what: ClassVar[str] = "a mapping"
+
+    params: _by_key_path(Param.model_validate, "a mapping of key path: {low: L, high: H}", {"type": "object"}) = key(
+        "`key path: {low: L, high: H}` (`log: true`, `scale: true`: a factor on the base's value) or `{same_as: KEY}`",
+        missing="a mapping of key path: {low: L, high: H}")
+    minimize: value(_minimize, {"anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}, "minItems": 1}]}) = key(
+        "a metric, or a list of them (multi-objective: a Pareto front)", missing="a metric or a list of metrics")
+    trials: value(lambda raw: _count(raw, "a positive integer", "trials"), {"type": "integer", "minimum": 1, "maximum": 100_000}) = key(
+        "trials in all; a rerun into the same folder continues up to this", missing="a positive integer")
+    parallel: integer("a positive integer (trials evaluated at once)", 1) = key(
+        "trials in flight", default=None, default_doc="the cluster's worker threads")
+    sampler: choice(SAMPLERS, "value") = key("Optuna's sampler, seeded with the study's seed", default="tpe")
+    require: choice(REQUIRE, "value") = key("what a feasible trial is: it `completed`, or also `converged`", default="completed")
+
+    @model_validator(mode="after")
+    def _some(self) -> "Tune":
+        if not self.params:
+            raise Refusal("expected at least one key to search", ("params",))
+        return self
+
+
+class Figure(Model):
+    where: ClassVar[str] = "figures[k]"
+    what: ClassVar[str] = "a mapping"
+
+    x: text() = key("a varied key", default=None)
+    y: text() = key("a metric, drawn against x", default=None)
+    by: text() = key("a varied key: one line per value", default=None)
+    loglog: BOOLEAN = key("log-log axes", default=False)
+    fit: BOOLEAN = key("the log-log least-squares slope in the legend and in study.json", default=False)
+    histogram: text() = key("a metric: its histogram (no other key)", default=None)
+
+
+class StudyFile(Model):
+    where: ClassVar[str] = "study"
+    what: ClassVar[str] = "a mapping of study keys"
+
+    name: value(_name, {"type": "string", "pattern": r"^[A-Za-z0-9_.\-]+$"}) = key("the study's name", default=None, default_doc="the file's stem")
+    description: text() = key("a line about the study", default="")
+    scenario: text("the base scenario's file (relative to the study file) or a shipped name") = key(
+        "the base scenario: a file relative to the study file, or a shipped name (`paper`)",
+        missing="the base scenario's file (relative to the study file) or a shipped name")
+    seed: integer("a non-negative integer", 0) = key("the one seed of every random draw and of the tuner", default=0)
+    keep: choice(KEEP, "value") = key(
+        "per-run folders under `runs/<key>/`: `none`, `summary` (its `summary.json`) or `all` (formation-run's whole folder)", default="none")
+    engine: choice(ENGINES, "value") = key("`auto` (the compiled fast path when the formation qualifies), `fast` or `reference`", default="auto")
+    set: _by_key_path(lambda raw: raw, "a mapping of key path: value", _ANY) = key(
+        "`key path: value` applied to every point (a shorter duration, `outputs.figures: false`)", default={}, default_doc="none")
+    vary: _by_key_path(_grid, "a mapping of key path: values", _VARY_SCHEMA) = key(
+        "the grid: `key path: [v1, v2, ...]`, `{linspace: [a, b, n]}` or `{logspace: [a, b, n]}` (10^a to 10^b)", default={}, default_doc="none")
+    combine: choice(COMBINE, "value") = key("`product` (every combination, row-major in the order written) or `zip` (the i-th values together)", default="product")
+    random: Random = key("Monte Carlo: `samples` per grid point, `keys` drawn for each", default=None, default_doc="none")
+    metrics: value(lambda raw: tuple(read_list(raw, "a list of dotted paths into summary.json")), {"type": "array", "items": {"type": "string"}}) = key(
+        "dotted paths into `summary.json` (`leader_error.final_window_max`, `formation_errors.1-2.final`; `*` is the largest "
+        "over the edges); `status`, `converged`, `wall_time` are always there", default=[], default_doc="none")
+    figures: list_of(Figure, "a list of figures ({x: KEY, y: METRIC, ...} or {histogram: METRIC})") = key(
+        "`{x: KEY, y: METRIC, by: KEY, loglog: true, fit: true}` or `{histogram: METRIC}`", default=[], default_doc="none")
+    tune: Tune = key("an Optuna search instead of a grid (docs/studies.md, *Tuning*)", default=None, default_doc="none")
+
+
 # -- reading -----------------------------------------------------------------------------
 
 
@@ -229,77 +478,62 @@ def parse_study(text: str, file: str | Path | None = None) -> StudySpec:
         if hasattr(error, "detail"):
             raise StudyError(source.file, error.path, error.detail.replace("scenario keys", "study keys"), error.line) from None
         raise
-    check = _StudyChecker(source)
-    top = check.mapping(document, (), TOP_KEYS, required=("scenario",))
+
+    def refuse(path: tuple, detail: str) -> StudyError:
+        return _error(source, path, detail)
+
+    top = validated(StudyFile, document, refuse)
     base_dir = file_path.resolve().parent if file_path is not None else Path.cwd()
-
-    name = top.get("name")
+    name = top.name
     if name is None:
-        stem = file_path.stem if file_path is not None else "study"
-        name = re.sub(r"[^A-Za-z0-9_.]+", "_", stem) or "study"
-    elif not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
-        raise check.error(("name",), f"expected a name of letters, digits, '_', '.', '-', got {name!r}")
-    description = top.get("description", "")
-    if not isinstance(description, str):
-        raise check.error(("description",), f"expected a string, got {_describe(description)}")
-    scenario_file = _scenario_file(check, top["scenario"], base_dir)
-    seed = top.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise check.error(("seed",), f"expected a non-negative integer, got {_describe(seed)}")
-    keep = check.choice(top.get("keep", "none"), ("keep",), KEEP)
-    engine = check.choice(top.get("engine", "auto"), ("engine",), ENGINES)
-    combine = check.choice(top.get("combine", "product"), ("combine",), COMBINE)
-
-    fixed = tuple(
-        (key, check.key_path(key, ("set", key)), value)
-        for key, value in check.mapping(top.get("set", {}), ("set",), None, what="a mapping of key path: value").items()
+        name = re.sub(r"[^A-Za-z0-9_.]+", "_", file_path.stem if file_path is not None else "study") or "study"
+    axes = tuple(
+        Axis(written, path, values, ("vary", written), tuple(("vary", written, k) for k in range(len(values))) if listed else ())
+        for written, path, (values, listed) in top.vary
     )
-    axes = _axes(check, top.get("vary", {}), combine)
-    samples, random = _random(check, top.get("random"))
-    tune = _tune(check, top.get("tune")) if "tune" in top else None
+    if top.combine == "zip":
+        for axis in axes[1:]:
+            if len(axis.values) != len(axes[0].values):
+                raise refuse(axis.origin, f"combine: zip needs as many values for every key; {axes[0].key!r} has {len(axes[0].values)}, this one {len(axis.values)}")
+    random = tuple(RandomKey(w, path, kind, a, b, ("random", "keys", w)) for w, path, (kind, a, b) in (top.random.keys if top.random else ()))
+    tune = _tune(refuse, top.tune) if top.tune is not None else None
     if tune is not None:
-        for section in ("vary", "random"):
-            if section in top:
-                raise check.error((section,), "a study with tune: searches its keys itself; expected no vary: or random: beside it")
+        for written in ("vary", "random"):
+            if written in document:
+                raise refuse((written,), "a study with tune: searches its keys itself; expected no vary: or random: beside it")
     used: dict[str, tuple] = {}
-    for key, origin in [(k, ("set", k)) for k, _, _ in fixed] + [(a.key, a.origin) for a in axes] + [
-        (r.key, r.origin) for r in random
-    ] + ([(p.key, p.origin) for p in tune.params] if tune else []):
-        if key in used:
-            raise check.error(origin, f"{key!r} is already set at {study_path(used[key])}; expected each key once")
-        used[key] = origin
-
-    metrics = _metrics(check, top.get("metrics", []), tune)
+    origins = [(k, ("set", k)) for k, _, _ in top.set] + [(a.key, a.origin) for a in axes] + [(r.key, r.origin) for r in random]
+    for written, origin in origins + [(p.key, p.origin) for p in (tune.params if tune else ())]:
+        if written in used:
+            raise refuse(origin, f"{written!r} is already set at {study_path(used[written])}; expected each key once")
+        used[written] = origin
     spec = StudySpec(
         name=name,
         file=file_path,
-        scenario_file=scenario_file,
+        scenario_file=_scenario_file(refuse, top.scenario, base_dir),
         document=document,
-        seed=seed,
-        keep=keep,
-        engine=engine,
-        fixed=fixed,
+        seed=top.seed,
+        keep=top.keep,
+        engine=top.engine,
+        fixed=top.set,
         axes=axes,
-        combine=combine,
-        samples=samples,
+        combine=top.combine,
+        samples=top.random.samples if top.random else 0,
         random=random,
-        metrics=metrics,
+        metrics=_metrics(refuse, top.metrics, tune),
         figures=(),
         tune=tune,
-        description=description,
+        description=top.description,
         lines=dict(source.lines),
     )
-    figures = _figures(check, top.get("figures", []), spec)
     count = spec_point_count(spec)
     if count > MAX_POINTS:
-        raise check.error(("vary",) if axes else ("random", "samples"), f"the study has {count} points; expected at most {MAX_POINTS}")
-    from dataclasses import replace
-
-    return replace(spec, figures=figures)
+        raise refuse(("vary",) if axes else ("random", "samples"), f"the study has {count} points; expected at most {MAX_POINTS}")
+    return replace(spec, figures=_figures(refuse, top.figures, spec))
 
 
 def spec_point_count(spec: StudySpec) -> int:
-    """How many points the grid and the Monte Carlo make (tuning: its trials)."""
+    """How many points the grid and the Monte Carlo make (tuning: its trials), counted without making them."""
     if spec.tune is not None:
         return spec.tune.trials
     grid = 1
@@ -308,312 +542,105 @@ def spec_point_count(spec: StudySpec) -> int:
     return grid * max(spec.samples, 1)
 
 
-def _scenario_file(check: "_StudyChecker", value: Any, base_dir: Path) -> Path:
-    if not isinstance(value, str) or not value:
-        raise check.error(("scenario",), f"expected the base scenario's file (relative to the study file) or a shipped name, got {_describe(value)}")
-    candidate = Path(os.path.normpath(Path(value) if Path(value).is_absolute() else base_dir / value))
-    if candidate.is_file():
+def _scenario_file(refuse, written: str, base_dir: Path) -> Path:
+    if not written:
+        raise refuse(("scenario",), f"expected the base scenario's file (relative to the study file) or a shipped name, got {describe(written)}")
+    candidate = Path(os.path.normpath(Path(written) if Path(written).is_absolute() else base_dir / written))
+    if candidate.exists() and not candidate.is_dir():  # a file, or a pipe or device: read as docs/scenarios.md says
         return candidate
     from ..shipped import shipped_scenarios
 
     shipped = shipped_scenarios()
-    stem = value[:-5] if value.endswith(".yaml") else value
-    if "/" not in value and stem in shipped:
+    stem = written[:-5] if written.endswith(".yaml") else written
+    if "/" not in written and stem in shipped:
         return shipped[stem]
-    raise check.error(
+    what = "a folder, not a scenario file" if candidate.is_dir() else "no scenario file"
+    raise refuse(
         ("scenario",),
-        f"no scenario file {str(candidate)!r}; expected a file relative to the study file or a shipped name "
-        f"(valid: {list_choices(shipped)})",
+        f"{what} {str(candidate)!r}; expected a file relative to the study file or a shipped name (valid: {list_choices(shipped)})",
     )
 
 
-def _axes(check: "_StudyChecker", value: Any, combine: str) -> tuple[Axis, ...]:
-    entries = check.mapping(value, ("vary",), None, what="a mapping of key path: values")
-    axes = []
-    for key, spec in entries.items():
-        origin = ("vary", key)
-        path = check.key_path(key, origin)
-        items: tuple = ()
-        if isinstance(spec, list):
-            if not spec:
-                raise check.error(origin, "expected at least one value, got an empty list")
-            values = tuple(spec)
-            items = tuple(origin + (k,) for k in range(len(spec)))
-        elif isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in ("linspace", "logspace"):
-            kind = next(iter(spec))
-            values = check.spacing(spec[kind], origin + (kind,), kind)
-        elif isinstance(spec, dict):
-            raise check.error(origin, _unknown_word(next(iter(spec), ""), ("linspace", "logspace"), "spacing") if spec else
-                              "expected a list of values, {linspace: [a, b, n]} or {logspace: [a, b, n]}, got an empty mapping")
-        else:
-            raise check.error(origin, f"expected a list of values, {{linspace: [a, b, n]}} or {{logspace: [a, b, n]}}, got {_describe(spec)}")
-        axes.append(Axis(key, path, values, origin, items))
-    if combine == "zip" and axes:
-        first = axes[0]
-        for axis in axes[1:]:
-            if len(axis.values) != len(first.values):
-                raise check.error(
-                    axis.origin,
-                    f"combine: zip needs as many values for every key; {first.key!r} has {len(first.values)}, this one {len(axis.values)}",
-                )
-    return tuple(axes)
-
-
-def _random(check: "_StudyChecker", value: Any) -> tuple[int, tuple[RandomKey, ...]]:
-    if value is None:
-        return 0, ()
-    entry = check.mapping(value, ("random",), ("samples", "keys"), required=("samples", "keys"))
-    samples = entry["samples"]
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise check.error(("random", "samples"), f"expected a positive integer (samples per grid point), got {_describe(samples)}")
-    keys = check.mapping(entry["keys"], ("random", "keys"), None, what="a mapping of key path: {uniform: [low, high]} or {normal: [mean, std]}")
-    if not keys:
-        raise check.error(("random", "keys"), "expected at least one key to draw")
-    out = []
-    for key, spec in keys.items():
-        origin = ("random", "keys", key)
-        path = check.key_path(key, origin)
-        if not isinstance(spec, dict) or len(spec) != 1:
-            raise check.error(origin, f"expected {{uniform: [low, high]}} or {{normal: [mean, std]}}, got {_describe(spec)}")
-        kind = next(iter(spec))
-        if kind not in DISTRIBUTIONS:
-            raise check.error(origin + (kind,), _unknown_word(kind, DISTRIBUTIONS, "distribution"))
-        pair = spec[kind]
-        where = origin + (kind,)
-        if not isinstance(pair, list) or len(pair) != 2:
-            what = "[low, high]" if kind == "uniform" else "[mean, standard deviation]"
-            raise check.error(where, f"expected {what} (numbers, or lists of one number per entry), got {_describe(pair)}")
-        a, b = (check.numbers(p, where + (k,)) for k, p in enumerate(pair))
-        if isinstance(a, tuple) and isinstance(b, tuple) and len(a) != len(b):
-            raise check.error(where, f"expected two lists of the same length, got {len(a)} and {len(b)}")
-        lows, highs = (a if isinstance(a, tuple) else (a,)), (b if isinstance(b, tuple) else (b,))
-        for lo, hi in zip(lows * (len(highs) if len(lows) == 1 else 1), highs * (len(lows) if len(highs) == 1 else 1)):
-            if kind == "uniform" and not lo < hi:
-                raise check.error(where, f"expected low < high, got low {lo:g} and high {hi:g}")
-            if kind == "normal" and not hi > 0:
-                raise check.error(where + (1,), f"expected a positive standard deviation, got {hi:g}")
-        out.append(RandomKey(key, path, kind, a, b, origin))
-    return samples, tuple(out)
-
-
-def _metrics(check: "_StudyChecker", value: Any, tune: TuneSpec | None) -> tuple[str, ...]:
-    items = check.sequence(value, ("metrics",), "a list of dotted paths into summary.json")
+def _metrics(refuse, items: tuple, tune: TuneSpec | None) -> tuple[str, ...]:
     metrics: list[str] = []
     for k, item in enumerate(items):
-        check.metric(item, ("metrics", k))
-        if item in metrics or item in ALWAYS:
-            continue
-        metrics.append(item)
-    for name in tune.minimize if tune is not None else ():
-        if name not in metrics and name not in ALWAYS:
-            metrics.append(name)
+        _metric(refuse, item, ("metrics", k))
+        if item not in metrics and item not in ALWAYS:
+            metrics.append(item)
+    for metric in tune.minimize if tune is not None else ():
+        if metric not in metrics and metric not in ALWAYS:
+            metrics.append(metric)
     return tuple(metrics)
 
 
-def _figures(check: "_StudyChecker", value: Any, spec: StudySpec) -> tuple[FigureSpec, ...]:
-    items = check.sequence(value, ("figures",), "a list of figures ({x: KEY, y: METRIC, ...} or {histogram: METRIC})")
+def _metric(refuse, written: Any, path: tuple, *, numeric_only: bool = False) -> None:
+    """A dotted path to a leaf of :data:`SUMMARY_SHAPE` (edge names are checked once the scenario is read)."""
+    if not isinstance(written, str) or not written:
+        raise refuse(path, f"expected a dotted path into summary.json such as 'leader_error.final_window_max', got {describe(written)}")
+    shape: Any = SUMMARY_SHAPE
+    parts = written.split(".")
+    for depth, part in enumerate(parts):
+        if not isinstance(shape, dict):
+            raise refuse(path, f"{'.'.join(parts[:depth])!r} is a value, not a section; got {written!r}")
+        if "<edge>" in shape:
+            shape = shape["<edge>"]
+            continue
+        if part not in shape:
+            prefix = ".".join(parts[:depth])
+            raise refuse(path, unknown(written, [f"{prefix}.{k}" if prefix else k for k in shape], "metric"))
+        shape = shape[part]
+    if isinstance(shape, dict):
+        raise refuse(path, f"{written!r} is a section of summary.json; expected one of its values ({list_choices(f'{written}.{k}' for k in shape)})")
+    if numeric_only and parts[0] in ("status",):
+        raise refuse(path, f"expected a numeric metric to minimise, got {written!r}")
+
+
+def _figures(refuse, items: list, spec: StudySpec) -> tuple[FigureSpec, ...]:
     columns = set(spec.varied)
     numeric = set(spec.metrics) | {"wall_time"}
     out = []
-    for k, item in enumerate(items):
+    for k, figure in enumerate(items):
         path = ("figures", k)
-        entry = check.mapping(item, path, ("x", "y", "by", "loglog", "fit", "histogram"))
-        if "histogram" in entry:
+        if figure.histogram is not None:
             for other in ("x", "y", "by", "fit", "loglog"):
-                if other in entry:
-                    raise check.error(path + (other,), "a histogram takes only histogram: METRIC")
-            if entry["histogram"] not in numeric:
-                raise check.error(path + ("histogram",), _unknown_word(str(entry["histogram"]), sorted(numeric), "metric"))
-            out.append(FigureSpec(histogram=entry["histogram"]))
+                if other in figure.model_fields_set:
+                    raise refuse(path + (other,), "a histogram takes only histogram: METRIC")
+            if figure.histogram not in numeric:
+                raise refuse(path + ("histogram",), unknown(figure.histogram, sorted(numeric), "metric"))
+            out.append(FigureSpec(histogram=figure.histogram))
             continue
         for required in ("x", "y"):
-            if required not in entry:
-                raise check.error(path + (required,), "required key missing; expected a varied key (x) and a metric (y), or histogram: METRIC")
-        if entry["x"] not in columns:
-            raise check.error(path + ("x",), _unknown_word(str(entry["x"]), sorted(columns) or ["(no key is varied)"], "varied key"))
-        if entry["y"] not in numeric:
-            raise check.error(path + ("y",), _unknown_word(str(entry["y"]), sorted(numeric), "metric"))
-        if "by" in entry and entry["by"] not in columns:
-            raise check.error(path + ("by",), _unknown_word(str(entry["by"]), sorted(columns), "varied key"))
-        flags = {}
-        for flag in ("loglog", "fit"):
-            flags[flag] = entry.get(flag, False)
-            if not isinstance(flags[flag], bool):
-                raise check.error(path + (flag,), f"expected true or false, got {_describe(flags[flag])}")
-        out.append(FigureSpec(x=entry["x"], y=entry["y"], by=entry.get("by"), **flags))
+            if getattr(figure, required) is None:
+                raise refuse(path + (required,), "required key missing; expected a varied key (x) and a metric (y), or histogram: METRIC")
+        if figure.x not in columns:
+            raise refuse(path + ("x",), unknown(figure.x, sorted(columns) or ["(no key is varied)"], "varied key"))
+        if figure.y not in numeric:
+            raise refuse(path + ("y",), unknown(figure.y, sorted(numeric), "metric"))
+        if figure.by is not None and figure.by not in columns:
+            raise refuse(path + ("by",), unknown(figure.by, sorted(columns), "varied key"))
+        out.append(FigureSpec(x=figure.x, y=figure.y, by=figure.by, loglog=figure.loglog, fit=figure.fit))
     return tuple(out)
 
 
-SAMPLERS = ("tpe", "random", "nsga2")
-#: what makes a trial feasible: it completed (did not diverge or fail), or it also converged
-REQUIRE = ("completed", "converged")
-
-
-def _tune(check: "_StudyChecker", value: Any) -> TuneSpec:
-    path = ("tune",)
-    entry = check.mapping(value, path, ("params", "minimize", "trials", "parallel", "sampler", "require"), required=("params", "minimize", "trials"))
-    require = check.choice(entry.get("require", "completed"), path + ("require",), REQUIRE)
-    trials = entry["trials"]
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise check.error(path + ("trials",), f"expected a positive integer, got {_describe(trials)}")
-    parallel = entry.get("parallel")
-    if parallel is not None and (isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 1):
-        raise check.error(path + ("parallel",), f"expected a positive integer (trials evaluated at once), got {_describe(parallel)}")
-    sampler = check.choice(entry.get("sampler", "tpe"), path + ("sampler",), SAMPLERS)
-    minimize = entry["minimize"]
-    minimize = [minimize] if isinstance(minimize, str) else minimize
-    items = check.sequence(minimize, path + ("minimize",), "a metric or a list of metrics (dotted paths into summary.json)")
-    if not items:
-        raise check.error(path + ("minimize",), "expected at least one metric to minimise")
-    for k, item in enumerate(items):
-        check.metric(item, path + ("minimize", k) if isinstance(entry["minimize"], list) else path + ("minimize",), numeric_only=True)
-    params_entry = check.mapping(entry["params"], path + ("params",), None, what="a mapping of key path: {low: L, high: H}")
-    if not params_entry:
-        raise check.error(path + ("params",), "expected at least one key to search")
-    params = []
-    for key, spec in params_entry.items():
-        origin = path + ("params", key)
-        key_path = check.key_path(key, origin)
-        entry_p = check.mapping(spec, origin, ("low", "high", "log", "scale", "same_as"))
-        if "same_as" in entry_p:
-            if len(entry_p) != 1:
-                raise check.error(origin, "same_as takes no other key")
-            params.append(TuneParam(key, key_path, same_as=entry_p["same_as"], origin=origin))
-            continue
-        for bound in ("low", "high"):
-            if bound not in entry_p:
-                raise check.error(origin + (bound,), "required key missing; expected a number")
-        low = check.number(entry_p["low"], origin + ("low",))
-        high = check.number(entry_p["high"], origin + ("high",))
-        if not low < high:
-            raise check.error(origin, f"expected low < high, got low {low:g} and high {high:g}")
-        flags = {}
-        for flag in ("log", "scale"):
-            flags[flag] = entry_p.get(flag, False)
-            if not isinstance(flags[flag], bool):
-                raise check.error(origin + (flag,), f"expected true or false, got {_describe(flags[flag])}")
-        if flags["log"] and low <= 0:
-            raise check.error(origin + ("low",), f"log: true needs low > 0, got {low:g}")
-        params.append(TuneParam(key, key_path, low, high, flags["log"], flags["scale"], origin=origin))
+def _tune(refuse, tune: Tune) -> TuneSpec:
+    for metric, at in tune.minimize:
+        _metric(refuse, metric, ("tune", "minimize", *at), numeric_only=True)
+    params = tuple(
+        TuneParam(written, path, p.low, p.high, p.log, p.scale, p.same_as, ("tune", "params", written))
+        for written, path, p in tune.params
+    )
     searched = [p.key for p in params if p.same_as is None]
     for param in params:
         if param.same_as is not None and param.same_as not in searched:
-            raise check.error(param.origin + ("same_as",), _unknown_word(str(param.same_as), searched, "searched key"))
-    return TuneSpec(tuple(params), tuple(items), trials, parallel, sampler, require)
+            raise refuse(param.origin + ("same_as",), unknown(param.same_as, searched, "searched key"))
+    return TuneSpec(params, tuple(m for m, _ in tune.minimize), tune.trials, tune.parallel, tune.sampler, tune.require)
 
 
-# -- checks ------------------------------------------------------------------------------
-
-
-class _StudyChecker:
-    """Validators raising :class:`StudyError` at a study key path."""
-
-    def __init__(self, source: _Source) -> None:
-        self.source = source
-
-    def error(self, path: tuple, detail: str) -> StudyError:
-        return _error(self.source, path, detail)
-
-    def mapping(self, value: Any, path: tuple, keys: Sequence[str] | None, *, required: Sequence[str] = (), what: str = "a mapping") -> dict:
-        if not isinstance(value, dict):
-            raise self.error(path, f"expected {what} (key: value lines), got {_describe(value)}")
-        for key in value if keys is not None else ():
-            if key not in keys:
-                raise self.error(path + (key,), _unknown_word(key, keys, "key"))
-        for key in required:
-            if key not in value:
-                raise self.error(path + (key,), "required key missing")
-        return value
-
-    def sequence(self, value: Any, path: tuple, what: str) -> list:
-        if not isinstance(value, list):
-            raise self.error(path, f"expected {what}, got {_describe(value)}")
-        return value
-
-    def choice(self, value: Any, path: tuple, choices: Sequence[str]) -> str:
-        if not isinstance(value, str) or value not in choices:
-            raise self.error(path, _unknown_word(str(value), choices, "value"))
-        return value
-
-    def number(self, value: Any, path: tuple) -> float:
-        if isinstance(value, str):
-            from ..scenario.expressions import evaluate_expression
-
-            try:
-                value = evaluate_expression(value)
-            except Exception:
-                raise self.error(path, f"expected a number (or an expression such as 'pi/4'), got {value!r}") from None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.error(path, f"expected a finite number, got {_describe(value)}")
-        return float(value)
-
-    def numbers(self, value: Any, path: tuple) -> float | tuple[float, ...]:
-        if isinstance(value, list):
-            if not value:
-                raise self.error(path, "expected a number or a non-empty list of numbers, got an empty list")
-            return tuple(self.number(v, path + (k,)) for k, v in enumerate(value))
-        return self.number(value, path)
-
-    def spacing(self, value: Any, path: tuple, kind: str) -> tuple[float, ...]:
-        """``linspace: [a, b, n]`` (n values from a to b) or ``logspace: [a, b, n]`` (10**a to 10**b)."""
-        if not isinstance(value, list) or len(value) != 3:
-            raise self.error(path, f"expected [start, stop, count], got {_describe(value)}")
-        start, stop = self.number(value[0], path + (0,)), self.number(value[1], path + (1,))
-        count = value[2]
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise self.error(path + (2,), f"expected a positive integer count, got {_describe(count)}")
-        import numpy as np
-
-        values = np.linspace(start, stop, count) if kind == "linspace" else np.logspace(start, stop, count)
-        return tuple(float(v) for v in values)
-
-    def key_path(self, key: Any, path: tuple) -> tuple:
-        try:
-            return parse_key_path(key)
-        except KeyPathError as error:
-            raise self.error(path, str(error)) from None
-
-    def metric(self, value: Any, path: tuple, *, numeric_only: bool = False) -> None:
-        """A dotted path to a leaf of :data:`SUMMARY_SHAPE` (edge names are checked once the scenario is read)."""
-        if not isinstance(value, str) or not value:
-            raise self.error(path, f"expected a dotted path into summary.json such as 'leader_error.final_window_max', got {_describe(value)}")
-        shape: Any = SUMMARY_SHAPE
-        parts = value.split(".")
-        for depth, part in enumerate(parts):
-            if not isinstance(shape, dict):
-                raise self.error(path, f"{'.'.join(parts[:depth])!r} is a value, not a section; got {value!r}")
-            if "<edge>" in shape:
-                shape = shape["<edge>"]
-                continue
-            if part not in shape:
-                prefix = ".".join(parts[:depth])
-                valid = [f"{prefix}.{k}" if prefix else k for k in shape]
-                raise self.error(path, _unknown_word(value, valid, "metric"))
-            shape = shape[part]
-        if isinstance(shape, dict):
-            valid = [f"{value}.{k}" for k in shape]
-            raise self.error(path, f"{value!r} is a section of summary.json; expected one of its values ({list_choices(valid)})")
-        if numeric_only and parts[0] in ("status",):
-            raise self.error(path, f"expected a numeric metric to minimise, got {value!r}")
-
-
-def _describe(value: Any) -> str:
-    if value is None:
-        return "nothing (null)"
-    if isinstance(value, bool):
-        return f"a boolean ({value})"
-    if isinstance(value, (int, float)):
-        return f"the number {value!r}"
-    if isinstance(value, str):
-        return f"the string {value!r}"
-    if isinstance(value, list):
-        return f"a list of {len(value)}"
-    if isinstance(value, dict):
-        return "a mapping"
-    return type(value).__name__
-
-
-def _unknown_word(word: str, valid: Sequence[str], what: str) -> str:
-    close = difflib.get_close_matches(word, list(valid), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    return f"unknown {what} {word!r}{hint} (valid: {list_choices(valid)})"
+def study_schema() -> dict:
+    """The JSON Schema (draft 2020-12) of a study file (``formation-study --schema``)."""
+    return format_schema(
+        StudyFile,
+        "formation study",
+        "A formation-study file (docs/studies.md): a base scenario and what to vary in it, by dotted key path. The "
+        "values are checked point by point by the scenario's own validation.",
+    )
