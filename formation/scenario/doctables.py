@@ -9,6 +9,7 @@ what :func:`render` gives. After changing :mod:`.format`::
 
     python -m formation.scenario.doctables docs/scenarios.md          # rewrite the blocks
     python -m formation.scenario.doctables docs/scenarios.md --check  # exit 1 if they drifted
+    python -m formation.scenario.doctables docs/studies.md            # the study format's (formation/study/spec.py)
 """
 
 from __future__ import annotations
@@ -136,14 +137,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     path = Path(files[0])
     text = path.read_text(encoding="utf-8")
+    documented = None
+    if "<!-- begin keys: study -->" in text:  # docs/studies.md: the study format's tables
+        from ..study.spec import documented as study_tables
+
+        documented = study_tables()
     try:
-        new = update(text)
+        new = update(text, documented)
     except ValueError as error:
         print(f"{path}: {error}", file=sys.stderr)
         return 2
     if check:
         if new != text:
-            print(f"{path}: the key tables differ from formation/scenario/format.py; run without --check to rewrite them", file=sys.stderr)
+            print(f"{path}: the key tables differ from the format's models; run without --check to rewrite them", file=sys.stderr)
             return 1
         return 0
     if new != text:

@@ -10,8 +10,9 @@ is refused, one line at the key that makes it too big, when
 * an integer is past its C++ type, or a delay is longer than the run;
 * the memory it needs, estimated from its sizes (:func:`run_memory`), is over
   ``FORMATION_MAX_MEMORY`` (default 4 GiB);
-* its integration steps (samples × substeps) are over ``FORMATION_MAX_STEPS``
-  (default 10⁹: hours of a real run, the paper's 10 s is 10⁴).
+* its robots' integration steps (robots × samples × substeps) are over
+  ``FORMATION_MAX_STEPS`` (default 10⁸: minutes of the compiled loop, hours of
+  the per-robot path; the paper's 10 s is 5·10⁴).
 
 Both limits are the machine's, not the scenario's (the same file may run on a
 larger one), so they are environment variables, read when a scenario is
@@ -36,8 +37,8 @@ INT_MAX = 2**31 - 1
 LONG_MAX = 2**63 - 1
 #: Bytes a run may need, unless ``FORMATION_MAX_MEMORY`` says otherwise.
 MAX_MEMORY = 4 << 30
-#: Integration steps (samples × substeps) a run may take, unless ``FORMATION_MAX_STEPS`` says otherwise.
-MAX_STEPS = 10**9
+#: Robot integration steps (robots × samples × substeps) a run may take, unless ``FORMATION_MAX_STEPS`` says otherwise.
+MAX_STEPS = 10**8
 #: The grid of a task-space (circle) reference's resolution, s (formation/task_reference.py).
 TASK_GRID = 2e-3
 
@@ -173,11 +174,6 @@ def check_sizes(scenario, sizes: RunSizes | None = None, *, duration_key: str | 
         if delay > min(run, INT_MAX):
             why = f"the run has {run} samples" + (f" ({duration_key} {sim.duration:g} s)" if duration_key else "")
             refuse(where, f"a delay of {delay} samples is longer than the run; expected at most {min(run, INT_MAX)} ({why})")
-    steps, limit = samples * round(substeps), _limit("FORMATION_MAX_STEPS", MAX_STEPS)
-    if steps > limit:
-        refuse(_culprit(scenario, ("duration", "control_period", "integration_step"), duration_key),
-               f"the run takes {steps:.4g} integration steps ({samples:.4g} samples × {round(substeps)} of {sim.step:g} s) "
-               f"for each of {len(scenario.robots)} robots, over the limit of {limit:.4g} (set FORMATION_MAX_STEPS to raise it)")
     known = sizes is not None
     memory, limit = run_memory(scenario, sizes or lower_bounds(scenario)), _limit("FORMATION_MAX_MEMORY", MAX_MEMORY, memory=True)
     if memory > limit:
@@ -185,6 +181,12 @@ def check_sizes(scenario, sizes: RunSizes | None = None, *, duration_key: str | 
                f"the run needs {'about' if known else 'at least'} {_bytes(memory)} of memory ({samples:.4g} samples of "
                f"{len(scenario.robots)} robots, every {sim.record_every} recorded), over the limit of {_bytes(limit)} "
                "(set FORMATION_MAX_MEMORY, e.g. 16G, to raise it; a larger simulation.record_every records fewer samples)")
+    robots = len(scenario.robots)
+    steps, limit = robots * samples * round(substeps), _limit("FORMATION_MAX_STEPS", MAX_STEPS)
+    if steps > limit:
+        refuse(_culprit(scenario, ("duration", "control_period", "integration_step"), duration_key),
+               f"the run takes {steps:.4g} integration steps of its robots ({robots} robots × {samples:.4g} samples × "
+               f"{round(substeps)} steps of {sim.step:g} s), over the limit of {limit:.4g} (set FORMATION_MAX_STEPS to raise it)")
 
 
 def check_built(scenario, robots: dict, edges: Sequence) -> None:

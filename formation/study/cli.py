@@ -37,11 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a study (sweep, Monte Carlo or gain tuning of a scenario) on Dask; see docs/studies.md.",
         epilog="exit codes: 0 done, 2 bad input (nothing run), 130 interrupted (finished rows kept; rerun to resume).",
     )
-    parser.add_argument("study", help="the study file (YAML)")
+    parser.add_argument("study", nargs="?", help="the study file (YAML)")
     parser.add_argument("--out", metavar="DIR", help="the study folder (default runs/study-<name>); rerunning into it runs only the missing points")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786 (default: a local cluster)")
     parser.add_argument("--workers", metavar="N", type=_positive_int, help="worker processes of the local cluster (default one per core); with --scheduler, wait for N workers")
     parser.add_argument("--quiet", action="store_true", help="no progress, only the final report")
+    parser.add_argument("--schema", action="store_true", help="print the JSON Schema of study files and exit (docs/studies.md)")
     return parser
 
 
@@ -67,6 +68,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     def fail(message: str) -> int:
         print(f"{PROG}: error: {message}", file=stderr)
         return EXIT_BAD_INPUT
+
+    if args.schema:
+        import json
+
+        from .spec import study_schema
+
+        print(json.dumps(study_schema(), indent=2, ensure_ascii=False), file=stdout)
+        return EXIT_OK
+    if args.study is None:
+        return fail("a study file is required (docs/studies.md)")
 
     try:
         from . import StudyReport, load_study, run_study

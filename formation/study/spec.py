@@ -349,6 +349,7 @@ def _minimize(raw: Any) -> tuple[tuple[str, tuple], ...]:
 class Random(Model):
     where: ClassVar[str] = "random"
     what: ClassVar[str] = "a mapping"
+    documented: ClassVar[bool] = False
 
     samples: value(lambda raw: _count(raw, "a positive integer (samples per grid point)", "samples"), {"type": "integer", "minimum": 1, "maximum": 100_000}) = key(
         "Monte Carlo samples per grid point", missing="a positive integer (samples per grid point)")
@@ -402,7 +403,7 @@ class Tune(Model):
         "trials in all; a rerun into the same folder continues up to this", missing="a positive integer")
     parallel: integer("a positive integer (trials evaluated at once)", 1) = key(
         "trials in flight", default=None, default_doc="the cluster's worker threads")
-    sampler: choice(SAMPLERS, "value") = key("Optuna's sampler, seeded with the study's seed", default="tpe")
+    sampler: choice(SAMPLERS, "value") = key("Optuna's sampler: `tpe`, `nsga2` or `random`, seeded with the study's seed", default="tpe")
     require: choice(REQUIRE, "value") = key("what a feasible trial is: it `completed`, or also `converged`", default="completed")
 
     @model_validator(mode="after")
@@ -433,7 +434,7 @@ class StudyFile(Model):
     scenario: text("the base scenario's file (relative to the study file) or a shipped name") = key(
         "the base scenario: a file relative to the study file, or a shipped name (`paper`)",
         missing="the base scenario's file (relative to the study file) or a shipped name")
-    seed: integer("a non-negative integer", 0) = key("the one seed of every random draw and of the tuner", default=0)
+    seed: integer("a non-negative integer", 0) = key("the one seed of every random draw and of the tuner (integer ≥ 0)", default=0)
     keep: choice(KEEP, "value") = key(
         "per-run folders under `runs/<key>/`: `none`, `summary` (its `summary.json`) or `all` (formation-run's whole folder)", default="none")
     engine: choice(ENGINES, "value") = key("`auto` (the compiled fast path when the formation qualifies), `fast` or `reference`", default="auto")
@@ -448,7 +449,7 @@ class StudyFile(Model):
         "over the edges); `status`, `converged`, `wall_time` are always there", default=[], default_doc="none")
     figures: list_of(Figure, "a list of figures ({x: KEY, y: METRIC, ...} or {histogram: METRIC})") = key(
         "`{x: KEY, y: METRIC, by: KEY, loglog: true, fit: true}` or `{histogram: METRIC}`", default=[], default_doc="none")
-    tune: Tune = key("an Optuna search instead of a grid (docs/studies.md, *Tuning*)", default=None, default_doc="none")
+    tune: Tune = key("an Optuna search instead of a grid (below)", default=None, default_doc="none")
 
 
 # -- reading -----------------------------------------------------------------------------
@@ -634,6 +635,13 @@ def _tune(refuse, tune: Tune) -> TuneSpec:
         if param.same_as is not None and param.same_as not in searched:
             raise refuse(param.origin + ("same_as",), unknown(param.same_as, searched, "searched key"))
     return TuneSpec(params, tuple(m for m, _ in tune.minimize), tune.trials, tune.parallel, tune.sampler, tune.require)
+
+
+def documented() -> tuple:
+    """The study format's tables in ``docs/studies.md``: the top level and ``tune``."""
+    from ..scenario.keys import section
+
+    return (section(StudyFile), section(Tune))
 
 
 def study_schema() -> dict:
