@@ -41,6 +41,7 @@ rows and N/m on task-space rows, ``A_L`` N·m/rad, ``λ``, ``ε`` (joint rows),
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
@@ -245,6 +246,21 @@ class MarginViolation:
 # -- the derivation ---------------------------------------------------------------------
 
 
+def _finite(function):
+    """``function`` with NumPy's overflow and invalid operations raised, as a :class:`GainError` (never a warning)."""
+
+    @functools.wraps(function)
+    def checked(*args, **kwargs):
+        try:
+            with np.errstate(over="raise", invalid="raise"):
+                return function(*args, **kwargs)
+        except FloatingPointError as error:
+            raise GainError(f"the gains are too large for the sampled-data arithmetic ({error})") from None
+
+    return checked
+
+
+@_finite
 def derive_gains(
     graph: FormationGraph,
     control_period: float,
@@ -501,6 +517,7 @@ def _require_positive_definite(inertia: np.ndarray, name: str) -> None:
 # -- the pre-check ----------------------------------------------------------------------
 
 
+@_finite
 def stability_margins(
     graph: FormationGraph,
     gains: DerivedGains,
@@ -570,6 +587,8 @@ def stability_margins(
         k_matrix = float(k.item()) * np.eye(mobility.shape[0]) if k.size == 1 else gain_matrix(k, mobility.shape[0], f"gain of edge {edge.name!r}")
         rate = float(np.max(np.real(np.linalg.eigvals(mobility @ k_matrix))))
         headroom = 2.0 - max(outer[edge.i], outer[edge.j]) * dt
+        if headroom <= 0.0:  # an end's outer rate leaves no stable stiffness: reported as that robot's violation
+            continue
         spread = _largest_eig(mobility)
         bound_k = headroom / (dt * spread)  # in units of K, for a scalar gain
         if not rate * dt < headroom:
