@@ -48,7 +48,7 @@ class BuiltScenario:
     settings: SimulationSettings
     #: Every locked joint of each robot with its value (rad or m): ``locked_joints`` and the joints ``joints:`` leaves out.
     locked_joints: dict = field(default_factory=dict)
-    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :func:`.initial_offsets.initial_offset`).
+    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :meth:`.edges.Kind.initial_offset`).
     initial_offsets: dict = field(default_factory=dict)
     #: Every gain used, given or derived, and the stability pre-check (:class:`.resolve_gains.ResolvedGains`).
     gains: Any = None
