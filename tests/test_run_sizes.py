@@ -202,7 +202,7 @@ def test_an_unstable_but_finite_gain_still_runs_to_its_divergence(tmp_path):
 
 
 def test_a_urdf_path_that_is_a_folder_says_so():
-    with pytest.raises(ScenarioError, match=r"robots\[0\].urdf: the URDF path is a folder, not a file"):
+    with pytest.raises(ScenarioError, match=r"robots\[0\].urdf: .* is a directory; expected a URDF file"):
         parse_scenario(yaml.safe_dump(_set(MIN, ("robots", 0, "urdf"), str(ROBOTS_DIR))), ROOT / "x.yaml")
 
 

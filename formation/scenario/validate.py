@@ -165,8 +165,8 @@ def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller
         urdf = Path(robot.urdf).expanduser()
         urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
         if urdf.is_dir():
-            raise source.error(path + ("urdf",), f"the URDF path is a folder, not a file: {urdf}")
-        if not urdf.is_file():
+            raise source.error(path + ("urdf",), f"{urdf} is a directory; expected a URDF file")
+        if not urdf.exists():
             raise source.error(path + ("urdf",), f"URDF file not found: {urdf}")
     else:
         try:
