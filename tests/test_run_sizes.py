@@ -82,7 +82,7 @@ REFUSED = [
     ("option-duration-1e9", ("simulation", "duration"), 0.2, ["--duration", "1e9"], "--duration", ["138 TiB of memory", "1e+12 samples"]),
     ("damping-1e308", ("controller", "damping"), 1e308, [], "controller.damping", ["at most 4e+12", "4 I/Δt²"]),
     ("robot-damping-entry", ("robots", 1, "gains"), {"damping": [4, 1e308]}, [], "robots[1].gains.damping[1]", ["at most 4e+12"]),
-    ("amplitude", ("reference", "amplitude"), 1e308, [], "reference.amplitude", ["at most 1e+06", "joint's range"]),
+    ("amplitude", ("reference", "amplitude"), 1e308, [], "reference.amplitude", ["at most 1e+06", "beyond any joint's range"]),
     ("frequency", ("reference", "frequency"), 1e308, [], "reference.frequency", ["at most 500", "Nyquist"]),
     ("offset", ("reference", "offset"), 1e308, [], "reference.offset", ["at most 1e+06"]),
     ("edge-gain", ("edges", 0, "gain"), 1e308, [], "edges[0].gain", ["at most 4e+12"]),

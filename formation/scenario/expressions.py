@@ -70,7 +70,11 @@ def evaluate_expression(text: str) -> float:
             and len(node.args) == 1
             and not node.keywords
         ):
-            return _FUNCTIONS[node.func.id](value(node.args[0]))
+            argument = value(node.args[0])
+            try:
+                return _FUNCTIONS[node.func.id](argument)
+            except ValueError as error:  # sqrt(-1): "math domain error", said of the expression
+                raise ValueError(f"{shown} cannot be evaluated: {error}") from None
         if isinstance(node, ast.Name):
             raise ValueError(
                 f"unknown name {node.id!r} in {shown}; known names: {list_choices(_CONSTANTS)}, "
@@ -80,7 +84,7 @@ def evaluate_expression(text: str) -> float:
 
     try:
         result = value(tree.body)
-    except (ZeroDivisionError, OverflowError, TypeError, ValueError) as error:  # ValueError: sqrt(-1)
+    except (ZeroDivisionError, OverflowError, TypeError) as error:
         raise ValueError(f"{shown} cannot be evaluated: {error}") from None
     if isinstance(result, complex) or not math.isfinite(result):
         raise ValueError(f"{shown} does not evaluate to a finite real number")

@@ -201,7 +201,7 @@ class Robot(Model):
     posture: vector("joint positions in rad", dimension="joint") = key(
         "the posture of the null-space task of a redundant follower (see `controller.posture_gain`)", "rad", default=None,
         default_doc="`initial.q`")
-    sensing: Sensor = key("this robot's `q_noise`, `v_noise`, `q_resolution` (override `sensing`)", default=None, default_doc="`sensing`'s")
+    sensing: Sensor = key("this robot's `q_noise`, `v_noise`, `q_resolution` (override `sensing`)", default=None, default_doc="`sensing`")
     model_error: ModelError = key(
         "how the simulated plant differs from the model its controller uses: `mass_scale`, `payload` (`frame`, `mass`, "
         "`com`, `inertia`), `viscous_friction`, `coulomb_friction`", default=None, default_doc="none")

@@ -163,13 +163,13 @@ def format_schema(top: type[Model], title: str, description: str, extra_rules: l
         else:
             names[part.model.__name__] = def_name(part.id)
             defs[def_name(part.id)] = _object(part.model)
-    schema: dict[str, Any] = {"$schema": DIALECT, "title": title, **_object(top)}
+    schema: dict[str, Any] = {"$schema": DIALECT, **_object(top)}
     schema["description"] = description
     schema["allOf"] = schema.get("allOf", []) + list(extra_rules or [])
     if not schema["allOf"]:
         del schema["allOf"]
     schema["$defs"] = defs
-    return json.loads(json.dumps(_draft7(schema, names)))  # a deep copy, JSON values only
+    return {"title": title, **json.loads(json.dumps(_draft7(schema, names)))}  # a deep copy, JSON values only
 
 
 def _per_controller_type() -> list[dict[str, Any]]:

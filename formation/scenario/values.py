@@ -484,7 +484,9 @@ class Model(BaseModel):
 
     @classmethod
     def unknown_key(cls, written: str) -> str:
-        return unknown(written, list(cls.key_fields()), "key")
+        """The valid keys listed required first, then the others."""
+        entries = cls.key_fields()
+        return unknown(written, sorted(entries, key=lambda k: not entries[k].is_required()), "key")
 
 
 def list_of(model: type, what: str, min_length: int = 0) -> Any:
