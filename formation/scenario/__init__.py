@@ -4,8 +4,10 @@ The flow has two steps so that every mistake is reported before anything runs:
 
 1. :func:`load_scenario` (or :func:`parse_scenario` for text) reads the YAML
    with ``yaml.SafeLoader`` *node by node* (``yaml.compose``), so that every
-   value keeps its line number, and validates it by hand into plain frozen
-   dataclasses. No robot model is loaded yet.
+   value keeps its line number, validates it with the pydantic models of
+   :mod:`.format` and the checks across keys, and returns plain frozen
+   dataclasses. No robot model is loaded yet; the run's sizes are checked
+   (:mod:`.sizes`), so that nothing accepted is too large to run.
 2. :func:`build` loads the URDFs and makes the core objects (:class:`Robot`,
    :class:`FormationGraph`, the controller, the leader reference, the initial
    states and :class:`SimulationSettings`). Errors the core raises here (a
@@ -20,9 +22,10 @@ Numbers may be written as simple expressions in strings or plain scalars:
 ``pi/4``, ``-pi/3``, ``30*deg``, ``2*pi*0.5``, ``sqrt(2)/2``, ``1e-3``
 (the names are ``pi``, ``tau``, ``e``, ``deg`` = π/180; the functions
 ``sqrt``, ``sin``, ``cos``; the operators ``+ - * / **`` and parentheses).
-The format is defined once, key by key, in :mod:`.format`: the validator, the
-JSON Schema (:func:`scenario_schema`, ``formation-run --schema``) and the key
-tables of ``docs/scenarios.md`` all come from it.
+The format is defined once, key by key, in :mod:`.format` (and the constraint
+kinds in :mod:`.edges`): the validator, the JSON Schema (:func:`scenario_schema`,
+``formation-run --schema``) and the key tables of ``docs/scenarios.md`` all come
+from it.
 """
 
 
