@@ -10,8 +10,6 @@ numbers into the file. Lines only: the caller prints them.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from ..errors import list_choices
 from .build import BuiltScenario, kind_of
 from .edges import _numbers

@@ -20,7 +20,7 @@ from pydantic import model_validator
 
 from ..constraints import CONSTRAINT_KINDS, Constraint
 from . import values as v
-from .values import Model, Refusal, Tagged, axes, choice, key, or_word, scalar_or_vector, text, vector
+from .values import Model, Refusal, Tagged, choice, key, or_word, scalar_or_vector, text, vector
 
 #: ``offset: initial``: the formation to keep is the one the robots start in (computed when built).
 INITIAL_WORD = "initial"

@@ -11,12 +11,12 @@ one model below (plus the code that uses its value); adding a constraint kind
 is one model in :mod:`.edges`.
 """
 
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
 from pydantic import model_validator
 
 from ..simulation import INTEGRATORS
-from .edges import CONSTRAINT_UNION, INITIAL_WORD  # noqa: F401 (INITIAL_WORD: the builder's)
+from .edges import CONSTRAINT_UNION
 from .keys import ListOf, Mapping, Section, Variants, section, variants  # noqa: F401 (the tables' types)
 from . import values as v
 from .values import (

@@ -20,7 +20,7 @@ from ..example_robots import example_robot_by_name
 from ..simulation import SimulationSettings
 from . import format as fmt
 from .bounds import check_bounds
-from .errors import KeyPath, ScenarioError, format_path
+from .errors import KeyPath, format_path
 from .sizes import check_sizes
 from .source import _compose, _Source, read_document
 from .spec import (

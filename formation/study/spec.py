@@ -62,7 +62,6 @@ from ..scenario.values import (
     list_of,
     read_list,
     read_number,
-    read_text,
     text,
     unknown,
     value,
