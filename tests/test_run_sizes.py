@@ -212,3 +212,30 @@ def test_dev_null_and_a_pipe_are_read_as_files(tmp_path):
     text = yaml.safe_dump(MIN)
     proc = subprocess.run([sys.executable, "-m", "formation.cli", "/dev/stdin", "--check", "--quiet"], input=text, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+#: Every other dimension of formation/scenario/bounds.py, in process: (edit of MIN, key path, bound in the message)
+DIMENSIONS = [
+    (("robots", 1, "model_error"), {"payload": {"frame": "link2", "mass": 1e7}}, "robots[1].model_error.payload.mass", "at most 1e+06"),
+    (("robots", 1, "model_error"), {"mass_scale": 1e4}, "robots[1].model_error.mass_scale", "at most 1000"),
+    (("reference",), {"kind": "waypoints", "times": [0, 1e10], "positions": [[0, 0], [0, 0]]}, "reference.times[1]", "at most 1e+09"),
+    (("robots", 0, "base"), {"xyz": [0, 0, 1e7]}, "robots[0].base.xyz[2]", "at most 1e+06"),
+    (("robots", 0, "base"), {"rpy": [0, 1e7, 0]}, "robots[0].base.rpy[1]", "at most 1e+06"),
+    (("robots", 0, "locked_joints"), {"elbow": 1e7}, "robots[0].locked_joints.elbow", "at most 1e+06"),
+    (("sensing",), {"q_noise": 1e7}, "sensing.q_noise", "at most 1e+06"),
+    (("controller", "lam"), [1, 1e13], "controller.lam[1]", "at most 4e+12"),
+]
+
+
+@pytest.mark.parametrize("path, value, key_path, fragment", DIMENSIONS, ids=[d[2] for d in DIMENSIONS])
+def test_every_dimension_is_bounded_at_its_own_key(path, value, key_path, fragment):
+    with pytest.raises(ScenarioError) as caught:
+        parse_scenario(yaml.safe_dump(_set(MIN, path, value)), ROOT / "x.yaml")
+    assert caught.value.path == key_path and fragment in caught.value.detail, caught.value
+
+
+def test_ik_gain_is_bounded_by_rk4_on_the_resolution_grid():
+    circle = {"kind": "circle", "frame": "tool", "center": [0, 0, 0], "radius": 0.1, "frequency": 0.5}
+    parse_scenario(yaml.safe_dump(_set(MIN, ("reference",), dict(circle, ik_gain=1000))), ROOT / "x.yaml")
+    with pytest.raises(ScenarioError, match=r"reference.ik_gain: expected at most 1392 in magnitude \(RK4's stability limit"):
+        parse_scenario(yaml.safe_dump(_set(MIN, ("reference",), dict(circle, ik_gain=2000))), ROOT / "x.yaml")
