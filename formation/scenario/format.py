@@ -16,7 +16,7 @@ from typing import ClassVar, Literal
 from pydantic import model_validator
 
 from ..simulation import INTEGRATORS
-from .edges import CONSTRAINT_UNION
+from .edges import CONSTRAINT_UNION, INITIAL_WORD  # noqa: F401 (the format's words: auto, initial)
 from .keys import ListOf, Mapping, Section, Variants, section, variants  # noqa: F401 (the tables' types)
 from . import values as v
 from .values import (
@@ -37,6 +37,7 @@ from .values import (
     scalar_or_vector,
     text,
     vector,
+    yaml_literal,  # noqa: F401 (the format's literal, as the docs write defaults)
 )
 
 CONTROLLER_TYPES = ("regulation", "tracking")
