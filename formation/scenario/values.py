@@ -450,7 +450,9 @@ class Model(BaseModel):
     ``at_most_one``: groups of keys of which exactly one / at most one is written.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False)
+    # defer_build: a model's validator is made when it first validates (a run validates each model once; a
+    # process that only imports the package, as every study worker does, makes none)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False, defer_build=True)
 
     where: ClassVar[str] = ""
     what: ClassVar[str] = "a mapping"
