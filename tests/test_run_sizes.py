@@ -79,7 +79,7 @@ REFUSED = [
     ("state-delay-1e12", ("network", "state_delay"), 10**12, [], "network.state_delay", ["longer than the run"]),
     ("edge-delay", ("edges", 0, "network"), {"state_delay": 201}, [], "edges[0].network.state_delay", ["at most 200"]),
     ("option-duration-1e308", ("simulation", "duration"), 0.2, ["--duration", "1e308"], "--duration", ["too many samples to count"]),
-    ("option-duration-1e9", ("simulation", "duration"), 0.2, ["--duration", "1e9"], "--duration", ["138 TiB of memory", "1e+12 samples"]),
+    ("option-duration-1e9", ("simulation", "duration"), 0.2, ["--duration", "1e9"], "--duration", ["189 TiB of memory", "1e+12 samples"]),
     ("damping-1e308", ("controller", "damping"), 1e308, [], "controller.damping", ["at most 4e+12", "4 I/Δt²"]),
     ("robot-damping-entry", ("robots", 1, "gains"), {"damping": [4, 1e308]}, [], "robots[1].gains.damping[1]", ["at most 4e+12"]),
     ("amplitude", ("reference", "amplitude"), 1e308, [], "reference.amplitude", ["at most 1e+06", "beyond any joint's range"]),
@@ -239,3 +239,28 @@ def test_ik_gain_is_bounded_by_rk4_on_the_resolution_grid():
     parse_scenario(yaml.safe_dump(_set(MIN, ("reference",), dict(circle, ik_gain=1000))), ROOT / "x.yaml")
     with pytest.raises(ScenarioError, match=r"reference.ik_gain: expected at most 1392 in magnitude \(RK4's stability limit"):
         parse_scenario(yaml.safe_dump(_set(MIN, ("reference",), dict(circle, ik_gain=2000))), ROOT / "x.yaml")
+
+
+def _peak_kb(args: list[str], tmp: Path) -> int:
+    proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, proc.stderr.read()
+    return usage.ru_maxrss
+
+
+def test_the_memory_estimate_bounds_what_a_run_holds(tmp_path):
+    """The child's peak resident memory grows with the run by at most the estimate's growth (and by more than half of it)."""
+    paper = ROOT / "scenarios" / "paper.yaml"
+    peaks = {}
+    for duration in (1, 200):
+        peaks[duration] = _peak_kb([str(paper), "--duration", str(duration), "--no-viz", "--no-figures", "--quiet",
+                                    "--out", str(tmp_path / f"out{duration}")], tmp_path)
+    scenario = load_scenario(paper)
+    built = build(scenario.with_duration(1))
+    graph = built.graph
+    exact = sizes.RunSizes(tuple(graph.robots[r.name].n for r in scenario.robots), graph.robots[scenario.leader].n,
+                           tuple(e.constraint.dimension(graph.robots[e.i], graph.robots[e.j]) for e in graph.edges))
+    estimate = sizes.run_memory(scenario.with_duration(200), exact) - sizes.run_memory(scenario.with_duration(1), exact)
+    growth = 1024 * (peaks[200] - peaks[1])
+    print(f"\npeak growth {growth / 2**20:.1f} MiB, estimated {estimate / 2**20:.1f} MiB")
+    assert 0.5 * estimate < growth <= estimate
