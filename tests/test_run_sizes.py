@@ -252,9 +252,9 @@ def test_the_memory_estimate_bounds_what_a_run_holds(tmp_path):
     """The child's peak resident memory grows with the run by at most the estimate's growth (and by more than half of it)."""
     paper = ROOT / "scenarios" / "paper.yaml"
     peaks = {}
-    for duration in (1, 200):
+    for k, duration in enumerate((1, 1, 200)):  # the first may compile the arm's generated dynamics (a peak of its own)
         peaks[duration] = _peak_kb([str(paper), "--duration", str(duration), "--no-viz", "--no-figures", "--quiet",
-                                    "--out", str(tmp_path / f"out{duration}")], tmp_path)
+                                    "--out", str(tmp_path / f"out{k}")], tmp_path)
     scenario = load_scenario(paper)
     built = build(scenario.with_duration(1))
     graph = built.graph
