@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from ..constraints import CONSTRAINT_KINDS
 from ..control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from ..control.base import RobotState
 from ..errors import FormationError, LockedJointError, list_choices
@@ -20,10 +19,11 @@ from ..simulation import SimulationSettings
 from ..task_reference import CirclePath, TaskSpaceReference
 from .errors import ScenarioError
 from .build_imperfections import build_imperfections
-from .format import AUTO_WORD, INITIAL_WORD
-from .initial_offsets import initial_offset
+from .edges import INITIAL_WORD, KINDS
 from .resolve_gains import resolve_gains
+from .values import AUTO
 from .selection import selection_locks
+from .sizes import check_built
 from .spec import (
     CircleReferenceSpec,
     ConstantReferenceSpec,
@@ -48,7 +48,7 @@ class BuiltScenario:
     settings: SimulationSettings
     #: Every locked joint of each robot with its value (rad or m): ``locked_joints`` and the joints ``joints:`` leaves out.
     locked_joints: dict = field(default_factory=dict)
-    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :func:`.initial_offsets.initial_offset`).
+    #: The offsets ``offset: initial`` computed, by edge name: ``{parameter: value}`` (see :meth:`.edges.Kind.initial_offset`).
     initial_offsets: dict = field(default_factory=dict)
     #: Every gain used, given or derived, and the stability pre-check (:class:`.resolve_gains.ResolvedGains`).
     gains: Any = None
@@ -64,16 +64,15 @@ class BuiltScenario:
 
     def edge_row_labels(self) -> dict[str, list[str]]:
         """A label for each residual row of every edge: joint names, or world axes for frame offsets."""
-        labels = {}
-        for k, edge in enumerate(self.graph.edges):
-            spec = self.scenario.edges[k]
-            if spec.constraint.kind == "joint_sync":
-                labels[edge.name] = list(self.graph.robots[edge.i].joint_names)
-            elif spec.constraint.kind == "frame_offset":
-                labels[edge.name] = list(spec.constraint.parameters.get("axes", "xyz"))
-            elif spec.constraint.kind == "frame_pose":
-                labels[edge.name] = ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
-        return labels
+        return {
+            edge.name: kind_of(spec).row_labels(self.graph.robots[edge.i], self.graph.robots[edge.j])
+            for edge, spec in zip(self.graph.edges, self.scenario.edges)
+        }
+
+
+def kind_of(spec) -> Any:
+    """The :mod:`.edges` model of an edge's constraint (its kind's class, with the parameters as written)."""
+    return KINDS[spec.constraint.kind].model_construct(kind=spec.constraint.kind, **spec.constraint.parameters)
 
 
 def build(scenario: Scenario) -> BuiltScenario:
@@ -121,7 +120,6 @@ def build(scenario: Scenario) -> BuiltScenario:
     by_name = {r.name: r for r in robots}
 
     # edges
-    kinds = CONSTRAINT_KINDS
     edges = []
     offsets = {}
     for k, spec in enumerate(scenario.edges):
@@ -130,26 +128,22 @@ def build(scenario: Scenario) -> BuiltScenario:
         # offset: initial is computed once the constraint is known to fit the robots (below)
         from_initial = spec.constraint.parameters.get("offset") == INITIAL_WORD
         parameters = {key: v for key, v in spec.constraint.parameters.items() if not (from_initial and key == "offset")}
-        constraint = guarded(where, lambda p=parameters, spec=spec: kinds[spec.constraint.kind](**p))
+        kind = kind_of(spec)
+        constraint = guarded(where, lambda p=parameters, kind=kind: kind.constraint(p))
         for frame_key, robot in (("frame_i", robot_i), ("frame_j", robot_j)):
             frame = spec.constraint.parameters.get(frame_key)
             if frame is not None:
                 guarded(f"{where}.{frame_key}", lambda robot=robot, frame=frame: robot.frame_id(frame))
-        if spec.constraint.kind == "joint_sync":
-            offset = spec.constraint.parameters.get("offset")
-            if isinstance(offset, tuple) and robot_i.n == robot_j.n and len(offset) != robot_i.n:
-                raise scenario.error(
-                    f"{where}.offset", f"expected a number or {robot_i.n} entries (one per joint), got {len(offset)}"
-                )
+        problem = kind.misfit(robot_i, robot_j)
+        if problem is not None:
+            raise scenario.error(f"{where}.{problem[0]}", problem[1])
         guarded(where, lambda c=constraint, a=robot_i, b=robot_j: c.check(a, b))
         if from_initial:
-            computed = initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
+            computed = kind.initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
             offsets[f"{spec.i}-{spec.j}"] = computed
-            constraint = guarded(
-                f"{where}.offset", lambda p={**parameters, **computed}, spec=spec: kinds[spec.constraint.kind](**p)
-            )
+            constraint = guarded(f"{where}.offset", lambda p={**parameters, **computed}, kind=kind: kind.constraint(p))
         m = constraint.dimension(robot_i, robot_j)
-        if spec.gain == AUTO_WORD:  # derived below, once the graph is known; a placeholder until then
+        if spec.gain == AUTO:  # derived below, once the graph is known; a placeholder until then
             edges.append(Edge(spec.i, spec.j, constraint, 1.0))
             continue
         guarded(f"edges[{k}].gain", lambda spec=spec, m=m: gain_matrix(spec.gain, m, f"edge {spec.i}-{spec.j} gain K_ij (size {m})"))
@@ -162,6 +156,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         graph = FormationGraph(robots, edges, scenario.leader)
     except FormationError as error:
         raise scenario.error(graph_error_path(error), str(error)) from None
+    check_built(scenario, by_name, edges)  # the exact sizes, before the reference and the records are made
 
     # leader reference
     leader = by_name[scenario.leader]
@@ -212,7 +207,7 @@ def build(scenario: Scenario) -> BuiltScenario:
     # controller gains, per robot, checked here so that errors name the right key; auto ones derived
     ctrl = scenario.controller
     gains = resolve_gains(scenario, graph, initial, guarded)
-    if any(spec.gain == AUTO_WORD for spec in scenario.edges):
+    if any(spec.gain == AUTO for spec in scenario.edges):
         edges = [Edge(e.i, e.j, e.constraint, gains.edge_gains[e.name]) for e in graph.edges]
         graph = FormationGraph(robots, edges, scenario.leader)
     damping = gains.damping

@@ -1,4 +1,4 @@
-"""The key tables of ``docs/scenarios.md``, rendered from :mod:`.format`.
+"""The key tables of ``docs/scenarios.md`` and ``docs/studies.md``, rendered from the formats' models.
 
 Why: the docs' tables are the format's reference for people, so they come from
 the same table as the validator and the JSON Schema. In the Markdown each table
@@ -9,6 +9,7 @@ what :func:`render` gives. After changing :mod:`.format`::
 
     python -m formation.scenario.doctables docs/scenarios.md          # rewrite the blocks
     python -m formation.scenario.doctables docs/scenarios.md --check  # exit 1 if they drifted
+    python -m formation.scenario.doctables docs/studies.md            # the study format's (formation/study/spec.py)
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .format import DOCUMENTED, NO_DEFAULT, Key, Mapping, Section, Variants, yaml_literal
+from .keys import Key, Mapping, Section, Variants
+from .values import yaml_literal
 
 _BLOCK = re.compile(r"(<!-- begin keys: (?P<id>[^>]*?) -->\n)(?P<body>.*?)(<!-- end keys -->)", re.DOTALL)
 
@@ -31,7 +33,7 @@ def _default(key: Key, section: Section | None = None) -> str:
             return "required: exactly one of " + ", ".join(f"`{name}`" for name in group)
     if key.default_doc is not None:
         return key.default_doc
-    if key.default is NO_DEFAULT:
+    if not key.has_default:
         return ""
     return f"`{yaml_literal(key.default)}`"
 
@@ -101,13 +103,15 @@ def render(section: Section | Variants) -> str:
     return _section_table(section)
 
 
-def update(text: str) -> str:
-    """``text`` (the docs' Markdown) with every key-table block re-rendered.
+def update(text: str, documented: Sequence[Section | Variants] | None = None) -> str:
+    """``text`` (the docs' Markdown) with every key-table block of ``documented`` re-rendered (default: the scenario's).
 
     Raises:
         ValueError: a block names an unknown section, or a documented section has no block.
     """
-    sections = {section.id: section for section in DOCUMENTED}
+    if documented is None:
+        from .format import DOCUMENTED as documented
+    sections = {section.id: section for section in documented}
     seen = set()
 
     def replace(match: re.Match) -> str:
@@ -133,14 +137,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     path = Path(files[0])
     text = path.read_text(encoding="utf-8")
+    documented = None
+    if "<!-- begin keys: study -->" in text:  # docs/studies.md: the study format's tables
+        from ..study.spec import documented as study_tables
+
+        documented = study_tables()
     try:
-        new = update(text)
+        new = update(text, documented)
     except ValueError as error:
         print(f"{path}: {error}", file=sys.stderr)
         return 2
     if check:
         if new != text:
-            print(f"{path}: the key tables differ from formation/scenario/format.py; run without --check to rewrite them", file=sys.stderr)
+            print(f"{path}: the key tables differ from the format's models; run without --check to rewrite them", file=sys.stderr)
             return 1
         return 0
     if new != text:

@@ -70,7 +70,11 @@ def evaluate_expression(text: str) -> float:
             and len(node.args) == 1
             and not node.keywords
         ):
-            return _FUNCTIONS[node.func.id](value(node.args[0]))
+            argument = value(node.args[0])
+            try:
+                return _FUNCTIONS[node.func.id](argument)
+            except ValueError as error:  # sqrt(-1): "math domain error", said of the expression
+                raise ValueError(f"{shown} cannot be evaluated: {error}") from None
         if isinstance(node, ast.Name):
             raise ValueError(
                 f"unknown name {node.id!r} in {shown}; known names: {list_choices(_CONSTANTS)}, "
