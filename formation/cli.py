@@ -20,14 +20,24 @@ code  meaning
 ====  ==========================================================================
 0     the run completed (``summary.json`` says whether it converged)
 1     the run diverged (non-finite state, or beyond ``simulation.state_limit``);
-      everything computed up to then is written
-2     bad input: invalid scenario, bad option, output directory not empty
-      (one message on stderr, nothing simulated)
+      everything computed up to then is written. Also a run that started and
+      failed (its results could not be written, say), with one line saying why
+2     bad input: invalid scenario, sizes a run cannot hold
+      (:class:`~formation.errors.SimulationSizeError`), bad option, output
+      directory not empty, another run's, or not writable (one message on
+      stderr, nothing simulated)
 3     with ``--strict`` only: the run completed but did not converge
-130   interrupted (SIGINT / Ctrl-C); the partial results are written (nothing, and no
+130   interrupted by SIGINT (Ctrl-C); the partial results are written (nothing, and no
       output directory, when it came while the run waited for its page)
+143   the same for SIGTERM (``kill``, ``timeout``, SLURM, ``docker stop``)
+129   the same for SIGHUP (the terminal was closed)
 141   the reader of stdout went away (``formation-run ... | head``); files are kept
 ====  ==========================================================================
+
+A signal that comes while the output directory is written waits until it is
+complete (:mod:`formation.signals`); the exit code is then the signal's, and
+``summary.json`` says how the run itself ended. Whatever happens, the command
+prints one line per error and never a traceback.
 """
 
 from __future__ import annotations
@@ -37,22 +47,25 @@ import contextlib
 import math
 import signal
 import sys
-import threading
 import time
 import warnings
 from collections.abc import Sequence
 from typing import TextIO
 
 from . import __version__
-from .errors import FormationError
+from .errors import FormationError, SimulationSizeError, one_line
+from .signals import Interrupted, received_signal, stop_on_signals
 from .viz import playback_speed
 from .viz.chart import FORMATS as FIGURE_FORMATS
 from .viz.server import DEFAULT_HOST  # (the server's own imports, tornado and asyncio, wait for its process)
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
+#: a run that started and failed (also 1: it did not complete)
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CONVERGED = 3
+#: SIGINT's; SIGTERM's and SIGHUP's are 143 and 129 (:attr:`formation.signals.Interrupted.exit_code`)
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 
@@ -295,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Called with ``argv`` (tests, other Python code), nothing is frozen.
     """
     try:
-        with _one_line_warnings(sys.stderr):
+        with _one_line_warnings(sys.stderr), stop_on_signals():
             return _main(argv)
     except BrokenPipeError:
         # The reader of our output went away (`formation-run ... | head`): what the run wrote to its
@@ -356,13 +369,11 @@ def _main(argv: Sequence[str] | None) -> int:
         return EXIT_BAD_INPUT
 
     stdout, stderr = sys.stdout, sys.stderr
-    if threading.current_thread() is threading.main_thread():
-        # Ctrl-C (or kill -INT) must stop the run and keep its partial results even when
-        # started from a shell that ignores SIGINT in background jobs.
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    # SIGINT, SIGTERM and SIGHUP stop the run and keep its partial results (main(): formation.signals)
+    progress = _Progress()
 
     def fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
-        print(f"{PROG}: error: {message}", file=stderr)
+        _say(f"{PROG}: error: {message}", stderr)
         return code
 
     def note(message: str) -> None:
@@ -435,15 +446,15 @@ def _main(argv: Sequence[str] | None) -> int:
             live = LiveView(host=args.viz_host, speed=args.speed, log=note, on_url=on_url)
 
         def on_start(built, out_dir) -> None:
+            progress.out_dir = out_dir
             if live is not None and live.stream is not None and wait_for_browser > 0:
                 # Hold the run (not a race against the page load): it starts when the page connects.
                 shown = "until a page connects" if math.isinf(wait_for_browser) else f"up to {wait_for_browser:g} s"
                 try:  # (the note inside: a Ctrl-C right after it is still one "while waiting")
                     note(f"viewer: waiting {shown} for the page (--wait-for-browser 0: start at once)")
                     connected = live.wait_for_browser(wait_for_browser)
-                except KeyboardInterrupt:
-                    _remove_if_empty(out_dir)  # nothing was computed: leave no empty folder behind
-                    raise _InterruptedBeforeRun from None
+                except KeyboardInterrupt as interrupt:  # (run_scenario removes the folder it made: nothing was computed)
+                    raise _InterruptedBeforeRun(_exit_code(interrupt)) from None
                 if connected:
                     print("viewer: page connected; streaming at real time", file=stdout, flush=True)
                 else:
@@ -457,6 +468,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 )
             if bar is not None:
                 bar.start(built.settings.samples, built.settings.duration)
+            progress.started = True
 
         def on_built(built) -> None:
             # before the output directory, the viewer and the simulation: say what the pre-check found
@@ -489,14 +501,21 @@ def _main(argv: Sequence[str] | None) -> int:
         if live is not None and live.started:
             _after_run(live, outcome, args, stdout, note, keep_open=keep_open)
         return code
-    except FormationError as error:
+    except SimulationSizeError as error:  # (raised before anything is allocated, also once the run is set up)
         return fail(str(error))
-    except _InterruptedBeforeRun:
-        print(f"{PROG}: interrupted while waiting for the page; nothing was simulated or written", file=stderr)
-        return EXIT_INTERRUPTED
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=stderr)
-        return EXIT_INTERRUPTED
+    except FormationError as error:
+        return fail(str(error), EXIT_FAILED if progress.started else EXIT_BAD_INPUT)
+    except _InterruptedBeforeRun as interrupted:
+        _say(f"{PROG}: interrupted while waiting for the page; nothing was simulated or written", stderr)
+        return interrupted.exit_code
+    except KeyboardInterrupt as interrupt:
+        _say(f"{PROG}: {progress.interrupted(interrupt)}", stderr)
+        return _exit_code(interrupt)
+    except Exception as error:  # a defect, not the input's fault as far as we know: one line all the same
+        return fail(
+            f"unexpected {type(error).__name__}: {one_line(error)}",
+            EXIT_FAILED if progress.started else EXIT_BAD_INPUT,
+        )
     finally:
         compiled.compile_notice = previous_notice
         if live is not None:
@@ -533,14 +552,45 @@ def _precheck_pointer(summary: dict) -> str:
 
 
 class _InterruptedBeforeRun(Exception):
-    """Ctrl-C while the run waited for its page: nothing had been simulated."""
+    """A stop signal while the run waited for its page: nothing had been simulated."""
+
+    def __init__(self, exit_code: int) -> None:
+        super().__init__(exit_code)
+        self.exit_code = exit_code
 
 
-def _remove_if_empty(path) -> None:
+class _Progress:
+    """How far a run got, for the line that ends it: simulating (``started``), into which folder."""
+
+    def __init__(self) -> None:
+        self.started = False
+        self.out_dir = None
+
+    def interrupted(self, interrupt: KeyboardInterrupt) -> str:
+        """The line for a stop signal that ``run_scenario`` raised (one that came after the run's loop)."""
+        by = _signal_name(interrupt)
+        if self.out_dir is not None and (self.out_dir / "summary.json").is_file():
+            return f"interrupted by {by} while the results were written; they were written in full to {self.out_dir}"
+        if self.started:
+            return f"interrupted by {by}; nothing was written"
+        return f"interrupted by {by} before the run; nothing was simulated or written"
+
+
+def _say(line: str, stream: TextIO) -> None:
+    """The line that ends a run; a stream that is gone (the terminal closed: SIGHUP) must not change the exit code."""
     try:
-        path.rmdir()  # only an empty directory goes
-    except OSError:
+        print(line, file=stream, flush=True)
+    except (OSError, ValueError):
         pass
+
+
+def _signal_name(interrupt: KeyboardInterrupt) -> str:
+    return interrupt.name if isinstance(interrupt, Interrupted) else "SIGINT"
+
+
+def _exit_code(interrupt: KeyboardInterrupt) -> int:
+    """128 + the signal's number (a plain KeyboardInterrupt: SIGINT's, 130)."""
+    return interrupt.exit_code if isinstance(interrupt, Interrupted) else EXIT_INTERRUPTED
 
 
 def _list_scenarios(stdout: TextIO) -> int:
@@ -583,11 +633,10 @@ def _report(outcome, args, stdout: TextIO, fail) -> int:
             EXIT_DIVERGED,
         )
     if outcome.status == "interrupted":
-        print(
-            f"{PROG}: interrupted at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}",
-            file=sys.stderr,
-        )
-        return EXIT_INTERRUPTED
+        signum = received_signal()
+        by = signal.Signals(signum).name if signum is not None else "SIGINT"
+        _say(f"{PROG}: interrupted by {by} at t = {summary['stop_time']:.3f} s; partial results in {outcome.out_dir}", sys.stderr)
+        return 128 + signum if signum is not None else EXIT_INTERRUPTED
     if args.strict and not outcome.converged:
         return fail("the run completed but did not converge (--strict)", EXIT_NOT_CONVERGED)
     return EXIT_OK

@@ -81,6 +81,12 @@ def list_choices(choices: Iterable[object]) -> str:
     return ", ".join(repr(c) for c in choices)
 
 
+def one_line(error: BaseException, limit: int = 300) -> str:
+    """An exception's message on one line, at most ``limit`` characters (some messages repeat whole arrays)."""
+    text = " ".join(str(error).split()) or "(no message)"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class FastPathUnsupportedError(FormationError):
     """The formation or controller is outside what the fast path computes exactly.
 

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .robot import wrap_angles
 
 
@@ -258,9 +259,14 @@ class SimulationResult:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the result as a ``.npz`` file (uncompressed, so partial runs save fast)."""
+        """Write the result as a ``.npz`` file at ``path`` (uncompressed, so partial runs save fast).
+
+        The file is written whole under a temporary name beside ``path`` and then renamed
+        (:func:`formation.atomic.atomic_path`): a process stopped midway leaves ``path`` as it was.
+        """
         path = Path(path)
-        np.savez(path, meta=np.array(json.dumps(self.meta())), **self.arrays())
+        with atomic_path(path) as partial, open(partial, "wb") as stream:  # (a stream: no ".npz" appended)
+            np.savez(stream, meta=np.array(json.dumps(self.meta())), **self.arrays())
         return path
 
     @classmethod

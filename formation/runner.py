@@ -19,13 +19,20 @@ With a ``viewer`` (:class:`formation.viz.live.LiveView`) the run also streams
 to the browser as it is simulated.
 
 An existing output directory is never overwritten: it must not exist or be
-empty (:class:`OutputDirectoryError` otherwise).
+empty (:class:`OutputDirectoryError` otherwise). The run claims it before it
+simulates (:class:`formation.output_folder.OutputFolder`: a second run into it
+is refused at once, and so is a folder that cannot be written), writes each file
+whole, and ``summary.json`` last, listing the files; a stop signal that comes
+while the folder is written is held until it is complete (:mod:`formation.signals`).
+:func:`write_output_folder` is that writing, for a caller that simulated itself.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,27 +42,29 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import partial_name
 from .json_values import strict_json
-from .errors import FormationError, list_choices
+from .errors import FormationError, list_choices, one_line
+from .output_folder import OutputDirectoryError, OutputFolder
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
+from .signals import SignalHold, held, stop_reason
 from .viz.chart import FORMATS as FIGURE_FORMATS
 
 __all__ = [
+    "ENGINES",
     "OutputDirectoryError",
     "RunOutcome",
+    "claim_output_dir",
     "default_output_dir",
     "format_summary",
-    "prepare_output_dir",
     "run_scenario",
+    "simulate_scenario",
     "summarize",
+    "write_output_folder",
 ]
 
 SUMMARY_VERSION = 1
-
-
-class OutputDirectoryError(FormationError):
-    """The output directory exists and is not empty, or cannot be created."""
 
 
 @dataclass
@@ -91,36 +100,35 @@ class RunOutcome:
 
 def default_output_dir(scenario: Scenario, runs_dir: str | Path = "runs", now: datetime | None = None) -> Path:
     """``runs/<scenario-name>-<YYYYmmdd-HHMMSS>``, with ``-2``, ``-3``, ... if that exists."""
+    return next(_default_candidates(scenario, runs_dir, now))
+
+
+def _default_candidates(scenario: Scenario, runs_dir: str | Path, now: datetime | None = None):
     stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
     base = Path(runs_dir) / f"{scenario.name}-{stamp}"
     candidate, k = base, 1
-    while candidate.exists():
+    while True:
+        if not candidate.exists():
+            yield candidate
         k += 1
         candidate = base.with_name(f"{base.name}-{k}")
-    return candidate
 
 
-def prepare_output_dir(path: str | Path) -> Path:
-    """Create ``path`` (and its parents); an existing directory must be empty.
+def claim_output_dir(out_dir: str | Path | None, scenario: Scenario, runs_dir: str | Path = "runs") -> OutputFolder:
+    """The output folder of a run, claimed (:meth:`OutputFolder.claim`): ``out_dir``, or else
+    :func:`default_output_dir`'s (the next free name, also when another run takes one meanwhile).
 
     Raises:
-        OutputDirectoryError: ``path`` is a file, a non-empty directory, or cannot be created.
+        OutputDirectoryError: ``out_dir`` is a file, not empty, another run's, or cannot be created or written.
     """
-    path = Path(path)
-    if path.exists():
-        if not path.is_dir():
-            raise OutputDirectoryError(f"output path {path} exists and is not a directory")
-        if any(path.iterdir()):
-            raise OutputDirectoryError(
-                f"output directory {path} exists and is not empty; nothing is overwritten: "
-                "choose another --out or remove it"
-            )
-        return path
-    try:
-        path.mkdir(parents=True)
-    except OSError as error:
-        raise OutputDirectoryError(f"cannot create the output directory {path}: {error}") from None
-    return path
+    if out_dir is not None:
+        return OutputFolder.claim(out_dir)
+    for candidate in _default_candidates(scenario, runs_dir):
+        try:
+            return OutputFolder.claim(candidate, new=True)
+        except OutputDirectoryError:
+            if not candidate.exists():  # not taken: it cannot be made (the runs folder is not writable)
+                raise
 
 
 def run_scenario(
@@ -184,7 +192,11 @@ def run_scenario(
 
     Raises:
         ScenarioError: the scenario is invalid (nothing is simulated or written).
-        OutputDirectoryError: the output directory exists and is not empty.
+        OutputDirectoryError: the output directory exists and is not empty, another run
+            is writing it, or it cannot be created or written (nothing is simulated); or
+            a file of it cannot be written.
+        KeyboardInterrupt: a stop signal came while the output directory was written;
+            it was written in full first (:mod:`formation.signals`).
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -219,7 +231,110 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
     built = build(scenario)
     if on_built is not None:
         on_built(built)
-    target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
+    folder = claim_output_dir(out_dir, scenario, runs_dir)
+    try:
+        notes: list[str] = []
+
+        def note(message: str) -> None:
+            notes.append(message)
+            if on_note is not None:
+                on_note(message)
+
+        observers = list(observers)
+        # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
+        scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
+        if viewer is not None and scene is not None:
+            stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
+            if stream is not None:
+                observers.append(stream)
+        if on_start is not None:
+            on_start(built, folder.path)
+
+        hold = SignalHold()
+        try:
+            start = time.perf_counter()
+            result = _simulate(built, [*observers, _HoldFromTheLastSample(hold, built.settings.samples)], engine)
+            wall_time = time.perf_counter() - start
+            hold.start()
+            if result.status == "interrupted":
+                result.stop_reason = stop_reason(result.stop_reason)
+            outcome = write_output_folder(
+                folder, built, result, wall_time=wall_time, figures=draw, figure_format=figure_format,
+                replay=replay and scene is not None, scene=scene, figure_worker=worker, on_note=note,
+            )
+        except BaseException:
+            hold.release(deliver=False)
+            raise
+        outcome.notes = notes
+        hold.release()  # a stop signal that came while the folder was written: now
+        return outcome
+    finally:
+        folder.abandon()  # (nothing once the folder is finished: an interrupted or failed run's files stay)
+
+
+class _HoldFromTheLastSample:
+    """An observer that holds stop signals from the run's last sample on: the run is then complete,
+    and a signal waits until its result is assembled and its folder written."""
+
+    observe_every = math.inf  # the compiled loop calls it at the first and the last sample only
+
+    def __init__(self, hold: SignalHold, samples: int) -> None:
+        self.hold, self.samples = hold, samples
+
+    def __call__(self, k: int, t: float, states, torques) -> None:
+        if k >= self.samples:
+            self.hold.start()
+
+
+def write_output_folder(
+    out_dir: OutputFolder | str | Path,
+    built: BuiltScenario,
+    result: SimulationResult,
+    *,
+    wall_time: float = 0.0,
+    figures: bool | None = None,
+    figure_format: str | None = None,
+    replay: bool = False,
+    scene=None,
+    figure_worker=None,
+    on_note=None,
+) -> RunOutcome:
+    """Write a run's output folder from its built scenario and its result: what :func:`run_scenario`
+    writes once it has simulated (see the module docstring for the files).
+
+    Each file is written whole under a temporary name and renamed; ``summary.json``
+    comes last and lists the files (``files``) and the run's ``status``; then the
+    folder's claim is taken away. Stop signals are held meanwhile
+    (:func:`formation.signals.held`): one that comes is delivered once the folder is complete.
+
+    Args:
+        out_dir: a folder claimed with :func:`claim_output_dir` (or
+            :meth:`OutputFolder.claim`), or a path, claimed here.
+        built: the scenario as built (:func:`formation.scenario.build`).
+        result: the run's record, complete or not (``result.status``).
+        wall_time: seconds spent simulating (``summary.json``'s ``wall_time``).
+        figures: draw the figures (``None``: ``outputs.figures``).
+        figure_format: ``"svg"`` or ``"png"`` (``None``: ``outputs.figure_format``).
+        replay: also write ``replay.html`` and ``scene.json``.
+        scene: the viewer's scene of ``built`` (a :class:`formation.viz.scene.FormationScene`),
+            if one was made already; ``None``: made here when ``replay``.
+        figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker` for PNG figures
+            (not closed here), or ``None``: drawn in this process.
+        on_note: called with each note (a replay or figures not written, and why).
+
+    Returns:
+        The outcome: the summary and every file written, by role.
+
+    Raises:
+        OutputDirectoryError: ``out_dir`` is a path that cannot be claimed; or a file cannot be
+            written (the files written until then stay, the folder is no longer claimed).
+    """
+    scenario = built.scenario
+    draw = scenario.outputs.figures if figures is None else figures
+    figure_format = scenario.outputs.figure_format if figure_format is None else figure_format
+    if figure_format not in FIGURE_FORMATS:
+        raise FormationError(f"unknown figure format {figure_format!r}; valid: {list_choices(FIGURE_FORMATS)}")
+    folder = out_dir if isinstance(out_dir, OutputFolder) else OutputFolder.claim(out_dir)
     notes: list[str] = []
 
     def note(message: str) -> None:
@@ -227,22 +342,31 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
         if on_note is not None:
             on_note(message)
 
-    observers = list(observers)
-    # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
-    scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
-    if viewer is not None and scene is not None:
-        stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
-        if stream is not None:
-            observers.append(stream)
-    if on_start is not None:
-        on_start(built, target)
+    try:
+        with held():
+            paths = _write_files(folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, note)
+            summary = summarize(built, result, wall_time)
+            paths["summary"] = folder.path / "summary.json"
+            summary["files"] = {role: path.name for role, path in paths.items()}
+            folder.write_text("summary.json", json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n")
+            folder.finish()
+    except OSError as error:
+        raise OutputDirectoryError(
+            f"cannot write the results into {folder.path}: {error.strerror or error}"
+            + (f" (written: {', '.join(sorted(p.name for p in folder.path.iterdir() if not p.name.startswith('.')))})"
+               if folder.path.is_dir() else "")
+        ) from None
+    finally:
+        folder.abandon()
+    return RunOutcome(scenario, result, summary, folder.path, paths, wall_time, notes)
 
-    start = time.perf_counter()
-    result = _simulate(built, observers, engine)
-    wall_time = time.perf_counter() - start
 
+def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationResult, wall_time: float, draw: bool,
+                 figure_format: str, replay: bool, scene, worker, note) -> dict[str, Path]:
+    """Every file of the folder but ``summary.json``, each whole; their paths by role."""
+    scenario = built.scenario
     paths: dict[str, Path] = {}
-    paths["result"] = result.save(target / "result.npz")
+    paths["result"] = result.save(folder.path / "result.npz")
     draw = draw and len(result.time) > 0
     figures: dict = {}
     if draw:
@@ -252,23 +376,22 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
             result, units=built.edge_units(), row_labels=built.edge_row_labels(),
             title=_figure_title(scenario.name, result),
         )
-        files = figure_paths(figures, target, figure_format)
+        files = figure_paths(figures, folder.path, figure_format)
+        partials = {name: partial_name(path) for name, path in files.items()}
     if draw and worker is not None:  # it draws while the replay is written
         from .viz.figure_worker import job
 
-        worker.submit(job(figures, files, dpi=scenario.outputs.dpi))
-    if replay and scene is not None:
-        paths.update(_write_replay(scene, result, target, scenario.name, note))
+        worker.submit(job(figures, partials, dpi=scenario.outputs.dpi))
+    if replay:
+        if scene is None:
+            scene = _scene(built, note, stand_ins=True)
+        if scene is not None:
+            paths.update(_write_replay(scene, result, folder, scenario.name, note))
     if scenario.file is not None and scenario.file.is_file():
-        paths["scenario"] = target / "scenario.yaml"
-        paths["scenario"].write_bytes(scenario.file.read_bytes())
-    summary = summarize(built, result, wall_time)
+        paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
     if draw:
-        paths.update(_figures(worker, figures, files, scenario.outputs.dpi, note))
-    paths["summary"] = target / "summary.json"
-    summary["files"] = {role: p.name for role, p in paths.items()}
-    paths["summary"].write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return RunOutcome(scenario, result, summary, target, paths, wall_time, notes)
+        paths.update(_figures(worker, figures, files, partials, scenario.outputs.dpi, note))
+    return paths
 
 
 def _figure_title(name: str, result: SimulationResult) -> str:
@@ -279,18 +402,31 @@ def _figure_title(name: str, result: SimulationResult) -> str:
     return f"{name} [perturbed: {kinds}]" if kinds else name
 
 
-def _figures(worker, figures: dict, files: dict[str, Path], dpi: int, note) -> dict[str, Path]:
-    """The figures' paths: the figure process's, or drawn here (also when that process failed, with a note)."""
+def _figures(worker, figures: dict, files: dict[str, Path], partials: dict[str, Path], dpi: int, note) -> dict[str, Path]:
+    """The figures, drawn under ``partials`` (by the figure process, or here when there is none or it
+    failed, with a note) and renamed to ``files``; none (and a note) when they cannot be drawn."""
+    drawn = None
     if worker is not None:
         from .viz.figure_worker import FigureWorkerError
 
         try:
-            return worker.wait()
+            drawn = worker.wait()
         except FigureWorkerError as error:
             note(f"figures drawn in this process instead: {error}")
-    from .viz.plots import draw_all
+    try:
+        if drawn is None:
+            from .viz.plots import draw_all
 
-    return draw_all(figures, files, dpi=dpi)
+            draw_all(figures, partials, dpi=dpi)
+        for name, partial in partials.items():
+            os.replace(partial, files[name])
+    except Exception as error:  # (the figures are a view of result.npz: the folder is complete without them)
+        for partial in partials.values():
+            with contextlib.suppress(OSError):
+                partial.unlink()
+        note(f"figures not written: {type(error).__name__}: {one_line(error)}")
+        return {name: path for name, path in files.items() if path.is_file()}
+    return dict(files)
 
 
 def _scene(built: BuiltScenario, note, stand_ins: bool = False):
@@ -307,17 +443,22 @@ def _scene(built: BuiltScenario, note, stand_ins: bool = False):
     return scene
 
 
-def _write_replay(scene, result: SimulationResult, target: Path, title: str, note) -> dict[str, Path]:
-    """``replay.html`` and ``scene.json``; a note instead if they cannot be written."""
+def _write_replay(scene, result: SimulationResult, folder: OutputFolder, title: str, note) -> dict[str, Path]:
+    """``replay.html`` and ``scene.json``, each whole; a note instead if they cannot be written."""
+    paths: dict[str, Path] = {}
     try:
         from .viz.replay import write_replay
 
-        paths = {"scene": scene.save(target / "scene.json")}
-        paths["replay"] = write_replay(scene, result, target / "replay.html", title=f"formation replay: {title}")
+        with folder.file("scene.json") as partial:
+            scene.save(partial)
+        paths["scene"] = folder.path / "scene.json"
+        with folder.file("replay.html") as partial:
+            write_replay(scene, result, partial, title=f"formation replay: {title}")
+        paths["replay"] = folder.path / "replay.html"
         return paths
     except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
         note(f"replay.html not written: {error}")
-        return {}
+        return paths
 
 
 def _largest(array: np.ndarray) -> float:
