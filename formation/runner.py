@@ -390,7 +390,7 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
     if draw:
-        paths.update(_figures(worker, figures, files, partials, scenario.outputs.dpi, note))
+        paths.update(_placed_figures(worker, figures, files, partials, scenario.outputs.dpi, note))
     return paths
 
 
@@ -402,31 +402,34 @@ def _figure_title(name: str, result: SimulationResult) -> str:
     return f"{name} [perturbed: {kinds}]" if kinds else name
 
 
-def _figures(worker, figures: dict, files: dict[str, Path], partials: dict[str, Path], dpi: int, note) -> dict[str, Path]:
-    """The figures, drawn under ``partials`` (by the figure process, or here when there is none or it
-    failed, with a note) and renamed to ``files``; none (and a note) when they cannot be drawn."""
-    drawn = None
+def _figures(worker, figures: dict, files: dict[str, Path], dpi: int, note) -> dict[str, Path]:
+    """The figures' paths: the figure process's, or drawn here (also when that process failed, with a note)."""
     if worker is not None:
         from .viz.figure_worker import FigureWorkerError
 
         try:
-            drawn = worker.wait()
+            return worker.wait()
         except FigureWorkerError as error:
             note(f"figures drawn in this process instead: {error}")
-    try:
-        if drawn is None:
-            from .viz.plots import draw_all
+    from .viz.plots import draw_all
 
-            draw_all(figures, partials, dpi=dpi)
-        for name, partial in partials.items():
-            os.replace(partial, files[name])
-    except Exception as error:  # (the figures are a view of result.npz: the folder is complete without them)
+    return draw_all(figures, files, dpi=dpi)
+
+
+def _placed_figures(worker, figures: dict, files: dict[str, Path], partials: dict[str, Path], dpi: int, note) -> dict[str, Path]:
+    """The figures drawn under ``partials`` (:func:`_figures`) and renamed to ``files``; none, and a
+    note, when they cannot be drawn (they are a view of ``result.npz``: the folder is whole without them)."""
+    try:
+        drawn = _figures(worker, figures, partials, dpi, note)
+        for name in drawn:
+            os.replace(partials[name], files[name])
+    except Exception as error:  # (matplotlib's own errors, from an odd dpi say, included)
         for partial in partials.values():
             with contextlib.suppress(OSError):
                 partial.unlink()
         note(f"figures not written: {type(error).__name__}: {one_line(error)}")
         return {name: path for name, path in files.items() if path.is_file()}
-    return dict(files)
+    return {name: files[name] for name in drawn}
 
 
 def _scene(built: BuiltScenario, note, stand_ins: bool = False):

@@ -16,7 +16,8 @@ from formation import DelayedFormationTracking, FormationRegulation, FormationTr
 from formation.errors import FormationError
 from formation.paper import SECTION6_GAINS, SECTION6_TREE, section6_graph
 from formation.robot import ROBOTS_DIR
-from formation.runner import OutputDirectoryError, format_summary, prepare_output_dir, run_scenario, summarize
+from formation.output_folder import OutputFolder
+from formation.runner import OutputDirectoryError, format_summary, run_scenario, summarize
 from formation.scenario import (
     ScenarioError,
     SinusoidReferenceSpec,
@@ -299,13 +300,17 @@ def test_converged_follows_the_tolerance(tmp_path):
 def test_output_directory_rules(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert prepare_output_dir(empty) == empty
-    assert prepare_output_dir(tmp_path / "new" / "deeper").is_dir()
+    claimed = OutputFolder.claim(empty)
+    assert claimed.path == empty
+    claimed.finish()
+    deeper = OutputFolder.claim(tmp_path / "new" / "deeper")
+    assert deeper.path.is_dir()
+    deeper.finish()
     (empty / "x").write_text("")
     with pytest.raises(OutputDirectoryError, match="not empty"):
-        prepare_output_dir(empty)
+        OutputFolder.claim(empty)
     with pytest.raises(OutputDirectoryError, match="not a directory"):
-        prepare_output_dir(empty / "x")
+        OutputFolder.claim(empty / "x")
     assert issubclass(OutputDirectoryError, FormationError)
 
 

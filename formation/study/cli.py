@@ -8,12 +8,19 @@ Exit codes, as ``formation-run``'s:
 code  meaning
 ====  ==========================================================================
 0     every point has its row (diverged and failed runs are rows too)
+1     the study started and failed (its folder cannot be written, say), with
+      one line saying why
 2     bad input: the study, one of its points or the base scenario is invalid
       (one message naming the file, the key path and what was expected;
       nothing runs), the scheduler cannot be reached, a bad option
-130   interrupted (Ctrl-C): the finished rows are kept (rows.jsonl,
+130   interrupted by SIGINT (Ctrl-C): the finished rows are kept (rows.jsonl,
       results.parquet); running the same command again runs only the rest
+143   the same for SIGTERM (``kill``, ``timeout``, SLURM, ``docker stop``)
+129   the same for SIGHUP (the terminal was closed)
 ====  ==========================================================================
+
+A signal that comes while the table is written waits until it is complete
+(:mod:`formation.signals`). Never a traceback.
 """
 
 from __future__ import annotations
@@ -23,11 +30,14 @@ import math
 import sys
 from collections.abc import Sequence
 
-from ..errors import FormationError
+from ..errors import FormationError, one_line
+from ..signals import Interrupted, stop_on_signals
 
 PROG = "formation-study"
 EXIT_OK = 0
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+#: SIGINT's; SIGTERM's and SIGHUP's are 143 and 129 (:attr:`formation.signals.Interrupted.exit_code`)
 EXIT_INTERRUPTED = 130
 
 
@@ -35,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Run a study (sweep, Monte Carlo or gain tuning of a scenario) on Dask; see docs/studies.md.",
-        epilog="exit codes: 0 done, 2 bad input (nothing run), 130 interrupted (finished rows kept; rerun to resume).",
+        epilog="exit codes: 0 done, 1 failed after it started, 2 bad input (nothing run), 130/143/129 interrupted "
+        "by SIGINT/SIGTERM/SIGHUP (finished rows kept; rerun to resume). See docs/studies.md.",
     )
     parser.add_argument("study", help="the study file (YAML)")
     parser.add_argument("--out", metavar="DIR", help="the study folder (default runs/study-<name>); rerunning into it runs only the missing points")
@@ -56,7 +67,15 @@ def _positive_int(text: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``formation-study``; returns the exit code."""
+    """Entry point of ``formation-study``; returns the exit code.
+
+    SIGINT, SIGTERM and SIGHUP stop the study and keep its finished rows (:func:`formation.signals.stop_on_signals`).
+    """
+    with stop_on_signals():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -64,9 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exit_.code or 0)
     stdout, stderr = sys.stdout, sys.stderr
 
-    def fail(message: str) -> int:
-        print(f"{PROG}: error: {message}", file=stderr)
-        return EXIT_BAD_INPUT
+    def fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
+        _say(f"{PROG}: error: {message}", stderr)
+        return code
 
     try:
         from . import StudyReport, load_study, run_study
@@ -85,16 +104,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             on_note=lambda message: print(f"{PROG}: {message}", file=stderr, flush=True),
         )
     except FormationError as error:
-        return fail(str(error))
-    except KeyboardInterrupt:
+        return fail(str(error), EXIT_FAILED if report.started else EXIT_BAD_INPUT)
+    except KeyboardInterrupt as interrupt:
+        code = interrupt.exit_code if isinstance(interrupt, Interrupted) else EXIT_INTERRUPTED
+        by = f" by {interrupt.name}" if isinstance(interrupt, Interrupted) and interrupt.name != "SIGINT" else ""
+        if report.record and not report.record.get("interrupted"):  # it came while the finished study's table was written
+            _say(f"{PROG}: interrupted{by} while the table was written; it was written in full to {report.out_dir}", stderr)
+            return code
         done = report.record.get("points", 0) - report.record.get("statuses", {}).get("missing", 0) if report.record else 0
-        print(
-            f"{PROG}: interrupted; {done} rows kept in {report.out_dir} (run the same command again to run only the rest)",
-            file=stderr,
+        _say(
+            f"{PROG}: interrupted{by}; {done} rows kept in {report.out_dir} (run the same command again to run only the rest)",
+            stderr,
         )
-        return EXIT_INTERRUPTED
+        return code
+    except Exception as error:  # a defect, not the input's fault as far as we know: one line all the same
+        return fail(f"unexpected {type(error).__name__}: {one_line(error)}", EXIT_FAILED if report.started else EXIT_BAD_INPUT)
     print(format_report(table, spec, report), file=stdout)
     return EXIT_OK
+
+
+def _say(line: str, stream) -> None:
+    """The line that ends a study; a stream that is gone (the terminal closed: SIGHUP) must not change the exit code."""
+    try:
+        print(line, file=stream, flush=True)
+    except (OSError, ValueError):
+        pass
 
 
 def format_report(table, spec, report) -> str:

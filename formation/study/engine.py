@@ -86,6 +86,16 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         cluster.close()
 
 
+@contextlib.contextmanager
+def client_for(client, scheduler: str | None = None, workers: int | None = None) -> Iterator:
+    """``client`` itself when given (left open), else :func:`dask_client` for this block."""
+    if client is not None:
+        yield client
+        return
+    with dask_client(scheduler, workers) as made:
+        yield made
+
+
 def local_cluster(workers: int):
     """A ``LocalCluster`` of ``workers`` single-threaded processes on 127.0.0.1, no dashboard.
 

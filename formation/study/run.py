@@ -5,22 +5,19 @@ Everything ``formation-study`` does but parsing arguments and choosing the exit 
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from .batches import BATCH_SECONDS, BatchPlanner
-from .engine import Engine, collect, dask_client
-from .errors import StudyError
+from .engine import Engine, client_for, collect
 from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, study_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
-from .table import RowStore, finite, make_table, versions, write_study_json, write_table
-from .task import RunTask
+from .table import RowStore, finish_folder, make_table, open_store
+from .task import task_for
 
 
 @dataclass
@@ -32,7 +29,8 @@ class StudyReport:
         points: points in the study (distinct scenarios).
         reused: points whose row was already in the folder (not run again).
         ran: runs finished in this call.
-        interrupted: Ctrl-C came before every run finished.
+        started: the points were validated and the scheduler reached: the runs began (an error after this is not the input's).
+        interrupted: a stop signal (Ctrl-C, SIGTERM, SIGHUP) came before every run finished.
         fits: the fitted slopes of the figures (``figures[k].fit``).
         best: for ``tune:``, the best trials (``{"trial", "values", "file"}`` each).
         record: the contents of ``study.json``.
@@ -42,6 +40,7 @@ class StudyReport:
     points: int = 0
     reused: int = 0
     ran: int = 0
+    started: bool = False
     interrupted: bool = False
     fits: list = field(default_factory=list)
     best: list = field(default_factory=list)
@@ -89,7 +88,9 @@ def run_study(
         StudyError: the study or one of its points is invalid (nothing runs).
         ScenarioError: the base scenario is invalid (nothing runs).
         SchedulerError: the scheduler cannot be reached.
-        KeyboardInterrupt: after writing the table of the rows finished so far.
+        KeyboardInterrupt: after writing the table of the rows finished so far (also
+            :class:`formation.signals.Interrupted`, for SIGTERM and SIGHUP under
+            :func:`formation.signals.stop_on_signals`).
     """
     if not isinstance(spec, StudySpec):
         spec = load_study(spec)
@@ -109,7 +110,7 @@ def run_study(
     resolved = [resolve_point(spec, base, point) for point in points]  # every point validated before anything runs
     if resolved:
         check_build(spec, resolved[0])
-    store = _open_store(out_dir)
+    store = open_store(out_dir)
     unique: dict[str, ResolvedPoint] = {}
     for item in resolved:
         unique.setdefault(item.key, item)
@@ -118,7 +119,7 @@ def run_study(
     report.reused = len(unique) - len(todo)
     if report.reused:
         note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
-    tasks = [_task(spec, item, out_dir) for item in todo]
+    tasks = [task_for(spec, item, out_dir) for item in todo]
     timings: dict[str, Any] = {}
     try:
         if tasks:
@@ -129,7 +130,7 @@ def run_study(
     finally:
         store.close()
         frame = _table(spec, resolved, store)
-        _finish(spec, base, frame, out_dir, report, timings, started, note)
+        finish_folder(spec, base, frame, out_dir, report, timings, started, note)
     return frame
 
 
@@ -152,23 +153,11 @@ def _metric_origin(spec: StudySpec, metric: str, k: int) -> tuple:
     return ("tune", "minimize")
 
 
-def _open_store(out_dir: Path) -> RowStore:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise StudyError(str(out_dir), "", "the study folder exists and is not a directory; expected a folder (--out)")
-    try:
-        return RowStore(out_dir)
-    except OSError as error:
-        raise StudyError(str(out_dir), "", f"cannot use the study folder: {error}") from None
-
-
-def _task(spec: StudySpec, item: ResolvedPoint, out_dir: Path) -> RunTask:
-    return RunTask(item.key, item.scenario, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
-
-
 def _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings, batch_seconds) -> None:
     """Run ``tasks`` in batches, two batches per worker thread in flight; each batch's rows stored as it returns."""
     t0 = time.perf_counter()
-    with _client(client, scheduler, workers) as active:
+    with client_for(client, scheduler, workers) as active:
+        report.started = True
         timings["cluster_start"] = time.perf_counter() - t0
         engine = Engine(active)
         planner = BatchPlanner(tasks, batch_seconds)
@@ -209,15 +198,6 @@ def _run_tasks(tasks, store, client, scheduler, workers, progress, report, timin
             timings["runs_wall"] = time.perf_counter() - t1
 
 
-@contextlib.contextmanager
-def _client(client, scheduler, workers):
-    if client is not None:
-        yield client
-        return
-    with dask_client(scheduler, workers) as made:
-        yield made
-
-
 def _table(spec: StudySpec, resolved: list[ResolvedPoint], store: RowStore):
     entries = []
     for item in resolved:
@@ -228,51 +208,3 @@ def _table(spec: StudySpec, resolved: list[ResolvedPoint], store: RowStore):
         entries.append((columns, store.rows.get(item.key)))
     frame = make_table(entries, spec.varied, spec.metrics)
     return frame
-
-
-def _finish(spec, base, frame, out_dir, report, timings, started, note, extra: dict | None = None) -> None:
-    """results.parquet, the figures and study.json (also after Ctrl-C, with what was finished)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_table(frame, out_dir)
-    fits: list = []
-    if spec.figures and len(frame):
-        from .figures import draw_figures
-
-        try:
-            written, fits = draw_figures(frame, spec.figures, out_dir)
-            for path in written:
-                note(f"figure {path}")
-        except (ImportError, OSError, ValueError, RuntimeError) as error:  # the table is what matters
-            note(f"figures not drawn: {error}")
-    report.fits = fits
-    counts = frame["status"].value_counts().to_dict() if len(frame) else {}
-    run_times = frame["wall_time"].dropna()
-    record = {
-        "study": spec.document,
-        "name": spec.name,
-        "study_file": str(spec.file) if spec.file else None,
-        "scenario_file": str(base.file),
-        "seed": spec.seed,
-        "points": int(len(frame)),
-        "statuses": {str(k): int(v) for k, v in counts.items()},
-        "converged": int(frame["converged"].sum()) if len(frame) else 0,
-        "converged_share": float(frame["converged"].mean()) if len(frame) else None,
-        "reused_rows": report.reused,
-        "ran": report.ran,
-        "interrupted": report.interrupted,
-        "fits": fits,
-        "versions": versions(),
-        "timings": {
-            "started": datetime.fromtimestamp(started, timezone.utc).isoformat(),
-            "finished": datetime.now(timezone.utc).isoformat(),
-            "wall_time": time.time() - started,
-            "cluster_start": timings.get("cluster_start"),
-            "runs_wall": timings.get("runs_wall"),
-            "run_time_sum": float(run_times.sum()) if len(run_times) else 0.0,
-            "run_time_mean": float(run_times.mean()) if len(run_times) else None,
-        },
-    }
-    if extra:
-        record.update(extra)
-    report.record = finite(record)
-    write_study_json(out_dir, report.record)

@@ -7,7 +7,9 @@ rerun into the same folder reads it and runs only the points without a row;
 Ctrl-C or a killed client leaves it complete up to the last batch that
 returned (a line cut short by a kill is skipped).
 ``results.parquet`` is the table made from it for the current study, one row
-per point, written at the end and on Ctrl-C.
+per point, written at the end and on Ctrl-C (or SIGTERM, SIGHUP), and
+``study.json`` with it (:func:`finish_folder`); each is written whole, and a
+stop signal that comes while they are written waits until they are.
 """
 
 from __future__ import annotations
@@ -17,11 +19,16 @@ import json
 import math
 import platform
 import sys
+import time
 from collections.abc import Iterable
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from ..atomic import atomic_path
 from ..json_values import strict_json
+from ..signals import held
+from .errors import StudyError
 
 ROWS = "rows.jsonl"
 RESULTS = "results.parquet"
@@ -75,6 +82,20 @@ class RowStore:
             self._stream = None
 
 
+def open_store(out_dir: Path) -> RowStore:
+    """The rows of the study folder ``out_dir`` (made if it does not exist).
+
+    Raises:
+        StudyError: ``out_dir`` is a file, or cannot be made or read.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise StudyError(str(out_dir), "", "the study folder exists and is not a directory; expected a folder (--out)")
+    try:
+        return RowStore(out_dir)
+    except OSError as error:
+        raise StudyError(str(out_dir), "", f"cannot use the study folder: {error}") from None
+
+
 def make_table(entries: Iterable[tuple[dict, dict | None]], varied: Iterable[str], metrics: Iterable[str], extra: Iterable[str] = ()):
     """The results table: one row per ``(point columns, row or None)``; missing rows have status ``missing``.
 
@@ -111,9 +132,8 @@ def make_table(entries: Iterable[tuple[dict, dict | None]], varied: Iterable[str
 def write_table(frame, folder: str | Path) -> Path:
     """``results.parquet`` (written whole, then renamed: never a half-written table)."""
     path = Path(folder) / RESULTS
-    partial = path.with_suffix(".parquet.partial")
-    frame.to_parquet(partial, index=False)
-    partial.replace(path)
+    with atomic_path(path) as partial:
+        frame.to_parquet(partial, index=False)
     return path
 
 
@@ -158,9 +178,8 @@ def _read_versions() -> dict[str, str]:
 def write_study_json(folder: str | Path, record: dict) -> Path:
     """``study.json``: the study as read, its seed, versions, timings and counts (strict JSON)."""
     path = Path(folder) / STUDY_JSON
-    partial = path.with_suffix(".json.partial")
-    partial.write_text(json.dumps(_plain(record), indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
-    partial.replace(path)
+    with atomic_path(path) as partial:
+        partial.write_text(json.dumps(_plain(record), indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
     return path
 
 
@@ -180,3 +199,62 @@ def _plain(value: Any) -> Any:
 
 
 finite = strict_json  # non-finite floats → None (study.json), as in summary.json
+
+
+def finish_folder(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None = None) -> None:
+    """``results.parquet``, the figures and ``study.json`` of study ``spec`` on ``base``
+    (a :class:`formation.study.points.BaseScenario`), from the table ``frame``; ``report``
+    (a :class:`formation.study.run.StudyReport`) gets the fits and the record.
+
+    Also after a stop signal, with what was finished; one that comes meanwhile waits until the
+    files are written (:func:`formation.signals.held`).
+    """
+    with held():
+        _finish(spec, base, frame, out_dir, report, timings, started, note, extra)
+
+
+def _finish(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_table(frame, out_dir)
+    fits: list = []
+    if spec.figures and len(frame):
+        from .figures import draw_figures
+
+        try:
+            written, fits = draw_figures(frame, spec.figures, out_dir)
+            for path in written:
+                note(f"figure {path}")
+        except (ImportError, OSError, ValueError, RuntimeError) as error:  # the table is what matters
+            note(f"figures not drawn: {error}")
+    report.fits = fits
+    counts = frame["status"].value_counts().to_dict() if len(frame) else {}
+    run_times = frame["wall_time"].dropna()
+    record = {
+        "study": spec.document,
+        "name": spec.name,
+        "study_file": str(spec.file) if spec.file else None,
+        "scenario_file": str(base.file),
+        "seed": spec.seed,
+        "points": int(len(frame)),
+        "statuses": {str(k): int(v) for k, v in counts.items()},
+        "converged": int(frame["converged"].sum()) if len(frame) else 0,
+        "converged_share": float(frame["converged"].mean()) if len(frame) else None,
+        "reused_rows": report.reused,
+        "ran": report.ran,
+        "interrupted": report.interrupted,
+        "fits": fits,
+        "versions": versions(),
+        "timings": {
+            "started": datetime.fromtimestamp(started, timezone.utc).isoformat(),
+            "finished": datetime.now(timezone.utc).isoformat(),
+            "wall_time": time.time() - started,
+            "cluster_start": timings.get("cluster_start"),
+            "runs_wall": timings.get("runs_wall"),
+            "run_time_sum": float(run_times.sum()) if len(run_times) else 0.0,
+            "run_time_mean": float(run_times.mean()) if len(run_times) else None,
+        },
+    }
+    if extra:
+        record.update(extra)
+    report.record = finite(record)
+    write_study_json(out_dir, report.record)

@@ -48,6 +48,12 @@ class RunTask:
     runs_dir: str | None = None
 
 
+def task_for(spec, item, out_dir: Path) -> RunTask:
+    """The task of one resolved point (:class:`formation.study.points.ResolvedPoint`) of study ``spec``,
+    writing (``keep``) into ``out_dir/runs``."""
+    return RunTask(item.key, item.scenario, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
+
+
 def run_batch(tasks: tuple[RunTask, ...]) -> list[tuple[dict, float]]:
     """Run ``tasks`` one after the other: ``(row, seconds)`` each, ``seconds`` the whole :func:`run_task` (build and all).
 
@@ -98,14 +104,13 @@ def _run(task: RunTask) -> dict:
 
     _, _, summary = simulate_scenario(task.scenario, engine=task.engine)
     if task.keep == "summary":
+        from ..atomic import write_bytes_atomically
         from ..json_values import strict_json
 
         target = _fresh_dir(task)
         target.mkdir(parents=True, exist_ok=True)
         text = json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n"
-        partial = target / "summary.json.partial"
-        partial.write_text(text, encoding="utf-8")
-        partial.replace(target / "summary.json")  # whole or absent, also if the worker dies here
+        write_bytes_atomically(target / "summary.json", text.encode("utf-8"))  # whole or absent, also if the worker dies here
     return summary
 
 

@@ -47,26 +47,25 @@ from typing import Any
 
 import yaml
 
-from .engine import Engine, collect
+from .engine import Engine, client_for, collect
 from .errors import StudyError
 from .overrides import KeyPathError, get_at
 from .points import BaseScenario, Point, resolve_point
 from .progress import StudyProgress
 from .spec import StudySpec
-from .table import RowStore, make_table
+from .table import RowStore, finish_folder, make_table, open_store
+from .task import task_for
 
 
 def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, scheduler, workers, progress, report, note, started):
     """Run the ``tune:`` section of ``spec`` (see the module docstring); returns the trials' table."""
     import optuna
 
-    from .run import _client, _finish, _open_store, _task
-
     tune = spec.tune
     assert tune is not None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     _check_corners(spec, base)
-    store = _open_store(out_dir)
+    store = open_store(out_dir)
     study = optuna.create_study(directions=["minimize"] * len(tune.minimize), sampler=_sampler(tune, spec.seed))
     distributions = _distributions(tune)
     trials: list[dict] = []  # (row dict with trial, params), in trial order
@@ -92,14 +91,15 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
     try:
         if remaining > 0:
             t0 = time.perf_counter()
-            with _client(client, scheduler, workers) as active:
+            with client_for(client, scheduler, workers) as active:
+                report.started = True
                 timings["cluster_start"] = time.perf_counter() - t0
                 engine = Engine(active)
                 parallel = tune.parallel or engine.threads()
                 bar = StudyProgress(remaining, enabled=progress, running=engine.running)
                 t1 = time.perf_counter()
                 try:
-                    _search(spec, base, study, engine, store, trials, remaining, parallel, bar, report, out_dir, _task)
+                    _search(spec, base, study, engine, store, trials, remaining, parallel, bar, report, out_dir, task_for)
                 finally:
                     bar.close()
                     timings["runs_wall"] = time.perf_counter() - t1
@@ -117,7 +117,7 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
         best = _write_best(spec, base, study, trials, out_dir, distributions, note) if trials else []
         report.best = best
         report.points = len(trials)
-        _finish(spec, base, frame, out_dir, report, timings, started, note, extra={"tune": {"best": best, "hand_set_trial": 0 if hand_set is not None else None}})
+        finish_folder(spec, base, frame, out_dir, report, timings, started, note, extra={"tune": {"best": best, "hand_set_trial": 0 if hand_set is not None else None}})
     return frame
 
 
