@@ -39,7 +39,9 @@ from formation import _native, native
 from formation.codegen import build as codegen_build
 from formation.codegen import generated_dynamics
 from formation.robot import Robot
-from formation.shipped import SHIPPED_ARMS, shipped_arm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from shipped_arms import SHIPPED_ARMS, shipped_arm  # noqa: E402  (every distinct shipped arm, as the tests load them)
 
 # The same loop as _native.dynamics_floor: `steps` times, every state, one call, a sink.
 HARNESS = r"""

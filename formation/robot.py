@@ -24,7 +24,6 @@ from numpy.typing import ArrayLike
 
 from .errors import LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
-from .shipped import ROBOTS_DIR  # noqa: F401 (re-exported: the project's URDFs, defined in formation.shipped)
 
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])

@@ -13,9 +13,9 @@ and a wheel alike. Everything that needs these folders asks this module.
 - :func:`shipped_scenarios`: the shipped scenarios by name (``"paper"`` → its file).
 - :func:`resolve_scenario`: what ``formation-run ARG`` runs: an existing file
   path, else a shipped scenario's name (with or without ``.yaml``).
-- :data:`SHIPPED_ARMS`, :func:`shipped_arm`: every distinct arm the shipped
-  scenarios use, loaded as a run loads it (the generated-dynamics tests and
-  benchmark go through them).
+
+This module imports nothing of the toolkit but its errors: the robot and scenario
+layers may ask it where things are without a cycle.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from .errors import FormationError, list_choices
 
-__all__ = ["ROBOTS_DIR", "SCENARIOS_DIR", "SHIPPED_ARMS", "ScenarioNotFound", "resolve_scenario", "shipped_arm", "shipped_scenarios"]
+__all__ = ["ROBOTS_DIR", "SCENARIOS_DIR", "ScenarioNotFound", "resolve_scenario", "shipped_scenarios"]
 
 #: The suffix of a scenario file.
 SCENARIO_SUFFIX = ".yaml"
@@ -111,46 +111,3 @@ def resolve_scenario(argument: str | Path) -> Path:
     else:
         reason = "no such scenario file"
     raise ScenarioNotFound(text, list(shipped), reason)
-
-
-#: ``(scenario, robot)`` of every distinct arm of the shipped scenarios (model, locked joints and
-#: ``joints:`` selection; the other robots of the scenarios are copies of these, placed elsewhere).
-SHIPPED_ARMS: tuple[tuple[str, str], ...] = (
-    ("paper", "1"),
-    ("ur5_pandas", "ur5"),
-    ("ur5_pandas", "panda_a"),
-    ("z1_row", "left"),
-    ("kinova_pair", "leader"),
-    ("baxter_arms", "left"),
-    ("baxter_arms", "right"),
-    ("own_arms", "xarm"),
-    ("own_arms", "so"),
-    ("own_arms", "ur10"),
-)
-
-
-def shipped_arm(scenario_name: str, robot_name: str):
-    """Robot ``robot_name`` of shipped scenario ``scenario_name`` as ``formation.scenario.build`` loads it
-    (locked joints, ``joints:`` selection, base placement and so gravity), and the frames its scenario's
-    edges name on it (none for joint-space edges): ``(Robot, [frame name, ...])``.
-
-    Raises:
-        KeyError: no such scenario, or no such robot in it.
-    """
-    from .robot import Robot, placement  # formation.robot imports this module: not at import time
-    from .scenario import load_scenario
-    from .scenario.selection import selection_locks
-
-    scenario = load_scenario(shipped_scenarios()[scenario_name])
-    found = [(k, spec) for k, spec in enumerate(scenario.robots) if spec.name == robot_name]
-    if not found:
-        raise KeyError(f"no robot {robot_name!r} in the shipped scenario {scenario_name!r}")
-    k, spec = found[0]
-    robot = Robot.from_urdf(spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec))
-    frames = [
-        edge.constraint.parameters[key]
-        for edge in scenario.edges
-        for side, key in ((edge.i, "frame_i"), (edge.j, "frame_j"))
-        if side == robot_name and edge.constraint.parameters.get(key)
-    ]
-    return robot, frames

@@ -29,7 +29,7 @@ import pytest
 import yaml
 
 from formation.cli import main
-from formation.robot import ROBOTS_DIR
+from formation.shipped import ROBOTS_DIR
 from formation.scenario import ScenarioError, evaluate_expression, load_scenario, parse_scenario
 from formation.scenario import limits
 from formation.scenario.source import _compose, _Loader, _Source

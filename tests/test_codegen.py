@@ -34,7 +34,7 @@ from formation.codegen import (
 from formation.codegen.build import ABI_VERSION, library_for
 from formation.errors import FormationError
 from formation.robot import JointCoordinates
-from formation.shipped import SHIPPED_ARMS, shipped_arm
+from shipped_arms import SHIPPED_ARMS, shipped_arm
 
 ARMS = SHIPPED_ARMS
 ARM_IDS = [f"{s}/{r}" for s, r in ARMS]

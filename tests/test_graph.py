@@ -30,7 +30,7 @@ from formation.errors import (
 )
 from formation.example_robots import example_robot_urdf
 from formation.paper import SECTION6_TREE, planar_arms
-from formation.robot import ROBOTS_DIR
+from formation.shipped import ROBOTS_DIR
 
 SYNC = JointSynchronization()
 

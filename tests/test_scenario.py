@@ -15,7 +15,7 @@ import pytest
 from formation import DelayedFormationTracking, FormationRegulation, FormationTracking, SinusoidReference, simulate
 from formation.errors import FormationError
 from formation.paper import SECTION6_GAINS, SECTION6_TREE, section6_graph
-from formation.robot import ROBOTS_DIR
+from formation.shipped import ROBOTS_DIR
 from formation.output_folder import OutputFolder
 from formation.runner import OutputDirectoryError, format_summary, run_scenario, summarize
 from formation.scenario import (

@@ -25,7 +25,7 @@ from conftest import require_native_backend
 from formation.auto_gains import derive_gains
 from formation.cli import main
 from formation.fast import simulate_fast
-from formation.robot import ROBOTS_DIR
+from formation.shipped import ROBOTS_DIR
 from formation.scenario import build, load_scenario, parse_scenario
 from formation.simulation import simulate
 from test_fast_path import assert_same

@@ -24,7 +24,8 @@ from formation.cli import main
 from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.example_robots import example_robot_by_name
 from formation.fast import FastFormation, simulate_fast
-from formation.robot import ROBOTS_DIR, Robot
+from formation.robot import Robot
+from formation.shipped import ROBOTS_DIR
 from formation.scenario import build, parse_scenario
 from formation.simulation import simulate
 from test_fast_path import assert_same

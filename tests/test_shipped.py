@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
+import formation.robot
 import formation.shipped as shipped
 from formation.errors import FormationError
 from formation.paper import PLANAR_2DOF_URDF
-from formation.robot import ROBOTS_DIR as ROBOT_MODULE_ROBOTS_DIR
 from formation.scenario import load_scenario
 from formation.shipped import ROBOTS_DIR, SCENARIOS_DIR, ScenarioNotFound, resolve_scenario, shipped_scenarios
 
@@ -25,7 +25,7 @@ def test_the_folders_are_the_checkouts_and_defined_once():
     # this suite runs on a checkout (editable install): the repository's own folders
     assert ROBOTS_DIR == ROOT / "robots"
     assert SCENARIOS_DIR == ROOT / "scenarios"
-    assert ROBOT_MODULE_ROBOTS_DIR is ROBOTS_DIR  # formation.robot re-exports, does not recompute
+    assert not hasattr(formation.robot, "ROBOTS_DIR")  # one definition, formation.shipped's (no import cycle)
     assert PLANAR_2DOF_URDF == ROBOTS_DIR / "planar_2dof.urdf"
     assert PLANAR_2DOF_URDF.is_file()
 
