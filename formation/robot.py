@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 
 from .errors import LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
+from .model_checks import check_rigid_bodies, loaded_quietly
 
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -178,29 +179,28 @@ class Robot:
                 ``buildReducedModel``).
 
         Raises:
-            RobotModelError: the file is missing or cannot be parsed, or the
-                robot has joints the toolkit does not support.
+            RobotModelError: the file is missing or cannot be parsed (the message
+                holds urdfdom's own log lines), a moving link has no mass or an
+                inertia no body has, a joint has a zero axis
+                (:func:`formation.model_checks.check_rigid_bodies`), or the robot
+                has joints the toolkit does not support.
         """
         path = Path(urdf_path)
-        if not path.is_file():
+        if path.is_dir():
+            raise RobotModelError(f"robot {name!r}: the URDF path {path} is a directory, not a URDF file")
+        if not path.exists():
             raise RobotModelError(f"robot {name!r}: URDF file not found: {path}")
-        try:
-            model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as error:
-            raise RobotModelError(f"robot {name!r}: cannot parse URDF {path}: {error}") from None
+        model = loaded_quietly(name, f"cannot parse URDF {path}", lambda: pin.buildModelFromUrdf(str(path)))
         visual_model = None
         dirs = [str(d) for d in package_dirs] + _default_package_dirs()
         if load_visuals:
-            try:
-                visual_model = pin.buildGeomFromUrdf(
-                    model, str(path), pin.GeometryType.VISUAL, package_dirs=dirs
-                )
-            except (RuntimeError, ValueError) as error:
-                raise RobotModelError(
-                    f"robot {name!r}: cannot load the visual geometry of {path}: {error}"
-                ) from None
+            visual_model = loaded_quietly(
+                name, f"cannot load the visual geometry of {path}",
+                lambda: pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, package_dirs=dirs),
+            )
         if locked_joints:
             model, visual_model = _lock_joints(name, model, visual_model, locked_joints)
+        check_rigid_bodies(model, name)  # (formation.model_checks: masses, inertias and axes, before anything runs)
         return cls(name, model, base_placement, visual_model=visual_model, urdf_path=path, package_dirs=dirs)
 
     def _check_model(self) -> None:

@@ -249,14 +249,12 @@ def _massless_link_scenario(tmp_path, controller: dict) -> Path:
 
 
 def test_a_singular_inertia_is_a_clear_message_not_a_traceback(tmp_path, capsys):
-    # Every gain given: the file is valid, the pre-check says it could not run (and why).
-    given = _massless_link_scenario(tmp_path, {"type": "tracking", "damping": 4, "lam": 20, "beta": 5, "epsilon": 10})
-    assert main([str(given), "--check"]) == 0
-    out = capsys.readouterr().out
-    assert "the stability pre-check could not run: the joint-space inertia H of robot '1' is not positive definite" in out
-    # Gains left to auto: exit 2 at the key path, saying what cannot be derived and why.
-    auto = _massless_link_scenario(tmp_path, {"type": "tracking"})
-    assert main([str(auto), "--check"]) == 2
-    err = capsys.readouterr().err
-    assert "controller.damping: cannot derive the gains left to auto" in err and "not positive definite" in err
-    assert "Traceback" not in err
+    # The model itself is refused when it is loaded (formation.model_checks), at the robot's
+    # URDF and naming the link, whether the gains are written or left to auto: nothing runs.
+    for controller in ({"type": "tracking", "damping": 4, "lam": 20, "beta": 5, "epsilon": 10}, {"type": "tracking"}):
+        path = _massless_link_scenario(tmp_path, controller)
+        assert main([str(path), "--check"]) == 2
+        err = capsys.readouterr().err
+        assert "robots[0].urdf: robot '1': link 'link2' (moved by joint 'elbow') and the links beyond it have no mass" in err
+        assert len(err.splitlines()) == 1
+        assert "Traceback" not in err

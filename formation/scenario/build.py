@@ -14,6 +14,7 @@ from ..control.base import RobotState
 from ..errors import FormationError, LockedJointError, list_choices
 from ..gains import gain_matrix
 from ..graph import Edge, FormationGraph
+from ..model_checks import check_joint_space_inertia
 from ..reference import ConstantReference, SinusoidReference, WaypointReference
 from ..robot import Robot, placement
 from ..simulation import SimulationSettings
@@ -118,6 +119,7 @@ def build(scenario: Scenario) -> BuiltScenario:
                 )
             vectors[label] = np.zeros(robot.n) if vector is None else np.asarray(vector, dtype=float)
         initial[spec.name] = RobotState(vectors["q"], vectors["v"])
+        guarded(f"robots[{k}].initial.q", lambda robot=robot, q=vectors["q"]: check_joint_space_inertia(robot, q))
     by_name = {r.name: r for r in robots}
 
     # edges

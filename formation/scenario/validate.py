@@ -502,7 +502,9 @@ def _robots(check: _Checker, value: Any, base_dir: Path, controller_type: str) -
         if "urdf" in entry:
             urdf = Path(check.value(entry, path, ROBOT["urdf"])).expanduser()
             urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
-            if not urdf.is_file():
+            if urdf.is_dir():
+                raise check.error(path + ("urdf",), f"{urdf} is a directory; expected a URDF file")
+            if not urdf.exists():
                 raise check.error(path + ("urdf",), f"URDF file not found: {urdf}")
         else:
             robot_name = check.value(entry, path, ROBOT["example-robot-data"])
