@@ -71,6 +71,10 @@ EXIT_BROKEN_PIPE = 141
 
 PROG = "formation-run"
 
+#: ``--engine``'s choices: :data:`formation.runner.ENGINES` (not imported here: the parser stays light;
+#: tests/test_cli_help.py holds them equal).
+ENGINE_CHOICES = ("auto", "fast", "reference")
+
 #: s a run on a terminal waits for its page before simulating (it starts as soon as the page connects).
 INTERACTIVE_WAIT = 10.0
 
@@ -183,8 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Run a formation-control scenario (YAML) and write result.npz, summary.json, figures and replay.html.",
         epilog=(
-            "exit codes: 0 completed (converged or not, see summary.json), 1 diverged, "
-            "2 bad input, 3 not converged (--strict only), 130 interrupted. "
+            "exit codes: 0 completed (converged or not, see summary.json), 1 diverged or failed after it "
+            "started, 2 bad input (nothing run), 3 not converged (--strict only), 130/143/129 interrupted "
+            "by SIGINT/SIGTERM/SIGHUP (partial results written). "
             "The scenario format is documented in docs/scenarios.md."
         ),
     )
@@ -253,11 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--engine",
-        choices=("auto", "fast", "reference"),
+        choices=ENGINE_CHOICES,
         default="auto",
-        help="auto: the fast path when the team qualifies (joint synchronisation edges; compiled "
-        "when formation._native was built, else batched NumPy for identical robots), else the "
-        "per-robot path; reference: always the per-robot path",
+        help="auto: the compiled loop when it was built and computes the team (the paper's three "
+        "controllers; revolute, prismatic and continuous joints; joint_sync, frame_offset and frame_pose "
+        "edges), else the per-robot path; fast: the compiled loop, or an error saying why not; "
+        "reference: always the per-robot path (the readable specification). The same trajectories "
+        "to 1e-9; summary.json says which ran",
     )
     parser.add_argument(
         "--progress",

@@ -1,6 +1,6 @@
 """``formation-study``: run a study file on Dask and write its table.
 
-    formation-study STUDY.yaml [--out DIR] [--scheduler ADDRESS] [--workers N] [--quiet]
+    formation-study STUDY.yaml [--out DIR] [--scheduler ADDRESS] [--workers N] [--quiet] [--check]
 
 Exit codes, as ``formation-run``'s:
 
@@ -44,7 +44,9 @@ EXIT_INTERRUPTED = 130
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Run a study (sweep, Monte Carlo or gain tuning of a scenario) on Dask; see docs/studies.md.",
+        description="Run a study (sweep, Monte Carlo or gain tuning of a scenario) on Dask; see docs/studies.md. "
+        "Each point runs on the study file's engine (engine: auto, fast or reference, as formation-run's "
+        "--engine; default auto: the compiled loop where it computes the team, else the per-robot path).",
         epilog="exit codes: 0 done, 1 failed after it started, 2 bad input (nothing run), 130/143/129 interrupted "
         "by SIGINT/SIGTERM/SIGHUP (finished rows kept; rerun to resume). See docs/studies.md.",
     )
@@ -53,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786 (default: a local cluster)")
     parser.add_argument("--workers", metavar="N", type=_positive_int, help="worker processes of the local cluster (default one per core); with --scheduler, wait for N workers")
     parser.add_argument("--quiet", action="store_true", help="no progress, only the final report")
+    parser.add_argument(
+        "--check", action="store_true",
+        help="only validate the study, its scenario and every point (and build the first); run and write nothing",
+    )
     return parser
 
 
@@ -89,11 +95,15 @@ def _main(argv: Sequence[str] | None) -> int:
 
     try:
         from . import StudyReport, load_study, run_study
+        from .run import check_study
     except ImportError as error:  # pragma: no cover - the extra is not installed
         return fail(f"{error}; install the study extra: pip install 'formation[study]'")
     report = StudyReport()
     try:
         spec = load_study(args.study)
+        if args.check:
+            print(f"{args.study}: {check_study(spec)}", file=stdout)
+            return EXIT_OK
         table = run_study(
             spec,
             out=args.out,

@@ -106,10 +106,7 @@ def run_study(
 
         return run_tune(spec, base, client, out_dir=out_dir, scheduler=scheduler, workers=workers, progress=progress, report=report, note=note, started=started)
 
-    points = study_points(spec, base)
-    resolved = [resolve_point(spec, base, point) for point in points]  # every point validated before anything runs
-    if resolved:
-        check_build(spec, resolved[0])
+    resolved = _validated_points(spec, base)
     store = open_store(out_dir)
     unique: dict[str, ResolvedPoint] = {}
     for item in resolved:
@@ -132,6 +129,38 @@ def run_study(
         frame = _table(spec, resolved, store)
         finish_folder(spec, base, frame, out_dir, report, timings, started, note)
     return frame
+
+
+def _validated_points(spec: StudySpec, base: BaseScenario) -> list[ResolvedPoint]:
+    """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs."""
+    resolved = [resolve_point(spec, base, point) for point in study_points(spec, base)]
+    if resolved:
+        check_build(spec, resolved[0])
+    return resolved
+
+
+def check_study(spec: StudySpec | str | Path) -> str:
+    """What ``formation-study --check`` does: validate the study, its base scenario and every point
+    (a ``tune:`` study: each searched key at both bounds), build the first point; nothing runs or is written.
+
+    Returns:
+        One line saying what would run.
+
+    Raises:
+        StudyError, ScenarioError: as :func:`run_study` would, before running anything.
+    """
+    if not isinstance(spec, StudySpec):
+        spec = load_study(spec)
+    base = BaseScenario(spec.scenario_file)
+    check_edge_metrics(spec, base)
+    if spec.tune is not None:
+        from .tune import check_corners
+
+        check_corners(spec, base)
+        return f"valid; {spec.tune.trials} trials of {len(spec.tune.params)} searched keys on {base.file}"
+    resolved = _validated_points(spec, base)
+    distinct = len({item.key for item in resolved})
+    return f"valid; {len(resolved)} points ({distinct} distinct scenarios) of {base.file}"
 
 
 def check_edge_metrics(spec: StudySpec, base: BaseScenario) -> None:

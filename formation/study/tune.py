@@ -64,7 +64,7 @@ def run_tune(spec: StudySpec, base: BaseScenario, client, *, out_dir: Path, sche
     tune = spec.tune
     assert tune is not None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    _check_corners(spec, base)
+    check_corners(spec, base)
     store = open_store(out_dir)
     study = optuna.create_study(directions=["minimize"] * len(tune.minimize), sampler=_sampler(tune, spec.seed))
     distributions = _distributions(tune)
@@ -230,11 +230,11 @@ def _scaled(base_value, factor: float):
     if isinstance(base_value, list):
         return [_scaled(v, factor) for v in base_value]
     if isinstance(base_value, bool) or not isinstance(base_value, (int, float)):
-        return factor  # nothing numeric to scale (validated in _check_corners)
+        return factor  # nothing numeric to scale (validated in check_corners)
     return float(base_value) * factor
 
 
-def _check_corners(spec: StudySpec, base: BaseScenario) -> None:
+def check_corners(spec: StudySpec, base: BaseScenario) -> None:
     """Every searched key at its low and at its high bound is a valid scenario (nothing runs otherwise)."""
     for param in spec.tune.params:
         if param.scale:
