@@ -84,7 +84,9 @@ def resolve_scenario(argument: str | Path) -> Path:
     """The scenario file that ``argument`` names.
 
     An existing file wins (a path, relative to the current directory or
-    absolute, returned as given); otherwise a bare name such as ``paper`` or
+    absolute, returned as given: a regular file, or a pipe or device such as
+    ``/dev/stdin`` or a shell's ``<(...)``, which the loader reads like one);
+    otherwise a bare name such as ``paper`` or
     ``paper.yaml`` is looked up among :func:`shipped_scenarios`, so that
     ``formation-run paper`` works from any directory.
 
@@ -96,7 +98,7 @@ def resolve_scenario(argument: str | Path) -> Path:
     if not text:
         raise ScenarioNotFound(text, list(shipped_scenarios()), "expected a scenario name or file, got an empty string")
     path = Path(text)
-    if path.is_file():
+    if path.exists() and not path.is_dir():
         return path
     shipped = shipped_scenarios()
     bare = path.name == text  # a name without a folder part
