@@ -91,7 +91,7 @@ class OutputFolder:
             raise OutputDirectoryError(f"cannot write into the output directory {path}: {_reason(error)}") from None
         folder = cls(path, created, fd)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # (held until the claim is released: _owner tells a live run)
             os.write(fd, f"{os.getpid()}\n".encode())
             others = [entry for entry in os.listdir(path) if entry != CLAIM]
         except OSError as error:
@@ -118,12 +118,7 @@ class OutputFolder:
 
     def finish(self) -> None:
         """The folder is complete (``summary.json`` written): take the claim away."""
-        if self.finished:
-            return
-        self.finished = True
-        with contextlib.suppress(OSError):
-            (self.path / CLAIM).unlink()
-        self._close()
+        self._release()
 
     def abandon(self) -> None:
         """Nothing (more) will be written: remove the claim, and the folder if this run made it and it is empty.
@@ -131,19 +126,21 @@ class OutputFolder:
         What the run had already written stays (an interrupted run's files are kept); does nothing
         once :meth:`finish` was called.
         """
+        if self._release():
+            _remove_if_empty(self.path, self.created)
+
+    def _release(self) -> bool:
+        """Remove the claim and close it (the lock goes with it); False if that was done already."""
         if self.finished:
-            return
+            return False
         self.finished = True
         with contextlib.suppress(OSError):
             (self.path / CLAIM).unlink()
-        self._close()
-        _remove_if_empty(self.path, self.created)
-
-    def _close(self) -> None:
         if self._claim_fd is not None:
             with contextlib.suppress(OSError):
-                os.close(self._claim_fd)  # (the lock goes with it)
+                os.close(self._claim_fd)
             self._claim_fd = None
+        return True
 
     def __repr__(self) -> str:
         return f"OutputFolder({str(self.path)!r}{', finished' if self.finished else ''})"

@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,13 +26,12 @@ from formation.cli import main
 from formation.output_folder import CLAIM, OutputDirectoryError, OutputFolder
 from formation.results import SimulationResult
 from formation.scenario import load_scenario
+from processes import SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
 REGULATION = ROOT / "scenarios" / "regulation.yaml"
 COMMAND = [sys.executable, "-m", "formation.cli"]
-#: bounds that only a hung child reaches (every wait below ends on an event)
-SAFETY = 180.0
 
 
 def assert_whole(folder: Path, status: str = "completed") -> dict:
@@ -247,15 +245,7 @@ def test_ctrl_c_after_a_long_run_never_leaves_a_corrupt_result(tmp_path):
     out = tmp_path / "out"
     child = subprocess.Popen(COMMAND + [str(PAPER), "--duration", "400", "--no-viz", "--quiet", "--out", str(out)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + SAFETY
-        while not list(out.glob(".result.*")) and child.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.001)
-        child.send_signal(signal.SIGINT)
-        _, err = child.communicate(timeout=SAFETY)
-    finally:
-        if child.poll() is None:
-            child.kill()
+    _, err = signal_when(child, lambda: bool(list(out.glob(".result.*"))), signal.SIGINT, poll=0.001)
     assert child.returncode == 130, err
     assert err.strip().splitlines() == [
         f"formation-run: interrupted by SIGINT while the results were written; they were written in full to {out}"

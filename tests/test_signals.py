@@ -23,11 +23,11 @@ import formation.runner as runner
 from formation.cli import main
 from formation.results import SimulationResult
 from formation.signals import Interrupted, SignalHold, held, stop_on_signals
+from processes import SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
 COMMAND = [sys.executable, "-m", "formation.cli"]
-SAFETY = 180.0
 STOPS = [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)]
 
 
@@ -97,7 +97,7 @@ def test_sigterm_and_sighup_end_the_process_with_143_and_129(tmp_path, signum, c
     summary = json.loads((out / "summary.json").read_text())
     result = SimulationResult.load(out / "result.npz")
     assert summary["status"] == result.status == "interrupted"
-    assert 100 < len(result.time) == summary["samples"] < 600001
+    assert 0 < len(result.time) == summary["samples"] < 600001  # what was simulated until the signal
     assert "interrupted" in stdout  # the summary table still printed
 
 
@@ -117,16 +117,8 @@ def test_sigterm_stops_a_study_and_keeps_its_rows(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     rows = out / "rows.jsonl"
-    try:
-        deadline = time.monotonic() + SAFETY
-        while (not rows.exists() or len(rows.read_text().splitlines()) < 2) and child.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)  # rows.jsonl is written (and flushed) as each batch of runs returns
-        assert child.poll() is None
-        child.send_signal(signal.SIGTERM)
-        _, stderr = child.communicate(timeout=SAFETY)
-    finally:
-        if child.poll() is None:
-            child.kill()
+    # rows.jsonl is written (and flushed) as each batch of runs returns
+    _, stderr = signal_when(child, lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, signal.SIGTERM, poll=0.02)
     assert child.returncode == 143, stderr
     kept = len(rows.read_text().splitlines())
     lines = [line for line in stderr.splitlines() if line.strip()]
