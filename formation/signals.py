@@ -3,12 +3,13 @@
 Ctrl-C sends SIGINT; ``kill``, ``timeout``, SLURM and ``docker stop`` send SIGTERM; a closed
 terminal sends SIGHUP. Two pieces:
 
-* :func:`stop_on_signals` (the commands' ``main``): within it the first stop signal raises
+* :func:`stop_on_signals` (the commands' ``main``): within it a stop signal raises
   :class:`Interrupted`, a ``KeyboardInterrupt``, where the main thread is, so that the simulation
-  loops stop as on Ctrl-C and keep what they computed. Later ones are dropped: the first one's
-  clean-up (writing the partial results) runs to its end; SIGKILL still stops the process at once.
+  loops stop as on Ctrl-C and keep what they computed.
 * :class:`SignalHold` and :func:`held` (writing an output folder): a stop signal that arrives
-  while held is kept and delivered when the hold is released, once the files are written.
+  while held is kept and delivered when the hold is released, once the files are written;
+  unless one came already (the run is stopping for it: the one held asked for the same).
+  SIGKILL still stops the process at once.
 
 Python runs signal handlers in the main thread only, so both are no-ops in any other thread (a
 Dask worker's run, say), where no signal can interrupt anything anyway. A signal the process
@@ -71,11 +72,12 @@ def _on_signal(signum: int, frame) -> None:
     _deliver(signum, frame)
 
 
-def _deliver(signum: int, frame) -> None:
+def _deliver(signum: int, frame, held: bool = False) -> None:
     if _State.stopping:
-        if _State.received is not None:
-            return  # the first one's clean-up is running: let it finish
-        _State.received = signum
+        if held and _State.received is not None:
+            return  # the run is stopping for an earlier one: its results were being written
+        if _State.received is None:
+            _State.received = signum
         raise Interrupted(signum)
     handler = signal.getsignal(signum)  # (a hold put the previous handler back before delivering)
     if callable(handler) and handler is not _on_signal:
@@ -84,7 +86,7 @@ def _deliver(signum: int, frame) -> None:
 
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """Within: SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (the first one only; see the module).
+    """Within: SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (outside a hold; see the module).
 
     The previous handlers are back when the block ends.
     """
@@ -107,7 +109,8 @@ def stop_on_signals() -> Iterator[None]:
 
 
 def received_signal() -> int | None:
-    """The first stop signal that came within the current (or last) :func:`stop_on_signals` block, if any."""
+    """The first stop signal that came within the current (or last) :func:`stop_on_signals` block, if any
+    (what the command's exit code says)."""
     return _State.received
 
 
@@ -159,7 +162,7 @@ class SignalHold:
         _State.replaced.clear()
         pending, _State.pending = _State.pending, []
         if pending and deliver:
-            _deliver(pending[0], None)
+            _deliver(pending[0], None, held=True)
 
 
 @contextlib.contextmanager

@@ -22,7 +22,7 @@ import pytest
 import formation.runner as runner
 from formation.cli import main
 from formation.results import SimulationResult
-from formation.signals import Interrupted, SignalHold, held, stop_on_signals
+from formation.signals import Interrupted, SignalHold, held, received_signal, stop_on_signals
 from processes import SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -158,7 +158,7 @@ def test_holds_nest_and_a_block_that_fails_drops_the_signal():
             raise ValueError("the writing failed")
 
 
-def test_stop_on_signals_raises_interrupted_once_with_the_signals_exit_code():
+def test_stop_on_signals_raises_interrupted_with_the_signals_exit_code():
     _not_ignored(signal.SIGTERM)
     before = signal.getsignal(signal.SIGTERM)
     with stop_on_signals():
@@ -167,9 +167,13 @@ def test_stop_on_signals_raises_interrupted_once_with_the_signals_exit_code():
             for _ in range(1000):  # (delivered at the next bytecode)
                 pass
         assert caught.value.exit_code == 143 and caught.value.name == "SIGTERM"
-        os.kill(os.getpid(), signal.SIGTERM)  # a second one while the first one's clean-up runs: dropped
-        for _ in range(1000):
-            pass
+        with held():  # the partial results being written: a second one asks for what is happening
+            os.kill(os.getpid(), signal.SIGTERM)
+        with pytest.raises(Interrupted):  # outside a hold, the next one stops what runs (a replay kept open)
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+        assert received_signal() == signal.SIGTERM  # the exit code is the first one's
     assert signal.getsignal(signal.SIGTERM) is before
 
 
