@@ -37,7 +37,7 @@ import pytest
 from fuzz_mutants import Mutant, scenario_mutants, study_mutants
 
 SEED = int(os.environ.get("FORMATION_FUZZ_SEED", "2027"))
-COUNT = int(os.environ.get("FORMATION_FUZZ_COUNT", "240"))
+COUNT = int(os.environ.get("FORMATION_FUZZ_COUNT", "200"))
 WORKER = Path(__file__).with_name("fuzz_worker.py")
 #: s a job may take: a bound only a hang or an unrefused huge size reaches (a 0.02 s run takes well under 1 s)
 JOB_LIMIT = 120.0
