@@ -126,7 +126,7 @@ class ProgressBar:
         self.duration = duration
         self.observe_every = 20 * duration / self.samples  # it draws at most every 20th sample
         self.start_time = time.monotonic()
-        # A log gets its first line after one interval.
+        # A log gets its first line after one interval (counted from the loop's first sample: see __call__).
         self.last = -float("inf") if self.terminal else self.start_time
         if self.terminal:
             from tqdm import tqdm
@@ -143,6 +143,8 @@ class ProgressBar:
             )
 
     def __call__(self, k: int, t: float, states, torques) -> None:
+        if k == 0 and not self.terminal:
+            self.last = time.monotonic()  # a log's first line after one interval of the loop itself, not of its set-up
         if not self.samples or k == 0 or (k < self._next_sample and k != self.samples):
             return
         self._next_sample = k + 20
