@@ -40,7 +40,7 @@ from .clock import CLOCKS
 from .core import run_settings
 from .errors import AgentError, StartupError
 from .inbox import Inbox
-from .output import default_output_dir, prepare_output_dir, scene_of, write_output
+from .output import claim_output_dir, scene_of, write_output
 from .records import Gatherer, transport_figures
 from .transport import LOOPBACK_LISTEN, check_endpoints, make_transport, parse_endpoint
 from .wire import Wire, launcher_key, robot_key, scenario_hash
@@ -477,7 +477,8 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     launcher = Launcher(
         built, options, log=log, scenario_file=Path(scenario_path), duration=duration, interrupts=interrupts
     )
-    target = prepare_output_dir(default_output_dir(scenario, runs_dir) if out_dir is None else out_dir)
+    folder = claim_output_dir(out_dir, scenario, runs_dir)
+    target = folder.path
     observers = []
     if viewer is not None:
         scene = scene_of(built, log)
@@ -493,7 +494,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         status, reason, stop_sample = launcher.watch(on_progress, observers)
     except BaseException:  # a failed start, or a signal before the run: nothing is left running, nothing written
         launcher.close()
-        _remove_if_empty(target)
+        folder.abandon()  # (and the folder, if this run made it and it is empty)
         raise
     launcher.finish()
     wall_time = time.perf_counter() - wall_start
@@ -528,7 +529,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     fmt = built.scenario.outputs.figure_format if figure_format is None else figure_format
     files = {"agents": launcher.gatherer.save(target / "agents.npz", rows)}
     summary, paths = write_output(
-        built, result, target, wall_time=wall_time, extra=extra, files=files, figures=draw, figure_format=fmt, note=log
+        built, result, folder, wall_time=wall_time, extra=extra, files=files, figures=draw, figure_format=fmt, note=log
     )
     if launcher._signal is not None:
         code = SIGNAL_STATUS.get(launcher._signal, 130)
@@ -537,13 +538,6 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     else:
         code = 0
     return LaunchOutcome(result, summary, target, paths, code)
-
-
-def _remove_if_empty(path: Path) -> None:
-    try:
-        path.rmdir()
-    except OSError:
-        pass
 
 
 def _transport_version(name: str) -> str:

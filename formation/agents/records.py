@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..control.base import RobotState
 from .core import Recorder
 
@@ -132,7 +133,8 @@ class Gatherer:
             arrays[f"ages/{name}"] = layout.column(table, "ages")
             channels[name] = list(layout.channels)
         meta = {"timing": list(TIMING), "ages": ["samples", "us"], "channels": channels, "record_every": self.every}
-        np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+        with atomic_path(path) as partial:  # whole or not at all, as every file of the folder
+            np.savez(partial, meta=np.array(json.dumps(meta)), **arrays)
         return Path(path)
 
 

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..atomic import atomic_path
 from . import FIGURE_FORMATS as FORMATS
 
 if TYPE_CHECKING:
@@ -435,8 +436,8 @@ def save(figure, path: str | Path, *, dpi: int = 120, tight: bool = False) -> Pa
     options: dict[str, Any] = (
         {"metadata": {"Date": None}} if suffix == "svg" else {"dpi": dpi, "pil_kwargs": {"compress_level": PNG_COMPRESSION}}
     )
-    with mpl.rc_context(RC):
-        figure.savefig(path, format=suffix, **options)
+    with mpl.rc_context(RC), atomic_path(path) as partial:  # whole or not at all (formation.atomic)
+        figure.savefig(partial, format=suffix, **options)
     return path
 
 
