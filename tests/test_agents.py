@@ -282,7 +282,7 @@ def test_realtime_records_every_age_and_every_deadline_miss(tmp_path):
 def kill_mid_run(out, robot: str, duration: str, timeout: str) -> Lines:
     """A lockstep run of the paper, robot ``robot``'s agent SIGKILLed once a tenth of it is done."""
     run = Lines(LAUNCHER + ["paper", "--duration", duration, "--out", str(out), "--no-figures", "--timeout", timeout])
-    run.wait_for("progress 10 %")
+    run.wait_for("formation-agents: progress ")  # the first tenth of the run passed (its percent is the sample it was seen at)
     victim = next(p for p in agents_of(run.process.pid) if p.info["cmdline"][p.info["cmdline"].index("--robot") + 1] == robot)
     victim.send_signal(signal.SIGKILL)
     return run
@@ -342,7 +342,7 @@ def test_followers_of_a_killed_parent_hold_and_damp_to_rest(tmp_path):
 def test_a_signal_stops_every_agent_and_keeps_every_record(signum, code, tmp_path):
     out = tmp_path / "run"
     run = Lines(LAUNCHER + ["paper", "--duration", "5", "--out", str(out), "--no-figures"])
-    run.wait_for("progress 10 %")
+    run.wait_for("formation-agents: progress ")  # the first tenth of the run passed (its percent is the sample it was seen at)
     pids = [p.pid for p in agents_of(run.process.pid)]
     assert len(pids) == 5
     run.process.send_signal(signum)
