@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from formation.errors import SimulationSizeError
-from formation.robot import ROBOTS_DIR
+from formation.shipped import ROBOTS_DIR
 from formation.scenario import ScenarioError, build, load_scenario, parse_scenario
 from formation.scenario import bounds, sizes
 
