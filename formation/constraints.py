@@ -12,6 +12,12 @@ formation is ``Δf_ij = 0``. Every constraint gives
 
 Robot ``i`` is the edge's first robot, ``j`` its second. Task-space residuals
 are in the world frame, with each robot's base placement applied.
+
+Every Jacobian is with respect to the robots' tangent velocities ``v``
+(:attr:`Robot.n` columns), and every rate is the time derivative along
+``q̇ = v`` (``q`` moving by ``Robot.integrate``): for a fixed-base arm these are the
+joint velocities, for a robot on a planar or free-flyer root the root's body twist
+comes first.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
+from .configuration_space import root_offset_coordinates, root_offset_pose
 from .errors import ConstraintDimensionError, list_choices
 from .log6 import jlog6, jlog6_and_rate
 from .robot import Robot, wrap_angles
@@ -67,8 +74,12 @@ class Constraint(ABC):
     ) -> JacobianPair:
         """``(J̇_ij, J̇_ji)``: time derivatives of :meth:`jacobians` along ``q̇_i = v_i, q̇_j = v_j``."""
 
-    #: True when both Jacobians are constant, so their rates are zero.
+    #: True when both Jacobians are constant for every pair of robots, so their rates are zero.
     constant_jacobians: bool = False
+
+    def has_constant_jacobians(self, robot_i: Robot, robot_j: Robot) -> bool:
+        """True when both Jacobians are constant for these two robots (their rates are then zero)."""
+        return self.constant_jacobians
 
 
 class JointSynchronization(Constraint):
@@ -83,9 +94,20 @@ class JointSynchronization(Constraint):
     Jacobians stay ±I (the residual jumps by 2π only where the two angles are
     exactly opposite, where the short way is not unique).
 
+    Roots (both robots on the same kind of root joint): the root's rows are the
+    difference on the group, the relative pose of the two roots against the
+    desired one, ``log(T_d⁻¹ X_j⁻¹ X_i)`` with ``X`` each root's world placement
+    (:meth:`Robot.root_placement`): 6 rows ``[v; ω]`` for free flyers, the 3 rows
+    ``(x, y, θ)`` of SE(2) for planar roots (whose base frames' z axes must be
+    parallel). Its Jacobians are those of :class:`FramePoseOffset` on the two root
+    frames, whose body twists are the roots' velocities; they are no longer constant.
+
     Args:
         offset: ``c``, rad (or m for prismatic joints); a scalar or one value
-            per joint. Zero gives the paper's ``q_i − q_j = 0``.
+            per joint. Zero gives the paper's ``q_i − q_j = 0``. With roots, one
+            value per velocity coordinate, the root's first: the desired pose of
+            root i in root j's frame, planar ``(x, y, θ)``, free flyer
+            ``(x, y, z, roll, pitch, yaw)`` (m, rad), then the joints' offsets.
     """
 
     kind = "joint_sync"
@@ -102,36 +124,104 @@ class JointSynchronization(Constraint):
     def dimension(self, robot_i: Robot, robot_j: Robot) -> int:
         return robot_i.n
 
+    def has_constant_jacobians(self, robot_i: Robot, robot_j: Robot) -> bool:
+        return robot_i.root is None and robot_j.root is None
+
     def check(self, robot_i: Robot, robot_j: Robot) -> None:
         if robot_i.n != robot_j.n:
             raise ConstraintDimensionError(
                 f"joint_sync between {robot_i.name!r} ({robot_i.n} joints) and "
                 f"{robot_j.name!r} ({robot_j.n} joints) needs equal joint counts"
             )
+        kinds = [None if r.root is None else r.root.kind for r in (robot_i, robot_j)]
+        if kinds[0] != kinds[1]:
+            raise ConstraintDimensionError(
+                f"joint_sync between {robot_i.name!r} (root: {kinds[0] or 'none, a fixed base'}) and "
+                f"{robot_j.name!r} (root: {kinds[1] or 'none, a fixed base'}) needs the same kind of root"
+            )
         if self.offset.ndim == 1 and self.offset.shape[0] != robot_i.n:
             raise ConstraintDimensionError(
                 f"joint_sync between {robot_i.name!r} and {robot_j.name!r}: offset has "
                 f"{self.offset.shape[0]} entries, the robots have {robot_i.n} joints"
             )
+        if kinds[0] is not None and self.offset.ndim == 0 and self.offset != 0.0:
+            raise ConstraintDimensionError(
+                f"joint_sync between {robot_i.name!r} and {robot_j.name!r} (on {kinds[0]} roots): give the "
+                f"offset as {robot_i.n} values, the root's pose first, not one number for all"
+            )
+        if kinds[0] == "planar":
+            tilt = robot_j.base_placement.rotation.T @ robot_i.base_placement.rotation
+            if not np.allclose(tilt[:, 2], (0.0, 0.0, 1.0), rtol=0.0, atol=1e-9):
+                raise ConstraintDimensionError(
+                    f"joint_sync between the planar roots of {robot_i.name!r} and {robot_j.name!r}: their base "
+                    "frames' z axes must be parallel (the roots move in parallel planes)"
+                )
 
     @staticmethod
     def wrapped_rows(robot_i: Robot, robot_j: Robot) -> np.ndarray:
-        """The rows that are wrapped: a continuous joint on either robot, shape (n,), bool."""
-        return robot_i.coordinates.continuous | robot_j.coordinates.continuous
+        """The rows that are wrapped: a continuous joint on either robot, shape (n,), bool (never a root's)."""
+        if robot_i.root is None and robot_j.root is None:
+            return robot_i.coordinates.continuous | robot_j.coordinates.continuous
+        at = robot_i.root.nq
+        joints = robot_i.coordinates.continuous[at:] | robot_j.coordinates.continuous[at:]
+        return np.concatenate([np.zeros(robot_i.root.nv, dtype=bool), joints])
 
     def residual(self, robot_i, q_i, robot_j, q_j):
+        if robot_i.root is not None:
+            return self._with_roots(robot_i, q_i, robot_j, q_j, None)[0]
         residual = q_i - q_j - self.offset
         if robot_i.coordinates.identity and robot_j.coordinates.identity:
             return residual
         return wrap_angles(residual, self.wrapped_rows(robot_i, robot_j))
 
     def jacobians(self, robot_i, q_i, robot_j, q_j):
+        if robot_i.root is not None:
+            return self._with_roots(robot_i, q_i, robot_j, q_j, None)[1]
         n = robot_i.n
         return np.eye(n), -np.eye(n)
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        if robot_i.root is not None:
+            return self._with_roots(robot_i, q_i, robot_j, q_j, (v_i, v_j))[2]
         n = robot_i.n
         return np.zeros((n, n)), np.zeros((n, n))
+
+    def offset_at(self, robot_i: Robot, q_i: np.ndarray, robot_j: Robot, q_j: np.ndarray) -> np.ndarray:
+        """The offset ``c`` (n,) that makes the residual zero at ``(q_i, q_j)``: ``q_i − q_j``, the roots' relative pose first."""
+        if robot_i.root is None:
+            return np.asarray(q_i, dtype=float) - np.asarray(q_j, dtype=float)
+        at = robot_i.root.nq
+        relative = robot_j.root_placement(q_j).inverse() * robot_i.root_placement(q_i)
+        joints = np.asarray(q_i, dtype=float)[at:] - np.asarray(q_j, dtype=float)[at:]
+        return np.concatenate([root_offset_coordinates(robot_i.root.kind, relative), joints])
+
+    def _with_roots(self, robot_i, q_i, robot_j, q_j, velocities):
+        """(residual, Jacobians, rates or None) of an edge between two rooted robots (rates with ``velocities``)."""
+        root, n = robot_i.root, robot_i.n
+        offset = np.broadcast_to(self.offset, (n,))
+        rows = list(root.twist_rows)
+        at_q, at_v = root.nq, root.nv
+        desired_inverse = root_offset_pose(root.kind, offset[:at_v]).inverse()
+        X_i, X_j = robot_i.root_placement(q_i), robot_j.root_placement(q_j)
+        j_T_i = X_j.inverse() * X_i
+        error = desired_inverse * j_T_i
+        joints = np.asarray(q_i, dtype=float)[at_q:] - np.asarray(q_j, dtype=float)[at_q:] - offset[at_v:]
+        wrapped = self.wrapped_rows(robot_i, robot_j)[at_v:]
+        residual = np.concatenate([pin.log6(error).vector[rows], wrap_angles(joints, wrapped)])
+        local = np.zeros((6, n))  # each root frame's LOCAL Jacobian: its body twist is the root's velocity
+        local[:, :at_v] = root.embedding
+        j_ij, j_ji = np.zeros((n, n)), np.zeros((n, n))
+        j_ij[at_v:, at_v:] = np.eye(n - at_v)
+        j_ji[at_v:, at_v:] = -np.eye(n - at_v)
+        pose_ij, pose_ji = _relative_pose_jacobians(error, j_T_i, local, local)
+        j_ij[:at_v], j_ji[:at_v] = pose_ij[rows], pose_ji[rows]
+        rates = None
+        if velocities is not None:
+            still = np.zeros((6, n))  # d/dt of a root frame's LOCAL Jacobian: constant
+            rate_ij, rate_ji = _relative_pose_rates(error, j_T_i, local, still, local, still, *velocities)
+            rates = (np.zeros((n, n)), np.zeros((n, n)))
+            rates[0][:at_v], rates[1][:at_v] = rate_ij[rows], rate_ji[rows]
+        return residual, (j_ij, j_ji), rates
 
     def __repr__(self) -> str:
         return f"JointSynchronization(offset={self.offset.tolist()})"
@@ -282,23 +372,15 @@ class FramePoseOffset(Constraint):
 
     def jacobians(self, robot_i, q_i, robot_j, q_j):
         error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
-        jlog = jlog6(error)
         local_i = robot_i.frame_jacobian_local(q_i, self.frame_i)
         local_j = robot_j.frame_jacobian_local(q_j, self.frame_j)
-        return jlog @ local_i, -jlog @ j_T_i.inverse().action @ local_j
+        return _relative_pose_jacobians(error, j_T_i, local_i, local_j)
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
         error, j_T_i = self._error(robot_i, q_i, robot_j, q_j)
         local_i, rate_i = _local_jacobian_and_rate(robot_i, q_i, v_i, self.frame_i)
         local_j, rate_j = _local_jacobian_and_rate(robot_j, q_j, v_j, self.frame_j)
-        adjoint = j_T_i.inverse().action  # Ad(T_i⁻¹ T_j), frame_j's twists in frame_i
-        twist_i, twist_j = local_i @ v_i, local_j @ v_j
-        jlog, jlog_rate = jlog6_and_rate(error, twist_i - adjoint @ twist_j)  # along E's body twist ξ
-        adjoint_rate = adjoint @ pin.Motion(twist_j).action - pin.Motion(twist_i).action @ adjoint
-        moved_j = adjoint @ local_j
-        rate_ij = jlog_rate @ local_i + jlog @ rate_i
-        rate_ji = -(jlog_rate @ moved_j + jlog @ (adjoint_rate @ local_j + adjoint @ rate_j))
-        return rate_ij, rate_ji
+        return _relative_pose_rates(error, j_T_i, local_i, rate_i, local_j, rate_j, v_i, v_j)
 
     def __repr__(self) -> str:
         rpy = pin.rpy.matrixToRpy(self.desired.rotation)
@@ -306,6 +388,27 @@ class FramePoseOffset(Constraint):
             f"FramePoseOffset({self.frame_i!r}, {self.frame_j!r}, offset_xyz={self.desired.translation.tolist()}, "
             f"offset_rpy={rpy.tolist()})"
         )
+
+
+def _relative_pose_jacobians(error: pin.SE3, j_T_i: pin.SE3, local_i: np.ndarray, local_j: np.ndarray) -> JacobianPair:
+    """``(Jlog6(E) J_i^L, −Jlog6(E) Ad(T_i⁻¹ T_j) J_j^L)`` for ``E = T_d⁻¹ T_j⁻¹ T_i`` (``j_T_i = T_j⁻¹ T_i``)."""
+    jlog = jlog6(error)
+    return jlog @ local_i, -jlog @ j_T_i.inverse().action @ local_j
+
+
+def _relative_pose_rates(error, j_T_i, local_i, rate_i, local_j, rate_j, v_i, v_j) -> JacobianPair:
+    """The time derivatives of :func:`_relative_pose_jacobians` along ``q̇_i = v_i``, ``q̇_j = v_j``.
+
+    ``rate_i``, ``rate_j``: ``d/dt J^L`` of each frame (:class:`FramePoseOffset`'s docstring has the formulas).
+    """
+    adjoint = j_T_i.inverse().action  # Ad(T_i⁻¹ T_j), frame_j's twists in frame_i
+    twist_i, twist_j = local_i @ v_i, local_j @ v_j
+    jlog, jlog_rate = jlog6_and_rate(error, twist_i - adjoint @ twist_j)  # along E's body twist ξ
+    adjoint_rate = adjoint @ pin.Motion(twist_j).action - pin.Motion(twist_i).action @ adjoint
+    moved_j = adjoint @ local_j
+    rate_ij = jlog_rate @ local_i + jlog @ rate_i
+    rate_ji = -(jlog_rate @ moved_j + jlog @ (adjoint_rate @ local_j + adjoint @ rate_j))
+    return rate_ij, rate_ji
 
 
 def _local_jacobian_and_rate(robot: Robot, q: np.ndarray, v: np.ndarray, frame: str) -> JacobianPair:

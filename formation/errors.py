@@ -31,6 +31,11 @@ class LockedJointError(RobotModelError):
     """A joint to lock is unknown or cannot be locked."""
 
 
+class ConfigurationError(FormationError):
+    """A configuration that does not fit its robot: a root pose a planar root cannot take, a root
+    rotation that is not a unit quaternion (or (cos θ, sin θ)), a root where none is."""
+
+
 class UnknownFrameError(FormationError):
     """A frame name that the robot's model does not have."""
 

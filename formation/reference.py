@@ -1,12 +1,18 @@
 """Leader references ``(q_Ld(t), q̇_Ld(t), q̈_Ld(t))``: only the leader knows them.
 
-* :class:`ConstantReference`: the regulation goal ``q_Ld`` (Section III).
+``q_Ld`` is a configuration of the leader (nq entries), ``q̇_Ld`` and ``q̈_Ld`` its
+tangent velocity and acceleration (n entries; for a root, the body twist of
+the desired pose and its rate). For a fixed-base arm all three have n entries.
+
+* :class:`ConstantReference`: the regulation goal ``q_Ld`` (Section III); with a
+  root its root part is a pose (``Robot.configuration_from``).
 * :class:`SinusoidReference`: ``q_Ld = offset + amplitude sin(2π f t + phase)``
   per joint; the paper's eq. 48 is offset π/4, amplitude π/3,
   f = 0.5 Hz (``sin(π t)``).
 * :class:`WaypointReference`: a smooth path through joint waypoints, one
   minimum-jerk quintic per segment (zero velocity and acceleration at every
-  waypoint, so position, velocity and acceleration are continuous).
+  waypoint, so position, velocity and acceleration are continuous); given the
+  robot, on its configuration manifold (``q_k ⊕ s(τ) (q_{k+1} ⊖ q_k)``).
 """
 
 from __future__ import annotations
@@ -35,16 +41,21 @@ class LeaderReference(ABC):
     @property
     @abstractmethod
     def size(self) -> int:
-        """Number of joints n_L the reference is for."""
+        """Entries of ``q_Ld``: the leader's nq (its joint count n_L for a fixed-base arm)."""
+
+    @property
+    def velocity_size(self) -> int:
+        """Entries of ``q̇_Ld`` and ``q̈_Ld``: the leader's n (= :attr:`size` unless it has a root)."""
+        return self.size
 
     @abstractmethod
     def sample(self, t: float) -> ReferenceSample:
         """The desired position, velocity and acceleration at time ``t`` (s)."""
 
     def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions, velocities and accelerations at many times, each shape (K, n)."""
+        """Positions (K, nq), velocities and accelerations (K, n) at many times."""
         times = np.asarray(times, dtype=float)
-        out = tuple(np.empty((times.size, self.size)) for _ in range(3))
+        out = (np.empty((times.size, self.size)),) + tuple(np.empty((times.size, self.velocity_size)) for _ in range(2))
         for k, t in enumerate(times):
             sample = self.sample(float(t))
             out[0][k], out[1][k], out[2][k] = sample.position, sample.velocity, sample.acceleration
@@ -63,16 +74,25 @@ def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
 
 
 class ConstantReference(LeaderReference):
-    """A constant goal ``q_Ld`` (rad), for formation regulation."""
+    """A constant goal ``q_Ld`` (rad), for formation regulation.
 
-    def __init__(self, position: ArrayLike) -> None:
+    Args:
+        position: the goal configuration (nq,).
+        velocity_size: n, the entries of its (zero) velocity, when it differs from nq (a root).
+    """
+
+    def __init__(self, position: ArrayLike, *, velocity_size: int | None = None) -> None:
         self._position = _vector(position, "constant reference position")
-        zero = np.zeros_like(self._position)
+        zero = np.zeros(self._position.shape[0] if velocity_size is None else int(velocity_size))
         self._sample = ReferenceSample(self._position, zero, zero)
 
     @property
     def size(self) -> int:
         return self._position.shape[0]
+
+    @property
+    def velocity_size(self) -> int:
+        return self._sample.velocity.shape[0]
 
     def sample(self, t: float) -> ReferenceSample:
         return self._sample
@@ -135,19 +155,23 @@ class SinusoidReference(LeaderReference):
 
 
 class WaypointReference(LeaderReference):
-    """A smooth joint path through waypoints ``positions[k]`` reached at ``times[k]``.
+    """A smooth path through waypoints ``positions[k]`` reached at ``times[k]``.
 
     Between waypoints the path is the minimum-jerk quintic
     ``p = p_k + (p_{k+1} − p_k)(10τ³ − 15τ⁴ + 6τ⁵)``, τ = (t − t_k)/(t_{k+1} − t_k),
     which starts and ends at rest; before the first time it holds the first
-    waypoint, after the last time the last one.
+    waypoint, after the last time the last one. Given a robot with a root, the
+    same on its manifold: ``q = q_k ⊕ s(τ) Δ_k``, ``Δ_k = q_{k+1} ⊖ q_k``, whose body
+    velocity and acceleration are exactly ``ṡ Δ_k`` and ``s̈ Δ_k`` (one direction of
+    the tangent space per segment: the geodesic, a screw motion for a root).
 
     Args:
         times: strictly increasing, s, shape (K,).
-        positions: rad, shape (K, n).
+        positions: rad, shape (K, nq) (configurations of ``robot`` if given).
+        robot: the leader, for waypoints on its configuration manifold (``None``: a vector space).
     """
 
-    def __init__(self, times: ArrayLike, positions: ArrayLike) -> None:
+    def __init__(self, times: ArrayLike, positions: ArrayLike, robot=None) -> None:
         self.times = np.asarray(times, dtype=float)
         self.positions = np.asarray(positions, dtype=float)
         if self.times.ndim != 1 or self.times.shape[0] < 1:
@@ -161,13 +185,26 @@ class WaypointReference(LeaderReference):
             raise LeaderReferenceError(f"waypoint times must be strictly increasing, got {times!r}")
         if not (np.all(np.isfinite(self.times)) and np.all(np.isfinite(self.positions))):
             raise LeaderReferenceError("waypoint times and positions must be finite")
+        self.robot = None if robot is None or robot.root is None else robot
+        if self.robot is not None:
+            if self.positions.shape[1] != robot.nq:
+                raise LeaderReferenceError(
+                    f"waypoints of robot {robot.name!r} need {robot.nq} coordinates each, got {self.positions.shape[1]}"
+                )
+            for k, q in enumerate(self.positions):
+                robot.space.check(q, f"waypoint {k}")
+            self._steps = [robot.difference(a, b) for a, b in zip(self.positions[:-1], self.positions[1:])]
 
     @property
     def size(self) -> int:
         return self.positions.shape[1]
 
+    @property
+    def velocity_size(self) -> int:
+        return self.size if self.robot is None else self.robot.n
+
     def sample(self, t: float) -> ReferenceSample:
-        zero = np.zeros(self.size)
+        zero = np.zeros(self.velocity_size)
         if t <= self.times[0]:
             return ReferenceSample(self.positions[0].copy(), zero, zero.copy())
         if t >= self.times[-1]:
@@ -175,8 +212,10 @@ class WaypointReference(LeaderReference):
         k = int(np.searchsorted(self.times, t, side="right")) - 1
         duration = self.times[k + 1] - self.times[k]
         tau = (t - self.times[k]) / duration
-        step = self.positions[k + 1] - self.positions[k]
+        step = self.positions[k + 1] - self.positions[k] if self.robot is None else self._steps[k]
         shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
         d_shape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
         dd_shape = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
+        if self.robot is not None:
+            return ReferenceSample(self.robot.integrate(self.positions[k], step * shape), step * d_shape, step * dd_shape)
         return ReferenceSample(self.positions[k] + step * shape, step * d_shape, step * dd_shape)

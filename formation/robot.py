@@ -1,16 +1,22 @@
-"""`Robot`: one fixed-base manipulator, its dynamics and its kinematics in the world frame.
+"""`Robot`: one robot (a fixed-base arm, a moving base, a mobile manipulator), its dynamics and its
+kinematics in the world frame.
 
-A robot is a named Pinocchio model with its own ``pin.Data`` and a base
-placement ``world_T_base``. Pinocchio works in the base frame; this class
-applies the base placement so that everything it returns about frames is in
-the world frame, and it turns gravity into the base frame so that a tilted or
-upside-down base has the right gravity torque.
+A robot is a named Pinocchio model with its own ``pin.Data``, a base placement
+``world_T_base`` and its configuration space (:mod:`formation.configuration_space`).
+Pinocchio works in the base frame; this class applies the base placement so
+that everything it returns about frames is in the world frame, and it turns
+gravity into the base frame so that a tilted or upside-down base has the right
+gravity torque. A robot with a root joint (planar or free flyer) moves in its
+base frame: the base placement is the frame its root's pose is given in.
 
-Dynamics are the paper's eq. 1, ``H(q) q̈ + C(q, q̇) q̇ + G(q) = u``:
-``H`` from CRBA (symmetrised: Pinocchio fills the upper triangle only),
-``C`` from ``computeCoriolisMatrix`` (Ḣ − 2C is skew-symmetric, i.e. the
-paper's ``½Ḣ + S``), ``G`` from ``computeGeneralizedGravity`` and forward
-dynamics from ABA.
+The configuration ``q`` has :attr:`Robot.nq` entries, the velocity ``v`` has
+:attr:`Robot.n` (= nv); positions move by :meth:`Robot.integrate` and compare by
+:meth:`Robot.difference`. Dynamics are the paper's eq. 1 in these coordinates,
+``H(q) v̇ + C(q, v) v + G(q) = u``: ``H`` from CRBA (symmetrised: Pinocchio
+fills the upper triangle only), ``C`` from ``computeCoriolisMatrix`` (Ḣ − 2C is
+skew-symmetric, i.e. the paper's ``½Ḣ + S``), ``G`` from
+``computeGeneralizedGravity`` and forward dynamics from ABA, every one with
+respect to ``v``.
 """
 
 from __future__ import annotations
@@ -22,85 +28,25 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from .errors import LockedJointError, RobotModelError, UnknownFrameError, list_choices
+from .configuration_space import CONTINUOUS_JOINTS, ROOT_JOINTS, ConfigurationSpace, RootJoint, wrap_angles
+from .errors import ConfigurationError, LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
 from .shipped import ROBOTS_DIR  # noqa: F401 (re-exported: the project's URDFs, defined in formation.shipped)
 
 #: Gravity in the world frame, m/s².
 WORLD_GRAVITY = np.array([0.0, 0.0, -9.81])
 
-#: Pinocchio's continuous joints (revolute without limits: nq = 2 for (cos θ, sin θ), nv = 1).
-CONTINUOUS_JOINTS = frozenset(
-    {"JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned"}
-)
+#: ``Robot.from_urdf``'s ``root_joint``: what joins the URDF's first link to the base frame.
+#: ``None``: nothing (a fixed base; a URDF with its own planar or floating root is refused);
+#: ``"planar"``, ``"free_flyer"``: Pinocchio's root joint, added; ``"urdf"``: the URDF's own
+#: planar or floating joint (or a fixed base if it has none).
+ROOT_JOINT_CHOICES = (None, "planar", "free_flyer", "urdf")
 
+_ADDED_ROOTS = {"planar": pin.JointModelPlanar, "free_flyer": pin.JointModelFreeFlyer}
 
-def wrap_angles(x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """``x`` with the entries where ``mask`` is True wrapped to (−π, π], rad (a new array).
-
-    This is the shortest angle, as ``pin.difference`` gives it for a continuous
-    joint: 3.0 − (−3.0) wraps to 6 − 2π ≈ −0.283. ``mask=None`` wraps every entry.
-    ``x`` may have any shape whose last axis matches ``mask``.
-    """
-    x = np.asarray(x, dtype=float)
-    wrapped = np.pi - np.mod(np.pi - x, 2.0 * np.pi)
-    if mask is None:
-        return wrapped
-    return np.where(mask, wrapped, x)
-
-
-class JointCoordinates:
-    """The map between formation's joint vector ``q`` (nv,) and Pinocchio's configuration (nq,).
-
-    Every joint with ``nq = nv`` keeps its coordinates; a continuous joint's
-    angle θ becomes ``(cos θ, sin θ)``. Built once per model: the conversion
-    is two index gathers (and nothing at all for a model without continuous joints).
-
-    Attributes:
-        continuous: True for the degrees of freedom of continuous joints, shape (nv,).
-        identity: the model has no continuous joint (``q`` is Pinocchio's configuration).
-    """
-
-    def __init__(self, model: pin.Model) -> None:
-        self.nq, self.nv = model.nq, model.nv
-        self.continuous = np.zeros(model.nv, dtype=bool)
-        plain_q, plain_v, angle_q, angle_v = [], [], [], []
-        for j in range(1, model.njoints):
-            joint = model.joints[j]
-            if joint.shortname() in CONTINUOUS_JOINTS:
-                angle_q.append(joint.idx_q)
-                angle_v.append(joint.idx_v)
-                self.continuous[joint.idx_v] = True
-            else:
-                plain_q.extend(range(joint.idx_q, joint.idx_q + joint.nq))
-                plain_v.extend(range(joint.idx_v, joint.idx_v + joint.nv))
-        self.identity = not angle_q
-        self._plain_q, self._plain_v = np.array(plain_q, dtype=np.intp), np.array(plain_v, dtype=np.intp)
-        self._cos_q = np.array(angle_q, dtype=np.intp)
-        self._sin_q = self._cos_q + 1
-        self._angle_v = np.array(angle_v, dtype=np.intp)
-
-    def configuration(self, q: np.ndarray) -> np.ndarray:
-        """Pinocchio's configuration (nq,) of joint coordinates ``q`` (nv,); ``q`` itself without continuous joints."""
-        if self.identity:
-            return q
-        q = np.asarray(q, dtype=float)
-        out = np.empty(self.nq)
-        out[self._plain_q] = q[self._plain_v]
-        angles = q[self._angle_v]
-        out[self._cos_q] = np.cos(angles)
-        out[self._sin_q] = np.sin(angles)
-        return out
-
-    def coordinates(self, configuration: np.ndarray) -> np.ndarray:
-        """Joint coordinates (nv,) of a Pinocchio configuration (nq,): continuous angles in (−π, π]."""
-        configuration = np.asarray(configuration, dtype=float)
-        if self.identity:
-            return configuration.copy()
-        out = np.empty(self.nv)
-        out[self._plain_v] = configuration[self._plain_q]
-        out[self._angle_v] = np.arctan2(configuration[self._sin_q], configuration[self._cos_q])
-        return out
+#: The former name of :class:`~formation.configuration_space.ConfigurationSpace` (the viewer and
+#: the generated code's tests build it from a model).
+JointCoordinates = ConfigurationSpace
 
 
 def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)) -> pin.SE3:
@@ -110,15 +56,26 @@ def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)
 
 
 class Robot:
-    """A named fixed-base manipulator.
+    """A named robot: a fixed-base manipulator, or a body on a planar or free-flyer root.
 
     Attributes:
         name: the robot's name in the formation.
         model: its ``pin.Model`` (a private copy: gravity is set per robot).
         data: its ``pin.Data``, scratch space for every call below.
-        base_placement: ``world_T_base``, the base frame in the world frame (read-only).
+        base_placement: ``world_T_base``, the base frame in the world frame (read-only);
+            with a root joint, the fixed frame the root moves in.
+        space: its configuration space (coordinates, integrate, difference).
+        root: the root joint (:class:`~formation.configuration_space.RootJoint`), or ``None``.
         visual_model: the URDF's visual geometry, if it was loaded.
         urdf_path: where the model came from, if from a file.
+
+    >>> from formation.paper import PLANAR_2DOF_URDF
+    >>> arm = Robot.from_urdf("arm", PLANAR_2DOF_URDF)
+    >>> arm.nq, arm.n, arm.root is None
+    (2, 2, True)
+    >>> base = Robot.from_urdf("base", PLANAR_2DOF_URDF, root_joint="planar")
+    >>> base.nq, base.n, base.root.kind
+    (6, 5, 'planar')
     """
 
     def __init__(
@@ -139,8 +96,11 @@ class Robot:
         self.visual_model = visual_model
         self.urdf_path = urdf_path
         self.package_dirs = tuple(package_dirs)
-        self._check_model()
-        self.coordinates = JointCoordinates(self.model)
+        if self.model.nv == 0:
+            raise RobotModelError(f"robot {self.name!r}: the model has no moving joint")
+        self.space = ConfigurationSpace(self.model, self.name)
+        self.coordinates = self.space  # (the former name, which the compiled loop reads)
+        self.root: RootJoint | None = self.space.root
         # Pinocchio expresses gravity in the model's (base) frame.
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
@@ -164,31 +124,46 @@ class Robot:
         package_dirs: Sequence[str | Path] = (),
         load_visuals: bool = False,
         locked_joints: Mapping[str, float] | None = None,
+        root_joint: str | None = None,
     ) -> "Robot":
-        """Load a fixed-base robot from a URDF file.
+        """Load a robot from a URDF file: a fixed base, or on a root joint that moves it.
 
         Args:
             name: the robot's name in the formation.
             urdf_path: the URDF file.
-            base_placement: ``world_T_base``; identity if omitted.
+            base_placement: ``world_T_base``; identity if omitted. With a root joint, the
+                frame the root moves in (its pose at t = 0 is part of the configuration:
+                :meth:`configuration_from`).
             package_dirs: where ``package://`` mesh URIs are looked up (visuals only).
             load_visuals: also load the visual geometry (for the browser view).
             locked_joints: joints the formation must not move (a gripper's
-                fingers, say), by name, with the value (rad or m) they are locked
-                at; the robot keeps the remaining joints only (Pinocchio's
-                ``buildReducedModel``).
+                fingers, a mobile base's wheels), by name, with the value (rad or m)
+                they are locked at; the robot keeps the remaining joints only
+                (Pinocchio's ``buildReducedModel``).
+            root_joint: ``None`` (a fixed base), ``"planar"`` or ``"free_flyer"``
+                (Pinocchio's root joint joins the URDF's first link to the base
+                frame, as ``buildModelFromUrdf(path, JointModelPlanar())`` does), or
+                ``"urdf"`` (the URDF's own ``planar`` or ``floating`` joint is the root).
 
         Raises:
-            RobotModelError: the file is missing or cannot be parsed, or the
-                robot has joints the toolkit does not support.
+            RobotModelError: the file is missing or cannot be parsed, ``root_joint`` is
+                unknown, or the robot has joints the toolkit does not support.
         """
         path = Path(urdf_path)
         if not path.is_file():
             raise RobotModelError(f"robot {name!r}: URDF file not found: {path}")
+        if root_joint not in ROOT_JOINT_CHOICES:
+            raise RobotModelError(
+                f"robot {name!r}: unknown root_joint {root_joint!r}; valid: {list_choices(ROOT_JOINT_CHOICES)}"
+            )
         try:
-            model = pin.buildModelFromUrdf(str(path))
+            if root_joint in _ADDED_ROOTS:
+                model = pin.buildModelFromUrdf(str(path), _ADDED_ROOTS[root_joint]())
+            else:
+                model = pin.buildModelFromUrdf(str(path))
         except (RuntimeError, ValueError) as error:
             raise RobotModelError(f"robot {name!r}: cannot parse URDF {path}: {error}") from None
+        _check_root(name, model, root_joint)
         visual_model = None
         dirs = [str(d) for d in package_dirs] + _default_package_dirs()
         if load_visuals:
@@ -204,80 +179,131 @@ class Robot:
             model, visual_model = _lock_joints(name, model, visual_model, locked_joints)
         return cls(name, model, base_placement, visual_model=visual_model, urdf_path=path, package_dirs=dirs)
 
-    def _check_model(self) -> None:
-        if self.model.nv == 0:
-            raise RobotModelError(f"robot {self.name!r}: the model has no moving joint")
-        floating = [
-            self.model.names[j]
-            for j in range(1, self.model.njoints)
-            if self.model.joints[j].shortname() in ("JointModelFreeFlyer", "JointModelPlanar")
-        ]
-        if floating:
-            raise RobotModelError(
-                f"robot {self.name!r}: joints {list_choices(floating)} are floating or planar "
-                "(a mobile root); formation supports fixed-base manipulators only: remove the "
-                "floating joint from the URDF (the base placement puts the robot in the world)"
-            )
-        unsupported = [
-            f"{self.model.names[j]} ({self.model.joints[j].shortname()})"
-            for j in range(1, self.model.njoints)
-            if self.model.joints[j].nq != self.model.joints[j].nv
-            and not (
-                self.model.joints[j].shortname() in CONTINUOUS_JOINTS
-                and (self.model.joints[j].nq, self.model.joints[j].nv) == (2, 1)
-            )
-        ]
-        if unsupported:
-            raise RobotModelError(
-                f"robot {self.name!r}: joints {list_choices(unsupported)} have nq != nv "
-                "(spherical or floating joints); formation supports revolute, prismatic and "
-                "continuous joints"
-            )
-
     # -- sizes and limits -------------------------------------------------------------
 
     @property
     def n(self) -> int:
-        """Number of joints (degrees of freedom)."""
+        """Degrees of freedom nv: the length of ``v``, ``u`` and every Jacobian's rows of ``v``."""
         return self.model.nv
 
     @property
+    def nq(self) -> int:
+        """Entries of the configuration ``q`` (= n for a fixed base; + 1 for a planar root, + 1 for a free flyer)."""
+        return self.space.nq
+
+    @property
     def joint_names(self) -> tuple[str, ...]:
+        """The model's joints in order (a root joint first, as one name)."""
         return tuple(self.model.names[1:])
 
     @property
     def continuous(self) -> np.ndarray:
-        """True for the joints that are continuous (angles lifted to ℝ, errors wrapped), shape (n,)."""
-        return self.coordinates.continuous.copy()
+        """True for the entries of ``q`` that are continuous joints (angles lifted to ℝ, errors wrapped), shape (nq,)."""
+        return self.space.continuous.copy()
 
     def configuration(self, q: np.ndarray) -> np.ndarray:
-        """Pinocchio's configuration (nq,) of the joint coordinates ``q`` (n,): ``(cos θ, sin θ)`` per continuous joint."""
-        return self.coordinates.configuration(q)
+        """Pinocchio's configuration (model.nq,) of ``q`` (nq,): ``(cos θ, sin θ)`` per continuous joint."""
+        return self.space.configuration(q)
 
     def joint_coordinates(self, configuration: np.ndarray) -> np.ndarray:
-        """The joint coordinates (n,) of a Pinocchio configuration (nq,): continuous angles in (−π, π]."""
-        return self.coordinates.coordinates(configuration)
+        """``q`` (nq,) of a Pinocchio configuration (model.nq,): continuous angles in (−π, π]."""
+        return self.space.coordinates(configuration)
+
+    def neutral(self) -> np.ndarray:
+        """Every joint at 0 and the root (if any) at the base frame's origin, shape (nq,)."""
+        return self.space.neutral()
+
+    def integrate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``q ⊕ v`` (nq,): ``q`` moved along the tangent vector ``v`` (n,) (``pin.integrate``; ``q + v`` for a fixed base)."""
+        return self.space.integrate(q, v)
+
+    def difference(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """``q_to ⊖ q_from`` (n,), rad or m: ``pin.difference`` (continuous joints and the root's angle the short way)."""
+        return self.space.difference(q_from, q_to)
 
     def joint_difference(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-        """``q_to − q_from`` (n,), continuous joints the short way (as ``pin.difference``), rad or m."""
-        delta = np.asarray(q_to, dtype=float) - np.asarray(q_from, dtype=float)
-        return delta if self.coordinates.identity else wrap_angles(delta, self.coordinates.continuous)
+        """The former name of :meth:`difference`."""
+        return self.space.difference(q_from, q_to)
+
+    def difference_jacobians(self, q_from: np.ndarray, q_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂(q_to ⊖ q_from)/∂q_from, ∂(q_to ⊖ q_from)/∂q_to)``, each (n, n), in tangent coordinates."""
+        return self.space.difference_jacobians(q_from, q_to)
+
+    def root_placement(self, q: np.ndarray) -> pin.SE3:
+        """``world_T_root``: the root joint's frame in the world (the base placement for a fixed base)."""
+        return self._base_placement * self.space.root_placement(q)
+
+    def configuration_from(
+        self, joints: ArrayLike | None = None, *, root_xyz: ArrayLike = (0.0, 0.0, 0.0), root_rpy: ArrayLike = (0.0, 0.0, 0.0)
+    ) -> np.ndarray:
+        """The configuration ``q`` (nq,) with the root at a pose in the base frame and the URDF's joints at ``joints``.
+
+        Args:
+            joints: the URDF's own joints, rad or m, in the model's order after the root
+                (n − root.nv entries; a continuous joint's angle); zeros if omitted.
+            root_xyz: the root's position in the base frame, m.
+            root_rpy: its orientation, roll-pitch-yaw (rad, URDF convention). A planar root
+                takes z = 0 and roll = pitch = 0.
+
+        Raises:
+            ConfigurationError: a pose for a fixed base (other than the identity), or one a
+                planar root cannot take; ``joints`` of the wrong length.
+        """
+        q = self.neutral()
+        offset = 0 if self.root is None else self.root.nq
+        count = self.nq - offset
+        if joints is not None:
+            values = np.asarray(joints, dtype=float).reshape(-1)
+            if values.shape != (count,):
+                raise ConfigurationError(
+                    f"robot {self.name!r}: joints need {count} entries (the URDF's joints after the root), got {values.shape[0]}"
+                )
+            q[offset:] = values
+        pose = placement(root_xyz, root_rpy)
+        if self.root is not None:
+            try:
+                q[:offset] = self.space.root_coordinates(pose)
+            except ConfigurationError as error:
+                raise ConfigurationError(f"robot {self.name!r}: {error}") from None
+        elif not pose.isIdentity():
+            raise ConfigurationError(f"robot {self.name!r} has a fixed base: place it by its base placement, not a root pose")
+        return q
+
+    def velocity_from(self, joints: ArrayLike | None = None, *, root_twist: ArrayLike | None = None) -> np.ndarray:
+        """The velocity ``v`` (n,): the root's body twist (planar ``(v_x, v_y, ω_z)``, free flyer ``(v, ω)``, m/s and
+        rad/s in the root's own frame) then the URDF's joints' rates (rad/s or m/s); zeros where omitted."""
+        v = np.zeros(self.n)
+        rows = self.space.root_rows()
+        count = self.n - rows.stop
+        if joints is not None:
+            values = np.asarray(joints, dtype=float).reshape(-1)
+            if values.shape != (count,):
+                raise ConfigurationError(f"robot {self.name!r}: joint velocities need {count} entries, got {values.shape[0]}")
+            v[rows.stop:] = values
+        if root_twist is not None:
+            twist = np.asarray(root_twist, dtype=float).reshape(-1)
+            if self.root is None or twist.shape != (self.root.nv,):
+                expected = "none (a fixed base)" if self.root is None else f"{self.root.nv}"
+                raise ConfigurationError(f"robot {self.name!r}: root_twist needs {expected} entries, got {twist.shape[0]}")
+            v[rows] = twist
+        return v
 
     @property
     def effort_limit(self) -> np.ndarray:
-        """Joint torque limits from the URDF, N·m (or N), shape (n,)."""
+        """Torque (force) limits from the URDF, N·m (or N), shape (n,); unbounded on a root."""
         return np.asarray(self.model.effortLimit, dtype=float).copy()
 
     @property
     def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper joint limits from the URDF, rad (or m), each shape (n,); ∓inf for continuous joints."""
+        """Lower and upper limits of ``q``'s entries from the URDF, rad (or m), each shape (nq,); ∓inf for continuous
+        joints and a root."""
         lower = np.asarray(self.model.lowerPositionLimit, dtype=float)
         upper = np.asarray(self.model.upperPositionLimit, dtype=float)
-        if self.coordinates.identity:
-            return lower.copy(), upper.copy()
-        c = self.coordinates
-        low, high = np.full(self.n, -np.inf), np.full(self.n, np.inf)
-        low[c._plain_v], high[c._plain_v] = lower[c._plain_q], upper[c._plain_q]
+        c = self.space
+        low, high = np.full(self.nq, -np.inf), np.full(self.nq, np.inf)
+        low[c._plain_f], high[c._plain_f] = lower[c._plain_q], upper[c._plain_q]
+        if self.root is not None:
+            low[: self.root.nq], high[: self.root.nq] = -np.inf, np.inf
         return low, high
 
     @property
@@ -381,7 +407,29 @@ class Robot:
         return out
 
     def __repr__(self) -> str:
-        return f"Robot({self.name!r}, n={self.n}, model={self.model.name!r})"
+        root = "" if self.root is None else f", root={self.root.kind!r}, nq={self.nq}"
+        return f"Robot({self.name!r}, n={self.n}{root}, model={self.model.name!r})"
+
+
+def _check_root(name: str, model: pin.Model, root_joint: str | None) -> None:
+    """Refuse a URDF's own planar or floating joint unless ``root_joint="urdf"`` asks for it (and a second root)."""
+    own = [
+        model.names[j]
+        for j in range(2 if root_joint in _ADDED_ROOTS else 1, model.njoints)
+        if model.joints[j].shortname() in ROOT_JOINTS
+    ]
+    if not own or root_joint == "urdf":
+        return
+    if root_joint is None:
+        raise RobotModelError(
+            f"robot {name!r}: joints {list_choices(own)} are floating or planar (a mobile root); with "
+            "root_joint=None formation loads fixed-base manipulators only: pass root_joint='urdf' to move the "
+            "robot on its own root, or remove the floating joint (the base placement puts the robot in the world)"
+        )
+    raise RobotModelError(
+        f"robot {name!r}: the URDF has its own floating or planar joints {list_choices(own)}; "
+        f"root_joint={root_joint!r} would add a second root: pass root_joint='urdf' to use the URDF's"
+    )
 
 
 def _default_package_dirs() -> list[str]:

@@ -10,26 +10,30 @@ through their controllers, as in the paper.
 graph's top-down order within the sample for instant propagation, with the
 parent's message from the previous sample for delayed propagation (eq. 46).
 
-Continuous joints: the state holds their angles lifted to ℝ, so the plant's
-``q ← q + h q̇`` (each stage of RK4 alike) is ``pin.integrate`` on SO(2)
-exactly: ``Robot.configuration(q + h v) = pin.integrate(model, configuration(q), h v)``
+Positions move on each robot's configuration manifold: ``q ← q ⊕ h v``
+(``Robot.integrate``), RK4 in Munthe-Kaas's form (stages ``q ⊕ ξ`` from the step's
+start, :func:`formation.configuration_space.rk4_step`). For a fixed-base arm that
+is the classical RK4 on ``(q, q̇)``: continuous joints hold their angles lifted to
+ℝ, where ``q + h v`` is ``pin.integrate`` on SO(2) exactly
 (tests/test_continuous.py). Their lifted angles are not held to ``state_limit``
-(a joint may turn for ever); their velocities are.
+(a joint may turn for ever); their velocities are. A root (planar, free flyer)
+moves by ``pin.integrate`` on SE(2) or SE(3).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .control.base import FormationController, ReferenceMessage, RobotState, local_view
-from .errors import SimulationSettingsError, list_choices
+from .errors import FormationError, SimulationSettingsError, list_choices
 from .graph import FormationGraph
 from .imperfections import Delivery, Imperfections, friction_torque
 from .results import SimulationResult
+from .configuration_space import rk4_step
 from .robot import Robot
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
@@ -197,20 +201,14 @@ def _integrate(
         dynamics = robot.forward_dynamics
     else:
         dynamics = lambda q, v, u: robot.forward_dynamics(q, v, u - friction_torque(*friction, v))  # noqa: E731
+    space = robot.space
+    plant = lambda c, q, v: (v, dynamics(q, v, u))  # noqa: E731  (q̇ = v, v̇ = ABA: the torque held)
     for _ in range(steps):
         if method == "rk4":
-            a1 = dynamics(q, v, u)
-            q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
-            a2 = dynamics(q2, v2, u)
-            q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
-            a3 = dynamics(q3, v3, u)
-            q4, v4 = q + h * v3, v + h * a3
-            a4 = dynamics(q4, v4, u)
-            q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            q, v = rk4_step(space, q, v, h, plant)
         else:  # semi-implicit (symplectic) Euler
             v = v + h * dynamics(q, v, u)
-            q = q + h * v
+            q = space.integrate(q, h * v)
     return q, v
 
 
@@ -221,20 +219,20 @@ class _Recorder:
         self.graph = graph
         self.controller = controller
         self.count = 0
-        n_leader = graph.robots[graph.leader].n
+        leader = graph.robots[graph.leader]
         self.time = np.empty(capacity)
-        self.q = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
+        self.q = {name: np.empty((capacity, r.nq)) for name, r in graph.robots.items()}
         self.v = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
         self.u = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()}
         # what the sensors measured (sensing on): the controllers' q and q̇
-        self.measured_q = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()} if measured else None
+        self.measured_q = {name: np.empty((capacity, r.nq)) for name, r in graph.robots.items()} if measured else None
         self.measured_v = {name: np.empty((capacity, r.n)) for name, r in graph.robots.items()} if measured else None
         self.residual = {
             edge.name: np.empty((capacity, edge.constraint.dimension(*graph.edge_robots(k))))
             for k, edge in enumerate(graph.edges)
         }
-        self.reference = np.empty((capacity, n_leader))
-        self.velocity_reference = np.empty((capacity, n_leader))
+        self.reference = np.empty((capacity, leader.nq))
+        self.velocity_reference = np.empty((capacity, leader.n))
         record_v = controller.lyapunov(_zero_states(graph), 0.0) is not None
         self.lyapunov = np.empty(capacity) if record_v else None
 
@@ -270,7 +268,7 @@ class _Recorder:
     def result(self, status: str, reason: str, settings: dict) -> SimulationResult:
         n = self.count
         cut = lambda table: {key: array[:n].copy() for key, array in table.items()}  # noqa: E731
-        return SimulationResult.from_recording(
+        result = SimulationResult.from_recording(
             measured_q=None if self.measured_q is None else cut(self.measured_q),
             measured_v=None if self.measured_v is None else cut(self.measured_v),
             time=self.time[:n].copy(),
@@ -287,10 +285,25 @@ class _Recorder:
             settings=settings,
             continuous={name: robot.continuous for name, robot in self.graph.robots.items()},
         )
+        leader = self.graph.robots[self.graph.leader]
+        if leader.root is None:
+            return result
+        # on a root, the leader's errors are taken on its manifold: q_L ⊖ q_Ld (n), and q̇_L against q̇_Ld
+        # seen from q_L (the reference's body twist transported), as the tracking law compares them
+        q, v = result.q[self.graph.leader], result.v[self.graph.leader]
+        pairs = list(zip(result.leader_reference, q))
+        error = np.array([leader.difference(q_d, q_k) for q_d, q_k in pairs]).reshape(n, leader.n)
+        seen = np.array([leader.space.transport(q_d, q_k) @ v_d for (q_d, q_k), v_d in zip(pairs, result.leader_velocity_reference)])
+        return replace(result, leader_error=error, leader_velocity_error=v - seen.reshape(n, leader.n))
 
 
 def _zero_states(graph: FormationGraph) -> dict[str, RobotState]:
-    return {name: RobotState(np.zeros(r.n), np.zeros(r.n)) for name, r in graph.robots.items()}
+    """Every robot at rest at its neutral configuration (q = 0 for an arm, a root at its base frame's origin)."""
+    return {name: RobotState(_rest(r), np.zeros(r.n)) for name, r in graph.robots.items()}
+
+
+def _rest(robot: Robot) -> np.ndarray:
+    return np.zeros(robot.n) if robot.root is None else robot.neutral()
 
 
 def initial_states(
@@ -298,38 +311,52 @@ def initial_states(
     q0: Mapping[str, ArrayLike] | None = None,
     v0: Mapping[str, ArrayLike] | None = None,
 ) -> dict[str, RobotState]:
-    """Initial states by robot name; robots not named start at rest at q = 0."""
+    """Initial states by robot name; robots not named start at rest at q = 0 (a root at its base frame's origin).
+
+    ``q0[name]`` is a configuration (nq entries: :meth:`Robot.configuration_from` places a root
+    from a pose), ``v0[name]`` a velocity (n entries).
+    """
     states = {}
     for name, robot in graph.robots.items():
-        q = np.zeros(robot.n) if not q0 or name not in q0 else np.asarray(q0[name], dtype=float)
+        q = _rest(robot) if not q0 or name not in q0 else np.asarray(q0[name], dtype=float)
         v = np.zeros(robot.n) if not v0 or name not in v0 else np.asarray(v0[name], dtype=float)
-        for label, vector in (("q", q), ("v", v)):
-            if vector.shape != (robot.n,):
+        for label, vector, size in (("q", q, robot.nq), ("v", v, robot.n)):
+            if vector.shape != (size,):
                 raise SimulationSettingsError(
-                    f"initial {label} of robot {name!r} must have {robot.n} entries, got shape {vector.shape}"
+                    f"initial {label} of robot {name!r} must have {size} entries, got shape {vector.shape}"
                 )
+        _check_root(robot, q, f"initial q of robot {name!r}")
         states[name] = RobotState(q.copy(), v.copy())
     return states
 
 
+def _check_root(robot: Robot, q: np.ndarray, label: str) -> None:
+    try:
+        robot.space.check(q, label)
+    except FormationError as error:
+        raise SimulationSettingsError(str(error)) from None
+
+
 def check_initial_states(graph, initial: Mapping[str, RobotState]) -> dict[str, RobotState]:
-    """Every robot's initial state, as float arrays of its joint count.
+    """Every robot's initial state, as float arrays of its sizes (q: nq, v: n).
 
     Raises:
-        SimulationSettingsError: a robot has no initial state, or a ``q`` or ``v`` of the wrong shape.
+        SimulationSettingsError: a robot has no initial state, a ``q`` or ``v`` of the wrong shape,
+            or a root whose rotation is not a unit quaternion (or (cos θ, sin θ)).
     """
     missing = [name for name in graph.robot_names if name not in initial]
     if missing:
         raise SimulationSettingsError(f"no initial state for robots {list_choices(missing)}")
     states = {}
     for name in graph.robot_names:
-        n = graph.robots[name].n
+        robot = graph.robots[name]
         q, v = (np.asarray(x, dtype=float) for x in (initial[name].q, initial[name].v))
-        for label, x in (("q", q), ("v", v)):
-            if x.shape != (n,):
+        for label, x, size in (("q", q, robot.nq), ("v", v, robot.n)):
+            if x.shape != (size,):
                 raise SimulationSettingsError(
-                    f"initial state of robot {name!r}: {label} must have shape ({n},), got shape {x.shape}"
+                    f"initial state of robot {name!r}: {label} must have shape ({size},), got shape {x.shape}"
                 )
+        _check_root(robot, q, f"initial state of robot {name!r}")
         states[name] = RobotState(q, v)
     return states
 
@@ -386,7 +413,7 @@ def simulate(
             measured = states
             if sensing is not None:
                 measured = {
-                    name: RobotState(*sensing.measure(name, state.q, state.v, noise[name], k))
+                    name: RobotState(*sensing.measure(name, state.q, state.v, noise[name], k, graph.robots[name]))
                     for name, state in states.items()
                 }
             if delivery is not None:

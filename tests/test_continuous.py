@@ -263,11 +263,14 @@ def test_spherical_joints_stay_refused_with_their_names():
         Robot("s", model)
 
 
-def test_floating_joints_stay_refused_with_their_names():
+def test_floating_joints_below_the_root_stay_refused_with_their_names():
+    # a free-flyer root moves the robot (tests/test_moving_robots.py); one further down the tree is refused
     model = pin.Model()
-    joint = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    joint = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "j1")
     model.appendBodyToJoint(joint, pin.Inertia.Random(), pin.SE3.Identity())
-    with pytest.raises(RobotModelError, match="'root'.*floating or planar"):
+    joint = model.addJoint(joint, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "loose")
+    model.appendBodyToJoint(joint, pin.Inertia.Random(), pin.SE3.Identity())
+    with pytest.raises(RobotModelError, match="'loose' is free_flyer but not the root"):
         Robot("f", model)
 
 

@@ -27,7 +27,8 @@ from ..robot import Robot
 
 @dataclass(frozen=True)
 class RobotState:
-    """Joint positions ``q`` (rad) and velocities ``q̇`` (rad/s), each shape (n,)."""
+    """A robot's configuration ``q`` (nq,) and tangent velocity ``v`` (n,): joint positions (rad, m) and rates
+    for an arm, the root's pose coordinates and body twist first for a moving robot (:class:`Robot`)."""
 
     q: np.ndarray
     v: np.ndarray
@@ -120,7 +121,7 @@ class LocalView:
         first, second = self._ordered(link)
         residual = link.constraint.residual(*first, *second)
         jacobians = link.constraint.jacobians(*first, *second)
-        if link.constraint.constant_jacobians:
+        if self.constant_jacobians(link):
             rates = (np.zeros_like(jacobians[0]), np.zeros_like(jacobians[1]))
         else:
             (ri, qi, vi), (rj, qj, vj) = self._ordered(link, with_velocity=True)
@@ -129,6 +130,11 @@ class LocalView:
         v_own, v_other = self.state.v, link.state.v
         rate = jacobians[own] @ v_own + jacobians[other] @ v_other  # eq. 5
         return EdgeTerms(residual, jacobians[own], jacobians[other], rate, rates[own], rates[other])
+
+    def constant_jacobians(self, link: NeighbourLink) -> bool:
+        """Whether the link's constraint has constant Jacobians between these two robots (zero rates)."""
+        robots = (self.robot, link.robot) if link.side == 0 else (link.robot, self.robot)
+        return link.constraint.has_constant_jacobians(*robots)
 
     def _ordered(self, link: NeighbourLink, with_velocity: bool = False):
         own = (self.robot, self.state.q) + ((self.state.v,) if with_velocity else ())
@@ -203,11 +209,10 @@ class FormationController(ABC):
         self.graph = graph
         self.reference = reference
         leader = graph.robots[graph.leader]
-        if reference.size != leader.n:
-            raise LeaderReferenceError(
-                f"the leader {graph.leader!r} has {leader.n} joints, its reference has "
-                f"{reference.size}"
-            )
+        if reference.size != leader.nq or reference.velocity_size != leader.n:
+            sizes = f"{leader.n} joints" if leader.root is None else f"{leader.nq} coordinates and {leader.n} velocities"
+            given = f"{reference.size}" if reference.velocity_size == reference.size else f"{reference.size} and {reference.velocity_size}"
+            raise LeaderReferenceError(f"the leader {graph.leader!r} has {sizes}, its reference has {given}")
 
     @abstractmethod
     def control(self, view: LocalView) -> ControlOutput:

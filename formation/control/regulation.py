@@ -1,11 +1,15 @@
 """Formation regulation with virtual-force feedback (Section III, eqs. 11, 13, 16).
 
-Leader (eq. 11):    u_L = G_L − B_L q̇_L − A_L Δq_L − K_L J_Lᵀ Δf_L,   Δq_L = q_L − q_Ld
+Leader (eq. 11):    u_L = G_L − B_L q̇_L − D_Lᵀ A_L Δq_L − K_L J_Lᵀ Δf_L,   Δq_L = q_L ⊖ q_Ld
 Follower (eq. 13):  u_i = G_i − B_i q̇_i − K_i J_iᵀ Δf_i
 
 ``K_i J_iᵀ Δf_i`` is read as ``Σ_{j ∈ Neig(i)} J_ijᵀ K_ij Δf_ij`` (docs/equations.md).
-Continuous joints: ``Δq_L`` is the shortest angle on them (wrapped to (−π, π],
-``Robot.joint_difference``), like their joint-synchronisation residuals.
+``Δq_L = Robot.difference(q_Ld, q_L)``: ``q_L − q_Ld`` for a fixed-base arm (the
+shortest angle on continuous joints, like their joint-synchronisation
+residuals), ``pin.difference`` on a root, whose goal is then a pose.
+``D_L = ∂Δq_L/∂q_L`` (``Robot.difference_jacobians``) is the identity for an arm;
+on a root it is ``Jlog`` of the pose error, and ``D_Lᵀ A_L Δq_L`` is the exact
+gradient of the leader's term of V, so V̇ = −Σ q̇ᵀ B q̇ still holds.
 
 Theorem 1: on any connected graph, Δq_L → 0, q̇_i → 0 and Δf → 0, with the
 Lyapunov function (eq. 16, each edge counted once)
@@ -40,7 +44,7 @@ class FormationRegulation(FormationController):
 
     Args:
         graph: any connected formation graph.
-        goal: the leader's desired position ``q_Ld`` (rad), or a :class:`ConstantReference`.
+        goal: the leader's desired configuration ``q_Ld`` (nq,), or a :class:`ConstantReference`.
         damping: ``B_i`` (N·m·s/rad): a scalar, per-joint values or a matrix, for
             every robot or as a mapping by robot name.
         leader_stiffness: ``A_L`` (N·m/rad) of the leader.
@@ -54,7 +58,10 @@ class FormationRegulation(FormationController):
         damping: ArrayLike | Mapping[str, ArrayLike],
         leader_stiffness: ArrayLike,
     ) -> None:
-        reference = goal if isinstance(goal, LeaderReference) else ConstantReference(goal)
+        if isinstance(goal, LeaderReference):
+            reference = goal
+        else:
+            reference = ConstantReference(goal, velocity_size=graph.robots[graph.leader].n)
         super().__init__(graph, reference)
         self.damping = per_robot_gains(graph, damping, "damping B")
         leader = graph.robots[graph.leader]
@@ -68,14 +75,19 @@ class FormationRegulation(FormationController):
             - virtual_force_feedback(view)
         )
         if view.reference is not None:  # the leader, eq. 11
-            torque -= self.leader_stiffness @ view.robot.joint_difference(view.reference.position, q)
+            robot = view.robot
+            error = robot.difference(view.reference.position, q)
+            if robot.root is None:
+                torque -= self.leader_stiffness @ error
+            else:  # the gradient of ½ Δqᵀ A Δq in tangent coordinates
+                torque -= robot.difference_jacobians(view.reference.position, q)[1].T @ (self.leader_stiffness @ error)
         return ControlOutput(torque)
 
     def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float:
         """V of eq. 16 (J), each edge counted once."""
         graph = self.graph
         leader = graph.robots[graph.leader]
-        leader_error = leader.joint_difference(self.reference.sample(time).position, states[graph.leader].q)
+        leader_error = leader.difference(self.reference.sample(time).position, states[graph.leader].q)
         value = 0.5 * leader_error @ self.leader_stiffness @ leader_error
         for name, robot in graph.robots.items():
             v = states[name].v

@@ -38,9 +38,19 @@ gains are accepted but outside the proof: docs/equations.md, eq. 42).
 The derivation and the choices made where the paper is open: docs/equations.md.
 
 Continuous joints: the leader's ``Δq_L`` and the posture error are the shortest
-angle on them (wrapped to (−π, π], ``Robot.joint_difference``), like their
+angle on them (wrapped to (−π, π], ``Robot.difference``), like their
 joint-synchronisation residuals; their derivatives are unchanged (the wrap is
 locally the identity).
+
+Robots on a root (planar, free flyer): every velocity is a tangent velocity
+(the root's body twist first) and ``Δq_L = q_L ⊖ q_Ld`` (``Robot.difference``).
+The leader's desired velocity ``q̇_Ld`` is a body twist at ``q_Ld``; seen from
+``q_L`` it is ``w = T q̇_Ld`` with ``T = Ad(q_L⁻¹ q_Ld)`` on the root
+(``Robot.space.transport``), so eq. 28 reads ``q̇_Lp = w − λ Δq_L``, which makes
+``d/dt Δq_L = −λ Δq_L`` exactly when ``q̇_L = q̇_Lp`` (``Δq̇_L = D (q̇_L − w)``,
+``D = ∂Δq_L/∂q_L``, ``D Δq_L = Δq_L``), and
+``q̈_Lp = T q̈_Ld − ad(q̇_L) w − λ D (q̇_L − w)``. The posture task acts on the
+joints only: a root has no posture to return to.
 """
 
 from __future__ import annotations
@@ -98,7 +108,8 @@ class FormationTracking(FormationController):
             which needs J_il of full row rank).
         posture_gain: ``k_n`` (1/s) of the null-space posture task of redundant
             followers (an addition to the paper, see :meth:`_posture`); 0 turns it off.
-        postures: per-robot posture (rad) for that task; default q = 0.
+        postures: per-robot posture (a configuration, nq entries) for that task; default every joint at 0
+            (a root's part is not used).
         singularity_threshold: warn (:class:`SingularityWarning`) once per robot when the
             smallest singular value of J_il falls below this.
 
@@ -142,9 +153,9 @@ class FormationTracking(FormationController):
         self.postures = {}
         for name, robot in graph.robots.items():
             value = (postures or {}).get(name)
-            posture = np.zeros(robot.n) if value is None else np.asarray(value, dtype=float)
-            if posture.shape != (robot.n,):
-                raise GainError(f"posture of robot {name!r} must have {robot.n} entries, got shape {posture.shape}")
+            posture = (np.zeros(robot.n) if robot.root is None else robot.neutral()) if value is None else np.asarray(value, dtype=float)
+            if posture.shape != (robot.nq,):
+                raise GainError(f"posture of robot {name!r} must have {robot.nq} entries, got shape {posture.shape}")
             self.postures[name] = posture
         unknown = [name for name in (postures or {}) if name not in graph.robots]
         if unknown:
@@ -171,8 +182,11 @@ class FormationTracking(FormationController):
 
         if view.reference is not None:  # the leader, eq. 28
             ref = view.reference
-            velocity_p = ref.velocity - self.lam @ robot.joint_difference(ref.position, q)
-            acceleration_p = ref.acceleration - self.lam @ (v - ref.velocity)
+            if robot.root is None:
+                velocity_p = ref.velocity - self.lam @ robot.difference(ref.position, q)
+                acceleration_p = ref.acceleration - self.lam @ (v - ref.velocity)
+            else:
+                velocity_p, acceleration_p = self._leader_on_group(robot, ref, q, v)
         else:  # a follower, eq. 32 bracketed as eq. 46
             if view.message is None or parent_terms is None:
                 raise RuntimeError(
@@ -212,6 +226,16 @@ class FormationTracking(FormationController):
         )  # eqs. 30, 35
         return ControlOutput(torque, nominal.message)
 
+    def _leader_on_group(self, robot, ref, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 28 and its derivative for a leader on a root: the reference's velocity transported to ``q``."""
+        error = robot.difference(ref.position, q)
+        jacobian = robot.difference_jacobians(ref.position, q)[1]  # D = ∂Δq_L/∂q_L
+        transport = robot.space.transport(ref.position, q)
+        w = transport @ ref.velocity
+        velocity_p = w - self.lam @ error
+        acceleration_p = transport @ ref.acceleration - robot.space.velocity_cross(v, w) - self.lam @ (jacobian @ (v - w))
+        return velocity_p, acceleration_p
+
     def _propagate(self, view: LocalView, terms, pinv, pinv_rate) -> tuple[np.ndarray, np.ndarray]:
         """The propagated velocity ``q̇_ip`` (eq. 32/46) and acceleration ``q̈_ip``.
 
@@ -227,7 +251,7 @@ class FormationTracking(FormationController):
         projector_rate = pinv_rate @ j_parent + pinv @ terms.other_jacobian_rate
         velocity_p = -projector @ w
         acceleration_p = -projector_rate @ w - projector @ w_rate
-        if not view.parent.constraint.constant_jacobians:
+        if not view.constant_jacobians(view.parent):
             self._check_singularity(view.name, terms.own_jacobian)
         return velocity_p, acceleration_p
 
@@ -241,8 +265,12 @@ class FormationTracking(FormationController):
         j_own = terms.own_jacobian
         null = np.eye(j_own.shape[1]) - pinv @ j_own
         null_rate = -(pinv_rate @ j_own + pinv @ terms.own_jacobian_rate)
-        z = -self.posture_gain * view.robot.joint_difference(self.postures[view.name], view.state.q)
+        robot = view.robot
+        z = -self.posture_gain * robot.difference(self.postures[view.name], view.state.q)
         z_rate = -self.posture_gain * view.state.v
+        if robot.root is not None:  # no posture for the root: it goes where the formation takes it
+            rows = robot.space.root_rows()
+            z[rows], z_rate[rows] = 0.0, 0.0
         return null @ z, null_rate @ z + null @ z_rate
 
     def _check_singularity(self, name: str, jacobian: np.ndarray) -> None:

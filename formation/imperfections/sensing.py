@@ -2,12 +2,17 @@
 
 Robot i's controller (and, through the network, its neighbours) sees
 
-    q_meas = Q(q + n_q),   q̇_meas = q̇ + n_v,   n_q ~ N(0, σ_q²), n_v ~ N(0, σ_v²) per joint,
+    q_meas = Q(q ⊕ n_q),   q̇_meas = q̇ + n_v,   n_q ~ N(0, σ_q²), n_v ~ N(0, σ_v²) per coordinate,
 
 with ``Q(x) = δ · round(x / δ)`` an encoder of resolution ``δ`` rad (round half
 to even; no quantisation where ``δ = 0``). The noise passes through the
 quantiser, as an encoder's analogue noise does. The plant keeps the true state,
 and the results record both.
+
+The noise lives in the tangent space (one σ per velocity coordinate, n of them):
+``q ⊕ n_q`` is ``q + n_q`` for a fixed-base arm and ``Robot.integrate(q, n_q)`` on a
+root, whose pose is then off by a small body displacement (m, rad) and still a
+pose. A root has no encoder: its resolution must be 0.
 
 The draws are made once per run, for every robot in the graph's robot order,
 from ``numpy.random.default_rng(seed)``: both simulation paths apply the same
@@ -59,9 +64,13 @@ class SensorModel:
     def ideal(self) -> bool:
         return not (self.q_noise.any() or self.v_noise.any() or self.q_resolution.any())
 
-    def quantise(self, q: np.ndarray) -> np.ndarray:
-        """``Q(q)``: δ · round(q / δ) on the joints with δ > 0 (any leading axes)."""
-        delta = self.q_resolution
+    def quantise(self, q: np.ndarray, skip: int = 0) -> np.ndarray:
+        """``Q(q)``: δ · round(q / δ) on the joints with δ > 0 (any leading axes).
+
+        ``skip``: the root's velocity coordinates, whose δ (0) do not apply to ``q``, which
+        then holds the joints' coordinates only.
+        """
+        delta = self.q_resolution[skip:]
         if not delta.any():
             return q
         safe = np.where(delta > 0, delta, 1.0)
@@ -96,14 +105,20 @@ class Sensing:
     def ideal(self) -> bool:
         return all(sensor.ideal for sensor in self.sensors.values())
 
-    def check(self, sizes: Mapping[str, int]) -> None:
-        """Every sensor names a robot of the formation and has its joint count."""
+    def check(self, sizes: Mapping[str, int], roots: Mapping[str, int] | None = None) -> None:
+        """Every sensor names a robot of the formation and has its joint count (n, a root's velocity coordinates
+        included); ``roots``: the robots on a root by name, with their root's nv, where the resolution must be 0."""
         unknown = [name for name in self.sensors if name not in sizes]
         if unknown:
             raise ImperfectionError(f"sensing names unknown robots {unknown}; robots: {list(sizes)}")
         for name, sensor in self.sensors.items():
             if sensor.q_noise.shape != (sizes[name],):
                 raise ImperfectionError(f"the sensors of robot {name!r} have {sensor.q_noise.shape[0]} joints, the robot {sizes[name]}")
+            if roots and name in roots and sensor.q_resolution[: roots[name]].any():
+                raise ImperfectionError(
+                    f"the sensors of robot {name!r}: its root's first {roots[name]} coordinates have no encoder; "
+                    f"their q_resolution must be 0, got {sensor.q_resolution[: roots[name]].tolist()}"
+                )
 
     def draw(self, robot_names: Sequence[str], sizes: Mapping[str, int], samples: int) -> dict[str, SensorNoise]:
         """The noise of every robot for ``samples`` samples, drawn in ``robot_names`` order (q, then v)."""
@@ -120,12 +135,20 @@ class Sensing:
                 noise[name] = SensorNoise(unit_q * sensor.q_noise, unit_v * sensor.v_noise)
         return noise
 
-    def measure(self, name: str, q: np.ndarray, v: np.ndarray, noise: SensorNoise, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Robot ``name``'s measured ``(q, q̇)`` at sample k."""
+    def measure(
+        self, name: str, q: np.ndarray, v: np.ndarray, noise: SensorNoise, k: int, robot=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Robot ``name``'s measured ``(q, q̇)`` at sample k (``robot``: its model, needed when it has a root)."""
         sensor = self.sensors.get(name)
-        q_meas = q + noise.q[k]
+        if robot is None or robot.root is None:
+            q_meas = q + noise.q[k]
+            if sensor is not None:
+                q_meas = sensor.quantise(q_meas)
+            return q_meas, v + noise.v[k]
+        q_meas = robot.integrate(q, noise.q[k])  # the noise is a tangent vector
         if sensor is not None:
-            q_meas = sensor.quantise(q_meas)
+            at = robot.root.nq
+            q_meas[at:] = sensor.quantise(q_meas[at:], skip=robot.root.nv)
         return q_meas, v + noise.v[k]
 
     def describe(self) -> dict:

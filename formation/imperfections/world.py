@@ -55,7 +55,8 @@ class Imperfections:
                 network = None
         sensing = self.sensing
         if sensing is not None:
-            sensing.check({name: robot.n for name, robot in graph.robots.items()})
+            roots = {name: robot.root.nv for name, robot in graph.robots.items() if robot.root is not None}
+            sensing.check({name: robot.n for name, robot in graph.robots.items()}, roots)
             if sensing.ideal:
                 sensing = None
         unknown = [name for name in self.model_errors if name not in graph.robots]
