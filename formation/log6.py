@@ -31,7 +31,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["SERIES_BELOW", "jlog6", "jlog6_and_rate", "jlog6_rate", "log6_coefficients"]
+__all__ = ["SERIES_BELOW", "jlog3", "jlog6", "jlog6_and_rate", "jlog6_rate", "log6_coefficients"]
 
 #: ``b_n = |B_2n| / (2n)!``, n = 1..14: ``β(θ) = Σ b_n θ^(2n−2)``. At θ = 1 the first term left
 #: out (n = 15) is 2e-24 of β and, with its factors (2n−2)(2n−4), about 1e-18 of δ.
@@ -166,6 +166,17 @@ class _Blocks:
         first, second = _matmul(C_dot, A), _matmul(C, A_dot)
         B_dot = tuple(tuple(x + y for x, y in zip(u, v)) for u, v in zip(first, second))
         return _assemble(A_dot, B_dot)
+
+
+def jlog3(rotation: np.ndarray) -> np.ndarray:
+    """``Jlog3(R)`` (3, 3): ``d/dt log3(R(t)) = Jlog3(R) ω`` for ``Ṙ = R [ω]×`` (ω the body angular velocity).
+
+    The A block of :func:`jlog6`, with the same series for β at small angles.
+    """
+    w = tuple(pin.log3(np.asarray(rotation, dtype=float)).tolist())
+    t2 = _dot(w, w)
+    beta = log6_coefficients(math.sqrt(t2))[0]
+    return np.array(_combine(((beta, w, w),), 1.0 - t2 * beta, (0.5 * w[0], 0.5 * w[1], 0.5 * w[2])))
 
 
 def jlog6(error: pin.SE3) -> np.ndarray:

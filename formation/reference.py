@@ -154,6 +154,25 @@ class SinusoidReference(LeaderReference):
         return tuple(np.ascontiguousarray(x) for x in (sample.position, sample.velocity, sample.acceleration))
 
 
+def minimum_jerk(tau: float, duration: float) -> tuple[float, float, float]:
+    """``(s, ṡ, s̈)`` of the minimum-jerk blend ``s = 10τ³ − 15τ⁴ + 6τ⁵`` at ``τ ∈ [0, 1]`` of a segment of ``duration`` s.
+
+    It goes from 0 to 1 at rest at both ends (ṡ = s̈ = 0), so a path made of such
+    segments has continuous position, velocity and acceleration.
+    """
+    shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    d_shape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
+    dd_shape = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
+    return shape, d_shape, dd_shape
+
+
+def segment(times: np.ndarray, t: float) -> tuple[int, float, float]:
+    """``(k, τ, duration)``: the segment ``[times[k], times[k+1]]`` holding ``t`` (strictly inside the times)."""
+    k = int(np.searchsorted(times, t, side="right")) - 1
+    duration = times[k + 1] - times[k]
+    return k, (t - times[k]) / duration, duration
+
+
 class WaypointReference(LeaderReference):
     """A smooth path through waypoints ``positions[k]`` reached at ``times[k]``.
 
@@ -209,13 +228,9 @@ class WaypointReference(LeaderReference):
             return ReferenceSample(self.positions[0].copy(), zero, zero.copy())
         if t >= self.times[-1]:
             return ReferenceSample(self.positions[-1].copy(), zero, zero.copy())
-        k = int(np.searchsorted(self.times, t, side="right")) - 1
-        duration = self.times[k + 1] - self.times[k]
-        tau = (t - self.times[k]) / duration
+        k, tau, duration = segment(self.times, t)
         step = self.positions[k + 1] - self.positions[k] if self.robot is None else self._steps[k]
-        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        d_shape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
-        dd_shape = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
+        shape, d_shape, dd_shape = minimum_jerk(tau, duration)
         if self.robot is not None:
             return ReferenceSample(self.robot.integrate(self.positions[k], step * shape), step * d_shape, step * dd_shape)
         return ReferenceSample(self.positions[k] + step * shape, step * d_shape, step * dd_shape)

@@ -1,0 +1,182 @@
+"""A leader reference given by one of its frames' path, resolved on the leader's configuration manifold.
+
+Like :class:`~formation.task_reference.TaskSpaceReference`, the leader resolves a
+world-frame path of one of its frames (a position path such as
+:class:`~formation.task_reference.CirclePath`, or a :class:`~formation.frame_path.FrameWaypoints`
+with or without orientations) into its own configuration trajectory *before* the
+run, with its own model only; no follower sees the path. This resolution works in
+tangent coordinates, so it serves a leader on a planar or free-flyer root (a
+mobile base, a free flyer, a mobile manipulator) as well as an arm. Closed-loop
+differential inverse kinematics, with ``q̇_d`` the leader's tangent velocity:
+
+    ν = [S (ṗ_d + k (p_d − p(q_d)));  ω_d + k log3(R_d R(q_d)ᵀ)]        (orientation rows if the path has them)
+    q̇_d = J⁺ ν + N z,    N = I − J⁺ J,    z = −k_n (q_d ⊖ q_start) on the joints (0 on a root)
+
+``J`` is the frame's world Jacobian (``S`` its selected position rows, then the
+angular rows), ``J⁺`` the damped pseudo-inverse of :mod:`formation.linalg`. With
+``J`` of full row rank the frame's errors decay as ``e^{−kt}``: the position's
+exactly, and the orientation's body error ``log3(R_dᵀ R)`` too (``d/dt log3(R_dᵀ R) =
+Jlog3 (ω_b − R_eᵀ ω_d,b)``, and ``Jlog3(R) log3(R) = log3(R)``). Its exact derivative,
+
+    q̈_d = (d/dt J⁺) ν + J⁺ ν̇ + Ṅ z + N ż,   ν̇ = [S (p̈_d + k (ṗ_d − J_p q̇_d));  ω̇_d + k Jlog3(R_e) R_eᵀ (ω_d − R_e ω)]
+
+with ``R_e = R_d Rᵀ``, ``ω = J_ω q̇_d``, ``Ṅ = −(d/dt J⁺) J − J⁺ J̇``, ``ż = −k_n q̇_d`` on the
+joints. ``q_d`` advances by RK4 on the manifold (``q_d ⊕ ξ``,
+:func:`formation.configuration_space.rk4_step`) on a grid of ``step`` seconds; a
+time between grid points takes one RK4 step from the grid point before it, so
+``q̇_d`` and ``q̈_d`` are always the law's values at the sampled ``q_d``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+
+from .configuration_space import rk4_step
+from .errors import LeaderReferenceError, list_choices
+from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
+from .log6 import jlog3
+from .reference import LeaderReference, ReferenceSample
+from .robot import Robot
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+class FrameReference(LeaderReference):
+    """The leader's configuration reference that makes its ``frame`` follow ``path`` (position, optionally orientation).
+
+    Args:
+        robot: the leader (its model and base placement only).
+        frame: the frame that follows the path.
+        path: a world-frame path: ``path.sample(t) -> (p, ṗ, p̈)``, and, if
+            ``path.has_orientation``, ``path.orientation(t) -> (R, ω, ω̇)``.
+        q_start: the leader's configuration at t = 0 (nq,).
+        duration: how long to resolve, s (after it the reference holds still).
+        step: grid step of the resolution, s.
+        ik_gain: k, 1/s: how fast the resolved motion converges onto the path.
+        posture_gain: k_n, 1/s: null-space pull of the joints towards ``q_start`` (not the root's).
+        pinv_damping: μ of the damped pseudo-inverse.
+        axes: the world axes of the position that are followed (``"xy"`` for a base on the floor).
+
+    Raises:
+        LeaderReferenceError: bad sizes or settings, or a resolution that is not finite.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        frame: str,
+        path,
+        q_start: ArrayLike,
+        duration: float,
+        *,
+        step: float = 1e-3,
+        ik_gain: float = 10.0,
+        posture_gain: float = 1.0,
+        pinv_damping: float = 1e-3,
+        axes: str = "xyz",
+    ) -> None:
+        self.robot, self.frame, self.path = robot, frame, path
+        self._fid = robot.frame_id(frame)
+        q0 = np.asarray(q_start, dtype=float)
+        if q0.shape != (robot.nq,):
+            raise LeaderReferenceError(f"q_start of {robot.name!r} needs {robot.nq} entries, got shape {q0.shape}")
+        if not (duration > 0 and step > 0):
+            raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        unknown = [a for a in axes if a not in _AXES]
+        if unknown or not axes or len(set(axes)) != len(axes):
+            raise LeaderReferenceError(f"axes must be distinct letters among {list_choices(_AXES)}, got {axes!r}")
+        self._rows = [_AXES[a] for a in axes]
+        self.oriented = bool(getattr(path, "has_orientation", False))
+        self.k, self.k_n, self.mu, self.q_start, self.step = float(ik_gain), float(posture_gain), float(pinv_damping), q0, float(step)
+        self._joints = np.ones(robot.n)
+        self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
+        count = int(np.ceil(duration / step)) + 1
+        self.q = np.empty((count, robot.nq))
+        self.v = np.empty((count, robot.n))
+        self.a = np.empty((count, robot.n))
+        q, nothing = q0.copy(), np.zeros(0)
+        for k in range(count):
+            t = k * step
+            self.q[k] = q
+            self.v[k], self.a[k] = self.rates(t, q)
+            if k + 1 < count:
+                q = rk4_step(robot.space, q, nothing, step, lambda c, q, x, t=t: (self.velocity(t + c * step, q)[0], x))[0]
+        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.a))):
+            raise LeaderReferenceError(f"the frame path of {robot.name!r} could not be resolved (non-finite configurations)")
+
+    # -- the resolution law -----------------------------------------------------------
+
+    def velocity(self, t: float, q: np.ndarray):
+        """``q̇_d`` (n,) at ``(t, q_d)``, and the terms :meth:`rates` reuses to differentiate it."""
+        robot = self.robot
+        p_d, v_d, a_d = self.path.sample(t)
+        full = robot.frame_jacobian(q, self._fid)
+        jacobian = full[self._rows]
+        command = v_d[self._rows] + self.k * (p_d - robot.frame_position(q, self._fid))[self._rows]
+        orientation = None
+        if self.oriented:
+            R_d, w_d, w_dot_d = self.path.orientation(t)
+            R = robot.frame_placement(q, self._fid).rotation
+            R_e = R_d @ R.T
+            jacobian = np.vstack([jacobian, full[3:]])
+            command = np.concatenate([command, w_d + self.k * pin.log3(R_e)])
+            orientation = (R_e, w_d, w_dot_d)
+        pinv = damped_pseudo_inverse(jacobian, self.mu)
+        null = np.eye(robot.n) - pinv @ jacobian
+        z = -self.k_n * self._joints * robot.difference(self.q_start, q)
+        velocity = pinv @ command + null @ z
+        return velocity, (v_d, a_d, jacobian, command, pinv, null, z, orientation)
+
+    def rates(self, t: float, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q̇_d, q̈_d)`` of the resolved motion at ``(t, q_d)``, each (n,)."""
+        robot = self.robot
+        velocity, (v_d, a_d, jacobian, command, pinv, null, z, orientation) = self.velocity(t, q)
+        full_rate = robot.frame_jacobian_time_variation(q, velocity, self._fid)
+        jacobian_rate = full_rate[self._rows]
+        rows = len(self._rows)
+        command_rate = a_d[self._rows] + self.k * (v_d[self._rows] - jacobian[:rows] @ velocity)
+        if orientation is not None:
+            R_e, w_d, w_dot_d = orientation
+            jacobian_rate = np.vstack([jacobian_rate, full_rate[3:]])
+            omega = jacobian[rows:] @ velocity
+            log_rate = jlog3(R_e) @ (R_e.T @ (w_d - R_e @ omega))  # d/dt log3(R_d Rᵀ), along its body velocity
+            command_rate = np.concatenate([command_rate, w_dot_d + self.k * log_rate])
+        pinv_rate = damped_pseudo_inverse_rate(jacobian, jacobian_rate, self.mu)
+        null_rate = -(pinv_rate @ jacobian + pinv @ jacobian_rate)
+        acceleration = pinv_rate @ command + pinv @ command_rate + null_rate @ z + null @ (-self.k_n * self._joints * velocity)
+        return velocity, acceleration
+
+    # -- the reference ----------------------------------------------------------------
+
+    @property
+    def size(self) -> int:
+        return self.robot.nq
+
+    @property
+    def velocity_size(self) -> int:
+        return self.robot.n
+
+    def sample(self, t: float) -> ReferenceSample:
+        last = len(self.q) - 1
+        if t <= 0.0:
+            return ReferenceSample(self.q[0].copy(), self.v[0].copy(), self.a[0].copy())
+        if t >= last * self.step:
+            zero = np.zeros(self.robot.n)
+            return ReferenceSample(self.q[last].copy(), zero, zero.copy())
+        nearest = int(round(t / self.step))
+        if abs(t - nearest * self.step) <= 1e-9 * self.step:  # a grid point (a control period that the step divides)
+            return ReferenceSample(self.q[nearest].copy(), self.v[nearest].copy(), self.a[nearest].copy())
+        k = min(int(t / self.step), last - 1)
+        start = k * self.step
+        h = t - start
+        q = rk4_step(self.robot.space, self.q[k], np.zeros(0), h,
+                     lambda c, q, x: (self.velocity(start + c * h, q)[0], x))[0]
+        return ReferenceSample(q, *self.rates(t, q))
+
+    def frame_position(self, t: float) -> np.ndarray:
+        """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
+        return self.robot.frame_position(self.sample(t).position, self._fid)
+
+
