@@ -74,6 +74,22 @@ class Constraint(ABC):
     ) -> JacobianPair:
         """``(J̇_ij, J̇_ji)``: time derivatives of :meth:`jacobians` along ``q̇_i = v_i, q̇_j = v_j``."""
 
+    def terms(
+        self,
+        robot_i: Robot,
+        q_i: np.ndarray,
+        v_i: np.ndarray,
+        robot_j: Robot,
+        q_j: np.ndarray,
+        v_j: np.ndarray,
+    ) -> tuple[np.ndarray, JacobianPair, JacobianPair]:
+        """``(residual, jacobians, jacobian_rates)`` at once (a kind may share their common terms)."""
+        return (
+            self.residual(robot_i, q_i, robot_j, q_j),
+            self.jacobians(robot_i, q_i, robot_j, q_j),
+            self.jacobian_rates(robot_i, q_i, v_i, robot_j, q_j, v_j),
+        )
+
     #: True when both Jacobians are constant for every pair of robots, so their rates are zero.
     constant_jacobians: bool = False
 
@@ -185,6 +201,11 @@ class JointSynchronization(Constraint):
             return self._with_roots(robot_i, q_i, robot_j, q_j, (v_i, v_j))[2]
         n = robot_i.n
         return np.zeros((n, n)), np.zeros((n, n))
+
+    def terms(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        if robot_i.root is not None:  # one evaluation of the roots' relative pose for all three
+            return self._with_roots(robot_i, q_i, robot_j, q_j, (v_i, v_j))
+        return super().terms(robot_i, q_i, v_i, robot_j, q_j, v_j)
 
     def offset_at(self, robot_i: Robot, q_i: np.ndarray, robot_j: Robot, q_j: np.ndarray) -> np.ndarray:
         """The offset ``c`` (n,) that makes the residual zero at ``(q_i, q_j)``: ``q_i − q_j``, the roots' relative pose first."""

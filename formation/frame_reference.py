@@ -71,7 +71,7 @@ class FrameReference(LeaderReference):
         q_start: ArrayLike,
         duration: float,
         *,
-        step: float = 1e-3,
+        step: float = 2e-3,
         ik_gain: float = 10.0,
         posture_gain: float = 1.0,
         pinv_damping: float = 1e-3,

@@ -118,14 +118,14 @@ class LocalView:
 
     def edge_terms(self, link: NeighbourLink) -> EdgeTerms:
         """Residual, both Jacobians, ``ḟ_e`` and the Jacobians' rates for one link."""
-        first, second = self._ordered(link)
-        residual = link.constraint.residual(*first, *second)
-        jacobians = link.constraint.jacobians(*first, *second)
         if self.constant_jacobians(link):
+            first, second = self._ordered(link)
+            residual = link.constraint.residual(*first, *second)
+            jacobians = link.constraint.jacobians(*first, *second)
             rates = (np.zeros_like(jacobians[0]), np.zeros_like(jacobians[1]))
         else:
             (ri, qi, vi), (rj, qj, vj) = self._ordered(link, with_velocity=True)
-            rates = link.constraint.jacobian_rates(ri, qi, vi, rj, qj, vj)
+            residual, jacobians, rates = link.constraint.terms(ri, qi, vi, rj, qj, vj)
         own, other = link.side, 1 - link.side
         v_own, v_other = self.state.v, link.state.v
         rate = jacobians[own] @ v_own + jacobians[other] @ v_other  # eq. 5
