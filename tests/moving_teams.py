@@ -36,15 +36,15 @@ def mobile_arm(name: str = "mobile", where=None) -> Robot:
 
 def flying_arm(name: str = "flying", where=None) -> Robot:
     """A massive body on a free-flyer root carrying a revolute shoulder and a continuous wrist: nq = 9, n = 8."""
-    return _built(name, pin.JointModelFreeFlyer(), ("hull", "shoulder", "wrist"), (pin.JointModelRY(), pin.JointModelRUBX()), where)
+    return built_robot(name, pin.JointModelFreeFlyer(), ("hull", "shoulder", "wrist"), (pin.JointModelRY(), pin.JointModelRUBX()), where)
 
 
 def wheeled_arm(name: str = "wheeled", where=None) -> Robot:
     """A planar root, a continuous joint about z (a turret) and a revolute elbow: nq = 6, n = 5."""
-    return _built(name, pin.JointModelPlanar(), ("root", "turret", "elbow"), (pin.JointModelRUBZ(), pin.JointModelRY()), where)
+    return built_robot(name, pin.JointModelPlanar(), ("root", "turret", "elbow"), (pin.JointModelRUBZ(), pin.JointModelRY()), where)
 
 
-def _built(name, root, names, joints, where) -> Robot:
+def built_robot(name, root, names, joints, where=None) -> Robot:
     """A root and a chain of joints, each body with a seeded random inertia, a ``tool`` frame at the end."""
     model = pin.Model()
     rng = np.random.default_rng(5)
