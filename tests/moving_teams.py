@@ -97,3 +97,34 @@ class TwistReference(LeaderReference):
 def on_floor(xyz=(0.0, 0.0, 0.0), yaw: float = 0.0) -> pin.SE3:
     """A base placement with its z axis up (a floor at height z)."""
     return placement(xyz, (0.0, 0.0, yaw))
+
+
+class SlidingCircleReference(LeaderReference):
+    """A planar root sliding round a circle without turning: ``p = c + r (cos ωt, sin ωt)``, heading fixed.
+
+    Its body velocity ``Rᵀ ṗ`` turns all the time (``Rᵀ p̈`` its exact rate, as the heading does not move), so a delayed
+    message is a different one: the errors Theorem 3 bounds by ``c Δt`` are there.
+    """
+
+    def __init__(self, robot: Robot, center, radius: float, frequency: float, heading: float = 0.0) -> None:
+        self.robot, self.center, self.radius = robot, np.asarray(center, dtype=float), float(radius)
+        self.omega, self.heading = 2 * np.pi * float(frequency), float(heading)
+        c, s = np.cos(heading), np.sin(heading)
+        self._to_body = np.array([[c, s], [-s, c]])
+
+    @property
+    def size(self) -> int:
+        return self.robot.nq
+
+    @property
+    def velocity_size(self) -> int:
+        return self.robot.n
+
+    def sample(self, t: float) -> ReferenceSample:
+        angle, r, w = self.omega * t, self.radius, self.omega
+        p = self.center + r * np.array([np.cos(angle), np.sin(angle)])
+        q = self.robot.configuration_from(np.zeros(self.robot.nq - 4), root_xyz=(*p, 0.0), root_rpy=(0.0, 0.0, self.heading))
+        v, a = np.zeros(self.robot.n), np.zeros(self.robot.n)
+        v[:2] = self._to_body @ (r * w * np.array([-np.sin(angle), np.cos(angle)]))
+        a[:2] = self._to_body @ (-r * w * w * np.array([np.cos(angle), np.sin(angle)]))
+        return ReferenceSample(q, v, a)
