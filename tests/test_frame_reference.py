@@ -1,0 +1,147 @@
+"""``FrameWaypoints`` (a frame's path through positions and orientations) and ``FrameReference`` (its resolution).
+
+The path's velocities and accelerations are the derivatives of its positions and
+rotations (central differences; angular ones by ``log3``); it rests at every
+waypoint. The resolution on a leader's manifold makes the frame follow the path
+(a holonomic base in the plane, a free flyer's full pose, a mobile manipulator's
+tool, a fixed arm's tool as :class:`TaskSpaceReference` does), and its ``q̇_d``,
+``q̈_d`` are the derivatives of its ``q_d`` on and between grid points.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from formation.errors import LeaderReferenceError
+from formation.frame_path import FrameWaypoints
+from formation.frame_reference import FrameReference
+from formation.paper import PLANAR_2DOF_URDF
+from formation.robot import Robot
+from formation.task_reference import CirclePath, TaskSpaceReference
+from moving_teams import base, flyer, mobile_arm
+
+H = 1e-5
+
+PATH = FrameWaypoints(
+    [0.0, 1.0, 2.5, 3.0],
+    [[0.0, 0.0, 1.0], [0.6, 0.2, 1.1], [0.9, 0.8, 1.3], [1.0, 1.0, 1.2]],
+    orientations=[[0.0, 0.0, 0.0], [0.2, -0.1, 0.8], [0.3, 0.1, 1.6], [0.0, 0.0, 2.0]],
+)
+
+
+@pytest.mark.parametrize("t", [0.3, 1.0 + 1e-3, 1.7, 2.9])
+def test_frame_waypoints_derivatives(t):
+    p, v, a = PATH.sample(t)
+    ahead, behind = PATH.sample(t + H), PATH.sample(t - H)
+    np.testing.assert_allclose(v, (ahead[0] - behind[0]) / (2 * H), atol=1e-8)
+    np.testing.assert_allclose(a, (ahead[1] - behind[1]) / (2 * H), atol=1e-6)
+    R, w, w_dot = PATH.orientation(t)
+    R_ahead, w_ahead, _ = PATH.orientation(t + H)
+    R_behind, w_behind, _ = PATH.orientation(t - H)
+    np.testing.assert_allclose(w, pin.log3(R_ahead @ R_behind.T) / (2 * H), atol=1e-8)  # world angular velocity
+    np.testing.assert_allclose(w_dot, (w_ahead - w_behind) / (2 * H), atol=1e-6)
+
+
+def test_frame_waypoints_rest_at_the_waypoints_and_hold_outside():
+    for k, t in enumerate(PATH.times):
+        p, v, a = PATH.sample(t)
+        R, w, w_dot = PATH.orientation(t)
+        np.testing.assert_allclose(p, PATH.positions[k], atol=1e-15)
+        np.testing.assert_allclose(R, PATH.rotations[k], atol=1e-12)
+        assert not (v.any() or a.any() or w.any() or w_dot.any())
+    np.testing.assert_array_equal(PATH.sample(-1.0)[0], PATH.positions[0])
+    np.testing.assert_array_equal(PATH.orientation(9.0)[0], PATH.rotations[-1])
+
+
+def test_frame_waypoints_bad_input():
+    with pytest.raises(LeaderReferenceError, match="strictly increasing"):
+        FrameWaypoints([0.0, 0.0], [[0, 0, 0], [1, 0, 0]])
+    with pytest.raises(LeaderReferenceError, match=r"one position \(x, y, z\) per time: 2 times"):
+        FrameWaypoints([0.0, 1.0], [[0, 0, 0]])
+    with pytest.raises(LeaderReferenceError, match="one roll-pitch-yaw"):
+        FrameWaypoints([0.0, 1.0], [[0, 0, 0], [1, 0, 0]], orientations=[[0, 0, 0]])
+    with pytest.raises(LeaderReferenceError, match="not a rotation matrix"):
+        FrameWaypoints([0.0], [[0, 0, 0]], orientations=[2 * np.eye(3)])
+    with pytest.raises(LeaderReferenceError, match="positions only"):
+        FrameWaypoints([0.0], [[0, 0, 0]]).orientation(0.0)
+
+
+def _start_on(robot, frame, path, joints=None):
+    """A configuration whose frame is on the path's first pose (roots placed so, joints given)."""
+    if robot.root is None:
+        return np.asarray(joints, dtype=float)
+    q = robot.configuration_from(joints)
+    target = pin.SE3(path.orientation(0.0)[0] if getattr(path, "has_orientation", False) else np.eye(3), path.sample(0.0)[0])
+    root_from_frame = robot.root_placement(q).inverse() * robot.frame_placement(q, frame)
+    pose = robot.base_placement.inverse() * target * root_from_frame.inverse()
+    q[: robot.root.nq] = robot.space.root_coordinates(pose)
+    return q
+
+
+def _follows(reference, robot, frame, path, times, position_atol, rotation_atol=None):
+    for t in times:
+        q = reference.sample(t).position
+        p = robot.frame_position(q, frame)
+        np.testing.assert_allclose(p[reference._rows], path.sample(t)[0][reference._rows], atol=position_atol)
+        if rotation_atol is not None:
+            R = robot.frame_placement(q, frame).rotation
+            assert np.linalg.norm(pin.log3(path.orientation(t)[0].T @ R)) < rotation_atol
+
+
+def _rates_are_derivatives(reference, robot, times):
+    for t in times:
+        now, ahead, behind = reference.sample(t), reference.sample(t + H), reference.sample(t - H)
+        np.testing.assert_allclose(now.velocity, robot.difference(behind.position, ahead.position) / (2 * H), atol=2e-6)
+        np.testing.assert_allclose(now.acceleration, (ahead.velocity - behind.velocity) / (2 * H), atol=2e-4)
+
+
+def test_a_free_flyer_follows_a_full_pose():
+    robot = flyer("f")
+    reference = FrameReference(robot, "nose", PATH, _start_on(robot, "nose", PATH), 3.5, step=2e-3)
+    assert (reference.size, reference.velocity_size) == (7, 6)
+    _follows(reference, robot, "nose", PATH, np.linspace(0.0, 3.5, 15), 1e-6, 1e-6)
+    _rates_are_derivatives(reference, robot, [0.5, 1.2311, 2.0, 2.7])
+    np.testing.assert_allclose(np.linalg.norm(reference.q[:, 3:7], axis=1), 1.0, atol=1e-12)
+    # after the duration it holds the last pose, at rest
+    after = reference.sample(10.0)
+    assert not (after.velocity.any() or after.acceleration.any())
+
+
+def test_a_holonomic_base_follows_a_path_in_the_plane():
+    robot = base("b")
+    path = FrameWaypoints([0.0, 2.0, 4.0], [[0, 0, 0], [2.0, 0.5, 0], [2.5, 2.0, 0]],
+                          orientations=[[0, 0, 0], [0, 0, 0.5], [0, 0, 1.5]])
+    reference = FrameReference(robot, "base_link", path, robot.neutral(), 4.5, axes="xy")
+    _follows(reference, robot, "base_link", path, np.linspace(0.0, 4.5, 10), 1e-6, 1e-6)
+    _rates_are_derivatives(reference, robot, [0.7, 2.5, 3.3])
+
+
+def test_a_mobile_manipulator_s_tool_follows_a_circle():
+    robot = mobile_arm("m")
+    q0 = robot.configuration_from([0.4, -0.8], root_xyz=(0.3, -0.2, 0.0), root_rpy=(0.0, 0.0, 0.6))
+    path = CirclePath(center=robot.frame_position(q0, "tool") - [0.2, 0.0, 0.0], radius=0.2, frequency=0.25, normal=(0, 0, 1))
+    reference = FrameReference(robot, "tool", path, q0, 4.0)
+    _follows(reference, robot, "tool", path, np.linspace(0.0, 4.0, 9), 1e-5)
+    _rates_are_derivatives(reference, robot, [0.5, 1.9, 3.1])
+
+
+def test_on_a_fixed_arm_it_agrees_with_the_task_space_reference():
+    arm = Robot.from_urdf("arm", PLANAR_2DOF_URDF)
+    q0 = np.array([0.3, 0.9])
+    start = arm.frame_position(q0, "tool")
+    path = CirclePath(center=start - [0.1, 0.0, 0.0], radius=0.1, frequency=0.5, normal=(0, 1, 0))
+    ours = FrameReference(arm, "tool", path, q0, 2.0, axes="xz")
+    theirs = TaskSpaceReference(arm, "tool", path, q0, 2.0, method="pinocchio", pinv_damping=ours.mu)
+    for t in np.linspace(0.0, 2.0, 9):
+        np.testing.assert_allclose(arm.frame_position(ours.sample(t).position, "tool"),
+                                   arm.frame_position(theirs.sample(t).position, "tool"), atol=1e-6)
+
+
+def test_frame_reference_bad_input():
+    robot = base("b")
+    with pytest.raises(LeaderReferenceError, match="q_start of 'b' needs 4 entries"):
+        FrameReference(robot, "top", PATH, np.zeros(3), 1.0)
+    with pytest.raises(LeaderReferenceError, match="axes must be distinct letters"):
+        FrameReference(robot, "top", PATH, robot.neutral(), 1.0, axes="xw")
