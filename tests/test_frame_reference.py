@@ -145,3 +145,34 @@ def test_frame_reference_bad_input():
         FrameReference(robot, "top", PATH, np.zeros(3), 1.0)
     with pytest.raises(LeaderReferenceError, match="axes must be distinct letters"):
         FrameReference(robot, "top", PATH, robot.neutral(), 1.0, axes="xw")
+
+
+def test_joint_waypoints_on_a_root_follow_the_geodesic():
+    from formation.reference import ConstantReference, WaypointReference
+
+    robot = mobile_arm("m")
+    waypoints = [robot.configuration_from([0.1, 0.2], root_xyz=(0, 0, 0), root_rpy=(0, 0, 0.3)),
+                 robot.configuration_from([0.5, -0.2], root_xyz=(1.0, 0.5, 0), root_rpy=(0, 0, 2.0)),
+                 robot.configuration_from([0.0, 0.0], root_xyz=(1.5, -0.5, 0), root_rpy=(0, 0, -2.5))]
+    reference = WaypointReference([0.0, 1.0, 3.0], waypoints, robot=robot)
+    assert (reference.size, reference.velocity_size) == (6, 5)
+    _rates_are_derivatives(reference, robot, [0.3, 0.9, 1.5, 2.8])
+    for k, t in enumerate((0.0, 1.0, 3.0)):
+        assert np.max(np.abs(robot.difference(waypoints[k], reference.sample(t).position))) < 1e-12
+    # each segment is one direction of the tangent space: the body velocity keeps its direction
+    v1, v2 = reference.sample(1.2).velocity, reference.sample(2.6).velocity
+    np.testing.assert_allclose(v1 / np.linalg.norm(v1), v2 / np.linalg.norm(v2), atol=1e-12)
+    with pytest.raises(LeaderReferenceError, match="need 6 coordinates each, got 5"):
+        WaypointReference([0.0, 1.0], np.zeros((2, 5)), robot=robot)
+    goal = ConstantReference(waypoints[1], velocity_size=5)
+    assert goal.sample(3.0).velocity.shape == (5,) and goal.sample_many([0.0, 1.0])[1].shape == (2, 5)
+
+
+def test_a_reference_of_the_wrong_sizes_is_refused_with_both_sizes():
+    from formation.control import FormationRegulation
+    from formation.graph import FormationGraph
+    from formation.reference import ConstantReference
+
+    graph = FormationGraph([base("b")], [], leader="b")
+    with pytest.raises(LeaderReferenceError, match="'b' has 4 coordinates and 3 velocities, its reference has 3$"):
+        FormationRegulation(graph, ConstantReference(np.zeros(3)), damping=1.0, leader_stiffness=1.0)
