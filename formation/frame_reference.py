@@ -92,6 +92,7 @@ class FrameReference(LeaderReference):
         self.k, self.k_n, self.mu, self.q_start, self.step = float(ik_gain), float(posture_gain), float(pinv_damping), q0, float(step)
         self._joints = np.ones(robot.n)
         self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
+        self._last = None  # (t, (q, q̇, q̈)) of the last time between grid points
         count = int(np.ceil(duration / step)) + 1
         self.q = np.empty((count, robot.nq))
         self.v = np.empty((count, robot.n))
@@ -168,12 +169,16 @@ class FrameReference(LeaderReference):
         nearest = int(round(t / self.step))
         if abs(t - nearest * self.step) <= 1e-9 * self.step:  # a grid point (a control period that the step divides)
             return ReferenceSample(self.q[nearest].copy(), self.v[nearest].copy(), self.a[nearest].copy())
+        if self._last is not None and self._last[0] == t:  # the loop and its recorder ask for each time twice
+            return ReferenceSample(*(x.copy() for x in self._last[1]))
         k = min(int(t / self.step), last - 1)
         start = k * self.step
         h = t - start
         q = rk4_step(self.robot.space, self.q[k], np.zeros(0), h,
                      lambda c, q, x: (self.velocity(start + c * h, q)[0], x))[0]
-        return ReferenceSample(q, *self.rates(t, q))
+        values = (q, *self.rates(t, q))
+        self._last = (t, values)
+        return ReferenceSample(*(x.copy() for x in values))
 
     def frame_position(self, t: float) -> np.ndarray:
         """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
