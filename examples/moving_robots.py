@@ -29,7 +29,6 @@ import sys
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.control import DelayedFormationTracking, FormationTracking, RobotState

@@ -37,13 +37,13 @@ from .configuration_space import rk4_step
 from .errors import LeaderReferenceError, list_choices
 from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from .log6 import jlog3
-from .reference import LeaderReference, ReferenceSample
+from .reference import ConfigurationReference, ReferenceSample
 from .robot import Robot
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
-class FrameReference(LeaderReference):
+class FrameReference(ConfigurationReference):
     """The leader's configuration reference that makes its ``frame`` follow ``path`` (position, optionally orientation).
 
     Args:
@@ -150,14 +150,6 @@ class FrameReference(LeaderReference):
         return velocity, acceleration
 
     # -- the reference ----------------------------------------------------------------
-
-    @property
-    def size(self) -> int:
-        return self.robot.nq
-
-    @property
-    def velocity_size(self) -> int:
-        return self.robot.n
 
     def sample(self, t: float) -> ReferenceSample:
         last = len(self.q) - 1

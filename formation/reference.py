@@ -62,6 +62,20 @@ class LeaderReference(ABC):
         return out
 
 
+class ConfigurationReference(LeaderReference):
+    """A reference made for one robot (``self.robot``): configurations of its nq entries, velocities of its n."""
+
+    robot = None  #: the leader, set by the subclass
+
+    @property
+    def size(self) -> int:
+        return self.robot.nq
+
+    @property
+    def velocity_size(self) -> int:
+        return self.robot.n
+
+
 def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
     array = np.atleast_1d(np.asarray(value, dtype=float))
     if array.ndim != 1 or not np.all(np.isfinite(array)):

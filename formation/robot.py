@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from .configuration_space import CONTINUOUS_JOINTS, ROOT_JOINTS, ConfigurationSpace, RootJoint, wrap_angles
+from .configuration_space import CONTINUOUS_JOINTS, ROOT_JOINTS, ConfigurationSpace, RootJoint, wrap_angles  # noqa: F401 (wrap_angles: re-exported)
 from .errors import ConfigurationError, LockedJointError, RobotModelError, UnknownFrameError, list_choices
 from .example_robots import example_robot_package_dirs
 from .shipped import ROBOTS_DIR  # noqa: F401 (re-exported: the project's URDFs, defined in formation.shipped)

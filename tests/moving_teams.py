@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from formation.paper import PLANAR_2DOF_URDF
-from formation.reference import LeaderReference, ReferenceSample
+from formation.reference import ConfigurationReference, ReferenceSample
 from formation.robot import ROBOTS_DIR, Robot, placement
 
 BASE_URDF = ROBOTS_DIR / "holonomic_base.urdf"
@@ -76,19 +76,11 @@ def along(robot: Robot, q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
     return robot.integrate(q, t * v)
 
 
-class TwistReference(LeaderReference):
+class TwistReference(ConfigurationReference):
     """``q_d(t) = q_0 ⊕ t v_d``, ``q̇_d = v_d``, ``q̈_d = 0``: a constant body twist (and joint rates)."""
 
     def __init__(self, robot: Robot, q0: np.ndarray, twist: np.ndarray) -> None:
         self.robot, self.q0, self.twist = robot, np.asarray(q0, dtype=float), np.asarray(twist, dtype=float)
-
-    @property
-    def size(self) -> int:
-        return self.robot.nq
-
-    @property
-    def velocity_size(self) -> int:
-        return self.robot.n
 
     def sample(self, t: float) -> ReferenceSample:
         return ReferenceSample(self.robot.integrate(self.q0, t * self.twist), self.twist.copy(), np.zeros(self.robot.n))
@@ -99,7 +91,7 @@ def on_floor(xyz=(0.0, 0.0, 0.0), yaw: float = 0.0) -> pin.SE3:
     return placement(xyz, (0.0, 0.0, yaw))
 
 
-class SlidingCircleReference(LeaderReference):
+class SlidingCircleReference(ConfigurationReference):
     """A planar root sliding round a circle without turning: ``p = c + r (cos ωt, sin ωt)``, heading fixed.
 
     Its body velocity ``Rᵀ ṗ`` turns all the time (``Rᵀ p̈`` its exact rate, as the heading does not move), so a delayed
@@ -111,14 +103,6 @@ class SlidingCircleReference(LeaderReference):
         self.omega, self.heading = 2 * np.pi * float(frequency), float(heading)
         c, s = np.cos(heading), np.sin(heading)
         self._to_body = np.array([[c, s], [-s, c]])
-
-    @property
-    def size(self) -> int:
-        return self.robot.nq
-
-    @property
-    def velocity_size(self) -> int:
-        return self.robot.n
 
     def sample(self, t: float) -> ReferenceSample:
         angle, r, w = self.omega * t, self.radius, self.omega

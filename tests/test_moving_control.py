@@ -32,7 +32,7 @@ from formation.imperfections import Imperfections, SensorModel, Sensing
 from formation.paper import PLANAR_2DOF_URDF
 from formation.robot import Robot, placement
 from formation.simulation import control_step
-from moving_teams import TwistReference, along, base, flyer, mobile_arm, random_state
+from moving_teams import TwistReference, base, flyer, mobile_arm, random_state
 
 EPS = 1e-6
 

@@ -19,7 +19,6 @@ from formation.constraints import FramePoseOffset, FramePositionOffset, JointSyn
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking, RobotState
 from formation.graph import Edge, FormationGraph
 from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
-from formation.robot import placement
 from formation.simulation import SimulationSettings, simulate
 from moving_teams import SlidingCircleReference, base, flyer, mobile_arm
 
