@@ -36,7 +36,8 @@ from formation.example_robots import example_robot_by_name
 from formation.frame_path import FrameWaypoints
 from formation.frame_reference import FrameReference
 from formation.graph import Edge, FormationGraph
-from formation.robot import ROBOTS_DIR, Robot, placement
+from formation.robot import Robot, placement
+from formation.shipped import ROBOTS_DIR
 from formation.simulation import SimulationSettings, simulate
 from formation.task_reference import CirclePath
 

@@ -412,12 +412,18 @@ class Robot:
 
 
 def _check_root(name: str, model: pin.Model, root_joint: str | None) -> None:
-    """Refuse a URDF's own planar or floating joint unless ``root_joint="urdf"`` asks for it (and a second root)."""
-    own = [
-        model.names[j]
-        for j in range(2 if root_joint in _ADDED_ROOTS else 1, model.njoints)
-        if model.joints[j].shortname() in ROOT_JOINTS
-    ]
+    """Refuse a URDF's own planar or floating joint unless ``root_joint="urdf"`` asks for it (and a second
+    root), and such a joint anywhere but at the root (it would move the links after it as a base moves)."""
+    first = 2 if root_joint in _ADDED_ROOTS else 1  # the URDF's own first joint
+    kinds = [j for j in range(first, model.njoints) if model.joints[j].shortname() in ROOT_JOINTS]
+    inner = [j for j in kinds if model.parents[j] != first - 1]
+    if inner:
+        raise RobotModelError(
+            f"robot {name!r}: joints {list_choices(model.names[j] for j in inner)} "
+            f"({', '.join(model.joints[j].shortname() for j in inner)}) are planar or floating inside the chain (after joint {model.names[model.parents[inner[0]]]!r}); "
+            "formation moves a robot on such a joint at its root only"
+        )
+    own = [model.names[j] for j in kinds]
     if not own or root_joint == "urdf":
         return
     if root_joint is None:

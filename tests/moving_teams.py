@@ -16,7 +16,8 @@ import pinocchio as pin
 
 from formation.paper import PLANAR_2DOF_URDF
 from formation.reference import ConfigurationReference, ReferenceSample
-from formation.robot import ROBOTS_DIR, Robot, placement
+from formation.robot import Robot, placement
+from formation.shipped import ROBOTS_DIR
 
 BASE_URDF = ROBOTS_DIR / "holonomic_base.urdf"
 FLYER_URDF = ROBOTS_DIR / "free_flyer.urdf"

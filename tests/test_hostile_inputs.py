@@ -124,8 +124,7 @@ def test_an_infinite_duration_in_the_file_is_refused(tmp_path):
 @pytest.mark.parametrize("duration", ["1e308", "1e9", "1e5"])
 def test_a_duration_on_the_command_line_that_cannot_be_held_is_refused_before_running(tmp_path, duration):
     proc = run(str(SCENARIOS_DIR / "paper.yaml"), "--duration", duration, "--no-viz", "--out", str(tmp_path / "out"))
-    line = assert_refused(proc, "simulation.duration", mentions=SIZE)
-    assert "--duration" in line or "simulation.duration" in line
+    assert_refused(proc, "--duration", mentions=SIZE)  # the key path is the override's, as the user wrote it
     assert not (tmp_path / "out").exists()
 
 

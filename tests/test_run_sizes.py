@@ -71,7 +71,7 @@ def baseline(tmp_path_factory) -> float:
 
 #: (id, edit of MIN, extra arguments, key path, fragments of the message)
 REFUSED = [
-    ("duration-1e308", ("simulation", "duration"), 1.0e308, [], "simulation.duration", ["too many samples to count", "long"]),
+    ("duration-1e308", ("simulation", "duration"), 1.0e308, [], "simulation.duration", ["too many samples to count", "64-bit integer"]),
     ("control-period-1e-9", ("simulation", "control_period"), 1e-9, [], "simulation.control_period", ["of memory", "2e+08 samples", "FORMATION_MAX_MEMORY"]),
     ("record-every-2**31", ("simulation", "record_every"), 2147483648, [], "simulation.record_every", ["at most 2147483647", "int"]),
     ("integration-step-1e-9", ("simulation", "integration_step"), 1e-9, [], "simulation.integration_step", ["4e+08 integration steps", "2 robots × 200 samples × 1000000 steps", "FORMATION_MAX_STEPS"]),

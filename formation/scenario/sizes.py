@@ -171,7 +171,7 @@ def check_sizes(scenario, sizes: RunSizes | None = None, *, duration_key: str | 
         count = f"{samples:.4g} samples" if math.isfinite(samples) else "too many samples to count"
         refuse(_culprit(scenario, ("duration", "control_period"), duration_key),
                f"a duration of {sim.duration:g} s at a control period of {sim.control_period:g} s is {count}, more than the compiled "
-               f"loop's long holds ({LONG_MAX})")
+               f"loop's sample counter (a 64-bit integer) holds ({LONG_MAX})")
     run = int(round(samples))
     for where, delay in _delay_places(scenario):
         if delay > min(run, INT_MAX):
