@@ -242,7 +242,11 @@ def test_ik_gain_is_bounded_by_rk4_on_the_resolution_grid():
 
 
 def _peak_kb(args: list[str], tmp: Path) -> int:
-    proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # Generated dynamics off: the first run of a model compiles it, and the C compiler's peak (a child the run
+    # waits for, so in its rusage) would hide the records' growth; the records are the same on either path.
+    env = dict(os.environ, FORMATION_CODEGEN="0")
+    proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0, proc.stderr.read()
     return usage.ru_maxrss
@@ -252,7 +256,7 @@ def test_the_memory_estimate_bounds_what_a_run_holds(tmp_path):
     """The child's peak resident memory grows with the run by at most the estimate's growth (and by more than half of it)."""
     paper = ROOT / "scenarios" / "paper.yaml"
     peaks = {}
-    for k, duration in enumerate((1, 1, 200)):  # the first may compile the arm's generated dynamics (a peak of its own)
+    for k, duration in enumerate((1, 200)):
         peaks[duration] = _peak_kb([str(paper), "--duration", str(duration), "--no-viz", "--no-figures", "--quiet",
                                     "--out", str(tmp_path / f"out{k}")], tmp_path)
     scenario = load_scenario(paper)
