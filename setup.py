@@ -1,10 +1,11 @@
-"""Build of the optional compiled sample loop, ``formation._native`` (everything else is in pyproject.toml).
+"""Build of the optional compiled sample loop, ``formation._native``, and its benchmarks' probes,
+``formation._probes`` (everything else is in pyproject.toml).
 
 The extension is compiled header-only against Pinocchio's and Eigen's headers,
 which come as build requirements (``libpinocchio``, ``cmeel-eigen``: pyproject.toml
 [build-system]); it does not link libpinocchio, so it works with whichever
 Pinocchio the package runs with. It is optional: without a C++ compiler the
-install still succeeds, and the fast path falls back to batched NumPy
+install still succeeds, and formation runs on the per-robot path
 (``formation.native.native_available()`` says which one you have).
 
 Environment: ``FORMATION_REQUIRE_NATIVE=1`` makes a failed build an error (CI);
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import os
 from importlib.metadata import PackageNotFoundError, distribution
+from pathlib import Path
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
@@ -60,6 +62,11 @@ if REQUIRED and not BUILD:
 class NativeBuildExt(build_ext):
     """Find the headers in the build environment; without them, say so and build nothing."""
 
+    def finalize_options(self) -> None:
+        super().finalize_options()
+        if self.parallel is None:  # the two extensions side by side (each is one long translation unit)
+            self.parallel = 2
+
     def run(self) -> None:
         if not BUILD:
             # skipped here rather than left out of ext_modules, so that an sdist still carries the source
@@ -92,15 +99,22 @@ class NativeBuildExt(build_ext):
             super().build_extension(ext)
 
 
-native = Extension(
-    "formation._native",
-    sources=["formation/_native.cpp"],
-    depends=["formation/_record_pool.hpp", "formation/_spin_team.hpp"],
-    language="c++",
-    # -g0: no debug info (Pinocchio's templates make it large and slow to write)
-    extra_compile_args=["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"],
-    # optional: a failed compile is reported and the install goes on (the NumPy fast path remains)
-    optional=not REQUIRED,
-)
+#: The compiled loop's headers (formation/kernel/, one translation unit per extension).
+KERNEL = sorted(str(path) for path in Path("formation/kernel").rglob("*.h*"))
+#: -g0: no debug info (Pinocchio's templates make it large and slow to write)
+FLAGS = ["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"]
 
-setup(ext_modules=[native], cmdclass={"build_ext": NativeBuildExt})
+
+def _extension(name: str, source: str) -> Extension:
+    # optional: a failed compile is reported and the install goes on (the per-robot path remains)
+    return Extension(name, sources=[source], depends=KERNEL, language="c++", extra_compile_args=list(FLAGS),
+                     optional=not REQUIRED)
+
+
+setup(
+    ext_modules=[
+        _extension("formation._native", "formation/kernel/binding.cpp"),  # the loop
+        _extension("formation._probes", "formation/kernel/probes.cpp"),  # the benchmarks' probes beside it
+    ],
+    cmdclass={"build_ext": NativeBuildExt},
+)

@@ -6,7 +6,7 @@ call of
 
 * ``pin rnea`` / ``pin aba``: ``formation._native.Dynamics`` (Pinocchio's
   templated RNEA and ABA, compiled into the kernel, sign flips included), timed
-  from C++ by ``_native.dynamics_floor``;
+  from C++ by ``formation._probes.dynamics_floor``;
 * ``gen rnea`` / ``gen aba``: the generated library's ``formation_rnea`` /
   ``formation_aba``, timed from C by a small harness compiled here with the same
   loop (same states, same calls, a sink so nothing is optimised away);
@@ -35,13 +35,13 @@ from pathlib import Path
 import numpy as np
 import casadi
 
-from formation import _native, native
+from formation import _native, _probes, native
 from formation.codegen import build as codegen_build
 from formation.codegen import generated_dynamics
 from formation.robot import Robot
 from formation.shipped import SHIPPED_ARMS, shipped_arm
 
-# The same loop as _native.dynamics_floor: `steps` times, every state, one call, a sink.
+# The same loop as _probes.dynamics_floor: `steps` times, every state, one call, a sink.
 HARNESS = r"""
 #include <time.h>
 typedef void (*dyn_fn)(const double *, const double *, const double *, double *);
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
             lib = generated._lib
             fn = lambda name: ctypes.cast(getattr(lib, name), ctypes.c_void_p)  # noqa: E731
             best = lambda timing: min(timing() for _ in range(args.repeat))  # noqa: E731
-            floor = lambda r, a: _native.dynamics_floor(  # noqa: E731
+            floor = lambda r, a: _probes.dynamics_floor(  # noqa: E731
                 robots=[compiled] * N, q=Q, v=V, tau=T, steps=steps, rnea_calls=r, aba_calls=a
             )
             # interleaved, generic then generated, so that a change of load hits both alike

@@ -7,7 +7,7 @@ tracking):
   torques saturated), and trees of 50, 500 and 5000 synchronised 2-DOF planar
   arms (fewer simulated seconds for the big ones);
 * wall time, µs per robot-step and real-time factor of ``simulate_fast`` (the
-  compiled loop, formation/_native.cpp, with generated dynamics where
+  compiled loop, formation/kernel/, with generated dynamics where
   formation.codegen writes them); the loop, buffers and result are timed, the
   controller and the graph are built beforehand;
 * the *floor* of the issue: the batched Pinocchio calls one step of the fast
@@ -16,7 +16,7 @@ tracking):
   four ``abaInParallel`` over N for RK4; regulation: one RNEA over N for G and
   the four ABA), and each figure as a ratio to it;
 * the *compiled floor*: the same RNEA and ABA calls made from C++ on the
-  compiled loop's models (``_native.dynamics_floor``), i.e. what Pinocchio's
+  compiled loop's models (``_probes.dynamics_floor``), i.e. what Pinocchio's
   algorithms cost with no Python at all, and the ratio to it;
 * the reference (per-robot) path on the paper scenario (1 s of it, delayed);
 * the machine load (``os.getloadavg()``) before and after: the figures are
@@ -38,9 +38,9 @@ import numpy as np
 import pinocchio as pin
 
 try:
-    from formation import _native
-except ImportError:  # the NumPy backend alone is then measured
-    _native = None
+    from formation import _native, _probes  # noqa: F401  (_probes uses _native's models)
+except ImportError:  # the compiled extension is optional
+    _native = _probes = None
 
 from formation.constraints import JointSynchronization
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking
@@ -111,7 +111,7 @@ def compiled_floor_seconds(model: pin.Model, count: int, steps: int, kind: str, 
     compiled = native.dynamics_from_model(model)
     rng = np.random.default_rng(0)
     q, v, tau = (rng.uniform(-1, 1, (count, model.nv)) for _ in range(3))
-    return _native.dynamics_floor(robots=[compiled] * count, q=q, v=v, tau=tau, steps=steps,
+    return _probes.dynamics_floor(robots=[compiled] * count, q=q, v=v, tau=tau, steps=steps,
                                   rnea_calls=1 if kind == "regulation" else 2, aba_calls=aba_calls)
 
 

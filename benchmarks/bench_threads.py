@@ -27,10 +27,10 @@ balanced the work perfectly between cores that run at those speeds. Two processe
 data, so the ceiling misses one cost that threads of one process pay: each cache line one
 thread writes and the other then reads (a message, a robot at the end of a share) crosses
 between the cores. ``line ns`` is that crossing's price at the same moment: the round trip of
-one cache line between two threads pinned as the loop's are (``formation.native.line_round_trip``).
+one cache line between two threads pinned as the loop's are (``formation._probes.line_round_trip``).
 
 Beside them, what the machine itself gives work of that shape, measured in the same run
-(``formation._native.threads_probe``): 1 against ``--threads`` threads on a data-parallel
+(``formation._probes.threads_probe``): 1 against ``--threads`` threads on a data-parallel
 update of 40 doubles per robot (about what one sample touches of a 2-DOF arm: state, torque,
 sums, messages, reference, record), and on a chain of 64 multiply-adds per robot (pure
 arithmetic), each in 3 parallel regions per sample (delayed tracking's: integration, edges,
@@ -61,7 +61,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_formation import make_controller, tree_graph  # noqa: E402
 
-from formation import native  # noqa: E402
+from formation import _probes, native  # noqa: E402
 from formation.compiled import AUTO_THREADS_MIN_JOINTS, CompiledFormation  # noqa: E402
 from formation.simulation import SimulationSettings, initial_states  # noqa: E402
 
@@ -125,7 +125,7 @@ def side_by_side(kind: str, count: int, seconds: float) -> list[list[float]]:
 
 def line_round_trip() -> float:
     """ns per round trip of a cache line between the two pinned threads: median of 5 probes of 20 000."""
-    return float(np.median([native.line_round_trip(rounds=20_000) for _ in range(5)]))
+    return float(np.median([_probes.line_round_trip(rounds=20_000) for _ in range(5)]))
 
 
 def same(a, b) -> bool:
@@ -204,7 +204,7 @@ def main(argv=None) -> int:
             best = {1: np.inf, args.threads: np.inf}
             for _ in range(args.repeat):
                 for threads in (1, args.threads):
-                    seconds = native.threads_probe(doubles=count if compute else 40 * count, regions=3 * samples,
+                    seconds = _probes.threads_probe(doubles=count if compute else 40 * count, regions=3 * samples,
                                                    threads=threads, compute=compute)
                     best[threads] = min(best[threads], seconds)
             print(f"machine, N = {count:5d}: {label:21} 1 thread {1e3 * best[1]:8.2f} ms, {args.threads} threads "

@@ -27,12 +27,20 @@ What it covers:
   options (damped pseudo-inverse ``pinv_damping``, the null-space posture task
   of redundant followers, singularity warnings).
 
-Other constraints stay on the general path.
+Other constraints stay on the general path. Each constraint type the loop
+computes is handed to it by one entry of :data:`KERNEL_EDGES` (its kind's name,
+rows, frames and parameters, as ``formation/kernel/edges/`` reads them).
 
-Layout (what the kernel sees): robots in the graph's depth-first order, robot
-i's joints at offset ``o_i`` of the flat state ``X = [q_1 … q_N, q̇_1 … q̇_N]``
-(2M, ``M = Σ n_i``), torques ``U`` (M), residuals ``R`` (``Σ m_e``, edge e's rows
-at offset ``r_e``). The recording arrays are these, one row per kept sample.
+Layout (what the kernel sees, ``formation/kernel/layout.hpp``): robots in the
+graph's depth-first order, robot i's joints at offset ``o_i`` of the flat state
+``X = [q_1 … q_N, q̇_1 … q̇_N]`` (2M, ``M = Σ n_i``), torques ``U`` (M), residuals
+``R`` (``Σ m_e``, edge e's rows at offset ``r_e``). The recording arrays are
+these, one row per kept sample.
+
+Sizes a run cannot hold (samples, record strides or sub-steps past the loop's
+integers, memory past the machine's) raise
+:class:`~formation.errors.SimulationSizeError` before anything is allocated, and
+so does an allocation that fails.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from collections.abc import Mapping, Sequence
 import os
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -52,19 +61,18 @@ from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
 from .control.tracking import FormationTracking, warn_singularity
-from .errors import FastPathUnsupportedError, list_choices
+from .errors import FastPathUnsupportedError, SimulationSizeError, list_choices
 from .imperfections import Imperfections
 from .results import SimulationResult, ViewsByName
 from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
 
-__all__ = ["AUTO_THREADS_MIN_JOINTS", "EDGE_KINDS", "CompiledFormation"]
+__all__ = ["AUTO_THREADS_MIN_JOINTS", "KERNEL_EDGES", "CompiledFormation", "KernelEdge"]
 
 #: ``num_threads="auto"`` uses every core from this many joints in the team, and only while the
 #: machine has an idle core (1-minute load average ≤ cores − 1). Below it, or on a busy machine,
 #: one thread: each sample has 2-3 parallel sections, and every one waits for the slowest thread;
-#: a thread the OS has descheduled for another process costs a time slice each time (measured:
-#: 500 arms at load 3 on 2 cores, 2 threads 18x slower than 1; idle, 1.8x faster at 5000 arms;
-#: benchmarks/bench_threads.py).
+#: a thread the OS has descheduled for another process costs a time slice each time
+#: (benchmarks/bench_threads.py prints the ratio at 50 to 5000 arms).
 AUTO_THREADS_MIN_JOINTS = 2000
 
 
@@ -106,8 +114,8 @@ def _threads(requested: int | str, joints: int) -> int:
 def _pin_threads() -> bool:
     """Whether each thread of a run holds a core of its own (``FORMATION_PIN_THREADS``, default 1).
 
-    Without it the OS here kept both threads of a 2-thread run on one of two idle cores for much
-    of some runs (the loop up to 3.5x slower than on 1 thread); see formation/_spin_team.hpp.
+    Without it the OS may keep both threads of a 2-thread run on one core for much of a run (the
+    loop then slower than on 1 thread); see formation/kernel/threads.hpp.
     """
     value = os.environ.get("FORMATION_PIN_THREADS", "1").strip()
     if value not in ("0", "1"):
@@ -115,11 +123,64 @@ def _pin_threads() -> bool:
     return value == "1"
 
 
-#: Constraint types the compiled loop evaluates, and their codes in ``_native.cpp`` (``Kernel::EdgeKind``).
-EDGE_KINDS = {JointSynchronization: 0, FramePositionOffset: 1, FramePoseOffset: 2}
+@dataclass(frozen=True)
+class KernelEdge:
+    """One edge as the kernel takes it (``formation/kernel/edges/``).
+
+    Attributes:
+        kind: the kernel's name of its kind (``formation/kernel/edges/registry.hpp``).
+        rows: m, its residual's rows.
+        parameters: (count,) the kind's own, in the layout its file documents.
+        frames: the frames at robots i and j, for kinds on frames (None: joint space).
+        wrap: (m,) rows that are angles of continuous joints (joint space only), or None.
+    """
+
+    kind: str
+    rows: int
+    parameters: np.ndarray
+    frames: tuple[str, str] | None = None
+    wrap: np.ndarray | None = None
+
+
+def _joint_sync(constraint: JointSynchronization, robot_i, robot_j) -> KernelEdge:
+    if robot_i.n != robot_j.n:  # the graph refuses these too; the kernel needs it
+        raise FastPathUnsupportedError("it synchronises robots of different joint counts")
+    m = robot_i.n
+    return KernelEdge("joint_sync", m, np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)),
+                      wrap=constraint.wrapped_rows(robot_i, robot_j))
+
+
+def _frame_position(constraint: FramePositionOffset, robot_i, robot_j) -> KernelEdge:
+    axes = np.array(["xyz".index(axis) for axis in constraint.axes], dtype=float)
+    return KernelEdge("frame_position", len(axes), np.concatenate([axes, np.asarray(constraint.offset, dtype=float)]),
+                      frames=(constraint.frame_i, constraint.frame_j))
+
+
+def _frame_pose(constraint: FramePoseOffset, robot_i, robot_j) -> KernelEdge:
+    return KernelEdge("frame_pose", 6, np.asarray(constraint.desired_inverse.homogeneous, dtype=float).ravel(),
+                      frames=(constraint.frame_i, constraint.frame_j))
+
+
+#: The constraint types the compiled loop computes, each with what hands one of its edges to the
+#: kernel: ``(constraint, robot_i, robot_j) -> KernelEdge``. A new kind: its function here, and its
+#: file and line on the kernel side (``formation/kernel/edges/``).
+KERNEL_EDGES = {JointSynchronization: _joint_sync, FramePositionOffset: _frame_position, FramePoseOffset: _frame_pose}
 
 _SUPPORTED_CONTROLLERS = (FormationRegulation, FormationTracking, DelayedFormationTracking)
-_AXIS_ROW = {"x": 0, "y": 1, "z": 2}
+#: The kernel's integers: sample indices and record strides are int64, sub-steps an int.
+_INT64, _INT = 2**63 - 1, 2**31 - 1
+
+
+def _physical_memory() -> int | None:
+    """Bytes of memory the machine has (None where it does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - not POSIX
+        return None
+
+
+def _gib(count: int) -> str:
+    return f"{count / 2**30:.3g} GiB"
 
 
 class CompiledFormation:
@@ -194,109 +255,89 @@ class CompiledFormation:
         self._frames: dict[tuple[int, str], int] = {}
         self._frame_list: dict[int, list] = {}  # per compiled model: (parent joint, placement) of its frames, in order
 
-        # -- edges ---------------------------------------------------------------------
+        # -- edges: each handed over by its KERNEL_EDGES entry -------------------------------
         E = len(graph.edges)
-        kinds = np.empty(E, dtype=np.int64)
-        dims = np.empty(E, dtype=np.int64)
+        self.edge_i = np.array([self.index[edge.i] for edge in graph.edges], dtype=np.int64)
+        self.edge_j = np.array([self.index[edge.j] for edge in graph.edges], dtype=np.int64)
+        edges = [self._kernel_edge(k, edge) for k, edge in enumerate(graph.edges)]
         frame_ids = np.full((2, E), -1, dtype=np.int64)
-        desired = np.tile(np.eye(4), (E, 1, 1))  # T_d⁻¹ of the frame-pose edges (identity elsewhere)
-        self.edge_i = np.empty(E, dtype=np.int64)
-        self.edge_j = np.empty(E, dtype=np.int64)
-        offsets, rows, gains, wraps = [], [], [], []
-        for k, edge in enumerate(graph.edges):
-            constraint = edge.constraint
-            kind = EDGE_KINDS.get(type(constraint))
-            if kind is None:
-                raise FastPathUnsupportedError(
-                    f"edge {k} ({edge.name!r}) is a {type(constraint).__name__} ({constraint.kind!r}); the "
-                    f"compiled loop supports {list_choices(c.kind for c in EDGE_KINDS)} edges: use "
-                    "formation.simulation.simulate"
-                )
-            i, j = self.index[edge.i], self.index[edge.j]
-            self.edge_i[k], self.edge_j[k] = i, j
-            if kind == EDGE_KINDS[JointSynchronization]:
-                if self.sizes[i] != self.sizes[j]:  # the graph refuses these too; the kernel needs it
-                    raise FastPathUnsupportedError(f"edge {k} ({edge.name!r}) synchronises robots of different joint counts")
-                m = int(self.sizes[i])
-                offsets.append(np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)))
-                rows.append(np.zeros(m, dtype=np.int64))
-                wraps.append(constraint.wrapped_rows(graph.robots[edge.i], graph.robots[edge.j]).astype(np.int64))
-            else:
-                if kind == EDGE_KINDS[FramePoseOffset]:
-                    m = 6
-                    offsets.append(np.zeros(m))
-                    rows.append(np.zeros(m, dtype=np.int64))
-                    desired[k] = constraint.desired_inverse.homogeneous
-                else:
-                    m = len(constraint.axes)
-                    offsets.append(np.asarray(constraint.offset, dtype=float))
-                    rows.append(np.array([_AXIS_ROW[a] for a in constraint.axes], dtype=np.int64))
-                wraps.append(np.zeros(m, dtype=np.int64))
-                frame_ids[0, k] = self._frame(i, constraint.frame_i)
-                frame_ids[1, k] = self._frame(j, constraint.frame_j)
-            kinds[k], dims[k] = kind, m
-            gains.append(np.asarray(graph.edge_gain(k), dtype=float).reshape(m, m))
-        self.edge_kind, self.edge_dim, self.frame_ids = kinds, dims, frame_ids
-        self.edge_desired = desired
+        for k, edge in enumerate(edges):
+            if edge.frames is not None:
+                frame_ids[0, k] = self._frame(int(self.edge_i[k]), edge.frames[0])
+                frame_ids[1, k] = self._frame(int(self.edge_j[k]), edge.frames[1])
         #: per robot (the kernel's depth-first order): whether its dynamics and frames run generated code
         #: (formation.codegen) or Pinocchio's generic algorithms, and why not
         self.generated, self.codegen_notes = self._generate(robots)
-        self.edge_rows_at = np.concatenate(([0], np.cumsum(dims)[:-1])).astype(np.intp)
-        self.R_size = int(dims.sum())
-        self.edge_offset = np.concatenate(offsets) if E else np.zeros(0)
-        self.edge_rows = np.concatenate(rows) if E else np.zeros(0, dtype=np.int64)
-        self.edge_gains = np.concatenate([g.ravel() for g in gains]) if E else np.zeros(0)
-        self.edge_wrap = np.concatenate(wraps) if E else np.zeros(0, dtype=np.int64)
+        self.edge_dim = np.array([edge.rows for edge in edges], dtype=np.int64)
+        self.edge_rows_at = np.concatenate(([0], np.cumsum(self.edge_dim)[:-1])).astype(np.intp)
+        self.R_size = int(self.edge_dim.sum())
 
-        # -- gains and limits ------------------------------------------------------------
+        def flat(arrays, dtype) -> np.ndarray:
+            return np.concatenate([np.asarray(a, dtype=dtype).ravel() for a in arrays]) if arrays else np.zeros(0, dtype)
+
+        self._edges = native.options(
+            "EdgesOptions",
+            kinds=[edge.kind for edge in edges],
+            i=self.edge_i,
+            j=self.edge_j,
+            rows=self.edge_dim,
+            frame_i=frame_ids[0].copy(),
+            frame_j=frame_ids[1].copy(),
+            gains=flat([np.asarray(graph.edge_gain(k), dtype=float).reshape(edge.rows, edge.rows)
+                        for k, edge in enumerate(edges)], float),
+            parameters=flat([edge.parameters for edge in edges], float),
+            parameter_counts=np.array([np.size(edge.parameters) for edge in edges], dtype=np.int64),
+            wrap=flat([np.zeros(edge.rows) if edge.wrap is None else edge.wrap for edge in edges], np.int64),
+        )
+
+        # -- robots, gains and limits, the law ------------------------------------------------
         self.damping = np.concatenate([np.asarray(controller.damping[name], dtype=float).ravel() for name in order])
         self.effort_limit = np.concatenate([np.asarray(robot.model.effortLimit, dtype=float) for robot in robots])
-        self.base_rotation = np.array([robot.base_placement.rotation for robot in robots]).reshape(N, 3, 3)
-        self.base_translation = np.array([robot.base_placement.translation for robot in robots]).reshape(N, 3)
-        n_leader = int(self.sizes[0])
-        followers = max(N - 1, 0)
-        if self.tracking:
-            self.parent = np.empty(followers, dtype=np.int64)
-            self.parent_edge = np.empty(followers, dtype=np.int64)
-            for k, name in enumerate(order[1:]):
-                incidence = graph.parent_incidence(name)
-                self.parent[k] = self.index[incidence.other]
-                self.parent_edge[k] = incidence.edge
-        else:
-            self.parent = np.zeros(followers, dtype=np.int64)
-            self.parent_edge = np.zeros(followers, dtype=np.int64)
-        self._kernel_arguments = dict(
-            robots=self._dynamics,
-            base_rotation=self.base_rotation,
-            base_translation=self.base_translation,
-            edge_i=self.edge_i,
-            edge_j=self.edge_j,
-            edge_kind=self.edge_kind,
-            edge_dim=self.edge_dim,
-            edge_offset=self.edge_offset,
-            edge_rows=self.edge_rows,
-            frame_i=self.frame_ids[0].copy(),
-            frame_j=self.frame_ids[1].copy(),
-            edge_gains=self.edge_gains,
-            damping=self.damping,
-            tracking=self.tracking,
-            delayed=self.delayed,
-            leader_stiffness=(np.zeros((n_leader, n_leader)) if self.tracking
-                              else np.asarray(controller.leader_stiffness, dtype=float)),
-            lam=np.asarray(controller.lam, dtype=float) if self.tracking else np.zeros((n_leader, n_leader)),
-            beta=np.array([controller.beta[name] for name in order]) if self.tracking else np.zeros(N),
-            epsilon=np.array([controller.epsilon[name] for name in order]) if self.tracking else np.zeros(N),
-            parent=self.parent,
-            parent_edge=self.parent_edge,
-            pinv_damping=controller.pinv_damping if self.tracking else 0.0,
-            posture_gain=controller.posture_gain if self.tracking else 0.0,
-            postures=(np.concatenate([controller.postures[name] for name in order]) if self.tracking
-                      else np.zeros(self.M)),
-            singularity_threshold=controller.singularity_threshold if self.tracking else 0.0,
+        self._robots = native.options(
+            "RobotsOptions",
+            models=self._dynamics,
+            base_rotation=np.array([robot.base_placement.rotation for robot in robots]).reshape(N, 3, 3),
+            base_translation=np.array([robot.base_placement.translation for robot in robots]).reshape(N, 3),
             continuous=self.continuous,
-            edge_wrap=self.edge_wrap,
-            edge_desired=np.ascontiguousarray(self.edge_desired),
+            damping=self.damping,
+            effort_limit=self.effort_limit,
         )
+        if self.tracking:
+            incidences = [graph.parent_incidence(name) for name in order[1:]]
+            self.parent = np.array([self.index[incidence.other] for incidence in incidences], dtype=np.int64)
+            self.parent_edge = np.array([incidence.edge for incidence in incidences], dtype=np.int64)
+            self._law = native.options(
+                "LawOptions",
+                tracking=True,
+                delayed=self.delayed,
+                lam=np.asarray(controller.lam, dtype=float),
+                beta=np.array([controller.beta[name] for name in order], dtype=float),
+                epsilon=np.array([controller.epsilon[name] for name in order], dtype=float),
+                parent=self.parent,
+                parent_edge=self.parent_edge,
+                pinv_damping=float(controller.pinv_damping),
+                posture_gain=float(controller.posture_gain),
+                postures=np.concatenate([controller.postures[name] for name in order]).astype(float),
+                singularity_threshold=float(controller.singularity_threshold),
+            )
+        else:
+            self._law = native.options("LawOptions", tracking=False,
+                                       leader_stiffness=np.asarray(controller.leader_stiffness, dtype=float))
+
+    def _kernel_edge(self, k: int, edge) -> KernelEdge:
+        """Edge ``k`` as the kernel takes it (:data:`KERNEL_EDGES`)."""
+        constraint = edge.constraint
+        hand_over = KERNEL_EDGES.get(type(constraint))
+        if hand_over is None:
+            raise FastPathUnsupportedError(
+                f"edge {k} ({edge.name!r}) is a {type(constraint).__name__} ({constraint.kind!r}); the "
+                f"compiled loop supports {list_choices(c.kind for c in KERNEL_EDGES)} edges: use "
+                "formation.simulation.simulate"
+            )
+        try:
+            return hand_over(constraint, self.graph.robots[edge.i], self.graph.robots[edge.j])
+        except FastPathUnsupportedError as error:
+            raise FastPathUnsupportedError(f"edge {k} ({edge.name!r}): {error}") from None
 
     def _compiled_models(self, robots) -> list:
         """One compiled model per robot, in the kernel's depth-first order (robots with equal models share one)."""
@@ -373,66 +414,115 @@ class CompiledFormation:
 
         ``imperfections`` as there: the same draws, the same plants, the same deliveries.
         """
-        graph, M = self.graph, self.M
+        M = self.M
         X = np.zeros(2 * M) if initial is None else self._initial_state(initial)
         world = imperfections.effective(self.controller) if imperfections is not None else None
-        samples = settings.samples
-        times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
-        ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
-        capacity = samples // settings.record_every + 1
-        # sample-major rows (the kernel's record()): the result's per-robot arrays are views of their
-        # columns. One block from the pool, which keeps a finished run's block for the next one
-        # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
-        shapes = {"k": ((capacity,), np.int64), "X": ((capacity * 2 * M,), float), "U": ((capacity * M,), float),
-                  "R": ((capacity * self.R_size,), float)}
-        if not self.tracking:
-            shapes["V"] = ((capacity,), float)
-        if world is not None and world.sensing is not None:
-            shapes["Y"] = ((capacity * 2 * M,), float)
-        records = {"V": None, "Y": None} | native.record_arrays(shapes, threads=self.num_threads)
-        kernel = native.kernel(
-            **self._kernel_arguments,
-            control_period=settings.control_period,
-            step=settings.step,
-            substeps=settings.substeps,
-            rk4=settings.integrator == "rk4",
-            saturate=settings.saturate_torques,
-            effort_limit=self.effort_limit,
-            state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
-        )
-        draws = self._world(kernel, world, samples + 1)
-        if self.num_threads > 1:
-            kernel.set_threads(self.num_threads)
-            kernel.set_pin_threads(_pin_threads())
-        if not self.lanes:
-            kernel.set_lanes(False)
-        #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample
-        self.plant_lane_plan = tuple(kernel.plant_lane_plan())
-        U, R = np.zeros(M), np.zeros(self.R_size)
-        kernel.start(
-            X=X, U=U, R=R,
-            ref_p=np.ascontiguousarray(ref_p, dtype=float),
-            ref_v=np.ascontiguousarray(ref_v, dtype=float),
-            ref_a=np.ascontiguousarray(ref_a, dtype=float),
-            rec_k=records["k"], rec_X=records["X"], rec_U=records["U"], rec_R=records["R"],
-            rec_V=records["V"] if records["V"] is not None else np.empty(0),
-            record_every=settings.record_every,
-            rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
-            **draws,
-        )
+        samples, needed = self._run_sizes(settings, world)
+        try:
+            times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
+            ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
+            capacity = samples // settings.record_every + 1
+            # sample-major rows (formation/kernel/records.hpp): the result's per-robot arrays are views of
+            # their columns. One block from the pool, which keeps a finished run's block for the next one
+            # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
+            shapes = {"k": ((capacity,), np.int64), "X": ((capacity * 2 * M,), float), "U": ((capacity * M,), float),
+                      "R": ((capacity * self.R_size,), float)}
+            if not self.tracking:
+                shapes["V"] = ((capacity,), float)
+            if world is not None and world.sensing is not None:
+                shapes["Y"] = ((capacity * 2 * M,), float)
+            records = {"V": None, "Y": None} | native.record_arrays(shapes, threads=self.num_threads)
+            plant, world_options, draws = self._world(settings, world, samples + 1)
+            kernel = native.kernel(native.options("TeamOptions", robots=self._robots, edges=self._edges, law=self._law,
+                                                  plant=plant, world=world_options))
+            #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample
+            self.plant_lane_plan = tuple(kernel.plant_lane_plan())
+            U, R = np.zeros(M), np.zeros(self.R_size)
+            kernel.start(native.options(
+                "RunOptions",
+                X=X, U=U, R=R,
+                ref_p=np.ascontiguousarray(ref_p, dtype=float),
+                ref_v=np.ascontiguousarray(ref_v, dtype=float),
+                ref_a=np.ascontiguousarray(ref_a, dtype=float),
+                rec_k=records["k"], rec_X=records["X"], rec_U=records["U"], rec_R=records["R"],
+                rec_V=records["V"] if records["V"] is not None else np.empty(0),
+                rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
+                record_every=settings.record_every,
+                threads=self.num_threads,
+                pin_threads=_pin_threads() if self.num_threads > 1 else True,
+                **draws,
+            ))
+        except native.size_errors() as error:
+            raise SimulationSizeError(
+                f"simulation: the run's {samples + 1} samples could not be allocated ({error or type(error).__name__}; "
+                f"it needs about {_gib(needed)})"
+            ) from None
         start = time.perf_counter()
-        status, reason = self._loop(kernel, settings, X, U, tuple(observers))
+        status, reason = self._loop(kernel, settings, tuple(observers), X, U)
         #: seconds of the last run spent in the sample loop itself (the C++ kernel, and the
         #: observers' calls): what threads and generated code speed up (benchmarks/)
         self.loop_seconds = time.perf_counter() - start
         return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count, world)
 
-    def _world(self, kernel, world: Imperfections | None, rows: int) -> dict:
-        """Give the kernel the plants, delays and sensors of ``world``; the draws of this run for ``start``."""
-        none = dict(message_lost=np.empty(0, dtype=np.int64), state_lost=np.empty(0, dtype=np.int64),
-                    noise_q=np.empty(0), noise_v=np.empty(0))
+    def _run_sizes(self, settings: SimulationSettings, world: Imperfections | None) -> tuple[int, int]:
+        """The run's samples and the bytes it allocates, checked against what the loop holds.
+
+        Raises:
+            SimulationSizeError: samples, the record stride or the sub-steps past the loop's integers
+                (int64, int64, int), or more memory than the machine has.
+        """
+        try:
+            samples, substeps = settings.samples, settings.substeps
+        except (OverflowError, ValueError):  # (a duration or a ratio of steps that is no finite number)
+            raise SimulationSizeError(
+                f"simulation: duration {settings.duration!r} s at a control period of {settings.control_period!r} s "
+                "is more samples than the loop can count"
+            ) from None
+        for name, value, limit in (("samples (duration / control_period)", samples + 1, _INT64),
+                                   ("record_every", settings.record_every, _INT64),
+                                   ("sub-steps (control_period / integration_step)", substeps, _INT)):
+            if value > limit:
+                raise SimulationSizeError(f"simulation: {value} {name}: more than the loop's integers hold ({limit})")
+        rows, M, E = samples + 1, self.M, len(self.graph.edges)
+        capacity = samples // settings.record_every + 1
+        sensing = world is not None and world.sensing is not None
+        network = world.network if world is not None else None
+        # doubles: the time axis, the leader's reference, the recording, and the rings of the delays
+        doubles = rows + 3 * rows * int(self.sizes[0])
+        doubles += capacity * (1 + 3 * M + self.R_size + (0 if self.tracking else 1) + (2 * M if sensing else 0))
+        if self.tracking:
+            delays = network.message_delays if network is not None else [self.controller.message_delay]
+            doubles += (min(int(max(delays, default=0)), rows - 1) + 1) * 2 * M
+        if network is not None:
+            doubles += 3 * rows * E * 9 // 8  # the loss draws (bool, then int64)
+            if network.networked_states:
+                doubles += (min(int(max(network.state_delays, default=0)), rows - 1) + 1) * 2 * M
+        if sensing:
+            doubles += 4 * rows * M  # the noise draws, per robot and side by side
+        needed = 8 * doubles
+        memory = _physical_memory()
+        if memory is not None and needed > memory:
+            raise SimulationSizeError(
+                f"simulation: {rows} samples of {len(self.order)} robots, recording every {settings.record_every}, "
+                f"need about {_gib(needed)}, more than the {_gib(memory)} of memory"
+            )
+        return samples, needed
+
+    def _world(self, settings: SimulationSettings, world: Imperfections | None, rows: int):
+        """The kernel's plant and world options of ``world`` (None: the ideal one), and this run's draws."""
+        plant = native.options(
+            "PlantOptions",
+            control_period=float(settings.control_period),
+            step=float(settings.step),
+            substeps=int(settings.substeps),
+            rk4=settings.integrator == "rk4",
+            saturate=bool(settings.saturate_torques),
+            state_limit=-1.0 if settings.state_limit is None else float(settings.state_limit),
+            lanes=self.lanes,
+        )
+        world_options, draws = native.options("WorldOptions"), {}
         if world is None:
-            return none
+            return plant, world_options, draws
         graph, order = self.graph, self.order
         plants, viscous, coulomb = [], np.zeros(self.M), np.zeros(self.M)
         for i, name in enumerate(order):
@@ -444,7 +534,10 @@ class CompiledFormation:
             plants.append(native.dynamics_from_model(error.plant(robot).model, name))
             at = slice(int(self.offsets[i]), int(self.offsets[i] + self.sizes[i]))
             viscous[at], coulomb[at] = error.friction(robot.n)
-        friction = bool(viscous.any() or coulomb.any())
+        if world.model_errors:
+            plant.models = plants
+        if viscous.any() or coulomb.any():
+            plant.viscous, plant.coulomb = viscous, coulomb
         network, sensing = world.network, world.sensing
         E = len(graph.edges)
         if network is not None:
@@ -452,23 +545,17 @@ class CompiledFormation:
         else:
             message_delay = np.full(E, self.controller.message_delay if self.tracking else 0, dtype=np.int64)
             state_delay = np.zeros(E, dtype=np.int64)
-        resolution = np.zeros(self.M)
+        world_options.message_delay = np.asarray(message_delay, dtype=np.int64)
+        world_options.state_delay = np.asarray(state_delay, dtype=np.int64)
+        world_options.networked = network is not None and network.networked_states
+        world_options.sensing = sensing is not None
         if sensing is not None:
+            resolution = np.zeros(self.M)
             for i, name in enumerate(order):
                 sensor = sensing.sensors.get(name)
                 if sensor is not None:
                     resolution[int(self.offsets[i]):int(self.offsets[i] + self.sizes[i])] = sensor.q_resolution
-        kernel.set_world(
-            plants=plants if world.model_errors else [],
-            viscous=viscous if friction else np.empty(0),
-            coulomb=coulomb if friction else np.empty(0),
-            message_delay=np.asarray(message_delay, dtype=np.int64),
-            state_delay=np.asarray(state_delay, dtype=np.int64),
-            q_resolution=resolution,
-            sensing=sensing is not None,
-            networked=network is not None and network.networked_states,
-        )
-        draws = dict(none)
+            world_options.q_resolution = resolution
         if network is not None:
             lost = network.draw(rows)
             draws["message_lost"] = np.ascontiguousarray(lost.message_lost, dtype=np.int64)
@@ -478,9 +565,9 @@ class CompiledFormation:
             noise = sensing.draw(graph.robot_names, sizes, rows)
             draws["noise_q"] = np.ascontiguousarray(np.concatenate([noise[name].q for name in order], axis=1))
             draws["noise_v"] = np.ascontiguousarray(np.concatenate([noise[name].v for name in order], axis=1))
-        return draws
+        return plant, world_options, draws
 
-    def _loop(self, kernel, settings, X, U, observers) -> tuple[str, str]:
+    def _loop(self, kernel, settings, observers, X, U) -> tuple[str, str]:
         """The sample loop in C++: whole, or a stride of samples per call when observers must be told."""
         samples, dt = settings.samples, settings.control_period
         # Observers are told at samples 0, stride, 2 stride, … and the last one (see observer_stride).
@@ -492,9 +579,9 @@ class CompiledFormation:
                 self._warn_singularities(kernel)
                 if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
                     t = (last - 1) * dt + dt
-                    return "diverged", f"{self._divergence(X, settings.state_limit)} at t = {t:.6g} s"
+                    return "diverged", f"{self._divergence(kernel, settings.state_limit)} at t = {t:.6g} s"
                 if status == native.STATUS_BAD_TORQUE:
-                    robot = self._first_bad_torque(U)
+                    robot = self._first(kernel.torque_faults(), self.graph.order if self.tracking else self.graph.robot_names)
                     return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
                 if observers:
                     self._notify(observers, last, last * dt, X, U)
@@ -542,25 +629,21 @@ class CompiledFormation:
         for observer in observers:
             observer(k, t, states, torques)
 
-    # -- divergence (the reference's messages and robot order) ------------------------------
+    # -- divergence: the kernel's checks, the reference's messages and robot order ------------
 
-    def _first_bad_torque(self, U: np.ndarray) -> str | None:
-        # The reference checks torques in the order it computed them (tracking: breadth-first).
-        for name in self.graph.order if self.tracking else self.graph.robot_names:
-            if not np.isfinite(U[self._slices(name)[0]]).all():
-                return name
-        return None
+    def _first(self, faults, names) -> str | None:
+        """The first robot of ``names`` whose entry of ``faults`` (per robot, the kernel's order) is set."""
+        return next((name for name in names if faults[self.index[name]]), None)
 
-    def _divergence(self, X: np.ndarray, limit: float | None) -> str:
-        # After the reference's integration step the states are in graph.robot_names order.
-        for name in self.graph.robot_names:
-            q, v = self._slices(name)
-            if not (np.isfinite(X[q]).all() and np.isfinite(X[v]).all()):
-                return f"non-finite state of robot {name!r}"
-            limited = X[q][self.continuous[q] == 0]  # lifted angles of continuous joints are not limited
-            if limit is not None and max(np.max(np.abs(limited), initial=0.0), np.max(np.abs(X[v]))) > limit:
-                return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
-        return ""
+    def _divergence(self, kernel, limit: float | None) -> str:
+        # after the reference's integration step the states are checked in graph.robot_names order
+        faults = kernel.state_faults()
+        name = self._first(faults, self.graph.robot_names)
+        if name is None:
+            return ""
+        if faults[self.index[name]] == native.STATE_NON_FINITE:
+            return f"non-finite state of robot {name!r}"
+        return f"robot {name!r} beyond the state limit {limit:g} (rad, rad/s)"
 
     def _continuous_copy(self) -> Mapping[str, np.ndarray]:
         # each result its own flags (as Robot.continuous hands out copies): one copy, then views of it

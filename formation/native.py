@@ -1,7 +1,7 @@
 """The compiled sample loop behind the fast path (``formation._native``, C++ on Pinocchio).
 
 :class:`formation.fast.FastFormation` runs its closed loop, when the extension
-was built at install, in ``formation/_native.cpp``: the same laws as the
+was built at install, in ``formation/kernel/`` (C++): the same laws as the
 per-robot path, the same polarised RNEA, the same hold and integrator, with
 either straight-line code generated per model (:mod:`formation.codegen`, loaded
 with ``Dynamics.use_generated``) or Pinocchio's templated RNEA, ABA and frame
@@ -32,6 +32,8 @@ those joints (the ``continuous`` flags that :mod:`formation.compiled` passes).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -45,9 +47,10 @@ except ImportError as _error:  # pragma: no cover - depends on the install
 else:
     _IMPORT_ERROR = ""
 
-__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "record_pool"]
+__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options",
+           "record_pool"]
 
-#: Pinocchio joint types the compiled loop rebuilds, and their codes in ``_native.cpp``.
+#: Pinocchio joint types the compiled loop rebuilds, and their codes in ``formation/kernel/dynamics.hpp``.
 JOINT_KINDS = {
     "JointModelRX": 0,
     "JointModelRY": 1,
@@ -69,8 +72,10 @@ _UNALIGNED = {"JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"}
 #: the code of the X-aligned joint of the same type (Y and Z follow)
 _ALIGNED = {"JointModelRevoluteUnaligned": JOINT_KINDS["JointModelRX"], "JointModelPrismaticUnaligned": JOINT_KINDS["JointModelPX"]}
 
-#: Status codes of ``Kernel.run`` (``_native.cpp``, ``Kernel::Status``).
+#: Status codes of ``Kernel.run`` (``formation/kernel/kernel.hpp``, ``Kernel::Status``).
 STATUS_OK, STATUS_BAD_TORQUE, STATUS_BAD_STATE = 0, 1, 2
+#: Codes of ``Kernel.state_faults`` (``formation/kernel/faults.hpp``, ``StateFault``).
+STATE_FINE, STATE_NON_FINITE, STATE_BEYOND_LIMIT = 0, 1, 2
 
 
 def native_available() -> bool:
@@ -176,45 +181,63 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
     )
 
 
-def kernel(**arrays):
-    """A ``formation._native.Kernel`` (keyword arguments as in ``_native.cpp``)."""
-    require_native()
-    return _native.Kernel(**arrays)
+def options(kind: str, **fields):
+    """A ``formation._native`` options struct (``formation/kernel/options.hpp``) with ``fields`` set.
 
+    ``kind``: ``"TeamOptions"``, ``"RobotsOptions"``, ``"EdgesOptions"``, ``"LawOptions"``,
+    ``"PlantOptions"``, ``"WorldOptions"`` or ``"RunOptions"``.
 
-def threads_probe(*, doubles: int, regions: int, threads: int, compute: bool = False) -> float:
-    """Seconds of ``regions`` OpenMP regions updating ``doubles`` entries on ``threads`` threads.
-
-    ``compute``: a long chain of arithmetic per entry instead of one update (no memory traffic).
-    Against ``threads=1`` it is the speed-up the machine itself gives work of this shape
-    (``benchmarks/bench_threads.py`` prints it beside the loop's).
+    Raises:
+        TypeError: a field the struct does not have (the message lists those it has), or a value
+            of the wrong type.
     """
     require_native()
-    return _native.threads_probe(doubles=doubles, regions=regions, threads=threads, compute=compute)
+    made = getattr(_native, kind)()
+    valid = [name for name in dir(made) if not name.startswith("_")]
+    for name, value in fields.items():
+        if name not in valid:
+            raise TypeError(f"{kind} has no field {name!r}; its fields: {', '.join(valid)}")
+        setattr(made, name, value)
+    return made
 
 
-def line_round_trip(*, rounds: int) -> float:
-    """Nanoseconds per round trip of one cache line between two threads pinned as the loop's team is.
+def kernel(team):
+    """A ``formation._native.Kernel`` of the team ``options`` (a ``TeamOptions``; its runs: ``start(RunOptions)``)."""
+    require_native()
+    return _native.Kernel(team)
 
-    One thread writes the line, the other answers, ``rounds`` times: what each hand-over of data
-    between the loop's threads costs on this machine at this moment. NaN without OpenMP.
-    (``benchmarks/bench_threads.py`` prints it beside the ceiling.)
+
+def resolve_task_reference(dynamics, frame: int, rotation, translation, q_start, continuous, step: float,
+                           path0, path_mid, path_end, *, ik_gain: float, posture_gain: float,
+                           pinv_damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, q̇, q̈)`` of :class:`formation.task_reference.TaskSpaceReference`'s grid, each (count, n), compiled.
+
+    Args:
+        dynamics: the leader's model (:func:`dynamics_from_model`) with ``frame`` added and its
+            generated code in use (``use_generated``).
+        rotation, translation: ``world_T_base`` (3, 3) and (3,).
+        q_start: (n,), rad; continuous: (n,) the continuous joints.
+        step: the grid step h, s.
+        path0: (count, 9) ``p, ṗ, p̈`` at ``t_k = k h``; path_mid: (count, 6) ``p, ṗ`` at
+            ``t_k + h/2``; path_end: (count, 6) at ``t_k + h`` (m, m/s, m/s²).
+        ik_gain, posture_gain, pinv_damping: k (1/s), k_n (1/s), μ (m).
     """
     require_native()
-    return _native.line_round_trip(rounds=rounds)
+    return _native.resolve_task_reference(
+        dynamics=dynamics, frame=int(frame), rotation=np.ascontiguousarray(rotation, dtype=float),
+        translation=np.ascontiguousarray(translation, dtype=float), q_start=np.ascontiguousarray(q_start, dtype=float),
+        continuous=np.asarray(continuous, dtype=np.int64), step=float(step), path0=np.ascontiguousarray(path0, dtype=float),
+        path_mid=np.ascontiguousarray(path_mid, dtype=float), path_end=np.ascontiguousarray(path_end, dtype=float),
+        ik_gain=float(ik_gain), posture_gain=float(posture_gain), pinv_damping=float(pinv_damping),
+    )
 
 
-def shares_probe(*, begin: int, end: int, threads: int, grain: int, first: int = -1) -> tuple[list[int], list[int]]:
-    """How every parallel phase of the compiled loop hands out items ``begin .. end-1`` (robots, edges).
-
-    Thread t owns the t-th of ``threads`` equal segments, takes its items from the front in
-    ``grain``-sized grains, then takes grains from the backs of the others' (``_spin_team.hpp``).
-    Returns (the thread that took each item, the items in the order they were taken). With
-    ``first`` a thread's number, the others start only once that thread is done: it then takes
-    every item. For tests.
-    """
+def size_errors() -> tuple[type[BaseException], ...]:
+    """What the compiled loop raises for a size it cannot hold: ``MemoryError`` (an allocation that
+    failed, C++'s ``std::bad_alloc``) and ``formation._native.SizeError`` (a size past its types).
+    :mod:`formation.compiled` raises :class:`~formation.errors.SimulationSizeError` for both."""
     require_native()
-    return _native.shares_probe(begin=begin, end=end, threads=threads, grain=grain, first=first)
+    return (MemoryError, _native.SizeError)
 
 
 def record_arrays(shapes: dict[str, tuple[tuple[int, ...], type]], *, threads: int = 1) -> dict[str, np.ndarray]:
@@ -226,7 +249,7 @@ def record_arrays(shapes: dict[str, tuple[tuple[int, ...], type]], *, threads: i
     :func:`record_pool`. Each array starts on a 64-byte boundary (a cache line).
     """
     require_native()
-    sizes = {name: int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize for name, (shape, dtype) in shapes.items()}
+    sizes = {name: math.prod(shape) * np.dtype(dtype).itemsize for name, (shape, dtype) in shapes.items()}  # (exact ints)
     starts, total = {}, 0
     for name, size in sizes.items():
         starts[name] = total

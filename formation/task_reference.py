@@ -16,11 +16,12 @@ previous. ``J`` is the world-frame position Jacobian of the frame (3 rows),
 ``N = I − J⁺J``; no follower ever sees this: they only receive propagated
 velocities, as in the paper.
 
-The loop runs in C (:mod:`formation.task_kernel`) on the frame kinematics that
-:mod:`formation.codegen` generates for the leader's model, equal to this
-module's Python loop on Pinocchio to rounding; the Python loop is the
-readable specification and the fallback (a model codegen does not write, no C
-compiler, ``FORMATION_CODEGEN=0``). :attr:`TaskSpaceReference.method` says which ran.
+The loop runs compiled (``formation/kernel/task_reference.hpp``, in
+``formation._native``) on the frame kinematics that :mod:`formation.codegen`
+generates for the leader's model, equal to this module's Python loop on
+Pinocchio to rounding; the Python loop is the readable specification and the
+fallback (no compiled extension, a model codegen does not write, no C compiler,
+``FORMATION_CODEGEN=0``). :attr:`TaskSpaceReference.method` says which ran.
 """
 
 from __future__ import annotations
@@ -171,26 +172,30 @@ class TaskSpaceReference(LeaderReference):
             raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
 
     def _resolve_generated(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The grid by :mod:`formation.task_kernel` (C, on the model's generated frame function)."""
+        """The grid by the compiled loop's resolution (``formation/kernel/task_reference.hpp``), on the
+        model's generated frame function."""
         if os.environ.get("FORMATION_CODEGEN", "").strip().lower() in ("0", "false", "no", "off"):
             raise CodegenUnavailable("generated code off (FORMATION_CODEGEN=0)")
-        from . import codegen, compiled, task_kernel
+        from . import codegen, compiled, native
 
+        if not native.native_available():
+            raise CodegenUnavailable(native.native_unavailable_reason())
         robot = self.robot
         frame = robot.model.frames[self._fid]
+        dynamics = native.dynamics_from_model(robot.model, robot.name)
+        index = dynamics.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
         # the leader's frames as the compiled loop asks for them when its edges use only this frame: one cache entry
-        dynamics = codegen.generated_dynamics(
-            robot.model, frames=[(int(frame.parentJoint), frame.placement)], name=robot.name,
-            on_compile=compiled._announce,
-        )
+        dynamics.use_generated(str(codegen.library_path(
+            robot.model, frames=[(int(frame.parentJoint), frame.placement)], name=robot.name, on_compile=compiled._announce,
+        )))
         h = self.step
         t = np.arange(count) * h  # t_k = k h, as the Python loop computes it, and its stage times
         p0, v0, a0 = self.path.sample_many(t)
         pm, vm, _ = self.path.sample_many(t + h / 2)
         pe, ve, _ = self.path.sample_many(t + h)
         base = robot.base_placement
-        return task_kernel.resolve(
-            dynamics, 0, base.rotation, base.translation, self.q_start, robot.continuous, h,
+        return native.resolve_task_reference(
+            dynamics, index, base.rotation, base.translation, self.q_start, robot.continuous, h,
             np.hstack([p0, v0, a0]), np.hstack([pm, vm]), np.hstack([pe, ve]),
             ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
         )

@@ -246,8 +246,8 @@ def test_ctrl_c_keeps_the_singularity_warnings(monkeypatch):
         def __getattr__(self, name):  # what it does not change: the kernel's own
             return getattr(self.compiled, name)
 
-        def start(self, **arrays):
-            return self.compiled.start(**arrays)
+        def start(self, options):
+            return self.compiled.start(options)
 
         def run(self, *args):
             self.compiled.run(*args)
@@ -260,7 +260,7 @@ def test_ctrl_c_keeps_the_singularity_warnings(monkeypatch):
         def count(self):
             return self.compiled.count
 
-    monkeypatch.setattr(native, "kernel", lambda **arrays: Interrupted(make_kernel(**arrays)))
+    monkeypatch.setattr(native, "kernel", lambda team: Interrupted(make_kernel(team)))
     graph, controller = team()
     initial = initial_states(graph, {name: np.array([0.5, 1.0]) for name in graph.robot_names})
     with warnings.catch_warnings(record=True) as caught:
@@ -469,3 +469,74 @@ def test_followers_beyond_seven_joints_match_the_reference(cls, tmp_path, rng, m
     fast = simulate_fast(controller, settings, initial, backend="native")
     assert fast.settings["dynamics"] == "generic"
     assert_same(reference, fast)
+
+
+# -- sizes the loop cannot hold: refused before the run, never a crash (formation/kernel/common.hpp) -------------
+
+
+def _paper():
+    from formation.paper import section6_graph
+
+    graph = section6_graph()
+    return graph, DelayedFormationTracking(graph, SinusoidReference.paper(), damping=4.0, lam=20.0, beta=5.0, epsilon=10.0)
+
+
+def test_sizes_past_the_loops_integers_or_memory_are_size_errors():
+    from formation.errors import SimulationSizeError
+
+    _, controller = _paper()
+    compiled = CompiledFormation(controller)
+    for settings, expected in (
+        (SimulationSettings(duration=1e308, control_period=1e-3), "more samples than the loop can count"),
+        (SimulationSettings(duration=1e12, control_period=1e-3), "GiB, more than the"),
+        (SimulationSettings(duration=1.0, control_period=1e-3, record_every=2**63), "record_every: more than"),
+        (SimulationSettings(duration=1.0, control_period=1.0, integration_step=2.0**-31), "sub-steps"),
+    ):
+        with pytest.raises(SimulationSizeError, match=expected):
+            compiled.run(settings)
+    # a stride past C++'s int is no longer past the loop's: the run keeps sample 0, as every stride past its end
+    kept = compiled.run(SimulationSettings(duration=0.05, control_period=1e-3, record_every=2**31))
+    assert kept.status == "completed" and kept.time.tolist() == [0.0]
+
+
+def test_an_allocation_that_fails_is_a_size_error(monkeypatch):
+    from formation.errors import SimulationSizeError
+
+    _, controller = _paper()
+
+    def refused(shapes, threads=1):
+        raise MemoryError("std::bad_alloc")
+
+    monkeypatch.setattr(native, "record_arrays", refused)
+    with pytest.raises(SimulationSizeError, match=r"could not be allocated \(std::bad_alloc; it needs about"):
+        CompiledFormation(controller).run(SimulationSettings(duration=0.05, control_period=1e-3))
+
+
+@pytest.mark.parametrize("field", ["message_delay", "state_delay"])
+def test_a_delay_past_the_run_is_a_delay_to_its_first_sample(field):
+    # 10¹² samples crashed the loop (its rings were sized by the delay: Eigen's resize freed the old block and
+    # kept pointing at it when the new one could not be had). A delay at or past the run's last sample reaches
+    # sample 0 from every sample, so it gives the same run bit for bit as a delay of the run's length.
+    from formation.imperfections import Imperfections, Network
+
+    graph, controller = _paper()
+    settings = SimulationSettings(duration=0.2, control_period=1e-3)
+    compiled = CompiledFormation(controller)
+
+    def world(delay):
+        return Imperfections(network=Network.uniform(len(graph.edges), **{field: delay}))
+
+    far, run_length = compiled.run(settings, imperfections=world(10**12)), compiled.run(settings, imperfections=world(200))
+    assert far.status == run_length.status == "completed"
+    for name in graph.robot_names:
+        np.testing.assert_array_equal(far.q[name], run_length.q[name])
+        np.testing.assert_array_equal(far.u[name], run_length.u[name])
+    shorter = compiled.run(settings, imperfections=world(150))
+    assert not np.array_equal(shorter.q["4"], far.q["4"])  # (a delay inside the run is another run)
+
+
+def test_the_loops_polarisation_is_formations():
+    from formation import _native
+    from formation.polarisation import POLARISATION
+
+    assert _native.POLARISATION == POLARISATION  # the C++ constants and the ones codegen folds, bit for bit

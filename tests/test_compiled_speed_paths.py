@@ -109,7 +109,7 @@ def _world(built) -> Imperfections:
 @pytest.mark.parametrize("world", [False, True], ids=["ideal", "imperfect"])
 def test_threads_give_the_same_run_bit_for_bit(team, world):
     # instant propagation's references: each thread its run of the followers, a parent in another
-    # run waited for (formation/_native.cpp, references_on_threads)
+    # run waited for (formation/kernel/tracking.hpp, references_on_threads)
     if not native.openmp_available():
         pytest.skip("this build has no OpenMP")
     imperfections = _world(team) if world else None
@@ -148,7 +148,7 @@ def test_threads_over_several_blocks_and_a_divergence(state_limit):
 
 
 def test_thread_pinning_is_checked_restored_and_changes_no_result(monkeypatch):
-    # each thread on a core of its own during the run (formation/_spin_team.hpp), the caller's
+    # each thread on a core of its own during the run (formation/kernel/threads.hpp), the caller's
     # affinity as it was afterwards; FORMATION_PIN_THREADS=0 turns it off
     if not native.openmp_available():
         pytest.skip("this build has no OpenMP")

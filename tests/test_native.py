@@ -162,8 +162,8 @@ def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
     killers, kernels = [], []
     make_kernel = native.kernel
 
-    def kernel_watched(**arrays):
-        kernels.append(make_kernel(**arrays))
+    def kernel_watched(team):
+        kernels.append(make_kernel(team))
         return kernels[-1]
 
     def kill_when_running() -> None:
@@ -205,8 +205,8 @@ def test_the_compiled_loop_releases_the_gil(monkeypatch):
         def __getattr__(self, name):  # what it does not change: the kernel's own
             return getattr(self.compiled, name)
 
-        def start(self, **arrays):
-            return self.compiled.start(**arrays)
+        def start(self, options):
+            return self.compiled.start(options)
 
         def run(self, *args):
             entered.set()
@@ -219,7 +219,7 @@ def test_the_compiled_loop_releases_the_gil(monkeypatch):
         def count(self):
             return self.compiled.count
 
-    monkeypatch.setattr(native, "kernel", lambda **arrays: Watched(make_kernel(**arrays)))
+    monkeypatch.setattr(native, "kernel", lambda team: Watched(make_kernel(team)))
     thread = threading.Thread(target=lambda: entered.wait(30) and os.kill(os.getpid(), signal.SIGINT))
     thread.start()
     result = simulate_fast(controller, settings, backend="native")
@@ -281,79 +281,119 @@ def test_native_requested_without_the_extension_says_how_to_get_it(paper_graph, 
         FastFormation(controller)  # and formation-run takes the per-robot path (tests/test_scenario_selection.py)
 
 
-def _two_arm_kernel_arguments() -> dict:
-    """The kernel arguments of two planar arms on one joint-synchronisation edge, regulation."""
+def _two_arm_team(**changes):
+    """The kernel options of two planar arms on one joint-synchronisation edge, regulation; ``changes``:
+    ``group__field=value`` (e.g. ``edges__rows=...``)."""
     compiled = native.dynamics_from_model(arm_model("planar_2dof"))
-    return dict(
-        robots=[compiled, compiled], base_rotation=np.tile(np.eye(3), (2, 1, 1)), base_translation=np.zeros((2, 3)),
-        edge_i=np.array([0]), edge_j=np.array([1]), edge_kind=np.array([0]), edge_dim=np.array([2]),
-        edge_offset=np.zeros(2), edge_rows=np.zeros(2, dtype=np.int64), frame_i=np.array([-1]), frame_j=np.array([-1]),
-        edge_gains=np.zeros(4), damping=np.zeros(8), tracking=False, delayed=False,
-        leader_stiffness=np.eye(2), lam=np.zeros((2, 2)), beta=np.zeros(2), epsilon=np.zeros(2),
-        parent=np.zeros(1, dtype=np.int64), parent_edge=np.zeros(1, dtype=np.int64), pinv_damping=0.0,
-        posture_gain=0.0, postures=np.zeros(4), singularity_threshold=0.0, control_period=1e-3,
-        step=1e-3, substeps=1, rk4=True, saturate=False, effort_limit=np.ones(4), state_limit=-1.0,
-        continuous=np.zeros(4, dtype=np.int64), edge_wrap=np.zeros(2, dtype=np.int64),
+    groups = dict(
+        robots=dict(models=[compiled, compiled], base_rotation=np.tile(np.eye(3), (2, 1, 1)),
+                    base_translation=np.zeros((2, 3)), continuous=np.zeros(4, dtype=np.int64), damping=np.zeros(8),
+                    effort_limit=np.ones(4)),
+        edges=dict(kinds=["joint_sync"], i=np.array([0]), j=np.array([1]), rows=np.array([2]),
+                   frame_i=np.array([-1]), frame_j=np.array([-1]), gains=np.zeros(4), parameters=np.zeros(2),
+                   parameter_counts=np.array([2]), wrap=np.zeros(2, dtype=np.int64)),
+        law=dict(tracking=False, leader_stiffness=np.eye(2)),
+        plant=dict(control_period=1e-3, step=1e-3, substeps=1, rk4=True),
+        world=dict(),
     )
+    for key, value in changes.items():
+        group, field = key.split("__")
+        groups[group][field] = value
+    return native.options("TeamOptions", **{
+        group: native.options(f"{group.capitalize()}Options", **fields) for group, fields in groups.items()
+    })
+
+
+def _run_options(**changes):
+    """One run's arrays for the two-arm team: 2 samples recorded, sample-major."""
+    arrays = dict(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((2, 2)), ref_v=np.zeros((2, 2)),
+                  ref_a=np.zeros((2, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
+                  rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=1)
+    return native.options("RunOptions", **{**arrays, **changes})
 
 
 def test_kernel_checks_array_sizes():
-    arguments = _two_arm_kernel_arguments()
-    native.kernel(**arguments)
+    native.kernel(_two_arm_team())
     with pytest.raises(ValueError, match="continuous"):
-        native.kernel(**{**arguments, "continuous": np.zeros(3, dtype=np.int64)})
-    with pytest.raises(ValueError, match="edge_wrap"):
-        native.kernel(**{**arguments, "edge_wrap": np.zeros(1, dtype=np.int64)})
+        native.kernel(_two_arm_team(robots__continuous=np.zeros(3, dtype=np.int64)))
+    with pytest.raises(ValueError, match="edges.wrap"):
+        native.kernel(_two_arm_team(edges__wrap=np.zeros(1, dtype=np.int64)))
     with pytest.raises(ValueError, match="damping"):
-        native.kernel(**{**arguments, "damping": np.zeros((1, 2, 2))})
+        native.kernel(_two_arm_team(robots__damping=np.zeros((1, 2, 2))))
     with pytest.raises(ValueError, match="endpoint"):
-        native.kernel(**{**arguments, "edge_j": np.array([2])})
-    with pytest.raises(ValueError, match="edge_offset"):
-        native.kernel(**{**arguments, "edge_dim": np.array([3])})
+        native.kernel(_two_arm_team(edges__j=np.array([2])))
+    with pytest.raises(ValueError, match="edges.gains"):
+        native.kernel(_two_arm_team(edges__rows=np.array([3])))
     with pytest.raises(ValueError, match="synchronisation joins robots"):
-        native.kernel(**{**arguments, "edge_dim": np.array([1]), "edge_offset": np.zeros(1),
-                         "edge_rows": np.zeros(1, dtype=np.int64), "edge_gains": np.zeros(1),
-                         "edge_wrap": np.zeros(1, dtype=np.int64)})
-    with pytest.raises(ValueError, match="edge_kind"):
-        native.kernel(**{**arguments, "edge_kind": np.array([3])})
+        native.kernel(_two_arm_team(edges__rows=np.array([1]), edges__parameters=np.zeros(1),
+                                    edges__parameter_counts=np.array([1]), edges__gains=np.zeros(1),
+                                    edges__wrap=np.zeros(1, dtype=np.int64)))
+    with pytest.raises(ValueError, match="valid|computes 'joint_sync', 'frame_position', 'frame_pose'"):
+        native.kernel(_two_arm_team(edges__kinds=["distance"]))
     with pytest.raises(ValueError, match="6 .frame pose"):  # a frame-pose edge has 6 rows
-        native.kernel(**{**arguments, "edge_kind": np.array([2])})
-    pose = {**arguments, "edge_kind": np.array([2]), "edge_dim": np.array([6]), "edge_offset": np.zeros(6),
-            "edge_rows": np.zeros(6, dtype=np.int64), "edge_gains": np.zeros(36), "edge_wrap": np.zeros(6, dtype=np.int64)}
-    with pytest.raises(ValueError, match="edge_desired"):
-        native.kernel(**pose)
-    with pytest.raises(ValueError, match="edge_desired"):
-        native.kernel(**pose, edge_desired=np.zeros((2, 4, 4)))
+        native.kernel(_two_arm_team(edges__kinds=["frame_pose"]))
+    pose = dict(edges__kinds=["frame_pose"], edges__rows=np.array([6]), edges__gains=np.zeros(36),
+                edges__wrap=np.zeros(6, dtype=np.int64))
+    with pytest.raises(ValueError, match="T_d⁻¹"):  # its parameter is T_d⁻¹, 16 values
+        native.kernel(_two_arm_team(**pose))
     with pytest.raises(ValueError, match="frame_i, frame_j"):
-        native.kernel(**pose, edge_desired=np.eye(4)[None])
+        native.kernel(_two_arm_team(**pose, edges__parameters=np.eye(4).ravel(), edges__parameter_counts=np.array([16])))
     with pytest.raises(ValueError, match="each robot must come after its parent"):
-        native.kernel(**{**arguments, "tracking": True, "parent": np.array([1])})
-    with pytest.raises(ValueError, match="edge_dim"):
-        native.kernel(**{**arguments, "edge_dim": np.array([-1])})
-    kernel = native.kernel(**arguments)
+        native.kernel(_two_arm_team(law__tracking=True, law__lam=np.eye(2), law__beta=np.zeros(2), law__epsilon=np.zeros(2),
+                                    law__parent=np.array([1]), law__parent_edge=np.array([0]), law__postures=np.zeros(4)))
+    with pytest.raises(ValueError, match="edges.rows"):
+        native.kernel(_two_arm_team(edges__rows=np.array([-1])))
+    with pytest.raises(TypeError, match="no field 'edge_dim'; its fields: .*rows"):
+        _two_arm_team(edges__edge_dim=np.array([2]))
+    kernel = native.kernel(_two_arm_team())
     with pytest.raises(ValueError, match="record_every"):
-        kernel.start(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((2, 2)), ref_v=np.zeros((2, 2)),
-                     ref_a=np.zeros((2, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
-                     rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=0)
+        kernel.start(_run_options(record_every=0))
+    with pytest.raises(ValueError, match="X .2 M.: expected a writeable C-contiguous array of float64"):
+        kernel.start(_run_options(X=np.zeros(8, dtype=np.float32)))  # (written in place: never a converted copy)
+    with pytest.raises(ValueError, match="rec_X"):
+        kernel.start(_run_options(rec_X=np.zeros((3, 8))))
+    with pytest.raises(RuntimeError, match="before Kernel.start"):
+        kernel.run(0, 1, False)  # (no run started: every check above refused before starting one)
     with pytest.raises(ValueError, match="at least one joint"):
-        native.kernel(**{**arguments, "robots": [native.dynamics_from_model(pin.Model())] * 2})
+        native.kernel(_two_arm_team(robots__models=[native.dynamics_from_model(pin.Model())] * 2))
+
+
+def test_sizes_past_the_loops_types_are_refused_before_anything_is_allocated():
+    # a record stride past int64 is a TypeError of the option itself; sizes whose products do not fit
+    # the loop's indices, and allocations that fail, are _native.SizeError (a ValueError) or MemoryError,
+    # never a crash: formation.compiled raises SimulationSizeError for both (tests/test_compiled.py)
+    from formation import _native
+
+    kernel = native.kernel(_two_arm_team())
+    with pytest.raises(TypeError):
+        _run_options(record_every=2**63)
+    # a delay past the run's samples reaches sample 0, as one of the run's length does: no ring longer than the run
+    delayed = _two_arm_team(law__tracking=True, law__delayed=True, law__lam=np.eye(2), law__beta=np.zeros(2),
+                            law__epsilon=np.zeros(2), law__parent=np.array([0]), law__parent_edge=np.array([0]),
+                            law__postures=np.zeros(4), world__message_delay=np.array([10**12]),
+                            world__state_delay=np.array([0]))
+    kernel = native.kernel(delayed)
+    kernel.start(_run_options(rec_V=np.empty(0)))
+    assert kernel.run(0, 2, False) == (native.STATUS_OK, 1)
+    assert issubclass(_native.SizeError, ValueError) and native.size_errors() == (MemoryError, _native.SizeError)
 
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_a_full_recording_stops_the_run_on_any_thread_count(threads):
-    # on 2 threads the samples run inside one OpenMP region (formation/_spin_team.hpp): what the
+    # on 2 threads the samples run inside one OpenMP region (formation/kernel/threads.hpp): what the
     # loop throws there still reaches Python, and the samples recorded so far stay counted
     if threads > 1 and not native.openmp_available():
         pytest.skip("this build has no OpenMP")
-    kernel = native.kernel(**_two_arm_kernel_arguments())
-    if threads > 1:
-        kernel.set_threads(threads)
-    kernel.start(X=np.zeros(8), U=np.zeros(4), R=np.zeros(2), ref_p=np.zeros((10, 2)), ref_v=np.zeros((10, 2)),
-                 ref_a=np.zeros((10, 2)), rec_k=np.zeros(2, dtype=np.int64), rec_X=np.zeros((2, 8)),
-                 rec_U=np.zeros((2, 4)), rec_R=np.zeros((2, 2)), rec_V=np.zeros(2), record_every=1)
+    kernel = native.kernel(_two_arm_team())
+    kernel.start(_run_options(ref_p=np.zeros((10, 2)), ref_v=np.zeros((10, 2)), ref_a=np.zeros((10, 2)), threads=threads))
     with pytest.raises(RuntimeError, match="recording arrays are full"):
         kernel.run(0, 5, False)
     assert kernel.count == 2
+
+
+def probes():
+    """formation._probes (the benchmarks' probes), built beside formation._native."""
+    return pytest.importorskip("formation._probes")
 
 
 def _segments(begin: int, end: int, threads: int) -> list[range]:
@@ -364,18 +404,18 @@ def _segments(begin: int, end: int, threads: int) -> list[range]:
 
 @pytest.mark.parametrize(("begin", "end", "threads", "grain"), [(0, 100, 2, 8), (5, 1005, 3, 7), (0, 3, 2, 8), (4, 4, 2, 8)])
 def test_shares_give_every_item_to_one_thread_its_owner_first(begin, end, threads, grain):
-    # how every parallel phase of the compiled loop hands out its robots (formation/_spin_team.hpp)
+    # how every parallel phase of the compiled loop hands out its robots (formation/kernel/threads.hpp)
     if not native.openmp_available():
         pytest.skip("this build has no OpenMP")
     items = list(range(begin, end))
     # free-running: every item exactly once (the probe also counts items taken twice, and raises)
-    taker, order = native.shares_probe(begin=begin, end=end, threads=threads, grain=grain)
+    taker, order = probes().shares_probe(begin=begin, end=end, threads=threads, grain=grain)
     assert sorted(order) == items and all(0 <= t < threads for t in taker)
     # one thread alone before the others start: it takes its own segment from the front, then each
     # other's from its back, in grains, the next thread's first; the others find nothing left
     segments = _segments(begin, end, threads)
     for first in range(threads):
-        taker, order = native.shares_probe(begin=begin, end=end, threads=threads, grain=grain, first=first)
+        taker, order = probes().shares_probe(begin=begin, end=end, threads=threads, grain=grain, first=first)
         expected = list(segments[first])
         for d in range(1, threads):
             other = segments[(first + d) % threads]
@@ -383,7 +423,7 @@ def test_shares_give_every_item_to_one_thread_its_owner_first(begin, end, thread
                 expected += range(max(other.start, hi - grain), hi)
         assert order == expected and taker == [first] * len(items)
     with pytest.raises(ValueError, match="grain >= 1"):
-        native.shares_probe(begin=0, end=10, threads=2, grain=0)
+        probes().shares_probe(begin=0, end=10, threads=2, grain=0)
 
 
 def test_dynamics_check_vector_sizes():

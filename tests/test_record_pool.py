@@ -1,4 +1,4 @@
-"""The recordings' memory pool (formation/_record_pool.hpp, formation.native.record_pool).
+"""The recordings' memory pool (formation/kernel/record_pool.hpp, formation.native.record_pool).
 
 A compiled run writes its recording into a block that an earlier run's result no longer views,
 if there is one: the block must then never be one a live result still views, and what a run

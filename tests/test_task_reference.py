@@ -45,7 +45,7 @@ def test_bad_task_reference():
         TaskSpaceReference(ur5, "tool0", CirclePath((0.5, 0, 0.3), 0.1, 0.2), [0.0, 0.0], duration=1.0)
 
 
-# -- the C loop on generated kinematics (formation.task_kernel) against the Python loop on Pinocchio ----------
+# -- the compiled loop on generated kinematics (formation/kernel/task_reference.hpp) against the Python loop ----
 
 
 def _resolved_both_ways(robot, frame, path, q0, duration, **gains):

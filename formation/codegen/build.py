@@ -46,7 +46,7 @@ try:  # POSIX; elsewhere two processes may both compile (each result is complete
 except ImportError:  # pragma: no cover - Windows
     fcntl = None
 
-__all__ = ["ABI_VERSION", "GENERATOR_VERSION", "cache_dir", "c_source", "library_for", "compile_command"]
+__all__ = ["ABI_VERSION", "GENERATOR_VERSION", "cache_dir", "c_source", "library_for", "compile_command", "plant_step_source"]
 
 logger = logging.getLogger("formation.codegen")
 
@@ -64,6 +64,8 @@ COMPILE_BUDGET = 600.0
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-fno-math-errno", "-ffp-contract=off", "-Wno-psabi")
 #: With glibc's vector math library the lanes' sin/cos are one call per four angles (.lanes).
 MVEC = ("-DFORMATION_MVEC", "-lmvec")
+#: The plant's step every library compiles (its text is part of the cache key).
+PLANT_STEP = Path(__file__).resolve().parent.parent / "kernel" / "plant_step.h"
 
 
 def cache_dir() -> Path:
@@ -98,7 +100,8 @@ def compile_command(source: Path, output: Path, mvec: bool = True) -> list[str]:
 
 def _key(model: ModelDescription) -> str:
     flags = " ".join(CFLAGS)
-    return model.digest(f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {_casadi_version()} {flags}")
+    step = hashlib.sha256(plant_step_source().encode()).hexdigest()
+    return model.digest(f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {_casadi_version()} {flags} step {step}")
 
 
 def _casadi_version() -> str:
@@ -189,13 +192,25 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
     return "\n".join(out) + "\n"
 
 
+def plant_step_source() -> str:
+    """The plant's step, ``formation/kernel/plant_step.h``: the compiled loop's own, pasted into every library.
+
+    Raises:
+        CodegenUnavailable: the file cannot be read (a broken install).
+    """
+    try:
+        return PLANT_STEP.read_text()
+    except OSError as error:
+        raise CodegenUnavailable(f"cannot read the plant's step {PLANT_STEP}: {error}") from None
+
+
 def _integrator(nv: int) -> str:
     """``formation_integrate``: one control period of the plant with the torque held, in C.
 
-    The kernel's RK4 and semi-implicit Euler (``Kernel::integrate_robot``), term for term and in
-    the same order of operations, so that the results are the same to the last bit; written here
-    so that the compiler sees the generated ABA, the fixed joint count and the stage arithmetic
-    in one translation unit (no call per stage, loops of ``nv`` unrolled).
+    The compiled loop's RK4 and semi-implicit Euler (``plant_step.h``, which its Pinocchio path
+    includes too), compiled here with the generated ABA, so that the compiler sees the ABA, the
+    fixed joint count and the stage arithmetic in one translation unit (no call per stage, loops
+    of ``nv`` unrolled).
     """
     return f"""
 #define FORMATION_NV {nv}
@@ -207,31 +222,17 @@ static inline const double *formation_stage_torque_(const double *u, const doubl
     tau[c] = u[c] - (fv[c] * v[c] + fc[c] * (double)((v[c] > 0.0) - (v[c] < 0.0)));
   return tau;
 }}
+#define PLANT_STEP_NAME formation_plant_step_
+#define PLANT_STEP_T double
+#define PLANT_STEP_NQ FORMATION_NV
+#define PLANT_STEP_NV FORMATION_NV
+#define PLANT_STEP_PARAMETERS
+#define PLANT_STEP_ABA(q, v, tau, qdd) formation_aba_(q, v, tau, qdd)
+#define PLANT_STEP_TORQUE(u, fv, fc, v, tau) formation_stage_torque_(u, fv, fc, v, tau)
+{plant_step_source()}
 FORMATION_EXPORT void formation_integrate(int rk4, int substeps, double h, const double *u, const double *fv,
                                           const double *fc, double *q, double *v) {{
-  const double half = 0.5 * h, sixth = h / 6.0, third = h / 3.0;
-  double tau[FORMATION_NV], q0[FORMATION_NV], v0[FORMATION_NV], qs[FORMATION_NV], v2[FORMATION_NV],
-      v3[FORMATION_NV], v4[FORMATION_NV], a1[FORMATION_NV], a2[FORMATION_NV], a3[FORMATION_NV], a4[FORMATION_NV];
-  for (int s = 0; s < substeps; ++s) {{
-    if (!rk4) {{
-      formation_aba_(q, v, formation_stage_torque_(u, fv, fc, v, tau), a1);
-      for (int c = 0; c < FORMATION_NV; ++c) v[c] += h * a1[c];
-      for (int c = 0; c < FORMATION_NV; ++c) q[c] += h * v[c];
-      continue;
-    }}
-    for (int c = 0; c < FORMATION_NV; ++c) {{ q0[c] = q[c]; v0[c] = v[c]; }}
-    formation_aba_(q0, v0, formation_stage_torque_(u, fv, fc, v0, tau), a1);
-    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + half * v0[c]; v2[c] = v0[c] + half * a1[c]; }}
-    formation_aba_(qs, v2, formation_stage_torque_(u, fv, fc, v2, tau), a2);
-    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + half * v2[c]; v3[c] = v0[c] + half * a2[c]; }}
-    formation_aba_(qs, v3, formation_stage_torque_(u, fv, fc, v3, tau), a3);
-    for (int c = 0; c < FORMATION_NV; ++c) {{ qs[c] = q0[c] + h * v3[c]; v4[c] = v0[c] + h * a3[c]; }}
-    formation_aba_(qs, v4, formation_stage_torque_(u, fv, fc, v4, tau), a4);
-    for (int c = 0; c < FORMATION_NV; ++c) {{
-      q[c] = q0[c] + sixth * v0[c] + third * v2[c] + third * v3[c] + sixth * v4[c];
-      v[c] = v0[c] + sixth * a1[c] + third * a2[c] + third * a3[c] + sixth * a4[c];
-    }}
-  }}
+  formation_plant_step_(rk4, substeps, h, u, fv, fc, q, v);
 }}"""
 
 

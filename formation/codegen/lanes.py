@@ -130,35 +130,21 @@ static inline __attribute__((always_inline)) const fl_v4 *fl_stage_torque_(const
 }
 #define FL_IN(name, p) fl_v4 name[FORMATION_NV]; for (int c = 0; c < FORMATION_NV; ++c) name[c] = FL_LOAD((p) + 4 * c)
 #define FL_OUT(p, name) for (int c = 0; c < FORMATION_NV; ++c) FL_STORE((p) + 4 * c, name[c])
-/* formation_integrate's steps, term for term, for the four robots of the lanes. */
+#define PLANT_STEP_NAME formation_plant_step_4_
+#define PLANT_STEP_T fl_v4
+#define PLANT_STEP_NQ FORMATION_NV
+#define PLANT_STEP_NV FORMATION_NV
+#define PLANT_STEP_PARAMETERS
+#define PLANT_STEP_ABA(q, v, tau, qdd) formation_aba_4_(q, v, tau, qdd)
+#define PLANT_STEP_TORQUE(u, fv, fc, v, tau) fl_stage_torque_(u, fv, fc, v, tau)
+%(plant_step)s
+/* formation_integrate's steps (the same plant_step.h), for the four robots of the lanes. */
 FORMATION_EXPORT void formation_integrate_4(int rk4, int substeps, double h, const double *u, const double *fv,
                                             const double *fc, double *q, double *v) {
-  const double half = 0.5 * h, sixth = h / 6.0, third = h / 3.0;
   FL_IN(Q, q);
   FL_IN(V, v);
   FL_IN(U, u);
-  fl_v4 tau[FORMATION_NV], q0[FORMATION_NV], v0[FORMATION_NV], qs[FORMATION_NV], v2[FORMATION_NV], v3[FORMATION_NV],
-      v4[FORMATION_NV], a1[FORMATION_NV], a2[FORMATION_NV], a3[FORMATION_NV], a4[FORMATION_NV];
-  for (int s = 0; s < substeps; ++s) {
-    if (!rk4) {
-      formation_aba_4_(Q, V, fl_stage_torque_(U, fv, fc, V, tau), a1);
-      for (int c = 0; c < FORMATION_NV; ++c) V[c] += h * a1[c];
-      for (int c = 0; c < FORMATION_NV; ++c) Q[c] += h * V[c];
-      continue;
-    }
-    for (int c = 0; c < FORMATION_NV; ++c) { q0[c] = Q[c]; v0[c] = V[c]; }
-    formation_aba_4_(q0, v0, fl_stage_torque_(U, fv, fc, v0, tau), a1);
-    for (int c = 0; c < FORMATION_NV; ++c) { qs[c] = q0[c] + half * v0[c]; v2[c] = v0[c] + half * a1[c]; }
-    formation_aba_4_(qs, v2, fl_stage_torque_(U, fv, fc, v2, tau), a2);
-    for (int c = 0; c < FORMATION_NV; ++c) { qs[c] = q0[c] + half * v2[c]; v3[c] = v0[c] + half * a2[c]; }
-    formation_aba_4_(qs, v3, fl_stage_torque_(U, fv, fc, v3, tau), a3);
-    for (int c = 0; c < FORMATION_NV; ++c) { qs[c] = q0[c] + h * v3[c]; v4[c] = v0[c] + h * a3[c]; }
-    formation_aba_4_(qs, v4, fl_stage_torque_(U, fv, fc, v4, tau), a4);
-    for (int c = 0; c < FORMATION_NV; ++c) {
-      Q[c] = q0[c] + sixth * v0[c] + third * v2[c] + third * v3[c] + sixth * v4[c];
-      V[c] = v0[c] + sixth * a1[c] + third * a2[c] + third * a3[c] + sixth * a4[c];
-    }
-  }
+  formation_plant_step_4_(rk4, substeps, h, U, fv, fc, Q, V);
   FL_OUT(q, Q);
   FL_OUT(v, V);
 }
@@ -208,4 +194,6 @@ def lane_source(aba: ca.Function, polarised: ca.Function) -> str:
             " const double *a, double *out) {}\n"
         )
         return stubs + _NO_LANES
-    return _PRELUDE + body + _INTEGRATOR
+    from .build import plant_step_source
+
+    return _PRELUDE + body + _INTEGRATOR.replace("%(plant_step)s", plant_step_source())

@@ -24,18 +24,13 @@ angle θ, not Pinocchio's ``(cos θ, sin θ)``.
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
+from ..polarisation import POLARISATION
 from .model import JointDescription, ModelDescription
 
 __all__ = ["Symbols", "build_functions", "POLARISATION"]
-
-#: ``H a + C(q, v) w + G = c₁ rnea(q, α (v + w), a / c₁) + c₂ rnea(q, γ (v − w), 0)``:
-#: the constants of formation.fast's polarised RNEA (C(q, v) w is symmetric in v, w).
-POLARISATION = (1.25, 1.0 / math.sqrt(5.0), -0.25, 1.0)
 
 
 # -- SE(3) and spatial algebra on 3-vectors (SX or numbers) --------------------------------------------------

@@ -1,10 +1,11 @@
-// A team of OpenMP threads kept for many short parallel phases (formation/_native.cpp's sample
-// loop: 3 to 20 phases per sample, each a few hundred µs or less at thousands of robots).
+// The loop's threads: a team of OpenMP threads kept for many short parallel phases (the sample
+// loop: 3 to 20 phases per sample, each a few hundred µs or less at thousands of robots), and a
+// run's Threads, which hands each phase's items (robots, edges) to the team.
 //
-// Why: an OpenMP parallel region per phase costs its fork and join, measured here at 1.5-2.8 µs
-// on 2 vCPUs (libgomp; its barrier alone 0.7 µs), against 0.06 µs for two threads meeting on one
-// atomic counter. Team::serve opens one region; thread 0 runs the caller's serial code, and
-// whenever it calls Team::run the others, spinning meanwhile, run their part of that job.
+// Why: an OpenMP parallel region per phase costs its fork and join (microseconds with libgomp),
+// many times what two threads meeting on one atomic counter cost (benchmarks/bench_threads.py).
+// Team::serve opens one region; thread 0 runs the caller's serial code, and whenever it calls
+// Team::run the others, spinning meanwhile, run their part of that job.
 //
 // A job's body(t, T) runs once on every thread t of the T in the team; run returns when all are
 // done. Bodies must not throw on threads other than 0 (as inside any OpenMP region); what
@@ -43,10 +44,9 @@ inline void wait_a_little(unsigned &spins) {
   if (++spins > (1u << 14)) std::this_thread::yield();
 }
 
-// Each thread of a team on a core of its own, for the team's region. Here (2 vCPUs, both idle)
-// the OS kept both threads of a 2-thread run on one vCPU for much of a run, in some runs and
-// not in others: 2-thread loops then took up to 3.5 times as long as 1 thread, and a thread
-// sampling every 5 ms saw them on one vCPU in 125-599 of 341-683 samples. Thread 0 keeps the
+// Each thread of a team on a core of its own, for the team's region: left to itself, the OS may
+// keep both threads of a 2-thread run on one core for much of a run, and the loop is then slower
+// than on 1 thread (formation.compiled's FORMATION_PIN_THREADS). Thread 0 keeps the
 // core it is on; thread t takes the t-th core after it among those the process may use. Each
 // thread's own affinity comes back when the region ends. Nothing is pinned when the team has
 // more threads than the process has cores, or when off.
@@ -111,13 +111,10 @@ class Pinning {
 // grains; a thread done with its own takes grains from the backs of the others'. With the threads
 // equally fast each takes only its own, so an item's data (a robot's state, its messages, its
 // edges) stays in one core's caches from phase to phase and from sample to sample; with one
-// slower, the other takes over the end of its segment. (The split this replaces, three quarters
-// fixed and the last quarter to whichever thread was free, moved that quarter between the cores
-// at random every phase. Alternated in one process at 5000 arms, 2 threads: 180.6 against
-// 187.6 ms (instant tracking) and 336.5 against 348.4 ms (regulation), medians of 6; in a slow
-// window of the machine, 249-265 against 281-297 ms (delayed).) Each phase makes its own, on
-// the posting thread's stack: kept as a member of the kernel, next to its team, the same split
-// ran 5-10 % slower (delayed 192-199 against 181-183 ms, alternated processes).
+// slower, the other takes over the end of its segment. (A split that hands part of every phase
+// to whichever thread is free moves that part between the cores at random, and was slower.) Each
+// phase makes its own, on the posting thread's stack (kept as a member next to the team, the same
+// split was slower: its lines are written by both threads).
 class Shares {
  public:
   // items begin .. end-1 among `threads`, taken in grains of `grain` (a local of the thread that
@@ -275,3 +272,41 @@ class alignas(64) Team {
 };
 
 }  // namespace spin_team
+
+namespace formation {
+
+// A run's threads: their count, the team that serves run()'s phases, and each thread's scratch.
+template <typename Scratch>
+struct Threads {
+  int count = 1;
+  std::vector<Scratch> scratch;  // one per thread
+  spin_team::Team team;  // run()'s threads, kept for all the phases of up to 1024 samples
+
+  // body(i, scratch) for items begin .. end-1 (robots, edges, ...), on `count` threads (each item on
+  // one thread): each thread its own segment first, then the ends of the others' (spin_team::Shares).
+  // The partition changes no result: each item is computed alone, whichever thread takes it.
+  // Inside run() the phase goes to the kept team; elsewhere it opens an OpenMP region.
+  template <typename Body>
+  void for_each(int begin, int end, Body &&body) {
+#ifdef _OPENMP
+    if (count > 1 && end - begin > 1) {
+      // grains of at least 8 items: robots one cache line of q apart stay on one thread
+      spin_team::Shares shares(begin, end, count, std::max(8, (end - begin) / (16 * count)));
+      auto share = [&](int t, int) {
+        Scratch &w = scratch[t];
+        shares.work(t, [&](int i) { body(i, w); });
+      };
+      if (team.active()) {  // inside run(): the team that waits for this phase
+        team.run(share);
+        return;
+      }
+#pragma omp parallel num_threads(count)
+      share(omp_get_thread_num(), omp_get_num_threads());
+      return;
+    }
+#endif
+    for (int i = begin; i < end; ++i) body(i, scratch[0]);
+  }
+};
+
+}  // namespace formation

@@ -1,10 +1,9 @@
-// The memory a run's recording is written into, kept between runs (included by _native.cpp).
+// The memory a run's recording is written into, kept between runs (records.hpp writes into it).
 //
 // Why: at thousands of robots the recording is the only memory a run touches for the first
 // time, 64 bytes per 2-DOF arm and sample (128 MB for 5000 arms and 400 samples). Fresh pages
 // fault in the sample loop; the kernel zeroes each one, one fault at a time, while the other
-// threads wait at the next barrier (5000 arms, delayed tracking, 400 samples: the loop on 2
-// threads 0.99x as fast as on one with fresh pages, 1.47x with them touched before). So a block
+// threads wait at the next barrier (on 2 threads the loop was then no faster than on one). So a block
 //  - comes, when it can, from the blocks of earlier runs that nothing refers to any more
 //    (a study or a benchmark runs the same team many times): no fault at all;
 //  - is otherwise allocated 2 MiB-aligned, advised to transparent huge pages as NumPy does, and
@@ -62,6 +61,7 @@ class Pool {
     // pages, touched now by the run's threads
     const bool large = bytes >= kAlignment;
     const std::size_t alignment = large ? kAlignment : kLine;
+    if (bytes > static_cast<std::size_t>(-1) - alignment) throw std::bad_alloc();  // (the rounding would wrap)
     capacity = (bytes + alignment - 1) / alignment * alignment;
     void *data = std::aligned_alloc(alignment, capacity);
     if (data == nullptr) throw std::bad_alloc();

@@ -1,0 +1,49 @@
+// The divergence checks: a robot's state after its integration (finite, and within the state
+// limit: every |q̇| and every |q| but the lifted angles of continuous joints) and its torques
+// (finite). The loop checks each robot on the thread that computed it and raises one flag;
+// after a fault, Kernel.state_faults / torque_faults say which robots, with the same checks, and
+// Python names the first in the reference path's order.
+#pragma once
+
+#include "common.hpp"
+
+#include <atomic>
+
+namespace formation {
+
+enum StateFault : int { STATE_FINE = 0, NON_FINITE = 1, BEYOND_LIMIT = 2 };
+
+// Robot i's state q, q̇ (N coordinates each): what is wrong with it, if anything. (x − x is 0
+// exactly when x is finite; NaN compares false, so the limit tests catch it too.) limit < 0: none.
+template <typename Joints>
+inline StateFault state_fault(const double *q, const double *v, const std::int64_t *continuous, double limit, Joints N) {
+  bool finite = true, within = true;
+  for (int c = 0; c < N; ++c) finite &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
+  if (limit >= 0.0)
+    for (int c = 0; c < N; ++c) within &= (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
+  return !finite ? NON_FINITE : (!within ? BEYOND_LIMIT : STATE_FINE);
+}
+
+// Robot i's torques u (n): finite.
+inline bool torque_fine(const double *u, int n) { return Eigen::Map<const Vec>(u, n).allFinite(); }
+
+// u within ±limit (comparisons keep NaN, as NumPy's minimum/maximum, so torque_fine catches it).
+inline void saturate(double *u, const double *limit, int n) {
+  for (int c = 0; c < n; ++c) {
+    const double lim = limit[c];
+    if (u[c] > lim) u[c] = lim; else if (u[c] < -lim) u[c] = -lim;
+  }
+}
+
+// Set by any thread when a robot's state or its torques are at fault; read after the phase by
+// thread 0 (the phase's end orders it). Written only then: one flag per robot, scanned on thread 0
+// every sample, had its lines cross between the cores each sample. A cache line of their own.
+struct alignas(64) Faults {
+  std::atomic<bool> state{false}, torque{false};
+  void clear() {
+    state.store(false);
+    torque.store(false);
+  }
+};
+
+}  // namespace formation

@@ -1,0 +1,240 @@
+// The compiled sample loop of one formation (formation/compiled.py builds and runs it): a team
+// (TeamModel, from TeamOptions) and one run of it (RunData, from RunOptions at start), stepped
+// sample by sample: the plant integrated with the torques held (integrator.hpp), the sensors and
+// the network (imperfections.hpp), the law (regulation.hpp; tracking.hpp, delayed.hpp), the
+// hold (hold.hpp) and the recording (records.hpp). Each law follows formation/control/*.py line
+// for line; tests hold the two engines equal.
+#pragma once
+
+#include "delayed.hpp"
+#include "integrator.hpp"
+#include "regulation.hpp"
+
+#include <algorithm>
+#include <memory>
+#include <tuple>
+#include <utility>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+namespace formation {
+
+// A float64 (or int64: `integers`) C-contiguous writeable array of `size` values, written in place.
+template <typename T>
+inline T *writable(const py::array &a, Eigen::Index size, const char *name) {
+  if (!a || !py::isinstance<py::array_t<T>>(a) || !(a.flags() & py::array::c_style) || !a.writeable())
+    throw std::invalid_argument(std::string(name) + ": expected a writeable C-contiguous array of " +
+                                (std::is_same_v<T, double> ? "float64" : "int64"));
+  if (a.size() != size)
+    throw std::invalid_argument(std::string(name) + ": expected " + std::to_string(size) + " values, got " +
+                                std::to_string(a.size()));
+  py::array array = a;  // (the same array: its data are written in place)
+  return static_cast<T *>(array.mutable_data());
+}
+
+class Kernel {
+ public:
+  enum Status { OK = 0, BAD_TORQUE = 1, BAD_STATE = 2 };
+
+  explicit Kernel(const TeamOptions &options)
+      : model_(std::make_shared<const TeamModel>(options)), run_(std::make_unique<RunData>(*model_)) {}
+
+  // A new run from sample 0: its arrays, draws and threads (RunOptions), every message and record reset.
+  void start(const RunOptions &o) {
+    const TeamModel &m = *model_;
+    RunData &r = *run_;
+    const StateLayout &L = m.layout;
+    const int N = L.N, M = L.M, E = m.E, nL = L.n[0];
+    r.X = nullptr;  // (not started until every check below has passed)
+    double *X = writable<double>(o.X, 2 * Eigen::Index(M), "X (2 M)");
+    double *U = writable<double>(o.U, M, "U (M)");
+    double *R = writable<double>(o.R, m.R_size, "R (Σ m_e)");
+    if (o.ref_p.size() % nL != 0 || o.ref_p.size() < nL || o.ref_v.size() != o.ref_p.size() || o.ref_a.size() != o.ref_p.size())
+      throw std::invalid_argument("references: (samples + 1, n_L) each");
+    const long S = static_cast<long>(o.ref_p.size() / nL);  // samples + 1
+    if (o.record_every < 1) throw std::invalid_argument("record_every: at least 1");
+    Records rec;
+    rec.capacity = static_cast<long>(o.rec_k.size());
+    rec.every = o.record_every;
+    rec.k = writable<std::int64_t>(o.rec_k, rec.capacity, "rec_k (capacity,)");
+    rec.X = writable<double>(o.rec_X, size_product(rec.capacity, 2 * Eigen::Index(M), "rec_X"), "rec_X (capacity · 2 M)");
+    rec.U = writable<double>(o.rec_U, size_product(rec.capacity, M, "rec_U"), "rec_U (capacity · M)");
+    rec.R = writable<double>(o.rec_R, size_product(rec.capacity, m.R_size, "rec_R"), "rec_R (capacity · Σ m_e)");
+    rec.V = m.tracking ? nullptr : writable<double>(o.rec_V, rec.capacity, "rec_V (capacity,)");
+    // the network's and the sensors' draws of this run (empty: none)
+    if (o.message_lost.size() != 0 && o.message_lost.size() != size_product(S, E, "message_lost"))
+      throw std::invalid_argument("message_lost: (samples + 1, E) or empty");
+    if (o.state_lost.size() != 0 && o.state_lost.size() != size_product(S, 2 * Eigen::Index(E), "state_lost"))
+      throw std::invalid_argument("state_lost: (samples + 1, E, 2) or empty");
+    const double *noise_q = nullptr, *noise_v = nullptr;
+    if (m.sensing) {
+      noise_q = data_of(o.noise_q, size_product(S, M, "noise_q"), "noise_q (samples + 1, M)");
+      noise_v = data_of(o.noise_v, size_product(S, M, "noise_v"), "noise_v (samples + 1, M)");
+      rec.Y = writable<double>(o.rec_Y, size_product(rec.capacity, 2 * Eigen::Index(M), "rec_Y"), "rec_Y (capacity · 2 M)");
+    }
+    if (o.threads < 1) throw std::invalid_argument("threads: at least 1");
+#ifndef _OPENMP
+    if (o.threads > 1) throw std::invalid_argument("threads: this build of formation._native has no OpenMP; only 1");
+#endif
+    // The rings keep the samples a delay reaches back to: a delay past the run reaches sample 0,
+    // as one of the run's length does, so no ring is longer than the run.
+    const auto ring = [S](const std::vector<std::int64_t> &delays) {
+      std::int64_t largest = 0;
+      for (std::int64_t d : delays) largest = std::max(largest, std::min<std::int64_t>(d, S - 1));
+      return static_cast<long>(largest) + 1;
+    };
+    const long message_ring = m.tracking ? ring(m.message_delay) : 1, state_ring = m.networked ? ring(m.state_delay) : 1;
+    zeros(r.msg_hist, size_product(message_ring, 2 * Eigen::Index(M), "the message ring"));
+    if (m.networked) zeros(r.state_hist, size_product(state_ring, 2 * Eigen::Index(M), "the state ring"));
+    std::vector<ThreadScratch> scratch;
+    for (int t = 0; t < o.threads; ++t) scratch.emplace_back(m);
+    // -- every check passed and every allocation made: the run is this one --
+    r.threads.scratch = std::move(scratch);
+    r.threads.count = o.threads;
+    r.threads.team.set_pinning(o.pin_threads);
+    tracking::plan_references(m, r);
+    r.message_ring = message_ring;
+    r.state_ring = state_ring;
+    r.X = X, r.U = U, r.R = R;
+    r.view = X;
+    r.ref_p = o.ref_p.data(), r.ref_v = o.ref_v.data(), r.ref_a = o.ref_a.data();
+    r.ref_rows = S;
+    r.records = rec;
+    r.message_lost = o.message_lost.size() ? o.message_lost.data() : nullptr;
+    r.state_lost = o.state_lost.size() ? o.state_lost.data() : nullptr;
+    r.noise_q = noise_q, r.noise_v = noise_v;
+    r.faults.clear();
+    r.msg.setZero();
+    r.warned.assign(N, 0);
+    r.singular.clear();
+    for (Vec &v : r.received) v.setZero();
+    for (Vec &v : r.delivered) v.setZero();
+    kept_ = o;  // (the arrays stay alive while the kernel uses them)
+  }
+
+  // Samples k_begin .. k_end-1: integrate into each sample (the first one only if
+  // integrate_first), then compute and hold its torques and record it. Returns
+  // (status, k): k is the last sample computed, or the one where the run diverged.
+  // The GIL is released (other Python threads run meanwhile) and taken back every
+  // 1024 samples to look for Ctrl-C, which raises KeyboardInterrupt with `count` samples kept.
+  std::pair<int, long> run(long k_begin, long k_end, bool integrate_first) {
+    RunData &r = *run_;
+    if (r.X == nullptr) throw std::logic_error("Kernel.run before Kernel.start");
+    if (k_begin < 0 || k_end > r.ref_rows || k_begin >= k_end) throw std::invalid_argument("run: bad sample range");
+    py::gil_scoped_release release;
+    struct Fence {
+      const TeamModel &m;
+      RunData &r;
+      ~Fence() {
+        fence_records();
+        publish_residuals(m, r);
+      }
+    } fence{*model_, r};
+    // In blocks that end after each sample k with k % 1024 = 1023, where Python's signals are
+    // looked at; on more than one thread each block is one OpenMP region (threads.hpp).
+    for (long k = k_begin; k < k_end;) {
+      const long stop = std::min(k_end, (k | 1023) + 1);
+      const bool integrate_at_k = k > k_begin || integrate_first;
+      std::pair<int, long> status;
+      if (r.threads.count > 1) r.threads.team.serve(r.threads.count, [&] { status = samples(k, stop, integrate_at_k); });
+      else status = samples(k, stop, integrate_at_k);
+      if (status.first != OK) return status;
+      if (((stop - 1) & 1023) == 1023) {
+        py::gil_scoped_acquire acquire;
+        if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+      }
+      k = stop;
+    }
+    return {OK, k_end - 1};
+  }
+
+  long count() const { return run_->records.count; }
+  int threads() const { return run_->threads.count; }
+  // (chunks, robots alone) of the plant's step, for tests and benchmarks.
+  std::pair<int, int> plant_lane_plan() const {
+    return {static_cast<int>(model_->plant_lanes.chunks.size()), static_cast<int>(model_->plant_lanes.single.size())};
+  }
+
+  // (robot, sample, σ_min) for each follower whose parent-edge Jacobian first fell below the
+  // singularity threshold since the last call (Python warns as the per-robot path does).
+  std::vector<std::tuple<int, long, double>> take_singularities() {
+    std::vector<std::tuple<int, long, double>> out;
+    out.swap(run_->singular);
+    // by sample, then robot: the order of the single-threaded loop, whatever the threads did
+    std::sort(out.begin(), out.end(), [](const auto &a, const auto &b) {
+      return std::make_pair(std::get<1>(a), std::get<0>(a)) < std::make_pair(std::get<1>(b), std::get<0>(b));
+    });
+    return out;
+  }
+
+  // Per robot (the loop's order), what is wrong with its state now (StateFault) and whether its
+  // torques held now are not finite: after a run stopped on BAD_STATE or BAD_TORQUE, Python names
+  // the first robot in the reference path's order from these (the loop's own checks, faults.hpp).
+  std::vector<int> state_faults() const {
+    const TeamModel &m = *model_;
+    const RunData &r = *run_;
+    std::vector<int> out(m.layout.N, STATE_FINE);
+    if (r.X == nullptr) return out;
+    for (int i = 0; i < m.layout.N; ++i)
+      out[i] = state_fault(m.layout.q_of(r.X, i), m.layout.v_of(r.X, i), m.continuous.data() + m.layout.o[i],
+                           m.state_limit, m.layout.n[i]);
+    return out;
+  }
+  std::vector<int> torque_faults() const {
+    const TeamModel &m = *model_;
+    std::vector<int> out(m.layout.N, 0);
+    if (run_->U == nullptr) return out;
+    for (int i = 0; i < m.layout.N; ++i) out[i] = !torque_fine(m.layout.at(run_->U, i), m.layout.n[i]);
+    return out;
+  }
+
+ private:
+  // Samples k_begin .. k_end-1 of run (integrating into the first only if integrate_first).
+  std::pair<int, long> samples(long k_begin, long k_end, bool integrate_first) {
+    const TeamModel &m = *model_;
+    RunData &r = *run_;
+    for (long k = k_begin; k < k_end; ++k) {
+      if (k > k_begin || integrate_first) {
+        integrate(m, r);
+        if (r.faults.state.load(std::memory_order_relaxed)) return {BAD_STATE, k};
+      }
+      measure(m, r, k);
+      if (m.networked) deliver_states(m, r, k);
+      if (m.tracking) tracking::control(m, r, k); else regulation::control(m, r, k);
+      if (r.faults.torque.load(std::memory_order_relaxed)) return {BAD_TORQUE, k};
+      if (k % r.records.every == 0) {
+        if (r.records.rows_now) finish_record(k); else record(k);  // (tracking wrote the rows with the torques)
+      }
+    }
+    return {OK, k_end - 1};
+  }
+
+  // The record of sample k: the rows of every robot and edge (record_robot), then finish_record.
+  void record(long k) {
+    const TeamModel &m = *model_;
+    RunData &r = *run_;
+    if (r.records.count >= r.records.capacity) throw std::logic_error("recording arrays are full");
+    if (m.sensing || m.networked) {  // the records are of the true state: its residuals, its V
+      r.view = r.X;
+      edge_terms(m, r, false);
+      if (!m.tracking) regulation::leader_error(m, r, k);
+    }
+    r.threads.for_each(0, m.layout.N, [&](int i, ThreadScratch &) { record_robot(m, r, i); });  // (each robot's columns are its own)
+    finish_record(k);
+  }
+  // Row count's sample index (and V for regulation); the row is then kept.
+  void finish_record(long k) {
+    RunData &r = *run_;
+    if (!model_->tracking) r.records.V[r.records.count] = regulation::lyapunov(*model_, r);
+    keep_row(r, k);
+  }
+
+  std::shared_ptr<const TeamModel> model_;
+  std::unique_ptr<RunData> run_;
+  RunOptions kept_;
+};
+
+}  // namespace formation
