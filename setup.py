@@ -100,7 +100,8 @@ class NativeBuildExt(build_ext):
 
 
 #: The compiled loop's headers (formation/kernel/, one translation unit per extension).
-KERNEL = sorted(str(path) for path in Path("formation/kernel").rglob("*.h*"))
+HERE = Path(__file__).resolve().parent
+KERNEL = sorted(str(path.relative_to(HERE)) for path in (HERE / "formation" / "kernel").rglob("*.h*"))
 #: -g0: no debug info (Pinocchio's templates make it large and slow to write)
 FLAGS = ["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden", "-Wno-deprecated-declarations"]
 
@@ -111,10 +112,11 @@ def _extension(name: str, source: str) -> Extension:
                      optional=not REQUIRED)
 
 
-setup(
-    ext_modules=[
-        _extension("formation._native", "formation/kernel/binding.cpp"),  # the loop
-        _extension("formation._probes", "formation/kernel/probes.cpp"),  # the benchmarks' probes beside it
-    ],
-    cmdclass={"build_ext": NativeBuildExt},
-)
+if __name__ == "__main__":  # (benchmarks/sanitize.py imports this file for its include folders)
+    setup(
+        ext_modules=[
+            _extension("formation._native", "formation/kernel/binding.cpp"),  # the loop
+            _extension("formation._probes", "formation/kernel/probes.cpp"),  # the benchmarks' probes beside it
+        ],
+        cmdclass={"build_ext": NativeBuildExt},
+    )

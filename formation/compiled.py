@@ -3,8 +3,8 @@
 :class:`CompiledFormation` runs :func:`formation.simulation.simulate`'s
 sampled-data loop (same laws, zero-order hold, RK4 or semi-implicit Euler
 plant, saturation, divergence and Ctrl-C handling, same
-:class:`~formation.results.SimulationResult`) in ``formation/_native.cpp``'s
-``Kernel``, with Pinocchio's RNEA, ABA and frame kinematics compiled into the
+:class:`~formation.results.SimulationResult`) in the C++ ``Kernel`` of
+``formation/kernel/``, with Pinocchio's RNEA, ABA and frame kinematics compiled into the
 loop. :class:`formation.fast.FastFormation` uses it as its ``"native"``
 backend; ``tests/test_compiled.py`` and ``tests/test_native.py`` hold its
 trajectories equal to the per-robot reference path.
@@ -226,7 +226,7 @@ class CompiledFormation:
         self.delayed = controller.message_delay > 0
         # depth-first (parents first, each subtree contiguous): each thread's consecutive share of
         # the robots is whole subtrees but for a few, so little of a sample's data crosses between
-        # the cores (breadth-first, an equal split cut 828 of a 5000-arm tree's 4999 edges)
+        # the cores (breadth-first, an equal split cuts most of a large tree's edges)
         order = graph.depth_first_order
         self.order = order
         self.index = {name: k for k, name in enumerate(order)}
@@ -482,7 +482,7 @@ class CompiledFormation:
                                    ("record_every", settings.record_every, _INT64),
                                    ("sub-steps (control_period / integration_step)", substeps, _INT)):
             if value > limit:
-                raise SimulationSizeError(f"simulation: {value} {name}: more than the loop's integers hold ({limit})")
+                raise SimulationSizeError(f"simulation: {name} {value} is past the loop's integers (at most {limit})")
         rows, M, E = samples + 1, self.M, len(self.graph.edges)
         capacity = samples // settings.record_every + 1
         sensing = world is not None and world.sensing is not None

@@ -20,7 +20,11 @@ to the per-robot reference path.
 joints are all revolute, prismatic or continuous (any axis), each with its
 own model and joint count, joint-synchronisation, frame-position and frame-pose
 edges (the frames are added to the rebuilt models with ``Dynamics.add_frame``), the
-three paper controllers.
+three paper controllers. A ``Kernel`` is made of a ``TeamOptions`` (what is fixed
+for a run: robots, edges, law, plant, network and sensors; :func:`options`
+builds it, ``formation/kernel/options.hpp`` documents every field) and runs
+from a ``RunOptions`` (its arrays, written in place). What the benchmarks
+measure beside the loop is in a module of its own, ``formation._probes``.
 
 A continuous joint (Pinocchio's ``RUBX``/``RUBY``/``RUBZ``/``RevoluteUnboundedUnaligned``,
 configured by ``(cos θ, sin θ)``) is rebuilt as the revolute joint on the same

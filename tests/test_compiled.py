@@ -489,7 +489,7 @@ def test_sizes_past_the_loops_integers_or_memory_are_size_errors():
     for settings, expected in (
         (SimulationSettings(duration=1e308, control_period=1e-3), "more samples than the loop can count"),
         (SimulationSettings(duration=1e12, control_period=1e-3), "GiB, more than the"),
-        (SimulationSettings(duration=1.0, control_period=1e-3, record_every=2**63), "record_every: more than"),
+        (SimulationSettings(duration=1.0, control_period=1e-3, record_every=2**63), "record_every 9223372036854775808 is past the loop's integers"),
         (SimulationSettings(duration=1.0, control_period=1.0, integration_step=2.0**-31), "sub-steps"),
     ):
         with pytest.raises(SimulationSizeError, match=expected):

@@ -203,12 +203,7 @@ class Dynamics {
       Jdot = Eigen::Map<const Mat>(d.dJ6.data(), 3, model_.nv);
       return;
     }
-    const auto fid = static_cast<pin::FrameIndex>(id);
-    pin::updateFramePlacement(model_, *d.data, fid);
-    d.J6.setZero();
-    d.dJ6.setZero();
-    pin::getFrameJacobian(model_, *d.data, fid, pin::LOCAL_WORLD_ALIGNED, d.J6);
-    pin::getFrameJacobianTimeVariation(model_, *d.data, fid, pin::LOCAL_WORLD_ALIGNED, d.dJ6);
+    const auto fid = generic_frame(d, id, pin::LOCAL_WORLD_ALIGNED);
     p = d.data->oMf[fid].translation();
     J = d.J6.topRows<3>() * sign_.asDiagonal();  // ∂/∂q = ∂/∂q_internal · S
     Jdot = d.dJ6.topRows<3>() * sign_.asDiagonal();
@@ -225,12 +220,7 @@ class Dynamics {
       Jdot = d.dJ6;
       return;
     }
-    const auto fid = static_cast<pin::FrameIndex>(id);
-    pin::updateFramePlacement(model_, *d.data, fid);
-    d.J6.setZero();
-    d.dJ6.setZero();
-    pin::getFrameJacobian(model_, *d.data, fid, pin::LOCAL, d.J6);
-    pin::getFrameJacobianTimeVariation(model_, *d.data, fid, pin::LOCAL, d.dJ6);
+    const auto fid = generic_frame(d, id, pin::LOCAL);
     R = d.data->oMf[fid].rotation();
     p = d.data->oMf[fid].translation();
     J = d.J6 * sign_.asDiagonal();
@@ -245,11 +235,7 @@ class Dynamics {
       return d.out;
     }
     if (!flipped_) return pin::rnea(model_, *d.data, q, v, a);
-    d.qs = sign_.cwiseProduct(q);
-    d.vs = sign_.cwiseProduct(v);
-    d.as = sign_.cwiseProduct(a);
-    d.out = sign_.cwiseProduct(pin::rnea(model_, *d.data, d.qs, d.vs, d.as));
-    return d.out;
+    return signed_call(d, q, v, a, [&]() -> const Vec & { return pin::rnea(model_, *d.data, d.qs, d.vs, d.as); });
   }
   // q̈ = H⁻¹ (τ − C q̇ − G), WORLD convention as pin.abaInParallel (faster than LOCAL)
   const Vec &aba(DynamicsData &d, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
@@ -259,11 +245,9 @@ class Dynamics {
       return d.out;
     }
     if (!flipped_) return pin::aba(model_, *d.data, q, v, tau, pin::Convention::WORLD);
-    d.qs = sign_.cwiseProduct(q);
-    d.vs = sign_.cwiseProduct(v);
-    d.as = sign_.cwiseProduct(tau);
-    d.out = sign_.cwiseProduct(pin::aba(model_, *d.data, d.qs, d.vs, d.as, pin::Convention::WORLD));
-    return d.out;
+    return signed_call(d, q, v, tau, [&]() -> const Vec & {
+      return pin::aba(model_, *d.data, d.qs, d.vs, d.as, pin::Convention::WORLD);
+    });
   }
   // H a + C(q, v) w + G by the polarisation identity (polarisation.hpp): one generated call, else two
   // RNEA; x1, scaled: nv-vector scratch of the caller's.
@@ -291,6 +275,27 @@ class Dynamics {
   }
 
  private:
+  // S call(S q, S v, S a): an algorithm in the signed coordinates (see `signs`), its result signed back.
+  template <typename Call>
+  const Vec &signed_call(DynamicsData &d, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
+                         const Eigen::Ref<const Vec> &a, Call &&call) const {
+    d.qs = sign_.cwiseProduct(q);
+    d.vs = sign_.cwiseProduct(v);
+    d.as = sign_.cwiseProduct(a);
+    d.out = sign_.cwiseProduct(call());
+    return d.out;
+  }
+  // Frame `id`'s placement, Jacobian and its rate in `reference` (into d.J6, d.dJ6), after kinematics().
+  pin::FrameIndex generic_frame(DynamicsData &d, int id, pin::ReferenceFrame reference) const {
+    const auto fid = static_cast<pin::FrameIndex>(id);
+    pin::updateFramePlacement(model_, *d.data, fid);
+    d.J6.setZero();
+    d.dJ6.setZero();
+    pin::getFrameJacobian(model_, *d.data, fid, reference, d.J6);
+    pin::getFrameJacobianTimeVariation(model_, *d.data, fid, reference, d.dJ6);
+    return fid;
+  }
+
   ArmModel model_;
   Vec sign_;
   bool flipped_ = false;

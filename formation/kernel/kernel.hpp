@@ -220,7 +220,7 @@ class Kernel {
     if (m.sensing || m.networked) {  // the records are of the true state: its residuals, its V
       r.view = r.X;
       edge_terms(m, r, false);
-      if (!m.tracking) regulation::leader_error(m, r, k);
+      if (!m.tracking) leader_error(m, r, k);
     }
     r.threads.for_each(0, m.layout.N, [&](int i, ThreadScratch &) { record_robot(m, r, i); });  // (each robot's columns are its own)
     finish_record(k);

@@ -200,7 +200,7 @@ struct TeamModel {
       edge.m = static_cast<int>(rows[e]);
       if (ei[e] < 0 || ei[e] >= N || ej[e] < 0 || ej[e] >= N) throw std::invalid_argument("edge endpoint out of range");
       edge.kind = &edge_kind(o.kinds[e]);
-      edge.sync = !edge.kind->has_frames();
+      edge.sync = dynamic_cast<const JointSync *>(edge.kind) != nullptr;  // (the fast path's: J = ±I, never formed)
       edge.parameters = edge.kind->parse(values + v, static_cast<int>(counts[e]), edge.m, layout.n[edge.i], layout.n[edge.j]);
       edge.r = r;
       new (&edge.K) CMapM(gains_all.data() + g, edge.m, edge.m);  // (placement new re-points a Map)

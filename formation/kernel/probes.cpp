@@ -34,15 +34,26 @@ double dynamics_floor(const std::vector<std::shared_ptr<Dynamics>> &robots, cons
   const int n = robots[0]->nv();
   const double *Q = data_of(q, N * n, "q (N, n)"), *V = data_of(v, N * n, "v (N, n)");
   const double *T = data_of(tau, N * n, "tau (N, n)");
-  std::vector<DynamicsData> data;  // (one per robot, as the loop's threads keep theirs)
-  for (const auto &robot : robots) data.push_back(robot->make_data());
+  std::vector<DynamicsData> data;  // one per distinct model, as each of the loop's threads keeps them
+  std::vector<int> data_of_robot;
+  for (int i = 0; i < N; ++i) {
+    int at = -1;
+    for (int j = 0; j < i && at < 0; ++j)
+      if (robots[j] == robots[i]) at = data_of_robot[j];
+    if (at < 0) {
+      at = static_cast<int>(data.size());
+      data.push_back(robots[i]->make_data());
+    }
+    data_of_robot.push_back(at);
+  }
   double sink = 0.0;
   const auto start = std::chrono::steady_clock::now();
   for (long k = 0; k < steps; ++k)
     for (int i = 0; i < N; ++i) {
       const CMapV qi(Q + i * n, n), vi(V + i * n, n), ti(T + i * n, n);
-      for (int c = 0; c < rnea_calls; ++c) sink += robots[i]->rnea(data[i], qi, vi, ti)[0];
-      for (int c = 0; c < aba_calls; ++c) sink += robots[i]->aba(data[i], qi, vi, ti)[0];
+      DynamicsData &d = data[data_of_robot[i]];
+      for (int c = 0; c < rnea_calls; ++c) sink += robots[i]->rnea(d, qi, vi, ti)[0];
+      for (int c = 0; c < aba_calls; ++c) sink += robots[i]->aba(d, qi, vi, ti)[0];
     }
   const std::chrono::duration<double> elapsed = std::chrono::steady_clock::now() - start;
   if (sink == 0.123456789) py::print("");  // keeps the calls from being optimised away

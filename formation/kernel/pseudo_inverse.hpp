@@ -48,7 +48,7 @@ struct ScratchOf {
 };
 // At most 7 × 7, stored inline: Eigen then multiplies them with coefficient loops (its small-
 // product mode, below 8) instead of its blocked GEMM/GEMV kernels, whose dispatch cost more than
-// the arithmetic at 3 × 7 (a task-space follower's propagation was 44 % of UR5 + 2 Pandas' loop).
+// the arithmetic at 3 × 7 (a task-space follower's propagation dominated a loop of three arms).
 using SmallMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor, 7, 7>;
 using SmallVec = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, 7, 1>;
 using Scratch = ScratchOf<Mat, Mat, Vec, Vec, Vec>;

@@ -7,13 +7,6 @@
 
 namespace formation::regulation {
 
-// Δq_L = q_L − q_Ld(t_k), continuous joints wrapped
-inline void leader_error(const TeamModel &m, RunData &r, long k) {
-  const int nL = m.layout.n[0];
-  r.leader_error = r.q(0) - CMapV(r.ref_p + k * nL, nL);
-  for (int c : m.wrap_joints[0]) r.leader_error(c) = wrap_angle(r.leader_error(c));
-}
-
 inline void control(const TeamModel &m, RunData &r, long k) {
   if (m.networked) side_terms(m, r, false); else edge_terms(m, r, false);
   leader_error(m, r, k);

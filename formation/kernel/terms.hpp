@@ -1,5 +1,5 @@
-// Each sample's edge terms (Δf, ḟ, K Δf, the Jacobians: edges/edge.hpp) and each robot's sums of
-// them, Σ_j J_ijᵀ Δf_ij, its rate and Σ_j J_ijᵀ K_ij Δf_ij: what every law reads of its edges.
+// Each sample's edge terms (Δf, ḟ, K Δf, the Jacobians: edges/edge.hpp), each robot's sums of
+// them, Σ_j J_ijᵀ Δf_ij, its rate and Σ_j J_ijᵀ K_ij Δf_ij, and the leader's error: what every law reads.
 #pragma once
 
 #include "edges/joint_sync.hpp"
@@ -73,6 +73,13 @@ inline void side_terms(const TeamModel &m, RunData &r, bool rates) {
       finish_terms(edge, t, vi, vj, rates);
     }
   });
+}
+
+// Δq_L = q_L − q_Ld(t_k) at what the laws see, continuous joints wrapped: the leader's term of every law.
+inline void leader_error(const TeamModel &m, RunData &r, long k) {
+  const int nL = m.layout.n[0];
+  r.leader_error = r.q(0) - CMapV(r.ref_p + k * nL, nL);
+  for (int c : m.wrap_joints[0]) r.leader_error(c) = wrap_angle(r.leader_error(c));
 }
 
 // Robot i's sums over its edges (only the feedback one without `rates`). Joint synchronisations

@@ -15,8 +15,7 @@ namespace formation::tracking {
 // The leader's message (eq. 28): [q̇_Lp, q̈_Lp] = [q̇_Ld, q̈_Ld] − λ [Δq_L, Δq̇_L].
 inline void leader_message(const TeamModel &m, RunData &r, long k) {
   const int nL = m.layout.n[0];
-  r.leader_error = r.q(0) - CMapV(r.ref_p + k * nL, nL);
-  for (int c : m.wrap_joints[0]) r.leader_error(c) = wrap_angle(r.leader_error(c));
+  leader_error(m, r, k);
   r.leader_rate_error = r.v(0) - CMapV(r.ref_v + k * nL, nL);
   r.message_velocity(r.msg_now, 0) = CMapV(r.ref_v + k * nL, nL);
   r.message_velocity(r.msg_now, 0).noalias() -= m.lam * r.leader_error;
@@ -26,33 +25,31 @@ inline void leader_message(const TeamModel &m, RunData &r, long k) {
 
 // Robot i's nominal reference q̇_r, q̈_r into ref_vel, ref_acc (and, for a follower, its message) at
 // sample k: eqs. 29, 33 (propagation: 31-32, or 46).
-template <typename Joints>
-inline void reference_of(const TeamModel &m, RunData &r, int i, long k, ThreadScratch &w, Joints N) {
-  const int n = N, o = m.layout.o[i];
-  robot_sums(m, r, i, true, N);
-  Posture posture;
-  if (i > 0) {
-    const Vec &incoming = receive_message(m, r, i, k);
-    if (m.parent_hot[i - 1].sync) propagate_sync(m, r, i, incoming, N); else posture = propagate_task(m, r, i, k, incoming, w);
-  }
-  // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
-  // dynamic-size expressions cost more than their arithmetic)
-  const double beta = m.beta[i];
-  const double *__restrict pv = r.msg_now + 2 * o, *__restrict pa = pv + n;
-  const double *__restrict d0 = r.sums.data() + 3 * o, *__restrict d1 = d0 + n;
-  double *__restrict vel = r.ref_vel.data() + o, *__restrict acc = r.ref_acc.data() + o;
-  for (int c = 0; c < N; ++c) {
-    vel[c] = pv[c] - beta * d0[c];
-    acc[c] = pa[c] - beta * d1[c];
-  }
-  if (posture.v != nullptr)
-    for (int c = 0; c < N; ++c) {
-      vel[c] += posture.v[c];
-      acc[c] += posture.a[c];
-    }
-}
 inline void reference(const TeamModel &m, RunData &r, int i, long k, ThreadScratch &w) {
-  with_joints(m.layout.n[i], [&](auto N) { reference_of(m, r, i, k, w, N); });  // one dispatch on n for the whole robot
+  with_joints(m.layout.n[i], [&](auto N) {  // (one dispatch on n for the whole robot)
+    const int n = N, o = m.layout.o[i];
+    robot_sums(m, r, i, true, N);
+    Posture posture;
+    if (i > 0) {
+      const Vec &incoming = receive_message(m, r, i, k);
+      if (m.parent_hot[i - 1].sync) propagate_sync(m, r, i, incoming, N); else posture = propagate_task(m, r, i, k, incoming, w);
+    }
+    // [q̇_r, q̈_r] = [q̇_p, q̈_p] − β_i [J_iᵀΔf_i, d/dt J_iᵀΔf_i]  (loops: at a few joints Eigen's
+    // dynamic-size expressions cost more than their arithmetic)
+    const double beta = m.beta[i];
+    const double *__restrict pv = r.msg_now + 2 * o, *__restrict pa = pv + n;
+    const double *__restrict d0 = r.sums.data() + 3 * o, *__restrict d1 = d0 + n;
+    double *__restrict vel = r.ref_vel.data() + o, *__restrict acc = r.ref_acc.data() + o;
+    for (int c = 0; c < N; ++c) {
+      vel[c] = pv[c] - beta * d0[c];
+      acc[c] = pa[c] - beta * d1[c];
+    }
+    if (posture.v != nullptr)
+      for (int c = 0; c < N; ++c) {
+        vel[c] += posture.v[c];
+        acc[c] += posture.a[c];
+      }
+  });
 }
 
 // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i, s = q̇ − q̇_r (eqs. 30, 35); the first three

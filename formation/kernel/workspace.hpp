@@ -156,7 +156,7 @@ struct RunData {
     new (&d.df) MapV(df.data() + at, edge.m);  // (placement new re-points a Map)
     new (&d.dfdot) MapV(dfdot.data() + at, edge.m);
     new (&d.kdf) MapV(kdf.data() + at, edge.m);
-    if (!edge.kind->has_frames()) return;
+    if (edge.sync) return;  // (J = ±I, never formed)
     for (int side = 0; side < 2; ++side) {
       const int n = model.layout.n[side == 0 ? edge.i : edge.j];
       zeros(d.J[side], edge.m, n);

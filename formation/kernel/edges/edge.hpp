@@ -36,7 +36,7 @@ struct EdgeModel {
   int r = 0;  // the rows' offset in R (the graph's edge order)
   int s = 0;  // the rows' offset in the loop's own Δf, ḟ, K Δf buffers (slot order: TeamModel)
   const EdgeKind *kind = nullptr;
-  bool sync = false;  // a joint synchronisation (the loop's fast path: J = ±I, never formed)
+  bool sync = false;  // a joint synchronisation: the loop's fast path (J = ±I, never formed; terms.hpp)
   int frame[2] = {-1, -1};  // each end's frame (Dynamics::add_frame), for kinds with frames
   std::vector<int> wrap;  // rows that are angles of continuous joints (wrapped to (−π, π])
   CMapM K{nullptr, 0, 0};  // the gain (m × m)
