@@ -10,7 +10,7 @@ tracking):
   compiled loop, formation/kernel/, with generated dynamics where
   formation.codegen writes them); the loop, buffers and result are timed, the
   controller and the graph are built beforehand;
-* the *floor* of the issue: the batched Pinocchio calls one step of the fast
+* the *floor*: the batched Pinocchio calls one step of the fast
   path makes, with nothing else, timed in the same run with the same thread
   count (tracking: one ``rneaInParallel`` over 2N columns for H q̈_r + C q̇_r + G,
   four ``abaInParallel`` over N for RK4; regulation: one RNEA over N for G and
@@ -179,7 +179,7 @@ def main(argv=None) -> int:
             figures[("paper", kind, backend)] = row("paper", kind, backend, 5, paper_settings, min(walls), floor,
                                                     compiled, result.status, f" (best of {args.repeat})")
     # The same, delayed, with semi-implicit Euler (one ABA per step): MuJoCo's default integrator,
-    # the one behind the issue's MuJoCo figure. Its accuracy: the largest joint-angle gap to RK4.
+    # the one behind the MuJoCo comparison. Its accuracy: the largest joint-angle gap to RK4.
     euler_settings = dataclasses.replace(paper_settings, integrator="semi_implicit_euler")
     controller = make_controller("delayed", graph)
     floor = min(floor_seconds(model, 5, euler_settings.samples, "delayed", threads, 1) for _ in range(args.repeat))
@@ -219,7 +219,7 @@ def main(argv=None) -> int:
     hetero_per = None
     if "native" in backends:
         # built once (its models compiled or loaded from the cache), then the run alone, best of --repeat:
-        # what the issue's "µs per robot-step" counts
+        # what "µs per robot-step" counts
         fast = FastFormation(built.controller, backend="native")
         wall = np.inf
         for _ in range(args.repeat):

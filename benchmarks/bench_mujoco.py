@@ -20,7 +20,7 @@ torques saturated, 1 kHz, prints µs per robot-step of:
   compiled with numba (a benchmark-only dependency; the row is skipped with a
   line saying so when numba is missing);
 
-then the ratios the issue asks for (formation RK4 / MuJoCo, semi-implicit
+then the ratios (formation RK4 / MuJoCo, semi-implicit
 Euler / MuJoCo, formation / floor), and the machine load
 (``/proc/loadavg``) before and after. Sanity checks printed first: MuJoCo's
 mass matrix and bias against Pinocchio's at a random state, and at N = 5

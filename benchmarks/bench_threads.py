@@ -4,7 +4,7 @@ For trees of 500 and 5000 synchronised 2-DOF planar arms (the random
 recursive trees of bench_formation.py) under the three controllers, prints
 the time in the sample loop (``CompiledFormation.loop_seconds``) and µs per robot-step with 1 thread
 and with ``--threads`` threads (default: every core), their ratio (the
-speed-up; issue target ≥ 1.7× with 2 threads at N = 5000), and whether the
+speed-up), and whether the
 two runs gave the same result bit for bit (they must). Each figure is the best
 of ``--repeat`` runs, taken alternately, so that a load spike hits both
 counts alike. The machine load (``os.getloadavg()``) is printed before and

@@ -144,7 +144,7 @@ for label, changes in {
     "run: X float32": dict(X=np.zeros(8, dtype=np.float32)),
     "run: rec_X short": dict(rec_X=np.zeros(5)),
     "run: references ragged": dict(ref_v=np.zeros(5)),
-    "run: message_lost short": dict(message_lost=np.zeros(3, dtype=np.int64)),
+    "run: message_lost short": dict(message_lost=np.zeros(2, dtype=np.int64)),
     "run: 0 threads": dict(threads=0),
     "run: full recording": dict(rec_k=np.zeros(1, dtype=np.int64), rec_X=np.zeros(8), rec_U=np.zeros(4), rec_R=np.zeros(2),
                                 rec_V=np.zeros(1)),
@@ -166,18 +166,21 @@ for name, duration in (("regulation", 0.3), ("paper_instant", 0.3), ("paper", 0.
 print("paths: done", flush=True)
 '''
 
-#: The paper's run with every allocation over 8 MiB refused: the message ring of a long run fails.
+#: The paper's run with every allocation over 8 MiB refused: the ring of a message delay past a
+#: 100 s run holds the run's 100 001 messages (16 MB), and its allocation fails in the loop's start.
 ALLOCATION = r'''
 import dataclasses
 from formation.errors import SimulationSizeError
 from formation.fast import FastFormation
+from formation.imperfections import Imperfections, Network
 from formation.scenario import build, load_scenario
 from formation.shipped import resolve_scenario
 
 built = build(load_scenario(resolve_scenario("paper")))
-settings = dataclasses.replace(built.settings, duration=100.0, record_every=1000)  # a ring of 16 MB: refused
+settings = dataclasses.replace(built.settings, duration=100.0, record_every=1000)
+world = Imperfections(network=Network.uniform(len(built.controller.graph.edges), message_delay=10**12))
 try:
-    FastFormation(built.controller).run(settings, built.initial)
+    FastFormation(built.controller).run(settings, built.initial, (), world)
 except SimulationSizeError as error:
     print(f"allocation: SimulationSizeError: {error}", flush=True)
 else:
@@ -217,8 +220,9 @@ def child(script: str, sanitized: Path, log: Path, extra_asan: str = "") -> tupl
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     env.update(
         LD_PRELOAD=f"{runtime('libasan.so')} {runtime('libubsan.so')}",
-        # leaks: CPython and its modules keep memory to the end on purpose
-        ASAN_OPTIONS=f"detect_leaks=0:abort_on_error=0:exitcode=99:log_path={log}{extra_asan}",
+        # leaks: CPython and its modules keep memory to the end on purpose; allocator_may_return_null: an
+        # allocation past any memory returns NULL, as the C library's does, instead of ending the process
+        ASAN_OPTIONS=f"detect_leaks=0:abort_on_error=0:exitcode=99:allocator_may_return_null=1:log_path={log}{extra_asan}",
         UBSAN_OPTIONS=f"print_stacktrace=1:halt_on_error=1:exitcode=98:log_path={log}",
         PYTHONPATH=str(ROOT), FORMATION_REQUIRE_NATIVE="1", MPLBACKEND="Agg",
     )
@@ -238,7 +242,7 @@ def main(argv=None) -> int:
         sanitized = build(folder)
         failed = False
         for label, script, extra in (("paths", PATHS, ""),
-                                     ("allocation", ALLOCATION, ":allocator_may_return_null=1:max_allocation_size_mb=8")):
+                                     ("allocation", ALLOCATION, ":max_allocation_size_mb=8")):
             start = time.monotonic()
             status, output, reports = child(script, sanitized, folder / f"{label}.log", extra)
             print(f"== {label}: exit {status} in {time.monotonic() - start:.0f} s", flush=True)
