@@ -176,7 +176,7 @@ def c_source(model: ModelDescription, key: str, budget: float = GENERATION_BUDGE
         _call(by_name["rnea_polarised"], ["q", "v", "w", "a"], ["out"]) + "}",
     ]
     out.append(_integrator(nv))
-    out.append(lane_source(by_name["aba"], by_name["rnea_polarised"]))
+    out.append(lane_source(by_name["aba"], by_name["rnea_polarised"], plant_step_source()))
     for kind, outputs, signature in (
         ("frame", ["p", "J", "Jdot"], "double *p, double *J, double *Jdot"),
         ("pose", ["R", "p", "J", "Jdot"], "double *R, double *p, double *J, double *Jdot"),

@@ -174,8 +174,11 @@ FORMATION_EXPORT int formation_lanes(void) { return __builtin_cpu_supports("avx2
 _NO_LANES = "FORMATION_EXPORT int formation_lanes(void) { return 0; }  /* an operation the lane emitter does not write */"
 
 
-def lane_source(aba: ca.Function, polarised: ca.Function) -> str:
+def lane_source(aba: ca.Function, polarised: ca.Function, plant_step: str) -> str:
     """The lane section of the C file (after ``FORMATION_NV`` and ``FORMATION_EXPORT`` are defined).
+
+    ``plant_step``: the text of ``formation/kernel/plant_step.h`` (:func:`.build.plant_step_source`),
+    compiled here for the lanes' vectors.
 
     A model whose code uses an operation the emitter does not write gets only
     ``formation_lanes() == 0`` (and stubs, so the ABI's symbols exist).
@@ -194,6 +197,4 @@ def lane_source(aba: ca.Function, polarised: ca.Function) -> str:
             " const double *a, double *out) {}\n"
         )
         return stubs + _NO_LANES
-    from .build import plant_step_source
-
-    return _PRELUDE + body + _INTEGRATOR.replace("%(plant_step)s", plant_step_source())
+    return _PRELUDE + body + _INTEGRATOR.replace("%(plant_step)s", plant_step)
