@@ -215,8 +215,9 @@ def build(folder: Path) -> Path:
     return target
 
 
-def child(script: str, sanitized: Path, log: Path, extra_asan: str = "") -> tuple[int, str, str]:
-    """Run ``script`` with the sanitizers preloaded; (exit status, stdout, the sanitizers' reports)."""
+def child(script: str, sanitized: Path, log: Path, extra_asan: str = "") -> tuple[int, str, str, str]:
+    """Run ``script`` with the sanitizers preloaded; (exit status, its output, the sanitizers' error
+    reports, their warnings)."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     env.update(
         LD_PRELOAD=f"{runtime('libasan.so')} {runtime('libubsan.so')}",
@@ -226,10 +227,14 @@ def child(script: str, sanitized: Path, log: Path, extra_asan: str = "") -> tupl
         UBSAN_OPTIONS=f"print_stacktrace=1:halt_on_error=1:exitcode=98:log_path={log}",
         PYTHONPATH=str(ROOT), FORMATION_REQUIRE_NATIVE="1", MPLBACKEND="Agg",
     )
+    for old in log.parent.glob(log.name + "*"):  # (a kept folder's logs of an earlier run)
+        old.unlink()
     program = f"SANITIZED = {str(sanitized)!r}\n" + PREAMBLE + textwrap.dedent(script)
     done = subprocess.run([sys.executable, "-c", program], env=env, capture_output=True, text=True, cwd=log.parent)
-    reports = "".join(path.read_text() for path in sorted(log.parent.glob(log.name + "*")))
-    return done.returncode, done.stdout + done.stderr, reports
+    logs = "".join(path.read_text() for path in sorted(log.parent.glob(log.name + "*")))
+    # (an allocation past any memory that returned NULL, as asked, is a warning line, not an error)
+    errors = any(mark in logs for mark in ("ERROR: AddressSanitizer", "runtime error:", "ERROR: LeakSanitizer"))
+    return done.returncode, done.stdout + done.stderr, logs if errors else "", logs if not errors else ""
 
 
 def main(argv=None) -> int:
@@ -244,9 +249,11 @@ def main(argv=None) -> int:
         for label, script, extra in (("paths", PATHS, ""),
                                      ("allocation", ALLOCATION, ":max_allocation_size_mb=8")):
             start = time.monotonic()
-            status, output, reports = child(script, sanitized, folder / f"{label}.log", extra)
+            status, output, reports, warnings = child(script, sanitized, folder / f"{label}.log", extra)
             print(f"== {label}: exit {status} in {time.monotonic() - start:.0f} s", flush=True)
             print(output.rstrip())
+            if warnings:
+                print(f"== {label}: sanitizer warnings (no error):\n{warnings.rstrip()}")
             print(f"== {label}: sanitizer reports: {'none' if not reports else ''}")
             if reports:
                 print(reports.rstrip())

@@ -95,6 +95,8 @@ inline const std::int64_t *indices_of(const IndexArray &a, py::ssize_t size, con
   return a.data();
 }
 
+namespace {  // (internal linkage: each instantiation has one caller and is inlined into it)
+
 // body(n) with n a compile-time constant for the joint counts of arms (1 to 7), else the int
 // itself: the sample's per-robot loops over a few joints are then unrolled straight-line code
 // (at two joints the loop overhead of a runtime count cost more than its arithmetic).
@@ -123,6 +125,8 @@ inline double wrap_angle(double x) {
   }
   return pi - m;
 }
+
+}  // namespace
 
 // out = K x, K square (m × m, column-major), column by column; out must not overlap x.
 // (m: an int, or with_joints' compile-time count; at a few joints a loop costs less than Eigen's GEMV)

@@ -13,15 +13,25 @@ namespace formation {
 
 enum StateFault : int { STATE_FINE = 0, NON_FINITE = 1, BEYOND_LIMIT = 2 };
 
-// Robot i's state q, q̇ (N coordinates each): what is wrong with it, if anything. (x − x is 0
-// exactly when x is finite; NaN compares false, so the limit tests catch it too.) limit < 0: none.
+// Robot i's state q, q̇ (N coordinates each): finite, and within the limit (limit < 0: none): every
+// |q̇| and every |q| but the lifted angles of continuous joints. (x − x is 0 exactly when x is finite;
+// NaN and ±∞ fail |q̇| ≤ limit, so the finite limit checks q̇'s finiteness itself.)
+template <typename Joints>
+inline bool state_fine(const double *q, const double *v, const std::int64_t *continuous, double limit, Joints N) {
+  bool ok = true;
+  if (limit < 0.0) {
+    for (int c = 0; c < N; ++c) ok &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
+  } else {
+    for (int c = 0; c < N; ++c)
+      ok &= (q[c] - q[c] == 0.0) & (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
+  }
+  return ok;
+}
+// ... and if not, what is wrong with it.
 template <typename Joints>
 inline StateFault state_fault(const double *q, const double *v, const std::int64_t *continuous, double limit, Joints N) {
-  bool finite = true, within = true;
-  for (int c = 0; c < N; ++c) finite &= (q[c] - q[c] == 0.0) & (v[c] - v[c] == 0.0);
-  if (limit >= 0.0)
-    for (int c = 0; c < N; ++c) within &= (std::abs(v[c]) <= limit) & (continuous[c] != 0 || std::abs(q[c]) <= limit);
-  return !finite ? NON_FINITE : (!within ? BEYOND_LIMIT : STATE_FINE);
+  if (state_fine(q, v, continuous, limit, N)) return STATE_FINE;
+  return state_fine(q, v, continuous, -1.0, N) ? BEYOND_LIMIT : NON_FINITE;
 }
 
 // Robot i's torques u (n): finite.

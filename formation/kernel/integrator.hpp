@@ -42,7 +42,7 @@ inline void aba(const Dynamics &model, DynamicsData &data, const double *q, cons
 template <typename Joints>
 inline void check_state(const TeamModel &m, RunData &r, int i, Joints N) {
   const StateLayout &L = m.layout;
-  if (state_fault(L.q_of(r.X, i), L.v_of(r.X, i), m.continuous.data() + L.o[i], m.state_limit, N) != STATE_FINE)
+  if (!state_fine(L.q_of(r.X, i), L.v_of(r.X, i), m.continuous.data() + L.o[i], m.state_limit, N))
     r.faults.state.store(true, std::memory_order_relaxed);
 }
 

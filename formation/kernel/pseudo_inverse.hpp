@@ -41,9 +41,12 @@ struct ScratchOf {
     for (VN *x : {&w, &wdot}) zeros(*x, nl);
     for (VN *x : {&z, &zdot, &posture_v, &posture_a, &p1, &p2}) zeros(*x, n);
     for (VG *x : {&g1, &g2, &g3}) zeros(*x, g);
-    lu = Eigen::PartialPivLU<MG>(g);
-    eigen = Eigen::SelfAdjointEigenSolver<MG>(g);
-    llt = Eigen::LLT<MG>(g);
+    // the solvers' storage of G's size, allocated here rather than in the loop (a solver built by
+    // Eigen's size constructor and then assigned would copy its unset status: undefined behaviour)
+    const MG identity = MG::Identity(g, g);
+    lu.compute(identity);
+    eigen.compute(identity, Eigen::EigenvaluesOnly);
+    llt.compute(identity);
   }
 };
 // At most 7 × 7, stored inline: Eigen then multiplies them with coefficient loops (its small-
