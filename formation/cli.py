@@ -397,9 +397,14 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
-    # The figures' process starts now, before this one imports the rest of formation, and imports matplotlib
-    # meanwhile (formation.viz.figure_worker); run_scenario stops it if the scenario draws no figures.
-    figure_worker = None
+    # The helper processes start now, before this one imports NumPy and the rest of formation (so they are
+    # forked, formation.viz.processes), and import matplotlib and meshcat meanwhile (formation.viz.figure_worker,
+    # formation.viz.replay_worker); run_scenario stops the figures' if the scenario draws none.
+    figure_worker = replay_worker = None
+    if not args.check:
+        from .viz.replay_worker import ReplayWorker
+
+        replay_worker = ReplayWorker.start_if_wanted()
     if not (args.check or args.no_figures):
         from .viz.figure_worker import FigureWorker
 
@@ -500,6 +505,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 engine=args.engine,
                 on_built=on_built,
                 figure_worker=figure_worker,
+                replay_worker=replay_worker,
             )
         finally:
             if bar is not None:
@@ -527,8 +533,9 @@ def _main(argv: Sequence[str] | None) -> int:
         compiled.compile_notice = previous_notice
         if live is not None:
             live.close()
-        if figure_worker is not None:
-            figure_worker.close()
+        for helper in (figure_worker, replay_worker):
+            if helper is not None:
+                helper.close()
 
 
 def _refuse_unstable(built, args) -> None:

@@ -144,6 +144,7 @@ def run_scenario(
     engine: str = "auto",
     on_built=None,
     figure_worker=None,
+    replay_worker=None,
 ) -> RunOutcome:
     """Run one scenario and write its output directory.
 
@@ -181,6 +182,11 @@ def run_scenario(
             to draw the figures (``formation-run`` starts one before its imports);
             this call closes it. ``None``: one is started here
             (:meth:`~formation.viz.figure_worker.FigureWorker.start_if_wanted`).
+        replay_worker: a started :class:`formation.viz.replay_worker.ReplayWorker` to write
+            ``replay.html`` (``formation-run`` starts one before its imports); it gets the
+            scene once the scenario is built, and loads it while the run simulates; this
+            call closes it. ``None``: one is started here when ``replay``
+            (:meth:`~formation.viz.replay_worker.ReplayWorker.start_if_wanted`).
 
     Returns:
         The outcome; ``outcome.result.status`` says whether the run completed,
@@ -202,7 +208,8 @@ def run_scenario(
     figure_format = scenario.outputs.figure_format if figure_format is None else figure_format
     if figure_format not in FIGURE_FORMATS:
         raise FormationError(f"unknown figure format {figure_format!r}; valid: {list_choices(FIGURE_FORMATS)}")
-    # the figures' process imports matplotlib while the run is built and simulated (formation.viz.figure_worker)
+    # the helper processes import matplotlib and meshcat while the run is built and simulated
+    # (formation.viz.figure_worker, formation.viz.replay_worker)
     worker = figure_worker
     if worker is not None and not draw:
         worker.close()
@@ -211,19 +218,27 @@ def run_scenario(
         from .viz.figure_worker import FigureWorker
 
         worker = FigureWorker.start_if_wanted()
+    if replay_worker is not None and not replay:
+        replay_worker.close()
+        replay_worker = None
+    elif replay_worker is None and replay:
+        from .viz.replay_worker import ReplayWorker
+
+        replay_worker = ReplayWorker.start_if_wanted()
     try:
         return _run(
-            scenario, out_dir, draw, figure_format, worker, observers=observers, runs_dir=runs_dir,
+            scenario, out_dir, draw, figure_format, worker, replay_worker, observers=observers, runs_dir=runs_dir,
             on_start=on_start, viewer=viewer, replay=replay, on_note=on_note, engine=engine, on_built=on_built,
         )
     finally:
-        if worker is not None:
-            worker.close()
+        for helper in (worker, replay_worker):
+            if helper is not None:
+                helper.close()
 
 
-def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *, observers, runs_dir, on_start,
-         viewer, replay, on_note, engine, on_built) -> RunOutcome:
-    """:func:`run_scenario` once the scenario is loaded and the figure process (or ``None``) started."""
+def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, replay_worker, *, observers, runs_dir,
+         on_start, viewer, replay, on_note, engine, on_built) -> RunOutcome:
+    """:func:`run_scenario` once the scenario is loaded and the helper processes (or ``None``) started."""
     built = build(scenario)
     if on_built is not None:
         on_built(built)
@@ -239,6 +254,12 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
         observers = list(observers)
         # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
         scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
+        if replay_worker is not None and not (
+            replay and scene is not None
+            and replay_worker.prepare(scene, initial_pose(built), folder.path / "replay.html", title=_replay_title(scenario.name))
+        ):  # (a scene it cannot be sent: written here)
+            replay_worker.close()
+            replay_worker = None
         if viewer is not None and scene is not None:
             stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
             if stream is not None:
@@ -256,7 +277,8 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, *,
                 result.stop_reason = stop_reason(result.stop_reason)
             outcome = write_output_folder(
                 folder, built, result, wall_time=wall_time, figures=draw, figure_format=figure_format,
-                replay=replay and scene is not None, scene=scene, figure_worker=worker, on_note=note,
+                replay=replay and scene is not None, scene=scene, figure_worker=worker, replay_worker=replay_worker,
+                on_note=note,
             )
         except BaseException:
             hold.release(deliver=False)
@@ -293,6 +315,7 @@ def write_output_folder(
     replay: bool = False,
     scene=None,
     figure_worker=None,
+    replay_worker=None,
     on_note=None,
     files: Mapping[str, Path] | None = None,
     summary_extra: Mapping[str, Any] | None = None,
@@ -316,8 +339,11 @@ def write_output_folder(
         replay: also write ``replay.html`` and ``scene.json``.
         scene: the viewer's scene of ``built`` (a :class:`formation.viz.scene.FormationScene`),
             if one was made already; ``None``: made here when ``replay``.
-        figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker` for PNG figures
+        figure_worker: a started :class:`formation.viz.figure_worker.FigureWorker` for the figures
             (not closed here), or ``None``: drawn in this process.
+        replay_worker: a :class:`formation.viz.replay_worker.ReplayWorker` given ``scene``
+            (:meth:`~formation.viz.replay_worker.ReplayWorker.prepare`; not closed here), or
+            ``None``: ``replay.html`` is written in this process.
         on_note: called with each note (a replay or figures not written, and why).
         files: files the caller already wrote whole into the folder, by role (listed in ``summary.json``
             with the others; ``formation-agents`` writes ``agents.npz`` so).
@@ -345,7 +371,9 @@ def write_output_folder(
 
     try:
         with held():
-            paths = _write_files(folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, note)
+            paths = _write_files(
+                folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, replay_worker, note
+            )
             paths.update(files or {})
             summary = summarize(built, result, wall_time)
             summary.update(summary_extra or {})
@@ -365,11 +393,15 @@ def write_output_folder(
 
 
 def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationResult, wall_time: float, draw: bool,
-                 figure_format: str, replay: bool, scene, worker, note) -> dict[str, Path]:
-    """Every file of the folder but ``summary.json``, each whole; their paths by role."""
+                 figure_format: str, replay: bool, scene, worker, replay_worker, note) -> dict[str, Path]:
+    """Every file of the folder but ``summary.json``, each whole; their paths by role (the helper
+    processes draw the figures and write the replay meanwhile)."""
     scenario = built.scenario
     paths: dict[str, Path] = {}
     paths["result"] = result.save(folder.path / "result.npz")
+    if draw and not len(result.time):
+        note("figures not drawn: the run kept no sample (replay.html shows its initial pose)" if replay else
+             "figures not drawn: the run kept no sample")
     draw = draw and len(result.time) > 0
     if draw:
         from .viz.figures import FigureJob
@@ -380,11 +412,13 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
         )
     if draw and worker is not None:  # it draws while the replay is written
         worker.submit(figures)
+    if replay and replay_worker is not None:
+        replay_worker.submit(result)
     if replay:
         if scene is None:
             scene = _scene(built, note, stand_ins=True)
         if scene is not None:
-            paths.update(_write_replay(scene, result, folder, scenario.name, note))
+            paths.update(_write_replay(scene, built, result, folder, note, replay_worker))
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
     if draw:
@@ -440,22 +474,47 @@ def _scene(built: BuiltScenario, note, stand_ins: bool = False):
     return scene
 
 
-def _write_replay(scene, result: SimulationResult, folder: OutputFolder, title: str, note) -> dict[str, Path]:
-    """``replay.html`` and ``scene.json``, each whole; a note instead if they cannot be written."""
+def initial_pose(built: BuiltScenario) -> dict[str, np.ndarray]:
+    """Each robot's initial joint positions: where its replay starts, whatever the run recorded."""
+    return {name: state.q for name, state in built.initial.items()}
+
+
+def _replay_title(name: str) -> str:
+    return f"formation replay: {name}"
+
+
+def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder: OutputFolder, note,
+                  worker=None) -> dict[str, Path]:
+    """``scene.json`` and ``replay.html`` (the replay process's, else written here), each whole; a note
+    instead of the replay if it cannot be written."""
     paths: dict[str, Path] = {}
     try:
-        from .viz.replay import write_replay
-
         with folder.file("scene.json") as partial:
             scene.save(partial)
         paths["scene"] = folder.path / "scene.json"
-        with folder.file("replay.html") as partial:
-            write_replay(scene, result, partial, title=f"formation replay: {title}")
-        paths["replay"] = folder.path / "replay.html"
-        return paths
-    except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
+    except OSError as error:
         note(f"replay.html not written: {error}")
         return paths
+    if worker is not None:
+        from .viz.replay_worker import ReplayWorkerError
+
+        try:
+            paths["replay"] = worker.wait()
+            return paths
+        except ReplayWorkerError as error:
+            if error.reported:  # the replay's own error: this process would meet it again
+                note(f"replay.html not written: {error.message}")
+                return paths
+            note(f"replay.html written in this process instead: {error}")
+    try:
+        from .viz.replay import write_replay
+
+        paths["replay"] = write_replay(
+            scene, result, folder.path / "replay.html", title=_replay_title(built.scenario.name), initial=initial_pose(built)
+        )
+    except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
+        note(f"replay.html not written: {error}")
+    return paths
 
 
 def _largest(array: np.ndarray) -> float:

@@ -468,18 +468,17 @@ def test_a_warning_is_one_clean_line_on_stderr(monkeypatch, capsys, tmp_path):
 def test_a_run_without_viewer_imports_no_server_machinery(tmp_path):
     """The viewer's default address comes from its server module, which imports asyncio, tornado and zmq only in
     the server's own process: importing the command loads none of them, nor IPython or matplotlib; a --no-viz run
-    draws its figures in their own process (no matplotlib here) and imports meshcat only to write replay.html,
-    after the simulation."""
+    draws its figures and writes replay.html in their own processes (no matplotlib, no meshcat here)."""
     heavy = "sorted(m for m in ('asyncio', 'tornado', 'zmq', 'IPython', 'matplotlib', 'meshcat') if m in sys.modules)"
     code = (
         f"import sys; from formation.cli import DEFAULT_HOST, main; before = {heavy}; "
         f"code = main([{str(ROOT / 'scenarios' / 'paper.yaml')!r}, '--no-viz', '--quiet', '--duration', '0.2', "
         f"'--out', {str(tmp_path / 'run')!r}]); "
-        "print(code, DEFAULT_HOST, before, 'matplotlib' in sys.modules)"
+        f"print(code, DEFAULT_HOST, before, {heavy})"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=ENV)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip().split() == ["0", "127.0.0.1", "[]", "False"]
+    assert proc.stdout.strip().split() == ["0", "127.0.0.1", "[]", "[]"]
     assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()
 
 

@@ -43,7 +43,8 @@ def _edge_norms(scene, residual, count: int) -> dict[str, np.ndarray]:
     norms = {}
     for edge in scene.edges:
         if residual is not None and edge.name in residual:
-            values = np.asarray(residual[edge.name], dtype=float).reshape(count, -1)
+            values = np.asarray(residual[edge.name], dtype=float)
+            values = values.reshape(count, values.size // count if count else 0)  # (no sample: (0, 0))
             with np.errstate(invalid="ignore", over="ignore"):
                 norms[edge.name] = np.linalg.norm(values, axis=1)
     return norms

@@ -26,7 +26,7 @@ from pathlib import Path
 from . import playback_speed
 from .server import DEFAULT_HOST, ViewerError
 
-__all__ = ["REPLAY_NODE_LIMIT", "load_run_scene", "main", "replay_html", "write_replay"]
+__all__ = ["REPLAY_NODE_LIMIT", "ReplayPage", "first_pose", "load_run_scene", "main", "replay_html", "write_replay"]
 
 #: Teams with more moving parts than this get no replay.html.
 REPLAY_NODE_LIMIT = 2000
@@ -34,44 +34,93 @@ REPLAY_NODE_LIMIT = 2000
 PROG = "formation-replay"
 
 
-def replay_html(scene, result, *, speed: float = 1.0, title: str = "", meshes=None) -> str:
+class ReplayPage:
+    """``replay.html`` in two steps: the scene loaded at the run's initial pose (before the run), then its motion.
+
+    The first step (this constructor) sends every object into a
+    :class:`~formation.viz.page.PageRecorder` (each distinct mesh into a
+    :class:`~formation.viz.meshes.MeshTable`: ``meshes``, a new one by
+    default) and poses the robots at ``initial`` (joint positions by robot
+    name; missing: zeros); the second (:meth:`html`) samples the recorded
+    motion and makes the page. The replay process
+    (:mod:`formation.viz.replay_worker`) takes the first step while the run
+    simulates.
+
+    Raises:
+        ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
+    """
+
+    def __init__(self, scene, initial=None, *, title: str = "", meshes=None) -> None:
+        from .meshes import MeshTable
+        from .page import PageRecorder
+        from .view import SceneView
+        from .window import visualizer
+
+        if scene.node_count > REPLAY_NODE_LIMIT:
+            raise ViewerError(
+                f"{scene.node_count} moving parts exceed the replay's limit of {REPLAY_NODE_LIMIT}"
+            )
+        self.scene = scene
+        self.title = title
+        self.window = PageRecorder()
+        self.table = MeshTable() if meshes is None else meshes
+        self.view = SceneView(scene, visualizer(self.window), meshes=self.table)
+        self.view.load(initial)
+
+    def html(self, times, q, residual, *, speed: float = 1.0) -> str:
+        """The page of the motion ``q[name]`` (T, n) at ``times`` (T,), edges coloured by ``residual[edge]`` (T, m).
+
+        No sample at all gives the page of the initial pose, still.
+        """
+        from .motion import animation_fps
+        from .page import page_html
+
+        duration = float(times[-1] - times[0]) if len(times) else 0.0
+        motion, frames = self.view.motion(times, q, residual, fps=animation_fps(self.scene, duration), speed=speed)
+        return page_html(self.window.commands, self.table.encoded(), motion if frames else None, title=self.title or "MeshCat")
+
+
+def first_pose(result) -> dict | None:
+    """Each robot's first recorded joint positions (``None``: the result kept no sample)."""
+    return {name: series[0] for name, series in result.q.items()} if len(result.time) else None
+
+
+def replay_html(scene, result, *, speed: float = 1.0, title: str = "", meshes=None, initial=None) -> str:
     """The self-contained HTML replay of ``result`` (a :class:`~formation.results.SimulationResult`).
 
     The page is built by :func:`formation.viz.page.page_html`: the scene's
     commands as meshcat sends them, each distinct mesh once
     (``meshes``: a :class:`~formation.viz.meshes.MeshTable`, a new one by
-    default), the motion as float32 arrays.
+    default), the motion as float32 arrays (see :class:`ReplayPage`). The
+    robots are first posed at ``initial`` (joint positions by robot name;
+    default: the first sample).
 
     Raises:
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
-    from .meshes import MeshTable
-    from .motion import animation_fps
-    from .page import PageRecorder, page_html
-    from .view import SceneView
-    from .window import visualizer
-
-    if scene.node_count > REPLAY_NODE_LIMIT:
-        raise ViewerError(
-            f"{scene.node_count} moving parts exceed the replay's limit of {REPLAY_NODE_LIMIT}"
-        )
-    window = PageRecorder()
-    table = MeshTable() if meshes is None else meshes
-    view = SceneView(scene, visualizer(window), meshes=table)
-    q0 = {name: series[0] for name, series in result.q.items()} if len(result.time) else None
-    view.load(q0)
-    duration = float(result.time[-1] - result.time[0]) if len(result.time) else 0.0
-    motion, frames = view.motion(
-        result.time, result.q, result.residual, fps=animation_fps(scene, duration), speed=speed
-    )
-    return page_html(window.commands, table.encoded(), motion if frames else None, title=title or "MeshCat")
+    page = ReplayPage(scene, first_pose(result) if initial is None else initial, title=title, meshes=meshes)
+    return page.html(result.time, result.q, result.residual, speed=speed)
 
 
-def write_replay(scene, result, path: str | Path, *, title: str = "") -> Path:
-    """Write :func:`replay_html` to ``path``."""
+def write_replay(scene, result, path: str | Path, *, title: str = "", initial=None) -> Path:
+    """Write :func:`replay_html` to ``path``, whole (:func:`formation.atomic.atomic_path`)."""
+    from ..atomic import atomic_path
+
     path = Path(path)
-    path.write_text(replay_html(scene, result, title=title), encoding="utf-8")
+    text = replay_html(scene, result, title=title, initial=initial)
+    with atomic_path(path) as partial:
+        partial.write_text(text, encoding="utf-8")
     return path
+
+
+def warm_up() -> None:
+    """Import what a replay needs (meshcat, Pinocchio's meshcat visualizer, the page): what the first one would wait for."""
+    from pinocchio.visualize import MeshcatVisualizer  # noqa: F401
+
+    from . import meshes, motion, page, view  # noqa: F401
+    from .window import import_meshcat
+
+    import_meshcat()
 
 
 def load_run_scene(directory: Path):
@@ -158,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scene = load_run_scene(directory)
         live = LiveView(host=args.host, speed=args.speed, log=lambda m: print(f"{PROG}: {m}", file=sys.stderr))
         url = live.start()
-        live.attach(scene, {name: series[0] for name, series in result.q.items()} if len(result.time) else None)
+        live.attach(scene, first_pose(result))
         frames = live.show_replay(result, loop=not args.once)
         print(f"viewer: {url}", flush=True)
         print(

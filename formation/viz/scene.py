@@ -161,6 +161,18 @@ class FormationScene:
             built.graph, built.scenario.outputs.convergence_tolerance, locked_joints=locked, stand_ins=stand_ins
         )
 
+    def for_replay(self) -> FormationScene | None:
+        """This scene as a replay needs it, small enough to pickle: meshes as stand-ins
+        (:func:`~formation.viz.visuals.with_stand_ins`), edges without their constraint
+        (a replay reads the recorded residuals); ``None`` if a mesh cannot stand in."""
+        from .visuals import with_stand_ins
+
+        robots = [with_stand_ins(r) for r in self.robots]
+        if any(r is None for r in robots):
+            return None
+        edges = [EdgeVisual(e.name, e.i, e.j, e.frame_i, e.frame_j) for e in self.edges]
+        return FormationScene(robots, edges, self.tolerance)
+
     def to_json(self) -> dict:
         """Plain values that :meth:`from_json` rebuilds the scene from (URDFs are re-read)."""
         return {

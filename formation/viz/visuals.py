@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["FALLBACK_COLOUR", "RobotVisual", "load_robot_visual", "local_corners", "materialise"]
+__all__ = ["FALLBACK_COLOUR", "RobotVisual", "load_robot_visual", "local_corners", "materialise", "with_stand_ins"]
 
 #: Primitive shapes of the fallback drawing, RGBA.
 FALLBACK_COLOUR = np.array([0.80, 0.35, 0.75, 1.0])
@@ -78,6 +78,34 @@ def materialise(visual: RobotVisual, names=None) -> None:
         g = visual.geometry.geometryObjects[visual.geometry.getGeometryId(name)]
         g.geometry = load_mesh(g)
         del visual.stand_ins[name]
+
+
+def with_stand_ins(visual: RobotVisual) -> RobotVisual | None:
+    """``visual`` with a stand-in for each mesh it has loaded: what a replay drawn in another process needs.
+
+    A loaded mesh (a coal BVH) pickles as every one of its triangles (a UR5 and
+    two Pandas: 675 MB); its stand-in, a sphere with the mesh's facts
+    (:func:`formation.viz.meshes.mesh_facts`), as a few numbers. ``visual`` itself
+    when it has none loaded; ``None`` when one cannot stand in.
+    """
+    import dataclasses
+
+    import coal
+
+    from .meshes import mesh_facts
+
+    if not any(isinstance(g.geometry, coal.BVHModelBase) for g in visual.geometry.geometryObjects):
+        return visual
+    facts = mesh_facts(visual.geometry)
+    if facts is None:
+        return None
+    geometry = pin.GeometryModel()
+    for g in visual.geometry.geometryObjects:
+        copy = g.copy()  # (the mesh shared, not copied, until replaced)
+        if g.name in facts:
+            copy.geometry = coal.Sphere(1.0)  # as urdf_without_meshes writes them
+        geometry.addGeometryObject(copy)
+    return dataclasses.replace(visual, geometry=geometry, stand_ins={**visual.stand_ins, **facts})
 
 
 def _stand_in_geometry(model: pin.Model, urdf: Path, dirs: Sequence[str]):

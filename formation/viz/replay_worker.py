@@ -1,0 +1,146 @@
+"""``replay.html`` written in a helper process, its scene loaded while the run simulates.
+
+meshcat's import (with Pinocchio's visualizers) and the scene's loading cost
+more than the paper's whole simulation. So ``formation-run`` starts
+:class:`ReplayWorker` first, before its own imports: a helper process
+(:mod:`formation.viz.processes`) that imports meshcat meanwhile; once the
+scenario is built it receives the scene (:meth:`ReplayWorker.prepare`:
+:meth:`FormationScene.for_replay <formation.viz.scene.FormationScene.for_replay>`,
+meshes as stand-ins, pickled) and the run's initial pose, and loads them
+into the page (:class:`~formation.viz.replay.ReplayPage`) while the run
+simulates on the other core; once the result exists it receives the recorded
+motion (:meth:`ReplayWorker.submit`), writes ``replay.html`` whole and sends
+its path back (:meth:`ReplayWorker.wait`). The page is the one
+:func:`~formation.viz.replay.write_replay` writes in-process, byte for byte.
+
+Like the figure process, it ignores the stop signals and ends with its
+parent, however the parent ended.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from . import processes
+from .processes import WAIT_LIMIT, Helper, HelperError, error_reply, helper_setup
+
+__all__ = ["ReplayWorker", "ReplayWorkerError", "wanted"]
+
+#: ``FORMATION_REPLAY_PROCESS=0``: ``replay.html`` is written in the run's own process.
+VARIABLE = "FORMATION_REPLAY_PROCESS"
+
+
+def wanted(environ=None) -> bool:
+    """Whether to write the replay in a second process: unless ``FORMATION_REPLAY_PROCESS`` is ``0`` (or ``false``, ``no``, ``off``)."""
+    return processes.wanted(VARIABLE, environ)
+
+
+class ReplayWorkerError(HelperError):
+    """The worker could not write the replay (the message says why; ``reported``: the replay's own error)."""
+
+
+def _serve(connection) -> None:
+    """The replay process: meshcat imported, then the scene loaded, then the motion written; its path sent back."""
+    helper_setup()
+    from ..atomic import atomic_path
+    from .replay import ReplayPage, warm_up
+
+    warm_up()
+    try:
+        job = connection.recv()
+    except EOFError:  # the run writes no replay after all
+        return
+    try:
+        page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"]), None
+    except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
+        page, failure = None, error
+    try:
+        motion = connection.recv()
+    except EOFError:
+        return
+    try:
+        if failure is not None:
+            raise failure
+        text = page.html(motion["time"], motion["q"], motion["residual"])
+        with atomic_path(job["path"]) as partial:  # whole or not at all (formation.atomic)
+            partial.write_text(text, encoding="utf-8")
+        reply = {"path": str(job["path"])}
+    except Exception as error:  # noqa: BLE001 - reported to the parent
+        reply = error_reply(error)
+    try:
+        connection.send(reply)
+    except OSError:  # the parent is gone
+        pass
+
+
+class ReplayWorker(Helper):
+    """One helper process that writes one run's ``replay.html`` (see the module docstring)."""
+
+    what = "the replay process"
+    error = ReplayWorkerError
+
+    @classmethod
+    def start(cls) -> ReplayWorker:
+        """Start the process (it imports meshcat at once).
+
+        Raises:
+            ReplayWorkerError: it cannot be started.
+        """
+        return cls._start(_serve, "formation-replay")
+
+    @classmethod
+    def start_if_wanted(cls) -> ReplayWorker | None:
+        """A started worker, or ``None`` to write the replay in this process.
+
+        The figure process's rules (:meth:`FigureWorker.start_if_wanted
+        <formation.viz.figure_worker.FigureWorker.start_if_wanted>`), for
+        meshcat: in this process when it has meshcat already, when it is a
+        daemon, when ``FORMATION_REPLAY_PROCESS=0`` (:func:`wanted`), or when
+        no process can be started.
+        """
+        import multiprocessing
+
+        if "meshcat" in sys.modules or multiprocessing.current_process().daemon or not wanted():
+            return None
+        try:
+            return cls.start()
+        except ReplayWorkerError:
+            return None
+
+    def prepare(self, scene, initial: Mapping[str, np.ndarray] | None, path: str | Path, *, title: str = "") -> bool:
+        """Hand over the scene, posed at ``initial``, to be loaded now and written to ``path`` later; at once.
+
+        ``scene``: a :class:`~formation.viz.scene.FormationScene`. Returns
+        ``False`` (nothing sent) when it cannot be sent light
+        (:meth:`~formation.viz.scene.FormationScene.for_replay`): the replay is
+        then this process's to write.
+        """
+        if self.sent:
+            raise ReplayWorkerError("the replay process takes one scene")
+        light = scene.for_replay()
+        if light is None:
+            return False
+        pose = None if initial is None else {name: np.asarray(q, dtype=float) for name, q in initial.items()}
+        self.send({"scene": light, "initial": pose, "path": str(path), "title": title})
+        return True
+
+    def submit(self, result) -> None:
+        """Hand over the recorded motion of ``result`` (a :class:`~formation.results.SimulationResult`); at once."""
+        if self.sent != 1:
+            raise ReplayWorkerError("the replay process takes the motion once, after its scene")
+        self.send({"time": np.asarray(result.time), "q": dict(result.q), "residual": dict(result.residual)})
+
+    def wait(self, timeout: float = WAIT_LIMIT) -> Path:
+        """The path of ``replay.html``, once written.
+
+        Raises:
+            ReplayWorkerError: it failed (``reported``: the replay's own error), exited without
+            an answer or took over ``timeout`` s.
+        """
+        if self.sent != 2:
+            raise ReplayWorkerError("no motion was submitted")
+        return Path(self.receive(timeout)["path"])
