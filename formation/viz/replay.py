@@ -41,16 +41,17 @@ class ReplayPage:
     :class:`~formation.viz.page.PageRecorder` (each distinct mesh into a
     :class:`~formation.viz.meshes.MeshTable`: ``meshes``, a new one by
     default) and poses the robots at ``initial`` (joint positions by robot
-    name; missing: zeros); the second (:meth:`html`) samples the recorded
-    motion and makes the page. The replay process
-    (:mod:`formation.viz.replay_worker`) takes the first step while the run
-    simulates.
+    name; missing: zeros), the edges coloured by ``norms`` (the sizes of
+    their residuals there; default: from the scene's constraints); the
+    second (:meth:`html`) samples the recorded motion and makes the page.
+    The replay process (:mod:`formation.viz.replay_worker`) takes the first
+    step while the run simulates.
 
     Raises:
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
 
-    def __init__(self, scene, initial=None, *, title: str = "", meshes=None) -> None:
+    def __init__(self, scene, initial=None, *, title: str = "", meshes=None, norms=None) -> None:
         from .meshes import MeshTable
         from .page import PageRecorder
         from .view import SceneView
@@ -65,7 +66,7 @@ class ReplayPage:
         self.window = PageRecorder()
         self.table = MeshTable() if meshes is None else meshes
         self.view = SceneView(scene, visualizer(self.window), meshes=self.table)
-        self.view.load(initial)
+        self.view.load(initial, norms=norms)
 
     def html(self, times, q, residual, *, speed: float = 1.0) -> str:
         """The page of the motion ``q[name]`` (T, n) at ``times`` (T,), edges coloured by ``residual[edge]`` (T, m).

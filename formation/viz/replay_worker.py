@@ -22,11 +22,13 @@ from __future__ import annotations
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from . import processes
 from .processes import WAIT_LIMIT, Helper, HelperError, error_reply, helper_setup
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["ReplayWorker", "ReplayWorkerError", "wanted"]
 
@@ -55,7 +57,7 @@ def _serve(connection) -> None:
     except EOFError:  # the run writes no replay after all
         return
     try:
-        page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"]), None
+        page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"]), None
     except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
         page, failure = None, error
     try:
@@ -121,18 +123,22 @@ class ReplayWorker(Helper):
         """
         if self.sent:
             raise ReplayWorkerError("the replay process takes one scene")
+        import numpy as np
+
         light = scene.for_replay()
         if light is None:
             return False
         pose = None if initial is None else {name: np.asarray(q, dtype=float) for name, q in initial.items()}
-        self.send({"scene": light, "initial": pose, "path": str(path), "title": title})
+        # the edges' colours at that pose, from their constraints (which stay here)
+        norms = None if pose is None else [e.residual_norm(pose[e.i], pose[e.j]) for e in scene.edges]
+        self.send({"scene": light, "initial": pose, "norms": norms, "path": str(path), "title": title})
         return True
 
     def submit(self, result) -> None:
         """Hand over the recorded motion of ``result`` (a :class:`~formation.results.SimulationResult`); at once."""
         if self.sent != 1:
             raise ReplayWorkerError("the replay process takes the motion once, after its scene")
-        self.send({"time": np.asarray(result.time), "q": dict(result.q), "residual": dict(result.residual)})
+        self.send({"time": result.time, "q": dict(result.q), "residual": dict(result.residual)})
 
     def wait(self, timeout: float = WAIT_LIMIT) -> Path:
         """The path of ``replay.html``, once written.

@@ -124,8 +124,10 @@ class SceneView:
 
     # loading
 
-    def load(self, q0: Mapping[str, np.ndarray] | None = None, *, camera: bool = True) -> list[str]:
-        """Send every object (floor and camera first); returns the notes and warnings worth telling the user."""
+    def load(self, q0: Mapping[str, np.ndarray] | None = None, *, camera: bool = True,
+             norms: Sequence[float] | None = None) -> list[str]:
+        """Send every object (floor and camera first), posed at ``q0`` with the edges coloured by ``norms``
+        (default: :meth:`norms`); returns the notes and warnings worth telling the user."""
         import meshcat.geometry as mg
 
         qs = self._q0(q0)
@@ -138,7 +140,7 @@ class SceneView:
             for b in range(COLOUR_BINS):
                 material = mg.MeshLambertMaterial(color=hex_colour(bin_colour(b)))
                 self.vis[f"{path}/c{b}"].set_object(mg.Cylinder(1.0, EDGE_RADIUS), material)
-        self.show(self.pose(qs))
+        self.show(self.pose(qs, norms))
         self.messages = messages
         return messages
 
