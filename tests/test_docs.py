@@ -30,7 +30,9 @@ def site(tmp_path_factory) -> Path:
         [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(ROOT / "docs"), str(out)],
         capture_output=True, text=True, timeout=1800, cwd=ROOT,
     )
-    warnings = [line for line in build.stderr.splitlines() if "WARNING" in line or "ERROR" in line]
+    # the notebooks' kernels log their own WARNING lines (ipykernel's TCP notice): not Sphinx's, not failures
+    warnings = [line for line in build.stderr.splitlines()
+                if ("WARNING" in line or "ERROR" in line) and "[IPKernelApp]" not in line]
     assert build.returncode == 0, "\n".join(warnings) or build.stderr[-4000:]
     return out
 
