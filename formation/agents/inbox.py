@@ -59,8 +59,8 @@ class Channel:
 class Inbox:
     """Messages by sender and sample, statuses, and when each sender was last heard.
 
-    Everything happens on the caller's thread: :meth:`pump` moves what the transport
-    holds into the inbox, :meth:`wait` pumps until a message is there.
+    Everything happens on the caller's thread: :meth:`pump` decodes what the transport
+    holds into the inbox, :meth:`wait` blocks on the transport until what it waits for is there.
 
     Args:
         wire: decodes (and refuses another scenario's or version's messages).
@@ -70,9 +70,8 @@ class Inbox:
         now: the monotonic clock (s).
     """
 
-    #: s between two looks while waiting: from the first to the last, doubling (a neighbour's
-    #: message takes a few hundred µs; the longer sleeps cost no CPU while it computes)
-    POLL = (50e-6, 2e-3)
+    #: s a wait blocks at most before it calls ``check`` and ``idle`` again (a message ends it at once)
+    LOOK = 5e-3
 
     def __init__(self, wire: Wire, transport=None, *, on_records: Callable[[Message], None] | None = None,
                  idle: Callable[[], None] = lambda: None, now: Callable[[], float] = time.monotonic) -> None:
@@ -87,6 +86,8 @@ class Inbox:
         self.heard: dict[str, float] = {}
         self.counts: Counter = Counter()  #: messages received, by (kind, sender)
         self.error: AgentError | None = None  #: the first message refused (another scenario, another version)
+        #: keep every sample's message (:meth:`get`, lockstep); False: the newest only (real time)
+        self.keep_all = True
 
     def pump(self) -> None:
         """Take in every payload the transport holds."""
@@ -113,7 +114,8 @@ class Inbox:
             if self.on_records is not None:
                 self.on_records(message)
         else:
-            self._messages.setdefault(key, {})[message.sample] = message
+            if self.keep_all:
+                self._messages.setdefault(key, {})[message.sample] = message
             newest = self._newest.get(key)
             if newest is None or message.sample > newest.sample:  # newest wins
                 self._newest[key] = message
@@ -141,7 +143,6 @@ class Inbox:
         ``check()`` is called between looks and raises to abort the wait (a stop asked
         for, a neighbour lost); a refused message raises its error.
         """
-        delay, longest = self.POLL
         while True:
             self.pump()
             if self.error is not None:
@@ -152,7 +153,6 @@ class Inbox:
             check()
             self.idle()
             if self.transport is not None:
-                self.transport.wait(delay)
+                self.transport.wait(self.LOOK)  # until a message arrives
             else:
-                time.sleep(delay)
-            delay = min(2 * delay, longest)
+                time.sleep(self.LOOK)

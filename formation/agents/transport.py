@@ -23,11 +23,13 @@ Endpoints are written as Zenoh locators, ``tcp/127.0.0.1:7447``,
 from __future__ import annotations
 
 import ipaddress
-import math
 import json
+import math
+import os
+import select
 import threading
-import time
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable, Sequence
 
 from .certificates import HostCertificate
@@ -35,7 +37,6 @@ from .errors import InsecureListenError, TransportError
 
 TRANSPORTS = ("zenoh", "zmq")
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  #: a free port on loopback: where an agent listens unless told otherwise
-QUEUE = 100_000  #: messages a subscription holds until the loop reads them (a full queue holds the sender back)
 
 
 def parse_endpoint(endpoint: str) -> tuple[str, str, int]:
@@ -124,16 +125,11 @@ class Transport(ABC):
 
     @abstractmethod
     def receive(self) -> list[bytes]:
-        """Every payload received since the last call, on every subscribed key, in order of arrival per key.
-
-        Messages wait in the transport's own queues (Rust's for Zenoh, ZeroMQ's): no Python
-        code runs on the transport's threads, so the agent's loop never waits for the GIL
-        to let a callback run.
-        """
+        """Every payload received since the last call, on every subscribed key, in order of arrival per key."""
 
     @abstractmethod
     def wait(self, timeout: float) -> None:
-        """Sleep up to ``timeout`` s, less if a message may have arrived."""
+        """Until a message is there to :meth:`receive` (at once if one is), or ``timeout`` s."""
 
     @abstractmethod
     def close(self) -> None:
@@ -179,6 +175,11 @@ class ZenohTransport(Transport):
         self._subscribers: list = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
+        self._arrived: deque[bytes] = deque()  # every subscription's payloads, in order of arrival
+        self._waiting = False  # the loop is in wait(): an arrival writes to the pipe
+        self._wake_read, self._wake_write = os.pipe()
+        os.set_blocking(self._wake_read, False)
+        os.set_blocking(self._wake_write, False)
 
     def config(self, listen: Sequence[str], connect: Sequence[str]):
         """The ``zenoh.Config`` of a peer on these endpoints."""
@@ -242,18 +243,43 @@ class ZenohTransport(Transport):
     def subscribe(self, key: str) -> None:
         import zenoh
 
-        self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE)))
+        # Called on the Zenoh thread that read the message (indirect=False: no thread of
+        # zenoh-python's own in between); it holds the GIL for one append, and writes
+        # to the pipe only when the loop waits in wait().
+        handler = zenoh.handlers.Callback(self._on_sample, indirect=False)
+        self._subscribers.append(self.session.declare_subscriber(key, handler))
         self._keys.append(key)
 
+    def _on_sample(self, sample) -> None:
+        self._arrived.append(sample.payload.to_bytes())
+        if self._waiting:
+            try:
+                os.write(self._wake_write, b"\0")
+            except (BlockingIOError, OSError):  # full (the loop wakes anyway) or closed
+                pass
+
     def receive(self) -> list[bytes]:
-        out = []
-        for subscriber in self._subscribers:
-            while (sample := subscriber.try_recv()) is not None:
-                out.append(sample.payload.to_bytes())
+        arrived, out = self._arrived, []
+        while arrived:
+            out.append(arrived.popleft())
         return out
 
     def wait(self, timeout: float) -> None:
-        time.sleep(timeout)  # (a Zenoh channel cannot be waited on together with others)
+        self._waiting = True
+        try:
+            self._drain()
+            if not self._arrived:
+                select.select([self._wake_read], [], [], max(timeout, 0.0))
+                self._drain()
+        finally:
+            self._waiting = False
+
+    def _drain(self) -> None:
+        try:
+            while os.read(self._wake_read, 4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
@@ -262,11 +288,15 @@ class ZenohTransport(Transport):
     def close(self) -> None:
         with self._lock:
             session, self.session = self.session, None
+            pipe, self._wake_read, self._wake_write = (self._wake_read, self._wake_write), -1, -1
         if session is not None:
             try:
                 session.close()
             except Exception:  # noqa: BLE001 - a session closing while the process ends may already be gone
                 pass
+        for fd in pipe:
+            if fd >= 0:
+                os.close(fd)
 
 
 def _zenoh_reason(listen: Sequence[str], text: str) -> str:
