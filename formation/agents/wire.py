@@ -52,8 +52,8 @@ import json
 import struct
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 from urllib.parse import quote
 
 import numpy as np
@@ -103,16 +103,16 @@ def launcher_key(prefix: str) -> str:
     return f"{prefix}/launcher/status"
 
 
-@dataclass(frozen=True)
-class Message:
-    """One decoded message.
+class Message(NamedTuple):
+    """One decoded message (a named tuple: made at every arrival, it must cost little).
 
     Attributes:
         kind: ``"state"``, ``"reference"``, ``"records"`` or ``"status"``.
         sender: the robot's name, or ``"launcher"``.
         sample: k.
         sent_ns: when it was sent, ns since the epoch.
-        q, v: a state's (nq,), (nv,); a reference's ``q̇_p``, ``q̈_p`` (nv,) each.
+        q, v: a state's (nq,), (nv,); a reference's ``q̇_p``, ``q̈_p`` (nv,) each (read-only views
+            of the payload).
         table: a records batch, (rows, width).
         status: a status message's JSON values.
     """
@@ -171,7 +171,8 @@ class Wire:
             WireFormatError: not this format, another version, or a body of the wrong size.
             ScenarioMismatchError: the sender runs another scenario.
         """
-        payload = bytes(payload)
+        if not isinstance(payload, bytes):
+            payload = bytes(payload)
         if len(payload) < HEADER_SIZE:
             raise WireFormatError(f"a message of {len(payload)} bytes is shorter than the {HEADER_SIZE}-byte header")
         magic, version, kind, digest, sender, _flags, sample, sent_ns = _HEADER.unpack_from(payload)
@@ -191,16 +192,16 @@ class Wire:
                 f"{who} runs another scenario (hash {digest.hex()}, this one {self.hash.hex()}): every agent must be "
                 "started with the same scenario file, URDFs and --duration"
             )
-        body = memoryview(payload)[HEADER_SIZE:]
         try:
             if kind == STATE:
-                nq, nv = _SIZES2.unpack_from(body)
-                values = np.frombuffer(body, _F64, nq + nv, _SIZES2.size)
-                return Message("state", name, sample, sent_ns, q=values[:nq].copy(), v=values[nq:].copy())
+                nq, nv = _SIZES2.unpack_from(payload, HEADER_SIZE)
+                values = np.frombuffer(payload, _F64, nq + nv, HEADER_SIZE + _SIZES2.size)  # read-only: bytes
+                return Message("state", name, sample, sent_ns, values[:nq], values[nq:])
             if kind == REFERENCE:
-                (nv,) = _SIZE1.unpack_from(body)
-                values = np.frombuffer(body, _F64, 2 * nv, _SIZE1.size)
-                return Message("reference", name, sample, sent_ns, q=values[:nv].copy(), v=values[nv:].copy())
+                (nv,) = _SIZE1.unpack_from(payload, HEADER_SIZE)
+                values = np.frombuffer(payload, _F64, 2 * nv, HEADER_SIZE + _SIZE1.size)
+                return Message("reference", name, sample, sent_ns, values[:nv], values[nv:])
+            body = memoryview(payload)[HEADER_SIZE:]
             if kind == RECORDS:
                 rows, width = _TABLE.unpack_from(body)
                 table = np.frombuffer(body, _F64, rows * width, _TABLE.size).reshape(rows, width)
