@@ -3,8 +3,9 @@
 An :class:`Agent` runs, for its robot only, the sample loop of
 :func:`formation.simulation.simulate`: measure (the sensors), publish the
 measured state, take its neighbours' states and its parent's message (the
-:mod:`~formation.agents.clock` decides which), build the *local view*
-(:func:`formation.control.base.local_view`), call the law's ``control(view)``,
+:mod:`~formation.agents.clock` decides which), fill its *local view*
+(:class:`~formation.agents.view.ViewWiring`, the view of
+:func:`formation.control.base.local_view` built once), call the law's ``control(view)``,
 publish its reference message to its children, saturate, record, integrate
 its own plant. The law functions and the robot are the in-process ones; the
 robots are coupled only through their messages.
@@ -12,9 +13,9 @@ robots are coupled only through their messages.
 It subscribes to its neighbours' state and status keys and, under tracking,
 to its parent's reference key, and to the launcher's status: nothing else
 reaches it (:attr:`Agent.subscribed`). Every ``heartbeat`` s it publishes its
-status (phase, sample, who it has heard): the heartbeat. Everything runs on the
-agent's one thread: it reads the transport's queues itself (no callback, so the
-loop never waits for the GIL).
+status (phase, sample, who it has heard): the heartbeat, sent from its loop.
+The transport's threads only queue what arrives (:mod:`.transport`); the
+agent's one thread decodes it, and waits on the transport, not in sleeps.
 
 Faults (docs/agents.md): a neighbour silent for ``timeout`` s (no heartbeat,
 no message), or whose newest state is older than that in real time, is
@@ -27,7 +28,7 @@ Everyone else goes on to the end of the run, which then ends with exit 1.
 from __future__ import annotations
 
 import ctypes
-import dataclasses
+import gc
 import os
 import signal
 import socket
@@ -36,14 +37,16 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..control.base import ReferenceMessage, RobotState, local_view
+from ..control.base import ReferenceMessage, RobotState
 from ..errors import UnknownRobotError, list_choices
+from ..signals import held
 from .clock import Clock
 from .core import bounded_joints, divergence, integrate_plant, plant_of, saturate, sensor_noise, torque_is_finite
 from .errors import StartupError
 from .inbox import Channel, Inbox
 from .records import RecordLayout
 from .transport import Transport
+from .view import ViewWiring
 from .wire import Wire, launcher_key, robot_key, scenario_hash
 
 DEFAULT_PREFIX = "formation"
@@ -152,6 +155,7 @@ class Agent:
         self.parent = graph.parent(name) if tracking else None
         self.children = graph.children(name) if tracking else ()
         self.channels = incoming_channels(built, name)
+        self.wiring = ViewWiring(built, name, self.channels)
         self.layout = record_layout(built, name)
         self.lost: dict[str, dict] = {}
         self.endpoints: list[str] = []
@@ -205,10 +209,6 @@ class Agent:
         if now:
             self.beat()
 
-    def interrupt(self, signum: int) -> None:
-        """A signal: stop before the next sample (the records so far are kept)."""
-        self._signal = signum
-
     # -- start ---------------------------------------------------------------------------
 
     def wait_until_linked(self, timeout: float) -> None:
@@ -224,7 +224,6 @@ class Agent:
             return True if not missing else None
 
         def check() -> None:
-            self._check_signal()
             if time.monotonic() > deadline:
                 missing = self._unlinked()
                 raise StartupError(
@@ -255,7 +254,6 @@ class Agent:
             return status if status.get("phase") in ("running", "end") else None
 
         def check() -> None:
-            self._check_signal()
             if time.monotonic() > deadline:
                 raise StartupError(f"robot {self.name!r}: the launcher did not start the run within {timeout:g} s")
 
@@ -264,17 +262,19 @@ class Agent:
             raise StartupError(f"robot {self.name!r}: the launcher ended the run before it started")
         return status["clock"], status.get("start_at_ns")
 
-    def _check_signal(self) -> None:
-        if self._signal is not None:
-            raise _Stop()
-
     # -- the run ------------------------------------------------------------------------
 
     def run(self, clock: Clock, start_at_ns: int | None = None) -> dict:
-        """The sample loop; its outcome (also this agent's final status)."""
-        built, graph, controller, settings = self.built, self.graph, self.controller, self.settings
-        name, robot = self.name, self.robot
+        """The sample loop; its outcome (also this agent's final status).
+
+        A stop signal (:func:`formation.signals.stop_on_signals`, a ``KeyboardInterrupt``) ends
+        it where it comes; the records so far are sent, with signals held meanwhile.
+        """
+        built, graph, settings = self.built, self.graph, self.settings
+        name, robot, wire, index, channels = self.name, self.robot, self.wire, self.index, self.channels
         reliable = clock.reliable
+        realtime = clock.name == "realtime"
+        self.inbox.keep_all = reliable  # lockstep asks for given samples; real time for the newest only
         publish_state = self.transport.publisher(robot_key(self.prefix, name, "state"), reliable=reliable)
         publish_reference = (
             self.transport.publisher(robot_key(self.prefix, name, "reference"), reliable=reliable) if self.children else None
@@ -285,139 +285,139 @@ class Agent:
         noise = sensor_noise(world, graph, settings.samples, name)
         plant, friction = plant_of(world, name, robot)
         limit, bounded = robot.effort_limit, bounded_joints(robot)
+        saturating = settings.saturate_torques
         samples, dt, every = settings.samples, settings.control_period, settings.record_every
         rows = np.full((samples // every + 1, self.layout.width), np.nan)
+        busy_column, missed_column = self._timing(1), self._timing(2)
+        no_ages = [np.nan] * (2 * len(channels))
         recorded = flushed = 0
         last_flush = time.monotonic()
         state = built.initial[name]
         status, reason, stop_sample = "completed", "", None
         stopped_by = None
+        pump, maybe_beat = self.inbox.pump, self.maybe_beat
 
         def flush(force: bool = False) -> None:
             nonlocal flushed, last_flush
             if recorded > flushed and (force or time.monotonic() - last_flush >= FLUSH):
-                publish_records(self.wire.records(self.index, flushed * every, rows[flushed:recorded]))
-                flushed, last_flush = recorded, time.monotonic()
+                with held():  # a batch sent is a batch counted
+                    publish_records(wire.records(index, flushed * every, rows[flushed:recorded]))
+                    flushed, last_flush = recorded, time.monotonic()
                 self.update(now=False, recorded=recorded)
 
         self.update(phase="running", clock=clock.name)
+        # what the start made lives to the end: the collector need not look at it again
+        # (a full collection of it takes milliseconds, a deadline's worth)
+        gc.collect()
+        gc.freeze()
         cpu_start, wall_start = time.process_time(), time.monotonic()
         self._started = wall_start
         clock.start(start_at_ns)
         torque = None
-        for k in range(samples + 1):
-            self._sample = k
-            self.inbox.pump()
-            self.maybe_beat()
-            try:
-                self._check_stop(k)
-            except _Stop:
-                stopped_by = self._stop_reason()
-                break
-            lateness, skip = clock.begin(k)
-            skip = skip and torque is not None
-            self.inbox.pump()
-            began = time.monotonic()
-            t = k * dt
-            measured = state if noise is None else RobotState(*sensing.measure(name, state.q, state.v, noise, k))
-            if skip:  # its period is over: the torque stays the last one (zero-order hold), the plant goes on
-                ages = [np.nan] * (2 * len(self.channels))
-            else:
-                publish_state(self.wire.state(self.index, k, measured.q, measured.v))
-                if clock.name == "realtime":
-                    self._notice_silent(k)
+        try:
+            for k in range(samples + 1):
+                self._sample = k
+                pump()
+                maybe_beat()
                 try:
-                    used = self._take(clock, k)
+                    self._check_stop(k)
                 except _Stop:
                     stopped_by = self._stop_reason()
                     break
-                torque, message = self._law(t, measured, used)
-                if publish_reference is not None:
-                    publish_reference(
-                        self.wire.reference(self.index, k, message.propagated_velocity, message.propagated_acceleration)
-                    )
-                if settings.saturate_torques:
-                    torque = saturate(torque, limit)
-                if not torque_is_finite(torque):
-                    status, reason, stop_sample = "diverged", f"non-finite torque of robot {name!r} at t = {t:.6g} s", k
+                lateness, skip = clock.begin(k)
+                skip = skip and torque is not None
+                pump()
+                began = time.monotonic()
+                t = k * dt
+                measured = state if noise is None else RobotState(*sensing.measure(name, state.q, state.v, noise, k))
+                if skip:  # its period is over: the torque stays the last one (zero-order hold), the plant goes on
+                    ages = no_ages
+                else:
+                    publish_state(wire.state(index, k, measured.q, measured.v))
+                    if realtime:
+                        self._notice_silent(k)
+                    try:
+                        used = self._take(clock, k)
+                    except _Stop:
+                        stopped_by = self._stop_reason()
+                        break
+                    torque, message = self._law(t, measured, used)
+                    if publish_reference is not None:
+                        publish_reference(
+                            wire.reference(index, k, message.propagated_velocity, message.propagated_acceleration)
+                        )
+                    if saturating:
+                        torque = saturate(torque, limit)
+                    if not torque_is_finite(torque):
+                        status, reason, stop_sample = "diverged", f"non-finite torque of robot {name!r} at t = {t:.6g} s", k
+                        break
+                    ages = self._ages(k, used)
+                row = None
+                if k % every == 0:
+                    row = recorded
+                    rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, float(skip), float(skip)), ages)
+                    recorded += 1
+                if k < samples:
+                    state = integrate_plant(plant, state, torque, settings, friction)
+                busy, missed = clock.finish(k, began)
+                if row is not None:
+                    rows[row, busy_column], rows[row, missed_column] = busy, float(missed or skip)
+                if k == samples:
                     break
-                ages = self._ages(k, used)
-            row = None
-            if k % every == 0:
-                row = recorded
-                rows[row] = self.layout.row(state, torque, measured, (lateness, np.nan, float(skip), float(skip)), ages)
-                recorded += 1
-            if k < samples:
-                state = integrate_plant(plant, state, torque, settings, friction)
-            busy, missed = clock.finish(k, began)
-            if row is not None:
-                rows[row, self._timing(1)], rows[row, self._timing(2)] = busy, float(missed or skip)
-            if k == samples:
-                break
-            problem = divergence(name, state, settings.state_limit, bounded)
-            if problem:
-                status, reason, stop_sample = "diverged", f"{problem} at t = {t + dt:.6g} s", k + 1
-                break
-            flush()
-        flush(force=True)
-        if stopped_by is not None:
-            status, reason = stopped_by
-        misses = int(np.nansum(rows[:recorded, self._timing(2)]))
-        outcome = {
-            "phase": "done", "status": status, "reason": reason, "stop_sample": stop_sample,
-            "recorded": recorded, "cpu_s": time.process_time() - cpu_start, "wall_s": time.monotonic() - wall_start,
-            "deadline_misses": misses, "lost": self.lost,
-        }
-        self.update(**outcome)
+                problem = divergence(name, state, settings.state_limit, bounded)
+                if problem:
+                    status, reason, stop_sample = "diverged", f"{problem} at t = {t + dt:.6g} s", k + 1
+                    break
+                flush()
+        except KeyboardInterrupt as interrupt:  # a stop signal: the records so far are kept
+            self._signal = getattr(interrupt, "signum", signal.SIGINT)
+            stopped_by = self._stop_reason()
+        finally:
+            gc.unfreeze()
+        with held():  # the last records and the outcome go out whole
+            flush(force=True)
+            if stopped_by is not None:
+                status, reason = stopped_by
+            misses = int(np.nansum(rows[:recorded, missed_column]))
+            outcome = {
+                "phase": "done", "status": status, "reason": reason, "stop_sample": stop_sample,
+                "recorded": recorded, "cpu_s": time.process_time() - cpu_start, "wall_s": time.monotonic() - wall_start,
+                "deadline_misses": misses, "lost": self.lost,
+            }
+            self.update(**outcome)
         return outcome
 
-    def _law(self, t: float, measured: RobotState, used: dict) -> tuple[np.ndarray, ReferenceMessage | None]:
+    def _law(self, t: float, measured: RobotState, used: list) -> tuple[np.ndarray, ReferenceMessage | None]:
         """The law's torque and message from the local view (or, with the parent lost, the hold)."""
-        graph, controller, name = self.graph, self.controller, self.name
-        delivered, message = {}, None
-        for channel in self.channels:
-            got = used.get(channel.label)
-            if channel.kind == "state":  # (a lost neighbour's edge is dropped below)
-                delivered[channel.edge] = RobotState(got.q, got.v) if got is not None else measured
-            elif got is not None:
-                message = ReferenceMessage(got.q, got.v)
-        view = local_view(
-            graph, name, {name: measured}, t, parent=self.parent, message=message,
-            reference=controller.reference.sample(t) if name == graph.leader else None, delivered=delivered,
-        )
-        holding = self.parent is not None and self.parent in self.lost
-        if self.lost:
-            kept = tuple(link for link in view.links if link.neighbour not in self.lost)
-            view = dataclasses.replace(view, links=kept, parent=None if holding else view.parent)
-        if holding:  # gravity compensated, damped to rest; the children are sent a reference at rest
+        wiring = self.wiring
+        if wiring.holding:  # gravity compensated, damped to rest; the children are sent a reference at rest
             rest = np.zeros_like(measured.v)
-            return self.robot.gravity_torque(measured.q) - controller.damping[name] @ measured.v, ReferenceMessage(rest, rest)
-        output = controller.control(view)
+            return self.robot.gravity_torque(measured.q) - self.controller.damping[self.name] @ measured.v, ReferenceMessage(rest, rest)
+        output = self.controller.control(wiring.view(t, measured, used))
         return output.torque, output.message
 
-    def _ages(self, k: int, used: dict) -> list[float]:
+    def _ages(self, k: int, used: list) -> list[float]:
         """Each channel's message age at sample k: samples and µs since it was sent."""
         now_ns = time.time_ns()
         ages = []
-        for channel in self.channels:
-            got = used.get(channel.label)
+        for got in used:
             ages += [k - got.sample, (now_ns - got.sent_ns) / 1e3] if got is not None else [np.nan, np.nan]
         return ages
 
     def _timing(self, k: int) -> int:
         return 2 * self.layout.nq + 3 * self.layout.nv + k
 
-    def _take(self, clock: Clock, k: int) -> dict:
-        """The message each channel gives at sample k (lost neighbours' channels: none)."""
-        used = {}
+    def _take(self, clock: Clock, k: int) -> list:
+        """The message each channel gives at sample k, in channel order (a lost neighbour's: ``None``)."""
+        used = []
         for channel in self.channels:
-            if channel.sender in self.lost:
-                continue
-            check = self._waiting_check(k, channel.sender)
-            try:
-                used[channel.label] = clock.take(channel, k, self.inbox, check)
-            except _Lost as lost:
-                self._mark_lost(lost.neighbour, k, lost.silence)
+            got = None
+            if channel.sender not in self.lost:
+                try:
+                    got = clock.take(channel, k, self.inbox, self._waiting_check(k, channel.sender))
+                except _Lost as lost:
+                    self._mark_lost(lost.neighbour, k, lost.silence)
+            used.append(got)
         return used
 
     def _waiting_check(self, k: int, sender: str):
@@ -444,6 +444,7 @@ class Agent:
 
     def _mark_lost(self, neighbour: str, k: int, silence: float) -> None:
         self.lost[neighbour] = {"sample": k, "silence_s": float(silence)}
+        self.wiring.drop(self.lost)
         self.update(lost=self.lost)
 
     _launcher_lost = False
@@ -455,7 +456,6 @@ class Agent:
         return max(5.0 * self.timeout, 5.0)
 
     def _check_stop(self, k: int) -> None:
-        self._check_signal()
         if self.inbox.silence("launcher", self._started) > self.launcher_timeout:
             self._launcher_lost = True
             raise _Stop()
@@ -487,13 +487,15 @@ class Agent:
 
         def check() -> None:
             silent = self.inbox.silence("launcher", since) > self.launcher_timeout
-            if self._signal is not None or time.monotonic() > deadline or silent:
+            if time.monotonic() > deadline or silent:
                 raise _Stop()
 
         try:
             self.inbox.wait(ended, check)
         except _Stop:
             pass
+        except KeyboardInterrupt as interrupt:  # a stop signal while the launcher gathers: the records are out
+            self._signal = getattr(interrupt, "signum", signal.SIGINT)
 
     def close(self) -> None:
         self._publish_status = None

@@ -31,6 +31,7 @@ import sys
 from collections.abc import Sequence
 
 from ..errors import FormationError
+from ..signals import Interrupted, held, received_signal, stop_on_signals
 from .errors import ScenarioMismatchError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -113,17 +114,14 @@ def agent_main(argv: Sequence[str] | None = None) -> int:
         die_with_parent()
         if os.getppid() != args.launched_by:  # the launcher died before the line above
             return EXIT_FAILED
-    holder: dict = {}
-    received: list[int] = []
+    try:
+        with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: the run stops, its records are sent (formation.signals)
+            return _run_agent(args, prog, launched)
+    except KeyboardInterrupt as interrupt:  # before the run, or while it ended: nothing more to keep
+        return _exit_code(interrupt)
 
-    def on_signal(signum, frame) -> None:
-        received.append(signum)
-        agent = holder.get("agent")
-        if agent is not None:
-            agent.interrupt(signum)
 
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, on_signal)
+def _run_agent(args, prog: str, launched: bool) -> int:
     agent = None
     try:
         from ..scenario import build, load_scenario
@@ -138,9 +136,6 @@ def agent_main(argv: Sequence[str] | None = None) -> int:
         built = build(scenario)
         transport = make_transport(args.transport, tls=_tls(args, prog), insecure=args.insecure)
         agent = Agent(built, args.robot, transport, prefix=args.prefix, timeout=args.timeout or TIMEOUT)
-        holder["agent"] = agent
-        if received:
-            agent.interrupt(received[-1])
         listen = args.listen or [LOOPBACK_LISTEN]
         if launched:  # the launcher says whom to connect to once it knows their ports
             if not transport.connects_at_open:
@@ -174,13 +169,15 @@ def agent_main(argv: Sequence[str] | None = None) -> int:
         if agent is not None and isinstance(error, ScenarioMismatchError):
             agent.beat()  # one last status: the other side refuses it in turn, and says why
         return EXIT_BAD_INPUT
-    except Exception as error:  # noqa: BLE001 - the _Stop of a signal while starting
-        if received:
-            return 128 + received[-1]
-        raise error
     finally:
         if agent is not None:
-            agent.close()
+            with held():  # (a second signal must not leave the session half closed)
+                agent.close()
+
+
+def _exit_code(interrupt: KeyboardInterrupt) -> int:
+    """128 + the stop signal's number (a plain ``KeyboardInterrupt``: SIGINT's, 130)."""
+    return interrupt.exit_code if isinstance(interrupt, Interrupted) else 128 + signal.SIGINT
 
 
 # -- formation-agents ------------------------------------------------------------------------
@@ -254,34 +251,52 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _make_certificates(args, fail, say)
     if args.scenario is None:
         return fail("a scenario is required (a YAML file or a shipped name)")
-    from .launcher import SIGNAL_STATUS, Interrupts
-
-    interrupts = Interrupts().install()
-    viewer = None
+    started: list = []  # the output folder, once the agents are ready
     try:
-        from ..shipped import resolve_scenario
-        from .agent import STARTUP_TIMEOUT, TIMEOUT
-        from .launcher import LaunchOptions, launch
-        from .output import format_summary
+        with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP stop the run and keep every record (formation.signals)
+            return _launch_and_report(args, prog, fail, say, started)
+    except KeyboardInterrupt as interrupt:
+        name = interrupt.name if isinstance(interrupt, Interrupted) else "SIGINT"
+        if started:  # (a run stopped by a signal returns; this one came once it was written, or after)
+            _print(f"{prog}: interrupted ({name}) after the run; its files are in {started[0]}", sys.stderr)
+        else:
+            _print(f"{prog}: interrupted ({name}) before the run started; nothing was run", sys.stderr)
+        return _exit_code(interrupt)
+    except FormationError as error:
+        signum = received_signal()
+        if signum is not None and not started:  # a start cut short by a signal
+            _print(f"{prog}: interrupted ({signal.Signals(signum).name}) before the run started", sys.stderr)
+            return 128 + signum
+        return fail(str(error))
 
-        path = resolve_scenario(args.scenario)
-        options = LaunchOptions(
-            clock=args.clock, transport=args.transport, listen=args.listen,
-            remote=tuple(name for name in args.remote.split(",") if name),
-            tls=_tls(args, prog), tls_folder=args.tls, tls_host=args.tls_host or (socket.gethostname() if args.tls else None),
-            insecure=args.insecure, timeout=args.timeout or TIMEOUT,
-            startup_timeout=args.startup_timeout or STARTUP_TIMEOUT, prefix=args.prefix,
+
+def _launch_and_report(args, prog: str, fail, say, started: list) -> int:
+    from ..shipped import resolve_scenario
+    from .agent import STARTUP_TIMEOUT, TIMEOUT
+    from .launcher import LaunchOptions, launch
+    from .output import format_summary
+
+    path = resolve_scenario(args.scenario)
+    options = LaunchOptions(
+        clock=args.clock, transport=args.transport, listen=args.listen,
+        remote=tuple(name for name in args.remote.split(",") if name),
+        tls=_tls(args, prog), tls_folder=args.tls, tls_host=args.tls_host or (socket.gethostname() if args.tls else None),
+        insecure=args.insecure, timeout=args.timeout or TIMEOUT,
+        startup_timeout=args.startup_timeout or STARTUP_TIMEOUT, prefix=args.prefix,
+    )
+
+    def on_start(launcher) -> None:
+        started.append(launcher.out_dir)
+        say(
+            f"{prog}: {len(launcher.names)} agents ready ({len(launcher.local)} here), {options.clock} clock, "
+            f"{options.transport}; launcher on {' '.join(launcher.endpoints)}"
         )
 
-        def on_start(launcher) -> None:
-            say(
-                f"{prog}: {len(launcher.names)} agents ready ({len(launcher.local)} here), {options.clock} clock, "
-                f"{options.transport}; launcher on {' '.join(launcher.endpoints)}"
-            )
+    def on_progress(k: int, samples: int) -> None:
+        say(f"{prog}: progress {100 * k // max(samples, 1)} % (sample {k} of {samples})")
 
-        def on_progress(k: int, samples: int) -> None:
-            say(f"{prog}: progress {100 * k // max(samples, 1)} % (sample {k} of {samples})")
-
+    viewer = None
+    try:
         if args.viz:
             from ..viz.live import LiveView
 
@@ -290,21 +305,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             path, options, args.out, duration=args.duration, runs_dir=args.runs_dir,
             figures=False if args.no_figures else None, figure_format=args.figure_format,
             log=lambda line: _print(f"{prog}: {line}", sys.stderr), on_start=on_start,
-            on_progress=on_progress, interrupts=interrupts, viewer=viewer,
+            on_progress=on_progress, viewer=viewer,
         )
-    except KeyboardInterrupt:
-        signum = interrupts.signum or signal.SIGINT
-        print(f"{prog}: interrupted ({signal.Signals(signum).name}) before the run started; nothing was run", file=sys.stderr)
-        return SIGNAL_STATUS.get(signum, 130)
-    except FormationError as error:
-        if interrupts.signum is not None:  # a start cut short by a signal
-            print(f"{prog}: interrupted ({signal.Signals(interrupts.signum).name}) before the run started", file=sys.stderr)
-            return SIGNAL_STATUS.get(interrupts.signum, 130)
-        return fail(str(error))
     finally:
         if viewer is not None:
-            viewer.finish(wait=False)
-            viewer.close()
+            with held():
+                viewer.finish(wait=False)
+                viewer.close()
     summary = outcome.summary
     if not args.quiet:
         from .report import transport_table

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import list_choices
+from ..signals import SignalHold, held
 from .agent import DEFAULT_PREFIX, END_TIMEOUT, HEARTBEAT, STARTUP_TIMEOUT, TIMEOUT, effective_world, record_layout
 from .certificates import HostCertificate
 from .clock import CLOCKS
@@ -46,7 +47,6 @@ from .transport import LOOPBACK_LISTEN, check_endpoints, make_transport, parse_e
 from .wire import Wire, launcher_key, robot_key, scenario_hash
 
 START_LEAD = 0.25  #: s between the start message and a real-time run's first sample
-SIGNAL_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 
 
 @dataclass
@@ -89,21 +89,6 @@ class LaunchOutcome:
     out_dir: Path
     paths: dict = field(default_factory=dict)
     exit_code: int = 0
-
-
-class Interrupts:
-    """The last of SIGINT, SIGTERM, SIGHUP received (``signum``), once :meth:`install`-ed: the run stops, its records kept."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-
-    def install(self) -> "Interrupts":
-        for signum in SIGNAL_STATUS:
-            signal.signal(signum, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        self.signum = signum
 
 
 class _LocalAgent:
@@ -152,7 +137,7 @@ class Launcher:
     """See :func:`launch`."""
 
     def __init__(self, built, options: LaunchOptions, *, log: Callable[[str], None] = lambda m: None,
-                 scenario_file: Path, duration: str | None = None, interrupts: "Interrupts | None" = None) -> None:
+                 scenario_file: Path, duration: str | None = None) -> None:
         if options.clock not in CLOCKS:
             raise AgentError(f"unknown clock {options.clock!r}; valid: {list_choices(CLOCKS)}")
         unknown = [name for name in options.remote if name not in built.graph.robots]
@@ -168,7 +153,8 @@ class Launcher:
         self.local: dict[str, _LocalAgent] = {}
         self.lost: dict[str, dict] = {}
         self.values: dict = {"phase": "waiting"}
-        self.interrupts = interrupts if interrupts is not None else Interrupts()
+        self.signum: int | None = None  #: the stop signal that ended the run (SIGINT for a plain Ctrl-C)
+        self.out_dir: Path | None = None  #: the run's output folder, once claimed
         check_endpoints([options.listen or LOOPBACK_LISTEN, self._agent_listen()], [], options.tls, options.insecure)
         self.transport = make_transport(options.transport, tls=options.tls, insecure=options.insecure)
         self.inbox = Inbox(
@@ -192,11 +178,17 @@ class Launcher:
             self._beat()
 
     def tick(self, seconds: float = 0.02) -> None:
-        """Take in what arrived, beat if due, and sleep a little (the launcher's loops)."""
-        self.inbox.pump()
-        self.maybe_beat()
+        """Take in what arrived, beat if due, and wait for a message up to ``seconds`` (the launcher's loops).
+
+        Stop signals are held while it takes messages in (a batch of records is never half
+        taken): one comes out of the wait or at the end of a take.
+        """
+        with held():
+            self.inbox.pump()
+            self.maybe_beat()
         self.transport.wait(seconds)
-        self.inbox.pump()
+        with held():
+            self.inbox.pump()
 
     def set(self, **values) -> None:
         self.values.update(values)
@@ -252,11 +244,9 @@ class Launcher:
                     pass
 
     def interrupt(self, signum: int) -> None:
-        self.interrupts.signum = signum
-
-    @property
-    def _signal(self) -> int | None:
-        return self.interrupts.signum
+        """Stop the run at once (every agent before its next sample), its records kept."""
+        if self.signum is None:
+            self.signum = signum
 
     # -- the run -------------------------------------------------------------------------
 
@@ -286,7 +276,6 @@ class Launcher:
         while True:
             if self.inbox.error is not None:
                 raise StartupError(str(self.inbox.error))
-            self._check_signal()
             for agent in self.local.values():
                 if agent.process.poll() is not None:
                     detail = agent.error_line() or f"exited with status {agent.process.returncode}"
@@ -324,15 +313,14 @@ class Launcher:
                 return f"robot{'s' if len(names) > 1 else ''} {list_choices(names)} {what}"
         return f"robot{'s' if len(missing) > 1 else ''} {list_choices(missing)} did not link with their neighbours"
 
-    def _check_signal(self) -> None:
-        if self._signal is not None:
-            raise KeyboardInterrupt
-
-    def watch(self, on_progress: Callable[[int, int], None] | None = None, observers: Sequence = ()) -> tuple[str, str, int | None]:
+    def watch(self, on_progress: Callable[[int, int], None] | None = None, observers: Sequence = (),
+              hold: SignalHold | None = None) -> tuple[str, str, int | None]:
         """Start the run and watch it to its end: ``(status, reason, stop_sample)``.
 
         ``on_progress(k, samples)`` is called each time the slowest agent passes another tenth of the run;
         ``observers`` (``observer(k, t, states, torques)``, a live view) with each sample every agent has sent.
+        A stop signal (``KeyboardInterrupt``) stops every agent (:meth:`interrupt`) and the watch goes on
+        until each is done; ``hold`` is started once they all are (signals then wait for the files).
         """
         fed = 0
         options = self.options
@@ -342,47 +330,49 @@ class Launcher:
         stop_sample, status, reason = None, "completed", ""
         since = time.monotonic()
         while True:
-            statuses = self.inbox.status
-            if self._signal is not None and self.values.get("stop_sample") is None:
-                name = signal.Signals(self._signal).name
-                status, reason = "interrupted", f"interrupted by the user ({name})"
-                self.set(stop_sample=-1, stop_status=status, stop_reason=reason)
-            for name in self.names:
-                values = statuses.get(name) or {}
-                if values.get("stop_sample") is not None and values.get("status") == "diverged":
-                    candidate = (values["stop_sample"], self.names.index(name))
-                    if stop_sample is None or candidate < stop_sample:
-                        stop_sample = candidate
-                        status, reason = "diverged", values["reason"]
-                        self.set(stop_sample=candidate[0], stop_status="diverged", stop_reason=reason)
-                if name in self.lost or values.get("phase") == "done":
-                    continue
-                agent = self.local.get(name)
-                if agent is not None:  # a local agent is lost when its process ends (a loaded machine may hold it up)
-                    lost = agent.process.poll() is not None
-                else:  # a remote one when it falls silent
-                    lost = self.inbox.silence(name, since) > options.timeout
-                if lost:
-                    self._lose(name, agent)
-            done = [n for n in self.names if n in self.lost or (statuses.get(n) or {}).get("phase") == "done"]
-            if len(done) == len(self.names):
-                break
-            if observers:
-                ready = self.gatherer.complete_rows()
-                for r in range(fed, ready):
-                    t, states, torques, _ = self.gatherer.sample(r)
-                    for observer in observers:
-                        observer(r * self.gatherer.every, t, states, torques)
-                fed = max(fed, ready)
-            running = [(statuses.get(n) or {}).get("sample", -1) for n in self.names if n not in done]
-            slowest = min(running, default=samples)
-            if on_progress is not None and slowest * 10 >= (tenth + 1) * samples and tenth < 9:
-                tenth = min(slowest * 10 // samples, 9)
-                on_progress(slowest, samples)
             try:
+                statuses = self.inbox.status
+                if self.signum is not None and self.values.get("stop_sample") is None:
+                    name = signal.Signals(self.signum).name
+                    status, reason = "interrupted", f"interrupted by the user ({name})"
+                    self.set(stop_sample=-1, stop_status=status, stop_reason=reason)
+                for name in self.names:
+                    values = statuses.get(name) or {}
+                    if values.get("stop_sample") is not None and values.get("status") == "diverged":
+                        candidate = (values["stop_sample"], self.names.index(name))
+                        if stop_sample is None or candidate < stop_sample:
+                            stop_sample = candidate
+                            status, reason = "diverged", values["reason"]
+                            self.set(stop_sample=candidate[0], stop_status="diverged", stop_reason=reason)
+                    if name in self.lost or values.get("phase") == "done":
+                        continue
+                    agent = self.local.get(name)
+                    if agent is not None:  # a local agent is lost when its process ends (a loaded machine may hold it up)
+                        lost = agent.process.poll() is not None
+                    else:  # a remote one when it falls silent
+                        lost = self.inbox.silence(name, since) > options.timeout
+                    if lost:
+                        self._lose(name, agent)
+                done = [n for n in self.names if n in self.lost or (statuses.get(n) or {}).get("phase") == "done"]
+                if len(done) == len(self.names):
+                    if hold is not None:
+                        hold.start()
+                    break
+                if observers:
+                    ready = self.gatherer.complete_rows()
+                    for r in range(fed, ready):
+                        t, states, torques, _ = self.gatherer.sample(r)
+                        for observer in observers:
+                            observer(r * self.gatherer.every, t, states, torques)
+                    fed = max(fed, ready)
+                running = [(statuses.get(n) or {}).get("sample", -1) for n in self.names if n not in done]
+                slowest = min(running, default=samples)
+                if on_progress is not None and slowest * 10 >= (tenth + 1) * samples and tenth < 9:
+                    tenth = min(slowest * 10 // samples, 9)
+                    on_progress(slowest, samples)
                 self.tick()
-            except KeyboardInterrupt:  # (a library caller's Ctrl-C: stop the agents, keep their records)
-                self.interrupt(signal.SIGINT)
+            except KeyboardInterrupt as interrupt:  # a stop signal (formation.signals), or a library caller's Ctrl-C
+                self.interrupt(getattr(interrupt, "signum", signal.SIGINT))
         if self.lost and status == "completed":
             names = list_choices(self.lost)
             status = "agent_lost"
@@ -408,21 +398,23 @@ class Launcher:
 
     def finish(self, timeout: float = END_TIMEOUT) -> None:
         """Wait for every done agent's last records, end the run, and leave nothing running."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            statuses = self.inbox.status
-            waiting = [
-                n for n in self.names
-                if n not in self.lost and self.gatherer.received[n] < ((statuses.get(n) or {}).get("recorded") or 0)
-            ]
-            if not waiting:
-                break
-            self.tick()
-        self.set(phase="end")
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and any(agent.process.poll() is None for agent in self.local.values()):
-            self.tick()
-        self.close()
+        try:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                statuses = self.inbox.status
+                waiting = [
+                    n for n in self.names
+                    if n not in self.lost and self.gatherer.received[n] < ((statuses.get(n) or {}).get("recorded") or 0)
+                ]
+                if not waiting:
+                    break
+                self.tick()
+            self.set(phase="end")
+            end = time.monotonic() + timeout
+            while time.monotonic() < end and any(agent.process.poll() is None for agent in self.local.values()):
+                self.tick()
+        finally:
+            self.close()
 
     def close(self) -> None:
         self._publish = None
@@ -445,7 +437,7 @@ class Launcher:
 def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, duration=None, runs_dir="runs",
            figures: bool | None = None, figure_format: str | None = None, log: Callable[[str], None] = lambda m: None,
            on_start: Callable | None = None, on_progress: Callable[[int, int], None] | None = None,
-           interrupts: Interrupts | None = None, viewer=None) -> LaunchOutcome:
+           viewer=None) -> LaunchOutcome:
     """Run a scenario with one agent per robot and write its output folder.
 
     Args:
@@ -474,9 +466,7 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     if duration is not None:
         scenario = scenario.with_duration(duration)
     built = build(scenario)
-    launcher = Launcher(
-        built, options, log=log, scenario_file=Path(scenario_path), duration=duration, interrupts=interrupts
-    )
+    launcher = Launcher(built, options, log=log, scenario_file=Path(scenario_path), duration=duration)
     folder = claim_output_dir(out_dir, scenario, runs_dir)
     target = folder.path
     observers = []
@@ -486,16 +476,32 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
         if stream is not None:
             observers.append(stream)
     wall_start = time.perf_counter()
+    launcher.out_dir = target
+    hold = SignalHold()  # from the run's end until its folder is written (formation.signals)
     try:
         launcher.open()
         launcher.start_agents()
         if on_start is not None:
             on_start(launcher)
-        status, reason, stop_sample = launcher.watch(on_progress, observers)
+        status, reason, stop_sample = launcher.watch(on_progress, observers, hold)
     except BaseException:  # a failed start, or a signal before the run: nothing is left running, nothing written
+        hold.release(deliver=False)
         launcher.close()
         folder.abandon()  # (and the folder, if this run made it and it is empty)
         raise
+    try:
+        outcome = _gather_and_write(launcher, folder, status, reason, stop_sample, wall_start, figures, figure_format, log)
+    except BaseException:
+        hold.release(deliver=False)
+        raise
+    hold.release()  # a stop signal that came while the run was gathered and written: now
+    return outcome
+
+
+def _gather_and_write(launcher, folder, status: str, reason: str, stop_sample, wall_start: float, figures,
+                      figure_format, log) -> LaunchOutcome:
+    """Every record gathered, the output folder written: the outcome of :func:`launch`."""
+    built, options, target = launcher.built, launcher.options, folder.path
     launcher.finish()
     wall_time = time.perf_counter() - wall_start
     statuses = dict(launcher.inbox.status)
@@ -531,8 +537,8 @@ def launch(scenario_path: str | Path, options: LaunchOptions, out_dir=None, *, d
     summary, paths = write_output(
         built, result, folder, wall_time=wall_time, extra=extra, files=files, figures=draw, figure_format=fmt, note=log
     )
-    if launcher._signal is not None:
-        code = SIGNAL_STATUS.get(launcher._signal, 130)
+    if launcher.signum is not None:
+        code = 128 + launcher.signum
     elif status in ("diverged", "agent_lost"):
         code = 1
     else:
