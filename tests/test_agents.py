@@ -11,6 +11,7 @@ message received, a process ended), never a sleep.
 from __future__ import annotations
 
 import json
+import os
 import selectors
 import signal
 import socket
@@ -23,6 +24,7 @@ import psutil
 import pytest
 
 from formation.agents.wire import STATE, Wire, launcher_key, robot_key, scenario_hash
+from formation.control.base import ReferenceMessage
 from formation.agents.errors import ScenarioMismatchError, WireFormatError
 from formation.results import SimulationResult
 from formation.scenario import build, load_scenario
@@ -205,6 +207,57 @@ def test_an_agent_receives_nothing_from_a_non_neighbour():
         agent.close()
 
 
+# -- the local view, built once -------------------------------------------------------------------
+
+
+@pytest.mark.filterwarnings("ignore::formation.errors.SingularityWarning")  # (random states)
+@pytest.mark.parametrize("name", ["paper", "paper_instant", "regulation", "ur5_pandas", "frame_offset"])
+def test_the_view_built_once_is_local_view_s_torque_for_torque(name):
+    """ViewWiring's view, refilled sample after sample, gives the law local_view's torque and message bit for bit."""
+    from formation.agents.agent import incoming_channels
+    from formation.agents.view import ViewWiring
+    from formation.control.base import RobotState, local_view
+
+    built = build(load_scenario(resolve_scenario(name)))
+    graph, controller = built.graph, built.controller
+    wire = Wire(scenario_hash(built.scenario), graph.robot_names)
+    rng = np.random.default_rng(7)
+    for robot_name in graph.robot_names:
+        channels = incoming_channels(built, robot_name)
+        wiring = ViewWiring(built, robot_name, channels)
+        parent = wiring.parent
+        for sample in range(3):  # the same buffers, refilled
+            t = 0.01 * sample
+            states = {
+                n: RobotState(r.integrate(r.neutral(), rng.normal(scale=0.3, size=r.n)), rng.normal(size=r.n))
+                for n, r in graph.robots.items()
+            }
+            used, message = [], None
+            for channel in channels:  # as the wire delivers them: read-only views of a payload
+                index = wire.sender_index(channel.sender)
+                if channel.kind == "state":
+                    sent = states[channel.sender]
+                    used.append(wire.decode(wire.state(index, sample, sent.q, sent.v)))
+                else:
+                    n = graph.robots[channel.sender].n
+                    got = wire.decode(wire.reference(index, sample, rng.normal(size=n), rng.normal(size=n)))
+                    used.append(got)
+                    message = ReferenceMessage(got.q.copy(), got.v.copy())
+            reference = controller.reference.sample(t) if robot_name == graph.leader else None
+            expected = controller.control(
+                local_view(graph, robot_name, states, t, parent=parent, message=message, reference=reference)
+            )
+            got = controller.control(wiring.view(t, states[robot_name], used))
+            assert np.array_equal(got.torque, expected.torque), (name, robot_name)
+            if expected.message is not None:
+                assert np.array_equal(got.message.propagated_velocity, expected.message.propagated_velocity)
+                assert np.array_equal(got.message.propagated_acceleration, expected.message.propagated_acceleration)
+        lost = graph.neighbours(robot_name)[-1]
+        wiring.drop({lost: {}})
+        assert [link.neighbour for link in wiring.links] == [n for n in graph.neighbours(robot_name) if n != lost]
+        assert wiring.holding == (lost == parent is not None)
+
+
 # -- lockstep equals the in-process run -----------------------------------------------------------
 
 
@@ -273,6 +326,27 @@ def test_realtime_records_every_age_and_every_deadline_miss(tmp_path):
     expected = {f"state {e.j}->{e.i}" for e in graph.edges} | {f"state {e.i}->{e.j}" for e in graph.edges}
     assert set(agents["messages"]) == expected | {"reference 1->2", "reference 1->3", "reference 2->4", "reference 2->5"}
     assert "period 1000 µs" in "\n".join(run.out)  # the transport's table is printed
+    assert_nothing_left(run.process.pid)
+
+
+def _may_use_sched_fifo() -> bool:
+    probe = [sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"]
+    return hasattr(os, "sched_setscheduler") and subprocess.run(probe, capture_output=True).returncode == 0
+
+
+def test_realtime_agents_run_under_sched_fifo_when_asked(tmp_path):
+    if not _may_use_sched_fifo():
+        pytest.skip("this process may not use SCHED_FIFO (needs root or CAP_SYS_NICE)")
+    out = tmp_path / "run"
+    run = Lines(LAUNCHER + ["paper", "--clock", "realtime", "--duration", "0.2", "--out", str(out), "--no-figures",
+                            "--realtime-priority", "1"])
+    run.wait_for("agents ready")
+    assert os.sched_getscheduler(run.process.pid) == os.SCHED_OTHER  # the launcher itself stays ordinary
+    code = run.finish()
+    assert code in (0, 1), run.err
+    agents = json.loads((out / "summary.json").read_text())["agents"]
+    assert agents["realtime_priority"] == 1
+    assert {info["scheduling"] for info in agents["robots"].values()} == {"SCHED_FIFO 1"}
     assert_nothing_left(run.process.pid)
 
 
@@ -424,6 +498,12 @@ def test_an_agent_that_never_comes_up(tmp_path):
     assert line == "formation-agents: error: robot '5' never came up within 3 s (--startup-timeout)"
     assert not (tmp_path / "run").exists()  # nothing written
     assert_nothing_left(run.process.pid)
+
+
+def test_a_realtime_priority_out_of_range():
+    run = Lines(AGENT + ["paper", "--robot", "1", "--realtime-priority", "0"])
+    assert run.finish() == 2
+    assert "expected an integer priority 1-99, got '0'" in "\n".join(run.err)
 
 
 def test_listening_off_loopback_needs_tls():

@@ -45,6 +45,7 @@ from .core import bounded_joints, divergence, integrate_plant, plant_of, saturat
 from .errors import StartupError
 from .inbox import Channel, Inbox
 from .records import RecordLayout
+from .scheduling import current_policy
 from .transport import Transport
 from .view import ViewWiring
 from .wire import Wire, launcher_key, robot_key, scenario_hash
@@ -305,7 +306,7 @@ class Agent:
                     flushed, last_flush = recorded, time.monotonic()
                 self.update(now=False, recorded=recorded)
 
-        self.update(phase="running", clock=clock.name)
+        self.update(phase="running", clock=clock.name, scheduling=current_policy())
         # what the start made lives to the end: the collector need not look at it again
         # (a full collection of it takes milliseconds, a deadline's worth)
         gc.collect()

@@ -47,6 +47,15 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _priority(text: str) -> int:
+    from .scheduling import valid_priority
+
+    try:
+        return valid_priority(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", metavar="S", help="override simulation.duration, in seconds (every agent alike)")
     parser.add_argument("--tls", metavar="DIR", help="TLS with mutual authentication: the folder of ca.pem, HOST.pem, HOST.key")
@@ -61,6 +70,11 @@ def _common(parser: argparse.ArgumentParser) -> None:
         help="every agent must be up and linked within S s (default 60)",
     )
     parser.add_argument("--prefix", default="formation", help="the key expressions' prefix (default: formation)")
+    parser.add_argument(
+        "--realtime-priority", type=_priority, metavar="N",
+        help="run each agent under SCHED_FIFO at priority N (1-99; Linux, root or CAP_SYS_NICE): its samples "
+        "preempt ordinary work on a busy machine",
+    )
     parser.add_argument("--transport", choices=("zenoh", "zmq"), default="zenoh", help=argparse.SUPPRESS)
 
 
@@ -136,6 +150,10 @@ def _run_agent(args, prog: str, launched: bool) -> int:
         built = build(scenario)
         transport = make_transport(args.transport, tls=_tls(args, prog), insecure=args.insecure)
         agent = Agent(built, args.robot, transport, prefix=args.prefix, timeout=args.timeout or TIMEOUT)
+        if args.realtime_priority is not None:  # before the transport opens: its threads inherit the policy
+            from .scheduling import use_realtime_priority
+
+            use_realtime_priority(args.realtime_priority)
         listen = args.listen or [LOOPBACK_LISTEN]
         if launched:  # the launcher says whom to connect to once it knows their ports
             if not transport.connects_at_open:
@@ -283,6 +301,7 @@ def _launch_and_report(args, prog: str, fail, say, started: list) -> int:
         tls=_tls(args, prog), tls_folder=args.tls, tls_host=args.tls_host or (socket.gethostname() if args.tls else None),
         insecure=args.insecure, timeout=args.timeout or TIMEOUT,
         startup_timeout=args.startup_timeout or STARTUP_TIMEOUT, prefix=args.prefix,
+        realtime_priority=args.realtime_priority,
     )
 
     def on_start(launcher) -> None:

@@ -65,6 +65,8 @@ class LaunchOptions:
         startup_timeout: s for every agent to come up, link and be ready.
         prefix: the keys' prefix.
         tls_folder, tls_host: where ``tls`` came from (passed on to the local agents).
+        realtime_priority: run the local agents under SCHED_FIFO at this priority
+            (:mod:`.scheduling`); ``None``: the ordinary policy.
     """
 
     clock: str = "lockstep"
@@ -78,6 +80,7 @@ class LaunchOptions:
     timeout: float = TIMEOUT
     startup_timeout: float = STARTUP_TIMEOUT
     prefix: str = DEFAULT_PREFIX
+    realtime_priority: int | None = None
 
 
 @dataclass
@@ -210,6 +213,8 @@ class Launcher:
             command += ["--tls", options.tls_folder, "--tls-host", options.tls_host or ""]
         if options.insecure:
             command.append("--insecure")
+        if options.realtime_priority is not None:
+            command += ["--realtime-priority", str(options.realtime_priority)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         process = subprocess.Popen(
             command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -527,6 +532,7 @@ def _gather_and_write(launcher, folder, status: str, reason: str, stop_sample, w
             "remote": list(options.remote),
             "tls": options.tls is not None,
             "timeout_s": options.timeout,
+            "realtime_priority": options.realtime_priority,
             **figures_,
             "lost": launcher.noticed(),
         },

@@ -75,7 +75,7 @@ class Gatherer:
 
     Attributes:
         rows: by robot, (capacity, width) with NaN where nothing arrived.
-        received: by robot, the number of rows received.
+        received: by robot, the number of distinct rows received.
     """
 
     def __init__(self, built, layouts: dict[str, RecordLayout]) -> None:
@@ -85,6 +85,7 @@ class Gatherer:
         self.every = settings.record_every
         capacity = settings.samples // self.every + 1
         self.rows = {name: np.full((capacity, layout.width), np.nan) for name, layout in layouts.items()}
+        self._have = {name: np.zeros(capacity, bool) for name in layouts}
         self.received = {name: 0 for name in layouts}
         self.last_row = {name: -1 for name in layouts}
 
@@ -94,7 +95,8 @@ class Gatherer:
         start = first_sample // self.every
         stop = min(start + len(table), len(self.rows[name]))
         self.rows[name][start:stop] = table[: stop - start]
-        self.received[name] += stop - start
+        self._have[name][start:stop] = True
+        self.received[name] = int(np.count_nonzero(self._have[name]))  # (a batch sent twice counts once)
         self.last_row[name] = max(self.last_row[name], stop - 1)
 
     def complete_rows(self) -> int:
@@ -182,6 +184,7 @@ def transport_figures(gatherer: Gatherer, rows: int, statuses: dict[str, dict], 
             "cpu_s": status.get("cpu_s"),
             "cpu_fraction": (status["cpu_s"] / wall) if status.get("cpu_s") is not None and wall else None,
             "host": status.get("host"),
+            "scheduling": status.get("scheduling"),
             "endpoints": status.get("endpoints"),
             "lost_neighbours": status.get("lost") or {},
         }
