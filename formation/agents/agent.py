@@ -53,7 +53,7 @@ from .wire import Wire, launcher_key, robot_key, scenario_hash
 DEFAULT_PREFIX = "formation"
 HEARTBEAT = 0.05  #: s between two status messages
 TIMEOUT = 1.0  #: s of silence after which a neighbour is lost
-FLUSH = 0.02  #: s between two batches of records
+FLUSH = 0.1  #: s between two batches of records (bulk: the launcher takes them in at its own pace)
 STARTUP_TIMEOUT = 60.0  #: s for every agent to come up and link
 END_TIMEOUT = 10.0  #: s for the agents to send their last records and exit once the run ends
 

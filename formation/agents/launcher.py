@@ -167,6 +167,8 @@ class Launcher:
         self.endpoints: list[str] = []
         self._publish = None
         self._last_beat = -float("inf")
+        self._next_tick = 0.0
+        self.cpu_s: float | None = None  #: the launcher's CPU time while the agents ran (s)
 
     # -- messages ------------------------------------------------------------------------
 
@@ -180,16 +182,24 @@ class Launcher:
         if time.monotonic() - self._last_beat >= HEARTBEAT:
             self._beat()
 
-    def tick(self, seconds: float = 0.02) -> None:
+    def tick(self, seconds: float = 0.02, *, paced: bool = False) -> None:
         """Take in what arrived, beat if due, and wait for a message up to ``seconds`` (the launcher's loops).
 
+        ``paced``: wait the whole ``seconds`` since the last paced tick instead, and take in
+        everything that came meanwhile at once (while the agents run: nothing the launcher
+        does is urgent, and waking for each of their messages would take CPU from them).
         Stop signals are held while it takes messages in (a batch of records is never half
         taken): one comes out of the wait or at the end of a take.
         """
         with held():
             self.inbox.pump()
             self.maybe_beat()
-        self.transport.wait(seconds)
+        if paced:
+            now = time.monotonic()
+            self._next_tick = max(self._next_tick + seconds, now) if self._next_tick else now + seconds
+            time.sleep(self._next_tick - now)
+        else:
+            self.transport.wait(seconds)
         with held():
             self.inbox.pump()
 
@@ -334,6 +344,7 @@ class Launcher:
         self.set(phase="running", clock=options.clock, start_at_ns=start_at)
         stop_sample, status, reason = None, "completed", ""
         since = time.monotonic()
+        cpu_start = time.process_time()
         while True:
             try:
                 statuses = self.inbox.status
@@ -362,6 +373,7 @@ class Launcher:
                 if len(done) == len(self.names):
                     if hold is not None:
                         hold.start()
+                    self.cpu_s = time.process_time() - cpu_start
                     break
                 if observers:
                     ready = self.gatherer.complete_rows()
@@ -375,7 +387,7 @@ class Launcher:
                 if on_progress is not None and slowest * 10 >= (tenth + 1) * samples and tenth < 9:
                     tenth = min(slowest * 10 // samples, 9)
                     on_progress(slowest, samples)
-                self.tick()
+                self.tick(paced=True)
             except KeyboardInterrupt as interrupt:  # a stop signal (formation.signals), or a library caller's Ctrl-C
                 self.interrupt(getattr(interrupt, "signum", signal.SIGINT))
         if self.lost and status == "completed":
@@ -528,7 +540,7 @@ def _gather_and_write(launcher, folder, status: str, reason: str, stop_sample, w
         "agents": {
             "clock": options.clock,
             "transport": _transport_version(options.transport),
-            "launcher": {"host": socket.gethostname(), "endpoints": launcher.endpoints},
+            "launcher": {"host": socket.gethostname(), "endpoints": launcher.endpoints, "cpu_s": launcher.cpu_s},
             "remote": list(options.remote),
             "tls": options.tls is not None,
             "timeout_s": options.timeout,

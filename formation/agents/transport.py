@@ -25,11 +25,9 @@ from __future__ import annotations
 import ipaddress
 import json
 import math
-import os
-import select
+import queue
 import threading
 from abc import ABC, abstractmethod
-from collections import deque
 from collections.abc import Callable, Sequence
 
 from .certificates import HostCertificate
@@ -175,11 +173,11 @@ class ZenohTransport(Transport):
         self._subscribers: list = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
-        self._arrived: deque[bytes] = deque()  # every subscription's payloads, in order of arrival
-        self._waiting = False  # the loop is in wait(): an arrival writes to the pipe
-        self._wake_read, self._wake_write = os.pipe()
-        os.set_blocking(self._wake_read, False)
-        os.set_blocking(self._wake_write, False)
+        # Every subscription's samples, in order of arrival. Zenoh calls its put, a C function,
+        # on the thread that read the message: no Python frame runs there, and a loop blocked
+        # in wait() (its get) wakes at once.
+        self._arrived: queue.SimpleQueue = queue.SimpleQueue()
+        self._taken: list = []  # what wait() took out of the queue to wake up
 
     def config(self, listen: Sequence[str], connect: Sequence[str]):
         """The ``zenoh.Config`` of a peer on these endpoints."""
@@ -192,6 +190,11 @@ class ZenohTransport(Transport):
             "connect/endpoints": list(connect),
             "scouting/multicast/enabled": False,  # links only where an endpoint says so
             "scouting/gossip/enabled": False,
+            # a message is written to its link by the thread that publishes it, not handed to a
+            # transmission thread (half the CPU of a send, measured: bench_agents.py); it has no
+            # priority queues, so QoS is off (every message of an agent is as urgent as the next)
+            "transport/unicast/lowlatency": True,
+            "transport/unicast/qos/enabled": False,
             # the admin space tells this process the port its port-0 listener got (read only)
             "adminspace/enabled": True,
             "adminspace/permissions/read": True,
@@ -243,42 +246,24 @@ class ZenohTransport(Transport):
     def subscribe(self, key: str) -> None:
         import zenoh
 
-        # Called on the Zenoh thread that read the message (indirect=False: no thread of
-        # zenoh-python's own in between); it holds the GIL for one append, and writes
-        # to the pipe only when the loop waits in wait().
-        handler = zenoh.handlers.Callback(self._on_sample, indirect=False)
+        handler = zenoh.handlers.Callback(self._arrived.put, indirect=False)  # (indirect: a thread of its own)
         self._subscribers.append(self.session.declare_subscriber(key, handler))
         self._keys.append(key)
 
-    def _on_sample(self, sample) -> None:
-        self._arrived.append(sample.payload.to_bytes())
-        if self._waiting:
-            try:
-                os.write(self._wake_write, b"\0")
-            except (BlockingIOError, OSError):  # full (the loop wakes anyway) or closed
-                pass
-
     def receive(self) -> list[bytes]:
-        arrived, out = self._arrived, []
-        while arrived:
-            out.append(arrived.popleft())
+        arrived, taken = self._arrived, self._taken
+        out = [sample.payload.to_bytes() for sample in taken]
+        taken.clear()
+        while not arrived.empty():
+            out.append(arrived.get_nowait().payload.to_bytes())
         return out
 
     def wait(self, timeout: float) -> None:
-        self._waiting = True
+        if self._taken or not self._arrived.empty():
+            return
         try:
-            self._drain()
-            if not self._arrived:
-                select.select([self._wake_read], [], [], max(timeout, 0.0))
-                self._drain()
-        finally:
-            self._waiting = False
-
-    def _drain(self) -> None:
-        try:
-            while os.read(self._wake_read, 4096):
-                pass
-        except (BlockingIOError, OSError):
+            self._taken.append(self._arrived.get(timeout=max(timeout, 0.0)))
+        except queue.Empty:
             pass
 
     @property
@@ -288,15 +273,11 @@ class ZenohTransport(Transport):
     def close(self) -> None:
         with self._lock:
             session, self.session = self.session, None
-            pipe, self._wake_read, self._wake_write = (self._wake_read, self._wake_write), -1, -1
         if session is not None:
             try:
                 session.close()
             except Exception:  # noqa: BLE001 - a session closing while the process ends may already be gone
                 pass
-        for fd in pipe:
-            if fd >= 0:
-                os.close(fd)
 
 
 def _zenoh_reason(listen: Sequence[str], text: str) -> str:
