@@ -1,6 +1,7 @@
 """The agents' transport: Zenoh against ZeroMQ, measured in one run.
 
     python benchmarks/bench_agents.py [--round-trips 2000] [--seconds 2] [--periods 50,20,10,4,2,1,0.5]
+                                      [--realtime-priority N]
     pip install -e '.[bench]'   # pyzmq, for the comparison
 
 Prints, for each transport (``zenoh``, the product, and ``zmq``, PUB/SUB with
@@ -17,7 +18,11 @@ machine's load falls on both:
   edges; past 4 ms every gain scaled down so that the loop stays stable); each
   try runs ``--seconds`` of simulated time with ``formation-agents`` (a try
   counts if it ran at least a second: misses held long enough diverge);
-* CPU per agent at that period (the median agent's CPU time over its run's wall time);
+* CPU per agent at that period (the median agent's CPU time over its run's wall time), and
+  that CPU per sample in µs (what five agents on two cores must keep well under 400 µs);
+* with ``--realtime-priority N``, every agent under SCHED_FIFO at priority N
+  (``formation-agents --realtime-priority``; it needs root or CAP_SYS_NICE): the
+  periods the transports sustain when other work keeps the machine busy;
 
 and the ratios zenoh / zmq. /proc/loadavg is printed before and after: on a
 loaded machine the periods are the machine's, not the transports'.
@@ -73,7 +78,7 @@ def echo(transport_name: str) -> None:
                 transport.close()
                 return
             pong(payload)
-        transport.wait(20e-6)
+        transport.wait(0.05)  # (returns when a message arrives)
 
 
 def latency(transport_name: str, round_trips: int) -> tuple[float, float]:
@@ -106,7 +111,7 @@ def latency(transport_name: str, round_trips: int) -> tuple[float, float]:
                 for back in transport.receive():
                     answered = answered or back == payload
                 if not answered:
-                    transport.wait(20e-6)
+                    transport.wait(0.05)  # (returns when a message arrives)
             if answered and k >= warm:
                 trips.append((time.perf_counter_ns() - start) / 2e3)
         ping(b"stop")
@@ -148,7 +153,8 @@ def scenario_text(robots: int, period: float) -> str:
     return head + "robots:\n" + "\n".join(lines) + '\n\nleader: "1"\n\nedges:\n' + "\n".join(edges) + "\n\ncontroller:\n" + tail
 
 
-def realtime_run(folder: Path, transport_name: str, robots: int, period: float, seconds: float) -> dict:
+def realtime_run(folder: Path, transport_name: str, robots: int, period: float, seconds: float,
+                 priority: int | None = None) -> dict:
     """One real-time run; its agents' figures (misses, CPU) from summary.json."""
     scenario = folder / f"tree{robots}-{period * 1e3:g}ms.yaml"
     scenario.write_text(scenario_text(robots, period))
@@ -157,7 +163,7 @@ def realtime_run(folder: Path, transport_name: str, robots: int, period: float, 
     command = [
         sys.executable, "-m", "formation.agents.cli", str(scenario), "--clock", "realtime", "--duration", repr(seconds),
         "--out", str(out), "--no-figures", "--quiet", "--transport", transport_name, "--startup-timeout", "300",
-    ]
+    ] + ([] if priority is None else ["--realtime-priority", str(priority)])
     done = subprocess.run(command, capture_output=True, text=True, timeout=1800)
     if not (out / "summary.json").is_file():
         return {"ok": False, "error": done.stderr.strip().splitlines()[-1:] or ["no summary"]}
@@ -171,11 +177,12 @@ def realtime_run(folder: Path, transport_name: str, robots: int, period: float, 
             "stop_time": summary["stop_time"]}
 
 
-def shortest_period(folder: Path, transport_name: str, robots: int, periods_ms, seconds: float) -> tuple:
+def shortest_period(folder: Path, transport_name: str, robots: int, periods_ms, seconds: float,
+                    priority: int | None = None) -> tuple:
     """``(period_ms, cpu, tries)``: the shortest of ``periods_ms`` sustained (tried longest first), or None."""
     best, tries = None, []
     for period_ms in sorted(periods_ms, reverse=True):
-        run = realtime_run(folder, transport_name, robots, period_ms / 1e3, seconds)
+        run = realtime_run(folder, transport_name, robots, period_ms / 1e3, seconds, priority)
         tries.append((period_ms, run))
         if not run["ok"]:
             break
@@ -191,6 +198,10 @@ def main(argv=None) -> int:
         "--periods", default="50,20,10,4,2,1,0.5",
         help="control periods to try, ms (past 4 ms the paper's gains are scaled down to keep the loop stable)",
     )
+    parser.add_argument(
+        "--realtime-priority", type=int, metavar="N",
+        help="run every agent under SCHED_FIFO at priority N (formation-agents --realtime-priority)",
+    )
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
@@ -205,11 +216,12 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-agents-") as tmp:
         for robots in (5, 20):
             for name in TRANSPORTS:
-                best, tries = shortest_period(Path(tmp), name, robots, periods, args.seconds)
+                best, tries = shortest_period(Path(tmp), name, robots, periods, args.seconds, args.realtime_priority)
                 rows[name][robots] = best
                 seen = ", ".join(
                     f"{p:g} ms: " + (
-                        f"worst {100 * r['worst_miss']:.1f} % missed, {r['status']} at {r['stop_time']:g} s"
+                        f"worst {100 * r['worst_miss']:.1f} % missed, CPU {1e6 * r['cpu'] * p / 1e3:.0f} µs a sample, "
+                        f"{r['status']} at {r['stop_time']:g} s"
                         if "worst_miss" in r else r["error"][0]
                     )
                     for p, r in tries
@@ -230,7 +242,9 @@ def main(argv=None) -> int:
         best = [rows[n][robots] for n in TRANSPORTS]
         line(f"shortest period, {robots} agents", [b[0] if b else None for b in best], "ms", 1)
         line(f"CPU per agent there, {robots}", [100 * b[1] if b else None for b in best], "%", 0)
-    print(f"\n(< 1 % deadline misses on every agent over {args.seconds:g} s; periods tried: {args.periods} ms)")
+        line(f"  µs per agent-sample, {robots}", [1e3 * b[1] * b[0] if b else None for b in best], "µs", 0)
+    policy = "ordinary scheduling" if args.realtime_priority is None else f"SCHED_FIFO {args.realtime_priority}"
+    print(f"\n(< 1 % deadline misses on every agent over {args.seconds:g} s; periods tried: {args.periods} ms; {policy})")
     return 0
 
 
