@@ -10,7 +10,9 @@ imports this package.
   off loopback (and ZeroMQ, for the benchmark's comparison);
 * :mod:`.inbox`: what an agent has received, and the network rule of the in-process world;
 * :mod:`.clock`: lockstep (equal to ``formation-run``) and real time;
+* :mod:`.view`: one robot's local view, built once and refilled each sample;
 * :mod:`.agent`: one robot's loop, its heartbeat, the fault policy;
+* :mod:`.scheduling`: real-time priority (SCHED_FIFO), on request;
 * :mod:`.launcher`: the agents started, linked, run, gathered into one output folder;
 * :mod:`.records`: the agents' records, the transport's figures;
 * :mod:`.certificates`: a test CA for several hosts;
