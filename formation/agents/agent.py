@@ -233,6 +233,11 @@ class Agent:
                 )
 
         self.inbox.wait(linked, check)
+        # What the start made (the scenario, the models, the imports) lives to the end: frozen,
+        # the collector never looks at it again during the run (a full collection of it takes
+        # milliseconds, a deadline's worth). Done before the run's start time is known.
+        gc.collect()
+        gc.freeze()
         self.update(phase="ready")
 
     def _unlinked(self) -> list[str]:
@@ -307,10 +312,6 @@ class Agent:
                 self.update(now=False, recorded=recorded)
 
         self.update(phase="running", clock=clock.name, scheduling=current_policy())
-        # what the start made lives to the end: the collector need not look at it again
-        # (a full collection of it takes milliseconds, a deadline's worth)
-        gc.collect()
-        gc.freeze()
         cpu_start, wall_start = time.process_time(), time.monotonic()
         self._started = wall_start
         clock.start(start_at_ns)
@@ -373,8 +374,6 @@ class Agent:
         except KeyboardInterrupt as interrupt:  # a stop signal: the records so far are kept
             self._signal = getattr(interrupt, "signum", signal.SIGINT)
             stopped_by = self._stop_reason()
-        finally:
-            gc.unfreeze()
         with held():  # the last records and the outcome go out whole
             flush(force=True)
             if stopped_by is not None:
