@@ -23,10 +23,10 @@ Endpoints are written as Zenoh locators, ``tcp/127.0.0.1:7447``,
 from __future__ import annotations
 
 import ipaddress
-import math
 import json
+import math
+import queue
 import threading
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 
@@ -35,7 +35,6 @@ from .errors import InsecureListenError, TransportError
 
 TRANSPORTS = ("zenoh", "zmq")
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  #: a free port on loopback: where an agent listens unless told otherwise
-QUEUE = 100_000  #: messages a subscription holds until the loop reads them (a full queue holds the sender back)
 
 
 def parse_endpoint(endpoint: str) -> tuple[str, str, int]:
@@ -124,16 +123,11 @@ class Transport(ABC):
 
     @abstractmethod
     def receive(self) -> list[bytes]:
-        """Every payload received since the last call, on every subscribed key, in order of arrival per key.
-
-        Messages wait in the transport's own queues (Rust's for Zenoh, ZeroMQ's): no Python
-        code runs on the transport's threads, so the agent's loop never waits for the GIL
-        to let a callback run.
-        """
+        """Every payload received since the last call, on every subscribed key, in order of arrival per key."""
 
     @abstractmethod
     def wait(self, timeout: float) -> None:
-        """Sleep up to ``timeout`` s, less if a message may have arrived."""
+        """Until a message is there to :meth:`receive` (at once if one is), or ``timeout`` s."""
 
     @abstractmethod
     def close(self) -> None:
@@ -179,6 +173,11 @@ class ZenohTransport(Transport):
         self._subscribers: list = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
+        # Every subscription's samples, in order of arrival. Zenoh calls its put, a C function,
+        # on the thread that read the message: no Python frame runs there, and a loop blocked
+        # in wait() (its get) wakes at once.
+        self._arrived: queue.SimpleQueue = queue.SimpleQueue()
+        self._taken: list = []  # what wait() took out of the queue to wake up
 
     def config(self, listen: Sequence[str], connect: Sequence[str]):
         """The ``zenoh.Config`` of a peer on these endpoints."""
@@ -191,6 +190,11 @@ class ZenohTransport(Transport):
             "connect/endpoints": list(connect),
             "scouting/multicast/enabled": False,  # links only where an endpoint says so
             "scouting/gossip/enabled": False,
+            # a message is written to its link by the thread that publishes it, not handed to a
+            # transmission thread (half the CPU of a send, measured: bench_agents.py); it has no
+            # priority queues, so QoS is off (every message of an agent is as urgent as the next)
+            "transport/unicast/lowlatency": True,
+            "transport/unicast/qos/enabled": False,
             # the admin space tells this process the port its port-0 listener got (read only)
             "adminspace/enabled": True,
             "adminspace/permissions/read": True,
@@ -242,18 +246,25 @@ class ZenohTransport(Transport):
     def subscribe(self, key: str) -> None:
         import zenoh
 
-        self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE)))
+        handler = zenoh.handlers.Callback(self._arrived.put, indirect=False)  # (indirect: a thread of its own)
+        self._subscribers.append(self.session.declare_subscriber(key, handler))
         self._keys.append(key)
 
     def receive(self) -> list[bytes]:
-        out = []
-        for subscriber in self._subscribers:
-            while (sample := subscriber.try_recv()) is not None:
-                out.append(sample.payload.to_bytes())
+        arrived, taken = self._arrived, self._taken
+        out = [sample.payload.to_bytes() for sample in taken]
+        taken.clear()
+        while not arrived.empty():
+            out.append(arrived.get_nowait().payload.to_bytes())
         return out
 
     def wait(self, timeout: float) -> None:
-        time.sleep(timeout)  # (a Zenoh channel cannot be waited on together with others)
+        if self._taken or not self._arrived.empty():
+            return
+        try:
+            self._taken.append(self._arrived.get(timeout=max(timeout, 0.0)))
+        except queue.Empty:
+            pass
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
