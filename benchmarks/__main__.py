@@ -64,6 +64,7 @@ KNOWN = (
     Benchmark("bench_threads.py", ("--sizes", "500", "--repeat", "1", "--window", "1")),
     Benchmark("bench_mujoco.py", ("--sizes", "5", "500", "--repeat", "1"), module="mujoco"),
     Benchmark("bench_study.py", ("--points", "6", "--duration", "2", "--rounds", "1")),
+    Benchmark("bench_agents.py", ("--round-trips", "200", "--seconds", "1", "--periods", "10,4")),
     Benchmark(
         "bench_instructions.py", program="valgrind",
         not_quick="not in quick mode: with fewer samples than its defaults callgrind's report names no "
