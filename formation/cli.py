@@ -262,8 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=ENGINE_CHOICES,
         default="auto",
         help="auto: the compiled loop when it was built and computes the team (the paper's three "
-        "controllers; revolute, prismatic and continuous joints; joint_sync, frame_offset and frame_pose "
-        "edges), else the per-robot path; fast: the compiled loop, or an error saying why not; "
+        "controllers; revolute, prismatic and continuous joints; every edge kind of the scenario format), "
+        "else the per-robot path; fast: the compiled loop, or an error saying why not; "
         "reference: always the per-robot path (the readable specification). The same trajectories "
         "to 1e-9; summary.json says which ran",
     )

@@ -173,8 +173,8 @@ def run_scenario(
             primitive shapes because a mesh is missing, a replay not written, ...).
         engine: ``"auto"`` (the compiled loop of :mod:`formation.fast` when it
             was built and computes the formation: the paper's controllers,
-            revolute/prismatic/continuous joints, ``joint_sync``, ``frame_offset``
-            and ``frame_pose`` edges; the per-robot path for anything else),
+            revolute/prismatic/continuous joints, every edge kind of
+            :data:`formation.constraints.CONSTRAINT_KINDS`; the per-robot path for anything else),
             ``"fast"`` (or a FormationError saying why not) or ``"reference"``
             (always the per-robot path). They give the same trajectories to 1e-9
             (tests/test_fast_path.py, tests/test_native.py, tests/test_imperfections.py).

@@ -127,10 +127,10 @@ def build(scenario: Scenario) -> BuiltScenario:
     for k, spec in enumerate(scenario.edges):
         where = f"edges[{k}].constraint"
         robot_i, robot_j = by_name[spec.i], by_name[spec.j]
-        # offset: initial is computed once the constraint is known to fit the robots (below)
-        from_initial = spec.constraint.parameters.get("offset") == INITIAL_WORD
-        parameters = {key: v for key, v in spec.constraint.parameters.items() if not (from_initial and key == "offset")}
+        # offset: initial (the kind's initial_key) is computed once the constraint is known to fit the robots (below)
         kind = kind_of(spec)
+        from_initial = spec.constraint.parameters.get(kind.initial_key) == INITIAL_WORD
+        parameters = {key: v for key, v in spec.constraint.parameters.items() if not (from_initial and key == kind.initial_key)}
         constraint = guarded(where, lambda p=parameters, kind=kind: kind.constraint(p))
         for frame_key, robot in (("frame_i", robot_i), ("frame_j", robot_j)):
             frame = spec.constraint.parameters.get(frame_key)
@@ -143,7 +143,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         if from_initial:
             computed = kind.initial_offset(constraint, robot_i, initial[spec.i].q, robot_j, initial[spec.j].q)
             offsets[f"{spec.i}-{spec.j}"] = computed
-            constraint = guarded(f"{where}.offset", lambda p={**parameters, **computed}, kind=kind: kind.constraint(p))
+            constraint = guarded(f"{where}.{kind.initial_key}", lambda p={**parameters, **computed}, kind=kind: kind.constraint(p))
         m = constraint.dimension(robot_i, robot_j)
         if spec.gain == AUTO:  # derived below, once the graph is known; a placeholder until then
             edges.append(Edge(spec.i, spec.j, constraint, 1.0))

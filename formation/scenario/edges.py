@@ -36,6 +36,8 @@ class Kind(Model):
     """One constraint kind: its keys (fields) and what a scenario does with them."""
 
     kind: str
+    #: The key that may say ``initial`` (computed when built, :meth:`initial_offset`).
+    initial_key: ClassVar[str] = "offset"
 
     def parameters(self) -> dict[str, Any]:
         """The constructor's keyword arguments as written (``offset: initial`` included; unset keys left out)."""
@@ -45,7 +47,7 @@ class Kind(Model):
         return CONSTRAINT_KINDS[self.kind](**parameters)
 
     def initial_offset(self, constraint: Constraint, robot_i, q_i, robot_j, q_j) -> dict[str, list[float]]:
-        """The offset parameters that make the residual zero at ``(q_i, q_j)`` (plain lists, for --check and summary.json)."""
+        """The parameters (``initial_key``'s) that make the residual zero at ``(q_i, q_j)`` (plain lists, for --check and summary.json)."""
         raise NotImplementedError
 
     def offset_text(self, offset: dict[str, list[float]]) -> str:
