@@ -1,6 +1,6 @@
 """frame_pose (SE(3)) edges: the reference path before and after exact rates, and the compiled loop, in one run.
 
-The team of issue 14: a Panda (fingers locked) leads along a joint-space sinusoid
+The team: a Panda (fingers locked) leads along a joint-space sinusoid
 and an xArm7 keeps its ``link_eef`` at a fixed pose in the Panda's
 ``panda_hand_tcp`` (one ``frame_pose`` edge, gains derived;
 ``scenarios/panda_xarm7_pose.yaml``), delayed tracking (eq. 46), 10 s at 1 kHz, RK4,
@@ -9,8 +9,8 @@ steps)) and as ratios to the first line, all measured here:
 
 * ``reference, central difference``: the per-robot path as it was before exact
   rates (``J̇`` a central difference of the Jacobians with ``pin.Jlog6``; the
-  code of main at 2ee835b, restored for this line only): what issue 14 measured
-  at 179 µs per robot-step; best of ``--reference-repeat``, interleaved with:
+  code of main at 2ee835b, restored for this line only); best of ``--reference-repeat``,
+  interleaved with:
 * ``reference, exact rates``: the per-robot path now (formation/log6.py);
 * ``compiled, generated`` / ``compiled, generic``: the compiled loop with the
   generated straight-line code of formation.codegen, and with Pinocchio's

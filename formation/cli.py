@@ -248,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--viz-host",
         metavar="ADDR",
         default=DEFAULT_HOST,
-        help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
+        help=f"address the viewer listens on (default {DEFAULT_HOST}: loopback only)",
     )
     parser.add_argument("--no-figures", action="store_true", help="do not write the figures")
     parser.add_argument(

@@ -15,5 +15,5 @@ def listening_sockets(pid: int) -> list[tuple[str, int]]:
 
 
 def port_is_listening(port: int) -> bool:
-    """Whether any process on this machine listens on ``port``."""
+    """Whether any local process listens on ``port``."""
     return any(c.laddr.port == port and c.status == psutil.CONN_LISTEN for c in psutil.net_connections(kind="inet"))

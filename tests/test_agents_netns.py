@@ -117,7 +117,7 @@ ROGUE = textwrap.dedent(
     scenario = load_scenario(resolve_scenario("paper"))
     names = [r.name for r in scenario.robots]
     wire = Wire(scenario_hash(scenario), names)
-    sessions = []
+    peers_open = []
     for tls in (
         {"root_ca_certificate": str(folder / "formation" / "ca.pem"), "enable_mtls": True,
          "connect_certificate": str(folder / "rogue" / "mallory.pem"),
@@ -129,31 +129,31 @@ ROGUE = textwrap.dedent(
                            "connect/endpoints": endpoints, "transport/link/tls": tls}.items():
             config.insert_json5(key, json.dumps(value))
         try:
-            sessions.append(zenoh.open(config))
+            peers_open.append(zenoh.open(config))
         except zenoh.ZError as error:
             print(f"rogue refused at once: {error}", flush=True)
     plain = zenoh.Config()
     for key, value in {"mode": "peer", "scouting/multicast/enabled": False, "scouting/gossip/enabled": False,
                        "connect/endpoints": [e.replace("tls/", "tcp/") for e in endpoints]}.items():
         plain.insert_json5(key, json.dumps(value))
-    sessions.append(zenoh.open(plain))
+    peers_open.append(zenoh.open(plain))
     print("rogue trying", flush=True)
     peers, sent = 0, 0
     for k in range(200000):
         if stop.exists():
             break
-        for session in sessions:
-            peers = max(peers, len(list(session.info.peers_zid())))
+        for peer in peers_open:
+            peers = max(peers, len(list(peer.info.peers_zid())))
             for index, name in enumerate(names):
-                session.put(robot_key("formation", name, "state"), wire.state(index, k % 50, [9.0, 9.0], [9.0, 9.0]))
-                session.put(robot_key("formation", name, "reference"), wire.reference(index, k % 50, [9.0, 9.0], [9.0, 9.0]))
-                session.put(robot_key("formation", name, "status"), wire.status(index, k, {"phase": "done", "stop_sample": 0, "status": "diverged"}))
-            session.put(launcher_key("formation"), wire.status(0xFFFF, -1, {"phase": "end"}))
+                peer.put(robot_key("formation", name, "state"), wire.state(index, k % 50, [9.0, 9.0], [9.0, 9.0]))
+                peer.put(robot_key("formation", name, "reference"), wire.reference(index, k % 50, [9.0, 9.0], [9.0, 9.0]))
+                peer.put(robot_key("formation", name, "status"), wire.status(index, k, {"phase": "done", "stop_sample": 0, "status": "diverged"}))
+            peer.put(launcher_key("formation"), wire.status(0xFFFF, -1, {"phase": "end"}))
             sent += 1
         time.sleep(0.001)
     print(f"rogue peers {peers} sent {sent}", flush=True)
-    for session in sessions:
-        session.close()
+    for peer in peers_open:
+        peer.close()
     """
 )
 

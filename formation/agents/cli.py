@@ -87,7 +87,7 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", required=True, metavar="NAME", help="the robot this agent runs")
     parser.add_argument(
         "--listen", action="append", metavar="ENDPOINT",
-        help="where to listen, e.g. tls/198.18.0.2:7450 (default tcp/127.0.0.1:0: a free port of this machine only)",
+        help="where to listen, e.g. tls/198.18.0.2:7450 (default tcp/127.0.0.1:0: a free port, loopback only)",
     )
     parser.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT",

@@ -108,7 +108,7 @@ class Transport(ABC):
     def connect(self, endpoints: Sequence[str]) -> None:
         """Connect to more endpoints after :meth:`open` (ZeroMQ only)."""
         if endpoints:
-            raise TransportError(f"{self.name}: every endpoint must be given when the session opens")
+            raise TransportError(f"{self.name}: every endpoint must be given when the transport opens")
 
     @abstractmethod
     def publisher(self, key: str, *, reliable: bool = True) -> Callable[[bytes], None]:
@@ -175,7 +175,7 @@ class ZenohTransport(Transport):
     def __init__(self, *, tls: HostCertificate | None = None, insecure: bool = False) -> None:
         self.tls = tls
         self.insecure = insecure
-        self.session = None
+        self.peer = None
         self._subscribers: list = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
@@ -216,15 +216,15 @@ class ZenohTransport(Transport):
 
         check_endpoints(listen, connect, self.tls, self.insecure)
         try:
-            self.session = zenoh.open(self.config(listen, connect))
+            self.peer = zenoh.open(self.config(listen, connect))
         except zenoh.ZError as error:
             raise TransportError(_zenoh_reason(listen, str(error))) from None
         return self.listening()
 
     def listening(self) -> list[str]:
         """The endpoints this peer listens on, from its admin space."""
-        zid = self.session.info.zid()
-        for reply in self.session.get(f"@/{zid}/peer"):
+        zid = self.peer.info.zid()
+        for reply in self.peer.get(f"@/{zid}/peer"):
             if reply.ok is not None:
                 return list(json.loads(reply.ok.payload.to_bytes()).get("locators", []))
         return []
@@ -232,7 +232,7 @@ class ZenohTransport(Transport):
     def publisher(self, key: str, *, reliable: bool = True):
         import zenoh
 
-        publisher = self.session.declare_publisher(
+        publisher = self.peer.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
             express=True,  # no batching: a sample's message leaves at once
@@ -242,7 +242,7 @@ class ZenohTransport(Transport):
     def subscribe(self, key: str) -> None:
         import zenoh
 
-        self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE)))
+        self._subscribers.append(self.peer.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE)))
         self._keys.append(key)
 
     def receive(self) -> list[bytes]:
@@ -261,11 +261,11 @@ class ZenohTransport(Transport):
 
     def close(self) -> None:
         with self._lock:
-            session, self.session = self.session, None
-        if session is not None:
+            peer, self.peer = self.peer, None
+        if peer is not None:
             try:
-                session.close()
-            except Exception:  # noqa: BLE001 - a session closing while the process ends may already be gone
+                peer.close()
+            except Exception:  # noqa: BLE001 - a peer closing while the process ends may already be gone
                 pass
 
 

@@ -105,8 +105,7 @@ def local_cluster(workers: int):
     than the study's own machinery (benchmarks/bench_study.py). Its workers
     do not profile themselves (``distributed.worker.profile.enabled``): the
     profile, a sample of the running thread's stack every 10 ms, is for the
-    dashboard, which is off (its cost to a run was within this machine's
-    noise: -6 % and +4 % in two A/B comparisons).
+    dashboard, which is off (a cost to every run for a view nobody opens).
     """
     import dask
     from distributed import LocalCluster

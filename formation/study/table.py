@@ -152,7 +152,7 @@ def _versions() -> tuple[tuple[str, str], ...]:
 def versions() -> dict[str, str]:
     """The versions a study ran with: Python, the platform and each library that shapes its numbers.
 
-    Read once per process (about 20 ms of package metadata: a study's fixed cost, paid again by every study of a session otherwise).
+    Read once per process (about 20 ms of package metadata: a study's fixed cost, paid again by every study of a process otherwise).
     """
     return dict(_versions())
 

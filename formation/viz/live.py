@@ -1,4 +1,4 @@
-"""``LiveView``: a meshcat server on this machine, the formation scene in it, a stream, a replay.
+"""``LiveView``: a meshcat server (loopback only unless told otherwise), the formation scene in it, a stream, a replay.
 
 The life of a live view, as ``formation-run`` uses it::
 
@@ -37,7 +37,7 @@ class LiveView:
     """A live meshcat view of one formation.
 
     Args:
-        host: the address the server listens on (127.0.0.1: this machine only).
+        host: the address the server listens on (127.0.0.1: loopback only).
         speed: simulated seconds per wall second of the stream and of replays
             (``math.inf``: as fast as possible).
         fps: frames per simulated second of the stream.
@@ -90,7 +90,7 @@ class LiveView:
         self.server = MeshcatServer(self.host)
         if self.host not in ("127.0.0.1", "::1", "localhost"):
             self.log(
-                f"viewer: listening on {self.host}, not on this machine only: anyone who can reach it "
+                f"viewer: listening on {self.host}, not on loopback only: anyone who can reach it "
                 "sees the scene and can send it commands (meshcat has no authentication)"
             )
         self.window = ZmqWindow(self.server.zmq_url, self.server.web_url, timeout=self.timeout)

@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--host",
         default=DEFAULT_HOST,
-        help=f"address the viewer listens on (default {DEFAULT_HOST}: this machine only)",
+        help=f"address the viewer listens on (default {DEFAULT_HOST}: loopback only)",
     )
     parser.add_argument(
         "--speed", type=playback_speed, default=1.0, metavar="F", help="playback speed, simulated s per s (default 1)"

@@ -29,7 +29,7 @@ from ..errors import FormationError
 
 __all__ = ["DEFAULT_HOST", "LocalBridge", "MeshcatServer", "ViewerError", "main"]
 
-#: Where the viewer listens unless told otherwise: this machine only.
+#: Where the viewer listens unless told otherwise: loopback only.
 DEFAULT_HOST = "127.0.0.1"
 
 #: The zmq command (ours, not meshcat's) that answers the number of connected browsers.
