@@ -52,6 +52,10 @@ def wrap_angles(x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     This is the shortest angle, as ``pin.difference`` gives it for a continuous
     joint: 3.0 − (−3.0) wraps to 6 − 2π ≈ −0.283. ``mask=None`` wraps every entry.
     ``x`` may have any shape whose last axis matches ``mask``.
+
+    >>> import numpy as np
+    >>> wrap_angles(np.array([3.5, 3.5]), np.array([True, False])).round(6)  # only the first is an angle
+    array([-2.783185,  3.5     ])
     """
     x = np.asarray(x, dtype=float)
     wrapped = np.pi - np.mod(np.pi - x, 2.0 * np.pi)
@@ -70,6 +74,12 @@ class RootJoint:
         nq: its coordinates in ``q``: 4 ``(x, y, cos θ, sin θ)`` or 7 ``(x, y, z, q_x, q_y, q_z, q_w)``.
         nv: its velocity coordinates: 3 ``(v_x, v_y, ω_z)`` or 6 ``(v, ω)``, body frame, m/s and rad/s.
         twist_rows: the rows of a twist ``[v; ω]`` (6,) its velocity spans: (0, 1, 5) or (0, …, 5).
+
+    >>> from formation.paper import PLANAR_2DOF_URDF
+    >>> from formation.robot import Robot
+    >>> root = Robot.from_urdf("base", PLANAR_2DOF_URDF, root_joint="planar").root
+    >>> root.kind, root.nq, root.nv, root.twist_rows  # (cos θ, sin θ) in q; the twist's x, y, ω_z
+    ('planar', 4, 3, (0, 1, 5))
     """
 
     kind: str
@@ -109,6 +119,14 @@ class ConfigurationSpace:
     Raises:
         RobotModelError: a planar or free-flyer joint that is not the root (joint 1 on the
             universe), or a joint with nq != nv other than those and continuous joints.
+
+    >>> import numpy as np
+    >>> from formation.paper import PLANAR_2DOF_URDF
+    >>> from formation.robot import Robot
+    >>> space = Robot.from_urdf("base", PLANAR_2DOF_URDF, root_joint="planar").coordinates
+    >>> q = space.integrate(space.neutral(), np.array([1.0, 0.0, 0.0, 0.2, 0.0]))  # 1 m along x
+    >>> q[:2], space.difference(space.neutral(), q)
+    (array([1., 0.]), array([1. , 0. , 0. , 0.2, 0. ]))
     """
 
     def __init__(self, model: pin.Model, name: str = "robot") -> None:
@@ -346,6 +364,14 @@ def rk4_step(space: ConfigurationSpace, q: np.ndarray, x: np.ndarray, h: float, 
         x: the other state (a velocity (nv,), or an empty array).
         h: the step, s.
         rates: ``rates(c, q, x) -> (w, ẋ)`` at the stage time ``t + c h`` (c = 0, ½, ½, 1).
+
+    >>> import numpy as np
+    >>> from formation.paper import PLANAR_2DOF_URDF
+    >>> from formation.robot import Robot
+    >>> space = Robot.from_urdf("arm", PLANAR_2DOF_URDF).coordinates
+    >>> q, x = rk4_step(space, np.zeros(2), np.ones(2), 0.1, lambda t, q, x: (x, np.zeros(2)))  # q̇ = x, ẋ = 0
+    >>> q, x
+    (array([0.1, 0.1]), array([1., 1.]))
     """
     w1, r1 = rates(0.0, q, x)
     q2, x2 = space.integrate(q, 0.5 * h * w1), x + 0.5 * h * r1
@@ -361,7 +387,13 @@ def rk4_step(space: ConfigurationSpace, q: np.ndarray, x: np.ndarray, h: float, 
 
 
 def root_offset_pose(kind: str, offset: ArrayLike) -> pin.SE3:
-    """A relative root pose from its offset coordinates: planar ``(x, y, θ)``, free flyer ``(x, y, z, roll, pitch, yaw)``."""
+    """A relative root pose from its offset coordinates: planar ``(x, y, θ)``, free flyer ``(x, y, z, roll, pitch, yaw)``.
+
+    >>> import numpy as np
+    >>> pose = root_offset_pose("planar", [0.5, 0.0, np.pi / 2])
+    >>> pose.translation, np.round(pose.rotation[:2, 0], 12)
+    (array([0.5, 0. , 0. ]), array([0., 1.]))
+    """
     offset = np.asarray(offset, dtype=float)
     if kind == "planar":
         x, y, theta = offset
@@ -370,7 +402,12 @@ def root_offset_pose(kind: str, offset: ArrayLike) -> pin.SE3:
 
 
 def root_offset_coordinates(kind: str, pose: pin.SE3) -> np.ndarray:
-    """The inverse of :func:`root_offset_pose` (planar: the rotation's yaw)."""
+    """The inverse of :func:`root_offset_pose` (planar: the rotation's yaw).
+
+    >>> import numpy as np
+    >>> root_offset_coordinates("planar", root_offset_pose("planar", [0.5, -0.2, 0.3])).round(12)
+    array([ 0.5, -0.2,  0.3])
+    """
     rpy = pin.rpy.matrixToRpy(pose.rotation)
     if kind == "planar":
         return np.array([pose.translation[0], pose.translation[1], rpy[2]])

@@ -38,7 +38,16 @@ JacobianPair = tuple[np.ndarray, np.ndarray]
 
 
 class Constraint(ABC):
-    """One edge's formation constraint ``f(q_i, q_j) ∈ R^m``."""
+    """One edge's formation constraint ``f(q_i, q_j) ∈ R^m``.
+
+    >>> import numpy as np
+    >>> from formation.constraints import JointSynchronization
+    >>> from formation.paper import planar_arms
+    >>> a, b = planar_arms(2)
+    >>> edge = JointSynchronization()
+    >>> edge.dimension(a, b), edge.residual(a, np.array([0.3, 0.1]), b, np.array([0.1, 0.1]))
+    (2, array([0.2, 0. ]))
+    """
 
     #: Short name used in scenario files and error messages.
     kind: str = ""
@@ -124,6 +133,15 @@ class JointSynchronization(Constraint):
             value per velocity coordinate, the root's first: the desired pose of
             root i in root j's frame, planar ``(x, y, θ)``, free flyer
             ``(x, y, z, roll, pitch, yaw)`` (m, rad), then the joints' offsets.
+
+    >>> import numpy as np
+    >>> from formation.paper import planar_arms
+    >>> a, b = planar_arms(2)
+    >>> q_a, q_b = np.array([0.5, 0.0]), np.array([0.2, 0.0])
+    >>> JointSynchronization(offset=0.1).residual(a, q_a, b, q_b)
+    array([ 0.2, -0.1])
+    >>> [J.tolist() for J in JointSynchronization().jacobians(a, q_a, b, q_b)]
+    [[[1.0, 0.0], [0.0, 1.0]], [[-1.0, -0.0], [-0.0, -1.0]]]
     """
 
     kind = "joint_sync"
@@ -263,6 +281,16 @@ class FramePositionOffset(Constraint):
     Jacobians: ``J_ij = S J_p,i``, ``J_ji = −S J_p,j`` with ``J_p`` the
     world-frame linear rows of the frame Jacobian; their rates come from
     Pinocchio's ``getFrameJacobianTimeVariation``.
+
+    >>> import numpy as np
+    >>> from formation.paper import planar_arms
+    >>> a, b = planar_arms(2)  # bases 0.5 m apart along y
+    >>> q = np.array([0.3, 0.2])
+    >>> edge = FramePositionOffset("tool", "tool", offset=(0.0, -0.5, 0.0))
+    >>> bool(abs(edge.residual(a, q, b, q)).max() < 1e-12)  # the same joints: p_a − p_b is the bases' offset
+    True
+    >>> FramePositionOffset("tool", "tool", axes="xz").dimension(a, b)
+    2
     """
 
     kind = "frame_offset"
@@ -347,6 +375,16 @@ class FramePoseOffset(Constraint):
     ``J̇_ij = J̇log6 J_i^L + Jlog6 J̇_i^L`` and
     ``J̇_ji = −(J̇log6 Ad(X) J_j^L + Jlog6 (d/dt Ad(X)) J_j^L + Jlog6 Ad(X) J̇_j^L)``,
     with ``J̇^L`` Pinocchio's LOCAL ``getFrameJacobianTimeVariation``.
+
+    >>> import numpy as np
+    >>> from formation.paper import planar_arms
+    >>> a, b = planar_arms(2)
+    >>> edge = FramePoseOffset("tool", "tool", offset_xyz=(0.0, -0.5, 0.0))
+    >>> q = np.array([0.3, 0.2])
+    >>> bool(abs(edge.residual(a, q, b, q)).max() < 1e-12)
+    True
+    >>> edge.dimension(a, b)
+    6
     """
 
     kind = "frame_pose"

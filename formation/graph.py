@@ -43,6 +43,11 @@ class Edge:
         constraint: the residual ``f_ij(q_i, q_j)``.
         gain: ``K_ij = K_ji``, a positive scalar, one value per residual row,
             or an SPD matrix; stored as an (m, m) matrix once in a graph.
+
+    >>> from formation.constraints import JointSynchronization
+    >>> edge = Edge("1", "2", JointSynchronization(), gain=20.0)
+    >>> edge.name, edge.constraint.kind
+    ('1-2', 'joint_sync')
     """
 
     i: str
@@ -64,6 +69,10 @@ class Incidence:
         edge: index of the edge in :attr:`FormationGraph.edges`.
         side: 0 if the robot is the edge's ``i`` (it uses ``J_ij``), 1 if it is ``j``.
         other: the neighbour at the other end.
+
+    >>> from formation.paper import section6_graph
+    >>> section6_graph().parent_incidence("4")  # robot 4's edge to its parent 2
+    Incidence(edge=2, side=1, other='2')
     """
 
     edge: int
@@ -93,6 +102,13 @@ class FormationGraph:
         ConstraintDimensionError: a constraint does not fit its two robots.
         GainError: an edge gain is not SPD of the constraint's dimension.
         DisconnectedGraphError: some robot is not connected to the leader.
+
+    >>> from formation.constraints import JointSynchronization
+    >>> from formation.paper import planar_arms
+    >>> arms = planar_arms(3)
+    >>> graph = FormationGraph(arms, [Edge("1", "2", JointSynchronization()), Edge("1", "3", JointSynchronization())], leader="1")
+    >>> graph.neighbours("1"), graph.parent("3") == "1"
+    (('2', '3'), True)
     """
 
     def __init__(self, robots: Sequence[Robot], edges: Sequence[Edge], leader: str) -> None:

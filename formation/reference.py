@@ -28,7 +28,12 @@ from .errors import LeaderReferenceError
 
 @dataclass(frozen=True)
 class ReferenceSample:
-    """The leader's desired motion at one instant; each shape (n_L,)."""
+    """The leader's desired motion at one instant; each shape (n_L,).
+
+    >>> sample = ConstantReference([0.5, -0.2]).sample(1.0)
+    >>> sample.position, sample.velocity
+    (array([ 0.5, -0.2]), array([0., 0.]))
+    """
 
     position: np.ndarray  #: q_Ld, rad
     velocity: np.ndarray  #: q̇_Ld, rad/s
@@ -36,7 +41,12 @@ class ReferenceSample:
 
 
 class LeaderReference(ABC):
-    """A desired joint trajectory of the leader."""
+    """A desired joint trajectory of the leader.
+
+    >>> reference = SinusoidReference(offset=0.0, amplitude=1.0, frequency=0.25, size=1)
+    >>> isinstance(reference, LeaderReference), reference.size, reference.sample(1.0).position  # sin(π/2)
+    (True, 1, array([1.]))
+    """
 
     @property
     @abstractmethod
@@ -63,7 +73,20 @@ class LeaderReference(ABC):
 
 
 class ConfigurationReference(LeaderReference):
-    """A reference made for one robot (``self.robot``): configurations of its nq entries, velocities of its n."""
+    """A reference made for one robot (``self.robot``): configurations of its nq entries, velocities of its n.
+
+    >>> import numpy as np
+    >>> from formation.paper import PLANAR_2DOF_URDF
+    >>> from formation.robot import Robot
+    >>> class Parked(ConfigurationReference):  # a robot on a planar base, held at its neutral configuration
+    ...     def __init__(self, robot):
+    ...         self.robot = robot
+    ...     def sample(self, t):
+    ...         return ReferenceSample(self.robot.neutral(), np.zeros(self.robot.n), np.zeros(self.robot.n))
+    >>> parked = Parked(Robot.from_urdf("base", PLANAR_2DOF_URDF, root_joint="planar"))
+    >>> parked.size, parked.velocity_size  # nq, n
+    (6, 5)
+    """
 
     robot = None  #: the leader, set by the subclass
 
@@ -93,6 +116,10 @@ class ConstantReference(LeaderReference):
     Args:
         position: the goal configuration (nq,).
         velocity_size: n, the entries of its (zero) velocity, when it differs from nq (a root).
+
+    >>> goal = ConstantReference([0.7853981633974483, -0.5235987755982988])  # [π/4, −π/6]
+    >>> goal.size, goal.sample(3.0).acceleration
+    (2, array([0., 0.]))
     """
 
     def __init__(self, position: ArrayLike, *, velocity_size: int | None = None) -> None:
@@ -125,6 +152,10 @@ class SinusoidReference(LeaderReference):
         frequency: Hz (the paper's ``sin(π t)`` is 0.5 Hz).
         phase: rad.
         size: number of joints, when every argument is a scalar.
+
+    >>> reference = SinusoidReference(offset=[0.0, 0.5], amplitude=[0.2, 0.0], frequency=0.5)
+    >>> reference.size, reference.sample(0.5).position.round(12)  # a quarter period: sin(π/2) = 1
+    (2, array([0.2, 0.5]))
     """
 
     def __init__(
@@ -173,6 +204,9 @@ def minimum_jerk(tau: float, duration: float) -> tuple[float, float, float]:
 
     It goes from 0 to 1 at rest at both ends (ṡ = s̈ = 0), so a path made of such
     segments has continuous position, velocity and acceleration.
+
+    >>> minimum_jerk(0.5, 2.0)  # halfway: s = 1/2 at its fastest, ṡ = 15/8 / 2 s
+    (0.5, 0.9375, 0.0)
     """
     shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
     d_shape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
@@ -181,7 +215,13 @@ def minimum_jerk(tau: float, duration: float) -> tuple[float, float, float]:
 
 
 def segment(times: np.ndarray, t: float) -> tuple[int, float, float]:
-    """``(k, τ, duration)``: the segment ``[times[k], times[k+1]]`` holding ``t`` (strictly inside the times)."""
+    """``(k, τ, duration)``: the segment ``[times[k], times[k+1]]`` holding ``t`` (strictly inside the times).
+
+    >>> import numpy as np
+    >>> k, tau, duration = segment(np.array([0.0, 1.0, 3.0]), 2.0)
+    >>> k, float(tau), float(duration)  # the second segment, halfway, 2 s long
+    (1, 0.5, 2.0)
+    """
     k = int(np.searchsorted(times, t, side="right")) - 1
     duration = times[k + 1] - times[k]
     return k, (t - times[k]) / duration, duration
@@ -202,6 +242,10 @@ class WaypointReference(LeaderReference):
         times: strictly increasing, s, shape (K,).
         positions: rad, shape (K, nq) (configurations of ``robot`` if given).
         robot: the leader, for waypoints on its configuration manifold (``None``: a vector space).
+
+    >>> path = WaypointReference([0.0, 2.0], [[0.0, 0.0], [1.0, -1.0]])
+    >>> path.sample(1.0).position, path.sample(2.0).velocity  # halfway; at rest at the last waypoint
+    (array([ 0.5, -0.5]), array([0., 0.]))
     """
 
     def __init__(self, times: ArrayLike, positions: ArrayLike, robot=None) -> None:

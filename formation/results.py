@@ -57,6 +57,11 @@ class ViewsByName(Mapping):
     run of thousands of robots records one table, and making its thousands of views up
     front cost more than the sample loop of a short run. Read it as a dict; a pickled or
     copied one carries only the table.
+
+    >>> import numpy as np
+    >>> views = ViewsByName(np.arange(6.0).reshape(3, 2), {"a": 0, "b": 2})
+    >>> sorted(views), views["b"]  # row 2 of the table
+    (['a', 'b'], array([4., 5.]))
     """
 
     __slots__ = ("_table", "_index")

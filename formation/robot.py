@@ -50,7 +50,13 @@ JointCoordinates = ConfigurationSpace
 
 
 def placement(xyz: ArrayLike = (0.0, 0.0, 0.0), rpy: ArrayLike = (0.0, 0.0, 0.0)) -> pin.SE3:
-    """Rigid placement from a translation (m) and roll-pitch-yaw angles (rad), URDF convention."""
+    """Rigid placement from a translation (m) and roll-pitch-yaw angles (rad), URDF convention.
+
+    >>> import numpy as np
+    >>> X = placement((0.0, 0.5, 0.0), (0.0, 0.0, np.pi / 2))
+    >>> X.translation.tolist(), np.round(X.rotation @ [1.0, 0.0, 0.0], 12).tolist()
+    ([0.0, 0.5, 0.0], [0.0, 1.0, 0.0])
+    """
     rotation = pin.rpy.rpyToMatrix(*np.asarray(rpy, dtype=float))
     return pin.SE3(rotation, np.asarray(xyz, dtype=float))
 

@@ -9,16 +9,37 @@ from __future__ import annotations
 
 import doctest
 import importlib
+import inspect
 
 import pytest
 
-MODULES = [
-    "formation.errors",
-    "formation.gains",
-    "formation.notebook",
-    "formation.paper",
+#: The core a control researcher reads: every public function and class of these has an example.
+CORE = [
+    "formation.configuration_space",
+    "formation.constraints",
+    "formation.control.base",
+    "formation.control.delayed",
+    "formation.control.regulation",
+    "formation.control.tracking",
+    "formation.graph",
+    "formation.reference",
     "formation.results",
+    "formation.robot",
 ]
+
+MODULES = sorted({"formation.errors", "formation.gains", "formation.notebook", "formation.paper", *CORE})
+
+
+@pytest.mark.parametrize("name", CORE)
+def test_every_public_function_of_the_core_has_an_example(name):
+    module = importlib.import_module(name)
+    public = [
+        value for key, value in vars(module).items()
+        if not key.startswith("_") and (inspect.isfunction(value) or inspect.isclass(value)) and value.__module__ == name
+    ]
+    assert public, name
+    missing = [value.__name__ for value in public if ">>>" not in (value.__doc__ or "")]
+    assert not missing, f"{name}: no >>> example in the docstrings of {missing}"
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -28,7 +28,13 @@ from ..robot import Robot
 @dataclass(frozen=True)
 class RobotState:
     """A robot's configuration ``q`` (nq,) and tangent velocity ``v`` (n,): joint positions (rad, m) and rates
-    for an arm, the root's pose coordinates and body twist first for a moving robot (:class:`Robot`)."""
+    for an arm, the root's pose coordinates and body twist first for a moving robot (:class:`Robot`).
+
+    >>> import numpy as np
+    >>> state = RobotState(q=np.array([0.1, -0.2]), v=np.array([0.0, 0.5]))
+    >>> state.q, state.v
+    (array([ 0.1, -0.2]), array([0. , 0.5]))
+    """
 
     q: np.ndarray
     v: np.ndarray
@@ -41,6 +47,11 @@ class ReferenceMessage:
     Attributes:
         propagated_velocity: ``q̇_ip`` (eqs. 28, 32, 46), shape (n_i,), rad/s.
         propagated_acceleration: ``q̈_ip = d/dt q̇_ip``, shape (n_i,), rad/s².
+
+    >>> import numpy as np
+    >>> message = ReferenceMessage(np.array([0.1, 0.0]), np.zeros(2))
+    >>> message.propagated_velocity
+    array([0.1, 0. ])
     """
 
     propagated_velocity: np.ndarray
@@ -58,6 +69,12 @@ class NeighbourLink:
         constraint: the edge's constraint.
         gain: ``K_ij``, shape (m, m).
         side: 0 if robot i is the edge's first robot, 1 if it is the second.
+
+    >>> from formation.paper import at_rest, section6_graph
+    >>> graph = section6_graph()
+    >>> link = local_view(graph, "2", at_rest(graph), 0.0).links[0]  # robot 2's first edge
+    >>> link.neighbour, link.side, link.gain.shape
+    ('1', 1, (2, 2))
     """
 
     neighbour: str
@@ -75,6 +92,15 @@ class EdgeTerms:
     ``residual`` is ``Δf_e`` (m,), ``own_jacobian`` is ``∂f_e/∂q_i`` (m, n_i),
     ``other_jacobian`` is ``∂f_e/∂q_j`` (m, n_j), ``rate`` is ``ḟ_e`` (m,), and
     the ``*_jacobian_rate`` fields are their time derivatives.
+
+    >>> from formation.paper import at_rest, section6_graph
+    >>> graph = section6_graph()
+    >>> states = at_rest(graph, {"2": [0.1, 0.0]})
+    >>> view = local_view(graph, "2", states, 0.0)
+    >>> terms = view.edge_terms(view.links[0])
+    >>> terms.residual, terms.own_jacobian  # f = q_1 − q_2 seen from robot 2: ∂f/∂q_2 = −I
+    (array([-0.1,  0. ]), array([[-1., -0.],
+           [-0., -1.]]))
     """
 
     residual: np.ndarray
@@ -98,6 +124,12 @@ class LocalView:
         parent: the link to ``l(i)`` among ``links`` (tracking only, ``None`` at the leader).
         message: the parent's reference message (tracking only).
         reference: the leader's desired motion (the leader only).
+
+    >>> from formation.paper import at_rest, section6_graph
+    >>> graph = section6_graph()
+    >>> view = local_view(graph, "2", at_rest(graph), 0.0)
+    >>> view.name, [link.neighbour for link in view.links]  # robot 2 sees its parent 1 and children 4, 5 only
+    ('2', ['1', '4', '5'])
     """
 
     time: float
@@ -158,6 +190,11 @@ def local_view(
     ``delivered``: the neighbour state received on each of its edges, by edge index
     (a network with delays or losses, :class:`formation.imperfections.Delivery`);
     ``None``: the neighbours' states in ``states``.
+
+    >>> from formation.paper import at_rest, section6_graph
+    >>> graph = section6_graph()
+    >>> sorted(link.neighbour for link in local_view(graph, "1", at_rest(graph), 0.0).links)
+    ['2', '3']
     """
     links = tuple(
         NeighbourLink(
@@ -185,7 +222,13 @@ def local_view(
 
 @dataclass(frozen=True)
 class ControlOutput:
-    """A robot's torque ``u_i`` (n_i,), N·m, and the message for its children (tracking)."""
+    """A robot's torque ``u_i`` (n_i,), N·m, and the message for its children (tracking).
+
+    >>> import numpy as np
+    >>> out = ControlOutput(torque=np.array([0.0, 1.5]))
+    >>> out.torque, out.message is None
+    (array([0. , 1.5]), True)
+    """
 
     torque: np.ndarray
     message: ReferenceMessage | None = None
@@ -200,6 +243,11 @@ class FormationController(ABC):
         propagates_reference: True for the tracking laws (messages go down the tree).
         message_delay: samples between a parent computing a message and its
             children using it: 0 for instant propagation, 1 for delayed (eq. 46).
+
+    >>> from formation.paper import at_rest, section6_controller
+    >>> controller = section6_controller("instant")
+    >>> isinstance(controller, FormationController), controller.propagates_reference
+    (True, True)
     """
 
     propagates_reference: bool = False
@@ -238,10 +286,22 @@ def _per_robot(graph: FormationGraph, value, name: str, convert) -> dict:
 
 
 def per_robot_gains(graph: FormationGraph, value, name: str) -> dict[str, np.ndarray]:
-    """A gain for all robots, or a mapping by robot name, as (n_i, n_i) SPD matrices."""
+    """A gain for all robots, or a mapping by robot name, as (n_i, n_i) SPD matrices.
+
+    >>> from formation.paper import section6_graph
+    >>> gains = per_robot_gains(section6_graph(), {"1": 2.0, "2": 3.0, "3": 3.0, "4": 3.0, "5": 3.0}, "damping")
+    >>> gains["1"]
+    array([[2., 0.],
+           [0., 2.]])
+    """
     return _per_robot(graph, value, name, lambda v, robot, label: gain_matrix(v, robot.n, label))
 
 
 def per_robot_scalars(graph: FormationGraph, value, name: str) -> dict[str, float]:
-    """A positive scalar for all robots, or a mapping by robot name."""
+    """A positive scalar for all robots, or a mapping by robot name.
+
+    >>> from formation.paper import section6_graph
+    >>> per_robot_scalars(section6_graph(), 5.0, "beta")["4"]
+    5.0
+    """
     return _per_robot(graph, value, name, lambda v, robot, label: positive_scalar(v, label))

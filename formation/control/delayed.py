@@ -20,6 +20,14 @@ from .tracking import FormationTracking
 
 
 class DelayedFormationTracking(FormationTracking):
-    """Eq. 46: :class:`FormationTracking` with each parent's message delayed by one sample."""
+    """Eq. 46: :class:`FormationTracking` with each parent's message delayed by one sample.
+
+    >>> from formation.paper import SECTION6_GAINS as g, section6_graph
+    >>> from formation.reference import SinusoidReference
+    >>> controller = DelayedFormationTracking(section6_graph(), SinusoidReference.paper(), damping=g["damping"],
+    ...                                       lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
+    >>> controller.message_delay  # samples
+    1
+    """
 
     message_delay = 1

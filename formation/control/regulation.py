@@ -31,7 +31,14 @@ from .base import ControlOutput, FormationController, LocalView, RobotState, per
 
 
 def virtual_force_feedback(view: LocalView) -> np.ndarray:
-    """``K_i J_iᵀ Δf_i = Σ_j J_ijᵀ K_ij Δf_ij`` (eqs. 8-9), shape (n_i,), N·m."""
+    """``K_i J_iᵀ Δf_i = Σ_j J_ijᵀ K_ij Δf_ij`` (eqs. 8-9), shape (n_i,), N·m.
+
+    >>> from formation.control.base import local_view
+    >>> from formation.paper import at_rest, section6_graph
+    >>> graph = section6_graph(edge_gain=20.0)
+    >>> virtual_force_feedback(local_view(graph, "2", at_rest(graph, {"2": [0.1, 0.0]}), 0.0))  # K J_21ᵀ Δf: 20 · 0.1 · 3 edges
+    array([6., 0.])
+    """
     feedback = np.zeros(view.robot.n)
     for link in view.links:
         residual, jacobian = view.edge_residual(link)
@@ -48,6 +55,13 @@ class FormationRegulation(FormationController):
         damping: ``B_i`` (N·m·s/rad): a scalar, per-joint values or a matrix, for
             every robot or as a mapping by robot name.
         leader_stiffness: ``A_L`` (N·m/rad) of the leader.
+
+    >>> from formation import SimulationSettings, simulate
+    >>> from formation.paper import section6_graph
+    >>> controller = FormationRegulation(section6_graph(), [0.5, -0.3], damping=3.0, leader_stiffness=20.0)
+    >>> result = simulate(controller, SimulationSettings(duration=1.0, control_period=1e-3))
+    >>> result.completed, bool(result.lyapunov[-1] <= result.lyapunov[0])  # V never increases (Theorem 1)
+    (True, True)
     """
 
     def __init__(

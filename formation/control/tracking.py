@@ -86,6 +86,15 @@ class NominalReference:
         acceleration: ``q̈_ir = d/dt q̇_ir`` (n_i,), rad/s².
         virtual_force_feedback: ``K_i J_iᵀ Δf_i`` (n_i,), N·m.
         message: ``(q̇_ip, q̈_ip)`` for the children.
+
+    >>> from formation.control.base import local_view
+    >>> from formation.paper import at_rest, section6_controller
+    >>> controller = section6_controller("instant")
+    >>> graph = controller.graph
+    >>> nominal = controller.nominal_reference(local_view(graph, "1", at_rest(graph), 0.0,
+    ...                                                    reference=controller.reference.sample(0.0)))
+    >>> nominal.velocity.shape, nominal.message.propagated_velocity.shape  # the leader's, and what it sends
+    ((2,), (2,))
     """
 
     velocity: np.ndarray
@@ -116,6 +125,15 @@ class FormationTracking(FormationController):
     Raises:
         NotATreeError: the graph has a cycle.
         GainError: a gain is not positive (definite), or per-robot gains miss a robot.
+
+    >>> from formation import SimulationSettings, simulate
+    >>> from formation.paper import SECTION6_GAINS as g, section6_graph
+    >>> from formation.reference import SinusoidReference
+    >>> controller = FormationTracking(section6_graph(), SinusoidReference.paper(), damping=g["damping"],
+    ...                                lam=g["lam"], beta=g["beta"], epsilon=g["epsilon"])
+    >>> result = simulate(controller, SimulationSettings(duration=1.0, control_period=1e-3))
+    >>> result.completed, controller.message_delay
+    (True, 0)
     """
 
     propagates_reference = True
@@ -290,6 +308,16 @@ def warn_singularity(controller: FormationTracking, name: str, sigma_min: float)
     Both simulation paths (this module's and :mod:`formation.compiled`) warn through
     here, attributed to this module (``warnings.filterwarnings(module=
     "formation.control.tracking")`` catches it whichever path runs).
+
+    >>> import warnings
+    >>> from formation.paper import section6_controller
+    >>> controller = section6_controller("instant")
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     warn_singularity(controller, "2", 1e-9)
+    ...     warn_singularity(controller, "2", 1e-9)  # once per robot
+    >>> len(caught), caught[0].category.__name__
+    (1, 'SingularityWarning')
     """
     if name in controller._warned_singular:
         return
