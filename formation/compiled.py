@@ -20,7 +20,8 @@ What it covers:
   counts), :class:`~formation.constraints.FramePositionOffset` edges
   (``S (p_i − p_j) − d`` in the world frame, on any frames of the models) and
   :class:`~formation.constraints.FramePoseOffset` edges (``log6(T_d⁻¹ T_j⁻¹ T_i)``,
-  six rows, with the exact Jacobian rates of :mod:`formation.log6`);
+  six rows, with the exact Jacobian rates of :mod:`formation.log6`) and
+  :class:`~formation.constraints.FrameDistance` edges (``|p_i − p_j| − d``, one row);
 * exactly :class:`~formation.control.FormationRegulation`,
   :class:`~formation.control.FormationTracking` and
   :class:`~formation.control.DelayedFormationTracking`, with the tracking
@@ -56,7 +57,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import native
-from .constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
+from .constraints import FrameDistance, FramePoseOffset, FramePositionOffset, JointSynchronization
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
 from .control.regulation import FormationRegulation
@@ -161,10 +162,17 @@ def _frame_pose(constraint: FramePoseOffset, robot_i, robot_j) -> KernelEdge:
                       frames=(constraint.frame_i, constraint.frame_j))
 
 
+def _distance(constraint: FrameDistance, robot_i, robot_j) -> KernelEdge:
+    return KernelEdge("distance", 1, np.array([constraint.distance]), frames=(constraint.frame_i, constraint.frame_j))
+
+
 #: The constraint types the compiled loop computes, each with what hands one of its edges to the
 #: kernel: ``(constraint, robot_i, robot_j) -> KernelEdge``. A new kind: its function here, and its
 #: file and line on the kernel side (``formation/kernel/edges/``).
-KERNEL_EDGES = {JointSynchronization: _joint_sync, FramePositionOffset: _frame_position, FramePoseOffset: _frame_pose}
+KERNEL_EDGES = {
+    JointSynchronization: _joint_sync, FramePositionOffset: _frame_position, FramePoseOffset: _frame_pose,
+    FrameDistance: _distance,
+}
 
 _SUPPORTED_CONTROLLERS = (FormationRegulation, FormationTracking, DelayedFormationTracking)
 #: The kernel's integers: sample indices and record strides are int64, sub-steps an int.

@@ -481,9 +481,76 @@ def _local_jacobian_and_rate(robot: Robot, q: np.ndarray, v: np.ndarray, frame: 
     return local, rate
 
 
+class FrameDistance(Constraint):
+    """Distance between two frames ``f = |p_i(q_i) − p_j(q_j)| − d``, one row (m).
+
+    The constraint of distance-based formations: only the frames' mutual
+    distance is held, not their offset's direction, so the formation may turn
+    and move as a rigid body. ``p_i``, ``p_j`` are the frames' origins in the
+    world frame (base placements applied), ``d > 0`` the desired distance in
+    metres.
+
+    With ``δ = p_i − p_j``, ``ρ = |δ|``, ``u = δ/ρ`` and ``J_p`` the world-frame
+    linear rows of each frame's Jacobian: ``J_ij = uᵀ J_p,i``, ``J_ji = −uᵀ J_p,j``.
+    Their rates along ``(q̇_i, q̇_j)``: ``δ̇ = J_p,i q̇_i − J_p,j q̇_j``,
+    ``u̇ = (δ̇ − u uᵀ δ̇)/ρ``, ``J̇_ij = u̇ᵀ J_p,i + uᵀ J̇_p,i``,
+    ``J̇_ji = −(u̇ᵀ J_p,j + uᵀ J̇_p,j)``. Where the frames meet (``ρ = 0``, far from
+    any formation with ``d > 0``) ``u`` is taken as the world's x axis.
+
+    >>> FrameDistance("tool", "tool", 0.5)
+    FrameDistance('tool', 'tool', distance=0.5)
+    """
+
+    kind = "distance"
+    unit = "m"
+
+    def __init__(self, frame_i: str, frame_j: str, distance: float) -> None:
+        value = float(distance)
+        if not value > 0.0 or not np.isfinite(value):
+            raise ConstraintDimensionError(f"distance must be a positive number of metres, got {distance!r}")
+        self.frame_i, self.frame_j = frame_i, frame_j
+        self.distance = value
+
+    def dimension(self, robot_i, robot_j):
+        return 1
+
+    def check(self, robot_i, robot_j):
+        robot_i.frame_id(self.frame_i)
+        robot_j.frame_id(self.frame_j)
+
+    def _direction(self, robot_i, q_i, robot_j, q_j) -> tuple[np.ndarray, float]:
+        """``(u, ρ)``: the unit vector from p_j to p_i (world) and the frames' distance."""
+        delta = robot_i.frame_position(q_i, self.frame_i) - robot_j.frame_position(q_j, self.frame_j)
+        rho = float(np.linalg.norm(delta))
+        return (delta / rho if rho > 0.0 else np.array([1.0, 0.0, 0.0])), rho
+
+    def residual(self, robot_i, q_i, robot_j, q_j):
+        return np.array([self._direction(robot_i, q_i, robot_j, q_j)[1] - self.distance])
+
+    def jacobians(self, robot_i, q_i, robot_j, q_j):
+        u, _ = self._direction(robot_i, q_i, robot_j, q_j)
+        j_i = robot_i.frame_jacobian(q_i, self.frame_i)[:3]
+        j_j = robot_j.frame_jacobian(q_j, self.frame_j)[:3]
+        return (u @ j_i)[None, :], -(u @ j_j)[None, :]
+
+    def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
+        u, rho = self._direction(robot_i, q_i, robot_j, q_j)
+        j_i = robot_i.frame_jacobian(q_i, self.frame_i)[:3]
+        j_j = robot_j.frame_jacobian(q_j, self.frame_j)[:3]
+        r_i = robot_i.frame_jacobian_time_variation(q_i, v_i, self.frame_i)[:3]
+        r_j = robot_j.frame_jacobian_time_variation(q_j, v_j, self.frame_j)[:3]
+        delta_rate = j_i @ v_i - j_j @ v_j
+        u_rate = (delta_rate - u * (u @ delta_rate)) / rho if rho > 0.0 else np.zeros(3)
+        return (u_rate @ j_i + u @ r_i)[None, :], -(u_rate @ j_j + u @ r_j)[None, :]
+
+    def __repr__(self) -> str:
+        return f"FrameDistance({self.frame_i!r}, {self.frame_j!r}, distance={self.distance!r})"
+
+
 #: Constraint kinds by their scenario-file name.
 CONSTRAINT_KINDS: dict[str, type[Constraint]] = {
     JointSynchronization.kind: JointSynchronization,
     FramePositionOffset.kind: FramePositionOffset,
     FramePoseOffset.kind: FramePoseOffset,
+    FrameDistance.kind: FrameDistance,
 }

@@ -22,6 +22,7 @@ import pytest
 from formation.constraints import (
     CONSTRAINT_KINDS,
     Constraint,
+    FrameDistance,
     FramePoseOffset,
     FramePositionOffset,
     JointSynchronization,
@@ -180,6 +181,9 @@ CASES = [
         ("z1", *BASE_B),
         ("xarm7", *BASE_D),
     ),
+    Case("distance-planar-planar", lambda: FrameDistance("tool", "tool", 0.7), ("planar", *BASE_A), ("planar", *BASE_B)),
+    Case("distance-ur5-panda", lambda: FrameDistance("tool0", "panda_hand_tcp", 0.4), ("ur5", *BASE_C), ("panda", *BASE_A)),
+    Case("distance-z1-xarm7", lambda: FrameDistance("gripperStator", "link_eef", 1.1), ("z1", *BASE_D), ("xarm7", *BASE_B)),
     Case(
         "offset-xyz-panda-ur5-mid-chain",
         lambda: FramePositionOffset("panda_link4", "wrist_1_link", (0.1, 0.1, 0.1), "xyz"),
@@ -455,3 +459,28 @@ def test_frame_pose_jacobians_near_convergence(case, angle):
         J_i, J_j = constraint.jacobians(ri, qi, rj, qj)
         fd_i, fd_j = fd_jacobians(constraint, ri, qi, rj, qj)
         assert relative_error(J_i, fd_i) < 1e-8 and relative_error(J_j, fd_j) < 1e-8
+
+
+# -- distance ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c.id.startswith("distance")], ids=lambda c: c.id)
+def test_distance_residual_is_the_frames_world_distance(case):
+    constraint, ri, rj = build(case)
+    rng = np.random.default_rng(500 + CASES.index(case))
+    for _ in range(N_CONFIGS):
+        qi, qj = random_configuration(ri, rng), random_configuration(rj, rng)
+        delta = ri.frame_placement(qi, constraint.frame_i).translation - rj.frame_placement(qj, constraint.frame_j).translation
+        residual = constraint.residual(ri, qi, rj, qj)
+        assert residual.shape == (1,)
+        assert residual[0] == pytest.approx(np.linalg.norm(delta) - constraint.distance, abs=1e-12)
+        # its gradient is along the frames' direction: moving p_i along u changes f at unit rate
+        J_i, _ = constraint.jacobians(ri, qi, rj, qj)
+        world = ri.frame_jacobian(qi, constraint.frame_i)[:3]
+        assert np.allclose(J_i[0], (delta / np.linalg.norm(delta)) @ world, atol=1e-12)
+
+
+@pytest.mark.parametrize("distance", [0.0, -0.3, float("nan"), float("inf")])
+def test_distance_must_be_positive(distance):
+    with pytest.raises(ConstraintDimensionError, match="positive number of metres"):
+        FrameDistance("tool", "tool", distance)

@@ -154,8 +154,37 @@ class FramePose(Kind):
         return ["x (m)", "y (m)", "z (m)", "rx (rad)", "ry (rad)", "rz (rad)"]
 
 
+class Distance(Kind):
+    where: ClassVar[str] = "edges[k].constraint (distance)"
+    what: ClassVar[str] = "a distance constraint"
+    initial_key: ClassVar[str] = "distance"
+
+    kind: Literal["distance"] = key("the constraint's kind", missing="a kind")
+    frame_i: text("a frame name of robot i") = key("a frame of robot `i`", **_FRAME_I)
+    frame_j: text("a frame name of robot j") = key("a frame of robot `j`", **_FRAME_J)
+    distance: or_word(v.number("a distance in m", positive=True, dimension="length"), INITIAL_WORD, "the frames' distance at the robots' initial state") = key(
+        "`d`, the desired distance `‖p_i − p_j‖` of the frames' origins; `initial`: their distance at the initial state",
+        "m", missing="a distance")
+
+    def constraint(self, parameters):
+        # `distance: initial` builds it first without d, to check its frames: any d serves until then
+        return CONSTRAINT_KINDS[self.kind](**{"distance": 1.0, **parameters})
+
+    def initial_offset(self, constraint, robot_i, q_i, robot_j, q_j):
+        difference = robot_i.frame_position(q_i, constraint.frame_i) - robot_j.frame_position(q_j, constraint.frame_j)
+        return {"distance": float(np.linalg.norm(difference))}
+
+    def offset_text(self, offset):
+        return f"distance = {float(offset['distance']):.9g} m (|p_i - p_j|, world frame)"
+
+    def row_labels(self, robot_i, robot_j):
+        return ["|p_i − p_j| − d (m)"]
+
+
 #: Every kind, in documentation order (messages list them sorted).
-KINDS: dict[str, type[Kind]] = {"joint_sync": JointSync, "frame_offset": FrameOffset, "frame_pose": FramePose}
+KINDS: dict[str, type[Kind]] = {
+    "joint_sync": JointSync, "frame_offset": FrameOffset, "frame_pose": FramePose, "distance": Distance,
+}
 
 CONSTRAINT_UNION = Tagged(
     "edges[k].constraint",

@@ -1,7 +1,7 @@
 // The edge kinds the loop computes, by the names formation/compiled.py hands over
 // (compiled.KERNEL_EDGES). A new kind: its file beside these, and one line below.
 //
-// What a kind provides (edge.hpp's EdgeKind), e.g. a distance |p_i − p_j| = d between two frames:
+// What a kind provides (edge.hpp's EdgeKind), e.g. distance.hpp, |p_i − p_j| = d between two frames:
 //   name()    "distance";
 //   parse()   checks m = 1 and its parameters (here d: one value), keeps them;
 //   scratch() what end() leaves for terms(): each end's world origin p, W = R_b ∂p/∂q (3 × n) and Ẇ;
@@ -12,6 +12,7 @@
 // The loop forms ḟ and K Δf itself, and the laws use only Δf, ḟ, K Δf and the Jacobians.
 #pragma once
 
+#include "distance.hpp"
 #include "frame_pose.hpp"
 #include "frame_position.hpp"
 #include "joint_sync.hpp"
@@ -22,7 +23,8 @@ inline const EdgeKind &edge_kind(const std::string &name) {
   static const JointSync joint_sync;
   static const FramePosition frame_position;
   static const FramePose frame_pose;
-  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose};
+  static const Distance distance;
+  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose, &distance};
   std::string valid;
   for (const EdgeKind *kind : kinds) {
     if (name == kind->name()) return *kind;
