@@ -12,7 +12,8 @@
 # models and the control period (docs/gains.md).
 # How to measure it: `formation-run z1_distances` prints the leader's and each
 # edge's error over the final second against the tolerance;
-# tests/test_distance_edges.py checks that it converges on both engines.
+# tests/test_distance_edges.py checks that it converges, with V(t) never
+# increasing, and that both engines run it alike (to 1e-9).
 name: z1_distances
 description: "Three Unitree Z1 arms keep their grippers at mutual distances (a rigid triangle) while the leader moves"
 

@@ -16,7 +16,7 @@ import pinocchio as pin
 import pytest
 
 from formation.configuration_space import root_offset_pose
-from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
+from formation.constraints import FrameDistance, FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.errors import ConstraintDimensionError
 from formation.paper import PLANAR_2DOF_URDF
 from formation.robot import Robot, placement
@@ -40,6 +40,9 @@ CASES = [
     ("flyers-sync", flyer("a"), flyer("b"), JointSynchronization([0.5, 0.2, -0.1, 0.3, -0.2, 0.4])),
     ("flyer-base", flyer("a"), base("b"), FramePositionOffset("body", "top", (0.0, 0.0, 1.0))),
     ("flyer-base-pose", flyer("a"), base("b"), FramePoseOffset("body", "top", (0.2, 0.0, 1.0), (0.0, 0.1, 0.0))),
+    ("bases-distance", base("a"), base("b", placement((1, 0, 0))), FrameDistance("front", "top", 0.8)),
+    ("flyer-base-distance", flyer("a"), base("b"), FrameDistance("nose", "top", 1.2)),
+    ("mobile-arm-distance", mobile_arm("a"), arm("b", placement((1, 0, 0))), FrameDistance("tool", "tool", 0.5)),
     ("mobile-arm-offset", mobile_arm("a"), arm("b", placement((1, 0, 0))), FramePositionOffset("tool", "tool", (0.1, 0.2, 0.0))),
     ("mobile-arm-pose", mobile_arm("a"), arm("b", placement((1, 0, 0))), FramePoseOffset("tool", "tool")),
     ("arm-flying-pose", arm("a"), flying_arm("b"), FramePoseOffset("tool", "tool", (0.1, 0.0, 0.2), (0.2, 0.3, -0.1))),
