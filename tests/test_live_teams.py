@@ -2,13 +2,15 @@
 
 For each shipped scenario whose robots have mesh visuals, ``formation-run``
 runs twice, on a pseudo-terminal (as a person starts it, tests/test_terminal.py)
-and on a pipe (as a script does), both with ``--wait-for-browser inf
---keep-open``: a page connects before the run, and on the pipe a second page
-connects once the run is over and its replay loops. Each page records, as it
+and on a pipe (as a script does), both with ``--wait-for-browser inf`` and
+kept open after the run (a terminal's default, ``--keep-open`` on the pipe): on
+each, a page connects before the run, and a second page connects once the run
+is over and its replay loops. Each page records, as it
 handles meshcat's commands (an init script wrapping ``viewer.handle_command``),
 a snapshot of what it shows at two events: the first streamed pose (a robot
 geometry's transform changing while no animation is loaded: the stream) and the
-replay's animation arriving (after the run). Each snapshot must show
+replay's animation arriving (after the run; the late page's only event). Each
+snapshot must show
 
 1. the floor of ``replay.html`` (``/Grid`` is a ``LineSegments`` with the
    replay's vertices), not meshcat's 20 m ``GridHelper``;
@@ -18,8 +20,9 @@ replay's animation arriving (after the run). Each snapshot must show
 
 The runs and pages are synchronised on events only (lines the run prints, the
 page's record of the commands it handled), never on time; the timeouts only
-bound a step that never comes. Screenshots of each page, streaming and after
-the run, go to ``$FORMATION_TEST_ARTIFACTS`` (default: pytest's tmp dir).
+bound a step that never comes. Screenshots of each page (``live_<scenario>_<terminal|pipe>_<streaming|after|late>.png``:
+the first page while streaming and after the run, the late page), go to
+``$FORMATION_TEST_ARTIFACTS`` (default: pytest's tmp dir).
 """
 
 from __future__ import annotations
@@ -173,7 +176,11 @@ def test_the_live_view_on_a_terminal_is_framed_while_streaming_and_after(scenari
         replaying = wait_for(page, "replaying")
         after_shot = shot(page, artifacts, f"{scenario}_terminal_after")
         assert page.evaluate("() => window.__formation_live.errors") == []
-        print(f"{scenario} (terminal): {streaming_shot}, {after_shot}")
+        late_page = watch(context, url)  # a page that connects once the run is over, as on a pipe
+        late = wait_for(late_page, "replaying")
+        late_shot = shot(late_page, artifacts, f"{scenario}_terminal_late")
+        assert late_page.evaluate("() => window.__formation_live.errors") == []
+        print(f"{scenario} (terminal): {streaming_shot}, {after_shot}, {late_shot}")
         term.ctrl_c()
         assert term.proc.wait(120) == 0, term.output
     finally:
@@ -183,6 +190,7 @@ def test_the_live_view_on_a_terminal_is_framed_while_streaming_and_after(scenari
     check(streaming, expected, f"{scenario} on a terminal, streaming")
     assert streaming["actions"] == 0  # taken while the stream played, before any replay
     check(replaying, expected, f"{scenario} on a terminal, after the run")
+    check(late, expected, f"{scenario} on a terminal, a page connected after the run")
 
 
 @pytest.mark.parametrize("scenario", MESHED)
@@ -198,11 +206,12 @@ def test_the_live_view_on_a_pipe_is_framed_for_pages_before_and_after_the_run(sc
         shot(before, artifacts, f"{scenario}_pipe_streaming")
         run.wait_line(f"viewer: {url} replays", timeout=PAGE_TIMEOUT / 1000)
         replaying = wait_for(before, "replaying")
+        shot(before, artifacts, f"{scenario}_pipe_after")
         assert before.evaluate("() => window.__formation_live.errors") == []
         before.close()
         after = watch(context, url)  # a page that connects once the run is over
         late = wait_for(after, "replaying")
-        shot(after, artifacts, f"{scenario}_pipe_after")
+        shot(after, artifacts, f"{scenario}_pipe_late")
         assert after.evaluate("() => window.__formation_live.errors") == []
         assert run.interrupt() == 0, run.stderr
     finally:
