@@ -176,6 +176,7 @@ def test_the_live_view_on_a_terminal_is_framed_while_streaming_and_after(scenari
         replaying = wait_for(page, "replaying")
         after_shot = shot(page, artifacts, f"{scenario}_terminal_after")
         assert page.evaluate("() => window.__formation_live.errors") == []
+        page.close()  # (one software-rendered page at a time, as on the pipe)
         late_page = watch(context, url)  # a page that connects once the run is over, as on a pipe
         late = wait_for(late_page, "replaying")
         late_shot = shot(late_page, artifacts, f"{scenario}_terminal_late")
