@@ -11,6 +11,10 @@ struct DistanceParameters : EdgeParameters {
 };
 // each end's world origin p, W = R_b ∂p/∂q (3 × n) and Ẇ
 struct DistanceScratch : EdgeScratch {
+  DistanceScratch(int n_i, int n_j) {
+    zeros(W[0], 3, n_i), zeros(Wdot[0], 3, n_i);
+    zeros(W[1], 3, n_j), zeros(Wdot[1], 3, n_j);
+  }
   Eigen::Vector3d world[2];
   Mat W[2], Wdot[2];
 };
@@ -27,12 +31,7 @@ class Distance final : public EdgeKind {
     return parameters;
   }
   std::unique_ptr<EdgeScratch> scratch(const EdgeModel &, int n_i, int n_j) const override {
-    auto s = std::make_unique<DistanceScratch>();
-    for (int side = 0; side < 2; ++side) {
-      zeros(s->W[side], 3, side == 0 ? n_i : n_j);
-      zeros(s->Wdot[side], 3, side == 0 ? n_i : n_j);
-    }
-    return s;
+    return std::make_unique<DistanceScratch>(n_i, n_j);
   }
   void end(const EdgeModel &edge, EdgeData &d, const EdgeEnd &e) const override {
     auto &s = static_cast<DistanceScratch &>(*d.scratch);
