@@ -102,7 +102,7 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", required=True, metavar="NAME", help="the robot this agent runs")
     parser.add_argument(
         "--listen", action="append", metavar="ENDPOINT",
-        help="where to listen, e.g. tls/198.18.0.2:7450 (default tcp/127.0.0.1:0: a free port of this machine only)",
+        help="where to listen, e.g. tls/198.18.0.2:7450 (default tcp/127.0.0.1:0: a free port, loopback only)",
     )
     parser.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT",
@@ -189,7 +189,7 @@ def _run_agent(args, prog: str, launched: bool) -> int:
         return EXIT_BAD_INPUT
     finally:
         if agent is not None:
-            with held():  # (a second signal must not leave the session half closed)
+            with held():  # (a second signal must not leave the Zenoh peer half closed)
                 agent.close()
 
 
