@@ -126,7 +126,7 @@ for label, changes in {
     "edges.rows 2^40": dict(edges__rows=np.array([2**40])),
     "edges.parameter_counts huge": dict(edges__parameter_counts=np.array([2**40])),
     "edges.i out of range": dict(edges__i=np.array([7])),
-    "edges.kinds unknown": dict(edges__kinds=["distance"]),
+    "edges.kinds unknown": dict(edges__kinds=["spring"]),
     "edges.frame_i bad": dict(edges__kinds=["frame_position"], edges__parameters=np.array([0.0, 0.0, 0.0, 0.0]),
                               edges__parameter_counts=np.array([4])),
     "law.parent past the robot": dict(law__tracking=True, law__lam=np.eye(2), law__beta=np.zeros(2),
