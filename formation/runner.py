@@ -531,8 +531,8 @@ def _largest(array: np.ndarray) -> float:
 ENGINES = ("auto", "fast", "reference")
 
 
-def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> SimulationResult:
-    """Run ``built`` on the engine asked for (see :func:`run_scenario`)."""
+def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None) -> SimulationResult:
+    """Run ``built`` on the engine asked for (see :func:`run_scenario`); ``teams``: see :func:`simulate_scenario`."""
     from .fast import FastFormation, FastPathUnsupportedError
     from .simulation import simulate
 
@@ -541,7 +541,7 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> Simulat
     world = built.imperfections
     if engine != "reference":
         try:
-            fast = FastFormation(built.controller, num_threads="auto")
+            fast = FastFormation(built.controller, num_threads="auto") if teams is None else teams.fast(built.controller)
         except FastPathUnsupportedError:
             if engine == "fast":
                 raise
@@ -601,6 +601,7 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "max_increase": increase,
         }
     stop_time = float(result.time[-1]) if len(result.time) else 0.0
+    written = scenario.to_dict()  # (once: a study summarises thousands of runs)
     return {
         "summary_version": SUMMARY_VERSION,
         "scenario": {
@@ -609,8 +610,8 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "description": scenario.description,
         },
         "settings": {
-            "simulation": scenario.to_dict()["simulation"],
-            "controller": {k: v for k, v in scenario.to_dict()["controller"].items() if v is not None},
+            "simulation": written["simulation"],
+            "controller": {k: v for k, v in written["controller"].items() if v is not None},
             "controller_class": type(built.controller).__name__,
             "engine": result.settings.get("engine", "reference"),
             "backend": result.settings.get("backend"),
@@ -712,14 +713,19 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
     return "\n".join(rows)
 
 
-def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Sequence = ()) -> tuple[BuiltScenario, SimulationResult, dict]:
+def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Sequence = (),
+                      teams=None) -> tuple[BuiltScenario, SimulationResult, dict]:
     """Build and simulate ``scenario`` without writing anything: ``(built, result, summary)``.
 
     What :func:`run_scenario` does before it writes its output directory
     (``formation-study`` with ``keep: none`` needs the summary only); the
     summary is :func:`summarize`'s, with ``wall_time`` the seconds spent simulating.
+    ``teams``: what many runs of one team share (a study's worker passes its
+    :class:`formation.study.team.TeamCache`): its ``load_robot`` loads the
+    robots and its ``fast(controller)`` makes the compiled loop; the result is
+    the same bit for bit.
     """
-    built = build(scenario)
+    built = build(scenario) if teams is None else build(scenario, load_robot=teams.load_robot)
     start = time.perf_counter()
-    result = _simulate(built, observers, engine)
+    result = _simulate(built, observers, engine, teams)
     return built, result, summarize(built, result, time.perf_counter() - start)

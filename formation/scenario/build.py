@@ -76,8 +76,12 @@ def kind_of(spec) -> Any:
     return KINDS[spec.constraint.kind].model_construct(kind=spec.constraint.kind, **spec.constraint.parameters)
 
 
-def build(scenario: Scenario) -> BuiltScenario:
+def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_urdf) -> BuiltScenario:
     """Load the robots and build the graph, controller, reference, initial states and settings.
+
+    ``load_robot`` loads each robot, with :meth:`Robot.from_urdf`'s arguments
+    (a study's worker passes one that parses each URDF once:
+    :class:`formation.study.team.TeamCache`).
 
     Raises:
         ScenarioError: anything the core rejects, at the key path of the item
@@ -100,7 +104,7 @@ def build(scenario: Scenario) -> BuiltScenario:
     for k, spec in enumerate(scenario.robots):
         locks[spec.name] = selection_locks(scenario, k, spec)
         try:
-            robot = Robot.from_urdf(
+            robot = load_robot(
                 spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=locks[spec.name]
             )
         except LockedJointError as error:

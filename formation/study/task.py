@@ -1,5 +1,8 @@
 """The runs of a study, as they execute on a Dask worker: build, simulate (compiled path), return each row.
 
+A worker parses each URDF and builds each team's compiled models once
+(:mod:`formation.study.team`); each run sets only its point's numbers.
+
 A Dask task is a batch of runs (:func:`run_batch`, sized by
 :mod:`formation.study.batches`), each run one :func:`run_task`.
 
@@ -101,8 +104,10 @@ def _run(task: RunTask) -> dict:
         target = _fresh_dir(task)
         return run_scenario(task.scenario, target, engine=task.engine).summary
     from ..runner import simulate_scenario
+    from .team import worker_teams
 
-    _, _, summary = simulate_scenario(task.scenario, engine=task.engine)
+    # the worker's parsed URDFs and compiled teams: only the point's numbers are set (formation.study.team)
+    _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams())
     if task.keep == "summary":
         from ..atomic import write_bytes_atomically
         from ..json_values import strict_json

@@ -1,0 +1,130 @@
+"""Build once, run many: a worker's runs of one team, sharing parsed URDFs and compiled models, equal a fresh
+``formation-run`` of each point bit for bit, on both engines, with derived gains and imperfections seeded per point."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from formation.native import native_available
+from formation.runner import simulate_scenario
+from formation.study import parse_study
+from formation.study.points import BaseScenario, resolve_point, study_points
+from formation.study.task import metric_value
+from formation.study.team import TeamCache
+
+ROOT = Path(__file__).resolve().parents[1]
+LOSSY = ROOT / "scenarios" / "paper_lossy.yaml"  # delay, loss and sensing noise, each seeded
+
+# three points of one team: other starts, other seeds of the network's losses and of the encoders' noise, and
+# the edge gains and the followers' damping left to the rule (derived at each point's own initial state)
+STUDY = f"""
+scenario: {LOSSY}
+set:
+  simulation.duration: 0.2
+  outputs.figures: false
+  edges[0].gain: auto
+  edges[3].gain: auto
+  robots[2].gains.damping: auto
+combine: zip
+vary:
+  robots[1].initial.q: [[0.3, -0.2], [-1.0, 0.5], [0.8, 1.1]]
+  robots[3].initial.v: [[0.0, 0.0], [0.5, -0.5], [-1.0, 0.2]]
+  network.seed: [1, 7, 11]
+  sensing.seed: [2, 8, 12]
+metrics: [leader_error.final_window_max, formation_errors.*.final_window_max, formation_errors.1-2.final]
+"""
+
+
+def points(tmp_path: Path):
+    file = tmp_path / "study.yaml"
+    file.write_text(STUDY, encoding="utf-8")
+    spec = parse_study(STUDY, file)
+    base = BaseScenario(LOSSY)
+    return spec, [resolve_point(spec, base, point) for point in study_points(spec, base)]
+
+
+def scenario_file(document: dict, path: Path) -> Path:
+    """The point's scenario as a file ``formation-run`` reads (URDF paths made absolute)."""
+    document = json.loads(json.dumps(document))
+    for robot in document["robots"]:
+        if "urdf" in robot and not Path(robot["urdf"]).is_absolute():
+            robot["urdf"] = str((LOSSY.parent / robot["urdf"]).resolve())
+    path.write_text(yaml.safe_dump(document), encoding="utf-8")
+    return path
+
+
+def fresh_run(file: Path, out: Path, engine: str) -> tuple[dict, dict]:
+    """``formation-run`` of ``file`` in a process of its own: its result.npz arrays and summary.json."""
+    done = subprocess.run(
+        [sys.executable, "-m", "formation.cli", str(file), "--out", str(out), "--engine", engine, "--no-viz",
+         "--no-browser", "--no-figures", "-q"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode in (0, 1), done.stderr
+    with np.load(out / "result.npz") as arrays:
+        result = {name: arrays[name] for name in arrays.files if name != "meta"}
+    return result, json.loads((out / "summary.json").read_text())
+
+
+def arrays_of(result, path: Path) -> dict:
+    result.save(path)
+    with np.load(path) as arrays:
+        return {name: arrays[name] for name in arrays.files if name != "meta"}
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_runs_sharing_a_team_equal_fresh_formation_runs_bit_for_bit(tmp_path, engine):
+    if engine == "fast" and not native_available():
+        pytest.skip("the compiled loop is not built")
+    spec, resolved = points(tmp_path)
+    assert len({item.key for item in resolved}) == 3
+    teams = TeamCache()
+    shared = []
+    for k, item in enumerate(resolved):
+        built, result, summary = simulate_scenario(item.scenario, engine=engine, teams=teams)
+        shared.append((arrays_of(result, tmp_path / f"shared-{k}.npz"), summary, built))
+    stats = teams.stats()
+    assert stats["urdf_loads"] == 1 and stats["urdf_hits"] == 3 * 5 - 1  # one URDF, five arms, three points
+    if engine == "fast":
+        assert stats == stats | {"team_builds": 1, "team_hits": 2}
+    for k, (item, (arrays, summary, built)) in enumerate(zip(resolved, shared)):
+        assert built.gains.table["edges"]["1-2"]["derived"]  # the rule, at this point's own start
+        expected, written = fresh_run(scenario_file(item.document, tmp_path / f"point-{k}.yaml"), tmp_path / f"run-{k}", engine)
+        assert summary["settings"]["engine"] == written["settings"]["engine"] == engine
+        assert summary["imperfections"] and summary["imperfections"] == written["imperfections"]
+        assert sorted(arrays) == sorted(expected) and "u/5" in expected
+        for name, array in expected.items():
+            assert arrays[name].dtype == array.dtype and arrays[name].shape == array.shape, name
+            assert arrays[name].tobytes() == array.tobytes(), f"point {k}: {name} differs"
+        for metric in spec.metrics:
+            assert metric_value(summary, metric) == metric_value(written, metric) or (
+                np.isnan(metric_value(summary, metric)) and np.isnan(metric_value(written, metric)))
+        assert summary["gains"] == written["gains"] and summary["stability_check"] == written["stability_check"]
+    # the points differ: each run took its own numbers, not the first point's
+    assert shared[0][0]["q/2"].tobytes() != shared[1][0]["q/2"].tobytes()
+
+
+def test_a_team_of_other_models_is_built_anew(tmp_path):
+    """A base rotated about x changes each model's gravity: the same graph, other compiled models."""
+    if not native_available():
+        pytest.skip("the compiled loop is not built")
+    spec, resolved = points(tmp_path)
+    teams = TeamCache()
+    simulate_scenario(resolved[0].scenario, engine="fast", teams=teams)
+    document = json.loads(json.dumps(resolved[1].document))
+    for robot in document["robots"]:
+        robot["base"]["rpy"] = [0.3, 0, 0]
+    from formation.scenario import parse_scenario
+
+    tilted = parse_scenario(yaml.safe_dump(document), LOSSY)
+    _, result, _ = simulate_scenario(tilted, engine="fast", teams=teams)
+    assert teams.stats()["team_builds"] == 2 and teams.stats()["team_hits"] == 0
+    _, alone, _ = simulate_scenario(tilted, engine="fast")
+    assert result.q["3"].tobytes() == alone.q["3"].tobytes()
