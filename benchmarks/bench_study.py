@@ -1,31 +1,26 @@
-"""Study throughput on 1 and 2 workers, and the study machinery's per-run overhead against a bare run.
+"""Study throughput against the loop's own time: 1 and 2 workers, short and 10 s runs, a bare run; optionally
+against another tree (the code before a change), in one run.
 
-    python benchmarks/bench_study.py [--points 24] [--duration 10] [--rounds 3]
+    python benchmarks/bench_study.py [--before TREE] [--rounds 2] [--points 24] [--duration 10] [--samples 1200]
 
-Prints, measured in this one run (a ratio of two timings taken minutes apart
-on a shared machine means little, so both sides of each ratio are timed here,
-in alternation):
+Each *side* (this tree; with ``--before``, also the ``formation`` of TREE, imported from it through
+``PYTHONPATH``, with this file's measurements) is measured in a process of its own, the sides in
+alternation round after round, so that a change in the machine's load falls on both. A side measures:
 
-* throughput: runs per second of the same study (paper.yaml, ``--points``
-  values of controller.epsilon, ``--duration`` simulated seconds each) on a
-  LocalCluster of 1 and of 2 worker processes, and their ratio (target >= 1.7x
-  on a 2-core machine). Both clusters are started first and warmed up (one
-  study of two points, so that the workers have imported everything); the
-  timed span is the ``run_study`` call: validation, submission, runs,
-  rows.jsonl and the table.
-* per-run overhead: the study's time per run on 1 worker against a bare
-  ``run_scenario`` of the same points one after the other in this process
-  (figures off; it writes result.npz and summary.json), as a percentage
-  (target <= 10 %).
+* **cluster start**: a LocalCluster of 2 single-threaded worker processes started and connected to
+  (``formation.study.engine.local_cluster``), on its own;
+* **short runs**: ``studies/random_starts.yaml`` raised to ``--samples`` samples (2.5 s runs of
+  ``paper_instant.yaml``) on 2 workers and on 1; its **loop time**, the seconds its runs spend in the
+  compiled sample loop (``CompiledFormation.loop_seconds``, measured here on every 10th point and
+  scaled), is what the study would cost with no machinery at all. Target: the 2-worker study within
+  1.5x of loop time / 2 + the cluster's start, and 2 workers >= 1.8x one;
+* **10 s runs**: ``--points`` values of ``controller.epsilon`` of ``paper.yaml`` on 1 and 2 workers
+  (target 2 workers >= 1.8x one), and the same runs by bare ``run_scenario`` calls one after the other
+  (the machinery's per-run overhead);
+* **a bare 10 s run**: ``run_scenario`` of ``paper.yaml`` (figures off) against its loop time
+  (target within 1.3x).
 
-Each of ``--rounds`` rounds times the three (1 worker, 2 workers, bare) one
-after the other, so that a change in the machine's load falls on all three;
-the ratios are printed per round and as the median over the rounds (the
-idle cluster of each pair waits meanwhile: a few heartbeats a second).
-/proc/loadavg is printed before, after and with each round, and so is the
-mean time a run spent simulating on 1 and on 2 workers: on two free cores
-they are equal, and the more the 2-worker one exceeds the other, the fewer
-cores other work left to the study.
+/proc/loadavg is printed before, after and with each side's round.
 """
 
 from __future__ import annotations
@@ -33,28 +28,40 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.yaml"
+INSTANT = ROOT / "scenarios" / "paper_instant.yaml"
+RANDOM_STARTS = ROOT / "studies" / "random_starts.yaml"
 
 
 def loadavg() -> str:
     try:
-        return Path("/proc/loadavg").read_text().strip()
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
     except OSError:
         return "n/a"
 
 
-def study_text(points: int, duration: float, low: float = 4.0, high: float = 16.0) -> str:
+def ten_second_study(points: int, duration: float, low: float = 4.0, high: float = 16.0) -> str:
     return (
         f"scenario: {PAPER}\nset: {{simulation.duration: {duration}, outputs.figures: false}}\n"
         f"vary:\n  controller.epsilon: {{linspace: [{low}, {high}, {points}]}}\n"
     )
+
+
+def short_study(samples: int) -> str:
+    """``studies/random_starts.yaml`` with ``samples`` samples (its base scenario's path made absolute)."""
+    text = RANDOM_STARTS.read_text(encoding="utf-8")
+    text = text.replace("scenario: ../scenarios/paper_instant.yaml", f"scenario: {INSTANT}")
+    return text.replace("samples: 240", f"samples: {samples}")
 
 
 def timed_study(client, folder: Path, text: str) -> tuple[float, float]:
@@ -69,82 +76,174 @@ def timed_study(client, folder: Path, text: str) -> tuple[float, float]:
     start = time.perf_counter()
     table = run_study(parse_study(text, file), client, out=out)
     elapsed = time.perf_counter() - start
-    assert set(table["status"]) == {"completed"}, table["status"].value_counts()
+    assert set(table["status"]) <= {"completed", "diverged"}, table["status"].value_counts()
     return elapsed, json.loads((out / "study.json").read_text())["timings"]["run_time_mean"]
 
 
-def cluster(workers: int, stack: contextlib.ExitStack, folder: Path):
-    """A warmed-up client of a LocalCluster of ``workers`` processes, the one formation-study starts by itself."""
+def cluster(workers: int, stack: contextlib.ExitStack, folder: Path) -> tuple[object, float]:
+    """A warmed-up client of a LocalCluster of ``workers`` processes, and the seconds its start took."""
     import distributed
 
     from formation.study.engine import local_cluster
 
+    start = time.perf_counter()
     made = stack.enter_context(local_cluster(workers))
     client = stack.enter_context(distributed.Client(made, set_as_default=False))
     client.wait_for_workers(workers)
-    timed_study(client, folder, study_text(2, 0.2, 1.0, 2.0))  # warm-up: imports, first builds
-    return client
+    started = time.perf_counter() - start
+    timed_study(client, folder, ten_second_study(2, 0.2, 1.0, 2.0))  # warm-up: imports, first builds
+    return client, started
 
 
-def bare(points: int, duration: float, folder: Path) -> float:
-    from formation.runner import run_scenario
+def scenarios_of(text: str, folder: Path):
     from formation.study import parse_study
     from formation.study.points import BaseScenario, resolve_point, study_points
 
-    file = folder / "bare.yaml"
-    text = study_text(points, duration)
+    file = folder / "points.yaml"
     file.write_text(text, encoding="utf-8")
     spec = parse_study(text, file)
-    base = BaseScenario(PAPER)
-    scenarios = [resolve_point(spec, base, p).scenario for p in study_points(spec, base)]
+    base = BaseScenario(spec.scenario_file)
+    return [resolve_point(spec, base, p).scenario for p in study_points(spec, base)]
+
+
+def bare(text: str, folder: Path) -> float:
+    """Seconds of a bare ``run_scenario`` of each point, one after the other."""
+    from formation.runner import run_scenario
+
+    scenarios = scenarios_of(text, folder)
     target = folder / "bare"
     shutil.rmtree(target, ignore_errors=True)
-    run_scenario(scenarios[0], target / "warm", figures=False)
     start = time.perf_counter()
     for k, scenario in enumerate(scenarios):
         run_scenario(scenario, target / f"{k}", figures=False)
     return time.perf_counter() - start
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--points", type=int, default=24)
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (paper.yaml: 10)")
-    parser.add_argument("--rounds", type=int, default=3, help="rounds of (1 worker, 2 workers, bare), medians printed")
-    args = parser.parse_args()
-    n = args.points
-    text = study_text(n, args.duration)
-    print(f"loadavg before: {loadavg()}")
-    print(f"study of {n} runs of paper.yaml, {args.duration:g} s simulated each; {args.rounds} rounds")
-    print("round   1 worker s  2 workers s     bare s   2/1 workers   overhead   sim ms/run 1w  2w   loadavg")
-    ratios, overheads, ones, twos, bares, sims = [], [], [], [], [], []
+def loop_seconds(scenario) -> float:
+    """Seconds ``scenario``'s run spends in the compiled sample loop (built and run here)."""
+    from formation.compiled import CompiledFormation
+    from formation.scenario import build
+
+    built = build(scenario)
+    compiled = CompiledFormation(built.controller, num_threads="auto")
+    compiled.run(built.settings, built.initial, (), built.imperfections)
+    return compiled.loop_seconds
+
+
+def short_loop_time(text: str, folder: Path, every: int = 10) -> float:
+    """The loop time of every point of the study, from every ``every``-th point's."""
+    scenarios = scenarios_of(text, folder)
+    measured = [loop_seconds(s) for s in scenarios[::every]]
+    return statistics.fmean(measured) * len(scenarios)
+
+
+def bare_paper_run(folder: Path, repeats: int = 3) -> tuple[float, float]:
+    """Median seconds of ``run_scenario(paper.yaml)`` (figures off), and of its loop."""
+    from formation.runner import run_scenario
+    from formation.scenario import load_scenario
+
+    scenario = load_scenario(PAPER)
+    walls, loops = [], []
+    for k in range(repeats):
+        target = folder / f"paper-{k}"
+        shutil.rmtree(target, ignore_errors=True)
+        start = time.perf_counter()
+        run_scenario(scenario, target, figures=False)
+        walls.append(time.perf_counter() - start)
+        loops.append(loop_seconds(scenario))
+    return statistics.median(walls), statistics.median(loops)
+
+
+def measure_side(args) -> dict:
+    """One round of one side, in this process (the formation it imports is the side's)."""
+    import formation
+
+    out: dict = {"formation": str(Path(formation.__file__).parent.parent), "load_before": loadavg()}
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         folder = Path(tmp)
-        one_client = cluster(1, stack, folder / "one")
-        two_client = cluster(2, stack, folder / "two")
-        bare(2, 0.2, folder)  # warm-up of this process
-        for k in range(args.rounds):
-            one, sim_one = timed_study(one_client, folder / "one", text)
-            two, sim_two = timed_study(two_client, folder / "two", text)
-            reference = bare(n, args.duration, folder)
-            ones.append(one)
-            twos.append(two)
-            bares.append(reference)
-            ratios.append(one / two)
-            overheads.append(100 * (one - reference) / reference)
-            sims.append(sim_two / sim_one)
-            print(
-                f"{k:5d} {one:11.2f} {two:12.2f} {reference:10.2f} {ratios[-1]:12.2f}x {overheads[-1]:+9.1f} %"
-                f"   {1e3 * sim_one:12.1f} {1e3 * sim_two:4.0f}   {loadavg()}"
-            )
-    one, two, reference = (statistics.median(v) for v in (ones, twos, bares))
-    print("medians over the rounds:")
-    print(f"  1 worker : {one:7.2f} s  {n / one:6.2f} runs/s  {one / n * 1e3:7.1f} ms per run")
-    print(f"  2 workers: {two:7.2f} s  {n / two:6.2f} runs/s")
-    print(f"  bare run_scenario, one after the other: {reference:7.2f} s  {reference / n * 1e3:7.1f} ms per run")
-    print(f"  throughput ratio 2 / 1 workers: {statistics.median(ratios):.2f}x (target >= 1.7x)")
-    print(f"  per-run overhead of the study machinery: {statistics.median(overheads):+.1f} % (target <= 10 %)")
-    print(f"  a run's simulation on 2 workers / on 1 worker: {statistics.median(sims):.2f}x (1.00x on two free cores)")
+        two, out["cluster_start"] = cluster(2, stack, folder / "two")
+        one, _ = cluster(1, stack, folder / "one")
+        short = short_study(args.samples)
+        out["short_2"], _ = timed_study(two, folder / "short2", short)
+        out["short_1"], _ = timed_study(one, folder / "short1", short)
+        out["short_loop"] = short_loop_time(short, folder)
+        ten = ten_second_study(args.points, args.duration)
+        out["ten_1"], out["ten_sim_1"] = timed_study(one, folder / "ten1", ten)
+        out["ten_2"], out["ten_sim_2"] = timed_study(two, folder / "ten2", ten)
+        out["ten_bare"] = bare(ten, folder)
+        out["paper_wall"], out["paper_loop"] = bare_paper_run(folder)
+    out["load_after"] = loadavg()
+    return out
+
+
+def run_side(tree: Path, args) -> dict:
+    """:func:`measure_side` in a process that imports ``formation`` from ``tree``."""
+    env = os.environ | {"PYTHONPATH": str(tree)}
+    command = [sys.executable, str(Path(__file__).resolve()), "--side", "--points", str(args.points),
+               "--duration", str(args.duration), "--samples", str(args.samples)]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tree)
+    if done.returncode != 0:
+        raise SystemExit(f"the side of {tree} failed:\n{done.stderr}")
+    side = json.loads(done.stdout.strip().splitlines()[-1])
+    if Path(side["formation"]).resolve() != tree.resolve():
+        raise SystemExit(f"the side of {tree} imported formation from {side['formation']}")
+    return side
+
+
+def report(name: str, sides: list[dict], args) -> None:
+    def med(key: str) -> float:
+        return statistics.median(s[key] for s in sides)
+
+    n, samples = args.points, args.samples
+    target_short = 1.5 * (med("short_loop") / 2 + med("cluster_start"))
+    print(f"{name} ({sides[0]['formation']}), medians of {len(sides)} rounds:")
+    print(f"  cluster start (2 workers)                 {med('cluster_start'):7.2f} s")
+    print(f"  short runs: {samples} x 2.5 s of paper_instant")
+    print(f"    loop time                               {med('short_loop'):7.2f} s  ({1e3 * med('short_loop') / samples:.2f} ms per run)")
+    print(f"    on 2 workers                            {med('short_2'):7.2f} s  (target <= 1.5 x (loop / 2 + start) = {target_short:.2f} s:"
+          f" {med('short_2') / (med('short_loop') / 2 + med('cluster_start')):.2f}x of loop / 2 + start)")
+    print(f"    on 1 worker                             {med('short_1'):7.2f} s  ({1e3 * med('short_1') / samples:.2f} ms per run)")
+    print(f"    2 workers / 1                           {statistics.median(s['short_1'] / s['short_2'] for s in sides):7.2f}x (target >= 1.8x)")
+    print(f"  10 s runs: {n} x {args.duration:g} s of paper")
+    print(f"    on 1 worker                             {med('ten_1'):7.2f} s  ({1e3 * med('ten_1') / n:.1f} ms per run)")
+    print(f"    on 2 workers                            {med('ten_2'):7.2f} s")
+    print(f"    2 workers / 1                           {statistics.median(s['ten_1'] / s['ten_2'] for s in sides):7.2f}x (target >= 1.8x)")
+    print(f"    bare run_scenario, one after the other  {med('ten_bare'):7.2f} s; 1 worker's study {statistics.median(100 * (s['ten_1'] / s['ten_bare'] - 1) for s in sides):+.1f} % of it")
+    print(f"    a run's simulation on 2 workers / on 1  {statistics.median(s['ten_sim_2'] / s['ten_sim_1'] for s in sides):7.2f}x (1.00x on two free cores)")
+    print(f"  a bare 10 s paper run                     {1e3 * med('paper_wall'):7.1f} ms, its loop {1e3 * med('paper_loop'):.1f} ms:"
+          f" {statistics.median(s['paper_wall'] / s['paper_loop'] for s in sides):.2f}x (target <= 1.3x)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--before", type=Path, help="another tree of formation (e.g. `git worktree add /tmp/before main`) to measure too")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of each side, in alternation; medians printed")
+    parser.add_argument("--points", type=int, default=24, help="points of the 10 s study")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run of the 10 s study")
+    parser.add_argument("--samples", type=int, default=1200, help="samples of the short-run study (random_starts)")
+    parser.add_argument("--side", action="store_true", help=argparse.SUPPRESS)  # one round of one side, as JSON
+    args = parser.parse_args()
+    if args.side:
+        print(json.dumps(measure_side(args)))
+        return
+    trees = {"this tree": ROOT} | ({"before": args.before} if args.before else {})
+    results: dict[str, list[dict]] = {name: [] for name in trees}
+    print(f"loadavg before: {loadavg()}")
+    print("round  side        short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms   loadavg (start -> end)")
+    for k in range(args.rounds):
+        for name, tree in (reversed(trees.items()) if k % 2 else trees.items()):
+            s = run_side(tree, args)
+            results[name].append(s)
+            print(f"{k:5d}  {name:10s} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
+                  f"{s['ten_2']:9.2f} {s['ten_bare']:8.2f} {1e3 * s['paper_wall']:10.1f} {1e3 * s['paper_loop']:8.1f}   "
+                  f"{s['load_before']} -> {s['load_after']}", flush=True)
+    for name, sides in results.items():
+        report(name, sides, args)
+    if args.before:
+        mine, theirs = results["this tree"], results["before"]
+        for key, label in (("short_2", "short-run study, 2 workers"), ("ten_2", "10 s study, 2 workers"), ("paper_wall", "bare 10 s run")):
+            ratio = statistics.median(t[key] for t in theirs) / statistics.median(m[key] for m in mine)
+            print(f"speed-up of this tree over before, {label}: {ratio:.2f}x")
     print(f"loadavg after: {loadavg()}")
 
 

@@ -237,3 +237,22 @@ def test_a_point_validated_as_a_document_is_the_scenario_its_yaml_reads_as(path)
         assert read == item.scenario and scenario_hash(read, spec.engine) == item.key
         document = copy.deepcopy(item.document)
         assert scenario_from_document(document, base.file) == item.scenario and document == item.document
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "scenarios").glob("*.yaml")))
+def test_the_row_key_hashes_the_scenarios_plain_values(name):
+    """The key's plain values are Scenario.to_dict()'s (made without its deep copy): keys of earlier folders stay."""
+    import hashlib
+    import json
+
+    from formation.study.points import _file_digest
+
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    data = scenario.to_dict()
+    data.pop("file", None)
+    for robot in data["robots"]:
+        if robot.get("urdf"):
+            info = Path(robot["urdf"]).stat()
+            robot["urdf"] = "sha256:" + _file_digest(robot["urdf"], info.st_size, info.st_mtime)
+    text = json.dumps({"scenario": data, "engine": "auto"}, sort_keys=True, default=repr, allow_nan=True)
+    assert scenario_hash(scenario, "auto") == hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
