@@ -368,3 +368,31 @@ def test_figure_fits_are_the_log_log_least_squares_slope(tmp_path, client):
         "hist_formation_errors._.final_window_max.png",
     ]
     assert all(key.startswith(TASK_PREFIX) is False for key in table["key"])  # rows keyed by the scenario hash, not the task
+
+
+def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_path, client, monkeypatch):
+    """Past CLIENT_POINTS points, the points after the first are validated on the workers: the same rows, keys and messages."""
+    from formation.study import StudyError
+    from formation.study import run as run_module
+
+    text = (
+        "seed: 4\nset: {simulation.duration: 0.05, outputs.final_window: 0.02, outputs.figures: false}\n"
+        "vary:\n  controller.epsilon: {linspace: [5, 15, 3]}\n"
+        "random:\n  samples: 30\n  keys:\n    robots[2].initial.q: {uniform: [-0.5, 0.5]}\n"
+        f"metrics: [{METRICS[0]}, {METRICS[1]}]\n"
+    )
+    file = write(tmp_path, text)
+    assert len(study_points(spec_of(file), BaseScenario(PAPER))) == 90 > run_module.CLIENT_POINTS
+    on_workers = run_study(spec_of(file), client, out=tmp_path / "workers")
+    monkeypatch.setattr(run_module, "CLIENT_POINTS", 10**6)
+    on_client = run_study(spec_of(file), client, out=tmp_path / "client")
+    pd.testing.assert_frame_equal(on_workers.drop(columns=TIMING), on_client.drop(columns=TIMING))
+    # a point past the first that is no scenario: the message the client gives, and nothing run or written
+    bad = write(tmp_path, text.replace("{linspace: [5, 15, 3]}", "[5, 10, -1]"), "bad.yaml")
+    with pytest.raises(StudyError) as by_client:
+        run_study(spec_of(bad), client, out=tmp_path / "bad-client")
+    monkeypatch.setattr(run_module, "CLIENT_POINTS", 8)
+    with pytest.raises(StudyError) as by_workers:
+        run_study(spec_of(bad), client, out=tmp_path / "bad-workers")
+    assert str(by_workers.value) == str(by_client.value) and "point 60" in str(by_client.value)
+    assert not (tmp_path / "bad-workers").exists()

@@ -182,6 +182,18 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
     return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine))
 
 
+def resolve_points(spec: StudySpec, base: BaseScenario, points: tuple[Point, ...]) -> list[ResolvedPoint | None]:
+    """:func:`resolve_point` of each point (a Dask task: chunks of a large study are validated on its workers);
+    ``None`` for a point that is not valid (the client validates it again for the message)."""
+    out: list[ResolvedPoint | None] = []
+    for point in points:
+        try:
+            out.append(resolve_point(spec, base, point))
+        except StudyError:
+            out.append(None)
+    return out
+
+
 def check_build(spec: StudySpec, item: ResolvedPoint) -> None:
     """Build ``item``'s scenario here (URDFs loaded, gains sized): what only the build finds, such as a
     gain with one entry per joint too many, is then a :class:`StudyError` naming the point before anything runs.
@@ -294,4 +306,4 @@ def _short(value: Any) -> str:
     return repr(value)
 
 
-__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "resolve_point", "scenario_hash", "study_path", "study_points"]
+__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]

@@ -5,6 +5,8 @@ Everything ``formation-study`` does but parsing arguments and choosing the exit 
 
 from __future__ import annotations
 
+import contextlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -13,7 +15,7 @@ from typing import Any
 
 from .batches import BATCH_SECONDS, BatchPlanner
 from .engine import Engine, client_for, collect
-from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, study_points
+from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, resolve_points, study_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finish_folder, make_table, open_store
@@ -106,37 +108,88 @@ def run_study(
 
         return run_tune(spec, base, client, out_dir=out_dir, scheduler=scheduler, workers=workers, progress=progress, report=report, note=note, started=started)
 
-    resolved = _validated_points(spec, base)
-    store = open_store(out_dir)
-    unique: dict[str, ResolvedPoint] = {}
-    for item in resolved:
-        unique.setdefault(item.key, item)
-    todo = [item for key, item in unique.items() if key not in store]
-    report.points = len(unique)
-    report.reused = len(unique) - len(todo)
-    if report.reused:
-        note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
-    tasks = [task_for(spec, item, out_dir) for item in todo]
+    points = study_points(spec, base)
     timings: dict[str, Any] = {}
-    try:
-        if tasks:
-            _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings, batch_seconds)
-    except KeyboardInterrupt:
-        report.interrupted = True
-        raise
-    finally:
-        store.close()
-        frame = _table(spec, resolved, store)
-        finish_folder(spec, base, frame, out_dir, report, timings, started, note)
+    with contextlib.ExitStack() as stack:
+        active = None
+
+        def connect():
+            """The client, connected (a LocalCluster started) on first use: a study whose points all have rows needs none."""
+            nonlocal active
+            if active is None:
+                t0 = time.perf_counter()
+                active = stack.enter_context(client_for(client, scheduler, workers))
+                timings["cluster_start"] = time.perf_counter() - t0
+            return active
+
+        resolved = _validated_points(spec, base, points, connect)
+        store = open_store(out_dir)
+        unique: dict[str, ResolvedPoint] = {}
+        for item in resolved:
+            unique.setdefault(item.key, item)
+        todo = [item for key, item in unique.items() if key not in store]
+        report.points = len(unique)
+        report.reused = len(unique) - len(todo)
+        if report.reused:
+            note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
+        tasks = [task_for(spec, item, out_dir) for item in todo]
+        try:
+            if tasks:
+                _run_tasks(tasks, store, connect(), progress, report, timings, batch_seconds)
+        except KeyboardInterrupt:
+            report.interrupted = True
+            raise
+        finally:
+            store.close()
+            frame = _table(spec, resolved, store)
+            finish_folder(spec, base, frame, out_dir, report, timings, started, note)
     return frame
 
 
-def _validated_points(spec: StudySpec, base: BaseScenario) -> list[ResolvedPoint]:
-    """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs."""
-    resolved = [resolve_point(spec, base, point) for point in study_points(spec, base)]
-    if resolved:
-        check_build(spec, resolved[0])
-    return resolved
+#: Points a client validates by itself; past this, the points after the first are validated on the
+#: cluster's workers, in chunks, side by side (a point's validation, about 6-10 ms, would otherwise
+#: leave the workers idle for seconds: 1,200 points took the client longer than their runs took two workers).
+CLIENT_POINTS = 64
+
+
+def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None) -> list[ResolvedPoint]:
+    """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs.
+
+    The first point is validated and built here, before any cluster is reached
+    (an error in ``set:`` or a typo fails at once); with more than
+    :data:`CLIENT_POINTS` points and ``connect`` (a callable giving the Dask
+    client), the others are validated on its workers. A point a worker finds
+    invalid is validated again here, for the one message :func:`resolve_point` gives.
+    """
+    points = study_points(spec, base) if points is None else points
+    if not points:
+        return []
+    first = resolve_point(spec, base, points[0])
+    check_build(spec, first)
+    if connect is None or len(points) <= CLIENT_POINTS:
+        return [first] + [resolve_point(spec, base, point) for point in points[1:]]
+    return [first] + _resolved_on_cluster(connect(), spec, base, points[1:])
+
+
+def _resolved_on_cluster(client, spec: StudySpec, base: BaseScenario, points) -> list[ResolvedPoint]:
+    import uuid
+
+    threads = max(sum(client.nthreads().values()), 1)
+    size = max(16, min(256, math.ceil(len(points) / (4 * threads))))  # a few chunks per worker thread: they finish together
+    token = uuid.uuid4().hex[:10]
+    [spec_data, base_data] = client.scatter([spec, base], broadcast=True, hash=False)
+    futures = [
+        client.submit(resolve_points, spec_data, base_data, tuple(points[k:k + size]), key=f"formation-resolve-{k}-{token}", pure=False)
+        for k in range(0, len(points), size)
+    ]
+    try:
+        out = []
+        for chunk, future in zip(range(0, len(points), size), futures):
+            for point, item in zip(points[chunk:chunk + size], future.result()):
+                out.append(item if item is not None else resolve_point(spec, base, point))  # (raises its StudyError)
+        return out
+    finally:
+        client.cancel(futures, force=True)
 
 
 def check_study(spec: StudySpec | str | Path) -> str:
@@ -182,49 +235,46 @@ def _metric_origin(spec: StudySpec, metric: str, k: int) -> tuple:
     return ("tune", "minimize")
 
 
-def _run_tasks(tasks, store, client, scheduler, workers, progress, report, timings, batch_seconds) -> None:
-    """Run ``tasks`` in batches, two batches per worker thread in flight; each batch's rows stored as it returns."""
-    t0 = time.perf_counter()
-    with client_for(client, scheduler, workers) as active:
-        report.started = True
-        timings["cluster_start"] = time.perf_counter() - t0
-        engine = Engine(active)
-        planner = BatchPlanner(tasks, batch_seconds)
-        bar = StudyProgress(len(tasks), enabled=progress, running=engine.running)
-        t1 = time.perf_counter()
-        in_flight: dict = {}  # future -> its batch
-        completed = engine.as_completed([])
+def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds) -> None:
+    """Run ``tasks`` in batches on client ``active``, two batches per worker thread in flight; each batch's rows stored as it returns."""
+    report.started = True
+    engine = Engine(active)
+    planner = BatchPlanner(tasks, batch_seconds)
+    bar = StudyProgress(len(tasks), enabled=progress, running=engine.running)
+    t1 = time.perf_counter()
+    in_flight: dict = {}  # future -> its batch
+    completed = engine.as_completed([])
 
-        def fill() -> None:
-            # two per thread: a worker finishing a batch has the next one already
-            threads = engine.threads()
-            while len(planner) and len(in_flight) < 2 * threads:
-                batch = planner.next_batch(threads)
-                future = engine.submit(batch)
-                in_flight[future] = batch
-                completed.add(future)
+    def fill() -> None:
+        # two per thread: a worker finishing a batch has the next one already
+        threads = engine.threads()
+        while len(planner) and len(in_flight) < 2 * threads:
+            batch = planner.next_batch(threads)
+            future = engine.submit(batch)
+            in_flight[future] = batch
+            completed.add(future)
 
-        try:
+    try:
+        fill()
+        for future in completed:
+            batch = in_flight.pop(future)
+            results = collect(future, batch)
+            future.release()
+            if len(batch) > 1 and any(row["status"] == "lost" for row, _ in results):
+                planner.retry_alone(batch)  # which point killed the workers: each runs by itself now
+            else:
+                for task, (row, seconds) in zip(batch, results):
+                    store.add(row)
+                    planner.record(task, seconds)
+                    report.ran += 1
+                    bar.update(row)
             fill()
-            for future in completed:
-                batch = in_flight.pop(future)
-                results = collect(future, batch)
-                future.release()
-                if len(batch) > 1 and any(row["status"] == "lost" for row, _ in results):
-                    planner.retry_alone(batch)  # which point killed the workers: each runs by itself now
-                else:
-                    for task, (row, seconds) in zip(batch, results):
-                        store.add(row)
-                        planner.record(task, seconds)
-                        report.ran += 1
-                        bar.update(row)
-                fill()
-        except BaseException:
-            engine.cancel(in_flight)
-            raise
-        finally:
-            bar.close()
-            timings["runs_wall"] = time.perf_counter() - t1
+    except BaseException:
+        engine.cancel(in_flight)
+        raise
+    finally:
+        bar.close()
+        timings["runs_wall"] = time.perf_counter() - t1
 
 
 def _table(spec: StudySpec, resolved: list[ResolvedPoint], store: RowStore):
