@@ -240,19 +240,23 @@ def test_a_point_validated_as_a_document_is_the_scenario_its_yaml_reads_as(path)
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "scenarios").glob("*.yaml")))
-def test_the_row_key_hashes_the_scenarios_plain_values(name):
-    """The key's plain values are Scenario.to_dict()'s (made without its deep copy): keys of earlier folders stay."""
-    import hashlib
-    import json
+def test_the_row_key_hashes_the_scenarios_plain_values_as_before(name):
+    """Scenario.to_dict (walked once, for the row keys) is what dataclasses.asdict and a walk to plain values gave:
+    the keys of earlier study folders stay."""
+    from collections.abc import Mapping
+    from dataclasses import asdict
 
-    from formation.study.points import _file_digest
+    def plain(value):
+        if isinstance(value, Path):
+            return str(value)
+        if isinstance(value, Mapping):
+            return {str(k): plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return value
 
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
-    data = scenario.to_dict()
-    data.pop("file", None)
-    for robot in data["robots"]:
-        if robot.get("urdf"):
-            info = Path(robot["urdf"]).stat()
-            robot["urdf"] = "sha256:" + _file_digest(robot["urdf"], info.st_size, info.st_mtime)
-    text = json.dumps({"scenario": data, "engine": "auto"}, sort_keys=True, default=repr, allow_nan=True)
-    assert scenario_hash(scenario, "auto") == hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+    before = asdict(scenario)
+    before.pop("lines")
+    assert scenario.to_dict() == plain(before)
+    assert repr(scenario.to_dict()) == repr(plain(before))  # (the same types and key order: the same JSON)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Union
 
@@ -285,19 +286,31 @@ class Scenario:
         return shorter
 
     def to_dict(self) -> dict:
-        """Plain JSON-able values (paths as strings), e.g. for ``summary.json``."""
+        """Plain JSON-able values (paths as strings), e.g. for ``summary.json``.
 
-        def plain(value):
-            if isinstance(value, Path):
-                return str(value)
-            if isinstance(value, Mapping):
-                return {str(k): plain(v) for k, v in value.items()}
-            if isinstance(value, (list, tuple)):
-                return [plain(v) for v in value]
-            return value
-
-        data = asdict(self)
+        What ``dataclasses.asdict`` and a walk to plain values give, in one walk
+        without asdict's deep copy (a study hashes every point's dict).
+        """
+        data = _plain(self)
         data.pop("lines")
-        return plain(data)
+        return data
 
 
+
+
+@functools.lru_cache(maxsize=None)
+def _field_names(kind: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(kind))
+
+
+def _plain(value: Any) -> Any:
+    """Dataclasses as dicts of their fields, mappings with string keys, tuples as lists, paths as strings."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return {name: _plain(getattr(value, name)) for name in _field_names(type(value))}
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value

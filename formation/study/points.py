@@ -19,12 +19,10 @@ folder runs only the new ones).
 from __future__ import annotations
 
 import copy
-import dataclasses
 import functools
 import hashlib
 import itertools
 import json
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -264,8 +262,7 @@ def scenario_hash(scenario: Scenario, engine: str) -> str:
     from another checkout, or from a ``best.yaml`` written elsewhere, has the
     same key.
     """
-    data = _plain(scenario)  # what Scenario.to_dict() gives, without dataclasses.asdict's deep copy (a third of a point's validation)
-    data.pop("lines", None)
+    data = scenario.to_dict()
     data.pop("file", None)
     for robot in data.get("robots", []):
         urdf = robot.get("urdf")
@@ -278,24 +275,6 @@ def scenario_hash(scenario: Scenario, engine: str) -> str:
                 pass  # a missing URDF is the build's error to report; keep the path in the key
     text = json.dumps({"scenario": data, "engine": engine}, sort_keys=True, default=repr, allow_nan=True)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
-
-
-@functools.lru_cache(maxsize=None)
-def _field_names(kind: type) -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(kind))
-
-
-def _plain(value: Any) -> Any:
-    """:meth:`Scenario.to_dict`'s plain values of ``value`` (dataclasses as dicts, paths as strings, tuples as lists)."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {name: _plain(getattr(value, name)) for name in _field_names(type(value))}
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
 
 
 def _short(value: Any) -> str:
