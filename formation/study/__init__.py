@@ -12,7 +12,8 @@ runs only what is missing.
 
 * :mod:`.spec` the study file, :mod:`.overrides` key paths, :mod:`.points`
   the grid and the samples, :mod:`.task` the runs on a worker,
-  :mod:`.batches` how many runs a task gets, :mod:`.engine` Dask,
+  :mod:`.team` what a worker's runs of one team share (parsed URDFs,
+  compiled models), :mod:`.batches` how many runs a task gets, :mod:`.engine` Dask,
   :mod:`.table` the folder (rows.jsonl,
   results.parquet, study.json), :mod:`.figures`, :mod:`.tune`,
   :mod:`.progress`, :mod:`.cli` (``formation-study``).
