@@ -177,9 +177,9 @@ def _resolved_on_cluster(client, spec: StudySpec, base: BaseScenario, points) ->
     threads = max(sum(client.nthreads().values()), 1)
     size = max(16, min(256, math.ceil(len(points) / (4 * threads))))  # a few chunks per worker thread: they finish together
     token = uuid.uuid4().hex[:10]
-    [spec_data, base_data] = client.scatter([spec, base], broadcast=True, hash=False)
+    # (spec and base go with each chunk, a few kB: a scatter would wait for workers an adaptive cluster may not have yet)
     futures = [
-        client.submit(resolve_points, spec_data, base_data, tuple(points[k:k + size]), key=f"formation-resolve-{k}-{token}", pure=False)
+        client.submit(resolve_points, spec, base, tuple(points[k:k + size]), key=f"formation-resolve-{k}-{token}", pure=False)
         for k in range(0, len(points), size)
     ]
     try:
