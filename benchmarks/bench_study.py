@@ -229,12 +229,12 @@ def main() -> None:
     trees = {"this tree": ROOT} | ({"before": args.before} if args.before else {})
     results: dict[str, list[dict]] = {name: [] for name in trees}
     print(f"loadavg before: {loadavg()}")
-    print("round  side        short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms   loadavg (start -> end)")
+    print("round  side        start s  short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms   loadavg (start -> end)")
     for k in range(args.rounds):
         for name, tree in (reversed(trees.items()) if k % 2 else trees.items()):
             s = run_side(tree, args)
             results[name].append(s)
-            print(f"{k:5d}  {name:10s} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
+            print(f"{k:5d}  {name:10s} {s['cluster_start']:8.2f} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
                   f"{s['ten_2']:9.2f} {s['ten_bare']:8.2f} {1e3 * s['paper_wall']:10.1f} {1e3 * s['paper_loop']:8.1f}   "
                   f"{s['load_before']} -> {s['load_after']}", flush=True)
     for name, sides in results.items():
