@@ -237,3 +237,26 @@ def test_a_point_validated_as_a_document_is_the_scenario_its_yaml_reads_as(path)
         assert read == item.scenario and scenario_hash(read, spec.engine) == item.key
         document = copy.deepcopy(item.document)
         assert scenario_from_document(document, base.file) == item.scenario and document == item.document
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "scenarios").glob("*.yaml")))
+def test_the_row_key_hashes_the_scenarios_plain_values_as_before(name):
+    """Scenario.to_dict (walked once, for the row keys) is what dataclasses.asdict and a walk to plain values gave:
+    the keys of earlier study folders stay."""
+    from collections.abc import Mapping
+    from dataclasses import asdict
+
+    def plain(value):
+        if isinstance(value, Path):
+            return str(value)
+        if isinstance(value, Mapping):
+            return {str(k): plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return value
+
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    before = asdict(scenario)
+    before.pop("lines")
+    assert scenario.to_dict() == plain(before)
+    assert repr(scenario.to_dict()) == repr(plain(before))  # (the same types and key order: the same JSON)
