@@ -300,6 +300,7 @@ class CompiledFormation:
             base_translation=np.array([robot.base_placement.translation for robot in robots]).reshape(N, 3),
             continuous=self.continuous,
             damping=self.damping,
+            inertia_damping=np.array([controller.inertia_damping[name] for name in order], dtype=float),
             effort_limit=self.effort_limit,
         )
         if self.tracking:
@@ -319,6 +320,7 @@ class CompiledFormation:
                 posture_gain=float(controller.posture_gain),
                 postures=np.concatenate([controller.postures[name] for name in order]).astype(float),
                 singularity_threshold=float(controller.singularity_threshold),
+                singularity_damping=float(controller.singularity_damping),
             )
         else:
             self._law = native.options("LawOptions", tracking=False,

@@ -29,6 +29,7 @@ void bind_options(py::module_ &m) {
       .def_readwrite("base_translation", &RobotsOptions::base_translation)
       .def_readwrite("continuous", &RobotsOptions::continuous)
       .def_readwrite("damping", &RobotsOptions::damping)
+      .def_readwrite("inertia_damping", &RobotsOptions::inertia_damping)
       .def_readwrite("effort_limit", &RobotsOptions::effort_limit);
   py::class_<EdgesOptions>(m, "EdgesOptions", "The edges of a TeamOptions (formation/kernel/options.hpp)")
       .def(py::init<>())
@@ -55,7 +56,8 @@ void bind_options(py::module_ &m) {
       .def_readwrite("pinv_damping", &LawOptions::pinv_damping)
       .def_readwrite("posture_gain", &LawOptions::posture_gain)
       .def_readwrite("postures", &LawOptions::postures)
-      .def_readwrite("singularity_threshold", &LawOptions::singularity_threshold);
+      .def_readwrite("singularity_threshold", &LawOptions::singularity_threshold)
+      .def_readwrite("singularity_damping", &LawOptions::singularity_damping);
   py::class_<PlantOptions>(m, "PlantOptions", "The plant of a TeamOptions (formation/kernel/options.hpp)")
       .def(py::init<>())
       .def_readwrite("control_period", &PlantOptions::control_period)

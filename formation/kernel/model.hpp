@@ -48,6 +48,7 @@ struct TeamModel {
   std::vector<std::vector<int>> wrap_joints;   // per robot: its continuous joints (local indices)
   Vec damping_all;                             // B_i (n_i × n_i, column-major) side by side at damping_at[i]
   std::vector<int> damping_at;
+  std::vector<double> inertia_damping;         // (N): γ_i of B_i + γ_i H_i(q), 1/s (0: B_i alone)
   Vec effort_limit;                            // (M)
   const Dynamics &robot(int i) const { return *distinct[robot_model[i]]; }
   const Dynamics &plant(int i) const { return *distinct[plant_model[i]]; }
@@ -86,7 +87,7 @@ struct TeamModel {
   bool tracking = false, delayed = false;
   Mat lam, stiffness;
   Vec beta, epsilon, posture;
-  double mu = 0.0, posture_gain = 0.0, singularity_threshold = 0.0;
+  double mu = 0.0, posture_gain = 0.0, singularity_threshold = 0.0, singularity_damping = 0.0;
   std::vector<std::int64_t> parent, parent_edge;  // per follower f = i − 1
   struct ParentHot {
     int own, s;  // the follower's side of its parent edge, the edge's slot offset
@@ -169,6 +170,11 @@ struct TeamModel {
     damping_all = CMapV(data_of(o.damping, squares, "damping (Σ n_i²)"), squares);
     effort_limit = CMapV(data_of(o.effort_limit, M, "effort_limit (M,)"), M);
     for (int i = 0, at = 0; i < N; at += layout.n[i] * layout.n[i], ++i) damping_at.push_back(at);
+    inertia_damping.assign(N, 0.0);
+    if (o.inertia_damping.size() > 0) {
+      const double *g = data_of(o.inertia_damping, N, "inertia_damping (N,)");
+      inertia_damping.assign(g, g + N);
+    }
   }
 
   void edges_of(const EdgesOptions &o) {
@@ -281,6 +287,7 @@ struct TeamModel {
     mu = o.pinv_damping;
     posture_gain = o.posture_gain;
     singularity_threshold = o.singularity_threshold;
+    singularity_damping = o.singularity_damping;
     lam = CMapM(data_of(o.lam, nL * nL, "lam (n_L, n_L)"), nL, nL);
     beta = CMapV(data_of(o.beta, N, "beta (N,)"), N);
     epsilon = CMapV(data_of(o.epsilon, N, "epsilon (N,)"), N);

@@ -18,6 +18,7 @@ struct RobotsOptions {
   Array base_translation;  // (N, 3), m
   IndexArray continuous;   // (M,): 1 for a continuous joint (angle errors wrapped, its q not limited)
   Array damping;           // B_i (n_i × n_i) side by side: Σ n_i² values
+  Array inertia_damping;   // (N,) γ_i, 1/s: the damping is B_i + γ_i H_i(q) (the laws' files); empty: all 0
   Array effort_limit;      // (M,), N·m or N
 };
 
@@ -43,6 +44,7 @@ struct LawOptions {
   double posture_gain = 0.0;       // k_n of redundant followers' null-space posture task, 1/s
   Array postures;                  // (M,) their postures, rad
   double singularity_threshold = 0.0;  // σ_min below which a follower is reported (take_singularities)
+  double singularity_damping = 0.0;    // μ_s: the pseudo-inverse's damping grows by it below the threshold
 };
 
 struct PlantOptions {
