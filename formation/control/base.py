@@ -242,6 +242,43 @@ def per_robot_gains(graph: FormationGraph, value, name: str) -> dict[str, np.nda
     return _per_robot(graph, value, name, lambda v, robot, label: gain_matrix(v, robot.n, label))
 
 
+def damping_laws(graph: FormationGraph, damping, inertia_damping) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Each robot's damping ``B_i(q) = B_i + γ_i H_i(q)``: the constant ``B_i`` (n_i, n_i) and ``γ_i`` (1/s).
+
+    ``inertia_damping`` is ``γ_i ≥ 0``, for all robots or a mapping by name (robots not named: 0);
+    ``None``: 0 for every robot, the paper's constant ``B_i``. Where ``γ_i > 0`` the constant part
+    may be left out of ``damping`` (a mapping without that robot, or ``damping=None``): it is then 0,
+    and ``B_i(q) = γ_i H_i(q)`` damps every mode of the robot at the rate γ_i whatever its
+    configuration (``λ(H⁻¹B) = γ_i``; docs/equations.md, the damping along the motion). The proofs
+    need only ``B_i(q)`` positive definite, which ``γ_i H_i(q)`` is.
+    """
+    rates = {name: 0.0 for name in graph.robot_names}
+    if inertia_damping is not None:
+        if isinstance(inertia_damping, Mapping):
+            unknown = [r for r in inertia_damping if r not in graph.robots]
+            if unknown:
+                raise GainError(f"inertia_damping names unknown robots {list_choices(unknown)}; robots: {list_choices(graph.robot_names)}")
+            items = dict(inertia_damping)
+        else:
+            items = {name: inertia_damping for name in graph.robot_names}
+        for name, value in items.items():
+            rate = float(value)
+            if not (np.isfinite(rate) and rate >= 0.0):
+                raise GainError(f"inertia_damping of robot {name!r}: expected a number >= 0 (1/s), got {value!r}")
+            rates[name] = rate
+    shaped = [name for name, rate in rates.items() if rate > 0.0]
+    if damping is None or (isinstance(damping, Mapping) and shaped):
+        given = dict(damping or {})
+        missing = [r for r in graph.robot_names if r not in given and r not in shaped]
+        if missing:
+            raise GainError(f"damping B: robots {list_choices(missing)} have neither a damping nor an inertia_damping > 0")
+        constant = {}
+        for name, robot in graph.robots.items():
+            constant[name] = np.zeros((robot.n, robot.n)) if name not in given else gain_matrix(given[name], robot.n, f"damping B of robot {name!r}")
+        return constant, rates
+    return per_robot_gains(graph, damping, "damping B"), rates
+
+
 def per_robot_scalars(graph: FormationGraph, value, name: str) -> dict[str, float]:
     """A positive scalar for all robots, or a mapping by robot name."""
     return _per_robot(graph, value, name, lambda v, robot, label: positive_scalar(v, label))

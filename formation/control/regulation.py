@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from ..gains import gain_matrix
 from ..graph import FormationGraph
 from ..reference import ConstantReference, LeaderReference
-from .base import ControlOutput, FormationController, LocalView, RobotState, per_robot_gains
+from .base import ControlOutput, FormationController, LocalView, RobotState, damping_laws
 
 
 def virtual_force_feedback(view: LocalView) -> np.ndarray:
@@ -48,6 +48,8 @@ class FormationRegulation(FormationController):
         damping: ``B_i`` (N·m·s/rad): a scalar, per-joint values or a matrix, for
             every robot or as a mapping by robot name.
         leader_stiffness: ``A_L`` (N·m/rad) of the leader.
+        inertia_damping: ``γ_i`` (1/s): the damping is ``B_i + γ_i H_i(q)``, re-evaluated at every
+            sample (:func:`~formation.control.base.damping_laws`).
     """
 
     def __init__(
@@ -55,15 +57,16 @@ class FormationRegulation(FormationController):
         graph: FormationGraph,
         goal: ArrayLike | LeaderReference,
         *,
-        damping: ArrayLike | Mapping[str, ArrayLike],
+        damping: ArrayLike | Mapping[str, ArrayLike] | None,
         leader_stiffness: ArrayLike,
+        inertia_damping: float | Mapping[str, float] | None = None,
     ) -> None:
         if isinstance(goal, LeaderReference):
             reference = goal
         else:
             reference = ConstantReference(goal, velocity_size=graph.robots[graph.leader].n)
         super().__init__(graph, reference)
-        self.damping = per_robot_gains(graph, damping, "damping B")
+        self.damping, self.inertia_damping = damping_laws(graph, damping, inertia_damping)
         leader = graph.robots[graph.leader]
         self.leader_stiffness = gain_matrix(leader_stiffness, leader.n, "leader stiffness A_L")
 
@@ -74,6 +77,9 @@ class FormationRegulation(FormationController):
             - self.damping[view.name] @ v
             - virtual_force_feedback(view)
         )
+        rate = self.inertia_damping[view.name]
+        if rate:  # B(q) = B + γ H(q)
+            torque -= rate * (view.robot.mass_matrix(q) @ v)
         if view.reference is not None:  # the leader, eq. 11
             robot = view.robot
             error = robot.difference(view.reference.position, q)

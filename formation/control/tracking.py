@@ -65,14 +65,14 @@ from numpy.typing import ArrayLike
 from ..errors import GainError, SingularityWarning, list_choices
 from ..gains import gain_matrix
 from ..graph import FormationGraph
-from ..linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
+from ..linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate, singularity_robust_damping
 from ..reference import LeaderReference
 from .base import (
     ControlOutput,
     FormationController,
     LocalView,
     ReferenceMessage,
-    per_robot_gains,
+    damping_laws,
     per_robot_scalars,
 )
 
@@ -101,6 +101,8 @@ class FormationTracking(FormationController):
         graph: a tree rooted at the leader.
         reference: the leader's desired trajectory.
         damping: ``B_i`` (N·m·s/rad), for all robots or a mapping by name.
+        inertia_damping: ``γ_i`` (1/s): the damping is ``B_i + γ_i H_i(q)``, re-evaluated at every
+            sample, for all robots or a mapping by name (:func:`~formation.control.base.damping_laws`).
         lam: ``λ_L`` (1/s), the leader's position-error rate in eq. 28.
         beta: ``β_i`` (rad/s per unit of ``J_iᵀ Δf_i``) of eqs. 29/33, for all or per robot.
         epsilon: ``ε_i`` of eq. 32/46, for all or per follower.
@@ -110,8 +112,11 @@ class FormationTracking(FormationController):
             followers (an addition to the paper, see :meth:`_posture`); 0 turns it off.
         postures: per-robot posture (a configuration, nq entries) for that task; default every joint at 0
             (a root's part is not used).
-        singularity_threshold: warn (:class:`SingularityWarning`) once per robot when the
-            smallest singular value of J_il falls below this.
+        singularity_threshold: ε: warn (:class:`SingularityWarning`) once per robot when the
+            smallest singular value of J_il falls below this, and grow the pseudo-inverse's
+            damping below it (:func:`~formation.linalg.singularity_robust_damping`).
+        singularity_damping: μ_s, the damping added at a singularity of J_il
+            (``μ² = μ₀² + μ_s² (1 − σ_min²/ε²)²`` below ε); 0 keeps μ = ``pinv_damping`` everywhere.
 
     Raises:
         NotATreeError: the graph has a cycle.
@@ -126,7 +131,7 @@ class FormationTracking(FormationController):
         graph: FormationGraph,
         reference: LeaderReference,
         *,
-        damping: ArrayLike | Mapping[str, ArrayLike],
+        damping: ArrayLike | Mapping[str, ArrayLike] | None,
         lam: float,
         beta: float | Mapping[str, float],
         epsilon: float | Mapping[str, float],
@@ -134,10 +139,12 @@ class FormationTracking(FormationController):
         posture_gain: float = 0.0,
         postures: Mapping[str, ArrayLike] | None = None,
         singularity_threshold: float = 1e-2,
+        inertia_damping: float | Mapping[str, float] | None = None,
+        singularity_damping: float = 0.0,
     ) -> None:
         graph.require_tree("formation tracking with reference propagation")
         super().__init__(graph, reference)
-        self.damping = per_robot_gains(graph, damping, "damping B")
+        self.damping, self.inertia_damping = damping_laws(graph, damping, inertia_damping)
         leader = graph.robots[graph.leader]
         self.lam = gain_matrix(lam, leader.n, "lambda (leader convergence rate)")
         self.beta = per_robot_scalars(graph, beta, "beta")
@@ -161,6 +168,9 @@ class FormationTracking(FormationController):
         if unknown:
             raise GainError(f"postures name unknown robots {list_choices(unknown)}; robots: {list_choices(graph.robot_names)}")
         self.singularity_threshold = float(singularity_threshold)
+        if not (np.isfinite(singularity_damping) and singularity_damping >= 0.0):
+            raise GainError(f"singularity_damping must be >= 0 (unit of J), got {singularity_damping!r}")
+        self.singularity_damping = float(singularity_damping)
         self._warned_singular: set[str] = set()
 
     def nominal_reference(self, view: LocalView) -> NominalReference:
@@ -193,9 +203,13 @@ class FormationTracking(FormationController):
                     f"robot {view.name!r} needs its parent's reference message; the simulator must "
                     "evaluate robots in the graph's top-down order"
                 )
-            pinv = damped_pseudo_inverse(parent_terms.own_jacobian, self.pinv_damping)
+            mu, mu2_rate = singularity_robust_damping(  # μ grows near a singularity of J_il
+                parent_terms.own_jacobian, parent_terms.own_jacobian_rate, self.pinv_damping,
+                self.singularity_threshold, self.singularity_damping,
+            )
+            pinv = damped_pseudo_inverse(parent_terms.own_jacobian, mu)
             pinv_rate = damped_pseudo_inverse_rate(
-                parent_terms.own_jacobian, parent_terms.own_jacobian_rate, self.pinv_damping
+                parent_terms.own_jacobian, parent_terms.own_jacobian_rate, mu, mu2_rate
             )
             velocity_p, acceleration_p = self._propagate(view, parent_terms, pinv, pinv_rate)
 
@@ -217,9 +231,13 @@ class FormationTracking(FormationController):
         robot, q, v = view.robot, view.state.q, view.state.v
         nominal = self.nominal_reference(view)
         s = v - nominal.velocity  # eqs. 30, 34
+        acceleration = nominal.acceleration
+        rate = self.inertia_damping[view.name]
+        if rate:  # B(q) = B + γ H(q): H q̈_r − γ H s = H (q̈_r − γ s)
+            acceleration = acceleration - rate * s
         torque = (
             robot.gravity_torque(q)
-            + robot.mass_matrix(q) @ nominal.acceleration
+            + robot.mass_matrix(q) @ acceleration
             + robot.coriolis_matrix(q, v) @ nominal.velocity
             - self.damping[view.name] @ s
             - nominal.virtual_force_feedback

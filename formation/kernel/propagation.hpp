@@ -48,7 +48,7 @@ inline Posture propagate_task_in(const TeamModel &m, RunData &r, int i, long k, 
   // J⁺ (J_l w), d/dt J⁺ (J_l w), ... (matrix-vector products of m × n, where forming the n × n_l
   // projector and the n × n null-space matrix and their rates took most of the arithmetic).
   const bool wide = rows <= n;
-  damped_gram(w, wide, m.mu);
+  damped_gram(w, wide, m.mu, m.singularity_threshold, m.singularity_damping);
   w.w = src_v;
   w.w.noalias() += eps * (w.Jl.transpose() * w.df);
   w.wdot = src_a;

@@ -83,9 +83,12 @@ inline void invert(S &w) {
 
 // The damped Gram matrix of J = w.J, its inverse and its rate (formation/linalg.py's damped
 // pseudo-inverse): wide or square J (m ≤ n): G = J Jᵀ + μ² I, J⁺ = Jᵀ G⁻¹; tall: G = Jᵀ J + μ² I,
-// J⁺ = G⁻¹ Jᵀ; Ġ along J̇ = w.Jd.
+// J⁺ = G⁻¹ Jᵀ; Ġ along J̇ = w.Jd. With eps > 0 and extra > 0 the damping grows where σ_min(J) < eps
+// (linalg.py's singularity_robust_damping, Nakamura & Hanafusa 1986, Chiaverini 1997):
+// μ² = μ₀² + μ_s² (1 − λ/ε²)², λ = σ_min² the Gram matrix's smallest eigenvalue, u its eigenvector,
+// and Ġ gains d(μ²)/dt I = −2 μ_s² (1 − λ/ε²) (uᵀ Ġ u)/ε² I. Above eps: one small Cholesky.
 template <typename S>
-inline void damped_gram(S &w, bool wide, double mu) {
+inline void damped_gram(S &w, bool wide, double mu, double eps = 0.0, double extra = 0.0) {
   const auto &J = w.J, &Jd = w.Jd;
   if (wide) {
     w.gram.noalias() = J * J.transpose();
@@ -96,7 +99,25 @@ inline void damped_gram(S &w, bool wide, double mu) {
     w.gram_rate.noalias() = Jd.transpose() * J;
     w.gram_rate.noalias() += J.transpose() * Jd;
   }
-  w.gram.diagonal().array() += mu * mu;
+  double mu2 = mu * mu;
+  if (eps > 0.0 && extra > 0.0) {
+    const double eps2 = eps * eps;
+    w.gram_plain = w.gram;
+    w.gram_plain.diagonal().array() -= eps2;
+    w.llt.compute(w.gram_plain);
+    if (w.llt.info() != Eigen::Success) {  // σ_min < ε (or on it)
+      w.eigen.compute(w.gram, Eigen::ComputeEigenvectors);
+      const double smallest = std::max(w.eigen.eigenvalues()(0), 0.0);
+      if (smallest < eps2) {
+        const auto u = w.eigen.eigenvectors().col(0);
+        const double gap = 1.0 - smallest / eps2;
+        mu2 += extra * extra * gap * gap;
+        const double rate = -2.0 * extra * extra * gap * u.dot(w.gram_rate * u) / eps2;
+        w.gram_rate.diagonal().array() += rate;
+      }
+    }
+  }
+  w.gram.diagonal().array() += mu2;
   invert(w);
 }
 // out = J⁺ x (x: m, out: n): Jᵀ (G⁻¹ x) for a wide J, G⁻¹ (Jᵀ x) for a tall one.

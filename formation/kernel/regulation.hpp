@@ -1,4 +1,5 @@
-// Regulation (eq. 11, formation/control/regulation.py): u_i = G_i − B_i q̇_i − Σ_j J_ijᵀ K_ij Δf_ij
+// Regulation (eq. 11, formation/control/regulation.py): u_i = G_i − B_i(q) q̇_i − Σ_j J_ijᵀ K_ij Δf_ij,
+// B_i(q) = B_i + γ_i H_i(q)
 // (− A_L Δq_L at the leader), and its Lyapunov function V (eq. 13), recorded with each kept row.
 #pragma once
 
@@ -13,7 +14,13 @@ inline void control(const TeamModel &m, RunData &r, long k) {
   r.threads.for_each(0, m.layout.N, [&](int i, ThreadScratch &w) {
     const int n = m.layout.n[i];
     with_joints(n, [&](auto N) { robot_sums(m, r, i, false, N); });
-    w.tau.head(n) = m.robot(i).rnea(w.robot(m, i), r.q(i), w.zero.head(n), w.zero.head(n));  // G(q)
+    const double gamma = m.inertia_damping[i];
+    if (gamma > 0.0) {  // B + γ H(q): RNEA(q, 0, −γ q̇) = G − γ H q̇
+      w.acc.head(n) = -gamma * r.v(i);
+      w.tau.head(n) = m.robot(i).rnea(w.robot(m, i), r.q(i), w.zero.head(n), w.acc.head(n));
+    } else {
+      w.tau.head(n) = m.robot(i).rnea(w.robot(m, i), r.q(i), w.zero.head(n), w.zero.head(n));  // G(q)
+    }
     subtract_product(m.layout.at(r.U, i), w.tau.data(), m.damping_all.data() + m.damping_at[i], r.v(i).data(), n);  // G − B q̇
     r.u(i) -= r.feedback(i);
     if (i == 0) r.u(0).noalias() -= m.stiffness * r.leader_error;  // the leader's A_L Δq_L

@@ -53,15 +53,20 @@ inline void reference(const TeamModel &m, RunData &r, int i, long k, ThreadScrat
 }
 
 // u = H q̈_r + C(q, q̇) q̇_r + G − B s − K J_iᵀΔf_i, s = q̇ − q̇_r (eqs. 30, 35); the first three
-// terms by polarisation (Dynamics::polarised: one generated call, or two RNEA).
+// terms by polarisation (Dynamics::polarised: one generated call, or two RNEA). A damping shaped by
+// the inertia, B + γ H(q) (formation/control/base.py's damping_laws), goes into the acceleration:
+// H q̈_r − γ H s = H (q̈_r − γ s), no product with H of its own.
 inline void torque(const TeamModel &m, RunData &r, int i, ThreadScratch &w) {
   const int n = m.layout.n[i], o = m.layout.o[i];
-  const CMapV vel(r.ref_vel.data() + o, n), acc(r.ref_acc.data() + o, n);
+  const CMapV vel(r.ref_vel.data() + o, n);
   auto s = w.tmp.head(n);
   {
     const double *vi = m.layout.v_of(r.view, i);
     for (int c = 0; c < n; ++c) s[c] = vi[c] - vel[c];
   }
+  const double gamma = m.inertia_damping[i];
+  if (gamma > 0.0) w.acc.head(n) = CMapV(r.ref_acc.data() + o, n) - gamma * s;  // (polarised scales it in place)
+  const CMapV acc(gamma > 0.0 ? w.acc.data() : r.ref_acc.data() + o, n);
   m.robot(i).polarised(w.robot(m, i), r.q(i), r.v(i), vel, acc, s, w.tau.head(n), w.tmp2.head(n), w.acc.head(n),
                        w.zero.head(n));
   with_joints(n, [&](auto N) { finish_torque(m, r, i, w.tau.data(), s.data(), N); });
@@ -82,6 +87,9 @@ inline void torque_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadS
         W[4 * k + l] = r.ref_vel[o + k];
         A[4 * k + l] = r.ref_acc[o + k];
       }
+      const double gamma = m.inertia_damping[c.robot[l]];  // B + γ H(q): as torque()
+      if (gamma > 0.0)
+        for (int k = 0; k < N; ++k) A[4 * k + l] -= gamma * (V[4 * k + l] - W[4 * k + l]);
     }
     m.robot(c.robot[0]).polarised4(Q, V, W, A, out);
     double *tau = w.tau.data(), *s = w.tmp.data();
