@@ -147,6 +147,10 @@ class DerivedGains:
             (m, m) SPD matrix, N·m/rad on joint rows, N/m on task-space rows.
         posture_gain: ``k_n`` (1/s) for redundant followers' null-space task.
         inner_rate: ``ω_B``, 1/s; outer_rate: ``ω_o``, 1/s.
+        inertia_damping: ``γ_i`` per robot, 1/s: where it is > 0 the robot's damping is
+            ``γ_i H_i(q)``, re-evaluated at every sample (``damping_shape="inertia"``), and
+            :attr:`damping` is then only the constant rule's value at the initial state (what
+            ``damping_shape="constant"`` would use), kept for comparison; 0: ``damping`` is used.
         reasons: one line per gain (keys ``"damping/<robot>"``, ``"lam"``,
             ``"beta/<robot>"``, ``"epsilon/<robot>"``, ``"leader_stiffness"``,
             ``"edge/<i-j>"``, ``"posture_gain"``): the bound or rule it came from,
@@ -165,6 +169,14 @@ class DerivedGains:
     inner_rate: float
     outer_rate: float
     reasons: Mapping[str, str] = field(default_factory=dict)
+    inertia_damping: Mapping[str, float] = field(default_factory=dict)
+
+    def damping_matrix(self, name: str, inertia: np.ndarray) -> np.ndarray:
+        """Robot ``name``'s damping ``B_i(q)`` (n, n), N·m·s/rad, at a configuration of inertia ``H_i(q)``."""
+        rate = float(self.inertia_damping.get(name, 0.0))
+        if rate > 0.0:
+            return rate * np.asarray(inertia, dtype=float)
+        return gain_matrix(np.asarray(self.damping[name], dtype=float), inertia.shape[0], f"damping of robot {name!r}")
 
     def with_gains(self, *, damping=None, lam=None, beta=None, epsilon=None, edge_gains=None) -> DerivedGains:
         """A copy with some gains replaced (``damping``/``beta``/``epsilon``/``edge_gains``: partial mappings).
@@ -188,8 +200,10 @@ class DerivedGains:
                 reasons[f"{kind}/{key}"] = "given"
         if lam is not None:
             reasons["lam"] = "given"
+        shaped = {name: (0.0 if name in (damping or {}) else rate) for name, rate in self.inertia_damping.items()}
         return replace(
             self,
+            inertia_damping=MappingProxyType(shaped),
             damping=merged(self.damping, damping, "damping"),
             lam=self.lam if lam is None else float(lam),
             beta=merged(self.beta, beta, "beta"),
@@ -205,10 +219,13 @@ class DerivedGains:
 
     def controller_kwargs(self) -> dict:
         """Keyword arguments for the controller class of :attr:`controller` (besides graph and reference)."""
-        damping = {name: np.asarray(b) for name, b in self.damping.items()}
+        shaped = {name: rate for name, rate in self.inertia_damping.items() if rate > 0.0}
+        damping = {name: np.asarray(b) for name, b in self.damping.items() if name not in shaped}
+        extra = {"inertia_damping": shaped} if shaped else {}
         if self.controller == "regulation":
-            return {"damping": damping, "leader_stiffness": np.asarray(self.leader_stiffness)}
+            return {"damping": damping, "leader_stiffness": np.asarray(self.leader_stiffness), **extra}
         return {
+            **extra,
             "damping": damping,
             "lam": self.lam,
             "beta": dict(self.beta),
@@ -274,6 +291,7 @@ def derive_gains(
     epsilon: float | str | Mapping[str, float | str] | None = None,
     edge_gains: Mapping[str, float | str] | None = None,
     edge_gain_form: str = "auto",
+    damping_shape: str = "inertia",
 ) -> DerivedGains:
     """Derive every gain from the models at the initial state and the control period.
 
@@ -297,6 +315,11 @@ def derive_gains(
             springs at ω_o or faster (SPD, covered by Theorem 1). ``"auto"``: ``"matrix"`` for
             regulation; for tracking ``"shared"`` when all edges have one unit,
             else ``"per_edge"``.
+        damping_shape: ``"inertia"``: a robot whose damping is wholly derived gets
+            ``B_i(q) = ω_B H_i(q)`` (:attr:`DerivedGains.inertia_damping`), which keeps
+            ``λ(H⁻¹B) = ω_B`` at every configuration the run visits, the root's coordinates
+            included; ``"constant"``: ``b_j = c_i/(H⁻¹)_jj`` at the initial state, held for the run
+            (the rule robots with some damping given always get).
 
     Raises:
         GainError: unknown controller, robot or edge name, a bad explicit value,
@@ -342,18 +365,27 @@ def derive_gains(
     unknown = [name for name in explicit_damping if name not in graph.robots]
     if unknown:
         raise GainError(f"damping names unknown robots {list_choices(unknown)}; robots: {list_choices(graph.robot_names)}")
+    if damping_shape not in DAMPING_SHAPES:
+        raise GainError(f"unknown damping_shape {damping_shape!r}; valid: {list_choices(DAMPING_SHAPES)}")
+    inertia_rates: dict[str, float] = {}
     for name, robot in graph.robots.items():
         derived = derived_damping(inertia[name], w_b)
         given = _explicit_vector(explicit_damping.get(name), robot.n, f"damping of robot {name!r}")
         mixed = np.where(np.isnan(given), derived, given)
         damping_values[name] = mixed
-        if np.all(np.isnan(given)):
+        inertia_rates[name] = w_b if damping_shape == "inertia" and np.all(np.isnan(given)) else 0.0
+        if inertia_rates[name]:
+            reasons[f"damping/{name}"] = f"B(q) = ω_B H(q), ω_B = {w_b:.4g} 1/s, at every sample: λ(H⁻¹B) = ω_B along the motion"
+        elif np.all(np.isnan(given)):
             reasons[f"damping/{name}"] = f"λ_max(H⁻¹B) = ω_B = {w_b:.4g} 1/s, b_j ∝ 1/(H⁻¹)_jj"
         else:
             reasons[f"damping/{name}"] = "given" if not np.any(np.isnan(given)) else "given, the rest derived"
 
+    # what the outer gains see of each robot's damping: B_i at the initial state (a matrix where shaped)
+    acting = {name: inertia_rates[name] * inertia[name] if inertia_rates[name] else damping_values[name] for name in graph.robot_names}
+
     # A_L (regulation): it drags the whole formation, so it is scaled on the team's damping.
-    leader_stiffness, reasons["leader_stiffness"] = derived_leader_stiffness(graph, jac, damping_values, w_o, w_b)
+    leader_stiffness, reasons["leader_stiffness"] = derived_leader_stiffness(graph, jac, acting, w_o, w_b)
 
     # K_e: the edge's spring relaxes through the dampers at ω_o.
     form = _edge_form(edge_gain_form, controller, graph)
@@ -364,11 +396,11 @@ def derive_gains(
         raise GainError(f"edge_gains name unknown edges {list_choices(unknown)}; edges: {list_choices(names)}")
     derived_scalars = {}
     for index, edge in enumerate(graph.edges):
-        mobility = _edge_mobility(jac[index], damping_values[edge.i], damping_values[edge.j])
+        mobility = _edge_mobility(jac[index], acting[edge.i], acting[edge.j])
         spread = _largest_eig(mobility)
         derived_scalars[edge.name] = w_o / spread
         if form == "matrix":
-            value, why = derived_matrix_edge_gain(jac[index], damping_values[edge.i], damping_values[edge.j], w_o, w_b)
+            value, why = derived_matrix_edge_gain(jac[index], acting[edge.i], acting[edge.j], w_o, w_b)
         else:
             value = np.asarray(w_o / spread)
             why = f"ω_o/λ_max(M_e) = {w_o:.4g}/{spread:.4g}"
@@ -397,10 +429,12 @@ def derive_gains(
         inner_rate=w_b,
         outer_rate=w_o,
         reasons=MappingProxyType(reasons),
+        inertia_damping=MappingProxyType(inertia_rates),
     )
 
 
 EDGE_GAIN_FORMS = ("auto", "shared", "per_edge", "matrix")
+DAMPING_SHAPES = ("inertia", "constant")
 
 
 def _edge_form(form: str, controller: str, graph: FormationGraph) -> str:
@@ -435,7 +469,7 @@ def derived_leader_stiffness(graph, jac, damping, outer_rate, inner_rate) -> tup
     """
     leader = graph.leader
     maps = {leader: np.eye(graph.robots[leader].n)}
-    team = np.diag(damping[leader]).astype(float)
+    team = _as_matrix(damping[leader]).astype(float)
     queue = [leader]
     while queue:
         parent = queue.pop(0)
@@ -445,12 +479,15 @@ def derived_leader_stiffness(graph, jac, damping, outer_rate, inner_rate) -> tup
                 continue
             j_parent = jac[incidence.edge][incidence.side]
             j_child = jac[incidence.edge][1 - incidence.side]
-            weighted = (j_child / damping[child]).T  # B_c⁻¹ J_cpᵀ
+            b = np.asarray(damping[child], dtype=float)
+            weighted = (j_child / b).T if b.ndim == 1 else np.linalg.solve(b, j_child.T)  # B_c⁻¹ J_cpᵀ
             maps[child] = -weighted @ (np.linalg.pinv(j_child @ weighted) @ (j_parent @ maps[parent]))
-            team += maps[child].T @ (damping[child][:, None] * maps[child])
+            team += maps[child].T @ (b[:, None] * maps[child] if b.ndim == 1 else b @ maps[child])
             queue.append(child)
     team = 0.5 * (team + team.T)
-    ratio = float(np.max(np.real(np.linalg.eigvals(team / damping[leader][:, None]))))
+    b_leader = np.asarray(damping[leader], dtype=float)
+    scaled = team / b_leader[:, None] if b_leader.ndim == 1 else np.linalg.solve(b_leader, team)  # B_L⁻¹ B_team
+    ratio = float(np.max(np.real(np.linalg.eigvals(scaled))))
     alpha = min(outer_rate, inner_rate / ratio)
     capped = "" if alpha == outer_rate else f", capped by ρ(B_L⁻¹A_L) ≤ ω_B = {inner_rate:.4g} 1/s"
     return alpha * team, f"α B_team, α = {alpha:.4g} 1/s (ρ(B_L⁻¹B_team) = {ratio:.3g}){capped}"
@@ -549,11 +586,13 @@ def stability_margins(
     jac = _edge_jacobians(graph, states)
     reference = derive_gains(graph, dt, controller=gains.controller, initial_states=states, rule=rule)
     outer = _outer_rates(graph, gains, jac) if tracking else {name: 0.0 for name in graph.robot_names}
+    acting = {name: gains.damping_matrix(name, robot.mass_matrix(states[name].q)) for name, robot in graph.robots.items()}
     out: list[MarginViolation] = []
     for name, robot in graph.robots.items():
-        inverse = np.linalg.inv(robot.mass_matrix(states[name].q))
-        b = np.asarray(gains.damping[name], dtype=float)
-        b_matrix = gain_matrix(b, robot.n, f"damping of robot {name!r}")
+        inertia = robot.mass_matrix(states[name].q)
+        inverse = np.linalg.inv(inertia)
+        b_matrix = gains.damping_matrix(name, inertia)
+        shaped = gains.inertia_damping.get(name, 0.0) > 0.0
         headroom = 2.0 - outer[name] * dt
         if headroom <= 0.0:
             out.append(_violation(
@@ -563,7 +602,7 @@ def stability_margins(
             ))
             continue
         diagonal = np.diag(inverse)
-        for j, joint in enumerate(robot.joint_names):
+        for j, joint in enumerate(() if shaped else robot.joint_names):  # (a bound for a diagonal B)
             value = float(b_matrix[j, j])
             bound = headroom / (dt * diagonal[j])
             if not value < bound:
@@ -582,7 +621,7 @@ def stability_margins(
                 reference.inner_rate, "1/s", f"ZOH bound (2 − rΔt)/Δt, Δt = {dt:g} s; scale B down by {rate / (0.5 * bound):.3g}",
             ))
     for index, edge in enumerate(graph.edges):
-        mobility = _edge_mobility(jac[index], gains.damping[edge.i], gains.damping[edge.j])
+        mobility = _edge_mobility(jac[index], acting[edge.i], acting[edge.j])
         k = np.asarray(gains.edge_gains[edge.name], dtype=float)
         k_matrix = float(k.item()) * np.eye(mobility.shape[0]) if k.size == 1 else gain_matrix(k, mobility.shape[0], f"gain of edge {edge.name!r}")
         rate = float(np.max(np.real(np.linalg.eigvals(mobility @ k_matrix))))
@@ -602,7 +641,7 @@ def stability_margins(
             ))
     if not tracking:
         leader = graph.leader
-        b_matrix = gain_matrix(gains.damping[leader], graph.robots[leader].n, "damping of the leader")
+        b_matrix = acting[leader]
         a_matrix = gain_matrix(gains.leader_stiffness, graph.robots[leader].n, "leader stiffness")
         rate = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(b_matrix, a_matrix)))))
         if not rate * dt < 2.0:
@@ -695,6 +734,12 @@ def _edge_mobility(jacobians, *dampings) -> np.ndarray:
         b_inverse_jt = (jacobian / b).T if b.ndim <= 1 else np.linalg.solve(b, jacobian.T)
         out = out + jacobian @ b_inverse_jt
     return 0.5 * (out + out.T)
+
+
+def _as_matrix(damping) -> np.ndarray:
+    """A damping given per joint (n,) or as a matrix (n, n), as a matrix."""
+    b = np.asarray(damping, dtype=float)
+    return np.diag(b) if b.ndim == 1 else b
 
 
 def _well_conditioned(matrix: np.ndarray) -> bool:

@@ -77,6 +77,11 @@ from .base import (
 )
 
 
+#: μ_s of a scenario's pseudo-inverse (unit of J): at a singularity of J_il the damping grows by
+#: this much, equal to the warning's threshold ε = 0.01 (so |J_il⁺| stays below 1/(2μ_s) = 50 there).
+SINGULARITY_DAMPING = 1e-2
+
+
 @dataclass(frozen=True)
 class NominalReference:
     """Robot i's nominal reference at one sample.

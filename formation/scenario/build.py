@@ -10,6 +10,7 @@ import numpy as np
 
 from ..control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from ..control.base import RobotState
+from ..control.tracking import SINGULARITY_DAMPING
 from ..errors import FormationError, LockedJointError, list_choices
 from ..gains import gain_matrix
 from ..graph import Edge, FormationGraph
@@ -216,7 +217,8 @@ def build(scenario: Scenario) -> BuiltScenario:
     if ctrl.type == "regulation":
         controller = guarded(
             "controller",
-            lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=gains.leader_stiffness),
+            lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=gains.leader_stiffness,
+                                        inertia_damping=gains.inertia_damping or None),
         )
     else:
         beta, epsilon = gains.beta, gains.epsilon
@@ -240,6 +242,8 @@ def build(scenario: Scenario) -> BuiltScenario:
                 pinv_damping=ctrl.pinv_damping or 0.0,
                 posture_gain=gains.posture_gain,
                 postures=postures,
+                inertia_damping=gains.inertia_damping or None,
+                singularity_damping=SINGULARITY_DAMPING,
             ),
         )
 

@@ -77,6 +77,8 @@ def gain_lines(built: BuiltScenario) -> list[str]:
         if isinstance(value, list) and value and isinstance(value[0], list):
             lines.append(f"    B = {_value(value)} N·m·s/rad (given, a matrix)")
             continue
+        if "inertia_damping" in damping:
+            lines.append(f"    B(q) = {damping['inertia_damping']:.6g} H(q) at every sample (derived); at the initial state:")
         per_joint = value if isinstance(value, list) else [value] * len(robot["joints"])
         for joint, b, derived in zip(robot["joints"], per_joint, flags):
             lines.append(f"    joint {joint:<{width}}  B = {b:.6g} N·m·s/rad ({_mark(derived)})")

@@ -47,6 +47,8 @@ class ResolvedGains:
         leader_stiffness: ``A_L`` (regulation), N·m/rad; ``None`` for tracking.
         edge_gains: ``K_e`` by edge name ``"i-j"`` (as written, or derived).
         posture_gain: ``k_n`` (tracking), 1/s: as written, or the rule's for ``auto``.
+        inertia_damping: ``γ_i`` (1/s) of the robots whose damping is wholly derived: their
+            damping is ``γ_i H_i(q)`` at every sample, and they are not in ``damping``.
         table: the JSON-able record for ``summary.json`` and ``--check``: per robot
             and per edge each gain's ``value``, ``derived`` (per joint for damping)
             and ``rule`` (why that value).
@@ -61,6 +63,7 @@ class ResolvedGains:
     leader_stiffness: Any
     edge_gains: dict[str, Any]
     posture_gain: float = 0.0
+    inertia_damping: dict[str, float] = field(default_factory=dict)
     table: dict = field(default_factory=dict)
     violations: list[MarginViolation] = field(default_factory=list)
     precheck: str = "done"
@@ -204,10 +207,12 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
         precheck = f"the stability pre-check could not run: {error}"
 
     # the values the run uses: the file's, else the rule's
-    damping = {}
+    damping, inertia_damping = {}, {}
     for robot in graph.robot_names:
         if robot in damping_given:
             damping[robot] = damping_given[robot]
+        elif rule.inertia_damping.get(robot, 0.0) > 0.0:
+            inertia_damping[robot] = float(rule.inertia_damping[robot])
         else:
             damping[robot] = gain_matrix(rule.damping[robot], robots[robot].n, f"damping B of robot {robot!r}")
     lam = beta = epsilon = leader_stiffness = None
@@ -235,9 +240,10 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
         else:
             posture_gain = float(ctrl.posture_gain or 0.0)
     resolved = ResolvedGains(
-        damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, posture_gain=posture_gain, precheck=precheck
+        damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, posture_gain=posture_gain,
+        inertia_damping=inertia_damping, precheck=precheck
     )
-    resolved.table = _table(scenario, graph, resolved, rule, damping_flags, given_value, derived_paths)
+    resolved.table = _table(scenario, graph, resolved, rule, damping_flags, given_value, derived_paths, states)
 
     # the pre-check, on exactly these values
     if rule is not None:
@@ -255,7 +261,7 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
     return resolved
 
 
-def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_value, derived_paths) -> dict:
+def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_value, derived_paths, initial_q) -> dict:
     """The JSON-able record of every gain: value, derived or given, and the rule it came from."""
     reasons = dict(rule.reasons) if rule is not None else {}
     tracking = scenario.controller.type == "tracking"
@@ -267,12 +273,15 @@ def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_
     for spec in scenario.robots:
         robot = graph.robots[spec.name]
         flags = damping_flags[spec.name]
+        rate = resolved.inertia_damping.get(spec.name)
         item = {
             "joints": list(robot.joint_names),
             "damping": {
-                "value": _plain(resolved.damping[spec.name]),
+                # shaped by the inertia: its value at the initial state (the diagonal of γ H(q(0)))
+                "value": _plain(resolved.damping[spec.name]) if rate is None else np.diag(rule.damping_matrix(spec.name, robot.mass_matrix(initial_q[spec.name]))).tolist(),
                 "derived": flags,
                 "rule": reasons.get(f"damping/{spec.name}", "given") if any(flags) else "given",
+                **({} if rate is None else {"inertia_damping": rate}),
             },
         }
         if tracking:
