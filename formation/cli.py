@@ -641,6 +641,9 @@ def _report(outcome, args, stdout: TextIO, fail) -> int:
     summary = outcome.summary
     if not args.quiet:
         print(format_summary(summary, outcome.out_dir), file=stdout, flush=True)
+    lost = (summary.get("margins_along_run") or {}).get("first_lost")
+    if lost is not None:  # (the pre-check's bounds, evaluated along the motion: formation/run_margins.py)
+        print(f"{PROG}: warning: {lost['message']}", file=sys.stderr, flush=True)
     if outcome.status == "diverged":
         return fail(
             f"the run diverged: {summary['stop_reason']}; partial results in {outcome.out_dir}{_precheck_pointer(summary)}",

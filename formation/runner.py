@@ -43,6 +43,7 @@ import numpy as np
 from .json_values import strict_json
 from .errors import FormationError, list_choices, one_line
 from .output_folder import OutputDirectoryError, OutputFolder
+from .run_margins import margins_along_run
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
 from .signals import SignalHold, held, stop_reason
@@ -638,6 +639,9 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
         "imperfections": result.perturbed,
         "gains": built.gains.table if built.gains is not None else None,
         "stability_check": built.gains.stability_record() if built.gains is not None else None,
+        # the same margins at the configurations the run visited (formation/run_margins.py)
+        "margins_along_run": margins_along_run(built.graph, built.controller, result.time, result.q,
+                                               built.settings.control_period),
         "initial_offsets": dict(built.initial_offsets),
     }
 

@@ -1,0 +1,181 @@
+"""The sampled-data margins at the configurations a run visits, not only at its initial state.
+
+The pre-check (:func:`formation.auto_gains.stability_margins`) evaluates the
+zero-order-hold bounds of ``docs/gains.md`` at t = 0. Along the motion the
+inertia ``H_i(q)`` and the Jacobians change, and with them what a constant
+damping or an edge gain allows. :func:`first_margin_lost` re-evaluates, at
+recorded samples of a finished run, the two bounds that carry the loop:
+
+* every robot: ``(λ_max(H_i⁻¹ B_i(q)) + r_i) Δt < 2``, with ``B_i(q) = B_i + γ_i H_i(q)``
+  (the controller's damping, :func:`formation.control.base.damping_laws`) and
+  ``r_i`` the tracking laws' outer rate (``λ`` at the leader,
+  ``β_i λ_max(J_iᵀJ_i) + ε_i λ_max(J_li J_liᵀ)`` at a follower; 0 under regulation);
+* every edge: ``ρ(M_e K_e) Δt < 2 − r Δt``, ``M_e = Σ_ends J B(q)⁻¹ Jᵀ``.
+
+It returns the first sample where one stops holding, or ``None``. It reads
+only the recorded states, so it costs the loop nothing; it checks every
+``stride``-th recorded sample, chosen so that the checks stay a small share of
+the run (:func:`check_stride`). A damping shaped by the inertia
+(``B = γ H``) keeps ``λ(H⁻¹B) = γ`` at every sample by construction, so what
+such a run can lose is an edge's or an outer rate's margin.
+
+Units: rates 1/s, Δt s, times s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Simulated time between two checks, s: the inertia and the Jacobians change on the motion's time
+#: scale (tenths of a second for the shipped teams), so 10 ms sees a margin go within a few samples.
+CHECK_INTERVAL = 0.01
+
+
+@dataclass(frozen=True)
+class MarginLost:
+    """The first checked sample where a sampled-data margin does not hold.
+
+    Attributes:
+        time: s. sample: the control sample's index ``k`` (``t = k Δt``).
+        subject: ``"robot 'xarm'"`` or ``"edge 'xarm-panda'"``.
+        quantity: what is bounded (``"(λ_max(H⁻¹B) + r) Δt"`` or ``"(ρ(M_e K_e) + r) Δt"``).
+        value: its value there (dimensionless); bound: 2.
+        message: the one line ``formation-run`` prints.
+    """
+
+    time: float
+    sample: int
+    subject: str
+    quantity: str
+    value: float
+    bound: float
+    message: str
+
+    def record(self) -> dict:
+        """``summary.json``'s ``margins_along_run.first_lost``."""
+        return {"time": self.time, "sample": self.sample, "subject": self.subject, "quantity": self.quantity,
+                "value": self.value, "bound": self.bound, "message": self.message}
+
+
+#: At most this many robot evaluations (one H, its eigenvalues, its edges' Jacobians) in the coarse
+#: pass over a run, whatever its length and team size: about a tenth of a second of Python.
+EVALUATIONS = 2000
+
+
+def check_stride(recorded_every: float, samples: int, robots: int, interval: float = CHECK_INTERVAL) -> int:
+    """Recorded samples between two coarse checks: every ``interval`` s of simulated time, or sparser
+    so that ``samples / stride × robots`` stays within :data:`EVALUATIONS`."""
+    by_time = max(1, int(round(interval / recorded_every))) if recorded_every > 0 else 1
+    by_cost = int(np.ceil(samples * max(robots, 1) / EVALUATIONS))
+    return max(by_time, by_cost, 1)
+
+
+def margins_along_run(graph, controller, times: np.ndarray, positions: Mapping[str, np.ndarray],
+                      control_period: float) -> dict:
+    """``summary.json``'s ``margins_along_run``: the first recorded sample where a margin is lost, if any.
+
+    A coarse pass every :func:`check_stride` recorded samples, then every recorded sample since the
+    last coarse check that held, so ``first_lost`` is the first recorded sample where a margin fails
+    (where it fails between two coarse checks and holds again by the next, it is not seen).
+    Samples after the run's states stop being finite (a divergence) are not checked.
+    """
+    finite = len(times)
+    for name in graph.robot_names:
+        bad = np.flatnonzero(~np.all(np.isfinite(positions[name]), axis=1))
+        if bad.size:
+            finite = min(finite, int(bad[0]))
+    recorded_every = float(times[1] - times[0]) if len(times) > 1 else control_period
+    stride = check_stride(recorded_every, finite, len(graph.robot_names))
+    lost = first_margin_lost(graph, controller, times[:finite], positions, control_period, stride)
+    if lost is not None and stride > 1:
+        start = max(0, int(np.searchsorted(times, lost.time)) - stride + 1)
+        lost = first_margin_lost(graph, controller, times[start:finite], {n: p[start:] for n, p in positions.items()},
+                                 control_period, 1) or lost
+    return {
+        "checked_every": stride * recorded_every,
+        "unit": "s",
+        "first_lost": None if lost is None else lost.record(),
+    }
+
+
+def robot_margin(robot, q, damping: np.ndarray, rate: float, outer_rate: float, control_period: float) -> float:
+    """``(λ_max(H⁻¹ B(q)) + r) Δt`` of one robot at ``q`` (stable below 2)."""
+    inertia = robot.mass_matrix(q)
+    if rate > 0.0 and not np.any(damping):
+        largest = rate  # λ(H⁻¹ γH) = γ exactly
+    else:
+        b = damping + rate * inertia
+        largest = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(inertia, b)))))
+    return (largest + outer_rate) * control_period
+
+
+def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[str, np.ndarray],
+                      control_period: float, stride: int = 1) -> MarginLost | None:
+    """The first of every ``stride``-th recorded sample where a robot's or an edge's margin fails.
+
+    Args:
+        graph: the run's formation (its edges' gains are the run's).
+        controller: the run's :class:`~formation.control.base.FormationController` (its damping,
+            ``inertia_damping`` and, for tracking, λ, β, ε).
+        times: the recorded times, (T,), s.
+        positions: each robot's recorded configurations, (T, nq_i).
+        control_period: Δt, s.
+        stride: check every ``stride``-th recorded sample (the first and the last always).
+    """
+    tracking = hasattr(controller, "beta")
+    rates = getattr(controller, "inertia_damping", {})
+    count = len(times)
+    if count == 0:
+        return None
+    indices = list(range(0, count, max(1, stride)))
+    if indices[-1] != count - 1:
+        indices.append(count - 1)
+    lam = float(np.max(np.linalg.eigvalsh(controller.lam))) if tracking else 0.0
+    for k in indices:
+        q = {name: positions[name][k] for name in graph.robot_names}
+        jac = []
+        for index, edge in enumerate(graph.edges):
+            robot_i, robot_j = graph.edge_robots(index)
+            jac.append(edge.constraint.jacobians(robot_i, q[edge.i], robot_j, q[edge.j]))
+        outer = {name: 0.0 for name in graph.robot_names}
+        if tracking:
+            for name in graph.robot_names:
+                gram = sum((jac[inc.edge][inc.side].T @ jac[inc.edge][inc.side] for inc in graph.incident(name)), 0.0)
+                rate = controller.beta[name] * _largest(gram) if graph.incident(name) else 0.0
+                if name == graph.leader:
+                    rate += lam
+                else:
+                    incidence = graph.parent_incidence(name)
+                    parent = jac[incidence.edge][1 - incidence.side]
+                    rate += controller.epsilon[name] * _largest(parent @ parent.T)
+                outer[name] = rate
+        acting = {}
+        for name, robot in graph.robots.items():
+            rate = float(rates.get(name, 0.0))
+            value = robot_margin(robot, q[name], controller.damping[name], rate, outer[name], control_period)
+            if not value < 2.0:
+                return _lost(times[k], k, control_period, f"robot {name!r}", "(λ_max(H⁻¹B) + r) Δt", value)
+            acting[name] = controller.damping[name] + rate * robot.mass_matrix(q[name])
+        for index, edge in enumerate(graph.edges):
+            mobility = sum(j @ np.linalg.solve(acting[r], j.T) for j, r in zip(jac[index], (edge.i, edge.j)))
+            value = (float(np.max(np.real(np.linalg.eigvals(mobility @ graph.edge_gain(index)))))
+                     + max(outer[edge.i], outer[edge.j])) * control_period
+            if not value < 2.0:
+                return _lost(times[k], k, control_period, f"edge {edge.name!r}", "(ρ(M_e K_e) + r) Δt", value)
+    return None
+
+
+def _lost(time, index, control_period, subject, quantity, value) -> MarginLost:
+    sample = int(round(float(time) / control_period))
+    message = (f"sampled-data margin lost at t = {float(time):.3f} s (sample {sample}): {subject}: "
+               f"{quantity} = {value:.3g} reaches the zero-order hold's bound 2")
+    return MarginLost(float(time), sample, subject, quantity, float(value), 2.0, message)
+
+
+def _largest(matrix) -> float:
+    if np.ndim(matrix) == 0:
+        return 0.0
+    return float(np.linalg.eigvalsh(0.5 * (matrix + matrix.T))[-1])
