@@ -29,9 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Simulated time between two checks, s: the inertia and the Jacobians change on the motion's time
-#: scale (tenths of a second for the shipped teams), so 10 ms sees a margin go within a few samples.
-CHECK_INTERVAL = 0.01
+#: Simulated time between two coarse checks, s: the inertia and the Jacobians change on the motion's
+#: time scale (the shipped references are at most 0.5 Hz: 50 ms is a fortieth of their period); where
+#: a coarse check fails, the samples since the last one that held are all checked.
+CHECK_INTERVAL = 0.05
 
 
 @dataclass(frozen=True)
@@ -60,9 +61,9 @@ class MarginLost:
                 "value": self.value, "bound": self.bound, "message": self.message}
 
 
-#: At most this many robot evaluations (one H, its eigenvalues, its edges' Jacobians) in the coarse
-#: pass over a run, whatever its length and team size: about a tenth of a second of Python.
-EVALUATIONS = 2000
+#: At most this many robot evaluations (one H, its share of the edges' Jacobians) in the coarse pass
+#: over a run, whatever its length and team size (a long run or a large team is checked sparser).
+EVALUATIONS = 1000
 
 
 def check_stride(recorded_every: float, samples: int, robots: int, interval: float = CHECK_INTERVAL) -> int:
@@ -101,17 +102,6 @@ def margins_along_run(graph, controller, times: np.ndarray, positions: Mapping[s
     }
 
 
-def robot_margin(robot, q, damping: np.ndarray, rate: float, outer_rate: float, control_period: float) -> float:
-    """``(λ_max(H⁻¹ B(q)) + r) Δt`` of one robot at ``q`` (stable below 2)."""
-    inertia = robot.mass_matrix(q)
-    if rate > 0.0 and not np.any(damping):
-        largest = rate  # λ(H⁻¹ γH) = γ exactly
-    else:
-        b = damping + rate * inertia
-        largest = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(inertia, b)))))
-    return (largest + outer_rate) * control_period
-
-
 def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[str, np.ndarray],
                       control_period: float, stride: int = 1) -> MarginLost | None:
     """The first of every ``stride``-th recorded sample where a robot's or an edge's margin fails.
@@ -124,58 +114,72 @@ def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[s
         positions: each robot's recorded configurations, (T, nq_i).
         control_period: Δt, s.
         stride: check every ``stride``-th recorded sample (the first and the last always).
+
+    The models are evaluated sample by sample (H, the edges' Jacobians); the eigenvalues of all
+    the checked samples at once, robot by robot and edge by edge.
     """
-    tracking = hasattr(controller, "beta")
-    rates = getattr(controller, "inertia_damping", {})
     count = len(times)
     if count == 0:
         return None
-    indices = list(range(0, count, max(1, stride)))
+    indices = np.arange(0, count, max(1, stride))
     if indices[-1] != count - 1:
-        indices.append(count - 1)
+        indices = np.append(indices, count - 1)
+    tracking = hasattr(controller, "beta")
+    rates = getattr(controller, "inertia_damping", {})
+    names = graph.robot_names
     lam = float(np.max(np.linalg.eigvalsh(controller.lam))) if tracking else 0.0
-    for k in indices:
-        q = {name: positions[name][k] for name in graph.robot_names}
-        jac = []
-        for index, edge in enumerate(graph.edges):
-            robot_i, robot_j = graph.edge_robots(index)
-            jac.append(edge.constraint.jacobians(robot_i, q[edge.i], robot_j, q[edge.j]))
-        outer = {name: 0.0 for name in graph.robot_names}
-        if tracking:
-            for name in graph.robot_names:
-                gram = sum((jac[inc.edge][inc.side].T @ jac[inc.edge][inc.side] for inc in graph.incident(name)), 0.0)
-                rate = controller.beta[name] * _largest(gram) if graph.incident(name) else 0.0
-                if name == graph.leader:
-                    rate += lam
-                else:
-                    incidence = graph.parent_incidence(name)
-                    parent = jac[incidence.edge][1 - incidence.side]
-                    rate += controller.epsilon[name] * _largest(parent @ parent.T)
-                outer[name] = rate
-        acting = {}
-        for name, robot in graph.robots.items():
-            rate = float(rates.get(name, 0.0))
-            value = robot_margin(robot, q[name], controller.damping[name], rate, outer[name], control_period)
-            if not value < 2.0:
-                return _lost(times[k], k, control_period, f"robot {name!r}", "(λ_max(H⁻¹B) + r) Δt", value)
-            acting[name] = controller.damping[name] + rate * robot.mass_matrix(q[name])
-        for index, edge in enumerate(graph.edges):
-            mobility = sum(j @ np.linalg.solve(acting[r], j.T) for j, r in zip(jac[index], (edge.i, edge.j)))
-            value = (float(np.max(np.real(np.linalg.eigvals(mobility @ graph.edge_gain(index)))))
-                     + max(outer[edge.i], outer[edge.j])) * control_period
-            if not value < 2.0:
-                return _lost(times[k], k, control_period, f"edge {edge.name!r}", "(ρ(M_e K_e) + r) Δt", value)
-    return None
+
+    # the models at every checked sample: H_i (K, n, n) and each edge's two Jacobians (K, m, n)
+    inertia = {name: np.array([robot.mass_matrix(positions[name][k]) for k in indices]) for name, robot in graph.robots.items()}
+    jacobians = []
+    for index, edge in enumerate(graph.edges):
+        robot_i, robot_j = graph.edge_robots(index)
+        pairs = [edge.constraint.jacobians(robot_i, positions[edge.i][k], robot_j, positions[edge.j][k]) for k in indices]
+        jacobians.append((np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])))
+
+    outer = {name: np.zeros(len(indices)) for name in names}
+    if tracking:
+        for name in names:
+            incident = graph.incident(name)
+            if incident:
+                gram = sum(np.swapaxes(jacobians[c.edge][c.side], 1, 2) @ jacobians[c.edge][c.side] for c in incident)
+                outer[name] = outer[name] + controller.beta[name] * np.linalg.eigvalsh(gram)[:, -1]
+            if name == graph.leader:
+                outer[name] = outer[name] + lam
+            else:
+                c = graph.parent_incidence(name)
+                parent = jacobians[c.edge][1 - c.side]
+                outer[name] = outer[name] + controller.epsilon[name] * np.linalg.eigvalsh(parent @ np.swapaxes(parent, 1, 2))[:, -1]
+
+    margins, acting = [], {}
+    for name in names:
+        rate, constant = float(rates.get(name, 0.0)), controller.damping[name]
+        acting[name] = constant[None] + rate * inertia[name]
+        if rate > 0.0 and not np.any(constant):
+            largest = np.full(len(indices), rate)  # λ(H⁻¹ γH) = γ exactly
+        else:
+            largest = np.max(np.real(np.linalg.eigvals(np.linalg.solve(inertia[name], acting[name]))), axis=1)
+        margins.append((f"robot {name!r}", "(λ_max(H⁻¹B) + r) Δt", (largest + outer[name]) * control_period))
+    for index, edge in enumerate(graph.edges):
+        mobility = sum(j @ np.linalg.solve(acting[r], np.swapaxes(j, 1, 2)) for j, r in zip(jacobians[index], (edge.i, edge.j)))
+        largest = np.max(np.real(np.linalg.eigvals(mobility @ graph.edge_gain(index))), axis=1)
+        value = (largest + np.maximum(outer[edge.i], outer[edge.j])) * control_period
+        margins.append((f"edge {edge.name!r}", "(ρ(M_e K_e) + r) Δt", value))
+
+    first = None
+    for subject, quantity, value in margins:  # the earliest sample; at one sample, robots before edges
+        failing = np.flatnonzero(~(value < 2.0))
+        if failing.size and (first is None or failing[0] < first[0]):
+            first = (int(failing[0]), subject, quantity, float(value[failing[0]]))
+    if first is None:
+        return None
+    at, subject, quantity, value = first
+    return _lost(times[indices[at]], control_period, subject, quantity, value)
 
 
-def _lost(time, index, control_period, subject, quantity, value) -> MarginLost:
+def _lost(time, control_period, subject, quantity, value) -> MarginLost:
     sample = int(round(float(time) / control_period))
     message = (f"sampled-data margin lost at t = {float(time):.3f} s (sample {sample}): {subject}: "
                f"{quantity} = {value:.3g} reaches the zero-order hold's bound 2")
     return MarginLost(float(time), sample, subject, quantity, float(value), 2.0, message)
 
-
-def _largest(matrix) -> float:
-    if np.ndim(matrix) == 0:
-        return 0.0
-    return float(np.linalg.eigvalsh(0.5 * (matrix + matrix.T))[-1])

@@ -218,6 +218,13 @@ class FormationController(ABC):
     def control(self, view: LocalView) -> ControlOutput:
         """Robot ``view.name``'s torque (and message) from its local view alone."""
 
+    def damping_torque(self, name: str, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``B_i(q) v`` (n_i,), N·m: robot ``name``'s damping ``B_i + γ_i H_i(q)`` applied to ``v``
+        (what damps a robot to rest when it holds, e.g. an agent whose parent is lost)."""
+        torque = self.damping[name] @ v
+        rate = getattr(self, "inertia_damping", {}).get(name, 0.0)
+        return torque + rate * (self.graph.robots[name].mass_matrix(q) @ v) if rate else torque
+
     def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float | None:
         """The Lyapunov function of the law's theorem, if the law has one to record."""
         return None
