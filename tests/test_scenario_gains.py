@@ -80,9 +80,12 @@ def test_left_out_gains_are_the_rules_values(tmp_path):
     rule = derive_gains(b.graph, 1e-3, controller="delayed", initial_states=states)
     controller = b.controller
     for name, robot in b.graph.robots.items():
-        np.testing.assert_array_equal(np.diag(controller.damping[name]), rule.damping[name])
+        # a wholly derived damping is ω_B H(q) at every sample (docs/gains.md, section 5): no constant part
+        assert controller.inertia_damping[name] == rule.inertia_damping[name] == pytest.approx(2 * np.pi / (20 * 1e-3), rel=1e-15)
+        np.testing.assert_array_equal(controller.damping[name], np.zeros((robot.n, robot.n)))
+        acting = controller.damping[name] + controller.inertia_damping[name] * robot.mass_matrix(states[name])
         # the rule's definition: the damping loop's fastest rate at the initial state is ω_B = 2π/(20 Δt)
-        rate = np.max(np.real(np.linalg.eigvals(np.linalg.solve(robot.mass_matrix(states[name]), controller.damping[name]))))
+        rate = np.max(np.real(np.linalg.eigvals(np.linalg.solve(robot.mass_matrix(states[name]), acting))))
         assert rate == pytest.approx(2 * np.pi / (20 * 1e-3), rel=1e-12)
         assert controller.beta[name] == rule.beta[name]
     np.testing.assert_allclose(controller.lam, 2 * np.pi / (20 * 1e-3) / 10 * np.eye(2), rtol=1e-15, atol=0)  # λ = ω_o
