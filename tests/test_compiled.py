@@ -107,7 +107,8 @@ def instant_twin(delayed: DelayedFormationTracking) -> FormationTracking:
     return FormationTracking(
         delayed.graph, delayed.reference, damping=delayed.damping, lam=delayed.lam, beta=delayed.beta,
         epsilon=delayed.epsilon, pinv_damping=delayed.pinv_damping, posture_gain=delayed.posture_gain,
-        postures=dict(delayed.postures),
+        postures=dict(delayed.postures), inertia_damping=dict(delayed.inertia_damping),
+        singularity_damping=delayed.singularity_damping,
     )
 
 
@@ -382,7 +383,7 @@ def test_a_pose_edge_under_instant_tracking_and_regulation(pose_team):
     settings = SimulationSettings(duration=0.2, control_period=1e-3, saturate_torques=True)
     assert_same(simulate(instant, settings, pose_team.initial), simulate_fast(instant, settings, pose_team.initial))
     regulation = FormationRegulation(delayed.graph, pose_team.initial["panda"].q + 0.1, damping=delayed.damping,
-                                     leader_stiffness=50.0)
+                                     leader_stiffness=50.0, inertia_damping=dict(delayed.inertia_damping))
     reference = simulate(regulation, settings, pose_team.initial)
     assert reference.completed and reference.lyapunov is not None
     assert_same(reference, simulate_fast(regulation, settings, pose_team.initial))

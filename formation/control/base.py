@@ -281,7 +281,11 @@ def damping_laws(graph: FormationGraph, damping, inertia_damping) -> tuple[dict[
             raise GainError(f"damping B: robots {list_choices(missing)} have neither a damping nor an inertia_damping > 0")
         constant = {}
         for name, robot in graph.robots.items():
-            constant[name] = np.zeros((robot.n, robot.n)) if name not in given else gain_matrix(given[name], robot.n, f"damping B of robot {name!r}")
+            value = given.get(name)
+            if value is None or (name in shaped and not np.any(np.asarray(value, dtype=float))):
+                constant[name] = np.zeros((robot.n, robot.n))  # (a controller's own damping, handed on, has these zeros)
+            else:
+                constant[name] = gain_matrix(value, robot.n, f"damping B of robot {name!r}")
         return constant, rates
     return per_robot_gains(graph, damping, "damping B"), rates
 
