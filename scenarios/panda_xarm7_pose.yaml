@@ -9,12 +9,12 @@
 # matrix, so a posture task in its one-dimensional null space holds the
 # xArm7's posture. The desired pose is 2-3 cm and about 0.05 rad from the one
 # the arms start in, so the edge pulls from the start. Every gain is derived
-# (`formation-run panda_xarm7_pose --check` prints them). The xArm7 is kept
-# away from joint2 = 0, where its joints 1 and 3 line up: there the derived
-# per-joint damping is too large for the light mode that turns them against
-# each other, and the sampled loop chatters (a property of the gains, seen on
-# both engines). Tracking only: as a regulation to a constant goal (0.1 rad
-# from the Panda's start, gains derived for it), the xArm7 diverges in 0.5 s.
+# (`formation-run panda_xarm7_pose --check` prints them); the damping is
+# ω_B H(q) at every sample, so the light mode between the xArm7's joints 1 and
+# 3 near joint2 = 0 keeps its margin too (docs/gains.md, section 5). Tracking
+# only: as a regulation to a constant goal (0.1 rad from the Panda's start,
+# gains derived for it), the edge's margin is lost along the motion (the run
+# says when, on stderr and in summary.json) and the xArm7 diverges.
 # How to measure it: `formation-run panda_xarm7_pose` prints the leader's and
 # the edge's error over the final second (m and rad); the compiled-loop tests
 # run this team (tests/pose_teams.py), and benchmarks/bench_frame_pose.py times
