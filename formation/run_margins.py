@@ -68,7 +68,14 @@ EVALUATIONS = 1000
 
 def check_stride(recorded_every: float, samples: int, robots: int, interval: float = CHECK_INTERVAL) -> int:
     """Recorded samples between two coarse checks: every ``interval`` s of simulated time, or sparser
-    so that ``samples / stride × robots`` stays within :data:`EVALUATIONS`."""
+    so that ``samples / stride × robots`` stays within :data:`EVALUATIONS`.
+
+    Examples:
+        >>> check_stride(1e-3, 10001, 2)     # a 10 s run of two robots recorded at 1 ms: every 50 ms
+        50
+        >>> check_stride(1e-3, 10001, 500)   # five hundred robots: sparser, within the budget
+        5001
+    """
     by_time = max(1, int(round(interval / recorded_every))) if recorded_every > 0 else 1
     by_cost = int(np.ceil(samples * max(robots, 1) / EVALUATIONS))
     return max(by_time, by_cost, 1)

@@ -220,7 +220,21 @@ class FormationController(ABC):
 
     def damping_torque(self, name: str, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``B_i(q) v`` (n_i,), N·m: robot ``name``'s damping ``B_i + γ_i H_i(q)`` applied to ``v``
-        (what damps a robot to rest when it holds, e.g. an agent whose parent is lost)."""
+        (what damps a robot to rest when it holds, e.g. an agent whose parent is lost).
+
+        Examples:
+            >>> import numpy as np
+            >>> from formation.control import FormationRegulation
+            >>> from formation.graph import FormationGraph
+            >>> from formation.paper import PLANAR_2DOF_URDF
+            >>> from formation.robot import Robot
+            >>> robot = Robot.from_urdf("a", PLANAR_2DOF_URDF)
+            >>> law = FormationRegulation(FormationGraph([robot], [], leader="a"), [0.0, 0.0], damping=None,
+            ...                           leader_stiffness=1.0, inertia_damping=30.0)
+            >>> q, v = np.array([0.2, 0.4]), np.array([1.0, 0.0])
+            >>> bool(np.allclose(law.damping_torque("a", q, v), 30.0 * robot.mass_matrix(q) @ v))
+            True
+        """
         torque = self.damping[name] @ v
         rate = getattr(self, "inertia_damping", {}).get(name, 0.0)
         return torque + rate * (self.graph.robots[name].mass_matrix(q) @ v) if rate else torque
@@ -258,6 +272,15 @@ def damping_laws(graph: FormationGraph, damping, inertia_damping) -> tuple[dict[
     and ``B_i(q) = γ_i H_i(q)`` damps every mode of the robot at the rate γ_i whatever its
     configuration (``λ(H⁻¹B) = γ_i``; docs/equations.md, the damping along the motion). The proofs
     need only ``B_i(q)`` positive definite, which ``γ_i H_i(q)`` is.
+
+    Examples:
+        >>> from formation.graph import FormationGraph
+        >>> from formation.paper import PLANAR_2DOF_URDF
+        >>> from formation.robot import Robot
+        >>> graph = FormationGraph([Robot.from_urdf("a", PLANAR_2DOF_URDF)], [], leader="a")
+        >>> constant, rates = damping_laws(graph, None, 30.0)   # B_a(q) = 30 H_a(q), no constant part
+        >>> constant["a"].tolist(), rates
+        ([[0.0, 0.0], [0.0, 0.0]], {'a': 30.0})
     """
     rates = {name: 0.0 for name in graph.robot_names}
     if inertia_damping is not None:
