@@ -1,7 +1,9 @@
 # The Panda -> xArm7 team of scenarios/panda_xarm7_pose.yaml as a new user writes it: a full-pose
 # edge whose offset is the pose the arms start in (offset: initial), instant propagation, and no
-# gain written. With gains derived at t = 0 only, the xArm7's joint 2 reaches 0 near t = 3.2 s
-# (joints 1 and 3 line up) and the light internal motion between them diverges.
+# gain written. With a constant damping derived at t = 0 the xArm7's damping loop, λ_max(H⁻¹B) Δt,
+# climbs from 0.314 to 0.54 near t = 3 s as its inertia changes; with the derived B(q) = ω_B H(q)
+# it is 0.314 at every sample (docs/gains.md, section 5). tests/test_gains_along_motion.py checks
+# that the team converges on both engines.
 name: panda_xarm7_instant_auto
 description: "A Panda leads; an xArm7 keeps the hand pose it starts in; no gain written"
 robots:
