@@ -266,6 +266,27 @@ class FormationController(ABC):
     def control(self, view: LocalView) -> ControlOutput:
         """Robot ``view.name``'s torque (and message) from its local view alone."""
 
+    def damping_torque(self, name: str, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``B_i(q) v`` (n_i,), N·m: robot ``name``'s damping ``B_i + γ_i H_i(q)`` applied to ``v``
+        (what damps a robot to rest when it holds, e.g. an agent whose parent is lost).
+
+        Examples:
+            >>> import numpy as np
+            >>> from formation.control import FormationRegulation
+            >>> from formation.graph import FormationGraph
+            >>> from formation.paper import PLANAR_2DOF_URDF
+            >>> from formation.robot import Robot
+            >>> robot = Robot.from_urdf("a", PLANAR_2DOF_URDF)
+            >>> law = FormationRegulation(FormationGraph([robot], [], leader="a"), [0.0, 0.0], damping=None,
+            ...                           leader_stiffness=1.0, inertia_damping=30.0)
+            >>> q, v = np.array([0.2, 0.4]), np.array([1.0, 0.0])
+            >>> bool(np.allclose(law.damping_torque("a", q, v), 30.0 * robot.mass_matrix(q) @ v))
+            True
+        """
+        torque = self.damping[name] @ v
+        rate = getattr(self, "inertia_damping", {}).get(name, 0.0)
+        return torque + rate * (self.graph.robots[name].mass_matrix(q) @ v) if rate else torque
+
     def lyapunov(self, states: Mapping[str, RobotState], time: float) -> float | None:
         """The Lyapunov function of the law's theorem, if the law has one to record."""
         return None
@@ -295,6 +316,56 @@ def per_robot_gains(graph: FormationGraph, value, name: str) -> dict[str, np.nda
            [0., 2.]])
     """
     return _per_robot(graph, value, name, lambda v, robot, label: gain_matrix(v, robot.n, label))
+
+
+def damping_laws(graph: FormationGraph, damping, inertia_damping) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Each robot's damping ``B_i(q) = B_i + γ_i H_i(q)``: the constant ``B_i`` (n_i, n_i) and ``γ_i`` (1/s).
+
+    ``inertia_damping`` is ``γ_i ≥ 0``, for all robots or a mapping by name (robots not named: 0);
+    ``None``: 0 for every robot, the paper's constant ``B_i``. Where ``γ_i > 0`` the constant part
+    may be left out of ``damping`` (a mapping without that robot, or ``damping=None``): it is then 0,
+    and ``B_i(q) = γ_i H_i(q)`` damps every mode of the robot at the rate γ_i whatever its
+    configuration (``λ(H⁻¹B) = γ_i``; docs/equations.md, the damping along the motion). The proofs
+    need only ``B_i(q)`` positive definite, which ``γ_i H_i(q)`` is.
+
+    Examples:
+        >>> from formation.graph import FormationGraph
+        >>> from formation.paper import PLANAR_2DOF_URDF
+        >>> from formation.robot import Robot
+        >>> graph = FormationGraph([Robot.from_urdf("a", PLANAR_2DOF_URDF)], [], leader="a")
+        >>> constant, rates = damping_laws(graph, None, 30.0)   # B_a(q) = 30 H_a(q), no constant part
+        >>> constant["a"].tolist(), rates
+        ([[0.0, 0.0], [0.0, 0.0]], {'a': 30.0})
+    """
+    rates = {name: 0.0 for name in graph.robot_names}
+    if inertia_damping is not None:
+        if isinstance(inertia_damping, Mapping):
+            unknown = [r for r in inertia_damping if r not in graph.robots]
+            if unknown:
+                raise GainError(f"inertia_damping names unknown robots {list_choices(unknown)}; robots: {list_choices(graph.robot_names)}")
+            items = dict(inertia_damping)
+        else:
+            items = {name: inertia_damping for name in graph.robot_names}
+        for name, value in items.items():
+            rate = float(value)
+            if not (np.isfinite(rate) and rate >= 0.0):
+                raise GainError(f"inertia_damping of robot {name!r}: expected a number >= 0 (1/s), got {value!r}")
+            rates[name] = rate
+    shaped = [name for name, rate in rates.items() if rate > 0.0]
+    if damping is None or (isinstance(damping, Mapping) and shaped):
+        given = dict(damping or {})
+        missing = [r for r in graph.robot_names if r not in given and r not in shaped]
+        if missing:
+            raise GainError(f"damping B: robots {list_choices(missing)} have neither a damping nor an inertia_damping > 0")
+        constant = {}
+        for name, robot in graph.robots.items():
+            value = given.get(name)
+            if value is None or (name in shaped and not np.any(np.asarray(value, dtype=float))):
+                constant[name] = np.zeros((robot.n, robot.n))  # (a controller's own damping, handed on, has these zeros)
+            else:
+                constant[name] = gain_matrix(value, robot.n, f"damping B of robot {name!r}")
+        return constant, rates
+    return per_robot_gains(graph, damping, "damping B"), rates
 
 
 def per_robot_scalars(graph: FormationGraph, value, name: str) -> dict[str, float]:
