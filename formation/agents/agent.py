@@ -392,7 +392,8 @@ class Agent:
         wiring = self.wiring
         if wiring.holding:  # gravity compensated, damped to rest; the children are sent a reference at rest
             rest = np.zeros_like(measured.v)
-            return self.robot.gravity_torque(measured.q) - self.controller.damping[self.name] @ measured.v, ReferenceMessage(rest, rest)
+            damping = self.controller.damping_torque(self.name, measured.q, measured.v)  # B_i + γ_i H_i(q)
+            return self.robot.gravity_torque(measured.q) - damping, ReferenceMessage(rest, rest)
         output = self.controller.control(wiring.view(t, measured, used))
         return output.torque, output.message
 
