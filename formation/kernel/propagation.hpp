@@ -2,6 +2,7 @@
 // or a task-space parent edge, and the null-space posture task of redundant followers.
 #pragma once
 
+#include "configuration.hpp"
 #include "pseudo_inverse.hpp"
 #include "workspace.hpp"
 
@@ -65,10 +66,17 @@ inline Posture propagate_task_in(const TeamModel &m, RunData &r, int i, long k, 
   out_a = -w.p1 - w.p2;
   check_singularity(m, r, i, k, w, wide);
   if (m.posture_gain > 0.0 && n > rows) {  // q̇_ir += N z, N = I − J⁺J, z = −k_n (q − q_posture)
-    w.z = r.q(i) - m.posture.segment(m.layout.o[i], n);
-    for (int c : m.wrap_joints[i]) w.z(c) = wrap_angle(w.z(c));
+    if (m.layout.rooted[i]) {  // q ⊖ q_posture, and no posture for the root: it goes where the formation takes it
+      w.z.resize(n);
+      configuration::difference(m.robot(i), m.posture.segment(m.layout.oq[i], m.layout.nq[i]), r.q(i), m.wrap_joints[i], w.z);
+      w.z.head(m.robot(i).root_nv()).setZero();
+    } else {
+      w.z = r.q(i) - m.posture.segment(m.layout.oq[i], n);
+      for (int c : m.wrap_joints[i]) w.z(c) = wrap_angle(w.z(c));
+    }
     w.z *= -m.posture_gain;
     w.zdot = -m.posture_gain * r.v(i);
+    if (m.layout.rooted[i]) w.zdot.head(m.robot(i).root_nv()).setZero();
     // N z = z − J⁺ (J z); d/dt (N z) = ż − (d/dt J⁺)(J z) − J⁺ (J̇ z + J ż)
     w.y.noalias() = w.J * w.z;
     w.yd.noalias() = w.Jd * w.z;

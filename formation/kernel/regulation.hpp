@@ -16,7 +16,12 @@ inline void control(const TeamModel &m, RunData &r, long k) {
     w.tau.head(n) = m.robot(i).rnea(w.robot(m, i), r.q(i), w.zero.head(n), w.zero.head(n));  // G(q)
     subtract_product(m.layout.at(r.U, i), w.tau.data(), m.damping_all.data() + m.damping_at[i], r.v(i).data(), n);  // G − B q̇
     r.u(i) -= r.feedback(i);
-    if (i == 0) r.u(0).noalias() -= m.stiffness * r.leader_error;  // the leader's A_L Δq_L
+    if (i == 0 && m.layout.rooted[0]) {  // on a root: the gradient of ½ Δqᵀ A_L Δq in tangent coordinates, D₁ᵀ A_L Δq_L
+      w.tmp.head(n).noalias() = m.stiffness * r.leader_error;
+      r.u(0).noalias() -= r.leader_jacobian.transpose() * w.tmp.head(n);
+    } else if (i == 0) {
+      r.u(0).noalias() -= m.stiffness * r.leader_error;  // the leader's A_L Δq_L
+    }
     hold_robot(m, r, i);
   });
 }

@@ -2,6 +2,7 @@
 // them, Σ_j J_ijᵀ Δf_ij, its rate and Σ_j J_ijᵀ K_ij Δf_ij, and the leader's error: what every law reads.
 #pragma once
 
+#include "configuration.hpp"
 #include "edges/joint_sync.hpp"
 #include "workspace.hpp"
 
@@ -55,8 +56,8 @@ inline void side_terms(const TeamModel &m, RunData &r, bool rates) {
     for (int side = 0; side < 2; ++side) {
       EdgeData &t = r.side_edges[2 * e + side];
       const Vec &d = r.delivered[2 * e + side];
-      const int other = side == 0 ? edge.j : edge.i, no = m.layout.n[other];
-      const CMapV dq(d.data(), no), dv(d.data() + no, no);
+      const int other = side == 0 ? edge.j : edge.i, no = m.layout.n[other], nqo = m.layout.nq[other];
+      const CMapV dq(d.data(), nqo), dv(d.data() + nqo, no);
       const int own = side == 0 ? edge.i : edge.j;
       const MapV oq = r.q(own), ov = r.v(own);
       const Eigen::Ref<const Vec> qi = side == 0 ? Eigen::Ref<const Vec>(oq) : Eigen::Ref<const Vec>(dq);
@@ -76,8 +77,15 @@ inline void side_terms(const TeamModel &m, RunData &r, bool rates) {
 }
 
 // Δq_L = q_L − q_Ld(t_k) at what the laws see, continuous joints wrapped: the leader's term of every law.
+// On a root, q_L ⊖ q_Ld and D₁ = ∂Δq_L/∂q_L (leader_jacobian) on the group (configuration.hpp).
 inline void leader_error(const TeamModel &m, RunData &r, long k) {
-  const int nL = m.layout.n[0];
+  const int nL = m.layout.n[0], nqL = m.layout.nq[0];
+  if (m.layout.rooted[0]) {
+    const CMapV goal(r.ref_p + k * nqL, nqL);
+    configuration::difference(m.robot(0), goal, r.q(0), m.wrap_joints[0], r.leader_error);
+    configuration::difference_jacobian(m.robot(0), goal, r.q(0), r.leader_jacobian);
+    return;
+  }
   r.leader_error = r.q(0) - CMapV(r.ref_p + k * nL, nL);
   for (int c : m.wrap_joints[0]) r.leader_error(c) = wrap_angle(r.leader_error(c));
 }

@@ -16,6 +16,21 @@ namespace formation::tracking {
 inline void leader_message(const TeamModel &m, RunData &r, long k) {
   const int nL = m.layout.n[0];
   leader_error(m, r, k);
+  if (m.layout.rooted[0]) {  // on a root: [w − λ Δq_L, T q̈_Ld − ad(q̇_L) w − λ D₁ (q̇_L − w)], w = T q̇_Ld (configuration.hpp)
+    const Dynamics &robot = m.robot(0);
+    const double *goal = r.ref_p + k * m.layout.nq[0], *q = r.q(0).data();
+    configuration::transport(robot, goal, q, CMapV(r.ref_v + k * nL, nL), r.leader_seen);
+    r.leader_rate_error = r.v(0) - r.leader_seen;
+    r.message_velocity(r.msg_now, 0) = r.leader_seen;
+    r.message_velocity(r.msg_now, 0).noalias() -= m.lam * r.leader_error;
+    configuration::transport(robot, goal, q, CMapV(r.ref_a + k * nL, nL), r.leader_seen_rate);
+    MapV acceleration = r.message_acceleration(r.msg_now, 0);
+    configuration::velocity_cross(robot, r.v(0), r.leader_seen, acceleration);
+    acceleration = r.leader_seen_rate - acceleration;
+    r.leader_seen_rate.noalias() = r.leader_jacobian * r.leader_rate_error;
+    acceleration.noalias() -= m.lam * r.leader_seen_rate;
+    return;
+  }
   r.leader_rate_error = r.v(0) - CMapV(r.ref_v + k * nL, nL);
   r.message_velocity(r.msg_now, 0) = CMapV(r.ref_v + k * nL, nL);
   r.message_velocity(r.msg_now, 0).noalias() -= m.lam * r.leader_error;
@@ -70,15 +85,15 @@ inline void torque(const TeamModel &m, RunData &r, int i, ThreadScratch &w) {
 // torque() for the four robots of chunk c: one formation_rnea_polarised_4 call.
 inline void torque_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadScratch &w) {
   const StateLayout &L = m.layout;
-  const int M = L.M;
-  with_joints(L.n[c.robot[0]], [&](auto N) {
+  with_joints(L.n[c.robot[0]], [&](auto N) {  // (arms only: nq = n)
     const int n = N;
     double *Q = w.lane.data(), *V = Q + 4 * n, *W = V + 4 * n, *A = W + 4 * n, *out = A + 4 * n;
     for (int l = 0; l < 4; ++l) {
       const int o = L.o[c.robot[l]];
+      const double *vq = L.q_of(r.view, c.robot[l]), *vv = L.v_of(r.view, c.robot[l]);
       for (int k = 0; k < N; ++k) {
-        Q[4 * k + l] = r.view[o + k];
-        V[4 * k + l] = r.view[M + o + k];
+        Q[4 * k + l] = vq[k];
+        V[4 * k + l] = vv[k];
         W[4 * k + l] = r.ref_vel[o + k];
         A[4 * k + l] = r.ref_acc[o + k];
       }
@@ -87,9 +102,10 @@ inline void torque_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadS
     double *tau = w.tau.data(), *s = w.tmp.data();
     for (int l = 0; l < c.count; ++l) {
       const int i = c.robot[l], o = L.o[i];
+      const double *vv = L.v_of(r.view, i);
       for (int k = 0; k < N; ++k) {
         tau[k] = out[4 * k + l];
-        s[k] = r.view[M + o + k] - r.ref_vel[o + k];
+        s[k] = vv[k] - r.ref_vel[o + k];
       }
       finish_torque(m, r, i, tau, s, N);
     }
