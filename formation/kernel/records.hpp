@@ -1,4 +1,4 @@
-// The recording: one row per kept sample of X (2 M), U (M), R (Σ m_e), Y (2 M, with sensing) and,
+// The recording: one row per kept sample of X (Mq + M), U (M), R (Σ m_e), Y (Mq + M, with sensing) and,
 // for regulation, V; sample-major rows, as the state itself, written into the memory of
 // record_pool.hpp. Python hands out each robot's columns as views. (Robot-major blocks wrote a few
 // doubles into a different cache line per robot, array and sample: at thousands of robots a fifth
@@ -17,9 +17,9 @@ namespace formation {
 // Robot i's entries of record row `count`, and those of its edges as the later robot (each edge once).
 inline void record_robot(const TeamModel &m, RunData &r, int i) {
   const StateLayout &L = m.layout;
-  const int M = L.M;
+  const int M = L.M, S = L.state_size();
   Records &rec = r.records;
-  double *to_x = rec.X + rec.count * 2 * M, *to_u = rec.U + rec.count * M, *to_r = rec.R + rec.count * m.R_size;
+  double *to_x = rec.X + rec.count * S, *to_u = rec.U + rec.count * M, *to_r = rec.R + rec.count * m.R_size;
   // Non-temporal stores (x86-64): the recording is written once per run and read only by Python
   // afterwards, so its lines go to memory without being read into the cache first (each ordinary
   // store to a fresh line waited for that read). Unrolled: a few doubles each.
@@ -34,15 +34,16 @@ inline void record_robot(const TeamModel &m, RunData &r, int i) {
     for (int c = 0; c < N; ++c) to[c] = from[c];
 #endif
   };
+  const int oq = L.oq[i], nq = L.nq[i], v = L.Mq + L.o[i];
   with_joints(L.n[i], [&](auto N) {
     const int o = L.o[i];
-    copy(r.X + o, to_x + o, N);
-    copy(r.X + M + o, to_x + M + o, N);
+    if (L.rooted[i]) copy(r.X + oq, to_x + oq, nq); else copy(r.X + oq, to_x + oq, N);
+    copy(r.X + v, to_x + v, N);
     copy(r.U + o, to_u + o, N);
     if (m.sensing) {
-      double *to_y = rec.Y + rec.count * 2 * M;
-      copy(r.Y.data() + o, to_y + o, N);
-      copy(r.Y.data() + M + o, to_y + M + o, N);
+      double *to_y = rec.Y + rec.count * S;
+      if (L.rooted[i]) copy(r.Y.data() + oq, to_y + oq, nq); else copy(r.Y.data() + oq, to_y + oq, N);
+      copy(r.Y.data() + v, to_y + v, N);
     }
   });
   for (int t = m.later_at[i]; t < m.later_at[i + 1]; ++t) {
