@@ -285,16 +285,23 @@ class _Recorder:
             settings=settings,
             continuous={name: robot.continuous for name, robot in self.graph.robots.items()},
         )
-        leader = self.graph.robots[self.graph.leader]
-        if leader.root is None:
-            return result
-        # on a root, the leader's errors are taken on its manifold: q_L ⊖ q_Ld (n), and q̇_L against q̇_Ld
-        # seen from q_L (the reference's body twist transported), as the tracking law compares them
-        q, v = result.q[self.graph.leader], result.v[self.graph.leader]
-        pairs = list(zip(result.leader_reference, q))
-        error = np.array([leader.difference(q_d, q_k) for q_d, q_k in pairs]).reshape(n, leader.n)
-        seen = np.array([leader.space.transport(q_d, q_k) @ v_d for (q_d, q_k), v_d in zip(pairs, result.leader_velocity_reference)])
-        return replace(result, leader_error=error, leader_velocity_error=v - seen.reshape(n, leader.n))
+        return leader_errors_on_group(result, self.graph.robots[self.graph.leader])
+
+
+def leader_errors_on_group(result: SimulationResult, leader: Robot) -> SimulationResult:
+    """``result`` with the leader's errors on its manifold when it has a root (both engines' results).
+
+    ``q_L ⊖ q_Ld`` (n), and ``q̇_L`` against ``q̇_Ld`` seen from ``q_L`` (the reference's body
+    twist transported), as the tracking law compares them; ``result`` itself for a fixed base.
+    """
+    if leader.root is None:
+        return result
+    n = len(result.time)
+    q, v = result.q[result.leader], result.v[result.leader]
+    pairs = list(zip(result.leader_reference, q))
+    error = np.array([leader.difference(q_d, q_k) for q_d, q_k in pairs]).reshape(n, leader.n)
+    seen = np.array([leader.space.transport(q_d, q_k) @ v_d for (q_d, q_k), v_d in zip(pairs, result.leader_velocity_reference)])
+    return replace(result, leader_error=error, leader_velocity_error=v - seen.reshape(n, leader.n))
 
 
 def _zero_states(graph: FormationGraph) -> dict[str, RobotState]:
