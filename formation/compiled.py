@@ -64,7 +64,9 @@ from .control.tracking import FormationTracking, warn_singularity
 from .errors import FastPathUnsupportedError, SimulationSizeError, list_choices
 from .imperfections import Imperfections
 from .results import SimulationResult, ViewsByName
-from .simulation import Observer, SimulationSettings, check_initial_states, observer_stride, run_settings
+from .simulation import (
+    Observer, SimulationSettings, check_initial_states, leader_errors_on_group, observer_stride, run_settings,
+)
 
 __all__ = ["AUTO_THREADS_MIN_JOINTS", "KERNEL_EDGES", "CompiledFormation", "KernelEdge"]
 
@@ -145,6 +147,11 @@ class KernelEdge:
 def _joint_sync(constraint: JointSynchronization, robot_i, robot_j) -> KernelEdge:
     if robot_i.n != robot_j.n:  # the graph refuses these too; the kernel needs it
         raise FastPathUnsupportedError("it synchronises robots of different joint counts")
+    if robot_i.root is not None or robot_j.root is not None:
+        raise FastPathUnsupportedError(
+            "it synchronises robots with a root (the root's rows are a relative pose on the group, which the "
+            "compiled loop does not compute: frame_pose or frame_offset edges on the root frames do)"
+        )
     m = robot_i.n
     return KernelEdge("joint_sync", m, np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)),
                       wrap=constraint.wrapped_rows(robot_i, robot_j))
@@ -235,12 +242,20 @@ class CompiledFormation:
 
         # -- robots: joint counts, offsets into the flat state, compiled models ----------
         robots = [graph.robots[name] for name in order]
+        #: per robot: velocity coordinates n_i, and their offsets in the v half of X, in U and the sums
         self.sizes = np.array([robot.n for robot in robots], dtype=np.intp)
         self._sizes_list = self.sizes.tolist()
         self.offsets = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.intp)
         self.M = int(self.sizes.sum())
+        #: per robot: configuration coordinates nq_i (n_i but for a root), and their offsets in the q half of X
+        self.q_sizes = np.array([robot.nq for robot in robots], dtype=np.intp)
+        self._q_sizes_list = self.q_sizes.tolist()
+        self.q_offsets = np.concatenate(([0], np.cumsum(self.q_sizes)[:-1])).astype(np.intp)
+        self.Mq = int(self.q_sizes.sum())
+        self._neutral = [None if robot.root is None else robot.neutral() for robot in robots]
+        self._rooted = any(neutral is not None for neutral in self._neutral)
         self.num_threads = _threads(num_threads, self.M)
-        #: per joint of the flat state's q half (M): 1 for a continuous joint (angle errors wrapped)
+        #: per coordinate of the flat state's q half (Mq): 1 for a continuous joint (angle errors wrapped)
         self.continuous = np.concatenate([robot.coordinates.continuous for robot in robots]).astype(np.int64)
         # for results: the flags side by side in graph.robot_names order, and each robot's slice of them
         flags = [graph.robots[name].continuous for name in graph.robot_names]
@@ -378,6 +393,13 @@ class CompiledFormation:
         done: dict[int, bool] = {}
         for i, robot in enumerate(robots):
             compiled = self._dynamics[i]
+            if id(compiled) not in done and robot.root is not None:
+                # The generated code (formation.codegen) is written for nq = nv: its plant step moves q by +,
+                # and its frame functions take q of nv entries. A root's q is on the group (the loop's
+                # plant_step_on_group, Pinocchio's integrate): Pinocchio's generic algorithms.
+                notes.append(f"robot {robot.name!r}: Pinocchio's generic algorithms (its {robot.root.kind} root: "
+                             "generated dynamics are for fixed-base models)")
+                done[id(compiled)] = False
             if id(compiled) not in done:
                 try:
                     path = codegen.library_path(
@@ -415,7 +437,7 @@ class CompiledFormation:
         ``imperfections`` as there: the same draws, the same plants, the same deliveries.
         """
         M = self.M
-        X = np.zeros(2 * M) if initial is None else self._initial_state(initial)
+        X = self._rest_state() if initial is None else self._initial_state(initial)
         world = imperfections.effective(self.controller) if imperfections is not None else None
         samples, needed = self._run_sizes(settings, world)
         try:
@@ -425,12 +447,13 @@ class CompiledFormation:
             # sample-major rows (formation/kernel/records.hpp): the result's per-robot arrays are views of
             # their columns. One block from the pool, which keeps a finished run's block for the next one
             # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
-            shapes = {"k": ((capacity,), np.int64), "X": ((capacity * 2 * M,), float), "U": ((capacity * M,), float),
+            state = self.Mq + M
+            shapes = {"k": ((capacity,), np.int64), "X": ((capacity * state,), float), "U": ((capacity * M,), float),
                       "R": ((capacity * self.R_size,), float)}
             if not self.tracking:
                 shapes["V"] = ((capacity,), float)
             if world is not None and world.sensing is not None:
-                shapes["Y"] = ((capacity * 2 * M,), float)
+                shapes["Y"] = ((capacity * state,), float)
             records = {"V": None, "Y": None} | native.record_arrays(shapes, threads=self.num_threads)
             plant, world_options, draws = self._world(settings, world, samples + 1)
             kernel = native.kernel(native.options("TeamOptions", robots=self._robots, edges=self._edges, law=self._law,
@@ -484,19 +507,20 @@ class CompiledFormation:
             if value > limit:
                 raise SimulationSizeError(f"simulation: {name} {value} is past the loop's integers (at most {limit})")
         rows, M, E = samples + 1, self.M, len(self.graph.edges)
+        state = self.Mq + M
         capacity = samples // settings.record_every + 1
         sensing = world is not None and world.sensing is not None
         network = world.network if world is not None else None
         # doubles: the time axis, the leader's reference, the recording, and the rings of the delays
-        doubles = rows + 3 * rows * int(self.sizes[0])
-        doubles += capacity * (1 + 3 * M + self.R_size + (0 if self.tracking else 1) + (2 * M if sensing else 0))
+        doubles = rows + rows * (int(self.q_sizes[0]) + 2 * int(self.sizes[0]))
+        doubles += capacity * (1 + state + M + self.R_size + (0 if self.tracking else 1) + (state if sensing else 0))
         if self.tracking:
             delays = network.message_delays if network is not None else [self.controller.message_delay]
             doubles += (min(int(max(delays, default=0)), rows - 1) + 1) * 2 * M
         if network is not None:
             doubles += 3 * rows * E * 9 // 8  # the loss draws (bool, then int64)
             if network.networked_states:
-                doubles += (min(int(max(network.state_delays, default=0)), rows - 1) + 1) * 2 * M
+                doubles += (min(int(max(network.state_delays, default=0)), rows - 1) + 1) * state
         if sensing:
             doubles += 4 * rows * M  # the noise draws, per robot and side by side
         needed = 8 * doubles
@@ -549,12 +573,17 @@ class CompiledFormation:
         world_options.state_delay = np.asarray(state_delay, dtype=np.int64)
         world_options.networked = network is not None and network.networked_states
         world_options.sensing = sensing is not None
-        if sensing is not None:
-            resolution = np.zeros(self.M)
+        if sensing is not None:  # per coordinate of q (a root's: 0, as sensing.py quantises the joints only)
+            resolution = np.zeros(self.Mq)
             for i, name in enumerate(order):
                 sensor = sensing.sensors.get(name)
                 if sensor is not None:
-                    resolution[int(self.offsets[i]):int(self.offsets[i] + self.sizes[i])] = sensor.q_resolution
+                    root = graph.robots[name].root
+                    at, end = int(self.q_offsets[i]), int(self.q_offsets[i] + self.q_sizes[i])
+                    if root is None:
+                        resolution[at:end] = sensor.q_resolution
+                    else:
+                        resolution[at + root.nq:end] = sensor.q_resolution[root.nv:]
             world_options.q_resolution = resolution
         if network is not None:
             lost = network.draw(rows)
@@ -602,11 +631,13 @@ class CompiledFormation:
         def pack(states):
             q = [np.asarray(states[name].q, dtype=float) for name in self.order]
             v = [np.asarray(states[name].v, dtype=float) for name in self.order]
-            n = self._sizes_list
-            if any(x.shape != (k,) for x, k in zip(q, n)) or any(x.shape != (k,) for x, k in zip(v, n)):
+            n, nq = self._sizes_list, self._q_sizes_list
+            if any(x.shape != (k,) for x, k in zip(q, nq)) or any(x.shape != (k,) for x, k in zip(v, n)):
                 return None
             return np.concatenate(q + v) if self.M else np.zeros(0)
 
+        if self._rooted:  # a root's rotation (a unit quaternion, (cos θ, sin θ)) checked as the reference does
+            return pack(check_initial_states(self.graph, initial))
         try:  # (at thousands of robots the checks of check_initial_states cost more than the loop)
             X = pack(initial)
         except (KeyError, TypeError, ValueError, AttributeError):
@@ -614,18 +645,24 @@ class CompiledFormation:
         # else the error that names the robot (check_initial_states raises it)
         return X if X is not None else pack(check_initial_states(self.graph, initial))
 
-    def _slices(self, name: str) -> tuple[slice, slice]:
-        """Robot ``name``'s positions and velocities in the flat state."""
+    def _rest_state(self) -> np.ndarray:
+        """Every robot at rest at its neutral configuration (the reference's start without initial states)."""
+        q = [np.zeros(n) if neutral is None else neutral for n, neutral in zip(self._sizes_list, self._neutral)]
+        return np.concatenate(q + [np.zeros(self.M)]) if self.M else np.zeros(0)
+
+    def _slices(self, name: str) -> tuple[slice, slice, slice]:
+        """Robot ``name``'s positions and velocities in the flat state, and its torques in U."""
         i = self.index[name]
         o, n = int(self.offsets[i]), int(self.sizes[i])
-        return slice(o, o + n), slice(self.M + o, self.M + o + n)
+        oq, nq = int(self.q_offsets[i]), int(self.q_sizes[i])
+        return slice(oq, oq + nq), slice(self.Mq + o, self.Mq + o + n), slice(o, o + n)
 
     def _notify(self, observers, k: int, t: float, X: np.ndarray, U: np.ndarray) -> None:
         states, torques = {}, {}
         for name in self.graph.robot_names:
-            q, v = self._slices(name)
+            q, v, u = self._slices(name)
             states[name] = RobotState(X[q].copy(), X[v].copy())
-            torques[name] = U[q].copy()
+            torques[name] = U[u].copy()
         for observer in observers:
             observer(k, t, states, torques)
 
@@ -672,16 +709,19 @@ class CompiledFormation:
             views = {name: table[:, int(at):int(at) + int(n)] for name, at, n in zip(names, starts, sizes)}
             return views if keys is None else {name: views[name] for name in keys}
 
-        def by_robot(flat: np.ndarray, width: int, half: int = 0) -> Mapping[str, np.ndarray]:
+        def by_robot(flat: np.ndarray, width: int, half: int = 0, configurations: bool = False) -> Mapping[str, np.ndarray]:
             # the kernel's robots in depth-first order; the result's in graph.robot_names order
-            return columns(flat, width, self.order, half + self.offsets, self.sizes, keys=self._in_graph_order)
+            starts, sizes = (self.q_offsets, self.q_sizes) if configurations else (half + self.offsets, self.sizes)
+            return columns(flat, width, self.order, starts, sizes, keys=self._in_graph_order)
 
-        q, v, u = by_robot(records["X"], 2 * M), by_robot(records["X"], 2 * M, M), by_robot(records["U"], M)
+        state = self.Mq + M
+        q, v = by_robot(records["X"], state, configurations=True), by_robot(records["X"], state, self.Mq)
+        u = by_robot(records["U"], M)
         measured_q = measured_v = None
         if records["Y"] is not None:
-            measured_q, measured_v = by_robot(records["Y"], 2 * M), by_robot(records["Y"], 2 * M, M)
+            measured_q, measured_v = by_robot(records["Y"], state, configurations=True), by_robot(records["Y"], state, self.Mq)
         residual = columns(records["R"], self.R_size, self._edge_names, self.edge_rows_at, self.edge_dim)
-        return SimulationResult.from_recording(
+        result = SimulationResult.from_recording(
             time=times[ks].copy(),
             q=q,
             v=v,
@@ -701,3 +741,4 @@ class CompiledFormation:
             measured_q=measured_q,
             measured_v=measured_v,
         )
+        return leader_errors_on_group(result, graph.robots[graph.leader])

@@ -52,7 +52,7 @@ else:
     _IMPORT_ERROR = ""
 
 __all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options",
-           "record_pool"]
+           "record_pool", "ROOT_JOINT_KINDS"]
 
 #: Pinocchio joint types the compiled loop rebuilds, and their codes in ``formation/kernel/dynamics.hpp``.
 JOINT_KINDS = {
@@ -65,6 +65,8 @@ JOINT_KINDS = {
     "JointModelPZ": 6,
     "JointModelPrismaticUnaligned": 7,
 }
+#: The root joints the compiled loop rebuilds (joint 1 on the universe only), and their codes.
+ROOT_JOINT_KINDS = {"JointModelPlanar": 8, "JointModelFreeFlyer": 9}
 #: Continuous joints and the revolute joint each is rebuilt as (same axis; the angle θ is the coordinate).
 CONTINUOUS_AS_REVOLUTE = {
     "JointModelRUBX": "JointModelRX",
@@ -117,8 +119,10 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
     """The compiled loop's copy of ``model``: same joints, placements, inertias, armature, gravity.
 
     Args:
-        model: a fixed-base model whose joints are all in :data:`JOINT_KINDS` or
-            :data:`CONTINUOUS_AS_REVOLUTE` (its continuous joints take angles, rad).
+        model: a model whose joints are all in :data:`JOINT_KINDS` or
+            :data:`CONTINUOUS_AS_REVOLUTE` (its continuous joints take angles, rad), but
+            for a root of :data:`ROOT_JOINT_KINDS` as joint 1 (planar or free flyer: its
+            configuration on the group, Pinocchio's coordinates).
         name: the robot's name, for the error message.
 
     Returns:
@@ -138,15 +142,25 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
     rotational = np.empty((J, 3, 3))
     signs = np.ones(model.nv)
     neutral = None
+    # a model with a root keeps each joint's own axis (the kernel's signs act on nv coordinates, q has nq)
+    rooted = model.njoints > 1 and model.joints[1].shortname() in ROOT_JOINT_KINDS
     for j in range(1, model.njoints):
         shortname = model.joints[j].shortname()
         continuous = shortname in CONTINUOUS_AS_REVOLUTE
         shortname = CONTINUOUS_AS_REVOLUTE.get(shortname, shortname)
+        if shortname in ROOT_JOINT_KINDS and j == 1 and model.parents[j] == 0:
+            kinds.append(ROOT_JOINT_KINDS[shortname])
+            parents.append(0)
+            placements[0] = model.jointPlacements[1].homogeneous
+            inertia = model.inertias[1]
+            masses[0], levers[0], rotational[0] = inertia.mass, inertia.lever, inertia.inertia
+            continue
         if shortname not in JOINT_KINDS:
             raise FastPathUnsupportedError(
                 f"robot {name!r}: joint {model.names[j]!r} is a {shortname}; the compiled fast path "
-                f"rebuilds only {', '.join(sorted(JOINT_KINDS))} and the continuous "
-                f"{', '.join(sorted(CONTINUOUS_AS_REVOLUTE))}"
+                f"rebuilds only {', '.join(sorted(JOINT_KINDS))}, the continuous "
+                f"{', '.join(sorted(CONTINUOUS_AS_REVOLUTE))} and a root (joint 1) "
+                f"{', '.join(sorted(ROOT_JOINT_KINDS))}"
             )
         kind = JOINT_KINDS[shortname]
         parents.append(int(model.parents[j]))
@@ -160,7 +174,7 @@ def dynamics_from_model(model: pin.Model, name: str = "robot"):
             else:
                 axis = np.asarray(model.joints[j].extract().axis, dtype=float)
             aligned = np.flatnonzero(axis)
-            if aligned.size == 1 and abs(axis[aligned[0]]) == 1.0:
+            if aligned.size == 1 and (axis[aligned[0]] == 1.0 or (axis[aligned[0]] == -1.0 and not rooted)):
                 # ±e_k: an aligned joint on the coordinate times ±1 (exact, and cheaper than a generic axis)
                 kind = _ALIGNED[shortname] + int(aligned[0])
                 signs[model.joints[j].idx_v] = axis[aligned[0]]

@@ -113,19 +113,45 @@ void bind_dynamics(py::module_ &m) {
            py::arg("masses"), py::arg("levers"), py::arg("rotational_inertias"), py::arg("armature"),
            py::arg("gravity"), py::arg("signs"))
       .def_property_readonly("nv", &Dynamics::nv)
+      .def_property_readonly("nq", &Dynamics::nq)
+      .def_property_readonly("root_nv", &Dynamics::root_nv)  // 3 (planar), 6 (free flyer) or 0 (fixed base)
+      // the loop's Lie-group operations on this model (configuration.hpp), for the tests
+      .def("integrate", [](const Dynamics &d, const Vec &q, const Vec &v) {
+             d.check_q(q);
+             d.check({&v});
+             Vec out(d.nq());
+             configuration::integrate(d, q, v, out);
+             return out;
+           }, py::arg("q"), py::arg("v"))
+      .def("difference", [](const Dynamics &d, const Vec &q0, const Vec &q1) {
+             d.check_q(q0);
+             d.check_q(q1);
+             Vec out(d.nv());
+             configuration::difference(d, q0, q1, {}, out);
+             return out;
+           }, py::arg("q0"), py::arg("q1"))
+      .def("difference_jacobian", [](const Dynamics &d, const Vec &q0, const Vec &q1) {
+             d.check_q(q0);
+             d.check_q(q1);
+             Mat out(d.nv(), d.nv());
+             configuration::difference_jacobian(d, q0, q1, out);
+             return out;
+           }, py::arg("q0"), py::arg("q1"))
       // (each call from Python in a Data of its own: the loop's threads have theirs)
       .def("rnea", [](const Dynamics &d, const Vec &q, const Vec &v, const Vec &a) {
-             d.check({&q, &v, &a});
+             d.check_q(q);
+             d.check({&v, &a});
              DynamicsData data = d.make_data();
              return Vec(d.rnea(data, q, v, a));
            }, py::arg("q"), py::arg("v"), py::arg("a"))
       .def("aba", [](const Dynamics &d, const Vec &q, const Vec &v, const Vec &tau) {
-             d.check({&q, &v, &tau});
+             d.check_q(q);
+             d.check({&v, &tau});
              DynamicsData data = d.make_data();
              return Vec(d.aba(data, q, v, tau));
            }, py::arg("q"), py::arg("v"), py::arg("tau"))
       .def("mass_matrix", [](const Dynamics &d, const Vec &q) {
-             d.check({&q});
+             d.check_q(q);
              DynamicsData data = d.make_data();
              return d.mass_matrix(data, q);
            }, py::arg("q"))
@@ -137,7 +163,8 @@ void bind_dynamics(py::module_ &m) {
           [](const Dynamics &d, const Vec &q, const Vec &v, int frame) {
             Eigen::Vector3d p;
             Mat J(3, d.nv()), Jdot(3, d.nv());
-            d.check({&q, &v});
+            d.check_q(q);
+            d.check({&v});
             DynamicsData data = d.make_data();
             d.kinematics(data, q, v);
             d.frame(data, frame, p, J, Jdot);
@@ -151,7 +178,8 @@ void bind_dynamics(py::module_ &m) {
             Eigen::Matrix3d R;
             Eigen::Vector3d p;
             Mat J(6, d.nv()), Jdot(6, d.nv());
-            d.check({&q, &v});
+            d.check_q(q);
+            d.check({&v});
             DynamicsData data = d.make_data();
             d.kinematics(data, q, v);
             d.frame_pose(data, frame, R, p, J, Jdot);

@@ -26,9 +26,10 @@
 
 namespace formation {
 
-// Only the joints a fixed-base arm with nq = nv has (continuous joints come as revolute ones): a
-// variant of 8 types instead of Pinocchio's 25 compiles several times faster and dispatches a
-// little faster. (A planar or free-flyer root adds its joint here, and nq ≠ nv to StateLayout.)
+// Only the joints formation's robots have (continuous joints come as revolute ones): the 8 of a
+// fixed-base arm with nq = nv, and the planar and free-flyer roots (joint 1 only: formation.native
+// checks it). A variant of 10 types instead of Pinocchio's 25 compiles several times faster and
+// dispatches a little faster.
 template <typename _Scalar, int _Options>
 struct JointCollectionArmTpl {
   typedef _Scalar Scalar;
@@ -41,8 +42,11 @@ struct JointCollectionArmTpl {
   typedef pin::JointModelPrismaticTpl<Scalar, Options, 1> JointModelPY;
   typedef pin::JointModelPrismaticTpl<Scalar, Options, 2> JointModelPZ;
   typedef pin::JointModelPrismaticUnalignedTpl<Scalar, Options> JointModelPrismaticUnaligned;
+  typedef pin::JointModelPlanarTpl<Scalar, Options> JointModelPlanar;
+  typedef pin::JointModelFreeFlyerTpl<Scalar, Options> JointModelFreeFlyer;
   typedef boost::variant<JointModelRX, JointModelRY, JointModelRZ, JointModelRevoluteUnaligned, JointModelPX,
-                         JointModelPY, JointModelPZ, JointModelPrismaticUnaligned>
+                         JointModelPY, JointModelPZ, JointModelPrismaticUnaligned, JointModelPlanar,
+                         JointModelFreeFlyer>
       JointModelVariant;
   typedef pin::JointDataRevoluteTpl<Scalar, Options, 0> JointDataRX;
   typedef pin::JointDataRevoluteTpl<Scalar, Options, 1> JointDataRY;
@@ -52,8 +56,10 @@ struct JointCollectionArmTpl {
   typedef pin::JointDataPrismaticTpl<Scalar, Options, 1> JointDataPY;
   typedef pin::JointDataPrismaticTpl<Scalar, Options, 2> JointDataPZ;
   typedef pin::JointDataPrismaticUnalignedTpl<Scalar, Options> JointDataPrismaticUnaligned;
+  typedef pin::JointDataPlanarTpl<Scalar, Options> JointDataPlanar;
+  typedef pin::JointDataFreeFlyerTpl<Scalar, Options> JointDataFreeFlyer;
   typedef boost::variant<JointDataRX, JointDataRY, JointDataRZ, JointDataRevoluteUnaligned, JointDataPX, JointDataPY,
-                         JointDataPZ, JointDataPrismaticUnaligned>
+                         JointDataPZ, JointDataPrismaticUnaligned, JointDataPlanar, JointDataFreeFlyer>
       JointDataVariant;
 };
 using ArmModel = pin::ModelTpl<double, 0, JointCollectionArmTpl>;
@@ -61,7 +67,7 @@ using ArmData = pin::DataTpl<double, 0, JointCollectionArmTpl>;
 using ArmJoint = pin::JointModelTpl<double, 0, JointCollectionArmTpl>;
 
 // Joint kinds, as formation/native.py encodes pin.Model.joints[j].shortname().
-enum JointKind { RX = 0, RY, RZ, REVOLUTE_UNALIGNED, PX, PY, PZ, PRISMATIC_UNALIGNED };
+enum JointKind { RX = 0, RY, RZ, REVOLUTE_UNALIGNED, PX, PY, PZ, PRISMATIC_UNALIGNED, PLANAR, FREE_FLYER };
 
 // What one evaluation of a model at a time works in: Pinocchio's Data and the vectors around it.
 struct DynamicsData {
@@ -69,7 +75,8 @@ struct DynamicsData {
   Vec qs, vs, as, out;  // the signed state (generated code: the state itself, for frame()), a result
   Eigen::Matrix<double, 6, Eigen::Dynamic> J6, dJ6;
   explicit DynamicsData(const ArmModel &model) : data(std::make_unique<ArmData>(model)) {
-    for (Vec *w : {&qs, &vs, &as, &out}) w->setZero(model.nv);
+    for (Vec *w : {&vs, &as, &out}) w->setZero(model.nv);
+    qs.setZero(model.nq);
     J6.setZero(6, model.nv);
     dJ6.setZero(6, model.nv);
   }
@@ -107,6 +114,8 @@ class Dynamics {
         case PY: joint = pin::JointModelPY(); break;
         case PZ: joint = pin::JointModelPZ(); break;
         case PRISMATIC_UNALIGNED: joint = pin::JointModelPrismaticUnaligned(axis); break;
+        case PLANAR: joint = pin::JointModelPlanar(); break;
+        case FREE_FLYER: joint = pin::JointModelFreeFlyer(); break;
         default: throw std::invalid_argument("joint kind " + std::to_string(kinds[j]) + " is not supported");
       }
       const pin::JointIndex id = model_.addJoint(parent, joint, placement, name);
@@ -122,15 +131,31 @@ class Dynamics {
     model_.gravity.angular().setZero();
     sign_ = CMapV(data_of(signs, model_.nv, "signs (nv,)"), model_.nv);
     flipped_ = (sign_.array() != 1.0).any();
+    for (py::ssize_t j = 0; j < J; ++j)
+      if (kinds[j] == PLANAR || kinds[j] == FREE_FLYER) {
+        if (j != 0 || parents[j] != 0) throw std::invalid_argument("a planar or free-flyer joint must be the root (joint 1)");
+        root_ = kinds[j];
+        root_nq_ = kinds[j] == PLANAR ? 4 : 7;
+        root_nv_ = kinds[j] == PLANAR ? 3 : 6;
+      }
+    if (root_ >= 0 && flipped_) throw std::invalid_argument("signs: a model with a root keeps its joints' own axes (all +1)");
   }
 
   int nv() const { return model_.nv; }
   int nq() const { return model_.nq; }
+  // The root joint (PLANAR, FREE_FLYER, or −1 for a fixed base) and its coordinates' counts.
+  int root() const { return root_; }
+  int root_nq() const { return root_nq_; }
+  int root_nv() const { return root_nv_; }
   int nframes() const { return static_cast<int>(model_.nframes); }
   const ArmModel &model() const { return model_; }
   DynamicsData make_data() const { return DynamicsData(model_); }
 
-  // Vectors from Python must have nv entries (the loop's own calls always do).
+  // A configuration from Python must have nq entries (the loop's own calls always do) ...
+  void check_q(const Vec &q) const {
+    if (q.size() != model_.nq) throw std::invalid_argument("expected a configuration of nq = " + std::to_string(model_.nq) + " entries");
+  }
+  // ... and vectors nv.
   void check(std::initializer_list<const Vec *> vectors) const {
     for (const Vec *x : vectors)
       if (x->size() != model_.nv) throw std::invalid_argument("expected vectors of nv = " + std::to_string(model_.nv) + " entries");
@@ -188,8 +213,13 @@ class Dynamics {
       d.vs = v;
       return;
     }
-    d.qs = sign_.cwiseProduct(q);
-    d.vs = sign_.cwiseProduct(v);
+    if (root_ >= 0) {  // (no signs: see the constructor)
+      d.qs = q;
+      d.vs = v;
+    } else {
+      d.qs = sign_.cwiseProduct(q);
+      d.vs = sign_.cwiseProduct(v);
+    }
     pin::computeJointJacobiansTimeVariation(model_, *d.data, d.qs, d.vs);
   }
 
@@ -267,7 +297,7 @@ class Dynamics {
     out += polarisation::c2 * rnea(d, q, s, zero);  // (γ = 1: s = v − w itself)
   }
   Mat mass_matrix(DynamicsData &d, const Eigen::Ref<const Vec> &q) const {
-    d.qs = sign_.cwiseProduct(q);
+    if (root_ >= 0) d.qs = q; else d.qs = sign_.cwiseProduct(q);
     pin::crba(model_, *d.data, d.qs);
     Mat H = d.data->M;
     H.triangularView<Eigen::StrictlyLower>() = H.transpose().triangularView<Eigen::StrictlyLower>();
@@ -298,6 +328,7 @@ class Dynamics {
 
   ArmModel model_;
   Vec sign_;
+  int root_ = -1, root_nq_ = 0, root_nv_ = 0;
   bool flipped_ = false;
   std::shared_ptr<Generated> generated_;  // generated code for this model, or none (Pinocchio's generic algorithms)
   int first_frame_ = -1, added_frames_ = 0;  // add_frame's first id, and how many: the generated frames are 0 .. n-1

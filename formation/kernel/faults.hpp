@@ -27,11 +27,22 @@ inline bool state_fine(const double *q, const double *v, const std::int64_t *con
   }
   return ok;
 }
+// ... and a robot with a root: nq coordinates of q (its root's too), nv of q̇.
+inline bool state_fine(const double *q, int nq, const double *v, int nv, const std::int64_t *continuous, double limit) {
+  bool ok = true;
+  for (int c = 0; c < nq; ++c) ok &= (q[c] - q[c] == 0.0) & (limit < 0.0 || continuous[c] != 0 || std::abs(q[c]) <= limit);
+  for (int c = 0; c < nv; ++c) ok &= (v[c] - v[c] == 0.0) & (limit < 0.0 || std::abs(v[c]) <= limit);
+  return ok;
+}
 // ... and if not, what is wrong with it.
 template <typename Joints>
 inline StateFault state_fault(const double *q, const double *v, const std::int64_t *continuous, double limit, Joints N) {
   if (state_fine(q, v, continuous, limit, N)) return STATE_FINE;
   return state_fine(q, v, continuous, -1.0, N) ? BEYOND_LIMIT : NON_FINITE;
+}
+inline StateFault state_fault(const double *q, int nq, const double *v, int nv, const std::int64_t *continuous, double limit) {
+  if (state_fine(q, nq, v, nv, continuous, limit)) return STATE_FINE;
+  return state_fine(q, nq, v, nv, continuous, -1.0) ? BEYOND_LIMIT : NON_FINITE;
 }
 
 // Robot i's torques u (n): finite.

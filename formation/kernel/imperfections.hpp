@@ -3,6 +3,7 @@
 // receives). The plants' model error is the TeamModel's plants and friction (integrator.hpp).
 #pragma once
 
+#include "configuration.hpp"
 #include "workspace.hpp"
 
 #include <algorithm>
@@ -11,19 +12,39 @@ namespace formation {
 
 // The sensors (sensing.py): Y = [Q(q + n_q); q̇ + n_v] at sample k, which the laws then see (view);
 // without sensing they see X itself.
+// A robot with a root: its noise n_q is a tangent vector, Y's q = Q(q ⊕ n_q) (a root's coordinates
+// are never quantised: their resolution is 0).
 inline void measure(const TeamModel &m, RunData &r, long k) {
   if (!m.sensing) {
     r.view = r.X;
     return;
   }
-  const int M = m.layout.M;
+  const StateLayout &L = m.layout;
+  const int M = L.M, Mq = L.Mq;
   const double *nq = r.noise_q + k * M, *nv = r.noise_v + k * M;
-  for (int c = 0; c < M; ++c) {
-    double y = r.X[c] + nq[c];
-    const double d = m.q_resolution[c];
-    if (d > 0.0) y = std::nearbyint(y / d) * d;  // round half to even, as NumPy's round
-    r.Y[c] = y;
-    r.Y[M + c] = r.X[M + c] + nv[c];
+  if (!L.any_root()) {
+    for (int c = 0; c < M; ++c) {
+      double y = r.X[c] + nq[c];
+      const double d = m.q_resolution[c];
+      if (d > 0.0) y = std::nearbyint(y / d) * d;  // round half to even, as NumPy's round
+      r.Y[c] = y;
+      r.Y[M + c] = r.X[M + c] + nv[c];
+    }
+  } else {
+    for (int i = 0; i < L.N; ++i) {
+      double *y = L.q_of(r.Y.data(), i);
+      const double *x = L.q_of(r.X, i);
+      if (L.rooted[i]) {
+        configuration::integrate(m.robot(i), CMapV(x, L.nq[i]), CMapV(nq + L.o[i], L.n[i]), MapV(y, L.nq[i]));
+      } else {
+        for (int c = 0; c < L.n[i]; ++c) y[c] = x[c] + nq[L.o[i] + c];
+      }
+      for (int c = 0; c < L.nq[i]; ++c) {
+        const double d = m.q_resolution[L.oq[i] + c];
+        if (d > 0.0) y[c] = std::nearbyint(y[c] / d) * d;
+      }
+    }
+    for (int c = 0; c < M; ++c) r.Y[Mq + c] = r.X[Mq + c] + nv[c];
   }
   r.view = r.Y.data();
 }
@@ -33,16 +54,16 @@ inline void measure(const TeamModel &m, RunData &r, long k) {
 // last one received when this one is lost.
 inline void deliver_states(const TeamModel &m, RunData &r, long k) {
   const StateLayout &L = m.layout;
-  const int M = L.M;
-  r.state_hist.segment((k % r.state_ring) * 2 * M, 2 * M) = CMapV(r.view, 2 * M);
+  const int size = L.state_size();
+  r.state_hist.segment((k % r.state_ring) * size, size) = CMapV(r.view, size);
   for (int e = 0; e < m.E; ++e)
     for (int side = 0; side < 2; ++side) {
       if (k != 0 && r.state_lost != nullptr && r.state_lost[(k * m.E + e) * 2 + side] != 0) continue;
-      const int other = side == 0 ? m.edges[e].j : m.edges[e].i, n = L.n[other];
+      const int other = side == 0 ? m.edges[e].j : m.edges[e].i, n = L.n[other], nq = L.nq[other];
       const long src = std::max(k - static_cast<long>(m.state_delay[e]), 0L);
-      const double *from = r.state_hist.data() + (src % r.state_ring) * 2 * M;
+      const double *from = r.state_hist.data() + (src % r.state_ring) * size;
       Vec &d = r.delivered[2 * e + side];
-      d.head(n) = CMapV(L.q_of(from, other), n);
+      d.head(nq) = CMapV(L.q_of(from, other), nq);
       d.tail(n) = CMapV(L.v_of(from, other), n);
     }
 }

@@ -4,6 +4,7 @@
 // checked (faults.hpp) by the thread that integrated it.
 #pragma once
 
+#include "configuration.hpp"
 #include "faults.hpp"
 #include "workspace.hpp"
 
@@ -36,14 +37,70 @@ inline void aba(const Dynamics &model, DynamicsData &data, const double *q, cons
 #define PLANT_STEP_TORQUE(u, fv, fc, v, tau) torque(u, fv, fc, v, tau, n)
 #include "plant_step.h"
 
+// One control period of a robot with a root (configuration_space.rk4_step, simulation._integrate):
+// RK4 in Munthe-Kaas's form, each stage at q ⊕ ξ for a tangent vector ξ at the step's start, the
+// stages' velocities mapped by D₁(q, q ⊕ ξ) (the exponential's inverse right Jacobian) and combined in
+// the tangent space; or semi-implicit Euler, q ← q ⊕ h q̇. In place on q (nq) and v (nv).
+inline void plant_step_on_group(const Dynamics &model, DynamicsData &data, GroupWork &g, bool rk4, int substeps,
+                                double h, const double *u, const double *fv, const double *fc, double *q_, double *v_) {
+  const int nq = model.nq(), n = model.nv();
+  MapV q(q_, nq), v(v_, n);
+  auto q0 = g.q0.head(nq), qs = g.qs.head(nq);
+  auto x0 = g.x0.head(n), xs = g.xs.head(n), a1 = g.a1.head(n), a2 = g.a2.head(n), a3 = g.a3.head(n),
+       a4 = g.a4.head(n), w2 = g.w2.head(n), w3 = g.w3.head(n), w4 = g.w4.head(n), xi = g.xi.head(n);
+  auto D = g.D.topLeftCorner(n, n);
+  const auto abA = [&](const Eigen::Ref<const Vec> &at, const Eigen::Ref<const Vec> &x, Eigen::Ref<Vec> out) {
+    const double *tau = torque(u, fv, fc, x.data(), g.tau.data(), n);
+    out = model.aba(data, at, x, CMapV(tau, n));
+  };
+  // D₁(q0, qs) x into out: the stage's velocity as the rate of its tangent vector at q0
+  const auto rate = [&](const Eigen::Ref<const Vec> &x, Eigen::Ref<Vec> out) {
+    configuration::difference_jacobian(model, q0, qs, D);
+    out.noalias() = D * x;
+  };
+  for (int s = 0; s < substeps; ++s) {
+    if (!rk4) {
+      abA(q, v, a1);
+      v += h * a1;
+      q0 = q;
+      xi = h * v;
+      configuration::integrate(model, q0, xi, q);
+      continue;
+    }
+    q0 = q;
+    x0 = v;
+    abA(q0, x0, a1);
+    xi = 0.5 * h * x0;
+    configuration::integrate(model, q0, xi, qs);
+    xs = x0 + 0.5 * h * a1;
+    abA(qs, xs, a2);
+    rate(xs, w2);
+    xi = 0.5 * h * w2;
+    configuration::integrate(model, q0, xi, qs);
+    xs = x0 + 0.5 * h * a2;
+    abA(qs, xs, a3);
+    rate(xs, w3);
+    xi = h * w3;
+    configuration::integrate(model, q0, xi, qs);
+    xs = x0 + h * a3;
+    abA(qs, xs, a4);
+    rate(xs, w4);
+    xi = h / 6.0 * (x0 + 2.0 * w2 + 2.0 * w3 + w4);
+    configuration::integrate(model, q0, xi, q);
+    v = x0 + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+  }
+}
+
 }  // namespace plant_step_detail
 
 // Robot i's state after its integration: a fault (Faults) unless finite and within the limit.
 template <typename Joints>
 inline void check_state(const TeamModel &m, RunData &r, int i, Joints N) {
   const StateLayout &L = m.layout;
-  if (!state_fine(L.q_of(r.X, i), L.v_of(r.X, i), m.continuous.data() + L.o[i], m.state_limit, N))
-    r.faults.state.store(true, std::memory_order_relaxed);
+  const bool fine = L.rooted[i]
+      ? state_fine(L.q_of(r.X, i), L.nq[i], L.v_of(r.X, i), L.n[i], m.continuous.data() + L.oq[i], m.state_limit)
+      : state_fine(L.q_of(r.X, i), L.v_of(r.X, i), m.continuous.data() + L.oq[i], m.state_limit, N);
+  if (!fine) r.faults.state.store(true, std::memory_order_relaxed);
 }
 
 // Robot i alone: its generated step, or plant_step_generic on Pinocchio's ABA.
@@ -52,7 +109,9 @@ inline void integrate_robot(const TeamModel &m, RunData &r, int i, ThreadScratch
   const int n = m.layout.n[i], o = m.layout.o[i];
   double *q = m.layout.q_of(r.X, i), *v = m.layout.v_of(r.X, i);
   const double *fv = m.friction ? m.Fv.data() + o : nullptr, *fc = m.friction ? m.Fc.data() + o : nullptr;
-  if (plant.generated())
+  if (m.layout.rooted[i])
+    plant_step_detail::plant_step_on_group(plant, w.plant_data(m, i), w.group, m.rk4, m.substeps, m.h, r.U + o, fv, fc, q, v);
+  else if (plant.generated())
     plant.integrate(m.rk4, m.substeps, m.h, r.U + o, fv, fc, q, v);
   else
     plant_step_detail::plant_step_generic(plant, w.plant_data(m, i), n, w.plant.data(), m.rk4 ? 1 : 0, m.substeps, m.h,
@@ -63,15 +122,15 @@ inline void integrate_robot(const TeamModel &m, RunData &r, int i, ThreadScratch
 // gathered lane-minor, stepped, and the chunk's own robots scattered back.
 inline void integrate_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadScratch &w) {
   const StateLayout &L = m.layout;
-  const int M = L.M;
-  with_joints(L.n[c.robot[0]], [&](auto N) {
+  with_joints(L.n[c.robot[0]], [&](auto N) {  // (arms only: nq = n)
     const int n = N;
     double *q = w.lane.data(), *v = q + 4 * n, *u = v + 4 * n, *fv = u + 4 * n, *fc = fv + 4 * n;
     for (int l = 0; l < 4; ++l) {
       const int o = L.o[c.robot[l]];
+      const double *xq = L.q_of(r.X, c.robot[l]), *xv = L.v_of(r.X, c.robot[l]);
       for (int k = 0; k < N; ++k) {
-        q[4 * k + l] = r.X[o + k];
-        v[4 * k + l] = r.X[M + o + k];
+        q[4 * k + l] = xq[k];
+        v[4 * k + l] = xv[k];
         u[4 * k + l] = r.U[o + k];
       }
       if (m.friction)
@@ -82,10 +141,10 @@ inline void integrate_chunk(const TeamModel &m, RunData &r, const Chunk &c, Thre
     }
     m.plant(c.robot[0]).integrate4(m.rk4, m.substeps, m.h, u, m.friction ? fv : nullptr, m.friction ? fc : nullptr, q, v);
     for (int l = 0; l < c.count; ++l) {
-      const int o = L.o[c.robot[l]];
+      double *xq = L.q_of(r.X, c.robot[l]), *xv = L.v_of(r.X, c.robot[l]);
       for (int k = 0; k < N; ++k) {
-        r.X[o + k] = q[4 * k + l];
-        r.X[M + o + k] = v[4 * k + l];
+        xq[k] = q[4 * k + l];
+        xv[k] = v[4 * k + l];
       }
       check_state(m, r, c.robot[l], N);
     }

@@ -49,18 +49,21 @@ class Kernel {
     const StateLayout &L = m.layout;
     const int N = L.N, M = L.M, E = m.E, nL = L.n[0];
     r.X = nullptr;  // (not started until every check below has passed)
-    double *X = writable<double>(o.X, 2 * Eigen::Index(M), "X (2 M)");
+    const Eigen::Index state = L.state_size();
+    double *X = writable<double>(o.X, state, "X (Mq + M)");
     double *U = writable<double>(o.U, M, "U (M)");
     double *R = writable<double>(o.R, m.R_size, "R (Σ m_e)");
-    if (o.ref_p.size() % nL != 0 || o.ref_p.size() < nL || o.ref_v.size() != o.ref_p.size() || o.ref_a.size() != o.ref_p.size())
-      throw std::invalid_argument("references: (samples + 1, n_L) each");
-    const long S = static_cast<long>(o.ref_p.size() / nL);  // samples + 1
+    const int nqL = L.nq[0];  // the reference's positions are configurations (nq_L), its rates velocities (n_L)
+    if (o.ref_v.size() % nL != 0 || o.ref_v.size() < nL || o.ref_a.size() != o.ref_v.size() ||
+        o.ref_p.size() != o.ref_v.size() / nL * nqL)
+      throw std::invalid_argument("references: (samples + 1, nq_L), (samples + 1, n_L) and (samples + 1, n_L)");
+    const long S = static_cast<long>(o.ref_v.size() / nL);  // samples + 1
     if (o.record_every < 1) throw std::invalid_argument("record_every: at least 1");
     Records rec;
     rec.capacity = static_cast<long>(o.rec_k.size());
     rec.every = o.record_every;
     rec.k = writable<std::int64_t>(o.rec_k, rec.capacity, "rec_k (capacity,)");
-    rec.X = writable<double>(o.rec_X, size_product(rec.capacity, 2 * Eigen::Index(M), "rec_X"), "rec_X (capacity · 2 M)");
+    rec.X = writable<double>(o.rec_X, size_product(rec.capacity, state, "rec_X"), "rec_X (capacity · (Mq + M))");
     rec.U = writable<double>(o.rec_U, size_product(rec.capacity, M, "rec_U"), "rec_U (capacity · M)");
     rec.R = writable<double>(o.rec_R, size_product(rec.capacity, m.R_size, "rec_R"), "rec_R (capacity · Σ m_e)");
     rec.V = m.tracking ? nullptr : writable<double>(o.rec_V, rec.capacity, "rec_V (capacity,)");
@@ -73,7 +76,7 @@ class Kernel {
     if (m.sensing) {
       noise_q = data_of(o.noise_q, size_product(S, M, "noise_q"), "noise_q (samples + 1, M)");
       noise_v = data_of(o.noise_v, size_product(S, M, "noise_v"), "noise_v (samples + 1, M)");
-      rec.Y = writable<double>(o.rec_Y, size_product(rec.capacity, 2 * Eigen::Index(M), "rec_Y"), "rec_Y (capacity · 2 M)");
+      rec.Y = writable<double>(o.rec_Y, size_product(rec.capacity, state, "rec_Y"), "rec_Y (capacity · (Mq + M))");
     }
     if (o.threads < 1) throw std::invalid_argument("threads: at least 1");
 #ifndef _OPENMP
@@ -88,7 +91,7 @@ class Kernel {
     };
     const long message_ring = m.tracking ? ring(m.message_delay) : 1, state_ring = m.networked ? ring(m.state_delay) : 1;
     zeros(r.msg_hist, size_product(message_ring, 2 * Eigen::Index(M), "the message ring"));
-    if (m.networked) zeros(r.state_hist, size_product(state_ring, 2 * Eigen::Index(M), "the state ring"));
+    if (m.networked) zeros(r.state_hist, size_product(state_ring, state, "the state ring"));
     std::vector<ThreadScratch> scratch;
     for (int t = 0; t < o.threads; ++t) scratch.emplace_back(m);
     // -- every check passed and every allocation made: the run is this one --
@@ -179,8 +182,11 @@ class Kernel {
     std::vector<int> out(m.layout.N, STATE_FINE);
     if (r.X == nullptr) return out;
     for (int i = 0; i < m.layout.N; ++i)
-      out[i] = state_fault(m.layout.q_of(r.X, i), m.layout.v_of(r.X, i), m.continuous.data() + m.layout.o[i],
-                           m.state_limit, m.layout.n[i]);
+      out[i] = m.layout.rooted[i]
+          ? state_fault(m.layout.q_of(r.X, i), m.layout.nq[i], m.layout.v_of(r.X, i), m.layout.n[i],
+                        m.continuous.data() + m.layout.oq[i], m.state_limit)
+          : state_fault(m.layout.q_of(r.X, i), m.layout.v_of(r.X, i), m.continuous.data() + m.layout.oq[i],
+                        m.state_limit, m.layout.n[i]);
     return out;
   }
   std::vector<int> torque_faults() const {

@@ -44,8 +44,8 @@ struct TeamModel {
   std::vector<int> robot_model, plant_model;
   std::vector<Eigen::Matrix3d> base_rotation;
   std::vector<Eigen::Vector3d> base_translation;
-  std::vector<std::int64_t> continuous;        // per joint (M): 1 for a continuous joint
-  std::vector<std::vector<int>> wrap_joints;   // per robot: its continuous joints (local indices)
+  std::vector<std::int64_t> continuous;        // per coordinate of q (Mq): 1 for a continuous joint
+  std::vector<std::vector<int>> wrap_joints;   // per robot: its continuous joints (local velocity rows)
   Vec damping_all;                             // B_i (n_i × n_i, column-major) side by side at damping_at[i]
   std::vector<int> damping_at;
   Vec effort_limit;                            // (M)
@@ -108,7 +108,7 @@ struct TeamModel {
   std::vector<std::int64_t> message_delay, state_delay;  // per edge, samples
   bool sensing = false, networked = false;
   bool all_delayed = false;  // every reference message is from an earlier sample
-  Vec q_resolution;
+  Vec q_resolution;  // per coordinate of q (Mq): a root's are 0
 
   explicit TeamModel(const TeamOptions &options) {
     robots(options.robots, options.plant);
@@ -137,26 +137,32 @@ struct TeamModel {
     for (const auto &model : o.models) {
       robot_model.push_back(copy_of(model, copies));
       const Dynamics &robot = *distinct[robot_model.back()];
-      if (robot.nq() != robot.nv()) throw std::invalid_argument("every robot needs nq = nv");
+      if (robot.nq() != robot.nv() && robot.root() < 0) throw std::invalid_argument("every robot without a root needs nq = nv");
       if (robot.nv() < 1) throw std::invalid_argument("every robot needs at least one joint");
-      layout.add(robot.nv());
+      layout.add(robot.nq(), robot.nv(), robot.root() >= 0);
     }
     const int N = layout.N, M = layout.M;
     if (!plant_options.models.empty()) {
       if (static_cast<int>(plant_options.models.size()) != N) throw std::invalid_argument("plants: one per robot, or none");
       for (int i = 0; i < N; ++i) {
         plant_model.push_back(copy_of(plant_options.models[i], copies));
-        if (distinct[plant_model[i]]->nv() != layout.n[i]) throw std::invalid_argument("plants: each with its robot's nv");
+        const Dynamics &plant = *distinct[plant_model[i]];
+        if (plant.nv() != layout.n[i] || plant.nq() != layout.nq[i] || plant.root() != robot(i).root())
+          throw std::invalid_argument("plants: each with its robot's nq, nv and root");
       }
     } else {
       plant_model = robot_model;
     }
-    const std::int64_t *flags = indices_of(o.continuous, M, "continuous: one flag per joint (M,)");
-    continuous.assign(flags, flags + M);
-    for (int i = 0; i < N; ++i) {
+    const std::int64_t *flags = indices_of(o.continuous, layout.Mq, "continuous: one flag per coordinate of q (Mq,)");
+    continuous.assign(flags, flags + layout.Mq);
+    for (int i = 0; i < N; ++i) {  // (a root's coordinates come first: joint c of q is velocity row c − (nq − n))
       wrap_joints.emplace_back();
-      for (int c = 0; c < layout.n[i]; ++c)
-        if (continuous[layout.o[i] + c]) wrap_joints[i].push_back(c);
+      const int shift = layout.nq[i] - layout.n[i];
+      for (int c = 0; c < layout.nq[i]; ++c)
+        if (continuous[layout.oq[i] + c]) {
+          if (c < shift) throw std::invalid_argument("continuous: a root's coordinates are not continuous joints");
+          wrap_joints[i].push_back(c - shift);
+        }
     }
     const double *Rb = data_of(o.base_rotation, 9 * N, "base_rotation (N, 3, 3)");
     const double *tb = data_of(o.base_translation, 3 * N, "base_translation (N, 3)");
@@ -201,6 +207,8 @@ struct TeamModel {
       if (ei[e] < 0 || ei[e] >= N || ej[e] < 0 || ej[e] >= N) throw std::invalid_argument("edge endpoint out of range");
       edge.kind = &edge_kind(o.kinds[e]);
       edge.sync = dynamic_cast<const JointSync *>(edge.kind) != nullptr;  // (the fast path's: J = ±I, never formed)
+      if (edge.sync && (layout.rooted[edge.i] || layout.rooted[edge.j]))
+        throw std::invalid_argument("joint_sync: between robots without a root only (a root's rows are a pose on the group)");
       edge.parameters = edge.kind->parse(values + v, static_cast<int>(counts[e]), edge.m, layout.n[edge.i], layout.n[edge.j]);
       edge.r = r;
       new (&edge.K) CMapM(gains_all.data() + g, edge.m, edge.m);  // (placement new re-points a Map)
@@ -271,7 +279,7 @@ struct TeamModel {
   }
 
   void law(const LawOptions &o) {
-    const int N = layout.N, M = layout.M, nL = layout.n[0];
+    const int N = layout.N, nL = layout.n[0];
     tracking = o.tracking;
     delayed = o.delayed;
     if (!tracking) {
@@ -297,7 +305,7 @@ struct TeamModel {
         throw std::invalid_argument("parent_edge: must join the robot and its parent");
       parent_hot.push_back({edge.i == i ? 0 : 1, edge.s, edge.sync});
     }
-    posture = CMapV(data_of(o.postures, M, "postures (M,)"), M);
+    posture = CMapV(data_of(o.postures, layout.Mq, "postures (Mq,)"), layout.Mq);
     // a follower with a task-space parent edge: the thread's small scratch, or a dynamic one of its own
     scratch_kind.assign(N, DYNAMIC_SCRATCH);
     scratch_at.assign(N, -1);
@@ -351,7 +359,7 @@ struct TeamModel {
     for (int e = 0; e < E; ++e) all_delayed = all_delayed && message_delay[e] >= 1;
     if (o.message_delay.size() == 0 && o.state_delay.size() == 0) all_delayed = delayed;
     sensing = o.sensing;
-    if (sensing) q_resolution = CMapV(data_of(o.q_resolution, layout.M, "q_resolution (M,)"), layout.M);
+    if (sensing) q_resolution = CMapV(data_of(o.q_resolution, layout.Mq, "q_resolution (Mq,)"), layout.Mq);
     networked = o.networked;
   }
 

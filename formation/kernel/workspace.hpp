@@ -18,6 +18,18 @@
 
 namespace formation {
 
+// The plant step of a robot with a root (integrator.hpp's plant_step_on_group): its stages' vectors
+// and D₁ (nv × nv), sized for the team's largest robot with a root (empty in a team of arms).
+struct GroupWork {
+  Vec q0, qs, x0, xs, a1, a2, a3, a4, w2, w3, w4, xi, tau;
+  Mat D;
+  void size(int nq, int nv) {
+    for (Vec *x : {&q0, &qs}) zeros(*x, nq);
+    for (Vec *x : {&x0, &xs, &a1, &a2, &a3, &a4, &w2, &w3, &w4, &xi, &tau}) zeros(*x, nv);
+    zeros(D, nv, nv);
+  }
+};
+
 // One thread's scratch: a Data of its own for each of the team's models, and vectors.
 struct ThreadScratch {
   std::vector<DynamicsData> data;  // per TeamModel::distinct
@@ -27,6 +39,7 @@ struct ThreadScratch {
   Mat fJ, fJdot;  // 3 × (largest n): a frame's Jacobian and its rate
   SmallScratch small;  // a task-space follower's propagation (propagation.hpp), m, n, n_l ≤ 7 ...
   Rows3Scratch rows3;  // ... and with m = 3 and 3 ≤ n, n_l ≤ 7
+  GroupWork group;  // a robot with a root: its plant step
   ThreadScratch(const TeamModel &model) {
     for (const auto &dynamics : model.distinct) data.push_back(dynamics->make_data());
     const int n = model.layout.largest;
@@ -35,6 +48,13 @@ struct ThreadScratch {
     zeros(lane, 5 * 4 * n);
     zeros(fJ, 3, n);
     zeros(fJdot, 3, n);
+    int nq_root = 0, nv_root = 0;
+    for (int i = 0; i < model.layout.N; ++i)
+      if (model.layout.rooted[i]) {
+        nq_root = std::max(nq_root, model.layout.nq[i]);
+        nv_root = std::max(nv_root, model.layout.n[i]);
+      }
+    if (nv_root > 0) group.size(nq_root, nv_root);
   }
   DynamicsData &robot(const TeamModel &model, int i) { return data[model.robot_model[i]]; }
   DynamicsData &plant_data(const TeamModel &model, int i) { return data[model.plant_model[i]]; }
@@ -54,12 +74,12 @@ struct RunData {
   const StateLayout &layout;  // (the team's)
   double *X = nullptr, *U = nullptr, *R = nullptr;  // the caller's arrays, written in place
   double *view = nullptr;  // the state the laws see: Y with sensing, else X
-  Vec Y;  // the measured state [q; q̇] (2 M)
+  Vec Y;  // the measured state [q; q̇] (Mq + M)
   // What the laws see of robot i ...
-  MapV q(int i) const { return MapV(layout.q_of(view, i), layout.n[i]); }
+  MapV q(int i) const { return MapV(layout.q_of(view, i), layout.nq[i]); }
   MapV v(int i) const { return MapV(layout.v_of(view, i), layout.n[i]); }
   // ... and what the plant is (integration, the state limit, the records), and its torques held.
-  MapV xq(int i) const { return MapV(layout.q_of(X, i), layout.n[i]); }
+  MapV xq(int i) const { return MapV(layout.q_of(X, i), layout.nq[i]); }
   MapV xv(int i) const { return MapV(layout.v_of(X, i), layout.n[i]); }
   MapV u(int i) const { return MapV(layout.at(U, i), layout.n[i]); }
   // Robot i's sums (see `sums`) and its message (q̇_ip, q̈_ip) in a message buffer (side by side at 2 o_i).
@@ -86,6 +106,9 @@ struct RunData {
   double *msg_now = nullptr;  // where this sample's messages are written: msg, or their ring slot
   Vec ref_vel, ref_acc;  // every robot's nominal reference q̇_r, q̈_r of this sample (M each)
   Vec leader_error, leader_rate_error;
+  // a leader on a root (terms.hpp): D₁ = ∂Δq_L/∂q_L, and the reference's velocity seen at q_L and its rate
+  Mat leader_jacobian;
+  Vec leader_seen, leader_seen_rate;
   std::vector<char> warned;  // (char, not bool: threads write different robots' flags)
   std::vector<std::tuple<int, long, double>> singular;  // (robot, sample, σ_min) not yet taken
   std::vector<Scratch> scratch;  // per follower with a large task-space parent edge (TeamModel::scratch_at)
@@ -96,9 +119,9 @@ struct RunData {
   const double *ref_p = nullptr, *ref_v = nullptr, *ref_a = nullptr;
   long ref_rows = 0;  // samples + 1
   long message_ring = 1, state_ring = 1;  // samples kept: the largest delay that matters + 1
-  Vec msg_hist, state_hist;  // the last messages sent and measured states, rings of 2 M each
+  Vec msg_hist, state_hist;  // the last messages sent (2 M each) and measured states (Mq + M each), rings
   std::vector<Vec> received;  // per follower: the parent message it has [q̇_lp; q̈_lp]
-  std::vector<Vec> delivered;  // per (edge, side): the neighbour state received [q; q̇]
+  std::vector<Vec> delivered;  // per (edge, side): the neighbour state received [q (nq); q̇ (n)]
   const std::int64_t *message_lost = nullptr, *state_lost = nullptr;
   const double *noise_q = nullptr, *noise_v = nullptr;
 
@@ -129,7 +152,10 @@ struct RunData {
           edge_data(model, e, side_edges[2 * e + side], side_df, side_dfdot, side_kdf, side * model.R_size);
       delivered.resize(2 * model.E);
       for (int e = 0; e < model.E; ++e)
-        for (int side = 0; side < 2; ++side) zeros(delivered[2 * e + side], 2 * L.n[side == 0 ? model.edges[e].j : model.edges[e].i]);
+        for (int side = 0; side < 2; ++side) {
+          const int other = side == 0 ? model.edges[e].j : model.edges[e].i;
+          zeros(delivered[2 * e + side], L.nq[other] + L.n[other]);
+        }
     }
     zeros(sums, 3 * M);
     zeros(msg, 2 * M);
@@ -137,7 +163,12 @@ struct RunData {
     zeros(ref_acc, M);
     zeros(leader_error, L.n[0]);
     zeros(leader_rate_error, L.n[0]);
-    zeros(Y, 2 * M);
+    if (L.rooted[0]) {
+      zeros(leader_jacobian, L.n[0], L.n[0]);
+      zeros(leader_seen, L.n[0]);
+      zeros(leader_seen_rate, L.n[0]);
+    }
+    zeros(Y, L.state_size());
     received.resize(N);
     for (int i = 1; i < N && model.tracking; ++i) zeros(received[i], 2 * L.n[model.parent[i - 1]]);
     for (const auto &[m, n, nl] : model.scratch_sizes) scratch.emplace_back().size(m, n, nl);
