@@ -1,4 +1,4 @@
-"""The compiled closed loop: any team of fixed-base arms, joint and task-space edges.
+"""The compiled closed loop: any team of arms and robots that move, joint and task-space edges.
 
 :class:`CompiledFormation` runs :func:`formation.simulation.simulate`'s
 sampled-data loop (same laws, zero-order hold, RK4 or semi-implicit Euler
@@ -16,8 +16,14 @@ What it covers:
   (:data:`formation.native.CONTINUOUS_AS_REVOLUTE`: angles in rad, their errors
   wrapped to (−π, π] as on the reference path), each with its own model and joint
   count (a UR5 and two 7-joint Pandas in one loop);
+* robots on a planar or free-flyer root (``Robot.from_urdf(root_joint=...)``): their
+  configuration (nq) moves on its group by Pinocchio's ``integrate`` (Munthe-Kaas RK4, as
+  :func:`formation.configuration_space.rk4_step`), their velocities, torques and Jacobians
+  have nv entries, the leader's error is ``difference`` (``formation/kernel/configuration.hpp``);
+  their dynamics are Pinocchio's generic algorithms (:attr:`CompiledFormation.codegen_notes`);
 * :class:`~formation.constraints.JointSynchronization` edges (equal joint
-  counts), :class:`~formation.constraints.FramePositionOffset` edges
+  counts; between two roots, their relative pose: the kernel's ``root_sync``),
+  :class:`~formation.constraints.FramePositionOffset` edges
   (``S (p_i − p_j) − d`` in the world frame, on any frames of the models) and
   :class:`~formation.constraints.FramePoseOffset` edges (``log6(T_d⁻¹ T_j⁻¹ T_i)``,
   six rows, with the exact Jacobian rates of :mod:`formation.log6`);
@@ -32,10 +38,11 @@ computes is handed to it by one entry of :data:`KERNEL_EDGES` (its kind's name,
 rows, frames and parameters, as ``formation/kernel/edges/`` reads them).
 
 Layout (what the kernel sees, ``formation/kernel/layout.hpp``): robots in the
-graph's depth-first order, robot i's joints at offset ``o_i`` of the flat state
-``X = [q_1 … q_N, q̇_1 … q̇_N]`` (2M, ``M = Σ n_i``), torques ``U`` (M), residuals
-``R`` (``Σ m_e``, edge e's rows at offset ``r_e``). The recording arrays are
-these, one row per kept sample.
+graph's depth-first order, robot i's configuration at offset ``oq_i`` and its velocity
+at ``o_i`` of the flat state ``X = [q_1 … q_N, q̇_1 … q̇_N]`` (``Mq + M``, ``Mq = Σ nq_i``,
+``M = Σ n_i``; ``nq_i = n_i`` for an arm), torques ``U`` (M), residuals ``R``
+(``Σ m_e``, edge e's rows at offset ``r_e``). The recording arrays are these, one row
+per kept sample.
 
 Sizes a run cannot hold (samples, record strides or sub-steps past the loop's
 integers, memory past the machine's) raise
@@ -56,6 +63,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import native
+from .configuration_space import root_offset_pose
 from .constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from .control.base import FormationController, RobotState
 from .control.delayed import DelayedFormationTracking
@@ -68,7 +76,7 @@ from .simulation import (
     Observer, SimulationSettings, check_initial_states, leader_errors_on_group, observer_stride, run_settings,
 )
 
-__all__ = ["AUTO_THREADS_MIN_JOINTS", "KERNEL_EDGES", "CompiledFormation", "KernelEdge"]
+__all__ = ["AUTO_THREADS_MIN_JOINTS", "KERNEL_EDGES", "ROOT_FRAME", "CompiledFormation", "KernelEdge"]
 
 #: ``num_threads="auto"`` uses every core from this many joints in the team, and only while the
 #: machine has an idle core (1-minute load average ≤ cores − 1). Below it, or on a busy machine,
@@ -125,6 +133,10 @@ def _pin_threads() -> bool:
     return value == "1"
 
 
+#: The name :class:`KernelEdge` gives a robot's root joint frame (joint 1, its own placement): not a frame of the URDF's.
+ROOT_FRAME = "<root joint>"
+
+
 @dataclass(frozen=True)
 class KernelEdge:
     """One edge as the kernel takes it (``formation/kernel/edges/``).
@@ -133,7 +145,7 @@ class KernelEdge:
         kind: the kernel's name of its kind (``formation/kernel/edges/registry.hpp``).
         rows: m, its residual's rows.
         parameters: (count,) the kind's own, in the layout its file documents.
-        frames: the frames at robots i and j, for kinds on frames (None: joint space).
+        frames: the frames at robots i and j, for kinds on frames (None: joint space; :data:`ROOT_FRAME`: the root joint's own).
         wrap: (m,) rows that are angles of continuous joints (joint space only), or None.
     """
 
@@ -147,12 +159,14 @@ class KernelEdge:
 def _joint_sync(constraint: JointSynchronization, robot_i, robot_j) -> KernelEdge:
     if robot_i.n != robot_j.n:  # the graph refuses these too; the kernel needs it
         raise FastPathUnsupportedError("it synchronises robots of different joint counts")
-    if robot_i.root is not None or robot_j.root is not None:
-        raise FastPathUnsupportedError(
-            "it synchronises robots with a root (the root's rows are a relative pose on the group, which the "
-            "compiled loop does not compute: frame_pose or frame_offset edges on the root frames do)"
-        )
     m = robot_i.n
+    if robot_i.root is not None:  # (the constraint's check: both on the same kind of root)
+        root = robot_i.root
+        offset = np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,))
+        desired_inverse = root_offset_pose(root.kind, offset[:root.nv]).inverse()
+        parameters = np.concatenate([desired_inverse.homogeneous.ravel(), [root.nv, root.nq], offset[root.nv:]])
+        return KernelEdge("root_sync", m, parameters, frames=(ROOT_FRAME, ROOT_FRAME),
+                          wrap=constraint.wrapped_rows(robot_i, robot_j))
     return KernelEdge("joint_sync", m, np.broadcast_to(np.asarray(constraint.offset, dtype=float), (m,)),
                       wrap=constraint.wrapped_rows(robot_i, robot_j))
 
@@ -418,9 +432,13 @@ class CompiledFormation:
         compiled = self._dynamics[i]
         key = (id(compiled), name)
         if key not in self._frames:
-            frame = robot.model.frames[robot.frame_id(name)]
-            self._frames[key] = compiled.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
-            self._frame_list.setdefault(id(compiled), []).append((int(frame.parentJoint), pin.SE3(frame.placement)))
+            if name == ROOT_FRAME:
+                parent, where = 1, pin.SE3.Identity()
+            else:
+                frame = robot.model.frames[robot.frame_id(name)]
+                parent, where = int(frame.parentJoint), pin.SE3(frame.placement)
+            self._frames[key] = compiled.add_frame(parent, where.homogeneous)
+            self._frame_list.setdefault(id(compiled), []).append((parent, where))
         return self._frames[key]
 
     # -- the run ---------------------------------------------------------------------------

@@ -17,8 +17,8 @@ matrix equal to Pinocchio's for every example arm, and its trajectories equal
 to the per-robot reference path.
 
 :mod:`formation.compiled` builds and runs the loop (``Kernel``): robots whose
-joints are all revolute, prismatic or continuous (any axis), each with its
-own model and joint count, joint-synchronisation, frame-position and frame-pose
+joints are all revolute, prismatic or continuous (any axis), on a fixed base or a
+planar or free-flyer root (:data:`ROOT_JOINT_KINDS`), each with its own model and joint count, joint-synchronisation, frame-position and frame-pose
 edges (the frames are added to the rebuilt models with ``Dynamics.add_frame``), the
 three paper controllers. A ``Kernel`` is made of a ``TeamOptions`` (what is fixed
 for a run: robots, edges, law, plant, network and sensors; :func:`options`

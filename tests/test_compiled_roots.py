@@ -11,13 +11,14 @@ and takes the leader's error by ``difference``. Checked here, to 1e-9 on every r
   free flyer, an arm of example-robot-data on a planar root and a fixed-base arm;
 * the imperfect world: message and state delays, losses, sensing noise (a tangent vector on
   a root), model error and friction;
-* what the compiled loop does not compute with a root (joint synchronisation on roots) is
-  refused with the reason, and ``simulate`` runs it.
+* joint synchronisation between robots on roots (the roots' relative pose on the group, the
+  joints' differences, a continuous joint's wrapped), and a leader following frame waypoints.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from conftest import require_native_backend
@@ -25,8 +26,9 @@ from formation import native
 from formation.compiled import CompiledFormation
 from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking, RobotState
-from formation.errors import FastPathUnsupportedError
 from formation.example_robots import example_robot_by_name
+from formation.frame_path import FrameWaypoints
+from formation.frame_reference import FrameReference
 from formation.graph import Edge, FormationGraph
 from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
 from formation.paper import PLANAR_2DOF_URDF
@@ -67,11 +69,12 @@ def states(graph, seed: int, speed: float = 0.5):
 
 
 def base_team():
-    """Three holonomic bases: b2 and b3 keep offsets from b1 (their tops, and a full pose)."""
-    robots = [base("b1"), base("b2"), base("b3")]
+    """Four holonomic bases: b2 and b3 keep offsets from b1 (their tops, a full pose), b4 a relative pose to b3 (joint_sync)."""
+    robots = [base("b1"), base("b2"), base("b3"), base("b4")]
     edges = [
         Edge("b2", "b1", FramePositionOffset("top", "top", (-0.8, 0.6, 0.0), axes="xy"), GAIN),
         Edge("b3", "b1", FramePoseOffset("front", "front", (-0.8, -0.6, 0.0), (0.0, 0.0, 0.3)), GAIN),
+        Edge("b4", "b3", JointSynchronization([-0.7, -0.4, -0.2]), GAIN),
     ]
     return FormationGraph(robots, edges, leader="b1")
 
@@ -89,13 +92,15 @@ def flyer_team():
 def mixed_team():
     """A base leads a free flyer, a UR5 on a planar root, a fixed 2-DOF arm and two robots built in code."""
     robots = [base("b"), flyer("f"), ur5_on_wheels("w"), Robot.from_urdf("a", PLANAR_2DOF_URDF, placement((1.0, 0.0, 0.0))),
-              flying_arm("fa"), wheeled_arm("wa")]
+              flying_arm("fa"), wheeled_arm("wa"), flying_arm("fb")]
     edges = [
         Edge("f", "b", FramePoseOffset("body", "top", (0.0, 0.0, 1.0)), GAIN),
         Edge("w", "b", FramePositionOffset("tool0", "front", (0.5, 0.3, 0.4)), GAIN),
         Edge("a", "w", FramePositionOffset("tip", "tool0", (0.1, 0.0, 0.0), axes="xz"), GAIN),
         Edge("fa", "f", FramePositionOffset("tool", "nose", (0.0, 0.5, 0.0)), GAIN),
         Edge("wa", "b", FramePoseOffset("tool", "top", (-0.5, 0.0, 0.2)), GAIN),
+        # two free flyers' poses and joints synchronised (a continuous wrist: its row wrapped)
+        Edge("fb", "fa", JointSynchronization([0.0, 0.8, 0.0, 0.0, 0.0, 0.3, 0.1, 3.0]), GAIN),
     ]
     return FormationGraph(robots, edges, leader="b")
 
@@ -236,11 +241,20 @@ def test_divergence_on_a_root_stops_like_the_reference():
     assert_equal_runs(reference, fast)
 
 
-# -- what stays on the reference path ------------------------------------------------------------------------
-
-
-def test_joint_synchronisation_of_roots_is_refused_with_the_reason():
-    graph = FormationGraph([base("b1"), base("b2")], [Edge("b2", "b1", JointSynchronization([-1.0, 0.5, 0.0]), GAIN)], leader="b1")
-    controller = controller_of("regulation", graph)
-    with pytest.raises(FastPathUnsupportedError, match="synchronises robots with a root"):
-        CompiledFormation(controller)
+@pytest.mark.parametrize("team", ["bases", "flyers"])
+def test_a_frame_waypoint_leader_equals_the_reference(team):
+    """The leader resolves its frame's waypoints itself, before the run (frame_reference.py); the loop follows it."""
+    graph = TEAMS[team]()
+    leader = graph.robots[graph.leader]
+    initial = states(graph, seed=6, speed=0.2)
+    start = initial[graph.leader].q
+    frame = "top" if team == "bases" else "body"
+    p0 = leader.frame_position(start, leader.frame_id(frame))
+    turns = None if team == "bases" else [leader.frame_placement(start, frame).rotation @ pin.rpy.rpyToMatrix(0.0, 0.0, yaw)
+                                          for yaw in (0.0, 0.2, 0.4)]
+    path = FrameWaypoints([0.0, 0.2, 0.4], [p0, p0 + (0.1, 0.05, 0.0), p0 + (0.2, -0.05, 0.0)], orientations=turns)
+    axes = "xy" if team == "bases" else "xyz"
+    reference = FrameReference(leader, frame, path, start, 0.4, step=2e-3, axes=axes)
+    controller = DelayedFormationTracking(graph, reference, damping=critical(graph, 2.0), lam=3.0, beta=0.5, epsilon=1.0)
+    ref, fast, _ = both(controller, initial, duration=0.3)
+    assert_equal_runs(ref, fast)

@@ -8,6 +8,10 @@
 // on the same axis: in formation's angle coordinates (one lifted angle θ per joint,
 // formation/robot.py) their kinematics and dynamics are exactly a revolute joint's, whose calc forms
 // (cos θ, sin θ) itself. Where their angles are compared (wrapped to (−π, π]) is the laws' business.
+//
+// A planar or free-flyer root (joint 1) is Pinocchio's own JointModelPlanar / JointModelFreeFlyer:
+// q has nq = nv + 1 entries ((x, y, cos θ, sin θ) or (x, y, z, quaternion)), and every algorithm
+// here takes that q and nv-sized velocities (configuration.hpp moves and compares such q).
 #pragma once
 
 #include "common.hpp"

@@ -15,6 +15,7 @@
 #include "frame_pose.hpp"
 #include "frame_position.hpp"
 #include "joint_sync.hpp"
+#include "root_sync.hpp"
 
 namespace formation {
 
@@ -22,7 +23,8 @@ inline const EdgeKind &edge_kind(const std::string &name) {
   static const JointSync joint_sync;
   static const FramePosition frame_position;
   static const FramePose frame_pose;
-  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose};
+  static const RootSync root_sync;
+  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose, &root_sync};
   std::string valid;
   for (const EdgeKind *kind : kinds) {
     if (name == kind->name()) return *kind;
