@@ -16,6 +16,14 @@ struct FramePoseScratch : EdgeScratch {
   Mat JL[2], JLdot[2], moved, moved_rate;
 };
 
+// An end's frame: its world placement (base placement applied, as Robot.frame_placement), J^L and J̇^L.
+inline void frame_pose_end(const EdgeModel &edge, FramePoseScratch &s, const EdgeEnd &e) {
+  Eigen::Matrix3d R;
+  Eigen::Vector3d p;
+  e.model.frame_pose(e.data, edge.frame[e.side], R, p, s.JL[e.side], s.JLdot[e.side]);
+  s.T[e.side] = pin::SE3(e.base_rotation * R, e.base_rotation * p + e.base_translation);
+}
+
 // Δf = log6(E), E = T_d⁻¹ T_j⁻¹ T_i; J_ij = Jlog6(E) J_i^L, J_ji = −Jlog6(E) Ad(X) J_j^L with
 // X = T_i⁻¹ T_j; with `rates` their exact derivatives along (q̇_i, q̇_j) = (vi, vj):
 // J̇_ij = J̇log6 J_i^L + Jlog6 J̇_i^L, J̇_ji = −(J̇log6 Ad(X) J_j^L + Jlog6 (Ȧd(X) J_j^L + Ad(X) J̇_j^L)),
@@ -67,13 +75,8 @@ class FramePose final : public EdgeKind {
     zeros(s->moved_rate, 6, n_j);
     return s;
   }
-  // the frame's world placement (base placement applied, as Robot.frame_placement), J^L and J̇^L
   void end(const EdgeModel &edge, EdgeData &d, const EdgeEnd &e) const override {
-    auto &s = static_cast<FramePoseScratch &>(*d.scratch);
-    Eigen::Matrix3d R;
-    Eigen::Vector3d p;
-    e.model.frame_pose(e.data, edge.frame[e.side], R, p, s.JL[e.side], s.JLdot[e.side]);
-    s.T[e.side] = pin::SE3(e.base_rotation * R, e.base_rotation * p + e.base_translation);
+    frame_pose_end(edge, static_cast<FramePoseScratch &>(*d.scratch), e);
   }
   // Δf, J and J̇ of the relative pose (relative_pose_terms)
   void terms(const EdgeModel &edge, EdgeData &t, const Eigen::Ref<const Vec> &, const Eigen::Ref<const Vec> &vi,

@@ -51,13 +51,8 @@ class RootSync final : public EdgeKind {
     zeros(s->moved_rate, 6, n_j);
     return s;
   }
-  // the root frame's world placement, J^L and J̇^L (as FramePose's end)
-  void end(const EdgeModel &edge, EdgeData &d, const EdgeEnd &e) const override {
-    auto &s = static_cast<RootSyncScratch &>(*d.scratch);
-    Eigen::Matrix3d R;
-    Eigen::Vector3d p;
-    e.model.frame_pose(e.data, edge.frame[e.side], R, p, s.JL[e.side], s.JLdot[e.side]);
-    s.T[e.side] = pin::SE3(e.base_rotation * R, e.base_rotation * p + e.base_translation);
+  void end(const EdgeModel &edge, EdgeData &d, const EdgeEnd &e) const override {  // (the root joint's frame)
+    frame_pose_end(edge, static_cast<RootSyncScratch &>(*d.scratch), e);
   }
   void terms(const EdgeModel &edge, EdgeData &t, const Eigen::Ref<const Vec> &qi, const Eigen::Ref<const Vec> &vi,
              const Eigen::Ref<const Vec> &qj, const Eigen::Ref<const Vec> &vj, bool rates) const override {
