@@ -51,17 +51,21 @@ def ur5_on_wheels(name: str) -> Robot:
 
 
 def critical(graph, scale: float = 1.0):
-    """``B_i = scale √(K H_i)`` per coordinate (H's diagonal at the neutral pose)."""
-    return {name: np.diag(scale * np.sqrt(GAIN * np.diag(r.mass_matrix(r.neutral())) + 1e-3))
-            for name, r in graph.robots.items()}
+    """``B_i = scale (40 H_i + 0.1 I)``, H at the neutral pose: damping shaped by the inertia, so that
+    ``Δt λ_max(H⁻¹ B)`` stays small on an arm on wheels too (its base's inertia couples to its wrist's)."""
+    return {name: scale * (40.0 * r.mass_matrix(r.neutral()) + 0.1 * np.eye(r.n)) for name, r in graph.robots.items()}
 
 
-def states(graph, seed: int, speed: float = 0.5):
+def states(graph, seed: int, speed: float = 0.5, spread: float = 0.3):
+    """Seeded states: each robot at ``q ⊕ ξ`` from its neutral configuration (ξ normal, × ``spread``), moving."""
     rng = np.random.default_rng(seed)
     out = {}
     for name in graph.robot_names:
-        q, v = random_state(graph.robots[name], rng, speed)
-        out[name] = RobotState(q, v)
+        robot = graph.robots[name]
+        xi = spread * rng.normal(size=robot.n)
+        if robot.root is not None and robot.root.kind == "planar":
+            xi[:3] *= (3.0, 3.0, 1.0)  # (the bases apart on the floor)
+        out[name] = RobotState(robot.integrate(robot.neutral(), xi), speed * rng.normal(size=robot.n))
     return out
 
 
@@ -96,7 +100,7 @@ def mixed_team():
     edges = [
         Edge("f", "b", FramePoseOffset("body", "top", (0.0, 0.0, 1.0)), GAIN),
         Edge("w", "b", FramePositionOffset("tool0", "front", (0.5, 0.3, 0.4)), GAIN),
-        Edge("a", "w", FramePositionOffset("tip", "tool0", (0.1, 0.0, 0.0), axes="xz"), GAIN),
+        Edge("a", "w", FramePositionOffset("tool", "tool0", (0.1, 0.0, 0.0), axes="xz"), GAIN),
         Edge("fa", "f", FramePositionOffset("tool", "nose", (0.0, 0.5, 0.0)), GAIN),
         Edge("wa", "b", FramePoseOffset("tool", "top", (-0.5, 0.0, 0.2)), GAIN),
         # two free flyers' poses and joints synchronised (a continuous wrist: its row wrapped)
@@ -117,7 +121,7 @@ def goal_of(leader: Robot) -> np.ndarray:
 def controller_of(kind: str, graph):
     leader = graph.robots[graph.leader]
     if kind == "regulation":
-        stiffness = GAIN * np.diag(np.linspace(5.0, 10.0, leader.n))
+        stiffness = np.diag(np.linspace(50.0, 100.0, leader.n))  # N/m, N·m/rad (a matrix: D₁ᵀ A_L Δq_L)
         return FormationRegulation(graph, goal_of(leader), damping=critical(graph), leader_stiffness=stiffness)
     if leader.root.kind == "planar" and kind == "instant":
         reference = SlidingCircleReference(leader, (-0.5, 0.0), 0.5, 0.25, heading=0.3)
@@ -158,8 +162,9 @@ def test_the_kernels_group_operations_are_pinocchios(make, rng):
         q0, v = random_state(robot, rng)
         q1, _ = random_state(robot, rng)
         np.testing.assert_allclose(compiled.integrate(q0, v), robot.integrate(q0, v), rtol=0, atol=1e-12)
-        step = compiled.difference(q0, compiled.integrate(q0, 0.3 * v))  # (a round trip)
-        np.testing.assert_allclose(step, 0.3 * v, rtol=0, atol=1e-12)
+        moved = compiled.integrate(q0, 0.3 * v)  # a round trip: Pinocchio's SE(2) log is exact to about 1e-11
+        np.testing.assert_allclose(compiled.difference(q0, moved), robot.difference(q0, moved), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(compiled.difference(q0, moved), 0.3 * v, rtol=0, atol=1e-10)
         # the loop wraps continuous joints itself (its model has them revolute); short differences agree unwrapped
         near = robot.integrate(q0, 0.2 * v)
         np.testing.assert_allclose(compiled.difference(q0, near), robot.difference(q0, near), rtol=0, atol=1e-12)
@@ -207,12 +212,12 @@ def test_the_imperfect_world_equals_the_reference(team):
     E = len(graph.edges)
     sensors = {name: SensorModel.make(r.n, q_noise=1e-4, v_noise=1e-3) for name, r in graph.robots.items()}
     names = list(graph.robot_names)
-    world = Imperfections(
-        network=Network.uniform(E, message_delay=2, state_delay=1, loss=0.1, seed=3),
-        sensing=Sensing(sensors, seed=5),
-        model_errors={names[1]: ModelError(viscous_friction=0.5, coulomb_friction=0.1), names[-1]: ModelError(mass_scale=0.9)},
-    )
-    for kind in ("delayed", "regulation"):
+    for kind, message_delay in (("delayed", 2), ("regulation", 0)):  # (regulation sends no messages)
+        world = Imperfections(
+            network=Network.uniform(E, message_delay=message_delay, state_delay=1, loss=0.1, seed=3),
+            sensing=Sensing(sensors, seed=5),
+            model_errors={names[1]: ModelError(viscous_friction=0.5, coulomb_friction=0.1), names[-1]: ModelError(mass_scale=0.9)},
+        )
         controller = controller_of(kind, graph)
         reference, fast, _ = both(controller, states(graph, seed=8), imperfections=world, duration=0.2)
         assert set(reference.perturbed) == {"network", "sensing", "model_error"}

@@ -284,7 +284,7 @@ class Dynamics {
     });
   }
   // H a + C(q, v) w + G by the polarisation identity (polarisation.hpp): one generated call, else two
-  // RNEA; x1, scaled: nv-vector scratch of the caller's.
+  // RNEA (with a root: RNEA and Pinocchio's C); x1, scaled: nv-vector scratch of the caller's.
   template <typename Out, typename X1, typename Scaled, typename Zero>
   void polarised(DynamicsData &d, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
                  const Eigen::Ref<const Vec> &w, const Eigen::Ref<const Vec> &a, const Eigen::Ref<const Vec> &s,
@@ -292,6 +292,12 @@ class Dynamics {
     if (generated_) {
       generated_->polarised(q.data(), v.data(), w.data(), a.data(), d.out.data());
       out = d.out;
+      return;
+    }
+    if (root_ >= 0) {  // a root's body twist is no time derivative of coordinates: C(q, v) w ≠ C(q, w) v,
+      out = rnea(d, q, zero, a);  // so no polarisation; H a + G, and C(q, v) w by Pinocchio's C
+      pin::computeCoriolisMatrix(model_, *d.data, q, v);
+      out.noalias() += d.data->C * w;
       return;
     }
     const double alpha = polarisation::alpha();
