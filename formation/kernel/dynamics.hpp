@@ -157,7 +157,9 @@ class Dynamics {
 
   // A configuration from Python must have nq entries (the loop's own calls always do) ...
   void check_q(const Vec &q) const {
-    if (q.size() != model_.nq) throw std::invalid_argument("expected a configuration of nq = " + std::to_string(model_.nq) + " entries");
+    if (q.size() != model_.nq)
+      throw std::invalid_argument("expected a configuration of nq = " + std::to_string(model_.nq) +
+                                  " entries (nv = " + std::to_string(model_.nv) + " velocities)");
   }
   // ... and vectors nv.
   void check(std::initializer_list<const Vec *> vectors) const {

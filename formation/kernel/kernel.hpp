@@ -50,7 +50,7 @@ class Kernel {
     const int N = L.N, M = L.M, E = m.E, nL = L.n[0];
     r.X = nullptr;  // (not started until every check below has passed)
     const Eigen::Index state = L.state_size();
-    double *X = writable<double>(o.X, state, "X (Mq + M)");
+    double *X = writable<double>(o.X, state, L.any_root() ? "X (Mq + M)" : "X (2 M)");
     double *U = writable<double>(o.U, M, "U (M)");
     double *R = writable<double>(o.R, m.R_size, "R (Σ m_e)");
     const int nqL = L.nq[0];  // the reference's positions are configurations (nq_L), its rates velocities (n_L)
