@@ -16,6 +16,7 @@
 #include "frame_pose.hpp"
 #include "frame_position.hpp"
 #include "joint_sync.hpp"
+#include "root_sync.hpp"
 
 namespace formation {
 
@@ -24,7 +25,8 @@ inline const EdgeKind &edge_kind(const std::string &name) {
   static const FramePosition frame_position;
   static const FramePose frame_pose;
   static const Distance distance;
-  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose, &distance};
+  static const RootSync root_sync;
+  static const EdgeKind *const kinds[] = {&joint_sync, &frame_position, &frame_pose, &distance, &root_sync};
   std::string valid;
   for (const EdgeKind *kind : kinds) {
     if (name == kind->name()) return *kind;
