@@ -11,6 +11,8 @@ import numpy as np
 from ..control import DelayedFormationTracking, FormationRegulation, FormationTracking
 from ..control.base import RobotState
 from ..errors import FormationError, LockedJointError, list_choices
+from ..frame_path import FrameWaypoints
+from ..frame_reference import FrameReference
 from ..gains import gain_matrix
 from ..graph import Edge, FormationGraph
 from ..model_checks import check_joint_space_inertia
@@ -28,6 +30,7 @@ from .sizes import check_built
 from .spec import (
     CircleReferenceSpec,
     ConstantReferenceSpec,
+    FrameWaypointsReferenceSpec,
     Scenario,
     SinusoidReferenceSpec,
     _constraint_units,
@@ -76,6 +79,105 @@ def kind_of(spec) -> Any:
     return KINDS[spec.constraint.kind].model_construct(kind=spec.constraint.kind, **spec.constraint.parameters)
 
 
+def initial_state(scenario: Scenario, k: int, spec, robot: Robot) -> RobotState:
+    """``robots[k]``'s state at t = 0: its root at ``initial.pose`` moving at ``initial.twist`` (body frame),
+    its URDF's joints at ``initial.q`` and ``initial.v``; errors at those keys."""
+    root_nv = 0 if robot.root is None else robot.root.nv
+    joints = robot.n - root_nv
+    names = robot.joint_names[1:] if robot.root is not None else robot.joint_names
+    where = f"robots[{k}].initial"
+    for label, vector in (("q", spec.q0), ("v", spec.v0)):
+        if vector is not None and len(vector) != joints:
+            after = " after its root" if robot.root is not None else ""
+            raise scenario.error(
+                f"{where}.{label}",
+                f"expected {joints} entries (robot {spec.name!r} has {joints} joints{after}: {list_choices(names)}), got {len(vector)}",
+            )
+    for label, value in (("pose", spec.pose), ("twist", spec.twist)):
+        if value is not None and robot.root is None:
+            raise scenario.error(
+                f"{where}.{label}",
+                f"robot {spec.name!r} has a fixed base (no root_joint): place it with base, or give it root_joint: planar or free_flyer",
+            )
+    if spec.twist is not None and len(spec.twist) != root_nv:
+        what = "[v_x, v_y, ω_z]" if robot.root.kind == "planar" else "[v_x, v_y, v_z, ω_x, ω_y, ω_z]"
+        raise scenario.error(
+            f"{where}.twist",
+            f"expected {root_nv} numbers for a {robot.root.kind} root, {what} in m/s and rad/s (its body frame), got {len(spec.twist)}",
+        )
+    xyz, rpy = spec.pose if spec.pose is not None else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    try:
+        q = robot.configuration_from(spec.q0, root_xyz=xyz, root_rpy=rpy)
+    except FormationError as error:
+        raise scenario.error(f"{where}.pose", str(error)) from None
+    return RobotState(q, robot.velocity_from(spec.v0, root_twist=spec.twist))
+
+
+def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, guarded: Callable) -> Any:
+    """The leader's reference from ``reference:`` (errors at its keys).
+
+    Joint-space kinds list the URDF's joints; a leader with a root takes a
+    constant goal (its root part ``pose``) or a frame's path (``circle``,
+    ``frame_waypoints``), which it resolves alone on its configuration manifold
+    (:class:`formation.frame_reference.FrameReference`).
+    """
+    ref = scenario.reference
+    root = leader.root
+    joints = leader.n - (0 if root is None else root.nv)
+    after = "" if root is None else " after its root"
+
+    def per_joint(value: Any, key: str) -> Any:
+        if isinstance(value, tuple) and len(value) != joints:
+            raise scenario.error(
+                f"reference.{key}",
+                f"expected a number or {joints} entries (the leader {leader.name!r} has {joints} joints{after}), got {len(value)}",
+            )
+        return value
+
+    if root is not None and not isinstance(ref, (ConstantReferenceSpec, CircleReferenceSpec, FrameWaypointsReferenceSpec)):
+        raise scenario.error(
+            "reference.kind",
+            f"the leader {leader.name!r} moves on a {root.kind} root: its reference is 'constant' (with a root pose), "
+            f"'circle' or 'frame_waypoints', not {ref.kind!r} (a joint-space path has no meaning on its root)",
+        )
+    if isinstance(ref, ConstantReferenceSpec):
+        position = per_joint(ref.position, "position")
+        vector = np.full(joints, position) if not isinstance(position, tuple) else np.asarray(position)
+        if root is None:
+            if ref.pose is not None:
+                raise scenario.error("reference.pose", f"the leader {leader.name!r} has a fixed base (no root_joint): its goal is position alone")
+            return guarded("reference", lambda: ConstantReference(vector))
+        xyz, rpy = ref.pose if ref.pose is not None else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        goal = guarded("reference.pose", lambda: leader.configuration_from(vector, root_xyz=xyz, root_rpy=rpy))
+        return guarded("reference", lambda: ConstantReference(goal, velocity_size=leader.n))
+    if isinstance(ref, SinusoidReferenceSpec):
+        for key in ("offset", "amplitude", "frequency", "phase"):
+            per_joint(getattr(ref, key), key)
+        return guarded(
+            "reference", lambda: SinusoidReference(ref.offset, ref.amplitude, ref.frequency, ref.phase, size=joints),
+        )
+    duration = scenario.simulation.duration + 0.01  # past the last sample: no hold inside the run
+    if isinstance(ref, CircleReferenceSpec):
+        guarded("reference.frame", lambda: leader.frame_id(ref.frame))
+        path = CirclePath(ref.center, ref.radius, ref.frequency, ref.normal, ref.phase)
+        if root is None:  # (an arm: the compiled resolution of formation/task_reference.py)
+            return guarded("reference", lambda: TaskSpaceReference(leader, ref.frame, path, q_start, duration, ik_gain=ref.ik_gain))
+        return guarded("reference", lambda: FrameReference(leader, ref.frame, path, q_start, duration, ik_gain=ref.ik_gain))
+    if isinstance(ref, FrameWaypointsReferenceSpec):
+        guarded("reference.frame", lambda: leader.frame_id(ref.frame))
+        path = guarded("reference", lambda: FrameWaypoints(ref.times, ref.positions, ref.orientations))
+        return guarded(
+            "reference", lambda: FrameReference(leader, ref.frame, path, q_start, duration, ik_gain=ref.ik_gain, axes=ref.axes),
+        )
+    for k, row in enumerate(ref.positions):
+        if len(row) != joints:
+            raise scenario.error(
+                f"reference.positions[{k}]",
+                f"expected {joints} entries (the leader {leader.name!r} has {joints} joints), got {len(row)}",
+            )
+    return guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
+
+
 def build(scenario: Scenario) -> BuiltScenario:
     """Load the robots and build the graph, controller, reference, initial states and settings.
 
@@ -101,24 +203,16 @@ def build(scenario: Scenario) -> BuiltScenario:
         locks[spec.name] = selection_locks(scenario, k, spec)
         try:
             robot = Robot.from_urdf(
-                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=locks[spec.name]
+                spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=locks[spec.name],
+                root_joint=spec.root_joint or "urdf",  # (no key: the URDF's own planar or floating root, if it has one)
             )
         except LockedJointError as error:
             raise scenario.error(f"robots[{k}].locked_joints", str(error)) from None
         except FormationError as error:
             raise scenario.error(f"robots[{k}].{spec.source}", str(error)) from None
         robots.append(robot)
-        vectors = {}
-        for label, vector in (("q", spec.q0), ("v", spec.v0)):
-            if vector is not None and len(vector) != robot.n:
-                raise scenario.error(
-                    f"robots[{k}].initial.{label}",
-                    f"expected {robot.n} entries (robot {spec.name!r} has {robot.n} joints: "
-                    f"{list_choices(robot.joint_names)}), got {len(vector)}",
-                )
-            vectors[label] = np.zeros(robot.n) if vector is None else np.asarray(vector, dtype=float)
-        initial[spec.name] = RobotState(vectors["q"], vectors["v"])
-        guarded(f"robots[{k}].initial.q", lambda robot=robot, q=vectors["q"]: check_joint_space_inertia(robot, q))
+        initial[spec.name] = initial_state(scenario, k, spec, robot)
+        guarded(f"robots[{k}].initial.q", lambda robot=robot, q=initial[spec.name].q: check_joint_space_inertia(robot, q))
     by_name = {r.name: r for r in robots}
 
     # edges
@@ -160,51 +254,7 @@ def build(scenario: Scenario) -> BuiltScenario:
         raise scenario.error(graph_error_path(error), str(error)) from None
     check_built(scenario, by_name, edges)  # the exact sizes, before the reference and the records are made
 
-    # leader reference
-    leader = by_name[scenario.leader]
-    n_leader = leader.n
-    ref = scenario.reference
-
-    def per_joint(value: Any, key: str) -> Any:
-        if isinstance(value, tuple) and len(value) != n_leader:
-            raise scenario.error(
-                f"reference.{key}",
-                f"expected a number or {n_leader} entries (the leader {leader.name!r} has {n_leader} joints), got {len(value)}",
-            )
-        return value
-
-    if isinstance(ref, ConstantReferenceSpec):
-        position = per_joint(ref.position, "position")
-        vector = np.full(n_leader, position) if not isinstance(position, tuple) else np.asarray(position)
-        reference = guarded("reference", lambda: ConstantReference(vector))
-    elif isinstance(ref, SinusoidReferenceSpec):
-        for key in ("offset", "amplitude", "frequency", "phase"):
-            per_joint(getattr(ref, key), key)
-        reference = guarded(
-            "reference",
-            lambda: SinusoidReference(ref.offset, ref.amplitude, ref.frequency, ref.phase, size=n_leader),
-        )
-    elif isinstance(ref, CircleReferenceSpec):
-        guarded("reference.frame", lambda: leader.frame_id(ref.frame))
-        reference = guarded(
-            "reference",
-            lambda: TaskSpaceReference(
-                leader,
-                ref.frame,
-                CirclePath(ref.center, ref.radius, ref.frequency, ref.normal, ref.phase),
-                initial[leader.name].q,
-                scenario.simulation.duration + 0.01,  # past the last sample: no hold inside the run
-                ik_gain=ref.ik_gain,
-            ),
-        )
-    else:
-        for k, row in enumerate(ref.positions):
-            if len(row) != n_leader:
-                raise scenario.error(
-                    f"reference.positions[{k}]",
-                    f"expected {n_leader} entries (the leader {leader.name!r} has {n_leader} joints), got {len(row)}",
-                )
-        reference = guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
+    reference = leader_reference(scenario, by_name[scenario.leader], initial[scenario.leader].q, guarded)
 
     # controller gains, per robot, checked here so that errors name the right key; auto ones derived
     ctrl = scenario.controller

@@ -43,7 +43,9 @@ from .values import (
 
 CONTROLLER_TYPES = ("regulation", "tracking")
 PROPAGATIONS = ("instant", "delayed")
-REFERENCE_KINDS = ("constant", "sinusoid", "waypoints", "circle")
+REFERENCE_KINDS = ("constant", "sinusoid", "waypoints", "circle", "frame_waypoints")
+#: ``robots[k].root_joint``: Pinocchio's root joint added under the URDF's first link (formation/robot.py).
+ROOT_JOINTS = ("planar", "free_flyer")
 #: ``damping: auto`` (or the key left out): the gain is derived from the models (formation/auto_gains.py, docs/gains.md).
 AUTO_WORD = AUTO
 
@@ -61,13 +63,38 @@ class Base(Model):
         "base orientation, roll-pitch-yaw (URDF convention)", "rad", default=[0, 0, 0])
 
 
+class RootPose(Model):
+    where: ClassVar[str] = "robots[k].initial.pose"
+    what: ClassVar[str] = "a root pose"
+    documented: ClassVar[bool] = False
+
+    xyz: vector("a position [x, y, z] in m", length=3, dimension="length") = key(
+        "the root's position in the base frame, `[x, y, z]`; a planar root takes z = 0", "m", default=[0, 0, 0])
+    rpy: vector("angles [roll, pitch, yaw] in rad", length=3, dimension="angle") = key(
+        "the root's orientation in the base frame, roll-pitch-yaw (URDF convention); a planar root takes roll = pitch = 0",
+        "rad", default=[0, 0, 0])
+
+
+_TWIST_DOC = (
+    "the root's velocity, in the root's own (body) frame, Pinocchio's local convention: planar `[v_x, v_y, ω_z]`, "
+    "free flyer `[v_x, v_y, v_z, ω_x, ω_y, ω_z]`"
+)
+
+
 class Initial(Model):
     where: ClassVar[str] = "robots[k].initial"
     what: ClassVar[str] = "an initial state"
     documented: ClassVar[bool] = False
 
-    q: vector("joint positions in rad", dimension="joint") = key("initial joint positions, one per joint", "rad", default=None, default_doc="zeros")
-    v: vector("joint velocities in rad/s", dimension="joint") = key("initial joint velocities q̇, one per joint", "rad/s", default=None, default_doc="zeros")
+    q: vector("joint positions in rad", dimension="joint") = key(
+        "initial joint positions, one per joint of the URDF (a root's pose is `pose`)", "rad", default=None, default_doc="zeros")
+    v: vector("joint velocities in rad/s", dimension="joint") = key(
+        "initial joint velocities q̇, one per joint of the URDF (a root's is `twist`)", "rad/s", default=None, default_doc="zeros")
+    pose: RootPose = key(
+        "where a robot with `root_joint` starts, in the frame `base` gives (which it moves in): `xyz` (m), `rpy` (rad)",
+        default=None, default_doc="the base frame's origin")
+    twist: vector("a root velocity: 3 numbers (planar) or 6 (free flyer), m/s and rad/s", dimension="joint") = key(
+        _TWIST_DOC, "m/s, rad/s", default=None, default_doc="zeros")
 
 
 class Gains(Model):
@@ -183,12 +210,18 @@ class Robot(Model):
     name: v.name("a robot name") = key("unique name in the formation", missing="a name")
     urdf: text("a URDF file path") = key(
         "URDF file, **relative to the scenario file** (or absolute); fixed base; revolute, prismatic and continuous joints "
-        "(a continuous joint is one angle in rad); spherical and floating joints are refused", default=None)
+        "(a continuous joint is one angle in rad); a planar or floating first joint is the robot's root (see `root_joint`)",
+        default=None)
     example_robot_data: text("a robot name") = key(
         "a robot of the `example-robot-data` package by name: the arms `ur3`, `ur5`, `ur10`, `panda`, `z1`, `xarm7`, "
         "`so100`, `so101`, `double_pendulum`, or any of its URDF file names without `.urdf` (`ur5_gripper`, ...); an unknown "
         "name lists them all. Its `package://` meshes resolve automatically", default=None, alias="example-robot-data")
-    base: Base = key("base placement in the world frame", default={})
+    root_joint: choice(ROOT_JOINTS, "root joint") = key(
+        "a joint that moves the whole robot in its `base` frame: `planar` (the floor's x-y plane: x, y, heading; a holonomic "
+        "base) or `free_flyer` (a pose in space), Pinocchio's root joint under the URDF's first link; fully actuated "
+        "(a force and torque on the root). A URDF whose own first joint is `planar` or `floating` has it without this key",
+        default=None, default_doc="a fixed base (or the URDF's own)")
+    base: Base = key("base placement in the world frame; with `root_joint`, the frame the root moves in", default={})
     initial: Initial = key("initial state", default={})
     gains: Gains = key("per-robot overrides of the controller's gains", default={})
     joints: name_list("a list of joint names", "a joint name") = key(
@@ -293,7 +326,11 @@ class Constant(Model):
 
     kind: Literal["constant"] = key(_KIND_DOC, missing="a kind")
     position: scalar_or_vector("a goal in rad", dimension="joint") = key(
-        "the goal `q_Ld`, scalar or per joint", "rad", missing="the goal q_Ld (rad): a number or one per joint")
+        "the goal `q_Ld`, scalar or per joint (of the URDF's joints: a root's goal is `pose`)", "rad",
+        missing="the goal q_Ld (rad): a number or one per joint")
+    pose: RootPose = key(
+        "a leader with a root: the root's goal pose in its base frame, `xyz` (m), `rpy` (rad)", default=None,
+        default_doc="the base frame's origin")
 
 
 class Sinusoid(Model):
@@ -352,9 +389,47 @@ class Circle(Model):
         "how fast the resolved motion converges onto the circle from the leader's `initial.q`", "1/s", default=10.0)
 
 
+class FrameWaypoints(Model):
+    where: ClassVar[str] = "reference (frame_waypoints)"
+    what: ClassVar[str] = "a frame waypoints reference"
+
+    kind: Literal["frame_waypoints"] = key(_KIND_DOC, missing="a kind")
+    frame: text("a frame of the leader") = key("a frame of the leader that goes through the waypoints (a base's `base_link`, a tool)")
+    times: vector("waypoint times in s", nonnegative=True, dimension="time") = key(
+        "strictly increasing, ≥ 0; the frame starts where the leader's initial state puts it", "s",
+        missing="a list of waypoint times (s)")
+    positions: rows("a list of positions [x, y, z] in m, one per time", "a position [x, y, z] in m", dimension="length") = key(
+        "the frame's position at each time, world frame; minimum-jerk in between (at rest at each waypoint), held after the last",
+        "m", missing="a list of positions [x, y, z] (m), one per time")
+    orientations: rows("a list of angles [roll, pitch, yaw] in rad, one per time", "angles [roll, pitch, yaw] in rad", dimension="angle") = key(
+        "the frame's orientation at each time, roll-pitch-yaw (world frame); turned about one axis per segment", "rad",
+        default=None, default_doc="positions only")
+    axes: v.axes("the followed axes") = key(
+        "the world axes of the position that are followed (`xy` for a base on the floor)", default="xyz")
+    ik_gain: number("ik_gain in 1/s", positive=True, dimension="ik_rate") = key(
+        "how fast the resolved motion converges onto the path from the leader's initial state", "1/s", default=10.0)
+
+    @model_validator(mode="after")
+    def _rows(self) -> "FrameWaypoints":
+        times = self.times
+        for k in range(1, len(times)):
+            if times[k] <= times[k - 1]:
+                raise Refusal(f"waypoint times must increase strictly: {times[k]:g} s after {times[k - 1]:g} s", ("times", k))
+        for name in ("positions", "orientations"):
+            table = getattr(self, name)
+            if table is None:
+                continue
+            if len(table) != len(times):
+                raise Refusal(f"expected one entry per time ({len(times)}), got {len(table)}", (name,))
+            for k, row in enumerate(table):
+                if len(row) != 3:
+                    raise Refusal(f"expected 3 numbers ({'x, y, z in m' if name == 'positions' else 'roll, pitch, yaw in rad'}), got {len(row)}", (name, k))
+        return self
+
+
 REFERENCE_UNION = Tagged(
     "reference", "a leader reference", "kind",
-    {"constant": Constant, "sinusoid": Sinusoid, "waypoints": Waypoints, "circle": Circle},
+    {"constant": Constant, "sinusoid": Sinusoid, "waypoints": Waypoints, "circle": Circle, "frame_waypoints": FrameWaypoints},
     "reference kind", "a kind", _KIND_DOC,
 )
 
@@ -431,7 +506,7 @@ class ScenarioFile(Model):
 
 # -- the format as tables of keys (the docs' tables, the schema's tests) -------------------------
 
-BASE, INITIAL, GAINS = section(Base), section(Initial), section(Gains)
+BASE, INITIAL, GAINS, ROOT_POSE = section(Base), section(Initial), section(Gains), section(RootPose)
 NETWORK, EDGE_NETWORK, SENSING, ROBOT_SENSING = section(Network), section(Link), section(Sensing), section(Sensor)
 PAYLOAD, MODEL_ERROR, ROBOT, EDGE = section(Payload), section(ModelError), section(Robot), section(Edge)
 SIMULATION, OUTPUTS, SCENARIO = section(Simulation), section(Outputs), section(ScenarioFile)

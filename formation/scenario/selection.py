@@ -14,17 +14,19 @@ import difflib
 
 import pinocchio as pin
 
+from ..configuration_space import ROOT_JOINTS
 from ..errors import list_choices
 from .spec import RobotSpec, Scenario
 
 
 def _joints_of(spec: RobotSpec) -> list[tuple[str, int]] | None:
-    """(name, nv) of every joint of the URDF, in its order; ``None`` if it does not parse (reported when loaded)."""
+    """(name, nv) of every joint of the URDF, in its order, but its own planar or floating root (which is always
+    kept: the robot's root); ``None`` if it does not parse (reported when loaded)."""
     try:
         model = pin.buildModelFromUrdf(str(spec.urdf))
     except (RuntimeError, ValueError):
         return None
-    return [(model.names[j], model.joints[j].nv) for j in range(1, model.njoints)]
+    return [(model.names[j], model.joints[j].nv) for j in range(1, model.njoints) if model.joints[j].shortname() not in ROOT_JOINTS]
 
 
 def selection_locks(scenario: Scenario, index: int, spec: RobotSpec) -> dict[str, float]:

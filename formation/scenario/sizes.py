@@ -99,7 +99,7 @@ def run_memory(scenario, sizes: RunSizes) -> float:
     per_sample = 1 + 3 * leader + (3 * len(sizes.edge_rows) if network else 0) + (4 * joints if sensing else 0)
     per_record = 4 + 2 * (3 * joints + sum(sizes.edge_rows)) + (2 * joints if sensing else 0) + 4 * leader
     delays = max(_delays(scenario), default=0)
-    grid = 4 * leader * (sim.duration / TASK_GRID + 1) if scenario.reference.kind == "circle" else 0.0
+    grid = 4 * leader * (sim.duration / TASK_GRID + 1) if scenario.reference.kind in ("circle", "frame_waypoints") else 0.0
     return 8.0 * ((samples + 1) * per_sample + records * per_record + 2 * (delays + 1) * 2 * joints + grid)
 
 

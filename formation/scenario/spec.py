@@ -98,6 +98,12 @@ class RobotSpec:
             locked (at its ``locked_joints`` value or 0); ``None`` = all joints.
         posture: the null-space posture of a redundant follower, rad; ``None``
             = its initial q (used only when the controller's ``posture_gain`` is set).
+        root_joint: ``"planar"`` or ``"free_flyer"`` (added under the URDF's first link),
+            or ``None`` (a fixed base, or the URDF's own planar or floating joint).
+        pose: the root's initial pose in the base frame, ``((x, y, z) m, (roll, pitch, yaw) rad)``;
+            ``None`` = the base frame's origin.
+        twist: the root's initial velocity in its body frame (3 planar, 6 free flyer; m/s, rad/s);
+            ``None`` = zeros.
     """
 
     name: str
@@ -115,6 +121,9 @@ class RobotSpec:
     joints: tuple[str, ...] | None = None
     sensing: SensorSpec | None = None  #: overrides of ``sensing`` for this robot
     model_error: ModelErrorSpec | None = None  #: its plant's difference from its model
+    root_joint: str | None = None
+    pose: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    twist: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -166,10 +175,12 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class ConstantReferenceSpec:
-    """A constant leader goal ``q_Ld`` (rad): a scalar for every joint or one per joint."""
+    """A constant leader goal ``q_Ld`` (rad): a scalar for every joint or one per joint; with a root,
+    its goal ``pose`` ``((x, y, z) m, (roll, pitch, yaw) rad)`` in the base frame (``None``: the origin)."""
 
     position: float | tuple[float, ...]
     kind: str = "constant"
+    pose: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -206,7 +217,23 @@ class CircleReferenceSpec:
     kind: str = "circle"
 
 
-ReferenceSpec = Union[ConstantReferenceSpec, SinusoidReferenceSpec, WaypointReferenceSpec, CircleReferenceSpec]
+@dataclass(frozen=True)
+class FrameWaypointsReferenceSpec:
+    """The leader's ``frame`` through ``positions[k]`` (m, world) and optionally ``orientations[k]``
+    (roll-pitch-yaw, rad) at ``times[k]`` (s), minimum-jerk in between, resolved by the leader alone."""
+
+    frame: str
+    times: tuple[float, ...]
+    positions: tuple[tuple[float, ...], ...]
+    orientations: tuple[tuple[float, ...], ...] | None = None
+    axes: str = "xyz"
+    ik_gain: float = 10.0
+    kind: str = "frame_waypoints"
+
+
+ReferenceSpec = Union[
+    ConstantReferenceSpec, SinusoidReferenceSpec, WaypointReferenceSpec, CircleReferenceSpec, FrameWaypointsReferenceSpec
+]
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from .spec import (
     ConstraintSpec,
     ControllerSpec,
     EdgeSpec,
+    FrameWaypointsReferenceSpec,
     LinkSpec,
     ModelErrorSpec,
     NetworkSpec,
@@ -121,7 +122,10 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
         **({"lam": ctrl.lam, "beta": ctrl.beta, "epsilon": ctrl.epsilon, "pinv_damping": ctrl.pinv_damping,
             "posture_gain": ctrl.posture_gain} if tracking else {}),
     )
-    reference = _REFERENCES[top.reference.kind](**dict(top.reference))
+    written = dict(top.reference)
+    if written.get("pose") is not None:  # a constant goal's root pose
+        written["pose"] = (written["pose"].xyz, written["pose"].rpy)
+    reference = _REFERENCES[top.reference.kind](**written)
     network = NetworkSpec(**dict(top.network)) if top.network is not None else None
     _check_delays(source, network, edges, controller)
     scenario = Scenario(
@@ -148,6 +152,7 @@ _REFERENCES = {
     "sinusoid": SinusoidReferenceSpec,
     "waypoints": WaypointReferenceSpec,
     "circle": CircleReferenceSpec,
+    "frame_waypoints": FrameWaypointsReferenceSpec,
 }
 
 
@@ -183,6 +188,9 @@ def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller
             error.mass_scale, PayloadSpec(**dict(error.payload)) if error.payload is not None else None,
             error.viscous_friction, error.coulomb_friction,
         ),
+        robot.root_joint,
+        None if robot.initial.pose is None else (robot.initial.pose.xyz, robot.initial.pose.rpy),
+        robot.initial.twist,
     )
 
 
