@@ -539,15 +539,26 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str) -> Simulat
     if engine not in ENGINES:
         raise FormationError(f"unknown engine {engine!r}; valid: {list_choices(ENGINES)}")
     world = built.imperfections
+    note = None
     if engine != "reference":
         try:
             fast = FastFormation(built.controller, num_threads="auto")
-        except FastPathUnsupportedError:
+        except FastPathUnsupportedError as error:
+            moving = [r for r in built.robots if r.root is not None]
+            if moving:  # (one line for the whole team, not the first joint the kernel met)
+                roots = ", ".join(f"{r.name!r} ({r.root.kind})" for r in moving)
+                error = FastPathUnsupportedError(
+                    f"the compiled loop does not take robots with a root joint yet ({roots}): use --engine reference"
+                )
             if engine == "fast":
-                raise
+                raise error from None
+            note = f"auto chose the reference path: {error}"
         else:
             return fast.run(built.settings, built.initial, observers, world)
-    return simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
+    result = simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
+    if note is not None:
+        result.settings["engine_notes"] = [note]
+    return result
 
 
 def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
@@ -613,6 +624,8 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "controller": {k: v for k, v in scenario.to_dict()["controller"].items() if v is not None},
             "controller_class": type(built.controller).__name__,
             "engine": result.settings.get("engine", "reference"),
+            # why auto did not take the compiled loop (a team it does not take yet: robots with a root joint, ...)
+            "engine_notes": list(result.settings.get("engine_notes", [])),
             "backend": result.settings.get("backend"),
             # compiled loop: "generated" (formation.codegen's straight-line code) or "generic" (Pinocchio's), threads
             "dynamics": result.settings.get("dynamics"),
@@ -670,6 +683,7 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
         f"status     {line}",
         f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples "
         f"({_engine_label(summary['settings'])})",
+        *(f"engine     {note}" for note in summary["settings"].get("engine_notes", [])),
         f"converged  {'yes' if summary['converged'] else 'no'} "
         f"(criterion: completed, every error < {summary['convergence_tolerance']:g} over the final {window:g} s)",
         "",

@@ -23,8 +23,25 @@ def selection_lines(built: BuiltScenario) -> list[str]:
         if spec.joints is None and not locked:
             continue
         held = ", ".join(f"{name} = {value:g}" for name, value in locked.items())
-        total = robot.n + len(locked)
-        lines.append(f"robot {spec.name}: joints {list_choices(robot.joint_names)} ({robot.n} of {total}); {len(locked)} locked: {held}")
+        kept = len(robot.joint_names)
+        total = kept + len(locked)
+        lines.append(f"robot {spec.name}: joints {list_choices(robot.joint_names)} ({kept} of {total}); {len(locked)} locked: {held}")
+    return lines
+
+
+def coordinate_lines(built: BuiltScenario) -> list[str]:
+    """Every robot's coordinates in order, with their units: its configuration ``q`` and velocity ``v``
+    (a root's pose coordinates and body twist first, then the URDF's joints)."""
+    lines = ["coordinates (q: the configuration, v: the velocity, in order):"]
+    for robot in built.robots:
+        q_labels, v_labels = robot.space.labels()
+        kind = "fixed base" if robot.root is None else f"{robot.root.kind} root"
+        lines.append(f"  robot {robot.name} ({kind}, nq = {robot.nq}, nv = {robot.n})")
+        lines.append(f"    q: {', '.join(q_labels)}")
+        if robot.root is None:  # v is q's rates, entry for entry
+            lines.append("    v: their rates (rad/s, m/s)")
+        else:
+            lines.append(f"    v: {', '.join(v_labels)}")
     return lines
 
 
@@ -79,7 +96,8 @@ def gain_lines(built: BuiltScenario) -> list[str]:
             continue
         per_joint = value if isinstance(value, list) else [value] * len(robot["joints"])
         for joint, b, derived in zip(robot["joints"], per_joint, flags):
-            lines.append(f"    joint {joint:<{width}}  B = {b:.6g} N·m·s/rad ({_mark(derived)})")
+            unit = "N·s/m" if ".v_" in joint else "N·m·s/rad"  # a root's translation (resolve_gains.velocity_names)
+            lines.append(f"    joint {joint:<{width}}  B = {b:.6g} {unit} ({_mark(derived)})")
     for name, edge in table["edges"].items():
         lines.append(f"  edge {name}  K = {_value(edge['value'])} {edge['unit']} ({_mark(edge['derived'])})")
     return lines
@@ -117,4 +135,4 @@ def imperfection_lines(built: BuiltScenario) -> list[str]:
 
 def check_lines(built: BuiltScenario) -> list[str]:
     """Every line ``--check`` prints after its "valid" line."""
-    return selection_lines(built) + offset_lines(built) + gain_lines(built) + stability_lines(built) + imperfection_lines(built)
+    return coordinate_lines(built) + selection_lines(built) + offset_lines(built) + gain_lines(built) + stability_lines(built) + imperfection_lines(built)

@@ -209,7 +209,7 @@ class Robot(Model):
 
     name: v.name("a robot name") = key("unique name in the formation", missing="a name")
     urdf: text("a URDF file path") = key(
-        "URDF file, **relative to the scenario file** (or absolute); fixed base; revolute, prismatic and continuous joints "
+        "URDF file, **relative to the scenario file** (or absolute); a fixed base unless `root_joint`; revolute, prismatic and continuous joints "
         "(a continuous joint is one angle in rad); a planar or floating first joint is the robot's root (see `root_joint`)",
         default=None)
     example_robot_data: text("a robot name") = key(

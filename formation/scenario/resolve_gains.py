@@ -255,6 +255,12 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
     return resolved
 
 
+def velocity_names(robot) -> list[str]:
+    """The name of each of ``robot``'s velocity coordinates, in order: its joints', a root's per coordinate
+    (``root_joint.v_x``, ..., ``root_joint.ω_z``: body frame)."""
+    return [label.split(" (")[0] for label in robot.space.labels()[1]]
+
+
 def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_value, derived_paths) -> dict:
     """The JSON-able record of every gain: value, derived or given, and the rule it came from."""
     reasons = dict(rule.reasons) if rule is not None else {}
@@ -268,7 +274,7 @@ def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_
         robot = graph.robots[spec.name]
         flags = damping_flags[spec.name]
         item = {
-            "joints": list(robot.joint_names),
+            "joints": velocity_names(robot),
             "damping": {
                 "value": _plain(resolved.damping[spec.name]),
                 "derived": flags,
