@@ -261,7 +261,8 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
             replay_worker.close()
             replay_worker = None
         if viewer is not None and scene is not None:
-            stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
+            stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()},
+                                   leader=built.graph.leader, leader_motion=_leader_motion(built))
             if stream is not None:
                 observers.append(stream)
         if on_start is not None:
@@ -288,6 +289,15 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
         return outcome
     finally:
         folder.abandon()  # (nothing once the folder is finished: an interrupted or failed run's files stay)
+
+
+def _leader_motion(built: BuiltScenario, samples: int = 60) -> list[np.ndarray] | None:
+    """The leader's reference configurations at ``samples`` instants of the run, for a live view to frame a team
+    that moves about (a robot on a root joint); ``None`` for a team of fixed bases."""
+    if all(robot.root is None for robot in built.robots):
+        return None
+    times = np.linspace(0.0, built.settings.duration, samples)
+    return [built.reference.sample(float(t)).position for t in times]
 
 
 class _HoldFromTheLastSample:

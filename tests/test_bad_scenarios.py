@@ -149,6 +149,12 @@ def _floating(doc, tmp):
     doc["robots"][2].pop("initial", None)
 
 
+def _floating_with_a_root_joint(doc, tmp):
+    """A URDF whose own first joint is floating is a free flyer (robots that move); a second root is refused."""
+    _floating(doc, tmp)
+    doc["robots"][2]["root_joint"] = "planar"
+
+
 def _erd(name, *, locked=None, also_urdf=False):
     def edit(doc, tmp):
         robot = doc["robots"][2]
@@ -233,7 +239,7 @@ CASES = [
     ("erd-and-urdf", _erd("ur5", also_urdf=True), "robots[2]", "exactly one of 'urdf'"),
     ("erd-frame-unknown", _erd("panda"), "edges[1].constraint.frame_j", "has no frame 'tool0'"),
     ("locked-joint-unknown", _erd("ur5", locked={"finger": 0.0}), "robots[2].locked_joints", "cannot lock unknown joints 'finger'"),
-    ("floating-root", mutate(_floating), "robots[2].urdf", "fixed-base manipulators only"),
+    ("floating-root-and-root-joint", mutate(_floating_with_a_root_joint), "robots[2].root_joint", "would add a second root"),
     ("offset-dimension", mutate(_offset_dimension), "edges[0].constraint.offset", "expected 3 entries (x, y, z)"),
     ("joints-unknown", _select(["shoulder_pan_joint", "shoulder_lif_joint"]), "robots[2].joints[1]", "no joint 'shoulder_lif_joint'; did you mean 'shoulder_lift_joint'?"),
     ("joints-empty", _select([]), "robots[2].joints", "expected at least 1 entries (a list of joint names), got 0"),

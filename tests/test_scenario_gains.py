@@ -125,11 +125,13 @@ AUTO_TEAMS = {"own_arms", "kinova_pair", "baxter_arms"}
 #: Shipped teams that derive every gain too but show one controller only (tracking): the
 #: compiled-loop tests run them (tests/pose_teams.py).
 DERIVED_TEAMS = {"panda_xarm7_pose"}
+#: Shipped teams of robots that move, no gain written (tests/test_moving_shipped.py runs them).
+MOVING_TEAMS = {"fleet_v", "free_flyers", "mobile_manipulator"}
 
 
 @pytest.mark.parametrize(
     "path",
-    sorted(p for p in (ROOT / "scenarios").glob("*.yaml") if p.stem not in AUTO_TEAMS | DERIVED_TEAMS),
+    sorted(p for p in (ROOT / "scenarios").glob("*.yaml") if p.stem not in AUTO_TEAMS | DERIVED_TEAMS | MOVING_TEAMS),
     ids=lambda p: p.stem,
 )
 def test_shipped_scenarios_write_every_gain_and_pass_the_precheck(path):
@@ -138,7 +140,7 @@ def test_shipped_scenarios_write_every_gain_and_pass_the_precheck(path):
     assert b.gains.precheck == "done" and b.gains.violations == []
 
 
-@pytest.mark.parametrize("name", sorted(DERIVED_TEAMS))
+@pytest.mark.parametrize("name", sorted(DERIVED_TEAMS | MOVING_TEAMS))
 def test_shipped_teams_with_derived_gains_derive_them_all_and_pass_the_precheck(name):
     b = build(load_scenario(ROOT / "scenarios" / f"{name}.yaml"))
     table = b.gains.table

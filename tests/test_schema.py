@@ -245,6 +245,11 @@ def test_docs_key_tables_match_the_definitions():
         assert f"<!-- begin keys: {section.id} -->\n{render(section)}<!-- end keys -->" in text
 
 
+def _flattened(key) -> bool:
+    """Whether the docs flatten ``key``'s section into its parent's table (``base.xyz``)."""
+    return isinstance(key.type, fmt.Mapping) and isinstance(key.type.section, fmt.Section) and not key.type.section.documented
+
+
 def test_every_key_is_in_the_docs_and_the_schema():
     text = DOCS.read_text(encoding="utf-8")
     schema = scenario_schema()
@@ -254,9 +259,10 @@ def test_every_key_is_in_the_docs_and_the_schema():
         parts = section.variants.values() if isinstance(section, fmt.Variants) else [section]
         for part in parts:
             for key in part.keys:
-                if isinstance(key.type, fmt.Mapping) and isinstance(key.type.section, fmt.Section) and not key.type.section.documented:
-                    for inner in key.type.section.keys:
-                        assert f"`{key.name}.{inner.name}`" in table
+                if _flattened(key):
+                    for inner in key.type.section.keys:  # (a section within it: flattened too, initial.pose.xyz)
+                        for name in ([f"{inner.name}.{deeper.name}" for deeper in inner.type.section.keys] if _flattened(inner) else [inner.name]):
+                            assert f"`{key.name}.{name}`" in table
                 elif key.name != getattr(section, "tag", None) or section.by_key:
                     assert f"`{key.name}`" in table, (section.id, key.name)
     assert set(schema["properties"]) == set(fmt.SCENARIO.names)

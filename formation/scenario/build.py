@@ -79,6 +79,19 @@ def kind_of(spec) -> Any:
     return KINDS[spec.constraint.kind].model_construct(kind=spec.constraint.kind, **spec.constraint.parameters)
 
 
+def _has_own_root(urdf) -> bool:
+    """Whether the URDF's joints include a planar or floating one (its own root)."""
+    import pinocchio as pin
+
+    from ..configuration_space import ROOT_JOINTS
+
+    try:
+        model = pin.buildModelFromUrdf(str(urdf))
+    except (RuntimeError, ValueError):
+        return False
+    return any(model.joints[j].shortname() in ROOT_JOINTS for j in range(1, model.njoints))
+
+
 def initial_state(scenario: Scenario, k: int, spec, robot: Robot) -> RobotState:
     """``robots[k]``'s state at t = 0: its root at ``initial.pose`` moving at ``initial.twist`` (body frame),
     its URDF's joints at ``initial.q`` and ``initial.v``; errors at those keys."""
@@ -141,7 +154,12 @@ def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, gua
             f"'circle' or 'frame_waypoints', not {ref.kind!r} (a joint-space path has no meaning on its root)",
         )
     if isinstance(ref, ConstantReferenceSpec):
-        position = per_joint(ref.position, "position")
+        if ref.position is None and joints:
+            raise scenario.error(
+                "reference.position",
+                f"required key missing; expected the goal q_Ld (rad): a number or {joints} entries (the leader {leader.name!r} has {joints} joints{after})",
+            )
+        position = per_joint(0.0 if ref.position is None else ref.position, "position")
         vector = np.full(joints, position) if not isinstance(position, tuple) else np.asarray(position)
         if root is None:
             if ref.pose is not None:
@@ -209,6 +227,12 @@ def build(scenario: Scenario) -> BuiltScenario:
         except LockedJointError as error:
             raise scenario.error(f"robots[{k}].locked_joints", str(error)) from None
         except FormationError as error:
+            if spec.root_joint is not None and _has_own_root(spec.urdf):
+                raise scenario.error(
+                    f"robots[{k}].root_joint",
+                    f"the URDF {spec.urdf.name} has its own planar or floating joint, which is the robot's root: leave "
+                    f"root_joint out to move it on that joint (root_joint: {spec.root_joint} would add a second root)",
+                ) from None
             raise scenario.error(f"robots[{k}].{spec.source}", str(error)) from None
         robots.append(robot)
         initial[spec.name] = initial_state(scenario, k, spec, robot)

@@ -88,10 +88,10 @@ def _by_variant_table(variants: Variants) -> str:
     body = []
     for tag, section in variants.variants.items():
         first = True
-        for key in section.keys:
-            if key.name == variants.tag:
+        for name, key, owner in _rows(section):
+            if name == variants.tag:
                 continue
-            body.append([f"`{tag}`" if first else "", f"`{key.name}`", key.unit, _meaning(key), _default(key, section)])
+            body.append([f"`{tag}`" if first else "", f"`{name}`", key.unit, _meaning(key), _default(key, owner)])
             first = False
     return _table([f"`{variants.tag}`", "key", "unit", "meaning", "default"], body)
 

@@ -327,7 +327,7 @@ class Constant(Model):
     kind: Literal["constant"] = key(_KIND_DOC, missing="a kind")
     position: scalar_or_vector("a goal in rad", dimension="joint") = key(
         "the goal `q_Ld`, scalar or per joint (of the URDF's joints: a root's goal is `pose`)", "rad",
-        missing="the goal q_Ld (rad): a number or one per joint")
+        default=None, default_doc="required, but for a leader that is a root alone (a mobile base, a free flyer)")
     pose: RootPose = key(
         "a leader with a root: the root's goal pose in its base frame, `xyz` (m), `rpy` (rad)", default=None,
         default_doc="the base frame's origin")
@@ -394,7 +394,8 @@ class FrameWaypoints(Model):
     what: ClassVar[str] = "a frame waypoints reference"
 
     kind: Literal["frame_waypoints"] = key(_KIND_DOC, missing="a kind")
-    frame: text("a frame of the leader") = key("a frame of the leader that goes through the waypoints (a base's `base_link`, a tool)")
+    frame: text("a frame of the leader") = key(
+        "a frame of the leader that goes through the waypoints (a base's `base_link`, a tool)", missing="the name of a frame of the leader")
     times: vector("waypoint times in s", nonnegative=True, dimension="time") = key(
         "strictly increasing, ≥ 0; the frame starts where the leader's initial state puts it", "s",
         missing="a list of waypoint times (s)")

@@ -178,7 +178,7 @@ class ConstantReferenceSpec:
     """A constant leader goal ``q_Ld`` (rad): a scalar for every joint or one per joint; with a root,
     its goal ``pose`` ``((x, y, z) m, (roll, pitch, yaw) rad)`` in the base frame (``None``: the origin)."""
 
-    position: float | tuple[float, ...]
+    position: float | tuple[float, ...] | None  #: ``None``: a leader that is a root alone (no other joint)
     kind: str = "constant"
     pose: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 

@@ -5,7 +5,10 @@ without meshcat or a browser, and both the live view and ``replay.html``
 (:class:`formation.viz.view.SceneView`) use it, whatever the team: the box
 is the scene's (:func:`scene_bounds`: every geometry of every robot at its
 configuration), the floor under the lowest base (:func:`floor_height`),
-:func:`frame_scene` both.
+:func:`frame_scene` both. A team that moves about (robots on a planar or
+free-flyer root) is framed over its motion: a replay over the whole run
+(:func:`motion_bounds`), a live view, before the run, over the leader's
+reference (:func:`reference_bounds`).
 
 * :func:`place_camera`: an elevated, oblique view of an axis-aligned box,
   at the smallest distance that keeps all eight corners inside meshcat's
@@ -33,7 +36,7 @@ import numpy as np
 
 __all__ = [
     "ASPECT", "FOV_DEG", "CameraPlacement", "Framing", "floor_grid", "floor_height", "frame_scene", "grid_spacing",
-    "place_camera", "scene_bounds", "to_threejs",
+    "motion_bounds", "place_camera", "reference_bounds", "scene_bounds", "to_threejs",
 ]
 
 #: meshcat 0.3's default camera: ``new THREE.PerspectiveCamera(75, aspect, 0.01, 100)`` (vertical fov, degrees).
@@ -260,14 +263,44 @@ def floor_height(scene) -> float:
     return min(heights)
 
 
-def frame_scene(scene, poser, qs) -> Framing:
-    """The camera and floor of ``scene`` at joint positions ``qs`` (see :func:`scene_bounds`).
+def motion_bounds(scene, poser, motion) -> tuple[np.ndarray, np.ndarray]:
+    """The world-frame box (low, high; (3,) each, m) around a formation over a motion: the union of
+    :func:`scene_bounds` at every configuration of ``motion`` (joint positions by robot name, each)."""
+    boxes = [scene_bounds(scene, poser, qs) for qs in motion]
+    return np.min([low for low, _ in boxes], axis=0), np.max([high for _, high in boxes], axis=0)
+
+
+def reference_bounds(scene, poser, qs, leader: str, leader_motion) -> tuple[np.ndarray, np.ndarray]:
+    """The world-frame box (low, high; m) a live view frames before the run: the formation at ``qs`` carried
+    along the leader's reference.
+
+    ``leader_motion``: the leader's configurations along its reference. The
+    followers' motion is not known before the run; a formation follows its
+    leader, so the box is the union, over the reference, of the leader there
+    and of the formation at ``qs`` moved by the leader's end frame's displacement
+    (turns of the formation are not followed: the box is then a little large).
+    """
+    k = poser.names.index(leader)
+    low, high = scene_bounds(scene, poser, qs)
+    start = poser.frame_world(k, poser.end_frames[k])
+    lows, highs = [low], [high]
+    for q in leader_motion:
+        moved_low, moved_high = scene_bounds(scene, poser, {**qs, leader: q})
+        shift = poser.frame_world(k, poser.end_frames[k]) - start
+        lows += [moved_low, low + shift]
+        highs += [moved_high, high + shift]
+    return np.min(lows, axis=0), np.max(highs, axis=0)
+
+
+def frame_scene(scene, poser, qs, bounds=None) -> Framing:
+    """The camera and floor of ``scene`` at joint positions ``qs`` (see :func:`scene_bounds`), or of the box
+    ``bounds`` (low, high; m) when given (a motion's: :func:`motion_bounds`, :func:`reference_bounds`).
 
     The floor lies at :func:`floor_height` under the box's footprint
     (:func:`floor_grid`); the camera frames the box and the floor's corners
     (:func:`place_camera`): every floor segment then starts in front of it.
     """
-    low, high = scene_bounds(scene, poser, qs)
+    low, high = scene_bounds(scene, poser, qs) if bounds is None else (np.asarray(bounds[0]), np.asarray(bounds[1]))
     floor_z = floor_height(scene) if scene.robots else float(low[2])
     ends, corners, _ = floor_grid(low, high, floor_z)
     placement = place_camera(np.minimum(low, corners.min(axis=0)), np.maximum(high, corners.max(axis=0)), floor_z=floor_z)

@@ -103,8 +103,13 @@ class LiveView:
     def started(self) -> bool:
         return self.server is not None
 
-    def attach(self, scene, q0: Mapping[str, np.ndarray] | None = None) -> MeshcatStream | None:
+    def attach(self, scene, q0: Mapping[str, np.ndarray] | None = None, *, leader: str | None = None,
+               leader_motion=None) -> MeshcatStream | None:
         """Load ``scene`` (a :class:`~formation.viz.scene.FormationScene`) and return the stream observer.
+
+        A team that moves about (a robot on a root joint) is framed over the leader's reference:
+        ``leader_motion``, the configurations of robot ``leader`` along it
+        (:func:`formation.viz.framing.reference_bounds`); otherwise the scene at ``q0`` is framed.
 
         Starts the server if needed. Returns ``None`` (and logs why) when the
         server cannot start, the team is too large to stream or the scene
@@ -127,8 +132,13 @@ class LiveView:
             return None
         # the replay's compact meshes: a page loads them in a fraction of the time of the mesh files
         self.view = SceneView(scene, self.vis, meshes=MeshTable())
+        bounds = None
+        if self.view.poser.moving and leader is not None and leader_motion is not None:
+            from .framing import reference_bounds
+
+            bounds = reference_bounds(scene, self.view.poser, self.view._q0(q0), leader, leader_motion)
         try:
-            for message in self.view.load(q0):
+            for message in self.view.load(q0, bounds=bounds):
                 self.log(message)
         except ViewerError as error:
             self.log(f"live view off: {error}")
@@ -205,6 +215,7 @@ class LiveView:
             self.stream.stop()
         from .motion import animation_fps
 
+        self.view.frame_motion(result.time, result.q)  # a team on moving roots: framed over the run it replays
         fps = animation_fps(self.view.scene, float(result.time[-1] - result.time[0]) if len(result.time) else 0.0)
         speed = self.speed if math.isfinite(self.speed) else 10.0
         animation, frames = self.view.animation(result.time, result.q, result.residual, fps=fps, speed=speed)

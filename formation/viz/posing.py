@@ -162,6 +162,8 @@ class Poser:
         self.models = [r.model for r in scene.robots]
         # formation's joint coordinates (continuous joints as angles) to Pinocchio's configurations
         self.coordinates = [JointCoordinates(m) for m in self.models]
+        #: whether a robot moves about on a root joint (then a view frames the motion, not the first pose)
+        self.moving = any(space.root is not None for space in self.coordinates)
         self.bases = [r.base.homogeneous for r in scene.robots]
         self.geometries = []  # per robot: (path, parent joint, placement, mesh scale)
         for r in scene.robots:

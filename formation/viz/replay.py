@@ -76,6 +76,7 @@ class ReplayPage:
         from .motion import animation_fps
         from .page import page_html
 
+        self.view.frame_motion(times, q)  # a team on moving roots: the floor and camera over the whole run
         duration = float(times[-1] - times[0]) if len(times) else 0.0
         motion, frames = self.view.motion(times, q, residual, fps=animation_fps(self.scene, duration), speed=speed)
         return page_html(self.window.commands, self.table.encoded(), motion if frames else None, title=self.title or "MeshCat")

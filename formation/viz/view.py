@@ -125,14 +125,15 @@ class SceneView:
     # loading
 
     def load(self, q0: Mapping[str, np.ndarray] | None = None, *, camera: bool = True,
-             norms: Sequence[float] | None = None) -> list[str]:
+             norms: Sequence[float] | None = None, bounds=None) -> list[str]:
         """Send every object (floor and camera first), posed at ``q0`` with the edges coloured by ``norms``
-        (default: :meth:`norms`); returns the notes and warnings worth telling the user."""
+        (default: :meth:`norms`); returns the notes and warnings worth telling the user. ``bounds``: the
+        world box (low, high; m) to frame instead of the scene at ``q0`` (a moving team's motion)."""
         import meshcat.geometry as mg
 
         qs = self._q0(q0)
         if camera:
-            self._frame(qs)
+            self._frame(qs, bounds)
         messages = list(self.scene.notes)
         for visual in self.scene.robots:
             messages += self._load_robot(visual)
@@ -146,7 +147,8 @@ class SceneView:
 
     def _q0(self, q0) -> dict[str, np.ndarray]:
         q0 = q0 or {}
-        return {r.name: np.asarray(q0.get(r.name, np.zeros(r.model.nv)), dtype=float) for r in self.scene.robots}
+        neutral = {name: space.neutral() for name, space in zip(self.poser.names, self.poser.coordinates)}
+        return {r.name: np.asarray(q0.get(r.name, neutral[r.name]), dtype=float) for r in self.scene.robots}
 
     def _load_robot(self, visual: RobotVisual) -> list[str]:
         from pinocchio.visualize import MeshcatVisualizer
@@ -162,13 +164,25 @@ class SceneView:
         self.vis[root].set_transform(visual.base.homogeneous)
         return [f"robot {visual.name!r}: {w.message}" for w in caught if issubclass(w.category, UserWarning)]
 
-    def _frame(self, qs: Mapping[str, np.ndarray]) -> None:
+    def frame_motion(self, times, q: Mapping[str, np.ndarray], *, samples: int = 60) -> None:
+        """Frame a team that moves about over its motion ``q[name]`` (T, nq) at ``times`` (T,): the floor under
+        it and the camera on it (:func:`formation.viz.framing.motion_bounds` of up to ``samples`` instants,
+        the last included). Nothing for a team of fixed bases, which the initial pose frames."""
+        from .framing import motion_bounds
+
+        if not self.poser.moving or not len(times):
+            return
+        picks = np.unique(np.linspace(0, len(times) - 1, min(samples, len(times))).round().astype(int))
+        motion = [{name: np.asarray(q[name][k], dtype=float) for name in self.poser.names} for k in picks]
+        self._frame(motion[0], motion_bounds(self.scene, self.poser, motion))
+
+    def _frame(self, qs: Mapping[str, np.ndarray], bounds=None) -> None:
         """The floor and the camera (see the module docstring), made before any other node."""
         import meshcat.geometry as mg
 
         from .framing import frame_scene, to_threejs
 
-        self.framing = framing = frame_scene(self.scene, self.poser, qs)
+        self.framing = framing = frame_scene(self.scene, self.poser, qs, bounds)
         shift = np.eye(4)
         shift[:3, 3] = -framing.centre
         self.vis["/Grid"].set_object(

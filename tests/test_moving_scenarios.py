@@ -1,0 +1,259 @@
+"""Robots that move, as a scenario file writes them: the keys, their bad inputs, ``--check``, the engines.
+
+A small team of two holonomic bases and a free flyer (robots/holonomic_base.urdf,
+robots/free_flyer.urdf) is the valid scenario every bad case mutates: each new key
+(``root_joint``, ``initial.pose``, ``initial.twist``, a constant goal's ``pose``,
+``reference.kind: frame_waypoints``) refused with exit status 2, one line naming
+the file, the key path and what was expected, and nothing written. The values the
+keys give are checked against the robots they build (the root's pose and twist on
+the manifold, the goal on SE(2)), and a URDF whose own first joint is floating
+loads without the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import yaml
+
+from formation.cli import main
+from formation.runner import simulate_scenario
+from formation.scenario import build, parse_scenario
+from formation.shipped import ROBOTS_DIR
+
+BASE_URDF = str(ROBOTS_DIR / "holonomic_base.urdf")
+FLYER_URDF = str(ROBOTS_DIR / "free_flyer.urdf")
+ARM_URDF = str(ROBOTS_DIR / "planar_2dof.urdf")
+
+#: Two bases and a flyer: the base b follows a's frame waypoints; b holds its pose behind a, f hovers over b.
+TEAM = {
+    "name": "moving",
+    "robots": [
+        {"name": "a", "urdf": BASE_URDF, "root_joint": "planar"},
+        {"name": "b", "urdf": BASE_URDF, "root_joint": "planar",
+         "initial": {"pose": {"xyz": [-1.1, 0.2, 0], "rpy": [0, 0, 0.3]}, "twist": [0.1, 0, 0.2]}},
+        {"name": "f", "urdf": FLYER_URDF, "root_joint": "free_flyer",
+         "initial": {"pose": {"xyz": [-1, 0, 1.1], "rpy": [0.1, 0, 0]}, "twist": [0, 0, 0, 0, 0, 0.1]}},
+    ],
+    "leader": "a",
+    "edges": [
+        {"i": "b", "j": "a", "constraint": {"kind": "joint_sync", "offset": [-1.0, 0.0, 0.0]}},
+        {"i": "f", "j": "b", "constraint": {"kind": "frame_offset", "frame_i": "body", "frame_j": "top", "offset": [0, 0, 1]}},
+    ],
+    "controller": {"type": "tracking", "propagation": "instant"},
+    "reference": {"kind": "frame_waypoints", "frame": "base_link", "axes": "xy", "times": [0, 1],
+                  "positions": [[0, 0, 0], [0.5, 0.2, 0]], "orientations": [[0, 0, 0], [0, 0, 0.5]]},
+    "simulation": {"duration": 0.02, "control_period": 0.002},
+}
+
+
+def _document(change=None) -> dict:
+    document = copy.deepcopy(TEAM)
+    if change is not None:
+        change(document)
+    return document
+
+
+def _write(document: dict, tmp_path):
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def _set(path: tuple, value):
+    def change(document):
+        node = document
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+    return change
+
+
+def _drop(path: tuple):
+    def change(document):
+        node = document
+        for key in path[:-1]:
+            node = node[key]
+        del node[path[-1]]
+    return change
+
+
+def _regulation(pose):
+    def change(document):
+        document["controller"] = {"type": "regulation"}
+        document["reference"] = {"kind": "constant", "pose": pose}
+    return change
+
+
+def _fixed_leader_with_a_goal_pose(document):
+    """An arm leads two robots on roots, its constant goal given a root pose it does not have."""
+    document["robots"][0] = {"name": "a", "urdf": ARM_URDF}
+    document["edges"][0]["constraint"] = {"kind": "frame_offset", "frame_i": "base_link", "frame_j": "link2", "offset": "initial"}
+    _regulation({"xyz": [1, 0, 0]})(document)
+    document["reference"]["position"] = [0.1, 0.2]
+
+
+#: (id, mutation, key path, what the message says was expected)
+CASES = [
+    ("root-joint-unknown", _set(("robots", 0, "root_joint"), "floating"), "robots[0].root_joint", "'planar', 'free_flyer'"),
+    ("root-joint-not-text", _set(("robots", 0, "root_joint"), 3), "robots[0].root_joint", "root joint"),
+    ("pose-not-a-mapping", _set(("robots", 1, "initial", "pose"), [1, 2, 3]), "robots[1].initial.pose", "a root pose"),
+    ("pose-xyz-short", _set(("robots", 1, "initial", "pose", "xyz"), [1, 2]), "robots[1].initial.pose.xyz", "with 3 entries"),
+    ("pose-unknown-key", _set(("robots", 1, "initial", "pose", "yaw"), 1), "robots[1].initial.pose.yaw", "xyz"),
+    ("planar-pose-off-the-floor", _set(("robots", 1, "initial", "pose", "xyz"), [0, 0, 0.5]), "robots[1].initial.pose", "z = 0"),
+    ("planar-pose-tilted", _set(("robots", 1, "initial", "pose", "rpy"), [0.2, 0, 0]), "robots[1].initial.pose", "roll = pitch = 0"),
+    ("pose-on-a-fixed-base", _set(("robots", 1), {"name": "b", "urdf": ARM_URDF, "initial": {"pose": {"xyz": [1, 0, 0]}}}),
+     "robots[1].initial.pose", "has a fixed base (no root_joint)"),
+    ("twist-on-a-fixed-base", _set(("robots", 1), {"name": "b", "urdf": ARM_URDF, "initial": {"twist": [1, 0, 0]}}),
+     "robots[1].initial.twist", "has a fixed base (no root_joint)"),
+    ("goal-pose-for-a-fixed-leader", _fixed_leader_with_a_goal_pose, "reference.pose", "has a fixed base (no root_joint)"),
+    ("twist-planar-size", _set(("robots", 1, "initial", "twist"), [1, 2]), "robots[1].initial.twist", "expected 3 numbers for a planar root"),
+    ("twist-flyer-size", _set(("robots", 2, "initial", "twist"), [1, 2, 3]), "robots[2].initial.twist", "expected 6 numbers for a free_flyer root"),
+    ("twist-not-numbers", _set(("robots", 2, "initial", "twist"), "fast"), "robots[2].initial.twist", "a root velocity"),
+    ("q-of-a-root", _set(("robots", 1, "initial", "q"), [0, 0, 0]), "robots[1].initial.q", "expected 0 entries"),
+    ("goal-pose-of-a-planar-leader-tilted", _regulation({"xyz": [1, 0, 0], "rpy": [0, 0.3, 0]}), "reference.pose", "roll = pitch = 0"),
+    ("goal-pose-bad", _regulation({"xyz": "here"}), "reference.pose.xyz", "a position"),
+    ("joint-reference-for-a-root", _set(("reference",), {"kind": "sinusoid", "offset": 0, "amplitude": 1, "frequency": 1}),
+     "reference.kind", "'constant' (with a root pose), 'circle' or 'frame_waypoints'"),
+    ("frame-waypoints-frame-unknown", _set(("reference", "frame"), "wheel"), "reference.frame", "base_link"),
+    ("frame-waypoints-times-decrease", _set(("reference", "times"), [1, 0]), "reference.times[1]", "increase strictly"),
+    ("frame-waypoints-positions-count", _set(("reference", "positions"), [[0, 0, 0]]), "reference.positions", "one entry per time (2)"),
+    ("frame-waypoints-position-size", _set(("reference", "positions"), [[0, 0, 0], [1, 0]]), "reference.positions[1]", "3 numbers (x, y, z in m)"),
+    ("frame-waypoints-orientation-size", _set(("reference", "orientations"), [[0, 0, 0], [0, 0]]), "reference.orientations[1]", "roll, pitch, yaw"),
+    ("frame-waypoints-axes", _set(("reference", "axes"), "xw"), "reference.axes", "distinct letters"),
+    ("frame-waypoints-ik-gain", _set(("reference", "ik_gain"), -1), "reference.ik_gain", "ik_gain"),
+    ("frame-waypoints-missing-frame", _drop(("reference", "frame")), "reference.frame", "a frame of the leader"),
+]
+
+
+def test_the_team_is_valid(tmp_path, capsys):
+    """The mutated cases mean something only if the team itself passes."""
+    assert main([str(_write(_document(), tmp_path)), "--check"]) == 0
+    assert "valid" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case_id, change, key_path, fragment", CASES, ids=[c[0] for c in CASES])
+def test_a_bad_moving_key_exits_2_with_file_key_path_and_what_was_expected(case_id, change, key_path, fragment, tmp_path, capsys):
+    path = _write(_document(change), tmp_path)
+    out_dir = tmp_path / "out"
+    code = main([str(path), "--out", str(out_dir), "--quiet"])
+    captured = capsys.readouterr()
+    assert code == 2, captured
+    assert "Traceback" not in captured.err
+    lines = [line for line in captured.err.splitlines() if line.startswith("formation-run: error:")]
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith(f"formation-run: error: {path}: {key_path}: "), lines[0]
+    assert fragment in lines[0], lines[0]
+    assert not out_dir.exists()
+
+
+def test_every_new_key_is_in_the_schema(capsys):
+    assert main(["--schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    text = json.dumps(schema)
+    for word in ("root_joint", "twist", "frame_waypoints", "orientations"):
+        assert f'"{word}"' in text, word
+    robot = schema["$defs"][next(k for k in schema["$defs"] if schema["$defs"][k].get("properties", {}).get("root_joint"))]
+    assert robot["properties"]["root_joint"]["enum"] == ["planar", "free_flyer"]
+
+
+# -- what the keys build ---------------------------------------------------------------------------------
+
+
+def test_pose_and_twist_place_and_move_the_roots_on_their_manifolds():
+    built = build(parse_scenario(yaml.safe_dump(_document())))
+    b, f = built.graph.robots["b"], built.graph.robots["f"]
+    assert (b.root.kind, b.nq, b.n, f.root.kind, f.nq, f.n) == ("planar", 4, 3, "free_flyer", 7, 6)
+    # the root's pose in its base frame (the world here) is the one written, and the twist is its body velocity
+    expected = pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.3), np.array([-1.1, 0.2, 0.0]))
+    assert b.root_placement(built.initial["b"].q).isApprox(expected, 1e-12)
+    np.testing.assert_allclose(built.initial["b"].q, [-1.1, 0.2, np.cos(0.3), np.sin(0.3)], atol=1e-15)
+    np.testing.assert_array_equal(built.initial["b"].v, [0.1, 0.0, 0.2])
+    flyer = pin.SE3(pin.rpy.rpyToMatrix(0.1, 0, 0), np.array([-1.0, 0.0, 1.1]))
+    assert f.root_placement(built.initial["f"].q).isApprox(flyer, 1e-12)
+    assert abs(np.linalg.norm(built.initial["f"].q[3:7]) - 1.0) < 1e-15
+    np.testing.assert_array_equal(built.initial["f"].v, [0, 0, 0, 0, 0, 0.1])
+
+
+def test_a_root_moves_in_the_frame_its_base_gives():
+    document = _document(_set(("robots", 1, "base"), {"xyz": [0, 0, 0.5], "rpy": [0, 0, 1.0]}))
+    built = build(parse_scenario(yaml.safe_dump(document)))
+    b = built.graph.robots["b"]
+    world = pin.SE3(pin.rpy.rpyToMatrix(0, 0, 1.0), np.array([0, 0, 0.5])) * pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.3), np.array([-1.1, 0.2, 0]))
+    assert b.root_placement(built.initial["b"].q).isApprox(world, 1e-12)
+
+
+def test_a_constant_goal_s_root_part_is_a_pose():
+    document = _document(_regulation({"xyz": [1.0, -0.5, 0], "rpy": [0, 0, 2.5]}))
+    built = build(parse_scenario(yaml.safe_dump(document)))
+    goal = built.reference.sample(0.0)
+    leader = built.graph.robots["a"]
+    assert goal.position.shape == (4,) and goal.velocity.shape == (3,)
+    assert leader.root_placement(goal.position).isApprox(pin.SE3(pin.rpy.rpyToMatrix(0, 0, 2.5), np.array([1.0, -0.5, 0])), 1e-12)
+
+
+def test_frame_waypoints_are_resolved_by_the_leader_alone():
+    built = build(parse_scenario(yaml.safe_dump(_document(_set(("simulation", "duration"), 1.2)))))
+    leader = built.graph.robots["a"]
+    # at the last waypoint and after, the reference puts the leader's base_link at the last position and heading
+    end = leader.frame_placement(built.reference.sample(1.0 + 5 * 0.002).position, "base_link")
+    # (the resolution converges as e^(-k t) from the start: the reference is on the path within its transient)
+    assert abs(end.translation[0] - 0.5) < 0.05 and abs(end.translation[1] - 0.2) < 0.05
+    assert abs(pin.rpy.matrixToRpy(end.rotation)[2] - 0.5) < 0.05
+
+
+def test_a_urdf_with_its_own_floating_joint_loads_without_the_key(tmp_path):
+    text = open(FLYER_URDF).read()
+    assert "floating" not in text
+    own = text.replace("<robot name=\"free_flyer\">", "<robot name=\"free_flyer\">\n  <link name=\"world\"/>\n"
+                       "  <joint name=\"float\" type=\"floating\"><parent link=\"world\"/><child link=\"body\"/></joint>", 1)
+    urdf = tmp_path / "floating.urdf"
+    urdf.write_text(own)
+    document = _document()
+    document["robots"][2] = {"name": "f", "urdf": str(urdf), "initial": document["robots"][2]["initial"]}
+    built = build(parse_scenario(yaml.safe_dump(document)))
+    f = built.graph.robots["f"]
+    assert f.root is not None and f.root.kind == "free_flyer" and f.n == 6
+
+
+def test_check_prints_every_robot_s_coordinates_in_order_with_units(tmp_path, capsys):
+    assert main([str(_write(_document(), tmp_path)), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "robot b (planar root, nq = 4, nv = 3)" in out
+    assert "q: root_joint.x (m), root_joint.y (m), root_joint.cos θ, root_joint.sin θ" in out
+    assert "v: root_joint.v_x (m/s, body), root_joint.v_y (m/s, body), root_joint.ω_z (rad/s)" in out
+    assert "robot f (free_flyer root, nq = 7, nv = 6)" in out
+    # the derived damping, one line per velocity coordinate of the root, with its unit
+    assert "joint root_joint.v_x" in out and "N·s/m" in out and "joint root_joint.ω_z" in out
+
+
+# -- the engines -----------------------------------------------------------------------------------------
+
+
+def test_auto_runs_a_team_with_a_root_on_the_reference_path_and_says_why():
+    scenario = parse_scenario(yaml.safe_dump(_document()))
+    _, result, summary = simulate_scenario(scenario, engine="auto")
+    if summary["settings"]["engine"] == "fast":  # the compiled loop takes roots now: nothing to fall back from
+        assert summary["settings"]["engine_notes"] == []
+        return
+    assert summary["settings"]["engine"] == "reference"
+    (note,) = summary["settings"]["engine_notes"]
+    assert note.startswith("auto chose the reference path: the compiled loop does not take robots with a root joint yet")
+    assert "'a' (planar)" in note and "'f' (free_flyer)" in note
+
+
+def test_fast_says_in_one_line_that_the_compiled_loop_does_not_take_a_root(tmp_path, capsys):
+    path = _write(_document(), tmp_path)
+    code = main([str(path), "--engine", "fast", "--out", str(tmp_path / "out"), "--quiet", "--no-viz", "--no-figures"])
+    err = capsys.readouterr().err
+    if code == 0:  # the compiled loop takes roots now
+        assert json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]["engine"] == "fast"
+        return
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "the compiled loop does not take robots with a root joint yet ('a' (planar), 'b' (planar), 'f' (free_flyer))" in lines[0]
+    assert lines[0].endswith("use --engine reference"), lines[0]
