@@ -276,20 +276,21 @@ def reference_bounds(scene, poser, qs, leader: str, leader_motion) -> tuple[np.n
 
     ``leader_motion``: the leader's configurations along its reference. The
     followers' motion is not known before the run; a formation follows its
-    leader, so the box is the union, over the reference, of the leader there
-    and of the formation at ``qs`` moved by the leader's end frame's displacement
-    (turns of the formation are not followed: the box is then a little large).
+    leader, so the box is the union, over the reference, of the leader there and
+    of the corners of the formation's box at ``qs`` moved as the leader's end
+    frame moves (``T(t) T(0)⁻¹``: translated and turned with it).
     """
     k = poser.names.index(leader)
     low, high = scene_bounds(scene, poser, qs)
-    start = poser.frame_world(k, poser.end_frames[k])
-    lows, highs = [low], [high]
+    start = np.linalg.inv(poser.frame_world_transform(k, poser.end_frames[k]))
+    corners = np.c_[_corners(low, high), np.ones(8)]
+    points = [low[None, :], high[None, :]]
     for q in leader_motion:
-        moved_low, moved_high = scene_bounds(scene, poser, {**qs, leader: q})
-        shift = poser.frame_world(k, poser.end_frames[k]) - start
-        lows += [moved_low, low + shift]
-        highs += [moved_high, high + shift]
-    return np.min(lows, axis=0), np.max(highs, axis=0)
+        points += list(scene_bounds(scene, poser, {**qs, leader: q}))
+        motion = poser.frame_world_transform(k, poser.end_frames[k]) @ start
+        points.append((corners @ motion.T)[:, :3])
+    cloud = np.vstack([np.reshape(p, (-1, 3)) for p in points])
+    return cloud.min(axis=0), cloud.max(axis=0)
 
 
 def frame_scene(scene, poser, qs, bounds=None) -> Framing:

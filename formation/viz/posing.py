@@ -206,6 +206,10 @@ class Poser:
         base = self.bases[k]
         return base[:3, :3] @ local + base[:3, 3]
 
+    def frame_world_transform(self, k: int, frame: int) -> np.ndarray:
+        """World placement (4, 4) of a frame of robot ``k`` (after :meth:`pose` or :meth:`kinematics`)."""
+        return self.bases[k] @ pin.updateFramePlacement(self.models[k], self._datas[k], frame).homogeneous
+
     def pose(self, qs: Sequence[np.ndarray], norms: Sequence[float] | None = None) -> Pose:
         """Placements for joint positions ``qs`` (one vector per robot, scene order); ``norms``: |Δf| per edge."""
         datas = self.kinematics(qs)

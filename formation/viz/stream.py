@@ -219,7 +219,10 @@ class MeshcatStream:
         self.speed = float(speed)
         self.max_rate = float(max_rate)
         self.names = [r.name for r in view.scene.robots]
-        self.sizes = [r.model.nv for r in view.scene.robots]
+        from ..configuration_space import ConfigurationSpace  # (Pinocchio: here, not in the sender process)
+
+        # each robot's configuration in formation's coordinates (nq: a root's pose coordinates included)
+        self.sizes = [ConfigurationSpace(r.model).nq for r in view.scene.robots]
         self.edges = len(view.scene.edges)
         self.row_size = 1 + sum(self.sizes) + self.edges
         self.capacity = _capacity(self.row_size, capacity)
