@@ -257,3 +257,39 @@ def test_fast_says_in_one_line_that_the_compiled_loop_does_not_take_a_root(tmp_p
     assert len(lines) == 1 and "Traceback" not in err, err
     assert "the compiled loop does not take robots with a root joint yet ('a' (planar), 'b' (planar), 'f' (free_flyer))" in lines[0]
     assert lines[0].endswith("use --engine reference"), lines[0]
+
+
+# -- the viewer's framing ---------------------------------------------------------------------------------
+
+
+def test_a_moving_team_is_framed_over_its_motion():
+    """The live view's box holds the leader's frame along its whole reference and the formation carried with it;
+    the replay's holds every robot at every sample (formation/viz/framing.py)."""
+    from formation.viz.framing import motion_bounds, reference_bounds, scene_bounds
+    from formation.viz.posing import Poser
+    from formation.viz.scene import FormationScene
+
+    built = build(parse_scenario(yaml.safe_dump(_document(_set(("simulation", "duration"), 1.2)))))
+    scene = FormationScene.from_built(built)
+    poser = Poser(scene)
+    assert poser.moving
+    q0 = {name: state.q for name, state in built.initial.items()}
+    leader = [built.reference.sample(t).position for t in np.linspace(0.0, 1.2, 13)]
+    low, high = reference_bounds(scene, poser, q0, "a", leader)
+    start_low, start_high = scene_bounds(scene, poser, q0)
+    assert np.all(low <= start_low) and np.all(high >= start_high)
+    robot = built.graph.robots["a"]
+    for q in leader:
+        p = robot.frame_position(q, "base_link")
+        assert np.all(p >= low - 1e-12) and np.all(p <= high + 1e-12)
+    # the whole formation moved (and turned) with the leader's base to the last waypoint stays inside
+    end = robot.frame_placement(leader[-1], "base_link") * robot.frame_placement(leader[0], "base_link").inverse()
+    for name, q in q0.items():
+        point = end.act(built.graph.robots[name].root_placement(q).translation)
+        assert np.all(point >= low - 1e-9) and np.all(point <= high + 1e-9), name
+    # a replay's box: every sample's scene inside
+    motion = [{**q0, "a": q} for q in leader]
+    m_low, m_high = motion_bounds(scene, poser, motion)
+    for qs in motion:
+        s_low, s_high = scene_bounds(scene, poser, qs)
+        assert np.all(m_low <= s_low) and np.all(m_high >= s_high)
