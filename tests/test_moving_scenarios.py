@@ -293,3 +293,15 @@ def test_a_moving_team_is_framed_over_its_motion():
     for qs in motion:
         s_low, s_high = scene_bounds(scene, poser, qs)
         assert np.all(m_low <= s_low) and np.all(m_high >= s_high)
+
+
+def test_a_saved_scene_rebuilds_the_robots_on_their_roots():
+    """``scene.json`` (what ``formation-replay`` reopens) keeps each root: added, or the URDF's own."""
+    from formation.viz.scene import FormationScene
+
+    built = build(parse_scenario(yaml.safe_dump(_document())))
+    scene = FormationScene.from_built(built)
+    saved = json.loads(json.dumps(scene.to_json()))
+    assert [r["root_joint"] for r in saved["robots"]] == ["planar", "planar", "free_flyer"]
+    rebuilt = FormationScene.from_json(saved)
+    assert [(r.model.nq, r.model.nv) for r in rebuilt.robots] == [(r.model.nq, r.model.nv) for r in scene.robots]

@@ -186,6 +186,7 @@ class FormationScene:
                     "base": r.base.homogeneous.tolist(),
                     "locked_joints": r.locked_joints,
                     "joints": list(r.model.names[1:]),
+                    "root_joint": _root_joint(r.model),
                 }
                 for r in self.robots
             ],
@@ -224,6 +225,7 @@ class FormationScene:
                     pin.SE3(base[:3, :3], base[:3, 3]),
                     package_dirs=entry.get("package_dirs", ()),
                     locked_joints=entry.get("locked_joints") or None,
+                    root_joint=entry.get("root_joint") or "urdf",
                 )
                 robots.append(load_robot_visual(robot, locked_joints=entry.get("locked_joints")))
                 built[robot.name] = robot
@@ -256,3 +258,13 @@ class FormationScene:
 
 
 # -- drawing ---------------------------------------------------------------------------
+
+
+def _root_joint(model: pin.Model) -> str:
+    """How ``Robot.from_urdf`` rebuilds ``model``'s root: the kind of a root it added (Pinocchio names it
+    ``root_joint``), else ``"urdf"`` (the URDF's own planar or floating joint, or a fixed base)."""
+    from ..configuration_space import ROOT_JOINTS
+
+    if model.njoints > 1 and model.names[1] == "root_joint" and model.joints[1].shortname() in ROOT_JOINTS:
+        return ROOT_JOINTS[model.joints[1].shortname()]
+    return "urdf"
