@@ -19,6 +19,10 @@ H_i(q0)`` per robot, one scalar edge gain, and λ, β, ε. Each team starts out 
 formation; the table gives the largest leader error ``|q_L ⊖ q_Ld|`` and formation
 error ``|Δf|`` over the final second.
 
+The same teams ship as scenario files with every gain derived from the models
+(``formation-run fleet_v``, ``free_flyers``, ``mobile_manipulator``): what a user
+writes in YAML; this file is the same in the library's own terms.
+
     python examples/moving_robots.py              # all three (several minutes)
     python examples/moving_robots.py fleet        # one
 """
