@@ -154,7 +154,10 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
     edges = [f"{e['i']}-{e['j']}" for e in doc["edges"]]
     regulation = doc["controller"]["type"] == "regulation"
     samples = int(round(SHORT / doc["simulation"]["control_period"])) + 1
-    joints = {spec.name: robot.n for spec, robot in zip(*_built_robots(scenario))}
+    specs, built_robots = _built_robots(scenario)
+    joints = {spec.name: robot.n for spec, robot in zip(specs, built_robots)}
+    # a robot on a root joint has more configuration coordinates (nq) than velocities (n)
+    coordinates = {spec.name: robot.nq for spec, robot in zip(specs, built_robots)}
 
     # result.npz: names and shapes
     with np.load(run.out / "result.npz") as data:
@@ -170,7 +173,8 @@ def test_shipped_scenario_runs_and_writes_everything(scenario, runs):
         assert data["time"].shape == (samples,)
         assert data["time"][0] == 0.0 and data["time"][-1] == pytest.approx(SHORT)
         for r in robots:
-            assert data[f"q/{r}"].shape == (samples, joints[r])
+            assert data[f"q/{r}"].shape == (samples, coordinates[r])
+            assert data[f"v/{r}"].shape == data[f"u/{r}"].shape == (samples, joints[r])
             assert np.all(np.isfinite(data[f"u/{r}"]))
         for e in edges:
             assert data[f"residual/{e}"].shape[0] == samples
