@@ -687,9 +687,9 @@ def _states(graph: FormationGraph, given) -> dict[str, RobotState]:
     states = {}
     for name, robot in graph.robots.items():
         item = (given or {}).get(name)
-        q = np.zeros(robot.n) if item is None else np.asarray(item.q if isinstance(item, RobotState) else item, dtype=float)
-        if q.shape != (robot.n,):
-            raise GainError(f"initial q of robot {name!r} must have {robot.n} entries, got shape {q.shape}")
+        q = robot.neutral() if item is None else np.asarray(item.q if isinstance(item, RobotState) else item, dtype=float)
+        if q.shape != (robot.nq,):  # (a root's configuration has more coordinates than its velocity: nq ≥ n)
+            raise GainError(f"initial q of robot {name!r} must have {robot.nq} entries, got shape {q.shape}")
         states[name] = RobotState(q, np.zeros(robot.n))
     return states
 

@@ -262,7 +262,8 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
             replay_worker.close()
             replay_worker = None
         if viewer is not None and scene is not None:
-            stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()})
+            stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()},
+                                   leader=built.graph.leader, leader_motion=_leader_motion(built))
             if stream is not None:
                 observers.append(stream)
         if on_start is not None:
@@ -289,6 +290,15 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
         return outcome
     finally:
         folder.abandon()  # (nothing once the folder is finished: an interrupted or failed run's files stay)
+
+
+def _leader_motion(built: BuiltScenario, samples: int = 60) -> list[np.ndarray] | None:
+    """The leader's reference configurations at ``samples`` instants of the run, for a live view to frame a team
+    that moves about (a robot on a root joint); ``None`` for a team of fixed bases."""
+    if all(robot.root is None for robot in built.robots):
+        return None
+    times = np.linspace(0.0, built.settings.duration, samples)
+    return [built.reference.sample(float(t)).position for t in times]
 
 
 class _HoldFromTheLastSample:
@@ -540,15 +550,20 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None
     if engine not in ENGINES:
         raise FormationError(f"unknown engine {engine!r}; valid: {list_choices(ENGINES)}")
     world = built.imperfections
+    note = None
     if engine != "reference":
         try:
             fast = FastFormation(built.controller, num_threads="auto") if teams is None else teams.fast(built.controller)
-        except FastPathUnsupportedError:
+        except FastPathUnsupportedError as error:
             if engine == "fast":
-                raise
+                raise error from None
+            note = f"auto chose the reference path: {error}"
         else:
             return fast.run(built.settings, built.initial, observers, world)
-    return simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
+    result = simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
+    if note is not None:
+        result.settings["engine_notes"] = [note]
+    return result
 
 
 def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
@@ -615,6 +630,8 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
             "controller": {k: v for k, v in written["controller"].items() if v is not None},
             "controller_class": type(built.controller).__name__,
             "engine": result.settings.get("engine", "reference"),
+            # why auto did not take the compiled loop (a team it does not take yet: robots with a root joint, ...)
+            "engine_notes": list(result.settings.get("engine_notes", [])),
             "backend": result.settings.get("backend"),
             # compiled loop: "generated" (formation.codegen's straight-line code) or "generic" (Pinocchio's), threads
             "dynamics": result.settings.get("dynamics"),
@@ -675,6 +692,7 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
         f"status     {line}",
         f"wall time  {summary['wall_time']:.2f} s for {summary['samples']} samples "
         f"({_engine_label(summary['settings'])})",
+        *(f"engine     {note}" for note in summary["settings"].get("engine_notes", [])),
         f"converged  {'yes' if summary['converged'] else 'no'} "
         f"(criterion: completed, every error < {summary['convergence_tolerance']:g} over the final {window:g} s)",
         "",

@@ -261,6 +261,12 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
     return resolved
 
 
+def velocity_names(robot) -> list[str]:
+    """The name of each of ``robot``'s velocity coordinates, in order: its joints', a root's per coordinate
+    (``root_joint.v_x``, ..., ``root_joint.ω_z``: body frame)."""
+    return [label.split(" (")[0] for label in robot.space.labels()[1]]
+
+
 def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_value, derived_paths, initial_q) -> dict:
     """The JSON-able record of every gain: value, derived or given, and the rule it came from."""
     reasons = dict(rule.reasons) if rule is not None else {}
@@ -275,7 +281,7 @@ def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_
         flags = damping_flags[spec.name]
         rate = resolved.inertia_damping.get(spec.name)
         item = {
-            "joints": list(robot.joint_names),
+            "joints": velocity_names(robot),
             "damping": {
                 # shaped by the inertia: its value at the initial state (the diagonal of γ H(q(0)))
                 "value": _plain(resolved.damping[spec.name]) if rate is None else np.diag(rule.damping_matrix(spec.name, robot.mass_matrix(initial_q[spec.name]))).tolist(),

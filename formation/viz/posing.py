@@ -162,6 +162,8 @@ class Poser:
         self.models = [r.model for r in scene.robots]
         # formation's joint coordinates (continuous joints as angles) to Pinocchio's configurations
         self.coordinates = [JointCoordinates(m) for m in self.models]
+        #: whether a robot moves about on a root joint (then a view frames the motion, not the first pose)
+        self.moving = any(space.root is not None for space in self.coordinates)
         self.bases = [r.base.homogeneous for r in scene.robots]
         self.geometries = []  # per robot: (path, parent joint, placement, mesh scale)
         for r in scene.robots:
@@ -203,6 +205,10 @@ class Poser:
         local = pin.updateFramePlacement(self.models[k], self._datas[k], frame).translation
         base = self.bases[k]
         return base[:3, :3] @ local + base[:3, 3]
+
+    def frame_world_transform(self, k: int, frame: int) -> np.ndarray:
+        """World placement (4, 4) of a frame of robot ``k`` (after :meth:`pose` or :meth:`kinematics`)."""
+        return self.bases[k] @ pin.updateFramePlacement(self.models[k], self._datas[k], frame).homogeneous
 
     def pose(self, qs: Sequence[np.ndarray], norms: Sequence[float] | None = None) -> Pose:
         """Placements for joint positions ``qs`` (one vector per robot, scene order); ``norms``: |Δf| per edge."""
