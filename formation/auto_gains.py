@@ -291,7 +291,7 @@ def derive_gains(
     epsilon: float | str | Mapping[str, float | str] | None = None,
     edge_gains: Mapping[str, float | str] | None = None,
     edge_gain_form: str = "auto",
-    damping_shape: str = "inertia",
+    damping_shape: str = "constant",
 ) -> DerivedGains:
     """Derive every gain from the models at the initial state and the control period.
 

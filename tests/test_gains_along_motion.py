@@ -231,10 +231,9 @@ def run_cli(path, tmp_path, *extra):
 
 
 def test_panda_xarm7_with_no_gain_written_converges_and_keeps_its_margins(tmp_path):
-    """The full-pose team with every gain derived: the damping shaped by H(q), the run converges."""
+    """The full-pose team with every gain derived (the default constant damping): the run converges, its margins hold."""
     require_native_backend()
     built = build(load_scenario(PANDA_XARM7))
-    assert built.gains.inertia_damping == {name: pytest.approx(2 * np.pi / (20 * DT)) for name in ("panda", "xarm")}
     assert built.gains.violations == []
     done, summary = run_cli(PANDA_XARM7, tmp_path)
     assert done.returncode == 0, done.stderr

@@ -234,29 +234,19 @@ def test_check_prints_every_robot_s_coordinates_in_order_with_units(tmp_path, ca
 # -- the engines -----------------------------------------------------------------------------------------
 
 
-def test_auto_runs_a_team_with_a_root_on_the_reference_path_and_says_why():
+def test_auto_runs_a_team_with_a_root_on_the_compiled_loop():
     scenario = parse_scenario(yaml.safe_dump(_document()))
     _, result, summary = simulate_scenario(scenario, engine="auto")
-    if summary["settings"]["engine"] == "fast":  # the compiled loop takes roots now: nothing to fall back from
-        assert summary["settings"]["engine_notes"] == []
-        return
-    assert summary["settings"]["engine"] == "reference"
-    (note,) = summary["settings"]["engine_notes"]
-    assert note.startswith("auto chose the reference path: the compiled loop does not take robots with a root joint yet")
-    assert "'a' (planar)" in note and "'f' (free_flyer)" in note
+    assert summary["settings"]["engine"] == "fast" and summary["settings"]["engine_notes"] == []
+    # the roots run on Pinocchio's generic dynamics (the generated code is for fixed bases), said per robot
+    assert result.q["a"].shape[1] == 4 and result.q["f"].shape[1] == 7  # nq columns: cos θ, sin θ; a quaternion
 
 
-def test_fast_says_in_one_line_that_the_compiled_loop_does_not_take_a_root(tmp_path, capsys):
+def test_fast_runs_a_team_with_a_root(tmp_path, capsys):
     path = _write(_document(), tmp_path)
     code = main([str(path), "--engine", "fast", "--out", str(tmp_path / "out"), "--quiet", "--no-viz", "--no-figures"])
-    err = capsys.readouterr().err
-    if code == 0:  # the compiled loop takes roots now
-        assert json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]["engine"] == "fast"
-        return
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert "the compiled loop does not take robots with a root joint yet ('a' (planar), 'b' (planar), 'f' (free_flyer))" in lines[0]
-    assert lines[0].endswith("use --engine reference"), lines[0]
+    assert code == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]["engine"] == "fast"
 
 
 # -- the viewer's framing ---------------------------------------------------------------------------------

@@ -80,10 +80,10 @@ def test_left_out_gains_are_the_rules_values(tmp_path):
     rule = derive_gains(b.graph, 1e-3, controller="delayed", initial_states=states)
     controller = b.controller
     for name, robot in b.graph.robots.items():
-        # a wholly derived damping is ω_B H(q) at every sample (docs/gains.md, section 5): no constant part
-        assert controller.inertia_damping[name] == rule.inertia_damping[name] == pytest.approx(2 * np.pi / (20 * 1e-3), rel=1e-15)
-        np.testing.assert_array_equal(controller.damping[name], np.zeros((robot.n, robot.n)))
-        acting = controller.damping[name] + controller.inertia_damping[name] * robot.mass_matrix(states[name])
+        # derived damping is constant by default (damping_shape="inertia" makes it ω_B H(q): test_gains_along_motion.py)
+        np.testing.assert_array_equal(np.diag(controller.damping[name]), rule.damping[name])
+        assert controller.inertia_damping[name] == rule.inertia_damping[name] == 0.0
+        acting = controller.damping[name]
         # the rule's definition: the damping loop's fastest rate at the initial state is ω_B = 2π/(20 Δt)
         rate = np.max(np.real(np.linalg.eigvals(np.linalg.solve(robot.mass_matrix(states[name]), acting))))
         assert rate == pytest.approx(2 * np.pi / (20 * 1e-3), rel=1e-12)
@@ -125,9 +125,10 @@ def test_explicit_numbers_win_per_robot_and_per_joint(tmp_path):
 
 #: Shipped teams that write no gain at all (tests/test_shipped_teams.py checks them).
 AUTO_TEAMS = {"own_arms", "kinova_pair", "baxter_arms"}
-#: Shipped teams that derive every gain too but show one controller only (tracking): the
-#: compiled-loop tests run them (tests/pose_teams.py).
-DERIVED_TEAMS = {"panda_xarm7_pose"}
+#: Shipped teams that derive every gain too but show one controller only (tracking: the
+#: compiled-loop tests run them, tests/pose_teams.py; regulation on distance edges:
+#: tests/test_distance_edges.py).
+DERIVED_TEAMS = {"panda_xarm7_pose", "z1_distances"}
 #: Shipped teams of robots that move, no gain written (tests/test_moving_shipped.py runs them).
 MOVING_TEAMS = {"fleet_v", "free_flyers", "mobile_manipulator"}
 
