@@ -227,7 +227,7 @@ CASES = [
     ("urdf-unparsable", mutate(_bad_urdf), "robots[1].urdf", "cannot parse URDF"),
     ("initial-q-length", setting(("robots", 2, "initial"), {"q": [0, 0, 0]}), "robots[2].initial.q", "expected 2 entries"),
     ("initial-v-type", setting(("robots", 0, "initial"), {"v": "fast"}), "robots[0].initial.v", "expected joint velocities"),
-    ("constraint-kind-unknown", setting(("edges", 0, "constraint"), "joint_synch"), "edges[0].constraint.kind", "valid: 'frame_offset', 'frame_pose', 'joint_sync'"),
+    ("constraint-kind-unknown", setting(("edges", 0, "constraint"), "joint_synch"), "edges[0].constraint.kind", "valid: 'distance', 'frame_offset', 'frame_pose', 'joint_sync'"),
     ("constraint-joint-count", mutate(_one_joint), "edges[1].constraint", "needs equal joint counts"),
     ("unknown-frame", mutate(_frame_offset), "edges[0].constraint.frame_j", "has no frame 'tol'"),
     ("tree-required-cycle", mutate(_cycle), "edges[2]", "closes a cycle"),
