@@ -230,6 +230,12 @@ def test_the_fuzzer_reaches_every_outcome(jobs):
     # What the assertions above stand on: mutants refused, valid ones checked, runs simulated.
     codes = [job.code for job in jobs]
     assert codes.count(2) > len(jobs) // 10
-    assert sum(1 for job in jobs if job.out is not None and job.code == 0) > 20
+    # about one mutant in ten is valid (most changes are destructive): how many that is depends on the seed and
+    # on how the mutants fall over the shipped scenarios, so the bound is a share of the mutants, not a count
+    checked = [job for job in jobs if job.command == "run" and job.out is None]
+    valid = [job for job in checked if job.code == 0]
+    assert len(valid) >= len(checked) // 20
+    assert all(any(run.out is not None and run.mutant is job.mutant for run in jobs) for job in valid)  # each one ran
+    assert sum(1 for job in jobs if job.out is not None and job.code == 0) >= len(valid) // 2
     assert any(job.command == "study" and job.code == 0 for job in jobs)
     assert any(job.command == "study" and job.code == 2 for job in jobs)
