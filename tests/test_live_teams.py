@@ -52,6 +52,11 @@ def _meshed(path: Path) -> bool:
 
 
 MESHED = sorted(name for name, path in shipped_scenarios().items() if _meshed(path))
+#: Teams with a robot on a root joint: their live view is framed before the run over the leader's reference
+#: (formation.viz.framing.reference_bounds), their replay over the motion the run made, so the two cameras differ
+#: by design; while streaming such a view is checked for what framing means (the line floor, nothing behind the
+#: camera, every base in the image), and once the run has ended for the replay's own camera.
+MOVING = {name for name, path in shipped_scenarios().items() if any(r.root_joint for r in load_scenario(path).robots)}
 
 
 def test_the_meshed_teams_are_the_shipped_scenarios_with_example_robots():
@@ -128,11 +133,14 @@ def replay_framing(replay: Path) -> dict:
     return out
 
 
-def check(seen: dict, expected: dict, what: str) -> None:
+def check(seen: dict, expected: dict | None, what: str) -> None:
+    """``seen`` framed: the line floor, nothing behind the camera, every base in the image, and with ``expected``
+    (:func:`replay_framing`) the replay's very camera and floor."""
     assert seen is not None, f"{what}: no snapshot"
     assert seen["grid"] == "LineSegments", (what, seen["grid"])  # the replay's floor, not meshcat's GridHelper
-    np.testing.assert_allclose(seen["camera"], expected["camera"], atol=1e-6, err_msg=what)  # the replay's camera
-    assert seen["vertices"] == expected["vertices"] and abs(seen["sum"] - expected["sum"]) < 1e-3, (what, seen, expected)
+    if expected is not None:
+        np.testing.assert_allclose(seen["camera"], expected["camera"], atol=1e-6, err_msg=what)  # the replay's camera
+        assert seen["vertices"] == expected["vertices"] and abs(seen["sum"] - expected["sum"]) < 1e-3, (what, seen, expected)
     assert seen["behind"] == 0, (what, seen["behind"])
     assert seen["bases"], what
     for name, (x, y, z) in seen["bases"].items():
@@ -188,7 +196,7 @@ def test_the_live_view_on_a_terminal_is_framed_while_streaming_and_after(scenari
         term.close()
         context.close()
     expected = replay_framing(out / "replay.html")
-    check(streaming, expected, f"{scenario} on a terminal, streaming")
+    check(streaming, None if scenario in MOVING else expected, f"{scenario} on a terminal, streaming")
     assert streaming["actions"] == 0  # taken while the stream played, before any replay
     check(replaying, expected, f"{scenario} on a terminal, after the run")
     check(late, expected, f"{scenario} on a terminal, a page connected after the run")
@@ -219,7 +227,7 @@ def test_the_live_view_on_a_pipe_is_framed_for_pages_before_and_after_the_run(sc
         run.kill()
         context.close()
     expected = replay_framing(out / "replay.html")
-    check(streaming, expected, f"{scenario} on a pipe, streaming")
+    check(streaming, None if scenario in MOVING else expected, f"{scenario} on a pipe, streaming")
     assert streaming["actions"] == 0
     check(replaying, expected, f"{scenario} on a pipe, after the run")
     check(late, expected, f"{scenario} on a pipe, a page connected after the run")
