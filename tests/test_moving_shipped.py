@@ -34,7 +34,8 @@ def _document(name: str) -> dict:
 
 def _run(document: dict, name: str, out):
     scenario = parse_scenario(yaml.safe_dump(document, sort_keys=False), shipped_scenarios()[name])
-    return run_scenario(scenario, out, figures=False, replay=False, engine="reference")
+    # the compiled loop (roots run there too; tests/test_compiled_roots.py holds it to the reference path)
+    return run_scenario(scenario, out, figures=False, replay=False, engine="fast")
 
 
 @pytest.mark.parametrize("name", MOVING_TEAMS)
@@ -67,7 +68,7 @@ def test_an_instant_moving_team_converges_at_its_derived_rates(name, tmp_path):
     outcome = _run(_document(name), name, tmp_path / "out")
     summary, result = outcome.summary, outcome.result
     assert outcome.status == "completed", summary["stop_reason"]
-    assert summary["settings"]["engine"] == "reference"
+    assert summary["settings"]["engine"] == "fast"
     assert result.max_formation_error() > 0.1  # it starts out of formation
     gains = summary["gains"]
     rate = min([gains["lam"]["value"]] + [r["epsilon"]["value"] for r in gains["robots"].values() if "epsilon" in r])
