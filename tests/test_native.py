@@ -328,7 +328,9 @@ def test_kernel_checks_array_sizes():
         native.kernel(_two_arm_team(edges__rows=np.array([1]), edges__parameters=np.zeros(1),
                                     edges__parameter_counts=np.array([1]), edges__gains=np.zeros(1),
                                     edges__wrap=np.zeros(1, dtype=np.int64)))
-    with pytest.raises(ValueError, match="valid|computes 'joint_sync', 'frame_position', 'frame_pose'"):
+    with pytest.raises(ValueError, match="edge kind 'spring': the loop computes 'joint_sync', 'frame_position', 'frame_pose', 'distance', 'root_sync'"):
+        native.kernel(_two_arm_team(edges__kinds=["spring"]))
+    with pytest.raises(ValueError, match=r"rows: 1 \(distance\)"):  # a distance edge has one row
         native.kernel(_two_arm_team(edges__kinds=["distance"]))
     with pytest.raises(ValueError, match="6 .frame pose"):  # a frame-pose edge has 6 rows
         native.kernel(_two_arm_team(edges__kinds=["frame_pose"]))

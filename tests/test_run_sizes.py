@@ -47,26 +47,26 @@ def _set(doc: dict, path: tuple, value) -> dict:
     return doc
 
 
-def _measured(args: list[str], tmp: Path, env: dict | None = None) -> tuple[int, str, float]:
-    """Run ``formation-run args``; its exit code, stderr and the child's own CPU time (s)."""
+def _measured(args: list[str], tmp: Path, env: dict | None = None) -> tuple[int, str, int]:
+    """Run ``formation-run args``; its exit code, stderr and the child's peak resident memory (KiB)."""
     err = tmp / "err.txt"
     with err.open("wb") as stderr:
         proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL, stderr=stderr,
                                 env={**os.environ, **(env or {})})
         _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, err.read_text(), usage.ru_utime + usage.ru_stime
+    return proc.returncode, err.read_text(), usage.ru_maxrss
 
 
 @pytest.fixture(scope="module")
-def baseline(tmp_path_factory) -> float:
-    """The CPU time of the same command on a trivially invalid file (interpreter and imports)."""
+def baseline(tmp_path_factory) -> int:
+    """The peak memory (KiB) of the same command on a trivially invalid file (interpreter and imports)."""
     tmp = tmp_path_factory.mktemp("baseline")
     path = tmp / "trivial.yaml"
     path.write_text("name: [1\n")
-    code, err, cpu = _measured([str(path), "--quiet", "--out", str(tmp / "out")], tmp)
+    code, err, peak = _measured([str(path), "--quiet", "--out", str(tmp / "out")], tmp)
     assert code == 2 and "YAML syntax error" in err
-    return cpu
+    return peak
 
 
 #: (id, edit of MIN, extra arguments, key path, fragments of the message)
@@ -96,14 +96,16 @@ REFUSED = [
 def test_refused_at_once_through_the_real_command(case_id, path, value, options, key_path, fragments, tmp_path, baseline):
     scenario = tmp_path / "bad.yaml"
     scenario.write_text(yaml.safe_dump(_set(MIN, path, value), sort_keys=False))
-    code, err, cpu = _measured([str(scenario), "--quiet", "--no-viz", "--out", str(tmp_path / "out"), *options], tmp_path)
-    print(f"\n{case_id}: {cpu:.2f} s CPU (trivially invalid file: {baseline:.2f} s)")
+    code, err, peak = _measured([str(scenario), "--quiet", "--no-viz", "--out", str(tmp_path / "out"), *options], tmp_path)
+    print(f"\n{case_id}: peak {peak / 1024:.0f} MiB (trivially invalid file: {baseline / 1024:.0f} MiB)")
     assert code == 2, err
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"formation-run: error: {scenario}: {key_path}: "), err
     assert all(fragment in err for fragment in fragments), err
     assert "Traceback" not in err and "Warning" not in err
-    assert cpu < baseline + 0.5  # refused before anything was allocated or simulated
+    # refused before anything was allocated: the robots' models and the run's modules, not the sizes refused
+    # (gigabytes at the least); memory, not time, so that a loaded machine changes nothing
+    assert peak < baseline + 256 * 1024
     assert not (tmp_path / "out").exists()
 
 
