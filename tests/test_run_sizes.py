@@ -47,15 +47,32 @@ def _set(doc: dict, path: tuple, value) -> dict:
     return doc
 
 
+#: ``formation-run`` in a child that writes its own peak resident memory (KiB) to the file named first:
+#: /proc's VmHWM is the peak of this process's memory since its exec, where rusage's ru_maxrss also holds
+#: the pages of the process it was forked from (pytest's, hundreds of MiB late in a full suite)
+PEAK_REPORTER = """
+import atexit, sys
+assert __name__ == "__main__"  # (-c: a spawned helper process does not run this again)
+out = sys.argv.pop(1)
+def _record():
+    with open("/proc/self/status") as status:
+        peak = next(line.split()[1] for line in status if line.startswith("VmHWM:"))
+    with open(out, "w") as file:
+        file.write(peak)
+atexit.register(_record)
+sys.argv[0] = "formation-run"
+from formation.cli import main
+sys.exit(main())
+"""
+
+
 def _measured(args: list[str], tmp: Path, env: dict | None = None) -> tuple[int, str, int]:
-    """Run ``formation-run args``; its exit code, stderr and the child's peak resident memory (KiB)."""
-    err = tmp / "err.txt"
+    """Run ``formation-run args``; its exit code, stderr and its peak resident memory (KiB)."""
+    err, peak = tmp / "err.txt", tmp / "peak.txt"
     with err.open("wb") as stderr:
-        proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL, stderr=stderr,
-                                env={**os.environ, **(env or {})})
-        _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, err.read_text(), usage.ru_maxrss
+        proc = subprocess.run([sys.executable, "-c", PEAK_REPORTER, str(peak), *args], stdout=subprocess.DEVNULL,
+                              stderr=stderr, env={**os.environ, **(env or {})})
+    return proc.returncode, err.read_text(), int(peak.read_text())
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +96,7 @@ REFUSED = [
     ("state-delay-1e12", ("network", "state_delay"), 10**12, [], "network.state_delay", ["longer than the run"]),
     ("edge-delay", ("edges", 0, "network"), {"state_delay": 201}, [], "edges[0].network.state_delay", ["at most 200"]),
     ("option-duration-1e308", ("simulation", "duration"), 0.2, ["--duration", "1e308"], "--duration", ["too many samples to count"]),
-    ("option-duration-1e9", ("simulation", "duration"), 0.2, ["--duration", "1e9"], "--duration", ["189 TiB of memory", "1e+12 samples"]),
+    ("option-duration-1e9", ("simulation", "duration"), 0.2, ["--duration", "1e9"], "--duration", ["204 TiB of memory", "1e+12 samples"]),
     ("damping-1e308", ("controller", "damping"), 1e308, [], "controller.damping", ["at most 4e+12", "4 I/Δt²"]),
     ("robot-damping-entry", ("robots", 1, "gains"), {"damping": [4, 1e308]}, [], "robots[1].gains.damping[1]", ["at most 4e+12"]),
     ("amplitude", ("reference", "amplitude"), 1e308, [], "reference.amplitude", ["at most 1e+06", "beyond any joint's range"]),
@@ -244,14 +261,10 @@ def test_ik_gain_is_bounded_by_rk4_on_the_resolution_grid():
 
 
 def _peak_kb(args: list[str], tmp: Path) -> int:
-    # Generated dynamics off: the first run of a model compiles it, and the C compiler's peak (a child the run
-    # waits for, so in its rusage) would hide the records' growth; the records are the same on either path.
-    env = dict(os.environ, FORMATION_CODEGEN="0")
-    proc = subprocess.Popen([sys.executable, "-m", "formation.cli", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env=env)
-    _, status, usage = os.wait4(proc.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, proc.stderr.read()
-    return usage.ru_maxrss
+    # Generated dynamics off: the first run of a model compiles it (a peak of its own); the records are the same
+    code, err, peak = _measured(args, tmp, {"FORMATION_CODEGEN": "0"})
+    assert code == 0, err
+    return peak
 
 
 def test_the_memory_estimate_bounds_what_a_run_holds(tmp_path):

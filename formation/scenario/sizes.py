@@ -86,10 +86,10 @@ def run_memory(scenario, sizes: RunSizes) -> float:
     and torques (three per joint) and the residuals twice (the loop's records,
     and the copies the result makes when it is summarised and saved), V
     (regulation), the measured states (sensing), the result's time, reference
-    and leader errors. The delay lines (the longest delay + 1 samples of every
+    and leader errors, and the configurations a third time. The delay lines (the longest delay + 1 samples of every
     state), and a circle's resolution grid (four values per leader joint every
     2 ms). Measured peaks of ``formation-run`` (``paper`` for 400 s,
-    ``paper_lossy`` 400 s, ``ur5_pandas`` 200 s: their growth from a 1 s run) were 0.73-0.87 times this.
+    ``paper_lossy`` 400 s, ``ur5_pandas`` 200 s: their growth from a 1 s run) stay below this (tests/test_run_sizes.py).
     """
     sim = scenario.simulation
     samples = sim.duration / sim.control_period
@@ -97,7 +97,9 @@ def run_memory(scenario, sizes: RunSizes) -> float:
     joints, leader = sum(sizes.joints), sizes.leader_joints
     network, sensing = _network(scenario), _sensing(scenario)
     per_sample = 1 + 3 * leader + (3 * len(sizes.edge_rows) if network else 0) + (4 * joints if sensing else 0)
-    per_record = 4 + 2 * (3 * joints + sum(sizes.edge_rows)) + (2 * joints if sensing else 0) + 4 * leader
+    # the states, torques and residuals twice, and the configurations once more: the measured peaks of runs
+    # with records of q (nq) and v (nv) per robot exceed the count without that copy
+    per_record = 4 + 2 * (3 * joints + sum(sizes.edge_rows)) + joints + (2 * joints if sensing else 0) + 4 * leader
     delays = max(_delays(scenario), default=0)
     grid = 4 * leader * (sim.duration / TASK_GRID + 1) if scenario.reference.kind in ("circle", "frame_waypoints") else 0.0
     return 8.0 * ((samples + 1) * per_sample + records * per_record + 2 * (delays + 1) * 2 * joints + grid)
