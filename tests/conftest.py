@@ -16,7 +16,7 @@ OUT_OF_FORMATION_Q = {"1": [0.0, 0.0], "2": [0.3, -0.2], "3": [-0.4, 0.5], "4": 
 OUT_OF_FORMATION_V = {"2": [0.5, -0.3], "3": [-0.4, 0.2], "5": [0.3, 0.6]}
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")  # (all of tests/: one directory, so once per run)
 def artifacts(tmp_path_factory) -> Path:
     """Where tests save screenshots and transcripts: ``$FORMATION_TEST_ARTIFACTS``, else pytest's tmp dir."""
     where = os.environ.get("FORMATION_TEST_ARTIFACTS")
@@ -25,7 +25,7 @@ def artifacts(tmp_path_factory) -> Path:
     return path
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")  # (all of tests/: one directory, so once per run)
 def paper_graph():
     return section6_graph()
 
