@@ -299,6 +299,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The environment variables that set how many threads OpenBLAS (NumPy's BLAS) starts.
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _quiet_blas(environ=None) -> bool:
+    """Whether NumPy, not yet imported, will start no BLAS thread: one thread, unless the user chose a number.
+
+    A run's linear algebra in Python is on matrices of a few dozen rows (gains,
+    pre-checks), which OpenBLAS computes on one thread whatever it starts; the
+    threads it starts at import would only keep the helper processes from being
+    forked after NumPy (:func:`formation.viz.processes.helper_context`).
+    """
+    import os
+
+    environ = os.environ if environ is None else environ
+    if "numpy" in sys.modules:
+        return False
+    chosen = [environ[name] for name in BLAS_THREADS if environ.get(name, "").strip()]
+    if not chosen:
+        environ["OPENBLAS_NUM_THREADS"] = "1"
+        return True
+    return chosen[0].strip() == "1"
+
+
 def _isatty(stream: TextIO) -> bool:
     try:
         return stream.isatty()
@@ -397,18 +421,24 @@ def _main(argv: Sequence[str] | None) -> int:
     open_page = interactive and not args.no_browser
 
     live = None
-    # The helper processes start now, before this one imports NumPy and the rest of formation (so they are
-    # forked, formation.viz.processes), and import matplotlib and meshcat meanwhile (formation.viz.figure_worker,
-    # formation.viz.replay_worker); run_scenario stops the figures' if the scenario draws none.
+    # The helper processes start now and import matplotlib and meshcat while this one builds and simulates
+    # (formation.viz.figure_worker, formation.viz.replay_worker); run_scenario stops the figures' if the
+    # scenario draws none. They are forked (formation.viz.processes): after NumPy and Pinocchio are imported
+    # here when BLAS starts no thread (_quiet_blas), so that they share those pages instead of importing
+    # them again (a third of a second of CPU on two cores), else before.
     figure_worker = replay_worker = None
-    if not args.check:
-        from .viz.replay_worker import ReplayWorker
-
-        replay_worker = ReplayWorker.start_if_wanted()
+    after_imports = argv is None and _quiet_blas()
+    if after_imports:
+        import numpy  # noqa: F401 - imported to be shared by the helpers
+        import pinocchio  # noqa: F401
     if not (args.check or args.no_figures):
         from .viz.figure_worker import FigureWorker
 
         figure_worker = FigureWorker.start_if_wanted()
+    if not args.check:
+        from .viz.replay_worker import ReplayWorker
+
+        replay_worker = ReplayWorker.start_if_wanted()
     from . import compiled
 
     # "compiling generated dynamics for <robot> (once)": a note, silent with --quiet; put back when this call

@@ -497,3 +497,47 @@ def test_only_the_command_freezes_the_garbage_collector_before_it_ends(tmp_path,
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["0", str(as_command)]
     assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_the_command_quiets_blas_only_where_the_user_chose_nothing():
+    """formation-run sets OPENBLAS_NUM_THREADS=1 when no BLAS thread count is set and NumPy is not imported yet
+    (then its helpers are forked after NumPy and Pinocchio, sharing them); a user's own choice is kept, and a
+    process that has NumPy already is left alone."""
+    from formation.cli import _quiet_blas
+
+    code = (
+        "import os, sys; from formation.cli import _quiet_blas; environ = {'PATH': '/bin'}; "
+        "first = _quiet_blas(environ); print(first, environ.get('OPENBLAS_NUM_THREADS'), "
+        "_quiet_blas({'OMP_NUM_THREADS': '4'}), _quiet_blas({'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '4'}))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["True", "1", "False", "True"]
+    environ: dict = {}
+    assert "numpy" in sys.modules and _quiet_blas(environ) is False and environ == {}
+
+
+def test_the_commands_helpers_share_numpy_and_pinocchio(tmp_path):
+    """With BLAS quiet, the figure and replay processes are forked after this process imported NumPy and
+    Pinocchio: each child has both in sys.modules before it imports anything (they report it)."""
+    code = (
+        "import sys, multiprocessing as mp\n"
+        "from formation.viz import processes\n"
+        "seen = []\n"
+        "original = processes.Helper.start.__func__\n"
+        "def start(cls):\n"
+        "    seen.append((cls.__name__, processes.helper_context().get_start_method(),\n"
+        "                 'numpy' in sys.modules and 'pinocchio' in sys.modules))\n"
+        "    return original(cls)\n"
+        "processes.Helper.start = classmethod(start)\n"
+        "from formation.cli import main\n"
+        f"sys.argv = ['formation-run', {str(ROOT / 'scenarios' / 'paper.yaml')!r}, '--no-viz', '--quiet',"
+        f" '--duration', '0.2', '--out', {str(tmp_path / 'run')!r}]\n"
+        "code = main()\n"
+        "print(code, sorted(seen))\n"
+    )
+    env = {k: v for k, v in ENV.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "0 [('FigureWorker', 'fork', True), ('ReplayWorker', 'fork', True)]"
+    assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()

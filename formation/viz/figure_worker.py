@@ -19,7 +19,6 @@ or dies, leaves nothing behind.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,60 +43,39 @@ class FigureWorkerError(HelperError):
     """The worker could not draw (the message has its error); the caller draws in-process instead."""
 
 
-def _serve(connection) -> None:
-    """The figure process: matplotlib warmed up, then one job, its paths (or its error) sent back."""
-    helper_setup()
-    from .figures import warm_up
-
-    warm_up()
-    try:
-        job = connection.recv()
-    except EOFError:  # the run needs no figures after all
-        return
-    try:
-        reply = {"paths": {name: str(path) for name, path in job.run().items()}}
-    except Exception as error:  # noqa: BLE001 - reported to the parent, which draws itself
-        reply = error_reply(error)
-    try:
-        connection.send(reply)
-    except OSError:  # the parent is gone
-        pass
-
-
 class FigureWorker(Helper):
-    """One helper process that draws one run's figures (see the module docstring)."""
+    """One helper process that draws one run's figures (see the module docstring).
+
+    :meth:`~formation.viz.processes.Helper.start` starts it (it imports
+    matplotlib at once); :meth:`~formation.viz.processes.Helper.start_if_wanted`
+    gives ``None`` where the figures are better drawn in the caller's process.
+    """
 
     what = "the figure process"
     error = FigureWorkerError
+    variable = VARIABLE
+    module = "matplotlib"
+    process_name = "formation-figures"
 
-    @classmethod
-    def start(cls) -> FigureWorker:
-        """Start the process (it imports matplotlib at once).
+    @staticmethod
+    def serve(connection) -> None:
+        """The figure process: matplotlib warmed up, then one job, its paths (or its error) sent back."""
+        helper_setup()
+        from .figures import warm_up
 
-        Raises:
-            FigureWorkerError: it cannot be started.
-        """
-        return cls._start(_serve, "formation-figures")
-
-    @classmethod
-    def start_if_wanted(cls) -> FigureWorker | None:
-        """A started worker, or ``None`` to draw the figures in this process.
-
-        In this process when matplotlib is already imported here (a
-        notebook, a study's worker after its first run: the next figures cost
-        no import), when this process is a daemon (a pool's or a cluster's
-        worker, such as a study's: it may not start children, and its
-        siblings have the other cores), when ``FORMATION_FIGURE_PROCESS=0``
-        (:func:`wanted`), or when no process can be started.
-        """
-        import multiprocessing
-
-        if "matplotlib" in sys.modules or multiprocessing.current_process().daemon or not wanted():
-            return None
+        warm_up()
         try:
-            return cls.start()
-        except FigureWorkerError:
-            return None
+            job = connection.recv()
+        except EOFError:  # the run needs no figures after all
+            return
+        try:
+            reply = {"paths": {name: str(path) for name, path in job.run().items()}}
+        except Exception as error:  # noqa: BLE001 - reported to the parent, which draws itself
+            reply = error_reply(error)
+        try:
+            connection.send(reply)
+        except OSError:  # the parent is gone
+            pass
 
     def submit(self, job: FigureJob) -> None:
         """Hand over one job and return at once; the worker draws when it has matplotlib loaded."""

@@ -120,6 +120,12 @@ class Helper:
 
     what = "the helper process"
     error: type[HelperError] = HelperError
+    #: the environment variable that turns it off (``0``: the job is done in the caller's process)
+    variable = ""
+    #: the module whose import it saves the caller (a caller that has it already does the job itself)
+    module = ""
+    #: the process's name
+    process_name = "formation-helper"
 
     def __init__(self, process, connection) -> None:
         self._process = process
@@ -127,16 +133,21 @@ class Helper:
         self._senders: list[threading.Thread] = []
         self._send_error = ""
 
+    @staticmethod
+    def serve(connection) -> None:
+        """The process's body (a subclass's): :func:`helper_setup`, then its jobs over ``connection``."""
+        raise NotImplementedError
+
     @classmethod
-    def _start(cls, target, name: str):
-        """Start ``target(connection)`` in a helper process (:func:`helper_context`); an instance of ``cls``.
+    def start(cls):
+        """Start the process (:func:`helper_context`); an instance of ``cls``.
 
         Raises:
             HelperError (``cls.error``): it cannot be started.
         """
         context = helper_context()
         ours, theirs = context.Pipe()
-        process = context.Process(target=target, args=(theirs,), name=name, daemon=True)
+        process = context.Process(target=cls.serve, args=(theirs,), name=cls.process_name, daemon=True)
         forked = context.get_start_method() == "fork" and hasattr(signal, "pthread_sigmask")
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS) if forked else None
         try:
@@ -149,6 +160,24 @@ class Helper:
             if blocked is not None:
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # one that came meanwhile is delivered now
         return cls(process, ours)
+
+    @classmethod
+    def start_if_wanted(cls):
+        """A started helper, or ``None`` for the caller to do the job in its own process.
+
+        In the caller's process when it has imported :attr:`module` already
+        (a notebook, a study's worker after its first run: the next job costs
+        no import), when it is a daemon (a pool's or a cluster's worker, such
+        as a study's: it may not start children, and its siblings have the
+        other cores), when :attr:`variable` is ``0`` (:func:`wanted`), or when
+        no process can be started.
+        """
+        if cls.module in sys.modules or multiprocessing.current_process().daemon or not wanted(cls.variable):
+            return None
+        try:
+            return cls.start()
+        except cls.error:
+            return None
 
     def send(self, message) -> None:
         """Hand over ``message`` and return at once (a pipe holds 64 kB; the process reads when it is ready)."""

@@ -19,7 +19,6 @@ parent, however the parent ended.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -45,73 +44,53 @@ class ReplayWorkerError(HelperError):
     """The worker could not write the replay (the message says why; ``reported``: the replay's own error)."""
 
 
-def _serve(connection) -> None:
-    """The replay process: meshcat imported, then the scene loaded, then the motion written; its path sent back."""
-    helper_setup()
-    from ..atomic import atomic_path
-    from .replay import ReplayPage, warm_up
-
-    warm_up()
-    try:
-        job = connection.recv()
-    except EOFError:  # the run writes no replay after all
-        return
-    try:
-        page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"]), None
-    except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
-        page, failure = None, error
-    try:
-        motion = connection.recv()
-    except EOFError:
-        return
-    try:
-        if failure is not None:
-            raise failure
-        text = page.html(motion["time"], motion["q"], motion["residual"])
-        with atomic_path(job["path"]) as partial:  # whole or not at all (formation.atomic)
-            partial.write_text(text, encoding="utf-8")
-        reply = {"path": str(job["path"])}
-    except Exception as error:  # noqa: BLE001 - reported to the parent
-        reply = error_reply(error)
-    try:
-        connection.send(reply)
-    except OSError:  # the parent is gone
-        pass
-
-
 class ReplayWorker(Helper):
-    """One helper process that writes one run's ``replay.html`` (see the module docstring)."""
+    """One helper process that writes one run's ``replay.html`` (see the module docstring).
+
+    The figure process's rules (:class:`~formation.viz.figure_worker.FigureWorker`), for meshcat:
+    :meth:`~formation.viz.processes.Helper.start_if_wanted` gives ``None`` where this process has meshcat
+    already, is a daemon or ``FORMATION_REPLAY_PROCESS=0``.
+    """
 
     what = "the replay process"
     error = ReplayWorkerError
+    variable = VARIABLE
+    module = "meshcat"
+    process_name = "formation-replay"
 
-    @classmethod
-    def start(cls) -> ReplayWorker:
-        """Start the process (it imports meshcat at once).
+    @staticmethod
+    def serve(connection) -> None:
+        """The replay process: meshcat imported, then the scene loaded, then the motion written; its path sent back."""
+        helper_setup()
+        from ..atomic import atomic_path
+        from .replay import ReplayPage, warm_up
 
-        Raises:
-            ReplayWorkerError: it cannot be started.
-        """
-        return cls._start(_serve, "formation-replay")
-
-    @classmethod
-    def start_if_wanted(cls) -> ReplayWorker | None:
-        """A started worker, or ``None`` to write the replay in this process.
-
-        The figure process's rules (:meth:`FigureWorker.start_if_wanted
-        <formation.viz.figure_worker.FigureWorker.start_if_wanted>`), for
-        meshcat: in this process when it has meshcat already, when it is a
-        daemon, when ``FORMATION_REPLAY_PROCESS=0`` (:func:`wanted`), or when
-        no process can be started.
-        """
-        import multiprocessing
-
-        if "meshcat" in sys.modules or multiprocessing.current_process().daemon or not wanted():
-            return None
+        warm_up()
         try:
-            return cls.start()
-        except ReplayWorkerError:
-            return None
+            job = connection.recv()
+        except EOFError:  # the run writes no replay after all
+            return
+        try:
+            page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"]), None
+        except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
+            page, failure = None, error
+        try:
+            motion = connection.recv()
+        except EOFError:
+            return
+        try:
+            if failure is not None:
+                raise failure
+            text = page.html(motion["time"], motion["q"], motion["residual"])
+            with atomic_path(job["path"]) as partial:  # whole or not at all (formation.atomic)
+                partial.write_text(text, encoding="utf-8")
+            reply = {"path": str(job["path"])}
+        except Exception as error:  # noqa: BLE001 - reported to the parent
+            reply = error_reply(error)
+        try:
+            connection.send(reply)
+        except OSError:  # the parent is gone
+            pass
 
     def prepare(self, scene, initial: Mapping[str, np.ndarray] | None, path: str | Path, *, title: str = "") -> bool:
         """Hand over the scene, posed at ``initial``, to be loaded now and written to ``path`` later; at once.
