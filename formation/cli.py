@@ -430,11 +430,12 @@ def _main(argv: Sequence[str] | None) -> int:
     after_imports = argv is None and _quiet_blas()
     if after_imports:
         import numpy  # noqa: F401 - imported to be shared by the helpers
-        import pinocchio  # noqa: F401
     if not (args.check or args.no_figures):
         from .viz.figure_worker import FigureWorker
 
         figure_worker = FigureWorker.start_if_wanted()
+    if after_imports:
+        import pinocchio  # noqa: F401 - the replay's too (the figures' need none: they start sooner)
     if not args.check:
         from .viz.replay_worker import ReplayWorker
 

@@ -518,16 +518,16 @@ def test_the_command_quiets_blas_only_where_the_user_chose_nothing():
 
 
 def test_the_commands_helpers_share_numpy_and_pinocchio(tmp_path):
-    """With BLAS quiet, the figure and replay processes are forked after this process imported NumPy and
-    Pinocchio: each child has both in sys.modules before it imports anything (they report it)."""
+    """With BLAS quiet, the figure and replay processes are forked after this process imported NumPy (and, for the
+    replay's, Pinocchio): each child starts with them in sys.modules (the figures' sooner, without Pinocchio)."""
     code = (
         "import sys, multiprocessing as mp\n"
         "from formation.viz import processes\n"
         "seen = []\n"
         "original = processes.Helper.start.__func__\n"
         "def start(cls):\n"
-        "    seen.append((cls.__name__, processes.helper_context().get_start_method(),\n"
-        "                 'numpy' in sys.modules and 'pinocchio' in sys.modules))\n"
+        "    seen.append((cls.__name__, processes.helper_context().get_start_method(), 'numpy' in sys.modules,\n"
+        "                 'pinocchio' in sys.modules))\n"
         "    return original(cls)\n"
         "processes.Helper.start = classmethod(start)\n"
         "from formation.cli import main\n"
@@ -539,5 +539,5 @@ def test_the_commands_helpers_share_numpy_and_pinocchio(tmp_path):
     env = {k: v for k, v in ENV.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "0 [('FigureWorker', 'fork', True), ('ReplayWorker', 'fork', True)]"
+    assert proc.stdout.strip() == "0 [('FigureWorker', 'fork', True, False), ('ReplayWorker', 'fork', True, True)]"
     assert (tmp_path / "run" / "replay.html").is_file() and (tmp_path / "run" / "joints.svg").is_file()

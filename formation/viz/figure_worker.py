@@ -39,6 +39,53 @@ def wanted(environ=None) -> bool:
     return processes.wanted(VARIABLE, environ)
 
 
+def halves(panels: dict[str, int]) -> tuple[list[str], list[str]]:
+    """The figures split in two parts of about as many panels each (the larger ones first, each to the lighter part)."""
+    parts: tuple[list[str], list[str]] = ([], [])
+    loads = [0, 0]
+    for name in sorted(panels, key=lambda n: -panels[n]):
+        k = loads.index(min(loads))
+        parts[k].append(name)
+        loads[k] += panels[name]
+    return parts
+
+
+def draw_in_two(job: FigureJob) -> dict[str, Path]:
+    """Draw ``job``'s figures here and in a fork of this process, half each; their paths by name.
+
+    The run has its result when the job comes, so its process waits and the
+    other core is free: two halves drawn side by side take about half the
+    time. The fork shares matplotlib, already imported here. A half the fork
+    could not draw is drawn here (its files are written whole or not at all,
+    :mod:`formation.atomic`); with one core, or no ``fork``, it is all drawn here.
+    """
+    import os
+
+    from .figures import figure_paths
+
+    ours, theirs = halves(job.panels)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if not theirs or not hasattr(os, "fork") or cpus < 2:
+        return job.run()
+    pid = os.fork()
+    if pid == 0:  # the fork: its half, then out at once (no exit handler of the parent's runs twice)
+        code = 1
+        try:
+            job.run(theirs)
+            code = 0
+        finally:
+            os._exit(code)
+    try:
+        paths = job.run(ours)
+    finally:
+        _, status = os.waitpid(pid, 0)
+    if status != 0:
+        paths.update(job.run(theirs))
+    else:
+        paths.update(figure_paths(theirs, job.directory, job.figure_format))
+    return {name: paths[name] for name in job.names}
+
+
 class FigureWorkerError(HelperError):
     """The worker could not draw (the message has its error); the caller draws in-process instead."""
 
@@ -69,7 +116,7 @@ class FigureWorker(Helper):
         except EOFError:  # the run needs no figures after all
             return
         try:
-            reply = {"paths": {name: str(path) for name, path in job.run().items()}}
+            reply = {"paths": {name: str(path) for name, path in draw_in_two(job).items()}}
         except Exception as error:  # noqa: BLE001 - reported to the parent, which draws itself
             reply = error_reply(error)
         try:

@@ -145,11 +145,22 @@ class FigureJob:
         """The figures this run gets (``lyapunov`` for regulation only)."""
         return _names(self.data)
 
-    def run(self) -> dict[str, Path]:
-        """Draw and write every figure; their paths by name."""
+    @property
+    def panels(self) -> dict[str, int]:
+        """How many panels each figure has (what its drawing costs, about in proportion)."""
+        counts = {
+            "leader_error": 2,
+            "formation_errors": max(1, len(self.data.edge_names)),
+            "joints": max(q.shape[1] for q in self.data.q.values()) if self.data.q else 1,
+            "lyapunov": 1,
+        }
+        return {name: counts[name] for name in self.names}
+
+    def run(self, names: Sequence[str] | None = None) -> dict[str, Path]:
+        """Draw and write every figure (or those ``names``); their paths by name."""
         return write_figures(
             self.data, self.directory, figure_format=self.figure_format, units=self.units,
-            row_labels=self.row_labels, dpi=self.dpi, title=self.title,
+            row_labels=self.row_labels, dpi=self.dpi, title=self.title, names=names,
         )
 
 
@@ -261,15 +272,16 @@ def figures(
     units: Mapping[str, str] | None = None,
     row_labels: Mapping[str, Sequence[str]] | None = None,
     title: str = "",
+    names: Sequence[str] | None = None,
 ) -> dict[str, Figure]:
-    """Every figure that applies to ``result``, by name (``lyapunov`` for regulation only)."""
+    """Every figure that applies to ``result`` (or those of ``names``), by name (``lyapunov`` for regulation only)."""
     draw = {
         "leader_error": lambda: leader_error_figure(result, title=title),
         "formation_errors": lambda: formation_errors_figure(result, units=units, row_labels=row_labels, title=title),
         "joints": lambda: joints_figure(result, title=title),
         "lyapunov": lambda: lyapunov_figure(result, title=title),
     }
-    return {name: draw[name]() for name in _names(result)}
+    return {name: draw[name]() for name in _names(result) if names is None or name in names}
 
 
 # -- drawing -----------------------------------------------------------------------------------
@@ -456,10 +468,12 @@ def write_figures(
     row_labels: Mapping[str, Sequence[str]] | None = None,
     dpi: int = 120,
     title: str = "",
+    names: Sequence[str] | None = None,
 ) -> dict[str, Path]:
-    """Write every figure that applies into ``directory`` as ``<name>.svg`` (or ``.png``); returns their paths by name."""
+    """Write every figure that applies (or those of ``names``) into ``directory`` as ``<name>.svg`` (or ``.png``);
+    returns their paths by name."""
     paths = figure_paths(_names(result), directory, figure_format)
-    drawn = figures(result, units=units, row_labels=row_labels, title=title)
+    drawn = figures(result, units=units, row_labels=row_labels, title=title, names=names)
     return {name: save(figure, paths[name], dpi=dpi) for name, figure in drawn.items()}
 
 
