@@ -250,3 +250,23 @@ def test_a_run_that_keeps_no_sample_gets_a_replay_of_its_initial_pose(tmp_path, 
     commands, _, _ = _content(html)
     assert commands == _content(posed)[0]
     assert "<title>formation replay: paper</title>" in html
+
+
+def test_the_replay_warm_up_skips_trimesh_for_an_absent_viser_and_trimesh_still_loads():
+    """warm_up imports Pinocchio's meshcat visualizer without the trimesh import that only serves viser, where
+    viser is not installed; trimesh loads as usual afterwards, for a mesh read for the first time."""
+    code = (
+        "import sys; from importlib.util import find_spec\n"
+        "from formation.viz.replay import warm_up\n"
+        "warm_up()\n"
+        "import pinocchio.visualize as pv\n"
+        "print(find_spec('viser') is None, 'trimesh' in sys.modules, pv.MeshcatVisualizer.__name__)\n"
+        "import trimesh\n"
+        "print(trimesh.creation.box().vertices.shape)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.split("\n")
+    viser_absent, trimesh_loaded, visualizer = lines[0].split()
+    assert trimesh_loaded == str(viser_absent != "True") and visualizer == "MeshcatVisualizer"
+    assert lines[1] == "(8, 3)"

@@ -116,8 +116,25 @@ def write_replay(scene, result, path: str | Path, *, title: str = "", initial=No
 
 
 def warm_up() -> None:
-    """Import what a replay needs (meshcat, Pinocchio's meshcat visualizer, the page): what the first one would wait for."""
-    from pinocchio.visualize import MeshcatVisualizer  # noqa: F401
+    """Import what a replay needs (meshcat, Pinocchio's meshcat visualizer, the page): what the first one would wait for.
+
+    ``pinocchio.visualize`` imports each of its visualizers, and tries viser's by
+    importing trimesh first (a tenth of a second of CPU) even where viser is not
+    installed; there, trimesh is kept out of that one import (it then fails at
+    once, and viser's visualizer is skipped as it would be anyway). A later
+    ``import trimesh`` (a mesh read for the first time) loads it as usual. Called
+    in the replay process only, before any other thread could import trimesh.
+    """
+    from importlib.util import find_spec
+
+    skip = "pinocchio.visualize" not in sys.modules and "trimesh" not in sys.modules and find_spec("viser") is None
+    if skip:
+        sys.modules["trimesh"] = None  # type: ignore[assignment] - `import trimesh` raises ImportError
+    try:
+        from pinocchio.visualize import MeshcatVisualizer  # noqa: F401
+    finally:
+        if skip and sys.modules.get("trimesh", 0) is None:
+            del sys.modules["trimesh"]
 
     from . import meshes, motion, page, view  # noqa: F401
     from .window import import_meshcat
