@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import processes
-from .processes import WAIT_LIMIT, Helper, HelperError, error_reply, helper_setup
+from .processes import WAIT_LIMIT, Helper, HelperError, next_message
 
 if TYPE_CHECKING:
     from .figures import FigureJob
@@ -102,27 +102,14 @@ class FigureWorker(Helper):
     error = FigureWorkerError
     variable = VARIABLE
     module = "matplotlib"
+    warm_up_module = "formation.viz.figures"
     process_name = "formation-figures"
 
     @staticmethod
-    def serve(connection) -> None:
-        """The figure process: matplotlib warmed up, then one job, its paths (or its error) sent back."""
-        helper_setup()
-        from .figures import warm_up
-
-        warm_up()
-        try:
-            job = connection.recv()
-        except EOFError:  # the run needs no figures after all
-            return
-        try:
-            reply = {"paths": {name: str(path) for name, path in draw_in_two(job).items()}}
-        except Exception as error:  # noqa: BLE001 - reported to the parent, which draws itself
-            reply = error_reply(error)
-        try:
-            connection.send(reply)
-        except OSError:  # the parent is gone
-            pass
+    def answer(connection) -> dict:
+        """The one job, drawn (:func:`draw_in_two`); the figures' paths."""
+        job = next_message(connection)
+        return {"paths": {name: str(path) for name, path in draw_in_two(job).items()}}
 
     def submit(self, job: FigureJob) -> None:
         """Hand over one job and return at once; the worker draws when it has matplotlib loaded."""

@@ -28,11 +28,13 @@ import traceback
 
 __all__ = [
     "WAIT_LIMIT",
+    "CallerDone",
     "Helper",
     "HelperError",
     "exit_with_parent",
     "helper_context",
     "helper_setup",
+    "next_message",
     "spawn_context",
     "wanted",
 ]
@@ -110,6 +112,22 @@ def error_reply(error: BaseException) -> dict:
     return {"error": "".join(traceback.format_exception_only(type(error), error)).strip(), "message": str(error)}
 
 
+class CallerDone(Exception):
+    """In a helper process: the caller closed the pipe before sending the next message (it needs no more)."""
+
+
+def next_message(connection):
+    """In a helper process: the caller's next message.
+
+    Raises:
+        CallerDone: the caller closed the pipe first.
+    """
+    try:
+        return connection.recv()
+    except EOFError:
+        raise CallerDone from None
+
+
 class Helper:
     """One helper process, talked to over a :func:`multiprocessing.Pipe`: messages sent by a thread, answers received.
 
@@ -133,10 +151,34 @@ class Helper:
         self._senders: list[threading.Thread] = []
         self._send_error = ""
 
+    #: the module whose ``warm_up()`` imports what the job needs, called first in the process (while the
+    #: caller prepares the job)
+    warm_up_module = ""
+
     @staticmethod
-    def serve(connection) -> None:
-        """The process's body (a subclass's): :func:`helper_setup`, then its jobs over ``connection``."""
+    def answer(connection) -> dict:
+        """In the process: receive the job (:func:`next_message`), do it, return the reply (a subclass's)."""
         raise NotImplementedError
+
+    @classmethod
+    def serve(cls, connection) -> None:
+        """The process's body: :func:`helper_setup`, the warm-up, then :meth:`answer`'s reply (or the
+        error it raised, :func:`error_reply`) sent back; nothing when the caller needs nothing after all."""
+        helper_setup()
+        if cls.warm_up_module:
+            import importlib
+
+            importlib.import_module(cls.warm_up_module).warm_up()
+        try:
+            reply = cls.answer(connection)
+        except CallerDone:
+            return
+        except Exception as error:  # noqa: BLE001 - reported to the caller, which may do the job itself
+            reply = error_reply(error)
+        try:
+            connection.send(reply)
+        except OSError:  # the caller is gone
+            pass
 
     @classmethod
     def start(cls):

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import processes
-from .processes import WAIT_LIMIT, Helper, HelperError, error_reply, helper_setup
+from .processes import WAIT_LIMIT, Helper, HelperError, next_message
 
 if TYPE_CHECKING:
     import numpy as np
@@ -56,41 +56,27 @@ class ReplayWorker(Helper):
     error = ReplayWorkerError
     variable = VARIABLE
     module = "meshcat"
+    warm_up_module = "formation.viz.replay"
     process_name = "formation-replay"
 
     @staticmethod
-    def serve(connection) -> None:
-        """The replay process: meshcat imported, then the scene loaded, then the motion written; its path sent back."""
-        helper_setup()
+    def answer(connection) -> dict:
+        """The scene loaded as soon as it comes, then the motion written; the page's path."""
         from ..atomic import atomic_path
-        from .replay import ReplayPage, warm_up
+        from .replay import ReplayPage
 
-        warm_up()
-        try:
-            job = connection.recv()
-        except EOFError:  # the run writes no replay after all
-            return
+        job = next_message(connection)
         try:
             page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"]), None
         except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
             page, failure = None, error
-        try:
-            motion = connection.recv()
-        except EOFError:
-            return
-        try:
-            if failure is not None:
-                raise failure
-            text = page.html(motion["time"], motion["q"], motion["residual"])
-            with atomic_path(job["path"]) as partial:  # whole or not at all (formation.atomic)
-                partial.write_text(text, encoding="utf-8")
-            reply = {"path": str(job["path"])}
-        except Exception as error:  # noqa: BLE001 - reported to the parent
-            reply = error_reply(error)
-        try:
-            connection.send(reply)
-        except OSError:  # the parent is gone
-            pass
+        motion = next_message(connection)
+        if failure is not None:
+            raise failure
+        text = page.html(motion["time"], motion["q"], motion["residual"])
+        with atomic_path(job["path"]) as partial:  # whole or not at all (formation.atomic)
+            partial.write_text(text, encoding="utf-8")
+        return {"path": str(job["path"])}
 
     def prepare(self, scene, initial: Mapping[str, np.ndarray] | None, path: str | Path, *, title: str = "") -> bool:
         """Hand over the scene, posed at ``initial``, to be loaded now and written to ``path`` later; at once.
