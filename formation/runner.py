@@ -409,7 +409,6 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
     processes draw the figures and write the replay meanwhile)."""
     scenario = built.scenario
     paths: dict[str, Path] = {}
-    paths["result"] = result.save(folder.path / "result.npz")
     if draw and not len(result.time):
         note("figures not drawn: the run kept no sample (replay.html shows its initial pose)" if replay else
              "figures not drawn: the run kept no sample")
@@ -425,6 +424,7 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
         worker.submit(figures)
     if replay and replay_worker is not None:
         replay_worker.submit(result)
+    paths["result"] = result.save(folder.path / "result.npz")  # (after the helpers have their jobs: they work meanwhile)
     if replay:
         if scene is None:
             scene = _scene(built, note, stand_ins=True)
