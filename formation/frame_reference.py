@@ -39,11 +39,12 @@ from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from .log6 import jlog3
 from .reference import ConfigurationReference, ReferenceSample
 from .robot import Robot
+from .task_reference import FramePathResolution
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
-class FrameReference(ConfigurationReference):
+class FrameReference(FramePathResolution, ConfigurationReference):
     """The leader's configuration reference that makes its ``frame`` follow ``path`` (position, optionally orientation).
 
     Args:
@@ -77,27 +78,19 @@ class FrameReference(ConfigurationReference):
         pinv_damping: float = 1e-3,
         axes: str = "xyz",
     ) -> None:
-        self.robot, self.frame, self.path = robot, frame, path
-        self._fid = robot.frame_id(frame)
-        q0 = np.asarray(q_start, dtype=float)
-        if q0.shape != (robot.nq,):
-            raise LeaderReferenceError(f"q_start of {robot.name!r} needs {robot.nq} entries, got shape {q0.shape}")
-        if not (duration > 0 and step > 0):
-            raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        count = self._keep_settings(robot, frame, path, q_start, robot.nq, duration, step, ik_gain, posture_gain, pinv_damping)
         unknown = [a for a in axes if a not in _AXES]
         if unknown or not axes or len(set(axes)) != len(axes):
             raise LeaderReferenceError(f"axes must be distinct letters among {list_choices(_AXES)}, got {axes!r}")
         self._rows = [_AXES[a] for a in axes]
         self.oriented = bool(getattr(path, "has_orientation", False))
-        self.k, self.k_n, self.mu, self.q_start, self.step = float(ik_gain), float(posture_gain), float(pinv_damping), q0, float(step)
         self._joints = np.ones(robot.n)
         self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
         self._last = None  # (t, (q, q̇, q̈)) of the last time between grid points
-        count = int(np.ceil(duration / step)) + 1
         self.q = np.empty((count, robot.nq))
         self.v = np.empty((count, robot.n))
         self.a = np.empty((count, robot.n))
-        q, nothing = q0.copy(), np.zeros(0)
+        q, nothing = self.q_start.copy(), np.zeros(0)
         for k in range(count):
             t = k * step
             self.q[k] = q
@@ -152,12 +145,10 @@ class FrameReference(ConfigurationReference):
     # -- the reference ----------------------------------------------------------------
 
     def sample(self, t: float) -> ReferenceSample:
+        held = self._held(t)
+        if held is not None:
+            return held
         last = len(self.q) - 1
-        if t <= 0.0:
-            return ReferenceSample(self.q[0].copy(), self.v[0].copy(), self.a[0].copy())
-        if t >= last * self.step:
-            zero = np.zeros(self.robot.n)
-            return ReferenceSample(self.q[last].copy(), zero, zero.copy())
         nearest = int(round(t / self.step))
         if abs(t - nearest * self.step) <= 1e-9 * self.step:  # a grid point (a control period that the step divides)
             return ReferenceSample(self.q[nearest].copy(), self.v[nearest].copy(), self.a[nearest].copy())
@@ -171,9 +162,5 @@ class FrameReference(ConfigurationReference):
         values = (q, *self.rates(t, q))
         self._last = (t, values)
         return ReferenceSample(*(x.copy() for x in values))
-
-    def frame_position(self, t: float) -> np.ndarray:
-        """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
-        return self.robot.frame_position(self.sample(t).position, self._fid)
 
 

@@ -109,7 +109,44 @@ def _combine(basis: np.ndarray, nodes: np.ndarray) -> np.ndarray:
     return values
 
 
-class TaskSpaceReference(LeaderReference):
+class FramePathResolution:
+    """What the leader references that resolve a frame's path before the run share: the
+    settings and their checks, the grid's held ends, where the frame is.
+
+    The subclass (:class:`TaskSpaceReference`, :class:`~formation.frame_reference.FrameReference`)
+    resolves ``q`` (K, nq), ``v`` and ``a`` (K, n) on a grid of ``step`` seconds.
+    """
+
+    def _keep_settings(self, robot: Robot, frame: str, path, q_start: ArrayLike, size: int, duration: float, step: float,
+                       ik_gain: float, posture_gain: float, pinv_damping: float) -> int:
+        """Checks and keeps the settings (``q_start`` of ``size`` entries); returns the grid's point count."""
+        self.robot, self.frame, self.path = robot, frame, path
+        self._fid = robot.frame_id(frame)
+        q0 = np.asarray(q_start, dtype=float)
+        if q0.shape != (size,):
+            raise LeaderReferenceError(f"q_start of {robot.name!r} needs {size} entries, got shape {q0.shape}")
+        if not (duration > 0 and step > 0):
+            raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        self.k, self.k_n, self.mu, self.q_start = float(ik_gain), float(posture_gain), float(pinv_damping), q0
+        self.step = float(step)
+        return int(np.ceil(duration / step)) + 1
+
+    def _held(self, t: float) -> ReferenceSample | None:
+        """The sample at or before the grid's start, or at or after its end (then still); None in between."""
+        last = len(self.q) - 1
+        if t <= 0.0:
+            return ReferenceSample(self.q[0].copy(), self.v[0].copy(), self.a[0].copy())
+        if t >= last * self.step:
+            zero = np.zeros(self.robot.n)
+            return ReferenceSample(self.q[last].copy(), zero, zero.copy())
+        return None
+
+    def frame_position(self, t: float) -> np.ndarray:
+        """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
+        return self.robot.frame_position(self.sample(t).position, self._fid)
+
+
+class TaskSpaceReference(FramePathResolution, LeaderReference):
     """The leader's joint reference that makes its ``frame`` follow ``path``.
 
     Args:
@@ -145,18 +182,9 @@ class TaskSpaceReference(LeaderReference):
         pinv_damping: float = 1e-3,
         method: str = "auto",
     ) -> None:
-        self.robot, self.frame, self.path = robot, frame, path
-        self._fid = robot.frame_id(frame)
-        q0 = np.asarray(q_start, dtype=float)
-        if q0.shape != (robot.n,):
-            raise LeaderReferenceError(f"q_start of {robot.name!r} needs {robot.n} entries, got shape {q0.shape}")
-        if not (duration > 0 and step > 0):
-            raise LeaderReferenceError(f"duration and step must be positive, got {duration!r}, {step!r}")
+        count = self._keep_settings(robot, frame, path, q_start, robot.n, duration, step, ik_gain, posture_gain, pinv_damping)
         if method not in METHODS:
             raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {', '.join(METHODS)}")
-        self.k, self.k_n, self.mu, self.q_start = float(ik_gain), float(posture_gain), float(pinv_damping), q0
-        self.step = float(step)
-        count = int(np.ceil(duration / step)) + 1
         self.method, self.fallback_reason = "pinocchio", ""
         if method != "pinocchio":
             try:
@@ -251,12 +279,10 @@ class TaskSpaceReference(LeaderReference):
         return self.robot.n
 
     def sample(self, t: float) -> ReferenceSample:
+        held = self._held(t)
+        if held is not None:
+            return held
         last = len(self.q) - 1
-        if t <= 0.0:
-            return ReferenceSample(self.q[0].copy(), self.v[0].copy(), self.a[0].copy())
-        if t >= last * self.step:
-            zero = np.zeros(self.robot.n)
-            return ReferenceSample(self.q[last].copy(), zero, zero.copy())
         k = min(int(t / self.step), last - 1)
         h = self.step
         s = (t - k * h) / h
@@ -317,7 +343,3 @@ class TaskSpaceReference(LeaderReference):
             nodes = np.stack([self.q[:-1], h * self.v[:-1], h * h * self.a[:-1], self.q[1:], h * self.v[1:], h * h * self.a[1:]])
             self._nodes = np.ascontiguousarray(nodes.transpose(0, 2, 1))
         return self._nodes
-
-    def frame_position(self, t: float) -> np.ndarray:
-        """Where the resolved reference puts the frame at time t (world, m): for checks and plots."""
-        return self.robot.frame_position(self.sample(t).position, self._fid)
