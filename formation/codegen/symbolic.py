@@ -153,6 +153,21 @@ class Symbols:
             Rp, pp = self.world[joint.parent]
             self.world.append((ca.mtimes(Rp, R), pp + ca.mtimes(Rp, p)))
 
+    def _forward_motion(self, i: int, parent: tuple[ca.SX, ca.SX], v: ca.SX):
+        """Joint i's part of the forward pass both algorithms make, body frame, ``[linear; angular]`` halves:
+        ``S_i``'s halves (Sv, Sw); the body velocity ``v_i = iXλ v_λ + S_i q̇_i`` from the parent's
+        ``parent``; the velocity-product acceleration ``v_i × S_i q̇_i``; the bias force ``v_i ×* I_i v_i``."""
+        joint = self.model.joints[i - 1]
+        R, p = self.local[i]
+        S = _subspace(joint)
+        Sv, Sw = _const(S[:3].reshape(3, 1)), _const(S[3:].reshape(3, 1))
+        pv, pw = parent
+        vi, wi = _motion_act_inv(R, p, pv, pw)
+        vi, wi = vi + Sv * v[i - 1], wi + Sw * v[i - 1]
+        cv, cw = _motion_cross(vi, wi, Sv * v[i - 1], Sw * v[i - 1])
+        hf, hn = _inertia_times(joint, vi, wi)
+        return (Sv, Sw), (vi, wi), (cv, cw), _force_cross(vi, wi, hf, hn)
+
     # τ = H(q) q̈ + C(q, q̇) q̇ + G(q)  (eq. 1)
     def rnea(self, v: ca.SX, a: ca.SX) -> ca.SX:
         model = self.model
@@ -162,21 +177,14 @@ class Symbols:
         acc = [(_const(-model.gravity.reshape(3, 1)), zero)]  # the base accelerates up: gravity
         forces = [None]
         for i, joint in enumerate(model.joints, start=1):
+            (Sv, Sw), (vi, wi), (cv, cw), (bf, bn) = self._forward_motion(i, vel[joint.parent], v)
             R, p = self.local[i]
-            S = _subspace(joint)
-            Sv, Sw = _const(S[:3].reshape(3, 1)), _const(S[3:].reshape(3, 1))
-            pv, pw = vel[joint.parent]
-            vi, wi = _motion_act_inv(R, p, pv, pw)
-            vi, wi = vi + Sv * v[i - 1], wi + Sw * v[i - 1]
             pa, paw = acc[joint.parent]
             ai, aw = _motion_act_inv(R, p, pa, paw)
-            cv, cw = _motion_cross(vi, wi, Sv * v[i - 1], Sw * v[i - 1])
             ai, aw = ai + Sv * a[i - 1] + cv, aw + Sw * a[i - 1] + cw
             vel.append((vi, wi))
             acc.append((ai, aw))
             f, n = _inertia_times(joint, ai, aw)
-            hf, hn = _inertia_times(joint, vi, wi)
-            bf, bn = _force_cross(vi, wi, hf, hn)
             forces.append([f + bf, n + bn])
         tau = [None] * J
         for i in range(J, 0, -1):
@@ -203,18 +211,10 @@ class Symbols:
         IA = [None]
         pA = [None]
         for i, joint in enumerate(model.joints, start=1):
-            R, p = self.local[i]
-            S = _subspace(joint)
-            Sv, Sw = _const(S[:3].reshape(3, 1)), _const(S[3:].reshape(3, 1))
-            pv, pw = vel[joint.parent]
-            vi, wi = _motion_act_inv(R, p, pv, pw)
-            vi, wi = vi + Sv * v[i - 1], wi + Sw * v[i - 1]
+            _, (vi, wi), (cv, cw), (bf, bn) = self._forward_motion(i, vel[joint.parent], v)
             vel.append((vi, wi))
-            cv, cw = _motion_cross(vi, wi, Sv * v[i - 1], Sw * v[i - 1])
             bias.append(ca.vertcat(cv, cw))
             IA.append(_const(_inertia_matrix(joint)))
-            hf, hn = _inertia_times(joint, vi, wi)
-            bf, bn = _force_cross(vi, wi, hf, hn)
             pA.append(ca.vertcat(bf, bn))
         U, D, u = [None] * (J + 1), [None] * (J + 1), [None] * (J + 1)
         for i in range(J, 0, -1):
