@@ -30,6 +30,7 @@ import socket
 import sys
 from collections.abc import Sequence
 
+from ..arguments import checked_number
 from ..errors import FormationError
 from ..signals import Interrupted, held, received_signal, stop_on_signals
 from .errors import ScenarioMismatchError
@@ -38,13 +39,7 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
-    return value
+    return checked_number(text, float, lambda value: value > 0, "seconds > 0")
 
 
 def _priority(text: str) -> int:

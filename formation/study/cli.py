@@ -30,6 +30,7 @@ import math
 import sys
 from collections.abc import Sequence
 
+from ..arguments import checked_number
 from ..errors import FormationError, one_line
 from ..signals import Interrupted, stop_on_signals
 
@@ -64,13 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+    return checked_number(text, int, lambda value: value >= 1, "a positive integer")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,15 +38,10 @@ def __getattr__(name: str):  # PEP 562: the figures' functions, imported on firs
 
 def playback_speed(text: str) -> float:
     """``--speed`` of the viewers: a positive factor, or ``max`` (also ``inf``, ``fastest``) for no pacing."""
-    import argparse
     import math
+
+    from ..arguments import checked_number
 
     if text.strip().lower() in ("inf", "max", "fastest"):
         return math.inf
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}")
-    return value
+    return checked_number(text, float, lambda value: value > 0, "a positive number or 'max'")
