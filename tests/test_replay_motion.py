@@ -131,3 +131,21 @@ def test_a_diverged_run_s_motion_ends_at_its_last_finite_frame():
     width = whole["width"]
     kept = np.frombuffer(base64.b64decode(motion["values"]), dtype="<f4")
     assert np.array_equal(kept, np.frombuffer(base64.b64decode(whole["values"]), dtype="<f4")[: 13 * width])
+
+
+def test_a_diverged_run_s_animation_ends_where_its_motion_does():
+    from formation.viz.window import RecordingWindow
+
+    built = build(load_scenario(ROOT / "scenarios" / "paper.yaml").with_duration(1.0))
+    result = simulate(built.controller, built.settings, built.initial)
+    samples = _sample_indices(result.time, 30.0)
+    q = {name: np.array(series) for name, series in result.q.items()}
+    q["2"][samples[7] + 1:, 0] = np.inf  # diverges just after the 8th frame's sample
+    view = SceneView(FormationScene.from_built(built), visualizer(RecordingWindow()))
+    view.load()
+    animation, frames = view.animation(result.time, q, result.residual, fps=30.0)
+    _, motion_frames = SceneView(FormationScene.from_built(built), visualizer(PageRecorder())).motion(
+        result.time, q, result.residual, fps=30.0)
+    assert frames == motion_frames == 8
+    edge = next(clip for path, clip in animation.clips.items() if path.lower() == "/meshcat/formation/edges/1-2")
+    assert max(frame for track in edge.tracks.values() for frame in track.frames) == 7  # frames 0..7 keyed, none after

@@ -50,6 +50,19 @@ def _edge_norms(scene, residual, count: int) -> dict[str, np.ndarray]:
     return norms
 
 
+def _replayed_samples(view, times, q, residual, fps: float) -> tuple[list[int], dict[str, np.ndarray]]:
+    """The samples a replay shows, :func:`sample_indices` up to the first whose joint positions are not all finite
+    (a diverged run's replay ends at its last finite sample), and :func:`_edge_norms` at every time."""
+    times = np.asarray(times, dtype=float)
+    samples = sample_indices(times, fps)
+    finite = np.ones(len(samples), dtype=bool)
+    for name in view.poser.names:
+        finite &= np.all(np.isfinite(np.asarray(q[name], dtype=float)[samples]), axis=1) if samples else finite
+    if not finite.all():
+        samples = samples[: int(np.argmin(finite))]
+    return samples, _edge_norms(view.scene, residual, len(times))
+
+
 def animation(
     view,
     times: np.ndarray,
@@ -68,16 +81,12 @@ def animation(
     """
     from meshcat.animation import Animation
 
-    times = np.asarray(times, dtype=float)
     animation = Animation(default_framerate=fps * speed)
-    samples = sample_indices(times, fps)
-    norms = _edge_norms(view.scene, residual, len(times))
+    samples, norms = _replayed_samples(view, times, q, residual, fps)
     bins: list[int | None] = [None] * len(view.scene.edges)
     frames = 0
     for frame, index in enumerate(samples):
         qs = {name: np.asarray(q[name][index], dtype=float) for name in view.poser.names}
-        if not all(np.all(np.isfinite(v)) for v in qs.values()):
-            break
         edge_norms = [float(norms[e.name][index]) if e.name in norms else math.nan for e in view.scene.edges]
         pose = view.pose(qs, edge_norms)
         with animation.at_frame(view.vis, frame) as at:
@@ -117,9 +126,7 @@ def motion(
     """
     from .page import pack_motion, repetitions as _repetitions
 
-    times = np.asarray(times, dtype=float)
-    samples = sample_indices(times, fps)
-    norms = _edge_norms(view.scene, residual, len(times))
+    samples, norms = _replayed_samples(view, times, q, residual, fps)
     # the nodes' placements frame by frame (Pinocchio's products, as pose() takes them), their quaternions
     # at once (quaternions: pin.Quaternion's, bit for bit); the edges' end points frame by frame, their
     # cylinders at once
@@ -128,12 +135,6 @@ def motion(
     positions, rotations, ends = [], [], []
     visibility: dict[str, list] = {}
     bins: list[int | None] = [None] * len(view.scene.edges)
-    # a diverged run's replay ends at its last sample whose every joint position is finite
-    finite = np.ones(len(samples), dtype=bool)
-    for name in poser.names:
-        finite &= np.all(np.isfinite(np.asarray(q[name], dtype=float)[samples]), axis=1) if samples else finite
-    if not finite.all():
-        samples = samples[: int(np.argmin(finite))]
     frame_ends = sorted({(i, frame_i) for _, i, _, frame_i, _ in poser.edges} | {(j, frame_j) for _, _, j, _, frame_j in poser.edges})
     for frame, index in enumerate(samples):
         qs = [np.asarray(q[name][index], dtype=float) for name in poser.names]
