@@ -83,27 +83,42 @@ class GeneratedDynamics:
 
     def rnea(self, q, v, a) -> np.ndarray:
         """``τ = H(q) a + C(q, v) v + G(q)`` (nv,), eq. 1, armature included."""
-        n = self.nv
-        q, v, a = _in(q, n, "q"), _in(v, n, "v"), _in(a, n, "a")
-        out = np.empty(n)
-        self._lib.formation_rnea(_ptr(q), _ptr(v), _ptr(a), _ptr(out))
-        return out
+        return self._call(self._lib.formation_rnea, self._joints_in, q=q, v=v, a=a)
 
     def aba(self, q, v, tau) -> np.ndarray:
         """``q̈ = H(q)⁻¹ (τ − C(q, v) v − G(q))`` (nv,)."""
-        n = self.nv
-        q, v, tau = _in(q, n, "q"), _in(v, n, "v"), _in(tau, n, "tau")
-        out = np.empty(n)
-        self._lib.formation_aba(_ptr(q), _ptr(v), _ptr(tau), _ptr(out))
-        return out
+        return self._call(self._lib.formation_aba, self._joints_in, q=q, v=v, tau=tau)
 
     def rnea_polarised(self, q, v, w, a) -> np.ndarray:
         """``H(q) a + C(q, v) w + G(q)`` (nv,) in one call (formation.fast's polarisation identity)."""
-        n = self.nv
-        q, v, w, a = _in(q, n, "q"), _in(v, n, "v"), _in(w, n, "w"), _in(a, n, "a")
-        out = np.empty(n)
-        self._lib.formation_rnea_polarised(_ptr(q), _ptr(v), _ptr(w), _ptr(a), _ptr(out))
+        return self._call(self._lib.formation_rnea_polarised, self._joints_in, q=q, v=v, w=w, a=a)
+
+    def _joints_in(self, x, label: str) -> np.ndarray:
+        """One robot's (nv,) vector, checked."""
+        return _in(x, self.nv, label)
+
+    @staticmethod
+    def _call(symbol, read, **inputs) -> np.ndarray:
+        """``symbol(inputs..., out)`` of the ABI: each input read (checked, laid out) by ``read`` in order, under its
+        name; the result as the first input is laid out."""
+        arrays = [read(x, label) for label, x in inputs.items()]
+        out = np.empty_like(arrays[0])
+        symbol(*(_ptr(x) for x in arrays), _ptr(out))
         return out
+
+    @staticmethod
+    def _integrate(symbol, read, q, v, u, h, substeps, rk4, viscous, coulomb) -> tuple[np.ndarray, np.ndarray]:
+        """``formation_integrate`` (or its lanes'): each input read by ``read``; new copies of ``q``, ``v``, advanced."""
+        q, v, u = read(q, "q").copy(), read(v, "v").copy(), read(u, "u")
+        if (viscous is None) != (coulomb is None):
+            raise ValueError("viscous and coulomb: both or neither")
+        fv = None if viscous is None else read(viscous, "viscous")
+        fc = None if coulomb is None else read(coulomb, "coulomb")
+        symbol(
+            1 if rk4 else 0, int(substeps), float(h), _ptr(u),
+            None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
+        )
+        return q, v
 
     def integrate(self, q, v, u, *, h: float, substeps: int = 1, rk4: bool = True, viscous=None, coulomb=None):
         """One control period with the torque ``u`` (nv,) held: ``substeps`` RK4 or semi-implicit Euler steps of ``h`` s.
@@ -111,18 +126,7 @@ class GeneratedDynamics:
         With ``viscous``/``coulomb`` (nv,), the torque at each stage is ``u − F_v q̇ − F_c sign(q̇)``.
         Returns the new ``(q, v)``, rad and rad/s (nv,) each; the inputs are not changed.
         """
-        n = self.nv
-        q, v = _in(q, n, "q").copy(), _in(v, n, "v").copy()
-        u = _in(u, n, "u")
-        if (viscous is None) != (coulomb is None):
-            raise ValueError("viscous and coulomb: both or neither")
-        fv = None if viscous is None else _in(viscous, n, "viscous")
-        fc = None if coulomb is None else _in(coulomb, n, "coulomb")
-        self._lib.formation_integrate(
-            1 if rk4 else 0, int(substeps), float(h), _ptr(u),
-            None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
-        )
-        return q, v
+        return self._integrate(self._lib.formation_integrate, self._joints_in, q, v, u, h, substeps, rk4, viscous, coulomb)
 
     # -- four robots per call (formation.codegen.lanes): arrays (4, nv), one robot per row -------------
 
@@ -137,29 +141,15 @@ class GeneratedDynamics:
 
     def aba_lanes(self, q, v, tau) -> np.ndarray:
         """:meth:`aba` of four robots at once: rows of ``q``, ``v``, ``tau`` (4, nv); returns q̈ (4, nv)."""
-        q, v, tau = self._lanes_in(q, "q"), self._lanes_in(v, "v"), self._lanes_in(tau, "tau")
-        out = np.empty_like(q)
-        self._lib.formation_aba_4(_ptr(q), _ptr(v), _ptr(tau), _ptr(out))
-        return out.T.copy()
+        return self._call(self._lib.formation_aba_4, self._lanes_in, q=q, v=v, tau=tau).T.copy()
 
     def rnea_polarised_lanes(self, q, v, w, a) -> np.ndarray:
         """:meth:`rnea_polarised` of four robots at once (rows, (4, nv) each)."""
-        q, v, w, a = (self._lanes_in(x, label) for x, label in ((q, "q"), (v, "v"), (w, "w"), (a, "a")))
-        out = np.empty_like(q)
-        self._lib.formation_rnea_polarised_4(_ptr(q), _ptr(v), _ptr(w), _ptr(a), _ptr(out))
-        return out.T.copy()
+        return self._call(self._lib.formation_rnea_polarised_4, self._lanes_in, q=q, v=v, w=w, a=a).T.copy()
 
     def integrate_lanes(self, q, v, u, *, h: float, substeps: int = 1, rk4: bool = True, viscous=None, coulomb=None):
         """:meth:`integrate` of four robots at once (rows, (4, nv) each); returns the new ``(q, v)``, (4, nv) each."""
-        q, v, u = self._lanes_in(q, "q"), self._lanes_in(v, "v"), self._lanes_in(u, "u")
-        if (viscous is None) != (coulomb is None):
-            raise ValueError("viscous and coulomb: both or neither")
-        fv = None if viscous is None else self._lanes_in(viscous, "viscous")
-        fc = None if coulomb is None else self._lanes_in(coulomb, "coulomb")
-        self._lib.formation_integrate_4(
-            1 if rk4 else 0, int(substeps), float(h), _ptr(u),
-            None if fv is None else _ptr(fv), None if fc is None else _ptr(fc), _ptr(q), _ptr(v),
-        )
+        q, v = self._integrate(self._lib.formation_integrate_4, self._lanes_in, q, v, u, h, substeps, rk4, viscous, coulomb)
         return q.T.copy(), v.T.copy()
 
     def _frame_index(self, k: int) -> int:
