@@ -33,37 +33,29 @@ namespace formation {
 // Only the joints formation's robots have (continuous joints come as revolute ones): the 8 of a
 // fixed-base arm with nq = nv, and the planar and free-flyer roots (joint 1 only: formation.native
 // checks it). A variant of 10 types instead of Pinocchio's 25 compiles several times faster and
-// dispatches a little faster.
+// dispatches a little faster. The models' variant and the data's are the same list, of Pinocchio's
+// JointModel*Tpl or of its JointData*Tpl (Pinocchio reads only the two variants of a collection).
+template <typename Scalar, int Options, template <typename, int, int> class Revolute,
+          template <typename, int> class RevoluteUnaligned, template <typename, int, int> class Prismatic,
+          template <typename, int> class PrismaticUnaligned, template <typename, int> class Planar,
+          template <typename, int> class FreeFlyer>
+using ArmJointVariant =
+    boost::variant<Revolute<Scalar, Options, 0>, Revolute<Scalar, Options, 1>, Revolute<Scalar, Options, 2>,
+                   RevoluteUnaligned<Scalar, Options>, Prismatic<Scalar, Options, 0>, Prismatic<Scalar, Options, 1>,
+                   Prismatic<Scalar, Options, 2>, PrismaticUnaligned<Scalar, Options>, Planar<Scalar, Options>,
+                   FreeFlyer<Scalar, Options>>;
+
 template <typename _Scalar, int _Options>
 struct JointCollectionArmTpl {
   typedef _Scalar Scalar;
   static constexpr int Options = _Options;
-  typedef pin::JointModelRevoluteTpl<Scalar, Options, 0> JointModelRX;
-  typedef pin::JointModelRevoluteTpl<Scalar, Options, 1> JointModelRY;
-  typedef pin::JointModelRevoluteTpl<Scalar, Options, 2> JointModelRZ;
-  typedef pin::JointModelRevoluteUnalignedTpl<Scalar, Options> JointModelRevoluteUnaligned;
-  typedef pin::JointModelPrismaticTpl<Scalar, Options, 0> JointModelPX;
-  typedef pin::JointModelPrismaticTpl<Scalar, Options, 1> JointModelPY;
-  typedef pin::JointModelPrismaticTpl<Scalar, Options, 2> JointModelPZ;
-  typedef pin::JointModelPrismaticUnalignedTpl<Scalar, Options> JointModelPrismaticUnaligned;
-  typedef pin::JointModelPlanarTpl<Scalar, Options> JointModelPlanar;
-  typedef pin::JointModelFreeFlyerTpl<Scalar, Options> JointModelFreeFlyer;
-  typedef boost::variant<JointModelRX, JointModelRY, JointModelRZ, JointModelRevoluteUnaligned, JointModelPX,
-                         JointModelPY, JointModelPZ, JointModelPrismaticUnaligned, JointModelPlanar,
-                         JointModelFreeFlyer>
+  typedef ArmJointVariant<Scalar, Options, pin::JointModelRevoluteTpl, pin::JointModelRevoluteUnalignedTpl,
+                          pin::JointModelPrismaticTpl, pin::JointModelPrismaticUnalignedTpl, pin::JointModelPlanarTpl,
+                          pin::JointModelFreeFlyerTpl>
       JointModelVariant;
-  typedef pin::JointDataRevoluteTpl<Scalar, Options, 0> JointDataRX;
-  typedef pin::JointDataRevoluteTpl<Scalar, Options, 1> JointDataRY;
-  typedef pin::JointDataRevoluteTpl<Scalar, Options, 2> JointDataRZ;
-  typedef pin::JointDataRevoluteUnalignedTpl<Scalar, Options> JointDataRevoluteUnaligned;
-  typedef pin::JointDataPrismaticTpl<Scalar, Options, 0> JointDataPX;
-  typedef pin::JointDataPrismaticTpl<Scalar, Options, 1> JointDataPY;
-  typedef pin::JointDataPrismaticTpl<Scalar, Options, 2> JointDataPZ;
-  typedef pin::JointDataPrismaticUnalignedTpl<Scalar, Options> JointDataPrismaticUnaligned;
-  typedef pin::JointDataPlanarTpl<Scalar, Options> JointDataPlanar;
-  typedef pin::JointDataFreeFlyerTpl<Scalar, Options> JointDataFreeFlyer;
-  typedef boost::variant<JointDataRX, JointDataRY, JointDataRZ, JointDataRevoluteUnaligned, JointDataPX, JointDataPY,
-                         JointDataPZ, JointDataPrismaticUnaligned, JointDataPlanar, JointDataFreeFlyer>
+  typedef ArmJointVariant<Scalar, Options, pin::JointDataRevoluteTpl, pin::JointDataRevoluteUnalignedTpl,
+                          pin::JointDataPrismaticTpl, pin::JointDataPrismaticUnalignedTpl, pin::JointDataPlanarTpl,
+                          pin::JointDataFreeFlyerTpl>
       JointDataVariant;
 };
 using ArmModel = pin::ModelTpl<double, 0, JointCollectionArmTpl>;
