@@ -162,5 +162,3 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         values = (q, *self.rates(t, q))
         self._last = (t, values)
         return ReferenceSample(*(x.copy() for x in values))
-
-
