@@ -15,7 +15,8 @@ what H, C, G and every Jacobian are taken with respect to). Joint by joint:
 
 Positions move by :meth:`integrate` (``q ⊕ v``) and compare by :meth:`difference`
 (``q₁ ⊖ q₀``, the tangent vector with ``q₀ ⊕ (q₁ ⊖ q₀) = q₁``), Pinocchio's Lie-group
-API on the robot's model. A model without a root joint is a vector space in these
+API on the robot's model, except a planar root's block: :mod:`formation.se2` computes
+the same maps without Pinocchio's cancellations at small angles. A model without a root joint is a vector space in these
 coordinates (:attr:`flat`): ``integrate`` is ``q + v``, ``difference`` is
 ``q₁ − q₀`` with continuous rows wrapped to (−π, π], as fixed-base arms have
 always been computed.
@@ -33,6 +34,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
+from . import se2
 from .errors import ConfigurationError, RobotModelError, list_choices
 
 #: Pinocchio's continuous joints (revolute without limits: nq = 2 for (cos θ, sin θ), nv = 1).
@@ -174,6 +176,9 @@ class ConfigurationSpace:
         self._angle_v, self._angle_f = np.array(angle_v, dtype=np.intp), np.array(angle_f, dtype=np.intp)
         self._eye = np.eye(self.nv)
         self._root_embedding = None if self.root is None else self.root.embedding
+        # a planar root's block by formation.se2 (Pinocchio's SE(2) cancels at small angles), every
+        # other joint's by Pinocchio (a root is joint 1: its block comes first in q and v)
+        self._planar = self.root is not None and self.root.kind == "planar"
 
     # -- coordinates ------------------------------------------------------------------
 
@@ -210,6 +215,8 @@ class ConfigurationSpace:
         if self.flat:
             return q + v
         moved = pin.integrate(self.model, self.configuration(q), v)
+        if self._planar:
+            moved[:4] = se2.integrate(q, v)
         if self.identity:
             return moved
         out = self.coordinates(moved)
@@ -224,7 +231,10 @@ class ConfigurationSpace:
         if self.flat:
             delta = np.asarray(q_to, dtype=float) - np.asarray(q_from, dtype=float)
             return delta if self.identity else wrap_angles(delta, self.continuous)
-        return pin.difference(self.model, self.configuration(q_from), self.configuration(q_to))
+        out = pin.difference(self.model, self.configuration(q_from), self.configuration(q_to))
+        if self._planar:
+            out[:3] = se2.difference(q_from, q_to)
+        return out
 
     def difference_jacobians(self, q_from: np.ndarray, q_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(∂(q_to ⊖ q_from)/∂q_from, ∂(q_to ⊖ q_from)/∂q_to)``, each (nv, nv), in tangent coordinates.
@@ -234,10 +244,11 @@ class ConfigurationSpace:
         if self.flat:
             return -self._eye, self._eye
         a, b = self.configuration(q_from), self.configuration(q_to)
-        return (
-            pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG0),
-            pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG1),
-        )
+        d0 = pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG0)
+        d1 = pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG1)
+        if self._planar:  # (block diagonal: joint by joint)
+            d0[:3, :3], d1[:3, :3] = se2.difference_jacobians(q_from, q_to)
+        return d0, d1
 
     def difference_rate(self, q_from: np.ndarray, q_to: np.ndarray, v_to: np.ndarray) -> np.ndarray:
         """``d/dt (q_to ⊖ q_from)`` (nv,) while ``q_to`` moves at the body velocity ``v_to`` (``q_from`` still).
@@ -248,7 +259,10 @@ class ConfigurationSpace:
         if self.flat:
             return v_to
         a, b = self.configuration(q_from), self.configuration(q_to)
-        return pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG1) @ v_to
+        jacobian = pin.dDifference(self.model, a, b, pin.ArgumentPosition.ARG1)
+        if self._planar:
+            jacobian[:3, :3] = se2.log_jacobian(q_from, q_to)
+        return jacobian @ v_to
 
     def transport(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
         """The map (nv, nv) of body velocities at ``q_from`` to body velocities at ``q_to``.

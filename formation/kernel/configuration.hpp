@@ -5,10 +5,13 @@
 // rows. Only robots with a planar or free-flyer root come here: an arm's q moves by + (integrator.hpp).
 // Continuous joints are revolute ones in the loop's model (dynamics.hpp): their differences are
 // wrapped to (−π, π] here, as Pinocchio's (cos θ, sin θ) joints give them on the reference path.
+// A planar root's block is se2.hpp's (Pinocchio's SE(2) cancels at small angles), as on the
+// reference path (formation/configuration_space.py); a root is joint 1, its block first.
 #pragma once
 
 #include "common.hpp"
 #include "dynamics.hpp"
+#include "se2.hpp"
 
 #include <pinocchio/algorithm/joint-configuration.hpp>
 
@@ -20,12 +23,14 @@ namespace formation::configuration {
 inline void integrate(const Dynamics &robot, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
                       Eigen::Ref<Vec> out) {
   pin::integrate(robot.model(), q, v, out);
+  if (robot.root() == PLANAR) se2::integrate(q.data(), v.data(), out.data());
 }
 
 // q_to ⊖ q_from into out (nv): continuous joints (`wrap`, velocity rows) the short way.
 inline void difference(const Dynamics &robot, const Eigen::Ref<const Vec> &q_from, const Eigen::Ref<const Vec> &q_to,
                        const std::vector<int> &wrap, Eigen::Ref<Vec> out) {
   pin::difference(robot.model(), q_from, q_to, out);
+  if (robot.root() == PLANAR) se2::difference(q_from.data(), q_to.data(), out.data());
   for (int c : wrap) out[c] = wrap_angle(out[c]);
 }
 
@@ -34,6 +39,7 @@ inline void difference_jacobian(const Dynamics &robot, const Eigen::Ref<const Ve
                                 const Eigen::Ref<const Vec> &q_to, Eigen::Ref<Mat> J) {
   J.setZero();
   pin::dDifference(robot.model(), q_from, q_to, J, pin::ARG1);
+  if (robot.root() == PLANAR) se2::log_jacobian(q_from.data(), q_to.data(), J);
 }
 
 // The root's placement in the base frame from its coordinates (ConfigurationSpace.root_placement).
