@@ -2,7 +2,9 @@
 
 Theorem 1 (regulation) on a cycle of two free flyers and two holonomic bases, the
 leader's goal a pose: V never rises by more than the integration error (the same
-run with half the RK4 step), and it falls with every error. Theorem 2 (instant
+run with half the RK4 step), and it falls with every error; started from rest (a
+scenario file with no twist written), V rises over the first sample by the zero-order
+hold's own error alone, of order Δt⁴ in the control period. Theorem 2 (instant
 propagation) on a tree of bases, free flyers and a mobile manipulator behind a base
 that drives a circle: every error converges to the zero-order hold's. Theorem 3
 (delayed propagation): the steady errors are proportional to the sampling period
@@ -14,11 +16,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
 from formation.constraints import FramePoseOffset, FramePositionOffset, JointSynchronization
 from formation.control import DelayedFormationTracking, FormationRegulation, FormationTracking, RobotState
 from formation.graph import Edge, FormationGraph
 from formation.imperfections import Imperfections, ModelError, Network, SensorModel, Sensing
+from formation.scenario import build, parse_scenario
+from formation.shipped import ROBOTS_DIR
 from formation.simulation import SimulationSettings, simulate
 from moving_teams import SlidingCircleReference, base, flyer, mobile_arm
 
@@ -94,6 +99,72 @@ def test_theorem1_convergence_with_moving_robots(regulation_runs):
     leader = controller.graph.robots["f1"]
     assert np.max(np.abs(leader.difference(result.leader_reference[-1], result.q["f1"][-1]))) < 1e-3
     np.testing.assert_allclose(np.linalg.norm(result.q["f1"][:, 3:7], axis=1), 1.0, atol=1e-12)
+
+
+def _pose(xyz, rpy):
+    return {"pose": {"xyz": list(xyz), "rpy": list(rpy)}}
+
+
+#: The same cycle as a scenario file writes it: no gain written (derived), no velocity written (from rest).
+CYCLE_FROM_REST = {
+    "name": "cycle_from_rest",
+    "robots": [
+        {"name": "f1", "urdf": str(ROBOTS_DIR / "free_flyer.urdf"), "root_joint": "free_flyer",
+         "initial": _pose((0, 0, 1), (0.2, -0.1, 0.3))},
+        {"name": "f2", "urdf": str(ROBOTS_DIR / "free_flyer.urdf"), "root_joint": "free_flyer",
+         "initial": _pose((0, 1, 1), (-0.1, 0.25, -0.2))},
+        {"name": "b1", "urdf": str(ROBOTS_DIR / "holonomic_base.urdf"), "root_joint": "planar",
+         "initial": _pose((-0.3, 0.6, 0), (0, 0, 0.4))},
+        {"name": "b2", "urdf": str(ROBOTS_DIR / "holonomic_base.urdf"), "root_joint": "planar",
+         "initial": _pose((0.2, -0.3, 0), (0, 0, -0.3))},
+    ],
+    "leader": "f1",
+    "edges": [
+        {"i": "f1", "j": "f2", "constraint": {"kind": "frame_pose", "frame_i": "body", "frame_j": "body", "offset_xyz": [0, -1, 0]}},
+        {"i": "f2", "j": "b1", "constraint": {"kind": "frame_offset", "frame_i": "body", "frame_j": "top", "offset": [0, 0, 1]}},
+        {"i": "b1", "j": "b2", "constraint": {"kind": "joint_sync", "offset": [0, 1, 0]}},
+        {"i": "b2", "j": "f1", "constraint": {"kind": "frame_pose", "frame_i": "top", "frame_j": "body", "offset_xyz": [0, 0, -1]}},
+    ],
+    "controller": {"type": "regulation"},
+    "reference": {"kind": "constant", "pose": {"xyz": [0.5, -0.3, 1.2], "rpy": [0, 0, 0.9]}},
+    "simulation": {"duration": 1.0, "control_period": 0.002},
+}
+
+
+def test_theorem1_from_rest_v_rises_at_the_first_sample_by_the_zero_order_hold_alone():
+    """From rest the first held torque has no damping in it (``−B v₀ = 0``), so over the first period
+    ``V̇ = vᵀ(∇W(q) − ∇W(q₀) − (G(q) − G(q₀))) ≈ aᵀK a t³/2`` (``a`` the first acceleration, ``K`` the
+    stiffness of the formation's and the goal's potential ``W``): V gains ``aᵀK a Δt⁴/8``, the sampled-data
+    law's own error, of order Δt⁴ in the control period at fixed gains, and not the integrator's (the same
+    with a step four times finer). From the second sample on the held torque damps, and V falls.
+    docs/equations.md, Theorem 1 in sampled data."""
+    built = build(parse_scenario(yaml.safe_dump(CYCLE_FROM_REST)))
+    controller, initial = built.controller, built.initial
+    assert not controller.graph.is_tree and built.gains.table["derived"]
+    assert all(not np.any(state.v) for state in initial.values())
+    periods = (4e-3, 2e-3, 1e-3, 5e-4)
+    rises = []
+    for period in periods:  # the gains derived for 2 ms, fixed
+        coarse, fine = (simulate(controller, SimulationSettings(duration=10 * period, control_period=period,
+                                                                integration_step=step), initial)
+                        for step in (None, period / 4))
+        V = coarse.lyapunov
+        np.testing.assert_allclose(V[0], controller.lyapunov(initial, 0.0), rtol=1e-14)  # V at the initial state
+        rise = V[1] - V[0]
+        assert rise > 0.0
+        assert abs(rise - (fine.lyapunov[1] - fine.lyapunov[0])) <= 1e-3 * rise, period  # not the integration's error
+        assert np.max(np.diff(V)[1:]) < 0.0, period
+        rises.append(rise)
+    slope = float(np.polyfit(np.log(periods), np.log(rises), 1)[0])
+    assert 3.9 <= slope <= 4.1, (slope, rises)
+    # over the run, at the period the gains were derived for: V falls from the second sample on, within the
+    # integration error (the same run at half the RK4 step)
+    period = built.settings.control_period
+    runs = [simulate(controller, SimulationSettings(duration=1.0, control_period=period, integration_step=step), initial)
+            for step in (None, period / 2)]
+    V = runs[0].lyapunov
+    integration_error = float(np.max(np.abs(V - runs[1].lyapunov)))
+    assert float(np.max(np.diff(V)[1:])) <= integration_error
 
 
 # -- Theorems 2 and 3 -------------------------------------------------------------------------------------------
