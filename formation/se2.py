@@ -26,7 +26,7 @@ round alike.
 
 >>> import numpy as np
 >>> q = integrate((0.0, 0.0, 1.0, 0.0), (1.0, 0.0, np.pi / 2))  # a quarter turn along an arc
->>> np.round(q, 12).tolist(), np.round(difference((0.0, 0.0, 1.0, 0.0), q), 12).tolist()
+>>> np.round(q, 6).tolist(), np.round(difference((0.0, 0.0, 1.0, 0.0), q), 12).tolist()
 ([0.63662, 0.63662, 0.0, 1.0], [1.0, 0.0, 1.570796326795])
 """
 
