@@ -38,6 +38,11 @@ from moving_teams import SlidingCircleReference, TwistReference, base, flyer, fl
 from test_fast_path import TOL, assert_same
 
 GAIN = 200.0
+DURATION = 2.0  # s: 1000 samples at 2 ms (the two engines round alike over runs this long: formation/se2.py)
+#: The mixed team under instant tracking is no contracting loop past about 0.2 s: the 2-DOF arm 'a' chases the
+#: UR5's tool out of its reach (up to 290 rad/s), where a nudge of 1e-15 of the initial velocities moves its torque
+#: by 1e-9 at sample 110 on the reference path alone. Held over 0.1 s.
+SHORTER = {("mixed", "instant"): 0.1}
 
 
 @pytest.fixture(autouse=True)
@@ -137,13 +142,13 @@ def controller_of(kind: str, graph):
 
 
 def both(controller, initial, imperfections=None, **settings):
-    """Both engines' runs of 0.1 s (50 samples), the leader of a tracking law near its reference."""
+    """Both engines' runs of DURATION s, the leader of a tracking law near its reference."""
     leader = controller.graph.leader
     if controller.propagates_reference:  # the leader near its reference (a far one asks kN of the base)
         robot = controller.graph.robots[leader]
         start = controller.reference.sample(0.0).position
         initial = {**initial, leader: RobotState(robot.integrate(start, 0.02 * np.ones(robot.n)), initial[leader].v)}
-    run = SimulationSettings(**({"duration": 0.1, "control_period": 2e-3} | settings))
+    run = SimulationSettings(**({"duration": DURATION, "control_period": 2e-3} | settings))
     reference = simulate(controller, run, initial, imperfections=imperfections)
     compiled = CompiledFormation(controller)
     return reference, compiled.run(run, initial, imperfections=imperfections), compiled
@@ -192,7 +197,7 @@ def test_the_kernels_group_operations_are_pinocchios(make, rng):
 def test_every_controller_equals_the_reference(team, kind):
     graph = TEAMS[team]()
     controller = controller_of(kind, graph)
-    reference, fast, compiled = both(controller, states(graph, seed=3))
+    reference, fast, compiled = both(controller, states(graph, seed=3), duration=SHORTER.get((team, kind), DURATION))
     assert reference.completed
     assert_equal_runs(reference, fast)
     # the records keep q (nq) and v (nv) as the reference's result does
