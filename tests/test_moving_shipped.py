@@ -8,7 +8,9 @@ held to that decay from the errors at the last waypoint. ``mobile_manipulator``
 (TIAGo on a planar root with a UR5 and a Panda) uses delayed propagation: by
 Theorem 3 its steady errors are ``c·Δt``, so the same team with the same gains at
 half the period has half the errors (log-log slope ≈ 1). (Theorem 1 on a cycle
-of free flyers and holonomic bases is tests/test_moving_theorems.py's.)
+of free flyers and holonomic bases is tests/test_moving_theorems.py's.) Each team
+runs alike on both engines, to 1e-9 on every recorded array, over its whole run
+or, for the fleet, its first 5 s (the reference path's pace sets how long).
 """
 
 from __future__ import annotations
@@ -20,9 +22,12 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import require_native_backend
 from formation.runner import run_scenario
-from formation.scenario import build, parse_scenario
+from formation.scenario import build, load_scenario, parse_scenario
 from formation.shipped import shipped_scenarios
+from formation.simulation import simulate
+from test_fast_path import assert_same
 from test_shipped_teams import _numbers_for_gains
 
 MOVING_TEAMS = ("fleet_v", "free_flyers", "mobile_manipulator")
@@ -44,6 +49,27 @@ def test_a_moving_team_writes_no_gain_and_passes_the_precheck(name):
     built = build(parse_scenario(shipped_scenarios()[name].read_text(), shipped_scenarios()[name]))
     assert any(robot.root is not None for robot in built.robots)
     assert built.gains.table["derived"] and built.gains.precheck == "done" and built.gains.violations == []
+
+
+#: Seconds of each team held equal on both engines (None: the whole shipped run), each about 20 s of test on
+#: the reference path: fleet_v past its second waypoint (4 s) and into the turn (2500 samples of seven bases),
+#: free_flyers' 11 s and mobile_manipulator's 10 s whole. ``python benchmarks/engine_gaps.py DIR`` prints the
+#: gaps over every whole shipped run (DIR from ``benchmarks/bit_identity.py run``).
+BOTH_ENGINES_SECONDS = {"fleet_v": 5.0, "free_flyers": None, "mobile_manipulator": None}
+
+
+@pytest.mark.parametrize("name", MOVING_TEAMS)
+def test_a_moving_team_runs_alike_on_both_engines(name):
+    require_native_backend()
+    from formation.fast import simulate_fast
+
+    scenario = load_scenario(shipped_scenarios()[name])
+    if BOTH_ENGINES_SECONDS[name] is not None:
+        scenario = scenario.with_duration(BOTH_ENGINES_SECONDS[name])
+    built = build(scenario)
+    reference = simulate(built.controller, built.settings, built.initial)
+    assert reference.completed
+    assert_same(reference, simulate_fast(built.controller, built.settings, built.initial), tol=1e-9)
 
 
 def _decay_bound(error_at_rest: float, rate: float, seconds: float, depth: int) -> float:
