@@ -27,7 +27,7 @@ CORE = [
     "formation.robot",
 ]
 
-MODULES = sorted({"formation.errors", "formation.gains", "formation.notebook", "formation.paper", *CORE})
+MODULES = sorted({"formation.errors", "formation.gains", "formation.notebook", "formation.paper", "formation.se2", *CORE})
 
 
 @pytest.mark.parametrize("name", CORE)
