@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from formation import se2
 from formation.configuration_space import rk4_step
 from formation.errors import ConfigurationError, LockedJointError, RobotModelError, SimulationSettingsError
 from formation.example_robots import example_robot_urdf
@@ -152,10 +153,17 @@ def test_integrate_and_difference_are_pinocchio_s(moving, rng):
         # continuous joints stay lifted: the angle moves by exactly v, the point is Pinocchio's
         np.testing.assert_allclose(robot.configuration(moved), pin.integrate(robot.model, robot.configuration(q), v), atol=1e-14)
         other, _ = random_state(robot, rng)
-        np.testing.assert_allclose(
-            robot.difference(q, other), pin.difference(robot.model, robot.configuration(q), robot.configuration(other)),
-            rtol=0, atol=1e-14,
-        )
+        ours = robot.difference(q, other)
+        pinocchios = pin.difference(robot.model, robot.configuration(q), robot.configuration(other))
+        root = 3 if robot.root.kind == "planar" else 0
+        np.testing.assert_allclose(ours[root:], pinocchios[root:], rtol=0, atol=1e-14)
+        if root:
+            # a planar root's log is formation.se2's: it inverts exp to round-off, where Pinocchio's SE(2) log, which
+            # cancels, is off by up to 1e-11 on such poses; the gap between the two is Pinocchio's own round trip's
+            np.testing.assert_allclose(se2.integrate(q, ours), other[:4], rtol=0, atol=1e-14)
+            round_trip = np.abs(np.subtract(se2.integrate(q, pinocchios), other[:4])).max()
+            gap_bound = 1e-14 + np.abs(se2.log_jacobian(q, other)).sum(axis=1).max() * round_trip
+            assert np.abs(ours[:3] - pinocchios[:3]).max() <= gap_bound
 
 
 def test_integrate_difference_round_trips(moving, rng):
