@@ -4,8 +4,8 @@ A planar root is ``q = (x, y, cos θ, sin θ)`` with the body velocity ``ξ = (v
 (:mod:`formation.configuration_space`). Pinocchio's SE(2) computes the same maps, but
 by subtractions that cancel at small angles: its ``exp`` divides ``(−v_y, v_x) − R(ω)(…)``
 by ω, and its ``log`` and ``Jlog`` take ``α(θ) = θ sin θ / (2 (1 − cos θ))`` with
-``1 − cos θ`` by subtraction, which keeps only ``θ²/2ε`` of its digits above its series'
-threshold of 1e-4 rad (2e-8 relative at 1e-4 rad, 2e-12 at 0.01 rad). One RK4 stage
+``1 − cos θ`` by subtraction, whose relative error ``ε/(1 − cos θ) ≈ 2ε/θ²`` above its
+series' threshold of 1e-4 rad is 2e-8 at 1e-4 rad and 2e-12 at 0.01 rad. One RK4 stage
 turns a base by ``ω h/2``, about 1e-4 rad, so a rounding difference of 1e-16 in ``q``
 came out of ``Jlog`` at 1e-10 in a stage's velocity: the integration lost digits, and the
 two engines, which round differently in their last bit, drifted apart. The same maps
