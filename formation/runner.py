@@ -382,11 +382,13 @@ def write_output_folder(
 
     try:
         with held():
-            paths = _write_files(
+            paths, figure_job = _write_files(
                 folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, replay_worker, note
             )
+            summary = summarize(built, result, wall_time)  # (while the figure process draws)
+            if figure_job is not None:
+                paths.update(_drawn_figures(figure_worker, figure_job, note))
             paths.update(files or {})
-            summary = summarize(built, result, wall_time)
             summary.update(summary_extra or {})
             paths["summary"] = folder.path / "summary.json"
             summary["files"] = {role: path.name for role, path in paths.items()}
@@ -404,9 +406,10 @@ def write_output_folder(
 
 
 def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationResult, wall_time: float, draw: bool,
-                 figure_format: str, replay: bool, scene, worker, replay_worker, note) -> dict[str, Path]:
-    """Every file of the folder but ``summary.json``, each whole; their paths by role (the helper
-    processes draw the figures and write the replay meanwhile)."""
+                 figure_format: str, replay: bool, scene, worker, replay_worker, note):
+    """Every file of the folder but the figures and ``summary.json``, each whole: their paths by role, and
+    the figures' job (``None``: none drawn) whose files :func:`_drawn_figures` gives (the helper processes
+    draw the figures and write the replay meanwhile)."""
     scenario = built.scenario
     paths: dict[str, Path] = {}
     if draw and not len(result.time):
@@ -432,9 +435,7 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
             paths.update(_write_replay(scene, built, result, folder, note, replay_worker))
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
-    if draw:
-        paths.update(_drawn_figures(worker, figures, note))
-    return paths
+    return paths, figures if draw else None
 
 
 def _figure_title(name: str, result: SimulationResult) -> str:
