@@ -53,6 +53,7 @@ from collections.abc import Sequence
 from typing import TextIO
 
 from . import __version__
+from .arguments import checked_number
 from .errors import FormationError, SimulationSizeError, one_line
 from .signals import Interrupted, received_signal, stop_on_signals
 from .viz import FIGURE_FORMATS, playback_speed
@@ -80,13 +81,7 @@ INTERACTIVE_WAIT = 10.0
 
 def _seconds(text: str) -> float:
     """A wait in seconds: a number >= 0, or ``inf``."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (or 'inf'), got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (or 'inf'), got {text!r}")
-    return value
+    return checked_number(text, float, lambda value: value >= 0, "seconds >= 0 (or 'inf')")
 
 
 class ProgressBar:
