@@ -105,11 +105,11 @@ def test_replay_embeds_each_mesh_file_once(z1_replay):
     assert len(uses) == sum(r.geometry.ngeoms for r in scene.robots)
     assert {c["mesh"] for c in uses} == set(range(len(files)))
     # the page is the viewer, each mesh once, the commands and the motion: nothing per robot copy of a mesh
-    from formation.viz.page import _viewer_js
+    from formation.viz.page import viewer_js_path
 
     mesh_bytes = sum(len(m[k]) for m in data["meshes"] for k in ("position", "normal", "index"))
     rest = len(json.dumps(data["commands"])) + len(json.dumps(data["animation"]))
-    assert len(html) <= len(_viewer_js()) + mesh_bytes + rest + 16_000
+    assert len(html) <= len(viewer_js_path().read_text(encoding="utf-8")) + mesh_bytes + rest + 16_000
     assert mesh_bytes < sum(Path(f).stat().st_size for f in files)  # smaller than the files, embedded once
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PageRecorder", "page_html"]
+__all__ = ["PageRecorder", "page_html", "viewer_js_path"]
 
 
 class PageRecorder:
@@ -63,11 +63,11 @@ class PageRecorder:
         pass
 
 
-def _viewer_js() -> str:
-    """meshcat's viewer bundle (three.js included), as its static export inlines it."""
+def viewer_js_path() -> Path:
+    """meshcat's viewer bundle (three.js included), the file its static export inlines."""
     from .window import import_meshcat
 
-    return (Path(import_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text(encoding="utf-8")
+    return Path(import_meshcat().viewer_assets_path()) / "dist" / "main.min.js"
 
 
 # The page's own script: decodes the table and the motion, then runs the commands in order.
@@ -141,8 +141,11 @@ _BOOT = r"""
 """
 
 
-def page_html(commands: list[dict], meshes: list[dict], animation: dict | None, *, title: str = "MeshCat") -> str:
+def page_html(commands: list[dict], meshes: list[dict], animation: dict | None, *, title: str = "MeshCat",
+              viewer_js: str | Path | None = None) -> str:
     """The page: ``commands`` from a :class:`PageRecorder`, ``meshes`` encoded by the table, ``animation`` (see below).
+
+    ``viewer_js``: the path of meshcat's viewer bundle (default :func:`viewer_js_path`, which imports meshcat).
 
     ``animation``: ``{"fps", "frames", "width", "values" (base64 float32, frames × width),
     "tracks": [{"path", "name", "type", "column", "size"} | {"path", "name", "type", "keys": [[frame, value], ...]}],
@@ -153,7 +156,7 @@ def page_html(commands: list[dict], meshes: list[dict], animation: dict | None, 
     return (
         "<!DOCTYPE html>\n<html>\n<head> <meta charset=utf-8> <title>" + escape(title) + "</title> </head>\n<body>\n"
         '<div id="meshcat-pane"></div>\n'
-        "<script>\n" + _viewer_js() + "\n</script>\n"
+        "<script>\n" + Path(viewer_js or viewer_js_path()).read_text(encoding="utf-8") + "\n</script>\n"
         '<script>\nvar viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));\n</script>\n'
         "<script>\nconst FORMATION_REPLAY = " + script + ";\n" + _BOOT + "</script>\n"
         "<style> body {margin: 0; } #meshcat-pane { width: 100vw; height: 100vh; overflow: hidden; } </style>\n"

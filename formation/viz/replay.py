@@ -45,17 +45,17 @@ class ReplayPage:
     their residuals there; default: from the scene's constraints); the
     second (:meth:`html`) samples the recorded motion and makes the page.
     The replay process (:mod:`formation.viz.replay_worker`) takes the first
-    step while the run simulates.
+    step while the run simulates, with ``cache``: a team of fixed bases whose
+    scene was loaded at this pose before takes it from
+    :mod:`formation.viz.replay_cache` (meshcat is not even imported; the page
+    is the same bytes), any other is loaded (:func:`warm_up` first) and kept there.
 
     Raises:
         ViewerError: the team is beyond :data:`REPLAY_NODE_LIMIT` or meshcat rejected a command.
     """
 
-    def __init__(self, scene, initial=None, *, title: str = "", meshes=None, norms=None) -> None:
-        from .meshes import MeshTable
-        from .page import PageRecorder
-        from .view import SceneView
-        from .window import visualizer
+    def __init__(self, scene, initial=None, *, title: str = "", meshes=None, norms=None, cache: bool = False) -> None:
+        from .posing import Poser
 
         if scene.node_count > REPLAY_NODE_LIMIT:
             raise ViewerError(
@@ -63,6 +63,33 @@ class ReplayPage:
             )
         self.scene = scene
         self.title = title
+        poser = Poser(scene)
+        key = None
+        if cache and meshes is None and not poser.moving:
+            from . import replay_cache
+
+            if replay_cache.wanted():
+                key = replay_cache.entry_key(scene, initial, norms)
+                self.loaded = replay_cache.load(key)
+                if self.loaded is not None:  # the scene's commands as loaded before: the motion's poses only
+                    self.view = _Poses(scene, poser)
+                    return
+        self.loaded = None
+        if cache:
+            warm_up()  # (the replay process imports meshcat only for a scene it has to load)
+        self._load(scene, initial, meshes, norms)
+        if key is not None:
+            from . import replay_cache
+            from .page import viewer_js_path
+
+            replay_cache.save(key, replay_cache.CachedScene(self.window.commands, self.table.encoded(), str(viewer_js_path())))
+
+    def _load(self, scene, initial, meshes, norms) -> None:
+        from .meshes import MeshTable
+        from .page import PageRecorder
+        from .view import SceneView
+        from .window import visualizer
+
         self.window = PageRecorder()
         self.table = MeshTable() if meshes is None else meshes
         self.view = SceneView(scene, visualizer(self.window), meshes=self.table)
@@ -73,13 +100,28 @@ class ReplayPage:
 
         No sample at all gives the page of the initial pose, still.
         """
-        from .motion import animation_fps
+        from .motion import animation_fps, motion
         from .page import page_html
 
-        self.view.frame_motion(times, q)  # a team on moving roots: the floor and camera over the whole run
+        if self.loaded is None:
+            self.view.frame_motion(times, q)  # a team on moving roots: the floor and camera over the whole run
         duration = float(times[-1] - times[0]) if len(times) else 0.0
-        motion, frames = self.view.motion(times, q, residual, fps=animation_fps(self.scene, duration), speed=speed)
-        return page_html(self.window.commands, self.table.encoded(), motion if frames else None, title=self.title or "MeshCat")
+        animated, frames = motion(self.view, times, q, residual, fps=animation_fps(self.scene, duration), speed=speed)
+        title = self.title or "MeshCat"
+        if self.loaded is not None:
+            return page_html(self.loaded.commands, self.loaded.meshes, animated if frames else None, title=title,
+                             viewer_js=self.loaded.viewer_js)
+        return page_html(self.window.commands, self.table.encoded(), animated if frames else None, title=title)
+
+
+class _Poses:
+    """What :func:`formation.viz.motion.motion` reads of a :class:`~formation.viz.view.SceneView`: the scene,
+    its poser, the edges' node paths and colour bins (a page whose scene came from the cache draws nothing)."""
+
+    def __init__(self, scene, poser) -> None:
+        self.scene, self.poser = scene, poser
+        self.edge_paths = [e[0] for e in poser.edges]
+        self.colour_bin = poser.colour_bin
 
 
 def first_pose(result) -> dict | None:
@@ -123,7 +165,8 @@ def warm_up() -> None:
     installed; there, trimesh is kept out of that one import (it then fails at
     once, and viser's visualizer is skipped as it would be anyway). A later
     ``import trimesh`` (a mesh read for the first time) loads it as usual. Called
-    in the replay process only, before any other thread could import trimesh.
+    in the replay process only (a page made with ``cache``), before any other
+    thread could import trimesh.
     """
     from importlib.util import find_spec
 

@@ -3,15 +3,19 @@
 meshcat's import (with Pinocchio's visualizers) and the scene's loading cost
 more than the paper's whole simulation. So ``formation-run`` starts
 :class:`ReplayWorker` first, before its own imports: a helper process
-(:mod:`formation.viz.processes`) that imports meshcat meanwhile; once the
-scenario is built it receives the scene (:meth:`ReplayWorker.prepare`:
+(:mod:`formation.viz.processes`); once the scenario is built it receives the
+scene (:meth:`ReplayWorker.prepare`:
 :meth:`FormationScene.for_replay <formation.viz.scene.FormationScene.for_replay>`,
-meshes as stand-ins, pickled) and the run's initial pose, and loads them
-into the page (:class:`~formation.viz.replay.ReplayPage`) while the run
-simulates on the other core; once the result exists it receives the recorded
-motion (:meth:`ReplayWorker.submit`), writes ``replay.html`` whole and sends
-its path back (:meth:`ReplayWorker.wait`). The page is the one
-:func:`~formation.viz.replay.write_replay` writes in-process, byte for byte.
+meshes as stand-ins, pickled) and the run's initial pose, and loads them into
+the page (:class:`~formation.viz.replay.ReplayPage`) while the run simulates
+on the other core: from :mod:`formation.viz.replay_cache` when a run of this
+team started from this pose before (no meshcat import at all), else through
+meshcat (imported then), keeping the loaded scene there for the next run. Once
+the result exists it receives the recorded motion (:meth:`ReplayWorker.submit`),
+writes ``replay.html`` whole and sends its path back (:meth:`ReplayWorker.wait`).
+The page is the one :func:`~formation.viz.replay.write_replay` writes
+in-process (meshcat's random object ids aside: a cached scene keeps those of
+the run that loaded it).
 
 Like the figure process, it ignores the stop signals and ends with its
 parent, however the parent ended.
@@ -56,7 +60,7 @@ class ReplayWorker(Helper):
     error = ReplayWorkerError
     variable = VARIABLE
     module = "meshcat"
-    warm_up_module = "formation.viz.replay"
+    warm_up_module = "formation.viz.replay_cache"  # (meshcat is imported for a scene not in the cache only)
     process_name = "formation-replay"
 
     @staticmethod
@@ -67,7 +71,8 @@ class ReplayWorker(Helper):
 
         job = next_message(connection)
         try:
-            page, failure = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"]), None
+            page = ReplayPage(job["scene"], job["initial"], title=job["title"], norms=job["norms"], cache=True)
+            failure = None
         except Exception as error:  # noqa: BLE001 - reported once the motion is asked for
             page, failure = None, error
         motion = next_message(connection)
