@@ -428,3 +428,35 @@ def test_a_half_the_fork_could_not_draw_is_drawn_here(paper_run, tmp_path, monke
     assert list(paths) == list(local) and set(paths) == PAPER_FIGURES
     for name, path in local.items():
         assert paths[name].read_bytes() == path.read_bytes(), name
+
+
+def test_the_figure_process_s_lighter_import_draws_the_same_bytes(paper_run, tmp_path):
+    """warm_up in a fresh process defines matplotlib's artists without their generated set() docstrings; the
+    figures are byte for byte those of a process that imported matplotlib as usual, and the hook is put back."""
+    import pickle
+
+    result, options = paper_run
+    job = tmp_path / "job.pickle"
+    job.write_bytes(pickle.dumps(FigureData.of(result)))
+    draw = (
+        "import pickle, sys\n"
+        "{first}\n"
+        "from formation.viz.figures import FigureJob, warm_up\n"
+        "warm_up()\n"
+        "import matplotlib.artist as a, matplotlib.text as t\n"
+        "print(t.Text.set.__doc__ is None, a.Artist._update_set_signature_and_docstring.__name__)\n"
+        "data = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "FigureJob.of(data, sys.argv[2], units={units!r}, row_labels={rows!r}).run()\n"
+    )
+    outputs = {}
+    for label, first in (("light", "pass"), ("usual", "import matplotlib.figure")):
+        out = tmp_path / label
+        out.mkdir()
+        code = draw.format(first=first, units=options["units"], rows=options["row_labels"])
+        proc = subprocess.run([sys.executable, "-c", code, str(job), str(out)], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        outputs[label] = (proc.stdout.split(), {p.name: p.read_bytes() for p in out.iterdir()})
+    assert outputs["light"][0] == ["True", "_update_set_signature_and_docstring"]
+    assert outputs["usual"][0] == ["False", "_update_set_signature_and_docstring"]
+    assert set(outputs["light"][1]) == {f"{name}.svg" for name in PAPER_FIGURES}
+    assert outputs["light"][1] == outputs["usual"][1]
