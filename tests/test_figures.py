@@ -20,7 +20,7 @@ import pytest
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
 from formation.viz import figures
-from formation.viz.figure_worker import FigureWorker, FigureWorkerError, draw_in_two, halves, wanted
+from formation.viz.figure_worker import FigureWorker, FigureWorkerError, balanced_parts, draw_in_parts, wanted
 from formation.viz.figures import FigureData, FigureJob
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -404,26 +404,30 @@ def test_formation_run_leaves_no_figure_process_behind(tmp_path, monkeypatch, dr
     assert {p.pid for p in _children()} <= before
 
 
-def test_the_figures_are_split_in_two_halves_of_about_as_many_panels():
-    assert halves({"leader_error": 2, "formation_errors": 4, "joints": 2}) == (["formation_errors"], ["leader_error", "joints"])
-    assert halves({"leader_error": 2, "formation_errors": 1, "joints": 6, "lyapunov": 1}) == (
+def test_the_figures_are_split_in_parts_of_about_equal_cost():
+    assert balanced_parts({"leader_error": 2, "formation_errors": 4, "joints": 2}, 2) == [
+        ["formation_errors"], ["leader_error", "joints"]
+    ]
+    assert balanced_parts({"leader_error": 2, "formation_errors": 4, "joints": 2}, 3) == [
+        ["formation_errors"], ["leader_error"], ["joints"]
+    ]
+    assert balanced_parts({"leader_error": 2, "formation_errors": 1, "joints": 6, "lyapunov": 1}, 2) == [
         ["joints"], ["leader_error", "formation_errors", "lyapunov"]
-    )
-    assert halves({"joints": 3}) == (["joints"], [])
+    ]
+    assert balanced_parts({"joints": 3}, 3) == [["joints"]]
 
 
-def test_a_half_the_fork_could_not_draw_is_drawn_here(paper_run, tmp_path, monkeypatch):
-    """draw_in_two: when the forked half fails (here: a child that exits 1 having drawn nothing), this process
-    draws that half too, and every file is the one an undivided job writes, byte for byte."""
+def test_a_part_a_fork_could_not_draw_is_drawn_here(paper_run, tmp_path, monkeypatch):
+    """draw_in_parts: when a forked part fails (here: children that exit 1 having drawn nothing), this process
+    draws that part too, and every file is the one an undivided job writes, byte for byte."""
     import os
 
     result, options = paper_run
     here, there = tmp_path / "here", tmp_path / "there"
     here.mkdir(), there.mkdir()
-    failing = subprocess.Popen([sys.executable, "-c", "raise SystemExit(1)"])
-    monkeypatch.setattr(os, "fork", lambda: failing.pid)
+    monkeypatch.setattr(os, "fork", lambda: subprocess.Popen([sys.executable, "-c", "raise SystemExit(1)"]).pid)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    paths = draw_in_two(FigureJob.of(result, there, **options))
+    paths = draw_in_parts(FigureJob.of(result, there, **options))
     local = FigureJob.of(result, here, **options).run()
     assert list(paths) == list(local) and set(paths) == PAPER_FIGURES
     for name, path in local.items():

@@ -39,50 +39,59 @@ def wanted(environ=None) -> bool:
     return processes.wanted(VARIABLE, environ)
 
 
-def halves(panels: dict[str, int]) -> tuple[list[str], list[str]]:
-    """The figures split in two parts of about as many panels each (the larger ones first, each to the lighter part)."""
-    parts: tuple[list[str], list[str]] = ([], [])
-    loads = [0, 0]
+def balanced_parts(panels: dict[str, int], count: int) -> list[list[str]]:
+    """The figures split in ``count`` parts of about equal cost (the costlier ones first, each to the cheapest part;
+    a figure costs its panels plus one, for what every figure pays whatever its panels); empty parts left out.
+
+    >>> balanced_parts({"leader_error": 2, "formation_errors": 4, "joints": 2}, 2)
+    [['formation_errors'], ['leader_error', 'joints']]
+    """
+    parts: list[list[str]] = [[] for _ in range(max(1, count))]
+    loads = [0] * len(parts)
     for name in sorted(panels, key=lambda n: -panels[n]):
         k = loads.index(min(loads))
         parts[k].append(name)
-        loads[k] += panels[name]
-    return parts
+        loads[k] += panels[name] + 1
+    return [part for part in parts if part]
 
 
-def draw_in_two(job: FigureJob) -> dict[str, Path]:
-    """Draw ``job``'s figures here and in a fork of this process, half each; their paths by name.
+def draw_in_parts(job: FigureJob) -> dict[str, Path]:
+    """Draw ``job``'s figures in this process and in forks of it, side by side; their paths by name.
 
     The run has its result when the job comes, so its process waits and the
-    other core is free: two halves drawn side by side take about half the
-    time. The fork shares matplotlib, already imported here. A half the fork
-    could not draw is drawn here (its files are written whole or not at all,
-    :mod:`formation.atomic`); with one core, or no ``fork``, it is all drawn here.
+    other cores are free: the figures are split in as many parts as there are
+    cores (:func:`balanced_parts`; one more part was slower on two cores, the
+    forks' cost over what the uneven parts gained). Each fork shares
+    matplotlib, already imported here. A part a fork could not draw is drawn
+    here (its files are written whole or not at all, :mod:`formation.atomic`);
+    with one core, or no ``fork``, it is all drawn here.
     """
     import os
 
     from .figures import figure_paths
 
-    ours, theirs = halves(job.panels)
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    if not theirs or not hasattr(os, "fork") or cpus < 2:
+    parts = balanced_parts(job.panels, cpus)
+    if len(parts) < 2 or not hasattr(os, "fork") or cpus < 2:
         return job.run()
-    pid = os.fork()
-    if pid == 0:  # the fork: its half, then out at once (no exit handler of the parent's runs twice)
-        code = 1
-        try:
-            job.run(theirs)
-            code = 0
-        finally:
-            os._exit(code)
+    ours, theirs = parts[0], parts[1:]
+    children = []
+    for part in theirs:
+        pid = os.fork()
+        if pid == 0:  # a fork: its part, then out at once (no exit handler of the parent's runs twice)
+            code = 1
+            try:
+                job.run(part)
+                code = 0
+            finally:
+                os._exit(code)
+        children.append((pid, part))
     try:
         paths = job.run(ours)
     finally:
-        _, status = os.waitpid(pid, 0)
-    if status != 0:
-        paths.update(job.run(theirs))
-    else:
-        paths.update(figure_paths(theirs, job.directory, job.figure_format))
+        statuses = [(os.waitpid(pid, 0)[1], part) for pid, part in children]
+    for status, part in statuses:
+        paths.update(job.run(part) if status != 0 else figure_paths(part, job.directory, job.figure_format))
     return {name: paths[name] for name in job.names}
 
 
@@ -107,9 +116,9 @@ class FigureWorker(Helper):
 
     @staticmethod
     def answer(connection) -> dict:
-        """The one job, drawn (:func:`draw_in_two`); the figures' paths."""
+        """The one job, drawn (:func:`draw_in_parts`); the figures' paths."""
         job = next_message(connection)
-        return {"paths": {name: str(path) for name, path in draw_in_two(job).items()}}
+        return {"paths": {name: str(path) for name, path in draw_in_parts(job).items()}}
 
     def submit(self, job: FigureJob) -> None:
         """Hand over one job and return at once; the worker draws when it has matplotlib loaded."""
