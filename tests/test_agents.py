@@ -414,6 +414,8 @@ def test_followers_of_a_killed_parent_hold_and_damp_to_rest(tmp_path):
 
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_signal_stops_every_agent_and_keeps_every_record(signum, code, tmp_path):
+    if signal.getsignal(signum) is signal.SIG_IGN:  # (inherited by the launcher and its agents, as nohup means)
+        pytest.skip(f"{signal.Signals(signum).name} is ignored here (nohup): it stays ignored")
     out = tmp_path / "run"
     run = Lines(LAUNCHER + ["paper", "--duration", "5", "--out", str(out), "--no-figures"])
     run.wait_for("formation-agents: progress ")  # the first tenth of the run passed (its percent is the sample it was seen at)
