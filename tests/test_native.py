@@ -152,7 +152,16 @@ def test_different_six_joint_arms_match_the_reference(controller_class, rng):
 # -- Ctrl-C inside the compiled loop ----------------------------------------------------------------------
 
 
-def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler (KeyboardInterrupt) for the test, whatever this process inherited: a shell's
+    background job starts with SIGINT ignored, and Python then installs none."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch, python_sigint):
     # A real SIGINT from another process, sent once the compiled loop is demonstrably inside its long
     # C++ call: a thread watches the kernel's live count of recorded samples (the loop releases the
     # GIL) and launches the kill when it has passed 200. An event, not a delay racing the set-up.
@@ -188,7 +197,7 @@ def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch):
         np.testing.assert_array_equal(result.q[name], again.q[name])
 
 
-def test_the_compiled_loop_releases_the_gil(monkeypatch):
+def test_the_compiled_loop_releases_the_gil(monkeypatch, python_sigint):
     # A thread that needs the interpreter sends SIGINT once the compiled loop has begun. If the
     # loop held the GIL, the thread could only do so after the loop ended: the run would have
     # computed every sample. With the GIL released it stops early.
