@@ -65,6 +65,7 @@ class ReplayPage:
         self.title = title
         poser = Poser(scene)
         key = None
+        self._kept = None  # the scene loaded here as kept in the cache (its meshes encoded once, for the page too)
         if cache and meshes is None and not poser.moving:
             from . import replay_cache
 
@@ -82,7 +83,8 @@ class ReplayPage:
             from . import replay_cache
             from .page import viewer_js_path
 
-            replay_cache.save(key, replay_cache.CachedScene(self.window.commands, self.table.encoded(), str(viewer_js_path())))
+            self._kept = replay_cache.CachedScene(self.window.commands, self.table.encoded(), str(viewer_js_path()))
+            replay_cache.save(key, self._kept)
 
     def _load(self, scene, initial, meshes, norms) -> None:
         from .meshes import MeshTable
@@ -107,11 +109,12 @@ class ReplayPage:
             self.view.frame_motion(times, q)  # a team on moving roots: the floor and camera over the whole run
         duration = float(times[-1] - times[0]) if len(times) else 0.0
         animated, frames = motion(self.view, times, q, residual, fps=animation_fps(self.scene, duration), speed=speed)
-        title = self.title or "MeshCat"
-        if self.loaded is not None:
-            return page_html(self.loaded.commands, self.loaded.meshes, animated if frames else None, title=title,
-                             viewer_js=self.loaded.viewer_js)
-        return page_html(self.window.commands, self.table.encoded(), animated if frames else None, title=title)
+        content = self.loaded or self._kept
+        commands, meshes, viewer_js = (
+            (content.commands, content.meshes, content.viewer_js) if content is not None
+            else (self.window.commands, self.table.encoded(), None)
+        )
+        return page_html(commands, meshes, animated if frames else None, title=self.title or "MeshCat", viewer_js=viewer_js)
 
 
 class _Poses:
