@@ -8,13 +8,16 @@ before it, under regulation and delayed tracking:
 * ``base``: the holonomic base (``robots/holonomic_base.urdf`` on a planar root, nv = 3),
   against ``arm3``, a 3-joint arm (nv = 3, built here: a turret and two pitch joints);
 * ``flyer``: the free flyer (``robots/free_flyer.urdf`` on a free-flyer root, nv = 6),
-  against the UR5 of example-robot-data (nv = 6).
+  against the UR5 of example-robot-data (nv = 6), both holding full-pose offsets (six
+  rows: a free flyer's orientation is part of its formation), so that the two differ by
+  the root alone.
 
-A root's robot-step runs Pinocchio's generic algorithms and the Munthe-Kaas RK4 on its
-group (generated dynamics are for fixed bases: the run's ``codegen_notes`` say so); the
-arms are timed both with their generated dynamics (the default) and with Pinocchio's
-generic algorithms (``FORMATION_CODEGEN=0``). The ratios root / arm are measured in this
-one run, with the load average before and after. Each figure is the best of ``--repeat``.
+A root's robot-step runs the Munthe-Kaas RK4 on its group, calling the model's dynamics at
+each stage. Both kinds are timed with their generated dynamics (the default) and with
+Pinocchio's generic algorithms (``FORMATION_CODEGEN=0``), one robot per call (no SIMD
+lanes, which a root's library has not). The ratios root / arm, generated against
+generated and generic against generic, are measured in this one run, with the load
+average before and after. Each figure is the best of ``--repeat``.
 
 Run:  python benchmarks/bench_roots.py [--robots 8] [--duration 1.0] [--repeat 3]
 """
@@ -52,26 +55,28 @@ def arm3(name: str) -> Robot:
     return Robot(name, model)
 
 
-#: kind: (make a robot by name, the frame its edges hold, the edge's constraint from the offset)
+#: kind: (make a robot by name, the frame its edges hold, where its team starts and goes: None for the
+#: neutral configuration; the UR5 bent, rad, since stretched out at 0 its tool's pose Jacobian is singular)
 KINDS = {
-    "base": (lambda name: Robot.from_urdf(name, ROBOTS_DIR / "holonomic_base.urdf", root_joint="planar"), "top",
-             lambda frame, d: FramePositionOffset(frame, frame, d)),
-    "arm3": (arm3, "tool", lambda frame, d: FramePositionOffset(frame, frame, d)),
-    "flyer": (lambda name: Robot.from_urdf(name, ROBOTS_DIR / "free_flyer.urdf", root_joint="free_flyer"), "body",
-              lambda frame, d: FramePoseOffset(frame, frame, d)),
-    "ur5": (lambda name: Robot.from_urdf(name, example_robot_by_name("ur5")), "tool0",
-            lambda frame, d: FramePositionOffset(frame, frame, d)),
+    "base": (lambda name: Robot.from_urdf(name, ROBOTS_DIR / "holonomic_base.urdf", root_joint="planar"), "top", None),
+    "arm3": (arm3, "tool", None),
+    "flyer": (lambda name: Robot.from_urdf(name, ROBOTS_DIR / "free_flyer.urdf", root_joint="free_flyer"), "body", None),
+    "ur5": (lambda name: Robot.from_urdf(name, example_robot_by_name("ur5")), "tool0", (0.0, -1.2, 1.5, -1.9, -1.57, 0.0)),
 }
-PAIRS = (("base", "arm3"), ("flyer", "ur5"))
+#: (root, arm, the edges' constraint from the frame and the offset): each pair holds the same edges
+PAIRS = (
+    ("base", "arm3", lambda frame, d: FramePositionOffset(frame, frame, d)),
+    ("flyer", "ur5", lambda frame, d: FramePoseOffset(frame, frame, d)),
+)
 
 
-def team(kind: str, count: int, law: str):
-    make, frame, constraint = KINDS[kind]
+def team(kind: str, count: int, law: str, constraint):
+    make, frame, where = KINDS[kind]
     robots = [make(f"r{k}") for k in range(count)]
     edges = [Edge(f"r{k}", f"r{k - 1}", constraint(frame, (0.0, 0.0, 0.0)), 100.0) for k in range(1, count)]
     graph = FormationGraph(robots, edges, leader="r0")
     leader = graph.robots["r0"]
-    goal = leader.neutral()
+    goal = leader.neutral() if where is None else np.array(where)
     damping = {name: 5.0 * np.eye(r.n) for name, r in graph.robots.items()}
     if law == "regulation":
         controller = FormationRegulation(graph, goal, damping=damping, leader_stiffness=20.0)
@@ -81,17 +86,18 @@ def team(kind: str, count: int, law: str):
     rng = np.random.default_rng(1)
     initial = {}
     for name, robot in graph.robots.items():  # near the neutral configuration, moving
-        q = robot.integrate(robot.neutral(), 0.1 * rng.normal(size=robot.n))
+        q = robot.integrate(goal, 0.1 * rng.normal(size=robot.n))
         initial[name] = RobotState(q, 0.1 * rng.normal(size=robot.n))
     return controller, initial
 
 
-def robot_step(kind: str, count: int, law: str, duration: float, repeat: int, generated: bool) -> tuple[float, str]:
+def robot_step(kind: str, count: int, law: str, constraint, duration: float, repeat: int,
+               generated: bool) -> tuple[float, str]:
     """µs per robot-step (best of ``repeat``), and the dynamics the run used."""
     previous = os.environ.get("FORMATION_CODEGEN")
     os.environ["FORMATION_CODEGEN"] = "1" if generated else "0"
     try:
-        controller, initial = team(kind, count, law)
+        controller, initial = team(kind, count, law, constraint)
         compiled = CompiledFormation(controller, lanes=False)
     finally:
         if previous is None:
@@ -115,16 +121,20 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{args.robots} robots per team, {args.duration:g} s at 1 ms, RK4, best of {args.repeat}; µs per robot-step")
-    print(f"{'law':<11} {'root':<6} {'µs':>7}   {'arm':<5} {'µs gen':>7} {'µs pin':>7}   {'root/gen':>8} {'root/pin':>8}")
+    print(f"{'law':<11} {'root':<6} {'µs gen':>7} {'µs pin':>7}   {'arm':<5} {'µs gen':>7} {'µs pin':>7}   "
+          f"{'gen/gen':>8} {'pin/pin':>8}")
     started = time.perf_counter()
     for law in ("regulation", "delayed"):
-        for root, arm in PAIRS:
-            root_us, label = robot_step(root, args.robots, law, args.duration, args.repeat, generated=True)
-            assert label == "generic", label
-            arm_gen, _ = robot_step(arm, args.robots, law, args.duration, args.repeat, generated=True)
-            arm_pin, _ = robot_step(arm, args.robots, law, args.duration, args.repeat, generated=False)
-            print(f"{law:<11} {root:<6} {root_us:7.2f}   {arm:<5} {arm_gen:7.2f} {arm_pin:7.2f}   "
-                  f"{root_us / arm_gen:8.2f} {root_us / arm_pin:8.2f}")
+        for root, arm, constraint in PAIRS:
+            timed = {}
+            for kind in (root, arm):
+                for generated in (True, False):
+                    us, label = robot_step(kind, args.robots, law, constraint, args.duration, args.repeat, generated)
+                    assert label == ("generated" if generated else "generic"), (kind, label)
+                    timed[kind, generated] = us
+            print(f"{law:<11} {root:<6} {timed[root, True]:7.2f} {timed[root, False]:7.2f}   "
+                  f"{arm:<5} {timed[arm, True]:7.2f} {timed[arm, False]:7.2f}   "
+                  f"{timed[root, True] / timed[arm, True]:8.2f} {timed[root, False] / timed[arm, False]:8.2f}")
     print(f"({time.perf_counter() - started:.0f} s) load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -20,7 +20,8 @@ What it covers:
   configuration (nq) moves on its group by Pinocchio's ``integrate`` (Munthe-Kaas RK4, as
   :func:`formation.configuration_space.rk4_step`), their velocities, torques and Jacobians
   have nv entries, the leader's error is ``difference`` (``formation/kernel/configuration.hpp``);
-  their dynamics are Pinocchio's generic algorithms (:attr:`CompiledFormation.codegen_notes`);
+  their dynamics are generated too (the root's body twist, Pinocchio's Coriolis matrix:
+  :mod:`formation.codegen`), the plant step on the group stays the loop's;
 * :class:`~formation.constraints.JointSynchronization` edges (equal joint
   counts; between two roots, their relative pose: the kernel's ``root_sync``),
   :class:`~formation.constraints.FramePositionOffset` edges
@@ -417,13 +418,6 @@ class CompiledFormation:
         done: dict[int, bool] = {}
         for i, robot in enumerate(robots):
             compiled = self._dynamics[i]
-            if id(compiled) not in done and robot.root is not None:
-                # The generated code (formation.codegen) is written for nq = nv: its plant step moves q by +,
-                # and its frame functions take q of nv entries. A root's q is on the group (the loop's
-                # plant_step_on_group, Pinocchio's integrate): Pinocchio's generic algorithms.
-                notes.append(f"robot {robot.name!r}: Pinocchio's generic algorithms (its {robot.root.kind} root: "
-                             "generated dynamics are for fixed-base models)")
-                done[id(compiled)] = False
             if id(compiled) not in done:
                 try:
                     path = codegen.library_path(

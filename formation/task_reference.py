@@ -182,6 +182,11 @@ class TaskSpaceReference(FramePathResolution, LeaderReference):
         pinv_damping: float = 1e-3,
         method: str = "auto",
     ) -> None:
+        if robot.root is not None:  # (its q is on a group: this grid moves q by +)
+            raise LeaderReferenceError(
+                f"{robot.name!r} is on a {robot.root.kind} root: its task-space path is resolved by "
+                "formation.frame_reference.FrameReference"
+            )
         count = self._keep_settings(robot, frame, path, q_start, robot.n, duration, step, ik_gain, posture_gain, pinv_damping)
         if method not in METHODS:
             raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {', '.join(METHODS)}")

@@ -1,5 +1,6 @@
-"""Every distinct arm of the shipped scenarios, loaded as a run loads it: the generated-dynamics
-tests (tests/test_codegen.py) and benchmark (benchmarks/bench_codegen.py) go through them."""
+"""Every distinct arm and moving robot of the shipped scenarios, loaded as a run loads it: the
+generated-dynamics tests (tests/test_codegen.py) and benchmark (benchmarks/bench_codegen.py) go
+through them."""
 
 from __future__ import annotations
 
@@ -24,6 +25,14 @@ SHIPPED_ARMS: tuple[tuple[str, str], ...] = (
     ("own_arms", "ur10"),
 )
 
+#: ``(scenario, robot)`` of every distinct robot on a root joint of the shipped scenarios: a planar
+#: base, a free flyer and TIAGo (a planar root, its wheels locked, an arm on it).
+SHIPPED_MOVING: tuple[tuple[str, str], ...] = (
+    ("fleet_v", "leader"),
+    ("free_flyers", "a"),
+    ("mobile_manipulator", "tiago"),
+)
+
 
 def shipped_arm(scenario_name: str, robot_name: str):
     """Robot ``robot_name`` of shipped scenario ``scenario_name`` as ``formation.scenario.build`` loads it
@@ -38,7 +47,10 @@ def shipped_arm(scenario_name: str, robot_name: str):
     if not found:
         raise KeyError(f"no robot {robot_name!r} in the shipped scenario {scenario_name!r}")
     k, spec = found[0]
-    robot = Robot.from_urdf(spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec))
+    robot = Robot.from_urdf(
+        spec.name, spec.urdf, placement(spec.xyz, spec.rpy), locked_joints=selection_locks(scenario, k, spec),
+        root_joint=spec.root_joint or "urdf",
+    )
     frames = [
         edge.constraint.parameters[key]
         for edge in scenario.edges

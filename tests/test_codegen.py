@@ -1,10 +1,11 @@
 """Generated dynamics (formation.codegen) equal Pinocchio's generic algorithms; the cache compiles once.
 
-Every arm the shipped scenarios use is loaded as ``formation.scenario.build``
-loads it (locked joints, ``joints:`` selection, base placement and so gravity),
-given some armature, and its generated RNEA, ABA, polarised RNEA and frame
-kinematics are held to Pinocchio's to 1e-12 relative to each quantity's size
-at seeded random states. The exact Jacobian rates are checked against
+Every arm and every robot on a root (planar base, free flyer, TIAGo on a planar
+root) the shipped scenarios use is loaded as ``formation.scenario.build`` loads
+it (locked joints, ``joints:`` selection, base placement and so gravity), given
+some armature, and its generated RNEA, ABA, polarised RNEA (with a root:
+``H a + C w + G`` with Pinocchio's C) and frame kinematics are held to
+Pinocchio's to 1e-12 relative to each quantity's size at seeded random states. The exact Jacobian rates are checked against
 Pinocchio's and against a central difference of the Jacobian along q̇. A
 synthetic tree with every joint type (both axis signs, unaligned axes,
 prismatic, continuous, a branch) covers what the arms do not.
@@ -34,10 +35,12 @@ from formation.codegen import (
 from formation.codegen.build import ABI_VERSION, library_for
 from formation.errors import FormationError
 from formation.robot import JointCoordinates
-from shipped_arms import SHIPPED_ARMS, shipped_arm
+from shipped_arms import SHIPPED_ARMS, SHIPPED_MOVING, shipped_arm
 
 ARMS = SHIPPED_ARMS
 ARM_IDS = [f"{s}/{r}" for s, r in ARMS]
+ROBOTS = SHIPPED_ARMS + SHIPPED_MOVING
+ROBOT_IDS = [f"{s}/{r}" for s, r in ROBOTS]
 STATES = 10
 
 
@@ -65,18 +68,35 @@ class Arm:
         rng = np.random.default_rng(seed)
         for _ in range(STATES):
             q = rng.uniform(-2.0, 2.0, self.model.nv)  # formation's coordinates (a continuous joint's angle)
+            if self.robot.root is not None:  # a root's coordinates on its group: q ⊕ (that draw) from the neutral
+                q = self.robot.integrate(self.robot.neutral(), q)
             yield q, self.robot.configuration(q), *(rng.normal(size=self.model.nv) for _ in range(3))
+
+    def moved(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """``q ⊕ dq``: ``q + dq`` for a fixed base (formation's coordinates), ``integrate`` with a root."""
+        return q + dq if self.robot.root is None else self.robot.integrate(q, dq)
 
 
 _ARMS: dict[str, Arm] = {}
 
 
+def _arm(param, cache) -> Arm:
+    key = "/".join(param)
+    if key not in _ARMS:
+        _ARMS[key] = Arm(*param, cache)
+    return _ARMS[key]
+
+
+@pytest.fixture(params=ROBOTS, ids=ROBOT_IDS)
+def robot(request, cache) -> Arm:
+    """Every shipped arm and moving robot (the dynamics and the frames)."""
+    return _arm(request.param, cache)
+
+
 @pytest.fixture(params=ARMS, ids=ARM_IDS)
 def arm(request, cache) -> Arm:
-    key = "/".join(request.param)
-    if key not in _ARMS:
-        _ARMS[key] = Arm(*request.param, cache)
-    return _ARMS[key]
+    """Every shipped fixed-base arm (the plant step and the lanes, which a root's library has not)."""
+    return _arm(request.param, cache)
 
 
 def assert_close(actual, expected, tolerance=1e-12):
@@ -88,16 +108,18 @@ def assert_close(actual, expected, tolerance=1e-12):
 # -- dynamics ------------------------------------------------------------------------------------------------
 
 
-def test_generated_rnea_and_aba_equal_pinocchio(arm):
+def test_generated_rnea_and_aba_equal_pinocchio(robot):
+    arm = robot
     model, data, gen = arm.model, arm.data, arm.generated
-    assert gen.nv == model.nv
+    assert gen.nv == model.nv and gen.nq == arm.robot.nq
     for q, configuration, v, a, tau in arm.states():
         assert_close(gen.rnea(q, v, a), pin.rnea(model, data, configuration, v, a))
         assert_close(gen.aba(q, v, tau), pin.aba(model, data, configuration, v, tau))
 
 
-def test_generated_polarised_rnea_is_h_a_plus_c_w_plus_g(arm):
+def test_generated_polarised_rnea_is_h_a_plus_c_w_plus_g(robot):
     # H a + C(q, v) w + G with Pinocchio's C (Ḣ − 2C skew): the kernel's tracking term, in one call
+    arm = robot
     model, data, gen = arm.model, arm.data, arm.generated
     for q, configuration, v, w, a in arm.states():
         H = pin.crba(model, data, configuration).copy()
@@ -121,7 +143,8 @@ def test_generated_dynamics_take_continuous_joints_as_angles(cache):
 # -- frames --------------------------------------------------------------------------------------------------
 
 
-def test_generated_frame_terms_equal_pinocchio(arm):
+def test_generated_frame_terms_equal_pinocchio(robot):
+    arm = robot
     model, data, gen = arm.model, arm.data, arm.generated
     for q, configuration, v, _, _ in arm.states():
         pin.computeJointJacobiansTimeVariation(model, data, configuration, v)
@@ -138,20 +161,23 @@ def test_generated_frame_terms_equal_pinocchio(arm):
             assert_close(JLdot, pin.getFrameJacobianTimeVariation(model, data, fid, pin.LOCAL))
 
 
-def test_frame_rates_are_the_time_derivative_of_the_jacobians(arm):
-    # J̇ = d/dt J(q + t v) at t = 0, checked by a central difference with step h: its error is
-    # O(h²) ≈ 1e-12 from truncation plus about ε |J| / h ≈ 1e-10 from rounding, hence 1e-8 relative
+def test_frame_rates_are_the_time_derivative_of_the_jacobians(robot):
+    # J̇ = d/dt J(q ⊕ t v) at t = 0, checked by a central difference with step h: its error is
+    # O(h²) ≈ 1e-12 from truncation plus about ε |J| / h ≈ 1e-10 from rounding, hence 1e-8 relative.
+    # With a root, q ⊕ t v is Pinocchio's integrate: its body twist is constant along that path.
+    arm = robot
     gen, h = arm.generated, 1e-6
     for q, _, v, _, _ in arm.states(seed=7):
+        ahead_q, behind_q = arm.moved(q, h * v), arm.moved(q, -h * v)
         for k in range(gen.nframes):
             _, _, Jdot = gen.frame_terms(k, q, v)
-            ahead, behind = gen.frame_terms(k, q + h * v, v)[1], gen.frame_terms(k, q - h * v, v)[1]
+            ahead, behind = gen.frame_terms(k, ahead_q, v)[1], gen.frame_terms(k, behind_q, v)[1]
             assert_close(Jdot, (ahead - behind) / (2 * h), tolerance=1e-8)
             _, _, _, JLdot = gen.frame_pose(k, q, v)
-            ahead, behind = gen.frame_pose(k, q + h * v, v)[2], gen.frame_pose(k, q - h * v, v)[2]
+            ahead, behind = gen.frame_pose(k, ahead_q, v)[2], gen.frame_pose(k, behind_q, v)[2]
             assert_close(JLdot, (ahead - behind) / (2 * h), tolerance=1e-8)
-            # and the position Jacobian is ∂p/∂q: p moves by J v to first order
-            p_ahead, p_behind = gen.frame_terms(k, q + h * v, v)[0], gen.frame_terms(k, q - h * v, v)[0]
+            # and the position Jacobian maps v to ṗ: p moves by J v to first order
+            p_ahead, p_behind = gen.frame_terms(k, ahead_q, v)[0], gen.frame_terms(k, behind_q, v)[0]
             assert_close(gen.frame_terms(k, q, v)[1] @ v, (p_ahead - p_behind) / (2 * h), tolerance=1e-8)
 
 
@@ -254,6 +280,28 @@ def test_joints_it_does_not_write_are_named():
     with pytest.raises(CodegenUnavailable, match="'r1'.*'screw'.*HelicalUnaligned.*JointModelRX") as error:
         describe(model, name="r1")
     assert isinstance(error.value, FormationError)
+
+
+def test_a_root_below_the_first_joint_is_named():
+    # a planar joint is written as the root (joint 1 on the base) only: elsewhere its q is no root's
+    model = pin.Model()
+    first = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "turret")
+    model.appendBodyToJoint(first, pin.Inertia(1.0, np.zeros(3), np.eye(3)), pin.SE3.Identity())
+    second = model.addJoint(first, pin.JointModelPlanar(), pin.SE3.Identity(), "slider")
+    model.appendBodyToJoint(second, pin.Inertia(1.0, np.zeros(3), np.eye(3)), pin.SE3.Identity())
+    with pytest.raises(CodegenUnavailable, match="'slider' is a JointModelPlanar.*JointModelFreeFlyer or JointModelPlanar as joint 1"):
+        describe(model, name="r1")
+
+
+def test_a_library_with_a_root_has_no_plant_step_and_no_lanes(cache):
+    # the loop steps a root's configuration on its group (plant_step_on_group), with the generated ABA
+    arm = _arm(("free_flyers", "a"), cache)
+    q, _, v, u, _ = next(arm.states())
+    assert arm.generated.lanes == 0 and (arm.generated.nq, arm.generated.nv) == (7, 6)
+    with pytest.raises(CodegenUnavailable, match="no generated plant step"):
+        arm.generated.integrate(q, v, u, h=1e-3)
+    with pytest.raises(ValueError, match=r"q: expected shape \(7,\)"):
+        arm.generated.rnea(q[:6], v, u)
 
 
 def test_models_over_the_size_limit_fall_back_with_the_reason():

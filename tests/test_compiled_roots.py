@@ -192,9 +192,13 @@ def test_the_kernels_group_operations_are_pinocchios(make, rng):
 # -- equal to the reference path --------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("dynamics", ["generated", "generic"])
 @pytest.mark.parametrize("team", sorted(TEAMS))
 @pytest.mark.parametrize("kind", ["regulation", "instant", "delayed"])
-def test_every_controller_equals_the_reference(team, kind):
+def test_every_controller_equals_the_reference(team, kind, dynamics, monkeypatch):
+    # both dynamics of the loop: generated per model (the default) and Pinocchio's generic algorithms
+    if dynamics == "generic":
+        monkeypatch.setenv("FORMATION_CODEGEN", "0")
     graph = TEAMS[team]()
     controller = controller_of(kind, graph)
     reference, fast, compiled = both(controller, states(graph, seed=3), duration=SHORTER.get((team, kind), DURATION))
@@ -205,8 +209,7 @@ def test_every_controller_equals_the_reference(team, kind):
         assert fast.q[name].shape == (len(fast.time), robot.nq)
         assert fast.v[name].shape == fast.u[name].shape == (len(fast.time), robot.n)
     rooted = [name for name in compiled.order if graph.robots[name].root is not None]
-    assert rooted and all(not compiled.generated[compiled.index[name]] for name in rooted)
-    assert all("root" in note for note in compiled.codegen_notes if any(f"'{name}'" in note for name in rooted))
+    assert rooted and all(compiled.generated[compiled.index[name]] == (dynamics == "generated") for name in rooted)
 
 
 @pytest.mark.parametrize("integrator", ["rk4", "semi_implicit_euler"])

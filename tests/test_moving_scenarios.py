@@ -238,7 +238,6 @@ def test_auto_runs_a_team_with_a_root_on_the_compiled_loop():
     scenario = parse_scenario(yaml.safe_dump(_document()))
     _, result, summary = simulate_scenario(scenario, engine="auto")
     assert summary["settings"]["engine"] == "fast" and summary["settings"]["engine_notes"] == []
-    # the roots run on Pinocchio's generic dynamics (the generated code is for fixed bases), said per robot
     assert result.q["a"].shape[1] == 4 and result.q["f"].shape[1] == 7  # nq columns: cos θ, sin θ; a quaternion
 
 

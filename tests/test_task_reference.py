@@ -139,3 +139,13 @@ def test_resolved_reference_samples_many_times_as_one_at_a_time_bit_for_bit(circ
         one = ref.sample(float(t))
         for got, expected in zip(many, (one.position, one.velocity, one.acceleration)):
             assert np.array_equal(got[k].view(np.int64), np.asarray(expected).view(np.int64)), (t, got[k], expected)
+
+
+def test_a_leader_on_a_root_is_sent_to_the_frame_reference():
+    # this grid moves q by +: a root's configuration is on its group (FrameReference resolves it there)
+    from formation.shipped import ROBOTS_DIR
+
+    base = Robot.from_urdf("base", ROBOTS_DIR / "holonomic_base.urdf", root_joint="planar")
+    path = CirclePath([0.0, 0.0, 0.0], 0.5, 0.1)
+    with pytest.raises(LeaderReferenceError, match="'base' is on a planar root.*FrameReference"):
+        TaskSpaceReference(base, "top", path, base.neutral(), 1.0)

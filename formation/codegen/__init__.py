@@ -15,18 +15,20 @@ Usage::
     tau = dyn.rnea(q, v, a)           # == pin.rnea(model, data, robot.configuration(q), v, a)
 
 Models it does not write (joint types other than revolute, prismatic and
-continuous; more than :data:`.model.MAX_JOINTS` joints; over the generation
-budget; no C compiler) raise :class:`CodegenUnavailable`, and callers keep
-Pinocchio's generic algorithms.
+continuous, and a planar or free-flyer root as joint 1; more than
+:data:`.model.MAX_JOINTS` joints; over the generation budget; no C compiler)
+raise :class:`CodegenUnavailable`, and callers keep Pinocchio's generic
+algorithms.
 
-C ABI (``formation_abi_version() == 3``)
+C ABI (``formation_abi_version() == 4``)
 ----------------------------------------
 
 Every library exports these plain C functions (all other symbols are hidden)::
 
-    int         formation_abi_version(void);   /* 3 */
+    int         formation_abi_version(void);   /* 4 */
     const char *formation_model_key(void);     /* the cache key (hex SHA-256) it was compiled for */
-    int         formation_nv(void);            /* n: joint coordinates */
+    int         formation_nv(void);            /* n: velocity coordinates */
+    int         formation_nq(void);            /* configuration entries: n, or n + 1 with a root */
     int         formation_nframes(void);       /* frames compiled in, indexed 0..nframes-1 */
 
     /* τ = H(q) a + C(q, v) v + G(q)   (eq. 1, armature included; gravity folded in) */
@@ -41,14 +43,16 @@ Every library exports these plain C functions (all other symbols are hidden)::
        [v; ω] in the frame, as pin.LOCAL) and its rate J̇ (6 × n); 0, or −1 for a bad k */
     int  formation_frame_pose(int k, const double *q, const double *v, double *R, double *p, double *J, double *Jdot);
     /* one control period of the plant with u held, in place on q and v: `substeps` steps of h, RK4 (rk4 = 1)
-       or semi-implicit Euler (0); fv, fc (n each, or NULL): τ = u − F_v v − F_c sign(v) at each stage */
+       or semi-implicit Euler (0); fv, fc (n each, or NULL): τ = u − F_v v − F_c sign(v) at each stage.
+       Fixed-base models only (nq = n): a root's configuration is stepped on its group by the loop */
     void formation_integrate(int rk4, int substeps, double h, const double *u, const double *fv, const double *fc,
                              double *q, double *v);
 
-    /* four robots of this model per call (formation.codegen.lanes): 4 if this CPU runs them (AVX2), else 0 */
+    /* four robots of this model per call (formation.codegen.lanes): 4 if this CPU runs them (AVX2), else 0
+       (always 0 with a root) */
     int  formation_lanes(void);
     /* the functions above for four robots; every array lane-minor, x[4 c + l] (n × 4 doubles), none NULL
-       but fv, fc (both or neither) */
+       but fv, fc (both or neither); fixed-base models only */
     void formation_aba_4(const double *q, const double *v, const double *tau, double *qdd);
     void formation_rnea_polarised_4(const double *q, const double *v, const double *w, const double *a, double *out);
     void formation_integrate_4(int rk4, int substeps, double h, const double *u, const double *fv, const double *fc,
@@ -56,20 +60,25 @@ Every library exports these plain C functions (all other symbols are hidden)::
 
 Conventions:
 
-* ``q``, ``v``, ``a``, ``tau``, ``w`` have ``n`` doubles: formation's joint
-  coordinates (a continuous joint's angle θ, not Pinocchio's ``(cos θ, sin θ)``),
-  in Pinocchio's joint order; results are in the model's base frame (the kernel
-  applies the base rotation, as ``Dynamics::frame`` callers do).
+* ``v``, ``a``, ``tau``, ``w`` have ``n`` doubles and ``q`` has ``nq``: formation's
+  joint coordinates (a continuous joint's angle θ, not Pinocchio's ``(cos θ,
+  sin θ)``; a root's Pinocchio coordinates ``(x, y, cos θ, sin θ)`` or ``(x, y,
+  z, qx, qy, qz, qw)`` first, its body twist first in ``v``), in Pinocchio's joint
+  order; results are in the model's base frame (the kernel applies the base
+  rotation, as ``Dynamics::frame`` callers do). Jacobians are with respect to
+  ``v`` (``ṗ = J v``).
 * Matrices are column-major (Eigen's default): ``J[r + rows * c]``.
 * A NULL input reads as zeros (``formation_rnea(q, 0, 0, g)`` is G(q)); a NULL
   output is not written. Outputs must not overlap inputs.
 * Re-entrant and thread-safe: no static state, work arrays on the stack (a few
   kB at most), no allocation.
-* J̇ is the exact derivative ``(∂J/∂q) v`` by automatic differentiation.
+* J̇ is the exact derivative ``(∂J/∂q) q̇`` by automatic differentiation (``q̇ = v``
+  without a root). With a root, ``C(q, v) w`` in ``formation_rnea_polarised`` is
+  Pinocchio's ``computeCoriolisMatrix`` times ``w`` (:meth:`.symbolic.Symbols.coriolis`).
 
 From C or C++: ``dlopen(path, RTLD_NOW | RTLD_LOCAL)`` with the path
 :func:`library_path` returns, ``dlsym`` each name, and check
-``formation_abi_version() == 3`` and ``formation_nv() == model.nv``.
+``formation_abi_version() == 4``, ``formation_nv() == model.nv`` and ``formation_nq()``.
 """
 
 from __future__ import annotations
@@ -108,7 +117,8 @@ def library_path(
     """The compiled library of ``model`` with ``frames`` (compiled now if not cached).
 
     Args:
-        model: a fixed-base ``pin.Model`` (its gravity and armature as set now).
+        model: a ``pin.Model``, fixed-base or on a planar or free-flyer root (its gravity and
+            armature as set now).
         frames: ``(parent_joint, placement)`` pairs, in the order of their index ``k``.
         name: the robot's name in messages.
         directory: the cache (default :func:`cache_dir`).

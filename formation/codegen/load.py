@@ -37,7 +37,9 @@ class GeneratedDynamics:
     Attributes:
         path: the shared library.
         key: the model key it was compiled for (its file name).
-        nv: joint coordinates (formation's ``q``: a continuous joint's angle).
+        nv: velocity coordinates.
+        nq: entries of formation's ``q`` (a continuous joint's angle; a root's Pinocchio
+            coordinates): nv, or nv + 1 with a root.
         nframes: frames whose kinematics it has, indexed as they were given.
     """
 
@@ -51,6 +53,7 @@ class GeneratedDynamics:
         lib.formation_abi_version.restype = ctypes.c_int
         lib.formation_model_key.restype = ctypes.c_char_p
         lib.formation_nv.restype = ctypes.c_int
+        lib.formation_nq.restype = ctypes.c_int
         lib.formation_nframes.restype = ctypes.c_int
         if lib.formation_abi_version() != ABI_VERSION:
             raise CodegenUnavailable(
@@ -59,7 +62,7 @@ class GeneratedDynamics:
         self.key = lib.formation_model_key().decode()
         if key is not None and self.key != key:
             raise CodegenUnavailable(f"{self.path} was compiled for model {self.key}, not {key}")
-        self.nv, self.nframes = lib.formation_nv(), lib.formation_nframes()
+        self.nv, self.nq, self.nframes = lib.formation_nv(), lib.formation_nq(), lib.formation_nframes()
         for name in ("formation_rnea", "formation_aba"):
             getattr(lib, name).argtypes = [_P, _P, _P, _P]
             getattr(lib, name).restype = None
@@ -69,15 +72,16 @@ class GeneratedDynamics:
         lib.formation_frame.restype = ctypes.c_int
         lib.formation_frame_pose.argtypes = [ctypes.c_int, _P, _P, _P, _P, _P, _P]
         lib.formation_frame_pose.restype = ctypes.c_int
-        lib.formation_integrate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _P, _P, _P, _P, _P]
-        lib.formation_integrate.restype = None
         lib.formation_lanes.restype = ctypes.c_int
-        for name in ("formation_aba_4",):
-            getattr(lib, name).argtypes = [_P] * 4
-        lib.formation_rnea_polarised_4.argtypes = [_P] * 5
-        lib.formation_integrate_4.argtypes = lib.formation_integrate.argtypes
-        for name in ("formation_aba_4", "formation_rnea_polarised_4", "formation_integrate_4"):
-            getattr(lib, name).restype = None
+        if self.nq == self.nv:  # (a model with a root has no plant step and no lanes: the ABI says why)
+            lib.formation_integrate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _P, _P, _P, _P, _P]
+            lib.formation_integrate.restype = None
+            for name in ("formation_aba_4",):
+                getattr(lib, name).argtypes = [_P] * 4
+            lib.formation_rnea_polarised_4.argtypes = [_P] * 5
+            lib.formation_integrate_4.argtypes = lib.formation_integrate.argtypes
+            for name in ("formation_aba_4", "formation_rnea_polarised_4", "formation_integrate_4"):
+                getattr(lib, name).restype = None
         #: robots per lane call (4), or 0 when this CPU or this model has no lane code (formation.codegen.lanes)
         self.lanes = lib.formation_lanes()
 
@@ -90,19 +94,20 @@ class GeneratedDynamics:
         return self._call(self._lib.formation_aba, self._joints_in, q=q, v=v, tau=tau)
 
     def rnea_polarised(self, q, v, w, a) -> np.ndarray:
-        """``H(q) a + C(q, v) w + G(q)`` (nv,) in one call (formation.fast's polarisation identity)."""
+        """``H(q) a + C(q, v) w + G(q)`` (nv,) in one call (formation.fast's polarisation identity;
+        with a root, Pinocchio's C written out)."""
         return self._call(self._lib.formation_rnea_polarised, self._joints_in, q=q, v=v, w=w, a=a)
 
     def _joints_in(self, x, label: str) -> np.ndarray:
-        """One robot's (nv,) vector, checked."""
-        return _in(x, self.nv, label)
+        """One robot's configuration (nq,) for ``label`` q, else an (nv,) vector, checked."""
+        return _in(x, self.nq if label == "q" else self.nv, label)
 
     @staticmethod
     def _call(symbol, read, **inputs) -> np.ndarray:
         """``symbol(inputs..., out)`` of the ABI: each input read (checked, laid out) by ``read`` in order, under its
-        name; the result as the first input is laid out."""
+        name; the result as the last input is laid out."""
         arrays = [read(x, label) for label, x in inputs.items()]
-        out = np.empty_like(arrays[0])
+        out = np.empty_like(arrays[-1])
         symbol(*(_ptr(x) for x in arrays), _ptr(out))
         return out
 
@@ -125,7 +130,13 @@ class GeneratedDynamics:
 
         With ``viscous``/``coulomb`` (nv,), the torque at each stage is ``u − F_v q̇ − F_c sign(q̇)``.
         Returns the new ``(q, v)``, rad and rad/s (nv,) each; the inputs are not changed.
+
+        Raises:
+            CodegenUnavailable: a model with a root (its configuration is stepped on its group by the
+                compiled loop, not by the library).
         """
+        if self.nq != self.nv:
+            raise CodegenUnavailable(f"{self.path}: a model with a root has no generated plant step")
         return self._integrate(self._lib.formation_integrate, self._joints_in, q, v, u, h, substeps, rk4, viscous, coulomb)
 
     # -- four robots per call (formation.codegen.lanes): arrays (4, nv), one robot per row -------------
@@ -158,9 +169,9 @@ class GeneratedDynamics:
         return k
 
     def frame_terms(self, k: int, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Frame k's origin ``p`` (3,), ``J = ∂p/∂q`` (3, nv) and ``J̇`` (3, nv), base frame, m and m/rad."""
+        """Frame k's origin ``p`` (3,), ``J`` (3, nv: ``ṗ = J v``) and ``J̇`` (3, nv), base frame, m and m/rad."""
         n = self.nv
-        q, v = _in(q, n, "q"), _in(v, n, "v")
+        q, v = _in(q, self.nq, "q"), _in(v, n, "v")
         p, J, Jdot = np.empty(3), np.empty((3, n), order="F"), np.empty((3, n), order="F")
         self._lib.formation_frame(self._frame_index(k), _ptr(q), _ptr(v), _ptr(p), _ptr(J), _ptr(Jdot))
         return p, J, Jdot
@@ -168,7 +179,7 @@ class GeneratedDynamics:
     def frame_pose(self, k: int, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Frame k's rotation ``R`` (3, 3) and origin ``p`` (3,) in the base frame, its LOCAL Jacobian (6, nv) and its rate."""
         n = self.nv
-        q, v = _in(q, n, "q"), _in(v, n, "v")
+        q, v = _in(q, self.nq, "q"), _in(v, n, "v")
         R, p = np.empty((3, 3), order="F"), np.empty(3)
         J, Jdot = np.empty((6, n), order="F"), np.empty((6, n), order="F")
         self._lib.formation_frame_pose(
@@ -177,4 +188,4 @@ class GeneratedDynamics:
         return R, p, J, Jdot
 
     def __repr__(self) -> str:
-        return f"GeneratedDynamics(nv={self.nv}, nframes={self.nframes}, path={str(self.path)!r})"
+        return f"GeneratedDynamics(nv={self.nv}, nq={self.nq}, nframes={self.nframes}, path={str(self.path)!r})"

@@ -9,10 +9,13 @@ model that differs in any folded number (a tilted base changes ``gravity``, a
 locked finger changes a placement) gets its own compiled library.
 
 Joints are the ones :mod:`formation.native` rebuilds: revolute and prismatic
-about x, y, z or an unaligned axis, and continuous joints as the revolute joint
-on the same axis (formation's coordinate for them is the lifted angle θ, see
-:class:`formation.robot.JointCoordinates`). The coordinates of the generated
-functions are therefore formation's ``q`` (nv,), not Pinocchio's configuration.
+about x, y, z or an unaligned axis, continuous joints as the revolute joint on
+the same axis (formation's coordinate for them is the lifted angle θ, see
+:class:`formation.robot.JointCoordinates`), and a planar or free-flyer root as
+joint 1. The coordinates of the generated functions are therefore formation's
+``q``: a root's Pinocchio coordinates (``(x, y, cos θ, sin θ)`` or ``(x, y, z,
+quaternion xyzw)``, nq = nv + 1) followed by one number per other joint, and
+velocities of nv entries (the root's body twist first).
 """
 
 from __future__ import annotations
@@ -41,21 +44,26 @@ SNAP = 1e-14
 _REVOLUTE = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2, "JointModelRevoluteUnaligned": None}
 _PRISMATIC = {"JointModelPX": 0, "JointModelPY": 1, "JointModelPZ": 2, "JointModelPrismaticUnaligned": None}
 _CONTINUOUS = {"JointModelRUBX": 0, "JointModelRUBY": 1, "JointModelRUBZ": 2, "JointModelRevoluteUnboundedUnaligned": None}
+#: The roots written (joint 1 on the base only), by Pinocchio's name: (kind, nq, nv).
+ROOTS = {"JointModelPlanar": ("planar", 4, 3), "JointModelFreeFlyer": ("free_flyer", 7, 6)}
 
 
 @dataclass(frozen=True)
 class JointDescription:
-    """One 1-DOF joint, in its parent joint's frame.
+    """One joint, in its parent joint's frame: a 1-DOF joint, or a planar or free-flyer root.
 
     Attributes:
-        revolute: True for a revolute (or continuous) joint, False for prismatic.
-        axis: the joint axis (3,) in its own frame, unit length; ±e_k for aligned joints.
+        revolute: True for a revolute (or continuous) joint, False for prismatic (and a root).
+        axis: the joint axis (3,) in its own frame, unit length; ±e_k for aligned joints
+            (a root: zeros, its motion subspace is :attr:`root`'s).
         parent: the parent joint's index (0 = the base).
         rotation: the joint placement's rotation (3, 3) in the parent joint's frame at q = 0.
         translation: the joint placement's translation (3,), m.
         mass: kg; lever: the centre of mass (3,) in the joint's frame, m;
         inertia: rotational inertia (3, 3) about the centre of mass, kg·m².
-        armature: rotor inertia added to the joint's diagonal, kg·m² (or kg).
+        armature: rotor inertia added to the joint's diagonal, kg·m² (or kg); a root's, one per
+            velocity coordinate (a tuple).
+        root: ``"planar"`` or ``"free_flyer"`` for a root (joint 1), None for a 1-DOF joint.
     """
 
     revolute: bool
@@ -66,7 +74,18 @@ class JointDescription:
     mass: float
     lever: np.ndarray
     inertia: np.ndarray
-    armature: float
+    armature: float | tuple[float, ...]
+    root: str | None = None
+
+    @property
+    def nq(self) -> int:
+        """Entries of the configuration: 1, or 4 (planar) and 7 (free flyer) for a root."""
+        return {None: 1, "planar": 4, "free_flyer": 7}[self.root]
+
+    @property
+    def nv(self) -> int:
+        """Velocity coordinates: 1, or 3 (planar) and 6 (free flyer) for a root."""
+        return {None: 1, "planar": 3, "free_flyer": 6}[self.root]
 
     @property
     def aligned(self) -> tuple[int, float] | None:
@@ -92,7 +111,8 @@ class ModelDescription:
 
     Attributes:
         name: for messages only (not hashed).
-        joints: joints 1..J in Pinocchio's order; joint ``j``'s coordinate is ``q[j - 1]``.
+        joints: joints 1..J in Pinocchio's order (a root first); without a root, joint ``j``'s
+            coordinate is ``q[j - 1]``, after a root ``q[j - 1 + root nq − 1]`` and ``v[j - 1 + root nv − 1]``.
         gravity: gravity's linear part in the base frame (3,), m/s².
         frames: the frames whose kinematics are generated, indexed 0.. in this order.
     """
@@ -104,7 +124,18 @@ class ModelDescription:
 
     @property
     def nv(self) -> int:
-        return len(self.joints)
+        """Velocity coordinates."""
+        return sum(joint.nv for joint in self.joints)
+
+    @property
+    def nq(self) -> int:
+        """Configuration entries (nv, + 1 with a root)."""
+        return sum(joint.nq for joint in self.joints)
+
+    @property
+    def root(self) -> str | None:
+        """The root's kind (``"planar"``, ``"free_flyer"``), or None for a fixed base."""
+        return self.joints[0].root if self.joints else None
 
     def digest(self, extra: str = "") -> str:
         """SHA-256 (hex) of every folded number, bit-exact, plus ``extra`` (the generator's version and flags)."""
@@ -119,6 +150,8 @@ class ModelDescription:
 
         h.update(extra.encode() + b"|")
         for joint in self.joints:
+            if joint.root is not None:
+                h.update(joint.root.encode())
             h.update(b"R" if joint.revolute else b"P")
             h.update(str(joint.parent).encode())
             numbers(joint.axis, joint.rotation, joint.translation, joint.mass, joint.lever, joint.inertia, joint.armature)
@@ -162,7 +195,7 @@ def describe(
     name: str | None = None,
     max_joints: int = MAX_JOINTS,
 ) -> ModelDescription:
-    """Read what the generated code needs from a fixed-base ``model``.
+    """Read what the generated code needs from ``model`` (a fixed base, or a planar or free-flyer root).
 
     Args:
         model: its gravity (base frame) and armature are read as they are now
@@ -187,18 +220,25 @@ def describe(
     joints = []
     for j in range(1, model.njoints):
         shortname = model.joints[j].shortname()
-        for table, revolute in ((_REVOLUTE, True), (_PRISMATIC, False), (_CONTINUOUS, True)):
-            if shortname in table:
-                axis = _axis(model, j, shortname, table)
-                break
+        root = None
+        if shortname in ROOTS and j == 1 and model.parents[j] == 0:
+            root, revolute, axis = ROOTS[shortname][0], False, np.zeros(3)
         else:
-            valid = sorted({**_REVOLUTE, **_PRISMATIC, **_CONTINUOUS})
-            raise CodegenUnavailable(
-                f"robot {name!r}: joint {model.names[j]!r} is a {shortname}; generated dynamics are written for "
-                f"{', '.join(valid)}"
-            )
+            for table, revolute in ((_REVOLUTE, True), (_PRISMATIC, False), (_CONTINUOUS, True)):
+                if shortname in table:
+                    axis = _axis(model, j, shortname, table)
+                    break
+            else:
+                valid = sorted({**_REVOLUTE, **_PRISMATIC, **_CONTINUOUS})
+                roots = " or ".join(sorted(ROOTS))
+                raise CodegenUnavailable(
+                    f"robot {name!r}: joint {model.names[j]!r} is a {shortname}; generated dynamics are written for "
+                    f"{', '.join(valid)}, and a {roots} as joint 1"
+                )
         placement = model.jointPlacements[j]
         inertia = model.inertias[j]
+        idx, nv = model.joints[j].idx_v, model.joints[j].nv
+        armature = tuple(float(x) for x in model.armature[idx : idx + nv]) if root else float(model.armature[idx])
         joints.append(
             JointDescription(
                 revolute=revolute,
@@ -209,7 +249,8 @@ def describe(
                 mass=float(inertia.mass),
                 lever=np.array(inertia.lever, dtype=float),
                 inertia=np.array(inertia.inertia, dtype=float),
-                armature=float(model.armature[model.joints[j].idx_v]),
+                armature=armature,
+                root=root,
             )
         )
     described_frames = []

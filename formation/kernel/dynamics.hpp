@@ -176,7 +176,8 @@ class Dynamics {
   // the frames added here, in the order added) instead of Pinocchio's generic algorithms.
   void use_generated(const std::string &path) {
     auto library = std::make_shared<Generated>(path);
-    if (library->nv != model_.nv) throw std::invalid_argument("generated dynamics: compiled for another joint count");
+    if (library->nv != model_.nv || library->nq != model_.nq)
+      throw std::invalid_argument("generated dynamics: compiled for another joint count");
     if (library->nframes != added_frames_)
       throw std::invalid_argument("generated dynamics: compiled for another number of frames");
     generated_ = std::move(library);
@@ -197,8 +198,9 @@ class Dynamics {
                   double *v) const {
     generated_->integrate4(rk4 ? 1 : 0, substeps, h, u, fv, fc, q, v);
   }
-  // One control period of this model as a plant with the torque u held (generated code only; else
-  // integrator.hpp's plant_step_generic): formation/kernel/plant_step.h compiled with the generated ABA.
+  // One control period of this model as a plant with the torque u held (generated code of a fixed base
+  // only; else integrator.hpp's plant_step_generic or plant_step_on_group): formation/kernel/plant_step.h
+  // compiled with the generated ABA.
   void integrate(bool rk4, int substeps, double h, const double *u, const double *fv, const double *fc, double *q,
                  double *v) const {
     generated_->integrate(rk4 ? 1 : 0, substeps, h, u, fv, fc, q, v);

@@ -15,17 +15,17 @@ struct Generated {
   using Frame = int (*)(int, const double *, const double *, double *, double *, double *);
   using FramePose = int (*)(int, const double *, const double *, double *, double *, double *, double *);
   using Integrate = void (*)(int, int, double, const double *, const double *, const double *, double *, double *);
-  static constexpr int kAbiVersion = 3;  // formation.codegen.build.ABI_VERSION
+  static constexpr int kAbiVersion = 4;  // formation.codegen.build.ABI_VERSION
   void *handle = nullptr;
   Rnea rnea = nullptr, aba = nullptr;
   Polarised polarised = nullptr;
   Frame frame = nullptr;
   FramePose frame_pose = nullptr;
-  Integrate integrate = nullptr;
+  Integrate integrate = nullptr;  // (null for a model with a root: the loop steps it on its group)
   // four robots per call, lane-minor arrays (formation/codegen/lanes.py); lanes = 4 when this CPU runs them, else 0
   Polarised polarised4 = nullptr;
   Integrate integrate4 = nullptr;
-  int lanes = 0, nv = 0, nframes = 0;
+  int lanes = 0, nv = 0, nq = 0, nframes = 0;
 
   // The library at `path`, its ABI version checked and every symbol of the ABI found.
   explicit Generated(const std::string &path) {
@@ -51,16 +51,18 @@ struct Generated {
       throw std::invalid_argument("generated dynamics: ABI version " + std::to_string(version) + ", expected " +
                                   std::to_string(kAbiVersion));
     nv = symbol<int (*)()>("formation_nv")();
+    nq = symbol<int (*)()>("formation_nq")();
     nframes = symbol<int (*)()>("formation_nframes")();
     rnea = symbol<Rnea>("formation_rnea");
     aba = symbol<Rnea>("formation_aba");
     polarised = symbol<Polarised>("formation_rnea_polarised");
     frame = symbol<Frame>("formation_frame");
     frame_pose = symbol<FramePose>("formation_frame_pose");
+    lanes = symbol<int (*)()>("formation_lanes")();
+    if (nq != nv) return;  // a root: no plant step, no lanes (formation.codegen's ABI)
     integrate = symbol<Integrate>("formation_integrate");
     polarised4 = symbol<Polarised>("formation_rnea_polarised_4");
     integrate4 = symbol<Integrate>("formation_integrate_4");
-    lanes = symbol<int (*)()>("formation_lanes")();
   }
   template <typename F>
   F symbol(const char *name) {
