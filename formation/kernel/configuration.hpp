@@ -6,7 +6,10 @@
 // Continuous joints are revolute ones in the loop's model (dynamics.hpp): their differences are
 // wrapped to (−π, π] here, as Pinocchio's (cos θ, sin θ) joints give them on the reference path.
 // A planar root's block is se2.hpp's (Pinocchio's SE(2) cancels at small angles), as on the
-// reference path (formation/configuration_space.py); a root is joint 1, its block first.
+// reference path (formation/configuration_space.py); a root is joint 1, its block first. Behind a
+// planar root the joints are revolute or prismatic in the loop's model (nq = nv for them), whose
+// ⊕, ⊖ and ∂⊖ are +, − and the identity: written out, without Pinocchio's walk over the joints
+// (these run several times per RK4 step).
 #pragma once
 
 #include "common.hpp"
@@ -22,15 +25,25 @@ namespace formation::configuration {
 // q ⊕ v into out (nq), out may not alias q.
 inline void integrate(const Dynamics &robot, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
                       Eigen::Ref<Vec> out) {
+  if (robot.root() == PLANAR) {
+    se2::integrate(q.data(), v.data(), out.data());
+    const auto t = q.size() - 4;
+    out.tail(t) = q.tail(t) + v.tail(t);
+    return;
+  }
   pin::integrate(robot.model(), q, v, out);
-  if (robot.root() == PLANAR) se2::integrate(q.data(), v.data(), out.data());
 }
 
 // q_to ⊖ q_from into out (nv): continuous joints (`wrap`, velocity rows) the short way.
 inline void difference(const Dynamics &robot, const Eigen::Ref<const Vec> &q_from, const Eigen::Ref<const Vec> &q_to,
                        const std::vector<int> &wrap, Eigen::Ref<Vec> out) {
-  pin::difference(robot.model(), q_from, q_to, out);
-  if (robot.root() == PLANAR) se2::difference(q_from.data(), q_to.data(), out.data());
+  if (robot.root() == PLANAR) {
+    se2::difference(q_from.data(), q_to.data(), out.data());
+    const auto t = q_to.size() - 4;
+    out.tail(t) = q_to.tail(t) - q_from.tail(t);
+  } else {
+    pin::difference(robot.model(), q_from, q_to, out);
+  }
   for (int c : wrap) out[c] = wrap_angle(out[c]);
 }
 
@@ -38,8 +51,13 @@ inline void difference(const Dynamics &robot, const Eigen::Ref<const Vec> &q_fro
 inline void difference_jacobian(const Dynamics &robot, const Eigen::Ref<const Vec> &q_from,
                                 const Eigen::Ref<const Vec> &q_to, Eigen::Ref<Mat> J) {
   J.setZero();
+  if (robot.root() == PLANAR) {
+    se2::log_jacobian(q_from.data(), q_to.data(), J);
+    const auto t = J.rows() - 3;
+    J.bottomRightCorner(t, t).setIdentity();
+    return;
+  }
   pin::dDifference(robot.model(), q_from, q_to, J, pin::ARG1);
-  if (robot.root() == PLANAR) se2::log_jacobian(q_from.data(), q_to.data(), J);
 }
 
 // The root's placement in the base frame from its coordinates (ConfigurationSpace.root_placement).
