@@ -570,8 +570,8 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None
 def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
     """The contents of ``summary.json``.
 
-    Errors are ``max |x|`` over the rows of the leader error ``q_L − q_Ld``
-    (rad) or an edge's residual ``Δf_e`` (its constraint's unit), taken over
+    Errors are ``max |x|`` over the rows of the leader error ``q_L ⊖ q_Ld``
+    (rad; m and rad with a root) or an edge's residual ``Δf_e`` (its constraint's unit), taken over
     the final ``outputs.final_window`` seconds of what was simulated
     (``final_window_max``) and at the last sample (``final``).
     ``converged``: the run completed and every ``final_window_max`` is below
@@ -589,7 +589,7 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
     units = built.edge_units()
     leader = {
         "robot": result.leader,
-        "unit": "rad",
+        "unit": built.leader_unit(),
         "final_window_max": _largest(result.leader_error[window]),
         "final": _largest(result.leader_error[last]),
         "velocity_final_window_max": _largest(result.leader_velocity_error[window]),
@@ -702,7 +702,9 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
         [len(f"leader {summary['leader_error']['robot']}")]
         + [len(f"edge {name}") for name in summary["formation_errors"]]
     )
-    header = f"{'':{label_width}}  {'unit':4}  {f'max, final {window:g} s':>16}  {'final':>10}"
+    unit_width = max(len(row["unit"]) for row in [summary["leader_error"], *summary["formation_errors"].values()])
+    unit_width = max(4, unit_width)
+    header = f"{'':{label_width}}  {'unit':{unit_width}}  {f'max, final {window:g} s':>16}  {'final':>10}"
     rows.append(header)
 
     def number(value) -> str:
@@ -710,12 +712,12 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
 
     leader = summary["leader_error"]
     rows.append(
-        f"{'leader ' + leader['robot']:{label_width}}  {leader['unit']:4}  "
+        f"{'leader ' + leader['robot']:{label_width}}  {leader['unit']:{unit_width}}  "
         f"{number(leader['final_window_max']):>16}  {number(leader['final']):>10}"
     )
     for name, edge in summary["formation_errors"].items():
         rows.append(
-            f"{'edge ' + name:{label_width}}  {edge['unit']:4}  "
+            f"{'edge ' + name:{label_width}}  {edge['unit']:{unit_width}}  "
             f"{number(edge['final_window_max']):>16}  {number(edge['final']):>10}"
         )
     if summary.get("imperfections"):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -239,6 +240,18 @@ def test_auto_runs_a_team_with_a_root_on_the_compiled_loop():
     _, result, summary = simulate_scenario(scenario, engine="auto")
     assert summary["settings"]["engine"] == "fast" and summary["settings"]["engine_notes"] == []
     assert result.q["a"].shape[1] == 4 and result.q["f"].shape[1] == 7  # nq columns: cos θ, sin θ; a quaternion
+
+
+def test_the_summary_gives_a_root_pose_error_in_m_and_rad(tmp_path, capsys):
+    # a planar leader's error and a joint synchronisation of two roots are (x, y, θ): m and rad, not rad
+    path = _write(_document(), tmp_path)
+    code = main([str(path), "--out", str(tmp_path / "out"), "--no-viz", "--no-figures"])
+    out = capsys.readouterr().out
+    assert code == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["leader_error"]["unit"] == "m, rad"
+    assert summary["formation_errors"]["b-a"]["unit"] == "m, rad" and summary["formation_errors"]["f-b"]["unit"] == "m"
+    assert re.search(r"^leader a\s+m, rad\s", out, re.M) and re.search(r"^edge f-b\s+m\s", out, re.M)
 
 
 def test_fast_runs_a_team_with_a_root(tmp_path, capsys):

@@ -61,11 +61,20 @@ class BuiltScenario:
     imperfections: Any = None
 
     def edge_units(self) -> dict[str, str]:
-        """The residual's unit of every edge ``"i-j"``."""
+        """The residual's unit of every edge ``"i-j"`` (a joint synchronisation of roots: their pose, m and rad)."""
+        robots = self.graph.robots
         return {
-            f"{e.i}-{e.j}": _constraint_units().get(e.constraint.kind, "")
+            f"{e.i}-{e.j}": (
+                "m, rad"
+                if e.constraint.kind == "joint_sync" and robots[e.i].root is not None
+                else _constraint_units().get(e.constraint.kind, "")
+            )
             for e in self.scenario.edges
         }
+
+    def leader_unit(self) -> str:
+        """The leader error's unit: rad for an arm's joints, m and rad with a root (its pose coordinates)."""
+        return "rad" if self.graph.robots[self.graph.leader].root is None else "m, rad"
 
     def edge_row_labels(self) -> dict[str, list[str]]:
         """A label for each residual row of every edge: joint names, or world axes for frame offsets."""
