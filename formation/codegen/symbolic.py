@@ -292,12 +292,17 @@ class Symbols:
                 tau[i - 1] = ca.dot(_const(S[:3]), f) + ca.dot(_const(S[3:]), n) + joint.armature * a[self.iv[i]]
             else:
                 tau[i - 1] = ca.mtimes(_const(S.T), ca.vertcat(f, n)) + _const(joint.armature) * self.rates(a, i)
-            if joint.parent > 0:
-                R, p = self.local[i]
-                pf, pn = _force_act(R, p, f, n)
-                forces[joint.parent][0] = forces[joint.parent][0] + pf
-                forces[joint.parent][1] = forces[joint.parent][1] + pn
+            self._pass_to_parent(forces, i)
         return ca.vertcat(*tau)
+
+    def _pass_to_parent(self, forces: list, i: int) -> None:
+        """The backward pass's step at joint i: its body's force ``[f; n]`` added to its parent's, moved
+        by ``liMi`` (in place on ``forces``, one ``[f, n]`` per body, index 0 the base)."""
+        parent = self.model.joints[i - 1].parent
+        if parent > 0:
+            pf, pn = _force_act(*self.local[i], *forces[i])
+            forces[parent][0] = forces[parent][0] + pf
+            forces[parent][1] = forces[parent][1] + pn
 
     # q̈ = H⁻¹ (τ − C q̇ − G): articulated-body algorithm
     def aba(self, v: ca.SX, tau: ca.SX, split: bool = False) -> ca.SX:
@@ -404,11 +409,7 @@ class Symbols:
             joint = model.joints[i - 1]
             f, n = forces[i]
             out[i - 1] = ca.mtimes(_const(np.reshape(_subspace(joint), (6, -1)).T), ca.vertcat(f, n))
-            if joint.parent > 0:
-                R, p = self.local[i]
-                pf, pn = _force_act(R, p, f, n)
-                forces[joint.parent][0] = forces[joint.parent][0] + pf
-                forces[joint.parent][1] = forces[joint.parent][1] + pn
+            self._pass_to_parent(forces, i)
         return ca.vertcat(*out)
 
     # -- frames ---------------------------------------------------------------------------------------------
