@@ -567,7 +567,7 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None
     return result
 
 
-def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) -> dict:
+def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, *, margins: bool = True) -> dict:
     """The contents of ``summary.json``.
 
     Errors are ``max |x|`` over the rows of the leader error ``q_L ⊖ q_Ld``
@@ -580,7 +580,10 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
     ``auto``) or given and the rule it came from (``docs/gains.md``);
     ``stability_check``: the sampled-data margins violated at the initial
     state (``violations``, one ``message`` each); ``initial_offsets``: the
-    offsets ``offset: initial`` computed, by edge.
+    offsets ``offset: initial`` computed, by edge. ``margins``: check the
+    margins along the run (``margins_along_run``, :mod:`formation.run_margins`);
+    without, that entry is None (a study whose metrics do not ask for it, where
+    the check could cost as much as the run).
     """
     scenario = built.scenario
     outputs = scenario.outputs
@@ -659,8 +662,10 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float) 
         "gains": built.gains.table if built.gains is not None else None,
         "stability_check": built.gains.stability_record() if built.gains is not None else None,
         # the same margins at the configurations the run visited (formation/run_margins.py)
-        "margins_along_run": margins_along_run(built.graph, built.controller, result.time, result.q,
-                                               built.settings.control_period),
+        "margins_along_run": (
+            margins_along_run(built.graph, built.controller, result.time, result.q, built.settings.control_period)
+            if margins else None
+        ),
         "initial_offsets": dict(built.initial_offsets),
     }
 
@@ -739,7 +744,7 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
 
 
 def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Sequence = (),
-                      teams=None) -> tuple[BuiltScenario, SimulationResult, dict]:
+                      teams=None, margins: bool = True) -> tuple[BuiltScenario, SimulationResult, dict]:
     """Build and simulate ``scenario`` without writing anything: ``(built, result, summary)``.
 
     What :func:`run_scenario` does before it writes its output directory
@@ -748,9 +753,9 @@ def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Se
     ``teams``: what many runs of one team share (a study's worker passes its
     :class:`formation.study.team.TeamCache`): its ``load_robot`` loads the
     robots and its ``fast(controller)`` makes the compiled loop; the result is
-    the same bit for bit.
+    the same bit for bit. ``margins``: as :func:`summarize`'s.
     """
     built = build(scenario) if teams is None else build(scenario, load_robot=teams.load_robot)
     start = time.perf_counter()
     result = _simulate(built, observers, engine, teams)
-    return built, result, summarize(built, result, time.perf_counter() - start)
+    return built, result, summarize(built, result, time.perf_counter() - start, margins=margins)

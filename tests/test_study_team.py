@@ -128,3 +128,29 @@ def test_a_team_of_other_models_is_built_anew(tmp_path):
     assert teams.stats()["team_builds"] == 2 and teams.stats()["team_hits"] == 0
     _, alone, _ = simulate_scenario(tilted, engine="fast")
     assert result.q["3"].tobytes() == alone.q["3"].tobytes()
+
+
+@pytest.mark.parametrize("keep, metrics, checked", [
+    ("none", ("leader_error.final_window_max",), False),
+    ("none", ("leader_error.final_window_max", "margins_along_run.time"), True),
+    ("summary", ("leader_error.final_window_max",), True),
+])
+def test_the_margins_along_a_run_are_checked_only_where_they_are_read(tmp_path, monkeypatch, keep, metrics, checked):
+    # the check after the run can cost as much as a short run: a row that does not read it does not pay for it,
+    # and its metrics are the same
+    from formation import runner
+    from formation.study.task import RunTask, run_task
+
+    calls = []
+    real = runner.margins_along_run
+    monkeypatch.setattr(runner, "margins_along_run", lambda *args, **kwargs: calls.append(1) or real(*args, **kwargs))
+    _, resolved = points(tmp_path)
+    task = RunTask(resolved[0].key, resolved[0].scenario, metrics, "fast", keep, str(tmp_path / "runs"))
+    row = run_task(task)
+    assert row["status"] == "completed" and bool(calls) == checked
+    _, _, summary = simulate_scenario(resolved[0].scenario, engine="fast")
+    for metric in metrics:
+        np.testing.assert_equal(row[metric], metric_value(summary, metric))
+    if keep == "summary":
+        written = json.loads((tmp_path / "runs" / resolved[0].key / "summary.json").read_text())
+        assert "margins_along_run" in written and written["margins_along_run"] == summary["margins_along_run"]

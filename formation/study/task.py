@@ -106,8 +106,10 @@ def _run(task: RunTask) -> dict:
     from ..runner import simulate_scenario
     from .team import worker_teams
 
-    # the worker's parsed URDFs and compiled teams: only the point's numbers are set (formation.study.team)
-    _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams())
+    # the worker's parsed URDFs and compiled teams: only the point's numbers are set (formation.study.team);
+    # the margins along the run only for a summary kept or a metric that reads them (they may cost a run's time)
+    margins = task.keep == "summary" or any(metric.split(".")[0] in ("margins_along_run", "*") for metric in task.metrics)
+    _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams(), margins=margins)
     if task.keep == "summary":
         from ..atomic import write_bytes_atomically
         from ..json_values import strict_json
