@@ -56,6 +56,11 @@ def gain_matrix(value: ArrayLike, size: int, name: str) -> np.ndarray:
         matrix = array.copy()
     else:
         raise GainError(f"{name}: expected a scalar, a vector or a matrix, got shape {array.shape}")
+    if array.ndim < 2:  # diagonal: symmetric, its eigenvalues its entries (what eigvalsh returns for it, exactly)
+        smallest = float(array.min())
+        if smallest <= 0.0:
+            raise GainError(f"{name}: must be positive definite, got smallest eigenvalue {smallest:g}")
+        return matrix
     if not np.allclose(matrix, matrix.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(matrix).max())):
         raise GainError(f"{name}: must be symmetric (the proofs need K_ij = K_ji^T), got {value!r}")
     smallest = float(np.linalg.eigvalsh(0.5 * (matrix + matrix.T)).min())
