@@ -266,6 +266,14 @@ class FormationGraph:
             current = self._tree.parent[current]
         return tuple(chain)
 
+    def residual_unit(self, index: int) -> str:
+        """The unit of edge ``index``'s residual: its constraint's, but m and rad for a joint
+        synchronisation of robots on a root (its rows are the roots' pose difference, then joints)."""
+        edge = self.edges[index]
+        if edge.constraint.kind == "joint_sync" and self.robots[edge.i].root is not None:
+            return "m, rad"
+        return edge.constraint.unit
+
     def edge_gain(self, index: int) -> np.ndarray:
         """``K_e`` of edge ``index``, shape (m, m)."""
         return np.asarray(self.edges[index].gain)

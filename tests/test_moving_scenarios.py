@@ -252,6 +252,7 @@ def test_the_summary_gives_a_root_pose_error_in_m_and_rad(tmp_path, capsys):
     assert summary["leader_error"]["unit"] == "m, rad"
     assert summary["formation_errors"]["b-a"]["unit"] == "m, rad" and summary["formation_errors"]["f-b"]["unit"] == "m"
     assert re.search(r"^leader a\s+m, rad\s", out, re.M) and re.search(r"^edge f-b\s+m\s", out, re.M)
+    assert summary["gains"]["edges"]["b-a"]["unit"] == "N/m, N·m/rad" and summary["gains"]["edges"]["f-b"]["unit"] == "N/m"
 
 
 def test_fast_runs_a_team_with_a_root(tmp_path, capsys):

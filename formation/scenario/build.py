@@ -34,7 +34,6 @@ from .spec import (
     FrameWaypointsReferenceSpec,
     Scenario,
     SinusoidReferenceSpec,
-    _constraint_units,
 )
 
 # -- building the core objects -------------------------------------------------------------
@@ -61,16 +60,8 @@ class BuiltScenario:
     imperfections: Any = None
 
     def edge_units(self) -> dict[str, str]:
-        """The residual's unit of every edge ``"i-j"`` (a joint synchronisation of roots: their pose, m and rad)."""
-        robots = self.graph.robots
-        return {
-            f"{e.i}-{e.j}": (
-                "m, rad"
-                if e.constraint.kind == "joint_sync" and robots[e.i].root is not None
-                else _constraint_units().get(e.constraint.kind, "")
-            )
-            for e in self.scenario.edges
-        }
+        """The residual's unit of every edge ``"i-j"`` (:meth:`FormationGraph.residual_unit`)."""
+        return {edge.name: self.graph.residual_unit(k) for k, edge in enumerate(self.graph.edges)}
 
     def leader_unit(self) -> str:
         """The leader error's unit: rad for an arm's joints, m and rad with a root (its pose coordinates)."""

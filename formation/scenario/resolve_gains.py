@@ -313,7 +313,7 @@ def _table(scenario, graph, resolved: ResolvedGains, rule, damping_flags, given_
     table["edges"] = {
         name: {
             **entry(value, _is_auto(spec.gain), f"edge/{name}"),
-            "unit": units.get(graph.edges[k].constraint.unit, "N/m, N·m/rad"),
+            "unit": units.get(graph.residual_unit(k), "N/m, N·m/rad"),
         }
         for k, (spec, (name, value)) in enumerate(zip(scenario.edges, resolved.edge_gains.items()))
     }

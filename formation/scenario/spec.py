@@ -8,14 +8,8 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Union
 
-from ..constraints import CONSTRAINT_KINDS
 from ..simulation import SimulationSettings
 from .errors import GainValue, ScenarioError
-
-
-def _constraint_units() -> dict[str, str]:
-    """Unit of each constraint kind's residual, for summaries and figure labels."""
-    return {kind: cls.unit for kind, cls in CONSTRAINT_KINDS.items()}
 
 
 # -- the validated scenario ----------------------------------------------------------------
