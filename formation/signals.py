@@ -10,6 +10,12 @@ terminal sends SIGHUP. Two pieces:
   while held is kept and delivered when the hold is released, once the files are written;
   unless one came already (the run is stopping for it: the one held asked for the same).
   SIGKILL still stops the process at once.
+* :func:`deferred` (a few lines that must not be cut in two): a stop signal that arrives within
+  is raised when the block ends. Python raises a handler's exception between any two bytecodes,
+  inside ``threading`` and ``multiprocessing`` code too, whose locks and conditions it can leave
+  inconsistent (an interrupted ``Condition.notify`` loses the next wake-up: a
+  ``multiprocessing.Queue`` then never sends the next item put); the live stream hands its rows
+  over and its stop message within one.
 
 Python runs signal handlers in the main thread only, so both are no-ops in any other thread (a
 Dask worker's run, say), where no signal can interrupt anything anyway. A signal the process
@@ -28,7 +34,9 @@ import signal
 import threading
 from collections.abc import Iterator
 
-__all__ = ["STOP_SIGNALS", "Interrupted", "SignalHold", "held", "received_signal", "stop_on_signals", "stop_reason"]
+__all__ = [
+    "STOP_SIGNALS", "Interrupted", "SignalHold", "deferred", "held", "received_signal", "stop_on_signals", "stop_reason",
+]
 
 #: The signals that stop a run and keep its results.
 STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -57,7 +65,8 @@ class _State:
     stopping = 0  # depth of stop_on_signals blocks
     received: int | None = None  # the first stop signal seen while stopping
     holding = 0  # holds started and not yet released
-    pending: list[int] = []  # signals that came while held, in order
+    deferring = 0  # depth of deferred() blocks (the main thread's)
+    pending: list[int] = []  # signals that came while held or deferred, in order
     replaced: dict[int, object] = {}  # the handlers a hold replaced, put back on release
 
 
@@ -66,7 +75,7 @@ def _main_thread() -> bool:
 
 
 def _on_signal(signum: int, frame) -> None:
-    if _State.holding:
+    if _State.holding or _State.deferring:
         _State.pending.append(signum)
         return
     _deliver(signum, frame)
@@ -106,6 +115,41 @@ def stop_on_signals() -> Iterator[None]:
         _State.stopping -= 1
         for signum, previous in saved.items():
             signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+
+
+class _Deferral:
+    """:func:`deferred`'s block: counts its depth; at the end of the outermost one, outside any hold,
+    the first signal that came within is delivered."""
+
+    def __enter__(self) -> None:
+        if threading.get_ident() == _MAIN_THREAD:
+            _State.deferring += 1
+
+    def __exit__(self, *exc) -> None:
+        if threading.get_ident() != _MAIN_THREAD:
+            return
+        _State.deferring -= 1
+        if _State.deferring or _State.holding or not _State.pending:
+            return
+        pending, _State.pending = _State.pending, []
+        _deliver(pending[0], None)
+
+
+_MAIN_THREAD = threading.main_thread().ident
+_DEFERRAL = _Deferral()
+
+
+def deferred() -> _Deferral:
+    """A block that a stop signal does not cut: one that comes within is raised when it ends.
+
+    For code that Python's ``threading`` or ``multiprocessing`` primitives run in the main thread
+    during a run (see the module). Cheap (two counter updates), reentrant, and a no-op in any other
+    thread; it defers only the signals :func:`stop_on_signals` or a hold handle.
+
+    >>> with deferred():
+    ...     pass
+    """
+    return _DEFERRAL
 
 
 def received_signal() -> int | None:

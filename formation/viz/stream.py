@@ -17,6 +17,11 @@ whose ``put_nowait`` never waits (a full queue drops the row): posing and
 sending then never compete with the simulation for the interpreter's GIL.
 It ends with its parent, however the parent ends. With any other view (a
 test double, say) the sender is a thread of this process.
+
+A stop signal does not cut the hand-over in two (:func:`formation.signals.deferred`):
+one raised inside ``Queue.put`` can leave the queue unable to send the stop message
+that follows. And finishing without waiting (an interrupted run) takes at most
+:data:`STOP_LIMIT` s, after which a sender that has not stopped is killed.
 """
 
 from __future__ import annotations
@@ -31,9 +36,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..signals import deferred
 from .processes import exit_with_parent, spawn_context
 
-__all__ = ["DEFAULT_FPS", "MeshcatStream", "StreamStats", "frame_count"]
+__all__ = ["DEFAULT_FPS", "STOP_LIMIT", "MeshcatStream", "StreamStats", "frame_count"]
 
 #: Frames per simulated second.
 DEFAULT_FPS = 30.0
@@ -44,6 +50,9 @@ DEFAULT_QUEUE_BYTES = 64 * 2**20
 #: Rows the hand-over to the sender process holds while the sender is busy (it moves them to its
 #: own queue as they come): past this the observer drops rows instead of waiting.
 HANDOVER_ROWS = 256
+#: Seconds a stream finished without waiting (or stopped) gives its sender to stop before killing it
+#: (a safety net for a sender that does not answer, not a schedule: one that does stops in milliseconds).
+STOP_LIMIT = 5.0
 _CLOSE, _ABORT = "close", "abort"  # control messages to the sender process: play what is queued, or stop now
 
 
@@ -248,22 +257,23 @@ class MeshcatStream:
         if t < self._next or self._finished:
             return
         self._next = (math.floor(t * self.fps + 1e-9) + 1) / self.fps
-        if not self._started:
-            self.start()
-        qs = {name: states[name].q for name in self.names}
-        norms = self.view.norms(qs) if self.edges else []
-        row = np.empty(self.row_size)
-        row[0] = t
-        row[1 : 1 + sum(self.sizes)] = np.concatenate([np.asarray(qs[n], dtype=float) for n in self.names])
-        row[1 + sum(self.sizes) :] = norms
-        if self._first_wall is None:
-            self._first_wall = time.monotonic()
-        self._last_t = t
-        if self.process:
-            self._hand_over(row.tobytes())
-        else:
-            assert self._pacer is not None
-            self._pacer.put(row)
+        with deferred():  # (the module: a stop signal waits until the row is handed over)
+            if not self._started:
+                self.start()
+            qs = {name: states[name].q for name in self.names}
+            norms = self.view.norms(qs) if self.edges else []
+            row = np.empty(self.row_size)
+            row[0] = t
+            row[1 : 1 + sum(self.sizes)] = np.concatenate([np.asarray(qs[n], dtype=float) for n in self.names])
+            row[1 + sum(self.sizes) :] = norms
+            if self._first_wall is None:
+                self._first_wall = time.monotonic()
+            self._last_t = t
+            if self.process:
+                self._hand_over(row.tobytes())
+            else:
+                assert self._pacer is not None
+                self._pacer.put(row)
 
     def _hand_over(self, data: bytes) -> None:
         """Hand a row to the sender process without ever waiting; drop it if the hand-over is full."""
@@ -347,13 +357,16 @@ class MeshcatStream:
 
         ``wait`` blocks for at most ``timeout`` seconds (``None``: until
         played); a ``KeyboardInterrupt`` while waiting stops the playback and
-        is re-raised.
+        is re-raised. Without ``wait`` it returns within :data:`STOP_LIMIT` s
+        (``timeout``, if given and shorter), whatever the sender does.
         """
         if self._finished:
             return self.stats
         self._finished = True
         if not self._started:
             return self.stats
+        if not wait:
+            timeout = STOP_LIMIT if timeout is None else min(timeout, STOP_LIMIT)
         try:
             if self.process:
                 self._finish_process(wait, timeout)
@@ -375,24 +388,28 @@ class MeshcatStream:
 
     def _finish_thread(self, wait: bool, timeout: float | None) -> None:
         assert self._pacer is not None and self._thread is not None
-        self._pacer.close(wait=wait)
+        with deferred():
+            self._pacer.close(wait=wait)
         if not self._join(self._thread.is_alive, self._thread.join, timeout):
-            self._pacer.close(wait=False)
-            self._thread.join(5.0)
+            with deferred():
+                self._pacer.close(wait=False)
+            self._thread.join(STOP_LIMIT)
         self._merge(self._pacer.stats)
 
     def _finish_process(self, wait: bool, timeout: float | None) -> None:
-        self._control(_CLOSE if wait else _ABORT, timeout)
+        self._control(_CLOSE if wait else _ABORT, STOP_LIMIT if timeout is None else timeout)
         if not self._join(self._sender.is_alive, self._sender.join, timeout):
             self._kill()
         self._collect()
 
-    def _control(self, message: str, timeout: float | None) -> None:
-        """Tell the sender process to close or abort (waiting for room in the hand-over, at most ``timeout`` s)."""
+    def _control(self, message: str, timeout: float) -> None:
+        """Tell the sender process to close or abort (waiting for room in the hand-over, at most ``timeout`` s:
+        the sender takes rows as they come, so room is a matter of milliseconds unless it is stuck)."""
         if not self._sender.is_alive():
             return
         try:
-            self._rows.put(message, timeout=timeout)
+            with deferred():
+                self._rows.put(message, timeout=timeout)
         except (queue.Full, ValueError, OSError):
             self._kill()
 
@@ -410,7 +427,8 @@ class MeshcatStream:
             child.error = f"the stream's sender process said nothing: {error}"
         self._reply.close()
         self._reply = None
-        self._rows.close()
+        with deferred():
+            self._rows.close()
         self._merge(child)
 
     def _merge(self, child: StreamStats) -> None:
@@ -434,13 +452,14 @@ class MeshcatStream:
         """Stop streaming now."""
         self._finished = True
         if self._pacer is not None:
-            self._pacer.close(wait=False)
+            with deferred():
+                self._pacer.close(wait=False)
             if self._thread is not None:
-                self._thread.join(5.0)
+                self._thread.join(STOP_LIMIT)
         if self._sender is not None and self._reply is not None:
             if self._sender.is_alive():
-                self._control(_ABORT, 5.0)
-                self._sender.join(5.0)
+                self._control(_ABORT, STOP_LIMIT)
+                self._sender.join(STOP_LIMIT)
                 self._kill()
             self._collect()
 
