@@ -3,11 +3,31 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 
 #: s: bounds only a hung child reaches (the waits end on the event)
 SAFETY = 180.0
+
+
+# formation-run whose progress bar, once it has drawn its first line, holds the run (in its observer call,
+# as a slow observer would) until a signal stops it: a signal sent when that line is read then always
+# meets a running loop, however late it is read, and nothing else about the run changes.
+_HELD_AT_FIRST_PROGRESS = """
+import sys, time
+import formation.cli as cli
+draw = cli.ProgressBar._draw
+def draw_and_hold(self, *args):
+    draw(self, *args)
+    while True:
+        time.sleep(0.01)
+cli.ProgressBar._draw = draw_and_hold
+sys.exit(cli.main())
+"""
+
+#: ``formation-run`` (arguments follow) held at its first progress line until a signal (``--progress always``).
+HELD_AT_FIRST_PROGRESS = [sys.executable, "-c", _HELD_AT_FIRST_PROGRESS]
 
 
 def signal_when(child: subprocess.Popen, ready: Callable[[], bool], signum: int, poll: float = 0.005) -> tuple[str, str]:

@@ -23,7 +23,7 @@ import formation.runner as runner
 from formation.cli import main
 from formation.results import SimulationResult
 from formation.signals import Interrupted, SignalHold, held, received_signal, stop_on_signals
-from processes import SAFETY, signal_when
+from processes import HELD_AT_FIRST_PROGRESS, SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -71,20 +71,19 @@ def test_a_stop_signal_during_the_run_keeps_the_partial_results(tmp_path, monkey
 
 @pytest.mark.parametrize("signum,code", STOPS[1:])
 def test_sigterm_and_sighup_end_the_process_with_143_and_129(tmp_path, signum, code):
-    # A real process, a real signal from outside, once the loop runs (the event: its first progress line).
+    # A real process, a real signal from outside, once the loop runs (the event: its first progress line, at
+    # which the run is held until the signal: tests/processes.py, so that it cannot end before the signal).
     _not_ignored(signum)
     out = tmp_path / "out"
     child = subprocess.Popen(
-        COMMAND + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--no-viz", "--duration", "600"],
+        HELD_AT_FIRST_PROGRESS + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--no-viz",
+                                  "--duration", "600"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        line = ""
-        deadline = time.monotonic() + SAFETY
-        while time.monotonic() < deadline:
+        line = "x"
+        while line and not line.startswith("progress"):  # (EOF: the process ended first)
             line = child.stderr.readline()
-            if line.startswith("progress") or not line:
-                break
         assert line.startswith("progress"), line
         child.send_signal(signum)
         stdout, stderr = child.communicate(timeout=SAFETY)

@@ -23,6 +23,7 @@ from formation.example_robots import example_robot_package_dirs, example_robot_u
 from formation.robot import Robot
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
+from processes import HELD_AT_FIRST_PROGRESS, SAFETY
 from sockets import listening_sockets, port_is_listening
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -552,24 +553,23 @@ def test_bad_speed_is_bad_input(tmp_path):
 
 
 def test_sigint_with_the_viewer_on_keeps_partial_results(tmp_path):
+    # A real process with its live view, a real SIGINT from outside once the loop runs (the event: its first
+    # progress line, at which the run is held until the signal: tests/processes.py); the limits bound a hang only.
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        COMMAND + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--duration", "600"],
+        HELD_AT_FIRST_PROGRESS + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--duration", "600"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
     )
     try:
         url = proc.stdout.readline().strip()
         assert url.startswith("viewer: http://127.0.0.1:"), url
         port = int(url.rsplit(":", 1)[1].split("/")[0])
-        line = ""
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        line = "x"
+        while line and not line.startswith("progress"):  # (EOF: the process ended first)
             line = proc.stderr.readline()
-            if line.startswith("progress") or not line:
-                break
         assert line.startswith("progress"), line
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=SAFETY)
     finally:
         if proc.poll() is None:
             proc.kill()
