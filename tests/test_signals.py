@@ -22,7 +22,7 @@ import pytest
 import formation.runner as runner
 from formation.cli import main
 from formation.results import SimulationResult
-from formation.signals import Interrupted, SignalHold, held, received_signal, stop_on_signals
+from formation.signals import Interrupted, SignalHold, deferred, held, received_signal, stop_on_signals
 from processes import HELD_AT_FIRST_PROGRESS, SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -174,6 +174,32 @@ def test_stop_on_signals_raises_interrupted_with_the_signals_exit_code():
                 pass
         assert received_signal() == signal.SIGTERM  # the exit code is the first one's
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_stop_signal_within_a_deferred_block_is_raised_when_the_outermost_block_ends():
+    # Without the deferral the signal is raised at the next bytecode after os.kill, inside the block.
+    done = []
+    with stop_on_signals():
+        with pytest.raises(Interrupted) as caught:
+            with deferred():
+                with deferred():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    for _ in range(1000):
+                        pass
+                    done.append("inner")
+                done.append("outer")  # (the inner block's end delivers nothing: the outer one is not done)
+            done.append("after")
+        assert done == ["inner", "outer"] and caught.value.name == "SIGINT"
+        assert received_signal() == signal.SIGINT
+    with stop_on_signals():  # within a hold, the hold's release delivers it (the deferral's end does not)
+        with pytest.raises(Interrupted):
+            with held():
+                with deferred():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    for _ in range(1000):
+                        pass
+                done.append("held")
+    assert done[-1] == "held"
 
 
 def test_signals_outside_the_main_thread_are_left_alone():

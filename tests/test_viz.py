@@ -410,6 +410,55 @@ def test_stream_to_a_live_server_sends_from_its_own_process(paper_scene, paper_b
     assert not stream.running
 
 
+def test_a_stop_signal_never_cuts_a_row_s_hand_over_in_two(paper_scene, paper_built):
+    """A signal that comes while the observer hands a row over is raised once the row is handed over.
+
+    Python raises a handler's exception at the next bytecode, inside ``multiprocessing.Queue.put``
+    too, whose lost wake-up then kept the stream's stop message from its sender (a run that never
+    exited after Ctrl-C). Here the signal comes from inside the hand-over itself.
+    """
+    from formation.signals import Interrupted, stop_on_signals
+    from formation.viz.stream import MeshcatStream
+
+    stream = MeshcatStream(SlowView(paper_scene), speed=math.inf).start()
+    put = stream._pacer.put
+
+    def put_with_a_signal_inside(row) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(1000):  # (where an undeferred signal is raised)
+            pass
+        put(row)
+
+    stream._pacer.put = put_with_a_signal_inside
+    try:
+        with stop_on_signals(), pytest.raises(Interrupted):
+            stream(0, 0.0, paper_built.initial, None)
+        assert stream._pacer.stats.queued == 1  # the row went in whole, then the signal was raised
+    finally:
+        stats = stream.finish(wait=False)
+    assert stats.queued == 1 and not stream.running
+
+
+def test_finishing_without_waiting_never_waits_for_a_sender_that_does_not_answer(paper_scene, paper_built, monkeypatch):
+    """An interrupted run finishes its stream without waiting: a sender that cannot take the stop message
+    (frozen here by SIGSTOP) is killed after STOP_LIMIT s instead of being waited for."""
+    import formation.viz.stream as stream_module
+    from formation.viz.live import LiveView
+
+    monkeypatch.setattr(stream_module, "STOP_LIMIT", 0.5)
+    live = LiveView(speed=1.0)
+    stream = live.attach(paper_scene, {name: state.q for name, state in paper_built.initial.items()})
+    assert stream.process
+    try:
+        simulate(paper_built.controller, paper_built.settings, paper_built.initial, observers=[stream])
+        os.kill(stream.sender_pid, signal.SIGSTOP)
+        stats = live.finish(wait=False)
+        assert not stream.running
+        assert stats.queued == 31 and "exited with -9" in stats.error, stats  # killed (SIGKILL), not waited for
+    finally:
+        live.close()
+
+
 def test_poser_matches_pinocchio_geometry_placements(paper_scene):
     import pinocchio as pin
 

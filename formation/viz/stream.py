@@ -423,7 +423,9 @@ class MeshcatStream:
                 child = StreamStats(**self._reply.recv())
             elif self._sender.exitcode not in (0, None):
                 child.error = f"the stream's sender process exited with {self._sender.exitcode}"
-        except (EOFError, OSError, TypeError) as error:
+        except EOFError:  # (killed: it did not stop in time)
+            child.error = f"the stream's sender process exited with {self._sender.exitcode} and said nothing"
+        except (OSError, TypeError) as error:
             child.error = f"the stream's sender process said nothing: {error}"
         self._reply.close()
         self._reply = None
