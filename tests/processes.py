@@ -30,6 +30,28 @@ sys.exit(cli.main())
 HELD_AT_FIRST_PROGRESS = [sys.executable, "-c", _HELD_AT_FIRST_PROGRESS]
 
 
+# formation-run whose result.npz, once its temporary file is written, is held (in np.savez, before the
+# rename) until a stop signal has come: a signal sent when that file is seen then always comes while the
+# results are written, however late the file is seen.
+_HELD_WHILE_THE_RESULT_IS_WRITTEN = """
+import sys, time
+import numpy as np
+import formation.signals as signals
+savez = np.savez
+def savez_and_hold(file, *args, **kwargs):
+    savez(file, *args, **kwargs)
+    if ".result." in getattr(file, "name", ""):
+        while not signals._State.pending:  # (held: the handler keeps it until the files are written)
+            time.sleep(0.001)
+np.savez = savez_and_hold
+import formation.cli as cli
+sys.exit(cli.main())
+"""
+
+#: ``formation-run`` (arguments follow) held while result.npz is written until a stop signal comes.
+HELD_WHILE_THE_RESULT_IS_WRITTEN = [sys.executable, "-c", _HELD_WHILE_THE_RESULT_IS_WRITTEN]
+
+
 def signal_when(child: subprocess.Popen, ready: Callable[[], bool], signum: int, poll: float = 0.005) -> tuple[str, str]:
     """Send ``signum`` to ``child`` once ``ready()`` (checked every ``poll`` s while it runs); its stdout and stderr.
 

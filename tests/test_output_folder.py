@@ -26,7 +26,7 @@ from formation.cli import main
 from formation.output_folder import CLAIM, OutputDirectoryError, OutputFolder
 from formation.results import SimulationResult
 from formation.scenario import load_scenario
-from processes import SAFETY, signal_when
+from processes import HELD_WHILE_THE_RESULT_IS_WRITTEN, SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -241,9 +241,11 @@ def test_a_signal_while_writing_waits_for_the_whole_folder(tmp_path, monkeypatch
 
 def test_ctrl_c_after_a_long_run_never_leaves_a_corrupt_result(tmp_path):
     # The reproducer: a 400 s paper run, SIGINT once the results are being written (the event:
-    # result.npz's temporary file appears). Before, result.npz was cut short ("EOF: reading array data").
+    # result.npz's temporary file appears; the child holds the write there until the signal has come,
+    # tests/processes.py). Before, result.npz was cut short ("EOF: reading array data").
     out = tmp_path / "out"
-    child = subprocess.Popen(COMMAND + [str(PAPER), "--duration", "400", "--no-viz", "--quiet", "--out", str(out)],
+    child = subprocess.Popen(HELD_WHILE_THE_RESULT_IS_WRITTEN + [str(PAPER), "--duration", "400", "--no-viz", "--quiet",
+                                                                 "--out", str(out)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _, err = signal_when(child, lambda: bool(list(out.glob(".result.*"))), signal.SIGINT, poll=0.001)
     assert child.returncode == 130, err
