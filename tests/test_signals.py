@@ -176,6 +176,13 @@ def test_stop_on_signals_raises_interrupted_with_the_signals_exit_code():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+def _signal_and_go_on(signum: int) -> None:
+    """Send ``signum`` to this process and run on: a signal neither deferred nor held is raised in here."""
+    os.kill(os.getpid(), signum)
+    for _ in range(1000):  # (delivered at the next bytecode)
+        pass
+
+
 def test_a_stop_signal_within_a_deferred_block_is_raised_when_the_outermost_block_ends():
     # Without the deferral the signal is raised at the next bytecode after os.kill, inside the block.
     done = []
@@ -183,9 +190,7 @@ def test_a_stop_signal_within_a_deferred_block_is_raised_when_the_outermost_bloc
         with pytest.raises(Interrupted) as caught:
             with deferred():
                 with deferred():
-                    os.kill(os.getpid(), signal.SIGINT)
-                    for _ in range(1000):
-                        pass
+                    _signal_and_go_on(signal.SIGINT)
                     done.append("inner")
                 done.append("outer")  # (the inner block's end delivers nothing: the outer one is not done)
             done.append("after")
@@ -195,9 +200,7 @@ def test_a_stop_signal_within_a_deferred_block_is_raised_when_the_outermost_bloc
         with pytest.raises(Interrupted):
             with held():
                 with deferred():
-                    os.kill(os.getpid(), signal.SIGINT)
-                    for _ in range(1000):
-                        pass
+                    _signal_and_go_on(signal.SIGINT)
                 done.append("held")
     assert done[-1] == "held"
 
