@@ -122,11 +122,11 @@ class _Deferral:
     the first signal that came within is delivered."""
 
     def __enter__(self) -> None:
-        if threading.get_ident() == _MAIN_THREAD:
+        if _main_thread():
             _State.deferring += 1
 
     def __exit__(self, *exc) -> None:
-        if threading.get_ident() != _MAIN_THREAD:
+        if not _main_thread():
             return
         _State.deferring -= 1
         if _State.deferring or _State.holding or not _State.pending:
@@ -135,7 +135,6 @@ class _Deferral:
         _deliver(pending[0], None)
 
 
-_MAIN_THREAD = threading.main_thread().ident
 _DEFERRAL = _Deferral()
 
 

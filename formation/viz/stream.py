@@ -397,8 +397,10 @@ class MeshcatStream:
         self._merge(self._pacer.stats)
 
     def _finish_process(self, wait: bool, timeout: float | None) -> None:
+        began = time.monotonic()
         self._control(_CLOSE if wait else _ABORT, STOP_LIMIT if timeout is None else timeout)
-        if not self._join(self._sender.is_alive, self._sender.join, timeout):
+        left = None if timeout is None else max(0.0, timeout - (time.monotonic() - began))  # (one budget for both)
+        if not self._join(self._sender.is_alive, self._sender.join, left):
             self._kill()
         self._collect()
 
