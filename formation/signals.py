@@ -30,6 +30,7 @@ background jobs and which must still stop a run started that way.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -119,14 +120,17 @@ def stop_on_signals() -> Iterator[None]:
 
 class _Deferral:
     """:func:`deferred`'s block: counts its depth; at the end of the outermost one, outside any hold,
-    the first signal that came within is delivered."""
+    the first signal that came within is delivered. (It runs for every row a live stream hands over:
+    the main thread is known by its id, one C call, rather than asked of ``threading``.)"""
+
+    main_ident = threading.main_thread().ident
 
     def __enter__(self) -> None:
-        if _main_thread():
+        if threading.get_ident() == self.main_ident:
             _State.deferring += 1
 
     def __exit__(self, *exc) -> None:
-        if not _main_thread():
+        if threading.get_ident() != self.main_ident:
             return
         _State.deferring -= 1
         if _State.deferring or _State.holding or not _State.pending:
@@ -136,6 +140,8 @@ class _Deferral:
 
 
 _DEFERRAL = _Deferral()
+if hasattr(os, "register_at_fork"):  # a forked child's main thread is the thread that forked (as threading has it)
+    os.register_at_fork(after_in_child=lambda: setattr(_Deferral, "main_ident", threading.get_ident()))
 
 
 def deferred() -> _Deferral:
