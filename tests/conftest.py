@@ -1,8 +1,9 @@
-"""Shared fixtures: the paper's formation and states that start out of formation."""
+"""Shared fixtures: the paper's formation and states that start out of formation; Python's SIGINT handler."""
 
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -63,3 +64,12 @@ def fast_backend(request):
     """The fast path's backend: the compiled loop (the NumPy backend is retired, formation/fast.py)."""
     require_native_backend()
     return request.param
+
+
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler (KeyboardInterrupt) for the test, whatever this process inherited: a shell's
+    background job starts with SIGINT ignored, and Python then installs none."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)

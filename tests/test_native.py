@@ -152,15 +152,6 @@ def test_different_six_joint_arms_match_the_reference(controller_class, rng):
 # -- Ctrl-C inside the compiled loop ----------------------------------------------------------------------
 
 
-@pytest.fixture
-def python_sigint():
-    """Python's own SIGINT handler (KeyboardInterrupt) for the test, whatever this process inherited: a shell's
-    background job starts with SIGINT ignored, and Python then installs none."""
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, previous)
-
-
 def test_sigint_inside_the_compiled_loop_keeps_what_was_computed(monkeypatch, python_sigint):
     # A real SIGINT from another process, sent once the compiled loop is demonstrably inside its long
     # C++ call: a thread watches the kernel's live count of recorded samples (the loop releases the

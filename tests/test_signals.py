@@ -133,7 +133,7 @@ def test_sigterm_stops_a_study_and_keeps_its_rows(tmp_path):
 # -- formation.signals itself -------------------------------------------------------------------------
 
 
-def test_a_held_signal_is_delivered_when_the_hold_ends():
+def test_a_held_signal_is_delivered_when_the_hold_ends(python_sigint):
     steps = []
     with pytest.raises(KeyboardInterrupt):
         with held():
@@ -145,7 +145,7 @@ def test_a_held_signal_is_delivered_when_the_hold_ends():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_holds_nest_and_a_block_that_fails_drops_the_signal():
+def test_holds_nest_and_a_block_that_fails_drops_the_signal(python_sigint):
     outer = SignalHold()
     outer.start()
     with held():
