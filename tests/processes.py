@@ -3,11 +3,53 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 
 #: s: bounds only a hung child reaches (the waits end on the event)
 SAFETY = 180.0
+
+
+# formation-run whose progress bar, once it has drawn its first line, holds the run (in its observer call,
+# as a slow observer would) until a signal stops it: a signal sent when that line is read then always
+# meets a running loop, however late it is read, and nothing else about the run changes.
+_HELD_AT_FIRST_PROGRESS = """
+import sys, time
+import formation.cli as cli
+draw = cli.ProgressBar._draw
+def draw_and_hold(self, *args):
+    draw(self, *args)
+    while True:
+        time.sleep(0.01)
+cli.ProgressBar._draw = draw_and_hold
+sys.exit(cli.main())
+"""
+
+#: ``formation-run`` (arguments follow) held at its first progress line until a signal (``--progress always``).
+HELD_AT_FIRST_PROGRESS = [sys.executable, "-c", _HELD_AT_FIRST_PROGRESS]
+
+
+# formation-run whose result.npz, once its temporary file is written, is held (in np.savez, before the
+# rename) until a stop signal has come: a signal sent when that file is seen then always comes while the
+# results are written, however late the file is seen.
+_HELD_WHILE_THE_RESULT_IS_WRITTEN = """
+import sys, time
+import numpy as np
+import formation.signals as signals
+savez = np.savez
+def savez_and_hold(file, *args, **kwargs):
+    savez(file, *args, **kwargs)
+    if ".result." in getattr(file, "name", ""):
+        while not signals._State.pending:  # (held: the handler keeps it until the files are written)
+            time.sleep(0.001)
+np.savez = savez_and_hold
+import formation.cli as cli
+sys.exit(cli.main())
+"""
+
+#: ``formation-run`` (arguments follow) held while result.npz is written until a stop signal comes.
+HELD_WHILE_THE_RESULT_IS_WRITTEN = [sys.executable, "-c", _HELD_WHILE_THE_RESULT_IS_WRITTEN]
 
 
 def signal_when(child: subprocess.Popen, ready: Callable[[], bool], signum: int, poll: float = 0.005) -> tuple[str, str]:

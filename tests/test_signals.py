@@ -22,8 +22,8 @@ import pytest
 import formation.runner as runner
 from formation.cli import main
 from formation.results import SimulationResult
-from formation.signals import Interrupted, SignalHold, held, received_signal, stop_on_signals
-from processes import SAFETY, signal_when
+from formation.signals import Interrupted, SignalHold, deferred, held, received_signal, stop_on_signals
+from processes import HELD_AT_FIRST_PROGRESS, SAFETY, signal_when
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -71,20 +71,19 @@ def test_a_stop_signal_during_the_run_keeps_the_partial_results(tmp_path, monkey
 
 @pytest.mark.parametrize("signum,code", STOPS[1:])
 def test_sigterm_and_sighup_end_the_process_with_143_and_129(tmp_path, signum, code):
-    # A real process, a real signal from outside, once the loop runs (the event: its first progress line).
+    # A real process, a real signal from outside, once the loop runs (the event: its first progress line, at
+    # which the run is held until the signal: tests/processes.py, so that it cannot end before the signal).
     _not_ignored(signum)
     out = tmp_path / "out"
     child = subprocess.Popen(
-        COMMAND + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--no-viz", "--duration", "600"],
+        HELD_AT_FIRST_PROGRESS + [str(PAPER), "--out", str(out), "--progress", "always", "--no-figures", "--no-viz",
+                                  "--duration", "600"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        line = ""
-        deadline = time.monotonic() + SAFETY
-        while time.monotonic() < deadline:
+        line = "x"
+        while line and not line.startswith("progress"):  # (EOF: the process ended first)
             line = child.stderr.readline()
-            if line.startswith("progress") or not line:
-                break
         assert line.startswith("progress"), line
         child.send_signal(signum)
         stdout, stderr = child.communicate(timeout=SAFETY)
@@ -134,7 +133,7 @@ def test_sigterm_stops_a_study_and_keeps_its_rows(tmp_path):
 # -- formation.signals itself -------------------------------------------------------------------------
 
 
-def test_a_held_signal_is_delivered_when_the_hold_ends():
+def test_a_held_signal_is_delivered_when_the_hold_ends(python_sigint):
     steps = []
     with pytest.raises(KeyboardInterrupt):
         with held():
@@ -146,7 +145,7 @@ def test_a_held_signal_is_delivered_when_the_hold_ends():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_holds_nest_and_a_block_that_fails_drops_the_signal():
+def test_holds_nest_and_a_block_that_fails_drops_the_signal(python_sigint):
     outer = SignalHold()
     outer.start()
     with held():
@@ -175,6 +174,35 @@ def test_stop_on_signals_raises_interrupted_with_the_signals_exit_code():
                 pass
         assert received_signal() == signal.SIGTERM  # the exit code is the first one's
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def _signal_and_go_on(signum: int) -> None:
+    """Send ``signum`` to this process and run on: a signal neither deferred nor held is raised in here."""
+    os.kill(os.getpid(), signum)
+    for _ in range(1000):  # (delivered at the next bytecode)
+        pass
+
+
+def test_a_stop_signal_within_a_deferred_block_is_raised_when_the_outermost_block_ends():
+    # Without the deferral the signal is raised at the next bytecode after os.kill, inside the block.
+    done = []
+    with stop_on_signals():
+        with pytest.raises(Interrupted) as caught:
+            with deferred():
+                with deferred():
+                    _signal_and_go_on(signal.SIGINT)
+                    done.append("inner")
+                done.append("outer")  # (the inner block's end delivers nothing: the outer one is not done)
+            done.append("after")
+        assert done == ["inner", "outer"] and caught.value.name == "SIGINT"
+        assert received_signal() == signal.SIGINT
+    with stop_on_signals():  # within a hold, the hold's release delivers it (the deferral's end does not)
+        with pytest.raises(Interrupted):
+            with held():
+                with deferred():
+                    _signal_and_go_on(signal.SIGINT)
+                done.append("held")
+    assert done[-1] == "held"
 
 
 def test_signals_outside_the_main_thread_are_left_alone():
