@@ -141,6 +141,10 @@ def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[s
     jacobians = []
     for index, edge in enumerate(graph.edges):
         robot_i, robot_j = graph.edge_robots(index)
+        if edge.constraint.has_constant_jacobians(robot_i, robot_j):  # (a joint synchronisation of arms: once)
+            pair = edge.constraint.jacobians(robot_i, positions[edge.i][0], robot_j, positions[edge.j][0])
+            jacobians.append(tuple(np.broadcast_to(J, (len(indices), *J.shape)) for J in pair))
+            continue
         pairs = [edge.constraint.jacobians(robot_i, positions[edge.i][k], robot_j, positions[edge.j][k]) for k in indices]
         jacobians.append((np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])))
 

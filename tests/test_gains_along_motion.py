@@ -216,6 +216,25 @@ def test_first_margin_lost_is_the_first_failing_sample():
     assert first_margin_lost(graph, shaped, times, positions, DT) is None  # λ(H⁻¹γH) = γ everywhere
 
 
+def test_an_edge_of_constant_jacobians_is_checked_as_sample_by_sample(monkeypatch):
+    """A joint synchronisation's Jacobians are taken once and used at every sample: the same first lost edge
+    margin (and sample) as evaluating them at each sample, along a motion where the edge's margin is lost."""
+    a, b = Robot.from_urdf("a", PLANAR_2DOF_URDF), Robot.from_urdf("b", PLANAR_2DOF_URDF)
+    times = np.arange(0.0, 1.0 + 1e-12, 1e-3)
+    start, end = np.array([0.0, 2.2]), np.array([0.0, 0.0])
+    positions = {name: start + times[:, None] * (end - start) for name in ("a", "b")}
+    rate = 100.0  # B(q) = γ H(q): M_e = (2/γ) H(q)⁻¹ follows the inertia, which falls as the arms stretch
+    gain = 1.8 * rate / (2.0 * DT * np.max(np.linalg.eigvalsh(np.linalg.inv(a.mass_matrix(start)))))  # 0.9 of the bound
+    graph = FormationGraph([a, b], [Edge("b", "a", JointSynchronization(), gain)], leader="a")
+    controller = FormationRegulation(graph, ConstantReference([0.0, 0.0]), damping=None, leader_stiffness=1.0,
+                                     inertia_damping=rate)
+    once = first_margin_lost(graph, controller, times, positions, DT, stride=1)
+    monkeypatch.setattr(JointSynchronization, "has_constant_jacobians", lambda self, robot_i, robot_j: False)
+    each = first_margin_lost(graph, controller, times, positions, DT, stride=1)
+    assert once is not None and once.subject == "edge 'b-a'" and once.sample > 0
+    assert (once.sample, once.subject, once.value) == (each.sample, each.subject, each.value)
+
+
 # -- teams with no gain written --------------------------------------------------------------------
 
 
