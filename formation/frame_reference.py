@@ -106,13 +106,13 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         """``q̇_d`` (n,) at ``(t, q_d)``, and the terms :meth:`rates` reuses to differentiate it."""
         robot = self.robot
         p_d, v_d, a_d = self.path.sample(t)
-        full = robot.frame_jacobian(q, self._fid)
+        placement, position, full = robot.frame_terms(q, self._fid)
         jacobian = full[self._rows]
-        command = v_d[self._rows] + self.k * (p_d - robot.frame_position(q, self._fid))[self._rows]
+        command = v_d[self._rows] + self.k * (p_d - position)[self._rows]
         orientation = None
         if self.oriented:
             R_d, w_d, w_dot_d = self.path.orientation(t)
-            R = robot.frame_placement(q, self._fid).rotation
+            R = placement.rotation
             R_e = R_d @ R.T
             jacobian = np.vstack([jacobian, full[3:]])
             command = np.concatenate([command, w_d + self.k * pin.log3(R_e)])

@@ -382,6 +382,17 @@ class Robot:
         )
         return self._rotate_rows(jacobian)
 
+    def frame_terms(self, q: np.ndarray, frame: str | int) -> tuple[pin.SE3, np.ndarray, np.ndarray]:
+        """:meth:`frame_placement`, :meth:`frame_position` and :meth:`frame_jacobian` at ``q`` from one
+        kinematics pass, each the same numbers as its own method gives."""
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        jacobian = pin.computeFrameJacobian(
+            self.model, self.data, self.configuration(q), fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )  # (it sets data.oMf[fid] as framesForwardKinematics does)
+        in_base = self.data.oMf[fid]
+        position = self._rotation @ in_base.translation + self._translation
+        return self._base_placement * in_base, position, self._rotate_rows(jacobian)
+
     def frame_jacobian_local(self, q: np.ndarray, frame: str | int) -> np.ndarray:
         """The frame's Jacobian in its own (LOCAL) frame, shape (6, n): the body twist ``[v; ω]``.
 
