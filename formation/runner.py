@@ -243,6 +243,8 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
     built = build(scenario)
     if on_built is not None:
         on_built(built)
+    if worker is not None:  # it makes the empty figures while the run simulates
+        worker.prepare(_figure_panels(built))
     folder = claim_output_dir(out_dir, scenario, runs_dir)
     try:
         notes: list[str] = []
@@ -436,6 +438,14 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
     return paths, figures if draw else None
+
+
+def _figure_panels(built: BuiltScenario) -> dict[str, int]:
+    """The panels of the run's figures, as far as they are known before it runs (not V(t)'s: whether the
+    controller records it is the simulation's to find)."""
+    from .viz.figures import panel_counts
+
+    return panel_counts(len(built.graph.edges), [robot.nq for robot in built.robots], lyapunov=False)
 
 
 def _figure_title(name: str, result: SimulationResult) -> str:

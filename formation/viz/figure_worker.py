@@ -3,7 +3,9 @@
 matplotlib's import costs more than the paper's whole simulation. So
 ``formation-run`` starts :class:`FigureWorker` first, before its own imports: a
 helper process (:mod:`formation.viz.processes`) that imports matplotlib and
-loads its font while the run is built and simulated, receives the run's
+loads its font while the run is built and simulated, makes the empty figures
+once the scenario is built (:meth:`FigureWorker.prepare`: their panels, while
+the run simulates), receives the run's
 :class:`~formation.viz.figures.FigureJob` once the result exists
 (:meth:`FigureWorker.submit`: one pickled object over a pipe), draws it and
 sends the figures' paths back (:meth:`FigureWorker.wait`). The files are the
@@ -55,8 +57,10 @@ def balanced_parts(panels: dict[str, int], count: int) -> list[list[str]]:
     return [part for part in parts if part]
 
 
-def draw_in_parts(job: FigureJob) -> dict[str, Path]:
+def draw_in_parts(job: FigureJob, prepared: dict | None = None) -> dict[str, Path]:
     """Draw ``job``'s figures in this process and in forks of it, side by side; their paths by name.
+
+    ``prepared``: empty figures made ahead (:func:`formation.viz.figures.prepare`), by name.
 
     The run has its result when the job comes, so its process waits and the
     other cores are free: the figures are split in as many parts as there are
@@ -73,7 +77,7 @@ def draw_in_parts(job: FigureJob) -> dict[str, Path]:
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     parts = balanced_parts(job.panels, cpus)
     if len(parts) < 2 or not hasattr(os, "fork") or cpus < 2:
-        return job.run()
+        return job.run(prepared=prepared)
     ours, theirs = parts[0], parts[1:]
     children = []
     for part in theirs:
@@ -81,17 +85,17 @@ def draw_in_parts(job: FigureJob) -> dict[str, Path]:
         if pid == 0:  # a fork: its part, then out at once (no exit handler of the parent's runs twice)
             code = 1
             try:
-                job.run(part)
+                job.run(part, prepared)
                 code = 0
             finally:
                 os._exit(code)
         children.append((pid, part))
     try:
-        paths = job.run(ours)
+        paths = job.run(ours, prepared)
     finally:
         statuses = [(os.waitpid(pid, 0)[1], part) for pid, part in children]
-    for status, part in statuses:
-        paths.update(job.run(part) if status != 0 else figure_paths(part, job.directory, job.figure_format))
+    for status, part in statuses:  # (a fork's prepared figures are still unused here)
+        paths.update(job.run(part, prepared) if status != 0 else figure_paths(part, job.directory, job.figure_format))
     return {name: paths[name] for name in job.names}
 
 
@@ -113,16 +117,33 @@ class FigureWorker(Helper):
     module = "matplotlib"
     warm_up_module = "formation.viz.figures"
     process_name = "formation-figures"
+    #: whether the figures' panels were handed over (:meth:`prepare`), a message before the job
+    _prepared = False
 
     @staticmethod
     def answer(connection) -> dict:
-        """The one job, drawn (:func:`draw_in_parts`); the figures' paths."""
-        job = next_message(connection)
-        return {"paths": {name: str(path) for name, path in draw_in_parts(job).items()}}
+        """The empty figures made as soon as their panels come (if they come first), then the one job drawn
+        (:func:`draw_in_parts`); the figures' paths."""
+        from .figures import FigureJob, prepare
+
+        job, prepared = next_message(connection), None
+        if not isinstance(job, FigureJob):  # the panels, from prepare()
+            prepared = prepare(job["panels"])
+            job = next_message(connection)
+        return {"paths": {name: str(path) for name, path in draw_in_parts(job, prepared).items()}}
+
+    def prepare(self, panels: dict[str, int]) -> None:
+        """Hand over the panels of each figure to come (by name, :func:`formation.viz.figures.panel_counts`), for
+        the worker to make the empty figures while the run simulates; at once. Before :meth:`submit`, if at all.
+        """
+        if self.sent:
+            raise FigureWorkerError("the figure process takes the panels once, before its job")
+        self._prepared = True
+        self.send({"panels": dict(panels)})
 
     def submit(self, job: FigureJob) -> None:
         """Hand over one job and return at once; the worker draws when it has matplotlib loaded."""
-        if self.sent:
+        if self.sent > int(self._prepared):
             raise FigureWorkerError("the figure process takes one job")
         self.send(job)
 
@@ -132,6 +153,6 @@ class FigureWorker(Helper):
         Raises:
             FigureWorkerError: it failed, exited without an answer or took over ``timeout`` s.
         """
-        if not self.sent:
+        if self.sent == int(self._prepared):
             raise FigureWorkerError("no job was submitted")
         return {name: Path(path) for name, path in self.receive(timeout)["paths"].items()}

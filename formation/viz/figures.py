@@ -12,7 +12,11 @@
 figure in the format its file's extension names (:data:`FORMATS`).
 ``formation-run`` draws them in a second process while it simulates
 (:mod:`formation.viz.figure_worker`): a :class:`FigureJob` holds what they
-need, :class:`FigureData` the arrays of the result they read.
+need, :class:`FigureData` the arrays of the result they read. What does not
+depend on the data (each figure's panels, their ticks: a quarter of the
+drawing) can be made first, while the run simulates (:func:`prepare`, from
+the panels :func:`panel_counts` gives), and handed to the drawing
+(``prepared``): the files are the same bytes.
 
 A result is read through its attributes only (``time``, ``q``,
 ``residual``, ``edge_names``, ``leader``, ``leader_error``,
@@ -61,10 +65,12 @@ __all__ = [
     "leader_error_figure",
     "lyapunov_figure",
     "new_figure",
+    "panel_counts",
     "plot_formation_errors",
     "plot_joints",
     "plot_leader_error",
     "plot_lyapunov",
+    "prepare",
     "save",
     "warm_up",
     "write_figures",
@@ -82,6 +88,11 @@ PAD = 0.04167
 PNG_COMPRESSION = 1
 #: matplotlib settings of every saved figure: SVG text kept as text, SVG ids from a fixed salt.
 RC = {"svg.fonttype": "none", "svg.hashsalt": "formation"}
+#: Each figure's panel height, in (its panels stacked, sharing the time axis).
+PANEL_HEIGHTS = {"leader_error": 2.4, "formation_errors": 1.8, "joints": 2.0, "lyapunov": 3.0}
+#: Ticks :func:`prepare` makes on each panel's time and value axes: as many as a run's panels draw at
+#: least (matplotlib makes the others while drawing; each costs a millisecond and a half).
+PREPARED_TICKS = (8, 5)
 
 
 # -- the figures' data -----------------------------------------------------------------------
@@ -150,20 +161,31 @@ class FigureJob:
     @property
     def panels(self) -> dict[str, int]:
         """How many panels each figure has (what its drawing costs, about in proportion)."""
-        counts = {
-            "leader_error": 2,
-            "formation_errors": max(1, len(self.data.edge_names)),
-            "joints": max(q.shape[1] for q in self.data.q.values()) if self.data.q else 1,
-            "lyapunov": 1,
-        }
+        counts = panel_counts(
+            len(self.data.edge_names), [q.shape[1] for q in self.data.q.values()], self.data.lyapunov is not None
+        )
         return {name: counts[name] for name in self.names}
 
-    def run(self, names: Sequence[str] | None = None) -> dict[str, Path]:
-        """Draw and write every figure (or those ``names``); their paths by name."""
+    def run(self, names: Sequence[str] | None = None, prepared: dict | None = None) -> dict[str, Path]:
+        """Draw and write every figure (or those ``names``); their paths by name.
+
+        ``prepared``: figures made ahead by :func:`prepare`, by name; those used are taken out.
+        """
         return write_figures(
             self.data, self.directory, figure_format=self.figure_format, units=self.units,
-            row_labels=self.row_labels, dpi=self.dpi, title=self.title, names=names,
+            row_labels=self.row_labels, dpi=self.dpi, title=self.title, names=names, prepared=prepared,
         )
+
+
+def panel_counts(edges: int, joints: Sequence[int], lyapunov: bool) -> dict[str, int]:
+    """How many panels each figure of a run has: of ``edges`` edges, robots of ``joints`` joint positions each,
+    ``lyapunov``: recording V(t) (regulation).
+
+    >>> panel_counts(4, [2, 2, 2], lyapunov=False)
+    {'leader_error': 2, 'formation_errors': 4, 'joints': 2}
+    """
+    counts = {"leader_error": 2, "formation_errors": max(1, edges), "joints": max(joints, default=1)}
+    return counts | ({"lyapunov": 1} if lyapunov else {})
 
 
 # -- what each figure shows --------------------------------------------------------------------
@@ -187,13 +209,16 @@ def _joint_label(k: int, n: int) -> str:
     return f"joint {k + 1}" if n > 1 else "joint"
 
 
-def leader_error_figure(result: FigureData, *, title: str = "") -> Figure:
-    """The leader's tracking error per joint, rad, against time, s (cf. Fig. 3); ``|error|`` on a log scale below."""
+def leader_error_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure:
+    """The leader's tracking error per joint, rad, against time, s (cf. Fig. 3); ``|error|`` on a log scale below.
+
+    ``canvas``: the empty figure to draw in (:func:`prepare`; one of other panels is left unused).
+    """
     error = _clean(result.leader_error)
     n = error.shape[1]
     with np.errstate(invalid="ignore"):
         magnitude = np.where(np.abs(error) > 0, np.abs(error), np.nan)
-    figure, (linear, logarithmic) = new_figure(2)
+    figure, (linear, logarithmic) = _canvas("leader_error", 2, canvas)
     for k in range(n):
         linear.plot(result.time, error[:, k], label=_joint_label(k, n), linewidth=1.5)
         logarithmic.plot(result.time, magnitude[:, k], label=_joint_label(k, n), linewidth=1.5)
@@ -208,11 +233,15 @@ def formation_errors_figure(
     units: Mapping[str, str] | None = None,
     row_labels: Mapping[str, Sequence[str]] | None = None,
     title: str = "",
+    canvas=None,
 ) -> Figure:
-    """Each edge's residual ``Δf_e`` per row against time (cf. Fig. 4); one panel per edge (unit: the constraint's)."""
+    """Each edge's residual ``Δf_e`` per row against time (cf. Fig. 4); one panel per edge (unit: the constraint's).
+
+    ``canvas``: as :func:`leader_error_figure`'s.
+    """
     units, row_labels = units or {}, row_labels or {}
     edges = list(result.edge_names)
-    figure, axes = new_figure(max(1, len(edges)), panel_height=1.8)
+    figure, axes = _canvas("formation_errors", max(1, len(edges)), canvas)
     for axis, edge in zip(axes, edges):
         residual = _clean(result.residual[edge])
         m = residual.shape[1]
@@ -231,10 +260,11 @@ def formation_errors_figure(
     return _finish(figure, _title(title, "formation errors", result))
 
 
-def lyapunov_figure(result: FigureData, *, title: str = "") -> Figure:
+def lyapunov_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure:
     """``V(t)`` of eq. 16, J, against time, s (regulation; Theorem 1 says it never increases).
 
-    On a log scale when V stays positive and spans more than two decades.
+    On a log scale when V stays positive and spans more than two decades. ``canvas``: as
+    :func:`leader_error_figure`'s.
 
     Raises:
         ValueError: the result has no V(t) (only regulation records it).
@@ -244,16 +274,19 @@ def lyapunov_figure(result: FigureData, *, title: str = "") -> Figure:
     values = _clean(result.lyapunov)
     positive = values[np.isfinite(values)]
     log = bool(positive.size and positive.min() > 0 and positive.max() / positive.min() > 100)
-    figure, (axis,) = new_figure(1, panel_height=3.0)
+    figure, (axis,) = _canvas("lyapunov", 1, canvas)
     axis.plot(result.time, values, linewidth=1.5)
     _panel(axis, "V (J)", log=log)
     return _finish(figure, _title(title, "Lyapunov function V(t), eq. 16", result))
 
 
-def joints_figure(result: FigureData, *, title: str = "") -> Figure:
-    """Every robot's joint angles, rad, with the leader's reference dashed; one panel per joint index."""
+def joints_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure:
+    """Every robot's joint angles, rad, with the leader's reference dashed; one panel per joint index.
+
+    ``canvas``: as :func:`leader_error_figure`'s.
+    """
     n_max = max(q.shape[1] for q in result.q.values())
-    figure, axes = new_figure(n_max, panel_height=2.0)
+    figure, axes = _canvas("joints", n_max, canvas)
     for k, axis in enumerate(axes):
         for name, q in result.q.items():
             if q.shape[1] > k:
@@ -275,15 +308,22 @@ def figures(
     row_labels: Mapping[str, Sequence[str]] | None = None,
     title: str = "",
     names: Sequence[str] | None = None,
+    prepared: dict | None = None,
 ) -> dict[str, Figure]:
-    """Every figure that applies to ``result`` (or those of ``names``), by name (``lyapunov`` for regulation only)."""
+    """Every figure that applies to ``result`` (or those of ``names``), by name (``lyapunov`` for regulation only).
+
+    ``prepared``: empty figures by name (:func:`prepare`), drawn in (and taken out) where their panels fit.
+    """
+    prepared = {} if prepared is None else prepared
     draw = {
-        "leader_error": lambda: leader_error_figure(result, title=title),
-        "formation_errors": lambda: formation_errors_figure(result, units=units, row_labels=row_labels, title=title),
-        "joints": lambda: joints_figure(result, title=title),
-        "lyapunov": lambda: lyapunov_figure(result, title=title),
+        "leader_error": lambda canvas: leader_error_figure(result, title=title, canvas=canvas),
+        "formation_errors": lambda canvas: formation_errors_figure(
+            result, units=units, row_labels=row_labels, title=title, canvas=canvas
+        ),
+        "joints": lambda canvas: joints_figure(result, title=title, canvas=canvas),
+        "lyapunov": lambda canvas: lyapunov_figure(result, title=title, canvas=canvas),
     }
-    return {name: draw[name]() for name in _names(result) if names is None or name in names}
+    return {name: draw[name](prepared.pop(name, None)) for name in _names(result) if names is None or name in names}
 
 
 # -- drawing -----------------------------------------------------------------------------------
@@ -314,6 +354,31 @@ def new_figure(
         )
     axes = figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     return figure, list(axes)
+
+
+def prepare(panels: Mapping[str, int]) -> dict[str, tuple[Figure, list]]:
+    """The empty figures of ``panels`` (panels by figure name, :func:`panel_counts`), by name: ``(figure, axes)``.
+
+    What a figure costs before its data: the figure, its panels and their
+    first ticks (:data:`PREPARED_TICKS`). Handed to :func:`figures` as
+    ``prepared``, they are drawn in as the figures would have been made (the
+    same bytes); a figure whose data turns out to need other panels is made anew.
+    """
+    canvases = {}
+    for name, rows in panels.items():
+        figure, axes = new_figure(rows, panel_height=PANEL_HEIGHTS[name])
+        for axis in axes:
+            axis.xaxis.get_major_ticks(PREPARED_TICKS[0])
+            axis.yaxis.get_major_ticks(PREPARED_TICKS[1])
+        canvases[name] = (figure, axes)
+    return canvases
+
+
+def _canvas(name: str, rows: int, canvas):
+    """``canvas`` (a figure of :func:`prepare`) if it has ``rows`` panels, else a new figure of them."""
+    if canvas is not None and len(canvas[1]) == rows:
+        return canvas
+    return new_figure(rows, panel_height=PANEL_HEIGHTS[name])
 
 
 def _panel(axis, ylabel: str, *, log: bool = False, zero_line: bool = False, legend_columns: int = 0,
@@ -471,11 +536,12 @@ def write_figures(
     dpi: int = 120,
     title: str = "",
     names: Sequence[str] | None = None,
+    prepared: dict | None = None,
 ) -> dict[str, Path]:
     """Write every figure that applies (or those of ``names``) into ``directory`` as ``<name>.svg`` (or ``.png``);
-    returns their paths by name."""
+    returns their paths by name. ``prepared``: as :func:`figures`'."""
     paths = figure_paths(_names(result), directory, figure_format)
-    drawn = figures(result, units=units, row_labels=row_labels, title=title, names=names)
+    drawn = figures(result, units=units, row_labels=row_labels, title=title, names=names, prepared=prepared)
     return {name: save(figure, paths[name], dpi=dpi) for name, figure in drawn.items()}
 
 
