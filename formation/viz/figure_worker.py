@@ -21,16 +21,17 @@ or dies, leaves nothing behind.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import processes
-from .processes import WAIT_LIMIT, Helper, HelperError, next_message
+from .processes import WAIT_LIMIT, CallerDone, Helper, HelperError, next_message
 
 if TYPE_CHECKING:
     from .figures import FigureJob
 
-__all__ = ["FigureWorker", "FigureWorkerError", "wanted"]
+__all__ = ["FigureWorker", "FigureWorkerError", "Parts", "wanted"]
 
 #: ``FORMATION_FIGURE_PROCESS=0``: the figures are drawn in the run's own process.
 VARIABLE = "FORMATION_FIGURE_PROCESS"
@@ -57,46 +58,118 @@ def balanced_parts(panels: dict[str, int], count: int) -> list[list[str]]:
     return [part for part in parts if part]
 
 
-def draw_in_parts(job: FigureJob, prepared: dict | None = None) -> dict[str, Path]:
-    """Draw ``job``'s figures in this process and in forks of it, side by side; their paths by name.
+def draw_in_parts(job: FigureJob) -> dict[str, Path]:
+    """Draw ``job``'s figures in this process and in forks of it, side by side (:class:`Parts`); their paths by name."""
+    return Parts(job.panels).draw(job)
 
-    ``prepared``: empty figures made ahead (:func:`formation.viz.figures.prepare`), by name.
+
+def _cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+class Parts:
+    """A run's figures split in parts drawn side by side: the first here, each other by a fork of this process.
 
     The run has its result when the job comes, so its process waits and the
-    other cores are free: the figures are split in as many parts as there are
-    cores (:func:`balanced_parts`; one more part was slower on two cores, the
-    forks' cost over what the uneven parts gained). Each fork shares
-    matplotlib, already imported here. A part a fork could not draw is drawn
-    here (its files are written whole or not at all, :mod:`formation.atomic`);
+    other cores are free: the figures (``panels``: each one's panels, by name)
+    are split in as many parts as there are cores (:func:`balanced_parts`; one
+    more part was slower on two cores, the forks' cost over what the uneven
+    parts gained). The forks start at once, as soon as the panels are known
+    (before the job, when :meth:`FigureWorker.prepare` gave them): each makes
+    its part's empty figures (:func:`formation.viz.figures.prepare`) then
+    waits for the job over a pipe, while this process makes its own. Each fork
+    shares matplotlib, already imported here. A part a fork could not draw is
+    drawn here (its files are written whole or not at all,
+    :mod:`formation.atomic`), and so is a figure the panels did not foresee;
     with one core, or no ``fork``, it is all drawn here.
     """
-    import os
 
-    from .figures import figure_paths
+    def __init__(self, panels: dict[str, int], cpus: int | None = None) -> None:
+        from .figures import prepare
 
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    parts = balanced_parts(job.panels, cpus)
-    if len(parts) < 2 or not hasattr(os, "fork") or cpus < 2:
-        return job.run(prepared=prepared)
-    ours, theirs = parts[0], parts[1:]
-    children = []
-    for part in theirs:
-        pid = os.fork()
-        if pid == 0:  # a fork: its part, then out at once (no exit handler of the parent's runs twice)
-            code = 1
-            try:
-                job.run(part, prepared)
-                code = 0
-            finally:
-                os._exit(code)
-        children.append((pid, part))
+        parts = balanced_parts(panels, _cpus() if cpus is None else cpus)
+        if not hasattr(os, "fork"):
+            parts = [list(panels)]
+        self.ours = parts[0] if parts else []
+        self._forks: list[tuple[int, list[str], int]] = []  # (pid, its part, the write end of its pipe)
+        for part in parts[1:]:
+            read, write = os.pipe()
+            pid = os.fork()
+            if pid == 0:
+                os.close(write)
+                _draw_part(read, {name: panels[name] for name in part})  # (never returns)
+            os.close(read)
+            self._forks.append((pid, part, write))
+        self.prepared = prepare({name: panels[name] for name in self.ours})
+
+    def draw(self, job: FigureJob) -> dict[str, Path]:
+        """Draw ``job``: its figures' paths by name."""
+        import pickle
+        import threading
+
+        from .figures import figure_paths
+
+        data = pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL)
+        # (each fork reads its job when its figures are made: a pipe holds 64 kB, so each is written by a thread)
+        senders = [threading.Thread(target=_send, args=(write, data), daemon=True) for _, _, write in self._forks]
+        for sender in senders:
+            sender.start()
+        theirs = {name for _, part, _ in self._forks for name in part}
+        try:
+            paths = job.run(self.ours + [name for name in job.names if name not in theirs], self.prepared)
+        finally:
+            for sender in senders:
+                sender.join()
+            statuses = self._wait()
+        for status, part in statuses:
+            drawn = figure_paths([n for n in part if n in job.names], job.directory, job.figure_format)
+            paths.update(job.run(part) if status != 0 else drawn)
+        return {name: paths[name] for name in job.names}
+
+    def close(self) -> None:
+        """The job will not come: the forks end (their pipes closed empty)."""
+        for _, _, write in self._forks:
+            _close(write)
+        self._wait()
+
+    def _wait(self) -> list[tuple[int, list[str]]]:
+        statuses = [(os.waitpid(pid, 0)[1], part) for pid, part, _ in self._forks]
+        self._forks = []
+        return statuses
+
+
+def _send(write: int, data: bytes) -> None:
     try:
-        paths = job.run(ours, prepared)
+        with os.fdopen(write, "wb") as pipe:
+            pipe.write(data)
+    except OSError:  # the fork is gone (its part is drawn here)
+        pass
+
+
+def _close(fd: int) -> None:
+    try:
+        os.close(fd)
+    except OSError:
+        pass
+
+
+def _draw_part(read: int, panels: dict[str, int]) -> None:
+    """In a fork of :class:`Parts`: the part's empty figures, then its job as it comes (none: the pipe closed
+    empty), then out at once (no exit handler of the parent's runs twice); the status says whether it was drawn."""
+    code = 1
+    try:
+        import pickle
+
+        from .figures import prepare
+
+        prepared = prepare(panels)
+        with os.fdopen(read, "rb") as pipe:
+            data = pipe.read()
+        if data:
+            pickle.loads(data).run(list(panels), prepared)
+        code = 0
     finally:
-        statuses = [(os.waitpid(pid, 0)[1], part) for pid, part in children]
-    for status, part in statuses:  # (a fork's prepared figures are still unused here)
-        paths.update(job.run(part, prepared) if status != 0 else figure_paths(part, job.directory, job.figure_format))
-    return {name: paths[name] for name in job.names}
+        os._exit(code)
 
 
 class FigureWorkerError(HelperError):
@@ -122,15 +195,21 @@ class FigureWorker(Helper):
 
     @staticmethod
     def answer(connection) -> dict:
-        """The empty figures made as soon as their panels come (if they come first), then the one job drawn
-        (:func:`draw_in_parts`); the figures' paths."""
-        from .figures import FigureJob, prepare
+        """The figures' parts started and their empty figures made as soon as their panels come (if they come
+        first, :meth:`prepare`), then the one job drawn (:class:`Parts`); the figures' paths."""
+        from .figures import FigureJob
 
-        job, prepared = next_message(connection), None
-        if not isinstance(job, FigureJob):  # the panels, from prepare()
-            prepared = prepare(job["panels"])
-            job = next_message(connection)
-        return {"paths": {name: str(path) for name, path in draw_in_parts(job, prepared).items()}}
+        job = next_message(connection)
+        if isinstance(job, FigureJob):
+            parts = Parts(job.panels)
+        else:  # the panels, from prepare()
+            parts = Parts(job["panels"])
+            try:
+                job = next_message(connection)
+            except CallerDone:
+                parts.close()
+                raise
+        return {"paths": {name: str(path) for name, path in parts.draw(job).items()}}
 
     def prepare(self, panels: dict[str, int]) -> None:
         """Hand over the panels of each figure to come (by name, :func:`formation.viz.figures.panel_counts`), for
