@@ -8,6 +8,7 @@ must write the same bytes as this process and leave nothing running.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -20,7 +21,9 @@ import pytest
 from formation.scenario import build, load_scenario
 from formation.simulation import simulate
 from formation.viz import figures
-from formation.viz.figure_worker import FigureWorker, FigureWorkerError, balanced_parts, draw_in_parts, wanted
+from formation.viz.figure_worker import (
+    FigureWorker, FigureWorkerError, Parts, balanced_parts, draw_in_parts, wanted,
+)
 from formation.viz.figures import FigureData, FigureJob
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -272,6 +275,58 @@ def test_the_figure_process_draws_the_same_bytes_as_this_process(paper_run, tmp_
     for name, path in local.items():
         assert path.name == f"{name}.{figure_format}" and remote[name] == there / path.name
         assert remote[name].read_bytes() == path.read_bytes(), name
+
+
+#: the paper's figures' panels as the run has them, and foreseen wrong (one of other panels, one missing, one
+#: the run does not have)
+FORESEEN = [
+    {"leader_error": 2, "formation_errors": 4, "joints": 2},
+    {"formation_errors": 3, "joints": 2, "lyapunov": 1},
+]
+
+
+@pytest.mark.parametrize("panels", FORESEEN)
+def test_figures_made_before_their_data_are_the_same_bytes(paper_run, tmp_path, panels):
+    """FigureWorker.prepare: the empty figures made (in the figure process and its parts' forks) before the job
+    comes; the files are those an unprepared job writes in this process, byte for byte, whatever was foreseen."""
+    result, options = paper_run
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    with FigureWorker.start() as worker:
+        worker.prepare(panels)
+        with pytest.raises(FigureWorkerError, match="takes the panels once"):
+            worker.prepare(panels)
+        worker.submit(FigureJob.of(result, there, **options))
+        remote = worker.wait()
+    local = FigureJob.of(result, here, **options).run()
+    assert set(remote) == set(local) == PAPER_FIGURES
+    for name, path in local.items():
+        assert remote[name].read_bytes() == path.read_bytes(), name
+
+
+@pytest.mark.parametrize("panels", FORESEEN)
+def test_prepared_figures_drawn_here_are_the_same_bytes(paper_run, tmp_path, panels):
+    """figures.prepare in this process: each prepared figure used is taken out; same bytes as figures made anew."""
+    result, options = paper_run
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    prepared = figures.prepare(panels)
+    drawn = FigureJob.of(result, there, **options).run(prepared=prepared)
+    assert set(prepared) == set(panels) - PAPER_FIGURES  # (the lyapunov one: the run has no V(t))
+    for name, path in FigureJob.of(result, here, **options).run().items():
+        assert drawn[name].read_bytes() == path.read_bytes(), name
+
+
+def test_parts_whose_job_never_comes_end(paper_run):
+    """Parts started from the panels alone, then closed (the run needs no figures after all): the forks, which
+    were making their empty figures or waiting for the job, have exited and been reaped."""
+    parts = Parts({"leader_error": 2, "formation_errors": 4, "joints": 2}, cpus=2)
+    pids = [pid for pid, _, _ in parts._forks]
+    assert len(pids) == 1 and parts.ours == ["formation_errors"]
+    parts.close()
+    for pid in pids:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)  # reaped by close(): no such child any more
 
 
 def test_the_figure_process_reports_its_error(paper_run, tmp_path):

@@ -95,8 +95,9 @@ class Parts:
         for part in parts[1:]:
             read, write = os.pipe()
             pid = os.fork()
-            if pid == 0:
-                os.close(write)
+            if pid == 0:  # (the earlier forks' pipes closed here: each fork sees its own end when it comes)
+                for fd in [write, *(w for _, _, w in self._forks)]:
+                    _close(fd)
                 _draw_part(read, {name: panels[name] for name in part})  # (never returns)
             os.close(read)
             self._forks.append((pid, part, write))

@@ -312,7 +312,8 @@ def figures(
 ) -> dict[str, Figure]:
     """Every figure that applies to ``result`` (or those of ``names``), by name (``lyapunov`` for regulation only).
 
-    ``prepared``: empty figures by name (:func:`prepare`), drawn in (and taken out) where their panels fit.
+    ``prepared``: empty figures by name (:func:`prepare`), each taken out as its figure is drawn (in it, where
+    its panels fit).
     """
     prepared = {} if prepared is None else prepared
     draw = {
