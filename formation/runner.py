@@ -257,12 +257,13 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
         observers = list(observers)
         # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
         scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
-        if replay_worker is not None and not (
-            replay and scene is not None
-            and replay_worker.prepare(scene, initial_pose(built), folder.path / "replay.html", title=_replay_title(scenario.name))
-        ):  # (a scene it cannot be sent: written here)
-            replay_worker.close()
-            replay_worker = None
+        if replay_worker is not None:
+            job = _replay_job(scene, built, folder) if replay and scene is not None else None
+            if job is not None and not job.cached:
+                replay_worker.take(job)
+            else:  # (a scene it cannot be sent, or one the replay cache holds: written here, for less)
+                replay_worker.close()
+                replay_worker = None
         if viewer is not None and scene is not None:
             stream = viewer.attach(scene, {name: state.q for name, state in built.initial.items()},
                                    leader=built.graph.leader, leader_motion=_leader_motion(built))
@@ -505,10 +506,17 @@ def _replay_title(name: str) -> str:
     return f"formation replay: {name}"
 
 
+def _replay_job(scene, built: BuiltScenario, folder: OutputFolder):
+    """The replay's :class:`~formation.viz.replay_worker.ReplayJob` (``None``: the scene cannot travel light)."""
+    from .viz.replay_worker import ReplayJob
+
+    return ReplayJob.of(scene, initial_pose(built), folder.path / "replay.html", title=_replay_title(built.scenario.name))
+
+
 def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder: OutputFolder, note,
                   worker=None) -> dict[str, Path]:
-    """``scene.json`` and ``replay.html`` (the replay process's, else written here), each whole; a note
-    instead of the replay if it cannot be written."""
+    """``scene.json`` and ``replay.html`` (the replay process's, else written here: from the replay cache when
+    it holds the scene), each whole; a note instead of the replay if it cannot be written."""
     paths: dict[str, Path] = {}
     try:
         with folder.file("scene.json") as partial:
@@ -530,10 +538,16 @@ def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder:
             note(f"replay.html written in this process instead: {error}")
     try:
         from .viz.replay import write_replay
+        from .viz.replay_worker import motion_of
 
-        paths["replay"] = write_replay(
-            scene, result, folder.path / "replay.html", title=_replay_title(built.scenario.name), initial=initial_pose(built)
-        )
+        job = _replay_job(scene, built, folder)
+        if job is not None and job.cached:
+            paths["replay"] = job.write(job.page(), motion_of(result))
+        else:
+            paths["replay"] = write_replay(
+                scene, result, folder.path / "replay.html", title=_replay_title(built.scenario.name),
+                initial=initial_pose(built),
+            )
     except (ImportError, FormationError, OSError, RuntimeError, ValueError) as error:
         note(f"replay.html not written: {error}")
     return paths

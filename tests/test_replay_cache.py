@@ -133,8 +133,9 @@ def test_a_damaged_entry_is_a_miss_and_is_written_again(tmp_path, damage):
 
 
 def test_two_runs_of_a_scenario_write_the_same_replay_and_the_second_loads_no_meshcat(tmp_path):
-    """formation-run twice: the second run's replay process finds the scene in the cache, imports no meshcat,
-    and writes the first run's replay.html byte for byte."""
+    """formation-run twice: the first run's replay process loads the scene through meshcat (the command's own
+    process imports none); the second finds it in the cache and writes the page itself, asking no replay
+    process and importing no meshcat anywhere, byte for byte the first run's replay.html."""
     code = (
         "import sys\n"
         "from formation.viz import replay_worker\n"
@@ -147,12 +148,13 @@ def test_two_runs_of_a_scenario_write_the_same_replay_and_the_second_loads_no_me
         "receive = replay_worker.ReplayWorker.receive\n"
         "def told(self, timeout=600.0):\n"
         "    reply = receive(self, timeout)\n"
-        "    print('meshcat', reply.get('meshcat'))\n"
+        "    print('replay-process-meshcat', reply.get('meshcat'))\n"
         "    return reply\n"
         "replay_worker.ReplayWorker.receive = told\n"
-        "replay_worker.ReplayWorker.warm_up_module = ''\n"
         "from formation.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n"
+        "code = main(sys.argv[1:])\n"
+        "print('this-process-meshcat', 'meshcat.geometry' in sys.modules)\n"
+        "sys.exit(code)\n"
     )
     outs = []
     for k in range(2):
@@ -165,6 +167,7 @@ def test_two_runs_of_a_scenario_write_the_same_replay_and_the_second_loads_no_me
         )
         assert proc.returncode == 0, proc.stderr
         outs.append((out, proc.stdout.split()))
-    assert outs[0][1] == ["meshcat", "True"] and outs[1][1] == ["meshcat", "False"]
+    assert outs[0][1] == ["replay-process-meshcat", "True", "this-process-meshcat", "False"]
+    assert outs[1][1] == ["this-process-meshcat", "False"]
     assert (outs[0][0] / "replay.html").read_bytes() == (outs[1][0] / "replay.html").read_bytes()
     assert np.array_equal(np.load(outs[0][0] / "result.npz")["time"], np.load(outs[1][0] / "result.npz")["time"])

@@ -26,7 +26,9 @@ from pathlib import Path
 from . import playback_speed
 from .server import DEFAULT_HOST, ViewerError
 
-__all__ = ["REPLAY_NODE_LIMIT", "ReplayPage", "first_pose", "load_run_scene", "main", "replay_html", "write_replay"]
+__all__ = [
+    "REPLAY_NODE_LIMIT", "ReplayPage", "first_pose", "in_cache", "load_run_scene", "main", "replay_html", "write_replay",
+]
 
 #: Teams with more moving parts than this get no replay.html.
 REPLAY_NODE_LIMIT = 2000
@@ -64,17 +66,15 @@ class ReplayPage:
         self.scene = scene
         self.title = title
         poser = Poser(scene)
-        key = None
+        key = _cache_key(scene, poser, initial, norms) if cache and meshes is None else None
         self._kept = None  # the scene loaded here as kept in the cache (its meshes encoded once, for the page too)
-        if cache and meshes is None and not poser.moving:
+        if key is not None:
             from . import replay_cache
 
-            if replay_cache.wanted():
-                key = replay_cache.entry_key(scene, initial, norms)
-                self.loaded = replay_cache.load(key)
-                if self.loaded is not None:  # the scene's commands as loaded before: the motion's poses only
-                    self.view = _Poses(scene, poser)
-                    return
+            self.loaded = replay_cache.load(key)
+            if self.loaded is not None:  # the scene's commands as loaded before: the motion's poses only
+                self.view = _Poses(scene, poser)
+                return
         self.loaded = None
         if cache:
             warm_up()  # (the replay process imports meshcat only for a scene it has to load)
@@ -115,6 +115,25 @@ class ReplayPage:
             else (self.window.commands, self.table.encoded(), None)
         )
         return page_html(commands, meshes, animated if frames else None, title=self.title or "MeshCat", viewer_js=viewer_js)
+
+
+def in_cache(scene, initial=None, norms=None) -> bool:
+    """Whether ``ReplayPage(scene, initial, norms=norms, cache=True)`` takes its scene from
+    :mod:`formation.viz.replay_cache` (its page then costs the motion only, and no meshcat)."""
+    from . import replay_cache
+    from .posing import Poser
+
+    key = _cache_key(scene, Poser(scene), initial, norms)
+    return key is not None and replay_cache.holds(key)
+
+
+def _cache_key(scene, poser, initial, norms) -> str | None:
+    """The scene's key in the replay cache; ``None`` for one never kept (a team that moves, the cache off)."""
+    from . import replay_cache
+
+    if poser.moving or not replay_cache.wanted():
+        return None
+    return replay_cache.entry_key(scene, initial, norms)
 
 
 class _Poses:

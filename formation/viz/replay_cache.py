@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MAX_ENTRIES", "CachedScene", "entry_key", "load", "save", "wanted", "warm_up"]
+__all__ = ["MAX_ENTRIES", "CachedScene", "entry_key", "holds", "load", "save", "wanted"]
 
 #: Entries kept (a meshed team's is about a megabyte).
 MAX_ENTRIES = 32
@@ -43,12 +43,6 @@ MAX_ENTRIES = 32
 VARIABLE = "FORMATION_REPLAY_CACHE"
 #: formation's modules whose code makes a loaded scene's commands and meshes.
 _OWN_SOURCES = ("framing.py", "meshes.py", "page.py", "posing.py", "scene.py", "view.py", "visuals.py", "window.py")
-
-
-def warm_up() -> None:
-    """In the replay process, first: what a page whose scene is cached needs (the poser, the motion, the page);
-    meshcat and Pinocchio's visualizers wait until a scene has to be loaded."""
-    from . import motion, page, posing  # noqa: F401
 
 
 def wanted(environ=None) -> bool:
@@ -96,6 +90,11 @@ def _directory() -> Path:
     from .meshes import cache_dir
 
     return cache_dir().parent / "replay"  # (beside the meshes' folder)
+
+
+def holds(key: str) -> bool:
+    """Whether there is an entry ``key`` (:func:`load` may still find it damaged: a miss then)."""
+    return (_directory() / f"{key}.json").is_file()
 
 
 def load(key: str) -> CachedScene | None:
