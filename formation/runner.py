@@ -257,6 +257,7 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
         observers = list(observers)
         # replay.html alone needs no mesh loaded that was loaded before (stand-ins, formation.viz.meshes)
         scene = _scene(built, note, stand_ins=viewer is None) if (viewer is not None or replay) else None
+        job = None  # (made once: its cache lookup pickles the scene)
         if replay_worker is not None:
             job = _replay_job(scene, built, folder) if replay and scene is not None else None
             if job is not None and not job.cached:
@@ -283,7 +284,7 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
             outcome = write_output_folder(
                 folder, built, result, wall_time=wall_time, figures=draw, figure_format=figure_format,
                 replay=replay and scene is not None, scene=scene, figure_worker=worker, replay_worker=replay_worker,
-                on_note=note,
+                on_note=note, replay_job=job,
             )
         except BaseException:
             hold.release(deliver=False)
@@ -333,6 +334,7 @@ def write_output_folder(
     on_note=None,
     files: Mapping[str, Path] | None = None,
     summary_extra: Mapping[str, Any] | None = None,
+    replay_job=None,
 ) -> RunOutcome:
     """Write a run's output folder from its built scenario and its result: what :func:`run_scenario`
     writes once it has simulated (see the module docstring for the files).
@@ -358,6 +360,8 @@ def write_output_folder(
         replay_worker: a :class:`formation.viz.replay_worker.ReplayWorker` given ``scene``
             (:meth:`~formation.viz.replay_worker.ReplayWorker.prepare`; not closed here), or
             ``None``: ``replay.html`` is written in this process.
+        replay_job: the :class:`~formation.viz.replay_worker.ReplayJob` of ``scene`` if the caller made it
+            already (else made here when it is needed).
         on_note: called with each note (a replay or figures not written, and why).
         files: files the caller already wrote whole into the folder, by role (listed in ``summary.json``
             with the others; ``formation-agents`` writes ``agents.npz`` so).
@@ -386,7 +390,8 @@ def write_output_folder(
     try:
         with held():
             paths, figure_job = _write_files(
-                folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, replay_worker, note
+                folder, built, result, wall_time, draw, figure_format, replay, scene, figure_worker, replay_worker, note,
+                replay_job,
             )
             summary = summarize(built, result, wall_time)  # (while the figure process draws)
             if figure_job is not None:
@@ -409,7 +414,7 @@ def write_output_folder(
 
 
 def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationResult, wall_time: float, draw: bool,
-                 figure_format: str, replay: bool, scene, worker, replay_worker, note):
+                 figure_format: str, replay: bool, scene, worker, replay_worker, note, replay_job=None):
     """Every file of the folder but the figures and ``summary.json``, each whole: their paths by role, and
     the figures' job (``None``: none drawn) whose files :func:`_drawn_figures` gives (the helper processes
     draw the figures and write the replay meanwhile)."""
@@ -435,7 +440,7 @@ def _write_files(folder: OutputFolder, built: BuiltScenario, result: SimulationR
         if scene is None:
             scene = _scene(built, note, stand_ins=True)
         if scene is not None:
-            paths.update(_write_replay(scene, built, result, folder, note, replay_worker))
+            paths.update(_write_replay(scene, built, result, folder, note, replay_worker, replay_job))
     if scenario.file is not None and scenario.file.is_file():
         paths["scenario"] = folder.write_bytes("scenario.yaml", scenario.file.read_bytes())
     return paths, figures if draw else None
@@ -514,7 +519,7 @@ def _replay_job(scene, built: BuiltScenario, folder: OutputFolder):
 
 
 def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder: OutputFolder, note,
-                  worker=None) -> dict[str, Path]:
+                  worker=None, job=None) -> dict[str, Path]:
     """``scene.json`` and ``replay.html`` (the replay process's, else written here: from the replay cache when
     it holds the scene), each whole; a note instead of the replay if it cannot be written."""
     paths: dict[str, Path] = {}
@@ -540,7 +545,7 @@ def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder:
         from .viz.replay import write_replay
         from .viz.replay_worker import motion_of
 
-        job = _replay_job(scene, built, folder)
+        job = job if job is not None else _replay_job(scene, built, folder)
         if job is not None and job.cached:
             paths["replay"] = job.write(job.page(), motion_of(result))
         else:
