@@ -46,6 +46,8 @@ _PRISMATIC = {"JointModelPX": 0, "JointModelPY": 1, "JointModelPZ": 2, "JointMod
 _CONTINUOUS = {"JointModelRUBX": 0, "JointModelRUBY": 1, "JointModelRUBZ": 2, "JointModelRevoluteUnboundedUnaligned": None}
 #: The roots written (joint 1 on the base only), by Pinocchio's name: (kind, nq, nv).
 ROOTS = {"JointModelPlanar": ("planar", 4, 3), "JointModelFreeFlyer": ("free_flyer", 7, 6)}
+#: (nq, nv) by joint kind: a 1-DOF joint's (None), and each root's.
+_SIZES = {None: (1, 1), **{kind: (nq, nv) for kind, nq, nv in ROOTS.values()}}
 
 
 @dataclass(frozen=True)
@@ -80,12 +82,12 @@ class JointDescription:
     @property
     def nq(self) -> int:
         """Entries of the configuration: 1, or 4 (planar) and 7 (free flyer) for a root."""
-        return {None: 1, "planar": 4, "free_flyer": 7}[self.root]
+        return _SIZES[self.root][0]
 
     @property
     def nv(self) -> int:
         """Velocity coordinates: 1, or 3 (planar) and 6 (free flyer) for a root."""
-        return {None: 1, "planar": 3, "free_flyer": 6}[self.root]
+        return _SIZES[self.root][1]
 
     @property
     def aligned(self) -> tuple[int, float] | None:

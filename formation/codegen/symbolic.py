@@ -201,9 +201,11 @@ class Symbols:
         self.q, self.v, self.a = ca.SX.sym("q", model.nq), ca.SX.sym("v", nv), ca.SX.sym("a", nv)
         # each joint's first entry of q and of v (index 0 is the base)
         self.iq, self.iv = [None], [None]
+        nq = nv = 0
         for joint in model.joints:
-            self.iq.append(sum(j.nq for j in model.joints[: len(self.iq) - 1]))
-            self.iv.append(sum(j.nv for j in model.joints[: len(self.iv) - 1]))
+            self.iq.append(nq)
+            self.iv.append(nv)
+            nq, nv = nq + joint.nq, nv + joint.nv
         # liMi and oMi (base ← joint i) for every joint; index 0 is the base
         self.local = [None]
         self.world = [(ca.SX.eye(3), ca.SX.zeros(3, 1))]
@@ -258,7 +260,7 @@ class Symbols:
         pv, pw = parent
         vi, wi = _motion_act_inv(R, p, pv, pw)
         vi, wi = vi + Jv, wi + Jw
-        if joint.parent == 0 and joint.root is not None:  # v_i = S q̇_i: v_i × S q̇_i is zero (exactly, in Pinocchio too)
+        if joint.root is not None:  # on the base, v_i = S q̇_i: v_i × S q̇_i is zero (exactly, in Pinocchio too)
             cv = cw = ca.SX.zeros(3, 1)
         else:
             cv, cw = _motion_cross(vi, wi, Jv, Jw)
