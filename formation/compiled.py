@@ -74,6 +74,7 @@ from .control.tracking import FormationTracking, warn_singularity
 from .errors import FastPathUnsupportedError, SimulationSizeError, list_choices
 from .imperfections import Imperfections
 from .results import SimulationResult, ViewsByName
+from .run_errors import RunErrors
 from .simulation import (
     Observer, SimulationSettings, check_initial_states, leader_errors_on_group, observer_stride, run_settings,
 )
@@ -137,6 +138,25 @@ def _pin_threads() -> bool:
 
 #: The name :class:`KernelEdge` gives a robot's root joint frame (joint 1, its own placement): not a frame of the URDF's.
 ROOT_FRAME = "<root joint>"
+
+#: Samples per call of the kernel in :meth:`CompiledFormation.run_reduced`: the rows of reference and
+#: recording it holds (a few hundred kB for the paper's five arms), and few enough calls that their
+#: cost is small next to the samples'.
+REDUCED_BLOCK = 4096
+
+
+@dataclass
+class _Run:
+    """A started kernel and what it reads and writes (:meth:`CompiledFormation._start`)."""
+
+    kernel: object
+    X: np.ndarray
+    U: np.ndarray
+    times: np.ndarray
+    ref_p: np.ndarray
+    ref_v: np.ndarray
+    records: dict
+    world: Imperfections | None
 
 
 @dataclass(frozen=True)
@@ -458,14 +478,81 @@ class CompiledFormation:
 
         ``imperfections`` as there: the same draws, the same plants, the same deliveries.
         """
+        run = self._start(settings, initial, imperfections)
+        start = time.perf_counter()
+        status, reason = self._loop(run.kernel, settings, tuple(observers), run.X, run.U)
+        #: seconds of the last run spent in the sample loop itself (the C++ kernel, and the
+        #: observers' calls): what threads and generated code speed up (benchmarks/)
+        self.loop_seconds = time.perf_counter() - start
+        return self._result(settings, status, reason, run.times, run.ref_p, run.ref_v, run.records, run.kernel.count,
+                            run.world)
+
+    def run_reduced(
+        self,
+        settings: SimulationSettings,
+        initial: Mapping[str, RobotState] | None = None,
+        imperfections: Imperfections | None = None,
+        *,
+        final_window: float,
+        block: int = REDUCED_BLOCK,
+    ) -> tuple[SimulationResult, RunErrors]:
+        """:meth:`run`, keeping no time series: ``(the last block's result, the run's errors)``.
+
+        The loop runs ``block`` samples at a time; after each block its samples
+        are reduced to the summary's errors (:class:`~formation.run_errors.RunErrors`,
+        over a final window of ``final_window`` s) and its rows of the
+        recording and of the leader's reference are used again for the next
+        one. The memory is then the same for a run of any duration (the
+        imperfect world's draws, a few numbers per sample, excepted). Every
+        sample is computed as by :meth:`run`, bit for bit; the result holds the
+        last block's samples (its status, reason and settings are the run's).
+        """
+        if block < 1:
+            raise ValueError(f"run_reduced: block must be at least 1 sample, got {block!r}")
+        run = self._start(settings, initial, imperfections, block=block)
+        errors = RunErrors(final_window, self._edge_names)
+        kernel, rows = run.kernel, settings.samples + 1
+        start = time.perf_counter()
+        k, end = 0, min(block, rows)
+        times, ref_p, ref_v = run.times, run.ref_p, run.ref_v
+        while True:
+            try:
+                status, last = kernel.run(k, end, k > 0)
+                stopped = self._stopped(kernel, settings, status, last)
+            except KeyboardInterrupt:
+                self._warn_singularities(kernel)
+                stopped = ("interrupted", "interrupted by the user (SIGINT)")
+            if stopped is None and end == rows:
+                stopped = ("completed", "")
+            status_reason = stopped if stopped is not None else ("completed", "")
+            block_result = self._result(settings, *status_reason, times, ref_p, ref_v, run.records, kernel.count,
+                                        run.world, first=k)
+            errors.add(block_result)
+            if stopped is not None:
+                self.loop_seconds = time.perf_counter() - start
+                return block_result, errors
+            k, end = end, min(end + block, rows)
+            times = np.arange(k, end) * settings.control_period  # t_k = k Δt, as run() samples them
+            ref_p, ref_v, ref_a = self._reference_rows(times)
+            kernel.hold_reference(ref_p, ref_v, ref_a, k)
+            kernel.clear_records()
+
+    def _reference_rows(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The leader's reference at ``times``, as the kernel reads it (float64, C-contiguous)."""
+        return tuple(np.ascontiguousarray(x, dtype=float) for x in self.controller.reference.sample_many(times))
+
+    def _start(self, settings: SimulationSettings, initial, imperfections, block: int | None = None) -> _Run:
+        """A started kernel for a run of ``settings``: its reference and recording for all its samples, or for the
+        first ``block`` of them (:meth:`run_reduced`)."""
         M = self.M
         X = self._rest_state() if initial is None else self._initial_state(initial)
         world = imperfections.effective(self.controller) if imperfections is not None else None
-        samples, needed = self._run_sizes(settings, world)
+        samples, needed = self._run_sizes(settings, world, block)
+        held = samples + 1 if block is None else min(block, samples + 1)
         try:
-            times = np.arange(samples + 1) * settings.control_period  # t_k = k Δt, as the reference
-            ref_p, ref_v, ref_a = self.controller.reference.sample_many(times)
-            capacity = samples // settings.record_every + 1
+            times = np.arange(held) * settings.control_period  # t_k = k Δt, as the reference
+            ref_p, ref_v, ref_a = self._reference_rows(times)
+            capacity = (held - 1) // settings.record_every + 1
             # sample-major rows (formation/kernel/records.hpp): the result's per-robot arrays are views of
             # their columns. One block from the pool, which keeps a finished run's block for the next one
             # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
@@ -486,9 +573,8 @@ class CompiledFormation:
             kernel.start(native.options(
                 "RunOptions",
                 X=X, U=U, R=R,
-                ref_p=np.ascontiguousarray(ref_p, dtype=float),
-                ref_v=np.ascontiguousarray(ref_v, dtype=float),
-                ref_a=np.ascontiguousarray(ref_a, dtype=float),
+                ref_p=ref_p, ref_v=ref_v, ref_a=ref_a,
+                rows=samples + 1,
                 rec_k=records["k"], rec_X=records["X"], rec_U=records["U"], rec_R=records["R"],
                 rec_V=records["V"] if records["V"] is not None else np.empty(0),
                 rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
@@ -502,15 +588,12 @@ class CompiledFormation:
                 f"simulation: the run's {samples + 1} samples could not be allocated ({error or type(error).__name__}; "
                 f"it needs about {_gib(needed)})"
             ) from None
-        start = time.perf_counter()
-        status, reason = self._loop(kernel, settings, tuple(observers), X, U)
-        #: seconds of the last run spent in the sample loop itself (the C++ kernel, and the
-        #: observers' calls): what threads and generated code speed up (benchmarks/)
-        self.loop_seconds = time.perf_counter() - start
-        return self._result(settings, status, reason, times, ref_p, ref_v, records, kernel.count, world)
+        return _Run(kernel, X, U, times, ref_p, ref_v, records, world)
 
-    def _run_sizes(self, settings: SimulationSettings, world: Imperfections | None) -> tuple[int, int]:
-        """The run's samples and the bytes it allocates, checked against what the loop holds.
+    def _run_sizes(self, settings: SimulationSettings, world: Imperfections | None,
+                   block: int | None = None) -> tuple[int, int]:
+        """The run's samples and the bytes it allocates (holding ``block`` samples' reference and records at a time,
+        or all), checked against what the loop holds.
 
         Raises:
             SimulationSizeError: samples, the record stride or the sub-steps past the loop's integers
@@ -529,12 +612,13 @@ class CompiledFormation:
             if value > limit:
                 raise SimulationSizeError(f"simulation: {name} {value} is past the loop's integers (at most {limit})")
         rows, M, E = samples + 1, self.M, len(self.graph.edges)
+        held = rows if block is None else min(block, rows)
         state = self.Mq + M
-        capacity = samples // settings.record_every + 1
+        capacity = (held - 1) // settings.record_every + 1
         sensing = world is not None and world.sensing is not None
         network = world.network if world is not None else None
         # doubles: the time axis, the leader's reference, the recording, and the rings of the delays
-        doubles = rows + rows * (int(self.q_sizes[0]) + 2 * int(self.sizes[0]))
+        doubles = held + held * (int(self.q_sizes[0]) + 2 * int(self.sizes[0]))
         doubles += capacity * (1 + state + M + self.R_size + (0 if self.tracking else 1) + (state if sensing else 0))
         if self.tracking:
             delays = network.message_delays if network is not None else [self.controller.message_delay]
@@ -627,13 +711,9 @@ class CompiledFormation:
         try:
             while True:
                 status, last = kernel.run(k, end, k > 0)
-                self._warn_singularities(kernel)
-                if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
-                    t = (last - 1) * dt + dt
-                    return "diverged", f"{self._divergence(kernel, settings.state_limit)} at t = {t:.6g} s"
-                if status == native.STATUS_BAD_TORQUE:
-                    robot = self._first(kernel.torque_faults(), self.graph.order if self.tracking else self.graph.robot_names)
-                    return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
+                stopped = self._stopped(kernel, settings, status, last)
+                if stopped is not None:
+                    return stopped
                 if observers:
                     self._notify(observers, last, last * dt, X, U)
                 if end == samples + 1:
@@ -642,6 +722,19 @@ class CompiledFormation:
         except KeyboardInterrupt:
             self._warn_singularities(kernel)
             return "interrupted", "interrupted by the user (SIGINT)"
+
+    def _stopped(self, kernel, settings, status: int, last: int) -> tuple[str, str] | None:
+        """After a call of the kernel that returned ``(status, last)``: its warnings, and ``(status, reason)`` if the
+        run diverged (None: it goes on)."""
+        self._warn_singularities(kernel)
+        dt = settings.control_period
+        if status == native.STATUS_BAD_STATE:  # (last − 1) Δt + Δt: the time as the other loops print it
+            t = (last - 1) * dt + dt
+            return "diverged", f"{self._divergence(kernel, settings.state_limit)} at t = {t:.6g} s"
+        if status == native.STATUS_BAD_TORQUE:
+            robot = self._first(kernel.torque_faults(), self.graph.order if self.tracking else self.graph.robot_names)
+            return "diverged", f"non-finite torque of robot {robot!r} at t = {last * dt:.6g} s"
+        return None
 
     def _warn_singularities(self, kernel) -> None:
         """The reference's :class:`~formation.errors.SingularityWarning`, once per robot and controller."""
@@ -711,9 +804,12 @@ class CompiledFormation:
             return ViewsByName(flat.reshape(len(self._continuous_slices), self._continuous_width), self._graph_positions)
         return {name: flat[begin:end] for name, begin, end in self._continuous_slices}
 
-    def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None) -> SimulationResult:
+    def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None,
+                first: int = 0) -> SimulationResult:
+        """The result of the recording's first ``count`` rows; ``times`` and the reference's rows from sample ``first``."""
         graph = self.graph
         ks = records["k"][:count]
+        at = ks - first if first else ks
         capacity, M = len(records["k"]), self.M
 
         def columns(flat: np.ndarray, width: int, names, starts, sizes, keys=None) -> Mapping[str, np.ndarray]:
@@ -744,14 +840,14 @@ class CompiledFormation:
             measured_q, measured_v = by_robot(records["Y"], state, configurations=True), by_robot(records["Y"], state, self.Mq)
         residual = columns(records["R"], self.R_size, self._edge_names, self.edge_rows_at, self.edge_dim)
         result = SimulationResult.from_recording(
-            time=times[ks].copy(),
+            time=times[at].copy(),
             q=q,
             v=v,
             u=u,
             residual=residual,
             leader=graph.leader,
-            leader_reference=ref_p[ks].copy(),
-            leader_velocity_reference=ref_v[ks].copy(),
+            leader_reference=ref_p[at].copy(),
+            leader_velocity_reference=ref_v[at].copy(),
             lyapunov=None if records["V"] is None else records["V"][:count].copy(),
             continuous=self._continuous_copy(),
             status=status,

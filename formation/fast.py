@@ -78,6 +78,10 @@ class FastFormation:
         """Simulate like :func:`formation.simulation.simulate` (observers: every sample, or their ``observe_every``)."""
         return self._compiled.run(settings, initial, observers, imperfections)
 
+    def run_reduced(self, settings: SimulationSettings, initial=None, imperfections=None, *, final_window: float):
+        """:meth:`run`, keeping no time series (:meth:`formation.compiled.CompiledFormation.run_reduced`)."""
+        return self._compiled.run_reduced(settings, initial, imperfections, final_window=final_window)
+
 
 def simulate_fast(
     controller: FormationController,

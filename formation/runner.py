@@ -43,6 +43,7 @@ import numpy as np
 from .json_values import strict_json
 from .errors import FormationError, list_choices, one_line
 from .output_folder import OutputDirectoryError, OutputFolder
+from .run_errors import RunErrors
 from .run_margins import margins_along_run
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
@@ -276,7 +277,7 @@ def _run(scenario: Scenario, out_dir, draw: bool, figure_format: str, worker, re
         hold = SignalHold()
         try:
             start = time.perf_counter()
-            result = _simulate(built, [*observers, _HoldFromTheLastSample(hold, built.settings.samples)], engine)
+            result, _ = _simulate(built, [*observers, _HoldFromTheLastSample(hold, built.settings.samples)], engine)
             wall_time = time.perf_counter() - start
             hold.start()
             if result.status == "interrupted":
@@ -558,22 +559,14 @@ def _write_replay(scene, built: BuiltScenario, result: SimulationResult, folder:
     return paths
 
 
-def _largest(array: np.ndarray) -> float:
-    """max |x| over an array; non-finite entries make it infinite."""
-    if array.size == 0:
-        return 0.0
-    with np.errstate(invalid="ignore"):
-        values = np.abs(np.asarray(array, dtype=float))
-    if not np.all(np.isfinite(values)):
-        return math.inf
-    return float(values.max())
-
-
 ENGINES = ("auto", "fast", "reference")
 
 
-def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None) -> SimulationResult:
-    """Run ``built`` on the engine asked for (see :func:`run_scenario`); ``teams``: see :func:`simulate_scenario`."""
+def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None,
+              reduced: bool = False) -> tuple[SimulationResult, RunErrors | None]:
+    """Run ``built`` on the engine asked for (see :func:`run_scenario`): ``(result, None)``; ``teams``: see
+    :func:`simulate_scenario`. ``reduced``: the compiled loop keeps no time series, ``(its last samples, the
+    run's errors)`` (the reference path's whole result is reduced after the run)."""
     from .fast import FastFormation, FastPathUnsupportedError
     from .simulation import simulate
 
@@ -589,14 +582,17 @@ def _simulate(built: BuiltScenario, observers: Sequence, engine: str, teams=None
                 raise error from None
             note = f"auto chose the reference path: {error}"
         else:
-            return fast.run(built.settings, built.initial, observers, world)
+            if reduced and not observers:
+                return fast.run_reduced(built.settings, built.initial, world, final_window=built.scenario.outputs.final_window)
+            return fast.run(built.settings, built.initial, observers, world), None
     result = simulate(built.controller, built.settings, built.initial, observers=observers, imperfections=world)
     if note is not None:
         result.settings["engine_notes"] = [note]
-    return result
+    return result, (RunErrors.of(result, built.scenario.outputs.final_window) if reduced else None)
 
 
-def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, *, margins: bool = True) -> dict:
+def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, *, margins: bool = True,
+              errors: RunErrors | None = None) -> dict:
     """The contents of ``summary.json``.
 
     Errors are ``max |x|`` over the rows of the leader error ``q_L ⊖ q_Ld``
@@ -612,44 +608,29 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, 
     offsets ``offset: initial`` computed, by edge. ``margins``: check the
     margins along the run (``margins_along_run``, :mod:`formation.run_margins`);
     without, that entry is None (a study whose metrics do not ask for it, where
-    the check could cost as much as the run).
+    the check could cost as much as the run). ``errors``: the errors of the
+    run reduced as it went (:class:`formation.run_errors.RunErrors`; ``result``
+    then holds its last samples only, and ``margins`` must be off); without,
+    they are those of ``result``.
     """
     scenario = built.scenario
     outputs = scenario.outputs
-    window = result.window(outputs.final_window)
-    last = slice(len(result.time) - 1, len(result.time)) if len(result.time) else slice(0, 0)
+    if errors is None:
+        errors = RunErrors.of(result, outputs.final_window)
+    elif margins:
+        raise ValueError("summarize: the margins along a run need its whole result, not its reduced errors")
     units = built.edge_units()
-    leader = {
-        "robot": result.leader,
-        "unit": built.leader_unit(),
-        "final_window_max": _largest(result.leader_error[window]),
-        "final": _largest(result.leader_error[last]),
-        "velocity_final_window_max": _largest(result.leader_velocity_error[window]),
-    }
-    edges = {
-        name: {
-            "unit": units.get(name, ""),
-            "final_window_max": _largest(result.residual[name][window]),
-            "final": _largest(result.residual[name][last]),
-        }
-        for name in result.edge_names
-    }
+    leader = {"robot": result.leader, "unit": built.leader_unit(), **errors.leader()}
+    edges = {name: {"unit": units.get(name, ""), **errors.edge(name)} for name in result.edge_names}
     tolerance = outputs.convergence_tolerance
     converged = (
         result.status == "completed"
         and leader["final_window_max"] < tolerance
         and all(e["final_window_max"] < tolerance for e in edges.values())
     )
-    lyapunov = None
-    if result.lyapunov is not None and len(result.lyapunov):
-        increase = result.lyapunov_max_increase()
-        lyapunov = {
-            "unit": "J",
-            "initial": float(result.lyapunov[0]),
-            "final": float(result.lyapunov[-1]),
-            "max_increase": increase,
-        }
-    stop_time = float(result.time[-1]) if len(result.time) else 0.0
+    lyapunov = errors.lyapunov()
+    if lyapunov is not None:
+        lyapunov = {"unit": "J", **lyapunov}
     written = scenario.to_dict()  # (once: a study summarises thousands of runs)
     return {
         "summary_version": SUMMARY_VERSION,
@@ -674,9 +655,9 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, 
             "edges": list(result.edge_names),
         },
         "status": result.status,
-        "stop_time": stop_time,
+        "stop_time": errors.stop_time,
         "stop_reason": result.stop_reason,
-        "samples": len(result.time),
+        "samples": errors.samples,
         "wall_time": wall_time,
         "converged": bool(converged),
         "convergence_tolerance": tolerance,
@@ -773,7 +754,8 @@ def format_summary(summary: dict, out_dir: str | Path | None = None) -> str:
 
 
 def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Sequence = (),
-                      teams=None, margins: bool = True) -> tuple[BuiltScenario, SimulationResult, dict]:
+                      teams=None, margins: bool = True, precheck: bool = True,
+                      reduced: bool = False) -> tuple[BuiltScenario, SimulationResult, dict]:
     """Build and simulate ``scenario`` without writing anything: ``(built, result, summary)``.
 
     What :func:`run_scenario` does before it writes its output directory
@@ -782,9 +764,20 @@ def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Se
     ``teams``: what many runs of one team share (a study's worker passes its
     :class:`formation.study.team.TeamCache`): its ``load_robot`` loads the
     robots and its ``fast(controller)`` makes the compiled loop; the result is
-    the same bit for bit. ``margins``: as :func:`summarize`'s.
+    the same bit for bit. ``margins``: as :func:`summarize`'s. ``precheck``: as
+    :func:`formation.scenario.build`'s (without, the summary's ``stability_check``
+    says it was not run, and its ``gains`` lack the rule's rates and reasons
+    where no gain is left to ``auto``). ``reduced``: the
+    compiled loop reduces the run to the summary's errors as it goes and keeps
+    no time series (:meth:`formation.compiled.CompiledFormation.run_reduced`:
+    the memory of a run of any duration is the same; the summary is the same
+    bit for bit); the result then holds the run's last samples only, and
+    ``margins`` must be off.
     """
-    built = build(scenario) if teams is None else build(scenario, load_robot=teams.load_robot)
+    if reduced and margins:
+        raise ValueError("simulate_scenario: the margins along a run need its whole result; reduced needs margins=False")
+    loader = {} if teams is None else {"load_robot": teams.load_robot}
+    built = build(scenario, precheck=precheck, **loader)
     start = time.perf_counter()
-    result = _simulate(built, observers, engine, teams)
-    return built, result, summarize(built, result, time.perf_counter() - start, margins=margins)
+    result, errors = _simulate(built, observers, engine, teams, reduced=reduced)
+    return built, result, summarize(built, result, time.perf_counter() - start, margins=margins, errors=errors)

@@ -131,23 +131,36 @@ def test_a_team_of_other_models_is_built_anew(tmp_path):
 
 
 @pytest.mark.parametrize("keep, metrics, checked", [
-    ("none", ("leader_error.final_window_max",), False),
+    ("none", ("leader_error.final_window_max", "formation_errors.*.final", "lyapunov.max_increase"), False),
     ("none", ("leader_error.final_window_max", "margins_along_run.time"), True),
+    ("none", ("formation_errors.1-2.final", "stability_check.checked"), True),
+    ("none", ("gains.outer_rate",), True),
     ("summary", ("leader_error.final_window_max",), True),
 ])
-def test_the_margins_along_a_run_are_checked_only_where_they_are_read(tmp_path, monkeypatch, keep, metrics, checked):
-    # the check after the run can cost as much as a short run: a row that does not read it does not pay for it,
-    # and its metrics are the same
-    from formation import runner
+def test_the_checks_run_only_where_they_are_read(tmp_path, monkeypatch, keep, metrics, checked):
+    # the margins along the run and the pre-check can each cost as much as a short run: a row that reads
+    # neither pays for none, its run is reduced in the loop (run_reduced), and its metrics are the same
+    from formation import compiled, runner
+    from formation.scenario import resolve_gains
     from formation.study.task import RunTask, run_task
 
-    calls = []
-    real = runner.margins_along_run
-    monkeypatch.setattr(runner, "margins_along_run", lambda *args, **kwargs: calls.append(1) or real(*args, **kwargs))
+    calls = {"margins": 0, "precheck": 0, "reduced": 0}
+
+    def counted(module, name, key):
+        real = getattr(module, name)
+
+        def call(*args, **kwargs):
+            calls[key] += 1
+            return real(*args, **kwargs)
+        monkeypatch.setattr(module, name, call)
+    counted(runner, "margins_along_run", "margins")
+    counted(resolve_gains, "stability_margins", "precheck")
+    counted(compiled.CompiledFormation, "run_reduced", "reduced")
     _, resolved = points(tmp_path)
     task = RunTask(resolved[0].key, resolved[0].scenario, metrics, "fast", keep, str(tmp_path / "runs"))
     row = run_task(task)
-    assert row["status"] == "completed" and bool(calls) == checked
+    assert row["status"] == "completed"
+    assert calls == {"margins": int(checked), "precheck": int(checked), "reduced": int(not checked)}
     _, _, summary = simulate_scenario(resolved[0].scenario, engine="fast")
     for metric in metrics:
         np.testing.assert_equal(row[metric], metric_value(summary, metric))

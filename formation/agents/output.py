@@ -37,4 +37,4 @@ def write_output(built, result, folder, *, wall_time: float, extra: dict, files:
 
 def simulate_built(built):
     """Simulate a built scenario in-process on the fastest engine that computes it (``formation-run``'s choice)."""
-    return _runner._simulate(built, (), "auto")
+    return _runner._simulate(built, (), "auto")[0]

@@ -92,6 +92,7 @@ void bind_options(py::module_ &m) {
       .def_readwrite("ref_p", &RunOptions::ref_p)
       .def_readwrite("ref_v", &RunOptions::ref_v)
       .def_readwrite("ref_a", &RunOptions::ref_a)
+      .def_readwrite("rows", &RunOptions::rows)
       .def_readwrite("rec_k", &RunOptions::rec_k)
       .def_readwrite("rec_X", &RunOptions::rec_X)
       .def_readwrite("rec_U", &RunOptions::rec_U)
@@ -257,6 +258,9 @@ PYBIND11_MODULE(_native, m) {
       .def(py::init<const TeamOptions &>(), py::arg("options"))
       .def("start", &Kernel::start, py::arg("options"))
       .def("run", &Kernel::run, py::arg("k_begin"), py::arg("k_end"), py::arg("integrate_first"))
+      .def("hold_reference", &Kernel::hold_reference, py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),
+           py::arg("first"), "the reference's rows for samples first .. first + K - 1 from now on")
+      .def("clear_records", &Kernel::clear_records, "the next kept sample is written to row 0 again")
       .def("take_singularities", &Kernel::take_singularities)
       .def("state_faults", &Kernel::state_faults,
            "per robot: 0 fine, 1 a non-finite state, 2 beyond the state limit (the loop's check)")

@@ -47,17 +47,16 @@ class Kernel {
     const TeamModel &m = *model_;
     RunData &r = *run_;
     const StateLayout &L = m.layout;
-    const int N = L.N, M = L.M, E = m.E, nL = L.n[0];
+    const int N = L.N, M = L.M, E = m.E;
     r.X = nullptr;  // (not started until every check below has passed)
     const Eigen::Index state = L.state_size();
     double *X = writable<double>(o.X, state, L.any_root() ? "X (Mq + M)" : "X (2 M)");
     double *U = writable<double>(o.U, M, "U (M)");
     double *R = writable<double>(o.R, m.R_size, "R (Σ m_e)");
-    const int nqL = L.nq[0];  // the reference's positions are configurations (nq_L), its rates velocities (n_L)
-    if (o.ref_v.size() % nL != 0 || o.ref_v.size() < nL || o.ref_a.size() != o.ref_v.size() ||
-        o.ref_p.size() != o.ref_v.size() / nL * nqL)
-      throw std::invalid_argument("references: (samples + 1, nq_L), (samples + 1, n_L) and (samples + 1, n_L)");
-    const long S = static_cast<long>(o.ref_v.size() / nL);  // samples + 1
+    const long held = reference_rows(o.ref_p, o.ref_v, o.ref_a);
+    if (o.rows < 0 || (o.rows > 0 && held > o.rows))
+      throw std::invalid_argument("rows: 0 (the reference's) or the run's samples + 1, at least the reference's rows");
+    const long S = o.rows > 0 ? static_cast<long>(o.rows) : held;  // samples + 1
     if (o.record_every < 1) throw std::invalid_argument("record_every: at least 1");
     Records rec;
     rec.capacity = static_cast<long>(o.rec_k.size());
@@ -104,7 +103,8 @@ class Kernel {
     r.X = X, r.U = U, r.R = R;
     r.view = X;
     r.ref_p = o.ref_p.data(), r.ref_v = o.ref_v.data(), r.ref_a = o.ref_a.data();
-    r.ref_rows = S;
+    r.ref_first = 0, r.ref_end = held;
+    r.rows = S;
     r.records = rec;
     r.message_lost = o.message_lost.size() ? o.message_lost.data() : nullptr;
     r.state_lost = o.state_lost.size() ? o.state_lost.data() : nullptr;
@@ -126,7 +126,10 @@ class Kernel {
   std::pair<int, long> run(long k_begin, long k_end, bool integrate_first) {
     RunData &r = *run_;
     if (r.X == nullptr) throw std::logic_error("Kernel.run before Kernel.start");
-    if (k_begin < 0 || k_end > r.ref_rows || k_begin >= k_end) throw std::invalid_argument("run: bad sample range");
+    if (k_begin < r.ref_first || k_end > r.ref_end || k_begin >= k_end)
+      throw std::invalid_argument("run: bad sample range (samples " + std::to_string(k_begin) + " .. " +
+                                  std::to_string(k_end - 1) + ", the reference held: " + std::to_string(r.ref_first) +
+                                  " .. " + std::to_string(r.ref_end - 1) + ")");
     py::gil_scoped_release release;
     struct Fence {
       const TeamModel &m;
@@ -153,6 +156,26 @@ class Kernel {
     }
     return {OK, k_end - 1};
   }
+
+  // The reference's rows for samples first .. first + K - 1 from now on (arrays as RunOptions' ref_*
+  // with K rows): a run that is reduced as it goes (formation/compiled.py) holds one part of its
+  // reference at a time, so that its memory does not grow with its duration.
+  void hold_reference(const Array &p, const Array &v, const Array &a, long first) {
+    RunData &r = *run_;
+    if (r.X == nullptr) throw std::logic_error("Kernel.hold_reference before Kernel.start");
+    const long held = reference_rows(p, v, a);
+    if (first < 0 || first + held > r.rows)
+      throw std::invalid_argument("hold_reference: samples " + std::to_string(first) + " .. " +
+                                  std::to_string(first + held - 1) + " are not all in the run's 0 .. " +
+                                  std::to_string(r.rows - 1));
+    kept_.ref_p = p, kept_.ref_v = v, kept_.ref_a = a;  // (alive while the kernel reads them)
+    r.ref_p = p.data(), r.ref_v = v.data(), r.ref_a = a.data();
+    r.ref_first = first, r.ref_end = first + held;
+  }
+
+  // The recording emptied: the next kept sample is written to row 0 again (the rows read before are
+  // Python's to keep; a run reduced as it goes reuses one block of rows).
+  void clear_records() { run_->records.count = 0; }
 
   long count() const { return run_->records.count; }
   int threads() const { return run_->threads.count; }
@@ -198,6 +221,14 @@ class Kernel {
   }
 
  private:
+  // The rows of a reference (p: K × nq_L, v and a: K × n_L), checked.
+  long reference_rows(const Array &p, const Array &v, const Array &a) const {
+    const int nL = model_->layout.n[0], nqL = model_->layout.nq[0];
+    if (v.size() % nL != 0 || v.size() < nL || a.size() != v.size() || p.size() != v.size() / nL * nqL)
+      throw std::invalid_argument("references: (K, nq_L), (K, n_L) and (K, n_L), K at least 1");
+    return static_cast<long>(v.size() / nL);
+  }
+
   // Samples k_begin .. k_end-1 of run (integrating into the first only if integrate_first).
   std::pair<int, long> samples(long k_begin, long k_end, bool integrate_first) {
     const TeamModel &m = *model_;

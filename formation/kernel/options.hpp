@@ -78,7 +78,8 @@ struct TeamOptions {
 // reference, the recording and the imperfect world's draws.
 struct RunOptions {
   py::array X, U, R;              // (2 M), (M), (Σ m_e): the state, the torques held, the residuals
-  Array ref_p, ref_v, ref_a;      // (samples + 1, n_L): the leader's reference at t_k = k Δt
+  Array ref_p, ref_v, ref_a;      // (K, nq_L), (K, n_L) twice: the leader's reference at t_k = k Δt, k < K
+  std::int64_t rows = 0;          // the run's samples + 1; 0: K (the reference covers the run)
   py::array rec_k;                // (capacity,) int64: each kept sample's index
   py::array rec_X, rec_U, rec_R;  // (capacity rows of 2 M, M, Σ m_e)
   py::array rec_V;                // regulation: (capacity,) V; else empty

@@ -81,12 +81,12 @@ inline void side_terms(const TeamModel &m, RunData &r, bool rates) {
 inline void leader_error(const TeamModel &m, RunData &r, long k) {
   const int nL = m.layout.n[0], nqL = m.layout.nq[0];
   if (m.layout.rooted[0]) {
-    const CMapV goal(r.ref_p + k * nqL, nqL);
+    const CMapV goal(r.reference_row(r.ref_p, k, nqL), nqL);
     configuration::difference(m.robot(0), goal, r.q(0), m.wrap_joints[0], r.leader_error);
     configuration::difference_jacobian(m.robot(0), goal, r.q(0), r.leader_jacobian);
     return;
   }
-  r.leader_error = r.q(0) - CMapV(r.ref_p + k * nL, nL);
+  r.leader_error = r.q(0) - CMapV(r.reference_row(r.ref_p, k, nL), nL);
   for (int c : m.wrap_joints[0]) r.leader_error(c) = wrap_angle(r.leader_error(c));
 }
 

@@ -18,12 +18,12 @@ inline void leader_message(const TeamModel &m, RunData &r, long k) {
   leader_error(m, r, k);
   if (m.layout.rooted[0]) {  // on a root: [w − λ Δq_L, T q̈_Ld − ad(q̇_L) w − λ D₁ (q̇_L − w)], w = T q̇_Ld (configuration.hpp)
     const Dynamics &robot = m.robot(0);
-    const double *goal = r.ref_p + k * m.layout.nq[0], *q = r.q(0).data();
-    configuration::transport(robot, goal, q, CMapV(r.ref_v + k * nL, nL), r.leader_seen);
+    const double *goal = r.reference_row(r.ref_p, k, m.layout.nq[0]), *q = r.q(0).data();
+    configuration::transport(robot, goal, q, CMapV(r.reference_row(r.ref_v, k, nL), nL), r.leader_seen);
     r.leader_rate_error = r.v(0) - r.leader_seen;
     r.message_velocity(r.msg_now, 0) = r.leader_seen;
     r.message_velocity(r.msg_now, 0).noalias() -= m.lam * r.leader_error;
-    configuration::transport(robot, goal, q, CMapV(r.ref_a + k * nL, nL), r.leader_seen_rate);
+    configuration::transport(robot, goal, q, CMapV(r.reference_row(r.ref_a, k, nL), nL), r.leader_seen_rate);
     MapV acceleration = r.message_acceleration(r.msg_now, 0);
     configuration::velocity_cross(robot, r.v(0), r.leader_seen, acceleration);
     acceleration = r.leader_seen_rate - acceleration;
@@ -31,10 +31,10 @@ inline void leader_message(const TeamModel &m, RunData &r, long k) {
     acceleration.noalias() -= m.lam * r.leader_seen_rate;
     return;
   }
-  r.leader_rate_error = r.v(0) - CMapV(r.ref_v + k * nL, nL);
-  r.message_velocity(r.msg_now, 0) = CMapV(r.ref_v + k * nL, nL);
+  r.leader_rate_error = r.v(0) - CMapV(r.reference_row(r.ref_v, k, nL), nL);
+  r.message_velocity(r.msg_now, 0) = CMapV(r.reference_row(r.ref_v, k, nL), nL);
   r.message_velocity(r.msg_now, 0).noalias() -= m.lam * r.leader_error;
-  r.message_acceleration(r.msg_now, 0) = CMapV(r.ref_a + k * nL, nL);
+  r.message_acceleration(r.msg_now, 0) = CMapV(r.reference_row(r.ref_a, k, nL), nL);
   r.message_acceleration(r.msg_now, 0).noalias() -= m.lam * r.leader_rate_error;
 }
 

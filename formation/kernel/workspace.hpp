@@ -116,8 +116,13 @@ struct RunData {
   std::vector<double> edge_energy;  // per edge slot: ½ Δfᵀ K Δf (regulation's V)
 
   // -- the leader's reference and the imperfect world's draws ---------------------------------------
+  // The rows of the reference held: samples ref_first .. ref_end - 1, the whole run or a part of it
+  // (Kernel::hold_reference, a run reduced as it goes holds one part at a time).
   const double *ref_p = nullptr, *ref_v = nullptr, *ref_a = nullptr;
-  long ref_rows = 0;  // samples + 1
+  long ref_first = 0, ref_end = 0;
+  long rows = 0;  // the run's samples + 1 (the draws' rows, the rings' bound)
+  // Sample k's row of a reference array of `width` columns.
+  const double *reference_row(const double *array, long k, int width) const { return array + (k - ref_first) * width; }
   long message_ring = 1, state_ring = 1;  // samples kept: the largest delay that matters + 1
   Vec msg_hist, state_hist;  // the last messages sent (2 M each) and measured states (Mq + M each), rings
   std::vector<Vec> received;  // per follower: the parent message it has [q̇_lp; q̈_lp]

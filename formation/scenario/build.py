@@ -197,12 +197,17 @@ def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, gua
     return guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
 
 
-def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_urdf) -> BuiltScenario:
+def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_urdf,
+          precheck: bool = True) -> BuiltScenario:
     """Load the robots and build the graph, controller, reference, initial states and settings.
 
     ``load_robot`` loads each robot, with :meth:`Robot.from_urdf`'s arguments
     (a study's worker passes one that parses each URDF once:
-    :class:`formation.study.team.TeamCache`).
+    :class:`formation.study.team.TeamCache`). ``precheck``: run the
+    sampled-data pre-check at the initial state (False: a study's point whose
+    metrics read neither it nor the gains' record, see
+    :func:`formation.scenario.resolve_gains.resolve_gains`; the controller is
+    the same).
 
     Raises:
         ScenarioError: anything the core rejects, at the key path of the item
@@ -287,7 +292,7 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
 
     # controller gains, per robot, checked here so that errors name the right key; auto ones derived
     ctrl = scenario.controller
-    gains = resolve_gains(scenario, graph, initial, guarded)
+    gains = resolve_gains(scenario, graph, initial, guarded, precheck=precheck)
     if any(spec.gain == AUTO for spec in scenario.edges):
         edges = [Edge(e.i, e.j, e.constraint, gains.edge_gains[e.name]) for e in graph.edges]
         graph = FormationGraph(robots, edges, scenario.leader)

@@ -112,11 +112,20 @@ def controller_name(scenario: Scenario) -> str:
     return "delayed" if ctrl.propagation == "delayed" else "tracking"
 
 
-def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[str, Callable[[], Any]], Any]) -> ResolvedGains:
+#: ``ResolvedGains.precheck`` of a build asked for no pre-check.
+PRECHECK_SKIPPED = "not run: nothing of this run reads it (a study's metrics)"
+
+
+def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[str, Callable[[], Any]], Any],
+                  *, precheck: bool = True) -> ResolvedGains:
     """The gains of ``scenario`` on ``graph`` (its edges' gains are ignored) at the states ``initial``.
 
     ``guarded(path, action)`` runs ``action`` and turns a core error into a
     :class:`ScenarioError` at ``path`` (the builder's own helper).
+    ``precheck``: check the gains against the sampled-data bounds at the initial
+    state. Without, the rule is derived only for gains left to ``auto`` (every
+    gain the run uses is the same); the table's rates and reasons are then
+    absent, and :attr:`ResolvedGains.precheck` says it was not run.
 
     Raises:
         ScenarioError: a given gain of the wrong size or not positive definite
@@ -181,30 +190,33 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
             derived_paths.append(f"edges[{k}].gain")
     edge_input = {name: g for name, g in edge_written.items() if not _is_auto(g) and not isinstance(g, tuple)}
 
-    # the rule, with every number the file gives (it keeps them and derives the rest)
+    # the rule, with every number the file gives (it keeps them and derives the rest): for the gains
+    # left to auto, and for the pre-check's bounds
     name = controller_name(scenario)
     states = {robot: state.q for robot, state in initial.items()}
     rule: DerivedGains | None = None
-    precheck = "done"
-    try:
-        rule = derive_gains(
-            graph,
-            dt,
-            controller=name,
-            initial_states=states,
-            damping=damping_input,
-            lam=lam_input,
-            beta=beta_written if tracking else None,
-            epsilon={r: v for r, v in epsilon_written.items() if r != leader} if tracking else None,
-            edge_gains=edge_input,
-        )
-    except (GainError, np.linalg.LinAlgError) as error:  # LinAlgError: a degenerate model, as a backstop
-        if derived_paths:
-            raise scenario.error(
-                derived_paths[0].split(" (")[0],
-                f"cannot derive the gains left to auto ({', '.join(derived_paths)}): {error}; write them in the file",
-            ) from None
-        precheck = f"the stability pre-check could not run: {error}"
+    checked_at_start = "done" if precheck else PRECHECK_SKIPPED
+    if precheck or derived_paths or (tracking and _is_auto(ctrl.posture_gain)):
+        try:
+            rule = derive_gains(
+                graph,
+                dt,
+                controller=name,
+                initial_states=states,
+                damping=damping_input,
+                lam=lam_input,
+                beta=beta_written if tracking else None,
+                epsilon={r: v for r, v in epsilon_written.items() if r != leader} if tracking else None,
+                edge_gains=edge_input,
+            )
+        except (GainError, np.linalg.LinAlgError) as error:  # LinAlgError: a degenerate model, as a backstop
+            if derived_paths:
+                raise scenario.error(
+                    derived_paths[0].split(" (")[0],
+                    f"cannot derive the gains left to auto ({', '.join(derived_paths)}): {error}; write them in the file",
+                ) from None
+            if precheck:
+                checked_at_start = f"the stability pre-check could not run: {error}"
 
     # the values the run uses: the file's, else the rule's
     damping, inertia_damping = {}, {}
@@ -241,12 +253,12 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
             posture_gain = float(ctrl.posture_gain or 0.0)
     resolved = ResolvedGains(
         damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, posture_gain=posture_gain,
-        inertia_damping=inertia_damping, precheck=precheck
+        inertia_damping=inertia_damping, precheck=checked_at_start
     )
     resolved.table = _table(scenario, graph, resolved, rule, damping_flags, given_value, derived_paths, states)
 
     # the pre-check, on exactly these values
-    if rule is not None:
+    if rule is not None and precheck:
         checked = rule.with_gains(
             damping={r: damping[r] for r in damping_given if _is_matrix(given_value[r])},
             lam=float(np.max(np.asarray(ctrl.lam, dtype=float))) if tracking and isinstance(ctrl.lam, tuple) else None,

@@ -29,6 +29,10 @@ from typing import Any
 from ..scenario import Scenario, ScenarioError
 
 
+#: A summary's sections that a run reduced to its errors does not compute (``*``: any section).
+WHOLE_SUMMARY = ("margins_along_run", "stability_check", "gains", "*")
+
+
 @dataclass(frozen=True)
 class RunTask:
     """What a worker needs for one run (pickled to it).
@@ -106,10 +110,13 @@ def _run(task: RunTask) -> dict:
     from ..runner import simulate_scenario
     from .team import worker_teams
 
-    # the worker's parsed URDFs and compiled teams: only the point's numbers are set (formation.study.team);
-    # the margins along the run only for a summary kept or a metric that reads them (they may cost a run's time)
-    margins = task.keep == "summary" or any(metric.split(".")[0] in ("margins_along_run", "*") for metric in task.metrics)
-    _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams(), margins=margins)
+    # The worker's parsed URDFs and compiled teams: only the point's numbers are set (formation.study.team).
+    # The whole summary for a summary kept or a metric that reads its checks; else only the errors: no
+    # margins along the run or pre-check (each may cost a run's time), and the compiled loop reduces the
+    # run to its errors as it goes, in constant memory whatever the duration (formation.run_errors).
+    whole = task.keep == "summary" or any(metric.split(".")[0] in WHOLE_SUMMARY for metric in task.metrics)
+    _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams(), margins=whole,
+                                      precheck=whole, reduced=not whole)
     if task.keep == "summary":
         from ..atomic import write_bytes_atomically
         from ..json_values import strict_json

@@ -93,13 +93,17 @@ class _SharedModelsFormation(CompiledFormation):
 
 
 class _Fast:
-    """What :func:`formation.runner._simulate` needs of a fast path: ``run`` (as :class:`formation.fast.FastFormation`)."""
+    """What :func:`formation.runner._simulate` needs of a fast path: ``run`` and ``run_reduced`` (as
+    :class:`formation.fast.FastFormation`)."""
 
     def __init__(self, compiled: CompiledFormation) -> None:
         self.compiled = compiled
 
     def run(self, settings, initial=None, observers=(), imperfections=None):
         return self.compiled.run(settings, initial, observers, imperfections)
+
+    def run_reduced(self, settings, initial=None, imperfections=None, *, final_window):
+        return self.compiled.run_reduced(settings, initial, imperfections, final_window=final_window)
 
 
 class TeamCache:

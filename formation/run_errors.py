@@ -1,0 +1,138 @@
+"""The errors a run's summary reports, reduced from its samples as they come.
+
+:func:`formation.runner.summarize` reports, for the leader error ``q_L ⊖ q_Ld``
+and each edge's residual ``Δf_e``, the largest ``|x|`` over the final
+``outputs.final_window`` seconds of what was simulated and at the last sample,
+and for regulation the Lyapunov function's first, last and largest one-sample
+increase. :class:`RunErrors` computes exactly those numbers from consecutive
+parts of a run: each sample is reduced to its largest ``|x|`` on arrival, and
+only the samples that can still fall in the final window are kept (those at or
+after the latest time minus the window: the run's last time is never earlier).
+Its memory is then that of the window, whatever the run's duration: a study's
+point with ``keep: none`` runs the compiled loop a block of samples at a time
+(:meth:`formation.compiled.CompiledFormation.run_reduced`) and keeps no time
+series.
+
+The numbers equal those of the whole result bit for bit: a maximum does not
+depend on how its entries are grouped, and a non-finite entry makes a row's
+largest ``|x|`` infinite, as :func:`formation.runner.summarize` treats a window.
+
+>>> import numpy as np
+>>> from formation.run_errors import largest_per_row
+>>> largest_per_row(np.array([[1.0, -3.0], [np.nan, 0.0]]))
+array([ 3., inf])
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["RunErrors", "largest_per_row"]
+
+
+def largest_per_row(array: np.ndarray) -> np.ndarray:
+    """``max |x|`` of each row of ``array`` (K, m): (K,); a row with a non-finite entry gives ``inf``, one of no entry 0."""
+    array = np.asarray(array, dtype=float)
+    rows = array.reshape(len(array), -1)
+    if rows.shape[1] == 0:
+        return np.zeros(len(rows))
+    with np.errstate(invalid="ignore"):
+        values = np.abs(rows)
+    out = values.max(axis=1)
+    out[~np.isfinite(values).all(axis=1)] = math.inf
+    return out
+
+
+class RunErrors:
+    """The summary's errors of one run, from its samples in consecutive parts (:meth:`add`).
+
+    Args:
+        final_window: the final window's length (s; ``outputs.final_window``).
+        edge_names: the edges, in the result's order.
+
+    Attributes:
+        samples: samples seen.
+        stop_time: the last sample's time (s); 0 before any.
+    """
+
+    def __init__(self, final_window: float, edge_names: Sequence[str]) -> None:
+        self.final_window = float(final_window)
+        self.edge_names = tuple(edge_names)
+        self.samples = 0
+        self.stop_time = 0.0
+        # the samples that can still be in the final window: time, and per sample the largest |x|
+        # of the leader error, the leader's velocity error and each edge's residual (rows of `_tail`)
+        self._time = np.empty(0)
+        self._tail = np.empty((2 + len(self.edge_names), 0))
+        self._lyapunov: list[float] | None = None  # (first, last, largest increase): regulation only
+
+    @classmethod
+    def of(cls, result, final_window: float) -> RunErrors:
+        """The errors of a whole :class:`~formation.results.SimulationResult`."""
+        errors = cls(final_window, result.edge_names)
+        errors.add(result)
+        return errors
+
+    def add(self, result) -> None:
+        """Take the samples of ``result`` (a :class:`~formation.results.SimulationResult`), the run's next ones."""
+        if len(result.time) == 0:
+            return
+        rows = np.vstack([
+            largest_per_row(result.leader_error),
+            largest_per_row(result.leader_velocity_error),
+            *(largest_per_row(result.residual[name]) for name in self.edge_names),
+        ]).reshape(2 + len(self.edge_names), len(result.time))
+        time = np.concatenate([self._time, np.asarray(result.time, dtype=float)])
+        tail = np.concatenate([self._tail, rows], axis=1)
+        # a sample before the latest time minus the window is before the run's final window too
+        start = int(np.searchsorted(time, time[-1] - self.final_window, side="left"))
+        self._time, self._tail = time[start:], tail[:, start:]
+        self.samples += len(result.time)
+        self.stop_time = float(time[-1])
+        V = result.lyapunov
+        if V is not None and len(V):
+            V = np.asarray(V, dtype=float)
+            if self._lyapunov is None:
+                first, increases = float(V[0]), np.diff(V)
+                largest = None if len(V) < 2 else float(np.max(increases))
+                self._lyapunov = [first, float(V[-1]), largest]
+            else:
+                increases = np.diff(np.concatenate([[self._lyapunov[1]], V]))
+                largest = float(np.max(increases))
+                earlier = self._lyapunov[2]
+                # (np.max: a NaN increase stays NaN, as over the whole series)
+                self._lyapunov[1:] = [float(V[-1]), largest if earlier is None else float(np.max([earlier, largest]))]
+
+    def _window(self) -> np.ndarray:
+        if len(self._time) == 0:
+            return self._tail[:, :0]
+        start = int(np.searchsorted(self._time, self._time[-1] - self.final_window, side="left"))
+        return self._tail[:, start:]
+
+    @staticmethod
+    def _largest(rows: np.ndarray) -> float:
+        return float(rows.max()) if rows.size else 0.0
+
+    def leader(self) -> dict[str, float]:
+        """``final_window_max``, ``final`` and ``velocity_final_window_max`` of the leader error."""
+        window = self._window()
+        return {
+            "final_window_max": self._largest(window[0]),
+            "final": self._largest(self._tail[0, -1:]),
+            "velocity_final_window_max": self._largest(window[1]),
+        }
+
+    def edge(self, name: str) -> dict[str, float]:
+        """``final_window_max`` and ``final`` of edge ``name``'s residual."""
+        row = 2 + self.edge_names.index(name)
+        return {"final_window_max": self._largest(self._window()[row]), "final": self._largest(self._tail[row, -1:])}
+
+    def lyapunov(self) -> dict[str, float | None] | None:
+        """``initial``, ``final`` and ``max_increase`` (J) of V (regulation); None for tracking."""
+        if self._lyapunov is None:
+            return None
+        first, last, increase = self._lyapunov
+        return {"initial": first, "final": last, "max_increase": increase}
