@@ -762,8 +762,8 @@ def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Se
     (``formation-study`` with ``keep: none`` needs the summary only); the
     summary is :func:`summarize`'s, with ``wall_time`` the seconds spent simulating.
     ``teams``: what many runs of one team share (a study's worker passes its
-    :class:`formation.study.team.TeamCache`): its ``load_robot`` loads the
-    robots and its ``fast(controller)`` makes the compiled loop; the result is
+    :class:`formation.study.team.TeamCache`): its ``build(scenario, precheck=)``
+    builds and its ``fast(controller)`` makes the compiled loop; the result is
     the same bit for bit. ``margins``: as :func:`summarize`'s. ``precheck``: as
     :func:`formation.scenario.build`'s (without, the summary's ``stability_check``
     says it was not run, and its ``gains`` lack the rule's rates and reasons
@@ -776,8 +776,7 @@ def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Se
     """
     if reduced and margins:
         raise ValueError("simulate_scenario: the margins along a run need its whole result; reduced needs margins=False")
-    loader = {} if teams is None else {"load_robot": teams.load_robot}
-    built = build(scenario, precheck=precheck, **loader)
+    built = build(scenario, precheck=precheck) if teams is None else teams.build(scenario, precheck=precheck)
     start = time.perf_counter()
     result, errors = _simulate(built, observers, engine, teams, reduced=reduced)
     return built, result, summarize(built, result, time.perf_counter() - start, margins=margins, errors=errors)

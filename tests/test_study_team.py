@@ -167,3 +167,93 @@ def test_the_checks_run_only_where_they_are_read(tmp_path, monkeypatch, keep, me
     if keep == "summary":
         written = json.loads((tmp_path / "runs" / resolved[0].key / "summary.json").read_text())
         assert "margins_along_run" in written and written["margins_along_run"] == summary["margins_along_run"]
+
+
+# points of one team that differ in their starts only, every gain written: the build is made once per worker
+STARTS = f"""
+scenario: {LOSSY}
+set:
+  simulation.duration: 0.2
+  outputs.figures: false
+combine: zip
+vary:
+  robots[1].initial.q: [[0.3, -0.2], [-1.0, 0.5], [0.8, 1.1]]
+  robots[3].initial.v: [[0.0, 0.0], [0.5, -0.5], [-1.0, 0.2]]
+metrics: [leader_error.final_window_max, formation_errors.*.final_window_max]
+"""
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_starts_of_one_build_equal_fresh_formation_runs_bit_for_bit(tmp_path, engine):
+    if engine == "fast" and not native_available():
+        pytest.skip("the compiled loop is not built")
+    file = tmp_path / "study.yaml"
+    file.write_text(STARTS, encoding="utf-8")
+    spec = parse_study(STARTS, file)
+    base = BaseScenario(LOSSY)
+    resolved = [resolve_point(spec, base, point) for point in study_points(spec, base)]
+    teams = TeamCache()
+    shared = []
+    for k, item in enumerate(resolved):
+        built, result, summary = simulate_scenario(item.scenario, engine=engine, teams=teams, margins=False, precheck=False)
+        assert built.reads_initial == () and built.scenario is item.scenario
+        shared.append((arrays_of(result, tmp_path / f"shared-{k}.npz"), summary))
+    stats = teams.stats()
+    assert stats["start_hits"] == 2 and stats["urdf_loads"] == 1 and stats["urdf_hits"] == 4  # built once
+    if engine == "fast":
+        assert stats["team_builds"] == 1 and stats["team_hits"] == 0  # and one compiled loop
+    for k, (item, (arrays, summary)) in enumerate(zip(resolved, shared)):
+        expected, written = fresh_run(scenario_file(item.document, tmp_path / f"point-{k}.yaml"), tmp_path / f"run-{k}", engine)
+        assert summary["imperfections"] and summary["imperfections"] == written["imperfections"]
+        assert sorted(arrays) == sorted(expected)
+        for name, array in expected.items():
+            assert arrays[name].tobytes() == array.tobytes(), f"point {k}: {name} differs"
+        for metric in spec.metrics:
+            np.testing.assert_equal(metric_value(summary, metric), metric_value(written, metric))
+        assert summary["stability_check"]["checked"] is False and written["stability_check"]["checked"] is True
+    assert shared[0][0]["q/2"].tobytes() != shared[1][0]["q/2"].tobytes()
+
+
+def other_start(scenario):
+    """``scenario`` with every robot's joints and root started elsewhere (the rest as it is)."""
+    from dataclasses import replace
+
+    def moved(spec):
+        changes = {}
+        if spec.q0:
+            changes["q0"] = tuple(q + 0.05 for q in spec.q0)
+        if spec.v0:
+            changes["v0"] = tuple(v - 0.1 for v in spec.v0)
+        if spec.pose is not None:
+            changes["pose"] = (tuple(x + 0.05 for x in spec.pose[0]), spec.pose[1])
+        return replace(spec, **changes)
+    return replace(scenario, robots=tuple(moved(spec) for spec in scenario.robots))
+
+
+@pytest.mark.parametrize("name", ["paper", "paper_instant", "regulation", "paper_lossy", "waypoints", "frame_offset",
+                                  "z1_row", "kinova_pair", "z1_distances", "ur5_pandas"])
+def test_a_build_for_another_start_is_a_fresh_build_of_it(name):
+    """Where the build read the starts for nothing but the states, another start of it runs as a fresh build does;
+    where it derived more from them (offsets, gains, reference, postures) it is refused."""
+    from formation.scenario import build, load_scenario
+    from formation.scenario.build import with_starts
+    from formation.simulation import simulate
+
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml").with_duration(0.3)
+    built = build(scenario, precheck=False)
+    moved = other_start(scenario)
+    if built.reads_initial:
+        with pytest.raises(ValueError, match="derived its"):
+            with_starts(built, moved)
+        return
+    simulate(built.controller, built.settings, built.initial, imperfections=built.imperfections)  # (a run before)
+    again, fresh = with_starts(built, moved), build(moved, precheck=False)
+    assert again.controller is built.controller and fresh.initial.keys() == again.initial.keys()
+    for robot in fresh.initial:
+        assert fresh.initial[robot].q.tobytes() == again.initial[robot].q.tobytes()
+        assert fresh.initial[robot].v.tobytes() == again.initial[robot].v.tobytes()
+    ours = simulate(again.controller, again.settings, again.initial, imperfections=again.imperfections)
+    theirs = simulate(fresh.controller, fresh.settings, fresh.initial, imperfections=fresh.imperfections)
+    assert ours.status == theirs.status
+    for robot in theirs.robot_names:
+        assert ours.q[robot].tobytes() == theirs.q[robot].tobytes() and ours.u[robot].tobytes() == theirs.u[robot].tobytes()

@@ -314,6 +314,10 @@ class FormationTracking(FormationController):
             z[rows], z_rate[rows] = 0.0, 0.0
         return null @ z, null_rate @ z + null @ z_rate
 
+    def clear_warnings(self) -> None:
+        """Warn again about each robot, as a new controller would (a study's worker runs many points on one)."""
+        self._warned_singular.clear()
+
     def _check_singularity(self, name: str, jacobian: np.ndarray) -> None:
         """Warn once per robot when its parent-edge Jacobian J_il nears a singularity."""
         if name in self._warned_singular:

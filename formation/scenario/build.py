@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,11 @@ class BuiltScenario:
     gains: Any = None
     #: The network, sensing and model error of the run (:class:`formation.imperfections.Imperfections`); ``None``: ideal.
     imperfections: Any = None
+    #: What the build derived from the initial states besides the states themselves: ``"offsets"``
+    #: (``offset: initial``), ``"gains"`` (the rule, at the initial state), ``"reference"`` (a task-space
+    #: path resolved from the leader's start), ``"postures"`` (the null-space postures); empty: nothing,
+    #: so that another start of the same scenario is the same team (:func:`with_starts`).
+    reads_initial: tuple[str, ...] = ()
 
     def edge_units(self) -> dict[str, str]:
         """The residual's unit of every edge ``"i-j"`` (:meth:`FormationGraph.residual_unit`)."""
@@ -125,6 +130,69 @@ def initial_state(scenario: Scenario, k: int, spec, robot: Robot) -> RobotState:
     except FormationError as error:
         raise scenario.error(f"{where}.pose", str(error)) from None
     return RobotState(q, robot.velocity_from(spec.v0, root_twist=spec.twist))
+
+
+def guarded_by(scenario: Scenario) -> Callable[[str, Callable[[], Any]], Any]:
+    """``guarded(path, action)``: ``action()``, a core error turned into ``scenario``'s :class:`ScenarioError` at ``path``."""
+    def guarded(path: str, action: Callable[[], Any]) -> Any:
+        try:
+            return action()
+        except ScenarioError:
+            raise
+        except FormationError as error:
+            raise scenario.error(path, str(error)) from None
+    return guarded
+
+
+def start_state(scenario: Scenario, k: int, spec, robot: Robot, guarded: Callable) -> RobotState:
+    """:func:`initial_state`, and the robot's joint-space inertia checked there (errors at ``robots[k].initial``)."""
+    state = initial_state(scenario, k, spec, robot)
+    guarded(f"robots[{k}].initial.q", lambda: check_joint_space_inertia(robot, state.q))
+    return state
+
+
+def _reads_initial(scenario: Scenario, offsets: dict, gains, postures_from_start: bool) -> tuple[str, ...]:
+    """:attr:`BuiltScenario.reads_initial` of a build."""
+    reads = []
+    if offsets:
+        reads.append("offsets")
+    if gains.derived_at_start:
+        reads.append("gains")
+    if isinstance(scenario.reference, (CircleReferenceSpec, FrameWaypointsReferenceSpec)):
+        reads.append("reference")
+    if postures_from_start:
+        reads.append("postures")
+    return tuple(reads)
+
+
+def with_starts(built: BuiltScenario, scenario: Scenario) -> BuiltScenario:
+    """``built`` for ``scenario``, another start of the same team: the same objects, the new initial states.
+
+    ``scenario`` must equal ``built.scenario`` but for its robots' initial states
+    (:func:`without_starts`), and the build must have read them for nothing else
+    (``built.reads_initial`` empty): then what :func:`build` makes of it is
+    ``built`` with other initial states, checked as there. A study's worker
+    builds a team once and runs each start of it so (:mod:`formation.study.team`).
+
+    Raises:
+        ValueError: ``built`` read its initial states for more than the states (the message says for what).
+        ScenarioError: as :func:`build`, for an initial state.
+    """
+    if built.reads_initial:
+        raise ValueError(f"with_starts: the build derived its {', '.join(built.reads_initial)} from the initial states")
+    guarded = guarded_by(scenario)
+    initial = {spec.name: start_state(scenario, k, spec, robot, guarded)
+               for k, (spec, robot) in enumerate(zip(scenario.robots, built.robots))}
+    clear = getattr(built.controller, "clear_warnings", None)
+    if clear is not None:
+        clear()
+    return replace(built, scenario=scenario, initial=initial)
+
+
+def without_starts(scenario: Scenario) -> Scenario:
+    """``scenario`` without its robots' initial states and line numbers: two scenarios equal so differ in their starts only."""
+    robots = tuple(replace(robot, q0=None, v0=None, pose=None, twist=None) for robot in scenario.robots)
+    return replace(scenario, robots=robots, lines={})
 
 
 def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, guarded: Callable) -> Any:
@@ -215,13 +283,7 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
             parse, ``edges[1].gain`` for a gain of the wrong size).
     """
 
-    def guarded(path: str, action: Callable[[], Any]) -> Any:
-        try:
-            return action()
-        except ScenarioError:
-            raise
-        except FormationError as error:
-            raise scenario.error(path, str(error)) from None
+    guarded = guarded_by(scenario)
 
     # robots
     robots = []
@@ -245,8 +307,7 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
                 ) from None
             raise scenario.error(f"robots[{k}].{spec.source}", str(error)) from None
         robots.append(robot)
-        initial[spec.name] = initial_state(scenario, k, spec, robot)
-        guarded(f"robots[{k}].initial.q", lambda robot=robot, q=initial[spec.name].q: check_joint_space_inertia(robot, q))
+        initial[spec.name] = start_state(scenario, k, spec, robot, guarded)
     by_name = {r.name: r for r in robots}
 
     # edges
@@ -303,7 +364,8 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
             lambda: FormationRegulation(graph, reference, damping=damping, leader_stiffness=gains.leader_stiffness,
                                         inertia_damping=gains.inertia_damping or None),
         )
-    else:
+    postures_from_start = False
+    if ctrl.type != "regulation":
         beta, epsilon = gains.beta, gains.epsilon
         law = DelayedFormationTracking if ctrl.propagation == "delayed" else FormationTracking
         postures = {}
@@ -313,6 +375,7 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
                     f"robots[{k}].posture", f"expected {by_name[spec.name].n} joint positions, got {len(spec.posture)}"
                 )
             postures[spec.name] = initial[spec.name].q if spec.posture is None else np.asarray(spec.posture, dtype=float)
+        postures_from_start = gains.posture_gain > 0.0 and any(spec.posture is None for spec in scenario.robots)
         controller = guarded(
             "controller",
             lambda: law(
@@ -333,5 +396,6 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
     settings = scenario.simulation
     imperfections = build_imperfections(scenario, graph, guarded)
     return BuiltScenario(
-        scenario, robots, graph, controller, reference, initial, settings, locks, offsets, gains, imperfections
+        scenario, robots, graph, controller, reference, initial, settings, locks, offsets, gains, imperfections,
+        _reads_initial(scenario, offsets, gains, postures_from_start),
     )

@@ -54,6 +54,8 @@ class ResolvedGains:
             and ``rule`` (why that value).
         violations: the margins violated at the initial state (empty: all pass).
         precheck: ``"done"``, or why it could not run.
+        derived_at_start: whether the rule was derived, at the initial state (for the
+            gains left to ``auto``, or for the pre-check).
     """
 
     damping: dict[str, np.ndarray]
@@ -67,6 +69,8 @@ class ResolvedGains:
     table: dict = field(default_factory=dict)
     violations: list[MarginViolation] = field(default_factory=list)
     precheck: str = "done"
+    #: the rule was derived (at the initial state): for gains left to auto, or for the pre-check
+    derived_at_start: bool = False
 
     def stability_record(self) -> dict:
         """``summary.json``'s ``stability_check``: every violation with its numbers and its one-line message."""
@@ -255,6 +259,7 @@ def resolve_gains(scenario: Scenario, graph, initial: dict, guarded: Callable[[s
         damping, lam, beta or {}, epsilon or {}, leader_stiffness, edge_gains, posture_gain=posture_gain,
         inertia_damping=inertia_damping, precheck=checked_at_start
     )
+    resolved.derived_at_start = rule is not None
     resolved.table = _table(scenario, graph, resolved, rule, damping_flags, given_value, derived_paths, states)
 
     # the pre-check, on exactly these values

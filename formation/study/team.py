@@ -18,15 +18,23 @@ worker thread:
   parameters, base placements, the initial state, the plant's settings and
   imperfections) from its own controller, and its models from the cache.
 
+* the last builds of points that read nothing of their initial states but the
+  states (no gain left to ``auto``, no pre-check, no ``offset: initial``, no
+  task-space reference resolved from the start: ``BuiltScenario.reads_initial``
+  empty), with their compiled loops: a later point that differs from one of
+  them in its robots' initial states only is that build with its own states
+  (:func:`formation.scenario.build.with_starts`), and runs on the same compiled
+  loop. A study of random starts so builds its team once per worker.
+
 Nothing a run computes depends on the cache: every number is set from the
 point, and the result is that of a fresh ``formation-run`` of it bit for bit
 (``tests/test_study_team.py``, on both engines, with derived gains and
-imperfections).
+imperfections, and for starts of one build).
 
 >>> from formation.study.team import TeamCache
 >>> teams = TeamCache()
 >>> teams.stats()
-{'urdf_hits': 0, 'urdf_loads': 0, 'team_hits': 0, 'team_builds': 0}
+{'urdf_hits': 0, 'urdf_loads': 0, 'team_hits': 0, 'team_builds': 0, 'start_hits': 0}
 """
 
 from __future__ import annotations
@@ -49,6 +57,9 @@ MAX_TEAMS = 16
 
 #: Parsed URDF models one cache keeps.
 MAX_MODELS = 64
+
+#: Builds one cache keeps for other starts of their scenario.
+MAX_STARTS = 4
 
 
 def _digest(path: Path) -> str:
@@ -112,18 +123,46 @@ class TeamCache:
     Args:
         max_teams: distinct team structures kept.
         max_models: distinct parsed URDFs kept.
+        max_starts: builds kept for other starts of their scenario.
     """
 
-    def __init__(self, max_teams: int = MAX_TEAMS, max_models: int = MAX_MODELS) -> None:
+    def __init__(self, max_teams: int = MAX_TEAMS, max_models: int = MAX_MODELS, max_starts: int = MAX_STARTS) -> None:
         self.max_teams = max_teams
         self.max_models = max_models
+        self.max_starts = max_starts
         self._models: OrderedDict[tuple, tuple[pin.Model, tuple]] = OrderedDict()
         self._teams: OrderedDict[tuple, CompiledFormation] = OrderedDict()
-        self._stats = {"urdf_hits": 0, "urdf_loads": 0, "team_hits": 0, "team_builds": 0}
+        # builds that other starts can share: (the scenario without its starts, the build, its compiled loop or None)
+        self._starts: list[list] = []
+        self._stats = {"urdf_hits": 0, "urdf_loads": 0, "team_hits": 0, "team_builds": 0, "start_hits": 0}
 
     def stats(self) -> dict[str, int]:
-        """How often a URDF or a team came from the cache (hits) or was made (loads, builds)."""
+        """How often a URDF, a team or a build came from the cache (hits) or was made (loads, builds)."""
         return dict(self._stats)
+
+    def build(self, scenario, *, precheck: bool = True):
+        """:func:`formation.scenario.build` of ``scenario``: an earlier build of it with other starts, if any.
+
+        A build that read its initial states only for the states themselves
+        (``reads_initial`` empty, which needs ``precheck=False``) is kept; a
+        later scenario equal to it but for its robots' initial states is that
+        build with its own states (:func:`~formation.scenario.build.with_starts`).
+        """
+        from ..scenario.build import build, with_starts, without_starts
+
+        if precheck:
+            return build(scenario, load_robot=self.load_robot)
+        key = without_starts(scenario)
+        for at, entry in enumerate(self._starts):
+            if entry[0] == key:
+                self._starts.insert(0, self._starts.pop(at))
+                self._stats["start_hits"] += 1
+                return with_starts(entry[1], scenario)
+        built = build(scenario, load_robot=self.load_robot, precheck=False)
+        if not built.reads_initial:
+            self._starts.insert(0, [key, built, None])
+            del self._starts[self.max_starts:]
+        return built
 
     def load_robot(
         self,
@@ -171,6 +210,14 @@ class TeamCache:
         Raises:
             FastPathUnsupportedError: as :class:`formation.fast.FastFormation`.
         """
+        for entry in self._starts:  # another start of a kept build: its own compiled loop
+            if entry[1].controller is controller:
+                if entry[2] is None:
+                    entry[2] = self._fast(controller)
+                return entry[2]
+        return self._fast(controller)
+
+    def _fast(self, controller):
         key = team_structure(controller)
         donor = self._teams.get(key)
         if donor is not None and self._same_models(donor, controller):
