@@ -39,10 +39,8 @@ def largest_per_row(array: np.ndarray) -> np.ndarray:
     rows = array.reshape(len(array), -1)
     if rows.shape[1] == 0:
         return np.zeros(len(rows))
-    with np.errstate(invalid="ignore"):
-        values = np.abs(rows)
-    out = values.max(axis=1)
-    out[~np.isfinite(values).all(axis=1)] = math.inf
+    out = np.abs(rows).max(axis=1)  # (a maximum is NaN where a row holds a NaN, inf where it holds ±inf)
+    out[np.isnan(out)] = math.inf
     return out
 
 

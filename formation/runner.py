@@ -47,6 +47,7 @@ from .run_errors import RunErrors
 from .run_margins import margins_along_run
 from .results import SimulationResult
 from .scenario import BuiltScenario, Scenario, build, load_scenario
+from .scenario.spec import plain_values
 from .signals import SignalHold, held, stop_reason
 from .viz import FIGURE_FORMATS
 
@@ -631,7 +632,8 @@ def summarize(built: BuiltScenario, result: SimulationResult, wall_time: float, 
     lyapunov = errors.lyapunov()
     if lyapunov is not None:
         lyapunov = {"unit": "J", **lyapunov}
-    written = scenario.to_dict()  # (once: a study summarises thousands of runs)
+    # the two sections written out (not the whole scenario: a study summarises thousands of runs)
+    written = {name: plain_values(getattr(scenario, name)) for name in ("simulation", "controller")}
     return {
         "summary_version": SUMMARY_VERSION,
         "scenario": {

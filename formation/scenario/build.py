@@ -103,10 +103,10 @@ def initial_state(scenario: Scenario, k: int, spec, robot: Robot) -> RobotState:
     its URDF's joints at ``initial.q`` and ``initial.v``; errors at those keys."""
     root_nv = 0 if robot.root is None else robot.root.nv
     joints = robot.n - root_nv
-    names = robot.joint_names[1:] if robot.root is not None else robot.joint_names
     where = f"robots[{k}].initial"
     for label, vector in (("q", spec.q0), ("v", spec.v0)):
         if vector is not None and len(vector) != joints:
+            names = robot.joint_names[1:] if robot.root is not None else robot.joint_names
             after = " after its root" if robot.root is not None else ""
             raise scenario.error(
                 f"{where}.{label}",

@@ -312,7 +312,7 @@ class Scenario:
         What ``dataclasses.asdict`` and a walk to plain values give, in one walk
         without asdict's deep copy (a study hashes every point's dict).
         """
-        data = _plain(self)
+        data = plain_values(self)
         data.pop("lines")
         return data
 
@@ -324,14 +324,15 @@ def _field_names(kind: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(kind))
 
 
-def _plain(value: Any) -> Any:
-    """Dataclasses as dicts of their fields, mappings with string keys, tuples as lists, paths as strings."""
+def plain_values(value: Any) -> Any:
+    """Dataclasses as dicts of their fields, mappings with string keys, tuples as lists, paths as strings
+    (a scenario's section as :meth:`Scenario.to_dict` writes it)."""
     if is_dataclass(value) and not isinstance(value, type):
-        return {name: _plain(getattr(value, name)) for name in _field_names(type(value))}
+        return {name: plain_values(getattr(value, name)) for name in _field_names(type(value))}
     if isinstance(value, Path):
         return str(value)
     if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain_values(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain_values(v) for v in value]
     return value
