@@ -157,6 +157,10 @@ class _Run:
     ref_v: np.ndarray
     records: dict
     world: Imperfections | None
+    ref_a: np.ndarray | None = None
+    draws: dict | None = None  # the imperfect world's draws, as the kernel was started with them
+    samples: int = 0
+    needed: int = 0  # bytes (CompiledFormation._run_sizes)
 
 
 @dataclass(frozen=True)
@@ -496,63 +500,57 @@ class CompiledFormation:
         final_window: float,
         block: int = REDUCED_BLOCK,
     ) -> tuple[SimulationResult, RunErrors]:
-        """:meth:`run`, keeping no time series: ``(the last block's result, the run's errors)``.
+        """:meth:`run`, keeping no time series: ``(a result of the run's last samples, the run's errors)``.
 
-        The loop runs ``block`` samples at a time; after each block its samples
-        are reduced to the summary's errors (:class:`~formation.run_errors.RunErrors`,
-        over a final window of ``final_window`` s) and its rows of the
-        recording and of the leader's reference are used again for the next
-        one. The memory is then the same for a run of any duration (the
-        imperfect world's draws, a few numbers per sample, excepted). Every
-        sample is computed as by :meth:`run`, bit for bit; the result holds the
-        last block's samples (its status, reason and settings are the run's).
+        See :func:`formation.reduced_runs.run_reduced`: the same samples bit
+        for bit, reduced to the summary's errors over a final window of
+        ``final_window`` s as they come, in memory that does not grow with
+        the run's duration.
         """
-        if block < 1:
-            raise ValueError(f"run_reduced: block must be at least 1 sample, got {block!r}")
-        run = self._start(settings, initial, imperfections, block=block)
-        errors = RunErrors(final_window, self._edge_names)
-        kernel, rows = run.kernel, settings.samples + 1
-        start = time.perf_counter()
-        k, end = 0, min(block, rows)
-        times, ref_p, ref_v = run.times, run.ref_p, run.ref_v
-        while True:
-            try:
-                status, last = kernel.run(k, end, k > 0)
-                stopped = self._stopped(kernel, settings, status, last)
-            except KeyboardInterrupt:
-                self._warn_singularities(kernel)
-                stopped = ("interrupted", "interrupted by the user (SIGINT)")
-            if stopped is None and end == rows:
-                stopped = ("completed", "")
-            status_reason = stopped if stopped is not None else ("completed", "")
-            block_result = self._result(settings, *status_reason, times, ref_p, ref_v, run.records, kernel.count,
-                                        run.world, first=k)
-            errors.add(block_result)
-            if stopped is not None:
-                self.loop_seconds = time.perf_counter() - start
-                return block_result, errors
-            k, end = end, min(end + block, rows)
-            times = np.arange(k, end) * settings.control_period  # t_k = k Δt, as run() samples them
-            ref_p, ref_v, ref_a = self._reference_rows(times)
-            kernel.hold_reference(ref_p, ref_v, ref_a, k)
-            kernel.clear_records()
+        from .reduced_runs import run_reduced
+
+        return run_reduced(self, settings, initial, imperfections, final_window=final_window, block=block)
+
+    def run_reduced_many(
+        self,
+        settings: SimulationSettings,
+        initials: Sequence[Mapping[str, RobotState]],
+        imperfections: Imperfections | None = None,
+        *,
+        final_window: float,
+        block: int = REDUCED_BLOCK,
+    ) -> list[tuple[SimulationResult, RunErrors]]:
+        """:meth:`run_reduced` of each of ``initials`` (other starts of this team), side by side in one call of the
+        loop per block (:func:`formation.reduced_runs.run_reduced_many`); each the same as alone, bit for bit."""
+        from .reduced_runs import run_reduced_many
+
+        return run_reduced_many(self, settings, initials, imperfections, final_window=final_window, block=block)
 
     def _reference_rows(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The leader's reference at ``times``, as the kernel reads it (float64, C-contiguous)."""
         return tuple(np.ascontiguousarray(x, dtype=float) for x in self.controller.reference.sample_many(times))
 
-    def _start(self, settings: SimulationSettings, initial, imperfections, block: int | None = None) -> _Run:
+    def _start(self, settings: SimulationSettings, initial, imperfections, block: int | None = None, *,
+               final_window: float | None = None, team: _Run | None = None) -> _Run:
         """A started kernel for a run of ``settings``: its reference and recording for all its samples, or for the
-        first ``block`` of them (:meth:`run_reduced`)."""
+        first ``block`` of them (:meth:`run_reduced`); with ``final_window``, reduced in the kernel (one row of
+        recording); with ``team``, another run of that one's settings and world: its kernel's sibling, its
+        reference and draws."""
         M = self.M
         X = self._rest_state() if initial is None else self._initial_state(initial)
-        world = imperfections.effective(self.controller) if imperfections is not None else None
-        samples, needed = self._run_sizes(settings, world, block)
+        if team is None:
+            world = imperfections.effective(self.controller) if imperfections is not None else None
+            samples, needed = self._run_sizes(settings, world, block)
+        else:
+            world, samples, needed = team.world, team.samples, team.needed
         held = samples + 1 if block is None else min(block, samples + 1)
         try:
-            times = np.arange(held) * settings.control_period  # t_k = k Δt, as the reference
-            ref_p, ref_v, ref_a = self._reference_rows(times)
-            capacity = (held - 1) // settings.record_every + 1
+            if team is None:
+                times = np.arange(held) * settings.control_period  # t_k = k Δt, as the reference
+                ref_p, ref_v, ref_a = self._reference_rows(times)
+            else:
+                times, ref_p, ref_v, ref_a = team.times, team.ref_p, team.ref_v, team.ref_a
+            capacity = 1 if final_window is not None else (held - 1) // settings.record_every + 1
             # sample-major rows (formation/kernel/records.hpp): the result's per-robot arrays are views of
             # their columns. One block from the pool, which keeps a finished run's block for the next one
             # (formation.native.record_pool: fresh pages would fault in the loop, one at a time).
@@ -564,11 +562,14 @@ class CompiledFormation:
             if world is not None and world.sensing is not None:
                 shapes["Y"] = ((capacity * state,), float)
             records = {"V": None, "Y": None} | native.record_arrays(shapes, threads=self.num_threads)
-            plant, world_options, draws = self._world(settings, world, samples + 1)
-            kernel = native.kernel(native.options("TeamOptions", robots=self._robots, edges=self._edges, law=self._law,
-                                                  plant=plant, world=world_options))
-            #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample
-            self.plant_lane_plan = tuple(kernel.plant_lane_plan())
+            if team is None:
+                plant, world_options, draws = self._world(settings, world, samples + 1)
+                kernel = native.kernel(native.options("TeamOptions", robots=self._robots, edges=self._edges,
+                                                      law=self._law, plant=plant, world=world_options))
+                #: the last run's plant steps: (lane calls of four robots, robots stepped alone) per sample
+                self.plant_lane_plan = tuple(kernel.plant_lane_plan())
+            else:
+                draws, kernel = team.draws, team.kernel.sibling()
             U, R = np.zeros(M), np.zeros(self.R_size)
             kernel.start(native.options(
                 "RunOptions",
@@ -579,6 +580,8 @@ class CompiledFormation:
                 rec_V=records["V"] if records["V"] is not None else np.empty(0),
                 rec_Y=records["Y"] if records["Y"] is not None else np.empty(0),
                 record_every=settings.record_every,
+                final_window=-1.0 if final_window is None else float(final_window),
+                control_period=float(settings.control_period),
                 threads=self.num_threads,
                 pin_threads=_pin_threads() if self.num_threads > 1 else True,
                 **draws,
@@ -588,7 +591,7 @@ class CompiledFormation:
                 f"simulation: the run's {samples + 1} samples could not be allocated ({error or type(error).__name__}; "
                 f"it needs about {_gib(needed)})"
             ) from None
-        return _Run(kernel, X, U, times, ref_p, ref_v, records, world)
+        return _Run(kernel, X, U, times, ref_p, ref_v, records, world, ref_a, draws, samples, needed)
 
     def _run_sizes(self, settings: SimulationSettings, world: Imperfections | None,
                    block: int | None = None) -> tuple[int, int]:

@@ -225,6 +225,13 @@ def kernel(team):
     return _native.Kernel(team)
 
 
+def run_side_by_side(kernels, k_begin: int, k_end: int, integrate_first: bool) -> list[tuple[int, int]]:
+    """Samples ``k_begin .. k_end - 1`` of each run (``Kernel`` s of one team: ``Kernel.sibling``), in one call:
+    ``(status, k)`` of each, as ``Kernel.run``."""
+    require_native()
+    return _native.run_side_by_side(list(kernels), int(k_begin), int(k_end), bool(integrate_first))
+
+
 def resolve_task_reference(dynamics, frame: int, rotation, translation, q_start, continuous, step: float,
                            path0, path_mid, path_end, *, ik_gain: float, posture_gain: float,
                            pinv_damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

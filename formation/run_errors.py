@@ -66,6 +66,24 @@ class RunErrors:
         self._time = np.empty(0)
         self._tail = np.empty((2 + len(self.edge_names), 0))
         self._lyapunov: list[float] | None = None  # (first, last, largest increase): regulation only
+        self._done: dict | None = None  # the errors as the kernel reduced them (:meth:`reduced`)
+
+    @classmethod
+    def reduced(cls, final_window: float, edge_names: Sequence[str], values: dict) -> RunErrors:
+        """The errors the compiled loop reduced as it ran (``formation._native.Kernel.errors``: the same
+        operations in C++, ``formation/kernel/reduction.hpp``)."""
+        errors = cls(final_window, edge_names)
+        errors.samples, errors.stop_time = int(values["samples"]), float(values["stop_time"])
+        window, last, rate = values["leader"]
+        errors._done = {
+            "leader": {"final_window_max": float(window), "final": float(last), "velocity_final_window_max": float(rate)},
+            "edges": {name: {"final_window_max": float(w), "final": float(f)}
+                      for name, w, f in zip(errors.edge_names, values["edges_window"], values["edges_last"])},
+        }
+        if values["lyapunov"] is not None:
+            first, final, increase = values["lyapunov"]
+            errors._lyapunov = [float(first), float(final), None if increase is None else float(increase)]
+        return errors
 
     @classmethod
     def of(cls, result, final_window: float) -> RunErrors:
@@ -76,6 +94,8 @@ class RunErrors:
 
     def add(self, result) -> None:
         """Take the samples of ``result`` (a :class:`~formation.results.SimulationResult`), the run's next ones."""
+        if self._done is not None:
+            raise ValueError("RunErrors.add: these errors were reduced by the kernel, whole")
         if len(result.time) == 0:
             return
         rows = np.vstack([
@@ -116,6 +136,8 @@ class RunErrors:
 
     def leader(self) -> dict[str, float]:
         """``final_window_max``, ``final`` and ``velocity_final_window_max`` of the leader error."""
+        if self._done is not None:
+            return dict(self._done["leader"])
         window = self._window()
         return {
             "final_window_max": self._largest(window[0]),
@@ -125,6 +147,8 @@ class RunErrors:
 
     def edge(self, name: str) -> dict[str, float]:
         """``final_window_max`` and ``final`` of edge ``name``'s residual."""
+        if self._done is not None:
+            return dict(self._done["edges"][name])
         row = 2 + self.edge_names.index(name)
         return {"final_window_max": self._largest(self._window()[row]), "final": self._largest(self._tail[row, -1:])}
 

@@ -59,6 +59,7 @@ __all__ = [
     "default_output_dir",
     "format_summary",
     "run_scenario",
+    "simulate_and_summarize",
     "simulate_scenario",
     "summarize",
     "write_output_folder",
@@ -779,6 +780,14 @@ def simulate_scenario(scenario: Scenario, *, engine: str = "auto", observers: Se
     if reduced and margins:
         raise ValueError("simulate_scenario: the margins along a run need its whole result; reduced needs margins=False")
     built = build(scenario, precheck=precheck) if teams is None else teams.build(scenario, precheck=precheck)
+    result, summary = simulate_and_summarize(built, engine=engine, observers=observers, teams=teams, margins=margins,
+                                             reduced=reduced)
+    return built, result, summary
+
+
+def simulate_and_summarize(built: BuiltScenario, *, engine: str = "auto", observers: Sequence = (), teams=None,
+                           margins: bool = True, reduced: bool = False) -> tuple[SimulationResult, dict]:
+    """:func:`simulate_scenario` of a scenario already built: ``(result, summary)``."""
     start = time.perf_counter()
     result, errors = _simulate(built, observers, engine, teams, reduced=reduced)
-    return built, result, summarize(built, result, time.perf_counter() - start, margins=margins, errors=errors)
+    return result, summarize(built, result, time.perf_counter() - start, margins=margins, errors=errors)

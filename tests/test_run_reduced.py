@@ -15,6 +15,8 @@ import pytest
 
 from conftest import require_native_backend
 from formation.compiled import CompiledFormation
+from formation.control.base import RobotState
+from formation.reduced_runs import kernel_reduces
 from formation.run_errors import RunErrors, largest_per_row
 from formation.runner import summarize
 from formation.scenario import build, load_scenario
@@ -104,6 +106,46 @@ def test_a_diverged_run_reduced_has_the_whole_runs_errors(tmp_path, name, gain, 
     assert_same_errors(errors, RunErrors.of(whole, window))
 
 
+def moved(built, by: float, fast: str | None = None) -> dict:
+    """The initial states with each arm's last two joints ``by`` further (a root ``by`` further along x), and robot
+    ``fast`` moving at 2000 rad/s: past the state limit at once."""
+    out = {}
+    for name, state in built.initial.items():
+        q, v = np.array(state.q, dtype=float), np.array(state.v, dtype=float)
+        if built.graph.robots[name].root is None:
+            q[-2:] += by
+        else:
+            q[0] += by
+        if name == fast:
+            v[:] = 2000.0
+        out[name] = RobotState(q, v)
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper", "regulation", "paper_lossy", "ur5_pandas", "free_flyers"])
+def test_runs_side_by_side_equal_each_run_alone(name):
+    """Starts of one team in one call of the loop per block: each run's errors and last sample are its own run's,
+    bit for bit, also when one of them diverges at once and the others go on (where the kernel reduces; a leader on
+    a root runs them one after the other)."""
+    built, run_settings = built_run(name, 1.5)
+    window = built.scenario.outputs.final_window
+    compiled = CompiledFormation(built.controller)
+    follower = next(robot for robot in built.graph.robot_names if robot != built.graph.leader)
+    initials = [built.initial, moved(built, 0.2), moved(built, -0.1, fast=follower)]
+    together = compiled.run_reduced_many(run_settings, initials, built.imperfections, final_window=window, block=97)
+    assert len(together) == 3
+    for initial, (tail, errors) in zip(initials, together):
+        whole = compiled.run(run_settings, initial, (), built.imperfections)
+        assert (tail.status, tail.stop_reason) == (whole.status, whole.stop_reason)
+        assert_same_errors(errors, RunErrors.of(whole, window))
+        rows = len(tail.time)
+        np.testing.assert_array_equal(tail.time, whole.time[len(whole.time) - rows:])
+        for robot in whole.robot_names:
+            np.testing.assert_array_equal(tail.q[robot], whole.q[robot][len(whole.time) - rows:])
+    assert together[2][0].status == "diverged" and together[0][0].status == "completed"
+    assert kernel_reduces(compiled) == (built.graph.robots[built.graph.leader].root is None)
+
+
 def test_errors_of_parts_equal_those_of_the_whole_with_non_finite_samples():
     """Rows with NaN or inf count as infinite, as the summary's windows do; the grouping of rows changes nothing."""
     rng = np.random.default_rng(7)
@@ -140,6 +182,8 @@ def test_errors_of_parts_equal_those_of_the_whole_with_non_finite_samples():
 MEMORY = """
 import dataclasses, sys
 from formation.compiled import CompiledFormation
+from formation.control.base import RobotState
+from formation.reduced_runs import kernel_reduces
 from formation.scenario import build, load_scenario
 built = build(load_scenario(sys.argv[1]))
 compiled = CompiledFormation(built.controller)

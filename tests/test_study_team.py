@@ -257,3 +257,30 @@ def test_a_build_for_another_start_is_a_fresh_build_of_it(name):
     assert ours.status == theirs.status
     for robot in theirs.robot_names:
         assert ours.q[robot].tobytes() == theirs.q[robot].tobytes() and ours.u[robot].tobytes() == theirs.u[robot].tobytes()
+
+
+def test_points_of_starts_run_side_by_side_give_each_points_own_row(tmp_path):
+    """A batch of random starts (one of them diverging at once) runs in one group; every row is the row of the
+    point run alone, bit for bit."""
+    if not native_available():
+        pytest.skip("the compiled loop is not built")
+    from formation.study.task import run_batch, run_task, side_by_side_groups, task_for
+
+    text = STARTS.replace("[[0.0, 0.0], [0.5, -0.5], [-1.0, 0.2]]", "[[0.0, 0.0], [2000.0, 0.0], [-1.0, 0.2]]")
+    file = tmp_path / "study.yaml"
+    file.write_text(text, encoding="utf-8")
+    spec = parse_study(text, file)
+    base = BaseScenario(LOSSY)
+    tasks = tuple(task_for(spec, resolve_point(spec, base, point), tmp_path) for point in study_points(spec, base))
+    assert [len(group) for group in side_by_side_groups(tasks)] == [3]
+    together = run_batch(tasks)
+    assert [row["status"] for row, _ in together] == ["completed", "diverged", "completed"]
+    for (row, seconds), task in zip(together, tasks):
+        assert seconds > 0
+        single = run_task(task)  # alone on this worker, and a fresh build's whole run
+        _, _, fresh = simulate_scenario(task.scenario, engine="fast")
+        for key in ("key", "status", "converged", "reason", *spec.metrics):
+            np.testing.assert_equal(row[key], single[key])
+        for metric in spec.metrics:
+            np.testing.assert_equal(row[metric], metric_value(fresh, metric))
+        assert row["reason"] == fresh["stop_reason"]

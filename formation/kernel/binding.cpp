@@ -104,6 +104,8 @@ void bind_options(py::module_ &m) {
       .def_readwrite("state_lost", &RunOptions::state_lost)
       .def_readwrite("noise_q", &RunOptions::noise_q)
       .def_readwrite("noise_v", &RunOptions::noise_v)
+      .def_readwrite("final_window", &RunOptions::final_window)
+      .def_readwrite("control_period", &RunOptions::control_period)
       .def_readwrite("threads", &RunOptions::threads)
       .def_readwrite("pin_threads", &RunOptions::pin_threads);
 }
@@ -261,6 +263,8 @@ PYBIND11_MODULE(_native, m) {
       .def("hold_reference", &Kernel::hold_reference, py::arg("ref_p"), py::arg("ref_v"), py::arg("ref_a"),
            py::arg("first"), "the reference's rows for samples first .. first + K - 1 from now on")
       .def("clear_records", &Kernel::clear_records, "the next kept sample is written to row 0 again")
+      .def("sibling", &Kernel::sibling, "a kernel of the same team (its model shared) for another run")
+      .def("errors", &Kernel::errors, "a reduced run's errors so far (RunOptions.final_window)")
       .def("take_singularities", &Kernel::take_singularities)
       .def("state_faults", &Kernel::state_faults,
            "per robot: 0 fine, 1 a non-finite state, 2 beyond the state limit (the loop's check)")
@@ -268,6 +272,8 @@ PYBIND11_MODULE(_native, m) {
       .def("plant_lane_plan", &Kernel::plant_lane_plan)
       .def_property_readonly("threads", &Kernel::threads)
       .def_property_readonly("count", &Kernel::count);
+  m.def("run_side_by_side", &run_side_by_side, py::arg("kernels"), py::arg("k_begin"), py::arg("k_end"),
+        py::arg("integrate_first"), "samples k_begin .. k_end - 1 of each run (kernels of one team), in one call");
   m.def("resolve_task_reference", &resolve_task_reference, py::kw_only(), py::arg("dynamics"), py::arg("frame"),
         py::arg("rotation"), py::arg("translation"), py::arg("q_start"), py::arg("continuous"), py::arg("step"),
         py::arg("path0"), py::arg("path_mid"), py::arg("path_end"), py::arg("ik_gain"), py::arg("posture_gain"),

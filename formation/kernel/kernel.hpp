@@ -8,6 +8,7 @@
 
 #include "delayed.hpp"
 #include "integrator.hpp"
+#include "reduction.hpp"
 #include "regulation.hpp"
 
 #include <algorithm>
@@ -41,6 +42,9 @@ class Kernel {
 
   explicit Kernel(const TeamOptions &options)
       : model_(std::make_shared<const TeamModel>(options)), run_(std::make_unique<RunData>(*model_)) {}
+
+  // A kernel of the same team for another run: the model shared (it is only read), a run of its own.
+  std::unique_ptr<Kernel> sibling() const { return std::unique_ptr<Kernel>(new Kernel(model_)); }
 
   // A new run from sample 0: its arrays, draws and threads (RunOptions), every message and record reset.
   void start(const RunOptions &o) {
@@ -91,6 +95,10 @@ class Kernel {
     const long message_ring = m.tracking ? ring(m.message_delay) : 1, state_ring = m.networked ? ring(m.state_delay) : 1;
     zeros(r.msg_hist, size_product(message_ring, 2 * Eigen::Index(M), "the message ring"));
     if (m.networked) zeros(r.state_hist, size_product(state_ring, state, "the state ring"));
+    const bool reducing = o.final_window >= 0.0;
+    if (reducing && !(o.control_period > 0.0 && std::isfinite(o.final_window)))
+      throw std::invalid_argument("final_window: a finite number of seconds, with control_period > 0");
+    if (reducing && rec.capacity < 1) throw std::invalid_argument("a reduced run needs one row of recording");
     std::vector<ThreadScratch> scratch;
     for (int t = 0; t < o.threads; ++t) scratch.emplace_back(m);
     // -- every check passed and every allocation made: the run is this one --
@@ -115,6 +123,8 @@ class Kernel {
     r.singular.clear();
     for (Vec &v : r.received) v.setZero();
     for (Vec &v : r.delivered) v.setZero();
+    reducing_ = reducing;
+    if (reducing) reduction_.reset(o.final_window, o.control_period, E, (S - 1) / rec.every + 1, rec.every);
     kept_ = o;  // (the arrays stay alive while the kernel uses them)
   }
 
@@ -177,7 +187,26 @@ class Kernel {
   // Python's to keep; a run reduced as it goes reuses one block of rows).
   void clear_records() { run_->records.count = 0; }
 
-  long count() const { return run_->records.count; }
+  // Rows of the recording (a reduced run: 1 once a sample is kept, the last one, in row 0).
+  long count() const { return reducing_ ? std::min<long>(reduction_.samples, 1) : run_->records.count; }
+
+  // A reduced run's errors so far: samples, stop_time, and for the leader error, the leader's velocity
+  // error and each edge (graph order) the largest |x| over the final window and at the last sample; V's.
+  py::dict errors() const {
+    if (!reducing_) throw std::logic_error("Kernel.errors: the run was not started with a final_window");
+    const Reduction &e = reduction_;
+    py::dict out;
+    out["samples"] = e.samples;
+    out["stop_time"] = e.samples ? e.last_time : 0.0;
+    out["leader"] = py::make_tuple(e.window_max(1), e.last(1), e.window_max(2));
+    std::vector<double> window(e.E), last(e.E);
+    for (int c = 0; c < e.E; ++c) window[c] = e.window_max(3 + c), last[c] = e.last(3 + c);
+    out["edges_window"] = window;
+    out["edges_last"] = last;
+    if (e.has_v) out["lyapunov"] = py::make_tuple(e.v_first, e.v_last, e.has_increase ? py::object(py::float_(e.v_increase)) : py::none());
+    else out["lyapunov"] = py::none();
+    return out;
+  }
   int threads() const { return run_->threads.count; }
   // (chunks, robots alone) of the plant's step, for tests and benchmarks.
   std::pair<int, int> plant_lane_plan() const {
@@ -266,12 +295,34 @@ class Kernel {
   void finish_record(long k) {
     RunData &r = *run_;
     if (!model_->tracking) r.records.V[r.records.count] = regulation::lyapunov(*model_, r);
+    if (reducing_) {  // reduced, and row 0 written again at the next kept sample
+      reduce_sample(*model_, r, reduction_, k);
+      if (!model_->tracking) reduction_.lyapunov(r.records.V[0]);
+      r.records.k[0] = k;
+      return;
+    }
     keep_row(r, k);
   }
+
+  explicit Kernel(std::shared_ptr<const TeamModel> model) : model_(std::move(model)), run_(std::make_unique<RunData>(*model_)) {}
 
   std::shared_ptr<const TeamModel> model_;
   std::unique_ptr<RunData> run_;
   RunOptions kept_;
+  Reduction reduction_;
+  bool reducing_ = false;
 };
+
+// Samples k_begin .. k_end - 1 of each of several runs (kernels of one team, Kernel::sibling), in one
+// call: a study's points that differ in their starts only run so block after block, each run's
+// numbers those of the run alone (each kernel is its own run; none reads another's). (status, k)
+// of each, as Kernel::run; a run that has stopped is left out by the caller.
+inline std::vector<std::pair<int, long>> run_side_by_side(const std::vector<Kernel *> &kernels, long k_begin, long k_end,
+                                                          bool integrate_first) {
+  std::vector<std::pair<int, long>> out;
+  out.reserve(kernels.size());
+  for (Kernel *kernel : kernels) out.push_back(kernel->run(k_begin, k_end, integrate_first));
+  return out;
+}
 
 }  // namespace formation

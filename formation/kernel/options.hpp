@@ -88,6 +88,8 @@ struct RunOptions {
   IndexArray message_lost;        // (samples + 1, E) or empty
   IndexArray state_lost;          // (samples + 1, E, 2) or empty
   Array noise_q, noise_v;         // (samples + 1, M) each with sensing, or empty
+  double final_window = -1.0;     // >= 0: reduce the run to its errors over this final window (s), no recording
+  double control_period = 0.0;    // Δt (s): the kept samples' times t_k = k Δt, with final_window
   int threads = 1;                // for the per-robot work of each sample (bit-identical results)
   bool pin_threads = true;        // on more than one thread: each on a core of its own (threads.hpp)
 };

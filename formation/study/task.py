@@ -4,7 +4,10 @@ A worker parses each URDF and builds each team's compiled models once
 (:mod:`formation.study.team`); each run sets only its point's numbers.
 
 A Dask task is a batch of runs (:func:`run_batch`, sized by
-:mod:`formation.study.batches`), each run one :func:`run_task`.
+:mod:`formation.study.batches`), each run one :func:`run_task`; consecutive
+points that differ in their starts only and read only their errors run side
+by side instead, one call of the compiled loop per block for all of them
+(:func:`run_starts`), each row the same as alone.
 
 The task never raises for something the run did: a diverged run is a row
 with ``status = "diverged"`` and the simulator's reason; an exception while
@@ -62,34 +65,126 @@ def task_for(spec, item, out_dir: Path) -> RunTask:
 
 
 def run_batch(tasks: tuple[RunTask, ...]) -> list[tuple[dict, float]]:
-    """Run ``tasks`` one after the other: ``(row, seconds)`` each, ``seconds`` the whole :func:`run_task` (build and all).
+    """Run ``tasks``: ``(row, seconds)`` each, ``seconds`` the point's whole time on the worker (build and all).
 
-    The rows come back together, with the task: a worker that dies mid-batch
-    returns none of them, and the scheduler runs the whole batch again.
+    Consecutive points that differ in their starts only and read only their
+    errors (:func:`side_by_side_groups`) run together (:func:`run_starts`);
+    every other point is one :func:`run_task`. The rows come back together,
+    with the task: a worker that dies mid-batch returns none of them, and the
+    scheduler runs the whole batch again.
     """
     out = []
-    for task in tasks:
+    for group in side_by_side_groups(tasks):
+        if len(group) > 1:
+            out.extend(run_starts(group))
+            continue
         start = time.perf_counter()
-        row = run_task(task)  # looked up at each call: tests replace it on the workers
+        row = run_task(group[0])  # looked up at each call: tests replace it on the workers
         out.append((row, time.perf_counter() - start))
     return out
 
 
+def side_by_side_groups(tasks) -> list[list[RunTask]]:
+    """``tasks`` in order, consecutive ones grouped where they may run side by side: reduced to their errors
+    (``keep: none``, no metric of :data:`WHOLE_SUMMARY`), on the compiled loop, their scenarios equal but for
+    the robots' initial states (and their metrics and engine equal)."""
+    from ..scenario.build import without_starts
+
+    groups: list[list[RunTask]] = []
+    previous = None
+    for task in tasks:
+        key = None
+        if task.keep == "none" and task.engine != "reference" and not _whole_summary(task):
+            key = (task.engine, task.metrics, without_starts(task.scenario))
+        if key is not None and groups and key == previous:
+            groups[-1].append(task)
+        else:
+            groups.append([task])
+        previous = key
+    return groups
+
+
+def run_starts(tasks: list[RunTask]) -> list[tuple[dict, float]]:
+    """Points of one team that differ in their starts only (:func:`side_by_side_groups`): built once
+    (:meth:`formation.study.team.TeamCache.build`) and run side by side
+    (:meth:`formation.compiled.CompiledFormation.run_reduced_many`); a point whose build or run fails, or
+    that the kept build does not serve, is its own row as :func:`run_task` makes it.
+
+    A row's ``wall_time`` is its share of the seconds the runs took together; its seconds, its build and
+    that share.
+    """
+    from ..errors import FastPathUnsupportedError
+    from ..runner import summarize
+    from .team import worker_teams
+
+    teams = worker_teams()
+    rows: list[dict | None] = [None] * len(tasks)
+    seconds = [0.0] * len(tasks)
+    built: dict[int, Any] = {}
+    for i, task in enumerate(tasks):
+        start = time.perf_counter()
+        try:
+            built[i] = teams.build(task.scenario, precheck=False)
+        except Exception as error:  # noqa: BLE001 - the point's row, as run_task makes it
+            rows[i] = error_row(task, error)
+        seconds[i] = time.perf_counter() - start
+    shared = [i for i in built if built[i].controller is built[min(built)].controller] if built else []
+    if len(shared) > 1:
+        first = built[shared[0]]
+        start = time.perf_counter()
+        try:
+            fast = teams.fast(first.controller)
+            runs = fast.run_reduced_many(first.settings, [built[i].initial for i in shared], first.imperfections,
+                                         final_window=first.scenario.outputs.final_window)
+        except FastPathUnsupportedError:  # (auto: the reference path, each alone below)
+            runs = None
+        except Exception as error:  # noqa: BLE001 - whatever the runs raise is each one's reason
+            runs = None
+            for i in shared:
+                rows[i] = error_row(tasks[i], error)
+        if runs is not None:
+            share = (time.perf_counter() - start) / len(shared)
+            for i, (tail, errors) in zip(shared, runs):
+                summary = summarize(built[i], tail, share, margins=False, errors=errors)
+                rows[i] = summary_row(tasks[i], summary)
+                seconds[i] += share
+    for i, task in enumerate(tasks):  # the points not run together: each alone, on its own build
+        if rows[i] is None:
+            start = time.perf_counter()
+            rows[i] = _guarded_row(task, lambda task=task, i=i: _simulated(task, built[i]))
+            seconds[i] += time.perf_counter() - start
+    return list(zip(rows, seconds))
+
+
 def run_task(task: RunTask) -> dict:
     """Run ``task`` and return its row: ``key``, the metrics, ``status``, ``converged``, ``wall_time``, ``reason``, ``worker``."""
-    row: dict[str, Any] = {"key": task.key, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    return _guarded_row(task, lambda: _run(task))
+
+
+def _guarded_row(task: RunTask, run) -> dict:
     try:
-        summary = _run(task)
-    except ScenarioError as error:  # found by the build: the scenario's message without a line (of the point's text, not the file's)
-        row.update(status="error", converged=False, wall_time=math.nan, reason=f"{error.file}: {error.path}: {error.detail}")
-        for metric in task.metrics:
-            row[metric] = math.nan
-        return row
+        summary = run()
     except Exception as error:  # noqa: BLE001 - whatever a run raises is its row's reason, never a lost row
-        row.update(status="error", converged=False, wall_time=math.nan, reason=f"{type(error).__name__}: {error}")
-        for metric in task.metrics:
-            row[metric] = math.nan
-        return row
+        return error_row(task, error)
+    return summary_row(task, summary)
+
+
+def error_row(task: RunTask, error: BaseException) -> dict:
+    """The row of a point whose build or run raised ``error``: status ``error``, its message, NaN metrics."""
+    if isinstance(error, ScenarioError):  # found by the build: the scenario's message without a line (of the point's text, not the file's)
+        reason = f"{error.file}: {error.path}: {error.detail}"
+    else:
+        reason = f"{type(error).__name__}: {error}"
+    row: dict[str, Any] = {"key": task.key, "worker": _worker()}
+    row.update(status="error", converged=False, wall_time=math.nan, reason=reason)
+    for metric in task.metrics:
+        row[metric] = math.nan
+    return row
+
+
+def summary_row(task: RunTask, summary: dict) -> dict:
+    """The row of a point from its run's summary: ``key``, ``worker``, the status, the metrics."""
+    row: dict[str, Any] = {"key": task.key, "worker": _worker()}
     row.update(
         status=summary["status"],
         converged=bool(summary["converged"]),
@@ -99,6 +194,23 @@ def run_task(task: RunTask) -> dict:
     for metric in task.metrics:
         row[metric] = metric_value(summary, metric)
     return row
+
+
+def _worker() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _whole_summary(task: RunTask) -> bool:
+    """Whether the row needs the whole summary: kept, or a metric that reads its checks."""
+    return task.keep == "summary" or any(metric.split(".")[0] in WHOLE_SUMMARY for metric in task.metrics)
+
+
+def _simulated(task: RunTask, built) -> dict:
+    """The summary of ``task`` (reduced to its errors) on ``built``, its scenario already built."""
+    from ..runner import simulate_and_summarize
+    from .team import worker_teams
+
+    return simulate_and_summarize(built, engine=task.engine, teams=worker_teams(), margins=False, reduced=True)[1]
 
 
 def _run(task: RunTask) -> dict:
@@ -114,7 +226,7 @@ def _run(task: RunTask) -> dict:
     # The whole summary for a summary kept or a metric that reads its checks; else only the errors: no
     # margins along the run or pre-check (each may cost a run's time), and the compiled loop reduces the
     # run to its errors as it goes, in constant memory whatever the duration (formation.run_errors).
-    whole = task.keep == "summary" or any(metric.split(".")[0] in WHOLE_SUMMARY for metric in task.metrics)
+    whole = _whole_summary(task)
     _, _, summary = simulate_scenario(task.scenario, engine=task.engine, teams=worker_teams(), margins=whole,
                                       precheck=whole, reduced=not whole)
     if task.keep == "summary":

@@ -105,7 +105,7 @@ class _SharedModelsFormation(CompiledFormation):
 
 class _Fast:
     """What :func:`formation.runner._simulate` needs of a fast path: ``run`` and ``run_reduced`` (as
-    :class:`formation.fast.FastFormation`)."""
+    :class:`formation.fast.FastFormation`), and ``run_reduced_many`` (:func:`formation.study.task.run_starts`)."""
 
     def __init__(self, compiled: CompiledFormation) -> None:
         self.compiled = compiled
@@ -115,6 +115,9 @@ class _Fast:
 
     def run_reduced(self, settings, initial=None, imperfections=None, *, final_window):
         return self.compiled.run_reduced(settings, initial, imperfections, final_window=final_window)
+
+    def run_reduced_many(self, settings, initials, imperfections=None, *, final_window):
+        return self.compiled.run_reduced_many(settings, initials, imperfections, final_window=final_window)
 
 
 class TeamCache:
