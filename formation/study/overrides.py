@@ -105,6 +105,36 @@ def set_at(document: dict, path: KeyPath, value: Any) -> None:
                 target = target[part]
 
 
+def copied_along(document: Mapping, paths: Sequence[KeyPath]) -> dict:
+    """A copy of ``document`` in which :func:`set_at` may set each of ``paths``: the mappings and lists on the
+    way copied (once each), everything else shared with ``document`` (not copied: a study's point changes a
+    few values of a document of hundreds; the shared parts must then be read only).
+
+    >>> base = {"robots": [{"name": "1", "initial": {"q": [0.0]}}, {"name": "2"}], "leader": "1"}
+    >>> point = copied_along(base, [("robots", 0, "initial", "q")])
+    >>> set_at(point, ("robots", 0, "initial", "q"), [1.0])
+    >>> base["robots"][0]["initial"]["q"], point["robots"][0]["initial"]["q"], point["robots"][1] is base["robots"][1]
+    ([0.0], [1.0], True)
+    """
+    out = dict(document)
+    copied = {id(out)}
+    for path in paths:
+        target: Any = out
+        for part in path[:-1]:
+            if isinstance(target, dict) and isinstance(target.get(part), (dict, list)):
+                child = target[part]
+            elif isinstance(target, list) and isinstance(part, int) and 0 <= part < len(target) and isinstance(target[part], (dict, list)):
+                child = target[part]
+            else:
+                break  # (set_at creates the rest, or says why it cannot)
+            if id(child) not in copied:
+                child = dict(child) if isinstance(child, dict) else list(child)
+                target[part] = child
+                copied.add(id(child))
+            target = child
+    return out
+
+
 def with_overrides(document: Mapping, overrides: Sequence[tuple[KeyPath, Any]]) -> dict:
     """A deep copy of ``document`` with each ``(path, value)`` set, in order (later ones win)."""
     out = copy.deepcopy(dict(document))

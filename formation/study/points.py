@@ -33,7 +33,7 @@ from ..scenario import Scenario, ScenarioError, parse_scenario
 from ..scenario.validate import scenario_from_document
 from ..scenario.source import _compose, _Source, read_document
 from .errors import StudyError
-from .overrides import KeyPathError, get_at, set_at, with_overrides
+from .overrides import KeyPathError, copied_along, get_at, set_at
 from .spec import StudySpec, study_path
 
 
@@ -163,8 +163,9 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
         path = _path_of(spec, key)
         paths[key] = path
         overrides.append((key, path, value))
-    document = with_overrides(base.document, ())
-    for key, path, value in overrides + [(None, path, value) for path, value in extra]:
+    applied = overrides + [(None, path, value) for path, value in extra]
+    document = copied_along(base.document, [path for _, path, _ in applied])  # (the rest shared with the base, read only)
+    for key, path, value in applied:
         try:
             set_at(document, path, copy.deepcopy(value))
         except KeyPathError as error:

@@ -133,6 +133,8 @@ def run_study(
         if report.reused:
             note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
         tasks = [task_for(spec, item, out_dir) for item in todo]
+        if spec.figures and tasks:
+            _import_while_running("formation.viz.figures")
         try:
             if tasks:
                 _run_tasks(tasks, store, connect(), progress, report, timings, batch_seconds)
@@ -190,6 +192,18 @@ def _resolved_on_cluster(client, spec: StudySpec, base: BaseScenario, points) ->
         return out
     finally:
         client.cancel(futures, force=True)
+
+
+def _import_while_running(module: str) -> None:
+    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the workers run, rather than
+    after the last row; an import that fails is left for the drawing to report."""
+    import importlib
+    import threading
+
+    def load() -> None:
+        with contextlib.suppress(Exception):
+            importlib.import_module(module)
+    threading.Thread(target=load, name="formation-study-imports", daemon=True).start()
 
 
 def check_study(spec: StudySpec | str | Path) -> str:

@@ -39,6 +39,7 @@ in their order of completion; the rows of the folder make it resumable.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -322,7 +323,7 @@ def _write_best(spec, base, study, trials, out_dir: Path, distributions, note) -
 def write_scenario(spec: StudySpec, base: BaseScenario, params: dict, row: dict, values: list[float], path: Path) -> Path:
     """The scenario of a trial as a YAML file ready for ``formation-run`` (relative URDF paths rewritten for ``path``'s folder)."""
     resolved = resolve_point(spec, base, Point(int(row["trial"]), dict(params)), extra=_overrides(spec, base, params))
-    document = resolved.document
+    document = copy.deepcopy(resolved.document)  # (its unchanged parts are the base document's)
     document.pop("name", None)
     # x- keys held YAML anchors, already expanded into the entries that used them
     document = {"name": f"{base.scenario.name}_tuned", **{k: v for k, v in document.items() if not str(k).startswith("x-")}}
