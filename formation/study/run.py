@@ -133,11 +133,11 @@ def run_study(
         if report.reused:
             note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
         tasks = [task_for(spec, item, out_dir) for item in todo]
-        if spec.figures and tasks:
-            _import_while_running("formation.viz.figures")
+        # the figures' imports once the last batch is handed out (the client is then only waiting)
+        last_handed_out = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
         try:
             if tasks:
-                _run_tasks(tasks, store, connect(), progress, report, timings, batch_seconds)
+                _run_tasks(tasks, store, connect(), progress, report, timings, batch_seconds, last_handed_out)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
@@ -195,8 +195,8 @@ def _resolved_on_cluster(client, spec: StudySpec, base: BaseScenario, points) ->
 
 
 def _import_while_running(module: str) -> None:
-    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the workers run, rather than
-    after the last row; an import that fails is left for the drawing to report."""
+    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the workers run their last
+    batches, rather than after the last row; an import that fails is left for the drawing to report."""
     import importlib
     import threading
 
@@ -249,8 +249,9 @@ def _metric_origin(spec: StudySpec, metric: str, k: int) -> tuple:
     return ("tune", "minimize")
 
 
-def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds) -> None:
-    """Run ``tasks`` in batches on client ``active``, two batches per worker thread in flight; each batch's rows stored as it returns."""
+def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds, last_handed_out=None) -> None:
+    """Run ``tasks`` in batches on client ``active``, two batches per worker thread in flight; each batch's rows
+    stored as it returns. ``last_handed_out()`` is called once, when no point is left to hand out."""
     report.started = True
     engine = Engine(active)
     planner = BatchPlanner(tasks, batch_seconds)
@@ -267,6 +268,10 @@ def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds) -
             future = engine.submit(batch)
             in_flight[future] = batch
             completed.add(future)
+        nonlocal last_handed_out
+        if not len(planner) and last_handed_out is not None:
+            last_handed_out, call = None, last_handed_out
+            call()
 
     try:
         fill()
