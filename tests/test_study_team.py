@@ -284,3 +284,28 @@ def test_points_of_starts_run_side_by_side_give_each_points_own_row(tmp_path):
         for metric in spec.metrics:
             np.testing.assert_equal(row[metric], metric_value(fresh, metric))
         assert row["reason"] == fresh["stop_reason"]
+
+
+def test_another_start_of_an_edited_urdf_is_built_anew(tmp_path):
+    """A kept build serves another start only while its URDFs' content is the same: a file edited during a study is
+    read again (its new masses reach the run), as a fresh ``formation-run`` would read it."""
+    from dataclasses import replace
+
+    from formation.scenario import load_scenario
+
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((ROOT / "robots" / "planar_2dof.urdf").read_text(encoding="utf-8"), encoding="utf-8")
+    scenario = load_scenario(ROOT / "scenarios" / "paper_instant.yaml").with_duration(0.1)
+    scenario = replace(scenario, robots=tuple(replace(spec, urdf=urdf) for spec in scenario.robots))
+    teams = TeamCache()
+    first = teams.build(scenario, precheck=False)
+    assert first.reads_initial == ()
+    again = teams.build(other_start(scenario), precheck=False)
+    assert teams.stats()["start_hits"] == 1 and again.controller is first.controller
+
+    urdf.write_text(urdf.read_text(encoding="utf-8").replace('<mass value="1.2"/>', '<mass value="1.5"/>'),
+                    encoding="utf-8")
+    edited = teams.build(other_start(other_start(scenario)), precheck=False)
+    assert teams.stats()["start_hits"] == 1 and edited.controller is not first.controller
+    masses = {robot.name: [inertia.mass for inertia in robot.model.inertias] for robot in edited.controller.graph.robots.values()}
+    assert all(1.5 in values and 1.2 not in values for values in masses.values()), masses

@@ -148,14 +148,18 @@ class TeamCache:
 
         A build that read its initial states only for the states themselves
         (``reads_initial`` empty, which needs ``precheck=False``) is kept; a
-        later scenario equal to it but for its robots' initial states is that
-        build with its own states (:func:`~formation.scenario.build.with_starts`).
+        later scenario equal to it but for its robots' initial states, its
+        URDFs' content the same, is that build with its own states
+        (:func:`~formation.scenario.build.with_starts`).
         """
         from ..scenario.build import build, with_starts, without_starts
 
         if precheck:
             return build(scenario, load_robot=self.load_robot)
-        key = without_starts(scenario)
+        try:  # (and the same URDFs' content: a file edited during a study is read again, as load_robot reads it)
+            key = (without_starts(scenario), tuple(_digest(Path(spec.urdf)) for spec in scenario.robots))
+        except (OSError, TypeError):  # a file missing or unreadable: the build says which
+            return build(scenario, load_robot=self.load_robot, precheck=False)
         for at, entry in enumerate(self._starts):
             if entry[0] == key:
                 self._starts.insert(0, self._starts.pop(at))
