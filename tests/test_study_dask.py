@@ -275,6 +275,20 @@ def test_worker_killed_in_the_middle_of_a_batch_loses_no_row_and_doubles_none(tm
     assert all(by_key.loc[key, "worker"].split(":")[1] != pid for key in keys)  # the whole batch ran again elsewhere
 
 
+def test_worker_killed_holding_validated_points_loses_no_row(tmp_path):
+    """Past CLIENT_POINTS points, the workers keep the points they validated; a worker killed mid-batch takes its
+    chunks along, and Dask validates them again for the runs that need them: every row, each once."""
+    from formation.study import run as run_module
+
+    points = run_module.CLIENT_POINTS + 16
+    table, pid, keys = study_killing_a_blocked_worker(
+        tmp_path, BlockMidBatch, f"  controller.epsilon: {{linspace: [4, 15, {points}]}}\n", batch_seconds=60,
+    )
+    assert len(table) == points and set(table["status"]) == {"completed"} and table["key"].is_unique
+    by_key = table.set_index("key")
+    assert all(by_key.loc[key, "worker"].split(":")[1] != pid for key in keys)  # the whole batch ran again elsewhere
+
+
 class FailPoint(distributed.WorkerPlugin):
     """On every worker: the run of point ``key`` raises out of its task (as a task that cannot be unpickled does)."""
 
@@ -383,7 +397,15 @@ def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_p
     )
     file = write(tmp_path, text)
     assert len(study_points(spec_of(file), BaseScenario(PAPER))) == 90 > run_module.CLIENT_POINTS
+    from formation.study.task import KeptTask
+
+    submitted = []
+    submit = run_module.Engine.submit
+    monkeypatch.setattr(run_module.Engine, "submit", lambda self, batch: submitted.extend(batch) or submit(self, batch))
     on_workers = run_study(spec_of(file), client, out=tmp_path / "workers")
+    # the workers keep what they validated: the scenarios of every point but the first never reach the client
+    assert len(submitted) == 90 and sum(isinstance(task, KeptTask) for task in submitted) == 89
+    assert sorted(task.key for task in submitted) == sorted(on_workers["key"])
     monkeypatch.setattr(run_module, "CLIENT_POINTS", 10**6)
     on_client = run_study(spec_of(file), client, out=tmp_path / "client")
     pd.testing.assert_frame_equal(on_workers.drop(columns=TIMING), on_client.drop(columns=TIMING))

@@ -35,7 +35,7 @@ import statistics
 from collections import deque
 from collections.abc import Sequence
 
-from .task import RunTask
+from .task import KeptTask, RunTask
 
 #: Seconds of runs a task is given (about; a point taking longer is a task of its own).
 BATCH_SECONDS = 0.5
@@ -44,10 +44,9 @@ BATCH_SECONDS = 0.5
 WINDOW = 64
 
 
-def robot_steps(task: RunTask) -> float:
+def robot_steps(task: RunTask | KeptTask) -> float:
     """Robots × integration steps of ``task``'s run: what its time is taken to be proportional to."""
-    simulation = task.scenario.simulation
-    return len(task.scenario.robots) * simulation.duration / simulation.step
+    return task.robot_steps
 
 
 class BatchPlanner:
@@ -58,7 +57,7 @@ class BatchPlanner:
         seconds: the work per batch, s (0: one point per batch).
     """
 
-    def __init__(self, tasks: Sequence[RunTask], seconds: float = BATCH_SECONDS) -> None:
+    def __init__(self, tasks: Sequence[RunTask | KeptTask], seconds: float = BATCH_SECONDS) -> None:
         self.seconds = float(seconds)
         self.pending: deque[tuple[RunTask, bool]] = deque((task, False) for task in tasks)  # (task, alone)
         self.weights = {task.key: robot_steps(task) for task in tasks}
@@ -83,7 +82,7 @@ class BatchPlanner:
         rate = self.rate()
         return None if rate is None else rate * self.weights.get(task.key, 0.0)
 
-    def next_batch(self, threads: int) -> list[RunTask]:
+    def next_batch(self, threads: int) -> list[RunTask | KeptTask]:
         """The next batch: one point before anything is measured, else points (in order) up to ``seconds``.
 
         Args:
@@ -106,7 +105,7 @@ class BatchPlanner:
             total += cost
         return batch
 
-    def retry_alone(self, tasks: Sequence[RunTask]) -> None:
+    def retry_alone(self, tasks: Sequence[RunTask | KeptTask]) -> None:
         """Hand ``tasks`` out again first, each as a batch of its own (a batch whose workers died: find which point)."""
         for task in reversed(tasks):
             self.pending.appendleft((task, True))

@@ -31,7 +31,7 @@ import uuid
 from collections.abc import Iterator
 
 from ..errors import FormationError
-from .task import RunTask, run_batch
+from .task import KeptTask, RunTask, run_batch, run_kept
 
 #: Every task key of a study run starts with this (tests and dashboards can pick them out).
 TASK_PREFIX = "formation-run-"
@@ -130,17 +130,22 @@ class Engine:
     #: Seconds between two looks at the cluster's size (workers may come and go: dask-jobqueue, adaptive clusters).
     THREADS_EVERY = 2.0
 
-    def __init__(self, client) -> None:
+    def __init__(self, client, chunks=()) -> None:
         self.client = client
+        self.chunks = chunks  #: futures of the chunks of resolved points the workers keep (:class:`~formation.study.task.KeptTask`)
         self.token = uuid.uuid4().hex[:10]
         self._submitted = 0
         self._threads: dict | None = None
         self._threads_at = -math.inf
 
-    def submit(self, batch: tuple[RunTask, ...] | list[RunTask]):
-        """A future of the batch's ``[(row, seconds), ...]`` (:func:`formation.study.task.run_batch`)."""
+    def submit(self, batch: tuple[RunTask | KeptTask, ...] | list[RunTask | KeptTask]):
+        """A future of the batch's ``[(row, seconds), ...]`` (:func:`formation.study.task.run_batch`; with kept
+        points, :func:`~formation.study.task.run_kept` on their chunks)."""
         self._submitted += 1
         key = f"{TASK_PREFIX}{batch[0].key}-{self._submitted}-{self.token}"
+        chunks = {task.chunk: self.chunks[task.chunk] for task in batch if isinstance(task, KeptTask)}
+        if chunks:
+            return self.client.submit(run_kept, chunks, tuple(batch), key=key, pure=False)
         return self.client.submit(run_batch, tuple(batch), key=key, pure=False)
 
     def threads(self) -> int:
@@ -177,7 +182,7 @@ class Engine:
             self.client.cancel(list(futures), force=True)
 
 
-def collect(future, batch: tuple[RunTask, ...] | list[RunTask]) -> list[tuple[dict, float]]:
+def collect(future, batch: tuple[RunTask | KeptTask, ...] | list[RunTask | KeptTask]) -> list[tuple[dict, float]]:
     """The ``(row, seconds)`` of each point of a finished batch; a batch that killed its workers
     (or could not run) gives a ``lost`` row per point, with NaN seconds."""
     from distributed import KilledWorker
@@ -191,7 +196,7 @@ def collect(future, batch: tuple[RunTask, ...] | list[RunTask]) -> list[tuple[di
     return [(lost_row(task, reason), math.nan) for task in batch]
 
 
-def lost_row(task: RunTask, reason: str) -> dict:
+def lost_row(task: RunTask | KeptTask, reason: str) -> dict:
     """The row of a point that did not run to its end: status ``lost`` (not kept, so that a rerun runs it)."""
     row = {"key": task.key, "status": "lost", "converged": False, "wall_time": math.nan, "reason": reason, "worker": ""}
     row.update({metric: math.nan for metric in task.metrics})

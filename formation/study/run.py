@@ -15,11 +15,11 @@ from typing import Any
 
 from .batches import BATCH_SECONDS, BatchPlanner
 from .engine import Engine, client_for, collect
-from .points import BaseScenario, ResolvedPoint, check_build, resolve_point, resolve_points, study_points
+from .points import BaseScenario, Point, ResolvedPoint, check_build, resolve_point, resolve_points, study_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finish_folder, make_table, open_store
-from .task import task_for
+from .task import KeptTask, RunTask, point_keys, task_for
 
 
 @dataclass
@@ -122,76 +122,116 @@ def run_study(
                 timings["cluster_start"] = time.perf_counter() - t0
             return active
 
-        resolved = _validated_points(spec, base, points, connect)
+        validated = _validated_points(spec, base, points, connect)
+        if validated.chunks:
+            stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, released at the end
         store = open_store(out_dir)
-        unique: dict[str, ResolvedPoint] = {}
-        for item in resolved:
-            unique.setdefault(item.key, item)
-        todo = [item for key, item in unique.items() if key not in store]
-        report.points = len(unique)
-        report.reused = len(unique) - len(todo)
+        todo = [key for key in validated.distinct if key not in store]
+        report.points = len(validated.distinct)
+        report.reused = report.points - len(todo)
         if report.reused:
-            note(f"{report.reused} of {len(unique)} points already have a row in {out_dir}; running the other {len(todo)}")
-        tasks = [task_for(spec, item, out_dir) for item in todo]
+            note(f"{report.reused} of {report.points} points already have a row in {out_dir}; running the other {len(todo)}")
+        tasks = [validated.task(key, spec, out_dir) for key in todo]
         # the figures' imports once the last batch is handed out (the client is then only waiting)
         last_handed_out = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
         try:
             if tasks:
-                _run_tasks(tasks, store, connect(), progress, report, timings, batch_seconds, last_handed_out)
+                engine = Engine(connect(), validated.chunks)
+                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, last_handed_out)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
         finally:
             store.close()
-            frame = _table(spec, resolved, store)
+            frame = _table(spec, validated.keyed, store)
             finish_folder(spec, base, frame, out_dir, report, timings, started, note)
     return frame
 
 
+@dataclass
+class ValidatedPoints:
+    """A study's points, validated: each one's row key, and where the scenario of each distinct key is.
+
+    Attributes:
+        keyed: ``(point, key)`` of every point, in table order.
+        distinct: the first point of each key: its :class:`ResolvedPoint` (validated by the client) or its
+            ``(chunk, at, robot_steps)`` in :attr:`chunks` (validated and kept by a worker).
+        chunks: futures of the chunks of resolved points the workers keep (:class:`~formation.study.task.KeptTask`).
+    """
+
+    keyed: list[tuple[Point, str]]
+    distinct: dict[str, ResolvedPoint | tuple[int, int, float]]
+    chunks: list = field(default_factory=list)
+
+    def task(self, key: str, spec: StudySpec, out_dir: Path) -> RunTask | KeptTask:
+        """The task of the point of ``key``, writing (``keep``) into ``out_dir/runs``."""
+        where = self.distinct[key]
+        if isinstance(where, ResolvedPoint):
+            return task_for(spec, where, out_dir)
+        chunk, at, steps = where
+        return KeptTask(key, chunk, at, steps, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
+
+
 #: Points a client validates by itself; past this, the points after the first are validated on the
-#: cluster's workers, in chunks, side by side (a point's validation, about 6-10 ms, would otherwise
-#: leave the workers idle for seconds: 1,200 points took the client longer than their runs took two workers).
+#: cluster's workers, in chunks, side by side (a point's validation, about 1 ms, would otherwise leave
+#: the workers idle: 1,200 points took the client longer than their runs took two workers), and kept
+#: there for their runs (the client gets each point's key: sending the scenarios to the client and
+#: back cost a third of the validation).
 CLIENT_POINTS = 64
 
 
-def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None) -> list[ResolvedPoint]:
+def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None) -> ValidatedPoints:
     """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs.
 
     The first point is validated and built here, before any cluster is reached
     (an error in ``set:`` or a typo fails at once); with more than
     :data:`CLIENT_POINTS` points and ``connect`` (a callable giving the Dask
-    client), the others are validated on its workers. A point a worker finds
-    invalid is validated again here, for the one message :func:`resolve_point` gives.
+    client), the others are validated on its workers, which keep them. A
+    point a worker finds invalid is validated again here, for the one message
+    :func:`resolve_point` gives.
     """
     points = study_points(spec, base) if points is None else points
     if not points:
-        return []
+        return ValidatedPoints([], {})
     first = resolve_point(spec, base, points[0])
     check_build(spec, first)
     if connect is None or len(points) <= CLIENT_POINTS:
-        return [first] + [resolve_point(spec, base, point) for point in points[1:]]
-    return [first] + _resolved_on_cluster(connect(), spec, base, points[1:])
+        resolved = [first] + [resolve_point(spec, base, point) for point in points[1:]]
+        distinct: dict = {}
+        for item in resolved:
+            distinct.setdefault(item.key, item)
+        return ValidatedPoints([(item.point, item.key) for item in resolved], distinct)
+    return _kept_on_cluster(connect(), spec, base, first, points[1:])
 
 
-def _resolved_on_cluster(client, spec: StudySpec, base: BaseScenario, points) -> list[ResolvedPoint]:
+def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: ResolvedPoint, points) -> ValidatedPoints:
+    """``points`` validated on the workers in chunks, which they keep: their keys, and the chunks' futures."""
     import uuid
 
     threads = max(sum(client.nthreads().values()), 1)
     size = max(16, min(256, math.ceil(len(points) / (4 * threads))))  # a few chunks per worker thread: they finish together
     token = uuid.uuid4().hex[:10]
     # (spec and base go with each chunk, a few kB: a scatter would wait for workers an adaptive cluster may not have yet)
-    futures = [
+    chunks = [
         client.submit(resolve_points, spec, base, tuple(points[k:k + size]), key=f"formation-resolve-{k}-{token}", pure=False)
         for k in range(0, len(points), size)
     ]
     try:
-        out = []
-        for chunk, future in zip(range(0, len(points), size), futures):
-            for point, item in zip(points[chunk:chunk + size], future.result()):
-                out.append(item if item is not None else resolve_point(spec, base, point))  # (raises its StudyError)
-        return out
-    finally:
-        client.cancel(futures, force=True)
+        keys = [client.submit(point_keys, chunk, key=f"formation-keys-{n}-{token}", pure=False) for n, chunk in enumerate(chunks)]
+        validated = ValidatedPoints([(first.point, first.key)], {first.key: first}, chunks)
+        for n, future in enumerate(keys):
+            for at, (point, entry) in enumerate(zip(points[n * size:(n + 1) * size], future.result())):
+                if entry is None:
+                    resolve_point(spec, base, point)  # raises its StudyError
+                    raise AssertionError(f"{point.label()} is valid here but not on a worker")  # pragma: no cover
+                key, steps = entry
+                validated.keyed.append((point, key))
+                validated.distinct.setdefault(key, (n, at, steps))
+            future.release()
+        return validated
+    except BaseException:
+        client.cancel(chunks, force=True)
+        raise
 
 
 def _import_while_running(module: str) -> None:
@@ -225,9 +265,8 @@ def check_study(spec: StudySpec | str | Path) -> str:
 
         check_corners(spec, base)
         return f"valid; {spec.tune.trials} trials of {len(spec.tune.params)} searched keys on {base.file}"
-    resolved = _validated_points(spec, base)
-    distinct = len({item.key for item in resolved})
-    return f"valid; {len(resolved)} points ({distinct} distinct scenarios) of {base.file}"
+    validated = _validated_points(spec, base)
+    return f"valid; {len(validated.keyed)} points ({len(validated.distinct)} distinct scenarios) of {base.file}"
 
 
 def check_edge_metrics(spec: StudySpec, base: BaseScenario) -> None:
@@ -249,11 +288,10 @@ def _metric_origin(spec: StudySpec, metric: str, k: int) -> tuple:
     return ("tune", "minimize")
 
 
-def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds, last_handed_out=None) -> None:
-    """Run ``tasks`` in batches on client ``active``, two batches per worker thread in flight; each batch's rows
+def _run_tasks(tasks, store, engine: Engine, progress, report, timings, batch_seconds, last_handed_out=None) -> None:
+    """Run ``tasks`` in batches on ``engine``, two batches per worker thread in flight; each batch's rows
     stored as it returns. ``last_handed_out()`` is called once, when no point is left to hand out."""
     report.started = True
-    engine = Engine(active)
     planner = BatchPlanner(tasks, batch_seconds)
     bar = StudyProgress(len(tasks), enabled=progress, running=engine.running)
     t1 = time.perf_counter()
@@ -296,13 +334,13 @@ def _run_tasks(tasks, store, active, progress, report, timings, batch_seconds, l
         timings["runs_wall"] = time.perf_counter() - t1
 
 
-def _table(spec: StudySpec, resolved: list[ResolvedPoint], store: RowStore):
+def _table(spec: StudySpec, keyed: list[tuple[Point, str]], store: RowStore):
     entries = []
-    for item in resolved:
-        columns: dict[str, Any] = {"index": item.point.index}
-        if item.point.sample is not None:
-            columns["sample"] = item.point.sample
-        columns.update(item.point.values)
-        entries.append((columns, store.rows.get(item.key)))
+    for point, key in keyed:
+        columns: dict[str, Any] = {"index": point.index}
+        if point.sample is not None:
+            columns["sample"] = point.sample
+        columns.update(point.values)
+        entries.append((columns, store.rows.get(key)))
     frame = make_table(entries, spec.varied, spec.metrics)
     return frame

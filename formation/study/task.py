@@ -57,6 +57,59 @@ class RunTask:
     keep: str = "none"
     runs_dir: str | None = None
 
+    @property
+    def robot_steps(self) -> float:
+        """Robots × integration steps of the run (what the batches take its time to be proportional to)."""
+        return robot_steps_of(self.scenario)
+
+
+@dataclass(frozen=True)
+class KeptTask:
+    """A point validated on a worker and kept there: entry ``at`` of chunk ``chunk``.
+
+    A large study's points are validated on the workers, in chunks
+    (:func:`formation.study.points.resolve_points`); each chunk's resolved
+    points stay in the memory of the worker that made them, the client
+    holding only its future and each point's key and robot-steps
+    (:func:`point_keys`). The run's task takes the chunk as a Dask
+    dependency (:func:`run_kept`): on that worker the scenario is not copied,
+    and never goes through the client. A worker that dies takes its chunks
+    along, and Dask validates them again where the runs go.
+
+    Attributes: as :class:`RunTask`'s, ``chunk`` and ``at`` in place of the
+    scenario; ``robot_steps`` its run's robots × integration steps.
+    """
+
+    key: str
+    chunk: int
+    at: int
+    robot_steps: float
+    metrics: tuple[str, ...]
+    engine: str = "auto"
+    keep: str = "none"
+    runs_dir: str | None = None
+
+
+def robot_steps_of(scenario: Scenario) -> float:
+    """Robots × integration steps of ``scenario``'s run."""
+    return len(scenario.robots) * scenario.simulation.duration / scenario.simulation.step
+
+
+def point_keys(chunk: list) -> list[tuple[str, float] | None]:
+    """Each point of a chunk of resolved points (``None``: invalid) as its row key and robot-steps: what the client
+    needs of a chunk kept on its worker (:class:`KeptTask`)."""
+    return [None if item is None else (item.key, robot_steps_of(item.scenario)) for item in chunk]
+
+
+def run_kept(chunks: dict, tasks: tuple) -> list[tuple[dict, float]]:
+    """:func:`run_batch` of ``tasks``, :class:`RunTask` s or :class:`KeptTask` s, the latter's scenarios from
+    ``chunks`` (``{chunk: [ResolvedPoint | None, ...]}``, Dask's dependencies of the task)."""
+    return run_batch(tuple(
+        RunTask(task.key, chunks[task.chunk][task.at].scenario, task.metrics, task.engine, task.keep, task.runs_dir)
+        if isinstance(task, KeptTask) else task
+        for task in tasks
+    ))
+
 
 def task_for(spec, item, out_dir: Path) -> RunTask:
     """The task of one resolved point (:class:`formation.study.points.ResolvedPoint`) of study ``spec``,
