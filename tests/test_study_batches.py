@@ -137,3 +137,32 @@ def test_points_of_a_lost_batch_come_back_first_one_per_batch():
     again = [planner.next_batch(1) for _ in first]
     assert again == [[t] for t in first]
     assert [t.key for b in drain(planner, 1, lambda t: 0.01) for t in b] == [t.key for t in tasks[len(first) :]]
+
+
+def test_a_batch_of_kept_points_stays_within_its_chunk():
+    """Points validated and kept on the workers run where their chunk is: a batch never spans two chunks (it
+    would copy one between workers), and the workers' chunks are handed out in turns."""
+    from types import SimpleNamespace
+
+    from formation.study.run import ValidatedPoints, _turns
+    from formation.study.task import KeptTask
+
+    steps = robot_steps(task(0))
+    kept = [KeptTask(f"point-{k}", k // 5, k % 5, steps, ()) for k in range(15)]
+    planner = BatchPlanner(kept, seconds=1e9)
+    planner.record(kept[0], 0.01)
+    batches = drain(planner, 1, lambda t: 0.01)
+    assert [len({t.chunk for t in b}) for b in batches] == [1] * len(batches)  # (the last ones shrink as ever)
+    assert [[t.chunk for t in b] for b in batches[:2]] == [[0] * 5, [1] * 5]
+    assert [t.key for b in batches for t in b] == [t.key for t in kept]
+
+    class Client:  # chunks 0, 2 on worker a; 1, 3, 4 on b
+        def who_has(self, futures):
+            return {f.key: ["tcp://a" if f.key in ("c0", "c2") else "tcp://b"] for f in futures}
+
+    chunks = [SimpleNamespace(key=f"c{n}") for n in range(5)]
+    turns = _turns(Client(), chunks)
+    assert sorted(turns, key=turns.get) == [0, 1, 2, 3, 4]  # a, b, a, b, then b alone
+    validated = ValidatedPoints([], {}, chunks, {0: 0, 1: 1, 2: 2, 3: 3, 4: 4})
+    mixed = [KeptTask("x", 3, 0, steps, ()), task(9), KeptTask("y", 0, 0, steps, ())]
+    assert [getattr(t, "chunk", None) for t in validated.in_hand_out_order(mixed)] == [None, 0, 3]

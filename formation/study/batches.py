@@ -95,11 +95,12 @@ class BatchPlanner:
             return batch
         cap = max(1, math.ceil((len(self.pending) + 1) / (2 * max(threads, 1))))
         total = rate * self.weights[task.key]
+        chunk = getattr(batch[0], "chunk", None)
         while self.pending and len(batch) < cap:
             task, alone = self.pending[0]
             cost = rate * self.weights[task.key]
-            if alone or total + cost > self.seconds:
-                break
+            if alone or total + cost > self.seconds or getattr(task, "chunk", None) != chunk:
+                break  # (a batch within one chunk of kept points: it runs where the chunk is, nothing copied)
             self.pending.popleft()
             batch.append(task)
             total += cost

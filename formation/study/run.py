@@ -131,7 +131,7 @@ def run_study(
         report.reused = report.points - len(todo)
         if report.reused:
             note(f"{report.reused} of {report.points} points already have a row in {out_dir}; running the other {len(todo)}")
-        tasks = [validated.task(key, spec, out_dir) for key in todo]
+        tasks = validated.in_hand_out_order([validated.task(key, spec, out_dir) for key in todo])
         # the figures' imports once the last batch is handed out (the client is then only waiting)
         last_handed_out = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
         try:
@@ -162,6 +162,12 @@ class ValidatedPoints:
     keyed: list[tuple[Point, str]]
     distinct: dict[str, ResolvedPoint | tuple[int, int, float]]
     chunks: list = field(default_factory=list)
+    turns: dict[int, int] = field(default_factory=dict)  #: each chunk's place in the hand-out order
+
+    def in_hand_out_order(self, tasks: list) -> list:
+        """``tasks`` with the workers' chunks taken in turns: a run's task goes where its chunk is (Dask's data
+        locality), so that in point order the last chunks, all on one worker, left the other idle at the end."""
+        return sorted(tasks, key=lambda task: self.turns.get(task.chunk, -1) if isinstance(task, KeptTask) else -1)
 
     def task(self, key: str, spec: StudySpec, out_dir: Path) -> RunTask | KeptTask:
         """The task of the point of ``key``, writing (``keep``) into ``out_dir/runs``."""
@@ -228,10 +234,26 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
                 validated.keyed.append((point, key))
                 validated.distinct.setdefault(key, (n, at, steps))
             future.release()
+        validated.turns = _turns(client, chunks)
         return validated
     except BaseException:
         client.cancel(chunks, force=True)
         raise
+
+
+def _turns(client, chunks) -> dict[int, int]:
+    """Each chunk's place when the workers holding them take turns: ``{chunk: place}``."""
+    holders: dict[str, list[int]] = {}
+    try:
+        held = client.who_has(chunks)
+    except Exception:  # noqa: BLE001 - an order for balance only: keep the chunks' own
+        return {}
+    for n, chunk in enumerate(chunks):
+        workers = held.get(chunk.key) or ("",)
+        holders.setdefault(sorted(workers)[0], []).append(n)
+    queues = list(holders.values())
+    order = [queue[k] for k in range(max(map(len, queues), default=0)) for queue in queues if k < len(queue)]
+    return {chunk: place for place, chunk in enumerate(order)}
 
 
 def _import_while_running(module: str) -> None:
