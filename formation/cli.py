@@ -294,11 +294,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: The collector's thresholds in the command's process (its forked helper processes inherit them): a young
-#: generation of 50,000 objects, not Python's 700, so that what the imports make (objects that live as long as
-#: the process) is not traced over and over (60 ms of CPU of the paper's command in the main process alone,
-#: measured with ``gc.callbacks``); cyclic garbage is still collected.
-COMMAND_GC_THRESHOLDS = (50_000, 20, 100)
 #: The environment variables that set how many threads OpenBLAS (NumPy's BLAS) starts.
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 
@@ -334,16 +329,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-run``; returns the exit code.
 
     Called as the command (``argv`` None: the arguments are the process's), the collector runs
-    less often (:data:`COMMAND_GC_THRESHOLDS`), and the process ends when this returns: every
+    less often (:mod:`formation.collector`; its forked helper processes inherit it), and the process ends when this returns: every
     object still tracked by the garbage collector is then frozen (``gc.freeze``), so that the
     interpreter's final collections do not trace what is freed anyway (80-90 ms of the paper's
     1 s command on two cores, measured alternating with and without). Called with ``argv``
     (tests, other Python code), the collector is left as it is.
     """
     if argv is None:
-        import gc
+        from .collector import use_process_thresholds
 
-        gc.set_threshold(*COMMAND_GC_THRESHOLDS)
+        use_process_thresholds()
     try:
         with _one_line_warnings(sys.stderr), stop_on_signals():
             return _main(argv)

@@ -321,8 +321,16 @@ def test_existing_output_directory_is_not_overwritten(tmp_path):
 
 def test_sigint_exits_130_with_partial_results(tmp_path):
     out = tmp_path / "out"
-    # Long enough to be interrupted on the fast path too (600 s simulated).
-    proc = start([ROOT / "scenarios" / "paper.yaml", "--out", out, "--progress", "always", "--no-figures", "--no-viz", "--duration", "600"])
+    # SIGINT once the first progress line is out (after a second of the loop): 20,000 s simulated are
+    # several seconds of the compiled loop on any machine (600 s, as it was, could finish before the
+    # signal came), and every 1000th sample recorded keeps the result small.
+    doc = plain_yaml(ROOT / "scenarios" / "paper.yaml")
+    for robot in doc["robots"]:
+        robot["urdf"] = str(ROOT / "robots" / "planar_2dof.urdf")
+    doc["simulation"]["record_every"] = 1000
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(yaml.safe_dump(doc, sort_keys=False))
+    proc = start([scenario, "--out", out, "--progress", "always", "--no-figures", "--no-viz", "--duration", "20000"])
     try:
         deadline = time.monotonic() + 60
         line = ""
@@ -343,7 +351,7 @@ def test_sigint_exits_130_with_partial_results(tmp_path):
     assert summary["status"] == "interrupted" and summary["converged"] is False
     result = SimulationResult.load(out / "result.npz")
     assert result.status == "interrupted"
-    assert 100 < len(result.time) < 600001
+    assert 100 < len(result.time) < 20001
     assert summary["samples"] == len(result.time)
     assert "interrupted" in stdout  # the summary table still printed
 

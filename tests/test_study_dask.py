@@ -418,3 +418,19 @@ def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_p
         run_study(spec_of(bad), client, out=tmp_path / "bad-workers")
     assert str(by_workers.value) == str(by_client.value) and "point 60" in str(by_client.value)
     assert not (tmp_path / "bad-workers").exists()
+
+
+def test_the_local_clusters_workers_collect_less_often_and_the_client_is_left_alone():
+    """formation's LocalCluster workers are its own processes: their collectors' thresholds are
+    formation.collector's (full collections over the validated points they keep cost 40-60 ms each);
+    the calling process's stay as they were."""
+    import gc
+
+    from formation.collector import THRESHOLDS
+    from formation.study.engine import local_cluster
+
+    before = gc.get_threshold()
+    with local_cluster(1) as cluster, distributed.Client(cluster, set_as_default=False) as made:
+        made.wait_for_workers(1, timeout=120)
+        assert list(made.run(gc.get_threshold).values()) == [THRESHOLDS]
+    assert gc.get_threshold() == before != THRESHOLDS

@@ -225,15 +225,15 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
     try:
         keys = [client.submit(point_keys, chunk, key=f"formation-keys-{n}-{token}", pure=False) for n, chunk in enumerate(chunks)]
         validated = ValidatedPoints([(first.point, first.key)], {first.key: first}, chunks)
-        for n, future in enumerate(keys):
-            for at, (point, entry) in enumerate(zip(points[n * size:(n + 1) * size], future.result())):
+        for n, entries in enumerate(client.gather(keys)):  # (one call: a result at a time cost a round trip each)
+            for at, (point, entry) in enumerate(zip(points[n * size:(n + 1) * size], entries)):
                 if entry is None:
                     resolve_point(spec, base, point)  # raises its StudyError
                     raise AssertionError(f"{point.label()} is valid here but not on a worker")  # pragma: no cover
                 key, steps = entry
                 validated.keyed.append((point, key))
                 validated.distinct.setdefault(key, (n, at, steps))
-            future.release()
+        client.cancel(keys)
         validated.turns = _turns(client, chunks)
         return validated
     except BaseException:
