@@ -11,18 +11,21 @@ from collections.abc import Callable
 SAFETY = 180.0
 
 
-# formation-run whose progress bar, once it has drawn its first line, holds the run (in its observer call,
-# as a slow observer would) until a signal stops it: a signal sent when that line is read then always
-# meets a running loop, however late it is read, and nothing else about the run changes.
+# formation-run whose progress bar, at the loop's first observed sample past the start, draws its line and
+# holds the run there (in its observer call, as a slow observer would) until a signal stops it: a signal sent
+# when that line is read then always meets a running loop, however late it is read and however fast the loop
+# (the bar's own first line comes after a second of the loop, when a short run can already be at its end).
 _HELD_AT_FIRST_PROGRESS = """
 import sys, time
 import formation.cli as cli
-draw = cli.ProgressBar._draw
-def draw_and_hold(self, *args):
-    draw(self, *args)
-    while True:
-        time.sleep(0.01)
-cli.ProgressBar._draw = draw_and_hold
+call = cli.ProgressBar.__call__
+def call_and_hold(self, k, t, states, torques):
+    if 0 < k < self.samples:
+        self._draw(k, t, time.monotonic() - self.start_time)
+        while True:
+            time.sleep(0.01)
+    return call(self, k, t, states, torques)
+cli.ProgressBar.__call__ = call_and_hold
 sys.exit(cli.main())
 """
 

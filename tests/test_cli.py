@@ -22,6 +22,7 @@ import yaml
 
 from formation.cli import main
 from formation.results import SimulationResult
+from processes import HELD_AT_FIRST_PROGRESS
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))
@@ -321,16 +322,13 @@ def test_existing_output_directory_is_not_overwritten(tmp_path):
 
 def test_sigint_exits_130_with_partial_results(tmp_path):
     out = tmp_path / "out"
-    # SIGINT once the first progress line is out (after a second of the loop): 20,000 s simulated are
-    # several seconds of the compiled loop on any machine (600 s, as it was, could finish before the
-    # signal came), and every 1000th sample recorded keeps the result small.
-    doc = plain_yaml(ROOT / "scenarios" / "paper.yaml")
-    for robot in doc["robots"]:
-        robot["urdf"] = str(ROOT / "robots" / "planar_2dof.urdf")
-    doc["simulation"]["record_every"] = 1000
-    scenario = tmp_path / "long.yaml"
-    scenario.write_text(yaml.safe_dump(doc, sort_keys=False))
-    proc = start([scenario, "--out", out, "--progress", "always", "--no-figures", "--no-viz", "--duration", "20000"])
+    # SIGINT once the loop runs (the event: its first progress line, at which the run is held until the signal,
+    # tests/processes.py: a 600 s run could otherwise end before the signal came).
+    proc = subprocess.Popen(
+        HELD_AT_FIRST_PROGRESS + [str(ROOT / "scenarios" / "paper.yaml"), "--out", str(out), "--progress", "always",
+                                  "--no-figures", "--no-viz", "--duration", "600"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+    )
     try:
         deadline = time.monotonic() + 60
         line = ""
@@ -351,7 +349,7 @@ def test_sigint_exits_130_with_partial_results(tmp_path):
     assert summary["status"] == "interrupted" and summary["converged"] is False
     result = SimulationResult.load(out / "result.npz")
     assert result.status == "interrupted"
-    assert 100 < len(result.time) < 20001
+    assert 0 < len(result.time) < 600001
     assert summary["samples"] == len(result.time)
     assert "interrupted" in stdout  # the summary table still printed
 
