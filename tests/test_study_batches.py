@@ -166,3 +166,25 @@ def test_a_batch_of_kept_points_stays_within_its_chunk():
     validated = ValidatedPoints([], {}, chunks, {0: 0, 1: 1, 2: 2, 3: 3, 4: 4})
     mixed = [KeptTask("x", 3, 0, steps, ()), task(9), KeptTask("y", 0, 0, steps, ())]
     assert [getattr(t, "chunk", None) for t in validated.in_hand_out_order(mixed)] == [None, 0, 3]
+
+
+def test_a_kept_chunk_is_released_once_each_of_its_points_has_its_row():
+    """A worker frees a chunk of validated points as soon as their runs are done, not at the study's end."""
+    from formation.study.engine import Engine
+    from formation.study.task import KeptTask
+
+    class Future:
+        released = False
+
+        def release(self):
+            self.released = True
+
+    chunks = [Future(), Future()]
+    kept = [KeptTask(f"point-{k}", k // 2, k % 2, 1.0, ()) for k in range(4)]
+    engine = Engine(None, chunks, [task(9)] + kept)
+    engine.finished([task(9), kept[0]])
+    assert [c.released for c in chunks] == [False, False]
+    engine.finished(kept[1:3])
+    assert [c.released for c in chunks] == [True, False]
+    engine.finished(kept[3:])
+    assert [c.released for c in chunks] == [True, True]

@@ -28,6 +28,7 @@ import math
 import os
 import time
 import uuid
+from collections import Counter
 from collections.abc import Iterator
 
 from ..errors import FormationError
@@ -140,9 +141,11 @@ class Engine:
     #: Seconds between two looks at the cluster's size (workers may come and go: dask-jobqueue, adaptive clusters).
     THREADS_EVERY = 2.0
 
-    def __init__(self, client, chunks=()) -> None:
+    def __init__(self, client, chunks=(), tasks=()) -> None:
         self.client = client
-        self.chunks = chunks  #: futures of the chunks of resolved points the workers keep (:class:`~formation.study.task.KeptTask`)
+        #: futures of the chunks of resolved points the workers keep (:class:`~formation.study.task.KeptTask`)
+        self.chunks = list(chunks)
+        self._left = Counter(task.chunk for task in tasks if isinstance(task, KeptTask))  # points of each yet to finish
         self.token = uuid.uuid4().hex[:10]
         self._submitted = 0
         self._threads: dict | None = None
@@ -157,6 +160,14 @@ class Engine:
         if chunks:
             return self.client.submit(run_kept, chunks, tuple(batch), key=key, pure=False)
         return self.client.submit(run_batch, tuple(batch), key=key, pure=False)
+
+    def finished(self, batch) -> None:
+        """The points of ``batch`` have their rows: a chunk whose points all have is released (its worker frees it)."""
+        for task in batch:
+            if isinstance(task, KeptTask):
+                self._left[task.chunk] -= 1
+                if self._left[task.chunk] == 0:
+                    self.chunks[task.chunk].release()
 
     def threads(self) -> int:
         """How many runs the cluster can do at once (its worker threads; looked up at most every :attr:`THREADS_EVERY` s)."""

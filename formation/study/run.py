@@ -124,7 +124,7 @@ def run_study(
 
         validated = _validated_points(spec, base, points, connect)
         if validated.chunks:
-            stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, released at the end
+            stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
         store = open_store(out_dir)
         todo = [key for key in validated.distinct if key not in store]
         report.points = len(validated.distinct)
@@ -136,7 +136,7 @@ def run_study(
         last_handed_out = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
         try:
             if tasks:
-                engine = Engine(connect(), validated.chunks)
+                engine = Engine(connect(), validated.chunks, tasks)
                 _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, last_handed_out)
         except KeyboardInterrupt:
             report.interrupted = True
@@ -225,7 +225,7 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
     try:
         keys = [client.submit(point_keys, chunk, key=f"formation-keys-{n}-{token}", pure=False) for n, chunk in enumerate(chunks)]
         validated = ValidatedPoints([(first.point, first.key)], {first.key: first}, chunks)
-        for n, entries in enumerate(client.gather(keys)):  # (one call: a result at a time cost a round trip each)
+        for n, entries in enumerate(client.gather(keys)):
             for at, (point, entry) in enumerate(zip(points[n * size:(n + 1) * size], entries)):
                 if entry is None:
                     resolve_point(spec, base, point)  # raises its StudyError
@@ -347,6 +347,7 @@ def _run_tasks(tasks, store, engine: Engine, progress, report, timings, batch_se
                     planner.record(task, seconds)
                     report.ran += 1
                     bar.update(row)
+                engine.finished(batch)
             fill()
     except BaseException:
         engine.cancel(in_flight)
