@@ -324,11 +324,21 @@ def _field_names(kind: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(kind))
 
 
+#: Values :func:`plain_values` returns as they are (looked up by exact type first: a study hashes every
+#: point's scenario, and most of its values are these).
+_PLAIN = frozenset({float, int, str, bool, type(None)})
+
+
 def plain_values(value: Any) -> Any:
     """Dataclasses as dicts of their fields, mappings with string keys, tuples as lists, paths as strings
     (a scenario's section as :meth:`Scenario.to_dict` writes it)."""
+    kind = type(value)
+    if kind in _PLAIN:
+        return value
+    if kind is tuple or kind is list:
+        return [plain_values(v) for v in value]
     if is_dataclass(value) and not isinstance(value, type):
-        return {name: plain_values(getattr(value, name)) for name in _field_names(type(value))}
+        return {name: plain_values(getattr(value, name)) for name in _field_names(kind)}
     if isinstance(value, Path):
         return str(value)
     if isinstance(value, Mapping):
