@@ -12,6 +12,7 @@ makes a run unstable: those still run, warned by the pre-check, and diverge.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -61,21 +62,28 @@ def _numbers(value: Any, path: tuple) -> Iterator[tuple[tuple, float]]:
             yield from _numbers(item, path + (k,))
 
 
+@functools.lru_cache(maxsize=None)
+def _fields(kind: type) -> tuple[tuple[str, str, str | None], ...]:
+    """``(name, written key, dimension or None)`` of each field of a section's model (read once per model)."""
+    out = []
+    for name, info in kind.__pydantic_fields__.items():
+        found = [m for m in info.metadata if hasattr(m, "dimension")]
+        out.append((name, info.alias or name, found[0].dimension if found else None))
+    return tuple(out)
+
+
 def _bounded(model: Model, path: tuple) -> Iterator[tuple[tuple, float, str]]:
     """``(key path, number, dimension)`` of every bounded number in ``model`` and its nested sections."""
-    for name, info in type(model).__pydantic_fields__.items():
-        written, item = info.alias or name, getattr(model, name)
+    for name, written, dimension in _fields(type(model)):
+        item = getattr(model, name)
         if isinstance(item, Model):
             yield from _bounded(item, path + (written,))
         elif isinstance(item, list):
             for k, entry in enumerate(item):
                 if isinstance(entry, Model):
                     yield from _bounded(entry, path + (written, k))
-        else:
-            found = [m for m in info.metadata if hasattr(m, "dimension")]
-            dimension = found[0].dimension if found else None
-            if dimension is not None:
-                yield from ((where, number, dimension) for where, number in _numbers(item, path + (written,)))
+        elif dimension is not None:
+            yield from ((where, number, dimension) for where, number in _numbers(item, path + (written,)))
 
 
 def check_bounds(top: Model, control_period: float, refuse: Callable[[tuple, str], Exception]) -> None:
