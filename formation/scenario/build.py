@@ -265,12 +265,34 @@ def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, gua
     return guarded("reference", lambda: WaypointReference(ref.times, ref.positions))
 
 
+def _each_file_parsed_once() -> Callable[..., Robot]:
+    """:meth:`Robot.from_urdf` for one build, parsing each URDF (with its locked joints and root joint) once.
+
+    A later robot of the same file is a new :class:`Robot` around (a copy of) the first one's model, its own
+    data, base placement and gravity, which is what ``from_urdf`` ends with: the paper's five arms are one
+    parse, not five (about half a millisecond each).
+    """
+    first: dict[tuple, Robot] = {}
+
+    def load(name, urdf_path, base_placement=None, *, locked_joints=None, root_joint=None) -> Robot:
+        key = (str(urdf_path), tuple(sorted((locked_joints or {}).items())), root_joint)
+        known = first.get(key)
+        if known is None:
+            first[key] = known = Robot.from_urdf(name, urdf_path, base_placement, locked_joints=locked_joints,
+                                                 root_joint=root_joint)
+            return known
+        return Robot(name, known.model, base_placement, urdf_path=known.urdf_path, package_dirs=known.package_dirs)
+
+    return load
+
+
 def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_urdf,
           precheck: bool = True) -> BuiltScenario:
     """Load the robots and build the graph, controller, reference, initial states and settings.
 
     ``load_robot`` loads each robot, with :meth:`Robot.from_urdf`'s arguments
-    (a study's worker passes one that parses each URDF once:
+    (by default ``from_urdf`` parsing each file once for the build; a study's
+    worker passes one that parses each URDF once for all its points:
     :class:`formation.study.team.TeamCache`). ``precheck``: run the
     sampled-data pre-check at the initial state (False: a study's point whose
     metrics read neither it nor the gains' record, see
@@ -284,6 +306,8 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
     """
 
     guarded = guarded_by(scenario)
+    if load_robot is Robot.from_urdf:
+        load_robot = _each_file_parsed_once()
 
     # robots
     robots = []
