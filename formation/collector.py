@@ -23,3 +23,10 @@ THRESHOLDS = (50_000, 20, 100)
 def use_process_thresholds() -> None:
     """Set :data:`THRESHOLDS` for this process (one the toolkit owns: not a library caller's)."""
     gc.set_threshold(*THRESHOLDS)
+
+
+def dask_setup(worker) -> None:
+    """What a study's local worker runs as it starts (``LocalCluster(preload=["formation.collector"])``,
+    :func:`formation.study.engine.local_cluster`): its process is the toolkit's, its thresholds these
+    (this module imports nothing else, so that the workers start as fast as without it)."""
+    use_process_thresholds()

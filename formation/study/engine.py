@@ -107,7 +107,7 @@ def local_cluster(workers: int):
     do not profile themselves (``distributed.worker.profile.enabled``): the
     profile, a sample of the running thread's stack every 10 ms, is for the
     dashboard, which is off (a cost to every run for a view nobody opens).
-    Its workers' collectors run less often (:func:`dask_setup`).
+    Its workers' collectors run less often (:func:`formation.collector.dask_setup`).
     """
     import dask
     from distributed import LocalCluster
@@ -123,16 +123,8 @@ def local_cluster(workers: int):
             silence_logs=logging.CRITICAL,  # a worker's shutdown chatter is no news to a user
             # one thread of BLAS / OpenMP per worker: the workers already fill the cores
             env={"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
-            preload=[__name__],  # dask_setup below, in each worker process before its first task
+            preload=["formation.collector"],  # its dask_setup, in each worker process before its first task
         )
-
-
-def dask_setup(worker) -> None:
-    """A local worker's process is the toolkit's: its collector's thresholds (:mod:`formation.collector`; the
-    validated points a worker keeps made full collections of 40-60 ms after each chunk, measured)."""
-    from ..collector import use_process_thresholds
-
-    use_process_thresholds()
 
 
 class Engine:

@@ -122,6 +122,10 @@ def run_study(
                 timings["cluster_start"] = time.perf_counter() - t0
             return active
 
+        figures = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
+        if figures is not None and len(points) > CLIENT_POINTS:  # (the client then only waits, on the workers' validation)
+            figures, start = None, figures
+            start()
         validated = _validated_points(spec, base, points, connect)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
@@ -132,12 +136,11 @@ def run_study(
         if report.reused:
             note(f"{report.reused} of {report.points} points already have a row in {out_dir}; running the other {len(todo)}")
         tasks = validated.in_hand_out_order([validated.task(key, spec, out_dir) for key in todo])
-        # the figures' imports once the last batch is handed out (the client is then only waiting)
-        last_handed_out = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
         try:
             if tasks:
                 engine = Engine(connect(), validated.chunks, tasks)
-                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, last_handed_out)
+                # (a small study's figures' imports once its last batch is handed out: the client then only waits)
+                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, figures)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
@@ -257,8 +260,9 @@ def _turns(client, chunks) -> dict[int, int]:
 
 
 def _import_while_running(module: str) -> None:
-    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the workers run their last
-    batches, rather than after the last row; an import that fails is left for the drawing to report."""
+    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the client waits on the
+    workers (a large study's validation, a small one's last batches), rather than after the last row; an
+    import that fails is left for the drawing to report."""
     import importlib
     import threading
 
