@@ -33,7 +33,7 @@ set: {{simulation.duration: 0.4, outputs.final_window: 0.2, outputs.figures: fal
 vary:
   controller.epsilon: [5.0, 10.0, 20.0]
 random:
-  samples: 4
+  samples: 24
   keys:
     robots[2].initial.q: {{uniform: [-0.5, 0.5]}}
     robots[4].initial.v: {{normal: [0, 0.3]}}
@@ -119,7 +119,10 @@ def test_a_study_on_a_dask_scheduler_with_two_workers_equals_the_local_clusters(
     address, processes = cluster
     remote = run_study(parse_study(STUDY, file), out=tmp_path / "remote", scheduler=address, workers=2, report=remote_report)
     local = run_study(parse_study(STUDY, file), out=tmp_path / "local", workers=2)
-    assert remote_report.ran == 12 and set(remote["status"]) == {"completed"}
+    # past CLIENT_POINTS points: validated on the workers and kept there for their runs (formation.study.task.KeptTask)
+    from formation.study.run import CLIENT_POINTS
+
+    assert remote_report.ran == 72 > CLIENT_POINTS and set(remote["status"]) == {"completed"}
     pd.testing.assert_frame_equal(remote.drop(columns=TIMING), local.drop(columns=TIMING))
     # the scheduler, the nannies and their workers listen on the loopback only
     import psutil

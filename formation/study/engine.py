@@ -128,14 +128,20 @@ def local_cluster(workers: int):
 
 
 class Engine:
-    """Runs batches of :class:`RunTask` s on a client; one token per engine keeps its task keys apart."""
+    """Runs batches of :class:`RunTask` s and :class:`~formation.study.task.KeptTask` s on a client; one token
+    per engine keeps its task keys apart.
+
+    Args:
+        client: a ``distributed.Client``.
+        chunks: the futures of the chunks of resolved points the workers keep, which the kept tasks index.
+        tasks: every task to run: a chunk is released once each of its points has its row (:meth:`finished`).
+    """
 
     #: Seconds between two looks at the cluster's size (workers may come and go: dask-jobqueue, adaptive clusters).
     THREADS_EVERY = 2.0
 
     def __init__(self, client, chunks=(), tasks=()) -> None:
         self.client = client
-        #: futures of the chunks of resolved points the workers keep (:class:`~formation.study.task.KeptTask`)
         self.chunks = list(chunks)
         self._left = Counter(task.chunk for task in tasks if isinstance(task, KeptTask))  # points of each yet to finish
         self.token = uuid.uuid4().hex[:10]
