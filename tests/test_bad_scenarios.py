@@ -19,8 +19,7 @@ command on a trivially invalid small file. ``pytest -s`` prints the numbers.
 from __future__ import annotations
 
 import copy
-import os
-import resource
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -453,29 +452,40 @@ BOMBS = [
 ]
 
 
-def _safety_net() -> None:  # pragma: no cover - runs in the child
-    """A runaway child (a regression) fails the test instead of eating the shared machine."""
+# The measured process is a grandchild: a process forked from the test's own starts with the test process's peak
+# resident set as its own (Linux keeps a process's peak across exec: ``ru_maxrss`` is at least what its parent
+# had at the fork, some 220 MB once other test modules are imported), so a small launcher forks it, sets its
+# safety limits (a runaway child, a regression, fails the test instead of eating the shared machine), and
+# reports its exit code and its own ``os.wait4`` usage.
+_LAUNCHER = """
+import json, os, resource, sys
+out, err = sys.argv[1], sys.argv[2]
+pid = os.fork()
+if pid == 0:
     resource.setrlimit(resource.RLIMIT_CPU, (60, 60))
     resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+    os.dup2(os.open(out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 1)
+    os.dup2(os.open(err, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 2)
+    os.execv(sys.executable, [sys.executable, "-m", "formation.cli", *sys.argv[3:]])
+_, status, usage = os.wait4(pid, 0)
+print(json.dumps([os.waitstatus_to_exitcode(status), usage.ru_maxrss, usage.ru_utime + usage.ru_stime]))
+"""
 
 
 def _measured_run(path: Path, tmp: Path) -> tuple[int, str, float, float]:
     """Run ``formation-run path``; return its exit code, stderr, peak RSS (MB) and CPU time (s).
 
-    ``os.wait4`` reaps the child and returns its own resource usage, so the
-    numbers are this child's alone (not the test process's, not other children's).
+    The numbers are that process's alone (``os.wait4`` in :data:`_LAUNCHER`): not the test process's, not
+    other children's, not what the fork it started from had.
     """
     out, err = tmp / f"{path.name}.out", tmp / f"{path.name}.err"
-    with out.open("wb") as stdout, err.open("wb") as stderr:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "formation.cli", str(path), "--out", str(tmp / "out"), "--quiet"],
-            stdout=stdout,
-            stderr=stderr,
-            preexec_fn=_safety_net,
-        )
-        _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)  # reaped: Popen must not wait for it again
-    return proc.returncode, err.read_text(), usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
+    launched = subprocess.run(
+        [sys.executable, "-c", _LAUNCHER, str(out), str(err), str(path), "--out", str(tmp / "out"), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert launched.returncode == 0, launched.stderr
+    code, peak_kb, cpu = json.loads(launched.stdout)
+    return code, err.read_text(), peak_kb / 1024, cpu
 
 
 @pytest.mark.parametrize("case_id, builder, limit, fragment", BOMBS, ids=[b[0] for b in BOMBS])

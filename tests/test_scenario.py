@@ -340,3 +340,28 @@ def test_import_boundaries():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[] []"
+
+
+@pytest.mark.parametrize("name", ["paper", "ur5_pandas", "z1_distances", "kinova_pair"])
+def test_a_build_parses_each_urdf_once_and_gives_each_robot_its_own_model(monkeypatch, name):
+    """Robots of one URDF (with the same locked joints and root joint) share one parse; each is still its own
+    Robot, equal to the one a parse of its own gives: its own model copy (its gravity by its base placement)
+    and data."""
+    import pinocchio as pin
+
+    from formation.robot import Robot
+    from formation.scenario import build, load_scenario
+
+    scenario = load_scenario(SCENARIOS / f"{name}.yaml")
+    apart = build(scenario, precheck=False, load_robot=lambda *args, **kwargs: Robot.from_urdf(*args, **kwargs))
+    calls = []
+    parse = pin.buildModelFromUrdf
+    monkeypatch.setattr(pin, "buildModelFromUrdf", lambda *args: calls.append(args[0]) or parse(*args))
+    shared = build(scenario, precheck=False)
+    robots = shared.controller.graph.robots
+    assert len(calls) == len(set(calls)) == len({str(spec.urdf) for spec in scenario.robots})  # (no file twice)
+    for name_, own in apart.controller.graph.robots.items():
+        robot = robots[name_]
+        assert robot.model == own.model and robot.model is not own.model
+        np.testing.assert_array_equal(robot.model.gravity.linear, own.model.gravity.linear)
+        assert sum(other.data is robot.data or other.model is robot.model for other in robots.values()) == 1

@@ -306,7 +306,7 @@ def build(scenario: Scenario, *, load_robot: Callable[..., Robot] = Robot.from_u
     """
 
     guarded = guarded_by(scenario)
-    if load_robot is Robot.from_urdf:
+    if load_robot == Robot.from_urdf:  # (a bound classmethod: a new object at each access, equal to the others)
         load_robot = _each_file_parsed_once()
 
     # robots
