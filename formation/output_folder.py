@@ -91,7 +91,10 @@ class OutputFolder:
             raise OutputDirectoryError(f"cannot write into the output directory {path}: {_reason(error)}") from None
         folder = cls(path, created, fd)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # (held until the claim is released: _owner tells a live run)
+            # held until the claim is released (_owner tells a live run by it); waited for, not refused: the claim
+            # file is ours (O_EXCL), and the only other lock is another run's look at it (_owner's shared lock, released
+            # at once), which made both runs fail when it fell between the file's creation and this lock
+            fcntl.flock(fd, fcntl.LOCK_EX)
             os.write(fd, f"{os.getpid()}\n".encode())
             others = [entry for entry in os.listdir(path) if entry != CLAIM]
         except OSError as error:

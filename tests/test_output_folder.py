@@ -106,6 +106,44 @@ def test_of_many_claims_at_once_exactly_one_wins(tmp_path):
         won[0].finish()
 
 
+def test_a_claim_waits_for_another_runs_look_at_it(tmp_path, monkeypatch):
+    """Another run that looks at a claim just made (the shared lock by which it tells a live run) before the
+    claimer locks it: the claimer waits for that look and wins; the other run is refused. Before, the claimer
+    gave up on its lock and neither run won (seen in test_of_many_claims_at_once_exactly_one_wins under load)."""
+    import fcntl
+
+    from formation import output_folder
+
+    target = tmp_path / "out"
+    looked, done = threading.Event(), threading.Event()
+    refused = []
+
+    def look() -> None:  # the other run's look, held for a while: its _owner
+        fd = os.open(target / output_folder.CLAIM, os.O_RDONLY)
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        looked.set()
+        done.wait(0.3)
+        os.close(fd)
+
+    flock = fcntl.flock
+
+    def flock_after_a_look(fd, operation):
+        if operation & fcntl.LOCK_EX and not looked.is_set():  # the claim file is made, not yet locked: look now
+            threading.Thread(target=look).start()
+            looked.wait(30)
+            try:
+                output_folder.OutputFolder.claim(target)
+            except output_folder.OutputDirectoryError as error:
+                refused.append(str(error))
+        return flock(fd, operation)
+
+    monkeypatch.setattr(output_folder.fcntl, "flock", flock_after_a_look)
+    claimed = output_folder.OutputFolder.claim(target)
+    done.set()
+    assert len(refused) == 1 and "being written by another run" in refused[0], refused
+    claimed.finish()
+
+
 def test_another_runs_folder_is_refused_naming_it(tmp_path):
     live = OutputFolder.claim(tmp_path / "live")
     with pytest.raises(OutputDirectoryError, match=rf"being written by another run \(pid {os.getpid()}\)"):

@@ -29,6 +29,7 @@ import hashlib
 import json
 import os
 import pickle
+import time
 from collections.abc import Mapping, Sequence
 from importlib.util import find_spec
 from pathlib import Path
@@ -107,11 +108,18 @@ def load(key: str) -> CachedScene | None:
         return None
     if not Path(scene.viewer_js).is_file():
         return None
+    _touch(path)  # recently used
+    return scene
+
+
+def _touch(path: Path) -> None:
+    """``path``'s times set to now, to the nanosecond: the order of use (a file's own times come from the kernel's
+    coarse clock, a few milliseconds a tick, so a save and a load within one tick tied, and the wrong entry went)."""
+    now = time.time_ns()
     try:
-        os.utime(path)  # recently used
+        os.utime(path, ns=(now, now))
     except OSError:
         pass
-    return scene
 
 
 def save(key: str, scene: CachedScene) -> None:
@@ -125,6 +133,7 @@ def save(key: str, scene: CachedScene) -> None:
     try:
         directory.mkdir(parents=True, exist_ok=True)
         write_bytes_atomically(directory / f"{key}.json", text.encode("utf-8"))
+        _touch(directory / f"{key}.json")
         entries = sorted(directory.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
         for stale in entries[MAX_ENTRIES:]:
             stale.unlink(missing_ok=True)
