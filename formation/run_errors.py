@@ -61,7 +61,7 @@ class RunErrors:
         self.edge_names = tuple(edge_names)
         self.samples = 0
         self.stop_time = 0.0
-        # the samples that can still be in the final window: time, and per sample the largest |x|
+        # the samples of the final window so far (all a later sample can leave in it): time, and per sample the largest |x|
         # of the leader error, the leader's velocity error and each edge's residual (rows of `_tail`)
         self._time = np.empty(0)
         self._tail = np.empty((2 + len(self.edge_names), 0))
@@ -124,12 +124,6 @@ class RunErrors:
                 # (np.max: a NaN increase stays NaN, as over the whole series)
                 self._lyapunov[1:] = [float(V[-1]), largest if earlier is None else float(np.max([earlier, largest]))]
 
-    def _window(self) -> np.ndarray:
-        if len(self._time) == 0:
-            return self._tail[:, :0]
-        start = int(np.searchsorted(self._time, self._time[-1] - self.final_window, side="left"))
-        return self._tail[:, start:]
-
     @staticmethod
     def _largest(rows: np.ndarray) -> float:
         return float(rows.max()) if rows.size else 0.0
@@ -138,7 +132,7 @@ class RunErrors:
         """``final_window_max``, ``final`` and ``velocity_final_window_max`` of the leader error."""
         if self._done is not None:
             return dict(self._done["leader"])
-        window = self._window()
+        window = self._tail  # (add keeps only the samples of the final window)
         return {
             "final_window_max": self._largest(window[0]),
             "final": self._largest(self._tail[0, -1:]),
@@ -150,7 +144,7 @@ class RunErrors:
         if self._done is not None:
             return dict(self._done["edges"][name])
         row = 2 + self.edge_names.index(name)
-        return {"final_window_max": self._largest(self._window()[row]), "final": self._largest(self._tail[row, -1:])}
+        return {"final_window_max": self._largest(self._tail[row]), "final": self._largest(self._tail[row, -1:])}
 
     def lyapunov(self) -> dict[str, float | None] | None:
         """``initial``, ``final`` and ``max_increase`` (J) of V (regulation); None for tracking."""

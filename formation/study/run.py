@@ -19,7 +19,7 @@ from .points import BaseScenario, Point, ResolvedPoint, check_build, resolve_poi
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finish_folder, make_table, open_store
-from .task import KeptTask, RunTask, point_keys, task_for
+from .task import KeptTask, RunTask, point_keys, runs_dir, task_for
 
 
 @dataclass
@@ -122,10 +122,10 @@ def run_study(
                 timings["cluster_start"] = time.perf_counter() - t0
             return active
 
-        figures = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
-        if figures is not None and len(points) > CLIENT_POINTS:  # (the client then only waits, on the workers' validation)
-            figures, start = None, figures
-            start()
+        import_figures = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
+        early = import_figures is not None and len(points) > CLIENT_POINTS
+        if early:  # as the workers validate the points (the client then only waits)
+            import_figures()
         validated = _validated_points(spec, base, points, connect)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
@@ -140,7 +140,7 @@ def run_study(
             if tasks:
                 engine = Engine(connect(), validated.chunks, tasks)
                 # (a small study's figures' imports once its last batch is handed out: the client then only waits)
-                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, figures)
+                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, None if early else import_figures)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
@@ -178,7 +178,7 @@ class ValidatedPoints:
         if isinstance(where, ResolvedPoint):
             return task_for(spec, where, out_dir)
         chunk, at, steps = where
-        return KeptTask(key, chunk, at, steps, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
+        return KeptTask(key, chunk, at, steps, spec.metrics, spec.engine, spec.keep, runs_dir(out_dir))
 
 
 #: Points a client validates by itself; past this, the points after the first are validated on the

@@ -114,7 +114,12 @@ def run_kept(chunks: dict, tasks: tuple) -> list[tuple[dict, float]]:
 def task_for(spec, item, out_dir: Path) -> RunTask:
     """The task of one resolved point (:class:`formation.study.points.ResolvedPoint`) of study ``spec``,
     writing (``keep``) into ``out_dir/runs``."""
-    return RunTask(item.key, item.scenario, spec.metrics, spec.engine, spec.keep, str((out_dir / "runs").resolve()))
+    return RunTask(item.key, item.scenario, spec.metrics, spec.engine, spec.keep, runs_dir(out_dir))
+
+
+def runs_dir(out_dir: Path) -> str:
+    """The ``runs/`` folder of a study folder, absolute (a worker may run elsewhere)."""
+    return str((Path(out_dir) / "runs").resolve())
 
 
 def run_batch(tasks: tuple[RunTask, ...]) -> list[tuple[dict, float]]:
