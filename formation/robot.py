@@ -29,7 +29,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .configuration_space import CONTINUOUS_JOINTS, ROOT_JOINTS, ConfigurationSpace, RootJoint, wrap_angles  # noqa: F401 (wrap_angles: re-exported)
-from .errors import ConfigurationError, LockedJointError, RobotModelError, UnknownFrameError, list_choices
+from .errors import (ConfigurationError, FastPathUnsupportedError, LockedJointError, RobotModelError, UnknownFrameError,
+                     list_choices)
 from .example_robots import example_robot_package_dirs
 from .model_checks import check_rigid_bodies, loaded_quietly
 
@@ -111,9 +112,15 @@ class Robot:
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
         self._frame_ids: dict[str, int] | None = None
+        self._batch_dynamics = None  # the compiled loop's copy of the model, for mass_matrices (False: none)
         self._lower = np.tril_indices(self.model.nv, -1)
         self._rotation = self._base_placement.rotation.copy()
         self._translation = self._base_placement.translation.copy()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_batch_dynamics"] = None  # (the compiled copy does not pickle; it is made again on use)
+        return state
 
     @property
     def base_placement(self) -> pin.SE3:
@@ -347,6 +354,30 @@ class Robot:
         matrix = pin.crba(self.model, self.data, self.configuration(q)).copy()
         matrix[self._lower] = matrix.T[self._lower]  # copy the upper triangle down
         return matrix
+
+    def mass_matrices(self, configurations: np.ndarray) -> np.ndarray:
+        """``H(q_k)`` of each row of ``configurations`` (K, nq): shape (K, n, n), kg·m².
+
+        In one call of the compiled loop's model where it is built and rebuilds this robot (a
+        thousand configurations cost what ten calls of :meth:`mass_matrix` do), else by
+        :meth:`mass_matrix` row by row. Both run Pinocchio's CRBA; they agree to rounding.
+        """
+        configurations = np.asarray(configurations, dtype=float)
+        if configurations.ndim != 2 or configurations.shape[1] != self.nq:
+            raise ValueError(f"robot {self.name!r}: mass_matrices takes configurations of shape (K, nq = {self.nq}), "
+                             f"got {configurations.shape}")
+        if self._batch_dynamics is None:
+            self._batch_dynamics = False
+            from . import native
+
+            if native.native_available():
+                try:
+                    self._batch_dynamics = native.dynamics_from_model(self.model, self.name)
+                except FastPathUnsupportedError:  # (a joint the compiled loop does not rebuild)
+                    pass
+        if self._batch_dynamics is False:
+            return np.array([self.mass_matrix(q) for q in configurations]).reshape(-1, self.n, self.n)
+        return self._batch_dynamics.mass_matrices(configurations)
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""

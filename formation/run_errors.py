@@ -5,9 +5,9 @@ and each edge's residual ``Δf_e``, the largest ``|x|`` over the final
 ``outputs.final_window`` seconds of what was simulated and at the last sample,
 and for regulation the Lyapunov function's first, last and largest one-sample
 increase. :class:`RunErrors` computes exactly those numbers from consecutive
-parts of a run: each sample is reduced to its largest ``|x|`` on arrival, and
-only the samples that can still fall in the final window are kept (those at or
-after the latest time minus the window: the run's last time is never earlier).
+parts of a run: only the samples that can still fall in the final window
+(those at or after the latest time minus the window: the run's last time is
+never earlier) are reduced to their largest ``|x|`` on arrival and kept.
 Its memory is then that of the window, whatever the run's duration: a study's
 point with ``keep: none`` runs the compiled loop a block of samples at a time
 (:meth:`formation.compiled.CompiledFormation.run_reduced`) and keeps no time
@@ -98,17 +98,21 @@ class RunErrors:
             raise ValueError("RunErrors.add: these errors were reduced by the kernel, whole")
         if len(result.time) == 0:
             return
+        part = np.asarray(result.time, dtype=float)
+        # only this part's samples at or after its own last time minus the window can end in the final window
+        # (those before it are before every later threshold too): a whole run reduces its window's rows only
+        cut = int(np.searchsorted(part, part[-1] - self.final_window, side="left"))
         rows = np.vstack([
-            largest_per_row(result.leader_error),
-            largest_per_row(result.leader_velocity_error),
-            *(largest_per_row(result.residual[name]) for name in self.edge_names),
-        ]).reshape(2 + len(self.edge_names), len(result.time))
-        time = np.concatenate([self._time, np.asarray(result.time, dtype=float)])
+            largest_per_row(result.leader_error[cut:]),
+            largest_per_row(result.leader_velocity_error[cut:]),
+            *(largest_per_row(result.residual[name][cut:]) for name in self.edge_names),
+        ]).reshape(2 + len(self.edge_names), len(part) - cut)
+        time = np.concatenate([self._time, part[cut:]])
         tail = np.concatenate([self._tail, rows], axis=1)
         # a sample before the latest time minus the window is before the run's final window too
         start = int(np.searchsorted(time, time[-1] - self.final_window, side="left"))
         self._time, self._tail = time[start:], tail[:, start:]
-        self.samples += len(result.time)
+        self.samples += len(part)
         self.stop_time = float(time[-1])
         V = result.lyapunov
         if V is not None and len(V):

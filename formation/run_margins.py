@@ -92,6 +92,8 @@ def margins_along_run(graph, controller, times: np.ndarray, positions: Mapping[s
     """
     finite = len(times)
     for name in graph.robot_names:
+        if np.isfinite(positions[name].sum()):  # (a sum is finite only when every entry is: one pass, no mask)
+            continue
         bad = np.flatnonzero(~np.all(np.isfinite(positions[name]), axis=1))
         if bad.size:
             finite = min(finite, int(bad[0]))
@@ -137,7 +139,7 @@ def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[s
     lam = float(np.max(np.linalg.eigvalsh(controller.lam))) if tracking else 0.0
 
     # the models at every checked sample: H_i (K, n, n) and each edge's two Jacobians (K, m, n)
-    inertia = {name: np.array([robot.mass_matrix(positions[name][k]) for k in indices]) for name, robot in graph.robots.items()}
+    inertia = {name: robot.mass_matrices(positions[name][indices]) for name, robot in graph.robots.items()}
     jacobians = []
     for index, edge in enumerate(graph.edges):
         robot_i, robot_j = graph.edge_robots(index)

@@ -56,3 +56,56 @@ def test_unknown_frame_lists_valid_frames():
     robot = Robot.from_urdf("p", example_robot_urdf(PANDA), locked_joints=FINGERS)
     with pytest.raises(UnknownFrameError, match="panda_hand_tcp"):
         robot.frame_id("hand")
+
+
+def _mass_matrix_robots(tmp_path):
+    from moving_teams import flyer, flying_arm, mobile_arm, wheeled_arm
+
+    wheel = tmp_path / "wheel.urdf"
+    wheel.write_text(
+        "<robot name='w'><link name='a'/><link name='b'><inertial><mass value='1'/><origin xyz='0.2 0 0'/>"
+        "<inertia ixx='1' iyy='2' izz='3' ixy='0' ixz='0' iyz='0'/></inertial></link>"
+        "<link name='c'><inertial><mass value='0.5'/><origin xyz='0 0.1 0.3'/>"
+        "<inertia ixx='0.1' iyy='0.2' izz='0.3' ixy='0' ixz='0' iyz='0'/></inertial></link>"
+        "<joint name='spin' type='continuous'><parent link='a'/><child link='b'/><axis xyz='0 0 1'/></joint>"
+        "<joint name='tilt' type='revolute'><parent link='b'/><child link='c'/><origin xyz='0.4 0 0'/>"
+        "<axis xyz='0 1 0'/><limit lower='-3' upper='3' effort='10' velocity='3'/></joint></robot>"
+    )
+    return [
+        Robot.from_urdf("panda", example_robot_urdf(PANDA), locked_joints=FINGERS),
+        Robot.from_urdf("wheel", wheel),
+        flyer(), mobile_arm(), wheeled_arm(), flying_arm(),
+    ]
+
+
+def test_mass_matrices_in_one_call_equal_each_one(tmp_path):
+    """H(q_k) of K configurations in one call (the compiled model's CRBA where it is built) equals
+    mass_matrix(q_k) of each, on fixed, continuous, planar-rooted and free-flying robots."""
+    from moving_teams import random_state
+
+    rng = np.random.default_rng(7)
+    for robot in _mass_matrix_robots(tmp_path):
+        configurations = np.array([random_state(robot, rng)[0] for _ in range(25)])
+        batch = robot.mass_matrices(configurations)
+        assert batch.shape == (25, robot.n, robot.n)
+        each = np.array([robot.mass_matrix(q) for q in configurations])
+        np.testing.assert_allclose(batch, each, rtol=1e-12, atol=1e-12 * np.abs(each).max(), err_msg=robot.name)
+        np.testing.assert_array_equal(batch, np.swapaxes(batch, 1, 2))
+
+
+def test_mass_matrices_without_the_compiled_model_are_each_one(tmp_path, monkeypatch):
+    from formation import native
+    from moving_teams import random_state
+
+    monkeypatch.setattr(native, "native_available", lambda: False)
+    rng = np.random.default_rng(8)
+    for robot in _mass_matrix_robots(tmp_path):
+        configurations = np.array([random_state(robot, rng)[0] for _ in range(5)])
+        np.testing.assert_array_equal(robot.mass_matrices(configurations),
+                                      np.array([robot.mass_matrix(q) for q in configurations]))
+
+
+def test_mass_matrices_name_the_shape_they_take():
+    robot = Robot.from_urdf("panda", example_robot_urdf(PANDA), locked_joints=FINGERS)
+    with pytest.raises(ValueError, match=r"robot 'panda'.*\(K, nq = 7\).*\(3, 9\)"):
+        robot.mass_matrices(np.zeros((3, 9)))

@@ -22,6 +22,7 @@ The cache is ``$FORMATION_CODEGEN_CACHE`` if set, else
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -100,9 +101,15 @@ def compile_command(source: Path, output: Path, mvec: bool = True) -> list[str]:
 
 
 def _key(model: ModelDescription) -> str:
+    return model.digest(_salt())
+
+
+@functools.cache  # (an installed package's versions and files do not change under a running process)
+def _salt() -> str:
+    """What a library depends on besides its model: the generator, the ABI, CasADi, the flags, the plant's step."""
     flags = " ".join(CFLAGS)
     step = hashlib.sha256(plant_step_source().encode()).hexdigest()
-    return model.digest(f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {_casadi_version()} {flags} step {step}")
+    return f"formation.codegen {GENERATOR_VERSION} abi {ABI_VERSION} casadi {_casadi_version()} {flags} step {step}"
 
 
 def _casadi_version() -> str:

@@ -160,6 +160,20 @@ void bind_dynamics(py::module_ &m) {
              DynamicsData data = d.make_data();
              return d.mass_matrix(data, q);
            }, py::arg("q"))
+      // H(q_k) of K configurations (K, nq) in one call, (K, nv, nv): the margins along a run
+      // (formation/run_margins.py) evaluate a thousand of them, where a call from Python costs more than one CRBA
+      .def("mass_matrices", [](const Dynamics &d, const Array &configurations) {
+             if (configurations.ndim() != 2 || configurations.shape(1) != d.nq())
+               throw std::invalid_argument("expected configurations of shape (K, nq = " + std::to_string(d.nq()) + ")");
+             const py::ssize_t count = configurations.shape(0), n = d.nv();
+             py::array_t<double> out({count, n, n});
+             const double *q = configurations.data();
+             double *H = out.mutable_data();
+             DynamicsData data = d.make_data();
+             for (py::ssize_t k = 0; k < count; ++k)  // (H symmetric: its column-major copy is its row-major one)
+               Eigen::Map<Mat>(H + k * n * n, n, n) = d.mass_matrix(data, Eigen::Map<const Vec>(q + k * d.nq(), d.nq()));
+             return out;
+           }, py::arg("configurations"))
       .def("add_frame", &Dynamics::add_frame, py::arg("parent_joint"), py::arg("placement"))
       .def("use_generated", &Dynamics::use_generated, py::arg("path"))
       .def_property_readonly("generated", &Dynamics::generated)
