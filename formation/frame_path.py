@@ -102,6 +102,46 @@ class FrameWaypoints(TaskPath):
         step = self.positions[k + 1] - self.positions[k]
         return self.positions[k] + s * step, ds * step, dds * step
 
+    def _blend_many(self, times: np.ndarray):
+        """``(k, s, ṡ, s̈, moving)`` at each of ``times`` (K,): :meth:`_blend` elementwise, with ``s = 0`` or 1
+        and ``ṡ = s̈ = 0`` where the path is at rest (before the first or after the last waypoint)."""
+        t = np.asarray(times, dtype=float)
+        last = len(self.times) - 1
+        before, after = t <= self.times[0], t >= self.times[-1]
+        moving = ~(before | after)
+        k = np.zeros(len(t), dtype=np.intp)
+        s, ds, dds = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
+        if last > 0 and moving.any():
+            k[moving] = np.searchsorted(self.times, t[moving], side="right") - 1
+            duration = self.times[k[moving] + 1] - self.times[k[moving]]
+            s[moving], ds[moving], dds[moving] = minimum_jerk((t[moving] - self.times[k[moving]]) / duration, duration)
+        k[after] = last
+        return k, s, ds, dds, moving
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, ṗ, p̈)`` at each of ``times`` (K,), each (K, 3): :meth:`sample` elementwise, in one pass."""
+        k, s, ds, dds, moving = self._blend_many(times)
+        step = np.zeros((len(k), 3))
+        step[moving] = self.positions[k[moving] + 1] - self.positions[k[moving]]
+        return self.positions[k] + s[:, None] * step, ds[:, None] * step, dds[:, None] * step
+
+    def orientation_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(R, ω, ω̇)`` at each of ``times`` (K,): (K, 3, 3), (K, 3), (K, 3); :meth:`orientation`
+        elementwise in one pass (its ``exp3`` by Rodrigues' formula, equal to Pinocchio's to rounding).
+
+        Raises:
+            LeaderReferenceError: the path has no orientations.
+        """
+        if self.rotations is None:
+            raise LeaderReferenceError("this frame path gives positions only (no orientations)")
+        k, s, ds, dds, moving = self._blend_many(times)
+        turns = np.zeros((len(k), 3))
+        if len(self._turns):
+            turns[moving] = np.asarray(self._turns)[k[moving]]
+        R0 = self.rotations[k]
+        local = s[:, None] * np.einsum("kji,kj->ki", R0, turns)  # s (R_kᵀ turn), per time
+        return R0 @ _exp3_many(local), ds[:, None] * turns, dds[:, None] * turns
+
     def orientation(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(R, ω, ω̇)`` at ``t``: rotation (3, 3), world angular velocity (3,) rad/s and acceleration rad/s².
 
@@ -117,3 +157,18 @@ class FrameWaypoints(TaskPath):
         turn = self._turns[k]
         R0 = self.rotations[k]
         return R0 @ pin.exp3(s * (R0.T @ turn)), ds * turn, dds * turn
+
+
+def _exp3_many(w: np.ndarray) -> np.ndarray:
+    """``exp3`` of each row of ``w`` (K, 3): (K, 3, 3), ``I + a [w]× + b [w]×²`` with ``a = sin θ/θ``,
+    ``b = (1 − cos θ)/θ²`` (their Taylor series below 1e-4 rad, where the closed forms cancel)."""
+    theta2 = np.einsum("ki,ki->k", w, w)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    cross = np.zeros((len(w), 3, 3))
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * cross + b[:, None, None] * (cross @ cross)

@@ -25,6 +25,11 @@ joints. ``q_d`` advances by RK4 on the manifold (``q_d ⊕ ξ``,
 :func:`formation.configuration_space.rk4_step`) on a grid of ``step`` seconds; a
 time between grid points takes one RK4 step from the grid point before it, so
 ``q̇_d`` and ``q̈_d`` are always the law's values at the sampled ``q_d``.
+
+The grid runs compiled (``formation/kernel/frame_reference.hpp``, in ``formation._native``) on
+Pinocchio's algorithms of the compiled loop's copy of the leader's model, equal to this module's
+Python loop to rounding; the Python loop is the readable specification and the fallback (no
+compiled extension, a joint it does not rebuild). :attr:`FrameReference.method` says which ran.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .configuration_space import rk4_step
-from .errors import LeaderReferenceError, list_choices
+from .errors import FastPathUnsupportedError, LeaderReferenceError, list_choices
 from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from .log6 import jlog3
 from .reference import ConfigurationReference, ReferenceSample
@@ -42,6 +47,9 @@ from .robot import Robot
 from .task_reference import FramePathResolution
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+
+#: How :class:`FrameReference` resolves the path (its ``method`` argument).
+METHODS = ("auto", "compiled", "python")
 
 
 class FrameReference(FramePathResolution, ConfigurationReference):
@@ -59,6 +67,10 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         posture_gain: k_n, 1/s: null-space pull of the joints towards ``q_start`` (not the root's).
         pinv_damping: μ of the damped pseudo-inverse.
         axes: the world axes of the position that are followed (``"xy"`` for a base on the floor).
+        method: ``"compiled"`` (the compiled loop's resolution, ``formation/kernel/frame_reference.hpp``),
+            ``"python"`` (this module's loop, the specification) or ``"auto"`` (compiled where the
+            extension is built and rebuilds the leader's joints, else Python). :attr:`method` says
+            which ran, :attr:`fallback_reason` why auto fell back.
 
     Raises:
         LeaderReferenceError: bad sizes or settings, or a resolution that is not finite.
@@ -77,6 +89,7 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         posture_gain: float = 1.0,
         pinv_damping: float = 1e-3,
         axes: str = "xyz",
+        method: str = "auto",
     ) -> None:
         count = self._keep_settings(robot, frame, path, q_start, robot.nq, duration, step, ik_gain, posture_gain, pinv_damping)
         unknown = [a for a in axes if a not in _AXES]
@@ -87,6 +100,59 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         self._joints = np.ones(robot.n)
         self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
         self._last = None  # (t, (q, q̇, q̈)) of the last time between grid points
+        if method not in METHODS:
+            raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {list_choices(METHODS)}")
+        self.method, self.fallback_reason = "python", ""
+        if method != "python":
+            try:
+                self.q, self.v, self.a = self._resolve_compiled(count)
+                self.method = "compiled"
+            except FastPathUnsupportedError as error:
+                if method == "compiled":
+                    raise
+                self.fallback_reason = str(error)
+        if self.method == "python":
+            self._resolve_python(count)
+        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.a))):
+            raise LeaderReferenceError(f"the frame path of {robot.name!r} could not be resolved (non-finite configurations)")
+
+    def _resolve_compiled(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grid by the compiled loop's resolution (``formation/kernel/frame_reference.hpp``).
+
+        Raises:
+            FastPathUnsupportedError: the extension is not built, or a joint it does not rebuild.
+        """
+        from . import native
+
+        if not native.native_available():
+            raise FastPathUnsupportedError(native.native_unavailable_reason())
+        robot, h = self.robot, self.step
+        dynamics = native.dynamics_from_model(robot.model, robot.name)
+        frame = robot.model.frames[self._fid]
+        index = dynamics.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
+        t = np.arange(count) * h  # t_k = k h, as the Python loop computes it, and its stage times
+        times = (t, t + 0.5 * h, t + 1.0 * h)
+        path = [np.hstack(self.path.sample_many(at)) for at in times]
+        rotations = [np.zeros((count, 15)), np.zeros((count, 12)), np.zeros((count, 12))]
+        if self.oriented:
+            for table, at in zip(rotations, times):
+                R, w, w_dot = _orientations(self.path, at)
+                table[:, :9], table[:, 9:12] = R.reshape(count, 9), w
+                if table.shape[1] == 15:
+                    table[:, 12:] = w_dot
+        base = robot.base_placement
+        return native.resolve_frame_reference(
+            dynamics=dynamics, frame=index, rotation=base.rotation, translation=base.translation, q_start=self.q_start,
+            joints=self._joints.astype(np.int64), wrap=np.flatnonzero(robot.continuous) - (robot.nq - robot.n),
+            rows=np.array(self._rows, dtype=np.int64), oriented=self.oriented, step=h,
+            path0=path[0], path_mid=path[1][:, :6], path_end=path[2][:, :6],
+            rot0=rotations[0], rot_mid=rotations[1], rot_end=rotations[2],
+            ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
+        )
+
+    def _resolve_python(self, count: int) -> None:
+        """The grid by the Python loop on Pinocchio (the specification; the fallback)."""
+        robot, step = self.robot, self.step
         self.q = np.empty((count, robot.nq))
         self.v = np.empty((count, robot.n))
         self.a = np.empty((count, robot.n))
@@ -97,8 +163,6 @@ class FrameReference(FramePathResolution, ConfigurationReference):
             self.v[k], self.a[k] = self.rates(t, q)
             if k + 1 < count:
                 q = rk4_step(robot.space, q, nothing, step, lambda c, q, x, t=t: (self.velocity(t + c * step, q)[0], x))[0]
-        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.a))):
-            raise LeaderReferenceError(f"the frame path of {robot.name!r} could not be resolved (non-finite configurations)")
 
     # -- the resolution law -----------------------------------------------------------
 
@@ -162,3 +226,11 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         values = (q, *self.rates(t, q))
         self._last = (t, values)
         return ReferenceSample(*(x.copy() for x in values))
+
+
+def _orientations(path, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``path.orientation`` at each of ``times``: (K, 3, 3), (K, 3), (K, 3); in one pass where the path has one."""
+    if hasattr(path, "orientation_many"):
+        return path.orientation_many(times)
+    rows = [path.orientation(float(t)) for t in times]
+    return tuple(np.array([row[k] for row in rows], dtype=float) for k in range(3))

@@ -51,7 +51,7 @@ except ImportError as _error:  # pragma: no cover - depends on the install
 else:
     _IMPORT_ERROR = ""
 
-__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options",
+__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options", "resolve_frame_reference",
            "record_pool", "ROOT_JOINT_KINDS"]
 
 #: Pinocchio joint types the compiled loop rebuilds, and their codes in ``formation/kernel/dynamics.hpp``.
@@ -254,6 +254,37 @@ def resolve_task_reference(dynamics, frame: int, rotation, translation, q_start,
         continuous=np.asarray(continuous, dtype=np.int64), step=float(step), path0=np.ascontiguousarray(path0, dtype=float),
         path_mid=np.ascontiguousarray(path_mid, dtype=float), path_end=np.ascontiguousarray(path_end, dtype=float),
         ik_gain=float(ik_gain), posture_gain=float(posture_gain), pinv_damping=float(pinv_damping),
+    )
+
+
+def resolve_frame_reference(dynamics, frame: int, rotation, translation, q_start, joints, wrap, rows, oriented: bool,
+                            step: float, path0, path_mid, path_end, rot0, rot_mid, rot_end, *, ik_gain: float,
+                            posture_gain: float, pinv_damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, q̇, q̈)`` of :class:`formation.frame_reference.FrameReference`'s grid, (count, nq), (count, n) twice, compiled.
+
+    Args:
+        dynamics: the leader's model (:func:`dynamics_from_model`, Pinocchio's algorithms: no
+            generated code) with ``frame`` added.
+        rotation, translation: ``world_T_base`` (3, 3) and (3,).
+        q_start: (nq,); joints: (n,) 1 on the joints' velocity rows, 0 on a root's; wrap: the
+            continuous joints' velocity rows; rows: the followed world axes of the position (0, 1, 2);
+            oriented: the orientation's rows follow too.
+        step: the grid step h, s.
+        path0: (count, 9) ``p, ṗ, p̈`` at ``t_k = k h``; path_mid: (count, 6) ``p, ṗ`` at
+            ``t_k + h/2``; path_end: (count, 6) at ``t_k + h`` (m, m/s, m/s²).
+        rot0: (count, 15) ``R_d`` (row-major), ``ω_d``, ``ω̇_d`` at ``t_k``; rot_mid, rot_end: (count, 12)
+            ``R_d``, ``ω_d`` (rad/s, rad/s²); read only when ``oriented``.
+        ik_gain, posture_gain, pinv_damping: k (1/s), k_n (1/s), μ.
+    """
+    require_native()
+    floats = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
+    return _native.resolve_frame_reference(
+        dynamics=dynamics, frame=int(frame), rotation=floats(rotation), translation=floats(translation),
+        q_start=floats(q_start), joints=np.asarray(joints, dtype=np.int64), wrap=np.asarray(wrap, dtype=np.int64),
+        rows=np.asarray(rows, dtype=np.int64), oriented=bool(oriented), step=float(step), path0=floats(path0),
+        path_mid=floats(path_mid), path_end=floats(path_end), rot0=floats(rot0), rot_mid=floats(rot_mid),
+        rot_end=floats(rot_end), ik_gain=float(ik_gain), posture_gain=float(posture_gain),
+        pinv_damping=float(pinv_damping),
     )
 
 

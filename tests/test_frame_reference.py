@@ -176,3 +176,95 @@ def test_a_reference_of_the_wrong_sizes_is_refused_with_both_sizes():
     graph = FormationGraph([base("b")], [], leader="b")
     with pytest.raises(LeaderReferenceError, match="'b' has 4 coordinates and 3 velocities, its reference has 3$"):
         FormationRegulation(graph, ConstantReference(np.zeros(3)), damping=1.0, leader_stiffness=1.0)
+
+
+def _signed_arm() -> Robot:
+    """A fixed-base arm with an axis of (0, −1, 0) (the compiled model's signed coordinates) and a continuous wrist."""
+    model = pin.Model()
+    rng = np.random.default_rng(11)
+    parent = 0
+    for k, joint in enumerate((pin.JointModelRZ(), pin.JointModelRevoluteUnaligned(np.array([0.0, -1.0, 0.0])),
+                               pin.JointModelRY(), pin.JointModelRUBX())):
+        offset = pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.3]) if k else np.zeros(3))
+        parent = model.addJoint(parent, joint, offset, f"j{k}")
+        A = rng.normal(size=(3, 3))
+        model.appendBodyToJoint(parent, pin.Inertia(rng.uniform(1, 2), rng.uniform(-0.1, 0.1, 3), A @ A.T * 0.02 + 0.01 * np.eye(3)),
+                                pin.SE3.Identity())
+    model.addFrame(pin.Frame("tool", parent, 0, pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.2])), pin.FrameType.OP_FRAME))
+    return Robot("signed", model, pin.SE3(pin.rpy.rpyToMatrix(0.1, -0.2, 0.4), np.array([0.3, -0.1, 0.2])))
+
+
+def _resolutions():
+    """(robot, frame, path, q_start, duration, axes) for the compiled and the Python loop alike."""
+    from moving_teams import flying_arm, wheeled_arm
+
+    out = []
+    robot = flyer("f")
+    out.append((robot, "nose", PATH, _start_on(robot, "nose", PATH), 3.2, "xyz"))
+    robot = base("b")
+    plane = FrameWaypoints([0.0, 2.0, 4.0], [[0, 0, 0], [2.0, 0.5, 0], [2.5, 2.0, 0]], orientations=[[0, 0, 0], [0, 0, 0.5], [0, 0, 1.5]])
+    out.append((robot, "base_link", plane, robot.neutral(), 4.2, "xy"))
+    robot = mobile_arm("m")
+    q0 = robot.configuration_from([0.4, -0.8], root_xyz=(0.3, -0.2, 0.0), root_rpy=(0.0, 0.0, 0.6))
+    circle = CirclePath(center=robot.frame_position(q0, "tool") - [0.2, 0.0, 0.0], radius=0.2, frequency=0.25, normal=(0, 0, 1))
+    out.append((robot, "tool", circle, q0, 3.0, "xyz"))
+    robot = wheeled_arm("w")  # a planar root, a continuous turret: the posture's difference the short way
+    q0 = robot.configuration_from([2.9, 1.0], root_xyz=(0.1, 0.2, 0.0), root_rpy=(0.0, 0.0, -0.4))
+    start = robot.frame_position(q0, "tool")  # (the elbow bent, away from its stretched singularity)
+    line = FrameWaypoints([0.0, 1.5], [start, start + [0.2, -0.15, 0.05]])
+    out.append((robot, "tool", line, q0, 2.0, "xyz"))
+    robot = flying_arm("a")
+    q0 = robot.configuration_from([0.3, 3.0], root_xyz=(0.0, 0.0, 1.0), root_rpy=(0.1, 0.0, 0.2))
+    pose = FrameWaypoints([0.0, 2.0], [robot.frame_position(q0, "tool"), robot.frame_position(q0, "tool") + [0.3, 0.2, -0.1]],
+                          orientations=[robot.frame_placement(q0, "tool").rotation, pin.rpy.rpyToMatrix(0.4, -0.3, 1.0)])
+    out.append((robot, "tool", pose, q0, 2.5, "xyz"))
+    robot = _signed_arm()  # a fixed base (the group laws are +), a base placement, a full pose on an arm
+    q0 = np.array([0.2, -0.4, 0.7, 3.0])
+    tool = robot.frame_placement(q0, "tool")
+    pose = FrameWaypoints([0.0, 1.5], [tool.translation, tool.translation + [0.05, 0.05, -0.05]],
+                          orientations=[tool.rotation, tool.rotation @ pin.exp3(np.array([0.2, 0.0, 0.3]))])
+    out.append((robot, "tool", pose, q0, 2.0, "xz"))
+    return out
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_the_compiled_resolution_equals_the_python_loop(case):
+    """The compiled grid (formation/kernel/frame_reference.hpp) equals the Python loop's to rounding, on
+    planar and free-flying roots, continuous joints, signed axes, a base placement, with and without orientation."""
+    robot, frame, path, q0, duration, axes = _resolutions()[case]
+    compiled = FrameReference(robot, frame, path, q0, duration, axes=axes, method="compiled")
+    python = FrameReference(robot, frame, path, q0, duration, axes=axes, method="python")
+    assert (compiled.method, python.method) == ("compiled", "python")
+    assert compiled.q.shape == python.q.shape == (int(np.ceil(duration / 2e-3)) + 1, robot.nq)
+    np.testing.assert_allclose(compiled.q, python.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compiled.v, python.v, rtol=0, atol=1e-11 * max(1.0, np.abs(python.v).max()))
+    np.testing.assert_allclose(compiled.a, python.a, rtol=0, atol=1e-10 * max(1.0, np.abs(python.a).max()))
+    assert np.abs(python.v).max() > 0.05  # (the frame moves: a comparison of still grids would show nothing)
+
+
+def test_auto_resolution_falls_back_to_python_without_the_compiled_loop(monkeypatch):
+    from formation import native
+
+    robot, frame, path, q0, duration, axes = _resolutions()[1]
+    assert FrameReference(robot, frame, path, q0, 0.5, axes=axes).method == "compiled"
+    monkeypatch.setattr(native, "native_available", lambda: False)
+    monkeypatch.setattr(native, "native_unavailable_reason", lambda: "the compiled extension is not built")
+    reference = FrameReference(robot, frame, path, q0, 0.5, axes=axes)
+    assert reference.method == "python" and "not built" in reference.fallback_reason
+    with pytest.raises(Exception, match="not built"):
+        FrameReference(robot, frame, path, q0, 0.5, axes=axes, method="compiled")
+    with pytest.raises(LeaderReferenceError, match=r"unknown resolution method 'fast'; valid: .*'compiled'"):
+        FrameReference(robot, frame, path, q0, 0.5, axes=axes, method="fast")
+
+
+def test_frame_waypoints_sampled_many_at_once_equal_one_at_a_time():
+    times = np.concatenate([[-1.0, 0.0], np.linspace(0.0, 3.0, 301), [1.0, 2.5, 3.0, 4.0]])
+    many = PATH.sample_many(times), PATH.orientation_many(times)
+    for k, t in enumerate(times):
+        one = PATH.sample(t), PATH.orientation(t)
+        for got, want in zip((*many[0], *many[1]), (*one[0], *one[1])):
+            np.testing.assert_allclose(got[k], want, rtol=0, atol=1e-13)
+    still = FrameWaypoints([1.0], [[1.0, 2.0, 3.0]], orientations=[[0.0, 0.0, 1.0]])
+    p, v, a = still.sample_many(np.array([0.0, 1.0, 2.0]))
+    assert (p == [1.0, 2.0, 3.0]).all() and not (v.any() or a.any())
+    np.testing.assert_allclose(still.orientation_many(np.array([0.5]))[0][0], pin.rpy.rpyToMatrix(0, 0, 1.0), atol=1e-15)

@@ -9,6 +9,7 @@
 // (benchmarks/bench_formation.py).
 
 #include "kernel.hpp"
+#include "frame_reference.hpp"
 #include "log6.hpp"
 #include "record_pool.hpp"
 #include "task_reference.hpp"
@@ -240,6 +241,62 @@ py::tuple resolve_task_reference(const Dynamics &dynamics, int frame, const Arra
   return py::make_tuple(q, v, a);
 }
 
+// The leader's frame-path resolution on its manifold (frame_reference.hpp) on `dynamics`' frame `frame`.
+py::tuple resolve_frame_reference(const Dynamics &dynamics, int frame, const Array &rotation, const Array &translation,
+                                  const Array &q_start, const IndexArray &joints, const IndexArray &wrap,
+                                  const IndexArray &rows, bool oriented, double step, const Array &path0,
+                                  const Array &path_mid, const Array &path_end, const Array &rot0, const Array &rot_mid,
+                                  const Array &rot_end, double ik_gain, double posture_gain, double pinv_damping) {
+  if (dynamics.library() != nullptr)
+    throw std::invalid_argument("resolve_frame_reference: a model without generated code (Pinocchio's kinematics)");
+  const int n = dynamics.nv(), nq = dynamics.nq();
+  if (path0.ndim() != 2 || path0.shape(1) != 9) throw std::invalid_argument("path0: (count, 9)");
+  const py::ssize_t count = path0.shape(0);
+  if (count < 1) throw std::invalid_argument("path0: at least one row");
+  frame_reference::Problem problem;
+  problem.robot = &dynamics;
+  problem.frame = frame;
+  problem.R_base = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(data_of(rotation, 9, "rotation (3, 3)"));
+  problem.t_base = Eigen::Map<const Eigen::Vector3d>(data_of(translation, 3, "translation (3,)"));
+  problem.oriented = oriented;
+  problem.k = ik_gain;
+  problem.k_n = posture_gain;
+  problem.mu = pinv_damping;
+  problem.q_start = Eigen::Map<const Vec>(data_of(q_start, nq, "q_start (nq,)"), nq);
+  const std::int64_t *mask = indices_of(joints, n, "joints (nv,)");
+  problem.joints.resize(n);
+  for (int i = 0; i < n; i++) problem.joints[i] = mask[i] ? -posture_gain : 0.0;
+  for (py::ssize_t i = 0; i < wrap.size(); i++) {
+    const auto c = wrap.data()[i];
+    if (c < 0 || c >= n) throw std::invalid_argument("wrap: velocity rows in 0 .. nv - 1");
+    problem.wrap.push_back(static_cast<int>(c));
+  }
+  for (py::ssize_t i = 0; i < rows.size(); i++) {
+    const auto a = rows.data()[i];
+    if (a < 0 || a > 2) throw std::invalid_argument("rows: world axes in 0 .. 2");
+    problem.rows.push_back(static_cast<int>(a));
+  }
+  if (problem.rows.empty() && !oriented) throw std::invalid_argument("rows: at least one axis, or the orientation");
+  if (frame < 0 || frame >= dynamics.model().nframes) throw std::invalid_argument("resolve_frame_reference: no such frame");
+  const double *mid = data_of(path_mid, size_product(count, 6, "path_mid"), "path_mid (count, 6)");
+  const double *end = data_of(path_end, size_product(count, 6, "path_end"), "path_end (count, 6)");
+  const double *r0 = nullptr, *rm = nullptr, *re = nullptr;
+  if (oriented) {
+    r0 = data_of(rot0, size_product(count, 15, "rot0"), "rot0 (count, 15)");
+    rm = data_of(rot_mid, size_product(count, 12, "rot_mid"), "rot_mid (count, 12)");
+    re = data_of(rot_end, size_product(count, 12, "rot_end"), "rot_end (count, 12)");
+  }
+  size_product(count, nq, "the resolved grid");
+  py::array_t<double> q({count, static_cast<py::ssize_t>(nq)}), v({count, static_cast<py::ssize_t>(n)}),
+      a({count, static_cast<py::ssize_t>(n)});
+  {
+    py::gil_scoped_release release;
+    frame_reference::resolve(problem, static_cast<long>(count), step, path0.data(), mid, end, r0, rm, re,
+                             q.mutable_data(), v.mutable_data(), a.mutable_data());
+  }
+  return py::make_tuple(q, v, a);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_native, m) {
@@ -293,6 +350,12 @@ PYBIND11_MODULE(_native, m) {
         py::arg("path0"), py::arg("path_mid"), py::arg("path_end"), py::arg("ik_gain"), py::arg("posture_gain"),
         py::arg("pinv_damping"),
         "(q, q̇, q̈) of the leader's task-space resolution on the grid (formation.task_reference)");
+  m.def("resolve_frame_reference", &resolve_frame_reference, py::kw_only(), py::arg("dynamics"), py::arg("frame"),
+        py::arg("rotation"), py::arg("translation"), py::arg("q_start"), py::arg("joints"), py::arg("wrap"),
+        py::arg("rows"), py::arg("oriented"), py::arg("step"), py::arg("path0"), py::arg("path_mid"),
+        py::arg("path_end"), py::arg("rot0"), py::arg("rot_mid"), py::arg("rot_end"), py::arg("ik_gain"),
+        py::arg("posture_gain"), py::arg("pinv_damping"),
+        "(q, q̇, q̈) of the leader's frame-path resolution on its manifold, on the grid (formation.frame_reference)");
   // the recording's memory, kept between runs (record_pool.hpp; formation/native.py: record_arrays)
   py::class_<record_pool::Block>(m, "RecordBlock", py::buffer_protocol())
       .def(py::init<std::size_t, int>(), py::kw_only(), py::arg("bytes"), py::arg("threads"),

@@ -257,6 +257,19 @@ class Dynamics {
     Jdot = d.dJ6 * sign_.asDiagonal();
   }
 
+  // A frame's placement (R, p) in the base frame, its LOCAL_WORLD_ALIGNED Jacobian (6, nv: [ṗ; ω] in
+  // the base frame) and its time variation, after kinematics(q, v) on Pinocchio's generic algorithms
+  // (Robot.frame_terms and frame_jacobian_time_variation before their base rotation).
+  void frame_aligned(DynamicsData &d, int id, Eigen::Matrix3d &R, Eigen::Vector3d &p, Eigen::Ref<Mat> J,
+                     Eigen::Ref<Mat> Jdot) const {
+    if (generated_) throw std::logic_error("frame_aligned: this model runs generated code, whose kinematics() skips Pinocchio's");
+    const auto fid = generic_frame(d, id, pin::LOCAL_WORLD_ALIGNED);
+    R = d.data->oMf[fid].rotation();
+    p = d.data->oMf[fid].translation();
+    J = d.J6 * sign_.asDiagonal();
+    Jdot = d.dJ6 * sign_.asDiagonal();
+  }
+
   // τ = H a + C(q, v) v + G  (with the signs: S rnea(S q, S v, S a))
   const Vec &rnea(DynamicsData &d, const Eigen::Ref<const Vec> &q, const Eigen::Ref<const Vec> &v,
                   const Eigen::Ref<const Vec> &a) const {
