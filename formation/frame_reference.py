@@ -100,19 +100,7 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         self._joints = np.ones(robot.n)
         self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
         self._last = None  # (t, (q, q̇, q̈)) of the last time between grid points
-        if method not in METHODS:
-            raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {list_choices(METHODS)}")
-        self.method, self.fallback_reason = "python", ""
-        if method != "python":
-            try:
-                self.q, self.v, self.a = self._resolve_compiled(count)
-                self.method = "compiled"
-            except FastPathUnsupportedError as error:
-                if method == "compiled":
-                    raise
-                self.fallback_reason = str(error)
-        if self.method == "python":
-            self._resolve_python(count)
+        self._resolve_grid(count, method, METHODS, self._resolve_compiled, FastPathUnsupportedError)
         if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.a))):
             raise LeaderReferenceError(f"the frame path of {robot.name!r} could not be resolved (non-finite configurations)")
 

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .codegen.errors import CodegenUnavailable
-from .errors import LeaderReferenceError
+from .errors import LeaderReferenceError, list_choices
 from .linalg import damped_pseudo_inverse, damped_pseudo_inverse_rate
 from .reference import LeaderReference, ReferenceSample
 from .robot import Robot
@@ -131,6 +131,25 @@ class FramePathResolution:
         self.step = float(step)
         return int(np.ceil(duration / step)) + 1
 
+    def _resolve_grid(self, count: int, method: str, methods: tuple[str, str, str], compiled, unavailable) -> None:
+        """Resolve the grid into ``q``, ``v``, ``a``: ``methods`` are ``(auto, compiled, python)``; ``compiled(count)``
+        gives the grid or raises ``unavailable``, then auto takes ``_resolve_python(count)``, the specification
+        (:attr:`method` says which ran, :attr:`fallback_reason` why auto fell back)."""
+        auto, fast, python = methods
+        if method not in methods:
+            raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {list_choices(methods)}")
+        self.method, self.fallback_reason = python, ""
+        if method != python:
+            try:
+                self.q, self.v, self.a = compiled(count)
+                self.method = fast
+            except unavailable as error:
+                if method == fast:
+                    raise
+                self.fallback_reason = str(error)
+        if self.method == python:
+            self._resolve_python(count)
+
     def _held(self, t: float) -> ReferenceSample | None:
         """The sample at or before the grid's start, or at or after its end (then still); None in between."""
         last = len(self.q) - 1
@@ -188,19 +207,7 @@ class TaskSpaceReference(FramePathResolution, LeaderReference):
                 "formation.frame_reference.FrameReference"
             )
         count = self._keep_settings(robot, frame, path, q_start, robot.n, duration, step, ik_gain, posture_gain, pinv_damping)
-        if method not in METHODS:
-            raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {', '.join(METHODS)}")
-        self.method, self.fallback_reason = "pinocchio", ""
-        if method != "pinocchio":
-            try:
-                self.q, self.v, self.a = self._resolve_generated(count)
-                self.method = "generated"
-            except CodegenUnavailable as error:
-                if method == "generated":
-                    raise
-                self.fallback_reason = str(error)
-        if self.method == "pinocchio":
-            self._resolve_python(count)
+        self._resolve_grid(count, method, METHODS, self._resolve_generated, CodegenUnavailable)
         if not np.all(np.isfinite(self.q)):
             raise LeaderReferenceError(f"the task-space path of {robot.name!r} could not be resolved (non-finite joints)")
 

@@ -115,7 +115,7 @@ def test_generated_loop_falls_back_without_codegen(monkeypatch):
     path = CirclePath(ur5.frame_position(Q0, "tool0") - [0.1, 0, 0], radius=0.1, frequency=0.25)
     reference = TaskSpaceReference(ur5, "tool0", path, Q0, duration=0.1)
     assert reference.method == "pinocchio" and "FORMATION_CODEGEN" in reference.fallback_reason
-    with pytest.raises(LeaderReferenceError, match="valid: auto, generated, pinocchio"):
+    with pytest.raises(LeaderReferenceError, match="valid: 'auto', 'generated', 'pinocchio'"):
         TaskSpaceReference(ur5, "tool0", path, Q0, duration=0.1, method="fast")
 
 
