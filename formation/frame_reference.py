@@ -100,9 +100,51 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         self._joints = np.ones(robot.n)
         self._joints[robot.space.root_rows()] = 0.0  # the posture acts on the joints only
         self._last = None  # (t, (q, q̇, q̈)) of the last time between grid points
+        self._native = None  # the compiled resolution's settings (_problem)
         self._resolve_grid(count, method, METHODS, self._resolve_compiled, FastPathUnsupportedError)
         if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.a))):
             raise LeaderReferenceError(f"the frame path of {robot.name!r} could not be resolved (non-finite configurations)")
+
+    def _problem(self) -> dict:
+        """The compiled resolution's settings (:func:`formation.native.frame_reference_problem`), made once.
+
+        Raises:
+            FastPathUnsupportedError: the extension is not built, or a joint it does not rebuild.
+        """
+        if self._native is None:
+            from . import native
+
+            if not native.native_available():
+                raise FastPathUnsupportedError(native.native_unavailable_reason())
+            robot = self.robot
+            dynamics = native.dynamics_from_model(robot.model, robot.name)
+            frame = robot.model.frames[self._fid]
+            base = robot.base_placement
+            self._native = native.frame_reference_problem(
+                dynamics, dynamics.add_frame(int(frame.parentJoint), frame.placement.homogeneous), base.rotation,
+                base.translation, self.q_start, self._joints.astype(np.int64),
+                np.flatnonzero(robot.continuous) - (robot.nq - robot.n), self._rows, self.oriented,
+                ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
+            )
+        return self._native
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_native"] = None  # (the compiled model does not pickle; it is made again on use)
+        return state
+
+    def _path_rows(self, times: np.ndarray, accelerations: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The path at ``times`` (K,) as the compiled resolution reads it: ``p, ṗ[, p̈]`` (K, 6 or 9) and
+        ``R_d, ω_d[, ω̇_d]`` (K, 12 or 15; zeros for a path of positions only)."""
+        p, v, a = self.path.sample_many(times)
+        path = np.hstack([p, v, a] if accelerations else [p, v])
+        rotations = np.zeros((len(times), 15 if accelerations else 12))
+        if self.oriented:
+            R, w, w_dot = _orientations(self.path, times)
+            rotations[:, :9], rotations[:, 9:12] = R.reshape(len(times), 9), w
+            if accelerations:
+                rotations[:, 12:] = w_dot
+        return path, rotations
 
     def _resolve_compiled(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The grid by the compiled loop's resolution (``formation/kernel/frame_reference.hpp``).
@@ -112,31 +154,12 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         """
         from . import native
 
-        if not native.native_available():
-            raise FastPathUnsupportedError(native.native_unavailable_reason())
-        robot, h = self.robot, self.step
-        dynamics = native.dynamics_from_model(robot.model, robot.name)
-        frame = robot.model.frames[self._fid]
-        index = dynamics.add_frame(int(frame.parentJoint), frame.placement.homogeneous)
+        problem, h = self._problem(), self.step
         t = np.arange(count) * h  # t_k = k h, as the Python loop computes it, and its stage times
-        times = (t, t + 0.5 * h, t + 1.0 * h)
-        path = [np.hstack(self.path.sample_many(at)) for at in times]
-        rotations = [np.zeros((count, 15)), np.zeros((count, 12)), np.zeros((count, 12))]
-        if self.oriented:
-            for table, at in zip(rotations, times):
-                R, w, w_dot = _orientations(self.path, at)
-                table[:, :9], table[:, 9:12] = R.reshape(count, 9), w
-                if table.shape[1] == 15:
-                    table[:, 12:] = w_dot
-        base = robot.base_placement
-        return native.resolve_frame_reference(
-            dynamics=dynamics, frame=index, rotation=base.rotation, translation=base.translation, q_start=self.q_start,
-            joints=self._joints.astype(np.int64), wrap=np.flatnonzero(robot.continuous) - (robot.nq - robot.n),
-            rows=np.array(self._rows, dtype=np.int64), oriented=self.oriented, step=h,
-            path0=path[0], path_mid=path[1][:, :6], path_end=path[2][:, :6],
-            rot0=rotations[0], rot_mid=rotations[1], rot_end=rotations[2],
-            ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
-        )
+        (path0, rot0), (path_mid, rot_mid), (path_end, rot_end) = (
+            self._path_rows(t, True), self._path_rows(t + 0.5 * h, False), self._path_rows(t + 1.0 * h, False))
+        return native.resolve_frame_reference(problem, step=h, path0=path0, path_mid=path_mid, path_end=path_end,
+                                              rot0=rot0, rot_mid=rot_mid, rot_end=rot_end)
 
     def _resolve_python(self, count: int) -> None:
         """The grid by the Python loop on Pinocchio (the specification; the fallback)."""
@@ -195,6 +218,39 @@ class FrameReference(FramePathResolution, ConfigurationReference):
         return velocity, acceleration
 
     # -- the reference ----------------------------------------------------------------
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`sample` at each of ``times``: (K, nq), (K, n), (K, n). Times between grid points (a control
+        period the grid's step does not divide) take their RK4 step in one call of the compiled resolution
+        where the grid was resolved so, equal to :meth:`sample`'s to rounding."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        if self.method != "compiled":
+            return super().sample_many(times)
+        last, step = len(self.q) - 1, self.step
+        q = np.empty((len(times), self.robot.nq))
+        v, a = np.zeros((len(times), self.robot.n)), np.zeros((len(times), self.robot.n))
+        nearest = np.rint(times / step)  # (half to even, as round)
+        early, late = times <= 0.0, times >= last * step
+        grid = ~(early | late) & (np.abs(times - nearest * step) <= 1e-9 * step)
+        between = ~(early | late | grid)
+        q[early], v[early], a[early] = self.q[0], self.v[0], self.a[0]
+        q[late] = self.q[last]  # (at rest after the grid)
+        index = nearest[grid].astype(np.intp)
+        q[grid], v[grid], a[grid] = self.q[index], self.v[index], self.a[index]
+        if between.any():
+            from . import native
+
+            t = times[between]
+            k = np.minimum((t / step).astype(np.intp), last - 1)
+            start = k * step
+            h = t - start
+            (path_mid, rot_mid), (path_end, rot_end), (path_t, rot_t) = (
+                self._path_rows(start + 0.5 * h, False), self._path_rows(start + 1.0 * h, False), self._path_rows(t, True))
+            q[between], v[between], a[between] = native.frame_reference_between(
+                self._problem(), q_grid=self.q[k], v_grid=self.v[k], h=h, path_mid=path_mid, path_end=path_end,
+                path_t=path_t, rot_mid=rot_mid, rot_end=rot_end, rot_t=rot_t,
+            )
+        return q, v, a
 
     def sample(self, t: float) -> ReferenceSample:
         held = self._held(t)

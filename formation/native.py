@@ -52,6 +52,7 @@ else:
     _IMPORT_ERROR = ""
 
 __all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options", "resolve_frame_reference",
+           "frame_reference_between", "frame_reference_problem",
            "record_pool", "ROOT_JOINT_KINDS"]
 
 #: Pinocchio joint types the compiled loop rebuilds, and their codes in ``formation/kernel/dynamics.hpp``.
@@ -257,10 +258,44 @@ def resolve_task_reference(dynamics, frame: int, rotation, translation, q_start,
     )
 
 
-def resolve_frame_reference(dynamics, frame: int, rotation, translation, q_start, joints, wrap, rows, oriented: bool,
-                            step: float, path0, path_mid, path_end, rot0, rot_mid, rot_end, *, ik_gain: float,
-                            posture_gain: float, pinv_damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resolve_frame_reference(problem: dict, *, step: float, path0, path_mid, path_end, rot0, rot_mid,
+                            rot_end) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(q, q̇, q̈)`` of :class:`formation.frame_reference.FrameReference`'s grid, (count, nq), (count, n) twice, compiled.
+
+    Args:
+        problem: the resolution's settings (:func:`frame_reference_problem`).
+        step: the grid step h, s.
+        path0: (count, 9) ``p, ṗ, p̈`` at ``t_k = k h``; path_mid: (count, 6) ``p, ṗ`` at
+            ``t_k + h/2``; path_end: (count, 6) at ``t_k + h`` (m, m/s, m/s²).
+        rot0: (count, 15) ``R_d`` (row-major), ``ω_d``, ``ω̇_d`` at ``t_k``; rot_mid, rot_end: (count, 12)
+            ``R_d``, ``ω_d`` (rad/s, rad/s²); read only when the path is oriented.
+    """
+    require_native()
+    return _native.resolve_frame_reference(
+        **problem, step=float(step), **{name: _floats(table) for name, table in (
+            ("path0", path0), ("path_mid", path_mid), ("path_end", path_end), ("rot0", rot0), ("rot_mid", rot_mid),
+            ("rot_end", rot_end))},
+    )
+
+
+def frame_reference_between(problem: dict, *, q_grid, v_grid, h, path_mid, path_end, path_t, rot_mid, rot_end,
+                            rot_t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, q̇, q̈)`` of :class:`formation.frame_reference.FrameReference` at times between its grid points, compiled:
+    one RK4 step of ``h`` (M,) from each grid point before them (``q_grid`` (M, nq), its velocity ``v_grid``),
+    the path at the step's middle and end (``path_mid``, ``path_end`` (M, 6); ``rot_mid``, ``rot_end`` (M, 12))
+    and at the time itself (``path_t`` (M, 9), ``rot_t`` (M, 15)), as :func:`resolve_frame_reference` takes them."""
+    require_native()
+    return _native.frame_reference_between(
+        **problem, **{name: _floats(table) for name, table in (
+            ("q_grid", q_grid), ("v_grid", v_grid), ("h", h), ("path_mid", path_mid), ("path_end", path_end),
+            ("path_t", path_t), ("rot_mid", rot_mid), ("rot_end", rot_end), ("rot_t", rot_t))},
+    )
+
+
+def frame_reference_problem(dynamics, frame: int, rotation, translation, q_start, joints, wrap, rows, oriented: bool,
+                            *, ik_gain: float, posture_gain: float, pinv_damping: float) -> dict:
+    """The settings of a compiled frame-path resolution, as :func:`resolve_frame_reference` and
+    :func:`frame_reference_between` take them.
 
     Args:
         dynamics: the leader's model (:func:`dynamics_from_model`, Pinocchio's algorithms: no
@@ -269,23 +304,18 @@ def resolve_frame_reference(dynamics, frame: int, rotation, translation, q_start
         q_start: (nq,); joints: (n,) 1 on the joints' velocity rows, 0 on a root's; wrap: the
             continuous joints' velocity rows; rows: the followed world axes of the position (0, 1, 2);
             oriented: the orientation's rows follow too.
-        step: the grid step h, s.
-        path0: (count, 9) ``p, ṗ, p̈`` at ``t_k = k h``; path_mid: (count, 6) ``p, ṗ`` at
-            ``t_k + h/2``; path_end: (count, 6) at ``t_k + h`` (m, m/s, m/s²).
-        rot0: (count, 15) ``R_d`` (row-major), ``ω_d``, ``ω̇_d`` at ``t_k``; rot_mid, rot_end: (count, 12)
-            ``R_d``, ``ω_d`` (rad/s, rad/s²); read only when ``oriented``.
         ik_gain, posture_gain, pinv_damping: k (1/s), k_n (1/s), μ.
     """
-    require_native()
-    floats = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
-    return _native.resolve_frame_reference(
-        dynamics=dynamics, frame=int(frame), rotation=floats(rotation), translation=floats(translation),
-        q_start=floats(q_start), joints=np.asarray(joints, dtype=np.int64), wrap=np.asarray(wrap, dtype=np.int64),
-        rows=np.asarray(rows, dtype=np.int64), oriented=bool(oriented), step=float(step), path0=floats(path0),
-        path_mid=floats(path_mid), path_end=floats(path_end), rot0=floats(rot0), rot_mid=floats(rot_mid),
-        rot_end=floats(rot_end), ik_gain=float(ik_gain), posture_gain=float(posture_gain),
-        pinv_damping=float(pinv_damping),
+    return dict(
+        dynamics=dynamics, frame=int(frame), rotation=_floats(rotation), translation=_floats(translation),
+        q_start=_floats(q_start), joints=np.asarray(joints, dtype=np.int64), wrap=np.asarray(wrap, dtype=np.int64),
+        rows=np.asarray(rows, dtype=np.int64), oriented=bool(oriented), ik_gain=float(ik_gain),
+        posture_gain=float(posture_gain), pinv_damping=float(pinv_damping),
     )
+
+
+def _floats(array) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=float)
 
 
 def size_errors() -> tuple[type[BaseException], ...]:

@@ -268,3 +268,34 @@ def test_frame_waypoints_sampled_many_at_once_equal_one_at_a_time():
     p, v, a = still.sample_many(np.array([0.0, 1.0, 2.0]))
     assert (p == [1.0, 2.0, 3.0]).all() and not (v.any() or a.any())
     np.testing.assert_allclose(still.orientation_many(np.array([0.5]))[0][0], pin.rpy.rpyToMatrix(0, 0, 1.0), atol=1e-15)
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_times_between_grid_points_equal_one_step_of_the_python_loop(case):
+    """sample_many at a control period the grid's step does not divide (1.5 ms against 2 ms): the compiled
+    step from the grid point before each time equals :meth:`FrameReference.sample` of the Python loop."""
+    robot, frame, path, q0, duration, axes = _resolutions()[case]
+    compiled = FrameReference(robot, frame, path, q0, duration, axes=axes, method="compiled")
+    python = FrameReference(robot, frame, path, q0, duration, axes=axes, method="python")
+    times = np.concatenate([[-0.1, 0.0], np.arange(1, int(duration / 1.5e-3) + 3) * 1.5e-3, [duration + 1.0]])
+    q, v, a = compiled.sample_many(times)
+    between = 0
+    for k, t in enumerate(times):
+        want = python.sample(float(t))
+        between += python._last is not None and python._last[0] == float(t)
+        np.testing.assert_allclose(q[k], want.position, rtol=0, atol=1e-12, err_msg=f"t = {t}")
+        np.testing.assert_allclose(v[k], want.velocity, rtol=0, atol=1e-11 * max(1.0, np.abs(python.v).max()))
+        np.testing.assert_allclose(a[k], want.acceleration, rtol=0, atol=1e-10 * max(1.0, np.abs(python.a).max()))
+    assert between > len(times) // 2  # (most times are between grid points: the step is what is compared)
+
+
+def test_a_compiled_resolution_pickles_and_samples_between_grid_points_after():
+    import pickle
+
+    robot, frame, path, q0, duration, axes = _resolutions()[1]
+    reference = FrameReference(robot, frame, path, q0, 1.0, axes=axes)
+    times = np.array([0.0013, 0.5, 0.7771])
+    want = reference.sample_many(times)
+    again = pickle.loads(pickle.dumps(reference))
+    for got, expected in zip(again.sample_many(times), want):
+        np.testing.assert_array_equal(got, expected)

@@ -242,17 +242,14 @@ py::tuple resolve_task_reference(const Dynamics &dynamics, int frame, const Arra
 }
 
 // The leader's frame-path resolution on its manifold (frame_reference.hpp) on `dynamics`' frame `frame`.
-py::tuple resolve_frame_reference(const Dynamics &dynamics, int frame, const Array &rotation, const Array &translation,
-                                  const Array &q_start, const IndexArray &joints, const IndexArray &wrap,
-                                  const IndexArray &rows, bool oriented, double step, const Array &path0,
-                                  const Array &path_mid, const Array &path_end, const Array &rot0, const Array &rot_mid,
-                                  const Array &rot_end, double ik_gain, double posture_gain, double pinv_damping) {
+frame_reference::Problem frame_problem(const Dynamics &dynamics, int frame, const Array &rotation,
+                                       const Array &translation, const Array &q_start, const IndexArray &joints,
+                                       const IndexArray &wrap, const IndexArray &rows, bool oriented, double ik_gain,
+                                       double posture_gain, double pinv_damping) {
   if (dynamics.library() != nullptr)
     throw std::invalid_argument("resolve_frame_reference: a model without generated code (Pinocchio's kinematics)");
   const int n = dynamics.nv(), nq = dynamics.nq();
-  if (path0.ndim() != 2 || path0.shape(1) != 9) throw std::invalid_argument("path0: (count, 9)");
-  const py::ssize_t count = path0.shape(0);
-  if (count < 1) throw std::invalid_argument("path0: at least one row");
+  if (frame < 0 || frame >= dynamics.model().nframes) throw std::invalid_argument("resolve_frame_reference: no such frame");
   frame_reference::Problem problem;
   problem.robot = &dynamics;
   problem.frame = frame;
@@ -277,21 +274,61 @@ py::tuple resolve_frame_reference(const Dynamics &dynamics, int frame, const Arr
     problem.rows.push_back(static_cast<int>(a));
   }
   if (problem.rows.empty() && !oriented) throw std::invalid_argument("rows: at least one axis, or the orientation");
-  if (frame < 0 || frame >= dynamics.model().nframes) throw std::invalid_argument("resolve_frame_reference: no such frame");
-  const double *mid = data_of(path_mid, size_product(count, 6, "path_mid"), "path_mid (count, 6)");
-  const double *end = data_of(path_end, size_product(count, 6, "path_end"), "path_end (count, 6)");
-  const double *r0 = nullptr, *rm = nullptr, *re = nullptr;
-  if (oriented) {
-    r0 = data_of(rot0, size_product(count, 15, "rot0"), "rot0 (count, 15)");
-    rm = data_of(rot_mid, size_product(count, 12, "rot_mid"), "rot_mid (count, 12)");
-    re = data_of(rot_end, size_product(count, 12, "rot_end"), "rot_end (count, 12)");
-  }
+  return problem;
+}
+
+// The path's tables of `count` rows: (p, ṗ[, p̈]) of `width` and, oriented, (R, ω[, ω̇]) of `rot_width`.
+const double *path_table(const Array &table, py::ssize_t count, int width, const char *name) {
+  return data_of(table, size_product(count, width, name), name);
+}
+
+py::tuple resolve_frame_reference(const Dynamics &dynamics, int frame, const Array &rotation, const Array &translation,
+                                  const Array &q_start, const IndexArray &joints, const IndexArray &wrap,
+                                  const IndexArray &rows, bool oriented, double step, const Array &path0,
+                                  const Array &path_mid, const Array &path_end, const Array &rot0, const Array &rot_mid,
+                                  const Array &rot_end, double ik_gain, double posture_gain, double pinv_damping) {
+  const auto problem = frame_problem(dynamics, frame, rotation, translation, q_start, joints, wrap, rows, oriented,
+                                     ik_gain, posture_gain, pinv_damping);
+  if (path0.ndim() != 2 || path0.shape(1) != 9) throw std::invalid_argument("path0: (count, 9)");
+  const py::ssize_t count = path0.shape(0);
+  if (count < 1) throw std::invalid_argument("path0: at least one row");
+  const double *mid = path_table(path_mid, count, 6, "path_mid (count, 6)");
+  const double *end = path_table(path_end, count, 6, "path_end (count, 6)");
+  const double *r0 = oriented ? path_table(rot0, count, 15, "rot0 (count, 15)") : nullptr;
+  const double *rm = oriented ? path_table(rot_mid, count, 12, "rot_mid (count, 12)") : nullptr;
+  const double *re = oriented ? path_table(rot_end, count, 12, "rot_end (count, 12)") : nullptr;
+  const py::ssize_t nq = dynamics.nq(), n = dynamics.nv();
   size_product(count, nq, "the resolved grid");
-  py::array_t<double> q({count, static_cast<py::ssize_t>(nq)}), v({count, static_cast<py::ssize_t>(n)}),
-      a({count, static_cast<py::ssize_t>(n)});
+  py::array_t<double> q({count, nq}), v({count, n}), a({count, n});
   {
     py::gil_scoped_release release;
     frame_reference::resolve(problem, static_cast<long>(count), step, path0.data(), mid, end, r0, rm, re,
+                             q.mutable_data(), v.mutable_data(), a.mutable_data());
+  }
+  return py::make_tuple(q, v, a);
+}
+
+py::tuple frame_reference_between(const Dynamics &dynamics, int frame, const Array &rotation, const Array &translation,
+                                  const Array &q_start, const IndexArray &joints, const IndexArray &wrap,
+                                  const IndexArray &rows, bool oriented, const Array &q_grid, const Array &v_grid,
+                                  const Array &h, const Array &path_mid, const Array &path_end, const Array &path_t,
+                                  const Array &rot_mid, const Array &rot_end, const Array &rot_t, double ik_gain,
+                                  double posture_gain, double pinv_damping) {
+  const auto problem = frame_problem(dynamics, frame, rotation, translation, q_start, joints, wrap, rows, oriented,
+                                     ik_gain, posture_gain, pinv_damping);
+  const py::ssize_t count = h.size(), nq = dynamics.nq(), n = dynamics.nv();
+  const double *qg = path_table(q_grid, count, static_cast<int>(nq), "q_grid (count, nq)");
+  const double *vg = path_table(v_grid, count, static_cast<int>(n), "v_grid (count, nv)");
+  const double *mid = path_table(path_mid, count, 6, "path_mid (count, 6)");
+  const double *end = path_table(path_end, count, 6, "path_end (count, 6)");
+  const double *at = path_table(path_t, count, 9, "path_t (count, 9)");
+  const double *rm = oriented ? path_table(rot_mid, count, 12, "rot_mid (count, 12)") : nullptr;
+  const double *re = oriented ? path_table(rot_end, count, 12, "rot_end (count, 12)") : nullptr;
+  const double *rt = oriented ? path_table(rot_t, count, 15, "rot_t (count, 15)") : nullptr;
+  py::array_t<double> q({count, nq}), v({count, n}), a({count, n});
+  {
+    py::gil_scoped_release release;
+    frame_reference::between(problem, static_cast<long>(count), qg, vg, h.data(), mid, end, at, rm, re, rt,
                              q.mutable_data(), v.mutable_data(), a.mutable_data());
   }
   return py::make_tuple(q, v, a);
@@ -356,6 +393,12 @@ PYBIND11_MODULE(_native, m) {
         py::arg("path_end"), py::arg("rot0"), py::arg("rot_mid"), py::arg("rot_end"), py::arg("ik_gain"),
         py::arg("posture_gain"), py::arg("pinv_damping"),
         "(q, q̇, q̈) of the leader's frame-path resolution on its manifold, on the grid (formation.frame_reference)");
+  m.def("frame_reference_between", &frame_reference_between, py::kw_only(), py::arg("dynamics"), py::arg("frame"),
+        py::arg("rotation"), py::arg("translation"), py::arg("q_start"), py::arg("joints"), py::arg("wrap"),
+        py::arg("rows"), py::arg("oriented"), py::arg("q_grid"), py::arg("v_grid"), py::arg("h"), py::arg("path_mid"),
+        py::arg("path_end"), py::arg("path_t"), py::arg("rot_mid"), py::arg("rot_end"), py::arg("rot_t"),
+        py::arg("ik_gain"), py::arg("posture_gain"), py::arg("pinv_damping"),
+        "(q, q̇, q̈) of the leader's frame-path reference at times between its grid points (formation.frame_reference)");
   // the recording's memory, kept between runs (record_pool.hpp; formation/native.py: record_arrays)
   py::class_<record_pool::Block>(m, "RecordBlock", py::buffer_protocol())
       .def(py::init<std::size_t, int>(), py::kw_only(), py::arg("bytes"), py::arg("threads"),

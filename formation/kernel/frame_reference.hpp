@@ -219,4 +219,43 @@ inline void resolve(const Problem &P, long count, double h, const double *path0,
   }
 }
 
+// Times between grid points (FrameReference.sample): for each row m, one RK4 step of h_m from the
+// grid point before it (q_grid, its velocity v_grid), then the rates at t_m. path_mid, path_end: p, ṗ
+// at start + h/2 and start + h (count × 6); path_t: p, ṗ, p̈ at t (count × 9); rot_*: as resolve's.
+inline void between(const Problem &P, long count, const double *q_grid, const double *v_grid, const double *h,
+                    const double *path_mid, const double *path_end, const double *path_t, const double *rot_mid,
+                    const double *rot_end, const double *rot_t, double *q_out, double *v_out, double *a_out) {
+  const int nq = P.robot->nq(), n = P.robot->nv();
+  Resolver S(P);
+  Vec q(nq), q2(nq), q3(nq), q4(nq), step(n), w1(n), w2(n), w3(n), w4(n), vel(n), acc(n);
+  auto at = [&](const double *path, int width, const double *rot, int rot_width, long m) {
+    const double *row = path + width * m;
+    const double *R = P.oriented ? rot + rot_width * m : nullptr;
+    return PathAt{row, row + 3, width == 9 ? row + 6 : nullptr, R, R ? R + 9 : nullptr,
+                  R && rot_width == 15 ? R + 12 : nullptr};
+  };
+  for (long m = 0; m < count; m++) {
+    q = Eigen::Map<const Vec>(q_grid + m * nq, nq);
+    w1 = Eigen::Map<const Vec>(v_grid + m * n, n);  // (the law's velocity at the grid point: its row)
+    S.integrate(q, (0.5 * h[m]) * w1, q2);
+    S.velocity(at(path_mid, 6, rot_mid, 12, m), q2);
+    w2 = S.T_.vel;
+    S.difference_rate(q, q2, w2);
+    S.integrate(q, (0.5 * h[m]) * w2, q3);
+    S.velocity(at(path_mid, 6, rot_mid, 12, m), q3);
+    w3 = S.T_.vel;
+    S.difference_rate(q, q3, w3);
+    S.integrate(q, h[m] * w3, q4);
+    S.velocity(at(path_end, 6, rot_end, 12, m), q4);
+    w4 = S.T_.vel;
+    S.difference_rate(q, q4, w4);
+    step = (h[m] / 6.0) * (((w1 + 2.0 * w2) + 2.0 * w3) + w4);
+    S.integrate(q, step, q2);
+    S.rates(at(path_t, 9, rot_t, 15, m), q2, vel, acc);
+    Eigen::Map<Vec>(q_out + m * nq, nq) = q2;
+    Eigen::Map<Vec>(v_out + m * n, n) = vel;
+    Eigen::Map<Vec>(a_out + m * n, n) = acc;
+  }
+}
+
 }  // namespace formation::frame_reference
