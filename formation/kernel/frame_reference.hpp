@@ -179,6 +179,37 @@ class Resolver {
   Terms T_;
 };
 
+// Row m of the path's tables: p, ṗ (and p̈ when `width` is 9); R_d, ω_d (and ω̇_d when `rot_width` is 15).
+inline PathAt path_at(const Problem &P, const double *path, int width, const double *rot, int rot_width, long m) {
+  const double *row = path + width * m;
+  const double *R = P.oriented ? rot + rot_width * m : nullptr;
+  return PathAt{row, row + 3, width == 9 ? row + 6 : nullptr, R, R ? R + 9 : nullptr,
+                R && rot_width == 15 ? R + 12 : nullptr};
+}
+
+// One RK4 step of h from q, whose velocity is w1 (rk4_step: the stages q ⊕ ξ, their rates brought
+// back to q's tangent space), the path at the step's middle and end; into out.
+struct Step {
+  explicit Step(int nq, int n) : q2(nq), q3(nq), q4(nq), xi(n), w2(n), w3(n), w4(n) {}
+  void operator()(Resolver &S, const Vec &q, const Vec &w1, double h, const PathAt &mid, const PathAt &end, Vec &out) {
+    S.integrate(q, (0.5 * h) * w1, q2);
+    S.velocity(mid, q2);
+    w2 = S.T_.vel;
+    S.difference_rate(q, q2, w2);
+    S.integrate(q, (0.5 * h) * w2, q3);
+    S.velocity(mid, q3);
+    w3 = S.T_.vel;
+    S.difference_rate(q, q3, w3);
+    S.integrate(q, h * w3, q4);
+    S.velocity(end, q4);
+    w4 = S.T_.vel;
+    S.difference_rate(q, q4, w4);
+    xi = (h / 6.0) * (((w1 + 2.0 * w2) + 2.0 * w3) + w4);
+    S.integrate(q, xi, out);
+  }
+  Vec q2, q3, q4, xi, w2, w3, w4;
+};
+
 // The whole grid: rows g = 0 .. count−1 of q (count × nq), q̇ and q̈ (count × nv), row-major. path0:
 // p, ṗ, p̈ at t_g (count × 9); path_mid, path_end: p, ṗ at t_g + h/2 and t_g + h (count × 6);
 // rot0: R_d, ω_d, ω̇_d at t_g (count × 15); rot_mid, rot_end: R_d, ω_d (count × 12), when oriented.
@@ -187,35 +218,16 @@ inline void resolve(const Problem &P, long count, double h, const double *path0,
                     double *q_out, double *v_out, double *a_out) {
   const int nq = P.robot->nq(), n = P.robot->nv();
   Resolver S(P);
-  Vec q = P.q_start, q2(nq), q3(nq), q4(nq), step(n), w1(n), w2(n), w3(n), w4(n), acc(n);
-  auto at = [&](const double *path, int width, const double *rot, int rot_width, long g) {
-    const double *row = path + width * g;
-    const double *R = P.oriented ? rot + rot_width * g : nullptr;
-    return PathAt{row, row + 3, width == 9 ? row + 6 : nullptr, R, R ? R + 9 : nullptr,
-                  R && rot_width == 15 ? R + 12 : nullptr};
-  };
+  Step step(nq, n);
+  Vec q = P.q_start, next(nq), w1(n), acc(n);
   for (long g = 0; g < count; g++) {
     Eigen::Map<Vec>(q_out + g * nq, nq) = q;
-    S.rates(at(path0, 9, rot0, 15, g), q, w1, acc);
+    S.rates(path_at(P, path0, 9, rot0, 15, g), q, w1, acc);
     Eigen::Map<Vec>(v_out + g * n, n) = w1;
     Eigen::Map<Vec>(a_out + g * n, n) = acc;
     if (g + 1 >= count) break;
-    // rk4_step: the stages q ⊕ ξ, their rates brought back to q's tangent space
-    S.integrate(q, (0.5 * h) * w1, q2);
-    S.velocity(at(path_mid, 6, rot_mid, 12, g), q2);
-    w2 = S.T_.vel;
-    S.difference_rate(q, q2, w2);
-    S.integrate(q, (0.5 * h) * w2, q3);
-    S.velocity(at(path_mid, 6, rot_mid, 12, g), q3);
-    w3 = S.T_.vel;
-    S.difference_rate(q, q3, w3);
-    S.integrate(q, h * w3, q4);
-    S.velocity(at(path_end, 6, rot_end, 12, g), q4);
-    w4 = S.T_.vel;
-    S.difference_rate(q, q4, w4);
-    step = (h / 6.0) * (((w1 + 2.0 * w2) + 2.0 * w3) + w4);
-    S.integrate(q, step, q2);
-    q = q2;
+    step(S, q, w1, h, path_at(P, path_mid, 6, rot_mid, 12, g), path_at(P, path_end, 6, rot_end, 12, g), next);
+    q = next;
   }
 }
 
@@ -227,32 +239,14 @@ inline void between(const Problem &P, long count, const double *q_grid, const do
                     const double *rot_end, const double *rot_t, double *q_out, double *v_out, double *a_out) {
   const int nq = P.robot->nq(), n = P.robot->nv();
   Resolver S(P);
-  Vec q(nq), q2(nq), q3(nq), q4(nq), step(n), w1(n), w2(n), w3(n), w4(n), vel(n), acc(n);
-  auto at = [&](const double *path, int width, const double *rot, int rot_width, long m) {
-    const double *row = path + width * m;
-    const double *R = P.oriented ? rot + rot_width * m : nullptr;
-    return PathAt{row, row + 3, width == 9 ? row + 6 : nullptr, R, R ? R + 9 : nullptr,
-                  R && rot_width == 15 ? R + 12 : nullptr};
-  };
+  Step step(nq, n);
+  Vec q(nq), w1(n), moved(nq), vel(n), acc(n);
   for (long m = 0; m < count; m++) {
     q = Eigen::Map<const Vec>(q_grid + m * nq, nq);
     w1 = Eigen::Map<const Vec>(v_grid + m * n, n);  // (the law's velocity at the grid point: its row)
-    S.integrate(q, (0.5 * h[m]) * w1, q2);
-    S.velocity(at(path_mid, 6, rot_mid, 12, m), q2);
-    w2 = S.T_.vel;
-    S.difference_rate(q, q2, w2);
-    S.integrate(q, (0.5 * h[m]) * w2, q3);
-    S.velocity(at(path_mid, 6, rot_mid, 12, m), q3);
-    w3 = S.T_.vel;
-    S.difference_rate(q, q3, w3);
-    S.integrate(q, h[m] * w3, q4);
-    S.velocity(at(path_end, 6, rot_end, 12, m), q4);
-    w4 = S.T_.vel;
-    S.difference_rate(q, q4, w4);
-    step = (h[m] / 6.0) * (((w1 + 2.0 * w2) + 2.0 * w3) + w4);
-    S.integrate(q, step, q2);
-    S.rates(at(path_t, 9, rot_t, 15, m), q2, vel, acc);
-    Eigen::Map<Vec>(q_out + m * nq, nq) = q2;
+    step(S, q, w1, h[m], path_at(P, path_mid, 6, rot_mid, 12, m), path_at(P, path_end, 6, rot_end, 12, m), moved);
+    S.rates(path_at(P, path_t, 9, rot_t, 15, m), moved, vel, acc);
+    Eigen::Map<Vec>(q_out + m * nq, nq) = moved;
     Eigen::Map<Vec>(v_out + m * n, n) = vel;
     Eigen::Map<Vec>(a_out + m * n, n) = acc;
   }
