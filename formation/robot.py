@@ -355,17 +355,48 @@ class Robot:
         matrix[self._lower] = matrix.T[self._lower]  # copy the upper triangle down
         return matrix
 
-    def mass_matrices(self, configurations: np.ndarray) -> np.ndarray:
-        """``H(q_k)`` of each row of ``configurations`` (K, nq): shape (K, n, n), kg·m².
+    # -- many configurations at once ----------------------------------------------------
+    #
+    # In one call of the compiled loop's copy of the model where it is built and rebuilds this robot (a
+    # thousand configurations cost what ten single calls do), else row by row; the two agree to rounding.
 
-        In one call of the compiled loop's model where it is built and rebuilds this robot (a
-        thousand configurations cost what ten calls of :meth:`mass_matrix` do), else by
-        :meth:`mass_matrix` row by row. Both run Pinocchio's CRBA; they agree to rounding.
-        """
-        configurations = np.asarray(configurations, dtype=float)
+    def mass_matrices(self, configurations: np.ndarray) -> np.ndarray:
+        """``H(q_k)`` of each row of ``configurations`` (K, nq): shape (K, n, n), kg·m² (Pinocchio's CRBA)."""
+        configurations = self._rows("mass_matrices", configurations)
+        compiled = self._compiled_model()
+        if compiled is None:
+            return np.array([self.mass_matrix(q) for q in configurations]).reshape(-1, self.n, self.n)
+        return compiled.mass_matrices(configurations)
+
+    def differences(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """:meth:`difference` of each row of ``q_from`` and ``q_to`` (K, nq): (K, n)."""
+        q_from, q_to = self._rows("differences", q_from), self._rows("differences", q_to)
+        compiled = self._compiled_model()
+        if compiled is None or self.root is None:  # (an arm's difference is a subtraction already)
+            return np.array([self.difference(a, b) for a, b in zip(q_from, q_to)]).reshape(-1, self.n)
+        wrap = np.flatnonzero(self.continuous) - (self.nq - self.n)  # (velocity rows, behind the root)
+        return compiled.differences(q_from, q_to, wrap)
+
+    def transports(self, q_from: np.ndarray, q_to: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Each row of ``w`` (K, n), a body velocity at ``q_from``, seen at ``q_to``
+        (:meth:`~formation.configuration_space.ConfigurationSpace.transport` of each row): (K, n)."""
+        q_from, q_to = self._rows("transports", q_from), self._rows("transports", q_to)
+        w = np.ascontiguousarray(w, dtype=float)
+        compiled = self._compiled_model()
+        if compiled is None or self.root is None:
+            return np.array([self.space.transport(a, b) @ x for a, b, x in zip(q_from, q_to, w)]).reshape(-1, self.n)
+        return compiled.transports(q_from, q_to, w)
+
+    def _rows(self, method: str, configurations: np.ndarray) -> np.ndarray:
+        configurations = np.ascontiguousarray(configurations, dtype=float)
         if configurations.ndim != 2 or configurations.shape[1] != self.nq:
-            raise ValueError(f"robot {self.name!r}: mass_matrices takes configurations of shape (K, nq = {self.nq}), "
+            raise ValueError(f"robot {self.name!r}: {method} takes configurations of shape (K, nq = {self.nq}), "
                              f"got {configurations.shape}")
+        return configurations
+
+    def _compiled_model(self):
+        """The compiled loop's copy of the model (``formation._native.Dynamics``), made once; ``None`` where the
+        extension is not built or does not rebuild a joint of this robot."""
         if self._batch_dynamics is None:
             self._batch_dynamics = False
             from . import native
@@ -375,9 +406,7 @@ class Robot:
                     self._batch_dynamics = native.dynamics_from_model(self.model, self.name)
                 except FastPathUnsupportedError:  # (a joint the compiled loop does not rebuild)
                     pass
-        if self._batch_dynamics is False:
-            return np.array([self.mass_matrix(q) for q in configurations]).reshape(-1, self.n, self.n)
-        return self._batch_dynamics.mass_matrices(configurations)
+        return self._batch_dynamics or None
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""

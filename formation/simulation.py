@@ -296,12 +296,9 @@ def leader_errors_on_group(result: SimulationResult, leader: Robot) -> Simulatio
     """
     if leader.root is None:
         return result
-    n = len(result.time)
-    q, v = result.q[result.leader], result.v[result.leader]
-    pairs = list(zip(result.leader_reference, q))
-    error = np.array([leader.difference(q_d, q_k) for q_d, q_k in pairs]).reshape(n, leader.n)
-    seen = np.array([leader.space.transport(q_d, q_k) @ v_d for (q_d, q_k), v_d in zip(pairs, result.leader_velocity_reference)])
-    return replace(result, leader_error=error, leader_velocity_error=v - seen.reshape(n, leader.n))
+    q, v, q_d = result.q[result.leader], result.v[result.leader], result.leader_reference
+    seen = leader.transports(q_d, q, result.leader_velocity_reference)
+    return replace(result, leader_error=leader.differences(q_d, q), leader_velocity_error=v - seen)
 
 
 def _zero_states(graph: FormationGraph) -> dict[str, RobotState]:

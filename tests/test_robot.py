@@ -109,3 +109,22 @@ def test_mass_matrices_name_the_shape_they_take():
     robot = Robot.from_urdf("panda", example_robot_urdf(PANDA), locked_joints=FINGERS)
     with pytest.raises(ValueError, match=r"robot 'panda'.*\(K, nq = 7\).*\(3, 9\)"):
         robot.mass_matrices(np.zeros((3, 9)))
+
+
+def test_differences_and_transports_in_one_call_equal_each_one(tmp_path):
+    """q_to ⊖ q_from and the transport of a body velocity, K rows in one call, equal the single calls on every
+    kind of robot (a continuous joint's difference the short way: the rows are far apart)."""
+    from moving_teams import random_state
+
+    rng = np.random.default_rng(9)
+    for robot in _mass_matrix_robots(tmp_path):
+        pairs = [(random_state(robot, rng), random_state(robot, rng)) for _ in range(25)]
+        q_from = np.array([a[0] for a, _ in pairs])
+        q_to = np.array([b[0] for _, b in pairs])
+        q_to[:, robot.continuous] += 2.0  # (continuous angles up to 4.4 rad apart: their differences wrap)
+        w = np.array([a[1] for a, _ in pairs])
+        each = np.array([robot.difference(a, b) for a, b in zip(q_from, q_to)])
+        np.testing.assert_allclose(robot.differences(q_from, q_to), each, rtol=0, atol=1e-12, err_msg=robot.name)
+        seen = np.array([robot.space.transport(a, b) @ x for a, b, x in zip(q_from, q_to, w)])
+        np.testing.assert_allclose(robot.transports(q_from, q_to, w), seen, rtol=0, atol=1e-12, err_msg=robot.name)
+        assert robot.differences(q_from[:0], q_to[:0]).shape == (0, robot.n)

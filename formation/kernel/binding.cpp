@@ -111,6 +111,13 @@ void bind_options(py::module_ &m) {
       .def_readwrite("pin_threads", &RunOptions::pin_threads);
 }
 
+// K, the rows of two (K, nq) tables of configurations of `d`.
+py::ssize_t rows_of(const Dynamics &d, const Array &a, const Array &b) {
+  if (a.ndim() != 2 || b.ndim() != 2 || a.shape(1) != d.nq() || b.shape(1) != d.nq() || a.shape(0) != b.shape(0))
+    throw std::invalid_argument("expected two tables of configurations of one shape (K, nq = " + std::to_string(d.nq()) + ")");
+  return a.shape(0);
+}
+
 void bind_dynamics(py::module_ &m) {
   py::class_<Dynamics, std::shared_ptr<Dynamics>>(m, "Dynamics")
       .def(py::init<const std::vector<int> &, const std::vector<int> &, const Array &, const Array &, const Array &,
@@ -175,6 +182,36 @@ void bind_dynamics(py::module_ &m) {
                Eigen::Map<Mat>(H + k * n * n, n, n) = d.mass_matrix(data, Eigen::Map<const Vec>(q + k * d.nq(), d.nq()));
              return out;
            }, py::arg("configurations"))
+      // q_to ⊖ q_from and the transport of w from q_from to q_to, row by row of K configurations (the leader's
+      // errors on its group along a whole run: formation.simulation.leader_errors_on_group)
+      .def("differences", [](const Dynamics &d, const Array &q_from, const Array &q_to, const IndexArray &wrap) {
+             const py::ssize_t count = rows_of(d, q_from, q_to), nq = d.nq(), n = d.nv();
+             std::vector<int> rows;
+             for (py::ssize_t i = 0; i < wrap.size(); i++) {
+               if (wrap.data()[i] < 0 || wrap.data()[i] >= n) throw std::invalid_argument("wrap: velocity rows in 0 .. nv - 1");
+               rows.push_back(static_cast<int>(wrap.data()[i]));
+             }
+             py::array_t<double> out({count, n});
+             for (py::ssize_t k = 0; k < count; ++k)
+               configuration::difference(d, Eigen::Map<const Vec>(q_from.data() + k * nq, nq),
+                                         Eigen::Map<const Vec>(q_to.data() + k * nq, nq), rows,
+                                         Eigen::Map<Vec>(out.mutable_data() + k * n, n));
+             return out;
+           }, py::arg("q_from"), py::arg("q_to"), py::arg("wrap"))
+      .def("transports", [](const Dynamics &d, const Array &q_from, const Array &q_to, const Array &w) {
+             const py::ssize_t count = rows_of(d, q_from, q_to), nq = d.nq(), n = d.nv();
+             if (w.ndim() != 2 || w.shape(0) != count || w.shape(1) != n)
+               throw std::invalid_argument("expected velocities of shape (K, nv = " + std::to_string(n) + ")");
+             py::array_t<double> out({count, n});
+             if (d.root() < 0) {  // (no root: the identity)
+               std::copy(w.data(), w.data() + count * n, out.mutable_data());
+               return out;
+             }
+             for (py::ssize_t k = 0; k < count; ++k)
+               configuration::transport(d, q_from.data() + k * nq, q_to.data() + k * nq,
+                                        Eigen::Map<const Vec>(w.data() + k * n, n), Eigen::Map<Vec>(out.mutable_data() + k * n, n));
+             return out;
+           }, py::arg("q_from"), py::arg("q_to"), py::arg("w"))
       .def("add_frame", &Dynamics::add_frame, py::arg("parent_joint"), py::arg("placement"))
       .def("use_generated", &Dynamics::use_generated, py::arg("path"))
       .def_property_readonly("generated", &Dynamics::generated)
