@@ -371,8 +371,10 @@ class Robot:
     def differences(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
         """:meth:`difference` of each row of ``q_from`` and ``q_to`` (K, nq): (K, n)."""
         q_from, q_to = self._rows("differences", q_from), self._rows("differences", q_to)
+        if self.root is None:  # (an arm's: a subtraction, its continuous angles wrapped, as difference does)
+            return wrap_angles(q_to - q_from, self.space.continuous) if self.continuous.any() else q_to - q_from
         compiled = self._compiled_model()
-        if compiled is None or self.root is None:  # (an arm's difference is a subtraction already)
+        if compiled is None:
             return np.array([self.difference(a, b) for a, b in zip(q_from, q_to)]).reshape(-1, self.n)
         wrap = np.flatnonzero(self.continuous) - (self.nq - self.n)  # (velocity rows, behind the root)
         return compiled.differences(q_from, q_to, wrap)
@@ -382,8 +384,10 @@ class Robot:
         (:meth:`~formation.configuration_space.ConfigurationSpace.transport` of each row): (K, n)."""
         q_from, q_to = self._rows("transports", q_from), self._rows("transports", q_to)
         w = np.ascontiguousarray(w, dtype=float)
+        if self.root is None:  # (the identity)
+            return w.copy()
         compiled = self._compiled_model()
-        if compiled is None or self.root is None:
+        if compiled is None:
             return np.array([self.space.transport(a, b) @ x for a, b, x in zip(q_from, q_to, w)]).reshape(-1, self.n)
         return compiled.transports(q_from, q_to, w)
 
