@@ -63,7 +63,7 @@ KNOWN = (
     Benchmark("bench_frame_pose.py", ("--reference-duration", "1", "--reference-repeat", "1", "--repeat", "1")),
     Benchmark("bench_threads.py", ("--sizes", "500", "--repeat", "1", "--window", "1")),
     Benchmark("bench_mujoco.py", ("--sizes", "5", "500", "--repeat", "1"), module="mujoco"),
-    Benchmark("bench_study.py", ("--points", "6", "--duration", "2", "--samples", "60", "--rounds", "1")),
+    Benchmark("bench_study.py", ("--points", "6", "--duration", "2", "--samples", "60", "--rounds", "1", "--moving-points", "3")),
     Benchmark("bench_agents.py", ("--round-trips", "200", "--seconds", "1", "--periods", "10,4")),
     Benchmark(
         "bench_instructions.py", program="valgrind",

@@ -19,6 +19,10 @@ alternation round after round, so that a change in the machine's load falls on b
   (the machinery's per-run overhead);
 * **a bare 10 s run**: ``run_scenario`` of ``paper.yaml`` (figures off) against its loop time
   (target within 1.3x).
+* **a moving team**: ``fleet_v.yaml`` (robots on planar roots, the leader's base on a path of poses
+  resolved before the run) at ``--moving-points`` control periods from 1 to 3 ms, 7.5 s each, on 2
+  workers: most periods fall between the resolution's 2 ms grid points. A tree that cannot run it
+  (one from before the moving robots) shows n/a.
 
 /proc/loadavg is printed before, after and with each side's round.
 """
@@ -41,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.yaml"
 INSTANT = ROOT / "scenarios" / "paper_instant.yaml"
 RANDOM_STARTS = ROOT / "studies" / "random_starts.yaml"
+FLEET = ROOT / "scenarios" / "fleet_v.yaml"
 
 
 def loadavg() -> str:
@@ -62,6 +67,15 @@ def short_study(samples: int) -> str:
     text = RANDOM_STARTS.read_text(encoding="utf-8")
     text = text.replace("scenario: ../scenarios/paper_instant.yaml", f"scenario: {INSTANT}")
     return text.replace("samples: 240", f"samples: {samples}")
+
+
+def moving_study(points: int) -> str:
+    """``fleet_v.yaml`` at ``points`` control periods from 1 to 3 ms, 7.5 s each."""
+    return (
+        f"name: moving\nscenario: {FLEET}\nset: {{simulation.duration: 7.5, outputs.figures: false}}\n"
+        f"vary:\n  simulation.control_period: {{linspace: [0.001, 0.003, {points}]}}\n"
+        "metrics: [leader_error.final_window_max, formation_errors.*.final_window_max]\n"
+    )
 
 
 def timed_study(client, folder: Path, text: str) -> tuple[float, float]:
@@ -172,6 +186,10 @@ def measure_side(args) -> dict:
         out["ten_2"], out["ten_sim_2"] = timed_study(two, folder / "ten2", ten)
         out["ten_bare"] = bare(ten, folder)
         out["paper_wall"], out["paper_loop"] = bare_paper_run(folder)
+        try:  # (a tree from before the moving robots cannot build the team)
+            out["moving_2"], _ = timed_study(two, folder / "moving", moving_study(args.moving_points))
+        except Exception as error:  # noqa: BLE001 - any failure of the old tree means "cannot run it"
+            out["moving_2"], out["moving_error"] = None, f"{type(error).__name__}: {error}"[:200]
     out["load_after"] = loadavg()
     return out
 
@@ -180,7 +198,7 @@ def run_side(tree: Path, args) -> dict:
     """:func:`measure_side` in a process that imports ``formation`` from ``tree``."""
     env = os.environ | {"PYTHONPATH": str(tree)}
     command = [sys.executable, str(Path(__file__).resolve()), "--side", "--points", str(args.points),
-               "--duration", str(args.duration), "--samples", str(args.samples)]
+               "--duration", str(args.duration), "--samples", str(args.samples), "--moving-points", str(args.moving_points)]
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tree)
     if done.returncode != 0:
         raise SystemExit(f"the side of {tree} failed:\n{done.stderr}")
@@ -212,6 +230,15 @@ def report(name: str, sides: list[dict], args) -> None:
     print(f"    a run's simulation on 2 workers / on 1  {statistics.median(s['ten_sim_2'] / s['ten_sim_1'] for s in sides):7.2f}x (1.00x on two free cores)")
     print(f"  a bare 10 s paper run                     {1e3 * med('paper_wall'):7.1f} ms, its loop {1e3 * med('paper_loop'):.1f} ms:"
           f" {statistics.median(s['paper_wall'] / s['paper_loop'] for s in sides):.2f}x (target <= 1.3x)")
+    moving = _moving(sides)
+    print(f"  a moving team: {args.moving_points} control periods of fleet_v, 2 workers "
+          + (f"{moving:7.2f} s" if moving is not None else f"    n/a ({sides[0].get('moving_error', '')})"))
+
+
+def _moving(sides: list[dict]) -> float | None:
+    """The median moving-team study, or None where the side could not run it."""
+    times = [s.get("moving_2") for s in sides]
+    return statistics.median(times) if all(t is not None for t in times) else None
 
 
 def main() -> None:
@@ -221,6 +248,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=24, help="points of the 10 s study")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run of the 10 s study")
     parser.add_argument("--samples", type=int, default=1200, help="samples of the short-run study (random_starts)")
+    parser.add_argument("--moving-points", type=int, default=9, help="control periods of the moving team's study (fleet_v)")
     parser.add_argument("--side", action="store_true", help=argparse.SUPPRESS)  # one round of one side, as JSON
     args = parser.parse_args()
     if args.side:
@@ -229,13 +257,15 @@ def main() -> None:
     trees = {"this tree": ROOT} | ({"before": args.before} if args.before else {})
     results: dict[str, list[dict]] = {name: [] for name in trees}
     print(f"loadavg before: {loadavg()}")
-    print("round  side        start s  short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms   loadavg (start -> end)")
+    print("round  side        start s  short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms  moving s"
+          "   loadavg (start -> end)")
     for k in range(args.rounds):
         for name, tree in (reversed(trees.items()) if k % 2 else trees.items()):
             s = run_side(tree, args)
             results[name].append(s)
             print(f"{k:5d}  {name:10s} {s['cluster_start']:8.2f} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
-                  f"{s['ten_2']:9.2f} {s['ten_bare']:8.2f} {1e3 * s['paper_wall']:10.1f} {1e3 * s['paper_loop']:8.1f}   "
+                  f"{s['ten_2']:9.2f} {s['ten_bare']:8.2f} {1e3 * s['paper_wall']:10.1f} {1e3 * s['paper_loop']:8.1f} "
+                  f"{'n/a' if s.get('moving_2') is None else format(s['moving_2'], '.2f'):>9}   "
                   f"{s['load_before']} -> {s['load_after']}", flush=True)
     for name, sides in results.items():
         report(name, sides, args)
@@ -244,6 +274,8 @@ def main() -> None:
         for key, label in (("short_2", "short-run study, 2 workers"), ("ten_2", "10 s study, 2 workers"), ("paper_wall", "bare 10 s run")):
             ratio = statistics.median(t[key] for t in theirs) / statistics.median(m[key] for m in mine)
             print(f"speed-up of this tree over before, {label}: {ratio:.2f}x")
+        if _moving(mine) is not None and _moving(theirs) is not None:
+            print(f"speed-up of this tree over before, moving team's study, 2 workers: {_moving(theirs) / _moving(mine):.2f}x")
     print(f"loadavg after: {loadavg()}")
 
 
