@@ -112,14 +112,14 @@ class Robot:
         self.model.gravity.linear = self._base_placement.rotation.T @ WORLD_GRAVITY
         self.data = self.model.createData()
         self._frame_ids: dict[str, int] | None = None
-        self._batch_dynamics = None  # the compiled loop's copy of the model, for mass_matrices (False: none)
+        self._compiled = None  # the compiled loop's copy of the model (_compiled_model; False: none)
         self._lower = np.tril_indices(self.model.nv, -1)
         self._rotation = self._base_placement.rotation.copy()
         self._translation = self._base_placement.translation.copy()
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
-        state["_batch_dynamics"] = None  # (the compiled copy does not pickle; it is made again on use)
+        state["_compiled"] = None  # (the compiled copy does not pickle; it is made again on use)
         return state
 
     @property
@@ -401,16 +401,16 @@ class Robot:
     def _compiled_model(self):
         """The compiled loop's copy of the model (``formation._native.Dynamics``), made once; ``None`` where the
         extension is not built or does not rebuild a joint of this robot."""
-        if self._batch_dynamics is None:
-            self._batch_dynamics = False
+        if self._compiled is None:
+            self._compiled = False
             from . import native
 
             if native.native_available():
                 try:
-                    self._batch_dynamics = native.dynamics_from_model(self.model, self.name)
+                    self._compiled = native.dynamics_from_model(self.model, self.name)
                 except FastPathUnsupportedError:  # (a joint the compiled loop does not rebuild)
                     pass
-        return self._batch_dynamics or None
+        return self._compiled or None
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis matrix ``C(q, q̇)``, shape (n, n), with Ḣ − 2C skew-symmetric."""
