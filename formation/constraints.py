@@ -71,6 +71,17 @@ class Constraint(ABC):
     ) -> JacobianPair:
         """``(J_ij, J_ji) = (∂f/∂q_i, ∂f/∂q_j)``, shapes (m, n_i) and (m, n_j) (eqs. 6-7)."""
 
+    def jacobians_many(self, robot_i: Robot, q_i: np.ndarray, robot_j: Robot, q_j: np.ndarray) -> JacobianPair:
+        """:meth:`jacobians` at each row of ``q_i`` (K, nq_i) and ``q_j`` (K, nq_j): shapes (K, m, n_i), (K, m, n_j).
+
+        Row by row here; a kind whose Jacobians are the frames' own evaluates them for all rows at
+        once (:meth:`formation.robot.Robot.frame_jacobians`), equal to rounding.
+        """
+        pairs = [self.jacobians(robot_i, a, robot_j, b) for a, b in zip(q_i, q_j)]
+        m = self.dimension(robot_i, robot_j)
+        return (np.array([p[0] for p in pairs]).reshape(len(pairs), m, robot_i.n),
+                np.array([p[1] for p in pairs]).reshape(len(pairs), m, robot_j.n))
+
     @abstractmethod
     def jacobian_rates(
         self,
@@ -341,6 +352,11 @@ class FramePositionOffset(Constraint):
         j_j = robot_j.frame_jacobian(q_j, self.frame_j)[self._rows]
         return j_i, -j_j
 
+    def jacobians_many(self, robot_i, q_i, robot_j, q_j):
+        j_i = robot_i.frame_jacobians(q_i, self.frame_i)[1]
+        j_j = robot_j.frame_jacobians(q_j, self.frame_j)[1]
+        return j_i[:, self._rows], -j_j[:, self._rows]
+
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
         r_i = robot_i.frame_jacobian_time_variation(q_i, v_i, self.frame_i)[self._rows]
         r_j = robot_j.frame_jacobian_time_variation(q_j, v_j, self.frame_j)[self._rows]
@@ -532,6 +548,15 @@ class FrameDistance(Constraint):
         j_i = robot_i.frame_jacobian(q_i, self.frame_i)[:3]
         j_j = robot_j.frame_jacobian(q_j, self.frame_j)[:3]
         return (u @ j_i)[None, :], -(u @ j_j)[None, :]
+
+    def jacobians_many(self, robot_i, q_i, robot_j, q_j):
+        p_i, j_i = robot_i.frame_jacobians(q_i, self.frame_i)
+        p_j, j_j = robot_j.frame_jacobians(q_j, self.frame_j)
+        delta = p_i - p_j
+        rho = np.linalg.norm(delta, axis=1)
+        u = np.where(rho[:, None] > 0.0, delta / np.where(rho > 0.0, rho, 1.0)[:, None], [1.0, 0.0, 0.0])
+        return (np.einsum("kr,krn->kn", u, j_i[:, :3])[:, None, :],
+                -np.einsum("kr,krn->kn", u, j_j[:, :3])[:, None, :])
 
     def jacobian_rates(self, robot_i, q_i, v_i, robot_j, q_j, v_j):
         u, rho = self._direction(robot_i, q_i, robot_j, q_j)

@@ -113,13 +113,14 @@ class Robot:
         self.data = self.model.createData()
         self._frame_ids: dict[str, int] | None = None
         self._compiled = None  # the compiled loop's copy of the model (_compiled_model; False: none)
+        self._compiled_frames: dict[int, int] = {}  # its frames added for frame_jacobians, by this model's frame id
         self._lower = np.tril_indices(self.model.nv, -1)
         self._rotation = self._base_placement.rotation.copy()
         self._translation = self._base_placement.translation.copy()
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
-        state["_compiled"] = None  # (the compiled copy does not pickle; it is made again on use)
+        state["_compiled"], state["_compiled_frames"] = None, {}  # (the compiled copy does not pickle; made again on use)
         return state
 
     @property
@@ -390,6 +391,25 @@ class Robot:
         if compiled is None:
             return np.array([self.space.transport(a, b) @ x for a, b, x in zip(q_from, q_to, w)]).reshape(-1, self.n)
         return compiled.transports(q_from, q_to, w)
+
+    def frame_jacobians(self, configurations: np.ndarray, frame: str | int) -> tuple[np.ndarray, np.ndarray]:
+        """``frame``'s world position (K, 3), m, and its world-frame Jacobian (K, 6, n) (:meth:`frame_jacobian`:
+        the linear rows, then the angular) at each row of ``configurations`` (K, nq)."""
+        configurations = self._rows("frame_jacobians", configurations)
+        fid = self.frame_id(frame) if isinstance(frame, str) else frame
+        compiled = self._compiled_model()
+        if compiled is None:
+            terms = [self.frame_terms(q, fid) for q in configurations]
+            return (np.array([t[1] for t in terms]).reshape(-1, 3),
+                    np.array([t[2] for t in terms]).reshape(-1, 6, self.n))
+        if fid not in self._compiled_frames:
+            added = self.model.frames[fid]
+            self._compiled_frames[fid] = compiled.add_frame(int(added.parentJoint), added.placement.homogeneous)
+        position, _, jacobian = compiled.frames_aligned(configurations, self._compiled_frames[fid])
+        world = np.empty_like(jacobian)  # (the base frame's rows into the world's, as _rotate_rows)
+        world[:, :3] = self._rotation @ jacobian[:, :3]
+        world[:, 3:] = self._rotation @ jacobian[:, 3:]
+        return position @ self._rotation.T + self._translation, world
 
     def _rows(self, method: str, configurations: np.ndarray) -> np.ndarray:
         configurations = np.ascontiguousarray(configurations, dtype=float)

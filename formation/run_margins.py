@@ -124,8 +124,9 @@ def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[s
         control_period: Δt, s.
         stride: check every ``stride``-th recorded sample (the first and the last always).
 
-    The models are evaluated sample by sample (H, the edges' Jacobians); the eigenvalues of all
-    the checked samples at once, robot by robot and edge by edge.
+    The models are evaluated at all the checked samples in one call each where the compiled model
+    serves (:meth:`~formation.robot.Robot.mass_matrices`, :meth:`~formation.constraints.Constraint.jacobians_many`),
+    and the eigenvalues of all the checked samples at once, robot by robot and edge by edge.
     """
     count = len(times)
     if count == 0:
@@ -147,8 +148,7 @@ def first_margin_lost(graph, controller, times: np.ndarray, positions: Mapping[s
             pair = edge.constraint.jacobians(robot_i, positions[edge.i][0], robot_j, positions[edge.j][0])
             jacobians.append(tuple(np.broadcast_to(J, (len(indices), *J.shape)) for J in pair))
             continue
-        pairs = [edge.constraint.jacobians(robot_i, positions[edge.i][k], robot_j, positions[edge.j][k]) for k in indices]
-        jacobians.append((np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])))
+        jacobians.append(edge.constraint.jacobians_many(robot_i, positions[edge.i][indices], robot_j, positions[edge.j][indices]))
 
     outer = {name: np.zeros(len(indices)) for name in names}
     if tracking:

@@ -484,3 +484,37 @@ def test_distance_residual_is_the_frames_world_distance(case):
 def test_distance_must_be_positive(distance):
     with pytest.raises(ConstraintDimensionError, match="positive number of metres"):
         FrameDistance("tool", "tool", distance)
+
+
+def test_jacobians_at_many_samples_equal_each_one():
+    """Constraint.jacobians_many (frames evaluated for all rows in one call where a kind overrides it) equals
+    jacobians row by row, for every kind, on arms of different models and on robots with roots."""
+    from formation.constraints import FrameDistance, FramePoseOffset, FramePositionOffset, JointSynchronization
+    from formation.example_robots import example_robot_urdf
+    from formation.robot import Robot
+    from moving_teams import mobile_arm, random_state
+
+    rng = np.random.default_rng(3)
+    panda = Robot.from_urdf("panda", example_robot_urdf("panda_description/urdf/panda.urdf"),
+                            locked_joints={"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02})
+    ur5 = Robot.from_urdf("ur5", example_robot_urdf("ur_description/urdf/ur5_robot.urdf"),
+                          pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.7), np.array([0.6, -0.2, 0.1])))
+    a, b = mobile_arm("a"), mobile_arm("b")
+    cases = [
+        (FramePositionOffset("panda_hand_tcp", "tool0", offset=(0.0, 0.25, 0.1)), panda, ur5),
+        (FramePositionOffset("panda_hand_tcp", "tool0", axes="xz"), panda, ur5),
+        (FrameDistance("panda_hand_tcp", "tool0", 0.4), panda, ur5),
+        (FramePoseOffset("panda_hand_tcp", "tool0"), panda, ur5),
+        (FrameDistance("tool", "tool", 0.5), a, b),
+        (JointSynchronization(), a, b),
+    ]
+    for constraint, robot_i, robot_j in cases:
+        q_i = np.array([random_state(robot_i, rng)[0] for _ in range(12)])
+        q_j = np.array([random_state(robot_j, rng)[0] for _ in range(12)])
+        many = constraint.jacobians_many(robot_i, q_i, robot_j, q_j)
+        m = constraint.dimension(robot_i, robot_j)
+        assert many[0].shape == (12, m, robot_i.n) and many[1].shape == (12, m, robot_j.n)
+        for k in range(12):
+            one = constraint.jacobians(robot_i, q_i[k], robot_j, q_j[k])
+            for got, want in zip(many, one):
+                np.testing.assert_allclose(got[k], want, rtol=0, atol=1e-12, err_msg=repr(constraint))

@@ -182,6 +182,30 @@ void bind_dynamics(py::module_ &m) {
                Eigen::Map<Mat>(H + k * n * n, n, n) = d.mass_matrix(data, Eigen::Map<const Vec>(q + k * d.nq(), d.nq()));
              return out;
            }, py::arg("configurations"))
+      // Frame `frame`'s position p (K, 3) and rotation R (K, 3, 3) in the base frame, and its LOCAL_WORLD_ALIGNED
+      // Jacobian (K, 6, nv), at K configurations (an edge's Jacobians at a run's samples: formation/run_margins.py)
+      .def("frames_aligned", [](const Dynamics &d, const Array &configurations, int frame) {
+             if (configurations.ndim() != 2 || configurations.shape(1) != d.nq())
+               throw std::invalid_argument("expected configurations of shape (K, nq = " + std::to_string(d.nq()) + ")");
+             if (frame < 0 || frame >= d.model().nframes) throw std::invalid_argument("frames_aligned: no such frame");
+             if (d.library() != nullptr) throw std::invalid_argument("frames_aligned: a model without generated code");
+             const py::ssize_t count = configurations.shape(0), nq = d.nq(), n = d.nv();
+             py::array_t<double> p({count, py::ssize_t(3)}), R({count, py::ssize_t(3), py::ssize_t(3)}),
+                 J({count, py::ssize_t(6), n});
+             DynamicsData data = d.make_data();
+             const Vec zero = Vec::Zero(n);
+             Mat J6(6, n), dJ6(6, n);
+             Eigen::Matrix3d rotation;
+             Eigen::Vector3d position;
+             for (py::ssize_t k = 0; k < count; ++k) {
+               d.kinematics(data, Eigen::Map<const Vec>(configurations.data() + k * nq, nq), zero);
+               d.frame_aligned(data, frame, rotation, position, J6, dJ6);
+               Eigen::Map<Eigen::Vector3d>(p.mutable_data() + 3 * k) = position;
+               Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R.mutable_data() + 9 * k) = rotation;
+               Eigen::Map<RowMat>(J.mutable_data() + 6 * n * k, 6, n) = J6;
+             }
+             return py::make_tuple(p, R, J);
+           }, py::arg("configurations"), py::arg("frame"))
       // q_to ⊖ q_from and the transport of w from q_from to q_to, row by row of K configurations (the leader's
       // errors on its group along a whole run: formation.simulation.leader_errors_on_group)
       .def("differences", [](const Dynamics &d, const Array &q_from, const Array &q_to, const IndexArray &wrap) {
