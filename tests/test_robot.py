@@ -128,3 +128,29 @@ def test_differences_and_transports_in_one_call_equal_each_one(tmp_path):
         seen = np.array([robot.space.transport(a, b) @ x for a, b, x in zip(q_from, q_to, w)])
         np.testing.assert_allclose(robot.transports(q_from, q_to, w), seen, rtol=0, atol=1e-12, err_msg=robot.name)
         assert robot.differences(q_from[:0], q_to[:0]).shape == (0, robot.n)
+
+
+def test_frame_jacobians_in_one_call_equal_frame_terms(tmp_path, monkeypatch):
+    """A frame's world position and Jacobian at K configurations, compiled and row by row, equal frame_terms'
+    (a base placement, roots, continuous joints)."""
+    import pinocchio as pin
+
+    from formation import native
+    from moving_teams import random_state
+
+    rng = np.random.default_rng(12)
+    robots = _mass_matrix_robots(tmp_path)
+    robots.append(Robot.from_urdf("placed", example_robot_urdf(PANDA), pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.1, 1.2), np.array([0.5, 0.2, -0.3])),
+                                  locked_joints=FINGERS))
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(native, "native_available", lambda: False)
+            robots = [Robot(r.name, r.model, r.base_placement) for r in robots]
+        for robot in robots:
+            frame = robot.model.frames[robot.model.nframes - 1].name
+            configurations = np.array([random_state(robot, rng)[0] for _ in range(10)])
+            positions, jacobians = robot.frame_jacobians(configurations, frame)
+            for k, q in enumerate(configurations):
+                _, position, jacobian = robot.frame_terms(q, frame)
+                np.testing.assert_allclose(positions[k], position, rtol=0, atol=1e-12, err_msg=robot.name)
+                np.testing.assert_allclose(jacobians[k], jacobian, rtol=0, atol=1e-12, err_msg=robot.name)
