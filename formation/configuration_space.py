@@ -173,7 +173,9 @@ class ConfigurationSpace:
         self._plain_q, self._plain_f = np.array(plain_q, dtype=np.intp), np.array(plain_f, dtype=np.intp)
         self._cos_q = np.array(angle_q, dtype=np.intp)
         self._sin_q = self._cos_q + 1
-        self._angle_v, self._angle_f = np.array(angle_v, dtype=np.intp), np.array(angle_f, dtype=np.intp)
+        #: the velocity rows of the continuous joints (behind a root's), whose differences wrap
+        self.continuous_rows = np.array(angle_v, dtype=np.intp)
+        self._angle_f = np.array(angle_f, dtype=np.intp)
         self._eye = np.eye(self.nv)
         self._root_embedding = None if self.root is None else self.root.embedding
         # a planar root's block by formation.se2 (Pinocchio's SE(2) cancels at small angles), every
@@ -220,7 +222,7 @@ class ConfigurationSpace:
         if self.identity:
             return moved
         out = self.coordinates(moved)
-        out[self._angle_f] = np.asarray(q, dtype=float)[self._angle_f] + v[self._angle_v]  # lifted, exact
+        out[self._angle_f] = np.asarray(q, dtype=float)[self._angle_f] + v[self.continuous_rows]  # lifted, exact
         return out
 
     def difference(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:

@@ -123,7 +123,7 @@ class FrameReference(FramePathResolution, ConfigurationReference):
             self._native = native.frame_reference_problem(
                 dynamics, dynamics.add_frame(int(frame.parentJoint), frame.placement.homogeneous), base.rotation,
                 base.translation, self.q_start, self._joints.astype(np.int64),
-                np.flatnonzero(robot.continuous) - (robot.nq - robot.n), self._rows, self.oriented,
+                robot.space.continuous_rows, self._rows, self.oriented,
                 ik_gain=self.k, posture_gain=self.k_n, pinv_damping=self.mu,
             )
         return self._native

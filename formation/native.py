@@ -51,9 +51,9 @@ except ImportError as _error:  # pragma: no cover - depends on the install
 else:
     _IMPORT_ERROR = ""
 
-__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options", "resolve_frame_reference",
-           "frame_reference_between", "frame_reference_problem",
-           "record_pool", "ROOT_JOINT_KINDS"]
+__all__ = ["JOINT_KINDS", "native_available", "native_unavailable_reason", "dynamics_from_model", "kernel", "options",
+           "resolve_frame_reference", "frame_reference_between", "frame_reference_problem", "record_pool",
+           "ROOT_JOINT_KINDS"]
 
 #: Pinocchio joint types the compiled loop rebuilds, and their codes in ``formation/kernel/dynamics.hpp``.
 JOINT_KINDS = {

@@ -377,8 +377,7 @@ class Robot:
         compiled = self._compiled_model()
         if compiled is None:
             return np.array([self.difference(a, b) for a, b in zip(q_from, q_to)]).reshape(-1, self.n)
-        wrap = np.flatnonzero(self.continuous) - (self.nq - self.n)  # (velocity rows, behind the root)
-        return compiled.differences(q_from, q_to, wrap)
+        return compiled.differences(q_from, q_to, self.space.continuous_rows)
 
     def transports(self, q_from: np.ndarray, q_to: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Each row of ``w`` (K, n), a body velocity at ``q_from``, seen at ``q_to``

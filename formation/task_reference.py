@@ -135,7 +135,7 @@ class FramePathResolution:
         """Resolve the grid into ``q``, ``v``, ``a``: ``methods`` are ``(auto, compiled, python)``; ``compiled(count)``
         gives the grid or raises ``unavailable``, then auto takes ``_resolve_python(count)``, the specification
         (:attr:`method` says which ran, :attr:`fallback_reason` why auto fell back)."""
-        auto, fast, python = methods
+        _, fast, python = methods
         if method not in methods:
             raise LeaderReferenceError(f"unknown resolution method {method!r}; valid: {list_choices(methods)}")
         self.method, self.fallback_reason = python, ""

@@ -111,6 +111,17 @@ void bind_options(py::module_ &m) {
       .def_readwrite("pin_threads", &RunOptions::pin_threads);
 }
 
+// The continuous joints' velocity rows `wrap` (their differences wrapped), each checked in 0 .. n − 1.
+std::vector<int> velocity_rows(const IndexArray &wrap, int n) {
+  std::vector<int> rows;
+  for (py::ssize_t i = 0; i < wrap.size(); i++) {
+    const auto c = wrap.data()[i];
+    if (c < 0 || c >= n) throw std::invalid_argument("wrap: velocity rows in 0 .. nv - 1");
+    rows.push_back(static_cast<int>(c));
+  }
+  return rows;
+}
+
 // K, the rows of two (K, nq) tables of configurations of `d`.
 py::ssize_t rows_of(const Dynamics &d, const Array &a, const Array &b) {
   if (a.ndim() != 2 || b.ndim() != 2 || a.shape(1) != d.nq() || b.shape(1) != d.nq() || a.shape(0) != b.shape(0))
@@ -210,11 +221,7 @@ void bind_dynamics(py::module_ &m) {
       // errors on its group along a whole run: formation.simulation.leader_errors_on_group)
       .def("differences", [](const Dynamics &d, const Array &q_from, const Array &q_to, const IndexArray &wrap) {
              const py::ssize_t count = rows_of(d, q_from, q_to), nq = d.nq(), n = d.nv();
-             std::vector<int> rows;
-             for (py::ssize_t i = 0; i < wrap.size(); i++) {
-               if (wrap.data()[i] < 0 || wrap.data()[i] >= n) throw std::invalid_argument("wrap: velocity rows in 0 .. nv - 1");
-               rows.push_back(static_cast<int>(wrap.data()[i]));
-             }
+             const std::vector<int> rows = velocity_rows(wrap, static_cast<int>(n));
              py::array_t<double> out({count, n});
              for (py::ssize_t k = 0; k < count; ++k)
                configuration::difference(d, Eigen::Map<const Vec>(q_from.data() + k * nq, nq),
@@ -324,11 +331,7 @@ frame_reference::Problem frame_problem(const Dynamics &dynamics, int frame, cons
   const std::int64_t *mask = indices_of(joints, n, "joints (nv,)");
   problem.joints.resize(n);
   for (int i = 0; i < n; i++) problem.joints[i] = mask[i] ? -posture_gain : 0.0;
-  for (py::ssize_t i = 0; i < wrap.size(); i++) {
-    const auto c = wrap.data()[i];
-    if (c < 0 || c >= n) throw std::invalid_argument("wrap: velocity rows in 0 .. nv - 1");
-    problem.wrap.push_back(static_cast<int>(c));
-  }
+  problem.wrap = velocity_rows(wrap, n);
   for (py::ssize_t i = 0; i < rows.size(); i++) {
     const auto a = rows.data()[i];
     if (a < 0 || a > 2) throw std::invalid_argument("rows: world axes in 0 .. 2");
