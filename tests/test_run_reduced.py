@@ -146,6 +146,36 @@ def test_runs_side_by_side_equal_each_run_alone(name):
     assert kernel_reduces(compiled) == (built.graph.robots[built.graph.leader].root is None)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_runs_packed_into_lanes_across_runs_equal_each_run_alone(threads):
+    """Seven starts of the paper's five arms: on one thread the plant's steps of all their 35 arms go four to a
+    call across the runs (the last call padded), on two the runs go one after the other; either way every run is
+    its run alone, bit for bit, also when one stops at once and one in the middle of a block, which changes the
+    packing of the runs still going."""
+    built, run_settings = built_run("paper_instant", 0.6, state_limit=32.0)  # (these starts peak at 24-29 rad/s)
+    window = built.scenario.outputs.final_window
+    compiled = CompiledFormation(built.controller, num_threads=threads)
+    follower = next(robot for robot in built.graph.robot_names if robot != built.graph.leader)
+    near = moved(built, 0.0)
+    near[follower] = RobotState(np.full_like(near[follower].q, 3.0), np.zeros_like(near[follower].v))  # 37 rad/s
+    initials = [built.initial, moved(built, 0.1), moved(built, -0.1), moved(built, 0.2, fast=follower), near,
+                moved(built, -0.2), moved(built, 0.05)]
+    together = compiled.run_reduced_many(run_settings, initials, built.imperfections, final_window=window, block=31)
+    stops = []
+    for initial, (tail, errors) in zip(initials, together):
+        whole = compiled.run(run_settings, initial, (), built.imperfections)
+        assert (tail.status, tail.stop_reason) == (whole.status, whole.stop_reason)
+        assert_same_errors(errors, RunErrors.of(whole, window))
+        np.testing.assert_array_equal(tail.time, whole.time[-len(tail.time):])
+        for robot in whole.robot_names:
+            np.testing.assert_array_equal(tail.q[robot], whole.q[robot][-len(tail.time):])
+            np.testing.assert_array_equal(tail.v[robot], whole.v[robot][-len(tail.time):])
+        stops.append((whole.status, len(whole.time)))
+    assert stops[3] == ("diverged", 1), "a start past the state limit stops at once"
+    assert stops[4][0] == "diverged" and stops[4][1] > 31 and stops[4][1] % 31 != 0, f"within a later block: {stops[4]}"
+    assert all(status == "completed" for status, _ in stops[:3] + stops[5:])
+
+
 def test_errors_of_parts_equal_those_of_the_whole_with_non_finite_samples():
     """Rows with NaN or inf count as infinite, as the summary's windows do; the grouping of rows changes nothing."""
     rng = np.random.default_rng(7)

@@ -8,6 +8,9 @@
 #include "faults.hpp"
 #include "workspace.hpp"
 
+#include <algorithm>
+#include <vector>
+
 namespace formation {
 
 namespace plant_step_detail {
@@ -118,16 +121,19 @@ inline void integrate_robot(const TeamModel &m, RunData &r, int i, ThreadScratch
                                           r.U + o, fv, fc, q, v);
 }
 
-// The four robots of chunk c through formation_integrate_4: their q, q̇, u (and friction)
-// gathered lane-minor, stepped, and the chunk's own robots scattered back.
-inline void integrate_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadScratch &w) {
+// Four robots of one generated model through formation_integrate_4: lane l is robot robot[l] of run
+// *runs[l] (one run, or runs side by side: Kernel::side_by_side), its q, q̇, u (and friction) gathered
+// lane-minor, stepped, and the first `count` lanes scattered back. A lane's arithmetic is its own, so
+// a robot's step is the same whichever lane, chunk or run it is in.
+inline void integrate_lanes(const TeamModel &m, RunData *const runs[4], const int robot[4], int count, ThreadScratch &w) {
   const StateLayout &L = m.layout;
-  with_joints(L.n[c.robot[0]], [&](auto N) {  // (arms only: nq = n)
+  with_joints(L.n[robot[0]], [&](auto N) {  // (arms only: nq = n)
     const int n = N;
     double *q = w.lane.data(), *v = q + 4 * n, *u = v + 4 * n, *fv = u + 4 * n, *fc = fv + 4 * n;
     for (int l = 0; l < 4; ++l) {
-      const int o = L.o[c.robot[l]];
-      const double *xq = L.q_of(r.X, c.robot[l]), *xv = L.v_of(r.X, c.robot[l]);
+      const RunData &r = *runs[l];
+      const int o = L.o[robot[l]];
+      const double *xq = L.q_of(r.X, robot[l]), *xv = L.v_of(r.X, robot[l]);
       for (int k = 0; k < N; ++k) {
         q[4 * k + l] = xq[k];
         v[4 * k + l] = xv[k];
@@ -139,16 +145,22 @@ inline void integrate_chunk(const TeamModel &m, RunData &r, const Chunk &c, Thre
           fc[4 * k + l] = m.Fc[o + k];
         }
     }
-    m.plant(c.robot[0]).integrate4(m.rk4, m.substeps, m.h, u, m.friction ? fv : nullptr, m.friction ? fc : nullptr, q, v);
-    for (int l = 0; l < c.count; ++l) {
-      double *xq = L.q_of(r.X, c.robot[l]), *xv = L.v_of(r.X, c.robot[l]);
+    m.plant(robot[0]).integrate4(m.rk4, m.substeps, m.h, u, m.friction ? fv : nullptr, m.friction ? fc : nullptr, q, v);
+    for (int l = 0; l < count; ++l) {
+      RunData &r = *runs[l];
+      double *xq = L.q_of(r.X, robot[l]), *xv = L.v_of(r.X, robot[l]);
       for (int k = 0; k < N; ++k) {
         xq[k] = q[4 * k + l];
         xv[k] = v[4 * k + l];
       }
-      check_state(m, r, c.robot[l], N);
+      check_state(m, r, robot[l], N);
     }
   });
+}
+
+inline void integrate_chunk(const TeamModel &m, RunData &r, const Chunk &c, ThreadScratch &w) {
+  RunData *const runs[4] = {&r, &r, &r, &r};
+  integrate_lanes(m, runs, c.robot, c.count, w);
 }
 
 // One control period of every robot with the torques held.
@@ -161,6 +173,33 @@ inline void integrate(const TeamModel &m, RunData &r) {
     integrate_robot(m, r, i, w);
     with_joints(m.layout.n[i], [&](auto N) { check_state(m, r, i, N); });
   });
+}
+
+// One control period of several runs of one team (Kernel::side_by_side), on one thread: the robots
+// of each lane group (LanePlan::groups) of every run packed four to a call across the runs, run after
+// run (the last call padded with its last robot); the other robots one at a time, each run with its
+// own scratch. Every robot's step is the one its run alone takes (integrate_lanes).
+inline void integrate_side_by_side(const TeamModel &m, const std::vector<RunData *> &runs) {
+  ThreadScratch &w = runs.front()->threads.scratch.front();
+  for (const std::vector<int> &group : m.plant_lanes.groups) {
+    const std::size_t per_run = group.size(), total = runs.size() * per_run;
+    for (std::size_t at = 0; at < total; at += 4) {
+      const int count = static_cast<int>(std::min<std::size_t>(4, total - at));
+      RunData *lane_runs[4];
+      int robot[4];
+      for (int l = 0; l < 4; ++l) {
+        const std::size_t item = at + std::min(l, count - 1);
+        lane_runs[l] = runs[item / per_run];
+        robot[l] = group[item % per_run];
+      }
+      integrate_lanes(m, lane_runs, robot, count, w);
+    }
+  }
+  for (RunData *r : runs)
+    for (const int i : m.plant_lanes.single) {
+      integrate_robot(m, *r, i, r->threads.scratch.front());
+      with_joints(m.layout.n[i], [&](auto N) { check_state(m, *r, i, N); });
+    }
 }
 
 }  // namespace formation

@@ -135,11 +135,7 @@ class Kernel {
   // 1024 samples to look for Ctrl-C, which raises KeyboardInterrupt with `count` samples kept.
   std::pair<int, long> run(long k_begin, long k_end, bool integrate_first) {
     RunData &r = *run_;
-    if (r.X == nullptr) throw std::logic_error("Kernel.run before Kernel.start");
-    if (k_begin < r.ref_first || k_end > r.ref_end || k_begin >= k_end)
-      throw std::invalid_argument("run: bad sample range (samples " + std::to_string(k_begin) + " .. " +
-                                  std::to_string(k_end - 1) + ", the reference held: " + std::to_string(r.ref_first) +
-                                  " .. " + std::to_string(r.ref_end - 1) + ")");
+    check_range(k_begin, k_end);
     py::gil_scoped_release release;
     struct Fence {
       const TeamModel &m;
@@ -208,6 +204,62 @@ class Kernel {
     return out;
   }
   int threads() const { return run_->threads.count; }
+
+  // run_side_by_side: the kernels' samples k_begin .. k_end - 1, sample by sample together where every
+  // kernel is of one team on one thread; (status, k) of each, as run(). Signals are looked at as run()
+  // looks at them (KeyboardInterrupt: every run keeps the samples it computed).
+  static std::vector<std::pair<int, long>> side_by_side(const std::vector<Kernel *> &kernels, long k_begin, long k_end,
+                                                        bool integrate_first) {
+    std::vector<std::pair<int, long>> out(kernels.size(), {OK, k_end - 1});
+    bool together = !kernels.empty();
+    for (std::size_t a = 0; a < kernels.size(); ++a) {
+      if (kernels[a] == nullptr) throw std::invalid_argument("kernels: expected Kernel objects, got None");
+      for (std::size_t b = 0; b < a; ++b)
+        if (kernels[b] == kernels[a]) throw std::invalid_argument("kernels: the same run twice");
+      kernels[a]->check_range(k_begin, k_end);
+      together = together && kernels[a]->model_ == kernels[0]->model_ && kernels[a]->run_->threads.count == 1;
+    }
+    if (!together) {
+      for (std::size_t a = 0; a < kernels.size(); ++a) out[a] = kernels[a]->run(k_begin, k_end, integrate_first);
+      return out;
+    }
+    const TeamModel &m = *kernels[0]->model_;
+    std::vector<std::size_t> live(kernels.size());
+    for (std::size_t a = 0; a < live.size(); ++a) live[a] = a;
+    std::vector<RunData *> runs;
+    py::gil_scoped_release release;
+    struct Fence {
+      const std::vector<Kernel *> &kernels;
+      ~Fence() {
+        fence_records();
+        for (Kernel *kernel : kernels) publish_residuals(*kernel->model_, *kernel->run_);
+      }
+    } fence{kernels};
+    for (long k = k_begin; k < k_end && !live.empty();) {
+      const long stop = std::min(k_end, (k | 1023) + 1);
+      for (; k < stop && !live.empty(); ++k) {
+        if (k > k_begin || integrate_first) {
+          runs.clear();
+          for (std::size_t a : live) runs.push_back(kernels[a]->run_.get());
+          integrate_side_by_side(m, runs);
+        }
+        std::size_t kept = 0;
+        for (std::size_t a : live) {
+          Kernel &kernel = *kernels[a];
+          const bool stepped = k > k_begin || integrate_first;
+          int status = stepped && kernel.run_->faults.state.load(std::memory_order_relaxed) ? BAD_STATE : OK;
+          if (status == OK) status = kernel.after_step(k);
+          if (status != OK) out[a] = {status, k}; else live[kept++] = a;
+        }
+        live.resize(kept);
+      }
+      if (!live.empty() && ((stop - 1) & 1023) == 1023) {
+        py::gil_scoped_acquire acquire;
+        if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+      }
+    }
+    return out;
+  }
   // (chunks, robots alone) of the plant's step, for tests and benchmarks.
   std::pair<int, int> plant_lane_plan() const {
     return {static_cast<int>(model_->plant_lanes.chunks.size()), static_cast<int>(model_->plant_lanes.single.size())};
@@ -258,6 +310,16 @@ class Kernel {
     return static_cast<long>(v.size() / nL);
   }
 
+  // A started run, and samples k_begin .. k_end - 1 within the reference it holds.
+  void check_range(long k_begin, long k_end) const {
+    const RunData &r = *run_;
+    if (r.X == nullptr) throw std::logic_error("Kernel.run before Kernel.start");
+    if (k_begin < r.ref_first || k_end > r.ref_end || k_begin >= k_end)
+      throw std::invalid_argument("run: bad sample range (samples " + std::to_string(k_begin) + " .. " +
+                                  std::to_string(k_end - 1) + ", the reference held: " + std::to_string(r.ref_first) +
+                                  " .. " + std::to_string(r.ref_end - 1) + ")");
+  }
+
   // Samples k_begin .. k_end-1 of run (integrating into the first only if integrate_first).
   std::pair<int, long> samples(long k_begin, long k_end, bool integrate_first) {
     const TeamModel &m = *model_;
@@ -267,15 +329,25 @@ class Kernel {
         integrate(m, r);
         if (r.faults.state.load(std::memory_order_relaxed)) return {BAD_STATE, k};
       }
-      measure(m, r, k);
-      if (m.networked) deliver_states(m, r, k);
-      if (m.tracking) tracking::control(m, r, k); else regulation::control(m, r, k);
-      if (r.faults.torque.load(std::memory_order_relaxed)) return {BAD_TORQUE, k};
-      if (k % r.records.every == 0) {
-        if (r.records.rows_now) finish_record(k); else record(k);  // (tracking wrote the rows with the torques)
-      }
+      const int status = after_step(k);
+      if (status != OK) return {status, k};
     }
     return {OK, k_end - 1};
+  }
+
+  // Sample k once the plant is there: the sensors, the network, the law and its torques held (OK, or
+  // BAD_TORQUE), the recording.
+  int after_step(long k) {
+    const TeamModel &m = *model_;
+    RunData &r = *run_;
+    measure(m, r, k);
+    if (m.networked) deliver_states(m, r, k);
+    if (m.tracking) tracking::control(m, r, k); else regulation::control(m, r, k);
+    if (r.faults.torque.load(std::memory_order_relaxed)) return BAD_TORQUE;
+    if (k % r.records.every == 0) {
+      if (r.records.rows_now) finish_record(k); else record(k);  // (tracking wrote the rows with the torques)
+    }
+    return OK;
   }
 
   // The record of sample k: the rows of every robot and edge (record_robot), then finish_record.
@@ -314,15 +386,15 @@ class Kernel {
 };
 
 // Samples k_begin .. k_end - 1 of each of several runs (kernels of one team, Kernel::sibling), in one
-// call: a study's points that differ in their starts only run so block after block, each run's
-// numbers those of the run alone (each kernel is its own run; none reads another's). (status, k)
-// of each, as Kernel::run; a run that has stopped is left out by the caller.
+// call: a study's points that differ in their starts only run so block after block. On one thread
+// each, they go sample by sample together, the plant's step of all of them packed into lanes across
+// the runs (integrate_side_by_side: a 5-arm team's fifth arm no longer fills a call of four lanes
+// alone); otherwise one after the other. Each run's numbers are those of the run alone (a lane's
+// arithmetic is its own; none reads another run). (status, k) of each, as Kernel::run; a run that
+// has stopped is left out by the caller.
 inline std::vector<std::pair<int, long>> run_side_by_side(const std::vector<Kernel *> &kernels, long k_begin, long k_end,
                                                           bool integrate_first) {
-  std::vector<std::pair<int, long>> out;
-  out.reserve(kernels.size());
-  for (Kernel *kernel : kernels) out.push_back(kernel->run(k_begin, k_end, integrate_first));
-  return out;
+  return Kernel::side_by_side(kernels, k_begin, k_end, integrate_first);
 }
 
 }  // namespace formation

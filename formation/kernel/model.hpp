@@ -19,7 +19,8 @@ namespace formation {
 // Robots whose models share one generated library with lanes, four per chunk in robot order (a
 // group's last chunk padded with its last robot, whose extra results are dropped), and the robots
 // called one at a time. The chunks do not depend on the threads, and a lane's result not on the
-// other lanes: threads and padding change no result.
+// other lanes: threads and padding change no result. The groups (their robots in robot order) are
+// what runs side by side pack across runs (Kernel::side_by_side).
 struct Chunk {
   int robot[4];
   int count;  // robots of the chunk's own (the first count lanes)
@@ -27,6 +28,7 @@ struct Chunk {
 struct LanePlan {
   std::vector<Chunk> chunks;
   std::vector<int> single;
+  std::vector<std::vector<int>> groups;
 };
 
 // What a follower's task-space propagation works in (propagation.hpp): the thread's own small
@@ -382,13 +384,15 @@ struct TeamModel {
       auto group = std::find_if(groups.begin(), groups.end(), [&](const auto &g) { return g.first == model.library(); });
       if (group == groups.end()) groups.emplace_back(model.library(), std::vector<int>{i}); else group->second.push_back(i);
     }
-    for (const auto &[library, robots] : groups)
+    for (const auto &[library, robots] : groups) {
+      plan.groups.push_back(robots);
       for (std::size_t at = 0; at < robots.size(); at += 4) {
         Chunk chunk{};
         chunk.count = static_cast<int>(std::min<std::size_t>(4, robots.size() - at));
         for (int l = 0; l < 4; ++l) chunk.robot[l] = robots[at + std::min(l, chunk.count - 1)];
         plan.chunks.push_back(chunk);
       }
+    }
     return plan;
   }
 };
