@@ -164,7 +164,8 @@ def side_by_side_groups(tasks) -> list[list[RunTask]]:
 
 def run_starts(tasks: list[RunTask]) -> list[tuple[dict, float]]:
     """Points of one team that differ in their starts only (:func:`side_by_side_groups`): built once
-    (:meth:`formation.study.team.TeamCache.build`) and run side by side
+    (:meth:`formation.study.team.TeamCache.build`; each other point that build with its own starts,
+    :func:`~formation.scenario.build.with_starts`) and run side by side
     (:meth:`formation.compiled.CompiledFormation.run_reduced_many`); a point whose build or run fails, or
     that the kept build does not serve, is its own row as :func:`run_task` makes it.
 
@@ -173,16 +174,22 @@ def run_starts(tasks: list[RunTask]) -> list[tuple[dict, float]]:
     """
     from ..errors import FastPathUnsupportedError
     from ..runner import summarize
+    from ..scenario.build import with_starts
     from .team import worker_teams
 
     teams = worker_teams()
     rows: list[dict | None] = [None] * len(tasks)
     seconds = [0.0] * len(tasks)
     built: dict[int, Any] = {}
+    team = None  # the first build that read its starts for the states alone: the others' starts are set on it
     for i, task in enumerate(tasks):
         start = time.perf_counter()
         try:
-            built[i] = teams.build(task.scenario, precheck=False)
+            if team is not None:  # (the scenarios are equal but for their starts: side_by_side_groups)
+                built[i] = with_starts(team, task.scenario)
+            else:
+                built[i] = teams.build(task.scenario, precheck=False)
+                team = None if built[i].reads_initial else built[i]
         except Exception as error:  # noqa: BLE001 - the point's row, as run_task makes it
             rows[i] = error_row(task, error)
         seconds[i] = time.perf_counter() - start
