@@ -143,6 +143,8 @@ BAD = [
     ("vary:\n  simulation.control_periodd: [0.001]\n", "vary['simulation.control_periodd'][0]", "unknown key 'control_periodd'; did you mean 'control_period'?"),
     ("vary:\n  robots[7].initial.q: [[0, 0]]\n", "vary['robots[7].initial.q'][0]", "robots[7]: no such entry (robots has 5 entries"),
     ("vary:\n  robots[1].gains.damping: [[1, 2, 3]]\n", "vary['robots[1].gains.damping'][0]", "a per-axis gain needs 2 entries, got 3"),
+    ("vary:\n  robots[1].gains.damping: [1, 1.0e+300]\n", "vary['robots[1].gains.damping'][1]",
+     "point 1 (robots[1].gains.damping = 1e+300) is not a valid scenario: " + str(PAPER) + ": robots[1].gains.damping: expected at most"),
     ("vary: {simulation.control_period: {linspace: [1, 2]}}\n", "vary['simulation.control_period'].linspace", "expected [start, stop, count]"),
     ("vary: {simulation.control_period: {logspace: [-3, -2, 0]}}\n", "vary['simulation.control_period'].logspace[2]", "expected a positive integer count"),
     ("vary: {simulation.control_period: {range: [1, 2, 3]}}\n", "vary['simulation.control_period']", "unknown spacing 'range'"),
@@ -237,6 +239,37 @@ def test_a_point_validated_as_a_document_is_the_scenario_its_yaml_reads_as(path)
         assert read == item.scenario and scenario_hash(read, spec.engine) == item.key
         document = copy.deepcopy(item.document)
         assert scenario_from_document(document, base.file) == item.scenario and document == item.document
+
+
+@pytest.mark.parametrize("path", _grid_studies(), ids=lambda p: p.stem)
+def test_points_validate_the_sections_they_share_once_and_are_the_scenarios_validated_alone(path):
+    """A study's points start from one document with set: applied, whose sections (the same objects in every
+    point) are validated once (SectionReuse): each point is the scenario its document validates to alone, with the
+    same row key, and the kept sections are the document's own, not one per point."""
+    import copy
+
+    from formation.scenario.validate import scenario_from_document
+
+    spec = parse_study(path.read_text(encoding="utf-8"), path)
+    base = BaseScenario(spec.scenario_file)
+    points = list(study_points(spec, base))[:40]
+    for point in points:
+        item = resolve_point(spec, base, point)
+        alone = scenario_from_document(copy.deepcopy(item.document), base.file)  # (no sections shared)
+        assert alone == item.scenario and scenario_hash(alone, spec.engine) == item.key
+    start, reuse = base.with_fixed(spec)
+    mappings = sum(1 for _ in _mappings(start))
+    assert 0 < len(reuse._models) <= mappings
+
+
+def _mappings(value):
+    if isinstance(value, dict):
+        yield value
+        for item in value.values():
+            yield from _mappings(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from _mappings(item)
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "scenarios").glob("*.yaml")))

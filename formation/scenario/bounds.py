@@ -13,10 +13,10 @@ makes a run unstable: those still run, warned by the pre-check, and diverge.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
-from .values import Model
+from .values import Model, SectionReuse, section_reuse
 
 #: The heaviest joint or payload a bound allows for, kg·m² or kg: heavier than any robot's (a UR10 shoulder is 11 kg·m²).
 MAX_INERTIA = 1e6
@@ -48,18 +48,20 @@ BOUNDS: dict[str, Callable[[float], tuple[float, str]]] = {
 }
 
 
-def _numbers(value: Any, path: tuple) -> Iterator[tuple[tuple, float]]:
-    """Every number in a value (scalars, lists, matrices, tables), with its key path; words (``auto``) skipped."""
+def _first_number_past(value: Any, path: tuple, bound: float) -> tuple[tuple, float] | None:
+    """The first number in a value (scalars, lists, matrices, tables) past ``bound`` in magnitude, with its key
+    path; words (``auto``) skipped. (A plain walk, no generators: it runs over every number of each study point.)"""
     if isinstance(value, bool) or value is None or isinstance(value, str):
-        return
+        return None
     if isinstance(value, (int, float)):
-        yield path, float(value)
-    elif isinstance(value, tuple) and value and all(isinstance(i, tuple) and i and isinstance(i[0], str) for i in value):
-        for joint, number in value:  # a table: (joint, value) pairs
-            yield from _numbers(number, path + (joint,))
-    elif isinstance(value, tuple):
-        for k, item in enumerate(value):
-            yield from _numbers(item, path + (k,))
+        return (path, float(value)) if abs(value) > bound else None
+    if isinstance(value, tuple):
+        table = bool(value) and all(isinstance(i, tuple) and i and isinstance(i[0], str) for i in value)
+        for k, item in enumerate(value):  # a table: (joint, value) pairs
+            found = _first_number_past(item[1], path + (item[0],), bound) if table else _first_number_past(item, path + (k,), bound)
+            if found is not None:
+                return found
+    return None
 
 
 @functools.lru_cache(maxsize=None)
@@ -72,24 +74,46 @@ def _fields(kind: type) -> tuple[tuple[str, str, str | None], ...]:
     return tuple(out)
 
 
-def _bounded(model: Model, path: tuple) -> Iterator[tuple[tuple, float, str]]:
-    """``(key path, number, dimension)`` of every bounded number in ``model`` and its nested sections."""
+def _first_past(model: Model, path: tuple, bound: Callable[[str], float], reuse: SectionReuse | None,
+                dt: float) -> tuple[tuple, float, str] | None:
+    """``(key path, number, dimension)`` of the first number in ``model`` and its nested sections past its
+    dimension's ``bound(dimension)``, in the order of the fields; None if none is. A section kept by ``reuse``
+    (a study's shared one) is checked once for each control period ``dt``."""
+    shared = reuse is not None and reuse.kept(model)
+    if shared and (id(model), dt) in reuse.within_bounds:
+        return None
     for name, written, dimension in _fields(type(model)):
         item = getattr(model, name)
+        found = None
         if isinstance(item, Model):
-            yield from _bounded(item, path + (written,))
+            found = _first_past(item, path + (written,), bound, reuse, dt)
         elif isinstance(item, list):
             for k, entry in enumerate(item):
                 if isinstance(entry, Model):
-                    yield from _bounded(entry, path + (written, k))
+                    found = _first_past(entry, path + (written, k), bound, reuse, dt)
+                    if found is not None:
+                        break
         elif dimension is not None:
-            yield from ((where, number, dimension) for where, number in _numbers(item, path + (written,)))
+            number = _first_number_past(item, path + (written,), bound(dimension))
+            found = None if number is None else (*number, dimension)
+        if found is not None:
+            return found
+    if shared:
+        reuse.within_bounds.add((id(model), dt))
+    return None
 
 
 def check_bounds(top: Model, control_period: float, refuse: Callable[[tuple, str], Exception]) -> None:
     """Refuse the first number past its dimension's bound: ``refuse(path, detail)`` makes the error."""
-    for path, number, dimension in _bounded(top, ()):
-        bound, why = BOUNDS[dimension](control_period)
-        if abs(number) > bound:
-            raise refuse(path, f"expected at most {bound:.4g} in magnitude ({why}), got {number:.4g}")
+    bounds: dict[str, float] = {}  # (each dimension's bound made once: a study point has hundreds of numbers)
 
+    def bound(dimension: str) -> float:
+        if dimension not in bounds:
+            bounds[dimension] = BOUNDS[dimension](control_period)[0]
+        return bounds[dimension]
+
+    found = _first_past(top, (), bound, section_reuse(), control_period)
+    if found is not None:
+        path, number, dimension = found
+        limit, why = BOUNDS[dimension](control_period)
+        raise refuse(path, f"expected at most {limit:.4g} in magnitude ({why}), got {number:.4g}")

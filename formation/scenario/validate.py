@@ -42,7 +42,7 @@ from .spec import (
     SinusoidReferenceSpec,
     WaypointReferenceSpec,
 )
-from .values import first_refusal, unknown
+from .values import first_refusal, section_reuse, unknown
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -96,7 +96,12 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
         source = _Source(str(file_path) if file_path is not None else "<string>")
     top = validated(fmt.ScenarioFile, document, source.error)
     check_bounds(top, top.simulation.control_period, source.error)
-    base_dir = file_path.resolve().parent if file_path is not None else Path.cwd()
+    reuse = section_reuse()
+    if file_path is None:
+        base_dir = Path.cwd()
+    else:
+        base_dir = reuse.remembered(("folder", file_path), lambda: file_path.resolve().parent) if reuse is not None \
+            else file_path.resolve().parent
     if top.name is not None:
         name = top.name
     else:
@@ -167,12 +172,11 @@ def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller
             if getattr(robot.gains, written) is not None:
                 raise source.error(path + ("gains", written), unknown(written, ["damping"], "key"))
     if robot.urdf is not None:
-        urdf = Path(robot.urdf).expanduser()
-        urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
-        if urdf.is_dir():
-            raise source.error(path + ("urdf",), f"{urdf} is a directory; expected a URDF file")
-        if not urdf.exists():
-            raise source.error(path + ("urdf",), f"URDF file not found: {urdf}")
+        reuse = section_reuse()
+
+        def find() -> Path:
+            return _urdf_file(source, path, robot.urdf, base_dir)
+        urdf = find() if reuse is None else reuse.remembered(("urdf", base_dir, robot.urdf), find)
     else:
         try:
             urdf = example_robot_by_name(robot.example_robot_data)
@@ -192,6 +196,17 @@ def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller
         None if robot.initial.pose is None else (robot.initial.pose.xyz, robot.initial.pose.rpy),
         robot.initial.twist,
     )
+
+
+def _urdf_file(source: _Source, path: KeyPath, written: str, base_dir: Path) -> Path:
+    """The URDF file ``written`` at ``path`` (relative to ``base_dir``), which must exist and be a file."""
+    urdf = Path(written).expanduser()
+    urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
+    if urdf.is_dir():
+        raise source.error(path + ("urdf",), f"{urdf} is a directory; expected a URDF file")
+    if not urdf.exists():
+        raise source.error(path + ("urdf",), f"URDF file not found: {urdf}")
+    return urdf
 
 
 def _edges(source: _Source, items: list, names: list[str]) -> list[EdgeSpec]:

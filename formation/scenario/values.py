@@ -13,6 +13,8 @@ message names the exact key.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import difflib
 import math
 import re
@@ -439,6 +441,80 @@ def yaml_literal(raw: Any) -> str:
     return str(raw)
 
 
+class SectionReuse:
+    """The sections of one document, each validated once: what a study's points share (:func:`reusing_sections`).
+
+    A study's point is its base document with a few values set, the mappings
+    on their way copied and everything else the base's own objects
+    (:func:`formation.study.overrides.copied_along`). A section's validation
+    reads nothing but its own mapping, so a mapping of the base, the same
+    object and never modified, validates to the same model every time: the
+    first validation's model is kept and given again. Only the document's own
+    mappings are kept (by identity, not by equality), so the memory is the
+    document's, whatever the number of points. The bounds check
+    (:func:`formation.scenario.bounds.check_bounds`) keeps the sections it has
+    found within bounds here too.
+
+    Args:
+        document: the shared document (plain values); it must not be modified while this is in use.
+    """
+
+    def __init__(self, document: Any) -> None:
+        self._mappings: dict[int, dict] = {}
+        stack = [document]
+        while stack:
+            item = stack.pop()
+            if isinstance(item, dict):
+                self._mappings[id(item)] = item
+                stack.extend(item.values())
+            elif isinstance(item, list):
+                stack.extend(item)
+        self._models: dict[tuple[type, int], Any] = {}
+        self._kept: dict[int, Any] = {}
+        self._remembered: dict[Any, Any] = {}
+        self.within_bounds: set[tuple[int, float]] = set()  #: (id of a kept model, Δt) checked by check_bounds
+
+    def validated(self, model: type, raw: Any, validate: Callable[[Any], Any]) -> Any:
+        """``validate(raw)``, or the model it gave before for the same mapping of the document."""
+        if self._mappings.get(id(raw)) is not raw:
+            return validate(raw)
+        key = (model, id(raw))
+        known = self._models.get(key)
+        if known is None:
+            known = self._models[key] = validate(raw)
+            self._kept[id(known)] = known
+        return known
+
+    def remembered(self, key: Any, compute: Callable[[], Any]) -> Any:
+        """``compute()``, once per ``key`` while this lives (what the document's validation reads besides its values:
+        the URDF paths resolved and found, once per study chunk rather than once per robot of each point)."""
+        if key not in self._remembered:
+            self._remembered[key] = compute()
+        return self._remembered[key]
+
+    def kept(self, section: Any) -> bool:
+        """Whether ``section`` (a validated model) is one kept here, whose identity is then stable while this lives."""
+        return self._kept.get(id(section)) is section
+
+
+_REUSE: contextvars.ContextVar[SectionReuse | None] = contextvars.ContextVar("formation_section_reuse", default=None)
+
+
+@contextlib.contextmanager
+def reusing_sections(reuse: SectionReuse | None):
+    """Within this, sections validate through ``reuse`` (:class:`SectionReuse`; ``None``: each validated anew)."""
+    token = _REUSE.set(reuse)
+    try:
+        yield reuse
+    finally:
+        _REUSE.reset(token)
+
+
+def section_reuse() -> SectionReuse | None:
+    """The :class:`SectionReuse` in use here, if any."""
+    return _REUSE.get()
+
+
 class Model(BaseModel):
     """A section: a mapping with a fixed set of keys, each a field; any other key is refused.
 
@@ -483,6 +559,14 @@ class Model(BaseModel):
             if sum(k in raw for k in group) > 1:
                 raise Refusal(f"expected at most one of {list_choices(group)}, got both")
         return {k: v for k, v in raw.items() if k in entries}
+
+    # (defined after _structure: pydantic runs it first, on the mapping as written, whose identity it keys)
+    @model_validator(mode="wrap")
+    @classmethod
+    def _reused(cls, raw: Any, handler: Callable[[Any], Any]) -> Any:
+        """The section's model, once per mapping of a shared document (:class:`SectionReuse`)."""
+        reuse = _REUSE.get()
+        return handler(raw) if reuse is None else reuse.validated(cls, raw, handler)
 
     @classmethod
     def unknown_key(cls, written: str) -> str:

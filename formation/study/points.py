@@ -31,6 +31,7 @@ import numpy as np
 
 from ..scenario import Scenario, ScenarioError, parse_scenario
 from ..scenario.validate import scenario_from_document
+from ..scenario.values import SectionReuse, reusing_sections
 from ..scenario.source import _compose, _Source, read_document
 from .errors import StudyError
 from .overrides import KeyPathError, copied_along, get_at, set_at
@@ -78,6 +79,27 @@ class BaseScenario:
         text = read_document(self.file, "scenario file")
         self.scenario = parse_scenario(text, self.file)  # its own errors first, as formation-run reports them
         self.document = _compose(text, _Source(str(self.file)))
+        self._with_fixed: dict[str, tuple[dict, SectionReuse] | None] = {}
+
+    def __getstate__(self) -> dict:
+        return self.__dict__ | {"_with_fixed": {}}  # (validated sections stay where they were made)
+
+    def with_fixed(self, spec: StudySpec) -> tuple[dict, SectionReuse] | None:
+        """The document with study ``spec``'s ``set:`` applied, which every point starts from, and its sections'
+        reuse (:class:`~formation.scenario.values.SectionReuse`); None where ``set:`` cannot be applied (each
+        point's resolution then says why)."""
+        key = repr(spec.fixed)
+        if key not in self._with_fixed:
+            document = copied_along(self.document, [path for _, path, _ in spec.fixed])
+            try:
+                for _, path, value in spec.fixed:
+                    set_at(document, path, copy.deepcopy(value))
+                self._with_fixed[key] = (document, SectionReuse(document))
+            except KeyPathError:
+                self._with_fixed[key] = None
+            while len(self._with_fixed) > 4:  # (a process resolving several studies of one base)
+                del self._with_fixed[next(iter(self._with_fixed))]
+        return self._with_fixed[key]
 
 
 def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
@@ -149,6 +171,11 @@ def _entries(key, base: BaseScenario, spec: StudySpec) -> int | None:
 def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tuple = ()) -> ResolvedPoint:
     """The point's scenario: ``set:``, then the point's values, applied to the base document and validated.
 
+    The document with ``set:`` applied is made once per base and study
+    (:meth:`BaseScenario.with_fixed`); a point copies only the mappings on the
+    way to its own values, and the sections it shares with that document are
+    validated once (:class:`~formation.scenario.values.SectionReuse`).
+
     Args:
         extra: more ``(path, value)`` overrides applied last (the tuner's values).
 
@@ -164,7 +191,10 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
         paths[key] = path
         overrides.append((key, path, value))
     applied = overrides + [(None, path, value) for path, value in extra]
-    document = copied_along(base.document, [path for _, path, _ in applied])  # (the rest shared with the base, read only)
+    start, reuse = base.with_fixed(spec) or (base.document, None)
+    if reuse is not None:  # (set: is in the document the point starts from)
+        applied = applied[len(spec.fixed):]
+    document = copied_along(start, [path for _, path, _ in applied])  # (the rest shared with the base, read only)
     for key, path, value in applied:
         try:
             set_at(document, path, copy.deepcopy(value))
@@ -172,7 +202,8 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
             origin = (point.origins or {}).get(key) or (("set", key) if key is not None else None)
             raise _point_error(spec, point, origin, f"{point.label()} cannot be applied to {base.file}: {error}") from None
     try:  # the document as it is, no YAML text in between (a dump and a re-read cost half the validation)
-        scenario = scenario_from_document(document, base.file)
+        with reusing_sections(reuse):  # (the sections the point shares with the others validated once)
+            scenario = scenario_from_document(document, base.file)
     except ScenarioError as error:
         origin = _origin(spec, point, paths, error.path)
         raise _point_error(
