@@ -103,15 +103,17 @@ def check_joint_space_inertia(robot, q: np.ndarray) -> None:
             motion that costs no kinetic energy), with that joint's link.
     """
     q = np.asarray(q, dtype=float)
-    at = "q = (" + ", ".join(f"{x:.4g}" for x in q) + ")"
     matrix = robot.mass_matrix(q)
-    if not np.all(np.isfinite(matrix)):
+    finite = np.isfinite(matrix.sum()) or np.all(np.isfinite(matrix))  # (the sum: one pass where H is fine)
+    if finite:
+        try:
+            np.linalg.cholesky(matrix)
+            return
+        except np.linalg.LinAlgError:
+            pass
+    at = "q = (" + ", ".join(f"{x:.4g}" for x in q) + ")"
+    if not finite:
         raise RobotModelError(f"robot {robot.name!r}: the joint-space inertia H(q) is not finite at {at}")
-    try:
-        np.linalg.cholesky(matrix)
-        return
-    except np.linalg.LinAlgError:
-        pass
     values, vectors = np.linalg.eigh(matrix)
     dof = int(np.argmax(np.abs(vectors[:, 0])))
     model = robot.model

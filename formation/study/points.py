@@ -123,25 +123,26 @@ def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
         if not spec.random:
             points.append(Point(len(points), values, None, origins))
             continue
+        sizes = draw_sizes(spec, base)  # (read from the base once, not at every sample)
         for sample in range(spec.samples):
-            drawn = draw_sample(spec, base, sample)
+            drawn = draw_sample(spec, base, sample, sizes)
             points.append(
                 Point(len(points), {**values, **drawn}, sample, {**origins, **{r.key: r.origin for r in spec.random}})
             )
     return points
 
 
-def draw_sample(spec: StudySpec, base: BaseScenario, sample: int) -> dict:
+def draw_sample(spec: StudySpec, base: BaseScenario, sample: int, sizes: tuple | None = None) -> dict:
     """The random keys of Monte Carlo sample ``sample``: ``{key: float or list}`` from ``default_rng([seed, sample])``.
 
     A key whose bounds are numbers draws one value per entry of the base
     scenario's value at that path (a list: ``robots[1].initial.q``), or one
-    number; lists as bounds give the entry count themselves.
+    number; lists as bounds give the entry count themselves. ``sizes``:
+    :func:`draw_sizes` of the study, if already known.
     """
     rng = np.random.default_rng([spec.seed, sample])
     out: dict[str, Any] = {}
-    for key in spec.random:
-        size = _entries(key, base, spec)
+    for key, size in zip(spec.random, sizes if sizes is not None else draw_sizes(spec, base)):
         a = np.asarray(key.a, dtype=float)
         b = np.asarray(key.b, dtype=float)
         shape = size if size is not None else None
@@ -153,6 +154,11 @@ def draw_sample(spec: StudySpec, base: BaseScenario, sample: int) -> dict:
             draw = rng.normal(a, b, size=shape)
         out[key.key] = [float(x) for x in np.atleast_1d(draw)] if shape is not None else float(draw)
     return out
+
+
+def draw_sizes(spec: StudySpec, base: BaseScenario) -> tuple[int | None, ...]:
+    """How many numbers each random key of ``spec`` draws at a sample (``None``: one number)."""
+    return tuple(_entries(key, base, spec) for key in spec.random)
 
 
 def _entries(key, base: BaseScenario, spec: StudySpec) -> int | None:
@@ -317,4 +323,4 @@ def _short(value: Any) -> str:
     return repr(value)
 
 
-__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]
+__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "draw_sizes", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]
