@@ -19,7 +19,7 @@ from .points import BaseScenario, Point, ResolvedPoint, check_build, resolve_poi
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finish_folder, make_table, open_store
-from .task import KeptTask, RunTask, point_keys, runs_dir, task_for
+from .task import KeptTask, RunTask, point_keys, runs_dir
 
 
 @dataclass
@@ -135,7 +135,8 @@ def run_study(
         report.reused = report.points - len(todo)
         if report.reused:
             note(f"{report.reused} of {report.points} points already have a row in {out_dir}; running the other {len(todo)}")
-        tasks = validated.in_hand_out_order([validated.task(key, spec, out_dir) for key in todo])
+        runs = runs_dir(out_dir)  # (resolved once: it is every task's)
+        tasks = validated.in_hand_out_order([validated.task(key, spec, runs) for key in todo])
         try:
             if tasks:
                 engine = Engine(connect(), validated.chunks, tasks)
@@ -172,13 +173,13 @@ class ValidatedPoints:
         locality), so that in point order the last chunks, all on one worker, left the other idle at the end."""
         return sorted(tasks, key=lambda task: self.turns.get(task.chunk, -1) if isinstance(task, KeptTask) else -1)
 
-    def task(self, key: str, spec: StudySpec, out_dir: Path) -> RunTask | KeptTask:
-        """The task of the point of ``key``, writing (``keep``) into ``out_dir/runs``."""
+    def task(self, key: str, spec: StudySpec, runs: str) -> RunTask | KeptTask:
+        """The task of the point of ``key``, writing (``keep``) into ``runs`` (the study's :func:`runs_dir`)."""
         where = self.distinct[key]
         if isinstance(where, ResolvedPoint):
-            return task_for(spec, where, out_dir)
+            return RunTask(key, where.scenario, spec.metrics, spec.engine, spec.keep, runs)
         chunk, at, steps = where
-        return KeptTask(key, chunk, at, steps, spec.metrics, spec.engine, spec.keep, runs_dir(out_dir))
+        return KeptTask(key, chunk, at, steps, spec.metrics, spec.engine, spec.keep, runs)
 
 
 #: Points a client validates by itself; past this, the points after the first are validated on the
