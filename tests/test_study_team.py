@@ -259,6 +259,30 @@ def test_a_build_for_another_start_is_a_fresh_build_of_it(name):
         assert ours.q[robot].tobytes() == theirs.q[robot].tobytes() and ours.u[robot].tobytes() == theirs.u[robot].tobytes()
 
 
+@pytest.mark.parametrize("name", ["paper", "free_flyers", "ur5_pandas"])
+def test_same_but_starts_is_equality_without_the_starts(name):
+    """same_but_starts(a, b) (asked of every point of a study) is without_starts(a) == without_starts(b): true for other
+    starts, other line numbers; false for another gain, another robot's URDF, a robot fewer."""
+    from formation.scenario import load_scenario
+    from dataclasses import replace
+
+    from formation.scenario.build import same_but_starts, without_starts
+
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    first = scenario.robots[0]
+    others = [
+        other_start(scenario),
+        replace(scenario, lines={}),
+        replace(scenario, robots=(replace(first, damping=(7.5,)),) + scenario.robots[1:]),
+        replace(scenario, robots=(replace(first, urdf=first.urdf.with_name("other.urdf")),) + scenario.robots[1:]),
+        replace(scenario, robots=scenario.robots[:-1]),
+        replace(scenario, simulation=replace(scenario.simulation, duration=scenario.simulation.duration + 1.0)),
+    ]
+    answers = [same_but_starts(scenario, other) for other in others]
+    assert answers == [without_starts(scenario) == without_starts(other) for other in others]
+    assert answers == [True, True, False, False, False, False]
+
+
 def test_points_of_starts_run_side_by_side_give_each_points_own_row(tmp_path):
     """A batch of random starts (one of them diverging at once) runs in one group; every row is the row of the
     point run alone, bit for bit."""

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -189,10 +190,37 @@ def with_starts(built: BuiltScenario, scenario: Scenario) -> BuiltScenario:
     return replace(built, scenario=scenario, initial=initial)
 
 
+#: A robot's initial state, as :class:`~formation.scenario.spec.RobotSpec` holds it.
+STARTS = ("q0", "v0", "pose", "twist")
+
+
 def without_starts(scenario: Scenario) -> Scenario:
     """``scenario`` without its robots' initial states and line numbers: two scenarios equal so differ in their starts only."""
-    robots = tuple(replace(robot, q0=None, v0=None, pose=None, twist=None) for robot in scenario.robots)
+    robots = tuple(replace(robot, **dict.fromkeys(STARTS)) for robot in scenario.robots)
     return replace(scenario, robots=robots, lines={})
+
+
+def same_but_starts(a: Scenario, b: Scenario) -> bool:
+    """``without_starts(a) == without_starts(b)``, field by field, without making either (a study's worker asks it of
+    every point)."""
+    if a is b:
+        return True
+    if len(a.robots) != len(b.robots):
+        return False
+    return (all(getattr(a, name) == getattr(b, name) for name in _scenario_fields())
+            and all(getattr(x, name) == getattr(y, name) for x, y in zip(a.robots, b.robots) for name in _robot_fields()))
+
+
+@functools.cache
+def _scenario_fields() -> tuple[str, ...]:
+    return tuple(f.name for f in fields(Scenario) if f.name not in ("robots", "lines"))
+
+
+@functools.cache
+def _robot_fields() -> tuple[str, ...]:
+    from .spec import RobotSpec
+
+    return tuple(f.name for f in fields(RobotSpec) if f.name not in STARTS)
 
 
 def leader_reference(scenario: Scenario, leader: Robot, q_start: np.ndarray, guarded: Callable) -> Any:

@@ -146,19 +146,18 @@ def side_by_side_groups(tasks) -> list[list[RunTask]]:
     """``tasks`` in order, consecutive ones grouped where they may run side by side: reduced to their errors
     (``keep: none``, no metric of :data:`WHOLE_SUMMARY`), on the compiled loop, their scenarios equal but for
     the robots' initial states (and their metrics and engine equal)."""
-    from ..scenario.build import without_starts
+    from ..scenario.build import same_but_starts
 
     groups: list[list[RunTask]] = []
-    previous = None
+    previous = None  # the previous task, if it may run beside others
     for task in tasks:
-        key = None
-        if task.keep == "none" and task.engine != "reference" and not _whole_summary(task):
-            key = (task.engine, task.metrics, without_starts(task.scenario))
-        if key is not None and groups and key == previous:
+        joins = task.keep == "none" and task.engine != "reference" and not _whole_summary(task)
+        if (joins and previous is not None and (task.engine, task.metrics) == (previous.engine, previous.metrics)
+                and same_but_starts(task.scenario, previous.scenario)):
             groups[-1].append(task)
         else:
             groups.append([task])
-        previous = key
+        previous = task if joins else None
     return groups
 
 
