@@ -188,3 +188,33 @@ def test_a_kept_chunk_is_released_once_each_of_its_points_has_its_row():
     assert [c.released for c in chunks] == [True, False]
     engine.finished(kept[3:])
     assert [c.released for c in chunks] == [True, True]
+
+
+def test_a_worker_is_given_batches_of_its_own_chunks_first_then_the_others():
+    """The next batch for a worker starts at the first point of a chunk it holds while there is one (it runs
+    without a copy); then at the first point left, wherever its chunk is. The worker given a batch is the
+    holder with the fewest in flight, while it has fewer than two per thread; one no longer in the cluster is
+    given none."""
+    from collections import Counter
+
+    from formation.study.engine import Engine
+    from formation.study.task import KeptTask
+
+    steps = robot_steps(task(0))
+    kept = [KeptTask(f"point-{k}", k // 5, k % 5, steps, ()) for k in range(15)]  # chunks 0, 1, 2
+    planner = BatchPlanner(kept, seconds=1e9)
+    planner.record(kept[0], 0.01)
+    assert [t.key for t in planner.next_batch(1, chunks={2})] == [t.key for t in kept[10:15]]
+    assert [t.chunk for t in planner.next_batch(1, chunks={2})] == [0] * 5  # its own are done: the first left
+    assert [t.key for t in planner.next_batch(1, chunks=None)] == [t.key for t in kept[5:8]]  # (shrunk: 5 left)
+
+    class Client:
+        def nthreads(self):
+            return {"a": 1, "b": 2}
+
+    engine = Engine(Client(), holders={0: "a", 1: "b", 2: "a", 3: "gone"})
+    assert engine.held_by("a") == {0, 2} and engine.held_by(None) is None
+    assert engine.free_holder(Counter()) == "a"  # (a tie: by address)
+    assert engine.free_holder(Counter(a=1)) == "b"
+    assert engine.free_holder(Counter(a=1, b=2)) == "a"  # b: 2 of 4 in flight, a: 1 of 2
+    assert engine.free_holder(Counter(a=2, b=4)) is None

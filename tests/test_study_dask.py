@@ -200,9 +200,9 @@ def batches(monkeypatch):
     seen: list[list[str]] = []
     submit = engine_module.Engine.submit
 
-    def spy(self, batch):
+    def spy(self, batch, worker=None):
         seen.append([task.key for task in batch])
-        return submit(self, batch)
+        return submit(self, batch, worker)
 
     monkeypatch.setattr(engine_module.Engine, "submit", spy)
     return seen
@@ -401,7 +401,7 @@ def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_p
 
     submitted = []
     submit = run_module.Engine.submit
-    monkeypatch.setattr(run_module.Engine, "submit", lambda self, batch: submitted.extend(batch) or submit(self, batch))
+    monkeypatch.setattr(run_module.Engine, "submit", lambda self, batch, worker=None: submitted.extend(batch) or submit(self, batch, worker))
     on_workers = run_study(spec_of(file), client, out=tmp_path / "workers")
     # the workers keep what they validated: the scenarios of every point but the first never reach the client
     assert len(submitted) == 90 and sum(isinstance(task, KeptTask) for task in submitted) == 89

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Container, Sequence
 
 from .task import KeptTask, RunTask
 
@@ -82,13 +82,20 @@ class BatchPlanner:
         rate = self.rate()
         return None if rate is None else rate * self.weights.get(task.key, 0.0)
 
-    def next_batch(self, threads: int) -> list[RunTask | KeptTask]:
+    def next_batch(self, threads: int, chunks: Container[int] | None = None) -> list[RunTask | KeptTask]:
         """The next batch: one point before anything is measured, else points (in order) up to ``seconds``.
 
         Args:
             threads: the cluster's worker threads, for the shrinking at the end.
+            chunks: the chunks of kept points held by the worker the batch is for: the batch starts at the
+                first point still to run in one of them, if any (its worker runs it without a copy), else at
+                the first point.
         """
-        task, alone = self.pending.popleft()
+        at = 0
+        if chunks is not None:
+            at = next((k for k, (task, _) in enumerate(self.pending) if getattr(task, "chunk", None) in chunks), 0)
+        task, alone = self.pending[at]
+        del self.pending[at]
         batch = [task]
         rate = self.rate()
         if alone or rate is None:
@@ -96,12 +103,12 @@ class BatchPlanner:
         cap = max(1, math.ceil((len(self.pending) + 1) / (2 * max(threads, 1))))
         total = rate * self.weights[task.key]
         chunk = getattr(batch[0], "chunk", None)
-        while self.pending and len(batch) < cap:
-            task, alone = self.pending[0]
+        while at < len(self.pending) and len(batch) < cap:
+            task, alone = self.pending[at]
             cost = rate * self.weights[task.key]
             if alone or total + cost > self.seconds or getattr(task, "chunk", None) != chunk:
                 break  # (a batch within one chunk of kept points: it runs where the chunk is, nothing copied)
-            self.pending.popleft()
+            del self.pending[at]
             batch.append(task)
             total += cost
         return batch

@@ -140,24 +140,42 @@ class Engine:
     #: Seconds between two looks at the cluster's size (workers may come and go: dask-jobqueue, adaptive clusters).
     THREADS_EVERY = 2.0
 
-    def __init__(self, client, chunks=(), tasks=()) -> None:
+    def __init__(self, client, chunks=(), tasks=(), holders: dict[int, str] | None = None) -> None:
         self.client = client
         self.chunks = list(chunks)
+        self._held: dict[str, set[int]] = {}  # worker -> the chunks it holds
+        for chunk, worker in (holders or {}).items():
+            if worker:
+                self._held.setdefault(worker, set()).add(chunk)
         self._left = Counter(task.chunk for task in tasks if isinstance(task, KeptTask))  # points of each yet to finish
         self.token = uuid.uuid4().hex[:10]
         self._submitted = 0
         self._threads: dict | None = None
         self._threads_at = -math.inf
 
-    def submit(self, batch: tuple[RunTask | KeptTask, ...] | list[RunTask | KeptTask]):
+    def submit(self, batch: tuple[RunTask | KeptTask, ...] | list[RunTask | KeptTask], worker: str | None = None):
         """A future of the batch's ``[(row, seconds), ...]`` (:func:`formation.study.task.run_batch`; with kept
-        points, :func:`~formation.study.task.run_kept` on their chunks)."""
+        points, :func:`~formation.study.task.run_kept` on their chunks), on ``worker`` if it is there (else
+        where Dask places it)."""
         self._submitted += 1
         key = f"{TASK_PREFIX}{batch[0].key}-{self._submitted}-{self.token}"
+        where = {"workers": [worker], "allow_other_workers": True} if worker else {}
         chunks = {task.chunk: self.chunks[task.chunk] for task in batch if isinstance(task, KeptTask)}
         if chunks:
-            return self.client.submit(run_kept, chunks, tuple(batch), key=key, pure=False)
-        return self.client.submit(run_batch, tuple(batch), key=key, pure=False)
+            return self.client.submit(run_kept, chunks, tuple(batch), key=key, pure=False, **where)
+        return self.client.submit(run_batch, tuple(batch), key=key, pure=False, **where)
+
+    def held_by(self, worker: str | None) -> set[int] | None:
+        """The chunks ``worker`` holds (None: no worker named)."""
+        return None if worker is None else self._held.get(worker, set())
+
+    def free_holder(self, in_flight: Counter) -> str | None:
+        """The worker holding chunks with the fewest batches in flight (``in_flight``: per worker), if it has
+        fewer than two per thread; else None (Dask then places the batch: a worker that holds nothing, one that
+        joined later)."""
+        threads = self._nthreads()
+        free = [w for w in self._held if w in threads and in_flight[w] < 2 * threads[w]]
+        return min(free, key=lambda w: (in_flight[w] / threads[w], w)) if free else None
 
     def finished(self, batch) -> None:
         """The points of ``batch`` have their rows: a chunk whose points all have is released (its worker frees it)."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,7 +140,7 @@ def run_study(
         tasks = validated.in_hand_out_order([validated.task(key, spec, runs) for key in todo])
         try:
             if tasks:
-                engine = Engine(connect(), validated.chunks, tasks)
+                engine = Engine(connect(), validated.chunks, tasks, validated.holders)
                 # (a small study's figures' imports once its last batch is handed out: the client then only waits)
                 _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, None if early else import_figures)
         except KeyboardInterrupt:
@@ -167,6 +168,7 @@ class ValidatedPoints:
     distinct: dict[str, ResolvedPoint | tuple[int, int, float]]
     chunks: list = field(default_factory=list)
     turns: dict[int, int] = field(default_factory=dict)  #: each chunk's place in the hand-out order
+    holders: dict[int, str] = field(default_factory=dict)  #: the worker holding each chunk
 
     def in_hand_out_order(self, tasks: list) -> list:
         """``tasks`` with the workers' chunks taken in turns: a run's task goes where its chunk is (Dask's data
@@ -238,6 +240,7 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
                 validated.keyed.append((point, key))
                 validated.distinct.setdefault(key, (n, at, steps))
         client.cancel(keys)
+        validated.holders = _holders(client, chunks)
         validated.turns = _turns(client, chunks)
         return validated
     except BaseException:
@@ -245,16 +248,20 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
         raise
 
 
+def _holders(client, chunks) -> dict[int, str]:
+    """The worker holding each chunk: ``{chunk: address}`` (empty if the scheduler cannot say)."""
+    try:
+        held = client.who_has(chunks)
+    except Exception:  # noqa: BLE001 - for balance only: the chunks then go in their own order
+        return {}
+    return {n: sorted(held.get(chunk.key) or ("",))[0] for n, chunk in enumerate(chunks)}
+
+
 def _turns(client, chunks) -> dict[int, int]:
     """Each chunk's place when the workers holding them take turns: ``{chunk: place}``."""
     holders: dict[str, list[int]] = {}
-    try:
-        held = client.who_has(chunks)
-    except Exception:  # noqa: BLE001 - an order for balance only: keep the chunks' own
-        return {}
-    for n, chunk in enumerate(chunks):
-        workers = held.get(chunk.key) or ("",)
-        holders.setdefault(sorted(workers)[0], []).append(n)
+    for n, worker in _holders(client, chunks).items():
+        holders.setdefault(worker, []).append(n)
     queues = list(holders.values())
     order = [queue[k] for k in range(max(map(len, queues), default=0)) for queue in queues if k < len(queue)]
     return {chunk: place for place, chunk in enumerate(order)}
@@ -317,21 +324,27 @@ def _metric_origin(spec: StudySpec, metric: str, k: int) -> tuple:
 
 def _run_tasks(tasks, store, engine: Engine, progress, report, timings, batch_seconds, last_handed_out=None) -> None:
     """Run ``tasks`` in batches on ``engine``, two batches per worker thread in flight; each batch's rows
-    stored as it returns. ``last_handed_out()`` is called once, when no point is left to hand out."""
+    stored as it returns. ``last_handed_out()`` is called once, when no point is left to hand out.
+
+    A worker holding chunks of kept points is given its next batch from them while it has any left, then
+    from the others' (whose chunk Dask copies to it): the workers run out of points together, rather than
+    one of them idle while the other works through the batches queued where their chunks are.
+    """
     report.started = True
     planner = BatchPlanner(tasks, batch_seconds)
     bar = StudyProgress(len(tasks), enabled=progress, running=engine.running)
     t1 = time.perf_counter()
-    in_flight: dict = {}  # future -> its batch
+    in_flight: dict = {}  # future -> (its batch, the worker it was given to or None)
     completed = engine.as_completed([])
 
     def fill() -> None:
         # two per thread: a worker finishing a batch has the next one already
         threads = engine.threads()
         while len(planner) and len(in_flight) < 2 * threads:
-            batch = planner.next_batch(threads)
-            future = engine.submit(batch)
-            in_flight[future] = batch
+            worker = engine.free_holder(Counter(w for _, w in in_flight.values()))
+            batch = planner.next_batch(threads, engine.held_by(worker))
+            future = engine.submit(batch, worker)
+            in_flight[future] = (batch, worker)
             completed.add(future)
         nonlocal last_handed_out
         if not len(planner) and last_handed_out is not None:
@@ -341,7 +354,7 @@ def _run_tasks(tasks, store, engine: Engine, progress, report, timings, batch_se
     try:
         fill()
         for future in completed:
-            batch = in_flight.pop(future)
+            batch, _ = in_flight.pop(future)
             results = collect(future, batch)
             future.release()
             if len(batch) > 1 and any(row["status"] == "lost" for row, _ in results):
