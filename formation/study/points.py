@@ -123,42 +123,41 @@ def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
         if not spec.random:
             points.append(Point(len(points), values, None, origins))
             continue
-        sizes = draw_sizes(spec, base)  # (read from the base once, not at every sample)
+        plan = draw_plan(spec, base)  # (the bounds and sizes read once, not at every sample)
+        drawn_origins = {r.key: r.origin for r in spec.random}
         for sample in range(spec.samples):
-            drawn = draw_sample(spec, base, sample, sizes)
-            points.append(
-                Point(len(points), {**values, **drawn}, sample, {**origins, **{r.key: r.origin for r in spec.random}})
-            )
+            drawn = draw_sample(spec, base, sample, plan)
+            points.append(Point(len(points), {**values, **drawn}, sample, {**origins, **drawn_origins}))
     return points
 
 
-def draw_sample(spec: StudySpec, base: BaseScenario, sample: int, sizes: tuple | None = None) -> dict:
+def draw_sample(spec: StudySpec, base: BaseScenario, sample: int, plan: tuple | None = None) -> dict:
     """The random keys of Monte Carlo sample ``sample``: ``{key: float or list}`` from ``default_rng([seed, sample])``.
 
     A key whose bounds are numbers draws one value per entry of the base
     scenario's value at that path (a list: ``robots[1].initial.q``), or one
-    number; lists as bounds give the entry count themselves. ``sizes``:
-    :func:`draw_sizes` of the study, if already known.
+    number; lists as bounds give the entry count themselves. ``plan``:
+    :func:`draw_plan` of the study, if already made.
     """
     rng = np.random.default_rng([spec.seed, sample])
     out: dict[str, Any] = {}
-    for key, size in zip(spec.random, sizes if sizes is not None else draw_sizes(spec, base)):
-        a = np.asarray(key.a, dtype=float)
-        b = np.asarray(key.b, dtype=float)
-        shape = size if size is not None else None
-        if a.ndim or b.ndim:
-            shape = max(a.size, b.size)
-        if key.distribution == "uniform":
-            draw = rng.uniform(a, b, size=shape)
-        else:
-            draw = rng.normal(a, b, size=shape)
-        out[key.key] = [float(x) for x in np.atleast_1d(draw)] if shape is not None else float(draw)
+    for key, uniform, a, b, shape in plan if plan is not None else draw_plan(spec, base):
+        draw = rng.uniform(a, b, size=shape) if uniform else rng.normal(a, b, size=shape)
+        out[key] = np.atleast_1d(draw).tolist() if shape is not None else float(draw)
     return out
 
 
-def draw_sizes(spec: StudySpec, base: BaseScenario) -> tuple[int | None, ...]:
-    """How many numbers each random key of ``spec`` draws at a sample (``None``: one number)."""
-    return tuple(_entries(key, base, spec) for key in spec.random)
+def draw_plan(spec: StudySpec, base: BaseScenario) -> tuple[tuple[str, bool, np.ndarray, np.ndarray, int | None], ...]:
+    """What each random key of ``spec`` draws at a sample: ``(key, uniform, a, b, shape)``, ``shape`` the
+    numbers drawn (``None``: one number)."""
+    plan = []
+    for key in spec.random:
+        size = _entries(key, base, spec)
+        a = np.asarray(key.a, dtype=float)
+        b = np.asarray(key.b, dtype=float)
+        shape = max(a.size, b.size) if a.ndim or b.ndim else size
+        plan.append((key.key, key.distribution == "uniform", a, b, shape))
+    return tuple(plan)
 
 
 def _entries(key, base: BaseScenario, spec: StudySpec) -> int | None:
@@ -323,4 +322,4 @@ def _short(value: Any) -> str:
     return repr(value)
 
 
-__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_sample", "draw_sizes", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]
+__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_plan", "draw_sample", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]
