@@ -814,3 +814,33 @@ def test_scene_frames_the_whole_team_and_lays_the_floor_under_the_bases(ur5_pand
     assert [c["property"] for c in camera] == ["position"]
     np.testing.assert_allclose(camera[0]["value"], to_threejs(view.placement.offset))
     assert view.placement.position[2] > view.floor_z + 0.5  # well above the floor, looking down on it
+
+
+def test_a_study_histogram_across_decades_has_plain_log_labels_and_is_drawn_once(tmp_path, monkeypatch):
+    """A histogram of values over decades is on a log x axis with matplotlib's labels as plain text (no mathtext),
+    and the figure laid out by save(tight=True) is drawn once, not once more for the layout engine tight_layout
+    leaves behind."""
+    import matplotlib.figure
+    import pandas as pd
+
+    from formation.study.figures import draw_figures
+    from formation.study.spec import FigureSpec
+
+    values = 10.0 ** np.random.default_rng(3).uniform(-11, -8, 300)
+    frame = pd.DataFrame({"status": ["completed"] * 300, "e": values})
+    draws, drawn = [], matplotlib.figure.Figure.draw
+    monkeypatch.setattr(matplotlib.figure.Figure, "draw", lambda self, renderer: draws.append(self) or drawn(self, renderer))
+    seen = {}
+    original_save = __import__("formation.viz.figures", fromlist=["save"]).save
+
+    def save(figure, path, **options):
+        seen["axes"] = figure.axes[0]
+        return original_save(figure, path, **options)
+
+    monkeypatch.setattr("formation.viz.figures.save", save)
+    (path,), _ = draw_figures(frame, [FigureSpec(histogram="e")], tmp_path)
+    axis = seen["axes"]
+    labels = [label.get_text() for label in axis.get_xticklabels() if label.get_text()]
+    assert path.exists() and axis.get_xscale() == "log"
+    assert labels and all("$" not in label for label in labels) and "10⁻¹⁰" in labels
+    assert len(draws) == 1

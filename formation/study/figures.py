@@ -35,7 +35,7 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
 
     ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a figure with ``fit: true``.
     """
-    from ..viz.figures import new_figure, save
+    from ..viz.figures import log_scale, new_figure, save
 
     out_dir = Path(out_dir)
     paths: list[Path] = []
@@ -46,12 +46,11 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
         if figure.histogram is not None:
             values = np.asarray(completed[figure.histogram], dtype=float)
             values = values[np.isfinite(values)]
-            if len(values) and np.all(values > 0) and values.max() / values.min() > 100:
-                bins = np.logspace(np.log10(values.min()), np.log10(values.max()), 30)
-                ax.set_xscale("log")
-            else:
-                bins = 30
+            logarithmic = len(values) and np.all(values > 0) and values.max() / values.min() > 100
+            bins = np.logspace(np.log10(values.min()), np.log10(values.max()), 30) if logarithmic else 30
             ax.hist(values, bins=bins, color="#3b7dd8", edgecolor="white")
+            if logarithmic:
+                log_scale(ax, "x", bins)
             ax.set_xlabel(figure.histogram)
             ax.set_ylabel("runs")
             ax.set_title(f"{figure.histogram}: {len(values)} completed runs of {len(frame)}")

@@ -472,9 +472,17 @@ def log_y(axis) -> None:
     with no positive value to show stays linear (a log scale has nothing to
     place).
     """
+    values = np.concatenate([np.asarray(line.get_ydata(), dtype=float) for line in axis.get_lines()] or [np.zeros(0)])
+    log_scale(axis, "y", values)
+
+
+def log_scale(axis, which: str, values) -> None:
+    """Axis ``which`` (``"x"`` or ``"y"``) of ``axis`` on a log scale for ``values``, its tick labels
+    matplotlib's own as plain text (``10⁻⁹``: no mathtext to parse, about 5 ms a label), no minor ticks
+    past :data:`MINOR_DECADES`; left linear if no value is positive."""
     from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 
-    values = np.concatenate([np.asarray(line.get_ydata(), dtype=float) for line in axis.get_lines()] or [np.zeros(0)])
+    values = np.asarray(values, dtype=float)
     if not np.any(np.isfinite(values) & (values > 0)):
         return
 
@@ -482,13 +490,14 @@ def log_y(axis) -> None:
         def __call__(self, x, pos=None):
             return _plain_power(super().__call__(x, pos))
 
-    axis.set_yscale("log")
+    getattr(axis, f"set_{which}scale")("log")
+    ticks = getattr(axis, f"{which}axis")
     # the formatters log scale installs (matplotlib.scale.LogScale), labels made plain
-    axis.yaxis.set_major_formatter(PlainLogFormatter(10))
-    axis.yaxis.set_minor_formatter(PlainLogFormatter(10, labelOnlyBase=False))
-    low, high = axis.get_ylim()
+    ticks.set_major_formatter(PlainLogFormatter(10))
+    ticks.set_minor_formatter(PlainLogFormatter(10, labelOnlyBase=False))
+    low, high = getattr(axis, f"get_{which}lim")()
     if low > 0 and np.log10(high / low) > MINOR_DECADES:
-        axis.yaxis.set_minor_locator(NullLocator())
+        ticks.set_minor_locator(NullLocator())
 
 
 def _check_format(figure_format: str) -> None:
@@ -513,6 +522,8 @@ def save(figure, path: str | Path, *, dpi: int = 120, tight: bool = False) -> Pa
         raise ValueError(f"a figure is written as {' or '.join('.' + f for f in FORMATS)}, not {path.name!r}")
     if tight:
         figure.tight_layout()
+        # (tight_layout leaves a placeholder engine, for which savefig draws the whole figure once more first)
+        figure.set_layout_engine(None)
     options: dict[str, Any] = (
         {"metadata": {"Date": None}} if suffix == "svg" else {"dpi": dpi, "pil_kwargs": {"compress_level": PNG_COMPRESSION}}
     )
