@@ -123,7 +123,7 @@ def run_study(
                 timings["cluster_start"] = time.perf_counter() - t0
             return active
 
-        import_figures = (lambda: _import_while_running("formation.viz.figures")) if spec.figures else None
+        import_figures = _import_while_running if spec.figures else None
         early = import_figures is not None and len(points) > CLIENT_POINTS
         if early:  # as the workers validate the points (the client then only waits)
             import_figures()
@@ -267,16 +267,18 @@ def _turns(client, chunks) -> dict[int, int]:
     return {chunk: place for place, chunk in enumerate(order)}
 
 
-def _import_while_running(module: str) -> None:
-    """Import ``module`` (the figures' matplotlib, about a second) on a thread while the client waits on the
-    workers (a large study's validation, a small one's last batches), rather than after the last row; an
+def _import_while_running() -> None:
+    """Import matplotlib and load its font (:func:`formation.viz.figures.warm_up`; importing that module alone
+    imports no matplotlib) on a thread while the client waits on the workers (a large study's validation, a
+    small one's last batches), rather than after the last row, when drawing the figures would wait for it; an
     import that fails is left for the drawing to report."""
-    import importlib
     import threading
 
     def load() -> None:
         with contextlib.suppress(Exception):
-            importlib.import_module(module)
+            from ..viz.figures import warm_up
+
+            warm_up()
     threading.Thread(target=load, name="formation-study-imports", daemon=True).start()
 
 
