@@ -274,6 +274,7 @@ class CompiledFormation:
             )
         self.controller = controller
         self.lanes = bool(lanes)
+        self._layouts: dict = {}  # (id of a layout's starts, of its sizes) -> (starts, sizes, _side_by_side's answer)
         graph = controller.graph
         self.graph = graph
         self.tracking = controller.propagates_reference
@@ -807,6 +808,17 @@ class CompiledFormation:
             return ViewsByName(flat.reshape(len(self._continuous_slices), self._continuous_width), self._graph_positions)
         return {name: flat[begin:end] for name, begin, end in self._continuous_slices}
 
+    def _side_by_side(self, starts, sizes) -> tuple[int, int] | None:
+        """``(n, first column)`` where columns of one size ``n`` follow one another (the layout's own arrays: worked out
+        once per layout, not at each result of a study's runs), else None."""
+        key = (id(starts), id(sizes))
+        known = self._layouts.get(key)
+        if known is None or known[0] is not starts or known[1] is not sizes:
+            array = np.asarray(sizes)
+            same = bool(len(array)) and bool((array == array[0]).all()) and bool((np.diff(starts) == array[0]).all())
+            known = self._layouts[key] = (starts, sizes, (int(array[0]), int(starts[0])) if same else None)
+        return known[2]
+
     def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None,
                 first: int = 0) -> SimulationResult:
         """The result of the recording's first ``count`` rows; ``times`` and the reference's rows from sample ``first``."""
@@ -822,9 +834,9 @@ class CompiledFormation:
             # as at thousands of robots making them cost more than the recording); `keys`: the
             # mapping's names in their order, each to its place in `names`
             table = flat.reshape(capacity, width)[:count]
-            sizes = np.asarray(sizes)
-            if len(sizes) and (sizes == sizes[0]).all() and (np.diff(starts) == sizes[0]).all():
-                n, at = int(sizes[0]), int(starts[0])
+            side_by_side = self._side_by_side(starts, sizes)
+            if side_by_side is not None:
+                n, at = side_by_side
                 stacked = table[:, at:at + n * len(sizes)].reshape(count, len(sizes), n).transpose(1, 0, 2)
                 return ViewsByName(stacked, keys if keys is not None else dict(zip(names, range(len(names)))))
             views = {name: table[:, int(at):int(at) + int(n)] for name, at, n in zip(names, starts, sizes)}

@@ -23,7 +23,7 @@ moves by ``pin.integrate`` on SE(2) or SE(3).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -451,6 +451,9 @@ def simulate(
     return recorder.result(status, reason, run_settings(settings, controller, "reference", world=world))
 
 
+_SETTINGS_FIELDS = tuple(f.name for f in fields(SimulationSettings))
+
+
 def run_settings(
     settings: SimulationSettings, controller: FormationController, engine: str, *, world: Imperfections | None = None, **extra
 ) -> dict:
@@ -459,7 +462,7 @@ def run_settings(
     ``imperfections`` is present only when something was (:meth:`Imperfections.describe`).
     """
     out = {
-        **asdict(settings),
+        **{name: getattr(settings, name) for name in _SETTINGS_FIELDS},  # (asdict's deep copy, of numbers and words)
         "controller": type(controller).__name__,
         "message_delay": controller.message_delay,
         "engine": engine,
