@@ -293,3 +293,22 @@ def test_the_row_key_hashes_the_scenarios_plain_values_as_before(name):
     before.pop("lines")
     assert scenario.to_dict() == plain(before)
     assert repr(scenario.to_dict()) == repr(plain(before))  # (the same types and key order: the same JSON)
+
+
+@pytest.mark.parametrize("body", [
+    "vary: {controller.lam: [1, 2, 3], controller.beta: [1, 2]}\n",
+    "combine: zip\nvary: {controller.lam: [1, 2, 3], controller.beta: [1, 2, 3]}\n",
+    "vary: {controller.lam: [1, 2]}\nrandom: {samples: 4, keys: {controller.beta: {uniform: [1, 2]}}}\n",
+    "random:\n  samples: 5\n  keys:\n    robots[1].initial.q: {uniform: [-1, 1]}\n",
+    "set: {controller.lam: 3}\n",
+])
+def test_points_drawn_one_at_a_time_are_the_study_points_and_counted_before(tmp_path, body):
+    """iter_points gives study_points' points one at a time (a large study's chunks go to the workers as they are
+    drawn), and count_points says how many without drawing them."""
+    from formation.study.points import count_points, iter_points
+
+    spec = parse_study(study(tmp_path, body).read_text(encoding="utf-8"), tmp_path / "s.yaml")
+    base = BaseScenario(spec.scenario_file)
+    points = study_points(spec, base)
+    assert list(iter_points(spec, base)) == points and count_points(spec) == len(points)
+    assert [p.index for p in points] == list(range(len(points)))

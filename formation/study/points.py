@@ -23,6 +23,8 @@ import functools
 import hashlib
 import itertools
 import json
+import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -104,6 +106,21 @@ class BaseScenario:
 
 def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
     """Every point of a grid / Monte Carlo study, in table order (not for ``tune:`` studies)."""
+    return list(iter_points(spec, base))
+
+
+def count_points(spec: StudySpec) -> int:
+    """How many points :func:`study_points` gives, without drawing them."""
+    if spec.axes:
+        cells = len(spec.axes[0].values) if spec.combine == "zip" else math.prod(len(a.values) for a in spec.axes)
+    else:
+        cells = 1
+    return cells * (spec.samples if spec.random else 1)
+
+
+def iter_points(spec: StudySpec, base: BaseScenario) -> Iterator[Point]:
+    """:func:`study_points` one at a time, each drawn when it is asked for (a large study's first points are
+    validated on the cluster while the client draws the others)."""
     if spec.axes:
         if spec.combine == "zip":
             combos = [tuple(zip([a.key for a in spec.axes], values, range(len(spec.axes)))) for values in zip(*(a.values for a in spec.axes))]
@@ -114,21 +131,22 @@ def study_points(spec: StudySpec, base: BaseScenario) -> list[Point]:
                 grid.append({a.key: (a.values[i], a, i) for a, i in zip(spec.axes, indices)})
     else:
         grid = [{}]
-    points: list[Point] = []
+    index = 0
     for cell in grid:
         values = {key: value for key, (value, _, _) in cell.items()}
         origins = {}
         for key, (_, axis, i) in cell.items():
             origins[key] = axis.items[i] if axis.items else axis.origin
         if not spec.random:
-            points.append(Point(len(points), values, None, origins))
+            yield Point(index, values, None, origins)
+            index += 1
             continue
         plan = draw_plan(spec, base)  # (the bounds and sizes read once, not at every sample)
         drawn_origins = {r.key: r.origin for r in spec.random}
         for sample in range(spec.samples):
             drawn = draw_sample(spec, base, sample, plan)
-            points.append(Point(len(points), {**values, **drawn}, sample, {**origins, **drawn_origins}))
-    return points
+            yield Point(index, {**values, **drawn}, sample, {**origins, **drawn_origins})
+            index += 1
 
 
 def draw_sample(spec: StudySpec, base: BaseScenario, sample: int, plan: tuple | None = None) -> dict:
@@ -322,4 +340,4 @@ def _short(value: Any) -> str:
     return repr(value)
 
 
-__all__ = ["BaseScenario", "Point", "ResolvedPoint", "draw_plan", "draw_sample", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]
+__all__ = ["BaseScenario", "Point", "ResolvedPoint", "count_points", "draw_plan", "draw_sample", "iter_points", "resolve_point", "resolve_points", "scenario_hash", "study_path", "study_points"]

@@ -6,6 +6,7 @@ Everything ``formation-study`` does but parsing arguments and choosing the exit 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import time
 from collections import Counter
@@ -16,7 +17,7 @@ from typing import Any
 
 from .batches import BATCH_SECONDS, BatchPlanner
 from .engine import Engine, client_for, collect
-from .points import BaseScenario, Point, ResolvedPoint, check_build, resolve_point, resolve_points, study_points
+from .points import BaseScenario, Point, ResolvedPoint, check_build, count_points, iter_points, resolve_point, resolve_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
 from .table import RowStore, finish_folder, make_table, open_store
@@ -109,7 +110,7 @@ def run_study(
 
         return run_tune(spec, base, client, out_dir=out_dir, scheduler=scheduler, workers=workers, progress=progress, report=report, note=note, started=started)
 
-    points = study_points(spec, base)
+    points, count = iter_points(spec, base), count_points(spec)  # (drawn as their first chunks are validated)
     timings: dict[str, Any] = {}
     with contextlib.ExitStack() as stack:
         active = None
@@ -124,10 +125,10 @@ def run_study(
             return active
 
         import_figures = _import_while_running if spec.figures else None
-        early = import_figures is not None and len(points) > CLIENT_POINTS
+        early = import_figures is not None and count > CLIENT_POINTS
         if early:  # as the workers validate the points (the client then only waits)
             import_figures()
-        validated = _validated_points(spec, base, points, connect)
+        validated = _validated_points(spec, base, points, connect, count)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
         store = open_store(out_dir)
@@ -192,7 +193,7 @@ class ValidatedPoints:
 CLIENT_POINTS = 64
 
 
-def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None) -> ValidatedPoints:
+def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None, count: int | None = None) -> ValidatedPoints:
     """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs.
 
     The first point is validated and built here, before any cluster is reached
@@ -200,39 +201,49 @@ def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=
     :data:`CLIENT_POINTS` points and ``connect`` (a callable giving the Dask
     client), the others are validated on its workers, which keep them. A
     point a worker finds invalid is validated again here, for the one message
-    :func:`resolve_point` gives.
+    :func:`resolve_point` gives. ``points``: the study's points, or an iterator
+    of its ``count`` points (:func:`~formation.study.points.iter_points`: each
+    chunk goes to the workers as soon as it is drawn).
     """
-    points = study_points(spec, base) if points is None else points
-    if not points:
+    if points is None:
+        points, count = iter_points(spec, base), count_points(spec)
+    count = len(points) if count is None else count
+    points = iter(points)
+    head = next(points, None)
+    if head is None:
         return ValidatedPoints([], {})
-    first = resolve_point(spec, base, points[0])
+    first = resolve_point(spec, base, head)
     check_build(spec, first)
-    if connect is None or len(points) <= CLIENT_POINTS:
-        resolved = [first] + [resolve_point(spec, base, point) for point in points[1:]]
+    if connect is None or count <= CLIENT_POINTS:
+        resolved = [first] + [resolve_point(spec, base, point) for point in points]
         distinct: dict = {}
         for item in resolved:
             distinct.setdefault(item.key, item)
         return ValidatedPoints([(item.point, item.key) for item in resolved], distinct)
-    return _kept_on_cluster(connect(), spec, base, first, points[1:])
+    return _kept_on_cluster(connect(), spec, base, first, points, count - 1)
 
 
-def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: ResolvedPoint, points) -> ValidatedPoints:
-    """``points`` validated on the workers in chunks, which they keep: their keys, and the chunks' futures."""
+def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: ResolvedPoint, points, count: int) -> ValidatedPoints:
+    """The ``count`` points of ``points`` (an iterator) validated on the workers in chunks, which they keep: their
+    keys, and the chunks' futures. Each chunk is submitted as soon as its points are drawn."""
     import uuid
 
     threads = max(sum(client.nthreads().values()), 1)
-    size = max(16, min(256, math.ceil(len(points) / (4 * threads))))  # a few chunks per worker thread: they finish together
+    size = max(16, min(256, math.ceil(count / (4 * threads))))  # a few chunks per worker thread: they finish together
     token = uuid.uuid4().hex[:10]
-    # (spec and base go with each chunk, a few kB: a scatter would wait for workers an adaptive cluster may not have yet)
-    chunks = [
-        client.submit(resolve_points, spec, base, tuple(points[k:k + size]), key=f"formation-resolve-{k}-{token}", pure=False)
-        for k in range(0, len(points), size)
-    ]
+    chunks: list = []
+    keys: list = []
+    drawn: list[tuple[Point, ...]] = []
     try:
-        keys = [client.submit(point_keys, chunk, key=f"formation-keys-{n}-{token}", pure=False) for n, chunk in enumerate(chunks)]
+        while part := tuple(itertools.islice(points, size)):
+            # (spec and base go with each chunk, a few kB: a scatter would wait for workers an adaptive cluster may not have yet)
+            n = len(chunks)
+            chunks.append(client.submit(resolve_points, spec, base, part, key=f"formation-resolve-{n * size}-{token}", pure=False))
+            keys.append(client.submit(point_keys, chunks[-1], key=f"formation-keys-{n}-{token}", pure=False))
+            drawn.append(part)
         validated = ValidatedPoints([(first.point, first.key)], {first.key: first}, chunks)
         for n, entries in enumerate(client.gather(keys)):
-            for at, (point, entry) in enumerate(zip(points[n * size:(n + 1) * size], entries)):
+            for at, (point, entry) in enumerate(zip(drawn[n], entries)):
                 if entry is None:
                     resolve_point(spec, base, point)  # raises its StudyError
                     raise AssertionError(f"{point.label()} is valid here but not on a worker")  # pragma: no cover
