@@ -274,7 +274,7 @@ class CompiledFormation:
             )
         self.controller = controller
         self.lanes = bool(lanes)
-        self._layouts: dict = {}  # (id of a layout's starts, of its sizes) -> (starts, sizes, _side_by_side's answer)
+        self._layouts: dict = {}  # a layout's (starts, sizes) as bytes -> _side_by_side's answer
         graph = controller.graph
         self.graph = graph
         self.tracking = controller.propagates_reference
@@ -809,15 +809,14 @@ class CompiledFormation:
         return {name: flat[begin:end] for name, begin, end in self._continuous_slices}
 
     def _side_by_side(self, starts, sizes) -> tuple[int, int] | None:
-        """``(n, first column)`` where columns of one size ``n`` follow one another (the layout's own arrays: worked out
-        once per layout, not at each result of a study's runs), else None."""
-        key = (id(starts), id(sizes))
-        known = self._layouts.get(key)
-        if known is None or known[0] is not starts or known[1] is not sizes:
-            array = np.asarray(sizes)
-            same = bool(len(array)) and bool((array == array[0]).all()) and bool((np.diff(starts) == array[0]).all())
-            known = self._layouts[key] = (starts, sizes, (int(array[0]), int(starts[0])) if same else None)
-        return known[2]
+        """``(n, first column)`` where columns of one size ``n`` follow one another, else None: worked out once per
+        layout (``starts``, ``sizes``: its integer arrays), not at each result of a study's runs."""
+        starts, sizes = np.asarray(starts), np.asarray(sizes)
+        key = (starts.tobytes(), sizes.tobytes())
+        if key not in self._layouts:
+            same = bool(len(sizes)) and bool((sizes == sizes[0]).all()) and bool((np.diff(starts) == sizes[0]).all())
+            self._layouts[key] = (int(sizes[0]), int(starts[0])) if same else None
+        return self._layouts[key]
 
     def _result(self, settings, status, reason, times, ref_p, ref_v, records, count, world=None,
                 first: int = 0) -> SimulationResult:
