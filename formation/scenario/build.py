@@ -207,8 +207,13 @@ def same_but_starts(a: Scenario, b: Scenario) -> bool:
         return True
     if len(a.robots) != len(b.robots):
         return False
-    return (all(getattr(a, name) == getattr(b, name) for name in _scenario_fields())
-            and all(getattr(x, name) == getattr(y, name) for x, y in zip(a.robots, b.robots) for name in _robot_fields()))
+    return (all(_same(getattr(a, name), getattr(b, name)) for name in _scenario_fields())
+            and all(_same(getattr(x, name), getattr(y, name)) for x, y in zip(a.robots, b.robots) for name in _robot_fields()))
+
+
+def _same(x: Any, y: Any) -> bool:
+    # (a study's points share most values as the same objects: SectionReuse)
+    return x is y or x == y
 
 
 @functools.cache
