@@ -218,3 +218,16 @@ def test_a_worker_is_given_batches_of_its_own_chunks_first_then_the_others():
     assert engine.free_holder(Counter(a=1)) == "b"
     assert engine.free_holder(Counter(a=1, b=2)) == "a"  # b: 2 of 4 in flight, a: 1 of 2
     assert engine.free_holder(Counter(a=2, b=4)) is None
+
+
+def test_a_point_to_run_alone_again_is_handed_out_first_whatever_its_chunk():
+    from formation.study.task import KeptTask
+
+    steps = robot_steps(task(0))
+    kept = [KeptTask(f"point-{k}", k // 5, k % 5, steps, ()) for k in range(15)]
+    planner = BatchPlanner(kept, seconds=1e9)
+    planner.record(kept[0], 0.01)
+    first = planner.next_batch(1, chunks={0})
+    planner.retry_alone(first[:2])
+    assert planner.next_batch(1, chunks={2}) == [first[0]] and planner.next_batch(1, chunks={2}) == [first[1]]
+    assert {t.chunk for t in planner.next_batch(1, chunks={2})} == {2}

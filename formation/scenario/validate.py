@@ -99,9 +99,10 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
     reuse = section_reuse()
     if file_path is None:
         base_dir = Path.cwd()
+    elif reuse is None:
+        base_dir = file_path.resolve().parent
     else:
-        base_dir = reuse.remembered(("folder", file_path), lambda: file_path.resolve().parent) if reuse is not None \
-            else file_path.resolve().parent
+        base_dir = reuse.remembered(("folder", file_path), lambda: file_path.resolve().parent)
     if top.name is not None:
         name = top.name
     else:

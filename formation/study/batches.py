@@ -89,10 +89,10 @@ class BatchPlanner:
             threads: the cluster's worker threads, for the shrinking at the end.
             chunks: the chunks of kept points held by the worker the batch is for: the batch starts at the
                 first point still to run in one of them, if any (its worker runs it without a copy), else at
-                the first point.
+                the first point; a point to run alone again (:meth:`retry_alone`) is first whatever its chunk.
         """
         at = 0
-        if chunks is not None:
+        if chunks is not None and not self.pending[0][1]:  # (a point to run alone again goes first, wherever)
             at = next((k for k, (task, _) in enumerate(self.pending) if getattr(task, "chunk", None) in chunks), 0)
         task, alone = self.pending[at]
         del self.pending[at]
