@@ -238,7 +238,8 @@ class Kernel {
     for (long k = k_begin; k < k_end && !live.empty();) {
       const long stop = std::min(k_end, (k | 1023) + 1);
       for (; k < stop && !live.empty(); ++k) {
-        if (k > k_begin || integrate_first) {
+        const bool stepped = k > k_begin || integrate_first;
+        if (stepped) {
           runs.clear();
           for (std::size_t a : live) runs.push_back(kernels[a]->run_.get());
           integrate_side_by_side(m, runs);
@@ -246,7 +247,6 @@ class Kernel {
         std::size_t kept = 0;
         for (std::size_t a : live) {
           Kernel &kernel = *kernels[a];
-          const bool stepped = k > k_begin || integrate_first;
           int status = stepped && kernel.run_->faults.state.load(std::memory_order_relaxed) ? BAD_STATE : OK;
           if (status == OK) status = kernel.after_step(k);
           if (status != OK) out[a] = {status, k}; else live[kept++] = a;
