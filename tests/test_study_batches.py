@@ -144,7 +144,7 @@ def test_a_batch_of_kept_points_stays_within_its_chunk():
     would copy one between workers), and the workers' chunks are handed out in turns."""
     from types import SimpleNamespace
 
-    from formation.study.run import ValidatedPoints, _turns
+    from formation.study.run import ValidatedPoints, _holders, _turns
     from formation.study.task import KeptTask
 
     steps = robot_steps(task(0))
@@ -161,7 +161,7 @@ def test_a_batch_of_kept_points_stays_within_its_chunk():
             return {f.key: ["tcp://a" if f.key in ("c0", "c2") else "tcp://b"] for f in futures}
 
     chunks = [SimpleNamespace(key=f"c{n}") for n in range(5)]
-    turns = _turns(Client(), chunks)
+    turns = _turns(_holders(Client(), chunks))
     assert sorted(turns, key=turns.get) == [0, 1, 2, 3, 4]  # a, b, a, b, then b alone
     validated = ValidatedPoints([], {}, chunks, {0: 0, 1: 1, 2: 2, 3: 3, 4: 4})
     mixed = [KeptTask("x", 3, 0, steps, ()), task(9), KeptTask("y", 0, 0, steps, ())]

@@ -252,7 +252,7 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
                 validated.distinct.setdefault(key, (n, at, steps))
         client.cancel(keys)
         validated.holders = _holders(client, chunks)
-        validated.turns = _turns(client, chunks)
+        validated.turns = _turns(validated.holders)
         return validated
     except BaseException:
         client.cancel(chunks, force=True)
@@ -268,10 +268,10 @@ def _holders(client, chunks) -> dict[int, str]:
     return {n: sorted(held.get(chunk.key) or ("",))[0] for n, chunk in enumerate(chunks)}
 
 
-def _turns(client, chunks) -> dict[int, int]:
-    """Each chunk's place when the workers holding them take turns: ``{chunk: place}``."""
+def _turns(held: dict[int, str]) -> dict[int, int]:
+    """Each chunk's place when the workers holding them (``held``: :func:`_holders`) take turns: ``{chunk: place}``."""
     holders: dict[str, list[int]] = {}
-    for n, worker in _holders(client, chunks).items():
+    for n, worker in held.items():
         holders.setdefault(worker, []).append(n)
     queues = list(holders.values())
     order = [queue[k] for k in range(max(map(len, queues), default=0)) for queue in queues if k < len(queue)]
