@@ -131,6 +131,8 @@ def iter_points(spec: StudySpec, base: BaseScenario) -> Iterator[Point]:
                 grid.append({a.key: (a.values[i], a, i) for a, i in zip(spec.axes, indices)})
     else:
         grid = [{}]
+    if spec.random:  # (the bounds and sizes read once, not at every sample)
+        plan, drawn_origins = draw_plan(spec, base), {r.key: r.origin for r in spec.random}
     index = 0
     for cell in grid:
         values = {key: value for key, (value, _, _) in cell.items()}
@@ -141,8 +143,6 @@ def iter_points(spec: StudySpec, base: BaseScenario) -> Iterator[Point]:
             yield Point(index, values, None, origins)
             index += 1
             continue
-        plan = draw_plan(spec, base)  # (the bounds and sizes read once, not at every sample)
-        drawn_origins = {r.key: r.origin for r in spec.random}
         for sample in range(spec.samples):
             drawn = draw_sample(spec, base, sample, plan)
             yield Point(index, {**values, **drawn}, sample, {**origins, **drawn_origins})
