@@ -405,10 +405,7 @@ class Robot:
             added = self.model.frames[fid]
             self._compiled_frames[fid] = compiled.add_frame(int(added.parentJoint), added.placement.homogeneous)
         position, _, jacobian = compiled.frames_aligned(configurations, self._compiled_frames[fid])
-        world = np.empty_like(jacobian)  # (the base frame's rows into the world's, as _rotate_rows)
-        world[:, :3] = self._rotation @ jacobian[:, :3]
-        world[:, 3:] = self._rotation @ jacobian[:, 3:]
-        return position @ self._rotation.T + self._translation, world
+        return position @ self._rotation.T + self._translation, self._rotate_rows(jacobian)
 
     def _rows(self, method: str, configurations: np.ndarray) -> np.ndarray:
         configurations = np.ascontiguousarray(configurations, dtype=float)
@@ -500,10 +497,12 @@ class Robot:
 
     def _rotate_rows(self, jacobian: np.ndarray) -> np.ndarray:
         # The base is fixed, so rotating base-aligned rows into the world frame
-        # commutes with differentiation in time.
+        # commutes with differentiation in time. (6, n), (6,) for one joint as Pinocchio gives it, or (K, 6, n)
+        # for K configurations.
         out = np.empty_like(jacobian)
-        out[:3] = self._rotation @ jacobian[:3]
-        out[3:] = self._rotation @ jacobian[3:]
+        rows, into = (jacobian, out) if jacobian.ndim > 1 else (jacobian[:, None], out[:, None])
+        into[..., :3, :] = self._rotation @ rows[..., :3, :]
+        into[..., 3:, :] = self._rotation @ rows[..., 3:, :]
         return out
 
     def __repr__(self) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from formation import Robot
@@ -154,3 +155,24 @@ def test_frame_jacobians_in_one_call_equal_frame_terms(tmp_path, monkeypatch):
                 _, position, jacobian = robot.frame_terms(q, frame)
                 np.testing.assert_allclose(positions[k], position, rtol=0, atol=1e-12, err_msg=robot.name)
                 np.testing.assert_allclose(jacobians[k], jacobian, rtol=0, atol=1e-12, err_msg=robot.name)
+
+
+def test_one_joint_robot_frame_jacobians_are_its_rotated_rows_one_and_many():
+    """A one-joint robot's frame Jacobian is Pinocchio's (6,) vector, its rows turned into the world by the base
+    rotation; frame_jacobians gives the same at each of several configurations, (K, 6, 1)."""
+    model = pin.Model()
+    joint = model.addJoint(0, pin.JointModelRY(), pin.SE3.Identity(), "j")
+    model.appendBodyToJoint(joint, pin.Inertia.FromSphere(1.0, 0.1), pin.SE3.Identity())
+    model.addFrame(pin.Frame("tip", joint, 0, pin.SE3(np.eye(3), np.array([0.3, 0.0, 0.0])), pin.FrameType.OP_FRAME))
+    base = pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.2, 0.7), np.array([1.0, 2.0, 0.5]))
+    robot = Robot("one", model, base)
+    configurations = np.array([[0.4], [-1.1]])
+    _, many = robot.frame_jacobians(configurations, "tip")
+    assert many.shape == (2, 6, 1)
+    for q, jacobian in zip(configurations, many):
+        data = model.createData()
+        local = pin.computeFrameJacobian(model, data, q, model.getFrameId("tip"), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        one = robot.frame_jacobian(q, "tip")
+        assert local.shape == one.shape == (6,)
+        np.testing.assert_allclose(one, np.concatenate([base.rotation @ local[:3], base.rotation @ local[3:]]), atol=1e-15)
+        np.testing.assert_allclose(jacobian[:, 0], one, atol=1e-12)
