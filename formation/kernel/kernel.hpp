@@ -225,8 +225,8 @@ class Kernel {
     }
     const TeamModel &m = *kernels[0]->model_;
     std::vector<std::size_t> live(kernels.size());
-    for (std::size_t a = 0; a < live.size(); ++a) live[a] = a;
-    std::vector<RunData *> runs;
+    std::vector<RunData *> runs;  // the live runs' data, in live's order (made again when a run stops)
+    for (std::size_t a = 0; a < live.size(); ++a) live[a] = a, runs.push_back(kernels[a]->run_.get());
     py::gil_scoped_release release;
     struct Fence {
       const std::vector<Kernel *> &kernels;
@@ -239,11 +239,7 @@ class Kernel {
       const long stop = std::min(k_end, (k | 1023) + 1);
       for (; k < stop && !live.empty(); ++k) {
         const bool stepped = k > k_begin || integrate_first;
-        if (stepped) {
-          runs.clear();
-          for (std::size_t a : live) runs.push_back(kernels[a]->run_.get());
-          integrate_side_by_side(m, runs);
-        }
+        if (stepped) integrate_side_by_side(m, runs);
         std::size_t kept = 0;
         for (std::size_t a : live) {
           Kernel &kernel = *kernels[a];
@@ -251,7 +247,11 @@ class Kernel {
           if (status == OK) status = kernel.after_step(k);
           if (status != OK) out[a] = {status, k}; else live[kept++] = a;
         }
-        live.resize(kept);
+        if (kept < live.size()) {
+          live.resize(kept);
+          runs.clear();
+          for (std::size_t a : live) runs.push_back(kernels[a]->run_.get());
+        }
       }
       if (!live.empty() && ((stop - 1) & 1023) == 1023) {
         py::gil_scoped_acquire acquire;
