@@ -818,8 +818,7 @@ def test_scene_frames_the_whole_team_and_lays_the_floor_under_the_bases(ur5_pand
 
 def test_a_study_histogram_across_decades_has_plain_log_labels_and_is_drawn_once(tmp_path, monkeypatch):
     """A histogram of values over decades is on a log x axis with matplotlib's labels as plain text (no mathtext),
-    and the figure laid out by save(tight=True) is drawn once, not once more for the layout engine tight_layout
-    leaves behind."""
+    and the figure is drawn once: its margins are laid out by measuring its labels, not by drawing it first."""
     import matplotlib.figure
     import pandas as pd
 
@@ -844,3 +843,42 @@ def test_a_study_histogram_across_decades_has_plain_log_labels_and_is_drawn_once
     assert path.exists() and axis.get_xscale() == "log"
     assert labels and all("$" not in label for label in labels) and "10⁻¹⁰" in labels
     assert len(draws) == 1
+
+
+@pytest.mark.parametrize("kind", ["linear histogram", "log histogram", "log-log lines", "linear lines", "a tick at the right end"])
+def test_a_study_figure_keeps_every_label_inside_the_figure(tmp_path, monkeypatch, kind):
+    """The study's figures are laid out by measuring their labels (no tight_layout): every tick label, axis
+    label and title drawn lies inside the figure, whatever the widths of the numbers at either end."""
+    import pandas as pd
+
+    from formation.study.figures import draw_figures
+    from formation.study.spec import FigureSpec
+
+    rng = np.random.default_rng(7)
+    if kind.endswith("histogram"):
+        values = 10.0 ** rng.uniform(-11, -8, 300) if kind.startswith("log") else rng.normal(123456.7, 3000.0, 300)
+        frame, spec = pd.DataFrame({"status": ["completed"] * 300, "a.long.metric.name": values}), FigureSpec(histogram="a.long.metric.name")
+    else:
+        # (the last: matplotlib's 5 % margin puts the x limit, and the tick "0.0020", at the axes' right end)
+        x = {"log-log lines": np.linspace(1e-3, 1e-2, 6), "linear lines": np.linspace(4.0, 1600.0, 6)}.get(kind, np.linspace(0.0, 0.002 / 1.05, 6))
+        frame = pd.DataFrame({"status": ["completed"] * 6, "simulation.control_period": x, "leader_error.final_window_max": 3e-3 * x ** 1.5})
+        spec = FigureSpec(x="simulation.control_period", y="leader_error.final_window_max", loglog=kind.startswith("log"), fit=True)
+    seen = {}
+    original_save = __import__("formation.viz.figures", fromlist=["save"]).save
+
+    def save(figure, path, **options):
+        seen["figure"] = figure
+        return original_save(figure, path, **options)
+
+    monkeypatch.setattr("formation.viz.figures.save", save)
+    draw_figures(frame, [spec], tmp_path)
+    figure = seen["figure"]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(figure).get_renderer()
+    axis = figure.axes[0]
+    drawn = figure.get_tightbbox(renderer)  # inches: everything drawn, each axis' drawn tick labels included
+    assert axis.get_xlabel() and [t for t in axis.get_xticklabels() if t.get_text()]
+    assert drawn.x0 >= 0 and drawn.y0 >= 0 and drawn.x1 <= figure.get_figwidth() and drawn.y1 <= figure.get_figheight(), (kind, drawn)
+    # and nothing narrower than it needs: the axes take most of the width
+    assert axis.get_position().width > 0.75

@@ -35,14 +35,14 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
 
     ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a figure with ``fit: true``.
     """
-    from ..viz.figures import log_scale, new_figure, save
+    from ..viz.figures import lay_out, log_scale, new_figure, save
 
     out_dir = Path(out_dir)
     paths: list[Path] = []
     fits: list[dict] = []
     completed = frame[frame["status"] == "completed"]
     for figure in figures:
-        fig, (ax,) = new_figure(width=6.4, height=4.4, fixed_margins=False)
+        fig, (ax,) = new_figure(width=6.4, height=4.4)
         if figure.histogram is not None:
             values = np.asarray(completed[figure.histogram], dtype=float)
             values = values[np.isfinite(values)]
@@ -51,9 +51,8 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
             ax.hist(values, bins=bins, color="#3b7dd8", edgecolor="white")
             if logarithmic:
                 log_scale(ax, "x", bins)
-            ax.set_xlabel(figure.histogram)
             ax.set_ylabel("runs")
-            ax.set_title(f"{figure.histogram}: {len(values)} completed runs of {len(frame)}")
+            lay_out(fig, f"{figure.histogram}: {len(values)} completed runs of {len(frame)}", figure.histogram, fit_right=True)
             name = f"hist_{_file_name(figure.histogram)}.png"
         else:
             groups = [(None, completed)] if figure.by is None else [
@@ -76,15 +75,15 @@ def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[
             if figure.loglog:
                 from matplotlib.ticker import NullFormatter
 
-                ax.set_xscale("log")
-                ax.set_yscale("log")
+                log_scale(ax, "x", completed[figure.x])
+                log_scale(ax, "y", completed[figure.y])
                 ax.xaxis.set_minor_formatter(NullFormatter())  # labels on decades only: the minor ones overlap
-            ax.set_xlabel(figure.x)
             ax.set_ylabel(figure.y)
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=8)
+            lay_out(fig, "", figure.x, fit_right=True)
             name = f"{_file_name(figure.y)}_vs_{_file_name(figure.x)}.png"
-        paths.append(save(fig, out_dir / name, dpi=110, tight=True))
+        paths.append(save(fig, out_dir / name, dpi=110))
     return paths, fits
 
 

@@ -28,7 +28,7 @@ matplotlib is imported inside the functions (importing this module costs
 NumPy only) and only its object-oriented API is used: ``Figure`` and its
 canvases, no pyplot, no global backend, nothing opens a window. For speed
 (a figure costs a tenth of a second, not half a second) the margins are
-fixed in inches, the left one fitted to the y labels (:func:`_fit_left`),
+fixed in inches, the left one fitted to the y labels (:func:`lay_out`),
 instead of constrained layout, which draws every text twice to measure it;
 log-axis tick labels are plain text (``10⁻³``) instead of mathtext, whose
 parser costs a third of a second to build; the title is plain text (a ``$``
@@ -224,7 +224,7 @@ def leader_error_figure(result: FigureData, *, title: str = "", canvas=None) -> 
         logarithmic.plot(result.time, magnitude[:, k], label=_joint_label(k, n), linewidth=1.5)
     _panel(linear, "q_L − q_Ld (rad)", zero_line=True, legend_columns=1, legend_size="small")
     _panel(logarithmic, "|q_L − q_Ld| (rad)", log=True)
-    return _finish(figure, _title(title, f"leader {result.leader} tracking error", result))
+    return lay_out(figure, _title(title, f"leader {result.leader} tracking error", result))
 
 
 def formation_errors_figure(
@@ -257,7 +257,7 @@ def formation_errors_figure(
     if not edges:
         axes[0].text(0.5, 0.5, "no edges", ha="center", va="center", transform=axes[0].transAxes)
         _panel(axes[0], "")
-    return _finish(figure, _title(title, "formation errors", result))
+    return lay_out(figure, _title(title, "formation errors", result))
 
 
 def lyapunov_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure:
@@ -277,7 +277,7 @@ def lyapunov_figure(result: FigureData, *, title: str = "", canvas=None) -> Figu
     figure, (axis,) = _canvas("lyapunov", 1, canvas)
     axis.plot(result.time, values, linewidth=1.5)
     _panel(axis, "V (J)", log=log)
-    return _finish(figure, _title(title, "Lyapunov function V(t), eq. 16", result))
+    return lay_out(figure, _title(title, "Lyapunov function V(t), eq. 16", result))
 
 
 def joints_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure:
@@ -294,7 +294,7 @@ def joints_figure(result: FigureData, *, title: str = "", canvas=None) -> Figure
         if result.leader_reference.shape[1] > k:
             axis.plot(result.time, result.leader_reference[:, k], "--", label="q_Ld", color="#000000", linewidth=0.8)
         _panel(axis, f"q, joint {k + 1} (rad)", legend_columns=3 if k == 0 else 0, legend_size="x-small")
-    return _finish(figure, _title(title, "joint positions", result))
+    return lay_out(figure, _title(title, "joint positions", result))
 
 
 def _names(result) -> list[str]:
@@ -330,29 +330,24 @@ def figures(
 # -- drawing -----------------------------------------------------------------------------------
 
 
-def new_figure(
-    rows: int = 1, *, width: float = WIDTH, panel_height: float = 2.4, height: float | None = None,
-    fixed_margins: bool = True,
-):
+def new_figure(rows: int = 1, *, width: float = WIDTH, panel_height: float = 2.4, height: float | None = None):
     """A matplotlib ``Figure`` (no pyplot) of ``rows`` panels stacked, sharing their x axis; ``(figure, axes)``.
 
     ``width``, ``panel_height`` and ``height`` (default: the panels' and the
-    margins') in inches; with ``fixed_margins`` the panels sit in the
-    margins of :data:`MARGINS` (a run's figures), else where matplotlib puts
-    them (``save(..., tight=True)`` then lays them out).
+    margins') in inches; the panels sit in the margins of :data:`MARGINS`
+    (:func:`lay_out` then fits the left one to the y labels).
     """
     from matplotlib.figure import Figure
 
     rows = max(1, int(rows))
     height = max(2.8, panel_height * rows + 0.6) if height is None else float(height)
     figure = Figure(figsize=(width, height))
-    if fixed_margins:
-        m = MARGINS
-        panel = (height - m["top"] - m["bottom"] - (rows - 1) * m["gap"]) / rows
-        figure.subplots_adjust(
-            left=0.1, right=1 - m["right"] / width, bottom=m["bottom"] / height, top=1 - m["top"] / height,
-            hspace=m["gap"] / panel,
-        )
+    m = MARGINS
+    panel = (height - m["top"] - m["bottom"] - (rows - 1) * m["gap"]) / rows
+    figure.subplots_adjust(
+        left=0.1, right=1 - m["right"] / width, bottom=m["bottom"] / height, top=1 - m["top"] / height,
+        hspace=m["gap"] / panel,
+    )
     axes = figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     return figure, list(axes)
 
@@ -396,7 +391,10 @@ def _panel(axis, ylabel: str, *, log: bool = False, zero_line: bool = False, leg
         axis.legend(loc="upper right", fontsize=legend_size, ncol=legend_columns)
 
 
-def _finish(figure, title: str, xlabel: str = "time (s)"):
+def lay_out(figure, title: str = "", xlabel: str = "time (s)", *, fit_right: bool = False):
+    """The title (plain text) over the first panel, ``xlabel`` under the last, and the left margin fitted to the
+    y labels (:func:`_fit_left`); with ``fit_right``, the right one widened where the last x tick label would
+    reach past the figure's edge (an axis whose limits are not its data's: a histogram's)."""
     axes = figure.axes
     if title:
         # y=1.0 is where matplotlib puts it when no tick labels are on top (none are here); given, it skips
@@ -404,6 +402,8 @@ def _finish(figure, title: str, xlabel: str = "time (s)"):
         axes[0].set_title(title, parse_math=False, y=1.0)
     axes[-1].set_xlabel(xlabel)
     _fit_left(figure, axes)
+    if fit_right:
+        _fit_right(figure, axes[-1])
     return figure
 
 
@@ -443,6 +443,31 @@ def _fit_left(figure, axes) -> None:
             ticks += mpl.rcParams["axes.labelpad"] / 72 + ascent
         left = max(left, ticks)
     figure.subplots_adjust(left=(left + PAD) / figure.get_figwidth())
+
+
+def _fit_right(figure, axis) -> None:
+    """Widen the right margin to hold half the last x tick label (centred on its tick), if it needs more
+    than :data:`MARGINS`' ``right``; measured as :func:`_fit_left` measures."""
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.font_manager import FontProperties
+
+    low, high = sorted(axis.get_xlim())
+    locations = [x for x in axis.xaxis.get_majorticklocs() if low <= x <= high]
+    if not locations:
+        return
+    labels = axis.xaxis.get_major_formatter().format_ticks(locations)
+    to_axes = axis.transAxes.inverted()
+    fraction, label = max((to_axes.transform(axis.transData.transform((x, 0)))[0], text) for x, text in zip(locations, labels))
+    if not label or fraction <= 0:
+        return
+    renderer = RendererAgg(1, 1, figure.dpi)
+    font = FontProperties(size=mpl.rcParams["xtick.labelsize"])
+    half = renderer.get_text_width_height_descent(label, font, ismath=False)[0] / figure.dpi / 2
+    width, box = figure.get_figwidth(), axis.get_position()
+    room = (1 - box.x0 - fraction * box.width) * width - PAD  # inches from the tick to the edge, less the pad
+    if half > room:  # narrow the axes by d: the tick moves left by fraction * d
+        figure.subplots_adjust(right=box.x1 - (half - room) / fraction / width)
 
 
 _SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
@@ -505,11 +530,8 @@ def _check_format(figure_format: str) -> None:
         raise ValueError(f"unknown figure format {figure_format!r}; valid: {', '.join(FORMATS)}")
 
 
-def save(figure, path: str | Path, *, dpi: int = 120, tight: bool = False) -> Path:
+def save(figure, path: str | Path, *, dpi: int = 120) -> Path:
     """Write ``figure`` to ``path`` in the format its extension names (:data:`FORMATS`; PNG at ``dpi``).
-
-    ``tight``: lay it out first (matplotlib's ``tight_layout``), for figures
-    not made by :func:`new_figure` with fixed margins.
 
     Raises:
         ValueError: another extension.
@@ -520,10 +542,6 @@ def save(figure, path: str | Path, *, dpi: int = 120, tight: bool = False) -> Pa
     suffix = path.suffix.lower().lstrip(".")
     if suffix not in FORMATS:
         raise ValueError(f"a figure is written as {' or '.join('.' + f for f in FORMATS)}, not {path.name!r}")
-    if tight:
-        figure.tight_layout()
-        # (tight_layout leaves a placeholder engine, for which savefig draws the whole figure once more first)
-        figure.set_layout_engine(None)
     options: dict[str, Any] = (
         {"metadata": {"Date": None}} if suffix == "svg" else {"dpi": dpi, "pil_kwargs": {"compress_level": PNG_COMPRESSION}}
     )
