@@ -82,12 +82,11 @@ def set_at(document: dict, path: KeyPath, value: Any) -> None:
     target: Any = document
     for depth, part in enumerate(path):
         last = depth == len(path) - 1
-        where = format_path(path[: depth + 1])
         if isinstance(part, int):
             if not isinstance(target, list):
-                raise KeyPathError(f"{where}: {format_path(path[:depth])} is not a list")
+                raise KeyPathError(f"{format_path(path[: depth + 1])}: {format_path(path[:depth])} is not a list")
             if part >= len(target):
-                raise KeyPathError(f"{where}: no such entry ({_count(target, path[:depth])}); a point cannot add entries")
+                raise KeyPathError(f"{format_path(path[: depth + 1])}: no such entry ({_count(target, path[:depth])}); a point cannot add entries")
             if last:
                 target[part] = value
             else:
@@ -96,7 +95,7 @@ def set_at(document: dict, path: KeyPath, value: Any) -> None:
                 target = target[part]
         else:
             if not isinstance(target, dict):
-                raise KeyPathError(f"{where}: {format_path(path[:depth]) or 'the scenario'} is not a mapping")
+                raise KeyPathError(f"{format_path(path[: depth + 1])}: {format_path(path[:depth]) or 'the scenario'} is not a mapping")
             if last:
                 target[part] = value
             else:

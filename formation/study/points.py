@@ -95,7 +95,7 @@ class BaseScenario:
             document = copied_along(self.document, [path for _, path, _ in spec.fixed])
             try:
                 for _, path, value in spec.fixed:
-                    set_at(document, path, copy.deepcopy(value))
+                    set_at(document, path, _own_copy(value))
                 self._with_fixed[key] = (document, SectionReuse(document))
             except KeyPathError:
                 self._with_fixed[key] = None
@@ -220,7 +220,7 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
     document = copied_along(start, [path for _, path, _ in applied])  # (the rest shared with the base, read only)
     for key, path, value in applied:
         try:
-            set_at(document, path, copy.deepcopy(value))
+            set_at(document, path, _own_copy(value))
         except KeyPathError as error:
             origin = (point.origins or {}).get(key) or (("set", key) if key is not None else None)
             raise _point_error(spec, point, origin, f"{point.label()} cannot be applied to {base.file}: {error}") from None
@@ -233,6 +233,19 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
             spec, point, origin, f"{point.label()} is not a valid scenario: {base.file}: {error.path}: {error.detail}"
         ) from None
     return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine))
+
+
+_ATOMS = (float, int, str, bool, type(None))
+
+
+def _own_copy(value: Any) -> Any:
+    """A copy of a point's value for its document (``copy.deepcopy``, without its machinery for the values a
+    study mostly sets: a number, or a list of numbers)."""
+    if isinstance(value, _ATOMS):
+        return value
+    if type(value) is list and all(isinstance(v, _ATOMS) for v in value):
+        return list(value)
+    return copy.deepcopy(value)
 
 
 def resolve_points(spec: StudySpec, base: BaseScenario, points: tuple[Point, ...]) -> list[ResolvedPoint | None]:
