@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from formation.scenario import load_scenario
-from formation.study.batches import WINDOW, BatchPlanner, robot_steps
+from formation.study.batches import MIN_BATCH_SECONDS, WINDOW, BatchPlanner, robot_steps
 from formation.study.task import RunTask
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,8 +46,8 @@ def test_one_point_per_task_until_a_point_is_measured():
     planner = BatchPlanner(tasks, seconds=10.0)
     assert planner.rate() is None and planner.expected(tasks[0]) is None
     assert [planner.next_batch(2) for _ in range(3)] == [[tasks[0]], [tasks[1]], [tasks[2]]]
-    planner.record(tasks[0], 0.01)
-    assert planner.rate() == pytest.approx(0.01 / robot_steps(tasks[0]))
+    planner.record(tasks[0], 0.05)
+    assert planner.rate() == pytest.approx(0.05 / robot_steps(tasks[0]))
     assert planner.next_batch(1) == tasks[3:5]  # within the budget; three left on one thread: at most ceil(3 / 2)
     assert planner.next_batch(1) == tasks[5:]
 
@@ -74,8 +74,10 @@ def test_batches_hold_every_point_once_in_order_within_the_budget():
         assert len(batch) == 1 or expected <= budget * (1 + 1e-12)
         for _ in batch:
             after = next(following)
-        # full: the next point would exceed the budget, or the batch is at the end's cap, or nothing is left
-        assert after is None or expected + cost(after) > budget or len(batch) == math.ceil(left / 4)
+        # full: the next point would exceed the budget, or the batch is at the end's cap (but no smaller than
+        # MIN_BATCH_SECONDS of its first point's cost), or nothing is left
+        cap = max(math.ceil(left / 4), math.ceil(MIN_BATCH_SECONDS / cost(batch[0])))
+        assert after is None or expected + cost(after) > budget or len(batch) == cap
     sizes = [len(b) for b in batches]
     assert max(sizes) > 10  # the budget holds ~24 points of 2 ms on average: batching took place
 
@@ -95,7 +97,7 @@ def test_a_batch_stops_where_the_next_point_would_exceed_the_budget():
 def test_batches_shrink_towards_the_end_so_the_workers_finish_together():
     tasks = [task(k) for k in range(100)]
     planner = BatchPlanner(tasks, seconds=1e9)  # only the cap limits
-    planner.record(tasks[0], 0.01)
+    planner.record(tasks[0], 0.05)  # (points of 50 ms: the least batch, MIN_BATCH_SECONDS, is one point)
     sizes = []
     while len(planner):
         left = len(planner)
@@ -103,6 +105,22 @@ def test_batches_shrink_towards_the_end_so_the_workers_finish_together():
         assert len(batch) == max(1, math.ceil(left / 4))
         sizes.append(len(batch))
     assert sizes[:3] == [25, 19, 14] and sizes[-1] == 1 and sum(sizes) == 100
+
+
+def test_batches_shrink_no_further_than_a_round_trip_of_work():
+    """Points of 1 ms: a batch at the end holds at least MIN_BATCH_SECONDS of them (or all that are left), not one
+    point whose worker would then wait on the client for the next."""
+    tasks = [task(k) for k in range(100)]
+    planner = BatchPlanner(tasks, seconds=1e9)
+    planner.record(tasks[0], 0.001)
+    least = math.ceil(MIN_BATCH_SECONDS / 0.001)
+    sizes = []
+    while len(planner):
+        left = len(planner)
+        batch = planner.next_batch(threads=2)
+        assert len(batch) == min(left, max(least, math.ceil(left / 4)))
+        sizes.append(len(batch))
+    assert sum(sizes) == 100 and min(sizes[:-1]) >= least
 
 
 def test_zero_seconds_is_one_point_per_task():

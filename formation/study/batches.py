@@ -25,7 +25,10 @@ worker's first run (its imports) from setting the rate.
 
 Towards the end batches shrink, to at most ``remaining / (2 × threads)``
 points, so that the workers finish together rather than one of them running
-a last full batch alone.
+a last full batch alone; but not below :data:`MIN_BATCH_SECONDS` of work,
+about a task's round trip on a busy machine: the last batches of a study of
+1.5 ms runs were single points, and each worker waited on the client between
+them (benchmarks/bench_study.py's short runs).
 """
 
 from __future__ import annotations
@@ -39,6 +42,10 @@ from .task import KeptTask, RunTask
 
 #: Seconds of runs a task is given (about; a point taking longer is a task of its own).
 BATCH_SECONDS = 0.5
+
+#: The least work a batch is given while points of that cost remain, s: about what a batch's round trip
+#: (client, scheduler, worker and back) costs on a busy 2-core machine.
+MIN_BATCH_SECONDS = 0.025
 
 #: Finished points whose times set the rate.
 WINDOW = 64
@@ -100,8 +107,9 @@ class BatchPlanner:
         rate = self.rate()
         if alone or rate is None:
             return batch
-        cap = max(1, math.ceil((len(self.pending) + 1) / (2 * max(threads, 1))))
         total = rate * self.weights[task.key]
+        least = math.ceil(MIN_BATCH_SECONDS / total) if total > 0 else 1
+        cap = max(1, math.ceil((len(self.pending) + 1) / (2 * max(threads, 1))), least)
         chunk = getattr(batch[0], "chunk", None)
         while at < len(self.pending) and len(batch) < cap:
             task, alone = self.pending[at]
