@@ -420,6 +420,38 @@ def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_p
     assert not (tmp_path / "bad-workers").exists()
 
 
+def test_a_large_studys_figures_import_once_every_point_is_with_the_workers(tmp_path, client, monkeypatch):
+    """The figures' imports (a thread holding the interpreter for a fifth of a second) begin once every chunk of
+    points is submitted to the workers, before their keys are awaited: begun earlier, they slowed the drawing of
+    the points the workers were waiting for."""
+    from formation.study import run as run_module
+
+    text = (
+        "seed: 5\nset: {simulation.duration: 0.05, outputs.final_window: 0.02, outputs.figures: false}\n"
+        f"random:\n  samples: {run_module.CLIENT_POINTS + 40}\n  keys:\n    robots[2].initial.q: {{uniform: [-0.5, 0.5]}}\n"
+        f"metrics: [{METRICS[0]}]\nfigures:\n  - {{histogram: {METRICS[0]}}}\n"
+    )
+    events: list[str] = []
+    submit, gather = client.submit, client.gather
+
+    def submitted(function, *args, **options):
+        events.append(function.__name__)
+        return submit(function, *args, **options)
+
+    def gathered(*args, **options):
+        events.append("gather")
+        return gather(*args, **options)
+
+    monkeypatch.setattr(client, "submit", submitted)
+    monkeypatch.setattr(client, "gather", gathered)
+    monkeypatch.setattr(run_module, "_import_while_running", lambda: events.append("import"))
+    table = run_study(spec_of(write(tmp_path, text)), client, out=tmp_path / "out")
+    assert len(table) == run_module.CLIENT_POINTS + 40 and (tmp_path / "out" / f"hist_{METRICS[0]}.png").exists()
+    assert events.count("import") == 1 and events.count("resolve_points") >= 2
+    at = events.index("import")
+    assert "resolve_points" not in events[at:] and events[at + 1] == "gather"  # after the last chunk, before the keys
+
+
 def test_the_local_clusters_workers_collect_less_often_and_the_client_is_left_alone():
     """formation's LocalCluster workers are its own processes: their collectors' thresholds are
     formation.collector's (full collections over the validated points they keep cost 40-60 ms each);

@@ -126,9 +126,10 @@ def run_study(
 
         import_figures = _import_while_running if spec.figures else None
         early = import_figures is not None and count > CLIENT_POINTS
-        if early:  # as the workers validate the points (the client then only waits)
-            import_figures()
-        validated = _validated_points(spec, base, points, connect, count)
+        # (a large study's figures' imports once its points are drawn and handed to the workers to validate: the
+        # client then only waits; begun earlier, the import held the interpreter while the client drew the points
+        # the workers were waiting for)
+        validated = _validated_points(spec, base, points, connect, count, import_figures if early else None)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
         store = open_store(out_dir)
@@ -193,7 +194,8 @@ class ValidatedPoints:
 CLIENT_POINTS = 64
 
 
-def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None, count: int | None = None) -> ValidatedPoints:
+def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=None, count: int | None = None,
+                      submitted: Callable[[], None] | None = None) -> ValidatedPoints:
     """Every point of a grid or Monte Carlo study, validated as a scenario, the first one built: before anything runs.
 
     The first point is validated and built here, before any cluster is reached
@@ -203,7 +205,8 @@ def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=
     point a worker finds invalid is validated again here, for the one message
     :func:`resolve_point` gives. ``points``: the study's points, or an iterator
     of its ``count`` points (:func:`~formation.study.points.iter_points`: each
-    chunk goes to the workers as soon as it is drawn).
+    chunk goes to the workers as soon as it is drawn); ``submitted()`` is called
+    once every chunk is with the workers, before their keys are awaited.
     """
     if points is None:
         points, count = iter_points(spec, base), count_points(spec)
@@ -220,10 +223,11 @@ def _validated_points(spec: StudySpec, base: BaseScenario, points=None, connect=
         for item in resolved:
             distinct.setdefault(item.key, item)
         return ValidatedPoints([(item.point, item.key) for item in resolved], distinct)
-    return _kept_on_cluster(connect(), spec, base, first, points, count - 1)
+    return _kept_on_cluster(connect(), spec, base, first, points, count - 1, submitted)
 
 
-def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: ResolvedPoint, points, count: int) -> ValidatedPoints:
+def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: ResolvedPoint, points, count: int,
+                     submitted: Callable[[], None] | None = None) -> ValidatedPoints:
     """The ``count`` points of ``points`` (an iterator) validated on the workers in chunks, which they keep: their
     keys, and the chunks' futures. Each chunk is submitted as soon as its points are drawn."""
     import uuid
@@ -241,6 +245,8 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
             chunks.append(client.submit(resolve_points, spec, base, part, key=f"formation-resolve-{n * size}-{token}", pure=False))
             keys.append(client.submit(point_keys, chunks[-1], key=f"formation-keys-{n}-{token}", pure=False))
             drawn.append(part)
+        if submitted is not None:
+            submitted()
         validated = ValidatedPoints([(first.point, first.key)], {first.key: first}, chunks)
         for n, entries in enumerate(client.gather(keys)):
             for at, (point, entry) in enumerate(zip(drawn[n], entries)):
