@@ -13,7 +13,9 @@ alternation round after round, so that a change in the machine's load falls on b
   ``paper_instant.yaml``) on 2 workers and on 1; its **loop time**, the seconds its runs spend in the
   compiled sample loop (``CompiledFormation.loop_seconds``, measured here on every 10th point and
   scaled), is what the study would cost with no machinery at all. Target: the 2-worker study within
-  1.5x of loop time / 2 + the cluster's start, and 2 workers >= 1.8x one;
+  1.5x of loop time / 2 + the cluster's start, and 2 workers >= 1.8x one; the CPU seconds of the
+  client (with the LocalCluster's scheduler and nannies, in the same process) during the 2-worker
+  study, which on a machine with as many cores as workers the workers share;
 * **10 s runs**: ``--points`` values of ``controller.epsilon`` of ``paper.yaml`` on 1 and 2 workers
   (target 2 workers >= 1.8x one), and the same runs by bare ``run_scenario`` calls one after the other
   (the machinery's per-run overhead);
@@ -78,8 +80,10 @@ def moving_study(points: int) -> str:
     )
 
 
-def timed_study(client, folder: Path, text: str) -> tuple[float, float]:
-    """Seconds of ``run_study``, and the mean seconds a run spent simulating on its worker (study.json)."""
+def timed_study(client, folder: Path, text: str, cpu: dict | None = None) -> tuple[float, float]:
+    """Seconds of ``run_study``, and the mean seconds a run spent simulating on its worker (study.json); ``cpu``
+    gets the CPU seconds of this process meanwhile (``"client"``: the client, and the LocalCluster's scheduler and
+    nannies, which live here), what the workers share the cores with."""
     from formation.study import parse_study, run_study
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -87,9 +91,11 @@ def timed_study(client, folder: Path, text: str) -> tuple[float, float]:
     file.write_text(text, encoding="utf-8")
     out = folder / "out"
     shutil.rmtree(out, ignore_errors=True)
-    start = time.perf_counter()
+    start, used = time.perf_counter(), time.process_time()
     table = run_study(parse_study(text, file), client, out=out)
     elapsed = time.perf_counter() - start
+    if cpu is not None:
+        cpu["client"] = time.process_time() - used
     assert set(table["status"]) <= {"completed", "diverged"}, table["status"].value_counts()
     return elapsed, json.loads((out / "study.json").read_text())["timings"]["run_time_mean"]
 
@@ -178,7 +184,9 @@ def measure_side(args) -> dict:
         two, out["cluster_start"] = cluster(2, stack, folder / "two")
         one, _ = cluster(1, stack, folder / "one")
         short = short_study(args.samples)
-        out["short_2"], _ = timed_study(two, folder / "short2", short)
+        cpu: dict = {}
+        out["short_2"], _ = timed_study(two, folder / "short2", short, cpu)
+        out["short_2_client_cpu"] = cpu["client"]
         out["short_1"], _ = timed_study(one, folder / "short1", short)
         out["short_loop"] = short_loop_time(short, folder)
         ten = ten_second_study(args.points, args.duration)
@@ -222,6 +230,8 @@ def report(name: str, sides: list[dict], args) -> None:
           f" {med('short_2') / (med('short_loop') / 2 + med('cluster_start')):.2f}x of loop / 2 + start)")
     print(f"    on 1 worker                             {med('short_1'):7.2f} s  ({1e3 * med('short_1') / samples:.2f} ms per run)")
     print(f"    2 workers / 1                           {statistics.median(s['short_1'] / s['short_2'] for s in sides):7.2f}x (target >= 1.8x)")
+    if all("short_2_client_cpu" in s for s in sides):
+        print(f"    client + scheduler CPU, 2 workers       {med('short_2_client_cpu'):7.2f} s  (the 2 workers share the cores with it)")
     print(f"  10 s runs: {n} x {args.duration:g} s of paper")
     print(f"    on 1 worker                             {med('ten_1'):7.2f} s  ({1e3 * med('ten_1') / n:.1f} ms per run)")
     print(f"    on 2 workers                            {med('ten_2'):7.2f} s")
