@@ -421,9 +421,9 @@ def test_points_validated_on_the_workers_give_the_clients_table_and_errors(tmp_p
 
 
 def test_a_large_studys_figures_import_once_every_point_is_with_the_workers(tmp_path, client, monkeypatch):
-    """The figures' imports (a thread holding the interpreter for a fifth of a second) begin once every chunk of
-    points is submitted to the workers, before their keys are awaited: begun earlier, they slowed the drawing of
-    the points the workers were waiting for."""
+    """The figures' imports and empty figures (a thread holding the interpreter for a fifth of a second) begin once
+    every chunk of points is submitted to the workers, before their keys are awaited: begun earlier, they slowed
+    the drawing of the points the workers were waiting for."""
     from formation.study import run as run_module
 
     text = (
@@ -444,7 +444,10 @@ def test_a_large_studys_figures_import_once_every_point_is_with_the_workers(tmp_
 
     monkeypatch.setattr(client, "submit", submitted)
     monkeypatch.setattr(client, "gather", gathered)
-    monkeypatch.setattr(run_module, "_import_while_running", lambda: events.append("import"))
+    from formation.study.figures import FiguresAhead
+
+    start = FiguresAhead.start
+    monkeypatch.setattr(FiguresAhead, "start", lambda self: events.append("import") or start(self))
     table = run_study(spec_of(write(tmp_path, text)), client, out=tmp_path / "out")
     assert len(table) == run_module.CLIENT_POINTS + 40 and (tmp_path / "out" / f"hist_{METRICS[0]}.png").exists()
     assert events.count("import") == 1 and events.count("resolve_points") >= 2

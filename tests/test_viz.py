@@ -882,3 +882,28 @@ def test_a_study_figure_keeps_every_label_inside_the_figure(tmp_path, monkeypatc
     assert drawn.x0 >= 0 and drawn.y0 >= 0 and drawn.x1 <= figure.get_figwidth() and drawn.y1 <= figure.get_figheight(), (kind, drawn)
     # and nothing narrower than it needs: the axes take most of the width
     assert axis.get_position().width > 0.75
+
+
+def test_a_study_figure_drawn_in_an_empty_figure_made_ahead_is_the_same_file(tmp_path):
+    """draw_figures in the empty figures FiguresAhead makes on its thread writes the bytes it writes in figures of
+    its own, for a histogram across decades and a log-log fit."""
+    import pandas as pd
+
+    from formation.study.figures import FiguresAhead, draw_figures
+    from formation.study.spec import FigureSpec
+
+    rng = np.random.default_rng(11)
+    x = np.repeat(np.linspace(1e-3, 1e-2, 5), 2)
+    frame = pd.DataFrame({"status": ["completed"] * 10, "e": 10.0 ** rng.uniform(-11, -8, 10), "dt": x, "err": 2e-3 * x})
+    specs = [FigureSpec(histogram="e"), FigureSpec(x="dt", y="err", loglog=True, fit=True)]
+    ahead = FiguresAhead(len(specs))
+    assert ahead.take() == []  # (never started: none)
+    ahead.start()
+    prepared = ahead.take()
+    assert len(prepared) == 2
+    (tmp_path / "made").mkdir(), (tmp_path / "ahead").mkdir()
+    made, _ = draw_figures(frame, specs, tmp_path / "made")
+    drawn, _ = draw_figures(frame, specs, tmp_path / "ahead", prepared)
+    assert [p.name for p in made] == [p.name for p in drawn]
+    for a, b in zip(made, drawn):
+        assert a.read_bytes() == b.read_bytes(), a.name

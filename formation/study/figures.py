@@ -8,9 +8,11 @@ the errors against the sampling period Δt).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,19 +32,87 @@ def _file_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_")
 
 
-def draw_figures(frame, figures, out_dir: str | Path) -> tuple[list[Path], list[dict]]:
+#: A study figure's size, inches.
+WIDTH, HEIGHT = 6.4, 4.4
+#: Ticks an empty study figure makes ahead on its x and y axes (:func:`empty_figures`; matplotlib makes any
+#: others while drawing, about a millisecond each).
+PREPARED_TICKS = (8, 8)
+
+
+def empty_figures(count: int) -> list[tuple[Any, Any]]:
+    """``count`` empty study figures, ``(figure, axis)`` each: what a figure costs before its data (its axes and
+    first ticks), made while the last runs finish (:class:`FiguresAhead`) and drawn in by :func:`draw_figures`."""
+    from ..viz.figures import new_figure
+
+    made = []
+    for _ in range(count):
+        fig, (ax,) = new_figure(width=WIDTH, height=HEIGHT)
+        ax.xaxis.get_major_ticks(PREPARED_TICKS[0])
+        ax.yaxis.get_major_ticks(PREPARED_TICKS[1])
+        made.append((fig, ax))
+    return made
+
+
+class FiguresAhead:
+    """matplotlib imported and a study's empty figures made on a thread, while the client waits on its workers
+    (:meth:`start`), rather than after the last row, when the figures would wait for them (:meth:`take`).
+
+    The import costs a fifth of a second, an empty figure some milliseconds more (several times that in a fresh
+    process). What fails here is left for the drawing to report.
+
+    Args:
+        count: the study's figures.
+    """
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self._thread = None
+        self._made: list = []
+
+    def start(self) -> None:
+        """Begin on a thread (once; a later call does nothing)."""
+        import threading
+
+        if self._thread is not None:
+            return
+
+        def make() -> None:
+            with contextlib.suppress(Exception):
+                from ..viz.figures import warm_up
+
+                warm_up()
+                self._made = empty_figures(self.count)
+        self._thread = threading.Thread(target=make, name="formation-study-figures", daemon=True)
+        self._thread.start()
+
+    def take(self) -> list[tuple[Any, Any]]:
+        """The empty figures, once the thread is done (none if it never started or failed)."""
+        if self._thread is None:
+            return []
+        self._thread.join()
+        made, self._made = self._made, []
+        return made
+
+
+def draw_figures(frame, figures, out_dir: str | Path, prepared: list | None = None) -> tuple[list[Path], list[dict]]:
     """Draw each :class:`~formation.study.spec.FigureSpec` into ``out_dir``; returns ``(paths, fits)``.
 
-    ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a figure with ``fit: true``.
+    ``prepared``: empty figures (:func:`empty_figures`), each taken as a figure is drawn (the same files as
+    figures made here). ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a
+    figure with ``fit: true``.
     """
     from ..viz.figures import lay_out, log_scale, new_figure, save
 
     out_dir = Path(out_dir)
     paths: list[Path] = []
     fits: list[dict] = []
+    prepared = list(prepared or [])
     completed = frame[frame["status"] == "completed"]
     for figure in figures:
-        fig, (ax,) = new_figure(width=6.4, height=4.4)
+        if prepared:
+            fig, ax = prepared.pop(0)
+        else:
+            fig, (ax,) = new_figure(width=WIDTH, height=HEIGHT)
         if figure.histogram is not None:
             values = np.asarray(completed[figure.histogram], dtype=float)
             values = values[np.isfinite(values)]

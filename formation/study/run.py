@@ -17,6 +17,7 @@ from typing import Any
 
 from .batches import BATCH_SECONDS, BatchPlanner
 from .engine import Engine, client_for, collect
+from .figures import FiguresAhead
 from .points import BaseScenario, Point, ResolvedPoint, check_build, count_points, iter_points, resolve_point, resolve_points
 from .progress import StudyProgress
 from .spec import StudySpec, load_study
@@ -124,12 +125,12 @@ def run_study(
                 timings["cluster_start"] = time.perf_counter() - t0
             return active
 
-        import_figures = _import_while_running if spec.figures else None
-        early = import_figures is not None and count > CLIENT_POINTS
-        # (a large study's figures' imports once its points are drawn and handed to the workers to validate: the
+        ahead = FiguresAhead(len(spec.figures)) if spec.figures else None
+        early = ahead is not None and count > CLIENT_POINTS
+        # (a large study's figures made ahead once its points are drawn and handed to the workers to validate: the
         # client then only waits; begun earlier, the import held the interpreter while the client drew the points
         # the workers were waiting for)
-        validated = _validated_points(spec, base, points, connect, count, import_figures if early else None)
+        validated = _validated_points(spec, base, points, connect, count, ahead.start if early else None)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
         store = open_store(out_dir)
@@ -143,15 +144,15 @@ def run_study(
         try:
             if tasks:
                 engine = Engine(connect(), validated.chunks, tasks, validated.holders)
-                # (a small study's figures' imports once its last batch is handed out: the client then only waits)
-                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, None if early else import_figures)
+                # (a small study's figures made ahead once its last batch is handed out: the client then only waits)
+                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, None if early or ahead is None else ahead.start)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
         finally:
             store.close()
             frame = _table(spec, validated.keyed, store)
-            finish_folder(spec, base, frame, out_dir, report, timings, started, note)
+            finish_folder(spec, base, frame, out_dir, report, timings, started, note, figures_ahead=ahead)
     return frame
 
 
@@ -282,21 +283,6 @@ def _turns(held: dict[int, str]) -> dict[int, int]:
     queues = list(holders.values())
     order = [queue[k] for k in range(max(map(len, queues), default=0)) for queue in queues if k < len(queue)]
     return {chunk: place for place, chunk in enumerate(order)}
-
-
-def _import_while_running() -> None:
-    """Import matplotlib and load its font (:func:`formation.viz.figures.warm_up`; importing that module alone
-    imports no matplotlib) on a thread while the client waits on the workers (a large study's validation, a
-    small one's last batches), rather than after the last row, when drawing the figures would wait for it; an
-    import that fails is left for the drawing to report."""
-    import threading
-
-    def load() -> None:
-        with contextlib.suppress(Exception):
-            from ..viz.figures import warm_up
-
-            warm_up()
-    threading.Thread(target=load, name="formation-study-imports", daemon=True).start()
 
 
 def check_study(spec: StudySpec | str | Path) -> str:

@@ -201,19 +201,21 @@ def _plain(value: Any) -> Any:
 finite = strict_json  # non-finite floats → None (study.json), as in summary.json
 
 
-def finish_folder(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None = None) -> None:
+def finish_folder(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None = None,
+                  figures_ahead=None) -> None:
     """``results.parquet``, the figures and ``study.json`` of study ``spec`` on ``base``
     (a :class:`formation.study.points.BaseScenario`), from the table ``frame``; ``report``
-    (a :class:`formation.study.run.StudyReport`) gets the fits and the record.
+    (a :class:`formation.study.run.StudyReport`) gets the fits and the record. ``figures_ahead``:
+    the :class:`~formation.study.figures.FiguresAhead` the figures are drawn in, if any.
 
     Also after a stop signal, with what was finished; one that comes meanwhile waits until the
     files are written (:func:`formation.signals.held`).
     """
     with held():
-        _finish(spec, base, frame, out_dir, report, timings, started, note, extra)
+        _finish(spec, base, frame, out_dir, report, timings, started, note, extra, figures_ahead)
 
 
-def _finish(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None) -> None:
+def _finish(spec, base, frame, out_dir: Path, report, timings: dict, started: float, note, extra: dict | None, figures_ahead) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     write_table(frame, out_dir)
     fits: list = []
@@ -221,7 +223,7 @@ def _finish(spec, base, frame, out_dir: Path, report, timings: dict, started: fl
         from .figures import draw_figures
 
         try:
-            written, fits = draw_figures(frame, spec.figures, out_dir)
+            written, fits = draw_figures(frame, spec.figures, out_dir, figures_ahead.take() if figures_ahead is not None else None)
             for path in written:
                 note(f"figure {path}")
         except (ImportError, OSError, ValueError, RuntimeError) as error:  # the table is what matters
