@@ -295,6 +295,44 @@ def test_the_row_key_hashes_the_scenarios_plain_values_as_before(name):
     assert repr(scenario.to_dict()) == repr(plain(before))  # (the same types and key order: the same JSON)
 
 
+def _key_as_defined(scenario, engine: str) -> str:
+    """The row key as scenario_hash defines it: the SHA-256 of one json.dumps of the whole plain scenario."""
+    import hashlib
+    import json
+
+    from formation.study.points import _urdf_digest
+
+    data = scenario.to_dict()
+    data.pop("file", None)
+    for robot in data["robots"]:
+        robot["urdf"] = _urdf_digest(robot["urdf"]) or robot["urdf"]
+    text = json.dumps({"scenario": data, "engine": engine}, sort_keys=True, default=repr, allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.yaml")) + _grid_studies(), ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_the_row_key_written_section_by_section_is_the_json_of_the_whole_scenario(path):
+    """scenario_hash writes its text section by section, a section the points share once (SectionReuse.text): the
+    same characters as one json.dumps of the whole scenario, so the keys of earlier study folders stay; and a
+    study's points share the very sections they do not vary (built once), not copies."""
+    if path.parent.name == "scenarios":
+        scenario = load_scenario(path)
+        for engine in ("auto", "reference"):
+            assert scenario_hash(scenario, engine) == _key_as_defined(scenario, engine)
+        return
+    spec = parse_study(path.read_text(encoding="utf-8"), path)
+    base = BaseScenario(spec.scenario_file)
+    items = [resolve_point(spec, base, point) for point in list(study_points(spec, base))[:30]]
+    for item in items:
+        assert item.key == _key_as_defined(item.scenario, spec.engine)
+    first, last = items[0].scenario, items[-1].scenario
+    varied = {path[0] for path in (_path for key, _path, _ in spec.fixed)} | {a.path[0] for a in spec.axes} | {r.path[0] for r in spec.random}
+    for name in ("simulation", "outputs", "reference", "controller", "edges"):
+        if name not in varied and getattr(first, name) is not None:
+            assert getattr(first, name) is getattr(last, name), name  # shared, not a copy per point
+    assert all(a is b for a, b in zip(first.robots, last.robots) if a == b)
+
+
 @pytest.mark.parametrize("body", [
     "vary: {controller.lam: [1, 2, 3], controller.beta: [1, 2]}\n",
     "combine: zip\nvary: {controller.lam: [1, 2, 3], controller.beta: [1, 2, 3]}\n",

@@ -109,7 +109,12 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
         stem = file_path.stem if file_path is not None else "scenario"
         name = re.sub(r"[^A-Za-z0-9_.]+", "_", stem) or "scenario"
     ctrl = top.controller
-    robots = [_robot(source, k, robot, base_dir, ctrl.type) for k, robot in enumerate(top.robots)]
+    # (a section built from sections a study's points share is built once: SectionReuse.built)
+    built = reuse.built if reuse is not None else (lambda key, models, build: build())
+    robots = [
+        built(("robot", k, base_dir, ctrl.type), (robot,), lambda k=k, robot=robot: _robot(source, k, robot, base_dir, ctrl.type))
+        for k, robot in enumerate(top.robots)
+    ]
     names = [r.name for r in robots]
     for k, robot in enumerate(names):
         if robot in names[:k]:
@@ -119,20 +124,17 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
     leader = names.index(top.leader)
     if robots[leader].epsilon is not None:
         raise source.error(("robots", leader, "gains", "epsilon"), "the leader has no parent, so epsilon (eq. 32/46) does not apply to it")
-    edges = _edges(source, top.edges, names)
+    edges = built(("edges", tuple(names)), tuple(top.edges), lambda: tuple(_edges(source, top.edges, names)))
     _check_topology(source, edges, names, top.leader, needs_tree=ctrl.type == "tracking")
     tracking = ctrl.type == "tracking"
-    controller = ControllerSpec(
+    controller = built(("controller",), (ctrl,), lambda: ControllerSpec(
         ctrl.type, ctrl.propagation if tracking else None, ctrl.damping,
         leader_stiffness=None if tracking else ctrl.leader_stiffness,
         **({"lam": ctrl.lam, "beta": ctrl.beta, "epsilon": ctrl.epsilon, "pinv_damping": ctrl.pinv_damping,
             "posture_gain": ctrl.posture_gain} if tracking else {}),
-    )
-    written = dict(top.reference)
-    if written.get("pose") is not None:  # a constant goal's root pose
-        written["pose"] = (written["pose"].xyz, written["pose"].rpy)
-    reference = _REFERENCES[top.reference.kind](**written)
-    network = NetworkSpec(**dict(top.network)) if top.network is not None else None
+    ))
+    reference = built(("reference",), (top.reference,), lambda: _reference(top.reference))
+    network = built(("network",), (top.network,), lambda: NetworkSpec(**dict(top.network))) if top.network is not None else None
     _check_delays(source, network, edges, controller)
     scenario = Scenario(
         name=name,
@@ -142,15 +144,22 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
         edges=tuple(edges),
         controller=controller,
         reference=reference,
-        simulation=SimulationSettings(**dict(top.simulation)),
-        outputs=OutputSpec(**dict(top.outputs)),
+        simulation=built(("simulation",), (top.simulation,), lambda: SimulationSettings(**dict(top.simulation))),
+        outputs=built(("outputs",), (top.outputs,), lambda: OutputSpec(**dict(top.outputs))),
         description=top.description,
         network=network,
-        sensing=SensingSpec(**dict(top.sensing)) if top.sensing is not None else None,
+        sensing=built(("sensing",), (top.sensing,), lambda: SensingSpec(**dict(top.sensing))) if top.sensing is not None else None,
         lines={format_path(p): line for p, line in source.lines.items() if p},
     )
     check_sizes(scenario)
     return scenario
+
+
+def _reference(section) -> Any:
+    written = dict(section)
+    if written.get("pose") is not None:  # a constant goal's root pose
+        written["pose"] = (written["pose"].xyz, written["pose"].rpy)
+    return _REFERENCES[section.kind](**written)
 
 
 _REFERENCES = {

@@ -472,6 +472,7 @@ class SectionReuse:
         self._models: dict[tuple[type, int], Any] = {}
         self._kept: dict[int, Any] = {}
         self._remembered: dict[Any, Any] = {}
+        self._built: dict[int, Any] = {}  # id -> a scenario section built from kept models only
         self.within_bounds: set[tuple[int, float]] = set()  #: (id of a kept model, Δt) checked by check_bounds
 
     def validated(self, model: type, raw: Any, validate: Callable[[Any], Any]) -> Any:
@@ -495,6 +496,25 @@ class SectionReuse:
     def kept(self, section: Any) -> bool:
         """Whether ``section`` (a validated model) is one kept here, whose identity is then stable while this lives."""
         return self._kept.get(id(section)) is section
+
+    def built(self, key: tuple, models: tuple, build: Callable[[], Any]) -> Any:
+        """``build()`` of a scenario's section (a frozen spec) that reads only ``models`` and ``key``: once per
+        ``key`` where every one of ``models`` is kept here (the same object then for every point), else anew."""
+        if not all(self.kept(model) for model in models):
+            return build()
+        made = self.remembered(("built", *key, *map(id, models)), build)
+        self._built[id(made)] = made
+        return made
+
+    def shared(self, section: Any) -> bool:
+        """Whether ``section`` was :meth:`built` here: the same object in every point that has it."""
+        return self._built.get(id(section)) is section
+
+    def text(self, section: Any, encode: Callable[[Any], str]) -> str:
+        """``encode(section)``, once per :meth:`shared` section (a point's row key is the JSON of its sections)."""
+        if not self.shared(section):
+            return encode(section)
+        return self.remembered(("text", id(section)), lambda: encode(section))
 
 
 _REUSE: contextvars.ContextVar[SectionReuse | None] = contextvars.ContextVar("formation_section_reuse", default=None)

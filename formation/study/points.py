@@ -26,12 +26,14 @@ import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..scenario import Scenario, ScenarioError, parse_scenario
+from ..scenario.spec import plain_values
 from ..scenario.validate import scenario_from_document
 from ..scenario.values import SectionReuse, reusing_sections
 from ..scenario.source import _compose, _Source, read_document
@@ -232,7 +234,7 @@ def resolve_point(spec: StudySpec, base: BaseScenario, point: Point, extra: tupl
         raise _point_error(
             spec, point, origin, f"{point.label()} is not a valid scenario: {base.file}: {error.path}: {error.detail}"
         ) from None
-    return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine))
+    return ResolvedPoint(point, scenario, document, scenario_hash(scenario, spec.engine, reuse))
 
 
 _ATOMS = (float, int, str, bool, type(None))
@@ -322,27 +324,56 @@ def _file_digest(path: str, size: int, mtime: float) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def scenario_hash(scenario: Scenario, engine: str) -> str:
+def scenario_hash(scenario: Scenario, engine: str, reuse: SectionReuse | None = None) -> str:
     """The key of a point's row: SHA-256 (24 hex digits) of the resolved scenario and the engine.
 
-    The scenario's plain values (:meth:`Scenario.to_dict`) without its file
-    name, each URDF replaced by the digest of its content: the same point run
-    from another checkout, or from a ``best.yaml`` written elsewhere, has the
-    same key.
+    The SHA-256 of ``json.dumps({"scenario": data, "engine": engine}, sort_keys=True)``, ``data`` the
+    scenario's plain values (:meth:`Scenario.to_dict`) without its file name, each URDF replaced by the
+    digest of its content: the same point run from another checkout, or from a ``best.yaml`` written
+    elsewhere, has the same key. That text is made section by section (the same characters): with
+    ``reuse``, the points' shared sections (:func:`resolve_point`), a section every point shares is
+    written once and each URDF's digest looked up once.
     """
-    data = scenario.to_dict()
-    data.pop("file", None)
-    for robot in data.get("robots", []):
-        urdf = robot.get("urdf")
-        if urdf:
-            path = Path(urdf)
-            try:
-                info = path.stat()
-                robot["urdf"] = "sha256:" + _file_digest(str(path), info.st_size, info.st_mtime)
-            except OSError:
-                pass  # a missing URDF is the build's error to report; keep the path in the key
-    text = json.dumps({"scenario": data, "engine": engine}, sort_keys=True, default=repr, allow_nan=True)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+    digest = _urdf_digest if reuse is None else (lambda urdf: reuse.remembered(("urdf digest", urdf), lambda: _urdf_digest(urdf)))
+    text = reuse.text if reuse is not None else (lambda section, encode: encode(section))
+    parts = []
+    for name in _KEYED_FIELDS:
+        value = getattr(scenario, name)
+        if name == "robots":
+            written = "[" + ", ".join(text(robot, lambda robot: _json(_robot_values(robot, digest))) for robot in value) + "]"
+        else:
+            written = text(value, lambda value: _json(plain_values(value)))
+        parts.append(f"{json.dumps(name)}: {written}")
+    body = f'{{"engine": {json.dumps(engine)}, "scenario": {{{", ".join(parts)}}}}}'
+    return hashlib.sha256(body.encode("utf-8")).hexdigest()[:24]
+
+
+#: The fields of :class:`Scenario` in a row key, in the order ``json.dumps(..., sort_keys=True)`` writes them.
+_KEYED_FIELDS = tuple(sorted(f.name for f in dataclass_fields(Scenario) if f.name not in ("file", "lines")))
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=repr, allow_nan=True)
+
+
+def _robot_values(robot, digest) -> dict:
+    """A robot's plain values with its URDF path replaced by the file's digest (kept where it cannot be read:
+    a missing URDF is the build's error to report)."""
+    values = plain_values(robot)
+    urdf = values.get("urdf")
+    if urdf:
+        values["urdf"] = digest(urdf) or urdf
+    return values
+
+
+def _urdf_digest(urdf: str) -> str | None:
+    """``sha256:<hex>`` of the file's content, or ``None`` if it cannot be read."""
+    path = Path(urdf)
+    try:
+        info = path.stat()
+        return "sha256:" + _file_digest(str(path), info.st_size, info.st_mtime)
+    except OSError:
+        return None
 
 
 def _short(value: Any) -> str:
