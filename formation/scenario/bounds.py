@@ -48,19 +48,20 @@ BOUNDS: dict[str, Callable[[float], tuple[float, str]]] = {
 }
 
 
-def _first_number_past(value: Any, path: tuple, bound: float) -> tuple[tuple, float] | None:
+def _first_number_past(value: Any, bound: float) -> tuple[tuple, float] | None:
     """The first number in a value (scalars, lists, matrices, tables) past ``bound`` in magnitude, with its key
-    path; words (``auto``) skipped. (A plain walk, no generators: it runs over every number of each study point.)"""
+    path within the value; words (``auto``) skipped. (A plain walk, no generators, the path made only for a
+    number found: it runs over every number of each study point.)"""
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return None
     if isinstance(value, (int, float)):
-        return (path, float(value)) if abs(value) > bound else None
+        return ((), float(value)) if abs(value) > bound else None
     if isinstance(value, tuple):
         table = bool(value) and all(isinstance(i, tuple) and i and isinstance(i[0], str) for i in value)
         for k, item in enumerate(value):  # a table: (joint, value) pairs
-            found = _first_number_past(item[1], path + (item[0],), bound) if table else _first_number_past(item, path + (k,), bound)
+            found = _first_number_past(item[1] if table else item, bound)
             if found is not None:
-                return found
+                return ((item[0] if table else k, *found[0]), found[1])
     return None
 
 
@@ -94,8 +95,8 @@ def _first_past(model: Model, path: tuple, bound: Callable[[str], float], reuse:
                     if found is not None:
                         break
         elif dimension is not None:
-            number = _first_number_past(item, path + (written,), bound(dimension))
-            found = None if number is None else (*number, dimension)
+            number = _first_number_past(item, bound(dimension))
+            found = None if number is None else (path + (written, *number[0]), number[1], dimension)
         if found is not None:
             return found
     if shared:
