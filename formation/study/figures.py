@@ -85,11 +85,18 @@ class FiguresAhead:
         self._thread = threading.Thread(target=make, name="formation-study-figures", daemon=True)
         self._thread.start()
 
+    #: Seconds :meth:`take` waits for the thread at most (an import stuck on a full disk, say): the drawing then
+    #: makes its own figures.
+    WAIT = 60.0
+
     def take(self) -> list[tuple[Any, Any]]:
-        """The empty figures, once the thread is done (none if it never started or failed)."""
+        """The empty figures, once the thread is done (none if it never started, failed or is still going after
+        :attr:`WAIT` s)."""
         if self._thread is None:
             return []
-        self._thread.join()
+        self._thread.join(self.WAIT)
+        if self._thread.is_alive():
+            return []
         made, self._made = self._made, []
         return made
 
