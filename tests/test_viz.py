@@ -843,6 +843,8 @@ def test_a_study_histogram_across_decades_has_plain_log_labels_and_is_drawn_once
     assert path.exists() and axis.get_xscale() == "log"
     assert labels and all("$" not in label for label in labels) and "10⁻¹⁰" in labels
     assert len(draws) == 1
+    counts = [tick for tick in axis.get_yticks() if axis.get_ylim()[0] <= tick <= axis.get_ylim()[1]]
+    assert counts and all(float(tick).is_integer() for tick in counts)  # runs are counted in whole numbers
 
 
 @pytest.mark.parametrize("kind", ["linear histogram", "log histogram", "log-log lines", "linear lines", "a tick at the right end"])

@@ -108,6 +108,8 @@ def draw_figures(frame, figures, out_dir: str | Path, prepared: list | None = No
     figures made here). ``fits``: one ``{"x", "y", "by", "group", "slope", "intercept", "points"}`` per line of a
     figure with ``fit: true``.
     """
+    from matplotlib.ticker import MaxNLocator
+
     from ..viz.figures import lay_out, log_scale, new_figure, save
 
     out_dir = Path(out_dir)
@@ -130,6 +132,7 @@ def draw_figures(frame, figures, out_dir: str | Path, prepared: list | None = No
             # edge, at a tenth of its cost (one artist, not a Rectangle per bin)
             ax.stairs(counts, edges, fill=True, color="#3b7dd8")
             ax.vlines(edges[1:-1], 0, np.maximum(counts[:-1], counts[1:]), colors="white", linewidth=1.0)
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts of runs: no 2.5 runs
             if logarithmic:
                 log_scale(ax, "x", bins)
             ax.set_ylabel("runs")
