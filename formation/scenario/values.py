@@ -535,6 +535,11 @@ def section_reuse() -> SectionReuse | None:
     return _REUSE.get()
 
 
+#: Each section model's keys and its required ones, made once (a study validates the same models at every point).
+_KEY_FIELDS: dict[type, dict[str, Any]] = {}
+_REQUIRED: dict[type, tuple[tuple[str, Any], ...]] = {}
+
+
 class Model(BaseModel):
     """A section: a mapping with a fixed set of keys, each a field; any other key is refused.
 
@@ -559,8 +564,11 @@ class Model(BaseModel):
 
     @classmethod
     def key_fields(cls) -> dict[str, Any]:
-        """``{key as written: FieldInfo}``, in order."""
-        return {field.alias or name: field for name, field in cls.__pydantic_fields__.items()}
+        """``{key as written: FieldInfo}``, in order (made once per model: read only)."""
+        known = _KEY_FIELDS.get(cls)
+        if known is None:
+            known = _KEY_FIELDS[cls] = {field.alias or name: field for name, field in cls.__pydantic_fields__.items()}
+        return known
 
     @model_validator(mode="before")
     @classmethod
@@ -572,8 +580,11 @@ class Model(BaseModel):
         for written in raw:
             if written not in entries and not (cls.extensions and str(written).startswith("x-")):
                 raise Refusal(cls.unknown_key(str(written)), (written,))
-        for written, field in entries.items():
-            if field.is_required() and written not in raw:
+        required = _REQUIRED.get(cls)
+        if required is None:
+            required = _REQUIRED[cls] = tuple((written, field) for written, field in entries.items() if field.is_required())
+        for written, field in required:
+            if written not in raw:
                 raise Refusal(f"required key missing; expected {field.json_schema_extra.missing}", (written,))
         for group in cls.at_most_one:
             if sum(k in raw for k in group) > 1:
