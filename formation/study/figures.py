@@ -129,7 +129,7 @@ def draw_figures(frame, figures, out_dir: str | Path, prepared: list | None = No
             bins = np.logspace(np.log10(values.min()), np.log10(values.max()), 30) if logarithmic else 30
             counts, edges = np.histogram(values, bins=bins)
             # one filled outline and one set of white lines between the bars: what ax.hist draws with a white
-            # edge, at a tenth of its cost (one artist, not a Rectangle per bin)
+            # edge, made in a quarter of its time (two artists, not a Rectangle per bin)
             ax.stairs(counts, edges, fill=True, color="#3b7dd8")
             ax.vlines(edges[1:-1], 0, np.maximum(counts[:-1], counts[1:]), colors="white", linewidth=1.0)
             ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts of runs: no 2.5 runs
