@@ -453,7 +453,9 @@ class SectionReuse:
     mappings are kept (by identity, not by equality), so the memory is the
     document's, whatever the number of points. The bounds check
     (:func:`formation.scenario.bounds.check_bounds`) keeps the sections it has
-    found within bounds here too.
+    found within bounds here too; the scenario's sections built from kept
+    models only are built once (:meth:`built`), and their text in the row keys
+    written once (:meth:`text`).
 
     Args:
         document: the shared document (plain values); it must not be modified while this is in use.
