@@ -447,7 +447,13 @@ def test_a_large_studys_figures_import_once_every_point_is_with_the_workers(tmp_
     from formation.study.figures import FiguresAhead
 
     start = FiguresAhead.start
-    monkeypatch.setattr(FiguresAhead, "start", lambda self: events.append("import") or start(self))
+
+    def started(self):
+        if self._thread is None:  # (a later call does nothing: only the one that begins the thread is an event)
+            events.append("import")
+        start(self)
+
+    monkeypatch.setattr(FiguresAhead, "start", started)
     table = run_study(spec_of(write(tmp_path, text)), client, out=tmp_path / "out")
     assert len(table) == run_module.CLIENT_POINTS + 40 and (tmp_path / "out" / f"hist_{METRICS[0]}.png").exists()
     assert events.count("import") == 1 and events.count("resolve_points") >= 2

@@ -126,11 +126,11 @@ def run_study(
             return active
 
         ahead = FiguresAhead(len(spec.figures)) if spec.figures else None
-        early = ahead is not None and count > CLIENT_POINTS
-        # (a large study's figures made ahead once its points are drawn and handed to the workers to validate: the
-        # client then only waits; begun earlier, the import held the interpreter while the client drew the points
-        # the workers were waiting for)
-        validated = _validated_points(spec, base, points, connect, count, ahead.start if early else None)
+        # The figures are made ahead from when the client only waits: a large study's once its points are drawn and
+        # with the workers to validate (begun earlier, the import held the interpreter while the client drew the
+        # points the workers were waiting for), a small one's once its last batch is handed out (start: once).
+        start_figures = ahead.start if ahead is not None else None
+        validated = _validated_points(spec, base, points, connect, count, start_figures)
         if validated.chunks:
             stack.callback(connect().cancel, validated.chunks, force=True)  # the workers' copies, at the latest at the end
         store = open_store(out_dir)
@@ -144,8 +144,7 @@ def run_study(
         try:
             if tasks:
                 engine = Engine(connect(), validated.chunks, tasks, validated.holders)
-                # (a small study's figures made ahead once its last batch is handed out: the client then only waits)
-                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, None if early or ahead is None else ahead.start)
+                _run_tasks(tasks, store, engine, progress, report, timings, batch_seconds, start_figures)
         except KeyboardInterrupt:
             report.interrupted = True
             raise
@@ -170,13 +169,13 @@ class ValidatedPoints:
     keyed: list[tuple[Point, str]]
     distinct: dict[str, ResolvedPoint | tuple[int, int, float]]
     chunks: list = field(default_factory=list)
-    turns: dict[int, int] = field(default_factory=dict)  #: each chunk's place in the hand-out order
     holders: dict[int, str] = field(default_factory=dict)  #: the worker holding each chunk
 
     def in_hand_out_order(self, tasks: list) -> list:
         """``tasks`` with the workers' chunks taken in turns: a run's task goes where its chunk is (Dask's data
         locality), so that in point order the last chunks, all on one worker, left the other idle at the end."""
-        return sorted(tasks, key=lambda task: self.turns.get(task.chunk, -1) if isinstance(task, KeptTask) else -1)
+        turns = _turns(self.holders)
+        return sorted(tasks, key=lambda task: turns.get(task.chunk, -1) if isinstance(task, KeptTask) else -1)
 
     def task(self, key: str, spec: StudySpec, runs: str) -> RunTask | KeptTask:
         """The task of the point of ``key``, writing (``keep``) into ``runs`` (the study's :func:`runs_dir`)."""
@@ -259,7 +258,6 @@ def _kept_on_cluster(client, spec: StudySpec, base: BaseScenario, first: Resolve
                 validated.distinct.setdefault(key, (n, at, steps))
         client.cancel(keys)
         validated.holders = _holders(client, chunks)
-        validated.turns = _turns(validated.holders)
         return validated
     except BaseException:
         client.cancel(chunks, force=True)
