@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import difflib
+import functools
 import math
 import re
 from collections.abc import Callable, Sequence
@@ -537,9 +538,17 @@ def section_reuse() -> SectionReuse | None:
     return _REUSE.get()
 
 
-#: Each section model's keys and its required ones, made once (a study validates the same models at every point).
-_KEY_FIELDS: dict[type, dict[str, Any]] = {}
-_REQUIRED: dict[type, tuple[tuple[str, Any], ...]] = {}
+@functools.cache
+def _key_fields(model: type) -> dict[str, Any]:
+    """A section model's ``{key as written: FieldInfo}``, made once per model (a study validates the same
+    models at every point)."""
+    return {field.alias or name: field for name, field in model.__pydantic_fields__.items()}
+
+
+@functools.cache
+def _required_keys(model: type) -> tuple[tuple[str, Any], ...]:
+    """``(key as written, FieldInfo)`` of each key a section model requires, made once per model."""
+    return tuple((written, field) for written, field in _key_fields(model).items() if field.is_required())
 
 
 class Model(BaseModel):
@@ -567,10 +576,7 @@ class Model(BaseModel):
     @classmethod
     def key_fields(cls) -> dict[str, Any]:
         """``{key as written: FieldInfo}``, in order (made once per model: read only)."""
-        known = _KEY_FIELDS.get(cls)
-        if known is None:
-            known = _KEY_FIELDS[cls] = {field.alias or name: field for name, field in cls.__pydantic_fields__.items()}
-        return known
+        return _key_fields(cls)
 
     @model_validator(mode="before")
     @classmethod
@@ -582,10 +588,7 @@ class Model(BaseModel):
         for written in raw:
             if written not in entries and not (cls.extensions and str(written).startswith("x-")):
                 raise Refusal(cls.unknown_key(str(written)), (written,))
-        required = _REQUIRED.get(cls)
-        if required is None:
-            required = _REQUIRED[cls] = tuple((written, field) for written, field in entries.items() if field.is_required())
-        for written, field in required:
+        for written, field in _required_keys(cls):
             if written not in raw:
                 raise Refusal(f"required key missing; expected {field.json_schema_extra.missing}", (written,))
         for group in cls.at_most_one:
