@@ -418,14 +418,9 @@ def _fit_left(figure, axes) -> None:
     from matplotlib.backends.backend_agg import RendererAgg
     from matplotlib.font_manager import FontProperties
 
-    dpi = figure.dpi
-    renderer = RendererAgg(1, 1, dpi)
+    renderer = RendererAgg(1, 1, figure.dpi)
     tick_font = FontProperties(size=mpl.rcParams["ytick.labelsize"])
     label_font = FontProperties(size=mpl.rcParams["axes.labelsize"])
-
-    def width(text: str, font) -> float:
-        return renderer.get_text_width_height_descent(text, font, ismath=False)[0] / dpi if text else 0.0
-
     left = 0.0
     for axis in axes:
         low, high = sorted(axis.get_ylim())
@@ -436,10 +431,10 @@ def _fit_left(figure, axes) -> None:
         ):
             inside = [x for x in locations if low <= x <= high]
             labels += formatter.format_ticks(inside) if inside else []
-        ticks = max((width(label, tick_font) for label in labels), default=0.0)
+        ticks = max((_text_inches(renderer, label, tick_font)[0] for label in labels), default=0.0)
         ticks += (mpl.rcParams["ytick.major.size"] + mpl.rcParams["ytick.major.pad"]) / 72
         if axis.get_ylabel():  # a rotated line of text: its height, as matplotlib lays a line out
-            ascent = renderer.get_text_width_height_descent("lp", label_font, ismath=False)[1] / dpi
+            ascent = _text_inches(renderer, "lp", label_font)[1]
             ticks += mpl.rcParams["axes.labelpad"] / 72 + ascent
         left = max(left, ticks)
     figure.subplots_adjust(left=(left + PAD) / figure.get_figwidth())
@@ -461,13 +456,20 @@ def _fit_right(figure, axis) -> None:
     fraction, label = max((to_axes.transform(axis.transData.transform((x, 0)))[0], text) for x, text in zip(locations, labels))
     if not label or fraction <= 0:
         return
-    renderer = RendererAgg(1, 1, figure.dpi)
-    font = FontProperties(size=mpl.rcParams["xtick.labelsize"])
-    half = renderer.get_text_width_height_descent(label, font, ismath=False)[0] / figure.dpi / 2
+    half = _text_inches(RendererAgg(1, 1, figure.dpi), label, FontProperties(size=mpl.rcParams["xtick.labelsize"]))[0] / 2
     width, box = figure.get_figwidth(), axis.get_position()
     room = (1 - box.x0 - fraction * box.width) * width - PAD  # inches from the tick to the edge, less the pad
     if half > room:  # narrow the axes by d: the tick moves left by fraction * d
         figure.subplots_adjust(right=box.x1 - (half - room) / fraction / width)
+
+
+def _text_inches(renderer, text: str, font) -> tuple[float, float]:
+    """``(width, height)`` of a line of plain text (no mathtext) as ``renderer`` lays it out, inches; ``(0, 0)``
+    for no text."""
+    if not text:
+        return 0.0, 0.0
+    width, height, _ = renderer.get_text_width_height_descent(text, font, ismath=False)
+    return width / renderer.dpi, height / renderer.dpi
 
 
 _SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
