@@ -583,13 +583,22 @@ def stability_margins(
     dt = gains.control_period if control_period is None else _period(control_period)
     tracking = gains.controller != "regulation"
     states = _states(graph, initial_states)
+    inertias = {name: robot.mass_matrix(states[name].q) for name, robot in graph.robots.items()}
+    for name, matrix in inertias.items():
+        _require_positive_definite(matrix, name)
     jac = _edge_jacobians(graph, states)
-    reference = derive_gains(graph, dt, controller=gains.controller, initial_states=states, rule=rule)
+
+    @functools.cache
+    def reference() -> DerivedGains:
+        # the derived gains, for the value that passes: only a violation reads them (a run whose gains
+        # pass derives nothing more here)
+        return derive_gains(graph, dt, controller=gains.controller, initial_states=states, rule=rule)
+
     outer = _outer_rates(graph, gains, jac) if tracking else {name: 0.0 for name in graph.robot_names}
-    acting = {name: gains.damping_matrix(name, robot.mass_matrix(states[name].q)) for name, robot in graph.robots.items()}
+    acting = {name: gains.damping_matrix(name, inertias[name]) for name in graph.robot_names}
     out: list[MarginViolation] = []
     for name, robot in graph.robots.items():
-        inertia = robot.mass_matrix(states[name].q)
+        inertia = inertias[name]
         inverse = np.linalg.inv(inertia)
         b_matrix = gains.damping_matrix(name, inertia)
         shaped = gains.inertia_damping.get(name, 0.0) > 0.0
@@ -597,7 +606,7 @@ def stability_margins(
         if headroom <= 0.0:
             out.append(_violation(
                 f"robot {name!r}", "outer rate (λ, β, ε)", outer[name], 2.0 / dt,
-                _outer_rates(graph, reference, jac)[name], "1/s",
+                _outer_rates(graph, reference(), jac)[name], "1/s",
                 "no damping is stable when the outer rate r reaches 2/Δt",
             ))
             continue
@@ -606,7 +615,7 @@ def stability_margins(
             value = float(b_matrix[j, j])
             bound = headroom / (dt * diagonal[j])
             if not value < bound:
-                passing = float(reference.damping[name][j])
+                passing = float(reference().damping[name][j])
                 out.append(_violation(
                     f"robot {name!r} joint {joint!r}", "damping B", value, bound,
                     passing if passing < bound else 0.5 * bound, "N·m·s/rad",
@@ -618,7 +627,7 @@ def stability_margins(
         if not rate < bound and not any(v.subject.startswith(f"robot {name!r} joint") for v in out):
             out.append(_violation(
                 f"robot {name!r}", "damping rate λ_max(H⁻¹B)", rate, bound,
-                reference.inner_rate, "1/s", f"ZOH bound (2 − rΔt)/Δt, Δt = {dt:g} s; scale B down by {rate / (0.5 * bound):.3g}",
+                reference().inner_rate, "1/s", f"ZOH bound (2 − rΔt)/Δt, Δt = {dt:g} s; scale B down by {rate / (0.5 * bound):.3g}",
             ))
     for index, edge in enumerate(graph.edges):
         mobility = _edge_mobility(jac[index], acting[edge.i], acting[edge.j])
@@ -632,7 +641,7 @@ def stability_margins(
         bound_k = headroom / (dt * spread)  # in units of K, for a scalar gain
         if not rate * dt < headroom:
             value = float(k.item()) if k.size == 1 else rate / spread  # a matrix: its scalar equivalent
-            passing = reference.outer_rate / spread  # the per-edge rule, with the dampings given
+            passing = reference().outer_rate / spread  # the per-edge rule, with the dampings given
             unit = "N/m" if edge.constraint.unit == "m" else "N·m/rad" if edge.constraint.unit == "rad" else "N/m, N·m/rad"
             out.append(_violation(
                 f"edge {edge.name!r}", "edge gain K", value, bound_k,
@@ -647,7 +656,7 @@ def stability_margins(
         if not rate * dt < 2.0:
             out.append(_violation(
                 f"robot {leader!r}", "leader stiffness rate λ_max(B_L⁻¹A_L)", rate, 2.0 / dt,
-                reference.outer_rate, "1/s", f"ZOH bound 2/Δt, Δt = {dt:g} s",
+                reference().outer_rate, "1/s", f"ZOH bound 2/Δt, Δt = {dt:g} s",
             ))
     return out
 
