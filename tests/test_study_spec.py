@@ -83,17 +83,22 @@ def test_monte_carlo_draws_are_numpys_seeded_generator_per_sample(tmp_path):
     text = (
         f"scenario: {PAPER}\nseed: 7\nrandom:\n  samples: 5\n  keys:\n"
         "    robots[1].initial.q: {uniform: [-1, 1]}\n    robots[2].initial.q: {normal: [[0, 0.5], [0.1, 0.2]]}\n"
+        "    controller.epsilon: {uniform: [3, 9]}\n    robots[3].initial.q: {normal: [0.2, 0.7]}\n"
+        "    robots[4].initial.q: {uniform: [[-2, 0], [0.5, 3]]}\n"
     )
     spec = parse_study(text, tmp_path / "mc.yaml")
     base = BaseScenario(PAPER)
     points = study_points(spec, base)
     assert [p.sample for p in points] == list(range(5))
-    for p in points:
-        rng = np.random.default_rng([7, p.sample])
+    for p in points + study_points(parse_study(text.replace("samples: 5", "samples: 300"), tmp_path / "mc.yaml"), base):
+        rng = np.random.default_rng([7, p.sample])  # the same bits as numpy's own uniform and normal
         first = rng.uniform(-1, 1, size=2)  # one value per joint of the base's initial q
         second = rng.normal([0, 0.5], [0.1, 0.2], size=2)
         assert p.values["robots[1].initial.q"] == list(first)
         assert p.values["robots[2].initial.q"] == list(second)
+        assert p.values["controller.epsilon"] == float(rng.uniform(3, 9))  # a number: one draw
+        assert p.values["robots[3].initial.q"] == list(rng.normal(0.2, 0.7, size=2))
+        assert p.values["robots[4].initial.q"] == list(rng.uniform([-2, 0], [0.5, 3], size=2))
     # more samples keep the earlier ones (a rerun runs only the new ones)
     more = parse_study(text.replace("samples: 5", "samples: 8"), tmp_path / "mc.yaml")
     assert [p.values for p in study_points(more, base)[:5]] == [p.values for p in points]

@@ -161,22 +161,27 @@ def draw_sample(spec: StudySpec, base: BaseScenario, sample: int, plan: tuple | 
     """
     rng = np.random.default_rng([spec.seed, sample])
     out: dict[str, Any] = {}
-    for key, uniform, a, b, shape in plan if plan is not None else draw_plan(spec, base):
-        draw = rng.uniform(a, b, size=shape) if uniform else rng.normal(a, b, size=shape)
+    for key, uniform, offset, scale, shape in plan if plan is not None else draw_plan(spec, base):
+        # numpy's own formulas (low + (high - low) u, mean + std z) from the same stream, so the same
+        # bits as rng.uniform / rng.normal, without their argument checks at every sample (the spec
+        # checked the bounds once: low < high, finite, std > 0)
+        draw = offset + scale * (rng.random(shape) if uniform else rng.standard_normal(shape))
         out[key] = np.atleast_1d(draw).tolist() if shape is not None else float(draw)
     return out
 
 
 def draw_plan(spec: StudySpec, base: BaseScenario) -> tuple[tuple[str, bool, np.ndarray, np.ndarray, int | None], ...]:
-    """What each random key of ``spec`` draws at a sample: ``(key, uniform, a, b, shape)``, ``shape`` the
-    numbers drawn (``None``: one number)."""
+    """What each random key of ``spec`` draws at a sample: ``(key, uniform, offset, scale, shape)``, the draw
+    ``offset + scale × u`` with ``u`` uniform on [0, 1) (``offset`` the low bound, ``scale`` high − low) or
+    standard normal (the mean, the standard deviation), ``shape`` the numbers drawn (``None``: one number)."""
     plan = []
     for key in spec.random:
         size = _entries(key, base, spec)
         a = np.asarray(key.a, dtype=float)
         b = np.asarray(key.b, dtype=float)
         shape = max(a.size, b.size) if a.ndim or b.ndim else size
-        plan.append((key.key, key.distribution == "uniform", a, b, shape))
+        uniform = key.distribution == "uniform"
+        plan.append((key.key, uniform, a, b - a if uniform else b, shape))
     return tuple(plan)
 
 
