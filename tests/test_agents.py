@@ -158,6 +158,14 @@ def test_scenario_hash_ignores_where_the_files_are(tmp_path):
     copy = tmp_path / "elsewhere.yaml"
     copy.write_text(text)
     assert scenario_hash(load_scenario(copy)) == scenario_hash(load_scenario(source))
+    # a copy of the URDF elsewhere is the same robot; a URDF that differs is another
+    urdf = (source.parent.parent / "robots" / "planar_2dof.urdf").read_text()
+    (tmp_path / "same.urdf").write_text(urdf)
+    (tmp_path / "heavier.urdf").write_text(urdf.replace('<mass value="', '<mass value="1', 1))
+    for name, same in (("same", True), ("heavier", False)):
+        moved = tmp_path / f"{name}.yaml"
+        moved.write_text(source.read_text().replace("../robots/planar_2dof.urdf", str(tmp_path / f"{name}.urdf")))
+        assert (scenario_hash(load_scenario(moved)) == scenario_hash(load_scenario(source))) is same, name
 
 
 # -- an agent hears its neighbours only --------------------------------------------------------------

@@ -27,7 +27,7 @@ CORE = [
     "formation.robot",
 ]
 
-MODULES = sorted({"formation.errors", "formation.gains", "formation.notebook", "formation.paper", "formation.se2", *CORE})
+MODULES = sorted({"formation.errors", "formation.file_digest", "formation.gains", "formation.notebook", "formation.paper", "formation.se2", *CORE})
 
 
 @pytest.mark.parametrize("name", CORE)

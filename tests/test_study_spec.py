@@ -121,6 +121,19 @@ def test_row_key_is_the_resolved_scenario_not_how_it_was_written(tmp_path):
     assert scenario_hash(load_scenario(PAPER), "reference") != keys_a[0]
 
 
+def test_row_key_names_each_urdf_by_its_content_not_its_folder(tmp_path):
+    urdf = (ROOT / "robots" / "planar_2dof.urdf").read_text()
+    (tmp_path / "same.urdf").write_text(urdf)
+    (tmp_path / "heavier.urdf").write_text(urdf.replace('<mass value="', '<mass value="1', 1))
+    keys = {}
+    for name in ("same", "heavier"):
+        moved = tmp_path / f"{name}.yaml"
+        moved.write_text(PAPER.read_text().replace("../robots/planar_2dof.urdf", str(tmp_path / f"{name}.urdf")))
+        keys[name] = scenario_hash(load_scenario(moved), "compiled")
+    assert keys["same"] == scenario_hash(load_scenario(PAPER), "compiled")  # another folder, the same robots
+    assert keys["heavier"] != keys["same"]
+
+
 def test_summary_shape_names_what_summarize_writes():
     _, _, summary = simulate_scenario(load_scenario(ROOT / "scenarios" / "regulation.yaml").with_duration(0.05))
 

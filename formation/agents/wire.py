@@ -52,12 +52,12 @@ import json
 import struct
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import NamedTuple
 from urllib.parse import quote
 
 import numpy as np
 
+from ..file_digest import content_digest
 from .errors import ScenarioMismatchError, WireFormatError
 
 VERSION = 1
@@ -86,9 +86,9 @@ def scenario_hash(scenario) -> bytes:
     for key in ("file", "description", "outputs"):
         data.pop(key, None)
     for robot in data.get("robots", []):
-        path = Path(robot.get("urdf") or "")
-        if path.is_file():
-            robot["urdf"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        digest = content_digest(robot.get("urdf") or "")
+        if digest is not None:
+            robot["urdf"] = digest
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(f"formation-agents/{VERSION}\n{text}".encode()).digest()[:8]
 

@@ -19,7 +19,6 @@ folder runs only the new ones).
 from __future__ import annotations
 
 import copy
-import functools
 import hashlib
 import itertools
 import json
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ..file_digest import content_digest
 from ..scenario import Scenario, ScenarioError, parse_scenario
 from ..scenario.spec import plain_values
 from ..scenario.validate import scenario_from_document
@@ -324,11 +324,6 @@ def _point_error(spec: StudySpec, point: Point, origin: tuple | None, detail: st
     return spec.error(origin, detail)
 
 
-@functools.lru_cache(maxsize=256)
-def _file_digest(path: str, size: int, mtime: float) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def scenario_hash(scenario: Scenario, engine: str, reuse: SectionReuse | None = None) -> str:
     """The key of a point's row: SHA-256 (24 hex digits) of the resolved scenario and the engine.
 
@@ -373,12 +368,8 @@ def _robot_values(robot, digest) -> dict:
 
 def _urdf_digest(urdf: str) -> str | None:
     """``sha256:<hex>`` of the file's content, or ``None`` if it cannot be read."""
-    path = Path(urdf)
-    try:
-        info = path.stat()
-        return "sha256:" + _file_digest(str(path), info.st_size, info.st_mtime)
-    except OSError:
-        return None
+    digest = content_digest(urdf)
+    return None if digest is None else "sha256:" + digest
 
 
 def _short(value: Any) -> str:
