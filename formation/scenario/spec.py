@@ -310,13 +310,11 @@ class Scenario:
         """Plain JSON-able values (paths as strings), e.g. for ``summary.json``.
 
         What ``dataclasses.asdict`` and a walk to plain values give, in one walk
-        without asdict's deep copy (a study hashes every point's dict).
+        without asdict's deep copy.
         """
         data = plain_values(self)
         data.pop("lines")
         return data
-
-
 
 
 @functools.lru_cache(maxsize=None)
