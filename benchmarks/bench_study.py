@@ -8,7 +8,8 @@ Each *side* (this tree; with ``--before``, also the ``formation`` of TREE, impor
 alternation round after round, so that a change in the machine's load falls on both. A side measures:
 
 * **cluster start**: a LocalCluster of 2 single-threaded worker processes started and connected to
-  (``formation.study.engine.local_cluster``), on its own;
+  (``formation.study.engine.local_cluster``), on its own; and the CPU it uses while it waits, idle, for
+  3 s (its scheduler's, nannies' and workers' periodic callbacks): what it takes from the runs of a study;
 * **short runs**: ``studies/random_starts.yaml`` raised to ``--samples`` samples (2.5 s runs of
   ``paper_instant.yaml``) on 2 workers and on 1; its **loop time**, the seconds its runs spend in the
   compiled sample loop (``CompiledFormation.loop_seconds``, measured here on every 10th point and
@@ -115,6 +116,24 @@ def cluster(workers: int, stack: contextlib.ExitStack, folder: Path) -> tuple[ob
     return client, started
 
 
+def idle_cpu(seconds: float = 3.0) -> float:
+    """Cores' worth of CPU this process and its children (a LocalCluster's workers) use in ``seconds`` of doing nothing."""
+    import psutil
+
+    def used() -> dict[int, float]:
+        out = {}
+        for process in [psutil.Process(), *psutil.Process().children(recursive=True)]:
+            with contextlib.suppress(psutil.Error):
+                times = process.cpu_times()
+                out[process.pid] = times.user + times.system
+        return out
+
+    before, start = used(), time.perf_counter()
+    time.sleep(seconds)
+    after, elapsed = used(), time.perf_counter() - start
+    return sum(t - before.get(pid, t) for pid, t in after.items()) / elapsed
+
+
 def scenarios_of(text: str, folder: Path):
     from formation.study import parse_study
     from formation.study.points import BaseScenario, resolve_point, study_points
@@ -182,6 +201,7 @@ def measure_side(args) -> dict:
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         folder = Path(tmp)
         two, out["cluster_start"] = cluster(2, stack, folder / "two")
+        out["idle_2"] = idle_cpu()
         one, _ = cluster(1, stack, folder / "one")
         short = short_study(args.samples)
         cpu: dict = {}
@@ -224,6 +244,8 @@ def report(name: str, sides: list[dict], args) -> None:
     target_short = 1.5 * (med("short_loop") / 2 + med("cluster_start"))
     print(f"{name} ({sides[0]['formation']}), medians of {len(sides)} rounds:")
     print(f"  cluster start (2 workers)                 {med('cluster_start'):7.2f} s")
+    if all("idle_2" in s for s in sides):
+        print(f"    idle, its CPU                           {100 * med('idle_2'):7.1f} % of a core")
     print(f"  short runs: {samples} x 2.5 s of paper_instant")
     print(f"    loop time                               {med('short_loop'):7.2f} s  ({1e3 * med('short_loop') / samples:.2f} ms per run)")
     print(f"    on 2 workers                            {med('short_2'):7.2f} s  (target <= 1.5 x (loop / 2 + start) = {target_short:.2f} s:"
@@ -267,13 +289,13 @@ def main() -> None:
     trees = {"this tree": ROOT} | ({"before": args.before} if args.before else {})
     results: dict[str, list[dict]] = {name: [] for name in trees}
     print(f"loadavg before: {loadavg()}")
-    print("round  side        start s  short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms  moving s"
+    print("round  side        start s  idle %  short 2w s  short 1w s  loop s   10s 1w s  10s 2w s   bare s   paper ms  loop ms  moving s"
           "   loadavg (start -> end)")
     for k in range(args.rounds):
         for name, tree in (reversed(trees.items()) if k % 2 else trees.items()):
             s = run_side(tree, args)
             results[name].append(s)
-            print(f"{k:5d}  {name:10s} {s['cluster_start']:8.2f} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
+            print(f"{k:5d}  {name:10s} {s['cluster_start']:8.2f} {100 * s['idle_2']:7.1f} {s['short_2']:11.2f} {s['short_1']:11.2f} {s['short_loop']:7.2f} {s['ten_1']:10.2f} "
                   f"{s['ten_2']:9.2f} {s['ten_bare']:8.2f} {1e3 * s['paper_wall']:10.1f} {1e3 * s['paper_loop']:8.1f} "
                   f"{'n/a' if s.get('moving_2') is None else format(s['moving_2'], '.2f'):>9}   "
                   f"{s['load_before']} -> {s['load_after']}", flush=True)

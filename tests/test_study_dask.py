@@ -464,14 +464,21 @@ def test_a_large_studys_figures_import_once_every_point_is_with_the_workers(tmp_
 def test_the_local_clusters_workers_collect_less_often_and_the_client_is_left_alone():
     """formation's LocalCluster workers are its own processes: their collectors' thresholds are
     formation.collector's (full collections over the validated points they keep cost 40-60 ms each);
-    the calling process's stay as they were."""
+    its scheduler, nannies and workers check their event loops every 500 ms, not 20; the calling
+    process's collector and Dask configuration stay as they were."""
     import gc
+
+    import dask
 
     from formation.collector import THRESHOLDS
     from formation.study.engine import local_cluster
 
-    before = gc.get_threshold()
+    before, tick = gc.get_threshold(), dask.config.get("distributed.admin.tick.interval")
     with local_cluster(1) as cluster, distributed.Client(cluster, set_as_default=False) as made:
         made.wait_for_workers(1, timeout=120)
         assert list(made.run(gc.get_threshold).values()) == [THRESHOLDS]
+        servers = [cluster.scheduler, *cluster.workers.values()]  # (the nannies, in this process)
+        assert [server.periodic_callbacks["tick"].callback_time for server in servers] == [500, 500]  # ms
+        assert list(made.run(lambda dask_worker: dask_worker.periodic_callbacks["tick"].callback_time).values()) == [500]
     assert gc.get_threshold() == before != THRESHOLDS
+    assert dask.config.get("distributed.admin.tick.interval") == tick != "500ms"

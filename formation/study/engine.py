@@ -108,11 +108,21 @@ def local_cluster(workers: int):
     profile, a sample of the running thread's stack every 10 ms, is for the
     dashboard, which is off (a cost to every run for a view nobody opens).
     Its workers' collectors run less often (:func:`formation.collector.dask_setup`).
+    Its scheduler, nannies and workers look at their event loop's health every
+    500 ms rather than every 20 ms (``distributed.admin.tick.interval``, as
+    Dask's own test clusters do): the tick only measures how late the loop
+    runs, for the dashboard and a warning after 3 s, and at 20 ms in five
+    servers it was most of what an idle cluster costs the cores its workers
+    run on (``benchmarks/bench_study.py`` prints that cost).
     """
     import dask
     from distributed import LocalCluster
 
-    settings = {"distributed.scheduler.worker-saturation": float("inf"), "distributed.worker.profile.enabled": False}
+    settings = {
+        "distributed.scheduler.worker-saturation": float("inf"),
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.tick.interval": "500ms",
+    }
     with dask.config.set(settings):  # the nannies hand the configuration to their worker processes
         return LocalCluster(
             n_workers=workers,
