@@ -31,7 +31,7 @@ from formation.cli import main
 from formation.shipped import ROBOTS_DIR
 from formation.scenario import ScenarioError, evaluate_expression, load_scenario, parse_scenario
 from formation.scenario import limits
-from formation.scenario.source import _compose, _Loader, _Source
+from formation.scenario.source import parse_yaml, _Loader, Source
 
 ARM = str(ROBOTS_DIR / "planar_2dof.urdf")
 
@@ -516,10 +516,10 @@ def _exactly(values: int) -> str:
 
 def test_expanded_values_are_counted_exactly():
     """The bottom-up count is the size of what is built: the limit itself passes, one more fails."""
-    document = _compose(_exactly(limits.MAX_VALUES), _Source("ok.yaml"))
+    document = parse_yaml(_exactly(limits.MAX_VALUES), Source("ok.yaml"))
     assert 1 + sum(1 + len(item) if isinstance(item, list) else 1 for item in document) == limits.MAX_VALUES
     with pytest.raises(ScenarioError, match=r"expanded document has more than 50000 values .* \(line 1\)$") as info:
-        _compose(_exactly(limits.MAX_VALUES + 1), _Source("bad.yaml"))
+        parse_yaml(_exactly(limits.MAX_VALUES + 1), Source("bad.yaml"))
     assert info.value.file == "bad.yaml"
 
 
@@ -528,7 +528,7 @@ def test_merge_keys_are_applied_before_counting():
     text = "x0: &x0 {a: 1, b: 2, c: 3, d: 4, e: 5, f: 6, g: 7, h: 8, i: 9}\n" + "".join(
         f"x{k}: &x{k} {{<<: [{', '.join([f'*x{k - 1}'] * 9)}]}}\n" for k in range(1, 10)
     )
-    document = _compose(text, _Source("merges.yaml"))
+    document = parse_yaml(text, Source("merges.yaml"))
     assert document["x9"] == document["x0"] == dict(zip("abcdefghi", range(1, 10)))
 
 
@@ -536,18 +536,18 @@ def test_merge_copies_are_bounded():
     keys = ", ".join(f"k{k}: {k}" for k in range(100))
     text = f"x0: &x0 {{{keys}}}\nx1: {{<<: [{', '.join(['*x0'] * 600)}]}}\n"
     with pytest.raises(ScenarioError, match=rf"YAML merge keys \(<<\) copy more than 50000 entries; limit 50000 \({limits.__name__}.MAX_VALUES\)"):
-        _compose(text, _Source("merges.yaml"))
+        parse_yaml(text, Source("merges.yaml"))
 
 
 def test_nesting_depth_is_exact_and_counted_through_aliases():
     deepest = "[" * (limits.MAX_DEPTH - 1) + "1" + "]" * (limits.MAX_DEPTH - 1)  # the scalar is level 64
-    assert _compose(deepest, _Source("ok.yaml")) is not None
+    assert parse_yaml(deepest, Source("ok.yaml")) is not None
     with pytest.raises(ScenarioError, match="nests deeper than 64 levels; limit 64"):
-        _compose("[" + deepest + "]", _Source("bad.yaml"))
+        parse_yaml("[" + deepest + "]", Source("bad.yaml"))
     # Each anchor wraps the previous one: two levels in the text, 100 once expanded.
     chain = "a0: &a0 [1]\n" + "".join(f"a{k}: &a{k} [*a{k - 1}]\n" for k in range(1, 100))
     with pytest.raises(ScenarioError, match="nests deeper than 64 levels once its YAML aliases are expanded") as info:
-        _compose(chain, _Source("chain.yaml"))
+        parse_yaml(chain, Source("chain.yaml"))
     assert info.value.line == 64  # a63 is the first list 65 levels deep (with the top mapping)
 
 
@@ -562,26 +562,26 @@ def test_deep_block_nesting(tmp_path, capsys):
 def test_too_many_aliases():
     text = "a: &a 1\nb: [" + ", ".join(["*a"] * (limits.MAX_ALIASES + 1)) + "]\n"
     with pytest.raises(ScenarioError, match=rf"more than 1000 YAML aliases \(\*name\); limit 1000 \({limits.__name__}.MAX_ALIASES\) \(line 2\)"):
-        _compose(text, _Source("aliases.yaml"))
-    assert len(_compose(text.replace(", *a]", "]"), _Source("ok.yaml"))["b"]) == limits.MAX_ALIASES
+        parse_yaml(text, Source("aliases.yaml"))
+    assert len(parse_yaml(text.replace(", *a]", "]"), Source("ok.yaml"))["b"]) == limits.MAX_ALIASES
 
 
 def test_string_length():
-    assert _compose(f"name: {'a' * limits.MAX_STRING_LENGTH}\n", _Source("ok.yaml")) == {"name": "a" * 10_000}
+    assert parse_yaml(f"name: {'a' * limits.MAX_STRING_LENGTH}\n", Source("ok.yaml")) == {"name": "a" * 10_000}
     with pytest.raises(ScenarioError, match=rf"a string of 10001 characters is longer than the limit of 10000 \({limits.__name__}.MAX_STRING_LENGTH\)"):
-        _compose(f"name: {'a' * 10_001}\n", _Source("bad.yaml"))
+        parse_yaml(f"name: {'a' * 10_001}\n", Source("bad.yaml"))
     with pytest.raises(ScenarioError, match="string of 10001 characters"):  # keys too
-        _compose(f"{'a' * 10_001}: 1\n", _Source("bad.yaml"))
+        parse_yaml(f"{'a' * 10_001}: 1\n", Source("bad.yaml"))
 
 
 def test_numbers_long_and_overflowing():
     """A 100-digit integer is read (Python refuses more than 4300 digits; float() overflows past 309)."""
-    assert _compose(f"n: {'9' * 100}\n", _Source("ok.yaml")) == {"n": int("9" * 100)}
+    assert parse_yaml(f"n: {'9' * 100}\n", Source("ok.yaml")) == {"n": int("9" * 100)}
     with pytest.raises(ScenarioError, match=r"a number of 101 characters \('9999.*'\.\.\. \(101 characters\)\) is longer than the limit of 100"):
-        _compose(f"n: {'9' * 101}\n", _Source("bad.yaml"))
+        parse_yaml(f"n: {'9' * 101}\n", Source("bad.yaml"))
     with pytest.raises(ScenarioError, match=r"^bad.yaml: simulation.duration: the number '1.0e\+999' is too large: it overflows to infinity"):
-        _compose("simulation:\n  duration: 1.0e+999\n", _Source("bad.yaml"))
-    assert _compose("x: -.inf\n", _Source("ok.yaml")) == {"x": float("-inf")}  # written as infinity: the validator decides
+        parse_yaml("simulation:\n  duration: 1.0e+999\n", Source("bad.yaml"))
+    assert parse_yaml("x: -.inf\n", Source("ok.yaml")) == {"x": float("-inf")}  # written as infinity: the validator decides
 
 
 @pytest.mark.parametrize(
@@ -638,7 +638,7 @@ def test_shipped_scenarios_are_far_inside_the_limits():
     for path in shipped:
         text = path.read_text()
         assert len(text.encode()) * 100 < limits.MAX_FILE_BYTES
-        loader = _Loader(text, _Source(str(path)))
+        loader = _Loader(text, Source(str(path)))
         values, levels = loader.measure(loader.get_single_node())
         assert values * 100 < limits.MAX_VALUES and levels * 9 < limits.MAX_DEPTH, path
         assert loader.aliases * 100 < limits.MAX_ALIASES, path
@@ -653,9 +653,9 @@ def test_without_libyaml_the_loader_reads_the_same(monkeypatch):
     texts = [path.read_text() for path in shipped] + [ALIAS_BOMB, "[" * 1000 + "]" * 1000, SYNTAX_ERROR, "a:\n\t- 1\n"]
 
     def outcome(text):
-        where = _Source("x.yaml")
+        where = Source("x.yaml")
         try:
-            return _compose(text, where), where.lines
+            return parse_yaml(text, where), where.lines
         except ScenarioError as error:
             return str(error)
 

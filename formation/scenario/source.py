@@ -3,14 +3,14 @@
 Loading happens in three steps, each bounded before it does its work:
 
 1. :func:`read_document` reads at most :data:`~.limits.MAX_FILE_BYTES` (+1) bytes.
-2. :func:`_compose` builds the YAML node graph (aliases stay shared, so this is
+2. :func:`parse_yaml` builds the YAML node graph (aliases stay shared, so this is
    linear in the file) while counting nesting, aliases and scalar lengths, and
    computes every node's *expanded* size and depth bottom-up: an alias always
    refers back to a complete node, so its size is known without expanding it.
    An alias bomb is refused here, at the first node whose expansion exceeds
    :data:`~.limits.MAX_VALUES`.
-3. :func:`_convert` expands the graph into plain Python values and records a
-   line per key path; by then its work is known to be at most ``MAX_VALUES``.
+3. then it expands the graph into plain Python values and records a line per
+   key path (``_Converter``); by then its work is known to be at most ``MAX_VALUES``.
 
 Events come from libyaml when PyYAML has it (about four times faster than the
 pure-Python parser, which matters for a file near the size limit); the
@@ -63,7 +63,7 @@ _PYTHON_WORDING_CHARACTERS = 16 * 1024
 # -- YAML with line numbers ----------------------------------------------------------------
 
 
-class _Source:
+class Source:
     """The file name and the line of every key path, for error messages."""
 
     def __init__(self, file: str, lines: dict[KeyPath, int] | None = None) -> None:
@@ -122,7 +122,7 @@ class _LimitedComposer(Composer):
     dict built from them has), and ``measure(node)`` its expanded size and depth.
     """
 
-    def _init_limits(self, source: _Source) -> None:
+    def _init_limits(self, source: Source) -> None:
         self.source = source
         self.aliases = 0
         self.depth = 0
@@ -290,7 +290,7 @@ def _deeper_than(after: str = "") -> str:
     return f"the document nests deeper than {MAX_DEPTH} levels{after}; limit {MAX_DEPTH} ({limit_name('MAX_DEPTH')})"
 
 
-def _start(loader: _LimitedComposer, source: _Source) -> None:
+def _start(loader: _LimitedComposer, source: Source) -> None:
     loader._init_limits(source)
     loader.constructor = yaml.constructor.SafeConstructor()  # per document: it caches by node
 
@@ -298,7 +298,7 @@ def _start(loader: _LimitedComposer, source: _Source) -> None:
 class _PythonLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, _LimitedComposer, yaml.resolver.Resolver):
     """Pure-Python events, the limited composer, PyYAML's safe tag resolution."""
 
-    def __init__(self, text: str, source: _Source) -> None:
+    def __init__(self, text: str, source: Source) -> None:
         yaml.reader.Reader.__init__(self, text)
         yaml.scanner.Scanner.__init__(self)
         yaml.parser.Parser.__init__(self)
@@ -312,7 +312,7 @@ if _LibyamlParser is not None:
     class _LibyamlLoader(_LimitedComposer, _LibyamlParser, yaml.resolver.Resolver):  # type: ignore[misc, valid-type]
         """libyaml's events, the limited composer (first in the MRO), PyYAML's safe tag resolution."""
 
-        def __init__(self, text: str, source: _Source) -> None:
+        def __init__(self, text: str, source: Source) -> None:
             _LibyamlParser.__init__(self, text)
             _LimitedComposer.__init__(self)
             yaml.resolver.Resolver.__init__(self)
@@ -337,7 +337,7 @@ def _python_wording(text: str, error: yaml.YAMLError) -> yaml.YAMLError:
     return error
 
 
-def _compose(text: str, source: _Source) -> Any:
+def parse_yaml(text: str, source: Source) -> Any:
     """YAML text → plain Python values, recording each value's line in ``source.lines``.
 
     Raises:
@@ -367,7 +367,7 @@ def _compose(text: str, source: _Source) -> Any:
     return _Converter(source, loader).convert(node, ())
 
 
-def _yaml_error(source: _Source, error: yaml.YAMLError) -> NoReturn:
+def _yaml_error(source: Source, error: yaml.YAMLError) -> NoReturn:
     if isinstance(error, yaml.MarkedYAMLError):
         mark = error.problem_mark or error.context_mark
         problem = error.problem or error.context or "invalid YAML"
@@ -383,7 +383,7 @@ class _Converter:
     values, at most ``MAX_DEPTH`` levels of recursion.
     """
 
-    def __init__(self, source: _Source, loader: _LimitedComposer) -> None:
+    def __init__(self, source: Source, loader: _LimitedComposer) -> None:
         self.source = source
         self.flat = loader.flat
         self.problems = loader.problems

@@ -22,7 +22,7 @@ from . import format as fmt
 from .bounds import check_bounds
 from .errors import KeyPath, format_path
 from .sizes import check_sizes
-from .source import _compose, _Source, read_document
+from .source import parse_yaml, Source, read_document
 from .spec import (
     CircleReferenceSpec,
     ConstantReferenceSpec,
@@ -63,8 +63,8 @@ def parse_scenario(text: str, file: str | Path | None = None) -> Scenario:
         ScenarioError: as :func:`load_scenario`.
     """
     file_path = Path(file) if file is not None else None
-    source = _Source(str(file_path) if file_path is not None else "<string>")
-    return scenario_from_document(_compose(text, source), file_path, source)
+    source = Source(str(file_path) if file_path is not None else "<string>")
+    return scenario_from_document(parse_yaml(text, source), file_path, source)
 
 
 def validated(model: type, document: Any, error: Any) -> Any:
@@ -80,7 +80,7 @@ def validated(model: type, document: Any, error: Any) -> Any:
         raise error(refusal.at, refusal.detail) from None
 
 
-def scenario_from_document(document: Any, file: str | Path | None = None, source: _Source | None = None) -> Scenario:
+def scenario_from_document(document: Any, file: str | Path | None = None, source: Source | None = None) -> Scenario:
     """Validate a scenario document of plain values (dicts, lists, numbers, strings), as YAML reads into.
 
     What :func:`parse_scenario` does after reading the YAML; without a
@@ -93,7 +93,7 @@ def scenario_from_document(document: Any, file: str | Path | None = None, source
     """
     file_path = Path(file) if file is not None else None
     if source is None:
-        source = _Source(str(file_path) if file_path is not None else "<string>")
+        source = Source(str(file_path) if file_path is not None else "<string>")
     top = validated(fmt.ScenarioFile, document, source.error)
     check_bounds(top, top.simulation.control_period, source.error)
     reuse = section_reuse()
@@ -171,7 +171,7 @@ _REFERENCES = {
 }
 
 
-def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller_type: str) -> RobotSpec:
+def _robot(source: Source, k: int, robot: fmt.Robot, base_dir: Path, controller_type: str) -> RobotSpec:
     path: KeyPath = ("robots", k)
     for n, joint in enumerate(robot.joints or ()):
         if joint in robot.joints[:n]:
@@ -208,7 +208,7 @@ def _robot(source: _Source, k: int, robot: fmt.Robot, base_dir: Path, controller
     )
 
 
-def _urdf_file(source: _Source, path: KeyPath, written: str, base_dir: Path) -> Path:
+def _urdf_file(source: Source, path: KeyPath, written: str, base_dir: Path) -> Path:
     """The URDF file ``written`` at ``path`` (relative to ``base_dir``), which must exist and be a file."""
     urdf = Path(written).expanduser()
     urdf = (base_dir / urdf).resolve() if not urdf.is_absolute() else urdf
@@ -219,7 +219,7 @@ def _urdf_file(source: _Source, path: KeyPath, written: str, base_dir: Path) -> 
     return urdf
 
 
-def _edges(source: _Source, items: list, names: list[str]) -> list[EdgeSpec]:
+def _edges(source: Source, items: list, names: list[str]) -> list[EdgeSpec]:
     if len(names) > 1 and not items:
         raise source.error(("edges",), f"expected at least one edge to join {len(names)} robots, got none")
     edges: list[EdgeSpec] = []
@@ -240,7 +240,7 @@ def _edges(source: _Source, items: list, names: list[str]) -> list[EdgeSpec]:
     return edges
 
 
-def _check_topology(source: _Source, edges: list[EdgeSpec], names: list[str], leader: str, needs_tree: bool) -> None:
+def _check_topology(source: Source, edges: list[EdgeSpec], names: list[str], leader: str, needs_tree: bool) -> None:
     parent = {name: name for name in names}
 
     def root(name: str) -> str:
@@ -263,7 +263,7 @@ def _check_topology(source: _Source, edges: list[EdgeSpec], names: list[str], le
             raise source.error(("robots", k), f"robot {name!r} is not connected to the leader {leader!r} by any chain of edges")
 
 
-def _check_delays(source: _Source, network: NetworkSpec | None, edges: list[EdgeSpec], controller: ControllerSpec) -> None:
+def _check_delays(source: Source, network: NetworkSpec | None, edges: list[EdgeSpec], controller: ControllerSpec) -> None:
     """``message_delay`` only where messages go, and at least 1 with delayed propagation."""
     places = [(("network", "message_delay"), network.message_delay if network else None)]
     places += [(("edges", k, "network", "message_delay"), e.network.message_delay) for k, e in enumerate(edges) if e.network]

@@ -36,7 +36,7 @@ from ..scenario import Scenario, ScenarioError, parse_scenario
 from ..scenario.spec import plain_values
 from ..scenario.validate import scenario_from_document
 from ..scenario.values import SectionReuse, reusing_sections
-from ..scenario.source import _compose, _Source, read_document
+from ..scenario.source import parse_yaml, Source, read_document
 from .errors import StudyError
 from .overrides import KeyPathError, copied_along, get_at, set_at
 from .spec import StudySpec, study_path
@@ -82,7 +82,7 @@ class BaseScenario:
         self.file = Path(file)
         text = read_document(self.file, "scenario file")
         self.scenario = parse_scenario(text, self.file)  # its own errors first, as formation-run reports them
-        self.document = _compose(text, _Source(str(self.file)))
+        self.document = parse_yaml(text, Source(str(self.file)))
         self._with_fixed: dict[str, tuple[dict, SectionReuse] | None] = {}
 
     def __getstate__(self) -> dict:

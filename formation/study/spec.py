@@ -48,7 +48,7 @@ from pydantic import model_validator
 
 from ..errors import list_choices
 from ..scenario.schema import format_schema
-from ..scenario.source import _compose, _Source, read_document
+from ..scenario.source import parse_yaml, Source, read_document
 from ..scenario.validate import validated
 from ..scenario.values import (
     BOOLEAN,
@@ -205,7 +205,7 @@ class StudySpec:
 
     def error(self, path: tuple, detail: str) -> StudyError:
         """A :class:`StudyError` at study key path ``path``, with its line."""
-        return _error(_Source(str(self.file) if self.file else "<string>", self.lines), path, detail)
+        return _error(Source(str(self.file) if self.file else "<string>", self.lines), path, detail)
 
 
 def study_path(path: Sequence) -> str:
@@ -221,7 +221,7 @@ def study_path(path: Sequence) -> str:
     return text
 
 
-def _error(source: _Source, path: tuple, detail: str) -> StudyError:
+def _error(source: Source, path: tuple, detail: str) -> StudyError:
     return StudyError(source.file, study_path(path), detail, source.line(path))
 
 
@@ -469,9 +469,9 @@ def load_study(path: str | Path) -> StudySpec:
 def parse_study(text: str, file: str | Path | None = None) -> StudySpec:
     """Validate study YAML ``text``; a relative ``scenario:`` is relative to ``file``'s folder."""
     file_path = Path(file) if file is not None else None
-    source = _Source(str(file_path) if file_path is not None else "<string>")
+    source = Source(str(file_path) if file_path is not None else "<string>")
     try:
-        document = _compose(text, source)
+        document = parse_yaml(text, source)
     except StudyError:
         raise
     except Exception as error:  # the scenario loader's ScenarioError, worded for a study
